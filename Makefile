@@ -1,0 +1,29 @@
+# Two commands do all the set-up on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+OUT    ?= demo_out
+
+.PHONY: demo test bootstrap clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	@$(PY) -c "import open3d" 2>/dev/null || { \
+	  echo "open3d needs libusb-1.0-0: installing it with apt-get"; \
+	  (apt-get update -qq && apt-get install -y -qq libusb-1.0-0 libgomp1) >/dev/null; \
+	  $(PY) -c "import open3d"; }
+	touch $(STAMP)
+
+bootstrap: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/lipcap demo --out $(OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -q -n 2 -p no:dash tests
+
+clean:
+	rm -rf $(VENV) $(OUT)

@@ -1,0 +1,1 @@
+"""Capture: calibration of the camera rig and speckle stereo reconstruction."""

@@ -1,0 +1,76 @@
+"""Small helpers shared by the ``lipcap bench <stage>`` commands."""
+
+from __future__ import annotations
+
+import resource
+import sys
+import threading
+import time
+
+import psutil
+
+__all__ = ["PeakMemory", "peak_rss_mb", "Timer", "emit"]
+
+
+def peak_rss_mb(include_children: bool = True) -> float:
+    """Peak resident set size of this process (and finished children), MiB."""
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    if include_children:
+        kb = max(kb, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+    return kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0**2
+
+
+class PeakMemory:
+    """Samples the RSS of this process plus its live children while in use.
+
+    ``ru_maxrss`` only knows the whole process's lifetime peak; this measures
+    the peak of one step, children included (``peak_mb``).
+    """
+
+    def __init__(self, interval: float = 0.05):
+        self.interval = interval
+        self.peak_mb = 0.0
+        self._stop = threading.Event()
+
+    def _sample(self):
+        me = psutil.Process()
+        while not self._stop.is_set():
+            try:
+                rss = me.memory_info().rss + sum(c.memory_info().rss for c in me.children(recursive=True))
+            except psutil.Error:
+                rss = 0
+            self.peak_mb = max(self.peak_mb, rss / 2**20)
+            self._stop.wait(self.interval)
+
+    def __enter__(self):
+        self._t = threading.Thread(target=self._sample, daemon=True)
+        self._t.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._t.join()
+        return False
+
+
+class Timer:
+    """``with Timer() as t: ...`` then ``t.seconds``."""
+
+    def __enter__(self):
+        self._t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.seconds = time.perf_counter() - self._t0
+        return False
+
+
+def emit(result: dict, as_json: bool) -> None:
+    """Print a benchmark's figures: one JSON object, or aligned lines."""
+    import json
+
+    if as_json:
+        print(json.dumps(result, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+    else:
+        for k, v in result.items():
+            print(f"{k:>36s}  {v}")

@@ -1,0 +1,372 @@
+"""The mesh-sequence format: one topology, many frames, streamed to disk.
+
+A mesh sequence is a folder::
+
+    meta.json          format, version, fps, units, n_frames, n_vertices, groups
+    faces.npy          int32   [T, 3]      triangle vertex indices
+    vertices.npy       float32 [N, V, 3]   millimetres, face frame (memory-mappable)
+    frame_sentence.npy int32   [N]         index into sentences.json of each frame
+    frame_time.npy     float64 [N]         seconds since the start of the frame's sentence
+    sentences.json     [{"id", "text", "start", "frames"}]  in frame order
+    phones/<id>.phn    TIMIT phone labels of each sentence (times from the sentence start)
+    extras/<name>.npy  optional per-frame arrays [N, ...] (e.g. ground truth)
+
+The face frame: x towards the subject's left, y up, z out of the face
+towards the cameras; millimetres; time in frames at ``fps`` (60 by default).
+
+:class:`MeshSequenceWriter` streams frames to disk sentence by sentence and
+publishes the folder atomically on :meth:`~MeshSequenceWriter.close`;
+:class:`MeshSequence` reads it lazily (``vertices`` is a read-only memmap)
+and in chunks.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.atomic import load_json, load_npy, replace_dir, save_json, save_npy
+from lipcap.errors import LipcapError
+from lipcap.phones import Phone, format_phn, read_phn
+
+__all__ = ["MeshSequence", "MeshSequenceWriter", "Sentence", "write_mesh_sequence", "REQUIRED_GROUPS"]
+
+FORMAT = "lipcap-mesh-sequence"
+VERSION = 1
+REQUIRED_GROUPS = ("lips", "inner_lips", "upper_face")
+_HEADER_BYTES = 256  # reserved .npy header, rewritten with the final shape on close
+
+
+@dataclass
+class Sentence:
+    """One sentence (or take) of a mesh sequence: frames ``start`` to ``start + frames``."""
+
+    id: str
+    start: int
+    frames: int
+    text: str = ""
+    phones: list[Phone] = field(default_factory=list)
+
+    @property
+    def stop(self) -> int:
+        return self.start + self.frames
+
+    @property
+    def slice(self) -> slice:
+        return slice(self.start, self.stop)
+
+
+def _npy_header(shape, dtype) -> bytes:
+    d = {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False, "shape": tuple(shape)}
+    body = repr(d).encode("latin1")
+    pad = _HEADER_BYTES - 10 - len(body) - 1
+    if pad < 0:
+        raise ValueError("shape too large for the reserved header")
+    return b"\x93NUMPY\x01\x00" + (_HEADER_BYTES - 10).to_bytes(2, "little") + body + b" " * pad + b"\n"
+
+
+class MeshSequenceWriter:
+    """Write a mesh sequence frame by frame without holding it in memory.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder to create. It appears (replacing an old one) only when
+        :meth:`close` succeeds; until then everything lives in a hidden
+        temporary folder beside it.
+    faces : array [T, 3]
+    groups : dict of str to index arrays
+        Named vertex groups; ``lips``, ``inner_lips`` and ``upper_face`` are
+        required by the manifold stage.
+    fps : float
+    meta : dict, optional
+        Extra entries for ``meta.json``.
+
+    Examples
+    --------
+    >>> with MeshSequenceWriter(out, faces, groups) as w:        # doctest: +SKIP
+    ...     w.begin_sentence("s001", text="...", phones=phones)
+    ...     for frame in frames:
+    ...         w.append(frame)
+    """
+
+    def __init__(self, path, faces, groups, *, fps: float = 60.0, meta: dict | None = None):
+        self.path = Path(path)
+        self.faces = np.ascontiguousarray(faces, dtype=np.int32)
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3:
+            raise ValueError(f"faces must be [T, 3], got {self.faces.shape}")
+        self.n_vertices = int(self.faces.max()) + 1 if self.faces.size else 0
+        self.groups = {k: [int(i) for i in np.asarray(v).ravel()] for k, v in groups.items()}
+        self.fps = float(fps)
+        self.meta = dict(meta or {})
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent))
+        self._vf = open(self._tmp / "vertices.npy", "wb")
+        self._vf.write(b"\0" * _HEADER_BYTES)
+        self._n = 0
+        self._sentence_of_frame: list[np.ndarray] = []
+        self._time_of_frame: list[np.ndarray] = []
+        self._sentences: list[Sentence] = []
+        self._extras: dict[str, list[np.ndarray]] = {}
+        self._closed = False
+
+    # -- writing -------------------------------------------------------------------
+    def begin_sentence(self, id: str, *, text: str = "", phones=()) -> None:
+        """Start a new sentence; following frames belong to it."""
+        if any(s.id == id for s in self._sentences):
+            raise ValueError(f"duplicate sentence id {id!r}")
+        if "/" in id or id.startswith("."):
+            raise ValueError(f"sentence id {id!r} must be a plain file name")
+        self._sentences.append(Sentence(id=id, start=self._n, frames=0, text=text, phones=list(phones)))
+
+    def append(self, frames, **extras) -> None:
+        """Append one frame [V, 3] or a block of frames [n, V, 3] to the current sentence.
+
+        Keyword arguments are per-frame extra arrays ([n, ...] or one row for
+        a single frame), stored under ``extras/<name>.npy``.
+        """
+        if not self._sentences:
+            raise ValueError("begin_sentence() must be called before append()")
+        frames = np.asarray(frames, dtype=np.float32)
+        single = frames.ndim == 2
+        if single:
+            frames = frames[None]
+        if frames.shape[1:] != (self.n_vertices, 3):
+            raise ValueError(f"frames must be [n, {self.n_vertices}, 3], got {frames.shape}")
+        if not np.isfinite(frames).all():
+            raise ValueError(f"frame {self._n}: vertices contain NaN or inf")
+        n = frames.shape[0]
+        s = self._sentences[-1]
+        self._vf.write(np.ascontiguousarray(frames).tobytes())
+        self._sentence_of_frame.append(np.full(n, len(self._sentences) - 1, np.int32))
+        self._time_of_frame.append((s.frames + np.arange(n)) / self.fps)
+        s.frames += n
+        self._n += n
+        for name, value in extras.items():
+            value = np.asarray(value)
+            if single:
+                value = value[None]
+            if value.shape[0] != n:
+                raise ValueError(f"extra {name!r} has {value.shape[0]} rows for {n} frames")
+            self._extras.setdefault(name, []).append(value)
+
+    def set_phones(self, phones) -> None:
+        """Set the phone labels of the current sentence (seconds from its start)."""
+        self._sentences[-1].phones = list(phones)
+
+    # -- finishing -----------------------------------------------------------------
+    def close(self) -> Path:
+        """Finish all files and publish the folder at ``path``."""
+        if self._closed:
+            return self.path
+        self._vf.seek(0)
+        self._vf.write(_npy_header((self._n, self.n_vertices, 3), np.float32))
+        self._vf.close()
+        t = self._tmp
+        save_npy(t / "faces.npy", self.faces)
+        cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+        save_npy(t / "frame_sentence.npy", cat(self._sentence_of_frame, np.int32))
+        save_npy(t / "frame_time.npy", cat(self._time_of_frame, np.float64))
+        (t / "phones").mkdir(exist_ok=True)
+        for s in self._sentences:
+            if s.phones:
+                (t / "phones" / f"{s.id}.phn").write_text(format_phn(s.phones))
+        save_json(t / "sentences.json", [{"id": s.id, "text": s.text, "start": s.start, "frames": s.frames} for s in self._sentences])
+        if self._extras:
+            (t / "extras").mkdir(exist_ok=True)
+            for name, parts in self._extras.items():
+                save_npy(t / "extras" / f"{name}.npy", np.concatenate(parts))
+        meta = {
+            "format": FORMAT,
+            "version": VERSION,
+            "fps": self.fps,
+            "units": "mm",
+            "coordinates": "face frame: x to the subject's left, y up, z out of the face towards the cameras",
+            "n_frames": self._n,
+            "n_vertices": self.n_vertices,
+            "n_faces": int(self.faces.shape[0]),
+            **self.meta,
+            "groups": self.groups,
+        }
+        save_json(t / "meta.json", meta)
+        replace_dir(t, self.path)
+        self._closed = True
+        return self.path
+
+    def abort(self) -> None:
+        """Discard everything written so far."""
+        if not self._closed:
+            self._vf.close()
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
+def write_mesh_sequence(path, vertices, faces, groups, *, fps=60.0, sentences=None, meta=None, extras=None) -> Path:
+    """Write an in-memory sequence (small data, tests) in the mesh-sequence format.
+
+    Parameters
+    ----------
+    vertices : array [N, V, 3]
+    sentences : list of Sentence, optional
+        Covering all frames in order; one sentence ``"s0"`` by default.
+    extras : dict of str to [N, ...] arrays, optional
+    """
+    vertices = np.asarray(vertices, dtype=np.float32)
+    if sentences is None:
+        sentences = [Sentence("s0", 0, vertices.shape[0])]
+    extras = extras or {}
+    with MeshSequenceWriter(path, faces, groups, fps=fps, meta=meta) as w:
+        for s in sentences:
+            w.begin_sentence(s.id, text=s.text, phones=s.phones)
+            w.append(vertices[s.slice], **{k: np.asarray(v)[s.slice] for k, v in extras.items()})
+    return Path(path)
+
+
+class MeshSequence:
+    """A mesh sequence on disk, read lazily.
+
+    Parameters
+    ----------
+    path : path-like
+        The sequence folder.
+
+    Attributes
+    ----------
+    vertices : np.memmap [N, V, 3] float32, read-only
+    faces : ndarray [T, 3] int32
+    meta : dict
+    fps : float
+    groups : dict of str to int ndarray
+    sentences : list of Sentence (phones loaded lazily via :meth:`phones`)
+    frame_sentence, frame_time : ndarray [N]
+
+    Raises
+    ------
+    LipcapError
+        If a file is missing, truncated or inconsistent with the others.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        if not self.path.is_dir():
+            raise LipcapError(f"{self.path}: no mesh sequence here (not a folder)")
+        self.meta = load_json(self.path / "meta.json")
+        if self.meta.get("format") != FORMAT:
+            raise LipcapError(f"{self.path / 'meta.json'}: not a lipcap mesh sequence (format is {self.meta.get('format')!r})")
+        self.fps = float(self.meta.get("fps", 60.0))
+        self.faces = load_npy(self.path / "faces.npy")
+        self.vertices = self._open_vertices()
+        n, v = self.vertices.shape[:2]
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or (self.faces.size and (self.faces.max() >= v or self.faces.min() < 0)):
+            raise LipcapError(f"{self.path / 'faces.npy'}: faces are not [T, 3] indices into {v} vertices")
+        if self.meta.get("n_frames") != n or self.meta.get("n_vertices") != v:
+            raise LipcapError(
+                f"{self.path}: meta.json says {self.meta.get('n_frames')} frames x {self.meta.get('n_vertices')} vertices, vertices.npy holds {n} x {v}"
+            )
+        self.groups = {k: np.asarray(g, dtype=np.int64) for k, g in self.meta.get("groups", {}).items()}
+        for k, g in self.groups.items():
+            if g.size and (g.max() >= v or g.min() < 0):
+                raise LipcapError(f"{self.path / 'meta.json'}: vertex group {k!r} indexes past {v} vertices")
+        self.frame_sentence = load_npy(self.path / "frame_sentence.npy")
+        self.frame_time = load_npy(self.path / "frame_time.npy")
+        for name, arr in (("frame_sentence.npy", self.frame_sentence), ("frame_time.npy", self.frame_time)):
+            if arr.shape != (n,):
+                raise LipcapError(f"{self.path / name}: holds {arr.shape[0] if arr.ndim else 0} entries for {n} frames")
+        raw = load_json(self.path / "sentences.json")
+        try:
+            self.sentences = [Sentence(id=str(s["id"]), start=int(s["start"]), frames=int(s["frames"]), text=s.get("text", "")) for s in raw]
+        except (KeyError, TypeError, ValueError):
+            raise LipcapError(f"{self.path / 'sentences.json'}: each sentence needs id, start and frames") from None
+        pos = 0
+        for s in self.sentences:
+            if s.start != pos or s.frames < 0:
+                raise LipcapError(f"{self.path / 'sentences.json'}: sentence {s.id!r} starts at frame {s.start}, expected {pos}")
+            pos = s.stop
+        if pos != n:
+            raise LipcapError(f"{self.path / 'sentences.json'}: sentences cover {pos} frames, the sequence has {n}")
+
+    def _open_vertices(self):
+        p = self.path / "vertices.npy"
+        if not p.is_file():
+            raise LipcapError(f"{p}: file not found")
+        try:
+            with open(p, "rb") as f:
+                version = np.lib.format.read_magic(f)
+                reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+                shape, fortran, dtype = reader(f)
+                offset = f.tell()
+        except (ValueError, OSError, SyntaxError) as e:
+            raise LipcapError(f"{p}: not a valid .npy file ({e})") from None
+        if len(shape) != 3 or shape[2] != 3 or dtype != np.float32 or fortran:
+            raise LipcapError(f"{p}: expected C-order float32 [frames, vertices, 3], found {dtype} {shape}")
+        need = offset + int(np.prod(shape)) * 4
+        have = os.path.getsize(p)
+        if have < need:
+            raise LipcapError(f"{p}: truncated: {have} bytes, {need} expected for {shape[0]} frames of {shape[1]} vertices")
+        if shape[0] == 0:
+            return np.zeros(shape, np.float32)
+        return np.memmap(p, dtype=np.float32, mode="r", offset=offset, shape=tuple(shape))
+
+    # -- access ----------------------------------------------------------------------
+    @property
+    def n_frames(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[1])
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def group(self, name: str) -> np.ndarray:
+        """Vertex indices of a named group; one-line error if it is missing."""
+        try:
+            return self.groups[name]
+        except KeyError:
+            raise LipcapError(f"{self.path / 'meta.json'}: no vertex group {name!r} (has {', '.join(self.groups) or 'none'})") from None
+
+    def chunks(self, size: int = 1024):
+        """Yield ``(start, block)`` with ``block`` a float32 copy of up to ``size`` frames."""
+        for a in range(0, self.n_frames, size):
+            yield a, np.array(self.vertices[a : a + size])
+
+    def sentence(self, id: str) -> Sentence:
+        for s in self.sentences:
+            if s.id == id:
+                return s
+        raise LipcapError(f"{self.path}: no sentence {id!r}")
+
+    def phones(self, id: str) -> list[Phone]:
+        """Phone labels of sentence ``id`` (empty if it has none)."""
+        p = self.path / "phones" / f"{id}.phn"
+        return read_phn(p) if p.is_file() else []
+
+    def extra(self, name: str, *, mmap: bool = True) -> np.ndarray:
+        """A per-frame extra array ``extras/<name>.npy``."""
+        arr = load_npy(self.path / "extras" / f"{name}.npy", mmap_mode="r" if mmap else None)
+        if arr.shape[0] != self.n_frames:
+            raise LipcapError(f"{self.path / 'extras' / (name + '.npy')}: {arr.shape[0]} rows for {self.n_frames} frames")
+        return arr
+
+    def extras(self) -> list[str]:
+        d = self.path / "extras"
+        return sorted(p.stem for p in d.glob("*.npy")) if d.is_dir() else []
+
+    def __repr__(self) -> str:
+        return f"MeshSequence({str(self.path)!r}, frames={self.n_frames}, vertices={self.n_vertices}, sentences={len(self.sentences)})"

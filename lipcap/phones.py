@@ -1,0 +1,272 @@
+"""One phone set for the whole project, and TIMIT ``.phn`` / Praat TextGrid I/O.
+
+The phone set is TIMIT's 61 symbols (which include the 39 ARPAbet phones of
+the CMU Pronouncing Dictionary, written in lower case), with the usual
+folding to 39 classes (Lee and Hon, 1989). Every stage uses it: a symbol
+outside it is an error that names the file and line where it was found.
+
+Phone labels are held as a list of :class:`Phone` (start and end in seconds).
+TIMIT ``.phn`` files count samples at 16 kHz.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from lipcap.errors import LipcapError
+
+__all__ = [
+    "Phone",
+    "PHONES",
+    "VOWELS",
+    "CONSONANTS",
+    "SILENCES",
+    "BILABIALS",
+    "LABIODENTALS",
+    "ROUNDED",
+    "FOLD_39",
+    "PHN_SAMPLE_RATE",
+    "fold39",
+    "normalise_phone",
+    "check_phones",
+    "read_phn",
+    "write_phn",
+    "read_textgrid",
+    "write_textgrid",
+    "read_labels",
+    "format_phn",
+]
+
+PHN_SAMPLE_RATE = 16000
+
+STOPS = ("b", "d", "g", "p", "t", "k", "dx", "q")
+CLOSURES = ("bcl", "dcl", "gcl", "pcl", "tcl", "kcl")
+AFFRICATES = ("jh", "ch")
+FRICATIVES = ("s", "sh", "z", "zh", "f", "th", "v", "dh")
+NASALS = ("m", "n", "ng", "em", "en", "eng", "nx")
+SEMIVOWELS = ("l", "r", "w", "y", "hh", "hv", "el")
+VOWELS = (
+    "iy", "ih", "eh", "ey", "ae", "aa", "aw", "ay", "ah", "ao", "oy",
+    "ow", "uh", "uw", "ux", "er", "ax", "ix", "axr", "ax-h",
+)
+SILENCES = ("pau", "epi", "h#")
+CONSONANTS = STOPS + CLOSURES + AFFRICATES + FRICATIVES + NASALS + SEMIVOWELS
+
+#: The 61 TIMIT symbols.
+PHONES = VOWELS + CONSONANTS + SILENCES
+PHONE_SET = frozenset(PHONES)
+
+BILABIALS = ("p", "b", "m", "em", "pcl", "bcl")
+LABIODENTALS = ("f", "v")
+ROUNDED = ("uw", "ux", "uh", "ow", "oy", "ao", "w", "er", "axr", "r", "sh", "zh", "ch", "jh")
+
+#: Folding of the 61 symbols to 39 classes (Lee and Hon 1989). ``q`` (the
+#: glottal stop) folds to ``None``: the convention is to drop it.
+FOLD_39: dict[str, str | None] = {p: p for p in PHONES}
+FOLD_39.update({
+    "ao": "aa", "ax": "ah", "ax-h": "ah", "axr": "er", "hv": "hh", "ix": "ih",
+    "el": "l", "em": "m", "en": "n", "nx": "n", "eng": "ng", "zh": "sh", "ux": "uw",
+    "pcl": "sil", "tcl": "sil", "kcl": "sil", "bcl": "sil", "dcl": "sil", "gcl": "sil",
+    "h#": "sil", "pau": "sil", "epi": "sil", "q": None,
+})
+
+_ARPABET_STRESS = re.compile(r"^([A-Za-z]+)[012]?$")
+
+
+@dataclass(frozen=True)
+class Phone:
+    """One labelled phone: ``start`` and ``end`` in seconds, ``label`` a TIMIT symbol."""
+
+    start: float
+    end: float
+    label: str
+
+    @property
+    def mid(self) -> float:
+        """The mid-point time in seconds."""
+        return 0.5 * (self.start + self.end)
+
+
+def normalise_phone(symbol: str) -> str | None:
+    """Map a symbol (TIMIT, or ARPAbet with stress digits) to the phone set.
+
+    Returns ``None`` when the symbol is not a phone of the set.
+    """
+    s = symbol.strip()
+    if s.lower() in PHONE_SET:
+        return s.lower()
+    m = _ARPABET_STRESS.match(s)
+    if m and m.group(1).lower() in PHONE_SET:
+        return m.group(1).lower()
+    if s.lower() in ("sil", "sp", ""):
+        return "pau"
+    return None
+
+
+def fold39(label: str) -> str | None:
+    """Fold a TIMIT symbol to its 39-class label (``None`` for ``q``)."""
+    try:
+        return FOLD_39[label]
+    except KeyError:
+        raise LipcapError(f"unknown phone {label!r}: not in the TIMIT phone set") from None
+
+
+def check_phones(phones, source: str = "labels") -> list[Phone]:
+    """Check that labels are known, non-empty, ordered and do not overlap.
+
+    Parameters
+    ----------
+    phones : sequence of Phone
+    source : str
+        Names the file in error messages.
+
+    Returns
+    -------
+    list of Phone
+
+    Raises
+    ------
+    LipcapError
+        With a message naming ``source`` and the offending phone.
+    """
+    phones = list(phones)
+    if not phones:
+        raise LipcapError(f"{source}: empty utterance (no phones)")
+    prev_end = None
+    for i, p in enumerate(phones):
+        if p.label not in PHONE_SET:
+            raise LipcapError(f"{source}: phone {i + 1}: unknown phone {p.label!r}")
+        if not p.end > p.start:
+            raise LipcapError(f"{source}: phone {i + 1} ({p.label}) ends at {p.end:g} s, not after its start {p.start:g} s")
+        if prev_end is not None and p.start < prev_end - 1e-9:
+            raise LipcapError(
+                f"{source}: phone {i + 1} ({p.label}) starts at {p.start:g} s, before the previous phone ends at {prev_end:g} s (overlapping or unordered)"
+            )
+        prev_end = p.end
+    return phones
+
+
+def read_phn(path) -> list[Phone]:
+    """Read a TIMIT ``.phn`` file (``start end phone`` per line, samples at 16 kHz).
+
+    Raises
+    ------
+    LipcapError
+        Naming the file and line for a malformed line, an unknown symbol,
+        or unordered / overlapping times.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LipcapError(f"{path}: file not found")
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError:
+        raise LipcapError(f"{path}: not a text file") from None
+    phones = []
+    prev_end = None
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        parts = line.split()
+        if len(parts) != 3:
+            raise LipcapError(f"{path}:{n}: expected 'start end phone', got {line.strip()!r}")
+        try:
+            a, b = int(parts[0]), int(parts[1])
+        except ValueError:
+            raise LipcapError(f"{path}:{n}: start and end must be integer sample numbers, got {line.strip()!r}") from None
+        label = normalise_phone(parts[2])
+        if label is None:
+            raise LipcapError(f"{path}:{n}: unknown phone {parts[2]!r}")
+        if b <= a:
+            raise LipcapError(f"{path}:{n}: end sample {b} is not after start sample {a}")
+        if prev_end is not None and a < prev_end:
+            raise LipcapError(f"{path}:{n}: starts at sample {a}, before the previous phone ends at {prev_end} (overlapping or unordered)")
+        prev_end = b
+        phones.append(Phone(a / PHN_SAMPLE_RATE, b / PHN_SAMPLE_RATE, label))
+    if not phones:
+        raise LipcapError(f"{path}: empty utterance (no phones)")
+    return phones
+
+
+def format_phn(phones) -> str:
+    """Format phones as the text of a TIMIT ``.phn`` file."""
+    out = []
+    for p in phones:
+        a = int(round(p.start * PHN_SAMPLE_RATE))
+        b = int(round(p.end * PHN_SAMPLE_RATE))
+        out.append(f"{a} {b} {p.label}\n")
+    return "".join(out)
+
+
+def write_phn(path, phones) -> None:
+    """Write phones as a TIMIT ``.phn`` file (atomically)."""
+    from lipcap.atomic import save_text
+
+    phones = check_phones(phones, str(path))
+    save_text(path, format_phn(phones))
+
+
+def read_textgrid(path, tier: str | None = None) -> list[Phone]:
+    """Read phones from an interval tier of a Praat TextGrid (via praatio).
+
+    Parameters
+    ----------
+    path : path-like
+    tier : str, optional
+        Tier name; by default a tier named ``phones``/``phone``/``phn`` if
+        there is one, else the first interval tier.
+
+    Notes
+    -----
+    Empty intervals are silence and become ``pau``.
+    """
+    from praatio import textgrid as ptg
+
+    path = Path(path)
+    if not path.is_file():
+        raise LipcapError(f"{path}: file not found")
+    try:
+        tg = ptg.openTextgrid(str(path), includeEmptyIntervals=True)
+    except Exception as e:  # praatio raises many types for malformed files
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise LipcapError(f"{path}: malformed TextGrid ({msg})") from None
+    names = list(tg.tierNames)
+    interval_tiers = [n for n in names if tg.getTier(n).entryType.__name__ == "Interval"]
+    if tier is None:
+        preferred = [n for n in interval_tiers if n.lower() in ("phones", "phone", "phn", "phonemes")]
+        if not (preferred or interval_tiers):
+            raise LipcapError(f"{path}: no interval tier with phones")
+        tier = (preferred or interval_tiers)[0]
+    elif tier not in interval_tiers:
+        raise LipcapError(f"{path}: no interval tier named {tier!r} (tiers: {', '.join(names)})")
+    phones = []
+    for k, (a, b, label) in enumerate(tg.getTier(tier).entries, 1):
+        sym = normalise_phone(label)
+        if sym is None:
+            raise LipcapError(f"{path}: tier {tier!r}, interval {k} ({a:g}-{b:g} s): unknown phone {label!r}")
+        phones.append(Phone(float(a), float(b), sym))
+    return check_phones(phones, f"{path}: tier {tier!r}")
+
+
+def write_textgrid(path, phones, tier: str = "phones") -> None:
+    """Write phones as a one-tier Praat TextGrid (via praatio), atomically."""
+    from praatio import textgrid as ptg
+
+    from lipcap.atomic import atomic_path
+
+    phones = check_phones(phones, str(path))
+    tg = ptg.Textgrid()
+    entries = [(p.start, p.end, p.label) for p in phones]
+    tg.addTier(ptg.IntervalTier(tier, entries, 0.0, phones[-1].end))
+    with atomic_path(path) as tmp:
+        tg.save(str(tmp), format="long_textgrid", includeBlankSpaces=True)
+
+
+def read_labels(path) -> list[Phone]:
+    """Read phone labels by extension: ``.phn`` (TIMIT) or ``.TextGrid`` (Praat)."""
+    path = Path(path)
+    if path.suffix.lower() == ".textgrid":
+        return read_textgrid(path)
+    return read_phn(path)

@@ -1,0 +1,71 @@
+"""``lipcap demo``: the longest end-to-end path the project has, on built-in data.
+
+Like a workspace-based reconstructor, the demo is nothing but the stages'
+own commands run one after another over one output folder, each reading the
+artefacts the previous one wrote under their documented names. A step whose
+command is not available is skipped and said so.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+__all__ = ["demo_steps", "run_demo"]
+
+
+def demo_steps(out: Path, *, quick: bool = False) -> list[tuple[str, list[str]]]:
+    """The demo as ``(title, argv)`` steps over the folder ``out``."""
+    out = Path(out)
+    minutes = "0.5" if quick else "2"
+    return [
+        ("generate speech motion", ["rig", "speech", "--minutes", minutes, "--seed", "1", "--out", str(out / "speech")]),
+        ("render a stereo take", ["rig", "render", "--seconds", "0.1" if quick else "0.25", "--width", "640", "--height", "512",
+                                  "--seed", "1", "--out", str(out / "take")]),
+        ("render a calibration session", ["rig", "boards", "--views", "12" if quick else "20", "--board", "charuco",
+                                          "--width", "640", "--height", "512", "--out", str(out / "boards")]),
+        ("calibrate the rig", ["calibrate", str(out / "boards" / "images"), "--board", "auto:" + str(out / "boards"),
+                               "-o", str(out / "boards" / "rig.yaml"), "--report", str(out / "boards" / "report")]),
+        ("reconstruct surfaces", ["reconstruct", str(out / "take")]),
+        ("build the speech manifold", ["manifold", "build", str(out / "speech"), "-o", str(out / "model")]),
+        ("report the manifold", ["manifold", "report", str(out / "model"), "--out", str(out / "model" / "report")]),
+        ("synthesise from text", ["synth", str(out / "model"), "--text", "she had your dark suit in greasy wash water all year",
+                                  "-o", str(out / "synth")]),
+        ("render the synthesis to video", ["view", str(out / "synth"), "--save", str(out / "synth.mp4")]),
+    ]
+
+
+def run_demo(out, *, quick: bool = False) -> int:
+    from lipcap.cli import build_parser, main
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    parser = build_parser()
+    known = set(parser._subparsers._group_actions[0].choices)  # noqa: SLF001 - argparse has no public accessor
+    ran = []
+    for title, argv in demo_steps(out, quick=quick):
+        cmd = argv[0]
+        sub = parser._subparsers._group_actions[0].choices.get(cmd)  # noqa: SLF001
+        if cmd not in known or (len(argv) > 1 and sub is not None and sub._subparsers is not None
+                                and argv[1] not in sub._subparsers._group_actions[0].choices):  # noqa: SLF001
+            print(f"[demo] skip  {title}: 'lipcap {' '.join(argv[:2])}' is not available yet")
+            continue
+        print(f"[demo] run   {title}: lipcap {' '.join(argv)}", flush=True)
+        t0 = time.perf_counter()
+        rc = main(argv)
+        if rc:
+            print(f"[demo] FAILED {title} (exit {rc})")
+            return rc
+        ran.append((title, time.perf_counter() - t0))
+    print(f"[demo] done: everything is under {out.resolve()}")
+    for title, s in ran:
+        print(f"[demo]   {title:32s} {s:7.1f} s")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="run the whole chain on built-in data",
+                       description="Run every available stage, one command after another, over one output folder.")
+    p.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
+    p.add_argument("--quick", action="store_true", help="a smaller run (used by the tests)")
+    p.set_defaults(func=lambda a: run_demo(a.out, quick=a.quick))

@@ -1,0 +1,1 @@
+"""Registration: marker tracking in the colour cameras and dense template registration."""

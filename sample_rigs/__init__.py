@@ -1,0 +1,1 @@
+"""Sample rigs: a synthetic talker and rendered stereo capture rigs with exact ground truth."""

@@ -1,0 +1,1 @@
+"""Synthesis: Markov paths on the manifold's states and the inverse map to meshes."""

@@ -1,0 +1,1 @@
+"""Viewer: replay of mesh sequences with VTK (pyvista), interactive or offscreen."""
