@@ -11,6 +11,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from lipcap.board import DEFAULT_CHARUCO
+
 __all__ = ["demo_steps", "run_demo"]
 
 
@@ -24,7 +26,7 @@ def demo_steps(out: Path, *, quick: bool = False) -> list[tuple[str, list[str]]]
                                   "--seed", "1", "--out", str(out / "take")]),
         ("render a calibration session", ["rig", "boards", "--views", "12" if quick else "20", "--board", "charuco",
                                           "--width", "640", "--height", "512", "--out", str(out / "boards")]),
-        ("calibrate the rig", ["calibrate", str(out / "boards" / "images"), "--board", "auto:" + str(out / "boards"),
+        ("calibrate the rig", ["calibrate", str(out / "boards" / "images"), "--board", DEFAULT_CHARUCO,
                                "-o", str(out / "boards" / "rig.yaml"), "--report", str(out / "boards" / "report")]),
         ("reconstruct surfaces", ["reconstruct", str(out / "take")]),
         ("build the speech manifold", ["manifold", "build", str(out / "speech"), "-o", str(out / "model")]),
