@@ -37,19 +37,29 @@ def demo_steps(out: Path, *, quick: bool = False) -> list[tuple[str, list[str]]]
     ]
 
 
+def _available(argv) -> bool:
+    """Whether the installed stages provide the command ``argv`` (parsed, not run)."""
+    import contextlib
+    import io
+
+    from lipcap.cli import build_parser
+
+    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit:
+            return False
+    return getattr(args, "func", None) is not None
+
+
 def run_demo(out, *, quick: bool = False) -> int:
-    from lipcap.cli import build_parser, main
+    from lipcap.cli import main
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    parser = build_parser()
-    known = set(parser._subparsers._group_actions[0].choices)  # noqa: SLF001 - argparse has no public accessor
     ran = []
     for title, argv in demo_steps(out, quick=quick):
-        cmd = argv[0]
-        sub = parser._subparsers._group_actions[0].choices.get(cmd)  # noqa: SLF001
-        if cmd not in known or (len(argv) > 1 and sub is not None and sub._subparsers is not None
-                                and argv[1] not in sub._subparsers._group_actions[0].choices):  # noqa: SLF001
+        if not _available(argv):
             print(f"[demo] skip  {title}: 'lipcap {' '.join(argv[:2])}' is not available yet")
             continue
         print(f"[demo] run   {title}: lipcap {' '.join(argv)}", flush=True)
