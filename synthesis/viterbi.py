@@ -1,0 +1,283 @@
+"""Fixed-length maximum-probability paths on the sparse state graph (paper, section 4.1).
+
+Given a start state, path log-probabilities are propagated forward over the
+graph for exactly ``n`` transitions and the best path is recovered by a
+backtrace, "in a manner similar to dynamic programming". Every step is a max
+over the incoming edges of every state, vectorised over the edges (one
+``np.maximum.reduceat`` over the edge list, or a numba loop), so a path of
+``n`` steps costs O(n x edges).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lipcap.errors import LipcapError
+
+__all__ = ["fixed_length_path", "chain_path", "PathResult", "forward_numpy", "forward_numba"]
+
+NEG_INF = -np.inf
+
+
+def forward_numpy(incoming, delta0, n_steps):
+    """Forward pass: ``delta[t, k]``, the best log-probability of reaching ``k`` after ``t`` steps.
+
+    Parameters
+    ----------
+    incoming : (indptr, sources, logp)
+        Edges into each state grouped by destination (``TransitionModel.incoming``).
+    delta0 : array [K]
+        Log-probability of each start state (``-inf`` for excluded states).
+    n_steps : int
+
+    Returns
+    -------
+    delta : ndarray [n_steps + 1, K] float64
+    """
+    indptr, src, logp = incoming
+    K = indptr.size - 1
+    delta = np.full((n_steps + 1, K), NEG_INF)
+    delta[0] = delta0
+    nonempty = np.flatnonzero(indptr[1:] > indptr[:-1])
+    starts = indptr[:-1][nonempty]
+    for t in range(1, n_steps + 1):
+        v = delta[t - 1][src]
+        v += logp
+        delta[t, nonempty] = np.maximum.reduceat(v, starts)
+    return delta
+
+
+_numba_kernel = None
+
+
+def _get_numba_kernel():
+    global _numba_kernel
+    if _numba_kernel is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def kernel(indptr, src, logp, delta):  # pragma: no cover - compiled
+            n1, K = delta.shape
+            for t in range(1, n1):
+                prev = delta[t - 1]
+                cur = delta[t]
+                for k in range(K):
+                    best = -np.inf
+                    for e in range(indptr[k], indptr[k + 1]):
+                        v = prev[src[e]] + logp[e]
+                        if v > best:
+                            best = v
+                    cur[k] = best
+
+        _numba_kernel = kernel
+    return _numba_kernel
+
+
+def forward_numba(incoming, delta0, n_steps):
+    """The same forward pass as :func:`forward_numpy`, as a compiled numba loop."""
+    indptr, src, logp = incoming
+    K = indptr.size - 1
+    delta = np.full((n_steps + 1, K), NEG_INF)
+    delta[0] = delta0
+    _get_numba_kernel()(indptr, src, logp, delta)
+    return delta
+
+
+def _backtrace(incoming, delta, end):
+    indptr, src, logp = incoming
+    n = delta.shape[0] - 1
+    path = np.empty(n + 1, np.int64)
+    path[n] = end
+    for t in range(n, 0, -1):
+        k = path[t]
+        a, b = indptr[k], indptr[k + 1]
+        v = delta[t - 1][src[a:b]] + logp[a:b]
+        path[t - 1] = src[a + int(np.argmax(v))]
+    return path
+
+
+@dataclass
+class PathResult:
+    """A state path and what happened on the way.
+
+    Attributes
+    ----------
+    states : ndarray [n + 1] int64
+        ``states[0]`` is the start, ``states[-1]`` the end; ``n`` transitions.
+    log_probability : float
+        Sum of the transitions' log-probabilities (start/end weights excluded).
+    fallbacks : list of dict
+        One entry per segment whose target could not be reached in the given
+        number of steps: ``{"segment", "target", "reached", "steps"}``.
+    """
+
+    states: np.ndarray
+    log_probability: float
+    fallbacks: list = field(default_factory=list)
+
+
+def fixed_length_path(model, start, end, n_steps, *, backend="numpy", end_cost=None) -> PathResult:
+    """The most probable path from ``start`` to ``end`` in exactly ``n_steps`` transitions.
+
+    Parameters
+    ----------
+    model : TransitionModel
+    start : int or array [K]
+        A start state, or log-weights of every possible start (free start).
+    end : int, array [K] or None
+        An end state, log-weights of every possible end, or ``None`` (free end).
+    n_steps : int
+        Number of transitions (the path has ``n_steps + 1`` states).
+    backend : {"numpy", "numba"}
+    end_cost : array [K], optional
+        Used only when ``end`` is a state that cannot be reached in exactly
+        ``n_steps``: the path then ends at the reachable state of least
+        ``end_cost`` (e.g. the distance of each state's centre to the target's
+        centre in Y), and the result records the fallback.
+
+    Returns
+    -------
+    PathResult
+
+    Raises
+    ------
+    LipcapError
+        If nothing at all is reachable (cannot happen with a fitted model
+        whose states all have a successor).
+
+    Notes
+    -----
+    The forward pass keeps ``delta[t]`` for every step; the backtrace
+    re-evaluates the max over the incoming edges of the one state on the
+    path at each step, so no argmax table is stored.
+
+    References
+    ----------
+    The paper, section 4.1: "path probabilities are forward propagated across
+    the graph structure for n frames. The optimal path ... is then determined
+    by backtracing".
+    """
+    K = model.n_states_
+    n_steps = int(n_steps)
+    if n_steps < 0:
+        raise ValueError("n_steps must be >= 0")
+    if np.ndim(start) == 0:
+        s = int(start)
+        if not 0 <= s < K:
+            raise LipcapError(f"start state {s} is not a state of the model (0..{K - 1})")
+        delta0 = np.full(K, NEG_INF)
+        delta0[s] = 0.0
+    else:
+        delta0 = np.asarray(start, np.float64)
+    fwd = forward_numba if backend == "numba" else forward_numpy
+    delta = fwd(model.incoming, delta0, n_steps)
+    last = delta[-1]
+    fallbacks = []
+    if end is None:
+        score = last
+    elif np.ndim(end) == 0:
+        e = int(end)
+        if not 0 <= e < K:
+            raise LipcapError(f"end state {e} is not a state of the model (0..{K - 1})")
+        if np.isfinite(last[e]):
+            score = np.full(K, NEG_INF)
+            score[e] = last[e]
+        else:
+            cost = np.asarray(end_cost, np.float64) if end_cost is not None else np.zeros(K)
+            score = np.where(np.isfinite(last), -cost * 1e6 + last, NEG_INF)
+            fallbacks.append({"target": e, "steps": n_steps})
+    else:
+        score = last + np.asarray(end, np.float64)
+    best_end = int(np.argmax(score))
+    if not np.isfinite(score[best_end]):
+        raise LipcapError(f"no path of {n_steps} steps leaves the start state")
+    if fallbacks:
+        fallbacks[0]["reached"] = best_end
+    states = _backtrace(model.incoming, delta, best_end)
+    return PathResult(states=states, log_probability=float(last[best_end] - delta0[states[0]]), fallbacks=fallbacks)
+
+
+def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy", centres=None,
+               free_ends=True) -> PathResult:
+    """The most probable state path through timed targets, one state per frame.
+
+    Parameters
+    ----------
+    model : TransitionModel
+    target_states : array [m] int
+        The state each target must be in.
+    target_frames : array [m] int
+        Frame of each target, strictly increasing, in ``[0, n_frames)``.
+    n_frames : int
+        Length of the output path.
+    centres : array [K, d], optional
+        State centres in Y; when a target is out of reach in the given number
+        of frames the segment ends at the reachable state nearest (in Y) the
+        target, and the next segment starts there (recorded in ``fallbacks``).
+        Without centres the nearest state is the most probable reachable one.
+    free_ends : bool, default True
+        Frames before the first and after the last target follow the most
+        probable path of that length into / out of the target (free start
+        weighted by the state prior, free end); otherwise they hold the
+        first / last target state.
+
+    Returns
+    -------
+    PathResult
+        ``states`` has ``n_frames`` entries.
+
+    Notes
+    -----
+    With hard targets the best path through all of them decomposes into the
+    best path of each segment, so segments are solved independently. Targets
+    on the same frame are merged (the first one is kept).
+    """
+    ts = np.asarray(target_states, np.int64).ravel()
+    tf = np.asarray(target_frames, np.int64).ravel()
+    if ts.size != tf.size or ts.size == 0:
+        raise LipcapError("synthesis needs at least one target (state and frame)")
+    order = np.argsort(tf, kind="stable")
+    ts, tf = ts[order], tf[order]
+    keep = np.r_[True, tf[1:] != tf[:-1]]
+    ts, tf = ts[keep], tf[keep]
+    if tf[0] < 0 or tf[-1] >= n_frames:
+        raise LipcapError(f"target frames {tf[0]}..{tf[-1]} fall outside the {n_frames} frames of the utterance")
+    K = model.n_states_
+    out = np.empty(int(n_frames), np.int64)
+    logp = 0.0
+    fallbacks = []
+    cur = int(ts[0])
+    # lead-in: frames 0..tf[0]
+    if tf[0] > 0:
+        if free_ends:
+            r = fixed_length_path(model, model.log_prior_, cur, tf[0], backend=backend)
+            out[: tf[0] + 1] = r.states
+            logp += r.log_probability
+        else:
+            out[: tf[0] + 1] = cur
+    else:
+        out[0] = cur
+    for i in range(1, ts.size):
+        n = int(tf[i] - tf[i - 1])
+        cost = None
+        if centres is not None:
+            cost = np.linalg.norm(np.asarray(centres) - np.asarray(centres)[ts[i]], axis=1)
+        r = fixed_length_path(model, cur, int(ts[i]), n, backend=backend, end_cost=cost)
+        for fb in r.fallbacks:
+            fb["segment"] = i - 1
+            fallbacks.append(fb)
+        out[tf[i - 1] : tf[i] + 1] = r.states
+        logp += r.log_probability
+        cur = int(r.states[-1])
+    tail = int(n_frames - 1 - tf[-1])
+    if tail > 0:
+        if free_ends:
+            r = fixed_length_path(model, cur, None, tail, backend=backend)
+            out[tf[-1] :] = r.states
+            logp += r.log_probability
+        else:
+            out[tf[-1] :] = cur
+    assert out.min() >= 0 and out.max() < K
+    return PathResult(states=out, log_probability=float(logp), fallbacks=fallbacks)

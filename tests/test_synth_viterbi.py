@@ -1,0 +1,127 @@
+"""Fixed-length Viterbi paths against brute force and against hmmlearn."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from synthesis.markov import TransitionModel, transition_counts
+from synthesis.viterbi import chain_path, fixed_length_path
+
+
+def _random_model(K, n_frames, seed, smoothing=0.0):
+    rng = np.random.default_rng(seed)
+    # a sticky random walk over K states in two sentences
+    labels = [0]
+    for _ in range(n_frames - 1):
+        labels.append((labels[-1] + rng.choice([0, 0, 1, 1, 2, -1])) % K)
+    labels = np.array(labels)
+    fs = (np.arange(n_frames) >= n_frames // 2).astype(int)
+    return TransitionModel(smoothing=smoothing).fit(labels, fs, n_states=K), labels, fs
+
+
+def _brute_force(P, a, b, n):
+    K = P.shape[0]
+    best, best_path = -np.inf, None
+    for mid in itertools.product(range(K), repeat=n - 1):
+        path = (a, *mid, b)
+        with np.errstate(divide="ignore"):
+            lp = sum(np.log(P[i, j]) for i, j in zip(path[:-1], path[1:]))
+        if lp > best:
+            best, best_path = lp, path
+    return best, best_path
+
+
+def test_transition_counts_ignore_sentence_boundaries():
+    labels = np.array([0, 1, 1, 2, 0, 0])
+    fs = np.array([0, 0, 0, 0, 1, 1])
+    C = transition_counts(labels, fs, n_states=3).toarray()
+    expected = np.zeros((3, 3))
+    for j, k in [(0, 1), (1, 1), (1, 2), (0, 0)]:  # 2 -> 0 crosses the boundary
+        expected[j, k] += 1
+    np.testing.assert_array_equal(C, expected)
+
+
+def test_smoothed_rows_are_distributions_and_keep_plausible_unseen_transitions():
+    m, labels, fs = _random_model(12, 400, 1, smoothing=0.5)
+    P = m.dense_transmat()
+    np.testing.assert_allclose(P.sum(axis=1), 1.0, atol=1e-12)
+    seen = m.counts_.toarray() > 0
+    # every seen transition keeps a probability; an unseen two-step transition gets one too
+    assert np.all(P[seen] > 0)
+    two_step = (seen.astype(int) @ seen.astype(int) > 0) & ~seen
+    assert two_step.any() and np.all(P[two_step] > 0)
+    # relative frequency ordering is preserved within a row
+    C = m.counts_.toarray()
+    j = int(np.argmax(C.sum(1)))
+    order = np.argsort(C[j][seen[j]])
+    assert np.all(np.diff(P[j][seen[j]][order]) >= -1e-12)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_viterbi_equals_brute_force_on_small_graphs(seed, backend):
+    m, _, _ = _random_model(5, 200, seed, smoothing=0.3)
+    P = m.dense_transmat()
+    rng = np.random.default_rng(seed + 10)
+    for n in (1, 2, 3, 5):
+        a, b = rng.integers(0, 5, 2)
+        best, _ = _brute_force(P, int(a), int(b), n)
+        r = fixed_length_path(m, int(a), int(b), n, backend=backend)
+        if not np.isfinite(best):
+            assert r.fallbacks
+            continue
+        assert r.states.size == n + 1  # exactly n transitions
+        assert r.states[0] == a and r.states[-1] == b
+        assert r.log_probability == pytest.approx(best, abs=1e-9)
+        assert m.log_probability(r.states) == pytest.approx(best, abs=1e-9)
+
+
+def test_viterbi_equals_hmmlearn_with_endpoint_forcing_emissions():
+    hmmlearn = pytest.importorskip("hmmlearn.hmm")
+    K = 40
+    m, _, _ = _random_model(K, 3000, 7, smoothing=0.2)
+    P = m.dense_transmat()
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        a, b = (int(x) for x in rng.integers(0, K, 2))
+        n = int(rng.integers(15, 30))
+        # symbols: 0 "anything", 1 "the end state", 2 filler; every state emits 0 with 1/2,
+        # only b emits 1, so the observation 0...0 1 forces the start (startprob) and the end.
+        emis = np.tile([0.5, 0.0, 0.5], (K, 1))
+        emis[b] = [0.5, 0.5, 0.0]
+        h = hmmlearn.CategoricalHMM(n_components=K, init_params="", params="")
+        h.n_features = 3
+        h.startprob_ = np.eye(K)[a]
+        h.transmat_ = P
+        h.emissionprob_ = emis
+        obs = np.zeros((n + 1, 1), int)
+        obs[-1] = 1
+        with np.errstate(divide="ignore"):
+            ref_logp, ref_path = h.decode(obs, algorithm="viterbi")
+        ours = fixed_length_path(m, a, b, n)
+        assert ours.states[0] == a and ours.states[-1] == b and ours.states.size == n + 1
+        # remove the emission factor (1/2 per frame) from hmmlearn's figure
+        assert ours.log_probability == pytest.approx(ref_logp - (n + 1) * np.log(0.5), abs=1e-7)
+        assert m.log_probability(ref_path) == pytest.approx(ours.log_probability, abs=1e-7)
+
+
+def test_chain_path_hits_every_target_on_its_frame():
+    m, labels, _ = _random_model(20, 2000, 4, smoothing=0.5)
+    frames = np.array([3, 9, 17, 22, 30])
+    states = labels[[100, 108, 116, 121, 129]]
+    r = chain_path(m, states, frames, 40)
+    assert r.states.size == 40
+    np.testing.assert_array_equal(r.states[frames], states)
+    assert not r.fallbacks
+    assert m.log_probability(r.states) == pytest.approx(r.log_probability, abs=1e-8)
+
+
+def test_unreachable_target_falls_back_to_nearest_reachable_state():
+    # a chain 0 -> 1 -> 2 -> 3 -> 4 with self-loops: 4 is 4 steps from 0
+    labels = np.array([0, 0, 1, 1, 2, 2, 3, 3, 4, 4])
+    m = TransitionModel(smoothing=0.0).fit(labels, n_states=5)
+    centres = np.arange(5.0)[:, None]
+    r = chain_path(m, [0, 4], [0, 2], 3, centres=centres)
+    assert r.fallbacks and r.fallbacks[0]["target"] == 4 and r.fallbacks[0]["reached"] == 2
+    np.testing.assert_array_equal(r.states, [0, 1, 2])
