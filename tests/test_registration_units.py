@@ -1,0 +1,96 @@
+"""Marker detection, tracking and dense registration against known truth."""
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pytest
+
+from registration.dense import Landmarks, register_to_surface
+from registration.markers import detect_markers
+from registration.track import track_markers
+
+SS = 8  # supersampling of the drawn test images
+
+
+def _draw(centres, size=(400, 500), radius_px=1.6, line=True):
+    H, W = size
+    big = np.empty((H * SS, W * SS, 3), np.uint8)
+    big[:] = (205, 150, 120)  # skin-like RGB
+    for x, y in centres:
+        cv2.circle(big, (int(round((x + 0.5) * SS - 0.5)), int(round((y + 0.5) * SS - 0.5))),
+                   int(radius_px * SS), (40, 60, 165), -1, lineType=cv2.LINE_8)
+    if line:
+        cv2.line(big, (100 * SS, 350 * SS), (400 * SS, 362 * SS), (40, 60, 165), int(1.5 * SS))
+    return cv2.resize(big, (W, H), interpolation=cv2.INTER_AREA)
+
+
+def test_dot_centroids_are_subpixel_accurate_and_lines_are_not_dots():
+    rng = np.random.default_rng(0)
+    centres = rng.uniform(30, (470, 320), (25, 2))
+    centres = centres[np.min(np.linalg.norm(centres[:, None] - centres[None] + np.eye(25)[..., None] * 99, axis=2), 1) > 10]
+    im = _draw(centres)
+    d = detect_markers(im)
+    assert len(d.dots) == len(centres)
+    nearest = np.linalg.norm(d.dots[:, None] - centres[None], axis=2).min(1)
+    # the drawing itself is quantised to 1/8 px, so 0.1 px is the resolution of this truth
+    assert nearest.max() < 0.15, nearest.max()
+    assert len(d.contour_pixels) > 300  # the painted line is reported as contour, not as dots
+    assert np.all(np.abs(d.contour_pixels[:, 1] - (356 + (d.contour_pixels[:, 0] - 250) * 12 / 300)) < 3)
+
+
+def test_tracking_keeps_identities_through_motion_and_occlusion():
+    rng = np.random.default_rng(1)
+    M, F = 30, 40
+    base = np.stack(np.meshgrid(np.linspace(60, 440, 6), np.linspace(60, 300, 5)), -1).reshape(-1, 2)
+    t = np.arange(F)[:, None, None]
+    truth = base[None] + 25 * np.sin(t / 6 + base[None, :, :1] / 80) * np.array([0.6, 1.0])
+    dets = []
+    for f in range(F):
+        keep = rng.random(M) > 0.1  # 10% of markers missed in each frame
+        d = truth[f][keep] + rng.normal(0, 0.2, (keep.sum(), 2))
+        dets.append(rng.permutation(d))
+    tracked = track_markers(dets, truth[0] + rng.normal(0, 1.5, (M, 2)))
+    err = np.linalg.norm(tracked - truth, axis=2)
+    found = np.isfinite(err)
+    assert found.mean() > 0.85
+    assert err[found].max() < 1.5  # no identity swap: a swap would be >= the 60 px grid spacing
+
+
+@pytest.fixture(scope="module")
+def deformed_sphere():
+    m = o3d.geometry.TriangleMesh.create_sphere(radius=60, resolution=30)
+    V, F = np.asarray(m.vertices), np.asarray(m.triangles)
+    a = np.radians(6)
+    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    bump = 8 * np.exp(-((V[:, 0] - 30) ** 2 + V[:, 1] ** 2) / 400)[:, None] * V / 60
+    T = (V + bump) @ R.T + [2.0, 1.0, -1.0]
+    # deterministic area-uniform sampling of the true surface, with its triangle normals
+    rng = np.random.default_rng(3)
+    tv = T[F]
+    cr = np.cross(tv[:, 1] - tv[:, 0], tv[:, 2] - tv[:, 0])
+    area = np.linalg.norm(cr, axis=1)
+    k = rng.choice(len(F), 80000, p=area / area.sum())
+    b = rng.dirichlet([1, 1, 1], 80000)
+    P = np.einsum("nk,nkj->nj", b, tv[k])
+    return V, F, T, P, cr[k] / area[k, None]
+
+
+def test_dense_registration_recovers_true_vertices_with_markers(deformed_sphere):
+    V, F, T, P, N = deformed_sphere
+    rng = np.random.default_rng(0)
+    tri = rng.integers(0, len(F), 40)
+    bc = rng.dirichlet([1, 1, 1], 40)
+    lm = Landmarks(tri, bc, np.einsum("mk,mkj->mj", bc, T[F[tri]]))
+    X, info = register_to_surface(V, F, P, N, landmarks=lm, max_distance_mm=10)
+    rms = np.sqrt(np.mean(np.sum((X - T) ** 2, 1)))
+    before = np.sqrt(np.mean(np.sum((V - T) ** 2, 1)))
+    assert before > 4.0
+    assert rms < 0.6, rms  # measured 0.42 mm; the target is a point sampling with ~0.8 mm spacing
+    assert info["landmark_rms_mm"] < 0.2
+
+
+def test_markers_are_what_pins_the_tangential_slide(deformed_sphere):
+    V, F, T, P, N = deformed_sphere
+    X, _ = register_to_surface(V, F, P, N, max_distance_mm=10)
+    rms = np.sqrt(np.mean(np.sum((X - T) ** 2, 1)))
+    assert rms > 1.0  # without landmarks the rotation about the sphere is unobservable
