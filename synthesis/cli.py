@@ -1,0 +1,144 @@
+"""``lipcap synth``: synthesise lip motion from phones or text; ``lipcap synth evaluate``; ``lipcap bench synth``."""
+
+from __future__ import annotations
+
+import argparse
+
+USAGE = """lipcap synth MODEL (--phn F | --textgrid F | --text "...") -o OUT [--method M]
+       lipcap synth evaluate MODEL HELDOUT_SEQ [--json] [--plots DIR]"""
+
+DESCRIPTION = """Synthesise lip motion on a manifold model.
+
+lipcap synth MODEL --phn F -o OUT
+    Targets are chosen from the phone labels alone (each phone's training
+    instances in the same context), joined by the most probable fixed-length
+    paths on the model's state graph and mapped back to meshes. OUT is a mesh
+    sequence with the phones, extras/state_path.npy, extras/y.npy and the
+    path's log_probability in meta.json.
+
+lipcap synth evaluate MODEL HELDOUT_SEQ --json
+    Synthesises every held-out sentence from the states at its phone
+    mid-points with every method (default, paper, linear_y, spline_y,
+    linear_x, spline_x, and phones: targets from the labels alone) and prints
+    one object per method with lve_mm, mean_vertex_error_mm,
+    velocity_error_mm_per_frame, y_trajectory_error and per-sentence figures.
+    --plots DIR writes the paper's Fig. 3 for a few sentences.
+"""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("synth", help="synthesise lip motion from phones or text; 'synth evaluate' on held-out sentences",
+                       usage=USAGE, description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("words", nargs="+", metavar="MODEL | evaluate MODEL HELDOUT_SEQ",
+                   help="a manifold model folder, or 'evaluate' followed by a model and a held-out mesh sequence")
+    g = p.add_argument_group("synthesis (lipcap synth MODEL ...)")
+    g.add_argument("--phn", help="TIMIT .phn phone labels")
+    g.add_argument("--textgrid", help="Praat TextGrid with a phone tier")
+    g.add_argument("--text", help="plain text (lexicon + duration model)")
+    g.add_argument("--rate", type=float, default=1.0, help="speaking rate for --text (default 1)")
+    g.add_argument("-o", "--out", help="output mesh-sequence folder")
+    g.add_argument("--method", default="default", choices=["default", "paper", "linear_y", "spline_y", "linear_x", "spline_x"],
+                   help="synthesis method (default: the project's best; 'paper' is the paper's 3-D method)")
+    e = p.add_argument_group("evaluation (lipcap synth evaluate MODEL HELDOUT_SEQ)")
+    e.add_argument("--plots", metavar="DIR", help="write Fig. 3-style PNG plots here")
+    e.add_argument("--max-sentences", type=int, default=None, help="evaluate only the first N held-out sentences")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--backend", default="numpy", choices=["numpy", "numba"], help="Viterbi forward pass")
+    p.set_defaults(func=_dispatch)
+
+
+def _dispatch(args) -> int:
+    from lipcap.errors import LipcapError
+
+    w = args.words
+    if w[0] == "evaluate":
+        if len(w) != 3:
+            raise LipcapError("usage: lipcap synth evaluate MODEL HELDOUT_SEQ [--json] [--plots DIR]")
+        if args.out or args.phn or args.textgrid or args.text:
+            raise LipcapError("synth evaluate takes no --phn/--textgrid/--text/-o")
+        return _evaluate(args, w[1], w[2])
+    if len(w) != 1:
+        raise LipcapError(f"lipcap synth takes one MODEL, got {len(w)} words ({' '.join(w)}); did you mean 'lipcap synth evaluate'?")
+    return _synth(args, w[0])
+
+
+def _synth(args, model_path) -> int:
+    import json
+
+    from lipcap.errors import LipcapError
+    from synthesis.inputs import read_utterance
+    from synthesis.output import write_result
+    from synthesis.space import load_space
+    from synthesis.synth import Synthesiser
+    from synthesis.targets import PhoneTargetModel
+
+    if not args.out:
+        raise LipcapError("lipcap synth needs -o OUT (the output mesh-sequence folder)")
+    phones, source, text = read_utterance(phn=args.phn, textgrid=args.textgrid, text=args.text, rate=args.rate)
+    space = load_space(model_path)
+    synth = Synthesiser(backend=args.backend).fit(space)
+    tm = PhoneTargetModel().fit(space)
+    targets = tm.targets(phones)
+    res = synth.synthesise(targets, args.method)
+    write_result(args.out, res, space, phones=phones, targets=targets, text=text, source=source, model_path=model_path)
+    summary = {"out": str(args.out), "method": args.method, "frames": int(res.vertices.shape[0]),
+               "targets": int(targets.frames.size), "log_probability": res.log_probability,
+               "fallbacks": len(res.fallbacks)}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {args.out}: {summary['frames']} frames, {summary['targets']} targets, "
+              f"log-probability {res.log_probability:.2f} ({args.method})")
+    return 0
+
+
+def _evaluate(args, model_path, heldout) -> int:
+    import json
+
+    from lipcap.meshseq import MeshSequence
+    from synthesis.evaluate import evaluate_heldout, phone_label_method
+    from synthesis.space import load_space
+    from synthesis.synth import Synthesiser
+
+    seq = MeshSequence(heldout)
+    space = load_space(model_path)
+    synth = Synthesiser(backend=args.backend).fit(space)
+    extra = []
+    if space.training_phones:
+        extra.append(("phones", phone_label_method(synth)))
+    report, traj = evaluate_heldout(synth, seq, max_sentences=args.max_sentences, keep_trajectories=True, extra_methods=extra)
+    if args.plots:
+        from synthesis.plots import plot_fig3, plot_methods
+
+        plot_fig3(traj, args.plots, method="paper", n=4)
+        plot_fig3(traj, args.plots, method="default", n=4)
+        plot_methods(report, args.plots)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"{'method':>10s} {'lve_mm':>8s} {'mean_mm':>8s} {'vel_mm/f':>9s} {'y_err':>7s}")
+        for m, r in report.items():
+            ye = r["y_trajectory_error"]
+            print(f"{m:>10s} {r['lve_mm']:8.3f} {r['mean_vertex_error_mm']:8.3f} {r['velocity_error_mm_per_frame']:9.4f} "
+                  f"{ye if ye is None else round(ye, 4)!s:>7s}")
+    return 0
+
+
+def register_bench(bench_sub) -> None:
+    p = bench_sub.add_parser("synth", help="synthesis speed (x real time) and held-out evaluation figures",
+                             description="Synthesis speed as a multiple of real time for 3-second sentences, "
+                                         "inverse map included, and the held-out evaluation of every method.")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--minutes", type=float, default=8.0, help="training speech generated (default 8, the paper's)")
+    p.add_argument("--heldout-seconds", type=float, default=60.0, help="held-out speech generated (default 60)")
+    p.add_argument("--model", help="use this manifold model instead of building one")
+    p.add_argument("--heldout", help="use this held-out mesh sequence instead of generating one")
+    p.add_argument("--work", help="folder for generated data (a temporary one by default; reused when given)")
+    p.add_argument("--repeats", type=int, default=5, help="timing repeats per sentence")
+
+    def run(args):
+        from synthesis.bench import run_bench
+
+        return run_bench(args)
+
+    p.set_defaults(func=run)

@@ -1,0 +1,73 @@
+"""Utterance inputs: TIMIT ``.phn``, Praat TextGrid, or plain text.
+
+Plain text goes through a pronouncing lexicon (words -> phones,
+``lipcap.lexicon.text_to_phones``, which names an unknown word) and a
+duration model (``lipcap.durations.phone_durations``) that times the phones.
+A leading and a trailing silence (``h#``) are added when the labels have
+none, so that the lips start and end at rest.
+"""
+
+from __future__ import annotations
+
+from lipcap.errors import LipcapError
+from lipcap.phones import SILENCES, Phone, check_phones, read_phn, read_textgrid
+
+__all__ = ["read_utterance", "phones_from_text", "pad_silence"]
+
+
+def pad_silence(phones, *, lead: float = 0.1, tail: float = 0.1):
+    """Add ``h#`` before and after an utterance that does not start / end in silence."""
+    phones = list(phones)
+    if phones and phones[0].label not in SILENCES:
+        shift = lead
+        phones = [Phone(0.0, lead, "h#")] + [Phone(p.start + shift, p.end + shift, p.label) for p in phones]
+    if phones and phones[-1].label not in SILENCES:
+        e = phones[-1].end
+        phones.append(Phone(e, e + tail, "h#"))
+    return phones
+
+
+def phones_from_text(text: str, *, rate: float = 1.0, seed: int | None = 0):
+    """Timed phones of a plain-text utterance (lexicon + duration model).
+
+    Raises
+    ------
+    LipcapError
+        Empty text, an unknown word (from the lexicon), or no lexicon installed.
+    """
+    if not text or not text.strip():
+        raise LipcapError("--text: empty utterance (no words)")
+    try:
+        from lipcap.durations import phone_durations
+        from lipcap.lexicon import text_to_phones
+    except ImportError as e:
+        raise LipcapError(f"text input needs the lexicon and duration model (lipcap.lexicon, lipcap.durations): {e}") from None
+    import numpy as np
+
+    symbols = text_to_phones(text)
+    if not symbols:
+        raise LipcapError(f"--text: {text!r} has no phones")
+    rng = np.random.default_rng(seed) if seed is not None else None
+    phones = phone_durations(symbols, rate=rate, rng=rng)
+    return check_phones(pad_silence(phones), "--text")
+
+
+def read_utterance(*, phn=None, textgrid=None, text=None, rate: float = 1.0):
+    """Phones of one utterance from exactly one of the three inputs.
+
+    Returns
+    -------
+    phones : list of Phone
+    source : str
+        What they were read from (for the output's metadata).
+    sentence_text : str
+    """
+    given = [x is not None for x in (phn, textgrid, text)]
+    if sum(given) != 1:
+        raise LipcapError("give exactly one of --phn, --textgrid or --text")
+    if phn is not None:
+        return check_phones(read_phn(phn), str(phn)), str(phn), ""
+    if textgrid is not None:
+        return read_textgrid(textgrid), str(textgrid), ""
+    return phones_from_text(text, rate=rate), "text", text
+

@@ -1,0 +1,217 @@
+"""What synthesis needs from a fitted manifold model, in one place.
+
+:class:`SynthesisSpace` holds the training frames' task-space points ``Y``,
+their PCA parameters ``F^x``, their K-means states and sentences, the PCA
+basis, the mesh topology and a reader of the stabilised training frames
+``F``. :func:`from_manifold` builds it from a ``manifold.ManifoldModel``;
+tests and other tools may build one directly from arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from lipcap.errors import LipcapError
+
+__all__ = ["SynthesisSpace", "from_manifold", "load_space"]
+
+
+@dataclass
+class SynthesisSpace:
+    """Arrays of a fitted manifold that synthesis reads.
+
+    Attributes
+    ----------
+    Y : ndarray [N, dY]
+        Task-space point of every training frame.
+    Fx : ndarray [N, k]
+        PCA parameters of every training frame (mm, the basis ``components``).
+    labels : ndarray [N] int
+        K-means state of every training frame.
+    frame_sentence : ndarray [N] int
+        Training sentence of every frame (transitions never cross them).
+    mean : ndarray [3V]
+    components : ndarray [k, 3V]
+        ``frame = mean + Fx @ components`` (mm, stabilised face frame).
+    faces : ndarray [T, 3] int
+    groups : dict of str to int ndarray
+    frames : callable, optional
+        ``frames(indices) -> [m, V, 3]`` stabilised training frames ``F``
+        (mm); without it meshes are rebuilt from ``Fx``.
+    transform : callable, optional
+        ``transform(vertices [n, V, 3], slices) -> Y [n, dY]``: the task-space
+        points of new frames (stabilised inside), needed for evaluation.
+    stabilise : callable, optional
+        ``stabilise(vertices) -> vertices`` in the model's face frame.
+    assign : callable, optional
+        ``assign(Y) -> states``; nearest state centre by default.
+    training_phones : list of (int, list of Phone), optional
+        For each training sentence with labels, its first frame and phones.
+    centres : ndarray [K, d], optional
+        State centres in the first ``d`` dimensions of Y.
+    fps : float
+    """
+
+    Y: np.ndarray
+    Fx: np.ndarray
+    labels: np.ndarray
+    frame_sentence: np.ndarray
+    mean: np.ndarray
+    components: np.ndarray
+    faces: np.ndarray
+    groups: dict
+    frames: Callable | None = None
+    transform: Callable | None = None
+    stabilise: Callable | None = None
+    assign: Callable | None = None
+    training_phones: list = field(default_factory=list)
+    centres: np.ndarray | None = None
+    transition_counts: object = None
+    fps: float = 60.0
+    source: str = ""
+
+    def __post_init__(self):
+        self.Y = np.asarray(self.Y)
+        self.Fx = np.asarray(self.Fx)
+        self.labels = np.asarray(self.labels, np.int64)
+        self.frame_sentence = np.asarray(self.frame_sentence, np.int64)
+        n = self.Y.shape[0]
+        for name in ("Fx", "labels", "frame_sentence"):
+            if getattr(self, name).shape[0] != n:
+                raise LipcapError(f"{self.source or 'model'}: {name} has {getattr(self, name).shape[0]} rows for {n} frames")
+        self.n_states = int(self.labels.max()) + 1 if self.centres is None else int(len(self.centres))
+        if self.centres is None:
+            self.centres = self.state_means(self.Y)
+        self.n_vertices = int(np.asarray(self.mean).size // 3)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.Y.shape[0])
+
+    def state_means(self, values) -> np.ndarray:
+        """Mean of ``values`` [N, ...] over the frames of every state ([K, ...])."""
+        values = np.asarray(values, np.float64)
+        K = self.n_states if hasattr(self, "n_states") else int(self.labels.max()) + 1
+        flat = values.reshape(values.shape[0], -1)
+        s = np.zeros((K, flat.shape[1]))
+        np.add.at(s, self.labels, flat)
+        c = np.bincount(self.labels, minlength=K).astype(np.float64)
+        out = s / np.maximum(c, 1)[:, None]
+        return out.reshape((K,) + values.shape[1:])
+
+    def assign_states(self, Y) -> np.ndarray:
+        """States of task-space points (the model's rule, else the nearest centre)."""
+        Y = np.atleast_2d(np.asarray(Y, np.float64))
+        if self.assign is not None:
+            return np.asarray(self.assign(Y), np.int64)
+        C = np.asarray(self.centres, np.float64)
+        from scipy.spatial import cKDTree
+
+        return cKDTree(C).query(Y[:, : C.shape[1]])[1].astype(np.int64)
+
+    def meshes_from_x(self, Fx) -> np.ndarray:
+        """``mean + Fx @ components`` as [n, V, 3] float32."""
+        Fx = np.atleast_2d(np.asarray(Fx, np.float32))
+        k = Fx.shape[1]
+        out = Fx @ np.asarray(self.components[:k], np.float32) + np.asarray(self.mean, np.float32)
+        return out.reshape(Fx.shape[0], -1, 3)
+
+    def read_frames(self, indices) -> np.ndarray:
+        """Stabilised training frames ``F[indices]`` [m, V, 3] (from ``Fx`` when no reader)."""
+        indices = np.asarray(indices, np.int64)
+        if self.frames is not None:
+            return np.asarray(self.frames(indices), np.float32)
+        return self.meshes_from_x(self.Fx[indices])
+
+
+def _phones_of_sources(model):
+    """Training phones from the model's own record or from its source sequences."""
+    from lipcap.meshseq import MeshSequence
+
+    out = []
+    tp = getattr(model, "training_phones", None)
+    if callable(tp):
+        try:
+            return list(tp())
+        except Exception:  # noqa: BLE001 - fall back to reading the sources
+            pass
+    sources = getattr(model, "sources_", None) or []
+    ids = list(getattr(model, "sentence_ids_", []) or [])
+    fs = np.asarray(model.frame_sentence_)
+    starts = {}
+    for i in np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]]):
+        starts.setdefault(int(fs[i]), int(i))
+    seqs = []
+    for src in sources:
+        p = src.get("path") if isinstance(src, dict) else src
+        try:
+            seqs.append(MeshSequence(p))
+        except LipcapError:
+            continue
+    for si, sid in enumerate(ids):
+        sid_s = sid.split("/", 1)[-1] if isinstance(sid, str) else str(sid)
+        for seq in seqs:
+            try:
+                ph = seq.phones(sid_s)
+            except LipcapError:
+                ph = []
+            if ph:
+                out.append((starts.get(si, 0), ph))
+                break
+    return out
+
+
+def from_manifold(model, *, source: str = "") -> SynthesisSpace:
+    """Build a :class:`SynthesisSpace` from a fitted ``manifold.ManifoldModel``."""
+    need = ("Y_", "Fx_", "labels_", "frame_sentence_", "mean_", "components_", "faces_", "groups_")
+    missing = [a for a in need if getattr(model, a, None) is None]
+    if missing:
+        raise LipcapError(f"{source or 'manifold model'}: lacks {', '.join(missing)} (not a fitted manifold model)")
+
+    def frames(ix):
+        return model.frames(ix)
+
+    def transform(vertices, slices):
+        return model.transform_sequence(vertices, slices)
+
+    stab = getattr(model, "stabilise", None)
+    assign = getattr(model, "assign_states", None) or getattr(model, "predict_states", None)
+    return SynthesisSpace(
+        Y=model.Y_,
+        Fx=model.Fx_,
+        labels=model.labels_,
+        frame_sentence=model.frame_sentence_,
+        mean=model.mean_,
+        components=model.components_,
+        faces=model.faces_,
+        groups={k: np.asarray(v) for k, v in dict(model.groups_).items()},
+        frames=frames if hasattr(model, "frames") else None,
+        transform=transform if hasattr(model, "transform_sequence") else None,
+        stabilise=stab,
+        assign=assign,
+        training_phones=_phones_of_sources(model),
+        centres=getattr(model, "centers_", None),
+        transition_counts=getattr(model, "transition_counts_", None),
+        fps=float(getattr(model, "fps_", 60.0) or 60.0),
+        source=source,
+    )
+
+
+def load_space(path) -> SynthesisSpace:
+    """Load a manifold model folder and wrap it (one-line error if it is not one)."""
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.exists():
+        raise LipcapError(f"{path}: no manifold model here (not found)")
+    try:
+        from manifold import ManifoldModel  # type: ignore
+    except ImportError:
+        try:
+            from manifold.model import ManifoldModel  # type: ignore
+        except ImportError:
+            raise LipcapError("the manifold stage (manifold.ManifoldModel) is not installed") from None
+    return from_manifold(ManifoldModel.load(path), source=str(path))

@@ -1,0 +1,218 @@
+"""Lip-motion synthesis: timed targets -> state path -> task-space trajectory -> meshes.
+
+Methods (all take the same :class:`Targets`):
+
+``paper``
+    The paper's method (sections 4.1-4.2): the most probable fixed-length
+    state path through the targets (:func:`synthesis.viterbi.chain_path`), the
+    state centres along it as the trajectory in Y, and the barycentric map on
+    the Delaunay tetrahedralisation of the first three dimensions of Y back to
+    ``F^x`` and to the stabilised training frames ``F``.
+``default``
+    The same state path, its trajectory in Y smoothed over the
+    discretisation, and the inverse map in more dimensions of Y
+    (:class:`synthesis.inverse.NeighbourSimplexMap`), so that the detail of
+    the lip shape that lives beyond the first three dimensions survives.
+``linear_y``, ``spline_y``
+    Linear / cubic-spline interpolation of the targets' points in Y, mapped
+    back by the paper's 3-D inverse map.
+``linear_x``, ``spline_x``
+    Linear / cubic-spline interpolation of the targets' own shapes in X
+    (``F^x``), meshes ``mean + F^x @ components``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from lipcap.errors import LipcapError
+from synthesis.baselines import interpolate_targets
+from synthesis.inverse import DelaunayInverseMap, NeighbourSimplexMap
+from synthesis.markov import TransitionModel
+from synthesis.viterbi import chain_path
+
+__all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS"]
+
+METHODS = ("default", "paper", "linear_y", "spline_y", "linear_x", "spline_x")
+
+
+@dataclass
+class Targets:
+    """Timed targets of an utterance.
+
+    Attributes
+    ----------
+    frames : ndarray [m] int
+        Strictly increasing target frames.
+    states : ndarray [m] int
+        The state each target must be in.
+    labels : list of str
+        The phone of each target (for plots and reports).
+    n_frames : int
+        Length of the utterance in frames.
+    """
+
+    frames: np.ndarray
+    states: np.ndarray
+    labels: list
+    n_frames: int
+
+    def __post_init__(self):
+        self.frames = np.asarray(self.frames, np.int64).ravel()
+        self.states = np.asarray(self.states, np.int64).ravel()
+        if self.frames.size != self.states.size:
+            raise LipcapError("targets: one state per target frame")
+        if self.frames.size == 0:
+            raise LipcapError("targets: empty utterance (no targets)")
+        if np.any(np.diff(self.frames) <= 0):
+            raise LipcapError("targets: target frames must be strictly increasing")
+        if self.frames[0] < 0 or self.frames[-1] >= self.n_frames:
+            raise LipcapError(f"targets: frames {self.frames[0]}..{self.frames[-1]} outside the utterance's {self.n_frames} frames")
+
+
+@dataclass
+class SynthResult:
+    """One synthesised utterance.
+
+    Attributes
+    ----------
+    method : str
+    vertices : ndarray [n, V, 3] float32
+        Meshes, mm, in the model's stabilised face frame.
+    y : ndarray [n, dY] float32
+        The synthesised task-space trajectory.
+    fx : ndarray [n, k] float32
+        The synthesised PCA parameters.
+    states : ndarray [n] int32 or None
+        The state path (state-path methods).
+    log_probability : float
+        Of the state path under the Markov model (NaN for interpolations).
+    fallbacks : list of dict
+        Targets that were out of reach (see :func:`synthesis.viterbi.chain_path`).
+    """
+
+    method: str
+    vertices: np.ndarray
+    y: np.ndarray
+    fx: np.ndarray
+    states: np.ndarray | None = None
+    log_probability: float = float("nan")
+    fallbacks: list = field(default_factory=list)
+
+
+class Synthesiser:
+    """Synthesise lip motion on a manifold model from timed targets.
+
+    Parameters
+    ----------
+    smoothing : float, default 0.5
+        Pseudo-count of the Markov model (:class:`TransitionModel`).
+    inverse_dims : int, default 8
+        Dimensions of Y used by the ``default`` method's inverse map.
+    smooth_sigma : float, default 1.5
+        Standard deviation in frames of the Gaussian that smooths the
+        ``default`` method's trajectory in Y over the state discretisation
+        (0 for none).
+    backend : {"numpy", "numba"}
+        Viterbi forward pass.
+
+    Attributes
+    ----------
+    space_ : SynthesisSpace
+    markov_ : TransitionModel
+    state_y_ : ndarray [K, dY]
+        Mean task-space point of each state (the trajectory of a state path).
+    state_x_ : ndarray [K, k]
+        Mean PCA parameters of each state (the target shapes of ``*_x``).
+
+    References
+    ----------
+    The paper, section 4 ("Trajectory Synthesis").
+    """
+
+    def __init__(self, *, smoothing: float = 0.5, inverse_dims: int = 8, smooth_sigma: float = 1.5, backend: str = "numpy"):
+        self.smoothing = smoothing
+        self.inverse_dims = inverse_dims
+        self.smooth_sigma = smooth_sigma
+        self.backend = backend
+
+    def fit(self, space):
+        """Build the Markov model and the state means of a :class:`SynthesisSpace`."""
+        self.space_ = space
+        self.markov_ = TransitionModel(smoothing=self.smoothing).fit(space.labels, space.frame_sentence, n_states=space.n_states)
+        self.state_y_ = space.state_means(space.Y)
+        self.state_x_ = space.state_means(space.Fx)
+        self._maps = {}
+        return self
+
+    # -- pieces ------------------------------------------------------------------------
+    def inverse_map(self, kind: str):
+        """The fitted inverse map ``"delaunay3"`` (paper) or ``"simplex"`` (default), built once."""
+        if kind not in self._maps:
+            Y = self.space_.Y
+            if kind == "delaunay3":
+                self._maps[kind] = DelaunayInverseMap(n_dims=3).fit(Y)
+            elif kind == "simplex":
+                self._maps[kind] = NeighbourSimplexMap(n_dims=min(self.inverse_dims, Y.shape[1])).fit(Y)
+            else:
+                raise ValueError(kind)
+        return self._maps[kind]
+
+    def state_path(self, targets: Targets):
+        """The most probable state path through the targets (:func:`chain_path`)."""
+        return chain_path(self.markov_, targets.states, targets.frames, targets.n_frames,
+                          backend=self.backend, centres=self.state_y_[:, :3])
+
+    def _map_back(self, y, kind):
+        m = self.inverse_map(kind)
+        idx, w, _ = m.weights(y)
+        from synthesis.inverse import apply_weights
+
+        fx = apply_weights(idx, w, self.space_.Fx).astype(np.float32)
+        verts = apply_weights(idx, w, self.space_.read_frames).astype(np.float32)
+        return fx, verts
+
+    # -- synthesis ---------------------------------------------------------------------
+    def synthesise(self, targets: Targets, method: str = "default") -> SynthResult:
+        """Synthesise one utterance.
+
+        Parameters
+        ----------
+        targets : Targets
+        method : one of :data:`METHODS`
+
+        Returns
+        -------
+        SynthResult
+        """
+        if method not in METHODS:
+            raise LipcapError(f"unknown synthesis method {method!r} (choose from {', '.join(METHODS)})")
+        K = self.markov_.n_states_
+        if targets.states.min() < 0 or targets.states.max() >= K:
+            raise LipcapError(f"targets name state {targets.states.max()}, the model has {K} states")
+        n = targets.n_frames
+        if method in ("paper", "default"):
+            path = self.state_path(targets)
+            y = self.state_y_[path.states]
+            if method == "default" and self.smooth_sigma > 0:
+                y = gaussian_filter1d(y, self.smooth_sigma, axis=0, mode="nearest")
+            fx, verts = self._map_back(y, "delaunay3" if method == "paper" else "simplex")
+            return SynthResult(method, verts, y.astype(np.float32), fx, path.states.astype(np.int32),
+                               path.log_probability, path.fallbacks)
+        kind = "linear" if method.startswith("linear") else "spline"
+        if method.endswith("_y"):
+            y = interpolate_targets(targets.frames, self.state_y_[targets.states], n, kind=kind)
+            fx, verts = self._map_back(y, "delaunay3")
+            return SynthResult(method, verts, y.astype(np.float32), fx)
+        fx = interpolate_targets(targets.frames, self.state_x_[targets.states], n, kind=kind).astype(np.float32)
+        verts = self.space_.meshes_from_x(fx)
+        y = np.full((n, self.space_.Y.shape[1]), np.nan, np.float32)
+        if self.space_.transform is not None:
+            try:
+                y = np.asarray(self.space_.transform(verts, [slice(0, n)]), np.float32)
+            except Exception:  # noqa: BLE001 - Y of an X-interpolation is a report figure only
+                pass
+        return SynthResult(method, verts, y, fx)

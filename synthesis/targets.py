@@ -1,0 +1,226 @@
+"""Choosing timed targets on the manifold.
+
+(a) :func:`midpoint_targets`: from a recorded utterance, the states of its
+frames at the phone mid-points (the paper's Fig. 3 experiment).
+
+(b) :class:`PhoneTargetModel`: from phone labels alone. The paper leaves this
+open ("how the targets are chosen according to the phonetic structure of an
+utterance") and notes that coarticulation moves the targets: the bilabial
+clusters spread "across all velocities - likely a result of the surrounding
+phonetic context". Each phone's target is therefore chosen from the
+training instances of the same phone *in the same context*, backing off
+from the full triphone to classes of neighbours to the phone alone.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+from lipcap.errors import LipcapError
+from lipcap.phones import BILABIALS, LABIODENTALS, ROUNDED, SILENCES, VOWELS, check_phones, fold39
+from synthesis.synth import Targets
+
+__all__ = ["midpoint_frames", "midpoint_targets", "PhoneTargetModel", "context_class"]
+
+_OPEN = ("aa", "ae", "ah", "aw", "ay", "eh", "ao", "ax")
+
+
+def midpoint_frames(phones, n_frames: int, fps: float = 60.0, *, skip_silence: bool = False):
+    """Frames of the phone mid-points and the index of the phone of each.
+
+    Mid-points are rounded to the nearest frame and clipped to the utterance;
+    when two phones fall on one frame the first is kept.
+
+    Returns
+    -------
+    frames : ndarray [m] int64, strictly increasing
+    which : ndarray [m] int64, index into ``phones``
+    """
+    frames, which = [], []
+    for i, p in enumerate(phones):
+        if skip_silence and p.label in SILENCES:
+            continue
+        f = int(np.clip(round(p.mid * fps), 0, n_frames - 1))
+        if frames and f <= frames[-1]:
+            continue
+        frames.append(f)
+        which.append(i)
+    return np.asarray(frames, np.int64), np.asarray(which, np.int64)
+
+
+def midpoint_targets(space, Y, phones, *, fps: float | None = None) -> Targets:
+    """Targets at the phone mid-points of a recorded utterance.
+
+    Parameters
+    ----------
+    space : SynthesisSpace
+    Y : array [n, dY]
+        The utterance's task-space trajectory (``ManifoldModel.transform_sequence``).
+    phones : list of Phone
+        Times from the utterance's first frame.
+
+    Returns
+    -------
+    Targets
+        The state of the recorded frame at each phone mid-point.
+    """
+    phones = check_phones(phones, "utterance labels")
+    Y = np.asarray(Y)
+    n = Y.shape[0]
+    if n == 0:
+        raise LipcapError("utterance has no frames")
+    frames, which = midpoint_frames(phones, n, fps or space.fps)
+    states = space.assign_states(Y[frames])
+    return Targets(frames=frames, states=states, labels=[phones[i].label for i in which], n_frames=n)
+
+
+def context_class(label: str | None) -> str:
+    """The coarse class of a neighbouring phone that shapes a target's context.
+
+    ``sil`` (silence or none), ``bilabial``, ``labiodental``, ``rounded``,
+    ``open`` (open vowels), ``vowel`` (other vowels), ``other`` (other
+    consonants): the lip-relevant distinctions of coarticulation.
+    """
+    if label is None or label in SILENCES or fold39(label) == "sil":
+        return "sil"
+    if label in BILABIALS:
+        return "bilabial"
+    if label in LABIODENTALS:
+        return "labiodental"
+    if label in ROUNDED:
+        return "rounded"
+    if label in _OPEN:
+        return "open"
+    if label in VOWELS:
+        return "vowel"
+    return "other"
+
+
+def _key_phone(label):
+    f = fold39(label)
+    return f if f is not None else label
+
+
+class PhoneTargetModel:
+    """Targets from phone labels alone, chosen with their context.
+
+    Parameters
+    ----------
+    min_instances : int, default 3
+        A context level is used when it has at least this many training
+        instances; otherwise the model backs off to the next level.
+
+    Attributes
+    ----------
+    tables_ : list of dict
+        Per level (triphone, classes of the neighbours, left class, phone),
+        the training instances ``(state, y, duration)`` of each key.
+    state_y_ : ndarray [K, dY]
+
+    Notes
+    -----
+    For each phone of the utterance, with neighbours ``l`` and ``r`` (folded
+    to the 39 classes; silences for the utterance edges):
+
+    1. candidate instances are the training phone mid-points with the same
+       key at the first level that has ``min_instances`` of them:
+       ``(l, p, r)``, then ``(class(l), p, class(r))``, then
+       ``(class(l), p)``, then ``p``;
+    2. among the candidates, the one whose phone duration is closest to the
+       wanted duration is preferred (the velocity half of Y depends on the
+       speaking rate), by weighting each candidate ``exp(-(Δd / 40 ms)^2)``;
+    3. the target state is that of the candidate medoid (the instance with
+       the least weighted sum of distances in Y to the other candidates), a
+       state actually visited by the phone in that context.
+
+    An unseen phone falls back to the instances of the phones of its class.
+    """
+
+    LEVELS = ("triphone", "classes", "left_class", "phone", "class")
+
+    def __init__(self, *, min_instances: int = 3):
+        self.min_instances = min_instances
+
+    def fit(self, space):
+        """Collect the training phone instances of a :class:`SynthesisSpace`."""
+        if not space.training_phones:
+            raise LipcapError(f"{space.source or 'model'}: the training data has no phone labels; targets from phones need them")
+        tables = [defaultdict(list) for _ in self.LEVELS]
+        Y = np.asarray(space.Y)
+        n_total = Y.shape[0]
+        fs = space.frame_sentence
+        for start, phones in space.training_phones:
+            sent = fs[start] if start < n_total else -1
+            stop = start
+            while stop < n_total and fs[stop] == sent:
+                stop += 1
+            n = stop - start
+            if n <= 0:
+                continue
+            frames, which = midpoint_frames(phones, n, space.fps)
+            for f, i in zip(frames, which):
+                p = phones[i]
+                lab = _key_phone(p.label)
+                left = _key_phone(phones[i - 1].label) if i > 0 else "sil"
+                right = _key_phone(phones[i + 1].label) if i + 1 < len(phones) else "sil"
+                inst = (int(space.labels[start + f]), start + int(f), p.end - p.start)
+                for t, key in zip(tables, self._keys(lab, left, right, p.label)):
+                    t[key].append(inst)
+        self.tables_ = [dict(t) for t in tables]
+        self.Y_ = Y
+        self.space_ = space
+        return self
+
+    @staticmethod
+    def _keys(lab, left, right, raw):
+        cl, cr = context_class(left), context_class(right)
+        return [(left, lab, right), (cl, lab, cr), (cl, lab), (lab,), (context_class(raw),)]
+
+    def instances(self, phones, i):
+        """The training instances used for phone ``i`` and the level they came from."""
+        p = phones[i]
+        lab = _key_phone(p.label)
+        left = _key_phone(phones[i - 1].label) if i > 0 else "sil"
+        right = _key_phone(phones[i + 1].label) if i + 1 < len(phones) else "sil"
+        keys = self._keys(lab, left, right, p.label)
+        for level, (t, key) in enumerate(zip(self.tables_, keys)):
+            c = t.get(key, [])
+            if len(c) >= self.min_instances or (level == len(keys) - 1 and c):
+                return c, self.LEVELS[level]
+        for t in self.tables_[::-1]:
+            if t:
+                return max(t.values(), key=len), "any"
+        raise LipcapError("no training phone instances")
+
+    def choose(self, phones, i):
+        """The target state of phone ``i`` of an utterance."""
+        cands, _ = self.instances(phones, i)
+        dur = phones[i].end - phones[i].start
+        states = np.array([c[0] for c in cands])
+        rows = np.array([c[1] for c in cands])
+        w = np.exp(-(((np.array([c[2] for c in cands]) - dur) / 0.04) ** 2)) + 1e-6
+        if len(cands) > 200:
+            keep = np.argsort(-w)[:200]
+            states, rows, w = states[keep], rows[keep], w[keep]
+        P = self.Y_[rows].astype(np.float64)
+        D = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2)
+        score = (D * w[None, :]).sum(axis=1) / w[:, None].ravel()
+        return int(states[int(np.argmin(score))])
+
+    def targets(self, phones, n_frames: int | None = None, *, fps: float | None = None) -> Targets:
+        """Targets of an utterance from its phone labels alone.
+
+        Parameters
+        ----------
+        phones : list of Phone
+        n_frames : int, optional
+            Frames of the utterance (the end of the last phone by default).
+        """
+        phones = check_phones(phones, "utterance labels")
+        fps = fps or self.space_.fps
+        n = int(n_frames) if n_frames is not None else max(1, int(round(phones[-1].end * fps)))
+        frames, which = midpoint_frames(phones, n, fps)
+        states = np.array([self.choose(phones, int(i)) for i in which], np.int64)
+        return Targets(frames=frames, states=states, labels=[phones[i].label for i in which], n_frames=n)
