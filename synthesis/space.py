@@ -151,17 +151,26 @@ def _phones_of_sources(model):
             seqs.append(MeshSequence(p))
         except LipcapError:
             continue
+    import re
+
     for si, sid in enumerate(ids):
-        sid_s = sid.split("/", 1)[-1] if isinstance(sid, str) else str(sid)
-        for seq in seqs:
-            try:
-                ph = seq.phones(sid_s)
-            except LipcapError:
-                ph = []
+        sid = str(sid)
+        m = re.match(r"^(\d+):(.*)$", sid)
+        cands = seqs
+        if m and int(m.group(1)) < len(seqs) and not any(q.path and _has(q, sid) for q in seqs):
+            cands, sid = [seqs[int(m.group(1))]], m.group(2)
+        for seq in cands:
+            if not _has(seq, sid):
+                continue
+            ph = seq.phones(sid)
             if ph:
                 out.append((starts.get(si, 0), ph))
-                break
+            break
     return out
+
+
+def _has(seq, sid) -> bool:
+    return any(s.id == sid for s in seq.sentences)
 
 
 def from_manifold(model, *, source: str = "") -> SynthesisSpace:

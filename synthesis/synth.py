@@ -9,10 +9,14 @@ Methods (all take the same :class:`Targets`):
     the Delaunay tetrahedralisation of the first three dimensions of Y back to
     ``F^x`` and to the stabilised training frames ``F``.
 ``default``
-    The same state path, its trajectory in Y smoothed over the
-    discretisation, and the inverse map in more dimensions of Y
+    The same targets on the same Markov model, but the trajectory is the
+    posterior mean over *all* paths through the targets (forward-backward,
+    :func:`synthesis.viterbi.target_posteriors`) instead of the centres along
+    the single best path, so it is not quantised to the states; and the
+    inverse map works in more dimensions of Y
     (:class:`synthesis.inverse.NeighbourSimplexMap`), so that the detail of
-    the lip shape that lives beyond the first three dimensions survives.
+    the lip shape that lives beyond the first three dimensions survives. The
+    state path and log-probability reported are still the Viterbi path's.
 ``linear_y``, ``spline_y``
     Linear / cubic-spline interpolation of the targets' points in Y, mapped
     back by the paper's 3-D inverse map.
@@ -32,7 +36,7 @@ from lipcap.errors import LipcapError
 from synthesis.baselines import interpolate_targets
 from synthesis.inverse import DelaunayInverseMap, NeighbourSimplexMap
 from synthesis.markov import TransitionModel
-from synthesis.viterbi import chain_path
+from synthesis.viterbi import chain_path, target_posteriors
 
 __all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS"]
 
@@ -112,7 +116,7 @@ class Synthesiser:
         Pseudo-count of the Markov model (:class:`TransitionModel`).
     inverse_dims : int, default 8
         Dimensions of Y used by the ``default`` method's inverse map.
-    smooth_sigma : float, default 1.5
+    smooth_sigma : float, default 0
         Standard deviation in frames of the Gaussian that smooths the
         ``default`` method's trajectory in Y over the state discretisation
         (0 for none).
@@ -133,7 +137,7 @@ class Synthesiser:
     The paper, section 4 ("Trajectory Synthesis").
     """
 
-    def __init__(self, *, smoothing: float = 0.5, inverse_dims: int = 8, smooth_sigma: float = 1.5, backend: str = "numpy"):
+    def __init__(self, *, smoothing: float = 0.5, inverse_dims: int = 8, smooth_sigma: float = 0.0, backend: str = "numpy"):
         self.smoothing = smoothing
         self.inverse_dims = inverse_dims
         self.smooth_sigma = smooth_sigma
@@ -196,7 +200,11 @@ class Synthesiser:
         n = targets.n_frames
         if method in ("paper", "default"):
             path = self.state_path(targets)
-            y = self.state_y_[path.states]
+            if method == "default":
+                gamma = target_posteriors(self.markov_, targets.states, targets.frames, n)
+                y = gamma @ self.state_y_
+            else:
+                y = self.state_y_[path.states]
             if method == "default" and self.smooth_sigma > 0:
                 y = gaussian_filter1d(y, self.smooth_sigma, axis=0, mode="nearest")
             fx, verts = self._map_back(y, "delaunay3" if method == "paper" else "simplex")

@@ -83,7 +83,7 @@ def context_class(label: str | None) -> str:
     ``open`` (open vowels), ``vowel`` (other vowels), ``other`` (other
     consonants): the lip-relevant distinctions of coarticulation.
     """
-    if label is None or label in SILENCES or fold39(label) == "sil":
+    if label is None or label == "sil" or label in SILENCES or fold39(label) == "sil":
         return "sil"
     if label in BILABIALS:
         return "bilabial"

@@ -16,7 +16,7 @@ import numpy as np
 
 from lipcap.errors import LipcapError
 
-__all__ = ["fixed_length_path", "chain_path", "PathResult", "forward_numpy", "forward_numba"]
+__all__ = ["fixed_length_path", "chain_path", "target_posteriors", "PathResult", "forward_numpy", "forward_numba"]
 
 NEG_INF = -np.inf
 
@@ -281,3 +281,63 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
             out[tf[-1] :] = cur
     assert out.min() >= 0 and out.max() < K
     return PathResult(states=out, log_probability=float(logp), fallbacks=fallbacks)
+
+
+def target_posteriors(model, target_states, target_frames, n_frames) -> np.ndarray:
+    """Posterior state probabilities of every frame given the timed targets.
+
+    The forward-backward algorithm on the Markov chain with every target
+    clamped (an indicator at its frame), a free start weighted by the state
+    prior and a free end: ``gamma[t, k] = P(q_t = k | all targets)``.
+
+    Parameters
+    ----------
+    model : TransitionModel
+    target_states, target_frames : array [m] int
+    n_frames : int
+
+    Returns
+    -------
+    gamma : ndarray [n_frames, K] float64, rows summing to 1
+
+    Notes
+    -----
+    Where the Viterbi path is the single most probable path, ``gamma``
+    averages over all the paths through the targets; ``gamma @ state_means``
+    is the posterior-mean trajectory, the least-squares estimate under the
+    model. Each step is one sparse matrix-vector product, rescaled to sum to
+    one (no underflow).
+    """
+    P = model.log_transmat_.copy()
+    P.data = np.exp(P.data)
+    P = P.tocsr()
+    PT = P.T.tocsr()
+    K = model.n_states_
+    n = int(n_frames)
+    clamp = np.full(n, -1, np.int64)
+    ts = np.asarray(target_states, np.int64).ravel()
+    tf = np.asarray(target_frames, np.int64).ravel()
+    for s, f in zip(ts[::-1], tf[::-1]):  # the first target of a frame wins
+        clamp[f] = s
+    al = np.empty((n, K))
+    a = np.exp(model.log_prior_)
+    for t in range(n):
+        if t:
+            a = PT @ a
+        if clamp[t] >= 0:  # a target out of reach is imposed all the same
+            a = np.zeros(K)
+            a[clamp[t]] = 1.0
+        a = a / a.sum()
+        al[t] = a
+    g = np.empty((n, K))
+    b = np.ones(K)
+    for t in range(n - 1, -1, -1):
+        if t < n - 1:
+            b = P @ b
+        if clamp[t] >= 0:
+            b = np.eye(1, K, clamp[t]).ravel() * max(b[clamp[t]], 1e-300)
+        b = b / b.sum()
+        gt = al[t] * b
+        s = gt.sum()
+        g[t] = gt / s if s > 0 else al[t]
+    return g
