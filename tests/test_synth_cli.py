@@ -1,0 +1,110 @@
+"""``lipcap synth`` end to end on a manifold model, and its one-line errors on bad input."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_synth_heldout import make_talker  # noqa: E402
+
+from lipcap.cli import main  # noqa: E402
+from lipcap.meshseq import MeshSequence, write_mesh_sequence  # noqa: E402
+from lipcap.phones import Phone, write_phn, write_textgrid  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    mm = pytest.importorskip("manifold.model")
+    d = tmp_path_factory.mktemp("synthcli")
+    train = make_talker(d / "train", seed=11, n_sentences=25)
+    held = make_talker(d / "held", seed=12, n_sentences=3)
+    mm.ManifoldModel(n_components=12, n_states=60).fit(train).save(d / "model")
+    return d, d / "model", held
+
+
+def _phones():
+    return [Phone(0.0, 0.1, "h#"), Phone(0.1, 0.18, "b"), Phone(0.18, 0.3, "aa"), Phone(0.3, 0.37, "m"),
+            Phone(0.37, 0.5, "uw"), Phone(0.5, 0.62, "h#")]
+
+
+def test_synth_from_phn_writes_a_mesh_sequence_with_path_and_probability(model, capsys):
+    d, m, _ = model
+    write_phn(d / "u.phn", _phones())
+    assert main(["synth", str(m), "--phn", str(d / "u.phn"), "-o", str(d / "out"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    seq = MeshSequence(d / "out")
+    n = int(round(0.62 * 60))
+    assert seq.n_frames == n == summary["frames"]
+    sp = seq.extra("state_path")
+    assert sp.shape == (n,) and sp.dtype == np.int32 and sp.min() >= 0
+    y = seq.extra("y")
+    assert y.shape[0] == n and y.dtype == np.float32
+    lp = seq.meta["log_probability"]
+    assert lp is not None and lp < 0
+    tf = seq.meta["synthesis"]["target_frames"]
+    ts = seq.meta["synthesis"]["target_states"]
+    np.testing.assert_array_equal(sp[tf], ts)  # the path passes through its targets
+    assert [p.label for p in seq.phones(seq.sentences[0].id)] == [p.label for p in _phones()]
+    # lips nearer closed on the bilabials than on /aa/: upper minus lower lip height
+    lips = seq.group("lips")
+    v = np.asarray(seq.vertices)
+    up, lo = lips[v[0, lips, 1] > 0.5], lips[v[0, lips, 1] < -0.5]
+    gap = v[:, up, 1].mean(1) - v[:, lo, 1].mean(1)
+    f = lambda t: int(round(t * 60))  # noqa: E731
+    assert gap[f(0.14)] < gap[f(0.24)] and gap[f(0.335)] < gap[f(0.24)]
+
+
+def test_synth_from_textgrid_and_paper_method(model):
+    d, m, _ = model
+    write_textgrid(d / "u.TextGrid", _phones())
+    assert main(["synth", str(m), "--textgrid", str(d / "u.TextGrid"), "-o", str(d / "out2"), "--method", "paper"]) == 0
+    assert MeshSequence(d / "out2").meta["synthesis"]["method"] == "paper"
+
+
+def test_synth_evaluate_prints_every_method_and_writes_plots(model, capsys):
+    d, m, held = model
+    assert main(["synth", "evaluate", str(m), str(held), "--json", "--plots", str(d / "plots")]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    for k in ("default", "paper", "linear_y", "spline_y", "linear_x", "spline_x"):
+        assert set(rep[k]) >= {"lve_mm", "mean_vertex_error_mm", "velocity_error_mm_per_frame", "y_trajectory_error", "sentences"}
+        assert len(rep[k]["sentences"]) == 3
+    assert (d / "plots" / "methods.png").is_file()
+    assert len(list((d / "plots").glob("fig3_paper_*.png"))) == 3
+
+
+@pytest.mark.parametrize("lines, message", [
+    ("0 1600 h#\n1600 3200 xx\n", "unknown phone 'xx'"),
+    ("0 1600 h#\n1000 3200 aa\n", "overlapping or unordered"),
+    ("", "empty utterance"),
+])
+def test_bad_phone_labels_give_one_line_errors(model, capsys, lines, message):
+    d, m, _ = model
+    p = d / "bad.phn"
+    p.write_text(lines)
+    assert main(["synth", str(m), "--phn", str(p), "-o", str(d / "never")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("lipcap: error:") and message in err and "\n" not in err and str(p) in err
+    assert not (d / "never").exists()
+
+
+def test_model_of_a_different_topology_is_a_one_line_error(model, capsys):
+    d, m, _ = model
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(20, 10, 3)).astype(np.float32)
+    faces = np.array([[0, 1, 2], [2, 3, 4], [5, 6, 7], [7, 8, 9]])
+    other = write_mesh_sequence(d / "other", v, faces, {"lips": [0, 1], "inner_lips": [0], "upper_face": [5, 6, 7]},
+                                sentences=None)
+    (other / "phones").mkdir(exist_ok=True)
+    write_phn(other / "phones" / "s0.phn", [Phone(0.0, 0.1, "h#"), Phone(0.1, 0.3, "aa")])
+    assert main(["synth", "evaluate", str(m), str(other), "--json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "topology" in err and "\n" not in err
+
+
+def test_missing_model_is_a_one_line_error(tmp_path, capsys):
+    write_phn(tmp_path / "u.phn", _phones())
+    assert main(["synth", str(tmp_path / "nomodel"), "--phn", str(tmp_path / "u.phn"), "-o", str(tmp_path / "o")]) == 2
+    assert "no manifold model" in capsys.readouterr().err
