@@ -226,7 +226,8 @@ def gif_schedule(n_frames: int, fps: float):
     GIF delays are whole centiseconds and browsers slow down delays under
     20 ms, so frames are kept every ``k``-th with ``fps / k <= 50`` and each
     delay is the difference of the rounded display times, which keeps the
-    total duration exact to 10 ms.
+    total duration exact to 10 ms (20 ms when the last kept frame is padded
+    to the 20 ms minimum).
 
     Returns
     -------

@@ -1,0 +1,216 @@
+"""The viewer's clocks, frame maps, phone lookup and manifold panel, against brute force and analytic truth."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lipcap.meshseq import MeshSequence, Sentence, write_mesh_sequence
+from lipcap.phones import Phone
+from viewer.bench import talking_cap
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_playback_drops_frames_to_keep_real_time_when_rendering_is_slow():
+    from viewer.player import Clock
+
+    now = FakeClock()
+    c = Clock(120, 60.0, now=now)
+    c.toggle()
+    shown = []
+    for _ in range(10):
+        now.t += 0.05  # a render takes 50 ms: 3 frames' worth at 60 Hz
+        shown.append(c.due())
+    assert shown == [3 * (k + 1) for k in range(10)]  # wall-clock position, every third frame
+    now.t += 2.0 - 0.5  # 2 s in all: 120 frames: wraps to the start when looping
+    assert c.due() == 0
+    c.set_speed(0.5)
+    now.t += 1.0
+    assert c.due() == 30
+
+
+def test_playback_without_loop_stops_on_the_last_frame_and_steps_wrap_only_when_looping():
+    from viewer.player import Clock
+
+    now = FakeClock()
+    c = Clock(10, 60.0, loop=False, now=now)
+    c.toggle()
+    now.t += 1.0
+    assert c.due() == 9 and not c.playing
+    c.step(1)
+    assert c.position == 9
+    c.loop = True
+    c.step(1)
+    assert c.position == 0
+    c.step(-1)
+    assert c.position == 9
+
+
+def test_phone_at_matches_a_linear_scan():
+    from viewer.timeline import phone_at
+
+    rng = np.random.default_rng(1)
+    edges = np.cumsum(rng.uniform(0.02, 0.2, 30))
+    phones = [Phone(float(a), float(b), lab) for a, b, lab in zip(edges[:-1], edges[1:], ["aa", "p", "iy"] * 10)]
+    for t in rng.uniform(-0.1, edges[-1] + 0.1, 500):
+        want = next((p.label for p in phones if p.start <= t < p.end), "")
+        assert phone_at(phones, t) == want
+
+
+def test_timeline_keeps_sequences_of_different_rates_in_step(tmp_path):
+    v, f, g, _ = talking_cap(60)
+    a = MeshSequence(write_mesh_sequence(tmp_path / "a", v, f, g, fps=60.0))
+    b = MeshSequence(write_mesh_sequence(tmp_path / "b", v[::2], f, g, fps=30.0))
+    from viewer.timeline import Timeline
+
+    tl = Timeline([a, b])
+    assert tl.fps == 60.0 and tl.n_frames == 60
+    for i in range(60):
+        # the 30 Hz frame shown is the one nearest in time
+        j = tl.frame_of(1, i)
+        assert abs(j / 30.0 - i / 60.0) <= 1 / 60.0 + 1e-12
+        assert 0 <= j < 30
+
+
+def test_timeline_labels_name_sentence_time_and_phone(tmp_path):
+    v, f, g, _ = talking_cap(30)
+    sents = [Sentence("s1", 0, 12, "a", [Phone(0.0, 0.1, "m"), Phone(0.1, 0.2, "aa")]), Sentence("s2", 12, 18, "b", [Phone(0.0, 0.3, "sh")])]
+    s = MeshSequence(write_mesh_sequence(tmp_path / "s", v, f, g, sentences=sents))
+    from viewer.timeline import Timeline
+
+    tl = Timeline([s])
+    i0, i1, i2 = tl.info(0, 3), tl.info(0, 7), tl.info(0, 12)
+    assert (i0.sentence, i0.phone) == ("s1", "m") and i0.time_s == pytest.approx(3 / 60)
+    assert (i1.sentence, i1.phone) == ("s1", "aa")
+    assert (i2.sentence, i2.phone, i2.time_s) == ("s2", "sh", 0.0)
+    assert "s2" in i2.label() and "/sh/" in i2.label()
+
+
+def test_frame_specs_select_python_style_ranges():
+    from lipcap.errors import LipcapError
+    from viewer.offscreen import parse_frames
+
+    assert parse_frames("0:10:3", 20).tolist() == list(range(20))[0:10:3]
+    assert parse_frames("5:", 8).tolist() == [5, 6, 7]
+    assert parse_frames("1,4,-1", 8).tolist() == [1, 4, 7]
+    assert parse_frames(None, 3).tolist() == [0, 1, 2]
+    with pytest.raises(LipcapError, match="out of range"):
+        parse_frames("9", 8)
+    with pytest.raises(LipcapError, match="selects no frame"):
+        parse_frames("5:2", 8)
+
+
+@pytest.mark.parametrize("fps", [60.0, 50.0, 30.0, 120.0, 59.94])
+def test_gif_schedule_keeps_total_duration_within_one_gif_delay(fps):
+    from viewer.offscreen import gif_schedule
+
+    n = 157
+    keep, dur = gif_schedule(n, fps)
+    assert fps / np.diff(keep).mean() <= 50.0 + 1e-9 if len(keep) > 1 else True
+    assert dur.min() >= 20 and np.all(dur % 10 == 0)
+    assert abs(dur.sum() - 1000 * n / fps) <= 20  # the last kept frame may be padded to the 20 ms minimum
+
+
+def test_vertex_error_matches_a_brute_force_distance():
+    from viewer.errormap import vertex_error
+
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 5, 40, 3)).astype(np.float32)
+    want = np.array([[np.linalg.norm(a[i, j] - b[i, j]) for j in range(40)] for i in range(5)])
+    np.testing.assert_allclose(vertex_error(a, b), want, rtol=1e-6)
+    out = np.empty(40, np.float32)
+    assert vertex_error(a[0], b[0], out=out) is out
+    with pytest.raises(ValueError):
+        vertex_error(a[0], b[0, :30])
+
+
+def test_knn_log_density_follows_the_true_gaussian_density():
+    from scipy.stats import multivariate_normal
+
+    from viewer.manifold_panel import knn_log_density
+
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(20000, 3)) * [1.0, 2.0, 0.5]
+    est = knn_log_density(X, k=32)
+    true = multivariate_normal(mean=np.zeros(3), cov=np.diag([1.0, 4.0, 0.25])).logpdf(X)
+    core = true > np.percentile(true, 10)  # away from the sparse tails, where k-NN is biased
+    assert np.median(np.abs(est[core] - true[core])) < 0.15
+    assert np.corrcoef(est, true)[0, 1] > 0.95
+
+
+def _model(tmp_path, seq_path, n, dY=6, sources=True):
+    m = tmp_path / "model"
+    m.mkdir()
+    rng = np.random.default_rng(0)
+    Y = rng.normal(size=(n + 40, dY)).astype(np.float32)
+    np.save(m / "Y.npy", Y)
+    np.save(m / "labels.npy", np.zeros(n + 40, np.int32))
+    np.save(m / "frame_sentence.npy", np.zeros(n + 40, np.int32))
+    src = [{"path": str(tmp_path / "elsewhere"), "start": 0, "stop": 40}]
+    if sources:
+        src.append({"path": str(seq_path), "start": 40, "stop": 40 + n})
+    (m / "model.json").write_text(json.dumps({"sources": src}))
+    return m, Y
+
+
+def test_manifold_point_comes_from_extras_y_then_model_rows_else_says_why(tmp_path):
+    from viewer.manifold_panel import load_manifold, trajectory_for
+
+    v, f, g, _ = talking_cap(20)
+    plain = MeshSequence(write_mesh_sequence(tmp_path / "plain", v, f, g))
+    m, Y = _model(tmp_path, plain.path, 20)
+    traj, status = trajectory_for(plain, load_manifold(m))
+    np.testing.assert_array_equal(traj, Y[40:60])
+    y = np.arange(20 * 6, dtype=np.float32).reshape(20, 6)
+    synth = MeshSequence(write_mesh_sequence(tmp_path / "synth", v, f, g, extras={"y": y}))
+    traj, status = trajectory_for(synth, load_manifold(m))
+    np.testing.assert_array_equal(traj, y)
+    assert "extras/y.npy" in status
+    lone = MeshSequence(write_mesh_sequence(tmp_path / "lone", v, f, g))
+    traj, status = trajectory_for(lone, load_manifold(m))
+    assert traj is None and "cannot be shown" in status and "sources" in status
+
+
+def test_manifold_panel_moves_its_point_along_the_trajectory(tmp_path):
+    from viewer.manifold_panel import ManifoldView
+    from viewer.scene import Scene
+    from viewer.timeline import open_sequences
+
+    v, f, g, _ = talking_cap(20)
+    p = write_mesh_sequence(tmp_path / "s", v, f, g)
+    m, Y = _model(tmp_path, p, 20)
+    seqs = open_sequences([p])
+    mv = ManifoldView.from_model(m, seqs[0])
+    with Scene(seqs, manifold=mv, window_size=(200, 100)) as sc:
+        for i in (0, 7, 19):
+            sc.set_frame(i)
+            np.testing.assert_allclose(mv._marker.GetPosition(), Y[40 + i, :3], atol=1e-5)
+        img = sc.image(5)
+    assert img.shape == (100, 200, 3)
+    # the manifold panel (right half) has coloured points on the background
+    assert np.abs(img[:, 100:].astype(int) - img[0, 199].astype(int)).sum(-1).max() > 60
+
+
+def test_bad_manifold_folder_is_a_one_line_error(tmp_path):
+    from lipcap.errors import LipcapError
+    from viewer.manifold_panel import load_manifold
+
+    with pytest.raises(LipcapError, match="no manifold model"):
+        load_manifold(tmp_path / "none")
+    m = tmp_path / "m"
+    m.mkdir()
+    (m / "model.json").write_text("{}")
+    np.save(m / "Y.npy", np.zeros((10, 2), np.float32))
+    with pytest.raises(LipcapError, match="three"):
+        load_manifold(m)
+    np.save(m / "Y.npy", np.zeros((10, 4), np.float32))
+    np.save(m / "labels.npy", np.zeros(9, np.int32))
+    with pytest.raises(LipcapError, match="labels.npy"):
+        load_manifold(m)
