@@ -1,0 +1,252 @@
+"""Fusion of both pods' depth into one triangle mesh per frame (Open3D).
+
+Each pod's disparity map becomes a mesh by *depth-map triangulation*: the
+rectified pixel grid (every ``stride``-th pixel) is split into two
+triangles per cell, and a triangle is dropped when one of its edges is much
+longer than the pixel footprint at its depth (a depth discontinuity, where
+the grid would bridge the foreground and the background). The vertices are
+the triangulated pixels themselves, so no smoothing touches the lips.
+
+The two pods see the middle of the face both; there the vertex of the pod
+with the better view is kept (:func:`merge_pods`): each vertex is projected
+into the other pod's rectified reference camera and dropped when the other
+pod has a valid pixel on the same surface (within ``same_surface_mm``) seen
+more frontally (larger ``|cos|`` between the surface normal and the line of
+sight, which sets the depth noise of a pair). Open3D then removes
+statistical outliers and small disconnected pieces and computes normals.
+
+References
+----------
+Rusu, R. B. et al. (2008). Towards 3D point cloud based object maps for
+household environments. Robotics and Autonomous Systems 56(11) (statistical
+outlier removal, as in ``open3d.geometry.PointCloud.remove_statistical_outlier``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from capture.rectify import Rectification
+from capture.triangulate import disparity_to_points
+
+__all__ = ["PodSurface", "pod_surface", "merge_pods", "fuse_pods", "write_ply"]
+
+
+@dataclass
+class PodSurface:
+    """One pod's grid mesh in the rig frame.
+
+    Attributes
+    ----------
+    vertices : float64 [N, 3]   rig frame, mm
+    triangles : int32 [T, 3]    counter-clockwise seen from the cameras
+    pixels : int32 [N, 2]       rectified (x, y) of each vertex
+    view_cos : float32 [N]      |cos| between normal and line of sight
+    confidence : float32 [N]
+    points_rect : float64 [H, W, 3] the rectified-frame point map (NaN = none)
+    rect : Rectification
+    """
+
+    vertices: np.ndarray
+    triangles: np.ndarray
+    pixels: np.ndarray
+    view_cos: np.ndarray
+    confidence: np.ndarray
+    points_rect: np.ndarray
+    rect: Rectification
+    quality_map: np.ndarray  # [H, W] view_cos on the rectified grid (0 = none)
+
+
+def pod_surface(disparity, rect: Rectification, *, confidence=None, stride: int = 1, cut_factor: float = 5.0) -> PodSurface:
+    """Grid-triangulate one pod's disparity map (see the module notes).
+
+    Parameters
+    ----------
+    disparity : float [H, W]
+    rect : Rectification
+    confidence : float [H, W], optional
+    stride : int, keyword-only
+        Use every ``stride``-th pixel in x and y.
+    cut_factor : float, keyword-only
+        Longest allowed triangle edge in units of the pixel footprint
+        ``stride * z / f`` (5 keeps surfaces up to about 78 degrees of slant).
+
+    Returns
+    -------
+    PodSurface
+    """
+    P = disparity_to_points(disparity, rect)
+    h, w = P.shape[:2]
+    conf = np.ones((h, w), np.float32) if confidence is None else np.asarray(confidence, np.float32)
+    # normals and view angle on the full grid (central differences)
+    dx = np.full_like(P, np.nan)
+    dy = np.full_like(P, np.nan)
+    dx[:, 1:-1] = P[:, 2:] - P[:, :-2]
+    dy[1:-1] = P[2:] - P[:-2]
+    n = np.cross(dx, dy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        ray = P / np.linalg.norm(P, axis=-1, keepdims=True)
+        cosv = np.abs(np.sum(n * ray, -1))
+    qmap = np.where(np.isfinite(cosv), cosv, 0).astype(np.float32)
+    S = P[::stride, ::stride]
+    hs, ws = S.shape[:2]
+    valid = np.all(np.isfinite(S), -1)
+    index = np.full((hs, ws), -1, np.int64)
+    index[valid] = np.arange(valid.sum())
+    def edge_ok(a, b):  # longest edge: cut_factor pixel footprints at the nearer end
+        with np.errstate(invalid="ignore"):
+            return np.linalg.norm(a - b, axis=-1) <= cut_factor * stride * np.minimum(a[..., 2], b[..., 2]) / rect.focal_px
+
+    p00, p01, p10, p11 = S[:-1, :-1], S[:-1, 1:], S[1:, :-1], S[1:, 1:]
+    i00, i01, i10, i11 = index[:-1, :-1], index[:-1, 1:], index[1:, :-1], index[1:, 1:]
+    e_a = edge_ok(p00, p01)
+    e_b = edge_ok(p00, p10)
+    e_c = edge_ok(p01, p10)
+    e_d = edge_ok(p01, p11)
+    e_e = edge_ok(p10, p11)
+    # image y is down, x right, z away: (00, 10, 01) is counter-clockwise seen from the camera
+    t1 = (i00 >= 0) & (i01 >= 0) & (i10 >= 0) & e_a & e_b & e_c
+    t2 = (i01 >= 0) & (i10 >= 0) & (i11 >= 0) & e_c & e_d & e_e
+    tris = np.concatenate([
+        np.stack([i00[t1], i10[t1], i01[t1]], -1),
+        np.stack([i01[t2], i10[t2], i11[t2]], -1),
+    ]).astype(np.int32)
+    ys, xs = np.nonzero(valid)
+    px = np.stack([xs * stride, ys * stride], -1).astype(np.int32)
+    verts = rect.rect_to_rig(S[valid])
+    return PodSurface(
+        vertices=verts, triangles=tris, pixels=px,
+        view_cos=qmap[px[:, 1], px[:, 0]], confidence=conf[px[:, 1], px[:, 0]],
+        points_rect=P, rect=rect, quality_map=qmap,
+    )
+
+
+def _lookup_other(surf: PodSurface, other: PodSurface, same_surface_mm: float):
+    """For each vertex of ``surf``: other's quality on the same surface (0 = not seen)."""
+    r = other.rect
+    X = r.rig_to_rect(surf.vertices)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = r.P1[0, 0] * X[:, 0] / X[:, 2] + r.P1[0, 2]
+        v = r.P1[1, 1] * X[:, 1] / X[:, 2] + r.P1[1, 2]
+    h, w = other.quality_map.shape
+    ui, vi = np.rint(u), np.rint(v)
+    inside = (X[:, 2] > 0) & (ui >= 0) & (vi >= 0) & (ui < w) & (vi < h)
+    ui = np.where(inside, ui, 0).astype(np.int64)
+    vi = np.where(inside, vi, 0).astype(np.int64)
+    Po = other.points_rect[vi, ui]
+    with np.errstate(invalid="ignore"):
+        same = inside & (np.abs(Po[:, 2] - X[:, 2]) < same_surface_mm)
+    q = np.where(same, other.quality_map[vi, ui], 0.0)
+    return q, same
+
+
+def merge_pods(surfaces, *, same_surface_mm: float = 2.0):
+    """Keep each overlapping surface point once, from the pod that sees it best.
+
+    Returns
+    -------
+    vertices [N, 3], triangles [T, 3], overlap : dict
+        ``overlap`` has the number of vertices seen by both pods and the
+        median and RMS of their separation along the other pod's line of
+        sight (mm), a calibration and matching self-check.
+    """
+    keep_masks = []
+    seps = []
+    n_both = 0
+    for i, s in enumerate(surfaces):
+        keep = np.ones(len(s.vertices), bool)
+        for j, o in enumerate(surfaces):
+            if i == j:
+                continue
+            q_other, same = _lookup_other(s, o, same_surface_mm)
+            better = (q_other > s.view_cos) | ((q_other == s.view_cos) & (j < i))
+            keep &= ~(same & better)
+            if i < j:
+                n_both += int(same.sum())
+                X = o.rect.rig_to_rect(s.vertices[same])
+                h, w = o.quality_map.shape
+                u = np.clip(np.rint(o.rect.P1[0, 0] * X[:, 0] / X[:, 2] + o.rect.P1[0, 2]).astype(np.int64), 0, w - 1)
+                v = np.clip(np.rint(o.rect.P1[1, 1] * X[:, 1] / X[:, 2] + o.rect.P1[1, 2]).astype(np.int64), 0, h - 1)
+                seps.append(o.points_rect[v, u, 2] - X[:, 2])
+        keep_masks.append(keep)
+    verts, tris, off = [], [], 0
+    for s, keep in zip(surfaces, keep_masks):
+        remap = np.full(len(s.vertices), -1, np.int64)
+        remap[keep] = np.arange(keep.sum()) + off
+        t = remap[s.triangles]
+        t = t[np.all(t >= 0, 1)]
+        verts.append(s.vertices[keep])
+        tris.append(t)
+        off += int(keep.sum())
+    sep = np.concatenate(seps) if seps else np.zeros(0)
+    sep = sep[np.isfinite(sep)]
+    overlap = {
+        "overlap_vertices": n_both,
+        "overlap_median_separation_mm": float(np.median(sep)) if sep.size else None,
+        "overlap_rms_separation_mm": float(np.sqrt(np.mean(sep**2))) if sep.size else None,
+    }
+    return (np.concatenate(verts) if verts else np.zeros((0, 3)),
+            np.concatenate(tris).astype(np.int32) if tris else np.zeros((0, 3), np.int32), overlap)
+
+
+def fuse_pods(surfaces, *, same_surface_mm: float = 2.0, outlier_neighbours: int = 16, outlier_std: float = 3.0,
+              min_component_triangles: int = 200):
+    """Merge pods and clean the mesh with Open3D.
+
+    Parameters
+    ----------
+    surfaces : list of PodSurface
+    same_surface_mm : float, keyword-only
+    outlier_neighbours, outlier_std : keyword-only
+        ``PointCloud.remove_statistical_outlier`` parameters.
+    min_component_triangles : int, keyword-only
+        Connected pieces with fewer triangles are removed.
+
+    Returns
+    -------
+    mesh : open3d.geometry.TriangleMesh
+        With vertex normals (oriented towards the cameras).
+    stats : dict
+        Vertex and triangle counts, removed outliers, pod overlap figures.
+    """
+    import open3d as o3d
+
+    V, T, overlap = merge_pods(surfaces, same_surface_mm=same_surface_mm)
+    stats = {"merged_vertices": int(len(V)), **overlap}
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(T))
+    removed = 0
+    if len(V) > outlier_neighbours:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(V))
+        _, keep_idx = pcd.remove_statistical_outlier(nb_neighbors=outlier_neighbours, std_ratio=outlier_std)
+        mask = np.ones(len(V), bool)
+        mask[np.asarray(keep_idx, np.int64)] = False
+        removed = int(mask.sum())
+        if removed:
+            mesh.remove_vertices_by_mask(mask)
+    stats["outliers_removed"] = removed
+    if len(mesh.triangles):
+        labels, counts, _ = mesh.cluster_connected_triangles()
+        labels, counts = np.asarray(labels), np.asarray(counts)
+        small = counts[labels] < min_component_triangles
+        stats["small_piece_triangles_removed"] = int(small.sum())
+        if small.any():
+            mesh.remove_triangles_by_mask(small)
+    mesh.remove_unreferenced_vertices()
+    mesh.compute_vertex_normals()
+    stats["vertices"] = len(mesh.vertices)
+    stats["triangles"] = len(mesh.triangles)
+    return mesh, stats
+
+
+def write_ply(path, mesh) -> None:
+    """Write an Open3D mesh as binary PLY, atomically."""
+    import open3d as o3d
+
+    from lipcap.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False, print_progress=False):
+            raise OSError(f"{path}: Open3D could not write the mesh")

@@ -1,0 +1,525 @@
+"""The speckle stereo matcher: coarse-to-fine ZNCC with semi-global aggregation.
+
+:func:`match_stereo` computes a dense disparity map for a rectified pair:
+
+1. **Pyramid.** Both images are reduced ``levels`` times with
+   ``cv2.pyrDown`` (a coarse pixel ``i`` sits on fine pixel ``2 i``).
+2. **Coarsest level: full range, semi-global.** A zero-normalised
+   cross-correlation (ZNCC) cost volume over the whole disparity range of
+   the working volume (box windows through ``cv2.boxFilter``), aggregated
+   along four scan-line paths with the SGM recursion (numba kernel), winner
+   takes all with a parabola, and a left-right check on the aggregated
+   volume. Unmatched pixels between matched ones on a row are filled with
+   the farther (background) neighbour, the usual occlusion fill, so the
+   next level still searches there.
+3. **Finer levels: a narrow band.** The disparity is upsampled (x2) and
+   each pixel searches ``+-band`` integer disparities around it with a ZNCC
+   window on the right image resampled at the prior, so windows follow a
+   slanted surface.
+4. **Sub-pixel.** Gain-offset Lucas-Kanade (:mod:`capture.subpixel`),
+   which does not pixel-lock.
+5. **Checks.** Left-right consistency at full resolution (the right view is
+   matched in a band around the forward-warped left disparity), minimum
+   window ZNCC, minimum texture, a 3x3 median-consistency test and removal
+   of small isolated regions (``cv2.filterSpeckles``).
+
+ZNCC is invariant to a gain and an offset between the cameras, and the
+window-sum formulation costs the same whatever the window size.
+
+References
+----------
+Hirschmüller, H. (2008). Stereo processing by semiglobal matching and
+mutual information. IEEE TPAMI 30(2), 328-341.
+Faugeras, O. et al. (1993). Real time correlation-based stereo: algorithm,
+implementations and applications. INRIA RR-2013 (ZNCC with box sums).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from capture.subpixel import parabola_offset, refine_disparity
+
+__all__ = ["StereoResult", "match_stereo", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
+
+
+@dataclass
+class StereoResult:
+    """Output of :func:`match_stereo`.
+
+    Attributes
+    ----------
+    disparity : float32 [H, W]
+        Left-referenced disparity ``x_left - x_right`` in pixels, NaN where
+        no reliable match.
+    confidence : float32 [H, W]
+        0..1: the final window ZNCC, zero where rejected.
+    rejected : dict of str to int
+        How many pixels each check removed.
+    """
+
+    disparity: np.ndarray
+    confidence: np.ndarray
+    rejected: dict
+
+
+# -- cost volume --------------------------------------------------------------------------
+def _box(a, r):
+    import cv2
+
+    k = 2 * r + 1
+    return cv2.boxFilter(a, cv2.CV_32F, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
+
+
+def zncc_cost_volume(left, right, *, min_disparity: int, num_disparities: int, radius: int = 2):
+    """ZNCC matching cost ``1 - zncc`` for every pixel and integer disparity.
+
+    Parameters
+    ----------
+    left, right : float32 [H, W]
+    min_disparity, num_disparities : int, keyword-only
+    radius : int, keyword-only
+        Box window half-size.
+
+    Returns
+    -------
+    float32 [H, W, D]
+        Cost in [0, 2]; 1 (uninformative) where the window leaves the
+        right image or has no texture.
+    """
+    L = np.ascontiguousarray(left, np.float32)
+    R = np.ascontiguousarray(right, np.float32)
+    h, w = L.shape
+    mL, mR = _box(L, radius), _box(R, radius)
+    sL = np.sqrt(np.maximum(_box(L * L, radius) - mL * mL, 0))
+    sR = np.sqrt(np.maximum(_box(R * R, radius) - mR * mR, 0))
+    C = np.ones((h, w, num_disparities), np.float32)
+    for k in range(num_disparities):
+        d = min_disparity + k
+        if d >= w or d <= -w:
+            continue
+        Rs = np.zeros_like(R)
+        mRs = np.zeros_like(R)
+        sRs = np.zeros_like(R)
+        if d >= 0:
+            Rs[:, d:], mRs[:, d:], sRs[:, d:] = R[:, : w - d], mR[:, : w - d], sR[:, : w - d]
+            lo, hi = d, w
+        else:
+            Rs[:, :d], mRs[:, :d], sRs[:, :d] = R[:, -d:], mR[:, -d:], sR[:, -d:]
+            lo, hi = 0, w + d
+        cross = _box(L * Rs, radius)
+        den = sL * sRs
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(den > 1e-3, (cross - mL * mRs) / den, 0.0)
+        c = 1.0 - np.clip(z, -1.0, 1.0)
+        C[:, lo:hi, k] = c[:, lo:hi]
+    return C
+
+
+# -- semi-global aggregation (numba) ---------------------------------------------------------
+@njit(cache=True, parallel=True, fastmath=True)
+def _sgm_rows(C, P1, P2, S):
+    """Add the two horizontal SGM path costs of C [H, W, D] to S."""
+    H, W, D = C.shape
+    for y in prange(H):
+        prev = np.empty(D, np.float32)
+        cur = np.empty(D, np.float32)
+        for direction in range(2):
+            for i in range(W):
+                x = i if direction == 0 else W - 1 - i
+                if i == 0:
+                    for k in range(D):
+                        prev[k] = C[y, x, k]
+                        S[y, x, k] += prev[k]
+                    continue
+                m = prev[0]
+                for k in range(1, D):
+                    if prev[k] < m:
+                        m = prev[k]
+                for k in range(D):
+                    v = prev[k]
+                    if k > 0 and prev[k - 1] + P1 < v:
+                        v = prev[k - 1] + P1
+                    if k < D - 1 and prev[k + 1] + P1 < v:
+                        v = prev[k + 1] + P1
+                    if m + P2 < v:
+                        v = m + P2
+                    cur[k] = C[y, x, k] + v - m
+                for k in range(D):
+                    prev[k] = cur[k]
+                    S[y, x, k] += cur[k]
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def _sgm_cols(C, P1, P2, S):
+    """Add the two vertical SGM path costs of C [H, W, D] to S."""
+    H, W, D = C.shape
+    for x in prange(W):
+        prev = np.empty(D, np.float32)
+        cur = np.empty(D, np.float32)
+        for direction in range(2):
+            for i in range(H):
+                y = i if direction == 0 else H - 1 - i
+                if i == 0:
+                    for k in range(D):
+                        prev[k] = C[y, x, k]
+                        S[y, x, k] += prev[k]
+                    continue
+                m = prev[0]
+                for k in range(1, D):
+                    if prev[k] < m:
+                        m = prev[k]
+                for k in range(D):
+                    v = prev[k]
+                    if k > 0 and prev[k - 1] + P1 < v:
+                        v = prev[k - 1] + P1
+                    if k < D - 1 and prev[k + 1] + P1 < v:
+                        v = prev[k + 1] + P1
+                    if m + P2 < v:
+                        v = m + P2
+                    cur[k] = C[y, x, k] + v - m
+                for k in range(D):
+                    prev[k] = cur[k]
+                    S[y, x, k] += cur[k]
+
+
+def sgm_aggregate(cost, *, p1: float = 0.1, p2: float = 0.6):
+    """Semi-global aggregation of a cost volume along four scan-line paths.
+
+    Parameters
+    ----------
+    cost : float32 [H, W, D]
+    p1, p2 : float, keyword-only
+        Penalties for a one-step and a larger disparity change between
+        neighbouring pixels (in cost units, ``1 - zncc``).
+
+    Returns
+    -------
+    float32 [H, W, D]
+        Sum of the four path costs (Hirschmüller 2008, eq. 13).
+    """
+    C = np.ascontiguousarray(cost, np.float32)
+    S = np.zeros_like(C)
+    _sgm_rows(C, np.float32(p1), np.float32(p2), S)
+    _sgm_cols(C, np.float32(p1), np.float32(p2), S)
+    return S
+
+
+@njit(cache=True, parallel=True)
+def _right_wta(S):
+    """Right-view winner-takes-all on a left-referenced volume S[y, x, k]."""
+    H, W, D = S.shape
+    out = np.full((H, W), -1, np.int32)
+    for y in prange(H):
+        for xr in range(W):
+            best = np.inf
+            bk = -1
+            for k in range(D):
+                x = xr + k  # caller offsets by min_disparity
+                if x >= W:
+                    break
+                if S[y, x, k] < best:
+                    best = S[y, x, k]
+                    bk = k
+            out[y, xr] = bk
+    return out
+
+
+def _coarse_sgm(L, R, d0, n, *, radius, p1, p2, min_zncc):
+    h, w = L.shape
+    C = zncc_cost_volume(L, R, min_disparity=d0, num_disparities=n, radius=radius)
+    S = sgm_aggregate(C, p1=p1, p2=p2)
+    k = np.argmin(S, axis=2).astype(np.int32)
+    yy, xx = np.mgrid[0:h, 0:w]
+    km, kp = np.clip(k - 1, 0, n - 1), np.clip(k + 1, 0, n - 1)
+    off = parabola_offset(S[yy, xx, km], S[yy, xx, k], S[yy, xx, kp])
+    off[(k == 0) | (k == n - 1)] = 0
+    disp = (d0 + k + off).astype(np.float32)
+    # Left-right check: the right-view winner, with x_left = x_right + d0 + k.
+    if d0 >= 0:
+        Ssh = np.full_like(S, np.inf)
+        Ssh[:, : w - d0] = S[:, d0:] if d0 else S
+    else:
+        Ssh = np.full_like(S, np.inf)
+        Ssh[:, -d0:] = S[:, : w + d0]
+    kr = _right_wta(Ssh)
+    xr = np.clip(xx - (d0 + k), 0, w - 1)
+    lr_bad = np.abs(kr[yy, xr] - k) > 1
+    weak = (1.0 - C[yy, xx, k]) < min_zncc
+    disp[lr_bad | weak | (xx - (d0 + k) < 0)] = np.nan
+    return disp
+
+
+@njit(cache=True, parallel=True)
+def _fill_rows_background(d, max_gap):
+    """Fill NaN runs bounded on both sides by the farther (smaller) disparity."""
+    H, W = d.shape
+    out = d.copy()
+    for y in prange(H):
+        last = -1
+        for x in range(W):
+            if not np.isnan(d[y, x]):
+                if last >= 0 and 1 < x - last <= max_gap:
+                    v = min(d[y, last], d[y, x])
+                    for j in range(last + 1, x):
+                        out[y, j] = v
+                last = x
+    return out
+
+
+# -- finer levels ------------------------------------------------------------------------------
+def _upsample_disparity(d, shape):
+    """x2 upsampling of a disparity map with pyrDown alignment (fine 2i = coarse i)."""
+    import cv2
+
+    h, w = shape
+    mx = (np.arange(w, dtype=np.float32) / 2)[None, :].repeat(h, 0)
+    my = (np.arange(h, dtype=np.float32) / 2)[:, None].repeat(w, 1)
+    src = np.ascontiguousarray(d, np.float32)
+    lin = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    near = cv2.remap(src, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+    out = np.where(np.isfinite(lin), lin, near)
+    return (2.0 * out).astype(np.float32)
+
+
+def _band_match(L, R, prior, *, band, radius):
+    """Best integer disparity within +-band of the rounded prior, by ZNCC.
+
+    Returns (disparity float32 with NaN, zncc of the winner, parabola offset).
+    """
+    h, w = L.shape
+    known = np.isfinite(prior)
+    P = np.where(known, np.rint(prior), 0).astype(np.int64)
+    xx = np.arange(w)[None, :]
+    mL = _box(L, radius)
+    sL = np.sqrt(np.maximum(_box(L * L, radius) - mL * mL, 0))
+    scores = np.empty((2 * band + 1, h, w), np.float32)
+    for i, k in enumerate(range(-band, band + 1)):
+        xs = xx - P - k
+        inside = (xs >= 0) & (xs < w)
+        Rk = np.take_along_axis(R, np.clip(xs, 0, w - 1), axis=1)
+        Rk[~inside] = 0
+        mR = _box(Rk, radius)
+        sR = np.sqrt(np.maximum(_box(Rk * Rk, radius) - mR * mR, 0))
+        den = sL * sR
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(den > 1e-3, (_box(L * Rk, radius) - mL * mR) / den, -1.0)
+        z[~inside] = -1.0
+        scores[i] = z
+    best = np.argmax(scores, axis=0)
+    zb = np.take_along_axis(scores, best[None], 0)[0]
+    bm = np.take_along_axis(scores, np.clip(best - 1, 0, 2 * band)[None], 0)[0]
+    bp = np.take_along_axis(scores, np.clip(best + 1, 0, 2 * band)[None], 0)[0]
+    off = parabola_offset(1 - bm, 1 - zb, 1 - bp)
+    edge = (best == 0) | (best == 2 * band)
+    off[edge] = 0
+    d = (P + best - band).astype(np.float32)
+    d[~known] = np.nan
+    return d, zb, off.astype(np.float32)
+
+
+@njit(cache=True)
+def _forward_warp(d):
+    """Right-view disparity by forward-warping the left one (nearer wins)."""
+    H, W = d.shape
+    out = np.full((H, W), np.nan, np.float32)
+    for y in range(H):
+        for x in range(W):
+            v = d[y, x]
+            if np.isnan(v):
+                continue
+            xr = int(np.floor(x - v + 0.5))
+            if 0 <= xr < W and (np.isnan(out[y, xr]) or v > out[y, xr]):
+                out[y, xr] = v
+    return out
+
+
+def _speckle_filter(d, max_size, max_diff):
+    import cv2
+
+    if max_size <= 0:
+        return np.zeros(d.shape, bool)
+    bad = -32768
+    q = np.where(np.isfinite(d), np.rint(d * 16), bad)
+    q = np.clip(q, -32767, 32767).astype(np.int16)
+    q[~np.isfinite(d)] = bad
+    before = q != bad
+    cv2.filterSpeckles(q, bad, int(max_size), int(max_diff * 16))
+    return before & (q == bad)
+
+
+def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: int = 48, min_coarse_width: int = 96) -> int:
+    """Pyramid levels so the coarse search spans at most ``max_coarse_disparities``."""
+    levels = 0
+    while num_disparities / 2**levels > max_coarse_disparities and width / 2 ** (levels + 1) >= min_coarse_width:
+        levels += 1
+    return levels
+
+
+def match_stereo(left, right, *, min_disparity: int, num_disparities: int, levels: int | None = None,
+                 coarse_radius: int = 2, band: int = 2, band_radius: int = 3, p1: float = 0.1, p2: float = 0.6,
+                 refine: bool = True, refine_sigma: float = 2.0, refine_iterations: int = 5,
+                 lr_check: bool = True, lr_tolerance: float = 1.0, min_zncc: float = 0.6,
+                 min_texture: float = 1.0, median_tolerance: float = 1.0, speckle_size: int | None = None,
+                 mask=None) -> StereoResult:
+    """Dense disparity of a rectified pair (see the module notes for the method).
+
+    Parameters
+    ----------
+    left, right : array [H, W] (or [H, W, 3], converted to grey)
+        Rectified images; any numeric dtype (intensities are used as given,
+        so ``min_texture`` is in those units).
+    min_disparity, num_disparities : int, keyword-only
+        The search range ``min_disparity ... min_disparity + num_disparities - 1``
+        (from :func:`capture.rectify.disparity_range` for a calibrated rig).
+    levels : int, optional
+        Pyramid levels below full resolution; default from
+        :func:`choose_levels`.
+    coarse_radius, band_radius : int
+        ZNCC window half-sizes at the coarsest and at the finer levels.
+    band : int
+        Integer search half-width around the upsampled disparity.
+    p1, p2 : float
+        SGM penalties (cost units).
+    refine : bool
+        Lucas-Kanade sub-pixel refinement; otherwise a parabola.
+    refine_sigma : float
+        Its Gaussian window, px.
+    lr_check : bool
+    lr_tolerance : float
+        Largest left-right disagreement kept, px.
+    min_zncc : float
+        Lowest window ZNCC kept.
+    min_texture : float
+        Lowest window standard deviation of the left image kept.
+    median_tolerance : float
+        Largest difference from the 3x3 median kept, px.
+    speckle_size : int, optional
+        Regions of at most this many pixels (disparity steps < 1 px within)
+        are removed; default ``H * W / 2000``.
+    mask : bool array [H, W], optional
+        Pixels of the left image to match (e.g. the rectification's valid
+        region); others are NaN.
+
+    Returns
+    -------
+    StereoResult
+    """
+    import cv2
+
+    L = _grey(left)
+    R = _grey(right)
+    if L.shape != R.shape:
+        raise ValueError(f"left and right images differ in size: {L.shape[::-1]} and {R.shape[::-1]}")
+    if num_disparities < 1:
+        raise ValueError("num_disparities must be at least 1")
+    h, w = L.shape
+    if levels is None:
+        levels = choose_levels(w, num_disparities)
+    pyr = [(L, R)]
+    for _ in range(levels):
+        a, b = pyr[-1]
+        pyr.append((cv2.pyrDown(a), cv2.pyrDown(b)))
+    s = 2**levels
+    c0 = int(np.floor(min_disparity / s))
+    c1 = int(np.ceil((min_disparity + num_disparities - 1) / s))
+    Lc, Rc = pyr[-1]
+    disp = _coarse_sgm(Lc, Rc, c0, c1 - c0 + 1, radius=coarse_radius, p1=p1, p2=p2, min_zncc=0.2)
+    disp = _fill_rows_background(disp, max(4, Lc.shape[1] // 8))
+    zb = off = None
+    for lev in range(levels - 1, -1, -1):
+        Ll, Rl = pyr[lev]
+        prior = _upsample_disparity(disp, Ll.shape)
+        disp, zb, off = _band_match(Ll, Rl, prior, band=band, radius=band_radius)
+        if lev:
+            disp = _fill_rows_background(disp + off, max(4, Ll.shape[1] // 8))
+    if zb is None:  # no pyramid: the SGM result is the integer estimate
+        disp, zb, off = _band_match(L, R, disp, band=1, radius=band_radius)
+    lo, hi = min_disparity - 0.5, min_disparity + num_disparities - 0.5
+    rejected = {}
+    if refine:
+        # Lucas-Kanade needs a start that is smooth at the window scale: a
+        # per-pixel mix of two integer disparities would never converge.
+        init = _smooth_start(disp + off, refine_sigma)
+        d, zncc = refine_disparity(L, R, init, sigma=refine_sigma, iterations=refine_iterations)
+    else:
+        d, zncc = disp + off, zb
+    d = d.astype(np.float32)
+    keep = np.isfinite(d)
+    rejected["unmatched"] = int((~keep).sum())
+
+    def reject(name, bad):
+        nonlocal keep
+        bad = bad & keep
+        rejected[name] = int(bad.sum())
+        keep &= ~bad
+
+    if mask is not None:
+        reject("outside_mask", ~np.asarray(mask, bool))
+    reject("out_of_range", (d < lo) | (d > hi))
+    mL = _box(L, band_radius)
+    sL = np.sqrt(np.maximum(_box(L * L, band_radius) - mL * mL, 0))
+    reject("no_texture", sL < min_texture)
+    reject("low_zncc", zncc < min_zncc)
+    d[~keep] = np.nan
+    if lr_check:
+        fw = _forward_warp(d)
+        fw = _fill_rows_background(fw, 8)
+        # Right view as a left view: mirror both images and swap them.
+        dr, _, offr = _band_match(R[:, ::-1].copy(), L[:, ::-1].copy(), fw[:, ::-1].copy(), band=band, radius=band_radius)
+        dr = (dr + offr)[:, ::-1]
+        xr = np.clip(np.rint(np.arange(w)[None, :] - np.nan_to_num(d)).astype(np.int64), 0, w - 1)
+        back = np.take_along_axis(dr, xr, axis=1)
+        reject("left_right", ~(np.abs(back - d) <= lr_tolerance))
+        d[~keep] = np.nan
+    if median_tolerance is not None:
+        med = cv2.medianBlur(np.where(keep, d, 0).astype(np.float32), 3)
+        cnt = cv2.boxFilter(keep.astype(np.float32), -1, (3, 3), normalize=False)
+        reject("median", (cnt >= 5) & (np.abs(d - med) > median_tolerance))
+        d[~keep] = np.nan
+    if speckle_size is None:
+        speckle_size = max(4, (h * w) // 2000)
+    reject("speckle", _speckle_filter(d, speckle_size, 1.0))
+    d[~keep] = np.nan
+    conf = np.where(keep, np.clip(zncc, 0, 1), 0).astype(np.float32)
+    return StereoResult(disparity=d, confidence=conf, rejected=rejected)
+
+
+def _nan_median5(d):
+    """5x5 median of a disparity map, NaN kept where the centre is NaN."""
+    import cv2
+
+    finite = np.isfinite(d)
+    if not finite.any():
+        return d
+    fill = _fill_rows_background(d, d.shape[1])
+    fill = np.where(np.isfinite(fill), fill, np.nanmin(d)).astype(np.float32)
+    med = cv2.medianBlur(fill, 5)
+    return np.where(finite, med, np.nan).astype(np.float32)
+
+
+def _smooth_start(d, sigma):
+    """Median then NaN-aware Gaussian smoothing of a start disparity,
+    not applied where it would move a pixel by a pixel or more (edges)."""
+    import cv2
+
+    m = _nan_median5(d)
+    finite = np.isfinite(m)
+    w = finite.astype(np.float32)
+    num = cv2.GaussianBlur(np.where(finite, m, 0).astype(np.float32), (0, 0), sigma)
+    den = cv2.GaussianBlur(w, (0, 0), sigma)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = num / den
+    return np.where(finite & (np.abs(s - m) < 1.0), s, m).astype(np.float32)
+
+
+def _grey(img):
+    import cv2
+
+    a = np.asarray(img)
+    if a.ndim == 3:
+        a = cv2.cvtColor(a.astype(np.float32), cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    return np.ascontiguousarray(a, np.float32)

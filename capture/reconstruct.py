@@ -1,0 +1,277 @@
+"""The take-level reconstruction stage: every frame of a take to one fused surface.
+
+For each frame, each stereo pair of ``rig.yaml`` is rectified, matched
+(:func:`capture.match.match_stereo`, or OpenCV SGBM with ``matcher="sgbm"``)
+and triangulated; the pods are fused into one mesh (:mod:`capture.fuse`).
+
+Outputs in the take folder::
+
+    surfaces/<frame:06d>.ply    fused mesh, rig frame, mm (binary PLY, vertex normals)
+    surfaces/<frame:06d>.json   that frame's quality figures (written last: the frame is done)
+    surfaces/quality.json       all frames' figures and the failures of the last run
+    depth/<camera>/<frame:06d>.npy       (``save_depth``) float32 z in the reference
+    confidence/<camera>/<frame:06d>.npy  camera's frame, mm, on its distorted grid; NaN / 0 where none
+
+Every file is written under a temporary name and renamed when complete, so
+an interrupted run leaves finished frames only; a rerun skips them.
+Frames are independent tasks (:func:`reconstruct_frame`, a pure module-level
+function of paths and options) run through :func:`lipcap.parallel.run_tasks`.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.atomic import load_json, save_json, save_npy
+from lipcap.errors import LipcapError
+
+__all__ = ["reconstruct_frame", "reconstruct_take", "list_frames", "read_image", "pair_setup", "match_pair"]
+
+_FRAME_RE = re.compile(r"^(\d{6})\.png$")
+_SETUP_CACHE: dict = {}
+
+
+def read_image(path, *, size=None):
+    """Read a grey image (8 or 16 bit PNG); one-line error naming the file if bad."""
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise LipcapError(f"{path}: image missing")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise LipcapError(f"{path}: not a readable image (corrupt or truncated PNG)")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
+        raise LipcapError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but rig.yaml gives {size[0]}x{size[1]} for this camera")
+    if img.dtype == np.uint16:
+        img = img.astype(np.float32) / 257.0  # intensities on the 8-bit scale
+    return img
+
+
+def _check_layout(take: Path):
+    from lipcap.rigfile import read_rig
+
+    rig_path = take / "rig.yaml"
+    rig = read_rig(rig_path)
+    if not rig.pairs:
+        raise LipcapError(f"{rig_path}: no stereo pairs")
+    images = take / "images"
+    if not images.is_dir():
+        raise LipcapError(f"{images}: no images folder")
+    folders = {p.name for p in images.iterdir() if p.is_dir()}
+    needed = [c for pair in rig.pairs for c in pair]
+    missing = [c for c in needed if c not in folders]
+    if missing:
+        raise LipcapError(f"{rig_path}: camera {missing[0]!r} has no folder in {images} (folders: {', '.join(sorted(folders)) or 'none'})")
+    extra = sorted(folders - set(rig.cameras))
+    if extra:
+        raise LipcapError(f"{rig_path}: {images / extra[0]} is a camera folder but rig.yaml has no camera {extra[0]!r}")
+    return rig, needed
+
+
+def list_frames(take) -> list[int]:
+    """Frame numbers present for any camera of any pair (sorted)."""
+    take = Path(take)
+    _, needed = _check_layout(take)
+    frames = set()
+    for cam in needed:
+        for p in (take / "images" / cam).iterdir():
+            m = _FRAME_RE.match(p.name)
+            if m:
+                frames.add(int(m.group(1)))
+    return sorted(frames)
+
+
+def pair_setup(rig_path, pair, *, volume_mm=None):
+    """Rectification and disparity range of one pair (cached per process)."""
+    from capture.rectify import DEFAULT_VOLUME_MM, disparity_range, stereo_rectify, working_volume
+    from lipcap.rigfile import read_rig
+
+    rig_path = Path(rig_path)
+    vol = tuple(volume_mm or DEFAULT_VOLUME_MM)
+    key = (str(rig_path.resolve()), rig_path.stat().st_mtime_ns, tuple(pair), vol)
+    if key not in _SETUP_CACHE:
+        rig = read_rig(rig_path)
+        rect = stereo_rectify(rig[pair[0]], rig[pair[1]])
+        d0, n = disparity_range(rect, working_volume(rig, size_mm=vol))
+        if len(_SETUP_CACHE) > 8:
+            _SETUP_CACHE.clear()
+        _SETUP_CACHE[key] = (rect, d0, n)
+    return _SETUP_CACHE[key]
+
+
+def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours"):
+    """Rectify and match one pair; returns (disparity, confidence, figures)."""
+    from capture.match import match_stereo
+    from capture.sgbm import sgbm_disparity
+
+    L, R = rect.rectify(left_image, right_image)  # (reference, other) camera images
+    if matcher == "ours":
+        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left)
+        disp, conf, rejected = res.disparity, res.confidence, res.rejected
+    elif matcher == "sgbm":
+        disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n)
+        disp[~rect.valid_left] = np.nan
+        conf = np.isfinite(disp).astype(np.float32)
+        rejected = {}
+    else:
+        raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
+    lit = rect.valid_left & (L > 4.0)
+    figures = {
+        "min_disparity": int(d0), "num_disparities": int(n),
+        "matched_pixels": int(np.isfinite(disp).sum()),
+        "matched_fraction_of_lit": float(np.isfinite(disp)[lit].mean()) if lit.any() else 0.0,
+        "median_confidence": float(np.median(conf[np.isfinite(disp)])) if np.isfinite(disp).any() else 0.0,
+        "rejected": rejected,
+    }
+    return disp, conf, figures
+
+
+def reconstruct_frame(task: dict) -> dict:
+    """Reconstruct one frame of a take (a picklable task; see the module notes).
+
+    Parameters
+    ----------
+    task : dict
+        ``take`` (path), ``frame`` (int), ``matcher`` (``"ours"``/``"sgbm"``),
+        ``stride`` (grid step of the meshes), ``save_depth`` (bool),
+        ``volume_mm`` (working volume or None), ``out`` (surfaces folder name).
+
+    Returns
+    -------
+    dict
+        The frame's quality figures (also written to ``surfaces/<frame>.json``).
+    """
+    from capture.fuse import fuse_pods, pod_surface, write_ply
+    from capture.triangulate import depth_on_camera_grid
+    from lipcap.rigfile import read_rig
+
+    t0 = time.perf_counter()
+    take = Path(task["take"])
+    frame = int(task["frame"])
+    out = take / task.get("out", "surfaces")
+    rig_path = take / "rig.yaml"
+    rig = read_rig(rig_path)
+    name = f"{frame:06d}"
+    images = {}
+    for pair in rig.pairs:  # read everything first: a bad file fails the frame before any work
+        for cam in pair:
+            images[cam] = read_image(take / "images" / cam / f"{name}.png", size=rig[cam].size)
+    surfaces, pairs_q = [], {}
+    for pair in rig.pairs:
+        rect, d0, n = pair_setup(rig_path, pair, volume_mm=task.get("volume_mm"))
+        tp = time.perf_counter()
+        disp, conf, fig = match_pair(images[rect.left.name], images[rect.right.name], rect, d0, n,
+                                     matcher=task.get("matcher", "ours"))
+        fig["seconds"] = time.perf_counter() - tp
+        fig["reference_camera"] = rect.left.name
+        if task.get("save_depth"):
+            z = depth_on_camera_grid(disp, rect)
+            save_npy(take / task.get("depth_out", "depth") / rect.left.name / f"{name}.npy", z)
+            c = depth_on_camera_grid(conf, rect, max_step=np.inf)
+            save_npy(take / task.get("confidence_out", "confidence") / rect.left.name / f"{name}.npy",
+                     np.where(np.isfinite(z), c, 0).astype(np.float32))
+        surfaces.append(pod_surface(disp, rect, confidence=conf, stride=int(task.get("stride", 1))))
+        pairs_q[f"{pair[0]}+{pair[1]}"] = fig
+    tf = time.perf_counter()
+    mesh, stats = fuse_pods(surfaces)
+    if len(mesh.triangles) == 0:
+        raise LipcapError(f"frame {frame}: no surface reconstructed (images dark or outside the working volume?)")
+    write_ply(out / f"{name}.ply", mesh)
+    q = {
+        "frame": frame, "matcher": task.get("matcher", "ours"), "pairs": pairs_q, "fusion": stats,
+        "fusion_seconds": time.perf_counter() - tf, "seconds": time.perf_counter() - t0,
+    }
+    save_json(out / f"{name}.json", q)
+    return q
+
+
+def _parse_frames(spec, frames):
+    if spec is None:
+        return frames
+    m = re.fullmatch(r"\s*(-?\d*)\s*:\s*(-?\d*)\s*", str(spec))
+    if not m:
+        raise LipcapError(f"--frames {spec!r}: expected A:B (frame numbers, B excluded)")
+    a = int(m.group(1)) if m.group(1) else None
+    b = int(m.group(2)) if m.group(2) else None
+    return [f for f in frames if (a is None or f >= a) and (b is None or f < b)]
+
+
+def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", executor=None, progress: bool = True,
+                     save_depth: bool = False, stride: int = 1, volume_mm=None, redo: bool = False,
+                     out: str = "surfaces", depth_out: str = "depth", confidence_out: str = "confidence") -> dict:
+    """Reconstruct every (remaining) frame of a take.
+
+    Parameters
+    ----------
+    take : path-like
+    frames : str or list of int, optional
+        ``"A:B"`` (frame numbers ``A <= f < B``) or explicit numbers.
+    jobs : int, optional
+        Worker processes (all CPUs by default).
+    matcher : {"ours", "sgbm"}
+    executor : concurrent.futures.Executor, optional
+    save_depth : bool
+        Also write depth and confidence maps on the reference cameras' grids.
+    stride : int
+        Mesh grid step in pixels.
+    redo : bool
+        Recompute frames that are already finished.
+    out, depth_out, confidence_out : str
+        Output folder names inside the take.
+
+    Returns
+    -------
+    dict
+        ``done`` (frames computed now), ``skipped`` (already finished),
+        ``failures`` (list of ``{"frame", "error"}``), ``quality_path``.
+    """
+    from lipcap.parallel import run_tasks
+
+    take = Path(take)
+    if not take.is_dir():
+        raise LipcapError(f"{take}: take folder not found")
+    if matcher not in ("ours", "sgbm"):
+        raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
+    all_frames = list_frames(take)
+    if not all_frames:
+        raise LipcapError(f"{take / 'images'}: no frames (<frame:06d>.png) found")
+    chosen = _parse_frames(frames, all_frames) if not isinstance(frames, (list, tuple)) else [f for f in frames]
+    outdir = take / out
+
+    def finished(f):
+        return (outdir / f"{f:06d}.ply").is_file() and (outdir / f"{f:06d}.json").is_file()
+
+    todo = [f for f in chosen if redo or not finished(f)]
+    skipped = [f for f in chosen if f not in todo]
+    tasks = [{"take": str(take), "frame": f, "matcher": matcher, "stride": int(stride), "save_depth": bool(save_depth),
+              "volume_mm": volume_mm, "out": out, "depth_out": depth_out, "confidence_out": confidence_out}
+             for f in todo]
+    if tasks:
+        # compile the numba kernels once here rather than in every worker at the same time
+        from capture import match  # noqa: F401
+    results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
+    failures = []
+    for t, _, e in results:
+        if e is not None:
+            msg = str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}"
+            failures.append({"frame": t["frame"], "error": msg})
+    quality = []
+    for f in all_frames:
+        p = outdir / f"{f:06d}.json"
+        if p.is_file():
+            try:
+                quality.append(load_json(p))
+            except LipcapError:
+                pass
+    qpath = outdir / "quality.json"
+    if quality or failures:
+        save_json(qpath, {"frames": quality, "failures": failures})
+    return {"done": [t["frame"] for t, _, e in results if e is None], "skipped": skipped,
+            "failures": failures, "quality_path": str(qpath)}
