@@ -1,0 +1,66 @@
+"""``lipcap rig speech`` (the synthetic talker) and ``lipcap bench generator``."""
+
+from __future__ import annotations
+
+__all__ = ["register", "register_bench"]
+
+
+def register(rig_sub) -> None:
+    p = rig_sub.add_parser(
+        "speech", help="generate synthetic speech lip motion (a mesh sequence with ground truth)",
+        description="Read corpus sentences with a synthetic talker and stream the face mesh sequence to disk, "
+                    "with phone labels and per-frame ground truth (articulatory parameters, aperture, "
+                    "protrusion, phase, head pose).")
+    p.add_argument("--minutes", type=float, default=None, help="recording length in minutes (default 8 unless --seconds)")
+    p.add_argument("--seconds", type=float, default=None, help="recording length in seconds (added to --minutes)")
+    p.add_argument("--seed", type=int, default=0, help="sentence order and every random variation (default 0)")
+    p.add_argument("--out", required=True, help="output mesh-sequence folder")
+    p.add_argument("--vertices", type=int, default=4261, help="mesh vertex count (default 4261, the paper's)")
+    p.add_argument("--overwrite", action="store_true", help="regenerate even if OUT already holds this recording")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_speech)
+
+
+def _speech(args) -> int:
+    import json
+    import time
+
+    from lipcap.meshseq import MeshSequence
+    from sample_rigs.speech import generate
+
+    t0 = time.perf_counter()
+    out = generate(args.out, minutes=args.minutes, seconds=args.seconds, seed=args.seed, n_vertices=args.vertices,
+                   progress=not args.no_progress, overwrite=args.overwrite)
+    seq = MeshSequence(out)
+    summary = {"out": str(out), "frames": seq.n_frames, "vertices": seq.n_vertices, "sentences": len(seq.sentences),
+               "seconds_of_speech": seq.n_frames / seq.fps, "wall_seconds": round(time.perf_counter() - t0, 2)}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {summary['frames']} frames ({summary['seconds_of_speech']:.1f} s, {summary['sentences']} sentences) "
+              f"of a {summary['vertices']}-vertex face to {out}")
+    return 0
+
+
+def register_bench(bench_sub) -> None:
+    p = bench_sub.add_parser(
+        "generator", help="speed and memory of the synthetic talker",
+        description="Generate a recording (8 minutes, 4,261 vertices by default) and report frames per second and "
+                    "peak memory, with the ground-truth floors checked on the result; the baseline is a "
+                    "per-frame evaluation of the same model measured in the same run.")
+    p.add_argument("--minutes", type=float, default=8.0, help="recording length (default 8, the paper's)")
+    p.add_argument("--vertices", type=int, default=4261)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="folder for the recording (default: a temporary folder, removed)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_bench)
+
+
+def _bench(args) -> int:
+    from sample_rigs.bench_generator import run_bench
+
+    from lipcap.benchutil import emit
+
+    emit(run_bench(minutes=args.minutes, n_vertices=args.vertices, seed=args.seed, out=args.out), args.json)
+    return 0
