@@ -1,0 +1,322 @@
+"""The distance matrix D of G and its PCA: the task space Y (paper, section 3.1).
+
+The paper forms ``D_ij = |G_i - G_j|`` (euclidean) and decomposes D "using
+another iteration of PCA". Two readings are implemented:
+
+``method="pca"`` (default, the paper's wording)
+    PCA of the rows of D: every frame is described by its vector of distances
+    to all training frames; these row vectors are centred by the column means
+    ``m`` of D and projected on the leading eigenvectors V of the covariance
+    ``Dc^T Dc / (n - 1)`` with ``Dc = J D`` (J the centring matrix). A
+    frame's task-space coordinates are ``y = (d - m) V`` for its distance row
+    ``d``. Because distances (not squared distances) enter, Y is a *nonlinear*
+    function of G: this is what bends the shape+velocity cloud into the
+    paraboloid the paper shows.
+``method="mds"``
+    Classical metric MDS / principal coordinates (Gower 1966) of the
+    double-centred squared distances ``B = -1/2 J (D o D) J``. For euclidean
+    distances this reproduces a PCA of G itself (a rotation of G), so it is
+    linear in G; it is offered for comparison (the paper's footnote 2).
+
+Both are computed without ever holding D in float64: D is built in row
+blocks (Gram trick ``|g_i|^2 + |g_j|^2 - 2 g_i . g_j`` in float64 BLAS, then
+stored in float32, 3.3 GB at 28,800 frames) and the leading eigenpairs are
+found by block subspace iteration over matrix products with D.
+
+With ``landmarks=M`` only the distances to M training frames drawn uniformly
+at random are used: for ``pca`` the rows of the N x M matrix are used as the
+features (column sampling: ``Dc Dc^T ~ (N/M) Dc_L Dc_L^T``, so the scores are
+scaled by ``sqrt(N/M)``; Nystrom-type approximation); for ``mds`` it is
+landmark MDS (de Silva and Tenenbaum 2004). Memory and time grow as N x M.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lipcap.errors import LipcapError
+
+from ._blas import eigh, qr, single_thread
+
+__all__ = ["pairwise_distances", "distance_matrix", "top_eigenpairs", "TaskSpace", "procrustes_error"]
+
+
+def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float32, progress: bool = False, desc: str = "distances"):
+    """Euclidean distances between the rows of A [n, d] and B [m, d], in blocks.
+
+    Computed in float64 with the Gram trick per block of rows of A, stored
+    as ``dtype`` (float32 by default).
+    """
+    from tqdm import tqdm
+
+    A = np.asarray(A, np.float64)
+    B = np.asarray(B, np.float64)
+    if out is None:
+        out = np.empty((A.shape[0], B.shape[0]), dtype)
+    bsq = np.einsum("ij,ij->i", B, B)
+    with tqdm(total=A.shape[0], desc=desc, unit="row", disable=not progress, leave=False) as bar:
+        for a in range(0, A.shape[0], block_size):
+            Ab = A[a : a + block_size]
+            d2 = Ab @ B.T
+            d2 *= -2.0
+            d2 += np.einsum("ij,ij->i", Ab, Ab)[:, None]
+            d2 += bsq[None, :]
+            np.maximum(d2, 0.0, out=d2)
+            np.sqrt(d2, out=d2)
+            out[a : a + Ab.shape[0]] = d2
+            bar.update(Ab.shape[0])
+    return out
+
+
+def distance_matrix(G, *, block_size: int = 1024, progress: bool = False):
+    """The symmetric n x n euclidean distance matrix of the rows of G, float32."""
+    D = pairwise_distances(G, G, block_size=block_size, progress=progress, desc="distance matrix")
+    np.fill_diagonal(D, 0.0)
+    return D
+
+
+def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: int = 200, tol: float = 1e-10,
+                   random_state=0, progress: bool = False):
+    """Leading eigenpairs of a symmetric positive semi-definite operator.
+
+    Parameters
+    ----------
+    matmat : callable
+        ``matmat(X [n, p] float64) -> A X [n, p]``.
+    n, k : int
+        Size of A and number of eigenpairs.
+    tol : float
+        Stop when the residuals ``|A v - lambda v|`` of the k leading Ritz pairs
+        are all below ``tol * lambda_1``.
+
+    Returns
+    -------
+    w : ndarray [k] (decreasing), V : ndarray [n, k] orthonormal
+    n_iter : int
+
+    Notes
+    -----
+    Block subspace iteration with Rayleigh-Ritz at every step (Saad,
+    "Numerical methods for large eigenvalue problems", ch. 5), one block
+    product per iteration; used instead of ARPACK (``eigsh``) because a block
+    product with the 3.3 GB matrix D costs about what a single vector does.
+    """
+    from tqdm import tqdm
+
+    k = int(min(k, n))
+    p = int(min(n, k + oversamples))
+    rng = np.random.default_rng(random_state)
+    Q, _ = qr(rng.standard_normal((n, p)))
+    AQ = matmat(Q)
+    w = V = None
+    it = 0
+    with tqdm(total=max_iter, desc="task-space eigenvectors", disable=not progress, leave=False) as bar:
+        for it in range(1, max_iter + 1):
+            T = Q.T @ AQ
+            T = 0.5 * (T + T.T)
+            w, W = eigh(T)
+            order = np.argsort(w)[::-1]
+            w, W = w[order], W[:, order]
+            V = Q @ W
+            AV = AQ @ W
+            res = np.linalg.norm(AV[:, :k] - V[:, :k] * w[:k], axis=0)
+            bar.update(1)
+            if res.max() <= tol * max(abs(w[0]), 1e-300) or it == max_iter:
+                break
+            Q, _ = qr(AV)
+            AQ = matmat(Q)
+    return w[:k], V[:, :k], it
+
+
+def procrustes_error(Y_approx, Y_exact):
+    """Relative Frobenius error of ``Y_approx`` after the best orthogonal alignment to ``Y_exact``."""
+    from scipy.linalg import orthogonal_procrustes
+
+    A = np.asarray(Y_approx, np.float64)
+    B = np.asarray(Y_exact, np.float64)
+    A = A - A.mean(0)
+    B = B - B.mean(0)
+    with single_thread():
+        R, _ = orthogonal_procrustes(A, B)
+    return float(np.linalg.norm(A @ R - B) / max(np.linalg.norm(B), 1e-300))
+
+
+class TaskSpace:
+    """PCA of the distance matrix of G, with out-of-sample projection.
+
+    Parameters
+    ----------
+    n_components : int
+        Dimensions of Y kept.
+    method : {"pca", "mds"}
+        See the module notes.
+    landmarks : int, optional
+        Use distances to this many training frames only.
+    block_size, tol, random_state, progress
+        Options of the blockwise computation and the eigensolver.
+
+    Attributes
+    ----------
+    reference_ : ndarray [m, dG] float64
+        The training rows of G distances are measured to (all, or the landmarks).
+    landmark_index_ : ndarray [m] int64 or None
+    centre_ : ndarray [m] float64
+        Column means of D (``pca``) or of D o D (``mds``).
+    basis_ : ndarray [m, n_components] float64
+        ``y = (d ** power_ - centre_) @ basis_``.
+    power_ : int
+        1 for ``pca``, 2 for ``mds``.
+    eigenvalues_ : ndarray [n_components]
+        Variance of Y along each axis.
+    total_variance_ : float
+        Total variance of the decomposed matrix (the denominator of
+        ``explained_variance_ratio_``).
+    explained_variance_ratio_ : ndarray [n_components]
+    Y_ : ndarray [n, n_components] float32
+        Training coordinates.
+    n_iter_ : int
+    """
+
+    def __init__(self, n_components: int = 10, *, method: str = "pca", landmarks: int | None = None,
+                 block_size: int = 1024, tol: float = 1e-6, max_iter: int = 100, random_state=0, progress: bool = False):
+        if method not in ("pca", "mds"):
+            raise LipcapError(f"unknown task-space method {method!r} (use 'pca' or 'mds')")
+        self.n_components = int(n_components)
+        self.method = method
+        self.landmarks = None if not landmarks else int(landmarks)
+        self.block_size = int(block_size)
+        self.tol = float(tol)
+        self.max_iter = int(max_iter)
+        self.random_state = random_state
+        self.progress = progress
+
+    def fit(self, G, *, keep_distances: bool = False):
+        """Fit on the training rows of G [n, dG]; ``Y_`` holds their coordinates."""
+        G = np.asarray(G, np.float64)
+        n = G.shape[0]
+        if n < 3:
+            raise LipcapError(f"the task space needs at least 3 frames, got {n}")
+        k = min(self.n_components, n - 1)
+        self.power_ = 1 if self.method == "pca" else 2
+        self.distances_ = None
+        if self.landmarks is None or self.landmarks >= n:
+            self.landmark_index_ = None
+            self._fit_exact(G, k, keep_distances)
+        else:
+            if self.landmarks <= k:
+                raise LipcapError(f"--landmarks {self.landmarks} must exceed the task-space dimensions ({k})")
+            rng = np.random.default_rng(self.random_state)
+            self.landmark_index_ = np.sort(rng.choice(n, self.landmarks, replace=False))
+            self._fit_landmarks(G, k)
+        self.explained_variance_ratio_ = self.eigenvalues_ / max(self.total_variance_, 1e-300)
+        return self
+
+    def _fit_exact(self, G, k, keep):
+        n = G.shape[0]
+        D = distance_matrix(G, block_size=self.block_size, progress=self.progress)
+        self.reference_ = G
+        if self.method == "pca":
+            m = D.mean(axis=0, dtype=np.float64)
+
+            def matmat(X):  # D J D X, D symmetric
+                P = D @ X.astype(np.float32)
+                P = P.astype(np.float64)
+                P -= P.mean(0)
+                return (D @ P.astype(np.float32)).astype(np.float64)
+
+            w, V, it = top_eigenpairs(matmat, n, k, tol=self.tol, max_iter=self.max_iter,
+                                      random_state=self.random_state, progress=self.progress)
+            sq = 0.0
+            for a in range(0, n, self.block_size):
+                sq += float(np.einsum("ij,ij->", D[a : a + self.block_size], D[a : a + self.block_size], dtype=np.float64))
+            self.total_variance_ = (sq - n * float(m @ m)) / (n - 1)
+            self.eigenvalues_ = np.maximum(w, 0) / (n - 1)
+            self.centre_ = m
+            self.basis_ = V
+        else:
+            D2mean = np.zeros(n)
+            for a in range(0, n, self.block_size):
+                blk = D[a : a + self.block_size].astype(np.float64) ** 2
+                D2mean += blk.sum(0)
+            D2mean /= n
+
+            def matmat(X):  # -1/2 J (D o D) J X, in blocks of rows
+                Xc = X - X.mean(0)
+                out = np.empty_like(Xc)
+                for a in range(0, n, self.block_size):
+                    blk = D[a : a + self.block_size].astype(np.float64)
+                    blk *= blk
+                    out[a : a + blk.shape[0]] = blk @ Xc
+                out -= out.mean(0)
+                return -0.5 * out
+
+            w, U, it = top_eigenpairs(matmat, n, k, tol=self.tol, max_iter=self.max_iter,
+                                      random_state=self.random_state, progress=self.progress)
+            w = np.maximum(w, 1e-300)
+            self.total_variance_ = float(D2mean.sum() / (2 * n)) * n / (n - 1)
+            self.eigenvalues_ = w / (n - 1)
+            self.centre_ = D2mean
+            self.basis_ = -0.5 * U / np.sqrt(w)
+        self.n_iter_ = it
+        self.Y_ = self._project_distances(D).astype(np.float32)
+        if keep:
+            self.distances_ = D
+
+    def _fit_landmarks(self, G, k):
+        n = G.shape[0]
+        L = self.landmark_index_
+        M = L.size
+        self.reference_ = G[L]
+        DL = pairwise_distances(G, self.reference_, block_size=self.block_size, progress=self.progress,
+                                desc="landmark distances")
+        if self.method == "pca":
+            m = DL.mean(axis=0, dtype=np.float64)
+            C = np.zeros((M, M))
+            for a in range(0, n, self.block_size):
+                blk = DL[a : a + self.block_size].astype(np.float64) - m
+                C += blk.T @ blk
+            w, V = eigh(C)
+            order = np.argsort(w)[::-1][:k]
+            scale = np.sqrt(n / M)
+            self.centre_ = m
+            self.basis_ = V[:, order] * scale
+            self.eigenvalues_ = np.maximum(w[order], 0) * (n / M) / (n - 1)
+            self.total_variance_ = float(np.trace(C)) * (n / M) / (n - 1)
+        else:
+            DLL = DL[L].astype(np.float64) ** 2
+            J = np.eye(M) - 1.0 / M
+            B = -0.5 * J @ DLL @ J
+            w, U = eigh(0.5 * (B + B.T))
+            order = np.argsort(w)[::-1][:k]
+            w, U = np.maximum(w[order], 1e-300), U[:, order]
+            self.centre_ = DLL.mean(0)
+            self.basis_ = -0.5 * U / np.sqrt(w)
+            self.eigenvalues_ = w / (M - 1)
+            self.total_variance_ = float(np.trace(B)) / (M - 1)
+        self.n_iter_ = 0
+        self.Y_ = self._project_distances(DL).astype(np.float32)
+
+    def _project_distances(self, D):
+        out = np.empty((D.shape[0], self.basis_.shape[1]))
+        for a in range(0, D.shape[0], self.block_size):
+            blk = D[a : a + self.block_size].astype(np.float64)
+            if self.power_ == 2:
+                blk *= blk
+            blk -= self.centre_
+            out[a : a + blk.shape[0]] = blk @ self.basis_
+        return out
+
+    def transform(self, G):
+        """Task-space coordinates of new rows of G (out-of-sample projection).
+
+        Distances to the training rows (or landmarks) are computed in float64
+        and pass through the same centring and basis as the training frames.
+        """
+        G = np.asarray(G, np.float64)
+        if G.ndim != 2 or G.shape[1] != self.reference_.shape[1]:
+            raise LipcapError(f"G rows must have {self.reference_.shape[1]} columns, got shape {G.shape}")
+        out = np.empty((G.shape[0], self.basis_.shape[1]))
+        for a in range(0, G.shape[0], self.block_size):
+            d = pairwise_distances(G[a : a + self.block_size], self.reference_, dtype=np.float64)
+            out[a : a + d.shape[0]] = self._project_distances(d)
+        return out

@@ -1,0 +1,278 @@
+"""Out-of-core PCA of the frame matrix F: EM-PCA and block subspace iteration.
+
+Both methods see the data only through passes over row blocks (frames), so F
+(frames x 3V, 1.5 GB in float32 at the paper's scale) is read in chunks from
+the memory-mapped sequence and never copied whole, and never in float64.
+Each pass costs two float32 matrix products per block; everything of size
+k x k or 3V x k is accumulated in float64.
+
+* :func:`em_pca` is the EM algorithm for PCA in its zero-noise limit
+  (Roweis 1998), the method the paper uses.
+* :func:`subspace_pca` is randomized block subspace (power) iteration with
+  oversampling and a Rayleigh-Ritz step (Halko, Martinsson and Tropp 2011),
+  the same algorithm as scikit-learn's randomized solver, but one pass per
+  power iteration and out-of-core.
+
+Both end with a Rayleigh-Ritz pass that rotates the basis onto the principal
+axes and returns the projections ``Fx`` of the training frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._blas import eigh, qr, single_thread
+
+__all__ = ["PCAResult", "em_pca", "subspace_pca", "principal_angles", "as_blocks"]
+
+
+@dataclass
+class PCAResult:
+    """Principal axes of a data matrix.
+
+    Attributes
+    ----------
+    components : ndarray [k, D] float64, orthonormal rows, by decreasing variance
+    explained_variance : ndarray [k] float64 (divided by ``n - 1``)
+    total_variance : float, the sum of all variances of the data
+    projections : ndarray [n, k] float64, the centred data on the components
+    n_iter : int, passes used by the iteration (the final pass not counted)
+    converged : bool
+    """
+
+    components: np.ndarray
+    explained_variance: np.ndarray
+    total_variance: float
+    projections: np.ndarray
+    n_iter: int
+    converged: bool
+
+
+def as_blocks(data, *, block_size: int = 2048, mean=None):
+    """Wrap an in-memory [n, D] array as a block source (centred by ``mean``).
+
+    Returns a callable that yields ``(start, float32 block)`` on each call,
+    the interface every function here takes.
+    """
+    X = np.asarray(data)
+    m = None if mean is None else np.asarray(mean, dtype=np.float32)
+
+    def blocks():
+        for a in range(0, X.shape[0], block_size):
+            b = np.asarray(X[a : a + block_size], dtype=np.float32)
+            yield a, (b - m if m is not None else b)
+
+    blocks.n_samples, blocks.n_features = X.shape
+    return blocks
+
+
+def principal_angles(A, B):
+    """Principal angles (radians, ascending) between the row spaces of A and B."""
+    from scipy.linalg import subspace_angles
+
+    with single_thread():
+        return np.sort(subspace_angles(np.asarray(A, np.float64).T, np.asarray(B, np.float64).T))
+
+
+def _random_start(D, k, random_state):
+    rng = np.random.default_rng(random_state)
+    return rng.standard_normal((D, k))
+
+
+def _pass_products(blocks, C32, progress, desc, n):
+    """One pass: S = Y^T (Y C) and the total sum of squares of Y."""
+    from tqdm import tqdm
+
+    S = np.zeros((C32.shape[0], C32.shape[1]))
+    ss = 0.0
+    with tqdm(total=n, desc=desc, unit="frame", disable=not progress, leave=False) as bar:
+        for _, Yb in blocks():
+            Z = Yb @ C32
+            S += Yb.T @ Z
+            ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
+            bar.update(Yb.shape[0])
+    return S, ss
+
+
+def _ritz(blocks, Q, n, progress):
+    """Final pass: project on the orthonormal basis Q [D, p], rotate to principal axes.
+
+    The projections are computed in float64 so that they equal, to rounding,
+    ``(frame - mean) @ components.T`` computed later for a single frame.
+    """
+    from tqdm import tqdm
+
+    Z = np.empty((n, Q.shape[1]))
+    T = np.zeros((Q.shape[1], Q.shape[1]))
+    with tqdm(total=n, desc="pca: project", unit="frame", disable=not progress, leave=False) as bar:
+        for a, Yb in blocks():
+            Zb = Yb.astype(np.float64) @ Q
+            Z[a : a + Yb.shape[0]] = Zb
+            T += Zb.T @ Zb
+            bar.update(Yb.shape[0])
+    w, W = eigh(T)
+    order = np.argsort(w)[::-1]
+    w, W = w[order], W[:, order]
+    comps = (Q @ W).T
+    # deterministic signs: largest-magnitude loading positive (as scikit-learn's svd_flip)
+    sgn = np.sign(comps[np.arange(comps.shape[0]), np.abs(comps).argmax(1)])
+    sgn[sgn == 0] = 1
+    comps *= sgn[:, None]
+    W = W * sgn
+    return comps, np.maximum(w, 0) / max(n - 1, 1), Z @ W
+
+
+def _n_holding(var, fraction):
+    c = np.cumsum(var) / max(var.sum(), 1e-300)
+    return int(min(len(var), np.searchsorted(c, fraction) + 1))
+
+
+def _ritz_from_products(C, S):
+    """Ritz values/vectors of Y^T Y in span(C), given S = Y^T Y C (no extra pass)."""
+    Q, Rq = qr(C)
+    # Q^T (Y^T Y) Q = Rq^-T C^T S Rq^-1
+    with single_thread():
+        Rinv = np.linalg.inv(Rq)
+    T = Rinv.T @ (C.T @ S) @ Rinv
+    T = 0.5 * (T + T.T)
+    w, W = eigh(T)
+    order = np.argsort(w)[::-1]
+    return w[order], Q @ W[:, order]
+
+
+def _converged(prev, cur, m, tol):
+    if prev is None:
+        return False, np.inf
+    ang = principal_angles(prev[:, :m].T, cur[:, :m].T)
+    return bool(ang.max() < tol), float(ang.max())
+
+
+def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 1e-4, fraction: float = 0.99,
+           random_state=0, progress: bool = False) -> PCAResult:
+    """Principal components by the EM algorithm for PCA (zero-noise limit).
+
+    Parameters
+    ----------
+    blocks : callable
+        Yields ``(start, block [b, D] float32)`` of *centred* data on each call
+        (see :func:`as_blocks`); needs attributes ``n_samples``, ``n_features``.
+    n_components : int
+    max_iter : int
+        Maximum number of EM iterations (passes over the data).
+    tol : float
+        Stop when the largest principal angle (radians) between successive
+        estimates of the subspace of the components holding ``fraction`` of the
+        recovered variance falls below ``tol``.
+    fraction : float
+    random_state : int
+
+    Returns
+    -------
+    PCAResult
+
+    Notes
+    -----
+    With Y the centred data (frames as rows) and C [D, k] the current basis,
+    the E step solves for the latent coordinates ``X = Y C (C^T C)^-1`` and the
+    M step re-estimates ``C = Y^T X (X^T X)^-1``. Both sums over frames are
+    accumulated in one pass per iteration. The span of C converges to the
+    principal subspace; a last Rayleigh-Ritz pass orthonormalises it and
+    rotates it onto the principal axes. The convergence check uses the Ritz
+    vectors of each iterate, obtained from the M-step sums at no extra pass.
+
+    References
+    ----------
+    S. Roweis, "EM algorithms for PCA and SPCA", NIPS 10 (1998).
+    """
+    from tqdm import tqdm
+
+    n, D = blocks.n_samples, blocks.n_features
+    k = int(min(n_components, n, D))
+    C = _random_start(D, k, random_state)
+    prev = None
+    converged = False
+    it = 0
+    ss = 0.0
+    for it in range(1, max_iter + 1):
+        with single_thread():
+            M = np.linalg.inv(C.T @ C)
+        CM = np.ascontiguousarray(C @ M, dtype=np.float32)  # E step folded in: X_b = Y_b C M
+        YtX = np.zeros((D, k))
+        XtX = np.zeros((k, k))
+        ss = 0.0
+        with tqdm(total=n, desc=f"em-pca {it}", unit="frame", disable=not progress, leave=False) as bar:
+            for _, Yb in blocks():
+                Xb = Yb @ CM
+                YtX += Yb.T @ Xb
+                Xb64 = Xb.astype(np.float64)
+                XtX += Xb64.T @ Xb64
+                ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
+                bar.update(Yb.shape[0])
+        # Ritz vectors of the current iterate: Y^T Y C = YtX M^-1
+        with single_thread():
+            Minv, XtXinv = np.linalg.inv(M), np.linalg.inv(XtX)
+        w, V = _ritz_from_products(C, YtX @ Minv)
+        C = YtX @ XtXinv  # M step
+        m = _n_holding(np.maximum(w, 0), fraction)
+        converged, _ = _converged(prev, V, m, tol)
+        prev = V
+        if converged:
+            break
+    Q, _ = qr(C)
+    comps, var, proj = _ritz(blocks, Q, n, progress)
+    return PCAResult(comps, var, ss / max(n - 1, 1), proj, it, converged)
+
+
+def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_iter: int = 10, tol: float = 1e-4,
+                 fraction: float = 0.99, random_state=0, progress: bool = False) -> PCAResult:
+    """Principal components by randomized block subspace iteration, out-of-core.
+
+    Parameters
+    ----------
+    blocks : callable
+        As for :func:`em_pca`.
+    n_components : int
+    oversamples : int
+        Extra basis vectors carried through the iteration; they speed up the
+        convergence of the leading components.
+    max_iter : int
+        Maximum number of power iterations (one pass over the data each).
+    tol, fraction : float
+        As for :func:`em_pca`.
+
+    Returns
+    -------
+    PCAResult
+
+    Notes
+    -----
+    Starts from a Gaussian random basis, repeats ``Q <- orth(Y^T Y Q)`` with
+    one pass per iteration (both products of a block in the same pass), and
+    ends with a Rayleigh-Ritz pass.
+
+    References
+    ----------
+    N. Halko, P.-G. Martinsson, J. A. Tropp, "Finding structure with
+    randomness", SIAM Review 53 (2011), algorithm 4.4.
+    """
+    n, D = blocks.n_samples, blocks.n_features
+    k = int(min(n_components, n, D))
+    p = int(min(k + oversamples, n, D))
+    Q, _ = qr(_random_start(D, p, random_state))
+    prev = None
+    converged = False
+    it = 0
+    ss = 0.0
+    for it in range(1, max_iter + 1):
+        S, ss = _pass_products(blocks, np.ascontiguousarray(Q, dtype=np.float32), progress, f"pca {it}", n)
+        w, V = _ritz_from_products(Q, S)
+        m = _n_holding(np.maximum(w[:k], 0), fraction)
+        converged, _ = _converged(prev, V, m, tol)
+        prev = V
+        Q, _ = qr(S)
+        if converged:
+            break
+    comps, var, proj = _ritz(blocks, Q, n, progress)
+    return PCAResult(comps[:k], var[:k], ss / max(n - 1, 1), proj[:, :k], it, converged)

@@ -1,0 +1,535 @@
+"""The visual speech manifold as one fitted, saveable estimator.
+
+:class:`ManifoldModel` chains the steps of the paper's sections 3.1-3.3 and 5:
+rigid stabilisation, PCA of the frames (X), shape+velocity matrix G, PCA of
+its distance matrix (the task space Y), K-means states and their directed
+transition graph, the local tangent space with the four-way phase of every
+frame, and the phone mid-point clusters.
+
+It is saved as a folder of ``.npy`` arrays and ``model.json`` (never a
+pickle); the training frames themselves are not copied into it but read
+back from the source sequences through the stored rigid transforms.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.atomic import atomic_dir, load_json, load_npy, save_json, save_npy
+from lipcap.errors import LipcapError
+
+from .gmatrix import GScaling, n_holding, sentence_velocities
+from .stabilise import apply_rigid, kabsch
+
+__all__ = ["ManifoldModel", "FORMAT", "VERSION"]
+
+FORMAT = "lipcap-manifold"
+VERSION = 1
+
+# arrays saved as <name>.npy (attribute name without the trailing underscore)
+_ARRAYS = (
+    "mean_", "components_", "explained_variance_", "explained_variance_ratio_", "Fx_", "mu_", "mu_vel_",
+    "Y_", "y_variance_ratio_", "y_eigenvalues_", "labels_", "centers_", "transition_counts_", "adjacency_",
+    "frame_sentence_", "faces_", "rigid_R_", "rigid_t_", "stabilise_residual_mm_", "reference_",
+    "s_", "v_", "phases_", "opening_weights_", "phone_frames_", "ts_reference_", "ts_centre_", "ts_basis_", "ts_landmarks_",
+)
+
+
+def _open(seq):
+    from lipcap.meshseq import MeshSequence
+
+    return seq if isinstance(seq, MeshSequence) else MeshSequence(seq)
+
+
+class ManifoldModel:
+    """The visual speech manifold of registered mesh sequences.
+
+    Parameters
+    ----------
+    n_components : int
+        X components computed (100, as the paper).
+    pca_method : {"subspace", "em"}
+        Out-of-core PCA: randomized block subspace iteration (default) or the
+        EM algorithm for PCA (Roweis 1998).
+    x_fraction : float
+        ``n_x_`` is the number of leading X components holding this fraction
+        of the recovered variance (0.99, as the paper) unless ``n_x`` is given.
+    n_x : int, optional
+    n_y : int
+        Task-space dimensions kept.
+    method : {"pca", "mds"}
+        PCA of the rows of D (the paper's wording, default) or classical MDS
+        (see :mod:`manifold.distance`).
+    landmarks : int, optional
+        Distances to this many training frames only (scales past n x n).
+    n_states : int
+        K-means states.
+    state_dims : int
+        Leading Y dimensions used for states, tangents and phases (3).
+    chunk_size : int
+        Frames per block read from the sequences.
+    random_state : int
+    progress : bool
+        tqdm progress bars.
+
+    Attributes
+    ----------
+    See ``docs/manifold.md``: ``mean_``, ``components_``, ``explained_variance_``,
+    ``explained_variance_ratio_``, ``n_x_``, ``Fx_``, ``alpha_``, ``beta_``,
+    ``mu_``, ``mu_vel_``, ``Y_``, ``y_variance_ratio_``, ``labels_``,
+    ``centers_``, ``transition_counts_``, ``adjacency_``, ``frame_sentence_``,
+    ``sentence_ids_``, ``sources_``, ``faces_``, ``groups_``, ``n_vertices_``,
+    ``s_``, ``v_``, ``S_``, ``V_``, ``phases_``, ``phone_midpoints_``,
+    ``phone_means_``, ``phone_covariances_``, ``bilabial_``, ``timings_``.
+    """
+
+    def __init__(self, n_components: int = 100, *, pca_method: str = "subspace", x_fraction: float = 0.99,
+                 n_x: int | None = None, n_y: int = 10, method: str = "pca", landmarks: int | None = None,
+                 n_states: int = 200, state_dims: int = 3, chunk_size: int = 1024, random_state=0,
+                 progress: bool = False):
+        self.n_components = int(n_components)
+        self.pca_method = pca_method
+        self.x_fraction = float(x_fraction)
+        self.n_x = n_x
+        self.n_y = int(n_y)
+        self.method = method
+        self.landmarks = landmarks
+        self.n_states = int(n_states)
+        self.state_dims = int(state_dims)
+        self.chunk_size = int(chunk_size)
+        self.random_state = random_state
+        self.progress = progress
+
+    def get_params(self) -> dict:
+        return {k: getattr(self, k) for k in (
+            "n_components", "pca_method", "x_fraction", "n_x", "n_y", "method", "landmarks", "n_states",
+            "state_dims", "chunk_size", "random_state")}
+
+    # -- fitting ----------------------------------------------------------------------
+    def _check_params(self, n_frames):
+        if self.pca_method not in ("subspace", "em"):
+            raise LipcapError(f"unknown PCA method {self.pca_method!r} (use 'subspace' or 'em')")
+        if self.method not in ("pca", "mds"):
+            raise LipcapError(f"unknown task-space method {self.method!r} (use 'pca' or 'mds')")
+        if self.n_components < 1:
+            raise LipcapError(f"--components must be at least 1, got {self.n_components}")
+        if self.state_dims < 1 or self.state_dims > self.n_y:
+            raise LipcapError(f"state dimensions ({self.state_dims}) must be between 1 and the task-space dimensions ({self.n_y})")
+        if self.n_states < 1:
+            raise LipcapError(f"--states must be at least 1, got {self.n_states}")
+        if n_frames < self.n_states:
+            raise LipcapError(f"the training sequences hold {n_frames} frames, fewer than the {self.n_states} states asked for; use fewer states (--states)")
+        if self.landmarks is not None and self.landmarks < 1:
+            raise LipcapError(f"--landmarks must be positive, got {self.landmarks}")
+
+    def fit(self, sequences, y=None):
+        """Build the manifold from one or more mesh sequences (paths or :class:`MeshSequence`)."""
+        from .distance import TaskSpace
+        from .empca import em_pca, subspace_pca
+        from .phones import bilabial_comparison, phone_clusters, phone_midpoints
+        from .stabilise import StabilisedFrames
+        from .states import fit_states, transition_counts
+        from .tangent import classify_phases, global_directions, local_tangents
+
+        if isinstance(sequences, (str, Path)) or hasattr(sequences, "vertices"):
+            sequences = [sequences]
+        seqs = [_open(s) for s in sequences]
+        self._check_params(sum(s.n_frames for s in seqs))
+        self.timings_ = {}
+
+        @contextlib.contextmanager
+        def step(name):
+            t0 = time.perf_counter()
+            yield
+            self.timings_[name] = time.perf_counter() - t0
+
+        with step("stabilise"):
+            src = StabilisedFrames(seqs, group="upper_face")
+            src.fit(chunk_size=self.chunk_size, progress=self.progress)
+        self._seqs = seqs
+        self.n_vertices_ = int(src.n_vertices)
+        self.faces_ = np.asarray(seqs[0].faces, np.int32)
+        self.groups_ = {k: np.asarray(v, np.int64) for k, v in seqs[0].groups.items()}
+        self.reference_ = src.reference_
+        self.rigid_R_, self.rigid_t_ = src.R_, src.t_
+        self.stabilise_residual_mm_ = src.residual_mm_
+        self.mean_ = src.mean_
+        self.sources_ = [{"path": r.path, "start": r.start, "stop": r.stop} for r in src.sources()]
+        self.fps_ = float(seqs[0].fps)
+        # sentences: ids unique across sequences (prefixed with the sequence index on a clash)
+        ids = [s.id for q in seqs for s in q.sentences]
+        clash = len(set(ids)) != len(ids)
+        self.sentence_ids_ = [f"{k}:{s.id}" if clash else s.id for k, q in enumerate(seqs) for s in q.sentences]
+        fs, base = [], 0
+        for q in seqs:
+            fs.append(np.asarray(q.frame_sentence, np.int64) + base)
+            base += len(q.sentences)
+        self.frame_sentence_ = np.concatenate(fs).astype(np.int32)
+
+        with step("pca"):
+            def blocks():
+                return src.chunks(self.chunk_size, centred=True)
+
+            blocks.n_samples, blocks.n_features = src.n_frames, src.n_features
+            fn = subspace_pca if self.pca_method == "subspace" else em_pca
+            res = fn(blocks, self.n_components, random_state=self.random_state, progress=self.progress)
+        comps = res.components
+        Fx = res.projections
+        self.pca_iterations_ = int(res.n_iter)
+        self.pca_converged_ = bool(res.converged)
+        # orient the first component so that it grows as the lips open
+        if self._opening_sign(comps[0], np.sqrt(res.explained_variance[0])) < 0:
+            comps[0] *= -1
+            Fx[:, 0] *= -1
+        self.components_ = comps
+        self.explained_variance_ = res.explained_variance
+        self.total_variance_ = float(res.total_variance)
+        self.explained_variance_ratio_ = res.explained_variance / max(res.total_variance, 1e-300)
+        self.recovered_variance_ratio_ = res.explained_variance / max(res.explained_variance.sum(), 1e-300)
+        self.n_x_ = int(self.n_x) if self.n_x else n_holding(res.explained_variance, self.x_fraction)
+        self.n_x_ = max(1, min(self.n_x_, comps.shape[0]))
+        self.Fx_ = Fx.astype(np.float32)
+
+        with step("g_matrix"):
+            Fv = sentence_velocities(Fx[:, : self.n_x_], self.frame_sentence_)
+            self._scaling = GScaling(self.n_x_).fit(Fx, Fv)
+            self.alpha_, self.beta_ = float(self._scaling.alpha_), float(self._scaling.beta_)
+            self.mu_, self.mu_vel_ = self._scaling.mu_, self._scaling.mu_vel_
+            G = self._scaling.transform(Fx, Fv)
+        del Fx
+
+        with step("task_space"):
+            self._ts = TaskSpace(self.n_y, method=self.method, landmarks=self.landmarks,
+                                 random_state=self.random_state, progress=self.progress).fit(G)
+        del G
+        self.Y_ = self._ts.Y_
+        self.y_eigenvalues_ = self._ts.eigenvalues_
+        self.y_variance_ratio_ = self._ts.explained_variance_ratio_
+        self.y_recovered_ratio_ = self._ts.eigenvalues_ / max(self._ts.eigenvalues_.sum(), 1e-300)
+
+        d = self.state_dims
+        Yd = self.Y_[:, :d].astype(np.float64)
+        with step("states"):
+            self.labels_, self.centers_ = fit_states(Yd, self.n_states, random_state=self.random_state)
+            self.transition_counts_ = transition_counts(self.labels_, self.frame_sentence_, self.n_states)
+            self.adjacency_ = (self.transition_counts_ > 0).astype(np.int8)
+
+        with step("tangent"):
+            self.opening_weights_ = self._opening_weights()
+            shape, vel = self.opening_coordinates(self.Fx_)
+            self.s_, self.v_ = local_tangents(Yd, shape, vel, self.labels_, self.centers_)
+            gd = global_directions(Yd, shape, vel)
+            self.S_, self.V_ = gd["S"], gd["V"]
+            self.zero_velocity_plane_ = {"normal": gd["plane_normal"], "offset": gd["plane_offset"]}
+            self.direction_r2_ = {"shape": gd["shape_r2"], "velocity": gd["velocity_r2"]}
+            self.phases_ = classify_phases(Yd, self.frame_sentence_, self.labels_, self.s_, self.v_)
+
+        with step("phones"):
+            offsets = [r["start"] for r in self.sources_]
+            frames, labels = phone_midpoints(seqs, offsets)
+            self.phone_frames_ = frames
+            self.phone_labels_ = list(labels)
+            self._set_phone_stats()
+        self.timings_["total"] = float(sum(self.timings_.values()))
+        return self
+
+    def _set_phone_stats(self):
+        from .phones import bilabial_comparison, phone_clusters
+
+        d = self.state_dims
+        Yd = self.Y_[:, :d]
+        cl = phone_clusters(Yd, self.phone_frames_, self.phone_labels_)
+        self.phone_midpoints_ = list(zip(self.phone_frames_.tolist(), self.phone_labels_))
+        self.phone_counts_ = {k: v["count"] for k, v in cl.items()}
+        self.phone_means_ = {k: v["mean"] for k, v in cl.items()}
+        self.phone_covariances_ = {k: v["cov"] for k, v in cl.items()}
+        self.bilabial_ = bilabial_comparison(Yd, self.phone_frames_, self.phone_labels_, self.phases_, self.S_, self.V_)
+
+    def _midline_inner_lips(self):
+        """Inner-lip vertices near the midline, split into upper and lower (mean shape)."""
+        g = self.groups_.get("inner_lips")
+        if g is None or g.size < 2:
+            return None
+        m = self.mean_.reshape(-1, 3)[g]
+        cx, cy = m[:, 0].mean(), m[:, 1].mean()
+        half = max(np.abs(m[:, 0] - cx).max(), 1e-9)
+        mid = np.abs(m[:, 0] - cx) <= 0.5 * half
+        up, lo = g[mid & (m[:, 1] > cy)], g[mid & (m[:, 1] < cy)]
+        if up.size == 0 or lo.size == 0:
+            return None
+        return up, lo
+
+    def _opening_sign(self, comp, sd):
+        """+1 if moving along ``comp`` opens the lips (the midline inner-lip gap grows)."""
+        ul = self._midline_inner_lips()
+        if ul is None:
+            return 1.0
+        c = comp.reshape(-1, 3)
+        return 1.0 if c[ul[0], 1].mean() - c[ul[1], 1].mean() >= 0 else -1.0
+
+    def _opening_weights(self):
+        """Weights w [n_x] with ``Fx @ w`` the change of the midline inner-lip gap (mm)."""
+        ul = self._midline_inner_lips()
+        w = np.zeros(self.n_x_)
+        if ul is None:
+            w[0] = 1.0
+            return w
+        c = self.components_[: self.n_x_].reshape(self.n_x_, -1, 3)
+        return c[:, ul[0], 1].mean(1) - c[:, ul[1], 1].mean(1)
+
+    def opening_coordinates(self, Fx, frame_sentence=None):
+        """The lip-opening coordinate and its velocity for frames in X.
+
+        Parameters
+        ----------
+        Fx : array [n, >= n_x]
+        frame_sentence : array [n], optional (the training frames' by default)
+
+        Returns
+        -------
+        shape : ndarray [n]
+            Midline inner-lip gap relative to the mean frame, mm.
+        velocity : ndarray [n]
+            Its first difference within sentences, mm per frame.
+
+        Notes
+        -----
+        The paper's S and V order frames by the first X component, which on
+        its data is jaw opening. Rather than assume that, the opening is
+        measured on the model: the vertical gap between the upper and lower
+        inner-lip vertices near the midline, a linear function of ``Fx``.
+        """
+        fs = self.frame_sentence_ if frame_sentence is None else frame_sentence
+        u = np.asarray(Fx, np.float64)[:, : self.n_x_] @ self.opening_weights_
+        v = sentence_velocities(u[:, None], fs)[:, 0].astype(np.float64)
+        return u, v
+
+    def fit_transform(self, sequences, y=None):
+        return self.fit(sequences).Y_
+
+    # -- projection of new frames ---------------------------------------------------------
+    def _check_frames(self, frames, what="frames"):
+        F = np.asarray(frames, dtype=np.float32)
+        if F.ndim == 2:
+            F = F[None]
+        if F.ndim != 3 or F.shape[1:] != (self.n_vertices_, 3):
+            raise LipcapError(f"{what}: expected [n, {self.n_vertices_}, 3] vertices (the model's topology), got shape {F.shape}")
+        bad = ~np.isfinite(F).reshape(F.shape[0], -1).all(1)
+        if bad.any():
+            raise LipcapError(f"{what}: frame {int(np.flatnonzero(bad)[0])} has NaN or infinite vertex coordinates")
+        return F
+
+    def stabilise(self, frames):
+        """Rigidly align frames [n, V, 3] to the model's ``upper_face`` reference.
+
+        Returns
+        -------
+        ndarray [n, V, 3] float32 (millimetres, the model's face frame)
+        """
+        F = self._check_frames(frames)
+        R, t = kabsch(F[:, self.groups_["upper_face"]], self.reference_)
+        return apply_rigid(F, R, t)
+
+    def to_x(self, frames, *, stabilise: bool = True):
+        """Coordinates of frames [n, V, 3] on the X basis (``Fx``), float64 [n, k]."""
+        F = self.stabilise(frames) if stabilise else self._check_frames(frames)
+        flat = F.reshape(F.shape[0], -1) - self.mean_.astype(np.float32)
+        return flat.astype(np.float64) @ self.components_.T
+
+    def from_x(self, Fx):
+        """Frames [n, V, 3] float32 reconstructed from X coordinates [n, k'] (k' <= k)."""
+        Fx = np.atleast_2d(np.asarray(Fx, np.float64))
+        k = Fx.shape[1]
+        return (self.mean_ + Fx @ self.components_[:k]).reshape(-1, self.n_vertices_, 3).astype(np.float32)
+
+    def g_matrix(self, Fx, frame_sentence):
+        """Rows of G for frames given by X coordinates, velocities within ``frame_sentence``."""
+        Fx = np.asarray(Fx, np.float64)
+        Fv = sentence_velocities(Fx[:, : self.n_x_], frame_sentence)
+        return self._scaling.transform(Fx, Fv)
+
+    def transform_sequence(self, seq_or_frames, sentence_slices=None):
+        """Task-space coordinates Y [n, n_y] of new frames (out-of-sample projection).
+
+        Parameters
+        ----------
+        seq_or_frames : MeshSequence, path or array [n, V, 3]
+        sentence_slices : list of slice, optional
+            Sentences of an array of frames (velocities never cross them);
+            the whole array is one sentence by default. A sequence uses its own.
+        """
+        if isinstance(seq_or_frames, (str, Path)) or hasattr(seq_or_frames, "vertices"):
+            seq = _open(seq_or_frames)
+            if seq.n_vertices != self.n_vertices_ or not np.array_equal(seq.faces, self.faces_):
+                raise LipcapError(f"{seq.path}: topology differs from the model's ({seq.n_vertices} vertices, {self.n_vertices_} expected)")
+            fs = np.asarray(seq.frame_sentence)
+            Fx = np.concatenate([self.to_x(b) for _, b in seq.chunks(self.chunk_size)]) if seq.n_frames else np.zeros((0, self.components_.shape[0]))
+        else:
+            F = self._check_frames(seq_or_frames)
+            n = F.shape[0]
+            fs = np.full(n, -1, np.int64)
+            for k, sl in enumerate(sentence_slices or [slice(0, n)]):
+                fs[sl] = k
+            if (fs < 0).any():
+                raise LipcapError(f"sentence slices leave frame {int(np.flatnonzero(fs < 0)[0])} of {n} uncovered")
+            Fx = np.concatenate([self.to_x(F[a : a + self.chunk_size]) for a in range(0, n, self.chunk_size)])
+        return self._ts.transform(self.g_matrix(Fx, fs))
+
+    def predict_states(self, Y):
+        """The nearest K-means state of task-space points Y [n, >= state_dims] (int32 [n])."""
+        from scipy.spatial import cKDTree
+
+        Y = np.atleast_2d(np.asarray(Y, np.float64))[:, : self.state_dims]
+        return cKDTree(self.centers_).query(Y)[1].astype(np.int32)
+
+    assign_states = predict_states
+
+    def transform(self, X):
+        """Task-space coordinates of new frames (a sequence, or one sentence of frames [n, V, 3])."""
+        return self.transform_sequence(X)
+
+    # -- access to the training frames ----------------------------------------------------
+    def frames(self, indices):
+        """Stabilised training frames F [len(indices), V, 3] float32, read from the sources."""
+        idx = np.atleast_1d(np.asarray(indices, np.int64))
+        n = self.Y_.shape[0]
+        if idx.size and (idx.min() < -n or idx.max() >= n):
+            raise LipcapError(f"frame index out of range: the model has {n} training frames")
+        idx = np.where(idx < 0, idx + n, idx)
+        starts = np.array([r["start"] for r in self.sources_])
+        out = np.empty((idx.size, self.n_vertices_, 3), np.float32)
+        for j, i in enumerate(idx):
+            k = int(np.searchsorted(starts, i, side="right") - 1)
+            out[j] = np.asarray(self._sequence(k).vertices[i - starts[k]], np.float32)
+        return apply_rigid(out, self.rigid_R_[idx], self.rigid_t_[idx])
+
+    def _sequence(self, k):
+        from lipcap.meshseq import MeshSequence
+
+        if getattr(self, "_seqs", None) is None:
+            self._seqs = [None] * len(self.sources_)
+        if self._seqs[k] is None:
+            src = self.sources_[k]
+            seq = MeshSequence(src["path"])
+            if seq.n_frames != src["stop"] - src["start"] or seq.n_vertices != self.n_vertices_:
+                raise LipcapError(f"{src['path']}: the training sequence has changed since the model was built "
+                                  f"({seq.n_frames} frames, {src['stop'] - src['start']} expected)")
+            self._seqs[k] = seq
+        return self._seqs[k]
+
+    # -- derived quantities ---------------------------------------------------------------------
+    def geodesics(self, sources=None, *, direction: str = "future"):
+        """Directed geodesic distances (minimum numbers of transitions) between states."""
+        from .states import geodesic_distances
+
+        return geodesic_distances(self.adjacency_, sources=sources, direction=direction)
+
+    @property
+    def n_frames_(self) -> int:
+        return int(self.Y_.shape[0])
+
+    # -- persistence ----------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Save as a folder of ``.npy`` arrays and ``model.json`` (atomically)."""
+        path = Path(path)
+        ts = self._ts
+        self.ts_reference_ = ts.reference_
+        self.ts_centre_ = ts.centre_
+        self.ts_basis_ = ts.basis_
+        self.ts_landmarks_ = ts.landmark_index_ if ts.landmark_index_ is not None else np.zeros(0, np.int64)
+        with atomic_dir(path) as tmp:
+            for name in _ARRAYS:
+                arr = getattr(self, name)
+                save_npy(tmp / f"{name.rstrip('_')}.npy", arr)
+            meta = {
+                "format": FORMAT,
+                "version": VERSION,
+                "params": self.get_params(),
+                "n_vertices": self.n_vertices_,
+                "n_frames": self.n_frames_,
+                "fps": self.fps_,
+                "n_x": self.n_x_,
+                "alpha": self.alpha_,
+                "beta": self.beta_,
+                "total_variance": self.total_variance_,
+                "pca_iterations": self.pca_iterations_,
+                "pca_converged": self.pca_converged_,
+                "task_space": {"method": ts.method, "power": ts.power_, "total_variance": ts.total_variance_,
+                               "n_iter": ts.n_iter_, "landmarks": None if ts.landmark_index_ is None else int(ts.landmark_index_.size)},
+                "sentence_ids": self.sentence_ids_,
+                "sources": self.sources_,
+                "groups": {k: v.tolist() for k, v in self.groups_.items()},
+                "phone_labels": self.phone_labels_,
+                "S": self.S_, "V": self.V_,
+                "zero_velocity_plane": self.zero_velocity_plane_,
+                "direction_r2": self.direction_r2_,
+                "timings_seconds": getattr(self, "timings_", {}),
+                "files": {
+                    "Y.npy": "float32 [N, n_y] task-space coordinates of the training frames",
+                    "labels.npy": "int32 [N] K-means state of each training frame",
+                    "frame_sentence.npy": "int32 [N] index into sentence_ids",
+                },
+            }
+            save_json(tmp / "model.json", meta)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "ManifoldModel":
+        """Load a model saved by :meth:`save`; one-line error if it is incomplete."""
+        from .distance import TaskSpace
+
+        path = Path(path)
+        if not path.is_dir():
+            raise LipcapError(f"{path}: no manifold model here (not a folder)")
+        meta = load_json(path / "model.json")
+        if meta.get("format") != FORMAT:
+            raise LipcapError(f"{path / 'model.json'}: not a lipcap manifold model (format is {meta.get('format')!r})")
+        if meta.get("version") != VERSION:
+            raise LipcapError(f"{path / 'model.json'}: model version {meta.get('version')} (this lipcap reads {VERSION})")
+        m = cls(**meta["params"])
+        for name in _ARRAYS:
+            setattr(m, name, load_npy(path / f"{name.rstrip('_')}.npy"))
+        n = m.Y_.shape[0]
+        for name in ("Fx_", "labels_", "frame_sentence_", "phases_"):
+            if getattr(m, name).shape[0] != n:
+                raise LipcapError(f"{path / (name.rstrip('_') + '.npy')}: {getattr(m, name).shape[0]} rows for {n} frames")
+        m.n_vertices_ = int(meta["n_vertices"])
+        m.fps_ = float(meta.get("fps", 60.0))
+        m.n_x_ = int(meta["n_x"])
+        m.alpha_, m.beta_ = float(meta["alpha"]), float(meta["beta"])
+        m.total_variance_ = float(meta["total_variance"])
+        m.pca_iterations_ = int(meta.get("pca_iterations", 0))
+        m.pca_converged_ = bool(meta.get("pca_converged", True))
+        m.sentence_ids_ = list(meta["sentence_ids"])
+        m.sources_ = list(meta["sources"])
+        m.groups_ = {k: np.asarray(v, np.int64) for k, v in meta["groups"].items()}
+        m.phone_labels_ = list(meta["phone_labels"])
+        m.S_, m.V_ = np.asarray(meta["S"]), np.asarray(meta["V"])
+        zp = meta["zero_velocity_plane"]
+        m.zero_velocity_plane_ = {"normal": np.asarray(zp["normal"]), "offset": float(zp["offset"])}
+        m.direction_r2_ = meta.get("direction_r2", {})
+        m.timings_ = meta.get("timings_seconds", {})
+        m.explained_variance_ = np.asarray(m.explained_variance_)
+        m.recovered_variance_ratio_ = m.explained_variance_ / max(m.explained_variance_.sum(), 1e-300)
+        m.y_recovered_ratio_ = m.y_eigenvalues_ / max(m.y_eigenvalues_.sum(), 1e-300)
+        m._scaling = GScaling(m.n_x_)
+        m._scaling.mu_, m._scaling.mu_vel_ = m.mu_, m.mu_vel_
+        m._scaling.alpha_, m._scaling.beta_ = m.alpha_, m.beta_
+        tsm = meta["task_space"]
+        ts = TaskSpace(m.n_y, method=tsm["method"], landmarks=tsm.get("landmarks"))
+        ts.reference_, ts.centre_, ts.basis_ = m.ts_reference_, m.ts_centre_, m.ts_basis_
+        ts.power_ = int(tsm["power"])
+        ts.total_variance_ = float(tsm["total_variance"])
+        ts.n_iter_ = int(tsm.get("n_iter", 0))
+        ts.landmark_index_ = m.ts_landmarks_ if m.ts_landmarks_.size else None
+        ts.eigenvalues_ = m.y_eigenvalues_
+        ts.explained_variance_ratio_ = m.y_variance_ratio_
+        ts.Y_ = m.Y_
+        m._ts = ts
+        m._seqs = None
+        m._set_phone_stats()
+        return m

@@ -1,0 +1,243 @@
+"""Rigid stabilisation: remove head motion before any shape model is built.
+
+Every frame is aligned to one reference shape of the ``upper_face`` vertex
+group (forehead, nose bridge: the parts that do not move with speech) by
+the least-squares rigid transform (Kabsch / orthogonal Procrustes). The
+reference itself is the generalised-Procrustes mean of a sample of frames,
+posed like their average so the face frame (x left, y up, z out) is kept.
+
+The transforms are stored per frame, so the stabilised frames never need to
+be written out: :class:`StabilisedFrames` reads the source sequences in
+chunks and applies them on the fly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lipcap.errors import LipcapError
+
+from ._blas import single_thread
+
+__all__ = ["kabsch", "apply_rigid", "procrustes_reference", "StabilisedFrames", "SourceRange"]
+
+
+def kabsch(points, reference, *, weights=None):
+    """Least-squares rigid transforms taking each point set onto a reference.
+
+    Parameters
+    ----------
+    points : array [n, m, 3] or [m, 3]
+        Corresponding points of ``n`` frames.
+    reference : array [m, 3]
+    weights : array [m], optional
+
+    Returns
+    -------
+    R : ndarray [n, 3, 3] float64
+        Proper rotations (det +1).
+    t : ndarray [n, 3] float64
+        Translations, so that ``points @ R.T + t`` is closest to ``reference``.
+
+    Notes
+    -----
+    Batched Kabsch algorithm (SVD of the 3x3 cross-covariance, with the
+    reflection fix). Written with batched NumPy because SciPy's
+    ``Rotation.align_vectors`` solves one frame per call.
+
+    References
+    ----------
+    W. Kabsch, "A solution for the best rotation to relate two sets of
+    vectors", Acta Cryst. A32 (1976).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    single = P.ndim == 2
+    if single:
+        P = P[None]
+    Q = np.asarray(reference, dtype=np.float64)
+    w = np.ones(Q.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    pc = np.einsum("m,nmk->nk", w, P)
+    qc = w @ Q
+    H = np.einsum("nmi,m,mj->nij", P - pc[:, None], w, Q - qc)
+    with single_thread():
+        U, _, Vt = np.linalg.svd(H)
+        d = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", Vt, U)))
+    d[d == 0] = 1.0
+    Dg = np.zeros((P.shape[0], 3, 3))
+    Dg[:, 0, 0] = 1.0
+    Dg[:, 1, 1] = 1.0
+    Dg[:, 2, 2] = d
+    R = np.einsum("nji,njk,nlk->nil", Vt, Dg, U)
+    t = qc - np.einsum("nij,nj->ni", R, pc)
+    if single:
+        return R[0], t[0]
+    return R, t
+
+
+def apply_rigid(vertices, R, t):
+    """Apply per-frame rigid transforms: ``vertices @ R.T + t``.
+
+    Parameters
+    ----------
+    vertices : array [n, V, 3]
+    R : array [n, 3, 3]
+    t : array [n, 3]
+
+    Returns
+    -------
+    ndarray [n, V, 3] float32
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    # float64 arithmetic, so that a frame stabilises to the same float32 values
+    # whichever block it is read in
+    out = np.matmul(v, np.transpose(np.asarray(R, dtype=np.float64), (0, 2, 1)))
+    out += np.asarray(t, dtype=np.float64)[:, None, :]
+    return out.astype(np.float32)
+
+
+def procrustes_reference(points, *, n_iter: int = 5):
+    """Generalised Procrustes mean of point sets, posed like their average.
+
+    Parameters
+    ----------
+    points : array [n, m, 3]
+    n_iter : int
+
+    Returns
+    -------
+    ndarray [m, 3] float64
+    """
+    P = np.asarray(points, dtype=np.float64)
+    ref = P[0].copy()
+    for _ in range(n_iter):
+        R, t = kabsch(P, ref)
+        aligned = np.einsum("nmj,nij->nmi", P, R) + t[:, None]
+        ref = aligned.mean(axis=0)
+    # pose the mean shape like the average raw frame, keeping the data's face frame
+    R, t = kabsch(ref, P.mean(axis=0))
+    return ref @ R.T + t
+
+
+@dataclass
+class SourceRange:
+    """Frames ``start:stop`` of the model come from ``path`` frames ``0:stop-start``."""
+
+    path: str
+    start: int
+    stop: int
+
+
+class StabilisedFrames:
+    """Stabilised frames of one or more mesh sequences, read in chunks.
+
+    Parameters
+    ----------
+    sequences : list of MeshSequence
+        Same topology (vertex count, faces) required.
+    group : str
+        Vertex group used for the rigid fit.
+
+    Attributes
+    ----------
+    n_frames, n_vertices : int
+    reference_ : ndarray [m, 3]  the reference ``upper_face`` shape
+    R_, t_ : ndarray [N, 3, 3], [N, 3]  per-frame transforms (after :meth:`fit`)
+    residual_mm_ : ndarray [N] float32  RMS residual of the group after alignment
+    mean_ : ndarray [3V] float64  mean stabilised frame (after :meth:`fit`)
+    """
+
+    def __init__(self, sequences, *, group: str = "upper_face"):
+        if not sequences:
+            raise LipcapError("no mesh sequences given")
+        self.sequences = list(sequences)
+        first = self.sequences[0]
+        for s in self.sequences[1:]:
+            if s.n_vertices != first.n_vertices or s.faces.shape != first.faces.shape or not np.array_equal(s.faces, first.faces):
+                raise LipcapError(
+                    f"{s.path}: topology differs from {first.path} ({s.n_vertices} vertices / {s.faces.shape[0]} faces vs "
+                    f"{first.n_vertices} / {first.faces.shape[0]}); all sequences of one model must share one mesh"
+                )
+        self.group_name = group
+        self.group = first.group(group)
+        for s in self.sequences[1:]:
+            if not np.array_equal(s.group(group), self.group):
+                raise LipcapError(f"{s.path}: vertex group {group!r} differs from that of {first.path}")
+        if self.group.size < 3:
+            raise LipcapError(f"{first.path / 'meta.json'}: vertex group {group!r} has {self.group.size} vertices, a rigid fit needs 3")
+        self.offsets = np.cumsum([0] + [s.n_frames for s in self.sequences])
+        self.n_frames = int(self.offsets[-1])
+        self.n_vertices = first.n_vertices
+
+    @property
+    def n_features(self) -> int:
+        return 3 * self.n_vertices
+
+    def sources(self) -> list[SourceRange]:
+        return [SourceRange(str(s.path), int(a), int(b)) for s, a, b in zip(self.sequences, self.offsets[:-1], self.offsets[1:])]
+
+    def _raw_chunks(self, size):
+        for s, off in zip(self.sequences, self.offsets[:-1]):
+            for a in range(0, s.n_frames, size):
+                block = np.asarray(s.vertices[a : a + size], dtype=np.float32)
+                yield s, int(off) + a, block
+
+    def fit(self, *, chunk_size: int = 1024, n_reference: int = 400, progress: bool = False):
+        """Compute the reference, the per-frame transforms and the mean frame.
+
+        One pass over the data; a frame with NaN or inf vertices is an error
+        naming the sequence and frame.
+        """
+        from tqdm import tqdm
+
+        if self.n_frames == 0:
+            raise LipcapError(f"{self.sequences[0].path}: the sequence has no frames")
+        # reference from an even sample of frames
+        idx = np.unique(np.linspace(0, self.n_frames - 1, min(n_reference, self.n_frames)).astype(np.int64))
+        sample = np.stack([self._read_raw(int(i))[self.group] for i in idx])
+        if not np.isfinite(sample).all():
+            bad = int(idx[np.flatnonzero(~np.isfinite(sample).reshape(len(idx), -1).all(1))[0]])
+            self._raise_nonfinite(bad)
+        self.reference_ = procrustes_reference(sample)
+        self.R_ = np.empty((self.n_frames, 3, 3))
+        self.t_ = np.empty((self.n_frames, 3))
+        self.residual_mm_ = np.empty(self.n_frames, np.float32)
+        total = np.zeros((self.n_vertices, 3))
+        with tqdm(total=self.n_frames, desc="stabilise", unit="frame", disable=not progress, leave=False) as bar:
+            for s, a, block in self._raw_chunks(chunk_size):
+                fin = np.isfinite(block).reshape(block.shape[0], -1).all(1)
+                if not fin.all():
+                    self._raise_nonfinite(a + int(np.flatnonzero(~fin)[0]))
+                R, t = kabsch(block[:, self.group], self.reference_)
+                b = slice(a, a + block.shape[0])
+                self.R_[b], self.t_[b] = R, t
+                out = apply_rigid(block, R, t)
+                self.residual_mm_[b] = np.sqrt(((out[:, self.group] - self.reference_) ** 2).sum(-1).mean(-1))
+                total += out.sum(axis=0, dtype=np.float64)
+                bar.update(block.shape[0])
+        self.mean_ = (total / self.n_frames).reshape(-1)
+        return self
+
+    def _raise_nonfinite(self, frame):
+        k = int(np.searchsorted(self.offsets, frame, side="right") - 1)
+        s = self.sequences[k]
+        raise LipcapError(f"{s.path / 'vertices.npy'}: frame {frame - int(self.offsets[k])} has NaN or infinite vertex coordinates")
+
+    def _read_raw(self, i):
+        k = int(np.searchsorted(self.offsets, i, side="right") - 1)
+        return np.asarray(self.sequences[k].vertices[i - int(self.offsets[k])], dtype=np.float32)
+
+    def chunks(self, size: int = 1024, *, centred: bool = True):
+        """Yield ``(start, block)``: stabilised frames flattened to [b, 3V] float32.
+
+        With ``centred`` the mean frame is subtracted.
+        """
+        mean = self.mean_.astype(np.float32)
+        for _, a, block in self._raw_chunks(size):
+            b = slice(a, a + block.shape[0])
+            out = apply_rigid(block, self.R_[b], self.t_[b]).reshape(block.shape[0], -1)
+            if centred:
+                out -= mean
+            yield a, out

@@ -1,0 +1,203 @@
+"""ManifoldModel end to end on a small talker with known aperture and head motion."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from lipcap.errors import LipcapError
+from lipcap.meshseq import MeshSequence, Sentence, write_mesh_sequence
+from lipcap.phones import Phone
+from manifold import ManifoldModel
+from manifold.stabilise import kabsch
+from manifold.tangent import phase_agreement, true_phase_filters
+
+
+def _talker(path, *, n_sentences=4, frames=200, seed=0, head=True, noise=0.01, offset=0.0):
+    """Face points: a rigid upper face, an outer and an inner lip ring.
+
+    The inner-lip gap (aperture) and a protrusion follow sums of sinusoids;
+    the whole head moves rigidly. Returns the path and the head-free frames.
+    """
+    rng = np.random.default_rng(seed)
+    nu, nl, ni = 60, 40, 24
+    th, ph = rng.uniform(0, np.pi, nu), rng.uniform(0, 2 * np.pi, nu)
+    upper = np.c_[48 * np.cos(ph) * np.sin(th), 30 + 30 * np.cos(th), 20 * np.sin(ph) * np.sin(th)]
+    a1, a2 = np.linspace(0, 2 * np.pi, nl, endpoint=False), np.linspace(0, 2 * np.pi, ni, endpoint=False)
+    base = np.vstack([upper, np.c_[25 * np.cos(a1), 8 * np.sin(a1), np.full(nl, 5.0)],
+                      np.c_[20 * np.cos(a2), 2 * np.sin(a2), np.full(ni, 4.0)]])
+    V = base.shape[0]
+    faces = np.array([[i, i + 1, i + 2] for i in range(V - 2)], np.int32)
+    groups = {"upper_face": np.arange(nu), "lips": np.arange(nu, nu + nl), "inner_lips": np.arange(nu + nl, V)}
+    lower = np.zeros(V, bool)
+    lower[nu:] = base[nu:, 1] < 0
+    upper_lip = np.zeros(V, bool)
+    upper_lip[nu:] = base[nu:, 1] >= 0
+    clean, moved, sents, aps = [], [], [], []
+    for s in range(n_sentences):
+        t = np.arange(frames) / 60.0
+        f = rng.uniform(2.5, 4.5)
+        a = np.maximum(6 + 5 * np.sin(2 * np.pi * f * t + rng.uniform(0, 6)) + np.sin(2 * np.pi * 1.3 * f * t), 0) + offset * s
+        p = 2 * np.sin(2 * np.pi * 0.7 * f * t + 1.0)
+        X = np.repeat(base[None], frames, 0)
+        X[:, lower, 1] -= 0.5 * a[:, None]
+        X[:, upper_lip, 1] += 0.2 * a[:, None]
+        X[:, nu:, 2] += p[:, None]
+        X[:, nu:, 0] *= (1 - 0.02 * p)[:, None]
+        clean.append(X.copy())
+        if head:
+            R = Rotation.from_rotvec(0.05 * np.c_[np.sin(0.5 * t + s), np.sin(0.3 * t + 2 * s), np.sin(0.4 * t)]).as_matrix()
+            X = np.einsum("nij,nvj->nvi", R, X) + 3 * np.c_[np.sin(t + s), np.cos(0.7 * t), np.sin(0.2 * t)][:, None]
+        moved.append(X + noise * rng.standard_normal(X.shape))
+        da = np.diff(a)
+        phones = [Phone((i - 1) / 60, (i + 1) / 60, "p" if da[i - 1] < 0 <= da[i] else "aa")
+                  for i in range(1, frames - 1) if (da[i - 1] < 0 <= da[i]) or (da[i - 1] > 0 >= da[i])]
+        sents.append(Sentence(f"s{s:03d}", s * frames, frames, "", phones))
+        aps.append(a)
+    write_mesh_sequence(path, np.concatenate(moved), faces, groups, sentences=sents,
+                        extras={"aperture_mm": np.concatenate(aps)})
+    return path, np.concatenate(clean)
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    d = tmp_path_factory.mktemp("talker")
+    path, clean = _talker(d / "seq")
+    model = ManifoldModel(20, n_states=30).fit(path)
+    return model, path, clean, d
+
+
+def test_stabilisation_removes_head_motion(fitted):
+    model, path, clean, _ = fitted
+    F = model.frames(np.arange(0, 800, 7))
+    ref = clean[::7]
+    # stabilised frames equal the head-free ones up to one global rigid transform
+    R, t = kabsch(ref.reshape(-1, 3), F.reshape(-1, 3))
+    err = np.sqrt((((ref.reshape(-1, 3) @ R.T + t) - F.reshape(-1, 3)) ** 2).sum(-1).mean())
+    assert err < 0.05  # mm; the added vertex noise is 0.01 mm per axis
+    assert model.stabilise_residual_mm_.mean() < 0.03
+
+
+def test_out_of_sample_projection_of_training_frames_reproduces_embedding(fitted, tmp_path):
+    model, path, _, _ = fitted
+    seq = MeshSequence(path)
+    sl = seq.sentences[1].slice
+    Y = model.transform_sequence(np.asarray(seq.vertices[sl]))
+    ref = model.Y_[sl].astype(np.float64)
+    assert np.linalg.norm(Y - ref) / np.linalg.norm(ref) < 1e-6
+    loaded = ManifoldModel.load(model.save(tmp_path / "model"))
+    Y2 = loaded.transform(path)
+    assert np.linalg.norm(Y2 - model.Y_) / np.linalg.norm(model.Y_) < 1e-6
+
+
+def test_phase_classification_agrees_with_true_aperture(fitted):
+    model, path, _, _ = fitted
+    ap = np.asarray(MeshSequence(path).extra("aperture_mm"))
+    fast, fast_acc, speed, accel = true_phase_filters(ap, model.frame_sentence_, speed_threshold=10.0, accel_threshold=200.0)
+    true = np.where(speed > 0, np.where(accel > 0, 0, 1), np.where(accel < 0, 2, 3))
+    oc, fw = phase_agreement(model.phases_, true, fast, fast_acc)
+    assert fast.mean() > 0.5 and fast_acc.mean() > 0.4
+    assert oc >= 0.90
+    assert fw >= 0.80
+
+
+def test_opening_coordinate_tracks_true_aperture(fitted):
+    model, path, _, _ = fitted
+    ap = np.asarray(MeshSequence(path).extra("aperture_mm"))
+    shape, _ = model.opening_coordinates(model.Fx_)
+    # the midline inner-lip gap moves by 0.7 mm per mm of aperture in this face
+    slope = np.polyfit(ap, shape, 1)[0]
+    assert np.corrcoef(shape, ap)[0, 1] > 0.999
+    assert slope == pytest.approx(0.7, rel=0.02)
+
+
+def test_no_transition_or_velocity_across_sentence_boundary(tmp_path):
+    # two sentences that end and start far apart in shape
+    path, _ = _talker(tmp_path / "jump", n_sentences=2, frames=150, seed=3, head=False, offset=25.0)
+    m = ManifoldModel(10, n_states=12).fit(path)
+    b = 150
+    shape, vel = m.opening_coordinates(m.Fx_)
+    assert abs(shape[b] - shape[b - 1]) > 10  # the jump is there in shape ...
+    assert np.abs(vel).max() < 2.0  # ... but in no velocity (mm per frame)
+    same = m.frame_sentence_[1:] == m.frame_sentence_[:-1]
+    C = np.zeros_like(m.transition_counts_)
+    np.add.at(C, (m.labels_[:-1][same], m.labels_[1:][same]), 1)
+    np.testing.assert_array_equal(m.transition_counts_, C)
+    assert m.transition_counts_.sum() == 2 * 150 - 2
+
+
+def test_training_frames_are_read_back_stabilised(fitted):
+    model, path, _, _ = fitted
+    seq = MeshSequence(path)
+    idx = [0, 401, 799]
+    np.testing.assert_allclose(model.frames(idx), model.stabilise(np.asarray(seq.vertices[idx])), atol=1e-4)
+    np.testing.assert_allclose(model.to_x(np.asarray(seq.vertices[idx])), model.Fx_[idx], rtol=0,
+                               atol=1e-4 * np.abs(model.Fx_).max())
+
+
+def test_saved_model_is_plain_arrays_and_json(fitted, tmp_path):
+    model, path, _, _ = fitted
+    out = model.save(tmp_path / "m")
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["sources"][0]["path"] == str(path) and meta["sources"][0]["stop"] == 800
+    for name in ("Y", "labels", "frame_sentence", "components", "Fx"):
+        arr = np.load(out / f"{name}.npy", allow_pickle=False)
+        assert arr.shape[0] in (800, 20)
+    assert np.load(out / "labels.npy").dtype == np.int32
+    assert np.load(out / "Y.npy").dtype == np.float32
+    m2 = ManifoldModel.load(out)
+    np.testing.assert_array_equal(m2.transition_counts_, model.transition_counts_)
+    assert m2.phone_means_.keys() == model.phone_means_.keys()
+
+
+def test_bad_input_gives_one_line_errors(fitted, tmp_path):
+    model, path, _, _ = fitted
+    other, _ = _talker(tmp_path / "other", n_sentences=1, frames=50)
+    seq = MeshSequence(other)
+    v = np.asarray(seq.vertices)
+    # a different topology
+    small = tmp_path / "small"
+    write_mesh_sequence(small, v[:, :-3], seq.faces[:-3], {k: g[g < v.shape[1] - 3] for k, g in seq.groups.items()})
+    with pytest.raises(LipcapError, match="topology differs") as e:
+        ManifoldModel(5, n_states=3).fit([path, small])
+    assert "\n" not in str(e.value)
+    # NaN in a frame (written past the writer's own check)
+    nan = tmp_path / "nan"
+    write_mesh_sequence(nan, v, seq.faces, seq.groups)
+    mm = np.load(nan / "vertices.npy", mmap_mode="r+")
+    mm[17, 5, 1] = np.nan
+    mm.flush()
+    del mm
+    with pytest.raises(LipcapError, match="frame 17 has NaN"):
+        ManifoldModel(5, n_states=3).fit(nan)
+    with pytest.raises(LipcapError, match="fewer than the 100 states"):
+        ManifoldModel(5, n_states=100).fit(other)
+    with pytest.raises(LipcapError, match="topology"):
+        model.transform(np.zeros((3, 10, 3)))
+
+
+def test_cli_build_and_report_write_model_figures_and_summary(fitted, tmp_path, capsys):
+    from lipcap.cli import main
+
+    _, path, _, _ = fitted
+    assert main(["manifold", "build", str(path), "-o", str(tmp_path / "m"), "--components", "12", "--states", "20",
+                 "--quiet", "--json"]) == 0
+    built = json.loads(capsys.readouterr().out)
+    assert built["frames"] == 800 and built["coordinates"] == 3 * 124
+    assert main(["manifold", "report", str(tmp_path / "m"), "--out", str(tmp_path / "r"), "--truth"]) == 0
+    for name in ("scree", "manifold", "geodesics", "lip_shapes", "bilabials"):
+        assert (tmp_path / "r" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    s = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert s["phase_agreement"]["open_close"] >= 0.9
+    assert s["bilabials"]["p"]["count"] > 10
+    assert 0 < s["y_variance_first3"] <= 1
+
+
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
+    from lipcap.cli import main
+
+    assert main(["manifold", "build", str(tmp_path / "missing"), "-o", str(tmp_path / "m")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("lipcap: error:") and "\n" not in err
+    assert main(["manifold", "report", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 2
