@@ -11,22 +11,29 @@ SIZE = (320, 240)
 N = 24
 
 
-def _talker_sequence(path, n=N):
-    """The synthetic talker when it is available, else the benchmark's talking cap; both carry aperture_mm."""
+def _talker_pair(path):
+    """A closed and an open frame of one talker, head still: the synthetic talker with its known
+    head motion removed when it is available, else the benchmark's talking cap (no head motion)."""
     try:
         from sample_rigs.speech import generate  # noqa: PLC0415
     except ImportError:
         generate = None
     if generate is not None:
-        try:
-            out = generate(path, seconds=n / 60.0, seed=3)
-            return out if out is not None else path
-        except TypeError:
-            pass
-    v, f, g, ap = talking_cap(n)
-    half = n / 60.0 / 2
-    sent = [Sentence("s1", 0, n, "pa", [Phone(0.0, half, "p"), Phone(half, n / 60.0, "aa")])]
-    return write_mesh_sequence(path, v, f, g, sentences=sent, extras={"aperture_mm": ap})
+        from scipy.spatial.transform import Rotation
+
+        from lipcap.meshseq import MeshSequence
+
+        src = MeshSequence(generate(path.with_name("talker_src"), seconds=1.0, seed=3, progress=False))
+        ap = np.asarray(src.extra("aperture_mm"), float).ravel()
+        pick = [int(np.argmin(ap)), int(np.argmax(ap))]
+        pose = np.asarray(src.extra("head_pose"), float)[pick]
+        V = np.asarray(src.vertices[pick], float)
+        # stored vertices are R @ x_face + t (the generator's ground truth): back to the face frame
+        still = np.stack([(V[k] - pose[k, 3:]) @ Rotation.from_rotvec(pose[k, :3]).as_matrix() for k in range(2)])
+        return write_mesh_sequence(path, still, src.faces, src.groups, extras={"aperture_mm": ap[pick].astype(np.float32)})
+    v, f, g, ap = talking_cap(N)
+    pick = [int(np.argmin(ap)), int(np.argmax(ap))]
+    return write_mesh_sequence(path, v[pick], f, g, extras={"aperture_mm": ap[pick]})
 
 
 @pytest.fixture(scope="module")
@@ -68,13 +75,15 @@ def _box(px, pad, shape):
 
 
 def test_mouth_pixels_change_between_open_and_closed_frames_and_forehead_does_not(tmp_path):
-    seq_path = _talker_sequence(tmp_path / "talker")
+    seq_path = _talker_pair(tmp_path / "talker")
     from lipcap.meshseq import MeshSequence
 
     seq = MeshSequence(seq_path)
     ap = np.asarray(seq.extra("aperture_mm"), float).ravel()
     closed, opened = int(np.argmin(ap)), int(np.argmax(ap))
     assert ap[opened] - ap[closed] > 3.0, "the test sequence must open its lips"
+    up = seq.group("upper_face")
+    assert np.abs(seq.vertices[opened][up] - seq.vertices[closed][up]).max() < 1.0, "and keep the upper face still"
     with _scene([seq_path], text=False) as sc:
         img_closed = sc.image(closed).astype(int)
         img_open = sc.image(opened).astype(int)

@@ -27,8 +27,8 @@ def talking_cap(n_frames: int, *, n_vertices: int = 4261, fps: float = 60.0, see
     ----------
     n_frames : int
     n_vertices : int, keyword-only
-        Exact vertex count: a 51-column grid plus the duplicated vertices
-        of the slit's upper lip make it up.
+        Exact vertex count (at least about 200): a grid of about 51
+        columns plus the duplicated vertices of the slit's upper lip.
 
     Returns
     -------
@@ -39,14 +39,16 @@ def talking_cap(n_frames: int, *, n_vertices: int = 4261, fps: float = 60.0, see
     aperture_mm : ndarray [n_frames] float32
         Lip opening of each frame (0 = closed).
     """
-    nx = 51
     rng = np.random.default_rng(seed)
-    ny, dup = None, None
-    for d in range(15, 40):
-        if (n_vertices - d) % nx == 0:
-            ny, dup = (n_vertices - d) // nx, d
+    ny = dup = nx = None
+    for cols in sorted(range(9, 200), key=lambda c: abs(c - 51)):  # about 51 columns, a slit of 30-70% of the width
+        for d in range(int(0.3 * cols), int(0.7 * cols)):
+            if (n_vertices - d) % cols == 0 and (n_vertices - d) // cols >= 10:
+                nx, ny, dup = cols, (n_vertices - d) // cols, d
+                break
+        if nx:
             break
-    if ny is None or ny < 10:
+    if nx is None:
         raise ValueError(f"cannot build a cap of {n_vertices} vertices")
     xs = np.linspace(-45.0, 45.0, nx)
     ys = np.linspace(-60.0, 50.0, ny)

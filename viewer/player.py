@@ -113,6 +113,7 @@ class Player:
         self._slider = None
         self._status = None
         self._updating_slider = False
+        self._autoplay = True
 
     # -- drawing ---------------------------------------------------------------------
     def _status_text(self) -> str:
@@ -139,6 +140,9 @@ class Player:
             self.scene.plotter.render()
 
     def tick(self, *_):
+        if self._autoplay:  # start the clock with the event loop, not before the window opened
+            self._autoplay = False
+            self.clock.toggle()
         self.show_position(self.clock.due())
 
     # -- controls -------------------------------------------------------------------
@@ -182,7 +186,6 @@ class Player:
             pl.add_key_event(key, self._key(fn))
         pl.add_key_event("r", lambda: (pl.reset_camera(), pl.render()))
         self.show_position(c.position, render=False)
-        c.toggle()
         pl.show(auto_close=False, interactive_update=True)
         iren = pl.iren.interactor
         iren.AddObserver("TimerEvent", self.tick)

@@ -153,10 +153,18 @@ class Scene:
         lo, hi = pts.min(0), pts.max(0)
         pad = (hi - lo) * margin
         lo, hi = lo - pad, hi + pad
-        pl = self.plotter
-        # Front view in the face frame: camera on +z looking at the face, y up.
-        pl.view_xy()
-        pl.reset_camera(bounds=(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]))
+        # Front view in the face frame: camera on +z looking at the face, y up,
+        # at the distance where the box (not its bounding sphere) fills the panel.
+        n_panels = len(self.sequences) + (1 if self.manifold is not None else 0)
+        aspect = self.window_size[0] / n_panels / self.window_size[1]
+        cam = self.plotter.camera
+        half = max((hi[1] - lo[1]) / 2, (hi[0] - lo[0]) / 2 / aspect, 1e-3)
+        dist = half / np.tan(np.radians(cam.view_angle / 2)) + (hi[2] - lo[2]) / 2
+        centre = (lo + hi) / 2
+        cam.focal_point = tuple(centre)
+        cam.position = tuple(centre + np.array([0.0, 0.0, dist]))
+        cam.up = (0.0, 1.0, 0.0)
+        self.plotter.renderer.ResetCameraClippingRange()
 
     # -- frames -----------------------------------------------------------------------
     @property
