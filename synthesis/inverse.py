@@ -20,7 +20,7 @@ import numpy as np
 from scipy.optimize import nnls
 from scipy.spatial import Delaunay, cKDTree
 
-__all__ = ["DelaunayInverseMap", "NeighbourSimplexMap", "convex_weights", "apply_weights"]
+__all__ = ["DelaunayInverseMap", "NeighbourSimplexMap", "convex_weights", "convex_weights_batch", "apply_weights"]
 
 
 def convex_weights(points, query, *, ridge=1e-6):
@@ -59,6 +59,136 @@ def convex_weights(points, query, *, ridge=1e-6):
     return w / s if s > 0 else np.full(k, 1.0 / k)
 
 
+def _project_simplex(V):
+    """Euclidean projection of every row of ``V`` onto the probability simplex (sort-based)."""
+    m, k = V.shape
+    U = -np.sort(-V, axis=1)
+    css = np.cumsum(U, axis=1) - 1.0
+    ind = np.arange(1, k + 1)
+    cond = U - css / ind > 0
+    rho = k - 1 - np.argmax(cond[:, ::-1], axis=1)
+    theta = css[np.arange(m), rho] / (rho + 1)
+    return np.maximum(V - theta[:, None], 0.0)
+
+
+_FISTA = None
+
+
+def _fista_kernel():
+    """Compiled FISTA over the simplex for a batch of small quadratic problems."""
+    global _FISTA
+    if _FISTA is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def fista(G, L, n_iter):  # pragma: no cover - compiled
+            m, k, _ = G.shape
+            W = np.zeros((m, k))
+            w = np.zeros(k)
+            z = np.zeros(k)
+            v = np.zeros(k)
+            u = np.zeros(k)
+            for i in range(m):
+                w[:] = 0.0
+                w[0] = 1.0
+                z[:] = w
+                tk = 1.0
+                for _ in range(n_iter):
+                    for a in range(k):
+                        g = 0.0
+                        for b in range(k):
+                            g += G[i, a, b] * z[b]
+                        v[a] = z[a] - g / L[i]
+                    # projection of v onto the simplex (sort-based)
+                    for a in range(k):  # insertion sort, descending
+                        x = v[a]
+                        b = a - 1
+                        while b >= 0 and u[b] < x:
+                            u[b + 1] = u[b]
+                            b -= 1
+                        u[b + 1] = x
+                    css = 0.0
+                    theta = 0.0
+                    for a in range(k):
+                        css += u[a]
+                        t = (css - 1.0) / (a + 1)
+                        if u[a] - t > 0:
+                            theta = t
+                    tk1 = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * tk * tk))
+                    for a in range(k):
+                        wn = v[a] - theta
+                        if wn < 0.0:
+                            wn = 0.0
+                        z[a] = wn + ((tk - 1.0) / tk1) * (wn - w[a])
+                        w[a] = wn
+                    tk = tk1
+                W[i] = w
+            return W
+
+        _FISTA = fista
+    return _FISTA
+
+
+def convex_weights_batch(points, queries, *, ridge=1e-6, n_iter=300):
+    """:func:`convex_weights` for many queries at once, vectorised.
+
+    Parameters
+    ----------
+    points : array [m, k, d]
+        The candidate points of each query.
+    queries : array [m, d]
+    ridge : float
+    n_iter : int
+        Iterations of the accelerated projected gradient (FISTA) over the
+        simplex; the support it finds is then solved exactly (equality
+        constrained least squares on the support, batched), which is kept
+        wherever it stays non-negative.
+
+    Returns
+    -------
+    w : ndarray [m, k], rows non-negative and summing to one
+
+    Notes
+    -----
+    Written here (FISTA with the sort-based simplex projection of Duchi et
+    al. 2008, compiled with numba) because SciPy's ``nnls`` solves one
+    problem per call from Python, too slow per frame for real-time synthesis.
+    """
+    P = np.asarray(points, np.float64)
+    q = np.asarray(queries, np.float64)
+    m, k, d = P.shape
+    A = P - q[:, None, :]  # [m, k, d]: w @ A[i] is the residual
+    dist = np.linalg.norm(A, axis=2)
+    scale = np.maximum(dist.max(axis=1), 1e-12)
+    A = A / scale[:, None, None]
+    dn = dist / scale[:, None]
+    G = np.einsum("mkd,mjd->mkj", A, A)
+    G[:, np.arange(k), np.arange(k)] += ridge * dn ** 2
+    L = np.maximum(np.abs(G).sum(axis=2).max(axis=1), 1e-12)  # Gershgorin bound on the largest eigenvalue
+    w = _fista_kernel()(G, L, int(n_iter))
+    # exact solve on the support: [G 1; 1' 0] [w; mu] = [0; 1], off-support w = 0
+    sup = w > 1e-9
+    M = np.zeros((m, k + 1, k + 1))
+    M[:, :k, :k] = G
+    M[:, :k, k] = 1.0
+    M[:, k, :k] = 1.0
+    off = ~sup
+    r, c = np.nonzero(off)
+    M[r, c, :] = 0.0
+    M[r, :, c] = 0.0
+    M[r, c, c] = 1.0
+    rhs = np.zeros((m, k + 1))
+    rhs[:, k] = 1.0
+    try:
+        sol = np.linalg.solve(M, rhs[..., None])[..., 0][:, :k]
+    except np.linalg.LinAlgError:
+        sol = np.full((m, k), -1.0)
+    good = np.isfinite(sol).all(axis=1) & (sol >= -1e-12).all(axis=1)
+    sol = np.clip(sol, 0.0, None)
+    w[good] = sol[good] / sol[good].sum(axis=1, keepdims=True)
+    return w
+
+
 def apply_weights(indices, weights, values):
     """``sum_j weights[:, j] * values[indices[:, j]]`` for every query row.
 
@@ -75,6 +205,8 @@ def apply_weights(indices, weights, values):
     -------
     ndarray [m, ...] float32 (float64 if ``values`` is float64)
     """
+    import scipy.sparse as sp
+
     indices = np.asarray(indices)
     weights = np.asarray(weights)
     used = weights != 0
@@ -82,11 +214,10 @@ def apply_weights(indices, weights, values):
     rows = values(uniq) if callable(values) else np.asarray(values)[uniq]
     rows = np.asarray(rows)
     dt = np.float64 if rows.dtype == np.float64 else np.float32
-    W = np.zeros((indices.shape[0], uniq.size), dt)
     r, _ = np.nonzero(used)
-    np.add.at(W, (r, inv), weights[used].astype(dt))
+    W = sp.csr_matrix((weights[used].astype(dt), (r, inv.ravel())), shape=(indices.shape[0], uniq.size))
     flat = rows.reshape(uniq.size, -1).astype(dt, copy=False)
-    return (W @ flat).reshape((indices.shape[0],) + rows.shape[1:])
+    return np.asarray(W @ flat).reshape((indices.shape[0],) + rows.shape[1:])
 
 
 class _Base:
@@ -185,9 +316,8 @@ class DelaunayInverseMap(_Base):
             k = min(self.n_outside, self.points_.shape[0])
             _, nn = self.tree_.query(Q[out], k=k)
             nn = nn.reshape(out.size, k)
-            for r, i in enumerate(out):
-                idx[i, :k] = nn[r]
-                w[i, :k] = convex_weights(self.points_[nn[r]], Q[i])
+            idx[out, :k] = nn
+            w[out, :k] = convex_weights_batch(self.points_[nn], Q[out])
         idx, w = self._snap(Q, idx, w)
         return idx, w, inside
 
@@ -236,11 +366,9 @@ class NeighbourSimplexMap(_Base):
         k = self.k_
         _, nn = self.tree_.query(Q, k=k)
         nn = np.asarray(nn).reshape(Q.shape[0], k)
-        w = np.zeros((Q.shape[0], k))
-        inside = np.zeros(Q.shape[0], bool)
-        for i in range(Q.shape[0]):
-            P = self.points_[nn[i]]
-            w[i] = convex_weights(P, Q[i], ridge=self.ridge)
-            inside[i] = np.linalg.norm(w[i] @ P - Q[i]) <= 1e-6 * (1 + np.linalg.norm(Q[i]))
+        P = self.points_[nn]
+        w = convex_weights_batch(P, Q, ridge=self.ridge)
+        res = np.linalg.norm(np.einsum("mk,mkd->md", w, P) - Q, axis=1)
+        inside = res <= 1e-6 * (1 + np.linalg.norm(Q, axis=1))
         idx, w = self._snap(Q, nn.astype(np.int64), w)
         return idx, w, inside

@@ -192,6 +192,15 @@ class TransitionModel:
             out += L.data[a + pos]
         return float(out)
 
+    def transmat_pair(self):
+        """``(P, P.T)`` as CSR probability matrices (cached)."""
+        if getattr(self, "_pair", None) is None:
+            P = self.log_transmat_.copy()
+            P.data = np.exp(P.data)
+            P = P.tocsr()
+            self._pair = (P, P.T.tocsr())
+        return self._pair
+
     def dense_transmat(self) -> np.ndarray:
         """Transition probabilities as a dense [K, K] array (small models, tests)."""
         P = self.log_transmat_.copy()

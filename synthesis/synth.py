@@ -122,6 +122,14 @@ class Synthesiser:
         (0 for none).
     backend : {"numpy", "numba"}
         Viterbi forward pass.
+    default_meshes : {"x", "frames"}, default "x"
+        How the ``default`` method builds meshes from its inverse-map
+        weights: the weighted training ``F^x`` through the PCA basis
+        (``mean + F^x @ components``, one small matrix product per frame), or
+        the weighted stabilised training frames ``F`` themselves (the
+        paper's route; reads many more frames).
+    min_weight : float, default 1e-3
+        Inverse-map weights below this are dropped and the rest renormalised.
 
     Attributes
     ----------
@@ -137,11 +145,14 @@ class Synthesiser:
     The paper, section 4 ("Trajectory Synthesis").
     """
 
-    def __init__(self, *, smoothing: float = 0.5, inverse_dims: int = 8, smooth_sigma: float = 0.0, backend: str = "numpy"):
+    def __init__(self, *, smoothing: float = 0.5, inverse_dims: int = 8, smooth_sigma: float = 0.0, backend: str = "numpy",
+                 default_meshes: str = "x", min_weight: float = 1e-3):
         self.smoothing = smoothing
         self.inverse_dims = inverse_dims
         self.smooth_sigma = smooth_sigma
         self.backend = backend
+        self.default_meshes = default_meshes
+        self.min_weight = min_weight
 
     def fit(self, space):
         """Build the Markov model and the state means of a :class:`SynthesisSpace`."""
@@ -170,13 +181,19 @@ class Synthesiser:
         return chain_path(self.markov_, targets.states, targets.frames, targets.n_frames,
                           backend=self.backend, centres=self.state_y_[:, :3])
 
-    def _map_back(self, y, kind):
-        m = self.inverse_map(kind)
-        idx, w, _ = m.weights(y)
+    def _map_back(self, y, kind, meshes="frames"):
         from synthesis.inverse import apply_weights
 
+        m = self.inverse_map(kind)
+        idx, w, _ = m.weights(y)
+        if self.min_weight > 0:  # drop negligible contributions (fewer frames to read)
+            w = np.where(w < self.min_weight, 0.0, w)
+            w /= w.sum(axis=1, keepdims=True)
         fx = apply_weights(idx, w, self.space_.Fx).astype(np.float32)
-        verts = apply_weights(idx, w, self.space_.read_frames).astype(np.float32)
+        if meshes == "frames":
+            verts = apply_weights(idx, w, self.space_.read_frames).astype(np.float32)
+        else:
+            verts = self.space_.meshes_from_x(fx)
         return fx, verts
 
     # -- synthesis ---------------------------------------------------------------------
@@ -207,7 +224,10 @@ class Synthesiser:
                 y = self.state_y_[path.states]
             if method == "default" and self.smooth_sigma > 0:
                 y = gaussian_filter1d(y, self.smooth_sigma, axis=0, mode="nearest")
-            fx, verts = self._map_back(y, "delaunay3" if method == "paper" else "simplex")
+            if method == "paper":
+                fx, verts = self._map_back(y, "delaunay3", "frames")
+            else:
+                fx, verts = self._map_back(y, "simplex", self.default_meshes)
             return SynthResult(method, verts, y.astype(np.float32), fx, path.states.astype(np.int32),
                                path.log_probability, path.fallbacks)
         kind = "linear" if method.startswith("linear") else "spline"

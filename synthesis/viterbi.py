@@ -308,10 +308,7 @@ def target_posteriors(model, target_states, target_frames, n_frames) -> np.ndarr
     model. Each step is one sparse matrix-vector product, rescaled to sum to
     one (no underflow).
     """
-    P = model.log_transmat_.copy()
-    P.data = np.exp(P.data)
-    P = P.tocsr()
-    PT = P.T.tocsr()
+    P, PT = model.transmat_pair()
     K = model.n_states_
     n = int(n_frames)
     clamp = np.full(n, -1, np.int64)

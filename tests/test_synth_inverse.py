@@ -97,3 +97,18 @@ def test_apply_weights_reads_each_row_once_through_a_callable():
     out = apply_weights(idx, w, rows)
     np.testing.assert_allclose(out, [0.5 * vals[1] + 0.5 * vals[2], 0.25 * vals[2] + 0.75 * vals[3]])
     assert len(seen) == 1 and sorted(seen[0]) == [1, 2, 3]
+
+
+def test_batched_convex_weights_match_scipy_nnls():
+    from synthesis.inverse import convex_weights_batch
+
+    rng = np.random.default_rng(5)
+    P = rng.normal(size=(40, 12, 6))
+    Q = rng.normal(size=(40, 6)) * 0.6
+    wb = convex_weights_batch(P, Q)
+    assert (wb >= 0).all()
+    np.testing.assert_allclose(wb.sum(1), 1.0, atol=1e-12)
+    for i in range(40):
+        wr = convex_weights(P[i], Q[i])
+        # same nearest point of the hull (the objective's minimiser in Y), whatever the weights
+        np.testing.assert_allclose(wb[i] @ P[i], wr @ P[i], atol=2e-3)
