@@ -210,3 +210,26 @@ def test_gif_keeps_the_sequence_duration_and_png_sheet_tiles_frames(cap, tmp_pat
     assert sheet.shape == (2 * 72, 3 * 96, 3)
     single = np.asarray(Image.open(tmp_path / "f.png").convert("RGB"))
     np.testing.assert_array_equal(single, one)
+
+
+def test_html_export_embeds_the_video_and_phone_captions(cap, tmp_path):
+    import base64
+    import re
+
+    import imageio_ffmpeg
+
+    from viewer.offscreen import write_html
+
+    p, *_ = cap
+    out = tmp_path / "v.html"
+    with _scene([p], window_size=(96, 72)) as sc:
+        write_html(sc, out, progress=False)
+    page = out.read_text()
+    video = base64.b64decode(re.search(r'src="data:video/mp4;base64,([^"]+)"', page).group(1))
+    (tmp_path / "back.mp4").write_bytes(video)
+    n, secs = imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "back.mp4"))
+    assert n == N
+    vtt = base64.b64decode(re.search(r'src="data:text/vtt;base64,([^"]+)"', page).group(1)).decode()
+    # the phones of the sequence (/p/ for the first half, /aa/ for the second) as timed captions
+    assert vtt.startswith("WEBVTT")
+    assert "00:00:00.000 --> 00:00:00.200\ns1  /p/" in vtt and "00:00:00.200 --> 00:00:00.400\ns1  /aa/" in vtt

@@ -192,6 +192,10 @@ def test_manifold_panel_moves_its_point_along_the_trajectory(tmp_path):
         for i in (0, 7, 19):
             sc.set_frame(i)
             np.testing.assert_allclose(mv._marker.GetPosition(), Y[40 + i, :3], atol=1e-5)
+            # the trail is the trajectory's last frames, ending at the point
+            trail = np.asarray(mv._trail.points)
+            np.testing.assert_allclose(trail[-1], Y[40 + i, :3], atol=1e-6)
+            np.testing.assert_allclose(trail[-min(i + 1, len(trail)):], Y[40 + max(i + 1 - len(trail), 0) : 41 + i, :3], atol=1e-6)
         img = sc.image(5)
     assert img.shape == (100, 200, 3)
     # the manifold panel (right half) has coloured points on the background

@@ -177,6 +177,8 @@ class ManifoldView:
     status : str
     max_points : int, keyword-only
         Training points drawn (an even subsample beyond this).
+    trail : int, keyword-only
+        Frames of the trajectory drawn behind the point (0.5 s at 60 Hz).
 
     Attributes
     ----------
@@ -184,8 +186,10 @@ class ManifoldView:
     status : str
     """
 
-    def __init__(self, model: dict, trajectory, status: str, *, max_points: int = 30000):
+    def __init__(self, model: dict, trajectory, status: str, *, max_points: int = 30000, trail: int = 30):
         self.model = model
+        self.trail = max(2, int(trail))
+        self._trail = None
         Y = np.asarray(model["Y"][:, :3], dtype=np.float32)
         step = max(1, int(np.ceil(Y.shape[0] / max_points)))
         self.cloud = np.ascontiguousarray(Y[::step])
@@ -222,8 +226,9 @@ class ManifoldView:
         if self.trajectory is not None:
             t = self.trajectory.astype(np.float64)
             if len(t) > 1:
-                line = pv.lines_from_points(t)
-                plotter.add_mesh(line, color="white", line_width=1.5, opacity=0.6)
+                # the last `trail` frames up to the current one: a fixed-size line updated in place
+                self._trail = pv.lines_from_points(np.repeat(t[:1], min(self.trail, len(t)), axis=0))
+                plotter.add_mesh(self._trail, color="white", line_width=2.0)
             sphere = pv.Sphere(radius=0.025 * extent, center=(0, 0, 0), theta_resolution=16, phi_resolution=12)
             self._marker = plotter.add_mesh(sphere, color=(1.0, 0.25, 0.2), smooth_shading=True)
             self._marker.SetPosition(*t[0])
@@ -238,6 +243,13 @@ class ManifoldView:
         return self.trajectory[int(min(max(frame, 0), len(self.trajectory) - 1))]
 
     def set_frame(self, frame: int) -> None:
-        """Move the point to the shown sequence's frame ``frame`` (no new actors)."""
-        if self._marker is not None:
-            self._marker.SetPosition(*self.point(frame).astype(float))
+        """Move the point (and its trail) to the shown sequence's frame ``frame`` (no new actors)."""
+        if self._marker is None:
+            return
+        j = int(min(max(frame, 0), len(self.trajectory) - 1))
+        self._marker.SetPosition(*self.trajectory[j].astype(float))
+        if self._trail is not None:
+            n = self._trail.n_points
+            idx = np.clip(np.arange(j - n + 1, j + 1), 0, None)
+            self._trail.points[:] = self.trajectory[idx]
+            self._trail.GetPoints().Modified()
