@@ -15,6 +15,9 @@ $(STAMP): pyproject.toml
 	  echo "open3d needs libusb-1.0-0: installing it with apt-get"; \
 	  (apt-get update -qq && apt-get install -y -qq libusb-1.0-0 libgomp1) >/dev/null; \
 	  $(PY) -c "import open3d"; }
+	@command -v xvfb-run >/dev/null || { \
+	  echo "installing xvfb so the interactive viewer is tested in a virtual window"; \
+	  (apt-get update -qq && apt-get install -y -qq xvfb xauth) >/dev/null 2>&1 || echo "xvfb not installed: the window test will be skipped"; }
 	touch $(STAMP)
 
 bootstrap: $(STAMP)
