@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from capture.rectify import Rectification
-from capture.triangulate import disparity_to_points
+from capture.triangulate import disparity_to_points, view_cosine
 
 __all__ = ["PodSurface", "pod_surface", "merge_pods", "fuse_pods", "write_ply"]
 
@@ -80,16 +80,7 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, stride: int 
     P = disparity_to_points(disparity, rect)
     h, w = P.shape[:2]
     conf = np.ones((h, w), np.float32) if confidence is None else np.asarray(confidence, np.float32)
-    # normals and view angle on the full grid (central differences)
-    dx = np.full_like(P, np.nan)
-    dy = np.full_like(P, np.nan)
-    dx[:, 1:-1] = P[:, 2:] - P[:, :-2]
-    dy[1:-1] = P[2:] - P[:-2]
-    n = np.cross(dx, dy)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n /= np.linalg.norm(n, axis=-1, keepdims=True)
-        ray = P / np.linalg.norm(P, axis=-1, keepdims=True)
-        cosv = np.abs(np.sum(n * ray, -1))
+    cosv = view_cosine(P)
     qmap = np.where(np.isfinite(cosv), cosv, 0).astype(np.float32)
     S = P[::stride, ::stride]
     hs, ws = S.shape[:2]

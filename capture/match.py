@@ -38,8 +38,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit, prange
+
+# OpenMP or numba's own workqueue; the TBB layer warns when the system TBB is old.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 from capture.subpixel import parabola_offset, refine_disparity
 

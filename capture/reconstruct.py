@@ -106,10 +106,17 @@ def pair_setup(rig_path, pair, *, volume_mm=None):
     return _SETUP_CACHE[key]
 
 
-def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours"):
-    """Rectify and match one pair; returns (disparity, confidence, figures)."""
+def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_limit_deg: float | None = 75.0):
+    """Rectify and match one pair; returns (disparity, confidence, figures).
+
+    Pixels whose surface is seen more obliquely than ``grazing_limit_deg``
+    from the line of sight are dropped: there a sub-pixel disparity error
+    becomes a depth error growing as ``1 / cos``, and the other pod usually
+    sees the same surface face on.
+    """
     from capture.match import match_stereo
     from capture.sgbm import sgbm_disparity
+    from capture.triangulate import disparity_to_points, view_cosine
 
     L, R = rect.rectify(left_image, right_image)  # (reference, other) camera images
     if matcher == "ours":
@@ -122,6 +129,16 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours"):
         rejected = {}
     else:
         raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
+    if grazing_limit_deg is not None:
+        P = disparity_to_points(disp, rect)
+        cosv = view_cosine(P, step=3)
+        cosv = np.where(np.isfinite(cosv), cosv, view_cosine(P, step=1))  # near holes and edges
+        with np.errstate(invalid="ignore"):
+            grazing = np.isfinite(disp) & ~(cosv >= np.cos(np.deg2rad(grazing_limit_deg)))
+        disp = np.where(grazing, np.nan, disp).astype(np.float32)
+        conf = np.where(grazing, 0, conf).astype(np.float32)
+        if matcher == "ours":
+            rejected["grazing"] = int(grazing.sum())
     lit = rect.valid_left & (L > 4.0)
     figures = {
         "min_disparity": int(d0), "num_disparities": int(n),
@@ -275,3 +292,89 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
         save_json(qpath, {"frames": quality, "failures": failures})
     return {"done": [t["frame"] for t, _, e in results if e is None], "skipped": skipped,
             "failures": failures, "quality_path": str(qpath)}
+
+
+# -- evaluation against truth (benchmark and tests) ---------------------------------------------
+def seen_by_both(depth_a, cam_a, depth_b, cam_b, *, tolerance_mm: float = 1.0):
+    """Pixels of camera ``a`` whose surface point camera ``b`` also sees.
+
+    Parameters
+    ----------
+    depth_a, depth_b : float [H, W]
+        True camera-frame depth on each camera's distorted grid (NaN = none).
+    cam_a, cam_b : Camera
+    tolerance_mm : float, keyword-only
+        Largest difference between the point's depth in ``b`` and ``b``'s
+        depth map there (bilinear) for it to count as not occluded.
+
+    Returns
+    -------
+    bool [H, W]
+    """
+    import cv2
+
+    h, w = depth_a.shape
+    ys, xs = np.nonzero(np.isfinite(depth_a))
+    mask = np.zeros((h, w), bool)
+    if not len(xs):
+        return mask
+    uv = np.stack([xs, ys], -1).astype(np.float64).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
+    n = cv2.undistortPoints(uv, cam_a.K, cam_a.dist, criteria=crit).reshape(-1, 2)
+    Xc = np.concatenate([n, np.ones((len(n), 1))], 1) * depth_a[ys, xs][:, None]
+    X = (Xc - cam_a.t) @ cam_a.R
+    zb = (X @ cam_b.R.T + cam_b.t)[:, 2]
+    p = cam_b.project(X)
+    hb, wb = depth_b.shape
+    ok = (p[:, 0] >= 0) & (p[:, 0] <= wb - 1) & (p[:, 1] >= 0) & (p[:, 1] <= hb - 1) & (zb > 0)
+    look = cv2.remap(np.asarray(depth_b, np.float32), p[:, 0].astype(np.float32).reshape(-1, 1),
+                     p[:, 1].astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR, borderValue=np.nan).ravel()
+    near = cv2.remap(np.asarray(depth_b, np.float32), p[:, 0].astype(np.float32).reshape(-1, 1),
+                     p[:, 1].astype(np.float32).reshape(-1, 1), cv2.INTER_NEAREST, borderValue=np.nan).ravel()
+    with np.errstate(invalid="ignore"):
+        ok &= (np.abs(look - zb) < tolerance_mm) | (np.abs(near - zb) < tolerance_mm)
+    mask[ys[ok], xs[ok]] = True
+    return mask
+
+
+def depth_errors(depth, truth, mask):
+    """Depth error figures over ``mask`` (NaN estimates count as incomplete).
+
+    Returns
+    -------
+    dict
+        ``median_abs_depth_error_mm``, ``rms_depth_error_mm``, ``completeness``,
+        ``pixels`` (size of the mask).
+    """
+    e = (np.asarray(depth, np.float64) - np.asarray(truth, np.float64))[mask]
+    done = np.isfinite(e)
+    e = e[done]
+    return {
+        "median_abs_depth_error_mm": float(np.median(np.abs(e))) if e.size else None,
+        "rms_depth_error_mm": float(np.sqrt(np.mean(e**2))) if e.size else None,
+        "completeness": float(done.mean()) if done.size else 0.0,
+        "pixels": int(mask.sum()),
+    }
+
+
+def surface_errors(ply_path, vertices, faces):
+    """Distances (mm) from a reconstructed mesh's vertices to the true surface.
+
+    Returns
+    -------
+    dict
+        ``surface_rms_mm``, ``surface_median_mm``, ``surface_p99_mm``, ``vertices``.
+    """
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(ply_path))
+    P = np.asarray(mesh.vertices, np.float32)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
+    d = scene.compute_distance(o3d.core.Tensor(P)).numpy().astype(np.float64) if len(P) else np.zeros(0)
+    return {
+        "surface_rms_mm": float(np.sqrt(np.mean(d**2))) if d.size else None,
+        "surface_median_mm": float(np.median(d)) if d.size else None,
+        "surface_p99_mm": float(np.percentile(d, 99)) if d.size else None,
+        "vertices": int(len(P)),
+    }

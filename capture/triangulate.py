@@ -15,7 +15,7 @@ import numpy as np
 
 from capture.rectify import Rectification
 
-__all__ = ["disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels", "depth_on_camera_grid"]
+__all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels", "depth_on_camera_grid"]
 
 
 def disparity_to_points(disparity, rect: Rectification):
@@ -32,6 +32,36 @@ def disparity_to_points(disparity, rect: Rectification):
         P = np.stack([X / W, Y / W, Z / W], -1)
     P[~np.isfinite(d) | (W <= 0)] = np.nan
     return P
+
+
+def view_cosine(points, *, step: int = 3):
+    """``|cos|`` of the angle between surface normal and line of sight, per pixel.
+
+    Parameters
+    ----------
+    points : float [H, W, 3]
+        A point map in a camera-centred frame (:func:`disparity_to_points`).
+    step : int, keyword-only
+        Half-width (pixels) of the differences: wider is steadier on noisy
+        depth.
+
+    Returns
+    -------
+    float32 [H, W]
+        From the cross product of central differences; NaN where a
+        neighbour is missing. Depth noise grows as ``1 / cos`` along the ray.
+    """
+    P = np.asarray(points, np.float64)
+    dx = np.full_like(P, np.nan)
+    dy = np.full_like(P, np.nan)
+    k = int(step)
+    dx[:, k:-k] = P[:, 2 * k:] - P[:, : -2 * k]
+    dy[k:-k] = P[2 * k:] - P[: -2 * k]
+    n = np.cross(dx, dy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        ray = P / np.linalg.norm(P, axis=-1, keepdims=True)
+        return np.abs(np.sum(n * ray, -1)).astype(np.float32)
 
 
 def disparity_to_rig(disparity, rect: Rectification):
@@ -59,7 +89,7 @@ def rectified_coords_of_camera_pixels(rect: Rectification):
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
     pts = np.stack([xx.ravel(), yy.ravel()], -1).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-    uv = cv2.undistortPointsIter(pts, rect.left.K, rect.left.dist, rect.R1, rect.P1, crit)
+    uv = cv2.undistortPoints(pts, rect.left.K, rect.left.dist, R=rect.R1, P=rect.P1, criteria=crit)
     out = uv.reshape(h, w, 2).astype(np.float32)
     if len(_COORD_CACHE) > 8:
         _COORD_CACHE.clear()
@@ -67,7 +97,7 @@ def rectified_coords_of_camera_pixels(rect: Rectification):
     return out
 
 
-def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 1.0):
+def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 3.0):
     """Depth (camera-frame z, mm) of the reference camera's own pixels.
 
     Parameters
@@ -77,8 +107,9 @@ def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 1.
     rect : Rectification
     max_step : float, keyword-only
         Bilinear interpolation only among four neighbours within this many
-        pixels of disparity of each other (no bridging of depth edges);
-        elsewhere NaN.
+        pixels of disparity of each other; elsewhere (depth edges, holes) the
+        nearest rectified pixel's value, so foreground and background are
+        never blended.
 
     Returns
     -------
@@ -95,11 +126,17 @@ def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 1.
     x0c, y0c = np.clip(x0, 0, w - 2), np.clip(y0, 0, h - 2)
     n = [d[y0c, x0c], d[y0c, x0c + 1], d[y0c + 1, x0c], d[y0c + 1, x0c + 1]]
     st = np.stack(n)
-    ok = inside & np.all(np.isfinite(st), 0)
-    with np.errstate(invalid="ignore"):
-        ok &= (np.nanmax(st, 0) - np.nanmin(st, 0)) <= max_step
     fx, fy = x - x0, y - y0
+    smooth = inside & np.all(np.isfinite(st), 0)
+    with np.errstate(invalid="ignore"):
+        smooth &= (st.max(0) - st.min(0)) <= max_step
     di = (n[0] * (1 - fx) + n[1] * fx) * (1 - fy) + (n[2] * (1 - fx) + n[3] * fx) * fy
+    # across a depth edge: the nearest rectified pixel's disparity (never a blend)
+    xn = np.clip(np.rint(x), 0, w - 1).astype(np.int64)
+    yn = np.clip(np.rint(y), 0, h - 1).astype(np.int64)
+    dn = d[yn, xn]
+    di = np.where(smooth, di, dn)
+    ok = inside & np.isfinite(di)
     Q = rect.Q
     W = Q[3, 2] * di + Q[3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -1,0 +1,60 @@
+"""Rectification and triangulation against projections through the calibrated cameras."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from capture.rectify import disparity_range, stereo_rectify, working_volume
+from capture.triangulate import disparity_to_points, depth_on_camera_grid
+from test_reconstruct_synth import small_rig
+
+
+def _rect_coords(cam, R, P, X):
+    uv = cam.project(X).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    return cv2.undistortPoints(uv, cam.K, cam.dist, R=R, P=P, criteria=crit).reshape(-1, 2)
+
+
+def test_rectified_rows_align_and_disparity_triangulates_to_the_point():
+    rig, _ = small_rig(640, 512)
+    vol = working_volume(rig)
+    rng = np.random.default_rng(0)
+    X = rng.uniform(vol.min(0), vol.max(0), (300, 3))
+    for a, b in rig.pairs:
+        r = stereo_rectify(rig[a], rig[b])
+        p1 = _rect_coords(r.left, r.R1, r.P1, X)
+        p2 = _rect_coords(r.right, r.R2, r.P2, X)
+        assert np.abs(p1[:, 1] - p2[:, 1]).max() < 1e-4  # same row, px
+        d = p1[:, 0] - p2[:, 0]
+        d0, n = disparity_range(r, vol)
+        assert d.min() >= d0 and d.max() <= d0 + n - 1  # the working volume's range covers it
+        # triangulate each point from (x, y, d) through a one-pixel disparity map
+        for (x, y), di, Xi in zip(p1[:10], d[:10], X[:10]):
+            grid = np.full((1, 1), di)
+            P = disparity_to_points(grid, r)[0, 0]
+            Q = r.Q @ np.array([x, y, di, 1.0])
+            Xr = Q[:3] / Q[3]
+            assert np.allclose(r.rect_to_rig(Xr), Xi, atol=1e-5)
+            assert np.isfinite(P).all()
+
+
+def test_depth_on_camera_grid_reproduces_a_plane():
+    """A fronto-parallel plane z = 480 mm in the rectified frame, seen on the distorted grid."""
+    rig, _ = small_rig(320, 256)
+    r = stereo_rectify(rig["left_ir0"], rig["left_ir1"])
+    w, h = r.size
+    z_rect = 480.0
+    d = np.full((h, w), r.disparity_from_depth(z_rect), np.float32)
+    z = depth_on_camera_grid(d, r)
+    # independent: the camera ray of each pixel meets the plane n.X = z_rect (n = rectified axis in camera frame)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    pts = np.stack([xx.ravel(), yy.ravel()], -1).reshape(-1, 1, 2)
+    nrm = cv2.undistortPoints(pts, r.left.K, r.left.dist, criteria=(3, 50, 1e-12)).reshape(-1, 2)
+    rays = np.concatenate([nrm, np.ones((len(nrm), 1))], 1)
+    axis = r.R1[2]  # rectified z in camera coordinates
+    t = z_rect / (rays @ axis)
+    expect = t.reshape(h, w)  # ray z component is 1
+    ok = np.isfinite(z)
+    assert ok.mean() > 0.8  # alpha=0 rectification crops the corners
+    assert np.abs(z[ok] - expect[ok]).max() < 1e-3
