@@ -1,0 +1,120 @@
+"""``lipcap rig render``, ``lipcap rig boards`` and ``lipcap bench render``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _sensor_args(p, *, noise_default=True):
+    g = p.add_argument_group("sensor realism (each switchable)")
+    g.add_argument("--noise", action=argparse.BooleanOptionalAction, default=noise_default,
+                   help="shot and read noise (default: on)")
+    g.add_argument("--blur", type=float, default=0.7, metavar="SIGMA_PX",
+                   help="Gaussian defocus blur, pixels (0 = off; default 0.7)")
+    g.add_argument("--vignetting", type=float, default=0.25, metavar="FRACTION",
+                   help="brightness fall-off at the image corner (0 = off; default 0.25)")
+    g.add_argument("--ir-bits", type=int, choices=(8, 16), default=8, help="IR image bit depth (colour is 8-bit)")
+    g.add_argument("--supersample", type=int, default=None, metavar="S",
+                   help="S x S samples per pixel for anti-aliasing")
+
+
+def _sensors(args):
+    from sample_rigs.sensor import Sensor
+
+    if args.blur < 0 or not 0 <= args.vignetting < 1:
+        from lipcap.errors import LipcapError
+
+        raise LipcapError("--blur must be >= 0 and --vignetting in [0, 1)")
+    base = dict(noise=args.noise, blur_sigma_px=args.blur, vignetting=args.vignetting)
+    return Sensor(**base, bits=args.ir_bits), Sensor(**base, bits=8)
+
+
+def _boards(args) -> int:
+    from lipcap.errors import LipcapError
+    from sample_rigs.boards import render_board_session
+
+    if args.supersample is not None and args.supersample < 1:
+        raise LipcapError("--supersample must be at least 1")
+    ir, colour = _sensors(args)
+    out = render_board_session(args.out, views=args.views, board=args.board, width=args.width, height=args.height,
+                               seed=args.seed, sensor=ir, colour_sensor=colour, supersample=args.supersample or 3,
+                               jobs=args.jobs)
+    print(out)
+    return 0
+
+
+def _render(args) -> int:
+    from lipcap.errors import LipcapError
+    from sample_rigs.take import render_take
+
+    if args.seconds <= 0:
+        raise LipcapError(f"--seconds must be positive, not {args.seconds}")
+    if args.supersample is not None and args.supersample < 1:
+        raise LipcapError("--supersample must be at least 1")
+    ir, colour = _sensors(args)
+    out = render_take(args.out, seconds=args.seconds, width=args.width, height=args.height, seed=args.seed,
+                      ir_sensor=ir, colour_sensor=colour, n_markers=args.markers, jobs=args.jobs,
+                      supersample=args.supersample or 2, mesh=args.mesh)
+    print(out)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("boards", help="render a calibration-board session with true poses and corners",
+                       description="Render a board moved and tilted through the rig's working volume, seen by every "
+                                   "camera, with the true calibration, board poses and corner projections in DIR/truth/.")
+    p.add_argument("--views", type=int, default=40, help="board poses (default 40)")
+    p.add_argument("--board", default="charuco",
+                   help="charuco | chessboard (lipcap.board defaults) or a full spec, e.g. charuco:11x8:15:11:DICT_5X5_100")
+    p.add_argument("--out", required=True, metavar="DIR", help="session folder (an unfinished one is resumed)")
+    p.add_argument("--width", type=int, default=1280, help="IR image width (default 1280)")
+    p.add_argument("--height", type=int, default=1024, help="IR image height (default 1024)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
+    _sensor_args(p)
+    p.set_defaults(func=_boards)
+
+    import importlib.util
+
+    if importlib.util.find_spec("sample_rigs.take") is None:
+        return
+    p = sub.add_parser("render", help="render a talking-face take through the rig, with truth",
+                       description="Generate a talking face and render every frame through the two-pod rig: IR speckle "
+                                   "and colour images, the true calibration, phones and truth/ (mesh, depth, markers, "
+                                   "projectors). An unfinished take with the same settings is resumed.")
+    p.add_argument("--seconds", type=float, required=True, help="take length in seconds (60 frames each)")
+    p.add_argument("--out", required=True, metavar="TAKE", help="take folder")
+    p.add_argument("--width", type=int, default=1280, help="IR image width (default 1280; colour scales with it)")
+    p.add_argument("--height", type=int, default=1024, help="IR image height (default 1024)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--markers", type=int, default=36, help="point markers on the lower face (default 36)")
+    p.add_argument("--mesh", default=None, metavar="SEQ",
+                   help="render this mesh sequence (shared format, face frame) instead of generating one")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
+    _sensor_args(p)
+    p.set_defaults(func=_render)
+
+
+def register_bench(bench_sub) -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("sample_rigs.take") is None:
+        return
+    p = bench_sub.add_parser("render", help="seconds per frame set (six cameras) and peak memory",
+                             description="Render frame sets of the talking face at full resolution; report seconds "
+                                         "per frame set, its parts, and peak memory, with a 1x-supersampled baseline.")
+    p.add_argument("--width", type=int, default=1280)
+    p.add_argument("--height", type=int, default=1024)
+    p.add_argument("--frames", type=int, default=3, help="frame sets to time (default 3)")
+    p.add_argument("--supersample", type=int, default=2)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_bench)
+
+
+def _bench(args) -> int:
+    from sample_rigs.take import bench_render
+
+    from lipcap.benchutil import emit
+
+    emit(bench_render(width=args.width, height=args.height, frames=args.frames, supersample=args.supersample), args.json)
+    return 0

@@ -1,0 +1,434 @@
+"""Exact ray casting through OpenCV cameras with Open3D's ``RaycastingScene``.
+
+Every output pixel (OpenCV convention: pixel ``(u, v)`` is centred on the
+integer coordinates, the image covers ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``)
+is traced back through the lens: its distorted coordinates are undistorted
+exactly by Newton's method on OpenCV's 5-term model, giving a pinhole ray in
+the camera frame, then in the rig frame. Hits come from one Open3D
+``RaycastingScene`` per mesh (exact ray-triangle intersection, triangle ids
+and barycentric coordinates).
+
+Public functions (also used by the stereo stage for bias sweeps):
+
+- :func:`pixel_grid`, :func:`undistort_normalised`, :func:`camera_rays`
+- :func:`make_scene`, :func:`cast`
+- :func:`render_depth`
+- :func:`render_ir`, :func:`render_colour` (in :mod:`sample_rigs.shading` terms: see below)
+
+Ray directions are ``R^T [x, y, 1]`` (not unit length), so the hit distance
+``t`` Open3D returns *is* the depth ``z`` in that camera's frame.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from lipcap.rigfile import Camera
+
+__all__ = [
+    "pixel_grid",
+    "undistort_normalised",
+    "distort_normalised",
+    "camera_rays",
+    "pixel_rays",
+    "make_scene",
+    "cast",
+    "render_depth",
+    "render_ir",
+    "render_colour",
+    "ir_radiance",
+]
+
+
+def pixel_grid(size, supersample: int = 1, rows=None) -> np.ndarray:
+    """Sample positions [H, W, S, 2] (u, v) of every pixel, ``S = supersample**2``.
+
+    Samples are the centres of a regular ``s x s`` subdivision of each pixel
+    (a box filter); with ``supersample=1`` the pixel centre itself. ``rows``
+    (a ``(start, stop)`` pair) restricts the grid to those image rows.
+    """
+    w, h = int(size[0]), int(size[1])
+    r0, r1 = (0, h) if rows is None else (int(rows[0]), int(rows[1]))
+    s = int(supersample)
+    off = (np.arange(s) + 0.5) / s - 0.5
+    ou, ov = np.meshgrid(off, off)
+    u = np.arange(w, dtype=np.float64)[None, :, None] + ou.ravel()[None, None, :]
+    v = np.arange(r0, r1, dtype=np.float64)[:, None, None] + ov.ravel()[None, None, :]
+    u, v = np.broadcast_arrays(u, v)
+    return np.stack([u, v], -1)
+
+
+def distort_normalised(xy, dist) -> np.ndarray:
+    """OpenCV's distortion (k1 k2 p1 p2 k3) of normalised coordinates [N, 2]."""
+    k1, k2, p1, p2, k3 = (float(d) for d in np.asarray(dist, np.float64).ravel()[:5])
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    f = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    return np.stack([x * f + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * f + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y], -1)
+
+
+def _newton_numpy(xd, yd, k1, k2, p1, p2, k3, iterations, tol):
+    x, y = xd.copy(), yd.copy()
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        f = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        g = 2 * k1 + r2 * (4 * k2 + r2 * 6 * k3)  # 2 d f / d(r2)
+        ex = x * f + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
+        ey = y * f + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yd
+        a = f + g * x * x + 2 * p1 * y + 6 * p2 * x
+        b = g * x * y + 2 * p1 * x + 2 * p2 * y
+        d = f + g * y * y + 6 * p1 * y + 2 * p2 * x
+        det = a * d - b * b
+        x -= (d * ex - b * ey) / det
+        y -= (a * ey - b * ex) / det
+        if max(np.abs(ex).max(initial=0), np.abs(ey).max(initial=0)) < tol:
+            break
+    return x, y
+
+
+@functools.lru_cache(maxsize=1)
+def _newton_kernel():
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def newton(xd, yd, k1, k2, p1, p2, k3, iterations, tol, x, y):  # pragma: no cover - compiled
+        for i in range(xd.size):
+            xi, yi = xd[i], yd[i]
+            for _ in range(iterations):
+                r2 = xi * xi + yi * yi
+                f = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                g = 2 * k1 + r2 * (4 * k2 + r2 * 6 * k3)
+                ex = xi * f + 2 * p1 * xi * yi + p2 * (r2 + 2 * xi * xi) - xd[i]
+                ey = yi * f + p1 * (r2 + 2 * yi * yi) + 2 * p2 * xi * yi - yd[i]
+                a = f + g * xi * xi + 2 * p1 * yi + 6 * p2 * xi
+                b = g * xi * yi + 2 * p1 * xi + 2 * p2 * yi
+                d = f + g * yi * yi + 6 * p1 * yi + 2 * p2 * xi
+                det = a * d - b * b
+                xi -= (d * ex - b * ey) / det
+                yi -= (a * ey - b * ex) / det
+                if abs(ex) < tol and abs(ey) < tol:
+                    break
+            x[i], y[i] = xi, yi
+
+    return newton
+
+
+def undistort_normalised(uv, camera: Camera, *, iterations: int = 20, tol: float = 1e-13, method: str = "numba") -> np.ndarray:
+    """Invert OpenCV's lens model exactly: pixels [..., 2] -> normalised pinhole [..., 2].
+
+    Parameters
+    ----------
+    uv : array_like [..., 2]
+        Distorted (observed) pixel coordinates.
+    camera : lipcap.rigfile.Camera
+    iterations, tol : int, float
+        Newton iterations at most, and the convergence threshold on the
+        normalised residual (1e-13 is about 1e-10 px).
+    method : {"numba", "numpy"}
+        A compiled per-point loop (stops each point when it has converged) or
+        the vectorised NumPy reference (the benchmark compares them).
+
+    Returns
+    -------
+    ndarray [..., 2]
+        ``(x, y)`` with ``K @ distort(x, y) == uv`` to float64 precision.
+
+    Notes
+    -----
+    Written by hand: ``cv2.undistortPoints`` uses a fixed-point iteration
+    that stops after 5 steps by default (errors of 1e-3 px and more towards
+    the corners); Newton's method with the analytic 2x2 Jacobian of the
+    model converges quadratically from the distorted point.
+    """
+    uv = np.asarray(uv, np.float64)
+    K = camera.K
+    k1, k2, p1, p2, k3 = (float(v) for v in camera.dist[:5])
+    yd = (uv[..., 1] - K[1, 2]) / K[1, 1]
+    xd = (uv[..., 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    if not np.any(camera.dist[:5]):
+        return np.stack([xd, yd], -1)
+    if method == "numba":
+        shape = xd.shape
+        xd, yd = np.ascontiguousarray(xd).ravel(), np.ascontiguousarray(yd).ravel()
+        x, y = np.empty_like(xd), np.empty_like(yd)
+        _newton_kernel()(xd, yd, k1, k2, p1, p2, k3, int(iterations), float(tol), x, y)
+        return np.stack([x.reshape(shape), y.reshape(shape)], -1)
+    if method != "numpy":
+        raise ValueError(f"method must be 'numba' or 'numpy', not {method!r}")
+    x, y = _newton_numpy(xd, yd, k1, k2, p1, p2, k3, iterations, tol)
+    return np.stack([x, y], -1)
+
+
+def camera_rays(camera: Camera, uv) -> tuple[np.ndarray, np.ndarray]:
+    """Rays through distorted pixel positions, in rig coordinates.
+
+    Parameters
+    ----------
+    camera : lipcap.rigfile.Camera
+    uv : array_like [..., 2]
+        Pixel positions (OpenCV convention, centres on integers).
+
+    Returns
+    -------
+    origin : ndarray (3,)
+        The camera centre (mm).
+    directions : ndarray [..., 3]
+        ``R^T [x, y, 1]``: the ray parameter along it is the camera-frame depth.
+    """
+    xy = undistort_normalised(uv, camera)
+    d = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], -1)
+    return camera.centre, d @ camera.R
+
+
+def _camera_key(camera: Camera, supersample: int):
+    return (camera.K.tobytes(), camera.dist.tobytes(), camera.R.tobytes(), camera.t.tobytes(), camera.size, int(supersample))
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_rays_cached(key):
+    K, dist, R, t, size, s = key
+    cam = Camera("c", np.frombuffer(K).reshape(3, 3), np.frombuffer(dist), np.frombuffer(R).reshape(3, 3), np.frombuffer(t), size)
+    o, d = camera_rays(cam, pixel_grid(size, s))
+    rays = np.empty(d.shape[:-1] + (6,), np.float32)
+    rays[..., :3] = o
+    rays[..., 3:] = d
+    rays.setflags(write=False)
+    return rays
+
+
+def pixel_rays(camera: Camera, supersample: int = 1) -> np.ndarray:
+    """Open3D ray array [H, W, S, 6] float32 (origin, direction) for every pixel sample.
+
+    Cached per camera and supersampling factor (per process): a take renders
+    the same rays every frame.
+    """
+    return _pixel_rays_cached(_camera_key(camera, supersample))
+
+
+def make_scene(vertices, faces):
+    """An Open3D ``RaycastingScene`` holding one triangle mesh (rig mm)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    v = o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32))
+    f = o3d.core.Tensor(np.ascontiguousarray(faces, np.uint32))
+    scene.add_triangles(v, f)
+    return scene
+
+
+def cast(scene, rays) -> dict:
+    """``scene.cast_rays`` on a [..., 6] float32 array; NumPy results, leading shape kept.
+
+    Returns ``t_hit`` (inf for a miss), ``primitive_ids`` (uint32, ``INVALID_ID``
+    for a miss), ``primitive_uvs`` (barycentric (u, v) of vertices 1 and 2),
+    ``primitive_normals`` (geometric, unit).
+    """
+    import open3d as o3d
+
+    shape = rays.shape[:-1]
+    r = scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays.reshape(-1, 6), np.float32)))
+    out = {k: r[k].numpy() for k in ("t_hit", "primitive_ids", "primitive_uvs", "primitive_normals")}
+    return {k: v.reshape(shape + v.shape[1:]) for k, v in out.items()}
+
+
+def render_depth(camera: Camera, scene=None, *, vertices=None, faces=None, hits=None) -> np.ndarray:
+    """Depth map [H, W] float32: camera-frame z (mm) of the surface at each pixel centre, NaN where none.
+
+    Defined on the actual (distorted) image grid: pixel ``(u, v)``'s value is
+    the z of the first surface point on the ray through the distorted pixel
+    centre ``(u, v)``. Back-projecting ``z * undistort(u, v)`` gives that point.
+    """
+    if hits is None:
+        if scene is None:
+            scene = make_scene(vertices, faces)
+        hits = cast(scene, pixel_rays(camera, 1)[:, :, 0])
+    t = hits["t_hit"].astype(np.float32)
+    return np.where(np.isfinite(t), t, np.float32(np.nan)).astype(np.float32)
+
+
+def _hit_points(rays, hits):
+    return rays[..., :3].astype(np.float64) + rays[..., 3:].astype(np.float64) * hits["t_hit"][..., None].astype(np.float64)
+
+
+def ir_radiance(scene, points, normals, projectors, *, ambient: float = 0.03, albedo=None) -> np.ndarray:
+    """IR radiance of surface points lit by the speckle projectors (view-independent).
+
+    Parameters
+    ----------
+    scene : RaycastingScene
+        For the shadow rays.
+    points, normals : ndarray [N, 3]
+        Surface points and unit normals (rig mm).
+    projectors : iterable of sample_rigs.rig.Projector
+    ambient : float
+        Uniform IR ambient term (little else than speckle is seen).
+    albedo : ndarray [N], optional
+        IR albedo (default 1).
+
+    Returns
+    -------
+    ndarray [N] float32
+        Lambertian radiance: ``albedo * (ambient + sum_p power_p * pattern_p(x)
+        * max(0, cos theta_p) * (d0 / d_p)^2 * visible_p(x))``, where the
+        pattern is looked up where the point projects into projector ``p`` and
+        ``visible_p`` is an occlusion test from the point towards the projector's
+        centre. Nothing depends on the viewing camera, so both cameras of a pair
+        see the same value at the same surface point.
+    """
+    import open3d as o3d
+
+    from sample_rigs.speckle import pattern_lookup
+
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, np.float64).reshape(-1, 3)
+    out = np.full(len(points), ambient, np.float64)
+    for p in projectors:
+        to_p = p.centre - points
+        dist = np.linalg.norm(to_p, axis=1)
+        cos = np.einsum("ij,ij->i", to_p, normals) / np.maximum(dist, 1e-12)
+        lit = np.flatnonzero(cos > 0)
+        if lit.size == 0:
+            continue
+        # shadow rays from the point to the projector: start a hair off the surface
+        rays = np.empty((lit.size, 6), np.float32)
+        rays[:, :3] = points[lit] + normals[lit] * 1e-3
+        rays[:, 3:] = to_p[lit]
+        occ = scene.test_occlusions(o3d.core.Tensor(rays), tnear=1e-5, tfar=1.0).numpy().astype(bool)
+        lit = lit[~occ]
+        if lit.size == 0:
+            continue
+        pat = pattern_lookup(p, p.project(points[lit]))
+        out[lit] += p.power * pat * cos[lit] * (p.ref_distance_mm / dist[lit]) ** 2
+    if albedo is not None:
+        out *= albedo
+    return out.astype(np.float32)
+
+
+def _shade_rays(rays, hits, fn, background):
+    """Apply ``fn(points, normals, ids, uvs, mask_index)`` to the hit samples, average supersamples."""
+    shape = hits["t_hit"].shape  # [H, W, S]
+    hit = np.isfinite(hits["t_hit"])
+    idx = np.flatnonzero(hit.ravel())
+    flat = lambda a: a.reshape((-1,) + a.shape[len(shape):])  # noqa: E731
+    pts = _hit_points(flat(rays)[idx], {"t_hit": flat(hits["t_hit"])[idx]})
+    nrm = flat(hits["primitive_normals"])[idx].astype(np.float64)
+    # face the normal towards the ray's origin (two-sided surface)
+    dirs = flat(rays)[idx, 3:].astype(np.float64)
+    flip = np.einsum("ij,ij->i", nrm, dirs) > 0
+    nrm[flip] *= -1
+    vals = fn(pts, nrm, flat(hits["primitive_ids"])[idx], flat(hits["primitive_uvs"])[idx])
+    vals = np.asarray(vals, np.float32)
+    chans = vals.shape[1:]
+    img = np.empty((int(np.prod(shape)),) + chans, np.float32)
+    img[...] = background
+    img[idx] = vals
+    return img.reshape(shape + chans).mean(axis=2)
+
+
+def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene=None, supersample: int = 1,
+              sensor=None, rng=None, ambient: float = 0.03, background: float = 0.0, exposure: float = 0.8,
+              return_radiance: bool = False):
+    """Render one IR camera image of a triangle mesh lit by speckle projectors.
+
+    Parameters
+    ----------
+    camera : lipcap.rigfile.Camera
+    vertices : ndarray [V, 3], faces : ndarray [T, 3]
+        The mesh in rig coordinates (mm); or pass ``scene``.
+    projectors : iterable of sample_rigs.rig.Projector
+        Usually ``default_rig(...)[1].values()``.
+    scene : RaycastingScene, optional
+        Reused when given (one per frame for all cameras).
+    supersample : int
+        ``s x s`` box-filtered samples per pixel (anti-aliasing).
+    sensor : sample_rigs.sensor.Sensor, optional
+        Applied to the radiance image; ``None`` returns the ideal float image.
+    rng : numpy Generator, optional
+        For the sensor noise.
+    exposure : float
+        Radiance to linear sensor signal (0..1) scale.
+
+    Returns
+    -------
+    image : ndarray [H, W]
+        ``sensor.apply(...)`` output (uint8 or uint16), or float32 linear
+        signal (0..1, clipped) without a sensor.
+    depth : ndarray [H, W] float32
+        Camera-frame z (mm) at each pixel centre (distorted grid), NaN where
+        no surface (see :func:`render_depth`).
+    """
+    if scene is None:
+        scene = make_scene(vertices, faces)
+    projectors = list(projectors)
+    rays = pixel_rays(camera, supersample)
+    hits = cast(scene, rays)
+    rad = _shade_rays(rays, hits, lambda p, n, i, uv: ir_radiance(scene, p, n, projectors, ambient=ambient), background)
+    if supersample == 1:
+        depth = render_depth(camera, hits={"t_hit": hits["t_hit"][:, :, 0]})
+    else:
+        depth = render_depth(camera, scene)
+    signal = np.clip(rad * exposure, 0, 1).astype(np.float32)
+    if return_radiance:
+        return signal, depth
+    if sensor is not None:
+        return sensor.apply(signal, rng=rng, camera=camera), depth
+    return signal, depth
+
+
+def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=None, markers=None, scene=None,
+                  supersample: int = 1, sensor=None, rng=None, lights=None, exposure: float = 0.9,
+                  background=(0.06, 0.06, 0.07)):
+    """Render one colour camera image: textured, shaded skin with painted markers.
+
+    Parameters
+    ----------
+    camera : lipcap.rigfile.Camera
+    vertices, faces : ndarray
+        The deformed mesh (rig mm); ``rest_vertices`` (same topology) fix the
+        skin texture and the markers to the surface (default: ``vertices``).
+    markers : sample_rigs.markers.MarkerSet, optional
+        Painted markers, attached by triangle id and barycentric coordinates.
+    lights : list of (position (3,), power), optional
+        Point lights in rig coordinates (default: two studio lights near the pods).
+    sensor, rng, supersample, exposure : see :func:`render_ir`.
+
+    Returns
+    -------
+    image : ndarray [H, W, 3]
+        RGB; uint8/uint16 through the sensor, else float32 in 0..1.
+    depth : ndarray [H, W] float32
+    """
+    from sample_rigs.markers import paint
+    from sample_rigs.speckle import skin_albedo
+
+    if scene is None:
+        scene = make_scene(vertices, faces)
+    faces = np.asarray(faces)
+    rest = np.asarray(vertices if rest_vertices is None else rest_vertices, np.float64)
+    if lights is None:
+        lights = [(np.array([-320.0, 180.0, 480.0]), 1.0), (np.array([320.0, 180.0, 480.0]), 1.0)]
+    rays = pixel_rays(camera, supersample)
+    hits = cast(scene, rays)
+
+    def shade(p, n, ids, uv):
+        tri = faces[ids.astype(np.int64)]
+        w = np.c_[1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]].astype(np.float64)
+        rest_p = np.einsum("nk,nkj->nj", w, rest[tri])
+        alb = skin_albedo(rest_p)
+        if markers is not None:
+            alb = paint(markers, rest_p, alb, footprint_mm=0.0)
+        e = np.full(len(p), 0.18)
+        for pos, power in lights:
+            L = pos - p
+            d = np.linalg.norm(L, axis=1)
+            e += power * np.maximum(0, np.einsum("ij,ij->i", L, n) / d) * (560.0 / d) ** 2 * 0.55
+        return alb * e[:, None]
+
+    img = _shade_rays(rays, hits, shade, np.asarray(background, np.float32))
+    depth = render_depth(camera, hits={"t_hit": hits["t_hit"][:, :, 0]}) if supersample == 1 else render_depth(camera, scene)
+    signal = np.clip(img * exposure, 0, 1).astype(np.float32)
+    if sensor is not None:
+        return sensor.apply(signal, rng=rng, camera=camera), depth
+    return signal, depth

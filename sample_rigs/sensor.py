@@ -1,0 +1,100 @@
+"""Sensor and lens realism applied to a rendered linear image, each effect switchable.
+
+Order of application (physical): vignetting (optics), defocus blur (optics),
+shot noise (Poisson in electrons) and read noise (Gaussian, electrons), then
+quantisation to 8 or 16 bits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+__all__ = ["Sensor"]
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A camera sensor model.
+
+    Parameters
+    ----------
+    noise : bool
+        Shot noise (Poisson on ``signal * full_well_e`` electrons) and read
+        noise (Gaussian, ``read_noise_e`` electrons rms).
+    full_well_e, read_noise_e : float
+        Electrons at full scale; read noise in electrons.
+    blur_sigma_px : float
+        Gaussian defocus blur (pixels, standard deviation); 0 turns it off.
+    vignetting : float
+        Relative fall-off at the image corner, ``1 - vignetting * (r / r_corner)^2``
+        around the principal point; 0 turns it off.
+    bits : int
+        8 or 16 (output dtype uint8 or uint16).
+    """
+
+    noise: bool = True
+    full_well_e: float = 9000.0
+    read_noise_e: float = 5.0
+    blur_sigma_px: float = 0.7
+    vignetting: float = 0.25
+    bits: int = 8
+
+    def __post_init__(self):
+        if self.bits not in (8, 16):
+            raise ValueError(f"bits must be 8 or 16, not {self.bits}")
+
+    @classmethod
+    def ideal(cls, bits: int = 8) -> "Sensor":
+        """No noise, blur or vignetting: only quantisation (for geometry tests)."""
+        return cls(noise=False, blur_sigma_px=0.0, vignetting=0.0, bits=bits)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def vignette(self, shape, camera=None) -> np.ndarray:
+        """The vignetting gain [H, W] (1 at the principal point)."""
+        h, w = shape[:2]
+        if camera is not None:
+            cx, cy = camera.K[0, 2], camera.K[1, 2]
+        else:
+            cx, cy = (w - 1) / 2, (h - 1) / 2
+        rc2 = max(cx, w - 1 - cx) ** 2 + max(cy, h - 1 - cy) ** 2
+        u = np.arange(w) - cx
+        v = np.arange(h) - cy
+        r2 = v[:, None] ** 2 + u[None, :] ** 2
+        return (1.0 - self.vignetting * r2 / rc2).astype(np.float32)
+
+    def apply(self, signal, *, rng=None, camera=None) -> np.ndarray:
+        """Turn a linear signal image (0..1, [H, W] or [H, W, C]) into sensor counts.
+
+        Parameters
+        ----------
+        signal : ndarray
+            Linear exposure, 1 = full well.
+        rng : numpy.random.Generator, optional
+            Noise source (a fresh default one when omitted).
+        camera : lipcap.rigfile.Camera, optional
+            Centres the vignetting on its principal point.
+
+        Returns
+        -------
+        ndarray uint8 or uint16, same shape.
+        """
+        import cv2
+
+        img = np.asarray(signal, np.float32).copy()
+        if self.vignetting:
+            g = self.vignette(img.shape, camera)
+            img *= g if img.ndim == 2 else g[..., None]
+        if self.blur_sigma_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px, borderType=cv2.BORDER_REFLECT)
+        if self.noise:
+            rng = np.random.default_rng() if rng is None else rng
+            e = rng.poisson(np.clip(img, 0, None) * self.full_well_e).astype(np.float32)
+            e += rng.normal(0.0, self.read_noise_e, img.shape).astype(np.float32)
+            img = e / self.full_well_e
+        top = 255 if self.bits == 8 else 65535
+        out = np.clip(np.rint(img * top), 0, top)
+        return out.astype(np.uint8 if self.bits == 8 else np.uint16)

@@ -1,0 +1,100 @@
+"""Board sessions: exact lens inversion, corners found by OpenCV at their true positions."""
+
+import cv2
+import numpy as np
+import pytest
+
+from lipcap.board import DEFAULT_CHARUCO, DEFAULT_CHESSBOARD, parse_board
+from lipcap.errors import LipcapError
+from lipcap.rigfile import read_rig
+from sample_rigs.boards import board_poses, render_board_session, render_board_view, true_corners
+from sample_rigs.render import undistort_normalised
+from sample_rigs.rig import CAMERA_NAMES, default_rig
+from sample_rigs.sensor import Sensor
+
+
+def test_newton_undistortion_inverts_opencv_projection():
+    rig, _ = default_rig(640, 512)
+    cam = rig["left_ir1"]
+    rng = np.random.default_rng(0)
+    uv = np.c_[rng.uniform(-0.5, 639.5, 2000), rng.uniform(-0.5, 511.5, 2000)]
+    xy = undistort_normalised(uv, cam)
+    back, _ = cv2.projectPoints(np.c_[xy, np.ones(len(xy))], np.zeros(3), np.zeros(3), cam.K, cam.dist)
+    err = np.abs(back.reshape(-1, 2) - uv).max()
+    assert err < 1e-8
+    # OpenCV's own default (5 fixed-point steps) is far less exact at the corners
+    cv_xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist).reshape(-1, 2)
+    cv_back, _ = cv2.projectPoints(np.c_[cv_xy, np.ones(len(xy))], np.zeros(3), np.zeros(3), cam.K, cam.dist)
+    assert np.abs(cv_back.reshape(-1, 2) - uv).max() > 100 * err
+
+
+def test_chessboard_corners_found_at_true_projections_with_distortion():
+    rig, _ = default_rig(640, 512)
+    spec = parse_board(DEFAULT_CHESSBOARD)
+    poses = board_poses(12, spec, seed=4, out_of_frame=0.0)
+    sensor = Sensor(noise=False, vignetting=0.0, blur_sigma_px=0.7)  # slight defocus, no noise
+    cams = [rig[n] for n in ("left_ir0", "right_colour", "right_ir1")]
+    # for each camera, the first view where the whole board is in frame
+    views = [(c, next(p for p in poses if np.isfinite(true_corners(c, spec, p)).all())) for c in cams]
+    errs, checked = [], 0
+    for cam, pose in views:
+        truth = true_corners(cam, spec, pose)
+        img = render_board_view(cam, spec, pose, supersample=3, sensor=sensor)
+        gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
+        ok, c = cv2.findChessboardCorners(gray, spec.corners_shape)
+        assert ok
+        c = cv2.cornerSubPix(gray, c, (5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)).reshape(-1, 2)
+        if np.linalg.norm(c[0] - truth[0]) > np.linalg.norm(c[-1] - truth[0]):
+            c = c[::-1]  # OpenCV may start from the opposite corner of a symmetric board
+        errs.append(np.linalg.norm(c - truth, axis=1))
+        checked += 1
+    e = np.concatenate(errs)
+    assert checked == 3
+    assert np.median(e) < 0.05
+    assert e.max() < 0.1
+
+
+def test_board_session_layout_and_truth(tmp_path):
+    out = tmp_path / "boards"
+    render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False)
+    spec = parse_board((out / "board.txt").read_text().strip())
+    assert str(spec) == DEFAULT_CHARUCO
+    rig = read_rig(out / "truth" / "rig.yaml")
+    assert rig.names == list(CAMERA_NAMES)
+    assert rig.pairs == [("left_ir0", "left_ir1"), ("right_ir0", "right_ir1")]
+    poses = np.load(out / "truth" / "board_poses.npy")
+    assert poses.shape == (5, 4, 4) and poses.dtype == np.float64
+    assert np.allclose(poses[:, :3, :3] @ poses[:, :3, :3].transpose(0, 2, 1), np.eye(3), atol=1e-12)
+    C = len(spec.object_points())
+    for name in CAMERA_NAMES:
+        corners = np.load(out / "truth" / "corners" / f"{name}.npy")
+        assert corners.shape == (5, C, 2)
+        w, h = rig[name].size
+        fin = np.isfinite(corners[..., 0])
+        assert fin.sum() > 0.5 * fin.size  # every camera sees most corners
+        assert (corners[fin] >= -0.5).all() and (corners[fin][:, 0] <= w - 0.5).all() and (corners[fin][:, 1] <= h - 0.5).all()
+        # independent check: the pose projected by OpenCV itself
+        X = spec.object_points() @ poses[0, :3, :3].T + poses[0, :3, 3]
+        uv = rig[name].project(X)
+        assert np.allclose(corners[0][fin[0]], uv[fin[0]], atol=1e-9)
+        for i in range(5):
+            img = cv2.imread(str(out / "images" / name / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+            assert img.shape[:2] == (h, w)
+    # a finished session with the same settings is left alone; other settings are refused
+    render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False)
+    with pytest.raises(LipcapError, match="other settings"):
+        render_board_session(out, views=6, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False)
+
+
+def test_board_poses_include_partly_out_of_frame_views():
+    rig, _ = default_rig(320, 256)
+    spec = parse_board(DEFAULT_CHARUCO)
+    poses = board_poses(40, spec, seed=0)
+    frac = np.array([[np.isfinite(true_corners(c, spec, p)[:, 0]).mean() for p in poses] for c in rig.cameras.values()])
+    assert ((frac > 0) & (frac < 1)).any()  # some views partly out of frame
+    assert ((frac == 1).sum(axis=1) >= 15).all()  # every camera sees many whole views
+
+
+def test_unknown_board_spec_is_a_one_line_error(tmp_path):
+    with pytest.raises(LipcapError, match="expected 'charuco"):
+        render_board_session(tmp_path / "x", views=1, board="checkers:3", width=64, height=64, jobs=1, progress=False)
