@@ -100,8 +100,16 @@ def _view(args) -> int:
         if args.save:
             out = save(scene, args.save, frames=frames, frame=args.frame, columns=args.columns, crf=args.crf,
                        preset=args.preset, progress=not args.quiet)
-            n = 1 if (out.suffix.lower() == ".png" and (frames is None or len(frames) == 1)) else (len(frames) if frames is not None else scene.n_frames)
-            result = {"path": str(out), "frames": int(n), "fps": scene.fps, "width": scene.window_size[0], "height": scene.window_size[1]}
+            n = len(frames) if frames is not None else scene.n_frames
+            rate = scene.fps
+            if out.suffix.lower() == ".png" and (frames is None or len(frames) == 1):
+                n = 1
+            elif out.suffix.lower() == ".gif":
+                from viewer.offscreen import gif_schedule
+
+                keep, durations = gif_schedule(n, scene.fps)
+                n, rate = len(keep), round(1000.0 * len(keep) / float(durations.sum()), 3)
+            result = {"path": str(out), "frames": int(n), "fps": rate, "width": scene.window_size[0], "height": scene.window_size[1]}
             if manifold is not None:
                 result["manifold_point"] = manifold.status
             if args.json:
@@ -109,7 +117,7 @@ def _view(args) -> int:
 
                 print(json.dumps(result))
             else:
-                print(f"wrote {out} ({n} frame{'s' if n != 1 else ''} at {scene.fps:g} Hz, {scene.window_size[0]}x{scene.window_size[1]})")
+                print(f"wrote {out} ({n} frame{'s' if n != 1 else ''} at {rate:g} Hz, {scene.window_size[0]}x{scene.window_size[1]})")
                 if manifold is not None and not manifold.has_point:
                     print(f"manifold: {manifold.status}")
             return 0
