@@ -81,8 +81,8 @@ def _random_start(D, k, random_state):
     return rng.standard_normal((D, k))
 
 
-def _pass_products(blocks, C32, progress, desc, n):
-    """One pass: S = Y^T (Y C) and the total sum of squares of Y."""
+def _pass_products(blocks, C32, progress, desc, n, sum_squares=True):
+    """One pass: S = Y^T (Y C) and (optionally) the total sum of squares of Y."""
     from tqdm import tqdm
 
     S = np.zeros((C32.shape[0], C32.shape[1]))
@@ -91,7 +91,8 @@ def _pass_products(blocks, C32, progress, desc, n):
         for _, Yb in blocks():
             Z = Yb @ C32
             S += Yb.T @ Z
-            ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
+            if sum_squares:
+                ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
             bar.update(Yb.shape[0])
     return S, ss
 
@@ -129,8 +130,13 @@ def _n_holding(var, fraction):
     return int(min(len(var), np.searchsorted(c, fraction) + 1))
 
 
-def _ritz_from_products(C, S):
+def _ritz_from_products(C, S, orthonormal=False):
     """Ritz values/vectors of Y^T Y in span(C), given S = Y^T Y C (no extra pass)."""
+    if orthonormal:
+        T = C.T @ S
+        w, W = eigh(0.5 * (T + T.T))
+        order = np.argsort(w)[::-1]
+        return w[order], C @ W[:, order]
     Q, Rq = qr(C)
     # Q^T (Y^T Y) Q = Rq^-T C^T S Rq^-1
     with single_thread():
@@ -201,14 +207,14 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
         CM = np.ascontiguousarray(C @ M, dtype=np.float32)  # E step folded in: X_b = Y_b C M
         YtX = np.zeros((D, k))
         XtX = np.zeros((k, k))
-        ss = 0.0
         with tqdm(total=n, desc=f"em-pca {it}", unit="frame", disable=not progress, leave=False) as bar:
             for _, Yb in blocks():
                 Xb = Yb @ CM
                 YtX += Yb.T @ Xb
                 Xb64 = Xb.astype(np.float64)
                 XtX += Xb64.T @ Xb64
-                ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
+                if it == 1:
+                    ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
                 bar.update(Yb.shape[0])
         # Ritz vectors of the current iterate: Y^T Y C = YtX M^-1
         with single_thread():
@@ -266,8 +272,10 @@ def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_
     it = 0
     ss = 0.0
     for it in range(1, max_iter + 1):
-        S, ss = _pass_products(blocks, np.ascontiguousarray(Q, dtype=np.float32), progress, f"pca {it}", n)
-        w, V = _ritz_from_products(Q, S)
+        S, ss_it = _pass_products(blocks, np.ascontiguousarray(Q, dtype=np.float32), progress, f"pca {it}", n,
+                                  sum_squares=it == 1)
+        ss = ss_it if it == 1 else ss
+        w, V = _ritz_from_products(Q, S, orthonormal=True)
         m = _n_holding(np.maximum(w[:k], 0), fraction)
         converged, _ = _converged(prev, V, m, tol)
         prev = V

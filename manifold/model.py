@@ -35,7 +35,7 @@ _ARRAYS = (
     "mean_", "components_", "explained_variance_", "explained_variance_ratio_", "Fx_", "mu_", "mu_vel_",
     "Y_", "y_variance_ratio_", "y_eigenvalues_", "labels_", "centers_", "transition_counts_", "adjacency_",
     "frame_sentence_", "faces_", "rigid_R_", "rigid_t_", "stabilise_residual_mm_", "reference_",
-    "s_", "v_", "phases_", "opening_weights_", "phone_frames_", "ts_reference_", "ts_centre_", "ts_basis_", "ts_landmarks_",
+    "s_", "v_", "state_s_", "state_v_", "phases_", "opening_weights_", "phone_frames_", "ts_reference_", "ts_centre_", "ts_basis_", "ts_landmarks_",
 )
 
 
@@ -69,7 +69,13 @@ class ManifoldModel:
     n_states : int
         K-means states.
     state_dims : int
-        Leading Y dimensions used for states, tangents and phases (3).
+        Leading Y dimensions used for the K-means states, the global S, V and
+        the zero-velocity plane (3, as the paper's figures).
+    tangent_dims : int, optional
+        Leading Y dimensions of the per-frame tangent space and the phase
+        classification (all ``n_y`` by default).
+    tangent_neighbors : int
+        Neighbourhood of the per-frame local regression.
     chunk_size : int
         Frames per block read from the sequences.
     random_state : int
@@ -89,7 +95,8 @@ class ManifoldModel:
 
     def __init__(self, n_components: int = 100, *, pca_method: str = "subspace", x_fraction: float = 0.99,
                  n_x: int | None = None, n_y: int = 10, method: str = "pca", landmarks: int | None = None,
-                 n_states: int = 200, state_dims: int = 3, chunk_size: int = 1024, random_state=0,
+                 n_states: int = 200, state_dims: int = 3, tangent_dims: int | None = None,
+                 tangent_neighbors: int = 60, chunk_size: int = 1024, random_state=0,
                  progress: bool = False):
         self.n_components = int(n_components)
         self.pca_method = pca_method
@@ -100,6 +107,8 @@ class ManifoldModel:
         self.landmarks = landmarks
         self.n_states = int(n_states)
         self.state_dims = int(state_dims)
+        self.tangent_dims = int(tangent_dims or n_y)
+        self.tangent_neighbors = int(tangent_neighbors)
         self.chunk_size = int(chunk_size)
         self.random_state = random_state
         self.progress = progress
@@ -107,7 +116,7 @@ class ManifoldModel:
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in (
             "n_components", "pca_method", "x_fraction", "n_x", "n_y", "method", "landmarks", "n_states",
-            "state_dims", "chunk_size", "random_state")}
+            "state_dims", "tangent_dims", "tangent_neighbors", "chunk_size", "random_state")}
 
     # -- fitting ----------------------------------------------------------------------
     def _check_params(self, n_frames):
@@ -119,6 +128,8 @@ class ManifoldModel:
             raise LipcapError(f"--components must be at least 1, got {self.n_components}")
         if self.state_dims < 1 or self.state_dims > self.n_y:
             raise LipcapError(f"state dimensions ({self.state_dims}) must be between 1 and the task-space dimensions ({self.n_y})")
+        if self.tangent_dims < 1 or self.tangent_dims > self.n_y:
+            raise LipcapError(f"tangent dimensions ({self.tangent_dims}) must be between 1 and the task-space dimensions ({self.n_y})")
         if self.n_states < 1:
             raise LipcapError(f"--states must be at least 1, got {self.n_states}")
         if n_frames < self.n_states:
@@ -133,7 +144,7 @@ class ManifoldModel:
         from .phones import bilabial_comparison, phone_clusters, phone_midpoints
         from .stabilise import StabilisedFrames
         from .states import fit_states, transition_counts
-        from .tangent import classify_phases, global_directions, local_tangents
+        from .tangent import classify_phases, frame_tangents, global_directions, local_tangents
 
         if isinstance(sequences, (str, Path)) or hasattr(sequences, "vertices"):
             sequences = [sequences]
@@ -221,12 +232,14 @@ class ManifoldModel:
         with step("tangent"):
             self.opening_weights_ = self._opening_weights()
             shape, vel = self.opening_coordinates(self.Fx_)
-            self.s_, self.v_ = local_tangents(Yd, shape, vel, self.labels_, self.centers_)
+            Yt = self.Y_[:, : self.tangent_dims].astype(np.float64)
+            self.s_, self.v_ = frame_tangents(Yt, shape, vel, n_neighbors=self.tangent_neighbors)
+            self.state_s_, self.state_v_ = local_tangents(Yd, shape, vel, self.labels_, self.centers_)
             gd = global_directions(Yd, shape, vel)
             self.S_, self.V_ = gd["S"], gd["V"]
             self.zero_velocity_plane_ = {"normal": gd["plane_normal"], "offset": gd["plane_offset"]}
             self.direction_r2_ = {"shape": gd["shape_r2"], "velocity": gd["velocity_r2"]}
-            self.phases_ = classify_phases(Yd, self.frame_sentence_, self.labels_, self.s_, self.v_)
+            self.phases_ = classify_phases(Yt, self.frame_sentence_, self.s_, self.v_)
 
         with step("phones"):
             offsets = [r["start"] for r in self.sources_]
@@ -336,8 +349,12 @@ class ManifoldModel:
 
     def to_x(self, frames, *, stabilise: bool = True):
         """Coordinates of frames [n, V, 3] on the X basis (``Fx``), float64 [n, k]."""
-        F = self.stabilise(frames) if stabilise else self._check_frames(frames)
-        flat = F.reshape(F.shape[0], -1) - self.mean_.astype(np.float32)
+        F = self._check_frames(frames)
+        if stabilise:
+            R, t = kabsch(F[:, self.groups_["upper_face"]], self.reference_)
+        else:
+            R, t = np.broadcast_to(np.eye(3), (F.shape[0], 3, 3)), np.zeros((F.shape[0], 3))
+        flat = apply_rigid(F, R, t, mean=self.mean_.astype(np.float32).astype(np.float64))
         return flat.astype(np.float64) @ self.components_.T
 
     def from_x(self, Fx):
@@ -387,6 +404,20 @@ class ManifoldModel:
         return cKDTree(self.centers_).query(Y)[1].astype(np.int32)
 
     assign_states = predict_states
+
+    def predict_phases(self, Y, frame_sentence=None):
+        """Four-way phase of new task-space trajectories Y [n, >= tangent_dims].
+
+        The tangent vectors are those of the nearest training frame.
+        """
+        from scipy.spatial import cKDTree
+
+        from .tangent import classify_phases
+
+        Y = np.atleast_2d(np.asarray(Y, np.float64))[:, : self.tangent_dims]
+        fs = np.zeros(Y.shape[0], np.int64) if frame_sentence is None else np.asarray(frame_sentence)
+        nn = cKDTree(self.Y_[:, : self.tangent_dims]).query(Y)[1]
+        return classify_phases(Y, fs, self.s_[nn], self.v_[nn])
 
     def transform(self, X):
         """Task-space coordinates of new frames (a sequence, or one sentence of frames [n, V, 3])."""

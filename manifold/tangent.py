@@ -1,13 +1,14 @@
 """The local tangent space of the manifold and the four-way phase of each frame (paper, section 3.2).
 
-Per state the shape-like vector ``s_i`` and the velocity-like vector ``v_i``
-are the gradients, in the first d task-space dimensions, of the first shape
-coordinate ``F^x_0`` (jaw opening, oriented so that it grows as the lips
-open) and the first velocity coordinate ``F'^x_0``, estimated by a local
-least-squares linear regression over the frames of the state and of its
-nearest states (at least ``min_frames`` frames). The global S and V are the
-same regressions over all frames; the zero-velocity plane is the zero set of
-the global linear model of ``F'^x_0``, whose normal is V.
+At every frame ``F^y_i`` the shape-like vector ``s_i`` and the velocity-like
+vector ``v_i`` are the gradients, in the task space, of the lip-opening
+coordinate (the paper's first X component; see
+:meth:`manifold.ManifoldModel.opening_coordinates`) and of its velocity,
+estimated by a local least-squares linear regression over the nearest
+training frames (:func:`frame_tangents`); :func:`local_tangents` does the
+same per K-means state. The global S and V are the same regressions over
+all frames; the zero-velocity plane is the zero set of the global linear
+model of the velocity, whose normal is V.
 
 Each frame's displacement along its trajectory, ``z_i``, is classified by the
 signs of ``z_i . s_i`` (opening when positive) and ``z_i . v_i`` (the
@@ -19,10 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._blas import lstsq
+from ._blas import lstsq, single_thread
 
 __all__ = [
     "PHASE_NAMES",
+    "frame_tangents",
     "local_tangents",
     "global_directions",
     "trajectory_displacements",
@@ -44,6 +46,63 @@ def _gradient(Y, u):
 def _unit(g):
     n = np.linalg.norm(g)
     return g / n if n > 0 else g
+
+
+def frame_tangents(Y, shape, velocity, *, n_neighbors: int = 60, reference=None, block_size: int = 4096):
+    """Local shape-like and velocity-like unit vectors at every frame.
+
+    Parameters
+    ----------
+    Y : array [n, d]
+        Task-space coordinates of the frames where the tangents are wanted.
+    shape, velocity : array [m]
+        The shape (opening) coordinate and its velocity of the reference
+        frames.
+    n_neighbors : int
+        Size of the neighbourhood of the local regression.
+    reference : array [m, d], optional
+        Task-space coordinates of the frames the neighbours are drawn from
+        (``Y`` itself by default).
+
+    Returns
+    -------
+    s, v : ndarray [n, d] float32, unit rows
+
+    Notes
+    -----
+    The paper defines the local tangent space at each ``F^y_i``. Here ``s_i``
+    and ``v_i`` are the gradients of the local least-squares linear models
+    of the shape and the velocity coordinate over the ``n_neighbors``
+    nearest reference frames of ``F^y_i`` (a tiny ridge keeps the
+    normal equations regular), normalised.
+    """
+    from scipy.spatial import cKDTree
+
+    Y = np.asarray(Y, np.float64)
+    R = Y if reference is None else np.asarray(reference, np.float64)
+    shape = np.asarray(shape, np.float64)
+    velocity = np.asarray(velocity, np.float64)
+    k = int(min(max(n_neighbors, Y.shape[1] + 2), R.shape[0]))
+    tree = cKDTree(R)
+    s = np.zeros(Y.shape, np.float32)
+    v = np.zeros(Y.shape, np.float32)
+    d = Y.shape[1]
+    for a in range(0, Y.shape[0], block_size):
+        _, nn = tree.query(Y[a : a + block_size], k)
+        P = R[nn]
+        P -= P.mean(1, keepdims=True)
+        U = np.stack([shape[nn], velocity[nn]], -1)
+        U -= U.mean(1, keepdims=True)
+        A = np.einsum("bki,bkj->bij", P, P)
+        A += (1e-9 * np.trace(A, axis1=1, axis2=2) + 1e-300)[:, None, None] * np.eye(d)
+        B = np.einsum("bki,bkc->bic", P, U)
+        with single_thread():
+            g = np.linalg.solve(A, B)
+        n = np.linalg.norm(g, axis=1, keepdims=True)
+        g = g / np.where(n > 0, n, 1.0)
+        s[a : a + g.shape[0]] = g[:, :, 0]
+        v[a : a + g.shape[0]] = g[:, :, 1]
+    return s, v
 
 
 def local_tangents(Y, shape, velocity, labels, centers, *, min_frames: int = 30):
@@ -145,18 +204,33 @@ def trajectory_displacements(Y, frame_sentence):
     return z
 
 
-def classify_phases(Y, frame_sentence, labels, s, v):
+def classify_phases(Y, frame_sentence, s, v, labels=None):
     """Four-way phase of every frame from the signs of ``z . s_i`` and ``z . v_i``.
+
+    Parameters
+    ----------
+    Y : array [n, d]
+    frame_sentence : array [n]
+    s, v : array [n, d] (per frame) or [K, d] (per state, with ``labels``)
+    labels : array [n] int, optional
 
     Returns
     -------
     ndarray [n] int8
         0 opening-accelerating, 1 opening-decelerating, 2 closing-accelerating,
         3 closing-decelerating, -1 where the frame does not move.
+
+    Notes
+    -----
+    Opening when the shape coordinate grows along the displacement
+    (``z . s > 0``); accelerating when the velocity coordinate moves away
+    from zero: it grows while opening, falls while closing.
     """
     z = trajectory_displacements(Y, frame_sentence)
-    zs = np.einsum("ij,ij->i", z, s[labels])
-    zv = np.einsum("ij,ij->i", z, v[labels])
+    if labels is not None:
+        s, v = s[labels], v[labels]
+    zs = np.einsum("ij,ij->i", z, s)
+    zv = np.einsum("ij,ij->i", z, v)
     opening = zs > 0
     up = zv > 0
     out = np.where(opening, np.where(up, 0, 1), np.where(up, 3, 2)).astype(np.int8)
