@@ -12,8 +12,9 @@ with the better view is kept (:func:`merge_pods`): each vertex is projected
 into the other pod's rectified reference camera and dropped when the other
 pod has a valid pixel on the same surface (within ``same_surface_mm``) seen
 more frontally (larger ``|cos|`` between the surface normal and the line of
-sight, which sets the depth noise of a pair). Open3D then removes
-statistical outliers and small disconnected pieces and computes normals.
+sight, which sets the depth noise of a pair). Small disconnected pieces
+are dropped per pod on the pixel grid (``cv2.connectedComponentsWithStats``);
+Open3D then removes statistical outliers and computes normals.
 
 References
 ----------
@@ -59,7 +60,8 @@ class PodSurface:
     quality_map: np.ndarray  # [H, W] view_cos on the rectified grid (0 = none)
 
 
-def pod_surface(disparity, rect: Rectification, *, confidence=None, stride: int = 1, cut_factor: float = 5.0) -> PodSurface:
+def pod_surface(disparity, rect: Rectification, *, confidence=None, stride: int = 1, cut_factor: float = 5.0,
+                min_component_pixels: int | None = None) -> PodSurface:
     """Grid-triangulate one pod's disparity map (see the module notes).
 
     Parameters
@@ -72,13 +74,25 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, stride: int 
     cut_factor : float, keyword-only
         Longest allowed triangle edge in units of the pixel footprint
         ``stride * z / f`` (5 keeps surfaces up to about 78 degrees of slant).
+    min_component_pixels : int, optional
+        Connected regions of the valid-pixel mask (8-connected, on the
+        rectified grid) smaller than this are dropped; default ``H * W / 400``.
 
     Returns
     -------
     PodSurface
     """
-    P = disparity_to_points(disparity, rect)
-    h, w = P.shape[:2]
+    import cv2
+
+    d = np.asarray(disparity, np.float32)
+    h, w = d.shape
+    valid_px = np.isfinite(d).astype(np.uint8)
+    n_lab, labels, cstats, _ = cv2.connectedComponentsWithStats(valid_px, connectivity=8)
+    small = cstats[:, cv2.CC_STAT_AREA] < (min_component_pixels or max(16, h * w // 400))
+    small[0] = False  # background label
+    if small.any():
+        d = np.where(small[labels], np.nan, d)
+    P = disparity_to_points(d, rect).astype(np.float32)
     conf = np.ones((h, w), np.float32) if confidence is None else np.asarray(confidence, np.float32)
     cosv = view_cosine(P)
     qmap = np.where(np.isfinite(cosv), cosv, 0).astype(np.float32)
@@ -183,8 +197,7 @@ def merge_pods(surfaces, *, same_surface_mm: float = 2.0):
             np.concatenate(tris).astype(np.int32) if tris else np.zeros((0, 3), np.int32), overlap)
 
 
-def fuse_pods(surfaces, *, same_surface_mm: float = 2.0, outlier_neighbours: int = 16, outlier_std: float = 3.0,
-              min_component_triangles: int = 200):
+def fuse_pods(surfaces, *, same_surface_mm: float = 2.0, outlier_neighbours: int = 8, outlier_std: float = 3.0):
     """Merge pods and clean the mesh with Open3D.
 
     Parameters
@@ -193,8 +206,6 @@ def fuse_pods(surfaces, *, same_surface_mm: float = 2.0, outlier_neighbours: int
     same_surface_mm : float, keyword-only
     outlier_neighbours, outlier_std : keyword-only
         ``PointCloud.remove_statistical_outlier`` parameters.
-    min_component_triangles : int, keyword-only
-        Connected pieces with fewer triangles are removed.
 
     Returns
     -------
@@ -218,13 +229,6 @@ def fuse_pods(surfaces, *, same_surface_mm: float = 2.0, outlier_neighbours: int
         if removed:
             mesh.remove_vertices_by_mask(mask)
     stats["outliers_removed"] = removed
-    if len(mesh.triangles):
-        labels, counts, _ = mesh.cluster_connected_triangles()
-        labels, counts = np.asarray(labels), np.asarray(counts)
-        small = counts[labels] < min_component_triangles
-        stats["small_piece_triangles_removed"] = int(small.sum())
-        if small.any():
-            mesh.remove_triangles_by_mask(small)
     mesh.remove_unreferenced_vertices()
     mesh.compute_vertex_normals()
     stats["vertices"] = len(mesh.vertices)

@@ -368,7 +368,7 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
                  refine: bool = True, refine_sigma: float = 2.0, refine_iterations: int = 5,
                  lr_check: bool = True, lr_tolerance: float = 1.0, min_zncc: float = 0.6,
                  min_texture: float = 1.0, median_tolerance: float = 1.0, speckle_size: int | None = None,
-                 mask=None) -> StereoResult:
+                 mask=None, crop_to_matches: bool = True) -> StereoResult:
     """Dense disparity of a rectified pair (see the module notes for the method).
 
     Parameters
@@ -407,6 +407,9 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     mask : bool array [H, W], optional
         Pixels of the left image to match (e.g. the rectification's valid
         region); others are NaN.
+    crop_to_matches : bool
+        After the coarsest level, work only in the box around the pixels it
+        matched (the face, for a capture rig): the same result, less work.
 
     Returns
     -------
@@ -433,6 +436,21 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     Lc, Rc = pyr[-1]
     disp = _coarse_sgm(Lc, Rc, c0, c1 - c0 + 1, radius=coarse_radius, p1=p1, p2=p2, min_zncc=0.2)
     disp = _fill_rows_background(disp, max(4, Lc.shape[1] // 8))
+    # Work on from here only where the coarse level found the scene: a crop of
+    # the left image around the matched pixels and the same-sized crop of the
+    # right image shifted by the largest disparity there.
+    full_shape = (h, w)
+    crop = _crop_window(disp, s, (h, w), band) if crop_to_matches else None
+    if crop is not None:
+        (y0, y1, x0, xr0, cw), shift = crop
+        pyr = [(a[y0 // 2**k: y1 // 2**k, x0 // 2**k: (x0 + cw) // 2**k],
+                b[y0 // 2**k: y1 // 2**k, xr0 // 2**k: (xr0 + cw) // 2**k]) for k, (a, b) in enumerate(pyr)]
+        disp = disp[y0 // s: y1 // s, x0 // s: (x0 + cw) // s] - shift / s
+        L, R = pyr[0]
+        h, w = L.shape
+        if mask is not None:
+            mask = np.asarray(mask, bool)[y0:y1, x0:x0 + cw]
+        min_disparity = min_disparity - shift
     zb = off = None
     for lev in range(levels - 1, -1, -1):
         Ll, Rl = pyr[lev]
@@ -485,11 +503,53 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
         reject("median", (cnt >= 5) & (np.abs(d - med) > median_tolerance))
         d[~keep] = np.nan
     if speckle_size is None:
-        speckle_size = max(4, (h * w) // 2000)
+        speckle_size = max(4, (full_shape[0] * full_shape[1]) // 2000)
     reject("speckle", _speckle_filter(d, speckle_size, 1.0))
     d[~keep] = np.nan
     conf = np.where(keep, np.clip(zncc, 0, 1), 0).astype(np.float32)
+    if crop is not None:
+        (y0, y1, x0, xr0, cw), shift = crop
+        D = np.full(full_shape, np.nan, np.float32)
+        Cf = np.zeros(full_shape, np.float32)
+        D[y0:y1, x0:x0 + cw] = d + shift
+        Cf[y0:y1, x0:x0 + cw] = conf
+        rejected["outside_crop"] = int(full_shape[0] * full_shape[1] - d.size)
+        d, conf = D, Cf
     return StereoResult(disparity=d, confidence=conf, rejected=rejected)
+
+
+def _crop_window(coarse, s, shape, band):
+    """Crop (rows y0:y1, left cols x0:x0+cw, right cols xr0:xr0+cw) and disparity shift.
+
+    All in full-resolution pixels and multiples of the coarse step ``s`` so
+    every pyramid level crops exactly; None when nothing was matched or the
+    crop would not save work.
+    """
+    h, w = shape
+    ok = np.isfinite(coarse)
+    if not ok.any():
+        return None
+    ys, xs = np.nonzero(ok)
+    m = 3  # coarse pixels of margin
+    y0 = max(0, (ys.min() - m) * s)
+    y1 = min((h // s) * s, (ys.max() + 1 + m) * s)
+    x0 = max(0, (xs.min() - m) * s)
+    x1 = min((w // s) * s, (xs.max() + 1 + m) * s)
+    dv = coarse[ok]
+    dmin = (np.floor(dv.min()) - 2) * s - 2 * band
+    dmax = (np.ceil(dv.max()) + 2) * s + 2 * band
+    shift = int(np.floor(dmax / s) * s)
+    xr0 = x0 - shift
+    if xr0 < 0:
+        shift += xr0
+        xr0 = 0
+    cw = int(min(x1 - x0 + (dmax - dmin), w - x0, w - xr0))
+    cw = (cw // s) * s
+    if y1 - y0 < 4 * s or cw < 4 * s:
+        return None
+    if (y1 - y0) * cw > 0.9 * h * w:
+        return None
+    return (int(y0), int(y1), int(x0), int(xr0), int(cw)), int(shift)
 
 
 def _nan_median5(d):

@@ -327,10 +327,11 @@ def seen_by_both(depth_a, cam_a, depth_b, cam_b, *, tolerance_mm: float = 1.0):
     p = cam_b.project(X)
     hb, wb = depth_b.shape
     ok = (p[:, 0] >= 0) & (p[:, 0] <= wb - 1) & (p[:, 1] >= 0) & (p[:, 1] <= hb - 1) & (zb > 0)
-    look = cv2.remap(np.asarray(depth_b, np.float32), p[:, 0].astype(np.float32).reshape(-1, 1),
-                     p[:, 1].astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR, borderValue=np.nan).ravel()
-    near = cv2.remap(np.asarray(depth_b, np.float32), p[:, 0].astype(np.float32).reshape(-1, 1),
-                     p[:, 1].astype(np.float32).reshape(-1, 1), cv2.INTER_NEAREST, borderValue=np.nan).ravel()
+    from scipy.ndimage import map_coordinates
+
+    Zb = np.asarray(depth_b, np.float64)
+    look = map_coordinates(Zb, [p[:, 1], p[:, 0]], order=1, mode="constant", cval=np.nan)
+    near = map_coordinates(Zb, [p[:, 1], p[:, 0]], order=0, mode="constant", cval=np.nan)
     with np.errstate(invalid="ignore"):
         ok &= (np.abs(look - zb) < tolerance_mm) | (np.abs(near - zb) < tolerance_mm)
     mask[ys[ok], xs[ok]] = True

@@ -51,7 +51,7 @@ def view_cosine(points, *, step: int = 3):
         From the cross product of central differences; NaN where a
         neighbour is missing. Depth noise grows as ``1 / cos`` along the ray.
     """
-    P = np.asarray(points, np.float64)
+    P = np.asarray(points, np.float32)
     dx = np.full_like(P, np.nan)
     dy = np.full_like(P, np.nan)
     k = int(step)

@@ -111,7 +111,7 @@ def render_ir(cam: Camera, V, F, projectors, *, tex, noise=1.5, rng=None):
 
 
 def make_take(root, *, frames=2, width=320, height=256, noise=1.5, seed=0):
-    """Write a take folder (rig.yaml, images/, truth/depth/, truth/mesh_<frame>.npz-free arrays)."""
+    """Write a take folder: rig.yaml, images/<camera>/, truth/depth/<camera>/, truth/mesh/ (rig frame)."""
     import cv2
 
     root = Path(root)
@@ -119,15 +119,20 @@ def make_take(root, *, frames=2, width=320, height=256, noise=1.5, seed=0):
     write_rig(root / "rig.yaml", rig)
     tex = DotTexture(cell=2.4, sigma=0.9, seed=seed, extent=2 * width)
     rng = np.random.default_rng(seed)
+    meshes = []
     for f in range(frames):
         V, F = face_mesh(f)
-        np.save(root / "truth" / f"mesh_{f:06d}_vertices.npy", V) if (root / "truth").is_dir() else None
+        meshes.append(V)
         for name, cam in rig.cameras.items():
             img, depth = render_ir(cam, V, F, projectors, tex=tex, noise=noise, rng=rng)
             (root / "images" / name).mkdir(parents=True, exist_ok=True)
             (root / "truth" / "depth" / name).mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(root / "images" / name / f"{f:06d}.png"), img)
             np.save(root / "truth" / "depth" / name / f"{f:06d}.npy", depth)
+    from lipcap.meshseq import write_mesh_sequence
+
+    idx = np.arange(10)
+    write_mesh_sequence(root / "truth" / "mesh", np.stack(meshes), F, {"lips": idx, "inner_lips": idx, "upper_face": idx})
     return rig
 
 
