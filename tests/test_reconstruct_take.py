@@ -127,3 +127,33 @@ def test_rig_that_does_not_match_the_camera_folders_is_refused(take, tmp_path, c
     assert main(["reconstruct", str(root)]) == 2
     assert "rig.yaml has no camera 'right_ir9'" in capsys.readouterr().err
     assert not (root / "surfaces").exists()
+
+
+def _renderer_has_takes():
+    from lipcap.cli import build_parser
+
+    try:
+        build_parser().parse_args(["rig", "render", "--seconds", "0.01", "--out", "x"])
+    except SystemExit:
+        return False
+    return True
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _renderer_has_takes(), reason="lipcap rig render (sample_rigs takes) is not available")
+def test_take_rendered_by_sample_rigs_is_reconstructed(tmp_path):
+    """The sample_rigs talking face at 320 x 256 (tolerances scaled by four as above)."""
+    from lipcap.meshseq import MeshSequence
+
+    take = tmp_path / "take"
+    assert main(["rig", "render", "--seconds", "0.017", "--out", str(take), "--width", "320", "--height", "256",
+                 "--jobs", "1"]) == 0
+    summary = reconstruct_take(take, frames="0:1", jobs=1, save_depth=True, progress=False)
+    assert summary["failures"] == []
+    rig = read_rig(take / "rig.yaml")
+    e = _pair_errors(take, rig, "depth")
+    assert np.nanmedian(np.abs(e)) <= 0.4
+    assert np.isfinite(e).mean() >= 0.85
+    seq = MeshSequence(take / "truth" / "mesh")
+    s = surface_errors(take / "surfaces" / "000000.ply", np.asarray(seq.vertices[0]), seq.faces)
+    assert s["surface_rms_mm"] <= 1.2
