@@ -9,14 +9,18 @@ Methods (all take the same :class:`Targets`):
     the Delaunay tetrahedralisation of the first three dimensions of Y back to
     ``F^x`` and to the stabilised training frames ``F``.
 ``default``
-    The same targets on the same Markov model, but the trajectory is the
-    posterior mean over *all* paths through the targets (forward-backward,
-    :func:`synthesis.viterbi.target_posteriors`) instead of the centres along
-    the single best path, so it is not quantised to the states; and the
-    inverse map works in more dimensions of Y
-    (:class:`synthesis.inverse.NeighbourSimplexMap`), so that the detail of
-    the lip shape that lives beyond the first three dimensions survives. The
-    state path and log-probability reported are still the Viterbi path's.
+    Recorded frames between the targets with their own shapes
+    (:class:`synthesis.exemplars.TransitionExemplars`): for each pair of
+    consecutive targets, the kernel-weighted mean of the training windows of
+    the same length that start near the first target's state and end near
+    the second's, shrunk towards the straight line between the targets'
+    shapes where few windows match. The state path and log-probability
+    reported are the Viterbi path's (as for ``paper``).
+``posterior``
+    The posterior mean over *all* Markov paths through the targets
+    (forward-backward, :func:`synthesis.viterbi.target_posteriors`) instead
+    of the centres along the single best path, mapped back by the inverse map
+    in more dimensions of Y (:class:`synthesis.inverse.NeighbourSimplexMap`).
 ``linear_y``, ``spline_y``
     Linear / cubic-spline interpolation of the targets' points in Y, mapped
     back by the paper's 3-D inverse map.
@@ -38,9 +42,11 @@ from synthesis.inverse import DelaunayInverseMap, NeighbourSimplexMap
 from synthesis.markov import TransitionModel
 from synthesis.viterbi import chain_path, target_posteriors
 
-__all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS"]
+__all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS", "EXTRA_METHODS"]
 
 METHODS = ("default", "paper", "linear_y", "spline_y", "linear_x", "spline_x")
+#: Further methods, evaluated on request.
+EXTRA_METHODS = ("posterior",)
 
 
 @dataclass
@@ -115,15 +121,15 @@ class Synthesiser:
     smoothing : float, default 0.5
         Pseudo-count of the Markov model (:class:`TransitionModel`).
     inverse_dims : int, default 8
-        Dimensions of Y used by the ``default`` method's inverse map.
+        Dimensions of Y used by the ``posterior`` method's inverse map.
     smooth_sigma : float, default 0
-        Standard deviation in frames of the Gaussian that smooths the
-        ``default`` method's trajectory in Y over the state discretisation
-        (0 for none).
+        Standard deviation in frames of a Gaussian smoothing the state-path
+        trajectory in Y of ``paper`` and ``posterior`` over the state
+        discretisation (0: none, the paper's method as published).
     backend : {"numpy", "numba"}
         Viterbi forward pass.
     default_meshes : {"x", "frames"}, default "x"
-        How the ``default`` method builds meshes from its inverse-map
+        How the ``posterior`` method builds meshes from its inverse-map
         weights: the weighted training ``F^x`` through the PCA basis
         (``mean + F^x @ components``, one small matrix product per frame), or
         the weighted stabilised training frames ``F`` themselves (the
@@ -176,6 +182,14 @@ class Synthesiser:
                 raise ValueError(kind)
         return self._maps[kind]
 
+    def exemplars(self):
+        """The fitted :class:`TransitionExemplars` of the ``default`` method, built once."""
+        if "exemplars" not in self._maps:
+            from synthesis.exemplars import TransitionExemplars
+
+            self._maps["exemplars"] = TransitionExemplars().fit(self.space_, self.space_.centres)
+        return self._maps["exemplars"]
+
     def state_path(self, targets: Targets):
         """The most probable state path through the targets (:func:`chain_path`)."""
         return chain_path(self.markov_, targets.states, targets.frames, targets.n_frames,
@@ -203,26 +217,35 @@ class Synthesiser:
         Parameters
         ----------
         targets : Targets
-        method : one of :data:`METHODS`
+        method : one of :data:`METHODS` or :data:`EXTRA_METHODS`
 
         Returns
         -------
         SynthResult
         """
-        if method not in METHODS:
-            raise LipcapError(f"unknown synthesis method {method!r} (choose from {', '.join(METHODS)})")
+        if method not in METHODS + EXTRA_METHODS:
+            raise LipcapError(f"unknown synthesis method {method!r} (choose from {', '.join(METHODS + EXTRA_METHODS)})")
         K = self.markov_.n_states_
         if targets.states.min() < 0 or targets.states.max() >= K:
             raise LipcapError(f"targets name state {targets.states.max()}, the model has {K} states")
         n = targets.n_frames
-        if method in ("paper", "default"):
+        if method == "default":
             path = self.state_path(targets)
-            if method == "default":
+            line_x = interpolate_targets(targets.frames, self.state_x_[targets.states], n)
+            line_y = interpolate_targets(targets.frames, self.state_y_[targets.states], n)
+            fx, y, matched = self.exemplars().trajectory(targets, line_x, line_y)
+            verts = self.space_.meshes_from_x(fx)
+            res = SynthResult(method, verts, y, fx, path.states.astype(np.int32), path.log_probability, path.fallbacks)
+            res.matched_segments = matched
+            return res
+        if method in ("paper", "posterior"):
+            path = self.state_path(targets)
+            if method == "posterior":
                 gamma = target_posteriors(self.markov_, targets.states, targets.frames, n)
                 y = gamma @ self.state_y_
             else:
                 y = self.state_y_[path.states]
-            if method == "default" and self.smooth_sigma > 0:
+            if self.smooth_sigma > 0:
                 y = gaussian_filter1d(y, self.smooth_sigma, axis=0, mode="nearest")
             if method == "paper":
                 fx, verts = self._map_back(y, "delaunay3", "frames")

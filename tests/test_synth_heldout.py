@@ -168,7 +168,7 @@ def test_report_has_every_method_with_every_metric(talker):
 
 def test_default_beats_linear_interpolation_in_x_on_lip_vertex_error(talker):
     *_, report = talker
-    # measured on this talker: default 0.54 mm, linear_x 0.94 mm (margin ~42 %); asserted: 20 %
+    # measured on this talker: default 0.50 mm, linear_x 0.94 mm (margin ~46 %); asserted: 20 %
     assert report["default"]["lve_mm"] < 0.8 * report["linear_x"]["lve_mm"]
     # and on most sentences individually
     wins = sum(report["default"]["sentences"][k]["lve_mm"] < v["lve_mm"] for k, v in report["linear_x"]["sentences"].items())

@@ -1,0 +1,166 @@
+"""Recorded transitions between two targets: data-driven interpolation from the training frames.
+
+For two consecutive targets (state ``a`` at frame ``t``, state ``b`` at frame
+``t + n``) the training recording holds many windows of ``n + 1`` frames of
+one sentence that start near ``a`` and end near ``b`` on the manifold: real
+lip movements between those two targets in that time. Their kernel-weighted
+mean, frame by frame, is a non-parametric estimate of the movement between
+the targets, with the recorded frames' own shapes (``F^x``) and dynamics.
+It is shrunk towards the straight line between the targets' shapes where few
+windows match.
+
+This is the "trajectory concatenation" end of the paper's spectrum (section 4:
+synthesis "lying between traditional spline-based techniques and trajectory
+concatenation"), conditioned on the same state targets the Viterbi path uses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["TransitionExemplars"]
+
+
+class TransitionExemplars:
+    """Kernel-weighted recorded windows between pairs of timed state targets.
+
+    Parameters
+    ----------
+    n_near : int, default 8
+        Windows may start in the ``n_near`` states whose centres are nearest
+        the start target's centre.
+    bandwidth : float, default 0.7
+        Gaussian kernel width, in units of the median distance between
+        neighbouring state centres (so it does not depend on the scale of Y).
+    prior_weight : float, default 1.0
+        Weight, in windows, of the straight line between the targets: the
+        estimate is ``(m_eff * windows + prior_weight * line) / (m_eff + prior_weight)``
+        with ``m_eff`` the effective number of windows (Kish).
+    max_windows : int, default 64
+        Windows averaged per segment (the best weighted).
+    dims : int, default 3
+        Dimensions of Y in which start and end are compared (those of the states).
+
+    Attributes
+    ----------
+    h_ : float
+        The kernel width in units of Y.
+    candidates_ : list of ndarray
+        Per state, the training frames windows may start at.
+
+    Notes
+    -----
+    A window starting at training frame ``i`` gets the weight
+    ``exp(-(|Y_i - c_a|^2 + |Y_{i+n} - c_b|^2) / h^2)`` with ``c`` the state
+    centres; windows crossing a sentence boundary are excluded.
+    """
+
+    def __init__(self, *, n_near: int = 8, bandwidth: float = 0.7, prior_weight: float = 1.0, max_windows: int = 64, dims: int = 3):
+        self.n_near = n_near
+        self.bandwidth = bandwidth
+        self.prior_weight = prior_weight
+        self.max_windows = max_windows
+        self.dims = dims
+
+    def fit(self, space, centres):
+        """Index the training frames of a :class:`SynthesisSpace` by state.
+
+        Parameters
+        ----------
+        space : SynthesisSpace
+        centres : array [K, >= dims]
+            Centres of the states in Y.
+        """
+        C = np.asarray(centres, np.float64)[:, : self.dims]
+        self.centres_ = C
+        K = C.shape[0]
+        tree = cKDTree(C)
+        nn = tree.query(C, k=min(2, K))[0]
+        spacing = float(np.median(nn[:, -1])) if K > 1 else 1.0
+        self.h_ = max(self.bandwidth * spacing, 1e-12)
+        members = [[] for _ in range(K)]
+        for i, s in enumerate(np.asarray(space.labels)):
+            members[s].append(i)
+        members = [np.asarray(m, np.int64) for m in members]
+        near = tree.query(C, k=min(self.n_near, K))[1].reshape(K, -1)
+        self.candidates_ = [np.sort(np.concatenate([members[j] for j in near[k]])) for k in range(K)]
+        self.Y3_ = np.asarray(space.Y, np.float64)[:, : self.dims]
+        self.Y_ = np.asarray(space.Y, np.float32)
+        self.Fx_ = np.asarray(space.Fx, np.float32)
+        self.fs_ = np.asarray(space.frame_sentence)
+        return self
+
+    def segment(self, a: int, b: int, n: int):
+        """Weighted mean recorded window from state ``a`` to state ``b`` over ``n`` steps.
+
+        Returns
+        -------
+        fx : ndarray [n + 1, k] or None
+        y : ndarray [n + 1, dY] or None
+        m_eff : float
+            Effective number of windows (0 when none matched).
+        """
+        N = self.fs_.size
+        st = self.candidates_[a]
+        st = st[st + n < N]
+        st = st[self.fs_[st + n] == self.fs_[st]]
+        if st.size == 0:
+            return None, None, 0.0
+        d2 = ((self.Y3_[st] - self.centres_[a]) ** 2).sum(1) + ((self.Y3_[st + n] - self.centres_[b]) ** 2).sum(1)
+        if st.size > self.max_windows:
+            keep = np.argpartition(d2, self.max_windows)[: self.max_windows]
+            st, d2 = st[keep], d2[keep]
+        w = np.exp(-(d2 - d2.min()) / self.h_ ** 2)  # relative weights (the scale cancels)
+        sw = w.sum()
+        if not sw > 1e-300:
+            return None, None, 0.0
+        m_eff = float(sw ** 2 / (w ** 2).sum())
+        w = (w / sw).astype(np.float32)
+        idx = st[:, None] + np.arange(n + 1)[None, :]
+        fx = np.einsum("c,ctk->tk", w, self.Fx_[idx])
+        y = np.einsum("c,ctk->tk", w, self.Y_[idx])
+        return fx, y, m_eff
+
+    def trajectory(self, targets, line_x, line_y):
+        """Recorded-window trajectory through all targets, shrunk towards the given lines.
+
+        Parameters
+        ----------
+        targets : Targets
+        line_x, line_y : array [n_frames, k], [n_frames, dY]
+            The straight lines between the targets' shapes / points (held
+            before the first and after the last target).
+
+        Returns
+        -------
+        fx : ndarray [n_frames, k] float32
+        y : ndarray [n_frames, dY] float32
+        matched : float
+            Fraction of segments with at least one recorded window.
+        """
+        fx = np.array(line_x, np.float64)
+        y = np.array(line_y, np.float64)
+        acc_x = np.zeros_like(fx)
+        acc_y = np.zeros_like(y)
+        cnt = np.zeros(fx.shape[0])
+        f, s = targets.frames, targets.states
+        hits = 0
+        lam = self.prior_weight
+        for i in range(f.size - 1):
+            a, b = f[i], f[i + 1]
+            sx, sy, m = self.segment(int(s[i]), int(s[i + 1]), int(b - a))
+            lx, ly = fx[a : b + 1], y[a : b + 1]
+            if sx is not None and m > 0:
+                hits += 1
+                sx = (m * sx + lam * lx) / (m + lam)
+                sy = (m * sy + lam * ly) / (m + lam)
+            else:
+                sx, sy = lx, ly
+            acc_x[a : b + 1] += sx
+            acc_y[a : b + 1] += sy
+            cnt[a : b + 1] += 1
+        on = cnt > 0
+        fx[on] = acc_x[on] / cnt[on, None]
+        y[on] = acc_y[on] / cnt[on, None]
+        return fx.astype(np.float32), y.astype(np.float32), hits / max(1, f.size - 1)
