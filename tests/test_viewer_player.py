@@ -33,8 +33,9 @@ SCRIPT = textwrap.dedent(
         if t0[0] is None:
             t0[0] = now
         if "played" not in out and now - t0[0] > 1.0:
-            out["played"] = pl.clock.position
-            out["elapsed"] = now - t0[0]
+            out["played"] = pl.clock.due()  # the position due now, by the wall clock
+            out["elapsed"] = time.perf_counter() - t0[0]
+            out["shown_frames"] = pl.shown
             press("space")
             out["paused"] = not pl.clock.playing
             press("Home")
@@ -68,7 +69,8 @@ def test_player_keys_step_frames_and_playback_keeps_real_time(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
     # after about a second at 60 Hz the clock is about 60 frames in, however slow the renders (frames are dropped)
-    assert abs(out["played"] - 60 * out["elapsed"]) <= 6, out
+    assert abs(out["played"] - 60 * out["elapsed"]) <= 3, out
+    assert 1 <= out["shown_frames"] <= out["played"] + 1, out  # one render per shown frame, never more than due
     assert out["paused"] and out["home"] == 0
     assert out["after_right"] == 3 and out["after_left"] == 2
     assert out["speed"] == 2.0

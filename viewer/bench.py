@@ -2,7 +2,8 @@
 
 Both loops render the same 4,261-vertex mesh sequence at the same size with
 smooth shading in one process, alternating, and the best of ``repeats``
-runs of each is kept (the machine may be shared). The bare loop is the
+runs of each is kept (the machine may be shared), and the median of the
+ratios of each viewer run to the bare run just before it. The bare loop is the
 least any offscreen renderer has to do per frame: replace the points,
 render, read the image back; the viewer's loop also draws the labels and
 encodes an H.264 file.
@@ -10,6 +11,7 @@ encodes an H.264 file.
 
 from __future__ import annotations
 
+import os
 import tempfile
 from pathlib import Path
 
@@ -134,7 +136,7 @@ def _viewer_loop(seq_path, out, *, size, crf, preset):
     return scene.n_frames / t.seconds
 
 
-def run_bench(*, frames: int = 240, size=(1280, 720), repeats: int = 2, as_json: bool = False, crf: int = 18, preset: str = "veryfast") -> int:
+def run_bench(*, frames: int = 120, size=(1280, 720), repeats: int = 4, as_json: bool = False, crf: int = 18, preset: str = "veryfast") -> int:
     import imageio_ffmpeg
 
     from lipcap.meshseq import write_mesh_sequence
@@ -156,10 +158,14 @@ def run_bench(*, frames: int = 240, size=(1280, 720), repeats: int = 2, as_json:
     result["fps"] = round(max(fps_viewer), 2)
     result["bare_fps"] = round(max(fps_bare), 2)
     result["ratio"] = round(result["fps"] / result["bare_fps"], 3)
+    # each viewer run against the bare run just before it: robust to load that drifts during the run
+    result["paired_ratio_median"] = round(float(np.median(np.array(fps_viewer) / np.array(fps_bare))), 3)
     result["floor_ratio"] = 0.75
     result["meets_floor"] = bool(result["ratio"] >= 0.75)
     result["fps_runs"] = [round(v, 2) for v in fps_viewer]
     result["bare_fps_runs"] = [round(v, 2) for v in fps_bare]
     result["peak_mb"] = round(mem.peak_mb, 1)
+    result["load_average_1min"] = round(os.getloadavg()[0], 2)  # other work on the machine (2 cores: > 2 is contention)
+    result["cpu_count"] = os.cpu_count()
     emit(result, as_json)
     return 0

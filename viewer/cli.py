@@ -136,9 +136,9 @@ def register_bench(bench_sub) -> None:
         description="Render a 4,261-vertex sequence at 1280x720 to an H.264 file with the viewer, and run a bare "
         "pyvista loop (update points, render, read the image back) on the same mesh in the same run.",
     )
-    p.add_argument("--frames", type=int, default=240, help="frames rendered by each loop (default 240)")
+    p.add_argument("--frames", type=int, default=120, help="frames rendered by each loop (default 120)")
     p.add_argument("--size", type=_size, default=(1280, 720), metavar="WxH")
-    p.add_argument("--repeats", type=int, default=2, help="alternating repeats of the two loops; the best of each is kept (default 2)")
+    p.add_argument("--repeats", type=int, default=4, help="alternating repeats of the two loops; the best of each is kept (default 4)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
 

@@ -221,7 +221,8 @@ class ManifoldView:
             point_size=3, render_points_as_spheres=False, show_scalar_bar=False,
         )
         plotter.add_scalar_bar(title="log density", n_labels=3, fmt="%.1f", vertical=True, position_x=0.88,
-                               position_y=0.2, width=0.07, height=0.6, title_font_size=font_size, label_font_size=font_size)
+                               position_y=0.15, width=0.1, height=0.6, title_font_size=font_size, label_font_size=font_size,
+                               unconstrained_font_size=True)
         extent = float(np.linalg.norm(self.cloud.max(0) - self.cloud.min(0))) or 1.0
         if self.trajectory is not None:
             t = self.trajectory.astype(np.float64)

@@ -119,13 +119,16 @@ class Scene:
                     mesh, scalars="error_mm", cmap=ERROR_CMAP, clim=(0.0, self.error_max_mm), show_scalar_bar=False, **kwargs
                 )
                 pl.add_scalar_bar(
-                    title="error (mm)", n_labels=5, fmt="%.1f", vertical=True, position_x=0.86, position_y=0.15,
-                    width=0.08, height=0.7, title_font_size=font, label_font_size=font,
+                    title="mm", n_labels=5, fmt="%.2f" if self.error_max_mm < 1 else ("%.1f" if self.error_max_mm < 10 else "%.0f"), vertical=True, position_x=0.86, position_y=0.12,
+                    width=0.1, height=0.62, title_font_size=font, label_font_size=font, unconstrained_font_size=True,
                 )
             else:
                 pl.add_mesh(mesh, color=SKIN, **kwargs)
             if text:
-                pl.add_text(titles[k] if k < len(titles) else "", position="upper_left", font_size=font, color="white")
+                title = titles[k] if k < len(titles) else ""
+                if self.error and k > 0:
+                    title += f"  (error to {titles[0]}, mm)" if titles else "  (error, mm)"
+                pl.add_text(title, position="upper_left", font_size=font, color="white")
                 self.texts.append(pl.add_text("", position="lower_left", font_size=font, color="white"))
             self.meshes.append(mesh)
             self._frame_camera(seq, focus)
