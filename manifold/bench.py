@@ -68,6 +68,7 @@ def run_bench(args) -> int:
             if k != "total":
                 out[f"{k}_seconds"] = v
         out["pca_iterations"] = model.pca_iterations_
+        out["task_space_iterations"] = model._ts.n_iter_
         out["n_x"] = model.n_x_
         out["x_variance_first10"] = float(model.explained_variance_ratio_[:10].sum())
         out["x_recovered_first30"] = float(model.recovered_variance_ratio_[:30].sum())

@@ -38,6 +38,9 @@ def register(sub) -> None:
                    help="use distances to M random training frames only (scales past an n x n matrix)")
     b.add_argument("--states", type=_positive, default=200, help="K-means states (default 200)")
     b.add_argument("--state-dims", type=_positive, default=3, help="task-space dimensions for states and tangents (default 3)")
+    b.add_argument("--tangent-dims", type=_positive, default=None,
+                   help="task-space dimensions of the per-frame tangent space and phases (default: all --dims)")
+    b.add_argument("--neighbors", type=_positive, default=60, help="frames in each local tangent regression (default 60)")
     b.add_argument("--seed", type=int, default=0, help="random seed")
     b.add_argument("--json", action="store_true", help="print a JSON summary")
     b.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -61,6 +64,7 @@ def _build(args) -> int:
 
     m = ManifoldModel(args.components, pca_method=args.pca, x_fraction=args.x_fraction, n_x=args.n_x, n_y=args.dims,
                       method=args.method, landmarks=args.landmarks, n_states=args.states, state_dims=args.state_dims,
+                      tangent_dims=args.tangent_dims, tangent_neighbors=args.neighbors,
                       random_state=args.seed, progress=not args.quiet)
     if not 0 < args.x_fraction <= 1:
         from lipcap.errors import LipcapError

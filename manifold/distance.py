@@ -41,14 +41,36 @@ from ._blas import eigh, qr, single_thread
 __all__ = ["pairwise_distances", "distance_matrix", "top_eigenpairs", "TaskSpace", "procrustes_error"]
 
 
+_FINISH = None
+
+
+def _finish_kernel():
+    import numba
+
+    @numba.njit(parallel=True, cache=True)
+    def finish(dot, sa, sb, out):
+        # out = sqrt(max(|a|^2 + |b|^2 - 2 a.b, 0)), one pass over the block
+        n, m = dot.shape
+        for i in numba.prange(n):
+            for j in range(m):
+                d2 = sa[i] + sb[j] - 2.0 * dot[i, j]
+                out[i, j] = np.sqrt(d2) if d2 > 0.0 else 0.0
+
+    return finish
+
+
 def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float32, progress: bool = False, desc: str = "distances"):
     """Euclidean distances between the rows of A [n, d] and B [m, d], in blocks.
 
-    Computed in float64 with the Gram trick per block of rows of A, stored
-    as ``dtype`` (float32 by default).
+    Computed in float64 with the Gram trick per block of rows of A (the
+    products by BLAS, the rest fused in one numba pass), stored as ``dtype``
+    (float32 by default).
     """
     from tqdm import tqdm
 
+    global _FINISH
+    if _FINISH is None:
+        _FINISH = _finish_kernel()
     A = np.asarray(A, np.float64)
     B = np.asarray(B, np.float64)
     if out is None:
@@ -57,13 +79,14 @@ def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float
     with tqdm(total=A.shape[0], desc=desc, unit="row", disable=not progress, leave=False) as bar:
         for a in range(0, A.shape[0], block_size):
             Ab = A[a : a + block_size]
-            d2 = Ab @ B.T
-            d2 *= -2.0
-            d2 += np.einsum("ij,ij->i", Ab, Ab)[:, None]
-            d2 += bsq[None, :]
-            np.maximum(d2, 0.0, out=d2)
-            np.sqrt(d2, out=d2)
-            out[a : a + Ab.shape[0]] = d2
+            dot = Ab @ B.T
+            dst = out[a : a + Ab.shape[0]]
+            if dst.flags.c_contiguous:
+                _FINISH(dot, np.einsum("ij,ij->i", Ab, Ab), bsq, dst)
+            else:  # pragma: no cover - strided output
+                tmp = np.empty(dot.shape, out.dtype)
+                _FINISH(dot, np.einsum("ij,ij->i", Ab, Ab), bsq, tmp)
+                dst[...] = tmp
             bar.update(Ab.shape[0])
     return out
 
@@ -76,7 +99,7 @@ def distance_matrix(G, *, block_size: int = 1024, progress: bool = False):
 
 
 def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: int = 200, tol: float = 1e-10,
-                   random_state=0, progress: bool = False):
+                   random_state=0, start=None, progress: bool = False):
     """Leading eigenpairs of a symmetric positive semi-definite operator.
 
     Parameters
@@ -88,6 +111,8 @@ def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: i
     tol : float
         Stop when the residuals ``|A v - lambda v|`` of the k leading Ritz pairs
         are all below ``tol * lambda_1``.
+    start : array [n, q], optional
+        A starting block (a warm start); completed with random columns.
 
     Returns
     -------
@@ -106,7 +131,11 @@ def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: i
     k = int(min(k, n))
     p = int(min(n, k + oversamples))
     rng = np.random.default_rng(random_state)
-    Q, _ = qr(rng.standard_normal((n, p)))
+    X0 = rng.standard_normal((n, p))
+    if start is not None:
+        q = min(p, start.shape[1])
+        X0[:, :q] = start[:, :q] / np.linalg.norm(start[:, :q], axis=0)
+    Q, _ = qr(X0)
     AQ = matmat(Q)
     w = V = None
     it = 0
@@ -154,6 +183,10 @@ class TaskSpace:
         Use distances to this many training frames only.
     block_size, tol, random_state, progress
         Options of the blockwise computation and the eigensolver.
+    warm_start_landmarks : int
+        For ``pca`` on more than 4x this many frames, the eigensolver starts
+        from ``D J Y_L`` with ``Y_L`` the landmark embedding on this many
+        landmarks (one product with D instead of several iterations).
 
     Attributes
     ----------
@@ -178,7 +211,8 @@ class TaskSpace:
     """
 
     def __init__(self, n_components: int = 10, *, method: str = "pca", landmarks: int | None = None,
-                 block_size: int = 1024, tol: float = 1e-6, max_iter: int = 100, random_state=0, progress: bool = False):
+                 block_size: int = 1024, tol: float = 1e-5, max_iter: int = 100, warm_start_landmarks: int = 1000,
+                 random_state=0, progress: bool = False):
         if method not in ("pca", "mds"):
             raise LipcapError(f"unknown task-space method {method!r} (use 'pca' or 'mds')")
         self.n_components = int(n_components)
@@ -187,6 +221,7 @@ class TaskSpace:
         self.block_size = int(block_size)
         self.tol = float(tol)
         self.max_iter = int(max_iter)
+        self.warm_start_landmarks = int(warm_start_landmarks)
         self.random_state = random_state
         self.progress = progress
 
@@ -224,7 +259,14 @@ class TaskSpace:
                 P -= P.mean(0)
                 return (D @ P.astype(np.float32)).astype(np.float64)
 
-            w, V, it = top_eigenpairs(matmat, n, k, tol=self.tol, max_iter=self.max_iter,
+            start = None
+            if n >= 4 * self.warm_start_landmarks:
+                # warm start from the landmark embedding: V ~ D J Y_L spans nearly the same space
+                lm = TaskSpace(k, landmarks=self.warm_start_landmarks, block_size=self.block_size,
+                               random_state=self.random_state).fit(self.reference_)
+                YL = lm.Y_.astype(np.float64)
+                start = (D @ (YL - YL.mean(0)).astype(np.float32)).astype(np.float64)
+            w, V, it = top_eigenpairs(matmat, n, k, tol=self.tol, max_iter=self.max_iter, start=start,
                                       random_state=self.random_state, progress=self.progress)
             sq = 0.0
             for a in range(0, n, self.block_size):

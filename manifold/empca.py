@@ -184,8 +184,10 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
     the E step solves for the latent coordinates ``X = Y C (C^T C)^-1`` and the
     M step re-estimates ``C = Y^T X (X^T X)^-1``. Both sums over frames are
     accumulated in one pass per iteration. The span of C converges to the
-    principal subspace; a last Rayleigh-Ritz pass orthonormalises it and
-    rotates it onto the principal axes. The convergence check uses the Ritz
+    principal subspace. C is re-orthonormalised after every M step (the
+    span, which is all EM defines, is unchanged; without it C becomes so
+    ill-conditioned on low-rank data that the float32 E step stalls). A last
+    Rayleigh-Ritz pass rotates the basis onto the principal axes. The convergence check uses the Ritz
     vectors of each iterate, obtained from the M-step sums at no extra pass.
 
     References
@@ -220,7 +222,9 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
         with single_thread():
             Minv, XtXinv = np.linalg.inv(M), np.linalg.inv(XtX)
         w, V = _ritz_from_products(C, YtX @ Minv)
-        C = YtX @ XtXinv  # M step
+        # M step, then an orthonormal basis of the same span: the EM fixed point is
+        # a subspace, and an orthonormal C keeps the float32 E step well conditioned
+        C, _ = qr(YtX @ XtXinv)
         m = _n_holding(np.maximum(w, 0), fraction)
         converged, _ = _converged(prev, V, m, tol)
         prev = V
