@@ -1,6 +1,7 @@
 """The interactive player in a real window (under xvfb-run where it is installed): keys, stepping, real-time playback."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -63,11 +64,14 @@ SCRIPT = textwrap.dedent(
 def test_player_keys_step_frames_and_playback_keeps_real_time(tmp_path):
     v, f, g, _ = talking_cap(600, n_vertices=2000)
     p = write_mesh_sequence(tmp_path / "s", v, f, {k: x[x < 2000] for k, x in g.items()})
+    # a fresh user's environment: no offscreen window choice inherited from this test process
+    env = {k: v for k, v in os.environ.items() if k != "VTK_DEFAULT_OPENGL_WINDOW"}
     r = subprocess.run(
-        ["xvfb-run", "-a", sys.executable, "-c", SCRIPT, str(p)], capture_output=True, text=True, timeout=120
+        ["xvfb-run", "-a", sys.executable, "-c", SCRIPT, str(p)], capture_output=True, text=True, timeout=120, env=env
     )
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert "played" in out, (r.stdout[-1000:], r.stderr[-2000:])
     # after about a second at 60 Hz the clock is about 60 frames in, however slow the renders (frames are dropped)
     assert abs(out["played"] - 60 * out["elapsed"]) <= 3, out
     assert 1 <= out["shown_frames"] <= out["played"] + 1, out  # one render per shown frame, never more than due

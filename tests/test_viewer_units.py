@@ -218,3 +218,21 @@ def test_bad_manifold_folder_is_a_one_line_error(tmp_path):
     np.save(m / "labels.npy", np.zeros(9, np.int32))
     with pytest.raises(LipcapError, match="labels.npy"):
         load_manifold(m)
+
+
+def test_offscreen_window_choice_is_undone_for_a_window_and_never_overrides_the_user(monkeypatch):
+    from viewer import backend
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
+    monkeypatch.setattr(backend, "_chosen", None)
+    monkeypatch.setattr(backend, "offscreen_backend", lambda: "vtkEGLRenderWindow")
+    backend.configure_offscreen(off_screen=True)
+    assert backend.os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkEGLRenderWindow"
+    backend.configure_offscreen(off_screen=False)
+    assert "VTK_DEFAULT_OPENGL_WINDOW" not in backend.os.environ
+    monkeypatch.setenv("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
+    backend.configure_offscreen(off_screen=True)
+    backend.configure_offscreen(off_screen=False)
+    assert backend.os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkOSOpenGLRenderWindow"

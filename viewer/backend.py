@@ -21,6 +21,7 @@ NO_OPENGL_HELP = (
     "no OpenGL for offscreen rendering: install Mesa's EGL (Debian/Ubuntu: libegl1 libegl-mesa0) "
     "or OSMesa (libosmesa6), or run under xvfb-run"
 )
+_chosen: str | None = None  # what configure_offscreen put in VTK_DEFAULT_OPENGL_WINDOW, if anything
 
 
 def has_display() -> bool:
@@ -51,11 +52,20 @@ def configure_offscreen(*, off_screen: bool) -> None:
     With ``off_screen`` and no display, select EGL or OSMesa (unless the user
     set ``VTK_DEFAULT_OPENGL_WINDOW``). Interactive use keeps VTK's default.
     """
-    if not off_screen or has_display() or os.environ.get("VTK_DEFAULT_OPENGL_WINDOW"):
+    global _chosen
+    current = os.environ.get("VTK_DEFAULT_OPENGL_WINDOW")
+    if not off_screen:
+        # an on-screen window after an offscreen one in this process: undo our own choice only
+        if _chosen is not None and current == _chosen:
+            del os.environ["VTK_DEFAULT_OPENGL_WINDOW"]
+            _chosen = None
+        return
+    if has_display() or current:
         return
     choice = offscreen_backend()
     if choice:
         os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = choice
+        _chosen = choice
 
 
 def check_render_window(ren_win) -> None:
