@@ -93,10 +93,12 @@ def board_poses(n: int, spec: BoardSpec, *, seed: int = 0, out_of_frame: float =
     Notes
     -----
     The board's centre is drawn in a box of 160 x 140 x 160 mm around the
-    face (centred 25 mm below the face origin), its printed side facing the
+    rig's target (the middle of the face) and in front of it, its printed side facing the
     cameras (+z) with tilts about x and y of up to +/-35 degrees and a roll
     of up to +/-25 degrees. Board z points into the board (OpenCV).
     """
+    from sample_rigs.rig import TARGET
+
     rng = np.random.default_rng(seed)
     w, h = spec.size_mm
     ox, oy = spec.pattern_origin_mm
@@ -104,10 +106,10 @@ def board_poses(n: int, spec: BoardSpec, *, seed: int = 0, out_of_frame: float =
     base = np.diag([1.0, -1.0, -1.0])  # board x -> rig x, board y -> rig down, board z -> into the face
     poses = np.zeros((n, 4, 4))
     for i in range(n):
-        c = np.array([rng.uniform(-80, 80), -25 + rng.uniform(-70, 70), rng.uniform(-60, 100)])
+        c = TARGET + np.array([rng.uniform(-80, 80), rng.uniform(-70, 70), rng.uniform(-20, 140)])
         if rng.random() < out_of_frame:
             ax = rng.integers(2)
-            c[ax] = np.sign(rng.uniform(-1, 1)) * (rng.uniform(120, 170) if ax == 0 else rng.uniform(110, 150)) + (0 if ax == 0 else -25)
+            c[ax] = TARGET[ax] + np.sign(rng.uniform(-1, 1)) * (rng.uniform(120, 170) if ax == 0 else rng.uniform(110, 150))
         R = _rot(2, rng.uniform(-25, 25)) @ _rot(1, rng.uniform(-35, 35)) @ _rot(0, rng.uniform(-35, 35)) @ base
         poses[i, :3, :3] = R
         poses[i, :3, 3] = c - R @ centre_b

@@ -74,10 +74,6 @@ def register(sub) -> None:
     _sensor_args(p)
     p.set_defaults(func=_boards)
 
-    import importlib.util
-
-    if importlib.util.find_spec("sample_rigs.take") is None:
-        return
     p = sub.add_parser("render", help="render a talking-face take through the rig, with truth",
                        description="Generate a talking face and render every frame through the two-pod rig: IR speckle "
                                    "and colour images, the true calibration, phones and truth/ (mesh, depth, markers, "
@@ -96,10 +92,6 @@ def register(sub) -> None:
 
 
 def register_bench(bench_sub) -> None:
-    import importlib.util
-
-    if importlib.util.find_spec("sample_rigs.take") is None:
-        return
     p = bench_sub.add_parser("render", help="seconds per frame set (six cameras) and peak memory",
                              description="Render frame sets of the talking face at full resolution; report seconds "
                                          "per frame set, its parts, and peak memory, with a 1x-supersampled baseline.")

@@ -13,7 +13,7 @@ Public functions (also used by the stereo stage for bias sweeps):
 - :func:`pixel_grid`, :func:`undistort_normalised`, :func:`camera_rays`
 - :func:`make_scene`, :func:`cast`
 - :func:`render_depth`
-- :func:`render_ir`, :func:`render_colour` (in :mod:`sample_rigs.shading` terms: see below)
+- :func:`ir_radiance`, :func:`render_ir`, :func:`render_colour`
 
 Ray directions are ``R^T [x, y, 1]`` (not unit length), so the hit distance
 ``t`` Open3D returns *is* the depth ``z`` in that camera's frame.
@@ -39,6 +39,7 @@ __all__ = [
     "render_ir",
     "render_colour",
     "ir_radiance",
+    "vertex_normals",
 ]
 
 
@@ -248,10 +249,6 @@ def render_depth(camera: Camera, scene=None, *, vertices=None, faces=None, hits=
     return np.where(np.isfinite(t), t, np.float32(np.nan)).astype(np.float32)
 
 
-def _hit_points(rays, hits):
-    return rays[..., :3].astype(np.float64) + rays[..., 3:].astype(np.float64) * hits["t_hit"][..., None].astype(np.float64)
-
-
 def ir_radiance(scene, points, normals, projectors, *, ambient: float = 0.03, albedo=None) -> np.ndarray:
     """IR radiance of surface points lit by the speckle projectors (view-independent).
 
@@ -291,11 +288,12 @@ def ir_radiance(scene, points, normals, projectors, *, ambient: float = 0.03, al
         lit = np.flatnonzero(cos > 0)
         if lit.size == 0:
             continue
-        # shadow rays from the point to the projector: start a hair off the surface
+        # shadow rays from the point to the projector (t = 1 at the projector); tnear skips
+        # the point's own triangle (2e-5 of ~500 mm = 0.01 mm)
         rays = np.empty((lit.size, 6), np.float32)
-        rays[:, :3] = points[lit] + normals[lit] * 1e-3
+        rays[:, :3] = points[lit]
         rays[:, 3:] = to_p[lit]
-        occ = scene.test_occlusions(o3d.core.Tensor(rays), tnear=1e-5, tfar=1.0).numpy().astype(bool)
+        occ = scene.test_occlusions(o3d.core.Tensor(rays), tnear=2e-5, tfar=1.0).numpy().astype(bool)
         lit = lit[~occ]
         if lit.size == 0:
             continue
@@ -306,20 +304,43 @@ def ir_radiance(scene, points, normals, projectors, *, ambient: float = 0.03, al
     return out.astype(np.float32)
 
 
-def _shade_rays(rays, hits, fn, background):
-    """Apply ``fn(points, normals, ids, uvs, mask_index)`` to the hit samples, average supersamples."""
+def vertex_normals(vertices, faces) -> np.ndarray:
+    """Area-weighted unit vertex normals [V, 3] (for smooth shading)."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+
+
+def _shade_rays(rays, hits, fn, background, *, faces=None, vnormals=None):
+    """Apply ``fn(points, normals, ids, uvs, t)`` to the hit samples; average the supersamples.
+
+    Normals face the ray's origin (two-sided surface): the geometric normal,
+    or the barycentric interpolation of ``vnormals`` when given (smooth shading).
+    """
     shape = hits["t_hit"].shape  # [H, W, S]
-    hit = np.isfinite(hits["t_hit"])
-    idx = np.flatnonzero(hit.ravel())
-    flat = lambda a: a.reshape((-1,) + a.shape[len(shape):])  # noqa: E731
-    pts = _hit_points(flat(rays)[idx], {"t_hit": flat(hits["t_hit"])[idx]})
-    nrm = flat(hits["primitive_normals"])[idx].astype(np.float64)
-    # face the normal towards the ray's origin (two-sided surface)
-    dirs = flat(rays)[idx, 3:].astype(np.float64)
-    flip = np.einsum("ij,ij->i", nrm, dirs) > 0
-    nrm[flip] *= -1
-    vals = fn(pts, nrm, flat(hits["primitive_ids"])[idx], flat(hits["primitive_uvs"])[idx])
-    vals = np.asarray(vals, np.float32)
+    t_all = hits["t_hit"].reshape(-1)
+    idx = np.flatnonzero(np.isfinite(t_all))
+    r = rays.reshape(-1, 6)[idx].astype(np.float64)
+    t = t_all[idx].astype(np.float64)
+    pts = r[:, :3] + r[:, 3:] * t[:, None]
+    ids = hits["primitive_ids"].reshape(-1)[idx].astype(np.int64)
+    uv = hits["primitive_uvs"].reshape(-1, 2)[idx].astype(np.float64)
+    geo = hits["primitive_normals"].reshape(-1, 3)[idx].astype(np.float64)
+    flip = np.einsum("ij,ij->i", geo, r[:, 3:]) > 0
+    geo[flip] *= -1
+    if vnormals is not None:
+        tri = np.asarray(faces)[ids]
+        w = np.c_[1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]]
+        nrm = np.einsum("nk,nkj->nj", w, vnormals[tri])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        nrm[np.einsum("ij,ij->i", nrm, geo) < 0] *= -1
+    else:
+        nrm = geo
+    vals = np.asarray(fn(pts, nrm, ids, uv, t), np.float32)
     chans = vals.shape[1:]
     img = np.empty((int(np.prod(shape)),) + chans, np.float32)
     img[...] = background
@@ -328,15 +349,17 @@ def _shade_rays(rays, hits, fn, background):
 
 
 def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene=None, supersample: int = 1,
-              sensor=None, rng=None, ambient: float = 0.03, background: float = 0.0, exposure: float = 0.8,
-              return_radiance: bool = False):
+              sensor=None, rng=None, ambient: float = 0.03, albedo: float = 0.9, background: float = 0.0,
+              exposure: float = 0.8):
     """Render one IR camera image of a triangle mesh lit by speckle projectors.
 
     Parameters
     ----------
     camera : lipcap.rigfile.Camera
     vertices : ndarray [V, 3], faces : ndarray [T, 3]
-        The mesh in rig coordinates (mm); or pass ``scene``.
+        The mesh in rig coordinates (mm). With ``scene`` (an Open3D scene of
+        the same mesh, reused for all cameras of a frame) they may be omitted;
+        they are needed for smooth (vertex-normal) shading.
     projectors : iterable of sample_rigs.rig.Projector
         Usually ``default_rig(...)[1].values()``.
     scene : RaycastingScene, optional
@@ -364,21 +387,21 @@ def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene
     projectors = list(projectors)
     rays = pixel_rays(camera, supersample)
     hits = cast(scene, rays)
-    rad = _shade_rays(rays, hits, lambda p, n, i, uv: ir_radiance(scene, p, n, projectors, ambient=ambient), background)
+    vn = vertex_normals(vertices, faces) if vertices is not None and faces is not None else None
+    rad = _shade_rays(rays, hits, lambda p, n, i, uv, t: ir_radiance(scene, p, n, projectors, ambient=ambient, albedo=albedo),
+                      background, faces=faces, vnormals=vn)
     if supersample == 1:
         depth = render_depth(camera, hits={"t_hit": hits["t_hit"][:, :, 0]})
     else:
         depth = render_depth(camera, scene)
     signal = np.clip(rad * exposure, 0, 1).astype(np.float32)
-    if return_radiance:
-        return signal, depth
     if sensor is not None:
         return sensor.apply(signal, rng=rng, camera=camera), depth
     return signal, depth
 
 
-def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=None, markers=None, scene=None,
-                  supersample: int = 1, sensor=None, rng=None, lights=None, exposure: float = 0.9,
+def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=None, markers=None, lip_outline=None, scene=None,
+                  albedo_fn=None, supersample: int = 1, sensor=None, rng=None, lights=None, exposure: float = 0.9,
                   background=(0.06, 0.06, 0.07)):
     """Render one colour camera image: textured, shaded skin with painted markers.
 
@@ -390,6 +413,11 @@ def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=No
         skin texture and the markers to the surface (default: ``vertices``).
     markers : sample_rigs.markers.MarkerSet, optional
         Painted markers, attached by triangle id and barycentric coordinates.
+    lip_outline : ndarray [K, 3], optional
+        Reference-face lip outline for the lip colour (see :func:`sample_rigs.speckle.skin_albedo`).
+    albedo_fn : callable, optional
+        ``albedo_fn(rest_points [N, 3]) -> [N, 3]`` replaces the procedural skin
+        (e.g. a uniform albedo, to measure paint coverage exactly).
     lights : list of (position (3,), power), optional
         Point lights in rig coordinates (default: two studio lights near the pods).
     sensor, rng, supersample, exposure : see :func:`render_ir`.
@@ -401,7 +429,7 @@ def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=No
     depth : ndarray [H, W] float32
     """
     from sample_rigs.markers import paint
-    from sample_rigs.speckle import skin_albedo
+    from sample_rigs.speckle import skin_albedo, skin_albedo_coarse
 
     if scene is None:
         scene = make_scene(vertices, faces)
@@ -412,13 +440,23 @@ def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=No
     rays = pixel_rays(camera, supersample)
     hits = cast(scene, rays)
 
-    def shade(p, n, ids, uv):
-        tri = faces[ids.astype(np.int64)]
-        w = np.c_[1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]].astype(np.float64)
+    f_px = camera.K[0, 0]
+    # the smooth part of the skin texture at the vertices, interpolated; pores per sample
+    coarse_v = skin_albedo_coarse(rest, lip_outline=lip_outline) if albedo_fn is None else None
+    near = None if markers is None else markers.near_triangles(rest, faces)
+
+    def shade(p, n, ids, uv, t):
+        tri = faces[ids]
+        w = np.c_[1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]]
         rest_p = np.einsum("nk,nkj->nj", w, rest[tri])
-        alb = skin_albedo(rest_p)
+        if albedo_fn is None:
+            alb = skin_albedo(rest_p, lip_outline=lip_outline, coarse=np.einsum("nk,nkj->nj", w, coarse_v[tri]))
+        else:
+            alb = np.array(albedo_fn(rest_p), np.float64).reshape(-1, 3)
         if markers is not None:
-            alb = paint(markers, rest_p, alb, footprint_mm=0.0)
+            # paint edges ramp over one sub-sample's footprint on the skin (depth / focal / s)
+            sel = np.flatnonzero(near[ids])
+            alb[sel] = paint(markers, rest_p[sel], alb[sel], footprint_mm=t[sel] / f_px / supersample)
         e = np.full(len(p), 0.18)
         for pos, power in lights:
             L = pos - p
@@ -426,7 +464,8 @@ def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=No
             e += power * np.maximum(0, np.einsum("ij,ij->i", L, n) / d) * (560.0 / d) ** 2 * 0.55
         return alb * e[:, None]
 
-    img = _shade_rays(rays, hits, shade, np.asarray(background, np.float32))
+    img = _shade_rays(rays, hits, shade, np.asarray(background, np.float32), faces=faces,
+                      vnormals=vertex_normals(vertices, faces) if vertices is not None else None)
     depth = render_depth(camera, hits={"t_hit": hits["t_hit"][:, :, 0]}) if supersample == 1 else render_depth(camera, scene)
     signal = np.clip(img * exposure, 0, 1).astype(np.float32)
     if sensor is not None:

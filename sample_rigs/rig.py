@@ -40,8 +40,8 @@ COLOUR_CAMERAS = ("left_colour", "right_colour")
 CAMERA_NAMES = ("left_ir0", "left_ir1", "left_colour", "right_ir0", "right_ir1", "right_colour")
 PAIRS = [("left_ir0", "left_ir1"), ("right_ir0", "right_ir1")]
 
-#: where the cameras converge (rig mm): the middle of the lower face
-TARGET = np.array([0.0, -25.0, 0.0])
+#: where the cameras converge (rig mm): the middle of the face (the mouth is at the origin)
+TARGET = np.array([0.0, 47.0, -15.0])
 #: distance of a pod's centre from the target (mm)
 STANDOFF_MM = 500.0
 #: pod azimuth either side of the face's forward axis (degrees)
@@ -85,9 +85,10 @@ class Projector:
     def project(self, X) -> np.ndarray:
         """Pattern pixel coordinates [N, 2] of rig points [N, 3] (no distortion)."""
         X = np.asarray(X, np.float64).reshape(-1, 3)
-        x = X @ self.R.T + self.t
-        uv = x @ self.K.T
-        return uv[:, :2] / uv[:, 2:3]
+        R, t, K = self.R, self.t, self.K
+        c = [R[i, 0] * X[:, 0] + R[i, 1] * X[:, 1] + R[i, 2] * X[:, 2] + t[i] for i in range(3)]
+        xn, yn = c[0] / c[2], c[1] / c[2]
+        return np.stack([K[0, 0] * xn + K[0, 1] * yn + K[0, 2], K[1, 1] * yn + K[1, 2]], -1)
 
 
 def look_at(centre, target, up=(0.0, 1.0, 0.0)):

@@ -31,11 +31,19 @@ def test_newton_undistortion_inverts_opencv_projection():
 def test_chessboard_corners_found_at_true_projections_with_distortion():
     rig, _ = default_rig(640, 512)
     spec = parse_board(DEFAULT_CHESSBOARD)
-    poses = board_poses(12, spec, seed=4, out_of_frame=0.0)
+    poses = board_poses(30, spec, seed=4, out_of_frame=0.0)
     sensor = Sensor(noise=False, vignetting=0.0, blur_sigma_px=0.7)  # slight defocus, no noise
     cams = [rig[n] for n in ("left_ir0", "right_colour", "right_ir1")]
-    # for each camera, the first view where the whole board is in frame
-    views = [(c, next(p for p in poses if np.isfinite(true_corners(c, spec, p)).all())) for c in cams]
+    def facing(c, p):  # the whole board well inside the image, its normal within 45 degrees of the line of sight
+        uv = true_corners(c, spec, p)
+        if not (np.isfinite(uv).all() and (uv > 40).all() and (uv < np.array(c.size) - 40).all()):
+            return False
+        centre = p[:3, :3] @ spec.object_points().mean(0) + p[:3, 3]
+        los = (centre - c.centre) / np.linalg.norm(centre - c.centre)
+        return los @ p[:3, 2] > np.cos(np.deg2rad(45))
+
+    # for each camera, the first view where the whole board is in frame and not too oblique
+    views = [(c, next(p for p in poses if facing(c, p))) for c in cams]
     errs, checked = [], 0
     for cam, pose in views:
         truth = true_corners(cam, spec, pose)

@@ -1,0 +1,363 @@
+"""Writing a rendered take folder: the talking face through the two-pod rig, with truth.
+
+Layout (see ``docs/take.md``)::
+
+    TAKE/take.json                       fps, frames, cameras, sizes, seed, sensor settings, complete
+    TAKE/rig.yaml                        the true calibration
+    TAKE/images/<camera>/<frame:06d>.png
+    TAKE/phones/<sentence>.phn           TIMIT phone labels, times from the sentence start
+    TAKE/truth/mesh/                     the rendered mesh sequence (shared format, rig frame)
+    TAKE/truth/reference.npy             [V, 3] float64 the reference face texture and markers sit on
+    TAKE/truth/depth/<camera>/<frame:06d>.npy   float32 [H, W] camera z (mm), distorted grid, NaN = none
+    TAKE/truth/markers.json              ids, kinds, sizes, attachment (triangle, barycentrics)
+    TAKE/truth/markers_3d.npy            float64 [F, M, 3] rig mm
+    TAKE/truth/markers_uv/<camera>.npy   float64 [F, M, 2] pixels (distortion included)
+    TAKE/truth/markers_visible/<camera>.npy  bool [F, M]
+    TAKE/truth/projectors.yaml           projector poses, intrinsics, pattern parameters
+
+Rendering runs one pure task per frame (:func:`render_frame_task`, inputs and
+outputs addressed by path) through :func:`lipcap.parallel.run_tasks`; a frame
+is finished when its visibility record is written (last), so an interrupted
+take resumes at the first unfinished frame.
+"""
+
+from __future__ import annotations
+
+import functools
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.atomic import load_json, load_npy, save_json, save_npy
+from lipcap.errors import LipcapError
+
+__all__ = ["render_take", "render_frame_task", "render_frame_set", "bench_render", "TAKE_FORMAT"]
+
+TAKE_FORMAT = "lipcap-take"
+
+
+def _write_image(path, img):
+    from sample_rigs.boards import _write_png
+
+    _write_png(path, img)
+
+
+def _reference(vertices0, faces, groups):
+    """The reference face: the generator's template when the mesh is its topology, else frame 0."""
+    from sample_rigs.face import build_face
+    from sample_rigs.markers import vermilion_outline
+
+    try:
+        face = build_face(n_vertices=len(vertices0))
+    except Exception:  # noqa: BLE001 - any other topology: fall back to the first frame
+        face = None
+    if face is not None and face.faces.shape == faces.shape and np.array_equal(face.faces, faces):
+        return face.vertices.astype(np.float64), face.groups, vermilion_outline(face)
+    return np.asarray(vertices0, np.float64), groups, None
+
+
+def _truncate_sequence(src, dst, n_frames):
+    """Copy the first ``n_frames`` of mesh sequence ``src`` to ``dst`` (sentences and phones trimmed)."""
+    from lipcap.meshseq import MeshSequence, MeshSequenceWriter
+    from lipcap.phones import Phone
+
+    seq = MeshSequence(src)
+    extras = {name: seq.extra(name) for name in seq.extras()}
+    w = MeshSequenceWriter(dst, seq.faces, seq.groups, fps=seq.fps, meta={"source": str(src), "frames_of_source": seq.n_frames})
+    try:
+        for s in seq.sentences:
+            if s.start >= n_frames:
+                break
+            stop = min(s.stop, n_frames)
+            end_t = (stop - s.start) / seq.fps
+            phones = [Phone(p.start, min(p.end, end_t), p.label) for p in seq.phones(s.id) if p.start < end_t - 1e-9]
+            w.begin_sentence(s.id, text=s.text, phones=phones)
+            for a in range(s.start, stop, 256):
+                b = min(stop, a + 256)
+                w.append(np.asarray(seq.vertices[a:b]), **{k: np.asarray(v[a:b]) for k, v in extras.items()})
+        return w.close()
+    except BaseException:
+        w.abort()
+        raise
+
+
+@functools.lru_cache(maxsize=2)
+def _context(take: str):
+    """Everything a frame task needs, loaded once per worker process."""
+    from lipcap.meshseq import MeshSequence
+    from lipcap.rigfile import read_rig
+    from sample_rigs.markers import MarkerSet
+    from sample_rigs.rig import read_projectors
+    from sample_rigs.sensor import Sensor
+
+    root = Path(take)
+    info = load_json(root / "take.json")
+    seq = MeshSequence(root / "truth" / "mesh")
+    outline = root / "truth" / "lip_outline.npy"
+    return {
+        "info": info,
+        "rig": read_rig(root / "rig.yaml"),
+        "projectors": list(read_projectors(root / "truth" / "projectors.yaml").values()),
+        "markers": MarkerSet.from_json(load_json(root / "truth" / "markers.json"), source=str(root / "truth" / "markers.json")),
+        "reference": load_npy(root / "truth" / "reference.npy"),
+        "outline": load_npy(outline) if outline.exists() else None,
+        "seq": seq,
+        "faces": np.asarray(seq.faces),
+        "sensors": {"ir": Sensor(**info["ir_sensor"]), "colour": Sensor(**info["colour_sensor"])},
+    }
+
+
+def render_frame_set(vertices, faces, rig, projectors, *, reference=None, markers=None, lip_outline=None,
+                     supersample: int = 2, sensors=None, seed=(0, 0)):
+    """Render one frame through every camera of the rig.
+
+    Parameters
+    ----------
+    vertices : ndarray [V, 3]
+        The face at this frame (rig mm).
+    faces : ndarray [T, 3]
+    rig : lipcap.rigfile.Rig
+    projectors : list of sample_rigs.rig.Projector
+    reference : ndarray [V, 3], optional
+        The reference face (skin texture and markers); default ``vertices``.
+    markers : sample_rigs.markers.MarkerSet, optional
+    lip_outline : ndarray [K, 3], optional
+    supersample : int
+    sensors : dict ``{"ir": Sensor, "colour": Sensor}``, optional
+        ``None``: ideal float images.
+    seed : tuple of int
+        Noise seed (take seed, frame); each camera adds its index.
+
+    Returns
+    -------
+    dict of camera name to (image, depth)
+    """
+    from sample_rigs.render import make_scene, render_colour, render_ir
+
+    scene = make_scene(vertices, faces)
+    out = {}
+    for ci, (name, cam) in enumerate(rig.cameras.items()):
+        rng = np.random.default_rng([*seed, ci])
+        sensor = None if sensors is None else sensors[cam.kind]
+        if cam.kind == "ir":
+            out[name] = render_ir(cam, vertices, faces, projectors, scene=scene, supersample=supersample, sensor=sensor, rng=rng)
+        else:
+            out[name] = render_colour(cam, vertices, faces, rest_vertices=reference, markers=markers, lip_outline=lip_outline,
+                                      scene=scene, supersample=supersample, sensor=sensor, rng=rng)
+    return out, scene
+
+
+def render_frame_task(task) -> int:
+    """Render frame ``task["frame"]`` of take ``task["take"]``: images, depth maps, marker visibility."""
+    from sample_rigs.markers import marker_positions, marker_visibility
+    from sample_rigs.render import vertex_normals
+
+    root = Path(task["take"])
+    i = int(task["frame"])
+    ctx = _context(str(root))
+    info, rig, faces = ctx["info"], ctx["rig"], ctx["faces"]
+    verts = np.asarray(ctx["seq"].vertices[i], np.float64)
+    images, scene = render_frame_set(verts, faces, rig, ctx["projectors"], reference=ctx["reference"], markers=ctx["markers"],
+                                     lip_outline=ctx["outline"], supersample=int(info["supersample"]), sensors=ctx["sensors"],
+                                     seed=(int(info["seed"]), i))
+    for name, (img, depth) in images.items():
+        _write_image(root / "images" / name / f"{i:06d}.png", img)
+        save_npy(root / "truth" / "depth" / name / f"{i:06d}.npy", depth)
+    ms = ctx["markers"]
+    vis = np.zeros((len(rig.cameras), len(ms)), bool)
+    if len(ms):
+        X = marker_positions(ms, verts, faces)
+        vn = vertex_normals(verts, faces)
+        n = np.einsum("mk,mkj->mj", ms.bary, vn[faces[ms.triangle]])
+        for ci, cam in enumerate(rig.cameras.values()):
+            vis[ci] = marker_visibility(ms, X, n, cam, scene)
+    save_npy(root / "truth" / ".visible" / f"{i:06d}.npy", vis)  # last: the frame is finished
+    return i
+
+
+def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, seed: int = 0, ir_sensor=None,
+                colour_sensor=None, n_markers: int = 36, supersample: int = 2, mesh=None, jobs=None, executor=None,
+                progress: bool = True) -> Path:
+    """Render a take: the talking face through the rig, with its truth (resumable).
+
+    Parameters
+    ----------
+    out : path-like
+        The take folder. An unfinished take with the same settings resumes;
+        a folder holding anything else is refused.
+    seconds : float
+        Take length; ``round(seconds * fps)`` frames.
+    width, height : int
+        IR image size (colour cameras: :func:`sample_rigs.rig.colour_size`).
+    seed : int
+        Generator sentences, projector patterns, markers and noise.
+    ir_sensor, colour_sensor : sample_rigs.sensor.Sensor, optional
+        Defaults: :class:`~sample_rigs.sensor.Sensor` (8-bit).
+    n_markers : int
+        Point markers (plus the lip-outline contour).
+    supersample : int
+        ``s x s`` samples per pixel.
+    mesh : path-like, optional
+        A mesh sequence (face frame, mm) to render instead of generating one
+        with :func:`sample_rigs.speech.generate`.
+    jobs, executor : parallelism over frames (:func:`lipcap.parallel.run_tasks`).
+
+    Returns
+    -------
+    Path of the take folder.
+    """
+    from lipcap.meshseq import MeshSequence
+    from lipcap.parallel import run_tasks
+    from lipcap.phones import write_phn
+    from lipcap.rigfile import write_rig
+    from sample_rigs.markers import marker_positions, place_markers
+    from sample_rigs.rig import default_rig, write_projectors
+    from sample_rigs.sensor import Sensor
+
+    out = Path(out)
+    if seconds <= 0:
+        raise LipcapError(f"seconds must be positive, not {seconds}")
+    if n_markers < 0:
+        raise LipcapError(f"the number of markers must be >= 0, not {n_markers}")
+    ir_sensor = Sensor() if ir_sensor is None else ir_sensor
+    colour_sensor = Sensor(**{**ir_sensor.to_dict(), "bits": 8}) if colour_sensor is None else colour_sensor
+    rig, projectors = default_rig(width, height, seed=seed)
+    settings = {
+        "format": TAKE_FORMAT, "version": 1, "seconds": float(seconds), "seed": int(seed), "width": int(width),
+        "height": int(height), "supersample": int(supersample), "n_point_markers": int(n_markers),
+        "mesh_source": str(Path(mesh).resolve()) if mesh else "sample_rigs.speech.generate",
+        "ir_sensor": ir_sensor.to_dict(), "colour_sensor": colour_sensor.to_dict(),
+        "cameras": rig.names, "sizes": {n: list(c.size) for n, c in rig.cameras.items()},
+        "pairs": [list(p) for p in rig.pairs], "depth_grid": "distorted",
+        "mesh_frame": "rig (identity face -> rig transform)",
+    }
+    meta_path = out / "take.json"
+    if meta_path.exists():
+        old = load_json(meta_path)
+        same = {k: old.get(k) for k in settings} == settings
+        if not same:
+            diff = sorted(k for k in settings if old.get(k) != settings[k])
+            raise LipcapError(f"{out}: holds a take with other settings ({', '.join(diff)}); choose another --out or delete it")
+        if old.get("complete"):
+            return out
+    elif out.exists() and any(p.name != ".work" for p in out.iterdir()):
+        raise LipcapError(f"{out}: exists and is not a take; choose an empty or new folder")
+
+    # 1. the motion: the generator's sequence (or the given one), cut to length, in truth/mesh
+    mesh_dir = out / "truth" / "mesh"
+    if not (mesh_dir / "meta.json").exists():
+        if mesh is None:
+            from sample_rigs.speech import generate
+
+            src = generate(out / ".work" / "generated", seconds=seconds, seed=seed, progress=progress)
+        else:
+            src = Path(mesh)
+        src_seq = MeshSequence(src)
+        n = int(round(seconds * src_seq.fps))
+        if src_seq.n_frames < n:
+            raise LipcapError(f"{src}: has {src_seq.n_frames} frames, {n} needed for {seconds:g} s")
+        _truncate_sequence(src, mesh_dir, n)
+        shutil.rmtree(out / ".work", ignore_errors=True)
+    seq = MeshSequence(mesh_dir)
+    n = seq.n_frames
+    faces = np.asarray(seq.faces)
+
+    # 2. the static truth: calibration, projectors, reference face, markers, phones
+    if not meta_path.exists():
+        write_rig(out / "rig.yaml", rig, comment="true calibration of a rendered lipcap take")
+        write_projectors(out / "truth" / "projectors.yaml", projectors)
+        ref, groups, outline = _reference(np.asarray(seq.vertices[0]), faces, seq.groups)
+        save_npy(out / "truth" / "reference.npy", ref)
+        if outline is not None:
+            save_npy(out / "truth" / "lip_outline.npy", outline)
+        ms = place_markers(ref, faces, groups, n_points=n_markers, seed=seed, outline=outline)
+        save_json(out / "truth" / "markers.json", ms.to_json())
+        X = np.concatenate([marker_positions(ms, np.asarray(seq.vertices[a:a + 256]), faces) for a in range(0, n, 256)])
+        save_npy(out / "truth" / "markers_3d.npy", X)
+        for name, cam in rig.cameras.items():
+            uv = cam.project(X.reshape(-1, 3)).reshape(n, len(ms), 2) if len(ms) else np.zeros((n, 0, 2))
+            save_npy(out / "truth" / "markers_uv" / f"{name}.npy", uv)
+        for s in seq.sentences:
+            write_phn(out / "phones" / f"{s.id}.phn", seq.phones(s.id))
+        save_json(meta_path, {**settings, "fps": seq.fps, "frames": n, "sentences": [s.id for s in seq.sentences],
+                              "complete": False})
+
+    # 3. every frame, in parallel
+    todo = [{"take": str(out), "frame": i} for i in range(n) if not (out / "truth" / ".visible" / f"{i:06d}.npy").exists()]
+    results = run_tasks(render_frame_task, todo, executor=executor, jobs=jobs, desc="frames", progress=progress)
+    failed = [(t, e) for t, _, e in results if e is not None]
+    if failed:
+        t, e = failed[0]
+        if isinstance(e, LipcapError):
+            raise e
+        raise LipcapError(f"{out}: frame {t['frame']} failed to render ({type(e).__name__}: {e}); "
+                          f"{len(failed)} frame(s) unfinished, rerun to resume") from e
+
+    # 4. assemble the per-frame marker visibility, then mark the take complete
+    vis = np.stack([load_npy(out / "truth" / ".visible" / f"{i:06d}.npy") for i in range(n)])  # [F, C, M]
+    for ci, name in enumerate(rig.names):
+        save_npy(out / "truth" / "markers_visible" / f"{name}.npy", vis[:, ci])
+    info = load_json(meta_path)
+    info["complete"] = True
+    save_json(meta_path, info)
+    shutil.rmtree(out / "truth" / ".visible", ignore_errors=True)
+    return out
+
+
+def bench_render(*, width: int = 1280, height: int = 1024, frames: int = 3, supersample: int = 2) -> dict:
+    """Time frame sets (all six cameras) at full resolution, with a 1x-supersampled baseline.
+
+    Returns a dict with ``seconds_per_frame_set``, its parts, the baseline
+    ``seconds_per_frame_set_supersample1``, ray generation with the numba and
+    NumPy lens inversions, ``peak_rss_mb`` and the estimated 1-second take time.
+    """
+    import tempfile
+
+    from lipcap.benchutil import PeakMemory, Timer, peak_rss_mb
+    from lipcap.meshseq import MeshSequence
+    from lipcap.parallel import default_jobs
+    from sample_rigs.markers import place_markers
+    from sample_rigs.render import _pixel_rays_cached, pixel_grid, undistort_normalised
+    from sample_rigs.rig import default_rig
+    from sample_rigs.sensor import Sensor
+    from sample_rigs.speech import generate
+
+    rig, projectors = default_rig(width, height)
+    projectors = list(projectors.values())
+    sensors = {"ir": Sensor(), "colour": Sensor()}
+    with tempfile.TemporaryDirectory() as tmp:
+        seq = MeshSequence(generate(Path(tmp) / "seq", seconds=max(frames, 1) / 60.0, progress=False))
+        faces = np.asarray(seq.faces)
+        V = np.asarray(seq.vertices[: frames], np.float64)
+    ref, groups, outline = _reference(V[0], faces, seq.groups)
+    ms = place_markers(ref, faces, groups, outline=outline)
+    cam = rig["left_ir0"]
+    uv = pixel_grid(cam.size, supersample)
+    with Timer() as t_nb:
+        undistort_normalised(uv, cam, method="numba")
+    with Timer() as t_np:
+        undistort_normalised(uv, cam, method="numpy")
+    res = {"width": width, "height": height, "cameras": len(rig.cameras), "supersample": supersample,
+           "frames_timed": frames, "jobs_available": default_jobs(),
+           "lens_inversion_numba_seconds": t_nb.seconds, "lens_inversion_numpy_seconds": t_np.seconds}
+    for ss, key in ((1, "seconds_per_frame_set_supersample1"), (supersample, "seconds_per_frame_set")):
+        _pixel_rays_cached.cache_clear()
+        with Timer() as t_first:
+            render_frame_set(V[0], faces, rig, projectors, reference=ref, markers=ms, lip_outline=outline,
+                             supersample=ss, sensors=sensors)
+        times = []
+        with PeakMemory() as mem:
+            for f in range(frames):
+                with Timer() as t:
+                    render_frame_set(V[f], faces, rig, projectors, reference=ref, markers=ms, lip_outline=outline,
+                                     supersample=ss, sensors=sensors, seed=(0, f))
+                times.append(t.seconds)
+        res[key] = float(np.median(times))
+        res[key.replace("seconds_per_frame_set", "first_frame_set_seconds")] = t_first.seconds
+        res[key.replace("seconds_per_frame_set", "peak_mb")] = mem.peak_mb
+    # Open3D already casts rays on every core, so frames in parallel processes do not divide
+    # this further: the serial figure is the honest estimate of a 60-frame take
+    res["estimated_1s_take_seconds"] = 60 * res["seconds_per_frame_set"]
+    res["peak_rss_mb"] = peak_rss_mb()
+    return res
