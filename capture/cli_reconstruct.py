@@ -16,7 +16,8 @@ def register(sub) -> None:
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
     p.add_argument("--matcher", choices=("ours", "sgbm"), default="ours",
                    help="ours: coarse-to-fine ZNCC + SGM + Lucas-Kanade sub-pixel; sgbm: OpenCV StereoSGBM baseline")
-    p.add_argument("--stride", type=int, default=1, help="mesh grid step in pixels (default 1)")
+    p.add_argument("--stride", type=int, default=2,
+                   help="mesh grid step in pixels (default 2: about 0.55 mm at 0.5 m; depth maps stay full resolution)")
     p.add_argument("--save-depth", action="store_true",
                    help="also write depth/<camera>/<frame>.npy and confidence/<camera>/<frame>.npy")
     p.add_argument("--volume", type=float, nargs=3, metavar=("W", "H", "D"), default=None,
@@ -92,6 +93,10 @@ def _disparity(args) -> int:
     import cv2
 
     def load(path):
+        from pathlib import Path
+
+        if not Path(path).is_file():
+            raise LipcapError(f"{path}: image missing")
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None:
             return read_image(path)  # raises the one-line error
@@ -190,7 +195,7 @@ def _time_frames(take, frames, matcher, out, depth_out):
     secs = []
     for f in frames:
         t0 = time.perf_counter()
-        reconstruct_frame({"take": str(take), "frame": f, "matcher": matcher, "save_depth": True, "stride": 1,
+        reconstruct_frame({"take": str(take), "frame": f, "matcher": matcher, "save_depth": True, "stride": 2,
                            "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence"})
         secs.append(time.perf_counter() - t0)
     return secs

@@ -60,8 +60,8 @@ class PodSurface:
     quality_map: np.ndarray  # [H, W] view_cos on the rectified grid (0 = none)
 
 
-def pod_surface(disparity, rect: Rectification, *, confidence=None, stride: int = 1, cut_factor: float = 5.0,
-                min_component_pixels: int | None = None) -> PodSurface:
+def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=None, stride: int = 2,
+                cut_factor: float = 5.0, min_component_pixels: int | None = None) -> PodSurface:
     """Grid-triangulate one pod's disparity map (see the module notes).
 
     Parameters
@@ -69,6 +69,8 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, stride: int 
     disparity : float [H, W]
     rect : Rectification
     confidence : float [H, W], optional
+    view_cos : float [H, W], optional
+        Precomputed :func:`capture.triangulate.view_cosine` of the same map.
     stride : int, keyword-only
         Use every ``stride``-th pixel in x and y.
     cut_factor : float, keyword-only
@@ -94,7 +96,7 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, stride: int 
         d = np.where(small[labels], np.nan, d)
     P = disparity_to_points(d, rect).astype(np.float32)
     conf = np.ones((h, w), np.float32) if confidence is None else np.asarray(confidence, np.float32)
-    cosv = view_cosine(P)
+    cosv = view_cosine(P) if view_cos is None else np.asarray(view_cos, np.float32)
     qmap = np.where(np.isfinite(cosv), cosv, 0).astype(np.float32)
     S = P[::stride, ::stride]
     hs, ws = S.shape[:2]

@@ -297,15 +297,18 @@ def _band_match(L, R, prior, *, band, radius):
     h, w = L.shape
     known = np.isfinite(prior)
     P = np.where(known, np.rint(prior), 0).astype(np.int64)
-    xx = np.arange(w)[None, :]
+    import cv2
+
+    base = (np.arange(w, dtype=np.float32)[None, :] - P.astype(np.float32))
+    ys = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
     mL = _box(L, radius)
     sL = np.sqrt(np.maximum(_box(L * L, radius) - mL * mL, 0))
     scores = np.empty((2 * band + 1, h, w), np.float32)
     for i, k in enumerate(range(-band, band + 1)):
-        xs = xx - P - k
-        inside = (xs >= 0) & (xs < w)
-        Rk = np.take_along_axis(R, np.clip(xs, 0, w - 1), axis=1)
-        Rk[~inside] = 0
+        xs = base - np.float32(k)
+        inside = (xs >= 0) & (xs <= w - 1)
+        # integer coordinates: a nearest-neighbour remap is an exact (and threaded) gather
+        Rk = cv2.remap(R, xs, ys, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         mR = _box(Rk, radius)
         sR = np.sqrt(np.maximum(_box(Rk * Rk, radius) - mR * mR, 0))
         den = sL * sR

@@ -107,7 +107,10 @@ def pair_setup(rig_path, pair, *, volume_mm=None):
 
 
 def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_limit_deg: float | None = 75.0):
-    """Rectify and match one pair; returns (disparity, confidence, figures).
+    """Rectify and match one pair; returns (disparity, confidence, figures, view_cos).
+
+    ``view_cos`` [H, W] is ``|cos|`` of the viewing angle of each matched
+    surface point (:func:`capture.triangulate.view_cosine`), NaN where unknown.
 
     Pixels whose surface is seen more obliquely than ``grazing_limit_deg``
     from the line of sight are dropped: there a sub-pixel disparity error
@@ -129,10 +132,11 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         rejected = {}
     else:
         raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
+    P = disparity_to_points(disp, rect)
+    cosv = view_cosine(P, step=3)
+    cosv = np.where(np.isfinite(cosv), cosv, view_cosine(P, step=1))  # near holes and edges
+    del P
     if grazing_limit_deg is not None:
-        P = disparity_to_points(disp, rect)
-        cosv = view_cosine(P, step=3)
-        cosv = np.where(np.isfinite(cosv), cosv, view_cosine(P, step=1))  # near holes and edges
         with np.errstate(invalid="ignore"):
             grazing = np.isfinite(disp) & ~(cosv >= np.cos(np.deg2rad(grazing_limit_deg)))
         disp = np.where(grazing, np.nan, disp).astype(np.float32)
@@ -147,7 +151,7 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         "median_confidence": float(np.median(conf[np.isfinite(disp)])) if np.isfinite(disp).any() else 0.0,
         "rejected": rejected,
     }
-    return disp, conf, figures
+    return disp, conf, figures, cosv
 
 
 def reconstruct_frame(task: dict) -> dict:
@@ -184,7 +188,7 @@ def reconstruct_frame(task: dict) -> dict:
     for pair in rig.pairs:
         rect, d0, n = pair_setup(rig_path, pair, volume_mm=task.get("volume_mm"))
         tp = time.perf_counter()
-        disp, conf, fig = match_pair(images[rect.left.name], images[rect.right.name], rect, d0, n,
+        disp, conf, fig, cosv = match_pair(images[rect.left.name], images[rect.right.name], rect, d0, n,
                                      matcher=task.get("matcher", "ours"))
         fig["seconds"] = time.perf_counter() - tp
         fig["reference_camera"] = rect.left.name
@@ -194,7 +198,7 @@ def reconstruct_frame(task: dict) -> dict:
             c = depth_on_camera_grid(conf, rect, max_step=np.inf)
             save_npy(take / task.get("confidence_out", "confidence") / rect.left.name / f"{name}.npy",
                      np.where(np.isfinite(z), c, 0).astype(np.float32))
-        surfaces.append(pod_surface(disp, rect, confidence=conf, stride=int(task.get("stride", 1))))
+        surfaces.append(pod_surface(disp, rect, confidence=conf, view_cos=cosv, stride=int(task.get("stride", 2))))
         pairs_q[f"{pair[0]}+{pair[1]}"] = fig
     tf = time.perf_counter()
     mesh, stats = fuse_pods(surfaces)
@@ -221,7 +225,7 @@ def _parse_frames(spec, frames):
 
 
 def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", executor=None, progress: bool = True,
-                     save_depth: bool = False, stride: int = 1, volume_mm=None, redo: bool = False,
+                     save_depth: bool = False, stride: int = 2, volume_mm=None, redo: bool = False,
                      out: str = "surfaces", depth_out: str = "depth", confidence_out: str = "confidence") -> dict:
     """Reconstruct every (remaining) frame of a take.
 
@@ -237,7 +241,8 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     save_depth : bool
         Also write depth and confidence maps on the reference cameras' grids.
     stride : int
-        Mesh grid step in pixels.
+        Mesh grid step in pixels (2: vertices about 0.55 mm apart at 0.5 m
+        for the sample rigs; depth maps are always full resolution).
     redo : bool
         Recompute frames that are already finished.
     out, depth_out, confidence_out : str
@@ -270,9 +275,6 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     tasks = [{"take": str(take), "frame": f, "matcher": matcher, "stride": int(stride), "save_depth": bool(save_depth),
               "volume_mm": volume_mm, "out": out, "depth_out": depth_out, "confidence_out": confidence_out}
              for f in todo]
-    if tasks:
-        # compile the numba kernels once here rather than in every worker at the same time
-        from capture import match  # noqa: F401
     results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
     failures = []
     for t, _, e in results:

@@ -105,10 +105,12 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
     B = window_sums(sigma)
     mL = B(L)
     vL = np.maximum(B(L * L) - mL * mL, 0)
-    for _ in range(iterations):
+    for it in range(iterations):
         mapx = xs - d
-        Rw = cv2.remap(R, mapx, ys, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REPLICATE)
-        Gw = cv2.remap(Gx, mapx, ys, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REPLICATE)
+        # bicubic while far from convergence, Lanczos for the last two steps
+        interp = cv2.INTER_LANCZOS4 if it >= iterations - 2 else cv2.INTER_CUBIC
+        Rw = cv2.remap(R, mapx, ys, interp, borderMode=cv2.BORDER_REPLICATE)
+        Gw = cv2.remap(Gx, mapx, ys, interp, borderMode=cv2.BORDER_REPLICATE)
         mR, mG = B(Rw), B(Gw)
         sRR = B(Rw * Rw) - mR * mR
         sGG = B(Gw * Gw) - mG * mG
@@ -124,8 +126,6 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
             step = np.where(ok & (np.abs(a) > 1e-6), e / a, 0.0)
         step = np.clip(np.nan_to_num(step), -0.5, 0.5).astype(np.float32)
         d += step
-        if float(np.abs(step[known]).max(initial=0.0)) < 1e-3:
-            break
     mapx = xs - d
     Rw = cv2.remap(R, mapx, ys, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REPLICATE)
     mR = B(Rw)

@@ -19,18 +19,20 @@ __all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_
 
 
 def disparity_to_points(disparity, rect: Rectification):
-    """Points [H, W, 3] in the rectified left frame (mm); NaN where disparity is NaN."""
-    d = np.asarray(disparity, np.float64)
+    """Points [H, W, 3] float32 in the rectified left frame (mm); NaN where disparity is NaN.
+
+    Float32 keeps 0.1 micrometre at 0.5 m, far below the matching noise.
+    """
+    d = np.asarray(disparity, np.float32)
     h, w = d.shape
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    Q = rect.Q
-    X = Q[0, 0] * xx + Q[0, 3]
-    Y = Q[1, 1] * yy + Q[1, 3]
-    Z = np.full_like(d, Q[2, 3])
-    W = Q[3, 2] * d + Q[3, 3]
+    Q = rect.Q.astype(np.float64)
+    W = (Q[3, 2] * d + Q[3, 3]).astype(np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):
-        P = np.stack([X / W, Y / W, Z / W], -1)
-    P[~np.isfinite(d) | (W <= 0)] = np.nan
+        inv = np.where(np.isfinite(d) & (W > 0), 1.0 / W, np.nan).astype(np.float32)
+    P = np.empty((h, w, 3), np.float32)
+    P[..., 0] = (Q[0, 0] * np.arange(w, dtype=np.float32) + Q[0, 3])[None, :] * inv
+    P[..., 1] = (Q[1, 1] * np.arange(h, dtype=np.float32) + Q[1, 3])[:, None] * inv
+    P[..., 2] = Q[2, 3] * inv
     return P
 
 
@@ -52,16 +54,22 @@ def view_cosine(points, *, step: int = 3):
         neighbour is missing. Depth noise grows as ``1 / cos`` along the ray.
     """
     P = np.asarray(points, np.float32)
-    dx = np.full_like(P, np.nan)
-    dy = np.full_like(P, np.nan)
     k = int(step)
-    dx[:, k:-k] = P[:, 2 * k:] - P[:, : -2 * k]
-    dy[k:-k] = P[2 * k:] - P[: -2 * k]
-    n = np.cross(dx, dy)
+    h, w = P.shape[:2]
+    out = np.full((h, w), np.nan, np.float32)
+    if h <= 2 * k or w <= 2 * k:
+        return out
+    c = P[k:-k, k:-k]
+    ax = P[k:-k, 2 * k:] - P[k:-k, : -2 * k]
+    ay = P[2 * k:, k:-k] - P[: -2 * k, k:-k]
+    nx = ax[..., 1] * ay[..., 2] - ax[..., 2] * ay[..., 1]
+    ny = ax[..., 2] * ay[..., 0] - ax[..., 0] * ay[..., 2]
+    nz = ax[..., 0] * ay[..., 1] - ax[..., 1] * ay[..., 0]
     with np.errstate(invalid="ignore", divide="ignore"):
-        n /= np.linalg.norm(n, axis=-1, keepdims=True)
-        ray = P / np.linalg.norm(P, axis=-1, keepdims=True)
-        return np.abs(np.sum(n * ray, -1)).astype(np.float32)
+        dot = nx * c[..., 0] + ny * c[..., 1] + nz * c[..., 2]
+        nn = np.sqrt(nx * nx + ny * ny + nz * nz) * np.sqrt(np.sum(c * c, -1))
+        out[k:-k, k:-k] = np.abs(dot / nn)
+    return out
 
 
 def disparity_to_rig(disparity, rect: Rectification):
@@ -72,25 +80,40 @@ def disparity_to_rig(disparity, rect: Rectification):
 _COORD_CACHE: dict = {}
 
 
-def rectified_coords_of_camera_pixels(rect: Rectification):
+def rectified_coords_of_camera_pixels(rect: Rectification, *, step: int = 8):
     """Rectified left coordinates (x, y) of every pixel centre of the original left image.
+
+    Parameters
+    ----------
+    rect : Rectification
+    step : int, keyword-only
+        Exact iterative undistortion (``cv2.undistortPoints``, 40 iterations
+        to 1e-10) on every ``step``-th pixel, a bicubic spline between: the
+        lens map is smooth, the interpolation error is far below 1e-3 px.
 
     Returns
     -------
     float32 [H, W, 2]
-        Computed once per rectification (iterative undistortion to 1e-10).
+        Computed once per rectification and process.
     """
     import cv2
 
-    key = (rect.left.name, rect.left.K.tobytes(), rect.left.dist.tobytes(), rect.R1.tobytes(), rect.P1.tobytes())
+    key = (rect.left.name, rect.left.K.tobytes(), rect.left.dist.tobytes(), rect.R1.tobytes(), rect.P1.tobytes(), step)
     if key in _COORD_CACHE:
         return _COORD_CACHE[key]
     w, h = rect.left.size
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    gx = np.arange(-step, w + 2 * step, step, dtype=np.float64)
+    gy = np.arange(-step, h + 2 * step, step, dtype=np.float64)
+    yy, xx = np.meshgrid(gy, gx, indexing="ij")
     pts = np.stack([xx.ravel(), yy.ravel()], -1).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
     uv = cv2.undistortPoints(pts, rect.left.K, rect.left.dist, R=rect.R1, P=rect.P1, criteria=crit)
-    out = uv.reshape(h, w, 2).astype(np.float32)
+    uv = uv.reshape(len(gy), len(gx), 2)
+    from scipy.interpolate import RectBivariateSpline
+
+    # (cv2.remap quantises coordinates to 1/32 of a grid step: not used here)
+    out = np.stack([RectBivariateSpline(gy, gx, uv[..., i].astype(np.float64), kx=3, ky=3)(
+        np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)) for i in range(2)], -1).astype(np.float32)
     if len(_COORD_CACHE) > 8:
         _COORD_CACHE.clear()
     _COORD_CACHE[key] = out
@@ -116,32 +139,29 @@ def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 3.
     float32 [H, W]
         On the distorted image grid of ``rect.left``.
     """
+    import cv2
+
     uv = rectified_coords_of_camera_pixels(rect)
-    d = np.asarray(disparity, np.float32)
-    h, w = d.shape
-    x, y = uv[..., 0], uv[..., 1]
-    x0 = np.floor(x).astype(np.int64)
-    y0 = np.floor(y).astype(np.int64)
-    inside = (x0 >= 0) & (y0 >= 0) & (x0 < w - 1) & (y0 < h - 1)
-    x0c, y0c = np.clip(x0, 0, w - 2), np.clip(y0, 0, h - 2)
-    n = [d[y0c, x0c], d[y0c, x0c + 1], d[y0c + 1, x0c], d[y0c + 1, x0c + 1]]
-    st = np.stack(n)
-    fx, fy = x - x0, y - y0
-    smooth = inside & np.all(np.isfinite(st), 0)
+    d = np.ascontiguousarray(disparity, np.float32)
+    x, y = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
+    nan = float("nan")
+    lin = cv2.remap(d, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
+    near = cv2.remap(d, x, y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
+    # spread of the 2x2 neighbourhood whose top-left pixel is (i, j)
+    finite = np.isfinite(d)
+    hi = cv2.dilate(np.where(finite, d, np.inf).astype(np.float32), np.ones((2, 2), np.uint8), anchor=(0, 0),
+                    borderType=cv2.BORDER_REPLICATE)
+    lo = cv2.erode(np.where(finite, d, -np.inf).astype(np.float32), np.ones((2, 2), np.uint8), anchor=(0, 0),
+                   borderType=cv2.BORDER_REPLICATE)
+    spread = cv2.remap(np.ascontiguousarray(hi - lo), np.floor(x), np.floor(y), cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
     with np.errstate(invalid="ignore"):
-        smooth &= (st.max(0) - st.min(0)) <= max_step
-    di = (n[0] * (1 - fx) + n[1] * fx) * (1 - fy) + (n[2] * (1 - fx) + n[3] * fx) * fy
-    # across a depth edge: the nearest rectified pixel's disparity (never a blend)
-    xn = np.clip(np.rint(x), 0, w - 1).astype(np.int64)
-    yn = np.clip(np.rint(y), 0, h - 1).astype(np.int64)
-    dn = d[yn, xn]
-    di = np.where(smooth, di, dn)
-    ok = inside & np.isfinite(di)
+        di = np.where(np.isfinite(lin) & (spread <= max_step), lin, near)
     Q = rect.Q
     W = Q[3, 2] * di + Q[3, 3]
+    r = rect.R1[:, 2]  # z of R1.T @ X
     with np.errstate(divide="ignore", invalid="ignore"):
-        Xr = np.stack([(Q[0, 0] * x + Q[0, 3]) / W, (Q[1, 1] * y + Q[1, 3]) / W, Q[2, 3] / W], -1)
-    z = Xr @ rect.R1[:, 2]  # z of R1.T @ X
+        z = (r[0] * (Q[0, 0] * x + Q[0, 3]) + r[1] * (Q[1, 1] * y + Q[1, 3]) + r[2] * Q[2, 3]) / W
     z = z.astype(np.float32)
-    z[~ok | (W <= 0)] = np.nan
+    z[~np.isfinite(di) | ~(W > 0)] = np.nan
     return z

@@ -62,7 +62,7 @@ def test_depth_and_fused_surface_match_truth(take):
         V, F = face_mesh(frame)
         s = surface_errors(take / "surfaces" / f"{frame:06d}.ply", V, F)
         assert s["surface_rms_mm"] <= 1.2
-        assert s["vertices"] > 20000
+        assert s["vertices"] > 5000  # every second pixel of both pods, overlap kept once
     q = (take / "surfaces" / "quality.json").read_text()
     assert '"overlap_median_separation_mm"' in q
 

@@ -29,3 +29,28 @@ def test_truncated_pfm_is_a_one_line_error(tmp_path):
     p.write_bytes(p.read_bytes()[:-8])
     with pytest.raises(LipcapError, match="bad.pfm: truncated"):
         read_pfm(p)
+
+
+def test_disparity_command_writes_middlebury_pfm(tmp_path):
+    from lipcap.cli import main
+    from test_stereo_synth import bump_disparity, synthetic_pair
+
+    truth = bump_disparity(96, 160, base=30, height=6)
+    L, R = synthetic_pair(truth, seed=2)
+    cv2.imwrite(str(tmp_path / "l.png"), L)
+    cv2.imwrite(str(tmp_path / "r.png"), R)
+    out = tmp_path / "d.pfm"
+    assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(out),
+                 "--min-disparity", "16", "--num-disparities", "32"]) == 0
+    d = read_pfm(out)
+    assert np.isinf(d[:, :10]).all()  # no right-image match left of the disparity: inf, Middlebury style
+    e = np.abs(d - truth)[:, 60:]
+    assert np.isfinite(e).mean() > 0.95 and np.median(e[np.isfinite(e)]) < 0.1
+
+
+def test_disparity_command_names_a_missing_image(tmp_path, capsys):
+    from lipcap.cli import main
+
+    cv2.imwrite(str(tmp_path / "l.png"), np.zeros((8, 8), np.uint8))
+    assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "nope.png"), "-o", str(tmp_path / "o.pfm")]) == 2
+    assert "nope.png: image missing" in capsys.readouterr().err
