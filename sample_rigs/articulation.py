@@ -141,6 +141,10 @@ def displacement_fields(face: Face) -> np.ndarray:
     d = face.dist_mm
     skin = face.ring >= face.contact_ring
     L = np.where(skin, np.exp(-((d / 10.0) ** 2)), np.exp(-((d / 9.0) ** 2)))
+    # inside the mouth the lateral and forward motions of rounding and spreading carry
+    # the cavity along (the cheeks' inner walls): a slower fall-off keeps the rings apart
+    Lx = np.where(skin, L, np.exp(-((d / 25.0) ** 2)))
+    Lz = np.where(skin, L, np.exp(-((d / 15.0) ** 2)))
     p = face.profile
     s = face.side.astype(float)
     xs = np.clip(face.column_x / W, -1.0, 1.0)
@@ -148,16 +152,18 @@ def displacement_fields(face: Face) -> np.ndarray:
     F[2, :, 1] = -0.5 * s * p * L
     F[2, :, 2] = -0.08 * p * L
     # protrusion: forward (less at the corners), corners inward
-    F[3, :, 2] = (0.35 + 0.65 * p) * L
-    F[3, :, 0] = -0.9 * xs * L
+    F[3, :, 2] = (0.35 + 0.65 * p) * Lz
+    F[3, :, 0] = -0.9 * xs * Lx
     # spread: corners outward and slightly back
-    F[4, :, 0] = xs * L
-    F[4, :, 2] = -0.3 * (0.5 + 0.5 * p) * L
+    F[4, :, 0] = xs * Lx
+    F[4, :, 2] = -0.3 * (0.5 + 0.5 * p) * Lz
     # upper-lip raise
     F[5, :, 1] = np.where(s > 0, p * L, 0.0)
     # lower-lip tuck: up and back under the upper incisors
-    F[6, :, 1] = np.where(s < 0, p * L, 0.0)
-    F[6, :, 2] = np.where(s < 0, -0.8 * p * L, 0.0)
+    # (p^2: the middle of the lower lip tucks, the corners hardly move; at the contact line
+    # p^2 <= p, so the gap elsewhere never closes faster than at the midline)
+    F[6, :, 1] = np.where(s < 0, p * p * L, 0.0)
+    F[6, :, 2] = np.where(s < 0, -0.8 * p * p * L, 0.0)
     rigid = 1.0 - _smoothstep(V[:, 1], 15.0, 30.0)
     mask = np.where(skin, rigid, 1.0)
     F[2:] *= mask[None, :, None]
@@ -264,21 +270,21 @@ def _set(labels, target, dominance):
 
 
 # vowels: jaw strongly dominant; rounding and spreading where the vowel has them
-_set(["iy"], (2.5, 0.0, -0.8, 3.0, 0.4, 0.0), (1.0, 0.4, 0.7, 0.9, 0.3, 0.3))
-_set(["ih"], (3.5, 0.0, -0.5, 2.0, 0.3, 0.0), (1.0, 0.4, 0.5, 0.7, 0.3, 0.3))
-_set(["ix"], (3.0, 0.0, -0.3, 1.2, 0.2, 0.0), (0.5, 0.3, 0.2, 0.3, 0.2, 0.2))
-_set(["eh"], (6.0, 0.0, -0.3, 1.8, 0.4, 0.0), (1.0, 0.4, 0.5, 0.7, 0.3, 0.3))
-_set(["ae"], (9.5, -0.5, -0.3, 2.2, 0.8, 0.0), (1.0, 0.5, 0.5, 0.7, 0.4, 0.3))
-_set(["aa"], (10.5, -0.5, 0.5, 0.3, 0.6, 0.0), (1.0, 0.5, 0.4, 0.4, 0.4, 0.3))
-_set(["ao"], (9.0, -0.3, 3.5, -1.0, 0.5, 0.0), (1.0, 0.5, 0.8, 0.6, 0.4, 0.3))
-_set(["ah"], (7.0, 0.0, 0.0, 0.6, 0.4, 0.0), (0.9, 0.4, 0.3, 0.3, 0.3, 0.3))
-_set(["ax"], (4.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.4, 0.2, 0.15, 0.15, 0.15, 0.15))
-_set(["ax-h"], (3.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.2, 0.1, 0.1, 0.1, 0.1, 0.1))
-_set(["uw"], (3.0, 0.6, 6.5, -2.0, 0.0, 0.0), (0.9, 0.6, 1.2, 1.0, 0.3, 0.3))
-_set(["ux"], (3.0, 0.5, 5.0, -1.2, 0.0, 0.0), (0.9, 0.6, 1.0, 0.8, 0.3, 0.3))
-_set(["uh"], (4.5, 0.3, 4.5, -1.0, 0.0, 0.0), (0.9, 0.5, 0.9, 0.7, 0.3, 0.3))
-_set(["er"], (4.0, 0.0, 3.5, -0.5, 0.5, 0.0), (0.9, 0.4, 0.8, 0.5, 0.3, 0.3))
-_set(["axr"], (3.5, 0.0, 2.5, -0.3, 0.3, 0.0), (0.6, 0.3, 0.5, 0.3, 0.2, 0.2))
+_set(["iy"], (2.5, 0.0, -0.8, 3.0, 0.4, 0.0), (1.0, 1.0, 0.7, 0.9, 0.3, 0.3))
+_set(["ih"], (3.5, 0.0, -0.5, 2.0, 0.3, 0.0), (1.0, 1.0, 0.5, 0.7, 0.3, 0.3))
+_set(["ix"], (3.0, 0.0, -0.3, 1.2, 0.2, 0.0), (0.5, 0.6, 0.2, 0.3, 0.2, 0.2))
+_set(["eh"], (6.0, 0.0, -0.3, 1.8, 0.4, 0.0), (1.0, 1.0, 0.5, 0.7, 0.3, 0.3))
+_set(["ae"], (9.5, -0.5, -0.3, 2.2, 0.8, 0.0), (1.0, 1.0, 0.5, 0.7, 0.4, 0.3))
+_set(["aa"], (10.5, -0.5, 0.5, 0.3, 0.6, 0.0), (1.0, 1.0, 0.4, 0.4, 0.4, 0.3))
+_set(["ao"], (9.0, -0.3, 3.5, -1.0, 0.5, 0.0), (1.0, 1.0, 0.8, 0.6, 0.4, 0.3))
+_set(["ah"], (7.0, 0.0, 0.0, 0.6, 0.4, 0.0), (0.9, 1.0, 0.3, 0.3, 0.3, 0.3))
+_set(["ax"], (4.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.4, 0.6, 0.15, 0.15, 0.15, 0.15))
+_set(["ax-h"], (3.0, 0.0, 0.0, 0.0, 0.0, 0.0), (0.2, 0.4, 0.1, 0.1, 0.1, 0.1))
+_set(["uw"], (3.0, 0.6, 6.5, -2.0, 0.0, 0.0), (0.9, 1.0, 1.2, 1.0, 0.3, 0.3))
+_set(["ux"], (3.0, 0.5, 5.0, -1.2, 0.0, 0.0), (0.9, 1.0, 1.0, 0.8, 0.3, 0.3))
+_set(["uh"], (4.5, 0.3, 4.5, -1.0, 0.0, 0.0), (0.9, 1.0, 0.9, 0.7, 0.3, 0.3))
+_set(["er"], (4.0, 0.0, 3.5, -0.5, 0.5, 0.0), (0.9, 1.0, 0.8, 0.5, 0.3, 0.3))
+_set(["axr"], (3.5, 0.0, 2.5, -0.3, 0.3, 0.0), (0.6, 0.6, 0.5, 0.3, 0.2, 0.2))
 # diphthongs: (onset target, offset target); the same dominances for both parts
 DIPHTHONGS = {
     "ey": ((6.0, 0.0, -0.3, 1.8, 0.4, 0.0), (3.0, 0.0, -0.6, 2.6, 0.4, 0.0)),
@@ -288,12 +294,12 @@ DIPHTHONGS = {
     "ow": ((7.0, 0.0, 3.5, -0.8, 0.3, 0.0), (4.0, 0.3, 6.0, -1.8, 0.0, 0.0)),
 }
 for _p, (_a, _b) in DIPHTHONGS.items():
-    _set([_p], tuple(0.5 * (np.array(_a) + np.array(_b))), (1.0, 0.5, 1.0, 0.8, 0.3, 0.3))
+    _set([_p], tuple(0.5 * (np.array(_a) + np.array(_b))), (1.0, 1.0, 1.0, 0.8, 0.3, 0.3))
 
 # bilabials: the lips aim past contact (virtual target); the contact clamp stops them
-_set(["p", "b", "m", "em", "pcl", "bcl"], (2.0, 7.0, 0.3, 0.0, 0.0, 0.0), (0.6, 8.0, 0.15, 0.15, 0.5, 0.5))
+_set(["p", "b", "m", "em", "pcl", "bcl"], (1.5, 6.0, 0.3, 0.0, 0.0, 0.0), (0.8, 5.0, 0.15, 0.15, 0.5, 0.5))
 # labiodentals: lower lip to the upper incisors, upper lip a little raised
-_set(["f", "v"], (2.0, 0.0, 0.0, 0.0, 1.6, 3.0), (0.6, 3.0, 0.2, 0.2, 3.0, 6.0))
+_set(["f", "v"], (1.0, 0.0, 0.0, 0.0, 1.6, 3.0), (1.5, 3.0, 0.2, 0.2, 3.0, 6.0))
 # dentals, alveolars, sibilants: jaw high (close teeth for sibilants)
 _set(["th", "dh"], (3.0, 0.0, 0.0, 0.3, 0.3, 0.0), (0.5, 0.2, 0.1, 0.15, 0.2, 0.2))
 _set(["s", "z"], (1.5, 0.0, -0.2, 1.2, 0.3, 0.0), (0.9, 0.3, 0.2, 0.3, 0.2, 0.2))

@@ -43,11 +43,11 @@ __all__ = [
 ]
 
 #: Natural frequency (rad/s) of each parameter's critically damped response.
-OMEGA = np.array([2 * np.pi * 4.0, 2 * np.pi * 6.0, 2 * np.pi * 3.5, 2 * np.pi * 4.0, 2 * np.pi * 5.0, 2 * np.pi * 6.0])
+OMEGA = np.array([2 * np.pi * 4.0, 2 * np.pi * 7.5, 2 * np.pi * 3.5, 2 * np.pi * 4.0, 2 * np.pi * 5.0, 2 * np.pi * 6.0])
 #: Decay time (s) of each parameter's dominance before a phone (anticipatory coarticulation).
-ANTICIPATION_S = np.array([0.07, 0.05, 0.12, 0.08, 0.05, 0.05])
+ANTICIPATION_S = np.array([0.07, 0.03, 0.12, 0.08, 0.05, 0.04])
 #: Decay time (s) of each parameter's dominance after a phone (carry-over coarticulation).
-CARRYOVER_S = np.array([0.06, 0.04, 0.08, 0.06, 0.04, 0.04])
+CARRYOVER_S = np.array([0.06, 0.02, 0.08, 0.06, 0.04, 0.03])
 
 BILABIAL_LABELS = ("p", "b", "m", "em", "pcl", "bcl")
 LABIODENTAL_LABELS = ("f", "v")
@@ -167,7 +167,7 @@ def _mid_frames(ph, fps, n):
     return sorted({min(max(int(np.floor(m)), 0), n - 1), min(max(int(np.ceil(m)), 0), n - 1)})
 
 
-def enforce_constraints(params, phones, model: LipModel, fps, *, iterations=6):
+def enforce_constraints(params, phones, model: LipModel, fps, *, iterations=20):
     """Add smooth corrections until the hard articulatory targets hold, then clamp at contact.
 
     Parameters
@@ -205,7 +205,7 @@ def enforce_constraints(params, phones, model: LipModel, fps, *, iterations=6):
         kind = ("bilabial" if ph.label in BILABIAL_LABELS else "open" if ph.label in OPEN_VOWELS
                 else "labiodental" if ph.label in LABIODENTAL_LABELS else None)
         if kind:
-            sigma = float(np.clip(0.4 * (ph.end - ph.start), 0.02, 0.06))
+            sigma = float(np.clip(0.3 * (ph.end - ph.start), 0.015, 0.04))
             cons.append((kind, 0.5 * (ph.start + ph.end), sigma, _mid_frames(ph, fps, n)))
     if not cons:
         return _clamp(q, model)

@@ -323,9 +323,9 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
     mxs = np.array([1.0, 0.985, 0.965, 0.94, 0.91])
     cz_mid = cz[half // 2]
     cav_t = np.linspace(0.0, 1.0, 8)
-    cav_z = cz_mid - 8.5 - np.array([0.0, 3.0, 8.0, 14.0, 21.0, 28.0, 34.0, 38.0])
+    cav_z = cz_mid - 8.5 - np.array([2.5, 5.0, 9.0, 14.0, 21.0, 28.0, 34.0, 38.0])
     cav_w = np.array([22.5, 23.0, 23.0, 21.5, 18.0, 13.0, 7.0, 2.5])
-    cav_h = np.array([6.0, 9.5, 12.5, 14.0, 13.0, 10.0, 6.0, 2.0])
+    cav_h = np.array([8.0, 10.5, 12.5, 14.0, 13.0, 10.0, 6.0, 2.0])
     cav_yc = np.array([0.0, -0.5, -1.0, -1.5, -1.5, -1.5, -1.5, -1.5])
     prev = V[n_in * m : (n_in + 1) * m].copy()
     path = np.zeros(m)
@@ -341,7 +341,7 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
             t = (j - n_mucosa - 1) / max(1, n_cav - 1)
             zc, wc, hc, yc = (np.interp(t, cav_t, a) for a in (cav_z, cav_w, cav_h, cav_yc))
             x = wc * cx / W
-            y = yc + side * hc * prof
+            y = yc + side * hc * sp
             z = zc + (cz - cz_mid) * (1.0 - t) ** 2
         P = np.stack([x, y, z], 1)
         path += np.linalg.norm(P - prev, axis=1)
