@@ -166,13 +166,10 @@ def render_board_view(camera: Camera, spec: BoardSpec, pose, *, supersample: int
     -----
     Shading: a light at the camera (an on-axis ring illuminator), radiance
     ``albedo * (0.25 + 0.75 cos)``; the back of the board is dark grey. The
-    texture lookup is ``cv2.remap`` (bilinear) in a mip level of the
-    20 texels/mm pattern chosen so that a texel spans about one sub-sample.
+    texture lookup is bilinear in a mip level of the 20 texels/mm pattern
+    chosen so that a texel spans about one sub-sample. The sub-samples'
+    undistorted coordinates are computed once per camera and cached.
     """
-    import cv2
-
-    from sample_rigs.render import pixel_grid, undistort_normalised
-
     _, margin = _texture(str(spec), TEXTURE_PX_PER_MM)
     ox, oy = spec.pattern_origin_mm
     # Pre-filter (mip-map) so that a texel is at least one sub-sample wide where the board
@@ -187,37 +184,95 @@ def render_board_view(camera: Camera, spec: BoardSpec, pose, *, supersample: int
     tex = _mip(str(spec), level)
     ppm = TEXTURE_PX_PER_MM / 2**level
     w, h = camera.size
-    R, t = pose[:3, :3], pose[:3, 3]
-    n = R[:, 2]
-    o = camera.centre
     img = np.empty((h, w), np.float32)
-    for r0 in range(0, h, chunk_rows):
-        r1 = min(h, r0 + chunk_rows)
-        uv = pixel_grid((w, h), supersample, rows=(r0, r1))
-        xy = undistort_normalised(uv, camera)
-        d = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], -1) @ camera.R  # rig directions
-        nd = d @ n
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = ((t - o) @ n) / nd
-        P = o + d * s[..., None]
-        b = (P - t) @ R  # board coordinates
-        # texel coordinates of board point (bx, by): pattern mm + margin, times px/mm, minus half a texel
-        tu = ((b[..., 0] + ox + margin) * ppm - 0.5).astype(np.float32)
-        tv = ((b[..., 1] + oy + margin) * ppm - 0.5).astype(np.float32)
-        on = (s > 0) & (b[..., 0] >= -ox - margin) & (b[..., 0] <= ext_w - ox + margin) & (b[..., 1] >= -oy - margin) & (b[..., 1] <= ext_h - oy + margin)
-        front = nd > 0
-        tu2, tv2 = tu.reshape(tu.shape[0], -1), tv.reshape(tv.shape[0], -1)
-        alb = cv2.remap(tex, tu2, tv2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(tu.shape)
-        alb = np.where(front, alb, 0.12)
-        cos = np.abs(nd) / np.linalg.norm(d, axis=-1)
-        val = np.where(on, alb * (0.25 + 0.75 * cos), background)
-        img[r0:r1] = val.mean(axis=-1)
+    xy = _sample_xy(camera, supersample)
+    _board_kernel()(xy, camera.R, camera.centre, np.ascontiguousarray(pose[:3, :3]), np.ascontiguousarray(pose[:3, 3]),
+                    tex, float(ppm), float(ox), float(oy), float(margin), float(ext_w), float(ext_h), float(background), img)
     if camera.kind == "colour":
         img = np.stack([img * 1.0, img * 0.97, img * 0.93], -1)
     img = np.clip(img, 0, 1).astype(np.float32)
     if sensor is not None:
         return sensor.apply(img, rng=rng, camera=camera)
     return img
+
+
+def _camera_key(camera: Camera, supersample: int):
+    return (camera.K.tobytes(), camera.dist.tobytes(), tuple(camera.size), int(supersample))
+
+
+@functools.lru_cache(maxsize=1)
+def _sample_xy_cached(key):
+    from sample_rigs.render import pixel_grid, undistort_normalised
+
+    K, dist, size, s = key
+    cam = Camera("c", np.frombuffer(K).reshape(3, 3), np.frombuffer(dist), np.eye(3), np.zeros(3), size)
+    xy = np.empty((size[1], size[0], s * s, 2), np.float32)
+    for r0 in range(0, size[1], 128):
+        r1 = min(size[1], r0 + 128)
+        xy[r0:r1] = undistort_normalised(pixel_grid(size, s, rows=(r0, r1)), cam)
+    xy.setflags(write=False)
+    return xy
+
+
+def _sample_xy(camera: Camera, supersample: int) -> np.ndarray:
+    """Normalised pinhole coordinates [H, W, S, 2] float32 of every sub-sample (cached: one camera at a time)."""
+    return _sample_xy_cached(_camera_key(camera, supersample))
+
+
+@functools.lru_cache(maxsize=1)
+def _board_kernel():
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(xy, Rc, C, Rb, tb, tex, ppm, ox, oy, margin, ext_w, ext_h, background, out):  # pragma: no cover
+        # Per sub-sample: ray R^T (x, y, 1) from the camera centre, intersected with the board
+        # plane, board coordinates, bilinear texel lookup, on-axis shading; box average per pixel.
+        # Written by hand (one pass, no temporaries: 10x the vectorised NumPy version).
+        H, W, S = xy.shape[0], xy.shape[1], xy.shape[2]
+        th, tw = tex.shape
+        n0, n1, n2 = Rb[0, 2], Rb[1, 2], Rb[2, 2]
+        num = (tb[0] - C[0]) * n0 + (tb[1] - C[1]) * n1 + (tb[2] - C[2]) * n2
+        for i in range(H):
+            for j in range(W):
+                acc = 0.0
+                for k in range(S):
+                    x = np.float64(xy[i, j, k, 0])
+                    y = np.float64(xy[i, j, k, 1])
+                    d0 = Rc[0, 0] * x + Rc[1, 0] * y + Rc[2, 0]
+                    d1 = Rc[0, 1] * x + Rc[1, 1] * y + Rc[2, 1]
+                    d2 = Rc[0, 2] * x + Rc[1, 2] * y + Rc[2, 2]
+                    nd = d0 * n0 + d1 * n1 + d2 * n2
+                    val = background
+                    if nd != 0.0:
+                        s = num / nd
+                        if s > 0:
+                            p0 = C[0] + d0 * s - tb[0]
+                            p1 = C[1] + d1 * s - tb[1]
+                            p2 = C[2] + d2 * s - tb[2]
+                            bx = Rb[0, 0] * p0 + Rb[1, 0] * p1 + Rb[2, 0] * p2
+                            by = Rb[0, 1] * p0 + Rb[1, 1] * p1 + Rb[2, 1] * p2
+                            if -ox - margin <= bx <= ext_w - ox + margin and -oy - margin <= by <= ext_h - oy + margin:
+                                if nd > 0:  # the printed side
+                                    tu = (bx + ox + margin) * ppm - 0.5
+                                    tv = (by + oy + margin) * ppm - 0.5
+                                    u0 = int(np.floor(tu))
+                                    v0 = int(np.floor(tv))
+                                    fu = tu - u0
+                                    fv = tv - v0
+                                    ua = min(max(u0, 0), tw - 1)
+                                    ub = min(max(u0 + 1, 0), tw - 1)
+                                    va = min(max(v0, 0), th - 1)
+                                    vb = min(max(v0 + 1, 0), th - 1)
+                                    alb = ((1 - fv) * ((1 - fu) * tex[va, ua] + fu * tex[va, ub])
+                                           + fv * ((1 - fu) * tex[vb, ua] + fu * tex[vb, ub]))
+                                else:
+                                    alb = 0.12
+                                cos = abs(nd) / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                                val = alb * (0.25 + 0.75 * cos)
+                    acc += val
+                out[i, j] = acc / S
+
+    return kernel
 
 
 def _write_png(path, img):
@@ -230,25 +285,30 @@ def _write_png(path, img):
             raise LipcapError(f"{path}: could not write the PNG")
 
 
-def _view_task(task):
-    """Render every camera of one view; inputs and outputs are files under the session folder."""
+def _camera_task(task):
+    """Render the missing views of one camera; inputs and outputs are files under the session folder.
+
+    One camera per task so that its sub-sample rays are computed once.
+    """
     from sample_rigs.sensor import Sensor
 
     root = Path(task["dir"])
-    i = int(task["view"])
+    name = task["camera"]
     info = load_json(root / "truth" / "session.json")
     spec = parse_board((root / "board.txt").read_text().strip())
     rig = read_rig(root / "truth" / "rig.yaml")
-    pose = load_npy(root / "truth" / "board_poses.npy")[i]
+    poses = load_npy(root / "truth" / "board_poses.npy")
     sensors = {"ir": Sensor(**info["sensor"]), "colour": Sensor(**info["colour_sensor"])}
-    for ci, (name, cam) in enumerate(rig.cameras.items()):
+    ci = rig.names.index(name)
+    cam = rig[name]
+    for i in task["views"]:
         path = root / "images" / name / f"{i:06d}.png"
         if path.exists():
             continue
         rng = np.random.default_rng([int(info["seed"]), i, ci])
-        img = render_board_view(cam, spec, pose, supersample=int(info["supersample"]), sensor=sensors[cam.kind], rng=rng)
+        img = render_board_view(cam, spec, poses[i], supersample=int(info["supersample"]), sensor=sensors[cam.kind], rng=rng)
         _write_png(path, img)
-    return i
+    return name
 
 
 def render_board_session(out, *, views: int = 40, board: str = "charuco", width: int = 1280, height: int = 1024,
@@ -314,13 +374,16 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
         save_json(sess, info)  # written last: the truth is complete
     for name in rig.names:
         (out / "images" / name).mkdir(parents=True, exist_ok=True)
-    todo = [{"dir": str(out), "view": i} for i in range(views)
-            if not all((out / "images" / n / f"{i:06d}.png").exists() for n in rig.names)]
-    results = run_tasks(_view_task, todo, executor=executor, jobs=jobs, desc="board views", progress=progress)
+    todo = []
+    for n in rig.names:
+        missing = [i for i in range(views) if not (out / "images" / n / f"{i:06d}.png").exists()]
+        if missing:
+            todo.append({"dir": str(out), "camera": n, "views": missing})
+    results = run_tasks(_camera_task, todo, executor=executor, jobs=jobs, desc="board cameras", progress=progress)
     failed = [(t, e) for t, _, e in results if e is not None]
     if failed:
         t, e = failed[0]
         if isinstance(e, LipcapError):
             raise e
-        raise LipcapError(f"{out}: view {t['view']} failed to render ({type(e).__name__}: {e}); rerun to resume") from e
+        raise LipcapError(f"{out}: camera {t['camera']} failed to render ({type(e).__name__}: {e}); rerun to resume") from e
     return out

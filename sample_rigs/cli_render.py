@@ -15,7 +15,8 @@ def _sensor_args(p, *, noise_default=True):
                    help="brightness fall-off at the image corner (0 = off; default 0.25)")
     g.add_argument("--ir-bits", type=int, choices=(8, 16), default=8, help="IR image bit depth (colour is 8-bit)")
     g.add_argument("--supersample", type=int, default=None, metavar="S",
-                   help="S x S samples per pixel for anti-aliasing")
+                   help="S x S samples per pixel for anti-aliasing (default: 3 for boards, 1 for takes, whose "
+                        "speckle and paint edges are band-limited already)")
 
 
 def _sensors(args):
@@ -54,7 +55,7 @@ def _render(args) -> int:
     ir, colour = _sensors(args)
     out = render_take(args.out, seconds=args.seconds, width=args.width, height=args.height, seed=args.seed,
                       ir_sensor=ir, colour_sensor=colour, n_markers=args.markers, jobs=args.jobs,
-                      supersample=args.supersample or 2, mesh=args.mesh)
+                      supersample=args.supersample or 1, mesh=args.mesh)
     print(out)
     return 0
 
@@ -94,11 +95,12 @@ def register(sub) -> None:
 def register_bench(bench_sub) -> None:
     p = bench_sub.add_parser("render", help="seconds per frame set (six cameras) and peak memory",
                              description="Render frame sets of the talking face at full resolution; report seconds "
-                                         "per frame set, its parts, and peak memory, with a 1x-supersampled baseline.")
+                                         "per frame set at two supersamplings, the numba lens inversion against its NumPy baseline, and peak memory.")
     p.add_argument("--width", type=int, default=1280)
     p.add_argument("--height", type=int, default=1024)
     p.add_argument("--frames", type=int, default=3, help="frame sets to time (default 3)")
-    p.add_argument("--supersample", type=int, default=2)
+    p.add_argument("--supersample", type=int, default=1, help="samples per pixel side timed (default 1, as lipcap rig render)")
+    p.add_argument("--compare-supersample", type=int, default=2, help="also time this supersampling (0 = skip)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
 
@@ -108,5 +110,6 @@ def _bench(args) -> int:
 
     from lipcap.benchutil import emit
 
-    emit(bench_render(width=args.width, height=args.height, frames=args.frames, supersample=args.supersample), args.json)
+    emit(bench_render(width=args.width, height=args.height, frames=args.frames, supersample=args.supersample,
+                      compare_supersample=args.compare_supersample), args.json)
     return 0

@@ -177,7 +177,7 @@ def render_frame_task(task) -> int:
 
 
 def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, seed: int = 0, ir_sensor=None,
-                colour_sensor=None, n_markers: int = 36, supersample: int = 2, mesh=None, jobs=None, executor=None,
+                colour_sensor=None, n_markers: int = 36, supersample: int = 1, mesh=None, jobs=None, executor=None,
                 progress: bool = True) -> Path:
     """Render a take: the talking face through the rig, with its truth (resumable).
 
@@ -305,12 +305,14 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     return out
 
 
-def bench_render(*, width: int = 1280, height: int = 1024, frames: int = 3, supersample: int = 2) -> dict:
-    """Time frame sets (all six cameras) at full resolution, with a 1x-supersampled baseline.
+def bench_render(*, width: int = 1280, height: int = 1024, frames: int = 3, supersample: int = 1,
+                 compare_supersample: int = 2) -> dict:
+    """Time frame sets (all six cameras) at full resolution.
 
-    Returns a dict with ``seconds_per_frame_set``, its parts, the baseline
-    ``seconds_per_frame_set_supersample1``, ray generation with the numba and
-    NumPy lens inversions, ``peak_rss_mb`` and the estimated 1-second take time.
+    Returns a dict with ``seconds_per_frame_set`` (at ``supersample``), the
+    same at ``compare_supersample`` (``seconds_per_frame_set_supersample<k>``),
+    first-frame times, the lens inversion of one camera's pixels with numba
+    and with the NumPy baseline, ``peak_rss_mb`` and the 1-second take estimate.
     """
     import tempfile
 
@@ -341,7 +343,10 @@ def bench_render(*, width: int = 1280, height: int = 1024, frames: int = 3, supe
     res = {"width": width, "height": height, "cameras": len(rig.cameras), "supersample": supersample,
            "frames_timed": frames, "jobs_available": default_jobs(),
            "lens_inversion_numba_seconds": t_nb.seconds, "lens_inversion_numpy_seconds": t_np.seconds}
-    for ss, key in ((1, "seconds_per_frame_set_supersample1"), (supersample, "seconds_per_frame_set")):
+    runs = [(supersample, "seconds_per_frame_set")]
+    if compare_supersample and compare_supersample != supersample:
+        runs.append((compare_supersample, f"seconds_per_frame_set_supersample{compare_supersample}"))
+    for ss, key in runs:
         _pixel_rays_cached.cache_clear()
         with Timer() as t_first:
             render_frame_set(V[0], faces, rig, projectors, reference=ref, markers=ms, lip_outline=outline,
