@@ -203,11 +203,22 @@ class LipModel:
         self.vermilion_ = face.vermilion_midline()
         self.upper_teeth_ = face.landmarks["upper_teeth"]
 
-    def deform(self, params, *, dtype=np.float32) -> np.ndarray:
-        """Vertices [n, V, 3] in the face frame for parameters [n, 6]."""
+    def deform(self, params, *, dtype=np.float32, precision=np.float64) -> np.ndarray:
+        """Vertices [n, V, 3] in the face frame for parameters [n, 6].
+
+        ``precision`` is the arithmetic of the blend (float32 is twice as
+        fast and exact to a few 1e-6 mm).
+        """
         c = field_coefficients(np.atleast_2d(params))
-        out = (c @ self._flat).reshape(c.shape[0], -1, 3)
-        out += self.rest_
+        if precision == np.float32:
+            if not hasattr(self, "_flat32"):
+                self._flat32 = self._flat.astype(np.float32)
+                self._rest32 = self.rest_.astype(np.float32)
+            out = (c.astype(np.float32) @ self._flat32).reshape(c.shape[0], -1, 3)
+            out += self._rest32
+        else:
+            out = (c @ self._flat).reshape(c.shape[0], -1, 3)
+            out += self.rest_
         return out.astype(dtype, copy=False)
 
     def points(self, params, idx) -> np.ndarray:
