@@ -199,6 +199,40 @@ def _pixel_rays_cached(key):
     return rays
 
 
+@functools.lru_cache(maxsize=16)
+def _pixel_xy_cached(key):
+    rays = _pixel_rays_cached(key)
+    R = np.frombuffer(key[2]).reshape(3, 3)
+    d = rays[..., 3:].astype(np.float64)
+    xy = np.stack([d @ R[0], d @ R[1]], -1).astype(np.float32)  # (R d)_xy with (R d)_z = 1
+    xy.setflags(write=False)
+    return xy
+
+
+def _trace(camera: Camera, scene, supersample: int, vertices=None):
+    """Cast every pixel sample that can meet the mesh; returns (shape, rays, hits, flat index).
+
+    With ``vertices``, only samples inside the bounding box of the vertices'
+    pinhole projection are cast (exact: a triangle in front of the camera
+    projects inside the box of its vertices in undistorted coordinates).
+    """
+    rays = pixel_rays(camera, supersample)
+    shape = rays.shape[:-1]
+    flat = rays.reshape(-1, 6)
+    idx = None
+    if vertices is not None:
+        xc = np.asarray(vertices, np.float64) @ camera.R.T + camera.t
+        if (xc[:, 2] > 1e-6).all():
+            xn = xc[:, :2] / xc[:, 2:3]
+            lo, hi = xn.min(0) - 1e-6, xn.max(0) + 1e-6
+            xy = _pixel_xy_cached(_camera_key(camera, supersample)).reshape(-1, 2)
+            idx = np.flatnonzero((xy[:, 0] >= lo[0]) & (xy[:, 0] <= hi[0]) & (xy[:, 1] >= lo[1]) & (xy[:, 1] <= hi[1]))
+    if idx is None:
+        idx = np.arange(flat.shape[0])
+    sel = flat[idx]
+    return shape, sel, cast(scene, sel), idx
+
+
 def pixel_rays(camera: Camera, supersample: int = 1) -> np.ndarray:
     """Open3D ray array [H, W, S, 6] float32 (origin, direction) for every pixel sample.
 
@@ -244,9 +278,16 @@ def render_depth(camera: Camera, scene=None, *, vertices=None, faces=None, hits=
     if hits is None:
         if scene is None:
             scene = make_scene(vertices, faces)
-        hits = cast(scene, pixel_rays(camera, 1)[:, :, 0])
+        shape, _, h, idx = _trace(camera, scene, 1, vertices)
+        hits = {"t_hit": _scatter(shape[:2], idx, h["t_hit"], np.inf)}
     t = hits["t_hit"].astype(np.float32)
     return np.where(np.isfinite(t), t, np.float32(np.nan)).astype(np.float32)
+
+
+def _scatter(shape, idx, values, fill):
+    out = np.full(int(np.prod(shape)), fill, np.float32)
+    out[idx] = values
+    return out.reshape(shape)
 
 
 def ir_radiance(scene, points, normals, projectors, *, ambient: float = 0.03, albedo=None) -> np.ndarray:
@@ -315,21 +356,22 @@ def vertex_normals(vertices, faces) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
-def _shade_rays(rays, hits, fn, background, *, faces=None, vnormals=None):
-    """Apply ``fn(points, normals, ids, uvs, t)`` to the hit samples; average the supersamples.
+def _shade_rays(shape, rays, hits, idx, fn, background, *, faces=None, vnormals=None):
+    """Apply ``fn(points, normals, ids, uvs, t)`` to the samples that hit; average the supersamples.
 
-    Normals face the ray's origin (two-sided surface): the geometric normal,
-    or the barycentric interpolation of ``vnormals`` when given (smooth shading).
+    ``rays``/``hits`` are the cast samples at flat positions ``idx`` of the
+    sample grid ``shape`` ([H, W, S]). Normals face the ray's origin
+    (two-sided surface): the geometric normal, or the barycentric
+    interpolation of ``vnormals`` when given (smooth shading).
     """
-    shape = hits["t_hit"].shape  # [H, W, S]
-    t_all = hits["t_hit"].reshape(-1)
-    idx = np.flatnonzero(np.isfinite(t_all))
-    r = rays.reshape(-1, 6)[idx].astype(np.float64)
-    t = t_all[idx].astype(np.float64)
+    t_sel = hits["t_hit"].reshape(-1)
+    hit = np.flatnonzero(np.isfinite(t_sel))
+    r = rays.reshape(-1, 6)[hit].astype(np.float64)
+    t = t_sel[hit].astype(np.float64)
     pts = r[:, :3] + r[:, 3:] * t[:, None]
-    ids = hits["primitive_ids"].reshape(-1)[idx].astype(np.int64)
-    uv = hits["primitive_uvs"].reshape(-1, 2)[idx].astype(np.float64)
-    geo = hits["primitive_normals"].reshape(-1, 3)[idx].astype(np.float64)
+    ids = hits["primitive_ids"].reshape(-1)[hit].astype(np.int64)
+    uv = hits["primitive_uvs"].reshape(-1, 2)[hit].astype(np.float64)
+    geo = hits["primitive_normals"].reshape(-1, 3)[hit].astype(np.float64)
     flip = np.einsum("ij,ij->i", geo, r[:, 3:]) > 0
     geo[flip] *= -1
     if vnormals is not None:
@@ -344,8 +386,14 @@ def _shade_rays(rays, hits, fn, background, *, faces=None, vnormals=None):
     chans = vals.shape[1:]
     img = np.empty((int(np.prod(shape)),) + chans, np.float32)
     img[...] = background
-    img[idx] = vals
-    return img.reshape(shape + chans).mean(axis=2)
+    img[idx[hit]] = vals
+    return img.reshape(tuple(shape) + chans).mean(axis=2)
+
+
+def _depth_from(camera, scene, supersample, vertices, shape, hits, idx):
+    if supersample == 1:
+        return render_depth(camera, hits={"t_hit": _scatter(shape[:2], idx, hits["t_hit"], np.inf)})
+    return render_depth(camera, scene, vertices=vertices)
 
 
 def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene=None, supersample: int = 1,
@@ -385,15 +433,11 @@ def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene
     if scene is None:
         scene = make_scene(vertices, faces)
     projectors = list(projectors)
-    rays = pixel_rays(camera, supersample)
-    hits = cast(scene, rays)
+    shape, rays, hits, idx = _trace(camera, scene, supersample, vertices)
     vn = vertex_normals(vertices, faces) if vertices is not None and faces is not None else None
-    rad = _shade_rays(rays, hits, lambda p, n, i, uv, t: ir_radiance(scene, p, n, projectors, ambient=ambient, albedo=albedo),
+    rad = _shade_rays(shape, rays, hits, idx, lambda p, n, i, uv, t: ir_radiance(scene, p, n, projectors, ambient=ambient, albedo=albedo),
                       background, faces=faces, vnormals=vn)
-    if supersample == 1:
-        depth = render_depth(camera, hits={"t_hit": hits["t_hit"][:, :, 0]})
-    else:
-        depth = render_depth(camera, scene)
+    depth = _depth_from(camera, scene, supersample, vertices, shape, hits, idx)
     signal = np.clip(rad * exposure, 0, 1).astype(np.float32)
     if sensor is not None:
         return sensor.apply(signal, rng=rng, camera=camera), depth
@@ -437,9 +481,7 @@ def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=No
     rest = np.asarray(vertices if rest_vertices is None else rest_vertices, np.float64)
     if lights is None:
         lights = [(np.array([-320.0, 180.0, 480.0]), 1.0), (np.array([320.0, 180.0, 480.0]), 1.0)]
-    rays = pixel_rays(camera, supersample)
-    hits = cast(scene, rays)
-
+    shape, rays, hits, idx = _trace(camera, scene, supersample, vertices)
     f_px = camera.K[0, 0]
     # the smooth part of the skin texture at the vertices, interpolated; pores per sample
     coarse_v = skin_albedo_coarse(rest, lip_outline=lip_outline) if albedo_fn is None else None
@@ -464,9 +506,9 @@ def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=No
             e += power * np.maximum(0, np.einsum("ij,ij->i", L, n) / d) * (560.0 / d) ** 2 * 0.55
         return alb * e[:, None]
 
-    img = _shade_rays(rays, hits, shade, np.asarray(background, np.float32), faces=faces,
+    img = _shade_rays(shape, rays, hits, idx, shade, np.asarray(background, np.float32), faces=faces,
                       vnormals=vertex_normals(vertices, faces) if vertices is not None else None)
-    depth = render_depth(camera, hits={"t_hit": hits["t_hit"][:, :, 0]}) if supersample == 1 else render_depth(camera, scene)
+    depth = _depth_from(camera, scene, supersample, vertices, shape, hits, idx)
     signal = np.clip(img * exposure, 0, 1).astype(np.float32)
     if sensor is not None:
         return sensor.apply(signal, rng=rng, camera=camera), depth

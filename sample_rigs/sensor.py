@@ -7,11 +7,22 @@ quantisation to 8 or 16 bits.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 __all__ = ["Sensor"]
+
+
+@functools.lru_cache(maxsize=8)
+def _vignette(w, h, cx, cy, a):
+    rc2 = max(cx, w - 1 - cx) ** 2 + max(cy, h - 1 - cy) ** 2
+    u = np.arange(w) - cx
+    v = np.arange(h) - cy
+    g = (1.0 - a * (v[:, None] ** 2 + u[None, :] ** 2) / rc2).astype(np.float32)
+    g.setflags(write=False)
+    return g
 
 
 @dataclass(frozen=True)
@@ -60,11 +71,7 @@ class Sensor:
             cx, cy = camera.K[0, 2], camera.K[1, 2]
         else:
             cx, cy = (w - 1) / 2, (h - 1) / 2
-        rc2 = max(cx, w - 1 - cx) ** 2 + max(cy, h - 1 - cy) ** 2
-        u = np.arange(w) - cx
-        v = np.arange(h) - cy
-        r2 = v[:, None] ** 2 + u[None, :] ** 2
-        return (1.0 - self.vignetting * r2 / rc2).astype(np.float32)
+        return _vignette(int(w), int(h), float(cx), float(cy), float(self.vignetting))
 
     def apply(self, signal, *, rng=None, camera=None) -> np.ndarray:
         """Turn a linear signal image (0..1, [H, W] or [H, W, C]) into sensor counts.
@@ -95,8 +102,9 @@ class Sensor:
             lam = np.clip(img, 0, None) * np.float32(self.full_well_e)
             # shot noise: Poisson where few electrons, its Gaussian limit (var = mean) above
             # 100 e- (indistinguishable after quantisation, 10x faster); plus read noise
+            # (a dark pixel, 0 e-, gets read noise only)
             e = lam + np.sqrt(lam + np.float32(self.read_noise_e) ** 2) * rng.standard_normal(img.shape, np.float32)
-            low = lam < 100
+            low = (lam > 0) & (lam < 100)
             if low.any():
                 e[low] = rng.poisson(lam[low]) + rng.normal(0.0, self.read_noise_e, int(low.sum()))
             img = e / np.float32(self.full_well_e)
