@@ -118,8 +118,10 @@ class Synthesiser:
 
     Parameters
     ----------
-    smoothing : float, default 0.5
-        Pseudo-count of the Markov model (:class:`TransitionModel`).
+    smoothing : float, default 0.05
+        Pseudo-count of the Markov model (:class:`TransitionModel`); on the
+        synthetic talker 0.05 gave the paper's method a lower error than 0.5
+        (Y: 4.6 against 5.6; lips: 1.48 against 1.52 mm).
     inverse_dims : int, default 8
         Dimensions of Y used by the ``posterior`` method's inverse map.
     smooth_sigma : float, default 0
@@ -151,7 +153,7 @@ class Synthesiser:
     The paper, section 4 ("Trajectory Synthesis").
     """
 
-    def __init__(self, *, smoothing: float = 0.5, inverse_dims: int = 8, smooth_sigma: float = 0.0, backend: str = "numpy",
+    def __init__(self, *, smoothing: float = 0.05, inverse_dims: int = 8, smooth_sigma: float = 0.0, backend: str = "numpy",
                  default_meshes: str = "x", min_weight: float = 1e-3):
         self.smoothing = smoothing
         self.inverse_dims = inverse_dims

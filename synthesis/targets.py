@@ -111,6 +111,9 @@ class PhoneTargetModel:
     min_instances : int, default 3
         A context level is used when it has at least this many training
         instances; otherwise the model backs off to the next level.
+    max_candidates : int, default 48
+        At most this many instances (those nearest the wanted duration) enter
+        the medoid.
 
     Attributes
     ----------
@@ -140,8 +143,9 @@ class PhoneTargetModel:
 
     LEVELS = ("triphone", "classes", "left_class", "phone", "class")
 
-    def __init__(self, *, min_instances: int = 3):
+    def __init__(self, *, min_instances: int = 3, max_candidates: int = 48):
         self.min_instances = min_instances
+        self.max_candidates = max_candidates
 
     def fit(self, space):
         """Collect the training phone instances of a :class:`SynthesisSpace`."""
@@ -201,8 +205,8 @@ class PhoneTargetModel:
         states = np.array([c[0] for c in cands])
         rows = np.array([c[1] for c in cands])
         w = np.exp(-(((np.array([c[2] for c in cands]) - dur) / 0.04) ** 2)) + 1e-6
-        if len(cands) > 200:
-            keep = np.argsort(-w)[:200]
+        if len(cands) > self.max_candidates:
+            keep = np.argsort(-w, kind="stable")[: self.max_candidates]
             states, rows, w = states[keep], rows[keep], w[keep]
         P = self.Y_[rows].astype(np.float64)
         D = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2)

@@ -108,3 +108,16 @@ def test_missing_model_is_a_one_line_error(tmp_path, capsys):
     write_phn(tmp_path / "u.phn", _phones())
     assert main(["synth", str(tmp_path / "nomodel"), "--phn", str(tmp_path / "u.phn"), "-o", str(tmp_path / "o")]) == 2
     assert "no manifold model" in capsys.readouterr().err
+
+
+def test_synth_from_text_and_unknown_word(model, capsys):
+    d, m, _ = model
+    assert main(["synth", str(m), "--text", "a bit", "-o", str(d / "out3")]) == 0
+    seq = MeshSequence(d / "out3")
+    labels = [p.label for p in seq.phones(seq.sentences[0].id)]
+    assert labels[0] == "h#" and labels[-1] == "h#" and "b" in labels
+    capsys.readouterr()
+    assert main(["synth", str(m), "--text", "a zzqxw", "-o", str(d / "never2")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "zzqxw" in err and "\n" not in err
+    assert not (d / "never2").exists()
