@@ -40,7 +40,13 @@ def run_bench(args) -> int:
     from .model import ManifoldModel
     from .report import truth_agreement
 
+    import json
+    import sys
+
     out: dict = {}
+
+    def note(*keys):  # partial results on stderr as they come
+        print("bench manifold: " + json.dumps({k: out.get(k) for k in keys}, default=str), file=sys.stderr, flush=True)
     tmp = None
     if args.data:
         data_dir = Path(args.data)
@@ -75,6 +81,7 @@ def run_bench(args) -> int:
         out["y_variance_first3"] = float(model.y_variance_ratio_[:3].sum())
         out["y_recovered_first3"] = float(model.y_recovered_ratio_[:3].sum())
         out["stabilise_residual_mm"] = float(model.stabilise_residual_mm_.mean())
+        note(*[k for k in out if k != "note"])
         agree = truth_agreement(model)
         if agree:
             out["phase_agreement_open_close"] = agree["open_close"]
@@ -105,6 +112,7 @@ def run_bench(args) -> int:
         out["landmark_peak_rss_mb"] = pm.peak_mb
         out["landmark_procrustes_error_first3"] = procrustes_error(lm.Y_[:, :3], Yexact)
         del lm, G
+        note("landmark_seconds", "landmark_procrustes_error_first3", "oos_relative_error")
 
         # -- EM-PCA on the same frames
         from .stabilise import StabilisedFrames
@@ -122,6 +130,7 @@ def run_bench(args) -> int:
             out["em_pca_iterations"] = em.n_iter
             out["em_pca_peak_rss_mb"] = pm.peak_mb
             out["em_vs_default_max_angle_rad"] = float(principal_angles(em.components[:m99], comps[:m99]).max())
+            note("em_pca_seconds", "em_pca_iterations", "em_vs_default_max_angle_rad")
             del em
 
         # -- scikit-learn's randomized PCA on the same F, in memory

@@ -185,9 +185,9 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
     M step re-estimates ``C = Y^T X (X^T X)^-1``. Both sums over frames are
     accumulated in one pass per iteration. The span of C converges to the
     principal subspace. C is re-orthonormalised after every M step (the
-    span, which is all EM defines, is unchanged; without it C becomes so
-    ill-conditioned on low-rank data that the float32 E step stalls). A last
-    Rayleigh-Ritz pass rotates the basis onto the principal axes. The convergence check uses the Ritz
+    span, which is all EM defines, is unchanged, and the right factor
+    ``(X^T X)^-1``, singular on data of lower rank than k, is not formed).
+    A last Rayleigh-Ritz pass rotates the basis onto the principal axes. The convergence check uses the Ritz
     vectors of each iterate, obtained from the M-step sums at no extra pass.
 
     References
@@ -206,25 +206,24 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
     for it in range(1, max_iter + 1):
         with single_thread():
             M = np.linalg.inv(C.T @ C)
-        CM = np.ascontiguousarray(C @ M, dtype=np.float32)  # E step folded in: X_b = Y_b C M
+        CM = np.ascontiguousarray(C @ M, dtype=np.float32)  # E step X_b = Y_b C (C^T C)^-1
         YtX = np.zeros((D, k))
-        XtX = np.zeros((k, k))
         with tqdm(total=n, desc=f"em-pca {it}", unit="frame", disable=not progress, leave=False) as bar:
             for _, Yb in blocks():
                 Xb = Yb @ CM
                 YtX += Yb.T @ Xb
-                Xb64 = Xb.astype(np.float64)
-                XtX += Xb64.T @ Xb64
                 if it == 1:
                     ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
                 bar.update(Yb.shape[0])
         # Ritz vectors of the current iterate: Y^T Y C = YtX M^-1
         with single_thread():
-            Minv, XtXinv = np.linalg.inv(M), np.linalg.inv(XtX)
+            Minv = np.linalg.inv(M)
         w, V = _ritz_from_products(C, YtX @ Minv)
-        # M step, then an orthonormal basis of the same span: the EM fixed point is
-        # a subspace, and an orthonormal C keeps the float32 E step well conditioned
-        C, _ = qr(YtX @ XtXinv)
+        # M step C = Y^T X (X^T X)^-1, kept as an orthonormal basis of its span (the
+        # EM fixed point is a subspace). The right factor (X^T X)^-1 does not change
+        # the span and is singular when the data have lower rank than k, so the
+        # basis is taken from Y^T X directly.
+        C, _ = qr(YtX)
         m = _n_holding(np.maximum(w, 0), fraction)
         converged, _ = _converged(prev, V, m, tol)
         prev = V

@@ -384,7 +384,13 @@ class ManifoldModel:
             if seq.n_vertices != self.n_vertices_ or not np.array_equal(seq.faces, self.faces_):
                 raise LipcapError(f"{seq.path}: topology differs from the model's ({seq.n_vertices} vertices, {self.n_vertices_} expected)")
             fs = np.asarray(seq.frame_sentence)
-            Fx = np.concatenate([self.to_x(b) for _, b in seq.chunks(self.chunk_size)]) if seq.n_frames else np.zeros((0, self.components_.shape[0]))
+            parts = []
+            for a, b in seq.chunks(self.chunk_size):
+                bad = ~np.isfinite(b).reshape(b.shape[0], -1).all(1)
+                if bad.any():
+                    raise LipcapError(f"{seq.path / 'vertices.npy'}: frame {a + int(np.flatnonzero(bad)[0])} has NaN or infinite vertex coordinates")
+                parts.append(self.to_x(b))
+            Fx = np.concatenate(parts) if parts else np.zeros((0, self.components_.shape[0]))
         else:
             F = self._check_frames(seq_or_frames)
             n = F.shape[0]
