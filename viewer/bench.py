@@ -5,8 +5,8 @@ smooth shading in one process, alternating, and the best of ``repeats``
 runs of each is kept (the machine may be shared), and the median of the
 ratios of each viewer run to the bare run just before it. The bare loop is the
 least any offscreen renderer has to do per frame: replace the points,
-render, read the image back; the viewer's loop also draws the labels and
-encodes an H.264 file.
+render, read the image back, from the viewer's viewpoint; the viewer's loop
+also draws the labels and encodes an H.264 file.
 """
 
 from __future__ import annotations
@@ -98,8 +98,12 @@ def talking_cap(n_frames: int, *, n_vertices: int = 4261, fps: float = 60.0, see
     return frames, F, groups, aperture
 
 
-def bare_loop(vertices, faces, *, size=(1280, 720)) -> float:
-    """Frames per second of the least offscreen loop: set points, render, read the image back."""
+def bare_loop(vertices, faces, *, size=(1280, 720), camera=None) -> float:
+    """Frames per second of the least offscreen loop: set points, render, read the image back.
+
+    ``camera`` (position, focal point, view up, view angle) gives it the
+    viewer's viewpoint, so both loops shade the same pixels.
+    """
     import pyvista as pv
 
     from viewer.backend import configure_offscreen
@@ -110,6 +114,9 @@ def bare_loop(vertices, faces, *, size=(1280, 720)) -> float:
     mesh = pv.PolyData(np.array(vertices[0]), _vtk_faces(faces))
     pl.add_mesh(mesh, smooth_shading=True)
     pl.view_xy()
+    if camera is not None:
+        pl.camera.position, pl.camera.focal_point, pl.camera.up, pl.camera.view_angle = camera
+        pl.renderer.ResetCameraClippingRange()
     pl.show(auto_close=False)
     n = len(vertices)
     with Timer() as t:
@@ -136,7 +143,7 @@ def _viewer_loop(seq_path, out, *, size, crf, preset):
     return scene.n_frames / t.seconds
 
 
-def run_bench(*, frames: int = 120, size=(1280, 720), repeats: int = 4, as_json: bool = False, crf: int = 18, preset: str = "veryfast") -> int:
+def run_bench(*, frames: int = 120, size=(1280, 720), repeats: int = 4, as_json: bool = False, crf: int = 18, preset: str = "ultrafast") -> int:
     import imageio_ffmpeg
 
     from lipcap.meshseq import write_mesh_sequence
@@ -148,9 +155,15 @@ def run_bench(*, frames: int = 120, size=(1280, 720), repeats: int = 4, as_json:
     with tempfile.TemporaryDirectory(prefix="lipcap-bench-view-") as d:
         seq = write_mesh_sequence(Path(d) / "cap", verts, faces, groups, extras={"aperture_mm": aperture})
         out = Path(d) / "cap.mp4"
+        from viewer.scene import Scene
+        from viewer.timeline import open_sequences
+
+        with Scene(open_sequences([seq]), window_size=size) as sc:
+            cam = sc.plotter.camera
+            camera = (cam.position, cam.focal_point, cam.up, cam.view_angle)
         with PeakMemory() as mem:
             for _ in range(max(1, repeats)):
-                fps_bare.append(bare_loop(verts, faces, size=size))
+                fps_bare.append(bare_loop(verts, faces, size=size, camera=camera))
                 fps_viewer.append(_viewer_loop(seq, out, size=size, crf=crf, preset=preset))
         meta = imageio_ffmpeg.count_frames_and_secs(str(out))
         result["video_frames"] = int(meta[0])

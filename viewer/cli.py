@@ -55,7 +55,7 @@ def register(sub) -> None:
     p.add_argument("--no-loop", action="store_true", help="interactive: stop at the end instead of looping")
     p.add_argument("--no-text", action="store_true", help="hide the titles and phone/time labels")
     p.add_argument("--crf", type=int, default=18, help="video quality: H.264 constant-rate factor (default 18)")
-    p.add_argument("--preset", default="veryfast", help="x264 speed preset (default veryfast)")
+    p.add_argument("--preset", default="ultrafast", help="x264 speed preset: ultrafast (default, least CPU) ... veryslow (smallest files)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print what was saved as one JSON object")
     p.set_defaults(func=_view)

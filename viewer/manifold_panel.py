@@ -233,8 +233,10 @@ class ManifoldView:
             sphere = pv.Sphere(radius=0.025 * extent, center=(0, 0, 0), theta_resolution=16, phi_resolution=12)
             self._marker = plotter.add_mesh(sphere, color=(1.0, 0.25, 0.2), smooth_shading=True)
             self._marker.SetPosition(*t[0])
-        plotter.add_text("manifold: Y, dimensions 1-3", position="upper_left", font_size=font_size, color="white")
-        self._text = plotter.add_text(self.status, position="lower_left", font_size=max(7, font_size - 2), color="white")
+        from viewer.scene import add_label
+
+        add_label(plotter, "manifold: Y, dimensions 1-3", "upper_left", font_size=font_size)
+        self._text = add_label(plotter, self.status, "lower_left", font_size=max(8, font_size - 2))
         plotter.view_isometric()
         plotter.reset_camera()
 

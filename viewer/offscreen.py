@@ -164,7 +164,7 @@ class _PipeEncoder:
             raise LipcapError(f"video encoder failed: {self._error}")
 
 
-def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: str = "veryfast", progress: bool = True) -> Path:
+def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: str = "ultrafast", progress: bool = True) -> Path:
     """Render timeline frames offscreen and encode them to a video file.
 
     Parameters
@@ -336,7 +336,7 @@ def phone_cues(scene, frames) -> list[tuple[float, float, str]]:
     return cues
 
 
-def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "veryfast", progress: bool = True) -> Path:
+def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "ultrafast", progress: bool = True) -> Path:
     """A single self-contained HTML page: the rendered video (H.264, embedded) with the phone labels as captions.
 
     It opens in any browser, offline; frame-by-frame stepping is the browser's
@@ -371,7 +371,7 @@ def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "veryfa
     return path
 
 
-def save(scene, path, *, frames=None, frame=None, columns=None, crf=18, preset="veryfast", progress=True) -> Path:
+def save(scene, path, *, frames=None, frame=None, columns=None, crf=18, preset="ultrafast", progress=True) -> Path:
     """Write ``scene`` to ``path`` by its suffix: a video, a GIF, a PNG (one frame, or a contact sheet when several frames are given) or HTML."""
     path = check_output_path(path)
     suffix = path.suffix.lower()

@@ -134,7 +134,7 @@ class Player:
             self._slider.GetRepresentation().SetValue(pos)
             self._updating_slider = False
         if self._status is not None:
-            self._status.SetText(3, self._status_text())
+            self._status.SetInput(self._status_text())
         self.shown += 1
         if render:
             self.scene.plotter.render()
@@ -171,7 +171,9 @@ class Player:
                 on_slide, rng=[0, n - 1], value=c.position, title="", pointa=(0.05, 0.06), pointb=(0.95, 0.06),
                 style="modern", fmt="%.0f", interaction_event="always",
             )
-        self._status = pl.add_text(self._status_text(), position="lower_right", font_size=9, color="white")
+        from viewer.scene import add_label
+
+        self._status = add_label(pl, self._status_text(), "lower_right", font_size=max(10, self.scene.window_size[1] // 50))
         keys = {
             "space": c.toggle,
             "Right": lambda: c.step(1),

@@ -24,6 +24,31 @@ BACKGROUND = (0.12, 0.12, 0.14)
 ERROR_CMAP = "inferno"
 
 
+def add_label(plotter, text: str, corner: str, *, font_size: int, color=(1.0, 1.0, 0.95)):
+    """A fixed-size text label in a corner of the active panel; update it with ``.SetInput(text)``.
+
+    A plain ``vtkTextActor`` at a fixed font size: unlike a corner annotation
+    it does not search for a font size that fits on every render.
+    """
+    from vtkmodules.vtkRenderingCore import vtkTextActor
+
+    actor = vtkTextActor()
+    actor.SetInput(text)
+    prop = actor.GetTextProperty()
+    prop.SetFontSize(int(font_size))
+    prop.SetColor(*color)
+    prop.SetFontFamilyToArial()
+    top = corner.startswith("upper")
+    right = corner.endswith("right")
+    prop.SetVerticalJustificationToTop() if top else prop.SetVerticalJustificationToBottom()
+    prop.SetJustificationToRight() if right else prop.SetJustificationToLeft()
+    coord = actor.GetPositionCoordinate()
+    coord.SetCoordinateSystemToNormalizedViewport()
+    coord.SetValue(0.985 if right else 0.015, 0.975 if top else 0.02)
+    plotter.add_actor(actor, reset_camera=False)
+    return actor
+
+
 def _vtk_faces(faces) -> np.ndarray:
     f = np.asarray(faces, dtype=np.int64)
     return np.hstack([np.full((f.shape[0], 1), 3, np.int64), f]).ravel()
@@ -108,7 +133,7 @@ class Scene:
         else:
             self.error_max_mm = None
 
-        font = max(8, int(round(self.window_size[1] / 60)))
+        font = max(10, int(round(self.window_size[1] / 40)))
         for k, seq in enumerate(self.sequences):
             pl.subplot(0, k)
             mesh = pv.PolyData(np.array(seq.vertices[0], dtype=np.float32), _vtk_faces(seq.faces))
@@ -128,8 +153,8 @@ class Scene:
                 title = titles[k] if k < len(titles) else ""
                 if self.error and k > 0:
                     title += f"  (error to {titles[0]}, mm)" if titles else "  (error, mm)"
-                pl.add_text(title, position="upper_left", font_size=font, color="white")
-                self.texts.append(pl.add_text("", position="lower_left", font_size=font, color="white"))
+                add_label(pl, title, "upper_left", font_size=font)
+                self.texts.append(add_label(pl, "", "lower_left", font_size=font))
             self.meshes.append(mesh)
             self._frame_camera(seq, focus)
         if n_mesh > 1:
@@ -196,7 +221,7 @@ class Scene:
                     vertex_error(mesh.points, ref, out=mesh.point_data["error_mm"])
                     mesh.GetPointData().GetArray("error_mm").Modified()
             if self.texts:
-                self.texts[k].SetText(0, tl.info(k, i).label())
+                self.texts[k].SetInput(tl.info(k, i).label())
         if self.manifold is not None:
             self.manifold.set_frame(tl.frame_of(0, i))
         self.frame = i
