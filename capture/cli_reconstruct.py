@@ -208,7 +208,7 @@ def _numba_speedup():
     from capture import match
 
     rng = np.random.default_rng(0)
-    C = rng.random((24, 48, 24)).astype(np.float32)
+    C = rng.random((32, 96, 32)).astype(np.float32)
     S1, S2 = np.zeros_like(C), np.zeros_like(C)
     match._sgm_rows(C, np.float32(0.1), np.float32(0.6), S1)  # compiled (cached)
     t0 = time.perf_counter()

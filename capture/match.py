@@ -358,7 +358,7 @@ def _speckle_filter(d, max_size, max_diff):
     return before & (q == bad)
 
 
-def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: int = 48, min_coarse_width: int = 96) -> int:
+def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: int = 96, min_coarse_width: int = 96) -> int:
     """Pyramid levels so the coarse search spans at most ``max_coarse_disparities``."""
     levels = 0
     while num_disparities / 2**levels > max_coarse_disparities and width / 2 ** (levels + 1) >= min_coarse_width:
@@ -367,7 +367,7 @@ def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: i
 
 
 def match_stereo(left, right, *, min_disparity: int, num_disparities: int, levels: int | None = None,
-                 coarse_radius: int = 2, band: int = 2, band_radius: int = 3, p1: float = 0.1, p2: float = 0.6,
+                 coarse_radius: int = 2, band: int = 3, band_radius: int = 3, p1: float = 0.1, p2: float = 0.6,
                  refine: bool = True, refine_sigma: float = 2.0, refine_iterations: int = 5,
                  lr_check: bool = True, lr_tolerance: float = 1.0, min_zncc: float = 0.6,
                  min_texture: float = 1.0, median_tolerance: float = 1.0, speckle_size: int | None = None,

@@ -106,7 +106,7 @@ def pair_setup(rig_path, pair, *, volume_mm=None):
     return _SETUP_CACHE[key]
 
 
-def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_limit_deg: float | None = 75.0):
+def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_limit_deg: float | None = 80.0):
     """Rectify and match one pair; returns (disparity, confidence, figures, view_cos).
 
     ``view_cos`` [H, W] is ``|cos|`` of the viewing angle of each matched
