@@ -1,0 +1,307 @@
+"""How good a calibration is: figures, epipolar error of rectified pairs, PNGs.
+
+The report of ``lipcap calibrate --report DIR``:
+
+``DIR/calibration.json``
+    Everything :func:`summary` returns (per camera and per pair RMS, per-view
+    errors, rejected views with their reasons, uncertainties).
+``DIR/<camera>.png``
+    The image area with every detected corner (coverage; colour = view) and
+    its residual vector (projected minus detected), magnified.
+``DIR/rectified_<a>_<b>.png``
+    One board view of each stereo pair after rectification, with the
+    epipolar lines drawn: corners must sit on the same line in both images.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.rigfile import Rig
+
+__all__ = ["distortion_error_px", "stereo_rectification", "epipolar_errors", "summary", "camera_figure", "rectified_figure", "write_report"]
+
+
+def _displacement(u, K, dist):
+    """Lens displacement (distorted minus ideal pixel) at pixels ``u`` [n, 2] under (K, dist)."""
+    import cv2
+
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    x = cv2.undistortPoints(u.reshape(-1, 1, 2), K, dist, R=None, P=None, criteria=crit).reshape(-1, 2)
+    ideal = x @ K[:2, :2].T + K[:2, 2]
+    return u - ideal
+
+
+def distortion_error_px(K, dist, K_true, dist_true, size, *, grid: int = 24, margin: float = 0.0,
+                        region=None) -> float:
+    """Largest difference between two lens distortions over the image, pixels.
+
+    The distortion field (where a pixel's ray would land without distortion
+    minus where it lands) of each model is evaluated on a ``grid x grid``
+    lattice over the image and the largest difference is returned, so a
+    distortion is judged by what it does to pixels, not by its coefficients
+    (which trade off against each other).
+
+    Parameters
+    ----------
+    K, dist : estimated camera matrix and ``k1 k2 p1 p2 k3``
+    K_true, dist_true : the true ones
+    size : (w, h)
+    margin : float
+        Fraction of the image left out at each border.
+    region : ndarray [n, 2], optional
+        Only lattice points inside the convex hull of these pixels count
+        (e.g. all detected corners: the area the calibration has seen; a
+        lens model is an extrapolation beyond it).
+    """
+    w, h = size
+    us = np.linspace(margin * (w - 1), (1 - margin) * (w - 1), grid)
+    vs = np.linspace(margin * (h - 1), (1 - margin) * (h - 1), grid)
+    u = np.stack(np.meshgrid(us, vs), -1).reshape(-1, 2).astype(np.float64)
+    if region is not None:
+        from scipy.spatial import Delaunay
+
+        u = u[Delaunay(np.asarray(region, np.float64).reshape(-1, 2)).find_simplex(u) >= 0]
+        if not len(u):
+            return float("nan")
+    d = _displacement(u, np.asarray(K, np.float64), np.asarray(dist, np.float64)) - _displacement(
+        u, np.asarray(K_true, np.float64), np.asarray(dist_true, np.float64))
+    return float(np.linalg.norm(d, axis=1).max())
+
+
+def stereo_rectification(rig: Rig, pair, *, alpha: float = 0.0):
+    """``cv2.stereoRectify`` for a pair of the rig.
+
+    Returns
+    -------
+    dict
+        ``R1 R2 P1 P2 Q`` and ``vertical`` (True when the baseline is mostly
+        along y, so that epipolar lines are image columns).
+    """
+    import cv2
+
+    from capture.extrinsics import relative_pose
+
+    a, b = rig[pair[0]], rig[pair[1]]
+    R, T = relative_pose(a, b)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(a.K, a.dist, b.K, b.dist, a.size, R, T.reshape(3, 1), alpha=alpha)
+    return {"R1": R1, "R2": R2, "P1": P1, "P2": P2, "Q": Q, "vertical": bool(abs(P2[1, 3]) > abs(P2[0, 3]))}
+
+
+def epipolar_errors(rig: Rig, pair, observations: dict) -> dict:
+    """Epipolar error of a rectified pair on the detected board corners.
+
+    Parameters
+    ----------
+    rig : Rig
+    pair : (str, str)
+    observations : dict (camera, view) -> (ids, corners)
+        Detected corners (not reprojections).
+
+    Returns
+    -------
+    dict
+        ``rms_px``, ``max_px``, ``corners`` (how many were compared) and
+        ``views`` (view -> RMS). The error of a corner seen by both cameras
+        is the difference of its rectified coordinate across the baseline
+        (``y`` for a horizontal pair), after ``cv2.undistortPoints`` with
+        each camera's rectifying rotation and projection.
+    """
+    import cv2
+
+    a, b = pair
+    rect = stereo_rectification(rig, pair)
+    axis = 0 if rect["vertical"] else 1
+    views = sorted({v for (c, v) in observations if c == a} & {v for (c, v) in observations if c == b})
+    per_view, allerr = {}, []
+    for v in views:
+        ia, ca = observations[(a, v)]
+        ib, cb = observations[(b, v)]
+        common, ka, kb = np.intersect1d(ia, ib, return_indices=True)
+        if len(common) == 0:
+            continue
+        ua = cv2.undistortPoints(ca[ka].reshape(-1, 1, 2), rig[a].K, rig[a].dist, R=rect["R1"], P=rect["P1"]).reshape(-1, 2)
+        ub = cv2.undistortPoints(cb[kb].reshape(-1, 1, 2), rig[b].K, rig[b].dist, R=rect["R2"], P=rect["P2"]).reshape(-1, 2)
+        e = ua[:, axis] - ub[:, axis]
+        per_view[v] = float(np.sqrt(np.mean(e**2)))
+        allerr.append(e)
+    e = np.concatenate(allerr) if allerr else np.zeros(0)
+    return {
+        "rms_px": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
+        "max_px": float(np.abs(e).max()) if e.size else float("nan"),
+        "corners": int(e.size),
+        "views": per_view,
+    }
+
+
+def _r(x, n=4):
+    return float(round(float(x), n))
+
+
+def summary(result, intrinsics: dict, *, board: str = "") -> dict:
+    """The report's figures as a JSON-ready dict.
+
+    Parameters
+    ----------
+    result : capture.extrinsics.RigCalibration
+    intrinsics : dict camera -> capture.intrinsics.Intrinsics
+        The per-camera stage (its rejected views and per-camera RMS).
+    board : str
+        The board spec, recorded.
+    """
+    rig = result.rig
+    cams = {}
+    for n, c in rig.cameras.items():
+        it = intrinsics[n]
+        rej = dict(it.rejected)
+        for (cam, v), why in result.rejected.items():
+            if cam == n:
+                rej[v] = why
+        cams[n] = {
+            "size": list(c.size),
+            "K": np.round(c.K, 6).tolist(),
+            "dist": np.round(c.dist, 8).tolist(),
+            "rms_px": _r(result.camera_rms_px[n]),
+            "intrinsics_only_rms_px": _r(it.rms_px),
+            "focal_std_px": [_r(s) for s in result.std.get("focal_px", {}).get(n, [])],
+            "views_used": sorted(v for (cam, v) in result.residuals if cam == n),
+            "view_rms_px": {v: _r(e) for (cam, v), e in sorted(result.view_rms_px.items()) if cam == n},
+            "views_rejected": [{"view": v, "reason": why} for v, why in sorted(rej.items())],
+            "corners_dropped": {v: k for v, k in sorted(it.dropped_corners.items())},
+            "R": np.round(c.R, 9).tolist(),
+            "t_mm": np.round(c.t, 6).tolist(),
+        }
+    pairs = {}
+    for a, b in rig.pairs:
+        from capture.extrinsics import relative_pose
+
+        ep = epipolar_errors(rig, (a, b), result.observations)
+        R, T = relative_pose(rig[a], rig[b])
+        pairs[f"{a}/{b}"] = {
+            "rms_px": _r(result.pair_rms_px[(a, b)]),
+            "baseline_mm": _r(np.linalg.norm(T), 5),
+            "baseline_std_mm": _r(result.std.get("baseline_mm", {}).get((a, b), float("nan")), 5),
+            "epipolar_rms_px": _r(ep["rms_px"]),
+            "epipolar_max_px": _r(ep["max_px"]),
+            "epipolar_corners": ep["corners"],
+            "epipolar_view_rms_px": {v: _r(e) for v, e in ep["views"].items()},
+            "R": np.round(R, 9).tolist(),
+            "T_mm": np.round(T, 6).tolist(),
+        }
+    rejected = [{"camera": n, **r} for n, c in cams.items() for r in c["views_rejected"]]
+    return {
+        "board": board,
+        "rig_frame": result.frame,
+        "rms_px": _r(result.rms_px),
+        "observations": int(sum(len(r) for r in result.residuals.values())),
+        "cameras": cams,
+        "pairs": pairs,
+        "rejected": rejected,
+        "chessboard_views_turned": sorted(f"{c}/{v}" for c, v in result.flips),
+    }
+
+
+def camera_figure(path, name: str, size, observations: dict, residuals: dict, *, scale: float | None = None) -> None:
+    """PNG of one camera's corner coverage and residual vectors.
+
+    Parameters
+    ----------
+    path : path
+        PNG to write (atomically).
+    name : str
+    size : (w, h)
+    observations, residuals : dict (camera, view) -> arrays
+        Only ``name``'s entries are drawn.
+    scale : float, optional
+        Residual magnification (default: so that the 95th percentile residual
+        is drawn 3 % of the image width long).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lipcap.atomic import atomic_path
+
+    keys = sorted(k for k in observations if k[0] == name and k in residuals)
+    w, h = size
+    fig, ax = plt.subplots(figsize=(8, 8 * h / w + 0.6), dpi=110)
+    cmap = plt.get_cmap("viridis", max(len(keys), 1))
+    allr = np.concatenate([residuals[k] for k in keys]) if keys else np.zeros((0, 2))
+    norms = np.linalg.norm(allr, axis=1)
+    if scale is None:
+        p95 = float(np.percentile(norms, 95)) if norms.size else 1.0
+        scale = 0.03 * w / max(p95, 1e-6)
+    for i, k in enumerate(keys):
+        xy = observations[k][1]
+        r = residuals[k]
+        ax.scatter(xy[:, 0], xy[:, 1], s=4, color=cmap(i), lw=0)
+        ax.quiver(xy[:, 0], xy[:, 1], r[:, 0] * scale, -r[:, 1] * scale, angles="xy", scale_units="xy", scale=1,
+                  color="crimson", width=0.0015)
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_aspect("equal")
+    rms = float(np.sqrt(np.mean(norms**2))) if norms.size else float("nan")
+    ax.set_title(f"{name}: {len(keys)} views, {norms.size} corners, RMS {rms:.3f} px; residuals x{scale:.0f}")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def rectified_figure(path, rig: Rig, pair, image_a, image_b, *, lines: int = 16) -> None:
+    """PNG of one view of a pair rectified (``cv2.initUndistortRectifyMap`` + ``cv2.remap``), epipolar lines drawn."""
+    import cv2
+
+    from lipcap.atomic import atomic_path
+
+    rect = stereo_rectification(rig, pair)
+    ims = []
+    for cam, img, R, P in ((rig[pair[0]], image_a, rect["R1"], rect["P1"]), (rig[pair[1]], image_b, rect["R2"], rect["P2"])):
+        mx, my = cv2.initUndistortRectifyMap(cam.K, cam.dist, R, P, cam.size, cv2.CV_32FC1)
+        ims.append(cv2.cvtColor(cv2.remap(img, mx, my, cv2.INTER_LINEAR), cv2.COLOR_GRAY2BGR))
+    if rect["vertical"]:
+        h = min(i.shape[0] for i in ims)
+        ims = [i[:h] for i in ims]
+        out = np.concatenate(ims, axis=1)
+        for x in np.linspace(0, ims[0].shape[1], lines + 2)[1:-1].astype(int):
+            for off in (0, ims[0].shape[1]):
+                cv2.line(out, (x + off, 0), (x + off, h - 1), (0, 200, 0), 1)
+    else:
+        w = min(i.shape[1] for i in ims)
+        ims = [i[:, :w] for i in ims]
+        out = np.concatenate(ims, axis=1)
+        for y in np.linspace(0, out.shape[0], lines + 2)[1:-1].astype(int):
+            cv2.line(out, (0, y), (out.shape[1] - 1, y), (0, 200, 0), 1)
+    with atomic_path(path) as tmp:
+        cv2.imwrite(str(tmp), out)
+
+
+def write_report(folder, result, intrinsics: dict, *, board: str = "", images: dict | None = None) -> dict:
+    """Write the report folder (replaced atomically as a whole) and return its summary.
+
+    ``images``: optional dict camera -> {view: path} for the rectified-pair figures.
+    """
+    from lipcap.atomic import atomic_dir, save_json
+    from capture.detect import read_gray
+
+    s = summary(result, intrinsics, board=board)
+    with atomic_dir(folder) as tmp:
+        tmp = Path(tmp)
+        save_json(tmp / "calibration.json", s)
+        for n, c in result.rig.cameras.items():
+            camera_figure(tmp / f"{n}.png", n, c.size, result.observations, result.residuals)
+        if images:
+            for a, b in result.rig.pairs:
+                ep = s["pairs"][f"{a}/{b}"]["epipolar_view_rms_px"]
+                if not ep:
+                    continue
+                v = max(ep, key=lambda v: len(result.observations[(a, v)][0]) + len(result.observations[(b, v)][0]))
+                if v in images.get(a, {}) and v in images.get(b, {}):
+                    rectified_figure(tmp / f"rectified_{a}_{b}.png", result.rig, (a, b),
+                                     read_gray(images[a][v]), read_gray(images[b][v]))
+    return s

@@ -1,0 +1,255 @@
+"""``lipcap calibrate`` and ``lipcap bench calibrate``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["calibrate_folder", "register", "register_bench"]
+
+
+def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False,
+                     min_views=4, jobs=None, progress=True):
+    """Detect, calibrate each camera, then the rig.
+
+    Parameters
+    ----------
+    folder : path
+        ``<camera>/*.png`` (see :func:`capture.detect.find_camera_images`).
+    board : lipcap.board.BoardSpec
+    pairs, reference, refine_intrinsics : see :func:`capture.extrinsics.calibrate_rig`.
+    fix_k3 : bool
+        Keep ``k3 = 0`` (lenses with little distortion, or poor coverage).
+    min_views : int
+        Fewest usable views each camera needs.
+
+    Returns
+    -------
+    detections, intrinsics, result
+        dict camera -> list of Detection, dict camera -> Intrinsics,
+        :class:`capture.extrinsics.RigCalibration`.
+    """
+    import cv2
+
+    from capture.detect import detect_session
+    from capture.extrinsics import calibrate_rig
+    from capture.intrinsics import calibrate_intrinsics
+
+    dets = detect_session(folder, board, jobs=jobs, progress=progress, min_views=min_views)
+    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    intr = {c: calibrate_intrinsics(d, board, camera=c, flags=flags, min_views=min_views) for c, d in dets.items()}
+    result = calibrate_rig(intr, board, pairs=pairs, reference=reference, refine_intrinsics=refine_intrinsics)
+    return dets, intr, result
+
+
+def _board_from(args):
+    from lipcap.board import parse_board
+    from lipcap.errors import LipcapError
+
+    if args.board:
+        return parse_board(args.board)
+    d = Path(args.folder)
+    for cand in (d / "board.txt", d.parent / "board.txt"):
+        if cand.is_file():
+            return parse_board(cand.read_text().strip())
+    raise LipcapError(f"{d}: no --board given and no board.txt beside the images (e.g. --board charuco:11x8:15:11:DICT_5X5_100)")
+
+
+def _calibrate(args) -> int:
+    import json
+
+    from lipcap.errors import LipcapError
+    from lipcap.rigfile import read_rig, write_rig
+
+    from capture.calib_report import summary, write_report
+    from capture.extrinsics import align_rig
+
+    board = _board_from(args)
+    pairs = [tuple(p) for p in args.pair] if args.pair else None
+    out = Path(args.output)
+    if out.suffix not in (".yaml", ".yml"):
+        raise LipcapError(f"{out}: the calibration is written as OpenCV YAML; give a .yaml name")
+    ref_rig = read_rig(args.align_to) if args.align_to else None
+    dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
+                                          refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3,
+                                          min_views=args.min_views, jobs=args.jobs, progress=not args.json)
+    if ref_rig is not None:
+        result.rig = align_rig(result.rig, ref_rig)
+        result.frame = f"aligned to the rig frame of {args.align_to}"
+    if args.report:
+        images = {c: {d.view: d.path for d in ds} for c, ds in dets.items()}
+        s = write_report(args.report, result, intr, board=str(board), images=images)
+    else:
+        s = summary(result, intr, board=str(board))
+    write_rig(out, result.rig, comment=f"lipcap calibrate: board {board}, RMS {result.rms_px:.3f} px; rig frame: {result.frame}")
+    if args.json:
+        print(json.dumps(s))
+    else:
+        print(f"rig: {len(result.rig.cameras)} cameras, RMS {result.rms_px:.3f} px over {s['observations']} corners -> {out}")
+        for n, c in s["cameras"].items():
+            print(f"  {n:16s} RMS {c['rms_px']:.3f} px  f {c['K'][0][0]:.2f} {c['K'][1][1]:.2f}  "
+                  f"c {c['K'][0][2]:.2f} {c['K'][1][2]:.2f}  {len(c['views_used'])} views, {len(c['views_rejected'])} rejected")
+        for p, q in s["pairs"].items():
+            print(f"  {p:33s} RMS {q['rms_px']:.3f} px  baseline {q['baseline_mm']:.3f} +/- {q['baseline_std_mm']:.3f} mm  "
+                  f"epipolar RMS {q['epipolar_rms_px']:.3f} px")
+        for r in s["rejected"]:
+            print(f"  rejected {r['camera']}/{r['view']}: {r['reason']}")
+        if args.report:
+            print(f"report: {args.report}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "calibrate", help="calibrate camera pairs and the whole rig from board images",
+        description="Detect a ChArUco board or chessboard in DIR/<camera>/*.png (or .jpg), calibrate each camera, "
+                    "then every camera's pose in one rig frame with a joint bundle adjustment; write rig.yaml.")
+    p.add_argument("folder", metavar="DIR", help="folder of <camera>/ sub-folders of board images")
+    p.add_argument("--board", metavar="SPEC", help="board spec, e.g. charuco:11x8:15:11:DICT_5X5_100 or chessboard:9x6:25 "
+                                                   "(default: DIR/board.txt or its parent's)")
+    p.add_argument("-o", "--output", required=True, metavar="RIG.yaml", help="calibration to write (OpenCV YAML)")
+    p.add_argument("--report", metavar="OUT", help="write figures, per-view errors and PNGs to this folder")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+    p.add_argument("--pair", nargs=2, action="append", metavar=("A", "B"),
+                   help="a stereo pair (repeatable; default: <name>0 with <name>1)")
+    p.add_argument("--reference", metavar="CAMERA", help="camera whose frame is the rig frame (default: first of the first pair)")
+    p.add_argument("--align-to", metavar="RIG.yaml", help="express the result in this rig's frame (fitted over shared camera names)")
+    p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
+    p.add_argument("--fixed-intrinsics", action="store_true", help="do not refine intrinsics in the joint adjustment")
+    p.add_argument("--min-views", type=int, default=4, metavar="N", help="fewest usable views per camera (default 4)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes for detection (default: all CPUs)")
+    p.set_defaults(func=_calibrate)
+
+
+# --------------------------------------------------------------------------- benchmark
+
+def _opencv_baseline(intr_flags, dets, board, pairs):
+    """Per-camera ``cv2.calibrateCamera`` and pairwise ``cv2.stereoCalibrate`` (no rejection, no joint fit)."""
+    import cv2
+    import numpy as np
+
+    objp = board.object_points()
+    out = {"K": {}, "dist": {}, "pairs": {}}
+    for c, ds in dets.items():
+        ok = [d for d in ds if len(d.ids) >= 6]
+        obj = [objp[d.ids].astype(np.float32) for d in ok]
+        img = [d.corners.astype(np.float32) for d in ok]
+        _, K, dist, _, _ = cv2.calibrateCamera(obj, img, ok[0].size, None, None, flags=intr_flags)
+        out["K"][c], out["dist"][c] = K, dist.ravel()[:5]
+    for a, b in pairs:
+        da = {d.view: d for d in dets[a] if len(d.ids) >= 6}
+        db = {d.view: d for d in dets[b] if len(d.ids) >= 6}
+        obj, ia, ib = [], [], []
+        for v in sorted(set(da) & set(db)):
+            common, ka, kb = np.intersect1d(da[v].ids, db[v].ids, return_indices=True)
+            if len(common) < 6:
+                continue
+            obj.append(objp[common].astype(np.float32))
+            ia.append(da[v].corners[ka].astype(np.float32))
+            ib.append(db[v].corners[kb].astype(np.float32))
+        rms, _, _, _, _, R, T, _, _ = cv2.stereoCalibrate(obj, ia, ib, out["K"][a], out["dist"][a], out["K"][b], out["dist"][b],
+                                                          da[next(iter(da))].size, flags=cv2.CALIB_FIX_INTRINSIC)
+        out["pairs"][(a, b)] = (R, T.ravel(), rms)
+    return out
+
+
+def _bench(args) -> int:
+    import numpy as np
+
+    from lipcap.benchutil import PeakMemory, Timer, emit
+    from lipcap.board import parse_board
+    from lipcap.rigfile import read_rig
+
+    from capture.calib_report import distortion_error_px, epipolar_errors
+    from capture.extrinsics import relative_pose
+
+    session = Path(args.session) if args.session else Path(".lipcap_bench") / f"calibrate_{args.views}v_{args.width}x{args.height}"
+    from sample_rigs.boards import render_board_session
+
+    with Timer() as t_render:  # resumable: a finished session is only checked
+        render_board_session(session, views=args.views, board="charuco", width=args.width, height=args.height,
+                             supersample=2, jobs=args.jobs, progress=not args.json)
+    board = parse_board((session / "board.txt").read_text().strip())
+    truth = read_rig(session / "truth" / "rig.yaml")
+    with PeakMemory() as mem, Timer() as t_all:
+        dets, intr, res = calibrate_folder(session / "images", board, pairs=truth.pairs, jobs=args.jobs,
+                                           progress=not args.json)
+    rig = res.rig
+
+    def errs(Ks, dists, rel):
+        fe = max(100 * abs(Ks[c][i, i] / truth[c].K[i, i] - 1) for c in truth.cameras for i in (0, 1))
+        pe = max(float(np.abs(Ks[c][:2, 2] - truth[c].K[:2, 2]).max()) for c in truth.cameras)
+        de = max(distortion_error_px(Ks[c], dists[c], truth[c].K, truth[c].dist, truth[c].size) for c in truth.cameras)
+        be, re = 0.0, 0.0
+        for a, b in truth.pairs:
+            Rt, Tt = relative_pose(truth[a], truth[b])
+            Re, Te = rel[(a, b)]
+            be = max(be, abs(np.linalg.norm(Te) - np.linalg.norm(Tt)))
+            re = max(re, float(np.degrees(np.arccos(np.clip((np.trace(Rt.T @ Re) - 1) / 2, -1, 1)))))
+        return fe, pe, de, be, re
+
+    fe, pe, de, be, re = errs({c: rig[c].K for c in rig.cameras}, {c: rig[c].dist for c in rig.cameras},
+                              {p: relative_pose(rig[p[0]], rig[p[1]]) for p in truth.pairs})
+    # every camera relative to the reference camera (the whole rig, not only the pairs)
+    ref = truth.pairs[0][0]
+    rig_rot = max(float(np.degrees(np.arccos(np.clip((np.trace(relative_pose(truth[ref], truth[c])[0].T
+                                                                     @ relative_pose(rig[ref], rig[c])[0]) - 1) / 2, -1, 1))))
+                  for c in truth.cameras)
+    rig_pos = max(float(np.linalg.norm(relative_pose(truth[ref], truth[c])[1] - relative_pose(rig[ref], rig[c])[1]))
+                  for c in truth.cameras)
+    # detection noise floor: detected corners against the true projections
+    derr = []
+    for c, ds in dets.items():
+        tc = np.load(session / "truth" / "corners" / f"{c}.npy", allow_pickle=False)
+        for d in ds:
+            if d.found and d.view.isdigit():
+                e = d.corners - tc[int(d.view)][d.ids]
+                derr.append(e[np.isfinite(e).all(1)])
+    derr = np.concatenate(derr)
+    with Timer() as t_base:
+        base = _opencv_baseline(0, dets, board, truth.pairs)
+    bfe, bpe, bde, bbe, bre = errs(base["K"], base["dist"], {p: v[:2] for p, v in base["pairs"].items()})
+    result = {
+        "cameras": len(rig.cameras),
+        "views": args.views,
+        "image_size_px": [args.width, args.height],
+        "observations": int(sum(len(r) for r in res.residuals.values())),
+        "seconds": round(t_all.seconds, 3),
+        "render_seconds": round(t_render.seconds, 3),
+        "peak_mb": round(mem.peak_mb, 1),
+        "max_focal_error_pct": round(fe, 5),
+        "max_principal_point_error_px": round(pe, 4),
+        "max_distortion_error_px": round(de, 4),
+        "max_baseline_error_mm": round(be, 5),
+        "max_rotation_error_deg": round(re, 5),
+        "max_rig_rotation_error_deg": round(rig_rot, 5),
+        "max_rig_position_error_mm": round(rig_pos, 4),
+        "rms_px": round(res.rms_px, 4),
+        "detection_error_rms_px": round(float(np.sqrt(np.mean(np.sum(derr**2, 1)))), 4),
+        "max_epipolar_rms_px": round(max(epipolar_errors(rig, p, res.observations)["rms_px"] for p in rig.pairs), 4),
+        "views_rejected": int(sum(len(i.rejected) for i in intr.values()) + len(res.rejected)),
+        "baseline_method": "OpenCV calibrateCamera per camera + stereoCalibrate per pair (CALIB_FIX_INTRINSIC), no rejection",
+        "baseline_seconds": round(t_base.seconds, 3),
+        "baseline_max_focal_error_pct": round(bfe, 5),
+        "baseline_max_principal_point_error_px": round(bpe, 4),
+        "baseline_max_distortion_error_px": round(bde, 4),
+        "baseline_max_baseline_error_mm": round(bbe, 5),
+        "baseline_max_rotation_error_deg": round(bre, 5),
+        "baseline_max_pair_rms_px": round(max(v[2] for v in base["pairs"].values()), 4),
+    }
+    emit(result, args.json)
+    return 0
+
+
+def register_bench(bench_sub) -> None:
+    p = bench_sub.add_parser(
+        "calibrate", help="time and accuracy of rig calibration on a rendered board session",
+        description="Calibrate a rendered 6-camera board session and compare with its truth and with an OpenCV "
+                    "per-camera + pairwise baseline. The session is rendered once and kept (resumable).")
+    p.add_argument("--session", metavar="DIR", help="board session to use or render (default .lipcap_bench/calibrate_...)")
+    p.add_argument("--views", type=int, default=30, help="board views (default 30)")
+    p.add_argument("--width", type=int, default=1280, help="IR image width (default 1280)")
+    p.add_argument("--height", type=int, default=1024, help="IR image height (default 1024)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_bench)

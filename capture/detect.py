@@ -1,0 +1,309 @@
+"""Calibration-board detection: ChArUco boards and plain chessboards.
+
+Every detection is a set of board corner ids (indices into
+:meth:`lipcap.board.BoardSpec.object_points`) and their sub-pixel image
+positions. ChArUco boards may be partly out of view; a chessboard must be
+seen whole.
+
+Detection is tuned for real photographs as well as renders: images are read
+in any bit depth, ArUco thresholding is adaptive over several window sizes,
+and a view that fails on the raw image is retried after local contrast
+equalisation (CLAHE), which rescues uneven lighting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lipcap.board import BoardSpec, parse_board
+from lipcap.errors import LipcapError
+
+__all__ = [
+    "Detection",
+    "IMAGE_SUFFIXES",
+    "read_gray",
+    "detect_board",
+    "detect_file",
+    "find_camera_images",
+    "detect_session",
+]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+@dataclass
+class Detection:
+    """The board corners found in one image.
+
+    Attributes
+    ----------
+    camera, view : str
+        Camera name (its folder) and view name (the file stem; views of the
+        same board pose share a stem across cameras).
+    path : str
+        The image file.
+    size : (int, int)
+        Image (width, height) in pixels.
+    ids : ndarray [M] int32
+        Board corner ids, rows of ``BoardSpec.object_points()``.
+    corners : ndarray [M, 2] float64
+        Corner positions, pixels (OpenCV convention: pixel centres at integers).
+    note : str
+        Why nothing was found (empty when corners were found).
+    """
+
+    camera: str
+    view: str
+    path: str
+    size: tuple[int, int]
+    ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    corners: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    note: str = ""
+
+    @property
+    def found(self) -> bool:
+        return len(self.ids) > 0
+
+
+def read_gray(path) -> np.ndarray:
+    """Read an image as 8-bit greyscale (16-bit images are rescaled to their range)."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+    if img is None:
+        raise LipcapError(f"{path}: cannot be read as an image")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        img = img.astype(np.float64)
+        lo, hi = np.percentile(img, [0.1, 99.9])
+        img = np.clip((img - lo) * (255.0 / max(hi - lo, 1e-9)), 0, 255).astype(np.uint8)
+    return img
+
+
+def _charuco_detector(board: BoardSpec):
+    import cv2
+
+    params = cv2.aruco.DetectorParameters()
+    # Several adaptive-threshold windows: small for distant boards, large for
+    # close-ups and blur; OpenCV's defaults stop at 23 px.
+    params.adaptiveThreshWinSizeMin = 3
+    params.adaptiveThreshWinSizeMax = 53
+    params.adaptiveThreshWinSizeStep = 10
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # charuco corners are refined themselves
+    cp = cv2.aruco.CharucoParameters()
+    cp.tryRefineMarkers = True  # recover markers missed at the first pass from the board layout
+    cp.minMarkers = 2  # a corner counts only when both neighbouring markers agree
+    return cv2.aruco.CharucoDetector(board.cv2_board(), cp, params)
+
+
+def _detect_charuco(gray, board: BoardSpec):
+    det = _charuco_detector(board)
+    corners, ids, mcorners, mids = det.detectBoard(gray)
+    n_markers = 0 if mids is None else len(mids)
+    if ids is None or len(ids) == 0:
+        return None, n_markers
+    return (np.asarray(ids, np.int32).ravel(), np.asarray(corners, np.float64).reshape(-1, 2)), n_markers
+
+
+def _subpix_window(corners: np.ndarray, grid: tuple[int, int]) -> int:
+    """Half-window for ``cornerSubPix``: a third of the smallest corner spacing."""
+    g = corners.reshape(grid[1], grid[0], 2)
+    dx = np.linalg.norm(np.diff(g, axis=1), axis=-1).min() if grid[0] > 1 else np.inf
+    dy = np.linalg.norm(np.diff(g, axis=0), axis=-1).min() if grid[1] > 1 else np.inf
+    return int(np.clip(min(dx, dy) / 3.0, 2, 15))
+
+
+def _detect_chessboard(gray, board: BoardSpec):
+    import cv2
+
+    grid = board.corners_shape
+    flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
+    ok, corners = cv2.findChessboardCornersSB(gray, grid, flags=flags)
+    if not ok:
+        # The classic detector copes with some cases the sector-based one
+        # misses (strong perspective); it needs a sub-pixel pass of its own.
+        ok, corners = cv2.findChessboardCorners(
+            gray, grid, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if not ok:
+            return None
+        corners = corners.reshape(-1, 2).astype(np.float32)
+        w = _subpix_window(corners, grid)
+        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+        corners = cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2), (w, w), (-1, -1), crit)
+    c = np.asarray(corners, np.float64).reshape(-1, 2)
+    # A plain chessboard has a 180 degree ambiguity: put the first corner
+    # towards the image's top-left so that cameras facing the same way agree.
+    # (The rig calibration resolves any remaining flips against the others.)
+    d = c[-1] - c[0]
+    if d[0] + d[1] < 0:
+        c = c[::-1].copy()
+    return np.arange(len(c), dtype=np.int32), c
+
+
+def detect_board(image, board: BoardSpec, *, equalise: bool = True):
+    """Find the board's corners in one image.
+
+    Parameters
+    ----------
+    image : ndarray [H, W] uint8
+        Greyscale image.
+    board : BoardSpec
+        The board; ChArUco boards may be partly out of view.
+    equalise : bool
+        Retry with CLAHE-equalised contrast when the raw image yields
+        nothing (uneven lighting in real photographs).
+
+    Returns
+    -------
+    ids : ndarray [M] int32 or None
+        Corner ids (rows of ``board.object_points()``); ``None`` when no board.
+    corners : ndarray [M, 2] float64 or None
+        Sub-pixel corner positions, pixels.
+    note : str
+        Why nothing was found, or ``""``.
+
+    Notes
+    -----
+    ChArUco: ``cv2.aruco.CharucoDetector`` (marker detection, board-guided
+    refinement of missed markers, corner interpolation and sub-pixel
+    refinement). Chessboard: ``cv2.findChessboardCornersSB`` with
+    ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``, falling back to
+    ``cv2.findChessboardCorners`` plus ``cv2.cornerSubPix``.
+    """
+    import cv2
+
+    tries = [image]
+    if equalise:
+        tries.append(None)
+    note = ""
+    for img in tries:
+        if img is None:
+            img = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(image)
+        if board.kind == "charuco":
+            res, n_markers = _detect_charuco(img, board)
+            if res is not None and len(res[0]) >= 4:
+                return res[0], res[1], ""
+            note = f"{n_markers} ArUco markers of {board.dictionary} found, fewer than 4 board corners"
+        else:
+            res = _detect_chessboard(img, board)
+            if res is not None:
+                return res[0], res[1], ""
+            note = f"no complete {board.nx}x{board.ny} chessboard found"
+    return None, None, note
+
+
+def detect_file(task):
+    """Picklable task: ``(path, board_spec_string) -> dict`` for :func:`lipcap.parallel.run_tasks`.
+
+    Returns ``{"size": (w, h), "ids": ndarray, "corners": ndarray, "note": str}``.
+    """
+    path, spec = task
+    board = parse_board(spec)
+    gray = read_gray(path)
+    ids, corners, note = detect_board(gray, board)
+    size = (int(gray.shape[1]), int(gray.shape[0]))
+    if ids is None:
+        return {"size": size, "ids": np.zeros(0, np.int32), "corners": np.zeros((0, 2)), "note": note}
+    return {"size": size, "ids": ids, "corners": corners, "note": ""}
+
+
+def find_camera_images(folder) -> dict[str, list[Path]]:
+    """Images of each camera under ``folder``.
+
+    ``folder`` holds one sub-folder per camera with its images
+    (``<camera>/*.png`` or ``.jpg``, ...); a session folder whose images lie
+    under ``images/`` is accepted too, and so is a folder of images of one
+    camera (named after the folder).
+
+    Raises
+    ------
+    LipcapError
+        When there is no such folder or no image in it.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise LipcapError(f"{folder}: no such folder")
+    if (folder / "images").is_dir() and not _images(folder):
+        others = [d for d in folder.iterdir() if d.is_dir() and d.name != "images" and _images(d)]
+        if not others:
+            folder = folder / "images"
+    cams = {}
+    for d in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        imgs = _images(d)
+        if imgs:
+            cams[d.name] = imgs
+    if not cams:
+        imgs = _images(folder)
+        if imgs:
+            cams[folder.name] = imgs
+    if not cams:
+        raise LipcapError(f"{folder}: no images found (expected {folder}/<camera>/*.png or *.jpg)")
+    return cams
+
+
+def _images(d: Path) -> list[Path]:
+    return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("."))
+
+
+def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executor=None, progress: bool = True,
+                   min_views: int = 4) -> dict[str, list[Detection]]:
+    """Detect the board in every image of every camera.
+
+    Parameters
+    ----------
+    folder : path
+        See :func:`find_camera_images`.
+    board : BoardSpec
+    jobs, executor : see :func:`lipcap.parallel.run_tasks`.
+    min_views : int
+        Fewest images with a detection each camera needs.
+
+    Returns
+    -------
+    dict camera -> list of Detection
+        One entry per image (``found`` False where nothing was detected), by view name.
+
+    Raises
+    ------
+    LipcapError
+        No images; an unreadable image; images of one camera of different
+        sizes; no board of this spec in any image of a camera; fewer than
+        ``min_views`` views with a detection.
+    """
+    from lipcap.parallel import run_tasks
+
+    cams = find_camera_images(folder)
+    tasks = [(str(p), str(board)) for imgs in cams.values() for p in imgs]
+    results = run_tasks(detect_file, tasks, executor=executor, jobs=jobs, desc="detect board", progress=progress)
+    by_path = {}
+    for task, res, exc in results:
+        if exc is not None:
+            if isinstance(exc, LipcapError):
+                raise exc
+            raise LipcapError(f"{task[0]}: board detection failed ({type(exc).__name__}: {exc})")
+        by_path[task[0]] = res
+    out = {}
+    for cam, imgs in cams.items():
+        dets = []
+        first = None
+        for p in imgs:
+            r = by_path[str(p)]
+            if first is None:
+                first = (p, r["size"])
+            elif tuple(r["size"]) != tuple(first[1]):
+                raise LipcapError(
+                    f"camera {cam}: {p.name} is {r['size'][0]}x{r['size'][1]} but {first[0].name} is "
+                    f"{first[1][0]}x{first[1][1]}; all images of one camera must have the same size")
+            dets.append(Detection(cam, p.stem, str(p), tuple(r["size"]), r["ids"], r["corners"], r["note"]))
+        n = sum(d.found for d in dets)
+        if n == 0:
+            raise LipcapError(f"no board of spec {board} found in any of {len(dets)} images of camera {cam}")
+        if n < min_views:
+            raise LipcapError(
+                f"camera {cam}: the board was found in only {n} of {len(dets)} images; at least {min_views} views are needed")
+        out[cam] = dets
+    return out

@@ -1,0 +1,251 @@
+"""Per-camera intrinsic calibration with outlier rejection.
+
+One camera's detections are calibrated with OpenCV's pinhole model and
+5-term distortion (``k1 k2 p1 p2 k3``). Bad data is rejected and reported,
+never silently kept:
+
+* a view with too few corners, or corners all on one line, is rejected
+  before the fit;
+* a corner whose residual is far beyond the robust spread of all residuals
+  (a misdetection) is dropped; a view with many such corners is rejected;
+* a view whose RMS reprojection error stands out from the others is rejected
+  and the camera recalibrated without it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lipcap.board import BoardSpec
+from lipcap.errors import LipcapError
+
+__all__ = ["Intrinsics", "calibrate_intrinsics", "reprojection_residuals", "robust_sigma"]
+
+
+@dataclass
+class Intrinsics:
+    """The calibration of one camera.
+
+    Attributes
+    ----------
+    camera : str
+    size : (int, int)
+        Image (width, height), pixels.
+    K : ndarray [3, 3]
+        Camera matrix, pixels.
+    dist : ndarray [5]
+        ``k1 k2 p1 p2 k3``.
+    rms_px : float
+        RMS reprojection error (2D distance) over the kept corners.
+    std_K_px : ndarray [4]
+        Standard deviations of ``fx fy cx cy`` from the fit's covariance.
+    observations : dict view -> (ids [M] int32, corners [M, 2] float64)
+        The corners kept, per kept view.
+    poses : dict view -> (rvec [3], tvec [3])
+        Board -> camera pose of each kept view (mm).
+    view_rms_px : dict view -> float
+        RMS reprojection error per kept view.
+    rejected : dict view -> str
+        Views not used, with the reason.
+    dropped_corners : dict view -> int
+        Corners dropped as outliers in kept views.
+    """
+
+    camera: str
+    size: tuple[int, int]
+    K: np.ndarray
+    dist: np.ndarray
+    rms_px: float
+    std_K_px: np.ndarray
+    observations: dict = field(default_factory=dict)
+    poses: dict = field(default_factory=dict)
+    view_rms_px: dict = field(default_factory=dict)
+    rejected: dict = field(default_factory=dict)
+    dropped_corners: dict = field(default_factory=dict)
+
+
+def robust_sigma(x) -> float:
+    """Scale of ``x`` from its median absolute deviation (Gaussian-consistent)."""
+    x = np.asarray(x, np.float64)
+    return float(1.4826 * np.median(np.abs(x - np.median(x)))) if x.size else 0.0
+
+
+def reprojection_residuals(obj, img, rvec, tvec, K, dist) -> np.ndarray:
+    """Image residuals ``projected - observed`` [M, 2], pixels."""
+    import cv2
+
+    uv, _ = cv2.projectPoints(np.asarray(obj, np.float64).reshape(-1, 1, 3), np.asarray(rvec, np.float64),
+                              np.asarray(tvec, np.float64), K, dist)
+    return uv.reshape(-1, 2) - np.asarray(img, np.float64).reshape(-1, 2)
+
+
+def _collinear(obj: np.ndarray, tol: float) -> bool:
+    c = obj[:, :2] - obj[:, :2].mean(0)
+    s = np.linalg.svd(c, compute_uv=False)
+    return s.size < 2 or s[1] < tol * np.sqrt(len(obj))
+
+
+def calibrate_intrinsics(
+    detections,
+    board: BoardSpec,
+    *,
+    camera: str = "",
+    size: tuple[int, int] | None = None,
+    flags: int = 0,
+    min_corners: int = 8,
+    min_views: int = 4,
+    corner_outlier_sigmas: float = 6.0,
+    corner_outlier_min_px: float = 1.0,
+    max_outlier_fraction: float = 0.2,
+    view_outlier_factor: float = 2.5,
+    view_outlier_min_px: float = 0.3,
+    max_rounds: int = 4,
+) -> Intrinsics:
+    """Calibrate one camera from its board detections.
+
+    Parameters
+    ----------
+    detections : list of Detection
+        All images of the camera (those where nothing was found are reported
+        as rejected).
+    board : BoardSpec
+    camera : str
+        Name used in messages (default: the detections' camera).
+    size : (w, h), optional
+        Image size (default: the detections').
+    flags : int
+        ``cv2.calibrateCamera`` flags, e.g. ``cv2.CALIB_FIX_K3``.
+    min_corners : int
+        Fewest corners a view needs.
+    min_views : int
+        Fewest kept views; fewer is an error that says how many were found.
+    corner_outlier_sigmas, corner_outlier_min_px : float
+        A corner is an outlier when its residual exceeds
+        ``max(corner_outlier_sigmas * sigma, corner_outlier_min_px)``,
+        ``sigma`` the robust per-axis spread of all residuals.
+    max_outlier_fraction : float
+        A view with a larger fraction of outlying corners is rejected.
+    view_outlier_factor, view_outlier_min_px : float
+        A view is rejected when its RMS exceeds both ``view_outlier_factor``
+        times the median view RMS and the median plus ``view_outlier_min_px``.
+    max_rounds : int
+        Rejection/recalibration rounds.
+
+    Returns
+    -------
+    Intrinsics
+
+    Notes
+    -----
+    Zhang's planar calibration [1]_ as implemented by
+    ``cv2.calibrateCameraExtended`` (homography initialisation, then
+    Levenberg-Marquardt over intrinsics, distortion and board poses),
+    wrapped in a rejection loop.
+
+    References
+    ----------
+    .. [1] Z. Zhang, "A flexible new technique for camera calibration",
+       IEEE TPAMI 22(11), 2000.
+    """
+    import cv2
+
+    detections = list(detections)
+    if not detections:
+        raise LipcapError(f"camera {camera}: no images")
+    camera = camera or detections[0].camera
+    size = tuple(size or detections[0].size)
+    objp = board.object_points()
+    rejected: dict[str, str] = {}
+    views: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    n_found = 0
+    for d in detections:
+        if not d.found:
+            rejected[d.view] = f"no board found ({d.note})" if d.note else "no board found"
+            continue
+        n_found += 1
+        if len(d.ids) < min_corners:
+            rejected[d.view] = f"only {len(d.ids)} corners (at least {min_corners} needed)"
+            continue
+        if _collinear(objp[d.ids], 0.25 * board.square_mm):
+            rejected[d.view] = "corners lie on one line (no homography)"
+            continue
+        views[d.view] = (np.asarray(d.ids, np.int32), np.asarray(d.corners, np.float64))
+
+    def need(n_kept):
+        if n_kept < min_views:
+            raise LipcapError(
+                f"camera {camera}: {n_kept} usable views of the board ({n_found} of {len(detections)} images with a "
+                f"detection, {len(rejected)} rejected); at least {min_views} are needed")
+
+    need(len(views))
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    dropped: dict[str, int] = {}
+    for _ in range(max_rounds):
+        names = list(views)
+        obj = [objp[views[v][0]].astype(np.float32).reshape(-1, 1, 3) for v in names]
+        img = [views[v][1].astype(np.float32).reshape(-1, 1, 2) for v in names]
+        try:
+            _, K, dist, rvecs, tvecs, std_int, _, _ = cv2.calibrateCameraExtended(
+                obj, img, size, None, None, flags=flags, criteria=crit)
+        except cv2.error as e:
+            raise LipcapError(f"camera {camera}: calibration failed ({str(e).strip().splitlines()[-1]})") from None
+        res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
+               for i, v in enumerate(names)}
+        allres = np.concatenate(list(res.values()))
+        sigma = robust_sigma(allres.ravel())
+        thr = max(corner_outlier_sigmas * sigma, corner_outlier_min_px)
+        changed = False
+        for v in names:
+            bad = np.linalg.norm(res[v], axis=1) > thr
+            if bad.mean() > max_outlier_fraction:
+                rejected[v] = (f"{int(bad.sum())} of {bad.size} corners off by more than {thr:.2f} px "
+                               "(a misdetected board)")
+                del views[v]
+                changed = True
+            elif bad.any():
+                ids, c = views[v]
+                views[v] = (ids[~bad], c[~bad])
+                dropped[v] = dropped.get(v, 0) + int(bad.sum())
+                changed = True
+                if len(views[v][0]) < min_corners:
+                    rejected[v] = f"only {len(views[v][0])} corners left after dropping outliers"
+                    del views[v]
+        if not changed:
+            vrms = {v: float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) for v, r in res.items()}
+            med = float(np.median(list(vrms.values())))
+            lim = max(view_outlier_factor * med, med + view_outlier_min_px)
+            for v, e in vrms.items():
+                if e > lim:
+                    rejected[v] = f"reprojection RMS {e:.2f} px, {e / med:.1f}x the median view's {med:.2f} px"
+                    del views[v]
+                    changed = True
+        if not changed:
+            break
+        need(len(views))
+    else:
+        # the last round changed the data: refit once more on what is left
+        names = list(views)
+        obj = [objp[views[v][0]].astype(np.float32).reshape(-1, 1, 3) for v in names]
+        img = [views[v][1].astype(np.float32).reshape(-1, 1, 2) for v in names]
+        _, K, dist, rvecs, tvecs, std_int, _, _ = cv2.calibrateCameraExtended(obj, img, size, None, None, flags=flags,
+                                                                             criteria=crit)
+        res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
+               for i, v in enumerate(names)}
+    names = list(views)
+    allres = np.concatenate([res[v] for v in names])
+    return Intrinsics(
+        camera=camera,
+        size=size,
+        K=np.asarray(K, np.float64),
+        dist=np.asarray(dist, np.float64).ravel()[:5],
+        rms_px=float(np.sqrt(np.mean(np.sum(allres**2, axis=1)))),
+        std_K_px=np.asarray(std_int, np.float64).ravel()[:4],
+        observations={v: views[v] for v in names},
+        poses={v: (np.asarray(rvecs[i], np.float64).ravel(), np.asarray(tvecs[i], np.float64).ravel())
+               for i, v in enumerate(names)},
+        view_rms_px={v: float(np.sqrt(np.mean(np.sum(res[v] ** 2, axis=1)))) for v in names},
+        rejected=rejected,
+        dropped_corners=dropped,
+    )

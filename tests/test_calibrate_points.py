@@ -1,0 +1,192 @@
+"""Rig calibration from corner positions with known noise (sample_rigs truth, no images).
+
+The corners are the exact projections of sample_rigs' board poses through
+its true rig (``sample_rigs.boards.true_corners``) plus Gaussian noise, so
+the floors are checked against truth without the cost of rendering.
+"""
+
+import cv2
+import numpy as np
+import pytest
+
+from capture.detect import Detection
+from capture.extrinsics import align_rig, calibrate_rig, project_points, relative_pose
+from capture.intrinsics import calibrate_intrinsics
+from capture.calib_report import distortion_error_px, epipolar_errors
+from lipcap import LipcapError
+from lipcap.board import parse_board
+from lipcap.rigfile import Camera, Rig
+from sample_rigs.boards import board_poses, true_corners
+from sample_rigs.rig import default_rig
+
+# per-axis corner noise: what the board detector achieves on sample_rigs' rendered
+# sessions (median absolute error 0.03 px per axis, see test_calibrate_images)
+NOISE_PX = 0.05
+
+
+def _angle_deg(Ra, Rb):
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))))
+
+
+def _detections(rig, board, poses, noise, seed=0, min_corners=6):
+    rng = np.random.default_rng(seed)
+    dets = {}
+    for n, cam in rig.cameras.items():
+        out = []
+        for i, T in enumerate(poses):
+            uv = true_corners(cam, board, T)
+            ids = np.nonzero(np.isfinite(uv).all(1))[0].astype(np.int32)
+            if len(ids) < min_corners:
+                ids = ids[:0]
+            xy = uv[ids] + rng.normal(0, noise, (len(ids), 2))
+            out.append(Detection(n, f"{i:06d}", "", cam.size, ids, xy))
+        dets[n] = out
+    return dets
+
+
+@pytest.fixture(scope="module")
+def solved():
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    truth = default_rig(1280, 1024)[0]  # the real rig's size: no images are rendered here
+    poses = board_poses(20, board, seed=3)
+    dets = _detections(truth, board, poses, NOISE_PX)
+    intr = {n: calibrate_intrinsics(d, board) for n, d in dets.items()}
+    res = calibrate_rig(intr, board, pairs=truth.pairs)
+    return board, truth, dets, intr, res
+
+
+def test_vectorised_projection_matches_opencv():
+    rng = np.random.default_rng(1)
+    P = rng.uniform(0, 150, (50, 3)) * [1, 1, 0]
+    rv_v, t_v = rng.normal(size=3) * 0.3, np.array([-60.0, -40, 30])
+    rv_c, t_c = rng.normal(size=3) * 0.2, np.array([10.0, -5, 480])
+    intr = np.array([900.0, 905, 330, 250, -0.2, 0.1, 1e-3, -5e-4, -0.03])
+    uv = project_points(P, np.tile(rv_v, (50, 1)), np.tile(t_v, (50, 1)), np.tile(rv_c, (50, 1)),
+                        np.tile(t_c, (50, 1)), np.tile(intr, (50, 1)))
+    Rv, Rc = cv2.Rodrigues(rv_v)[0], cv2.Rodrigues(rv_c)[0]
+    R = Rc @ Rv
+    t = Rc @ t_v + t_c
+    K = np.array([[900.0, 0, 330], [0, 905, 250], [0, 0, 1]])
+    ref, _ = cv2.projectPoints(P, cv2.Rodrigues(R)[0], t, K, intr[4:])
+    np.testing.assert_allclose(uv, ref.reshape(-1, 2), atol=1e-8)
+
+
+def test_intrinsics_within_floors_of_truth(solved):
+    _, truth, _, _, res = solved
+    for n, c in res.rig.cameras.items():
+        t = truth[n]
+        assert abs(c.K[0, 0] / t.K[0, 0] - 1) < 1e-3, n
+        assert abs(c.K[1, 1] / t.K[1, 1] - 1) < 1e-3, n
+        assert np.abs(c.K[:2, 2] - t.K[:2, 2]).max() < 0.5, n
+        seen = np.concatenate([o[1] for k, o in res.observations.items() if k[0] == n])
+        assert distortion_error_px(c.K, c.dist, t.K, t.dist, t.size, region=seen) < 0.1, n
+
+
+def test_pair_baselines_and_relative_rotations_within_floors(solved):
+    _, truth, _, _, res = solved
+    for a, b in truth.pairs:
+        Rt, Tt = relative_pose(truth[a], truth[b])
+        Re, Te = relative_pose(res.rig[a], res.rig[b])
+        assert abs(np.linalg.norm(Te) - np.linalg.norm(Tt)) < 0.1
+        assert _angle_deg(Rt, Re) < 0.02
+        # the reported uncertainty is honest: the error is within 4 standard deviations
+        assert abs(np.linalg.norm(Te) - np.linalg.norm(Tt)) < 4 * res.std["baseline_mm"][(a, b)] + 1e-3
+
+
+def test_whole_rig_poses_match_truth(solved):
+    _, truth, _, _, res = solved
+    aligned = align_rig(res.rig, truth)
+    for n in truth.cameras:
+        assert np.linalg.norm(aligned[n].centre - truth[n].centre) < 0.5, n
+        assert _angle_deg(aligned[n].R, truth[n].R) < 0.05, n
+
+
+def test_rms_is_at_the_noise_floor(solved):
+    _, _, _, _, res = solved
+    # 2D residual RMS of Gaussian noise sigma per axis is sigma * sqrt(2), less the fitted dofs
+    floor = NOISE_PX * np.sqrt(2)
+    assert 0.85 * floor < res.rms_px < 1.05 * floor
+
+
+def test_epipolar_error_of_rectified_pairs_is_at_the_noise_floor(solved):
+    _, truth, dets, _, res = solved
+    for p in truth.pairs:
+        e = epipolar_errors(res.rig, p, res.observations)
+        # two noisy coordinates (sigma * sqrt(2)) and what is left of the calibration error
+        assert e["rms_px"] < 3 * NOISE_PX * np.sqrt(2)
+        assert e["corners"] > 100
+
+
+def test_misdetected_view_is_rejected_with_a_reason():
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    truth = default_rig(640, 512)[0]
+    poses = board_poses(12, board, seed=5)
+    dets = _detections(truth, board, poses, NOISE_PX)["left_ir0"]
+    found = [d for d in dets if d.found]
+    bad = found[2]
+    bad.corners = bad.corners + np.random.default_rng(0).normal(0, 4.0, bad.corners.shape)  # a wrong detection
+    intr = calibrate_intrinsics(dets, board)
+    assert bad.view in intr.rejected and "px" in intr.rejected[bad.view]
+    assert bad.view not in intr.observations
+    # the result is OpenCV's calibration of the good views alone
+    good = [d for d in found if d is not bad]
+    objp = board.object_points()
+    _, K, _, _, _ = cv2.calibrateCamera([objp[d.ids].astype(np.float32) for d in good],
+                                        [d.corners.astype(np.float32) for d in good], good[0].size, None, None)
+    np.testing.assert_allclose(intr.K, K, rtol=1e-5)
+
+
+def test_too_few_views_says_how_many_were_found_and_needed():
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    truth = default_rig(640, 512)[0]
+    dets = _detections(truth, board, board_poses(3, board, seed=1), NOISE_PX)["left_ir0"]
+    n = sum(d.found for d in dets)
+    with pytest.raises(LipcapError, match=rf"{n} usable views .* at least 4 are needed"):
+        calibrate_intrinsics(dets, board)
+
+
+def test_chessboard_view_seen_turned_round_is_turned_back():
+    board = parse_board("chessboard:9x6:25")
+    truth = default_rig(640, 512)[0]
+    poses = board_poses(12, board, seed=2, out_of_frame=0.0)
+    dets = _detections(truth, board, poses, NOISE_PX)
+    dets = {n: [x for x in ds if len(x.ids) in (0, 54)] for n, ds in dets.items() if n in ("left_ir0", "left_ir1")}
+    pairs = [("left_ir0", "left_ir1")]
+    straight = calibrate_rig({n: calibrate_intrinsics(ds, board) for n, ds in dets.items()}, board, pairs=pairs)
+    # a chessboard detector may number the corners from the opposite end in one camera
+    d = next(d for d in dets["left_ir1"] if len(d.ids) == 54)
+    d.corners = d.corners[::-1].copy()
+    res = calibrate_rig({n: calibrate_intrinsics(ds, board) for n, ds in dets.items()}, board, pairs=pairs)
+    assert res.flips == {("left_ir1", d.view)}
+    for n in dets:
+        np.testing.assert_allclose(res.rig[n].K, straight.rig[n].K, rtol=1e-7)
+        np.testing.assert_allclose(res.rig[n].t, straight.rig[n].t, atol=1e-5)
+    assert res.rms_px == pytest.approx(straight.rms_px, rel=1e-6)
+
+
+def test_camera_sharing_no_view_is_an_error():
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    truth = default_rig(640, 512)[0]
+    poses = board_poses(10, board, seed=4)
+    dets = _detections(truth, board, poses, NOISE_PX)
+    intr = {n: calibrate_intrinsics(dets[n], board) for n in ("left_ir0", "left_ir1")}
+    # the same camera again under another name, its views renamed so that none is shared
+    other = calibrate_intrinsics(dets["right_ir0"], board)
+    other.poses = {f"x{v}": p for v, p in other.poses.items()}
+    other.observations = {f"x{v}": o for v, o in other.observations.items()}
+    intr["right_ir0"] = other
+    with pytest.raises(LipcapError, match="right_ir0 shares no board view"):
+        calibrate_rig(intr, board, pairs=[("left_ir0", "left_ir1")])
+
+
+def test_align_rig_undoes_a_rigid_motion():
+    truth = default_rig(320, 256)[0]
+    R, _ = cv2.Rodrigues(np.array([0.3, -0.2, 0.5]))
+    b = np.array([40.0, -12, 300])
+    moved = Rig(pairs=truth.pairs)
+    for n, c in truth.cameras.items():  # X_moved = R X + b: cameras see the same points
+        moved.cameras[n] = Camera(n, c.K, c.dist, c.R @ R.T, c.t - c.R @ R.T @ b, c.size, c.kind)
+    back = align_rig(moved, truth)
+    for n in truth.cameras:
+        np.testing.assert_allclose(back[n].R, truth[n].R, atol=1e-9)
+        np.testing.assert_allclose(back[n].t, truth[n].t, atol=1e-7)
