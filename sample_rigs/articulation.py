@@ -21,7 +21,8 @@ Six articulatory parameters drive the face (names and units in
 The mesh is a linear blend of precomputed displacement fields
 (:class:`LipModel`); the jaw's rotation is exact through Rodrigues' formula
 ``R - I = sin(a) K + (1 - cos(a)) K^2``, so it too is two fields with the
-per-frame coefficients ``sin a`` and ``1 - cos a``. Every field's vertical
+per-frame coefficients ``sin a`` and ``1 - cos a``, plus the condyles' forward
+slide, linear in the angle. Every field's vertical
 component on the contact line follows the same closing profile ``p``
 (1 at the midline, 0 at the corners), so the inner-lip gap of every column
 pair is ``p`` times the midline gap up to the jaw's small second-order term:
@@ -54,7 +55,11 @@ PARAM_NAMES = (
     "jaw_open_deg", "lip_closure_mm", "lip_protrusion_mm", "lip_spread_mm", "upper_lip_raise_mm", "lower_lip_tuck_mm",
 )
 JAW, CLOSE, PROTRUDE, SPREAD, RAISE, TUCK = range(6)
-FIELD_NAMES = ("jaw_sin", "jaw_versin", "closure", "protrusion", "spread", "raise", "tuck")
+FIELD_NAMES = ("jaw_sin", "jaw_versin", "closure", "protrusion", "spread", "raise", "tuck", "jaw_slide")
+
+#: Forward (and slight downward) slide of the mandible per degree of opening, mm: the
+#: condyles translate forwards as the jaw rotates, so the chin drops more than it retracts.
+JAW_SLIDE_MM_PER_DEG = np.array([0.0, -0.05, 0.5])
 
 #: The gap left between the lips when they touch (mm at the midline).
 CONTACT_GAP_MM = 0.1
@@ -119,7 +124,7 @@ def jaw_weights(face: Face) -> np.ndarray:
 
 
 def displacement_fields(face: Face) -> np.ndarray:
-    """The seven displacement fields of :data:`FIELD_NAMES`, [7, V, 3] float64 (mm per unit).
+    """The eight displacement fields of :data:`FIELD_NAMES`, [8, V, 3] float64 (mm per unit).
 
     Notes
     -----
@@ -131,7 +136,7 @@ def displacement_fields(face: Face) -> np.ndarray:
     h = JAW_HINGE_MM
     W = MOUTH_HALF_WIDTH_MM
     nv = V.shape[0]
-    F = np.zeros((7, nv, 3))
+    F = np.zeros((8, nv, 3))
     # jaw: R(a) - I = sin(a) K + (1 - cos(a)) K^2 about +x through the hinge
     K = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
     w = jaw_weights(face)
@@ -164,19 +169,20 @@ def displacement_fields(face: Face) -> np.ndarray:
     # p^2 <= p, so the gap elsewhere never closes faster than at the midline)
     F[6, :, 1] = np.where(s < 0, p * p * L, 0.0)
     F[6, :, 2] = np.where(s < 0, -0.8 * p * p * L, 0.0)
+    F[7] = w[:, None] * JAW_SLIDE_MM_PER_DEG[None, :]
     rigid = 1.0 - _smoothstep(V[:, 1], 15.0, 30.0)
     mask = np.where(skin, rigid, 1.0)
-    F[2:] *= mask[None, :, None]
+    F[2:7] *= mask[None, :, None]
     F[:, skin & (V[:, 1] >= 30.0)] = 0.0
     return F
 
 
 def field_coefficients(params: np.ndarray) -> np.ndarray:
-    """Per-frame coefficients [n, 7] of the displacement fields from parameters [n, 6]."""
+    """Per-frame coefficients [n, 8] of the displacement fields from parameters [n, 6]."""
     params = np.asarray(params, float)
     a = np.deg2rad(params[:, JAW])
     return np.column_stack([np.sin(a), 1.0 - np.cos(a), params[:, CLOSE], params[:, PROTRUDE], params[:, SPREAD],
-                            params[:, RAISE], params[:, TUCK]])
+                            params[:, RAISE], params[:, TUCK], params[:, JAW]])
 
 
 class LipModel:
@@ -189,14 +195,14 @@ class LipModel:
     Attributes
     ----------
     rest_ : ndarray [V, 3]
-    fields_ : ndarray [7, V, 3]
+    fields_ : ndarray [8, V, 3]
     """
 
     def __init__(self, face: Face):
         self.face = face
         self.rest_ = face.vertices.astype(np.float64)
         self.fields_ = displacement_fields(face)
-        self._flat = self.fields_.reshape(7, -1)
+        self._flat = self.fields_.reshape(len(FIELD_NAMES), -1)
         up, lo, prof = face.contact_pairs()
         self.pair_upper_, self.pair_lower_, self.pair_profile_ = up, lo, prof
         self.mid_upper_, self.mid_lower_ = face.midline

@@ -28,7 +28,7 @@ def _per_frame_baseline(model, params, pose):
     for i, (p, hp) in enumerate(zip(params, pose)):
         R = Rotation.from_rotvec([np.deg2rad(p[JAW]), 0.0, 0.0]).as_matrix()
         X = model.rest_ + w[:, None] * ((model.rest_ - h) @ R.T + h - model.rest_)
-        for j, k in ((CLOSE, 2), (PROTRUDE, 3), (SPREAD, 4), (RAISE, 5), (TUCK, 6)):
+        for j, k in ((CLOSE, 2), (PROTRUDE, 3), (SPREAD, 4), (RAISE, 5), (TUCK, 6), (JAW, 7)):
             X = X + p[j] * F[k]
         Rh = Rotation.from_rotvec(hp[:3]).as_matrix()
         out[i] = X @ Rh.T + hp[3:]

@@ -192,7 +192,9 @@ def enforce_constraints(params, phones, model: LipModel, fps, *, iterations=20):
     * open vowels /aa ae ao/: the midline aperture after the clamp is at
       least :data:`OPEN_VOWEL_MIN_MM` (the jaw opens further);
     * /f v/: the lower lip's contact point at the midline is within
-      0.3 mm of the upper incisal edge's height (the lower lip tucks).
+      0.3 mm of the upper incisal edge's height at the mid-point time
+      (the lower lip tucks), or
+      above it when a neighbouring bilabial already holds the lips together.
 
     Corrections are Gaussians in time centred on the phone mid-point with
     a width of 40 % of the phone (20 to 60 ms), so velocities stay bounded.
@@ -209,7 +211,9 @@ def enforce_constraints(params, phones, model: LipModel, fps, *, iterations=20):
             cons.append((kind, 0.5 * (ph.start + ph.end), sigma, _mid_frames(ph, fps, n)))
     if not cons:
         return _clamp(q, model)
-    jaw_gain = np.deg2rad(1.0) * (model.rest_[model.mid_upper_, 2] - model.face.landmarks["jaw_hinge"][2])
+    probe = np.zeros((2, 6))
+    probe[1, JAW] = 1.0
+    jaw_gain = float(np.diff(model.aperture(probe))[0])  # mm of aperture per degree near rest
     for _ in range(iterations):
         lim = model.closure_limit(q)
         qc = _clamp(q, model, limit=lim)
@@ -231,8 +235,16 @@ def enforce_constraints(params, phones, model: LipModel, fps, *, iterations=20):
                     bump[:, JAW] += 1.1 * deficit / jaw_gain * g
                     done = False
             else:
-                err = lh[f]
-                worst = err[np.argmax(np.abs(err))]
+                # a two-sided target on a moving lip: held at the exact mid-point time
+                # (interpolated between the two frames around it)
+                fm = c * fps
+                wgt = np.clip(1.0 - np.abs(f - fm), 0.0, 1.0) if len(f) > 1 else np.ones(1)
+                wgt = wgt / wgt.sum()
+                worst = float((lh[f] * wgt).sum())
+                # where the lips are already in contact (a neighbouring /p b m/), the lower lip
+                # is pressed to the upper one, above the incisal edge: it has reached it
+                if worst > 0 and np.any(q[f, CLOSE] >= lim[f] - 1e-6):
+                    worst = 0.0
                 if abs(worst) > _LABIODENTAL_TOL_MM:
                     bump[:, TUCK] -= worst * g
                     done = False

@@ -110,10 +110,15 @@ def test_labiodentals_bring_the_lower_lip_to_the_upper_teeth(rec):
     lo = face.midline[1]
     y = rec["X"][f, lo, 1]
     teeth_y = face.landmarks["upper_teeth"][1]
-    assert np.abs(y - teeth_y).max() <= 1.0
-    # tucked: behind where the lower lip rests, and the lips are not shut
+    gap = _midline_gap(rec, f)
+    # the lower lip's edge is at the incisal edge's height, or above it only where it is
+    # pressed against the upper lip by a neighbouring bilabial
+    assert (y - teeth_y).min() >= -1.0
+    free = gap > 0.5
+    assert free.mean() > 0.7
+    assert np.abs(y[free] - teeth_y).max() <= 1.0
+    # tucked: behind where the lower lip rests
     assert (rec["X"][f, lo, 2] < face.vertices[lo, 2] - 0.5).all()
-    assert _midline_gap(rec, f).min() > 0.5
 
 
 def test_no_lip_interpenetration_anywhere_along_the_mouth(rec):
