@@ -101,6 +101,9 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--frames", type=int, default=3, help="frame sets to time (default 3)")
     p.add_argument("--supersample", type=int, default=1, help="samples per pixel side timed (default 1, as lipcap rig render)")
     p.add_argument("--compare-supersample", type=int, default=2, help="also time this supersampling (0 = skip)")
+    p.add_argument("--take", type=float, default=0.0, metavar="SECONDS",
+                   help="also render a real take of this length and time it (e.g. 1; default: skip)")
+    p.add_argument("--jobs", type=int, default=None, help="processes for --take (default: all CPUs)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
 
@@ -111,5 +114,5 @@ def _bench(args) -> int:
     from lipcap.benchutil import emit
 
     emit(bench_render(width=args.width, height=args.height, frames=args.frames, supersample=args.supersample,
-                      compare_supersample=args.compare_supersample), args.json)
+                      compare_supersample=args.compare_supersample, take_seconds=args.take, jobs=args.jobs), args.json)
     return 0

@@ -306,14 +306,18 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
 
 
 def bench_render(*, width: int = 1280, height: int = 1024, frames: int = 3, supersample: int = 1,
-                 compare_supersample: int = 2) -> dict:
+                 compare_supersample: int = 2, take_seconds: float = 0.0, jobs=None) -> dict:
     """Time frame sets (all six cameras) at full resolution.
 
     Returns a dict with ``seconds_per_frame_set`` (at ``supersample``), the
     same at ``compare_supersample`` (``seconds_per_frame_set_supersample<k>``),
-    first-frame times, the lens inversion of one camera's pixels with numba
-    and with the NumPy baseline, ``peak_rss_mb`` and the 1-second take estimate.
+    first-frame times, process CPU seconds per frame set (all threads; robust
+    to other load on the machine), the lens inversion of one camera's pixels
+    with numba and with the NumPy baseline, ``peak_rss_mb``, the 1-second take
+    estimate and, with ``take_seconds``, the wall time of a real take rendered
+    with ``jobs`` processes (``take_seconds_wall``).
     """
+    import time
     import tempfile
 
     from lipcap.benchutil import PeakMemory, Timer, peak_rss_mb
@@ -336,6 +340,7 @@ def bench_render(*, width: int = 1280, height: int = 1024, frames: int = 3, supe
     ms = place_markers(ref, faces, groups, outline=outline)
     cam = rig["left_ir0"]
     uv = pixel_grid(cam.size, supersample)
+    undistort_normalised(uv[:1, :1], cam, method="numba")  # load the compiled kernel first
     with Timer() as t_nb:
         undistort_normalised(uv, cam, method="numba")
     with Timer() as t_np:
@@ -351,18 +356,27 @@ def bench_render(*, width: int = 1280, height: int = 1024, frames: int = 3, supe
         with Timer() as t_first:
             render_frame_set(V[0], faces, rig, projectors, reference=ref, markers=ms, lip_outline=outline,
                              supersample=ss, sensors=sensors)
-        times = []
+        times, cpu = [], []
         with PeakMemory() as mem:
             for f in range(frames):
+                c0 = time.process_time()
                 with Timer() as t:
                     render_frame_set(V[f], faces, rig, projectors, reference=ref, markers=ms, lip_outline=outline,
                                      supersample=ss, sensors=sensors, seed=(0, f))
                 times.append(t.seconds)
+                cpu.append(time.process_time() - c0)
         res[key] = float(np.median(times))
+        res[key.replace("seconds_per_frame_set", "cpu_seconds_per_frame_set")] = float(np.median(cpu))
         res[key.replace("seconds_per_frame_set", "first_frame_set_seconds")] = t_first.seconds
         res[key.replace("seconds_per_frame_set", "peak_mb")] = mem.peak_mb
     # Open3D already casts rays on every core, so frames in parallel processes do not divide
     # this further: the serial figure is the honest estimate of a 60-frame take
     res["estimated_1s_take_seconds"] = 60 * res["seconds_per_frame_set"]
+    if take_seconds > 0:
+        with tempfile.TemporaryDirectory() as tmp, Timer() as t_take:
+            render_take(Path(tmp) / "take", seconds=take_seconds, width=width, height=height, supersample=supersample,
+                        jobs=jobs, progress=False)
+        res["take_seconds"] = float(take_seconds)
+        res["take_seconds_wall"] = t_take.seconds
     res["peak_rss_mb"] = peak_rss_mb()
     return res
