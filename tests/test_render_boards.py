@@ -106,3 +106,19 @@ def test_board_poses_include_partly_out_of_frame_views():
 def test_unknown_board_spec_is_a_one_line_error(tmp_path):
     with pytest.raises(LipcapError, match="expected 'charuco"):
         render_board_session(tmp_path / "x", views=1, board="checkers:3", width=64, height=64, jobs=1, progress=False)
+
+
+def test_charuco_corners_are_identified_and_located_by_opencv():
+    rig, _ = default_rig(640, 512)
+    spec = parse_board(DEFAULT_CHARUCO)
+    cam = rig["left_ir0"]
+    poses = board_poses(8, spec, seed=5, out_of_frame=0.0)
+    truth = true_corners(cam, spec, poses[2])
+    assert np.isfinite(truth).all()
+    img = render_board_view(cam, spec, poses[2], supersample=3, sensor=Sensor(noise=False, vignetting=0.0))
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(spec.cv2_board()).detectBoard(img)
+    assert ids is not None and len(ids) >= 0.9 * len(truth)
+    e = np.linalg.norm(corners.reshape(-1, 2) - truth[ids.ravel()], axis=1)
+    # the printed pattern, its origin and handedness are right: every id at its own corner
+    assert e.max() < 0.25
+    assert np.median(e) < 0.06
