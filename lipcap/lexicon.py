@@ -232,7 +232,7 @@ def text_to_phones(text: str, *, allophones: bool = True) -> list[str]:
     ['ax', 'bcl', 'b', 'ih', 'tcl', 't']
     """
     prons, pauses = [], set()
-    for chunk_i, chunk in enumerate(re.split(r"[,;:]", text)):
+    for chunk in re.split(r"[,;:]", text):
         ws = words(chunk)
         for w in ws:
             prons.append(pronounce_stressed(w))

@@ -68,10 +68,25 @@ def _floors(seq):
         "rounded_protrusion_mean_mm": float(pr[rnd].mean()) if len(rnd) else None,
         "spread_protrusion_mean_mm": float(pr[spr].mean()) if len(spr) else None,
         "labiodental_midpoints": int(len(lab)),
+        "labiodental_max_height_error_mm": _labiodental_error(seq, lab, ap),
         "max_lip_vertex_speed_mm_per_s": speed,
         "all_finite": finite,
         "phones_present": len(mids),
     }
+
+
+def _labiodental_error(seq, frames, ap):
+    """Largest |lower-lip height - incisal edge height| at /f v/ mid-points where the lips are apart, mm."""
+    if not len(frames):
+        return None
+    from sample_rigs.articulation import LipModel
+    from sample_rigs.face import build_face
+
+    model = LipModel(build_face(n_vertices=seq.n_vertices))
+    P = np.asarray(seq.extra("params"), float)[frames]
+    err = np.abs(model.lower_lip_height(P))
+    free = ap[frames] > 0.5
+    return float(err[free].max()) if free.any() else None
 
 
 def run_bench(*, minutes: float = 8.0, n_vertices: int = 4261, seed: int = 0, out=None) -> dict:

@@ -32,9 +32,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import lfilter, lfilter_zi
 
-from sample_rigs.articulation import (
-    CLOSE, CONTACT_GAP_MM, DIPHTHONGS, JAW, OPEN_VOWELS, TARGET_SD, TUCK, LipModel, phone_targets,
-)
+from sample_rigs.articulation import CLOSE, DIPHTHONGS, JAW, OPEN_VOWELS, TARGET_SD, TUCK, LipModel, phone_targets
 
 __all__ = [
     "OMEGA", "ANTICIPATION_S", "CARRYOVER_S", "BILABIAL_LABELS", "LABIODENTAL_LABELS",
@@ -288,5 +286,3 @@ def trajectories(phones, model: LipModel, fps, *, rng=None, n_frames=None):
     q = critically_damped(plan, OMEGA, fps, x0=rest)
     return enforce_constraints(q, phones, model, fps)
 
-
-__all__ += ["CONTACT_GAP_MM"]

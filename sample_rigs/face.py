@@ -16,11 +16,10 @@ outline of the face mask):
 
 Coordinates: the face frame of :mod:`lipcap.meshseq`, millimetres, x towards
 the subject's left, y up, z out of the face towards the cameras. The origin
-is the mouth centre: midway between the mouth corners at rest, with z = 0 on
-the plane through the base of the face shape (the lip contact line lies at
-z of about +4 mm, the nose tip at about +25 mm, the chin at y of about
--48 mm and the top of the forehead at about +142 mm: 190 mm chin to
-forehead, 140 mm wide).
+is the mouth centre: midway between the two mouth corners at rest. The lip
+contact line bows forward to z of about +9 mm at the midline, the nose tip is
+at about (0, 37, 29), the chin at y of about -48 mm and the top of the
+forehead at +142 mm: 190 mm chin to forehead, 140 mm wide.
 
 Every vertex carries its structured coordinates (``column``, ``ring``,
 ``dist_mm``), which :mod:`sample_rigs.articulation` uses to build smooth
@@ -352,6 +351,10 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
     cap = n_rings * m
     V[cap] = [0.0, -1.5, cav_z[-1] - 1.5]
     dist[cap] = -(path.mean() + np.linalg.norm(V[cap] - prev.mean(0)))
+
+    # the origin: midway between the mouth corners at rest
+    V[:, 2] -= 0.5 * (V[n_in * m, 2] + V[n_in * m + half, 2])
+    cz_mid = V[n_in * m + half // 2, 2]
 
     # -- triangles: quad strips between consecutive rings, split on the shorter diagonal
     tris = []
