@@ -82,9 +82,13 @@ def _truncate_sequence(src, dst, n_frames):
         raise
 
 
-@functools.lru_cache(maxsize=2)
 def _context(take: str):
-    """Everything a frame task needs, loaded once per worker process."""
+    """Everything a frame task needs, loaded once per worker process (and per take.json version)."""
+    return _context_cached(take, (Path(take) / "take.json").stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=2)
+def _context_cached(take: str, _version: int):
     from lipcap.meshseq import MeshSequence
     from lipcap.rigfile import read_rig
     from sample_rigs.markers import MarkerSet
@@ -241,8 +245,10 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
             raise LipcapError(f"{out}: holds a take with other settings ({', '.join(diff)}); choose another --out or delete it")
         if old.get("complete"):
             return out
-    elif out.exists() and any(p.name != ".work" for p in out.iterdir()):
-        raise LipcapError(f"{out}: exists and is not a take; choose an empty or new folder")
+    else:
+        if out.exists() and any(p.name != ".work" for p in out.iterdir()):
+            raise LipcapError(f"{out}: exists and is not a take; choose an empty or new folder")
+        save_json(meta_path, {**settings, "complete": False})  # first: the folder is now this take
 
     # 1. the motion: the generator's sequence (or the given one), cut to length, in truth/mesh
     mesh_dir = out / "truth" / "mesh"
@@ -264,7 +270,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     faces = np.asarray(seq.faces)
 
     # 2. the static truth: calibration, projectors, reference face, markers, phones
-    if not meta_path.exists():
+    if "frames" not in load_json(meta_path):
         write_rig(out / "rig.yaml", rig, comment="true calibration of a rendered lipcap take")
         write_projectors(out / "truth" / "projectors.yaml", projectors)
         ref, groups, outline = _reference(np.asarray(seq.vertices[0]), faces, seq.groups)
