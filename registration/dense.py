@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import cg
+from scipy.sparse.linalg import LinearOperator, cg, splu
 from scipy.spatial import cKDTree
 
 __all__ = ["Landmarks", "edges_of", "register_to_surface", "vertex_normals"]
@@ -143,6 +143,17 @@ def register_to_surface(
     B. Amberg, S. Romdhani and T. Vetter, "Optimal step nonrigid ICP
     algorithms for surface registration", CVPR 2007.
     """
+    from threadpoolctl import threadpool_limits
+
+    # the systems are small: multithreaded BLAS only adds contention here,
+    # parallelism comes from registering takes (or pods) side by side
+    with threadpool_limits(1):
+        return _register(template, faces, target_points, target_normals, init, landmarks, data_vertices, iterations,
+                         stiffness, landmark_weight, plane_weight, point_weight, max_distance_mm, max_normal_angle_deg)
+
+
+def _register(template, faces, target_points, target_normals, init, landmarks, data_vertices, iterations, stiffness,
+              landmark_weight, plane_weight, point_weight, max_distance_mm, max_normal_angle_deg):
     template = np.asarray(template, np.float64)
     n = template.shape[0]
     edges = edges_of(np.asarray(faces))
@@ -204,9 +215,17 @@ def register_to_surface(
         if not acc.any() and B is None:
             A = A + sp.identity(3 * n) * 1e-6
             rhs += 1e-6 * X
+        # CG on the coupled 3n system, preconditioned by the decoupled (isotropic
+        # data term) n x n system factorised once: a handful of iterations suffice
         A = A.tocsr()
-        diag = A.diagonal()
-        sol, _ = cg(A, rhs.reshape(-1), x0=X.reshape(-1), rtol=1e-8, maxiter=2000, M=sp.diags(1.0 / diag))
+        iso = w_s * LtL + sp.diags(acc * (plane_weight / 3.0 + point_weight))
+        if B is not None:
+            iso = iso + landmark_weight * (B.T @ B)
+        if not acc.any() and B is None:
+            iso = iso + sp.identity(n) * 1e-6
+        lu = splu(iso.tocsc(), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+        M = LinearOperator((3 * n, 3 * n), matvec=lambda r: lu.solve(np.asarray(r).reshape(n, 3)).reshape(-1), dtype=np.float64)
+        sol, _ = cg(A, rhs.reshape(-1), x0=X.reshape(-1), rtol=1e-7, maxiter=200, M=M)
         X = sol.reshape(n, 3)
         info = {"matched_fraction": float(acc[allowed].mean()) if allowed.any() else 0.0,
                 "rms_data_mm": float(np.sqrt(np.mean(dist[acc] ** 2))) if acc.any() else float("nan")}

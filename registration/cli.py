@@ -1,0 +1,28 @@
+"""``lipcap register`` and ``lipcap bench register``."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    from registration import take
+
+    take.register(sub)
+    p = sub.add_parser("template", help="write a registration template (mesh + marker layout) for a rendered take",
+                       description="Write the template folder of a rendered take: the neutral face of the synthetic "
+                                   "talker and the marker layout painted on it (from TAKE/truth/markers.json).")
+    p.add_argument("take")
+    p.add_argument("-o", "--out", required=True)
+
+    def run(a):
+        from registration.bench import template_for_take
+
+        print(f"wrote {template_for_take(a.take, a.out)}")
+        return 0
+
+    p.set_defaults(func=run)
+
+
+def register_bench(bench_sub) -> None:
+    from registration import bench
+
+    bench.register_bench(bench_sub)

@@ -1,0 +1,291 @@
+"""``lipcap register``: from a reconstructed take to one registered mesh sequence.
+
+For every frame of a take with surfaces (``TAKE/surfaces/<frame>.ply``):
+
+1. the blue markers are detected in each colour camera (per frame, through
+   an executor);
+2. point markers are tracked frame to frame with stable identities, each
+   camera on its own, starting from the template's marker layout projected
+   into the camera;
+3. tracked markers and contour pixels are lifted to 3D by casting their
+   camera rays onto the frame's reconstructed surface (Open3D);
+4. the template is registered densely onto the surface (ARAP with the
+   point markers as landmarks and the lip contour as a curve constraint),
+   each frame starting from the previous one.
+
+The result, ``TAKE/registered/``, is a mesh sequence in the template's
+topology (the shared format), ready for the manifold. Each finished frame is
+kept under ``TAKE/registered.work/`` so that an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from lipcap.atomic import load_json, save_json, save_npy
+from lipcap.errors import LipcapError
+from lipcap.meshseq import MeshSequence, MeshSequenceWriter
+from lipcap.parallel import run_tasks
+from lipcap.phones import read_phn
+from lipcap.rigfile import Camera, read_rig
+from registration.dense import Landmarks, register_to_surface
+from registration.layout import Template, read_template
+from registration.markers import detect_markers
+from registration.track import track_markers
+
+__all__ = ["detect_frame", "lift_to_surface", "register_take", "rigid_fit", "visible_markers"]
+
+
+def detect_frame(task: dict) -> dict:
+    """Detect markers in one colour image (a picklable task).
+
+    ``task`` holds ``path``; returns ``dots`` [n, 2] and ``contour`` [m, 2] pixels.
+    """
+    p = Path(task["path"])
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None or img.ndim != 3:
+        raise LipcapError(f"{p}: not a readable colour image")
+    d = detect_markers(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+    return {"dots": d.dots, "contour": d.contour_pixels}
+
+
+def camera_rays(camera: Camera, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rig-frame ray origins and unit directions through distorted pixels [N, 2]."""
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    xy = cv2.undistortPoints(np.asarray(uv, np.float64).reshape(-1, 1, 2), camera.K, camera.dist, R=None, P=None, criteria=crit).reshape(-1, 2)
+    d = np.c_[xy, np.ones(len(xy))] @ camera.R  # R^T applied to camera-frame directions
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.broadcast_to(camera.centre, d.shape).copy(), d
+
+
+def lift_to_surface(scene, camera: Camera, uv: np.ndarray) -> np.ndarray:
+    """3D points [N, 3] where the camera rays through ``uv`` meet the surface (NaN: miss)."""
+    import open3d as o3d
+
+    out = np.full((len(uv), 3), np.nan)
+    ok = np.isfinite(uv).all(1)
+    if not ok.any():
+        return out
+    o, d = camera_rays(camera, uv[ok])
+    rays = o3d.core.Tensor(np.c_[o, d].astype(np.float32))
+    t = scene.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
+    hit = np.isfinite(t)
+    pts = o + d * t[:, None]
+    pts[~hit] = np.nan
+    out[ok] = pts
+    return out
+
+
+def _scene(vertices, faces):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
+    return scene
+
+
+def visible_markers(template: Template, vertices: np.ndarray, camera: Camera, *, tolerance_mm: float = 1.0) -> np.ndarray:
+    """Which markers of ``template`` at ``vertices`` the camera sees (not occluded, in frame)."""
+    P = template.marker_positions(vertices)
+    uv = camera.project(P)
+    w, h = camera.size
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    hit = lift_to_surface(_scene(vertices, template.faces), camera, uv)
+    near = np.linalg.norm(hit - P, axis=1) < tolerance_mm
+    return inside & near
+
+
+def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rotation and translation with ``dst ~ src @ R.T + t`` (Kabsch), NaN rows ignored."""
+    ok = np.isfinite(src).all(1) & np.isfinite(dst).all(1)
+    a, b = src[ok], dst[ok]
+    ca, cb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, cb - R @ ca
+
+
+def _read_surface(path: Path):
+    import open3d as o3d
+
+    m = o3d.io.read_triangle_mesh(str(path))
+    if len(m.vertices) == 0:
+        raise LipcapError(f"{path}: empty or unreadable surface")
+    if not m.has_vertex_normals():
+        m.compute_vertex_normals()
+    return np.asarray(m.vertices), np.asarray(m.triangles), np.asarray(m.vertex_normals)
+
+
+def _frames_with_surfaces(take: Path) -> list[int]:
+    d = take / "surfaces"
+    if not d.is_dir():
+        raise LipcapError(f"{d}: no surfaces: run 'lipcap reconstruct {take}' first")
+    frames = sorted(int(p.stem) for p in d.glob("[0-9]*.ply") if (d / f"{p.stem}.json").is_file())
+    if not frames:
+        raise LipcapError(f"{d}: no finished surface (a .ply with its .json)")
+    return frames
+
+
+def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
+                  use_markers: bool = True, iterations: int = 10, gate_px: float | None = None) -> dict:
+    """Register the template to every reconstructed frame of a take.
+
+    Parameters
+    ----------
+    take : path-like
+        A take folder with ``rig.yaml``, ``images/<colour camera>/`` and ``surfaces/``.
+    template : path-like
+        A template folder (:mod:`registration.layout`).
+    out : path-like, optional
+        The registered mesh sequence (``TAKE/registered`` by default).
+    jobs, executor
+        Marker detection runs per frame through ``executor`` (a local pool of
+        ``jobs`` processes by default).
+    use_markers : bool
+        Without markers the registration uses the geometry alone (a baseline:
+        surfaces do not pin tangential sliding).
+
+    Returns
+    -------
+    dict
+        ``frames``, ``out``, per-frame ``rms_data_mm`` and ``landmark_rms_mm``,
+        and the number of markers tracked per frame.
+    """
+    from tqdm import tqdm
+
+    take = Path(take)
+    out = Path(out) if out else take / "registered"
+    rig = read_rig(take / "rig.yaml")
+    tpl = read_template(template)
+    frames = _frames_with_surfaces(take)
+    colour = [c for c in rig.cameras.values() if c.kind == "colour"]
+    if not colour:
+        raise LipcapError(f"{take / 'rig.yaml'}: no colour camera to track markers in")
+    work = out.with_name(out.name + ".work")
+    work.mkdir(parents=True, exist_ok=True)
+    settings = {"template": str(Path(template).resolve()), "use_markers": use_markers, "iterations": iterations, "frames": frames}
+    if (work / "settings.json").is_file() and load_json(work / "settings.json") != settings:
+        import shutil
+
+        shutil.rmtree(work)
+        work.mkdir(parents=True)
+    save_json(work / "settings.json", settings)
+
+    # 1. detection, per frame and camera, through the executor
+    tracked = {}
+    for cam in colour:
+        paths = [take / "images" / cam.name / f"{f:06d}.png" for f in frames]
+        for p in paths:
+            if not p.is_file():
+                raise LipcapError(f"{p}: missing image of camera {cam.name}")
+        res = run_tasks(detect_frame, [{"path": str(p)} for p in paths], executor=executor, jobs=jobs,
+                        desc=f"markers {cam.name}", progress=progress)
+        for task, _, e in res:
+            if e is not None:
+                raise LipcapError(str(e)) if not isinstance(e, LipcapError) else e
+        dets = [r["dots"] for _, r, _ in res]
+        # 2. tracking from the layout projected at rest
+        pts = tpl.points
+        init = cam.project(tpl.marker_positions()[pts])
+        init[~visible_markers(tpl, tpl.vertices, cam)[pts]] = np.nan
+        g = gate_px if gate_px else max(3.0, 0.012 * cam.K[0, 0])
+        tracked[cam.name] = (track_markers(dets, init, gate_px=g), [r["contour"] for _, r, _ in res])
+        save_npy(work / f"markers_uv_{cam.name}.npy", tracked[cam.name][0])
+
+    # 3 + 4. lift and register, frame after frame, resuming from finished frames
+    X = None
+    contour_ids = tpl.contour
+    contour_rest = tpl.marker_positions()[contour_ids]
+    skin = tpl.groups.get("skin")
+    data_vertices = np.setdiff1d(skin if skin is not None else np.arange(len(tpl.vertices)),
+                                 tpl.groups.get("cavity", np.zeros(0, int)))
+    stats = []
+    markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
+    for k, f in enumerate(tqdm(frames, desc="register", disable=not progress, unit="frame", leave=False)):
+        done = work / f"{f:06d}.npy"
+        sv, sf, sn = _read_surface(take / "surfaces" / f"{f:06d}.ply")
+        scene = _scene(sv, sf)
+        lifted = []
+        curve = []
+        for cam in colour:
+            uv, contours = tracked[cam.name]
+            lifted.append(lift_to_surface(scene, cam, uv[k]))
+            if len(contours[k]):
+                curve.append(lift_to_surface(scene, cam, contours[k]))
+        with np.errstate(invalid="ignore"):
+            P3 = np.nanmean(np.stack(lifted), axis=0) if len(lifted) > 1 else lifted[0]
+        markers3d[k, tpl.points] = P3
+        curve = np.concatenate(curve) if curve else np.zeros((0, 3))
+        curve = curve[np.isfinite(curve).all(1)]
+        if done.is_file():
+            X = np.load(done, allow_pickle=False)
+            stats.append(json.loads((work / f"{f:06d}.json").read_text()))
+            continue
+        if X is None:  # first frame: rigid start from the markers (or the template as it is)
+            X = tpl.vertices.copy()
+            if use_markers and np.isfinite(P3).all(1).sum() >= 4:
+                R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
+                X = X @ R.T + t
+        info = {}
+        for _round in range(3 if use_markers else 1):
+            lm = None
+            if use_markers:
+                tri = [tpl.triangles[tpl.points]]
+                bary = [tpl.bary[tpl.points]]
+                pos = [P3]
+                if len(curve) and len(contour_ids):
+                    cur = tpl.marker_positions(X)[contour_ids]
+                    from scipy.spatial import cKDTree
+
+                    dist, j = cKDTree(curve).query(cur, distance_upper_bound=3.0)
+                    ok = np.isfinite(dist)
+                    tri.append(tpl.triangles[contour_ids][ok])
+                    bary.append(tpl.bary[contour_ids][ok])
+                    pos.append(curve[j[ok]])
+                lm = Landmarks(np.concatenate(tri), np.concatenate(bary), np.concatenate(pos))
+            X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm,
+                                          data_vertices=data_vertices, iterations=max(2, iterations // 3) if use_markers else iterations)
+        info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
+        save_npy(done, X)
+        save_json(work / f"{f:06d}.json", info)
+        stats.append(info)
+
+    # 5. the registered mesh sequence, published whole
+    take_meta = load_json(take / "take.json") if (take / "take.json").is_file() else {}
+    fps = float(take_meta.get("fps", 60.0))
+    sid = (take_meta.get("sentences") or [take.name])[0]
+    phn = take / "phones" / f"{sid}.phn"
+    with MeshSequenceWriter(out, tpl.faces, tpl.groups, fps=fps, meta={"source": str(take), "stage": "registration"}) as w:
+        w.begin_sentence(sid, phones=read_phn(phn) if phn.is_file() else ())
+        for k, f in enumerate(frames):
+            w.append(np.load(work / f"{f:06d}.npy", allow_pickle=False), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
+    return {"frames": frames, "out": str(out), "per_frame": stats}
+
+
+def register(sub) -> None:
+    """Add ``lipcap register``."""
+    p = sub.add_parser("register", help="track the markers and register the template to every reconstructed frame",
+                       description="Track the blue markers in the colour cameras with stable identities, lift them onto "
+                                   "each frame's reconstructed surface, and register the template mesh densely to every "
+                                   "frame: TAKE/registered/ (a mesh sequence in the template's topology).")
+    p.add_argument("take", help="take folder with rig.yaml, images/ and surfaces/")
+    p.add_argument("--template", required=True, help="template folder (mesh/ + markers.json)")
+    p.add_argument("-o", "--out", help="output mesh sequence (default TAKE/registered)")
+    p.add_argument("--jobs", type=int, help="worker processes for marker detection")
+    p.add_argument("--no-markers", action="store_true", help="geometry only (a baseline)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    def run(a):
+        s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers)
+        if a.json:
+            print(json.dumps(s))
+        else:
+            print(f"registered {len(s['frames'])} frames to {s['out']}")
+        return 0
+
+    p.set_defaults(func=run)
