@@ -202,21 +202,25 @@ def _lip_bulge(d, upper):
 
 
 def _grid_size(n_vertices: int) -> tuple[int, int]:
-    """Columns M (multiple of 4) and rings R with R*M + 1 == n_vertices if possible."""
+    """Columns M (a multiple of 4) and rings R: the smallest R*M + 1 >= n_vertices of good aspect.
+
+    Ties go to the aspect closest to the reference grid (71 rings x 60
+    columns). Idempotent: a face built for the count this returns has the
+    same grid, so ``build_face(n_vertices=len(sequence_vertices))`` rebuilds
+    the topology of any sequence the generator wrote.
+    """
     ratio = 71.0 / 60.0
     best = None
-    for m in range(16, int(np.sqrt(n_vertices)) * 2 + 8, 4):
-        if (n_vertices - 1) % m == 0:
-            r = (n_vertices - 1) // m
-            if r >= 14:
-                score = abs(np.log(r / m / ratio))
-                if score < 0.35 and (best is None or score < best[0]):
-                    best = (score, m, r)
-    if best is not None:
-        return best[1], best[2]
-    m = max(16, 4 * int(round(np.sqrt((n_vertices - 1) / ratio) / 4)))
-    r = max(14, int(np.ceil((n_vertices - 1) / m)))
-    return m, r
+    for m in range(16, 4 * int(np.sqrt(n_vertices)) + 8, 4):
+        r = max(14, -(-(n_vertices - 1) // m))
+        score = abs(np.log(r / m / ratio))
+        if score < 0.35:
+            key = (r * m, score)
+            if best is None or key < best[0]:
+                best = (key, m, r)
+    if best is None:  # pragma: no cover - every count >= 600 has a candidate
+        raise ValueError(f"no ring grid for {n_vertices} vertices")
+    return best[1], best[2]
 
 
 def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:

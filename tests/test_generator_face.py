@@ -23,10 +23,12 @@ def test_default_face_has_the_papers_vertex_count(face):
     assert face.vertices.dtype == np.float64
 
 
-def test_other_densities_meet_the_requested_count():
-    for n in (1200, 2500, 9000):
+def test_other_densities_meet_the_requested_count_and_rebuild_the_same_topology():
+    for n in (1000, 1200, 2500, 9000):
         f = build_face(n_vertices=n)
         assert n <= f.n_vertices <= n * 1.05
+        again = build_face(n_vertices=f.n_vertices)
+        assert np.array_equal(again.faces, f.faces)
 
 
 def test_face_has_adult_proportions(face):
