@@ -17,6 +17,8 @@ def register(rig_sub) -> None:
     p.add_argument("--out", required=True, help="output mesh-sequence folder")
     p.add_argument("--vertices", type=int, default=4261, help="mesh vertex count (default 4261, the paper's)")
     p.add_argument("--overwrite", action="store_true", help="regenerate even if OUT already holds this recording")
+    p.add_argument("--plot", default=None, metavar="PNG",
+                   help="also draw the first sentence (trajectories, phone labels, phase portrait) to this PNG")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_speech)
@@ -35,11 +37,17 @@ def _speech(args) -> int:
     seq = MeshSequence(out)
     summary = {"out": str(out), "frames": seq.n_frames, "vertices": seq.n_vertices, "sentences": len(seq.sentences),
                "seconds_of_speech": seq.n_frames / seq.fps, "wall_seconds": round(time.perf_counter() - t0, 2)}
+    if args.plot:
+        from sample_rigs.speech_plot import plot_sentence
+
+        summary["plot"] = str(plot_sentence(seq, args.plot))
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"wrote {summary['frames']} frames ({summary['seconds_of_speech']:.1f} s, {summary['sentences']} sentences) "
               f"of a {summary['vertices']}-vertex face to {out}")
+        if args.plot:
+            print(f"plotted the first sentence to {summary['plot']}")
     return 0
 
 

@@ -66,6 +66,15 @@ def test_rig_speech_command_writes_and_reports(tmp_path, capsys):
     assert summary["frames"] == seq.n_frames >= 180 and summary["vertices"] == seq.n_vertices
 
 
+def test_rig_speech_plot_writes_a_png_of_the_first_sentence(tmp_path, capsys):
+    png = tmp_path / "first.png"
+    rc = main(["rig", "speech", "--seconds", "2", "--vertices", "1000", "--out", str(tmp_path / "s"), "--plot", str(png),
+               "--no-progress"])
+    assert rc == 0
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20000
+
+
 def test_rig_speech_command_rejects_bad_input_with_one_line(tmp_path, capsys):
     rc = main(["rig", "speech", "--seconds", "-1", "--out", str(tmp_path / "s"), "--no-progress"])
     err = capsys.readouterr().err.strip()
