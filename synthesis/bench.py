@@ -6,8 +6,9 @@ the generated 8-minute set: target choice, the fixed-length Viterbi through
 the targets, the inverse map and the meshes (training frames read from the
 sources). ``realtime_factor`` is frames produced per second of wall time
 divided by 60. Baselines in the same run: the same paths with a dense
-``K x K`` Viterbi (what the sparse edge-vectorised pass buys), the numba
-forward pass, and the paper's 3-D inverse map.
+``K x K`` Viterbi (what the sparse edge-vectorised pass buys), the NumPy
+forward pass instead of the compiled one (what numba buys), the paper's 3-D
+inverse map and linear interpolation in X.
 
 Evaluation: every method on the held-out sentences with phone mid-point
 targets (see :mod:`synthesis.evaluate`).
@@ -121,7 +122,7 @@ def run_bench(args) -> int:
             targets = [tm.targets(u, 180) for u in utterances]
             # warm up (numba compile, page cache) outside the timings
             synth.synthesise(targets[0], "default")
-            nb = Synthesiser(backend="numba").fit(space)
+            nb = Synthesiser(backend="numpy").fit(space)
             nb._maps = synth._maps
             nb.synthesise(targets[0], "default")
 
@@ -136,13 +137,17 @@ def run_bench(args) -> int:
 
             frames = 180 * len(utterances)
             reps = max(1, args.repeats)
+            from threadpoolctl import threadpool_limits
+
+            blas = threadpool_limits(limits=1)  # small matrix products: one BLAS thread avoids thrashing
             s_default = timed(lambda u, tg: synth.synthesise(tm.targets(u, 180), "default"), reps)
             s_numba = timed(lambda u, tg: nb.synthesise(tm.targets(u, 180), "default"), reps)
             s_paper = timed(lambda u, tg: synth.synthesise(tg, "paper"), reps)
             s_linx = timed(lambda u, tg: synth.synthesise(tg, "linear_x"), reps)
             s_path = timed(lambda u, tg: synth.state_path(tg), reps)
+            blas.restore_original_limits()
             result["realtime_factor"] = frames / s_default / 60.0
-            result["realtime_factor_numba_viterbi"] = frames / s_numba / 60.0
+            result["realtime_factor_numpy_viterbi_baseline"] = frames / s_numba / 60.0
             result["realtime_factor_paper"] = frames / s_paper / 60.0
             result["realtime_factor_linear_x_baseline"] = frames / s_linx / 60.0
             result["synthesis_seconds_per_3s_utterance"] = s_default / len(utterances)

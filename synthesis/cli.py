@@ -44,7 +44,7 @@ def register(sub) -> None:
     e.add_argument("--plots", metavar="DIR", help="write Fig. 3-style PNG plots here")
     e.add_argument("--max-sentences", type=int, default=None, help="evaluate only the first N held-out sentences")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--backend", default="numpy", choices=["numpy", "numba"], help="Viterbi forward pass")
+    p.add_argument("--backend", default="numba", choices=["numba", "numpy"], help="Viterbi: compiled segments or the NumPy forward pass")
     p.set_defaults(func=_dispatch)
 
 

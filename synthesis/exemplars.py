@@ -22,6 +22,53 @@ from scipy.spatial import cKDTree
 __all__ = ["TransitionExemplars"]
 
 
+_KERNEL = None
+
+
+def _kernel():
+    global _KERNEL
+    if _KERNEL is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def seg(cptr, cand, Y3, C, fs, Fx, Y, a, b, n, max_w, h2):  # pragma: no cover - compiled
+            N = fs.size
+            lo, hi = cptr[a], cptr[a + 1]
+            idx = np.empty(hi - lo, np.int64)
+            d2 = np.empty(hi - lo)
+            m = 0
+            for j in range(lo, hi):
+                i = cand[j]
+                if i + n < N and fs[i + n] == fs[i]:
+                    dd = 0.0
+                    for c in range(Y3.shape[1]):
+                        dd += (Y3[i, c] - C[a, c]) ** 2 + (Y3[i + n, c] - C[b, c]) ** 2
+                    idx[m] = i
+                    d2[m] = dd
+                    m += 1
+            fx = np.zeros((n + 1, Fx.shape[1]))
+            y = np.zeros((n + 1, Y.shape[1]))
+            if m == 0:
+                return fx, y, 0.0
+            order = np.argsort(d2[:m])[:max_w]
+            dmin = d2[order[0]]
+            w = np.exp(-(d2[order] - dmin) / h2)
+            sw = w.sum()
+            m_eff = sw * sw / (w * w).sum()
+            for r in range(order.size):
+                i = idx[order[r]]
+                wr = w[r] / sw
+                for t in range(n + 1):
+                    for c in range(Fx.shape[1]):
+                        fx[t, c] += wr * Fx[i + t, c]
+                    for c in range(Y.shape[1]):
+                        y[t, c] += wr * Y[i + t, c]
+            return fx, y, m_eff
+
+        _KERNEL = seg
+    return _KERNEL
+
+
 class TransitionExemplars:
     """Kernel-weighted recorded windows between pairs of timed state targets.
 
@@ -85,18 +132,40 @@ class TransitionExemplars:
         members = [np.asarray(m, np.int64) for m in members]
         near = tree.query(C, k=min(self.n_near, K))[1].reshape(K, -1)
         self.candidates_ = [np.sort(np.concatenate([members[j] for j in near[k]])) for k in range(K)]
+        self._cptr = np.r_[0, np.cumsum([c.size for c in self.candidates_])].astype(np.int64)
+        self._cand = np.concatenate(self.candidates_).astype(np.int64) if K else np.zeros(0, np.int64)
         self.Y3_ = np.asarray(space.Y, np.float64)[:, : self.dims]
         self.Y_ = np.asarray(space.Y, np.float32)
-        self.Fx_ = np.asarray(space.Fx, np.float32)
-        self.fs_ = np.asarray(space.frame_sentence)
+        k = getattr(space, "n_mesh_components", space.Fx.shape[1])
+        self.n_x_ = int(k)
+        self.Fx_ = np.ascontiguousarray(np.asarray(space.Fx, np.float32)[:, :k])
+        self.fs_ = np.ascontiguousarray(np.asarray(space.frame_sentence, np.int64))
         return self
 
     def segment(self, a: int, b: int, n: int):
         """Weighted mean recorded window from state ``a`` to state ``b`` over ``n`` steps.
 
+        Compiled (numba); :meth:`segment_numpy` is the same computation in NumPy.
+
         Returns
         -------
-        fx : ndarray [n + 1, k] or None
+        fx : ndarray [n + 1, n_x_] or None
+        y : ndarray [n + 1, dY] or None
+        m_eff : float
+        """
+        fx, y, m = _kernel()(self._cptr, self._cand, self.Y3_, self.centres_, self.fs_, self.Fx_, self.Y_,
+                             int(a), int(b), int(n), int(self.max_windows), float(self.h_ ** 2))
+        if m <= 0:
+            return None, None, 0.0
+        return fx.astype(np.float32), y.astype(np.float32), float(m)
+
+    def segment_numpy(self, a: int, b: int, n: int):
+        """Weighted mean recorded window from state ``a`` to state ``b`` over ``n`` steps (NumPy).
+
+        Returns
+        -------
+        fx : ndarray [n + 1, n_x_] or None
+            (the leading ``space.n_mesh_components`` columns of ``F^x``)
         y : ndarray [n + 1, dY] or None
         m_eff : float
             Effective number of windows (0 when none matched).
@@ -128,18 +197,19 @@ class TransitionExemplars:
         Parameters
         ----------
         targets : Targets
-        line_x, line_y : array [n_frames, k], [n_frames, dY]
+        line_x, line_y : array [n_frames, >= n_x_], [n_frames, dY]
             The straight lines between the targets' shapes / points (held
             before the first and after the last target).
 
         Returns
         -------
-        fx : ndarray [n_frames, k] float32
+        fx : ndarray [n_frames, k] float32 (the width of ``line_x``)
         y : ndarray [n_frames, dY] float32
         matched : float
             Fraction of segments with at least one recorded window.
         """
-        fx = np.array(line_x, np.float64)
+        full = np.array(line_x, np.float64)
+        fx = full[:, : self.n_x_].copy()
         y = np.array(line_y, np.float64)
         acc_x = np.zeros_like(fx)
         acc_y = np.zeros_like(y)
@@ -163,4 +233,5 @@ class TransitionExemplars:
         on = cnt > 0
         fx[on] = acc_x[on] / cnt[on, None]
         y[on] = acc_y[on] / cnt[on, None]
-        return fx.astype(np.float32), y.astype(np.float32), hits / max(1, f.size - 1)
+        full[:, : self.n_x_] = fx  # components past n_x_ (negligible variance) stay on the line
+        return full.astype(np.float32), y.astype(np.float32), hits / max(1, f.size - 1)

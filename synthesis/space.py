@@ -70,8 +70,12 @@ class SynthesisSpace:
     training_phones: list = field(default_factory=list)
     centres: np.ndarray | None = None
     transition_counts: object = None
+    explained_variance: np.ndarray | None = None
     fps: float = 60.0
     source: str = ""
+
+    #: Fraction of the recovered X variance the meshes of ``meshes_from_x`` keep.
+    MESH_VARIANCE = 1.0 - 1e-6
 
     def __post_init__(self):
         self.Y = np.asarray(self.Y)
@@ -86,6 +90,13 @@ class SynthesisSpace:
         if self.centres is None:
             self.centres = self.state_means(self.Y)
         self.n_vertices = int(np.asarray(self.mean).size // 3)
+        k = self.Fx.shape[1]
+        if self.explained_variance is not None and np.size(self.explained_variance) >= 1:
+            ev = np.asarray(self.explained_variance, np.float64)[:k]
+            c = np.cumsum(ev) / max(ev.sum(), 1e-300)
+            k = int(min(k, np.searchsorted(c, self.MESH_VARIANCE) + 1))
+        self.n_mesh_components = max(1, k)
+        self._basis = None
 
     @property
     def n_frames(self) -> int:
@@ -113,10 +124,21 @@ class SynthesisSpace:
         return cKDTree(C).query(Y[:, : C.shape[1]])[1].astype(np.int64)
 
     def meshes_from_x(self, Fx) -> np.ndarray:
-        """``mean + Fx @ components`` as [n, V, 3] float32."""
+        """``mean + Fx @ components`` as [n, V, 3] float32.
+
+        Only the leading ``n_mesh_components`` components are used: those
+        holding all but 1e-6 of the recovered variance of X (all of them
+        without ``explained_variance``); the rest change a mesh by less than
+        the float32 rounding of its coordinates in practice and cost most of
+        the time.
+        """
         Fx = np.atleast_2d(np.asarray(Fx, np.float32))
-        k = Fx.shape[1]
-        out = Fx @ np.asarray(self.components[:k], np.float32) + np.asarray(self.mean, np.float32)
+        k = min(Fx.shape[1], self.n_mesh_components)
+        if self._basis is None or self._basis[0].shape[0] != k:
+            self._basis = (np.ascontiguousarray(np.asarray(self.components[:k], np.float32)),
+                           np.asarray(self.mean, np.float32).ravel())
+        B, mu = self._basis
+        out = np.ascontiguousarray(Fx[:, :k]) @ B + mu
         return out.reshape(Fx.shape[0], -1, 3)
 
     def read_frames(self, indices) -> np.ndarray:
@@ -204,6 +226,7 @@ def from_manifold(model, *, source: str = "") -> SynthesisSpace:
         training_phones=_phones_of_sources(model),
         centres=getattr(model, "centers_", None),
         transition_counts=getattr(model, "transition_counts_", None),
+        explained_variance=getattr(model, "explained_variance_", None),
         fps=float(getattr(model, "fps_", 60.0) or 60.0),
         source=source,
     )

@@ -128,8 +128,9 @@ class Synthesiser:
         Standard deviation in frames of a Gaussian smoothing the state-path
         trajectory in Y of ``paper`` and ``posterior`` over the state
         discretisation (0: none, the paper's method as published).
-    backend : {"numpy", "numba"}
-        Viterbi forward pass.
+    backend : {"numba", "numpy"}, default "numba"
+        Viterbi segments compiled with numba, or the NumPy edge-vectorised
+        forward pass (``np.maximum.reduceat``); the same paths.
     default_meshes : {"x", "frames"}, default "x"
         How the ``posterior`` method builds meshes from its inverse-map
         weights: the weighted training ``F^x`` through the PCA basis
@@ -153,7 +154,7 @@ class Synthesiser:
     The paper, section 4 ("Trajectory Synthesis").
     """
 
-    def __init__(self, *, smoothing: float = 0.05, inverse_dims: int = 8, smooth_sigma: float = 0.0, backend: str = "numpy",
+    def __init__(self, *, smoothing: float = 0.05, inverse_dims: int = 8, smooth_sigma: float = 0.0, backend: str = "numba",
                  default_meshes: str = "x", min_weight: float = 1e-3):
         self.smoothing = smoothing
         self.inverse_dims = inverse_dims

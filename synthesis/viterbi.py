@@ -16,7 +16,7 @@ import numpy as np
 
 from lipcap.errors import LipcapError
 
-__all__ = ["fixed_length_path", "chain_path", "target_posteriors", "PathResult", "forward_numpy", "forward_numba"]
+__all__ = ["fixed_length_path", "chain_path", "target_posteriors", "segment_path_numba", "PathResult", "forward_numpy", "forward_numba"]
 
 NEG_INF = -np.inf
 
@@ -131,7 +131,7 @@ def fixed_length_path(model, start, end, n_steps, *, backend="numpy", end_cost=N
     n_steps : int
         Number of transitions (the path has ``n_steps + 1`` states).
     backend : {"numpy", "numba"}
-    end_cost : array [K], optional
+    end_cost : array [K] or callable returning one, optional
         Used only when ``end`` is a state that cannot be reached in exactly
         ``n_steps``: the path then ends at the reachable state of least
         ``end_cost`` (e.g. the distance of each state's centre to the target's
@@ -185,6 +185,8 @@ def fixed_length_path(model, start, end, n_steps, *, backend="numpy", end_cost=N
             score = np.full(K, NEG_INF)
             score[e] = last[e]
         else:
+            if callable(end_cost):
+                end_cost = end_cost()
             cost = np.asarray(end_cost, np.float64) if end_cost is not None else np.zeros(K)
             score = np.where(np.isfinite(last), -cost * 1e6 + last, NEG_INF)
             fallbacks.append({"target": e, "steps": n_steps})
@@ -261,9 +263,17 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
         out[0] = cur
     for i in range(1, ts.size):
         n = int(tf[i] - tf[i - 1])
+        if backend == "numba":
+            fast = segment_path_numba(model, cur, int(ts[i]), n)
+            if fast is not None:
+                out[tf[i - 1] : tf[i] + 1] = fast[0]
+                logp += fast[1]
+                cur = int(ts[i])
+                continue
         cost = None
         if centres is not None:
-            cost = np.linalg.norm(np.asarray(centres) - np.asarray(centres)[ts[i]], axis=1)
+            C = np.asarray(centres)
+            cost = (lambda C=C, b=int(ts[i]): np.linalg.norm(C - C[b], axis=1))
         r = fixed_length_path(model, cur, int(ts[i]), n, backend=backend, end_cost=cost)
         for fb in r.fallbacks:
             fb["segment"] = i - 1
@@ -338,3 +348,56 @@ def target_posteriors(model, target_states, target_frames, n_frames) -> np.ndarr
         s = gt.sum()
         g[t] = gt / s if s > 0 else al[t]
     return g
+
+
+_segment_kernel = None
+
+
+def _get_segment_kernel():
+    global _segment_kernel
+    if _segment_kernel is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def segment(indptr, src, logp, a, b, n):  # pragma: no cover - compiled
+            K = indptr.size - 1
+            delta = np.full((n + 1, K), -np.inf)
+            delta[0, a] = 0.0
+            for t in range(1, n + 1):
+                for k in range(K):
+                    best = -np.inf
+                    for e in range(indptr[k], indptr[k + 1]):
+                        v = delta[t - 1, src[e]] + logp[e]
+                        if v > best:
+                            best = v
+                    delta[t, k] = best
+            path = np.empty(n + 1, np.int64)
+            if not np.isfinite(delta[n, b]):
+                return path, -np.inf, False
+            path[n] = b
+            for t in range(n, 0, -1):
+                k = path[t]
+                best = -np.inf
+                arg = -1
+                for e in range(indptr[k], indptr[k + 1]):
+                    v = delta[t - 1, src[e]] + logp[e]
+                    if v > best:
+                        best = v
+                        arg = src[e]
+                path[t - 1] = arg
+            return path, delta[n, b], True
+
+        _segment_kernel = segment
+    return _segment_kernel
+
+
+def segment_path_numba(model, a, b, n):
+    """One fixed-length segment ``a -> b`` in ``n`` steps, forward and backtrace compiled.
+
+    Returns ``(states, log_probability)`` or ``None`` when ``b`` is out of
+    reach (the caller then takes the documented fallback). Same result as
+    :func:`fixed_length_path`, without its per-call NumPy overhead.
+    """
+    indptr, src, logp = model.incoming
+    path, lp, ok = _get_segment_kernel()(indptr, src, logp, int(a), int(b), int(n))
+    return (path, float(lp)) if ok else None

@@ -46,3 +46,16 @@ def test_unmatched_segments_fall_back_to_the_line_and_windows_never_cross_senten
     fx, y, matched = ex.trajectory(tg, lx, ly)
     assert matched == 0.0
     np.testing.assert_allclose(fx, lx, atol=1e-6)
+
+
+def test_compiled_segment_equals_the_numpy_reference():
+    space, x, labels = _periodic_space()
+    rng = np.random.default_rng(0)
+    space.Y = space.Y + rng.normal(scale=0.05, size=space.Y.shape)  # break ties between windows
+    ex = TransitionExemplars(max_windows=16).fit(space, space.centres)
+    for a, b, n in [(0, 5, 10), (3, 9, 7), (12, 2, 12)]:
+        f1, y1, m1 = ex.segment(a, b, n)
+        f2, y2, m2 = ex.segment_numpy(a, b, n)
+        np.testing.assert_allclose(f1, f2, atol=1e-5)
+        np.testing.assert_allclose(y1, y2, atol=1e-5)
+        assert m1 == np.float64(m2) or abs(m1 - m2) < 1e-6

@@ -106,22 +106,26 @@ def test_viterbi_equals_hmmlearn_with_endpoint_forcing_emissions():
         assert m.log_probability(ref_path) == pytest.approx(ours.log_probability, abs=1e-7)
 
 
-def test_chain_path_hits_every_target_on_its_frame():
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_chain_path_hits_every_target_on_its_frame(backend):
     m, labels, _ = _random_model(20, 2000, 4, smoothing=0.5)
     frames = np.array([3, 9, 17, 22, 30])
     states = labels[[100, 108, 116, 121, 129]]
-    r = chain_path(m, states, frames, 40)
+    r = chain_path(m, states, frames, 40, backend=backend)
+    ref = chain_path(m, states, frames, 40, backend="numpy")
+    assert r.log_probability == pytest.approx(ref.log_probability, abs=1e-9)
     assert r.states.size == 40
     np.testing.assert_array_equal(r.states[frames], states)
     assert not r.fallbacks
     assert m.log_probability(r.states) == pytest.approx(r.log_probability, abs=1e-8)
 
 
-def test_unreachable_target_falls_back_to_nearest_reachable_state():
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_unreachable_target_falls_back_to_nearest_reachable_state(backend):
     # a chain 0 -> 1 -> 2 -> 3 -> 4 with self-loops: 4 is 4 steps from 0
     labels = np.array([0, 0, 1, 1, 2, 2, 3, 3, 4, 4])
     m = TransitionModel(smoothing=0.0).fit(labels, n_states=5)
     centres = np.arange(5.0)[:, None]
-    r = chain_path(m, [0, 4], [0, 2], 3, centres=centres)
+    r = chain_path(m, [0, 4], [0, 2], 3, centres=centres, backend=backend)
     assert r.fallbacks and r.fallbacks[0]["target"] == 4 and r.fallbacks[0]["reached"] == 2
     np.testing.assert_array_equal(r.states, [0, 1, 2])
