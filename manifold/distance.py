@@ -41,61 +41,89 @@ from ._blas import eigh, qr, single_thread
 __all__ = ["pairwise_distances", "distance_matrix", "top_eigenpairs", "TaskSpace", "procrustes_error"]
 
 
-_FINISH = None
+_KERNEL = None
 
 
-def _finish_kernel():
+def _distance_kernel():
     import numba
 
-    @numba.njit(parallel=True, cache=True)
-    def finish(dot, sa, sb, out):
-        # out = sqrt(max(|a|^2 + |b|^2 - 2 a.b, 0)), one pass over the block
-        n, m = dot.shape
-        for i in numba.prange(n):
+    @numba.njit(cache=True, nogil=True)
+    def kernel(A, B, sa, sb, out, colsum):
+        # out[i, j] = sqrt(max(|a_i|^2 + |b_j|^2 - 2 a_i.b_j, 0)) in float64 arithmetic,
+        # written once in out's dtype; colsum[j] += out[i, j]; returns sum of out^2.
+        # G has few columns (2 n_x), so the dot products are computed here rather
+        # than by BLAS: one pass over the output, no float64 temporary block.
+        n, d = A.shape
+        m = B.shape[0]
+        sq = 0.0
+        for i in range(n):
             for j in range(m):
-                d2 = sa[i] + sb[j] - 2.0 * dot[i, j]
-                out[i, j] = np.sqrt(d2) if d2 > 0.0 else 0.0
+                dot = 0.0
+                for k in range(d):
+                    dot += A[i, k] * B[j, k]
+                d2 = sa[i] + sb[j] - 2.0 * dot
+                v = np.sqrt(d2) if d2 > 0.0 else 0.0
+                out[i, j] = v
+                w = np.float64(out[i, j])
+                colsum[j] += w
+                sq += w * w
+        return sq
 
-    return finish
+    return kernel
 
 
-def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float32, progress: bool = False, desc: str = "distances"):
+def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float32, progress: bool = False,
+                       desc: str = "distances", stats: bool = False):
     """Euclidean distances between the rows of A [n, d] and B [m, d], in blocks.
 
-    Computed in float64 with the Gram trick per block of rows of A (the
-    products by BLAS, the rest fused in one numba pass), stored as ``dtype``
-    (float32 by default).
+    Computed in float64 with the Gram identity ``|a|^2 + |b|^2 - 2 a.b`` (a
+    numba kernel, one pass over the output) and stored as ``dtype`` (float32
+    by default).
+
+    Returns
+    -------
+    out : ndarray [n, m]
+    colmean, sumsq : ndarray [m] float64, float
+        Only with ``stats``: the column means and the sum of squares of the
+        stored values, accumulated in float64 in the same pass.
     """
     from tqdm import tqdm
 
-    global _FINISH
-    if _FINISH is None:
-        _FINISH = _finish_kernel()
-    A = np.asarray(A, np.float64)
-    B = np.asarray(B, np.float64)
+    global _KERNEL
+    if _KERNEL is None:
+        _KERNEL = _distance_kernel()
+    A = np.ascontiguousarray(A, np.float64)
+    B = np.ascontiguousarray(B, np.float64)
     if out is None:
         out = np.empty((A.shape[0], B.shape[0]), dtype)
     bsq = np.einsum("ij,ij->i", B, B)
+    colsum = np.zeros(B.shape[0])
+    sumsq = 0.0
     with tqdm(total=A.shape[0], desc=desc, unit="row", disable=not progress, leave=False) as bar:
         for a in range(0, A.shape[0], block_size):
             Ab = A[a : a + block_size]
-            dot = Ab @ B.T
-            dst = out[a : a + Ab.shape[0]]
-            if dst.flags.c_contiguous:
-                _FINISH(dot, np.einsum("ij,ij->i", Ab, Ab), bsq, dst)
-            else:  # pragma: no cover - strided output
-                tmp = np.empty(dot.shape, out.dtype)
-                _FINISH(dot, np.einsum("ij,ij->i", Ab, Ab), bsq, tmp)
-                dst[...] = tmp
+            sumsq += _KERNEL(Ab, B, np.einsum("ij,ij->i", Ab, Ab), bsq, out[a : a + Ab.shape[0]], colsum)
             bar.update(Ab.shape[0])
+    if stats:
+        return out, colsum / max(A.shape[0], 1), sumsq
     return out
 
 
-def distance_matrix(G, *, block_size: int = 1024, progress: bool = False):
-    """The symmetric n x n euclidean distance matrix of the rows of G, float32."""
-    D = pairwise_distances(G, G, block_size=block_size, progress=progress, desc="distance matrix")
+def distance_matrix(G, *, block_size: int = 1024, progress: bool = False, stats: bool = False):
+    """The symmetric n x n euclidean distance matrix of the rows of G, float32.
+
+    With ``stats`` also its column means and sum of squares (see
+    :func:`pairwise_distances`). The Gram identity leaves rounding residue
+    on the diagonal; it is set to exactly 0 and the statistics corrected.
+    """
+    D, colmean, sumsq = pairwise_distances(G, G, block_size=block_size, progress=progress, desc="distance matrix",
+                                           stats=True)
+    diag = np.diagonal(D).astype(np.float64).copy()
     np.fill_diagonal(D, 0.0)
-    return D
+    n = D.shape[0]
+    colmean = colmean - diag / max(n, 1)
+    sumsq = sumsq - float(diag @ diag)
+    return (D, colmean, sumsq) if stats else D
 
 
 def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: int = 200, tol: float = 1e-10,
@@ -248,10 +276,9 @@ class TaskSpace:
 
     def _fit_exact(self, G, k, keep):
         n = G.shape[0]
-        D = distance_matrix(G, block_size=self.block_size, progress=self.progress)
+        D, m, sq = distance_matrix(G, block_size=self.block_size, progress=self.progress, stats=True)
         self.reference_ = G
         if self.method == "pca":
-            m = D.mean(axis=0, dtype=np.float64)
 
             def matmat(X):  # D J D X, D symmetric
                 P = D @ X.astype(np.float32)
@@ -268,9 +295,6 @@ class TaskSpace:
                 start = (D @ (YL - YL.mean(0)).astype(np.float32)).astype(np.float64)
             w, V, it = top_eigenpairs(matmat, n, k, tol=self.tol, max_iter=self.max_iter, start=start,
                                       random_state=self.random_state, progress=self.progress)
-            sq = 0.0
-            for a in range(0, n, self.block_size):
-                sq += float(np.einsum("ij,ij->", D[a : a + self.block_size], D[a : a + self.block_size], dtype=np.float64))
             self.total_variance_ = (sq - n * float(m @ m)) / (n - 1)
             self.eigenvalues_ = np.maximum(w, 0) / (n - 1)
             self.centre_ = m

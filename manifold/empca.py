@@ -13,8 +13,9 @@ k x k or 3V x k is accumulated in float64.
   the same algorithm as scikit-learn's randomized solver, but one pass per
   power iteration and out-of-core.
 
-Both end with a Rayleigh-Ritz pass that rotates the basis onto the principal
-axes and returns the projections ``Fx`` of the training frames.
+Both end with a Rayleigh-Ritz step on the last pass's sums that rotates the
+basis onto the principal axes; the projections ``Fx`` of the training frames
+come from that pass, the leading ones recomputed in float64.
 """
 
 from __future__ import annotations
@@ -82,52 +83,65 @@ def _random_start(D, k, random_state):
 
 
 def _pass_products(blocks, C32, progress, desc, n, sum_squares=True):
-    """One pass: S = Y^T (Y C) and (optionally) the total sum of squares of Y."""
+    """One pass: S = Y^T (Y C), the projections Z = Y C (float32) and the sum of squares of Y."""
     from tqdm import tqdm
 
     S = np.zeros((C32.shape[0], C32.shape[1]))
+    Z = np.empty((n, C32.shape[1]), np.float32)
     ss = 0.0
     with tqdm(total=n, desc=desc, unit="frame", disable=not progress, leave=False) as bar:
-        for _, Yb in blocks():
-            Z = Yb @ C32
-            S += Yb.T @ Z
+        for a, Yb in blocks():
+            Zb = Yb @ C32
+            Z[a : a + Yb.shape[0]] = Zb
+            S += Yb.T @ Zb
             if sum_squares:
                 ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
             bar.update(Yb.shape[0])
-    return S, ss
+    return S, ss, Z
 
 
-def _ritz(blocks, Q, n, progress):
-    """Final pass: project on the orthonormal basis Q [D, p], rotate to principal axes.
+def _finish(blocks, Q, w, W, Z, n, k, exact, progress):
+    """Principal axes from the Ritz pairs of the last pass, and the projections.
 
-    The projections are computed in float64 so that they equal, to rounding,
+    ``Q W`` are the Ritz vectors in the span of the last pass's basis Q, ``Z
+    = Y Q`` its float32 projections, so ``Z W`` projects on the axes with no
+    further pass. The leading ``exact`` columns (an int, or a float: those
+    holding that fraction of the recovered variance) are recomputed in
+    float64 in one light pass, so that they equal, to rounding,
     ``(frame - mean) @ components.T`` computed later for a single frame.
     """
     from tqdm import tqdm
 
-    Z = np.empty((n, Q.shape[1]))
-    T = np.zeros((Q.shape[1], Q.shape[1]))
-    with tqdm(total=n, desc="pca: project", unit="frame", disable=not progress, leave=False) as bar:
-        for a, Yb in blocks():
-            Zb = Yb.astype(np.float64) @ Q
-            Z[a : a + Yb.shape[0]] = Zb
-            T += Zb.T @ Zb
-            bar.update(Yb.shape[0])
-    w, W = eigh(T)
-    order = np.argsort(w)[::-1]
-    w, W = w[order], W[:, order]
-    comps = (Q @ W).T
-    # deterministic signs: largest-magnitude loading positive (as scikit-learn's svd_flip)
-    sgn = np.sign(comps[np.arange(comps.shape[0]), np.abs(comps).argmax(1)])
+    comps = (Q @ W[:, :k]).T
+    sgn = np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])
     sgn[sgn == 0] = 1
     comps *= sgn[:, None]
-    W = W * sgn
-    return comps, np.maximum(w, 0) / max(n - 1, 1), Z @ W
+    proj = (Z.astype(np.float64) @ W[:, :k]) * sgn
+    var = np.maximum(w[:k], 0) / max(n - 1, 1)
+    if exact:
+        ne = int(exact) if isinstance(exact, (int, np.integer)) and not isinstance(exact, bool) else _n_holding(var, float(exact))
+        ne = max(0, min(k, ne))
+        if ne:
+            C = np.ascontiguousarray(comps[:ne].T)
+            with tqdm(total=n, desc="pca: project", unit="frame", disable=not progress, leave=False) as bar:
+                for a, Yb in blocks():
+                    proj[a : a + Yb.shape[0], :ne] = Yb.astype(np.float64) @ C
+                    bar.update(Yb.shape[0])
+    return comps, var, proj
 
 
 def _n_holding(var, fraction):
+    # the same count as manifold.gmatrix.n_holding
     c = np.cumsum(var) / max(var.sum(), 1e-300)
-    return int(min(len(var), np.searchsorted(c, fraction) + 1))
+    return int(min(len(var), np.searchsorted(c, fraction - 1e-12) + 1))
+
+
+def _ritz_rotation(Q, S):
+    """Ritz values (decreasing) and rotation W of Y^T Y in span(Q), Q orthonormal, S = Y^T Y Q."""
+    T = Q.T @ S
+    w, W = eigh(0.5 * (T + T.T))
+    order = np.argsort(w)[::-1]
+    return w[order], W[:, order]
 
 
 def _ritz_from_products(C, S, orthonormal=False):
@@ -156,7 +170,7 @@ def _converged(prev, cur, m, tol):
 
 
 def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 1e-4, fraction: float = 0.99,
-           random_state=0, progress: bool = False) -> PCAResult:
+           exact=0.99, random_state=0, progress: bool = False) -> PCAResult:
     """Principal components by the EM algorithm for PCA (zero-noise limit).
 
     Parameters
@@ -172,6 +186,10 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
         estimates of the subspace of the components holding ``fraction`` of the
         recovered variance falls below ``tol``.
     fraction : float
+    exact : int or float
+        Projections computed in float64 (one light extra pass) for this many
+        leading components, or for those holding this fraction of the
+        recovered variance; the others come from the last pass in float32.
     random_state : int
 
     Returns
@@ -184,10 +202,11 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
     the E step solves for the latent coordinates ``X = Y C (C^T C)^-1`` and the
     M step re-estimates ``C = Y^T X (X^T X)^-1``. Both sums over frames are
     accumulated in one pass per iteration. The span of C converges to the
-    principal subspace. C is re-orthonormalised after every M step (the
-    span, which is all EM defines, is unchanged, and the right factor
-    ``(X^T X)^-1``, singular on data of lower rank than k, is not formed).
-    A last Rayleigh-Ritz pass rotates the basis onto the principal axes. The convergence check uses the Ritz
+    principal subspace. C is kept orthonormal (the span, which is all EM
+    defines, is unchanged; then ``(C^T C)^-1 = I``, and the M step's right
+    factor ``(X^T X)^-1``, singular on data of lower rank than k, is not
+    formed). The Rayleigh-Ritz step of the last pass rotates the basis onto
+    the principal axes. The convergence check uses the Ritz
     vectors of each iterate, obtained from the M-step sums at no extra pass.
 
     References
@@ -198,44 +217,34 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
 
     n, D = blocks.n_samples, blocks.n_features
     k = int(min(n_components, n, D))
-    C = _random_start(D, k, random_state)
+    C, _ = qr(_random_start(D, k, random_state))
     prev = None
     converged = False
     it = 0
     ss = 0.0
     for it in range(1, max_iter + 1):
-        with single_thread():
-            M = np.linalg.inv(C.T @ C)
-        CM = np.ascontiguousarray(C @ M, dtype=np.float32)  # E step X_b = Y_b C (C^T C)^-1
-        YtX = np.zeros((D, k))
-        with tqdm(total=n, desc=f"em-pca {it}", unit="frame", disable=not progress, leave=False) as bar:
-            for _, Yb in blocks():
-                Xb = Yb @ CM
-                YtX += Yb.T @ Xb
-                if it == 1:
-                    ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
-                bar.update(Yb.shape[0])
-        # Ritz vectors of the current iterate: Y^T Y C = YtX M^-1
-        with single_thread():
-            Minv = np.linalg.inv(M)
-        w, V = _ritz_from_products(C, YtX @ Minv)
+        # E step: X = Y C (C^T C)^-1 = Y C for the orthonormal C; the pass also sums Y^T X
+        YtX, ss_it, X = _pass_products(blocks, np.ascontiguousarray(C, dtype=np.float32), progress, f"em-pca {it}", n,
+                                       sum_squares=it == 1)
+        ss = ss_it if it == 1 else ss
+        w, W = _ritz_rotation(C, YtX)
+        m = _n_holding(np.maximum(w, 0), fraction)
+        V = C @ W
+        converged, _ = _converged(prev, V, m, tol)
+        prev = V
+        if converged or it == max_iter:
+            break
         # M step C = Y^T X (X^T X)^-1, kept as an orthonormal basis of its span (the
         # EM fixed point is a subspace). The right factor (X^T X)^-1 does not change
         # the span and is singular when the data have lower rank than k, so the
         # basis is taken from Y^T X directly.
         C, _ = qr(YtX)
-        m = _n_holding(np.maximum(w, 0), fraction)
-        converged, _ = _converged(prev, V, m, tol)
-        prev = V
-        if converged:
-            break
-    Q, _ = qr(C)
-    comps, var, proj = _ritz(blocks, Q, n, progress)
+    comps, var, proj = _finish(blocks, C, w, W, X, n, k, exact, progress)
     return PCAResult(comps, var, ss / max(n - 1, 1), proj, it, converged)
 
 
 def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_iter: int = 10, tol: float = 1e-4,
-                 fraction: float = 0.99, random_state=0, progress: bool = False) -> PCAResult:
+                 fraction: float = 0.99, exact=0.99, random_state=0, progress: bool = False) -> PCAResult:
     """Principal components by randomized block subspace iteration, out-of-core.
 
     Parameters
@@ -248,7 +257,7 @@ def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_
         convergence of the leading components.
     max_iter : int
         Maximum number of power iterations (one pass over the data each).
-    tol, fraction : float
+    tol, fraction, exact
         As for :func:`em_pca`.
 
     Returns
@@ -258,8 +267,8 @@ def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_
     Notes
     -----
     Starts from a Gaussian random basis, repeats ``Q <- orth(Y^T Y Q)`` with
-    one pass per iteration (both products of a block in the same pass), and
-    ends with a Rayleigh-Ritz pass.
+    one pass per iteration (both products of a block in the same pass); the
+    Rayleigh-Ritz step of the last pass gives the axes.
 
     References
     ----------
@@ -275,15 +284,16 @@ def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_
     it = 0
     ss = 0.0
     for it in range(1, max_iter + 1):
-        S, ss_it = _pass_products(blocks, np.ascontiguousarray(Q, dtype=np.float32), progress, f"pca {it}", n,
-                                  sum_squares=it == 1)
+        S, ss_it, Z = _pass_products(blocks, np.ascontiguousarray(Q, dtype=np.float32), progress, f"pca {it}", n,
+                                     sum_squares=it == 1)
         ss = ss_it if it == 1 else ss
-        w, V = _ritz_from_products(Q, S, orthonormal=True)
+        w, W = _ritz_rotation(Q, S)
         m = _n_holding(np.maximum(w[:k], 0), fraction)
+        V = Q @ W
         converged, _ = _converged(prev, V, m, tol)
         prev = V
-        Q, _ = qr(S)
-        if converged:
+        if converged or it == max_iter:
             break
-    comps, var, proj = _ritz(blocks, Q, n, progress)
-    return PCAResult(comps[:k], var[:k], ss / max(n - 1, 1), proj[:, :k], it, converged)
+        Q, _ = qr(S)
+    comps, var, proj = _finish(blocks, Q, w, W, Z, n, k, exact, progress)
+    return PCAResult(comps, var, ss / max(n - 1, 1), proj, it, converged)

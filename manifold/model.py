@@ -187,7 +187,8 @@ class ManifoldModel:
 
             blocks.n_samples, blocks.n_features = src.n_frames, src.n_features
             fn = subspace_pca if self.pca_method == "subspace" else em_pca
-            res = fn(blocks, self.n_components, random_state=self.random_state, progress=self.progress)
+            res = fn(blocks, self.n_components, exact=int(self.n_x) if self.n_x else self.x_fraction,
+                     random_state=self.random_state, progress=self.progress)
         comps = res.components
         Fx = res.projections
         self.pca_iterations_ = int(res.n_iter)

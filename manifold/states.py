@@ -9,7 +9,7 @@ from lipcap.errors import LipcapError
 __all__ = ["fit_states", "transition_counts", "geodesic_distances", "geodesic_path"]
 
 
-def fit_states(Y, n_states: int, *, random_state=0, n_init: int = 3):
+def fit_states(Y, n_states: int, *, random_state=0, n_init: int = 1):
     """K-means states of the task-space coordinates.
 
     Parameters
@@ -29,7 +29,17 @@ def fit_states(Y, n_states: int, *, random_state=0, n_init: int = 3):
         raise LipcapError(f"the number of states must be at least 1, got {n_states}")
     if Y.shape[0] < n_states:
         raise LipcapError(f"{Y.shape[0]} training frames cannot form {n_states} states; use fewer states (--states)")
-    km = KMeans(n_clusters=n_states, n_init=n_init, random_state=random_state).fit(Y)
+    try:
+        from threadpoolctl import threadpool_limits
+
+        limit = threadpool_limits(limits=1)  # OpenMP threads spin badly on shared cores; Lloyd on [n, 3] is cheap
+    except ImportError:  # pragma: no cover
+        limit = None
+    try:
+        km = KMeans(n_clusters=n_states, n_init=n_init, random_state=random_state).fit(Y)
+    finally:
+        if limit is not None:
+            limit.restore_original_limits()
     return km.labels_.astype(np.int32), km.cluster_centers_
 
 

@@ -201,3 +201,12 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("lipcap: error:") and "\n" not in err
     assert main(["manifold", "report", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 2
+
+
+def test_predicting_states_and_phases_of_training_frames_reproduces_fit(fitted):
+    model, _, _, _ = fitted
+    # K-means labels are the nearest centres at convergence (brute force check)
+    d = np.linalg.norm(model.Y_[:, None, :3] - model.centers_[None], axis=-1)
+    np.testing.assert_array_equal(d.argmin(1), model.labels_)
+    assert np.mean(model.predict_states(model.Y_) == model.labels_) == 1.0
+    np.testing.assert_array_equal(model.predict_phases(model.Y_, model.frame_sentence_), model.phases_)
