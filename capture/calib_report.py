@@ -166,6 +166,7 @@ def summary(result, intrinsics: dict, *, board: str = "") -> dict:
             "rms_px": _r(result.camera_rms_px[n]),
             "intrinsics_only_rms_px": _r(it.rms_px),
             "focal_std_px": [_r(s) for s in result.std.get("focal_px", {}).get(n, [])],
+            "principal_point_std_px": [_r(s) for s in result.std.get("principal_point_px", {}).get(n, [])],
             "views_used": sorted(v for (cam, v) in result.residuals if cam == n),
             "view_rms_px": {v: _r(e) for (cam, v), e in sorted(result.view_rms_px.items()) if cam == n},
             "views_rejected": [{"view": v, "reason": why} for v, why in sorted(rej.items())],

@@ -57,6 +57,7 @@ def _board_from(args):
 
 def _calibrate(args) -> int:
     import json
+    import sys
 
     from lipcap.errors import LipcapError
     from lipcap.rigfile import read_rig, write_rig
@@ -72,7 +73,8 @@ def _calibrate(args) -> int:
     ref_rig = read_rig(args.align_to) if args.align_to else None
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
                                           refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3,
-                                          min_views=args.min_views, jobs=args.jobs, progress=not args.json)
+                                          min_views=args.min_views, jobs=args.jobs,
+                                          progress=not args.json and sys.stderr.isatty())
     if ref_rig is not None:
         result.rig = align_rig(result.rig, ref_rig)
         result.frame = f"aligned to the rig frame of {args.align_to}"

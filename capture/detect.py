@@ -135,13 +135,41 @@ def _detect_chessboard(gray, board: BoardSpec):
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
         corners = cv2.cornerSubPix(gray, corners.reshape(-1, 1, 2), (w, w), (-1, -1), crit)
     c = np.asarray(corners, np.float64).reshape(-1, 2)
-    # A plain chessboard has a 180 degree ambiguity: put the first corner
-    # towards the image's top-left so that cameras facing the same way agree.
-    # (The rig calibration resolves any remaining flips against the others.)
-    d = c[-1] - c[0]
-    if d[0] + d[1] < 0:
+    if _reversed(gray, c, board):
         c = c[::-1].copy()
     return np.arange(len(c), dtype=np.int32), c
+
+
+def _reversed(gray, c, board: BoardSpec) -> bool:
+    """Whether a chessboard's corners came numbered from the far end (the 180 degree ambiguity).
+
+    With an odd number of squares along one side and an even one along the
+    other, the squares beyond the first and the last inner corner differ in
+    colour (the first is black on the printed pattern), so the order is
+    read from the image. A symmetric board has no such clue: its first
+    corner is put towards the image's top-left, and the rig calibration
+    turns back any view that disagrees with the other cameras.
+    """
+    import cv2
+
+    if (board.nx + board.ny) % 2 == 0:
+        d = c[-1] - c[0]
+        return bool(d[0] + d[1] < 0)
+    obj = board.object_points()[:, :2]
+    H, _ = cv2.findHomography(obj, c)
+    if H is None:
+        return False
+    s = board.square_mm
+    W, Hh = obj[:, 0].max(), obj[:, 1].max()
+    off = np.stack(np.meshgrid([-0.2, 0.0, 0.2], [-0.2, 0.0, 0.2]), -1).reshape(-1, 2) * s
+    first = cv2.perspectiveTransform((off + [-0.5 * s, -0.5 * s]).reshape(-1, 1, 2), H).reshape(-1, 2)
+    last = cv2.perspectiveTransform((off + [W + 0.5 * s, Hh + 0.5 * s]).reshape(-1, 1, 2), H).reshape(-1, 2)
+
+    def mean_at(p):
+        p = np.clip(np.round(p).astype(int), 0, [gray.shape[1] - 1, gray.shape[0] - 1])
+        return float(gray[p[:, 1], p[:, 0]].mean())
+
+    return mean_at(first) > mean_at(last)
 
 
 def detect_board(image, board: BoardSpec, *, equalise: bool = True):

@@ -324,7 +324,8 @@ class RigCalibration:
         Chessboard views whose corner order was turned back.
     std : dict
         Standard deviations from the fit's covariance: ``"focal_px"``
-        (camera -> [fx, fy]), ``"baseline_mm"`` (pair -> float).
+        (camera -> [fx, fy]), ``"principal_point_px"`` (camera -> [cx, cy]),
+        ``"baseline_mm"`` (pair -> float).
     nfev : int
         Residual evaluations of the last fit.
     frame : str
@@ -698,6 +699,7 @@ def calibrate_rig(intrinsics: dict, board: BoardSpec, *, pairs=None, reference: 
         for i, c in enumerate(names):
             o = prob.n_cam + prob.n_view + 9 * i
             std["focal_px"][c] = d[o: o + 2].copy()
+            std.setdefault("principal_point_px", {})[c] = d[o + 2: o + 4].copy()
     return RigCalibration(
         rig=rig, initial_rig=initial, board_poses=bT, observations=obs, residuals=resid, rms_px=_rms(allr),
         camera_rms_px=cam_rms, pair_rms_px=pair_rms, view_rms_px=vr, rejected=rejected, flips=flips, std=std,

@@ -1,0 +1,150 @@
+"""Calibration from rendered board images (sample_rigs sessions with exact truth).
+
+One stereo pair at 640 x 512 keeps the renders short; the 6-camera rig at
+full size is ``lipcap bench calibrate``.
+"""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from capture.detect import detect_board, read_gray
+from capture.extrinsics import relative_pose
+from lipcap.board import parse_board
+from lipcap.cli import main
+from lipcap.rigfile import Rig, read_rig
+from sample_rigs.boards import render_board_session
+from sample_rigs.rig import default_rig
+
+PAIR = ("left_ir0", "left_ir1")
+
+
+def _pair_rig():
+    full = default_rig(640, 512)[0]
+    return Rig({n: full[n] for n in PAIR}, [PAIR])
+
+
+@pytest.fixture(scope="module")
+def charuco_session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("boards") / "charuco"
+    return render_board_session(out, views=10, board="charuco", width=640, height=512, supersample=1, jobs=1,
+                                progress=False, rig=_pair_rig())
+
+
+@pytest.fixture(scope="module")
+def chessboard_session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("boards") / "chess"
+    return render_board_session(out, views=8, board="chessboard", width=640, height=512, supersample=1, jobs=1,
+                                progress=False, rig=_pair_rig())
+
+
+def _detection_errors(session, camera):
+    board = parse_board((session / "board.txt").read_text().strip())
+    truth = np.load(session / "truth" / "corners" / f"{camera}.npy")
+    errs, found = [], 0
+    for v in range(truth.shape[0]):
+        ids, xy, _ = detect_board(read_gray(session / "images" / camera / f"{v:06d}.png"), board)
+        if ids is None:
+            continue
+        found += 1
+        t = truth[v][ids]
+        assert np.isfinite(t).all(), "a corner was reported where the truth says none is visible"
+        errs.append(xy - t)
+    return np.concatenate(errs), found
+
+
+@pytest.mark.parametrize("which", ["charuco", "chessboard"])
+def test_detected_corners_match_true_projections(which, charuco_session, chessboard_session):
+    session = charuco_session if which == "charuco" else chessboard_session
+    e, found = _detection_errors(session, "left_ir0")
+    n = np.linalg.norm(e, axis=1)
+    assert found >= 2
+    assert np.median(np.abs(e)) < 0.08  # per axis, pixels
+    assert np.percentile(n, 95) < 0.5
+
+
+def test_chessboard_corner_order_is_the_boards_own(chessboard_session):
+    # the 180 degree ambiguity of a plain chessboard is settled from the printed colours
+    e, _ = _detection_errors(chessboard_session, "left_ir1")
+    assert np.abs(e).max() < 2.0
+
+
+def test_calibrate_command_writes_rig_and_report_at_the_noise_floor(charuco_session, tmp_path, capsys):
+    out = tmp_path / "rig.yaml"
+    rc = main(["calibrate", str(charuco_session / "images"), "--board", "charuco:11x8:15:11:DICT_5X5_100",
+               "-o", str(out), "--report", str(tmp_path / "report"), "--json", "--jobs", "1"])
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)
+    # OpenCV reads the file; our reader gives the same cameras
+    fs = cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ)
+    assert fs.getNode("left_ir1").getNode("K").mat().shape == (3, 3)
+    fs.release()
+    rig, truth = read_rig(out), read_rig(charuco_session / "truth" / "rig.yaml")
+    assert rig.pairs == [PAIR]
+    for n in PAIR:
+        c = s["cameras"][n]
+        assert set(c) >= {"rms_px", "K", "dist", "views_rejected"}
+        # ten views of one pair at 640 x 512 pin the intrinsics down less than the
+        # floors (those hold at full size: test_calibrate_points, the benchmark), but
+        # the truth must lie within the uncertainty the report states
+        fe = np.abs(np.diag(rig[n].K)[:2] - np.diag(truth[n].K)[:2])
+        pe = np.abs(rig[n].K[:2, 2] - truth[n].K[:2, 2])
+        assert (fe < 4 * np.array(c["focal_std_px"]) + 0.1).all(), (n, fe, c["focal_std_px"])
+        assert (pe < 4 * np.array(c["principal_point_std_px"]) + 0.1).all(), (n, pe, c["principal_point_std_px"])
+    p = s["pairs"]["left_ir0/left_ir1"]
+    Rt, Tt = relative_pose(truth[PAIR[0]], truth[PAIR[1]])
+    assert abs(p["baseline_mm"] - np.linalg.norm(Tt)) < 0.3
+    # reprojection and epipolar RMS at the detector's noise floor on these renders
+    e, _ = _detection_errors(charuco_session, "left_ir0")
+    floor = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+    assert s["rms_px"] < 1.2 * floor
+    assert p["epipolar_rms_px"] < 2.0 * floor
+    for n in PAIR:
+        assert (tmp_path / "report" / f"{n}.png").stat().st_size > 10_000
+    assert (tmp_path / "report" / "rectified_left_ir0_left_ir1.png").exists()
+    assert json.loads((tmp_path / "report" / "calibration.json").read_text())["rms_px"] == s["rms_px"]
+
+
+def _run_error(argv, capsys):
+    rc = main(argv)
+    err = capsys.readouterr().err.strip().replace("\r", "\n").splitlines()[-1]
+    assert rc == 2 and err.startswith("lipcap: error: ") and "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_folder_without_images_is_a_one_line_error(tmp_path, capsys):
+    (tmp_path / "imgs" / "left_ir0").mkdir(parents=True)
+    err = _run_error(["calibrate", str(tmp_path / "imgs"), "--board", "chessboard:9x6:25", "-o", str(tmp_path / "r.yaml")],
+                     capsys)
+    assert "no images found" in err
+    assert not (tmp_path / "r.yaml").exists()
+
+
+def test_wrong_board_spec_names_spec_images_and_camera(charuco_session, tmp_path, capsys):
+    err = _run_error(["calibrate", str(charuco_session / "images"), "--board", "charuco:11x8:15:11:DICT_4X4_50",
+                      "-o", str(tmp_path / "r.yaml"), "--jobs", "1"], capsys)
+    assert "no board of spec charuco:11x8:15:11:DICT_4X4_50 found in any of 10 images of camera left_ir0" in err
+    err = _run_error(["calibrate", str(charuco_session / "images"), "--board", "chessboard:9x6",
+                      "-o", str(tmp_path / "r.yaml")], capsys)
+    assert "expected" in err
+    assert not (tmp_path / "r.yaml").exists()
+
+
+def test_too_few_views_and_mixed_sizes_are_errors(charuco_session, tmp_path, capsys):
+    d = tmp_path / "few"
+    for cam in PAIR:
+        (d / cam).mkdir(parents=True)
+        for p in sorted((charuco_session / "images" / cam).glob("*.png"))[:3]:
+            shutil.copy(p, d / cam / p.name)
+    err = _run_error(["calibrate", str(d), "-o", str(tmp_path / "r.yaml"), "--board", "charuco:11x8:15:11:DICT_5X5_100",
+                      "--jobs", "1"], capsys)
+    assert "found in only 3 of 3 images; at least 4 views are needed" in err
+    small = cv2.resize(read_gray(d / PAIR[0] / "000000.png"), (320, 256))
+    cv2.imwrite(str(d / PAIR[0] / "000001.png"), small)
+    err = _run_error(["calibrate", str(d), "-o", str(tmp_path / "r.yaml"), "--board", "charuco:11x8:15:11:DICT_5X5_100",
+                      "--jobs", "1"], capsys)
+    assert "000001.png is 320x256 but 000000.png is 640x512" in err
+    assert not (tmp_path / "r.yaml").exists()
