@@ -173,6 +173,15 @@ def test_manifold_point_comes_from_extras_y_then_model_rows_else_says_why(tmp_pa
     traj, status = trajectory_for(synth, load_manifold(m))
     np.testing.assert_array_equal(traj, y)
     assert "extras/y.npy" in status
+    # the model built elsewhere, its source path no longer valid: the one source of that name and length
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    import shutil
+
+    shutil.copytree(plain.path, moved / "plain")
+    traj, status = trajectory_for(MeshSequence(moved / "plain"), load_manifold(m))
+    np.testing.assert_array_equal(traj, Y[40:60])
+    assert "matched by folder name" in status
     lone = MeshSequence(write_mesh_sequence(tmp_path / "lone", v, f, g))
     traj, status = trajectory_for(lone, load_manifold(m))
     assert traj is None and "cannot be shown" in status and "sources" in status

@@ -146,20 +146,31 @@ def trajectory_for(seq, model: dict):
             f"{seq.path / 'extras' / 'y.npy'} has {y.shape[1] if y.ndim == 2 else '?'} dimensions, "
             f"the model {Y.shape[1]}: the current point cannot be shown"
         )
-    offset = 0
+    ranges, offset = [], 0
     for src, start, stop in model["sources"]:
         if start is None:
             start = offset
         if stop is None:
             stop = start + seq.n_frames
         offset = stop
-        if _same_path(src, seq.path):
-            if stop - start != seq.n_frames or stop > Y.shape[0]:
-                return None, (
-                    f"{seq.path}: the model holds {stop - start} rows of it, the sequence has {seq.n_frames} frames: "
-                    "the current point cannot be shown"
-                )
-            return np.asarray(Y[start:stop], dtype=np.float32), f"model rows {start}:{stop}"
+        ranges.append((src, start, stop))
+    base = Path(model["path"]).parent
+    # a source path as written at build time: absolute, or relative to where the model was built
+    # (tried from here and from the model's folder); else the one source of the same folder name
+    match = [r for r in ranges if _same_path(r[0], seq.path) or _same_path(base / r[0], seq.path)]
+    how = ""
+    if not match:
+        match = [r for r in ranges if Path(r[0]).name == seq.path.name and r[2] - r[1] == seq.n_frames]
+        match = match if len(match) == 1 else []
+        how = " (source matched by folder name)"
+    if match:
+        src, start, stop = match[0]
+        if stop - start != seq.n_frames or stop > Y.shape[0]:
+            return None, (
+                f"{seq.path}: the model holds {stop - start} rows of it, the sequence has {seq.n_frames} frames: "
+                "the current point cannot be shown"
+            )
+        return np.asarray(Y[start:stop], dtype=np.float32), f"model rows {start}:{stop}{how}"
     return None, (
         f"{seq.path.name} has no extras/y.npy and is not one of the model's sources: the current point cannot be shown"
     )
