@@ -72,6 +72,7 @@ def test_timeline_keeps_sequences_of_different_rates_in_step(tmp_path):
 
     tl = Timeline([a, b])
     assert tl.fps == 60.0 and tl.n_frames == 60
+    np.testing.assert_array_equal(tl.frame_map(1), [tl.frame_of(1, i) for i in range(60)])
     for i in range(60):
         # the 30 Hz frame shown is the one nearest in time
         j = tl.frame_of(1, i)

@@ -39,7 +39,8 @@ def vertex_error(a, b, *, out=None) -> np.ndarray:
     return out
 
 
-def sequence_error_range(seq_a, seq_b, frames_a, frames_b, *, chunk: int = 512, percentile: float = 100.0) -> float:
+def sequence_error_range(seq_a, seq_b, frames_a, frames_b, *, chunk: int = 512, percentile: float = 100.0,
+                         progress: bool = True) -> float:
     """The largest (or a percentile of the) vertex error over the frames shown together.
 
     Parameters
@@ -52,6 +53,8 @@ def sequence_error_range(seq_a, seq_b, frames_a, frames_b, *, chunk: int = 512, 
     percentile : float, keyword-only
         100 for the maximum; lower values keep one outlier from washing out
         the colour scale.
+    progress : bool, keyword-only
+        A progress bar on long sequences (more than 4,000 frames).
 
     Returns
     -------
@@ -62,7 +65,10 @@ def sequence_error_range(seq_a, seq_b, frames_a, frames_b, *, chunk: int = 512, 
     frames_b = np.asarray(frames_b)
     peaks = []
     values = []
-    for s in range(0, len(frames_a), chunk):
+    from tqdm import tqdm
+
+    starts = range(0, len(frames_a), chunk)
+    for s in tqdm(starts, desc="error scale", unit="chunk", leave=False, disable=not progress or len(frames_a) <= 4000):
         ea = np.asarray(seq_a.vertices[frames_a[s : s + chunk]])
         eb = np.asarray(seq_b.vertices[frames_b[s : s + chunk]])
         e = vertex_error(ea, eb)

@@ -123,11 +123,10 @@ class Scene:
 
         if self.error:
             if error_max_mm is None:
-                idx = np.arange(self.timeline.n_frames)
                 error_max_mm = 0.0
+                fa = self.timeline.frame_map(0)
                 for k in range(1, n_mesh):
-                    fa = np.array([self.timeline.frame_of(0, i) for i in idx])
-                    fb = np.array([self.timeline.frame_of(k, i) for i in idx])
+                    fb = self.timeline.frame_map(k)
                     error_max_mm = max(error_max_mm, sequence_error_range(self.sequences[0], self.sequences[k], fa, fb))
             self.error_max_mm = max(float(error_max_mm), 0.1)
         else:

@@ -127,6 +127,13 @@ class Timeline:
             j = int(round(i / self.fps * s.fps))
         return int(min(max(j, 0), s.n_frames - 1))
 
+    def frame_map(self, k: int) -> np.ndarray:
+        """Frame of sequence ``k`` at every timeline frame, int64 [n_frames] (as :meth:`frame_of`)."""
+        s = self.sequences[k]
+        i = np.arange(self.n_frames)
+        j = i if s.fps == self.fps else np.round(i / self.fps * s.fps).astype(np.int64)
+        return np.clip(j, 0, s.n_frames - 1)
+
     def frames(self, i: int) -> list[int]:
         return [self.frame_of(k, i) for k in range(len(self.sequences))]
 
