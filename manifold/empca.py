@@ -26,7 +26,7 @@ import numpy as np
 
 from ._blas import eigh, qr, single_thread
 
-__all__ = ["PCAResult", "em_pca", "subspace_pca", "principal_angles", "as_blocks"]
+__all__ = ["PCAResult", "em_pca", "subspace_pca", "principal_angles", "as_blocks", "FirstPowerStep"]
 
 
 @dataclass
@@ -67,6 +67,32 @@ def as_blocks(data, *, block_size: int = 2048, mean=None):
 
     blocks.n_samples, blocks.n_features = X.shape
     return blocks
+
+
+class FirstPowerStep:
+    """The first power-iteration product, accumulated on uncentred blocks.
+
+    Fed the blocks of another pass over the data (the stabilisation), it
+    accumulates ``X^T X Omega`` for a Gaussian ``Omega``; :meth:`result`
+    removes the mean, ``Y^T Y Omega = X^T X Omega - n m (m^T Omega)``, and
+    hands :func:`subspace_pca` a starting product so its own first pass is
+    saved. (The correction cancels digits in float32; a starting subspace
+    needs few, and all later passes use the centred data.)
+    """
+
+    def __init__(self, n_features: int, n_columns: int, random_state=0):
+        self.omega = _random_start(n_features, n_columns, random_state)
+        self._o32 = np.ascontiguousarray(self.omega, dtype=np.float32)
+        self.S = np.zeros((n_features, n_columns))
+        self.n = 0
+
+    def __call__(self, start, block):
+        self.S += block.T @ (block @ self._o32)
+        self.n += block.shape[0]
+
+    def result(self, mean):
+        m = np.asarray(mean, np.float64)
+        return self.S - self.n * np.outer(m, m @ self.omega)
 
 
 def principal_angles(A, B):
@@ -244,7 +270,7 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
 
 
 def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_iter: int = 10, tol: float = 1e-4,
-                 fraction: float = 0.99, exact=0.99, random_state=0, progress: bool = False) -> PCAResult:
+                 fraction: float = 0.99, exact=0.99, start=None, random_state=0, progress: bool = False) -> PCAResult:
     """Principal components by randomized block subspace iteration, out-of-core.
 
     Parameters
@@ -259,6 +285,9 @@ def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_
         Maximum number of power iterations (one pass over the data each).
     tol, fraction, exact
         As for :func:`em_pca`.
+    start : array [D, k + oversamples], optional
+        A first product ``Y^T Y Omega`` (see :class:`FirstPowerStep`); the
+        iteration starts from its span, which saves a pass.
 
     Returns
     -------
@@ -278,7 +307,7 @@ def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_
     n, D = blocks.n_samples, blocks.n_features
     k = int(min(n_components, n, D))
     p = int(min(k + oversamples, n, D))
-    Q, _ = qr(_random_start(D, p, random_state))
+    Q, _ = qr(_random_start(D, p, random_state) if start is None else np.asarray(start, np.float64)[:, :p])
     prev = None
     converged = False
     it = 0

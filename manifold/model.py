@@ -140,7 +140,7 @@ class ManifoldModel:
     def fit(self, sequences, y=None):
         """Build the manifold from one or more mesh sequences (paths or :class:`MeshSequence`)."""
         from .distance import TaskSpace
-        from .empca import em_pca, subspace_pca
+        from .empca import FirstPowerStep, em_pca, subspace_pca
         from .phones import bilabial_comparison, phone_clusters, phone_midpoints
         from .stabilise import StabilisedFrames
         from .states import fit_states, transition_counts
@@ -160,7 +160,12 @@ class ManifoldModel:
 
         with step("stabilise"):
             src = StabilisedFrames(seqs, group="upper_face")
-            src.fit(chunk_size=self.chunk_size, progress=self.progress)
+            first = None
+            if self.pca_method == "subspace":
+                # the first power step of the PCA shares the stabilisation pass
+                first = FirstPowerStep(src.n_features, min(self.n_components + 20, src.n_frames, src.n_features),
+                                       random_state=self.random_state)
+            src.fit(chunk_size=self.chunk_size, progress=self.progress, on_block=first)
         self._seqs = seqs
         self.n_vertices_ = int(src.n_vertices)
         self.faces_ = np.asarray(seqs[0].faces, np.int32)
@@ -186,9 +191,12 @@ class ManifoldModel:
                 return src.chunks(self.chunk_size, centred=True)
 
             blocks.n_samples, blocks.n_features = src.n_frames, src.n_features
-            fn = subspace_pca if self.pca_method == "subspace" else em_pca
-            res = fn(blocks, self.n_components, exact=int(self.n_x) if self.n_x else self.x_fraction,
-                     random_state=self.random_state, progress=self.progress)
+            exact = int(self.n_x) if self.n_x else self.x_fraction
+            if self.pca_method == "subspace":
+                res = subspace_pca(blocks, self.n_components, oversamples=20, start=first.result(src.mean_), exact=exact,
+                                   random_state=self.random_state, progress=self.progress)
+            else:
+                res = em_pca(blocks, self.n_components, exact=exact, random_state=self.random_state, progress=self.progress)
         comps = res.components
         Fx = res.projections
         self.pca_iterations_ = int(res.n_iter)

@@ -219,11 +219,13 @@ class StabilisedFrames:
                 block = np.asarray(s.vertices[a : a + size], dtype=np.float32)
                 yield s, int(off) + a, block
 
-    def fit(self, *, chunk_size: int = 1024, n_reference: int = 400, progress: bool = False):
+    def fit(self, *, chunk_size: int = 1024, n_reference: int = 400, progress: bool = False, on_block=None):
         """Compute the reference, the per-frame transforms and the mean frame.
 
         One pass over the data; a frame with NaN or inf vertices is an error
-        naming the sequence and frame.
+        naming the sequence and frame. ``on_block(start, frames)``, if given,
+        sees every stabilised (not yet centred) block [b, 3V] float32, so that
+        other work can share the pass.
         """
         from tqdm import tqdm
 
@@ -251,6 +253,8 @@ class StabilisedFrames:
                 out = apply_rigid(block, R, t)
                 self.residual_mm_[b] = np.sqrt(((out[:, self.group] - self.reference_) ** 2).sum(-1).mean(-1))
                 total += out.sum(axis=0, dtype=np.float64)
+                if on_block is not None:
+                    on_block(a, out.reshape(out.shape[0], -1))
                 bar.update(block.shape[0])
         self.mean_ = (total / self.n_frames).reshape(-1)
         return self

@@ -46,3 +46,19 @@ def test_components_orthonormal_and_sorted_by_variance():
     res = subspace_pca(as_blocks(X, mean=X.mean(0, dtype=np.float64)), 30)
     np.testing.assert_allclose(res.components @ res.components.T, np.eye(30), atol=1e-10)
     assert np.all(np.diff(res.explained_variance) <= 1e-9)
+
+
+def test_first_power_step_on_uncentred_blocks_equals_centred_product():
+    from manifold.empca import FirstPowerStep
+
+    X = _data(seed=3)
+    step = FirstPowerStep(X.shape[1], 12, random_state=1)
+    for a in range(0, X.shape[0], 100):
+        step(a, X[a : a + 100])
+    mean = X.mean(0, dtype=np.float64)
+    Yc = X.astype(np.float64) - mean
+    ref = Yc.T @ (Yc @ step.omega)
+    assert np.linalg.norm(step.result(mean) - ref) < 1e-4 * np.linalg.norm(ref)
+    res = subspace_pca(as_blocks(X, mean=mean), 10, start=step.result(mean))
+    sk = PCA(10, svd_solver="full").fit(X.astype(np.float64))
+    assert principal_angles(res.components[:5], sk.components_[:5]).max() < 1e-3
