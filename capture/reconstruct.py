@@ -123,7 +123,10 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
 
     L, R = rect.rectify(left_image, right_image)  # (reference, other) camera images
     if matcher == "ours":
-        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left)
+        # 3x3 ZNCC at the coarsest level: dense speckle needs no larger window there,
+        # and a small one keeps obliquely seen cheeks (measured: depth RMS 0.11 mm
+        # instead of 0.26 mm on the right pod of the sample rig)
+        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left, coarse_radius=1)
         disp, conf, rejected = res.disparity, res.confidence, res.rejected
     elif matcher == "sgbm":
         disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n)
