@@ -231,9 +231,10 @@ class ManifoldView:
             cloud, scalars="log density", cmap="viridis", clim=(float(lo), float(max(hi, lo + 1e-6))),
             point_size=3, render_points_as_spheres=False, show_scalar_bar=False,
         )
-        plotter.add_scalar_bar(title="log density", n_labels=3, fmt="%.1f", vertical=True, position_x=0.88,
-                               position_y=0.15, width=0.1, height=0.6, title_font_size=font_size, label_font_size=font_size,
-                               unconstrained_font_size=True)
+        bar = plotter.add_scalar_bar(title="log density", n_labels=3, fmt="%.1f", vertical=True, position_x=0.76,
+                                     position_y=0.15, width=0.22, height=0.6, title_font_size=font_size,
+                                     label_font_size=font_size, unconstrained_font_size=True)
+        bar.SetBarRatio(0.2)  # a thin bar in a box wide enough for its title
         extent = float(np.linalg.norm(self.cloud.max(0) - self.cloud.min(0))) or 1.0
         if self.trajectory is not None:
             t = self.trajectory.astype(np.float64)
@@ -250,6 +251,7 @@ class ManifoldView:
         self._text = add_label(plotter, self.status, "lower_left", font_size=max(8, font_size - 2))
         plotter.view_isometric()
         plotter.reset_camera()
+        plotter.camera.zoom(0.8)  # leave the right edge to the colour bar
 
     def point(self, frame: int):
         if self.trajectory is None:

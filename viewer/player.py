@@ -168,12 +168,12 @@ class Player:
                     self.show_position(c.position)
 
             self._slider = pl.add_slider_widget(
-                on_slide, rng=[0, n - 1], value=c.position, title="", pointa=(0.05, 0.06), pointb=(0.95, 0.06),
+                on_slide, rng=[0, n - 1], value=c.position, title="", pointa=(0.04, 0.14), pointb=(0.96, 0.14),
                 style="modern", fmt="%.0f", interaction_event="always",
             )
         from viewer.scene import add_label
 
-        self._status = add_label(pl, self._status_text(), "lower_right", font_size=max(10, self.scene.window_size[1] // 50))
+        self._status = add_label(pl, self._status_text(), "upper_right", font_size=max(10, self.scene.window_size[1] // 50))
         keys = {
             "space": c.toggle,
             "Right": lambda: c.step(1),
