@@ -227,6 +227,36 @@ class LipModel:
             out += self.rest_
         return out.astype(dtype, copy=False)
 
+    def posed(self, params, pose) -> np.ndarray:
+        """Vertices [n, V, 3] float32 under rigid head poses [n, 6] (rotation vector, translation).
+
+        ``R @ deform(params) + t`` in one pass per vertex (a compiled loop,
+        accumulating in float64); :meth:`posed_numpy` is the same with NumPy.
+        """
+        from scipy.spatial.transform import Rotation
+
+        from sample_rigs._kernels import blend_and_pose
+
+        c = field_coefficients(np.atleast_2d(params))
+        pose = np.atleast_2d(np.asarray(pose, float))
+        R = Rotation.from_rotvec(pose[:, :3]).as_matrix()
+        out = np.empty((c.shape[0], self.rest_.shape[0], 3), np.float32)
+        blend_and_pose(np.ascontiguousarray(c), self.fields_, self.rest_, np.ascontiguousarray(R),
+                       np.ascontiguousarray(pose[:, 3:]), out)
+        return out
+
+    def posed_numpy(self, params, pose) -> np.ndarray:
+        """:meth:`posed` with NumPy: a float32 matrix blend, then the rotation as three broadcast multiply-adds."""
+        from scipy.spatial.transform import Rotation
+
+        X = self.deform(params, dtype=np.float32, precision=np.float32)
+        R = Rotation.from_rotvec(np.asarray(pose)[:, :3]).as_matrix().astype(np.float32)
+        out = X[:, :, 0:1] * R[:, None, :, 0]
+        out += X[:, :, 1:2] * R[:, None, :, 1]
+        out += X[:, :, 2:3] * R[:, None, :, 2]
+        out += np.asarray(pose)[:, None, 3:].astype(np.float32)
+        return out
+
     def points(self, params, idx) -> np.ndarray:
         """Positions [n, len(idx), 3] of a few vertices (cheap)."""
         c = field_coefficients(np.atleast_2d(params))

@@ -98,8 +98,9 @@ def run_bench(*, minutes: float = 8.0, n_vertices: int = 4261, seed: int = 0, ou
         ``frames``, ``vertices``, ``seconds`` (wall time of the whole
         generation, written to disk), ``frames_per_second``, ``peak_rss_mb``
         (this process and its children while generating), the size written,
-        the geometry throughput of the blended fields against a per-frame
-        baseline measured in the same run, and the floors.
+        the geometry throughput (compiled fused blend + pose, the same blend
+        in NumPy, and a per-frame baseline without precomputed jaw fields,
+        all measured in the same run) and the floors.
     """
     from lipcap.benchutil import PeakMemory, Timer
     from lipcap.meshseq import MeshSequence
@@ -139,15 +140,21 @@ def run_bench(*, minutes: float = 8.0, n_vertices: int = 4261, seed: int = 0, ou
         phones = sentence_phones("the young boy pushed his bright blue wagon up the muddy hill", rng=rng)
         params = trajectories(phones, model, seq.fps, rng=rng)
         pose = head_motion(np.arange(len(params)), seq.fps, seed=0)
+        _posed(model, params[:2], pose[:2])  # compile (or load the cached kernel) outside the timing
         with Timer() as tb:
             fast = _posed(model, params, pose)
+        with Timer() as tn:
+            mid = model.posed_numpy(params, pose)
         with Timer() as tp:
             slow = _per_frame_baseline(model, params, pose)
         result.update({
             "geometry_frames_per_second": len(params) / tb.seconds,
+            "numpy_blend_geometry_frames_per_second": len(params) / tn.seconds,
             "baseline_per_frame_geometry_frames_per_second": len(params) / tp.seconds,
             "geometry_speedup_over_baseline": tp.seconds / tb.seconds,
+            "numba_speedup_over_numpy_blend": tn.seconds / tb.seconds,
             "geometry_max_diff_from_baseline_mm": float(np.abs(fast.astype(np.float64) - slow).max()),
+            "numpy_blend_max_diff_from_baseline_mm": float(np.abs(mid.astype(np.float64) - slow).max()),
         })
         result.update(_floors(seq))
         result["time_floor_seconds"] = TIME_FLOOR_SECONDS

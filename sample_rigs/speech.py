@@ -232,18 +232,5 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
 
 
 def _posed(model, params, pose) -> np.ndarray:
-    """Vertices [n, V, 3] float32 of parameters [n, 6] under head poses [n, 6].
-
-    The fields are blended in float32 (errors of a few 1e-6 mm) and the head
-    rotation applied as three broadcast multiply-adds, which is several
-    times faster than a batched 3 x 3 matrix product.
-    """
-    from scipy.spatial.transform import Rotation
-
-    X = model.deform(params, dtype=np.float32, precision=np.float32)
-    R = Rotation.from_rotvec(pose[:, :3]).as_matrix().astype(np.float32)
-    out = X[:, :, 0:1] * R[:, None, :, 0]
-    out += X[:, :, 1:2] * R[:, None, :, 1]
-    out += X[:, :, 2:3] * R[:, None, :, 2]
-    out += pose[:, None, 3:].astype(np.float32)
-    return out
+    """Vertices [n, V, 3] float32 of parameters [n, 6] under head poses [n, 6]."""
+    return model.posed(params, pose)

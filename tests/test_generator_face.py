@@ -113,3 +113,27 @@ def test_open_mouth_shows_a_recess_and_closed_lips_do_not(face):
     # through the open mouth a ray travels deep into the cavity; through shut lips it stops at the lips
     assert np.all(z_open < contact_z - 20)
     assert abs(z_shut[0] - contact_z) < 3
+
+
+def test_blended_fields_equal_the_jaw_rotated_per_vertex_and_the_head_posed_by_scipy(face):
+    """The precomputed-field blend (Rodrigues) and the compiled pose loop against a direct evaluation."""
+    from scipy.spatial.transform import Rotation
+
+    from sample_rigs.articulation import jaw_weights
+
+    model = LipModel(face)
+    rng = np.random.default_rng(1)
+    params = np.column_stack([rng.uniform(0, 14, 5), rng.uniform(-1, 6, 5), rng.uniform(-1, 6, 5),
+                              rng.uniform(-2, 3, 5), rng.uniform(0, 2, 5), rng.uniform(0, 6, 5)])
+    pose = np.column_stack([rng.normal(0, 0.03, (5, 3)), rng.normal(0, 3, (5, 3))])
+    got = model.posed(params, pose)
+    w = jaw_weights(face)
+    h = face.landmarks["jaw_hinge"]
+    F = model.fields_
+    for i in range(5):
+        Rj = Rotation.from_rotvec([np.deg2rad(params[i, 0]), 0, 0]).as_matrix()
+        X = face.vertices + w[:, None] * ((face.vertices - h) @ Rj.T + h - face.vertices)
+        X = X + params[i, 0] * F[7] + sum(params[i, j] * F[j + 1] for j in range(1, 6))
+        want = Rotation.from_rotvec(pose[i, :3]).apply(X) + pose[i, 3:]
+        assert np.abs(got[i] - want).max() < 1e-4
+    assert np.abs(model.posed_numpy(params, pose) - got).max() < 1e-3
