@@ -48,22 +48,27 @@ def _distance_kernel():
     import numba
 
     @numba.njit(cache=True, nogil=True)
-    def kernel(A, B, sa, sb, out, colsum):
+    def kernel(A, Bt, sa, sb, out, colsum):
         # out[i, j] = sqrt(max(|a_i|^2 + |b_j|^2 - 2 a_i.b_j, 0)) in float64 arithmetic,
         # written once in out's dtype; colsum[j] += out[i, j]; returns sum of out^2.
-        # G has few columns (2 n_x), so the dot products are computed here rather
-        # than by BLAS: one pass over the output, no float64 temporary block.
+        # G has few columns (2 n_x), so the products are formed here, row by row
+        # with the inner loops over j (SIMD), rather than by BLAS: one pass over the
+        # output and no float64 temporary block.
         n, d = A.shape
-        m = B.shape[0]
+        m = Bt.shape[1]
+        row = np.empty(m)
         sq = 0.0
         for i in range(n):
             for j in range(m):
-                dot = 0.0
-                for k in range(d):
-                    dot += A[i, k] * B[j, k]
-                d2 = sa[i] + sb[j] - 2.0 * dot
-                v = np.sqrt(d2) if d2 > 0.0 else 0.0
-                out[i, j] = v
+                row[j] = sa[i] + sb[j]
+            for k in range(d):
+                c = -2.0 * A[i, k]
+                for j in range(m):
+                    row[j] += c * Bt[k, j]
+            for j in range(m):
+                d2 = row[j]
+                out[i, j] = np.sqrt(d2) if d2 > 0.0 else 0.0
+            for j in range(m):
                 w = np.float64(out[i, j])
                 colsum[j] += w
                 sq += w * w
@@ -97,12 +102,13 @@ def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float
     if out is None:
         out = np.empty((A.shape[0], B.shape[0]), dtype)
     bsq = np.einsum("ij,ij->i", B, B)
+    Bt = np.ascontiguousarray(B.T)
     colsum = np.zeros(B.shape[0])
     sumsq = 0.0
     with tqdm(total=A.shape[0], desc=desc, unit="row", disable=not progress, leave=False) as bar:
         for a in range(0, A.shape[0], block_size):
             Ab = A[a : a + block_size]
-            sumsq += _KERNEL(Ab, B, np.einsum("ij,ij->i", Ab, Ab), bsq, out[a : a + Ab.shape[0]], colsum)
+            sumsq += _KERNEL(Ab, Bt, np.einsum("ij,ij->i", Ab, Ab), bsq, out[a : a + Ab.shape[0]], colsum)
             bar.update(Ab.shape[0])
     if stats:
         return out, colsum / max(A.shape[0], 1), sumsq
@@ -363,13 +369,15 @@ class TaskSpace:
         self.Y_ = self._project_distances(DL).astype(np.float32)
 
     def _project_distances(self, D):
+        # y = (d ** power - centre) @ basis = d ** power @ basis - centre @ basis, in float64
+        offset = self.centre_ @ self.basis_
         out = np.empty((D.shape[0], self.basis_.shape[1]))
         for a in range(0, D.shape[0], self.block_size):
             blk = D[a : a + self.block_size].astype(np.float64)
             if self.power_ == 2:
                 blk *= blk
-            blk -= self.centre_
             out[a : a + blk.shape[0]] = blk @ self.basis_
+        out -= offset
         return out
 
     def transform(self, G):
