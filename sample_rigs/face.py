@@ -375,7 +375,8 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
     tris.append(np.stack([np.full(m, cap), (k + 1) % m, k], 1))
     F = np.concatenate(tris).astype(np.int32)
     # orient outwards: the forehead's normal must point towards +z
-    fh = np.argmin(np.linalg.norm(V[:cap] - [0.0, 110.0, V[:cap][np.argmin(np.hypot(V[:cap, 0], V[:cap, 1] - 110)), 2]], axis=1))
+    skin_v = np.arange(n_in * m, cap)
+    fh = skin_v[np.argmin(np.hypot(V[skin_v, 0], V[skin_v, 1] - 110.0))]  # mid-forehead
     t_fh = np.nonzero((F == fh).any(1))[0]
     nrm = np.cross(V[F[t_fh, 1]] - V[F[t_fh, 0]], V[F[t_fh, 2]] - V[F[t_fh, 0]]).sum(0)
     if nrm[2] < 0:
