@@ -10,6 +10,11 @@ import pytest
 from lipcap.cli import main
 from lipcap.meshseq import write_mesh_sequence
 from viewer.bench import talking_cap
+from viewer.backend import has_display, offscreen_backend
+
+needs_gl = pytest.mark.skipif(
+    not has_display() and offscreen_backend() is None, reason="no OpenGL library for offscreen rendering (libEGL or libOSMesa)"
+)
 
 N = 12
 
@@ -28,6 +33,7 @@ def _error(capsys, argv):
     return err
 
 
+@needs_gl
 def test_save_mp4_prints_what_was_written_as_json(seq, tmp_path, capsys):
     out = tmp_path / "v.mp4"
     assert main(["view", str(seq), "--save", str(out), "--size", "128x96", "--quiet", "--json"]) == 0
@@ -113,6 +119,7 @@ def test_interactive_without_a_display_says_so_and_suggests_save(seq, capsys, mo
     assert "no display" in err and "--save" in err
 
 
+@needs_gl
 def test_an_interrupted_save_leaves_no_partial_file(seq, tmp_path, monkeypatch):
     from viewer import offscreen
     from viewer.scene import Scene

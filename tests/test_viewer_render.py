@@ -5,7 +5,13 @@ import pytest
 
 from lipcap.meshseq import Sentence, write_mesh_sequence
 from lipcap.phones import Phone
+from viewer.backend import has_display, offscreen_backend
 from viewer.bench import talking_cap
+
+# rendering needs Mesa's EGL or OSMesa (or a screen); without them `lipcap view` says so in one line
+pytestmark = pytest.mark.skipif(
+    not has_display() and offscreen_backend() is None, reason="no OpenGL library for offscreen rendering (libEGL or libOSMesa)"
+)
 
 SIZE = (320, 240)
 N = 24

@@ -8,6 +8,11 @@ import pytest
 from lipcap.meshseq import MeshSequence, Sentence, write_mesh_sequence
 from lipcap.phones import Phone
 from viewer.bench import talking_cap
+from viewer.backend import has_display, offscreen_backend
+
+needs_gl = pytest.mark.skipif(
+    not has_display() and offscreen_backend() is None, reason="no OpenGL library for offscreen rendering (libEGL or libOSMesa)"
+)
 
 
 class FakeClock:
@@ -188,6 +193,7 @@ def test_manifold_point_comes_from_extras_y_then_model_rows_else_says_why(tmp_pa
     assert traj is None and "cannot be shown" in status and "sources" in status
 
 
+@needs_gl
 def test_manifold_panel_moves_its_point_along_the_trajectory(tmp_path):
     from viewer.manifold_panel import ManifoldView
     from viewer.scene import Scene
@@ -246,3 +252,19 @@ def test_offscreen_window_choice_is_undone_for_a_window_and_never_overrides_the_
     backend.configure_offscreen(off_screen=True)
     backend.configure_offscreen(off_screen=False)
     assert backend.os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkOSOpenGLRenderWindow"
+
+
+def test_offscreen_without_any_opengl_library_is_a_one_line_error(monkeypatch):
+    import sys
+
+    from lipcap.errors import LipcapError
+    from viewer import backend
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the check is for Linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
+    monkeypatch.setattr(backend, "offscreen_backend", lambda: None)
+    with pytest.raises(LipcapError, match="libegl1"):
+        backend.configure_offscreen(off_screen=True)

@@ -50,7 +50,8 @@ def configure_offscreen(*, off_screen: bool) -> None:
     """Prepare VTK's window choice before the first window is made.
 
     With ``off_screen`` and no display, select EGL or OSMesa (unless the user
-    set ``VTK_DEFAULT_OPENGL_WINDOW``). Interactive use keeps VTK's default.
+    set ``VTK_DEFAULT_OPENGL_WINDOW``); a one-line :class:`LipcapError` on
+    Linux when neither library exists. Interactive use keeps VTK's default.
     """
     global _chosen
     current = os.environ.get("VTK_DEFAULT_OPENGL_WINDOW")
@@ -63,6 +64,9 @@ def configure_offscreen(*, off_screen: bool) -> None:
     if has_display() or current:
         return
     choice = offscreen_backend()
+    if choice is None and sys.platform.startswith("linux"):
+        # no screen, no EGL, no OSMesa: VTK would try X11 and fail (or crash); say what to install
+        raise LipcapError(NO_OPENGL_HELP)
     if choice:
         os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = choice
         _chosen = choice
