@@ -171,7 +171,13 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
     total_s = float(minutes or 0.0) * 60.0 + float(seconds or 0.0)
     if not math.isfinite(total_s) or total_s <= 0:
         raise LipcapError(f"recording length must be positive, got {minutes!r} minutes + {seconds!r} seconds")
+    if int(seed) != seed or seed < 0:
+        raise LipcapError(f"seed must be a non-negative integer, got {seed!r}")
+    if not math.isfinite(fps) or fps <= 0:
+        raise LipcapError(f"fps must be positive, got {fps!r}")
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise LipcapError(f"{out}: exists and is not a folder; the mesh sequence needs a folder")
     config = _config(total_s, seed, n_vertices, fps)
     if not overwrite and (out / "meta.json").is_file():
         try:

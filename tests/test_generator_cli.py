@@ -42,6 +42,11 @@ def test_bad_lengths_and_densities_are_one_line_errors(tmp_path):
         generate(tmp_path / "x", seconds=0, progress=False)
     with pytest.raises(LipcapError, match="n_vertices"):
         generate(tmp_path / "x", seconds=2, n_vertices=10, progress=False)
+    with pytest.raises(LipcapError, match="seed"):
+        generate(tmp_path / "x", seconds=2, seed=-1, progress=False)
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(LipcapError, match="not a folder"):
+        generate(tmp_path / "file", seconds=2, progress=False)
     assert not (tmp_path / "x").exists()
 
 
