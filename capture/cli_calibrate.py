@@ -9,7 +9,7 @@ __all__ = ["calibrate_folder", "register", "register_bench"]
 
 
 def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False,
-                     min_views=4, jobs=None, progress=True):
+                     min_views=4, jobs=None, progress=True, timings: dict | None = None):
     """Detect, calibrate each camera, then the rig.
 
     Parameters
@@ -22,6 +22,8 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
         Keep ``k3 = 0`` (lenses with little distortion, or poor coverage).
     min_views : int
         Fewest usable views each camera needs.
+    timings : dict, optional
+        Filled with the wall-clock seconds of ``detect``, ``intrinsics`` and ``rig``.
 
     Returns
     -------
@@ -35,10 +37,17 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
     from capture.extrinsics import calibrate_rig
     from capture.intrinsics import calibrate_intrinsics
 
+    import time
+
+    timings = {} if timings is None else timings
+    t0 = time.perf_counter()
     dets = detect_session(folder, board, jobs=jobs, progress=progress, min_views=min_views)
+    t1 = time.perf_counter()
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     intr = {c: calibrate_intrinsics(d, board, camera=c, flags=flags, min_views=min_views) for c, d in dets.items()}
+    t2 = time.perf_counter()
     result = calibrate_rig(intr, board, pairs=pairs, reference=reference, refine_intrinsics=refine_intrinsics)
+    timings.update(detect=t1 - t0, intrinsics=t2 - t1, rig=time.perf_counter() - t2)
     return dets, intr, result
 
 
@@ -173,23 +182,35 @@ def _bench(args) -> int:
                              supersample=2, jobs=args.jobs, progress=not args.json)
     board = parse_board((session / "board.txt").read_text().strip())
     truth = read_rig(session / "truth" / "rig.yaml")
+    import resource
+
+    def cpu():
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+    stages = {}
+    c0 = cpu()
     with PeakMemory() as mem, Timer() as t_all:
         dets, intr, res = calibrate_folder(session / "images", board, pairs=truth.pairs, jobs=args.jobs,
-                                           progress=not args.json)
+                                           progress=not args.json, timings=stages)
+    cpu_seconds = cpu() - c0
     rig = res.rig
 
     def errs(Ks, dists, rel):
         fe = max(100 * abs(Ks[c][i, i] / truth[c].K[i, i] - 1) for c in truth.cameras for i in (0, 1))
         pe = max(float(np.abs(Ks[c][:2, 2] - truth[c].K[:2, 2]).max()) for c in truth.cameras)
-        de = max(distortion_error_px(Ks[c], dists[c], truth[c].K, truth[c].dist, truth[c].size) for c in truth.cameras)
+        de = max(distortion_error_px(Ks[c], dists[c], truth[c].K, truth[c].dist, truth[c].size, region=seen[c])
+                 for c in truth.cameras)
+        full = max(distortion_error_px(Ks[c], dists[c], truth[c].K, truth[c].dist, truth[c].size) for c in truth.cameras)
         be, re = 0.0, 0.0
         for a, b in truth.pairs:
             Rt, Tt = relative_pose(truth[a], truth[b])
             Re, Te = rel[(a, b)]
             be = max(be, abs(np.linalg.norm(Te) - np.linalg.norm(Tt)))
             re = max(re, float(np.degrees(np.arccos(np.clip((np.trace(Rt.T @ Re) - 1) / 2, -1, 1)))))
-        return fe, pe, de, be, re
+        return fe, pe, (de, full), be, re
 
+    seen = {c: np.concatenate([d.corners for d in ds if d.found]) for c, ds in dets.items()}
     fe, pe, de, be, re = errs({c: rig[c].K for c in rig.cameras}, {c: rig[c].dist for c in rig.cameras},
                               {p: relative_pose(rig[p[0]], rig[p[1]]) for p in truth.pairs})
     # every camera relative to the reference camera (the whole rig, not only the pairs)
@@ -217,11 +238,16 @@ def _bench(args) -> int:
         "image_size_px": [args.width, args.height],
         "observations": int(sum(len(r) for r in res.residuals.values())),
         "seconds": round(t_all.seconds, 3),
+        "cpu_seconds": round(cpu_seconds, 3),
+        "detect_seconds": round(stages["detect"], 3),
+        "intrinsics_seconds": round(stages["intrinsics"], 3),
+        "rig_seconds": round(stages["rig"], 3),
         "render_seconds": round(t_render.seconds, 3),
         "peak_mb": round(mem.peak_mb, 1),
         "max_focal_error_pct": round(fe, 5),
         "max_principal_point_error_px": round(pe, 4),
-        "max_distortion_error_px": round(de, 4),
+        "max_distortion_error_px": round(de[0], 4),
+        "max_distortion_error_full_image_px": round(de[1], 4),
         "max_baseline_error_mm": round(be, 5),
         "max_rotation_error_deg": round(re, 5),
         "max_rig_rotation_error_deg": round(rig_rot, 5),
@@ -234,7 +260,8 @@ def _bench(args) -> int:
         "baseline_seconds": round(t_base.seconds, 3),
         "baseline_max_focal_error_pct": round(bfe, 5),
         "baseline_max_principal_point_error_px": round(bpe, 4),
-        "baseline_max_distortion_error_px": round(bde, 4),
+        "baseline_max_distortion_error_px": round(bde[0], 4),
+        "baseline_max_distortion_error_full_image_px": round(bde[1], 4),
         "baseline_max_baseline_error_mm": round(bbe, 5),
         "baseline_max_rotation_error_deg": round(bre, 5),
         "baseline_max_pair_rms_px": round(max(v[2] for v in base["pairs"].values()), 4),

@@ -466,7 +466,8 @@ class _Problem:
 
 
 def _single_thread_blas():
-    """The sparse trust-region steps are many small BLAS calls that threads only slow down."""
+    """BLAS on one thread: the trust-region steps (an SVD of a tall, thin Jacobian, or many
+    sparse products) run several times faster so than with threads contending for cores."""
     import contextlib
 
     try:
@@ -539,14 +540,14 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
     r0 = prob.residuals(x0, intr)
     if f_scale_px is None:
         f_scale_px = max(3.0 * robust_sigma(r0), 0.05)
-    common = dict(method="trf", x_scale="jac", loss=loss, f_scale=f_scale_px, ftol=1e-12, xtol=1e-12, gtol=1e-10,
+    common = dict(method="trf", x_scale="jac", loss=loss, f_scale=f_scale_px, ftol=1e-10, xtol=1e-10, gtol=1e-10,
                   args=(intr,), max_nfev=max_nfev or 100)
-    if solver == "lsmr":
-        with _single_thread_blas():
+    with _single_thread_blas():
+        if solver == "lsmr":
             res = least_squares(prob.residuals, x0, jac_sparsity=prob.sparsity(), tr_solver="lsmr", **common)
-    else:
-        prob._groups = prob.groups()
-        res = least_squares(prob.residuals, x0, jac=prob.jacobian, tr_solver="exact", **common)
+        else:
+            prob._groups = prob.groups()
+            res = least_squares(prob.residuals, x0, jac=prob.jacobian, tr_solver="exact", **common)
     cam, view, iv = prob.unpack(res.x, intr)
     out_cam = {}
     for i, c in enumerate(names):
@@ -559,11 +560,12 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
     J = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
     dof = max(r.size - len(res.x), 1)
     s2 = float(np.sum(r**2) / dof)
-    JtJ = J.T @ J
-    try:
-        cov = s2 * np.linalg.inv(JtJ)
-    except np.linalg.LinAlgError:  # pragma: no cover - singular problems
-        cov = s2 * np.linalg.pinv(JtJ)
+    with _single_thread_blas():
+        JtJ = J.T @ J
+        try:
+            cov = s2 * np.linalg.inv(JtJ)
+        except np.linalg.LinAlgError:  # pragma: no cover - singular problems
+            cov = s2 * np.linalg.pinv(JtJ)
     info = {"nfev": int(res.nfev), "cost": float(res.cost), "sigma_px": float(np.sqrt(s2 / 1.0)), "cov": cov,
             "problem": prob, "x": res.x}
     return out_cam, out_board, out_intr, resid, info
