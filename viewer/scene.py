@@ -114,53 +114,57 @@ class Scene:
         self.plotter = pl = pv.Plotter(
             off_screen=off_screen, window_size=self.window_size, shape=(1, n_panels), border=False
         )
-        pl.set_background(BACKGROUND)
-        self.meshes = []
-        self.texts = []
-        self._shown = [-1] * n_mesh
-        self.frame = -1
-        titles = list(titles) if titles is not None else [s.path.name for s in self.sequences]
+        try:
+            pl.set_background(BACKGROUND)
+            self.meshes = []
+            self.texts = []
+            self._shown = [-1] * n_mesh
+            self.frame = -1
+            titles = list(titles) if titles is not None else [s.path.name for s in self.sequences]
 
-        if self.error:
-            if error_max_mm is None:
-                error_max_mm = 0.0
-                fa = self.timeline.frame_map(0)
-                for k in range(1, n_mesh):
-                    fb = self.timeline.frame_map(k)
-                    error_max_mm = max(error_max_mm, sequence_error_range(self.sequences[0], self.sequences[k], fa, fb))
-            self.error_max_mm = max(float(error_max_mm), 0.1)
-        else:
-            self.error_max_mm = None
-
-        font = max(10, int(round(self.window_size[1] / 40)))
-        for k, seq in enumerate(self.sequences):
-            pl.subplot(0, k)
-            mesh = pv.PolyData(np.array(seq.vertices[0], dtype=np.float32), _vtk_faces(seq.faces))
-            kwargs = dict(smooth_shading=True, specular=0.25, specular_power=20, diffuse=0.85, ambient=0.12)
-            if self.error and k > 0:
-                mesh.point_data["error_mm"] = np.zeros(seq.n_vertices, np.float32)
-                pl.add_mesh(
-                    mesh, scalars="error_mm", cmap=ERROR_CMAP, clim=(0.0, self.error_max_mm), show_scalar_bar=False, **kwargs
-                )
-                pl.add_scalar_bar(
-                    title="mm", n_labels=5, fmt="%.2f" if self.error_max_mm < 1 else ("%.1f" if self.error_max_mm < 10 else "%.0f"), vertical=True, position_x=0.86, position_y=0.12,
-                    width=0.1, height=0.62, title_font_size=font, label_font_size=font, unconstrained_font_size=True,
-                )
+            if self.error:
+                if error_max_mm is None:
+                    error_max_mm = 0.0
+                    fa = self.timeline.frame_map(0)
+                    for k in range(1, n_mesh):
+                        fb = self.timeline.frame_map(k)
+                        error_max_mm = max(error_max_mm, sequence_error_range(self.sequences[0], self.sequences[k], fa, fb))
+                self.error_max_mm = max(float(error_max_mm), 0.1)
             else:
-                pl.add_mesh(mesh, color=SKIN, **kwargs)
-            if text:
-                title = titles[k] if k < len(titles) else ""
+                self.error_max_mm = None
+
+            font = max(10, int(round(self.window_size[1] / 40)))
+            for k, seq in enumerate(self.sequences):
+                pl.subplot(0, k)
+                mesh = pv.PolyData(np.array(seq.vertices[0], dtype=np.float32), _vtk_faces(seq.faces))
+                kwargs = dict(smooth_shading=True, specular=0.25, specular_power=20, diffuse=0.85, ambient=0.12)
                 if self.error and k > 0:
-                    title += f"  (error to {titles[0]}, mm)" if titles else "  (error, mm)"
-                add_label(pl, title, "upper_left", font_size=font)
-                self.texts.append(add_label(pl, "", "lower_left", font_size=font))
-            self.meshes.append(mesh)
-            self._frame_camera(seq, focus)
-        if n_mesh > 1:
-            pl.link_views(list(range(n_mesh)))
-        if manifold is not None:
-            pl.subplot(0, n_mesh)
-            manifold.add_to(pl, font_size=font)
+                    mesh.point_data["error_mm"] = np.zeros(seq.n_vertices, np.float32)
+                    pl.add_mesh(
+                        mesh, scalars="error_mm", cmap=ERROR_CMAP, clim=(0.0, self.error_max_mm), show_scalar_bar=False, **kwargs
+                    )
+                    pl.add_scalar_bar(
+                        title="mm", n_labels=5, fmt="%.2f" if self.error_max_mm < 1 else ("%.1f" if self.error_max_mm < 10 else "%.0f"), vertical=True, position_x=0.86, position_y=0.12,
+                        width=0.1, height=0.62, title_font_size=font, label_font_size=font, unconstrained_font_size=True,
+                    )
+                else:
+                    pl.add_mesh(mesh, color=SKIN, **kwargs)
+                if text:
+                    title = titles[k] if k < len(titles) else ""
+                    if self.error and k > 0:
+                        title += f"  (error to {titles[0]}, mm)" if titles else "  (error, mm)"
+                    add_label(pl, title, "upper_left", font_size=font)
+                    self.texts.append(add_label(pl, "", "lower_left", font_size=font))
+                self.meshes.append(mesh)
+                self._frame_camera(seq, focus)
+            if n_mesh > 1:
+                pl.link_views(list(range(n_mesh)))
+            if manifold is not None:
+                pl.subplot(0, n_mesh)
+                manifold.add_to(pl, font_size=font)
+        except BaseException:
+            pl.close()  # no window left behind when the input turns out bad half-way
+            raise
         self._shown_window = False
         self.set_frame(0)
 
