@@ -132,7 +132,8 @@ def _frames_with_surfaces(take: Path) -> list[int]:
 
 
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
-                  use_markers: bool = True, iterations: int = 10, gate_px: float | None = None) -> dict:
+                  use_markers: bool = True, iterations: int = 10, gate_px: float | None = None,
+                  landmark_weight: float = 10.0, rounds: int = 3) -> dict:
     """Register the template to every reconstructed frame of a take.
 
     Parameters
@@ -168,7 +169,8 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         raise LipcapError(f"{take / 'rig.yaml'}: no colour camera to track markers in")
     work = out.with_name(out.name + ".work")
     work.mkdir(parents=True, exist_ok=True)
-    settings = {"template": str(Path(template).resolve()), "use_markers": use_markers, "iterations": iterations, "frames": frames}
+    settings = {"template": str(Path(template).resolve()), "use_markers": use_markers, "iterations": iterations,
+                "landmark_weight": landmark_weight, "rounds": rounds, "frames": frames}
     if (work / "settings.json").is_file() and load_json(work / "settings.json") != settings:
         import shutil
 
@@ -202,8 +204,9 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     contour_ids = tpl.contour
     contour_rest = tpl.marker_positions()[contour_ids]
     skin = tpl.groups.get("skin")
-    data_vertices = np.setdiff1d(skin if skin is not None else np.arange(len(tpl.vertices)),
-                                 tpl.groups.get("cavity", np.zeros(0, int)))
+    # The inner mouth cavity is never seen by the IR pairs: no closest-point term there.
+    excluded = tpl.groups.get("cavity", np.zeros(0, int))
+    data_vertices = np.setdiff1d(skin if skin is not None else np.arange(len(tpl.vertices)), excluded)
     stats = []
     markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
     for k, f in enumerate(tqdm(frames, desc="register", disable=not progress, unit="frame", leave=False)):
@@ -217,8 +220,9 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
             lifted.append(lift_to_surface(scene, cam, uv[k]))
             if len(contours[k]):
                 curve.append(lift_to_surface(scene, cam, contours[k]))
-        with np.errstate(invalid="ignore"):
-            P3 = np.nanmean(np.stack(lifted), axis=0) if len(lifted) > 1 else lifted[0]
+        stack = np.stack(lifted)
+        seen = np.isfinite(stack).all(2)
+        P3 = np.where(seen.any(0)[:, None], np.nansum(np.where(seen[..., None], stack, 0), 0) / np.maximum(seen.sum(0), 1)[:, None], np.nan)
         markers3d[k, tpl.points] = P3
         curve = np.concatenate(curve) if curve else np.zeros((0, 3))
         curve = curve[np.isfinite(curve).all(1)]
@@ -232,7 +236,7 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
                 R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
                 X = X @ R.T + t
         info = {}
-        for _round in range(3 if use_markers else 1):
+        for _round in range(rounds if use_markers else 1):
             lm = None
             if use_markers:
                 tri = [tpl.triangles[tpl.points]]
@@ -249,7 +253,8 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
                     pos.append(curve[j[ok]])
                 lm = Landmarks(np.concatenate(tri), np.concatenate(bary), np.concatenate(pos))
             X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm,
-                                          data_vertices=data_vertices, iterations=max(2, iterations // 3) if use_markers else iterations)
+                                          data_vertices=data_vertices, landmark_weight=landmark_weight,
+                                          iterations=max(2, iterations // rounds) if use_markers else iterations)
         info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
         save_npy(done, X)
         save_json(work / f"{f:06d}.json", info)
