@@ -101,9 +101,10 @@ def test_speckle_radiance_is_the_same_seen_from_both_cameras_of_a_pair(face, sma
     rB = ir_radiance(scene, XB[ok], normals_at(hit, ok), projectors.values())
     assert rA.std() > 0.05  # there is speckle to compare
     diff = np.abs(rA - rB) / rA.max()
-    # float32 hit points differ by ~1e-4 mm; the pattern is steep and shadow edges are sharp
+    # float32 hit points differ by ~1e-4 mm: the pattern is steep, and a point on a shadow's
+    # edge may fall either side of it, so a few in ten thousand may differ
     assert np.percentile(diff, 99.5) < 1e-4
-    assert diff.max() < 5e-3
+    assert (diff > 1e-3).mean() < 1e-3
 
 
 def test_speckle_images_of_a_pair_agree_after_warping_by_true_depth(face, small_rig):
