@@ -358,7 +358,7 @@ def _speckle_filter(d, max_size, max_diff):
     return before & (q == bad)
 
 
-def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: int = 96, min_coarse_width: int = 96) -> int:
+def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: int = 48, min_coarse_width: int = 96) -> int:
     """Pyramid levels so the coarse search spans at most ``max_coarse_disparities``."""
     levels = 0
     while num_disparities / 2**levels > max_coarse_disparities and width / 2 ** (levels + 1) >= min_coarse_width:

@@ -117,7 +117,7 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
     becomes a depth error growing as ``1 / cos``, and the other pod usually
     sees the same surface face on.
     """
-    from capture.match import match_stereo
+    from capture.match import choose_levels, match_stereo
     from capture.sgbm import sgbm_disparity
     from capture.triangulate import disparity_to_points, view_cosine
 
@@ -126,7 +126,11 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         # 3x3 ZNCC at the coarsest level: dense speckle needs no larger window there,
         # and a small one keeps obliquely seen cheeks (measured: depth RMS 0.11 mm
         # instead of 0.26 mm on the right pod of the sample rig)
-        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left, coarse_radius=1)
+        # and at most 96 coarse disparities (1/4 resolution for the sample rigs: at 1/8 the
+        # speckle of oblique cheeks blurs away)
+        levels = choose_levels(L.shape[1], n, max_coarse_disparities=96)
+        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left, coarse_radius=1,
+                           levels=levels)
         disp, conf, rejected = res.disparity, res.confidence, res.rejected
     elif matcher == "sgbm":
         disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n)
