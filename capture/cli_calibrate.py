@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 __all__ = ["calibrate_folder", "register", "register_bench"]

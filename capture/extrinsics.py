@@ -15,9 +15,9 @@ Calibrate each camera on its own first (:mod:`capture.intrinsics`), then:
 2. **Bundle adjustment.** Camera poses (the reference camera fixed), board
    poses and, by default, each camera's intrinsics and distortion are refined
    together over all cameras and views with ``scipy.optimize.least_squares``
-   (trust-region reflective, a Jacobian sparsity pattern so that finite
-   differences need only a few dozen evaluations, ``x_scale='jac'``, Huber
-   loss). Observations that stay inconsistent with the rest after the fit
+   (trust-region reflective with exact steps, the Jacobian's sparsity
+   pattern exploited so that finite differences need only 21 grouped
+   evaluations, ``x_scale='jac'``, Huber loss). Observations that stay inconsistent with the rest after the fit
    are rejected and reported, and the fit is repeated without them.
 
 Rig frame: the reference camera's frame (by default the first camera of the
@@ -466,8 +466,8 @@ class _Problem:
 
 
 def _single_thread_blas():
-    """BLAS on one thread: the trust-region steps (an SVD of a tall, thin Jacobian, or many
-    sparse products) run several times faster so than with threads contending for cores."""
+    """BLAS on one thread: the trust-region steps (an SVD of a tall, thin Jacobian) ran
+    several times faster so than with threads contending for the cores (measured)."""
     import contextlib
 
     try:
@@ -482,7 +482,7 @@ def _intr_vec(K, dist):
 
 
 def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrinsics=True, loss="huber",
-                  f_scale_px=None, max_nfev=None, solver="exact"):
+                  f_scale_px=None, max_nfev=None):
     """Jointly refine camera poses, board poses and (optionally) intrinsics.
 
     Parameters
@@ -497,13 +497,6 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
     intr : dict camera -> ndarray [9]
         ``fx fy cx cy k1 k2 p1 p2 k3``.
     refine_intrinsics : bool
-    solver : {"exact", "lsmr"}
-        ``"exact"``: the Jacobian by grouped central differences over its
-        sparsity structure (21 groups: one per camera parameter, one per
-        board-pose parameter) and exact trust-region steps; ``"lsmr"``:
-        ``least_squares(jac_sparsity=...)`` with iterative steps, which need
-        far more iterations on this ill-conditioned problem but no dense
-        Jacobian (for very large rigs).
     loss : str
         ``least_squares`` loss; ``"huber"`` with ``f_scale_px`` (default three
         times the initial robust residual spread) behaves as least squares on
@@ -519,10 +512,16 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
     Notes
     -----
     Sparse bundle adjustment [1]_ with ``scipy.optimize.least_squares``
-    (``method='trf'``, ``x_scale='jac'``), the Jacobian's sparsity pattern
-    (:meth:`_Problem.sparsity`) exploited either by our grouped differences
-    or by ``jac_sparsity``. The grouping is written here because SciPy's
-    column grouping is private; it is exact for this block structure.
+    (``method='trf'``, ``x_scale='jac'``, exact trust-region steps). The
+    Jacobian's sparsity pattern (:meth:`_Problem.sparsity`: each observation
+    depends on one camera and one board pose) is exploited by grouped central
+    differences, 21 groups whatever the rig's size (:meth:`_Problem.groups`).
+    Passing the pattern as ``jac_sparsity`` instead forces iterative (LSMR)
+    trust-region steps, which on this ill-conditioned problem (focal length
+    against distortion against board distance) stalled: after 100
+    evaluations the principal points were still 0.2 px from the optimum
+    that exact steps reach in about 15. The grouping is written here because
+    SciPy's column grouping is private; it is exact for this block structure.
 
     References
     ----------
@@ -542,12 +541,9 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
         f_scale_px = max(3.0 * robust_sigma(r0), 0.05)
     common = dict(method="trf", x_scale="jac", loss=loss, f_scale=f_scale_px, ftol=1e-10, xtol=1e-10, gtol=1e-10,
                   args=(intr,), max_nfev=max_nfev or 100)
+    prob._groups = prob.groups()
     with _single_thread_blas():
-        if solver == "lsmr":
-            res = least_squares(prob.residuals, x0, jac_sparsity=prob.sparsity(), tr_solver="lsmr", **common)
-        else:
-            prob._groups = prob.groups()
-            res = least_squares(prob.residuals, x0, jac=prob.jacobian, tr_solver="exact", **common)
+        res = least_squares(prob.residuals, x0, jac=prob.jacobian, tr_solver="exact", **common)
     cam, view, iv = prob.unpack(res.x, intr)
     out_cam = {}
     for i, c in enumerate(names):
@@ -627,7 +623,8 @@ def calibrate_rig(intrinsics: dict, board: BoardSpec, *, pairs=None, reference: 
     consistency_factor, consistency_min_px : float
         After the fit, an observation (one camera's view) whose RMS exceeds
         both ``consistency_factor`` times that camera's median view RMS and
-        the median plus ``consistency_min_px`` is rejected and the fit redone.
+        the median plus ``consistency_min_px`` is rejected and the fit redone
+        (at most three times).
 
     Returns
     -------
@@ -664,10 +661,12 @@ def calibrate_rig(intrinsics: dict, board: BoardSpec, *, pairs=None, reference: 
 
     initial = make_rig(cam_T, intr0)
     rejected = {}
-    for _ in range(3):
+    for round_ in range(4):
         cT, bT, iv, resid, info = bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr0,
                                                 refine_intrinsics=refine_intrinsics)
         vr = {k: _rms(r) for k, r in resid.items()}
+        if round_ == 3:
+            break
         bad = []
         for c in names:
             ks = [k for k in vr if k[0] == c]

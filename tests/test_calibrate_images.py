@@ -64,12 +64,9 @@ def test_detected_corners_match_true_projections(which, charuco_session, chessbo
     assert found >= 2
     assert np.median(np.abs(e)) < 0.08  # per axis, pixels
     assert np.percentile(n, 95) < 0.5
-
-
-def test_chessboard_corner_order_is_the_boards_own(chessboard_session):
-    # the 180 degree ambiguity of a plain chessboard is settled from the printed colours
-    e, _ = _detection_errors(chessboard_session, "left_ir1")
-    assert np.abs(e).max() < 2.0
+    # every corner carries its own id: for the chessboard, the 180 degree ambiguity
+    # is settled from the printed colours (a wrong order would be off by squares)
+    assert n.max() < 2.0
 
 
 def test_calibrate_command_writes_rig_and_report_at_the_noise_floor(charuco_session, tmp_path, capsys):

@@ -190,3 +190,52 @@ def test_align_rig_undoes_a_rigid_motion():
     for n in truth.cameras:
         np.testing.assert_allclose(back[n].R, truth[n].R, atol=1e-9)
         np.testing.assert_allclose(back[n].t, truth[n].t, atol=1e-7)
+
+
+def _left_pod(views, seed):
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    full = default_rig(1280, 1024)[0]
+    truth = Rig({n: full[n] for n in ("left_ir0", "left_ir1", "left_colour")}, [("left_ir0", "left_ir1")])
+    dets = _detections(truth, board, board_poses(views, board, seed=seed), NOISE_PX, seed=seed)
+    return board, truth, dets
+
+
+def test_grouped_jacobian_matches_dense_differences_within_its_sparsity():
+    from capture.extrinsics import _Problem, _intr_vec, initial_poses
+
+    board, truth, dets = _left_pod(5, 7)
+    intr = {n: calibrate_intrinsics(d, board, min_views=3) for n, d in dets.items()}
+    cam_T, board_T, _ = initial_poses(intr, board, reference="left_ir0")
+    obs = {(c, v): o for c in intr for v, o in intr[c].observations.items()}
+    iv = {c: _intr_vec(intr[c].K, intr[c].dist) for c in intr}
+    prob = _Problem(list(intr), "left_ir0", sorted(board_T), obs, board.object_points(), True)
+    x = prob.pack(cam_T, board_T, iv)
+    prob._groups = prob.groups()
+    J = prob.jacobian(x, iv)
+    ref = np.zeros_like(J)  # brute force: every column on its own
+    for j in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[j]))
+        xp, xm = x.copy(), x.copy()
+        xp[j] += h
+        xm[j] -= h
+        ref[:, j] = (prob.residuals(xp, iv) - prob.residuals(xm, iv)) / (2 * h)
+    scale = np.abs(ref).max(axis=0) + 1e-12
+    assert np.abs((J - ref) / scale).max() < 1e-4
+    assert not np.any(J[prob.sparsity().toarray() == 0])
+    assert len(prob._groups) == 21
+
+
+def test_view_inconsistent_with_the_other_cameras_is_rejected():
+    board, truth, dets = _left_pod(10, 8)
+    # one camera's images of two board poses swapped: each view alone is a fine
+    # calibration view, but it disagrees with where the other cameras saw the board
+    cam = dets["left_ir1"]
+    i, j = [k for k, d in enumerate(cam) if len(d.ids) > 30][:2]
+    cam[i].view, cam[j].view = cam[j].view, cam[i].view
+    intr = {n: calibrate_intrinsics(d, board) for n, d in dets.items()}
+    res = calibrate_rig(intr, board, pairs=truth.pairs)
+    assert {("left_ir1", cam[i].view), ("left_ir1", cam[j].view)} <= set(res.rejected)
+    Rt, Tt = relative_pose(truth["left_ir0"], truth["left_ir1"])
+    Re, Te = relative_pose(res.rig["left_ir0"], res.rig["left_ir1"])
+    assert abs(np.linalg.norm(Te) - np.linalg.norm(Tt)) < 0.1
+    assert res.rms_px < 2 * NOISE_PX * np.sqrt(2)
