@@ -122,3 +122,17 @@ def test_charuco_corners_are_identified_and_located_by_opencv():
     # the printed pattern, its origin and handedness are right: every id at its own corner
     assert e.max() < 0.25
     assert np.median(e) < 0.06
+
+
+def test_interrupted_board_session_renders_only_missing_images_identically(tmp_path):
+    out = tmp_path / "b"
+    kw = dict(views=3, board="chessboard", width=160, height=128, seed=4, supersample=1, jobs=1, progress=False)
+    render_board_session(out, **kw)
+    lost = out / "images" / "right_ir1" / "000002.png"
+    before = cv2.imread(str(lost), cv2.IMREAD_UNCHANGED)
+    kept = out / "images" / "left_ir0" / "000000.png"
+    mtime = kept.stat().st_mtime_ns
+    lost.unlink()
+    render_board_session(out, **kw)
+    assert kept.stat().st_mtime_ns == mtime
+    assert np.array_equal(cv2.imread(str(lost), cv2.IMREAD_UNCHANGED), before)  # noise is seeded per view and camera
