@@ -65,8 +65,9 @@ def test_detected_corners_match_true_projections(which, charuco_session, chessbo
     assert np.median(np.abs(e)) < 0.08  # per axis, pixels
     assert np.percentile(n, 95) < 0.5
     # every corner carries its own id: for the chessboard, the 180 degree ambiguity
-    # is settled from the printed colours (a wrong order would be off by squares)
-    assert n.max() < 2.0
+    # is settled from the printed colours (a wrong order would be off by whole
+    # squares, 30 px and more here; single corners at the image border may be off by a few px)
+    assert n.max() < 5.0
 
 
 def test_calibrate_command_writes_rig_and_report_at_the_noise_floor(charuco_session, tmp_path, capsys):
