@@ -260,7 +260,7 @@ def rectified_figure(path, rig: Rig, pair, image_a, image_b, *, lines: int = 16)
 
     from lipcap.atomic import atomic_path
 
-    rect = stereo_rectification(rig, pair)
+    rect = stereo_rectification(rig, pair, alpha=1.0)  # every source pixel kept in view
     ims = []
     for cam, img, R, P in ((rig[pair[0]], image_a, rect["R1"], rect["P1"]), (rig[pair[1]], image_b, rect["R2"], rect["P2"])):
         mx, my = cv2.initUndistortRectifyMap(cam.K, cam.dist, R, P, cam.size, cv2.CV_32FC1)

@@ -73,7 +73,8 @@ def test_detected_corners_match_true_projections(which, charuco_session, chessbo
 def test_calibrate_command_writes_rig_and_report_at_the_noise_floor(charuco_session, tmp_path, capsys):
     out = tmp_path / "rig.yaml"
     rc = main(["calibrate", str(charuco_session / "images"), "--board", "charuco:11x8:15:11:DICT_5X5_100",
-               "-o", str(out), "--report", str(tmp_path / "report"), "--json", "--jobs", "1"])
+               "-o", str(out), "--report", str(tmp_path / "report"), "--json", "--jobs", "1",
+               "--align-to", str(charuco_session / "truth" / "rig.yaml")])
     assert rc == 0
     s = json.loads(capsys.readouterr().out)
     # OpenCV reads the file; our reader gives the same cameras
@@ -82,6 +83,9 @@ def test_calibrate_command_writes_rig_and_report_at_the_noise_floor(charuco_sess
     fs.release()
     rig, truth = read_rig(out), read_rig(charuco_session / "truth" / "rig.yaml")
     assert rig.pairs == [PAIR]
+    assert "aligned" in s["rig_frame"]
+    for n in PAIR:  # --align-to: expressed in the true rig's frame
+        assert np.linalg.norm(rig[n].centre - truth[n].centre) < 2.0
     for n in PAIR:
         c = s["cameras"][n]
         assert set(c) >= {"rms_px", "K", "dist", "views_rejected"}
