@@ -133,6 +133,18 @@ def run_bench(args) -> int:
             note("em_pca_seconds", "em_pca_iterations", "em_vs_default_max_angle_rad")
             del em
 
+        # -- the default PCA again, on the same stabilised frames, right before
+        # scikit-learn's (the load of a shared machine drifts over a long run)
+        from .empca import subspace_pca
+
+        with PeakMemory() as pm, Timer() as t:
+            sub = subspace_pca(blocks, 100, progress=True)
+        out["pca_rerun_seconds"] = t.seconds
+        out["pca_rerun_iterations"] = sub.n_iter
+        out["pca_rerun_peak_rss_mb"] = pm.peak_mb
+        del sub
+        note("pca_rerun_seconds", "pca_rerun_iterations")
+
         # -- scikit-learn's randomized PCA on the same F, in memory
         if not args.skip_sklearn:
             from sklearn.decomposition import PCA

@@ -119,7 +119,7 @@ def _pass_products(blocks, C32, progress, desc, n, sum_squares=True):
         for a, Yb in blocks():
             Zb = Yb @ C32
             Z[a : a + Yb.shape[0]] = Zb
-            S += Yb.T @ Zb
+            S += (Zb.T @ Yb).T  # faster than Yb.T @ Zb (no transposed big operand)
             if sum_squares:
                 ss += float(np.einsum("ij,ij->", Yb, Yb, dtype=np.float64))
             bar.update(Yb.shape[0])
