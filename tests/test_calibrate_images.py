@@ -150,3 +150,21 @@ def test_too_few_views_and_mixed_sizes_are_errors(charuco_session, tmp_path, cap
                       "--jobs", "1"], capsys)
     assert "000001.png is 320x256 but 000000.png is 640x512" in err
     assert not (tmp_path / "r.yaml").exists()
+
+
+def test_blurred_dim_16_bit_board_is_still_found_accurately(tmp_path):
+    # harder than the default render: more defocus, a strong fall-off towards the corners,
+    # a third of the light (more shot noise), 16-bit files
+    from sample_rigs.sensor import Sensor
+
+    full = default_rig(640, 512)[0]
+    rig = Rig({"left_ir0": full["left_ir0"]}, [])
+    sensor = Sensor(blur_sigma_px=1.1, vignetting=0.6, full_well_e=3000.0, bits=16)
+    s = render_board_session(tmp_path / "hard", views=4, board="charuco", width=640, height=512, supersample=1,
+                             jobs=1, progress=False, rig=rig, sensor=sensor)
+    assert read_gray(s / "images" / "left_ir0" / "000000.png").dtype == np.uint8
+    e, found = _detection_errors(s, "left_ir0")
+    truth = np.load(s / "truth" / "corners" / "left_ir0.npy")
+    visible = int(sum(np.isfinite(t).all(1).sum() >= 12 for t in truth))
+    assert found >= visible - 1
+    assert np.median(np.abs(e)) < 0.15
