@@ -1,5 +1,8 @@
 """Synthesis on held-out sentences with phone mid-point targets, measured against the recording.
 
+(Small and self-contained: the generator's talker and the manifold stage are used in
+``test_synth_generator.py``.)
+
 The data: a small synthetic talker whose lips follow second-order
 (critically damped) articulator dynamics driven by per-phone targets, so
 trajectories overshoot and curve between the mid-points as real ones do, and
@@ -177,7 +180,8 @@ def test_default_beats_linear_interpolation_in_x_on_lip_vertex_error(talker):
 
 def test_papers_method_beats_linear_interpolation_in_y_on_trajectory_error(talker):
     *_, report = talker
-    # measured: paper 0.169, linear_y 0.269 (margin ~37 %); asserted: 15 %
+    # measured on this talker: paper 0.161, linear_y 0.269 (margin ~40 %); asserted: 15 %.
+    # (On the generator's talker it does not hold; see docs/synthesis.md.)
     assert report["paper"]["y_trajectory_error"] < 0.85 * report["linear_y"]["y_trajectory_error"]
 
 
