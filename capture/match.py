@@ -258,18 +258,27 @@ def _coarse_sgm(L, R, d0, n, *, radius, p1, p2, min_zncc):
 
 
 @njit(cache=True, parallel=True)
-def _fill_rows_background(d, max_gap):
-    """Fill NaN runs bounded on both sides by the farther (smaller) disparity."""
+def _fill_rows_background(d, max_gap, smooth_slope=1.0):
+    """Fill NaN runs bounded on both sides: linearly where the two ends lie on
+    one smooth surface (slope below ``smooth_slope`` px/px), else with the
+    farther (smaller) disparity, the occlusion case."""
     H, W = d.shape
     out = d.copy()
     for y in prange(H):
         last = -1
         for x in range(W):
             if not np.isnan(d[y, x]):
-                if last >= 0 and 1 < x - last <= max_gap:
-                    v = min(d[y, last], d[y, x])
-                    for j in range(last + 1, x):
-                        out[y, j] = v
+                gap = x - last
+                if last >= 0 and 1 < gap <= max_gap:
+                    a = d[y, last]
+                    b = d[y, x]
+                    if abs(b - a) <= smooth_slope * gap:
+                        for j in range(last + 1, x):
+                            out[y, j] = a + (b - a) * (j - last) / gap
+                    else:
+                        v = min(a, b)
+                        for j in range(last + 1, x):
+                            out[y, j] = v
                 last = x
     return out
 
