@@ -8,7 +8,7 @@ __all__ = ["calibrate_folder", "register", "register_bench"]
 
 
 def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False,
-                     min_views=4, jobs=None, progress=True, timings: dict | None = None):
+                     min_views=4, jobs=None, progress=True, timings: dict | None = None, cache=None):
     """Detect, calibrate each camera, then the rig.
 
     Parameters
@@ -23,6 +23,8 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
         Fewest usable views each camera needs.
     timings : dict, optional
         Filled with the wall-clock seconds of ``detect``, ``intrinsics`` and ``rig``.
+    cache : path, optional
+        Detection cache folder (see :func:`capture.detect.detect_session`).
 
     Returns
     -------
@@ -40,7 +42,7 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
 
     timings = {} if timings is None else timings
     t0 = time.perf_counter()
-    dets = detect_session(folder, board, jobs=jobs, progress=progress, min_views=min_views)
+    dets = detect_session(folder, board, jobs=jobs, progress=progress, min_views=min_views, cache=cache)
     t1 = time.perf_counter()
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     intr = {c: calibrate_intrinsics(d, board, camera=c, flags=flags, min_views=min_views) for c, d in dets.items()}
@@ -81,7 +83,7 @@ def _calibrate(args) -> int:
     ref_rig = read_rig(args.align_to) if args.align_to else None
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
                                           refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3,
-                                          min_views=args.min_views, jobs=args.jobs,
+                                          min_views=args.min_views, jobs=args.jobs, cache=args.cache,
                                           progress=not args.json and sys.stderr.isatty())
     if ref_rig is not None:
         result.rig = align_rig(result.rig, ref_rig)
@@ -127,6 +129,8 @@ def register(sub) -> None:
     p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
     p.add_argument("--fixed-intrinsics", action="store_true", help="do not refine intrinsics in the joint adjustment")
     p.add_argument("--min-views", type=int, default=4, metavar="N", help="fewest usable views per camera (default 4)")
+    p.add_argument("--cache", metavar="DIR", help="keep each image's detection here; a rerun or an interrupted run "
+                                                  "detects only what is missing or changed")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for detection (default: all CPUs)")
     p.set_defaults(func=_calibrate)
 

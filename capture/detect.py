@@ -277,8 +277,38 @@ def _images(d: Path) -> list[Path]:
     return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("."))
 
 
+def _cache_file(cache, path: Path, camera: str) -> Path:
+    return Path(cache) / camera / f"{path.name}.npz"
+
+
+def _cache_load(cache, path: Path, camera: str, spec: str):
+    """A cached detection of ``path`` if it was made for this board and this very file."""
+    f = _cache_file(cache, path, camera)
+    if not f.is_file():
+        return None
+    try:
+        with np.load(f, allow_pickle=False) as z:
+            st = path.stat()
+            if str(z["spec"]) != spec or int(z["mtime_ns"]) != st.st_mtime_ns or int(z["bytes"]) != st.st_size:
+                return None
+            return {"size": tuple(int(v) for v in z["size"]), "ids": z["ids"].astype(np.int32),
+                    "corners": z["corners"].astype(np.float64), "note": str(z["note"])}
+    except (OSError, ValueError, KeyError):
+        return None  # unreadable or from another version: detect again
+
+
+def _cache_save(cache, path: Path, camera: str, spec: str, res) -> None:
+    from lipcap.atomic import atomic_path
+
+    st = path.stat()
+    with atomic_path(_cache_file(cache, path, camera)) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, spec=np.array(spec), mtime_ns=np.array(st.st_mtime_ns, np.int64), bytes=np.array(st.st_size, np.int64),
+                 size=np.array(res["size"], np.int64), ids=np.asarray(res["ids"], np.int32),
+                 corners=np.asarray(res["corners"], np.float64).reshape(-1, 2), note=np.array(res["note"]))
+
+
 def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executor=None, progress: bool = True,
-                   min_views: int = 4) -> dict[str, list[Detection]]:
+                   min_views: int = 4, cache=None) -> dict[str, list[Detection]]:
     """Detect the board in every image of every camera.
 
     Parameters
@@ -289,6 +319,11 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     jobs, executor : see :func:`lipcap.parallel.run_tasks`.
     min_views : int
         Fewest images with a detection each camera needs.
+    cache : path, optional
+        Folder keeping each image's detection (``<camera>/<image>.npz``: ids,
+        corners, image size, the board spec and the image's size and time
+        stamp). A rerun, or a run resumed after an interruption, detects only
+        the images without a valid entry.
 
     Returns
     -------
@@ -305,15 +340,30 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     from lipcap.parallel import run_tasks
 
     cams = find_camera_images(folder)
-    tasks = [(str(p), str(board)) for imgs in cams.values() for p in imgs]
-    results = run_tasks(detect_file, tasks, executor=executor, jobs=jobs, desc="detect board", progress=progress)
-    by_path = {}
+    spec = str(board)
+    by_path, camera_of = {}, {}
+    for cam, imgs in cams.items():
+        for p in imgs:
+            camera_of[str(p)] = cam
+            if cache is not None:
+                hit = _cache_load(cache, p, cam, spec)
+                if hit is not None:
+                    by_path[str(p)] = hit
+    tasks = [(str(p), spec) for imgs in cams.values() for p in imgs if str(p) not in by_path]
+    results = run_tasks(detect_file, tasks, executor=executor, jobs=jobs, desc="detect board", progress=progress) if tasks else []
+    failure = None
     for task, res, exc in results:
         if exc is not None:
-            if isinstance(exc, LipcapError):
-                raise exc
-            raise LipcapError(f"{task[0]}: board detection failed ({type(exc).__name__}: {exc})")
+            failure = failure or (task, exc)
+            continue
         by_path[task[0]] = res
+        if cache is not None:
+            _cache_save(cache, Path(task[0]), camera_of[task[0]], spec, res)
+    if failure is not None:  # after the others are cached, so that a rerun resumes
+        task, exc = failure
+        if isinstance(exc, LipcapError):
+            raise exc
+        raise LipcapError(f"{task[0]}: board detection failed ({type(exc).__name__}: {exc})")
     out = {}
     for cam, imgs in cams.items():
         dets = []

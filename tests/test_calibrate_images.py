@@ -168,3 +168,41 @@ def test_blurred_dim_16_bit_board_is_still_found_accurately(tmp_path):
     visible = int(sum(np.isfinite(t).all(1).sum() >= 12 for t in truth))
     assert found >= visible - 1
     assert np.median(np.abs(e)) < 0.15
+
+
+def test_detection_cache_resumes_and_notices_changed_images(charuco_session, tmp_path, monkeypatch):
+    import capture.detect as detect
+    from capture.detect import detect_session
+
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    d = tmp_path / "imgs"
+    shutil.copytree(charuco_session / "images", d)
+    plain = detect_session(d, board, jobs=1, progress=False)
+    cache = tmp_path / "cache"
+    calls = []
+    real = detect.detect_file
+    monkeypatch.setattr(detect, "detect_file", lambda t: calls.append(t[0]) or real(t))
+    # an interrupted first run: only some images were detected and cached
+    for p in sorted((d / PAIR[0]).glob("*.png"))[:4]:
+        detect._cache_save(cache, p, PAIR[0], str(board), real((str(p), str(board))))
+    again = detect_session(d, board, jobs=1, progress=False, cache=cache)
+    assert len(calls) == 20 - 4
+    for cam in PAIR:
+        for a, b in zip(plain[cam], again[cam]):
+            np.testing.assert_array_equal(a.ids, b.ids)
+            np.testing.assert_array_equal(a.corners, b.corners)
+    calls.clear()
+    detect_session(d, board, jobs=1, progress=False, cache=cache)
+    assert calls == []
+    # a replaced image is detected again; so is everything under another board spec
+    p = d / PAIR[1] / "000003.png"
+    shutil.copy(d / PAIR[1] / "000004.png", p)
+    calls.clear()
+    detect_session(d, board, jobs=1, progress=False, cache=cache)
+    assert calls == [str(p)]
+    calls.clear()
+    from lipcap import LipcapError
+
+    with pytest.raises(LipcapError, match="no board of spec"):
+        detect_session(d, parse_board("charuco:11x8:15:11:DICT_4X4_50"), jobs=1, progress=False, cache=cache)
+    assert len(calls) == 20
