@@ -56,9 +56,11 @@ def _board_from(args):
     from lipcap.board import parse_board
     from lipcap.errors import LipcapError
 
+    d = Path(args.folder)
+    if not d.is_dir():
+        raise LipcapError(f"{d}: no such folder")
     if args.board:
         return parse_board(args.board)
-    d = Path(args.folder)
     for cand in (d / "board.txt", d.parent / "board.txt"):
         if cand.is_file():
             return parse_board(cand.read_text().strip())
