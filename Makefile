@@ -18,6 +18,9 @@ $(STAMP): pyproject.toml
 	@command -v xvfb-run >/dev/null || { \
 	  echo "installing xvfb so the interactive viewer is tested in a virtual window"; \
 	  (apt-get update -qq && apt-get install -y -qq xvfb xauth) >/dev/null 2>&1 || echo "xvfb not installed: the window test will be skipped"; }
+	@ldconfig -p | grep -q 'libEGL.so.1 ' || { \
+	  echo "installing Mesa's EGL for offscreen rendering"; \
+	  (apt-get update -qq && apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri) >/dev/null 2>&1 || echo "Mesa EGL not installed: rendering tests will be skipped"; }
 	touch $(STAMP)
 
 bootstrap: $(STAMP)
