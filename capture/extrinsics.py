@@ -562,7 +562,7 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
             cov = s2 * np.linalg.inv(JtJ)
         except np.linalg.LinAlgError:  # pragma: no cover - singular problems
             cov = s2 * np.linalg.pinv(JtJ)
-    info = {"nfev": int(res.nfev), "cost": float(res.cost), "sigma_px": float(np.sqrt(s2 / 1.0)), "cov": cov,
+    info = {"nfev": int(res.nfev), "cost": float(res.cost), "sigma_px": float(np.sqrt(s2)), "cov": cov,
             "problem": prob, "x": res.x}
     return out_cam, out_board, out_intr, resid, info
 
