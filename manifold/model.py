@@ -141,7 +141,7 @@ class ManifoldModel:
         """Build the manifold from one or more mesh sequences (paths or :class:`MeshSequence`)."""
         from .distance import TaskSpace
         from .empca import FirstPowerStep, em_pca, subspace_pca
-        from .phones import bilabial_comparison, phone_clusters, phone_midpoints
+        from .phones import phone_midpoints
         from .stabilise import StabilisedFrames
         from .states import fit_states, transition_counts
         from .tangent import classify_phases, frame_tangents, global_directions, local_tangents
