@@ -188,16 +188,25 @@ def _accuracy(take, rig, frames, depth_dir, surf_dir):
 
 
 def _time_frames(take, frames, matcher, out, depth_out):
+    """Seconds per frame of the production path (warm: rectification maps and kernels
+    loaded by an untimed first frame), then an untimed pass that also writes the
+    depth maps the accuracy figures need."""
     import time
 
     from capture.reconstruct import reconstruct_frame
 
+    def task(f, save):
+        return {"take": str(take), "frame": f, "matcher": matcher, "save_depth": save, "stride": 2,
+                "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence"}
+
+    reconstruct_frame(task(frames[0], False))  # warm-up
     secs = []
     for f in frames:
         t0 = time.perf_counter()
-        reconstruct_frame({"take": str(take), "frame": f, "matcher": matcher, "save_depth": True, "stride": 2,
-                           "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence"})
+        reconstruct_frame(task(f, False))
         secs.append(time.perf_counter() - t0)
+    for f in frames:
+        reconstruct_frame(task(f, True))
     return secs
 
 
