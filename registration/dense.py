@@ -97,7 +97,7 @@ def register_to_surface(
     plane_weight: float = 1.0,
     point_weight: float = 0.05,
     max_distance_mm: float = 4.0,
-    max_normal_angle_deg: float = 60.0,
+    max_normal_angle_deg: float = 30.0,
 ) -> tuple[np.ndarray, dict]:
     """Deform ``template`` onto a target surface given as oriented points.
 

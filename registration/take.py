@@ -88,15 +88,20 @@ def _scene(vertices, faces):
     return scene
 
 
-def visible_markers(template: Template, vertices: np.ndarray, camera: Camera, *, tolerance_mm: float = 1.0) -> np.ndarray:
-    """Which markers of ``template`` at ``vertices`` the camera sees (not occluded, in frame)."""
-    P = template.marker_positions(vertices)
-    uv = camera.project(P)
+def visible_points(points: np.ndarray, scene, camera: Camera, *, tolerance_mm: float = 1.0) -> np.ndarray:
+    """Which of ``points`` (on the surface of ``scene``) the camera sees: in frame and not occluded."""
+    uv = camera.project(points)
     w, h = camera.size
     inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
-    hit = lift_to_surface(_scene(vertices, template.faces), camera, uv)
-    near = np.linalg.norm(hit - P, axis=1) < tolerance_mm
+    hit = lift_to_surface(scene, camera, uv)
+    with np.errstate(invalid="ignore"):
+        near = np.linalg.norm(hit - points, axis=1) < tolerance_mm
     return inside & near
+
+
+def visible_markers(template: Template, vertices: np.ndarray, camera: Camera, *, tolerance_mm: float = 1.0) -> np.ndarray:
+    """Which markers of ``template`` at ``vertices`` the camera sees (not occluded, in frame)."""
+    return visible_points(template.marker_positions(vertices), _scene(vertices, template.faces), camera, tolerance_mm=tolerance_mm)
 
 
 def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -165,6 +170,7 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     tpl = read_template(template)
     frames = _frames_with_surfaces(take)
     colour = [c for c in rig.cameras.values() if c.kind == "colour"]
+    ir = [rig[n] for pair in rig.pairs for n in pair] or [c for c in rig.cameras.values() if c.kind == "ir"]
     if not colour:
         raise LipcapError(f"{take / 'rig.yaml'}: no colour camera to track markers in")
     work = out.with_name(out.name + ".work")
@@ -235,6 +241,13 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
             if use_markers and np.isfinite(P3).all(1).sum() >= 4:
                 R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
                 X = X @ R.T + t
+        # closest-point terms only where an IR camera sees the current estimate: unseen
+        # skin (under the chin, the sides) would otherwise snap onto the wrong surface
+        est = _scene(X, tpl.faces)
+        seen = np.zeros(len(X), bool)
+        for cam in ir:
+            seen |= visible_points(X, est, cam, tolerance_mm=1.5)
+        dv = data_vertices[seen[data_vertices]]
         info = {}
         for _round in range(rounds if use_markers else 1):
             lm = None
@@ -253,7 +266,7 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
                     pos.append(curve[j[ok]])
                 lm = Landmarks(np.concatenate(tri), np.concatenate(bary), np.concatenate(pos))
             X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm,
-                                          data_vertices=data_vertices, landmark_weight=landmark_weight,
+                                          data_vertices=dv, landmark_weight=landmark_weight,
                                           iterations=max(2, iterations // rounds) if use_markers else iterations)
         info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
         save_npy(done, X)
