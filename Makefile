@@ -29,7 +29,7 @@ demo: $(STAMP)
 	$(VENV)/bin/lipcap demo --out $(OUT)
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 -p no:dash tests
+	$(PY) -m pytest -q -n 2 --dist loadfile -p no:dash tests
 
 clean:
 	rm -rf $(VENV) $(OUT)
