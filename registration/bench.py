@@ -49,13 +49,18 @@ def run_bench(args) -> dict:
     from lipcap.cli import main as lipcap
     from registration.take import register_take
 
+    import contextlib
+    import sys
+
     root = Path(args.workdir or tempfile.mkdtemp(prefix="lipcap-bench-register-"))
     take = root / "take"
-    if not (take / "take.json").is_file():
-        lipcap(["rig", "render", "--seconds", str(args.seconds), "--width", str(args.width), "--height", str(args.height),
-                "--seed", "5", "--out", str(take)])
-    if not (take / "surfaces").is_dir() or len(list((take / "surfaces").glob("*.json"))) < 2:
-        lipcap(["reconstruct", str(take)])
+    # the stages' own messages go to stderr: stdout carries the one JSON object
+    with contextlib.redirect_stdout(sys.stderr):
+        if not (take / "take.json").is_file():
+            lipcap(["rig", "render", "--seconds", str(args.seconds), "--width", str(args.width), "--height", str(args.height),
+                    "--seed", "5", "--out", str(take)])
+        if not (take / "surfaces").is_dir() or len(list((take / "surfaces").glob("*.json"))) < 2:
+            lipcap(["reconstruct", str(take)])
     tpl = template_for_take(take, root / "template")
     res = {"frames": 0}
     with PeakMemory() as mem, Timer() as t:
