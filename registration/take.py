@@ -32,7 +32,7 @@ from lipcap.meshseq import MeshSequence, MeshSequenceWriter
 from lipcap.parallel import run_tasks
 from lipcap.phones import read_phn
 from lipcap.rigfile import Camera, read_rig
-from registration.dense import Landmarks, register_to_surface
+from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.layout import Template, read_template
 from registration.markers import detect_markers
 from registration.track import track_markers
@@ -245,8 +245,11 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         # skin (under the chin, the sides) would otherwise snap onto the wrong surface
         est = _scene(X, tpl.faces)
         seen = np.zeros(len(X), bool)
+        vn = vertex_normals(X, tpl.faces)
         for cam in ir:
-            seen |= visible_points(X, est, cam, tolerance_mm=1.5)
+            to_cam = cam.centre - X
+            facing = np.einsum("ij,ij->i", vn, to_cam) > 0.3 * np.linalg.norm(to_cam, axis=1)  # within ~72 deg
+            seen |= facing & visible_points(X, est, cam, tolerance_mm=1.5)
         dv = data_vertices[seen[data_vertices]]
         info = {}
         for _round in range(rounds if use_markers else 1):
