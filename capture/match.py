@@ -124,6 +124,25 @@ def zncc_cost_volume(left, right, *, min_disparity: int, num_disparities: int, r
 
 
 # -- semi-global aggregation (numba) ---------------------------------------------------------
+@njit(cache=True, fastmath=True, inline="always")
+def _path_step(c, prev, cur, P1, P2):
+    """One SGM path step: ``cur = c + min(prev, prev[k +- 1] + P1, min(prev) + P2) - min(prev)``."""
+    D = c.shape[0]
+    m = prev[0]
+    for k in range(1, D):
+        if prev[k] < m:
+            m = prev[k]
+    for k in range(D):
+        v = prev[k]
+        if k > 0 and prev[k - 1] + P1 < v:
+            v = prev[k - 1] + P1
+        if k < D - 1 and prev[k + 1] + P1 < v:
+            v = prev[k + 1] + P1
+        if m + P2 < v:
+            v = m + P2
+        cur[k] = c[k] + v - m
+
+
 @njit(cache=True, parallel=True, fastmath=True)
 def _sgm_rows(C, P1, P2, S):
     """Add the two horizontal SGM path costs of C [H, W, D] to S."""
@@ -135,26 +154,12 @@ def _sgm_rows(C, P1, P2, S):
             for i in range(W):
                 x = i if direction == 0 else W - 1 - i
                 if i == 0:
-                    for k in range(D):
-                        prev[k] = C[y, x, k]
-                        S[y, x, k] += prev[k]
-                    continue
-                m = prev[0]
-                for k in range(1, D):
-                    if prev[k] < m:
-                        m = prev[k]
+                    prev[:] = C[y, x]
+                else:
+                    _path_step(C[y, x], prev, cur, P1, P2)
+                    prev, cur = cur, prev
                 for k in range(D):
-                    v = prev[k]
-                    if k > 0 and prev[k - 1] + P1 < v:
-                        v = prev[k - 1] + P1
-                    if k < D - 1 and prev[k + 1] + P1 < v:
-                        v = prev[k + 1] + P1
-                    if m + P2 < v:
-                        v = m + P2
-                    cur[k] = C[y, x, k] + v - m
-                for k in range(D):
-                    prev[k] = cur[k]
-                    S[y, x, k] += cur[k]
+                    S[y, x, k] += prev[k]
 
 
 @njit(cache=True, parallel=True, fastmath=True)
@@ -168,26 +173,12 @@ def _sgm_cols(C, P1, P2, S):
             for i in range(H):
                 y = i if direction == 0 else H - 1 - i
                 if i == 0:
-                    for k in range(D):
-                        prev[k] = C[y, x, k]
-                        S[y, x, k] += prev[k]
-                    continue
-                m = prev[0]
-                for k in range(1, D):
-                    if prev[k] < m:
-                        m = prev[k]
+                    prev[:] = C[y, x]
+                else:
+                    _path_step(C[y, x], prev, cur, P1, P2)
+                    prev, cur = cur, prev
                 for k in range(D):
-                    v = prev[k]
-                    if k > 0 and prev[k - 1] + P1 < v:
-                        v = prev[k - 1] + P1
-                    if k < D - 1 and prev[k + 1] + P1 < v:
-                        v = prev[k + 1] + P1
-                    if m + P2 < v:
-                        v = m + P2
-                    cur[k] = C[y, x, k] + v - m
-                for k in range(D):
-                    prev[k] = cur[k]
-                    S[y, x, k] += cur[k]
+                    S[y, x, k] += prev[k]
 
 
 def sgm_aggregate(cost, *, p1: float = 0.1, p2: float = 0.6):
