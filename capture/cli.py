@@ -6,25 +6,17 @@ and its benchmarks with ``register_bench(bench_subparsers)``.
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
-
 import capture
-
-
-def _parts():
-    for m in sorted(pkgutil.iter_modules(capture.__path__), key=lambda m: m.name):
-        if m.name.startswith("cli_"):
-            yield importlib.import_module(f"capture.{m.name}")
+from lipcap.cli import cli_parts
 
 
 def register(sub) -> None:
-    for mod in _parts():
+    for mod in cli_parts(capture):
         if hasattr(mod, "register"):
             mod.register(sub)
 
 
 def register_bench(bench_sub) -> None:
-    for mod in _parts():
+    for mod in cli_parts(capture):
         if hasattr(mod, "register_bench"):
             mod.register_bench(bench_sub)

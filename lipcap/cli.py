@@ -28,6 +28,18 @@ STAGE_CLIS = (
 )
 
 
+def cli_parts(package) -> list:
+    """The ``<package>/cli_*.py`` modules of a stage package, in name order.
+
+    A stage with several commands keeps each in its own ``cli_*`` module with
+    ``register(subparsers)`` and ``register_bench(bench_subparsers)``.
+    """
+    import pkgutil
+
+    names = sorted(m.name for m in pkgutil.iter_modules(package.__path__) if m.name.startswith("cli_"))
+    return [importlib.import_module(f"{package.__name__}.{n}") for n in names]
+
+
 def _stage_modules():
     for name in STAGE_CLIS:
         try:

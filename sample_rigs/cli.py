@@ -6,16 +6,8 @@ Each ``sample_rigs/cli_*.py`` module adds its subcommands with
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
-
 import sample_rigs
-
-
-def _parts():
-    for m in sorted(pkgutil.iter_modules(sample_rigs.__path__), key=lambda m: m.name):
-        if m.name.startswith("cli_"):
-            yield importlib.import_module(f"sample_rigs.{m.name}")
+from lipcap.cli import cli_parts
 
 
 def register(sub) -> None:
@@ -23,12 +15,12 @@ def register(sub) -> None:
                        description="Generate synthetic data with exact ground truth.")
     rig_sub = p.add_subparsers(dest="rig_command", metavar="RIG_COMMAND")
     p.set_defaults(func=lambda a: p.print_help() or 2)
-    for mod in _parts():
+    for mod in cli_parts(sample_rigs):
         if hasattr(mod, "register"):
             mod.register(rig_sub)
 
 
 def register_bench(bench_sub) -> None:
-    for mod in _parts():
+    for mod in cli_parts(sample_rigs):
         if hasattr(mod, "register_bench"):
             mod.register_bench(bench_sub)
