@@ -21,7 +21,7 @@ import numpy as np
 
 from lipcap.rigfile import Rig
 
-__all__ = ["distortion_error_px", "stereo_rectification", "epipolar_errors", "summary", "camera_figure", "rectified_figure", "write_report"]
+__all__ = ["image_coverage", "coverage_warnings", "distortion_error_px", "stereo_rectification", "epipolar_errors", "summary", "camera_figure", "rectified_figure", "write_report"]
 
 
 def _displacement(u, K, dist):
@@ -32,6 +32,78 @@ def _displacement(u, K, dist):
     x = cv2.undistortPoints(u.reshape(-1, 1, 2), K, dist, R=None, P=None, criteria=crit).reshape(-1, 2)
     ideal = x @ K[:2, :2].T + K[:2, 2]
     return u - ideal
+
+
+_CORNER_NAMES = ("top-left", "top-right", "bottom-left", "bottom-right")
+
+
+def image_coverage(points, size, *, grid=(8, 6)) -> dict:
+    """How much of the image the detected board corners cover.
+
+    Parameters
+    ----------
+    points : ndarray [n, 2]
+        Pixels of every corner used for one camera.
+    size : (w, h)
+    grid : (int, int)
+        Cells across and down the image.
+
+    Returns
+    -------
+    dict
+        ``cells_pct``: share of the ``grid`` cells holding at least one corner;
+        ``hull_pct``: area of the corners' convex hull over the image area;
+        ``image_corners_covered``: how many of the four corner cells (the
+        outer ``1/grid`` of the image at each corner) hold a corner;
+        ``uncovered_image_corners``: their names (``top-left``, ...);
+        ``occupancy``: corners per cell, [grid_y][grid_x].
+
+    Notes
+    -----
+    The lens model is fitted where the board was seen and extrapolated
+    elsewhere; a corner cell without a detection is where the distortion is
+    least determined (on real rigs the usual cause of bad distortion at the
+    image edges).
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    w, h = size
+    gx, gy = grid
+    p = np.asarray(points, np.float64).reshape(-1, 2)
+    p = p[np.isfinite(p).all(1)]
+    occ = np.zeros((gy, gx), int)
+    if len(p):
+        np.add.at(occ, (np.clip((p[:, 1] * gy / h).astype(int), 0, gy - 1),
+                        np.clip((p[:, 0] * gx / w).astype(int), 0, gx - 1)), 1)
+    hull = 0.0
+    if len(p) >= 3:
+        try:
+            hull = float(ConvexHull(p).volume) / (w * h)
+        except QhullError:
+            hull = 0.0
+    corner_cells = [occ[0, 0], occ[0, -1], occ[-1, 0], occ[-1, -1]]
+    return {
+        "cells_pct": _r(100.0 * (occ > 0).mean(), 1),
+        "hull_pct": _r(100.0 * hull, 1),
+        "image_corners_covered": int(sum(c > 0 for c in corner_cells)),
+        "uncovered_image_corners": [n for n, c in zip(_CORNER_NAMES, corner_cells) if c == 0],
+        "grid": [gx, gy],
+        "occupancy": occ.tolist(),
+    }
+
+
+def coverage_warnings(cameras: dict) -> list[str]:
+    """One line per camera whose image corners hold no detected board corner (``summary()["cameras"]``)."""
+    out = []
+    for n, c in cameras.items():
+        cov = c.get("coverage", {})
+        miss = cov.get("uncovered_image_corners", [])
+        if miss:
+            gx, gy = cov["grid"]
+            out.append(f"camera {n}: no board corner detected in the image's {', '.join(miss)} corner"
+                       f"{'s' if len(miss) > 1 else ''} (outer 1/{gx} x 1/{gy} of the image); the lens distortion "
+                       "there is extrapolated: add views with the board in those corners")
+    return out
 
 
 def distortion_error_px(K, dist, K_true, dist_true, size, *, grid: int = 24, margin: float = 0.0,
@@ -171,6 +243,10 @@ def summary(result, intrinsics: dict, *, board: str = "") -> dict:
             "view_rms_px": {v: _r(e) for (cam, v), e in sorted(result.view_rms_px.items()) if cam == n},
             "views_rejected": [{"view": v, "reason": why} for v, why in sorted(rej.items())],
             "corners_dropped": {v: k for v, k in sorted(it.dropped_corners.items())},
+            "k3": getattr(it, "k3_note", ""),
+            "coverage": image_coverage(
+                np.concatenate([o[1] for (cam, _), o in result.observations.items() if cam == n] or [np.zeros((0, 2))]),
+                c.size),
             "R": np.round(c.R, 9).tolist(),
             "t_mm": np.round(c.t, 6).tolist(),
         }
@@ -201,6 +277,7 @@ def summary(result, intrinsics: dict, *, board: str = "") -> dict:
         "pairs": pairs,
         "rejected": rejected,
         "chessboard_views_turned": sorted(f"{c}/{v}" for c, v in result.flips),
+        "warnings": coverage_warnings(cams),
     }
 
 
@@ -235,6 +312,16 @@ def camera_figure(path, name: str, size, observations: dict, residuals: dict, *,
     if scale is None:
         p95 = float(np.percentile(norms, 95)) if norms.size else 1.0
         scale = 0.03 * w / max(p95, 1e-6)
+    # coverage cells without a corner, shaded (corner cells in a stronger tone)
+    allxy = np.concatenate([observations[k][1] for k in keys]) if keys else np.zeros((0, 2))
+    cov = image_coverage(allxy, size)
+    gx, gy = cov["grid"]
+    for iy in range(gy):
+        for ix in range(gx):
+            if cov["occupancy"][iy][ix] == 0:
+                corner = (ix in (0, gx - 1)) and (iy in (0, gy - 1))
+                ax.add_patch(plt.Rectangle((ix * w / gx, iy * h / gy), w / gx, h / gy, color="orange" if corner else "0.85",
+                                           alpha=0.6 if corner else 0.5, lw=0, zorder=0))
     for i, k in enumerate(keys):
         xy = observations[k][1]
         r = residuals[k]
@@ -245,7 +332,10 @@ def camera_figure(path, name: str, size, observations: dict, residuals: dict, *,
     ax.set_ylim(h, 0)
     ax.set_aspect("equal")
     rms = float(np.sqrt(np.mean(norms**2))) if norms.size else float("nan")
-    ax.set_title(f"{name}: {len(keys)} views, {norms.size} corners, RMS {rms:.3f} px; residuals x{scale:.0f}")
+    miss = cov["uncovered_image_corners"]
+    ax.set_title(f"{name}: {len(keys)} views, {norms.size} corners, RMS {rms:.3f} px; residuals x{scale:.0f}\n"
+                 f"coverage {cov['cells_pct']:.0f} % of cells, image corners {cov['image_corners_covered']}/4"
+                 + (f" (uncovered, shaded: {', '.join(miss)})" if miss else ""), fontsize=9)
     ax.set_xlabel("u (px)")
     ax.set_ylabel("v (px)")
     fig.tight_layout()

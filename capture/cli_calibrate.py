@@ -7,7 +7,7 @@ from pathlib import Path
 __all__ = ["calibrate_folder", "register", "register_bench"]
 
 
-def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False,
+def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False, k3="auto",
                      min_views=4, jobs=None, progress=True, timings: dict | None = None, cache=None):
     """Detect, calibrate each camera, then the rig.
 
@@ -18,7 +18,10 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
     board : lipcap.board.BoardSpec
     pairs, reference, refine_intrinsics : see :func:`capture.extrinsics.calibrate_rig`.
     fix_k3 : bool
-        Keep ``k3 = 0`` (lenses with little distortion, or poor coverage).
+        Keep ``k3 = 0`` (the same as ``k3="fixed"``).
+    k3 : {"auto", "free", "fixed"}
+        See :func:`capture.intrinsics.calibrate_intrinsics`: by default ``k3``
+        is held at 0 for a camera whose views do not determine it.
     min_views : int
         Fewest usable views each camera needs.
     timings : dict, optional
@@ -45,7 +48,7 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
     dets = detect_session(folder, board, jobs=jobs, progress=progress, min_views=min_views, cache=cache)
     t1 = time.perf_counter()
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
-    intr = {c: calibrate_intrinsics(d, board, camera=c, flags=flags, min_views=min_views) for c, d in dets.items()}
+    intr = {c: calibrate_intrinsics(d, board, camera=c, flags=flags, min_views=min_views, k3=k3) for c, d in dets.items()}
     t2 = time.perf_counter()
     result = calibrate_rig(intr, board, pairs=pairs, reference=reference, refine_intrinsics=refine_intrinsics)
     timings.update(detect=t1 - t0, intrinsics=t2 - t1, rig=time.perf_counter() - t2)
@@ -84,7 +87,7 @@ def _calibrate(args) -> int:
         raise LipcapError(f"{out}: the calibration is written as OpenCV YAML; give a .yaml name")
     ref_rig = read_rig(args.align_to) if args.align_to else None
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
-                                          refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3,
+                                          refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3, k3=args.k3,
                                           min_views=args.min_views, jobs=args.jobs, cache=args.cache,
                                           progress=not args.json and sys.stderr.isatty())
     if ref_rig is not None:
@@ -96,13 +99,16 @@ def _calibrate(args) -> int:
     else:
         s = summary(result, intr, board=str(board))
     write_rig(out, result.rig, comment=f"lipcap calibrate: board {board}, RMS {result.rms_px:.3f} px; rig frame: {result.frame}")
+    for w in s["warnings"]:
+        print(f"lipcap: warning: {w}", file=sys.stderr)
     if args.json:
         print(json.dumps(s))
     else:
         print(f"rig: {len(result.rig.cameras)} cameras, RMS {result.rms_px:.3f} px over {s['observations']} corners -> {out}")
         for n, c in s["cameras"].items():
             print(f"  {n:16s} RMS {c['rms_px']:.3f} px  f {c['K'][0][0]:.2f} {c['K'][1][1]:.2f}  "
-                  f"c {c['K'][0][2]:.2f} {c['K'][1][2]:.2f}  {len(c['views_used'])} views, {len(c['views_rejected'])} rejected")
+                  f"c {c['K'][0][2]:.2f} {c['K'][1][2]:.2f}  {len(c['views_used'])} views, {len(c['views_rejected'])} rejected  "
+                  f"coverage {c['coverage']['cells_pct']:.0f} %, image corners {c['coverage']['image_corners_covered']}/4")
         for p, q in s["pairs"].items():
             print(f"  {p:33s} RMS {q['rms_px']:.3f} px  baseline {q['baseline_mm']:.3f} +/- {q['baseline_std_mm']:.3f} mm  "
                   f"epipolar RMS {q['epipolar_rms_px']:.3f} px")
@@ -128,6 +134,9 @@ def register(sub) -> None:
                    help="a stereo pair (repeatable; default: <name>0 with <name>1)")
     p.add_argument("--reference", metavar="CAMERA", help="camera whose frame is the rig frame (default: first of the first pair)")
     p.add_argument("--align-to", metavar="RIG.yaml", help="express the result in this rig's frame (fitted over shared camera names)")
+    p.add_argument("--k3", choices=("auto", "free", "fixed"), default="auto",
+                   help="the r^6 distortion term: auto (default) holds it at 0 for a camera whose views do not "
+                        "determine it (fitted value within 3 standard deviations of 0); free; fixed (= --fix-k3)")
     p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
     p.add_argument("--fixed-intrinsics", action="store_true", help="do not refine intrinsics in the joint adjustment")
     p.add_argument("--min-views", type=int, default=4, metavar="N", help="fewest usable views per camera (default 4)")
@@ -179,7 +188,7 @@ def _bench(args) -> int:
     from capture.calib_report import distortion_error_px, epipolar_errors
     from capture.extrinsics import relative_pose
 
-    session = Path(args.session) if args.session else Path(".lipcap_bench") / f"calibrate_{args.views}v_{args.width}x{args.height}"
+    session = Path(args.session) if args.session else Path(".lipcap_bench") / f"calibrate_cover_{args.views}v_{args.width}x{args.height}"
     from sample_rigs.boards import render_board_session
 
     with Timer() as t_render:  # resumable: a finished session is only checked

@@ -351,7 +351,7 @@ class RigCalibration:
 class _Problem:
     """Parameter packing and residuals of the joint bundle adjustment."""
 
-    def __init__(self, names, ref, views, obs, objp, refine_intrinsics):
+    def __init__(self, names, ref, views, obs, objp, refine_intrinsics, free=None, base=None):
         self.names, self.ref, self.views = list(names), ref, list(views)
         self.refine = refine_intrinsics
         self.free_cams = [c for c in self.names if c != ref]
@@ -369,10 +369,20 @@ class _Problem:
         self.oc, self.ov = np.concatenate(oc), np.concatenate(ov)
         self.P, self.uv = np.concatenate(P), np.concatenate(uv)
         self.splits = np.cumsum(counts)[:-1]
-        nc, nv = len(self.names), len(self.views)
+        nv = len(self.views)
         self.n_cam = 6 * len(self.free_cams)
         self.n_view = 6 * nv
-        self.n_intr = 9 * nc if refine_intrinsics else 0
+        # intrinsics refined per camera: fx fy cx cy k1 k2 p1 p2 k3, less those held (e.g. k3)
+        free = free or {}
+        self.free = {c: (np.asarray(free[c], bool) if c in free else np.ones(9, bool)) for c in self.names}
+        self.base = {c: np.asarray(base[c], np.float64).copy() for c in self.names} if base is not None else None
+        self.intr_idx, self.intr_off = {}, {}
+        o = self.n_cam + self.n_view
+        for c in self.names:
+            self.intr_idx[c] = np.nonzero(self.free[c])[0] if refine_intrinsics else np.zeros(0, int)
+            self.intr_off[c] = o
+            o += len(self.intr_idx[c])
+        self.n_intr = o - self.n_cam - self.n_view
         self.cam_slot = {c: (self.free_cams.index(c) if c != ref else -1) for c in self.names}
 
     def pack(self, cam_T, board_T, intr):
@@ -382,7 +392,7 @@ class _Problem:
         for v in self.views:
             x += [_rvec(board_T[v][:3, :3]), board_T[v][:3, 3]]
         if self.refine:
-            x += [intr[c] for c in self.names]
+            x += [np.asarray(intr[c], np.float64)[self.intr_idx[c]] for c in self.names]
         return np.concatenate(x)
 
     def unpack(self, x, intr_fixed):
@@ -393,10 +403,12 @@ class _Problem:
             if s >= 0:
                 cam[i] = x[6 * s: 6 * s + 6]
         view = x[self.n_cam: self.n_cam + self.n_view].reshape(-1, 6)
+        src = self.base if self.base is not None else intr_fixed
+        intr = np.array([src[c] for c in self.names], np.float64)
         if self.refine:
-            intr = x[self.n_cam + self.n_view:].reshape(nc, 9)
-        else:
-            intr = np.array([intr_fixed[c] for c in self.names])
+            for i, c in enumerate(self.names):
+                o = self.intr_off[c]
+                intr[i, self.intr_idx[c]] = x[o: o + len(self.intr_idx[c])]
         return cam, view, intr
 
     def residuals(self, x, intr_fixed):
@@ -423,7 +435,8 @@ class _Problem:
             out.append([(self.n_cam + 6 * i + k, view_rows[i]) for i in range(len(self.views))])
         if self.refine:
             for k in range(9):
-                out.append([(self.n_cam + self.n_view + 9 * i + k, cam_rows[i]) for i in range(len(self.names))])
+                out.append([(self.intr_off[c] + int(np.searchsorted(self.intr_idx[c], k)), cam_rows[i])
+                            for i, c in enumerate(self.names) if self.free[c][k]])
         return [g for g in out if g]
 
     def jacobian(self, x, intr_fixed):
@@ -455,8 +468,8 @@ class _Problem:
                 for k in range(6):
                     A[r, 6 * s + k] = 1
             if self.refine:
-                for k in range(9):
-                    A[r, self.n_cam + self.n_view + 9 * c_i + k] = 1
+                for j in range(len(self.intr_idx[c])):
+                    A[r, self.intr_off[c] + j] = 1
         for v_i in range(len(self.views)):
             sel = rows[self.ov == v_i]
             r = np.concatenate([2 * sel, 2 * sel + 1])
@@ -482,7 +495,7 @@ def _intr_vec(K, dist):
 
 
 def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrinsics=True, loss="huber",
-                  f_scale_px=None, max_nfev=None):
+                  f_scale_px=None, max_nfev=None, free=None):
     """Jointly refine camera poses, board poses and (optionally) intrinsics.
 
     Parameters
@@ -497,6 +510,10 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
     intr : dict camera -> ndarray [9]
         ``fx fy cx cy k1 k2 p1 p2 k3``.
     refine_intrinsics : bool
+    free : dict camera -> bool [9], optional
+        Which of ``fx fy cx cy k1 k2 p1 p2 k3`` are refined per camera (default
+        all); the others stay at their value in ``intr`` (e.g. ``k3 = 0`` for
+        a camera calibrated with ``CALIB_FIX_K3``).
     loss : str
         ``least_squares`` loss; ``"huber"`` with ``f_scale_px`` (default three
         times the initial robust residual spread) behaves as least squares on
@@ -534,7 +551,7 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
     from capture.intrinsics import robust_sigma
 
     views = sorted({v for (_, v) in obs})
-    prob = _Problem(names, ref, views, obs, objp, refine_intrinsics)
+    prob = _Problem(names, ref, views, obs, objp, refine_intrinsics, free=free, base=intr)
     x0 = prob.pack(cam_T, board_T, intr)
     r0 = prob.residuals(x0, intr)
     if f_scale_px is None:
@@ -650,6 +667,8 @@ def calibrate_rig(intrinsics: dict, board: BoardSpec, *, pairs=None, reference: 
                 ids = (n_corners - 1 - ids).astype(np.int32)
             obs[(c, v)] = (ids, xy)
     intr0 = {c: _intr_vec(intrinsics[c].K, intrinsics[c].dist) for c in names}
+    # a distortion term the per-camera stage held fixed (k3, see capture.intrinsics) stays fixed here
+    free = {c: np.array([True] * 8 + [not getattr(intrinsics[c], "fixed_k3", False)]) for c in names}
 
     def make_rig(cT, iv):
         rig = Rig(pairs=list(pairs))
@@ -663,7 +682,7 @@ def calibrate_rig(intrinsics: dict, board: BoardSpec, *, pairs=None, reference: 
     rejected = {}
     for round_ in range(4):
         cT, bT, iv, resid, info = bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr0,
-                                                refine_intrinsics=refine_intrinsics)
+                                                refine_intrinsics=refine_intrinsics, free=free)
         vr = {k: _rms(r) for k, r in resid.items()}
         if round_ == 3:
             break
@@ -697,8 +716,8 @@ def calibrate_rig(intrinsics: dict, board: BoardSpec, *, pairs=None, reference: 
     if info["cov"] is not None and refine_intrinsics:
         prob = info["problem"]
         d = np.sqrt(np.maximum(np.diag(info["cov"]), 0))
-        for i, c in enumerate(names):
-            o = prob.n_cam + prob.n_view + 9 * i
+        for c in names:
+            o = prob.intr_off[c]
             std["focal_px"][c] = d[o: o + 2].copy()
             std.setdefault("principal_point_px", {})[c] = d[o + 2: o + 4].copy()
     return RigCalibration(

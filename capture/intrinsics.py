@@ -8,6 +8,12 @@ never silently kept:
   before the fit;
 * a corner whose residual is far beyond the robust spread of all residuals
   (a misdetection) is dropped; a view with many such corners is rejected;
+* a view whose board is seen too obliquely (its normal more than
+  ``max_obliquity_deg`` from the line of sight) is rejected: foreshortened
+  squares bring the ArUco markers' edges into the corner refinement window
+  and bias the corners by tenths of a pixel (measured on renders: 0.04 px
+  median error up to 60 degrees, a tenth of the corners off by more than
+  0.2 px beyond 65);
 * a view whose RMS reprojection error stands out from the others is rejected
   and the camera recalibrated without it.
 """
@@ -21,7 +27,7 @@ import numpy as np
 from lipcap.board import BoardSpec
 from lipcap.errors import LipcapError
 
-__all__ = ["Intrinsics", "calibrate_intrinsics", "reprojection_residuals", "robust_sigma"]
+__all__ = ["Intrinsics", "calibrate_intrinsics", "reprojection_residuals", "robust_sigma", "view_obliquity_deg"]
 
 
 @dataclass
@@ -51,6 +57,12 @@ class Intrinsics:
         Views not used, with the reason.
     dropped_corners : dict view -> int
         Corners dropped as outliers in kept views.
+    std_dist : ndarray [5]
+        Standard deviations of ``k1 k2 p1 p2 k3`` from the fit's covariance.
+    fixed_k3 : bool
+        Whether ``k3`` was held at 0 (asked for, or chosen by ``k3="auto"``).
+    k3_note : str
+        Why, in words.
     """
 
     camera: str
@@ -59,11 +71,14 @@ class Intrinsics:
     dist: np.ndarray
     rms_px: float
     std_K_px: np.ndarray
+    std_dist: np.ndarray = field(default_factory=lambda: np.full(5, np.nan))
     observations: dict = field(default_factory=dict)
     poses: dict = field(default_factory=dict)
     view_rms_px: dict = field(default_factory=dict)
     rejected: dict = field(default_factory=dict)
     dropped_corners: dict = field(default_factory=dict)
+    fixed_k3: bool = False
+    k3_note: str = ""
 
 
 def robust_sigma(x) -> float:
@@ -79,6 +94,20 @@ def reprojection_residuals(obj, img, rvec, tvec, K, dist) -> np.ndarray:
     uv, _ = cv2.projectPoints(np.asarray(obj, np.float64).reshape(-1, 1, 3), np.asarray(rvec, np.float64),
                               np.asarray(tvec, np.float64), K, dist)
     return uv.reshape(-1, 2) - np.asarray(img, np.float64).reshape(-1, 2)
+
+
+def view_obliquity_deg(obj, rvec, tvec) -> float:
+    """Angle between a board's normal and the line of sight to its points, degrees.
+
+    ``obj`` [M, 3] board points (mm), ``rvec``/``tvec`` the board -> camera
+    pose. 0 is face-on, 90 edge-on.
+    """
+    import cv2
+
+    R = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))[0]
+    X = R @ np.asarray(obj, np.float64).reshape(-1, 3).mean(0) + np.asarray(tvec, np.float64).reshape(3)
+    c = abs(float(R[:, 2] @ X)) / max(float(np.linalg.norm(X)), 1e-12)
+    return float(np.degrees(np.arccos(min(c, 1.0))))
 
 
 def _collinear(obj: np.ndarray, tol: float) -> bool:
@@ -102,6 +131,9 @@ def calibrate_intrinsics(
     view_outlier_factor: float = 2.5,
     view_outlier_min_px: float = 0.3,
     max_rounds: int = 4,
+    max_obliquity_deg: float | None = 60.0,
+    k3: str = "auto",
+    k3_min_sigmas: float = 3.0,
 ) -> Intrinsics:
     """Calibrate one camera from its board detections.
 
@@ -132,6 +164,17 @@ def calibrate_intrinsics(
         times the median view RMS and the median plus ``view_outlier_min_px``.
     max_rounds : int
         Rejection/recalibration rounds.
+    max_obliquity_deg : float or None
+        A view whose fitted board normal is further than this from the line
+        of sight to the board's detected corners is rejected (``None``: keep
+        every view). Judged only from the fit, so it needs no truth.
+    k3 : {"auto", "free", "fixed"}
+        The sixth-order radial term. ``"auto"``: fitted, then held at 0 and the
+        camera refitted when the fitted value lies within ``k3_min_sigmas``
+        standard deviations of 0 (the views do not determine it; a wide-angle
+        lens with strong ``k3`` keeps it). ``"fixed"`` is ``cv2.CALIB_FIX_K3``
+        (also implied by that flag).
+    k3_min_sigmas : float
 
     Returns
     -------
@@ -151,6 +194,10 @@ def calibrate_intrinsics(
     """
     import cv2
 
+    if k3 not in ("auto", "free", "fixed"):
+        raise LipcapError(f"k3 must be 'auto', 'free' or 'fixed', not {k3!r}")
+    if k3 == "fixed":
+        flags |= cv2.CALIB_FIX_K3
     detections = list(detections)
     if not detections:
         raise LipcapError(f"camera {camera}: no images")
@@ -193,10 +240,21 @@ def calibrate_intrinsics(
             raise LipcapError(f"camera {camera}: calibration failed ({str(e).strip().splitlines()[-1]})") from None
         res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
                for i, v in enumerate(names)}
+        changed = False
+        if max_obliquity_deg is not None:
+            for i, v in enumerate(names):
+                a = view_obliquity_deg(objp[views[v][0]], rvecs[i], tvecs[i])
+                if a > max_obliquity_deg and len(views) > min_views:
+                    rejected[v] = (f"board seen {a:.0f} degrees from face-on (more than {max_obliquity_deg:g}: "
+                                   "foreshortened corners are biased)")
+                    del views[v]
+                    changed = True
+            if changed:
+                need(len(views))
+                continue
         allres = np.concatenate(list(res.values()))
         sigma = robust_sigma(allres.ravel())
         thr = max(corner_outlier_sigmas * sigma, corner_outlier_min_px)
-        changed = False
         for v in names:
             bad = np.linalg.norm(res[v], axis=1) > thr
             if bad.mean() > max_outlier_fraction:
@@ -234,6 +292,27 @@ def calibrate_intrinsics(
         res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
                for i, v in enumerate(names)}
     names = list(views)
+    std_int = np.asarray(std_int, np.float64).ravel()
+    fixed_k3 = bool(flags & cv2.CALIB_FIX_K3)
+    k3_note = "held at 0 (requested)" if fixed_k3 else f"fitted: {float(dist.ravel()[4]):.4f} +/- {std_int[8]:.4f}"
+    if k3 == "auto" and not fixed_k3:
+        k3v, s3 = float(np.asarray(dist).ravel()[4]), float(std_int[8])
+        if not abs(k3v) > k3_min_sigmas * s3:
+            # k3 (r^6) is barely constrained where the board was seen; left free it
+            # trades off against k1, k2 and swings the model at the image corners
+            obj = [objp[views[v][0]].astype(np.float32).reshape(-1, 1, 3) for v in names]
+            img = [views[v][1].astype(np.float32).reshape(-1, 1, 2) for v in names]
+            d0 = np.zeros(5)
+            d0[:4] = np.asarray(dist, np.float64).ravel()[:4]
+            _, K, dist, rvecs, tvecs, std_int, _, _ = cv2.calibrateCameraExtended(
+                obj, img, size, np.asarray(K, np.float64).copy(), d0, flags=flags | cv2.CALIB_FIX_K3 | cv2.CALIB_USE_INTRINSIC_GUESS,
+                criteria=crit)
+            std_int = np.asarray(std_int, np.float64).ravel()
+            res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
+                   for i, v in enumerate(names)}
+            fixed_k3 = True
+            k3_note = (f"held at 0: fitted free it was {k3v:.4f} +/- {s3:.4f}, within {k3_min_sigmas:g} standard "
+                       "deviations of 0 (not determined by these views)")
     allres = np.concatenate([res[v] for v in names])
     return Intrinsics(
         camera=camera,
@@ -242,10 +321,13 @@ def calibrate_intrinsics(
         dist=np.asarray(dist, np.float64).ravel()[:5],
         rms_px=float(np.sqrt(np.mean(np.sum(allres**2, axis=1)))),
         std_K_px=np.asarray(std_int, np.float64).ravel()[:4],
+        std_dist=np.asarray(std_int, np.float64).ravel()[4:9],
         observations={v: views[v] for v in names},
         poses={v: (np.asarray(rvecs[i], np.float64).ravel(), np.asarray(tvecs[i], np.float64).ravel())
                for i, v in enumerate(names)},
         view_rms_px={v: float(np.sqrt(np.mean(np.sum(res[v] ** 2, axis=1)))) for v in names},
         rejected=rejected,
         dropped_corners=dropped,
+        fixed_k3=fixed_k3,
+        k3_note=k3_note,
     )

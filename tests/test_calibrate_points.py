@@ -16,12 +16,13 @@ from capture.calib_report import distortion_error_px, epipolar_errors
 from lipcap import LipcapError
 from lipcap.board import parse_board
 from lipcap.rigfile import Camera, Rig
-from sample_rigs.boards import board_poses, true_corners
+from sample_rigs.boards import board_poses, covering_poses, true_corners
 from sample_rigs.rig import default_rig
 
-# per-axis corner noise: what the board detector achieves on sample_rigs' rendered
-# sessions (median absolute error 0.03 px per axis, see test_calibrate_images)
-NOISE_PX = 0.05
+# per-axis corner noise: a little more than the board detector achieves on sample_rigs'
+# rendered sessions (RMS 0.045 px 2D, 0.032 px per axis, against the true projections at
+# 1280x1024 in `lipcap bench calibrate`; see also test_calibrate_images)
+NOISE_PX = 0.035
 
 
 def _angle_deg(Ra, Rb):
@@ -48,7 +49,7 @@ def _detections(rig, board, poses, noise, seed=0, min_corners=6):
 def solved():
     board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
     truth = default_rig(1280, 1024)[0]  # the real rig's size: no images are rendered here
-    poses = board_poses(20, board, seed=3)
+    poses = covering_poses(20, board, truth, seed=3, pool=300)  # a session that reaches every image corner
     dets = _detections(truth, board, poses, NOISE_PX)
     intr = {n: calibrate_intrinsics(d, board) for n, d in dets.items()}
     res = calibrate_rig(intr, board, pairs=truth.pairs)
@@ -80,6 +81,8 @@ def test_intrinsics_within_floors_of_truth(solved):
         assert np.abs(c.K[:2, 2] - t.K[:2, 2]).max() < 0.5, n
         seen = np.concatenate([o[1] for k, o in res.observations.items() if k[0] == n])
         assert distortion_error_px(c.K, c.dist, t.K, t.dist, t.size, region=seen) < 0.1, n
+        # over the whole image, corners included (the session covers them)
+        assert distortion_error_px(c.K, c.dist, t.K, t.dist, t.size) < 0.1, n
 
 
 def test_pair_baselines_and_relative_rotations_within_floors(solved):
@@ -125,7 +128,8 @@ def test_misdetected_view_is_rejected_with_a_reason():
     found = [d for d in dets if d.found]
     bad = found[2]
     bad.corners = bad.corners + np.random.default_rng(0).normal(0, 4.0, bad.corners.shape)  # a wrong detection
-    intr = calibrate_intrinsics(dets, board)
+    # every other view kept and k3 free, so that the result can be compared with plain OpenCV
+    intr = calibrate_intrinsics(dets, board, max_obliquity_deg=None, k3="free")
     assert bad.view in intr.rejected and "px" in intr.rejected[bad.view]
     assert bad.view not in intr.observations
     # the result is OpenCV's calibration of the good views alone
@@ -152,9 +156,10 @@ def test_chessboard_view_seen_turned_round_is_turned_back():
     dets = _detections(truth, board, poses, NOISE_PX)
     dets = {n: [x for x in ds if len(x.ids) in (0, 54)] for n, ds in dets.items() if n in ("left_ir0", "left_ir1")}
     pairs = [("left_ir0", "left_ir1")]
-    straight = calibrate_rig({n: calibrate_intrinsics(ds, board) for n, ds in dets.items()}, board, pairs=pairs)
+    intr = {n: calibrate_intrinsics(ds, board) for n, ds in dets.items()}
+    straight = calibrate_rig(intr, board, pairs=pairs)
     # a chessboard detector may number the corners from the opposite end in one camera
-    d = next(d for d in dets["left_ir1"] if len(d.ids) == 54)
+    d = next(d for d in dets["left_ir1"] if len(d.ids) == 54 and all(d.view in i.observations for i in intr.values()))
     d.corners = d.corners[::-1].copy()
     res = calibrate_rig({n: calibrate_intrinsics(ds, board) for n, ds in dets.items()}, board, pairs=pairs)
     assert res.flips == {("left_ir1", d.view)}
