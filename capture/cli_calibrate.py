@@ -179,13 +179,15 @@ def _opencv_baseline(intr_flags, dets, board, pairs):
 
 
 def _bench(args) -> int:
+    import json
+
     import numpy as np
 
     from lipcap.benchutil import PeakMemory, Timer, emit
     from lipcap.board import parse_board
     from lipcap.rigfile import read_rig
 
-    from capture.calib_report import distortion_error_px, epipolar_errors
+    from capture.calib_report import distortion_error_px, epipolar_errors, image_coverage
     from capture.extrinsics import relative_pose
 
     session = Path(args.session) if args.session else Path(".lipcap_bench") / f"calibrate_cover_{args.views}v_{args.width}x{args.height}"
@@ -246,8 +248,13 @@ def _bench(args) -> int:
     with Timer() as t_base:
         base = _opencv_baseline(0, dets, board, truth.pairs)
     bfe, bpe, bde, bbe, bre = errs(base["K"], base["dist"], {p: v[:2] for p, v in base["pairs"].items()})
+    cover = {c: image_coverage(np.concatenate([o[1] for k, o in res.observations.items() if k[0] == c]), rig[c].size)
+             for c in rig.cameras}
+    per_cam_full = {c: round(distortion_error_px(rig[c].K, rig[c].dist, truth[c].K, truth[c].dist, truth[c].size), 4)
+                    for c in truth.cameras}
     result = {
         "cameras": len(rig.cameras),
+        "session_poses": json.loads((session / "truth" / "session.json").read_text()).get("poses", "random"),
         "views": args.views,
         "image_size_px": [args.width, args.height],
         "observations": int(sum(len(r) for r in res.residuals.values())),
@@ -262,6 +269,10 @@ def _bench(args) -> int:
         "max_principal_point_error_px": round(pe, 4),
         "max_distortion_error_px": round(de[0], 4),
         "max_distortion_error_full_image_px": round(de[1], 4),
+        "distortion_error_full_image_px": per_cam_full,
+        "min_image_corners_covered": min(v["image_corners_covered"] for v in cover.values()),
+        "min_coverage_cells_pct": min(v["cells_pct"] for v in cover.values()),
+        "cameras_k3_held": sorted(c for c, i in intr.items() if i.fixed_k3),
         "max_baseline_error_mm": round(be, 5),
         "max_rotation_error_deg": round(re, 5),
         "max_rig_rotation_error_deg": round(rig_rot, 5),

@@ -110,20 +110,22 @@ def _detect_charuco(gray, board: BoardSpec):
 
 
 def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec, *, margin_px: float = 1.0,
-                    min_half: int = 2, max_half: int = 10) -> np.ndarray:
+                    min_half: int = 3, max_half: int = 10) -> np.ndarray:
     """Sub-pixel ChArUco corners with a refinement window that stays clear of the markers.
 
     Each corner's ``cv2.cornerSubPix`` half-window is the image distance
     (Chebyshev, as the window is square) from the corner to the nearest
     corner of its two markers, less ``margin_px``: a marker's edge lies only
     ``(square - marker) / 2`` from the chessboard corner, so a fixed window
-    that suits a face-on board takes in marker edges on a foreshortened or
-    distant one and pulls the corner. Marker positions come from the
-    board -> image homography of the view's detected corners.
+    that suits a face-on board takes in marker edges on a foreshortened one
+    and pulls the corner. Marker positions come from the board -> image
+    homography of the view's detected corners. Where that window would be
+    smaller than ``min_half`` (small or distant boards), too few pixels are
+    left to beat OpenCV's own refinement and its position is kept.
 
     Measured on rendered sessions (1280x1024, blur 0.7 px, noise): RMS error
-    against the true projections 0.048 px against 0.064 px for OpenCV's own
-    refinement, 99th percentile 0.11 px against 0.17 px.
+    against the true projections 0.044 px against 0.061 px for OpenCV's own
+    refinement; at 640x512 without anti-aliasing the two are equal.
     """
     import cv2
 
@@ -136,16 +138,17 @@ def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec
     gap = 0.5 * (board.square_mm - board.marker_mm)
     near = np.concatenate([obj + [dx, dy] for dx in (-gap, gap) for dy in (-gap, gap)])
     q = cv2.perspectiveTransform(near.reshape(-1, 1, 2), H).reshape(4, len(obj), 2)
-    cheb = np.abs(q - corners[None]).max(axis=2).min(axis=0)
-    half = np.clip(np.floor(cheb - margin_px), min_half, max_half).astype(int)
+    half = np.floor(np.abs(q - corners[None]).max(axis=2).min(axis=0) - margin_px).astype(int)
+    use = half >= min_half
+    half = np.minimum(half, max_half)
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
     out = corners.copy()
-    for w in np.unique(half):
-        m = half == w
+    for w in np.unique(half[use]):
+        m = use & (half == w)
         r = cv2.cornerSubPix(gray, corners[m].astype(np.float32).reshape(-1, 1, 2), (int(w), int(w)), (-1, -1), crit)
         out[m] = r.reshape(-1, 2)
     # a corner the refinement carried far (onto another edge) keeps OpenCV's position
-    far = np.linalg.norm(out - corners, axis=1) > np.maximum(0.5 * half, 1.0)
+    far = np.linalg.norm(out - corners, axis=1) > 0.5 * np.maximum(half, 1)
     out[far] = corners[far]
     return out
 
@@ -320,7 +323,7 @@ def _images(d: Path) -> list[Path]:
 
 
 #: bumped whenever detection changes, so that cached detections of an older detector are redone
-_DETECTOR_VERSION = 2
+_DETECTOR_VERSION = 3
 
 
 def _cache_file(cache, path: Path, camera: str) -> Path:

@@ -37,8 +37,9 @@ def charuco_session(tmp_path_factory):
 @pytest.fixture(scope="module")
 def chessboard_session(tmp_path_factory):
     out = tmp_path_factory.mktemp("boards") / "chess"
+    # a plain chessboard must be seen whole: the random walk's views, most of them whole
     return render_board_session(out, views=8, board="chessboard", width=640, height=512, supersample=1, jobs=1,
-                                progress=False, rig=_pair_rig())
+                                progress=False, rig=_pair_rig(), poses="random")
 
 
 def _detection_errors(session, camera):

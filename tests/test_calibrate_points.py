@@ -244,3 +244,72 @@ def test_view_inconsistent_with_the_other_cameras_is_rejected():
     Re, Te = relative_pose(res.rig["left_ir0"], res.rig["left_ir1"])
     assert abs(np.linalg.norm(Te) - np.linalg.norm(Tt)) < 0.1
     assert res.rms_px < 2 * NOISE_PX * np.sqrt(2)
+
+
+def test_k3_is_held_at_zero_when_the_views_do_not_determine_it(solved):
+    _, truth, _, intr, res = solved
+    for n, it in intr.items():
+        # the rig's lenses have |k3| <= 0.015, far inside the fit's uncertainty
+        assert it.fixed_k3 and "held at 0" in it.k3_note, n
+        assert res.rig[n].dist[4] == 0.0  # and the joint fit keeps it there
+
+
+def test_strong_k3_of_a_wide_lens_is_fitted_and_recovered():
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    full = default_rig(1280, 1024)[0]
+    c = full["left_ir0"]
+    dist = np.array([-0.30, 0.05, 0.0, 0.0, 0.9])  # barrel with a strong sixth-order term, monotonic over the image
+    cam = Camera(c.name, c.K, dist, c.R, c.t, c.size, c.kind)
+    truth = Rig({cam.name: cam}, [])
+    poses = covering_poses(20, board, truth, seed=2, pool=300)
+    it = calibrate_intrinsics(_detections(truth, board, poses, NOISE_PX)[cam.name], board)
+    assert not it.fixed_k3
+    assert abs(it.dist[4] - 0.9) < 3 * it.std_dist[4] + 0.05
+    held = calibrate_intrinsics(_detections(truth, board, poses, NOISE_PX)[cam.name], board, k3="fixed")
+    # one camera alone (no rig) at full size: within half a pixel over the whole image, where
+    # holding k3 at 0 would leave pixels of error at the corners
+    assert distortion_error_px(it.K, it.dist, cam.K, cam.dist, cam.size) < 0.5
+    assert distortion_error_px(held.K, held.dist, cam.K, cam.dist, cam.size) > 1.0
+
+
+def test_oblique_views_are_rejected_with_a_reason():
+    from sample_rigs.boards import view_obliquity_deg
+
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    truth = default_rig(640, 512)[0]
+    poses = board_poses(30, board, seed=0)
+    cam = truth["right_colour"]
+    it = calibrate_intrinsics(_detections(truth, board, poses, NOISE_PX)["right_colour"], board)
+    oblique = {v for v, why in it.rejected.items() if "from face-on" in why}
+    true_angle = {f"{i:06d}": view_obliquity_deg(cam, board, p) for i, p in enumerate(poses)}
+    assert oblique  # the random walk has boards seen edge-on
+    assert all(true_angle[v] > 57 for v in oblique)  # judged from the fit, within a few degrees of truth
+    assert all(true_angle[v] < 63 for v in it.observations)
+    assert {v for v, a in true_angle.items() if a > 63 and len(_detections(truth, board, poses[int(v):int(v) + 1], 0.0)
+                                                                  ["right_colour"][0].ids) >= 8} <= oblique
+
+
+def test_uncovered_image_corner_is_reported_with_a_warning(solved):
+    import dataclasses
+
+    from capture.calib_report import summary
+
+    _, truth, _, intr, res = solved
+    s = summary(res, intr)
+    assert s["warnings"] == []
+    for n, c in s["cameras"].items():
+        # independent count of the occupied cells
+        xy = np.concatenate([o[1] for k, o in res.observations.items() if k[0] == n])
+        w, h = truth[n].size
+        H, _, _ = np.histogram2d(xy[:, 0], xy[:, 1], bins=[8, 6], range=[[0, w], [0, h]])
+        assert c["coverage"]["cells_pct"] == pytest.approx(100 * (H > 0).mean(), abs=0.05)
+        assert c["coverage"]["image_corners_covered"] == 4
+    # the same calibration without the corners detected in left_ir0's top-left corner
+    w, h = truth["left_ir0"].size
+    obs, resid = {}, {}
+    for k, (ids, xy) in res.observations.items():
+        keep = ~((xy[:, 0] < w / 8) & (xy[:, 1] < h / 6)) if k[0] == "left_ir0" else np.ones(len(ids), bool)
+        obs[k], resid[k] = (ids[keep], xy[keep]), res.residuals[k][keep]
+    s = summary(dataclasses.replace(res, observations=obs, residuals=resid), intr)
+    assert s["cameras"]["left_ir0"]["coverage"]["uncovered_image_corners"] == ["top-left"]
+    assert len(s["warnings"]) == 1 and "left_ir0" in s["warnings"][0] and "top-left" in s["warnings"][0]

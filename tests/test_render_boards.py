@@ -64,7 +64,8 @@ def test_chessboard_corners_found_at_true_projections_with_distortion():
 
 def test_board_session_layout_and_truth(tmp_path):
     out = tmp_path / "boards"
-    render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False)
+    render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False,
+                         poses="random")
     spec = parse_board((out / "board.txt").read_text().strip())
     assert str(spec) == DEFAULT_CHARUCO
     rig = read_rig(out / "truth" / "rig.yaml")
@@ -89,9 +90,13 @@ def test_board_session_layout_and_truth(tmp_path):
             img = cv2.imread(str(out / "images" / name / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
             assert img.shape[:2] == (h, w)
     # a finished session with the same settings is left alone; other settings are refused
-    render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False)
+    render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False,
+                         poses="random")
     with pytest.raises(LipcapError, match="other settings"):
-        render_board_session(out, views=6, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False)
+        render_board_session(out, views=6, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False,
+                             poses="random")
+    with pytest.raises(LipcapError, match=r"other settings \(poses\)"):
+        render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False)
 
 
 def test_board_poses_include_partly_out_of_frame_views():
@@ -126,7 +131,7 @@ def test_charuco_corners_are_identified_and_located_by_opencv():
 
 def test_interrupted_board_session_renders_only_missing_images_identically(tmp_path):
     out = tmp_path / "b"
-    kw = dict(views=3, board="chessboard", width=160, height=128, seed=4, supersample=1, jobs=1, progress=False)
+    kw = dict(views=3, board="chessboard", width=160, height=128, seed=4, supersample=1, jobs=1, progress=False, poses="random")
     render_board_session(out, **kw)
     lost = out / "images" / "right_ir1" / "000002.png"
     before = cv2.imread(str(lost), cv2.IMREAD_UNCHANGED)
@@ -136,3 +141,35 @@ def test_interrupted_board_session_renders_only_missing_images_identically(tmp_p
     render_board_session(out, **kw)
     assert kept.stat().st_mtime_ns == mtime
     assert np.array_equal(cv2.imread(str(lost), cv2.IMREAD_UNCHANGED), before)  # noise is seeded per view and camera
+
+
+def test_covering_session_reaches_every_image_corner_of_every_camera():
+    from sample_rigs.boards import covering_poses, view_obliquity_deg
+
+    rig, _ = default_rig(320, 256)
+    spec = parse_board(DEFAULT_CHARUCO)
+
+    def corner_cells(poses):
+        # per camera: how many of the four corner cells (outer 1/8 x 1/6) hold a true corner projection
+        out = {}
+        for n, c in rig.cameras.items():
+            uv = np.concatenate([true_corners(c, spec, p) for p in poses])
+            uv = uv[np.isfinite(uv).all(1)]
+            w, h = c.size
+            left, top = uv[:, 0] < w / 8, uv[:, 1] < h / 6
+            right, bottom = uv[:, 0] >= w - w / 8, uv[:, 1] >= h - h / 6
+            out[n] = sum(bool(m.any()) for m in (left & top, right & top, left & bottom, right & bottom))
+        return out
+
+    poses = covering_poses(24, spec, rig, seed=1, pool=300)
+    assert poses.shape == (24, 4, 4)
+    assert np.allclose(poses[:, :3, :3] @ poses[:, :3, :3].transpose(0, 2, 1), np.eye(3), atol=1e-12)
+    assert all(k == 4 for k in corner_cells(poses).values())
+    # no camera that sees a board sees it more obliquely than the calibration accepts (60 degrees)
+    for c in rig.cameras.values():
+        for p in poses:
+            if np.isfinite(true_corners(c, spec, p)).any():
+                assert view_obliquity_deg(c, spec, p) <= 58.0 + 1e-9
+    # the random walk through the working volume pushes boards out along one axis at a time
+    # and leaves image corners without a single corner: the cause of extrapolated distortion
+    assert min(corner_cells(board_poses(24, spec, seed=1)).values()) < 4
