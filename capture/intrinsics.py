@@ -245,7 +245,7 @@ def calibrate_intrinsics(
             for i, v in enumerate(names):
                 a = view_obliquity_deg(objp[views[v][0]], rvecs[i], tvecs[i])
                 if a > max_obliquity_deg and len(views) > min_views:
-                    rejected[v] = (f"board seen {a:.0f} degrees from face-on (more than {max_obliquity_deg:g}: "
+                    rejected[v] = (f"board seen {a:.1f} degrees from face-on (more than {max_obliquity_deg:g}: "
                                    "foreshortened corners are biased)")
                     del views[v]
                     changed = True

@@ -77,7 +77,8 @@ def test_calibrate_command_writes_rig_and_report_at_the_noise_floor(charuco_sess
                "-o", str(out), "--report", str(tmp_path / "report"), "--json", "--jobs", "1",
                "--align-to", str(charuco_session / "truth" / "rig.yaml")])
     assert rc == 0
-    s = json.loads(capsys.readouterr().out)
+    cap = capsys.readouterr()
+    s = json.loads(cap.out)
     # OpenCV reads the file; our reader gives the same cameras
     fs = cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ)
     assert fs.getNode("left_ir1").getNode("K").mat().shape == (3, 3)
@@ -87,9 +88,12 @@ def test_calibrate_command_writes_rig_and_report_at_the_noise_floor(charuco_sess
     assert "aligned" in s["rig_frame"]
     for n in PAIR:  # --align-to: expressed in the true rig's frame
         assert np.linalg.norm(rig[n].centre - truth[n].centre) < 2.0
+    # the rendered session reaches every image corner of both cameras: no coverage warning
+    assert s["warnings"] == [] and "warning" not in cap.err
     for n in PAIR:
         c = s["cameras"][n]
-        assert set(c) >= {"rms_px", "K", "dist", "views_rejected"}
+        assert set(c) >= {"rms_px", "K", "dist", "views_rejected", "coverage", "k3"}
+        assert c["coverage"]["image_corners_covered"] == 4
         # ten views of one pair at 640 x 512 pin the intrinsics down less than the
         # floors (those hold at full size: test_calibrate_points, the benchmark), but
         # the truth must lie within the uncertainty the report states
