@@ -7,7 +7,9 @@ The report of ``lipcap calibrate --report DIR``:
     errors, rejected views with their reasons, uncertainties).
 ``DIR/<camera>.png``
     The image area with every detected corner (coverage; colour = view) and
-    its residual vector (projected minus detected), magnified.
+    its residual vector (projected minus detected), magnified; cells of an
+    8 x 6 grid without a corner shaded, uncovered image corners in orange
+    (:func:`image_coverage`).
 ``DIR/rectified_<a>_<b>.png``
     One board view of each stereo pair after rectification, with the
     epipolar lines drawn: corners must sit on the same line in both images.

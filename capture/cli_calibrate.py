@@ -193,9 +193,12 @@ def _bench(args) -> int:
     session = Path(args.session) if args.session else Path(".lipcap_bench") / f"calibrate_cover_{args.views}v_{args.width}x{args.height}"
     from sample_rigs.boards import render_board_session
 
+    info = session / "truth" / "session.json"
+    # a new session covers the image (sample_rigs.boards.covering_poses); an existing one keeps its own plan
+    poses = json.loads(info.read_text()).get("poses", "random") if info.is_file() else "cover"
     with Timer() as t_render:  # resumable: a finished session is only checked
         render_board_session(session, views=args.views, board="charuco", width=args.width, height=args.height,
-                             supersample=2, jobs=args.jobs, progress=not args.json)
+                             supersample=2, jobs=args.jobs, progress=not args.json, poses=poses)
     board = parse_board((session / "board.txt").read_text().strip())
     truth = read_rig(session / "truth" / "rig.yaml")
     import resource
@@ -254,7 +257,7 @@ def _bench(args) -> int:
                     for c in truth.cameras}
     result = {
         "cameras": len(rig.cameras),
-        "session_poses": json.loads((session / "truth" / "session.json").read_text()).get("poses", "random"),
+        "session_poses": poses,
         "views": args.views,
         "image_size_px": [args.width, args.height],
         "observations": int(sum(len(r) for r in res.residuals.values())),
@@ -299,7 +302,8 @@ def register_bench(bench_sub) -> None:
     p = bench_sub.add_parser(
         "calibrate", help="time and accuracy of rig calibration on a rendered board session",
         description="Calibrate a rendered 6-camera board session and compare with its truth and with an OpenCV "
-                    "per-camera + pairwise baseline. The session is rendered once and kept (resumable).")
+                    "per-camera + pairwise baseline. The session is rendered once and kept (resumable); a new one "
+                    "covers every camera's image corners, an existing one is used with its own board poses.")
     p.add_argument("--session", metavar="DIR", help="board session to use or render (default .lipcap_bench/calibrate_...)")
     p.add_argument("--views", type=int, default=30, help="board views (default 30)")
     p.add_argument("--width", type=int, default=1280, help="IR image width (default 1280)")

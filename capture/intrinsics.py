@@ -16,6 +16,10 @@ never silently kept:
   0.2 px beyond 65);
 * a view whose RMS reprojection error stands out from the others is rejected
   and the camera recalibrated without it.
+
+The sixth-order radial term ``k3`` is held at 0 when the views do not
+determine it (``k3="auto"``): left free it trades off against ``k1``, ``k2``
+and swings the model at the image corners.
 """
 
 from __future__ import annotations

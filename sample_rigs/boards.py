@@ -553,6 +553,7 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
     sess = out / "truth" / "session.json"
     if sess.exists():
         old = load_json(sess)
+        old.setdefault("poses", "random")  # sessions from before the pose plan was recorded used the random walk
         if old != info:
             diff = sorted(k for k in set(old) | set(info) if old.get(k) != info.get(k))
             raise LipcapError(f"{out}: holds a board session with other settings ({', '.join(diff)}); choose another --out or delete it")

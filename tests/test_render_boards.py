@@ -1,5 +1,7 @@
 """Board sessions: exact lens inversion, corners found by OpenCV at their true positions."""
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -97,6 +99,12 @@ def test_board_session_layout_and_truth(tmp_path):
                              poses="random")
     with pytest.raises(LipcapError, match=r"other settings \(poses\)"):
         render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False)
+    # a session written before the pose plan was recorded is the random walk's
+    info = json.loads((out / "truth" / "session.json").read_text())
+    assert info.pop("poses") == "random"
+    (out / "truth" / "session.json").write_text(json.dumps(info))
+    render_board_session(out, views=5, board="charuco", width=160, height=128, seed=2, supersample=1, jobs=1, progress=False,
+                         poses="random")
 
 
 def test_board_poses_include_partly_out_of_frame_views():
