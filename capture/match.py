@@ -47,7 +47,7 @@ numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 from capture.subpixel import parabola_offset, refine_disparity
 
-__all__ = ["StereoResult", "match_stereo", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
+__all__ = ["REASONS", "StereoResult", "match_stereo", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
 
 
 @dataclass
@@ -63,11 +63,23 @@ class StereoResult:
         0..1: the final window ZNCC, zero where rejected.
     rejected : dict of str to int
         How many pixels each check removed.
+    reason : uint8 [H, W]
+        Why each pixel has no disparity: an index into :data:`REASONS`
+        (0, ``"matched"``, where it has one).
+    candidate : float32 [H, W]
+        The disparity each pixel had before the checks (NaN where none).
     """
 
     disparity: np.ndarray
     confidence: np.ndarray
     rejected: dict
+    reason: np.ndarray | None = None
+    candidate: np.ndarray | None = None
+
+
+#: Codes of :attr:`StereoResult.reason`, in the order the stages run.
+REASONS = ("matched", "outside_crop", "no_prior", "not_converged", "outside_mask", "out_of_range", "no_texture",
+           "low_zncc", "left_right", "median", "speckle", "grazing")
 
 
 # -- cost volume --------------------------------------------------------------------------
@@ -100,14 +112,15 @@ def zncc_cost_volume(left, right, *, min_disparity: int, num_disparities: int, r
     mL, mR = _box(L, radius), _box(R, radius)
     sL = np.sqrt(np.maximum(_box(L * L, radius) - mL * mL, 0))
     sR = np.sqrt(np.maximum(_box(R * R, radius) - mR * mR, 0))
-    C = np.ones((h, w, num_disparities), np.float32)
+    C = np.ones((num_disparities, h, w), np.float32)  # one contiguous plane per disparity, transposed at the end
+    Rs = np.zeros_like(R)
+    mRs = np.zeros_like(R)
+    sRs = np.zeros_like(R)
     for k in range(num_disparities):
         d = min_disparity + k
         if d >= w or d <= -w:
             continue
-        Rs = np.zeros_like(R)
-        mRs = np.zeros_like(R)
-        sRs = np.zeros_like(R)
+        Rs[:], mRs[:], sRs[:] = 0, 0, 0
         if d >= 0:
             Rs[:, d:], mRs[:, d:], sRs[:, d:] = R[:, : w - d], mR[:, : w - d], sR[:, : w - d]
             lo, hi = d, w
@@ -118,9 +131,8 @@ def zncc_cost_volume(left, right, *, min_disparity: int, num_disparities: int, r
         den = sL * sRs
         with np.errstate(divide="ignore", invalid="ignore"):
             z = np.where(den > 1e-3, (cross - mL * mRs) / den, 0.0)
-        c = 1.0 - np.clip(z, -1.0, 1.0)
-        C[:, lo:hi, k] = c[:, lo:hi]
-    return C
+        C[k, :, lo:hi] = 1.0 - np.clip(z[:, lo:hi], -1.0, 1.0)
+    return np.ascontiguousarray(C.transpose(1, 2, 0))
 
 
 # -- semi-global aggregation (numba) ---------------------------------------------------------
@@ -204,8 +216,8 @@ def sgm_aggregate(cost, *, p1: float = 0.1, p2: float = 0.6):
 
 
 @njit(cache=True, parallel=True)
-def _right_wta(S):
-    """Right-view winner-takes-all on a left-referenced volume S[y, x, k]."""
+def _right_wta(S, d0):
+    """Right-view winner-takes-all on a left-referenced volume S[y, x, k] of disparities d0 + k."""
     H, W, D = S.shape
     out = np.full((H, W), -1, np.int32)
     for y in prange(H):
@@ -213,7 +225,9 @@ def _right_wta(S):
             best = np.inf
             bk = -1
             for k in range(D):
-                x = xr + k  # caller offsets by min_disparity
+                x = xr + d0 + k
+                if x < 0:
+                    continue
                 if x >= W:
                     break
                 if S[y, x, k] < best:
@@ -234,13 +248,7 @@ def _coarse_sgm(L, R, d0, n, *, radius, p1, p2, min_zncc):
     off[(k == 0) | (k == n - 1)] = 0
     disp = (d0 + k + off).astype(np.float32)
     # Left-right check: the right-view winner, with x_left = x_right + d0 + k.
-    if d0 >= 0:
-        Ssh = np.full_like(S, np.inf)
-        Ssh[:, : w - d0] = S[:, d0:] if d0 else S
-    else:
-        Ssh = np.full_like(S, np.inf)
-        Ssh[:, -d0:] = S[:, : w + d0]
-    kr = _right_wta(Ssh)
+    kr = _right_wta(S, int(d0))
     xr = np.clip(xx - (d0 + k), 0, w - 1)
     lr_bad = np.abs(kr[yy, xr] - k) > 1
     weak = (1.0 - C[yy, xx, k]) < min_zncc
@@ -289,6 +297,28 @@ def _upsample_disparity(d, shape):
     return (2.0 * out).astype(np.float32)
 
 
+@njit(cache=True, parallel=True, fastmath=True)
+def _band_step(cross, mR, sqR, mL, sL, xs, k, prev, best, zb, zm, zp):
+    """Window ZNCC of candidate ``k`` and the running winner (with its two neighbours' scores)."""
+    H, W = cross.shape
+    for y in prange(H):
+        for x in range(W):
+            m = mR[y, x]
+            sr = sqR[y, x] - m * m
+            den = sL[y, x] * np.sqrt(sr if sr > 0 else 0.0)
+            z = -1.0
+            if den > 1e-3 and xs[y, x] >= 0 and xs[y, x] <= W - 1:
+                z = (cross[y, x] - mL[y, x] * m) / den
+            if k == 0 or z > zb[y, x]:
+                zm[y, x] = prev[y, x] if k > 0 else z
+                zb[y, x] = z
+                best[y, x] = k
+                zp[y, x] = z
+            elif best[y, x] == k - 1:
+                zp[y, x] = z
+            prev[y, x] = z
+
+
 def _band_match(L, R, prior, *, band, radius):
     """Best integer disparity within +-band of the rounded prior, by ZNCC.
 
@@ -303,24 +333,17 @@ def _band_match(L, R, prior, *, band, radius):
     ys = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
     mL = _box(L, radius)
     sL = np.sqrt(np.maximum(_box(L * L, radius) - mL * mL, 0))
-    scores = np.empty((2 * band + 1, h, w), np.float32)
+    prev = np.empty((h, w), np.float32)
+    zb = np.empty((h, w), np.float32)
+    zm = np.empty((h, w), np.float32)
+    zp = np.empty((h, w), np.float32)
+    best = np.zeros((h, w), np.int64)
     for i, k in enumerate(range(-band, band + 1)):
         xs = base - np.float32(k)
-        inside = (xs >= 0) & (xs <= w - 1)
         # integer coordinates: a nearest-neighbour remap is an exact (and threaded) gather
         Rk = cv2.remap(R, xs, ys, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        mR = _box(Rk, radius)
-        sR = np.sqrt(np.maximum(_box(Rk * Rk, radius) - mR * mR, 0))
-        den = sL * sR
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.where(den > 1e-3, (_box(L * Rk, radius) - mL * mR) / den, -1.0)
-        z[~inside] = -1.0
-        scores[i] = z
-    best = np.argmax(scores, axis=0)
-    zb = np.take_along_axis(scores, best[None], 0)[0]
-    bm = np.take_along_axis(scores, np.clip(best - 1, 0, 2 * band)[None], 0)[0]
-    bp = np.take_along_axis(scores, np.clip(best + 1, 0, 2 * band)[None], 0)[0]
-    off = parabola_offset(1 - bm, 1 - zb, 1 - bp)
+        _band_step(_box(L * Rk, radius), _box(Rk, radius), _box(Rk * Rk, radius), mL, sL, xs, i, prev, best, zb, zm, zp)
+    off = parabola_offset(1 - zm, 1 - zb, 1 - zp)
     edge = (best == 0) | (best == 2 * band)
     off[edge] = 0
     d = (P + best - band).astype(np.float32)
@@ -369,9 +392,11 @@ def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: i
 def match_stereo(left, right, *, min_disparity: int, num_disparities: int, levels: int | None = None,
                  coarse_radius: int = 2, band: int = 3, band_radius: int = 3, p1: float = 0.1, p2: float = 0.6,
                  refine: bool = True, refine_sigma: float = 2.0, refine_iterations: int = 5,
-                 lr_check: bool = True, lr_tolerance: float = 1.0, min_zncc: float = 0.6,
+                 lr_check: bool = True, lr_tolerance: float = 1.0, lr_band: int | None = None,
+                 fine_band: int | None = None, min_zncc: float = 0.6,
                  min_texture: float = 1.0, median_tolerance: float = 1.0, speckle_size: int | None = None,
-                 mask=None, crop_to_matches: bool = True) -> StereoResult:
+                 mask=None, crop_to_matches: bool = True, grow: int = 0, grow_sigma: float = 4.0,
+                 grow_tolerance: float = 1.0, grow_max_residual: float = 0.5, grow_side_zncc: float = 0.6) -> StereoResult:
     """Dense disparity of a rectified pair (see the module notes for the method).
 
     Parameters
@@ -458,7 +483,8 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     for lev in range(levels - 1, -1, -1):
         Ll, Rl = pyr[lev]
         prior = _upsample_disparity(disp, Ll.shape)
-        disp, zb, off = _band_match(Ll, Rl, prior, band=band, radius=band_radius)
+        disp, zb, off = _band_match(Ll, Rl, prior, band=band if lev or fine_band is None else fine_band,
+                                    radius=band_radius)
         if lev:
             disp = _fill_rows_background(disp + off, max(4, Ll.shape[1] // 8))
     if zb is None:  # no pyramid: the SGM result is the integer estimate
@@ -475,11 +501,16 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     d = d.astype(np.float32)
     keep = np.isfinite(d)
     rejected["unmatched"] = int((~keep).sum())
+    prior_known = np.isfinite(disp)
+    reason = np.where(prior_known, REASONS.index("not_converged"), REASONS.index("no_prior")).astype(np.uint8)
+    reason[keep] = 0
+    candidate = np.where(keep, d, disp + off).astype(np.float32)
 
     def reject(name, bad):
         nonlocal keep
         bad = bad & keep
         rejected[name] = int(bad.sum())
+        reason[bad] = REASONS.index(name)
         keep &= ~bad
 
     if mask is not None:
@@ -491,14 +522,8 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     reject("low_zncc", zncc < min_zncc)
     d[~keep] = np.nan
     if lr_check:
-        fw = _forward_warp(d)
-        fw = _fill_rows_background(fw, 8)
-        # Right view as a left view: mirror both images and swap them.
-        dr, _, offr = _band_match(R[:, ::-1].copy(), L[:, ::-1].copy(), fw[:, ::-1].copy(), band=band, radius=band_radius)
-        dr = (dr + offr)[:, ::-1]
-        xr = np.clip(np.rint(np.arange(w)[None, :] - np.nan_to_num(d)).astype(np.int64), 0, w - 1)
-        back = np.take_along_axis(dr, xr, axis=1)
-        reject("left_right", ~(np.abs(back - d) <= lr_tolerance))
+        reject("left_right", ~(np.abs(_lr_back(L, R, d, band=band if lr_band is None else lr_band, radius=band_radius)
+                                      - d) <= lr_tolerance))
         d[~keep] = np.nan
     if median_tolerance is not None:
         med = cv2.medianBlur(np.where(keep, d, 0).astype(np.float32), 3)
@@ -509,16 +534,228 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
         speckle_size = max(4, (full_shape[0] * full_shape[1]) // 2000)
     reject("speckle", _speckle_filter(d, speckle_size, 1.0))
     d[~keep] = np.nan
+    maskc = np.ones((h, w), bool) if mask is None else np.asarray(mask, bool)
+    fresh = keep.copy()
+    for _ in range(grow):
+        n_new = _grow(L, R, d, zncc, keep, reason, maskc, sL, lo=lo, hi=hi, sigma=grow_sigma, band=band,
+                      band_radius=band_radius, refine_sigma=refine_sigma, refine_iterations=refine_iterations,
+                      min_zncc=min_zncc, min_texture=min_texture, lr_tolerance=lr_tolerance, tolerance=grow_tolerance, max_residual=grow_max_residual,
+                      lr_check=lr_check, fresh=fresh, side_zncc=grow_side_zncc)
+        rejected["grown"] = rejected.get("grown", 0) + n_new
+        if not n_new:
+            break
     conf = np.where(keep, np.clip(zncc, 0, 1), 0).astype(np.float32)
     if crop is not None:
         (y0, y1, x0, xr0, cw), shift = crop
         D = np.full(full_shape, np.nan, np.float32)
         Cf = np.zeros(full_shape, np.float32)
+        Rs = np.full(full_shape, REASONS.index("outside_crop"), np.uint8)
+        Cd = np.full(full_shape, np.nan, np.float32)
         D[y0:y1, x0:x0 + cw] = d + shift
         Cf[y0:y1, x0:x0 + cw] = conf
+        Rs[y0:y1, x0:x0 + cw] = reason
+        Cd[y0:y1, x0:x0 + cw] = candidate + shift
         rejected["outside_crop"] = int(full_shape[0] * full_shape[1] - d.size)
-        d, conf = D, Cf
-    return StereoResult(disparity=d, confidence=conf, rejected=rejected)
+        d, conf, reason, candidate = D, Cf, Rs, Cd
+    return StereoResult(disparity=d, confidence=conf, rejected=rejected, reason=reason, candidate=candidate)
+
+
+def _lr_back(L, R, d, *, band, radius):
+    """The right view's disparity at each left pixel's match: the right view is matched
+    in a band around the forward-warped left disparity (mirrored pair)."""
+    w = d.shape[1]
+    fw = _fill_rows_background(_forward_warp(d), 8)
+    dr, _, offr = _band_match(R[:, ::-1].copy(), L[:, ::-1].copy(), fw[:, ::-1].copy(), band=band, radius=radius)
+    dr = (dr + offr)[:, ::-1]
+    xr = np.clip(np.rint(np.arange(w)[None, :] - np.nan_to_num(d)).astype(np.int64), 0, w - 1)
+    return np.take_along_axis(dr, xr, axis=1)
+
+
+@njit(cache=True, parallel=True)
+def _plane_fit_at(d, valid, ys, xs, sigma, radius, min_weight, max_residual):
+    """Weighted plane fits around chosen pixels (see :func:`plane_prior`)."""
+    H, W = d.shape
+    n = ys.shape[0]
+    out = np.full((n, 5), np.nan, np.float32)
+    g = np.empty(2 * radius + 1)
+    for k in range(2 * radius + 1):
+        g[k] = np.exp(-((k - radius) ** 2) / (2.0 * sigma * sigma))
+    full = 0.0
+    for k in range(2 * radius + 1):
+        for j in range(2 * radius + 1):
+            full += g[k] * g[j]
+    for i in prange(n):
+        y0, x0 = ys[i], xs[i]
+        s1 = sx = sy = sxx = sxy = syy = sd = sxd = syd = sdd = 0.0
+        for v in range(-radius, radius + 1):
+            y = y0 + v
+            if y < 0 or y >= H:
+                continue
+            for u in range(-radius, radius + 1):
+                x = x0 + u
+                if x < 0 or x >= W or not valid[y, x]:
+                    continue
+                wt = g[v + radius] * g[u + radius]
+                dv = d[y, x]
+                s1 += wt
+                sx += wt * u
+                sy += wt * v
+                sxx += wt * u * u
+                sxy += wt * u * v
+                syy += wt * v * v
+                sd += wt * dv
+                sxd += wt * u * dv
+                syd += wt * v * dv
+                sdd += wt * dv * dv
+        if s1 < min_weight * full:
+            continue
+        cx, cy = sx / s1, sy / s1
+        vxx, vyy, vxy = sxx / s1 - cx * cx, syy / s1 - cy * cy, sxy / s1 - cx * cy
+        det = vxx * vyy - vxy * vxy
+        if det <= (0.25 * sigma * sigma) ** 2:
+            continue
+        # centred normal equations for the slopes, then the offset at the centroid
+        md = sd / s1
+        cxd, cyd = sxd / s1 - cx * md, syd / s1 - cy * md
+        bx = (vyy * cxd - vxy * cyd) / det
+        by = (vxx * cyd - vxy * cxd) / det
+        a = md - bx * cx - by * cy  # value at (u, v) = (0, 0)
+        # weighted mean squared residual
+        vdd = sdd / s1 - md * md
+        res = vdd - bx * cxd - by * cyd
+        if res > max_residual * max_residual:
+            continue
+        out[i, 0] = a
+        out[i, 1] = bx
+        out[i, 2] = by
+        out[i, 3] = cx
+        out[i, 4] = cy
+    return out
+
+
+def plane_prior(d, valid, *, sigma: float, at=None, min_weight: float = 0.2, max_residual: float | None = None,
+                slopes: bool = False):
+    """Disparity predicted at pixels by a weighted plane fit to their valid neighbours.
+
+    Parameters
+    ----------
+    d : float32 [H, W]
+    valid : bool [H, W]
+    sigma : float, keyword-only
+        Gaussian window of the fit, px (truncated at ``2 sigma``).
+    at : bool [H, W], optional
+        Where the prediction is wanted (default: everywhere).
+    min_weight : float, keyword-only
+        Least Gaussian weight of valid neighbours (relative to a full window).
+    max_residual : float, optional
+        Largest weighted RMS distance (px) of the neighbours from their plane:
+        no prediction across creases and depth steps.
+    slopes : bool, keyword-only
+        Also return the fitted slopes and the offset of the neighbours' centroid.
+
+    Returns
+    -------
+    float32 [H, W]
+        NaN where not wanted, too little support, neighbours on a line
+        (ill-conditioned) or too far from a plane.
+    slope_x, slope_y, centroid_x, centroid_y : float32 [H, W]
+        With ``slopes``: the plane's px/px slopes and where (relative to the
+        pixel, px) its support lies (NaN likewise).
+
+    Notes
+    -----
+    First-order normalised convolution (Knutsson & Westin 1993), evaluated
+    only at the wanted pixels (a numba loop over each window: the wanted
+    pixels are a thin band along the holes, where whole-image filters would
+    do most of their work for nothing).
+
+    References
+    ----------
+    Knutsson, H., Westin, C.-F. (1993). Normalized and differential
+    convolution. CVPR, 515-523.
+    """
+    h, w = d.shape
+    out = np.full((h, w), np.nan, np.float32)
+    gx, gy, cx, cy = out.copy(), out.copy(), out.copy(), out.copy()
+    at = np.ones((h, w), bool) if at is None else at
+    ys, xs = np.nonzero(at)
+    if len(ys) and np.any(valid):
+        fit = _plane_fit_at(np.ascontiguousarray(np.nan_to_num(d), np.float32), np.ascontiguousarray(valid, np.bool_),
+                            ys.astype(np.int64), xs.astype(np.int64), float(sigma), int(np.ceil(2 * sigma)),
+                            float(min_weight), float(np.inf if max_residual is None else max_residual))
+        out[ys, xs], gx[ys, xs], gy[ys, xs], cx[ys, xs], cy[ys, xs] = fit.T
+    return (out, gx, gy, cx, cy) if slopes else out
+
+
+_FRONTIER = 2  # px: how far each pass of _grow reaches beyond the pixels the last pass added
+
+
+def _grow(L, R, d, zncc, keep, reason, mask, sL, *, lo, hi, sigma, band, band_radius, refine_sigma, refine_iterations,
+          min_zncc, min_texture, lr_tolerance, tolerance, max_residual=0.3, lr_check=True, fresh=None,
+          uniqueness_px=None, side_zncc=0.6):
+    """Match the holes next to matched pixels again from a plane-fit prior (in place); returns the count."""
+    from capture.subpixel import refine_slanted
+
+    recoverable = np.isin(reason, [REASONS.index(r) for r in ("not_converged", "low_zncc", "left_right", "median",
+                                                               "speckle", "no_prior")])
+    holes = ~keep & mask & recoverable & (sL >= min_texture)
+    if fresh is not None:  # only where the last pass added neighbours: the others were tried with the same fit
+        import cv2
+
+        k = 2 * _FRONTIER + 1
+        holes &= cv2.dilate(fresh.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    prior, sx, sy, cx, cy = plane_prior(d, keep, sigma=sigma, at=holes, slopes=True, max_residual=max_residual)
+    cand = holes & np.isfinite(prior)
+    if not cand.any():
+        return 0
+    ys, xs = np.nonzero(cand)
+    p, bx, by = prior[ys, xs], sx[ys, xs], sy[ys, xs]
+    # the half window away from the matched neighbours must match too: a window
+    # straddling a depth step matches the nearer surface beyond its edge otherwise
+    side = (-cx[ys, xs], -cy[ys, xs])
+    d2, z2, bx2, zf = refine_slanted(L, R, ys, xs, p, bx, by, sigma=refine_sigma, iterations=6,
+                                     side=side)
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(d2) & (np.abs(d2 - p) <= tolerance) & (z2 >= min_zncc) & (zf >= side_zncc)
+              & (d2 >= lo) & (d2 <= hi) & (bx2 < 0.9))
+    if uniqueness_px is not None and ok.any():
+        # uniqueness: the right pixel of a grown match is not already the match of
+        # another surface (the many-to-one case at creases and depth steps)
+        fw = _forward_warp(np.where(keep, d, np.nan).astype(np.float32))
+        w = L.shape[1]
+        i = np.flatnonzero(ok)
+        xr = np.rint(xs[i] - d2[i]).astype(np.int64)
+        inside = (xr >= 0) & (xr < w)
+        other = np.full(len(i), np.nan, np.float32)
+        other[inside] = fw[ys[i][inside], xr[inside]]
+        with np.errstate(invalid="ignore"):
+            clash = np.abs(other - d2[i]) > uniqueness_px
+        ok[i[clash]] = False
+    if lr_check and ok.any():
+        # the same window solved from the right view (mirrored pair), centred on the
+        # right pixel nearest to the match: its slope is b / (1 - b) there
+        i = np.flatnonzero(ok)
+        w = L.shape[1]
+        xr = xs[i] - d2[i]
+        xri = np.rint(xr).astype(np.int64)
+        br = bx2[i] / (1.0 - bx2[i])
+        cr = by[i] / (1.0 - bx2[i])
+        start = d2[i] + br * (xri - xr)
+        # mirrored: column w-1-x; disparity stays x_left - x_right, slopes change sign in x
+        dr, zr, _, _ = refine_slanted(R[:, ::-1], L[:, ::-1], ys[i], w - 1 - xri, start, -br, cr, sigma=refine_sigma,
+                                   iterations=6)
+        with np.errstate(invalid="ignore"):
+            good = np.isfinite(dr) & (np.abs(dr - start) <= lr_tolerance) & (zr >= min_zncc)
+        ok[i[~good]] = False
+    ys, xs = ys[ok], xs[ok]
+    d[ys, xs] = d2[ok]
+    zncc[ys, xs] = z2[ok]
+    keep[ys, xs] = True
+    reason[ys, xs] = 0
+    if fresh is not None:
+        fresh[:] = False
+        fresh[ys, xs] = True
+    return int(ok.sum())
 
 
 def _crop_window(coarse, s, shape, band):

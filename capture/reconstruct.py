@@ -129,8 +129,11 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         # and at most 96 coarse disparities (1/4 resolution for the sample rigs: at 1/8 the
         # speckle of oblique cheeks blurs away)
         levels = choose_levels(L.shape[1], n, max_coarse_disparities=96)
+        # and a second pass of slanted windows grown into the holes from their neighbours' planes
+        # (obliquely seen cheeks and the side of the nose: completeness 0.919 -> 0.945 on the
+        # sample rig at full size, RMS 0.175 -> 0.20 mm)
         res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left, coarse_radius=1,
-                           levels=levels)
+                           levels=levels, grow=4, lr_band=2)
         disp, conf, rejected = res.disparity, res.confidence, res.rejected
     elif matcher == "sgbm":
         disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n)
@@ -139,10 +142,15 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         rejected = {}
     else:
         raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
-    P = disparity_to_points(disp, rect)
-    cosv = view_cosine(P, step=3)
-    cosv = np.where(np.isfinite(cosv), cosv, view_cosine(P, step=1))  # near holes and edges
-    del P
+    cosv = np.full(disp.shape, np.nan, np.float32)
+    rows, cols = np.nonzero(np.isfinite(disp).any(1))[0], np.nonzero(np.isfinite(disp).any(0))[0]
+    if len(rows):  # only the box around the matched pixels
+        y0, y1 = max(rows[0] - 4, 0), rows[-1] + 5
+        x0, x1 = max(cols[0] - 4, 0), cols[-1] + 5
+        P = disparity_to_points(disp, rect, box=(y0, y1, x0, x1))
+        c = view_cosine(P, step=3)
+        cosv[y0:y1, x0:x1] = np.where(np.isfinite(c), c, view_cosine(P, step=1))  # near holes and edges
+        del P
     if grazing_limit_deg is not None:
         with np.errstate(invalid="ignore"):
             grazing = np.isfinite(disp) & ~(cosv >= np.cos(np.deg2rad(grazing_limit_deg)))

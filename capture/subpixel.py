@@ -9,7 +9,9 @@ in exposure:
 
     L(x) = a * R(x - d(x) - delta) + c        (least squares over a Gaussian window)
 
-Each iteration resamples ``R`` (Lanczos, 8x8 taps: bicubic leaves a 0.01 px fraction-dependent bias on sharp speckle) at the current disparity field,
+Each iteration resamples ``R`` along its rows (bicubic, then Lanczos-4 for the
+last steps: bicubic leaves a 0.01 px fraction-dependent bias on sharp speckle)
+at the current disparity field,
 linearises in ``delta`` with the resampled gradient of ``R`` and solves the
 2x2 zero-mean normal equations for ``(a, a * delta)`` at every pixel at once,
 all sums being Gaussian-weighted window sums computed with separable
@@ -27,8 +29,9 @@ matching. ICCV, 90-97.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
-__all__ = ["refine_disparity", "parabola_offset", "window_sums"]
+__all__ = ["refine_disparity", "refine_slanted", "parabola_offset", "window_sums"]
 
 
 def _blur(a, sigma):
@@ -53,6 +56,75 @@ def parabola_offset(c_minus, c0, c_plus):
     with np.errstate(divide="ignore", invalid="ignore"):
         off = np.where(den > 1e-12, 0.5 * (c_minus - c_plus) / den, 0.0)
     return np.clip(off, -0.5, 0.5)
+
+
+@njit(cache=True, inline="always")
+def _keys(t):
+    """Keys' cubic convolution kernel (a = -0.5)."""
+    t = abs(t)
+    if t < 1.0:
+        return (1.5 * t - 2.5) * t * t + 1.0
+    if t < 2.0:
+        return ((-0.5 * t + 2.5) * t - 4.0) * t + 2.0
+    return 0.0
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def _warp_rows(A, B, d, lanczos):
+    """``A`` and ``B`` resampled along their rows at ``x - d(x)`` (clamped at the borders).
+
+    Rows of a rectified pair stay rows, so the resampling is one-dimensional:
+    Lanczos-4 (8 taps, exact fractional weights) or Keys' cubic (4 taps).
+    Written by hand because ``cv2.remap`` filters in two dimensions (8 x 8 taps
+    for Lanczos, all but one row weighted zero here) and quantises the
+    coordinates to 1/32 px.
+    """
+    H, W = A.shape
+    outA = np.empty((H, W), np.float32)
+    outB = np.empty((H, W), np.float32)
+    for y in prange(H):
+        wts = np.empty(8)
+        for x in range(W):
+            xr = x - d[y, x]
+            i = int(np.floor(xr))
+            f = xr - i
+            sa = 0.0
+            sb = 0.0
+            if lanczos:
+                if f < 1e-6:
+                    j = min(max(i, 0), W - 1)
+                    outA[y, x] = A[y, j]
+                    outB[y, x] = B[y, j]
+                    continue
+                s1 = np.sin(np.pi * f)
+                a4 = np.pi * f / 4.0
+                sn, cs = np.sin(a4), np.cos(a4)
+                tot = 0.0
+                for t in range(8):
+                    k = t - 3
+                    u = f - k
+                    # sin(pi u) = (-1)^k sin(pi f); sin(pi u / 4) = sin(a4 - k pi / 4)
+                    sk = s1 if k % 2 == 0 else -s1
+                    q = k * np.pi / 4.0
+                    s4 = sn * np.cos(q) - cs * np.sin(q)
+                    wv = 4.0 * sk * s4 / (np.pi * np.pi * u * u)
+                    wts[t] = wv
+                    tot += wv
+                for t in range(8):
+                    j = min(max(i + t - 3, 0), W - 1)
+                    wv = wts[t] / tot
+                    sa += A[y, j] * wv
+                    sb += B[y, j] * wv
+            else:
+                for t in range(4):
+                    k = t - 1
+                    j = min(max(i + k, 0), W - 1)
+                    wv = _keys(f - k)
+                    sa += A[y, j] * wv
+                    sb += B[y, j] * wv
+            outA[y, x] = sa
+            outB[y, x] = sb
+    return outA, outB
 
 
 def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: int = 5,
@@ -106,11 +178,8 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
     mL = B(L)
     vL = np.maximum(B(L * L) - mL * mL, 0)
     for it in range(iterations):
-        mapx = xs - d
         # bicubic while far from convergence, Lanczos for the last two steps
-        interp = cv2.INTER_LANCZOS4 if it >= iterations - 2 else cv2.INTER_CUBIC
-        Rw = cv2.remap(R, mapx, ys, interp, borderMode=cv2.BORDER_REPLICATE)
-        Gw = cv2.remap(Gx, mapx, ys, interp, borderMode=cv2.BORDER_REPLICATE)
+        Rw, Gw = _warp_rows(R, Gx, d, it >= iterations - 2)
         mR, mG = B(Rw), B(Gw)
         sRR = B(Rw * Rw) - mR * mR
         sGG = B(Gw * Gw) - mG * mG
@@ -127,7 +196,7 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
         step = np.clip(np.nan_to_num(step), -0.5, 0.5).astype(np.float32)
         d += step
     mapx = xs - d
-    Rw = cv2.remap(R, mapx, ys, cv2.INTER_LANCZOS4, borderMode=cv2.BORDER_REPLICATE)
+    Rw, _ = _warp_rows(R, R, d, True)
     mR = B(Rw)
     vR = np.maximum(B(Rw * Rw) - mR * mR, 0)
     cLR = B(L * Rw) - mL * mR
@@ -137,3 +206,238 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
     d[bad] = np.nan
     zncc[~known] = 0
     return d, zncc
+
+
+# -- slanted-window Lucas-Kanade at chosen pixels (numba) -----------------------------------------
+@njit(cache=True, inline="always")
+def _sample_row(img, y, x):
+    """Keys-cubic sample of row ``y`` of ``img`` at column ``x`` (clamped at the borders)."""
+    w = img.shape[1]
+    i = int(np.floor(x))
+    f = x - i
+    s = 0.0
+    for k in range(-1, 3):
+        j = min(max(i + k, 0), w - 1)
+        s += img[y, j] * _keys(f - k)
+    return s
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def _slanted_lk(L, R, G, ys, xs, d0, bx, by, fx, fy, sigma, radius, iterations, max_slope):
+    n = ys.shape[0]
+    H, W = L.shape
+    d_out = np.full(n, np.nan, np.float32)
+    z_out = np.zeros(n, np.float32)
+    zf_out = np.zeros(n, np.float32)
+    sx_out = np.full(n, np.nan, np.float32)
+    k = 2 * radius + 1
+    wts = np.empty((k, k))
+    for v in range(k):
+        for u in range(k):
+            wts[v, u] = np.exp(-((u - radius) ** 2 + (v - radius) ** 2) / (2.0 * sigma * sigma))
+    chunk = 64
+    for ci in prange((n + chunk - 1) // chunk):
+        A = np.zeros((5, 5))
+        rhs = np.zeros(5)
+        row = np.zeros(5)
+        sol = np.zeros(5)
+        acc = np.zeros((2, 6))
+        zz = np.zeros(2)
+        for i in range(ci * chunk, min(n, (ci + 1) * chunk)):
+            _slanted_one(L, R, G, ys[i], xs[i], d0[i], bx[i], by[i], fx[i], fy[i], wts, radius, iterations, max_slope,
+                         A, rhs, row, sol, acc, zz, i, d_out, z_out, sx_out, zf_out)
+    return d_out, z_out, sx_out, zf_out
+
+
+@njit(cache=True, fastmath=True)
+def _solve5(A, b, x):
+    """Solve the symmetric positive definite 5 x 5 system ``A x = b`` by Cholesky (A is overwritten)."""
+    n = 5
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= A[j, k] * A[j, k]
+        if s <= 0.0:
+            return False
+        A[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= A[i, k] * A[j, k]
+            A[i, j] = t / A[j, j]
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= A[i, k] * x[k]
+        x[i] = t / A[i, i]
+    for i in range(n - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, n):
+            t -= A[k, i] * x[k]
+        x[i] = t / A[i, i]
+    return True
+
+
+@njit(cache=True, fastmath=True)
+def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, max_slope, A, rhs, row, sol, acc, zz,
+                 i, d_out, z_out, sx_out, zf_out):
+    """One window of :func:`_slanted_lk` (scratch arrays passed in; results written at ``i``)."""
+    H, W = L.shape
+    if y - radius < 0 or y + radius >= H or x - radius < 0 or x + radius >= W:
+        return
+    d, b, c = np.float64(d0), np.float64(bx), np.float64(by)
+    ok = True
+    for it in range(iterations):
+        A[:, :] = 0.0
+        rhs[:] = 0.0
+        for v in range(-radius, radius + 1):
+            for u in range(-radius, radius + 1):
+                wgt = wts[v + radius, u + radius]
+                xr = x + u - (d + b * u + c * v)
+                if xr < 0 or xr > W - 1:
+                    ok = False
+                    break
+                # one set of cubic weights for the image and its gradient
+                j0 = int(np.floor(xr))
+                fr = xr - j0
+                rv = 0.0
+                gw = 0.0
+                for t in range(-1, 3):
+                    j = min(max(j0 + t, 0), W - 1)
+                    kt = _keys(fr - t)
+                    rv += R[y + v, j] * kt
+                    gw += G[y + v, j] * kt
+                row[0] = rv
+                row[1] = 1.0
+                row[2] = -gw
+                row[3] = -u * gw
+                row[4] = -v * gw
+                lv = wgt * L[y + v, x + u]
+                for p in range(5):
+                    wp = wgt * row[p]
+                    rhs[p] += row[p] * lv
+                    for q in range(p, 5):
+                        A[p, q] += wp * row[q]
+            if not ok:
+                break
+        if not ok:
+            break
+        for p in range(5):
+            for q in range(p):
+                A[p, q] = A[q, p]
+            A[p, p] += 1e-9 * (A[p, p] + 1.0)
+        if not _solve5(A, rhs, sol):
+            ok = False
+            break
+        a = sol[0]
+        if abs(a) < 1e-6:
+            ok = False
+            break
+        step = min(max(sol[2] / a, -0.5), 0.5)
+        d += step
+        b += min(max(sol[3] / a, -0.2), 0.2)
+        c += min(max(sol[4] / a, -0.2), 0.2)
+        if abs(b) > max_slope or abs(c) > max_slope:
+            ok = False
+            break
+        if abs(step) < 5e-3 and it >= 1:
+            break
+    if not ok:
+        return
+    # weighted ZNCC of the final windows: the whole window, and its half on the
+    # side (fx, fy) (the side away from the known surface, for the caller)
+    acc[:, :] = 0.0
+    for v in range(-radius, radius + 1):
+        for u in range(-radius, radius + 1):
+            wgt = wts[v + radius, u + radius]
+            xr = x + u - (d + b * u + c * v)
+            if xr < 0 or xr > W - 1:
+                ok = False
+                break
+            rw = _sample_row(R, y + v, xr)
+            lv = L[y + v, x + u]
+            for h in range(2):
+                if h == 1 and u * fxi + v * fyi < 0:
+                    continue
+                acc[h, 0] += wgt
+                acc[h, 1] += wgt * lv
+                acc[h, 2] += wgt * rw
+                acc[h, 3] += wgt * lv * lv
+                acc[h, 4] += wgt * rw * rw
+                acc[h, 5] += wgt * lv * rw
+        if not ok:
+            break
+    if not ok:
+        return
+    for h in range(2):
+        sw = acc[h, 0]
+        ml, mr = acc[h, 1] / sw, acc[h, 2] / sw
+        vl, vr = acc[h, 3] / sw - ml * ml, acc[h, 4] / sw - mr * mr
+        if vl <= 1e-9 or vr <= 1e-9:
+            ok = False
+            break
+        zz[h] = (acc[h, 5] / sw - ml * mr) / np.sqrt(vl * vr)
+    if not ok:
+        return
+    d_out[i] = d
+    z_out[i] = zz[0]
+    zf_out[i] = zz[1]
+    sx_out[i] = b
+
+
+def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: float = 2.0, iterations: int = 8,
+                   max_slope: float = 2.0, side=None):
+    """Refine the disparity at chosen pixels with a slanted (planar) window, by Lucas-Kanade.
+
+    Parameters
+    ----------
+    left, right : float32 [H, W]
+        The rectified pair.
+    ys, xs : int arrays [N]
+        The pixels to refine.
+    disparity, slope_x, slope_y : float arrays [N]
+        Start plane of each window: ``d(x + u, y + v) = disparity + slope_x u + slope_y v``.
+    sigma : float, keyword-only
+        Gaussian window, px (truncated at ``2 sigma``).
+    iterations : int, keyword-only
+    max_slope : float, keyword-only
+        Windows whose slope leaves ``+-max_slope`` px/px did not converge.
+    side : (array [N], array [N]), optional
+        A direction ``(dx, dy)`` per pixel: the ZNCC of the half window on that
+        side is returned as well (default: the whole window again).
+
+    Returns
+    -------
+    disparity, zncc, slope_x, zncc_side : float32 [N]
+        NaN / 0 where the window left the image or did not converge.
+
+    Notes
+    -----
+    The model ``L(x) = a R(x - d(x)) + c`` with a planar ``d`` over the window:
+    offset and both slopes are solved with the gain and offset (a 5 x 5
+    Gauss-Newton step per iteration), so a surface seen much more obliquely by
+    one camera than by the other, whose speckle is compressed along the rows
+    in that camera, is still compared point to point (the slanted support
+    windows of Bleyer et al. 2011, solved by Lucas-Kanade rather than searched).
+    The right image is resampled along its rows with Keys' cubic kernel,
+    written by hand in a numba kernel because OpenCV resamples whole images
+    only.
+
+    References
+    ----------
+    Bleyer, M., Rhemann, C., Rother, C. (2011). PatchMatch stereo - stereo
+    matching with slanted support windows. BMVC.
+    """
+    L = np.ascontiguousarray(left, np.float32)
+    R = np.ascontiguousarray(right, np.float32)
+    G = np.empty_like(R)
+    G[:, 1:-1] = 0.5 * (R[:, 2:] - R[:, :-2])
+    G[:, 0] = G[:, 1]
+    G[:, -1] = G[:, -2]
+    radius = int(np.ceil(2 * sigma))
+    n = len(ys)
+    fx, fy = (np.zeros(n), np.zeros(n)) if side is None else side
+    return _slanted_lk(L, R, G, np.asarray(ys, np.int64), np.asarray(xs, np.int64),
+                       np.asarray(disparity, np.float64), np.asarray(slope_x, np.float64),
+                       np.asarray(slope_y, np.float64), np.asarray(fx, np.float64), np.asarray(fy, np.float64),
+                       float(sigma), radius, int(iterations), float(max_slope))

@@ -18,20 +18,25 @@ from capture.rectify import Rectification
 __all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels", "depth_on_camera_grid"]
 
 
-def disparity_to_points(disparity, rect: Rectification):
+def disparity_to_points(disparity, rect: Rectification, *, box=None):
     """Points [H, W, 3] float32 in the rectified left frame (mm); NaN where disparity is NaN.
 
     Float32 keeps 0.1 micrometre at 0.5 m, far below the matching noise.
+    ``box=(y0, y1, x0, x1)`` gives the points of that part of the image only.
     """
     d = np.asarray(disparity, np.float32)
+    y0, x0 = 0, 0
+    if box is not None:
+        y0, y1, x0, x1 = box
+        d = d[y0:y1, x0:x1]
     h, w = d.shape
     Q = rect.Q.astype(np.float64)
     W = (Q[3, 2] * d + Q[3, 3]).astype(np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = np.where(np.isfinite(d) & (W > 0), 1.0 / W, np.nan).astype(np.float32)
     P = np.empty((h, w, 3), np.float32)
-    P[..., 0] = (Q[0, 0] * np.arange(w, dtype=np.float32) + Q[0, 3])[None, :] * inv
-    P[..., 1] = (Q[1, 1] * np.arange(h, dtype=np.float32) + Q[1, 3])[:, None] * inv
+    P[..., 0] = (Q[0, 0] * np.arange(x0, x0 + w, dtype=np.float32) + Q[0, 3])[None, :] * inv
+    P[..., 1] = (Q[1, 1] * np.arange(y0, y0 + h, dtype=np.float32) + Q[1, 3])[:, None] * inv
     P[..., 2] = Q[2, 3] * inv
     return P
 
