@@ -13,6 +13,7 @@ equalisation (CLAHE), which rescues uneven lighting.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -109,6 +110,45 @@ def _detect_charuco(gray, board: BoardSpec):
     return (np.asarray(ids, np.int32).ravel(), np.asarray(corners, np.float64).reshape(-1, 2)), n_markers
 
 
+def _marker_clearance_px(ids: np.ndarray, corners: np.ndarray, board: BoardSpec):
+    """Per corner, the image distance (Chebyshev) to the nearest corner of its two markers, pixels.
+
+    The board -> image mapping around each corner is the local derivative
+    of the detected corner grid (differences to the neighbouring detected
+    corners, so lens distortion is followed); a corner with no detected
+    neighbour along a board axis falls back to the view's homography.
+    """
+    import cv2
+
+    nxc, nyc = board.corners_shape
+    grid = np.full((nyc, nxc, 2), np.nan)
+    grid[ids // nxc, ids % nxc] = corners
+    s = board.square_mm
+    pad_x = np.full((nyc, 1, 2), np.nan)
+    pad_y = np.full((1, nxc, 2), np.nan)
+    step_x = np.diff(grid, axis=1) / s  # px per mm along board x, between neighbours
+    step_y = np.diff(grid, axis=0) / s
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # corners with no neighbour: all-NaN means
+        jx = np.nanmean(np.stack([np.concatenate([pad_x, step_x], 1), np.concatenate([step_x, pad_x], 1)]), axis=0)
+        jy = np.nanmean(np.stack([np.concatenate([pad_y, step_y], 0), np.concatenate([step_y, pad_y], 0)]), axis=0)
+    jx, jy = jx[ids // nxc, ids % nxc], jy[ids // nxc, ids % nxc]
+    missing = ~(np.isfinite(jx).all(1) & np.isfinite(jy).all(1))
+    if missing.any():
+        obj = board.object_points()[ids, :2]
+        H, _ = cv2.findHomography(obj, corners)
+        if H is None:
+            return None
+        h = 1e-3 * s
+        m = np.nonzero(missing)[0]
+        p = obj[m]
+        q = cv2.perspectiveTransform(np.concatenate([p, p + [h, 0.0], p + [0.0, h]]).reshape(-1, 1, 2), H).reshape(3, -1, 2)
+        jx[m], jy[m] = (q[1] - q[0]) / h, (q[2] - q[0]) / h
+    gap = 0.5 * (board.square_mm - board.marker_mm)
+    d = [np.abs(jx * a + jy * b).max(axis=1) for a in (-gap, gap) for b in (-gap, gap)]
+    return np.min(d, axis=0)
+
+
 def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec, *, margin_px: float = 1.0,
                     min_half: int = 3, max_half: int = 10) -> np.ndarray:
     """Sub-pixel ChArUco corners with a refinement window that stays clear of the markers.
@@ -118,8 +158,8 @@ def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec
     corner of its two markers, less ``margin_px``: a marker's edge lies only
     ``(square - marker) / 2`` from the chessboard corner, so a fixed window
     that suits a face-on board takes in marker edges on a foreshortened one
-    and pulls the corner. Marker positions come from the board -> image
-    homography of the view's detected corners. Where that window would be
+    and pulls the corner. Marker positions come from the local board -> image
+    derivative of the detected corners (:func:`_marker_clearance_px`). Where that window would be
     smaller than ``min_half`` (small or distant boards), too few pixels are
     left to beat OpenCV's own refinement and its position is kept.
 
@@ -131,14 +171,10 @@ def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec
 
     if len(ids) < 4:
         return corners
-    obj = board.object_points()[ids, :2]
-    H, _ = cv2.findHomography(obj, corners)
-    if H is None:
+    cheb = _marker_clearance_px(ids, corners, board)
+    if cheb is None:
         return corners
-    gap = 0.5 * (board.square_mm - board.marker_mm)
-    near = np.concatenate([obj + [dx, dy] for dx in (-gap, gap) for dy in (-gap, gap)])
-    q = cv2.perspectiveTransform(near.reshape(-1, 1, 2), H).reshape(4, len(obj), 2)
-    half = np.floor(np.abs(q - corners[None]).max(axis=2).min(axis=0) - margin_px).astype(int)
+    half = np.floor(cheb - margin_px).astype(int)
     use = half >= min_half
     half = np.minimum(half, max_half)
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
@@ -323,7 +359,7 @@ def _images(d: Path) -> list[Path]:
 
 
 #: bumped whenever detection changes, so that cached detections of an older detector are redone
-_DETECTOR_VERSION = 3
+_DETECTOR_VERSION = 4
 
 
 def _cache_file(cache, path: Path, camera: str) -> Path:

@@ -313,3 +313,30 @@ def test_uncovered_image_corner_is_reported_with_a_warning(solved):
     s = summary(dataclasses.replace(res, observations=obs, residuals=resid), intr)
     assert s["cameras"]["left_ir0"]["coverage"]["uncovered_image_corners"] == ["top-left"]
     assert len(s["warnings"]) == 1 and "left_ir0" in s["warnings"][0] and "top-left" in s["warnings"][0]
+
+
+def test_marker_clearance_follows_lens_distortion():
+    from capture.detect import _marker_clearance_px
+    from sample_rigs.boards import _project_board
+
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    full = default_rig(1280, 1024)[0]
+    c = full["left_ir0"]
+    cam = Camera(c.name, c.K, np.array([-0.35, 0.12, 0.0, 0.0, 0.0]), c.R, c.t, c.size, c.kind)  # strong barrel
+    poses = covering_poses(8, board, Rig({cam.name: cam}, []), seed=1, pool=200)
+    gap = (board.square_mm - board.marker_mm) / 2
+    checked = 0
+    for T in poses:
+        uv = true_corners(cam, board, T)
+        ids = np.nonzero(np.isfinite(uv).all(1))[0].astype(np.int32)
+        if len(ids) < 20:
+            continue
+        # truth: the nearest marker corner, projected through the true lens
+        near = np.stack([_project_board(cam, board, T[None], offset=(a, b))[0][ids] for a in (-gap, gap) for b in (-gap, gap)])
+        true = np.nanmin(np.abs(near - uv[ids][None]).max(axis=2), axis=0)
+        est = _marker_clearance_px(ids, uv[ids], board)
+        ok = np.isfinite(true)
+        # px, on clearances of 3 to 12 px (the view's homography alone is off by up to 3.5 px here)
+        assert np.abs(est[ok] - true[ok]).max() < 0.25
+        checked += ok.sum()
+    assert checked > 100
