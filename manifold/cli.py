@@ -14,6 +14,10 @@ def _positive(v):
     return i
 
 
+def _markov_states(v):
+    return "auto" if v == "auto" else _positive(v)
+
+
 def register(sub) -> None:
     p = sub.add_parser("manifold", help="build the visual speech manifold and plot its properties",
                        description="The shape+velocity task space of registered lip motion (EM-PCA, G, PCA of D, states, tangents).")
@@ -38,6 +42,10 @@ def register(sub) -> None:
                    help="use distances to M random training frames only (scales past an n x n matrix)")
     b.add_argument("--states", type=_positive, default=200, help="K-means states (default 200)")
     b.add_argument("--state-dims", type=_positive, default=3, help="task-space dimensions for states and tangents (default 3)")
+    b.add_argument("--markov-states", type=_markov_states, default="auto",
+                   help="K-means states of the Markov model synthesis walks: a number, or 'auto' "
+                        "(one per 14 training frames, between --states and 2000; default)")
+    b.add_argument("--markov-state-dims", type=_positive, default=4, help="task-space dimensions of the Markov states (default 4)")
     b.add_argument("--tangent-dims", type=_positive, default=None,
                    help="task-space dimensions of the per-frame tangent space and phases (default: all --dims)")
     b.add_argument("--neighbors", type=_positive, default=60, help="frames in each local tangent regression (default 60)")
@@ -64,6 +72,7 @@ def _build(args) -> int:
 
     m = ManifoldModel(args.components, pca_method=args.pca, x_fraction=args.x_fraction, n_x=args.n_x, n_y=args.dims,
                       method=args.method, landmarks=args.landmarks, n_states=args.states, state_dims=args.state_dims,
+                      markov_states=args.markov_states, markov_state_dims=args.markov_state_dims,
                       tangent_dims=args.tangent_dims, tangent_neighbors=args.neighbors,
                       random_state=args.seed, progress=not args.quiet)
     if not 0 < args.x_fraction <= 1:

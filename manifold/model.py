@@ -30,6 +30,10 @@ __all__ = ["ManifoldModel", "FORMAT", "VERSION"]
 FORMAT = "lipcap-manifold"
 VERSION = 1
 
+#: ``markov_states="auto"``: training frames per Markov state, and the most states.
+FRAMES_PER_MARKOV_STATE = 14
+MAX_MARKOV_STATES = 2000
+
 # arrays saved as <name>.npy (attribute name without the trailing underscore)
 _ARRAYS = (
     "mean_", "components_", "explained_variance_", "explained_variance_ratio_", "Fx_", "mu_", "mu_vel_",
@@ -37,6 +41,8 @@ _ARRAYS = (
     "frame_sentence_", "faces_", "rigid_R_", "rigid_t_", "stabilise_residual_mm_", "reference_",
     "s_", "v_", "state_s_", "state_v_", "phases_", "opening_weights_", "phone_frames_", "ts_reference_", "ts_centre_", "ts_basis_", "ts_landmarks_",
 )
+# saved when present; models saved before they existed load without them
+_OPTIONAL_ARRAYS = ("markov_labels_", "markov_centers_")
 
 
 def _open(seq):
@@ -71,6 +77,16 @@ class ManifoldModel:
     state_dims : int
         Leading Y dimensions used for the K-means states, the global S, V and
         the zero-velocity plane (3, as the paper's figures).
+    markov_states : int or "auto"
+        K-means states of the Markov model that synthesis walks (section
+        4.1). The paper asks that "each state is roughly 1/60th of a second
+        slice in time"; the 200 states of the figures hold about 140 frames
+        each at the paper's scale, so a state path dwells and then jumps.
+        ``"auto"`` takes one state per :data:`FRAMES_PER_MARKOV_STATE` training
+        frames, at least ``n_states`` and at most :data:`MAX_MARKOV_STATES`.
+    markov_state_dims : int
+        Leading Y dimensions of the Markov states (4: the fourth dimension
+        separates frames that pass one shape at different velocities).
     tangent_dims : int, optional
         Leading Y dimensions of the per-frame tangent space and the phase
         classification (all ``n_y`` by default).
@@ -95,7 +111,8 @@ class ManifoldModel:
 
     def __init__(self, n_components: int = 100, *, pca_method: str = "subspace", x_fraction: float = 0.99,
                  n_x: int | None = None, n_y: int = 10, method: str = "pca", landmarks: int | None = None,
-                 n_states: int = 200, state_dims: int = 3, tangent_dims: int | None = None,
+                 n_states: int = 200, state_dims: int = 3, markov_states="auto", markov_state_dims: int = 4,
+                 tangent_dims: int | None = None,
                  tangent_neighbors: int = 60, chunk_size: int = 1024, random_state=0,
                  progress: bool = False):
         self.n_components = int(n_components)
@@ -107,6 +124,8 @@ class ManifoldModel:
         self.landmarks = landmarks
         self.n_states = int(n_states)
         self.state_dims = int(state_dims)
+        self.markov_states = markov_states if markov_states == "auto" else int(markov_states)
+        self.markov_state_dims = int(markov_state_dims)
         self.tangent_dims = int(tangent_dims or n_y)
         self.tangent_neighbors = int(tangent_neighbors)
         self.chunk_size = int(chunk_size)
@@ -116,7 +135,7 @@ class ManifoldModel:
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in (
             "n_components", "pca_method", "x_fraction", "n_x", "n_y", "method", "landmarks", "n_states",
-            "state_dims", "tangent_dims", "tangent_neighbors", "chunk_size", "random_state")}
+            "state_dims", "markov_states", "markov_state_dims", "tangent_dims", "tangent_neighbors", "chunk_size", "random_state")}
 
     # -- fitting ----------------------------------------------------------------------
     def _check_params(self, n_frames):
@@ -134,6 +153,10 @@ class ManifoldModel:
             raise LipcapError(f"--states must be at least 1, got {self.n_states}")
         if n_frames < self.n_states:
             raise LipcapError(f"the training sequences hold {n_frames} frames, fewer than the {self.n_states} states asked for; use fewer states (--states)")
+        if self.markov_states != "auto" and not 1 <= self.markov_states <= n_frames:
+            raise LipcapError(f"--markov-states must be 'auto' or between 1 and the {n_frames} training frames, got {self.markov_states}")
+        if self.markov_state_dims < 1:
+            raise LipcapError(f"--markov-state-dims must be at least 1, got {self.markov_state_dims}")
         if self.landmarks is not None and self.landmarks < 1:
             raise LipcapError(f"--landmarks must be positive, got {self.landmarks}")
 
@@ -237,6 +260,13 @@ class ManifoldModel:
             self.labels_, self.centers_ = fit_states(Yd, self.n_states, random_state=self.random_state)
             self.transition_counts_ = transition_counts(self.labels_, self.frame_sentence_, self.n_states)
             self.adjacency_ = (self.transition_counts_ > 0).astype(np.int8)
+        with step("markov_states"):
+            K, dm = self.markov_shape(self.Y_.shape[0])
+            if K == self.n_states and dm == d:
+                self.markov_labels_, self.markov_centers_ = self.labels_, self.centers_
+            else:
+                self.markov_labels_, self.markov_centers_ = fit_states(self.Y_[:, :dm].astype(np.float64), K,
+                                                                       random_state=self.random_state)
 
         with step("tangent"):
             self.opening_weights_ = self._opening_weights()
@@ -420,6 +450,22 @@ class ManifoldModel:
 
     assign_states = predict_states
 
+    def markov_shape(self, n_frames: int):
+        """``(K, d)``: the number of Markov states and their Y dimensions for ``n_frames`` training frames."""
+        d = int(min(self.markov_state_dims, self.n_y))
+        if self.markov_states == "auto":
+            K = int(min(MAX_MARKOV_STATES, max(self.n_states, n_frames // FRAMES_PER_MARKOV_STATE)))
+            return min(K, n_frames), d
+        return int(self.markov_states), d
+
+    def predict_markov_states(self, Y):
+        """The nearest Markov state (``markov_centers_``) of task-space points Y [n, >= markov_state_dims]."""
+        from scipy.spatial import cKDTree
+
+        C = self.markov_centers_
+        Y = np.atleast_2d(np.asarray(Y, np.float64))[:, : C.shape[1]]
+        return cKDTree(C).query(Y)[1].astype(np.int32)
+
     def predict_phases(self, Y, frame_sentence=None):
         """Four-way phase of new task-space trajectories Y [n, >= tangent_dims].
 
@@ -491,6 +537,9 @@ class ManifoldModel:
             for name in _ARRAYS:
                 arr = getattr(self, name)
                 save_npy(tmp / f"{name.rstrip('_')}.npy", arr)
+            for name in _OPTIONAL_ARRAYS:
+                if getattr(self, name, None) is not None:
+                    save_npy(tmp / f"{name.rstrip('_')}.npy", getattr(self, name))
             meta = {
                 "format": FORMAT,
                 "version": VERSION,
@@ -517,6 +566,8 @@ class ManifoldModel:
                 "files": {
                     "Y.npy": "float32 [N, n_y] task-space coordinates of the training frames",
                     "labels.npy": "int32 [N] K-means state of each training frame",
+                    "markov_labels.npy": "int32 [N] Markov state of each training frame (synthesis)",
+                    "markov_centers.npy": "float64 [K, d] Markov state centres in the first d dimensions of Y",
                     "frame_sentence.npy": "int32 [N] index into sentence_ids",
                 },
             }
@@ -539,7 +590,12 @@ class ManifoldModel:
         m = cls(**meta["params"])
         for name in _ARRAYS:
             setattr(m, name, load_npy(path / f"{name.rstrip('_')}.npy"))
+        for name in _OPTIONAL_ARRAYS:
+            f = path / f"{name.rstrip('_')}.npy"
+            setattr(m, name, load_npy(f) if f.is_file() else None)
         n = m.Y_.shape[0]
+        if m.markov_labels_ is not None and m.markov_labels_.shape[0] != n:
+            raise LipcapError(f"{path / 'markov_labels.npy'}: {m.markov_labels_.shape[0]} rows for {n} frames")
         for name in ("Fx_", "labels_", "frame_sentence_", "phases_"):
             if getattr(m, name).shape[0] != n:
                 raise LipcapError(f"{path / (name.rstrip('_') + '.npy')}: {getattr(m, name).shape[0]} rows for {n} frames")

@@ -6,9 +6,10 @@ the generated 8-minute set: target choice, the fixed-length Viterbi through
 the targets, the inverse map and the meshes (training frames read from the
 sources). ``realtime_factor`` is frames produced per second of wall time
 divided by 60. Baselines in the same run: the same paths with a dense
-``K x K`` Viterbi (what the sparse edge-vectorised pass buys), the NumPy
-forward pass instead of the compiled one (what numba buys), the paper's 3-D
-inverse map and linear interpolation in X.
+``K x K`` Viterbi on a sample of segments (what the sparse passes buy), the
+whole-graph sparse pass and the compiled corridor pass on the same sample,
+the NumPy forward pass instead of the compiled one (what numba buys), the
+paper's 3-D inverse map and linear interpolation in X.
 
 Evaluation: every method on the held-out sentences with phone mid-point
 targets (see :mod:`synthesis.evaluate`).
@@ -89,7 +90,7 @@ def run_bench(args) -> int:
     from synthesis.space import load_space
     from synthesis.synth import Synthesiser
     from synthesis.targets import PhoneTargetModel
-    from synthesis.viterbi import fixed_length_path
+    from synthesis.viterbi import fixed_length_path, segment_path_numba
 
     if args.work:
         work = Path(args.work)
@@ -152,32 +153,45 @@ def run_bench(args) -> int:
             result["realtime_factor_linear_x_baseline"] = frames / s_linx / 60.0
             result["synthesis_seconds_per_3s_utterance"] = s_default / len(utterances)
             result["state_path_seconds_per_3s_utterance"] = s_path / len(utterances)
-            # dense K x K Viterbi baseline on the same segments
+            # dense K x K Viterbi baseline on the same segments (a sample: it is slow)
             Lc = synth.markov_.log_transmat_.tocoo()
             logA = np.full((synth.markov_.n_states_,) * 2, -np.inf)
             logA[Lc.row, Lc.col] = Lc.data
             segs = [(int(tg.states[i]), int(tg.states[i + 1]), int(tg.frames[i + 1] - tg.frames[i]))
-                    for tg in targets for i in range(tg.frames.size - 1)]
+                    for tg in targets for i in range(tg.frames.size - 1)][: args.dense_segments]
             with Timer() as t:
                 dense = [dense_viterbi(logA, a, b, n)[1] for a, b, n in segs]
             with Timer() as t2:
                 sparse = [fixed_length_path(synth.markov_, a, b, n).log_probability for a, b, n in segs]
+            with Timer() as t3:
+                corridor = [segment_path_numba(synth.markov_, a, b, n) for a, b, n in segs]
+            result["viterbi_segments_timed"] = len(segs)
             result["viterbi_dense_baseline_seconds"] = t.seconds
             result["viterbi_sparse_seconds"] = t2.seconds
+            result["viterbi_corridor_seconds"] = t3.seconds
             ok = [np.isfinite(d) for d in dense]
             result["viterbi_sparse_equals_dense"] = bool(np.allclose(np.array(dense)[ok], np.array(sparse)[ok], atol=1e-8))
+            result["viterbi_corridor_equals_dense"] = bool(all(
+                (c is None) == (not o) and (c is None or abs(c[1] - d) < 1e-8) for c, d, o in zip(corridor, dense, ok)))
             # held-out evaluation, every method side by side
             with Timer() as t:
                 report = evaluate_heldout(synth, held, extra_methods=[("phones", phone_label_method(synth))])
             result["evaluation_seconds"] = t.seconds
+            # the paper's method exactly as published (no smoothing of the discretisation)
+            raw = Synthesiser(smooth_sigma=0.0).fit(space)
+            raw._maps = synth._maps
+            published = evaluate_heldout(raw, held, methods=("paper",), progress=False)["paper"]
         result["peak_memory_mb"] = mem.peak_mb
         for m, r in report.items():
             for k in ("lve_mm", "mean_vertex_error_mm", "velocity_error_mm_per_frame", "y_trajectory_error"):
                 result[f"{m}_{k}"] = r[k]
+        for k in ("lve_mm", "mean_vertex_error_mm", "velocity_error_mm_per_frame", "y_trajectory_error"):
+            result[f"paper_as_published_{k}"] = published[k]
         result["heldout_sentences"] = len(report["default"]["sentences"])
         result["heldout_frames"] = report["default"]["frames"]
         result["default_beats_linear_x_lve"] = report["default"]["lve_mm"] < report["linear_x"]["lve_mm"]
         result["paper_beats_linear_y_y_error"] = report["paper"]["y_trajectory_error"] < report["linear_y"]["y_trajectory_error"]
+        result["paper_as_published_beats_linear_y_y_error"] = published["y_trajectory_error"] < report["linear_y"]["y_trajectory_error"]
         result["realtime_floor_100x_met"] = result["realtime_factor"] >= 100.0
     finally:
         if tmp is not None:

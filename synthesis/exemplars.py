@@ -74,9 +74,10 @@ class TransitionExemplars:
 
     Parameters
     ----------
-    n_near : int, default 8
-        Windows may start in the ``n_near`` states whose centres are nearest
-        the start target's centre.
+    near_frames : int, default 800
+        Windows may start in the states nearest the start target's state,
+        as many as hold about ``near_frames`` training frames together (so
+        the candidate set does not depend on the number of states).
     bandwidth : float, default 0.7
         Gaussian kernel width, in units of the median distance between
         neighbouring state centres (so it does not depend on the scale of Y).
@@ -86,8 +87,9 @@ class TransitionExemplars:
         with ``m_eff`` the effective number of windows (Kish).
     max_windows : int, default 64
         Windows averaged per segment (the best weighted).
-    dims : int, default 3
-        Dimensions of Y in which start and end are compared (those of the states).
+    dims : int, optional
+        Dimensions of Y in which start and end are compared (default: those
+        of the state centres).
 
     Attributes
     ----------
@@ -103,8 +105,9 @@ class TransitionExemplars:
     centres; windows crossing a sentence boundary are excluded.
     """
 
-    def __init__(self, *, n_near: int = 8, bandwidth: float = 0.7, prior_weight: float = 1.0, max_windows: int = 64, dims: int = 3):
-        self.n_near = n_near
+    def __init__(self, *, near_frames: int = 800, bandwidth: float = 0.7, prior_weight: float = 1.0, max_windows: int = 64,
+                 dims: int | None = None):
+        self.near_frames = near_frames
         self.bandwidth = bandwidth
         self.prior_weight = prior_weight
         self.max_windows = max_windows
@@ -119,7 +122,9 @@ class TransitionExemplars:
         centres : array [K, >= dims]
             Centres of the states in Y.
         """
-        C = np.asarray(centres, np.float64)[:, : self.dims]
+        C = np.asarray(centres, np.float64)
+        self.dims_ = int(C.shape[1] if self.dims is None else min(self.dims, C.shape[1]))
+        C = C[:, : self.dims_]
         self.centres_ = C
         K = C.shape[0]
         tree = cKDTree(C)
@@ -130,11 +135,12 @@ class TransitionExemplars:
         for i, s in enumerate(np.asarray(space.labels)):
             members[s].append(i)
         members = [np.asarray(m, np.int64) for m in members]
-        near = tree.query(C, k=min(self.n_near, K))[1].reshape(K, -1)
+        self.n_near_ = int(np.clip(round(self.near_frames * K / max(len(space.labels), 1)), 1, K))
+        near = tree.query(C, k=self.n_near_)[1].reshape(K, -1)
         self.candidates_ = [np.sort(np.concatenate([members[j] for j in near[k]])) for k in range(K)]
         self._cptr = np.r_[0, np.cumsum([c.size for c in self.candidates_])].astype(np.int64)
         self._cand = np.concatenate(self.candidates_).astype(np.int64) if K else np.zeros(0, np.int64)
-        self.Y3_ = np.asarray(space.Y, np.float64)[:, : self.dims]
+        self.Y3_ = np.asarray(space.Y, np.float64)[:, : self.dims_]
         self.Y_ = np.asarray(space.Y, np.float32)
         k = getattr(space, "n_mesh_components", space.Fx.shape[1])
         self.n_x_ = int(k)

@@ -165,6 +165,7 @@ class TransitionModel:
         T = L.T.tocsr()
         T.sort_indices()
         self._incoming = (T.indptr.astype(np.int64), T.indices.astype(np.int64), T.data.astype(np.float64))
+        self._outgoing = (L.indptr.astype(np.int64), L.indices.astype(np.int64), L.data.astype(np.float64))
         return self
 
     # -- queries -------------------------------------------------------------------
@@ -172,6 +173,11 @@ class TransitionModel:
     def incoming(self):
         """``(indptr, sources, log_probs)``: the edges into each state, grouped by destination."""
         return self._incoming
+
+    @property
+    def outgoing(self):
+        """``(indptr, destinations, log_probs)``: the edges out of each state, grouped by source."""
+        return self._outgoing
 
     @property
     def n_edges_(self) -> int:

@@ -209,11 +209,18 @@ def from_manifold(model, *, source: str = "") -> SynthesisSpace:
         return model.transform_sequence(vertices, slices)
 
     stab = getattr(model, "stabilise", None)
-    assign = getattr(model, "assign_states", None) or getattr(model, "predict_states", None)
+    if getattr(model, "markov_labels_", None) is not None:
+        # the model's Markov states (finer than the states of its figures)
+        labels, centres, counts = model.markov_labels_, model.markov_centers_, None
+        assign = model.predict_markov_states
+    else:
+        labels, centres = model.labels_, getattr(model, "centers_", None)
+        counts = getattr(model, "transition_counts_", None)
+        assign = getattr(model, "assign_states", None) or getattr(model, "predict_states", None)
     return SynthesisSpace(
         Y=model.Y_,
         Fx=model.Fx_,
-        labels=model.labels_,
+        labels=labels,
         frame_sentence=model.frame_sentence_,
         mean=model.mean_,
         components=model.components_,
@@ -224,8 +231,8 @@ def from_manifold(model, *, source: str = "") -> SynthesisSpace:
         stabilise=stab,
         assign=assign,
         training_phones=_phones_of_sources(model),
-        centres=getattr(model, "centers_", None),
-        transition_counts=getattr(model, "transition_counts_", None),
+        centres=centres,
+        transition_counts=counts,
         explained_variance=getattr(model, "explained_variance_", None),
         fps=float(getattr(model, "fps_", 60.0) or 60.0),
         source=source,

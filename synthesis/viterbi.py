@@ -359,32 +359,64 @@ def _get_segment_kernel():
         import numba
 
         @numba.njit(cache=True, nogil=True)
-        def segment(indptr, src, logp, a, b, n):  # pragma: no cover - compiled
-            K = indptr.size - 1
-            delta = np.full((n + 1, K), -np.inf)
-            delta[0, a] = 0.0
-            for t in range(1, n + 1):
-                for k in range(K):
-                    best = -np.inf
-                    for e in range(indptr[k], indptr[k + 1]):
-                        v = delta[t - 1, src[e]] + logp[e]
-                        if v > best:
-                            best = v
-                    delta[t, k] = best
+        def segment(optr, odst, ologp, iptr, isrc, a, b, n):  # pragma: no cover - compiled
+            K = optr.size - 1
+            # steps from each state to b (breadth-first over incoming edges, up to n)
+            dist = np.full(K, n + 1, np.int64)
+            dist[b] = 0
+            front = np.empty(K, np.int64)
+            nxt = np.empty(K, np.int64)
+            front[0] = b
+            nf = 1
+            for level in range(1, n + 1):
+                nn = 0
+                for f in range(nf):
+                    k = front[f]
+                    for e in range(iptr[k], iptr[k + 1]):
+                        j = isrc[e]
+                        if dist[j] > level:
+                            dist[j] = level
+                            nxt[nn] = j
+                            nn += 1
+                front, nxt = nxt, front
+                nf = nn
+                if nf == 0:
+                    break
             path = np.empty(n + 1, np.int64)
+            if dist[a] > n:
+                return path, -np.inf, False
+            # forward pass over the states that can still reach b in the steps left
+            delta = np.full((n + 1, K), -np.inf)
+            psi = np.empty((n + 1, K), np.int64)
+            delta[0, a] = 0.0
+            active = np.empty(K, np.int64)
+            new = np.empty(K, np.int64)
+            active[0] = a
+            na = 1
+            for t in range(1, n + 1):
+                rem = n - t
+                nn = 0
+                for q in range(na):
+                    j = active[q]
+                    dj = delta[t - 1, j]
+                    for e in range(optr[j], optr[j + 1]):
+                        k = odst[e]
+                        if dist[k] > rem:
+                            continue
+                        v = dj + ologp[e]
+                        if v > delta[t, k]:  # strict: the lowest-numbered predecessor wins ties
+                            if delta[t, k] == -np.inf:
+                                new[nn] = k
+                                nn += 1
+                            delta[t, k] = v
+                            psi[t, k] = j
+                active[:nn] = np.sort(new[:nn])
+                na = nn
             if not np.isfinite(delta[n, b]):
                 return path, -np.inf, False
             path[n] = b
             for t in range(n, 0, -1):
-                k = path[t]
-                best = -np.inf
-                arg = -1
-                for e in range(indptr[k], indptr[k + 1]):
-                    v = delta[t - 1, src[e]] + logp[e]
-                    if v > best:
-                        best = v
-                        arg = src[e]
-                path[t - 1] = arg
+                path[t - 1] = psi[t, path[t]]
             return path, delta[n, b], True
 
         _segment_kernel = segment
@@ -394,10 +426,16 @@ def _get_segment_kernel():
 def segment_path_numba(model, a, b, n):
     """One fixed-length segment ``a -> b`` in ``n`` steps, forward and backtrace compiled.
 
+    Only states that are reachable from ``a`` and can still reach ``b`` in
+    the steps left are visited (a breadth-first search from ``b`` over the
+    incoming edges bounds them), so a segment costs the edges of that
+    corridor rather than of the whole graph.
+
     Returns ``(states, log_probability)`` or ``None`` when ``b`` is out of
     reach (the caller then takes the documented fallback). Same result as
     :func:`fixed_length_path`, without its per-call NumPy overhead.
     """
-    indptr, src, logp = model.incoming
-    path, lp, ok = _get_segment_kernel()(indptr, src, logp, int(a), int(b), int(n))
+    optr, odst, ologp = model.outgoing
+    iptr, isrc, _ = model.incoming
+    path, lp, ok = _get_segment_kernel()(optr, odst, ologp, iptr, isrc, int(a), int(b), int(n))
     return (path, float(lp)) if ok else None

@@ -210,3 +210,28 @@ def test_predicting_states_and_phases_of_training_frames_reproduces_fit(fitted):
     np.testing.assert_array_equal(d.argmin(1), model.labels_)
     assert np.mean(model.predict_states(model.Y_) == model.labels_) == 1.0
     np.testing.assert_array_equal(model.predict_phases(model.Y_, model.frame_sentence_), model.phases_)
+
+
+def test_markov_states_are_a_kmeans_partition_that_survives_save_and_load(fitted, tmp_path):
+    from scipy.spatial.distance import cdist
+
+    model, _, _, _ = fitted
+    N = model.Y_.shape[0]
+    K, d = model.markov_shape(N)
+    assert K == max(30, N // 14) and d == 4
+    assert model.markov_centers_.shape == (K, d)
+    # every frame is in the state of its nearest centre (the K-means rule), by brute force
+    ref = cdist(model.Y_[:, :d].astype(np.float64), model.markov_centers_).argmin(axis=1)
+    assert np.mean(ref == model.markov_labels_) > 0.999
+    np.testing.assert_array_equal(model.predict_markov_states(model.Y_), ref)
+    loaded = ManifoldModel.load(model.save(tmp_path / "model"))
+    np.testing.assert_array_equal(loaded.markov_labels_, model.markov_labels_)
+    # a model saved without Markov states (an older one) loads and falls back to the figures' states
+    (tmp_path / "model" / "markov_labels.npy").unlink()
+    (tmp_path / "model" / "markov_centers.npy").unlink()
+    old = ManifoldModel.load(tmp_path / "model")
+    assert old.markov_labels_ is None
+    from synthesis.space import from_manifold
+
+    assert from_manifold(old).n_states == 30
+    assert from_manifold(loaded).n_states == K

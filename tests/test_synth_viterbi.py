@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from synthesis.markov import TransitionModel, transition_counts
-from synthesis.viterbi import chain_path, fixed_length_path
+from synthesis.viterbi import chain_path, fixed_length_path, segment_path_numba
 
 
 def _random_model(K, n_frames, seed, smoothing=0.0):
@@ -129,3 +129,40 @@ def test_unreachable_target_falls_back_to_nearest_reachable_state(backend):
     r = chain_path(m, [0, 4], [0, 2], 3, centres=centres, backend=backend)
     assert r.fallbacks and r.fallbacks[0]["target"] == 4 and r.fallbacks[0]["reached"] == 2
     np.testing.assert_array_equal(r.states, [0, 1, 2])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_corridor_segment_kernel_equals_brute_force(seed):
+    m, _, _ = _random_model(5, 200, seed, smoothing=0.0)
+    P = m.dense_transmat()
+    rng = np.random.default_rng(seed + 20)
+    for n in (1, 2, 3, 5):
+        a, b = (int(x) for x in rng.integers(0, 5, 2))
+        best, _ = _brute_force(P, a, b, n)
+        r = segment_path_numba(m, a, b, n)
+        if not np.isfinite(best):
+            assert r is None
+            continue
+        states, lp = r
+        assert states.size == n + 1 and states[0] == a and states[-1] == b
+        assert lp == pytest.approx(best, abs=1e-9)
+
+
+def test_corridor_segment_kernel_equals_full_forward_pass_on_a_large_sparse_graph():
+    # 400 states, few edges each: the corridor between a and b is a small part of the graph
+    m, labels, _ = _random_model(400, 6000, 5, smoothing=0.05)
+    rng = np.random.default_rng(8)
+    checked = 0
+    for _ in range(30):
+        i = int(rng.integers(0, labels.size - 40))
+        n = int(rng.integers(3, 30))
+        a, b = int(labels[i]), int(labels[i + n])
+        ref = fixed_length_path(m, a, b, n, backend="numpy")
+        fast = segment_path_numba(m, a, b, n)
+        if ref.fallbacks:
+            assert fast is None
+            continue
+        checked += 1
+        np.testing.assert_array_equal(fast[0], ref.states)
+        assert fast[1] == pytest.approx(ref.log_probability, abs=1e-9)
+    assert checked >= 20
