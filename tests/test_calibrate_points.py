@@ -49,7 +49,7 @@ def _detections(rig, board, poses, noise, seed=0, min_corners=6):
 def solved():
     board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
     truth = default_rig(1280, 1024)[0]  # the real rig's size: no images are rendered here
-    poses = covering_poses(20, board, truth, seed=3, pool=300)  # a session that reaches every image corner
+    poses = covering_poses(20, board, truth, seed=3, pool=150)  # a session that reaches every image corner
     dets = _detections(truth, board, poses, NOISE_PX)
     intr = {n: calibrate_intrinsics(d, board) for n, d in dets.items()}
     res = calibrate_rig(intr, board, pairs=truth.pairs)
