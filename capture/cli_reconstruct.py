@@ -37,6 +37,9 @@ def register(sub) -> None:
     d.add_argument("--num-disparities", type=int, default=None, metavar="N",
                    help="candidates D0 .. D0+N-1 (default: a quarter of the image width)")
     d.add_argument("--matcher", choices=("ours", "sgbm"), default="ours")
+    d.add_argument("--grow", type=int, default=0, metavar="PASSES",
+                   help="passes of slanted-window growth into the holes (obliquely seen surfaces; default 0, "
+                        "lipcap reconstruct uses 4)")
     d.add_argument("--confidence", metavar="CONF.pfm", help="also write the per-pixel confidence (0..1)")
     d.set_defaults(func=_disparity)
 
@@ -113,7 +116,9 @@ def _disparity(args) -> int:
     if n < 1:
         raise LipcapError(f"--num-disparities {n}: must be at least 1")
     if args.matcher == "ours":
-        res = match_stereo(L, R, min_disparity=args.min_disparity, num_disparities=n)
+        if args.grow < 0:
+            raise LipcapError(f"--grow {args.grow}: must be 0 or more")
+        res = match_stereo(L, R, min_disparity=args.min_disparity, num_disparities=n, grow=args.grow)
         d, conf = res.disparity, res.confidence
     else:
         d = sgbm_disparity(L, R, min_disparity=args.min_disparity, num_disparities=n)

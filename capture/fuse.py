@@ -103,9 +103,13 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=Non
     valid = np.all(np.isfinite(S), -1)
     index = np.full((hs, ws), -1, np.int64)
     index[valid] = np.arange(valid.sum())
+    k = cut_factor * stride / rect.focal_px
+
     def edge_ok(a, b):  # longest edge: cut_factor pixel footprints at the nearer end
         with np.errstate(invalid="ignore"):
-            return np.linalg.norm(a - b, axis=-1) <= cut_factor * stride * np.minimum(a[..., 2], b[..., 2]) / rect.focal_px
+            e = a - b
+            lim = k * np.minimum(a[..., 2], b[..., 2])
+            return e[..., 0] ** 2 + e[..., 1] ** 2 + e[..., 2] ** 2 <= lim * lim
 
     p00, p01, p10, p11 = S[:-1, :-1], S[:-1, 1:], S[1:, :-1], S[1:, 1:]
     i00, i01, i10, i11 = index[:-1, :-1], index[:-1, 1:], index[1:, :-1], index[1:, 1:]

@@ -21,7 +21,23 @@
 5. **Checks.** Left-right consistency at full resolution (the right view is
    matched in a band around the forward-warped left disparity), minimum
    window ZNCC, minimum texture, a 3x3 median-consistency test and removal
-   of small isolated regions (``cv2.filterSpeckles``).
+   of small isolated regions (``cv2.filterSpeckles``). Each rejected pixel
+   keeps the name of the check that rejected it (:attr:`StereoResult.reason`).
+6. **Growth into the holes** (``grow`` passes). Surfaces seen much more
+   obliquely by one camera than by the other (a cheek at 70-80 degrees) have
+   disparity slopes of 0.5 px/px and more: square windows and the
+   coarse-to-fine prior fail there. Each hole pixel next to matched pixels
+   gets a prior plane from a Gaussian-weighted least-squares fit to them
+   (:func:`plane_prior`; none where they are far from a plane, at creases
+   and depth steps) and is matched again with a *slanted* window, offset and
+   both slopes solved by Lucas-Kanade with gain and offset
+   (:func:`capture.subpixel.refine_slanted`). A grown match is kept only
+   within ``grow_tolerance`` of its prior, with ZNCC >= ``min_zncc`` over the
+   window *and* over its half away from the known surface (a window
+   straddling a depth step otherwise matches the nearer surface beyond its
+   edge), and when the same slanted window solved from the right view
+   agrees within ``lr_tolerance``. Each pass starts from the pixels the last
+   one added.
 
 ZNCC is invariant to a gain and an offset between the cameras, and the
 window-sum formulation costs the same whatever the window size.
@@ -32,6 +48,9 @@ Hirschmüller, H. (2008). Stereo processing by semiglobal matching and
 mutual information. IEEE TPAMI 30(2), 328-341.
 Faugeras, O. et al. (1993). Real time correlation-based stereo: algorithm,
 implementations and applications. INRIA RR-2013 (ZNCC with box sums).
+Bleyer, M., Rhemann, C., Rother, C. (2011). PatchMatch stereo - stereo
+matching with slanted support windows. BMVC (slanted windows, propagation
+from neighbours' planes).
 """
 
 from __future__ import annotations
@@ -47,7 +66,7 @@ numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 from capture.subpixel import parabola_offset, refine_disparity
 
-__all__ = ["REASONS", "StereoResult", "match_stereo", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
+__all__ = ["REASONS", "StereoResult", "match_stereo", "plane_prior", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
 
 
 @dataclass
@@ -392,8 +411,7 @@ def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: i
 def match_stereo(left, right, *, min_disparity: int, num_disparities: int, levels: int | None = None,
                  coarse_radius: int = 2, band: int = 3, band_radius: int = 3, p1: float = 0.1, p2: float = 0.6,
                  refine: bool = True, refine_sigma: float = 2.0, refine_iterations: int = 5,
-                 lr_check: bool = True, lr_tolerance: float = 1.0, lr_band: int | None = None,
-                 fine_band: int | None = None, min_zncc: float = 0.6,
+                 lr_check: bool = True, lr_tolerance: float = 1.0, lr_band: int | None = None, min_zncc: float = 0.6,
                  min_texture: float = 1.0, median_tolerance: float = 1.0, speckle_size: int | None = None,
                  mask=None, crop_to_matches: bool = True, grow: int = 0, grow_sigma: float = 4.0,
                  grow_tolerance: float = 1.0, grow_max_residual: float = 0.5, grow_side_zncc: float = 0.6) -> StereoResult:
@@ -423,6 +441,9 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     lr_check : bool
     lr_tolerance : float
         Largest left-right disagreement kept, px.
+    lr_band : int, optional
+        Search half-width of the right view's match around the forward-warped
+        left disparity (default ``band``).
     min_zncc : float
         Lowest window ZNCC kept.
     min_texture : float
@@ -438,6 +459,16 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     crop_to_matches : bool
         After the coarsest level, work only in the box around the pixels it
         matched (the face, for a capture rig): the same result, less work.
+    grow : int
+        Passes of hole growth (step 6 of the module notes); 0 for none.
+    grow_sigma : float
+        Gaussian window (px) of the neighbours' plane fit.
+    grow_tolerance : float
+        Largest distance (px) of a grown match from its neighbours' plane.
+    grow_max_residual : float
+        Largest weighted RMS distance (px) of the neighbours from their plane.
+    grow_side_zncc : float
+        Lowest ZNCC of the half window away from the neighbours.
 
     Returns
     -------
@@ -483,8 +514,7 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     for lev in range(levels - 1, -1, -1):
         Ll, Rl = pyr[lev]
         prior = _upsample_disparity(disp, Ll.shape)
-        disp, zb, off = _band_match(Ll, Rl, prior, band=band if lev or fine_band is None else fine_band,
-                                    radius=band_radius)
+        disp, zb, off = _band_match(Ll, Rl, prior, band=band, radius=band_radius)
         if lev:
             disp = _fill_rows_background(disp + off, max(4, Ll.shape[1] // 8))
     if zb is None:  # no pyramid: the SGM result is the integer estimate
@@ -536,11 +566,18 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
     d[~keep] = np.nan
     maskc = np.ones((h, w), bool) if mask is None else np.asarray(mask, bool)
     fresh = keep.copy()
+    views = None
+    if grow:
+        from capture.subpixel import row_gradient
+
+        L, R = np.ascontiguousarray(L), np.ascontiguousarray(R)
+        Lm, Rm = np.ascontiguousarray(L[:, ::-1]), np.ascontiguousarray(R[:, ::-1])
+        views = (row_gradient(R), Rm, Lm, row_gradient(Lm))  # the pair and its mirror, for _grow
     for _ in range(grow):
-        n_new = _grow(L, R, d, zncc, keep, reason, maskc, sL, lo=lo, hi=hi, sigma=grow_sigma, band=band,
-                      band_radius=band_radius, refine_sigma=refine_sigma, refine_iterations=refine_iterations,
-                      min_zncc=min_zncc, min_texture=min_texture, lr_tolerance=lr_tolerance, tolerance=grow_tolerance, max_residual=grow_max_residual,
-                      lr_check=lr_check, fresh=fresh, side_zncc=grow_side_zncc)
+        n_new = _grow(L, R, d, zncc, keep, reason, maskc, sL, views, fresh, lo=lo, hi=hi, sigma=grow_sigma,
+                      refine_sigma=refine_sigma, min_zncc=min_zncc, min_texture=min_texture, lr_check=lr_check,
+                      lr_tolerance=lr_tolerance, tolerance=grow_tolerance, max_residual=grow_max_residual,
+                      side_zncc=grow_side_zncc)
         rejected["grown"] = rejected.get("grown", 0) + n_new
         if not n_new:
             break
@@ -690,20 +727,23 @@ def plane_prior(d, valid, *, sigma: float, at=None, min_weight: float = 0.2, max
 _FRONTIER = 2  # px: how far each pass of _grow reaches beyond the pixels the last pass added
 
 
-def _grow(L, R, d, zncc, keep, reason, mask, sL, *, lo, hi, sigma, band, band_radius, refine_sigma, refine_iterations,
-          min_zncc, min_texture, lr_tolerance, tolerance, max_residual=0.3, lr_check=True, fresh=None,
-          uniqueness_px=None, side_zncc=0.6):
-    """Match the holes next to matched pixels again from a plane-fit prior (in place); returns the count."""
+def _grow(L, R, d, zncc, keep, reason, mask, sL, views, fresh, *, lo, hi, sigma, refine_sigma, min_zncc, min_texture,
+          lr_check, lr_tolerance, tolerance, max_residual, side_zncc):
+    """One pass of hole growth (step 6 of the module notes), updating ``d``, ``zncc``,
+    ``keep``, ``reason`` and ``fresh`` (the pixels it added) in place; returns their count.
+
+    ``views`` holds the right image's row gradient and the mirrored pair with
+    its gradient (computed once for all passes)."""
     from capture.subpixel import refine_slanted
 
     recoverable = np.isin(reason, [REASONS.index(r) for r in ("not_converged", "low_zncc", "left_right", "median",
                                                                "speckle", "no_prior")])
     holes = ~keep & mask & recoverable & (sL >= min_texture)
-    if fresh is not None:  # only where the last pass added neighbours: the others were tried with the same fit
-        import cv2
+    import cv2
 
-        k = 2 * _FRONTIER + 1
-        holes &= cv2.dilate(fresh.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    # only next to the pixels the last pass added: the others were tried with the same fit
+    k = 2 * _FRONTIER + 1
+    holes &= cv2.dilate(fresh.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     prior, sx, sy, cx, cy = plane_prior(d, keep, sigma=sigma, at=holes, slopes=True, max_residual=max_residual)
     cand = holes & np.isfinite(prior)
     if not cand.any():
@@ -713,24 +753,12 @@ def _grow(L, R, d, zncc, keep, reason, mask, sL, *, lo, hi, sigma, band, band_ra
     # the half window away from the matched neighbours must match too: a window
     # straddling a depth step matches the nearer surface beyond its edge otherwise
     side = (-cx[ys, xs], -cy[ys, xs])
+    G, Rm, Lm, Gm = views
     d2, z2, bx2, zf = refine_slanted(L, R, ys, xs, p, bx, by, sigma=refine_sigma, iterations=6,
-                                     side=side)
+                                     side=side, gradient=G)
     with np.errstate(invalid="ignore"):
         ok = (np.isfinite(d2) & (np.abs(d2 - p) <= tolerance) & (z2 >= min_zncc) & (zf >= side_zncc)
               & (d2 >= lo) & (d2 <= hi) & (bx2 < 0.9))
-    if uniqueness_px is not None and ok.any():
-        # uniqueness: the right pixel of a grown match is not already the match of
-        # another surface (the many-to-one case at creases and depth steps)
-        fw = _forward_warp(np.where(keep, d, np.nan).astype(np.float32))
-        w = L.shape[1]
-        i = np.flatnonzero(ok)
-        xr = np.rint(xs[i] - d2[i]).astype(np.int64)
-        inside = (xr >= 0) & (xr < w)
-        other = np.full(len(i), np.nan, np.float32)
-        other[inside] = fw[ys[i][inside], xr[inside]]
-        with np.errstate(invalid="ignore"):
-            clash = np.abs(other - d2[i]) > uniqueness_px
-        ok[i[clash]] = False
     if lr_check and ok.any():
         # the same window solved from the right view (mirrored pair), centred on the
         # right pixel nearest to the match: its slope is b / (1 - b) there
@@ -742,8 +770,8 @@ def _grow(L, R, d, zncc, keep, reason, mask, sL, *, lo, hi, sigma, band, band_ra
         cr = by[i] / (1.0 - bx2[i])
         start = d2[i] + br * (xri - xr)
         # mirrored: column w-1-x; disparity stays x_left - x_right, slopes change sign in x
-        dr, zr, _, _ = refine_slanted(R[:, ::-1], L[:, ::-1], ys[i], w - 1 - xri, start, -br, cr, sigma=refine_sigma,
-                                   iterations=6)
+        dr, zr, _, _ = refine_slanted(Rm, Lm, ys[i], w - 1 - xri, start, -br, cr, sigma=refine_sigma,
+                                      iterations=6, gradient=Gm)
         with np.errstate(invalid="ignore"):
             good = np.isfinite(dr) & (np.abs(dr - start) <= lr_tolerance) & (zr >= min_zncc)
         ok[i[~good]] = False
@@ -752,9 +780,8 @@ def _grow(L, R, d, zncc, keep, reason, mask, sL, *, lo, hi, sigma, band, band_ra
     zncc[ys, xs] = z2[ok]
     keep[ys, xs] = True
     reason[ys, xs] = 0
-    if fresh is not None:
-        fresh[:] = False
-        fresh[ys, xs] = True
+    fresh[:] = False
+    fresh[ys, xs] = True
     return int(ok.sum())
 
 

@@ -136,8 +136,9 @@ class Rectification:
     def rig_to_rect(self, X_rig):
         """Points [..., 3] in the rig frame -> rectified left frame (mm)."""
         X = np.asarray(X_rig, np.float64)
-        cam = X @ self.left.R.T + self.left.t
-        return cam @ self.R1.T
+        # (contiguous copies of the transposes: matmul with a transposed view is slower)
+        cam = X @ np.ascontiguousarray(self.left.R.T) + self.left.t
+        return cam @ np.ascontiguousarray(self.R1.T)
 
 
 def _relative_pose(a: Camera, b: Camera):

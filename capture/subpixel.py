@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["refine_disparity", "refine_slanted", "parabola_offset", "window_sums"]
+__all__ = ["refine_disparity", "refine_slanted", "row_gradient", "parabola_offset", "window_sums"]
 
 
 def _blur(a, sigma):
@@ -127,6 +127,51 @@ def _warp_rows(A, B, d, lanczos):
     return outA, outB
 
 
+@njit(cache=True, parallel=True, fastmath=True)
+def _lk_products(L, Rw, Gw, A1, A2):
+    """The images whose window sums the Lucas-Kanade step needs, packed four by four."""
+    H, W = L.shape
+    for y in prange(H):
+        for x in range(W):
+            r, g, lv = Rw[y, x], Gw[y, x], L[y, x]
+            A1[y, x, 0] = r
+            A1[y, x, 1] = g
+            A1[y, x, 2] = r * r
+            A1[y, x, 3] = g * g
+            A2[y, x, 0] = r * g
+            A2[y, x, 1] = lv * r
+            A2[y, x, 2] = lv * g
+            A2[y, x, 3] = 0.0
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def _lk_update(S1, S2, mL, d, eps):
+    """One gain-offset Lucas-Kanade step from the window means, added to ``d`` (clipped to +-0.5 px).
+
+    ``L' = a R' - e G'`` in zero-mean form: ``[sRR -sRG; -sRG sGG] [a e]^T = [sLR, -sLG]^T``.
+    """
+    H, W = d.shape
+    for y in prange(H):
+        for x in range(W):
+            mR, mG = S1[y, x, 0], S1[y, x, 1]
+            sRR = S1[y, x, 2] - mR * mR
+            sGG = S1[y, x, 3] - mG * mG
+            sRG = S2[y, x, 0] - mR * mG
+            sLR = S2[y, x, 1] - mL[y, x] * mR
+            sLG = S2[y, x, 2] - mL[y, x] * mG
+            det = sRR * sGG - sRG * sRG
+            if not det > eps * max(sRR * sGG, 1e-12):
+                continue
+            a = (sGG * sLR - sRG * sLG) / det
+            e = (sRG * sLR - sRR * sLG) / det
+            if not abs(a) > 1e-6:
+                continue
+            step = e / a
+            if not np.isfinite(step):
+                continue
+            d[y, x] += min(max(step, -0.5), 0.5)
+
+
 def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: int = 5,
                      max_step: float = 1.0, eps: float = 1e-6):
     """Refine a disparity map to sub-pixel precision by gain-offset Lucas-Kanade.
@@ -177,24 +222,14 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
     B = window_sums(sigma)
     mL = B(L)
     vL = np.maximum(B(L * L) - mL * mL, 0)
+    A1 = np.empty((h, w, 4), np.float32)
+    A2 = np.empty((h, w, 4), np.float32)
     for it in range(iterations):
         # bicubic while far from convergence, Lanczos for the last two steps
         Rw, Gw = _warp_rows(R, Gx, d, it >= iterations - 2)
-        mR, mG = B(Rw), B(Gw)
-        sRR = B(Rw * Rw) - mR * mR
-        sGG = B(Gw * Gw) - mG * mG
-        sRG = B(Rw * Gw) - mR * mG
-        sLR = B(L * Rw) - mL * mR
-        sLG = B(L * Gw) - mL * mG
-        # L' = a R' - e G'  =>  [sRR -sRG; -sRG sGG] [a e]^T = [sLR, -sLG]^T
-        det = sRR * sGG - sRG * sRG
-        ok = det > eps * np.maximum(sRR * sGG, 1e-12)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            a = (sGG * sLR - sRG * sLG) / det
-            e = (sRG * sLR - sRR * sLG) / det
-            step = np.where(ok & (np.abs(a) > 1e-6), e / a, 0.0)
-        step = np.clip(np.nan_to_num(step), -0.5, 0.5).astype(np.float32)
-        d += step
+        # the seven window sums, as two four-channel Gaussian blurs
+        _lk_products(L, Rw, Gw, A1, A2)
+        _lk_update(B(A1), B(A2), mL, d, float(eps))
     mapx = xs - d
     Rw, _ = _warp_rows(R, R, d, True)
     mR = B(Rw)
@@ -385,8 +420,18 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
     sx_out[i] = b
 
 
+def row_gradient(img):
+    """Central differences along the rows (one-sided at the ends), float32."""
+    R = np.ascontiguousarray(img, np.float32)
+    G = np.empty_like(R)
+    G[:, 1:-1] = 0.5 * (R[:, 2:] - R[:, :-2])
+    G[:, 0] = G[:, 1]
+    G[:, -1] = G[:, -2]
+    return G
+
+
 def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: float = 2.0, iterations: int = 8,
-                   max_slope: float = 2.0, side=None):
+                   max_slope: float = 2.0, side=None, gradient=None):
     """Refine the disparity at chosen pixels with a slanted (planar) window, by Lucas-Kanade.
 
     Parameters
@@ -405,6 +450,8 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     side : (array [N], array [N]), optional
         A direction ``(dx, dy)`` per pixel: the ZNCC of the half window on that
         side is returned as well (default: the whole window again).
+    gradient : float32 [H, W], optional
+        :func:`row_gradient` of ``right``, when the caller has it already.
 
     Returns
     -------
@@ -430,10 +477,7 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     """
     L = np.ascontiguousarray(left, np.float32)
     R = np.ascontiguousarray(right, np.float32)
-    G = np.empty_like(R)
-    G[:, 1:-1] = 0.5 * (R[:, 2:] - R[:, :-2])
-    G[:, 0] = G[:, 1]
-    G[:, -1] = G[:, -2]
+    G = row_gradient(R) if gradient is None else gradient
     radius = int(np.ceil(2 * sigma))
     n = len(ys)
     fx, fy = (np.zeros(n), np.zeros(n)) if side is None else side
