@@ -104,6 +104,13 @@ def visible_markers(template: Template, vertices: np.ndarray, camera: Camera, *,
     return visible_points(template.marker_positions(vertices), _scene(vertices, template.faces), camera, tolerance_mm=tolerance_mm)
 
 
+#: A vertex gets a closest-point term when it faces an IR camera within 60 degrees
+#: (cosine 0.5): beyond that the speckle surface is sparse and what lies nearest is
+#: often other skin (a full-size take, 6 frames: skin RMS 0.50 mm at 60 degrees, 1.44 mm
+#: at 72, 0.52 mm at 49).
+FACING_COS = 0.5
+
+
 def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares rotation and translation with ``dst ~ src @ R.T + t`` (Kabsch), NaN rows ignored."""
     ok = np.isfinite(src).all(1) & np.isfinite(dst).all(1)
@@ -241,15 +248,22 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
             if use_markers and np.isfinite(P3).all(1).sum() >= 4:
                 R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
                 X = X @ R.T + t
-        # closest-point terms only where an IR camera sees the current estimate: unseen
-        # skin (under the chin, the sides) would otherwise snap onto the wrong surface
-        est = _scene(X, tpl.faces)
+        # closest-point terms only where an IR camera sees the skin: unseen skin (under
+        # the chin, the sides) would otherwise snap onto the nearest surface it does not
+        # belong to. Visibility is judged on the template posed rigidly by this frame's
+        # markers, not on the running estimate, so a vertex that has started to slide
+        # does not turn towards the cameras and pull itself further from frame to frame.
+        pose = X
+        if np.isfinite(P3).all(1).sum() >= 4:
+            R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
+            pose = tpl.vertices @ R.T + t
+        est = _scene(pose, tpl.faces)
         seen = np.zeros(len(X), bool)
-        vn = vertex_normals(X, tpl.faces)
+        vn = vertex_normals(pose, tpl.faces)
         for cam in ir:
-            to_cam = cam.centre - X
-            facing = np.einsum("ij,ij->i", vn, to_cam) > 0.3 * np.linalg.norm(to_cam, axis=1)  # within ~72 deg
-            seen |= facing & visible_points(X, est, cam, tolerance_mm=1.5)
+            to_cam = cam.centre - pose
+            facing = np.einsum("ij,ij->i", vn, to_cam) > FACING_COS * np.linalg.norm(to_cam, axis=1)
+            seen |= facing & visible_points(pose, est, cam, tolerance_mm=1.5)
         dv = data_vertices[seen[data_vertices]]
         info = {}
         for _round in range(rounds if use_markers else 1):

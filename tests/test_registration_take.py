@@ -46,11 +46,11 @@ def test_registered_frames_are_close_to_the_true_mesh(take):
     rest = np.asarray(MeshSequence(tpl / "mesh").vertices[0], np.float64)
     skin = truth.group("skin")
     unreg = np.sqrt(np.mean(np.linalg.norm(np.asarray(truth.vertices)[frames][:, skin] - rest[skin], axis=2) ** 2))
-    # at this reduced resolution the surfaces are noisier than at full size: measured
-    # about 1.0 mm RMS against 2-3 mm for the unregistered template
-    assert errs["rms_vertex_error_mm"] < 0.6 * unreg
-    assert errs["rms_vertex_error_mm"] < 1.6
-    assert errs["lip_rms_error_mm"] < 1.6
+    # measured at 640x512: 0.49 mm over the skin and 0.59 mm over the lips, against 3.7 mm
+    # for the unregistered template
+    assert errs["rms_vertex_error_mm"] < 0.3 * unreg
+    assert errs["rms_vertex_error_mm"] < 0.8
+    assert errs["lip_rms_error_mm"] < 1.0
     reg = MeshSequence(root / "registered")
     assert reg.n_frames == len(frames) and np.array_equal(reg.faces, truth.faces)
 
