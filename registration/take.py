@@ -110,6 +110,12 @@ def visible_markers(template: Template, vertices: np.ndarray, camera: Camera, *,
 #: at 72, 0.52 mm at 49).
 FACING_COS = 0.5
 
+#: A contour marker is pulled to the nearest lifted contour point within this distance.
+#: Near the mouth corners the upper and lower painted lines run closer than 3 mm, and a
+#: wider gate pulls one lip onto the other's line (full-size take, 6 frames: lip RMS
+#: 0.45 mm at 1-2 mm, 0.75 mm at 3 mm, 0.55 mm without the contour lines).
+CONTOUR_GATE_MM = 1.5
+
 
 def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares rotation and translation with ``dst ~ src @ R.T + t`` (Kabsch), NaN rows ignored."""
@@ -183,7 +189,8 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     work = out.with_name(out.name + ".work")
     work.mkdir(parents=True, exist_ok=True)
     settings = {"template": str(Path(template).resolve()), "use_markers": use_markers, "iterations": iterations,
-                "landmark_weight": landmark_weight, "rounds": rounds, "frames": frames}
+                "landmark_weight": landmark_weight, "rounds": rounds, "frames": frames,
+                "facing_cos": FACING_COS, "contour_gate_mm": CONTOUR_GATE_MM}
     if (work / "settings.json").is_file() and load_json(work / "settings.json") != settings:
         import shutil
 
@@ -276,7 +283,7 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
                     cur = tpl.marker_positions(X)[contour_ids]
                     from scipy.spatial import cKDTree
 
-                    dist, j = cKDTree(curve).query(cur, distance_upper_bound=3.0)
+                    dist, j = cKDTree(curve).query(cur, distance_upper_bound=CONTOUR_GATE_MM)
                     ok = np.isfinite(dist)
                     tri.append(tpl.triangles[contour_ids][ok])
                     bary.append(tpl.bary[contour_ids][ok])
