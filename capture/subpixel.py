@@ -204,8 +204,6 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
     update is the least-squares shift of the whole window, i.e. of the
     window-weighted disparity around the pixel.
     """
-    import cv2
-
     L = np.ascontiguousarray(left, np.float32)
     R = np.ascontiguousarray(right, np.float32)
     d0 = np.asarray(disparity, np.float32)
@@ -213,12 +211,7 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
     d = np.where(known, d0, 0.0).astype(np.float32)
     h, w = L.shape
     xs = np.broadcast_to(np.arange(w, dtype=np.float32), (h, w))
-    ys = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
-    # Gradient of R along x: central differences (of the image, then resampled).
-    Gx = np.empty_like(R)
-    Gx[:, 1:-1] = 0.5 * (R[:, 2:] - R[:, :-2])
-    Gx[:, 0] = Gx[:, 1]
-    Gx[:, -1] = Gx[:, -2]
+    Gx = row_gradient(R)  # gradient of R along x (of the image, then resampled)
     B = window_sums(sigma)
     mL = B(L)
     vL = np.maximum(B(L * L) - mL * mL, 0)
