@@ -55,6 +55,8 @@ def register_bench(bench_sub) -> None:
     b.add_argument("--frames", type=int, default=2, help="frames to reconstruct (default 2)")
     b.add_argument("--sweep-planes", type=int, default=4,
                    help="rendered slanted planes for the sub-pixel bias per fractional disparity (0: skip)")
+    b.add_argument("--repeats", type=int, default=2,
+                   help="timed passes over the frames, each frame timed with both matchers back to back (default 2)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=_bench)
 
@@ -135,7 +137,7 @@ def _bench(args) -> int:
     from lipcap.benchutil import emit
 
     emit(run_bench(take=args.take, width=args.width, height=args.height, frames=args.frames,
-                   sweep_planes=args.sweep_planes), args.json)
+                   sweep_planes=args.sweep_planes, repeats=max(1, args.repeats)), args.json)
     return 0
 
 
@@ -192,26 +194,35 @@ def _accuracy(take, rig, frames, depth_dir, surf_dir):
     return out
 
 
-def _time_frames(take, frames, matcher, out, depth_out):
-    """Seconds per frame of the production path (warm: rectification maps and kernels
-    loaded by an untimed first frame), then an untimed pass that also writes the
-    depth maps the accuracy figures need."""
+def _time_frames(take, frames, runs, repeats=1):
+    """Seconds per frame of the production path for each matcher, measured alternately.
+
+    ``runs`` maps a matcher to its (surfaces folder, depth folder). Each is warmed by an
+    untimed first frame (rectification maps and kernels loaded); then every frame is timed
+    with one matcher and straight after with the other, so that a change of load on a
+    shared machine falls on both alike. An untimed pass then writes the depth maps the
+    accuracy figures need. Returns {matcher: [seconds per frame]} (``repeats`` times each frame).
+    """
     import time
 
     from capture.reconstruct import reconstruct_frame
 
-    def task(f, save):
+    def task(f, matcher, save):
+        out, depth_out = runs[matcher]
         return {"take": str(take), "frame": f, "matcher": matcher, "save_depth": save, "stride": 2,
                 "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence"}
 
-    reconstruct_frame(task(frames[0], False))  # warm-up
-    secs = []
-    for f in frames:
-        t0 = time.perf_counter()
-        reconstruct_frame(task(f, False))
-        secs.append(time.perf_counter() - t0)
-    for f in frames:
-        reconstruct_frame(task(f, True))
+    for m in runs:
+        reconstruct_frame(task(frames[0], m, False))  # warm-up
+    secs = {m: [] for m in runs}
+    for f in [f for _ in range(repeats) for f in frames]:
+        for m in runs:
+            t0 = time.perf_counter()
+            reconstruct_frame(task(f, m, False))
+            secs[m].append(time.perf_counter() - t0)
+    for m in runs:
+        for f in frames:
+            reconstruct_frame(task(f, m, True))
     return secs
 
 
@@ -288,7 +299,7 @@ def _plane_sweep(width, height, planes):
     return out
 
 
-def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4):
+def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, repeats=2):
     """Speed and accuracy of ``ours`` and ``sgbm`` on one take, against its truth."""
     import os
     from pathlib import Path
@@ -304,8 +315,9 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4):
     chosen = list_frames(take)[:frames]
     _numba = _numba_speedup()  # also loads the compiled kernels before timing
     with PeakMemory() as mem:
-        secs = _time_frames(take, chosen, "ours", "bench_surfaces", "bench_depth")
-    secs_sgbm = _time_frames(take, chosen, "sgbm", "bench_surfaces_sgbm", "bench_depth_sgbm")
+        timed = _time_frames(take, chosen, {"ours": ("bench_surfaces", "bench_depth"),
+                                            "sgbm": ("bench_surfaces_sgbm", "bench_depth_sgbm")}, repeats)
+    secs, secs_sgbm = timed["ours"], timed["sgbm"]
     result = {
         "take": str(take), "image_size_px": list(rig[rig.pairs[0][0]].size), "frames": len(chosen),
         "cpu_threads": numba.get_num_threads(), "cpus": os.cpu_count(),
@@ -316,6 +328,8 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4):
     }
     sg = {"seconds_per_frame": float(np.mean(secs_sgbm)), **_accuracy(take, rig, chosen, "bench_depth_sgbm", "bench_surfaces_sgbm")}
     result["sgbm"] = sg
+    # frame by frame, each pair timed back to back (robust to a shared machine's changing load)
+    result["seconds_ratio_to_sgbm"] = float(np.median(np.asarray(secs) / np.asarray(secs_sgbm)))
     if result["rms_depth_error_mm"] and sg["rms_depth_error_mm"]:
         result["rms_ratio_to_sgbm"] = result["rms_depth_error_mm"] / sg["rms_depth_error_mm"]
     if sweep_planes:

@@ -130,10 +130,10 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         # speckle of oblique cheeks blurs away)
         levels = choose_levels(L.shape[1], n, max_coarse_disparities=96)
         # and a second pass of slanted windows grown into the holes from their neighbours' planes
-        # (obliquely seen cheeks and the side of the nose: completeness 0.919 -> 0.946 on the
-        # sample rig at full size, RMS 0.175 -> 0.205 mm)
+        # (obliquely seen cheeks and the side of the nose: completeness 0.919 -> 0.951 on the
+        # sample rig at full size, RMS 0.175 -> 0.234 mm)
         res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left, coarse_radius=1,
-                           levels=levels, grow=4, grow_sigma=5.0, grow_max_residual=0.6, lr_band=2)
+                           levels=levels, grow=6, grow_sigma=5.0, grow_max_residual=1.0, lr_band=2)
         disp, conf, rejected = res.disparity, res.confidence, res.rejected
     elif matcher == "sgbm":
         disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n)
