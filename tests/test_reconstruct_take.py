@@ -4,9 +4,9 @@ The take is rendered at 320 x 256 (a quarter of the real 1280 x 1024 in
 each direction), so the focal length in pixels is a quarter and the
 physical depth error for a given sub-pixel disparity error is four times
 that of the full-resolution rig: the tolerances below are the issue's
-floors scaled by four (median 0.4 mm, surface 1.2 mm), RMS and completeness
-relaxed further at the ellipsoid's grazing rim, which is a few pixels wide
-at this size. The full-resolution floors are measured by
+floors scaled by four (median 0.4 mm, surface 1.2 mm), the RMS relaxed
+further at the ellipsoid's grazing rim, which is a few pixels wide at this
+size; completeness is held to the issue's 0.95. The full-resolution floors are measured by
 ``lipcap bench reconstruct``.
 """
 
