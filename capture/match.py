@@ -98,7 +98,7 @@ class StereoResult:
 
 #: Codes of :attr:`StereoResult.reason`, in the order the stages run.
 REASONS = ("matched", "outside_crop", "no_prior", "not_converged", "outside_mask", "out_of_range", "no_texture",
-           "low_zncc", "left_right", "median", "speckle", "grazing")
+           "low_zncc", "left_right", "median", "speckle", "grazing", "row")
 
 
 # -- cost volume --------------------------------------------------------------------------
@@ -414,7 +414,8 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
                  lr_check: bool = True, lr_tolerance: float = 1.0, lr_band: int | None = None, min_zncc: float = 0.6,
                  min_texture: float = 1.0, median_tolerance: float = 1.0, speckle_size: int | None = None,
                  mask=None, crop_to_matches: bool = True, grow: int = 0, grow_sigma: float = 4.0,
-                 grow_tolerance: float = 1.0, grow_max_residual: float = 0.5, grow_side_zncc: float = 0.6) -> StereoResult:
+                 grow_tolerance: float = 1.0, grow_max_residual: float = 0.5, grow_side_zncc: float = 0.6,
+                 row_zncc: float | None = None, row_length: int = 9, row_window_zncc: float = 0.6) -> StereoResult:
     """Dense disparity of a rectified pair (see the module notes for the method).
 
     Parameters
@@ -469,6 +470,16 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
         Largest weighted RMS distance (px) of the neighbours from their plane.
     grow_side_zncc : float
         Lowest ZNCC of the half window away from the neighbours.
+
+    row_zncc : float, optional
+        Last check (step 7 of the module notes): a pixel whose own row of
+        ``row_length`` px correlates below this with the right image warped
+        by the disparity map, while the square window of that size around it
+        correlates at least ``row_window_zncc``, is dropped. Default None, no
+        check.
+    row_length : int
+    row_window_zncc : float
+        See ``row_zncc``.
 
     Returns
     -------
@@ -581,6 +592,10 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
         rejected["grown"] = rejected.get("grown", 0) + n_new
         if not n_new:
             break
+    if row_zncc is not None:
+        reject("row", _row_outliers(L, R, d, keep, length=row_length, min_row_zncc=row_zncc,
+                                    window_zncc=row_window_zncc))
+        d[~keep] = np.nan
     conf = np.where(keep, np.clip(zncc, 0, 1), 0).astype(np.float32)
     if crop is not None:
         (y0, y1, x0, xr0, cw), shift = crop
@@ -783,6 +798,38 @@ def _grow(L, R, d, zncc, keep, reason, mask, sL, views, fresh, *, lo, hi, sigma,
     fresh[:] = False
     fresh[ys, xs] = True
     return int(ok.sum())
+
+
+def _row_outliers(L, R, d, keep, *, length, min_row_zncc, window_zncc):
+    """Matched pixels whose own row disagrees with their window (step 7 of the module notes).
+
+    The right image is warped along its rows by the disparity map, so that
+    slanted surfaces are compared point to point, and correlated with the left
+    image over the pixel's row (``length`` x 1) and over the square window
+    (``length`` x ``length``). A thin structure running along the rows, such
+    as the lips' opening, is matched at the depth of its two sides by the
+    square windows of the earlier stages (their other rows dominate and
+    along the rows the match is ambiguous); its own rows then correlate
+    poorly although the window does well. Returns a bool map of those pixels.
+    """
+    import cv2
+
+    h, w = d.shape
+    xs = np.arange(w, dtype=np.float32)[None, :] - np.where(keep, d, 0).astype(np.float32)
+    ys = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
+    Rw = cv2.remap(np.ascontiguousarray(R, np.float32), np.ascontiguousarray(xs), ys, cv2.INTER_CUBIC,
+                   borderMode=cv2.BORDER_REPLICATE)
+    Lf = np.ascontiguousarray(L, np.float32)
+
+    def zncc(k):
+        box = lambda a: cv2.boxFilter(a, cv2.CV_32F, k, normalize=True, borderType=cv2.BORDER_REFLECT)
+        mL, mR = box(Lf), box(Rw)
+        vL, vR = box(Lf * Lf) - mL * mL, box(Rw * Rw) - mR * mR
+        den = np.sqrt(np.maximum(vL, 0) * np.maximum(vR, 0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(den > 1e-3, (box(Lf * Rw) - mL * mR) / den, 1.0)
+
+    return keep & (zncc((length, 1)) < min_row_zncc) & (zncc((length, length)) >= window_zncc)
 
 
 def _crop_window(coarse, s, shape, band):

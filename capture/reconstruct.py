@@ -131,9 +131,13 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         levels = choose_levels(L.shape[1], n, max_coarse_disparities=96)
         # and a second pass of slanted windows grown into the holes from their neighbours' planes
         # (obliquely seen cheeks and the side of the nose: completeness 0.919 -> 0.951 on the
-        # sample rig at full size, RMS 0.175 -> 0.234 mm)
+        # sample rig at full size, RMS 0.175 -> 0.234 mm), then the row check, which drops the
+        # lips' opening bridged at the lips' depth (a few dozen pixels 12-44 mm off that made
+        # the RMS 0.333 mm on a seed-3 take) and so lets the growth accept more (half-window
+        # ZNCC 0.4, plane residual 1.5 px, ten passes): see docs/reconstruction.md
         res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left, coarse_radius=1,
-                           levels=levels, grow=6, grow_sigma=5.0, grow_max_residual=1.0, lr_band=2)
+                           levels=levels, grow=10, grow_sigma=5.0, grow_max_residual=1.5, grow_side_zncc=0.4,
+                           lr_band=2, row_zncc=0.0)
         disp, conf, rejected = res.disparity, res.confidence, res.rejected
     elif matcher == "sgbm":
         disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n)
