@@ -66,10 +66,40 @@ def atomic_dir(path):
         raise
 
 
+#: A folder holding one of these, as the new output does, is a previous version of it.
+_SIGNATURES = ("meta.json", "model.json", "calibration.json", "summary.json", "session.json", "settings.json")
+
+
+def _replaceable(src: Path, dst: Path):
+    """``None`` if ``dst`` may be replaced by ``src``, else the name of a file it would lose."""
+    if not dst.is_dir():
+        return dst.name
+    new = {p.name for p in src.iterdir()}
+    old = [p.name for p in dst.iterdir() if not p.name.startswith(".")]
+    if any(n in new and (dst / n).is_file() for n in _SIGNATURES):
+        return None  # an earlier version of the same kind of output
+    foreign = [n for n in old if n not in new]
+    return foreign[0] if foreign else None
+
+
 def replace_dir(src, dst) -> None:
-    """Move the finished folder ``src`` to ``dst``, replacing any old one."""
+    """Move the finished folder ``src`` to ``dst``, replacing an earlier version of it.
+
+    ``dst`` is replaced only when it is absent, empty, or an earlier version
+    of the same output (it holds nothing the new one does not, or the same
+    signature file such as ``meta.json``); anything else is refused with a
+    one-line error and left as it was, so a mistyped output path never
+    deletes a user's files.
+    """
+    from lipcap.errors import LipcapError
+
     src, dst = Path(src), Path(dst)
-    if dst.exists():
+    if dst.exists() or dst.is_symlink():
+        lost = _replaceable(src, dst)
+        if lost is not None:
+            shutil.rmtree(src, ignore_errors=True)
+            what = "is a file, not an output folder" if not dst.is_dir() else f"holds {lost!r}, which is not part of this output"
+            raise LipcapError(f"{dst}: {what}; refusing to replace it (choose a new or empty folder)")
         old = dst.with_name(f".{dst.name}.old-{os.getpid()}")
         os.replace(dst, old)
         os.replace(src, dst)

@@ -88,3 +88,25 @@ def test_nan_frames_are_refused(tmp_path):
         w.append(bad)
     w.abort()
     assert not any(tmp_path.iterdir())
+
+
+def test_an_output_path_holding_other_files_is_refused_and_left_as_it_was(tmp_path):
+    import numpy as np
+
+    from lipcap.errors import LipcapError
+    from lipcap.meshseq import write_mesh_sequence
+
+    faces = np.array([[0, 1, 2]])
+    v = np.zeros((2, 3, 3), np.float32)
+    user = tmp_path / "thesis"
+    user.mkdir()
+    (user / "chapter1.txt").write_text("years of work")
+    with pytest.raises(LipcapError, match="chapter1.txt"):
+        write_mesh_sequence(user, v, faces, {})
+    assert (user / "chapter1.txt").read_text() == "years of work"
+    assert [p.name for p in tmp_path.iterdir()] == ["thesis"]  # no temporary folder left behind
+    # an earlier mesh sequence is replaced, as a rerun expects
+    seq = tmp_path / "seq"
+    write_mesh_sequence(seq, v, faces, {})
+    write_mesh_sequence(seq, v + 1, faces, {})
+    assert (seq / "meta.json").is_file()
