@@ -85,6 +85,15 @@ def _calibrate(args) -> int:
     out = Path(args.output)
     if out.suffix not in (".yaml", ".yml"):
         raise LipcapError(f"{out}: the calibration is written as OpenCV YAML; give a .yaml name")
+    if args.report:  # refuse a report folder that would replace the user's files, before the work
+        rep = Path(args.report)
+        if rep.resolve() == Path(args.folder).resolve() or rep.resolve() in Path(args.folder).resolve().parents:
+            raise LipcapError(f"{rep}: the report folder is the image folder or holds it; give a separate --report folder")
+        if rep.exists() and not (rep / "calibration.json").is_file():
+            other = rep.name if not rep.is_dir() else next((p.name for p in rep.iterdir() if not p.name.startswith(".")), None)
+            if other is not None:
+                raise LipcapError(f"{rep}: holds {other!r} and is not a calibration report; refusing to replace it "
+                                  "(choose a new or empty --report folder)")
     ref_rig = read_rig(args.align_to) if args.align_to else None
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
                                           refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3, k3=args.k3,

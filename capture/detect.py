@@ -14,6 +14,7 @@ equalisation (CLAHE), which rescues uneven lighting.
 from __future__ import annotations
 
 import warnings
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -305,6 +306,18 @@ def detect_board(image, board: BoardSpec, *, equalise: bool = True):
     return None, None, note
 
 
+def detect_and_cache(task):
+    """Picklable task: ``(path, board_spec_string, cache_dir, camera) -> dict``.
+
+    :func:`detect_file`, then the result is cached by the worker as soon as
+    it is found, so an interrupted run keeps every image already detected.
+    """
+    path, spec, cache, cam = task
+    res = detect_file((path, spec))
+    _cache_save(Path(cache), Path(path), cam, spec, res)
+    return res
+
+
 def detect_file(task):
     """Picklable task: ``(path, board_spec_string) -> dict`` for :func:`lipcap.parallel.run_tasks`.
 
@@ -341,7 +354,9 @@ def find_camera_images(folder) -> dict[str, list[Path]]:
         if not others:
             folder = folder / "images"
     cams = {}
-    for d in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+    # a calibration report or detection cache written into the folder is not a camera
+    for d in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")
+                    and not (p / "calibration.json").is_file()):
         imgs = _images(d)
         if imgs:
             cams[d.name] = imgs
@@ -379,7 +394,7 @@ def _cache_load(cache, path: Path, camera: str, spec: str):
                 return None
             return {"size": tuple(int(v) for v in z["size"]), "ids": z["ids"].astype(np.int32),
                     "corners": z["corners"].astype(np.float64), "note": str(z["note"])}
-    except (OSError, ValueError, KeyError):
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return None  # unreadable or from another version: detect again
 
 
@@ -435,17 +450,17 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
                 hit = _cache_load(cache, p, cam, spec)
                 if hit is not None:
                     by_path[str(p)] = hit
-    tasks = [(str(p), spec) for imgs in cams.values() for p in imgs if str(p) not in by_path]
-    results = run_tasks(detect_file, tasks, executor=executor, jobs=jobs, desc="detect board", progress=progress) if tasks else []
+    tasks = [(str(p), spec) if cache is None else (str(p), spec, str(cache), cam)
+             for cam, imgs in cams.items() for p in imgs if str(p) not in by_path]
+    fn = detect_file if cache is None else detect_and_cache
+    results = run_tasks(fn, tasks, executor=executor, jobs=jobs, desc="detect board", progress=progress) if tasks else []
     failure = None
     for task, res, exc in results:
         if exc is not None:
             failure = failure or (task, exc)
             continue
-        by_path[task[0]] = res
-        if cache is not None:
-            _cache_save(cache, Path(task[0]), camera_of[task[0]], spec, res)
-    if failure is not None:  # after the others are cached, so that a rerun resumes
+        by_path[task[0]] = res  # (cached by the worker)
+    if failure is not None:  # the others are cached already, so a rerun resumes
         task, exc = failure
         if isinstance(exc, LipcapError):
             raise exc

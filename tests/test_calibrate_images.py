@@ -211,3 +211,46 @@ def test_detection_cache_resumes_and_notices_changed_images(charuco_session, tmp
     with pytest.raises(LipcapError, match="no board of spec"):
         detect_session(d, parse_board("charuco:11x8:15:11:DICT_4X4_50"), jobs=1, progress=False, cache=cache)
     assert len(calls) == 20
+
+
+def test_a_run_that_fails_part_way_keeps_the_images_already_detected(charuco_session, tmp_path, monkeypatch):
+    import capture.detect as detect
+    from capture.detect import detect_session
+    from lipcap import LipcapError
+
+    board = parse_board("charuco:11x8:15:11:DICT_5X5_100")
+    d = tmp_path / "imgs"
+    shutil.copytree(charuco_session / "images", d)
+    cache = tmp_path / "cache"
+    real = detect.detect_file
+    calls = []
+
+    def dies_on_the_seventh(t):
+        calls.append(t[0])
+        if len(calls) == 7:
+            raise OSError("the disk went away")
+        return real(t)
+
+    monkeypatch.setattr(detect, "detect_file", dies_on_the_seventh)
+    with pytest.raises(LipcapError, match="disk went away"):
+        detect_session(d, board, jobs=1, progress=False, cache=cache)
+    first = list(calls)
+    calls.clear()
+    monkeypatch.setattr(detect, "detect_file", lambda t: calls.append(t[0]) or real(t))
+    detect_session(d, board, jobs=1, progress=False, cache=cache)
+    assert calls == [first[6]]  # only the image that failed is detected again
+
+
+def test_a_report_folder_holding_other_files_is_refused_before_any_work(charuco_session, tmp_path, capsys):
+    notes = tmp_path / "session"
+    notes.mkdir()
+    (notes / "notes.txt").write_text("lens 3 was refocused")
+    out = tmp_path / "rig.yaml"
+    for report in (notes, charuco_session / "images"):
+        rc = main(["calibrate", str(charuco_session / "images"), "--board", "charuco:11x8:15:11:DICT_5X5_100",
+                   "-o", str(out), "--report", str(report)])
+        err = capsys.readouterr().err
+        assert rc == 2 and ("refusing" in err or "separate --report" in err), err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert (notes / "notes.txt").read_text() == "lens 3 was refocused"
+    assert not out.exists()
