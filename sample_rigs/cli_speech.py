@@ -17,6 +17,9 @@ def register(rig_sub) -> None:
     p.add_argument("--out", required=True, help="output mesh-sequence folder")
     p.add_argument("--vertices", type=int, default=4261, help="mesh vertex count (default 4261, the paper's)")
     p.add_argument("--overwrite", action="store_true", help="regenerate even if OUT already holds this recording")
+    p.add_argument("--subset", choices=("all", "train", "heldout"), default="all",
+                   help="corpus sentences read: all (default), or one side of a fixed split (every 8th sentence held out), "
+                        "so that a held-out recording shares no sentence with a training one")
     p.add_argument("--plot", default=None, metavar="PNG",
                    help="also draw the first sentence (trajectories, phone labels, phase portrait) to this PNG")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -32,7 +35,7 @@ def _speech(args) -> int:
     from sample_rigs.speech import generate
 
     t0 = time.perf_counter()
-    out = generate(args.out, minutes=args.minutes, seconds=args.seconds, seed=args.seed, n_vertices=args.vertices,
+    out = generate(args.out, minutes=args.minutes, seconds=args.seconds, seed=args.seed, n_vertices=args.vertices, subset=args.subset,
                    progress=not args.no_progress, overwrite=args.overwrite)
     seq = MeshSequence(out)
     summary = {"out": str(out), "frames": seq.n_frames, "vertices": seq.n_vertices, "sentences": len(seq.sentences),

@@ -118,13 +118,36 @@ def sentence_phones(text: str, *, rng=None, rate: float = 1.0) -> list[Phone]:
     return phone_durations(labels, rate=rate, rng=rng)
 
 
-def _config(total_s, seed, n_vertices, fps):
-    return {"version": GENERATOR_VERSION, "seconds": float(total_s), "seed": int(seed), "n_vertices": int(n_vertices),
-            "fps": float(fps)}
+#: ``subset="heldout"`` reads every HELDOUT_EVERY-th corpus sentence (file order), ``"train"`` the rest.
+HELDOUT_EVERY = 8
+SUBSETS = ("all", "train", "heldout")
+
+
+def corpus_subset(corpus, subset: str = "all"):
+    """The corpus sentences of a fixed split: ``"all"``, ``"train"`` or ``"heldout"``.
+
+    The split is by position in the corpus file (every ``HELDOUT_EVERY``-th
+    sentence is held out), so a model trained on ``"train"`` has never heard
+    the words of a ``"heldout"`` sentence in that order.
+    """
+    if subset not in SUBSETS:
+        raise LipcapError(f"unknown sentence subset {subset!r} (choose from {', '.join(SUBSETS)})")
+    if subset == "all":
+        return tuple(corpus)
+    held = subset == "heldout"
+    return tuple(c for i, c in enumerate(corpus) if (i % HELDOUT_EVERY == HELDOUT_EVERY - 1) == held)
+
+
+def _config(total_s, seed, n_vertices, fps, subset="all"):
+    c = {"version": GENERATOR_VERSION, "seconds": float(total_s), "seed": int(seed), "n_vertices": int(n_vertices),
+         "fps": float(fps)}
+    if subset != "all":
+        c["subset"] = subset
+    return c
 
 
 def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progress=True, fps=60.0,
-             overwrite=False) -> Path:
+             overwrite=False, subset: str = "all") -> Path:
     """Stream a synthetic speech recording to disk as a mesh sequence.
 
     Parameters
@@ -145,6 +168,10 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
     fps : float, keyword-only
     overwrite : bool, keyword-only
         Regenerate even if ``out`` already holds this exact recording.
+    subset : {"all", "train", "heldout"}, keyword-only
+        Which corpus sentences are read (:func:`corpus_subset`): training
+        and held-out recordings made with ``"train"`` and ``"heldout"``
+        share no sentence, whatever their seeds.
 
     Returns
     -------
@@ -178,7 +205,7 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise LipcapError(f"{out}: exists and is not a folder; the mesh sequence needs a folder")
-    config = _config(total_s, seed, n_vertices, fps)
+    config = _config(total_s, seed, n_vertices, fps, subset)
     if not overwrite and (out / "meta.json").is_file():
         try:
             if load_json(out / "meta.json").get("generator") == config:
@@ -190,7 +217,7 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
     except ValueError as e:
         raise LipcapError(str(e)) from None
     model = LipModel(face)
-    corpus = load_corpus()
+    corpus = corpus_subset(load_corpus(), subset)
     target_frames = int(round(total_s * fps))
     # an upper bound on the sentences needed: the shortest sentence at the fastest rate
     order = sentence_order(max(1, int(target_frames / fps / 0.8) + 1), seed=seed, corpus=corpus)

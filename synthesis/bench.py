@@ -3,8 +3,10 @@
 Speed: 3-second utterances (the phones of held-out sentences up to 3 s) are
 synthesised from their phone labels with the default method on a model of
 the generated 8-minute set: target choice, the fixed-length Viterbi through
-the targets, the inverse map and the meshes (training frames read from the
-sources). ``realtime_factor`` is frames produced per second of wall time
+the targets, the recorded windows and the meshes from ``F^x`` (the default
+method has no inverse map; ``realtime_factor_paper`` times the paper's
+method, whose 3-D inverse map reads the training frames). Training and
+held-out speech are spoken from disjoint halves of the corpus. ``realtime_factor`` is frames produced per second of wall time
 divided by 60. Baselines in the same run: the same paths with a dense
 ``K x K`` Viterbi on a sample of segments (what the sparse passes buy), the
 whole-graph sparse pass and the compiled corridor pass on the same sample,
@@ -70,13 +72,13 @@ def _prepare(args, work: Path):
         held = work / "heldout"
         if not (held / "meta.json").is_file():
             with Timer() as t:
-                generate(held, seconds=args.heldout_seconds, seed=1)
+                generate(held, seconds=args.heldout_seconds, seed=1, subset="heldout")
             timings["generate_heldout_seconds"] = t.seconds
     if not args.model and not (model_path / "model.json").is_file():
         train = work / "train"
         if not (train / "meta.json").is_file():
             with Timer() as t:
-                generate(train, minutes=args.minutes, seed=0)
+                generate(train, minutes=args.minutes, seed=0, subset="train")
             timings["generate_train_seconds"] = t.seconds
         with Timer() as t:
             ManifoldModel(progress=True).fit(train).save(model_path)

@@ -65,6 +65,9 @@ def _dispatch(args) -> int:
 
 def _synth(args, model_path) -> int:
     import json
+    import sys
+
+    import numpy as np
 
     from lipcap.errors import LipcapError
     from synthesis.inputs import read_utterance
@@ -82,25 +85,41 @@ def _synth(args, model_path) -> int:
     targets = tm.targets(phones)
     res = synth.synthesise(targets, args.method)
     write_result(args.out, res, space, phones=phones, targets=targets, text=text, source=source, model_path=model_path)
+    lp = res.log_probability if np.isfinite(res.log_probability) else None  # JSON has no NaN
     summary = {"out": str(args.out), "method": args.method, "frames": int(res.vertices.shape[0]),
-               "targets": int(targets.frames.size), "log_probability": res.log_probability,
+               "targets": int(targets.frames.size), "log_probability": lp,
                "fallbacks": len(res.fallbacks)}
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"wrote {args.out}: {summary['frames']} frames, {summary['targets']} targets, "
               f"log-probability {res.log_probability:.2f} ({args.method})")
+        if res.fallbacks:
+            print(f"lipcap: warning: {len(res.fallbacks)} of {summary['targets']} targets were out of reach of the "
+                  "state path in their time; the path ends nearest them (see meta.json 'fallbacks')", file=sys.stderr)
     return 0
 
 
 def _evaluate(args, model_path, heldout) -> int:
     import json
+    from pathlib import Path
 
+    from lipcap.errors import LipcapError
     from lipcap.meshseq import MeshSequence
     from synthesis.evaluate import evaluate_heldout, phone_label_method
     from synthesis.space import load_space
     from synthesis.synth import Synthesiser
 
+    if args.plots:  # a bad plot folder is an error before the evaluation, not after it
+        plots = Path(args.plots)
+        if plots.exists() and not plots.is_dir():
+            raise LipcapError(f"{plots}: exists and is not a folder; --plots needs a folder")
+        try:
+            plots.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise LipcapError(f"{plots}: cannot create the plot folder ({e.strerror})") from None
+    if args.max_sentences is not None and args.max_sentences < 1:
+        raise LipcapError(f"--max-sentences must be at least 1, got {args.max_sentences}")
     seq = MeshSequence(heldout)
     space = load_space(model_path)
     synth = Synthesiser(backend=args.backend).fit(space)

@@ -143,6 +143,13 @@ class Synthesiser:
         (``mean + F^x @ components``, one small matrix product per frame), or
         the weighted stabilised training frames ``F`` themselves (the
         paper's route; reads many more frames).
+    paper_meshes : {"x", "frames"}, default "x"
+        How ``paper``, ``linear_y`` and ``spline_y`` build meshes from the
+        3-D inverse map's weights: the weighted ``F^x`` through the PCA basis
+        (one small matrix product per frame), or the weighted stabilised
+        training frames ``F`` read from the sources (the paper applies the
+        weights to both; they agree to the PCA's recovered variance, and the
+        frames cost reading up to four training frames per output frame).
     min_weight : float, default 1e-3
         Inverse-map weights below this are dropped and the rest renormalised.
 
@@ -161,12 +168,13 @@ class Synthesiser:
     """
 
     def __init__(self, *, smoothing: float = 0.05, inverse_dims: int = 8, smooth_sigma: float = 1.0, backend: str = "numba",
-                 default_meshes: str = "x", min_weight: float = 1e-3):
+                 default_meshes: str = "x", paper_meshes: str = "x", min_weight: float = 1e-3):
         self.smoothing = smoothing
         self.inverse_dims = inverse_dims
         self.smooth_sigma = smooth_sigma
         self.backend = backend
         self.default_meshes = default_meshes
+        self.paper_meshes = paper_meshes
         self.min_weight = min_weight
 
     def fit(self, space):
@@ -257,7 +265,7 @@ class Synthesiser:
             if self.smooth_sigma > 0:
                 y = gaussian_filter1d(y, self.smooth_sigma, axis=0, mode="nearest")
             if method == "paper":
-                fx, verts = self._map_back(y, "delaunay3", "frames")
+                fx, verts = self._map_back(y, "delaunay3", self.paper_meshes)
             else:
                 fx, verts = self._map_back(y, "simplex", self.default_meshes)
             return SynthResult(method, verts, y.astype(np.float32), fx, path.states.astype(np.int32),
@@ -265,7 +273,7 @@ class Synthesiser:
         kind = "linear" if method.startswith("linear") else "spline"
         if method.endswith("_y"):
             y = interpolate_targets(targets.frames, self.state_y_[targets.states], n, kind=kind)
-            fx, verts = self._map_back(y, "delaunay3")
+            fx, verts = self._map_back(y, "delaunay3", self.paper_meshes)
             return SynthResult(method, verts, y.astype(np.float32), fx)
         fx = interpolate_targets(targets.frames, self.state_x_[targets.states], n, kind=kind).astype(np.float32)
         verts = self.space_.meshes_from_x(fx)
