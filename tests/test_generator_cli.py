@@ -96,3 +96,20 @@ def test_bench_generator_prints_one_json_object(capsys):
     assert r["vertices"] >= 1000 and r["frames"] >= 180
     assert r["geometry_max_diff_from_baseline_mm"] < 1e-3
     assert r["bilabial_max_gap_mm"] is None or r["bilabial_max_gap_mm"] <= 0.5
+
+
+def test_train_and_heldout_subsets_split_the_corpus_without_overlap():
+    from lipcap.errors import LipcapError
+    from sample_rigs.corpus import load_corpus
+    from sample_rigs.speech import corpus_subset
+
+    corpus = load_corpus()
+    train = {c.text for c in corpus_subset(corpus, "train")}
+    held = {c.text for c in corpus_subset(corpus, "heldout")}
+    assert train and held and not (train & held)
+    assert train | held == {c.text for c in corpus}
+    assert len(held) == len(corpus) // 8
+    import pytest
+
+    with pytest.raises(LipcapError, match="subset"):
+        corpus_subset(corpus, "test")
