@@ -181,13 +181,18 @@ def epipolar_errors(rig: Rig, pair, observations: dict) -> dict:
         ``views`` (view -> RMS). The error of a corner seen by both cameras
         is the difference of its rectified coordinate across the baseline
         (``y`` for a horizontal pair), after ``cv2.undistortPoints`` with
-        each camera's rectifying rotation and projection.
+        each camera's rectifying rotation and projection, expressed in the
+        pixels of the source cameras (the rectified focal length of
+        ``alpha=0`` zooms by up to 2x on this rig: divided out with the mean
+        source focal length, so the figure is comparable to the detection
+        noise, about sigma * sqrt(2)).
     """
     import cv2
 
     a, b = pair
     rect = stereo_rectification(rig, pair)
     axis = 0 if rect["vertical"] else 1
+    to_source = 0.5 * (rig[a].K[axis, axis] + rig[b].K[axis, axis]) / rect["P1"][axis, axis]
     views = sorted({v for (c, v) in observations if c == a} & {v for (c, v) in observations if c == b})
     per_view, allerr = {}, []
     for v in views:
@@ -198,7 +203,7 @@ def epipolar_errors(rig: Rig, pair, observations: dict) -> dict:
             continue
         ua = cv2.undistortPoints(ca[ka].reshape(-1, 1, 2), rig[a].K, rig[a].dist, R=rect["R1"], P=rect["P1"]).reshape(-1, 2)
         ub = cv2.undistortPoints(cb[kb].reshape(-1, 1, 2), rig[b].K, rig[b].dist, R=rect["R2"], P=rect["P2"]).reshape(-1, 2)
-        e = ua[:, axis] - ub[:, axis]
+        e = (ua[:, axis] - ub[:, axis]) * to_source
         per_view[v] = float(np.sqrt(np.mean(e**2)))
         allerr.append(e)
     e = np.concatenate(allerr) if allerr else np.zeros(0)

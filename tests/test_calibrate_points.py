@@ -115,8 +115,11 @@ def test_epipolar_error_of_rectified_pairs_is_at_the_noise_floor(solved):
     _, truth, dets, _, res = solved
     for p in truth.pairs:
         e = epipolar_errors(res.rig, p, res.observations)
-        # two noisy coordinates (sigma * sqrt(2)) and what is left of the calibration error
-        assert e["rms_px"] < 3 * NOISE_PX * np.sqrt(2)
+        ref = epipolar_errors(truth, p, res.observations)  # the true rig on the same corners: noise alone
+        # two noisy coordinates (sigma * sqrt(2), in the source cameras' pixels) and what is
+        # left of the calibration error: measured 0.0507 px against the true rig's 0.0509 (sqrt(2) sigma: 0.0495)
+        assert ref["rms_px"] == pytest.approx(NOISE_PX * np.sqrt(2), rel=0.25)
+        assert e["rms_px"] < 1.1 * ref["rms_px"]
         assert e["corners"] > 100
 
 
