@@ -38,6 +38,13 @@
    edge), and when the same slanted window solved from the right view
    agrees within ``lr_tolerance``. Each pass starts from the pixels the last
    one added.
+7. **Row check** (``row_zncc``, :func:`row_outliers`). Thin structures that
+   run along the rows, the epipolar lines (the lips' opening, with the
+   mouth's inside far behind), are matched at the depth of their two sides:
+   the other rows of a square window dominate it and along the rows the
+   match is ambiguous. Such a pixel's own row correlates poorly with the
+   right image warped by the disparity map while its window does well, and
+   it is dropped.
 
 ZNCC is invariant to a gain and an offset between the cameras, and the
 window-sum formulation costs the same whatever the window size.
@@ -66,7 +73,7 @@ numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 from capture.subpixel import parabola_offset, refine_disparity
 
-__all__ = ["REASONS", "StereoResult", "match_stereo", "plane_prior", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
+__all__ = ["REASONS", "StereoResult", "match_stereo", "plane_prior", "row_outliers", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
 
 
 @dataclass
@@ -472,11 +479,11 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
         Lowest ZNCC of the half window away from the neighbours.
 
     row_zncc : float, optional
-        Last check (step 7 of the module notes): a pixel whose own row of
-        ``row_length`` px correlates below this with the right image warped
-        by the disparity map, while the square window of that size around it
-        correlates at least ``row_window_zncc``, is dropped. Default None, no
-        check.
+        Last check (step 7 of the module notes, :func:`row_outliers`): a
+        pixel whose own row of ``row_length`` px correlates below this with
+        the right image warped by the disparity map, while the square window
+        of that size around it correlates at least ``row_window_zncc``, is
+        dropped. Default None, no check.
     row_length : int
     row_window_zncc : float
         See ``row_zncc``.
@@ -593,8 +600,8 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, level
         if not n_new:
             break
     if row_zncc is not None:
-        reject("row", _row_outliers(L, R, d, keep, length=row_length, min_row_zncc=row_zncc,
-                                    window_zncc=row_window_zncc))
+        reject("row", row_outliers(L, R, np.where(keep, d, np.nan), length=row_length, row_zncc=row_zncc,
+                                   window_zncc=row_window_zncc))
         d[~keep] = np.nan
     conf = np.where(keep, np.clip(zncc, 0, 1), 0).astype(np.float32)
     if crop is not None:
@@ -800,36 +807,84 @@ def _grow(L, R, d, zncc, keep, reason, mask, sL, views, fresh, *, lo, hi, sigma,
     return int(ok.sum())
 
 
-def _row_outliers(L, R, d, keep, *, length, min_row_zncc, window_zncc):
-    """Matched pixels whose own row disagrees with their window (step 7 of the module notes).
+def row_outliers(left, right, disparity, *, length: int = 9, row_zncc: float | None = 0.0,
+                 window_zncc: float = 0.6, half_zncc: float | None = None):
+    """Matches whose own row, or the upper or lower half of their window, disagrees with the window.
 
-    The right image is warped along its rows by the disparity map, so that
-    slanted surfaces are compared point to point, and correlated with the left
-    image over the pixel's row (``length`` x 1) and over the square window
-    (``length`` x ``length``). A thin structure running along the rows, such
-    as the lips' opening, is matched at the depth of its two sides by the
-    square windows of the earlier stages (their other rows dominate and
-    along the rows the match is ambiguous); its own rows then correlate
-    poorly although the window does well. Returns a bool map of those pixels.
+    Parameters
+    ----------
+    left, right : float32 [H, W]
+        The rectified pair.
+    disparity : float32 [H, W]
+        Left-referenced disparity, NaN where none.
+    length : int, keyword-only
+        Window width (and height), px.
+    row_zncc : float, optional
+        A pixel is an outlier where the ZNCC over its own row (``length`` x 1)
+        is below this while the square window (``length`` x ``length``)
+        reaches ``window_zncc``; None: no row test.
+    window_zncc : float, keyword-only
+    half_zncc : float, optional
+        Also an outlier where the window's upper or lower half (the pixel's
+        row and the ``length // 2`` rows above, or below) correlates below
+        this; None: no half-window test.
+
+    Returns
+    -------
+    bool [H, W]
+        The outliers (only among pixels with a disparity).
+
+    Notes
+    -----
+    The right image is warped along its rows by the disparity map, so that a
+    slanted surface is compared point to point, and correlated with the left
+    image by box sums (``cv2.boxFilter``). A thin structure that runs along the
+    rows, such as the lips' opening with the mouth's inside 10-40 mm behind,
+    is matched at the depth of its two sides by square windows (their other
+    rows dominate, and along the rows the match is ambiguous): its own rows,
+    or the half of the window that lies in it, then correlate poorly while
+    the window as a whole does well. Pixels without a disparity are compared
+    at disparity 0, that is with unrelated texture: a window reaching into a
+    hole has less support and is judged more strictly (such pixels border
+    the unmatched inside of the opening). A hand-written test: no library
+    checks a disparity map this way.
     """
     import cv2
 
-    h, w = d.shape
-    xs = np.arange(w, dtype=np.float32)[None, :] - np.where(keep, d, 0).astype(np.float32)
-    ys = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
-    Rw = cv2.remap(np.ascontiguousarray(R, np.float32), np.ascontiguousarray(xs), ys, cv2.INTER_CUBIC,
+    d = np.asarray(disparity, np.float32)
+    keep = np.isfinite(d)
+    bad = np.zeros(d.shape, bool)
+    if not keep.any() or (row_zncc is None and half_zncc is None):
+        return bad
+    rows, cols = np.nonzero(keep.any(1))[0], np.nonzero(keep.any(0))[0]
+    y0, y1 = max(rows[0] - length, 0), rows[-1] + length + 1
+    x0, x1 = max(cols[0] - length, 0), cols[-1] + length + 1
+    dc, kc = d[y0:y1, x0:x1], keep[y0:y1, x0:x1]
+    h, w = dc.shape
+    xs = (np.arange(x0, x0 + w, dtype=np.float32)[None, :] - np.where(kc, dc, 0)).astype(np.float32)
+    ys = np.ascontiguousarray(np.broadcast_to(np.arange(y0, y0 + h, dtype=np.float32)[:, None], (h, w)))
+    Rw = cv2.remap(np.ascontiguousarray(right, np.float32), np.ascontiguousarray(xs), ys, cv2.INTER_CUBIC,
                    borderMode=cv2.BORDER_REPLICATE)
-    Lf = np.ascontiguousarray(L, np.float32)
+    Lf = np.ascontiguousarray(np.asarray(left, np.float32)[y0:y1, x0:x1])
 
-    def zncc(k):
-        box = lambda a: cv2.boxFilter(a, cv2.CV_32F, k, normalize=True, borderType=cv2.BORDER_REFLECT)
+    def zncc(k, anchor=(-1, -1)):
+        box = lambda a: cv2.boxFilter(a, cv2.CV_32F, k, anchor=anchor, normalize=True, borderType=cv2.BORDER_REFLECT)
         mL, mR = box(Lf), box(Rw)
         vL, vR = box(Lf * Lf) - mL * mL, box(Rw * Rw) - mR * mR
         den = np.sqrt(np.maximum(vL, 0) * np.maximum(vR, 0))
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(den > 1e-3, (box(Lf * Rw) - mL * mR) / den, 1.0)
 
-    return keep & (zncc((length, 1)) < min_row_zncc) & (zncc((length, length)) >= window_zncc)
+    out = np.zeros((h, w), bool)
+    if row_zncc is not None:
+        out |= (zncc((length, 1)) < row_zncc) & (zncc((length, length)) >= window_zncc)
+    if half_zncc is not None:
+        r = length // 2
+        up = zncc((length, r + 1), anchor=(r, r))
+        down = zncc((length, r + 1), anchor=(r, 0))
+        out |= np.minimum(up, down) < half_zncc
+    bad[y0:y1, x0:x1] = out & kc
+    return bad
 
 
 def _crop_window(coarse, s, shape, band):

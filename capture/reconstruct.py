@@ -106,7 +106,8 @@ def pair_setup(rig_path, pair, *, volume_mm=None):
     return _SETUP_CACHE[key]
 
 
-def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_limit_deg: float | None = 80.0):
+def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_limit_deg: float | None = 80.0,
+               half_window_zncc: float | None = -0.05):
     """Rectify and match one pair; returns (disparity, confidence, figures, view_cos).
 
     ``view_cos`` [H, W] is ``|cos|`` of the viewing angle of each matched
@@ -115,9 +116,12 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
     Pixels whose surface is seen more obliquely than ``grazing_limit_deg``
     from the line of sight are dropped: there a sub-pixel disparity error
     becomes a depth error growing as ``1 / cos``, and the other pod usually
-    sees the same surface face on.
+    sees the same surface face on. Then (``ours``) matches the upper or lower
+    half of whose window correlates below ``half_window_zncc``
+    (:func:`capture.match.row_outliers`) are dropped: the lips' opening
+    bridged at the lips' depth where it is several rows high.
     """
-    from capture.match import choose_levels, match_stereo
+    from capture.match import choose_levels, match_stereo, row_outliers
     from capture.sgbm import sgbm_disparity
     from capture.triangulate import disparity_to_points, view_cosine
 
@@ -155,6 +159,11 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         c = view_cosine(P, step=3)
         cosv[y0:y1, x0:x1] = np.where(np.isfinite(c), c, view_cosine(P, step=1))  # near holes and edges
         del P
+    rows_bad = None
+    if matcher == "ours" and half_window_zncc is not None:
+        # the lips' opening where it is several rows high: the upper or the lower half of the
+        # window lies in it (judged on the map before the grazing filter, applied after it)
+        rows_bad = row_outliers(L, R, disp, row_zncc=None, half_zncc=half_window_zncc)
     if grazing_limit_deg is not None:
         with np.errstate(invalid="ignore"):
             grazing = np.isfinite(disp) & ~(cosv >= np.cos(np.deg2rad(grazing_limit_deg)))
@@ -162,6 +171,11 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         conf = np.where(grazing, 0, conf).astype(np.float32)
         if matcher == "ours":
             rejected["grazing"] = int(grazing.sum())
+    if rows_bad is not None:
+        rows_bad &= np.isfinite(disp)
+        disp = np.where(rows_bad, np.nan, disp).astype(np.float32)
+        conf = np.where(rows_bad, 0, conf).astype(np.float32)
+        rejected["row"] = rejected.get("row", 0) + int(rows_bad.sum())
     lit = rect.valid_left & (L > 4.0)
     figures = {
         "min_disparity": int(d0), "num_disparities": int(n),

@@ -98,3 +98,82 @@ def test_every_unmatched_pixel_has_the_reason_it_was_rejected():
     for k, name in enumerate(REASONS[1:], start=1):
         if name in res.rejected and name not in ("outside_crop",):
             assert counts[k] == res.rejected[name], name
+
+
+def _slit_pair(*, seed, height=2, deep=25.0):
+    """A plane (disparity 40-45 px) with a slit ``height`` rows high along the rows through which
+    both cameras see an independent surface far behind (disparity ``deep``), as the lips' opening."""
+    h, w = 96, 260
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    truth = 40.0 + 0.02 * xx
+    L, R = synthetic_pair(truth, seed=seed)
+    L2, R2 = synthetic_pair(np.full((h, w), deep), seed=seed + 10)
+    y0, x0, x1, k = 46, 70, 210, int(deep)
+    L[y0:y0 + height, x0:x1] = L2[y0:y0 + height, x0:x1]
+    R[y0:y0 + height, x0 - k:x1 - k] = R2[y0:y0 + height, x0 - k:x1 - k]
+    slit = np.zeros((h, w), bool)
+    slit[y0:y0 + height, x0:x1] = True
+    away = (np.abs(yy - y0) > 8) & (xx > 20) & (xx < w - 20)
+    return L, R, np.where(slit, deep, truth), slit, away
+
+
+def test_row_check_drops_a_slit_bridged_at_the_depth_of_its_sides():
+    L, R, truth, slit, away = _slit_pair(seed=2)
+    plain = match_stereo(L, R, min_disparity=16, num_disparities=40, grow=4)
+    checked = match_stereo(L, R, min_disparity=16, num_disparities=40, grow=4, row_zncc=0.0)
+    e0, e1 = plain.disparity - truth, checked.disparity - truth
+    with np.errstate(invalid="ignore"):
+        bridged0 = (np.abs(e0) > 2)[slit].mean()
+        bridged1 = (np.abs(e1) > 2)[slit].mean()
+        dropped = checked.reason == REASONS.index("row")
+        wrong_before = np.abs(e0) > 2
+    assert bridged0 >= 0.5  # the square windows bridge most of the slit
+    assert bridged1 <= 0.8 * bridged0, (bridged0, bridged1)
+    assert dropped.sum() == checked.rejected["row"] > 0
+    assert wrong_before[dropped].mean() >= 0.55  # what the check drops was mostly wrong
+    # and elsewhere it costs next to nothing
+    assert np.isfinite(e1[away]).mean() >= np.isfinite(e0[away]).mean() - 0.002
+    assert np.nanmedian(np.abs(e1[away])) <= 0.06
+
+
+def test_row_outliers_agree_with_brute_force_correlation():
+    """Both tests of ``row_outliers`` against numpy correlation coefficients window by window
+    (integer disparities, so the warp is exact; holes compare at disparity 0 as documented)."""
+    from capture.match import row_outliers
+
+    rng = np.random.default_rng(4)
+    h, w, n = 60, 90, 9
+    L = rng.random((h, w)).astype(np.float32) * 100
+    d = np.round(10 + 3 * np.sin(np.arange(w) / 9.0)[None, :] + np.zeros((h, 1))).astype(np.float32)
+    R = np.zeros_like(L)
+    for y in range(h):
+        for x in range(w):
+            if 0 <= x - int(d[y, x]) < w:
+                R[y, x - int(d[y, x])] = L[y, x]
+    R += rng.normal(0, 25, R.shape).astype(np.float32)  # weak, varying agreement
+    d[20:24, 30:60] = np.nan
+    rows = row_outliers(L, R, d, row_zncc=0.3, window_zncc=0.5, half_zncc=None)
+    halves = row_outliers(L, R, d, row_zncc=None, half_zncc=0.5)
+    di = np.where(np.isfinite(d), d, 0).astype(int)
+    r = n // 2
+
+    def corr(y, x, rows_, cols_):
+        a = np.array([L[yy, xx] for yy in rows_ for xx in cols_])
+        b = np.array([R[yy, xx - di[yy, xx]] if xx - di[yy, xx] >= 0 else R[yy, 0] for yy in rows_ for xx in cols_])
+        return np.corrcoef(a, b)[0, 1]
+
+    checked = 0
+    for y in range(12, h - 12, 3):
+        for x in range(20, w - 12, 2):
+            if not np.isfinite(d[y, x]):
+                assert not rows[y, x] and not halves[y, x]
+                continue
+            cols = range(x - r, x + r + 1)
+            zr, zw = corr(y, x, [y], cols), corr(y, x, range(y - r, y + r + 1), cols)
+            zu, zd = corr(y, x, range(y - r, y + 1), cols), corr(y, x, range(y, y + r + 1), cols)
+            if min(abs(zr - 0.3), abs(zw - 0.5), abs(min(zu, zd) - 0.5)) < 1e-3:
+                continue  # too close to call in float32
+            assert rows[y, x] == ((zr < 0.3) and (zw >= 0.5)), (y, x, zr, zw)
+            assert halves[y, x] == (min(zu, zd) < 0.5), (y, x, zu, zd)
+            checked += 1
+    assert checked > 300 and rows.any() and halves.any() and not halves.all()
