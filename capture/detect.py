@@ -150,8 +150,15 @@ def _marker_clearance_px(ids: np.ndarray, corners: np.ndarray, board: BoardSpec)
     return np.min(d, axis=0)
 
 
+#: The second refinement may move OpenCV's corner by at most this much. On strongly blurred
+#: images (Gaussian sigma 2 px) it otherwise drifts along the blurred marker edges: one
+#: camera's 30 views calibrated to a whole-image distortion error of 0.75 px, 0.21 px with
+#: the limit; on the rendered sessions (blur 0.7 px) the limit changes nothing.
+MAX_REFINE_SHIFT_PX = 0.5
+
+
 def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec, *, margin_px: float = 1.0,
-                    min_half: int = 3, max_half: int = 10) -> np.ndarray:
+                    min_half: int = 3, max_half: int = 10, max_shift_px: float = MAX_REFINE_SHIFT_PX) -> np.ndarray:
     """Sub-pixel ChArUco corners with a refinement window that stays clear of the markers.
 
     Each corner's ``cv2.cornerSubPix`` half-window is the image distance
@@ -185,7 +192,7 @@ def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec
         r = cv2.cornerSubPix(gray, corners[m].astype(np.float32).reshape(-1, 1, 2), (int(w), int(w)), (-1, -1), crit)
         out[m] = r.reshape(-1, 2)
     # a corner the refinement carried far (onto another edge) keeps OpenCV's position
-    far = np.linalg.norm(out - corners, axis=1) > 0.5 * np.maximum(half, 1)
+    far = np.linalg.norm(out - corners, axis=1) > np.minimum(0.5 * np.maximum(half, 1), max_shift_px)
     out[far] = corners[far]
     return out
 
@@ -374,7 +381,7 @@ def _images(d: Path) -> list[Path]:
 
 
 #: bumped whenever detection changes, so that cached detections of an older detector are redone
-_DETECTOR_VERSION = 4
+_DETECTOR_VERSION = 5
 
 
 def _cache_file(cache, path: Path, camera: str) -> Path:
