@@ -280,3 +280,37 @@ def test_corner_refinement_is_no_worse_than_opencvs_on_strongly_blurred_boards(c
     # 0.096 against 0.129 px; without the 0.5 px shift limit 0.245 px)
     assert n == m and n > 40
     assert ours <= 1.05 * theirs
+
+
+def test_full_size_rendered_session_meets_every_calibration_floor(tmp_path):
+    # the floors, through the detector, on rendered images with noise at full size
+    from capture.calib_report import distortion_error_px
+    from capture.cli_calibrate import calibrate_folder
+
+    full = default_rig(1280, 1024)[0]
+    out = render_board_session(tmp_path / "s", views=20, board="charuco", width=1280, height=1024, jobs=2,
+                               progress=False, rig=Rig({n: full[n] for n in PAIR}, [PAIR]))
+    board = parse_board((out / "board.txt").read_text().strip())
+    dets, intr, res = calibrate_folder(out / "images", board, jobs=2, progress=False)
+    truth = read_rig(out / "truth" / "rig.yaml")
+    # measured: focal 0.011 %, principal point 0.30 px, whole-image distortion 0.071 px,
+    # baseline 0.013 mm, rotation 0.003 degrees
+    for c in PAIR:
+        K, Kt = res.rig[c].K, truth[c].K
+        assert np.abs(np.diag(K)[:2] / np.diag(Kt)[:2] - 1).max() < 1e-3
+        assert np.abs(K[:2, 2] - Kt[:2, 2]).max() < 0.5
+        assert distortion_error_px(K, res.rig[c].dist, Kt, truth[c].dist, truth[c].size) < 0.1
+    R, T = relative_pose(res.rig[PAIR[0]], res.rig[PAIR[1]])
+    Rt, Tt = relative_pose(truth[PAIR[0]], truth[PAIR[1]])
+    assert abs(np.linalg.norm(T) - np.linalg.norm(Tt)) < 0.1
+    assert np.degrees(np.arccos(np.clip((np.trace(R @ Rt.T) - 1) / 2, -1, 1))) < 0.02
+    # reprojection RMS at the noise floor: the detector's own error against the true corners
+    errs = []
+    for c in PAIR:
+        tc = np.load(out / "truth" / "corners" / f"{c}.npy")
+        for d in dets[c]:
+            if d.found:
+                errs.append(d.corners - tc[int(d.view)][d.ids])
+    floor = float(np.sqrt(np.mean(np.sum(np.concatenate(errs) ** 2, axis=1))))  # per corner, as rms_px
+    # measured: 0.042 px against a detection error of 0.042 px
+    assert intr[PAIR[0]].rms_px < 1.2 * floor and intr[PAIR[1]].rms_px < 1.2 * floor
