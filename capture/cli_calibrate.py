@@ -7,6 +7,15 @@ from pathlib import Path
 __all__ = ["calibrate_folder", "register", "register_bench"]
 
 
+def _at_least_3(v):
+    import argparse
+
+    i = int(v)
+    if i < 3:
+        raise argparse.ArgumentTypeError(f"must be at least 3 (a camera's intrinsics need three views of a plane), got {v}")
+    return i
+
+
 def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False, k3="auto",
                      min_views=4, jobs=None, progress=True, timings: dict | None = None, cache=None):
     """Detect, calibrate each camera, then the rig.
@@ -148,7 +157,7 @@ def register(sub) -> None:
                         "determine it (fitted value within 3 standard deviations of 0); free; fixed (= --fix-k3)")
     p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0")
     p.add_argument("--fixed-intrinsics", action="store_true", help="do not refine intrinsics in the joint adjustment")
-    p.add_argument("--min-views", type=int, default=4, metavar="N", help="fewest usable views per camera (default 4)")
+    p.add_argument("--min-views", type=_at_least_3, default=4, metavar="N", help="fewest usable views per camera (default 4, at least 3)")
     p.add_argument("--cache", metavar="DIR", help="keep each image's detection here; a rerun or an interrupted run "
                                                   "detects only what is missing or changed")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for detection (default: all CPUs)")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lipcap.atomic import load_json, save_json
 from lipcap.benchutil import PeakMemory, Timer, emit
 from lipcap.errors import LipcapError
 from lipcap.phones import Phone
@@ -70,19 +71,22 @@ def _prepare(args, work: Path):
         held = Path(args.heldout)
     else:
         held = work / "heldout"
-        if not (held / "meta.json").is_file():
-            with Timer() as t:
-                generate(held, seconds=args.heldout_seconds, seed=1, subset="heldout")
-            timings["generate_heldout_seconds"] = t.seconds
-    if not args.model and not (model_path / "model.json").is_file():
+        with Timer() as t:  # returns at once when the folder holds this very recording
+            generate(held, seconds=args.heldout_seconds, seed=1, subset="heldout", progress=False)
+        timings["generate_heldout_seconds"] = t.seconds
+    if not args.model:
         train = work / "train"
-        if not (train / "meta.json").is_file():
-            with Timer() as t:
-                generate(train, minutes=args.minutes, seed=0, subset="train")
-            timings["generate_train_seconds"] = t.seconds
+        with Timer() as t:
+            generate(train, minutes=args.minutes, seed=0, subset="train", progress=False)
+        timings["generate_train_seconds"] = t.seconds
+        made_from = load_json(train / "meta.json").get("generator")
+        stamp = work / "model_source.json"
+        fresh = (model_path / "model.json").is_file() and stamp.is_file() and load_json(stamp) == made_from
+    if not args.model and not fresh:
         with Timer() as t:
             ManifoldModel(progress=True).fit(train).save(model_path)
         timings["manifold_fit_seconds"] = t.seconds
+        save_json(stamp, made_from)  # the model is of this training recording
     return model_path, held, timings
 
 
