@@ -39,7 +39,7 @@ def register(sub) -> None:
     d.add_argument("--matcher", choices=("ours", "sgbm"), default="ours")
     d.add_argument("--grow", type=int, default=0, metavar="PASSES",
                    help="passes of slanted-window growth into the holes (obliquely seen surfaces; default 0, "
-                        "lipcap reconstruct uses 6)")
+                        "lipcap reconstruct uses 10)")
     d.add_argument("--confidence", metavar="CONF.pfm", help="also write the per-pixel confidence (0..1)")
     d.set_defaults(func=_disparity)
 
