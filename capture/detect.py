@@ -71,10 +71,14 @@ class Detection:
 
 
 def read_gray(path) -> np.ndarray:
-    """Read an image as 8-bit greyscale (16-bit images are rescaled to their range)."""
+    """Read an image as 8-bit greyscale (16-bit images are rescaled to their range).
+
+    A photo's EXIF orientation tag is ignored: calibration is of the sensor's
+    own pixel grid, which a rotation for display would change.
+    """
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
+    img = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise LipcapError(f"{path}: cannot be read as an image")
     if img.ndim == 3:

@@ -144,8 +144,9 @@ def read_rig(path) -> Rig:
         raise LipcapError(f"{path}: file not found")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
-        raise LipcapError(f"{path}: not an OpenCV YAML file ({str(e).strip().splitlines()[-1]})") from None
+    except (cv2.error, SystemError) as e:  # OpenCV 5 raises SystemError on some malformed files
+        msg = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+        raise LipcapError(f"{path}: not an OpenCV YAML file ({msg})") from None
     if not fs.isOpened():
         raise LipcapError(f"{path}: cannot be opened as OpenCV YAML")
     names_node = fs.getNode("cameras")

@@ -314,3 +314,21 @@ def test_full_size_rendered_session_meets_every_calibration_floor(tmp_path):
     floor = float(np.sqrt(np.mean(np.sum(np.concatenate(errs) ** 2, axis=1))))  # per corner, as rms_px
     # measured: 0.042 px against a detection error of 0.042 px
     assert intr[PAIR[0]].rms_px < 1.2 * floor and intr[PAIR[1]].rms_px < 1.2 * floor
+
+
+def test_a_photos_exif_rotation_is_ignored(tmp_path):
+    PIL = pytest.importorskip("PIL.Image")
+    img = PIL.new("L", (40, 30), 128)
+    exif = PIL.Exif()
+    exif[0x0112] = 6  # "rotate 90 degrees for display"
+    img.save(tmp_path / "p.jpg", exif=exif)
+    assert read_gray(tmp_path / "p.jpg").shape == (30, 40)  # the sensor's grid, not the display's
+
+
+def test_a_malformed_rig_file_is_a_one_line_error(tmp_path):
+    from lipcap import LipcapError
+
+    bad = tmp_path / "rig.yaml"
+    bad.write_text("%YAML:1.0\n---\ncameras: [1, 2\n")
+    with pytest.raises(LipcapError, match="rig.yaml"):
+        read_rig(bad)
