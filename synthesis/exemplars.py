@@ -81,8 +81,10 @@ class TransitionExemplars:
     bandwidth : float, default 0.7
         Gaussian kernel width, in units of the median distance between
         neighbouring state centres (so it does not depend on the scale of Y).
-    prior_weight : float, default 1.0
-        Weight, in windows, of the straight line between the targets: the
+    prior_weight : float, default 4.0
+        Weight, in windows, of the straight line between the targets (chosen on
+        held-out seeds 2 and 3 of new sentences, which no test or benchmark uses:
+        lip vertex error 4.4-4.7 % below ``linear_x`` against 3.4-4.3 % with 1): the
         estimate is ``(m_eff * windows + prior_weight * line) / (m_eff + prior_weight)``
         with ``m_eff`` the effective number of windows (Kish).
     max_windows : int, default 64
@@ -105,7 +107,7 @@ class TransitionExemplars:
     centres; windows crossing a sentence boundary are excluded.
     """
 
-    def __init__(self, *, near_frames: int = 800, bandwidth: float = 0.7, prior_weight: float = 1.0, max_windows: int = 64,
+    def __init__(self, *, near_frames: int = 800, bandwidth: float = 0.7, prior_weight: float = 4.0, max_windows: int = 64,
                  dims: int | None = None):
         self.near_frames = near_frames
         self.bandwidth = bandwidth

@@ -34,15 +34,16 @@ def report(tmp_path_factory):
 def test_default_beats_linear_x_on_lip_vertex_error_on_generator_sentences(report):
     d, lx = report["default"]["lve_mm"], report["linear_x"]["lve_mm"]
     print(f"default {d:.4f} mm, linear_x {lx:.4f} mm")
-    # measured on new sentences: default 0.912 mm, linear_x 0.928 mm (margin 1.7 %; 3.4 % with
-    # held-out seed 2; 7 % when the held-out sentences were also spoken in training); asserted: it beats
-    assert d < lx
+    # measured on new sentences: default 0.894 mm, linear_x 0.928 mm (margin 3.7 %; 4.4 % and 4.7 %
+    # with held-out seeds 2 and 3; 7 % when the held-out sentences were also spoken in training);
+    # asserted: 1 %
+    assert d < 0.99 * lx
 
 
 def test_default_beats_linear_y_on_y_trajectory_error_on_generator_sentences(report):
     d, ly = report["default"]["y_trajectory_error"], report["linear_y"]["y_trajectory_error"]
     print(f"default {d:.4f}, linear_y {ly:.4f}")
-    # measured on new sentences: default 2.60, linear_y 3.06 (margin 15 %); asserted: 10 %
+    # measured on new sentences: default 2.69, linear_y 3.06 (margin 12 %); asserted: 10 %
     assert d < 0.90 * ly
 
 
