@@ -83,6 +83,7 @@ def _calibrate(args) -> int:
     import json
     import sys
 
+    from lipcap.atomic import check_replaceable
     from lipcap.errors import LipcapError
     from lipcap.rigfile import read_rig, write_rig
 
@@ -98,11 +99,7 @@ def _calibrate(args) -> int:
         rep = Path(args.report)
         if rep.resolve() == Path(args.folder).resolve() or rep.resolve() in Path(args.folder).resolve().parents:
             raise LipcapError(f"{rep}: the report folder is the image folder or holds it; give a separate --report folder")
-        if rep.exists() and not (rep / "calibration.json").is_file():
-            other = rep.name if not rep.is_dir() else next((p.name for p in rep.iterdir() if not p.name.startswith(".")), None)
-            if other is not None:
-                raise LipcapError(f"{rep}: holds {other!r} and is not a calibration report; refusing to replace it "
-                                  "(choose a new or empty --report folder)")
+        check_replaceable(rep, "calibration.json", "a calibration report")
     ref_rig = read_rig(args.align_to) if args.align_to else None
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
                                           refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3, k3=args.k3,

@@ -449,7 +449,7 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
         sizes; no board of this spec in any image of a camera; fewer than
         ``min_views`` views with a detection.
     """
-    from lipcap.parallel import run_tasks
+    from lipcap.parallel import raise_first_failure, run_tasks
 
     cams = find_camera_images(folder)
     spec = str(board)
@@ -465,17 +465,9 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
              for cam, imgs in cams.items() for p in imgs if str(p) not in by_path]
     fn = detect_file if cache is None else detect_and_cache
     results = run_tasks(fn, tasks, executor=executor, jobs=jobs, desc="detect board", progress=progress) if tasks else []
-    failure = None
-    for task, res, exc in results:
-        if exc is not None:
-            failure = failure or (task, exc)
-            continue
-        by_path[task[0]] = res  # (cached by the worker)
-    if failure is not None:  # the others are cached already, so a rerun resumes
-        task, exc = failure
-        if isinstance(exc, LipcapError):
-            raise exc
-        raise LipcapError(f"{task[0]}: board detection failed ({type(exc).__name__}: {exc})")
+    by_path.update((task[0], res) for task, res, exc in results if exc is None)  # (cached by the worker)
+    # the others are cached already, so a rerun resumes
+    raise_first_failure(results, lambda task, n: f"{task[0]}: board detection failed")
     out = {}
     for cam, imgs in cams.items():
         dets = []

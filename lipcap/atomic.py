@@ -19,6 +19,7 @@ import numpy as np
 __all__ = [
     "atomic_path",
     "atomic_dir",
+    "check_replaceable",
     "save_npy",
     "save_json",
     "save_text",
@@ -80,6 +81,26 @@ def _replaceable(src: Path, dst: Path):
         return None  # an earlier version of the same kind of output
     foreign = [n for n in old if n not in new]
     return foreign[0] if foreign else None
+
+
+def check_replaceable(dst, signature: str, what: str) -> None:
+    """Refuse, before any work, an output folder that is not an earlier version of the output.
+
+    ``dst`` may be absent, empty, or hold ``signature`` (e.g. ``meta.json``);
+    otherwise a one-line :class:`~lipcap.errors.LipcapError` names a file
+    that would be lost. :func:`replace_dir` applies the same rule when the
+    output is published; this check only makes it fail early.
+    """
+    from lipcap.errors import LipcapError
+
+    dst = Path(dst)
+    if not dst.exists() or (dst / signature).is_file():
+        return
+    if not dst.is_dir():
+        raise LipcapError(f"{dst}: is a file, not {what} folder; refusing to replace it")
+    other = next((p.name for p in dst.iterdir() if not p.name.startswith(".")), None)
+    if other is not None:
+        raise LipcapError(f"{dst}: holds {other!r} and is not {what}; refusing to replace it (choose a new or empty folder)")
 
 
 def replace_dir(src, dst) -> None:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import load_json, load_npy, replace_dir, save_json, save_npy
+from lipcap.atomic import check_replaceable, load_json, load_npy, replace_dir, save_json, save_npy
 from lipcap.errors import LipcapError
 from lipcap.phones import Phone, format_phn, read_phn
 
@@ -105,13 +105,7 @@ class MeshSequenceWriter:
         self.fps = float(fps)
         self.meta = dict(meta or {})
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.path.exists() and not (self.path / "meta.json").is_file():
-            if not self.path.is_dir():
-                raise LipcapError(f"{self.path}: is a file, not a mesh-sequence folder; refusing to replace it")
-            other = next((p.name for p in self.path.iterdir() if not p.name.startswith(".")), None)
-            if other is not None:  # fail before the work, not after it (replace_dir refuses too)
-                raise LipcapError(f"{self.path}: holds {other!r} and is not a mesh sequence; refusing to replace it "
-                                  "(choose a new or empty folder)")
+        check_replaceable(self.path, "meta.json", "a mesh sequence")  # fail before the work, not after it
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent))
         self._vf = open(self._tmp / "vertices.npy", "wb")
         self._vf.write(b"\0" * _HEADER_BYTES)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 
-__all__ = ["default_jobs", "make_executor", "run_tasks"]
+__all__ = ["default_jobs", "make_executor", "run_tasks", "raise_first_failure"]
 
 
 def default_jobs() -> int:
@@ -81,3 +81,20 @@ def run_tasks(fn, tasks, *, executor: Executor | None = None, jobs: int | None =
         if own:
             ex.shutdown()
     return results
+
+
+def raise_first_failure(results, describe) -> None:
+    """Raise the first failed task of :func:`run_tasks` as one :class:`~lipcap.errors.LipcapError`.
+
+    A ``LipcapError`` is raised as it is; any other exception becomes
+    ``describe(task, n_failed) + " (<type>: <message>)"``.
+    """
+    from lipcap.errors import LipcapError
+
+    failed = [(t, e) for t, _, e in results if e is not None]
+    if not failed:
+        return
+    t, e = failed[0]
+    if isinstance(e, LipcapError):
+        raise e
+    raise LipcapError(f"{describe(t, len(failed))} ({type(e).__name__}: {e})") from e

@@ -533,7 +533,7 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
     Path of the session folder.
     """
     from lipcap.board import DEFAULT_CHARUCO, DEFAULT_CHESSBOARD
-    from lipcap.parallel import run_tasks
+    from lipcap.parallel import raise_first_failure, run_tasks
     from sample_rigs.rig import default_rig
     from sample_rigs.sensor import Sensor
 
@@ -575,10 +575,5 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
         if missing:
             todo.append({"dir": str(out), "camera": n, "views": missing})
     results = run_tasks(_camera_task, todo, executor=executor, jobs=jobs, desc="board cameras", progress=progress)
-    failed = [(t, e) for t, _, e in results if e is not None]
-    if failed:
-        t, e = failed[0]
-        if isinstance(e, LipcapError):
-            raise e
-        raise LipcapError(f"{out}: camera {t['camera']} failed to render ({type(e).__name__}: {e}); rerun to resume") from e
+    raise_first_failure(results, lambda t, n: f"{out}: camera {t['camera']} failed to render; rerun to resume")
     return out

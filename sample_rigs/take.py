@@ -212,7 +212,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     Path of the take folder.
     """
     from lipcap.meshseq import MeshSequence
-    from lipcap.parallel import run_tasks
+    from lipcap.parallel import raise_first_failure, run_tasks
     from lipcap.phones import write_phn
     from lipcap.rigfile import write_rig
     from sample_rigs.markers import marker_positions, place_markers
@@ -292,13 +292,8 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     # 3. every frame, in parallel
     todo = [{"take": str(out), "frame": i} for i in range(n) if not (out / "truth" / ".visible" / f"{i:06d}.npy").exists()]
     results = run_tasks(render_frame_task, todo, executor=executor, jobs=jobs, desc="frames", progress=progress)
-    failed = [(t, e) for t, _, e in results if e is not None]
-    if failed:
-        t, e = failed[0]
-        if isinstance(e, LipcapError):
-            raise e
-        raise LipcapError(f"{out}: frame {t['frame']} failed to render ({type(e).__name__}: {e}); "
-                          f"{len(failed)} frame(s) unfinished, rerun to resume") from e
+    raise_first_failure(results, lambda t, n: f"{out}: frame {t['frame']} failed to render; "
+                                              f"{n} frame(s) unfinished, rerun to resume")
 
     # 4. assemble the per-frame marker visibility, then mark the take complete
     vis = np.stack([load_npy(out / "truth" / ".visible" / f"{i:06d}.npy") for i in range(n)])  # [F, C, M]
