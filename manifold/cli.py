@@ -44,7 +44,7 @@ def register(sub) -> None:
     b.add_argument("--state-dims", type=_positive, default=3, help="task-space dimensions for states and tangents (default 3)")
     b.add_argument("--markov-states", type=_markov_states, default="auto",
                    help="K-means states of the Markov model synthesis walks: a number, or 'auto' "
-                        "(one per 14 training frames, between --states and 2000; default)")
+                        "(one per 7 training frames, between --states and 4000; default)")
     b.add_argument("--markov-state-dims", type=_positive, default=4, help="task-space dimensions of the Markov states (default 4)")
     b.add_argument("--tangent-dims", type=_positive, default=None,
                    help="task-space dimensions of the per-frame tangent space and phases (default: all --dims)")

@@ -31,8 +31,8 @@ FORMAT = "lipcap-manifold"
 VERSION = 1
 
 #: ``markov_states="auto"``: training frames per Markov state, and the most states.
-FRAMES_PER_MARKOV_STATE = 14
-MAX_MARKOV_STATES = 2000
+FRAMES_PER_MARKOV_STATE = 7
+MAX_MARKOV_STATES = 4000
 
 # arrays saved as <name>.npy (attribute name without the trailing underscore)
 _ARRAYS = (

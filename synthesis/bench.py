@@ -58,6 +58,12 @@ def _crop(phones, seconds=3.0):
     return out
 
 
+def _markov_defaults():
+    from manifold import model as mm
+
+    return [mm.FRAMES_PER_MARKOV_STATE, mm.MAX_MARKOV_STATES]
+
+
 def _prepare(args, work: Path):
     try:
         from sample_rigs.speech import generate
@@ -79,14 +85,16 @@ def _prepare(args, work: Path):
         with Timer() as t:
             generate(train, minutes=args.minutes, seed=0, subset="train", progress=False)
         timings["generate_train_seconds"] = t.seconds
-        made_from = load_json(train / "meta.json").get("generator")
+        # the model is rebuilt when the training recording or the model's settings changed
+        made_from = {"generator": load_json(train / "meta.json").get("generator"),
+                     "model": ManifoldModel().get_params(), "markov": _markov_defaults()}
         stamp = work / "model_source.json"
         fresh = (model_path / "model.json").is_file() and stamp.is_file() and load_json(stamp) == made_from
     if not args.model and not fresh:
         with Timer() as t:
             ManifoldModel(progress=True).fit(train).save(model_path)
         timings["manifold_fit_seconds"] = t.seconds
-        save_json(stamp, made_from)  # the model is of this training recording
+        save_json(stamp, made_from)
     return model_path, held, timings
 
 
@@ -94,7 +102,7 @@ def run_bench(args) -> int:
     from lipcap.meshseq import MeshSequence
     from synthesis.evaluate import evaluate_heldout, phone_label_method
     from synthesis.space import load_space
-    from synthesis.synth import Synthesiser
+    from synthesis.synth import METHODS, Synthesiser
     from synthesis.targets import PhoneTargetModel
     from synthesis.viterbi import fixed_length_path, segment_path_numba
 
@@ -181,7 +189,8 @@ def run_bench(args) -> int:
                 (c is None) == (not o) and (c is None or abs(c[1] - d) < 1e-8) for c, d, o in zip(corridor, dense, ok)))
             # held-out evaluation, every method side by side
             with Timer() as t:
-                report = evaluate_heldout(synth, held, extra_methods=[("phones", phone_label_method(synth))])
+                report = evaluate_heldout(synth, held, methods=METHODS + ("linear_x_context",),
+                                          extra_methods=[("phones", phone_label_method(synth))])
             result["evaluation_seconds"] = t.seconds
             # the paper's method exactly as published (no smoothing of the discretisation)
             raw = Synthesiser(smooth_sigma=0.0).fit(space)

@@ -19,7 +19,8 @@ lipcap synth MODEL --phn F -o OUT
 lipcap synth evaluate MODEL HELDOUT_SEQ --json
     Synthesises every held-out sentence from the states at its phone
     mid-points with every method (default, paper, linear_y, spline_y,
-    linear_x, spline_x, posterior, and phones: the default method with
+    linear_x, spline_x, posterior, linear_x_context (the default's target
+    shapes joined by straight lines), and phones: the default method with
     targets chosen from the labels alone) and prints
     one object per method with lve_mm, mean_vertex_error_mm,
     velocity_error_mm_per_frame, y_trajectory_error and per-sentence figures.
@@ -38,7 +39,7 @@ def register(sub) -> None:
     g.add_argument("--text", help="plain text (lexicon + duration model)")
     g.add_argument("--rate", type=float, default=1.0, help="speaking rate for --text (default 1)")
     g.add_argument("-o", "--out", help="output mesh-sequence folder")
-    g.add_argument("--method", default="default", choices=["default", "paper", "linear_y", "spline_y", "linear_x", "spline_x", "posterior"],
+    g.add_argument("--method", default="default", choices=["default", "paper", "linear_y", "spline_y", "linear_x", "spline_x", "posterior", "linear_x_context"],
                    help="synthesis method (default: the project's best; 'paper' is the paper's 3-D method)")
     e = p.add_argument_group("evaluation (lipcap synth evaluate MODEL HELDOUT_SEQ)")
     e.add_argument("--plots", metavar="DIR", help="write Fig. 3-style PNG plots here")

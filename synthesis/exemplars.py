@@ -5,9 +5,11 @@ For two consecutive targets (state ``a`` at frame ``t``, state ``b`` at frame
 one sentence that start near ``a`` and end near ``b`` on the manifold: real
 lip movements between those two targets in that time. Their kernel-weighted
 mean, frame by frame, is a non-parametric estimate of the movement between
-the targets, with the recorded frames' own shapes (``F^x``) and dynamics.
-It is shrunk towards the straight line between the targets' shapes where few
-windows match.
+the targets, with the recorded frames' own dynamics. What is transferred is
+the window's departure from its own chord (the straight line between its
+end frames), added to the straight line between the targets' shapes: the
+trajectory passes through the targets as given and moves between them as
+the recordings do, shrunk towards the line where few windows match.
 
 This is the "trajectory concatenation" end of the paper's spectrum (section 4:
 synthesis "lying between traditional spline-based techniques and trajectory
@@ -81,12 +83,12 @@ class TransitionExemplars:
     bandwidth : float, default 0.7
         Gaussian kernel width, in units of the median distance between
         neighbouring state centres (so it does not depend on the scale of Y).
-    prior_weight : float, default 4.0
-        Weight, in windows, of the straight line between the targets (chosen on
-        held-out seeds 2 and 3 of new sentences, which no test or benchmark uses:
-        lip vertex error 4.4-4.7 % below ``linear_x`` against 3.4-4.3 % with 1): the
-        estimate is ``(m_eff * windows + prior_weight * line) / (m_eff + prior_weight)``
-        with ``m_eff`` the effective number of windows (Kish).
+    prior_weight : float, default 1.0
+        Weight, in windows, of the straight line between the targets: the
+        windows' mean departure from their chord is added to the line with
+        the factor ``m_eff / (m_eff + prior_weight)``, ``m_eff`` the effective
+        number of windows (Kish). (1 and 4 were compared on three held-out
+        seeds of new sentences: 1 was better on all, by 0.6-1 %.)
     max_windows : int, default 64
         Windows averaged per segment (the best weighted).
     dims : int, optional
@@ -107,7 +109,7 @@ class TransitionExemplars:
     centres; windows crossing a sentence boundary are excluded.
     """
 
-    def __init__(self, *, near_frames: int = 800, bandwidth: float = 0.7, prior_weight: float = 4.0, max_windows: int = 64,
+    def __init__(self, *, near_frames: int = 800, bandwidth: float = 0.7, prior_weight: float = 1.0, max_windows: int = 64,
                  dims: int | None = None):
         self.near_frames = near_frames
         self.bandwidth = bandwidth
@@ -200,7 +202,7 @@ class TransitionExemplars:
         return fx, y, m_eff
 
     def trajectory(self, targets, line_x, line_y):
-        """Recorded-window trajectory through all targets, shrunk towards the given lines.
+        """Recorded-window trajectory through all targets: the lines plus the windows' departures.
 
         Parameters
         ----------
@@ -215,31 +217,32 @@ class TransitionExemplars:
         y : ndarray [n_frames, dY] float32
         matched : float
             Fraction of segments with at least one recorded window.
+
+        Notes
+        -----
+        For a segment of ``n`` steps with weighted mean window ``W`` (``m``
+        effective windows), the trajectory is
+        ``line + m / (m + prior_weight) * (W - chord(W))`` with
+        ``chord(W)_t = (1 - t/n) W_0 + (t/n) W_n``: it equals the line at both
+        targets.
         """
         full = np.array(line_x, np.float64)
         fx = full[:, : self.n_x_].copy()
         y = np.array(line_y, np.float64)
-        acc_x = np.zeros_like(fx)
-        acc_y = np.zeros_like(y)
-        cnt = np.zeros(fx.shape[0])
         f, s = targets.frames, targets.states
         hits = 0
         lam = self.prior_weight
         for i in range(f.size - 1):
             a, b = f[i], f[i + 1]
-            sx, sy, m = self.segment(int(s[i]), int(s[i + 1]), int(b - a))
-            lx, ly = fx[a : b + 1], y[a : b + 1]
-            if sx is not None and m > 0:
-                hits += 1
-                sx = (m * sx + lam * lx) / (m + lam)
-                sy = (m * sy + lam * ly) / (m + lam)
-            else:
-                sx, sy = lx, ly
-            acc_x[a : b + 1] += sx
-            acc_y[a : b + 1] += sy
-            cnt[a : b + 1] += 1
-        on = cnt > 0
-        fx[on] = acc_x[on] / cnt[on, None]
-        y[on] = acc_y[on] / cnt[on, None]
+            n = int(b - a)
+            sx, sy, m = self.segment(int(s[i]), int(s[i + 1]), n)
+            if sx is None or not m > 0:
+                continue
+            hits += 1
+            tau = (np.arange(n + 1, dtype=np.float64) / n)[:, None]
+            g = m / (m + lam)
+            # interior frames only: the end frames' departures are zero by construction
+            fx[a + 1 : b] += g * (sx - ((1 - tau) * sx[:1] + tau * sx[-1:]))[1:-1]
+            y[a + 1 : b] += g * (sy - ((1 - tau) * sy[:1] + tau * sy[-1:]))[1:-1]
         full[:, : self.n_x_] = fx  # components past n_x_ (negligible variance) stay on the line
         return full.astype(np.float32), y.astype(np.float32), hits / max(1, f.size - 1)

@@ -12,13 +12,16 @@ Methods (all take the same :class:`Targets`):
     the Delaunay tetrahedralisation of the first three dimensions of Y back to
     ``F^x`` and to the stabilised training frames ``F``.
 ``default``
-    Recorded frames between the targets with their own shapes
-    (:class:`synthesis.exemplars.TransitionExemplars`): for each pair of
-    consecutive targets, the kernel-weighted mean of the training windows of
-    the same length that start near the first target's state and end near
-    the second's, shrunk towards the straight line between the targets'
-    shapes where few windows match. The state path and log-probability
-    reported are the Viterbi path's (as for ``paper``).
+    Targets' shapes from their states *and* phones
+    (:class:`synthesis.context_shapes.ContextShapes`: the training frames near
+    the state spoken in the same phone), joined by the recorded movements
+    between them (:class:`synthesis.exemplars.TransitionExemplars`): for each
+    pair of consecutive targets, the kernel-weighted mean of the training
+    windows of the same length that start near the first target's state and
+    end near the second's, whose departure from its own chord is added to the
+    straight line between the two targets' shapes (shrunk towards the line
+    where few windows match). The state path and log-probability reported are
+    the Viterbi path's (as for ``paper``).
 ``posterior``
     The posterior mean over *all* Markov paths through the targets
     (forward-backward, :func:`synthesis.viterbi.target_posteriors`) instead
@@ -29,7 +32,11 @@ Methods (all take the same :class:`Targets`):
     back by the paper's 3-D inverse map.
 ``linear_x``, ``spline_x``
     Linear / cubic-spline interpolation of the targets' own shapes in X
-    (``F^x``), meshes ``mean + F^x @ components``.
+    (``F^x``, each state's mean), meshes ``mean + F^x @ components``.
+``linear_x_context``
+    Linear interpolation in X of the targets' shapes given state and phone
+    (the ``default`` method's target shapes without its recorded movements:
+    what each half of ``default`` contributes).
 """
 
 from __future__ import annotations
@@ -49,7 +56,7 @@ __all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS", "EXTRA_METHODS"]
 
 METHODS = ("default", "paper", "linear_y", "spline_y", "linear_x", "spline_x")
 #: Further methods, evaluated on request.
-EXTRA_METHODS = ("posterior",)
+EXTRA_METHODS = ("posterior", "linear_x_context")
 
 
 @dataclass
@@ -207,6 +214,21 @@ class Synthesiser:
             self._maps["exemplars"] = TransitionExemplars().fit(self.space_, self.space_.centres)
         return self._maps["exemplars"]
 
+    def context_shapes(self):
+        """The fitted :class:`ContextShapes` (targets' shapes given state and phone), built once."""
+        if "context" not in self._maps:
+            from synthesis.context_shapes import ContextShapes
+
+            self._maps["context"] = ContextShapes().fit(self.space_, self.exemplars(), self.state_x_, self.state_y_)
+        return self._maps["context"]
+
+    def target_shapes(self, targets: Targets, context: bool = True):
+        """``F^x`` and Y of every target: given its state and phone (``context``), else its state's mean."""
+        if context and self.space_.training_phones:
+            x, y, _ = self.context_shapes().shapes(targets)
+            return x, y
+        return self.state_x_[targets.states], self.state_y_[targets.states]
+
     def state_path(self, targets: Targets):
         """The most probable state path through the targets (:func:`chain_path`)."""
         return chain_path(self.markov_, targets.states, targets.frames, targets.n_frames,
@@ -248,8 +270,9 @@ class Synthesiser:
         n = targets.n_frames
         if method == "default":
             path = self.state_path(targets)
-            line_x = interpolate_targets(targets.frames, self.state_x_[targets.states], n)
-            line_y = interpolate_targets(targets.frames, self.state_y_[targets.states], n)
+            tx, ty = self.target_shapes(targets)
+            line_x = interpolate_targets(targets.frames, tx, n)
+            line_y = interpolate_targets(targets.frames, ty, n)
             fx, y, matched = self.exemplars().trajectory(targets, line_x, line_y)
             verts = self.space_.meshes_from_x(fx)
             res = SynthResult(method, verts, y, fx, path.states.astype(np.int32), path.log_probability, path.fallbacks)
@@ -270,6 +293,11 @@ class Synthesiser:
                 fx, verts = self._map_back(y, "simplex", self.default_meshes)
             return SynthResult(method, verts, y.astype(np.float32), fx, path.states.astype(np.int32),
                                path.log_probability, path.fallbacks)
+        if method == "linear_x_context":
+            tx, ty = self.target_shapes(targets)
+            fx = interpolate_targets(targets.frames, tx, n).astype(np.float32)
+            y = interpolate_targets(targets.frames, ty, n).astype(np.float32)
+            return SynthResult(method, self.space_.meshes_from_x(fx), y, fx)
         kind = "linear" if method.startswith("linear") else "spline"
         if method.endswith("_y"):
             y = interpolate_targets(targets.frames, self.state_y_[targets.states], n, kind=kind)

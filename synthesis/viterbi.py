@@ -216,8 +216,10 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
         Length of the output path.
     centres : array [K, d], optional
         State centres in Y; when a target is out of reach in the given number
-        of frames the segment ends at the reachable state nearest (in Y) the
-        target, and the next segment starts there (recorded in ``fallbacks``).
+        of frames the segment runs to the reachable state nearest (in Y) the
+        target, the path then jumps to the target at its frame and the next
+        segment starts from it (recorded in ``fallbacks``; the jump is not a
+        transition of the chain and adds nothing to the log-probability).
         Without centres the nearest state is the most probable reachable one.
     free_ends : bool, default True
         Frames before the first and after the last target follow the most
@@ -280,7 +282,10 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
             fallbacks.append(fb)
         out[tf[i - 1] : tf[i] + 1] = r.states
         logp += r.log_probability
-        cur = int(r.states[-1])
+        # rejoin at the target itself: starting the next segment from the state reached instead
+        # can strand the rest of the utterance in a corner of the graph, target after target
+        cur = int(ts[i])
+        out[tf[i]] = cur
     tail = int(n_frames - 1 - tf[-1])
     if tail > 0:
         if free_ends:

@@ -218,7 +218,7 @@ def test_markov_states_are_a_kmeans_partition_that_survives_save_and_load(fitted
     model, _, _, _ = fitted
     N = model.Y_.shape[0]
     K, d = model.markov_shape(N)
-    assert K == max(30, N // 14) and d == 4
+    assert K == max(30, N // 7) and d == 4
     assert model.markov_centers_.shape == (K, d)
     # every frame is in the state of its nearest centre (the K-means rule), by brute force
     ref = cdist(model.Y_[:, :d].astype(np.float64), model.markov_centers_).argmin(axis=1)

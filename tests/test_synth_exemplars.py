@@ -59,3 +59,21 @@ def test_compiled_segment_equals_the_numpy_reference():
         np.testing.assert_allclose(f1, f2, atol=1e-5)
         np.testing.assert_allclose(y1, y2, atol=1e-5)
         assert m1 == np.float64(m2) or abs(m1 - m2) < 1e-6
+
+
+def test_trajectory_passes_through_the_targets_and_carries_the_recorded_bulge():
+    space, x, labels = _periodic_space()
+    ex = TransitionExemplars().fit(space, space.centres)
+    tg = Targets(frames=[0, 10, 20], states=[labels[0], labels[10], labels[20]], labels=["a", "b", "c"], n_frames=21)
+    # lines between target shapes that are *not* the windows' end frames (offset by 0.4)
+    ends = np.stack([x[0], x[10], x[20]]) + 0.4
+    lx = np.stack([np.interp(np.arange(21), [0, 10, 20], ends[:, j]) for j in range(3)], axis=1)
+    ly = np.zeros((21, 3))
+    fx, y, matched = ex.trajectory(tg, lx, ly)
+    assert matched == 1.0
+    np.testing.assert_allclose(fx[[0, 10, 20]], ends, atol=1e-6)  # exactly through the given targets
+    # between them: the recorded loop's departure from its chord, shrunk by m / (m + 1)
+    _, _, m = ex.segment(int(labels[0]), int(labels[10]), 10)
+    chord = np.linspace(x[0], x[10], 11)
+    want = lx[:11] + m / (m + 1.0) * (x[:11] - chord)
+    np.testing.assert_allclose(fx[:11], want, atol=0.12)

@@ -16,8 +16,7 @@ manifold_model = pytest.importorskip("manifold.model")
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
-    from synthesis.evaluate import evaluate_heldout
+def fitted(tmp_path_factory):
     from synthesis.space import load_space
     from synthesis.synth import Synthesiser
 
@@ -27,24 +26,55 @@ def report(tmp_path_factory):
     train = speech.generate(d / "train", seconds=480, seed=0, n_vertices=600, progress=False, subset="train")
     held = speech.generate(d / "held", seconds=60, seed=1, n_vertices=600, progress=False, subset="heldout")
     manifold_model.ManifoldModel(n_components=12, n_states=100, landmarks=1500).fit(train).save(d / "model")
-    synth = Synthesiser().fit(load_space(d / "model"))
-    return evaluate_heldout(synth, MeshSequence(held), progress=False)
+    return Synthesiser().fit(load_space(d / "model")), MeshSequence(held)
+
+
+@pytest.fixture(scope="module")
+def report(fitted):
+    from synthesis.evaluate import evaluate_heldout
+
+    synth, held = fitted
+    return evaluate_heldout(synth, held, methods=("default", "paper", "linear_y", "spline_y", "linear_x", "spline_x",
+                                                  "linear_x_context"), progress=False)
+
+
+def test_target_shapes_given_the_phone_are_closer_to_the_recording_than_the_states_means(fitted):
+    from synthesis.targets import midpoint_targets
+
+    synth, held = fitted
+    space = synth.space_
+    lips = held.group("lips")
+    err = {"context": [], "state": []}
+    for s in held.sentences:
+        raw = np.asarray(held.vertices[s.slice], np.float32)
+        truth = np.asarray(space.stabilise(raw), np.float64)
+        tg = midpoint_targets(space, space.transform(raw, [slice(0, s.frames)]), held.phones(s.id), fps=held.fps)
+        for name, x in (("context", synth.target_shapes(tg)[0]), ("state", synth.state_x_[tg.states])):
+            m = space.meshes_from_x(x).astype(np.float64)
+            err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
+    c, st = (float(np.concatenate(err[k]).mean()) for k in ("context", "state"))
+    print(f"lip vertex error at the targets: given the phone {c:.4f} mm, the state's mean {st:.4f} mm")
+    # measured: 0.862 against 1.004 mm (14 %); asserted: 8 %
+    assert c < 0.92 * st
 
 
 def test_default_beats_linear_x_on_lip_vertex_error_on_generator_sentences(report):
     d, lx = report["default"]["lve_mm"], report["linear_x"]["lve_mm"]
-    print(f"default {d:.4f} mm, linear_x {lx:.4f} mm")
-    # measured on new sentences: default 0.894 mm, linear_x 0.928 mm (margin 3.7 %; 4.4 % and 4.7 %
-    # with held-out seeds 2 and 3; 7 % when the held-out sentences were also spoken in training);
-    # asserted: 1 %
-    assert d < 0.99 * lx
+    lc = report["linear_x_context"]["lve_mm"]
+    print(f"default {d:.4f} mm, linear_x {lx:.4f} mm, linear_x_context {lc:.4f} mm")
+    # measured on new sentences: default 0.781 mm, linear_x 0.929 mm (margin 16 %; 14.5 % and 14.2 %
+    # with held-out seeds 2 and 3); asserted: 10 %
+    assert d < 0.90 * lx
+    # both halves count: the target shapes given the phone, and the recorded movements between them
+    assert d < 0.98 * lc < 0.95 * lx
 
 
 def test_default_beats_linear_y_on_y_trajectory_error_on_generator_sentences(report):
     d, ly = report["default"]["y_trajectory_error"], report["linear_y"]["y_trajectory_error"]
     print(f"default {d:.4f}, linear_y {ly:.4f}")
-    # measured on new sentences: default 2.69, linear_y 3.06 (margin 12 %); asserted: 10 %
-    assert d < 0.90 * ly
+    # measured on new sentences: default 2.49, linear_y 2.88 (margin 13 %; 9.7 % and 11.8 % with
+    # held-out seeds 2 and 3); asserted: 8 %
+    assert d < 0.92 * ly
 
 
 def test_every_method_is_finite_and_lip_errors_are_millimetre_scale(report):
@@ -56,7 +86,6 @@ def test_every_method_is_finite_and_lip_errors_are_millimetre_scale(report):
 def test_paper_beats_linear_y_on_y_trajectory_error_on_generator_sentences(report):
     p, ly = report["paper"]["y_trajectory_error"], report["linear_y"]["y_trajectory_error"]
     print(f"paper {p:.4f}, linear_y {ly:.4f}")
-    # measured on new sentences: paper 3.03, linear_y 3.06 (margin 1 %; with held-out seed 2 the
-    # paper's method loses, 3.14 against 3.09, and as published, unsmoothed, it loses on both);
-    # asserted: it beats, on this seed
-    assert p < ly
+    # measured on new sentences: paper 2.72, linear_y 2.88 (margin 5.5 %; 2.1 % and 2.8 % with
+    # held-out seeds 2 and 3); asserted: 2 %
+    assert p < 0.98 * ly

@@ -128,7 +128,12 @@ def test_unreachable_target_falls_back_to_nearest_reachable_state(backend):
     centres = np.arange(5.0)[:, None]
     r = chain_path(m, [0, 4], [0, 2], 3, centres=centres, backend=backend)
     assert r.fallbacks and r.fallbacks[0]["target"] == 4 and r.fallbacks[0]["reached"] == 2
-    np.testing.assert_array_equal(r.states, [0, 1, 2])
+    # the segment runs to the nearest reachable state (2), the path is at the target on its frame
+    np.testing.assert_array_equal(r.states, [0, 1, 4])
+    # and the next segment starts from the target, not from where the fallback got to
+    r = chain_path(m, [0, 4, 4], [0, 2, 4], 5, centres=centres, backend=backend)
+    assert len(r.fallbacks) == 1
+    np.testing.assert_array_equal(r.states, [0, 1, 4, 4, 4])
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

@@ -1,0 +1,53 @@
+"""Targets' shapes given their state and phone (synthesis.context_shapes)."""
+
+import numpy as np
+
+from lipcap.phones import Phone
+from synthesis.context_shapes import ContextShapes, frame_phone_codes
+from synthesis.exemplars import TransitionExemplars
+from synthesis.space import SynthesisSpace
+from synthesis.synth import Targets
+
+
+def _space(rng, n_sent=20, n=60):
+    """One state, two phones: the frames of /uw/ are rounded (x1 = +1), those of /iy/ spread (x1 = -1)."""
+    N = n_sent * n
+    Y = rng.normal(scale=0.01, size=(N, 2))
+    Fx = np.zeros((N, 2))
+    phones = []
+    for s in range(n_sent):
+        ph = [Phone(0.0, 0.5, "uw"), Phone(0.5, 1.0, "iy")]  # 30 frames each at 60 fps
+        phones.append((s * n, ph))
+        Fx[s * n : s * n + 30, 1] = 1.0
+        Fx[s * n + 30 : (s + 1) * n, 1] = -1.0
+    Fx[:, 0] = rng.normal(scale=0.05, size=N)
+    space = SynthesisSpace(Y=Y, Fx=Fx, labels=np.zeros(N, int), frame_sentence=np.repeat(np.arange(n_sent), n),
+                           mean=np.zeros(6), components=np.eye(2, 6), faces=np.zeros((0, 3), int), groups={},
+                           training_phones=phones)
+    return space
+
+
+def test_frame_phone_codes_follow_the_phone_times():
+    codes, names = frame_phone_codes([(0, [Phone(0.0, 0.5, "uw"), Phone(0.5, 1.0, "ix")]), (60, [Phone(0.0, 0.2, "h#")])], 80, 60.0)
+    assert names == ["uw", "ih", "sil"]  # folded to the 39 classes (ix -> ih, h# -> sil)
+    assert (codes[:30] == 0).all() and (codes[30:60] == 1).all() and (codes[60:72] == 2).all() and (codes[72:] == -1).all()
+
+
+def test_the_phone_picks_its_own_frames_out_of_a_shared_state():
+    rng = np.random.default_rng(0)
+    space = _space(rng)
+    ex = TransitionExemplars().fit(space, space.centres)
+    state_x = space.state_means(space.Fx)
+    assert abs(state_x[0, 1]) < 1e-9  # the state's mean is neither rounded nor spread
+    cs = ContextShapes().fit(space, ex, state_x, space.state_means(space.Y))
+    tg = Targets(frames=[0, 5, 9, 12], states=[0, 0, 0, 0], labels=["uw", "iy", "zh", None], n_frames=13)
+    x, y, matched = cs.shapes(tg)
+    # 64 frames of the phone, equal weights: (64 * (+-1) + 1 * 0) / 65
+    np.testing.assert_allclose(x[:2, 1], [64 / 65, -64 / 65], atol=0.02)
+    # a phone never spoken there, and a target without a phone: the state's mean
+    np.testing.assert_allclose(x[2:], state_x[[0, 0]], atol=1e-12)
+    assert matched == 0.5
+    # targets without labels at all keep their states' means
+    x2, _, m2 = cs.shapes(Targets(frames=[0], states=[0], labels=[], n_frames=1))
+    np.testing.assert_allclose(x2, state_x[[0]])
+    assert m2 == 0.0
