@@ -82,8 +82,11 @@ class ContextShapes:
     sets as :class:`~synthesis.exemplars.TransitionExemplars`, about 800
     frames) labelled with ``p``; each gets the weight
     ``exp(-|Y_j - c_s|^2 / h^2)`` (``c`` the state centres, ``h`` the
-    exemplars' kernel width). A target without a phone label, or a phone
-    with no candidate frame, keeps its state's mean. The estimate depends on
+    exemplars' kernel width). In Y the estimate keeps the state's mean in
+    the dimensions the states are cells of (there the phone's frames lie
+    off-centre: on new sentences the Y error of ``default`` was 9 % higher
+    with them) and takes the phone's in the others. A target without a phone
+    label, or a phone with no candidate frame, keeps its state's mean. The estimate depends on
     ``(s, p)`` only and is cached.
     """
 
@@ -128,6 +131,10 @@ class ContextShapes:
         lam = self.prior_weight
         x = (m * (w @ self.Fx_[cand].astype(np.float64)) + lam * self.state_x_[s]) / (m + lam)
         y = (m * (w @ self.Y_[cand].astype(np.float64)) + lam * self.state_y_[s]) / (m + lam)
+        # the state pins the dimensions it is a cell of: there its own mean is the better estimate
+        # (the phone's frames lie off-centre in the cell; held-out Y error 9 % lower)
+        d = ex.dims_
+        y[:d] = self.state_y_[s, :d]
         return x, y, m
 
     def shapes(self, targets):

@@ -47,6 +47,8 @@ def test_the_phone_picks_its_own_frames_out_of_a_shared_state():
     # a phone never spoken there, and a target without a phone: the state's mean
     np.testing.assert_allclose(x[2:], state_x[[0, 0]], atol=1e-12)
     assert matched == 0.5
+    # in Y the state's own dimensions keep the state's mean (all of them here)
+    np.testing.assert_allclose(y, space.state_means(space.Y)[[0, 0, 0, 0]], atol=1e-12)
     # targets without labels at all keep their states' means
     x2, _, m2 = cs.shapes(Targets(frames=[0], states=[0], labels=[], n_frames=1))
     np.testing.assert_allclose(x2, state_x[[0]])

@@ -72,9 +72,9 @@ def test_default_beats_linear_x_on_lip_vertex_error_on_generator_sentences(repor
 def test_default_beats_linear_y_on_y_trajectory_error_on_generator_sentences(report):
     d, ly = report["default"]["y_trajectory_error"], report["linear_y"]["y_trajectory_error"]
     print(f"default {d:.4f}, linear_y {ly:.4f}")
-    # measured on new sentences: default 2.49, linear_y 2.88 (margin 13 %; 9.7 % and 11.8 % with
-    # held-out seeds 2 and 3); asserted: 8 %
-    assert d < 0.92 * ly
+    # measured on new sentences: default 2.30, linear_y 2.88 (margin 20 %; 18 % and 20 % with
+    # held-out seeds 2 and 3); asserted: 12 %
+    assert d < 0.88 * ly
 
 
 def test_every_method_is_finite_and_lip_errors_are_millimetre_scale(report):
