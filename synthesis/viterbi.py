@@ -16,7 +16,7 @@ import numpy as np
 
 from lipcap.errors import LipcapError
 
-__all__ = ["fixed_length_path", "chain_path", "target_posteriors", "segment_path_numba", "PathResult", "forward_numpy", "forward_numba"]
+__all__ = ["fixed_length_path", "chain_path", "target_posteriors", "segment_path_numba", "fallback_path_numba", "PathResult", "forward_numpy", "forward_numba"]
 
 NEG_INF = -np.inf
 
@@ -272,6 +272,15 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
                 logp += fast[1]
                 cur = int(ts[i])
                 continue
+            if centres is not None and n > 0:
+                C = np.asarray(centres)
+                st, lp, e = fallback_path_numba(model, cur, n, np.linalg.norm(C - C[int(ts[i])], axis=1))
+                fallbacks.append({"target": int(ts[i]), "steps": n, "reached": e, "segment": i - 1})
+                out[tf[i - 1] : tf[i] + 1] = st
+                logp += lp
+                cur = int(ts[i])
+                out[tf[i]] = cur
+                continue
         cost = None
         if centres is not None:
             C = np.asarray(centres)
@@ -366,14 +375,19 @@ def _get_segment_kernel():
         @numba.njit(cache=True, nogil=True)
         def segment(optr, odst, ologp, iptr, isrc, a, b, n):  # pragma: no cover - compiled
             K = optr.size - 1
-            # steps from each state to b (breadth-first over incoming edges, up to n)
+            # steps from each state to b (breadth-first over incoming edges), only up to h = n // 2:
+            # the forward pass prunes with it in its second half, where at most h steps are left;
+            # in its first half it only holds states reachable from a in fewer than n - h steps.
+            # Two balls of radius n/2 instead of one of radius n (the same path: a state pruned
+            # cannot reach b, so it is never a predecessor on the best path)
+            h = n // 2
             dist = np.full(K, n + 1, np.int64)
             dist[b] = 0
             front = np.empty(K, np.int64)
             nxt = np.empty(K, np.int64)
             front[0] = b
             nf = 1
-            for level in range(1, n + 1):
+            for level in range(1, h + 1):
                 nn = 0
                 for f in range(nf):
                     k = front[f]
@@ -388,8 +402,6 @@ def _get_segment_kernel():
                 if nf == 0:
                     break
             path = np.empty(n + 1, np.int64)
-            if dist[a] > n:
-                return path, -np.inf, False
             # forward pass over the states that can still reach b in the steps left
             delta = np.full((n + 1, K), -np.inf)
             psi = np.empty((n + 1, K), np.int64)
@@ -406,7 +418,7 @@ def _get_segment_kernel():
                     dj = delta[t - 1, j]
                     for e in range(optr[j], optr[j + 1]):
                         k = odst[e]
-                        if dist[k] > rem:
+                        if rem <= h and dist[k] > rem:
                             continue
                         v = dj + ologp[e]
                         if v > delta[t, k]:  # strict: the lowest-numbered predecessor wins ties
@@ -417,6 +429,8 @@ def _get_segment_kernel():
                             psi[t, k] = j
                 active[:nn] = np.sort(new[:nn])
                 na = nn
+                if na == 0:
+                    return path, -np.inf, False
             if not np.isfinite(delta[n, b]):
                 return path, -np.inf, False
             path[n] = b
@@ -428,13 +442,82 @@ def _get_segment_kernel():
     return _segment_kernel
 
 
+_reach_kernel = None
+
+
+def _get_reach_kernel():
+    global _reach_kernel
+    if _reach_kernel is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def reach(optr, odst, ologp, a, n):  # pragma: no cover - compiled
+            K = optr.size - 1
+            delta = np.full((n + 1, K), -np.inf)
+            psi = np.zeros((n + 1, K), np.int64)
+            delta[0, a] = 0.0
+            active = np.empty(K, np.int64)
+            new = np.empty(K, np.int64)
+            active[0] = a
+            na = 1
+            for t in range(1, n + 1):
+                nn = 0
+                for q in range(na):
+                    j = active[q]
+                    dj = delta[t - 1, j]
+                    for e in range(optr[j], optr[j + 1]):
+                        k = odst[e]
+                        v = dj + ologp[e]
+                        if v > delta[t, k]:
+                            if delta[t, k] == -np.inf:
+                                new[nn] = k
+                                nn += 1
+                            delta[t, k] = v
+                            psi[t, k] = j
+                active[:nn] = np.sort(new[:nn])
+                na = nn
+            return delta[n], psi
+
+        _reach_kernel = reach
+    return _reach_kernel
+
+
+def fallback_path_numba(model, a, n, end_cost):
+    """Best ``n``-step path from ``a`` to the reachable state of least ``end_cost`` (ties: most probable).
+
+    The fallback of :func:`chain_path` when a target is out of reach: the
+    same choice as :func:`fixed_length_path` with ``end_cost``, over the
+    states reachable from ``a`` only (a compiled forward pass over the
+    growing reachable set rather than the whole graph at every step).
+
+    Returns
+    -------
+    states : ndarray [n + 1] int64
+    log_probability : float
+    reached : int
+    """
+    optr, odst, ologp = model.outgoing
+    last, psi = _get_reach_kernel()(optr, odst, ologp, int(a), int(n))
+    cost = np.asarray(end_cost, np.float64)
+    score = np.where(np.isfinite(last), -cost * 1e6 + last, -np.inf)
+    e = int(np.argmax(score))
+    if not np.isfinite(score[e]):
+        raise LipcapError(f"no path of {n} steps leaves state {a}")
+    path = np.empty(int(n) + 1, np.int64)
+    path[-1] = e
+    for t in range(int(n), 0, -1):
+        path[t - 1] = psi[t, path[t]]
+    return path, float(last[e]), e
+
+
 def segment_path_numba(model, a, b, n):
     """One fixed-length segment ``a -> b`` in ``n`` steps, forward and backtrace compiled.
 
-    Only states that are reachable from ``a`` and can still reach ``b`` in
-    the steps left are visited (a breadth-first search from ``b`` over the
-    incoming edges bounds them), so a segment costs the edges of that
-    corridor rather than of the whole graph.
+    Only states that are reachable from ``a`` and, in the second half of the
+    segment, can still reach ``b`` in the steps left are visited (a
+    breadth-first search from ``b`` over the incoming edges, ``n // 2`` steps
+    deep, bounds them), so a segment costs the edges of that corridor rather
+    than of the whole graph.
 
     Returns ``(states, log_probability)`` or ``None`` when ``b`` is out of
     reach (the caller then takes the documented fallback). Same result as

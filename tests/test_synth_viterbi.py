@@ -171,3 +171,25 @@ def test_corridor_segment_kernel_equals_full_forward_pass_on_a_large_sparse_grap
         np.testing.assert_array_equal(fast[0], ref.states)
         assert fast[1] == pytest.approx(ref.log_probability, abs=1e-9)
     assert checked >= 20
+
+
+def test_compiled_fallback_equals_the_whole_graph_fallback():
+    from synthesis.viterbi import fallback_path_numba
+
+    m, labels, _ = _random_model(300, 3000, 11, smoothing=0.0)
+    rng = np.random.default_rng(3)
+    centres = rng.normal(size=(300, 3))
+    checked = 0
+    for _ in range(200):
+        a, b = (int(x) for x in rng.integers(0, 300, 2))
+        n = int(rng.integers(1, 4))
+        cost = np.linalg.norm(centres - centres[b], axis=1)
+        ref = fixed_length_path(m, a, b, n, backend="numpy", end_cost=cost)
+        if not ref.fallbacks:
+            continue
+        checked += 1
+        states, lp, reached = fallback_path_numba(m, a, n, cost)
+        assert reached == ref.fallbacks[0]["reached"] and states[0] == a and states.size == n + 1
+        assert lp == pytest.approx(ref.log_probability, abs=1e-9)
+        assert m.log_probability(states) == pytest.approx(lp, abs=1e-9)
+    assert checked >= 20
