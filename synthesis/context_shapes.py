@@ -21,21 +21,32 @@ from functools import lru_cache
 
 import numpy as np
 
+from lipcap.errors import LipcapError
 from lipcap.phones import fold39
 
 __all__ = ["ContextShapes", "frame_phone_codes", "phone_key"]
 
 
-def phone_key(label) -> str | None:
-    """The class a phone label is matched on: its 39-class fold (the label itself when unfoldable)."""
+def phone_key(label, *, fold: bool = False) -> str | None:
+    """The key a phone label is matched on: the label itself, or (``fold``) its 39-class fold.
+
+    Labels outside the TIMIT set (e.g. ``"sil"``, ARPAbet with stress) are
+    matched as they are, lower-cased; ``None`` stays ``None``.
+    """
     if label is None:
         return None
-    f = fold39(str(label))
-    return f if f is not None else str(label)
+    lab = str(label)
+    if not fold:
+        return lab.lower()
+    try:
+        f = fold39(lab)
+    except LipcapError:
+        return lab.lower()
+    return f if f is not None else lab.lower()
 
 
-def frame_phone_codes(training_phones, n_frames: int, fps: float):
-    """Per training frame, a code of the (folded) phone spoken at it.
+def frame_phone_codes(training_phones, n_frames: int, fps: float, *, fold: bool = False, frame_sentence=None):
+    """Per training frame, a code of the phone spoken at it.
 
     Parameters
     ----------
@@ -44,6 +55,11 @@ def frame_phone_codes(training_phones, n_frames: int, fps: float):
         the sentence's start).
     n_frames : int
     fps : float
+    fold : bool, keyword-only
+        Code the 39-class folds of the labels (:func:`phone_key`).
+    frame_sentence : array [n_frames] int, keyword-only, optional
+        Sentence of every frame: a phone is cut at its sentence's last frame
+        (labels running past the frames never label the next sentence).
 
     Returns
     -------
@@ -53,13 +69,18 @@ def frame_phone_codes(training_phones, n_frames: int, fps: float):
     """
     codes = np.full(int(n_frames), -1, np.int32)
     names: dict[str, int] = {}
+    fs = None if frame_sentence is None else np.asarray(frame_sentence)
     for start, phones in training_phones:
+        stop = int(n_frames)
+        if fs is not None and 0 <= start < n_frames:
+            nxt = np.flatnonzero(fs[start:] != fs[start])
+            stop = int(start + nxt[0]) if nxt.size else int(n_frames)
         for p in phones:
-            key = phone_key(p.label)
+            key = phone_key(p.label, fold=fold)
             c = names.setdefault(key, len(names))
             a = int(start + round(p.start * fps))
             b = int(start + round(p.end * fps))
-            codes[max(a, 0) : min(b, n_frames)] = c
+            codes[max(a, 0) : min(b, stop)] = c
     return codes, list(names)
 
 
@@ -80,7 +101,12 @@ class ContextShapes:
     The candidate frames of a target in state ``s`` spoken in phone ``p``
     are the training frames of the states nearest ``s`` (the same candidate
     sets as :class:`~synthesis.exemplars.TransitionExemplars`, about 800
-    frames) labelled with ``p``; each gets the weight
+    frames) labelled with ``p`` itself, or, when there are none, with a
+    phone of ``p``'s 39-class fold. (The fold alone merges the stop closures
+    with silence: a bilabial closure, lips shut, would be averaged with
+    silence and the other closures; with the labels themselves first the
+    error at /bcl, pcl/ targets of new sentences fell from 0.98-1.20 to
+    0.56-0.57 mm.) Each gets the weight
     ``exp(-|Y_j - c_s|^2 / h^2)`` (``c`` the state centres, ``h`` the
     exemplars' kernel width). In Y the estimate keeps the state's mean in
     the dimensions the states are cells of (there the phone's frames lie
@@ -105,8 +131,12 @@ class ContextShapes:
         state_x, state_y : array [K, k], [K, dY]
             Each state's mean ``F^x`` and Y (the prior).
         """
-        self.codes_, names = frame_phone_codes(space.training_phones, space.n_frames, space.fps)
-        self.names_ = {n: i for i, n in enumerate(names)}
+        self.codes_, self.folded_codes_, self.names_ = [], [], []
+        for fold in (False, True):
+            codes, names = frame_phone_codes(space.training_phones, space.n_frames, space.fps, fold=fold,
+                                             frame_sentence=space.frame_sentence)
+            self.codes_.append(codes)
+            self.names_.append({n: i for i, n in enumerate(names)})
         self.exemplars_ = exemplars
         self.state_x_ = np.asarray(state_x, np.float64)
         self.state_y_ = np.asarray(state_y, np.float64)
@@ -115,11 +145,17 @@ class ContextShapes:
         self._shape = lru_cache(maxsize=65536)(self._estimate)
         return self
 
-    def _estimate(self, s: int, code: int):
+    def _estimate(self, s: int, label: str):
         ex = self.exemplars_
         cand = ex.candidates_[s]
-        cand = cand[self.codes_[cand] == code]
-        if cand.size == 0:
+        for level, fold in enumerate((False, True)):  # the label itself, then its 39-class fold
+            code = self.names_[level].get(phone_key(label, fold=fold), -1)
+            if code >= 0:
+                sel = cand[self.codes_[level][cand] == code]
+                if sel.size:
+                    cand = sel
+                    break
+        else:
             return self.state_x_[s], self.state_y_[s], 0.0
         d2 = ((ex.Y3_[cand] - ex.centres_[s]) ** 2).sum(axis=1)
         if cand.size > self.max_frames:
@@ -158,11 +194,10 @@ class ContextShapes:
             labels = [None] * targets.states.size
         xs, ys, hits = [], [], 0
         for s, lab in zip(targets.states, labels):
-            code = self.names_.get(phone_key(lab), -1) if lab is not None else -1
-            if code < 0:
+            if lab is None:
                 x, y, m = self.state_x_[s], self.state_y_[s], 0.0
             else:
-                x, y, m = self._shape(int(s), int(code))
+                x, y, m = self._shape(int(s), str(lab))
             hits += m > 0
             xs.append(x)
             ys.append(y)

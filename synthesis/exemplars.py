@@ -88,7 +88,7 @@ class TransitionExemplars:
         windows' mean departure from their chord is added to the line with
         the factor ``m_eff / (m_eff + prior_weight)``, ``m_eff`` the effective
         number of windows (Kish). (1 and 4 were compared on three held-out
-        seeds of new sentences: 1 was better on all, by 0.6-1 %.)
+        seeds of new sentences: 1 was better on all, by 0.7-1 %.)
     max_windows : int, default 64
         Windows averaged per segment (the best weighted).
     dims : int, optional

@@ -70,7 +70,11 @@ class Targets:
     states : ndarray [m] int
         The state each target must be in.
     labels : list of str
-        The phone of each target (for plots and reports).
+        The phone of each target: the ``default`` method takes each target's
+        shape from the training frames of its state spoken in that phone
+        (:class:`synthesis.context_shapes.ContextShapes`); plots and reports
+        show them. An empty list (or ``None`` entries): no phone, the states'
+        mean shapes.
     n_frames : int
         Length of the utterance in frames.
     """

@@ -218,8 +218,10 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
         State centres in Y; when a target is out of reach in the given number
         of frames the segment runs to the reachable state nearest (in Y) the
         target, the path then jumps to the target at its frame and the next
-        segment starts from it (recorded in ``fallbacks``; the jump is not a
-        transition of the chain and adds nothing to the log-probability).
+        segment starts from it (recorded in ``fallbacks``, whose ``reached``
+        is the state the segment got to; the jump into the target is not a
+        transition of the chain and the log-probability leaves it out: it is
+        that of the path's other transitions).
         Without centres the nearest state is the most probable reachable one.
     free_ends : bool, default True
         Frames before the first and after the last target follow the most
@@ -277,7 +279,7 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
                 st, lp, e = fallback_path_numba(model, cur, n, np.linalg.norm(C - C[int(ts[i])], axis=1))
                 fallbacks.append({"target": int(ts[i]), "steps": n, "reached": e, "segment": i - 1})
                 out[tf[i - 1] : tf[i] + 1] = st
-                logp += lp
+                logp += model.log_probability(st[:-1])  # the path jumps from st[-2] to the target
                 cur = int(ts[i])
                 out[tf[i]] = cur
                 continue
@@ -290,7 +292,7 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
             fb["segment"] = i - 1
             fallbacks.append(fb)
         out[tf[i - 1] : tf[i] + 1] = r.states
-        logp += r.log_probability
+        logp += model.log_probability(r.states[:-1]) if r.fallbacks else r.log_probability
         # rejoin at the target itself: starting the next segment from the state reached instead
         # can strand the rest of the utterance in a corner of the graph, target after target
         cur = int(ts[i])

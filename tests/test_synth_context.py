@@ -27,10 +27,32 @@ def _space(rng, n_sent=20, n=60):
     return space
 
 
-def test_frame_phone_codes_follow_the_phone_times():
-    codes, names = frame_phone_codes([(0, [Phone(0.0, 0.5, "uw"), Phone(0.5, 1.0, "ix")]), (60, [Phone(0.0, 0.2, "h#")])], 80, 60.0)
-    assert names == ["uw", "ih", "sil"]  # folded to the 39 classes (ix -> ih, h# -> sil)
+def test_frame_phone_codes_follow_the_phone_times_and_stop_at_the_sentence():
+    tp = [(0, [Phone(0.0, 0.5, "uw"), Phone(0.5, 1.0, "ix")]), (60, [Phone(0.0, 0.2, "h#")])]
+    codes, names = frame_phone_codes(tp, 80, 60.0)
+    assert names == ["uw", "ix", "h#"]
     assert (codes[:30] == 0).all() and (codes[30:60] == 1).all() and (codes[60:72] == 2).all() and (codes[72:] == -1).all()
+    codes, names = frame_phone_codes(tp, 80, 60.0, fold=True)
+    assert names == ["uw", "ih", "sil"]  # the 39 classes (ix -> ih, h# -> sil)
+    # labels running past their sentence's 50 frames do not label the next sentence
+    fs = np.r_[np.zeros(50, int), np.ones(30, int)]
+    codes, _ = frame_phone_codes(tp[:1], 80, 60.0, frame_sentence=fs)
+    assert (codes[30:50] == 1).all() and (codes[50:] == -1).all()
+
+
+def test_the_label_itself_comes_first_then_its_fold():
+    rng = np.random.default_rng(1)
+    space = _space(rng)
+    # a closure (pcl) spoken at the /uw/ frames of half the sentences: pcl and uw are both in
+    # the state, and "bcl" (never spoken) folds with pcl to "sil"
+    space.training_phones = [(st, [Phone(0.0, 0.5, "pcl" if i % 2 else "uw"), ph[1]]) for i, (st, ph) in
+                             enumerate(space.training_phones)]
+    ex = TransitionExemplars().fit(space, space.centres)
+    cs = ContextShapes().fit(space, ex, space.state_means(space.Fx), space.state_means(space.Y))
+    x, _, matched = cs.shapes(Targets(frames=[0, 1, 2], states=[0, 0, 0], labels=["pcl", "bcl", "sil"], n_frames=3))
+    assert matched == 1.0
+    # pcl's own frames; bcl by its fold; "sil" (not a TIMIT symbol: no error) as the fold class it names
+    np.testing.assert_allclose(x[:, 1], [64 / 65] * 3, atol=0.02)
 
 
 def test_the_phone_picks_its_own_frames_out_of_a_shared_state():

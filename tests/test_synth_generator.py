@@ -54,18 +54,19 @@ def test_target_shapes_given_the_phone_are_closer_to_the_recording_than_the_stat
             err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
     c, st = (float(np.concatenate(err[k]).mean()) for k in ("context", "state"))
     print(f"lip vertex error at the targets: given the phone {c:.4f} mm, the state's mean {st:.4f} mm")
-    # measured: 0.862 against 1.004 mm (14 %); asserted: 8 %
-    assert c < 0.92 * st
+    # measured: 0.800 against 1.004 mm (20 %); asserted: 10 %
+    assert c < 0.90 * st
 
 
 def test_default_beats_linear_x_on_lip_vertex_error_on_generator_sentences(report):
     d, lx = report["default"]["lve_mm"], report["linear_x"]["lve_mm"]
     lc = report["linear_x_context"]["lve_mm"]
     print(f"default {d:.4f} mm, linear_x {lx:.4f} mm, linear_x_context {lc:.4f} mm")
-    # measured on new sentences: default 0.781 mm, linear_x 0.929 mm (margin 16 %; 14.5 % and 14.2 %
-    # with held-out seeds 2 and 3); asserted: 10 %
-    assert d < 0.90 * lx
-    # both halves count: the target shapes given the phone, and the recorded movements between them
+    # measured on new sentences: default 0.732 mm, linear_x 0.929 mm (margin 21 %; 18 %, 18 % and 21 %
+    # with held-out seeds 2, 3 and 4); asserted: 12 %
+    assert d < 0.88 * lx
+    # both halves count: the target shapes given the phone (linear_x_context 0.755 mm), and the
+    # recorded movements between them (3 % more); asserted: 2 % and 5 %
     assert d < 0.98 * lc < 0.95 * lx
 
 

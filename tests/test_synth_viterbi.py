@@ -134,6 +134,9 @@ def test_unreachable_target_falls_back_to_nearest_reachable_state(backend):
     r = chain_path(m, [0, 4, 4], [0, 2, 4], 5, centres=centres, backend=backend)
     assert len(r.fallbacks) == 1
     np.testing.assert_array_equal(r.states, [0, 1, 4, 4, 4])
+    # the log-probability is that of the path's transitions other than the jump 1 -> 4
+    want = m.log_probability([0, 1]) + m.log_probability([4, 4, 4])
+    assert r.log_probability == pytest.approx(want, abs=1e-12)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
