@@ -77,12 +77,19 @@ class Targets:
         mean shapes.
     n_frames : int
         Length of the utterance in frames.
+    x, y : ndarray [m, k], [m, dY], optional
+        Each target's shape (``F^x``) and point in Y where the target's maker
+        estimated them (:class:`synthesis.targets.PhoneTargetModel`: the
+        mean over the training instances of the phone in its context);
+        ``default`` uses them instead of its own estimate from state and phone.
     """
 
     frames: np.ndarray
     states: np.ndarray
     labels: list
     n_frames: int
+    x: np.ndarray | None = None
+    y: np.ndarray | None = None
 
     def __post_init__(self):
         self.frames = np.asarray(self.frames, np.int64).ravel()
@@ -95,6 +102,13 @@ class Targets:
             raise LipcapError("targets: target frames must be strictly increasing")
         if self.frames[0] < 0 or self.frames[-1] >= self.n_frames:
             raise LipcapError(f"targets: frames {self.frames[0]}..{self.frames[-1]} outside the utterance's {self.n_frames} frames")
+        for name in ("x", "y"):
+            v = getattr(self, name)
+            if v is not None:
+                v = np.asarray(v, np.float64)
+                if v.ndim != 2 or v.shape[0] != self.frames.size:
+                    raise LipcapError(f"targets: {name} needs one row per target ({self.frames.size}), got shape {v.shape}")
+                setattr(self, name, v)
 
 
 @dataclass
@@ -227,7 +241,13 @@ class Synthesiser:
         return self._maps["context"]
 
     def target_shapes(self, targets: Targets, context: bool = True):
-        """``F^x`` and Y of every target: given its state and phone (``context``), else its state's mean."""
+        """``F^x`` and Y of every target: the targets' own (``targets.x``), else given state and phone (``context``), else the states' means."""
+        if context and targets.x is not None:
+            k = self.state_x_.shape[1]
+            x = np.zeros((targets.x.shape[0], k))
+            x[:, : min(k, targets.x.shape[1])] = targets.x[:, :k]
+            y = self.state_y_[targets.states] if targets.y is None else targets.y
+            return x, y
         if context and self.space_.training_phones:
             x, y, _ = self.context_shapes().shapes(targets)
             return x, y

@@ -114,6 +114,9 @@ class PhoneTargetModel:
     max_candidates : int, default 48
         At most this many instances (those nearest the wanted duration) enter
         the medoid.
+    shape_prior : float, default 3.0
+        Weight, in instances, of the next coarser context level in each
+        target's shape estimate (see Notes).
 
     Attributes
     ----------
@@ -139,13 +142,25 @@ class PhoneTargetModel:
        state actually visited by the phone in that context.
 
     An unseen phone falls back to the instances of the phones of its class.
+
+    Each target also gets a shape (``F^x``) and a point in Y
+    (``Targets.x``, ``Targets.y``): the duration-weighted mean of the
+    recorded instances, level by level from the coarsest to the finest,
+    each level's mean shrunk towards the coarser estimate with a prior of
+    ``shape_prior`` instances (``(m * mean + prior * coarser) / (m + prior)``,
+    ``m`` the Kish effective number). A mean minimises the expected error
+    where a medoid picks one recording: on new sentences of the synthetic
+    talker the lip vertex error of synthesis from labels fell from 1.81 to
+    1.59 mm (a mean at the first level with 3 instances: 1.66 mm; prior 1:
+    the same within 0.5 %, 10: about 4 % worse, on three held-out seeds).
     """
 
     LEVELS = ("triphone", "classes", "left_class", "phone", "class")
 
-    def __init__(self, *, min_instances: int = 3, max_candidates: int = 48):
+    def __init__(self, *, min_instances: int = 3, max_candidates: int = 48, shape_prior: float = 3.0):
         self.min_instances = min_instances
         self.max_candidates = max_candidates
+        self.shape_prior = shape_prior
 
     def fit(self, space):
         """Collect the training phone instances of a :class:`SynthesisSpace`."""
@@ -174,6 +189,8 @@ class PhoneTargetModel:
                     t[key].append(inst)
         self.tables_ = [dict(t) for t in tables]
         self.Y_ = Y
+        self.Fx_ = np.asarray(space.Fx)
+        self._sorted = {}
         self.space_ = space
         return self
 
@@ -181,6 +198,56 @@ class PhoneTargetModel:
     def _keys(lab, left, right, raw):
         cl, cr = context_class(left), context_class(right)
         return [(left, lab, right), (cl, lab, cr), (cl, lab), (lab,), (context_class(raw),)]
+
+    def _context(self, phones, i):
+        p = phones[i]
+        lab = _key_phone(p.label)
+        left = _key_phone(phones[i - 1].label) if i > 0 else "sil"
+        right = _key_phone(phones[i + 1].label) if i + 1 < len(phones) else "sil"
+        return self._keys(lab, left, right, p.label)
+
+    def _by_duration(self, level, key):
+        """The instances of a key sorted by phone duration: (durations, rows), built once."""
+        k = (level, key)
+        if k not in self._sorted:
+            c = self.tables_[level].get(key) or []
+            d = np.array([r[2] for r in c], np.float64)
+            o = np.argsort(d, kind="stable")
+            self._sorted[k] = (d[o], np.array([r[1] for r in c], np.int64)[o])
+        return self._sorted[k]
+
+    def shape(self, phones, i):
+        """Estimated ``F^x`` and Y of phone ``i``'s target: shrunk means over the context levels.
+
+        At each level the ``max_candidates`` instances nearest the wanted
+        duration enter (the coarse levels hold thousands).
+        """
+        keys = self._context(phones, i)
+        dur = phones[i].end - phones[i].start
+        x = y = None
+        half = max(1, self.max_candidates // 2)
+        for level in range(len(keys) - 1, -1, -1):  # coarsest first
+            d, rows = self._by_duration(level, keys[level])
+            if d.size == 0:
+                continue
+            j = int(np.searchsorted(d, dur))
+            lo, hi = max(0, j - half), min(d.size, j + half)
+            d, rows = d[lo:hi], rows[lo:hi]
+            w = np.exp(-(((d - dur) / 0.04) ** 2)) + 1e-6
+            m = float(w.sum() ** 2 / (w ** 2).sum())
+            w /= w.sum()
+            mx = w @ self.Fx_[rows].astype(np.float64)
+            my = w @ self.Y_[rows].astype(np.float64)
+            if x is None:
+                x, y = mx, my
+            else:
+                lam = self.shape_prior
+                x, y = (m * mx + lam * x) / (m + lam), (m * my + lam * y) / (m + lam)
+        if x is None:  # no level has instances: those of the largest table
+            c, _ = self.instances(phones, i)
+            rows = np.array([r[1] for r in c])
+            x, y = self.Fx_[rows].mean(0), self.Y_[rows].mean(0)
+        return x, y
 
     def instances(self, phones, i):
         """The training instances used for phone ``i`` and the level they came from."""
@@ -227,4 +294,6 @@ class PhoneTargetModel:
         n = int(n_frames) if n_frames is not None else max(1, int(round(phones[-1].end * fps)))
         frames, which = midpoint_frames(phones, n, fps)
         states = np.array([self.choose(phones, int(i)) for i in which], np.int64)
-        return Targets(frames=frames, states=states, labels=[phones[i].label for i in which], n_frames=n)
+        shapes = [self.shape(phones, int(i)) for i in which]
+        return Targets(frames=frames, states=states, labels=[phones[i].label for i in which], n_frames=n,
+                       x=np.array([s[0] for s in shapes]), y=np.array([s[1] for s in shapes]))

@@ -90,3 +90,23 @@ def test_paper_beats_linear_y_on_y_trajectory_error_on_generator_sentences(repor
     # measured on new sentences: paper 2.72, linear_y 2.88 (margin 5.5 %; 2.1 % and 2.8 % with
     # held-out seeds 2 and 3); asserted: 2 %
     assert p < 0.98 * ly
+
+
+def test_label_targets_shapes_are_the_instances_mean_closer_than_the_chosen_states(fitted):
+    from synthesis.targets import PhoneTargetModel
+
+    synth, held = fitted
+    space = synth.space_
+    tm = PhoneTargetModel().fit(space)
+    lips = held.group("lips")
+    err = {"mean": [], "state": []}
+    for s in held.sentences:
+        truth = np.asarray(space.stabilise(np.asarray(held.vertices[s.slice], np.float32)), np.float64)
+        tg = tm.targets(held.phones(s.id), s.frames, fps=held.fps)  # from the labels alone
+        for name, x in (("mean", tg.x), ("state", synth.state_x_[tg.states])):
+            m = space.meshes_from_x(x).astype(np.float64)
+            err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
+    mean, st = (float(np.concatenate(err[k]).mean()) for k in ("mean", "state"))
+    print(f"lip vertex error at label targets: instances' mean {mean:.4f} mm, chosen state's mean {st:.4f} mm")
+    # measured: 1.759 against 2.205 mm (20 %); asserted: 10 %
+    assert mean < 0.90 * st
