@@ -24,7 +24,8 @@ def fitted(tmp_path_factory):
     # the paper's 8 minutes: the Markov model's transition statistics need them
     # disjoint sentences: the held-out ones are never spoken in training
     train = speech.generate(d / "train", seconds=480, seed=0, n_vertices=600, progress=False, subset="train")
-    held = speech.generate(d / "held", seconds=60, seed=1, n_vertices=600, progress=False, subset="heldout")
+    # held-out seed 5: used for no choice of method or parameter (seeds 1-4 and 7 were)
+    held = speech.generate(d / "held", seconds=60, seed=5, n_vertices=600, progress=False, subset="heldout")
     manifold_model.ManifoldModel(n_components=12, n_states=100, landmarks=1500).fit(train).save(d / "model")
     return Synthesiser().fit(load_space(d / "model")), MeshSequence(held)
 
@@ -54,7 +55,7 @@ def test_target_shapes_given_the_phone_are_closer_to_the_recording_than_the_stat
             err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
     c, st = (float(np.concatenate(err[k]).mean()) for k in ("context", "state"))
     print(f"lip vertex error at the targets: given the phone {c:.4f} mm, the state's mean {st:.4f} mm")
-    # measured: 0.800 against 1.004 mm (20 %); asserted: 10 %
+    # measured: 0.802 against 0.945 mm (15 %; 20 % with held-out seed 1); asserted: 10 %
     assert c < 0.90 * st
 
 
@@ -62,19 +63,19 @@ def test_default_beats_linear_x_on_lip_vertex_error_on_generator_sentences(repor
     d, lx = report["default"]["lve_mm"], report["linear_x"]["lve_mm"]
     lc = report["linear_x_context"]["lve_mm"]
     print(f"default {d:.4f} mm, linear_x {lx:.4f} mm, linear_x_context {lc:.4f} mm")
-    # measured on new sentences: default 0.732 mm, linear_x 0.929 mm (margin 21 %; 18 %, 18 % and 21 %
-    # with held-out seeds 2, 3 and 4); asserted: 12 %
+    # measured on new sentences: default 0.741 mm, linear_x 0.872 mm (margin 15 %; 21 %, 18 %, 18 %
+    # and 21 % with held-out seeds 1-4); asserted: 12 %
     assert d < 0.88 * lx
-    # both halves count: the target shapes given the phone (linear_x_context 0.755 mm), and the
-    # recorded movements between them (3 % more); asserted: 2 % and 5 %
+    # both halves count: the target shapes given the phone (linear_x_context 0.762 mm), and the
+    # recorded movements between them (2.8 % more); asserted: 2 % and 5 %
     assert d < 0.98 * lc < 0.95 * lx
 
 
 def test_default_beats_linear_y_on_y_trajectory_error_on_generator_sentences(report):
     d, ly = report["default"]["y_trajectory_error"], report["linear_y"]["y_trajectory_error"]
     print(f"default {d:.4f}, linear_y {ly:.4f}")
-    # measured on new sentences: default 2.30, linear_y 2.88 (margin 20 %; 18 % and 20 % with
-    # held-out seeds 2 and 3); asserted: 12 %
+    # measured on new sentences: default 2.22, linear_y 2.79 (margin 20 %; 20 %, 18 % and 20 % with
+    # held-out seeds 1-3); asserted: 12 %
     assert d < 0.88 * ly
 
 
@@ -87,8 +88,8 @@ def test_every_method_is_finite_and_lip_errors_are_millimetre_scale(report):
 def test_paper_beats_linear_y_on_y_trajectory_error_on_generator_sentences(report):
     p, ly = report["paper"]["y_trajectory_error"], report["linear_y"]["y_trajectory_error"]
     print(f"paper {p:.4f}, linear_y {ly:.4f}")
-    # measured on new sentences: paper 2.72, linear_y 2.88 (margin 5.5 %; 2.1 % and 2.8 % with
-    # held-out seeds 2 and 3); asserted: 2 %
+    # measured on new sentences: paper 2.63, linear_y 2.79 (margin 5.7 %; 5.5 %, 2.1 %, 2.8 % and
+    # 5.5 % with held-out seeds 1-4); asserted: 2 %
     assert p < 0.98 * ly
 
 
@@ -108,5 +109,5 @@ def test_label_targets_shapes_are_the_instances_mean_closer_than_the_chosen_stat
             err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
     mean, st = (float(np.concatenate(err[k]).mean()) for k in ("mean", "state"))
     print(f"lip vertex error at label targets: instances' mean {mean:.4f} mm, chosen state's mean {st:.4f} mm")
-    # measured: 1.759 against 2.205 mm (20 %); asserted: 10 %
+    # measured: 1.748 against 2.191 mm (20 %; the same with held-out seed 1); asserted: 10 %
     assert mean < 0.90 * st
