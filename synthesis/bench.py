@@ -122,7 +122,7 @@ def run_bench(args) -> int:
             held = MeshSequence(held_path)
             with Timer() as t:
                 synth = Synthesiser().fit(space)
-                tm = PhoneTargetModel().fit(space)
+                tm = PhoneTargetModel().fit(space, synth.markov_)
                 synth.inverse_map("simplex")
                 synth.inverse_map("delaunay3")
             result["synthesiser_fit_seconds"] = t.seconds

@@ -82,7 +82,7 @@ def _synth(args, model_path) -> int:
     phones, source, text = read_utterance(phn=args.phn, textgrid=args.textgrid, text=args.text, rate=args.rate)
     space = load_space(model_path)
     synth = Synthesiser(backend=args.backend).fit(space)
-    tm = PhoneTargetModel().fit(space)
+    tm = PhoneTargetModel().fit(space, synth.markov_)
     targets = tm.targets(phones)
     res = synth.synthesise(targets, args.method)
     write_result(args.out, res, space, phones=phones, targets=targets, text=text, source=source, model_path=model_path)

@@ -157,7 +157,7 @@ def phone_label_method(synth: Synthesiser, *, method: str = "default"):
     """An evaluation method synthesising from the phone labels alone (no recorded targets)."""
     from synthesis.targets import PhoneTargetModel
 
-    tm = PhoneTargetModel().fit(synth.space_)
+    tm = PhoneTargetModel().fit(synth.space_, synth.markov_)
 
     def run(phones, n_frames):
         return synth.synthesise(tm.targets(phones, n_frames, fps=synth.space_.fps), method)

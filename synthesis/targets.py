@@ -139,7 +139,11 @@ class PhoneTargetModel:
        speaking rate), by weighting each candidate ``exp(-(Δd / 40 ms)^2)``;
     3. the target state is that of the candidate medoid (the instance with
        the least weighted sum of distances in Y to the other candidates), a
-       state actually visited by the phone in that context.
+       state actually visited by the phone in that context; with a Markov
+       model (``fit(space, markov)``), the medoid among the candidates whose
+       states the previous target's state reaches in the frames between
+       them, when there are any (checked for targets up to
+       :attr:`REACH_CHECK_FRAMES` apart, where out-of-reach targets occur).
 
     An unseen phone falls back to the instances of the phones of its class.
 
@@ -156,14 +160,29 @@ class PhoneTargetModel:
     """
 
     LEVELS = ("triphone", "classes", "left_class", "phone", "class")
+    #: Targets further apart than this many frames are not checked for reachability: on the
+    #: 4,000-state model of 8 minutes the check up to 4 frames removes 100 of the 134
+    #: fallbacks of 695 segments, with no limit 104, at twice the cost.
+    REACH_CHECK_FRAMES = 4
 
     def __init__(self, *, min_instances: int = 3, max_candidates: int = 48, shape_prior: float = 3.0):
         self.min_instances = min_instances
         self.max_candidates = max_candidates
         self.shape_prior = shape_prior
 
-    def fit(self, space):
-        """Collect the training phone instances of a :class:`SynthesisSpace`."""
+    def fit(self, space, markov=None):
+        """Collect the training phone instances of a :class:`SynthesisSpace`.
+
+        Parameters
+        ----------
+        space : SynthesisSpace
+        markov : TransitionModel, optional
+            The Markov model the targets will be walked on (``Synthesiser.markov_``):
+            each target's state is then chosen among those the previous
+            target's state reaches in the frames between them (when any
+            candidate is), so that the state path needs no fallback.
+        """
+        self.markov_ = markov
         if not space.training_phones:
             raise LipcapError(f"{space.source or 'model'}: the training data has no phone labels; targets from phones need them")
         tables = [defaultdict(list) for _ in self.LEVELS]
@@ -265,8 +284,12 @@ class PhoneTargetModel:
                 return max(t.values(), key=len), "any"
         raise LipcapError("no training phone instances")
 
-    def choose(self, phones, i):
-        """The target state of phone ``i`` of an utterance."""
+    def choose(self, phones, i, allowed=None):
+        """The target state of phone ``i`` of an utterance.
+
+        ``allowed`` (bool mask over states, optional): the medoid is taken
+        among the candidates in allowed states when there are any.
+        """
         cands, _ = self.instances(phones, i)
         dur = phones[i].end - phones[i].start
         states = np.array([c[0] for c in cands])
@@ -278,6 +301,10 @@ class PhoneTargetModel:
         P = self.Y_[rows].astype(np.float64)
         D = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2)
         score = (D * w[None, :]).sum(axis=1) / w[:, None].ravel()
+        if allowed is not None:
+            ok = allowed[states]
+            if ok.any():
+                score = np.where(ok, score, np.inf)
         return int(states[int(np.argmin(score))])
 
     def targets(self, phones, n_frames: int | None = None, *, fps: float | None = None) -> Targets:
@@ -293,7 +320,17 @@ class PhoneTargetModel:
         fps = fps or self.space_.fps
         n = int(n_frames) if n_frames is not None else max(1, int(round(phones[-1].end * fps)))
         frames, which = midpoint_frames(phones, n, fps)
-        states = np.array([self.choose(phones, int(i)) for i in which], np.int64)
+        states = []
+        for j, i in enumerate(which):
+            allowed = None
+            if self.markov_ is not None and j > 0:  # a state the path can reach in the time given
+                from synthesis.viterbi import reachable_within
+
+                gap = int(frames[j] - frames[j - 1])
+                if gap <= self.REACH_CHECK_FRAMES:
+                    allowed = reachable_within(self.markov_, states[-1], gap)
+            states.append(self.choose(phones, int(i), allowed))
+        states = np.array(states, np.int64)
         shapes = [self.shape(phones, int(i)) for i in which]
         return Targets(frames=frames, states=states, labels=[phones[i].label for i in which], n_frames=n,
                        x=np.array([s[0] for s in shapes]), y=np.array([s[1] for s in shapes]))

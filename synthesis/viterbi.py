@@ -444,6 +444,49 @@ def _get_segment_kernel():
     return _segment_kernel
 
 
+_within_kernel = None
+
+
+def reachable_within(model, start, n):
+    """Boolean mask [K] of the states reachable from ``start`` in at most ``n`` steps (compiled BFS).
+
+    With self-transitions plausible (:func:`synthesis.markov.plausible_transitions`)
+    these are also the states reachable in exactly ``n`` steps.
+    """
+    global _within_kernel
+    if _within_kernel is None:
+        import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def bfs(optr, odst, s, n):  # pragma: no cover - compiled
+            K = optr.size - 1
+            seen = np.zeros(K, np.bool_)
+            seen[s] = True
+            front = np.empty(K, np.int64)
+            nxt = np.empty(K, np.int64)
+            front[0] = s
+            nf = 1
+            for _ in range(n):
+                nn = 0
+                for f in range(nf):
+                    j = front[f]
+                    for e in range(optr[j], optr[j + 1]):
+                        k = odst[e]
+                        if not seen[k]:
+                            seen[k] = True
+                            nxt[nn] = k
+                            nn += 1
+                front, nxt = nxt, front
+                nf = nn
+                if nf == 0:
+                    break
+            return seen
+
+        _within_kernel = bfs
+    optr, odst, _ = model.outgoing
+    return _within_kernel(optr, odst, int(start), int(n))
+
+
 _reach_kernel = None
 
 

@@ -111,3 +111,17 @@ def test_label_targets_shapes_are_the_instances_mean_closer_than_the_chosen_stat
     print(f"lip vertex error at label targets: instances' mean {mean:.4f} mm, chosen state's mean {st:.4f} mm")
     # measured: 1.748 against 2.191 mm (20 %; the same with held-out seed 1); asserted: 10 %
     assert mean < 0.90 * st
+
+
+def test_label_targets_chosen_within_reach_need_fewer_fallbacks(fitted):
+    from synthesis.targets import PhoneTargetModel
+
+    synth, held = fitted
+    counts = {}
+    for name, tm in (("free", PhoneTargetModel().fit(synth.space_)),
+                     ("reach", PhoneTargetModel().fit(synth.space_, synth.markov_))):
+        counts[name] = sum(len(synth.state_path(tm.targets(held.phones(s.id), s.frames, fps=held.fps)).fallbacks)
+                           for s in held.sentences)
+    print(counts)
+    # measured: 54 against 147; asserted: fewer than half as many
+    assert counts["reach"] < counts["free"] / 2

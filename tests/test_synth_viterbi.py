@@ -196,3 +196,16 @@ def test_compiled_fallback_equals_the_whole_graph_fallback():
         assert lp == pytest.approx(ref.log_probability, abs=1e-9)
         assert m.log_probability(states) == pytest.approx(lp, abs=1e-9)
     assert checked >= 20
+
+
+def test_reachable_within_equals_powers_of_the_adjacency():
+    from synthesis.viterbi import reachable_within
+
+    m, _, _ = _random_model(60, 400, 4, smoothing=0.0)
+    A = (m.dense_transmat() > 0).astype(int)
+    for s in (0, 7, 31):
+        R = np.zeros(60, int)
+        R[s] = 1
+        for n in range(5):
+            np.testing.assert_array_equal(reachable_within(m, s, n), R > 0)
+            R = R + R @ A
