@@ -78,10 +78,12 @@ class Targets:
     n_frames : int
         Length of the utterance in frames.
     x, y : ndarray [m, k], [m, dY], optional
-        Each target's shape (``F^x``) and point in Y where the target's maker
-        estimated them (:class:`synthesis.targets.PhoneTargetModel`: the
-        mean over the training instances of the phone in its context);
-        ``default`` uses them instead of its own estimate from state and phone.
+        Each target's shape (``F^x``, all the model's components) and point
+        in Y where the target's maker estimated them
+        (:class:`synthesis.targets.PhoneTargetModel`: the mean over the
+        training instances of the phone in its context); ``default`` uses
+        them instead of its own estimate from state and phone (each of the
+        two on its own; a column count other than the model's is an error).
     """
 
     frames: np.ndarray
@@ -242,16 +244,18 @@ class Synthesiser:
 
     def target_shapes(self, targets: Targets, context: bool = True):
         """``F^x`` and Y of every target: the targets' own (``targets.x``), else given state and phone (``context``), else the states' means."""
-        if context and targets.x is not None:
-            k = self.state_x_.shape[1]
-            x = np.zeros((targets.x.shape[0], k))
-            x[:, : min(k, targets.x.shape[1])] = targets.x[:, :k]
-            y = self.state_y_[targets.states] if targets.y is None else targets.y
-            return x, y
+        k, dy = self.state_x_.shape[1], self.state_y_.shape[1]
+        for name, v, want in (("x", targets.x, k), ("y", targets.y, dy)):
+            if v is not None and v.shape[1] != want:
+                raise LipcapError(f"targets: {name} has {v.shape[1]} columns, the model's {'F^x' if name == 'x' else 'Y'} has {want}")
         if context and self.space_.training_phones:
             x, y, _ = self.context_shapes().shapes(targets)
-            return x, y
-        return self.state_x_[targets.states], self.state_y_[targets.states]
+        else:
+            x, y = self.state_x_[targets.states], self.state_y_[targets.states]
+        if context:  # the targets' own shapes / points where they carry them
+            x = x if targets.x is None else targets.x
+            y = y if targets.y is None else targets.y
+        return x, y
 
     def state_path(self, targets: Targets):
         """The most probable state path through the targets (:func:`chain_path`)."""

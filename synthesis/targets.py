@@ -83,9 +83,9 @@ def context_class(label: str | None) -> str:
     ``open`` (open vowels), ``vowel`` (other vowels), ``other`` (other
     consonants): the lip-relevant distinctions of coarticulation.
     """
-    if label is None or label == "sil" or label in SILENCES or fold39(label) == "sil":
+    if label is None or label == "sil" or label in SILENCES:
         return "sil"
-    if label in BILABIALS:
+    if label in BILABIALS:  # before the 39-class fold, which makes the closures pcl, bcl silence
         return "bilabial"
     if label in LABIODENTALS:
         return "labiodental"
@@ -99,6 +99,13 @@ def context_class(label: str | None) -> str:
 
 
 def _key_phone(label):
+    # the label itself (the 39-class fold would make the closures pcl, bcl silence), silences as one
+    return "sil" if label in SILENCES else str(label)
+
+
+def _fold_phone(label):
+    if label == "sil":
+        return label
     f = fold39(label)
     return f if f is not None else label
 
@@ -127,13 +134,16 @@ class PhoneTargetModel:
 
     Notes
     -----
-    For each phone of the utterance, with neighbours ``l`` and ``r`` (folded
-    to the 39 classes; silences for the utterance edges):
+    For each phone of the utterance, with neighbours ``l`` and ``r`` (the
+    labels themselves, the silences ``h# pau epi`` as one; silences for the
+    utterance edges):
 
     1. candidate instances are the training phone mid-points with the same
        key at the first level that has ``min_instances`` of them:
        ``(l, p, r)``, then ``(class(l), p, class(r))``, then
-       ``(class(l), p)``, then ``p``;
+       ``(class(l), p)``, then ``p``, then ``p``'s 39-class fold, then
+       ``class(p)``. (Keys on the 39-class folds, as before, made the stop
+       closures silence: a bilabial closure was matched with pauses.)
     2. among the candidates, the one whose phone duration is closest to the
        wanted duration is preferred (the velocity half of Y depends on the
        speaking rate), by weighting each candidate ``exp(-(Δd / 40 ms)^2)``;
@@ -155,14 +165,14 @@ class PhoneTargetModel:
     ``m`` the Kish effective number). A mean minimises the expected error
     where a medoid picks one recording: on new sentences of the synthetic
     talker the lip vertex error of synthesis from labels fell from 1.81 to
-    1.59 mm (a mean at the first level with 3 instances: 1.66 mm; prior 1:
+    1.59 mm, and to 1.54 mm with the keys on the labels themselves (a mean at the first level with 3 instances: 1.66 mm; prior 1:
     the same within 0.5 %, 10: about 4 % worse, on three held-out seeds).
     """
 
-    LEVELS = ("triphone", "classes", "left_class", "phone", "class")
+    LEVELS = ("triphone", "classes", "left_class", "phone", "phone_39", "class")
     #: Targets further apart than this many frames are not checked for reachability: on the
-    #: 4,000-state model of 8 minutes the check up to 4 frames removes 100 of the 134
-    #: fallbacks of 695 segments, with no limit 104, at twice the cost.
+    #: 4,000-state model of 8 minutes (held-out seed 1) the check up to 4 frames removed 100 of
+    #: the 134 fallbacks of 695 segments, with no limit 104, at twice the cost.
     REACH_CHECK_FRAMES = 4
 
     def __init__(self, *, min_instances: int = 3, max_candidates: int = 48, shape_prior: float = 3.0):
@@ -182,6 +192,8 @@ class PhoneTargetModel:
             target's state reaches in the frames between them (when any
             candidate is), so that the state path needs no fallback.
         """
+        if markov is not None and markov.n_states_ != space.n_states:
+            raise LipcapError(f"the Markov model has {markov.n_states_} states, the space {space.n_states}: not of this model")
         self.markov_ = markov
         if not space.training_phones:
             raise LipcapError(f"{space.source or 'model'}: the training data has no phone labels; targets from phones need them")
@@ -216,7 +228,7 @@ class PhoneTargetModel:
     @staticmethod
     def _keys(lab, left, right, raw):
         cl, cr = context_class(left), context_class(right)
-        return [(left, lab, right), (cl, lab, cr), (cl, lab), (lab,), (context_class(raw),)]
+        return [(left, lab, right), (cl, lab, cr), (cl, lab), (lab,), (_fold_phone(lab),), (context_class(raw),)]
 
     def _context(self, phones, i):
         p = phones[i]

@@ -188,7 +188,10 @@ def fixed_length_path(model, start, end, n_steps, *, backend="numpy", end_cost=N
             if callable(end_cost):
                 end_cost = end_cost()
             cost = np.asarray(end_cost, np.float64) if end_cost is not None else np.zeros(K)
-            score = np.where(np.isfinite(last), -cost * 1e6 + last, NEG_INF)
+            best = _nearest_then_most_probable(last, cost)
+            score = np.full(K, NEG_INF)
+            if best >= 0:
+                score[best] = last[best]
             fallbacks.append({"target": e, "steps": n_steps})
     else:
         score = last + np.asarray(end, np.float64)
@@ -216,10 +219,11 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
         Length of the output path.
     centres : array [K, d], optional
         State centres in Y; when a target is out of reach in the given number
-        of frames the segment runs to the reachable state nearest (in Y) the
-        target, the path then jumps to the target at its frame and the next
-        segment starts from it (recorded in ``fallbacks``, whose ``reached``
-        is the state the segment got to; the jump into the target is not a
+        of frames the segment follows the best path to the reachable state
+        nearest (in Y) the target up to the frame before the target, the path
+        then jumps to the target at its frame and the next segment starts
+        from it (recorded in ``fallbacks``, whose ``reached`` is the state the
+        segment's path would have ended in; the jump into the target is not a
         transition of the chain and the log-probability leaves it out: it is
         that of the path's other transitions).
         Without centres the nearest state is the most probable reachable one.
@@ -244,6 +248,9 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
     tf = np.asarray(target_frames, np.int64).ravel()
     if ts.size != tf.size or ts.size == 0:
         raise LipcapError("synthesis needs at least one target (state and frame)")
+    if ts.min() < 0 or ts.max() >= model.n_states_:
+        raise LipcapError(f"targets name state {ts.max() if ts.max() >= model.n_states_ else ts.min()}, "
+                          f"the model has states 0..{model.n_states_ - 1}")
     order = np.argsort(tf, kind="stable")
     ts, tf = ts[order], tf[order]
     keep = np.r_[True, tf[1:] != tf[:-1]]
@@ -444,6 +451,16 @@ def _get_segment_kernel():
     return _segment_kernel
 
 
+def _nearest_then_most_probable(last, cost):
+    """Index of the reachable state (finite ``last``) of least ``cost``, ties to the most probable; -1 if none."""
+    ok = np.isfinite(last)
+    if not ok.any():
+        return -1
+    cmin = cost[ok].min()
+    near = ok & (cost <= cmin + 1e-12 * max(1.0, abs(cmin)))
+    return int(np.argmax(np.where(near, last, NEG_INF)))
+
+
 _within_kernel = None
 
 
@@ -454,6 +471,8 @@ def reachable_within(model, start, n):
     these are also the states reachable in exactly ``n`` steps.
     """
     global _within_kernel
+    if not 0 <= int(start) < model.n_states_:
+        raise LipcapError(f"state {start} is not a state of the model (0..{model.n_states_ - 1})")
     if _within_kernel is None:
         import numba
 
@@ -541,12 +560,12 @@ def fallback_path_numba(model, a, n, end_cost):
     log_probability : float
     reached : int
     """
+    if not 0 <= int(a) < model.n_states_:
+        raise LipcapError(f"state {a} is not a state of the model (0..{model.n_states_ - 1})")
     optr, odst, ologp = model.outgoing
     last, psi = _get_reach_kernel()(optr, odst, ologp, int(a), int(n))
-    cost = np.asarray(end_cost, np.float64)
-    score = np.where(np.isfinite(last), -cost * 1e6 + last, -np.inf)
-    e = int(np.argmax(score))
-    if not np.isfinite(score[e]):
+    e = _nearest_then_most_probable(last, np.asarray(end_cost, np.float64))
+    if e < 0:
         raise LipcapError(f"no path of {n} steps leaves state {a}")
     path = np.empty(int(n) + 1, np.int64)
     path[-1] = e

@@ -1,6 +1,7 @@
 """Targets' shapes given their state and phone (synthesis.context_shapes)."""
 
 import numpy as np
+import pytest
 
 from lipcap.phones import Phone
 from synthesis.context_shapes import ContextShapes, frame_phone_codes
@@ -43,16 +44,22 @@ def test_frame_phone_codes_follow_the_phone_times_and_stop_at_the_sentence():
 def test_the_label_itself_comes_first_then_its_fold():
     rng = np.random.default_rng(1)
     space = _space(rng)
-    # a closure (pcl) spoken at the /uw/ frames of half the sentences: pcl and uw are both in
-    # the state, and "bcl" (never spoken) folds with pcl to "sil"
-    space.training_phones = [(st, [Phone(0.0, 0.5, "pcl" if i % 2 else "uw"), ph[1]]) for i, (st, ph) in
+    # the first half of every sentence (x1 = +1) is a closure, pcl in half the sentences and a
+    # pause h# in the others; pcl, h# and bcl (never spoken) all fold to "sil"
+    space.training_phones = [(st, [Phone(0.0, 0.5, "pcl" if i % 2 else "h#"), ph[1]]) for i, (st, ph) in
                              enumerate(space.training_phones)]
+    fs = space.frame_sentence
+    space.Fx[(fs % 2 == 0) & (np.arange(fs.size) % 60 < 30), 1] = 0.0  # the pauses are neutral, the closures shut
     ex = TransitionExemplars().fit(space, space.centres)
-    cs = ContextShapes().fit(space, ex, space.state_means(space.Fx), space.state_means(space.Y))
+    state_x = space.state_means(space.Fx)
+    cs = ContextShapes().fit(space, ex, state_x, space.state_means(space.Y))
     x, _, matched = cs.shapes(Targets(frames=[0, 1, 2], states=[0, 0, 0], labels=["pcl", "bcl", "sil"], n_frames=3))
     assert matched == 1.0
-    # pcl's own frames; bcl by its fold; "sil" (not a TIMIT symbol: no error) as the fold class it names
-    np.testing.assert_allclose(x[:, 1], [64 / 65] * 3, atol=0.02)
+    # pcl by its own frames only (matched by the fold, the pauses would halve it)
+    assert x[0, 1] == pytest.approx((64 * 1.0 + state_x[0, 1]) / 65, abs=0.02)
+    # bcl by its fold: closures (+1) and pauses (0) together, about half-way; "sil" (not a TIMIT
+    # symbol: no error) as the fold class it names
+    assert 0.25 < x[1, 1] < 0.75 and x[2, 1] == pytest.approx(x[1, 1])
 
 
 def test_the_phone_picks_its_own_frames_out_of_a_shared_state():

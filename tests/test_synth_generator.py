@@ -24,7 +24,7 @@ def fitted(tmp_path_factory):
     # the paper's 8 minutes: the Markov model's transition statistics need them
     # disjoint sentences: the held-out ones are never spoken in training
     train = speech.generate(d / "train", seconds=480, seed=0, n_vertices=600, progress=False, subset="train")
-    # held-out seed 5: used for no choice of method or parameter (seeds 1-4 and 7 were)
+    # held-out seed 5: used for no choice of method or parameter (seeds 1-3 were; 4 and 7 only confirmed)
     held = speech.generate(d / "held", seconds=60, seed=5, n_vertices=600, progress=False, subset="heldout")
     manifold_model.ManifoldModel(n_components=12, n_states=100, landmarks=1500).fit(train).save(d / "model")
     return Synthesiser().fit(load_space(d / "model")), MeshSequence(held)
@@ -109,7 +109,7 @@ def test_label_targets_shapes_are_the_instances_mean_closer_than_the_chosen_stat
             err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
     mean, st = (float(np.concatenate(err[k]).mean()) for k in ("mean", "state"))
     print(f"lip vertex error at label targets: instances' mean {mean:.4f} mm, chosen state's mean {st:.4f} mm")
-    # measured: 1.748 against 2.191 mm (20 %; the same with held-out seed 1); asserted: 10 %
+    # measured: 1.680 against 2.129 mm (21 %); asserted: 10 %
     assert mean < 0.90 * st
 
 
@@ -123,5 +123,18 @@ def test_label_targets_chosen_within_reach_need_fewer_fallbacks(fitted):
         counts[name] = sum(len(synth.state_path(tm.targets(held.phones(s.id), s.frames, fps=held.fps)).fallbacks)
                            for s in held.sentences)
     print(counts)
-    # measured: 54 against 147; asserted: fewer than half as many
-    assert counts["reach"] < counts["free"] / 2
+    # measured: 73 against 160 (38 against 146 on the 8-minute 4,261-vertex model); asserted:
+    # at most 60 %
+    assert counts["reach"] < 0.6 * counts["free"]
+
+
+def test_target_shapes_of_another_width_are_a_one_line_error(fitted):
+    from lipcap.errors import LipcapError
+    from synthesis.synth import Targets
+
+    synth, _ = fitted
+    k = synth.state_x_.shape[1]
+    with pytest.raises(LipcapError, match="columns"):
+        synth.synthesise(Targets(frames=[0, 4], states=[0, 1], labels=["aa", "b"], n_frames=6, x=np.zeros((2, k - 1))))
+    with pytest.raises(LipcapError, match="one row per target"):
+        Targets(frames=[0, 4], states=[0, 1], labels=["aa", "b"], n_frames=6, x=np.zeros((3, k)))

@@ -209,3 +209,29 @@ def test_reachable_within_equals_powers_of_the_adjacency():
         for n in range(5):
             np.testing.assert_array_equal(reachable_within(m, s, n), R > 0)
             R = R + R @ A
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_targets_outside_the_model_are_a_one_line_error(backend):
+    from lipcap.errors import LipcapError
+    from synthesis.viterbi import fallback_path_numba, reachable_within
+
+    m, _, _ = _random_model(10, 200, 2, smoothing=0.05)
+    for bad in ([0, 10], [-1, 3]):
+        with pytest.raises(LipcapError, match="state"):
+            chain_path(m, bad, [0, 4], 6, backend=backend)
+    with pytest.raises(LipcapError, match="state"):
+        reachable_within(m, -3, 2)
+    with pytest.raises(LipcapError, match="state"):
+        fallback_path_numba(m, 12, 2, np.zeros(10))
+
+
+def test_the_fallback_takes_the_nearest_reachable_state_however_improbable():
+    # 0 -> 1 is likely, 0 -> 2 rare; 3 is out of reach in 1 step; 2 is nearer 3 than 1 is, by
+    # 1e-6 only (a cost-times-a-million score would take the more probable 1)
+    labels = np.array([0, 1] * 50 + [0, 2] + [2, 3] * 2)
+    m = TransitionModel(smoothing=0.0).fit(labels, n_states=4)
+    centres = np.array([[0.0], [2.0 + 2e-6], [2.0 + 1e-6], [2.0]])
+    for backend in ("numpy", "numba"):
+        r = chain_path(m, [0, 3], [0, 1], 2, centres=centres, backend=backend)
+        assert r.fallbacks[0]["reached"] == 2, backend
