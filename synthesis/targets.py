@@ -238,13 +238,15 @@ class PhoneTargetModel:
         return self._keys(lab, left, right, p.label)
 
     def _by_duration(self, level, key):
-        """The instances of a key sorted by phone duration: (durations, rows), built once."""
+        """A key's instances sorted by phone duration: (durations, [F^x | Y] rows float64), built once."""
         k = (level, key)
         if k not in self._sorted:
             c = self.tables_[level].get(key) or []
             d = np.array([r[2] for r in c], np.float64)
             o = np.argsort(d, kind="stable")
-            self._sorted[k] = (d[o], np.array([r[1] for r in c], np.int64)[o])
+            rows = np.array([r[1] for r in c], np.int64)[o]
+            xy = np.concatenate([np.asarray(self.Fx_[rows], np.float64), np.asarray(self.Y_[rows], np.float64)], axis=1)
+            self._sorted[k] = (d[o], xy)
         return self._sorted[k]
 
     def shape(self, phones, i):
@@ -256,19 +258,23 @@ class PhoneTargetModel:
         keys = self._context(phones, i)
         dur = phones[i].end - phones[i].start
         x = y = None
-        half = max(1, self.max_candidates // 2)
+        k = self.Fx_.shape[1]
+        mc = max(1, self.max_candidates)
         for level in range(len(keys) - 1, -1, -1):  # coarsest first
-            d, rows = self._by_duration(level, keys[level])
+            d, xy = self._by_duration(level, keys[level])
             if d.size == 0:
                 continue
             j = int(np.searchsorted(d, dur))
-            lo, hi = max(0, j - half), min(d.size, j + half)
-            d, rows = d[lo:hi], rows[lo:hi]
+            lo, hi = max(0, j - mc), min(d.size, j + mc)
+            d, xy = d[lo:hi], xy[lo:hi]
+            if d.size > mc:  # the nearest in duration, from the sorted neighbourhood
+                keep = np.argpartition(np.abs(d - dur), mc - 1)[:mc]
+                d, xy = d[keep], xy[keep]
             w = np.exp(-(((d - dur) / 0.04) ** 2)) + 1e-6
             m = float(w.sum() ** 2 / (w ** 2).sum())
             w /= w.sum()
-            mx = w @ self.Fx_[rows].astype(np.float64)
-            my = w @ self.Y_[rows].astype(np.float64)
+            mxy = w @ xy
+            mx, my = mxy[:k], mxy[k:]
             if x is None:
                 x, y = mx, my
             else:
