@@ -97,7 +97,8 @@ def _synth(args, model_path) -> int:
               f"log-probability {res.log_probability:.2f} ({args.method})")
         if res.fallbacks:
             print(f"lipcap: warning: {len(res.fallbacks)} of {summary['targets']} targets were out of reach of the "
-                  "state path in their time; the path heads for the reachable state nearest each and jumps to the target at its frame (see meta.json 'fallbacks')", file=sys.stderr)
+                  "state path in their time; the path heads for the reachable state nearest each and jumps to the "
+                  "target at its frame (see meta.json 'fallbacks')", file=sys.stderr)
     return 0
 
 

@@ -165,8 +165,9 @@ class PhoneTargetModel:
     ``m`` the Kish effective number). A mean minimises the expected error
     where a medoid picks one recording: on new sentences of the synthetic
     talker the lip vertex error of synthesis from labels fell from 1.81 to
-    1.59 mm, and to 1.54 mm with the keys on the labels themselves (a mean at the first level with 3 instances: 1.66 mm; prior 1:
-    the same within 0.5 %, 10: about 4 % worse, on three held-out seeds).
+    1.59 mm, and to 1.54 mm with the keys on the labels themselves (a mean
+    at the first level with 3 instances: 1.66 mm; prior 1: the same within
+    0.5 %, 10: about 4 % worse, on three held-out seeds).
     """
 
     LEVELS = ("triphone", "classes", "left_class", "phone", "phone_39", "class")
