@@ -373,13 +373,50 @@ def target_posteriors(model, target_states, target_frames, n_frames) -> np.ndarr
     return g
 
 
-_segment_kernel = None
+_kernels = None
 
 
-def _get_segment_kernel():
-    global _segment_kernel
-    if _segment_kernel is None:
+def _get_kernels():
+    """The compiled segment and reach kernels (built once; they share one forward pass)."""
+    global _kernels
+    if _kernels is None:
         import numba
+
+        @numba.njit(cache=True, nogil=True)
+        def forward_active(optr, odst, ologp, a, n, dist, h):  # pragma: no cover - compiled
+            # max-product forward pass from a over the growing set of states reached; once at
+            # most h steps are left, states more than the steps left from the target (dist) are
+            # skipped (h < 0: nothing is skipped)
+            K = optr.size - 1
+            delta = np.full((n + 1, K), -np.inf)
+            psi = np.zeros((n + 1, K), np.int64)
+            delta[0, a] = 0.0
+            active = np.empty(K, np.int64)
+            new = np.empty(K, np.int64)
+            active[0] = a
+            na = 1
+            for t in range(1, n + 1):
+                rem = n - t
+                nn = 0
+                for q in range(na):
+                    j = active[q]
+                    dj = delta[t - 1, j]
+                    for e in range(optr[j], optr[j + 1]):
+                        k = odst[e]
+                        if rem <= h and dist[k] > rem:
+                            continue
+                        v = dj + ologp[e]
+                        if v > delta[t, k]:  # strict: the lowest-numbered predecessor wins ties
+                            if delta[t, k] == -np.inf:
+                                new[nn] = k
+                                nn += 1
+                            delta[t, k] = v
+                            psi[t, k] = j
+                active[:nn] = np.sort(new[:nn])
+                na = nn
+                if na == 0:
+                    break
+            return delta, psi
 
         @numba.njit(cache=True, nogil=True)
         def segment(optr, odst, ologp, iptr, isrc, a, b, n):  # pragma: no cover - compiled
@@ -411,35 +448,7 @@ def _get_segment_kernel():
                 if nf == 0:
                     break
             path = np.empty(n + 1, np.int64)
-            # forward pass over the states that can still reach b in the steps left
-            delta = np.full((n + 1, K), -np.inf)
-            psi = np.empty((n + 1, K), np.int64)
-            delta[0, a] = 0.0
-            active = np.empty(K, np.int64)
-            new = np.empty(K, np.int64)
-            active[0] = a
-            na = 1
-            for t in range(1, n + 1):
-                rem = n - t
-                nn = 0
-                for q in range(na):
-                    j = active[q]
-                    dj = delta[t - 1, j]
-                    for e in range(optr[j], optr[j + 1]):
-                        k = odst[e]
-                        if rem <= h and dist[k] > rem:
-                            continue
-                        v = dj + ologp[e]
-                        if v > delta[t, k]:  # strict: the lowest-numbered predecessor wins ties
-                            if delta[t, k] == -np.inf:
-                                new[nn] = k
-                                nn += 1
-                            delta[t, k] = v
-                            psi[t, k] = j
-                active[:nn] = np.sort(new[:nn])
-                na = nn
-                if na == 0:
-                    return path, -np.inf, False
+            delta, psi = forward_active(optr, odst, ologp, a, n, dist, h)
             if not np.isfinite(delta[n, b]):
                 return path, -np.inf, False
             path[n] = b
@@ -447,8 +456,13 @@ def _get_segment_kernel():
                 path[t - 1] = psi[t, path[t]]
             return path, delta[n, b], True
 
-        _segment_kernel = segment
-    return _segment_kernel
+        @numba.njit(cache=True, nogil=True)
+        def reach(optr, odst, ologp, a, n):  # pragma: no cover - compiled
+            delta, psi = forward_active(optr, odst, ologp, a, n, np.zeros(1, np.int64), -1)
+            return delta[n], psi
+
+        _kernels = (segment, reach)
+    return _kernels
 
 
 def _nearest_then_most_probable(last, cost):
@@ -506,44 +520,6 @@ def reachable_within(model, start, n):
     return _within_kernel(optr, odst, int(start), int(n))
 
 
-_reach_kernel = None
-
-
-def _get_reach_kernel():
-    global _reach_kernel
-    if _reach_kernel is None:
-        import numba
-
-        @numba.njit(cache=True, nogil=True)
-        def reach(optr, odst, ologp, a, n):  # pragma: no cover - compiled
-            K = optr.size - 1
-            delta = np.full((n + 1, K), -np.inf)
-            psi = np.zeros((n + 1, K), np.int64)
-            delta[0, a] = 0.0
-            active = np.empty(K, np.int64)
-            new = np.empty(K, np.int64)
-            active[0] = a
-            na = 1
-            for t in range(1, n + 1):
-                nn = 0
-                for q in range(na):
-                    j = active[q]
-                    dj = delta[t - 1, j]
-                    for e in range(optr[j], optr[j + 1]):
-                        k = odst[e]
-                        v = dj + ologp[e]
-                        if v > delta[t, k]:
-                            if delta[t, k] == -np.inf:
-                                new[nn] = k
-                                nn += 1
-                            delta[t, k] = v
-                            psi[t, k] = j
-                active[:nn] = np.sort(new[:nn])
-                na = nn
-            return delta[n], psi
-
-        _reach_kernel = reach
-    return _reach_kernel
 
 
 def fallback_path_numba(model, a, n, end_cost):
@@ -563,7 +539,7 @@ def fallback_path_numba(model, a, n, end_cost):
     if not 0 <= int(a) < model.n_states_:
         raise LipcapError(f"state {a} is not a state of the model (0..{model.n_states_ - 1})")
     optr, odst, ologp = model.outgoing
-    last, psi = _get_reach_kernel()(optr, odst, ologp, int(a), int(n))
+    last, psi = _get_kernels()[1](optr, odst, ologp, int(a), int(n))
     e = _nearest_then_most_probable(last, np.asarray(end_cost, np.float64))
     if e < 0:
         raise LipcapError(f"no path of {n} steps leaves state {a}")
@@ -589,5 +565,5 @@ def segment_path_numba(model, a, b, n):
     """
     optr, odst, ologp = model.outgoing
     iptr, isrc, _ = model.incoming
-    path, lp, ok = _get_segment_kernel()(optr, odst, ologp, iptr, isrc, int(a), int(b), int(n))
+    path, lp, ok = _get_kernels()[0](optr, odst, ologp, iptr, isrc, int(a), int(b), int(n))
     return (path, float(lp)) if ok else None
