@@ -419,26 +419,21 @@ def _get_kernels():
             return delta, psi
 
         @numba.njit(cache=True, nogil=True)
-        def segment(optr, odst, ologp, iptr, isrc, a, b, n):  # pragma: no cover - compiled
-            K = optr.size - 1
-            # steps from each state to b (breadth-first over incoming edges), only up to h = n // 2:
-            # the forward pass prunes with it in its second half, where at most h steps are left;
-            # in its first half it only holds states reachable from a in fewer than n - h steps.
-            # Two balls of radius n/2 instead of one of radius n (the same path: a state pruned
-            # cannot reach b, so it is never a predecessor on the best path)
-            h = n // 2
-            dist = np.full(K, n + 1, np.int64)
-            dist[b] = 0
+        def bfs_levels(ptr, idx, s, depth):  # pragma: no cover - compiled
+            # breadth-first steps from s along the edges ptr/idx (CSR), up to depth; depth + 1 beyond
+            K = ptr.size - 1
+            dist = np.full(K, depth + 1, np.int64)
+            dist[s] = 0
             front = np.empty(K, np.int64)
             nxt = np.empty(K, np.int64)
-            front[0] = b
+            front[0] = s
             nf = 1
-            for level in range(1, h + 1):
+            for level in range(1, depth + 1):
                 nn = 0
                 for f in range(nf):
                     k = front[f]
-                    for e in range(iptr[k], iptr[k + 1]):
-                        j = isrc[e]
+                    for e in range(ptr[k], ptr[k + 1]):
+                        j = idx[e]
                         if dist[j] > level:
                             dist[j] = level
                             nxt[nn] = j
@@ -447,6 +442,17 @@ def _get_kernels():
                 nf = nn
                 if nf == 0:
                     break
+            return dist
+
+        @numba.njit(cache=True, nogil=True)
+        def segment(optr, odst, ologp, iptr, isrc, a, b, n):  # pragma: no cover - compiled
+            # steps from each state to b (breadth-first over incoming edges), only up to h = n // 2:
+            # the forward pass prunes with it in its second half, where at most h steps are left;
+            # in its first half it only holds states reachable from a in fewer than n - h steps.
+            # Two balls of radius n/2 instead of one of radius n (the same path: a state pruned
+            # cannot reach b, so it is never a predecessor on the best path)
+            h = n // 2
+            dist = bfs_levels(iptr, isrc, b, h)
             path = np.empty(n + 1, np.int64)
             delta, psi = forward_active(optr, odst, ologp, a, n, dist, h)
             if not np.isfinite(delta[n, b]):
@@ -461,7 +467,7 @@ def _get_kernels():
             delta, psi = forward_active(optr, odst, ologp, a, n, np.zeros(1, np.int64), -1)
             return delta[n], psi
 
-        _kernels = (segment, reach)
+        _kernels = (segment, reach, bfs_levels)
     return _kernels
 
 
@@ -475,51 +481,16 @@ def _nearest_then_most_probable(last, cost):
     return int(np.argmax(np.where(near, last, NEG_INF)))
 
 
-_within_kernel = None
-
-
 def reachable_within(model, start, n):
     """Boolean mask [K] of the states reachable from ``start`` in at most ``n`` steps (compiled BFS).
 
     With self-transitions plausible (:func:`synthesis.markov.plausible_transitions`)
     these are also the states reachable in exactly ``n`` steps.
     """
-    global _within_kernel
     if not 0 <= int(start) < model.n_states_:
         raise LipcapError(f"state {start} is not a state of the model (0..{model.n_states_ - 1})")
-    if _within_kernel is None:
-        import numba
-
-        @numba.njit(cache=True, nogil=True)
-        def bfs(optr, odst, s, n):  # pragma: no cover - compiled
-            K = optr.size - 1
-            seen = np.zeros(K, np.bool_)
-            seen[s] = True
-            front = np.empty(K, np.int64)
-            nxt = np.empty(K, np.int64)
-            front[0] = s
-            nf = 1
-            for _ in range(n):
-                nn = 0
-                for f in range(nf):
-                    j = front[f]
-                    for e in range(optr[j], optr[j + 1]):
-                        k = odst[e]
-                        if not seen[k]:
-                            seen[k] = True
-                            nxt[nn] = k
-                            nn += 1
-                front, nxt = nxt, front
-                nf = nn
-                if nf == 0:
-                    break
-            return seen
-
-        _within_kernel = bfs
     optr, odst, _ = model.outgoing
-    return _within_kernel(optr, odst, int(start), int(n))
-
-
+    return _get_kernels()[2](optr, odst, int(start), int(n)) <= int(n)
 
 
 def fallback_path_numba(model, a, n, end_cost):
