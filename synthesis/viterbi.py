@@ -389,7 +389,7 @@ def _get_kernels():
             # skipped (h < 0: nothing is skipped)
             K = optr.size - 1
             delta = np.full((n + 1, K), -np.inf)
-            psi = np.zeros((n + 1, K), np.int64)
+            psi = np.empty((n + 1, K), np.int64)  # read only where delta is finite, which sets it
             delta[0, a] = 0.0
             active = np.empty(K, np.int64)
             new = np.empty(K, np.int64)
