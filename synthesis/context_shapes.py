@@ -69,12 +69,12 @@ def frame_phone_codes(training_phones, n_frames: int, fps: float, *, fold: bool 
     """
     codes = np.full(int(n_frames), -1, np.int32)
     names: dict[str, int] = {}
-    fs = None if frame_sentence is None else np.asarray(frame_sentence)
+    # the first frame after each run of one sentence's frames
+    ends = None if frame_sentence is None else np.r_[np.flatnonzero(np.diff(np.asarray(frame_sentence))) + 1, n_frames]
     for start, phones in training_phones:
         stop = int(n_frames)
-        if fs is not None and 0 <= start < n_frames:
-            nxt = np.flatnonzero(fs[start:] != fs[start])
-            stop = int(start + nxt[0]) if nxt.size else int(n_frames)
+        if ends is not None and 0 <= start < n_frames:
+            stop = int(ends[np.searchsorted(ends, start, side="right")])
         for p in phones:
             key = phone_key(p.label, fold=fold)
             c = names.setdefault(key, len(names))

@@ -248,11 +248,13 @@ class Synthesiser:
         for name, v, want in (("x", targets.x, k), ("y", targets.y, dy)):
             if v is not None and v.shape[1] != want:
                 raise LipcapError(f"targets: {name} has {v.shape[1]} columns, the model's {'F^x' if name == 'x' else 'Y'} has {want}")
+        if context and targets.x is not None and targets.y is not None:  # the targets' own
+            return targets.x, targets.y
         if context and self.space_.training_phones:
             x, y, _ = self.context_shapes().shapes(targets)
         else:
             x, y = self.state_x_[targets.states], self.state_y_[targets.states]
-        if context:  # the targets' own shapes / points where they carry them
+        if context:  # the targets' own shapes / points where they carry one of them
             x = x if targets.x is None else targets.x
             y = y if targets.y is None else targets.y
         return x, y

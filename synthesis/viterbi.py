@@ -204,6 +204,20 @@ def fixed_length_path(model, start, end, n_steps, *, backend="numpy", end_cost=N
     return PathResult(states=states, log_probability=float(last[best_end] - delta0[states[0]]), fallbacks=fallbacks)
 
 
+def _target_segment(model, a, b, n, backend, C):
+    """``(states, log_probability, fallback or None)`` of one segment ``a -> b`` in ``n`` steps."""
+    cost = None if C is None else (lambda: np.linalg.norm(C - C[b], axis=1))
+    if backend == "numba":
+        fast = segment_path_numba(model, a, b, n)
+        if fast is not None:
+            return fast[0], fast[1], None
+        if C is not None and n > 0:
+            states, lp, e = fallback_path_numba(model, a, n, cost())
+            return states, lp, {"target": b, "steps": n, "reached": e}
+    r = fixed_length_path(model, a, b, n, backend=backend, end_cost=cost)
+    return r.states, r.log_probability, (r.fallbacks[0] if r.fallbacks else None)
+
+
 def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy", centres=None,
                free_ends=True) -> PathResult:
     """The most probable state path through timed targets, one state per frame.
@@ -272,38 +286,20 @@ def chain_path(model, target_states, target_frames, n_frames, *, backend="numpy"
             out[: tf[0] + 1] = cur
     else:
         out[0] = cur
+    C = None if centres is None else np.asarray(centres)
     for i in range(1, ts.size):
-        n = int(tf[i] - tf[i - 1])
-        if backend == "numba":
-            fast = segment_path_numba(model, cur, int(ts[i]), n)
-            if fast is not None:
-                out[tf[i - 1] : tf[i] + 1] = fast[0]
-                logp += fast[1]
-                cur = int(ts[i])
-                continue
-            if centres is not None and n > 0:
-                C = np.asarray(centres)
-                st, lp, e = fallback_path_numba(model, cur, n, np.linalg.norm(C - C[int(ts[i])], axis=1))
-                fallbacks.append({"target": int(ts[i]), "steps": n, "reached": e, "segment": i - 1})
-                out[tf[i - 1] : tf[i] + 1] = st
-                logp += model.log_probability(st[:-1])  # the path jumps from st[-2] to the target
-                cur = int(ts[i])
-                out[tf[i]] = cur
-                continue
-        cost = None
-        if centres is not None:
-            C = np.asarray(centres)
-            cost = (lambda C=C, b=int(ts[i]): np.linalg.norm(C - C[b], axis=1))
-        r = fixed_length_path(model, cur, int(ts[i]), n, backend=backend, end_cost=cost)
-        for fb in r.fallbacks:
+        b = int(ts[i])
+        states, lp, fb = _target_segment(model, cur, b, int(tf[i] - tf[i - 1]), backend, C)
+        if fb is not None:
             fb["segment"] = i - 1
             fallbacks.append(fb)
-        out[tf[i - 1] : tf[i] + 1] = r.states
-        logp += model.log_probability(r.states[:-1]) if r.fallbacks else r.log_probability
+            lp = model.log_probability(states[:-1])  # the path jumps from states[-2] to the target
+        out[tf[i - 1] : tf[i] + 1] = states
+        logp += lp
         # rejoin at the target itself: starting the next segment from the state reached instead
         # can strand the rest of the utterance in a corner of the graph, target after target
-        cur = int(ts[i])
-        out[tf[i]] = cur
+        cur = b
+        out[tf[i]] = b
     tail = int(n_frames - 1 - tf[-1])
     if tail > 0:
         if free_ends:

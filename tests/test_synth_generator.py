@@ -39,21 +39,34 @@ def report(fitted):
                                                   "linear_x_context"), progress=False)
 
 
+def _lip_error_at_targets(synth, held, make_targets, shapes):
+    """Per estimate, the lip vertex error (mm) at the target frames against the recording.
+
+    ``make_targets(sentence, raw_vertices) -> Targets``; ``shapes``: name -> ``fn(targets) -> F^x rows``.
+    """
+    space = synth.space_
+    lips = held.group("lips")
+    err = {k: [] for k in shapes}
+    for s in held.sentences:
+        raw = np.asarray(held.vertices[s.slice], np.float32)
+        truth = np.asarray(space.stabilise(raw), np.float64)
+        tg = make_targets(s, raw)
+        for name, fn in shapes.items():
+            m = space.meshes_from_x(fn(tg)).astype(np.float64)
+            err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
+    return {k: float(np.concatenate(v).mean()) for k, v in err.items()}
+
+
 def test_target_shapes_given_the_phone_are_closer_to_the_recording_than_the_states_means(fitted):
     from synthesis.targets import midpoint_targets
 
     synth, held = fitted
     space = synth.space_
-    lips = held.group("lips")
-    err = {"context": [], "state": []}
-    for s in held.sentences:
-        raw = np.asarray(held.vertices[s.slice], np.float32)
-        truth = np.asarray(space.stabilise(raw), np.float64)
-        tg = midpoint_targets(space, space.transform(raw, [slice(0, s.frames)]), held.phones(s.id), fps=held.fps)
-        for name, x in (("context", synth.target_shapes(tg)[0]), ("state", synth.state_x_[tg.states])):
-            m = space.meshes_from_x(x).astype(np.float64)
-            err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
-    c, st = (float(np.concatenate(err[k]).mean()) for k in ("context", "state"))
+    e = _lip_error_at_targets(
+        synth, held,
+        lambda s, raw: midpoint_targets(space, space.transform(raw, [slice(0, s.frames)]), held.phones(s.id), fps=held.fps),
+        {"context": lambda tg: synth.target_shapes(tg)[0], "state": lambda tg: synth.state_x_[tg.states]})
+    c, st = e["context"], e["state"]
     print(f"lip vertex error at the targets: given the phone {c:.4f} mm, the state's mean {st:.4f} mm")
     # measured: 0.802 against 0.945 mm (15 %; 20 % with held-out seed 1); asserted: 10 %
     assert c < 0.90 * st
@@ -97,17 +110,12 @@ def test_label_targets_shapes_are_the_instances_mean_closer_than_the_chosen_stat
     from synthesis.targets import PhoneTargetModel
 
     synth, held = fitted
-    space = synth.space_
-    tm = PhoneTargetModel().fit(space)
-    lips = held.group("lips")
-    err = {"mean": [], "state": []}
-    for s in held.sentences:
-        truth = np.asarray(space.stabilise(np.asarray(held.vertices[s.slice], np.float32)), np.float64)
-        tg = tm.targets(held.phones(s.id), s.frames, fps=held.fps)  # from the labels alone
-        for name, x in (("mean", tg.x), ("state", synth.state_x_[tg.states])):
-            m = space.meshes_from_x(x).astype(np.float64)
-            err[name].append(np.linalg.norm(m - truth[tg.frames], axis=2)[:, lips].max(axis=1))
-    mean, st = (float(np.concatenate(err[k]).mean()) for k in ("mean", "state"))
+    tm = PhoneTargetModel().fit(synth.space_)
+    e = _lip_error_at_targets(
+        synth, held,
+        lambda s, raw: tm.targets(held.phones(s.id), s.frames, fps=held.fps),  # from the labels alone
+        {"mean": lambda tg: tg.x, "state": lambda tg: synth.state_x_[tg.states]})
+    mean, st = e["mean"], e["state"]
     print(f"lip vertex error at label targets: instances' mean {mean:.4f} mm, chosen state's mean {st:.4f} mm")
     # measured: 1.680 against 2.129 mm (21 %); asserted: 10 %
     assert mean < 0.90 * st
