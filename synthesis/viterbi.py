@@ -408,7 +408,17 @@ def _get_kernels():
                                 nn += 1
                             delta[t, k] = v
                             psi[t, k] = j
-                active[:nn] = np.sort(new[:nn])
+                # the next step visits its states in increasing order (ties: the lowest-numbered
+                # predecessor wins): a sort for few, a scan of the reached row for many
+                if nn < 256:
+                    active[:nn] = np.sort(new[:nn])
+                else:
+                    nn = 0
+                    row = delta[t]
+                    for k in range(K):
+                        if row[k] != -np.inf:
+                            active[nn] = k
+                            nn += 1
                 na = nn
                 if na == 0:
                     break

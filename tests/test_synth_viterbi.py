@@ -235,3 +235,39 @@ def test_the_fallback_takes_the_nearest_reachable_state_however_improbable():
     for backend in ("numpy", "numba"):
         r = chain_path(m, [0, 3], [0, 1], 2, centres=centres, backend=backend)
         assert r.fallbacks[0]["reached"] == 2, backend
+
+
+def test_corridor_kernel_equals_the_forward_pass_where_hundreds_of_states_are_reached():
+    from synthesis.viterbi import reachable_within
+
+    # 600 states visited in random order: each has some 30 successors, so after two steps more
+    # than 256 states are active (the kernel then orders them by a scan rather than a sort)
+    rng = np.random.default_rng(12)
+    labels = rng.integers(0, 600, 20000)
+    m = TransitionModel(smoothing=0.05).fit(labels, n_states=600)
+    assert reachable_within(m, int(labels[0]), 2).sum() > 256
+    for _ in range(12):
+        a, b = (int(x) for x in rng.integers(0, 600, 2))
+        n = int(rng.integers(3, 9))
+        ref = fixed_length_path(m, a, b, n, backend="numpy")
+        fast = segment_path_numba(m, a, b, n)
+        assert not ref.fallbacks
+        np.testing.assert_array_equal(fast[0], ref.states)
+        assert fast[1] == pytest.approx(ref.log_probability, abs=1e-9)
+    # every path equally probable (each state has 20 successors, each transition seen once):
+    # the path is decided by the tie rule alone, which the scan must keep
+    succ = rng.integers(0, 600, (600, 20))
+    labels = np.stack([np.repeat(np.arange(600), 20), succ.ravel()], axis=1).ravel()
+    m = TransitionModel(smoothing=0.0).fit(labels, np.repeat(np.arange(labels.size // 2), 2), n_states=600)
+    checked = 0
+    for _ in range(20):
+        a, b = (int(x) for x in rng.integers(0, 600, 2))
+        n = int(rng.integers(3, 7))
+        ref = fixed_length_path(m, a, b, n, backend="numpy")
+        fast = segment_path_numba(m, a, b, n)
+        if ref.fallbacks:
+            assert fast is None
+            continue
+        checked += 1
+        np.testing.assert_array_equal(fast[0], ref.states)
+    assert checked >= 10
