@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import resource
 import sys
 import threading
@@ -25,6 +26,12 @@ class PeakMemory:
 
     ``ru_maxrss`` only knows the whole process's lifetime peak; this measures
     the peak of one step, children included (``peak_mb``).
+
+    The children are this process's ``multiprocessing`` children (the
+    workers of a local process pool), known in-process: ``psutil``'s
+    ``children()`` scans every process of the machine, and at every 50 ms
+    sample that scan slowed a timed Python loop in the same process by a
+    third (the sampler's many reads of ``/proc`` contend for the GIL).
     """
 
     def __init__(self, interval: float = 0.05):
@@ -34,11 +41,22 @@ class PeakMemory:
 
     def _sample(self):
         me = psutil.Process()
+        procs = {}
         while not self._stop.is_set():
             try:
-                rss = me.memory_info().rss + sum(c.memory_info().rss for c in me.children(recursive=True))
+                rss = me.memory_info().rss
             except psutil.Error:
                 rss = 0
+            try:
+                children = multiprocessing.active_children()
+            except RuntimeError:  # the set of children changed while it was read: next sample
+                children = []
+            for child in children:
+                try:
+                    proc = procs.get(child.pid) or procs.setdefault(child.pid, psutil.Process(child.pid))
+                    rss += proc.memory_info().rss
+                except (psutil.Error, TypeError):  # ended, or not started yet (no pid)
+                    pass
             self.peak_mb = max(self.peak_mb, rss / 2**20)
             self._stop.wait(self.interval)
 
