@@ -159,7 +159,7 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--model", help="use this manifold model instead of building one")
     p.add_argument("--heldout", help="use this held-out mesh sequence instead of generating one")
     p.add_argument("--work", help="folder for generated data (a temporary one by default; reused when given)")
-    p.add_argument("--repeats", type=int, default=5, help="timing repeats per sentence")
+    p.add_argument("--repeats", type=int, default=10, help="timing repeats (the best is kept; default 10)")
     p.add_argument("--dense-segments", type=int, default=100, help="segments timed with the dense K x K Viterbi baseline (default 100)")
 
     def run(args):
