@@ -138,7 +138,8 @@ class SynthesisSpace:
             self._basis = (np.ascontiguousarray(np.asarray(self.components[:k], np.float32)),
                            np.asarray(self.mean, np.float32).ravel())
         B, mu = self._basis
-        out = np.ascontiguousarray(Fx[:, :k]) @ B + mu
+        out = np.ascontiguousarray(Fx[:, :k]) @ B
+        out += mu  # in place: a second [n, 3V] temporary costs more than the product itself
         return out.reshape(Fx.shape[0], -1, 3)
 
     def read_frames(self, indices) -> np.ndarray:
