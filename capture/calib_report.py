@@ -379,7 +379,8 @@ def rectified_figure(path, rig: Rig, pair, image_a, image_b, *, lines: int = 16)
         cv2.imwrite(str(tmp), out)
 
 
-def write_report(folder, result, intrinsics: dict, *, board: str = "", images: dict | None = None) -> dict:
+def write_report(folder, result, intrinsics: dict, *, board: str = "", images: dict | None = None,
+                 overwrite: bool = False) -> dict:
     """Write the report folder (replaced atomically as a whole) and return its summary.
 
     ``images``: optional dict camera -> {view: path} for the rectified-pair figures.
@@ -388,7 +389,7 @@ def write_report(folder, result, intrinsics: dict, *, board: str = "", images: d
     from capture.detect import read_gray
 
     s = summary(result, intrinsics, board=board)
-    with atomic_dir(folder) as tmp:
+    with atomic_dir(folder, artefact="calibration report", overwrite=overwrite) as tmp:
         tmp = Path(tmp)
         save_json(tmp / "calibration.json", s)
         for n, c in result.rig.cameras.items():

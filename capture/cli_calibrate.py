@@ -99,7 +99,7 @@ def _calibrate(args) -> int:
         rep = Path(args.report)
         if rep.resolve() == Path(args.folder).resolve() or rep.resolve() in Path(args.folder).resolve().parents:
             raise LipcapError(f"{rep}: the report folder is the image folder or holds it; give a separate --report folder")
-        check_replaceable(rep, "calibration.json", "a calibration report")
+        check_replaceable(rep, "calibration report")
     ref_rig = read_rig(args.align_to) if args.align_to else None
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
                                           refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3, k3=args.k3,

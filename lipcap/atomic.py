@@ -1,25 +1,49 @@
-"""Writes that never leave a half-written artefact behind.
+"""Writes that never leave a half-written artefact behind, nor delete what lipcap did not write.
 
 Every artefact is written under a temporary name in the same folder and
 renamed over its final name only once it is complete, so an interrupted run
 leaves either the previous artefact or none, never a truncated one.
+
+A folder artefact carries a manifest, ``.lipcap-manifest.json``: the
+program and version that wrote it, the kind of artefact, and every file
+(with its size) and sub-folder in it. A folder is replaced only when it is
+absent, empty, or holds exactly what its manifest lists, for the same kind
+of artefact, and nothing else, hidden files included. Anything else is
+refused with a one-line error. ``overwrite=True`` replaces lipcap's own
+files in place and still never deletes a file that no manifest lists.
+
+Temporary names carry the host and the process id
+(``.<name>.lipcap-<host>-<pid>-<random>.tmp``), so the next run recognises
+the leftovers of a killed run on the same host and removes them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
+import re
 import shutil
+import socket
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from lipcap.errors import LipcapError
+
 __all__ = [
+    "MANIFEST",
     "atomic_path",
     "atomic_dir",
     "check_replaceable",
+    "replace_dir",
+    "make_temp_dir",
+    "sweep_stale_temps",
+    "write_manifest",
+    "read_manifest",
+    "unproven_entry",
     "save_npy",
     "save_json",
     "save_text",
@@ -27,10 +51,76 @@ __all__ = [
     "load_json",
 ]
 
+#: The file in a folder artefact that lists what lipcap wrote there.
+MANIFEST = ".lipcap-manifest.json"
+_PROGRAM = "lipcap"
+_HOST = hashlib.sha1(socket.gethostname().encode()).hexdigest()[:8]
+_TEMP = re.compile(r"^\..+\.lipcap-(?P<host>[0-9a-f]{8})-(?P<pid>\d+)-[A-Za-z0-9_]+\.(?:tmp|old)(?:\..*)?$")
+
+
+def _umask() -> int:
+    # os.umask can only be read by setting it; restored at once.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _respect_umask(path: Path, *, folder: bool) -> None:
+    """``mkstemp``/``mkdtemp`` create 0600/0700 whatever the umask; give artefacts the usual mode."""
+    with contextlib.suppress(OSError):
+        os.chmod(path, (0o777 if folder else 0o666) & ~_umask())
+
+
+def _temp_prefix(path: Path) -> str:
+    return f".{path.name}.lipcap-{_HOST}-{os.getpid()}-"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def sweep_stale_temps(folder) -> list[Path]:
+    """Remove the temporary files and folders that killed lipcap runs on this host left in ``folder``.
+
+    Only names of lipcap's own temporary pattern whose process is gone are
+    removed; a live run's temporaries, and those of other hosts sharing the
+    folder, are kept.
+
+    Returns
+    -------
+    list of Path
+        What was removed.
+    """
+    folder = Path(folder)
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for e in entries:
+        m = _TEMP.match(e.name)
+        if not m or m["host"] != _HOST or _pid_alive(int(m["pid"])):
+            continue
+        p = Path(e.path)
+        if e.is_dir(follow_symlinks=False):
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+        removed.append(p)
+    return removed
+
 
 def _tmp_name(path: Path) -> Path:
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    fd, name = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp" + path.suffix, dir=path.parent)
     os.close(fd)
+    _respect_umask(Path(name), folder=False)
     return Path(name)
 
 
@@ -53,80 +143,207 @@ def atomic_path(path):
         raise
 
 
-@contextlib.contextmanager
-def atomic_dir(path):
-    """Yield a temporary folder that replaces the folder ``path`` on success."""
+def make_temp_dir(path) -> Path:
+    """A new temporary folder beside ``path``, after removing a killed run's leftovers there."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    sweep_stale_temps(path.parent)
+    tmp = Path(tempfile.mkdtemp(prefix=_temp_prefix(path), suffix=".tmp", dir=path.parent))
+    _respect_umask(tmp, folder=True)
+    return tmp
+
+
+@contextlib.contextmanager
+def atomic_dir(path, *, artefact: str, overwrite: bool = False):
+    """Yield a temporary folder that replaces the folder ``path`` on success.
+
+    Parameters
+    ----------
+    path : path-like
+        The artefact folder.
+    artefact : str
+        Its kind (e.g. ``"manifold-model"``), recorded in its manifest: a
+        folder of another kind is never replaced.
+    overwrite : bool
+        See :func:`replace_dir`.
+
+    The folder is checked before the caller's work starts (so a refused
+    output costs nothing) and again when it is published.
+    """
+    path = Path(path)
+    check_replaceable(path, artefact, overwrite=overwrite)
+    tmp = make_temp_dir(path)
     try:
         yield tmp
-        replace_dir(tmp, path)
+        replace_dir(tmp, path, artefact=artefact, overwrite=overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
-#: A folder holding one of these, as the new output does, is a previous version of it.
-_SIGNATURES = ("meta.json", "model.json", "calibration.json", "summary.json", "session.json", "settings.json")
+# -- manifests ---------------------------------------------------------------------------------
+
+def _tree(folder: Path):
+    """Files (relative POSIX path -> size) and sub-folders of ``folder``, links not followed."""
+    files, dirs, links = {}, [], []
+    for root, dnames, fnames in os.walk(folder, followlinks=False):
+        r = Path(root)
+        for d in list(dnames):
+            rel = (r / d).relative_to(folder).as_posix()
+            if (r / d).is_symlink():
+                links.append(rel)
+                dnames.remove(d)
+            else:
+                dirs.append(rel)
+        for f in fnames:
+            p = r / f
+            rel = p.relative_to(folder).as_posix()
+            if rel == MANIFEST:
+                continue
+            if p.is_symlink():
+                links.append(rel)
+            else:
+                files[rel] = p.lstat().st_size
+    return files, sorted(dirs), sorted(links)
 
 
-def _replaceable(src: Path, dst: Path):
-    """``None`` if ``dst`` may be replaced by ``src``, else the name of a file it would lose."""
-    if not dst.is_dir():
-        return dst.name
-    new = {p.name for p in src.iterdir()}
-    old = [p.name for p in dst.iterdir() if not p.name.startswith(".")]
-    if any(n in new and (dst / n).is_file() for n in _SIGNATURES):
-        return None  # an earlier version of the same kind of output
-    foreign = [n for n in old if n not in new]
-    return foreign[0] if foreign else None
+def write_manifest(folder, artefact: str) -> dict:
+    """Record everything in ``folder`` as written by lipcap, as artefact kind ``artefact``."""
+    from lipcap import __version__
+
+    folder = Path(folder)
+    files, dirs, links = _tree(folder)
+    if links:
+        raise ValueError(f"{folder / links[0]}: an artefact holds no symbolic links")
+    manifest = {"program": _PROGRAM, "version": __version__, "artefact": artefact, "files": files, "dirs": dirs}
+    save_json(folder / MANIFEST, manifest)
+    return manifest
 
 
-def check_replaceable(dst, signature: str, what: str) -> None:
-    """Refuse, before any work, an output folder that is not an earlier version of the output.
+def read_manifest(folder) -> dict | None:
+    """The manifest of ``folder``, or ``None`` where there is none that lipcap wrote."""
+    p = Path(folder) / MANIFEST
+    try:
+        m = json.loads(p.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    ok = (isinstance(m, dict) and m.get("program") == _PROGRAM and isinstance(m.get("artefact"), str)
+          and isinstance(m.get("files"), dict) and isinstance(m.get("dirs"), list)
+          and all(isinstance(v, int) for v in m["files"].values()))
+    return m if ok else None
 
-    ``dst`` may be absent, empty, or hold ``signature`` (e.g. ``meta.json``);
-    otherwise a one-line :class:`~lipcap.errors.LipcapError` names a file
-    that would be lost. :func:`replace_dir` applies the same rule when the
-    output is published; this check only makes it fail early.
+
+def unproven_entry(folder, artefact: str | None = None) -> str | None:
+    """The first entry of ``folder`` that lipcap cannot prove it wrote, or ``None``.
+
+    An entry is proven when the folder's manifest lists it, with the same
+    size for a file, and (when ``artefact`` is given) the manifest is of
+    that kind of artefact. An empty folder proves nothing and needs nothing.
     """
-    from lipcap.errors import LipcapError
+    folder = Path(folder)
+    files, dirs, links = _tree(folder)
+    if links:
+        return links[0]
+    m = read_manifest(folder)
+    if m is None:
+        if (folder / MANIFEST).exists():
+            return MANIFEST
+        return next(iter(sorted(files)), None) or (dirs[0] if dirs else None)
+    if artefact is not None and m["artefact"] != artefact:
+        return MANIFEST
+    for rel, size in sorted(files.items()):
+        if m["files"].get(rel) != size:
+            return rel
+    listed = set(m["dirs"])
+    return next((d for d in dirs if d not in listed), None)
 
+
+def _describe(dst: Path, entry: str, artefact: str) -> str:
+    m = read_manifest(dst)
+    if entry == MANIFEST and m is not None and m["artefact"] != artefact:
+        return f"{dst}: holds a lipcap {m['artefact']}, not a {artefact}"
+    if entry == MANIFEST:
+        return f"{dst}: holds a {MANIFEST} that lipcap did not write"
+    return f"{dst}: holds {entry!r}, which lipcap did not write there"
+
+
+def check_replaceable(dst, artefact: str, *, overwrite: bool = False) -> None:
+    """Refuse, before any work, an output folder that lipcap may not replace.
+
+    ``dst`` may be absent, empty, or a folder that holds exactly what its
+    manifest says lipcap wrote there, as the same kind of artefact; with
+    ``overwrite`` any folder is accepted (only lipcap's files are then
+    replaced). Otherwise a one-line :class:`~lipcap.errors.LipcapError`
+    names what would be lost and how to proceed.
+    """
     dst = Path(dst)
-    if not dst.exists() or (dst / signature).is_file():
+    if dst.is_symlink() or (dst.exists() and not dst.is_dir()):
+        raise LipcapError(f"{dst}: is a file, not a {artefact} folder; refusing to replace it (choose a folder name)")
+    if not dst.exists() or overwrite:
         return
-    if not dst.is_dir():
-        raise LipcapError(f"{dst}: is a file, not {what} folder; refusing to replace it")
-    other = next((p.name for p in dst.iterdir() if not p.name.startswith(".")), None)
-    if other is not None:
-        raise LipcapError(f"{dst}: holds {other!r} and is not {what}; refusing to replace it (choose a new or empty folder)")
+    entry = unproven_entry(dst, artefact)
+    if entry is not None:
+        raise LipcapError(f"{_describe(dst, entry, artefact)}; refusing to replace it "
+                          f"(choose a new or empty folder, or --overwrite to replace only lipcap's own files there)")
 
 
-def replace_dir(src, dst) -> None:
-    """Move the finished folder ``src`` to ``dst``, replacing an earlier version of it.
+def replace_dir(src, dst, *, artefact: str, overwrite: bool = False) -> None:
+    """Publish the finished folder ``src`` at ``dst`` with its manifest.
 
-    ``dst`` is replaced only when it is absent, empty, or an earlier version
-    of the same output (it holds nothing the new one does not, or the same
-    signature file such as ``meta.json``); anything else is refused with a
-    one-line error and left as it was, so a mistyped output path never
-    deletes a user's files.
+    Parameters
+    ----------
+    src : path-like
+        A complete folder (e.g. from :func:`make_temp_dir`); it is consumed.
+    dst : path-like
+        Replaced as a whole only when :func:`check_replaceable` allows it
+        without ``overwrite``: the old folder is then lipcap's, proven file by
+        file. Otherwise, with ``overwrite``, each new file is moved into
+        ``dst`` and the files the old manifest listed that the new output
+        lacks are removed; everything else in ``dst`` stays.
+    artefact : str
+        The kind of artefact, recorded in the manifest.
     """
-    from lipcap.errors import LipcapError
-
     src, dst = Path(src), Path(dst)
-    if dst.exists() or dst.is_symlink():
-        lost = _replaceable(src, dst)
-        if lost is not None:
-            shutil.rmtree(src, ignore_errors=True)
-            what = "is a file, not an output folder" if not dst.is_dir() else f"holds {lost!r}, which is not part of this output"
-            raise LipcapError(f"{dst}: {what}; refusing to replace it (choose a new or empty folder)")
-        old = dst.with_name(f".{dst.name}.old-{os.getpid()}")
-        os.replace(dst, old)
-        os.replace(src, dst)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(src, dst)
+    try:
+        write_manifest(src, artefact)
+        if not (dst.exists() or dst.is_symlink()):
+            os.replace(src, dst)
+            return
+        check_replaceable(dst, artefact, overwrite=overwrite)
+        if not dst.is_dir():
+            raise LipcapError(f"{dst}: is a file, not a {artefact} folder; refusing to replace it")
+        if unproven_entry(dst, artefact) is None:
+            old = Path(tempfile.mkdtemp(prefix=_temp_prefix(dst), suffix=".old", dir=dst.parent))
+            os.replace(dst, old / "x")
+            os.replace(src, dst)
+            shutil.rmtree(old, ignore_errors=True)
+            return
+        _merge_into(src, dst)
+    except BaseException:
+        shutil.rmtree(src, ignore_errors=True)
+        raise
+
+
+def _merge_into(src: Path, dst: Path) -> None:
+    """``--overwrite``: move ``src``'s files into ``dst``; drop only files the old manifest proves lipcap's."""
+    old = read_manifest(dst)
+    new = read_manifest(src)
+    for rel in new["dirs"]:
+        (dst / rel).mkdir(parents=True, exist_ok=True)
+    for rel in new["files"]:
+        target = dst / rel
+        if target.is_dir() and not target.is_symlink():
+            raise LipcapError(f"{target}: a folder where this output writes a file; refusing to replace it")
+        os.replace(src / rel, target)
+    if old is not None:
+        for rel, size in old["files"].items():
+            p = dst / rel
+            if rel not in new["files"] and p.is_file() and not p.is_symlink() and p.lstat().st_size == size:
+                p.unlink()
+    # the manifest lists only what lipcap wrote; the user's files stay unlisted, so the folder
+    # is never again replaced as a whole without --overwrite
+    os.replace(src / MANIFEST, dst / MANIFEST)
+    shutil.rmtree(src, ignore_errors=True)
 
 
 def save_npy(path, array) -> None:

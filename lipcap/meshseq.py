@@ -24,19 +24,19 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import check_replaceable, load_json, load_npy, replace_dir, save_json, save_npy
+from lipcap.atomic import check_replaceable, load_json, load_npy, make_temp_dir, replace_dir, save_json, save_npy
 from lipcap.errors import LipcapError
 from lipcap.phones import Phone, format_phn, read_phn
 
 __all__ = ["MeshSequence", "MeshSequenceWriter", "Sentence", "write_mesh_sequence", "REQUIRED_GROUPS"]
 
 FORMAT = "lipcap-mesh-sequence"
+ARTEFACT = "mesh sequence"  # the kind recorded in the folder's manifest
 VERSION = 1
 REQUIRED_GROUPS = ("lips", "inner_lips", "upper_face")
 _HEADER_BYTES = 256  # reserved .npy header, rewritten with the final shape on close
@@ -86,6 +86,9 @@ class MeshSequenceWriter:
     fps : float
     meta : dict, optional
         Extra entries for ``meta.json``.
+    overwrite : bool
+        Accept an output folder that lipcap cannot prove it wrote; only
+        lipcap's files there are replaced (:func:`lipcap.atomic.replace_dir`).
 
     Examples
     --------
@@ -95,7 +98,7 @@ class MeshSequenceWriter:
     ...         w.append(frame)
     """
 
-    def __init__(self, path, faces, groups, *, fps: float = 60.0, meta: dict | None = None):
+    def __init__(self, path, faces, groups, *, fps: float = 60.0, meta: dict | None = None, overwrite: bool = False):
         self.path = Path(path)
         self.faces = np.ascontiguousarray(faces, dtype=np.int32)
         if self.faces.ndim != 2 or self.faces.shape[1] != 3:
@@ -104,9 +107,9 @@ class MeshSequenceWriter:
         self.groups = {k: [int(i) for i in np.asarray(v).ravel()] for k, v in groups.items()}
         self.fps = float(fps)
         self.meta = dict(meta or {})
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        check_replaceable(self.path, "meta.json", "a mesh sequence")  # fail before the work, not after it
-        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent))
+        self.overwrite = bool(overwrite)
+        check_replaceable(self.path, ARTEFACT, overwrite=self.overwrite)  # fail before the work, not after it
+        self._tmp = make_temp_dir(self.path)
         self._vf = open(self._tmp / "vertices.npy", "wb")
         self._vf.write(b"\0" * _HEADER_BYTES)
         self._n = 0
@@ -195,7 +198,7 @@ class MeshSequenceWriter:
             "groups": self.groups,
         }
         save_json(t / "meta.json", meta)
-        replace_dir(t, self.path)
+        replace_dir(t, self.path, artefact=ARTEFACT, overwrite=self.overwrite)
         self._closed = True
         return self.path
 
@@ -217,7 +220,8 @@ class MeshSequenceWriter:
         return False
 
 
-def write_mesh_sequence(path, vertices, faces, groups, *, fps=60.0, sentences=None, meta=None, extras=None) -> Path:
+def write_mesh_sequence(path, vertices, faces, groups, *, fps=60.0, sentences=None, meta=None, extras=None,
+                        overwrite: bool = False) -> Path:
     """Write an in-memory sequence (small data, tests) in the mesh-sequence format.
 
     Parameters
@@ -226,12 +230,14 @@ def write_mesh_sequence(path, vertices, faces, groups, *, fps=60.0, sentences=No
     sentences : list of Sentence, optional
         Covering all frames in order; one sentence ``"s0"`` by default.
     extras : dict of str to [N, ...] arrays, optional
+    overwrite : bool
+        As for :class:`MeshSequenceWriter`.
     """
     vertices = np.asarray(vertices, dtype=np.float32)
     if sentences is None:
         sentences = [Sentence("s0", 0, vertices.shape[0])]
     extras = extras or {}
-    with MeshSequenceWriter(path, faces, groups, fps=fps, meta=meta) as w:
+    with MeshSequenceWriter(path, faces, groups, fps=fps, meta=meta, overwrite=overwrite) as w:
         for s in sentences:
             w.begin_sentence(s.id, text=s.text, phones=s.phones)
             w.append(vertices[s.slice], **{k: np.asarray(v)[s.slice] for k, v in extras.items()})

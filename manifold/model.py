@@ -29,6 +29,7 @@ __all__ = ["ManifoldModel", "FORMAT", "VERSION"]
 
 FORMAT = "lipcap-manifold"
 VERSION = 1
+ARTEFACT = "manifold model"  # the kind recorded in the folder's manifest
 
 #: ``markov_states="auto"``: training frames per Markov state, and the most states.
 FRAMES_PER_MARKOV_STATE = 7
@@ -525,15 +526,20 @@ class ManifoldModel:
         return int(self.Y_.shape[0])
 
     # -- persistence ----------------------------------------------------------------------
-    def save(self, path) -> Path:
-        """Save as a folder of ``.npy`` arrays and ``model.json`` (atomically)."""
+    def save(self, path, *, overwrite: bool = False) -> Path:
+        """Save as a folder of ``.npy`` arrays and ``model.json`` (atomically).
+
+        ``path`` is replaced only where lipcap's manifest proves it an earlier
+        model (:func:`lipcap.atomic.replace_dir`); ``overwrite`` accepts any
+        folder and still replaces only lipcap's own files there.
+        """
         path = Path(path)
         ts = self._ts
         self.ts_reference_ = ts.reference_
         self.ts_centre_ = ts.centre_
         self.ts_basis_ = ts.basis_
         self.ts_landmarks_ = ts.landmark_index_ if ts.landmark_index_ is not None else np.zeros(0, np.int64)
-        with atomic_dir(path) as tmp:
+        with atomic_dir(path, artefact=ARTEFACT, overwrite=overwrite) as tmp:
             for name in _ARRAYS:
                 arr = getattr(self, name)
                 save_npy(tmp / f"{name.rstrip('_')}.npy", arr)

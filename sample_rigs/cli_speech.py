@@ -16,7 +16,8 @@ def register(rig_sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="sentence order and every random variation (default 0)")
     p.add_argument("--out", required=True, help="output mesh-sequence folder")
     p.add_argument("--vertices", type=int, default=4261, help="mesh vertex count (default 4261, the paper's)")
-    p.add_argument("--overwrite", action="store_true", help="regenerate even if OUT already holds this recording")
+    p.add_argument("--overwrite", action="store_true", help="regenerate even if OUT already holds this recording, and write into a folder lipcap "
+                        "did not make (only lipcap's own files there are replaced)")
     p.add_argument("--subset", choices=("all", "train", "heldout"), default="all",
                    help="corpus sentences read: all (default), or one side of a fixed split (every 8th sentence held out), "
                         "so that a held-out recording shares no sentence with a training one")

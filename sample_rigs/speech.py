@@ -167,7 +167,9 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
         Show a progress bar.
     fps : float, keyword-only
     overwrite : bool, keyword-only
-        Regenerate even if ``out`` already holds this exact recording.
+        Regenerate even if ``out`` already holds this exact recording, and
+        write into a folder lipcap cannot prove it wrote (replacing only
+        lipcap's own files there).
     subset : {"all", "train", "heldout"}, keyword-only
         Which corpus sentences are read (:func:`corpus_subset`): training
         and held-out recordings made with ``"train"`` and ``"heldout"``
@@ -236,7 +238,7 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
     done = 0
     bar = tqdm(total=target_frames, unit="frame", desc="speech", disable=not progress, leave=False)
     try:
-        with MeshSequenceWriter(out, face.faces, groups, fps=fps, meta=meta) as w:
+        with MeshSequenceWriter(out, face.faces, groups, fps=fps, meta=meta, overwrite=overwrite) as w:
             for i, sent in enumerate(order):
                 if done >= target_frames:
                     break
