@@ -39,6 +39,7 @@ __all__ = [
     "atomic_dir",
     "check_replaceable",
     "replace_dir",
+    "remove_artefact",
     "make_temp_dir",
     "sweep_stale_temps",
     "write_manifest",
@@ -322,6 +323,23 @@ def replace_dir(src, dst, *, artefact: str, overwrite: bool = False) -> None:
     except BaseException:
         shutil.rmtree(src, ignore_errors=True)
         raise
+
+
+def remove_artefact(path, artefact: str) -> bool:
+    """Delete the folder ``path`` only if its manifest proves it a lipcap ``artefact`` and nothing else.
+
+    Returns
+    -------
+    bool
+        Whether it was removed; a folder holding anything else is left as it is.
+    """
+    path = Path(path)
+    if not path.is_dir() or path.is_symlink() or read_manifest(path) is None or unproven_entry(path, artefact) is not None:
+        return False
+    old = Path(tempfile.mkdtemp(prefix=_temp_prefix(path), suffix=".old", dir=path.parent))
+    os.replace(path, old / "x")
+    shutil.rmtree(old, ignore_errors=True)
+    return True
 
 
 def _merge_into(src: Path, dst: Path) -> None:

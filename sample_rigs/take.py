@@ -23,13 +23,14 @@ take resumes at the first unfinished frame.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import shutil
 from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import load_json, load_npy, save_json, save_npy
+from lipcap.atomic import load_json, load_npy, remove_artefact, save_json, save_npy
 from lipcap.errors import LipcapError
 
 __all__ = ["render_take", "render_frame_task", "render_frame_set", "bench_render", "TAKE_FORMAT"]
@@ -264,7 +265,10 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         if src_seq.n_frames < n:
             raise LipcapError(f"{src}: has {src_seq.n_frames} frames, {n} needed for {seconds:g} s")
         _truncate_sequence(src, mesh_dir, n)
-        shutil.rmtree(out / ".work", ignore_errors=True)
+        if mesh is None:  # the generated recording is lipcap's own, proven by its manifest
+            remove_artefact(src, "mesh sequence")
+            with contextlib.suppress(OSError):
+                (out / ".work").rmdir()
     seq = MeshSequence(mesh_dir)
     n = seq.n_frames
     faces = np.asarray(seq.faces)

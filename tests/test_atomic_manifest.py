@@ -220,3 +220,16 @@ def test_no_user_file_is_ever_lost(tmp_path_factory, user, lipcap_first, overwri
             break
         assert (out / d).is_dir()
     assert [p.name for p in root.iterdir()] == ["out"]
+
+
+def test_only_a_proven_artefact_is_removed(tmp_path):
+    from lipcap.atomic import remove_artefact
+
+    seq = tmp_path / "seq"
+    write_mesh_sequence(seq, V, FACES, {})
+    assert not remove_artefact(seq, "manifold model") and seq.is_dir()  # another kind
+    (seq / "mine.txt").write_text("mine")
+    assert not remove_artefact(seq, "mesh sequence") and (seq / "mine.txt").read_text() == "mine"
+    (seq / "mine.txt").unlink()
+    assert remove_artefact(seq, "mesh sequence") and not seq.exists()
+    assert list(tmp_path.iterdir()) == []
