@@ -14,15 +14,21 @@ Layout (a public format, also written by other calibration tools)::
     pairs: [ "ir_left_0", "ir_left_1", ... ]   # stereo pairs, flattened two by two
 
 A rig point ``X`` (mm) is ``x_cam = R @ X + t`` in a camera's frame. The
-file is written atomically and read back with ``cv2.FileStorage``.
+file is written atomically with ``cv2.FileStorage``, so other tools read it.
+It is read back with PyYAML's safe parser and checked before any value
+reaches OpenCV: OpenCV's own reader hangs or aborts the process on some
+malformed files.
 """
 
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from lipcap.atomic import atomic_path
 from lipcap.errors import LipcapError
@@ -122,66 +128,372 @@ def write_rig(path, rig: Rig, *, comment: str | None = None) -> None:
         fs.release()
 
 
-def _mat(node, path, cam, key, shape):
-    n = node.getNode(key)
-    if n.empty():
-        raise LipcapError(f"{path}: camera {cam!r} has no {key}")
-    m = n.mat()
-    if m is None:
-        raise LipcapError(f"{path}: camera {cam!r}: {key} is not a matrix")
-    m = np.asarray(m, np.float64)
-    if m.size != int(np.prod(shape)) and not (key == "dist" and m.size in (4, 5, 8, 12, 14)):
-        raise LipcapError(f"{path}: camera {cam!r}: {key} has {m.size} values, expected {int(np.prod(shape))}")
-    return m
+# ---------------------------------------------------------------------------
+# Reading: PyYAML's parser with a schema of OpenCV's own, then checks. No
+# byte of a rig file reaches cv2.FileStorage, which hangs or aborts the
+# process on some malformed files.
+
+#: Largest rig file read, in bytes. A rig of a hundred cameras is ~150 kB;
+#: the limit keeps a huge or generated file from tying up the parser.
+MAX_RIG_BYTES = 2 * 1024 * 1024
+_MAX_DEPTH = 32  # a rig nests three levels; PyYAML's composer recurses per level
+_MAX_SIDE = 1 << 16  # pixels; larger images would make later stages allocate without end
+_DIST_SIZES = (4, 5, 8, 12, 14)  # the distortion models OpenCV knows
+_ROTATION_TOL = 1e-6  # on max |R^T R - I|; float32 ('dt: f') rotations are good to ~1e-7
+#: The header line OpenCV writes (``%YAML:1.0`` before OpenCV 5, ``%YAML 1.2``
+#: since); PyYAML rejects the first form and knows only YAML 1.1.
+_HEADER = re.compile(r"%YAML[: \t][ \t]*1\.[0-9]+[ \t]*(?:#.*)?")
+#: ``dt`` of a matrix: a channel count, then an element type OpenCV writes
+#: (OpenCV 4: ucwsifdh; OpenCV 5 adds H b n U I).
+_DT = re.compile(r"([1-9][0-9]{0,2})?([ucwsifdhHbnUI])")
+_CN_MAX = 512  # OpenCV's CV_CN_MAX
+_C_NONFINITE = ("nan", "inf", "infinity")
+_TAG = "tag:yaml.org,2002:"
+
+
+class _Map(dict):
+    """A YAML mapping that remembers its line, for messages."""
+
+    line = 0
+
+
+class _Seq(list):
+    """A YAML sequence that remembers its line, for messages."""
+
+    line = 0
+
+
+@dataclass(eq=False)
+class _Matrix:
+    """An ``!!opencv-matrix`` as written; its layout is checked where its camera and key are known."""
+
+    fields: dict | None  # rows, cols, dt, data; None where the tag was not on a mapping
+    line: int
+
+
+class _Resolver(yaml.resolver.BaseResolver):
+    """Plain scalars as OpenCV reads them.
+
+    Decimal integers; floats with a dot or an exponent (``1.``, ``1e-300``,
+    ``.Nan``, ``-.Inf``, all of which OpenCV writes); null. Everything else is
+    text: none of YAML 1.1's booleans (``yes``, ``off``), octals,
+    sexagesimals or timestamps.
+    """
+
+
+_Resolver.add_implicit_resolver(
+    _TAG + "float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)?
+                  |[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+
+                  |[-+]?\.(?:inf|Inf|INF)
+                  |\.(?:nan|NaN|NAN|Nan))$""", re.X),
+    list("-+0123456789."))
+_Resolver.add_implicit_resolver(_TAG + "int", re.compile(r"^[-+]?[0-9]+$"), list("-+0123456789"))
+_Resolver.add_implicit_resolver(_TAG + "null", re.compile(r"^(?:~|null|Null|NULL|)$"), ["~", "n", "N", ""])
+
+
+def _problem(node, text):
+    return yaml.constructor.ConstructorError(None, None, text, node.start_mark)
+
+
+class _Constructor(yaml.constructor.BaseConstructor):
+    """Builds plain Python values; a duplicate key is an error, not last-one-wins."""
+
+    def construct_mapping(self, node, deep=True):
+        if not isinstance(node, yaml.MappingNode):
+            raise _problem(node, f"expected a mapping, found a {node.id}")
+        out = _Map()
+        out.line = node.start_mark.line + 1
+        for key_node, value_node in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if not isinstance(key, (str, int, float)):
+                raise _problem(key_node, "a key must be a plain name")
+            if key in out:
+                raise _problem(key_node, f"duplicate key {key!r}")
+            out[key] = self.construct_object(value_node, deep=True)
+        return out
+
+    def construct_sequence(self, node, deep=True):
+        if not isinstance(node, yaml.SequenceNode):
+            raise _problem(node, f"expected a sequence, found a {node.id}")
+        out = _Seq(self.construct_object(child, deep=True) for child in node.value)
+        out.line = node.start_mark.line + 1
+        return out
+
+
+def _construct_int(loader, node):
+    text = loader.construct_scalar(node)
+    try:
+        return int(text.replace("_", ""), 10)
+    except ValueError:  # also Python's limit of 4300 digits
+        raise _problem(node, f"{text[:40]!r} is not an integer") from None
+
+
+def _construct_float(loader, node):
+    text = loader.construct_scalar(node).replace("_", "")
+    low = text.lower().lstrip("+-")
+    if low == ".nan":
+        return math.nan
+    if low == ".inf":
+        return -math.inf if text.startswith("-") else math.inf
+    try:
+        return float(text)
+    except ValueError:
+        raise _problem(node, f"{text[:40]!r} is not a number") from None
+
+
+def _construct_null(loader, node):
+    loader.construct_scalar(node)
+    return None
+
+
+def _construct_undefined(loader, node):
+    raise _problem(node, f"unknown tag {node.tag!r}")
+
+
+def _construct_matrix(loader, node):
+    fields = loader.construct_mapping(node) if isinstance(node, yaml.MappingNode) else None
+    return _Matrix(fields, node.start_mark.line + 1)
+
+
+_Constructor.add_constructor(_TAG + "str", yaml.constructor.BaseConstructor.construct_scalar)
+_Constructor.add_constructor(_TAG + "int", _construct_int)
+_Constructor.add_constructor(_TAG + "float", _construct_float)
+_Constructor.add_constructor(_TAG + "null", _construct_null)
+_Constructor.add_constructor(_TAG + "seq", _Constructor.construct_sequence)
+_Constructor.add_constructor(_TAG + "map", _Constructor.construct_mapping)
+_Constructor.add_constructor(_TAG + "opencv-matrix", _construct_matrix)
+_Constructor.add_constructor("!opencv-matrix", _construct_matrix)
+_Constructor.add_constructor(None, _construct_undefined)
+
+
+class _Loader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml.composer.Composer,
+              _Constructor, _Resolver):
+    """PyYAML's pure-Python safe loader without aliases and with bounded nesting."""
+
+    def __init__(self, text: str):
+        yaml.reader.Reader.__init__(self, text)
+        yaml.scanner.Scanner.__init__(self)
+        yaml.parser.Parser.__init__(self)
+        yaml.composer.Composer.__init__(self)
+        _Constructor.__init__(self)
+        _Resolver.__init__(self)
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):  # aliases are how YAML bombs multiply
+            raise yaml.composer.ComposerError(None, None, "aliases (*name) are not accepted in a rig file",
+                                              event.start_mark)
+        if self._depth >= _MAX_DEPTH:
+            raise yaml.composer.ComposerError(None, None, f"nested more than {_MAX_DEPTH} levels deep",
+                                              event.start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def _yaml_message(e: yaml.YAMLError, text: str) -> str:
+    if isinstance(e, yaml.reader.ReaderError):
+        line = text.count("\n", 0, e.position) + 1
+        return f"line {line}: character U+{e.character:04X} is not allowed in YAML"
+    if isinstance(e, yaml.MarkedYAMLError):
+        mark = e.problem_mark or e.context_mark
+        what = e.problem or e.context or "malformed YAML"
+        if e.problem and e.context:
+            what += f" ({e.context})"
+        return f"line {mark.line + 1}, column {mark.column + 1}: {what}" if mark else what
+    return str(e)
+
+
+def _load(path: Path) -> dict:
+    """The top-level mapping of a rig file, parsed without OpenCV."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_RIG_BYTES + 1)
+    except OSError as e:
+        raise LipcapError(f"{path}: cannot be read ({e.strerror or e})") from None
+    if len(raw) > MAX_RIG_BYTES:
+        raise LipcapError(f"{path}: larger than {MAX_RIG_BYTES // 2**20} MiB, too large for a rig file "
+                          "(a rig of a hundred cameras is ~150 kB)")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise LipcapError(f"{path}: not UTF-8 text (byte {e.start})") from None
+    first, newline, rest = text.partition("\n")
+    if _HEADER.fullmatch(first.rstrip("\r")):
+        text = newline + rest  # an empty first line keeps the line numbers of messages
+    loader = None
+    try:
+        loader = _Loader(text)  # checks for characters YAML does not allow
+        doc = loader.get_single_data()
+    except yaml.YAMLError as e:
+        raise LipcapError(f"{path}: not a valid rig file: {_yaml_message(e, text)}") from None
+    finally:
+        if loader is not None:
+            loader.dispose()
+    if doc is None:
+        raise LipcapError(f"{path}: empty; expected a rig file (cameras, one node per camera, pairs)")
+    if not isinstance(doc, _Map):
+        raise LipcapError(f"{path}: not a rig file: the top level is not a mapping of keys (cameras, ...)")
+    return doc
+
+
+def _at(obj) -> str:
+    line = getattr(obj, "line", 0)
+    return f" (line {line})" if line else ""
+
+
+def _matrix_values(m: _Matrix, what: str) -> np.ndarray:
+    """The flat float64 values of an ``!!opencv-matrix``: rows, cols, dt and data agree."""
+    at = _at(m)
+    if m.fields is None:
+        raise LipcapError(f"{what} is not a mapping of rows, cols, dt and data{at}")
+    for key in ("rows", "cols", "dt", "data"):
+        if key not in m.fields:
+            raise LipcapError(f"{what} has no '{key}:'{at}")
+    rows, cols, dt, data = (m.fields[k] for k in ("rows", "cols", "dt", "data"))
+    if type(rows) is not int or type(cols) is not int or rows < 0 or cols < 0:
+        raise LipcapError(f"{what} has rows {rows!r} and cols {cols!r}{at}; both must be whole numbers")
+    match = _DT.fullmatch(dt) if isinstance(dt, str) else None
+    channels = int(match.group(1) or 1) if match else 0
+    if not match or channels > _CN_MAX:
+        raise LipcapError(f"{what} has dt {dt!r}{at}; expected one of u c w s i f d h H b n U I, "
+                          "optionally after a channel count (3d)")
+    if not isinstance(data, list):
+        raise LipcapError(f"{what} has data that is not a sequence [ ... ]{at}")
+    if len(data) != rows * cols * channels:
+        raise LipcapError(f"{what} has {len(data)} data values, but rows x cols x channels is "
+                          f"{rows} x {cols} x {channels} = {rows * cols * channels}{at}")
+    # other writers spell NaN and infinity as C does (nan, -inf); they are numbers, checked for finiteness later
+    data = [float(v) if isinstance(v, str) and v.lower().lstrip("+-") in _C_NONFINITE else v for v in data]
+    bad = next((v for v in data if type(v) not in (int, float)), None)
+    if bad is not None:
+        raise LipcapError(f"{what} has data value {str(bad)[:40]!r}{at}, which is not a number")
+    try:
+        return np.array(data, np.float64).reshape(-1)
+    except OverflowError:  # an integer beyond float range
+        raise LipcapError(f"{what} has a data value beyond float range{at}") from None
+
+
+def _matrix(node: _Map, where: str, key: str, counts: tuple[int, ...]) -> np.ndarray:
+    """The values of matrix ``key`` of a camera: present, of a known size, finite."""
+    if key not in node:
+        raise LipcapError(f"{where} has no {key}{_at(node)}")
+    m = node[key]
+    if not isinstance(m, _Matrix):
+        raise LipcapError(f"{where}: {key} is not an !!opencv-matrix{_at(node)}")
+    values = _matrix_values(m, f"{where}: {key}")
+    if values.size not in counts:
+        expected = " or ".join(map(str, counts))
+        raise LipcapError(f"{where}: {key} has {values.size} values, expected {expected}{_at(m)}")
+    if not np.isfinite(values).all():
+        bad = values[~np.isfinite(values)][0]
+        raise LipcapError(f"{where}: {key} holds {bad}{_at(m)}; every value must be a finite number")
+    return values
+
+
+def _camera(doc: _Map, path: Path, name: str) -> Camera:
+    """One camera's node, checked."""
+    where = f"{path}: camera {name!r}"
+    if name not in doc:
+        raise LipcapError(f"{where} is listed but has no node")
+    node = doc[name]
+    if not isinstance(node, _Map):
+        raise LipcapError(f"{where}: its node is not a mapping of K, dist, R, t, size and kind")
+
+    K = _matrix(node, where, "K", (9,)).reshape(3, 3)
+    fx, fy = K[0, 0], K[1, 1]
+    if not (fx > 0 and fy > 0):
+        raise LipcapError(f"{where}: K has focal lengths fx = {fx:g}, fy = {fy:g}{_at(node['K'])}; both must be positive")
+    if K[1, 0] != 0 or K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] != 1:
+        raise LipcapError(f"{where}: K is not laid out as [fx, s, cx; 0, fy, cy; 0, 0, 1]{_at(node['K'])}")
+
+    dist = _matrix(node, where, "dist", _DIST_SIZES)
+
+    R = _matrix(node, where, "R", (9,)).reshape(3, 3)
+    off = float(np.abs(R.T @ R - np.eye(3)).max())
+    if off > _ROTATION_TOL:
+        raise LipcapError(f"{where}: R is not a rotation: R^T R differs from I by {off:.2g} "
+                          f"(tolerance {_ROTATION_TOL:g}){_at(node['R'])}")
+    det = float(np.linalg.det(R))
+    if det < 0:
+        raise LipcapError(f"{where}: R has determinant {det:.6g}, a reflection; a rotation has +1 "
+                          f"(check the handedness of the calibration){_at(node['R'])}")
+
+    t = _matrix(node, where, "t", (3,))
+
+    size = node.get("size")
+    if not isinstance(size, list) or len(size) != 2:
+        raise LipcapError(f"{where} has no size [width, height]{_at(node)}")
+    if not all(type(v) in (int, float) and float(v).is_integer() and 1 <= v <= _MAX_SIDE for v in size):
+        raise LipcapError(f"{where}: size {list(size)} is not [width, height] in whole pixels "
+                          f"from 1 to {_MAX_SIDE}{_at(size)}")
+
+    kind = node.get("kind", "ir")
+    if kind not in ("ir", "colour"):
+        raise LipcapError(f"{where} has kind {kind!r}, expected 'ir' or 'colour'{_at(node)}")
+    # Camera models five distortion terms; longer models keep their first five
+    return Camera(name=name, K=K, dist=dist[:5], R=R, t=t, size=(int(size[0]), int(size[1])), kind=kind)
 
 
 def read_rig(path) -> Rig:
-    """Read ``rig.yaml``; one-line error naming the file for anything malformed."""
-    import cv2
+    """Read and check ``rig.yaml``.
 
+    The file is parsed with a safe YAML parser (never by OpenCV) and every
+    camera is checked: matrix shapes, finite values, a rotation ``R``,
+    positive focal lengths, image sizes, ``kind`` and the stereo pairs.
+
+    Parameters
+    ----------
+    path : str or Path
+        The rig file (OpenCV FileStorage YAML, see the module docstring).
+
+    Returns
+    -------
+    Rig
+        The cameras in the order of ``cameras``, and the pairs.
+
+    Raises
+    ------
+    LipcapError
+        One line naming the file (and the camera, key and line) for anything
+        missing, malformed or implausible.
+    """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise LipcapError(f"{path}: file not found")
-    try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as e:  # OpenCV 5 raises SystemError on some malformed files
-        msg = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
-        raise LipcapError(f"{path}: not an OpenCV YAML file ({msg})") from None
-    if not fs.isOpened():
-        raise LipcapError(f"{path}: cannot be opened as OpenCV YAML")
-    names_node = fs.getNode("cameras")
-    if names_node.empty() or not names_node.isSeq():
-        raise LipcapError(f"{path}: no 'cameras' sequence")
-    names = [names_node.at(i).string() for i in range(names_node.size())]
+    if not path.is_file():
+        raise LipcapError(f"{path}: not a file")
+    doc = _load(path)
+
+    names = doc.get("cameras")
+    if not isinstance(names, list):
+        raise LipcapError(f"{path}: no 'cameras' sequence{_at(names)}")
+    if not names:
+        raise LipcapError(f"{path}: 'cameras' lists no camera{_at(names)}")
+    for name in names:
+        if not isinstance(name, str) or not name:
+            raise LipcapError(f"{path}: 'cameras' holds {name!r}, which is not a camera name{_at(names)}")
+        if names.count(name) > 1:
+            raise LipcapError(f"{path}: camera {name!r} is listed twice in 'cameras'{_at(names)}")
     rig = Rig()
     for name in names:
-        node = fs.getNode(name)
-        if node.empty():
-            raise LipcapError(f"{path}: camera {name!r} is listed but has no node")
-        size_node = node.getNode("size")
-        if size_node.empty() or size_node.size() != 2:
-            raise LipcapError(f"{path}: camera {name!r} has no size [width, height]")
-        size = (int(size_node.at(0).real()), int(size_node.at(1).real()))
-        kind = node.getNode("kind").string() if not node.getNode("kind").empty() else "ir"
-        if kind not in ("ir", "colour"):
-            raise LipcapError(f"{path}: camera {name!r} has kind {kind!r}, expected 'ir' or 'colour'")
-        rig.cameras[name] = Camera(
-            name=name,
-            K=_mat(node, path, name, "K", (3, 3)),
-            dist=_mat(node, path, name, "dist", (1, 5)).ravel()[:5],
-            R=_mat(node, path, name, "R", (3, 3)),
-            t=_mat(node, path, name, "t", (3, 1)),
-            size=size,
-            kind=kind,
-        )
-    pairs_node = fs.getNode("pairs")
-    if not pairs_node.empty():
-        flat = [pairs_node.at(i).string() for i in range(pairs_node.size())]
-        if len(flat) % 2:
-            raise LipcapError(f"{path}: 'pairs' has an odd number of names")
-        for a, b in zip(flat[::2], flat[1::2]):
-            if a not in rig.cameras or b not in rig.cameras:
-                raise LipcapError(f"{path}: pair ({a}, {b}) names a camera that is not in 'cameras'")
-            rig.pairs.append((a, b))
-    fs.release()
+        rig.cameras[name] = _camera(doc, path, name)
+
+    flat = doc.get("pairs")
+    if flat is None:  # absent, or `pairs:` with nothing after it
+        return rig
+    if not isinstance(flat, list) or not all(isinstance(n, str) for n in flat):
+        raise LipcapError(f"{path}: 'pairs' is not a sequence of camera names{_at(flat)}")
+    if len(flat) % 2:
+        raise LipcapError(f"{path}: 'pairs' has an odd number of names{_at(flat)}")
+    for a, b in zip(flat[::2], flat[1::2]):
+        if a not in rig.cameras or b not in rig.cameras:
+            raise LipcapError(f"{path}: pair ({a}, {b}) names a camera that is not in 'cameras'{_at(flat)}")
+        if a == b:
+            raise LipcapError(f"{path}: pair ({a}, {b}) pairs a camera with itself{_at(flat)}")
+        rig.pairs.append((a, b))
     return rig
