@@ -148,6 +148,7 @@ _HEADER = re.compile(r"%YAML[: \t][ \t]*1\.[0-9]+[ \t]*(?:#.*)?")
 _DT = re.compile(r"([1-9][0-9]{0,2})?([ucwsifdhHbnUI])")
 _CN_MAX = 512  # OpenCV's CV_CN_MAX
 _C_NONFINITE = ("nan", "inf", "infinity")
+_ROUNDED = {"f": np.float32, "h": np.float16}  # dt whose values OpenCV keeps in less than double precision
 _TAG = "tag:yaml.org,2002:"
 
 
@@ -373,9 +374,13 @@ def _matrix_values(m: _Matrix, what: str) -> np.ndarray:
     if bad is not None:
         raise LipcapError(f"{what} has data value {str(bad)[:40]!r}{at}, which is not a number")
     try:
-        return np.array(data, np.float64).reshape(-1)
+        values = np.array(data, np.float64).reshape(-1)
     except OverflowError:  # an integer beyond float range
         raise LipcapError(f"{what} has a data value beyond float range{at}") from None
+    if match.group(2) in _ROUNDED:  # the values OpenCV would hold for this dt
+        with np.errstate(over="ignore"):  # a value past the type's range becomes inf, refused later
+            values = values.astype(_ROUNDED[match.group(2)]).astype(np.float64)
+    return values
 
 
 def _matrix(node: _Map, where: str, key: str, counts: tuple[int, ...]) -> np.ndarray:
