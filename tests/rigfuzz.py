@@ -163,29 +163,57 @@ def yamlish(pick) -> bytes:
     return "".join(parts).encode("utf-8", "surrogatepass")
 
 
+_ROTATIONS = [
+    ["1.", "0.", "0.", "0.", "1.", "0.", "0.", "0.", "1."],
+    ["0", "-1", "0", "1", "0", "0", "0", "0", "1"],
+    ["0.99146077487998974", "-0.12803794780410824", "-0.024734910480587898", "0.12737454623710029",
+     "0.99149359845177454", "-0.026761337785020073", "0.027950972170267135", "0.02338221869848095",
+     "0.99933578691222369"],
+]
+
+
 def rig_like(pick) -> bytes:
-    """A structurally plausible rig file with random sizes, values and names."""
-    names = [f"cam{i}" for i in range(pick.int(0, 3))]
-    listed = names + (["ghost"] if pick.int(0, 9) == 0 else [])
-    out = [pick.choice(["%YAML:1.0\n---\n", "%YAML 1.2\n---\n", "---\n", ""])]
-    out.append("cameras: [ " + ", ".join(listed) + " ]\n")
+    """A rig file in the right layout whose fields are each wrong now and then:
+    shapes, dt, counts, values (NaN, negative focal lengths, a non-rotation),
+    sizes, kinds, names."""
+    def bad():  # rare enough that about a third of the files are valid
+        return pick.int(0, 29) == 0
 
     def num():
         return pick.choice(["0.", "1.", "-1.", "1500.", ".Nan", "-.Inf", "1e-300", "0.5", str(pick.int(-3, 3))])
 
+    names = [f"cam{i}" for i in range(pick.int(0 if bad() else 1, 3))]
+    listed = names + (["ghost"] if bad() else [])
+    out = [pick.choice(["%YAML:1.0\n---\n", "%YAML 1.2\n---\n", "---\n", ""])]
+    out.append("cameras: [ " + ", ".join(listed) + " ]\n")
     for n in names:
         out.append(f"{n}:\n")
-        for key, shape in (("K", (3, 3)), ("dist", (1, 5)), ("R", (3, 3)), ("t", (3, 1))):
-            rows = shape[0] if pick.int(0, 5) else pick.int(0, 4)
-            cols = shape[1] if pick.int(0, 5) else pick.int(0, 14)
-            count = rows * cols if pick.int(0, 5) else pick.int(0, 16)
-            dt = pick.choice(["d", "d", "f", "u", "3d", "q", "", "1.5"])
+        f = pick.choice(["1500.", "800.5", "1.e+03"])
+        good = {
+            "K": (3, 3, [f, "0.", "640.", "0.", f, "512.", "0.", "0.", "1."]),
+            "dist": (1, 5, [pick.choice(["0.", "-0.1", "1e-05", "0.02"]) for _ in range(5)]),
+            "R": (3, 3, pick.choice(_ROTATIONS)),
+            "t": (3, 1, [str(pick.int(-300, 300)) + ".", "0.", "1.5"]),
+        }
+        for key, (rows, cols, data) in good.items():
+            dt = pick.choice(["d", "f"])
+            if bad():
+                rows, cols = pick.int(0, 4), pick.int(0, 14)
+            if bad():
+                dt = pick.choice(["u", "3d", "q", "", "1.5", "600d"])
+            if bad():
+                data = [num() for _ in range(pick.int(0, 16))]
+            elif bad():
+                data = list(data)
+                data[pick.int(0, len(data) - 1)] = num()
             out.append(f"   {key}: !!opencv-matrix\n      rows: {rows}\n      cols: {cols}\n      dt: {dt}\n")
-            out.append("      data: [ " + ", ".join(num() for _ in range(count)) + " ]\n")
-        out.append(f"   size: [ {pick.int(-2, 2000)}, {pick.int(-2, 2000)} ]\n")
-        out.append(f"   kind: {pick.choice(['ir', 'colour', 'rgb', '1'])}\n")
+            out.append("      data: [ " + ", ".join(data) + " ]\n")
+        w, h = (pick.int(-2, 70000), pick.int(-2, 70000)) if bad() else (1280, 1024)
+        out.append(f"   size: [ {w}, {h} ]\n")
+        out.append(f"   kind: {pick.choice(['rgb', '1', '']) if bad() else pick.choice(['ir', 'colour'])}\n")
     if pick.int(0, 3):
-        pairs = [pick.choice(listed + ["nobody"]) for _ in range(pick.int(0, 4))] if listed else []
+        pairs = listed[:2] if len(listed) >= 2 and not bad() else \
+            [pick.choice(listed + ["nobody"]) for _ in range(pick.int(0, 4))]
         out.append("pairs: [ " + ", ".join(pairs) + " ]\n")
     return "".join(out).encode("utf-8")
 

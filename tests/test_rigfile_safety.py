@@ -383,7 +383,7 @@ def test_mutated_rig_files_give_a_rig_or_a_lipcap_error(tmp_path):
 def test_random_yaml_text_gives_a_rig_or_a_lipcap_error(tmp_path):
     inputs = _collect(_random_text(), 500)
     outcomes = _assert_read_safely(inputs, tmp_path)
-    assert len(outcomes) == len(inputs) and "error" in outcomes
+    assert len(outcomes) == len(inputs) and {"rig", "error"} <= set(outcomes)
 
 
 def test_the_fuzz_harness_reports_a_hang_and_an_abort(tmp_path):
