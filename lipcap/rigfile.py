@@ -133,11 +133,14 @@ def write_rig(path, rig: Rig, *, comment: str | None = None) -> None:
 # byte of a rig file reaches cv2.FileStorage, which hangs or aborts the
 # process on some malformed files.
 
-#: Largest rig file read, in bytes. A rig of a hundred cameras is ~150 kB;
-#: the limit keeps a huge or generated file from tying up the parser.
-MAX_RIG_BYTES = 2 * 1024 * 1024
+#: Largest rig file read, in bytes, and most YAML values (scalars, sequences,
+#: mappings) in it. A camera takes ~0.9 kB and 77 values, so both allow some
+#: 260 cameras; they bound the time PyYAML's pure-Python parser (~0.1 ms a
+#: value) spends on a huge or generated file to about two seconds.
+MAX_RIG_BYTES = 256 * 1024
+MAX_RIG_VALUES = 20_000
 _MAX_DEPTH = 32  # a rig nests three levels; PyYAML's composer recurses per level
-_MAX_SIDE = 1 << 16  # pixels; larger images would make later stages allocate without end
+_MAX_SIDE = 1 << 16  # pixels; a larger image size is implausible and would make later stages allocate huge arrays
 _DIST_SIZES = (4, 5, 8, 12, 14)  # the distortion models OpenCV knows
 _ROTATION_TOL = 1e-6  # on max |R^T R - I|; float32 ('dt: f') rotations are good to ~1e-7
 #: The header line OpenCV writes (``%YAML:1.0`` before OpenCV 5, ``%YAML 1.2``
@@ -270,7 +273,11 @@ _Constructor.add_constructor(None, _construct_undefined)
 
 class _Loader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml.composer.Composer,
               _Constructor, _Resolver):
-    """PyYAML's pure-Python safe loader without aliases and with bounded nesting."""
+    """PyYAML's pure-Python loader without aliases, with bounded nesting and size.
+
+    The pure-Python parser, not libyaml's: its composer recurses in C, where
+    deep nesting would overflow the stack instead of raising.
+    """
 
     def __init__(self, text: str):
         yaml.reader.Reader.__init__(self, text)
@@ -280,6 +287,7 @@ class _Loader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml
         _Constructor.__init__(self)
         _Resolver.__init__(self)
         self._depth = 0
+        self._values = 0
 
     def compose_node(self, parent, index):
         event = self.peek_event()
@@ -289,6 +297,10 @@ class _Loader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml
         if self._depth >= _MAX_DEPTH:
             raise yaml.composer.ComposerError(None, None, f"nested more than {_MAX_DEPTH} levels deep",
                                               event.start_mark)
+        self._values += 1
+        if self._values > MAX_RIG_VALUES:
+            raise yaml.composer.ComposerError(None, None, f"more than {MAX_RIG_VALUES} values, too many for a "
+                                              "rig file (a camera has 77)", event.start_mark)
         self._depth += 1
         try:
             return super().compose_node(parent, index)
@@ -317,8 +329,8 @@ def _load(path: Path) -> dict:
     except OSError as e:
         raise LipcapError(f"{path}: cannot be read ({e.strerror or e})") from None
     if len(raw) > MAX_RIG_BYTES:
-        raise LipcapError(f"{path}: larger than {MAX_RIG_BYTES // 2**20} MiB, too large for a rig file "
-                          "(a rig of a hundred cameras is ~150 kB)")
+        raise LipcapError(f"{path}: larger than {MAX_RIG_BYTES // 1024} KiB, too large for a rig file "
+                          "(a camera takes ~1 kB)")
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:

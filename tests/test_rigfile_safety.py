@@ -11,6 +11,7 @@ import os
 import random
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import cv2
@@ -20,7 +21,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 import rigfuzz
 from lipcap import LipcapError
-from lipcap.rigfile import MAX_RIG_BYTES, Camera, Rig, read_rig, write_rig
+from lipcap.rigfile import MAX_RIG_BYTES, MAX_RIG_VALUES, Camera, Rig, read_rig, write_rig
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -192,6 +193,14 @@ def test_a_file_over_the_size_limit_is_refused_and_kept(tmp_path, rig_text):
     with pytest.raises(LipcapError, match="too large for a rig file") as e:
         read_rig(p)
     assert str(p) in str(e.value) and p.stat().st_size > MAX_RIG_BYTES
+
+
+def test_a_file_of_too_many_values_is_refused_quickly(tmp_path, rig_text):
+    many = rig_text + "x: [" + "0," * MAX_RIG_VALUES + "]\n"
+    assert len(many.encode()) < MAX_RIG_BYTES
+    t0 = time.perf_counter()
+    _refused(tmp_path, many, f"more than {MAX_RIG_VALUES} values")
+    assert time.perf_counter() - t0 < 10
 
 
 def test_text_that_is_not_utf8_or_not_yaml_is_refused(tmp_path, rig_text):
