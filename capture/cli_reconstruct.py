@@ -10,7 +10,8 @@ def register(sub) -> None:
         "reconstruct", help="speckle stereo: a fused 3D surface for every frame of a take",
         description="Rectify and match both stereo pairs of every frame, triangulate and fuse them into "
                     "TAKE/surfaces/<frame>.ply with per-frame quality figures (surfaces/<frame>.json, "
-                    "surfaces/quality.json). Finished frames are skipped, so an interrupted run resumes.")
+                    "surfaces/quality.json). A frame finished with the same images, rig.yaml and options is reused, "
+                    "so an interrupted run resumes; any other is redone.")
     p.add_argument("take", metavar="TAKE", help="take folder (rig.yaml, images/<camera>/<frame>.png)")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: all)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
@@ -67,17 +68,14 @@ def _reconstruct(args) -> int:
 
     from capture.reconstruct import reconstruct_take
 
-    if args.stride < 1:
-        from lipcap.errors import LipcapError
-
-        raise LipcapError(f"--stride {args.stride}: must be at least 1")
     summary = reconstruct_take(args.take, frames=args.frames, jobs=args.jobs, matcher=args.matcher,
                                save_depth=args.save_depth, stride=args.stride, volume_mm=args.volume, redo=args.redo)
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"reconstructed {len(summary['done'])} frame(s), {len(summary['skipped'])} already finished; "
-              f"quality figures in {summary['quality_path']}")
+        why = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in summary["redone"].items())
+        print(f"reconstructed {len(summary['done'])} frame(s){f' ({why})' if why else ''}, "
+              f"{summary['reused']} finished frame(s) reused; quality figures in {summary['quality_path']}")
     for f in summary["failures"]:
         print(f"lipcap: frame {f['frame']} failed: {f['error']}", file=sys.stderr)
     if summary["failures"]:

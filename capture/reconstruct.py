@@ -13,7 +13,9 @@ Outputs in the take folder::
     confidence/<camera>/<frame:06d>.npy  camera's frame, mm, on its distorted grid; NaN / 0 where none
 
 Every file is written under a temporary name and renamed when complete, so
-an interrupted run leaves finished frames only; a rerun skips them.
+an interrupted run leaves finished frames only. Each frame's ``.json``
+records the key of its inputs and settings (:func:`frame_key`); a rerun
+reuses the frames whose key still holds and redoes the others.
 Frames are independent tasks (:func:`reconstruct_frame`, a pure module-level
 function of paths and options) run through :func:`lipcap.parallel.run_tasks`.
 """
@@ -28,6 +30,7 @@ import numpy as np
 
 from lipcap.atomic import load_json, save_json, save_npy
 from lipcap.errors import LipcapError
+from lipcap.resume import ResumeTally, content_key, file_key, parse_frames, stale_reason
 
 __all__ = ["reconstruct_frame", "reconstruct_take", "list_frames", "read_image", "pair_setup", "match_pair"]
 
@@ -195,7 +198,8 @@ def reconstruct_frame(task: dict) -> dict:
     task : dict
         ``take`` (path), ``frame`` (int), ``matcher`` (``"ours"``/``"sgbm"``),
         ``stride`` (grid step of the meshes), ``save_depth`` (bool),
-        ``volume_mm`` (working volume or None), ``out`` (surfaces folder name).
+        ``volume_mm`` (working volume or None), ``out`` (surfaces folder name),
+        ``key`` (recorded in the frame's ``.json``; see :func:`reconstruct_take`).
 
     Returns
     -------
@@ -242,25 +246,66 @@ def reconstruct_frame(task: dict) -> dict:
         "frame": frame, "matcher": task.get("matcher", "ours"), "pairs": pairs_q, "fusion": stats,
         "fusion_seconds": time.perf_counter() - tf, "seconds": time.perf_counter() - t0,
     }
+    if task.get("key") is not None:
+        # what made this frame (see reconstruct_take), and its outputs, so that a rerun can tell
+        # a finished frame from a stale or damaged one
+        q["key"] = task["key"]
+        q["ply_size"] = (out / f"{name}.ply").stat().st_size
+        q["depth"] = [task.get("depth_out", "depth"), task.get("confidence_out", "confidence")] if task.get("save_depth") else None
+        q["reference_cameras"] = [p["reference_camera"] for p in pairs_q.values()]
     save_json(out / f"{name}.json", q)
     return q
 
 
-def _parse_frames(spec, frames):
-    if spec is None:
-        return frames
-    m = re.fullmatch(r"\s*(-?\d*)\s*:\s*(-?\d*)\s*", str(spec))
-    if not m:
-        raise LipcapError(f"--frames {spec!r}: expected A:B (frame numbers, B excluded)")
-    a = int(m.group(1)) if m.group(1) else None
-    b = int(m.group(2)) if m.group(2) else None
-    return [f for f in frames if (a is None or f >= a) and (b is None or f < b)]
+def frame_key(take: Path, rig, frame: int, settings: dict) -> dict:
+    """The key of one frame's reconstruction: its images, ``rig.yaml`` and the settings.
+
+    Images are keyed by size and modification time (reading them all to hash
+    would cost more than a frame's matching at small sizes); ``rig.yaml`` by
+    its content, so touching it without a change keeps the frames.
+    """
+    cams = sorted({c for pair in rig.pairs for c in pair})
+    images = {c: file_key(take / "images" / c / f"{frame:06d}.png") for c in cams}
+    return {"inputs": {"images": images, "rig": content_key(take / "rig.yaml")}, "settings": settings}
+
+
+def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | None):
+    """Why frame ``frame`` must be (re)done, or ``None`` if its finished files can be reused."""
+    name = f"{frame:06d}"
+    ply, js = outdir / f"{name}.ply", outdir / f"{name}.json"
+    if not (ply.is_file() and js.is_file()):
+        return "new"
+    try:
+        q = load_json(js)
+    except LipcapError:
+        return "missing"
+    rec = q.get("key") if isinstance(q, dict) else None
+    why = stale_reason(rec, key)
+    if why is not None:
+        return why
+    if q.get("ply_size") != ply.stat().st_size:  # the mesh was replaced or cut short after it was finished
+        return "missing"
+    if depth is not None:
+        # depth maps were asked for: a frame finished without them, or with them elsewhere, is redone
+        if q.get("depth") != depth:
+            return "settings"
+        cam_dirs = [take / d / c for d in depth for c in q.get("reference_cameras", [])]
+        if not cam_dirs or not all((d / f"{name}.npy").is_file() for d in cam_dirs):
+            return "missing"
+    return None
 
 
 def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", executor=None, progress: bool = True,
                      save_depth: bool = False, stride: int = 2, volume_mm=None, redo: bool = False,
                      out: str = "surfaces", depth_out: str = "depth", confidence_out: str = "confidence") -> dict:
-    """Reconstruct every (remaining) frame of a take.
+    """Reconstruct every frame of a take that is not finished with the same inputs and settings.
+
+    A frame is reused when its ``surfaces/<frame>.json`` records the same key
+    (:func:`frame_key`: the frame's images, ``rig.yaml``, the matcher, the
+    stride and the working volume) and, with ``save_depth``, its depth maps
+    are there; any other frame is redone and its files overwritten. Depth maps
+    are an extra output: a frame finished with them also serves a run without.
+    The take is locked for the run (:func:`lipcap.lock.stage_lock`).
 
     Parameters
     ----------
@@ -284,48 +329,69 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     Returns
     -------
     dict
-        ``done`` (frames computed now), ``skipped`` (already finished),
+        ``done`` (frames computed now), ``skipped`` (finished frames reused),
+        ``reused`` (their number), ``redone`` (frames computed now by reason:
+        ``new``, ``settings``, ``inputs``, ``missing``, ``no_key``, ``redo``),
         ``failures`` (list of ``{"frame", "error"}``), ``quality_path``.
     """
+    from capture.rectify import DEFAULT_VOLUME_MM
+    from lipcap.lock import stage_lock
     from lipcap.parallel import run_tasks
+    from lipcap.rigfile import read_rig
 
     take = Path(take)
     if not take.is_dir():
         raise LipcapError(f"{take}: take folder not found")
     if matcher not in ("ours", "sgbm"):
         raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
-    all_frames = list_frames(take)
-    if not all_frames:
-        raise LipcapError(f"{take / 'images'}: no frames (<frame:06d>.png) found")
-    chosen = _parse_frames(frames, all_frames) if not isinstance(frames, (list, tuple)) else [f for f in frames]
-    outdir = take / out
-
-    def finished(f):
-        return (outdir / f"{f:06d}.ply").is_file() and (outdir / f"{f:06d}.json").is_file()
-
-    todo = [f for f in chosen if redo or not finished(f)]
-    skipped = [f for f in chosen if f not in todo]
-    tasks = [{"take": str(take), "frame": f, "matcher": matcher, "stride": int(stride), "save_depth": bool(save_depth),
-              "volume_mm": volume_mm, "out": out, "depth_out": depth_out, "confidence_out": confidence_out}
-             for f in todo]
-    results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
-    failures = []
-    for t, _, e in results:
-        if e is not None:
-            msg = str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}"
-            failures.append({"frame": t["frame"], "error": msg})
-    quality = []
-    for f in all_frames:
-        p = outdir / f"{f:06d}.json"
-        if p.is_file():
-            try:
-                quality.append(load_json(p))
-            except LipcapError:
-                pass
-    qpath = outdir / "quality.json"
-    if quality or failures:
-        save_json(qpath, {"frames": quality, "failures": failures})
-    return {"done": [t["frame"] for t, _, e in results if e is None], "skipped": skipped,
+    if int(stride) < 1:
+        raise LipcapError(f"--stride {stride}: must be at least 1")
+    with stage_lock(take, "reconstruct"):
+        all_frames = list_frames(take)
+        if not all_frames:
+            raise LipcapError(f"{take / 'images'}: no frames (<frame:06d>.png) found")
+        if isinstance(frames, (list, tuple)):
+            chosen = [int(f) for f in frames]
+            absent = [f for f in chosen if f not in set(all_frames)]
+            if absent:
+                raise LipcapError(f"frame {absent[0]} is not in {take / 'images'} (frames {all_frames[0]}..{all_frames[-1]})")
+        else:
+            chosen = parse_frames(frames, all_frames, what=str(take))
+        rig = read_rig(take / "rig.yaml")
+        outdir = take / out
+        settings = {"matcher": matcher, "stride": int(stride),
+                    "volume_mm": [float(v) for v in (volume_mm or DEFAULT_VOLUME_MM)]}
+        depth = [depth_out, confidence_out] if save_depth else None
+        tally = ResumeTally()
+        tasks, skipped = [], []
+        for f in chosen:
+            key = frame_key(take, rig, f, settings)
+            why = "redo" if redo else _frame_state(outdir, take, f, key, depth)
+            tally.add(why)
+            if why is None:
+                skipped.append(f)
+                continue
+            tasks.append({"take": str(take), "frame": f, "matcher": matcher, "stride": int(stride),
+                          "save_depth": bool(save_depth), "volume_mm": volume_mm, "out": out, "depth_out": depth_out,
+                          "confidence_out": confidence_out, "key": key})
+        results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
+        failures = []
+        for t, _, e in results:
+            if e is not None:
+                msg = str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}"
+                failures.append({"frame": t["frame"], "error": msg})
+        quality = []
+        for f in all_frames:
+            p = outdir / f"{f:06d}.json"
+            if p.is_file():
+                try:
+                    quality.append(load_json(p))
+                except LipcapError:
+                    pass
+        qpath = outdir / "quality.json"
+        if quality or failures:
+            save_json(qpath, {"frames": quality, "failures": failures, "resume": tally.as_dict()})
+    return {"done": [t["frame"] for t, _, e in results if e is None], "skipped": skipped, **tally.as_dict(),
             "failures": failures, "quality_path": str(qpath)}
 
 
