@@ -15,29 +15,35 @@ For every frame of a take with surfaces (``TAKE/surfaces/<frame>.ply``):
 
 The result, ``TAKE/registered/``, is a mesh sequence in the template's
 topology (the shared format), ready for the manifold. Each finished frame is
-kept under ``TAKE/registered.work/`` so that an interrupted run resumes.
+kept under ``TAKE/registered.work/`` with the key of what made it
+(:func:`frame_key`), so that a rerun reuses the frames whose key still holds
+and redoes the others, overwriting their files.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from lipcap.atomic import load_json, save_json, save_npy
+from lipcap.atomic import load_json, load_npy, save_json, save_npy
 from lipcap.errors import LipcapError
+from lipcap.lock import stage_lock
 from lipcap.meshseq import MeshSequence, MeshSequenceWriter
 from lipcap.parallel import run_tasks
 from lipcap.phones import read_phn
+from lipcap.ply import read_ply_mesh
+from lipcap.resume import ResumeTally, array_digest, content_key, digest, parse_frames, stale_reason
 from lipcap.rigfile import Camera, read_rig
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.layout import Template, read_template
 from registration.markers import detect_markers
 from registration.track import track_markers
 
-__all__ = ["detect_frame", "lift_to_surface", "register_take", "rigid_fit", "visible_markers"]
+__all__ = ["detect_frame", "frame_key", "lift_to_surface", "register_take", "rigid_fit", "visible_markers"]
 
 
 def detect_frame(task: dict) -> dict:
@@ -129,29 +135,70 @@ def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def _read_surface(path: Path):
-    import open3d as o3d
-
-    m = o3d.io.read_triangle_mesh(str(path))
-    if len(m.vertices) == 0:
-        raise LipcapError(f"{path}: empty or unreadable surface")
-    if not m.has_vertex_normals():
-        m.compute_vertex_normals()
-    return np.asarray(m.vertices), np.asarray(m.triangles), np.asarray(m.vertex_normals)
+    # strictly: Open3D's reader returns a truncated file's remains without failing
+    v, f, n = read_ply_mesh(path)
+    return v, f, (n if n is not None else vertex_normals(v, f))
 
 
-def _frames_with_surfaces(take: Path) -> list[int]:
+#: ``surfaces/<frame>.ply``: the frame number as reconstruct writes it (at least six digits).
+_SURFACE_RE = re.compile(r"^\d{6,}$")
+
+
+def _frames_with_surfaces(take: Path, warnings: list | None = None) -> list[int]:
     d = take / "surfaces"
     if not d.is_dir():
         raise LipcapError(f"{d}: no surfaces: run 'lipcap reconstruct {take}' first")
-    frames = sorted(int(p.stem) for p in d.glob("[0-9]*.ply") if (d / f"{p.stem}.json").is_file())
+    frames = []
+    for p in sorted(d.glob("*.ply")):
+        if p.name.startswith("."):  # lipcap's own files being written
+            continue
+        if not _SURFACE_RE.match(p.stem) or f"{int(p.stem):06d}" != p.stem:
+            if warnings is not None:
+                warnings.append(f"{p}: ignored (not a surface of reconstruct, which are named <frame:06d>.ply)")
+            continue
+        if (d / f"{p.stem}.json").is_file():
+            frames.append(int(p.stem))
     if not frames:
         raise LipcapError(f"{d}: no finished surface (a .ply with its .json)")
     return frames
 
 
+def _template_key(tpl: Template) -> str:
+    return digest({"arrays": array_digest(tpl.vertices, tpl.faces, tpl.triangles, tpl.bary),
+                   "ids": list(tpl.ids), "kinds": [str(k) for k in tpl.kinds],
+                   "groups": {k: array_digest(np.asarray(v)) for k, v in sorted(tpl.groups.items())}})
+
+
+def frame_key(*, settings: dict, template: str, rig: str, surface: str, observations: str, previous: str | None) -> dict:
+    """The key of one registered frame.
+
+    Parameters
+    ----------
+    settings : dict
+        Every option that changes the result.
+    template, rig, surface : str
+        Content keys of the template (as read), ``rig.yaml`` and the frame's surface PLY.
+    observations : str
+        The key of the frame's lifted markers and contour points (they carry
+        the colour images, the tracking and the surface).
+    previous : str or None
+        The key of the previous frame's result, the start of this frame's
+        registration (``None`` for the first frame): a change there redoes
+        this frame and, through its result, the frames after it.
+
+    Returns
+    -------
+    dict
+        ``settings``, ``inputs`` and ``previous`` (see :func:`lipcap.resume.stale_reason`).
+    """
+    return {"settings": settings,
+            "inputs": {"template": template, "rig": rig, "surface": surface, "observations": observations},
+            "previous": previous}
+
+
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
                   use_markers: bool = True, iterations: int = 10, gate_px: float | None = None,
-                  landmark_weight: float = 10.0, rounds: int = 3) -> dict:
+                  landmark_weight: float = 10.0, rounds: int = 3, frames=None) -> dict:
     """Register the template to every reconstructed frame of a take.
 
     Parameters
@@ -168,35 +215,47 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     use_markers : bool
         Without markers the registration uses the geometry alone (a baseline:
         surfaces do not pin tangential sliding).
+    frames : str, optional
+        ``"A:B"``: only the frames ``A <= f < B`` (:func:`lipcap.resume.parse_frames`).
 
     Returns
     -------
     dict
-        ``frames``, ``out``, per-frame ``rms_data_mm`` and ``landmark_rms_mm``,
-        and the number of markers tracked per frame.
+        ``frames``, ``out``, ``per_frame`` (``rms_data_mm``, ``landmark_rms_mm``,
+        the number of markers tracked), ``reused`` and ``redone`` (frames by
+        reason: ``new``, ``settings``, ``inputs``, ``previous``, ``missing``,
+        ``no_key``) and ``warnings``.
     """
+    take = Path(take)
+    if not take.is_dir():
+        raise LipcapError(f"{take}: take folder not found")
+    with stage_lock(take, "register"):
+        return _register_take(take, template, out=out, jobs=jobs, executor=executor, progress=progress,
+                              use_markers=use_markers, iterations=iterations, gate_px=gate_px,
+                              landmark_weight=landmark_weight, rounds=rounds, frames=frames)
+
+
+def _register_take(take: Path, template, *, out, jobs, executor, progress, use_markers, iterations, gate_px,
+                   landmark_weight, rounds, frames) -> dict:
     from tqdm import tqdm
 
-    take = Path(take)
     out = Path(out) if out else take / "registered"
     rig = read_rig(take / "rig.yaml")
     tpl = read_template(template)
-    frames = _frames_with_surfaces(take)
+    warnings = []
+    frames = parse_frames(frames, _frames_with_surfaces(take, warnings), what=str(take / "surfaces"))
     colour = [c for c in rig.cameras.values() if c.kind == "colour"]
     ir = [rig[n] for pair in rig.pairs for n in pair] or [c for c in rig.cameras.values() if c.kind == "ir"]
     if not colour:
         raise LipcapError(f"{take / 'rig.yaml'}: no colour camera to track markers in")
     work = out.with_name(out.name + ".work")
     work.mkdir(parents=True, exist_ok=True)
-    settings = {"template": str(Path(template).resolve()), "use_markers": use_markers, "iterations": iterations,
-                "landmark_weight": landmark_weight, "rounds": rounds, "frames": frames,
-                "facing_cos": FACING_COS, "contour_gate_mm": CONTOUR_GATE_MM}
-    if (work / "settings.json").is_file() and load_json(work / "settings.json") != settings:
-        import shutil
-
-        shutil.rmtree(work)
-        work.mkdir(parents=True)
-    save_json(work / "settings.json", settings)
+    # per-frame keys (frame_key) decide what is reused: a frame made otherwise is redone and
+    # its work files overwritten, the others are kept
+    settings = {"use_markers": bool(use_markers), "iterations": int(iterations), "landmark_weight": float(landmark_weight),
+                "rounds": int(rounds), "gate_px": gate_px, "facing_cos": FACING_COS, "contour_gate_mm": CONTOUR_GATE_MM}
+    template_key, rig_key = _template_key(tpl), content_key(take / "rig.yaml")
+    tally = ResumeTally()
 
     # 1. detection, per frame and camera, through the executor
     tracked = {}
@@ -231,7 +290,8 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
     for k, f in enumerate(tqdm(frames, desc="register", disable=not progress, unit="frame", leave=False)):
         done = work / f"{f:06d}.npy"
-        sv, sf, sn = _read_surface(take / "surfaces" / f"{f:06d}.ply")
+        surface = take / "surfaces" / f"{f:06d}.ply"
+        sv, sf, sn = _read_surface(surface)
         scene = _scene(sv, sf)
         lifted = []
         curve = []
@@ -246,9 +306,13 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         markers3d[k, tpl.points] = P3
         curve = np.concatenate(curve) if curve else np.zeros((0, 3))
         curve = curve[np.isfinite(curve).all(1)]
-        if done.is_file():
-            X = np.load(done, allow_pickle=False)
-            stats.append(json.loads((work / f"{f:06d}.json").read_text()))
+        key = frame_key(settings=settings, template=template_key, rig=rig_key, surface=content_key(surface),
+                        observations=array_digest(P3, curve), previous=None if X is None else array_digest(X))
+        why, reused = _work_state(work, f, key, tpl.vertices.shape)
+        tally.add(why)
+        if why is None:
+            X, info = reused
+            stats.append(info)
             continue
         if X is None:  # first frame: rigid start from the markers (or the template as it is)
             X = tpl.vertices.copy()
@@ -294,7 +358,7 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
                                           iterations=max(2, iterations // rounds) if use_markers else iterations)
         info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
         save_npy(done, X)
-        save_json(work / f"{f:06d}.json", info)
+        save_json(work / f"{f:06d}.json", {"key": key, "info": info})  # last: the frame is finished
         stats.append(info)
 
     # 5. the registered mesh sequence, published whole
@@ -302,11 +366,33 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     fps = float(take_meta.get("fps", 60.0))
     sid = (take_meta.get("sentences") or [take.name])[0]
     phn = take / "phones" / f"{sid}.phn"
-    with MeshSequenceWriter(out, tpl.faces, tpl.groups, fps=fps, meta={"source": str(take), "stage": "registration"}) as w:
+    meta = {"source": str(take), "stage": "registration", "resume": tally.as_dict()}
+    with MeshSequenceWriter(out, tpl.faces, tpl.groups, fps=fps, meta=meta) as w:
         w.begin_sentence(sid, phones=read_phn(phn) if phn.is_file() else ())
         for k, f in enumerate(frames):
-            w.append(np.load(work / f"{f:06d}.npy", allow_pickle=False), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
-    return {"frames": frames, "out": str(out), "per_frame": stats}
+            w.append(load_npy(work / f"{f:06d}.npy"), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
+    return {"frames": frames, "out": str(out), "per_frame": stats, **tally.as_dict(), "warnings": warnings}
+
+
+def _work_state(work: Path, frame: int, key: dict, shape):
+    """``(reason, None)`` if frame ``frame`` must be (re)done, else ``(None, (X, info))`` from its work files."""
+    npy, js = work / f"{frame:06d}.npy", work / f"{frame:06d}.json"
+    if not (npy.is_file() and js.is_file()):
+        return "new", None
+    try:
+        rec = load_json(js)
+    except LipcapError:
+        return "missing", None
+    why = stale_reason(rec.get("key") if isinstance(rec, dict) else None, key)
+    if why is not None:
+        return why, None
+    try:
+        X = load_npy(npy)
+    except LipcapError:
+        return "missing", None
+    if X.shape != tuple(shape) or not np.isfinite(X).all():
+        return "missing", None
+    return None, (X, rec.get("info", {}))
 
 
 def register(sub) -> None:
@@ -314,20 +400,29 @@ def register(sub) -> None:
     p = sub.add_parser("register", help="track the markers and register the template to every reconstructed frame",
                        description="Track the blue markers in the colour cameras with stable identities, lift them onto "
                                    "each frame's reconstructed surface, and register the template mesh densely to every "
-                                   "frame: TAKE/registered/ (a mesh sequence in the template's topology).")
+                                   "frame: TAKE/registered/ (a mesh sequence in the template's topology). A frame "
+                                   "finished with the same surface, markers, template, options and start (the "
+                                   "previous frame's result) is reused; any other is redone.")
     p.add_argument("take", help="take folder with rig.yaml, images/ and surfaces/")
     p.add_argument("--template", required=True, help="template folder (mesh/ + markers.json)")
     p.add_argument("-o", "--out", help="output mesh sequence (default TAKE/registered)")
     p.add_argument("--jobs", type=int, help="worker processes for marker detection")
     p.add_argument("--no-markers", action="store_true", help="geometry only (a baseline)")
+    p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: every reconstructed frame)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     def run(a):
-        s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers)
+        import sys
+
+        s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers, frames=a.frames)
+        for w in s["warnings"]:
+            print(f"lipcap: warning: {w}", file=sys.stderr)
         if a.json:
             print(json.dumps(s))
         else:
-            print(f"registered {len(s['frames'])} frames to {s['out']}")
+            why = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in s["redone"].items())
+            print(f"registered {len(s['frames'])} frames to {s['out']}: {sum(s['redone'].values())} computed"
+                  f"{f' ({why})' if why else ''}, {s['reused']} finished frame(s) reused")
         return 0
 
     p.set_defaults(func=run)
