@@ -289,8 +289,10 @@ def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | 
         # depth maps were asked for: a frame finished without them, or with them elsewhere, is redone
         if q.get("depth") != depth:
             return "settings"
-        cam_dirs = [take / d / c for d in depth for c in q.get("reference_cameras", [])]
-        if not cam_dirs or not all((d / f"{name}.npy").is_file() for d in cam_dirs):
+        cams = q.get("reference_cameras")
+        if not isinstance(cams, list) or not cams or not all(isinstance(c, str) for c in cams):
+            return "missing"
+        if not all((take / d / c / f"{name}.npy").is_file() for d in depth for c in cams):
             return "missing"
     return None
 
