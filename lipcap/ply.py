@@ -25,6 +25,8 @@ _TYPES = {
     "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
     "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
 }
+#: List lengths and indices are integers.
+_INTS = {k for k, v in _TYPES.items() if v[0] in "iu"}
 _FORMATS = {"ascii": None, "binary_little_endian": "<", "binary_big_endian": ">"}
 #: Larger element counts than this in a header are damage, not a face scan.
 _MAX_COUNT = 1 << 31
@@ -60,16 +62,21 @@ def _header(path: Path, data: bytes):
         elif w[0] == "property":
             if not elements:
                 raise bad
-            if len(w) == 5 and w[1] == "list" and w[2] in _TYPES and w[3] in _TYPES:
+            if len(w) == 5 and w[1] == "list" and w[2] in _INTS and w[3] in _INTS:
                 elements[-1][2].append((w[4], _TYPES[w[2]], _TYPES[w[3]]))
             elif len(w) == 3 and w[1] in _TYPES:
                 elements[-1][2].append((w[2], _TYPES[w[1]], None))
             else:
                 raise bad
+            if [q[0] for q in elements[-1][2]].count(elements[-1][2][-1][0]) > 1:
+                raise LipcapError(f"{path}: line {i} of the PLY header repeats property {w[-1]!r}")
         else:
             raise bad
     if fmt is None:
         raise LipcapError(f"{path}: PLY header has no format line")
+    for name, _, props in elements:
+        if not props:
+            raise LipcapError(f"{path}: PLY element {name!r} has no properties")
     return fmt, elements, nl + 1
 
 
