@@ -83,6 +83,28 @@ def test_the_files_lipcap_and_open3d_write_are_read_exactly(tmp_path):
     assert len(_read(tmp_path, quad)[1]) == 6  # a quad is two triangles
 
 
+def test_non_finite_vertices_and_faces_outside_the_vertices_are_refused(tmp_path):
+    p = tmp_path / "000000.ply"
+    V = V0.copy()
+    V[2, 1] = np.nan
+    p.write_bytes(_binary_ply(V, F0, N0))
+    with pytest.raises(LipcapError, match=r"000000.ply: vertex 2 is not finite"):
+        read_ply_mesh(p)
+    N = N0.copy()
+    N[3, 0] = np.inf
+    p.write_bytes(_binary_ply(V0, F0, N))
+    with pytest.raises(LipcapError, match=r"000000.ply: the normal of vertex 3 is not finite"):
+        read_ply_mesh(p)
+    F = F0.copy()
+    F[1, 2] = 5
+    p.write_bytes(_binary_ply(V0, F, N0))
+    with pytest.raises(LipcapError, match=r"000000.ply: face 1 names vertex 5, but the file has 5 vertices"):
+        read_ply_mesh(p)
+    p.write_bytes(_binary_ply(V0, F0[:0], N0))
+    with pytest.raises(LipcapError, match=r"000000.ply: empty surface \(5 vertices, 0 faces\)"):
+        read_ply_mesh(p)
+
+
 @FUZZ
 @given(cut=st.integers(0, len(BINARY) - 1), order=st.sampled_from("<>"))
 def test_every_truncated_binary_ply_is_refused(tmp_path, cut, order):

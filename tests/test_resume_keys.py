@@ -147,6 +147,15 @@ def test_replaced_image_redoes_exactly_its_frame(base, tmp_path, capsys):
     assert "reconstructed 0 frame(s), 3 finished frame(s) reused" in capsys.readouterr().out
 
 
+def test_a_finished_surface_cut_short_later_is_redone(base, tmp_path):
+    take = _copy(base["take"], tmp_path / "take")
+    ply = take / "surfaces" / "000002.ply"
+    ply.write_bytes(ply.read_bytes()[:1000])
+    s = reconstruct_take(take, **FAST)
+    assert s["redone"] == {"missing": 1} and s["done"] == [2]
+    assert _same_surface(take, base["take"], 2)
+
+
 def test_frame_ranges_that_select_nothing_are_one_line_errors(base, tmp_path, capsys):
     take = base["take"]
     for spec, words in (("5:2", "--frames 5:2: empty range"), ("2:2", "empty range"), ("a:b", "expected A:B"),
