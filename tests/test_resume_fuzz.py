@@ -105,6 +105,16 @@ def test_non_finite_vertices_and_faces_outside_the_vertices_are_refused(tmp_path
         read_ply_mesh(p)
 
 
+def test_a_binary_ply_longer_than_its_header_says_is_refused(tmp_path):
+    p = tmp_path / "000000.ply"
+    p.write_bytes(BINARY + b"\0" * 10)
+    with pytest.raises(LipcapError, match=r"000000.ply: PLY file has 10 bytes more than its header describes"):
+        read_ply_mesh(p)
+    p.write_bytes(BINARY.replace(b"element face 4", b"element face 3"))  # a face the header does not count
+    with pytest.raises(LipcapError, match=r"000000.ply: PLY file has 13 bytes more"):
+        read_ply_mesh(p)
+
+
 @FUZZ
 @given(cut=st.integers(0, len(BINARY) - 1), order=st.sampled_from("<>"))
 def test_every_truncated_binary_ply_is_refused(tmp_path, cut, order):
