@@ -32,7 +32,7 @@ from lipcap.atomic import load_json, save_json, save_npy
 from lipcap.errors import LipcapError
 from lipcap.resume import ResumeTally, content_key, file_key, parse_frames, stale_reason
 
-__all__ = ["reconstruct_frame", "reconstruct_take", "list_frames", "read_image", "pair_setup", "match_pair"]
+__all__ = ["frame_key", "reconstruct_frame", "reconstruct_take", "list_frames", "read_image", "pair_setup", "match_pair"]
 
 _FRAME_RE = re.compile(r"^(\d{6})\.png$")
 _SETUP_CACHE: dict = {}
@@ -263,6 +263,21 @@ def frame_key(take: Path, rig, frame: int, settings: dict) -> dict:
     Images are keyed by size and modification time (reading them all to hash
     would cost more than a frame's matching at small sizes); ``rig.yaml`` by
     its content, so touching it without a change keeps the frames.
+
+    Parameters
+    ----------
+    take : Path
+    rig : Rig
+        The take's rig (its pairs name the cameras whose images count).
+    frame : int
+    settings : dict
+        The options that change the surface (matcher, stride, working volume).
+
+    Returns
+    -------
+    dict
+        ``inputs`` (``images``: camera -> ``[size, mtime_ns]``, ``rig``: content
+        hash) and ``settings``.
     """
     cams = sorted({c for pair in rig.pairs for c in pair})
     images = {c: file_key(take / "images" / c / f"{frame:06d}.png") for c in cams}
