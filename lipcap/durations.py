@@ -21,7 +21,12 @@ import numpy as np
 from lipcap.errors import LipcapError
 from lipcap.phones import PHONE_SET, Phone
 
-__all__ = ["MEAN_DURATION_S", "MIN_DURATION_S", "mean_duration", "phone_durations"]
+__all__ = ["MEAN_DURATION_S", "MIN_DURATION_S", "MIN_RATE", "MAX_RATE", "SpeakingRateError", "check_rate",
+           "mean_duration", "phone_durations"]
+
+#: Speaking rates accepted, relative to normal: from four times slower to four times faster
+#: (a rate of 1e-6 would time a sentence over days and allocate a frame for every 60th of them).
+MIN_RATE, MAX_RATE = 0.25, 4.0
 
 #: Shortest duration given to any phone, seconds (one 60 Hz frame).
 MIN_DURATION_S = 1.0 / 60.0
@@ -57,8 +62,48 @@ _VOWELS = frozenset(("iy", "ih", "eh", "ey", "ae", "aa", "aw", "ay", "ah", "ao",
                      "er", "ax", "ix", "axr", "ax-h"))
 
 
+class SpeakingRateError(LipcapError, ValueError):
+    """A speaking rate that is not a finite number in ``MIN_RATE..MAX_RATE``.
+
+    A :class:`ValueError` of the ``rate`` parameter for library callers, and a
+    :class:`LipcapError` (one line, no traceback) on the command line.
+    """
+
+
+def check_rate(rate, name: str = "rate") -> float:
+    """``rate`` as a float, checked to be a finite number in ``MIN_RATE..MAX_RATE``.
+
+    Parameters
+    ----------
+    rate : float
+    name : str
+        The parameter or option named in the message (``rate``, ``--rate``).
+
+    Raises
+    ------
+    SpeakingRateError
+        Naming ``name`` and the value.
+    """
+    try:
+        r = float(rate)
+    except (TypeError, ValueError):
+        raise SpeakingRateError(f"{name} must be a number from {MIN_RATE:g} to {MAX_RATE:g} (1 is normal speed), got {rate!r}") from None
+    if not (np.isfinite(r) and MIN_RATE <= r <= MAX_RATE):
+        raise SpeakingRateError(f"{name} must be a number from {MIN_RATE:g} to {MAX_RATE:g} (1 is normal speed), got {rate!r}")
+    return r
+
+
 def mean_duration(label: str, *, rate: float = 1.0) -> float:
-    """Mean duration of one phone in seconds at speaking rate ``rate``."""
+    """Mean duration of one phone in seconds at speaking rate ``rate``.
+
+    Raises
+    ------
+    SpeakingRateError
+        For a rate outside ``MIN_RATE..MAX_RATE``.
+    LipcapError
+        For an unknown phone.
+    """
+    rate = check_rate(rate)
     try:
         return max(MEAN_DURATION_S[label] / rate, MIN_DURATION_S)
     except KeyError:
@@ -74,7 +119,8 @@ def phone_durations(phones, *, rate: float = 1.0, rng=None, start: float = 0.0) 
         TIMIT symbols (see :mod:`lipcap.phones`).
     rate : float, keyword-only
         Speaking rate relative to normal: 1.25 is 25 % faster (every phone
-        shorter by that factor, pauses included).
+        shorter by that factor, pauses included); from ``MIN_RATE`` (0.25)
+        to ``MAX_RATE`` (4).
     rng : numpy.random.Generator or int, optional
         When given, each phone instance varies around its class mean
         (log-normal, spread 20-35 % by class); when ``None`` the result is
@@ -89,8 +135,11 @@ def phone_durations(phones, *, rate: float = 1.0, rng=None, start: float = 0.0) 
 
     Raises
     ------
+    SpeakingRateError
+        (a ``ValueError`` and a ``LipcapError``) for a rate that is not a
+        finite number in ``MIN_RATE..MAX_RATE``.
     LipcapError
-        For an unknown symbol or a non-positive rate.
+        For an unknown symbol.
 
     Notes
     -----
@@ -98,8 +147,7 @@ def phone_durations(phones, *, rate: float = 1.0, rng=None, start: float = 0.0) 
     lengthened by 30 % (Klatt 1976). Durations are at least one 60 Hz frame.
     """
     phones = list(phones)
-    if not np.isfinite(rate) or rate <= 0:
-        raise LipcapError(f"speaking rate must be a positive number, got {rate!r}")
+    rate = check_rate(rate)
     for i, p in enumerate(phones):
         if p not in PHONE_SET:
             raise LipcapError(f"phone {i + 1}: unknown phone {p!r}: not in the TIMIT phone set")

@@ -11,6 +11,7 @@ TIMIT ``.phn`` files count samples at 16 kHz.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ __all__ = [
     "ROUNDED",
     "FOLD_39",
     "PHN_SAMPLE_RATE",
+    "MAX_DURATION_S",
     "fold39",
     "normalise_phone",
     "check_phones",
@@ -40,6 +42,16 @@ __all__ = [
 ]
 
 PHN_SAMPLE_RATE = 16000
+
+#: The longest utterance a label file may describe, seconds (four hours):
+#: synthesis allocates per frame, so an end time of billions of samples
+#: (a typo, a corrupt file) is refused instead of exhausting memory.
+MAX_DURATION_S = 4 * 3600.0
+_MAX_SAMPLES = int(MAX_DURATION_S * PHN_SAMPLE_RATE)
+#: Label files larger than this are refused before they are read (a four-hour
+#: ``.phn`` is a few megabytes; a TextGrid of it a few tens).
+MAX_LABEL_FILE_BYTES = 64 * 2**20
+_SAMPLE = re.compile(r"-?[0-9]{1,15}")
 
 STOPS = ("b", "d", "g", "p", "t", "k", "dx", "q")
 CLOSURES = ("bcl", "dcl", "gcl", "pcl", "tcl", "kcl")
@@ -138,6 +150,13 @@ def check_phones(phones, source: str = "labels") -> list[Phone]:
     for i, p in enumerate(phones):
         if p.label not in PHONE_SET:
             raise LipcapError(f"{source}: phone {i + 1}: unknown phone {p.label!r}")
+        if not (math.isfinite(p.start) and math.isfinite(p.end)):
+            raise LipcapError(f"{source}: phone {i + 1} ({p.label}): times {p.start!r}-{p.end!r} s are not finite numbers")
+        if p.start < 0:
+            raise LipcapError(f"{source}: phone {i + 1} ({p.label}) starts at {p.start:g} s, before the utterance (negative time)")
+        if p.end > MAX_DURATION_S:
+            raise LipcapError(f"{source}: phone {i + 1} ({p.label}) ends at {p.end:g} s, past the longest utterance "
+                              f"accepted ({MAX_DURATION_S:g} s); split the labels into shorter utterances")
         if not p.end > p.start:
             raise LipcapError(f"{source}: phone {i + 1} ({p.label}) ends at {p.end:g} s, not after its start {p.start:g} s")
         if prev_end is not None and p.start < prev_end - 1e-9:
@@ -148,22 +167,51 @@ def check_phones(phones, source: str = "labels") -> list[Phone]:
     return phones
 
 
+def _check_label_file(path: Path) -> None:
+    """One-line errors for a label path that is missing, not a file, or too large to be labels."""
+    if not path.exists():
+        raise LipcapError(f"{path}: file not found")
+    if not path.is_file():
+        raise LipcapError(f"{path}: not a file")
+    size = path.stat().st_size
+    if size > MAX_LABEL_FILE_BYTES:
+        raise LipcapError(f"{path}: {size} bytes, larger than any label file of an utterance up to "
+                          f"{MAX_DURATION_S / 3600:g} hours ({MAX_LABEL_FILE_BYTES} bytes); not phone labels?")
+
+
+def _shown(line: str, limit: int = 60) -> str:
+    """``repr`` of a line, shortened: a message stays one readable line even for binary junk."""
+    line = line.strip()
+    return repr(line if len(line) <= limit else line[:limit] + "...")
+
+
 def read_phn(path) -> list[Phone]:
     """Read a TIMIT ``.phn`` file (``start end phone`` per line, samples at 16 kHz).
+
+    Sample numbers are non-negative decimal integers; each phone ends after
+    it starts and starts no earlier than the previous one ends (gaps are
+    allowed); no phone ends past :data:`MAX_DURATION_S`.
 
     Raises
     ------
     LipcapError
-        Naming the file and line for a malformed line, an unknown symbol,
-        or unordered / overlapping times.
+        Naming the file and line for a malformed line, a negative, unordered
+        or overlapping time, an unknown symbol or an utterance past the
+        length limit; naming the file for a missing, empty, binary or
+        oversized one.
     """
     path = Path(path)
-    if not path.is_file():
-        raise LipcapError(f"{path}: file not found")
+    _check_label_file(path)
     try:
-        lines = path.read_text().splitlines()
+        data = path.read_bytes()
+    except OSError as e:
+        raise LipcapError(f"{path}: cannot read ({e.strerror})") from None
+    if b"\0" in data:
+        raise LipcapError(f"{path}: not a text file (binary data)")
+    try:
+        lines = data.decode("utf-8").splitlines()
     except UnicodeDecodeError:
-        raise LipcapError(f"{path}: not a text file") from None
+        raise LipcapError(f"{path}: not a text file (not UTF-8)") from None
     phones = []
     prev_end = None
     for n, line in enumerate(lines, 1):
@@ -171,18 +219,22 @@ def read_phn(path) -> list[Phone]:
             continue
         parts = line.split()
         if len(parts) != 3:
-            raise LipcapError(f"{path}:{n}: expected 'start end phone', got {line.strip()!r}")
-        try:
-            a, b = int(parts[0]), int(parts[1])
-        except ValueError:
-            raise LipcapError(f"{path}:{n}: start and end must be integer sample numbers, got {line.strip()!r}") from None
+            raise LipcapError(f"{path}:{n}: expected 'start end phone', got {_shown(line)}")
+        if not (_SAMPLE.fullmatch(parts[0]) and _SAMPLE.fullmatch(parts[1])):
+            raise LipcapError(f"{path}:{n}: start and end must be integer sample numbers (at most 15 digits), got {_shown(line)}")
+        a, b = int(parts[0]), int(parts[1])
+        if a < 0 or b < 0:
+            raise LipcapError(f"{path}:{n}: negative sample number in {_shown(line)}; times count samples from 0")
         label = normalise_phone(parts[2])
         if label is None:
-            raise LipcapError(f"{path}:{n}: unknown phone {parts[2]!r}")
+            raise LipcapError(f"{path}:{n}: unknown phone {parts[2][:20]!r}")
         if b <= a:
             raise LipcapError(f"{path}:{n}: end sample {b} is not after start sample {a}")
         if prev_end is not None and a < prev_end:
             raise LipcapError(f"{path}:{n}: starts at sample {a}, before the previous phone ends at {prev_end} (overlapping or unordered)")
+        if b > _MAX_SAMPLES:
+            raise LipcapError(f"{path}:{n}: ends at sample {b} ({b / PHN_SAMPLE_RATE:g} s at 16 kHz), past the longest "
+                              f"utterance accepted ({MAX_DURATION_S:g} s); split the labels into shorter utterances")
         prev_end = b
         phones.append(Phone(a / PHN_SAMPLE_RATE, b / PHN_SAMPLE_RATE, label))
     if not phones:
@@ -225,29 +277,62 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
     from praatio import textgrid as ptg
 
     path = Path(path)
-    if not path.is_file():
-        raise LipcapError(f"{path}: file not found")
+    _check_label_file(path)
+    _check_textgrid_times(path)
     try:
         tg = ptg.openTextgrid(str(path), includeEmptyIntervals=True)
-    except Exception as e:  # praatio raises many types for malformed files
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise LipcapError(f"{path}: malformed TextGrid ({msg})") from None
+    except Exception as e:  # noqa: BLE001 - praatio raises many types for malformed files
+        raise LipcapError(f"{path}: malformed TextGrid ({_praatio_reason(e)})") from None
     names = list(tg.tierNames)
     interval_tiers = [n for n in names if tg.getTier(n).entryType.__name__ == "Interval"]
     if tier is None:
         preferred = [n for n in interval_tiers if n.lower() in ("phones", "phone", "phn", "phonemes")]
         if not (preferred or interval_tiers):
-            raise LipcapError(f"{path}: no interval tier with phones")
+            raise LipcapError(f"{path}: no interval tier with phones (tiers: {', '.join(map(repr, names)) or 'none'})")
         tier = (preferred or interval_tiers)[0]
     elif tier not in interval_tiers:
-        raise LipcapError(f"{path}: no interval tier named {tier!r} (tiers: {', '.join(names)})")
+        raise LipcapError(f"{path}: no interval tier named {tier!r} (tiers: {', '.join(map(repr, names)) or 'none'})")
     phones = []
     for k, (a, b, label) in enumerate(tg.getTier(tier).entries, 1):
+        a, b = float(a), float(b)
+        where = f"{path}: tier {tier!r}, interval {k} ({a:g}-{b:g} s)"
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise LipcapError(f"{where}: times are not finite numbers")
+        if a < 0:
+            raise LipcapError(f"{where}: negative start time")
         sym = normalise_phone(label)
         if sym is None:
-            raise LipcapError(f"{path}: tier {tier!r}, interval {k} ({a:g}-{b:g} s): unknown phone {label!r}")
-        phones.append(Phone(float(a), float(b), sym))
+            raise LipcapError(f"{where}: unknown phone {label[:20]!r}")
+        phones.append(Phone(a, b, sym))
     return check_phones(phones, f"{path}: tier {tier!r}")
+
+
+# A numeric line of either TextGrid format (``xmin = -0.1`` long, ``-0.1`` short) with a minus sign.
+_NEGATIVE_TIME = re.compile(r"^[ \t]*(?:(?:xmin|xmax|number|time)[ \t]*=[ \t]*)?-[0-9.]", re.MULTILINE)
+
+
+def _check_textgrid_times(path: Path) -> None:
+    """Refuse negative times before praatio reads the file: its parser drops their minus sign."""
+    data = path.read_bytes()
+    for enc in ("utf-8", "utf-16"):
+        try:
+            text = data.decode(enc)
+            break
+        except UnicodeDecodeError:
+            continue
+    else:
+        return  # praatio names the encoding problem
+    m = _NEGATIVE_TIME.search(text)
+    if m:
+        line = text.count("\n", 0, m.start()) + 1
+        raise LipcapError(f"{path}:{line}: negative time {_shown(text.splitlines()[line - 1])}; TextGrid times count seconds from 0")
+
+
+def _praatio_reason(e: BaseException) -> str:
+    """The first line of a praatio exception, shortened, or its type when it has no message."""
+    lines = str(e).strip().splitlines()
+    msg = lines[0].strip() if lines else type(e).__name__
+    return msg if len(msg) <= 120 else msg[:120] + "..."
 
 
 def write_textgrid(path, phones, tier: str = "phones") -> None:
