@@ -8,6 +8,11 @@ never required). :func:`text_to_phones` turns a sentence into the phone
 string a TIMIT transcriber would write: stops split into closure and
 release, flaps, syllabic consonants, reduced vowels and glottal stops.
 
+:func:`normalise_text` reads numbers and a few symbols as words first
+(``911`` -> "nine one one", ``25`` -> "twenty five", ``&`` -> "and") and
+refuses any other character that is not part of words or punctuation, so
+that no content is dropped silently.
+
 The lexicon file format: one entry a line, ``word  PH1 PH2 ...``; ``#``
 starts a comment; alternative pronunciations as ``word(2)``.
 """
@@ -16,12 +21,14 @@ from __future__ import annotations
 
 import functools
 import re
+import unicodedata
 from pathlib import Path
 
 from lipcap.errors import LipcapError
 from lipcap.phones import PHONE_SET
 
-__all__ = ["LEXICON_PATH", "load_lexicon", "pronounce", "pronounce_stressed", "words", "text_to_phones", "realise"]
+__all__ = ["LEXICON_PATH", "load_lexicon", "pronounce", "pronounce_stressed", "words", "normalise_text", "text_to_phones",
+           "realise"]
 
 LEXICON_PATH = Path(__file__).with_name("lexicon.txt")
 
@@ -32,6 +39,95 @@ _VOICELESS = frozenset("p t k f th s sh ch hh".split())
 _ALVEOLAR = frozenset("t d s z n l ch jh sh zh y".split())
 _FRICATIVES = frozenset("s z sh zh f v th dh".split())
 _WORD = re.compile(r"[a-z]+(?:'[a-z]+)?")
+
+
+_ONES = "zero one two three four five six seven eight nine".split()
+_TEENS = "ten eleven twelve thirteen fourteen fifteen sixteen seventeen eighteen nineteen".split()
+_TENS = "_ _ twenty thirty forty fifty sixty seventy eighty ninety".split()
+# Symbols read as a word; "$" moves after the number it precedes ("$5" -> "five dollars").
+_SYMBOL_WORDS = {"&": "and", "%": "percent", "+": "plus", "=": "equals", "@": "at", "$": "dollars"}
+# Typographic variants of the punctuation the reader knows.
+_TYPOGRAPHIC = {"\u2018": "'", "\u2019": "'", "\u201c": '"', "\u201d": '"', "\u2013": "-", "\u2014": " - ",
+                "\u2026": "."}
+# Punctuation that carries no words: kept (",;:" mark pauses) or ignored.
+_PUNCTUATION = frozenset(".,;:!?\"'()[]-")
+_NUMBER = re.compile(r"\$?(\d{1,3}(?:,\d{3})+|\d+)(\.\d+)?")
+
+
+def _digits(s: str) -> str:
+    return " ".join(_ONES[int(c)] for c in s)
+
+
+def _read_integer(s: str) -> str:
+    """One or two digits as a cardinal ("25" -> "twenty five"), longer strings digit by digit."""
+    if len(s) > 2 or (len(s) == 2 and s[0] == "0"):
+        return _digits(s)  # codes, numbers, years: "911" -> "nine one one"
+    n = int(s)
+    if n < 10:
+        return _ONES[n]
+    if n < 20:
+        return _TEENS[n - 10]
+    return _TENS[n // 10] + ("" if n % 10 == 0 else " " + _ONES[n % 10])
+
+
+def _strip_accents(c: str) -> str:
+    return "".join(ch for ch in unicodedata.normalize("NFKD", c) if not unicodedata.combining(ch))
+
+
+def normalise_text(text: str) -> tuple[str, list[str]]:
+    """Text with its numbers and symbols written as words, and what was read so.
+
+    Numbers: one or two digits are read as a cardinal ("7" -> "seven",
+    "25" -> "twenty five"); three or more digits digit by digit, as codes
+    and numbers are often read ("911" -> "nine one one", "2024" -> "two
+    zero two four", "1,000" -> "one zero zero zero"); a decimal fraction
+    after "point" digit by digit ("3.25" -> "three point two five").
+    Symbols: ``& % + = @`` are "and", "percent", "plus", "equals", "at";
+    ``$5`` is "five dollars". Accents are dropped ("café" -> "cafe") and
+    typographic quotes and dashes read as their plain forms.
+
+    Parameters
+    ----------
+    text : str
+
+    Returns
+    -------
+    text : str
+        Only letters, apostrophes, white space and punctuation.
+    readings : list of str
+        One entry per number or symbol read as words (``"'911' as 'nine one one'"``),
+        for a warning.
+
+    Raises
+    ------
+    LipcapError
+        Naming the first character that is neither part of a word, a
+        number, a known symbol nor punctuation, and its position.
+    """
+    for i, c in enumerate(text, 1):
+        plain = _TYPOGRAPHIC.get(c, _strip_accents(c))
+        if not all(ch.isspace() or ("a" <= ch.lower() <= "z") or ch in "0123456789" or ch in _PUNCTUATION
+                   or ch in _SYMBOL_WORDS for ch in plain):
+            name = unicodedata.name(c, "unnamed")
+            raise LipcapError(f"text: cannot read the character {c!r} ({name}, U+{ord(c):04X}) at position {i}; "
+                              "write it as words")
+    readings: list[str] = []
+
+    def number(m):
+        intpart, frac = m.group(1).replace(",", ""), m.group(2)
+        said = _read_integer(intpart) + (" point " + _digits(frac[1:]) if frac else "")
+        if m.group(0).startswith("$"):
+            said += " dollars"
+        readings.append(f"{m.group(0)!r} as {said!r}")
+        return f" {said} "
+
+    out = "".join(_TYPOGRAPHIC.get(c, _strip_accents(c)) for c in text)
+    out = _NUMBER.sub(number, out)
+    for sym, word in _SYMBOL_WORDS.items():
+        if sym in out:
+            readings.append(f"{sym!r} as {word!r}")
+            out = out.replace(sym, f" {word} ")
+    return out, readings
 
 
 @functools.lru_cache(maxsize=None)
@@ -216,7 +312,9 @@ def text_to_phones(text: str, *, allophones: bool = True) -> list[str]:
     Parameters
     ----------
     text : str
-        Words; a comma, semicolon or colon marks a pause (``pau``).
+        Words; a comma, semicolon or colon marks a pause (``pau``); numbers
+        and the symbols ``& % + = @ $`` are read as words
+        (:func:`normalise_text`).
     allophones : bool, keyword-only
         ``True`` (default): a TIMIT-style phonetic string (see :func:`realise`);
         ``False``: the phonemic string of :func:`pronounce` with ``pau``.
@@ -224,13 +322,15 @@ def text_to_phones(text: str, *, allophones: bool = True) -> list[str]:
     Raises
     ------
     LipcapError
-        Naming the first word that is not in the lexicon, or an empty text.
+        Naming the first word that is not in the lexicon, a character that
+        cannot be read, or an empty text.
 
     Examples
     --------
     >>> text_to_phones("a bit")
     ['ax', 'bcl', 'b', 'ih', 'tcl', 't']
     """
+    text, _ = normalise_text(text)
     prons, pauses = [], set()
     for chunk in re.split(r"[,;:]", text):
         ws = words(chunk)

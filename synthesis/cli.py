@@ -37,7 +37,7 @@ def register(sub) -> None:
     g.add_argument("--phn", help="TIMIT .phn phone labels")
     g.add_argument("--textgrid", help="Praat TextGrid with a phone tier")
     g.add_argument("--text", help="plain text (lexicon + duration model)")
-    g.add_argument("--rate", type=float, default=1.0, help="speaking rate for --text (default 1)")
+    g.add_argument("--rate", type=float, default=1.0, help="speaking rate for --text, 0.25 to 4 (default 1)")
     g.add_argument("-o", "--out", help="output mesh-sequence folder")
     g.add_argument("--method", default="default", choices=["default", "paper", "linear_y", "spline_y", "linear_x", "spline_x", "posterior", "linear_x_context"],
                    help="synthesis method (default: the project's best; 'paper' is the paper's 3-D method)")
@@ -70,7 +70,9 @@ def _synth(args, model_path) -> int:
 
     import numpy as np
 
+    from lipcap.durations import check_rate
     from lipcap.errors import LipcapError
+    from lipcap.lexicon import normalise_text
     from synthesis.inputs import read_utterance
     from synthesis.output import write_result
     from synthesis.space import load_space
@@ -79,15 +81,23 @@ def _synth(args, model_path) -> int:
 
     if not args.out:
         raise LipcapError("lipcap synth needs -o OUT (the output mesh-sequence folder)")
+    check_rate(args.rate, "--rate")
     phones, source, text = read_utterance(phn=args.phn, textgrid=args.textgrid, text=args.text, rate=args.rate)
+    if args.text is not None:
+        _, readings = normalise_text(args.text)
+        if readings:  # stated, so that a reading the user did not mean is seen
+            shown = "; ".join(readings[:5]) + (f"; and {len(readings) - 5} more" if len(readings) > 5 else "")
+            print(f"lipcap: warning: --text: read {shown}", file=sys.stderr)
     space = load_space(model_path)
     synth = Synthesiser(backend=args.backend).fit(space)
     tm = PhoneTargetModel().fit(space, synth.markov_)
     targets = tm.targets(phones)
-    res = synth.synthesise(targets, args.method)
-    write_result(args.out, res, space, phones=phones, targets=targets, text=text, source=source, model_path=model_path)
+    # the trajectory is a few numbers a frame; the meshes are built and written a block at a time
+    res = synth.synthesise(targets, args.method, meshes=False)
+    write_result(args.out, res, space, phones=phones, targets=targets, text=text, source=source, model_path=model_path,
+                 blocks=synth.iter_meshes(res))
     lp = res.log_probability if np.isfinite(res.log_probability) else None  # JSON has no NaN
-    summary = {"out": str(args.out), "method": args.method, "frames": int(res.vertices.shape[0]),
+    summary = {"out": str(args.out), "method": args.method, "frames": int(res.fx.shape[0]),
                "targets": int(targets.frames.size), "log_probability": lp,
                "fallbacks": len(res.fallbacks)}
     if args.json:

@@ -12,7 +12,11 @@ from __future__ import annotations
 from lipcap.errors import LipcapError
 from lipcap.phones import SILENCES, Phone, check_phones, read_phn, read_textgrid
 
-__all__ = ["read_utterance", "phones_from_text", "pad_silence"]
+__all__ = ["read_utterance", "phones_from_text", "pad_silence", "MAX_TEXT_CHARS"]
+
+#: The longest ``--text`` read, characters: about 170,000 words, more than the
+#: four hours of speech an utterance may last (``lipcap.phones.MAX_DURATION_S``).
+MAX_TEXT_CHARS = 1_000_000
 
 
 def pad_silence(phones, *, lead: float = 0.1, tail: float = 0.1):
@@ -30,13 +34,23 @@ def pad_silence(phones, *, lead: float = 0.1, tail: float = 0.1):
 def phones_from_text(text: str, *, rate: float = 1.0, seed: int | None = 0):
     """Timed phones of a plain-text utterance (lexicon + duration model).
 
+    Numbers and the symbols ``& % + = @ $`` are read as words
+    (``lipcap.lexicon.normalise_text``).
+
     Raises
     ------
     LipcapError
-        Empty text, an unknown word (from the lexicon), or no lexicon installed.
+        Empty or over-long text, an unknown word (from the lexicon), a
+        character that cannot be read, an utterance longer than
+        ``lipcap.phones.MAX_DURATION_S``, or no lexicon installed.
+    SpeakingRateError
+        (a ``ValueError`` and a ``LipcapError``) for ``rate`` outside 0.25..4.
     """
     if not text or not text.strip():
         raise LipcapError("--text: empty utterance (no words)")
+    if len(text) > MAX_TEXT_CHARS:
+        raise LipcapError(f"--text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "
+                          "split the text into shorter utterances")
     try:
         from lipcap.durations import phone_durations
         from lipcap.lexicon import text_to_phones
@@ -44,7 +58,11 @@ def phones_from_text(text: str, *, rate: float = 1.0, seed: int | None = 0):
         raise LipcapError(f"text input needs the lexicon and duration model (lipcap.lexicon, lipcap.durations): {e}") from None
     import numpy as np
 
-    symbols = text_to_phones(text)
+    try:
+        symbols = text_to_phones(text)
+    except LipcapError as e:
+        msg = str(e)
+        raise LipcapError("--" + msg if msg.startswith("text:") else f"--text: {msg}") from None
     if not symbols:
         raise LipcapError(f"--text: {text!r} has no phones")
     rng = np.random.default_rng(seed) if seed is not None else None

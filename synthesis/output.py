@@ -9,6 +9,9 @@ sentence, its phones, and the extras
 and in ``meta.json`` a ``synthesis`` entry holding the method, the model,
 the targets (frames, states, phones), the path's ``log_probability`` (also
 at the top level) and any targets that were out of reach.
+
+The meshes are written a block at a time (:meth:`Synthesiser.iter_meshes`),
+so a long utterance is never held in memory as meshes.
 """
 
 from __future__ import annotations
@@ -22,10 +25,38 @@ from lipcap.meshseq import MeshSequenceWriter
 __all__ = ["write_result"]
 
 
-def write_result(path, result, space, *, phones, targets, sentence_id="synth", text="", source="", model_path=""):
-    """Write one :class:`~synthesis.synth.SynthResult` as a mesh sequence folder (atomically)."""
-    n = result.vertices.shape[0]
-    states = result.states if result.states is not None else np.full(n, -1, np.int32)
+def write_result(path, result, space, *, phones, targets, sentence_id="synth", text="", source="", model_path="",
+                 blocks=None):
+    """Write one :class:`~synthesis.synth.SynthResult` as a mesh sequence folder (atomically).
+
+    Parameters
+    ----------
+    path : path-like
+    result : SynthResult
+        With its meshes (``vertices``), or without them and ``blocks``.
+    space : SynthesisSpace
+    phones : list of Phone
+    targets : Targets
+    blocks : iterable of ndarray [b, V, 3], optional
+        The meshes of consecutive frames, block by block
+        (``Synthesiser.iter_meshes(result)``), in place of ``result.vertices``.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        If the blocks do not cover the result's frames.
+    """
+    n = result.fx.shape[0] if result.vertices is None else result.vertices.shape[0]
+    if blocks is None:
+        if result.vertices is None:
+            raise ValueError("write_result: a result without meshes needs blocks (Synthesiser.iter_meshes)")
+        blocks = [result.vertices]
+    states = (result.states if result.states is not None else np.full(n, -1, np.int32)).astype(np.int32)
+    y = result.y.astype(np.float32)
     lp = result.log_probability
     meta = {
         "log_probability": None if not np.isfinite(lp) else float(lp),
@@ -43,5 +74,13 @@ def write_result(path, result, space, *, phones, targets, sentence_id="synth", t
     }
     with MeshSequenceWriter(Path(path), space.faces, space.groups, fps=space.fps, meta=meta) as w:
         w.begin_sentence(sentence_id, text=text, phones=phones)
-        w.append(result.vertices, state_path=states.astype(np.int32), y=result.y.astype(np.float32))
+        a = 0
+        for block in blocks:
+            b = a + block.shape[0]
+            if b > n:
+                raise ValueError(f"write_result: mesh blocks run past the result's {n} frames")
+            w.append(block, state_path=states[a:b], y=y[a:b])
+            a = b
+        if a != n:
+            raise ValueError(f"write_result: mesh blocks cover {a} of the result's {n} frames")
     return Path(path)

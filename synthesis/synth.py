@@ -52,7 +52,11 @@ from synthesis.inverse import DelaunayInverseMap, NeighbourSimplexMap
 from synthesis.markov import TransitionModel
 from synthesis.viterbi import chain_path, target_posteriors
 
-__all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS", "EXTRA_METHODS"]
+__all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS", "EXTRA_METHODS", "MESH_CHUNK_FRAMES"]
+
+#: Frames of meshes built at a time when an utterance is streamed
+#: (:meth:`Synthesiser.iter_meshes`): 2,048 frames of a 4,261-vertex face are 105 MB.
+MESH_CHUNK_FRAMES = 2048
 
 METHODS = ("default", "paper", "linear_y", "spline_y", "linear_x", "spline_x")
 #: Further methods, evaluated on request.
@@ -120,8 +124,10 @@ class SynthResult:
     Attributes
     ----------
     method : str
-    vertices : ndarray [n, V, 3] float32
-        Meshes, mm, in the model's stabilised face frame.
+    vertices : ndarray [n, V, 3] float32 or None
+        Meshes, mm, in the model's stabilised face frame; ``None`` from
+        ``synthesise(..., meshes=False)``, whose meshes
+        :meth:`Synthesiser.iter_meshes` builds a block at a time.
     y : ndarray [n, dY] float32
         The synthesised task-space trajectory.
     fx : ndarray [n, k] float32
@@ -141,6 +147,9 @@ class SynthResult:
     states: np.ndarray | None = None
     log_probability: float = float("nan")
     fallbacks: list = field(default_factory=list)
+    #: How meshes are made from the trajectory: ``("x",)`` (from ``fx``) or
+    #: ``("frames", indices, weights)`` (inverse-map weights of training frames).
+    mesh_source: tuple = field(default=("x",), repr=False)
 
 
 class Synthesiser:
@@ -265,6 +274,7 @@ class Synthesiser:
                           backend=self.backend, centres=self.state_y_[:, :3])
 
     def _map_back(self, y, kind, meshes="frames"):
+        """``F^x`` of a trajectory in Y and how its meshes are made (see :attr:`SynthResult.mesh_source`)."""
         from synthesis.inverse import apply_weights
 
         m = self.inverse_map(kind)
@@ -273,25 +283,75 @@ class Synthesiser:
             w = np.where(w < self.min_weight, 0.0, w)
             w /= w.sum(axis=1, keepdims=True)
         fx = apply_weights(idx, w, self.space_.Fx).astype(np.float32)
-        if meshes == "frames":
-            verts = apply_weights(idx, w, self.space_.read_frames).astype(np.float32)
-        else:
-            verts = self.space_.meshes_from_x(fx)
-        return fx, verts
+        return fx, (("frames", idx, w) if meshes == "frames" else ("x",))
+
+    def meshes(self, result: SynthResult, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Meshes [stop - start, V, 3] float32 of frames ``start:stop`` of a result's trajectory."""
+        stop = result.fx.shape[0] if stop is None else stop
+        if result.mesh_source[0] == "frames":
+            from synthesis.inverse import apply_weights
+
+            _, idx, w = result.mesh_source
+            return apply_weights(idx[start:stop], w[start:stop], self.space_.read_frames).astype(np.float32)
+        return self.space_.meshes_from_x(result.fx[start:stop])
+
+    def iter_meshes(self, result: SynthResult, chunk_frames: int = MESH_CHUNK_FRAMES):
+        """Yield the meshes of a result a block of at most ``chunk_frames`` frames at a time.
+
+        Memory is that of one block, not of the utterance; the blocks,
+        concatenated, equal ``synthesise(..., meshes=True).vertices``.
+        """
+        if result.vertices is not None:
+            for a in range(0, result.vertices.shape[0], chunk_frames):
+                yield result.vertices[a : a + chunk_frames]
+            return
+        n = result.fx.shape[0]
+        for a in range(0, n, chunk_frames):
+            yield self.meshes(result, a, min(n, a + chunk_frames))
+
+    def _y_of_x(self, fx, verts=None, chunk_frames: int = MESH_CHUNK_FRAMES):
+        """Y of an X-trajectory through the model's transform (NaN without one): a report figure only."""
+        n = fx.shape[0]
+        y = np.full((n, self.space_.Y.shape[1]), np.nan, np.float32)
+        if self.space_.transform is None:
+            return y
+        try:
+            if verts is not None:
+                return np.asarray(self.space_.transform(verts, [slice(0, n)]), np.float32)
+            halo = 2  # velocities are first differences: one frame of context each side is enough
+            for a in range(0, n, chunk_frames):
+                b = min(n, a + chunk_frames)
+                lo, hi = max(0, a - halo), min(n, b + halo)
+                part = self.space_.transform(self.space_.meshes_from_x(fx[lo:hi]), [slice(0, hi - lo)])
+                y[a:b] = np.asarray(part, np.float32)[a - lo : b - lo]
+        except Exception:  # noqa: BLE001 - Y of an X-interpolation is a report figure only
+            return np.full((n, self.space_.Y.shape[1]), np.nan, np.float32)
+        return y
 
     # -- synthesis ---------------------------------------------------------------------
-    def synthesise(self, targets: Targets, method: str = "default") -> SynthResult:
+    def synthesise(self, targets: Targets, method: str = "default", *, meshes: bool = True) -> SynthResult:
         """Synthesise one utterance.
 
         Parameters
         ----------
         targets : Targets
         method : one of :data:`METHODS` or :data:`EXTRA_METHODS`
+        meshes : bool, keyword-only
+            Build the meshes of every frame (``vertices``); with ``False`` the
+            result holds the trajectory only (``fx``, ``y``, states: a few
+            numbers a frame) and :meth:`iter_meshes` builds its meshes block by
+            block, so that a long utterance is never held as meshes.
 
         Returns
         -------
         SynthResult
         """
+        res = self._trajectory(targets, method, meshes)
+        if meshes and res.vertices is None:
+            res.vertices = self.meshes(res)
+        return res
+
+    def _trajectory(self, targets: Targets, method: str, meshes: bool) -> SynthResult:
         if method not in METHODS + EXTRA_METHODS:
             raise LipcapError(f"unknown synthesis method {method!r} (choose from {', '.join(METHODS + EXTRA_METHODS)})")
         K = self.markov_.n_states_
@@ -304,8 +364,7 @@ class Synthesiser:
             line_x = interpolate_targets(targets.frames, tx, n)
             line_y = interpolate_targets(targets.frames, ty, n)
             fx, y, matched = self.exemplars().trajectory(targets, line_x, line_y)
-            verts = self.space_.meshes_from_x(fx)
-            res = SynthResult(method, verts, y, fx, path.states.astype(np.int32), path.log_probability, path.fallbacks)
+            res = SynthResult(method, None, y, fx, path.states.astype(np.int32), path.log_probability, path.fallbacks)
             res.matched_segments = matched
             return res
         if method in ("paper", "posterior"):
@@ -318,27 +377,21 @@ class Synthesiser:
             if self.smooth_sigma > 0:
                 y = gaussian_filter1d(y, self.smooth_sigma, axis=0, mode="nearest")
             if method == "paper":
-                fx, verts = self._map_back(y, "delaunay3", self.paper_meshes)
+                fx, source = self._map_back(y, "delaunay3", self.paper_meshes)
             else:
-                fx, verts = self._map_back(y, "simplex", self.default_meshes)
-            return SynthResult(method, verts, y.astype(np.float32), fx, path.states.astype(np.int32),
-                               path.log_probability, path.fallbacks)
+                fx, source = self._map_back(y, "simplex", self.default_meshes)
+            return SynthResult(method, None, y.astype(np.float32), fx, path.states.astype(np.int32),
+                               path.log_probability, path.fallbacks, mesh_source=source)
         if method == "linear_x_context":
             tx, ty = self.target_shapes(targets)
             fx = interpolate_targets(targets.frames, tx, n).astype(np.float32)
             y = interpolate_targets(targets.frames, ty, n).astype(np.float32)
-            return SynthResult(method, self.space_.meshes_from_x(fx), y, fx)
+            return SynthResult(method, None, y, fx)
         kind = "linear" if method.startswith("linear") else "spline"
         if method.endswith("_y"):
             y = interpolate_targets(targets.frames, self.state_y_[targets.states], n, kind=kind)
-            fx, verts = self._map_back(y, "delaunay3", self.paper_meshes)
-            return SynthResult(method, verts, y.astype(np.float32), fx)
+            fx, source = self._map_back(y, "delaunay3", self.paper_meshes)
+            return SynthResult(method, None, y.astype(np.float32), fx, mesh_source=source)
         fx = interpolate_targets(targets.frames, self.state_x_[targets.states], n, kind=kind).astype(np.float32)
-        verts = self.space_.meshes_from_x(fx)
-        y = np.full((n, self.space_.Y.shape[1]), np.nan, np.float32)
-        if self.space_.transform is not None:
-            try:
-                y = np.asarray(self.space_.transform(verts, [slice(0, n)]), np.float32)
-            except Exception:  # noqa: BLE001 - Y of an X-interpolation is a report figure only
-                pass
-        return SynthResult(method, verts, y, fx)
+        verts = self.space_.meshes_from_x(fx) if meshes else None
+        return SynthResult(method, verts, self._y_of_x(fx, verts), fx)
