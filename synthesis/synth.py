@@ -295,12 +295,14 @@ class Synthesiser:
             return apply_weights(idx[start:stop], w[start:stop], self.space_.read_frames).astype(np.float32)
         return self.space_.meshes_from_x(result.fx[start:stop])
 
-    def iter_meshes(self, result: SynthResult, chunk_frames: int = MESH_CHUNK_FRAMES):
+    def iter_meshes(self, result: SynthResult, chunk_frames: int | None = None):
         """Yield the meshes of a result a block of at most ``chunk_frames`` frames at a time.
 
         Memory is that of one block, not of the utterance; the blocks,
         concatenated, equal ``synthesise(..., meshes=True).vertices``.
+        ``chunk_frames`` defaults to :data:`MESH_CHUNK_FRAMES`.
         """
+        chunk_frames = int(chunk_frames or MESH_CHUNK_FRAMES)
         if result.vertices is not None:
             for a in range(0, result.vertices.shape[0], chunk_frames):
                 yield result.vertices[a : a + chunk_frames]
@@ -309,9 +311,14 @@ class Synthesiser:
         for a in range(0, n, chunk_frames):
             yield self.meshes(result, a, min(n, a + chunk_frames))
 
-    def _y_of_x(self, fx, verts=None, chunk_frames: int = MESH_CHUNK_FRAMES):
-        """Y of an X-trajectory through the model's transform (NaN without one): a report figure only."""
+    def _y_of_x(self, fx, verts=None):
+        """Y of an X-trajectory through the model's transform (NaN without one): a report figure only.
+
+        Without ``verts`` the meshes are built a block at a time, each with
+        the neighbouring frames its velocities need.
+        """
         n = fx.shape[0]
+        chunk_frames = MESH_CHUNK_FRAMES
         y = np.full((n, self.space_.Y.shape[1]), np.nan, np.float32)
         if self.space_.transform is None:
             return y
