@@ -280,7 +280,9 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
     _check_label_file(path)
     _check_textgrid_times(path)
     try:
-        tg = ptg.openTextgrid(str(path), includeEmptyIntervals=True)
+        # silence: praatio would print a warning when the header's time range is narrower than a
+        # tier's and widen it; the phones themselves are checked below
+        tg = ptg.openTextgrid(str(path), includeEmptyIntervals=True, reportingMode="silence")
     except Exception as e:  # noqa: BLE001 - praatio raises many types for malformed files
         raise LipcapError(f"{path}: malformed TextGrid ({_praatio_reason(e)})") from None
     names = list(tg.tierNames)

@@ -128,8 +128,22 @@ _tokens = st.one_of(
 _phn_lines = st.lists(st.lists(_tokens, min_size=0, max_size=5).map(" ".join), max_size=12).map("\n".join)
 
 
+@st.composite
+def _phn_near_valid(draw):
+    """Consecutive phones with small gaps; a gap or duration below zero makes them overlap or reverse."""
+    t, out = draw(st.integers(-2, 3)), []
+    for gap, dur, lab in draw(st.lists(st.tuples(st.integers(-2, 50), st.integers(-2, 3000),
+                                                 st.sampled_from(PHONES + ("sil", "AH1", "xx"))), max_size=10)):
+        out.append(f"{t + gap} {t + gap + dur} {lab}")
+        t += gap + dur
+    return "\n".join(out)
+
+
+_phn_files = st.one_of(_phn_lines, _phn_near_valid())
+
+
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.one_of(_phn_lines.map(lambda s: s.encode("utf-8", "surrogatepass")), st.binary(max_size=200)))
+@given(st.one_of(_phn_files.map(lambda s: s.encode("utf-8", "surrogatepass")), st.binary(max_size=200)))
 def test_phn_reader_gives_phones_or_a_lipcap_error(tmp_path, data):
     p = tmp_path / "f.phn"
     p.write_bytes(data)
@@ -273,8 +287,13 @@ def test_unknown_word_keeps_its_error_and_text_errors_name_the_option():
     assert "split the text" in _one_line_error(phones_from_text, "a " * (MAX_TEXT_CHARS // 2 + 1))
 
 
-_text = st.text(alphabet=st.one_of(st.sampled_from(list("abcdefghijklmnopqrstuvwxyz ,.;:!?'-&%$+=@0123456789")),
-                                   st.characters()), max_size=40)
+_chars = st.text(alphabet=st.one_of(st.sampled_from(list("abcdefghijklmnopqrstuvwxyz ,.;:!?'-&%$+=@0123456789")),
+                                    st.characters()), max_size=40)
+# words of the lexicon among numbers, symbols and punctuation: texts that mostly can be read
+_pieces = st.one_of(st.sampled_from(["a", "bit", "boat", "the", "map", "call", "now", "don't", "apples", "big"]),
+                    st.integers(0, 10**7).map(str), st.floats(0, 1000, allow_nan=False).map(lambda f: f"{f:.2f}"),
+                    st.sampled_from(list("&%$+=@,.;:!?-'\"") + ["$5", "1,000", "\u2019", "\u2014", "caf\u00e9"]))
+_text = st.one_of(_chars, st.lists(_pieces, max_size=12).map(" ".join), st.lists(_pieces, max_size=12).map("".join))
 
 
 @settings(max_examples=200, deadline=None)
