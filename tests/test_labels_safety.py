@@ -9,6 +9,7 @@ import math
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -187,6 +188,15 @@ def test_textgrid_negative_time_names_the_line(tmp_path):
     p.write_text(t.replace("xmin = 0.1 ", "xmin = -0.1 ", 1))
     line = t.splitlines().index(next(ln for ln in t.splitlines() if ln.strip() == "xmin = 0.1")) + 1
     assert f"{p}:{line}: negative time" in _one_line_error(read_labels, p)
+
+
+def test_textgrid_with_a_narrow_header_range_is_read_without_praatio_warnings(tmp_path):
+    p = tmp_path / "u.TextGrid"
+    t = _valid_textgrid(p)
+    p.write_text(t.replace("xmax = 0.5 ", "xmax = 0.4 ", 1))  # the file's range, narrower than its tier's
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert read_textgrid(p)[-1].end == pytest.approx(0.5)
 
 
 def test_textgrid_missing_tier_is_a_one_line_error_listing_the_tiers(tmp_path):
@@ -371,15 +381,18 @@ def test_cli_states_how_numbers_were_read(model, capsys):
 
 @pytest.mark.parametrize("method", ["default", "paper", "posterior", "linear_y", "spline_x", "linear_x_context"])
 @pytest.mark.parametrize("paper_meshes", ["x", "frames"])
-def test_streamed_meshes_equal_the_unstreamed_ones(fitted, method, paper_meshes):
+def test_streamed_meshes_equal_the_unstreamed_ones(fitted, method, paper_meshes, monkeypatch):
+    import synthesis.synth as ss
+
     synth, tm = fitted
     synth.paper_meshes = synth.default_meshes = paper_meshes
+    monkeypatch.setattr(ss, "MESH_CHUNK_FRAMES", 7)  # also the blocks Y of the X-methods is computed from
     try:
         targets = tm.targets(phones_from_text("a bit of the big boat, and a map"))
         whole = synth.synthesise(targets, method)
         lean = synth.synthesise(targets, method, meshes=False)
         assert lean.vertices is None
-        blocks = list(synth.iter_meshes(lean, chunk_frames=7))
+        blocks = list(synth.iter_meshes(lean))
     finally:
         synth.paper_meshes = synth.default_meshes = "x"
     assert max(b.shape[0] for b in blocks) == 7 and len(blocks) > 3
@@ -391,6 +404,7 @@ def test_streamed_meshes_equal_the_unstreamed_ones(fitted, method, paper_meshes)
 def test_cli_writes_meshes_in_blocks_equal_to_the_unstreamed_synthesis(model, fitted, monkeypatch):
     import synthesis.synth as ss
     from lipcap.meshseq import MeshSequence, MeshSequenceWriter
+    from synthesis.space import SynthesisSpace
 
     d, m = model
     synth, tm = fitted
@@ -402,9 +416,18 @@ def test_cli_writes_meshes_in_blocks_equal_to_the_unstreamed_synthesis(model, fi
         sizes.append(np.asarray(frames).shape[0])
         return append(self, frames, **extras)
 
+    built = []
+    meshes_from_x = SynthesisSpace.meshes_from_x
+
+    def spy_meshes(self, Fx):
+        built.append(np.atleast_2d(Fx).shape[0])
+        return meshes_from_x(self, Fx)
+
     monkeypatch.setattr(ss, "MESH_CHUNK_FRAMES", 16)
     monkeypatch.setattr(MeshSequenceWriter, "append", spy)
+    monkeypatch.setattr(SynthesisSpace, "meshes_from_x", spy_meshes)
     assert main(["synth", str(m), "--text", text, "-o", str(d / "streamed")]) == 0
+    assert built and max(built) <= 16  # never the meshes of the whole utterance at once
     whole = synth.synthesise(tm.targets(phones_from_text(text)), "default")
     seq = MeshSequence(d / "streamed")
     assert len(sizes) > 3 and max(sizes) == 16 and sum(sizes) == whole.vertices.shape[0]
