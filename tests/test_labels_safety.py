@@ -190,13 +190,16 @@ def test_textgrid_negative_time_names_the_line(tmp_path):
     assert f"{p}:{line}: negative time" in _one_line_error(read_labels, p)
 
 
-def test_textgrid_with_a_narrow_header_range_is_read_without_praatio_warnings(tmp_path):
+def test_textgrid_with_a_narrow_header_range_is_read_without_praatio_output(tmp_path, capsys):
     p = tmp_path / "u.TextGrid"
     t = _valid_textgrid(p)
     p.write_text(t.replace("xmax = 0.5 ", "xmax = 0.4 ", 1))  # the file's range, narrower than its tier's
+    capsys.readouterr()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert read_textgrid(p)[-1].end == pytest.approx(0.5)
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""  # praatio prints to stdout, which would corrupt --json output
 
 
 def test_textgrid_missing_tier_is_a_one_line_error_listing_the_tiers(tmp_path):
