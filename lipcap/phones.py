@@ -270,9 +270,23 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
         Tier name; by default a tier named ``phones``/``phone``/``phn`` if
         there is one, else the first interval tier.
 
+    Returns
+    -------
+    list of Phone
+
+    Raises
+    ------
+    LipcapError
+        Naming the file for a missing, oversized or malformed (truncated,
+        unparsable) TextGrid, a missing tier, and naming the file and the
+        line or interval for a negative time, an unknown phone, or
+        overlapping, unordered or over-long intervals.
+
     Notes
     -----
-    Empty intervals are silence and become ``pau``.
+    Empty intervals are silence and become ``pau``. praatio reads the file;
+    its reports (to standard output) are silenced and its exceptions become
+    the one-line error.
     """
     from praatio import textgrid as ptg
 
