@@ -278,7 +278,7 @@ def test_textgrid_reader_gives_phones_or_a_lipcap_error(tmp_path, text):
 ])
 def test_numbers_and_symbols_are_read_as_words(text, words):
     assert text_to_phones(text) == text_to_phones(words)
-    said, readings = normalise_text(text)
+    _, readings = normalise_text(text)
     assert readings or text.startswith("\u201c")  # every number or symbol read is stated
 
 
