@@ -22,13 +22,28 @@ import numpy as np
 
 from lipcap.errors import LipcapError
 
-__all__ = ["BoardSpec", "parse_board", "DEFAULT_CHARUCO", "DEFAULT_CHESSBOARD"]
+__all__ = ["BoardSpec", "parse_board", "dictionary_size", "DEFAULT_CHARUCO", "DEFAULT_CHESSBOARD", "CHARUCO_FORM", "CHESSBOARD_FORM"]
 
 DEFAULT_CHARUCO = "charuco:11x8:15:11:DICT_5X5_100"
 DEFAULT_CHESSBOARD = "chessboard:9x6:25"
 
-_CHARUCO = re.compile(r"^charuco:(\d+)x(\d+):([\d.]+):([\d.]+):(DICT_\w+)$")
-_CHESS = re.compile(r"^chessboard:(\d+)x(\d+):([\d.]+)$")
+CHARUCO_FORM = "charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT"
+CHESSBOARD_FORM = "chessboard:COLSxROWS:SQUARE_MM"
+#: squares (ChArUco) or inner corners (chessboard) along one side: no printed board has more
+MAX_SQUARES = 100
+#: the range of square and marker sides, mm, and the largest printed pattern, mm
+MIN_SIZE_MM, MAX_SQUARE_MM = 0.01, 1000.0
+MAX_EXTENT_MM = 10_000.0
+
+_GRID = re.compile(r"([0-9]+)[xX]([0-9]+)", re.ASCII)
+# a plain decimal number: no sign, no underscores, no 'inf' or 'nan' (which float() would take)
+_NUMBER = re.compile(r"(?:[0-9]{1,12}\.?[0-9]{0,12}|\.[0-9]{1,12})(?:[eE][-+]?[0-9]{1,3})?", re.ASCII)
+
+
+def _fmt(x: float) -> str:
+    """The shortest text that parses back to ``x`` exactly (``15`` rather than ``15.0``)."""
+    r = repr(float(x))
+    return r[:-2] if r.endswith(".0") else r
 
 
 @dataclass(frozen=True)
@@ -44,8 +59,8 @@ class BoardSpec:
 
     def __str__(self) -> str:
         if self.kind == "charuco":
-            return f"charuco:{self.nx}x{self.ny}:{self.square_mm:g}:{self.marker_mm:g}:{self.dictionary}"
-        return f"chessboard:{self.nx}x{self.ny}:{self.square_mm:g}"
+            return f"charuco:{self.nx}x{self.ny}:{_fmt(self.square_mm)}:{_fmt(self.marker_mm)}:{self.dictionary}"
+        return f"chessboard:{self.nx}x{self.ny}:{_fmt(self.square_mm)}"
 
     @property
     def corners_shape(self) -> tuple[int, int]:
@@ -112,27 +127,96 @@ class BoardSpec:
         return img
 
 
-def parse_board(spec: str) -> BoardSpec:
-    """Parse a board spec string; one-line error naming what is wrong."""
+def _dictionary_names() -> list[str]:
     import cv2
 
-    s = spec.strip()
-    m = _CHARUCO.match(s)
-    if m:
-        nx, ny, sq, mk, d = int(m[1]), int(m[2]), float(m[3]), float(m[4]), m[5]
-        if nx < 3 or ny < 3:
-            raise LipcapError(f"board {spec!r}: a ChArUco board needs at least 3x3 squares")
-        if not 0 < mk < sq:
-            raise LipcapError(f"board {spec!r}: the marker side ({mk:g} mm) must be smaller than the square ({sq:g} mm)")
-        if not hasattr(cv2.aruco, d):
-            raise LipcapError(f"board {spec!r}: unknown ArUco dictionary {d!r}")
-        return BoardSpec("charuco", nx, ny, sq, mk, d)
-    m = _CHESS.match(s)
-    if m:
-        nx, ny, sq = int(m[1]), int(m[2]), float(m[3])
-        if nx < 3 or ny < 3 or sq <= 0:
-            raise LipcapError(f"board {spec!r}: a chessboard needs at least 3x3 inner corners and a positive square size")
+    return sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_") and isinstance(getattr(cv2.aruco, n), int))
+
+
+def dictionary_size(name: str) -> int:
+    """The number of markers in the OpenCV ArUco dictionary ``name`` (e.g. 100 for ``DICT_5X5_100``)."""
+    import cv2
+
+    return int(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)).bytesList.shape[0])
+
+
+def parse_board(spec: str) -> BoardSpec:
+    """Parse a board spec string.
+
+    Parameters
+    ----------
+    spec : str
+        ``charuco:COLSxROWS:SQUARE_MM:MARKER_MM:DICT`` or
+        ``chessboard:COLSxROWS:SQUARE_MM`` (see the module's description).
+
+    Returns
+    -------
+    BoardSpec
+
+    Raises
+    ------
+    LipcapError
+        One line naming the spec, what is wrong with it and the expected form:
+        a wrong number of fields, a grid that is not ``COLSxROWS`` or has
+        fewer than 3 or more than :data:`MAX_SQUARES` along a side, a size that
+        is not a positive finite number of mm (at most :data:`MAX_SQUARE_MM`),
+        a marker not smaller than its square, an unknown ArUco dictionary or
+        one with fewer markers than the board needs.
+    """
+    if not isinstance(spec, str):
+        raise LipcapError(f"board spec: expected a string, {CHARUCO_FORM} or {CHESSBOARD_FORM}, not a {type(spec).__name__}")
+    shown = spec if len(spec) <= 80 else spec[:70] + "..."  # the message stays one readable line
+    fields = spec.strip().split(":")
+    kind = fields[0].strip().lower()
+    if kind == "charuco":
+        form, example, n_fields = CHARUCO_FORM, DEFAULT_CHARUCO, 5
+    elif kind == "chessboard":
+        form, example, n_fields = CHESSBOARD_FORM, DEFAULT_CHESSBOARD, 3
+    else:
+        raise LipcapError(
+            f"board {shown!r}: unknown board kind {fields[0][:40]!r}; expected {CHARUCO_FORM} (e.g. {DEFAULT_CHARUCO}) "
+            f"or {CHESSBOARD_FORM} (e.g. {DEFAULT_CHESSBOARD})")
+
+    def bad(what: str) -> LipcapError:
+        return LipcapError(f"board {shown!r}: {what}; expected {form}, e.g. {example}")
+
+    if len(fields) != n_fields:
+        raise bad(f"{len(fields)} ':'-separated fields, not {n_fields}")
+    fields = [f.strip() for f in fields]
+    what = "squares" if kind == "charuco" else "inner corners"
+    g = _GRID.fullmatch(fields[1])
+    if g is None:
+        raise bad(f"the grid {fields[1][:40]!r} is not COLSxROWS (two whole numbers of {what}, e.g. 9x6)")
+    # (int() refuses numbers of thousands of digits; any over 6 digits is too many anyway)
+    nx, ny = (int(t) if len(t) <= 6 else 10**7 for t in (g[1], g[2]))
+    if min(nx, ny) < 3 or max(nx, ny) > MAX_SQUARES:
+        raise bad(f"a {g[1][:12]}x{g[2][:12]} board; it needs 3 to {MAX_SQUARES} {what} along each side")
+
+    def size(i: int, name: str) -> float:
+        t = fields[i]
+        v = float(t) if _NUMBER.fullmatch(t) else float("nan")
+        if not (np.isfinite(v) and MIN_SIZE_MM <= v <= MAX_SQUARE_MM):
+            raise bad(f"the {name} side {t[:40]!r} is not a number of mm from {MIN_SIZE_MM:g} to {MAX_SQUARE_MM:g}")
+        return v
+
+    sq = size(2, "square")
+    cols = nx if kind == "charuco" else nx + 1
+    rows = ny if kind == "charuco" else ny + 1
+    if max(cols, rows) * sq > MAX_EXTENT_MM:
+        raise bad(f"a pattern {_fmt(cols * sq)} x {_fmt(rows * sq)} mm, larger than {MAX_EXTENT_MM:g} mm")
+    if kind == "chessboard":
         return BoardSpec("chessboard", nx, ny, sq)
-    raise LipcapError(
-        f"board {spec!r}: expected 'charuco:SXxSY:SQUARE_MM:MARKER_MM:DICT' (e.g. {DEFAULT_CHARUCO}) or 'chessboard:CXxCY:SQUARE_MM' (e.g. {DEFAULT_CHESSBOARD})"
-    )
+    mk = size(3, "marker")
+    if not mk < sq:
+        raise bad(f"the marker side ({_fmt(mk)} mm) must be smaller than the square ({_fmt(sq)} mm)")
+    names = _dictionary_names()
+    d = fields[4]
+    if d not in names:
+        folded = {n.upper(): n for n in names}
+        if d.upper() not in folded:
+            raise bad(f"unknown ArUco dictionary {d[:40]!r} (OpenCV's are {', '.join(n for n in names if n == folded[n.upper()])})")
+        d = folded[d.upper()]
+    need, have = (nx * ny) // 2, dictionary_size(d)
+    if need > have:
+        raise bad(f"a {nx}x{ny} ChArUco board needs {need} markers but {d} has only {have}")
+    return BoardSpec("charuco", nx, ny, sq, mk, d)
