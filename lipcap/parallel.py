@@ -9,9 +9,15 @@ any ``Executor`` works, e.g. a Dask cluster's
 from __future__ import annotations
 
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+import signal
+import sys
+import threading
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
 
 __all__ = ["default_jobs", "make_executor", "run_tasks", "raise_first_failure"]
+
+#: how often a worker without ``prctl`` checks that its parent is still there, seconds
+WATCHDOG_INTERVAL_S = 0.5
 
 
 def default_jobs() -> int:
@@ -36,17 +42,75 @@ class _InlineExecutor(Executor):
         return f
 
 
+def _set_parent_death_signal() -> bool:
+    """Ask Linux to send this process SIGTERM when its parent dies; whether that was possible."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        return libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent_pid: int) -> None:
+    import time
+
+    while os.getppid() == parent_pid:
+        time.sleep(WATCHDOG_INTERVAL_S)
+    os._exit(1)  # orphaned: re-parented to init or a subreaper
+
+
+def _worker_init(parent_pid: int) -> None:
+    """Pool worker initializer: the worker dies with the process that started it.
+
+    A killed parent cannot shut its pool down, and its workers would go on
+    with their tasks (and hold memory and CPUs) until those end. On Linux the
+    kernel sends SIGTERM on the parent's death (``PR_SET_PDEATHSIG``); else a
+    daemon thread polls ``os.getppid()``.
+    """
+    if not _set_parent_death_signal():
+        threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="lipcap-parent-watch").start()
+    if os.getppid() != parent_pid:  # the parent died before the signal was asked for
+        os._exit(1)
+
+
 def make_executor(jobs: int | None = None) -> Executor:
-    """A process pool of ``jobs`` workers (all CPUs by default); inline for 1."""
+    """A process pool of ``jobs`` workers (all CPUs by default); inline for 1.
+
+    The workers end when this process ends, even when it is killed
+    (:func:`_worker_init`). Linux sends the signal when the *thread* that
+    started a worker ends, so keep a pool in the thread that made it.
+    """
     jobs = default_jobs() if jobs in (None, 0) else int(jobs)
     if jobs <= 1:
         return _InlineExecutor()
     import multiprocessing as mp
 
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(),))
 
 
-def run_tasks(fn, tasks, *, executor: Executor | None = None, jobs: int | None = None, desc: str = "", progress: bool = True):
+def _stop(ex: Executor, pending, own: bool) -> None:
+    """Cancel what has not started; end our own pool's workers without waiting for their tasks."""
+    for f in pending:
+        f.cancel()
+    if not own:
+        return
+    procs = list((getattr(ex, "_processes", None) or {}).values())  # ProcessPoolExecutor's workers
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, ValueError, AttributeError):  # already gone or closed
+            pass
+
+
+def run_tasks(fn, tasks, *, executor: Executor | None = None, jobs: int | None = None, desc: str = "", progress: bool = True,
+              on_result=None):
     """Run ``fn(task)`` for every task, with a progress bar.
 
     Parameters
@@ -56,30 +120,62 @@ def run_tasks(fn, tasks, *, executor: Executor | None = None, jobs: int | None =
         Picklable task descriptions (usually paths and options).
     executor : Executor, optional
         Used as given (not shut down); otherwise one is made from ``jobs``.
+    desc : str
+        The progress bar's label.
+    progress : bool
+        Show a progress bar (only when stderr is a terminal).
+    on_result : callable, optional
+        ``on_result(index, task, result, exception)`` as each task ends. An
+        exception it raises stops the run: tasks not yet started are
+        cancelled and the exception propagates (e.g. a check on the first
+        results that shows the rest to be wasted work).
 
     Returns
     -------
     list of (task, result, exception)
         In the order of ``tasks``; ``exception`` is ``None`` on success, so one
         failed frame does not lose the others.
+
+    Notes
+    -----
+    Tasks are handed to the executor a few per worker at a time, in order,
+    so that a stopped run (``on_result``, Ctrl-C) leaves little to cancel;
+    on any exception, including ``KeyboardInterrupt``, pending tasks are
+    cancelled and a pool made here is shut down without waiting for it.
     """
     from tqdm import tqdm
 
     tasks = list(tasks)
     own = executor is None
     ex = make_executor(jobs) if own else executor
+    if isinstance(ex, _InlineExecutor):
+        window = 1  # one at a time, so the bar moves and on_result can stop the run
+    else:
+        workers = getattr(ex, "_max_workers", None)
+        window = 2 * workers if workers else len(tasks)
     results = [None] * len(tasks)
+    pending = {}
     try:
-        futures = {ex.submit(fn, t): i for i, t in enumerate(tasks)}
-        with tqdm(total=len(tasks), desc=desc, disable=not progress, unit="task", leave=False) as bar:
-            for f in as_completed(futures):
-                i = futures[f]
-                e = f.exception()
-                results[i] = (tasks[i], None if e else f.result(), e)
-                bar.update(1)
-    finally:
-        if own:
-            ex.shutdown()
+        # disable=None: tqdm shows the bar only on a terminal
+        with tqdm(total=len(tasks), desc=desc, disable=None if progress else True, unit="task", leave=False) as bar:
+            nxt = 0
+            while nxt < len(tasks) or pending:
+                while nxt < len(tasks) and len(pending) < window:
+                    pending[ex.submit(fn, tasks[nxt])] = nxt
+                    nxt += 1
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in sorted(done, key=pending.get):
+                    i = pending.pop(f)
+                    e = f.exception()
+                    results[i] = (tasks[i], None if e else f.result(), e)
+                    bar.update(1)
+                    if on_result is not None:
+                        on_result(i, *results[i])
+    except BaseException:
+        _stop(ex, pending, own)
+        raise
+    if own:
+        ex.shutdown()
     return results
 
 
