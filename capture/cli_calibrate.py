@@ -16,8 +16,20 @@ def _at_least_3(v):
     return i
 
 
+def _not_negative(v):
+    import argparse
+
+    try:
+        i = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {v!r}") from None
+    if i < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {v}")
+    return i
+
+
 def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False, k3="auto",
-                     min_views=4, jobs=None, progress=True, timings: dict | None = None, cache=None):
+                     min_views=4, jobs=None, progress=True, timings: dict | None = None, cache=None, give_up_after=None):
     """Detect, calibrate each camera, then the rig.
 
     Parameters
@@ -37,6 +49,9 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
         Filled with the wall-clock seconds of ``detect``, ``intrinsics`` and ``rig``.
     cache : path, optional
         Detection cache folder (see :func:`capture.detect.detect_session`).
+    give_up_after : int, optional
+        See :func:`capture.detect.detect_session` (default
+        :data:`capture.detect.GIVE_UP_AFTER`).
 
     Returns
     -------
@@ -46,7 +61,7 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
     """
     import cv2
 
-    from capture.detect import detect_session
+    from capture.detect import GIVE_UP_AFTER, detect_session
     from capture.extrinsics import calibrate_rig
     from capture.intrinsics import calibrate_intrinsics
 
@@ -54,7 +69,8 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
 
     timings = {} if timings is None else timings
     t0 = time.perf_counter()
-    dets = detect_session(folder, board, jobs=jobs, progress=progress, min_views=min_views, cache=cache)
+    dets = detect_session(folder, board, jobs=jobs, progress=progress, min_views=min_views, cache=cache,
+                          give_up_after=GIVE_UP_AFTER if give_up_after is None else give_up_after)
     t1 = time.perf_counter()
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     intr = {c: calibrate_intrinsics(d, board, camera=c, flags=flags, min_views=min_views, k3=k3) for c, d in dets.items()}
@@ -75,7 +91,14 @@ def _board_from(args):
         return parse_board(args.board)
     for cand in (d / "board.txt", d.parent / "board.txt"):
         if cand.is_file():
-            return parse_board(cand.read_text().strip())
+            try:
+                text = cand.read_bytes()[:4096].decode("utf-8")
+            except (OSError, UnicodeDecodeError) as e:
+                raise LipcapError(f"{cand}: cannot be read as a board spec ({e}); give --board") from None
+            try:
+                return parse_board(text.strip())
+            except LipcapError as e:
+                raise LipcapError(f"{cand}: {e}") from None
     raise LipcapError(f"{d}: no --board given and no board.txt beside the images (e.g. --board charuco:11x8:15:11:DICT_5X5_100)")
 
 
@@ -104,6 +127,7 @@ def _calibrate(args) -> int:
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
                                           refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3, k3=args.k3,
                                           min_views=args.min_views, jobs=args.jobs, cache=args.cache,
+                                          give_up_after=args.give_up_after,
                                           progress=not args.json and sys.stderr.isatty())
     if ref_rig is not None:
         result.rig = align_rig(result.rig, ref_rig)
@@ -157,6 +181,9 @@ def register(sub) -> None:
     p.add_argument("--min-views", type=_at_least_3, default=4, metavar="N", help="fewest usable views per camera (default 4, at least 3)")
     p.add_argument("--cache", metavar="DIR", help="keep each image's detection here; a rerun or an interrupted run "
                                                   "detects only what is missing or changed")
+    p.add_argument("--give-up-after", type=_not_negative, default=None, metavar="N",
+                   help="stop when none of a camera's first N images shows the chessboard (default 8; 0: look at "
+                        "every image); a ChArUco board is looked for in every image")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for detection (default: all CPUs)")
     p.set_defaults(func=_calibrate)
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import warnings
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +32,8 @@ __all__ = [
     "detect_file",
     "find_camera_images",
     "detect_session",
+    "marker_hint",
+    "GIVE_UP_AFTER",
 ]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
@@ -344,7 +347,7 @@ def detect_file(task):
     return {"size": size, "ids": ids, "corners": corners, "note": ""}
 
 
-def find_camera_images(folder) -> dict[str, list[Path]]:
+def find_camera_images(folder, *, exclude=()) -> dict[str, list[Path]]:
     """Images of each camera under ``folder``.
 
     ``folder`` holds one sub-folder per camera with its images
@@ -352,37 +355,73 @@ def find_camera_images(folder) -> dict[str, list[Path]]:
     under ``images/`` is accepted too, and so is a folder of images of one
     camera (named after the folder).
 
+    Parameters
+    ----------
+    folder : path
+    exclude : iterable of path
+        Sub-folders that are not cameras (e.g. a detection cache kept in
+        ``folder``). Hidden folders, calibration reports
+        (``calibration.json``) and detection caches are never cameras.
+
     Raises
     ------
     LipcapError
-        When there is no such folder or no image in it.
+        When there is no such folder or no image in it, or when one camera
+        folder has no images while others have: a camera left out of the
+        calibration without a word would be missing from the rig.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise LipcapError(f"{folder}: no such folder")
     if (folder / "images").is_dir() and not _images(folder):
-        others = [d for d in folder.iterdir() if d.is_dir() and d.name != "images" and _images(d)]
+        others = [d for d in _listdir(folder) if d.is_dir() and d.name != "images" and _images(d)]
         if not others:
             folder = folder / "images"
-    cams = {}
-    # a calibration report or detection cache written into the folder is not a camera
-    for d in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")
-                    and not (p / "calibration.json").is_file()):
+    skip = {Path(e).resolve() for e in exclude}
+    cams, empty = {}, []
+    for d in sorted(p for p in _listdir(folder) if p.is_dir() and not p.name.startswith(".")
+                    and not (p / "calibration.json").is_file() and p.resolve() not in skip):
         imgs = _images(d)
         if imgs:
             cams[d.name] = imgs
+        elif not _is_detection_cache(d):
+            empty.append(d)
     if not cams:
         imgs = _images(folder)
         if imgs:
             cams[folder.name] = imgs
+            empty = []  # a folder of one camera's images: its sub-folders are not cameras
     if not cams:
         raise LipcapError(f"{folder}: no images found (expected {folder}/<camera>/*.png or *.jpg)")
+    if empty:
+        d = empty[0]
+        files = [p for p in _listdir(d) if not p.name.startswith(".")]
+        what = ("the folder is empty" if not files else
+                f"none of its {len(files)} entries is a {', '.join(IMAGE_SUFFIXES[:-1])} or {IMAGE_SUFFIXES[-1]} "
+                f"image, e.g. {sorted(files)[0].name}")
+        more = f" (and {len(empty) - 1} more such folders)" if len(empty) > 1 else ""
+        raise LipcapError(f"{d}: no board images ({what}){more}; remove the folder or add images")
     return cams
 
 
-def _images(d: Path) -> list[Path]:
-    return sorted(p for p in d.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("."))
+def _listdir(d: Path) -> list[Path]:
+    try:
+        return list(d.iterdir())
+    except OSError as e:
+        raise LipcapError(f"{d}: cannot be listed ({e.strerror or e})") from None
 
+
+def _images(d: Path) -> list[Path]:
+    return sorted(p for p in _listdir(d) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("."))
+
+
+def _is_detection_cache(d: Path) -> bool:
+    """Whether ``d`` looks like a ``--cache`` folder: ``<camera>/<image>.npz`` files."""
+    return any(f.suffix == ".npz" for sub in _listdir(d) if sub.is_dir() for f in _listdir(sub))
+
+
+#: a chessboard in none of a camera's first this many images stops :func:`detect_session`
+GIVE_UP_AFTER = 8
 
 #: bumped whenever detection changes, so that cached detections of an older detector are redone
 _DETECTOR_VERSION = 5
@@ -392,20 +431,34 @@ def _cache_file(cache, path: Path, camera: str) -> Path:
     return Path(cache) / camera / f"{path.name}.npz"
 
 
-def _cache_load(cache, path: Path, camera: str, spec: str):
-    """A cached detection of ``path`` if it was made for this board and this very file."""
+def _cache_load(cache, path: Path, camera: str, spec: str, board: BoardSpec | None = None):
+    """A cached detection of ``path`` if it was made for this board and this very file.
+
+    An entry is the user's file as much as the image is: anything wrong with
+    it (unreadable, truncated, another layout, arrays of the wrong shape or
+    type, corner ids off the board) makes it a miss, and the image is
+    detected again.
+    """
     f = _cache_file(cache, path, camera)
     if not f.is_file():
         return None
     try:
+        st = path.stat()
         with np.load(f, allow_pickle=False) as z:
-            st = path.stat()
-            if (str(z["spec"]) != spec or int(z["mtime_ns"]) != st.st_mtime_ns or int(z["bytes"]) != st.st_size
-                    or int(z["detector"]) != _DETECTOR_VERSION):
+            if (str(z["spec"][()]) != spec or int(z["mtime_ns"][()]) != st.st_mtime_ns or int(z["bytes"][()]) != st.st_size
+                    or int(z["detector"][()]) != _DETECTOR_VERSION):
                 return None
-            return {"size": tuple(int(v) for v in z["size"]), "ids": z["ids"].astype(np.int32),
-                    "corners": z["corners"].astype(np.float64), "note": str(z["note"])}
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            size, ids, corners, note = z["size"], z["ids"], z["corners"], z["note"]
+            n_corners = None if board is None else len(board.object_points())
+            if not (size.shape == (2,) and size.dtype.kind in "iu" and (size > 0).all()
+                    and ids.ndim == 1 and ids.dtype.kind in "iu" and corners.shape == (len(ids), 2)
+                    and corners.dtype.kind == "f" and np.isfinite(corners).all() and note.shape == () and note.dtype.kind == "U"
+                    and (n_corners is None or ((ids >= 0) & (ids < n_corners)).all())):
+                return None
+            return {"size": tuple(int(v) for v in size), "ids": ids.astype(np.int32),
+                    "corners": corners.astype(np.float64), "note": str(note[()])}
+    except (OSError, ValueError, KeyError, IndexError, TypeError, AttributeError, EOFError, MemoryError,
+            zipfile.BadZipFile, zlib.error):
         return None  # unreadable or from another version: detect again
 
 
@@ -419,8 +472,60 @@ def _cache_save(cache, path: Path, camera: str, spec: str, res) -> None:
                  corners=np.asarray(res["corners"], np.float64).reshape(-1, 2), note=np.array(res["note"]))
 
 
+#: dictionaries tried for :func:`marker_hint`; the smaller ones of each family are prefixes of these
+_HINT_DICTIONARIES = ("DICT_4X4_1000", "DICT_5X5_1000", "DICT_6X6_1000", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL",
+                      "DICT_APRILTAG_36h11", "DICT_ARUCO_MIP_36h12")
+
+
+def marker_hint(gray) -> tuple[str, int] | None:
+    """The ArUco dictionary whose markers an image shows most of, if any.
+
+    For telling a user who gave the wrong board spec what the images hold
+    (about 0.4 s for a 640 x 512 image, so only when detection has failed).
+
+    Returns
+    -------
+    (dictionary, count) or None
+        The smallest predefined dictionary holding every id seen (OpenCV's
+        ``DICT_NXN_50/100/250`` are the first markers of ``DICT_NXN_1000``),
+        and the number of markers; ``None`` below 4 markers.
+    """
+    import cv2
+
+    best = None
+    for name in _HINT_DICTIONARIES:
+        det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)),
+                                      cv2.aruco.DetectorParameters())
+        _, ids, _ = det.detectMarkers(gray)
+        n = 0 if ids is None else len(ids)
+        if n >= 4 and (best is None or n > best[1]):
+            best = (name, n, int(np.max(ids)))
+    if best is None:
+        return None
+    name, n, top = best
+    if name.endswith("_1000"):
+        name = name[:-4] + str(next(k for k in (50, 100, 250, 1000) if top < k))
+    return name, n
+
+
+def _hint(path: Path, board: BoardSpec) -> str:
+    """``" (the images look like ...)"`` from the markers in one image, or ``""``."""
+    try:
+        found = marker_hint(read_gray(path))
+    except LipcapError:
+        return ""
+    if found is None:
+        return ""
+    d, n = found
+    where = f"{path.parent.name}/{path.name}"
+    if board.kind == "charuco" and d.split("_")[:2] == board.dictionary.split("_")[:2]:
+        return (f" ({n} markers of {board.dictionary} in {where}: check the board's squares {board.nx}x{board.ny} "
+                f"and the square and marker sides)")
+    return f" (the images look like a ChArUco board: {n} ArUco markers of {d} in {where})"
+
+
 def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executor=None, progress: bool = True,
-                   min_views: int = 4, cache=None) -> dict[str, list[Detection]]:
+                   min_views: int = 4, cache=None, give_up_after: int = GIVE_UP_AFTER) -> dict[str, list[Detection]]:
     """Detect the board in every image of every camera.
 
     Parameters
@@ -429,13 +534,18 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
         See :func:`find_camera_images`.
     board : BoardSpec
     jobs, executor : see :func:`lipcap.parallel.run_tasks`.
+    progress : bool
+        Show a progress bar (on a terminal only).
     min_views : int
         Fewest images with a detection each camera needs.
     cache : path, optional
         Folder keeping each image's detection (``<camera>/<image>.npz``: ids,
         corners, image size, the board spec and the image's size and time
         stamp). A rerun, or a run resumed after an interruption, detects only
-        the images without a valid entry.
+        the images without a valid entry; a damaged entry is detected again.
+    give_up_after : int
+        Chessboards: stop as soon as the first ``give_up_after`` images of a
+        camera (of more) show no board; 0 looks at every image.
 
     Returns
     -------
@@ -445,26 +555,60 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     Raises
     ------
     LipcapError
-        No images; an unreadable image; images of one camera of different
-        sizes; no board of this spec in any image of a camera; fewer than
-        ``min_views`` views with a detection.
+        No images; a camera folder without images; an unreadable image;
+        images of one camera of different sizes; no board of this spec in any
+        image of a camera (or in its first ``give_up_after``); fewer than
+        ``min_views`` views with a detection. Where the images hold ArUco
+        markers, the message says which dictionary's.
+
+    Notes
+    -----
+    Looking for a chessboard in an image without one takes the detector
+    longest (about 1.3 s for a 640 x 512 image of a ChArUco board against
+    0.4 s to find one), so a wrong spec is caught on a few images rather
+    than after all of them. A ChArUco detection fails as quickly as it
+    succeeds, and every image is looked at.
     """
     from lipcap.parallel import raise_first_failure, run_tasks
 
-    cams = find_camera_images(folder)
+    folder = Path(folder)
+    cams = find_camera_images(folder, exclude=[cache] if cache is not None else [])
     spec = str(board)
     by_path, camera_of = {}, {}
     for cam, imgs in cams.items():
         for p in imgs:
             camera_of[str(p)] = cam
             if cache is not None:
-                hit = _cache_load(cache, p, cam, spec)
+                hit = _cache_load(cache, p, cam, spec, board)
                 if hit is not None:
                     by_path[str(p)] = hit
+    # a camera's first images, while none of them is known to show the board
+    probe = {}
+    if board.kind == "chessboard" and give_up_after > 0:
+        probe = {cam: [str(p) for p in imgs[:give_up_after]] for cam, imgs in cams.items() if len(imgs) > give_up_after}
+
+    def check_probe(cam):
+        done = [by_path[p] for p in probe[cam] if p in by_path]
+        if any(len(r["ids"]) for r in done):
+            del probe[cam]
+        elif len(done) == len(probe[cam]):
+            raise LipcapError(
+                f"no {board} found in the first {len(done)} images of camera {cam} ({Path(probe[cam][0]).parent}); is the board spec "
+                f"right?{_hint(Path(probe[cam][0]), board)} (to look at every image, give --give-up-after 0)")
+
+    def on_result(i, task, res, exc):
+        if exc is None:
+            by_path[task[0]] = res
+            if camera_of[task[0]] in probe:
+                check_probe(camera_of[task[0]])
+
+    for cam in list(probe):  # decided by the cache alone
+        check_probe(cam)
     tasks = [(str(p), spec) if cache is None else (str(p), spec, str(cache), cam)
              for cam, imgs in cams.items() for p in imgs if str(p) not in by_path]
     fn = detect_file if cache is None else detect_and_cache
-    results = run_tasks(fn, tasks, executor=executor, jobs=jobs, desc="detect board", progress=progress) if tasks else []
+    results = run_tasks(fn, tasks, executor=executor, jobs=jobs, desc="detect board", progress=progress,
+                        on_result=on_result) if tasks else []
     by_path.update((task[0], res) for task, res, exc in results if exc is None)  # (cached by the worker)
     # the others are cached already, so a rerun resumes
     raise_first_failure(results, lambda task, n: f"{task[0]}: board detection failed")
@@ -483,9 +627,11 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
             dets.append(Detection(cam, p.stem, str(p), tuple(r["size"]), r["ids"], r["corners"], r["note"]))
         n = sum(d.found for d in dets)
         if n == 0:
-            raise LipcapError(f"no board of spec {board} found in any of {len(dets)} images of camera {cam}")
+            raise LipcapError(f"no board of spec {board} found in any of {len(dets)} images of camera {cam}"
+                              f"{_hint(imgs[0], board)}; is the board spec right?")
         if n < min_views:
             raise LipcapError(
-                f"camera {cam}: the board was found in only {n} of {len(dets)} images; at least {min_views} views are needed")
+                f"camera {cam}: the board was found in only {n} of {len(dets)} images; at least {min_views} views are "
+                f"needed (add views of the board from this camera or lower --min-views)")
         out[cam] = dets
     return out
