@@ -39,6 +39,8 @@ def _error(spec) -> str:
     ("charuco:101x8:5:4:DICT_4X4_1000", "a 101x8 board; it needs 3 to 100 squares", CHARUCO_FORM),
     ("chessboard:" + "9" * 5000 + "x6:25", "needs 3 to 100 inner corners", CHESSBOARD_FORM),
     ("chessboard:99x6:1000", "larger than 10000 mm", CHESSBOARD_FORM),
+    ("chessboard:3x3:5000", "square side '5000' is not a number of mm from 0.01 to 1000", CHESSBOARD_FORM),
+    ("chessboard:9x6:0.001", "square side '0.001'", CHESSBOARD_FORM),
     ("chessboard:9by6:25", "the grid '9by6' is not COLSxROWS", CHESSBOARD_FORM),
     ("chessboard:９x６:25", "is not COLSxROWS", CHESSBOARD_FORM),  # full-width digits, which int() would take
 ])
