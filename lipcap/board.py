@@ -164,7 +164,7 @@ def parse_board(spec: str) -> BoardSpec:
         one with fewer markers than the board needs.
     """
     if not isinstance(spec, str):
-        raise LipcapError(f"board spec: expected a string, {CHARUCO_FORM} or {CHESSBOARD_FORM}, not a {type(spec).__name__}")
+        raise LipcapError(f"board spec: expected a string, '{CHARUCO_FORM}' or '{CHESSBOARD_FORM}', not a {type(spec).__name__}")
     shown = spec if len(spec) <= 80 else spec[:70] + "..."  # the message stays one readable line
     fields = spec.strip().split(":")
     kind = fields[0].strip().lower()
@@ -174,11 +174,11 @@ def parse_board(spec: str) -> BoardSpec:
         form, example, n_fields = CHESSBOARD_FORM, DEFAULT_CHESSBOARD, 3
     else:
         raise LipcapError(
-            f"board {shown!r}: unknown board kind {fields[0][:40]!r}; expected {CHARUCO_FORM} (e.g. {DEFAULT_CHARUCO}) "
-            f"or {CHESSBOARD_FORM} (e.g. {DEFAULT_CHESSBOARD})")
+            f"board {shown!r}: unknown board kind {fields[0][:40]!r}; expected '{CHARUCO_FORM}' (e.g. {DEFAULT_CHARUCO}) "
+            f"or '{CHESSBOARD_FORM}' (e.g. {DEFAULT_CHESSBOARD})")
 
     def bad(what: str) -> LipcapError:
-        return LipcapError(f"board {shown!r}: {what}; expected {form}, e.g. {example}")
+        return LipcapError(f"board {shown!r}: {what}; expected '{form}', e.g. {example}")
 
     if len(fields) != n_fields:
         raise bad(f"{len(fields)} ':'-separated fields, not {n_fields}")

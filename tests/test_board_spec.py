@@ -48,7 +48,7 @@ def test_malformed_spec_is_one_line_naming_spec_problem_and_form(spec, what, for
     msg = _error(spec)
     assert msg.startswith(f"board {spec[:70]!r}"[:-1])
     assert what in msg
-    assert f"expected {form}" in msg
+    assert f"expected '{form}'" in msg
 
 
 def test_unknown_kind_names_both_forms():

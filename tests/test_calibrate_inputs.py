@@ -3,7 +3,10 @@
 import io
 import os
 import shutil
+import subprocess
+import sys
 import zipfile
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -19,6 +22,7 @@ from lipcap.rigfile import Rig
 from sample_rigs.boards import render_board_session
 from sample_rigs.rig import default_rig
 
+ROOT = Path(__file__).resolve().parents[1]
 CAM = "left_ir0"
 CHARUCO = "charuco:11x8:15:11:DICT_5X5_100"
 
@@ -80,6 +84,7 @@ def test_a_cache_or_report_kept_in_the_image_folder_is_not_a_camera(images):
     board = parse_board(CHARUCO)
     (images / "report").mkdir()
     (images / "report" / "calibration.json").write_text("{}")
+    (images / "cache").mkdir()  # as an interrupted run may leave it: no entry yet
     first = detect_session(images, board, jobs=1, progress=False, cache=images / "cache")
     assert list(first) == [CAM]
     assert len(list((images / "cache" / CAM).glob("*.npz"))) == 10
@@ -99,6 +104,62 @@ def test_too_few_usable_views_name_the_camera_and_the_remedy(images, monkeypatch
     monkeypatch.setattr(detect, "detect_file", two_found)
     with pytest.raises(LipcapError, match=f"camera {CAM}: the board was found in only 2 of 10 images; .* lower --min-views"):
         detect_session(images, parse_board(CHARUCO), jobs=1, progress=False)
+
+
+def test_a_malformed_or_binary_board_txt_is_a_one_line_error_naming_it(tmp_path, capsys):
+    d = tmp_path / "DIR"
+    _tiny_images(d / "cam0", 2)
+    (d / "board.txt").write_text("chessboard:5x5:.\n")
+    err = _one_line_cli_error(["calibrate", str(d), "-o", str(tmp_path / "rig.yaml")], capsys)
+    assert f"{d / 'board.txt'}: board 'chessboard:5x5:.': the square side '.'" in err
+    (d / "board.txt").write_bytes(b"\xff\xfe\x00chess")
+    err = _one_line_cli_error(["calibrate", str(d), "-o", str(tmp_path / "rig.yaml")], capsys)
+    assert f"{d / 'board.txt'}: cannot be read as a board spec" in err and "give --board" in err
+
+
+def _detect_with_stderr(images, stderr):
+    code = ("import sys; from capture.detect import detect_session; from lipcap.board import parse_board; "
+            f"detect_session(sys.argv[1], parse_board({CHARUCO!r}), jobs=1, progress=True)")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    return subprocess.Popen([sys.executable, "-c", code, str(images)], stderr=stderr, stdout=subprocess.DEVNULL, env=env)
+
+
+def test_detection_shows_a_progress_bar_on_a_terminal_only(images):
+    import fcntl
+    import pty
+    import struct
+    import termios
+    import threading
+
+    master, slave = pty.openpty()
+    # a terminal 80 columns wide (a new one has 0, into which tqdm fits nothing)
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    seen = []
+
+    def read():  # drained as it comes: a full terminal buffer would block the writer
+        while True:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # the other end closed
+                return
+            if not chunk:
+                return
+            seen.append(chunk)
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    proc = _detect_with_stderr(images, slave)
+    try:
+        assert proc.wait(120) == 0
+    finally:
+        os.close(slave)
+        reader.join(10)
+        os.close(master)
+    out = b"".join(seen)
+    assert b"detect board" in out and b"/10 " in out
+    proc = _detect_with_stderr(images, subprocess.PIPE)  # a log file or a pipe: no bar
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and b"detect board" not in err
 
 
 # --------------------------------------------------------------------------- a wrong board spec stops early
