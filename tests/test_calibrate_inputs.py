@@ -80,6 +80,22 @@ def test_a_camera_folder_of_other_files_names_one_of_them(tmp_path):
         find_camera_images(d)
 
 
+def test_a_camera_folder_that_cannot_be_listed_is_a_one_line_error(tmp_path, monkeypatch):
+    d = tmp_path / "DIR"
+    _tiny_images(d / "cam0", 2)
+    _tiny_images(d / "cam1", 2)
+    real = Path.iterdir
+
+    def iterdir(self):  # as for a folder of another user's (the tests may run as root, whom chmod does not stop)
+        if self.name == "cam1":
+            raise PermissionError(13, "Permission denied", str(self))
+        return real(self)
+
+    monkeypatch.setattr(Path, "iterdir", iterdir)
+    with pytest.raises(LipcapError, match=r"cam1: cannot be listed \(Permission denied\)"):
+        find_camera_images(d)
+
+
 def test_a_cache_or_report_kept_in_the_image_folder_is_not_a_camera(images):
     board = parse_board(CHARUCO)
     (images / "report").mkdir()
