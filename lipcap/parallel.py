@@ -37,8 +37,9 @@ class _InlineExecutor(Executor):
         f = Future()
         try:
             f.set_result(fn(*args, **kwargs))
-        except BaseException as e:  # noqa: BLE001 - handed to the caller via the future
+        except Exception as e:  # noqa: BLE001 - handed to the caller via the future
             f.set_exception(e)
+        # (KeyboardInterrupt and SystemExit are not a task's failure: they stop the run)
         return f
 
 

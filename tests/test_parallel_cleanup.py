@@ -131,3 +131,17 @@ def test_results_keep_task_order_and_failures(tmp_path):
     res = run_tasks(_note_and_sleep, [(str(tmp_path), 0, 0.0)] * 3 + [(None, 1, 0.0)], jobs=2, progress=False)
     assert [r[1] for r in res[:3]] == [0, 0, 0]
     assert res[3][1] is None and isinstance(res[3][2], TypeError)
+
+
+def _interrupted_at_2(task):
+    folder, i, _ = task
+    (Path(folder) / f"{i}-{os.getpid()}").touch()
+    if i == 2:
+        raise KeyboardInterrupt
+    return i
+
+
+def test_ctrl_c_in_an_inline_task_stops_the_run(tmp_path):
+    with pytest.raises(KeyboardInterrupt):
+        run_tasks(_interrupted_at_2, [(str(tmp_path), i, 0.0) for i in range(6)], jobs=1, progress=False)
+    assert sorted(p.name.split("-")[0] for p in tmp_path.iterdir()) == ["0", "1", "2"]
