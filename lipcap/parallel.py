@@ -38,8 +38,7 @@ class _InlineExecutor(Executor):
         try:
             f.set_result(fn(*args, **kwargs))
         except Exception as e:  # noqa: BLE001 - handed to the caller via the future
-            f.set_exception(e)
-        # (KeyboardInterrupt and SystemExit are not a task's failure: they stop the run)
+            f.set_exception(e)  # (not KeyboardInterrupt or SystemExit: those stop the run)
         return f
 
 
