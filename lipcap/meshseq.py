@@ -22,7 +22,7 @@ and in chunks.
 
 from __future__ import annotations
 
-import os
+import math
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -30,8 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import check_replaceable, load_json, load_npy, replace_dir, save_json, save_npy
+from lipcap.atomic import check_replaceable, load_json, replace_dir, save_json, save_npy
 from lipcap.errors import LipcapError
+from lipcap.npyfile import load_array, read_header
 from lipcap.phones import Phone, format_phn, read_phn
 
 __all__ = ["MeshSequence", "MeshSequenceWriter", "Sentence", "write_mesh_sequence", "REQUIRED_GROUPS"]
@@ -238,6 +239,30 @@ def write_mesh_sequence(path, vertices, faces, groups, *, fps=60.0, sentences=No
     return Path(path)
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+#: meta.json keys the reader needs: key -> (test, what the value must be); "groups" is checked on its own
+_META_KEYS = {
+    "format": (lambda v: v == FORMAT, f"{FORMAT!r}"),
+    "version": (lambda v: _is_int(v) and v == VERSION, f"{VERSION}"),
+    "n_frames": (lambda v: _is_int(v) and v >= 0, "a non-negative integer"),
+    "n_vertices": (lambda v: _is_int(v) and v >= 0, "a non-negative integer"),
+    "groups": (lambda v: isinstance(v, dict), "an object of vertex-index lists"),
+}
+#: optional meta.json keys: key -> (test, what the value must be, default)
+_META_OPTIONAL = {
+    "fps": (lambda v: _is_number(v) and v > 0, "a positive number", 60.0),
+}
+
+
+
+
 class MeshSequence:
     """A mesh sequence on disk, read lazily.
 
@@ -259,67 +284,103 @@ class MeshSequence:
     Raises
     ------
     LipcapError
-        If a file is missing, truncated or inconsistent with the others.
+        If a file is missing, truncated or inconsistent with the others,
+        naming the file and what is wrong.
     """
 
     def __init__(self, path):
         self.path = Path(path)
         if not self.path.is_dir():
             raise LipcapError(f"{self.path}: no mesh sequence here (not a folder)")
-        self.meta = load_json(self.path / "meta.json")
-        if self.meta.get("format") != FORMAT:
-            raise LipcapError(f"{self.path / 'meta.json'}: not a lipcap mesh sequence (format is {self.meta.get('format')!r})")
+        self.meta = self._read_meta()
         self.fps = float(self.meta.get("fps", 60.0))
-        self.faces = load_npy(self.path / "faces.npy")
         self.vertices = self._open_vertices()
         n, v = self.vertices.shape[:2]
-        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or (self.faces.size and (self.faces.max() >= v or self.faces.min() < 0)):
-            raise LipcapError(f"{self.path / 'faces.npy'}: faces are not [T, 3] indices into {v} vertices")
-        if self.meta.get("n_frames") != n or self.meta.get("n_vertices") != v:
-            raise LipcapError(
-                f"{self.path}: meta.json says {self.meta.get('n_frames')} frames x {self.meta.get('n_vertices')} vertices, vertices.npy holds {n} x {v}"
-            )
-        self.groups = {k: np.asarray(g, dtype=np.int64) for k, g in self.meta.get("groups", {}).items()}
-        for k, g in self.groups.items():
+        mp = self.path / "meta.json"
+        if self.meta["n_frames"] != n or self.meta["n_vertices"] != v:
+            raise LipcapError(f"{mp}: says {self.meta['n_frames']} frames x {self.meta['n_vertices']} vertices, "
+                              f"vertices.npy holds {n} x {v}")
+        self.faces = self._int_array("faces.npy", lambda s: len(s) == 2 and s[1] == 3, "[T, 3]")
+        if self.faces.size and (self.faces.max() >= v or self.faces.min() < 0):
+            raise LipcapError(f"{self.path / 'faces.npy'}: vertex index {int(self.faces.max() if self.faces.max() >= v else self.faces.min())} "
+                              f"outside the {v} vertices of vertices.npy")
+        self.faces = self.faces.astype(np.int32)
+        self.groups = {}
+        for k, g in self.meta["groups"].items():
+            if not isinstance(g, list) or not all(_is_int(i) for i in g):
+                raise LipcapError(f"{mp}: vertex group {k!r} is not a list of integer vertex indices")
+            g = np.asarray(g, dtype=np.int64)
             if g.size and (g.max() >= v or g.min() < 0):
-                raise LipcapError(f"{self.path / 'meta.json'}: vertex group {k!r} indexes past {v} vertices")
-        self.frame_sentence = load_npy(self.path / "frame_sentence.npy")
-        self.frame_time = load_npy(self.path / "frame_time.npy")
-        for name, arr in (("frame_sentence.npy", self.frame_sentence), ("frame_time.npy", self.frame_time)):
-            if arr.shape != (n,):
-                raise LipcapError(f"{self.path / name}: holds {arr.shape[0] if arr.ndim else 0} entries for {n} frames")
-        raw = load_json(self.path / "sentences.json")
-        try:
-            self.sentences = [Sentence(id=str(s["id"]), start=int(s["start"]), frames=int(s["frames"]), text=s.get("text", "")) for s in raw]
-        except (KeyError, TypeError, ValueError):
-            raise LipcapError(f"{self.path / 'sentences.json'}: each sentence needs id, start and frames") from None
-        pos = 0
-        for s in self.sentences:
-            if s.start != pos or s.frames < 0:
-                raise LipcapError(f"{self.path / 'sentences.json'}: sentence {s.id!r} starts at frame {s.start}, expected {pos}")
-            pos = s.stop
+                raise LipcapError(f"{mp}: vertex group {k!r} holds index {int(g.max() if g.max() >= v else g.min())}, "
+                                  f"outside the {v} vertices")
+            self.groups[k] = g
+        self.sentences = self._read_sentences(n)
+        fs = self._int_array("frame_sentence.npy", lambda s: s == (n,), f"[{n}] (one per frame)")
+        expect = np.repeat(np.arange(len(self.sentences)), [s.frames for s in self.sentences])
+        if not np.array_equal(fs, expect):
+            i = int(np.flatnonzero(fs != expect)[0])
+            raise LipcapError(f"{self.path / 'frame_sentence.npy'}: frame {i} is given sentence {int(fs[i])}, "
+                              f"sentences.json puts it in sentence {int(expect[i])}")
+        self.frame_sentence = fs.astype(np.int32)
+        ft = load_array(self.path / "frame_time.npy")
+        if ft.shape != (n,) or ft.dtype.kind not in "fiu":
+            raise LipcapError(f"{self.path / 'frame_time.npy'}: {ft.dtype} array of shape {ft.shape}, expected [{n}] numbers (one per frame)")
+        if not np.isfinite(ft).all():
+            raise LipcapError(f"{self.path / 'frame_time.npy'}: frame {int(np.flatnonzero(~np.isfinite(ft))[0])} has a NaN or infinite time")
+        self.frame_time = ft.astype(np.float64)
+
+    def _read_meta(self) -> dict:
+        p = self.path / "meta.json"
+        meta = load_json(p)
+        if not isinstance(meta, dict):
+            raise LipcapError(f"{p}: expected a JSON object, found {type(meta).__name__}")
+        if meta.get("format") != FORMAT:
+            raise LipcapError(f"{p}: not a lipcap mesh sequence (format is {meta.get('format')!r})")
+        for key, (ok, what) in _META_KEYS.items():
+            if key not in meta:
+                raise LipcapError(f"{p}: no {key!r} entry")
+            if not ok(meta[key]):
+                raise LipcapError(f"{p}: {key!r} is {meta[key]!r}, expected {what}")
+        for key, (ok, what, _) in _META_OPTIONAL.items():
+            if key in meta and not ok(meta[key]):
+                raise LipcapError(f"{p}: {key!r} is {meta[key]!r}, expected {what}")
+        return meta
+
+    def _int_array(self, name, shape_ok, what) -> np.ndarray:
+        p = self.path / name
+        a = load_array(p)
+        if a.dtype.kind not in "iu" or not shape_ok(a.shape):
+            raise LipcapError(f"{p}: {a.dtype} array of shape {a.shape}, expected integers {what}")
+        return a
+
+    def _read_sentences(self, n) -> list:
+        p = self.path / "sentences.json"
+        raw = load_json(p)
+        if not isinstance(raw, list):
+            raise LipcapError(f"{p}: expected a list of sentences, found {type(raw).__name__}")
+        out, pos, seen = [], 0, set()
+        for j, s in enumerate(raw):
+            if not (isinstance(s, dict) and isinstance(s.get("id"), str) and _is_int(s.get("start")) and _is_int(s.get("frames"))
+                    and isinstance(s.get("text", ""), str)):
+                raise LipcapError(f"{p}: sentence {j} needs a string id, integer start and frames (and a string text)")
+            sid = s["id"]
+            if not sid or "/" in sid or "\\" in sid or sid.startswith(".") or sid in seen:
+                raise LipcapError(f"{p}: sentence {j} has id {sid!r}, not a unique plain file name")
+            if s["start"] != pos or s["frames"] < 0:
+                raise LipcapError(f"{p}: sentence {sid!r} starts at frame {s['start']} with {s['frames']} frames, expected a start at {pos}")
+            seen.add(sid)
+            out.append(Sentence(id=sid, start=s["start"], frames=s["frames"], text=s.get("text", "")))
+            pos += s["frames"]
         if pos != n:
-            raise LipcapError(f"{self.path / 'sentences.json'}: sentences cover {pos} frames, the sequence has {n}")
+            raise LipcapError(f"{p}: sentences cover {pos} frames, vertices.npy holds {n}")
+        return out
 
     def _open_vertices(self):
         p = self.path / "vertices.npy"
-        if not p.is_file():
-            raise LipcapError(f"{p}: file not found")
-        try:
-            with open(p, "rb") as f:
-                version = np.lib.format.read_magic(f)
-                reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-                shape, fortran, dtype = reader(f)
-                offset = f.tell()
-        except (ValueError, OSError, SyntaxError) as e:
-            raise LipcapError(f"{p}: not a valid .npy file ({e})") from None
+        shape, fortran, dtype, offset = read_header(p)
         if len(shape) != 3 or shape[2] != 3 or dtype != np.float32 or fortran:
             raise LipcapError(f"{p}: expected C-order float32 [frames, vertices, 3], found {dtype} {shape}")
-        need = offset + int(np.prod(shape)) * 4
-        have = os.path.getsize(p)
-        if have < need:
-            raise LipcapError(f"{p}: truncated: {have} bytes, {need} expected for {shape[0]} frames of {shape[1]} vertices")
-        if shape[0] == 0:
+        if shape[0] == 0 or shape[1] == 0:
             return np.zeros(shape, np.float32)
         return np.memmap(p, dtype=np.float32, mode="r", offset=offset, shape=tuple(shape))
 
@@ -360,9 +421,9 @@ class MeshSequence:
 
     def extra(self, name: str, *, mmap: bool = True) -> np.ndarray:
         """A per-frame extra array ``extras/<name>.npy``."""
-        arr = load_npy(self.path / "extras" / f"{name}.npy", mmap_mode="r" if mmap else None)
-        if arr.shape[0] != self.n_frames:
-            raise LipcapError(f"{self.path / 'extras' / (name + '.npy')}: {arr.shape[0]} rows for {self.n_frames} frames")
+        arr = load_array(self.path / "extras" / f"{name}.npy", mmap_mode="r" if mmap else None)
+        if arr.ndim == 0 or arr.shape[0] != self.n_frames:
+            raise LipcapError(f"{self.path / 'extras' / (name + '.npy')}: shape {arr.shape}, expected {self.n_frames} rows (one per frame)")
         return arr
 
     def extras(self) -> list[str]:
