@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import atomic_dir, load_json, load_npy, save_json, save_npy
+from lipcap.atomic import atomic_dir, save_json, save_npy
 from lipcap.errors import LipcapError
 
 from .gmatrix import GScaling, n_holding, sentence_velocities
+from .schema import check_model_folder, read_model_json
 from .stabilise import apply_rigid, kabsch
 
 __all__ = ["ManifoldModel", "FORMAT", "VERSION"]
@@ -576,32 +577,30 @@ class ManifoldModel:
 
     @classmethod
     def load(cls, path) -> "ManifoldModel":
-        """Load a model saved by :meth:`save`; one-line error if it is incomplete."""
+        """Load a model saved by :meth:`save`.
+
+        Every entry of ``model.json`` and every array is checked against the
+        tables of :mod:`manifold.schema` (types, dtypes, shapes, finite
+        values, index ranges) before anything is used.
+
+        Raises
+        ------
+        LipcapError
+            One line naming the file and what is wrong with it.
+        """
         from .distance import TaskSpace
 
         path = Path(path)
         if not path.is_dir():
             raise LipcapError(f"{path}: no manifold model here (not a folder)")
-        meta = load_json(path / "model.json")
-        if meta.get("format") != FORMAT:
-            raise LipcapError(f"{path / 'model.json'}: not a lipcap manifold model (format is {meta.get('format')!r})")
-        if meta.get("version") != VERSION:
-            raise LipcapError(f"{path / 'model.json'}: model version {meta.get('version')} (this lipcap reads {VERSION})")
+        meta = read_model_json(path)
         m = cls(**meta["params"])
-        for name in _ARRAYS:
-            setattr(m, name, load_npy(path / f"{name.rstrip('_')}.npy"))
-        for name in _OPTIONAL_ARRAYS:
-            f = path / f"{name.rstrip('_')}.npy"
-            setattr(m, name, load_npy(f) if f.is_file() else None)
-        n = m.Y_.shape[0]
-        if m.markov_labels_ is not None and m.markov_labels_.shape[0] != n:
-            raise LipcapError(f"{path / 'markov_labels.npy'}: {m.markov_labels_.shape[0]} rows for {n} frames")
-        for name in ("Fx_", "labels_", "frame_sentence_", "phases_"):
-            if getattr(m, name).shape[0] != n:
-                raise LipcapError(f"{path / (name.rstrip('_') + '.npy')}: {getattr(m, name).shape[0]} rows for {n} frames")
-        m.n_vertices_ = int(meta["n_vertices"])
+        arrays = check_model_folder(path, meta, m)
+        for name in _ARRAYS + _OPTIONAL_ARRAYS:
+            setattr(m, name, arrays.get(name.rstrip("_")))
+        m.n_vertices_ = meta["n_vertices"]
         m.fps_ = float(meta.get("fps", 60.0))
-        m.n_x_ = int(meta["n_x"])
+        m.n_x_ = meta["n_x"]
         m.alpha_, m.beta_ = float(meta["alpha"]), float(meta["beta"])
         m.total_variance_ = float(meta["total_variance"])
         m.pca_iterations_ = int(meta.get("pca_iterations", 0))
@@ -610,9 +609,9 @@ class ManifoldModel:
         m.sources_ = list(meta["sources"])
         m.groups_ = {k: np.asarray(v, np.int64) for k, v in meta["groups"].items()}
         m.phone_labels_ = list(meta["phone_labels"])
-        m.S_, m.V_ = np.asarray(meta["S"]), np.asarray(meta["V"])
+        m.S_, m.V_ = np.asarray(meta["S"], np.float64), np.asarray(meta["V"], np.float64)
         zp = meta["zero_velocity_plane"]
-        m.zero_velocity_plane_ = {"normal": np.asarray(zp["normal"]), "offset": float(zp["offset"])}
+        m.zero_velocity_plane_ = {"normal": np.asarray(zp["normal"], np.float64), "offset": float(zp["offset"])}
         m.direction_r2_ = meta.get("direction_r2", {})
         m.timings_ = meta.get("timings_seconds", {})
         m.explained_variance_ = np.asarray(m.explained_variance_)
