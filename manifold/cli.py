@@ -68,6 +68,9 @@ def register(sub) -> None:
 def _build(args) -> int:
     import json
 
+    from lipcap.atomic import check_replaceable
+    from lipcap.outdir import check_output_folder
+
     from .model import ManifoldModel
 
     m = ManifoldModel(args.components, pca_method=args.pca, x_fraction=args.x_fraction, n_x=args.n_x, n_y=args.dims,
@@ -79,6 +82,8 @@ def _build(args) -> int:
         from lipcap.errors import LipcapError
 
         raise LipcapError(f"--x-fraction must be in (0, 1], got {args.x_fraction}")
+    check_output_folder(args.out, "the manifold model")
+    check_replaceable(args.out, "model.json", "a manifold model")  # before the fit, not after it
     m.fit(args.sequences)
     m.save(args.out)
     out = {
@@ -104,9 +109,12 @@ def _build(args) -> int:
 def _report(args) -> int:
     import json
 
+    from lipcap.outdir import check_output_folder
+
     from .model import ManifoldModel
     from .report import write_report
 
+    check_output_folder(args.out, "the report")  # before loading the model, not after it
     m = ManifoldModel.load(args.model)
     summary = write_report(m, args.out, truth=args.truth)
     if args.json:

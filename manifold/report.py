@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.atomic import atomic_path, save_json
+from lipcap.outdir import check_output_folder
 
 __all__ = ["summarise", "write_report", "truth_agreement"]
 
@@ -164,7 +165,7 @@ def write_report(m, out, *, truth: bool = False, max_points: int = 8000) -> dict
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = Path(out)
+    out = check_output_folder(out, "the report")
     out.mkdir(parents=True, exist_ok=True)
     summary = summarise(m, truth=truth)
     d = m.state_dims

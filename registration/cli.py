@@ -14,8 +14,12 @@ def register(sub) -> None:
     p.add_argument("-o", "--out", required=True)
 
     def run(a):
+        from lipcap.outdir import check_output_folder
         from registration.bench import template_for_take
+        from registration.layout import check_take_template
 
+        check_output_folder(a.out, "the template")  # before reading the take, not after it
+        check_take_template(a.take)
         print(f"wrote {template_for_take(a.take, a.out)}")
         return 0
 

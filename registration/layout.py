@@ -23,8 +23,10 @@ import numpy as np
 from lipcap.atomic import load_json, save_json
 from lipcap.errors import LipcapError
 from lipcap.meshseq import MeshSequence, write_mesh_sequence
+from lipcap.npyfile import load_array
+from lipcap.outdir import check_output_folder
 
-__all__ = ["Template", "read_template", "write_template"]
+__all__ = ["Template", "read_template", "write_template", "read_markers", "check_take_template"]
 
 
 @dataclass
@@ -54,35 +56,114 @@ class Template:
 
 
 def write_template(path, vertices, faces, groups, markers: list[dict]) -> Path:
-    """Write a template folder (``mesh/`` + ``markers.json``)."""
-    path = Path(path)
+    """Write a template folder (``mesh/`` + ``markers.json``).
+
+    Parameters
+    ----------
+    path : path-like
+        The template folder (made if absent; ``mesh/`` and ``markers.json`` in it are replaced).
+    vertices : array [V, 3]
+    faces : array [T, 3] of indices into ``vertices``
+    groups : dict of str to index lists
+    markers : list of dict
+        ``id``, ``kind``, ``triangle``, ``bary`` and optionally ``contour`` of every marker.
+    """
+    path = check_output_folder(path, "the template")
+    vertices = np.asarray(vertices, np.float64)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3 \
+            or (faces.size and int(faces.max()) + 1 != vertices.shape[0]):
+        raise LipcapError(f"{path}: the template needs vertices [V, 3] and faces [T, 3] indexing all of them, "
+                          f"got {vertices.shape} and {faces.shape}")
+    markers = _check_markers(markers, faces.shape[0], path / "markers.json")
     path.mkdir(parents=True, exist_ok=True)
-    write_mesh_sequence(path / "mesh", np.asarray(vertices)[None], faces, groups)
+    write_mesh_sequence(path / "mesh", vertices[None], faces, groups)
     keep = ("id", "kind", "triangle", "bary", "contour")
     save_json(path / "markers.json", {"markers": [{k: m[k] for k in keep if k in m} for m in markers]})
     return path
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) and np.isfinite(v)
+
+
+def _check_markers(markers, n_triangles: int, where) -> list[dict]:
+    """``markers`` if every one is a valid marker on ``n_triangles`` triangles, else a one-line error naming ``where``."""
+    if not isinstance(markers, list):
+        raise LipcapError(f"{where}: 'markers' is {type(markers).__name__}, expected a list of markers")
+    seen = set()
+    for j, m in enumerate(markers):
+        if not isinstance(m, dict) or any(k not in m for k in ("id", "kind", "triangle", "bary")):
+            raise LipcapError(f"{where}: marker {j} needs id, kind, triangle and bary")
+        name = f"marker {j} ({m['id']!r})"
+        if not isinstance(m["id"], (str, int)) or isinstance(m["id"], bool) or str(m["id"]) in seen:
+            raise LipcapError(f"{where}: {name}: the id must be a string or integer that no other marker has")
+        seen.add(str(m["id"]))
+        if m["kind"] not in ("point", "contour"):
+            raise LipcapError(f"{where}: {name} has kind {m['kind']!r}, expected point or contour")
+        if not _is_int(m["triangle"]) or not 0 <= m["triangle"] < n_triangles:
+            raise LipcapError(f"{where}: {name} has triangle {m['triangle']!r}, expected an index below the template's {n_triangles} triangles")
+        b = m["bary"]
+        if not isinstance(b, (list, tuple, np.ndarray)) or len(b) != 3 or not all(_is_number(x) for x in b):
+            raise LipcapError(f"{where}: {name} has bary {b!r}, expected 3 finite barycentric coordinates")
+        if abs(sum(float(x) for x in b) - 1) > 1e-6:
+            raise LipcapError(f"{where}: {name} has barycentric coordinates summing to {sum(float(x) for x in b)}, expected 1")
+    return markers
+
+
+def read_markers(path, n_triangles: int) -> list[dict]:
+    """The markers of a ``markers.json`` layout on a mesh of ``n_triangles`` triangles.
+
+    Raises
+    ------
+    LipcapError
+        Naming the file and the marker that is malformed.
+    """
+    layout = load_json(path)
+    if not isinstance(layout, dict) or "markers" not in layout:
+        raise LipcapError(f"{path}: expected an object with a 'markers' list")
+    return _check_markers(layout["markers"], n_triangles, path)
+
+
 def read_template(path) -> Template:
-    """Read a template folder; one-line errors for anything inconsistent."""
+    """Read a template folder; one-line errors naming the file for anything inconsistent."""
     path = Path(path)
+    if not path.is_dir():
+        raise LipcapError(f"{path}: no template here (not a folder)")
     seq = MeshSequence(path / "mesh")
     if seq.n_frames < 1:
         raise LipcapError(f"{path / 'mesh'}: the template mesh has no frame")
-    layout = load_json(path / "markers.json")
-    try:
-        ms = layout["markers"]
-        ids = [str(m["id"]) for m in ms]
-        kinds = np.array([m["kind"] for m in ms])
-        tri = np.array([int(m["triangle"]) for m in ms], np.int64)
-        bary = np.array([m["bary"] for m in ms], np.float64).reshape(-1, 3)
-    except (KeyError, TypeError, ValueError):
-        raise LipcapError(f"{path / 'markers.json'}: each marker needs id, kind, triangle and bary") from None
-    bad = ~np.isin(kinds, ["point", "contour"])
-    if bad.any():
-        raise LipcapError(f"{path / 'markers.json'}: marker {ids[int(np.argmax(bad))]!r} has kind {kinds[bad][0]!r}, expected point or contour")
-    if len(tri) and (tri.min() < 0 or tri.max() >= len(seq.faces)):
-        raise LipcapError(f"{path / 'markers.json'}: a marker's triangle is outside the template's {len(seq.faces)} triangles")
-    if len(bary) and (np.abs(bary.sum(1) - 1) > 1e-6).any():
-        raise LipcapError(f"{path / 'markers.json'}: barycentric coordinates must sum to 1")
-    return Template(np.asarray(seq.vertices[0], np.float64), np.asarray(seq.faces), dict(seq.groups), ids, kinds, tri, bary)
+    vertices = np.asarray(seq.vertices[0], np.float64)
+    if not np.isfinite(vertices).all():
+        raise LipcapError(f"{path / 'mesh' / 'vertices.npy'}: vertex {int(np.flatnonzero(~np.isfinite(vertices).all(1))[0])} "
+                          "of the template has NaN or infinite coordinates")
+    ms = read_markers(path / "markers.json", len(seq.faces))
+    ids = [str(m["id"]) for m in ms]
+    kinds = np.array([m["kind"] for m in ms], dtype="<U7")
+    tri = np.array([m["triangle"] for m in ms], np.int64)
+    bary = np.array([m["bary"] for m in ms], np.float64).reshape(-1, 3)
+    return Template(vertices, np.asarray(seq.faces), dict(seq.groups), ids, kinds, tri, bary)
+
+
+def check_take_template(take) -> None:
+    """Check, before any work, the files of a rendered take that its template is made from.
+
+    ``truth/mesh`` (a mesh sequence), ``truth/reference.npy`` (its neutral
+    vertices [V, 3]) and ``truth/markers.json`` (markers on its triangles).
+
+    Raises
+    ------
+    LipcapError
+        Naming the file that is missing or malformed.
+    """
+    truth = Path(take) / "truth"
+    seq = MeshSequence(truth / "mesh")
+    ref = load_array(truth / "reference.npy")
+    if ref.shape != (seq.n_vertices, 3) or ref.dtype.kind not in "fiu" or not np.isfinite(ref).all():
+        raise LipcapError(f"{truth / 'reference.npy'}: {ref.dtype} array of shape {ref.shape}, expected finite "
+                          f"[{seq.n_vertices}, 3] coordinates (the vertices of {truth / 'mesh'})")
+    read_markers(truth / "markers.json", len(seq.faces))
