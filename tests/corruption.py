@@ -75,7 +75,8 @@ def corrupt_npy(path: Path, how) -> None:
         elif a.dtype.kind in "iu" and not np.can_cast(np.min_scalar_type(v), a.dtype):
             a = a.astype(np.int64)
         a = a.copy()
-        a.flat[how[1] % a.size] = v
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge value in a float32 array becomes inf, as intended
+            a.flat[how[1] % a.size] = v
     elif kind == "header":
         hdr = {"descr": np.lib.format.dtype_to_descr(a.dtype), "fortran_order": False, "shape": (how[1],) + a.shape[1:]}
         with open(path, "wb") as f:

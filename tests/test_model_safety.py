@@ -46,6 +46,10 @@ def _edit_json(path, edit):
     (path / "model.json").write_text(json.dumps(meta))
 
 
+def _npy(path, fn):
+    np.save(path, fn(np.load(path)))
+
+
 def _one_line_error_naming(path, file):
     with pytest.raises(LipcapError) as e:
         ManifoldModel.load(path)
@@ -98,6 +102,13 @@ CORRUPTIONS = {
                                                                                 m["sources"][-1].update(stop=m["n_frames"]))),
                                     "expected (N, dY) with N = "),
     "S of the wrong length": ("model.json", lambda p: _edit_json(p, lambda m: m["S"].append(0.0)), "'S' has"),
+    "a power that is not the method's": ("model.json", lambda p: _edit_json(p, lambda m: m["task_space"].update(power=2)),
+                                         "'task_space.power' is 2, expected 1 for 'pca'"),
+    "more components than asked for": ("components.npy",
+                                       lambda p: _npy(p / "components.npy", lambda a: np.resize(a, (7, a.shape[1]))),
+                                       "7 components, expected n_x"),
+    "more task-space dimensions than asked for": ("Y.npy", lambda p: _npy(p / "Y.npy", lambda a: np.c_[a, a[:, :1]]),
+                                                  "5 task-space dimensions, expected 1 to params.n_y = 4"),
     "a NaN alpha": ("model.json", lambda p: _edit_json(p, lambda m: m.update(alpha=float("nan"))), "'alpha' is nan"),
 }
 
