@@ -6,6 +6,7 @@ to a file in place.
 """
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +59,12 @@ def corrupt_npy(path: Path, how) -> None:
         a = np.resize(a, tuple(how[1])) if a.size else np.zeros(tuple(how[1]), a.dtype)
     elif kind == "dtype":
         dt = np.dtype(how[1])
-        a = np.zeros(a.shape, dt) if dt.kind in "UV" else a.astype(dt)
+        try:
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore")  # complex to real, inf to int: the point is a strange file
+                a = a.astype(dt)
+        except (ValueError, TypeError):  # strings, void: no conversion, an empty value of the type
+            a = np.zeros(a.shape, dt)
     elif kind == "resize":
         if a.ndim == 0:
             return
