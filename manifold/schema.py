@@ -201,7 +201,7 @@ def _check_json(obj: dict, table: dict, file: Path, prefix: str = "", *, closed:
 
 def read_model_json(path: Path) -> dict:
     """``model.json`` of the folder ``path``, every entry checked against :data:`MODEL_JSON`."""
-    from .model import FORMAT, VERSION
+    from .model import FORMAT, VERSION  # here, not at the top: manifold.model imports this module
 
     file = path / "model.json"
     meta = load_json(file)
