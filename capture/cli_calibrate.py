@@ -122,7 +122,7 @@ def _calibrate(args) -> int:
         rep = Path(args.report)
         if rep.resolve() == Path(args.folder).resolve() or rep.resolve() in Path(args.folder).resolve().parents:
             raise LipcapError(f"{rep}: the report folder is the image folder or holds it; give a separate --report folder")
-        check_replaceable(rep, "calibration report")
+        check_replaceable(rep, "calibration report", overwrite=args.overwrite)
     ref_rig = read_rig(args.align_to) if args.align_to else None
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
                                           refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3, k3=args.k3,
@@ -134,7 +134,7 @@ def _calibrate(args) -> int:
         result.frame = f"aligned to the rig frame of {args.align_to}"
     if args.report:
         images = {c: {d.view: d.path for d in ds} for c, ds in dets.items()}
-        s = write_report(args.report, result, intr, board=str(board), images=images)
+        s = write_report(args.report, result, intr, board=str(board), images=images, overwrite=args.overwrite)
     else:
         s = summary(result, intr, board=str(board))
     write_rig(out, result.rig, comment=f"lipcap calibrate: board {board}, RMS {result.rms_px:.3f} px; rig frame: {result.frame}")
@@ -168,6 +168,9 @@ def register(sub) -> None:
                                                    "(default: DIR/board.txt or its parent's)")
     p.add_argument("-o", "--output", required=True, metavar="RIG.yaml", help="calibration to write (OpenCV YAML)")
     p.add_argument("--report", metavar="OUT", help="write figures, per-view errors and PNGs to this folder")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write the --report into a folder lipcap cannot prove it wrote; only lipcap's own files there "
+                        "are replaced, none other is deleted")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     p.add_argument("--pair", nargs=2, action="append", metavar=("A", "B"),
                    help="a stereo pair (repeatable; default: <name>0 with <name>1)")

@@ -50,6 +50,7 @@ def register(sub) -> None:
                    help="task-space dimensions of the per-frame tangent space and phases (default: all --dims)")
     b.add_argument("--neighbors", type=_positive, default=60, help="frames in each local tangent regression (default 60)")
     b.add_argument("--seed", type=int, default=0, help="random seed")
+    b.add_argument("--overwrite", action="store_true", help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
     b.add_argument("--json", action="store_true", help="print a JSON summary")
     b.add_argument("--quiet", action="store_true", help="no progress bars")
     b.set_defaults(func=_build)
@@ -61,6 +62,7 @@ def register(sub) -> None:
     r.add_argument("--out", required=True, metavar="DIR", help="output folder")
     r.add_argument("--truth", action="store_true",
                    help="also score the phase classification against the sequences' true aperture (extras/aperture_mm, phase)")
+    r.add_argument("--overwrite", action="store_true", help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
     r.add_argument("--json", action="store_true", help="print summary.json to stdout")
     r.set_defaults(func=_report)
 
@@ -71,7 +73,7 @@ def _build(args) -> int:
     from lipcap.atomic import check_replaceable
     from lipcap.outdir import check_output_folder
 
-    from .model import ManifoldModel
+    from .model import ARTEFACT, ManifoldModel
 
     m = ManifoldModel(args.components, pca_method=args.pca, x_fraction=args.x_fraction, n_x=args.n_x, n_y=args.dims,
                       method=args.method, landmarks=args.landmarks, n_states=args.states, state_dims=args.state_dims,
@@ -83,9 +85,9 @@ def _build(args) -> int:
 
         raise LipcapError(f"--x-fraction must be in (0, 1], got {args.x_fraction}")
     check_output_folder(args.out, "the manifold model")
-    check_replaceable(args.out, "model.json", "a manifold model")  # before the fit, not after it
+    check_replaceable(args.out, ARTEFACT, overwrite=args.overwrite)  # before the fit, not after it
     m.fit(args.sequences)
-    m.save(args.out)
+    m.save(args.out, overwrite=args.overwrite)
     out = {
         "model": str(args.out),
         "frames": m.n_frames_,
@@ -111,12 +113,15 @@ def _report(args) -> int:
 
     from lipcap.outdir import check_output_folder
 
+    from lipcap.atomic import check_replaceable
+
     from .model import ManifoldModel
-    from .report import write_report
+    from .report import REPORT_ARTEFACT, write_report
 
     check_output_folder(args.out, "the report")  # before loading the model, not after it
+    check_replaceable(args.out, REPORT_ARTEFACT, overwrite=args.overwrite)
     m = ManifoldModel.load(args.model)
-    summary = write_report(m, args.out, truth=args.truth)
+    summary = write_report(m, args.out, truth=args.truth, overwrite=args.overwrite)
     if args.json:
         print(json.dumps(summary, default=float))
     else:

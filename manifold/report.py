@@ -16,13 +16,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import atomic_path, save_json
+from lipcap.atomic import atomic_dir, atomic_path, save_json
 from lipcap.outdir import check_output_folder
 
-__all__ = ["summarise", "write_report", "truth_agreement"]
+__all__ = ["summarise", "write_report", "truth_agreement", "REPORT_ARTEFACT"]
+
+REPORT_ARTEFACT = "manifold report"  # the kind recorded in the folder's manifest
 
 
 def _sv(m, Y=None):
@@ -157,15 +160,24 @@ def _ellipse(ax, mean, cov, **kw):
     ax.add_patch(Ellipse(mean, 2 * 2 * np.sqrt(w[-1]), 2 * 2 * np.sqrt(w[0]), angle=ang, fill=False, **kw))
 
 
-def write_report(m, out, *, truth: bool = False, max_points: int = 8000) -> dict:
-    """Write the figures and ``summary.json`` into ``out``; returns the summary."""
+def write_report(m, out, *, truth: bool = False, max_points: int = 8000, overwrite: bool = False) -> dict:
+    """Write the figures and ``summary.json`` as the report folder ``out``; returns the summary.
+
+    The folder is published whole, and replaces only an earlier report
+    (:func:`lipcap.atomic.atomic_dir`); ``overwrite`` writes into any folder,
+    replacing only lipcap's own files there.
+    """
+    out = check_output_folder(out, "the report")
+    with atomic_dir(out, artefact=REPORT_ARTEFACT, overwrite=overwrite) as tmp:
+        return _write_figures(m, tmp, truth=truth, max_points=max_points)
+
+
+def _write_figures(m, out: Path, *, truth: bool, max_points: int) -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = check_output_folder(out, "the report")
-    out.mkdir(parents=True, exist_ok=True)
     summary = summarise(m, truth=truth)
     d = m.state_dims
     Y = m.Y_[:, : max(3, d)].astype(np.float64)

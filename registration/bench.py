@@ -13,7 +13,7 @@ from lipcap.meshseq import MeshSequence
 __all__ = ["registration_errors", "template_for_take"]
 
 
-def template_for_take(take, out) -> Path:
+def template_for_take(take, out, *, overwrite: bool = False) -> Path:
     """The template of a rendered take: its reference face and its marker layout."""
     from registration.layout import write_template
 
@@ -21,7 +21,8 @@ def template_for_take(take, out) -> Path:
     truth = MeshSequence(take / "truth" / "mesh")
     ref = load_npy(take / "truth" / "reference.npy")
     layout = load_json(take / "truth" / "markers.json")["markers"]
-    return write_template(out, ref, truth.faces, {k: v.tolist() for k, v in truth.groups.items()}, layout)
+    return write_template(out, ref, truth.faces, {k: v.tolist() for k, v in truth.groups.items()}, layout,
+                          overwrite=overwrite)
 
 
 def registration_errors(registered, truth, frames) -> dict:

@@ -11,16 +11,20 @@ def register(sub) -> None:
                        description="Write the template folder of a rendered take: the neutral face of the synthetic "
                                    "talker and the marker layout painted on it (from TAKE/truth/markers.json).")
     p.add_argument("take")
-    p.add_argument("-o", "--out", required=True)
+    p.add_argument("-o", "--out", required=True, help="the template folder to write")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
 
     def run(a):
+        from lipcap.atomic import check_replaceable
         from lipcap.outdir import check_output_folder
         from registration.bench import template_for_take
-        from registration.layout import check_take_template
+        from registration.layout import ARTEFACT, check_take_template
 
         check_output_folder(a.out, "the template")  # before reading the take, not after it
+        check_replaceable(a.out, ARTEFACT, overwrite=a.overwrite)
         check_take_template(a.take)
-        print(f"wrote {template_for_take(a.take, a.out)}")
+        print(f"wrote {template_for_take(a.take, a.out, overwrite=a.overwrite)}")
         return 0
 
     p.set_defaults(func=run)

@@ -20,13 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import load_json, save_json
+from lipcap.atomic import atomic_dir, load_json, save_json
 from lipcap.errors import LipcapError
 from lipcap.meshseq import MeshSequence, write_mesh_sequence
 from lipcap.npyfile import load_array
 from lipcap.outdir import check_output_folder
 
 __all__ = ["Template", "read_template", "write_template", "read_markers", "check_take_template"]
+
+ARTEFACT = "registration template"  # the kind recorded in the folder's manifest
 
 
 @dataclass
@@ -55,18 +57,21 @@ class Template:
         return np.flatnonzero(self.kinds == "contour")
 
 
-def write_template(path, vertices, faces, groups, markers: list[dict]) -> Path:
+def write_template(path, vertices, faces, groups, markers: list[dict], *, overwrite: bool = False) -> Path:
     """Write a template folder (``mesh/`` + ``markers.json``).
 
     Parameters
     ----------
     path : path-like
-        The template folder (made if absent; ``mesh/`` and ``markers.json`` in it are replaced).
+        The template folder, published whole; it replaces only an earlier
+        template (:func:`lipcap.atomic.atomic_dir`), or, with ``overwrite``,
+        only lipcap's own files in any folder.
     vertices : array [V, 3]
     faces : array [T, 3] of indices into ``vertices``
     groups : dict of str to index lists
     markers : list of dict
         ``id``, ``kind``, ``triangle``, ``bary`` and optionally ``contour`` of every marker.
+    overwrite : bool
     """
     path = check_output_folder(path, "the template")
     vertices = np.asarray(vertices, np.float64)
@@ -76,10 +81,10 @@ def write_template(path, vertices, faces, groups, markers: list[dict]) -> Path:
         raise LipcapError(f"{path}: the template needs vertices [V, 3] and faces [T, 3] indexing all of them, "
                           f"got {vertices.shape} and {faces.shape}")
     markers = _check_markers(markers, faces.shape[0], path / "markers.json")
-    path.mkdir(parents=True, exist_ok=True)
-    write_mesh_sequence(path / "mesh", vertices[None], faces, groups)
     keep = ("id", "kind", "triangle", "bary", "contour")
-    save_json(path / "markers.json", {"markers": [{k: m[k] for k in keep if k in m} for m in markers]})
+    with atomic_dir(path, artefact=ARTEFACT, overwrite=overwrite) as tmp:
+        write_mesh_sequence(tmp / "mesh", vertices[None], faces, groups)
+        save_json(tmp / "markers.json", {"markers": [{k: m[k] for k in keep if k in m} for m in markers]})
     return path
 
 

@@ -39,6 +39,7 @@ def register(sub) -> None:
     g.add_argument("--text", help="plain text (lexicon + duration model)")
     g.add_argument("--rate", type=float, default=1.0, help="speaking rate for --text, 0.25 to 4 (default 1)")
     g.add_argument("-o", "--out", help="output mesh-sequence folder")
+    g.add_argument("--overwrite", action="store_true", help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
     g.add_argument("--method", default="default", choices=["default", "paper", "linear_y", "spline_y", "linear_x", "spline_x", "posterior", "linear_x_context"],
                    help="synthesis method (default: the project's best; 'paper' is the paper's 3-D method)")
     e = p.add_argument_group("evaluation (lipcap synth evaluate MODEL HELDOUT_SEQ)")
@@ -70,7 +71,9 @@ def _synth(args, model_path) -> int:
 
     import numpy as np
 
+    from lipcap.atomic import check_replaceable
     from lipcap.durations import check_rate
+    from lipcap.meshseq import ARTEFACT
     from lipcap.errors import LipcapError
     from lipcap.lexicon import normalise_text
     from synthesis.inputs import read_utterance
@@ -81,6 +84,7 @@ def _synth(args, model_path) -> int:
 
     if not args.out:
         raise LipcapError("lipcap synth needs -o OUT (the output mesh-sequence folder)")
+    check_replaceable(args.out, ARTEFACT, overwrite=args.overwrite)  # before the work, not after it
     check_rate(args.rate, "--rate")
     phones, source, text = read_utterance(phn=args.phn, textgrid=args.textgrid, text=args.text, rate=args.rate)
     if args.text is not None:
@@ -95,7 +99,7 @@ def _synth(args, model_path) -> int:
     # the trajectory is a few numbers a frame; the meshes are built and written a block at a time
     res = synth.synthesise(targets, args.method, meshes=False)
     write_result(args.out, res, space, phones=phones, targets=targets, text=text, source=source, model_path=model_path,
-                 blocks=synth.iter_meshes(res))
+                 blocks=synth.iter_meshes(res), overwrite=args.overwrite)
     lp = res.log_probability if np.isfinite(res.log_probability) else None  # JSON has no NaN
     summary = {"out": str(args.out), "method": args.method, "frames": int(res.fx.shape[0]),
                "targets": int(targets.frames.size), "log_probability": lp,

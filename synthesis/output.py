@@ -26,7 +26,7 @@ __all__ = ["write_result"]
 
 
 def write_result(path, result, space, *, phones, targets, sentence_id="synth", text="", source="", model_path="",
-                 blocks=None):
+                 blocks=None, overwrite: bool = False):
     """Write one :class:`~synthesis.synth.SynthResult` as a mesh sequence folder (atomically).
 
     Parameters
@@ -40,6 +40,8 @@ def write_result(path, result, space, *, phones, targets, sentence_id="synth", t
     blocks : iterable of ndarray [b, V, 3], optional
         The meshes of consecutive frames, block by block
         (``Synthesiser.iter_meshes(result)``), in place of ``result.vertices``.
+    overwrite : bool
+        As for :class:`~lipcap.meshseq.MeshSequenceWriter`.
 
     Returns
     -------
@@ -72,7 +74,7 @@ def write_result(path, result, space, *, phones, targets, sentence_id="synth", t
             "frame": "the model's stabilised face frame",
         },
     }
-    with MeshSequenceWriter(Path(path), space.faces, space.groups, fps=space.fps, meta=meta) as w:
+    with MeshSequenceWriter(Path(path), space.faces, space.groups, fps=space.fps, meta=meta, overwrite=overwrite) as w:
         w.begin_sentence(sentence_id, text=text, phones=phones)
         a = 0
         for block in blocks:

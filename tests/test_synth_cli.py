@@ -121,3 +121,51 @@ def test_synth_from_text_and_unknown_word(model, capsys):
     err = capsys.readouterr().err.strip()
     assert "zzqxw" in err and "\n" not in err
     assert not (d / "never2").exists()
+
+
+def _users_folder(root: Path) -> Path:
+    u = root / "U"
+    (u / "sub").mkdir(parents=True)
+    (u / "thesis.txt").write_text("years of work")
+    (u / "meta.json").write_text("{}")
+    (u / "model.json").write_text("{}")
+    (u / "summary.json").write_text("{}")
+    return u
+
+
+def _tree(folder: Path) -> dict:
+    return {p.relative_to(folder).as_posix(): (p.read_bytes() if p.is_file() else None) for p in folder.rglob("*")}
+
+
+@pytest.mark.parametrize("verb", ["synth", "manifold build", "manifold report", "template"])
+def test_no_output_path_deletes_a_users_folder_that_looks_like_an_artefact(model, tmp_path, capsys, verb):
+    d, m, held = model
+    u = _users_folder(tmp_path)
+    before = _tree(u)
+    argv = {"synth": ["synth", str(m), "--text", "hello", "-o", str(u)],
+            "manifold build": ["manifold", "build", str(held), "-o", str(u), "--quiet"],
+            "manifold report": ["manifold", "report", str(m), "--out", str(u)],
+            "template": ["template", str(tmp_path / "no-take"), "-o", str(u)]}[verb]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and str(u) in err and "--overwrite" in err
+    assert _tree(u) == before and sorted(p.name for p in tmp_path.iterdir()) == ["U"]
+    if verb in ("synth", "manifold report"):  # --overwrite writes beside the user's files
+        assert main(argv + ["--overwrite"]) == 0
+        capsys.readouterr()
+        after = _tree(u)
+        assert all(after[k] == v for k, v in before.items() if k in ("thesis.txt", "sub"))
+        assert (u / "thesis.txt").read_text() == "years of work" and (u / "sub").is_dir()
+
+
+def test_a_report_rerun_replaces_the_earlier_report(model, tmp_path, capsys):
+    _, m, _ = model
+    out = tmp_path / "report"
+    assert main(["manifold", "report", str(m), "--out", str(out)]) == 0
+    (out / "scree.png").unlink()  # a report missing a figure is still lipcap's own to replace
+    assert main(["manifold", "report", str(m), "--out", str(out)]) == 0
+    assert (out / "scree.png").is_file()
+    (out / "my-notes.txt").write_text("mine")  # a report the user added to is not
+    capsys.readouterr()
+    assert main(["manifold", "report", str(m), "--out", str(out)]) == 2
+    assert "my-notes.txt" in capsys.readouterr().err and (out / "my-notes.txt").read_text() == "mine"
