@@ -25,6 +25,7 @@ STAGE_CLIS = (
     "synthesis.cli",
     "viewer.cli",
     "lipcap.pipeline",
+    "lipcap.cli_export",
 )
 
 
