@@ -21,6 +21,12 @@ $(STAMP): pyproject.toml
 	@ldconfig -p | grep -q 'libEGL.so.1 ' || { \
 	  echo "installing Mesa's EGL for offscreen rendering"; \
 	  (apt-get update -qq && apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri) >/dev/null 2>&1 || echo "Mesa EGL not installed: rendering tests will be skipped"; }
+	@if command -v node >/dev/null && command -v npm >/dev/null; then \
+	  test -d $(VENV)/node/node_modules/gltf-validator || { \
+	    echo "installing the Khronos glTF validator (npm gltf-validator) into $(VENV)/node"; \
+	    timeout 300 npm install --prefix $(VENV)/node --no-audit --no-fund --silent gltf-validator >/dev/null 2>&1 \
+	      || echo "gltf-validator not installed: the glTF validation test will be skipped"; }; \
+	else echo "node/npm not found: the glTF validation test will be skipped"; fi
 	touch $(STAMP)
 
 bootstrap: $(STAMP)
