@@ -16,6 +16,7 @@ SUFFIXES = {".glb": "gltf", ".pc2": "pc2", ".usd": "usd", ".usda": "usd", ".usdc
 #: Units and up axis of each format unless --units/--up say otherwise: glTF 2.0 is metres with y up;
 #: OBJ and USD follow it (Blender's OBJ importer and USD's upAxis turn y up into z up); a PC2 cache
 #: is loaded without conversion by Blender's Mesh Cache modifier and 3ds Max, which are z up.
+FPS_RANGE = (1e-3, 1e5)
 DEFAULTS = {"obj": ("m", "y"), "pc2": ("m", "z"), "gltf": ("m", "y"), "usd": ("m", "y")}
 
 EPILOG = """\
@@ -177,9 +178,12 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
         raise LipcapError(f"{out}: is inside the sequence folder {seq_path}; write the export elsewhere")
     if seq.n_frames == 0 or seq.n_vertices == 0:
         raise LipcapError(f"{seq_path}: holds {seq.n_frames} frames of {seq.n_vertices} vertices; nothing to export")
+    where = "--fps" if fps else f"{seq_path / 'meta.json'}: fps"
     fps = float(fps or seq.fps)
-    if not (math.isfinite(fps) and fps > 0):
-        raise LipcapError(f"{seq_path / 'meta.json'}: fps {seq.fps!r} is not a positive number; give --fps")
+    if not (math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+        # beyond these, float32 key times overflow or stop increasing
+        raise LipcapError(f"{where} {fps!r} is not a frame rate from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}"
+                          + ("" if where == "--fps" else "; give --fps"))
     truth = np.asarray(seq.vertices, dtype=np.float32)
     bad = ~np.isfinite(truth).all(axis=(1, 2))
     if bad.any():
@@ -204,9 +208,9 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
         summary["max_error_mm"] = float(np.linalg.norm(ex.from_units(points, units, up) - truth, axis=-1).max())
         if fmt == "obj":
             with atomic_dir(out, artefact="obj sequence", overwrite=overwrite) as tmp:
-                ex.write_obj_sequence(tmp, points, faces, header=header)
+                written = ex.write_obj_sequence(tmp, points, faces, header=header)
                 save_json(tmp / "phones.json", phones)
-            files = sorted(p for p in out.iterdir() if p.suffix in (".obj", ".json"))
+            files = [out / p.name for p in written] + [out / "phones.json"]
         elif fmt == "pc2":
             files = [ex.write_pc2(out, points), ex.write_obj(out.with_suffix(".obj"), points[0], faces, header=header)]
         else:

@@ -373,7 +373,10 @@ def _glb_json(basis: MorphBasis, faces, fps: float, name: str, generator: str, e
         "meshes": [mesh],
     }
     if k and n:
-        times = add((np.arange(n) / fps).astype(np.float32), component=FLOAT, type_="SCALAR", minmax=True)
+        t = (np.arange(n) / fps).astype(np.float32)
+        if not (np.isfinite(t).all() and (np.diff(t) > 0).all()):
+            raise LipcapError(f"{n} frames at {fps:g} fps: float32 key times would not increase; choose another --fps")
+        times = add(t, component=FLOAT, type_="SCALAR", minmax=True)
         weights = add(basis.weights, component=FLOAT, type_="SCALAR")
         gltf["animations"] = [{
             "name": name,

@@ -390,3 +390,17 @@ def test_damaged_sequence_gives_result_or_lipcap_error(small_seq, name, cut, jun
             assert "\n" not in str(e)
         else:
             assert s["frames"] >= 1 and s["max_error_mm"] <= TOL_MM
+
+
+@pytest.mark.parametrize("fps, message", [("0.0001", "--fps 0.0001 is not a frame rate"), ("1e9", "--fps 1000000000.0 is not")])
+def test_frame_rate_out_of_range_is_refused(seq_path, tmp_path, capsys, fps, message):
+    rc, _, err = _run(["export", str(seq_path), "-o", str(tmp_path / "x.glb"), "--fps", fps], capsys)
+    assert rc == 2 and message in err and not list(tmp_path.iterdir())
+
+
+def test_frame_rate_from_meta_out_of_range_names_meta(tmp_path):
+    frames, faces = _smooth_motion(n=4)
+    seq = write_mesh_sequence(tmp_path / "s", frames, faces, GROUPS, fps=1e-9)
+    with pytest.raises(LipcapError, match=r"meta.json: fps 1e-09 is not a frame rate.*give --fps"):
+        export_sequence(seq, tmp_path / "x.glb")
+    assert export_sequence(seq, tmp_path / "x.glb", fps=25)["fps"] == 25
