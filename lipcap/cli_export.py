@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import tokenize
 from pathlib import Path
 
 from lipcap.errors import LipcapError
@@ -116,6 +117,25 @@ def _check_files(files, overwrite: bool) -> None:
             raise LipcapError(f"{f}: already exists; refusing to replace it (choose another name, or --overwrite)")
 
 
+#: What reading a damaged sequence can raise besides LipcapError (a header numpy cannot tokenise,
+#: a meta.json that is not an object, a value of the wrong type)
+_READ_ERRORS = (ValueError, TypeError, AttributeError, KeyError, IndexError, OverflowError, SyntaxError,
+                tokenize.TokenError)
+
+
+def _open_sequence(path: Path):
+    """The :class:`~lipcap.meshseq.MeshSequence` at ``path``; any damage is a one-line error naming it."""
+    from lipcap.meshseq import MeshSequence
+
+    try:
+        return MeshSequence(path)
+    except LipcapError:
+        raise
+    except _READ_ERRORS as e:
+        raise LipcapError(f"{path}: not a readable mesh sequence ({type(e).__name__}: {e}); "
+                          f"check its meta.json, sentences.json and .npy files") from None
+
+
 def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None = None, up: str | None = None,
                     fps: float | None = None, morph: str = "pca", max_targets: int = 256,
                     tolerance_mm: float = 0.01, overwrite: bool = False) -> dict:
@@ -162,7 +182,6 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
 
     from lipcap import export as ex
     from lipcap.atomic import atomic_dir, save_json
-    from lipcap.meshseq import MeshSequence
 
     out = Path(out)
     if fmt is not None and fmt not in FORMATS:
@@ -173,7 +192,7 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
         raise LipcapError("glTF 2.0 is metres with y up (its specification); --units and --up cannot change that")
     units, up = units or d_units, up or d_up
     seq_path = Path(seq_path)
-    seq = MeshSequence(seq_path)
+    seq = _open_sequence(seq_path)
     if out.resolve() == seq_path.resolve() or seq_path.resolve() in out.resolve().parents:
         raise LipcapError(f"{out}: is inside the sequence folder {seq_path}; write the export elsewhere")
     if seq.n_frames == 0 or seq.n_vertices == 0:

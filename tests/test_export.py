@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from lipcap import LipcapError
 from lipcap.cli import main
 from lipcap.cli_export import export_sequence
-from lipcap.export import from_units, pca_morph_basis, to_units
+from lipcap.export import from_units, pca_morph_basis, to_units, write_glb
 from lipcap.meshseq import MeshSequence, Sentence, write_mesh_sequence
 from lipcap.phones import Phone
 
@@ -232,6 +232,13 @@ def test_glb_passes_khronos_validator_with_zero_errors(seq_path, tmp_path, morph
     assert issues["numWarnings"] == 0, issues["messages"][:5]
 
 
+def test_glb_refuses_key_times_that_do_not_increase(tmp_path):
+    frames, faces = _smooth_motion(n=4)
+    with pytest.raises(LipcapError, match="key times would not increase"):
+        write_glb(tmp_path / "x.glb", pca_morph_basis(frames), faces, fps=1e300)  # key times 1e-300 s round to float32 zero
+    assert not list(tmp_path.iterdir())
+
+
 def test_glb_refuses_other_units_or_up_axis(seq_path, tmp_path):
     with pytest.raises(LipcapError, match="glTF 2.0 is metres with y up"):
         export_sequence(seq_path, tmp_path / "x.glb", units="cm")
@@ -266,16 +273,16 @@ def test_pca_basis_rebuilds_any_sequence_within_tolerance(n, v, rank, scale, see
 
 # -- USD ---------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("suffix", [".usda", ".usdc"])
-def test_usd_read_back_by_usd_core_matches_every_frame(seq_path, tmp_path, suffix):
+@pytest.mark.parametrize("suffix, units, up, metres", [(".usda", "cm", "y", 0.01), (".usdc", "mm", "z", 0.001)])
+def test_usd_read_back_by_usd_core_matches_every_frame(seq_path, tmp_path, suffix, units, up, metres):
     from pxr import Usd, UsdGeom
 
     truth, faces = _truth(seq_path)
     out = tmp_path / f"talker{suffix}"
-    export_sequence(seq_path, out, units="cm", fps=30)
+    export_sequence(seq_path, out, units=units, up=up, fps=30)
     stage = Usd.Stage.Open(str(out))
-    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.01)
-    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
+    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(metres)
+    assert UsdGeom.GetStageUpAxis(stage) == (UsdGeom.Tokens.y if up == "y" else UsdGeom.Tokens.z)
     assert stage.GetTimeCodesPerSecond() == 30 and stage.GetEndTimeCode() == len(truth) - 1
     mesh = next(UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh))
     np.testing.assert_array_equal(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3), faces)
@@ -283,7 +290,7 @@ def test_usd_read_back_by_usd_core_matches_every_frame(seq_path, tmp_path, suffi
     assert mesh.GetPointsAttr().GetNumTimeSamples() == len(truth)
     for i in range(len(truth)):
         pts = np.asarray(mesh.GetPointsAttr().Get(Usd.TimeCode(i)), dtype=np.float64)
-        assert _worst_mm(pts, truth[i], "cm", "y") <= TOL_MM, i
+        assert _worst_mm(pts, truth[i], units, up) <= TOL_MM, i
 
 
 # -- phones side-car and command line ------------------------------------------------------------
@@ -388,8 +395,8 @@ def test_damaged_sequence_gives_result_or_lipcap_error(small_seq, name, cut, jun
             s = export_sequence(seq, Path(d) / fmt)
         except LipcapError as e:
             assert "\n" not in str(e)
-        else:
-            assert s["frames"] >= 1 and s["max_error_mm"] <= TOL_MM
+        else:  # damaged coordinates may be far from the origin, where float32 itself is coarser than 0.01 mm
+            assert s["frames"] == 8 and np.isfinite(s["max_error_mm"]) and Path(s["output"]).is_file()
 
 
 @pytest.mark.parametrize("fps, message", [("0.0001", "--fps 0.0001 is not a frame rate"), ("1e9", "--fps 1000000000.0 is not")])
@@ -404,3 +411,27 @@ def test_frame_rate_from_meta_out_of_range_names_meta(tmp_path):
     with pytest.raises(LipcapError, match=r"meta.json: fps 1e-09 is not a frame rate.*give --fps"):
         export_sequence(seq, tmp_path / "x.glb")
     assert export_sequence(seq, tmp_path / "x.glb", fps=25)["fps"] == 25
+
+
+def _npy_header_damage(raw):
+    return raw[:40] + b"(" + raw[41:]  # an unclosed bracket in the header numpy tokenises
+
+
+@pytest.mark.parametrize("name, damage", [
+    ("meta.json", lambda raw: b"1"),
+    ("meta.json", lambda raw: b"[]"),
+    ("meta.json", lambda raw: raw.replace(b'"fps": 60.0', b'"fps": "fast"')),
+    ("meta.json", lambda raw: raw.replace(b'"fps": 60.0', b'"fps": null')),
+    ("vertices.npy", _npy_header_damage),
+    ("frame_sentence.npy", _npy_header_damage),
+], ids=["meta-int", "meta-list", "fps-text", "fps-null", "vertices-header", "frame-sentence-header"])
+def test_damaged_sequence_file_is_a_one_line_error_naming_the_sequence(small_seq, tmp_path, name, damage):
+    seq = tmp_path / "seq"
+    shutil.copytree(small_seq, seq)
+    raw = (seq / name).read_bytes()
+    (seq / name).write_bytes(damage(raw))
+    assert (seq / name).read_bytes() != raw
+    with pytest.raises(LipcapError, match=str(seq)) as e:
+        export_sequence(seq, tmp_path / "x.glb")
+    assert "\n" not in str(e.value)
+    assert not (tmp_path / "x.glb").exists()
