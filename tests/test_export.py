@@ -414,7 +414,8 @@ def test_frame_rate_from_meta_out_of_range_names_meta(tmp_path):
 
 
 def _npy_header_damage(raw):
-    return raw[:40] + b"(" + raw[41:]  # an unclosed bracket in the header numpy tokenises
+    at = raw.index(b"\n") - 1  # the header's last padding space becomes an unclosed bracket, which numpy tokenises
+    return raw[:at] + b"(" + raw[at + 1:]
 
 
 @pytest.mark.parametrize("name, damage", [
