@@ -226,7 +226,7 @@ def pca_morph_basis(vertices_mm, units: str = "m", up: str = "y", *, tol_mm: flo
 def frame_morph_basis(vertices_mm, units: str = "m", up: str = "y") -> MorphBasis:
     """One morph target per frame (its offset from the mean), switched on by STEP weights.
 
-    The fallback for clips where a compact basis is not wanted: exact to
+    The alternative for clips where a compact basis is not wanted: exact to
     float32, but ``N`` targets and ``N x N`` weights.
     """
     truth = np.asarray(vertices_mm, dtype=np.float64)
