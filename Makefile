@@ -21,6 +21,9 @@ $(STAMP): pyproject.toml
 	@ldconfig -p | grep -q 'libEGL.so.1 ' || { \
 	  echo "installing Mesa's EGL for offscreen rendering"; \
 	  (apt-get update -qq && apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri) >/dev/null 2>&1 || echo "Mesa EGL not installed: rendering tests will be skipped"; }
+	@command -v espeak-ng >/dev/null || { \
+	  echo "installing espeak-ng (text to speech and phonemes for words outside the lexicon)"; \
+	  (apt-get update -qq && apt-get install -y -qq espeak-ng) >/dev/null 2>&1 || echo "espeak-ng not installed: --speak and the pronunciation fallback will be unavailable"; }
 	@if command -v node >/dev/null && command -v npm >/dev/null; then \
 	  test -d $(VENV)/node/node_modules/gltf-validator || { \
 	    echo "installing the Khronos glTF validator (npm gltf-validator) into $(VENV)/node"; \
