@@ -239,7 +239,10 @@ def unproven_entry(folder, artefact: str | None = None) -> str | None:
 
     An entry is proven when the folder's manifest lists it, with the same
     size for a file, and (when ``artefact`` is given) the manifest is of
-    that kind of artefact. An empty folder proves nothing and needs nothing.
+    that kind of artefact. A sub-folder that is itself a lipcap artefact,
+    proven by its own manifest (a report written into a model folder), is
+    proven with everything in it. An empty folder proves nothing and needs
+    nothing.
     """
     folder = Path(folder)
     files, dirs, links = _tree(folder)
@@ -252,6 +255,18 @@ def unproven_entry(folder, artefact: str | None = None) -> str | None:
         return next(iter(sorted(files)), None) or (dirs[0] if dirs else None)
     if artefact is not None and m["artefact"] != artefact:
         return MANIFEST
+    # an artefact lipcap wrote inside this one (a model's report, say) is proven by its own manifest
+    nested = []
+    for d in dirs:
+        if d in m["dirs"] or any(d.startswith(n + "/") for n in nested) or read_manifest(folder / d) is None:
+            continue
+        sub = unproven_entry(folder / d)
+        if sub is not None:
+            return f"{d}/{sub}"
+        nested.append(d)
+    inside = lambda rel: any(rel == n or rel.startswith(n + "/") for n in nested)  # noqa: E731
+    files = {k: v for k, v in files.items() if not inside(k)}
+    dirs = [d for d in dirs if not inside(d)]
     for rel, size in sorted(files.items()):
         if m["files"].get(rel) != size:
             return rel

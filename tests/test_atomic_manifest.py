@@ -233,3 +233,18 @@ def test_only_a_proven_artefact_is_removed(tmp_path):
     (seq / "mine.txt").unlink()
     assert remove_artefact(seq, "mesh sequence") and not seq.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_artefact_inside_another_is_proven_by_its_own_manifest(tmp_path):
+    model = tmp_path / "model"
+    with atomic_dir(model, artefact="manifold model") as tmp:
+        (tmp / "model.json").write_text("{}")
+    write_mesh_sequence(model / "report", V, FACES, {})  # lipcap's own, inside the model
+    check_replaceable(model, "manifold model")
+    (model / "report" / "notes.txt").write_text("mine")  # unless the user added to it
+    with pytest.raises(LipcapError, match="notes.txt"):
+        check_replaceable(model, "manifold model")
+    (model / "report" / "notes.txt").unlink()
+    with atomic_dir(model, artefact="manifold model") as tmp:
+        (tmp / "model.json").write_text('{"v": 2}')
+    assert (model / "model.json").read_text() == '{"v": 2}' and not (model / "report").exists()
