@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from fuzzing import examples  # noqa: E402
 
 from lipcap.atomic import MANIFEST, atomic_dir, check_replaceable, make_temp_dir, replace_dir, sweep_stale_temps
 from lipcap.cli import main
@@ -184,7 +185,7 @@ _names = st.sampled_from(["a.txt", ".hidden", "meta.json", "model.json", "faces.
                           "phones/s0.phn", MANIFEST, "deep/er/x.bin"])
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(user=st.dictionaries(_names, st.binary(max_size=40), max_size=5),
        lipcap_first=st.booleans(), overwrite=st.booleans(), empty_dirs=st.lists(st.sampled_from(["e", "sub/e"]), max_size=2))
 def test_no_user_file_is_ever_lost(tmp_path_factory, user, lipcap_first, overwrite, empty_dirs):

@@ -2,6 +2,7 @@
 
 import pytest
 from hypothesis import given, settings, strategies as st
+from fuzzing import examples  # noqa: E402
 
 from lipcap.board import CHARUCO_FORM, CHESSBOARD_FORM, BoardSpec, parse_board
 from lipcap.errors import LipcapError
@@ -107,7 +108,7 @@ def _mutated(draw):
 _TRIED = {"specs": 0, "parsed": 0, "errors": 0}  # counts of the property test, read by whoever runs it by hand
 
 
-@settings(max_examples=1500, deadline=None)
+@settings(max_examples=examples(1500), deadline=None)
 @given(st.one_of(st.text(max_size=60), _mutated()))
 def test_any_string_gives_a_board_or_a_one_line_lipcap_error(spec):
     _TRIED["specs"] += 1

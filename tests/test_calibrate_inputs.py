@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
+from fuzzing import examples  # noqa: E402
 
 import capture.detect as detect
 from capture.detect import detect_session, find_camera_images
@@ -330,7 +331,7 @@ def test_any_damaged_cache_entry_is_a_miss_or_a_valid_detection(session, tmp_pat
         fields = dict(z)
     assert detect._cache_load(cache, img, CAM, CHARUCO, board) is not None
 
-    @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
     @given(_damaged(fields))
     def check(damage):
         how, what = damage

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from fuzzing import examples  # noqa: E402
 
 from lipcap import LipcapError
 from lipcap.cli import main
@@ -258,7 +259,7 @@ def test_pca_basis_reaches_the_tolerance_with_noisy_frames():
         pca_morph_basis(frames, "m", "y", max_targets=4)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(n=st.integers(1, 12), v=st.integers(1, 9), rank=st.integers(0, 4), scale=st.floats(1e-3, 1e3),
        seed=st.integers(0, 2**32 - 1), up=st.sampled_from(["y", "z"]))
 def test_pca_basis_rebuilds_any_sequence_within_tolerance(n, v, rank, scale, seed, up):
@@ -379,7 +380,7 @@ def small_seq(tmp_path_factory):
     return write_mesh_sequence(path, frames, faces, GROUPS, sentences=[Sentence("s1", 0, 8, "mum", PHONES_S1)])
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(name=st.sampled_from(SEQ_FILES), cut=st.floats(0, 1), junk=st.binary(max_size=24),
        how=st.sampled_from(["truncate", "overwrite", "replace"]), fmt=st.sampled_from(["x.glb", "x.pc2", "x.usda"]))
 def test_damaged_sequence_gives_result_or_lipcap_error(small_seq, name, cut, junk, how, fmt):

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
+from fuzzing import examples  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -143,7 +144,7 @@ def _phn_near_valid(draw):
 _phn_files = st.one_of(_phn_lines, _phn_near_valid())
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.one_of(_phn_files.map(lambda s: s.encode("utf-8", "surrogatepass")), st.binary(max_size=200)))
 def test_phn_reader_gives_phones_or_a_lipcap_error(tmp_path, data):
     p = tmp_path / "f.phn"
@@ -245,7 +246,7 @@ def _mutated_textgrid(draw):
     return "\n".join(lines)
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(_mutated_textgrid())
 def test_textgrid_reader_gives_phones_or_a_lipcap_error(tmp_path, text):
     p = tmp_path / "f.TextGrid"
@@ -309,7 +310,7 @@ _pieces = st.one_of(st.sampled_from(["a", "bit", "boat", "the", "map", "call", "
 _text = st.one_of(_chars, st.lists(_pieces, max_size=12).map(" ".join), st.lists(_pieces, max_size=12).map("".join))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(_text)
 def test_text_front_end_gives_phones_or_a_lipcap_error(text):
     try:

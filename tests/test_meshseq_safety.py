@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
+from fuzzing import examples  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from corruption import corrupt_json, corrupt_npy, json_corruptions, npy_corruptions  # noqa: E402
@@ -152,7 +153,7 @@ def _file_corruption(files):
                      *([st.tuples(st.just("phn"), st.sampled_from(phn), phn_text)] if phn else []))
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(_file_corruption(SEQ_FILES), min_size=1, max_size=2))
 def test_any_corrupt_mesh_sequence_reads_or_gives_a_lipcap_error(folders, corruptions):
     with tempfile.TemporaryDirectory() as tmp:
@@ -218,7 +219,7 @@ TEMPLATE_FILES = ["markers.json", "mesh/meta.json", "mesh/sentences.json", "mesh
                   "mesh/frame_sentence.npy", "mesh/frame_time.npy"]
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(100), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(_file_corruption(TEMPLATE_FILES), min_size=1, max_size=2))
 def test_any_corrupt_template_reads_or_gives_a_lipcap_error(folders, corruptions):
     with tempfile.TemporaryDirectory() as tmp:

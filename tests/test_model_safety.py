@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
+from fuzzing import examples  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from corruption import corrupt_json, corrupt_npy, json_corruptions, npy_corruptions  # noqa: E402
@@ -159,7 +160,7 @@ def _exercise(path):
     summarise(m)
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(120), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.one_of(st.tuples(st.just("npy"), st.sampled_from(sorted(ARRAYS)), npy_corruptions),
                           st.tuples(st.just("json"), st.just("model.json"), json_corruptions)), min_size=1, max_size=2))
 def test_any_corrupt_model_folder_loads_or_gives_a_lipcap_error(model, corruptions):

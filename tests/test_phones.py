@@ -1,5 +1,6 @@
 import pytest
 from hypothesis import given, settings, strategies as st
+from fuzzing import examples  # noqa: E402
 
 from lipcap import LipcapError
 from lipcap.phones import (FOLD_39, PHONES, Phone, fold39, normalise_phone, read_labels, read_phn,
@@ -18,7 +19,7 @@ def test_phone_set_and_folding():
 labels = st.lists(st.tuples(st.integers(80, 4000), st.sampled_from(PHONES)), min_size=1, max_size=30)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(labels)
 def test_phn_and_textgrid_round_trip(tmp_path_factory, items):
     d = tmp_path_factory.mktemp("ph")

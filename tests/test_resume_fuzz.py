@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from fuzzing import examples  # noqa: E402
 
 from capture.reconstruct import _frame_state
 from lipcap.errors import LipcapError
@@ -21,7 +22,7 @@ from lipcap.ply import read_ply_mesh
 from lipcap.resume import parse_frames
 from registration.take import _frames_with_surfaces, _work_state
 
-FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=examples(200), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 def _mesh():

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
+from fuzzing import examples  # noqa: E402
 
 import rigfuzz
 from lipcap import LipcapError
@@ -384,13 +385,13 @@ def _bases():
 
 
 def test_mutated_rig_files_give_a_rig_or_a_lipcap_error(tmp_path):
-    inputs = _collect(_mutated(), 500)
+    inputs = _collect(_mutated(), examples(500))
     outcomes = _assert_read_safely(inputs, tmp_path)
     assert len(outcomes) == len(inputs) and {"rig", "error"} <= set(outcomes)
 
 
 def test_random_yaml_text_gives_a_rig_or_a_lipcap_error(tmp_path):
-    inputs = _collect(_random_text(), 500)
+    inputs = _collect(_random_text(), examples(500))
     outcomes = _assert_read_safely(inputs, tmp_path)
     assert len(outcomes) == len(inputs) and {"rig", "error"} <= set(outcomes)
 
