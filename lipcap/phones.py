@@ -5,6 +5,13 @@ the CMU Pronouncing Dictionary, written in lower case), with the usual
 folding to 39 classes (Lee and Hon, 1989). Every stage uses it: a symbol
 outside it is an error that names the file and line where it was found.
 
+Labels are read as TIMIT symbols, ARPAbet with stress digits (``AH0``, the
+Montreal Forced Aligner's ``english_us_arpa``) or IPA (its ``english_mfa``,
+through the table of :mod:`lipcap.ipa`). ``sil``, ``sp`` and empty labels
+are silence (``pau``); MFA's spoken noise ``spn`` (a word it could not
+align phone by phone) is the unknown segment :data:`UNKNOWN`, which carries
+no target: synthesis bridges it from its neighbours.
+
 Phone labels are held as a list of :class:`Phone` (start and end in seconds).
 TIMIT ``.phn`` files count samples at 16 kHz.
 """
@@ -17,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lipcap.errors import LipcapError
+from lipcap.ipa import ipa_phone, is_ipa_phone
 
 __all__ = [
     "Phone",
@@ -24,6 +32,7 @@ __all__ = [
     "VOWELS",
     "CONSONANTS",
     "SILENCES",
+    "UNKNOWN",
     "BILABIALS",
     "LABIODENTALS",
     "ROUNDED",
@@ -38,6 +47,7 @@ __all__ = [
     "read_textgrid",
     "write_textgrid",
     "read_labels",
+    "unknown_phone_message",
     "format_phn",
 ]
 
@@ -69,6 +79,17 @@ CONSONANTS = STOPS + CLOSURES + AFFRICATES + FRICATIVES + NASALS + SEMIVOWELS
 #: The 61 TIMIT symbols.
 PHONES = VOWELS + CONSONANTS + SILENCES
 PHONE_SET = frozenset(PHONES)
+
+#: An unknown segment (MFA's spoken noise, ``spn``): speech of no known phone. It is kept in
+#: the labels (their times stay whole) but outside the 61 symbols: no target, duration or
+#: training instance is made of it.
+UNKNOWN = "spn"
+#: The labels an utterance may hold: the 61 symbols and :data:`UNKNOWN`.
+LABEL_SET = PHONE_SET | {UNKNOWN}
+
+#: Tier names (after an MFA speaker prefix ``spk1 - ``) that hold phones, and that hold words.
+PHONE_TIER_NAMES = ("phones", "phone", "phn", "phonemes")
+WORD_TIER_NAMES = ("words", "word", "wrd", "orthography")
 
 BILABIALS = ("p", "b", "m", "em", "pcl", "bcl")
 LABIODENTALS = ("f", "v")
@@ -102,9 +123,12 @@ class Phone:
 
 
 def normalise_phone(symbol: str) -> str | None:
-    """Map a symbol (TIMIT, or ARPAbet with stress digits) to the phone set.
+    """Map a label (TIMIT, ARPAbet with stress digits, or IPA) to the phone set.
 
-    Returns ``None`` when the symbol is not a phone of the set.
+    ``sil``, ``sp`` and an empty label are silence (``pau``); ``spn`` is
+    :data:`UNKNOWN`; IPA goes through :func:`lipcap.ipa.ipa_phone`.
+
+    Returns ``None`` when the symbol is none of these.
     """
     s = symbol.strip()
     if s.lower() in PHONE_SET:
@@ -114,7 +138,26 @@ def normalise_phone(symbol: str) -> str | None:
         return m.group(1).lower()
     if s.lower() in ("sil", "sp", ""):
         return "pau"
+    if s.lower() == UNKNOWN:
+        return UNKNOWN
+    if is_ipa_phone(s):
+        return ipa_phone(s)
     return None
+
+
+def unknown_phone_message(symbol: str) -> str:
+    """What is wrong with a label :func:`normalise_phone` does not read, one line.
+
+    An ASCII label is an unknown phone; one with other characters is taken
+    for IPA, and the message names the symbol the IPA table lacks.
+    """
+    if symbol.isascii():
+        return f"unknown phone {symbol[:20]!r}"
+    try:
+        ipa_phone(symbol)
+    except LipcapError as e:
+        return str(e)
+    return f"unknown phone {symbol[:20]!r}"  # pragma: no cover - normalise_phone read it
 
 
 def fold39(label: str) -> str | None:
@@ -148,7 +191,7 @@ def check_phones(phones, source: str = "labels") -> list[Phone]:
         raise LipcapError(f"{source}: empty utterance (no phones)")
     prev_end = None
     for i, p in enumerate(phones):
-        if p.label not in PHONE_SET:
+        if p.label not in LABEL_SET:
             raise LipcapError(f"{source}: phone {i + 1}: unknown phone {p.label!r}")
         if not (math.isfinite(p.start) and math.isfinite(p.end)):
             raise LipcapError(f"{source}: phone {i + 1} ({p.label}): times {p.start!r}-{p.end!r} s are not finite numbers")
@@ -227,7 +270,7 @@ def read_phn(path) -> list[Phone]:
             raise LipcapError(f"{path}:{n}: negative sample number in {_shown(line)}; times count samples from 0")
         label = normalise_phone(parts[2])
         if label is None:
-            raise LipcapError(f"{path}:{n}: unknown phone {parts[2][:20]!r}")
+            raise LipcapError(f"{path}:{n}: {unknown_phone_message(parts[2])}")
         if b <= a:
             raise LipcapError(f"{path}:{n}: end sample {b} is not after start sample {a}")
         if prev_end is not None and a < prev_end:
@@ -267,8 +310,10 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
     ----------
     path : path-like
     tier : str, optional
-        Tier name; by default a tier named ``phones``/``phone``/``phn`` if
-        there is one, else the first interval tier.
+        Tier name. By default the tier named ``phones`` (or ``phone``,
+        ``phn``, ``phonemes``), with or without a Montreal Forced Aligner
+        speaker prefix (``spk1 - phones``); without one, the first interval
+        tier that is not a words tier (``words``, ``spk1 - words``, ...).
 
     Returns
     -------
@@ -278,15 +323,18 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
     ------
     LipcapError
         Naming the file for a missing, oversized or malformed (truncated,
-        unparsable) TextGrid, a missing tier, and naming the file and the
-        line or interval for a negative time, an unknown phone, or
-        overlapping, unordered or over-long intervals.
+        unparsable) TextGrid, a missing tier, a file with only words tiers,
+        several speakers' phone tiers and no ``tier`` (the message lists
+        them), and naming the file and the interval for a negative time, an
+        unknown phone or IPA symbol, or overlapping, unordered or over-long
+        intervals.
 
     Notes
     -----
-    Empty intervals are silence and become ``pau``. praatio reads the file;
-    its reports (to standard output) are silenced and its exceptions become
-    the one-line error.
+    Labels are read by :func:`normalise_phone`: empty intervals, ``sil`` and
+    ``sp`` are silence (``pau``), ``spn`` the unknown segment
+    :data:`UNKNOWN`. praatio reads the file; its reports (to standard
+    output) are silenced and its exceptions become the one-line error.
     """
     from praatio import textgrid as ptg
 
@@ -301,13 +349,11 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
         raise LipcapError(f"{path}: malformed TextGrid ({_praatio_reason(e)})") from None
     names = list(tg.tierNames)
     interval_tiers = [n for n in names if tg.getTier(n).entryType.__name__ == "Interval"]
+    listed = ", ".join(_shown(n, 40) for n in names) or "none"
     if tier is None:
-        preferred = [n for n in interval_tiers if n.lower() in ("phones", "phone", "phn", "phonemes")]
-        if not (preferred or interval_tiers):
-            raise LipcapError(f"{path}: no interval tier with phones (tiers: {', '.join(map(repr, names)) or 'none'})")
-        tier = (preferred or interval_tiers)[0]
+        tier = _phone_tier(path, interval_tiers, listed)
     elif tier not in interval_tiers:
-        raise LipcapError(f"{path}: no interval tier named {tier!r} (tiers: {', '.join(map(repr, names)) or 'none'})")
+        raise LipcapError(f"{path}: no interval tier named {_shown(tier, 40)} (tiers: {listed})")
     phones = []
     for k, (a, b, label) in enumerate(tg.getTier(tier).entries, 1):
         a, b = float(a), float(b)
@@ -318,9 +364,34 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
             raise LipcapError(f"{where}: negative start time")
         sym = normalise_phone(label)
         if sym is None:
-            raise LipcapError(f"{where}: unknown phone {label[:20]!r}")
+            hint = ""
+            if _tier_kind(tier) in WORD_TIER_NAMES:
+                hint = " (a words tier: choose the phones tier with --tier)"
+            raise LipcapError(f"{where}: {unknown_phone_message(label)}{hint}")
         phones.append(Phone(a, b, sym))
     return check_phones(phones, f"{path}: tier {tier!r}")
+
+
+def _tier_kind(name: str) -> str:
+    """A tier's name without an MFA speaker prefix (``spk1 - phones`` -> ``phones``), lower case."""
+    return name.rsplit(" - ", 1)[-1].strip().lower()
+
+
+def _phone_tier(path: Path, interval_tiers: list[str], listed: str) -> str:
+    """The phones tier of a TextGrid read without a tier name (see :func:`read_textgrid`)."""
+    named = [n for n in interval_tiers if _tier_kind(n) in PHONE_TIER_NAMES]
+    if len(named) == 1:
+        return named[0]
+    if len(named) > 1:
+        shown = ", ".join(_shown(n, 40) for n in named[:8]) + (f" and {len(named) - 8} more" if len(named) > 8 else "")
+        raise LipcapError(f"{path}: {len(named)} phone tiers ({shown}), one per speaker; choose one with --tier NAME")
+    others = [n for n in interval_tiers if _tier_kind(n) not in WORD_TIER_NAMES]
+    if others:
+        return others[0]
+    if interval_tiers:
+        raise LipcapError(f"{path}: no phones tier, only words (tiers: {listed}); align with phones "
+                          "(MFA writes a 'phones' tier) or choose a tier of phones with --tier NAME")
+    raise LipcapError(f"{path}: no interval tier with phones (tiers: {listed})")
 
 
 # A numeric line of either TextGrid format (``xmin = -0.1`` long, ``-0.1`` short) with a minus sign.
@@ -365,9 +436,14 @@ def write_textgrid(path, phones, tier: str = "phones") -> None:
         tg.save(str(tmp), format="long_textgrid", includeBlankSpaces=True)
 
 
-def read_labels(path) -> list[Phone]:
-    """Read phone labels by extension: ``.phn`` (TIMIT) or ``.TextGrid`` (Praat)."""
+def read_labels(path, tier: str | None = None) -> list[Phone]:
+    """Read phone labels by extension: ``.phn`` (TIMIT) or ``.TextGrid`` (Praat).
+
+    ``tier`` names the TextGrid tier (:func:`read_textgrid`); a ``.phn`` has none.
+    """
     path = Path(path)
     if path.suffix.lower() == ".textgrid":
-        return read_textgrid(path)
+        return read_textgrid(path, tier)
+    if tier is not None:
+        raise LipcapError(f"{path}: a tier ({tier!r}) is chosen only in a TextGrid; a .phn file has one list of phones")
     return read_phn(path)

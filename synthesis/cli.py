@@ -35,7 +35,8 @@ def register(sub) -> None:
                    help="a manifold model folder, or 'evaluate' followed by a model and a held-out mesh sequence")
     g = p.add_argument_group("synthesis (lipcap synth MODEL ...)")
     g.add_argument("--phn", help="TIMIT .phn phone labels")
-    g.add_argument("--textgrid", help="Praat TextGrid with a phone tier")
+    g.add_argument("--textgrid", help="Praat TextGrid with a phone tier (e.g. from the Montreal Forced Aligner)")
+    g.add_argument("--tier", metavar="NAME", help="the TextGrid tier to read, e.g. 'spk2 - phones' (default: the phones tier)")
     g.add_argument("--text", help="plain text (lexicon + duration model)")
     g.add_argument("--rate", type=float, default=1.0, help="speaking rate for --text, 0.25 to 4 (default 1)")
     g.add_argument("-o", "--out", help="output mesh-sequence folder")
@@ -86,7 +87,8 @@ def _synth(args, model_path) -> int:
         raise LipcapError("lipcap synth needs -o OUT (the output mesh-sequence folder)")
     check_replaceable(args.out, ARTEFACT, overwrite=args.overwrite)  # before the work, not after it
     check_rate(args.rate, "--rate")
-    phones, source, text = read_utterance(phn=args.phn, textgrid=args.textgrid, text=args.text, rate=args.rate)
+    phones, source, text = read_utterance(phn=args.phn, textgrid=args.textgrid, text=args.text, rate=args.rate,
+                                          tier=args.tier)
     if args.text is not None:
         _, readings = normalise_text(args.text)
         if readings:  # stated, so that a reading the user did not mean is seen

@@ -5,6 +5,11 @@ Plain text goes through a pronouncing lexicon (words -> phones,
 duration model (``lipcap.durations.phone_durations``) that times the phones.
 A leading and a trailing silence (``h#``) are added when the labels have
 none, so that the lips start and end at rest.
+
+TextGrids from the Montreal Forced Aligner are read as
+:func:`lipcap.phones.read_textgrid` describes: the phones tier found by
+name (``tier`` chooses one of several speakers'), ARPAbet or IPA labels,
+``spn`` kept as an unknown segment that synthesis bridges.
 """
 
 from __future__ import annotations
@@ -70,8 +75,17 @@ def phones_from_text(text: str, *, rate: float = 1.0, seed: int | None = 0):
     return check_phones(pad_silence(phones), "--text")
 
 
-def read_utterance(*, phn=None, textgrid=None, text=None, rate: float = 1.0):
+def read_utterance(*, phn=None, textgrid=None, text=None, rate: float = 1.0, tier: str | None = None):
     """Phones of one utterance from exactly one of the three inputs.
+
+    Parameters
+    ----------
+    phn, textgrid, text
+        Exactly one: a TIMIT ``.phn`` path, a Praat TextGrid path, or text.
+    rate : float
+        Speaking rate of ``text``.
+    tier : str, optional
+        The TextGrid tier to read (``--tier``); only with ``textgrid``.
 
     Returns
     -------
@@ -83,9 +97,11 @@ def read_utterance(*, phn=None, textgrid=None, text=None, rate: float = 1.0):
     given = [x is not None for x in (phn, textgrid, text)]
     if sum(given) != 1:
         raise LipcapError("give exactly one of --phn, --textgrid or --text")
+    if tier is not None and textgrid is None:
+        raise LipcapError(f"--tier {tier!r} chooses a tier of a --textgrid; --phn and --text have none")
     if phn is not None:
         return check_phones(read_phn(phn), str(phn)), str(phn), ""
     if textgrid is not None:
-        return read_textgrid(textgrid), str(textgrid), ""
+        return read_textgrid(textgrid, tier), str(textgrid), ""
     return phones_from_text(text, rate=rate), "text", text
 

@@ -19,7 +19,7 @@ from collections import defaultdict
 import numpy as np
 
 from lipcap.errors import LipcapError
-from lipcap.phones import BILABIALS, LABIODENTALS, ROUNDED, SILENCES, VOWELS, check_phones, fold39
+from lipcap.phones import BILABIALS, LABIODENTALS, ROUNDED, SILENCES, UNKNOWN, VOWELS, check_phones, fold39
 from synthesis.synth import Targets
 
 __all__ = ["midpoint_frames", "midpoint_targets", "PhoneTargetModel", "context_class"]
@@ -31,7 +31,9 @@ def midpoint_frames(phones, n_frames: int, fps: float = 60.0, *, skip_silence: b
     """Frames of the phone mid-points and the index of the phone of each.
 
     Mid-points are rounded to the nearest frame and clipped to the utterance;
-    when two phones fall on one frame the first is kept.
+    when two phones fall on one frame the first is kept. Unknown segments
+    (:data:`lipcap.phones.UNKNOWN`, MFA's ``spn``) have none: the motion
+    across them is the path between their neighbours' targets.
 
     Returns
     -------
@@ -40,7 +42,7 @@ def midpoint_frames(phones, n_frames: int, fps: float = 60.0, *, skip_silence: b
     """
     frames, which = [], []
     for i, p in enumerate(phones):
-        if skip_silence and p.label in SILENCES:
+        if p.label == UNKNOWN or (skip_silence and p.label in SILENCES):
             continue
         f = int(np.clip(round(p.mid * fps), 0, n_frames - 1))
         if frames and f <= frames[-1]:
@@ -72,6 +74,8 @@ def midpoint_targets(space, Y, phones, *, fps: float | None = None) -> Targets:
     if n == 0:
         raise LipcapError("utterance has no frames")
     frames, which = midpoint_frames(phones, n, fps or space.fps)
+    if not frames.size:
+        raise LipcapError(f"utterance labels: no phone to aim at: all {len(phones)} segments are unknown ({UNKNOWN})")
     states = space.assign_states(Y[frames])
     return Targets(frames=frames, states=states, labels=[phones[i].label for i in which], n_frames=n)
 
@@ -339,6 +343,8 @@ class PhoneTargetModel:
         fps = fps or self.space_.fps
         n = int(n_frames) if n_frames is not None else max(1, int(round(phones[-1].end * fps)))
         frames, which = midpoint_frames(phones, n, fps)
+        if not frames.size:
+            raise LipcapError(f"utterance labels: no phone to aim at: all {len(phones)} segments are unknown ({UNKNOWN})")
         states = []
         for j, i in enumerate(which):
             allowed = None
