@@ -58,7 +58,7 @@ m̩          em       syllabic m, "bottom"
 n̩          en       syllabic n, "button"
 ŋ̍          eng      syllabic ng (``ŋ̩`` too)
 l̩          el       syllabic l, "bottle" (``ɫ̩`` too)
-ɹ̩          er       syllabic r
+ɹ̩          er       syllabic r (``r̩``, ``ɻ̩`` too)
 l          l        lip
 ɫ          l        dark l, "full"
 ʎ          l        MFA's /l/ before /j/
@@ -135,6 +135,9 @@ IPA_TABLE: dict[str, str] = {
     "ʊ": "uh", "u": "uw", "uː": "uw", "ʉ": "uw", "ʉː": "uw",
     "aɪ": "ay", "aj": "ay", "aʊ": "aw", "aw": "aw", "ɔɪ": "oy", "ɔj": "oy",
 }
+
+# keyed in NFD, as labels are looked up: "ç" is c + combining cedilla there
+IPA_TABLE = {unicodedata.normalize("NFD", k): v for k, v in IPA_TABLE.items()}
 
 # Spellings read as the table's: ASCII g, the affricate ligatures, the syllabic mark above.
 _SPELLINGS = {"g": "ɡ", "ʧ": "tʃ", "ʤ": "dʒ", "\u030d": _SYL}
