@@ -225,7 +225,7 @@ _IPA_CHARS = sorted(set("".join(IPA_TABLE)) | set("ʰʷʲːˑˈˌ.\u0361\u0303\u
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.text(alphabet=st.sampled_from(_IPA_CHARS) | st.characters(blacklist_categories=("Cs",)), max_size=12))
+@given(st.text(alphabet=st.sampled_from(_IPA_CHARS), max_size=12) | st.text(max_size=8))
 def test_ipa_strings_give_phones_or_a_lipcap_error(text):
     try:
         out = ipa_to_phones(text)
@@ -237,8 +237,9 @@ def test_ipa_strings_give_phones_or_a_lipcap_error(text):
     assert got is None or got in LABEL_SET
 
 
-_LABELS = st.sampled_from(["", "sil", "sp", "spn", "AH0", "IY1", "ER2", "HELLO", "tʃ", "aj", "cʰ", "ɑː", "ʘ",
-                           "ɑ˞", "b", "h#", "xx", "<unk>"]) | st.text(max_size=4)
+_KNOWN_LABELS = st.sampled_from(["", "sil", "sp", "spn", "AH0", "IY1", "ER2", "tʃ", "aj", "cʰ", "ɑː", "b", "h#", "n̩"])
+_LABELS = st.one_of(_KNOWN_LABELS, _KNOWN_LABELS, _KNOWN_LABELS, st.sampled_from(["HELLO", "ʘ", "ɑ˞", "xx", "<unk>"]),
+                    st.text(max_size=4))
 _NAMES = st.one_of(
     st.sampled_from(["phones", "words", "phone", "spk1 - phones", "spk2 - phones", "spk1 - words", "Phones", " - "]),
     st.tuples(st.text(max_size=6), st.sampled_from(["phones", "words", "x"])).map(" - ".join),
@@ -256,7 +257,7 @@ def _textgrids(draw):
                 entries.append((round(t, 3), round(t + dur / 100, 3), lab))
             t += dur / 100
         tiers[draw(_NAMES)] = entries
-    return tiers, draw(st.none() | _NAMES)
+    return tiers, draw(st.none() | st.sampled_from(sorted(tiers)) | _NAMES)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
