@@ -142,7 +142,7 @@ def test_ipa_transcriptions_of_real_words(ipa, expected):
     ("ɐ", "ah"), ("ɒ", "aa"), ("ɑː", "aa"), ("a", "ae"), ("aː", "aa"), ("iː", "iy"), ("ʉː", "uw"),
     ("d̪", "dh"), ("t̪", "th"), ("ɲ", "n"), ("ʎ", "l"), ("ç", "hh"), ("ɹ", "r"), ("j", "y"),
     ("ə", "ah"), ("ɚ", "er"), ("ɜː", "er"), ("tʃ", "ch"), ("dʒ", "jh"), ("ʧ", "ch"),
-    ("t͡ʃ", "ch"), ("d͜ʒ", "jh"), ("oː", "ow"), ("eː", "ey"), ("ãː", "aa"),  # tie bars; length and nasality read past
+    ("t͡ʃ", "ch"), ("d͜ʒ", "jh"), ("oː", "ow"), ("eː", "ey"), ("ãː", "aa"), ("n̩ː", "en"),  # tie bars; length and nasality read past, syllabic kept
 ])
 def test_mfa_ipa_interval_labels(label, expected):
     assert ipa_phone(label) == expected
