@@ -19,7 +19,7 @@ from lipcap.cli import main  # noqa: E402
 from lipcap.errors import LipcapError  # noqa: E402
 from lipcap.ipa import IPA_TABLE, ipa_phone, ipa_to_phones  # noqa: E402
 from lipcap.meshseq import MeshSequence  # noqa: E402
-from lipcap.phones import LABEL_SET, PHONE_SET, UNKNOWN, Phone, normalise_phone, read_labels, read_phn, read_textgrid  # noqa: E402
+from lipcap.phones import LABEL_SET, PHONE_SET, UNKNOWN, normalise_phone, read_labels, read_phn, read_textgrid  # noqa: E402
 
 # One utterance "hello <unk> world" as MFA's english_us_arpa aligns it: silence as empty
 # intervals (the gaps), MFA 1's sil/sp, the unknown word as spn, ARPAbet with stress.
@@ -86,6 +86,7 @@ def test_two_speakers_phone_tiers_need_a_tier_and_the_error_lists_them(tmp_path)
     assert "words" not in msg
     got = read_textgrid(p, tier="spk2 - phones")
     assert [x.label for x in got] == ["pau", "b", "aa", "m", "uw", "pau"]
+    assert [(x.start, x.end) for x in got[1:-1]] == pytest.approx([(a, b) for a, b, _ in spk2])
     assert got[1].start == pytest.approx(0.1) and got[-1].end == pytest.approx(XMAX)
     assert "no interval tier named 'spk3 - phones'" in _one_line_error(read_textgrid, p, tier="spk3 - phones")
 
@@ -142,7 +143,8 @@ def test_ipa_transcriptions_of_real_words(ipa, expected):
     ("ɐ", "ah"), ("ɒ", "aa"), ("ɑː", "aa"), ("a", "ae"), ("aː", "aa"), ("iː", "iy"), ("ʉː", "uw"),
     ("d̪", "dh"), ("t̪", "th"), ("ɲ", "n"), ("ʎ", "l"), ("ç", "hh"), ("ɹ", "r"), ("j", "y"),
     ("ə", "ah"), ("ɚ", "er"), ("ɜː", "er"), ("tʃ", "ch"), ("dʒ", "jh"), ("ʧ", "ch"),
-    ("t͡ʃ", "ch"), ("d͜ʒ", "jh"), ("oː", "ow"), ("eː", "ey"), ("ãː", "aa"), ("n̩ː", "en"),  # tie bars; length and nasality read past, syllabic kept
+    # tie bars; length and nasality read past, the syllabic mark kept longest
+    ("t͡ʃ", "ch"), ("d͜ʒ", "jh"), ("oː", "ow"), ("eː", "ey"), ("ãː", "aa"), ("n̩ː", "en"),
 ])
 def test_mfa_ipa_interval_labels(label, expected):
     assert ipa_phone(label) == expected
@@ -201,7 +203,7 @@ def test_only_unknown_segments_is_a_one_line_error(model, capsys):
 
 def test_tier_option_chooses_a_speaker_through_the_cli(model, capsys):
     d, m = model
-    p, spk2 = _two_speakers(d / "two.TextGrid")
+    p, _ = _two_speakers(d / "two.TextGrid")
     out = d / "spk2_out"
     assert main(["synth", str(m), "--textgrid", str(p), "--tier", "spk2 - phones", "-o", str(out), "--json"]) == 0
     capsys.readouterr()
