@@ -86,7 +86,7 @@ def test_two_speakers_phone_tiers_need_a_tier_and_the_error_lists_them(tmp_path)
     assert "words" not in msg
     got = read_textgrid(p, tier="spk2 - phones")
     assert [x.label for x in got] == ["pau", "b", "aa", "m", "uw", "pau"]
-    assert [(x.start, x.end) for x in got[1:-1]] == pytest.approx([(a, b) for a, b, _ in spk2])
+    np.testing.assert_allclose([(x.start, x.end) for x in got[1:-1]], [(a, b) for a, b, _ in spk2])
     assert got[1].start == pytest.approx(0.1) and got[-1].end == pytest.approx(XMAX)
     assert "no interval tier named 'spk3 - phones'" in _one_line_error(read_textgrid, p, tier="spk3 - phones")
 
