@@ -162,6 +162,20 @@ def test_ipa_docstring_table_is_the_table_read():
     assert set(IPA_TABLE.values()) <= PHONE_SET
 
 
+def test_docs_ipa_table_is_the_table_read():
+    doc = (Path(__file__).parent.parent / "docs" / "synthesis.md").read_text(encoding="utf-8")
+    section = doc.split("| label | IPA read as it |", 1)[1].split("\n\n", 1)[0]
+    rows = [r.strip().strip("|").split("|") for r in section.splitlines()[2:]]
+    assert len(rows) >= 15
+    seen = set()
+    for labels, ipa in rows:
+        tokens = re.sub(r"\([^)]*\)", " ", ipa).replace(",", " ").split()
+        for t in tokens:
+            assert ipa_phone(t) in labels.split(), (t, labels)
+            seen.add(unicodedata.normalize("NFD", t).replace("\u030d", "\u0329"))  # ŋ̍ is ŋ̩
+    assert set(IPA_TABLE) <= seen  # every spelling read is documented
+
+
 # -- spn bridged in synthesis, --tier through the CLI (a small model: 12 sentences, 40 states) --
 
 
