@@ -33,6 +33,7 @@ __all__ = [
     "CONSONANTS",
     "SILENCES",
     "UNKNOWN",
+    "LABEL_SET",
     "BILABIALS",
     "LABIODENTALS",
     "ROUNDED",
@@ -157,7 +158,7 @@ def unknown_phone_message(symbol: str) -> str:
         ipa_phone(symbol)
     except LipcapError as e:
         return str(e)
-    return f"unknown phone {symbol[:20]!r}"  # pragma: no cover - normalise_phone read it
+    return f"unknown phone {symbol[:20]!r}"  # not reached: normalise_phone reads what ipa_phone does
 
 
 def fold39(label: str) -> str | None:
