@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from fuzzing import examples  # noqa: E402
 from praatio import textgrid as ptg
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -241,7 +242,7 @@ def test_tier_option_chooses_a_speaker_through_the_cli(model, capsys):
 _IPA_CHARS = sorted(set("".join(IPA_TABLE)) | set("ʰʷʲːˑˈˌ.\u0361\u0303\u0329\u030d\u032a\u0325ʘxq g0AH"))
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(st.text(alphabet=st.sampled_from(_IPA_CHARS), max_size=12) | st.text(max_size=8))
 def test_ipa_strings_give_phones_or_a_lipcap_error(text):
     try:
@@ -277,7 +278,7 @@ def _textgrids(draw):
     return tiers, draw(st.none() | st.sampled_from(sorted(tiers)) | _NAMES)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(_textgrids())
 def test_textgrids_with_random_tiers_and_labels_give_phones_or_a_lipcap_error(tmp_path, case):
     tiers, tier = case
