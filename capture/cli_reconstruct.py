@@ -12,7 +12,12 @@ def register(sub) -> None:
                     "TAKE/surfaces/<frame>.ply with per-frame quality figures (surfaces/<frame>.json, "
                     "surfaces/quality.json). A frame finished with the same images, rig.yaml and options is reused, "
                     "so an interrupted run resumes; any other is redone.")
-    p.add_argument("take", metavar="TAKE", help="take folder (rig.yaml, images/<camera>/<frame>.png)")
+    p.add_argument("take", metavar="TAKE",
+                   help="take folder (rig.yaml, images/<camera>/ with numbered PNG, JPEG or TIFF frames, "
+                        "or images/<camera>.mp4/.mkv)")
+    p.add_argument("--pattern", metavar="NAME",
+                   help="frame file names, e.g. 'cam_{frame:06d}.png' or '{camera}_{frame}.tif' (default: any image "
+                        "whose name ends in its frame number)")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: all)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
     p.add_argument("--matcher", choices=("ours", "sgbm"), default="ours",
@@ -69,7 +74,8 @@ def _reconstruct(args) -> int:
     from capture.reconstruct import reconstruct_take
 
     summary = reconstruct_take(args.take, frames=args.frames, jobs=args.jobs, matcher=args.matcher,
-                               save_depth=args.save_depth, stride=args.stride, volume_mm=args.volume, redo=args.redo)
+                               save_depth=args.save_depth, stride=args.stride, volume_mm=args.volume, redo=args.redo,
+                               pattern=args.pattern)
     if args.json:
         print(json.dumps(summary))
     else:

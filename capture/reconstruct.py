@@ -22,7 +22,6 @@ function of paths and options) run through :func:`lipcap.parallel.run_tasks`.
 
 from __future__ import annotations
 
-import re
 import time
 from pathlib import Path
 
@@ -30,26 +29,25 @@ import numpy as np
 
 from lipcap.atomic import load_json, save_json, save_npy
 from lipcap.errors import LipcapError
-from lipcap.resume import ResumeTally, content_key, file_key, parse_frames, stale_reason
+from lipcap.frames import camera_sources, frame_file_key, list_frames as camera_frames, missing_frame, read_frame
+from lipcap.resume import ResumeTally, content_key, parse_frames, stale_reason
 
-__all__ = ["frame_key", "reconstruct_frame", "reconstruct_take", "list_frames", "read_image", "pair_setup", "match_pair"]
+__all__ = ["frame_key", "reconstruct_frame", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
+           "match_pair"]
 
-_FRAME_RE = re.compile(r"^(\d{6})\.png$")
 _SETUP_CACHE: dict = {}
 
 
 def read_image(path, *, size=None):
-    """Read a grey image (8 or 16 bit PNG); one-line error naming the file if bad."""
+    """Read a frame as grey (8 or 16 bit, any format of :func:`lipcap.frames.read_frame`); one-line error if bad.
+
+    16-bit images come back as float32 on the 8-bit scale (value / 257).
+    """
     import cv2
 
-    path = Path(path)
-    if not path.is_file():
-        raise LipcapError(f"{path}: image missing")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise LipcapError(f"{path}: not a readable image (corrupt or truncated PNG)")
+    img = read_frame(path)
     if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
         raise LipcapError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but rig.yaml gives {size[0]}x{size[1]} for this camera")
     if img.dtype == np.uint16:
@@ -67,28 +65,37 @@ def _check_layout(take: Path):
     images = take / "images"
     if not images.is_dir():
         raise LipcapError(f"{images}: no images folder")
-    folders = {p.name for p in images.iterdir() if p.is_dir()}
-    needed = [c for pair in rig.pairs for c in pair]
-    missing = [c for c in needed if c not in folders]
+    sources = camera_sources(images)
+    needed = list(dict.fromkeys(c for pair in rig.pairs for c in pair))
+    missing = [c for c in needed if c not in sources]
     if missing:
-        raise LipcapError(f"{rig_path}: camera {missing[0]!r} has no folder in {images} (folders: {', '.join(sorted(folders)) or 'none'})")
-    extra = sorted(folders - set(rig.cameras))
+        raise LipcapError(f"{rig_path}: camera {missing[0]!r} has no folder or video in {images} "
+                          f"(cameras there: {', '.join(sorted(sources)) or 'none'})")
+    extra = sorted(set(sources) - set(rig.cameras))
     if extra:
-        raise LipcapError(f"{rig_path}: {images / extra[0]} is a camera folder but rig.yaml has no camera {extra[0]!r}")
+        raise LipcapError(f"{rig_path}: {sources[extra[0]]} is a camera's images but rig.yaml has no camera {extra[0]!r}")
     return rig, needed
 
 
-def list_frames(take) -> list[int]:
-    """Frame numbers present for any camera of any pair (sorted)."""
+def take_frames(take, *, pattern=None) -> dict[str, dict]:
+    """Each paired camera's frames: camera -> {frame number: image file or video frame}.
+
+    See :func:`lipcap.frames.list_frames` for the naming of frames and
+    ``pattern``.
+    """
     take = Path(take)
     _, needed = _check_layout(take)
-    frames = set()
-    for cam in needed:
-        for p in (take / "images" / cam).iterdir():
-            m = _FRAME_RE.match(p.name)
-            if m:
-                frames.add(int(m.group(1)))
-    return sorted(frames)
+    return {cam: camera_frames(take / "images" / cam, pattern=pattern) for cam in needed}
+
+
+def frame_sources(take, sources: dict, frame: int) -> dict:
+    """Camera -> the image file or video frame of ``frame``; a camera without it gets the name it would have."""
+    return {c: fr[frame] if frame in fr else missing_frame(Path(take) / "images" / c, fr, frame) for c, fr in sources.items()}
+
+
+def list_frames(take, *, pattern=None) -> list[int]:
+    """Frame numbers present for any camera of any pair (sorted)."""
+    return sorted({f for fr in take_frames(take, pattern=pattern).values() for f in fr})
 
 
 def pair_setup(rig_path, pair, *, volume_mm=None):
@@ -217,10 +224,11 @@ def reconstruct_frame(task: dict) -> dict:
     rig_path = take / "rig.yaml"
     rig = read_rig(rig_path)
     name = f"{frame:06d}"
+    sources = task.get("images") or frame_sources(take, take_frames(take), frame)
     images = {}
     for pair in rig.pairs:  # read everything first: a bad file fails the frame before any work
         for cam in pair:
-            images[cam] = read_image(take / "images" / cam / f"{name}.png", size=rig[cam].size)
+            images[cam] = read_image(sources[cam], size=rig[cam].size)
     surfaces, pairs_q = [], {}
     for pair in rig.pairs:
         rect, d0, n = pair_setup(rig_path, pair, volume_mm=task.get("volume_mm"))
@@ -257,7 +265,7 @@ def reconstruct_frame(task: dict) -> dict:
     return q
 
 
-def frame_key(take: Path, rig, frame: int, settings: dict) -> dict:
+def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None) -> dict:
     """The key of one frame's reconstruction: its images, ``rig.yaml`` and the settings.
 
     Images are keyed by size and modification time (reading them all to hash
@@ -272,6 +280,9 @@ def frame_key(take: Path, rig, frame: int, settings: dict) -> dict:
     frame : int
     settings : dict
         The options that change the surface (matcher, stride, working volume).
+    sources : dict, optional
+        Camera -> frame number -> image file or video frame
+        (:func:`take_frames`; listed from the take when not given).
 
     Returns
     -------
@@ -280,7 +291,8 @@ def frame_key(take: Path, rig, frame: int, settings: dict) -> dict:
         hash) and ``settings``.
     """
     cams = sorted({c for pair in rig.pairs for c in pair})
-    images = {c: file_key(take / "images" / c / f"{frame:06d}.png") for c in cams}
+    sources = take_frames(take) if sources is None else sources
+    images = {c: frame_file_key(sources[c][frame]) if frame in sources.get(c, {}) else None for c in cams}
     return {"inputs": {"images": images, "rig": content_key(take / "rig.yaml")}, "settings": settings}
 
 
@@ -314,7 +326,8 @@ def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | 
 
 def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", executor=None, progress: bool = True,
                      save_depth: bool = False, stride: int = 2, volume_mm=None, redo: bool = False,
-                     out: str = "surfaces", depth_out: str = "depth", confidence_out: str = "confidence") -> dict:
+                     out: str = "surfaces", depth_out: str = "depth", confidence_out: str = "confidence",
+                     pattern: str | None = None) -> dict:
     """Reconstruct every frame of a take that is not finished with the same inputs and settings.
 
     A frame is reused when its ``surfaces/<frame>.json`` records the same key
@@ -342,6 +355,9 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
         Recompute frames that are already finished.
     out, depth_out, confidence_out : str
         Output folder names inside the take.
+    pattern : str, optional
+        Frame image names (``cam_{frame:06d}.png``; see
+        :func:`lipcap.frames.parse_pattern`) instead of the automatic naming.
 
     Returns
     -------
@@ -364,9 +380,11 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     if int(stride) < 1:
         raise LipcapError(f"--stride {stride}: must be at least 1")
     with stage_lock(take, "reconstruct"):
-        all_frames = list_frames(take)
+        sources = take_frames(take, pattern=pattern)
+        all_frames = sorted({f for fr in sources.values() for f in fr})
         if not all_frames:
-            raise LipcapError(f"{take / 'images'}: no frames (<frame:06d>.png) found")
+            how = f"named {pattern!r}" if pattern is not None else "(PNG, JPEG or TIFF images numbered in their names, or a video)"
+            raise LipcapError(f"{take / 'images'}: no frames {how} found for cameras {', '.join(sources)}")
         if isinstance(frames, (list, tuple)):
             chosen = [int(f) for f in frames]
             absent = [f for f in chosen if f not in set(all_frames)]
@@ -382,7 +400,7 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
         tally = ResumeTally()
         tasks, skipped = [], []
         for f in chosen:
-            key = frame_key(take, rig, f, settings)
+            key = frame_key(take, rig, f, settings, sources=sources)
             why = "redo" if redo else _frame_state(outdir, take, f, key, depth)
             tally.add(why)
             if why is None:
@@ -390,7 +408,8 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
                 continue
             tasks.append({"take": str(take), "frame": f, "matcher": matcher, "stride": int(stride),
                           "save_depth": bool(save_depth), "volume_mm": volume_mm, "out": out, "depth_out": depth_out,
-                          "confidence_out": confidence_out, "key": key})
+                          "confidence_out": confidence_out, "key": key,
+                          "images": frame_sources(take, sources, f)})
         results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
         failures = []
         for t, _, e in results:
