@@ -29,7 +29,8 @@ def _not_negative(v):
 
 
 def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False, k3="auto",
-                     min_views=4, jobs=None, progress=True, timings: dict | None = None, cache=None, give_up_after=None):
+                     min_views=4, jobs=None, progress=True, timings: dict | None = None, cache=None, give_up_after=None,
+                     pattern=None):
     """Detect, calibrate each camera, then the rig.
 
     Parameters
@@ -52,6 +53,10 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
     give_up_after : int, optional
         See :func:`capture.detect.detect_session` (default
         :data:`capture.detect.GIVE_UP_AFTER`).
+    pattern : str, optional
+        Board image names with the view number (``cam0_{frame:06d}.png``;
+        see :func:`lipcap.frames.parse_pattern`); by default views are
+        matched by the last number in each image's name.
 
     Returns
     -------
@@ -70,7 +75,7 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
     timings = {} if timings is None else timings
     t0 = time.perf_counter()
     dets = detect_session(folder, board, jobs=jobs, progress=progress, min_views=min_views, cache=cache,
-                          give_up_after=GIVE_UP_AFTER if give_up_after is None else give_up_after)
+                          give_up_after=GIVE_UP_AFTER if give_up_after is None else give_up_after, pattern=pattern)
     t1 = time.perf_counter()
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     intr = {c: calibrate_intrinsics(d, board, camera=c, flags=flags, min_views=min_views, k3=k3) for c, d in dets.items()}
@@ -127,7 +132,7 @@ def _calibrate(args) -> int:
     dets, intr, result = calibrate_folder(args.folder, board, pairs=pairs, reference=args.reference,
                                           refine_intrinsics=not args.fixed_intrinsics, fix_k3=args.fix_k3, k3=args.k3,
                                           min_views=args.min_views, jobs=args.jobs, cache=args.cache,
-                                          give_up_after=args.give_up_after,
+                                          give_up_after=args.give_up_after, pattern=args.pattern,
                                           progress=not args.json and sys.stderr.isatty())
     if ref_rig is not None:
         result.rig = align_rig(result.rig, ref_rig)
@@ -161,8 +166,10 @@ def _calibrate(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser(
         "calibrate", help="calibrate camera pairs and the whole rig from board images",
-        description="Detect a ChArUco board or chessboard in DIR/<camera>/*.png (or .jpg), calibrate each camera, "
-                    "then every camera's pose in one rig frame with a joint bundle adjustment; write rig.yaml.")
+        description="Detect a ChArUco board or chessboard in DIR/<camera>/*.png (or .jpg, .tif), calibrate each camera, "
+                    "then every camera's pose in one rig frame with a joint bundle adjustment; write rig.yaml. Views "
+                    "are matched across cameras by the last number in each image's name (camA_000003.png and "
+                    "camB_000003.png are one board pose).")
     p.add_argument("folder", metavar="DIR", help="folder of <camera>/ sub-folders of board images")
     p.add_argument("--board", metavar="SPEC", help="board spec, e.g. charuco:11x8:15:11:DICT_5X5_100 or chessboard:9x6:25 "
                                                    "(default: DIR/board.txt or its parent's)")
@@ -187,6 +194,9 @@ def register(sub) -> None:
     p.add_argument("--give-up-after", type=_not_negative, default=None, metavar="N",
                    help="stop when none of a camera's first N images shows the chessboard (default 8; 0: look at "
                         "every image); a ChArUco board is looked for in every image")
+    p.add_argument("--pattern", metavar="NAME",
+                   help="board image names with the view number, e.g. 'cam0_{frame:06d}.png' or '{camera}_{frame}.jpg' "
+                        "(default: any image, numbered by the last number in its name)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for detection (default: all CPUs)")
     p.set_defaults(func=_calibrate)
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from lipcap.board import BoardSpec, parse_board
 from lipcap.errors import LipcapError
+from lipcap.frames import frame_number, list_frames, read_frame
 
 __all__ = [
     "Detection",
@@ -31,6 +32,7 @@ __all__ = [
     "detect_board",
     "detect_file",
     "find_camera_images",
+    "view_name",
     "detect_session",
     "marker_hint",
     "GIVE_UP_AFTER",
@@ -46,8 +48,10 @@ class Detection:
     Attributes
     ----------
     camera, view : str
-        Camera name (its folder) and view name (the file stem; views of the
-        same board pose share a stem across cameras).
+        Camera name (its folder) and view name (:func:`view_name`: the frame
+        number in the file name, so that ``camA_000003.png`` and
+        ``camB_000003.png`` are one board pose; the stem where the name has
+        no number).
     path : str
         The image file.
     size : (int, int)
@@ -77,15 +81,14 @@ def read_gray(path) -> np.ndarray:
     """Read an image as 8-bit greyscale (16-bit images are rescaled to their range).
 
     A photo's EXIF orientation tag is ignored: calibration is of the sensor's
-    own pixel grid, which a rotation for display would change.
+    own pixel grid, which a rotation for display would change. Files are read
+    by :func:`lipcap.frames.read_frame` (PNG, JPEG, TIFF at 8 or 16 bit).
     """
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-    if img is None:
-        raise LipcapError(f"{path}: cannot be read as an image")
+    img = read_frame(path)
     if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if img.dtype != np.uint8:
         img = img.astype(np.float64)
         lo, hi = np.percentile(img, [0.1, 99.9])
@@ -347,13 +350,46 @@ def detect_file(task):
     return {"size": size, "ids": ids, "corners": corners, "note": ""}
 
 
-def find_camera_images(folder, *, exclude=()) -> dict[str, list[Path]]:
-    """Images of each camera under ``folder``.
+def view_name(path, pattern_number: int | None = None) -> str:
+    """The view a board image shows: its frame number as ``%06d`` (or its stem where its name has no digit).
+
+    Views are matched across cameras by this name, so ``camA_000003.png``,
+    ``camB_3.jpg`` and ``000003.tif`` are one board pose.
+    """
+    n = frame_number(Path(path).name) if pattern_number is None else pattern_number
+    return Path(path).stem if n is None else f"{n:06d}"
+
+
+def _camera_views(d: Path, imgs: list[Path], pattern) -> list[Path]:
+    """A camera's images in view order; two images of one view are an error naming both."""
+    if pattern is not None:
+        return [p for p in list_frames(d, pattern=pattern).values()]
+    seen = {}
+    for p in imgs:
+        v = view_name(p)
+        if v in seen:
+            a, b = sorted([seen[v], p])
+            raise LipcapError(f"{a} and {b} are both view {v.lstrip('0') or '0'} of camera {d.name}; keep one "
+                              f"(or give --pattern to say which files are views)")
+        seen[v] = p
+    # by number, then the unnumbered ones by name
+    return sorted(imgs, key=lambda p: (0, frame_number(p.name), "") if frame_number(p.name) is not None else (1, 0, p.name))
+
+
+def _view_names(imgs: list[Path], pattern) -> dict[Path, str]:
+    if pattern is None:
+        return {p: view_name(p) for p in imgs}
+    return {p: view_name(p, n) for n, p in list_frames(imgs[0].parent, pattern=pattern).items()}
+
+
+def find_camera_images(folder, *, exclude=(), pattern: str | None = None) -> dict[str, list[Path]]:
+    """Images of each camera under ``folder``, in view order.
 
     ``folder`` holds one sub-folder per camera with its images
-    (``<camera>/*.png`` or ``.jpg``, ...); a session folder whose images lie
-    under ``images/`` is accepted too, and so is a folder of images of one
-    camera (named after the folder).
+    (``<camera>/*.png``, ``.jpg``, ``.tif``, ...); a session folder whose
+    images lie under ``images/`` is accepted too, and so is a folder of
+    images of one camera (named after the folder). Views are matched across
+    cameras by the frame number in their names (:func:`view_name`).
 
     Parameters
     ----------
@@ -362,13 +398,17 @@ def find_camera_images(folder, *, exclude=()) -> dict[str, list[Path]]:
         Sub-folders that are not cameras (e.g. a detection cache kept in
         ``folder``). Hidden folders, calibration reports
         (``calibration.json``) and detection caches are never cameras.
+    pattern : str, optional
+        Image file names with the view number (``cam0_{frame:06d}.png``; see
+        :func:`lipcap.frames.parse_pattern`); other files are ignored.
 
     Raises
     ------
     LipcapError
         When there is no such folder or no image in it, or when one camera
         folder has no images while others have: a camera left out of the
-        calibration without a word would be missing from the rig.
+        calibration without a word would be missing from the rig; two
+        images of one view in a camera.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -381,13 +421,13 @@ def find_camera_images(folder, *, exclude=()) -> dict[str, list[Path]]:
     cams, empty = {}, []
     for d in sorted(p for p in _listdir(folder) if p.is_dir() and not p.name.startswith(".")
                     and not (p / "calibration.json").is_file() and p.resolve() not in skip):
-        imgs = _images(d)
+        imgs = _camera_views(d, _images(d), pattern)
         if imgs:
             cams[d.name] = imgs
         elif not _is_detection_cache(d):
             empty.append(d)
     if not cams:
-        imgs = _images(folder)
+        imgs = _camera_views(folder, _images(folder), pattern)
         if imgs:
             cams[folder.name] = imgs
             empty = []  # a folder of one camera's images: its sub-folders are not cameras
@@ -397,6 +437,7 @@ def find_camera_images(folder, *, exclude=()) -> dict[str, list[Path]]:
         d = empty[0]
         files = [p for p in _listdir(d) if not p.name.startswith(".")]
         what = ("the folder is empty" if not files else
+                f"none of its {len(files)} entries is named {pattern!r}, e.g. {sorted(files)[0].name}" if pattern is not None else
                 f"none of its {len(files)} entries is a {', '.join(IMAGE_SUFFIXES[:-1])} or {IMAGE_SUFFIXES[-1]} "
                 f"image, e.g. {sorted(files)[0].name}")
         more = f" (and {len(empty) - 1} more such folders)" if len(empty) > 1 else ""
@@ -525,7 +566,8 @@ def _hint(path: Path, board: BoardSpec) -> str:
 
 
 def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executor=None, progress: bool = True,
-                   min_views: int = 4, cache=None, give_up_after: int = GIVE_UP_AFTER) -> dict[str, list[Detection]]:
+                   min_views: int = 4, cache=None, give_up_after: int = GIVE_UP_AFTER,
+                   pattern: str | None = None) -> dict[str, list[Detection]]:
     """Detect the board in every image of every camera.
 
     Parameters
@@ -546,6 +588,8 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     give_up_after : int
         Chessboards: stop as soon as the first ``give_up_after`` images of a
         camera (of more) show no board; 0 looks at every image.
+    pattern : str, optional
+        See :func:`find_camera_images`.
 
     Returns
     -------
@@ -572,7 +616,8 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     from lipcap.parallel import raise_first_failure, run_tasks
 
     folder = Path(folder)
-    cams = find_camera_images(folder, exclude=[cache] if cache is not None else [])
+    cams = find_camera_images(folder, exclude=[cache] if cache is not None else [], pattern=pattern)
+    views = {cam: _view_names(imgs, pattern) for cam, imgs in cams.items()}
     spec = str(board)
     by_path, camera_of = {}, {}
     for cam, imgs in cams.items():
@@ -624,7 +669,7 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
                 raise LipcapError(
                     f"camera {cam}: {p.name} is {r['size'][0]}x{r['size'][1]} but {first[0].name} is "
                     f"{first[1][0]}x{first[1][1]}; all images of one camera must have the same size")
-            dets.append(Detection(cam, p.stem, str(p), tuple(r["size"]), r["ids"], r["corners"], r["note"]))
+            dets.append(Detection(cam, views[cam][p], str(p), tuple(r["size"]), r["ids"], r["corners"], r["note"]))
         n = sum(d.found for d in dets)
         if n == 0:
             raise LipcapError(f"no board of spec {board} found in any of {len(dets)} images of camera {cam}"

@@ -31,6 +31,7 @@ import numpy as np
 
 from lipcap.atomic import load_json, load_npy, save_json, save_npy
 from lipcap.errors import LipcapError
+from lipcap.frames import list_frames, missing_frame, read_frame
 from lipcap.lock import stage_lock
 from lipcap.meshseq import MeshSequence, MeshSequenceWriter
 from lipcap.parallel import run_tasks
@@ -49,12 +50,15 @@ __all__ = ["detect_frame", "frame_key", "lift_to_surface", "register_take", "rig
 def detect_frame(task: dict) -> dict:
     """Detect markers in one colour image (a picklable task).
 
-    ``task`` holds ``path``; returns ``dots`` [n, 2] and ``contour`` [m, 2] pixels.
+    ``task`` holds ``path`` (an image file or a :class:`lipcap.frames.VideoFrame`);
+    returns ``dots`` [n, 2] and ``contour`` [m, 2] pixels.
     """
-    p = Path(task["path"])
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if img is None or img.ndim != 3:
-        raise LipcapError(f"{p}: not a readable colour image")
+    p = task["path"]
+    img = read_frame(p)
+    if img.ndim != 3:
+        raise LipcapError(f"{p}: not a colour image (the marker cameras must be colour)")
+    if img.dtype == np.uint16:  # the marker detector works on the 8-bit scale
+        img = np.round(img / 257.0).astype(np.uint8)
     d = detect_markers(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
     return {"dots": d.dots, "contour": d.contour_pixels}
 
@@ -198,7 +202,7 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
 
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
                   use_markers: bool = True, iterations: int = 10, gate_px: float | None = None,
-                  landmark_weight: float = 10.0, rounds: int = 3, frames=None) -> dict:
+                  landmark_weight: float = 10.0, rounds: int = 3, frames=None, pattern: str | None = None) -> dict:
     """Register the template to every reconstructed frame of a take.
 
     Parameters
@@ -217,6 +221,9 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         surfaces do not pin tangential sliding).
     frames : str, optional
         ``"A:B"``: only the frames ``A <= f < B`` (:func:`lipcap.resume.parse_frames`).
+    pattern : str, optional
+        Colour frame file names (``cam_{frame:06d}.png``; see
+        :func:`lipcap.frames.parse_pattern`) instead of the automatic naming.
 
     Returns
     -------
@@ -232,11 +239,11 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     with stage_lock(take, "register"):
         return _register_take(take, template, out=out, jobs=jobs, executor=executor, progress=progress,
                               use_markers=use_markers, iterations=iterations, gate_px=gate_px,
-                              landmark_weight=landmark_weight, rounds=rounds, frames=frames)
+                              landmark_weight=landmark_weight, rounds=rounds, frames=frames, pattern=pattern)
 
 
 def _register_take(take: Path, template, *, out, jobs, executor, progress, use_markers, iterations, gate_px,
-                   landmark_weight, rounds, frames) -> dict:
+                   landmark_weight, rounds, frames, pattern=None) -> dict:
     from tqdm import tqdm
 
     out = Path(out) if out else take / "registered"
@@ -260,11 +267,12 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     # 1. detection, per frame and camera, through the executor
     tracked = {}
     for cam in colour:
-        paths = [take / "images" / cam.name / f"{f:06d}.png" for f in frames]
-        for p in paths:
-            if not p.is_file():
-                raise LipcapError(f"{p}: missing image of camera {cam.name}")
-        res = run_tasks(detect_frame, [{"path": str(p)} for p in paths], executor=executor, jobs=jobs,
+        have = list_frames(take / "images" / cam.name, pattern=pattern)
+        for f in frames:
+            if f not in have:
+                raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, f)}: missing image of camera {cam.name}")
+        paths = [have[f] for f in frames]
+        res = run_tasks(detect_frame, [{"path": p} for p in paths], executor=executor, jobs=jobs,
                         desc=f"markers {cam.name}", progress=progress)
         for task, _, e in res:
             if e is not None:
@@ -409,12 +417,16 @@ def register(sub) -> None:
     p.add_argument("--jobs", type=int, help="worker processes for marker detection")
     p.add_argument("--no-markers", action="store_true", help="geometry only (a baseline)")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: every reconstructed frame)")
+    p.add_argument("--pattern", metavar="NAME",
+                   help="colour frame file names, e.g. 'cam_{frame:06d}.png' (default: any image whose name ends in "
+                        "its frame number; or images/<camera>.mp4/.mkv)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     def run(a):
         import sys
 
-        s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers, frames=a.frames)
+        s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers, frames=a.frames,
+                          pattern=a.pattern)
         for w in s["warnings"]:
             print(f"lipcap: warning: {w}", file=sys.stderr)
         if a.json:
