@@ -1,0 +1,258 @@
+"""A user's own frames: any numbered names, JPEG/TIFF/16-bit, one video per camera, views by frame number.
+
+A small synthetic speckle take (160 x 128, two frames) is reconstructed on
+its original ``<frame:06d>.png`` names; the same images renamed, converted
+and packed into lossless videos must give the same surfaces.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from capture.reconstruct import surface_errors
+from lipcap.cli import main
+from lipcap.errors import LipcapError
+from lipcap.frames import VideoFrame, list_frames, parse_pattern, read_frame
+from lipcap.ply import read_ply_mesh
+from test_reconstruct_synth import face_mesh, make_take
+
+CAMERAS = ("left_ir0", "left_ir1", "right_ir0", "right_ir1")
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory):
+    root = tmp_path_factory.mktemp("frames") / "take"
+    make_take(root, frames=2, width=160, height=128, noise=1.5, seed=4)
+    assert main(["reconstruct", str(root), "--jobs", "1"]) == 0
+    return root
+
+
+def _rebuilt(take, dst, convert):
+    """A copy of ``take``'s rig.yaml with each image ``images/<cam>/<f>.png`` passed through ``convert``."""
+    dst.mkdir(parents=True)
+    shutil.copy(take / "rig.yaml", dst / "rig.yaml")
+    for cam in CAMERAS:
+        (dst / "images" / cam).mkdir(parents=True, exist_ok=True)
+        for p in sorted((take / "images" / cam).glob("*.png")):
+            convert(cam, int(p.stem), cv2.imread(str(p), cv2.IMREAD_UNCHANGED), dst / "images")
+    return dst
+
+
+def _same_surfaces(a, b, frames=(0, 1)):
+    for f in frames:
+        va, fa, na = read_ply_mesh(a / "surfaces" / f"{f:06d}.ply")
+        vb, fb, nb = read_ply_mesh(b / "surfaces" / f"{f:06d}.ply")
+        assert np.array_equal(va, vb) and np.array_equal(fa, fb) and np.array_equal(na, nb), f"frame {f} differs"
+
+
+def _write(path, img, *params):
+    assert cv2.imwrite(str(path), img, list(params))
+
+
+@pytest.mark.parametrize("name,suffix", [("cam_{f:04d}", ".png"), ("{cam}_{f:06d}", ".png"), ("img-{f}", ".tif"),
+                                         ("frame_{f:04d}", ".tiff")])
+def test_renamed_and_tiff_frames_give_the_same_surfaces(take, tmp_path, name, suffix):
+    def convert(cam, f, img, images):
+        _write(images / cam / (name.format(f=f, cam=cam) + suffix), img)
+
+    dst = _rebuilt(take, tmp_path / "t", convert)
+    (dst / "images" / CAMERAS[0] / "notes.txt").write_text("not a frame")  # ignored
+    assert main(["reconstruct", str(dst), "--jobs", "1"]) == 0
+    _same_surfaces(take, dst)
+
+
+def test_sixteen_bit_frames_give_the_same_surfaces(take, tmp_path):
+    def convert(cam, f, img, images):
+        _write(images / cam / f"{f:06d}.png", img.astype(np.uint16) * 257)  # the same intensities at 16 bit
+
+    dst = _rebuilt(take, tmp_path / "t", convert)
+    assert read_frame(dst / "images" / CAMERAS[0] / "000000.png").dtype == np.uint16
+    assert main(["reconstruct", str(dst), "--jobs", "1"]) == 0
+    _same_surfaces(take, dst)
+
+
+def test_jpeg_frames_are_close_to_the_truth(take, tmp_path):
+    def convert(cam, f, img, images):
+        _write(images / cam / f"{cam}_{f:06d}.jpg", img, cv2.IMWRITE_JPEG_QUALITY, 100)
+
+    dst = _rebuilt(take, tmp_path / "t", convert)
+    assert main(["reconstruct", str(dst), "--jobs", "1"]) == 0
+    for f in (0, 1):
+        V, F = face_mesh(f)
+        png = surface_errors(take / "surfaces" / f"{f:06d}.ply", V, F)
+        jpg = surface_errors(dst / "surfaces" / f"{f:06d}.ply", V, F)
+        # JPEG's 8x8 quantisation at quality 100 perturbs the speckle by about one grey level:
+        # the surface stays within 0.1 mm (median) of what the PNGs give against the truth
+        assert jpg["surface_median_mm"] <= png["surface_median_mm"] + 0.1
+        assert jpg["vertices"] >= 0.95 * png["vertices"]
+
+
+def _write_video(path, frames, *, sixteen=False):
+    """Lossless video: FFV1 in .mkv (grey, 8 or 16 bit) or libx264rgb -crf 0 in .mp4 (RGB)."""
+    import imageio_ffmpeg
+
+    h, w = frames[0].shape[:2]
+    if path.suffix == ".mkv":
+        fmt = "gray16le" if sixteen else "gray"
+        kw = {"codec": "ffv1", "pix_fmt_in": fmt, "pix_fmt_out": fmt}
+        frames = [np.ascontiguousarray(f) for f in frames]
+    else:
+        kw = {"codec": "libx264rgb", "pix_fmt_in": "rgb24", "pix_fmt_out": "rgb24", "output_params": ["-crf", "0"]}
+        frames = [np.ascontiguousarray(np.repeat(f[..., None], 3, 2)) for f in frames]
+    wr = imageio_ffmpeg.write_frames(str(path), (w, h), fps=25, macro_block_size=1, quality=None, **kw)
+    wr.send(None)
+    for f in frames:
+        wr.send(f)
+    wr.close()
+
+
+@pytest.mark.parametrize("layout", ["<camera>.mkv", "<camera>/video.mp4", "<camera>.mkv 16-bit"])
+def test_per_camera_lossless_videos_give_the_same_surfaces(take, tmp_path, layout):
+    dst = tmp_path / "t"
+    (dst / "images").mkdir(parents=True)
+    shutil.copy(take / "rig.yaml", dst / "rig.yaml")
+    for cam in CAMERAS:
+        imgs = [cv2.imread(str(take / "images" / cam / f"{f:06d}.png"), cv2.IMREAD_UNCHANGED) for f in (0, 1)]
+        if layout.endswith("16-bit"):
+            imgs = [i.astype(np.uint16) * 257 for i in imgs]
+        if layout.startswith("<camera>.mkv"):
+            path = dst / "images" / f"{cam}.mkv"
+        else:
+            (dst / "images" / cam).mkdir()
+            path = dst / "images" / cam / "video.mp4"
+        _write_video(path, imgs, sixteen=layout.endswith("16-bit"))
+        frames = list_frames(dst / "images" / cam)
+        assert list(frames) == [0, 1] and frames[1] == VideoFrame(path, 1)
+        got = read_frame(frames[1])
+        if got.ndim == 3:  # the RGB stream comes back as BGR, each channel the grey image
+            assert got.shape[2] == 3 and (got == got[..., :1]).all()
+            got = got[..., 0]
+        assert got.dtype == imgs[1].dtype and np.array_equal(got, imgs[1])  # lossless: frame k of the video is frame k
+    assert main(["reconstruct", str(dst), "--jobs", "1"]) == 0
+    _same_surfaces(take, dst)
+
+
+def test_reading_past_a_videos_end_or_a_damaged_video_is_one_line(tmp_path, capsys):
+    v = tmp_path / "images" / "cam.mkv"
+    v.parent.mkdir()
+    _write_video(v, [np.zeros((16, 16), np.uint8)] * 2)
+    with pytest.raises(LipcapError, match=r"cam\.mkv frame 5: the video ends before this frame"):
+        read_frame(VideoFrame(v, 5))
+    v.write_bytes(v.read_bytes()[:40])
+    with pytest.raises(LipcapError, match=r"cam\.mkv: not a readable video") as e:
+        list_frames(tmp_path / "images" / "cam")
+    assert "\n" not in str(e.value)
+
+
+def test_pattern_chooses_the_frame_files_and_the_cli_takes_it(take, tmp_path, capsys):
+    def convert(cam, f, img, images):
+        _write(images / cam / f"{f:03d}_{cam}.png", img)  # the number is not the last one in the name
+        _write(images / cam / f"{f:03d}_{cam}_thumb.png", img[::2, ::2])
+
+    dst = _rebuilt(take, tmp_path / "t", convert)
+    assert main(["reconstruct", str(dst), "--jobs", "1"]) in (1, 2)  # by default the camera name holds the last number
+    assert "are both frame" in capsys.readouterr().err
+    assert main(["reconstruct", str(dst), "--jobs", "1", "--pattern", "{frame:03d}_{camera}.png"]) == 0
+    _same_surfaces(take, dst)
+    assert parse_pattern("cam0_{frame:06d}.png").fullmatch("cam0_000012.png").group(1) == "000012"
+    assert parse_pattern("cam0_{frame:06d}.png").fullmatch("cam0_12.png") is None
+
+
+@pytest.mark.parametrize("pattern,why", [("{frame}_{frame}.png", "exactly one {frame}"), ("{view}.png", "unknown field"),
+                                         ("a/{frame}.png", "a file name"), ("{frame:x}.png", "not an integer format"),
+                                         ("{frame.png", "give e.g.")])
+def test_bad_patterns_are_one_line_errors(tmp_path, pattern, why):
+    with pytest.raises(LipcapError, match=rf"--pattern .*{why}"):
+        list_frames(tmp_path, pattern=pattern)
+
+
+@pytest.mark.parametrize("a,b", [("1.png", "0001.png"), ("000003.png", "000003.jpg"), ("cam_7.tif", "img-0007.jpeg")])
+def test_two_files_of_one_frame_are_an_error_naming_both(tmp_path, capsys, a, b):
+    cam = tmp_path / "images" / "cam"
+    cam.mkdir(parents=True)
+    for n in (a, b):
+        _write(cam / n, np.zeros((8, 8), np.uint8))
+    with pytest.raises(LipcapError) as e:
+        list_frames(cam)
+    msg = str(e.value)
+    assert str(cam / a) in msg and str(cam / b) in msg and "\n" not in msg
+
+
+def test_frame_numbers_are_the_last_digits_of_any_image_name(tmp_path):
+    names = {"frame_0001.png": 1, "camA_000000.png": 0, "12.tif": 12, "img-0007.jpeg": 7, "x9y_0020.TIFF": 20}
+    for n in names:
+        _write(tmp_path / n, np.zeros((4, 4), np.uint8))
+    for n in ("readme.txt", "board.png", ".hidden_5.png", "3.npy"):
+        (tmp_path / n).write_bytes(b"x")
+    got = list_frames(tmp_path)
+    assert {k: v.name for k, v in got.items()} == {v: k for k, v in names.items()}
+    assert list(got) == sorted(got)
+
+
+def test_corrupt_frames_are_one_line_errors_naming_the_file(tmp_path):
+    p = tmp_path / "000000.tif"
+    p.write_bytes(b"II*\x00" + b"\x00" * 20)
+    with pytest.raises(LipcapError, match=rf"{p}: not a readable image"):
+        read_frame(p)
+
+
+def test_calibration_views_are_matched_by_frame_number_across_camera_names(tmp_path):
+    from capture.cli_calibrate import calibrate_folder
+    from lipcap.board import parse_board
+    from sample_rigs.boards import render_board_session
+    from test_calibrate_images import _pair_rig
+
+    session = render_board_session(tmp_path / "s", views=6, board="charuco", width=640, height=512, supersample=1,
+                                   jobs=1, progress=False, rig=_pair_rig())
+    board = parse_board((session / "board.txt").read_text().strip())
+    renamed = tmp_path / "renamed"
+    for i, cam in enumerate(sorted(p.name for p in (session / "images").iterdir())):
+        (renamed / cam).mkdir(parents=True)
+        for p in (session / "images" / cam).glob("*.png"):
+            shutil.copy(p, renamed / cam / f"cam{'AB'[i]}_{p.name}")  # camA_000000.png, camB_000000.png
+    _, _, ref = calibrate_folder(session / "images", board, jobs=1, progress=False, min_views=4)
+    dets, _, got = calibrate_folder(renamed, board, jobs=1, progress=False, min_views=4)
+    assert {d.view for ds in dets.values() for d in ds} == {f"{i:06d}" for i in range(6)}
+    assert got.rms_px == ref.rms_px
+    for name, cam in ref.rig.cameras.items():
+        assert np.array_equal(got.rig[name].K, cam.K) and np.array_equal(got.rig[name].R, cam.R)
+        assert np.array_equal(got.rig[name].t, cam.t)
+
+
+_NAME = st.text(st.sampled_from("ab_-.0123456789"), min_size=1, max_size=14)
+_SUFFIX = st.sampled_from([".png", ".jpg", ".JPEG", ".tif", ".tiff", ".txt", ".mp4", ".mkv", ""])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(names=st.lists(st.tuples(_NAME, _SUFFIX, st.booleans()), max_size=6),
+       pattern=st.none() | st.sampled_from(["{frame}.png", "cam_{frame:04d}.tif", "{camera}{frame}.jpg"]))
+def test_any_folder_of_file_names_lists_frames_or_is_a_lipcap_error(tmp_path_factory, names, pattern):
+    root = tmp_path_factory.mktemp("fuzz")
+    cam = root / "cam"
+    cam.mkdir()
+    for stem, suffix, is_dir in names:
+        p = cam / (stem + suffix)
+        if stem in (".", "..") or p.exists():
+            continue
+        if is_dir:
+            p.mkdir()
+        else:
+            p.write_bytes(b"\x89PNG junk")
+    try:
+        got = list_frames(cam, pattern=pattern)
+    except LipcapError as e:
+        assert "\n" not in str(e)
+        return
+    assert all(isinstance(k, int) and k >= 0 for k in got) and list(got) == sorted(got)
+    for v in got.values():
+        assert (isinstance(v, Path) and v.parent == cam and v.is_file()) or isinstance(v, VideoFrame)
+        if isinstance(v, Path):
+            with pytest.raises(LipcapError):
+                read_frame(v)  # every written file is junk
