@@ -256,3 +256,94 @@ def test_any_folder_of_file_names_lists_frames_or_is_a_lipcap_error(tmp_path_fac
         if isinstance(v, Path):
             with pytest.raises(LipcapError):
                 read_frame(v)  # every written file is junk
+
+
+@settings(max_examples=80, deadline=None)
+@given(pattern=st.text(st.sampled_from("{}:0123456789dxframecamera_./!s"), max_size=20))
+def test_any_pattern_text_is_a_pattern_or_a_lipcap_error(pattern):
+    try:
+        rx = parse_pattern(pattern, "cam0")
+    except LipcapError as e:
+        assert "\n" not in str(e) and "--pattern" in str(e)
+        return
+    assert rx.groups == 1
+
+
+def _tiny_images():
+    ok, png = cv2.imencode(".png", np.arange(64, dtype=np.uint8).reshape(8, 8))
+    ok, tif = cv2.imencode(".tif", (np.arange(64, dtype=np.uint16) * 1000).reshape(8, 8))
+    ok, jpg = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    return {".png": png.tobytes(), ".tif": tif.tobytes(), ".jpg": jpg.tobytes()}
+
+
+_TINY = _tiny_images()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(suffix=st.sampled_from(sorted(_TINY)), cut=st.integers(0, 400), flips=st.lists(st.integers(0, 400), max_size=4))
+def test_any_damaged_image_reads_or_is_a_lipcap_error(tmp_path_factory, suffix, cut, flips):
+    data = bytearray(_TINY[suffix][:cut] if cut < len(_TINY[suffix]) else _TINY[suffix])
+    for i in flips:
+        if i < len(data):
+            data[i] ^= 0xFF
+    p = tmp_path_factory.mktemp("img") / f"000000{suffix}"
+    p.write_bytes(bytes(data))
+    try:
+        img = read_frame(p)
+    except LipcapError as e:
+        assert str(p) in str(e) and "\n" not in str(e)
+        return
+    assert img.dtype in (np.uint8, np.uint16) and (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cams=st.dictionaries(st.sampled_from(["camA", "camB", ".hid", "images"]),
+                            st.lists(st.tuples(_NAME, st.sampled_from([".png", ".jpg", ".txt"])), max_size=4), max_size=3))
+def test_any_board_folder_lists_camera_images_or_is_a_lipcap_error(tmp_path_factory, cams):
+    from capture.detect import find_camera_images
+
+    root = tmp_path_factory.mktemp("boards")
+    for cam, files in cams.items():
+        (root / cam).mkdir()
+        for stem, suffix in files:
+            if stem not in (".", ".."):
+                (root / cam / (stem + suffix)).write_bytes(_TINY[".png"])
+    try:
+        got = find_camera_images(root)
+    except LipcapError as e:
+        assert "\n" not in str(e)
+        return
+    for imgs in got.values():
+        assert imgs and all(p.is_file() for p in imgs)
+
+
+def test_two_board_images_of_one_view_are_an_error_naming_both(tmp_path):
+    from capture.detect import find_camera_images
+
+    for cam, names in {"camA": ["camA_000001.png", "camA_1.jpg"], "camB": ["camB_000001.png"]}.items():
+        (tmp_path / cam).mkdir()
+        for n in names:
+            _write(tmp_path / cam / n, np.zeros((8, 8), np.uint8))
+    with pytest.raises(LipcapError) as e:
+        find_camera_images(tmp_path)
+    assert str(tmp_path / "camA" / "camA_000001.png") in str(e.value) and str(tmp_path / "camA" / "camA_1.jpg") in str(e.value)
+
+
+def test_marker_detection_reads_colour_frames_from_a_video(tmp_path):
+    from registration.take import detect_frame
+
+    rgb = np.full((64, 80, 3), 200, np.uint8)
+    cv2.circle(rgb, (40, 32), 4, (20, 40, 220), -1)  # a blue dot (RGB)
+    png = tmp_path / "cam_000000.png"
+    _write(png, rgb[..., ::-1])
+    v = tmp_path / "cam.mp4"
+    import imageio_ffmpeg
+
+    wr = imageio_ffmpeg.write_frames(str(v), (80, 64), fps=25, macro_block_size=1, quality=None, codec="libx264rgb",
+                                     pix_fmt_in="rgb24", pix_fmt_out="rgb24", output_params=["-crf", "0"])
+    wr.send(None)
+    wr.send(rgb)
+    wr.close()
+    a, b = detect_frame({"path": png}), detect_frame({"path": VideoFrame(v, 0)})
+    assert np.array_equal(a["dots"], b["dots"]) and np.array_equal(a["contour"], b["contour"])
+    assert len(a["dots"]) == 1 and np.allclose(a["dots"][0], (40, 32), atol=0.5)
