@@ -88,10 +88,10 @@ def test_jpeg_frames_are_close_to_the_truth(take, tmp_path):
         V, F = face_mesh(f)
         png = surface_errors(take / "surfaces" / f"{f:06d}.ply", V, F)
         jpg = surface_errors(dst / "surfaces" / f"{f:06d}.ply", V, F)
-        # JPEG's 8x8 quantisation at quality 100 perturbs the speckle by about one grey level:
-        # the surface stays within 0.1 mm (median) of what the PNGs give against the truth
-        assert jpg["surface_median_mm"] <= png["surface_median_mm"] + 0.1
-        assert jpg["vertices"] >= 0.95 * png["vertices"]
+        # JPEG's 8x8 quantisation at quality 100 perturbs the speckle by about one grey level: measured
+        # 0.157 / 0.160 mm median distance to the truth against the PNGs' 0.156 / 0.152 mm, 1 % fewer vertices
+        assert jpg["surface_median_mm"] <= min(png["surface_median_mm"] + 0.02, 0.25)
+        assert jpg["vertices"] >= 0.98 * png["vertices"]
 
 
 def _write_video(path, frames, *, sixteen=False):
