@@ -131,8 +131,8 @@ def test_per_camera_lossless_videos_give_the_same_surfaces(take, tmp_path, layou
         frames = list_frames(dst / "images" / cam)
         assert list(frames) == [0, 1] and frames[1] == VideoFrame(path, 1)
         got = read_frame(frames[1])
-        if got.ndim == 3:  # the RGB stream comes back as BGR, each channel the grey image
-            assert got.shape[2] == 3 and (got == got[..., :1]).all()
+        if path.suffix == ".mp4":  # the RGB stream comes back as BGR, each channel the grey image
+            assert got.shape[2:] == (3,) and (got == got[..., :1]).all()
             got = got[..., 0]
         assert got.dtype == imgs[1].dtype and np.array_equal(got, imgs[1])  # lossless: frame k of the video is frame k
     assert main(["reconstruct", str(dst), "--jobs", "1"]) == 0
@@ -194,6 +194,26 @@ def test_frame_numbers_are_the_last_digits_of_any_image_name(tmp_path):
     got = list_frames(tmp_path)
     assert {k: v.name for k, v in got.items()} == {v: k for k, v in names.items()}
     assert list(got) == sorted(got)
+
+
+def test_a_camera_with_a_video_and_images_or_two_videos_is_refused(tmp_path):
+    cam = tmp_path / "images" / "cam"
+    cam.mkdir(parents=True)
+    _write_video(tmp_path / "images" / "cam.mkv", [np.zeros((16, 16), np.uint8)])
+    assert list(list_frames(cam)) == [0]
+    _write(cam / "000000.png", np.zeros((16, 16), np.uint8))
+    with pytest.raises(LipcapError, match=r"camera cam has both a video \(.*cam\.mkv\) and images"):
+        list_frames(cam)
+    (cam / "000000.png").unlink()
+    shutil.copy(tmp_path / "images" / "cam.mkv", cam / "video.mkv")
+    with pytest.raises(LipcapError, match=r"camera cam: two videos"):
+        list_frames(cam)
+
+
+def test_frame_numbers_longer_than_nine_digits_are_refused(tmp_path):
+    _write(tmp_path / "shot_20240101123000.png", np.zeros((4, 4), np.uint8))
+    with pytest.raises(LipcapError, match=r"shot_20240101123000\.png: frame number 20240101123.*--pattern"):
+        list_frames(tmp_path)
 
 
 def test_corrupt_frames_are_one_line_errors_naming_the_file(tmp_path):
