@@ -46,6 +46,8 @@ def read_image(path, *, size=None):
     import cv2
 
     img = read_frame(path)
+    if img.dtype == np.float32:  # no known scale for the speckle
+        raise LipcapError(f"{path}: float pixels; frames must be 8 or 16 bit integers")
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if size is not None and (img.shape[1], img.shape[0]) != tuple(size):

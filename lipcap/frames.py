@@ -248,6 +248,9 @@ def missing_frame(camera_dir, frames: dict, frame: int) -> Path:
 def read_frame(frame) -> np.ndarray:
     """Read one frame as stored: 2-D grey or ``[H, W, 3]`` BGR (OpenCV's order), uint8 or uint16.
 
+    A 32-bit float TIFF comes back as float32 (the board detector rescales
+    it; the stereo matcher refuses it).
+
     Parameters
     ----------
     frame : path or VideoFrame
@@ -270,8 +273,8 @@ def read_frame(frame) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)  # as stored: no EXIF rotation
     if img is None or img.size == 0:
         raise LipcapError(f"{path}: not a readable image (corrupt, truncated or of an unknown kind)")
-    if img.dtype not in (np.uint8, np.uint16):
-        raise LipcapError(f"{path}: {img.dtype} pixels; frames must be 8 or 16 bit")
+    if img.dtype not in (np.uint8, np.uint16, np.float32):
+        raise LipcapError(f"{path}: {img.dtype} pixels; images must be 8 or 16 bit")
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[..., 0]
     elif img.ndim == 3 and img.shape[2] == 4:
