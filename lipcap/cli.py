@@ -6,7 +6,8 @@ which defines ``register(subparsers)`` (top-level commands) and optionally
 import their heavy dependencies lazily so that ``--help`` stays fast.
 
 Errors in the user's input (:class:`lipcap.LipcapError`) are printed as one
-line, without a traceback, and exit with status 2.
+line, without a traceback. Exit status: 0 done, 1 the data or the work
+failed, 2 the command line cannot run as given (argparse's own status).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import argparse
 import importlib
 import sys
 
-from lipcap.errors import LipcapError
+from lipcap.console import configure
+from lipcap.errors import LipcapError, exit_status
 
 STAGE_CLIS = (
     "sample_rigs.cli",
@@ -68,7 +70,29 @@ def build_parser() -> argparse.ArgumentParser:
             mod.register(sub)
         if hasattr(mod, "register_bench"):
             mod.register_bench(bench_sub)
+    for verb in _leaf_parsers(p):
+        _add_verbosity(verb)
     return p
+
+
+def _leaf_parsers(parser):
+    """Every parser that runs a command (not one that only chooses a sub-command)."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield parser
+    for a in subs:
+        for sp in a.choices.values():
+            yield from _leaf_parsers(sp)
+
+
+def _add_verbosity(verb) -> None:
+    """``-q/--quiet`` and ``-v/--verbose`` on every verb, by one rule."""
+    have = {o for a in verb._actions for o in a.option_strings}
+    g = verb.add_argument_group("output")
+    if "--quiet" not in have:
+        g.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only; no progress bars")
+    if "--verbose" not in have:
+        g.add_argument("-v", "--verbose", action="store_true", help="debug messages too")
 
 
 def main(argv=None) -> int:
@@ -77,11 +101,12 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    configure(quiet=getattr(args, "quiet", False), verbose=getattr(args, "verbose", False))
     try:
         rc = args.func(args)
     except LipcapError as e:
         print(f"lipcap: error: {e}", file=sys.stderr)
-        return 2
+        return exit_status(e)
     except KeyboardInterrupt:
         print("lipcap: interrupted (finished artefacts are kept; rerun to resume)", file=sys.stderr)
         return 130

@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
+import time
+from pathlib import Path
+
+from lipcap.atomic import load_json
+from lipcap.console import progress_enabled
 
 
 def _sensor_args(p, *, noise_default=True):
@@ -37,10 +43,14 @@ def _boards(args) -> int:
     if args.supersample is not None and args.supersample < 1:
         raise LipcapError("--supersample must be at least 1")
     ir, colour = _sensors(args)
+    t0 = time.perf_counter()
     out = render_board_session(args.out, views=args.views, board=args.board, width=args.width, height=args.height,
                                seed=args.seed, sensor=ir, colour_sensor=colour, supersample=args.supersample or 3,
-                               jobs=args.jobs)
-    print(out)
+                               jobs=args.jobs, progress=progress_enabled(args))
+    summary = {"out": str(out), "views": args.views, "board": (Path(out) / "board.txt").read_text().strip()
+               if (Path(out) / "board.txt").is_file() else args.board, "width": args.width, "height": args.height,
+               "wall_seconds": round(time.perf_counter() - t0, 2)}
+    print(json.dumps(summary) if args.json else out)
     return 0
 
 
@@ -53,10 +63,14 @@ def _render(args) -> int:
     if args.supersample is not None and args.supersample < 1:
         raise LipcapError("--supersample must be at least 1")
     ir, colour = _sensors(args)
+    t0 = time.perf_counter()
     out = render_take(args.out, seconds=args.seconds, width=args.width, height=args.height, seed=args.seed,
                       ir_sensor=ir, colour_sensor=colour, n_markers=args.markers, jobs=args.jobs,
-                      supersample=args.supersample or 1, mesh=args.mesh)
-    print(out)
+                      supersample=args.supersample or 1, mesh=args.mesh, progress=progress_enabled(args))
+    info = load_json(Path(out) / "meta.json")
+    summary = {"out": str(out), "frames": info.get("frames"), "sentences": info.get("sentences"),
+               "width": args.width, "height": args.height, "wall_seconds": round(time.perf_counter() - t0, 2)}
+    print(json.dumps(summary) if args.json else out)
     return 0
 
 
@@ -67,12 +81,14 @@ def register(sub) -> None:
     p.add_argument("--views", type=int, default=40, help="board poses (default 40)")
     p.add_argument("--board", default="charuco",
                    help="charuco | chessboard (lipcap.board defaults) or a full spec, e.g. charuco:11x8:15:11:DICT_5X5_100")
-    p.add_argument("--out", required=True, metavar="DIR", help="session folder (an unfinished one is resumed)")
+    p.add_argument("-o", "--output", "--out", dest="out", required=True, metavar="DIR",
+                   help="session folder (an unfinished one is resumed)")
     p.add_argument("--width", type=int, default=1280, help="IR image width (default 1280)")
     p.add_argument("--height", type=int, default=1024, help="IR image height (default 1024)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
     _sensor_args(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object (the session folder, views, board)")
     p.set_defaults(func=_boards)
 
     p = sub.add_parser("render", help="render a talking-face take through the rig, with truth",
@@ -80,7 +96,7 @@ def register(sub) -> None:
                                    "and colour images, the true calibration, phones and truth/ (mesh, depth, markers, "
                                    "projectors). An unfinished take with the same settings is resumed.")
     p.add_argument("--seconds", type=float, required=True, help="take length in seconds (60 frames each)")
-    p.add_argument("--out", required=True, metavar="TAKE", help="take folder")
+    p.add_argument("-o", "--output", "--out", dest="out", required=True, metavar="TAKE", help="take folder")
     p.add_argument("--width", type=int, default=1280, help="IR image width (default 1280; colour scales with it)")
     p.add_argument("--height", type=int, default=1024, help="IR image height (default 1024)")
     p.add_argument("--seed", type=int, default=0)
@@ -89,6 +105,7 @@ def register(sub) -> None:
                    help="render this mesh sequence (shared format, face frame) instead of generating one")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
     _sensor_args(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object (the take folder, frames, sentences)")
     p.set_defaults(func=_render)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 __all__ = ["register", "register_bench"]
 
 
@@ -14,7 +16,7 @@ def register(rig_sub) -> None:
     p.add_argument("--minutes", type=float, default=None, help="recording length in minutes (default 8 unless --seconds)")
     p.add_argument("--seconds", type=float, default=None, help="recording length in seconds (added to --minutes)")
     p.add_argument("--seed", type=int, default=0, help="sentence order and every random variation (default 0)")
-    p.add_argument("--out", required=True, help="output mesh-sequence folder")
+    p.add_argument("-o", "--output", "--out", dest="out", required=True, help="output mesh-sequence folder")
     p.add_argument("--vertices", type=int, default=4261, help="mesh vertex count (default 4261, the paper's)")
     p.add_argument("--overwrite", action="store_true", help="regenerate even if OUT already holds this recording, and write into a folder lipcap "
                         "did not make (only lipcap's own files there are replaced)")
@@ -24,7 +26,7 @@ def register(rig_sub) -> None:
     p.add_argument("--plot", default=None, metavar="PNG",
                    help="also draw the first sentence (trajectories, phone labels, phase portrait) to this PNG")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", dest="quiet", action="store_true", help=argparse.SUPPRESS)  # the older spelling of -q
     p.set_defaults(func=_speech)
 
 
@@ -32,12 +34,13 @@ def _speech(args) -> int:
     import json
     import time
 
+    from lipcap.console import progress_enabled
     from lipcap.meshseq import MeshSequence
     from sample_rigs.speech import generate
 
     t0 = time.perf_counter()
     out = generate(args.out, minutes=args.minutes, seconds=args.seconds, seed=args.seed, n_vertices=args.vertices, subset=args.subset,
-                   progress=not args.no_progress, overwrite=args.overwrite)
+                   progress=progress_enabled(args), overwrite=args.overwrite)
     seq = MeshSequence(out)
     summary = {"out": str(out), "frames": seq.n_frames, "vertices": seq.n_vertices, "sentences": len(seq.sentences),
                "seconds_of_speech": seq.n_frames / seq.fps, "wall_seconds": round(time.perf_counter() - t0, 2)}
@@ -64,7 +67,8 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--minutes", type=float, default=8.0, help="recording length (default 8, the paper's)")
     p.add_argument("--vertices", type=int, default=4261)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="folder for the recording (default: a temporary folder, removed)")
+    p.add_argument("-o", "--output", "--out", dest="out", default=None,
+                   help="folder for the recording (default: a temporary folder, removed)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
 
