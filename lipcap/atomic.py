@@ -6,11 +6,13 @@ leaves either the previous artefact or none, never a truncated one.
 
 A folder artefact carries a manifest, ``.lipcap-manifest.json``: the
 program and version that wrote it, the kind of artefact, and every file
-(with its size) and sub-folder in it. A folder is replaced only when it is
+(with its size and digest) and sub-folder in it. A folder is replaced only when it is
 absent, empty, or holds exactly what its manifest lists, for the same kind
 of artefact, and nothing else, hidden files included. Anything else is
-refused with a one-line error. ``overwrite=True`` replaces lipcap's own
-files in place and still never deletes a file that no manifest lists.
+refused with a one-line error. ``overwrite=True`` writes into any folder
+beside the files there: it replaces and removes only files a manifest
+proves lipcap's, and refuses, before moving anything, an output file whose
+name a file of the user's already holds.
 
 Temporary names carry the host and the process id
 (``.<name>.lipcap-<host>-<pid>-<random>.tmp``), so the next run recognises
@@ -184,9 +186,27 @@ def atomic_dir(path, *, artefact: str, overwrite: bool = False):
 
 # -- manifests ---------------------------------------------------------------------------------
 
+def _stamp(p: Path) -> list:
+    """What proves a file unchanged since lipcap wrote it: its size and a BLAKE2b digest of its bytes.
+
+    The digest, not the modification time, so that an edit within the same
+    clock tick is seen and a folder copied elsewhere is still proven.
+    """
+    h = hashlib.blake2b(digest_size=16)
+    with open(p, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return [p.lstat().st_size, h.hexdigest()]
+
+
+def _proves(stamp, p: Path) -> bool:
+    """Whether a manifest's ``stamp`` proves the file ``p`` (size first: no read when it differs)."""
+    return isinstance(stamp, list) and len(stamp) == 2 and p.lstat().st_size == stamp[0] and _stamp(p) == stamp
+
+
 def _tree(folder: Path):
-    """Files (relative POSIX path -> size) and sub-folders of ``folder``, links not followed."""
-    files, dirs, links = {}, [], []
+    """Files (relative POSIX paths), sub-folders and links of ``folder``, links not followed."""
+    files, dirs, links = [], [], []
     for root, dnames, fnames in os.walk(folder, followlinks=False):
         r = Path(root)
         for d in list(dnames):
@@ -204,8 +224,8 @@ def _tree(folder: Path):
             if p.is_symlink():
                 links.append(rel)
             else:
-                files[rel] = p.lstat().st_size
-    return files, sorted(dirs), sorted(links)
+                files.append(rel)
+    return sorted(files), sorted(dirs), sorted(links)
 
 
 def write_manifest(folder, artefact: str) -> dict:
@@ -216,7 +236,8 @@ def write_manifest(folder, artefact: str) -> dict:
     files, dirs, links = _tree(folder)
     if links:
         raise ValueError(f"{folder / links[0]}: an artefact holds no symbolic links")
-    manifest = {"program": _PROGRAM, "version": __version__, "artefact": artefact, "files": files, "dirs": dirs}
+    stamps = {rel: _stamp(folder / rel) for rel in files}
+    manifest = {"program": _PROGRAM, "version": __version__, "artefact": artefact, "files": stamps, "dirs": dirs}
     save_json(folder / MANIFEST, manifest)
     return manifest
 
@@ -230,7 +251,8 @@ def read_manifest(folder) -> dict | None:
         return None
     ok = (isinstance(m, dict) and m.get("program") == _PROGRAM and isinstance(m.get("artefact"), str)
           and isinstance(m.get("files"), dict) and isinstance(m.get("dirs"), list)
-          and all(isinstance(v, int) for v in m["files"].values()))
+          and all(isinstance(v, list) and len(v) == 2 and isinstance(v[0], int) and isinstance(v[1], str)
+                  for v in m["files"].values()))
     return m if ok else None
 
 
@@ -238,7 +260,7 @@ def unproven_entry(folder, artefact: str | None = None) -> str | None:
     """The first entry of ``folder`` that lipcap cannot prove it wrote, or ``None``.
 
     An entry is proven when the folder's manifest lists it, with the same
-    size for a file, and (when ``artefact`` is given) the manifest is of
+    size and digest for a file, and (when ``artefact`` is given) the manifest is of
     that kind of artefact. A sub-folder that is itself a lipcap artefact,
     proven by its own manifest (a report written into a model folder), is
     proven with everything in it. An empty folder proves nothing and needs
@@ -252,7 +274,7 @@ def unproven_entry(folder, artefact: str | None = None) -> str | None:
     if m is None:
         if (folder / MANIFEST).exists():
             return MANIFEST
-        return next(iter(sorted(files)), None) or (dirs[0] if dirs else None)
+        return files[0] if files else (dirs[0] if dirs else None)
     if artefact is not None and m["artefact"] != artefact:
         return MANIFEST
     # an artefact lipcap wrote inside this one (a model's report, say) is proven by its own manifest
@@ -265,10 +287,10 @@ def unproven_entry(folder, artefact: str | None = None) -> str | None:
             return f"{d}/{sub}"
         nested.append(d)
     inside = lambda rel: any(rel == n or rel.startswith(n + "/") for n in nested)  # noqa: E731
-    files = {k: v for k, v in files.items() if not inside(k)}
+    files = [k for k in files if not inside(k)]
     dirs = [d for d in dirs if not inside(d)]
-    for rel, size in sorted(files.items()):
-        if m["files"].get(rel) != size:
+    for rel in files:
+        if not _proves(m["files"].get(rel), folder / rel):
             return rel
     listed = set(m["dirs"])
     return next((d for d in dirs if d not in listed), None)
@@ -358,21 +380,37 @@ def remove_artefact(path, artefact: str) -> bool:
 
 
 def _merge_into(src: Path, dst: Path) -> None:
-    """``--overwrite``: move ``src``'s files into ``dst``; drop only files the old manifest proves lipcap's."""
+    """``--overwrite``: move ``src``'s files into ``dst`` beside the user's files, replacing none of them.
+
+    Every target is checked before anything moves, so a refused merge leaves
+    ``dst`` as it was.
+    """
     old = read_manifest(dst)
+    old_files = old["files"] if old is not None else {}
     new = read_manifest(src)
+    if (dst / MANIFEST).exists() and old is None:
+        raise LipcapError(f"{dst / MANIFEST}: a file lipcap did not write holds the name of its manifest; move it away")
+
+    def proven(rel: str) -> bool:
+        p = dst / rel
+        return p.is_file() and not p.is_symlink() and _proves(old_files.get(rel), p)
+
+    for rel in new["dirs"]:
+        p = dst / rel
+        if p.is_symlink() or (p.exists() and not p.is_dir()):
+            raise LipcapError(f"{p}: a file lipcap did not write is where this output makes a folder; move it away")
+    for rel in new["files"]:
+        p = dst / rel
+        if (p.exists() or p.is_symlink()) and not proven(rel):
+            what = "a folder" if p.is_dir() and not p.is_symlink() else "a file lipcap did not write"
+            raise LipcapError(f"{p}: {what} is where this output writes a file; move it away or choose a new folder")
     for rel in new["dirs"]:
         (dst / rel).mkdir(parents=True, exist_ok=True)
     for rel in new["files"]:
-        target = dst / rel
-        if target.is_dir() and not target.is_symlink():
-            raise LipcapError(f"{target}: a folder where this output writes a file; refusing to replace it")
-        os.replace(src / rel, target)
-    if old is not None:
-        for rel, size in old["files"].items():
-            p = dst / rel
-            if rel not in new["files"] and p.is_file() and not p.is_symlink() and p.lstat().st_size == size:
-                p.unlink()
+        os.replace(src / rel, dst / rel)
+    for rel in old_files:
+        if rel not in new["files"] and proven(rel):
+            (dst / rel).unlink()
     # the manifest lists only what lipcap wrote; the user's files stay unlisted, so the folder
     # is never again replaced as a whole without --overwrite
     os.replace(src / MANIFEST, dst / MANIFEST)

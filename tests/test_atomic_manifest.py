@@ -1,5 +1,6 @@
 """lipcap replaces only folders it can prove it wrote; nothing a user owns is deleted."""
 
+import hashlib
 import json
 import os
 import signal
@@ -48,16 +49,22 @@ def test_a_folder_holding_a_signature_file_is_not_replaced_from_the_command_line
     before = _snapshot(u)
     rc = main(["rig", "speech", "--seconds", "0.5", "--vertices", "600", "--out", str(u), "--no-progress"])
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert rc == 1 and len(err.splitlines()) == 1 and "Traceback" not in err
     assert str(u) in err and "--overwrite" in err
     assert _snapshot(u) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["U"]  # no temporary folder left
 
 
-def test_overwrite_writes_beside_the_users_files_and_deletes_none(tmp_path):
+def test_overwrite_writes_beside_the_users_files_and_replaces_none(tmp_path):
     u = _user_folder(tmp_path)
-    with pytest.raises(LipcapError):
+    before = _snapshot(u)
+    with pytest.raises(LipcapError, match="refusing"):
         write_mesh_sequence(u, V, FACES, {})
+    # the user's meta.json holds a name this output writes: refused before anything moves
+    with pytest.raises(LipcapError, match="meta.json.*move it away"):
+        write_mesh_sequence(u, V + 1, FACES, {}, overwrite=True)
+    assert _snapshot(u) == before and sorted(p.name for p in tmp_path.iterdir()) == ["U"]
+    (u / "meta.json").rename(tmp_path / "meta.json.mine")
     write_mesh_sequence(u, V + 1, FACES, {}, overwrite=True)
     assert (u / "thesis.txt").read_text() == "years of work"
     assert (u / "sub" / "data.csv").read_text() == "1,2,3"
@@ -65,19 +72,41 @@ def test_overwrite_writes_beside_the_users_files_and_deletes_none(tmp_path):
     # the user's files stay unlisted: the folder is still not lipcap's to replace as a whole
     with pytest.raises(LipcapError, match="thesis.txt|data.csv"):
         check_replaceable(u, "mesh sequence")
-    # a second overwrite removes what lipcap wrote the first time and the new output lacks, nothing else
     manifest = json.loads((u / MANIFEST).read_text())
     assert "thesis.txt" not in manifest["files"] and "sub/data.csv" not in manifest["files"]
+    # a second overwrite replaces what lipcap wrote and removes what the new output lacks, nothing else
     write_mesh_sequence(u, V + 2, FACES, {}, overwrite=True, extras={"x": np.zeros(2)})
     write_mesh_sequence(u, V + 3, FACES, {}, overwrite=True)
     assert not (u / "extras" / "x.npy").exists()
     assert np.allclose(MeshSequence(u).vertices, 3.0)
-    # a file lipcap once wrote but the user has since changed is the user's now
+    # a file lipcap once wrote but the user has since edited (even to the same size) is the user's now
     write_mesh_sequence(u, V, FACES, {}, overwrite=True, extras={"x": np.zeros(2)})
-    (u / "extras" / "x.npy").write_text("my edit")
+    x = u / "extras" / "x.npy"
+    data = bytearray(x.read_bytes())
+    data[-1] ^= 0xFF
+    x.write_bytes(bytes(data))
     write_mesh_sequence(u, V, FACES, {}, overwrite=True)
-    assert (u / "extras" / "x.npy").read_text() == "my edit"
-    assert (u / "thesis.txt").read_text() == "years of work"
+    assert x.read_bytes() == bytes(data)
+    with pytest.raises(LipcapError, match="x.npy"):
+        write_mesh_sequence(u, V, FACES, {}, overwrite=True, extras={"x": np.zeros(2)})
+    assert x.read_bytes() == bytes(data)
+    # a user's file where the output makes a folder, or a forged manifest: refused, nothing moved
+    (u / "extras").rename(tmp_path / "extras.mine")
+    (u / "extras").write_text("mine")
+    with pytest.raises(LipcapError, match="extras"):
+        write_mesh_sequence(u, V, FACES, {}, overwrite=True, extras={"x": np.zeros(2)})
+    assert (u / "extras").read_text() == "mine"
+
+
+def test_an_edit_that_keeps_the_size_is_still_the_users(tmp_path):
+    seq = tmp_path / "seq"
+    write_mesh_sequence(seq, V, FACES, {}, sentences=None)
+    p = seq / "sentences.json"
+    text = p.read_text()
+    p.write_text(text.replace('"s0"', '"s1"'))  # same size, new content and time
+    with pytest.raises(LipcapError, match="sentences.json"):
+        write_mesh_sequence(seq, V + 1, FACES, {})
+    assert p.read_text() == text.replace('"s0"', '"s1"')
 
 
 def test_a_folder_lipcap_wrote_is_replaced_and_its_manifest_lists_exactly_its_files(tmp_path):
@@ -85,7 +114,7 @@ def test_a_folder_lipcap_wrote_is_replaced_and_its_manifest_lists_exactly_its_fi
     write_mesh_sequence(seq, V, FACES, {}, extras={"x": np.zeros(2)})
     m = json.loads((seq / MANIFEST).read_text())
     listed = {k: v for k, v in m["files"].items()}
-    on_disk = {k: len(b) for k, b in _snapshot(seq).items() if k != MANIFEST}
+    on_disk = {k: [len(b), hashlib.blake2b(b, digest_size=16).hexdigest()] for k, b in _snapshot(seq).items() if k != MANIFEST}
     assert listed == on_disk and m["program"] == "lipcap" and m["artefact"] == "mesh sequence"
     write_mesh_sequence(seq, V + 1, FACES, {})  # a rerun replaces it, extras and all
     assert np.allclose(MeshSequence(seq).vertices, 1.0) and not (seq / "extras").exists()
