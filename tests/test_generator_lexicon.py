@@ -19,6 +19,7 @@ def test_pronounce_gives_timit_symbols_with_reduced_vowels():
 
 def test_unknown_word_is_a_one_line_error_naming_it(monkeypatch):
     monkeypatch.setattr(lexicon, "_cmudict", lambda: None)
+    monkeypatch.setattr("lipcap.espeak._library", lambda: None)  # no pronunciation fallback
     with pytest.raises(LipcapError, match="'zyxqu'") as e:
         text_to_phones("the zyxqu sat")
     assert "\n" not in str(e.value)

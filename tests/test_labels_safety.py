@@ -293,7 +293,8 @@ def test_unreadable_character_is_a_one_line_error_naming_it(text, char):
     assert repr(char) in msg and f"position {text.index(char) + 1}" in msg
 
 
-def test_unknown_word_keeps_its_error_and_text_errors_name_the_option():
+def test_unknown_word_keeps_its_error_and_text_errors_name_the_option(monkeypatch):
+    monkeypatch.setattr("lipcap.espeak._library", lambda: None)  # no pronunciation fallback
     assert "unknown word 'zzqxw'" in _one_line_error(text_to_phones, "a zzqxw")
     assert _one_line_error(phones_from_text, "a/b").startswith("--text: cannot read the character '/'")
     assert _one_line_error(phones_from_text, "a zzqxw").startswith("--text: unknown word")

@@ -110,13 +110,14 @@ def test_missing_model_is_a_one_line_error(tmp_path, capsys):
     assert "no manifold model" in capsys.readouterr().err
 
 
-def test_synth_from_text_and_unknown_word(model, capsys):
+def test_synth_from_text_and_unknown_word(model, capsys, monkeypatch):
     d, m, _ = model
     assert main(["synth", str(m), "--text", "a bit", "-o", str(d / "out3")]) == 0
     seq = MeshSequence(d / "out3")
     labels = [p.label for p in seq.phones(seq.sentences[0].id)]
     assert labels[0] == "h#" and labels[-1] == "h#" and "b" in labels
     capsys.readouterr()
+    monkeypatch.setattr("lipcap.espeak._library", lambda: None)  # no pronunciation fallback
     assert main(["synth", str(m), "--text", "a zzqxw", "-o", str(d / "never2")]) == 2
     err = capsys.readouterr().err.strip()
     assert "zzqxw" in err and "\n" not in err
