@@ -104,6 +104,7 @@ ESPEAK_TO_TIMIT: dict[str, tuple[str, ...]] = {
 
 _VOWEL_LABELS = frozenset("iy ih eh ey ae aa aw ay ah ao oy ow uh uw ux er ax ix axr ax-h".split())
 _lock = threading.RLock()
+_state = {"phonemes_since_synth": 0}
 
 
 @functools.lru_cache(maxsize=1)
@@ -219,6 +220,8 @@ def speak(text: str, *, voice: str = "en-us", rate: float | None = None):
     cb = _CALLBACK(collect)
     with _lock:
         _set_voice(lib, voice)
+        if _state["phonemes_since_synth"]:
+            _flush(lib)
         wpm = NORMAL_WPM if rate is None else int(round(NORMAL_WPM * float(rate)))
         lib.espeak_SetParameter(_PARAMETER_RATE, min(max(wpm, MIN_WPM), MAX_WPM), 0)
         lib.espeak_SetSynthCallback(cb)
@@ -230,6 +233,21 @@ def speak(text: str, *, voice: str = "en-us", rate: float | None = None):
         raise LipcapError(f"espeak-ng could not speak the text (error {err})")
     samples = np.concatenate(chunks).astype(np.int16) if chunks else np.zeros(0, np.int16)
     return samples, sample_rate, events
+
+
+def _flush(lib) -> None:
+    """Synthesise a silent clause and drop it.
+
+    After some tens of ``espeak_TextToPhonemes`` calls, espeak-ng 1.51
+    swallows the first word of the next synthesis (sound and events); one
+    throw-away clause in between restores it.
+    """
+    keep = _CALLBACK(lambda wav, n, ev: 0)
+    lib.espeak_SetSynthCallback(keep)
+    dot = ctypes.create_string_buffer(b".")
+    lib.espeak_Synth(dot, 2, 0, _POS_CHARACTER, 0, _CHARS_UTF8, None, None)
+    lib.espeak_Synchronize()
+    _state["phonemes_since_synth"] = 0
 
 
 def phonemes(word: str, *, voice: str = "en-us") -> list[str]:
@@ -249,6 +267,7 @@ def phonemes(word: str, *, voice: str = "en-us") -> list[str]:
         ptr = ctypes.c_void_p(ctypes.addressof(buf))
         # separator ' ' between phonemes (bits 8-23 of phonememode); ASCII mnemonics (bit 1 clear)
         mode = ord(" ") << 8
+        _state["phonemes_since_synth"] += 1
         for _ in range(len(data) + 1):  # each call reads one clause and moves the pointer on
             if not ptr.value:
                 break

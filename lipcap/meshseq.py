@@ -41,6 +41,8 @@ ARTEFACT = "mesh sequence"  # the kind recorded in the folder's manifest
 VERSION = 1
 REQUIRED_GROUPS = ("lips", "inner_lips", "upper_face")
 _HEADER_BYTES = 256  # reserved .npy header, rewritten with the final shape on close
+_OWN_FILES = frozenset(("meta.json", "faces.npy", "vertices.npy", "frame_sentence.npy", "frame_time.npy",
+                        "sentences.json", "phones", "extras"))
 
 
 @dataclass
@@ -163,6 +165,30 @@ class MeshSequenceWriter:
     def set_phones(self, phones) -> None:
         """Set the phone labels of the current sentence (seconds from its start)."""
         self._sentences[-1].phones = list(phones)
+
+    def attach(self, name: str, source) -> Path:
+        """Copy the file ``source`` into the sequence as ``name`` (e.g. its sound, ``audio.wav``).
+
+        The copy is made now, into the temporary folder, so that the folder's
+        manifest lists it when :meth:`close` publishes the sequence.
+
+        Raises
+        ------
+        ValueError
+            For a name that is not a plain file name, or one of the format's own files.
+        LipcapError
+            When ``source`` cannot be read.
+        """
+        if self._closed:
+            raise ValueError("attach() after close()")
+        if not name or "/" in name or "\\" in name or name.startswith(".") or name in _OWN_FILES:
+            raise ValueError(f"attached file name {name!r} must be a plain file name, not one of the format's own")
+        dst = self._tmp / name
+        try:
+            shutil.copyfile(source, dst)
+        except OSError as e:
+            raise LipcapError(f"{source}: cannot be copied into the sequence ({e.strerror})") from None
+        return dst
 
     # -- finishing -----------------------------------------------------------------
     def close(self) -> Path:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 
 USAGE = """lipcap synth MODEL (--phn F | --textgrid F | --text "...") -o OUT [--method M]
+       lipcap synth MODEL --text "..." --speak -o OUT
+       lipcap synth MODEL --textgrid ALIGNED.TextGrid --audio REC.wav -o OUT
        lipcap synth evaluate MODEL HELDOUT_SEQ [--json] [--plots DIR]"""
 
 DESCRIPTION = """Synthesise lip motion on a manifold model.
@@ -15,6 +17,13 @@ lipcap synth MODEL --phn F -o OUT
     paths on the model's state graph and mapped back to meshes. OUT is a mesh
     sequence with the phones, extras/state_path.npy, extras/y.npy and the
     path's log_probability in meta.json.
+
+lipcap synth MODEL --text "..." --speak -o OUT
+    espeak-ng speaks the text: its own phoneme timings replace the duration
+    model, and its sound is written into OUT as audio.wav (meta.json
+    "audio" gives the time its first sample plays). With --textgrid or
+    --phn, --audio REC.wav copies the recording the labels were aligned to.
+    lipcap view OUT --save out.mp4 then carries the sound.
 
 lipcap synth evaluate MODEL HELDOUT_SEQ --json
     Synthesises every held-out sentence from the states at its phone
@@ -38,6 +47,11 @@ def register(sub) -> None:
     g.add_argument("--textgrid", help="Praat TextGrid with a phone tier")
     g.add_argument("--text", help="plain text (lexicon + duration model)")
     g.add_argument("--rate", type=float, default=1.0, help="speaking rate for --text, 0.25 to 4 (default 1)")
+    g.add_argument("--speak", action="store_true",
+                   help="with --text: espeak-ng speaks the text; its phoneme timings are the targets' and its sound "
+                        "is written into OUT as audio.wav (lipcap view OUT --save out.mp4 carries it)")
+    g.add_argument("--audio", metavar="WAV",
+                   help="with --textgrid or --phn: the recording the labels are aligned to, copied into OUT as audio.wav")
     g.add_argument("-o", "--out", help="output mesh-sequence folder")
     g.add_argument("--overwrite", action="store_true", help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
     g.add_argument("--method", default="default", choices=["default", "paper", "linear_y", "spline_y", "linear_x", "spline_x", "posterior", "linear_x_context"],
@@ -57,8 +71,8 @@ def _dispatch(args) -> int:
     if w[0] == "evaluate":
         if len(w) != 3:
             raise LipcapError("usage: lipcap synth evaluate MODEL HELDOUT_SEQ [--json] [--plots DIR]")
-        if args.out or args.phn or args.textgrid or args.text:
-            raise LipcapError("synth evaluate takes no --phn/--textgrid/--text/-o")
+        if args.out or args.phn or args.textgrid or args.text or args.speak or args.audio:
+            raise LipcapError("synth evaluate takes no --phn/--textgrid/--text/--speak/--audio/-o")
         return _evaluate(args, w[1], w[2])
     if len(w) != 1:
         raise LipcapError(f"lipcap synth takes one MODEL, got {len(w)} words ({' '.join(w)}); did you mean 'lipcap synth evaluate'?")
@@ -68,6 +82,8 @@ def _dispatch(args) -> int:
 def _synth(args, model_path) -> int:
     import json
     import sys
+    import tempfile
+    from pathlib import Path
 
     import numpy as np
 
@@ -86,24 +102,46 @@ def _synth(args, model_path) -> int:
         raise LipcapError("lipcap synth needs -o OUT (the output mesh-sequence folder)")
     check_replaceable(args.out, ARTEFACT, overwrite=args.overwrite)  # before the work, not after it
     check_rate(args.rate, "--rate")
-    phones, source, text = read_utterance(phn=args.phn, textgrid=args.textgrid, text=args.text, rate=args.rate)
+    recording, audio = _check_sound_options(args), None
+    if args.speak:
+        from synthesis.speech import speak_utterance
+
+        spoken = speak_utterance(args.text, rate=args.rate)
+        phones, source, text = spoken.phones, "text spoken by espeak-ng", args.text
+    else:
+        phones, source, text = read_utterance(phn=args.phn, textgrid=args.textgrid, text=args.text, rate=args.rate)
     if args.text is not None:
         _, readings = normalise_text(args.text)
         if readings:  # stated, so that a reading the user did not mean is seen
             shown = "; ".join(readings[:5]) + (f"; and {len(readings) - 5} more" if len(readings) > 5 else "")
             print(f"lipcap: warning: --text: read {shown}", file=sys.stderr)
+        if not args.speak:
+            _warn_fallback_words(args.text)
     space = load_space(model_path)
     synth = Synthesiser(backend=args.backend).fit(space)
     tm = PhoneTargetModel().fit(space, synth.markov_)
     targets = tm.targets(phones)
     # the trajectory is a few numbers a frame; the meshes are built and written a block at a time
     res = synth.synthesise(targets, args.method, meshes=False)
-    write_result(args.out, res, space, phones=phones, targets=targets, text=text, source=source, model_path=model_path,
-                 blocks=synth.iter_meshes(res), overwrite=args.overwrite)
+    with tempfile.TemporaryDirectory(prefix=".lipcap-speech-") as tmpd:
+        if args.speak:
+            from lipcap.audio import write_wav
+
+            wav = write_wav(Path(tmpd) / "speech.wav", spoken.samples, spoken.sample_rate)
+            audio = {"path": wav, "offset_s": spoken.offset_s, "sample_rate": spoken.sample_rate,
+                     "duration_s": spoken.duration_s, "source": "espeak-ng",
+                     "phonemes": [[e.phoneme, e.time_ms] for e in spoken.events]}
+        elif recording is not None:
+            audio = {"path": Path(args.audio), "offset_s": 0.0, "sample_rate": recording.sample_rate,
+                     "duration_s": recording.duration_s, "source": str(args.audio)}
+        write_result(args.out, res, space, phones=phones, targets=targets, text=text, source=source,
+                     model_path=model_path, blocks=synth.iter_meshes(res), overwrite=args.overwrite, audio=audio)
     lp = res.log_probability if np.isfinite(res.log_probability) else None  # JSON has no NaN
     summary = {"out": str(args.out), "method": args.method, "frames": int(res.fx.shape[0]),
                "targets": int(targets.frames.size), "log_probability": lp,
                "fallbacks": len(res.fallbacks)}
+    if audio is not None:
+        summary["audio"] = {k: str(v) if isinstance(v, Path) else v for k, v in audio.items() if k != "path"}
     if args.json:
         print(json.dumps(summary))
     else:
@@ -114,6 +152,38 @@ def _synth(args, model_path) -> int:
                   "state path in their time; the path heads for the reachable state nearest each and jumps to the "
                   "target at its frame (see meta.json 'fallbacks')", file=sys.stderr)
     return 0
+
+
+def _check_sound_options(args):
+    """``--speak`` and ``--audio`` checked before the work; the recording's WavInfo, or ``None``."""
+    from lipcap.errors import LipcapError
+
+    if args.speak and args.audio:
+        raise LipcapError("--speak and --audio exclude each other: --speak makes the sound, --audio brings a recording")
+    if args.speak and (args.text is None or args.phn or args.textgrid):
+        raise LipcapError("--speak needs --text (the words espeak-ng speaks), and no --phn or --textgrid")
+    if args.audio is None:
+        return None
+    if args.text is not None:
+        raise LipcapError("--audio needs --textgrid or --phn: labels aligned to the recording (e.g. by the Montreal "
+                          "Forced Aligner); for text, --speak makes the sound")
+    from lipcap.audio import wav_info
+
+    return wav_info(args.audio, option="--audio")
+
+
+def _warn_fallback_words(text) -> None:
+    """Name the words that espeak-ng pronounced, so that a reading the user did not mean is seen."""
+    import sys
+
+    from lipcap.lexicon import fallback_words
+
+    read = fallback_words(text)
+    for word, phones in read[:5]:
+        print(f"lipcap: warning: --text: {word!r} is not in the lexicon; pronounced by espeak-ng as "
+              f"{' '.join(phones)}", file=sys.stderr)
+    if len(read) > 5:
+        print(f"lipcap: warning: --text: and {len(read) - 5} more words pronounced by espeak-ng", file=sys.stderr)
 
 
 def _evaluate(args, model_path, heldout) -> int:

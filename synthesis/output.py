@@ -10,6 +10,16 @@ and in ``meta.json`` a ``synthesis`` entry holding the method, the model,
 the targets (frames, states, phones), the path's ``log_probability`` (also
 at the top level) and any targets that were out of reach.
 
+With sound (``lipcap synth --speak`` or ``--audio``), the folder holds
+``audio.wav`` too, and ``meta.json`` an ``audio`` entry:
+``{"file": "audio.wav", "offset_s": t, "sample_rate": Hz, "duration_s": s,
+"source": ...}``, where ``t`` is the sequence time (seconds from its first
+frame) at which the sound's first sample plays; for ``--speak`` also
+``"phonemes"``, espeak-ng's events as ``[mnemonic, ms into the sound]``
+(espeak-ng's timing varies by a few milliseconds from run to run, so these
+are the ones the labels came from). ``lipcap view --save`` puts the sound
+in the video.
+
 The meshes are written a block at a time (:meth:`Synthesiser.iter_meshes`),
 so a long utterance is never held in memory as meshes.
 """
@@ -22,11 +32,14 @@ import numpy as np
 
 from lipcap.meshseq import MeshSequenceWriter
 
-__all__ = ["write_result"]
+__all__ = ["write_result", "AUDIO_FILE"]
+
+#: The name of a sequence's sound in its folder.
+AUDIO_FILE = "audio.wav"
 
 
 def write_result(path, result, space, *, phones, targets, sentence_id="synth", text="", source="", model_path="",
-                 blocks=None, overwrite: bool = False):
+                 blocks=None, overwrite: bool = False, audio=None):
     """Write one :class:`~synthesis.synth.SynthResult` as a mesh sequence folder (atomically).
 
     Parameters
@@ -42,6 +55,11 @@ def write_result(path, result, space, *, phones, targets, sentence_id="synth", t
         (``Synthesiser.iter_meshes(result)``), in place of ``result.vertices``.
     overwrite : bool
         As for :class:`~lipcap.meshseq.MeshSequenceWriter`.
+    audio : dict, optional
+        The utterance's sound: ``{"path": a WAV file, "offset_s": float,
+        "sample_rate": int, "duration_s": float, "source": str}``; the file is
+        copied into the folder as ``audio.wav`` and the rest recorded in
+        ``meta.json["audio"]``.
 
     Returns
     -------
@@ -74,7 +92,11 @@ def write_result(path, result, space, *, phones, targets, sentence_id="synth", t
             "frame": "the model's stabilised face frame",
         },
     }
+    if audio is not None:
+        meta["audio"] = {"file": AUDIO_FILE, **{k: v for k, v in audio.items() if k != "path"}}
     with MeshSequenceWriter(Path(path), space.faces, space.groups, fps=space.fps, meta=meta, overwrite=overwrite) as w:
+        if audio is not None:
+            w.attach(AUDIO_FILE, audio["path"])
         w.begin_sentence(sentence_id, text=text, phones=phones)
         a = 0
         for block in blocks:

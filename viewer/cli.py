@@ -16,6 +16,8 @@ examples:
   lipcap view truth/ synth/ --error            side by side, synth coloured by its error (mm)
   lipcap view synth/ --manifold model/         with the manifold and the moving point
   lipcap view talker/ --save talker.mp4        offscreen video at the sequence's frame rate
+                                               (with the sequence's audio.wav, if it has one)
+  lipcap view synth/ --audio rec.wav --save out.mp4   a video with a recording's sound
   lipcap view talker/ --save f.png --frame 40  one frame
   lipcap view talker/ --save sheet.png --frames 0:120:10   a contact sheet
 """
@@ -54,6 +56,8 @@ def register(sub) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="interactive playback speed (default 1.0)")
     p.add_argument("--no-loop", action="store_true", help="interactive: stop at the end instead of looping")
     p.add_argument("--no-text", action="store_true", help="hide the titles and phone/time labels")
+    p.add_argument("--audio", metavar="WAV", help="--save a video with this recording's sound (its first sample at the "
+                   "sequence's first frame); by default the first sequence's own audio.wav, when it has one")
     p.add_argument("--crf", type=int, default=18, help="video quality: H.264 constant-rate factor (default 18)")
     p.add_argument("--preset", default="ultrafast", help="x264 speed preset: ultrafast (default, least CPU) ... veryslow (smallest files)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -71,6 +75,8 @@ def _view(args) -> int:
         check_output_path(args.save)
     elif not has_display():
         raise LipcapError("no display to open a window on (DISPLAY is not set): use --save out.mp4 (or .gif, .png, .html)")
+    if args.audio is not None:
+        _check_audio_option(args)
     if args.speed <= 0:
         raise LipcapError(f"--speed {args.speed}: must be positive")
     if args.error_max is not None and args.error_max <= 0:
@@ -98,8 +104,9 @@ def _view(args) -> int:
         if args.frame is not None and not 0 <= args.frame < scene.n_frames:
             raise LipcapError(f"--frame {args.frame} is out of range: the sequence has frames 0 to {scene.n_frames - 1}")
         if args.save:
+            audio = _audio_track(args, seqs[0], frames)
             out = save(scene, args.save, frames=frames, frame=args.frame, columns=args.columns, crf=args.crf,
-                       preset=args.preset, progress=not args.quiet)
+                       preset=args.preset, progress=not args.quiet, audio=audio)
             n = len(frames) if frames is not None else scene.n_frames
             rate = scene.fps
             if out.suffix.lower() == ".png" and (frames is None or len(frames) == 1):
@@ -110,6 +117,8 @@ def _view(args) -> int:
                 keep, durations = gif_schedule(n, scene.fps)
                 n, rate = len(keep), round(1000.0 * len(keep) / float(durations.sum()), 3)
             result = {"path": str(out), "frames": int(n), "fps": rate, "width": scene.window_size[0], "height": scene.window_size[1]}
+            if audio is not None:
+                result["audio"] = str(audio.path)
             if manifold is not None:
                 result["manifold_point"] = manifold.status
             if args.json:
@@ -127,6 +136,56 @@ def _view(args) -> int:
         return 0
     finally:
         scene.close()
+
+
+def _check_audio_option(args) -> None:
+    """``--audio`` checked before any work: a video output and a readable WAV file."""
+    from pathlib import Path
+
+    from lipcap.audio import wav_info
+    from lipcap.errors import LipcapError
+    from viewer.offscreen import VIDEO_SUFFIXES
+
+    if not args.save or Path(args.save).suffix.lower() not in VIDEO_SUFFIXES + (".html",):
+        raise LipcapError(f"--audio needs --save with a video ({', '.join(VIDEO_SUFFIXES)}) or .html")
+    wav_info(args.audio, option="--audio")
+
+
+def _audio_track(args, seq, frames):
+    """The sound of the saved video: ``--audio``, else the sequence's own ``audio.wav`` (meta.json ``audio``), else none."""
+    import math
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    from lipcap.audio import wav_info
+    from lipcap.errors import LipcapError
+    from viewer.offscreen import VIDEO_SUFFIXES, AudioTrack
+
+    if Path(args.save).suffix.lower() not in VIDEO_SUFFIXES + (".html",):
+        return None
+    if args.audio is not None:
+        track = AudioTrack(Path(args.audio), 0.0)
+    else:
+        entry = seq.meta.get("audio")
+        if entry is None:
+            return None
+        mp = seq.path / "meta.json"
+        name = entry.get("file") if isinstance(entry, dict) else None
+        offset = entry.get("offset_s", 0.0) if isinstance(entry, dict) else None
+        if not isinstance(name, str) or not name or "/" in name or "\\" in name or name.startswith("."):
+            raise LipcapError(f"{mp}: 'audio' must name a file in the sequence folder, got {entry!r}")
+        if isinstance(offset, bool) or not isinstance(offset, (int, float)) or not math.isfinite(offset):
+            raise LipcapError(f"{mp}: 'audio' offset_s must be a number of seconds, got {offset!r}")
+        track = AudioTrack(seq.path / name, float(offset))
+        wav_info(track.path, option=f"{mp}: audio")
+    if frames is not None and len(frames) > 1 and not np.all(np.diff(frames) == 1):
+        if args.audio is not None:
+            raise LipcapError("--audio needs consecutive frames (--frames a:b), so that the sound plays in step")
+        print(f"lipcap: warning: {track.path} is left out: the frames shown are not consecutive", file=sys.stderr)
+        return None
+    return track
 
 
 def register_bench(bench_sub) -> None:

@@ -6,14 +6,24 @@ read back from OpenGL into one of a few reused buffers, in OpenGL's
 bottom-up row order, and ffmpeg flips it (``-vf vflip``), so no frame is
 copied in Python. Every file is written under a temporary name and renamed
 when complete (:func:`lipcap.atomic.atomic_path`).
+
+A video with sound (:class:`AudioTrack`: a sequence's ``audio.wav`` or any
+recording) is made in two passes: the frames are encoded first, then a
+second ffmpeg pass copies the video stream and encodes the sound beside it
+(AAC in mp4, mkv and mov; Opus in webm; PCM in avi), shifted to where it
+plays in the frames shown and cut or padded with silence to the video's
+length (:func:`mux_audio`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
+import subprocess
 import tempfile
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +43,8 @@ __all__ = [
     "write_html",
     "gif_schedule",
     "save",
+    "AudioTrack",
+    "mux_audio",
 ]
 
 _CODECS = {
@@ -43,6 +55,58 @@ _CODECS = {
     ".avi": ("mjpeg", "yuvj420p"),
 }
 VIDEO_SUFFIXES = tuple(_CODECS)
+_AUDIO_CODECS = {".mp4": "aac", ".mkv": "aac", ".mov": "aac", ".webm": "libopus", ".avi": "pcm_s16le"}
+_AUDIO_RATE = 48000  # the rate of video sound; AAC and Opus frames are shortest there
+
+
+@dataclass(frozen=True)
+class AudioTrack:
+    """Sound for a video: a WAV file whose first sample plays at ``offset_s`` in the sequence's time."""
+
+    path: Path
+    offset_s: float = 0.0
+
+
+def mux_audio(video, audio: AudioTrack, out, *, start_s: float, duration_s: float) -> Path:
+    """Write ``video``'s frames with ``audio`` beside them into ``out`` (the video stream copied).
+
+    Parameters
+    ----------
+    video : path-like
+        A finished video file (no sound).
+    audio : AudioTrack
+    out : path-like
+        The result; its suffix picks the sound's codec.
+    start_s : float, keyword-only
+        The sequence time of the video's first frame: the sound is shifted
+        by ``audio.offset_s - start_s``.
+    duration_s : float, keyword-only
+        The video's length: the sound is cut or padded with silence to it.
+
+    Raises
+    ------
+    LipcapError
+        When ffmpeg cannot read the sound or write the file (one line, ffmpeg's reason).
+    """
+    import imageio_ffmpeg
+
+    out = Path(out)
+    shift = float(audio.offset_s) - float(start_s)
+    chain = []
+    if shift > 0:
+        chain.append(f"adelay=delays={shift * 1000.0:.3f}:all=1")
+    elif shift < 0:
+        chain.append(f"atrim=start={-shift:.6f},asetpts=PTS-STARTPTS")
+    chain += [f"aresample={_AUDIO_RATE}", f"apad=whole_dur={duration_s:.6f}", f"atrim=end={duration_s:.6f}"]
+    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-nostdin", "-v", "error", "-y", "-i", str(video), "-i", str(audio.path),
+           "-map", "0:v:0", "-map", "1:a:0", "-c:v", "copy", "-af", ",".join(chain),
+           "-c:a", _AUDIO_CODECS.get(out.suffix.lower(), "aac"), "-t", f"{duration_s:.6f}", str(out)]
+    r = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True, errors="replace")
+    if r.returncode != 0:
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        reason = lines[-1].strip() if lines else f"ffmpeg exit status {r.returncode}"
+        raise LipcapError(f"{audio.path}: could not be put in the video ({reason})")
+    return out
 OUTPUT_SUFFIXES = VIDEO_SUFFIXES + (".gif", ".png", ".html")
 
 
@@ -164,7 +228,8 @@ class _PipeEncoder:
             raise LipcapError(f"video encoder failed: {self._error}")
 
 
-def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: str = "ultrafast", progress: bool = True) -> Path:
+def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: str = "ultrafast", progress: bool = True,
+                audio: AudioTrack | None = None) -> Path:
     """Render timeline frames offscreen and encode them to a video file.
 
     Parameters
@@ -180,6 +245,9 @@ def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: st
         H.264/VP9 constant-rate factor (lower is better; 18 is visually lossless).
     preset : str, keyword-only
         x264 speed preset (``ultrafast`` ... ``veryslow``).
+    audio : AudioTrack, optional, keyword-only
+        Sound to put beside the frames (:func:`mux_audio`); the frames must
+        then be consecutive, so that the sound plays in step with them.
 
     Returns
     -------
@@ -202,10 +270,15 @@ def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: st
         quality_args = ["-crf", str(int(crf) + 13), "-b:v", "0", "-deadline", "realtime", "-cpu-used", "8"]
     else:
         quality_args = ["-q:v", "3"]
+    if audio is not None and len(frames) > 1 and not np.all(np.diff(frames) == 1):
+        raise LipcapError("a video with sound needs consecutive frames (--frames a:b), so that the sound plays in step")
     scene.render()
     size = tuple(scene.plotter.ren_win.GetSize())
-    with atomic_path(path) as tmp:
-        enc = _PipeEncoder(tmp, size, fps, codec=codec, pix_fmt=pix_fmt, quality_args=quality_args)
+    work = contextlib.nullcontext() if audio is None else tempfile.TemporaryDirectory(prefix=".lipcap-mux-", dir=path.parent)
+    with atomic_path(path) as tmp, work as d:
+        # without sound the frames go straight to the temporary name; with it, to a silent file first
+        silent = tmp if audio is None else Path(d) / f"video{suffix}"
+        enc = _PipeEncoder(silent, size, fps, codec=codec, pix_fmt=pix_fmt, quality_args=quality_args)
         try:
             with _progress(len(frames), f"render {path.name}", progress) as bar:
                 for i in frames:
@@ -217,6 +290,8 @@ def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: st
                     bar.update()
         finally:
             enc.close()
+        if audio is not None:
+            mux_audio(silent, audio, tmp, start_s=int(frames[0]) / scene.fps, duration_s=len(frames) / fps)
     return path
 
 
@@ -336,7 +411,8 @@ def phone_cues(scene, frames) -> list[tuple[float, float, str]]:
     return cues
 
 
-def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "ultrafast", progress: bool = True) -> Path:
+def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "ultrafast", progress: bool = True,
+               audio: AudioTrack | None = None) -> Path:
     """A single self-contained HTML page: the rendered video (H.264, embedded) with the phone labels as captions.
 
     It opens in any browser, offline; frame-by-frame stepping is the browser's
@@ -349,7 +425,8 @@ def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "ultraf
     path = check_output_path(path)
     frames = np.arange(scene.n_frames) if frames is None else np.asarray(frames, dtype=int)
     with tempfile.TemporaryDirectory(prefix=".lipcap-html-", dir=path.parent if path.parent.exists() else None) as d:
-        mp4 = write_video(scene, Path(d) / "v.mp4", frames=frames, crf=crf, preset=preset, progress=progress)
+        mp4 = write_video(scene, Path(d) / "v.mp4", frames=frames, crf=crf, preset=preset, progress=progress,
+                          audio=audio)
         video = base64.b64encode(mp4.read_bytes()).decode("ascii")
     cues = phone_cues(scene, frames)
     vtt = "WEBVTT\n\n" + "".join(f"{_vtt_time(a)} --> {_vtt_time(b)}\n{c}\n\n" for a, b, c in cues)
@@ -371,16 +448,20 @@ def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "ultraf
     return path
 
 
-def save(scene, path, *, frames=None, frame=None, columns=None, crf=18, preset="ultrafast", progress=True) -> Path:
-    """Write ``scene`` to ``path`` by its suffix: a video, a GIF, a PNG (one frame, or a contact sheet when several frames are given) or HTML."""
+def save(scene, path, *, frames=None, frame=None, columns=None, crf=18, preset="ultrafast", progress=True,
+         audio: AudioTrack | None = None) -> Path:
+    """Write ``scene`` to ``path`` by its suffix: a video, a GIF, a PNG (one frame, or a contact sheet when several frames are given) or HTML.
+
+    ``audio`` goes into a video or the HTML page's video; a GIF or PNG has no sound and ignores it.
+    """
     path = check_output_path(path)
     suffix = path.suffix.lower()
     if suffix in VIDEO_SUFFIXES:
-        return write_video(scene, path, frames=frames, crf=crf, preset=preset, progress=progress)
+        return write_video(scene, path, frames=frames, crf=crf, preset=preset, progress=progress, audio=audio)
     if suffix == ".gif":
         return write_gif(scene, path, frames=frames, progress=progress)
     if suffix == ".html":
-        return write_html(scene, path, frames=frames, preset=preset, progress=progress)
+        return write_html(scene, path, frames=frames, preset=preset, progress=progress, audio=audio)
     if frames is not None and len(frames) > 1:
         return write_contact_sheet(scene, path, frames=frames, columns=columns, progress=progress)
     f = frame if frame is not None else (int(frames[0]) if frames is not None else 0)
