@@ -10,6 +10,7 @@ A mesh sequence is a folder::
     sentences.json     [{"id", "text", "start", "frames"}]  in frame order
     phones/<id>.phn    TIMIT phone labels of each sentence (times from the sentence start)
     extras/<name>.npy  optional per-frame arrays [N, ...] (e.g. ground truth)
+    audio.wav          optional: the sound (meta.json "audio" says where it starts)
 
 The face frame: x towards the subject's left, y up, z out of the face
 towards the cameras; millimetres; time in frames at ``fps`` (60 by default).
