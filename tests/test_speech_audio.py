@@ -477,6 +477,7 @@ def test_attached_file_is_published_with_the_sequence_and_listed(tmp_path):
 @pytest.mark.parametrize("entry, message", [
     ({"file": "../etc/passwd", "offset_s": 0}, "must name a file"),
     ({"file": "audio.wav", "offset_s": "soon"}, "offset_s must be a number"),
+    ({"file": "audio.wav", "offset_s": float("nan")}, "offset_s must be a number"),
     ({"file": "audio.wav", "offset_s": 0}, "no such file"),
     ("audio.wav", "must name a file"),
 ])
