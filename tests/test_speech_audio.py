@@ -445,6 +445,16 @@ def test_wav_reader_gives_its_contents_or_a_one_line_error(tmp_path, data):
         assert info.sample_rate >= 1 and info.channels >= 1 and info.frames >= 1
 
 
+def test_truncated_wav_is_named_truncated(tmp_path):
+    whole = write_wav(tmp_path / "w.wav", np.arange(4000, dtype=np.int16), 8000).read_bytes()
+    cut = tmp_path / "cut.wav"
+    cut.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(LipcapError, match="truncated WAV file") as e:
+        wav_info(cut)
+    assert str(cut) in str(e.value)
+    assert wav_info(tmp_path / "w.wav").frames == 4000
+
+
 def test_wav_reader_reads_float_wavs(tmp_path):
     from scipy.io import wavfile
 
