@@ -85,6 +85,8 @@ def _reconstruct(args) -> int:
 
 
 def _disparity(args) -> int:
+    from pathlib import Path
+
     import numpy as np
 
     from capture.match import match_stereo
@@ -96,8 +98,6 @@ def _disparity(args) -> int:
     import cv2
 
     def load(path):
-        from pathlib import Path
-
         if not Path(path).is_file():
             raise LipcapError(f"{path}: image missing")
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -109,6 +109,9 @@ def _disparity(args) -> int:
             img = img.astype(np.float32) / 257.0
         return img
 
+    for out in (args.output, args.confidence):
+        if out and Path(out).suffix.lower() != ".pfm":  # OpenCV picks the codec by the suffix
+            raise LipcapError(f"{out}: the disparity and confidence files are PFM: name them *.pfm")
     L, R = load(args.left), load(args.right)
     if L.shape != R.shape:
         raise LipcapError(f"{args.right}: image is {R.shape[1]}x{R.shape[0]} but {args.left} is {L.shape[1]}x{L.shape[0]}")
