@@ -24,6 +24,7 @@ PACKAGES = ("capture", "registration", "manifold", "synthesis", "viewer", "sampl
 
 # declared on purpose though no module imports them
 NOT_IMPORTED = {
+    "dependencies": {"imageio": "per-camera video input (lipcap.frames) reads through imageio.v3's FFMPEG plugin"},
     "test": {"pytest-xdist": "the plugin behind make test's -n 2"},
     "dask": {"distributed": "the executor a user passes in (distributed.Client(...).get_executor())"},
 }
@@ -119,8 +120,9 @@ def audit(runtime, extras, package_imports, test_imports):
             problems.append(f"{required[0]}: imports {mod} ({', '.join(sorted(dists))}), not in dependencies")
         elif not required and not dists & (names(runtime) | optional_names):
             problems.append(f"{uses[0][0]}: optional import of {mod} ({', '.join(sorted(dists))}) is in no extra")
+    allowed = {canonical(n) for n in NOT_IMPORTED["dependencies"]}
     for r in runtime:
-        if not provides(r, package_imports):
+        if canonical(r.name) not in allowed and not provides(r, package_imports):
             problems.append(f"dependencies: {r.name} is imported by no module of {', '.join(PACKAGES)}")
     for extra, reqs in extras.items():
         allowed = {canonical(n) for n in NOT_IMPORTED.get(extra, {})}
@@ -153,7 +155,7 @@ def test_imports_match_the_declared_dependencies(lists):
 def test_runtime_dependencies_hold_no_test_only_package():
     runtime, _ = declared()
     names = {canonical(r.name) for r in runtime}
-    assert not names & {"scikit-image", "imageio", "pytest", "hypothesis", "trimesh", "pygltflib"}
+    assert not names & {"scikit-image", "pytest", "hypothesis", "trimesh", "pygltflib"}
 
 
 def test_an_unused_runtime_dependency_is_reported(lists):
