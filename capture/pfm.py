@@ -43,8 +43,9 @@ from lipcap.errors import LipcapError
 __all__ = ["read_pfm", "write_pfm"]
 
 _HEADER_MAX = 256  # bytes searched for the four header fields
-# tag, width, height, scale, then the one whitespace byte before the samples
-_HEAD = re.compile(rb"\s*(Pf|PF)\s+(\S+)\s+(\S+)\s+(\S+)\s")
+# tag (at the first byte, where OpenCV looks for it), width, height, scale, then the one
+# whitespace byte before the samples
+_HEAD = re.compile(rb"(Pf|PF)\s+(\S+)\s+(\S+)\s+(\S+)\s")
 
 
 def write_pfm(path, image) -> None:

@@ -113,6 +113,27 @@ def test_width_opencv_would_read_differently_is_refused(tmp_path, width, capfd):
     assert capfd.readouterr().err == ""  # refused before OpenCV logs anything
 
 
+def test_leading_whitespace_before_the_tag_is_refused(tmp_path):
+    p = tmp_path / "lead.pfm"
+    p.write_bytes(b" " + middlebury_bytes(np.ones((2, 2))))
+    with pytest.raises(LipcapError, match="lead.pfm: not a PFM file"):
+        read_pfm(p)
+
+
+def test_a_file_opencv_then_refuses_is_a_one_line_error(tmp_path, monkeypatch):
+    p = tmp_path / "d.pfm"
+    p.write_bytes(middlebury_bytes(np.ones((2, 2))))
+    monkeypatch.setattr(cv2, "imread", lambda *a: None)  # OpenCV's decoder giving up after the header check
+    with pytest.raises(LipcapError, match="d.pfm: OpenCV cannot read this PFM"):
+        read_pfm(p)
+
+
+def test_write_pfm_refuses_another_suffix_and_writes_nothing(tmp_path):
+    with pytest.raises(LipcapError, match="d.png: a PFM file must end in .pfm"):
+        write_pfm(tmp_path / "d.png", np.ones((2, 2)))
+    assert list(tmp_path.iterdir()) == []
+
+
 pfm_edits = st.one_of(
     st.tuples(st.just("truncate"), st.integers(0, 80)),
     st.tuples(st.just("flip"), st.integers(0, 80), st.integers(1, 255)),
