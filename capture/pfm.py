@@ -43,9 +43,9 @@ from lipcap.errors import LipcapError
 __all__ = ["read_pfm", "write_pfm"]
 
 _HEADER_MAX = 256  # bytes searched for the four header fields
-# tag (at the first byte, where OpenCV looks for it), width, height, scale, then the one
-# whitespace byte before the samples
-_HEAD = re.compile(rb"(Pf|PF)\s+(\S+)\s+(\S+)\s+(\S+)\s")
+# tag (at the first byte, where OpenCV looks for it) and a line break; width, height and scale, each
+# followed by one whitespace byte (OpenCV's parser takes no more), then the samples
+_HEAD = re.compile(rb"(Pf|PF)\n(\S+)\s(\S+)\s(\S+)\s")
 
 
 def write_pfm(path, image) -> None:

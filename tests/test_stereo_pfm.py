@@ -120,6 +120,16 @@ def test_leading_whitespace_before_the_tag_is_refused(tmp_path):
         read_pfm(p)
 
 
+@pytest.mark.parametrize("head", [b"Pf\n4 3 \n-1\n", b"Pf\n4 3\n\t-1\n", b"Pf \n4 3\n-1\n", b"Pf\n\n4 3\n-1\n",
+                                  b"Pf\x0b4 3\n-1\n"])
+def test_extra_whitespace_opencv_would_refuse_is_named_without_its_log(tmp_path, head, capfd):
+    p = tmp_path / "ws.pfm"
+    p.write_bytes(head + b"\0" * 48)
+    with pytest.raises(LipcapError, match="ws.pfm: not a PFM file"):
+        read_pfm(p)
+    assert capfd.readouterr().err == ""
+
+
 def test_a_file_opencv_then_refuses_is_a_one_line_error(tmp_path, monkeypatch):
     p = tmp_path / "d.pfm"
     p.write_bytes(middlebury_bytes(np.ones((2, 2))))
@@ -148,7 +158,7 @@ pfm_edits = st.one_of(
 
 @settings(max_examples=150, deadline=None, database=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(edit=pfm_edits)
-def test_any_damaged_pfm_gives_an_array_or_a_one_line_error(tmp_path, edit):
+def test_any_damaged_pfm_gives_an_array_or_a_one_line_error(tmp_path, capfd, edit):
     raw = bytearray(middlebury_bytes(np.arange(12, dtype=np.float32).reshape(3, 4)))
     kind = edit[0]
     if kind == "truncate":
@@ -169,6 +179,7 @@ def test_any_damaged_pfm_gives_an_array_or_a_one_line_error(tmp_path, edit):
         assert "fuzz.pfm" in str(e) and "\n" not in str(e)
     else:
         assert a.dtype == np.float32 and a.ndim in (2, 3) and a.size > 0
+    assert "imread" not in capfd.readouterr().err  # refused before OpenCV's decoder logs
 
 
 def test_disparity_command_writes_middlebury_pfm(tmp_path):
