@@ -11,11 +11,16 @@ samples::
 OpenCV's PFM codec (``cv2.imread`` / ``cv2.imwrite``) implements this
 layout: it reads either byte order, flips the rows to top-first, and writes
 little-endian with scale ``-1``. On reading it divides the samples by
-``|scale|``, which is 1 in Middlebury files. This module adds what OpenCV
-leaves out: a one-line :class:`~lipcap.errors.LipcapError` for a missing,
-corrupt or truncated file (checked before OpenCV decodes, so that OpenCV
-neither logs nor guesses another format from the content), R, G, B channel order for ``PF`` files (OpenCV
-returns B, G, R), the channel count a caller expects, and atomic writes.
+``|scale|``, which is 1 in Middlebury files. Its header parser wants a line
+break after the tag and one whitespace byte after each number, as
+Middlebury's files have.
+
+This module adds what OpenCV leaves out: a one-line
+:class:`~lipcap.errors.LipcapError` for a missing, corrupt or truncated
+file (checked before OpenCV decodes, so that OpenCV neither logs nor
+decodes another format that it recognises in the content), R, G, B channel
+order for ``PF`` files (OpenCV returns B, G, R), the channel count a caller
+expects, and atomic writes.
 
 The Middlebury stereo convention stores disparity in pixels with ``inf``
 where there is no match; :func:`write_pfm` writes NaN as ``inf`` and
@@ -93,7 +98,8 @@ def _header(path: Path) -> tuple[int, int, int, int]:
         raise LipcapError(f"{path}: cannot read ({e.strerror})") from None
     m = _HEAD.match(head)
     if m is None:
-        raise LipcapError(f"{path}: not a PFM file (it must start with 'Pf' or 'PF', width, height and scale)")
+        raise LipcapError(f"{path}: not a PFM file (it must start 'Pf' or 'PF', a line break, then width, "
+                          "height and scale, each followed by one space or line break)")
     fields = m.group(1, 2, 3, 4)
     shown = b" ".join(fields).decode("ascii", "replace")
     try:

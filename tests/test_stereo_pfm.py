@@ -54,6 +54,12 @@ def test_hand_written_pfm_reads_top_row_first_in_either_byte_order(tmp_path, ord
     np.testing.assert_array_equal(back, d)
 
 
+def test_scale_magnitude_divides_the_samples_as_opencv_does(tmp_path):
+    p = tmp_path / "s.pfm"
+    p.write_bytes(middlebury_bytes(np.array([[5.0, 10.0]]), scale="-2.5"))
+    np.testing.assert_allclose(read_pfm(p), [[2.0, 4.0]], rtol=1e-6)
+
+
 def test_three_channel_pfm_keeps_the_files_rgb_order(tmp_path):
     rgb = np.stack([np.full((2, 3), 1.0), np.full((2, 3), 2.0), np.full((2, 3), 3.0)], axis=-1)
     rgb[0, 0] = (7.0, 8.0, 9.0)
