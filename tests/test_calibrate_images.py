@@ -118,7 +118,7 @@ def test_calibrate_command_writes_rig_and_report_at_the_noise_floor(charuco_sess
 def _run_error(argv, capsys):
     rc = main(argv)
     err = capsys.readouterr().err.strip().replace("\r", "\n").splitlines()[-1]
-    assert rc == 2 and err.startswith("lipcap: error: ") and "\n" not in err and "Traceback" not in err
+    assert rc == 1 and err.startswith("lipcap: error: ") and "\n" not in err and "Traceback" not in err
     return err
 
 
@@ -250,7 +250,7 @@ def test_a_report_folder_holding_other_files_is_refused_before_any_work(charuco_
         rc = main(["calibrate", str(charuco_session / "images"), "--board", "charuco:11x8:15:11:DICT_5X5_100",
                    "-o", str(out), "--report", str(report)])
         err = capsys.readouterr().err
-        assert rc == 2 and ("refusing" in err or "separate --report" in err), err
+        assert rc == 1 and ("refusing" in err or "separate --report" in err), err
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert (notes / "notes.txt").read_text() == "lens 3 was refocused"
     assert not out.exists()

@@ -47,7 +47,7 @@ def images(session, tmp_path):
 def _one_line_cli_error(argv, capsys) -> str:
     rc = main(argv)
     err = capsys.readouterr().err.strip().replace("\r", "\n").splitlines()
-    assert rc == 2 and err and "Traceback" not in "".join(err)
+    assert rc == 1 and err and "Traceback" not in "".join(err)
     assert err[-1].startswith("lipcap: error: ")
     return err[-1]
 

@@ -36,7 +36,7 @@ def test_user_error_is_one_line_without_traceback(tmp_path):
         "sys.exit(main(['demo']))\n"
     )
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "missing")], capture_output=True, text=True)
-    assert r.returncode == 2
+    assert r.returncode == 1
     assert r.stderr.strip().count("\n") == 0
     assert r.stderr.startswith("lipcap: error: ") and "missing: no mesh sequence here" in r.stderr
 

@@ -24,7 +24,7 @@ PACKAGES = ("capture", "registration", "manifold", "synthesis", "viewer", "sampl
 
 # declared on purpose though no module imports them
 NOT_IMPORTED = {
-    "dependencies": {"imageio": "per-camera video input (lipcap.frames) reads through imageio.v3's FFMPEG plugin"},
+    "dependencies": {},
     "test": {"pytest-xdist": "the plugin behind make test's -n 2"},
     "dask": {"distributed": "the executor a user passes in (distributed.Client(...).get_executor())"},
 }

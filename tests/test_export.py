@@ -317,7 +317,7 @@ def test_existing_output_file_is_kept_unless_overwrite(seq_path, tmp_path, capsy
     out = tmp_path / "talker.glb"
     out.write_bytes(b"a user's file")
     rc, _, err = _run(["export", str(seq_path), "-o", str(out)], capsys)
-    assert rc == 2 and "talker.glb: already exists" in err and "--overwrite" in err and err.count("\n") == 1
+    assert rc == 1 and "talker.glb: already exists" in err and "--overwrite" in err and err.count("\n") == 1
     assert out.read_bytes() == b"a user's file"
     assert not (tmp_path / "talker.glb.phones.json").exists()
     rc, _, _ = _run(["export", str(seq_path), "-o", str(out), "--overwrite", "-q"], capsys)
@@ -344,7 +344,7 @@ def test_command_line_errors_are_one_line(seq_path, tmp_path, capsys, argv, mess
     before = sorted(p.name for p in seq_path.iterdir())
     argv = [a.format(tmp=tmp_path, seq=seq_path) for a in argv]
     rc, _, err = _run(argv, capsys)
-    assert rc == 2 and message in err and err.count("\n") == 1 and "Traceback" not in err
+    assert rc == 1 and message in err and err.count("\n") == 1 and "Traceback" not in err
     assert sorted(p.name for p in seq_path.iterdir()) == before
 
 

@@ -83,7 +83,7 @@ def test_rig_speech_plot_writes_a_png_of_the_first_sentence(tmp_path, capsys):
 def test_rig_speech_command_rejects_bad_input_with_one_line(tmp_path, capsys):
     rc = main(["rig", "speech", "--seconds", "-1", "--out", str(tmp_path / "s"), "--no-progress"])
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and err.startswith("lipcap: error:") and "\n" not in err
+    assert rc == 1 and err.startswith("lipcap: error:") and "\n" not in err
 
 
 def test_bench_generator_prints_one_json_object(capsys):

@@ -63,7 +63,7 @@ def test_phn_ending_at_sample_16e9_is_refused_by_the_cli_without_memory_error(tm
     p.write_text("0 1600 h#\n1600 16000000000 aa\n")
     rc = main(["synth", str(tmp_path / "model"), "--phn", str(p), "-o", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and err.startswith("lipcap: error:") and "\n" not in err
+    assert rc == 1 and err.startswith("lipcap: error:") and "\n" not in err
     assert f"{p}:2:" in err and "longest utterance" in err
     assert not (tmp_path / "out").exists()
 

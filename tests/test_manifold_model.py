@@ -194,13 +194,13 @@ def test_cli_build_and_report_write_model_figures_and_summary(fitted, tmp_path, 
     assert 0 < s["y_variance_first3"] <= 1
 
 
-def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
+def test_cli_bad_input_exits_1_with_one_line(tmp_path, capsys):
     from lipcap.cli import main
 
-    assert main(["manifold", "build", str(tmp_path / "missing"), "-o", str(tmp_path / "m")]) == 2
+    assert main(["manifold", "build", str(tmp_path / "missing"), "-o", str(tmp_path / "m")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("lipcap: error:") and "\n" not in err
-    assert main(["manifold", "report", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 2
+    assert main(["manifold", "report", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 1
 
 
 def test_predicting_states_and_phases_of_training_frames_reproduces_fit(fitted):

@@ -126,7 +126,7 @@ def test_a_corrupt_model_folder_is_a_one_line_error_naming_the_file(model, tmp_p
 def test_cli_report_of_a_corrupt_model_prints_one_line(model, tmp_path, capsys):
     p = _copy(model, tmp_path)
     np.save(p / "markov_centers.npy", np.zeros((12, 3)))
-    assert main(["manifold", "report", str(p), "--out", str(tmp_path / "r")]) == 2
+    assert main(["manifold", "report", str(p), "--out", str(tmp_path / "r")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"lipcap: error: {p / 'markov_centers.npy'}:") and "\n" not in err
     assert not (tmp_path / "r").exists()
@@ -142,7 +142,7 @@ def test_cli_report_of_a_corrupt_model_prints_one_line(model, tmp_path, capsys):
 def test_an_output_path_that_is_a_file_is_refused_first_and_kept(model, tmp_path, capsys, argv):
     out = tmp_path / "notes.txt"
     out.write_text("the user's notes")
-    assert main(argv(model, out)) == 2
+    assert main(argv(model, out)) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"lipcap: error: {out}") and "is a file" in err and "\n" not in err, err
     assert out.read_text() == "the user's notes"

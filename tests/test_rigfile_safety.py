@@ -91,7 +91,7 @@ def test_k_without_cols_is_a_one_line_cli_error_not_an_abort(tmp_path, rig_text)
     code = "import sys; from lipcap.cli import main; sys.exit(main())"
     r = subprocess.run([sys.executable, "-c", code, "reconstruct", str(take)], capture_output=True, text=True,
                        cwd=REPO, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
-    assert r.returncode == 2, r.stderr
+    assert r.returncode == 1, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "rig.yaml" in lines[0] and "'cam0'" in lines[0] and "Traceback" not in r.stderr
     assert (take / "rig.yaml").is_file()

@@ -209,7 +209,7 @@ def test_disparity_command_names_a_missing_image(tmp_path, capsys):
     from lipcap.cli import main
 
     cv2.imwrite(str(tmp_path / "l.png"), np.zeros((8, 8), np.uint8))
-    assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "nope.png"), "-o", str(tmp_path / "o.pfm")]) == 2
+    assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "nope.png"), "-o", str(tmp_path / "o.pfm")]) == 1
     assert "nope.png: image missing" in capsys.readouterr().err
 
 
@@ -217,7 +217,7 @@ def test_disparity_command_refuses_an_output_not_named_pfm_before_matching(tmp_p
     from lipcap.cli import main
 
     # no input images at all: the output name is checked first
-    assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / "d.png")]) == 2
+    assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / "d.png")]) == 1
     err = capsys.readouterr().err
     assert "d.png: the disparity and confidence files are PFM" in err and "image missing" not in err
     assert not (tmp_path / "d.png").exists()

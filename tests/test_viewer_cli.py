@@ -28,7 +28,7 @@ def seq(tmp_path_factory):
 def _error(capsys, argv):
     rc = main(argv)
     err = capsys.readouterr().err.strip()
-    assert rc == 2, err
+    assert rc in (1, 2), err  # 1 for bad data, 2 for an option out of range
     assert err.startswith("lipcap: error: ") and "\n" not in err, err
     return err
 
