@@ -218,7 +218,7 @@ def test_truncated_surface_is_a_one_line_error_and_nothing_is_published(base, tm
     ply.write_bytes(data[: len(data) * 3 // 4])
     rc = main(["register", str(take), "--template", str(base["template"]), "--jobs", "1"])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("lipcap")]  # not the progress bars
-    assert rc == 2 and len(err) == 1
+    assert rc == 1 and len(err) == 1
     assert err[0].startswith(f"lipcap: error: {ply}: truncated PLY file")
     assert not (take / "registered").exists()
 
@@ -255,7 +255,7 @@ def test_a_second_run_on_a_locked_take_is_refused_at_once(base, tmp_path, capsys
         err = capsys.readouterr().err.strip()
     finally:
         os.close(fd)
-    assert rc == 2 and len(err.splitlines()) == 1
+    assert rc == 1 and len(err.splitlines()) == 1
     assert err.startswith("lipcap: error: ")
     assert f"{take} is being {verb} by another lipcap process (pid {os.getpid()}); wait for it" in err
     assert _stamps(take) == before

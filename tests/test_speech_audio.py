@@ -235,7 +235,7 @@ def test_without_espeak_an_unknown_word_says_what_to_install(model, capsys, no_e
     err = _error_line(capsys)
     assert "unknown word 'phonetician'" in err and "apt-get install espeak-ng" in err and "brew install espeak-ng" in err
     assert not (d / "never").exists()
-    assert main(["synth", str(m), "--text", "a bit", "--speak", "-o", str(d / "never")]) == 2
+    assert main(["synth", str(m), "--text", "a bit", "--speak", "-o", str(d / "never")]) == 1
     assert "espeak-ng is not installed" in _error_line(capsys)
     assert not (d / "never").exists()
 
@@ -276,7 +276,7 @@ def test_speak_writes_espeaks_sound_into_the_sequence(spoken):
 
     assert np.corrcoef(envelope(got), envelope(samples))[0, 1] > 0.95
     manifest = json.loads((spoken / ".lipcap-manifest.json").read_text())
-    assert manifest["files"]["audio.wav"] == (spoken / "audio.wav").stat().st_size
+    assert manifest["files"]["audio.wav"][0] == (spoken / "audio.wav").stat().st_size
     # the events recorded are espeak's for this text (its timing varies by some ms from call to call)
     recorded = audio["phonemes"]
     assert [m for m, _ in recorded] == [e.phoneme for e in events]
@@ -475,7 +475,7 @@ def test_attached_file_is_published_with_the_sequence_and_listed(tmp_path):
         w.append(np.zeros((2, 3, 3)))
     assert (tmp_path / "seq" / "audio.wav").read_bytes() == b"RIFF-bytes" and src.exists()
     manifest = json.loads((tmp_path / "seq" / ".lipcap-manifest.json").read_text())
-    assert manifest["files"]["audio.wav"] == len(b"RIFF-bytes")
+    assert manifest["files"]["audio.wav"][0] == len(b"RIFF-bytes")
     w2 = MeshSequenceWriter(tmp_path / "seq2", faces, {"lips": [0]})
     with pytest.raises(LipcapError, match="missing.wav"):
         w2.attach("audio.wav", tmp_path / "missing.wav")
