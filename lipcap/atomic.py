@@ -42,6 +42,10 @@ __all__ = [
     "check_replaceable",
     "replace_dir",
     "remove_artefact",
+    "FILES",
+    "atomic_output",
+    "check_file_replaceable",
+    "record_file",
     "make_temp_dir",
     "sweep_stale_temps",
     "write_manifest",
@@ -56,6 +60,8 @@ __all__ = [
 
 #: The file in a folder artefact that lists what lipcap wrote there.
 MANIFEST = ".lipcap-manifest.json"
+#: The file beside single-file outputs (a rig.yaml, a video) that lists those lipcap wrote in that folder.
+FILES = ".lipcap-files.json"
 _PROGRAM = "lipcap"
 _HOST = hashlib.sha1(socket.gethostname().encode()).hexdigest()[:8]
 _TEMP = re.compile(r"^\..+\.lipcap-(?P<host>[0-9a-f]{8})-(?P<pid>\d+)-[A-Za-z0-9_]+\.(?:tmp|old)(?:\..*)?$")
@@ -415,6 +421,53 @@ def _merge_into(src: Path, dst: Path) -> None:
     # is never again replaced as a whole without --overwrite
     os.replace(src / MANIFEST, dst / MANIFEST)
     shutil.rmtree(src, ignore_errors=True)
+
+
+# -- single-file outputs ------------------------------------------------------------------------
+
+def _file_record(folder: Path) -> dict:
+    try:
+        r = json.loads((folder / FILES).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return {}
+    ok = isinstance(r, dict) and r.get("program") == _PROGRAM and isinstance(r.get("files"), dict)
+    return r["files"] if ok else {}
+
+
+def check_file_replaceable(path, *, overwrite: bool = False) -> None:
+    """Refuse, before any work, to replace a single output file that lipcap cannot prove it wrote.
+
+    A file is lipcap's when the ``.lipcap-files.json`` beside it records its
+    size and digest (:func:`record_file`); a file the user edited since is
+    theirs. ``overwrite`` replaces the file named anyway.
+    """
+    path = Path(path)
+    if path.is_dir() and not path.is_symlink():
+        raise LipcapError(f"{path}: is a folder, not a file; refusing to replace it (choose a file name)")
+    if overwrite or not (path.exists() or path.is_symlink()):
+        return
+    if path.is_symlink() or not _proves(_file_record(path.parent).get(path.name), path):
+        raise LipcapError(f"{path}: exists and lipcap did not write it, or it was changed since; refusing to "
+                          f"replace it (choose another name, or --overwrite to replace it)")
+
+
+def record_file(path) -> None:
+    """Record the single output file ``path`` as lipcap's, so that a rerun may replace it."""
+    from lipcap import __version__
+
+    path = Path(path)
+    files = {k: v for k, v in _file_record(path.parent).items() if (path.parent / k).exists()}
+    files[path.name] = _stamp(path)
+    save_json(path.parent / FILES, {"program": _PROGRAM, "version": __version__, "files": files})
+
+
+@contextlib.contextmanager
+def atomic_output(path, *, overwrite: bool = False):
+    """:func:`atomic_path` for a single output file the user named: checked first, recorded after."""
+    check_file_replaceable(path, overwrite=overwrite)
+    with atomic_path(path) as tmp:
+        yield tmp
+    record_file(path)
 
 
 def save_npy(path, array) -> None:

@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from lipcap.atomic import load_json, load_npy, save_json, save_npy
+from lipcap.atomic import check_replaceable, load_json, load_npy, save_json, save_npy
 from lipcap.errors import LipcapError
 from lipcap.frames import list_frames, missing_frame, read_frame
 from lipcap.lock import stage_lock
@@ -202,7 +202,8 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
 
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
                   use_markers: bool = True, iterations: int = 10, gate_px: float | None = None,
-                  landmark_weight: float = 10.0, rounds: int = 3, frames=None, pattern: str | None = None) -> dict:
+                  landmark_weight: float = 10.0, rounds: int = 3, frames=None, pattern: str | None = None,
+                  overwrite: bool = False) -> dict:
     """Register the template to every reconstructed frame of a take.
 
     Parameters
@@ -212,7 +213,11 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     template : path-like
         A template folder (:mod:`registration.layout`).
     out : path-like, optional
-        The registered mesh sequence (``TAKE/registered`` by default).
+        The registered mesh sequence (``TAKE/registered`` by default). A
+        folder lipcap cannot prove it wrote is refused before any work.
+    overwrite : bool
+        Write into such a folder anyway, beside the files there
+        (:func:`lipcap.atomic.replace_dir`).
     jobs, executor
         Marker detection runs per frame through ``executor`` (a local pool of
         ``jobs`` processes by default).
@@ -239,14 +244,16 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     with stage_lock(take, "register"):
         return _register_take(take, template, out=out, jobs=jobs, executor=executor, progress=progress,
                               use_markers=use_markers, iterations=iterations, gate_px=gate_px,
-                              landmark_weight=landmark_weight, rounds=rounds, frames=frames, pattern=pattern)
+                              landmark_weight=landmark_weight, rounds=rounds, frames=frames, pattern=pattern,
+                              overwrite=overwrite)
 
 
 def _register_take(take: Path, template, *, out, jobs, executor, progress, use_markers, iterations, gate_px,
-                   landmark_weight, rounds, frames, pattern=None) -> dict:
+                   landmark_weight, rounds, frames, pattern=None, overwrite=False) -> dict:
     from tqdm import tqdm
 
     out = Path(out) if out else take / "registered"
+    check_replaceable(out, "mesh sequence", overwrite=overwrite)  # before the work, not after it
     rig = read_rig(take / "rig.yaml")
     tpl = read_template(template)
     warnings = []
@@ -375,7 +382,7 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     sid = (take_meta.get("sentences") or [take.name])[0]
     phn = take / "phones" / f"{sid}.phn"
     meta = {"source": str(take), "stage": "registration", "resume": tally.as_dict()}
-    with MeshSequenceWriter(out, tpl.faces, tpl.groups, fps=fps, meta=meta) as w:
+    with MeshSequenceWriter(out, tpl.faces, tpl.groups, fps=fps, meta=meta, overwrite=overwrite) as w:
         w.begin_sentence(sid, phones=read_phn(phn) if phn.is_file() else ())
         for k, f in enumerate(frames):
             w.append(load_npy(work / f"{f:06d}.npy"), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
@@ -413,7 +420,9 @@ def register(sub) -> None:
                                    "previous frame's result) is reused; any other is redone.")
     p.add_argument("take", help="take folder with rig.yaml, images/ and surfaces/")
     p.add_argument("--template", required=True, help="template folder (mesh/ + markers.json)")
-    p.add_argument("-o", "--out", help="output mesh sequence (default TAKE/registered)")
+    p.add_argument("-o", "--output", "--out", dest="out", help="output mesh sequence (default TAKE/registered)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a folder lipcap cannot prove it wrote, beside the files there; none of them is replaced")
     p.add_argument("--jobs", type=int, help="worker processes for marker detection")
     p.add_argument("--no-markers", action="store_true", help="geometry only (a baseline)")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: every reconstructed frame)")
@@ -425,8 +434,10 @@ def register(sub) -> None:
     def run(a):
         import sys
 
+        from lipcap.console import progress_enabled
+
         s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers, frames=a.frames,
-                          pattern=a.pattern)
+                          pattern=a.pattern, overwrite=a.overwrite, progress=progress_enabled(a))
         for w in s["warnings"]:
             print(f"lipcap: warning: {w}", file=sys.stderr)
         if a.json:
