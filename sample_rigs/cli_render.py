@@ -67,7 +67,7 @@ def _render(args) -> int:
     out = render_take(args.out, seconds=args.seconds, width=args.width, height=args.height, seed=args.seed,
                       ir_sensor=ir, colour_sensor=colour, n_markers=args.markers, jobs=args.jobs,
                       supersample=args.supersample or 1, mesh=args.mesh, progress=progress_enabled(args))
-    info = load_json(Path(out) / "meta.json")
+    info = load_json(Path(out) / "take.json")
     summary = {"out": str(out), "frames": info.get("frames"), "sentences": info.get("sentences"),
                "width": args.width, "height": args.height, "wall_seconds": round(time.perf_counter() - t0, 2)}
     print(json.dumps(summary) if args.json else out)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import shutil
 from pathlib import Path
 
@@ -33,7 +34,7 @@ import numpy as np
 from lipcap.atomic import load_json, load_npy, remove_artefact, save_json, save_npy
 from lipcap.errors import LipcapError
 
-__all__ = ["render_take", "render_frame_task", "render_frame_set", "bench_render", "TAKE_FORMAT"]
+__all__ = ["render_take", "mesh_content_key", "render_frame_task", "render_frame_set", "bench_render", "TAKE_FORMAT"]
 
 TAKE_FORMAT = "lipcap-take"
 
@@ -42,6 +43,31 @@ def _write_image(path, img):
     from sample_rigs.boards import _write_png
 
     _write_png(path, img)
+
+
+def mesh_content_key(path) -> str | None:
+    """A key of a mesh sequence folder's content, or ``None`` where it is no folder.
+
+    Each file (hidden ones aside) counts by its name, size and first and last
+    MiB: cheap for a long ``vertices.npy``, and a regenerated sequence (other
+    sentences, other motion) changes it, while copying the folder does not.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        return None
+    h = hashlib.blake2b(digest_size=16)
+    for p in sorted(root.rglob("*")):
+        rel = p.relative_to(root)
+        if any(part.startswith(".") for part in rel.parts) or not p.is_file():
+            continue
+        size = p.stat().st_size
+        h.update(f"{rel.as_posix()}\0{size}\0".encode())
+        with open(p, "rb") as f:
+            h.update(f.read(1 << 20))
+            if size > 1 << 20:
+                f.seek(max(1 << 20, size - (1 << 20)))
+                h.update(f.read())
+    return h.hexdigest()
 
 
 def _reference(vertices0, faces, groups):
@@ -232,6 +258,8 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         "format": TAKE_FORMAT, "version": 1, "seconds": float(seconds), "seed": int(seed), "width": int(width),
         "height": int(height), "supersample": int(supersample), "n_point_markers": int(n_markers),
         "mesh_source": str(Path(mesh).resolve()) if mesh else "sample_rigs.speech.generate",
+        # the path alone would let a take rendered from an earlier sequence at that path pass as this one
+        "mesh_key": mesh_content_key(mesh) if mesh else None,
         "ir_sensor": ir_sensor.to_dict(), "colour_sensor": colour_sensor.to_dict(),
         "cameras": rig.names, "sizes": {n: list(c.size) for n, c in rig.cameras.items()},
         "pairs": [list(p) for p in rig.pairs], "depth_grid": "distorted",

@@ -116,3 +116,23 @@ def test_cli_render_help_and_bad_input(capsys, tmp_path):
     assert main(["rig", "render", "--seconds", "0.02", "--out", str(tmp_path / "busy"), "--width", "64", "--height", "48"]) == 2
     assert "not a take" in capsys.readouterr().err
     assert (tmp_path / "busy" / "notes.txt").read_text() == "mine"
+
+
+def test_rendering_again_from_a_regenerated_mesh_is_refused_not_reused(tmp_path, capsys):
+    ms, out = tmp_path / "ms", tmp_path / "take"
+    speech = ["rig", "speech", "--seconds", "0.5", "--vertices", "1000", "--no-progress", "--out", str(ms)]
+    render = ["rig", "render", "--seconds", str(2 / 60), "--width", "64", "--height", "48", "--markers", "6",
+              "--jobs", "1", "--mesh", str(ms), "--out", str(out)]
+    assert main(speech + ["--seed", "2"]) == 0
+    assert main(render) == 0
+    image = out / "images" / "left_ir0" / "000000.png"
+    before = image.read_bytes()
+    # an identical copy of the sequence is the same mesh: the finished take is kept
+    assert main(render) == 0
+    capsys.readouterr()
+    assert main(speech + ["--seed", "3", "--overwrite"]) == 0
+    rc = main(render)
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and err.startswith("lipcap: error:") and len(err.splitlines()) == 1
+    assert str(out) in err and "other settings (mesh_key)" in err
+    assert image.read_bytes() == before
