@@ -45,9 +45,22 @@ def registration_errors(registered, truth, frames) -> dict:
     }
 
 
+def _stage(argv: list[str], workdir: Path) -> None:
+    """Run one ``lipcap`` verb on the bench's take; its refusal or failure stops the bench with its own message."""
+    from lipcap.cli import build_parser
+    from lipcap.errors import LipcapError
+
+    a = build_parser().parse_args(argv)
+    try:
+        a.func(a)
+    except LipcapError as e:
+        # the take in --workdir is the bench's; point at the bench's option, not the verb's
+        raise LipcapError(str(e).replace("choose another --out or delete it",
+                                         f"choose another --workdir than {workdir}")) from None
+
+
 def run_bench(args) -> dict:
     from lipcap.benchutil import PeakMemory, Timer
-    from lipcap.cli import main as lipcap
     from registration.take import register_take
 
     import contextlib
@@ -57,11 +70,11 @@ def run_bench(args) -> dict:
     take = root / "take"
     # the stages' own messages go to stderr: stdout carries the one JSON object
     with contextlib.redirect_stdout(sys.stderr):
-        if not (take / "take.json").is_file():
-            lipcap(["rig", "render", "--seconds", str(args.seconds), "--width", str(args.width), "--height", str(args.height),
-                    "--seed", "5", "--out", str(take)])
-        if not (take / "surfaces").is_dir() or len(list((take / "surfaces").glob("*.json"))) < 2:
-            lipcap(["reconstruct", str(take)])
+        # always asked for: a finished take with these settings is kept, an unfinished one resumes,
+        # one with other settings (another --width) is refused; reconstruct reuses its finished frames
+        _stage(["rig", "render", "--seconds", str(args.seconds), "--width", str(args.width), "--height",
+                str(args.height), "--seed", "5", "--out", str(take)], root)
+        _stage(["reconstruct", str(take)], root)
     tpl = template_for_take(take, root / "template")
     res = {"frames": 0}
     with PeakMemory() as mem, Timer() as t:
