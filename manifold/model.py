@@ -53,6 +53,21 @@ def _open(seq):
     return seq if isinstance(seq, MeshSequence) else MeshSequence(seq)
 
 
+def _resolve_source(recorded: str, model: Path) -> Path:
+    """The absolute folder of a training sequence recorded as ``recorded`` in the model ``model``.
+
+    Models record absolute paths; older ones recorded the path as given on
+    the command line, relative to the folder they were built in. Such a path
+    is looked for beside the model folder, then in the current folder; when
+    it is in neither, the first is returned (and reported missing when used).
+    """
+    p = Path(recorded)
+    if p.is_absolute():
+        return p
+    candidates = [Path(model).resolve().parent / p, Path.cwd() / p]
+    return next((c for c in candidates if (c / "meta.json").is_file()), candidates[0])
+
+
 class ManifoldModel:
     """The visual speech manifold of registered mesh sequences.
 
@@ -199,7 +214,8 @@ class ManifoldModel:
         self.rigid_R_, self.rigid_t_ = src.R_, src.t_
         self.stabilise_residual_mm_ = src.residual_mm_
         self.mean_ = src.mean_
-        self.sources_ = [{"path": r.path, "start": r.start, "stop": r.stop} for r in src.sources()]
+        # absolute: a model used from another folder must still find its training sequences
+        self.sources_ = [{"path": str(Path(r.path).resolve()), "start": r.start, "stop": r.stop} for r in src.sources()]
         self.fps_ = float(seqs[0].fps)
         # sentences: ids unique across sequences (prefixed with the sequence index on a clash)
         ids = [s.id for q in seqs for s in q.sentences]
@@ -508,12 +524,28 @@ class ManifoldModel:
             self._seqs = [None] * len(self.sources_)
         if self._seqs[k] is None:
             src = self.sources_[k]
-            seq = MeshSequence(src["path"])
+            seq = MeshSequence(self.source_path(k))
             if seq.n_frames != src["stop"] - src["start"] or seq.n_vertices != self.n_vertices_:
                 raise LipcapError(f"{src['path']}: the training sequence has changed since the model was built "
                                   f"({seq.n_frames} frames, {src['stop'] - src['start']} expected)")
             self._seqs[k] = seq
         return self._seqs[k]
+
+    def source_path(self, k: int) -> Path:
+        """The folder of training sequence ``k``, checked to be there.
+
+        Raises
+        ------
+        LipcapError
+            One line naming the model and the sequence when it is gone:
+            synthesis reads its frames and phone labels.
+        """
+        p = Path(self.sources_[k]["path"])
+        if not (p / "meta.json").is_file():
+            model = getattr(self, "path_", None) or "the manifold model"
+            raise LipcapError(f"{model}: its training sequence {p} is missing; synthesis needs the training frames and "
+                              f"phone labels: restore it there or rebuild the model")
+        return p
 
     # -- derived quantities ---------------------------------------------------------------------
     def geodesics(self, sources=None, *, direction: str = "future"):
@@ -612,7 +644,8 @@ class ManifoldModel:
         m.pca_iterations_ = int(meta.get("pca_iterations", 0))
         m.pca_converged_ = bool(meta.get("pca_converged", True))
         m.sentence_ids_ = list(meta["sentence_ids"])
-        m.sources_ = list(meta["sources"])
+        m.path_ = path
+        m.sources_ = [{**r, "path": str(_resolve_source(r["path"], path))} for r in meta["sources"]]
         m.groups_ = {k: np.asarray(v, np.int64) for k, v in meta["groups"].items()}
         m.phone_labels_ = list(meta["phone_labels"])
         m.S_, m.V_ = np.asarray(meta["S"], np.float64), np.asarray(meta["V"], np.float64)

@@ -10,6 +10,7 @@ tests and other tools may build one directly from arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -168,12 +169,19 @@ def _phones_of_sources(model):
     for i in np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]]):
         starts.setdefault(int(fs[i]), int(i))
     seqs = []
-    for src in sources:
-        p = src.get("path") if isinstance(src, dict) else src
+    for k, src in enumerate(sources):
+        # a sequence that cannot be read is an error, not a skip: its sentences' phones would be missing
+        # from the targets, or all of them, and synthesis would fail far from the cause
+        if callable(getattr(model, "source_path", None)):
+            p = model.source_path(k)
+        else:
+            p = Path(src.get("path") if isinstance(src, dict) else src)
         try:
             seqs.append(MeshSequence(p))
-        except LipcapError:
-            continue
+        except LipcapError as e:
+            raise LipcapError(f"{getattr(model, 'path_', None) or 'the manifold model'}: its training sequence {p} "
+                              f"cannot be read ({e}); synthesis needs the training phone labels: restore it or "
+                              f"rebuild the model") from None
     import re
 
     for si, sid in enumerate(ids):
@@ -242,8 +250,6 @@ def from_manifold(model, *, source: str = "") -> SynthesisSpace:
 
 def load_space(path) -> SynthesisSpace:
     """Load a manifold model folder and wrap it (one-line error if it is not one)."""
-    from pathlib import Path
-
     path = Path(path)
     if not path.exists():
         raise LipcapError(f"{path}: no manifold model here (not found)")

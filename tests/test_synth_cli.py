@@ -169,3 +169,100 @@ def test_a_report_rerun_replaces_the_earlier_report(model, tmp_path, capsys):
     capsys.readouterr()
     assert main(["manifold", "report", str(m), "--out", str(out)]) == 2
     assert "my-notes.txt" in capsys.readouterr().err and (out / "my-notes.txt").read_text() == "mine"
+
+
+def _model_with_sources(m, dst, paths):
+    """A copy of model ``m`` whose ``model.json`` records the training sequences as ``paths``."""
+    import shutil
+
+    shutil.copytree(m, dst)
+    meta = json.loads((dst / "model.json").read_text())
+    meta["sources"] = [{**r, "path": p} for r, p in zip(meta["sources"], paths)]
+    (dst / "model.json").write_text(json.dumps(meta))
+    return dst
+
+
+def test_fit_records_the_training_sequence_by_absolute_path_and_synth_runs_from_elsewhere(tmp_path, monkeypatch):
+    mm = pytest.importorskip("manifold.model")
+    make_talker(tmp_path / "SP", seed=13, n_sentences=8)
+    monkeypatch.chdir(tmp_path)
+    mm.ManifoldModel(n_components=6, n_states=20).fit("SP").save(tmp_path / "m")
+    recorded = json.loads((tmp_path / "m" / "model.json").read_text())["sources"]
+    assert [r["path"] for r in recorded] == [str((tmp_path / "SP").resolve())]
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert main(["synth", str(tmp_path / "m"), "--text", "a bit", "-o", "o1"]) == 0
+    assert "b" in [p.label for p in MeshSequence(elsewhere / "o1").phones(MeshSequence(elsewhere / "o1").sentences[0].id)]
+
+
+def test_an_older_models_relative_source_is_found_beside_the_model_or_in_the_cwd(model, tmp_path, monkeypatch):
+    d, m, _ = model
+    # beside the model folder (its parent is d, which holds train/), whatever the cwd
+    beside = _model_with_sources(m, d / "model_relative", ["train"])
+    monkeypatch.chdir(tmp_path)
+    assert main(["synth", str(beside), "--text", "a bit", "-o", str(tmp_path / "o1")]) == 0
+    # not beside it: in the current folder
+    away = _model_with_sources(m, tmp_path / "models" / "m", ["train"])
+    monkeypatch.chdir(d)
+    assert main(["synth", str(away), "--text", "a bit", "-o", str(tmp_path / "o2")]) == 0
+    assert MeshSequence(tmp_path / "o2").n_frames > 0
+
+
+@pytest.mark.parametrize("recorded", ["absolute", "relative"])
+def test_a_missing_training_sequence_is_one_line_naming_the_model_and_the_sequence(model, tmp_path, monkeypatch, capsys,
+                                                                                  recorded):
+    d, m, _ = model
+    gone = tmp_path / "SP"
+    bad = _model_with_sources(m, tmp_path / "m", [str(gone) if recorded == "absolute" else "SP"])
+    monkeypatch.chdir(d)
+    capsys.readouterr()
+    rc = main(["synth", str(bad), "--text", "a bit", "-o", str(tmp_path / "o")])
+    cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and "Traceback" not in cap.err
+    assert str(bad) in err[0] and f"training sequence {gone} is missing" in err[0] and "rebuild the model" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_damaged_training_sequence_is_one_line_not_skipped(model, tmp_path, capsys):
+    import shutil
+
+    d, m, _ = model
+    damaged = shutil.copytree(d / "train", tmp_path / "train")
+    (damaged / "sentences.json").write_text("[{")
+    bad = _model_with_sources(m, tmp_path / "m", [str(damaged)])
+    capsys.readouterr()
+    rc = main(["synth", str(bad), "--text", "a bit", "-o", str(tmp_path / "o")])
+    cap = capsys.readouterr()
+    err = cap.err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and "Traceback" not in cap.err
+    assert str(bad) in err[0] and f"training sequence {damaged} cannot be read" in err[0]
+    assert "sentences.json" in err[0] and not (tmp_path / "o").exists()
+
+
+def test_any_recorded_source_path_loads_or_is_a_lipcap_error(model, tmp_path):
+    from hypothesis import HealthCheck, given, settings, strategies as st
+
+    from lipcap.errors import LipcapError
+    from synthesis.space import load_space
+
+    d, m, _ = model
+    copy = _model_with_sources(m, tmp_path / "m", [str(d / "train")])
+    meta = json.loads((copy / "model.json").read_text())
+    paths = st.one_of(st.text(max_size=40), st.sampled_from(["train", "../train", "", ".", "/", "model.json", "\x00"]),
+                      st.builds(lambda t: str(d / t), st.text(max_size=12)))
+
+    @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(paths)
+    def check(p):
+        meta["sources"][0]["path"] = p
+        (copy / "model.json").write_text(json.dumps(meta))
+        try:
+            space = load_space(copy)
+        except LipcapError as e:
+            assert "\n" not in str(e)
+        else:
+            assert space.training_phones
+
+    check()
