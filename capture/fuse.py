@@ -25,7 +25,9 @@ outlier removal, as in ``open3d.geometry.PointCloud.remove_statistical_outlier``
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -242,12 +244,12 @@ def fuse_pods(surfaces, *, same_surface_mm: float = 2.0, outlier_neighbours: int
     return mesh, stats
 
 
-def write_ply(path, mesh) -> None:
-    """Write an Open3D mesh as binary PLY, atomically."""
+def write_ply(path, mesh, *, atomic: bool = True) -> None:
+    """Write an Open3D mesh as binary PLY, atomically (``atomic=False``: to ``path`` itself, a caller's temporary)."""
     import open3d as o3d
 
     from lipcap.atomic import atomic_path
 
-    with atomic_path(path) as tmp:
+    with atomic_path(path) if atomic else contextlib.nullcontext(Path(path)) as tmp:
         if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False, print_progress=False):
             raise OSError(f"{path}: Open3D could not write the mesh")

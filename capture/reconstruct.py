@@ -16,26 +16,37 @@ Every file is written under a temporary name and renamed when complete, so
 an interrupted run leaves finished frames only. Each frame's ``.json``
 records the key of its inputs and settings (:func:`frame_key`); a rerun
 reuses the frames whose key still holds and redoes the others.
+
+A frame's ``.json`` is also the proof that lipcap wrote its mesh and depth
+maps: it records each one's size and modification time, and is written
+before they are renamed into place (a rename keeps the time), so a mesh
+without a ``.json`` that records it is never lipcap's. Before any work a run
+refuses to replace a file it cannot prove it wrote, and a ``quality.json``
+without lipcap's ``format``: lipcap replaces only its own files.
 Frames are independent tasks (:func:`reconstruct_frame`, a pure module-level
 function of paths and options) run through :func:`lipcap.parallel.run_tasks`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import load_json, save_json, save_npy
+from lipcap.atomic import atomic_path, load_json, save_json
 from lipcap.errors import LipcapError
 from lipcap.frames import camera_sources, frame_file_key, list_frames as camera_frames, missing_frame, read_frame
-from lipcap.resume import ResumeTally, content_key, parse_frames, stale_reason
+from lipcap.resume import ResumeTally, content_key, file_key, parse_frames, stale_reason
 
 __all__ = ["frame_key", "reconstruct_frame", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
            "match_pair"]
 
 _SETUP_CACHE: dict = {}
+
+#: The ``format`` of ``surfaces/quality.json``: how a rerun tells its own from a user's file of that name.
+QUALITY_FORMAT = "lipcap-surfaces-quality"
 
 
 def read_image(path, *, size=None):
@@ -231,7 +242,7 @@ def reconstruct_frame(task: dict) -> dict:
     for pair in rig.pairs:  # read everything first: a bad file fails the frame before any work
         for cam in pair:
             images[cam] = read_image(sources[cam], size=rig[cam].size)
-    surfaces, pairs_q = [], {}
+    surfaces, pairs_q, maps = [], {}, {}
     for pair in rig.pairs:
         rect, d0, n = pair_setup(rig_path, pair, volume_mm=task.get("volume_mm"))
         tp = time.perf_counter()
@@ -241,30 +252,118 @@ def reconstruct_frame(task: dict) -> dict:
         fig["reference_camera"] = rect.left.name
         if task.get("save_depth"):
             z = depth_on_camera_grid(disp, rect)
-            save_npy(take / task.get("depth_out", "depth") / rect.left.name / f"{name}.npy", z)
             c = depth_on_camera_grid(conf, rect, max_step=np.inf)
-            save_npy(take / task.get("confidence_out", "confidence") / rect.left.name / f"{name}.npy",
-                     np.where(np.isfinite(z), c, 0).astype(np.float32))
+            maps[f"{task.get('depth_out', 'depth')}/{rect.left.name}/{name}.npy"] = np.asarray(z, np.float32)
+            maps[f"{task.get('confidence_out', 'confidence')}/{rect.left.name}/{name}.npy"] = \
+                np.where(np.isfinite(z), c, 0).astype(np.float32)
         surfaces.append(pod_surface(disp, rect, confidence=conf, view_cos=cosv, stride=int(task.get("stride", 2))))
         pairs_q[f"{pair[0]}+{pair[1]}"] = fig
     tf = time.perf_counter()
     mesh, stats = fuse_pods(surfaces)
     if len(mesh.triangles) == 0:
         raise LipcapError(f"frame {frame}: no surface reconstructed (images dark or outside the working volume?)")
-    write_ply(out / f"{name}.ply", mesh)
-    q = {
-        "frame": frame, "matcher": task.get("matcher", "ours"), "pairs": pairs_q, "fusion": stats,
-        "fusion_seconds": time.perf_counter() - tf, "seconds": time.perf_counter() - t0,
-    }
-    if task.get("key") is not None:
-        # what made this frame (see reconstruct_take), and its outputs, so that a rerun can tell
-        # a finished frame from a stale or damaged one
-        q["key"] = task["key"]
-        q["ply_size"] = (out / f"{name}.ply").stat().st_size
-        q["depth"] = [task.get("depth_out", "depth"), task.get("confidence_out", "confidence")] if task.get("save_depth") else None
-        q["reference_cameras"] = [p["reference_camera"] for p in pairs_q.values()]
-    save_json(out / f"{name}.json", q)
+    ply_rel = _rel(take, out / f"{name}.ply")
+    # the files this frame replaces that the earlier .json proves lipcap's (checked before the run):
+    # still proven by the new .json should the run stop between writing it and the renames
+    before = _recorded_outputs(out / f"{name}.json")
+    with contextlib.ExitStack() as renames:
+        outputs = {}
+        for rel, a in maps.items():
+            tmp = renames.enter_context(atomic_path(take / rel))
+            with open(tmp, "wb") as fh:
+                np.save(fh, a, allow_pickle=False)
+            outputs[rel] = [file_key(tmp)]
+        tmp = renames.enter_context(atomic_path(take / ply_rel))
+        write_ply(tmp, mesh, atomic=False)
+        outputs[ply_rel] = [file_key(tmp)]  # the rename below keeps size and modification time
+        for rel, keys in outputs.items():
+            old = file_key(take / rel)
+            if old is not None and old in before.get(rel, []):
+                keys.append(old)
+        q = {
+            "frame": frame, "matcher": task.get("matcher", "ours"), "pairs": pairs_q, "fusion": stats,
+            "fusion_seconds": time.perf_counter() - tf, "seconds": time.perf_counter() - t0,
+            "ply_size": outputs[ply_rel][0][0], "outputs": outputs,
+        }
+        if task.get("key") is not None:
+            # what made this frame (see reconstruct_take), and its outputs, so that a rerun can tell
+            # a finished frame from a stale or damaged one
+            q["key"] = task["key"]
+            q["depth"] = [task.get("depth_out", "depth"), task.get("confidence_out", "confidence")] if task.get("save_depth") else None
+            q["reference_cameras"] = [p["reference_camera"] for p in pairs_q.values()]
+        save_json(out / f"{name}.json", q)  # first the proof, then (leaving the stack) the files it proves
     return q
+
+
+def _rel(take: Path, path: Path) -> str:
+    """How an output is named in a frame's record: relative to the take (absolute when outside it)."""
+    try:
+        return path.relative_to(take).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+def _recorded_outputs(js: Path) -> dict:
+    """The files a frame's ``.json`` records as lipcap's: path relative to the take -> list of ``[size, mtime_ns]``.
+
+    The first key of each is the file as that frame finished it; any other is
+    the file it replaced. A ``.json`` that is missing, unreadable or of
+    another shape records nothing.
+    """
+    try:
+        q = load_json(js)
+    except (LipcapError, OSError):
+        return {}
+    outputs = q.get("outputs") if isinstance(q, dict) else None
+    if not isinstance(outputs, dict):
+        return {}
+    good = lambda k: (isinstance(k, list) and len(k) == 2  # noqa: E731
+                      and all(isinstance(v, int) and not isinstance(v, bool) for v in k))
+    return {rel: [k for k in keys if good(k)] for rel, keys in outputs.items()
+            if isinstance(rel, str) and isinstance(keys, list)}
+
+
+def _proven(take: Path, rel: str, recorded: dict) -> bool:
+    """Whether the file ``take/rel`` is absent or one that a frame's ``.json`` proves lipcap wrote."""
+    p = take / rel
+    if not (p.exists() or p.is_symlink()):
+        return True
+    return not p.is_symlink() and p.is_file() and file_key(p) in recorded.get(rel, [])
+
+
+def _is_own_quality(path: Path) -> bool:
+    try:
+        q = load_json(path)
+    except (LipcapError, OSError):
+        return False
+    return isinstance(q, dict) and q.get("format") == QUALITY_FORMAT
+
+
+def _refuse_unproven(take: Path, outdir: Path, frames: list[int], rig, *, volume_mm, depth: list | None) -> None:
+    """Refuse, before any work, to replace a file of these frames, or ``quality.json``, that lipcap did not write.
+
+    Raises
+    ------
+    LipcapError
+        One line naming the file and saying to move it away.
+    """
+    q = outdir / "quality.json"
+    if (q.exists() or q.is_symlink()) and not _is_own_quality(q):
+        raise LipcapError(f"{q}: not a quality record lipcap wrote (no \"format\": \"{QUALITY_FORMAT}\"); "
+                          f"refusing to replace it: move it away and rerun")
+    cams = []
+    if depth is not None:  # the cameras whose grids carry the depth maps (the left of each rectified pair)
+        cams = [pair_setup(take / "rig.yaml", pair, volume_mm=volume_mm)[0].left.name for pair in rig.pairs]
+    for f in frames:
+        name = f"{f:06d}"
+        recorded = _recorded_outputs(outdir / f"{name}.json")
+        rels = [_rel(take, outdir / f"{name}.ply")]
+        rels += [f"{d}/{c}/{name}.npy" for d in (depth or []) for c in cams]
+        for rel in rels:
+            if not _proven(take, rel, recorded):
+                raise LipcapError(f"{take / rel}: frame {f}'s output is there but no {name}.json of lipcap's records "
+                                  f"it (not written by lipcap, or changed since); refusing to replace it: move it away "
+                                  f"and rerun")
 
 
 def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None) -> dict:
@@ -312,8 +411,9 @@ def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | 
     why = stale_reason(rec, key)
     if why is not None:
         return why
-    if q.get("ply_size") != ply.stat().st_size:  # the mesh was replaced or cut short after it was finished
-        return "missing"
+    recorded = _recorded_outputs(js)
+    if recorded.get(_rel(take, ply), [None])[:1] != [file_key(ply)]:
+        return "missing"  # the mesh was replaced or cut short after it was finished (or the run stopped before its rename)
     if depth is not None:
         # depth maps were asked for: a frame finished without them, or with them elsewhere, is redone
         if q.get("depth") != depth:
@@ -321,7 +421,8 @@ def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | 
         cams = q.get("reference_cameras")
         if not isinstance(cams, list) or not cams or not all(isinstance(c, str) for c in cams):
             return "missing"
-        if not all((take / d / c / f"{name}.npy").is_file() for d in depth for c in cams):
+        if not all(recorded.get(f"{d}/{c}/{name}.npy", [None])[:1] == [file_key(take / d / c / f"{name}.npy")]
+                   for d in depth for c in cams):
             return "missing"
     return None
 
@@ -412,6 +513,7 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
                           "save_depth": bool(save_depth), "volume_mm": volume_mm, "out": out, "depth_out": depth_out,
                           "confidence_out": confidence_out, "key": key,
                           "images": frame_sources(take, sources, f)})
+        _refuse_unproven(take, outdir, [t["frame"] for t in tasks], rig, volume_mm=volume_mm, depth=depth)
         results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
         failures = []
         for t, _, e in results:
@@ -428,7 +530,8 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
                     pass
         qpath = outdir / "quality.json"
         if quality or failures:
-            save_json(qpath, {"frames": quality, "failures": failures, "resume": tally.as_dict()})
+            save_json(qpath, {"format": QUALITY_FORMAT, "frames": quality, "failures": failures,
+                              "resume": tally.as_dict()})
     return {"done": [t["frame"] for t, _, e in results if e is None], "skipped": skipped, **tally.as_dict(),
             "failures": failures, "quality_path": str(qpath)}
 

@@ -8,6 +8,7 @@ the fast SGBM matcher and registered once (:data:`CHEAP`); each test works on a 
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import shutil
 import subprocess
@@ -132,8 +133,6 @@ def test_replaced_image_redoes_exactly_its_frame(base, tmp_path, capsys):
     shutil.copy(take / "images" / "right_ir1" / "000002.png", img)  # another frame's picture
     assert main(["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm", "--json"]) == 0
     out = capsys.readouterr().out
-    import json
-
     s = json.loads(out)
     assert s["redone"] == {"inputs": 1} and s["reused"] == 2 and s["done"] == [1]
     after = _stamps(take)
@@ -147,13 +146,98 @@ def test_replaced_image_redoes_exactly_its_frame(base, tmp_path, capsys):
     assert "reconstructed 0 frame(s), 3 finished frame(s) reused" in capsys.readouterr().out
 
 
-def test_a_finished_surface_cut_short_later_is_redone(base, tmp_path):
+def test_a_finished_surface_cut_short_later_is_refused_then_redone_once_moved_away(base, tmp_path):
     take = _copy(base["take"], tmp_path / "take")
     ply = take / "surfaces" / "000002.ply"
     ply.write_bytes(ply.read_bytes()[:1000])
+    # no longer the file its .json records: lipcap cannot prove it its own, so it is not replaced
+    with pytest.raises(LipcapError, match=f"^{ply}: .*move it away"):
+        reconstruct_take(take, **FAST)
+    assert ply.stat().st_size == 1000
+    ply.rename(take / "cut.ply")
     s = reconstruct_take(take, **FAST)
-    assert s["redone"] == {"missing": 1} and s["done"] == [2]
+    assert s["redone"] == {"new": 1} and s["done"] == [2]
     assert _same_surface(take, base["take"], 2)
+
+
+def _refused_one_line(capsys, argv, path):
+    rc = main(argv)
+    cap = capsys.readouterr()
+    err = [ln for ln in cap.err.splitlines() if ln.strip()]
+    assert rc == 1 and len(err) == 1 and "Traceback" not in cap.err, cap.err
+    assert err[0].startswith(f"lipcap: error: {path}: ") and "move it away" in err[0]
+
+
+def test_a_users_surface_without_a_json_is_refused_before_any_work_and_kept(base, tmp_path, capsys):
+    take = _copy(base["images_only"], tmp_path / "take")
+    mine = take / "surfaces" / "000000.ply"
+    mine.parent.mkdir()
+    mine.write_bytes(b"ply\nmy own scan\n")
+    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm"], mine)
+    assert mine.read_bytes() == b"ply\nmy own scan\n"
+    assert sorted(p.name for p in mine.parent.iterdir()) == ["000000.ply"]  # no frame done, no quality.json
+    # --redo replaces lipcap's frames only: the user's file is refused all the same
+    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm", "--redo"], mine)
+
+
+def test_a_users_quality_json_is_refused_and_kept_but_lipcaps_own_is_replaced(base, tmp_path, capsys):
+    take = _copy(base["images_only"], tmp_path / "take")
+    q = take / "surfaces" / "quality.json"
+    q.parent.mkdir()
+    q.write_text('{"frames": [], "my notes": "keep"}\n')
+    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm"], q)
+    assert q.read_text() == '{"frames": [], "my notes": "keep"}\n'
+    assert not (take / "surfaces" / "000000.ply").exists()
+    own = _copy(base["take"], tmp_path / "own")  # quality.json written by reconstruct: rewritten by a rerun
+    reconstruct_take(own, stride=3, frames="0:1", **FAST)
+    assert json.loads((own / "surfaces" / "quality.json").read_text())["resume"]["redone"] == {"settings": 1}
+
+
+def test_a_users_depth_map_is_refused_and_kept(base, tmp_path):
+    take = _copy(base["take"], tmp_path / "take")
+    ref = json.loads((take / "surfaces" / "000001.json").read_text())["reference_cameras"][0]
+    mine = take / "depth" / ref / "000001.npy"
+    mine.parent.mkdir(parents=True)
+    np.save(mine, np.zeros((2, 2), np.float32))
+    data = mine.read_bytes()
+    with pytest.raises(LipcapError, match=f"^{mine}: .*move it away"):
+        reconstruct_take(take, save_depth=True, **FAST)
+    assert mine.read_bytes() == data and not (take / "depth" / ref / "000000.npy").exists()
+
+
+def test_each_frames_json_records_its_files_as_renamed_into_place(base, tmp_path):
+    take = _copy(base["take"], tmp_path / "take")
+    reconstruct_take(take, frames="0:1", save_depth=True, **FAST)
+    q = json.loads((take / "surfaces" / "000000.json").read_text())
+    files = ["surfaces/000000.ply"] + [f"{d}/{c}/000000.npy" for d in ("depth", "confidence") for c in q["reference_cameras"]]
+    assert sorted(q["outputs"]) == sorted(files)
+    for rel in files:
+        st = (take / rel).stat()
+        assert q["outputs"][rel][0] == [st.st_size, st.st_mtime_ns]
+
+
+def test_a_run_stopped_between_the_json_and_the_rename_leaves_a_frame_to_redo(base, tmp_path, monkeypatch):
+    import lipcap.atomic as atomic
+
+    take = _copy(base["take"], tmp_path / "take")
+    ply = take / "surfaces" / "000001.ply"
+    old = ply.read_bytes()
+    real = os.replace
+
+    def stop_before_ply(src, dst):
+        if str(dst) == str(ply):
+            raise KeyboardInterrupt  # the run killed after the new .json, before the mesh's rename
+        return real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", stop_before_ply)
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct_take(take, frames="1:2", stride=3, **FAST)
+    monkeypatch.setattr(atomic.os, "replace", real)
+    assert ply.read_bytes() == old and json.loads((take / "surfaces" / "000001.json").read_text())["key"]["settings"]["stride"] == 3
+    # the old mesh is still proven lipcap's (the new .json records what it replaced), and it is not the new frame
+    s = reconstruct_take(take, frames="1:2", stride=3, **FAST)
+    assert s["done"] == [1] and s["redone"] == {"missing": 1}
+    assert ply.read_bytes() != old
 
 
 def test_frame_ranges_that_select_nothing_are_one_line_errors(base, tmp_path, capsys):
@@ -218,7 +302,7 @@ def test_truncated_surface_is_a_one_line_error_and_nothing_is_published(base, tm
     ply.write_bytes(data[: len(data) * 3 // 4])
     rc = main(["register", str(take), "--template", str(base["template"]), "--jobs", "1"])
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("lipcap")]  # not the progress bars
-    assert rc == 2 and len(err) == 1
+    assert rc == 1 and len(err) == 1
     assert err[0].startswith(f"lipcap: error: {ply}: truncated PLY file")
     assert not (take / "registered").exists()
 
@@ -255,7 +339,7 @@ def test_a_second_run_on_a_locked_take_is_refused_at_once(base, tmp_path, capsys
         err = capsys.readouterr().err.strip()
     finally:
         os.close(fd)
-    assert rc == 2 and len(err.splitlines()) == 1
+    assert rc == 1 and len(err.splitlines()) == 1
     assert err.startswith("lipcap: error: ")
     assert f"{take} is being {verb} by another lipcap process (pid {os.getpid()}); wait for it" in err
     assert _stamps(take) == before
