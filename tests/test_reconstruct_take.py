@@ -90,7 +90,7 @@ def test_resume_skips_finished_frames_and_redoes_unfinished(take, tmp_path):
     second = reconstruct_take(root, jobs=1, progress=False)
     assert second["skipped"] == [0] and second["done"] == [1]
     assert ply0.stat().st_mtime_ns == stamp
-    (root / "surfaces" / "000001.json").unlink()  # interrupted after the mesh, before the figures
+    (root / "surfaces" / "000001.ply").unlink()  # interrupted after the figures (written first), before the mesh
     third = reconstruct_take(root, jobs=1, progress=False)
     assert third["done"] == [1] and third["skipped"] == [0]
     assert not [p for p in (root / "surfaces").iterdir() if p.name.startswith(".")]
@@ -124,7 +124,7 @@ def test_rig_that_does_not_match_the_camera_folders_is_refused(take, tmp_path, c
     with pytest.raises(LipcapError, match="rig.yaml: camera 'right_ir1' has no folder"):
         reconstruct_take(root, jobs=1, progress=False)
     shutil.copytree(root / "images" / "right_ir9", root / "images" / "right_ir1")
-    assert main(["reconstruct", str(root)]) == 2
+    assert main(["reconstruct", str(root)]) == 1
     assert "rig.yaml has no camera 'right_ir9'" in capsys.readouterr().err
     assert not (root / "surfaces").exists()
 

@@ -113,7 +113,7 @@ def test_cli_render_help_and_bad_input(capsys, tmp_path):
     assert err.startswith("lipcap: error:") and "--seconds" in err and len(err.strip().splitlines()) == 1
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "notes.txt").write_text("mine")
-    assert main(["rig", "render", "--seconds", "0.02", "--out", str(tmp_path / "busy"), "--width", "64", "--height", "48"]) == 2
+    assert main(["rig", "render", "--seconds", "0.02", "--out", str(tmp_path / "busy"), "--width", "64", "--height", "48"]) == 1
     assert "not a take" in capsys.readouterr().err
     assert (tmp_path / "busy" / "notes.txt").read_text() == "mine"
 

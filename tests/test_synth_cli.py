@@ -84,7 +84,7 @@ def test_bad_phone_labels_give_one_line_errors(model, capsys, lines, message):
     d, m, _ = model
     p = d / "bad.phn"
     p.write_text(lines)
-    assert main(["synth", str(m), "--phn", str(p), "-o", str(d / "never")]) == 2
+    assert main(["synth", str(m), "--phn", str(p), "-o", str(d / "never")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("lipcap: error:") and message in err and "\n" not in err and str(p) in err
     assert not (d / "never").exists()
@@ -99,14 +99,14 @@ def test_model_of_a_different_topology_is_a_one_line_error(model, capsys):
                                 sentences=None)
     (other / "phones").mkdir(exist_ok=True)
     write_phn(other / "phones" / "s0.phn", [Phone(0.0, 0.1, "h#"), Phone(0.1, 0.3, "aa")])
-    assert main(["synth", "evaluate", str(m), str(other), "--json"]) == 2
+    assert main(["synth", "evaluate", str(m), str(other), "--json"]) == 1
     err = capsys.readouterr().err.strip()
     assert "topology" in err and "\n" not in err
 
 
 def test_missing_model_is_a_one_line_error(tmp_path, capsys):
     write_phn(tmp_path / "u.phn", _phones())
-    assert main(["synth", str(tmp_path / "nomodel"), "--phn", str(tmp_path / "u.phn"), "-o", str(tmp_path / "o")]) == 2
+    assert main(["synth", str(tmp_path / "nomodel"), "--phn", str(tmp_path / "u.phn"), "-o", str(tmp_path / "o")]) == 1
     assert "no manifold model" in capsys.readouterr().err
 
 
@@ -146,7 +146,7 @@ def test_no_output_path_deletes_a_users_folder_that_looks_like_an_artefact(model
             "manifold build": ["manifold", "build", str(held), "-o", str(u), "--quiet"],
             "manifold report": ["manifold", "report", str(m), "--out", str(u)],
             "template": ["template", str(tmp_path / "no-take"), "-o", str(u)]}[verb]
-    assert main(argv) == 2
+    assert main(argv) == 1
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and str(u) in err and "--overwrite" in err
     assert _tree(u) == before and sorted(p.name for p in tmp_path.iterdir()) == ["U"]
@@ -167,7 +167,7 @@ def test_a_report_rerun_replaces_the_earlier_report(model, tmp_path, capsys):
     assert (out / "scree.png").is_file()
     (out / "my-notes.txt").write_text("mine")  # a report the user added to is not
     capsys.readouterr()
-    assert main(["manifold", "report", str(m), "--out", str(out)]) == 2
+    assert main(["manifold", "report", str(m), "--out", str(out)]) == 1
     assert "my-notes.txt" in capsys.readouterr().err and (out / "my-notes.txt").read_text() == "mine"
 
 
