@@ -7,7 +7,7 @@ and triangulated; the pods are fused into one mesh (:mod:`capture.fuse`).
 Outputs in the take folder::
 
     surfaces/<frame:06d>.ply    fused mesh, rig frame, mm (binary PLY, vertex normals)
-    surfaces/<frame:06d>.json   that frame's quality figures (written last: the frame is done)
+    surfaces/<frame:06d>.json   that frame's figures and its files' record (written before they are renamed in)
     surfaces/quality.json       all frames' figures and the failures of the last run
     depth/<camera>/<frame:06d>.npy       (``save_depth``) float32 z in the reference
     confidence/<camera>/<frame:06d>.npy  camera's frame, mm, on its distorted grid; NaN / 0 where none
