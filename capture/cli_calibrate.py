@@ -111,7 +111,7 @@ def _calibrate(args) -> int:
     import json
     import sys
 
-    from lipcap.atomic import check_replaceable
+    from lipcap.atomic import check_file_replaceable, check_replaceable, record_file
     from lipcap.errors import LipcapError
     from lipcap.rigfile import read_rig, write_rig
 
@@ -123,6 +123,7 @@ def _calibrate(args) -> int:
     out = Path(args.output)
     if out.suffix not in (".yaml", ".yml"):
         raise LipcapError(f"{out}: the calibration is written as OpenCV YAML; give a .yaml name")
+    check_file_replaceable(out, overwrite=args.overwrite)  # a rig file of the user's is never replaced unasked
     if args.report:  # refuse a report folder that would replace the user's files, before the work
         rep = Path(args.report)
         if rep.resolve() == Path(args.folder).resolve() or rep.resolve() in Path(args.folder).resolve().parents:
@@ -143,6 +144,7 @@ def _calibrate(args) -> int:
     else:
         s = summary(result, intr, board=str(board))
     write_rig(out, result.rig, comment=f"lipcap calibrate: board {board}, RMS {result.rms_px:.3f} px; rig frame: {result.frame}")
+    record_file(out)
     for w in s["warnings"]:
         print(f"lipcap: warning: {w}", file=sys.stderr)
     if args.json:
@@ -176,8 +178,8 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", required=True, metavar="RIG.yaml", help="calibration to write (OpenCV YAML)")
     p.add_argument("--report", metavar="OUT", help="write figures, per-view errors and PNGs to this folder")
     p.add_argument("--overwrite", action="store_true",
-                   help="write the --report into a folder lipcap cannot prove it wrote; only lipcap's own files there "
-                        "are replaced, none other is deleted")
+                   help="replace an -o file lipcap did not write, and write the --report into a folder lipcap cannot "
+                        "prove it wrote, beside the files there (none of those is replaced)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     p.add_argument("--pair", nargs=2, action="append", metavar=("A", "B"),
                    help="a stereo pair (repeatable; default: <name>0 with <name>1)")

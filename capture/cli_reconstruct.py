@@ -47,6 +47,8 @@ def register(sub) -> None:
                    help="passes of slanted-window growth into the holes (obliquely seen surfaces; default 0, "
                         "lipcap reconstruct uses 10)")
     d.add_argument("--confidence", metavar="CONF.pfm", help="also write the per-pixel confidence (0..1)")
+    d.add_argument("--overwrite", action="store_true", help="replace output files lipcap did not write")
+    d.add_argument("--json", action="store_true", help="print one JSON object (files, size, matched fraction)")
     d.set_defaults(func=_disparity)
 
 
@@ -91,6 +93,9 @@ def _reconstruct(args) -> int:
 
 
 def _disparity(args) -> int:
+    import json
+
+    from lipcap.atomic import check_file_replaceable, record_file
     from pathlib import Path
 
     import numpy as np
@@ -118,6 +123,8 @@ def _disparity(args) -> int:
     for out in (args.output, args.confidence):
         if out and Path(out).suffix.lower() != ".pfm":  # OpenCV picks the codec by the suffix
             raise LipcapError(f"{out}: the disparity and confidence files are PFM: name them *.pfm")
+        if out:
+            check_file_replaceable(out, overwrite=args.overwrite)
     L, R = load(args.left), load(args.right)
     if L.shape != R.shape:
         raise LipcapError(f"{args.right}: image is {R.shape[1]}x{R.shape[0]} but {args.left} is {L.shape[1]}x{L.shape[0]}")
@@ -133,10 +140,18 @@ def _disparity(args) -> int:
         d = sgbm_disparity(L, R, min_disparity=args.min_disparity, num_disparities=n)
         conf = np.isfinite(d).astype(np.float32)
     write_pfm(args.output, d)
+    record_file(args.output)
     if args.confidence:
         write_pfm(args.confidence, conf)
-    print(f"{args.output}: {L.shape[1]}x{L.shape[0]}, {np.isfinite(d).mean():.1%} matched, "
-          f"disparities {args.min_disparity}..{args.min_disparity + n - 1}")
+        record_file(args.confidence)
+    summary = {"output": str(args.output), "confidence": args.confidence, "width": int(L.shape[1]),
+               "height": int(L.shape[0]), "matched_fraction": float(np.isfinite(d).mean()),
+               "min_disparity": args.min_disparity, "num_disparities": int(n), "matcher": args.matcher}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{args.output}: {L.shape[1]}x{L.shape[0]}, {np.isfinite(d).mean():.1%} matched, "
+              f"disparities {args.min_disparity}..{args.min_disparity + n - 1}")
     return 0
 
 

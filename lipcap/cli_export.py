@@ -8,6 +8,7 @@ import math
 import tokenize
 from pathlib import Path
 
+from lipcap.atomic import check_file_replaceable, record_file
 from lipcap.errors import LipcapError
 
 __all__ = ["register", "export_sequence", "FORMATS"]
@@ -110,11 +111,11 @@ def _files_of(out: Path, fmt: str) -> list[Path]:
 
 
 def _check_files(files, overwrite: bool) -> None:
+    """Each file lipcap would write: absent, or an earlier export of lipcap's (unless ``overwrite``)."""
     for f in files:
         if f.is_dir() and not f.is_symlink():
             raise LipcapError(f"{f}: is a folder; refusing to replace it with a file (choose another output name)")
-        if (f.exists() or f.is_symlink()) and not overwrite:
-            raise LipcapError(f"{f}: already exists; refusing to replace it (choose another name, or --overwrite)")
+        check_file_replaceable(f, overwrite=overwrite)
 
 
 #: What reading a damaged sequence can raise besides LipcapError (a header numpy cannot tokenise,
@@ -239,6 +240,8 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
         side = _sidecar(out)
         save_json(side, phones)
         files.append(side)
+        for f in files:  # so that a rerun may replace them
+            record_file(f)
     summary.update(files=[str(f) for f in files], bytes=sum(f.stat().st_size for f in files),
                    phones=str(out / "phones.json" if fmt == "obj" else _sidecar(out)))
     return summary

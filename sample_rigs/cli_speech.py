@@ -34,10 +34,13 @@ def _speech(args) -> int:
     import json
     import time
 
+    from lipcap.atomic import check_file_replaceable, record_file
     from lipcap.console import progress_enabled
     from lipcap.meshseq import MeshSequence
     from sample_rigs.speech import generate
 
+    if args.plot:
+        check_file_replaceable(args.plot, overwrite=args.overwrite)
     t0 = time.perf_counter()
     out = generate(args.out, minutes=args.minutes, seconds=args.seconds, seed=args.seed, n_vertices=args.vertices, subset=args.subset,
                    progress=progress_enabled(args), overwrite=args.overwrite)
@@ -48,6 +51,7 @@ def _speech(args) -> int:
         from sample_rigs.speech_plot import plot_sentence
 
         summary["plot"] = str(plot_sentence(seq, args.plot))
+        record_file(args.plot)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from fuzzing import examples  # noqa: E402
 
 from lipcap import LipcapError
+from lipcap.atomic import FILES
 from lipcap.cli import main
 from lipcap.cli_export import export_sequence
 from lipcap.export import from_units, pca_morph_basis, to_units, write_glb
@@ -317,7 +318,7 @@ def test_existing_output_file_is_kept_unless_overwrite(seq_path, tmp_path, capsy
     out = tmp_path / "talker.glb"
     out.write_bytes(b"a user's file")
     rc, _, err = _run(["export", str(seq_path), "-o", str(out)], capsys)
-    assert rc == 1 and "talker.glb: already exists" in err and "--overwrite" in err and err.count("\n") == 1
+    assert rc == 1 and "talker.glb: exists and lipcap did not write it" in err and "--overwrite" in err and err.count("\n") == 1
     assert out.read_bytes() == b"a user's file"
     assert not (tmp_path / "talker.glb.phones.json").exists()
     rc, _, _ = _run(["export", str(seq_path), "-o", str(out), "--overwrite", "-q"], capsys)
@@ -329,7 +330,7 @@ def test_json_summary_counts_frames_files_and_bytes(seq_path, tmp_path, capsys):
     s = json.loads(out)
     assert rc == 0 and (s["frames"], s["vertices"], s["format"]) == (60, 300, "pc2")
     assert sorted(Path(f).name for f in s["files"]) == ["t.obj", "t.pc2", "t.pc2.phones.json"]
-    assert s["bytes"] == sum(p.stat().st_size for p in tmp_path.iterdir())
+    assert s["bytes"] == sum(p.stat().st_size for p in tmp_path.iterdir() if p.name != FILES)
     assert s["max_error_mm"] <= TOL_MM
 
 
@@ -437,3 +438,12 @@ def test_damaged_sequence_file_is_a_one_line_error_naming_the_sequence(small_seq
         export_sequence(seq, tmp_path / "x.glb")
     assert "\n" not in str(e.value)
     assert not (tmp_path / "x.glb").exists()
+
+
+def test_a_rerun_replaces_lipcaps_own_export_but_not_an_edited_one(seq_path, tmp_path, capsys):
+    out = tmp_path / "t.glb"
+    assert _run(["export", str(seq_path), "-o", str(out), "-q"], capsys)[0] == 0
+    assert _run(["export", str(seq_path), "-o", str(out), "-q"], capsys)[0] == 0  # lipcap's own: replaced
+    out.write_bytes(out.read_bytes()[:-4] + b"edit")
+    rc, _, err = _run(["export", str(seq_path), "-o", str(out), "-q"], capsys)
+    assert rc == 1 and "t.glb" in err and out.read_bytes().endswith(b"edit")

@@ -44,7 +44,9 @@ def register(sub) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("sequences", nargs="+", metavar="SEQ", help="mesh-sequence folders (one panel each, left to right)")
-    p.add_argument("--save", metavar="OUT", help="write OUT offscreen instead of opening a window: .mp4 .mkv .mov .webm .avi .gif .png .html")
+    p.add_argument("-o", "--output", "--save", dest="save", metavar="OUT",
+                   help="write OUT offscreen instead of opening a window: .mp4 .mkv .mov .webm .avi .gif .png .html")
+    p.add_argument("--overwrite", action="store_true", help="replace OUT even if lipcap did not write it")
     p.add_argument("--frames", metavar="SPEC", help="timeline frames to show/save: i, a:b, a:b:step or i,j,k (all by default)")
     p.add_argument("--frame", type=int, metavar="I", help="the frame of a single-frame PNG (0 by default), or the first frame shown")
     p.add_argument("--columns", type=int, metavar="N", help="tiles per row of a contact sheet")
@@ -60,19 +62,22 @@ def register(sub) -> None:
                    "sequence's first frame); by default the first sequence's own audio.wav, when it has one")
     p.add_argument("--crf", type=int, default=18, help="video quality: H.264 constant-rate factor (default 18)")
     p.add_argument("--preset", default="ultrafast", help="x264 speed preset: ultrafast (default, least CPU) ... veryslow (smallest files)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only; no progress bar")
     p.add_argument("--json", action="store_true", help="print what was saved as one JSON object")
     p.set_defaults(func=_view)
 
 
 def _view(args) -> int:
     from lipcap.errors import LipcapError
+    from lipcap.atomic import check_file_replaceable, record_file
+    from lipcap.console import progress_enabled
     from viewer.backend import has_display
     from viewer.offscreen import check_output_path, parse_frames, save
     from viewer.timeline import open_sequences
 
     if args.save:
         check_output_path(args.save)
+        check_file_replaceable(args.save, overwrite=args.overwrite)
     elif not has_display():
         raise LipcapError("no display to open a window on (DISPLAY is not set): use --save out.mp4 (or .gif, .png, .html)")
     if args.audio is not None:
@@ -106,7 +111,8 @@ def _view(args) -> int:
         if args.save:
             audio = _audio_track(args, seqs[0], frames)
             out = save(scene, args.save, frames=frames, frame=args.frame, columns=args.columns, crf=args.crf,
-                       preset=args.preset, progress=not args.quiet, audio=audio)
+                       preset=args.preset, progress=progress_enabled(args), audio=audio)
+            record_file(out)
             n = len(frames) if frames is not None else scene.n_frames
             rate = scene.fps
             if out.suffix.lower() == ".png" and (frames is None or len(frames) == 1):
