@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from lipcap.console import log
+
 __all__ = ["calibrate_folder", "register", "register_bench"]
 
 
@@ -146,7 +148,7 @@ def _calibrate(args) -> int:
     write_rig(out, result.rig, comment=f"lipcap calibrate: board {board}, RMS {result.rms_px:.3f} px; rig frame: {result.frame}")
     record_file(out)
     for w in s["warnings"]:
-        print(f"lipcap: warning: {w}", file=sys.stderr)
+        log.warning(f"{w}")
     if args.json:
         print(json.dumps(s))
     else:

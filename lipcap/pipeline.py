@@ -56,12 +56,31 @@ def _available(argv) -> bool:
     return getattr(args, "func", None) is not None
 
 
-def run_demo(out, *, quick: bool = False) -> int:
+def run_demo(out, *, quick: bool = False, json_summary: bool = False) -> int:
+    """Run every available stage over ``out``; 0 when all ran, else the failing stage's exit status."""
+    import contextlib
+    import json
+    import sys
+
     from lipcap.cli import main
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ran = []
+    with contextlib.redirect_stdout(sys.stderr) if json_summary else contextlib.nullcontext():
+        rc = _run_steps(out, quick, ran, main)
+    if rc:
+        return rc
+    if json_summary:  # stdout holds the one JSON object; the stages' own lines went to stderr
+        print(json.dumps({"out": str(out.resolve()), "stages": [{"stage": t, "seconds": round(s, 2)} for t, s in ran]}))
+        return 0
+    print(f"[demo] done: everything is under {out.resolve()}")
+    for title, s in ran:
+        print(f"[demo]   {title:32s} {s:7.1f} s")
+    return 0
+
+
+def _run_steps(out: Path, quick: bool, ran: list, main) -> int:
     for title, argv in demo_steps(out, quick=quick):
         if not _available(argv):
             print(f"[demo] skip  {title}: 'lipcap {' '.join(argv[:2])}' is not available yet")
@@ -73,15 +92,13 @@ def run_demo(out, *, quick: bool = False) -> int:
             print(f"[demo] FAILED {title} (exit {rc})")
             return rc
         ran.append((title, time.perf_counter() - t0))
-    print(f"[demo] done: everything is under {out.resolve()}")
-    for title, s in ran:
-        print(f"[demo]   {title:32s} {s:7.1f} s")
     return 0
 
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the whole chain on built-in data",
                        description="Run every available stage, one command after another, over one output folder.")
-    p.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
+    p.add_argument("-o", "--output", "--out", dest="out", default="demo_out", help="output folder (default: demo_out)")
     p.add_argument("--quick", action="store_true", help="a smaller run (used by the tests)")
-    p.set_defaults(func=lambda a: run_demo(a.out, quick=a.quick))
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end: each stage's command and seconds")
+    p.set_defaults(func=lambda a: run_demo(a.out, quick=a.quick, json_summary=a.json))

@@ -28,7 +28,7 @@ def register(sub) -> None:
                         description="Fit the visual speech manifold on one or more registered mesh sequences of one topology "
                                     "and save it as a folder of .npy arrays and model.json.")
     b.add_argument("sequences", nargs="+", metavar="SEQ", help="mesh-sequence folders")
-    b.add_argument("-o", "--out", required=True, metavar="MODEL", help="model folder to write (replaced atomically)")
+    b.add_argument("-o", "--output", "--out", dest="out", required=True, metavar="MODEL", help="model folder to write (replaced atomically)")
     b.add_argument("--components", type=_positive, default=100, help="X components computed (default 100)")
     b.add_argument("--pca", choices=("subspace", "em"), default="subspace",
                    help="out-of-core PCA: randomized block subspace iteration (default) or EM-PCA (Roweis 1998)")
@@ -52,14 +52,14 @@ def register(sub) -> None:
     b.add_argument("--seed", type=int, default=0, help="random seed")
     b.add_argument("--overwrite", action="store_true", help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
     b.add_argument("--json", action="store_true", help="print a JSON summary")
-    b.add_argument("--quiet", action="store_true", help="no progress bars")
+    b.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only; no progress bars")
     b.set_defaults(func=_build)
 
     r = msub.add_parser("report", help="plot the paper's figures and write summary.json",
                         description="Write PNG figures of the manifold (scree, structure, geodesics, lip shapes along S, "
                                     "bilabial clusters) and summary.json with every figure quoted.")
     r.add_argument("model", metavar="MODEL", help="model folder written by 'lipcap manifold build'")
-    r.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    r.add_argument("-o", "--output", "--out", dest="out", required=True, metavar="DIR", help="output folder")
     r.add_argument("--truth", action="store_true",
                    help="also score the phase classification against the sequences' true aperture (extras/aperture_mm, phase)")
     r.add_argument("--overwrite", action="store_true", help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
@@ -71,6 +71,7 @@ def _build(args) -> int:
     import json
 
     from lipcap.atomic import check_replaceable
+    from lipcap.console import progress_enabled
     from lipcap.outdir import check_output_folder
 
     from .model import ARTEFACT, ManifoldModel
@@ -79,7 +80,7 @@ def _build(args) -> int:
                       method=args.method, landmarks=args.landmarks, n_states=args.states, state_dims=args.state_dims,
                       markov_states=args.markov_states, markov_state_dims=args.markov_state_dims,
                       tangent_dims=args.tangent_dims, tangent_neighbors=args.neighbors,
-                      random_state=args.seed, progress=not args.quiet)
+                      random_state=args.seed, progress=progress_enabled(args))
     if not 0 < args.x_fraction <= 1:
         from lipcap.errors import LipcapError
 

@@ -105,7 +105,7 @@ def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float
     Bt = np.ascontiguousarray(B.T)
     colsum = np.zeros(B.shape[0])
     sumsq = 0.0
-    with tqdm(total=A.shape[0], desc=desc, unit="row", disable=not progress, leave=False) as bar:
+    with tqdm(total=A.shape[0], desc=desc, unit="row", disable=None if progress else True, leave=False) as bar:
         for a in range(0, A.shape[0], block_size):
             Ab = A[a : a + block_size]
             sumsq += _KERNEL(Ab, Bt, np.einsum("ij,ij->i", Ab, Ab), bsq, out[a : a + Ab.shape[0]], colsum)
@@ -173,7 +173,7 @@ def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: i
     AQ = matmat(Q)
     w = V = None
     it = 0
-    with tqdm(total=max_iter, desc="task-space eigenvectors", disable=not progress, leave=False) as bar:
+    with tqdm(total=max_iter, desc="task-space eigenvectors", disable=None if progress else True, leave=False) as bar:
         for it in range(1, max_iter + 1):
             T = Q.T @ AQ
             T = 0.5 * (T + T.T)

@@ -115,7 +115,7 @@ def _pass_products(blocks, C32, progress, desc, n, sum_squares=True):
     S = np.zeros((C32.shape[0], C32.shape[1]))
     Z = np.empty((n, C32.shape[1]), np.float32)
     ss = 0.0
-    with tqdm(total=n, desc=desc, unit="frame", disable=not progress, leave=False) as bar:
+    with tqdm(total=n, desc=desc, unit="frame", disable=None if progress else True, leave=False) as bar:
         for a, Yb in blocks():
             Zb = Yb @ C32
             Z[a : a + Yb.shape[0]] = Zb
@@ -149,7 +149,7 @@ def _finish(blocks, Q, w, W, Z, n, k, exact, progress):
         ne = max(0, min(k, ne))
         if ne:
             C = np.ascontiguousarray(comps[:ne].T)
-            with tqdm(total=n, desc="pca: project", unit="frame", disable=not progress, leave=False) as bar:
+            with tqdm(total=n, desc="pca: project", unit="frame", disable=None if progress else True, leave=False) as bar:
                 for a, Yb in blocks():
                     proj[a : a + Yb.shape[0], :ne] = Yb.astype(np.float64) @ C
                     bar.update(Yb.shape[0])

@@ -242,7 +242,7 @@ class StabilisedFrames:
         self.t_ = np.empty((self.n_frames, 3))
         self.residual_mm_ = np.empty(self.n_frames, np.float32)
         total = np.zeros((self.n_vertices, 3))
-        with tqdm(total=self.n_frames, desc="stabilise", unit="frame", disable=not progress, leave=False) as bar:
+        with tqdm(total=self.n_frames, desc="stabilise", unit="frame", disable=None if progress else True, leave=False) as bar:
             for s, a, block in self._raw_chunks(chunk_size):
                 fin = np.isfinite(block).reshape(block.shape[0], -1).all(1)
                 if not fin.all():

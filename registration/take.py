@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from lipcap.atomic import check_replaceable, load_json, load_npy, save_json, save_npy
+from lipcap.console import log
 from lipcap.errors import LipcapError
 from lipcap.frames import list_frames, missing_frame, read_frame
 from lipcap.lock import stage_lock
@@ -303,7 +304,7 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     data_vertices = np.setdiff1d(skin if skin is not None else np.arange(len(tpl.vertices)), excluded)
     stats = []
     markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
-    for k, f in enumerate(tqdm(frames, desc="register", disable=not progress, unit="frame", leave=False)):
+    for k, f in enumerate(tqdm(frames, desc="register", disable=None if progress else True, unit="frame", leave=False)):
         done = work / f"{f:06d}.npy"
         surface = take / "surfaces" / f"{f:06d}.ply"
         sv, sf, sn = _read_surface(surface)
@@ -439,7 +440,7 @@ def register(sub) -> None:
         s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers, frames=a.frames,
                           pattern=a.pattern, overwrite=a.overwrite, progress=progress_enabled(a))
         for w in s["warnings"]:
-            print(f"lipcap: warning: {w}", file=sys.stderr)
+            log.warning(f"{w}")
         if a.json:
             print(json.dumps(s))
         else:

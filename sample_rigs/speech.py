@@ -236,7 +236,7 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
     }
     groups = {k: np.asarray(v) for k, v in face.groups.items()}
     done = 0
-    bar = tqdm(total=target_frames, unit="frame", desc="speech", disable=not progress, leave=False)
+    bar = tqdm(total=target_frames, unit="frame", desc="speech", disable=None if progress else True, leave=False)
     try:
         with MeshSequenceWriter(out, face.faces, groups, fps=fps, meta=meta, overwrite=overwrite) as w:
             for i, sent in enumerate(order):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from lipcap.console import log
+
 USAGE = """lipcap synth MODEL (--phn F | --textgrid F | --text "...") -o OUT [--method M]
        lipcap synth MODEL --text "..." --speak -o OUT
        lipcap synth MODEL --textgrid ALIGNED.TextGrid --audio REC.wav -o OUT
@@ -53,7 +55,7 @@ def register(sub) -> None:
                         "is written into OUT as audio.wav (lipcap view OUT --save out.mp4 carries it)")
     g.add_argument("--audio", metavar="WAV",
                    help="with --textgrid or --phn: the recording the labels are aligned to, copied into OUT as audio.wav")
-    g.add_argument("-o", "--out", help="output mesh-sequence folder")
+    g.add_argument("-o", "--output", "--out", dest="out", help="output mesh-sequence folder")
     g.add_argument("--overwrite", action="store_true", help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
     g.add_argument("--method", default="default", choices=["default", "paper", "linear_y", "spline_y", "linear_x", "spline_x", "posterior", "linear_x_context"],
                    help="synthesis method (default: the project's best; 'paper' is the paper's 3-D method)")
@@ -116,7 +118,7 @@ def _synth(args, model_path) -> int:
         _, readings = normalise_text(args.text)
         if readings:  # stated, so that a reading the user did not mean is seen
             shown = "; ".join(readings[:5]) + (f"; and {len(readings) - 5} more" if len(readings) > 5 else "")
-            print(f"lipcap: warning: --text: read {shown}", file=sys.stderr)
+            log.warning(f"--text: read {shown}")
         if not args.speak:
             _warn_fallback_words(args.text)
     space = load_space(model_path)
@@ -150,9 +152,9 @@ def _synth(args, model_path) -> int:
         print(f"wrote {args.out}: {summary['frames']} frames, {summary['targets']} targets, "
               f"log-probability {res.log_probability:.2f} ({args.method})")
         if res.fallbacks:
-            print(f"lipcap: warning: {len(res.fallbacks)} of {summary['targets']} targets were out of reach of the "
-                  "state path in their time; the path heads for the reachable state nearest each and jumps to the "
-                  "target at its frame (see meta.json 'fallbacks')", file=sys.stderr)
+            log.warning(f"{len(res.fallbacks)} of {summary['targets']} targets were out of reach of the "
+                        "state path in their time; the path heads for the reachable state nearest each and jumps to "
+                        "the target at its frame (see meta.json 'fallbacks')")
     return 0
 
 
@@ -182,10 +184,10 @@ def _warn_fallback_words(text) -> None:
 
     read = fallback_words(text)
     for word, phones in read[:5]:
-        print(f"lipcap: warning: --text: {word!r} is not in the lexicon; pronounced by espeak-ng as "
-              f"{' '.join(phones)}", file=sys.stderr)
+        log.warning(f"--text: {word!r} is not in the lexicon; pronounced by espeak-ng as "
+              f"{' '.join(phones)}")
     if len(read) > 5:
-        print(f"lipcap: warning: --text: and {len(read) - 5} more words pronounced by espeak-ng", file=sys.stderr)
+        log.warning(f"--text: and {len(read) - 5} more words pronounced by espeak-ng")
 
 
 def _evaluate(args, model_path, heldout) -> int:

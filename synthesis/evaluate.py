@@ -131,7 +131,7 @@ def evaluate_heldout(synth: Synthesiser, seq, *, methods=METHODS, max_sentences=
     names = list(methods) + [n for n, _ in extra_methods]
     rows = {m: {} for m in names}
     trajectories = []
-    for s in tqdm(sents, desc="evaluate", disable=not progress, unit="sentence", leave=False):
+    for s in tqdm(sents, desc="evaluate", disable=None if progress else True, unit="sentence", leave=False):
         raw = np.asarray(seq.vertices[s.slice], np.float32)
         truth = np.asarray(space.stabilise(raw), np.float32) if space.stabilise is not None else raw
         y_true = np.asarray(space.transform(raw, [slice(0, s.frames)]), np.float64)

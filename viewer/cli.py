@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from lipcap.console import log
+
 __all__ = ["register", "register_bench"]
 
 EPILOG = """\
@@ -189,7 +191,7 @@ def _audio_track(args, seq, frames):
     if frames is not None and len(frames) > 1 and not np.all(np.diff(frames) == 1):
         if args.audio is not None:
             raise LipcapError("--audio needs consecutive frames (--frames a:b), so that the sound plays in step")
-        print(f"lipcap: warning: {track.path} is left out: the frames shown are not consecutive", file=sys.stderr)
+        log.warning(f"{track.path} is left out: the frames shown are not consecutive")
         return None
     return track
 

@@ -68,7 +68,7 @@ def sequence_error_range(seq_a, seq_b, frames_a, frames_b, *, chunk: int = 512, 
     from tqdm import tqdm
 
     starts = range(0, len(frames_a), chunk)
-    for s in tqdm(starts, desc="error scale", unit="chunk", leave=False, disable=not progress or len(frames_a) <= 4000):
+    for s in tqdm(starts, desc="error scale", unit="chunk", leave=False, disable=True if not progress or len(frames_a) <= 4000 else None):
         ea = np.asarray(seq_a.vertices[frames_a[s : s + chunk]])
         eb = np.asarray(seq_b.vertices[frames_b[s : s + chunk]])
         e = vertex_error(ea, eb)

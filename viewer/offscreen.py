@@ -165,7 +165,7 @@ def parse_frames(spec: str | None, n_frames: int) -> np.ndarray:
 def _progress(total, desc, enabled):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="frame", disable=not enabled, leave=False)
+    return tqdm(total=total, desc=desc, unit="frame", disable=None if enabled else True, leave=False)
 
 
 class _PipeEncoder:
