@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("--pattern", metavar="NAME",
                    help="frame file names, e.g. 'cam_{frame:06d}.png' or '{camera}_{frame}.tif' (default: any image "
                         "whose name ends in its frame number)")
+    p.add_argument("-o", "--output", metavar="DIR",
+                   help="the surfaces folder (default TAKE/surfaces, where lipcap register looks for it)")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: all)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
     p.add_argument("--matcher", choices=("ours", "sgbm"), default="ours",
@@ -73,11 +75,15 @@ def _reconstruct(args) -> int:
     import json
     import sys
 
+    from pathlib import Path
+
     from capture.reconstruct import reconstruct_take
+    from lipcap.console import progress_enabled
 
     summary = reconstruct_take(args.take, frames=args.frames, jobs=args.jobs, matcher=args.matcher,
                                save_depth=args.save_depth, stride=args.stride, volume_mm=args.volume, redo=args.redo,
-                               pattern=args.pattern)
+                               pattern=args.pattern, progress=progress_enabled(args),
+                               out=str(Path(args.output).resolve()) if args.output else "surfaces")
     if args.json:
         print(json.dumps(summary))
     else:

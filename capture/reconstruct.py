@@ -457,7 +457,7 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     redo : bool
         Recompute frames that are already finished.
     out, depth_out, confidence_out : str
-        Output folder names inside the take.
+        Output folders: names inside the take, or absolute paths.
     pattern : str, optional
         Frame image names (``cam_{frame:06d}.png``; see
         :func:`lipcap.frames.parse_pattern`) instead of the automatic naming.

@@ -149,8 +149,8 @@ def _read_surface(path: Path):
 _SURFACE_RE = re.compile(r"^\d{6,}$")
 
 
-def _frames_with_surfaces(take: Path, warnings: list | None = None) -> list[int]:
-    d = take / "surfaces"
+def _frames_with_surfaces(take: Path, warnings: list | None = None, d: Path | None = None) -> list[int]:
+    d = take / "surfaces" if d is None else d
     if not d.is_dir():
         raise LipcapError(f"{d}: no surfaces: run 'lipcap reconstruct {take}' first")
     frames = []
@@ -204,7 +204,7 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
                   use_markers: bool = True, iterations: int = 10, gate_px: float | None = None,
                   landmark_weight: float = 10.0, rounds: int = 3, frames=None, pattern: str | None = None,
-                  overwrite: bool = False) -> dict:
+                  overwrite: bool = False, surfaces=None) -> dict:
     """Register the template to every reconstructed frame of a take.
 
     Parameters
@@ -219,6 +219,9 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     overwrite : bool
         Write into such a folder anyway, beside the files there
         (:func:`lipcap.atomic.replace_dir`).
+    surfaces : path-like, optional
+        The reconstructed surfaces (``TAKE/surfaces`` by default, as
+        ``lipcap reconstruct -o`` wrote them).
     jobs, executor
         Marker detection runs per frame through ``executor`` (a local pool of
         ``jobs`` processes by default).
@@ -246,11 +249,11 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         return _register_take(take, template, out=out, jobs=jobs, executor=executor, progress=progress,
                               use_markers=use_markers, iterations=iterations, gate_px=gate_px,
                               landmark_weight=landmark_weight, rounds=rounds, frames=frames, pattern=pattern,
-                              overwrite=overwrite)
+                              overwrite=overwrite, surfaces=surfaces)
 
 
 def _register_take(take: Path, template, *, out, jobs, executor, progress, use_markers, iterations, gate_px,
-                   landmark_weight, rounds, frames, pattern=None, overwrite=False) -> dict:
+                   landmark_weight, rounds, frames, pattern=None, overwrite=False, surfaces=None) -> dict:
     from tqdm import tqdm
 
     out = Path(out) if out else take / "registered"
@@ -258,7 +261,8 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     rig = read_rig(take / "rig.yaml")
     tpl = read_template(template)
     warnings = []
-    frames = parse_frames(frames, _frames_with_surfaces(take, warnings), what=str(take / "surfaces"))
+    surf_dir = take / "surfaces" if surfaces is None else Path(surfaces)
+    frames = parse_frames(frames, _frames_with_surfaces(take, warnings, surf_dir), what=str(surf_dir))
     colour = [c for c in rig.cameras.values() if c.kind == "colour"]
     ir = [rig[n] for pair in rig.pairs for n in pair] or [c for c in rig.cameras.values() if c.kind == "ir"]
     if not colour:
@@ -306,7 +310,7 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
     for k, f in enumerate(tqdm(frames, desc="register", disable=None if progress else True, unit="frame", leave=False)):
         done = work / f"{f:06d}.npy"
-        surface = take / "surfaces" / f"{f:06d}.ply"
+        surface = surf_dir / f"{f:06d}.ply"
         sv, sf, sn = _read_surface(surface)
         scene = _scene(sv, sf)
         lifted = []
@@ -424,6 +428,7 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", "--out", dest="out", help="output mesh sequence (default TAKE/registered)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into a folder lipcap cannot prove it wrote, beside the files there; none of them is replaced")
+    p.add_argument("--surfaces", metavar="DIR", help="the reconstructed surfaces (default TAKE/surfaces)")
     p.add_argument("--jobs", type=int, help="worker processes for marker detection")
     p.add_argument("--no-markers", action="store_true", help="geometry only (a baseline)")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: every reconstructed frame)")
@@ -438,7 +443,7 @@ def register(sub) -> None:
         from lipcap.console import progress_enabled
 
         s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers, frames=a.frames,
-                          pattern=a.pattern, overwrite=a.overwrite, progress=progress_enabled(a))
+                          pattern=a.pattern, overwrite=a.overwrite, progress=progress_enabled(a), surfaces=a.surfaces)
         for w in s["warnings"]:
             log.warning(f"{w}")
         if a.json:

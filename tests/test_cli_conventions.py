@@ -10,9 +10,9 @@ from lipcap.cli import _leaf_parsers, build_parser, main
 
 #: verbs that write an artefact at a path the user names
 WRITERS = {"rig boards", "rig render", "rig speech", "calibrate", "disparity", "register", "template",
-           "manifold build", "manifold report", "synth", "view", "demo", "export", "bench generator"}
-#: writes into the take it is given, as every stage of a workspace does (TAKE/surfaces, read by register)
-IN_TAKE = {"reconstruct"}
+           "manifold build", "manifold report", "synth", "view", "demo", "export", "bench generator", "reconstruct"}
+#: verbs that write only into the folder they are given
+IN_TAKE = set()
 
 
 def _verbs():

@@ -367,3 +367,13 @@ def test_marker_detection_reads_colour_frames_from_a_video(tmp_path):
     a, b = detect_frame({"path": png}), detect_frame({"path": VideoFrame(v, 0)})
     assert np.array_equal(a["dots"], b["dots"]) and np.array_equal(a["contour"], b["contour"])
     assert len(a["dots"]) == 1 and np.allclose(a["dots"][0], (40, 32), atol=0.5)
+
+
+def test_reconstruct_output_folder_elsewhere_gives_the_same_surfaces(take, tmp_path, capsys):
+    out = tmp_path / "elsewhere" / "surfaces"
+    assert main(["reconstruct", str(take), "--jobs", "1", "-o", str(out)]) == 0
+    assert not (take / "elsewhere").exists()
+    for f in (0, 1):
+        va, fa, _ = read_ply_mesh(take / "surfaces" / f"{f:06d}.ply")
+        vb, fb, _ = read_ply_mesh(out / f"{f:06d}.ply")
+        assert np.array_equal(va, vb) and np.array_equal(fa, fb)
