@@ -33,7 +33,7 @@ import yaml
 from lipcap.atomic import atomic_path
 from lipcap.errors import LipcapError
 
-__all__ = ["Camera", "Rig", "read_rig", "write_rig"]
+__all__ = ["Camera", "Rig", "load_opencv_yaml", "matrix_values", "read_rig", "write_rig"]
 
 
 @dataclass
@@ -142,7 +142,12 @@ MAX_RIG_VALUES = 20_000
 _MAX_DEPTH = 32  # a rig nests three levels; PyYAML's composer recurses per level
 _MAX_SIDE = 1 << 16  # pixels; a larger image size is implausible and would make later stages allocate huge arrays
 _DIST_SIZES = (4, 5, 8, 12, 14)  # the distortion models OpenCV knows
-_ROTATION_TOL = 1e-6  # on max |R^T R - I|; float32 ('dt: f') rotations are good to ~1e-7
+#: On max |R^T R - I|: a rotation written with 6 decimals is off by up to ~3e-6 (entries rounded by 5e-7),
+#: one written with 5 significant digits by ~3e-5; a 1% scale or shear is off by 1e-2.
+_ROTATION_TOL = 5e-5
+#: Largest magnitude of a matrix value: far above any pixel, mm or distortion figure, and low enough that
+#: products and squares downstream stay finite.
+_MAX_ABS = 1e9
 #: The header line OpenCV writes (``%YAML:1.0`` before OpenCV 5, ``%YAML 1.2``
 #: since); PyYAML rejects the first form and knows only YAML 1.1.
 _HEADER = re.compile(r"%YAML[: \t][ \t]*1\.[0-9]+[ \t]*(?:#.*)?")
@@ -321,15 +326,15 @@ def _yaml_message(e: yaml.YAMLError, text: str) -> str:
     return str(e)
 
 
-def _load(path: Path) -> dict:
-    """The top-level mapping of a rig file, parsed without OpenCV."""
+def _load(path: Path, what: str = "rig file") -> dict:
+    """The top-level mapping of an OpenCV YAML file, parsed without OpenCV."""
     try:
         with open(path, "rb") as f:
             raw = f.read(MAX_RIG_BYTES + 1)
     except OSError as e:
         raise LipcapError(f"{path}: cannot be read ({e.strerror or e})") from None
     if len(raw) > MAX_RIG_BYTES:
-        raise LipcapError(f"{path}: larger than {MAX_RIG_BYTES // 1024} KiB, too large for a rig file "
+        raise LipcapError(f"{path}: larger than {MAX_RIG_BYTES // 1024} KiB, too large for a {what} "
                           "(a camera takes ~1 kB)")
     try:
         text = raw.decode("utf-8-sig")
@@ -343,20 +348,91 @@ def _load(path: Path) -> dict:
         loader = _Loader(text)  # checks for characters YAML does not allow
         doc = loader.get_single_data()
     except yaml.YAMLError as e:
-        raise LipcapError(f"{path}: not a valid rig file: {_yaml_message(e, text)}") from None
+        raise LipcapError(f"{path}: not a valid {what}: {_yaml_message(e, text)}") from None
     finally:
         if loader is not None:
             loader.dispose()
     if doc is None:
-        raise LipcapError(f"{path}: empty; expected a rig file (cameras, one node per camera, pairs)")
+        raise LipcapError(f"{path}: empty; expected a {what}" +
+                          (" (cameras, one node per camera, pairs)" if what == "rig file" else ""))
     if not isinstance(doc, _Map):
-        raise LipcapError(f"{path}: not a rig file: the top level is not a mapping of keys (cameras, ...)")
+        raise LipcapError(f"{path}: not a {what}: the top level is not a mapping of keys")
     return doc
+
+
+def load_opencv_yaml(path, what: str = "OpenCV YAML file") -> dict:
+    """Parse an OpenCV FileStorage YAML file safely, without OpenCV.
+
+    The same parser :func:`read_rig` uses: PyYAML's pure-Python parser with
+    OpenCV's scalars, no aliases, bounded size and nesting, and duplicate keys
+    refused. ``!!opencv-matrix`` nodes are returned as opaque values; pass
+    them to :func:`matrix_values`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    what : str
+        What the file is, for messages ("projector file").
+
+    Returns
+    -------
+    dict
+        The top-level mapping. Mappings and sequences carry a ``line``
+        attribute (1-based) for messages.
+
+    Raises
+    ------
+    LipcapError
+        One line naming the file (and the line) when it cannot be read, is
+        not UTF-8, not YAML, too large, or not a mapping at its top level.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise LipcapError(f"{path}: file not found")
+    if not path.is_file():
+        raise LipcapError(f"{path}: not a file")
+    return _load(path, what)
+
+
+def matrix_values(node: dict, where: str, key: str, counts: tuple[int, ...]) -> np.ndarray:
+    """The values of ``!!opencv-matrix`` ``key`` of a mapping from :func:`load_opencv_yaml`.
+
+    Parameters
+    ----------
+    node : dict
+        The mapping that holds the matrix.
+    where : str
+        The file and node, for messages ("projectors.yaml: projector 'p0'").
+    key : str
+        The matrix's key.
+    counts : tuple of int
+        The numbers of values accepted.
+
+    Returns
+    -------
+    numpy.ndarray
+        The flat float64 values, all finite and of magnitude at most 1e9.
+
+    Raises
+    ------
+    LipcapError
+        One line naming ``where``, the key and the line when the matrix is
+        missing, malformed, of another size or holds a value that is not a
+        finite number.
+    """
+    return _matrix(node, where, key, counts)
 
 
 def _at(obj) -> str:
     line = getattr(obj, "line", 0)
     return f" (line {line})" if line else ""
+
+
+def _short(v) -> str:
+    """``repr(v)``, cut to 20 characters: a value of a user's file in a one-line message."""
+    text = repr(v)
+    return text if len(text) <= 20 else text[:17] + "..."
 
 
 def _matrix_values(m: _Matrix, what: str) -> np.ndarray:
@@ -368,8 +444,9 @@ def _matrix_values(m: _Matrix, what: str) -> np.ndarray:
         if key not in m.fields:
             raise LipcapError(f"{what} has no '{key}:'{at}")
     rows, cols, dt, data = (m.fields[k] for k in ("rows", "cols", "dt", "data"))
-    if type(rows) is not int or type(cols) is not int or rows < 0 or cols < 0:
-        raise LipcapError(f"{what} has rows {rows!r} and cols {cols!r}{at}; both must be whole numbers")
+    if type(rows) is not int or type(cols) is not int or not (0 <= rows <= _MAX_SIDE and 0 <= cols <= _MAX_SIDE):
+        raise LipcapError(f"{what} has rows {_short(rows)} and cols {_short(cols)}{at}; both must be whole numbers "
+                          f"from 0 to {_MAX_SIDE}")
     match = _DT.fullmatch(dt) if isinstance(dt, str) else None
     channels = int(match.group(1) or 1) if match else 0
     if not match or channels > _CN_MAX:
@@ -409,7 +486,24 @@ def _matrix(node: _Map, where: str, key: str, counts: tuple[int, ...]) -> np.nda
     if not np.isfinite(values).all():
         bad = values[~np.isfinite(values)][0]
         raise LipcapError(f"{where}: {key} holds {bad}{_at(m)}; every value must be a finite number")
+    if np.abs(values).max(initial=0) > _MAX_ABS:
+        bad = values[np.abs(values) > _MAX_ABS][0]
+        raise LipcapError(f"{where}: {key} holds {bad:.3g}{_at(m)}, implausibly large; every value must be "
+                          f"within +-{_MAX_ABS:g}")
     return values
+
+
+def _nearest_rotation(R: np.ndarray) -> np.ndarray:
+    """The rotation nearest ``R`` (Frobenius norm), by SVD; ``R`` is within tolerance of one."""
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
+def _whole(v) -> bool:
+    """``v`` is a whole number from 1 to the largest image side, checked without float overflow."""
+    if type(v) is int:
+        return 1 <= v <= _MAX_SIDE
+    return type(v) is float and math.isfinite(v) and v.is_integer() and 1 <= v <= _MAX_SIDE
 
 
 def _camera(doc: _Map, path: Path, name: str) -> Camera:
@@ -429,6 +523,10 @@ def _camera(doc: _Map, path: Path, name: str) -> Camera:
         raise LipcapError(f"{where}: K is not laid out as [fx, s, cx; 0, fy, cy; 0, 0, 1]{_at(node['K'])}")
 
     dist = _matrix(node, where, "dist", _DIST_SIZES)
+    if np.any(dist[5:] != 0):  # k4 k5 k6 (rational model), s1..s4 (thin prism), tauX tauY (tilt)
+        raise LipcapError(f"{where}: dist has {dist.size} terms and the terms after the fifth are not all zero"
+                          f"{_at(node['dist'])}; lipcap models k1 k2 p1 p2 k3 only: recalibrate with the "
+                          "5-term model")
 
     R = _matrix(node, where, "R", (9,)).reshape(3, 3)
     off = float(np.abs(R.T @ R - np.eye(3)).max())
@@ -439,20 +537,22 @@ def _camera(doc: _Map, path: Path, name: str) -> Camera:
     if det < 0:
         raise LipcapError(f"{where}: R has determinant {det:.6g}, a reflection; a rotation has +1 "
                           f"(check the handedness of the calibration){_at(node['R'])}")
+    R = _nearest_rotation(R)  # written with a few decimals; projection and triangulation expect an exact one
 
     t = _matrix(node, where, "t", (3,))
 
     size = node.get("size")
     if not isinstance(size, list) or len(size) != 2:
         raise LipcapError(f"{where} has no size [width, height]{_at(node)}")
-    if not all(type(v) in (int, float) and float(v).is_integer() and 1 <= v <= _MAX_SIDE for v in size):
-        raise LipcapError(f"{where}: size {list(size)} is not [width, height] in whole pixels "
+    if not all(_whole(v) for v in size):
+        shown = ", ".join(_short(v) for v in size)
+        raise LipcapError(f"{where}: size [{shown}] is not [width, height] in whole pixels "
                           f"from 1 to {_MAX_SIDE}{_at(size)}")
 
     kind = node.get("kind", "ir")
     if kind not in ("ir", "colour"):
         raise LipcapError(f"{where} has kind {kind!r}, expected 'ir' or 'colour'{_at(node)}")
-    # Camera models five distortion terms; longer models keep their first five
+    # Camera models five distortion terms; longer models, their higher terms zero, keep the first five
     return Camera(name=name, K=K, dist=dist[:5], R=R, t=t, size=(int(size[0]), int(size[1])), kind=kind)
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from lipcap.atomic import atomic_path
 from lipcap.errors import LipcapError
-from lipcap.rigfile import Camera, Rig
+from lipcap.rigfile import Camera, Rig, load_opencv_yaml, matrix_values
 
 __all__ = [
     "Projector",
@@ -246,31 +246,62 @@ def write_projectors(path, projectors: dict[str, Projector]) -> None:
 
 
 def read_projectors(path) -> dict[str, Projector]:
-    """Read ``projectors.yaml`` written by :func:`write_projectors`."""
-    import cv2
+    """Read ``projectors.yaml`` written by :func:`write_projectors`.
 
+    Parsed with the rig file's safe YAML reader (never by OpenCV, which hangs
+    or aborts on some malformed files) and checked.
+
+    Parameters
+    ----------
+    path : str or Path
+        The projector file.
+
+    Returns
+    -------
+    dict of str to Projector
+        The projectors in the order of ``projectors``.
+
+    Raises
+    ------
+    LipcapError
+        One line naming the file (and the projector, key and line) for
+        anything missing, malformed or implausible.
+    """
     path = Path(path)
-    if not path.is_file():
-        raise LipcapError(f"{path}: file not found")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    names = fs.getNode("projectors")
-    if names.empty() or not names.isSeq():
-        raise LipcapError(f"{path}: no 'projectors' sequence")
+    doc = load_opencv_yaml(path, "projector file")
+    names = doc.get("projectors")
+    if not isinstance(names, list) or not names:
+        raise LipcapError(f"{path}: no 'projectors' sequence of names")
     out = {}
-    for i in range(names.size()):
-        name = names.at(i).string()
-        n = fs.getNode(name)
-        if n.empty():
-            raise LipcapError(f"{path}: projector {name!r} is listed but has no node")
-        try:
-            sz = n.getNode("size")
-            out[name] = Projector(
-                name, n.getNode("K").mat(), n.getNode("R").mat(), n.getNode("t").mat(),
-                (int(sz.at(0).real()), int(sz.at(1).real())), seed=int(n.getNode("seed").real()),
-                dot_sigma_px=n.getNode("dot_sigma_px").real(), density=n.getNode("density").real(),
-                power=n.getNode("power").real(), ref_distance_mm=n.getNode("ref_distance_mm").real(),
-            )
-        except (TypeError, ValueError, AttributeError) as e:
-            raise LipcapError(f"{path}: projector {name!r} is malformed ({e})") from None
-    fs.release()
+    for name in names:
+        if not isinstance(name, str) or not name:
+            raise LipcapError(f"{path}: 'projectors' holds {str(name)[:20]!r}, which is not a projector name")
+        if name in out:
+            raise LipcapError(f"{path}: projector {name!r} is listed twice in 'projectors'")
+        where = f"{path}: projector {name!r}"
+        n = doc.get(name)
+        if not isinstance(n, dict):
+            raise LipcapError(f"{where} is listed but has no node (a mapping of K, R, t, size, ...)")
+        K = matrix_values(n, where, "K", (9,)).reshape(3, 3)
+        if not (K[0, 0] > 0 and K[1, 1] > 0):
+            raise LipcapError(f"{where}: K has focal lengths that are not positive")
+        R = matrix_values(n, where, "R", (9,)).reshape(3, 3)
+        if np.abs(R.T @ R - np.eye(3)).max() > 5e-5 or np.linalg.det(R) < 0:
+            raise LipcapError(f"{where}: R is not a rotation")
+        t = matrix_values(n, where, "t", (3,))
+        size = n.get("size")
+        if not (isinstance(size, list) and len(size) == 2
+                and all(type(v) is int and 1 <= v <= 1 << 16 for v in size)):
+            raise LipcapError(f"{where}: size is not [width, height] in whole pixels from 1 to {1 << 16}")
+        seed = n.get("seed", 0)
+        if type(seed) is not int or not 0 <= seed < 2**63:
+            raise LipcapError(f"{where}: seed is not a whole number from 0 to 2^63 - 1")
+        numbers = {}
+        for key, lo, hi in (("dot_sigma_px", 0, 100), ("density", 0, 1), ("power", 0, 1e6),
+                            ("ref_distance_mm", 0, 1e6)):
+            v = n.get(key, getattr(Projector, key))
+            if type(v) not in (int, float) or not lo < v <= hi:
+                raise LipcapError(f"{where}: {key} is {str(v)[:20]!r}, expected a number in ({lo:g}, {hi:g}]")
+            numbers[key] = float(v)
+        out[name] = Projector(name, K, R, t, (size[0], size[1]), seed=seed, **numbers)
     return out

@@ -99,6 +99,7 @@ class RandomPick:
 
 TOKENS = [
     "", " ", "\n", "\t", "0", "1", "-1", "3", "1.5", "-1500.", "1e309", "1e-300", "99999999999999999999",
+    "9" * 400, "-" + "9" * 400, "1e308", "-1.7e308", "1e10",
     ".Nan", ".Inf", "-.Inf", "nan", "inf", "yes", "null", "~", "[", "]", "{", "}", ",", ":", ": ", "- ",
     "? ", "&a", "*a", "!!opencv-matrix", "!opencv-matrix", "!!python/object:os.system", "!!binary",
     "!!timestamp", "!!int", "!!float", "!!str", "|", ">", "---", "...", "%YAML:1.0", "%YAML 1.2", "%TAG",
@@ -180,7 +181,8 @@ def rig_like(pick) -> bytes:
         return pick.int(0, 29) == 0
 
     def num():
-        return pick.choice(["0.", "1.", "-1.", "1500.", ".Nan", "-.Inf", "1e-300", "0.5", str(pick.int(-3, 3))])
+        return pick.choice(["0.", "1.", "-1.", "1500.", ".Nan", "-.Inf", "1e-300", "0.5", str(pick.int(-3, 3)),
+                            "9" * 400, "1e308"])
 
     names = [f"cam{i}" for i in range(pick.int(0 if bad() else 1, 3))]
     listed = names + (["ghost"] if bad() else [])
@@ -208,7 +210,8 @@ def rig_like(pick) -> bytes:
                 data[pick.int(0, len(data) - 1)] = num()
             out.append(f"   {key}: !!opencv-matrix\n      rows: {rows}\n      cols: {cols}\n      dt: {dt}\n")
             out.append("      data: [ " + ", ".join(data) + " ]\n")
-        w, h = (pick.int(-2, 70000), pick.int(-2, 70000)) if bad() else (1280, 1024)
+        w, h = (pick.choice([pick.int(-2, 70000), "9" * 400, "1e308"]), pick.int(-2, 70000)) if bad() \
+            else (1280, 1024)
         out.append(f"   size: [ {w}, {h} ]\n")
         out.append(f"   kind: {pick.choice(['rgb', '1', '']) if bad() else pick.choice(['ir', 'colour'])}\n")
     if pick.int(0, 3):

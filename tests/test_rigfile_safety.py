@@ -91,7 +91,7 @@ def test_k_without_cols_is_a_one_line_cli_error_not_an_abort(tmp_path, rig_text)
     code = "import sys; from lipcap.cli import main; sys.exit(main())"
     r = subprocess.run([sys.executable, "-c", code, "reconstruct", str(take)], capture_output=True, text=True,
                        cwd=REPO, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
-    assert r.returncode == 2, r.stderr
+    assert r.returncode == 1, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "rig.yaml" in lines[0] and "'cam0'" in lines[0] and "Traceback" not in r.stderr
     assert (take / "rig.yaml").is_file()
@@ -121,12 +121,81 @@ def test_a_matrix_that_is_not_a_rotation_is_refused(tmp_path, R, what):
     _refused(tmp_path, (tmp_path / "w.yaml").read_text(), "camera 'cam1'", "R", what)
 
 
-def test_a_rotation_within_the_tolerance_is_accepted(tmp_path):
+def test_a_rotation_within_the_tolerance_is_accepted_as_the_nearest_rotation(tmp_path):
     rig = _rig()
     c = rig["cam1"]
     rig.cameras["cam1"] = Camera(c.name, c.K, c.dist, c.R * (1 + 2e-7), c.t, c.size, c.kind)
     write_rig(tmp_path / "rig.yaml", rig)
-    np.testing.assert_array_equal(read_rig(tmp_path / "rig.yaml")["cam1"].R, c.R * (1 + 2e-7))
+    R = read_rig(tmp_path / "rig.yaml")["cam1"].R
+    np.testing.assert_allclose(R, c.R, atol=1e-12)  # the scale is gone: the exact rotation it came from
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+
+
+def test_a_rotation_written_with_six_decimals_is_accepted_and_made_exact(tmp_path, rig_text):
+    rng = np.random.default_rng(3)
+    worst, tried = 0.0, 0
+    for i in range(200):  # rotations whose 6-decimal rounding is furthest from orthonormal
+        R, _ = cv2.Rodrigues(rng.normal(size=3))
+        R6 = np.round(R, 6)
+        off = np.abs(R6.T @ R6 - np.eye(3)).max()
+        if off > worst:
+            worst, truth, rounded = off, R, R6
+    assert worst > 1e-6  # the tolerance before refused it
+    p = tmp_path / "rig.yaml"
+    p.write_text(_set_matrix(rig_text, "cam0", "R", [f"{v:.6f}" for v in rounded.ravel()], 3, 3))
+    R = read_rig(p)["cam0"].R
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+    assert np.linalg.det(R) == pytest.approx(1, abs=1e-14)
+    np.testing.assert_allclose(R, truth, atol=2e-6)
+
+
+@pytest.mark.parametrize("field", ["size_w", "size_h", "K", "t", "dist", "rows", "cols"])
+@pytest.mark.parametrize("big", ["9" * 400, "-" + "9" * 400, "1e308", "-1.7e308", "9" * 5000])
+def test_a_huge_number_anywhere_is_a_one_line_error(tmp_path, rig_text, field, big):
+    if field == "size_w":
+        bad = rig_text.replace("size: [ 1280, 1024 ]", f"size: [ {big}, 512 ]", 1)
+    elif field == "size_h":
+        bad = rig_text.replace("size: [ 1280, 1024 ]", f"size: [ 640, {big} ]", 1)
+    elif field in ("rows", "cols"):
+        start, end = _matrix(rig_text, "cam0", "t")
+        bad = rig_text[:start] + rig_text[start:end].replace(f"{field}: ", f"{field}: {big} #", 1) + rig_text[end:]
+    else:
+        start, end = _matrix(rig_text, "cam0", field)
+        block = rig_text[start:end]
+        first = block[block.index("data: [ ") + 8:].split(",")[0]
+        bad = rig_text[:start] + block.replace("data: [ " + first, "data: [ " + big, 1) + rig_text[end:]
+    # beyond Python's 4300 digits the parser refuses it, by line; otherwise the camera's check does
+    msg = _refused(tmp_path, bad, "line", *(["camera 'cam0'"] if len(big) < 4300 else []))
+    assert len(msg) < 400, msg
+
+
+def test_a_huge_image_size_is_a_one_line_cli_error(tmp_path, rig_text):
+    take = tmp_path / "take"
+    (take / "images").mkdir(parents=True)
+    (take / "rig.yaml").write_text(rig_text.replace("size: [ 1280, 1024 ]", f"size: [ {'9' * 400}, 512 ]", 1))
+    code = "import sys; from lipcap.cli import main; sys.exit(main())"
+    r = subprocess.run([sys.executable, "-c", code, "reconstruct", str(take)], capture_output=True, text=True,
+                       cwd=REPO, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode == 1, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "rig.yaml" in lines[0] and "size" in lines[0] and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("n", [8, 12, 14])
+def test_dist_with_nonzero_higher_terms_is_refused_naming_the_model(tmp_path, rig_text, n):
+    values = ["0.01", "0.02", "0.001", "-0.002", "0.03"] + ["0"] * (n - 5)
+    values[n - 1] = "1e-4"
+    msg = _refused(tmp_path, _set_matrix(rig_text, "cam2", "dist", values, 1, n), "camera 'cam2'", "dist",
+                   "k1 k2 p1 p2 k3", "not all zero")
+    assert f"{n} terms" in msg
+
+
+@pytest.mark.parametrize("n", [8, 12, 14])
+def test_dist_with_zero_higher_terms_keeps_its_five(tmp_path, rig_text, n):
+    values = ["0.01", "0.02", "0.001", "-0.002", "0.03"] + ["0.", "-0", "0e0", "0"] * 3
+    p = tmp_path / "rig.yaml"
+    p.write_text(_set_matrix(rig_text, "cam2", "dist", values[:n], 1, n))
+    np.testing.assert_array_equal(read_rig(p)["cam2"].dist, [0.01, 0.02, 0.001, -0.002, 0.03])
 
 
 @pytest.mark.parametrize("fx, fy", [(-1500, 1501), (1500, -1501), (0, 1501), (-1500, -1501)])
@@ -225,8 +294,9 @@ def test_a_rig_written_by_write_rig_reads_back_exactly_and_as_opencv_reads_it(tm
     fs = cv2.FileStorage(str(tmp_path / "rig.yaml"), cv2.FILE_STORAGE_READ)  # a file we wrote: safe
     for n, c in rig.cameras.items():
         b = back[n]
-        for k in ("K", "dist", "R", "t"):
+        for k in ("K", "dist", "t"):
             np.testing.assert_array_equal(getattr(b, k), getattr(c, k))
+        np.testing.assert_allclose(b.R, c.R, atol=1e-15)  # made an exact rotation
         assert b.size == c.size and b.kind == c.kind
         np.testing.assert_array_equal(fs.getNode(n).getNode("K").mat(), b.K)
         np.testing.assert_array_equal(fs.getNode(n).getNode("dist").mat().ravel(), b.dist)
@@ -267,7 +337,7 @@ right:
       rows: 1
       cols: 8
       dt: d
-      data: [ 0.01, 0.02, 0.001, -0.002, 0.03, 0.1, 0.2, 0.3 ]
+      data: [ 0.01, 0.02, 0.001, -0.002, 0.03, 0., 0, -0. ]
    R: !!opencv-matrix
       rows: 3
       cols: 3
@@ -305,7 +375,8 @@ def test_files_other_tools_write_are_accepted_as_opencv_reads_them(tmp_path, hea
     fs = cv2.FileStorage(str(tmp_path / "ok.yaml"), cv2.FILE_STORAGE_READ)
     np.testing.assert_array_equal(fs.getNode("left").getNode("K").mat(), left.K)
     np.testing.assert_array_equal(fs.getNode("right").getNode("K").mat(), right.K)
-    np.testing.assert_array_equal(fs.getNode("right").getNode("R").mat(), right.R)
+    np.testing.assert_allclose(fs.getNode("left").getNode("R").mat(), left.R, atol=1e-15)
+    np.testing.assert_allclose(fs.getNode("right").getNode("R").mat(), right.R, atol=1e-15)
     fs.release()
 
 
