@@ -106,6 +106,35 @@ def test_non_finite_vertices_and_faces_outside_the_vertices_are_refused(tmp_path
         read_ply_mesh(p)
 
 
+@pytest.mark.parametrize("ascii_", [True, False])
+def test_a_ply_with_two_vertex_elements_is_refused_naming_the_line(tmp_path, ascii_):
+    data = ASCII if ascii_ else BINARY
+    head, body = data.split(b"end_header\n")
+    extra = b"element vertex 2\nproperty float q\n"
+    head = head.replace(b"element face", extra + b"element face")
+    body = body + (b"1\n2\n" if ascii_ else struct.pack("<2f", 1, 2))
+    p = tmp_path / "000000.ply"
+    p.write_bytes(head + b"end_header\n" + body)
+    with pytest.raises(LipcapError) as e:
+        read_ply_mesh(p)
+    msg = str(e.value)
+    assert "\n" not in msg and str(p) in msg and "repeats element 'vertex'" in msg and "line" in msg, msg
+
+
+@pytest.mark.parametrize("value", ["100000000000000000000000", "-100000000000000000000000", "9" * 400])
+@pytest.mark.parametrize("where", ["index", "count"])
+def test_an_ascii_ply_integer_beyond_int64_is_refused(tmp_path, value, where):
+    lines = ASCII.decode().split("\n")
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("3 ")) + 1  # the second face
+    lines[k] = f"3 0 {value} 2" if where == "index" else f"{value} 0 1 2"
+    p = tmp_path / "000000.ply"
+    p.write_text("\n".join(lines))
+    with pytest.raises(LipcapError) as e:
+        read_ply_mesh(p)
+    msg = str(e.value)
+    assert "\n" not in msg and str(p) in msg and "face" in msg and len(msg) < 300, msg
+
+
 def test_a_binary_ply_longer_than_its_header_says_is_refused(tmp_path):
     p = tmp_path / "000000.ply"
     p.write_bytes(BINARY + b"\0" * 10)
@@ -140,7 +169,8 @@ _TYPE = st.sampled_from(["char", "uchar", "short", "ushort", "int", "uint", "flo
 @given(fmt=st.sampled_from(["ascii", "binary_little_endian", "binary_big_endian", "binary"]),
        nv=st.integers(0, 2**40), nf=st.integers(0, 2**33), vt=_TYPE, ct=_TYPE, it=_TYPE,
        extra=st.lists(st.sampled_from(["property float x", "element edge 3", "property list int int e",
-                                       "comment x", "bogus line", "property double nx"]), max_size=3),
+                                       "comment x", "bogus line", "property double nx", "element vertex 2",
+                                       "element face 1", "property float y"]), max_size=3),
        body=st.binary(max_size=300))
 def test_arbitrary_headers_and_bodies_give_a_mesh_or_a_one_line_error(tmp_path, fmt, nv, nf, vt, ct, it, extra, body):
     head = (f"ply\nformat {fmt} 1.0\nelement vertex {nv}\nproperty {vt} x\nproperty {vt} y\nproperty {vt} z\n"
@@ -153,6 +183,19 @@ def test_arbitrary_headers_and_bodies_give_a_mesh_or_a_one_line_error(tmp_path, 
 @given(data=st.binary(max_size=400), prefix=st.sampled_from([b"", b"ply\n", b"ply\nformat ascii 1.0\n"]))
 def test_arbitrary_bytes_give_a_mesh_or_a_one_line_error(tmp_path, data, prefix):
     _read(tmp_path, prefix + data)
+
+
+_ASCII_TOKEN = st.one_of(st.integers(-2**80, 2**80).map(str), st.sampled_from(
+    ["1e23", "1e400", "-1e400", "nan", "inf", "0.5", "3", "4", "9" * 400, "-", ""]))
+
+
+@FUZZ
+@given(rows=st.lists(st.lists(_ASCII_TOKEN, max_size=6), min_size=1, max_size=6), at=st.integers(0, 8))
+def test_ascii_ply_bodies_of_any_numbers_give_a_mesh_or_a_one_line_error(tmp_path, rows, at):
+    lines = ASCII.decode().rstrip("\n").split("\n")
+    k = next(i for i, ln in enumerate(lines) if ln == "end_header") + 1 + at % (len(lines) - 8)
+    lines[k:k + len(rows)] = [" ".join(r) for r in rows]
+    _read(tmp_path, ("\n".join(lines) + "\n").encode())
 
 
 # -- --frames ------------------------------------------------------------------------------------
