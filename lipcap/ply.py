@@ -58,6 +58,8 @@ def _header(path: Path, data: bytes):
         elif w[0] == "element":
             if len(w) != 3 or not w[2].isdigit() or int(w[2]) >= _MAX_COUNT:
                 raise bad
+            if any(e[0] == w[1] for e in elements):  # which one holds the mesh would be a guess
+                raise LipcapError(f"{path}: line {i} of the PLY header repeats element {w[1]!r}")
             elements.append((w[1], int(w[2]), []))
         elif w[0] == "property":
             if not elements:
@@ -152,6 +154,9 @@ def _ascii(path: Path, data: bytes, pos: int, elements):
                         j += 1 + n
             except (IndexError, ValueError):
                 raise LipcapError(f"{path}: line {k + 1} of PLY element {name!r} is malformed or cut short") from None
+            except OverflowError:  # an integer beyond int64
+                raise LipcapError(f"{path}: line {k + 1} of PLY element {name!r} holds an integer too large "
+                                  "to be a count or an index (damaged surface)") from None
         out[name] = (recs if scalars else None, polys if len(scalars) < len(props) else None)
         row += count
     return out
