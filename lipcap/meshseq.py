@@ -40,6 +40,7 @@ FORMAT = "lipcap-mesh-sequence"
 ARTEFACT = "mesh sequence"  # the kind recorded in the folder's manifest
 VERSION = 1
 REQUIRED_GROUPS = ("lips", "inner_lips", "upper_face")
+MAX_FPS = 10_000  # frames a second accepted in meta.json
 _HEADER_BYTES = 256  # reserved .npy header, rewritten with the final shape on close
 
 
@@ -263,7 +264,11 @@ _META_KEYS = {
 }
 #: optional meta.json keys: key -> (test, what the value must be, default)
 _META_OPTIONAL = {
-    "fps": (lambda v: _is_number(v) and v > 0, "a positive number", 60.0),
+    # a capture rate; above it, per-frame arrays sized by fps x seconds would be huge
+    "fps": (lambda v: _is_number(v) and 0 < v <= MAX_FPS, f"a number of frames a second in (0, {MAX_FPS}]", 60.0),
+    # vertices.npy is read as millimetres: a sequence in other units would be scaled wrongly everywhere
+    "units": (lambda v: v == "mm", "'mm' (vertices in millimetres)", "mm"),
+    "n_faces": (lambda v: _is_int(v) and v >= 0, "a non-negative integer", None),
 }
 
 
@@ -310,6 +315,8 @@ class MeshSequence:
         if self.faces.size and (self.faces.max() >= v or self.faces.min() < 0):
             raise LipcapError(f"{self.path / 'faces.npy'}: vertex index {int(self.faces.max() if self.faces.max() >= v else self.faces.min())} "
                               f"outside the {v} vertices of vertices.npy")
+        if "n_faces" in self.meta and self.meta["n_faces"] != len(self.faces):
+            raise LipcapError(f"{mp}: says {self.meta['n_faces']} faces, faces.npy holds {len(self.faces)}")
         self.faces = self.faces.astype(np.int32)
         self.groups = {}
         for k, g in self.meta["groups"].items():
@@ -349,7 +356,9 @@ class MeshSequence:
                 raise LipcapError(f"{p}: {key!r} is {meta[key]!r}, expected {what}")
         for key, (ok, what, _) in _META_OPTIONAL.items():
             if key in meta and not ok(meta[key]):
-                raise LipcapError(f"{p}: {key!r} is {meta[key]!r}, expected {what}")
+                shown = repr(meta[key])
+                raise LipcapError(f"{p}: {key!r} is {shown if len(shown) <= 40 else shown[:37] + '...'}, "
+                                  f"expected {what}")
         return meta
 
     def _int_array(self, name, shape_ok, what) -> np.ndarray:

@@ -2,7 +2,9 @@
 
 import collections
 import json
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -86,6 +88,15 @@ SEQ_CASES = {
     "a NaN frame_time": ("frame_time.npy", lambda p: _npy(p / "frame_time.npy", lambda a: a * np.nan), "NaN"),
     "meta.json without n_frames": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.pop("n_frames")), "no 'n_frames' entry"),
     "a string fps": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(fps="60")), "'fps' is '60'"),
+    "an fps of 1e308": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(fps=1e308)), "'fps' is 1e+308"),
+    "an infinite fps": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(fps=1e400)), "'fps' is inf"),
+    "an fps above 10000": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(fps=10000.5)), "(0, 10000]"),
+    "an fps of 0": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(fps=0)), "(0, 10000]"),
+    "units of metres": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(units="m")), "'units' is 'm', expected 'mm'"),
+    "units that are not text": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(units=1)), "'units' is 1"),
+    "n_faces against faces.npy": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(n_faces=3)),
+                                  "says 3 faces, faces.npy holds 2"),
+    "a float face count": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(n_faces=2.0)), "'n_faces' is 2.0"),
     "a float frame count": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(n_frames=5.0)), "'n_frames' is 5.0"),
     "groups as a list": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m.update(groups=[1, 2])), "'groups'"),
     "a group past the vertices": ("meta.json", lambda p: _edit(p / "meta.json", lambda m: m["groups"]["lips"].append(9)), "group 'lips'"),
@@ -109,6 +120,13 @@ def test_a_corrupt_mesh_sequence_is_a_one_line_error_naming_the_file(folders, tm
     msg = str(e.value)
     assert msg.startswith(f"{p / file}:") and "\n" not in msg, msg
     assert words in msg, msg
+
+
+def test_an_fps_of_10000_and_no_units_or_n_faces_are_accepted(folders, tmp_path):
+    p = _copy(folders[0], tmp_path)
+    assert json.loads((p / "meta.json").read_text())["units"] == "mm"
+    _edit(p / "meta.json", lambda m: (m.update(fps=10000), m.pop("units"), m.pop("n_faces")))
+    assert _open_all(p).fps == 10000.0
 
 
 @pytest.mark.parametrize("text, words", [("0 800 h#\n800 m\n", ":2: expected 'start end phone'"),
@@ -234,3 +252,17 @@ def test_any_corrupt_template_reads_or_gives_a_lipcap_error(folders, corruptions
         except LipcapError as e:
             assert "\n" not in str(e)
             OUTCOMES["template LipcapError"] += 1
+
+
+def test_manifold_build_on_an_fps_of_1e308_is_a_one_line_error(folders, tmp_path):
+    p = _copy(folders[0], tmp_path)
+    _edit(p / "meta.json", lambda m: m.update(fps=1e308))
+    repo = Path(__file__).resolve().parent.parent
+    code = "import sys; from lipcap.cli import main; sys.exit(main())"
+    r = subprocess.run([sys.executable, "-c", code, "manifold", "build", str(p), "-o", str(tmp_path / "model")],
+                       capture_output=True, text=True, cwd=repo, timeout=120,
+                       env={**os.environ, "PYTHONPATH": str(repo)})
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert str(p / "meta.json") in lines[0] and "fps" in lines[0]
+    assert not (tmp_path / "model").exists()
