@@ -35,7 +35,7 @@ MODEL_JSON = {
     "params": "dict",  # checked against PARAMS
     "n_vertices": "int>0",
     "n_frames": "int>0",
-    "fps?": "num>0",
+    "fps?": "fps",
     "n_x": "int>0",
     "alpha": "num>0",
     "beta": "num>0",
@@ -114,6 +114,8 @@ OPTIONAL_ARRAYS = ("markov_labels", "markov_centers")
 #: Symbols taken from the first array that holds them.
 _BOUND_BY = {"k": "components", "dY": "Y", "T": "faces"}
 
+MAX_FPS = 10_000  # frames a second accepted in model.json
+
 _TYPES = {
     "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
     "int>0": (lambda v: isinstance(v, int) and not isinstance(v, bool) and v > 0, "a positive integer"),
@@ -121,6 +123,9 @@ _TYPES = {
     "num": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v), "a finite number"),
     "num>0": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0,
               "a positive number"),
+    # a capture rate; synthesis allocates and loops per frame at fps, so an absurd one would overflow or run for hours
+    "fps": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0 < v <= MAX_FPS,
+            f"a number of frames a second in (0, {MAX_FPS}]"),
     "str": (lambda v: isinstance(v, str), "a string"),
     "bool": (lambda v: isinstance(v, bool), "true or false"),
     "dict": (lambda v: isinstance(v, dict), "an object"),

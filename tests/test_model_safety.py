@@ -5,6 +5,7 @@ import json
 import shutil
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +111,10 @@ CORRUPTIONS = {
                                        "7 components, expected n_x"),
     "more task-space dimensions than asked for": ("Y.npy", lambda p: _npy(p / "Y.npy", lambda a: np.c_[a, a[:, :1]]),
                                                   "5 task-space dimensions, expected 1 to params.n_y = 4"),
+    "an fps of 1e308": ("model.json", lambda p: _edit_json(p, lambda m: m.update(fps=1e308)), "'fps' is 1e+308, expected a number"),
+    "an fps of 1e6": ("model.json", lambda p: _edit_json(p, lambda m: m.update(fps=1e6)), "in (0, 10000]"),
+    "an infinite fps": ("model.json", lambda p: _edit_json(p, lambda m: m.update(fps=float("inf"))), "'fps' is inf"),
+    "a zero fps": ("model.json", lambda p: _edit_json(p, lambda m: m.update(fps=0)), "'fps' is 0"),
     "a NaN alpha": ("model.json", lambda p: _edit_json(p, lambda m: m.update(alpha=float("nan"))), "'alpha' is nan"),
 }
 
@@ -126,7 +131,7 @@ def test_a_corrupt_model_folder_is_a_one_line_error_naming_the_file(model, tmp_p
 def test_cli_report_of_a_corrupt_model_prints_one_line(model, tmp_path, capsys):
     p = _copy(model, tmp_path)
     np.save(p / "markov_centers.npy", np.zeros((12, 3)))
-    assert main(["manifold", "report", str(p), "--out", str(tmp_path / "r")]) == 2
+    assert main(["manifold", "report", str(p), "--out", str(tmp_path / "r")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"lipcap: error: {p / 'markov_centers.npy'}:") and "\n" not in err
     assert not (tmp_path / "r").exists()
@@ -142,7 +147,7 @@ def test_cli_report_of_a_corrupt_model_prints_one_line(model, tmp_path, capsys):
 def test_an_output_path_that_is_a_file_is_refused_first_and_kept(model, tmp_path, capsys, argv):
     out = tmp_path / "notes.txt"
     out.write_text("the user's notes")
-    assert main(argv(model, out)) == 2
+    assert main(argv(model, out)) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"lipcap: error: {out}") and "is a file" in err and "\n" not in err, err
     assert out.read_text() == "the user's notes"
@@ -177,3 +182,15 @@ def test_any_corrupt_model_folder_loads_or_gives_a_lipcap_error(model, corruptio
         except LipcapError as e:
             assert "\n" not in str(e)
             OUTCOMES["LipcapError"] += 1
+
+
+@pytest.mark.parametrize("fps", [1e308, 1e6])
+def test_synth_with_a_model_of_an_absurd_fps_is_a_quick_one_line_error(model, tmp_path, capsys, fps):
+    p = _copy(model, tmp_path)
+    _edit_json(p, lambda m: m.update(fps=fps))
+    t0 = time.monotonic()
+    rc = main(["synth", str(p), "--text", "she had your dark suit", "-o", str(tmp_path / "out")])
+    assert time.monotonic() - t0 < 10
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and "\n" not in err and f"{p / 'model.json'}:" in err and "'fps'" in err, err
+    assert not (tmp_path / "out").exists()
