@@ -18,6 +18,7 @@ TIMIT ``.phn`` files count samples at 16 kHz.
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 from dataclasses import dataclass
@@ -25,6 +26,11 @@ from pathlib import Path
 
 from lipcap.errors import LipcapError
 from lipcap.ipa import ipa_phone, is_ipa_phone
+
+log = logging.getLogger("lipcap")
+#: An unlabelled stretch longer than this in a .phn file is reported: TIMIT files are contiguous, and
+#: the stages read a gap as silence.
+PHN_GAP_WARN_S = 1.0
 
 __all__ = [
     "Phone",
@@ -234,7 +240,9 @@ def read_phn(path) -> list[Phone]:
 
     Sample numbers are non-negative decimal integers; each phone ends after
     it starts and starts no earlier than the previous one ends (gaps are
-    allowed); no phone ends past :data:`MAX_DURATION_S`.
+    allowed); no phone ends past :data:`MAX_DURATION_S`. An unlabelled gap
+    of more than :data:`PHN_GAP_WARN_S` (or a first phone that starts that
+    late) is logged as a warning on the ``lipcap`` logger, once per file.
 
     Raises
     ------
@@ -258,6 +266,7 @@ def read_phn(path) -> list[Phone]:
         raise LipcapError(f"{path}: not a text file (not UTF-8)") from None
     phones = []
     prev_end = None
+    gaps = []  # (seconds, line) of each unlabelled stretch over PHN_GAP_WARN_S
     for n, line in enumerate(lines, 1):
         if not line.strip():
             continue
@@ -279,10 +288,15 @@ def read_phn(path) -> list[Phone]:
         if b > _MAX_SAMPLES:
             raise LipcapError(f"{path}:{n}: ends at sample {b} ({b / PHN_SAMPLE_RATE:g} s at 16 kHz), past the longest "
                               f"utterance accepted ({MAX_DURATION_S:g} s); split the labels into shorter utterances")
+        if (a - (prev_end or 0)) / PHN_SAMPLE_RATE > PHN_GAP_WARN_S:
+            gaps.append(((a - (prev_end or 0)) / PHN_SAMPLE_RATE, n))
         prev_end = b
         phones.append(Phone(a / PHN_SAMPLE_RATE, b / PHN_SAMPLE_RATE, label))
     if not phones:
         raise LipcapError(f"{path}: empty utterance (no phones)")
+    if gaps:
+        more = f" (and {len(gaps) - 1} more over {PHN_GAP_WARN_S:g} s)" if len(gaps) > 1 else ""
+        log.warning("%s: unlabelled gap of %.1f s before line %d, read as silence%s", path, gaps[0][0], gaps[0][1], more)
     return phones
 
 

@@ -63,7 +63,7 @@ def test_phn_ending_at_sample_16e9_is_refused_by_the_cli_without_memory_error(tm
     p.write_text("0 1600 h#\n1600 16000000000 aa\n")
     rc = main(["synth", str(tmp_path / "model"), "--phn", str(p), "-o", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and err.startswith("lipcap: error:") and "\n" not in err
+    assert rc == 1 and err.startswith("lipcap: error:") and "\n" not in err
     assert f"{p}:2:" in err and "longest utterance" in err
     assert not (tmp_path / "out").exists()
 
@@ -142,6 +142,36 @@ def _phn_near_valid(draw):
 
 
 _phn_files = st.one_of(_phn_lines, _phn_near_valid())
+
+
+def test_a_phn_gap_over_a_second_is_warned_naming_file_and_line(tmp_path, caplog):
+    p = tmp_path / "gap.phn"
+    p.write_text("0 3200 h#\n3200 4800 m\n4800 6400 ah\n" f"{6400 + 540 * 16000} {6400 + 540 * 16000 + 1600} m\n")
+    with caplog.at_level("WARNING", logger="lipcap"):
+        phones = read_phn(p)
+    assert len(phones) == 4 and phones[3].start == pytest.approx(540.4)
+    warned = [r for r in caplog.records if r.name == "lipcap" and r.levelname == "WARNING"]
+    assert len(warned) == 1, warned
+    msg = warned[0].getMessage()
+    assert "\n" not in msg and msg.startswith(f"{p}:") and "unlabelled gap of 540.0 s before line 4" in msg, msg
+    assert "read as silence" in msg
+
+
+def test_phn_gaps_of_a_second_or_less_are_not_warned(tmp_path, caplog):
+    p = tmp_path / "short.phn"
+    p.write_text("0 3200 h#\n19200 20800 m\n20800 22400 h#\n")  # a gap of exactly 1.0 s
+    with caplog.at_level("WARNING", logger="lipcap"):
+        assert len(read_phn(p)) == 3
+    assert not [r for r in caplog.records if r.name == "lipcap"]
+
+
+def test_several_phn_gaps_give_one_warning_that_counts_them(tmp_path, caplog):
+    p = tmp_path / "gaps.phn"
+    p.write_text("32000 33600 h#\n64000 65600 m\n96000 97600 h#\n")  # 2 s from the start, then 1.9 s twice
+    with caplog.at_level("WARNING", logger="lipcap"):
+        read_phn(p)
+    msgs = [r.getMessage() for r in caplog.records if r.name == "lipcap"]
+    assert len(msgs) == 1 and "gap of 2.0 s before line 1" in msgs[0] and "and 2 more" in msgs[0], msgs
 
 
 @settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
