@@ -51,7 +51,9 @@ _TYPOGRAPHIC = {"\u2018": "'", "\u2019": "'", "\u201c": '"', "\u201d": '"', "\u2
                 "\u2026": "."}
 # Punctuation that carries no words: kept (",;:" mark pauses) or ignored.
 _PUNCTUATION = frozenset(".,;:!?\"'()[]-")
-_NUMBER = re.compile(r"\$?(\d{1,3}(?:,\d{3})+|\d+)(\.\d+)?")
+# A minus sign is a "-" that starts a word right before the number ("-5", "(-5)"); after a letter or a
+# digit it is a hyphen or a range ("B-52", "1-2") and is left for the word splitter.
+_NUMBER = re.compile(r"(?:(?<![\w.,$-])(-))?(\$)?(\d{1,3}(?:,\d{3})+|\d+)(\.\d+)?")
 
 
 def _digits(s: str) -> str:
@@ -81,7 +83,9 @@ def normalise_text(text: str) -> tuple[str, list[str]]:
     "25" -> "twenty five"); three or more digits digit by digit, as codes
     and numbers are often read ("911" -> "nine one one", "2024" -> "two
     zero two four", "1,000" -> "one zero zero zero"); a decimal fraction
-    after "point" digit by digit ("3.25" -> "three point two five").
+    after "point" digit by digit ("3.25" -> "three point two five"); a
+    minus sign that starts a word is "minus" ("-5" -> "minus five"), a
+    hyphen after a letter or digit is not ("B-52", "1-2").
     Symbols: ``& % + = @`` are "and", "percent", "plus", "equals", "at";
     ``$5`` is "five dollars". Accents are dropped ("café" -> "cafe") and
     typographic quotes and dashes read as their plain forms.
@@ -114,9 +118,9 @@ def normalise_text(text: str) -> tuple[str, list[str]]:
     readings: list[str] = []
 
     def number(m):
-        intpart, frac = m.group(1).replace(",", ""), m.group(2)
-        said = _read_integer(intpart) + (" point " + _digits(frac[1:]) if frac else "")
-        if m.group(0).startswith("$"):
+        minus, dollar, intpart, frac = m.group(1), m.group(2), m.group(3).replace(",", ""), m.group(4)
+        said = ("minus " if minus else "") + _read_integer(intpart) + (" point " + _digits(frac[1:]) if frac else "")
+        if dollar:
             said += " dollars"
         readings.append(f"{m.group(0)!r} as {said!r}")
         return f" {said} "

@@ -306,11 +306,36 @@ def test_textgrid_reader_gives_phones_or_a_lipcap_error(tmp_path, text):
     ("ten % off", "ten percent off"),
     ("one + one = two", "one plus one equals two"),
     ("\u201cdon\u2019t\u201d \u2014 stop", "\"don't\" - stop"),
+    ("-5", "minus five"),
+    ("it was -12 today", "it was minus twelve today"),
+    ("(-3.5) now", "(minus three point five) now"),
+    ("call -$5 now", "call minus five dollars now"),
+    ("call 1-2 now", "call one two now"),
+    ("call now-52", "call now fifty two"),
 ])
 def test_numbers_and_symbols_are_read_as_words(text, words):
     assert text_to_phones(text) == text_to_phones(words)
     _, readings = normalise_text(text)
     assert readings or text.startswith("\u201c")  # every number or symbol read is stated
+
+
+@pytest.mark.parametrize("text", ["-5", "it is -40 now"])
+def test_a_minus_sign_is_read_not_dropped(text):
+    said, readings = normalise_text(text)
+    assert "minus" in said.split() and any("minus" in r for r in readings), (said, readings)
+    assert len(text_to_phones(text)) > len(text_to_phones(text.replace("-", "")))
+
+
+@pytest.mark.parametrize("text", ["salt-and-pepper", "call now-52", "call 1-2", "call --5"])
+def test_a_hyphen_after_a_word_or_digit_is_not_a_minus(text):
+    said, readings = normalise_text(text)
+    assert "minus" not in said and not any("minus" in r for r in readings), (said, readings)
+
+
+def test_synth_text_reads_a_minus_sign(tmp_path):
+    from synthesis.inputs import phones_from_text
+
+    assert phones_from_text("-5") != phones_from_text("5")
 
 
 def test_digits_are_not_dropped():
