@@ -341,8 +341,55 @@ def detect_file(task):
     Returns ``{"size": (w, h), "ids": ndarray, "corners": ndarray, "note": str}``.
     """
     path, spec = task
-    board = parse_board(spec)
+    return _detect_gray(read_gray(path), parse_board(spec))
+
+
+#: Long side (pixels) of the copy :func:`_looks_like_markers_only` gives ``cv2.checkChessboard``: it passes
+#: most ChArUco renders at 640 x 512 (their squares are a chessboard's), some at 320, none seen at 240.
+_CHECK_SIDE = 240
+
+
+def _looks_like_markers_only(gray, board: BoardSpec) -> bool:
+    """Whether a cheap look finds no chessboard but ArUco markers (some 0.1 s against seconds for a full search).
+
+    ``cv2.checkChessboard`` misses some real boards, so this only ever counts
+    an image towards giving up; the markers make sure the image is not a
+    chessboard view the check missed.
+    """
+    import cv2
+
+    scale = _CHECK_SIDE / max(gray.shape)
+    small = cv2.resize(gray, (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale))),
+                       interpolation=cv2.INTER_AREA) if scale < 1 else gray
+    if cv2.checkChessboard(small, board.corners_shape):
+        return False
+    for name in _HINT_DICTIONARIES:  # the first dictionary that finds 4 markers settles it
+        det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)),
+                                      cv2.aruco.DetectorParameters())
+        _, ids, _ = det.detectMarkers(gray)
+        if ids is not None and len(ids) >= 4:
+            return True
+    return False
+
+
+def probe_file(task):
+    """Picklable task for a chessboard session's first images: ``(path, spec, cache or None, camera) -> dict``.
+
+    Where :func:`_looks_like_markers_only`, a provisional "no board" (``"provisional": True``, not cached)
+    that counts towards giving up; otherwise :func:`detect_file`'s result, cached when ``cache`` is given.
+    """
+    path, spec, cache, cam = task
     gray = read_gray(path)
+    if _looks_like_markers_only(gray, parse_board(spec)):
+        return {"size": (int(gray.shape[1]), int(gray.shape[0])), "ids": np.zeros(0, np.int32),
+                "corners": np.zeros((0, 2)), "note": "ArUco markers and no chessboard", "provisional": True}
+    res = detect_file((path, spec))  # reads the image again: milliseconds against the search's seconds
+    if cache is not None:
+        _cache_save(Path(cache), Path(path), cam, spec, res)
+    return res
+
+
+def _detect_gray(gray, board: BoardSpec) -> dict:
     ids, corners, note = detect_board(gray, board)
     size = (int(gray.shape[1]), int(gray.shape[0]))
     if ids is None:
@@ -559,6 +606,9 @@ def _hint(path: Path, board: BoardSpec) -> str:
         return ""
     d, n = found
     where = f"{path.parent.name}/{path.name}"
+    family = d.rsplit("_", 1)
+    if family[-1] in ("50", "100", "250"):  # the ids seen fit the smallest; a board may use a larger one
+        d = f"{d} or a larger {family[0].removeprefix('DICT_')} dictionary"
     if board.kind == "charuco" and d.split("_")[:2] == board.dictionary.split("_")[:2]:
         return (f" ({n} markers of {board.dictionary} in {where}: check the board's squares {board.nx}x{board.ny} "
                 f"and the square and marker sides)")
@@ -610,7 +660,11 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     Looking for a chessboard in an image without one takes the detector
     longest (about 1.3 s for a 640 x 512 image of a ChArUco board against
     0.4 s to find one), so a wrong spec is caught on a few images rather
-    than after all of them. A ChArUco detection fails as quickly as it
+    than after all of them; and on those first images an image where
+    ``cv2.checkChessboard`` on a small copy finds no board and the ArUco
+    detector finds markers counts as showing none without the full search
+    (about 0.1 s). Such an image is searched in full if the camera turns out
+    to show the board. A ChArUco detection fails as quickly as it
     succeeds, and every image is looked at.
     """
     from lipcap.parallel import raise_first_failure, run_tasks
@@ -649,6 +703,16 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
 
     for cam in list(probe):  # decided by the cache alone
         check_probe(cam)
+    # the first images first, with a cheap look that can count an image of markers as showing no chessboard
+    first_tasks = [(p, spec, None if cache is None else str(cache), cam) for cam in probe for p in probe[cam]
+             if p not in by_path]
+    if first_tasks:
+        results = run_tasks(probe_file, first_tasks, executor=executor, jobs=jobs, desc="detect board (first images)",
+                            progress=progress, on_result=on_result)
+        raise_first_failure(results, lambda task, n: f"{task[0]}: board detection failed")
+        # the camera shows the board after all: its provisional images get the full search
+        for p in [p for p, r in by_path.items() if r.get("provisional")]:
+            del by_path[p]
     tasks = [(str(p), spec) if cache is None else (str(p), spec, str(cache), cam)
              for cam, imgs in cams.items() for p in imgs if str(p) not in by_path]
     fn = detect_file if cache is None else detect_and_cache

@@ -5,6 +5,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -47,7 +48,7 @@ def images(session, tmp_path):
 def _one_line_cli_error(argv, capsys) -> str:
     rc = main(argv)
     err = capsys.readouterr().err.strip().replace("\r", "\n").splitlines()
-    assert rc == 2 and err and "Traceback" not in "".join(err)
+    assert rc == 1 and err and "Traceback" not in "".join(err)
     assert err[-1].startswith("lipcap: error: ")
     return err[-1]
 
@@ -195,8 +196,22 @@ def _counting_miss(monkeypatch, found_in=()):
     return calls
 
 
+def _cheap_look(monkeypatch, says_markers_only=lambda name: False):
+    """Replace the cheap look of the first images by ``says_markers_only(file name)``."""
+    current = [""]  # the image being probed (jobs=1: in this process)
+    real = detect.probe_file
+
+    def probe(task):
+        current[0] = os.path.basename(task[0])
+        return real(task)
+
+    monkeypatch.setattr(detect, "probe_file", probe)
+    monkeypatch.setattr(detect, "_looks_like_markers_only", lambda gray, board: says_markers_only(current[0]))
+
+
 def test_a_chessboard_in_none_of_the_first_images_stops_after_them(images, monkeypatch):
     calls = _counting_miss(monkeypatch)
+    _cheap_look(monkeypatch)  # the cheap look passes every image: each is searched in full
     with pytest.raises(LipcapError) as e:
         detect_session(images, parse_board("chessboard:9x6:25"), jobs=1, progress=False, give_up_after=3)
     assert calls == ["000000.png", "000001.png", "000002.png"]  # of 10
@@ -204,11 +219,43 @@ def test_a_chessboard_in_none_of_the_first_images_stops_after_them(images, monke
     assert msg.startswith(f"no chessboard:9x6:25 found in the first 3 images of camera {CAM} ({images / CAM}); "
                           "is the board spec right?")
     # the hint comes from the images themselves: the session's board is printed with DICT_5X5 markers
-    assert "the images look like a ChArUco board" in msg and "markers of DICT_5X5_50 in left_ir0/000000.png" in msg
+    assert "the images look like a ChArUco board" in msg
+    assert "markers of DICT_5X5_50 or a larger 5X5 dictionary in left_ir0/000000.png" in msg
+
+
+def test_on_charuco_images_a_chessboard_is_given_up_without_a_full_search(images, monkeypatch):
+    calls = _counting_miss(monkeypatch)  # the real cheap look, a counter for the full search
+    with pytest.raises(LipcapError) as e:
+        detect_session(images, parse_board("chessboard:9x6:25"), jobs=1, progress=False, give_up_after=3)
+    assert calls == []
+    assert str(e.value).startswith(f"no chessboard:9x6:25 found in the first 3 images of camera {CAM}")
+
+
+def test_the_cheap_look_on_charuco_images_is_quick_and_on_a_chessboard_defers_to_the_full_search(images, tmp_path):
+    board = parse_board("chessboard:9x6:25")
+    gray = detect.read_gray(images / CAM / "000000.png")
+    t0 = time.perf_counter()
+    assert detect._looks_like_markers_only(gray, board)
+    assert time.perf_counter() - t0 < 1.0  # a full search of this image takes a second or more
+    chess = render_board_session(tmp_path / "chess", views=3, board="chessboard", width=640, height=512,
+                                 supersample=1, jobs=1, progress=False, rig=Rig({CAM: default_rig(640, 512)[0][CAM]}, []))
+    for p in sorted((chess / "images" / CAM).glob("*.png")):
+        assert not detect._looks_like_markers_only(detect.read_gray(p), board), p
+
+
+def test_images_the_cheap_look_counted_out_are_searched_in_full_when_the_board_is_found(images, monkeypatch):
+    # the cheap look calls the first two images markers only; the third passes it and shows the board
+    calls = _counting_miss(monkeypatch, found_in={"000002.png", "000005.png", "000006.png", "000009.png"})
+    _cheap_look(monkeypatch, lambda name: name in ("000000.png", "000001.png"))
+    dets = detect_session(images, parse_board("chessboard:9x6:25"), jobs=1, progress=False, give_up_after=3)
+    assert sorted(calls) == [f"{i:06d}.png" for i in range(10)]  # every image searched in full, once
+    assert sum(d.found for d in dets[CAM]) == 4 and len(dets[CAM]) == 10
+    assert not any("ArUco markers" in d.note for d in dets[CAM])  # no provisional result left
 
 
 def test_a_chessboard_found_among_the_first_images_lets_every_image_be_looked_at(images, monkeypatch):
     calls = _counting_miss(monkeypatch, found_in={"000002.png", "000005.png", "000006.png", "000009.png"})
+    _cheap_look(monkeypatch)
     dets = detect_session(images, parse_board("chessboard:9x6:25"), jobs=1, progress=False, give_up_after=3)
     assert len(calls) == 10 and sum(d.found for d in dets[CAM]) == 4
     calls.clear()
@@ -219,13 +266,15 @@ def test_a_chessboard_found_among_the_first_images_lets_every_image_be_looked_at
 
 def test_give_up_after_0_looks_at_every_image(images, monkeypatch):
     calls = _counting_miss(monkeypatch)
+    _cheap_look(monkeypatch, lambda name: True)  # not asked: with 0 there are no first images
     with pytest.raises(LipcapError, match=f"no board of spec chessboard:9x6:25 found in any of 10 images of camera {CAM}"):
         detect_session(images, parse_board("chessboard:9x6:25"), jobs=1, progress=False, give_up_after=0)
     assert len(calls) == 10
 
 
 def test_a_wrong_charuco_dictionary_is_named_with_the_one_seen(images):
-    with pytest.raises(LipcapError, match="found in any of 10 images of camera left_ir0 .*markers of DICT_5X5_50"):
+    with pytest.raises(LipcapError, match="found in any of 10 images of camera left_ir0 .*markers of DICT_5X5_50 "
+                                          "or a larger 5X5 dictionary"):
         detect_session(images, parse_board("charuco:11x8:15:11:DICT_4X4_50"), jobs=1, progress=False)
 
 
@@ -236,7 +285,8 @@ def test_the_command_stops_on_a_wrong_chessboard_with_one_line(images, tmp_path,
                                "--jobs", "1", "--give-up-after", "1", "--cache", str(tmp_path / "cache")], capsys)
     assert f"no chessboard:9x6:25 found in the first 1 images of camera {CAM}" in err
     assert not out.exists()
-    assert len(list((tmp_path / "cache" / CAM).glob("*.npz"))) == 1  # one image detected (and cached) of 10
+    # the one image looked at was counted out by the cheap look: a provisional result, not cached
+    assert list((tmp_path / "cache" / CAM).glob("*.npz")) == []
 
 
 # --------------------------------------------------------------------------- the detection cache
