@@ -239,8 +239,17 @@ def test_the_cheap_look_on_charuco_images_is_quick_and_on_a_chessboard_defers_to
     assert time.perf_counter() - t0 < 1.0  # a full search of this image takes a second or more
     chess = render_board_session(tmp_path / "chess", views=3, board="chessboard", width=640, height=512,
                                  supersample=1, jobs=1, progress=False, rig=Rig({CAM: default_rig(640, 512)[0][CAM]}, []))
+    aruco = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
     for p in sorted((chess / "images" / CAM).glob("*.png")):
-        assert not detect._looks_like_markers_only(detect.read_gray(p), board), p
+        gray = detect.read_gray(p)
+        assert not detect._looks_like_markers_only(gray, board), p
+        # with ArUco markers beside the chessboard (a poster on the wall), the quick chessboard check still passes
+        for k in range(4):
+            gray[2:50, 2 + 50 * k:50 + 50 * k] = cv2.copyMakeBorder(cv2.aruco.generateImageMarker(aruco, k, 36),
+                                                                   6, 6, 6, 6, cv2.BORDER_CONSTANT, value=255)
+        ids = cv2.aruco.ArucoDetector(aruco, cv2.aruco.DetectorParameters()).detectMarkers(gray)[1]
+        assert ids is not None and len(ids) == 4
+        assert not detect._looks_like_markers_only(gray, board), p
 
 
 def test_images_the_cheap_look_counted_out_are_searched_in_full_when_the_board_is_found(images, monkeypatch):
