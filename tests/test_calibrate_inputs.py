@@ -244,9 +244,9 @@ def test_the_cheap_look_on_charuco_images_is_quick_and_on_a_chessboard_defers_to
         gray = detect.read_gray(p)
         assert not detect._looks_like_markers_only(gray, board), p
         # with ArUco markers beside the chessboard (a poster on the wall), the quick chessboard check still passes
-        for k in range(4):
-            gray[2:50, 2 + 50 * k:50 + 50 * k] = cv2.copyMakeBorder(cv2.aruco.generateImageMarker(aruco, k, 36),
-                                                                   6, 6, 6, 6, cv2.BORDER_CONSTANT, value=255)
+        for k in range(4):  # 56 px each, quiet zone included
+            gray[5:61, 5 + 61 * k:61 + 61 * k] = cv2.copyMakeBorder(cv2.aruco.generateImageMarker(aruco, k, 36),
+                                                                   10, 10, 10, 10, cv2.BORDER_CONSTANT, value=255)
         ids = cv2.aruco.ArucoDetector(aruco, cv2.aruco.DetectorParameters()).detectMarkers(gray)[1]
         assert ids is not None and len(ids) == 4
         assert not detect._looks_like_markers_only(gray, board), p
