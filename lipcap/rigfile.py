@@ -6,7 +6,7 @@ Layout (a public format, also written by other calibration tools)::
     cameras: [ "ir_left_0", ... ]          # names, in order
     ir_left_0:
        K: !!opencv-matrix 3x3              # intrinsics, pixels
-       dist: !!opencv-matrix 1x5           # k1 k2 p1 p2 k3 (OpenCV order)
+       dist: !!opencv-matrix 1x5           # k1 k2 p1 p2 k3 (OpenCV order; longer only with zeros after)
        R: !!opencv-matrix 3x3              # rig -> camera rotation
        t: !!opencv-matrix 3x1              # rig -> camera translation, mm
        size: [ 1280, 1024 ]                # width, height
@@ -560,8 +560,11 @@ def read_rig(path) -> Rig:
     """Read and check ``rig.yaml``.
 
     The file is parsed with a safe YAML parser (never by OpenCV) and every
-    camera is checked: matrix shapes, finite values, a rotation ``R``,
-    positive focal lengths, image sizes, ``kind`` and the stereo pairs.
+    camera is checked: matrix shapes, finite values of plausible magnitude,
+    a rotation ``R`` (within 5e-5 on ``R^T R``, then replaced by the nearest
+    exact rotation), positive focal lengths, image sizes, ``kind`` and the
+    stereo pairs. An 8-, 12- or 14-term ``dist`` is accepted only when its
+    terms after the fifth are zero: lipcap models k1 k2 p1 p2 k3.
 
     Parameters
     ----------

@@ -124,7 +124,7 @@ def test_rig_that_does_not_match_the_camera_folders_is_refused(take, tmp_path, c
     with pytest.raises(LipcapError, match="rig.yaml: camera 'right_ir1' has no folder"):
         reconstruct_take(root, jobs=1, progress=False)
     shutil.copytree(root / "images" / "right_ir9", root / "images" / "right_ir1")
-    assert main(["reconstruct", str(root)]) == 2
+    assert main(["reconstruct", str(root)]) == 1
     assert "rig.yaml has no camera 'right_ir9'" in capsys.readouterr().err
     assert not (root / "surfaces").exists()
 
