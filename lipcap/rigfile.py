@@ -551,7 +551,7 @@ def _camera(doc: _Map, path: Path, name: str) -> Camera:
 
     kind = node.get("kind", "ir")
     if kind not in ("ir", "colour"):
-        raise LipcapError(f"{where} has kind {kind!r}, expected 'ir' or 'colour'{_at(node)}")
+        raise LipcapError(f"{where} has kind {_short(kind)}, expected 'ir' or 'colour'{_at(node)}")
     # Camera models five distortion terms; longer models, their higher terms zero, keep the first five
     return Camera(name=name, K=K, dist=dist[:5], R=R, t=t, size=(int(size[0]), int(size[1])), kind=kind)
 
@@ -596,7 +596,7 @@ def read_rig(path) -> Rig:
         raise LipcapError(f"{path}: 'cameras' lists no camera{_at(names)}")
     for name in names:
         if not isinstance(name, str) or not name:
-            raise LipcapError(f"{path}: 'cameras' holds {name!r}, which is not a camera name{_at(names)}")
+            raise LipcapError(f"{path}: 'cameras' holds {_short(name)}, which is not a camera name{_at(names)}")
         if names.count(name) > 1:
             raise LipcapError(f"{path}: camera {name!r} is listed twice in 'cameras'{_at(names)}")
     rig = Rig()

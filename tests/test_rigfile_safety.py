@@ -169,6 +169,12 @@ def test_a_huge_number_anywhere_is_a_one_line_error(tmp_path, rig_text, field, b
     assert len(msg) < 400, msg
 
 
+@pytest.mark.parametrize("edit", [("kind: ir", "kind: " + "9" * 400, 1), ("   - cam1\n", "   - " + "9" * 400 + "\n", 1)])
+def test_a_huge_number_where_a_name_belongs_is_a_short_one_line_error(tmp_path, rig_text, edit):
+    msg = _refused(tmp_path, rig_text.replace(*edit))
+    assert len(msg) < 300 and "..." in msg, msg
+
+
 def test_a_huge_image_size_is_a_one_line_cli_error(tmp_path, rig_text):
     take = tmp_path / "take"
     (take / "images").mkdir(parents=True)
