@@ -144,6 +144,36 @@ def _phn_near_valid(draw):
 _phn_files = st.one_of(_phn_lines, _phn_near_valid())
 
 
+def test_a_phn_gap_over_a_second_is_warned_naming_file_and_line(tmp_path, caplog):
+    p = tmp_path / "gap.phn"
+    p.write_text("0 3200 h#\n3200 4800 m\n4800 6400 ah\n" f"{6400 + 540 * 16000} {6400 + 540 * 16000 + 1600} m\n")
+    with caplog.at_level("WARNING", logger="lipcap"):
+        phones = read_phn(p)
+    assert len(phones) == 4 and phones[3].start == pytest.approx(540.4)
+    warned = [r for r in caplog.records if r.name == "lipcap" and r.levelname == "WARNING"]
+    assert len(warned) == 1, warned
+    msg = warned[0].getMessage()
+    assert "\n" not in msg and msg.startswith(f"{p}:") and "unlabelled gap of 540.0 s before line 4" in msg, msg
+    assert "read as silence" in msg
+
+
+def test_phn_gaps_of_a_second_or_less_are_not_warned(tmp_path, caplog):
+    p = tmp_path / "short.phn"
+    p.write_text("0 3200 h#\n19200 20800 m\n20800 22400 h#\n")  # a gap of exactly 1.0 s
+    with caplog.at_level("WARNING", logger="lipcap"):
+        assert len(read_phn(p)) == 3
+    assert not [r for r in caplog.records if r.name == "lipcap"]
+
+
+def test_several_phn_gaps_give_one_warning_that_counts_them(tmp_path, caplog):
+    p = tmp_path / "gaps.phn"
+    p.write_text("32000 33600 h#\n64000 65600 m\n96000 97600 h#\n")  # 2 s from the start, then 1.9 s twice
+    with caplog.at_level("WARNING", logger="lipcap"):
+        read_phn(p)
+    msgs = [r.getMessage() for r in caplog.records if r.name == "lipcap"]
+    assert len(msgs) == 1 and "gap of 2.0 s before line 1" in msgs[0] and "and 2 more" in msgs[0], msgs
+
+
 @settings(max_examples=examples(150), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.one_of(_phn_files.map(lambda s: s.encode("utf-8", "surrogatepass")), st.binary(max_size=200)))
 def test_phn_reader_gives_phones_or_a_lipcap_error(tmp_path, data):
@@ -276,11 +306,36 @@ def test_textgrid_reader_gives_phones_or_a_lipcap_error(tmp_path, text):
     ("ten % off", "ten percent off"),
     ("one + one = two", "one plus one equals two"),
     ("\u201cdon\u2019t\u201d \u2014 stop", "\"don't\" - stop"),
+    ("-5", "minus five"),
+    ("it was -12 today", "it was minus twelve today"),
+    ("(-3.5) now", "(minus three point five) now"),
+    ("call -$5 now", "call minus five dollars now"),
+    ("call 1-2 now", "call one two now"),
+    ("call now-52", "call now fifty two"),
 ])
 def test_numbers_and_symbols_are_read_as_words(text, words):
     assert text_to_phones(text) == text_to_phones(words)
     _, readings = normalise_text(text)
     assert readings or text.startswith("\u201c")  # every number or symbol read is stated
+
+
+@pytest.mark.parametrize("text", ["-5", "it is -40 now"])
+def test_a_minus_sign_is_read_not_dropped(text):
+    said, readings = normalise_text(text)
+    assert "minus" in said.split() and any("minus" in r for r in readings), (said, readings)
+    assert len(text_to_phones(text)) > len(text_to_phones(text.replace("-", "")))
+
+
+@pytest.mark.parametrize("text", ["salt-and-pepper", "call now-52", "call 1-2", "call --5"])
+def test_a_hyphen_after_a_word_or_digit_is_not_a_minus(text):
+    said, readings = normalise_text(text)
+    assert "minus" not in said and not any("minus" in r for r in readings), (said, readings)
+
+
+def test_synth_text_reads_a_minus_sign(tmp_path):
+    from synthesis.inputs import phones_from_text
+
+    assert phones_from_text("-5") != phones_from_text("5")
 
 
 def test_digits_are_not_dropped():
