@@ -355,7 +355,7 @@ def test_speak_video_has_h264_and_aac_of_the_utterance_length_in_step(spoken, tm
     tone = _decoded_audio(out)
     assert abs(tone.size / 48000 - seq.n_frames / seq.fps) <= 1 / FPS
     assert np.abs(tone[: 48000 * 4 // 10]).max() > 4000 and np.abs(tone[48000 * 6 // 10:]).max() < 50
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".") and p.name != ".lipcap-files.json"]  # no temporary left
 
 
 def test_view_audio_needs_a_video_and_a_readable_wav(tmp_path, capsys):

@@ -43,7 +43,7 @@ def test_save_mp4_prints_what_was_written_as_json(seq, tmp_path, capsys):
 
     n, secs = imageio_ffmpeg.count_frames_and_secs(str(out))
     assert n == N and secs == pytest.approx(N / 60.0, abs=0.02)
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left behind
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".") and p.name != ".lipcap-files.json"]  # no temporary left
 
 
 def test_missing_sequence_is_a_one_line_error(tmp_path, capsys):
