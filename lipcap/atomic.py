@@ -47,6 +47,7 @@ __all__ = [
     "check_file_replaceable",
     "record_file",
     "make_temp_dir",
+    "temp_dir",
     "sweep_stale_temps",
     "write_manifest",
     "read_manifest",
@@ -160,6 +161,16 @@ def make_temp_dir(path) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=_temp_prefix(path), suffix=".tmp", dir=path.parent))
     _respect_umask(tmp, folder=True)
     return tmp
+
+
+@contextlib.contextmanager
+def temp_dir(path):
+    """A scratch folder beside ``path`` for the length of a ``with`` block, named so a killed run's is swept."""
+    tmp = make_temp_dir(path)
+    try:
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 @contextlib.contextmanager

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import atomic_path
+from lipcap.atomic import atomic_path, temp_dir
 from lipcap.errors import LipcapError
 
 __all__ = [
@@ -274,7 +274,7 @@ def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: st
         raise LipcapError("a video with sound needs consecutive frames (--frames a:b), so that the sound plays in step")
     scene.render()
     size = tuple(scene.plotter.ren_win.GetSize())
-    work = contextlib.nullcontext() if audio is None else tempfile.TemporaryDirectory(prefix=".lipcap-mux-", dir=path.parent)
+    work = contextlib.nullcontext() if audio is None else temp_dir(path)
     with atomic_path(path) as tmp, work as d:
         # without sound the frames go straight to the temporary name; with it, to a silent file first
         silent = tmp if audio is None else Path(d) / f"video{suffix}"
@@ -420,11 +420,10 @@ def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "ultraf
     """
     import base64
     import html
-    import tempfile
 
     path = check_output_path(path)
     frames = np.arange(scene.n_frames) if frames is None else np.asarray(frames, dtype=int)
-    with tempfile.TemporaryDirectory(prefix=".lipcap-html-", dir=path.parent if path.parent.exists() else None) as d:
+    with temp_dir(path) as d:
         mp4 = write_video(scene, Path(d) / "v.mp4", frames=frames, crf=crf, preset=preset, progress=progress,
                           audio=audio)
         video = base64.b64encode(mp4.read_bytes()).decode("ascii")
