@@ -4,30 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from lipcap.argtypes import whole_number
 from lipcap.console import log
 
 __all__ = ["calibrate_folder", "register", "register_bench"]
 
 
-def _at_least_3(v):
-    import argparse
-
-    i = int(v)
-    if i < 3:
-        raise argparse.ArgumentTypeError(f"must be at least 3 (a camera's intrinsics need three views of a plane), got {v}")
-    return i
+_at_least_3 = whole_number(3, "a camera's intrinsics need three views of a plane")
 
 
-def _not_negative(v):
-    import argparse
-
-    try:
-        i = int(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {v!r}") from None
-    if i < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more, got {v}")
-    return i
+_not_negative = whole_number(0)
 
 
 def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrinsics=True, fix_k3=False, k3="auto",

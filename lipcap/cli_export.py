@@ -8,6 +8,7 @@ import math
 import tokenize
 from pathlib import Path
 
+from lipcap.argtypes import positive_number, whole_number
 from lipcap.atomic import check_file_replaceable, record_file
 from lipcap.errors import LipcapError
 
@@ -36,24 +37,8 @@ examples:
 """
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: must be a positive number")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be at least 1")
-    return v
+_positive = positive_number
+_count = whole_number(1)
 
 
 def register(sub) -> None:

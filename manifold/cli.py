@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
+from lipcap.argtypes import whole_number
+
 __all__ = ["register", "register_bench"]
 
 
-def _positive(v):
-    import argparse
-
-    i = int(v)
-    if i < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {v}")
-    return i
+_positive = whole_number(1)
 
 
 def _markov_states(v):
