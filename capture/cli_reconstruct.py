@@ -110,7 +110,7 @@ def _disparity(args) -> int:
     from capture.pfm import write_pfm
     from capture.reconstruct import read_image
     from capture.sgbm import sgbm_disparity
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
 
     import cv2
 
@@ -136,10 +136,10 @@ def _disparity(args) -> int:
         raise LipcapError(f"{args.right}: image is {R.shape[1]}x{R.shape[0]} but {args.left} is {L.shape[1]}x{L.shape[0]}")
     n = args.num_disparities or max(16, L.shape[1] // 4)
     if n < 1:
-        raise LipcapError(f"--num-disparities {n}: must be at least 1")
+        raise UsageError(f"--num-disparities {n}: must be at least 1")
     if args.matcher == "ours":
         if args.grow < 0:
-            raise LipcapError(f"--grow {args.grow}: must be 0 or more")
+            raise UsageError(f"--grow {args.grow}: must be 0 or more")
         res = match_stereo(L, R, min_disparity=args.min_disparity, num_disparities=n, grow=args.grow)
         d, conf = res.disparity, res.confidence
     else:

@@ -23,7 +23,7 @@ import numpy as np
 
 from lipcap.board import BoardSpec, parse_board
 from lipcap.errors import LipcapError
-from lipcap.frames import frame_number, list_frames, read_frame
+from lipcap.frames import VIDEO_SUFFIXES, frame_number, list_frames, read_frame
 
 __all__ = [
     "Detection",
@@ -464,6 +464,10 @@ def find_camera_images(folder, *, exclude=(), pattern: str | None = None) -> dic
         others = [d for d in _listdir(folder) if d.is_dir() and d.name != "images" and _images(d)]
         if not others:
             folder = folder / "images"
+    videos = [p for p in _listdir(folder) if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES]
+    if videos:  # never a camera silently left out
+        raise LipcapError(f"{videos[0]}: calibration reads board images, not video; extract the frames into "
+                          f"{folder / videos[0].stem}/ (e.g. ffmpeg -i {videos[0].name} {videos[0].stem}/%06d.png)")
     skip = {Path(e).resolve() for e in exclude}
     cams, empty = {}, []
     for d in sorted(p for p in _listdir(folder) if p.is_dir() and not p.name.startswith(".")

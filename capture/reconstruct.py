@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.atomic import atomic_path, load_json, save_json
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 from lipcap.frames import camera_sources, frame_file_key, list_frames as camera_frames, missing_frame, read_frame
 from lipcap.resume import ResumeTally, content_key, file_key, parse_frames, stale_reason
 
@@ -481,7 +481,7 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     if matcher not in ("ours", "sgbm"):
         raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
     if int(stride) < 1:
-        raise LipcapError(f"--stride {stride}: must be at least 1")
+        raise UsageError(f"--stride {stride}: must be at least 1")
     with stage_lock(take, "reconstruct"):
         sources = take_frames(take, pattern=pattern)
         all_frames = sorted({f for fr in sources.values() for f in fr})

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 from lipcap.phones import PHONE_SET, Phone
 
 __all__ = ["MEAN_DURATION_S", "MIN_DURATION_S", "MIN_RATE", "MAX_RATE", "SpeakingRateError", "check_rate",
@@ -62,7 +62,7 @@ _VOWELS = frozenset(("iy", "ih", "eh", "ey", "ae", "aa", "aw", "ay", "ah", "ao",
                      "er", "ax", "ix", "axr", "ax-h"))
 
 
-class SpeakingRateError(LipcapError, ValueError):
+class SpeakingRateError(UsageError, ValueError):
     """A speaking rate that is not a finite number in ``MIN_RATE..MAX_RATE``.
 
     A :class:`ValueError` of the ``rate`` parameter for library callers, and a

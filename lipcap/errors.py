@@ -14,14 +14,12 @@ class LipcapError(Exception):
 
 
 class UsageError(LipcapError):
-    """A command line that cannot run as given: exit status 2, as for argparse's own errors.
-
-    A :class:`LipcapError` whose message begins with the option it is
-    about (``--frames 5:2: empty range ...``) is a usage error too.
+    """A command line that cannot run as given (an option's value or a combination of options):
+    exit status 2, as for argparse's own errors. Bad data in a file an option names is a
+    :class:`LipcapError` (status 1).
     """
 
 
 def exit_status(error: LipcapError) -> int:
     """2 for a usage error, 1 for bad data or failed work."""
-    usage = isinstance(error, UsageError) or str(error).startswith(("-", "usage:", "lipcap "))
-    return 2 if usage else 1
+    return 2 if isinstance(error, UsageError) else 1

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -219,7 +219,7 @@ def list_frames(camera_dir, *, pattern: str | None = None) -> dict[int, Path | V
         if images:
             raise LipcapError(f"camera {d.name} has both a video ({video}) and images in {d}; keep one")
         if rx is not None:
-            raise LipcapError(f"--pattern {pattern!r}: camera {d.name} is a video ({video}); a pattern names image files")
+            raise UsageError(f"--pattern {pattern!r}: camera {d.name} is a video ({video}); a pattern names image files")
         return {k: VideoFrame(video, k) for k in range(_video_length(video))}
     return dict(sorted(images.items()))
 

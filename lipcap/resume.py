@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 
 __all__ = ["file_key", "content_key", "digest", "array_digest", "stale_reason", "ResumeTally", "parse_frames"]
 
@@ -141,20 +141,20 @@ def parse_frames(spec, frames, *, what: str = "the take") -> list[int]:
         return list(frames)
     m = _RANGE_RE.fullmatch(str(spec))
     if not m:
-        raise LipcapError(f"--frames {spec}: expected A:B (frame numbers A <= f < B, e.g. 0:60; either may be left out)")
+        raise UsageError(f"--frames {spec}: expected A:B (frame numbers A <= f < B, e.g. 0:60; either may be left out)")
     a = int(m.group(1)) if m.group(1) not in ("", "-") else None
     b = int(m.group(2)) if m.group(2) not in ("", "-") else None
     if m.group(1) == "-" or m.group(2) == "-":
-        raise LipcapError(f"--frames {spec}: expected A:B (frame numbers A <= f < B, e.g. 0:60; either may be left out)")
+        raise UsageError(f"--frames {spec}: expected A:B (frame numbers A <= f < B, e.g. 0:60; either may be left out)")
     if a is not None and b is not None and b <= a:
-        raise LipcapError(f"--frames {spec}: empty range (frames A <= f < B need B > A, e.g. {a}:{a + 1})")
+        raise UsageError(f"--frames {spec}: empty range (frames A <= f < B need B > A, e.g. {a}:{a + 1})")
     if not frames:
-        raise LipcapError(f"--frames {spec}: {what} has no frames")
+        raise UsageError(f"--frames {spec}: {what} has no frames")
     lo, hi = frames[0], frames[-1]
     have = f"{what} has frames {lo}..{hi}"
     if (a is not None and (a < lo or a > hi)) or (b is not None and (b <= lo or b > hi + 1)):
-        raise LipcapError(f"--frames {spec}: outside the frames available ({have}; use e.g. {lo}:{hi + 1})")
+        raise UsageError(f"--frames {spec}: outside the frames available ({have}; use e.g. {lo}:{hi + 1})")
     chosen = [f for f in frames if (a is None or f >= a) and (b is None or f < b)]
     if not chosen:  # only in a gap between frames
-        raise LipcapError(f"--frames {spec}: no frame in that range ({have})")
+        raise UsageError(f"--frames {spec}: no frame in that range ({have})")
     return chosen

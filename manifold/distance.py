@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 
 from ._blas import eigh, qr, single_thread
 
@@ -273,7 +273,7 @@ class TaskSpace:
             self._fit_exact(G, k, keep_distances)
         else:
             if self.landmarks <= k:
-                raise LipcapError(f"--landmarks {self.landmarks} must exceed the task-space dimensions ({k})")
+                raise UsageError(f"--landmarks {self.landmarks} must exceed the task-space dimensions ({k})")
             rng = np.random.default_rng(self.random_state)
             self.landmark_index_ = np.sort(rng.choice(n, self.landmarks, replace=False))
             self._fit_landmarks(G, k)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.atomic import atomic_dir, save_json, save_npy
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 
 from .gmatrix import GScaling, n_holding, sentence_velocities
 from .schema import check_model_folder, read_model_json
@@ -161,21 +161,21 @@ class ManifoldModel:
         if self.method not in ("pca", "mds"):
             raise LipcapError(f"unknown task-space method {self.method!r} (use 'pca' or 'mds')")
         if self.n_components < 1:
-            raise LipcapError(f"--components must be at least 1, got {self.n_components}")
+            raise UsageError(f"--components must be at least 1, got {self.n_components}")
         if self.state_dims < 1 or self.state_dims > self.n_y:
             raise LipcapError(f"state dimensions ({self.state_dims}) must be between 1 and the task-space dimensions ({self.n_y})")
         if self.tangent_dims < 1 or self.tangent_dims > self.n_y:
             raise LipcapError(f"tangent dimensions ({self.tangent_dims}) must be between 1 and the task-space dimensions ({self.n_y})")
         if self.n_states < 1:
-            raise LipcapError(f"--states must be at least 1, got {self.n_states}")
+            raise UsageError(f"--states must be at least 1, got {self.n_states}")
         if n_frames < self.n_states:
             raise LipcapError(f"the training sequences hold {n_frames} frames, fewer than the {self.n_states} states asked for; use fewer states (--states)")
         if self.markov_states != "auto" and not 1 <= self.markov_states <= n_frames:
-            raise LipcapError(f"--markov-states must be 'auto' or between 1 and the {n_frames} training frames, got {self.markov_states}")
+            raise UsageError(f"--markov-states must be 'auto' or between 1 and the {n_frames} training frames, got {self.markov_states}")
         if self.markov_state_dims < 1:
-            raise LipcapError(f"--markov-state-dims must be at least 1, got {self.markov_state_dims}")
+            raise UsageError(f"--markov-state-dims must be at least 1, got {self.markov_state_dims}")
         if self.landmarks is not None and self.landmarks < 1:
-            raise LipcapError(f"--landmarks must be positive, got {self.landmarks}")
+            raise UsageError(f"--landmarks must be positive, got {self.landmarks}")
 
     def fit(self, sequences, y=None):
         """Build the manifold from one or more mesh sequences (paths or :class:`MeshSequence`)."""

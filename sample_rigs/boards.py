@@ -35,7 +35,7 @@ import numpy as np
 
 from lipcap.atomic import atomic_path, load_json, load_npy, save_json, save_npy, save_text
 from lipcap.board import BoardSpec, parse_board
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 from lipcap.rigfile import Camera, Rig, read_rig, write_rig
 
 __all__ = [
@@ -261,7 +261,7 @@ def covering_poses(n: int, spec: BoardSpec, rig: Rig, *, seed: int = 0, pool: in
        interactive camera calibration", IEEE ISMAR 2018.
     """
     if n < 1:
-        raise LipcapError(f"--views must be at least 1, not {n}")
+        raise UsageError(f"--views must be at least 1, not {n}")
     rng = np.random.default_rng(seed)
     w, h = spec.size_mm
     ox, oy = spec.pattern_origin_mm
@@ -538,7 +538,7 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
     from sample_rigs.sensor import Sensor
 
     if views < 1:
-        raise LipcapError(f"--views must be at least 1, not {views}")
+        raise UsageError(f"--views must be at least 1, not {views}")
     if poses not in ("cover", "random"):
         raise LipcapError(f"poses must be 'cover' or 'random', not {poses!r}")
     spec = parse_board({"charuco": DEFAULT_CHARUCO, "chessboard": DEFAULT_CHESSBOARD}.get(board, board))

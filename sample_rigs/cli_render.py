@@ -29,19 +29,19 @@ def _sensors(args):
     from sample_rigs.sensor import Sensor
 
     if args.blur < 0 or not 0 <= args.vignetting < 1:
-        from lipcap.errors import LipcapError
+        from lipcap.errors import LipcapError, UsageError
 
-        raise LipcapError("--blur must be >= 0 and --vignetting in [0, 1)")
+        raise UsageError("--blur must be >= 0 and --vignetting in [0, 1)")
     base = dict(noise=args.noise, blur_sigma_px=args.blur, vignetting=args.vignetting)
     return Sensor(**base, bits=args.ir_bits), Sensor(**base, bits=8)
 
 
 def _boards(args) -> int:
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
     from sample_rigs.boards import render_board_session
 
     if args.supersample is not None and args.supersample < 1:
-        raise LipcapError("--supersample must be at least 1")
+        raise UsageError("--supersample must be at least 1")
     ir, colour = _sensors(args)
     t0 = time.perf_counter()
     out = render_board_session(args.out, views=args.views, board=args.board, width=args.width, height=args.height,
@@ -55,13 +55,13 @@ def _boards(args) -> int:
 
 
 def _render(args) -> int:
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
     from sample_rigs.take import render_take
 
     if args.seconds <= 0:
-        raise LipcapError(f"--seconds must be positive, not {args.seconds}")
+        raise UsageError(f"--seconds must be positive, not {args.seconds}")
     if args.supersample is not None and args.supersample < 1:
-        raise LipcapError("--supersample must be at least 1")
+        raise UsageError("--supersample must be at least 1")
     ir, colour = _sensors(args)
     t0 = time.perf_counter()
     out = render_take(args.out, seconds=args.seconds, width=args.width, height=args.height, seed=args.seed,

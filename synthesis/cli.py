@@ -68,17 +68,17 @@ def register(sub) -> None:
 
 
 def _dispatch(args) -> int:
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
 
     w = args.words
     if w[0] == "evaluate":
         if len(w) != 3:
-            raise LipcapError("usage: lipcap synth evaluate MODEL HELDOUT_SEQ [--json] [--plots DIR]")
+            raise UsageError("usage: lipcap synth evaluate MODEL HELDOUT_SEQ [--json] [--plots DIR]")
         if args.out or args.phn or args.textgrid or args.text or args.speak or args.audio:
             raise LipcapError("synth evaluate takes no --phn/--textgrid/--text/--speak/--audio/-o")
         return _evaluate(args, w[1], w[2])
     if len(w) != 1:
-        raise LipcapError(f"lipcap synth takes one MODEL, got {len(w)} words ({' '.join(w)}); did you mean 'lipcap synth evaluate'?")
+        raise UsageError(f"lipcap synth takes one MODEL, got {len(w)} words ({' '.join(w)}); did you mean 'lipcap synth evaluate'?")
     return _synth(args, w[0])
 
 
@@ -93,7 +93,7 @@ def _synth(args, model_path) -> int:
     from lipcap.atomic import check_replaceable
     from lipcap.durations import check_rate
     from lipcap.meshseq import ARTEFACT
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
     from lipcap.lexicon import normalise_text
     from synthesis.inputs import read_utterance
     from synthesis.output import write_result
@@ -102,7 +102,7 @@ def _synth(args, model_path) -> int:
     from synthesis.targets import PhoneTargetModel
 
     if not args.out:
-        raise LipcapError("lipcap synth needs -o OUT (the output mesh-sequence folder)")
+        raise UsageError("lipcap synth needs -o OUT (the output mesh-sequence folder)")
     check_replaceable(args.out, ARTEFACT, overwrite=args.overwrite)  # before the work, not after it
     check_rate(args.rate, "--rate")
     recording, audio = _check_sound_options(args), None
@@ -160,16 +160,16 @@ def _synth(args, model_path) -> int:
 
 def _check_sound_options(args):
     """``--speak`` and ``--audio`` checked before the work; the recording's WavInfo, or ``None``."""
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
 
     if args.speak and args.audio:
-        raise LipcapError("--speak and --audio exclude each other: --speak makes the sound, --audio brings a recording")
+        raise UsageError("--speak and --audio exclude each other: --speak makes the sound, --audio brings a recording")
     if args.speak and (args.text is None or args.phn or args.textgrid):
-        raise LipcapError("--speak needs --text (the words espeak-ng speaks), and no --phn or --textgrid")
+        raise UsageError("--speak needs --text (the words espeak-ng speaks), and no --phn or --textgrid")
     if args.audio is None:
         return None
     if args.text is not None:
-        raise LipcapError("--audio needs --textgrid or --phn: labels aligned to the recording (e.g. by the Montreal "
+        raise UsageError("--audio needs --textgrid or --phn: labels aligned to the recording (e.g. by the Montreal "
                           "Forced Aligner); for text, --speak makes the sound")
     from lipcap.audio import wav_info
 
@@ -194,7 +194,7 @@ def _evaluate(args, model_path, heldout) -> int:
     import json
     from pathlib import Path
 
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
     from lipcap.meshseq import MeshSequence
     from synthesis.evaluate import evaluate_heldout, phone_label_method
     from synthesis.space import load_space
@@ -209,7 +209,7 @@ def _evaluate(args, model_path, heldout) -> int:
         except OSError as e:
             raise LipcapError(f"{plots}: cannot create the plot folder ({e.strerror})") from None
     if args.max_sentences is not None and args.max_sentences < 1:
-        raise LipcapError(f"--max-sentences must be at least 1, got {args.max_sentences}")
+        raise UsageError(f"--max-sentences must be at least 1, got {args.max_sentences}")
     seq = MeshSequence(heldout)
     space = load_space(model_path)
     synth = Synthesiser(backend=args.backend).fit(space)

@@ -14,7 +14,7 @@ name (``tier`` chooses one of several speakers'), ARPAbet or IPA labels,
 
 from __future__ import annotations
 
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 from lipcap.phones import SILENCES, Phone, check_phones, read_phn, read_textgrid
 
 __all__ = ["read_utterance", "phones_from_text", "pad_silence", "MAX_TEXT_CHARS"]
@@ -98,7 +98,7 @@ def read_utterance(*, phn=None, textgrid=None, text=None, rate: float = 1.0, tie
     if sum(given) != 1:
         raise LipcapError("give exactly one of --phn, --textgrid or --text")
     if tier is not None and textgrid is None:
-        raise LipcapError(f"--tier {tier!r} chooses a tier of a --textgrid; --phn and --text have none")
+        raise UsageError(f"--tier {tier!r} chooses a tier of a --textgrid; --phn and --text have none")
     if phn is not None:
         return check_phones(read_phn(phn), str(phn)), str(phn), ""
     if textgrid is not None:

@@ -70,13 +70,18 @@ def register(sub) -> None:
 
 
 def _view(args) -> int:
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
     from lipcap.atomic import check_file_replaceable, record_file
     from lipcap.console import progress_enabled
     from viewer.backend import has_display
     from viewer.offscreen import check_output_path, parse_frames, save
     from viewer.timeline import open_sequences
 
+    if args.speed <= 0:
+        raise UsageError(f"--speed {args.speed}: must be positive")
+    if args.error_max is not None and args.error_max <= 0:
+        raise UsageError(f"--error-max {args.error_max}: must be positive")
+    seqs = open_sequences(args.sequences)  # a missing sequence is named before anything about the display
     if args.save:
         check_output_path(args.save)
         check_file_replaceable(args.save, overwrite=args.overwrite)
@@ -84,11 +89,6 @@ def _view(args) -> int:
         raise LipcapError("no display to open a window on (DISPLAY is not set): use --save out.mp4 (or .gif, .png, .html)")
     if args.audio is not None:
         _check_audio_option(args)
-    if args.speed <= 0:
-        raise LipcapError(f"--speed {args.speed}: must be positive")
-    if args.error_max is not None and args.error_max <= 0:
-        raise LipcapError(f"--error-max {args.error_max}: must be positive")
-    seqs = open_sequences(args.sequences)
     manifold = None
     if args.manifold:
         from viewer.manifold_panel import ManifoldView
@@ -109,7 +109,7 @@ def _view(args) -> int:
     try:
         frames = parse_frames(args.frames, scene.n_frames) if args.frames else None
         if args.frame is not None and not 0 <= args.frame < scene.n_frames:
-            raise LipcapError(f"--frame {args.frame} is out of range: the sequence has frames 0 to {scene.n_frames - 1}")
+            raise UsageError(f"--frame {args.frame} is out of range: the sequence has frames 0 to {scene.n_frames - 1}")
         if args.save:
             audio = _audio_track(args, seqs[0], frames)
             out = save(scene, args.save, frames=frames, frame=args.frame, columns=args.columns, crf=args.crf,
@@ -151,11 +151,11 @@ def _check_audio_option(args) -> None:
     from pathlib import Path
 
     from lipcap.audio import wav_info
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
     from viewer.offscreen import VIDEO_SUFFIXES
 
     if not args.save or Path(args.save).suffix.lower() not in VIDEO_SUFFIXES + (".html",):
-        raise LipcapError(f"--audio needs --save with a video ({', '.join(VIDEO_SUFFIXES)}) or .html")
+        raise UsageError(f"--audio needs --save with a video ({', '.join(VIDEO_SUFFIXES)}) or .html")
     wav_info(args.audio, option="--audio")
 
 
@@ -168,7 +168,7 @@ def _audio_track(args, seq, frames):
     import numpy as np
 
     from lipcap.audio import wav_info
-    from lipcap.errors import LipcapError
+    from lipcap.errors import LipcapError, UsageError
     from viewer.offscreen import VIDEO_SUFFIXES, AudioTrack
 
     if Path(args.save).suffix.lower() not in VIDEO_SUFFIXES + (".html",):
@@ -190,7 +190,7 @@ def _audio_track(args, seq, frames):
         wav_info(track.path, option=f"{mp}: audio")
     if frames is not None and len(frames) > 1 and not np.all(np.diff(frames) == 1):
         if args.audio is not None:
-            raise LipcapError("--audio needs consecutive frames (--frames a:b), so that the sound plays in step")
+            raise UsageError("--audio needs consecutive frames (--frames a:b), so that the sound plays in step")
         log.warning(f"{track.path} is left out: the frames shown are not consecutive")
         return None
     return track

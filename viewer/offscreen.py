@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.atomic import atomic_path, temp_dir
+from lipcap.console import log
 from lipcap.errors import LipcapError
 
 __all__ = [
@@ -90,8 +91,17 @@ def mux_audio(video, audio: AudioTrack, out, *, start_s: float, duration_s: floa
     """
     import imageio_ffmpeg
 
+    from lipcap.audio import wav_info
+
     out = Path(out)
     shift = float(audio.offset_s) - float(start_s)
+    # stated, not silent: a recording that does not span the frames shown is cut or padded
+    sound = wav_info(audio.path).duration_s
+    lead, tail = shift, duration_s - (shift + sound)
+    if max(abs(lead), abs(tail)) > 1.0 / 60.0:
+        log.warning(f"{audio.path}: the sound ({sound:.2f} s from {audio.offset_s:.2f} s) does not span the "
+                    f"{duration_s:.2f} s of video from {start_s:.2f} s; "
+                    f"{'padded with silence' if tail > 0 or lead > 0 else 'cut'} to fit")
     chain = []
     if shift > 0:
         chain.append(f"adelay=delays={shift * 1000.0:.3f}:all=1")
