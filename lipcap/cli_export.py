@@ -10,7 +10,7 @@ from pathlib import Path
 
 from lipcap.argtypes import positive_number, whole_number
 from lipcap.atomic import check_file_replaceable, record_file
-from lipcap.errors import LipcapError
+from lipcap.errors import LipcapError, UsageError
 
 __all__ = ["register", "export_sequence", "FORMATS"]
 
@@ -187,8 +187,9 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
     fps = float(fps or seq.fps)
     if not (math.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
         # beyond these, float32 key times overflow or stop increasing
-        raise LipcapError(f"{where} {fps!r} is not a frame rate from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}"
-                          + ("" if where == "--fps" else "; give --fps"))
+        error = UsageError if where == "--fps" else LipcapError  # a bad option, or a bad file
+        raise error(f"{where} {fps!r} is not a frame rate from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}"
+                    + ("" if where == "--fps" else "; give --fps"))
     truth = np.asarray(seq.vertices, dtype=np.float32)
     bad = ~np.isfinite(truth).all(axis=(1, 2))
     if bad.any():

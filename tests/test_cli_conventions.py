@@ -91,3 +91,20 @@ def test_quiet_hides_warnings_info_and_verbose_shows_debug(capsys):
     assert "lipcap: debug: a debug line" in capsys.readouterr().err
     configure()
     assert log.level == logging.INFO
+
+
+def test_a_missing_sequence_is_named_before_anything_about_the_display(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    assert main(["view", str(tmp_path / "nonexistent")]) == 1
+    err = capsys.readouterr().err
+    assert "nonexistent" in err and "display" not in err
+
+
+def test_an_option_value_is_a_usage_error_and_a_bad_file_it_names_is_not(tmp_path, capsys):
+    argv = ["synth", str(tmp_path / "no-model"), "--text", "hello", "-o", str(tmp_path / "o")]
+    assert main(argv + ["--rate", "0"]) == 2  # the option's value
+    assert main(argv) == 1  # the model it names
+    bad = tmp_path / "bad.TextGrid"
+    bad.write_bytes(b"\x00\x01 not a TextGrid")
+    assert main(["synth", str(tmp_path / "no-model"), "--textgrid", str(bad), "-o", str(tmp_path / "o")]) == 1
+    capsys.readouterr()

@@ -377,3 +377,13 @@ def test_reconstruct_output_folder_elsewhere_gives_the_same_surfaces(take, tmp_p
         va, fa, _ = read_ply_mesh(take / "surfaces" / f"{f:06d}.ply")
         vb, fb, _ = read_ply_mesh(out / f"{f:06d}.ply")
         assert np.array_equal(va, vb) and np.array_equal(fa, fb)
+
+
+def test_calibration_refuses_a_camera_given_as_a_video_instead_of_leaving_it_out(tmp_path, capsys):
+    for cam in ("camA", "camB"):
+        (tmp_path / "boards" / cam).mkdir(parents=True)
+        cv2.imwrite(str(tmp_path / "boards" / cam / "000000.png"), np.zeros((32, 32), np.uint8))
+    (tmp_path / "boards" / "camC.mp4").write_bytes(b"\x00")
+    assert main(["calibrate", str(tmp_path / "boards"), "--board", "chessboard:9x6:25", "-o", str(tmp_path / "r.yaml")]) == 1
+    err = capsys.readouterr().err
+    assert "camC.mp4" in err and "not video" in err and not (tmp_path / "r.yaml").exists()

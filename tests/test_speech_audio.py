@@ -231,7 +231,7 @@ def test_a_word_outside_the_lexicon_is_pronounced_by_espeak_and_named(model, cap
 def test_without_espeak_an_unknown_word_says_what_to_install(model, capsys, no_espeak):
     d, m = model
     assert not espeak.available()
-    assert main(["synth", str(m), "--text", "the phonetician", "-o", str(d / "never")]) == 2
+    assert main(["synth", str(m), "--text", "the phonetician", "-o", str(d / "never")]) == 1
     err = _error_line(capsys)
     assert "unknown word 'phonetician'" in err and "apt-get install espeak-ng" in err and "brew install espeak-ng" in err
     assert not (d / "never").exists()
@@ -363,7 +363,7 @@ def test_view_audio_needs_a_video_and_a_readable_wav(tmp_path, capsys):
                               np.array([[0, 1, 2]]), {"lips": [0, 1, 2], "inner_lips": [0], "upper_face": [2]})
     bad = tmp_path / "bad.wav"
     bad.write_bytes(b"RIFF\x10\x00\x00\x00WAVEjunk")
-    assert main(["view", str(seq), "--audio", str(bad), "--save", str(tmp_path / "o.mp4")]) == 2
+    assert main(["view", str(seq), "--audio", str(bad), "--save", str(tmp_path / "o.mp4")]) == 1
     assert str(bad) in _error_line(capsys)
     good = write_wav(tmp_path / "g.wav", np.zeros(100, np.int16), 8000)
     assert main(["view", str(seq), "--audio", str(good), "--save", str(tmp_path / "o.png")]) == 2
@@ -403,7 +403,7 @@ def test_synth_audio_that_is_not_a_readable_wav_is_a_one_line_error(model, tmp_p
     if content is not None:
         rec.write_bytes(content)
     assert main(["synth", str(m), "--textgrid", str(_aligned(tmp_path)), "--audio", str(rec), "-o",
-                 str(tmp_path / "never")]) == 2
+                 str(tmp_path / "never")]) == 1
     err = _error_line(capsys)
     assert message in err and str(rec) in err
     assert not (tmp_path / "never").exists()

@@ -118,7 +118,7 @@ def test_synth_from_text_and_unknown_word(model, capsys, monkeypatch):
     assert labels[0] == "h#" and labels[-1] == "h#" and "b" in labels
     capsys.readouterr()
     monkeypatch.setattr("lipcap.espeak._library", lambda: None)  # no pronunciation fallback
-    assert main(["synth", str(m), "--text", "a zzqxw", "-o", str(d / "never2")]) == 2
+    assert main(["synth", str(m), "--text", "a zzqxw", "-o", str(d / "never2")]) == 1
     err = capsys.readouterr().err.strip()
     assert "zzqxw" in err and "\n" not in err
     assert not (d / "never2").exists()
