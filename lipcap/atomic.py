@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import re
 import shutil
@@ -34,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.errors import LipcapError
+from lipcap.npyfile import read_header
 
 __all__ = [
     "MANIFEST",
@@ -513,12 +515,17 @@ def _json_default(o):
 
 
 def load_npy(path, *, mmap_mode=None) -> np.ndarray:
-    """Load an ``.npy`` file without ever unpickling; one-line error if bad."""
-    from lipcap.errors import LipcapError
+    """Load an ``.npy`` file without ever unpickling; one-line error if bad.
 
+    The header is checked against the file's size first
+    (:func:`lipcap.npyfile.read_header`), so a header that claims more data
+    than the file holds is an error, not an allocation of that size.
+    """
     path = Path(path)
     if not path.is_file():
         raise LipcapError(f"{path}: file not found")
+    if not math.prod(read_header(path)[0]):
+        mmap_mode = None  # numpy cannot map an empty array
     try:
         return np.load(path, mmap_mode=mmap_mode, allow_pickle=False)
     except ValueError as e:
@@ -529,7 +536,6 @@ def load_npy(path, *, mmap_mode=None) -> np.ndarray:
 
 def load_json(path):
     """Load a JSON file; one-line error if missing or malformed."""
-    from lipcap.errors import LipcapError
 
     path = Path(path)
     if not path.is_file():

@@ -190,8 +190,8 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
         error = UsageError if where == "--fps" else LipcapError  # a bad option, or a bad file
         raise error(f"{where} {fps!r} is not a frame rate from {FPS_RANGE[0]:g} to {FPS_RANGE[1]:g}"
                     + ("" if where == "--fps" else "; give --fps"))
-    truth = np.asarray(seq.vertices, dtype=np.float32)
-    bad = ~np.isfinite(truth).all(axis=(1, 2))
+    vertices = np.asarray(seq.vertices, dtype=np.float32)
+    bad = ~np.isfinite(vertices).all(axis=(1, 2))
     if bad.any():
         raise LipcapError(f"{seq_path / 'vertices.npy'}: frame {int(np.argmax(bad))} holds NaN or infinite coordinates")
     faces = seq.faces
@@ -204,14 +204,14 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
     header = f"lipcap export of {name}: {units}, {up} up, {fps:g} fps"
     if fmt == "gltf":
         if morph == "frames":
-            basis = ex.frame_morph_basis(truth, units, up)
+            basis = ex.frame_morph_basis(vertices, units, up)
         else:
-            basis = ex.pca_morph_basis(truth, units, up, max_targets=max_targets, tol_mm=tolerance_mm)
+            basis = ex.pca_morph_basis(vertices, units, up, max_targets=max_targets, tol_mm=tolerance_mm)
         files = [ex.write_glb(out, basis, faces, fps=fps, name=name, extras={"lipcap": {"source": str(seq_path)}})]
         summary.update(morph=basis.kind, morph_targets=int(basis.targets.shape[0]), max_error_mm=basis.max_error_mm)
     else:
-        points = ex.to_units(truth, units, up).astype(np.float32)
-        summary["max_error_mm"] = float(np.linalg.norm(ex.from_units(points, units, up) - truth, axis=-1).max())
+        points = ex.to_units(vertices, units, up).astype(np.float32)
+        summary["max_error_mm"] = float(np.linalg.norm(ex.from_units(points, units, up) - vertices, axis=-1).max())
         if fmt == "obj":
             with atomic_dir(out, artefact="obj sequence", overwrite=overwrite) as tmp:
                 written = ex.write_obj_sequence(tmp, points, faces, header=header)

@@ -134,10 +134,10 @@ class MorphBasis:
         return self.base.astype(np.float64)[None] + (self.weights.astype(np.float64) @ flat).reshape(-1, v, 3)
 
 
-def _max_error_mm(rebuilt, truth_mm, units, up) -> float:
-    if truth_mm.size == 0:
+def _max_error_mm(rebuilt, source_mm, units, up) -> float:
+    if source_mm.size == 0:
         return 0.0
-    return float(np.linalg.norm(from_units(rebuilt, units, up) - truth_mm, axis=-1).max())
+    return float(np.linalg.norm(from_units(rebuilt, units, up) - source_mm, axis=-1).max())
 
 
 def _quantised(mean, vt, coeff, k):
@@ -183,9 +183,9 @@ def pca_morph_basis(vertices_mm, units: str = "m", up: str = "y", *, tol_mm: flo
     LipcapError
         If ``max_targets`` components do not reach ``tol_mm``.
     """
-    truth = np.asarray(vertices_mm, dtype=np.float64)
-    n, v = truth.shape[:2]
-    x = to_units(truth, units, up).reshape(n, 3 * v)
+    source_mm = np.asarray(vertices_mm, dtype=np.float64)
+    n, v = source_mm.shape[:2]
+    x = to_units(source_mm, units, up).reshape(n, 3 * v)
     mean = x.mean(axis=0) if n else np.zeros(3 * v)
     centred = x - mean
     _, s, vt = np.linalg.svd(centred, full_matrices=False)
@@ -197,7 +197,7 @@ def pca_morph_basis(vertices_mm, units: str = "m", up: str = "y", *, tol_mm: flo
         base, targets, weights = _quantised(mean, vt, coeff, k)
         rebuilt = MorphBasis(base.reshape(v, 3), targets.reshape(k, v, 3), weights, interpolation="LINEAR",
                              kind="pca", max_error_mm=0).frames()
-        return _max_error_mm(rebuilt, truth, units, up)
+        return _max_error_mm(rebuilt, source_mm, units, up)
 
     # try 0, 1, 2, 4, ... up to the cap, then bisect to the smallest passing k (the error falls with k)
     cap = min(rank, max_targets)
@@ -229,13 +229,13 @@ def frame_morph_basis(vertices_mm, units: str = "m", up: str = "y") -> MorphBasi
     The alternative for clips where a compact basis is not wanted: exact to
     float32, but ``N`` targets and ``N x N`` weights.
     """
-    truth = np.asarray(vertices_mm, dtype=np.float64)
-    n, v = truth.shape[:2]
-    x = to_units(truth, units, up)
+    source_mm = np.asarray(vertices_mm, dtype=np.float64)
+    n, v = source_mm.shape[:2]
+    x = to_units(source_mm, units, up)
     base = x.mean(axis=0).astype(np.float32) if n else np.zeros((v, 3), np.float32)
     targets = (x - base.astype(np.float64)).astype(np.float32)
     basis = MorphBasis(base, targets, np.eye(n, dtype=np.float32), interpolation="STEP", kind="frames", max_error_mm=0)
-    basis.max_error_mm = _max_error_mm(basis.frames(), truth, units, up)
+    basis.max_error_mm = _max_error_mm(basis.frames(), source_mm, units, up)
     return basis
 
 

@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import check_replaceable, load_json, make_temp_dir, replace_dir, save_json, save_npy
+from lipcap.atomic import check_replaceable, load_json, load_npy, make_temp_dir, replace_dir, save_json, save_npy
 from lipcap.errors import LipcapError
-from lipcap.npyfile import load_array, read_header
+from lipcap.npyfile import read_header
 from lipcap.phones import Phone, format_phn, read_phn
 
 __all__ = ["MeshSequence", "MeshSequenceWriter", "Sentence", "write_mesh_sequence", "REQUIRED_GROUPS"]
@@ -362,7 +362,7 @@ class MeshSequence:
             raise LipcapError(f"{self.path / 'frame_sentence.npy'}: frame {i} is given sentence {int(fs[i])}, "
                               f"sentences.json puts it in sentence {int(expect[i])}")
         self.frame_sentence = fs.astype(np.int32)
-        ft = load_array(self.path / "frame_time.npy")
+        ft = load_npy(self.path / "frame_time.npy")
         if ft.shape != (n,) or ft.dtype.kind not in "fiu":
             raise LipcapError(f"{self.path / 'frame_time.npy'}: {ft.dtype} array of shape {ft.shape}, expected [{n}] numbers (one per frame)")
         if not np.isfinite(ft).all():
@@ -390,7 +390,7 @@ class MeshSequence:
 
     def _int_array(self, name, shape_ok, what) -> np.ndarray:
         p = self.path / name
-        a = load_array(p)
+        a = load_npy(p)
         if a.dtype.kind not in "iu" or not shape_ok(a.shape):
             raise LipcapError(f"{p}: {a.dtype} array of shape {a.shape}, expected integers {what}")
         return a
@@ -463,7 +463,7 @@ class MeshSequence:
 
     def extra(self, name: str, *, mmap: bool = True) -> np.ndarray:
         """A per-frame extra array ``extras/<name>.npy``."""
-        arr = load_array(self.path / "extras" / f"{name}.npy", mmap_mode="r" if mmap else None)
+        arr = load_npy(self.path / "extras" / f"{name}.npy", mmap_mode="r" if mmap else None)
         if arr.ndim == 0 or arr.shape[0] != self.n_frames:
             raise LipcapError(f"{self.path / 'extras' / (name + '.npy')}: shape {arr.shape}, expected {self.n_frames} rows (one per frame)")
         return arr

@@ -2,9 +2,10 @@
 
 A header may declare any shape; :func:`numpy.load` allocates that much
 memory before it notices the file is too short. :func:`read_header` reads
-the header alone and :func:`load_array` compares it with the file's size
-first, so a corrupt or truncated file is a one-line
-:class:`~lipcap.errors.LipcapError`, never a memory error.
+the header alone and compares it with the file's size, so that
+:func:`lipcap.atomic.load_npy`, which calls it first, turns a corrupt or
+truncated file into a one-line :class:`~lipcap.errors.LipcapError`, never a
+memory error.
 """
 
 from __future__ import annotations
@@ -15,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import load_npy
 from lipcap.errors import LipcapError
 
-__all__ = ["read_header", "load_array"]
+__all__ = ["read_header"]
 
 
 def read_header(path):
@@ -62,21 +62,3 @@ def read_header(path):
     if have < need:
         raise LipcapError(f"{path}: truncated: {have} bytes, {need} expected for a {dtype} array of shape {tuple(shape)}")
     return tuple(int(s) for s in shape), bool(fortran), dtype, int(offset)
-
-
-def load_array(path, *, mmap_mode=None) -> np.ndarray:
-    """Load an ``.npy`` file whose header has been checked against its size.
-
-    Parameters
-    ----------
-    path : path-like
-    mmap_mode : {None, "r"}
-        Memory-map the data instead of reading it (an empty array is read).
-
-    Raises
-    ------
-    LipcapError
-        As :func:`read_header`, or if numpy cannot read the data.
-    """
-    shape = read_header(path)[0]
-    return load_npy(path, mmap_mode=mmap_mode if math.prod(shape) else None)

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import load_json
+from lipcap.atomic import load_json, load_npy
 from lipcap.errors import LipcapError
-from lipcap.npyfile import load_array, read_header
+from lipcap.npyfile import read_header
 
 __all__ = ["MODEL_JSON", "PARAMS", "ARRAYS", "OPTIONAL_ARRAYS", "check_model_folder"]
 
@@ -251,7 +251,7 @@ def _check_array(path: Path, name: str, sym: _Symbols):
         how = f" with {sym.explain(names)}" if names else ""
         want = f"({dims[0]},)" if len(dims) == 1 else f"({', '.join(map(str, dims))})"
         raise LipcapError(f"{file}: shape {shape}, expected {want}{how}")
-    a = load_array(file)
+    a = load_npy(file)
     if values == "finite":
         bad = ~np.isfinite(a)
         if bad.any():

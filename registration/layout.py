@@ -20,10 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import atomic_dir, load_json, save_json
+from lipcap.atomic import atomic_dir, load_json, load_npy, save_json
 from lipcap.errors import LipcapError
 from lipcap.meshseq import MeshSequence, write_mesh_sequence
-from lipcap.npyfile import load_array
 from lipcap.outdir import check_output_folder
 
 __all__ = ["Template", "read_template", "write_template", "read_markers", "check_take_template"]
@@ -167,7 +166,7 @@ def check_take_template(take) -> None:
     """
     truth = Path(take) / "truth"
     seq = MeshSequence(truth / "mesh")
-    ref = load_array(truth / "reference.npy")
+    ref = load_npy(truth / "reference.npy")
     if ref.shape != (seq.n_vertices, 3) or ref.dtype.kind not in "fiu" or not np.isfinite(ref).all():
         raise LipcapError(f"{truth / 'reference.npy'}: {ref.dtype} array of shape {ref.shape}, expected finite "
                           f"[{seq.n_vertices}, 3] coordinates (the vertices of {truth / 'mesh'})")

@@ -5,21 +5,25 @@ import ctypes
 import json
 import re
 import subprocess
+import sys
 import wave
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
-from scipy.spatial import Delaunay
 
 from lipcap import espeak
 from lipcap.audio import wav_info, write_wav
 from lipcap.cli import main
 from lipcap.errors import LipcapError
 from lipcap.lexicon import load_lexicon, text_to_phones
-from lipcap.meshseq import MeshSequence, MeshSequenceWriter, Sentence, write_mesh_sequence
+from lipcap.meshseq import MeshSequence, MeshSequenceWriter, write_mesh_sequence
 from lipcap.phones import PHONE_SET, PHONES, Phone, write_textgrid
 from viewer.backend import has_display, offscreen_backend
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_synth_heldout import make_talker  # noqa: E402
 
 needs_espeak = pytest.mark.skipif(not espeak.available(), reason="espeak-ng is not installed (libespeak-ng.so.1)")
 needs_renderer = pytest.mark.skipif(not has_display() and offscreen_backend() is None,
@@ -28,81 +32,14 @@ FPS = 60.0
 BILABIAL_MNEMONICS = ("p", "b", "m")
 
 
-# -- a small talker whose lips close on b, p, m (the approach of test_synth_cli's model) ---------------------
-
-ARTIC = {  # phone -> (jaw opening, rounding, upper-lip raise)
-    "aa": (1.0, 0.0, 0.3), "ae": (0.8, -0.3, 0.4), "iy": (0.25, -0.8, 0.2), "uw": (0.3, 1.0, 0.0),
-    "ow": (0.6, 0.8, 0.1), "eh": (0.6, -0.4, 0.3), "ah": (0.7, 0.0, 0.2), "er": (0.4, 0.6, 0.2),
-    "b": (-0.1, 0.0, -0.2), "p": (-0.1, 0.0, -0.2), "m": (-0.05, 0.0, -0.1), "f": (0.1, -0.2, -0.4),
-    "v": (0.1, -0.2, -0.4), "w": (0.15, 1.1, 0.0), "s": (0.15, -0.6, 0.3), "t": (0.2, -0.2, 0.2),
-    "d": (0.2, -0.2, 0.2), "k": (0.35, 0.0, 0.1), "l": (0.35, -0.1, 0.2), "r": (0.3, 0.7, 0.1),
-    "sh": (0.2, 0.9, 0.3), "n": (0.25, -0.2, 0.1), "h#": (0.0, 0.0, 0.0),
-}
-VOW = ["aa", "ae", "iy", "uw", "ow", "eh", "ah", "er"]
-CON = ["b", "p", "m", "f", "v", "w", "s", "t", "d", "k", "l", "r", "sh", "n"]
-
-
-def _mesh():
-    gx, gy = np.meshgrid(np.linspace(-30, 30, 9), np.linspace(-25, 25, 9))
-    xy = np.c_[gx.ravel(), gy.ravel()]
-    rest = np.c_[xy, 20 * np.exp(-(xy ** 2).sum(1) / 900.0)]
-    lips = np.flatnonzero(np.hypot(xy[:, 0] / 1.4, xy[:, 1]) < 13)
-    groups = {"lips": lips, "inner_lips": lips[np.abs(xy[lips, 1]) < 4], "upper_face": np.flatnonzero(xy[:, 1] > 20)}
-    return rest, Delaunay(xy).simplices.astype(np.int32), groups
-
-
-def _deform(rest, a):
-    x, y = rest[:, 0], rest[:, 1]
-    near = np.exp(-(x ** 2 + y ** 2) / 400.0)
-    lower, upper = (y < 0) * np.exp(-(x ** 2) / 600.0), (y > 0) * near
-    o, rd, up = a[:, :1], a[:, 1:2], a[:, 2:3]
-    out = np.repeat(rest[None], a.shape[0], axis=0).astype(np.float64)
-    out[:, :, 1] += -8.0 * o * lower + 3.0 * up * upper
-    out[:, :, 0] += -4.0 * rd * near * np.sign(x) * np.minimum(np.abs(x) / 10, 1)
-    out[:, :, 2] += 5.0 * rd * near + 2.5 * (o ** 2) * lower
-    return out.astype(np.float32)
-
-
-def _articulate(phones, n, omega=38.0):
-    """Critically damped second-order response to the phones' step targets."""
-    tgt = np.zeros((n, 3))
-    times = np.arange(n) / FPS
-    for p in phones:
-        tgt[(times >= p.start) & (times < p.end)] = ARTIC[p.label]
-    dt = 1.0 / FPS / 8
-    x, v, out = tgt[0].copy(), np.zeros(3), np.zeros((n, 3))
-    for i in range(n):
-        for _ in range(8):
-            v += (omega ** 2 * (tgt[i] - x) - 2 * omega * v) * dt
-            x += v * dt
-        out[i] = x
-    return out
-
-
-def _talker(path, *, seed, n_sentences):
-    rng = np.random.default_rng(seed)
-    rest, faces, groups = _mesh()
-    verts, sents, pos = [], [], 0
-    for i in range(n_sentences):
-        ph, t = [Phone(0.0, 0.12, "h#")], 0.12
-        for _ in range(int(rng.integers(6, 11))):
-            for lab in (rng.choice(CON), rng.choice(VOW)):
-                d = float(rng.uniform(0.05, 0.09) if lab in CON else rng.uniform(0.08, 0.16))
-                ph.append(Phone(t, t + d, str(lab)))
-                t += d
-        ph.append(Phone(t, t + 0.15, "h#"))
-        n = int(round(ph[-1].end * FPS))
-        verts.append(_deform(rest, _articulate(ph, n)))
-        sents.append(Sentence(f"s{seed}_{i:03d}", pos, n, text="", phones=ph))
-        pos += n
-    return write_mesh_sequence(path, np.concatenate(verts), faces, groups, sentences=sents)
+# the small talker of the held-out tests: its lips close on b, p and m
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
     mm = pytest.importorskip("manifold.model")
     d = tmp_path_factory.mktemp("speech")
-    mm.ManifoldModel(n_components=12, n_states=60).fit(_talker(d / "train", seed=11, n_sentences=25)).save(d / "model")
+    mm.ManifoldModel(n_components=12, n_states=60).fit(make_talker(d / "train", seed=11, n_sentences=25)).save(d / "model")
     return d, d / "model"
 
 
