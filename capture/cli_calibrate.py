@@ -42,7 +42,7 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
         See :func:`capture.detect.detect_session` (default
         :data:`capture.detect.GIVE_UP_AFTER`).
     pattern : str, optional
-        Board image names with the view number (``cam0_{frame:06d}.png``;
+        Board image names with the view number (``cam0_{frame:04d}.png``;
         see :func:`lipcap.frames.parse_pattern`); by default views are
         matched by the last number in each image's name.
 
@@ -74,24 +74,18 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
 
 
 def _board_from(args):
-    from lipcap.board import parse_board
+    from lipcap.board import board_argument, read_board_file
     from lipcap.errors import LipcapError
+    from lipcap.take import BoardSession
 
     d = Path(args.folder)
     if not d.is_dir():
         raise LipcapError(f"{d}: no such folder")
     if args.board:
-        return parse_board(args.board)
-    for cand in (d / "board.txt", d.parent / "board.txt"):
+        return board_argument(args.board)
+    for cand in (BoardSession(d).board_txt, BoardSession(d.parent).board_txt):
         if cand.is_file():
-            try:
-                text = cand.read_bytes()[:4096].decode("utf-8")
-            except (OSError, UnicodeDecodeError) as e:
-                raise LipcapError(f"{cand}: cannot be read as a board spec ({e}); give --board") from None
-            try:
-                return parse_board(text.strip())
-            except LipcapError as e:
-                raise LipcapError(f"{cand}: {e}") from None
+            return read_board_file(cand)
     raise LipcapError(f"{d}: no --board given and no board.txt beside the images (e.g. --board charuco:11x8:15:11:DICT_5X5_100)")
 
 
@@ -161,8 +155,9 @@ def register(sub) -> None:
                     "are matched across cameras by the last number in each image's name (camA_000003.png and "
                     "camB_000003.png are one board pose).")
     p.add_argument("folder", metavar="DIR", help="folder of <camera>/ sub-folders of board images")
-    p.add_argument("--board", metavar="SPEC", help="board spec, e.g. charuco:11x8:15:11:DICT_5X5_100 or chessboard:9x6:25 "
-                                                   "(default: DIR/board.txt or its parent's)")
+    p.add_argument("--board", metavar="SPEC", help="board spec, e.g. charuco:11x8:15:11:DICT_5X5_100 or chessboard:9x6:25, "
+                                                   "or @FILE: the spec in a file, e.g. @boards/board.txt as lipcap rig "
+                                                   "boards writes it (default: DIR/board.txt or its parent's)")
     p.add_argument("-o", "--output", required=True, metavar="RIG.yaml", help="calibration to write (OpenCV YAML)")
     p.add_argument("--report", metavar="OUT", help="write figures, per-view errors and PNGs to this folder")
     p.add_argument("--overwrite", action="store_true",
@@ -185,7 +180,7 @@ def register(sub) -> None:
                    help="stop when none of a camera's first N images shows the chessboard (default 8; 0: look at "
                         "every image); a ChArUco board is looked for in every image")
     p.add_argument("--pattern", metavar="NAME",
-                   help="board image names with the view number, e.g. 'cam0_{frame:06d}.png' or '{camera}_{frame}.jpg' "
+                   help="board image names with the view number, e.g. 'cam0_{frame:04d}.png' or '{camera}_{frame}.jpg' "
                         "(default: any image, numbered by the last number in its name)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for detection (default: all CPUs)")
     p.set_defaults(func=_calibrate)
@@ -229,8 +224,9 @@ def _bench(args) -> int:
     import numpy as np
 
     from lipcap.benchutil import PeakMemory, Timer, emit
-    from lipcap.board import parse_board
+    from lipcap.board import read_board_file
     from lipcap.rigfile import read_rig
+    from lipcap.take import BoardSession
 
     from capture.calib_report import distortion_error_px, epipolar_errors, image_coverage
     from capture.extrinsics import relative_pose
@@ -238,14 +234,15 @@ def _bench(args) -> int:
     session = Path(args.session) if args.session else Path(".lipcap_bench") / f"calibrate_cover_{args.views}v_{args.width}x{args.height}"
     from sample_rigs.boards import render_board_session
 
-    info = session / "truth" / "session.json"
+    sdir = BoardSession(session)
+    info = sdir.truth.session
     # a new session covers the image (sample_rigs.boards.covering_poses); an existing one keeps its own plan
     poses = json.loads(info.read_text()).get("poses", "random") if info.is_file() else "cover"
     with Timer() as t_render:  # resumable: a finished session is only checked
         render_board_session(session, views=args.views, board="charuco", width=args.width, height=args.height,
                              supersample=2, jobs=args.jobs, progress=not args.json, poses=poses)
-    board = parse_board((session / "board.txt").read_text().strip())
-    truth = read_rig(session / "truth" / "rig.yaml")
+    board = read_board_file(sdir.board_txt)
+    truth = read_rig(sdir.truth.rig)
     import resource
 
     def cpu():
@@ -287,7 +284,7 @@ def _bench(args) -> int:
     # detection noise floor: detected corners against the true projections
     derr = []
     for c, ds in dets.items():
-        tc = np.load(session / "truth" / "corners" / f"{c}.npy", allow_pickle=False)
+        tc = np.load(sdir.truth.corners(c), allow_pickle=False)
         for d in ds:
             if d.found and d.view.isdigit():
                 e = d.corners - tc[int(d.view)][d.ids]

@@ -10,13 +10,16 @@ def register(sub) -> None:
         "reconstruct", help="speckle stereo: a fused 3D surface for every frame of a take",
         description="Rectify and match both stereo pairs of every frame, triangulate and fuse them into "
                     "TAKE/surfaces/<frame>.ply with per-frame quality figures (surfaces/<frame>.json, "
-                    "surfaces/quality.json). A frame finished with the same images, rig.yaml and options is reused, "
-                    "so an interrupted run resumes; any other is redone.")
+                    "surfaces/quality.json). A frame finished with the same images, rig and options is reused, "
+                    "so an interrupted run resumes; any other is redone. The rig is TAKE/rig.yaml, or the --rig file.")
     p.add_argument("take", metavar="TAKE",
-                   help="take folder (rig.yaml, images/<camera>/ with numbered PNG, JPEG or TIFF frames, "
-                        "or images/<camera>.mp4/.mkv)")
+                   help="take folder (images/<camera>/ with numbered PNG, JPEG or TIFF frames, "
+                        "or images/<camera>.mp4/.mkv; and rig.yaml unless --rig is given)")
+    p.add_argument("--rig", metavar="RIG.yaml",
+                   help="the rig's calibration (lipcap calibrate -o RIG.yaml; default TAKE/rig.yaml): its cameras "
+                        "must be the take's camera folders, at their image sizes")
     p.add_argument("--pattern", metavar="NAME",
-                   help="frame file names, e.g. 'cam_{frame:06d}.png' or '{camera}_{frame}.tif' (default: any image "
+                   help="frame file names, e.g. 'cam_{frame:04d}.png' or '{camera}_{frame}.tif' (default: any image "
                         "whose name ends in its frame number)")
     p.add_argument("-o", "--output", metavar="DIR",
                    help="the surfaces folder (default TAKE/surfaces, where lipcap register looks for it)")
@@ -82,7 +85,7 @@ def _reconstruct(args) -> int:
 
     summary = reconstruct_take(args.take, frames=args.frames, jobs=args.jobs, matcher=args.matcher,
                                save_depth=args.save_depth, stride=args.stride, volume_mm=args.volume, redo=args.redo,
-                               pattern=args.pattern, progress=progress_enabled(args),
+                               pattern=args.pattern, progress=progress_enabled(args), rig=args.rig,
                                out=str(Path(args.output).resolve()) if args.output else "surfaces")
     if args.json:
         print(json.dumps(summary))
@@ -191,25 +194,28 @@ def _render_take(width, height, frames):
 
 def _truth_mesh(take, frame):
     from lipcap.meshseq import MeshSequence
+    from lipcap.take import Take
 
-    seq = MeshSequence(take / "truth" / "mesh")
+    seq = MeshSequence(Take(take).truth.mesh)
     return np.asarray(seq.vertices[frame], np.float64), np.asarray(seq.faces)
 
 
 def _accuracy(take, rig, frames, depth_dir, surf_dir):
     from capture.reconstruct import depth_errors, seen_by_both, surface_errors
+    from lipcap.take import Take
 
+    t = Take(take)
     errs, surf = [], []
     for f in frames:
         for a, b in rig.pairs:
-            za = np.load(take / "truth" / "depth" / a / f"{f:06d}.npy")
-            zb = np.load(take / "truth" / "depth" / b / f"{f:06d}.npy")
+            za = np.load(t.truth.depth(a, f))
+            zb = np.load(t.truth.depth(b, f))
             m = seen_by_both(za, rig[a], zb, rig[b])
-            z = np.load(take / depth_dir / a / f"{f:06d}.npy")
+            z = np.load(t.depth_map(depth_dir, a, f))
             errs.append((z - za)[m])
-        if (take / "truth" / "mesh").is_dir() and (take / surf_dir / f"{f:06d}.ply").is_file():
+        if t.truth.mesh.is_dir() and t.surface(f, surf_dir).is_file():
             V, F = _truth_mesh(take, f)
-            surf.append(surface_errors(take / surf_dir / f"{f:06d}.ply", V, F))
+            surf.append(surface_errors(t.surface(f, surf_dir), V, F))
     e = np.concatenate(errs)
     out = depth_errors(e, np.zeros_like(e), np.ones(e.shape, bool))
     out["depth_error_p99_mm"] = float(np.nanpercentile(np.abs(e), 99))
@@ -234,10 +240,11 @@ def _time_frames(take, frames, runs, repeats=1):
     import time
 
     from capture.reconstruct import reconstruct_frame
+    from lipcap.take import Take
 
     def task(f, matcher, save):
         out, depth_out = runs[matcher]
-        return {"take": str(take), "frame": f, "matcher": matcher, "save_depth": save, "stride": 2,
+        return {"take": str(take), "rig": str(Take(take).truth.rig), "frame": f, "matcher": matcher, "save_depth": save, "stride": 2,
                 "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence"}
 
     for m in runs:
@@ -337,10 +344,12 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
     from capture.reconstruct import list_frames
     from lipcap.benchutil import PeakMemory
     from lipcap.rigfile import read_rig
+    from lipcap.take import Take
 
     take = Path(take) if take else _render_take(width, height, frames)
-    rig = read_rig(take / "rig.yaml")
-    chosen = list_frames(take)[:frames]
+    rig_path = Take(take).truth.rig  # a benchmark judges against the rendered truth, so uses its rig
+    rig = read_rig(rig_path)
+    chosen = list_frames(take, rig=rig_path)[:frames]
     _numba = _numba_speedup()  # also loads the compiled kernels before timing
     with PeakMemory() as mem:
         timed = _time_frames(take, chosen, {"ours": ("bench_surfaces", "bench_depth"),

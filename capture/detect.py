@@ -24,6 +24,7 @@ import numpy as np
 from lipcap.board import BoardSpec, parse_board
 from lipcap.errors import LipcapError
 from lipcap.frames import VIDEO_SUFFIXES, frame_number, list_frames, read_frame
+from lipcap.take import frame_name
 
 __all__ = [
     "Detection",
@@ -398,13 +399,13 @@ def _detect_gray(gray, board: BoardSpec) -> dict:
 
 
 def view_name(path, pattern_number: int | None = None) -> str:
-    """The view a board image shows: its frame number as ``%06d`` (or its stem where its name has no digit).
+    """The view a board image shows: its frame number as :func:`lipcap.take.frame_name` (or its stem where its name has no digit).
 
     Views are matched across cameras by this name, so ``camA_000003.png``,
     ``camB_3.jpg`` and ``000003.tif`` are one board pose.
     """
     n = frame_number(Path(path).name) if pattern_number is None else pattern_number
-    return Path(path).stem if n is None else f"{n:06d}"
+    return Path(path).stem if n is None else frame_name(n)
 
 
 def _camera_views(d: Path, imgs: list[Path], pattern) -> list[Path]:
@@ -446,7 +447,7 @@ def find_camera_images(folder, *, exclude=(), pattern: str | None = None) -> dic
         ``folder``). Hidden folders, calibration reports
         (``calibration.json``) and detection caches are never cameras.
     pattern : str, optional
-        Image file names with the view number (``cam0_{frame:06d}.png``; see
+        Image file names with the view number (``cam0_{frame:04d}.png``; see
         :func:`lipcap.frames.parse_pattern`); other files are ignored.
 
     Raises

@@ -1,16 +1,19 @@
 """The take-level reconstruction stage: every frame of a take to one fused surface.
 
-For each frame, each stereo pair of ``rig.yaml`` is rectified, matched
+For each frame, each stereo pair of the take's rig (``TAKE/rig.yaml``, or
+the ``rig`` given) is rectified, matched
 (:func:`capture.match.match_stereo`, or OpenCV SGBM with ``matcher="sgbm"``)
 and triangulated; the pods are fused into one mesh (:mod:`capture.fuse`).
 
 Outputs in the take folder::
 
-    surfaces/<frame:06d>.ply    fused mesh, rig frame, mm (binary PLY, vertex normals)
-    surfaces/<frame:06d>.json   that frame's figures and its files' record (written before they are renamed in)
-    surfaces/quality.json       all frames' figures and the failures of the last run
-    depth/<camera>/<frame:06d>.npy       (``save_depth``) float32 z in the reference
-    confidence/<camera>/<frame:06d>.npy  camera's frame, mm, on its distorted grid; NaN / 0 where none
+    surfaces/<frame>.ply    fused mesh, rig frame, mm (binary PLY, vertex normals)
+    surfaces/<frame>.json   that frame's figures and its files' record (written before they are renamed in)
+    surfaces/quality.json   all frames' figures and the failures of the last run
+    depth/<camera>/<frame>.npy       (``save_depth``) float32 z in the reference
+    confidence/<camera>/<frame>.npy  camera's frame, mm, on its distorted grid; NaN / 0 where none
+
+(names from :class:`lipcap.take.Take`).
 
 Every file is written under a temporary name and renamed when complete, so
 an interrupted run leaves finished frames only. Each frame's ``.json``
@@ -39,6 +42,7 @@ from lipcap.atomic import atomic_path, load_json, save_json
 from lipcap.errors import LipcapError, UsageError
 from lipcap.frames import camera_sources, frame_file_key, list_frames as camera_frames, missing_frame, read_frame
 from lipcap.resume import ResumeTally, content_key, file_key, parse_frames, stale_reason
+from lipcap.take import Take
 
 __all__ = ["frame_key", "reconstruct_frame", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
            "match_pair"]
@@ -49,10 +53,11 @@ _SETUP_CACHE: dict = {}
 QUALITY_FORMAT = "lipcap-surfaces-quality"
 
 
-def read_image(path, *, size=None):
+def read_image(path, *, size=None, rig_name: str = "rig.yaml"):
     """Read a frame as grey (8 or 16 bit, any format of :func:`lipcap.frames.read_frame`); one-line error if bad.
 
-    16-bit images come back as float32 on the 8-bit scale (value / 257).
+    16-bit images come back as float32 on the 8-bit scale (value / 257). An
+    image whose size is not ``size`` is an error naming the rig file ``rig_name``.
     """
     import cv2
 
@@ -62,20 +67,21 @@ def read_image(path, *, size=None):
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-        raise LipcapError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but rig.yaml gives {size[0]}x{size[1]} for this camera")
+        raise LipcapError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but {rig_name} gives {size[0]}x{size[1]} for this camera")
     if img.dtype == np.uint16:
         img = img.astype(np.float32) / 257.0  # intensities on the 8-bit scale
     return img
 
 
-def _check_layout(take: Path):
+def _check_layout(take: Path, rig=None):
     from lipcap.rigfile import read_rig
 
-    rig_path = take / "rig.yaml"
+    t = Take(take)
+    rig_path = t.rig_file(rig)
     rig = read_rig(rig_path)
     if not rig.pairs:
         raise LipcapError(f"{rig_path}: no stereo pairs")
-    images = take / "images"
+    images = t.images
     if not images.is_dir():
         raise LipcapError(f"{images}: no images folder")
     sources = camera_sources(images)
@@ -86,29 +92,30 @@ def _check_layout(take: Path):
                           f"(cameras there: {', '.join(sorted(sources)) or 'none'})")
     extra = sorted(set(sources) - set(rig.cameras))
     if extra:
-        raise LipcapError(f"{rig_path}: {sources[extra[0]]} is a camera's images but rig.yaml has no camera {extra[0]!r}")
+        raise LipcapError(f"{rig_path}: {sources[extra[0]]} is a camera's images but {rig_path.name} has no camera {extra[0]!r}")
     return rig, needed
 
 
-def take_frames(take, *, pattern=None) -> dict[str, dict]:
+def take_frames(take, *, pattern=None, rig=None) -> dict[str, dict]:
     """Each paired camera's frames: camera -> {frame number: image file or video frame}.
 
     See :func:`lipcap.frames.list_frames` for the naming of frames and
-    ``pattern``.
+    ``pattern``; ``rig`` is the rig file (default ``TAKE/rig.yaml``) whose
+    pairs name the cameras.
     """
     take = Path(take)
-    _, needed = _check_layout(take)
-    return {cam: camera_frames(take / "images" / cam, pattern=pattern) for cam in needed}
+    _, needed = _check_layout(take, rig)
+    return {cam: camera_frames(Take(take).camera_dir(cam), pattern=pattern) for cam in needed}
 
 
 def frame_sources(take, sources: dict, frame: int) -> dict:
     """Camera -> the image file or video frame of ``frame``; a camera without it gets the name it would have."""
-    return {c: fr[frame] if frame in fr else missing_frame(Path(take) / "images" / c, fr, frame) for c, fr in sources.items()}
+    return {c: fr[frame] if frame in fr else missing_frame(Take(take).camera_dir(c), fr, frame) for c, fr in sources.items()}
 
 
-def list_frames(take, *, pattern=None) -> list[int]:
+def list_frames(take, *, pattern=None, rig=None) -> list[int]:
     """Frame numbers present for any camera of any pair (sorted)."""
-    return sorted({f for fr in take_frames(take, pattern=pattern).values() for f in fr})
+    return sorted({f for fr in take_frames(take, pattern=pattern, rig=rig).values() for f in fr})
 
 
 def pair_setup(rig_path, pair, *, volume_mm=None):
@@ -219,6 +226,7 @@ def reconstruct_frame(task: dict) -> dict:
         ``take`` (path), ``frame`` (int), ``matcher`` (``"ours"``/``"sgbm"``),
         ``stride`` (grid step of the meshes), ``save_depth`` (bool),
         ``volume_mm`` (working volume or None), ``out`` (surfaces folder name),
+        ``rig`` (the rig file; default ``TAKE/rig.yaml``),
         ``key`` (recorded in the frame's ``.json``; see :func:`reconstruct_take`).
 
     Returns
@@ -233,15 +241,15 @@ def reconstruct_frame(task: dict) -> dict:
     t0 = time.perf_counter()
     take = Path(task["take"])
     frame = int(task["frame"])
-    out = take / task.get("out", "surfaces")
-    rig_path = take / "rig.yaml"
+    t = Take(take)
+    out = t.surfaces(task.get("out", "surfaces"))
+    rig_path = t.rig_file(task.get("rig"))
     rig = read_rig(rig_path)
-    name = f"{frame:06d}"
-    sources = task.get("images") or frame_sources(take, take_frames(take), frame)
+    sources = task.get("images") or frame_sources(take, take_frames(take, rig=rig_path), frame)
     images = {}
     for pair in rig.pairs:  # read everything first: a bad file fails the frame before any work
         for cam in pair:
-            images[cam] = read_image(sources[cam], size=rig[cam].size)
+            images[cam] = read_image(sources[cam], size=rig[cam].size, rig_name=rig_path.name)
     surfaces, pairs_q, maps = [], {}, {}
     for pair in rig.pairs:
         rect, d0, n = pair_setup(rig_path, pair, volume_mm=task.get("volume_mm"))
@@ -253,8 +261,8 @@ def reconstruct_frame(task: dict) -> dict:
         if task.get("save_depth"):
             z = depth_on_camera_grid(disp, rect)
             c = depth_on_camera_grid(conf, rect, max_step=np.inf)
-            maps[f"{task.get('depth_out', 'depth')}/{rect.left.name}/{name}.npy"] = np.asarray(z, np.float32)
-            maps[f"{task.get('confidence_out', 'confidence')}/{rect.left.name}/{name}.npy"] = \
+            maps[_rel(take, t.depth_map(task.get("depth_out", "depth"), rect.left.name, frame))] = np.asarray(z, np.float32)
+            maps[_rel(take, t.depth_map(task.get("confidence_out", "confidence"), rect.left.name, frame))] = \
                 np.where(np.isfinite(z), c, 0).astype(np.float32)
         surfaces.append(pod_surface(disp, rect, confidence=conf, view_cos=cosv, stride=int(task.get("stride", 2))))
         pairs_q[f"{pair[0]}+{pair[1]}"] = fig
@@ -262,10 +270,10 @@ def reconstruct_frame(task: dict) -> dict:
     mesh, stats = fuse_pods(surfaces)
     if len(mesh.triangles) == 0:
         raise LipcapError(f"frame {frame}: no surface reconstructed (images dark or outside the working volume?)")
-    ply_rel = _rel(take, out / f"{name}.ply")
+    ply_rel = _rel(take, t.surface(frame, out))
     # the files this frame replaces that the earlier .json proves lipcap's (checked before the run):
     # still proven by the new .json should the run stop between writing it and the renames
-    before = _recorded_outputs(out / f"{name}.json")
+    before = _recorded_outputs(t.surface_record(frame, out))
     with contextlib.ExitStack() as renames:
         outputs = {}
         for rel, a in maps.items():
@@ -283,7 +291,7 @@ def reconstruct_frame(task: dict) -> dict:
         q = {
             "frame": frame, "matcher": task.get("matcher", "ours"), "pairs": pairs_q, "fusion": stats,
             "fusion_seconds": time.perf_counter() - tf, "seconds": time.perf_counter() - t0,
-            "ply_size": outputs[ply_rel][0][0], "outputs": outputs,
+            "ply_size": outputs[ply_rel][0][0], "outputs": outputs, "rig": str(rig_path),
         }
         if task.get("key") is not None:
             # what made this frame (see reconstruct_take), and its outputs, so that a rerun can tell
@@ -291,7 +299,7 @@ def reconstruct_frame(task: dict) -> dict:
             q["key"] = task["key"]
             q["depth"] = [task.get("depth_out", "depth"), task.get("confidence_out", "confidence")] if task.get("save_depth") else None
             q["reference_cameras"] = [p["reference_camera"] for p in pairs_q.values()]
-        save_json(out / f"{name}.json", q)  # first the proof, then (leaving the stack) the files it proves
+        save_json(t.surface_record(frame, out), q)  # first the proof, then (leaving the stack) the files it proves
     return q
 
 
@@ -339,7 +347,8 @@ def _is_own_quality(path: Path) -> bool:
     return isinstance(q, dict) and q.get("format") == QUALITY_FORMAT
 
 
-def _refuse_unproven(take: Path, outdir: Path, frames: list[int], rig, *, volume_mm, depth: list | None) -> None:
+def _refuse_unproven(take: Path, outdir: Path, frames: list[int], rig, *, volume_mm, depth: list | None,
+                     rig_path=None) -> None:
     """Refuse, before any work, to replace a file of these frames, or ``quality.json``, that lipcap did not write.
 
     Raises
@@ -347,31 +356,34 @@ def _refuse_unproven(take: Path, outdir: Path, frames: list[int], rig, *, volume
     LipcapError
         One line naming the file and saying to move it away.
     """
-    q = outdir / "quality.json"
+    t = Take(take)
+    q = t.quality(outdir)
     if (q.exists() or q.is_symlink()) and not _is_own_quality(q):
         raise LipcapError(f"{q}: not a quality record lipcap wrote (no \"format\": \"{QUALITY_FORMAT}\"); "
                           f"refusing to replace it: move it away and rerun")
     cams = []
     if depth is not None:  # the cameras whose grids carry the depth maps (the left of each rectified pair)
-        cams = [pair_setup(take / "rig.yaml", pair, volume_mm=volume_mm)[0].left.name for pair in rig.pairs]
+        rp = t.rig_file(rig_path)
+        cams = [pair_setup(rp, pair, volume_mm=volume_mm)[0].left.name for pair in rig.pairs]
     for f in frames:
-        name = f"{f:06d}"
-        recorded = _recorded_outputs(outdir / f"{name}.json")
-        rels = [_rel(take, outdir / f"{name}.ply")]
-        rels += [f"{d}/{c}/{name}.npy" for d in (depth or []) for c in cams]
+        record = t.surface_record(f, outdir)
+        recorded = _recorded_outputs(record)
+        rels = [_rel(take, t.surface(f, outdir))]
+        rels += [_rel(take, t.depth_map(d, c, f)) for d in (depth or []) for c in cams]
         for rel in rels:
             if not _proven(take, rel, recorded):
-                raise LipcapError(f"{take / rel}: frame {f}'s output is there but no {name}.json of lipcap's records "
+                raise LipcapError(f"{take / rel}: frame {f}'s output is there but no {record.name} of lipcap's records "
                                   f"it (not written by lipcap, or changed since); refusing to replace it: move it away "
                                   f"and rerun")
 
 
-def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None) -> dict:
-    """The key of one frame's reconstruction: its images, ``rig.yaml`` and the settings.
+def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None, rig_path=None) -> dict:
+    """The key of one frame's reconstruction: its images, the rig used and the settings.
 
     Images are keyed by size and modification time (reading them all to hash
-    would cost more than a frame's matching at small sizes); ``rig.yaml`` by
-    its content, so touching it without a change keeps the frames.
+    would cost more than a frame's matching at small sizes); the rig file by
+    its content, so touching it without a change, or passing a copy of it
+    with ``--rig``, keeps the frames, and another rig redoes them.
 
     Parameters
     ----------
@@ -384,6 +396,8 @@ def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None) -> d
     sources : dict, optional
         Camera -> frame number -> image file or video frame
         (:func:`take_frames`; listed from the take when not given).
+    rig_path : path-like, optional
+        The rig file used (default ``TAKE/rig.yaml``).
 
     Returns
     -------
@@ -392,15 +406,16 @@ def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None) -> d
         hash) and ``settings``.
     """
     cams = sorted({c for pair in rig.pairs for c in pair})
-    sources = take_frames(take) if sources is None else sources
+    rig_path = Take(take).rig_file(rig_path)
+    sources = take_frames(take, rig=rig_path) if sources is None else sources
     images = {c: frame_file_key(sources[c][frame]) if frame in sources.get(c, {}) else None for c in cams}
-    return {"inputs": {"images": images, "rig": content_key(take / "rig.yaml")}, "settings": settings}
+    return {"inputs": {"images": images, "rig": content_key(rig_path)}, "settings": settings}
 
 
 def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | None):
     """Why frame ``frame`` must be (re)done, or ``None`` if its finished files can be reused."""
-    name = f"{frame:06d}"
-    ply, js = outdir / f"{name}.ply", outdir / f"{name}.json"
+    t = Take(take)
+    ply, js = t.surface(frame, outdir), t.surface_record(frame, outdir)
     if not (ply.is_file() and js.is_file()):
         return "new"
     try:
@@ -421,7 +436,7 @@ def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | 
         cams = q.get("reference_cameras")
         if not isinstance(cams, list) or not cams or not all(isinstance(c, str) for c in cams):
             return "missing"
-        if not all(recorded.get(f"{d}/{c}/{name}.npy", [None])[:1] == [file_key(take / d / c / f"{name}.npy")]
+        if not all(recorded.get(_rel(take, t.depth_map(d, c, frame)), [None])[:1] == [file_key(t.depth_map(d, c, frame))]
                    for d in depth for c in cams):
             return "missing"
     return None
@@ -430,11 +445,11 @@ def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | 
 def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", executor=None, progress: bool = True,
                      save_depth: bool = False, stride: int = 2, volume_mm=None, redo: bool = False,
                      out: str = "surfaces", depth_out: str = "depth", confidence_out: str = "confidence",
-                     pattern: str | None = None) -> dict:
+                     pattern: str | None = None, rig=None) -> dict:
     """Reconstruct every frame of a take that is not finished with the same inputs and settings.
 
     A frame is reused when its ``surfaces/<frame>.json`` records the same key
-    (:func:`frame_key`: the frame's images, ``rig.yaml``, the matcher, the
+    (:func:`frame_key`: the frame's images, the rig, the matcher, the
     stride and the working volume) and, with ``save_depth``, its depth maps
     are there; any other frame is redone and its files overwritten. Depth maps
     are an extra output: a frame finished with them also serves a run without.
@@ -459,8 +474,12 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     out, depth_out, confidence_out : str
         Output folders: names inside the take, or absolute paths.
     pattern : str, optional
-        Frame image names (``cam_{frame:06d}.png``; see
+        Frame image names (``cam_{frame:04d}.png``; see
         :func:`lipcap.frames.parse_pattern`) instead of the automatic naming.
+    rig : path-like, optional
+        The rig file to use (``lipcap calibrate -o``); default ``TAKE/rig.yaml``.
+        Its cameras must be the take's camera folders, at the images' sizes;
+        its content is part of each frame's key.
 
     Returns
     -------
@@ -482,28 +501,31 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
         raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
     if int(stride) < 1:
         raise UsageError(f"--stride {stride}: must be at least 1")
+    t = Take(take)
     with stage_lock(take, "reconstruct"):
-        sources = take_frames(take, pattern=pattern)
+        rig_path = t.rig_file(rig)
+        sources = take_frames(take, pattern=pattern, rig=rig_path)
         all_frames = sorted({f for fr in sources.values() for f in fr})
         if not all_frames:
             how = f"named {pattern!r}" if pattern is not None else "(PNG, JPEG or TIFF images numbered in their names, or a video)"
-            raise LipcapError(f"{take / 'images'}: no frames {how} found for cameras {', '.join(sources)}")
+            raise LipcapError(f"{t.images}: no frames {how} found for cameras {', '.join(sources)}")
         if isinstance(frames, (list, tuple)):
             chosen = [int(f) for f in frames]
             absent = [f for f in chosen if f not in set(all_frames)]
             if absent:
-                raise LipcapError(f"frame {absent[0]} is not in {take / 'images'} (frames {all_frames[0]}..{all_frames[-1]})")
+                raise LipcapError(f"frame {absent[0]} is not in {t.images} (frames {all_frames[0]}..{all_frames[-1]})")
         else:
             chosen = parse_frames(frames, all_frames, what=str(take))
-        rig = read_rig(take / "rig.yaml")
-        outdir = take / out
+        rig = read_rig(rig_path)
+        t.check_rig_cameras(rig_path, rig, sources)
+        outdir = t.surfaces(out)
         settings = {"matcher": matcher, "stride": int(stride),
                     "volume_mm": [float(v) for v in (volume_mm or DEFAULT_VOLUME_MM)]}
         depth = [depth_out, confidence_out] if save_depth else None
         tally = ResumeTally()
         tasks, skipped = [], []
         for f in chosen:
-            key = frame_key(take, rig, f, settings, sources=sources)
+            key = frame_key(take, rig, f, settings, sources=sources, rig_path=rig_path)
             why = "redo" if redo else _frame_state(outdir, take, f, key, depth)
             tally.add(why)
             if why is None:
@@ -511,9 +533,9 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
                 continue
             tasks.append({"take": str(take), "frame": f, "matcher": matcher, "stride": int(stride),
                           "save_depth": bool(save_depth), "volume_mm": volume_mm, "out": out, "depth_out": depth_out,
-                          "confidence_out": confidence_out, "key": key,
+                          "confidence_out": confidence_out, "key": key, "rig": str(rig_path.resolve()),
                           "images": frame_sources(take, sources, f)})
-        _refuse_unproven(take, outdir, [t["frame"] for t in tasks], rig, volume_mm=volume_mm, depth=depth)
+        _refuse_unproven(take, outdir, [k["frame"] for k in tasks], rig, volume_mm=volume_mm, depth=depth, rig_path=rig_path)
         results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
         failures = []
         for t, _, e in results:
@@ -522,15 +544,15 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
                 failures.append({"frame": t["frame"], "error": msg})
         quality = []
         for f in all_frames:
-            p = outdir / f"{f:06d}.json"
+            p = t.surface_record(f, outdir)
             if p.is_file():
                 try:
                     quality.append(load_json(p))
                 except LipcapError:
                     pass
-        qpath = outdir / "quality.json"
+        qpath = t.quality(outdir)
         if quality or failures:
-            save_json(qpath, {"format": QUALITY_FORMAT, "frames": quality, "failures": failures,
+            save_json(qpath, {"format": QUALITY_FORMAT, "rig": str(rig_path), "frames": quality, "failures": failures,
                               "resume": tally.as_dict()})
     return {"done": [t["frame"] for t, _, e in results if e is None], "skipped": skipped, **tally.as_dict(),
             "failures": failures, "quality_path": str(qpath)}

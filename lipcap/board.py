@@ -9,6 +9,10 @@ A board is given as a spec string:
     A chessboard with ``CX x CY`` inner corners, square side in mm,
     e.g. ``chessboard:9x6:25``.
 
+A board file (``board.txt``, as ``lipcap rig boards`` writes beside its
+images) holds one spec string; ``lipcap calibrate --board @FILE`` reads it
+(:func:`board_argument`).
+
 Board coordinates: millimetres, origin at the board's first corner, x along
 the rows, y down the columns, z = 0 on the board (OpenCV's convention).
 """
@@ -22,7 +26,7 @@ import numpy as np
 
 from lipcap.errors import LipcapError
 
-__all__ = ["BoardSpec", "parse_board", "dictionary_size", "DEFAULT_CHARUCO", "DEFAULT_CHESSBOARD", "CHARUCO_FORM", "CHESSBOARD_FORM"]
+__all__ = ["BoardSpec", "parse_board", "read_board_file", "board_argument", "dictionary_size", "DEFAULT_CHARUCO", "DEFAULT_CHESSBOARD", "CHARUCO_FORM", "CHESSBOARD_FORM"]
 
 DEFAULT_CHARUCO = "charuco:11x8:15:11:DICT_5X5_100"
 DEFAULT_CHESSBOARD = "chessboard:9x6:25"
@@ -220,3 +224,43 @@ def parse_board(spec: str) -> BoardSpec:
     if need > have:
         raise bad(f"a {nx}x{ny} ChArUco board needs {need} markers but {d} has only {have}")
     return BoardSpec("charuco", nx, ny, sq, mk, d)
+
+
+#: the most of a board file that is read: a spec is one short line
+BOARD_FILE_MAX_BYTES = 4096
+
+
+def read_board_file(path) -> BoardSpec:
+    """Read a board file: one spec string (:func:`parse_board`), surrounding white space ignored.
+
+    Raises
+    ------
+    LipcapError
+        One line naming the file: missing, unreadable, not UTF-8 text, or
+        not a valid spec.
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        raise LipcapError(f"{p}: no such board file (it holds one spec, e.g. {DEFAULT_CHARUCO})")
+    try:
+        with open(p, "rb") as fh:
+            raw = fh.read(BOARD_FILE_MAX_BYTES + 1)
+        if len(raw) > BOARD_FILE_MAX_BYTES:
+            raise LipcapError(f"{p}: over {BOARD_FILE_MAX_BYTES} bytes, not a board file (one spec, e.g. {DEFAULT_CHARUCO})")
+        text = raw.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise LipcapError(f"{p}: cannot be read as a board spec ({type(e).__name__}: {str(e)[:80]}); "
+                          f"give --board SPEC") from None
+    try:
+        return parse_board(text.strip())
+    except LipcapError as e:
+        raise LipcapError(f"{p}: {e}") from None
+
+
+def board_argument(value: str) -> BoardSpec:
+    """The board of a ``--board`` value: a spec string, or ``@FILE`` for a board file (:func:`read_board_file`)."""
+    if isinstance(value, str) and value.startswith("@"):
+        return read_board_file(value[1:])
+    return parse_board(value)

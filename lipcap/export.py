@@ -30,6 +30,7 @@ import numpy as np
 
 from lipcap.atomic import atomic_path
 from lipcap.errors import LipcapError
+from lipcap.take import frame_file
 
 __all__ = [
     "UNITS",
@@ -290,7 +291,7 @@ def write_obj_sequence(folder, frames, faces, *, stem: str = "frame", header: st
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for i, f in enumerate(frames):
-        paths.append(write_obj(folder / f"{stem}_{i:06d}.obj", f, faces, header=f"{header} frame {i}".strip()))
+        paths.append(write_obj(folder / frame_file(i, ".obj", stem=f"{stem}_"), f, faces, header=f"{header} frame {i}".strip()))
     return paths
 
 

@@ -1,7 +1,7 @@
 """A camera's frames: which files hold them, which frame number each is, and reading one.
 
-Every module that needs a frame image of a take asks here; none formats or
-globs frame file names itself.
+Every module that needs a frame image of a take asks here; none globs
+frame file names itself (the names lipcap writes are :mod:`lipcap.take`'s).
 
 A camera's frames are either
 
@@ -13,7 +13,7 @@ A camera's frames are either
   images without a digit in their stem are ignored; two images with the
   same number (``1.png`` and ``0001.png``, or ``000003.png`` and
   ``000003.jpg``) are an error naming both. A ``pattern`` such as
-  ``cam0_{frame:06d}.png`` or ``{camera}_{frame}.tif`` (see
+  ``cam0_{frame:04d}.png`` or ``{camera}_{frame}.tif`` (see
   :func:`parse_pattern`) replaces the automatic naming; or
 - one video file: ``images/<camera>.mp4`` or ``.mkv``, or
   ``images/<camera>/video.mp4`` or ``.mkv``. Frame ``k`` of the video
@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.errors import LipcapError, UsageError
+from lipcap.take import frame_file
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -91,9 +92,9 @@ def parse_pattern(pattern: str, camera: str = "") -> re.Pattern:
     """The regular expression of a ``--pattern`` for one camera's frame files.
 
     A pattern is a file name in Python's format syntax with one ``{frame}``
-    field, which may carry an integer format (``{frame:06d}``: at least six
+    field, which may carry an integer format (``{frame:04d}``: at least four
     digits, zero-padded) and, optionally, ``{camera}`` (the camera's name).
-    ``cam0_{frame:06d}.png`` matches ``cam0_000012.png`` as frame 12;
+    ``cam0_{frame:04d}.png`` matches ``cam0_0012.png`` as frame 12;
     ``{{`` and ``}}`` are literal braces.
 
     Raises
@@ -103,13 +104,13 @@ def parse_pattern(pattern: str, camera: str = "") -> re.Pattern:
     """
     what = f"--pattern {pattern!r}"
     if not isinstance(pattern, str) or not pattern:
-        raise LipcapError(f"{what}: empty pattern (give e.g. 'cam0_{{frame:06d}}.png')")
+        raise LipcapError(f"{what}: empty pattern (give e.g. 'cam0_{{frame:04d}}.png')")
     if "/" in pattern or "\\" in pattern:
         raise LipcapError(f"{what}: a file name, not a path (the camera's folder is images/<camera>/)")
     try:
         parts = list(string.Formatter().parse(pattern))
     except ValueError as e:
-        raise LipcapError(f"{what}: {e} (give e.g. 'cam0_{{frame:06d}}.png')") from None
+        raise LipcapError(f"{what}: {e} (give e.g. 'cam0_{{frame:04d}}.png')") from None
     rx, frames = [], 0
     for literal, field, spec, conv in parts:
         rx.append(re.escape(literal))
@@ -123,7 +124,7 @@ def parse_pattern(pattern: str, camera: str = "") -> re.Pattern:
             frames += 1
             m = re.fullmatch(r"(0?)(\d*)d?", spec or "")
             if m is None:
-                raise LipcapError(f"{what}: {{frame:{spec}}} is not an integer format (use {{frame}} or {{frame:06d}})")
+                raise LipcapError(f"{what}: {{frame:{spec}}} is not an integer format (use {{frame}} or {{frame:04d}})")
             width = int(m.group(2) or 0)
             if width > MAX_DIGITS:
                 raise LipcapError(f"{what}: {{frame:{spec}}} is wider than {MAX_DIGITS} digits")
@@ -229,17 +230,17 @@ def missing_frame(camera_dir, frames: dict, frame: int) -> Path:
 
     Named like the camera's other frames: the last run of digits of its
     nearest frame's name replaced by ``frame`` at the same width
-    (``<frame:06d>.png`` when the camera has none).
+    (:func:`lipcap.take.frame_file` when the camera has none).
     """
     d = Path(camera_dir)
     near = [v for v in frames.values() if isinstance(v, Path)]
     if not near:
-        return d / f"{frame:06d}.png"
+        return d / frame_file(frame, ".png")
     ref = min(frames, key=lambda k: abs(k - frame))
     p = frames[ref] if isinstance(frames[ref], Path) else near[0]
     runs = list(_DIGITS.finditer(p.stem))
     if not runs:
-        return d / f"{frame:06d}{p.suffix}"
+        return d / frame_file(frame, p.suffix)
     r = runs[-1]
     width = len(r.group()) if r.group().startswith("0") or len(r.group()) > 1 else 1
     return d / f"{p.stem[:r.start()]}{frame:0{width}d}{p.stem[r.end():]}{p.suffix}"

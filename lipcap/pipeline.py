@@ -28,9 +28,11 @@ def demo_steps(out: Path, *, quick: bool = False) -> list[tuple[str, list[str]]]
                                           "--width", "640", "--height", "512", "--out", str(out / "boards")]),
         ("calibrate the rig", ["calibrate", str(out / "boards" / "images"), "--board", DEFAULT_CHARUCO,
                                "-o", str(out / "boards" / "rig.yaml"), "--report", str(out / "boards" / "report")]),
-        ("reconstruct surfaces", ["reconstruct", str(out / "take")]),
+        # the rendered take has no rig.yaml of its own; for now the demo uses its true one
+        ("reconstruct surfaces", ["reconstruct", str(out / "take"), "--rig", str(out / "take" / "truth" / "rig.yaml")]),
         ("make the registration template", ["template", str(out / "take"), "-o", str(out / "template")]),
-        ("register the template to every frame", ["register", str(out / "take"), "--template", str(out / "template")]),
+        ("register the template to every frame", ["register", str(out / "take"), "--template", str(out / "template"),
+                                                  "--rig", str(out / "take" / "truth" / "rig.yaml")]),
         ("render registered vs true mesh", ["view", str(out / "take" / "truth" / "mesh"), str(out / "take" / "registered"),
                                             "--error", "--save", str(out / "registered_vs_truth.mp4")]),
         ("build the speech manifold", ["manifold", "build", str(out / "speech"), "-o", str(out / "model")]),

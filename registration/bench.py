@@ -9,6 +9,7 @@ import numpy as np
 
 from lipcap.atomic import load_json, load_npy
 from lipcap.meshseq import MeshSequence
+from lipcap.take import Take
 
 __all__ = ["registration_errors", "template_for_take"]
 
@@ -74,17 +75,18 @@ def run_bench(args) -> dict:
         # one with other settings (another --width) is refused; reconstruct reuses its finished frames
         _stage(["rig", "render", "--seconds", str(args.seconds), "--width", str(args.width), "--height",
                 str(args.height), "--seed", "5", "--out", str(take)], root)
-        _stage(["reconstruct", str(take)], root)
+        # judged against the truth, so reconstructed with the true calibration
+        _stage(["reconstruct", str(take), "--rig", str(Take(take).truth.rig)], root)
     tpl = template_for_take(take, root / "template")
     res = {"frames": 0}
     with PeakMemory() as mem, Timer() as t:
-        s = register_take(take, tpl, out=root / "registered", progress=False)
+        s = register_take(take, tpl, out=root / "registered", progress=False, rig=Take(take).truth.rig)
     res["frames"] = len(s["frames"])
     res["seconds_per_frame"] = t.seconds / len(s["frames"])
     res.update(registration_errors(root / "registered", take / "truth" / "mesh", s["frames"]))
     res["peak_rss_mb"] = mem.peak_mb
     with Timer() as t0:
-        s0 = register_take(take, tpl, out=root / "registered_geometry_only", progress=False, use_markers=False)
+        s0 = register_take(take, tpl, out=root / "registered_geometry_only", progress=False, use_markers=False, rig=Take(take).truth.rig)
     base = registration_errors(root / "registered_geometry_only", take / "truth" / "mesh", s0["frames"])
     base["seconds_per_frame"] = t0.seconds / len(s0["frames"])
     res["geometry_only"] = base

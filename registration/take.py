@@ -40,6 +40,7 @@ from lipcap.phones import read_phn
 from lipcap.ply import read_ply_mesh
 from lipcap.resume import ResumeTally, array_digest, content_key, digest, parse_frames, stale_reason
 from lipcap.rigfile import Camera, read_rig
+from lipcap.take import Take, is_frame_name
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.layout import Template, read_template
 from registration.markers import detect_markers
@@ -150,14 +151,14 @@ _SURFACE_RE = re.compile(r"^\d{6,}$")
 
 
 def _frames_with_surfaces(take: Path, warnings: list | None = None, d: Path | None = None) -> list[int]:
-    d = take / "surfaces" if d is None else d
+    d = Take(take).surfaces() if d is None else d
     if not d.is_dir():
         raise LipcapError(f"{d}: no surfaces: run 'lipcap reconstruct {take}' first")
     frames = []
     for p in sorted(d.glob("*.ply")):
         if p.name.startswith("."):  # lipcap's own files being written
             continue
-        if not _SURFACE_RE.match(p.stem) or f"{int(p.stem):06d}" != p.stem:
+        if not _SURFACE_RE.match(p.stem) or not is_frame_name(p.stem):
             if warnings is not None:
                 warnings.append(f"{p}: ignored (not a surface of reconstruct, which are named <frame:06d>.ply)")
             continue
@@ -182,7 +183,7 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
     settings : dict
         Every option that changes the result.
     template, rig, surface : str
-        Content keys of the template (as read), ``rig.yaml`` and the frame's surface PLY.
+        Content keys of the template (as read), the rig file used and the frame's surface PLY.
     observations : str
         The key of the frame's lifted markers and contour points (they carry
         the colour images, the tracking and the surface).
@@ -204,13 +205,13 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
                   use_markers: bool = True, iterations: int = 10, gate_px: float | None = None,
                   landmark_weight: float = 10.0, rounds: int = 3, frames=None, pattern: str | None = None,
-                  overwrite: bool = False, surfaces=None) -> dict:
+                  overwrite: bool = False, surfaces=None, rig=None) -> dict:
     """Register the template to every reconstructed frame of a take.
 
     Parameters
     ----------
     take : path-like
-        A take folder with ``rig.yaml``, ``images/<colour camera>/`` and ``surfaces/``.
+        A take folder with ``images/<colour camera>/``, ``surfaces/`` and ``rig.yaml`` (or ``rig``).
     template : path-like
         A template folder (:mod:`registration.layout`).
     out : path-like, optional
@@ -231,8 +232,12 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     frames : str, optional
         ``"A:B"``: only the frames ``A <= f < B`` (:func:`lipcap.resume.parse_frames`).
     pattern : str, optional
-        Colour frame file names (``cam_{frame:06d}.png``; see
+        Colour frame file names (``cam_{frame:04d}.png``; see
         :func:`lipcap.frames.parse_pattern`) instead of the automatic naming.
+    rig : path-like, optional
+        The rig file (``lipcap calibrate -o``; default ``TAKE/rig.yaml``): the
+        one the surfaces were reconstructed with. Its content is part of each
+        frame's key.
 
     Returns
     -------
@@ -249,40 +254,44 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         return _register_take(take, template, out=out, jobs=jobs, executor=executor, progress=progress,
                               use_markers=use_markers, iterations=iterations, gate_px=gate_px,
                               landmark_weight=landmark_weight, rounds=rounds, frames=frames, pattern=pattern,
-                              overwrite=overwrite, surfaces=surfaces)
+                              overwrite=overwrite, surfaces=surfaces, rig=rig)
 
 
 def _register_take(take: Path, template, *, out, jobs, executor, progress, use_markers, iterations, gate_px,
-                   landmark_weight, rounds, frames, pattern=None, overwrite=False, surfaces=None) -> dict:
+                   landmark_weight, rounds, frames, pattern=None, overwrite=False, surfaces=None, rig=None) -> dict:
     from tqdm import tqdm
 
-    out = Path(out) if out else take / "registered"
+    t = Take(take)
+    out = t.registered(out)
     check_replaceable(out, "mesh sequence", overwrite=overwrite)  # before the work, not after it
-    rig = read_rig(take / "rig.yaml")
+    rig_path = t.rig_file(rig)
+    rig = read_rig(rig_path)
     tpl = read_template(template)
     warnings = []
-    surf_dir = take / "surfaces" if surfaces is None else Path(surfaces)
+    surf_dir = t.surfaces() if surfaces is None else Path(surfaces)
     frames = parse_frames(frames, _frames_with_surfaces(take, warnings, surf_dir), what=str(surf_dir))
     colour = [c for c in rig.cameras.values() if c.kind == "colour"]
     ir = [rig[n] for pair in rig.pairs for n in pair] or [c for c in rig.cameras.values() if c.kind == "ir"]
     if not colour:
-        raise LipcapError(f"{take / 'rig.yaml'}: no colour camera to track markers in")
-    work = out.with_name(out.name + ".work")
+        raise LipcapError(f"{rig_path}: no colour camera to track markers in")
+    work = t.registered_work(out)
     work.mkdir(parents=True, exist_ok=True)
     # per-frame keys (frame_key) decide what is reused: a frame made otherwise is redone and
     # its work files overwritten, the others are kept
     settings = {"use_markers": bool(use_markers), "iterations": int(iterations), "landmark_weight": float(landmark_weight),
                 "rounds": int(rounds), "gate_px": gate_px, "facing_cos": FACING_COS, "contour_gate_mm": CONTOUR_GATE_MM}
-    template_key, rig_key = _template_key(tpl), content_key(take / "rig.yaml")
+    template_key, rig_key = _template_key(tpl), content_key(rig_path)
     tally = ResumeTally()
 
     # 1. detection, per frame and camera, through the executor
     tracked = {}
+    have_all = {cam.name: list_frames(t.camera_dir(cam.name), pattern=pattern) for cam in colour}
+    t.check_rig_cameras(rig_path, rig, have_all)
     for cam in colour:
-        have = list_frames(take / "images" / cam.name, pattern=pattern)
+        have = have_all[cam.name]
         for f in frames:
             if f not in have:
-                raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, f)}: missing image of camera {cam.name}")
+                raise LipcapError(f"{missing_frame(t.camera_dir(cam.name), have, f)}: missing image of camera {cam.name}")
         paths = [have[f] for f in frames]
         res = run_tasks(detect_frame, [{"path": p} for p in paths], executor=executor, jobs=jobs,
                         desc=f"markers {cam.name}", progress=progress)
@@ -309,8 +318,8 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     stats = []
     markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
     for k, f in enumerate(tqdm(frames, desc="register", disable=None if progress else True, unit="frame", leave=False)):
-        done = work / f"{f:06d}.npy"
-        surface = surf_dir / f"{f:06d}.ply"
+        done = t.work_frame(work, f)
+        surface = t.surface(f, surf_dir)
         sv, sf, sn = _read_surface(surface)
         scene = _scene(sv, sf)
         lifted = []
@@ -378,25 +387,25 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
                                           iterations=max(2, iterations // rounds) if use_markers else iterations)
         info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
         save_npy(done, X)
-        save_json(work / f"{f:06d}.json", {"key": key, "info": info})  # last: the frame is finished
+        save_json(t.work_frame(work, f, ".json"), {"key": key, "info": info})  # last: the frame is finished
         stats.append(info)
 
     # 5. the registered mesh sequence, published whole
-    take_meta = load_json(take / "take.json") if (take / "take.json").is_file() else {}
+    take_meta = load_json(t.take_json) if t.take_json.is_file() else {}
     fps = float(take_meta.get("fps", 60.0))
     sid = (take_meta.get("sentences") or [take.name])[0]
-    phn = take / "phones" / f"{sid}.phn"
-    meta = {"source": str(take), "stage": "registration", "resume": tally.as_dict()}
+    phn = t.phones(sid)
+    meta = {"source": str(take), "stage": "registration", "rig": str(rig_path), "resume": tally.as_dict()}
     with MeshSequenceWriter(out, tpl.faces, tpl.groups, fps=fps, meta=meta, overwrite=overwrite) as w:
         w.begin_sentence(sid, phones=read_phn(phn) if phn.is_file() else ())
         for k, f in enumerate(frames):
-            w.append(load_npy(work / f"{f:06d}.npy"), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
+            w.append(load_npy(t.work_frame(work, f)), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
     return {"frames": frames, "out": str(out), "per_frame": stats, **tally.as_dict(), "warnings": warnings}
 
 
 def _work_state(work: Path, frame: int, key: dict, shape):
     """``(reason, None)`` if frame ``frame`` must be (re)done, else ``(None, (X, info))`` from its work files."""
-    npy, js = work / f"{frame:06d}.npy", work / f"{frame:06d}.json"
+    npy, js = Take.work_frame(work, frame), Take.work_frame(work, frame, ".json")
     if not (npy.is_file() and js.is_file()):
         return "new", None
     try:
@@ -423,7 +432,9 @@ def register(sub) -> None:
                                    "frame: TAKE/registered/ (a mesh sequence in the template's topology). A frame "
                                    "finished with the same surface, markers, template, options and start (the "
                                    "previous frame's result) is reused; any other is redone.")
-    p.add_argument("take", help="take folder with rig.yaml, images/ and surfaces/")
+    p.add_argument("take", help="take folder with images/, surfaces/ and rig.yaml (unless --rig is given)")
+    p.add_argument("--rig", metavar="RIG.yaml",
+                   help="the rig's calibration the surfaces were reconstructed with (default TAKE/rig.yaml)")
     p.add_argument("--template", required=True, help="template folder (mesh/ + markers.json)")
     p.add_argument("-o", "--output", "--out", dest="out", help="output mesh sequence (default TAKE/registered)")
     p.add_argument("--overwrite", action="store_true",
@@ -433,7 +444,7 @@ def register(sub) -> None:
     p.add_argument("--no-markers", action="store_true", help="geometry only (a baseline)")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: every reconstructed frame)")
     p.add_argument("--pattern", metavar="NAME",
-                   help="colour frame file names, e.g. 'cam_{frame:06d}.png' (default: any image whose name ends in "
+                   help="colour frame file names, e.g. 'cam_{frame:04d}.png' (default: any image whose name ends in "
                         "its frame number; or images/<camera>.mp4/.mkv)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -443,7 +454,8 @@ def register(sub) -> None:
         from lipcap.console import progress_enabled
 
         s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers, frames=a.frames,
-                          pattern=a.pattern, overwrite=a.overwrite, progress=progress_enabled(a), surfaces=a.surfaces)
+                          pattern=a.pattern, overwrite=a.overwrite, progress=progress_enabled(a), surfaces=a.surfaces,
+                          rig=a.rig)
         for w in s["warnings"]:
             log.warning(f"{w}")
         if a.json:

@@ -8,10 +8,10 @@ intersected analytically with the board plane and looked up in a high-
 resolution texture of the printed pattern (bilinear, so an edge's 50 % level
 lies exactly on the printed edge), then box-filtered.
 
-Session layout (see ``docs/take.md``)::
+Session layout (see ``docs/take.md``; paths from :class:`lipcap.take.BoardSession`)::
 
-    DIR/board.txt                     the board spec string
-    DIR/images/<camera>/<view:06d>.png
+    DIR/board.txt                     the board spec as printed on it, for ``lipcap calibrate --board @DIR/board.txt``
+    DIR/images/<camera>/<view>.png
     DIR/truth/rig.yaml                the true calibration
     DIR/truth/board_poses.npy         [N, 4, 4] float64, board -> rig (mm)
     DIR/truth/corners/<camera>.npy    [N, C, 2] float64 true corner projections, NaN if unseen
@@ -37,6 +37,7 @@ from lipcap.atomic import atomic_path, load_json, load_npy, save_json, save_npy,
 from lipcap.board import BoardSpec, parse_board
 from lipcap.errors import LipcapError, UsageError
 from lipcap.rigfile import Camera, Rig, read_rig, write_rig
+from lipcap.take import BoardSession
 
 __all__ = [
     "board_poses",
@@ -481,17 +482,17 @@ def _camera_task(task):
     """
     from sample_rigs.sensor import Sensor
 
-    root = Path(task["dir"])
+    root = BoardSession(task["dir"])
     name = task["camera"]
-    info = load_json(root / "truth" / "session.json")
-    spec = parse_board((root / "board.txt").read_text().strip())
-    rig = read_rig(root / "truth" / "rig.yaml")
-    poses = load_npy(root / "truth" / "board_poses.npy")
+    info = load_json(root.truth.session)
+    spec = parse_board(root.board_txt.read_text().strip())
+    rig = read_rig(root.truth.rig)
+    poses = load_npy(root.truth.board_poses)
     sensors = {"ir": Sensor(**info["sensor"]), "colour": Sensor(**info["colour_sensor"])}
     ci = rig.names.index(name)
     cam = rig[name]
     for i in task["views"]:
-        path = root / "images" / name / f"{i:06d}.png"
+        path = root.image(name, i)
         if path.exists():
             continue
         rng = np.random.default_rng([int(info["seed"]), i, ci])
@@ -547,10 +548,11 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
         colour_sensor = Sensor(**{**sensor.to_dict(), "bits": 8})
     rig = default_rig(width, height)[0] if rig is None else rig
     out = Path(out)
+    sdir = BoardSession(out)
     info = {"format": "lipcap-board-session", "version": 1, "board": str(spec), "views": int(views), "seed": int(seed),
             "supersample": int(supersample), "sensor": sensor.to_dict(), "colour_sensor": colour_sensor.to_dict(), "cameras": rig.names,
             "sizes": {n: list(c.size) for n, c in rig.cameras.items()}, "poses": poses}
-    sess = out / "truth" / "session.json"
+    sess = sdir.truth.session
     if sess.exists():
         old = load_json(sess)
         old.setdefault("poses", "random")  # sessions from before the pose plan was recorded used the random walk
@@ -561,17 +563,18 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
         if out.exists() and any(out.iterdir()):
             raise LipcapError(f"{out}: exists and is not a board session; choose an empty or new folder")
         T = covering_poses(views, spec, rig, seed=seed) if poses == "cover" else board_poses(views, spec, seed=seed)
-        save_text(out / "board.txt", str(spec) + "\n")
-        write_rig(out / "truth" / "rig.yaml", rig, comment="true calibration of a rendered lipcap board session")
-        save_npy(out / "truth" / "board_poses.npy", T)
+        # what a user reads off the printed board, in the syntax of lipcap calibrate --board
+        save_text(sdir.board_txt, str(spec) + "\n")
+        write_rig(sdir.truth.rig, rig, comment="true calibration of a rendered lipcap board session")
+        save_npy(sdir.truth.board_poses, T)
         for name, cam in rig.cameras.items():
-            save_npy(out / "truth" / "corners" / f"{name}.npy", np.stack([true_corners(cam, spec, p) for p in T]))
+            save_npy(sdir.truth.corners(name), np.stack([true_corners(cam, spec, p) for p in T]))
         save_json(sess, info)  # written last: the truth is complete
     for name in rig.names:
-        (out / "images" / name).mkdir(parents=True, exist_ok=True)
+        sdir.camera_dir(name).mkdir(parents=True, exist_ok=True)
     todo = []
     for n in rig.names:
-        missing = [i for i in range(views) if not (out / "images" / n / f"{i:06d}.png").exists()]
+        missing = [i for i in range(views) if not sdir.image(n, i).exists()]
         if missing:
             todo.append({"dir": str(out), "camera": n, "views": missing})
     results = run_tasks(_camera_task, todo, executor=executor, jobs=jobs, desc="board cameras", progress=progress)

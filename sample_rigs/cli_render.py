@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
 
 from lipcap.atomic import load_json
 from lipcap.console import progress_enabled
+from lipcap.take import BoardSession, Take
 
 
 def _sensor_args(p, *, noise_default=True):
@@ -47,8 +47,9 @@ def _boards(args) -> int:
     out = render_board_session(args.out, views=args.views, board=args.board, width=args.width, height=args.height,
                                seed=args.seed, sensor=ir, colour_sensor=colour, supersample=args.supersample or 3,
                                jobs=args.jobs, progress=progress_enabled(args))
-    summary = {"out": str(out), "views": args.views, "board": (Path(out) / "board.txt").read_text().strip()
-               if (Path(out) / "board.txt").is_file() else args.board, "width": args.width, "height": args.height,
+    board_txt = BoardSession(out).board_txt
+    summary = {"out": str(out), "views": args.views, "board": board_txt.read_text().strip()
+               if board_txt.is_file() else args.board, "board_file": str(board_txt), "width": args.width, "height": args.height,
                "wall_seconds": round(time.perf_counter() - t0, 2)}
     print(json.dumps(summary) if args.json else out)
     return 0
@@ -67,7 +68,7 @@ def _render(args) -> int:
     out = render_take(args.out, seconds=args.seconds, width=args.width, height=args.height, seed=args.seed,
                       ir_sensor=ir, colour_sensor=colour, n_markers=args.markers, jobs=args.jobs,
                       supersample=args.supersample or 1, mesh=args.mesh, progress=progress_enabled(args))
-    info = load_json(Path(out) / "take.json")
+    info = load_json(Take(out).take_json)
     summary = {"out": str(out), "frames": info.get("frames"), "sentences": info.get("sentences"),
                "width": args.width, "height": args.height, "wall_seconds": round(time.perf_counter() - t0, 2)}
     print(json.dumps(summary) if args.json else out)
@@ -77,7 +78,9 @@ def _render(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("boards", help="render a calibration-board session with true poses and corners",
                        description="Render a board moved and tilted through the rig's working volume, seen by every "
-                                   "camera, with the true calibration, board poses and corner projections in DIR/truth/.")
+                                   "camera: DIR/images/<camera>/, DIR/board.txt (the board's spec, for lipcap calibrate "
+                                   "--board @DIR/board.txt) and the true calibration, board poses and corner projections "
+                                   "in DIR/truth/.")
     p.add_argument("--views", type=int, default=40, help="board poses (default 40)")
     p.add_argument("--board", default="charuco",
                    help="charuco | chessboard (lipcap.board defaults) or a full spec, e.g. charuco:11x8:15:11:DICT_5X5_100")
@@ -93,8 +96,10 @@ def register(sub) -> None:
 
     p = sub.add_parser("render", help="render a talking-face take through the rig, with truth",
                        description="Generate a talking face and render every frame through the two-pod rig: IR speckle "
-                                   "and colour images, the true calibration, phones and truth/ (mesh, depth, markers, "
-                                   "projectors). An unfinished take with the same settings is resumed.")
+                                   "and colour images, phones and truth/ (the true calibration truth/rig.yaml, mesh, depth, "
+                                   "markers, projectors). The take has no rig.yaml of its own: calibrate the rig from a "
+                                   "board session and pass --rig to the stages (or --rig TAKE/truth/rig.yaml to judge "
+                                   "them against the truth). An unfinished take with the same settings is resumed.")
     p.add_argument("--seconds", type=float, required=True, help="take length in seconds (60 frames each)")
     p.add_argument("-o", "--output", "--out", dest="out", required=True, metavar="TAKE", help="take folder")
     p.add_argument("--width", type=int, default=1280, help="IR image width (default 1280; colour scales with it)")

@@ -1,14 +1,15 @@
 """Writing a rendered take folder: the talking face through the two-pod rig, with truth.
 
-Layout (see ``docs/take.md``)::
+Layout (see ``docs/take.md``; paths from :class:`lipcap.take.Take`)::
 
     TAKE/take.json                       fps, frames, cameras, sizes, seed, sensor settings, complete
-    TAKE/rig.yaml                        the true calibration
-    TAKE/images/<camera>/<frame:06d>.png
+    TAKE/images/<camera>/<frame>.png
     TAKE/phones/<sentence>.phn           TIMIT phone labels, times from the sentence start
+    TAKE/truth/rig.yaml                  the true calibration (no TAKE/rig.yaml: the stages get the
+                                         calibrated one, or --rig TAKE/truth/rig.yaml to judge against truth)
     TAKE/truth/mesh/                     the rendered mesh sequence (shared format, rig frame)
     TAKE/truth/reference.npy             [V, 3] float64 the reference face texture and markers sit on
-    TAKE/truth/depth/<camera>/<frame:06d>.npy   float32 [H, W] camera z (mm), distorted grid, NaN = none
+    TAKE/truth/depth/<camera>/<frame>.npy   float32 [H, W] camera z (mm), distorted grid, NaN = none
     TAKE/truth/markers.json              ids, kinds, sizes, attachment (triangle, barycentrics)
     TAKE/truth/markers_3d.npy            float64 [F, M, 3] rig mm
     TAKE/truth/markers_uv/<camera>.npy   float64 [F, M, 2] pixels (distortion included)
@@ -33,10 +34,13 @@ import numpy as np
 
 from lipcap.atomic import load_json, load_npy, remove_artefact, save_json, save_npy
 from lipcap.errors import LipcapError
+from lipcap.take import Take
 
 __all__ = ["render_take", "mesh_content_key", "render_frame_task", "render_frame_set", "bench_render", "TAKE_FORMAT"]
 
 TAKE_FORMAT = "lipcap-take"
+#: 2: the true calibration under truth/ (version 1 kept it at TAKE/rig.yaml)
+TAKE_VERSION = 2
 
 
 def _write_image(path, img):
@@ -111,7 +115,7 @@ def _truncate_sequence(src, dst, n_frames):
 
 def _context(take: str):
     """Everything a frame task needs, loaded once per worker process (and per take.json version)."""
-    return _context_cached(take, (Path(take) / "take.json").stat().st_mtime_ns)
+    return _context_cached(take, Take(take).take_json.stat().st_mtime_ns)
 
 
 @functools.lru_cache(maxsize=2)
@@ -122,16 +126,17 @@ def _context_cached(take: str, _version: int):
     from sample_rigs.rig import read_projectors
     from sample_rigs.sensor import Sensor
 
-    root = Path(take)
-    info = load_json(root / "take.json")
-    seq = MeshSequence(root / "truth" / "mesh")
-    outline = root / "truth" / "lip_outline.npy"
+    t = Take(take)
+    truth = t.truth
+    info = load_json(t.take_json)
+    seq = MeshSequence(truth.mesh)
+    outline = truth.lip_outline
     return {
         "info": info,
-        "rig": read_rig(root / "rig.yaml"),
-        "projectors": list(read_projectors(root / "truth" / "projectors.yaml").values()),
-        "markers": MarkerSet.from_json(load_json(root / "truth" / "markers.json"), source=str(root / "truth" / "markers.json")),
-        "reference": load_npy(root / "truth" / "reference.npy"),
+        "rig": read_rig(truth.rig),
+        "projectors": list(read_projectors(truth.projectors).values()),
+        "markers": MarkerSet.from_json(load_json(truth.markers), source=str(truth.markers)),
+        "reference": load_npy(truth.reference),
         "outline": load_npy(outline) if outline.exists() else None,
         "seq": seq,
         "faces": np.asarray(seq.faces),
@@ -184,17 +189,17 @@ def render_frame_task(task) -> int:
     from sample_rigs.markers import marker_positions, marker_visibility
     from sample_rigs.render import vertex_normals
 
-    root = Path(task["take"])
+    root = Take(task["take"])
     i = int(task["frame"])
-    ctx = _context(str(root))
+    ctx = _context(str(root.root))
     info, rig, faces = ctx["info"], ctx["rig"], ctx["faces"]
     verts = np.asarray(ctx["seq"].vertices[i], np.float64)
     images, scene = render_frame_set(verts, faces, rig, ctx["projectors"], reference=ctx["reference"], markers=ctx["markers"],
                                      lip_outline=ctx["outline"], supersample=int(info["supersample"]), sensors=ctx["sensors"],
                                      seed=(int(info["seed"]), i))
     for name, (img, depth) in images.items():
-        _write_image(root / "images" / name / f"{i:06d}.png", img)
-        save_npy(root / "truth" / "depth" / name / f"{i:06d}.npy", depth)
+        _write_image(root.image(name, i), img)
+        save_npy(root.truth.depth(name, i), depth)
     ms = ctx["markers"]
     vis = np.zeros((len(rig.cameras), len(ms)), bool)
     if len(ms):
@@ -203,7 +208,7 @@ def render_frame_task(task) -> int:
         n = np.einsum("mk,mkj->mj", ms.bary, vn[faces[ms.triangle]])
         for ci, cam in enumerate(rig.cameras.values()):
             vis[ci] = marker_visibility(ms, X, n, cam, scene)
-    save_npy(root / "truth" / ".visible" / f"{i:06d}.npy", vis)  # last: the frame is finished
+    save_npy(root.truth.visible(i), vis)  # last: the frame is finished
     return i
 
 
@@ -247,6 +252,8 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     from sample_rigs.sensor import Sensor
 
     out = Path(out)
+    t = Take(out)
+    truth = t.truth
     if seconds <= 0:
         raise LipcapError(f"seconds must be positive, not {seconds}")
     if n_markers < 0:
@@ -255,7 +262,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     colour_sensor = Sensor(**{**ir_sensor.to_dict(), "bits": 8}) if colour_sensor is None else colour_sensor
     rig, projectors = default_rig(width, height, seed=seed)
     settings = {
-        "format": TAKE_FORMAT, "version": 1, "seconds": float(seconds), "seed": int(seed), "width": int(width),
+        "format": TAKE_FORMAT, "version": TAKE_VERSION, "seconds": float(seconds), "seed": int(seed), "width": int(width),
         "height": int(height), "supersample": int(supersample), "n_point_markers": int(n_markers),
         "mesh_source": str(Path(mesh).resolve()) if mesh else "sample_rigs.speech.generate",
         # the path alone would let a take rendered from an earlier sequence at that path pass as this one
@@ -265,7 +272,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         "pairs": [list(p) for p in rig.pairs], "depth_grid": "distorted",
         "mesh_frame": "rig (identity face -> rig transform)",
     }
-    meta_path = out / "take.json"
+    meta_path = t.take_json
     if meta_path.exists():
         old = load_json(meta_path)
         same = {k: old.get(k) for k in settings} == settings
@@ -275,17 +282,17 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         if old.get("complete"):
             return out
     else:
-        if out.exists() and any(p.name != ".work" for p in out.iterdir()):
+        if out.exists() and any(p.name != t.work.name for p in out.iterdir()):
             raise LipcapError(f"{out}: exists and is not a take; choose an empty or new folder")
         save_json(meta_path, {**settings, "complete": False})  # first: the folder is now this take
 
     # 1. the motion: the generator's sequence (or the given one), cut to length, in truth/mesh
-    mesh_dir = out / "truth" / "mesh"
+    mesh_dir = truth.mesh
     if not (mesh_dir / "meta.json").exists():
         if mesh is None:
             from sample_rigs.speech import generate
 
-            src = generate(out / ".work" / "generated", seconds=seconds, seed=seed, progress=progress)
+            src = generate(t.work / "generated", seconds=seconds, seed=seed, progress=progress)
         else:
             src = Path(mesh)
         src_seq = MeshSequence(src)
@@ -296,45 +303,46 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         if mesh is None:  # the generated recording is lipcap's own, proven by its manifest
             remove_artefact(src, "mesh sequence")
             with contextlib.suppress(OSError):
-                (out / ".work").rmdir()
+                t.work.rmdir()
     seq = MeshSequence(mesh_dir)
     n = seq.n_frames
     faces = np.asarray(seq.faces)
 
     # 2. the static truth: calibration, projectors, reference face, markers, phones
     if "frames" not in load_json(meta_path):
-        write_rig(out / "rig.yaml", rig, comment="true calibration of a rendered lipcap take")
-        write_projectors(out / "truth" / "projectors.yaml", projectors)
+        # the true calibration is truth like the rest: a stage reads the calibrated rig instead
+        write_rig(truth.rig, rig, comment="true calibration of a rendered lipcap take")
+        write_projectors(truth.projectors, projectors)
         ref, groups, outline = _reference(np.asarray(seq.vertices[0]), faces, seq.groups)
-        save_npy(out / "truth" / "reference.npy", ref)
+        save_npy(truth.reference, ref)
         if outline is not None:
-            save_npy(out / "truth" / "lip_outline.npy", outline)
+            save_npy(truth.lip_outline, outline)
         ms = place_markers(ref, faces, groups, n_points=n_markers, seed=seed, outline=outline)
-        save_json(out / "truth" / "markers.json", ms.to_json())
+        save_json(truth.markers, ms.to_json())
         X = np.concatenate([marker_positions(ms, np.asarray(seq.vertices[a:a + 256]), faces) for a in range(0, n, 256)])
-        save_npy(out / "truth" / "markers_3d.npy", X)
+        save_npy(truth.markers_3d, X)
         for name, cam in rig.cameras.items():
             uv = cam.project(X.reshape(-1, 3)).reshape(n, len(ms), 2) if len(ms) else np.zeros((n, 0, 2))
-            save_npy(out / "truth" / "markers_uv" / f"{name}.npy", uv)
+            save_npy(truth.markers_uv(name), uv)
         for s in seq.sentences:
-            write_phn(out / "phones" / f"{s.id}.phn", seq.phones(s.id))
+            write_phn(t.phones(s.id), seq.phones(s.id))
         save_json(meta_path, {**settings, "fps": seq.fps, "frames": n, "sentences": [s.id for s in seq.sentences],
                               "complete": False})
 
     # 3. every frame, in parallel
-    todo = [{"take": str(out), "frame": i} for i in range(n) if not (out / "truth" / ".visible" / f"{i:06d}.npy").exists()]
+    todo = [{"take": str(out), "frame": i} for i in range(n) if not truth.visible(i).exists()]
     results = run_tasks(render_frame_task, todo, executor=executor, jobs=jobs, desc="frames", progress=progress)
     raise_first_failure(results, lambda t, n: f"{out}: frame {t['frame']} failed to render; "
                                               f"{n} frame(s) unfinished, rerun to resume")
 
     # 4. assemble the per-frame marker visibility, then mark the take complete
-    vis = np.stack([load_npy(out / "truth" / ".visible" / f"{i:06d}.npy") for i in range(n)])  # [F, C, M]
+    vis = np.stack([load_npy(truth.visible(i)) for i in range(n)])  # [F, C, M]
     for ci, name in enumerate(rig.names):
-        save_npy(out / "truth" / "markers_visible" / f"{name}.npy", vis[:, ci])
+        save_npy(truth.markers_visible(name), vis[:, ci])
     info = load_json(meta_path)
     info["complete"] = True
     save_json(meta_path, info)
-    shutil.rmtree(out / "truth" / ".visible", ignore_errors=True)
+    shutil.rmtree(truth.visible_dir, ignore_errors=True)
     return out
 
 

@@ -148,9 +148,9 @@ def test_take_rendered_by_sample_rigs_is_reconstructed(tmp_path):
     take = tmp_path / "take"
     assert main(["rig", "render", "--seconds", "0.017", "--out", str(take), "--width", "320", "--height", "256",
                  "--jobs", "1"]) == 0
-    summary = reconstruct_take(take, frames="0:1", jobs=1, save_depth=True, progress=False)
+    summary = reconstruct_take(take, frames="0:1", jobs=1, save_depth=True, progress=False, rig=take / "truth" / "rig.yaml")
     assert summary["failures"] == []
-    rig = read_rig(take / "rig.yaml")
+    rig = read_rig(take / "truth" / "rig.yaml")
     e = _pair_errors(take, rig, "depth")
     assert np.nanmedian(np.abs(e)) <= 0.4
     assert np.isfinite(e).mean() >= 0.85

@@ -18,9 +18,10 @@ def take(tmp_path_factory):
     # 640x512 IR, 480x384 colour: point markers are 4-6 px across
     assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "7",
                  "--jobs", "2", "--out", str(take)]) == 0
-    assert main(["reconstruct", str(take), "--jobs", "2"]) == 0
+    rig = take / "truth" / "rig.yaml"  # judged against the truth: reconstructed and registered with its rig
+    assert main(["reconstruct", str(take), "--jobs", "2", "--rig", str(rig)]) == 0
     tpl = template_for_take(take, root / "template")
-    summary = register_take(take, tpl, jobs=1, progress=False)
+    summary = register_take(take, tpl, jobs=1, progress=False, rig=rig)
     return take, tpl, summary
 
 
@@ -58,7 +59,7 @@ def test_registered_frames_are_close_to_the_true_mesh(take):
 def test_rerun_resumes_from_finished_frames(take):
     root, tpl, summary = take
     before = (root / "registered" / "vertices.npy").read_bytes()
-    again = register_take(root, tpl, jobs=1, progress=False)
+    again = register_take(root, tpl, jobs=1, progress=False, rig=root / "truth" / "rig.yaml")
     assert again["frames"] == summary["frames"]
     assert (root / "registered" / "vertices.npy").read_bytes() == before
 
@@ -66,6 +67,6 @@ def test_rerun_resumes_from_finished_frames(take):
 def test_a_take_without_surfaces_is_a_one_line_error(tmp_path, take):
     _, tpl, _ = take
     (tmp_path / "t").mkdir()
-    (tmp_path / "t" / "rig.yaml").write_text((take[0] / "rig.yaml").read_text())
+    (tmp_path / "t" / "rig.yaml").write_text((take[0] / "truth" / "rig.yaml").read_text())
     with pytest.raises(LipcapError, match="no surfaces: run 'lipcap reconstruct"):
         register_take(tmp_path / "t", tpl, progress=False)

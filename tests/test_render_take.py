@@ -30,7 +30,8 @@ def test_take_layout_shapes_and_dtypes(small_take):
     info = json.loads((t / "take.json").read_text())
     assert info["complete"] and info["frames"] == 2 and info["fps"] == 60
     assert info["cameras"] == list(CAMERA_NAMES)
-    rig = read_rig(t / "rig.yaml")
+    assert not (t / "rig.yaml").exists()  # the true calibration is truth: no stage finds it by default
+    rig = read_rig(t / "truth" / "rig.yaml")
     assert rig.pairs == [("left_ir0", "left_ir1"), ("right_ir0", "right_ir1")]
     assert set(read_projectors(t / "truth" / "projectors.yaml")) == {"left_projector", "right_projector"}
     seq = MeshSequence(t / "truth" / "mesh")

@@ -40,6 +40,7 @@ def base(tmp_path_factory):
     take = root / "take"
     assert main(["rig", "render", "--seconds", "0.05", "--width", "320", "--height", "256", "--seed", "7",
                  "--jobs", "1", "--out", str(take)]) == 0
+    shutil.copy2(take / "truth" / "rig.yaml", take / "rig.yaml")  # the take's rig: here the true one
     tpl = template_for_take(take, root / "template")
     images_only = root / "images_only"
     images_only.mkdir()
