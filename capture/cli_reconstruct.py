@@ -204,18 +204,18 @@ def _accuracy(take, rig, frames, depth_dir, surf_dir):
     from capture.reconstruct import depth_errors, seen_by_both, surface_errors
     from lipcap.take import Take
 
-    t = Take(take)
+    ws = Take(take)
     errs, surf = [], []
     for f in frames:
         for a, b in rig.pairs:
-            za = np.load(t.truth.depth(a, f))
-            zb = np.load(t.truth.depth(b, f))
+            za = np.load(ws.truth.depth(a, f))
+            zb = np.load(ws.truth.depth(b, f))
             m = seen_by_both(za, rig[a], zb, rig[b])
-            z = np.load(t.depth_map(depth_dir, a, f))
+            z = np.load(ws.depth_map(depth_dir, a, f))
             errs.append((z - za)[m])
-        if t.truth.mesh.is_dir() and t.surface(f, surf_dir).is_file():
+        if ws.truth.mesh.is_dir() and ws.surface(f, surf_dir).is_file():
             V, F = _truth_mesh(take, f)
-            surf.append(surface_errors(t.surface(f, surf_dir), V, F))
+            surf.append(surface_errors(ws.surface(f, surf_dir), V, F))
     e = np.concatenate(errs)
     out = depth_errors(e, np.zeros_like(e), np.ones(e.shape, bool))
     out["depth_error_p99_mm"] = float(np.nanpercentile(np.abs(e), 99))

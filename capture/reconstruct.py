@@ -501,24 +501,24 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
         raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
     if int(stride) < 1:
         raise UsageError(f"--stride {stride}: must be at least 1")
-    t = Take(take)
+    ws = Take(take)
     with stage_lock(take, "reconstruct"):
-        rig_path = t.rig_file(rig)
+        rig_path = ws.rig_file(rig)
         sources = take_frames(take, pattern=pattern, rig=rig_path)
         all_frames = sorted({f for fr in sources.values() for f in fr})
         if not all_frames:
             how = f"named {pattern!r}" if pattern is not None else "(PNG, JPEG or TIFF images numbered in their names, or a video)"
-            raise LipcapError(f"{t.images}: no frames {how} found for cameras {', '.join(sources)}")
+            raise LipcapError(f"{ws.images}: no frames {how} found for cameras {', '.join(sources)}")
         if isinstance(frames, (list, tuple)):
             chosen = [int(f) for f in frames]
             absent = [f for f in chosen if f not in set(all_frames)]
             if absent:
-                raise LipcapError(f"frame {absent[0]} is not in {t.images} (frames {all_frames[0]}..{all_frames[-1]})")
+                raise LipcapError(f"frame {absent[0]} is not in {ws.images} (frames {all_frames[0]}..{all_frames[-1]})")
         else:
             chosen = parse_frames(frames, all_frames, what=str(take))
         rig = read_rig(rig_path)
-        t.check_rig_cameras(rig_path, rig, sources)
-        outdir = t.surfaces(out)
+        ws.check_rig_cameras(rig_path, rig, sources)
+        outdir = ws.surfaces(out)
         settings = {"matcher": matcher, "stride": int(stride),
                     "volume_mm": [float(v) for v in (volume_mm or DEFAULT_VOLUME_MM)]}
         depth = [depth_out, confidence_out] if save_depth else None
@@ -544,13 +544,13 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
                 failures.append({"frame": t["frame"], "error": msg})
         quality = []
         for f in all_frames:
-            p = t.surface_record(f, outdir)
+            p = ws.surface_record(f, outdir)
             if p.is_file():
                 try:
                     quality.append(load_json(p))
                 except LipcapError:
                     pass
-        qpath = t.quality(outdir)
+        qpath = ws.quality(outdir)
         if quality or failures:
             save_json(qpath, {"format": QUALITY_FORMAT, "rig": str(rig_path), "frames": quality, "failures": failures,
                               "resume": tally.as_dict()})

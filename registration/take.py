@@ -261,20 +261,20 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
                    landmark_weight, rounds, frames, pattern=None, overwrite=False, surfaces=None, rig=None) -> dict:
     from tqdm import tqdm
 
-    t = Take(take)
-    out = t.registered(out)
+    ws = Take(take)
+    out = ws.registered(out)
     check_replaceable(out, "mesh sequence", overwrite=overwrite)  # before the work, not after it
-    rig_path = t.rig_file(rig)
+    rig_path = ws.rig_file(rig)
     rig = read_rig(rig_path)
     tpl = read_template(template)
     warnings = []
-    surf_dir = t.surfaces() if surfaces is None else Path(surfaces)
+    surf_dir = ws.surfaces() if surfaces is None else Path(surfaces)
     frames = parse_frames(frames, _frames_with_surfaces(take, warnings, surf_dir), what=str(surf_dir))
     colour = [c for c in rig.cameras.values() if c.kind == "colour"]
     ir = [rig[n] for pair in rig.pairs for n in pair] or [c for c in rig.cameras.values() if c.kind == "ir"]
     if not colour:
         raise LipcapError(f"{rig_path}: no colour camera to track markers in")
-    work = t.registered_work(out)
+    work = ws.registered_work(out)
     work.mkdir(parents=True, exist_ok=True)
     # per-frame keys (frame_key) decide what is reused: a frame made otherwise is redone and
     # its work files overwritten, the others are kept
@@ -285,13 +285,13 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
 
     # 1. detection, per frame and camera, through the executor
     tracked = {}
-    have_all = {cam.name: list_frames(t.camera_dir(cam.name), pattern=pattern) for cam in colour}
-    t.check_rig_cameras(rig_path, rig, have_all)
+    have_all = {cam.name: list_frames(ws.camera_dir(cam.name), pattern=pattern) for cam in colour}
+    ws.check_rig_cameras(rig_path, rig, have_all)
     for cam in colour:
         have = have_all[cam.name]
         for f in frames:
             if f not in have:
-                raise LipcapError(f"{missing_frame(t.camera_dir(cam.name), have, f)}: missing image of camera {cam.name}")
+                raise LipcapError(f"{missing_frame(ws.camera_dir(cam.name), have, f)}: missing image of camera {cam.name}")
         paths = [have[f] for f in frames]
         res = run_tasks(detect_frame, [{"path": p} for p in paths], executor=executor, jobs=jobs,
                         desc=f"markers {cam.name}", progress=progress)
@@ -318,8 +318,8 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     stats = []
     markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
     for k, f in enumerate(tqdm(frames, desc="register", disable=None if progress else True, unit="frame", leave=False)):
-        done = t.work_frame(work, f)
-        surface = t.surface(f, surf_dir)
+        done = ws.work_frame(work, f)
+        surface = ws.surface(f, surf_dir)
         sv, sf, sn = _read_surface(surface)
         scene = _scene(sv, sf)
         lifted = []
@@ -387,19 +387,19 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
                                           iterations=max(2, iterations // rounds) if use_markers else iterations)
         info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
         save_npy(done, X)
-        save_json(t.work_frame(work, f, ".json"), {"key": key, "info": info})  # last: the frame is finished
+        save_json(ws.work_frame(work, f, ".json"), {"key": key, "info": info})  # last: the frame is finished
         stats.append(info)
 
     # 5. the registered mesh sequence, published whole
-    take_meta = load_json(t.take_json) if t.take_json.is_file() else {}
+    take_meta = load_json(ws.take_json) if ws.take_json.is_file() else {}
     fps = float(take_meta.get("fps", 60.0))
     sid = (take_meta.get("sentences") or [take.name])[0]
-    phn = t.phones(sid)
+    phn = ws.phones(sid)
     meta = {"source": str(take), "stage": "registration", "rig": str(rig_path), "resume": tally.as_dict()}
     with MeshSequenceWriter(out, tpl.faces, tpl.groups, fps=fps, meta=meta, overwrite=overwrite) as w:
         w.begin_sentence(sid, phones=read_phn(phn) if phn.is_file() else ())
         for k, f in enumerate(frames):
-            w.append(load_npy(t.work_frame(work, f)), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
+            w.append(load_npy(ws.work_frame(work, f)), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
     return {"frames": frames, "out": str(out), "per_frame": stats, **tally.as_dict(), "warnings": warnings}
 
 

@@ -252,8 +252,8 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     from sample_rigs.sensor import Sensor
 
     out = Path(out)
-    t = Take(out)
-    truth = t.truth
+    ws = Take(out)
+    truth = ws.truth
     if seconds <= 0:
         raise LipcapError(f"seconds must be positive, not {seconds}")
     if n_markers < 0:
@@ -272,7 +272,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         "pairs": [list(p) for p in rig.pairs], "depth_grid": "distorted",
         "mesh_frame": "rig (identity face -> rig transform)",
     }
-    meta_path = t.take_json
+    meta_path = ws.take_json
     if meta_path.exists():
         old = load_json(meta_path)
         same = {k: old.get(k) for k in settings} == settings
@@ -282,7 +282,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         if old.get("complete"):
             return out
     else:
-        if out.exists() and any(p.name != t.work.name for p in out.iterdir()):
+        if out.exists() and any(p.name != ws.work.name for p in out.iterdir()):
             raise LipcapError(f"{out}: exists and is not a take; choose an empty or new folder")
         save_json(meta_path, {**settings, "complete": False})  # first: the folder is now this take
 
@@ -292,7 +292,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         if mesh is None:
             from sample_rigs.speech import generate
 
-            src = generate(t.work / "generated", seconds=seconds, seed=seed, progress=progress)
+            src = generate(ws.work / "generated", seconds=seconds, seed=seed, progress=progress)
         else:
             src = Path(mesh)
         src_seq = MeshSequence(src)
@@ -303,7 +303,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         if mesh is None:  # the generated recording is lipcap's own, proven by its manifest
             remove_artefact(src, "mesh sequence")
             with contextlib.suppress(OSError):
-                t.work.rmdir()
+                ws.work.rmdir()
     seq = MeshSequence(mesh_dir)
     n = seq.n_frames
     faces = np.asarray(seq.faces)
@@ -325,7 +325,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
             uv = cam.project(X.reshape(-1, 3)).reshape(n, len(ms), 2) if len(ms) else np.zeros((n, 0, 2))
             save_npy(truth.markers_uv(name), uv)
         for s in seq.sentences:
-            write_phn(t.phones(s.id), seq.phones(s.id))
+            write_phn(ws.phones(s.id), seq.phones(s.id))
         save_json(meta_path, {**settings, "fps": seq.fps, "frames": n, "sentences": [s.id for s in seq.sentences],
                               "complete": False})
 
