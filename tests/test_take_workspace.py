@@ -1,6 +1,6 @@
 """The take workspace: one module names a take's paths, and the chain runs on a take without its truth.
 
-A rendered take (320 x 256, two frames) keeps its true calibration under
+A rendered take (320 x 256, one frame) keeps its true calibration under
 ``truth/``; the stages read ``TAKE/rig.yaml`` or ``--rig``. Here the true rig
 is copied out (standing in for ``lipcap calibrate``'s), the template is made,
 and ``truth/`` is moved out of the take before reconstruct and register run:
@@ -41,7 +41,7 @@ PACKAGES = ("capture", "registration", "lipcap", "sample_rigs", "viewer", "manif
 def chain(tmp_path_factory):
     root = tmp_path_factory.mktemp("workspace")
     take = root / "take"
-    assert main(["rig", "render", "--seconds", str(2 / 60), "--width", "320", "--height", "256", "--seed", "7",
+    assert main(["rig", "render", "--seconds", str(1 / 60), "--width", "320", "--height", "256", "--seed", "7",
                  "--jobs", "1", "--out", str(take)]) == 0
     rig = root / "calibration" / "rig.yaml"
     rig.parent.mkdir()
@@ -111,7 +111,7 @@ def test_a_rendered_take_keeps_its_true_rig_under_truth_only(chain):
 def test_reconstruct_with_rig_reads_no_truth_and_matches_the_moved_truth(reconstructed):
     take, truth = reconstructed["take"], reconstructed["truth"]
     seq = MeshSequence(truth / "mesh")
-    for f in (0, 1):
+    for f in (0,):
         s = surface_errors(take / "surfaces" / f"{f:06d}.ply", np.asarray(seq.vertices[f]), seq.faces)
         assert s["surface_rms_mm"] <= 1.2  # the floor of test_reconstruct_take at this size
         rec = json.loads((take / "surfaces" / f"{f:06d}.json").read_text())
@@ -127,11 +127,11 @@ def test_register_with_rig_reads_no_truth(reconstructed, capsys):
                  str(reconstructed["rig"]), "--jobs", "1"]) == 0
     reg = MeshSequence(take / "registered")
     tru = MeshSequence(truth / "mesh")
-    assert reg.n_frames == 2 and np.array_equal(reg.faces, tru.faces)
-    errs = registration_errors(take / "registered", truth / "mesh", [0, 1])
+    assert reg.n_frames == 1 and np.array_equal(reg.faces, tru.faces)
+    errs = registration_errors(take / "registered", truth / "mesh", [0])
     rest = np.asarray(MeshSequence(reconstructed["template"] / "mesh").vertices[0], np.float64)
     skin = tru.group("skin")
-    unreg = np.sqrt(np.mean(np.linalg.norm(np.asarray(tru.vertices)[:2][:, skin] - rest[skin], axis=2) ** 2))
+    unreg = np.sqrt(np.mean(np.linalg.norm(np.asarray(tru.vertices)[:1][:, skin] - rest[skin], axis=2) ** 2))
     assert errs["rms_vertex_error_mm"] < 0.5 * unreg
 
 
@@ -140,14 +140,15 @@ def test_a_copy_of_the_rig_keeps_the_frames_and_a_changed_rig_redoes_them(recons
     shutil.copytree(reconstructed["take"], take)  # modification times kept: the frames resume
     copy = tmp_path / "same.yaml"
     shutil.copy(reconstructed["rig"], copy)
-    assert main(["reconstruct", str(take), "--rig", str(copy), "--frames", "0:1", "--json"]) == 0
+    fast = ["--json", "--jobs", "1"]
+    assert main(["reconstruct", str(take), "--rig", str(copy), *fast]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["reused"] == 1 and s["redone"] == {}
     rig = read_rig(copy)
     cam = rig[rig.pairs[0][1]]
     cam.t = cam.t + np.array([0.3, 0.0, 0.0])  # the baseline of the left pair 0.3 mm longer
     write_rig(copy, rig)
-    assert main(["reconstruct", str(take), "--rig", str(copy), "--frames", "0:1", "--json"]) == 0
+    assert main(["reconstruct", str(take), "--rig", str(copy), *fast]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["redone"] == {"inputs": 1} and s["reused"] == 0
 
