@@ -1,9 +1,9 @@
 """The ``lipcap`` command line.
 
-Each stage package contributes its commands through ``<package>/cli.py``,
-which defines ``register(subparsers)`` (top-level commands) and optionally
-``register_bench(bench_subparsers)`` (``lipcap bench <stage>``). Handlers
-import their heavy dependencies lazily so that ``--help`` stays fast.
+:data:`VERBS` and :data:`BENCH` are the one table of commands: each verb (and
+each ``lipcap bench`` stage) names the module whose ``register(subparsers)``
+(``register_bench(bench_subparsers)``) adds it. A new command is a line here.
+Handlers import their heavy dependencies lazily so that ``--help`` stays fast.
 
 Errors in the user's input (:class:`lipcap.LipcapError`) are printed as one
 line, without a traceback. Exit status: 0 done, 1 the data or the work
@@ -19,37 +19,56 @@ import sys
 from lipcap.console import configure
 from lipcap.errors import LipcapError, exit_status
 
-STAGE_CLIS = (
-    "sample_rigs.cli",
-    "capture.cli",
-    "registration.cli",
-    "manifold.cli",
-    "synthesis.cli",
-    "viewer.cli",
-    "lipcap.pipeline",
-    "lipcap.cli_export",
-)
+#: verb -> the module whose ``register(subparsers)`` adds it, in ``lipcap --help`` order.
+#: A verb ``GROUP NAME`` with GROUP in :data:`GROUPS` is added to that group's
+#: sub-commands; the other two-word verbs are added whole by their module.
+#: ``lipcap synth evaluate MODEL HELDOUT_SEQ`` is a form of ``synth``'s own arguments.
+VERBS = {
+    "rig boards": "sample_rigs.cli_render",
+    "rig render": "sample_rigs.cli_render",
+    "rig speech": "sample_rigs.cli_speech",
+    "calibrate": "capture.cli_calibrate",
+    "reconstruct": "capture.cli_reconstruct",
+    "disparity": "capture.cli_reconstruct",
+    "register": "registration.cli",
+    "template": "registration.cli",
+    "manifold build": "manifold.cli",
+    "manifold report": "manifold.cli",
+    "synth": "synthesis.cli",
+    "view": "viewer.cli",
+    "demo": "lipcap.pipeline",
+    "export": "lipcap.cli_export",
+}
+
+#: ``lipcap bench STAGE`` -> the module whose ``register_bench(bench_subparsers)`` adds it.
+BENCH = {
+    "render": "sample_rigs.cli_render",
+    "generator": "sample_rigs.cli_speech",
+    "calibrate": "capture.cli_calibrate",
+    "reconstruct": "capture.cli_reconstruct",
+    "register": "registration.cli",
+    "manifold": "manifold.cli",
+    "synth": "synthesis.cli",
+    "view": "viewer.cli",
+}
+
+#: command groups made here, whose sub-commands several modules add: name -> (help, description)
+GROUPS = {
+    "rig": ("synthetic speech motion, rendered capture rigs and board sessions",
+            "Generate synthetic data with exact ground truth."),
+}
 
 
-def cli_parts(package) -> list:
-    """The ``<package>/cli_*.py`` modules of a stage package, in name order.
-
-    A stage with several commands keeps each in its own ``cli_*`` module with
-    ``register(subparsers)`` and ``register_bench(bench_subparsers)``.
-    """
-    import pkgutil
-
-    names = sorted(m.name for m in pkgutil.iter_modules(package.__path__) if m.name.startswith("cli_"))
-    return [importlib.import_module(f"{package.__name__}.{n}") for n in names]
+def _modules(table: dict) -> list:
+    """The distinct modules of a table, in its order (a module that adds two verbs is called once)."""
+    return list(dict.fromkeys(table.values()))
 
 
-def _stage_modules():
-    for name in STAGE_CLIS:
-        try:
-            yield importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name != name:
-                raise
+def _add_group(sub, name: str):
+    help_, description = GROUPS[name]
+    p = sub.add_parser(name, help=help_, description=description)
+    p.set_defaults(func=lambda a: p.print_help() or 2)
+    return p.add_subparsers(dest=f"{name}_command", metavar=f"{name.upper()}_COMMAND")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,11 +84,18 @@ def build_parser() -> argparse.ArgumentParser:
                            description="Benchmark a stage against truth and a baseline measured in the same run.")
     bench_sub = bench.add_subparsers(dest="stage", metavar="STAGE")
     bench.set_defaults(func=lambda a: bench.print_help() or 2)
-    for mod in _stage_modules():
-        if hasattr(mod, "register"):
-            mod.register(sub)
-        if hasattr(mod, "register_bench"):
-            mod.register_bench(bench_sub)
+    groups = {}
+    for name in _modules(VERBS):
+        group = {v.split()[0] for v, m in VERBS.items() if m == name} & set(GROUPS)
+        target = sub
+        if group:
+            (g,) = group
+            if g not in groups:
+                groups[g] = _add_group(sub, g)
+            target = groups[g]
+        importlib.import_module(name).register(target)
+    for name in _modules(BENCH):
+        importlib.import_module(name).register_bench(bench_sub)
     for verb in _leaf_parsers(p):
         _add_verbosity(verb)
     return p
