@@ -3,15 +3,30 @@
 ``from manifold import ManifoldModel`` is the entry point; the steps live in
 small modules (:mod:`manifold.stabilise`, :mod:`manifold.empca`,
 :mod:`manifold.gmatrix`, :mod:`manifold.distance`, :mod:`manifold.states`,
-:mod:`manifold.tangent`, :mod:`manifold.phones`).
+:mod:`manifold.tangent`, :mod:`manifold.phones`). The public names below are
+imported on first use (PEP 562), so that ``lipcap --help`` does not load the
+NumPy-heavy modules.
 """
 
-__all__ = ["ManifoldModel"]
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "ManifoldModel": "manifold.model",
+    "write_report": "manifold.report",
+}
+
+__all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name):  # lazy, so that ``lipcap --help`` does not import NumPy-heavy modules
-    if name == "ManifoldModel":
-        from .model import ManifoldModel
+def __getattr__(name):
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    return getattr(importlib.import_module(module), name)
 
-        return ManifoldModel
-    raise AttributeError(f"module 'manifold' has no attribute {name!r}")
+
+def __dir__():
+    return __all__
