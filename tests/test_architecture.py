@@ -1,0 +1,109 @@
+"""Which package may import which, read from the source with ``ast`` (docs/architecture.md, "Imports").
+
+Every ``import`` is counted, at module level or inside a function (the lazy
+imports that keep ``lipcap --help`` fast are imports all the same).
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ["lipcap", "capture", "registration", "manifold", "synthesis", "viewer", "sample_rigs"]
+
+#: package -> the other project packages it may import (sample_rigs in benchmarks: see BENCH_ONLY)
+MAY_IMPORT = {
+    "lipcap": set(),
+    "sample_rigs": {"lipcap"},
+    "capture": {"lipcap"},
+    "registration": {"lipcap"},
+    "manifold": {"lipcap"},
+    "synthesis": {"lipcap", "manifold"},
+    "viewer": {"lipcap"},
+}
+#: imported by a stage only in its benchmark code
+BENCH_ONLY = {"sample_rigs"}
+#: benchmark code outside a ``bench.py`` / ``bench_*.py`` module: (file, top-level function)
+BENCH_FUNCTIONS = {
+    ("capture/cli_calibrate.py", "_bench"),
+    ("capture/cli_reconstruct.py", "_truth_mesh"),
+    ("capture/cli_reconstruct.py", "_accuracy"),
+    ("capture/cli_reconstruct.py", "_plane_sweep"),
+}
+#: the places outside benchmark code that read a take's truth/ today: ``lipcap template`` makes the
+#: template of a rendered take from its truth, and the demo shows the registered mesh beside the true one
+TRUTH_READERS = {
+    ("registration/layout.py", "check_take_template"),
+    ("lipcap/pipeline.py", "demo_steps"),
+}
+
+
+def _walk(node, function, out):
+    for child in ast.iter_child_nodes(node):
+        fn = function
+        if function is None and isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            fn = child.name
+        if isinstance(child, ast.Import):
+            out.append(("import", [a.name for a in child.names], fn, child.lineno))
+        elif isinstance(child, ast.ImportFrom) and not child.level and child.module:
+            out.append(("import", [child.module], fn, child.lineno))
+        elif isinstance(child, ast.Constant) and isinstance(child.value, str) and (
+                child.value == "truth" or child.value.startswith("truth/")):
+            out.append(("truth", [child.value], fn, child.lineno))
+        _walk(child, fn, out)
+
+
+def _facts():
+    """(package, file, top-level function or None, kind, names, line) of every import and truth/ path."""
+    rows = []
+    for pkg in PACKAGES:
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            found = []
+            _walk(ast.parse(f.read_text(), str(f)), None, found)
+            rel = f.relative_to(ROOT).as_posix()
+            rows += [(pkg, rel, fn, kind, names, line) for kind, names, fn, line in found]
+    return rows
+
+
+FACTS = _facts()
+
+
+def _is_bench(rel, fn):
+    name = Path(rel).name
+    return name == "bench.py" or name.startswith("bench_") or (rel, fn) in BENCH_FUNCTIONS
+
+
+def test_the_scan_sees_the_imports_it_judges():
+    # a scan that found nothing would pass every rule below
+    imported = {(pkg, n.split(".")[0]) for pkg, _, _, kind, names, _ in FACTS if kind == "import" for n in names}
+    assert {("synthesis", "manifold"), ("capture", "lipcap"), ("manifold", "sample_rigs")} <= imported
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_each_package_imports_only_the_packages_it_may(package):
+    allowed = MAY_IMPORT[package] | {package}
+    wrong = [f"{rel}:{line} imports {n}" for pkg, rel, fn, kind, names, line in FACTS
+             if pkg == package and kind == "import" for n in names
+             if n.split(".")[0] in PACKAGES and n.split(".")[0] not in allowed
+             and not (n.split(".")[0] in BENCH_ONLY and _is_bench(rel, fn))]
+    assert not wrong
+
+
+def test_sample_rigs_is_imported_by_stages_only_inside_benchmark_functions():
+    # never at module level, so a stage installed without the synthetic rigs still imports
+    for pkg, rel, fn, kind, names, line in FACTS:
+        if kind == "import" and pkg != "sample_rigs" and any(n.split(".")[0] == "sample_rigs" for n in names):
+            assert fn is not None and _is_bench(rel, fn), f"{rel}:{line}"
+
+
+def test_lipcap_core_names_stages_only_in_the_verb_table():
+    # lipcap/cli.py reaches the stages through the module names of VERBS and BENCH, never an import
+    assert not [f for f in FACTS if f[0] == "lipcap" and f[3] == "import"
+                and any(n.split(".")[0] in PACKAGES[1:] for n in f[4])]
+
+
+def test_truth_is_read_only_by_benchmarks_and_the_known_places():
+    readers = {(rel, fn) for pkg, rel, fn, kind, _, _ in FACTS
+               if kind == "truth" and pkg != "sample_rigs" and not _is_bench(rel, fn)}
+    assert readers <= TRUTH_READERS, readers - TRUTH_READERS
