@@ -417,7 +417,7 @@ def _camera_views(d: Path, imgs: list[Path], pattern) -> list[Path]:
         if v in seen:
             a, b = sorted([seen[v], p])
             raise LipcapError(f"{a} and {b} are both view {v.lstrip('0') or '0'} of camera {d.name}; keep one "
-                              f"(or give --pattern to say which files are views)")
+                              f"(or give pattern to say which files are views)")
         seen[v] = p
     # by number, then the unnumbered ones by name
     return sorted(imgs, key=lambda p: (0, frame_number(p.name), "") if frame_number(p.name) is not None else (1, 0, p.name))
@@ -619,6 +619,31 @@ def _hint(path: Path, board: BoardSpec) -> str:
     return f" (the images look like a ChArUco board: {n} ArUco markers of {d} in {where})"
 
 
+def _camera_detections(cam: str, imgs: list[Path], views: dict, by_path: dict, board: BoardSpec,
+                       min_views: int) -> list[Detection]:
+    """One camera's detections in view order, checked: one image size, at least ``min_views`` with the board."""
+    dets = []
+    first = None
+    for p in imgs:
+        r = by_path[str(p)]
+        if first is None:
+            first = (p, r["size"])
+        elif tuple(r["size"]) != tuple(first[1]):
+            raise LipcapError(
+                f"camera {cam}: {p.name} is {r['size'][0]}x{r['size'][1]} but {first[0].name} is "
+                f"{first[1][0]}x{first[1][1]}; all images of one camera must have the same size")
+        dets.append(Detection(cam, views[p], str(p), tuple(r["size"]), r["ids"], r["corners"], r["note"]))
+    n = sum(d.found for d in dets)
+    if n == 0:
+        raise LipcapError(f"no board of spec {board} found in any of {len(dets)} images of camera {cam}"
+                          f"{_hint(imgs[0], board)}; is the board spec right?")
+    if n < min_views:
+        raise LipcapError(
+            f"camera {cam}: the board was found in only {n} of {len(dets)} images; at least {min_views} views are "
+            f"needed (add views of the board from this camera or lower min_views)")
+    return dets
+
+
 def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executor=None, progress: bool = True,
                    min_views: int = 4, cache=None, give_up_after: int = GIVE_UP_AFTER,
                    pattern: str | None = None) -> dict[str, list[Detection]]:
@@ -697,7 +722,7 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
         elif len(done) == len(probe[cam]):
             raise LipcapError(
                 f"no {board} found in the first {len(done)} images of camera {cam} ({Path(probe[cam][0]).parent}); is the board spec "
-                f"right?{_hint(Path(probe[cam][0]), board)} (to look at every image, give --give-up-after 0)")
+                f"right?{_hint(Path(probe[cam][0]), board)} (to look at every image, give give_up_after=0)")
 
     def on_result(i, task, res, exc):
         if exc is None:
@@ -725,26 +750,4 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     by_path.update((task[0], res) for task, res, exc in results if exc is None)  # (cached by the worker)
     # the others are cached already, so a rerun resumes
     raise_first_failure(results, lambda task, n: f"{task[0]}: board detection failed")
-    out = {}
-    for cam, imgs in cams.items():
-        dets = []
-        first = None
-        for p in imgs:
-            r = by_path[str(p)]
-            if first is None:
-                first = (p, r["size"])
-            elif tuple(r["size"]) != tuple(first[1]):
-                raise LipcapError(
-                    f"camera {cam}: {p.name} is {r['size'][0]}x{r['size'][1]} but {first[0].name} is "
-                    f"{first[1][0]}x{first[1][1]}; all images of one camera must have the same size")
-            dets.append(Detection(cam, views[cam][p], str(p), tuple(r["size"]), r["ids"], r["corners"], r["note"]))
-        n = sum(d.found for d in dets)
-        if n == 0:
-            raise LipcapError(f"no board of spec {board} found in any of {len(dets)} images of camera {cam}"
-                              f"{_hint(imgs[0], board)}; is the board spec right?")
-        if n < min_views:
-            raise LipcapError(
-                f"camera {cam}: the board was found in only {n} of {len(dets)} images; at least {min_views} views are "
-                f"needed (add views of the board from this camera or lower --min-views)")
-        out[cam] = dets
-    return out
+    return {cam: _camera_detections(cam, imgs, views[cam], by_path, board, min_views) for cam, imgs in cams.items()}

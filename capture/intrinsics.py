@@ -31,7 +31,10 @@ import numpy as np
 from lipcap.board import BoardSpec
 from lipcap.errors import LipcapError
 
-__all__ = ["Intrinsics", "calibrate_intrinsics", "reprojection_residuals", "robust_sigma", "view_obliquity_deg"]
+__all__ = ["K3_CHOICES", "Intrinsics", "calibrate_intrinsics", "reprojection_residuals", "robust_sigma", "view_obliquity_deg"]
+
+#: the values of ``k3`` of :func:`calibrate_intrinsics`
+K3_CHOICES = ("auto", "free", "fixed")
 
 
 @dataclass
@@ -93,7 +96,7 @@ def robust_sigma(x) -> float:
 
 def reprojection_residuals(obj, img, rvec, tvec, K, dist) -> np.ndarray:
     """Image residuals ``projected - observed`` [M, 2], pixels."""
-    import cv2
+    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
 
     uv, _ = cv2.projectPoints(np.asarray(obj, np.float64).reshape(-1, 1, 3), np.asarray(rvec, np.float64),
                               np.asarray(tvec, np.float64), K, dist)
@@ -106,7 +109,7 @@ def view_obliquity_deg(obj, rvec, tvec) -> float:
     ``obj`` [M, 3] board points (mm), ``rvec``/``tvec`` the board -> camera
     pose. 0 is face-on, 90 edge-on.
     """
-    import cv2
+    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
 
     R = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))[0]
     X = R @ np.asarray(obj, np.float64).reshape(-1, 3).mean(0) + np.asarray(tvec, np.float64).reshape(3)
@@ -118,6 +121,114 @@ def _collinear(obj: np.ndarray, tol: float) -> bool:
     c = obj[:, :2] - obj[:, :2].mean(0)
     s = np.linalg.svd(c, compute_uv=False)
     return s.size < 2 or s[1] < tol * np.sqrt(len(obj))
+
+
+@dataclass
+class _Fit:
+    """One ``cv2.calibrateCameraExtended`` over a set of views, with every view's residuals."""
+
+    names: list
+    K: np.ndarray
+    dist: np.ndarray
+    rvecs: list
+    tvecs: list
+    std: np.ndarray  # fx fy cx cy k1 k2 p1 p2 k3 ..., flat
+    res: dict  # view -> residuals [M, 2]
+
+
+def _fit(views: dict, objp: np.ndarray, size, flags: int, camera: str, K0=None, d0=None) -> _Fit:
+    """Calibrate on ``views`` (view -> (ids, corners)) and take every view's reprojection residuals."""
+    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
+
+    names = list(views)
+    obj = [objp[views[v][0]].astype(np.float32).reshape(-1, 1, 3) for v in names]
+    img = [views[v][1].astype(np.float32).reshape(-1, 1, 2) for v in names]
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    try:
+        _, K, dist, rvecs, tvecs, std, _, _ = cv2.calibrateCameraExtended(obj, img, size, K0, d0, flags=flags,
+                                                                         criteria=crit)
+    except cv2.error as e:
+        raise LipcapError(f"camera {camera}: calibration failed ({str(e).strip().splitlines()[-1]})") from None
+    res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
+           for i, v in enumerate(names)}
+    return _Fit(names, K, dist, rvecs, tvecs, np.asarray(std, np.float64).ravel(), res)
+
+
+def _usable_views(detections, board: BoardSpec, objp: np.ndarray, min_corners: int, rejected: dict) -> tuple[dict, int]:
+    """The views worth a fit (view -> (ids, corners)) and how many images had a detection; others go to ``rejected``."""
+    views: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    n_found = 0
+    for d in detections:
+        if not d.found:
+            rejected[d.view] = f"no board found ({d.note})" if d.note else "no board found"
+            continue
+        n_found += 1
+        if len(d.ids) < min_corners:
+            rejected[d.view] = f"only {len(d.ids)} corners (at least {min_corners} needed)"
+            continue
+        if _collinear(objp[d.ids], 0.25 * board.square_mm):
+            rejected[d.view] = "corners lie on one line (no homography)"
+            continue
+        views[d.view] = (np.asarray(d.ids, np.int32), np.asarray(d.corners, np.float64))
+    return views, n_found
+
+
+def _reject_oblique(views: dict, fit: _Fit, objp: np.ndarray, rejected: dict, max_obliquity_deg: float,
+                    min_views: int) -> bool:
+    """Reject the views whose fitted board is seen too obliquely (while more than ``min_views`` are left)."""
+    changed = False
+    for i, v in enumerate(fit.names):
+        a = view_obliquity_deg(objp[views[v][0]], fit.rvecs[i], fit.tvecs[i])
+        if a > max_obliquity_deg and len(views) > min_views:
+            rejected[v] = (f"board seen {a:.1f} degrees from face-on (more than {max_obliquity_deg:g}: "
+                           "foreshortened corners are biased)")
+            del views[v]
+            changed = True
+    return changed
+
+
+def _drop_outlying_corners(views: dict, fit: _Fit, rejected: dict, dropped: dict, *, sigmas: float, min_px: float,
+                           max_fraction: float, min_corners: int) -> bool:
+    """Drop corners far beyond the robust spread of all residuals; reject views with many of them."""
+    allres = np.concatenate(list(fit.res.values()))
+    sigma = robust_sigma(allres.ravel())
+    thr = max(sigmas * sigma, min_px)
+    changed = False
+    for v in fit.names:
+        bad = np.linalg.norm(fit.res[v], axis=1) > thr
+        if bad.mean() > max_fraction:
+            rejected[v] = (f"{int(bad.sum())} of {bad.size} corners off by more than {thr:.2f} px "
+                           "(a misdetected board)")
+            del views[v]
+            changed = True
+        elif bad.any():
+            ids, c = views[v]
+            views[v] = (ids[~bad], c[~bad])
+            dropped[v] = dropped.get(v, 0) + int(bad.sum())
+            changed = True
+            if len(views[v][0]) < min_corners:
+                rejected[v] = f"only {len(views[v][0])} corners left after dropping outliers"
+                del views[v]
+    return changed
+
+
+def _reject_outlying_views(views: dict, fit: _Fit, rejected: dict, factor: float, min_px: float) -> bool:
+    """Reject the views whose RMS stands out from the median view's."""
+    vrms = {v: _rms(r) for v, r in fit.res.items()}
+    med = float(np.median(list(vrms.values())))
+    lim = max(factor * med, med + min_px)
+    changed = False
+    for v, e in vrms.items():
+        if e > lim:
+            rejected[v] = f"reprojection RMS {e:.2f} px, {e / med:.1f}x the median view's {med:.2f} px"
+            del views[v]
+            changed = True
+    return changed
+
+
+def _rms(r: np.ndarray) -> float:
+    """RMS of the 2D distances of residuals [M, 2]."""
+    return float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
 
 
 def calibrate_intrinsics(
@@ -196,10 +307,10 @@ def calibrate_intrinsics(
     .. [1] Z. Zhang, "A flexible new technique for camera calibration",
        IEEE TPAMI 22(11), 2000.
     """
-    import cv2
+    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
 
-    if k3 not in ("auto", "free", "fixed"):
-        raise LipcapError(f"k3 must be 'auto', 'free' or 'fixed', not {k3!r}")
+    if k3 not in K3_CHOICES:
+        raise ValueError(f"k3 must be 'auto', 'free' or 'fixed', not {k3!r}")
     if k3 == "fixed":
         flags |= cv2.CALIB_FIX_K3
     detections = list(detections)
@@ -209,20 +320,7 @@ def calibrate_intrinsics(
     size = tuple(size or detections[0].size)
     objp = board.object_points()
     rejected: dict[str, str] = {}
-    views: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    n_found = 0
-    for d in detections:
-        if not d.found:
-            rejected[d.view] = f"no board found ({d.note})" if d.note else "no board found"
-            continue
-        n_found += 1
-        if len(d.ids) < min_corners:
-            rejected[d.view] = f"only {len(d.ids)} corners (at least {min_corners} needed)"
-            continue
-        if _collinear(objp[d.ids], 0.25 * board.square_mm):
-            rejected[d.view] = "corners lie on one line (no homography)"
-            continue
-        views[d.view] = (np.asarray(d.ids, np.int32), np.asarray(d.corners, np.float64))
+    views, n_found = _usable_views(detections, board, objp, min_corners, rejected)
 
     def need(n_kept):
         if n_kept < min_views:
@@ -231,105 +329,67 @@ def calibrate_intrinsics(
                 f"detection, {len(rejected)} rejected); at least {min_views} are needed")
 
     need(len(views))
-    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     dropped: dict[str, int] = {}
     for _ in range(max_rounds):
-        names = list(views)
-        obj = [objp[views[v][0]].astype(np.float32).reshape(-1, 1, 3) for v in names]
-        img = [views[v][1].astype(np.float32).reshape(-1, 1, 2) for v in names]
-        try:
-            _, K, dist, rvecs, tvecs, std_int, _, _ = cv2.calibrateCameraExtended(
-                obj, img, size, None, None, flags=flags, criteria=crit)
-        except cv2.error as e:
-            raise LipcapError(f"camera {camera}: calibration failed ({str(e).strip().splitlines()[-1]})") from None
-        res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
-               for i, v in enumerate(names)}
-        changed = False
-        if max_obliquity_deg is not None:
-            for i, v in enumerate(names):
-                a = view_obliquity_deg(objp[views[v][0]], rvecs[i], tvecs[i])
-                if a > max_obliquity_deg and len(views) > min_views:
-                    rejected[v] = (f"board seen {a:.1f} degrees from face-on (more than {max_obliquity_deg:g}: "
-                                   "foreshortened corners are biased)")
-                    del views[v]
-                    changed = True
-            if changed:
-                need(len(views))
-                continue
-        allres = np.concatenate(list(res.values()))
-        sigma = robust_sigma(allres.ravel())
-        thr = max(corner_outlier_sigmas * sigma, corner_outlier_min_px)
-        for v in names:
-            bad = np.linalg.norm(res[v], axis=1) > thr
-            if bad.mean() > max_outlier_fraction:
-                rejected[v] = (f"{int(bad.sum())} of {bad.size} corners off by more than {thr:.2f} px "
-                               "(a misdetected board)")
-                del views[v]
-                changed = True
-            elif bad.any():
-                ids, c = views[v]
-                views[v] = (ids[~bad], c[~bad])
-                dropped[v] = dropped.get(v, 0) + int(bad.sum())
-                changed = True
-                if len(views[v][0]) < min_corners:
-                    rejected[v] = f"only {len(views[v][0])} corners left after dropping outliers"
-                    del views[v]
+        fit = _fit(views, objp, size, flags, camera)
+        if max_obliquity_deg is not None and _reject_oblique(views, fit, objp, rejected, max_obliquity_deg, min_views):
+            need(len(views))
+            continue
+        changed = _drop_outlying_corners(views, fit, rejected, dropped, sigmas=corner_outlier_sigmas,
+                                         min_px=corner_outlier_min_px, max_fraction=max_outlier_fraction,
+                                         min_corners=min_corners)
         if not changed:
-            vrms = {v: float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) for v, r in res.items()}
-            med = float(np.median(list(vrms.values())))
-            lim = max(view_outlier_factor * med, med + view_outlier_min_px)
-            for v, e in vrms.items():
-                if e > lim:
-                    rejected[v] = f"reprojection RMS {e:.2f} px, {e / med:.1f}x the median view's {med:.2f} px"
-                    del views[v]
-                    changed = True
+            changed = _reject_outlying_views(views, fit, rejected, view_outlier_factor, view_outlier_min_px)
         if not changed:
             break
         need(len(views))
     else:
         # the last round changed the data: refit once more on what is left
-        names = list(views)
-        obj = [objp[views[v][0]].astype(np.float32).reshape(-1, 1, 3) for v in names]
-        img = [views[v][1].astype(np.float32).reshape(-1, 1, 2) for v in names]
-        _, K, dist, rvecs, tvecs, std_int, _, _ = cv2.calibrateCameraExtended(obj, img, size, None, None, flags=flags,
-                                                                             criteria=crit)
-        res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
-               for i, v in enumerate(names)}
-    names = list(views)
-    std_int = np.asarray(std_int, np.float64).ravel()
+        fit = _fit(views, objp, size, flags, camera)
+    fit, fixed_k3, k3_note = _settle_k3(views, fit, objp, size, flags, camera, k3, k3_min_sigmas)
+    return _intrinsics(camera, size, views, fit, rejected, dropped, fixed_k3, k3_note)
+
+
+def _settle_k3(views: dict, fit: _Fit, objp: np.ndarray, size, flags: int, camera: str, k3: str,
+               k3_min_sigmas: float) -> tuple[_Fit, bool, str]:
+    """The final fit, whether ``k3`` is held at 0 and why: refitted with ``k3 = 0`` where ``k3="auto"`` and the
+    views do not determine it."""
+    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
+
     fixed_k3 = bool(flags & cv2.CALIB_FIX_K3)
-    k3_note = "held at 0 (requested)" if fixed_k3 else f"fitted: {float(dist.ravel()[4]):.4f} +/- {std_int[8]:.4f}"
+    k3_note = "held at 0 (requested)" if fixed_k3 else f"fitted: {float(fit.dist.ravel()[4]):.4f} +/- {fit.std[8]:.4f}"
     if k3 == "auto" and not fixed_k3:
-        k3v, s3 = float(np.asarray(dist).ravel()[4]), float(std_int[8])
+        k3v, s3 = float(np.asarray(fit.dist).ravel()[4]), float(fit.std[8])
         if not abs(k3v) > k3_min_sigmas * s3:
             # k3 (r^6) is barely constrained where the board was seen; left free it
             # trades off against k1, k2 and swings the model at the image corners
-            obj = [objp[views[v][0]].astype(np.float32).reshape(-1, 1, 3) for v in names]
-            img = [views[v][1].astype(np.float32).reshape(-1, 1, 2) for v in names]
             d0 = np.zeros(5)
-            d0[:4] = np.asarray(dist, np.float64).ravel()[:4]
-            _, K, dist, rvecs, tvecs, std_int, _, _ = cv2.calibrateCameraExtended(
-                obj, img, size, np.asarray(K, np.float64).copy(), d0, flags=flags | cv2.CALIB_FIX_K3 | cv2.CALIB_USE_INTRINSIC_GUESS,
-                criteria=crit)
-            std_int = np.asarray(std_int, np.float64).ravel()
-            res = {v: reprojection_residuals(objp[views[v][0]], views[v][1], rvecs[i], tvecs[i], K, dist)
-                   for i, v in enumerate(names)}
+            d0[:4] = np.asarray(fit.dist, np.float64).ravel()[:4]
+            fit = _fit(views, objp, size, flags | cv2.CALIB_FIX_K3 | cv2.CALIB_USE_INTRINSIC_GUESS, camera,
+                       K0=np.asarray(fit.K, np.float64).copy(), d0=d0)
             fixed_k3 = True
             k3_note = (f"held at 0: fitted free it was {k3v:.4f} +/- {s3:.4f}, within {k3_min_sigmas:g} standard "
                        "deviations of 0 (not determined by these views)")
-    allres = np.concatenate([res[v] for v in names])
+    return fit, fixed_k3, k3_note
+
+
+def _intrinsics(camera: str, size, views: dict, fit: _Fit, rejected: dict, dropped: dict, fixed_k3: bool,
+                k3_note: str) -> Intrinsics:
+    """The :class:`Intrinsics` of the last fit over the kept ``views``."""
+    names = list(views)
+    allres = np.concatenate([fit.res[v] for v in names])
     return Intrinsics(
         camera=camera,
         size=size,
-        K=np.asarray(K, np.float64),
-        dist=np.asarray(dist, np.float64).ravel()[:5],
-        rms_px=float(np.sqrt(np.mean(np.sum(allres**2, axis=1)))),
-        std_K_px=np.asarray(std_int, np.float64).ravel()[:4],
-        std_dist=np.asarray(std_int, np.float64).ravel()[4:9],
+        K=np.asarray(fit.K, np.float64),
+        dist=np.asarray(fit.dist, np.float64).ravel()[:5],
+        rms_px=_rms(allres),
+        std_K_px=fit.std[:4],
+        std_dist=fit.std[4:9],
         observations={v: views[v] for v in names},
-        poses={v: (np.asarray(rvecs[i], np.float64).ravel(), np.asarray(tvecs[i], np.float64).ravel())
+        poses={v: (np.asarray(fit.rvecs[i], np.float64).ravel(), np.asarray(fit.tvecs[i], np.float64).ravel())
                for i, v in enumerate(names)},
-        view_rms_px={v: float(np.sqrt(np.mean(np.sum(res[v] ** 2, axis=1)))) for v in names},
+        view_rms_px={v: _rms(fit.res[v]) for v in names},
         rejected=rejected,
         dropped_corners=dropped,
         fixed_k3=fixed_k3,

@@ -120,7 +120,7 @@ def test_too_few_usable_views_name_the_camera_and_the_remedy(images, monkeypatch
         return r
 
     monkeypatch.setattr(detect, "detect_file", two_found)
-    with pytest.raises(LipcapError, match=f"camera {CAM}: the board was found in only 2 of 10 images; .* lower --min-views"):
+    with pytest.raises(LipcapError, match=f"camera {CAM}: the board was found in only 2 of 10 images; .* lower min_views"):
         detect_session(images, parse_board(CHARUCO), jobs=1, progress=False)
 
 
