@@ -285,7 +285,7 @@ def test_corner_refinement_is_no_worse_than_opencvs_on_strongly_blurred_boards(c
 def test_full_size_rendered_session_meets_every_calibration_floor(tmp_path):
     # the floors, through the detector, on rendered images with noise at full size
     from capture.calib_report import distortion_error_px
-    from capture.cli_calibrate import calibrate_folder
+    from capture.calibrate import calibrate_folder
 
     full = default_rig(1280, 1024)[0]
     out = render_board_session(tmp_path / "s", views=20, board="charuco", width=1280, height=1024, jobs=2,

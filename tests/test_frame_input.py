@@ -224,7 +224,7 @@ def test_corrupt_frames_are_one_line_errors_naming_the_file(tmp_path):
 
 
 def test_calibration_views_are_matched_by_frame_number_across_camera_names(tmp_path):
-    from capture.cli_calibrate import calibrate_folder
+    from capture.calibrate import calibrate_folder
     from lipcap.board import parse_board
     from sample_rigs.boards import render_board_session
     from test_calibrate_images import _pair_rig
