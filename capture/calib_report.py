@@ -21,17 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.rigfile import Rig
+from lipcap.rigfile import Camera, Rig
 
 __all__ = ["image_coverage", "coverage_warnings", "distortion_error_px", "stereo_rectification", "epipolar_errors", "summary", "camera_figure", "rectified_figure", "write_report"]
 
 
-def _displacement(u, K, dist):
+def _displacement(u, K, dist, size):
     """Lens displacement (distorted minus ideal pixel) at pixels ``u`` [n, 2] under (K, dist)."""
-    import cv2
-
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    x = cv2.undistortPoints(u.reshape(-1, 1, 2), K, dist, R=None, P=None, criteria=crit).reshape(-1, 2)
+    x = Camera("", K, dist, np.eye(3), np.zeros(3), size).undistort(u)
     ideal = x @ K[:2, :2].T + K[:2, 2]
     return u - ideal
 
@@ -140,8 +137,8 @@ def distortion_error_px(K, dist, K_true, dist_true, size, *, grid: int = 24, mar
         u = u[Delaunay(np.asarray(region, np.float64).reshape(-1, 2)).find_simplex(u) >= 0]
         if not len(u):
             return float("nan")
-    d = _displacement(u, np.asarray(K, np.float64), np.asarray(dist, np.float64)) - _displacement(
-        u, np.asarray(K_true, np.float64), np.asarray(dist_true, np.float64))
+    d = _displacement(u, np.asarray(K, np.float64), np.asarray(dist, np.float64), size) - _displacement(
+        u, np.asarray(K_true, np.float64), np.asarray(dist_true, np.float64), size)
     return float(np.linalg.norm(d, axis=1).max())
 
 
@@ -187,8 +184,6 @@ def epipolar_errors(rig: Rig, pair, observations: dict) -> dict:
         source focal length, so the figure is comparable to the detection
         noise, about sigma * sqrt(2)).
     """
-    import cv2
-
     a, b = pair
     rect = stereo_rectification(rig, pair)
     axis = 0 if rect["vertical"] else 1
@@ -201,8 +196,9 @@ def epipolar_errors(rig: Rig, pair, observations: dict) -> dict:
         common, ka, kb = np.intersect1d(ia, ib, return_indices=True)
         if len(common) == 0:
             continue
-        ua = cv2.undistortPoints(ca[ka].reshape(-1, 1, 2), rig[a].K, rig[a].dist, R=rect["R1"], P=rect["P1"]).reshape(-1, 2)
-        ub = cv2.undistortPoints(cb[kb].reshape(-1, 1, 2), rig[b].K, rig[b].dist, R=rect["R2"], P=rect["P2"]).reshape(-1, 2)
+        # OpenCV's default criteria of cv2.undistortPoints: 5 iterations
+        ua = rig[a].undistort(ca[ka], R=rect["R1"], P=rect["P1"], iterations=5, eps=None)
+        ub = rig[b].undistort(cb[kb], R=rect["R2"], P=rect["P2"], iterations=5, eps=None)
         e = (ua[:, axis] - ub[:, axis]) * to_source
         per_view[v] = float(np.sqrt(np.mean(e**2)))
         allerr.append(e)

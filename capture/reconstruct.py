@@ -553,16 +553,13 @@ def seen_by_both(depth_a, cam_a, depth_b, cam_b, *, tolerance_mm: float = 1.0):
     -------
     bool [H, W]
     """
-    import cv2
-
     h, w = depth_a.shape
     ys, xs = np.nonzero(np.isfinite(depth_a))
     mask = np.zeros((h, w), bool)
     if not len(xs):
         return mask
     uv = np.stack([xs, ys], -1).astype(np.float64).reshape(-1, 1, 2)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-    n = cv2.undistortPoints(uv, cam_a.K, cam_a.dist, criteria=crit).reshape(-1, 2)
+    n = cam_a.undistort(uv, iterations=40, eps=1e-10)
     Xc = np.concatenate([n, np.ones((len(n), 1))], 1) * depth_a[ys, xs][:, None]
     X = (Xc - cam_a.t) @ cam_a.R
     zb = (X @ cam_b.R.T + cam_b.t)[:, 2]

@@ -101,8 +101,6 @@ def rectified_coords_of_camera_pixels(rect: Rectification, *, step: int = 8):
     float32 [H, W, 2]
         Computed once per rectification and process.
     """
-    import cv2
-
     key = (rect.left.name, rect.left.K.tobytes(), rect.left.dist.tobytes(), rect.R1.tobytes(), rect.P1.tobytes(), step)
     if key in _COORD_CACHE:
         return _COORD_CACHE[key]
@@ -111,8 +109,7 @@ def rectified_coords_of_camera_pixels(rect: Rectification, *, step: int = 8):
     gy = np.arange(-step, h + 2 * step, step, dtype=np.float64)
     yy, xx = np.meshgrid(gy, gx, indexing="ij")
     pts = np.stack([xx.ravel(), yy.ravel()], -1).reshape(-1, 1, 2)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-    uv = cv2.undistortPoints(pts, rect.left.K, rect.left.dist, R=rect.R1, P=rect.P1, criteria=crit)
+    uv = rect.left.undistort(pts, R=rect.R1, P=rect.P1, iterations=40, eps=1e-10)
     uv = uv.reshape(len(gy), len(gx), 2)
     from scipy.interpolate import RectBivariateSpline
 

@@ -69,13 +69,65 @@ class Camera:
 
     def project(self, X, *, distort: bool = True) -> np.ndarray:
         """Project rig points [N, 3] (mm) to pixels [N, 2] with OpenCV's model."""
-        import cv2
+        import cv2  # lazy: rig files are read by commands whose --help must stay fast
 
         X = np.asarray(X, np.float64).reshape(-1, 3)
         rvec, _ = cv2.Rodrigues(self.R)
         d = self.dist if distort else np.zeros(5)
         uv, _ = cv2.projectPoints(X, rvec, self.t, self.K, d)
         return uv.reshape(-1, 2)
+
+    def undistort(self, uv, R=None, P=None, *, iterations: int = 100, eps: float | None = 1e-12) -> np.ndarray:
+        """Undistorted coordinates [N, 2] of distorted pixels ``uv`` [N, 2] (``cv2.undistortPoints``).
+
+        Parameters
+        ----------
+        uv : array [N, 2]
+            Pixels of this camera's (distorted) image.
+        R, P : array [3, 3] and [3, 4], optional
+            A rectifying rotation and the rectified camera's projection (from
+            ``cv2.stereoRectify``). Without them the result is normalised image
+            coordinates (``x / z``, ``y / z`` in the camera frame).
+        iterations : int
+            Most fixed-point iterations of OpenCV's inverse of the distortion.
+        eps : float or None
+            Stop once the reprojection error is below this (pixels); ``None``:
+            run all ``iterations`` (OpenCV's default criteria are 5 iterations).
+
+        Returns
+        -------
+        ndarray [N, 2] float64
+            Normalised coordinates, or rectified pixels with ``R`` and ``P``.
+        """
+        import cv2  # lazy: as in project
+
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
+            raise ValueError(f"iterations must be a whole number of at least 1, not {iterations!r}")
+        kind = cv2.TERM_CRITERIA_COUNT if eps is None else cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS
+        crit = (kind, int(iterations), 0.0 if eps is None else float(eps))
+        uv = np.asarray(uv, np.float64).reshape(-1, 1, 2)
+        return cv2.undistortPoints(uv, self.K, self.dist, R=R, P=P, criteria=crit).reshape(-1, 2)
+
+    def rays(self, uv, *, iterations: int = 100, eps: float | None = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+        """Rays through distorted pixels ``uv`` [N, 2], in the rig frame.
+
+        Parameters
+        ----------
+        uv : array [N, 2]
+            Pixels of this camera's image.
+        iterations, eps : see :meth:`undistort`.
+
+        Returns
+        -------
+        origins : ndarray [N, 3]
+            The optical centre (mm), once per pixel.
+        directions : ndarray [N, 3]
+            Unit directions; ``origins + s * directions`` projects to ``uv`` for every ``s > 0``.
+        """
+        xy = self.undistort(uv, iterations=iterations, eps=eps)
+        d = np.c_[xy, np.ones(len(xy))] @ self.R  # R^T applied to camera-frame directions
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return np.broadcast_to(self.centre, d.shape).copy(), d
 
 
 @dataclass
@@ -98,7 +150,7 @@ class Rig:
 
 def write_rig(path, rig: Rig, *, comment: str | None = None) -> None:
     """Write ``rig`` as ``rig.yaml`` (OpenCV FileStorage YAML), atomically."""
-    import cv2
+    import cv2  # lazy: as in Camera.project
 
     with atomic_path(Path(path).with_suffix(".yaml") if Path(path).suffix not in (".yaml", ".yml") else path) as tmp:
         fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lipcap.errors import LipcapError
+from lipcap.geometry import rigid_fit
 
 from ._blas import single_thread
 
@@ -25,7 +26,7 @@ __all__ = ["kabsch", "apply_rigid", "procrustes_reference", "StabilisedFrames", 
 
 
 def kabsch(points, reference, *, weights=None):
-    """Least-squares rigid transforms taking each point set onto a reference.
+    """Least-squares rigid transforms taking each point set onto a reference: :func:`lipcap.geometry.rigid_fit`.
 
     Parameters
     ----------
@@ -40,41 +41,9 @@ def kabsch(points, reference, *, weights=None):
         Proper rotations (det +1).
     t : ndarray [n, 3] float64
         Translations, so that ``points @ R.T + t`` is closest to ``reference``.
-
-    Notes
-    -----
-    Batched Kabsch algorithm (SVD of the 3x3 cross-covariance, with the
-    reflection fix). Written with batched NumPy because SciPy's
-    ``Rotation.align_vectors`` solves one frame per call.
-
-    References
-    ----------
-    W. Kabsch, "A solution for the best rotation to relate two sets of
-    vectors", Acta Cryst. A32 (1976).
     """
-    P = np.asarray(points, dtype=np.float64)
-    single = P.ndim == 2
-    if single:
-        P = P[None]
-    Q = np.asarray(reference, dtype=np.float64)
-    w = np.ones(Q.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)
-    w = w / w.sum()
-    pc = np.einsum("m,nmk->nk", w, P)
-    qc = w @ Q
-    H = np.matmul(np.transpose(P - pc[:, None], (0, 2, 1)), w[:, None] * (Q - qc))
-    with single_thread():
-        U, _, Vt = np.linalg.svd(H)
-        d = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", Vt, U)))
-    d[d == 0] = 1.0
-    Dg = np.zeros((P.shape[0], 3, 3))
-    Dg[:, 0, 0] = 1.0
-    Dg[:, 1, 1] = 1.0
-    Dg[:, 2, 2] = d
-    R = np.einsum("nji,njk,nlk->nil", Vt, Dg, U)
-    t = qc - np.einsum("nij,nj->ni", R, pc)
-    if single:
-        return R[0], t[0]
-    return R, t
+    with single_thread():  # OpenBLAS's threads spin on the many small SVDs (see ._blas)
+        return rigid_fit(points, reference, weights=weights)
 
 
 def _rigid_kernel():

@@ -29,6 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from lipcap import geometry
 from lipcap.atomic import check_replaceable, load_json, load_npy, save_json, save_npy
 from lipcap.console import log
 from lipcap.errors import LipcapError
@@ -66,11 +67,7 @@ def detect_frame(task: dict) -> dict:
 
 def camera_rays(camera: Camera, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rig-frame ray origins and unit directions through distorted pixels [N, 2]."""
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-    xy = cv2.undistortPoints(np.asarray(uv, np.float64).reshape(-1, 1, 2), camera.K, camera.dist, R=None, P=None, criteria=crit).reshape(-1, 2)
-    d = np.c_[xy, np.ones(len(xy))] @ camera.R  # R^T applied to camera-frame directions
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return np.broadcast_to(camera.centre, d.shape).copy(), d
+    return camera.rays(uv, iterations=50)
 
 
 def lift_to_surface(scene, camera: Camera, uv: np.ndarray) -> np.ndarray:
@@ -131,12 +128,7 @@ CONTOUR_GATE_MM = 1.5
 def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares rotation and translation with ``dst ~ src @ R.T + t`` (Kabsch), NaN rows ignored."""
     ok = np.isfinite(src).all(1) & np.isfinite(dst).all(1)
-    a, b = src[ok], dst[ok]
-    ca, cb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, cb - R @ ca
+    return geometry.rigid_fit(src[ok], dst[ok])
 
 
 def _read_surface(path: Path):
