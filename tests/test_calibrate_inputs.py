@@ -124,6 +124,19 @@ def test_too_few_usable_views_name_the_camera_and_the_remedy(images, monkeypatch
         detect_session(images, parse_board(CHARUCO), jobs=1, progress=False)
 
 
+def test_too_few_usable_views_name_the_flag_on_the_command_line(images, tmp_path, monkeypatch, capsys):
+    def two_found(task):  # no detector run: the first two images show ten corners, the others none
+        found = task[0].endswith(("000000.png", "000001.png"))
+        return {"size": (640, 512), "ids": np.arange(10 if found else 0, dtype=np.int32),
+                "corners": np.full((10 if found else 0, 2), 100.0), "note": ""}
+
+    monkeypatch.setattr(detect, "detect_file", two_found)
+    err = _one_line_cli_error(["calibrate", str(images), "--board", CHARUCO, "-o", str(tmp_path / "rig.yaml"),
+                               "--jobs", "1", "--min-views", "3"], capsys)
+    assert err.endswith("found in only 2 of 10 images; at least 3 views are needed (add views of the board from "
+                        "this camera or lower --min-views)")
+
+
 def test_a_malformed_or_binary_board_txt_is_a_one_line_error_naming_it(tmp_path, capsys):
     d = tmp_path / "DIR"
     _tiny_images(d / "cam0", 2)
@@ -221,6 +234,7 @@ def test_a_chessboard_in_none_of_the_first_images_stops_after_them(images, monke
     # the hint comes from the images themselves: the session's board is printed with DICT_5X5 markers
     assert "the images look like a ChArUco board" in msg
     assert "markers of DICT_5X5_50 or a larger 5X5 dictionary in left_ir0/000000.png" in msg
+    assert msg.endswith("(to look at every image, give give_up_after=0)")  # the parameter, not the flag
 
 
 def test_on_charuco_images_a_chessboard_is_given_up_without_a_full_search(images, monkeypatch):
@@ -293,6 +307,7 @@ def test_the_command_stops_on_a_wrong_chessboard_with_one_line(images, tmp_path,
     err = _one_line_cli_error(["calibrate", str(images), "--board", "chessboard:9x6:25", "-o", str(out),
                                "--jobs", "1", "--give-up-after", "1", "--cache", str(tmp_path / "cache")], capsys)
     assert f"no chessboard:9x6:25 found in the first 1 images of camera {CAM}" in err
+    assert err.endswith("(to look at every image, give --give-up-after 0)")  # the flag, not the parameter
     assert not out.exists()
     # the one image looked at was counted out by the cheap look: a provisional result, not cached
     assert list((tmp_path / "cache" / CAM).glob("*.npz")) == []
