@@ -27,7 +27,8 @@ _not_negative = whole_number(0)
 
 
 #: parameters of the calibration library that its messages advise changing, and the flags that set them
-_FLAGS = {"min_views": "--min-views", "give_up_after": "--give-up-after", "pattern": "--pattern", "k3": "--k3"}
+_FLAGS = {"min_views": "--min-views", "give_up_after": "--give-up-after", "pattern": "--pattern", "k3": "--k3",
+          "reference": "--reference", "pairs": "--pair"}
 _ADVICE = re.compile(r"\b(give|lower|raise) (" + "|".join(_FLAGS) + r")(?:=(\S+?))?(?=[\s).,;]|$)")
 
 

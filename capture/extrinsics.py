@@ -171,6 +171,8 @@ def initial_poses(intrinsics: dict, board: BoardSpec, *, reference: str | None =
 
     Raises
     ------
+    ValueError
+        ``reference`` is not one of the cameras.
     LipcapError
         A camera that shares no view with the others.
     """
@@ -180,7 +182,7 @@ def initial_poses(intrinsics: dict, board: BoardSpec, *, reference: str | None =
     names = list(intrinsics)
     ref = reference or names[0]
     if ref not in intrinsics:
-        raise LipcapError(f"reference camera {ref!r} is not among the cameras ({', '.join(names)})")
+        raise ValueError(f"reference {ref!r} is not among the cameras ({', '.join(names)})")
     F = _board_flip(board)
     poses = {c: {v: _T(*p) for v, p in intrinsics[c].poses.items()} for c in names}
     n = len(names)
@@ -646,16 +648,23 @@ def calibrate_rig(intrinsics: dict, board: BoardSpec, *, pairs=None, reference: 
     Returns
     -------
     RigCalibration
+
+    Raises
+    ------
+    ValueError
+        A pair names a camera that is not calibrated, or ``reference`` is not one of the cameras.
+    LipcapError
+        A camera that shares no view with the others, or whose every view is inconsistent with the rig.
     """
     names = list(intrinsics)
     pairs = list(default_pairs(names) if pairs is None else pairs)
     for a, b in pairs:
         for c in (a, b):
             if c not in intrinsics:
-                raise LipcapError(f"stereo pair ({a}, {b}) names camera {c!r}, which has no images")
+                raise ValueError(f"pairs ({a}, {b}) names camera {c!r}, which has no images")
     ref = reference or (pairs[0][0] if pairs else names[0])
     if ref not in intrinsics:
-        raise LipcapError(f"reference camera {ref!r} is not among the cameras ({', '.join(names)})")
+        raise ValueError(f"reference {ref!r} is not among the cameras ({', '.join(names)})")
     kinds = kinds or {}
     objp = board.object_points()
     n_corners = len(objp)

@@ -1,12 +1,15 @@
-"""One camera's calibration step by step against OpenCV's own calibrateCameraExtended on the same views."""
+"""One camera's calibration against OpenCV's own calibrateCameraExtended on the same views; rig parameters checked."""
 
 import cv2
 import numpy as np
 import pytest
 
+from capture.cli_calibrate import _as_command_line
 from capture.detect import Detection
+from capture.extrinsics import calibrate_rig
 from capture.intrinsics import calibrate_intrinsics
 from lipcap.board import parse_board
+from lipcap.errors import UsageError
 from sample_rigs.boards import covering_poses, true_corners
 from sample_rigs.rig import default_rig
 
@@ -68,3 +71,20 @@ def test_k3_auto_is_opencvs_refit_with_k3_held_at_zero(views):
     np.testing.assert_array_equal(intr.K, K2)
     np.testing.assert_array_equal(intr.dist, dist2.ravel()[:5])
     assert intr.dist[4] == 0.0
+
+
+@pytest.mark.parametrize("kwargs, library, command_line", [
+    ({"pairs": [("left_ir0", "nope")]}, r"^pairs \(left_ir0, nope\) names camera 'nope', which has no images$",
+     r"^--pair \(left_ir0, nope\) names camera 'nope'"),
+    ({"pairs": [], "reference": "nope"}, r"^reference 'nope' is not among the cameras \(left_ir0\)$",
+     r"^--reference 'nope' is not among the cameras \(left_ir0\)$"),
+])
+def test_a_rig_parameter_naming_no_camera_is_a_value_error_and_a_usage_error_naming_the_flag(views, kwargs, library,
+                                                                                            command_line):
+    board, cam, dets = views
+    intr = {cam.name: calibrate_intrinsics(dets, board, max_obliquity_deg=None)}
+    with pytest.raises(ValueError, match=library):
+        calibrate_rig(intr, board, **kwargs)
+    with pytest.raises(UsageError, match=command_line):
+        with _as_command_line():
+            calibrate_rig(intr, board, **kwargs)
