@@ -20,7 +20,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import ConvexHull, Delaunay, QhullError
 
+from capture.detect import read_gray
+from capture.extrinsics import relative_pose
+from lipcap.atomic import atomic_dir, atomic_path, save_json
 from lipcap.rigfile import Camera, Rig
 
 __all__ = ["image_coverage", "coverage_warnings", "distortion_error_px", "stereo_rectification", "epipolar_errors", "summary", "camera_figure", "rectified_figure", "write_report"]
@@ -64,8 +68,6 @@ def image_coverage(points, size, *, grid=(8, 6)) -> dict:
     least determined (on real rigs the usual cause of bad distortion at the
     image edges).
     """
-    from scipy.spatial import ConvexHull, QhullError
-
     w, h = size
     gx, gy = grid
     p = np.asarray(points, np.float64).reshape(-1, 2)
@@ -132,8 +134,6 @@ def distortion_error_px(K, dist, K_true, dist_true, size, *, grid: int = 24, mar
     vs = np.linspace(margin * (h - 1), (1 - margin) * (h - 1), grid)
     u = np.stack(np.meshgrid(us, vs), -1).reshape(-1, 2).astype(np.float64)
     if region is not None:
-        from scipy.spatial import Delaunay
-
         u = u[Delaunay(np.asarray(region, np.float64).reshape(-1, 2)).find_simplex(u) >= 0]
         if not len(u):
             return float("nan")
@@ -151,9 +151,7 @@ def stereo_rectification(rig: Rig, pair, *, alpha: float = 0.0):
         ``R1 R2 P1 P2 Q`` and ``vertical`` (True when the baseline is mostly
         along y, so that epipolar lines are image columns).
     """
-    import cv2
-
-    from capture.extrinsics import relative_pose
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     a, b = rig[pair[0]], rig[pair[1]]
     R, T = relative_pose(a, b)
@@ -255,8 +253,6 @@ def summary(result, intrinsics: dict, *, board: str = "") -> dict:
         }
     pairs = {}
     for a, b in rig.pairs:
-        from capture.extrinsics import relative_pose
-
         ep = epipolar_errors(rig, (a, b), result.observations)
         R, T = relative_pose(rig[a], rig[b])
         pairs[f"{a}/{b}"] = {
@@ -299,12 +295,10 @@ def camera_figure(path, name: str, size, observations: dict, residuals: dict, *,
         Residual magnification (default: so that the 95th percentile residual
         is drawn 3 % of the image width long).
     """
-    import matplotlib
+    import matplotlib  # lazy: Matplotlib takes ~0.5 s to load and only the report draws
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from lipcap.atomic import atomic_path
 
     keys = sorted(k for k in observations if k[0] == name and k in residuals)
     w, h = size
@@ -349,9 +343,7 @@ def camera_figure(path, name: str, size, observations: dict, residuals: dict, *,
 
 def rectified_figure(path, rig: Rig, pair, image_a, image_b, *, lines: int = 16) -> None:
     """PNG of one view of a pair rectified (``cv2.initUndistortRectifyMap`` + ``cv2.remap``), epipolar lines drawn."""
-    import cv2
-
-    from lipcap.atomic import atomic_path
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     rect = stereo_rectification(rig, pair, alpha=1.0)  # every source pixel kept in view
     ims = []
@@ -381,9 +373,6 @@ def write_report(folder, result, intrinsics: dict, *, board: str = "", images: d
 
     ``images``: optional dict camera -> {view: path} for the rectified-pair figures.
     """
-    from lipcap.atomic import atomic_dir, save_json
-    from capture.detect import read_gray
-
     s = summary(result, intrinsics, board=board)
     with atomic_dir(folder, artefact="calibration report", overwrite=overwrite) as tmp:
         tmp = Path(tmp)

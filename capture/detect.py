@@ -21,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lipcap.atomic import atomic_path
 from lipcap.board import BoardSpec, parse_board
 from lipcap.errors import LipcapError
 from lipcap.frames import VIDEO_SUFFIXES, frame_number, list_frames, read_frame
+from lipcap.parallel import raise_first_failure, run_tasks
 
 __all__ = [
     "Detection",
@@ -84,7 +86,7 @@ def read_gray(path) -> np.ndarray:
     own pixel grid, which a rotation for display would change. Files are read
     by :func:`lipcap.frames.read_frame` (PNG, JPEG, TIFF at 8 or 16 bit).
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     img = read_frame(path)
     if img.ndim == 3:
@@ -97,7 +99,7 @@ def read_gray(path) -> np.ndarray:
 
 
 def _charuco_detector(board: BoardSpec):
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     params = cv2.aruco.DetectorParameters()
     # Several adaptive-threshold windows: small for distant boards, large for
@@ -129,7 +131,7 @@ def _marker_clearance_px(ids: np.ndarray, corners: np.ndarray, board: BoardSpec)
     corners, so lens distortion is followed); a corner with no detected
     neighbour along a board axis falls back to the view's homography.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     nxc, nyc = board.corners_shape
     grid = np.full((nyc, nxc, 2), np.nan)
@@ -185,7 +187,7 @@ def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec
     against the true projections 0.044 px against 0.061 px for OpenCV's own
     refinement; at 640x512 without anti-aliasing the two are equal.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     if len(ids) < 4:
         return corners
@@ -216,7 +218,7 @@ def _subpix_window(corners: np.ndarray, grid: tuple[int, int]) -> int:
 
 
 def _detect_chessboard(gray, board: BoardSpec):
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     grid = board.corners_shape
     flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
@@ -248,7 +250,7 @@ def _reversed(gray, c, board: BoardSpec) -> bool:
     corner is put towards the image's top-left, and the rig calibration
     turns back any view that disagrees with the other cameras.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     if (board.nx + board.ny) % 2 == 0:
         d = c[-1] - c[0]
@@ -301,7 +303,7 @@ def detect_board(image, board: BoardSpec, *, equalise: bool = True):
     ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``, falling back to
     ``cv2.findChessboardCorners`` plus ``cv2.cornerSubPix``.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     tries = [image]
     if equalise:
@@ -356,7 +358,7 @@ def _looks_like_markers_only(gray, board: BoardSpec) -> bool:
     an image towards giving up; the markers make sure the image is not a
     chessboard view the check missed.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     scale = _CHECK_SIDE / max(gray.shape)
     small = cv2.resize(gray, (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale))),
@@ -555,8 +557,6 @@ def _cache_load(cache, path: Path, camera: str, spec: str, board: BoardSpec | No
 
 
 def _cache_save(cache, path: Path, camera: str, spec: str, res) -> None:
-    from lipcap.atomic import atomic_path
-
     st = path.stat()
     with atomic_path(_cache_file(cache, path, camera)) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, spec=np.array(spec), detector=np.array(_DETECTOR_VERSION, np.int64), mtime_ns=np.array(st.st_mtime_ns, np.int64), bytes=np.array(st.st_size, np.int64),
@@ -582,7 +582,7 @@ def marker_hint(gray) -> tuple[str, int] | None:
         ``DICT_NXN_50/100/250`` are the first markers of ``DICT_NXN_1000``),
         and the number of markers; ``None`` below 4 markers.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     best = None
     for name in _HINT_DICTIONARIES:
@@ -696,8 +696,6 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     to show the board. A ChArUco detection fails as quickly as it
     succeeds, and every image is looked at.
     """
-    from lipcap.parallel import raise_first_failure, run_tasks
-
     folder = Path(folder)
     cams = find_camera_images(folder, exclude=[cache] if cache is not None else [], pattern=pattern)
     views = {cam: _view_names(imgs, pattern) for cam, imgs in cams.items()}

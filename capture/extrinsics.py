@@ -27,10 +27,15 @@ first stereo pair): ``x_cam = R @ X_rig + t`` with ``R = I, t = 0`` for it.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import csr_matrix, lil_matrix
+from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
+from scipy.spatial.transform import Rotation
 
+from capture.intrinsics import robust_sigma
 from lipcap.board import BoardSpec
 from lipcap.errors import LipcapError
 from lipcap.rigfile import Camera, Rig
@@ -51,7 +56,7 @@ __all__ = [
 # --------------------------------------------------------------------------- small pose helpers
 
 def _T(rvec, tvec) -> np.ndarray:
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))[0]
@@ -67,8 +72,6 @@ def _inv(T: np.ndarray) -> np.ndarray:
 
 
 def _rvec(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
     return Rotation.from_matrix(R).as_rotvec()
 
 
@@ -78,8 +81,6 @@ def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
 
 
 def _mean_pose(Ts) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
     Ts = np.asarray(Ts)
     out = np.eye(4)
     out[:3, :3] = Rotation.from_matrix(Ts[:, :3, :3]).mean().as_matrix()
@@ -176,9 +177,6 @@ def initial_poses(intrinsics: dict, board: BoardSpec, *, reference: str | None =
     LipcapError
         A camera that shares no view with the others.
     """
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
-
     names = list(intrinsics)
     ref = reference or names[0]
     if ref not in intrinsics:
@@ -456,8 +454,6 @@ class _Problem:
         return J
 
     def sparsity(self):
-        from scipy.sparse import lil_matrix
-
         n_obs = len(self.oc)
         m = self.n_cam + self.n_view + self.n_intr
         A = lil_matrix((2 * n_obs, m), dtype=np.int8)
@@ -483,9 +479,7 @@ class _Problem:
 def _single_thread_blas():
     """BLAS on one thread: the trust-region steps (an SVD of a tall, thin Jacobian) ran
     several times faster so than with threads contending for the cores (measured)."""
-    import contextlib
-
-    try:
+    try:  # optional
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
         return contextlib.nullcontext()
@@ -548,9 +542,7 @@ def bundle_adjust(obs, objp, names, ref, cam_T, board_T, intr, *, refine_intrins
        adjustment - a modern synthesis", Vision Algorithms: Theory and
        Practice, LNCS 1883, 2000.
     """
-    from scipy.optimize import least_squares
-
-    from capture.intrinsics import robust_sigma
+    from scipy.optimize import least_squares  # lazy: loads scipy.sparse.linalg; only the adjustment needs it
 
     views = sorted({v for (_, v) in obs})
     prob = _Problem(names, ref, views, obs, objp, refine_intrinsics, free=free, base=intr)
@@ -741,8 +733,6 @@ def align_rig(rig: Rig, reference: Rig) -> Rig:
     The rotation is the chordal mean of the per-camera frame rotations and
     the translation the mean offset; scale is not changed (the board sets it).
     """
-    from scipy.spatial.transform import Rotation
-
     common = [c for c in rig.cameras if c in reference.cameras]
     if not common:
         raise LipcapError("the reference rig shares no camera name with this calibration")

@@ -108,7 +108,7 @@ class Rectification:
         Bicubic resampling by default: the speckle must keep its sub-pixel
         position (a bilinear resample adds fraction-dependent smoothing).
         """
-        import cv2
+        import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
         interp = cv2.INTER_CUBIC if interpolation is None else interpolation
         m1x, m1y, m2x, m2y = self.maps
@@ -169,7 +169,7 @@ def stereo_rectify(cam_a: Camera, cam_b: Camera, *, alpha: float = 0.0) -> Recti
     pair keeps the working volume in view; the resulting disparity offset is
     in :attr:`Rectification.disparity_offset_px` and in ``Q``.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     if cam_a.size != cam_b.size:
         raise LipcapError(f"pair ({cam_a.name}, {cam_b.name}): cameras have different image sizes {cam_a.size} and {cam_b.size}")

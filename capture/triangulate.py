@@ -12,6 +12,7 @@ frame's z in mm, NaN where unknown.
 from __future__ import annotations
 
 import numpy as np
+from scipy.interpolate import RectBivariateSpline
 
 from capture.rectify import Rectification
 
@@ -111,8 +112,6 @@ def rectified_coords_of_camera_pixels(rect: Rectification, *, step: int = 8):
     pts = np.stack([xx.ravel(), yy.ravel()], -1).reshape(-1, 1, 2)
     uv = rect.left.undistort(pts, R=rect.R1, P=rect.P1, iterations=40, eps=1e-10)
     uv = uv.reshape(len(gy), len(gx), 2)
-    from scipy.interpolate import RectBivariateSpline
-
     # (cv2.remap quantises coordinates to 1/32 of a grid step: not used here)
     out = np.stack([RectBivariateSpline(gy, gx, uv[..., i].astype(np.float64), kx=3, ky=3)(
         np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)) for i in range(2)], -1).astype(np.float32)
@@ -141,7 +140,7 @@ def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 3.
     float32 [H, W]
         On the distorted image grid of ``rect.left``.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     uv = rectified_coords_of_camera_pixels(rect)
     d = np.ascontiguousarray(disparity, np.float32)
