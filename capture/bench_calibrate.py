@@ -28,7 +28,7 @@ __all__ = ["bench_calibrate", "opencv_baseline"]
 
 def opencv_baseline(intr_flags, dets, board, pairs):
     """Per-camera ``cv2.calibrateCamera`` and pairwise ``cv2.stereoCalibrate`` (no rejection, no joint fit)."""
-    import cv2  # lazy: OpenCV loads in ~0.1 s
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     objp = board.object_points()
     out = {"K": {}, "dist": {}, "pairs": {}}

@@ -60,7 +60,7 @@ def calibrate_folder(folder, board, *, pairs=None, reference=None, refine_intrin
     LipcapError
         From detection and calibration: what is wrong with the images, naming the camera and view.
     """
-    import cv2  # lazy, as in the stages it calls: OpenCV loads in ~0.1 s
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     if k3 not in K3_CHOICES:  # checked before the detection, which takes minutes
         raise ValueError(f"k3 must be 'auto', 'free' or 'fixed', not {k3!r}")

@@ -96,7 +96,7 @@ def robust_sigma(x) -> float:
 
 def reprojection_residuals(obj, img, rvec, tvec, K, dist) -> np.ndarray:
     """Image residuals ``projected - observed`` [M, 2], pixels."""
-    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     uv, _ = cv2.projectPoints(np.asarray(obj, np.float64).reshape(-1, 1, 3), np.asarray(rvec, np.float64),
                               np.asarray(tvec, np.float64), K, dist)
@@ -109,7 +109,7 @@ def view_obliquity_deg(obj, rvec, tvec) -> float:
     ``obj`` [M, 3] board points (mm), ``rvec``/``tvec`` the board -> camera
     pose. 0 is face-on, 90 edge-on.
     """
-    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     R = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))[0]
     X = R @ np.asarray(obj, np.float64).reshape(-1, 3).mean(0) + np.asarray(tvec, np.float64).reshape(3)
@@ -138,7 +138,7 @@ class _Fit:
 
 def _fit(views: dict, objp: np.ndarray, size, flags: int, camera: str, K0=None, d0=None) -> _Fit:
     """Calibrate on ``views`` (view -> (ids, corners)) and take every view's reprojection residuals."""
-    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     names = list(views)
     obj = [objp[views[v][0]].astype(np.float32).reshape(-1, 1, 3) for v in names]
@@ -307,7 +307,7 @@ def calibrate_intrinsics(
     .. [1] Z. Zhang, "A flexible new technique for camera calibration",
        IEEE TPAMI 22(11), 2000.
     """
-    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     if k3 not in K3_CHOICES:
         raise ValueError(f"k3 must be 'auto', 'free' or 'fixed', not {k3!r}")
@@ -354,7 +354,7 @@ def _settle_k3(views: dict, fit: _Fit, objp: np.ndarray, size, flags: int, camer
                k3_min_sigmas: float) -> tuple[_Fit, bool, str]:
     """The final fit, whether ``k3`` is held at 0 and why: refitted with ``k3 = 0`` where ``k3="auto"`` and the
     views do not determine it."""
-    import cv2  # lazy: OpenCV loads in ~0.1 s; kept off the path of `lipcap --help`
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     fixed_k3 = bool(flags & cv2.CALIB_FIX_K3)
     k3_note = "held at 0 (requested)" if fixed_k3 else f"fitted: {float(fit.dist.ravel()[4]):.4f} +/- {fit.std[8]:.4f}"
