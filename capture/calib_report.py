@@ -20,18 +20,19 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import ConvexHull, Delaunay, QhullError
 
-from lipcap.rigfile import Rig
+from capture.detect import read_gray
+from capture.extrinsics import relative_pose
+from lipcap.atomic import atomic_dir, atomic_path, save_json
+from lipcap.rigfile import Camera, Rig
 
 __all__ = ["image_coverage", "coverage_warnings", "distortion_error_px", "stereo_rectification", "epipolar_errors", "summary", "camera_figure", "rectified_figure", "write_report"]
 
 
-def _displacement(u, K, dist):
+def _displacement(u, K, dist, size):
     """Lens displacement (distorted minus ideal pixel) at pixels ``u`` [n, 2] under (K, dist)."""
-    import cv2
-
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    x = cv2.undistortPoints(u.reshape(-1, 1, 2), K, dist, R=None, P=None, criteria=crit).reshape(-1, 2)
+    x = Camera("", K, dist, np.eye(3), np.zeros(3), size).undistort(u)
     ideal = x @ K[:2, :2].T + K[:2, 2]
     return u - ideal
 
@@ -67,8 +68,6 @@ def image_coverage(points, size, *, grid=(8, 6)) -> dict:
     least determined (on real rigs the usual cause of bad distortion at the
     image edges).
     """
-    from scipy.spatial import ConvexHull, QhullError
-
     w, h = size
     gx, gy = grid
     p = np.asarray(points, np.float64).reshape(-1, 2)
@@ -135,13 +134,11 @@ def distortion_error_px(K, dist, K_true, dist_true, size, *, grid: int = 24, mar
     vs = np.linspace(margin * (h - 1), (1 - margin) * (h - 1), grid)
     u = np.stack(np.meshgrid(us, vs), -1).reshape(-1, 2).astype(np.float64)
     if region is not None:
-        from scipy.spatial import Delaunay
-
         u = u[Delaunay(np.asarray(region, np.float64).reshape(-1, 2)).find_simplex(u) >= 0]
         if not len(u):
             return float("nan")
-    d = _displacement(u, np.asarray(K, np.float64), np.asarray(dist, np.float64)) - _displacement(
-        u, np.asarray(K_true, np.float64), np.asarray(dist_true, np.float64))
+    d = _displacement(u, np.asarray(K, np.float64), np.asarray(dist, np.float64), size) - _displacement(
+        u, np.asarray(K_true, np.float64), np.asarray(dist_true, np.float64), size)
     return float(np.linalg.norm(d, axis=1).max())
 
 
@@ -154,9 +151,7 @@ def stereo_rectification(rig: Rig, pair, *, alpha: float = 0.0):
         ``R1 R2 P1 P2 Q`` and ``vertical`` (True when the baseline is mostly
         along y, so that epipolar lines are image columns).
     """
-    import cv2
-
-    from capture.extrinsics import relative_pose
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     a, b = rig[pair[0]], rig[pair[1]]
     R, T = relative_pose(a, b)
@@ -187,8 +182,6 @@ def epipolar_errors(rig: Rig, pair, observations: dict) -> dict:
         source focal length, so the figure is comparable to the detection
         noise, about sigma * sqrt(2)).
     """
-    import cv2
-
     a, b = pair
     rect = stereo_rectification(rig, pair)
     axis = 0 if rect["vertical"] else 1
@@ -201,8 +194,9 @@ def epipolar_errors(rig: Rig, pair, observations: dict) -> dict:
         common, ka, kb = np.intersect1d(ia, ib, return_indices=True)
         if len(common) == 0:
             continue
-        ua = cv2.undistortPoints(ca[ka].reshape(-1, 1, 2), rig[a].K, rig[a].dist, R=rect["R1"], P=rect["P1"]).reshape(-1, 2)
-        ub = cv2.undistortPoints(cb[kb].reshape(-1, 1, 2), rig[b].K, rig[b].dist, R=rect["R2"], P=rect["P2"]).reshape(-1, 2)
+        # OpenCV's default criteria of cv2.undistortPoints: 5 iterations
+        ua = rig[a].undistort(ca[ka], R=rect["R1"], P=rect["P1"], iterations=5, eps=None)
+        ub = rig[b].undistort(cb[kb], R=rect["R2"], P=rect["P2"], iterations=5, eps=None)
         e = (ua[:, axis] - ub[:, axis]) * to_source
         per_view[v] = float(np.sqrt(np.mean(e**2)))
         allerr.append(e)
@@ -259,8 +253,6 @@ def summary(result, intrinsics: dict, *, board: str = "") -> dict:
         }
     pairs = {}
     for a, b in rig.pairs:
-        from capture.extrinsics import relative_pose
-
         ep = epipolar_errors(rig, (a, b), result.observations)
         R, T = relative_pose(rig[a], rig[b])
         pairs[f"{a}/{b}"] = {
@@ -303,12 +295,10 @@ def camera_figure(path, name: str, size, observations: dict, residuals: dict, *,
         Residual magnification (default: so that the 95th percentile residual
         is drawn 3 % of the image width long).
     """
-    import matplotlib
+    import matplotlib  # lazy: Matplotlib takes ~0.5 s to load and only the report draws
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from lipcap.atomic import atomic_path
 
     keys = sorted(k for k in observations if k[0] == name and k in residuals)
     w, h = size
@@ -353,9 +343,7 @@ def camera_figure(path, name: str, size, observations: dict, residuals: dict, *,
 
 def rectified_figure(path, rig: Rig, pair, image_a, image_b, *, lines: int = 16) -> None:
     """PNG of one view of a pair rectified (``cv2.initUndistortRectifyMap`` + ``cv2.remap``), epipolar lines drawn."""
-    import cv2
-
-    from lipcap.atomic import atomic_path
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     rect = stereo_rectification(rig, pair, alpha=1.0)  # every source pixel kept in view
     ims = []
@@ -385,9 +373,6 @@ def write_report(folder, result, intrinsics: dict, *, board: str = "", images: d
 
     ``images``: optional dict camera -> {view: path} for the rectified-pair figures.
     """
-    from lipcap.atomic import atomic_dir, save_json
-    from capture.detect import read_gray
-
     s = summary(result, intrinsics, board=board)
     with atomic_dir(folder, artefact="calibration report", overwrite=overwrite) as tmp:
         tmp = Path(tmp)

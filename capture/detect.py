@@ -21,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lipcap.atomic import atomic_path
 from lipcap.board import BoardSpec, parse_board
 from lipcap.errors import LipcapError
 from lipcap.frames import VIDEO_SUFFIXES, frame_number, list_frames, read_frame
+from lipcap.parallel import raise_first_failure, run_tasks
 from lipcap.take import frame_name
 
 __all__ = [
@@ -85,7 +87,7 @@ def read_gray(path) -> np.ndarray:
     own pixel grid, which a rotation for display would change. Files are read
     by :func:`lipcap.frames.read_frame` (PNG, JPEG, TIFF at 8 or 16 bit).
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     img = read_frame(path)
     if img.ndim == 3:
@@ -98,7 +100,7 @@ def read_gray(path) -> np.ndarray:
 
 
 def _charuco_detector(board: BoardSpec):
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     params = cv2.aruco.DetectorParameters()
     # Several adaptive-threshold windows: small for distant boards, large for
@@ -130,7 +132,7 @@ def _marker_clearance_px(ids: np.ndarray, corners: np.ndarray, board: BoardSpec)
     corners, so lens distortion is followed); a corner with no detected
     neighbour along a board axis falls back to the view's homography.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     nxc, nyc = board.corners_shape
     grid = np.full((nyc, nxc, 2), np.nan)
@@ -186,7 +188,7 @@ def _refine_charuco(gray, ids: np.ndarray, corners: np.ndarray, board: BoardSpec
     against the true projections 0.044 px against 0.061 px for OpenCV's own
     refinement; at 640x512 without anti-aliasing the two are equal.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     if len(ids) < 4:
         return corners
@@ -217,7 +219,7 @@ def _subpix_window(corners: np.ndarray, grid: tuple[int, int]) -> int:
 
 
 def _detect_chessboard(gray, board: BoardSpec):
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     grid = board.corners_shape
     flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
@@ -249,7 +251,7 @@ def _reversed(gray, c, board: BoardSpec) -> bool:
     corner is put towards the image's top-left, and the rig calibration
     turns back any view that disagrees with the other cameras.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     if (board.nx + board.ny) % 2 == 0:
         d = c[-1] - c[0]
@@ -302,7 +304,7 @@ def detect_board(image, board: BoardSpec, *, equalise: bool = True):
     ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``, falling back to
     ``cv2.findChessboardCorners`` plus ``cv2.cornerSubPix``.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     tries = [image]
     if equalise:
@@ -357,7 +359,7 @@ def _looks_like_markers_only(gray, board: BoardSpec) -> bool:
     an image towards giving up; the markers make sure the image is not a
     chessboard view the check missed.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     scale = _CHECK_SIDE / max(gray.shape)
     small = cv2.resize(gray, (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale))),
@@ -418,7 +420,7 @@ def _camera_views(d: Path, imgs: list[Path], pattern) -> list[Path]:
         if v in seen:
             a, b = sorted([seen[v], p])
             raise LipcapError(f"{a} and {b} are both view {v.lstrip('0') or '0'} of camera {d.name}; keep one "
-                              f"(or give --pattern to say which files are views)")
+                              f"(or give pattern to say which files are views)")
         seen[v] = p
     # by number, then the unnumbered ones by name
     return sorted(imgs, key=lambda p: (0, frame_number(p.name), "") if frame_number(p.name) is not None else (1, 0, p.name))
@@ -556,8 +558,6 @@ def _cache_load(cache, path: Path, camera: str, spec: str, board: BoardSpec | No
 
 
 def _cache_save(cache, path: Path, camera: str, spec: str, res) -> None:
-    from lipcap.atomic import atomic_path
-
     st = path.stat()
     with atomic_path(_cache_file(cache, path, camera)) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, spec=np.array(spec), detector=np.array(_DETECTOR_VERSION, np.int64), mtime_ns=np.array(st.st_mtime_ns, np.int64), bytes=np.array(st.st_size, np.int64),
@@ -583,7 +583,7 @@ def marker_hint(gray) -> tuple[str, int] | None:
         ``DICT_NXN_50/100/250`` are the first markers of ``DICT_NXN_1000``),
         and the number of markers; ``None`` below 4 markers.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     best = None
     for name in _HINT_DICTIONARIES:
@@ -618,6 +618,31 @@ def _hint(path: Path, board: BoardSpec) -> str:
         return (f" ({n} markers of {board.dictionary} in {where}: check the board's squares {board.nx}x{board.ny} "
                 f"and the square and marker sides)")
     return f" (the images look like a ChArUco board: {n} ArUco markers of {d} in {where})"
+
+
+def _camera_detections(cam: str, imgs: list[Path], views: dict, by_path: dict, board: BoardSpec,
+                       min_views: int) -> list[Detection]:
+    """One camera's detections in view order, checked: one image size, at least ``min_views`` with the board."""
+    dets = []
+    first = None
+    for p in imgs:
+        r = by_path[str(p)]
+        if first is None:
+            first = (p, r["size"])
+        elif tuple(r["size"]) != tuple(first[1]):
+            raise LipcapError(
+                f"camera {cam}: {p.name} is {r['size'][0]}x{r['size'][1]} but {first[0].name} is "
+                f"{first[1][0]}x{first[1][1]}; all images of one camera must have the same size")
+        dets.append(Detection(cam, views[p], str(p), tuple(r["size"]), r["ids"], r["corners"], r["note"]))
+    n = sum(d.found for d in dets)
+    if n == 0:
+        raise LipcapError(f"no board of spec {board} found in any of {len(dets)} images of camera {cam}"
+                          f"{_hint(imgs[0], board)}; is the board spec right?")
+    if n < min_views:
+        raise LipcapError(
+            f"camera {cam}: the board was found in only {n} of {len(dets)} images; at least {min_views} views are "
+            f"needed (add views of the board from this camera or lower min_views)")
+    return dets
 
 
 def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executor=None, progress: bool = True,
@@ -672,8 +697,6 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     to show the board. A ChArUco detection fails as quickly as it
     succeeds, and every image is looked at.
     """
-    from lipcap.parallel import raise_first_failure, run_tasks
-
     folder = Path(folder)
     cams = find_camera_images(folder, exclude=[cache] if cache is not None else [], pattern=pattern)
     views = {cam: _view_names(imgs, pattern) for cam, imgs in cams.items()}
@@ -698,7 +721,7 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
         elif len(done) == len(probe[cam]):
             raise LipcapError(
                 f"no {board} found in the first {len(done)} images of camera {cam} ({Path(probe[cam][0]).parent}); is the board spec "
-                f"right?{_hint(Path(probe[cam][0]), board)} (to look at every image, give --give-up-after 0)")
+                f"right?{_hint(Path(probe[cam][0]), board)} (to look at every image, give give_up_after=0)")
 
     def on_result(i, task, res, exc):
         if exc is None:
@@ -726,26 +749,4 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     by_path.update((task[0], res) for task, res, exc in results if exc is None)  # (cached by the worker)
     # the others are cached already, so a rerun resumes
     raise_first_failure(results, lambda task, n: f"{task[0]}: board detection failed")
-    out = {}
-    for cam, imgs in cams.items():
-        dets = []
-        first = None
-        for p in imgs:
-            r = by_path[str(p)]
-            if first is None:
-                first = (p, r["size"])
-            elif tuple(r["size"]) != tuple(first[1]):
-                raise LipcapError(
-                    f"camera {cam}: {p.name} is {r['size'][0]}x{r['size'][1]} but {first[0].name} is "
-                    f"{first[1][0]}x{first[1][1]}; all images of one camera must have the same size")
-            dets.append(Detection(cam, views[cam][p], str(p), tuple(r["size"]), r["ids"], r["corners"], r["note"]))
-        n = sum(d.found for d in dets)
-        if n == 0:
-            raise LipcapError(f"no board of spec {board} found in any of {len(dets)} images of camera {cam}"
-                              f"{_hint(imgs[0], board)}; is the board spec right?")
-        if n < min_views:
-            raise LipcapError(
-                f"camera {cam}: the board was found in only {n} of {len(dets)} images; at least {min_views} views are "
-                f"needed (add views of the board from this camera or lower --min-views)")
-        out[cam] = dets
-    return out
+    return {cam: _camera_detections(cam, imgs, views[cam], by_path, board, min_views) for cam, imgs in cams.items()}
