@@ -673,7 +673,7 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     """
     from lipcap.parallel import raise_first_failure, run_tasks
 
-    folder = Path(folder)
+    folder, cache = Path(folder).resolve(), cache if cache is None else Path(cache).resolve()  # absolute in the tasks
     cams = find_camera_images(folder, exclude=[cache] if cache is not None else [], pattern=pattern)
     views = {cam: _view_names(imgs, pattern) for cam, imgs in cams.items()}
     spec = str(board)

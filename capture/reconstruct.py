@@ -475,7 +475,7 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     from lipcap.parallel import run_tasks
     from lipcap.rigfile import read_rig
 
-    take = Path(take)
+    take = Path(take).resolve()  # the tasks' paths are absolute: workers may run in another directory
     if not take.is_dir():
         raise LipcapError(f"{take}: take folder not found")
     if matcher not in ("ours", "sgbm"):

@@ -18,6 +18,7 @@ import sys
 
 from lipcap.console import configure
 from lipcap.errors import LipcapError, exit_status
+from lipcap.executor import add_executor_option, executor_from_args
 
 STAGE_CLIS = (
     "sample_rigs.cli",
@@ -70,6 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
             mod.register(sub)
         if hasattr(mod, "register_bench"):
             mod.register_bench(bench_sub)
+    # scale-out (lipcap.executor): 'lipcap bench scale', and --executor on the verbs with parallel work
+    from lipcap import bench_scale
+
+    bench_scale.register_bench(bench_sub)
+    for verb in _leaf_parsers(p):
+        add_executor_option(verb)
     for verb in _leaf_parsers(p):
         _add_verbosity(verb)
     return p
@@ -103,7 +110,8 @@ def main(argv=None) -> int:
         return 2
     configure(quiet=getattr(args, "quiet", False), verbose=getattr(args, "verbose", False))
     try:
-        rc = args.func(args)
+        with executor_from_args(args):  # --executor / LIPCAP_EXECUTOR around the verb's work
+            rc = args.func(args)
     except LipcapError as e:
         print(f"lipcap: error: {e}", file=sys.stderr)
         return exit_status(e)

@@ -1,9 +1,13 @@
 """Per-frame and per-take work through a ``concurrent.futures.Executor``.
 
 Stages submit pure, picklable task functions whose inputs and outputs are
-artefacts addressed by path. The default executor is a local process pool;
-any ``Executor`` works, e.g. a Dask cluster's
-``distributed.Client(...).get_executor()``.
+artefacts addressed by absolute paths. The default executor is a local
+process pool; :func:`lipcap.executor.use_executor` sets another for the
+calls given neither ``executor`` nor ``jobs`` (e.g. a Dask cluster, as
+``lipcap ... --executor dask://HOST:PORT`` does); any ``Executor`` can be
+passed, e.g. ``distributed.Client(...).get_executor(pure=False)``. Inside a
+task (a pool or Dask worker) nested work runs inline: a worker starts no
+pool of its own.
 """
 
 from __future__ import annotations
@@ -13,6 +17,8 @@ import signal
 import sys
 import threading
 from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
+
+from lipcap.executor import current_default, in_worker, mark_worker
 
 __all__ = ["default_jobs", "make_executor", "run_tasks", "raise_first_failure"]
 
@@ -72,6 +78,7 @@ def _worker_init(parent_pid: int) -> None:
     kernel sends SIGTERM on the parent's death (``PR_SET_PDEATHSIG``); else a
     daemon thread polls ``os.getppid()``.
     """
+    mark_worker()  # a task here that runs tasks of its own runs them inline (lipcap.executor.in_worker)
     if not _set_parent_death_signal():
         threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="lipcap-parent-watch").start()
     if os.getppid() != parent_pid:  # the parent died before the signal was asked for
@@ -84,9 +91,12 @@ def make_executor(jobs: int | None = None) -> Executor:
     The workers end when this process ends, even when it is killed
     (:func:`_worker_init`). Linux sends the signal when the *thread* that
     started a worker ends, so keep a pool in the thread that made it.
+    Inside a worker (:func:`lipcap.executor.in_worker`) it is always inline:
+    a Dask worker's process may not have children, and a pool's worker
+    already has its CPU.
     """
     jobs = default_jobs() if jobs in (None, 0) else int(jobs)
-    if jobs <= 1:
+    if jobs <= 1 or in_worker():
         return _InlineExecutor()
     import multiprocessing as mp
 
@@ -109,6 +119,20 @@ def _stop(ex: Executor, pending, own: bool) -> None:
             pass
 
 
+def _choose_executor(executor, jobs):
+    """The executor for a run, and whether it is the run's own (to shut down)."""
+    if executor is not None:
+        return executor, False
+    if jobs is None and not in_worker():
+        default = current_default()
+        if default is not None:
+            spec, shared = default
+            if shared is not None:
+                return shared, False
+            jobs = spec.workers
+    return make_executor(jobs), True
+
+
 def run_tasks(fn, tasks, *, executor: Executor | None = None, jobs: int | None = None, desc: str = "", progress: bool = True,
               on_result=None):
     """Run ``fn(task)`` for every task, with a progress bar.
@@ -119,7 +143,11 @@ def run_tasks(fn, tasks, *, executor: Executor | None = None, jobs: int | None =
     tasks : iterable
         Picklable task descriptions (usually paths and options).
     executor : Executor, optional
-        Used as given (not shut down); otherwise one is made from ``jobs``.
+        Used as given (not shut down). Otherwise a pool is made from
+        ``jobs``; with neither, the default of
+        :func:`lipcap.executor.use_executor` is used (a Dask cluster's
+        executor, or a local pool of its size), else a pool of all CPUs.
+        Inside a worker the tasks run inline.
     desc : str
         The progress bar's label.
     progress : bool
@@ -146,12 +174,12 @@ def run_tasks(fn, tasks, *, executor: Executor | None = None, jobs: int | None =
     from tqdm import tqdm
 
     tasks = list(tasks)
-    own = executor is None
-    ex = make_executor(jobs) if own else executor
+    ex, own = _choose_executor(executor, jobs)
     if isinstance(ex, _InlineExecutor):
         window = 1  # one at a time, so the bar moves and on_result can stop the run
     else:
         workers = getattr(ex, "_max_workers", None)
+        # a Dask executor has no _max_workers: all is submitted, and its scheduler spreads it over the workers
         window = 2 * workers if workers else len(tasks)
     results = [None] * len(tasks)
     pending = {}

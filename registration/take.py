@@ -242,7 +242,7 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         reason: ``new``, ``settings``, ``inputs``, ``previous``, ``missing``,
         ``no_key``) and ``warnings``.
     """
-    take = Path(take)
+    take = Path(take).resolve()  # the tasks' paths are absolute: workers may run in another directory
     if not take.is_dir():
         raise LipcapError(f"{take}: take folder not found")
     with stage_lock(take, "register"):

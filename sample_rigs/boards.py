@@ -573,7 +573,7 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
     for n in rig.names:
         missing = [i for i in range(views) if not (out / "images" / n / f"{i:06d}.png").exists()]
         if missing:
-            todo.append({"dir": str(out), "camera": n, "views": missing})
+            todo.append({"dir": str(out.resolve()), "camera": n, "views": missing})
     results = run_tasks(_camera_task, todo, executor=executor, jobs=jobs, desc="board cameras", progress=progress)
     raise_first_failure(results, lambda t, n: f"{out}: camera {t['camera']} failed to render; rerun to resume")
     return out

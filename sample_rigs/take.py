@@ -322,7 +322,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
                               "complete": False})
 
     # 3. every frame, in parallel
-    todo = [{"take": str(out), "frame": i} for i in range(n) if not (out / "truth" / ".visible" / f"{i:06d}.npy").exists()]
+    todo = [{"take": str(out.resolve()), "frame": i} for i in range(n) if not (out / "truth" / ".visible" / f"{i:06d}.npy").exists()]
     results = run_tasks(render_frame_task, todo, executor=executor, jobs=jobs, desc="frames", progress=progress)
     raise_first_failure(results, lambda t, n: f"{out}: frame {t['frame']} failed to render; "
                                               f"{n} frame(s) unfinished, rerun to resume")

@@ -1,0 +1,112 @@
+"""``lipcap bench scale``: how the per-frame work scales with the workers of the local pool.
+
+Reconstruction runs its frames through :func:`lipcap.parallel.run_tasks`,
+so its seconds on one worker over its seconds on N workers is the speedup
+a pool (or a cluster of N single-threaded workers) gives it. Registration
+is not measured: only its marker detection is per-frame work, its fit runs
+frame after frame in one process.
+"""
+
+from __future__ import annotations
+
+__all__ = ["register_bench", "run_bench"]
+
+
+def register_bench(bench_sub) -> None:
+    p = bench_sub.add_parser(
+        "scale", help="reconstruction seconds on 1 and N workers of the local pool, and the speedup",
+        description="Render a small take (or use --take), reconstruct every frame on one worker and on N, "
+                    "alternately, and report the seconds of each (the fastest of --repeats) and their ratio. "
+                    "The surfaces are written to a temporary folder; nothing is written into --take.")
+    p.add_argument("--take", help="an existing take (default: render one into a temporary folder)")
+    p.add_argument("--width", type=int, default=640, help="rendered IR width (default 640)")
+    p.add_argument("--height", type=int, default=512, help="rendered IR height (default 512)")
+    p.add_argument("--frames", type=int, default=4, help="frames rendered and reconstructed (default 4)")
+    p.add_argument("--workers", type=int, default=2, help="the pool size compared with one worker (default 2)")
+    p.add_argument("--repeats", type=int, default=1, help="timed runs of each (default 1)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_bench)
+
+
+def _bench(args) -> int:
+    from lipcap.benchutil import emit
+    from lipcap.errors import UsageError
+
+    for name in ("width", "height", "frames", "workers", "repeats"):
+        if getattr(args, name) < 1:
+            raise UsageError(f"--{name} {getattr(args, name)}: must be at least 1")
+    emit(run_bench(take=args.take, width=args.width, height=args.height, frames=args.frames, workers=args.workers,
+                   repeats=args.repeats), args.json)
+    return 0
+
+
+def _same_surfaces(a, b) -> bool:
+    from pathlib import Path
+
+    pa, pb = sorted(Path(a).glob("*.ply")), sorted(Path(b).glob("*.ply"))
+    return bool(pa) and [p.name for p in pa] == [p.name for p in pb] and all(
+        x.read_bytes() == y.read_bytes() for x, y in zip(pa, pb))
+
+
+def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4, workers: int = 2,
+              repeats: int = 1) -> dict:
+    """Reconstruction seconds on one worker and on ``workers``, measured in the same run.
+
+    Parameters
+    ----------
+    take : path, optional
+        A take to reconstruct (its first ``frames`` frames); by default one
+        is rendered into a temporary folder of ``width`` x ``height``.
+    workers : int
+        The pool compared with one worker.
+    repeats : int
+        Timed runs of each, alternately; the fastest counts.
+
+    Returns
+    -------
+    dict
+        ``reconstruct_seconds_1_worker``, ``reconstruct_seconds_<N>_workers``,
+        ``reconstruct_speedup_<N>_workers`` (the first over the second),
+        ``surfaces_identical`` (the two runs' meshes byte for byte), and the
+        take's size and the CPUs this process may use.
+    """
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from capture.reconstruct import list_frames, reconstruct_take
+    from lipcap.parallel import default_jobs
+    from lipcap.rigfile import read_rig
+
+    with tempfile.TemporaryDirectory(prefix="lipcap-bench-scale-") as tmp:
+        tmp = Path(tmp)
+        if take is None:
+            from sample_rigs.take import render_take
+
+            take = render_take(tmp / "take", seconds=frames / 60.0, width=width, height=height, seed=0, progress=False)
+        take = Path(take)
+        chosen = list_frames(take)[:frames]
+        rig = read_rig(take / "rig.yaml")
+
+        def run(n, out):
+            t0 = time.perf_counter()
+            s = reconstruct_take(take, frames=chosen, jobs=n, redo=True, progress=False, out=str(tmp / out))
+            if s["failures"]:
+                from lipcap.errors import LipcapError
+
+                raise LipcapError(f"{take}: frame {s['failures'][0]['frame']} failed: {s['failures'][0]['error']}")
+            return time.perf_counter() - t0
+
+        run(1, "warm")  # compiled kernels cached and files in the page cache before timing
+        t1, tn = [], []
+        for _ in range(repeats):
+            t1.append(run(1, "surfaces_1"))
+            tn.append(run(workers, "surfaces_n"))
+        same = _same_surfaces(tmp / "surfaces_1", tmp / "surfaces_n")
+    plural = "worker" if workers == 1 else "workers"
+    return {
+        "take": str(take) if take.exists() else "rendered (temporary)", "frames": len(chosen),
+        "image_size_px": list(rig[rig.pairs[0][0]].size), "cpus": default_jobs(),
+        "reconstruct_seconds_1_worker": min(t1), f"reconstruct_seconds_{workers}_{plural}": min(tn),
+        f"reconstruct_speedup_{workers}_{plural}": min(t1) / min(tn), "surfaces_identical": same,
+    }
