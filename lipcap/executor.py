@@ -164,7 +164,7 @@ def _dask_client(spec: ExecutorSpec):
 
         # single-threaded worker processes, as the local pool's: the stages' numerics use their own threads
         cluster = distributed.LocalCluster(n_workers=spec.workers or default_jobs(), threads_per_worker=1, processes=True,
-                                           dashboard_address=None, silence_logs=logging.ERROR)
+                                           dashboard_address=":0", silence_logs=logging.ERROR)
         client = distributed.Client(cluster)
     try:
         yield client
