@@ -88,16 +88,16 @@ def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4
         chosen = list_frames(take)[:frames]
         rig = read_rig(take / "rig.yaml")
 
-        def run(n, out):
+        def run(n, out, frames=chosen):
             t0 = time.perf_counter()
-            s = reconstruct_take(take, frames=chosen, jobs=n, redo=True, progress=False, out=str(tmp / out))
+            s = reconstruct_take(take, frames=frames, jobs=n, redo=True, progress=False, out=str(tmp / out))
             if s["failures"]:
                 from lipcap.errors import LipcapError
 
                 raise LipcapError(f"{take}: frame {s['failures'][0]['frame']} failed: {s['failures'][0]['error']}")
             return time.perf_counter() - t0
 
-        run(1, "warm")  # compiled kernels cached and files in the page cache before timing
+        run(1, "warm", chosen[:1])  # the compiled kernels cached and loaded, the images in the page cache
         t1, tn = [], []
         for _ in range(repeats):
             t1.append(run(1, "surfaces_1"))

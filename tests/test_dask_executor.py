@@ -254,8 +254,22 @@ def test_a_worker_killed_mid_run_has_its_task_rerun_elsewhere(process_cluster, t
     assert len(list(tmp_path.glob("0.*"))) == 2  # started twice
 
 
-def test_cluster_in_another_directory_reconstructs_a_relative_take_identically(take, process_cluster, monkeypatch, capsys):
-    t, _ = take
+@pytest.fixture(scope="module")
+def small_take(tmp_path_factory):
+    """A synthetic speckle take of one frame at 160 x 128 (quick to reconstruct in a fresh worker)."""
+    from test_reconstruct_synth import make_take
+
+    root = tmp_path_factory.mktemp("small") / "take"
+    make_take(root, frames=1, width=160, height=128, noise=1.5, seed=4)
+    return root
+
+
+@pytest.mark.slow
+def test_cluster_in_another_directory_reconstructs_a_relative_take_identically(small_take, process_cluster, monkeypatch):
+    from capture.reconstruct import reconstruct_take
+
+    t = small_take
+    assert reconstruct_take(t, jobs=1, progress=False)["failures"] == []  # the local pool's surfaces
     monkeypatch.chdir(t.parent)
     monkeypatch.delenv("LIPCAP_EXECUTOR", raising=False)
     assert main(["reconstruct", t.name, "--executor", process_cluster, "-o", f"{t.name}/surfaces_cluster", "-q"]) == 0
@@ -264,12 +278,29 @@ def test_cluster_in_another_directory_reconstructs_a_relative_take_identically(t
     assert q["failures"] == [] and [f["frame"] for f in q["frames"]] == [0]
 
 
-def test_a_whole_take_as_one_task_runs_its_frames_inline_in_the_worker(take, process_cluster, tmp_path):
-    """A worker process may not start a pool (daemonic): the nested run_tasks runs inline there."""
-    from capture.reconstruct import reconstruct_take
+def _nested(task):
+    """A task that runs tasks of its own (as a whole take submitted as one task does), with a pool of 2 asked for."""
+    inner = run_tasks(_pid_and_cwd, range(3), jobs=2, progress=False)
+    assert all(e is None for _, _, e in inner), inner
+    return os.getpid(), [r for _, r, _ in inner]
 
-    t, _ = take
+
+def test_a_task_that_runs_tasks_runs_them_inline_in_its_dask_worker(process_cluster):
+    """A Dask worker process is daemonic and may not start a pool: the nested run is inline there."""
     with use_executor(process_cluster) as ex:
-        s = ex.submit(reconstruct_take, str(t), out=str(tmp_path / "surfaces"), progress=False).result(timeout=300)
-    assert s["failures"] == [] and s["done"] == [0]
-    assert (tmp_path / "surfaces" / "000000.ply").read_bytes() == (t / "surfaces" / "000000.ply").read_bytes()
+        pid, inner = ex.submit(_nested, None).result(timeout=60)
+    assert pid != os.getpid() and inner == [(pid, "/")] * 3  # in the worker, which runs in /
+
+
+def _pid_and_cwd(task):
+    return os.getpid(), os.getcwd()
+
+
+def test_dask_local_starts_a_cluster_of_processes_for_the_block_and_closes_it():
+    with use_executor("dask-local:1") as ex:
+        res = run_tasks(_pid_and_cwd, range(3), progress=False)
+        client = ex._client
+        assert len(client.scheduler_info()["workers"]) == 1
+    pids = {r[0] for _, r, e in res if e is None}
+    assert len(pids) == 1 and os.getpid() not in pids  # one worker process, not this one
+    assert client.status == "closed"
