@@ -304,3 +304,18 @@ def test_dask_local_starts_a_cluster_of_processes_for_the_block_and_closes_it():
     pids = {r[0] for _, r, e in res if e is None}
     assert len(pids) == 1 and os.getpid() not in pids  # one worker process, not this one
     assert client.status == "closed"
+
+
+def test_a_stopped_run_cancels_the_tasks_it_submitted_to_the_cluster(dask_spec, tmp_path):
+    """What Ctrl-C does: the exception propagates and the tasks not yet started never start."""
+    tasks = [{"dir": str(tmp_path), "i": i, "seconds": 1.0} for i in range(8)]
+
+    def stop(i, task, result, exc):
+        raise KeyboardInterrupt
+
+    with use_executor(dask_spec):
+        with pytest.raises(KeyboardInterrupt):
+            run_tasks(_slow_task, tasks, progress=False, on_result=stop)
+        time.sleep(2.5)  # time enough for two more rounds on two workers, had they not been cancelled
+    started = {int(p.name.split(".")[0]) for p in tmp_path.iterdir()}
+    assert 1 <= len(started) <= 4 and len(started) < len(tasks)
