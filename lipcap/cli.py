@@ -18,7 +18,7 @@ import sys
 
 from lipcap.console import configure
 from lipcap.errors import LipcapError, exit_status
-from lipcap.executor import add_executor_option, executor_from_args
+from lipcap.executor import EPILOG as EXECUTOR_EPILOG, add_executor_option, executor_from_args
 
 STAGE_CLIS = (
     "sample_rigs.cli",
@@ -77,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_scale.register_bench(bench_sub)
     for verb in _leaf_parsers(p):
         add_executor_option(verb)
+    p.epilog = EXECUTOR_EPILOG
     for verb in _leaf_parsers(p):
         _add_verbosity(verb)
     return p

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 from lipcap.errors import LipcapError, UsageError
 
-__all__ = ["ENV_VAR", "PARALLEL_VERBS", "ExecutorSpec", "parse_spec", "use_executor", "current_default", "in_worker",
+__all__ = ["ENV_VAR", "EPILOG", "PARALLEL_VERBS", "ExecutorSpec", "parse_spec", "use_executor", "current_default", "in_worker",
            "mark_worker", "add_executor_option", "executor_from_args"]
 
 #: the environment variable read when a verb is given no ``--executor``
@@ -52,6 +52,10 @@ WORKER_ENV = "LIPCAP_IN_WORKER"
 PARALLEL_VERBS = ("rig render", "rig boards", "calibrate", "reconstruct", "register")
 
 GRAMMAR = "local, local:N, dask://HOST:PORT or dask-local:N"
+
+#: the top-level ``lipcap --help`` text on where the work runs
+EPILOG = (f"--executor SPEC ({GRAMMAR}; default ${ENV_VAR}, else the local pool of all CPUs) runs the per-frame work "
+          f"of: {', '.join(PARALLEL_VERBS)}. See docs/scale-out.md.")
 
 
 @dataclass(frozen=True)
