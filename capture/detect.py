@@ -697,7 +697,7 @@ def detect_session(folder, board: BoardSpec, *, jobs: int | None = None, executo
     to show the board. A ChArUco detection fails as quickly as it
     succeeds, and every image is looked at.
     """
-    folder = Path(folder)
+    folder, cache = Path(folder).resolve(), cache if cache is None else Path(cache).resolve()  # absolute in the tasks
     cams = find_camera_images(folder, exclude=[cache] if cache is not None else [], pattern=pattern)
     views = {cam: _view_names(imgs, pattern) for cam, imgs in cams.items()}
     spec = str(board)

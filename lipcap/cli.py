@@ -18,6 +18,7 @@ import sys
 
 from lipcap.console import configure
 from lipcap.errors import LipcapError, exit_status
+from lipcap.executor import EPILOG as EXECUTOR_EPILOG, add_executor_option, executor_from_args
 
 #: verb -> the module whose ``register(subparsers)`` adds it, in ``lipcap --help`` order.
 #: A verb ``GROUP NAME`` with GROUP in :data:`GROUPS` is added to that group's
@@ -50,6 +51,7 @@ BENCH = {
     "manifold": "manifold.cli",
     "synth": "synthesis.cli",
     "view": "viewer.cli",
+    "scale": "lipcap.bench_scale",
 }
 
 #: command groups made here, whose sub-commands several modules add: name -> (help, description)
@@ -96,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
         importlib.import_module(name).register(target)
     for name in _modules(BENCH):
         importlib.import_module(name).register_bench(bench_sub)
+    # --executor only on the verbs with parallel work (lipcap.executor.PARALLEL_VERBS)
+    for verb in _leaf_parsers(p):
+        add_executor_option(verb)
+    p.epilog = EXECUTOR_EPILOG
     for verb in _leaf_parsers(p):
         _add_verbosity(verb)
     return p
@@ -129,7 +135,8 @@ def main(argv=None) -> int:
         return 2
     configure(quiet=getattr(args, "quiet", False), verbose=getattr(args, "verbose", False))
     try:
-        rc = args.func(args)
+        with executor_from_args(args):  # --executor / LIPCAP_EXECUTOR around the verb's work
+            rc = args.func(args)
     except LipcapError as e:
         print(f"lipcap: error: {e}", file=sys.stderr)
         return exit_status(e)
