@@ -34,6 +34,7 @@ BENCH_FUNCTIONS = {
 #: the places outside benchmark code that read a take's truth/ today: ``lipcap template`` makes the
 #: template of a rendered take from its truth, and the demo shows the registered mesh beside the true one
 TRUTH_READERS = {
+    ("lipcap/take.py", None),  # the take workspace names every path of a take, truth/ included (Take.truth)
     ("registration/layout.py", "check_take_template"),
     ("lipcap/pipeline.py", "demo_steps"),
 }
@@ -86,20 +87,23 @@ def test_each_package_imports_only_the_packages_it_may(package):
     wrong = [f"{rel}:{line} imports {n}" for pkg, rel, fn, kind, names, line in FACTS
              if pkg == package and kind == "import" for n in names
              if n.split(".")[0] in PACKAGES and n.split(".")[0] not in allowed
-             and not (n.split(".")[0] in BENCH_ONLY and _is_bench(rel, fn))]
+             and not (n.split(".")[0] in BENCH_ONLY and _is_bench(rel, fn))
+             and not (package == "lipcap" and _is_bench(rel, fn))]  # lipcap's cross-stage benchmarks
     assert not wrong
 
 
 def test_sample_rigs_is_imported_by_stages_only_inside_benchmark_functions():
-    # never at module level, so a stage installed without the synthetic rigs still imports
+    # never at a stage module's top level, so a stage installed without the synthetic rigs still
+    # imports; a benchmark module (bench.py, bench_*.py) is itself imported only by its bench handler
     for pkg, rel, fn, kind, names, line in FACTS:
         if kind == "import" and pkg != "sample_rigs" and any(n.split(".")[0] == "sample_rigs" for n in names):
-            assert fn is not None and _is_bench(rel, fn), f"{rel}:{line}"
+            assert _is_bench(rel, fn) and (fn is not None or _is_bench(rel, "")), f"{rel}:{line}"
 
 
 def test_lipcap_core_names_stages_only_in_the_verb_table():
     # lipcap/cli.py reaches the stages through the module names of VERBS and BENCH, never an import
-    assert not [f for f in FACTS if f[0] == "lipcap" and f[3] == "import"
+    # (lipcap's own cross-stage benchmarks, bench_*.py, excepted)
+    assert not [f for f in FACTS if f[0] == "lipcap" and f[3] == "import" and not _is_bench(f[1], f[2])
                 and any(n.split(".")[0] in PACKAGES[1:] for n in f[4])]
 
 
