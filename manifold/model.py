@@ -7,8 +7,11 @@ transition graph, the local tangent space with the four-way phase of every
 frame, and the phone mid-point clusters.
 
 It is saved as a folder of ``.npy`` arrays and ``model.json`` (never a
-pickle); the training frames themselves are not copied into it but read
-back from the source sequences through the stored rigid transforms.
+pickle) that holds everything synthesis and the viewer read: the folder is
+self-contained and relocatable. The training sequences' paths are recorded
+as provenance only; the training frames are rebuilt from their X
+coordinates (``mean_ + Fx_ @ components_``) and the training phone labels
+are stored in the model at build time.
 """
 
 from __future__ import annotations
@@ -29,7 +32,8 @@ from .stabilise import apply_rigid, kabsch
 __all__ = ["ManifoldModel", "FORMAT", "VERSION"]
 
 FORMAT = "lipcap-manifold"
-VERSION = 1
+#: Version 2: self-contained (training phone labels stored, Markov states required, sources provenance only).
+VERSION = 2
 ARTEFACT = "manifold model"  # the kind recorded in the folder's manifest
 
 #: ``markov_states="auto"``: training frames per Markov state, and the most states.
@@ -42,30 +46,14 @@ _ARRAYS = (
     "Y_", "y_variance_ratio_", "y_eigenvalues_", "labels_", "centers_", "transition_counts_", "adjacency_",
     "frame_sentence_", "faces_", "rigid_R_", "rigid_t_", "stabilise_residual_mm_", "reference_",
     "s_", "v_", "state_s_", "state_v_", "phases_", "opening_weights_", "phone_frames_", "ts_reference_", "ts_centre_", "ts_basis_", "ts_landmarks_",
+    "markov_labels_", "markov_centers_", "training_phone_sentence_", "training_phone_times_",
 )
-# saved when present; models saved before they existed load without them
-_OPTIONAL_ARRAYS = ("markov_labels_", "markov_centers_")
 
 
 def _open(seq):
     from lipcap.meshseq import MeshSequence
 
     return seq if isinstance(seq, MeshSequence) else MeshSequence(seq)
-
-
-def _resolve_source(recorded: str, model: Path) -> Path:
-    """The absolute folder of a training sequence recorded as ``recorded`` in the model ``model``.
-
-    Models record absolute paths; older ones recorded the path as given on
-    the command line, relative to the folder they were built in. Such a path
-    is looked for beside the model folder, then in the current folder; when
-    it is in neither, the first is returned (and reported missing when used).
-    """
-    p = Path(recorded)
-    if p.is_absolute():
-        return p
-    candidates = [Path(model).resolve().parent / p, Path.cwd() / p]
-    return next((c for c in candidates if (c / "meta.json").is_file()), candidates[0])
 
 
 class ManifoldModel:
@@ -178,43 +166,78 @@ class ManifoldModel:
             raise UsageError(f"--landmarks must be positive, got {self.landmarks}")
 
     def fit(self, sequences, y=None):
-        """Build the manifold from one or more mesh sequences (paths or :class:`MeshSequence`)."""
-        from .distance import TaskSpace
-        from .empca import FirstPowerStep, em_pca, subspace_pca
-        from .phones import phone_midpoints
-        from .stabilise import StabilisedFrames
-        from .states import fit_states, transition_counts
-        from .tangent import classify_phases, frame_tangents, global_directions, local_tangents
+        """Build the manifold from one or more mesh sequences (paths or :class:`MeshSequence`).
 
+        Every sequence's sentences stay separate: no velocity and no state
+        transition crosses a sentence (or a sequence) boundary. The phone
+        labels of every sentence are stored in the model.
+        """
         if isinstance(sequences, (str, Path)) or hasattr(sequences, "vertices"):
             sequences = [sequences]
         seqs = [_open(s) for s in sequences]
         self._check_params(sum(s.n_frames for s in seqs))
         self.timings_ = {}
+        with self._step("stabilise"):
+            src, first = self._fit_stabilisation(seqs)
+        self._record_sequences(seqs, src)
+        with self._step("pca"):
+            Fx = self._fit_pca(src, first)
+        with self._step("g_matrix"):
+            Fv = sentence_velocities(Fx[:, : self.n_x_], self.frame_sentence_)
+            self._scaling = GScaling(self.n_x_).fit(Fx, Fv)
+            self.alpha_, self.beta_ = float(self._scaling.alpha_), float(self._scaling.beta_)
+            self.mu_, self.mu_vel_ = self._scaling.mu_, self._scaling.mu_vel_
+            G = self._scaling.transform(Fx, Fv)
+        del Fx
+        with self._step("task_space"):
+            self._fit_task_space(G)
+        del G
+        with self._step("states"):
+            self._fit_states()
+        with self._step("markov_states"):
+            self._fit_markov_states()
+        with self._step("tangent"):
+            self._fit_tangents()
+        with self._step("phones"):
+            from .phones import phone_midpoints
 
-        @contextlib.contextmanager
-        def step(name):
-            t0 = time.perf_counter()
-            yield
-            self.timings_[name] = time.perf_counter() - t0
+            frames, labels = phone_midpoints(seqs, [r["start"] for r in self.sources_])
+            self.phone_frames_ = frames
+            self.phone_labels_ = list(labels)
+            self._set_phone_stats()
+        self.timings_["total"] = float(sum(self.timings_.values()))
+        return self
 
-        with step("stabilise"):
-            src = StabilisedFrames(seqs, group="upper_face")
-            first = None
-            if self.pca_method == "subspace":
-                # the first power step of the PCA shares the stabilisation pass
-                first = FirstPowerStep(src.n_features, min(self.n_components + 20, src.n_frames, src.n_features),
-                                       random_state=self.random_state)
-            src.fit(chunk_size=self.chunk_size, progress=self.progress, on_block=first)
-        self._seqs = seqs
+    @contextlib.contextmanager
+    def _step(self, name):
+        t0 = time.perf_counter()
+        yield
+        self.timings_[name] = time.perf_counter() - t0
+
+    def _fit_stabilisation(self, seqs):
+        """Rigid stabilisation of every frame onto the ``upper_face`` reference (and the PCA's first power step)."""
+        from .empca import FirstPowerStep
+        from .stabilise import StabilisedFrames
+
+        src = StabilisedFrames(seqs, group="upper_face")
+        first = None
+        if self.pca_method == "subspace":
+            # the first power step of the PCA shares the stabilisation pass
+            first = FirstPowerStep(src.n_features, min(self.n_components + 20, src.n_frames, src.n_features),
+                                   random_state=self.random_state)
+        src.fit(chunk_size=self.chunk_size, progress=self.progress, on_block=first)
         self.n_vertices_ = int(src.n_vertices)
-        self.faces_ = np.asarray(seqs[0].faces, np.int32)
-        self.groups_ = {k: np.asarray(v, np.int64) for k, v in seqs[0].groups.items()}
         self.reference_ = src.reference_
         self.rigid_R_, self.rigid_t_ = src.R_, src.t_
         self.stabilise_residual_mm_ = src.residual_mm_
         self.mean_ = src.mean_
-        # absolute: a model used from another folder must still find its training sequences
+        return src, first
+
+    def _record_sequences(self, seqs, src):
+        """Topology, provenance, sentences and the timed phone labels of every sentence."""
+        self.faces_ = np.asarray(seqs[0].faces, np.int32)
+        self.groups_ = {k: np.asarray(v, np.int64) for k, v in seqs[0].groups.items()}
+        # provenance only (model.json "sources"): nothing reads the training sequences back
         self.sources_ = [{"path": str(Path(r.path).resolve()), "start": r.start, "stop": r.stop} for r in src.sources()]
         self.fps_ = float(seqs[0].fps)
         # sentences: ids unique across sequences (prefixed with the sequence index on a clash)
@@ -222,22 +245,34 @@ class ManifoldModel:
         clash = len(set(ids)) != len(ids)
         self.sentence_ids_ = [f"{k}:{s.id}" if clash else s.id for k, q in enumerate(seqs) for s in q.sentences]
         fs, base = [], 0
+        sent, times, labels = [], [], []
         for q in seqs:
             fs.append(np.asarray(q.frame_sentence, np.int64) + base)
+            for j, s in enumerate(q.sentences):
+                for ph in (q.phones(s.id) if s.frames else ()):  # a sentence without frames has no phones to place
+                    sent.append(base + j)
+                    times.append((ph.start, ph.end))
+                    labels.append(ph.label)
             base += len(q.sentences)
         self.frame_sentence_ = np.concatenate(fs).astype(np.int32)
+        self.training_phone_sentence_ = np.asarray(sent, np.int32)
+        self.training_phone_times_ = np.asarray(times, np.float64).reshape(-1, 2)
+        self.training_phone_labels_ = labels
 
-        with step("pca"):
-            def blocks():
-                return src.chunks(self.chunk_size, centred=True)
+    def _fit_pca(self, src, first):
+        """PCA of the stabilised frames; returns their X coordinates (float64 [N, k])."""
+        from .empca import em_pca, subspace_pca
 
-            blocks.n_samples, blocks.n_features = src.n_frames, src.n_features
-            exact = int(self.n_x) if self.n_x else self.x_fraction
-            if self.pca_method == "subspace":
-                res = subspace_pca(blocks, self.n_components, oversamples=20, start=first.result(src.mean_), exact=exact,
-                                   random_state=self.random_state, progress=self.progress)
-            else:
-                res = em_pca(blocks, self.n_components, exact=exact, random_state=self.random_state, progress=self.progress)
+        def blocks():
+            return src.chunks(self.chunk_size, centred=True)
+
+        blocks.n_samples, blocks.n_features = src.n_frames, src.n_features
+        exact = int(self.n_x) if self.n_x else self.x_fraction
+        if self.pca_method == "subspace":
+            res = subspace_pca(blocks, self.n_components, oversamples=20, start=first.result(src.mean_), exact=exact,
+                               random_state=self.random_state, progress=self.progress)
+        else:
+            res = em_pca(blocks, self.n_components, exact=exact, random_state=self.random_state, progress=self.progress)
         comps = res.components
         Fx = res.projections
         self.pca_iterations_ = int(res.n_iter)
@@ -254,58 +289,70 @@ class ManifoldModel:
         self.n_x_ = int(self.n_x) if self.n_x else n_holding(res.explained_variance, self.x_fraction)
         self.n_x_ = max(1, min(self.n_x_, comps.shape[0]))
         self.Fx_ = Fx.astype(np.float32)
+        return Fx
 
-        with step("g_matrix"):
-            Fv = sentence_velocities(Fx[:, : self.n_x_], self.frame_sentence_)
-            self._scaling = GScaling(self.n_x_).fit(Fx, Fv)
-            self.alpha_, self.beta_ = float(self._scaling.alpha_), float(self._scaling.beta_)
-            self.mu_, self.mu_vel_ = self._scaling.mu_, self._scaling.mu_vel_
-            G = self._scaling.transform(Fx, Fv)
-        del Fx
+    def _fit_task_space(self, G):
+        from .distance import TaskSpace
 
-        with step("task_space"):
-            self._ts = TaskSpace(self.n_y, method=self.method, landmarks=self.landmarks,
-                                 random_state=self.random_state, progress=self.progress).fit(G)
-        del G
+        self._ts = TaskSpace(self.n_y, method=self.method, landmarks=self.landmarks,
+                             random_state=self.random_state, progress=self.progress).fit(G)
         self.Y_ = self._ts.Y_
         self.y_eigenvalues_ = self._ts.eigenvalues_
         self.y_variance_ratio_ = self._ts.explained_variance_ratio_
         self.y_recovered_ratio_ = self._ts.eigenvalues_ / max(self._ts.eigenvalues_.sum(), 1e-300)
 
-        d = self.state_dims
-        Yd = self.Y_[:, :d].astype(np.float64)
-        with step("states"):
-            self.labels_, self.centers_ = fit_states(Yd, self.n_states, random_state=self.random_state)
-            self.transition_counts_ = transition_counts(self.labels_, self.frame_sentence_, self.n_states)
-            self.adjacency_ = (self.transition_counts_ > 0).astype(np.int8)
-        with step("markov_states"):
-            K, dm = self.markov_shape(self.Y_.shape[0])
-            if K == self.n_states and dm == d:
-                self.markov_labels_, self.markov_centers_ = self.labels_, self.centers_
-            else:
-                self.markov_labels_, self.markov_centers_ = fit_states(self.Y_[:, :dm].astype(np.float64), K,
-                                                                       random_state=self.random_state)
+    def _fit_states(self):
+        from .states import fit_states, transition_counts
 
-        with step("tangent"):
-            self.opening_weights_ = self._opening_weights()
-            shape, vel = self.opening_coordinates(self.Fx_)
-            Yt = self.Y_[:, : self.tangent_dims].astype(np.float64)
-            self.s_, self.v_ = frame_tangents(Yt, shape, vel, n_neighbors=self.tangent_neighbors)
-            self.state_s_, self.state_v_ = local_tangents(Yd, shape, vel, self.labels_, self.centers_)
-            gd = global_directions(Yd, shape, vel)
-            self.S_, self.V_ = gd["S"], gd["V"]
-            self.zero_velocity_plane_ = {"normal": gd["plane_normal"], "offset": gd["plane_offset"]}
-            self.direction_r2_ = {"shape": gd["shape_r2"], "velocity": gd["velocity_r2"]}
-            self.phases_ = classify_phases(Yt, self.frame_sentence_, self.s_, self.v_)
+        Yd = self.Y_[:, : self.state_dims].astype(np.float64)
+        self.labels_, self.centers_ = fit_states(Yd, self.n_states, random_state=self.random_state)
+        self.transition_counts_ = transition_counts(self.labels_, self.frame_sentence_, self.n_states)
+        self.adjacency_ = (self.transition_counts_ > 0).astype(np.int8)
 
-        with step("phones"):
-            offsets = [r["start"] for r in self.sources_]
-            frames, labels = phone_midpoints(seqs, offsets)
-            self.phone_frames_ = frames
-            self.phone_labels_ = list(labels)
-            self._set_phone_stats()
-        self.timings_["total"] = float(sum(self.timings_.values()))
-        return self
+    def _fit_markov_states(self):
+        from .states import fit_states
+
+        K, dm = self.markov_shape(self.Y_.shape[0])
+        if K == self.n_states and dm == self.state_dims:
+            self.markov_labels_, self.markov_centers_ = self.labels_, self.centers_
+        else:
+            self.markov_labels_, self.markov_centers_ = fit_states(self.Y_[:, :dm].astype(np.float64), K,
+                                                                   random_state=self.random_state)
+
+    def _fit_tangents(self):
+        from .tangent import classify_phases, frame_tangents, global_directions, local_tangents
+
+        Yd = self.Y_[:, : self.state_dims].astype(np.float64)
+        self.opening_weights_ = self._opening_weights()
+        shape, vel = self.opening_coordinates(self.Fx_)
+        Yt = self.Y_[:, : self.tangent_dims].astype(np.float64)
+        self.s_, self.v_ = frame_tangents(Yt, shape, vel, n_neighbors=self.tangent_neighbors)
+        self.state_s_, self.state_v_ = local_tangents(Yd, shape, vel, self.labels_, self.centers_)
+        gd = global_directions(Yd, shape, vel)
+        self.S_, self.V_ = gd["S"], gd["V"]
+        self.zero_velocity_plane_ = {"normal": gd["plane_normal"], "offset": gd["plane_offset"]}
+        self.direction_r2_ = {"shape": gd["shape_r2"], "velocity": gd["velocity_r2"]}
+        self.phases_ = classify_phases(Yt, self.frame_sentence_, self.s_, self.v_)
+
+    def training_phones(self) -> list:
+        """The stored phone labels of the training sentences.
+
+        Returns
+        -------
+        list of (int, list of Phone)
+            For each training sentence with labels, in order: its first
+            training frame and its phones (seconds from that frame).
+        """
+        from lipcap.phones import Phone
+
+        fs = self.frame_sentence_
+        out = []
+        for si in np.unique(self.training_phone_sentence_):
+            rows = np.flatnonzero(self.training_phone_sentence_ == si)
+            start = int(np.searchsorted(fs, si, side="left"))
+            out.append((start, [Phone(float(self.training_phone_times_[r, 0]), float(self.training_phone_times_[r, 1]),
+                                      self.training_phone_labels_[r]) for r in rows]))
+        return out
 
     def _set_phone_stats(self):
         from .phones import bilabial_comparison, phone_clusters
@@ -504,48 +551,17 @@ class ManifoldModel:
 
     # -- access to the training frames ----------------------------------------------------
     def frames(self, indices):
-        """Stabilised training frames F [len(indices), V, 3] float32, read from the sources."""
+        """Stabilised training frames F [len(indices), V, 3] float32, rebuilt from their X coordinates.
+
+        ``mean_ + Fx_ @ components_``: the model holds no copy of the
+        training frames, so these differ from them by what the ``k`` X
+        components do not recover (see ``docs/manifold.md``).
+        """
         idx = np.atleast_1d(np.asarray(indices, np.int64))
         n = self.Y_.shape[0]
         if idx.size and (idx.min() < -n or idx.max() >= n):
-            raise LipcapError(f"frame index out of range: the model has {n} training frames")
-        idx = np.where(idx < 0, idx + n, idx)
-        starts = np.array([r["start"] for r in self.sources_])
-        out = np.empty((idx.size, self.n_vertices_, 3), np.float32)
-        for j, i in enumerate(idx):
-            k = int(np.searchsorted(starts, i, side="right") - 1)
-            out[j] = np.asarray(self._sequence(k).vertices[i - starts[k]], np.float32)
-        return apply_rigid(out, self.rigid_R_[idx], self.rigid_t_[idx])
-
-    def _sequence(self, k):
-        from lipcap.meshseq import MeshSequence
-
-        if getattr(self, "_seqs", None) is None:
-            self._seqs = [None] * len(self.sources_)
-        if self._seqs[k] is None:
-            src = self.sources_[k]
-            seq = MeshSequence(self.source_path(k))
-            if seq.n_frames != src["stop"] - src["start"] or seq.n_vertices != self.n_vertices_:
-                raise LipcapError(f"{src['path']}: the training sequence has changed since the model was built "
-                                  f"({seq.n_frames} frames, {src['stop'] - src['start']} expected)")
-            self._seqs[k] = seq
-        return self._seqs[k]
-
-    def source_path(self, k: int) -> Path:
-        """The folder of training sequence ``k``, checked to be there.
-
-        Raises
-        ------
-        LipcapError
-            One line naming the model and the sequence when it is gone:
-            synthesis reads its frames and phone labels.
-        """
-        p = Path(self.sources_[k]["path"])
-        if not (p / "meta.json").is_file():
-            model = getattr(self, "path_", None) or "the manifold model"
-            raise LipcapError(f"{model}: its training sequence {p} is missing; synthesis needs the training frames and "
-                              f"phone labels: restore it there or rebuild the model")
-        return p
+            raise ValueError(f"indices: frame index out of range, the model has {n} training frames")
+        return self.from_x(self.Fx_[idx])
 
     # -- derived quantities ---------------------------------------------------------------------
     def geodesics(self, sources=None, *, direction: str = "future"):
@@ -574,11 +590,7 @@ class ManifoldModel:
         self.ts_landmarks_ = ts.landmark_index_ if ts.landmark_index_ is not None else np.zeros(0, np.int64)
         with atomic_dir(path, artefact=ARTEFACT, overwrite=overwrite) as tmp:
             for name in _ARRAYS:
-                arr = getattr(self, name)
-                save_npy(tmp / f"{name.rstrip('_')}.npy", arr)
-            for name in _OPTIONAL_ARRAYS:
-                if getattr(self, name, None) is not None:
-                    save_npy(tmp / f"{name.rstrip('_')}.npy", getattr(self, name))
+                save_npy(tmp / f"{name.rstrip('_')}.npy", getattr(self, name))
             meta = {
                 "format": FORMAT,
                 "version": VERSION,
@@ -598,16 +610,22 @@ class ManifoldModel:
                 "sources": self.sources_,
                 "groups": {k: v.tolist() for k, v in self.groups_.items()},
                 "phone_labels": self.phone_labels_,
+                "training_phone_labels": self.training_phone_labels_,
                 "S": self.S_, "V": self.V_,
                 "zero_velocity_plane": self.zero_velocity_plane_,
                 "direction_r2": self.direction_r2_,
-                "timings_seconds": getattr(self, "timings_", {}),
+                "timings_seconds": self.timings_,
                 "files": {
                     "Y.npy": "float32 [N, n_y] task-space coordinates of the training frames",
                     "labels.npy": "int32 [N] K-means state of each training frame",
                     "markov_labels.npy": "int32 [N] Markov state of each training frame (synthesis)",
                     "markov_centers.npy": "float64 [K, d] Markov state centres in the first d dimensions of Y",
                     "frame_sentence.npy": "int32 [N] index into sentence_ids",
+                    "training_phone_sentence.npy": "int32 [Q] training sentence (index into sentence_ids) of each "
+                                                   "stored phone label (training_phone_labels)",
+                    "training_phone_times.npy": "float64 [Q, 2] start and end of each stored phone label, seconds "
+                                                "from its sentence's first frame",
+                    "sources": "provenance: the training sequences the model was built from (never read back)",
                 },
             }
             save_json(tmp / "model.json", meta)
@@ -634,8 +652,8 @@ class ManifoldModel:
         meta = read_model_json(path)
         m = cls(**meta["params"])
         arrays = check_model_folder(path, meta, m)
-        for name in _ARRAYS + _OPTIONAL_ARRAYS:
-            setattr(m, name, arrays.get(name.rstrip("_")))
+        for name in _ARRAYS:
+            setattr(m, name, arrays[name.rstrip("_")])
         m.n_vertices_ = meta["n_vertices"]
         m.fps_ = float(meta.get("fps", 60.0))
         m.n_x_ = meta["n_x"]
@@ -645,9 +663,10 @@ class ManifoldModel:
         m.pca_converged_ = bool(meta.get("pca_converged", True))
         m.sentence_ids_ = list(meta["sentence_ids"])
         m.path_ = path
-        m.sources_ = [{**r, "path": str(_resolve_source(r["path"], path))} for r in meta["sources"]]
+        m.sources_ = [dict(r) for r in meta["sources"]]  # provenance only
         m.groups_ = {k: np.asarray(v, np.int64) for k, v in meta["groups"].items()}
         m.phone_labels_ = list(meta["phone_labels"])
+        m.training_phone_labels_ = list(meta["training_phone_labels"])
         m.S_, m.V_ = np.asarray(meta["S"], np.float64), np.asarray(meta["V"], np.float64)
         zp = meta["zero_velocity_plane"]
         m.zero_velocity_plane_ = {"normal": np.asarray(zp["normal"], np.float64), "offset": float(zp["offset"])}
@@ -670,6 +689,5 @@ class ManifoldModel:
         ts.explained_variance_ratio_ = m.y_variance_ratio_
         ts.Y_ = m.Y_
         m._ts = ts
-        m._seqs = None
         m._set_phone_stats()
         return m

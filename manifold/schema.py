@@ -22,7 +22,7 @@ from lipcap.atomic import load_json, load_npy
 from lipcap.errors import LipcapError
 from lipcap.npyfile import read_header
 
-__all__ = ["MODEL_JSON", "PARAMS", "ARRAYS", "OPTIONAL_ARRAYS", "check_model_folder"]
+__all__ = ["MODEL_JSON", "PARAMS", "ARRAYS", "MARKOV_ARRAYS", "check_model_folder", "OLDER_FORMAT"]
 
 # -- model.json ---------------------------------------------------------------------------
 # A type is a string: alternatives joined by "|", each one of _TYPES or a quoted literal;
@@ -48,6 +48,7 @@ MODEL_JSON = {
     "sources": ("list of", {"path": "str", "start": "int>=0", "stop": "int>=0"}),
     "groups": "dict of list of int>=0",
     "phone_labels": "list of str",
+    "training_phone_labels": "list of str",
     "S": "list of num",
     "V": "list of num",
     "zero_velocity_plane": {"normal": "list of num", "offset": "num"},
@@ -71,7 +72,7 @@ PARAMS = {
 # Shape symbols: N frames, V vertices, n_x X components in G (model.json); S sentences,
 # U upper-face vertices, P phone mid-points (lengths of model.json lists); K states (params);
 # Km Markov states (params and N); M reference rows of the task space and L landmarks
-# (task_space.landmarks); k X components (components.npy), dY task-space dimensions (Y.npy),
+# (task_space.landmarks); Q stored training phone labels (training_phone_labels); k X components (components.npy), dY task-space dimensions (Y.npy),
 # T triangles (faces.npy); d, t, dm the state, tangent and Markov dimensions (params, at most dY).
 
 ARRAYS = {
@@ -108,13 +109,18 @@ ARRAYS = {
     "ts_landmarks": ("iu", ("L",), ("index", "N")),
     "markov_labels": ("iu", ("N",), ("index", "Km")),
     "markov_centers": ("f", ("Km", "dm"), "finite"),
+    "training_phone_sentence": ("iu", ("Q",), ("index", "S")),
+    "training_phone_times": ("f", ("Q", 2), "finite"),
 }
-#: Saved when present (models saved before them load without them), but never one without the other.
-OPTIONAL_ARRAYS = ("markov_labels", "markov_centers")
+#: The Markov model's two arrays: a message names the one missing beside the other.
+MARKOV_ARRAYS = ("markov_labels", "markov_centers")
 #: Symbols taken from the first array that holds them.
 _BOUND_BY = {"k": "components", "dY": "Y", "T": "faces"}
 
 MAX_FPS = 10_000  # frames a second accepted in model.json
+
+#: The one line for a model folder of an earlier format version (``{path}``, ``{version}``).
+OLDER_FORMAT = "{path}: written by an older lipcap (format {version}); rebuild it with lipcap manifold build"
 
 _TYPES = {
     "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
@@ -214,8 +220,12 @@ def read_model_json(path: Path) -> dict:
         raise LipcapError(f"{file}: expected a JSON object, found {type(meta).__name__}")
     if meta.get("format") != FORMAT:
         raise LipcapError(f"{file}: not a lipcap manifold model (format is {_short(meta.get('format'))})")
-    if meta.get("version") != VERSION or isinstance(meta.get("version"), bool):
-        raise LipcapError(f"{file}: model version {_short(meta.get('version'))} (this lipcap reads {VERSION})")
+    version = meta.get("version")
+    if isinstance(version, int) and not isinstance(version, bool) and 1 <= version < VERSION:
+        # earlier versions read their training sequences back; they are not self-contained
+        raise LipcapError(OLDER_FORMAT.format(path=path, version=version))
+    if version != VERSION or isinstance(version, bool):
+        raise LipcapError(f"{file}: model version {_short(version)} (this lipcap reads {VERSION})")
     _check_json(meta, MODEL_JSON, file)
     _check_json(meta["params"], PARAMS, file, "params.", closed=True)
     return meta
@@ -282,7 +292,7 @@ def check_model_folder(path, meta: dict, model) -> dict:
     Returns
     -------
     dict of str to ndarray
-        Every array of :data:`ARRAYS` (those of :data:`OPTIONAL_ARRAYS` only when present).
+        Every array of :data:`ARRAYS`.
 
     Raises
     ------
@@ -295,7 +305,8 @@ def check_model_folder(path, meta: dict, model) -> dict:
     N, V, n_x = meta["n_frames"], meta["n_vertices"], meta["n_x"]
     for s, v, o in (("N", N, "n_frames"), ("V", V, "n_vertices"), ("3V", 3 * V, "n_vertices"), ("n_x", n_x, "n_x"),
                     ("2n_x", 2 * n_x, "n_x"), ("S", len(meta["sentence_ids"]), "sentence_ids"),
-                    ("P", len(meta["phone_labels"]), "phone_labels"), ("K", model.n_states, "params.n_states")):
+                    ("P", len(meta["phone_labels"]), "phone_labels"), ("K", model.n_states, "params.n_states"),
+                    ("Q", len(meta["training_phone_labels"]), "training_phone_labels")):
         sym.set(s, v, f"model.json {o}")
     if "upper_face" not in meta["groups"] or not meta["groups"]["upper_face"]:
         raise LipcapError(f"{file}: no 'upper_face' vertex group (the stabilisation reference)")
@@ -319,14 +330,12 @@ def check_model_folder(path, meta: dict, model) -> dict:
     if pos != N:
         raise LipcapError(f"{file}: the sources cover {pos} frames, n_frames is {N}")
 
-    present = [n for n in OPTIONAL_ARRAYS if (path / f"{n}.npy").exists()]
-    if present and len(present) != len(OPTIONAL_ARRAYS):
-        other = next(n for n in OPTIONAL_ARRAYS if n not in present)
+    present = [n for n in MARKOV_ARRAYS if (path / f"{n}.npy").exists()]
+    if len(present) == 1:
+        other = next(n for n in MARKOV_ARRAYS if n not in present)
         raise LipcapError(f"{path / (present[0] + '.npy')}: present without {other}.npy (the Markov model needs both)")
     arrays = {}
     for name in ARRAYS:
-        if name in OPTIONAL_ARRAYS and not present:
-            continue
         arrays[name] = _check_array(path, name, sym)
         if name == "Y":
             dY = sym.value["dY"]

@@ -2,9 +2,10 @@
 
 :class:`SynthesisSpace` holds the training frames' task-space points ``Y``,
 their PCA parameters ``F^x``, their K-means states and sentences, the PCA
-basis, the mesh topology and a reader of the stabilised training frames
-``F``. :func:`from_manifold` builds it from a ``manifold.ManifoldModel``;
-tests and other tools may build one directly from arrays.
+basis, the mesh topology and the training phone labels.
+:func:`from_manifold` builds it from a ``manifold.ManifoldModel`` (loaded
+with :meth:`manifold.ManifoldModel.load`, the one reader of a model
+folder); tests and other tools may build one directly from arrays.
 """
 
 from __future__ import annotations
@@ -151,99 +152,30 @@ class SynthesisSpace:
         return self.meshes_from_x(self.Fx[indices])
 
 
-def _phones_of_sources(model):
-    """Training phones from the model's own record or from its source sequences."""
-    from lipcap.meshseq import MeshSequence
-
-    out = []
-    tp = getattr(model, "training_phones", None)
-    if callable(tp):
-        try:
-            return list(tp())
-        except Exception:  # noqa: BLE001 - fall back to reading the sources
-            pass
-    sources = getattr(model, "sources_", None) or []
-    ids = list(getattr(model, "sentence_ids_", []) or [])
-    fs = np.asarray(model.frame_sentence_)
-    starts = {}
-    for i in np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]]):
-        starts.setdefault(int(fs[i]), int(i))
-    seqs = []
-    for k, src in enumerate(sources):
-        # a sequence that cannot be read is an error, not a skip: its sentences' phones would be missing
-        # from the targets, or all of them, and synthesis would fail far from the cause
-        if callable(getattr(model, "source_path", None)):
-            p = model.source_path(k)
-        else:
-            p = Path(src.get("path") if isinstance(src, dict) else src)
-        try:
-            seqs.append(MeshSequence(p))
-        except LipcapError as e:
-            raise LipcapError(f"{getattr(model, 'path_', None) or 'the manifold model'}: its training sequence {p} "
-                              f"cannot be read ({e}); synthesis needs the training phone labels: restore it or "
-                              f"rebuild the model") from None
-    import re
-
-    for si, sid in enumerate(ids):
-        sid = str(sid)
-        m = re.match(r"^(\d+):(.*)$", sid)
-        cands = seqs
-        if m and int(m.group(1)) < len(seqs) and not any(q.path and _has(q, sid) for q in seqs):
-            cands, sid = [seqs[int(m.group(1))]], m.group(2)
-        for seq in cands:
-            if not _has(seq, sid):
-                continue
-            ph = seq.phones(sid)
-            if ph:
-                out.append((starts.get(si, 0), ph))
-            break
-    return out
-
-
-def _has(seq, sid) -> bool:
-    return any(s.id == sid for s in seq.sentences)
-
-
 def from_manifold(model, *, source: str = "") -> SynthesisSpace:
-    """Build a :class:`SynthesisSpace` from a fitted ``manifold.ManifoldModel``."""
-    need = ("Y_", "Fx_", "labels_", "frame_sentence_", "mean_", "components_", "faces_", "groups_")
-    missing = [a for a in need if getattr(model, a, None) is None]
-    if missing:
-        raise LipcapError(f"{source or 'manifold model'}: lacks {', '.join(missing)} (not a fitted manifold model)")
+    """Build a :class:`SynthesisSpace` from a fitted or loaded ``manifold.ManifoldModel``.
 
-    def frames(ix):
-        return model.frames(ix)
-
-    def transform(vertices, slices):
-        return model.transform_sequence(vertices, slices)
-
-    stab = getattr(model, "stabilise", None)
-    if getattr(model, "markov_labels_", None) is not None:
-        # the model's Markov states (finer than the states of its figures)
-        labels, centres, counts = model.markov_labels_, model.markov_centers_, None
-        assign = model.predict_markov_states
-    else:
-        labels, centres = model.labels_, getattr(model, "centers_", None)
-        counts = getattr(model, "transition_counts_", None)
-        assign = getattr(model, "assign_states", None) or getattr(model, "predict_states", None)
+    Everything comes from the model itself (its Markov states, its stored
+    training phone labels); nothing reads the training sequences. Training
+    meshes are rebuilt from ``Fx`` through the PCA basis
+    (:meth:`SynthesisSpace.meshes_from_x`).
+    """
     return SynthesisSpace(
         Y=model.Y_,
         Fx=model.Fx_,
-        labels=labels,
+        labels=model.markov_labels_,  # the Markov states synthesis walks (finer than the figures' states)
         frame_sentence=model.frame_sentence_,
         mean=model.mean_,
         components=model.components_,
         faces=model.faces_,
-        groups={k: np.asarray(v) for k, v in dict(model.groups_).items()},
-        frames=frames if hasattr(model, "frames") else None,
-        transform=transform if hasattr(model, "transform_sequence") else None,
-        stabilise=stab,
-        assign=assign,
-        training_phones=_phones_of_sources(model),
-        centres=centres,
-        transition_counts=counts,
-        explained_variance=getattr(model, "explained_variance_", None),
-        fps=float(getattr(model, "fps_", 60.0) or 60.0),
+        groups={k: np.asarray(v) for k, v in model.groups_.items()},
+        transform=model.transform_sequence,
+        stabilise=model.stabilise,
+        assign=model.predict_markov_states,
+        training_phones=model.training_phones(),
+        centres=model.markov_centers_,
+        explained_variance=model.explained_variance_,
+        fps=float(model.fps_),
         source=source,
     )
 
@@ -253,11 +185,6 @@ def load_space(path) -> SynthesisSpace:
     path = Path(path)
     if not path.exists():
         raise LipcapError(f"{path}: no manifold model here (not found)")
-    try:
-        from manifold import ManifoldModel  # type: ignore
-    except ImportError:
-        try:
-            from manifold.model import ManifoldModel  # type: ignore
-        except ImportError:
-            raise LipcapError("the manifold stage (manifold.ManifoldModel) is not installed") from None
+    from manifold.model import ManifoldModel  # lazy: NumPy-heavy, kept out of ``lipcap --help``
+
     return from_manifold(ManifoldModel.load(path), source=str(path))

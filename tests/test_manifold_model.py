@@ -127,11 +127,17 @@ def test_no_transition_or_velocity_across_sentence_boundary(tmp_path):
     assert m.transition_counts_.sum() == 2 * 150 - 2
 
 
-def test_training_frames_are_read_back_stabilised(fitted):
+def test_training_frames_are_rebuilt_from_x_within_the_vertex_noise(fitted):
     model, path, _, _ = fitted
     seq = MeshSequence(path)
     idx = [0, 401, 799]
-    np.testing.assert_allclose(model.frames(idx), model.stabilise(np.asarray(seq.vertices[idx])), atol=1e-4)
+    stab = model.stabilise(np.asarray(seq.vertices[idx])).reshape(len(idx), -1).astype(np.float64)
+    # the orthogonal projection of the stabilised frames onto the X basis, by NumPy
+    C = model.components_.astype(np.float64)
+    proj = model.mean_ + (stab - model.mean_) @ C.T @ C
+    np.testing.assert_allclose(model.frames(idx).reshape(len(idx), -1), proj, atol=2e-3)
+    # and within the 0.01 mm per-axis vertex noise of the frames themselves
+    assert np.sqrt(((model.frames(idx).reshape(len(idx), -1) - stab) ** 2).mean()) < 0.02
     np.testing.assert_allclose(model.to_x(np.asarray(seq.vertices[idx])), model.Fx_[idx], rtol=0,
                                atol=1e-4 * np.abs(model.Fx_).max())
 
@@ -226,12 +232,11 @@ def test_markov_states_are_a_kmeans_partition_that_survives_save_and_load(fitted
     np.testing.assert_array_equal(model.predict_markov_states(model.Y_), ref)
     loaded = ManifoldModel.load(model.save(tmp_path / "model"))
     np.testing.assert_array_equal(loaded.markov_labels_, model.markov_labels_)
-    # a model saved without Markov states (an older one) loads and falls back to the figures' states
-    (tmp_path / "model" / "markov_labels.npy").unlink()
-    (tmp_path / "model" / "markov_centers.npy").unlink()
-    old = ManifoldModel.load(tmp_path / "model")
-    assert old.markov_labels_ is None
     from synthesis.space import from_manifold
 
-    assert from_manifold(old).n_states == 30
     assert from_manifold(loaded).n_states == K
+    # the Markov states are part of the model: a folder without them is a one-line error
+    (tmp_path / "model" / "markov_labels.npy").unlink()
+    (tmp_path / "model" / "markov_centers.npy").unlink()
+    with pytest.raises(LipcapError, match="markov_labels.npy"):
+        ManifoldModel.load(tmp_path / "model")

@@ -201,55 +201,27 @@ def test_fit_records_the_training_sequence_by_absolute_path_and_synth_runs_from_
     assert "b" in [p.label for p in MeshSequence(elsewhere / "o1").phones(MeshSequence(elsewhere / "o1").sentences[0].id)]
 
 
-def test_an_older_models_relative_source_is_found_beside_the_model_or_in_the_cwd(model, tmp_path, monkeypatch):
-    d, m, _ = model
-    # beside the model folder (its parent is d, which holds train/), whatever the cwd
-    beside = _model_with_sources(m, d / "model_relative", ["train"])
-    monkeypatch.chdir(tmp_path)
-    assert main(["synth", str(beside), "--text", "a bit", "-o", str(tmp_path / "o1")]) == 0
-    # not beside it: in the current folder
-    away = _model_with_sources(m, tmp_path / "models" / "m", ["train"])
-    monkeypatch.chdir(d)
-    assert main(["synth", str(away), "--text", "a bit", "-o", str(tmp_path / "o2")]) == 0
-    assert MeshSequence(tmp_path / "o2").n_frames > 0
-
-
-@pytest.mark.parametrize("recorded", ["absolute", "relative"])
-def test_a_missing_training_sequence_is_one_line_naming_the_model_and_the_sequence(model, tmp_path, monkeypatch, capsys,
-                                                                                  recorded):
-    d, m, _ = model
-    gone = tmp_path / "SP"
-    bad = _model_with_sources(m, tmp_path / "m", [str(gone) if recorded == "absolute" else "SP"])
-    monkeypatch.chdir(d)
-    capsys.readouterr()
-    rc = main(["synth", str(bad), "--text", "a bit", "-o", str(tmp_path / "o")])
-    cap = capsys.readouterr()
-    err = cap.err.strip().splitlines()
-    assert rc == 1 and len(err) == 1 and "Traceback" not in cap.err
-    assert str(bad) in err[0] and f"training sequence {gone} is missing" in err[0] and "rebuild the model" in err[0]
-    assert not (tmp_path / "o").exists()
-
-
-def test_a_damaged_training_sequence_is_one_line_not_skipped(model, tmp_path, capsys):
+@pytest.mark.parametrize("recorded", ["absolute", "relative", "damaged"])
+def test_the_recorded_training_sequence_is_provenance_never_read(model, tmp_path, monkeypatch, recorded):
     import shutil
 
     d, m, _ = model
-    damaged = shutil.copytree(d / "train", tmp_path / "train")
-    (damaged / "sentences.json").write_text("[{")
-    bad = _model_with_sources(m, tmp_path / "m", [str(damaged)])
-    capsys.readouterr()
-    rc = main(["synth", str(bad), "--text", "a bit", "-o", str(tmp_path / "o")])
-    cap = capsys.readouterr()
-    err = cap.err.strip().splitlines()
-    assert rc == 1 and len(err) == 1 and "Traceback" not in cap.err
-    assert str(bad) in err[0] and f"training sequence {damaged} cannot be read" in err[0]
-    assert "sentences.json" in err[0] and not (tmp_path / "o").exists()
+    if recorded == "damaged":
+        damaged = shutil.copytree(d / "train", tmp_path / "train")
+        (damaged / "sentences.json").write_text("[{")
+        path = str(damaged)
+    else:
+        path = str(tmp_path / "SP") if recorded == "absolute" else "SP"  # a sequence that is not there
+    moved = _model_with_sources(m, tmp_path / "m", [path])
+    monkeypatch.chdir(tmp_path)
+    assert main(["synth", str(moved), "--text", "a bit", "-o", str(tmp_path / "o")]) == 0
+    assert main(["synth", str(m), "--text", "a bit", "-o", str(tmp_path / "ref")]) == 0
+    np.testing.assert_array_equal(MeshSequence(tmp_path / "o").vertices, MeshSequence(tmp_path / "ref").vertices)
 
 
-def test_any_recorded_source_path_loads_or_is_a_lipcap_error(model, tmp_path):
+def test_any_recorded_source_path_loads(model, tmp_path):
     from hypothesis import HealthCheck, given, settings, strategies as st
 
-    from lipcap.errors import LipcapError
     from synthesis.space import load_space
 
     d, m, _ = model
@@ -263,11 +235,6 @@ def test_any_recorded_source_path_loads_or_is_a_lipcap_error(model, tmp_path):
     def check(p):
         meta["sources"][0]["path"] = p
         (copy / "model.json").write_text(json.dumps(meta))
-        try:
-            space = load_space(copy)
-        except LipcapError as e:
-            assert "\n" not in str(e)
-        else:
-            assert space.training_phones
+        assert load_space(copy).training_phones  # provenance only: whatever it says, the model loads
 
     check()

@@ -1,13 +1,16 @@
 """The manifold panel: the training task space's first three dimensions, coloured by density, and the current point.
 
-Only the model folder's plain files are read (``Y.npy``, ``labels.npy``,
-``frame_sentence.npy``, ``model.json``); nothing of the manifold package is
-imported. The current frame's point comes from
+The model folder is read by the one reader of a manifold model,
+:meth:`manifold.ManifoldModel.load` (every file checked); the panel uses its
+task space ``Y_``, states ``labels_``, ``frame_sentence_`` and the recorded
+provenance ``sources_`` (compared with the shown sequence's path, never
+read). The current frame's point comes from
 
 1. the shown sequence's own ``extras/y.npy`` (a synthesis output's
    task-space trajectory), when its width matches ``Y``'s; else
 2. the model's rows of that sequence, when it is one of the model's
-   ``sources`` (matched by path) with the same number of frames;
+   ``sources`` (matched by path, else by folder name) with the same number
+   of frames;
 3. otherwise there is no point, and the panel says why.
 """
 
@@ -18,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import load_json, load_npy
 from lipcap.errors import LipcapError
 
 __all__ = ["knn_log_density", "load_manifold", "trajectory_for", "ManifoldView"]
@@ -79,46 +81,30 @@ def knn_log_density(points, *, k: int = 16, sample: int | None = 20000, seed: in
 
 
 def load_manifold(path) -> dict:
-    """Read a manifold model folder's plain files.
+    """Read a manifold model folder for the panel (:meth:`manifold.ManifoldModel.load`).
 
     Returns
     -------
     dict
-        ``Y`` [N, dY] float32, ``labels`` [N] or None, ``frame_sentence`` [N]
-        or None, ``sources`` (list of ``(path, start, stop)``), ``meta``
-        (``model.json``), ``path``.
+        ``model`` (the :class:`~manifold.ManifoldModel`), ``Y`` [N, dY]
+        float32, ``labels`` [N], ``frame_sentence`` [N], ``sources`` (list of
+        ``(path, start, stop)``, the provenance recorded at build time),
+        ``path``.
+
+    Raises
+    ------
+    LipcapError
+        One line naming the file and what is wrong, or that ``Y`` has fewer
+        than the three dimensions shown.
     """
+    from manifold.model import ManifoldModel  # lazy: NumPy-heavy, kept out of ``lipcap --help``
+
     path = Path(path)
-    if not path.is_dir():
-        raise LipcapError(f"{path}: no manifold model here (not a folder)")
-    meta = load_json(path / "model.json")
-    Y = load_npy(path / "Y.npy", mmap_mode="r")
-    if Y.ndim != 2 or Y.shape[0] == 0:
-        raise LipcapError(f"{path / 'Y.npy'}: expected [frames, dims] with at least one frame, found {Y.shape}")
-    if Y.shape[1] < 3:
-        raise LipcapError(f"{path / 'Y.npy'}: has {Y.shape[1]} dimensions, the panel shows three")
-    out = {"path": path, "meta": meta, "Y": Y, "labels": None, "frame_sentence": None}
-    for name in ("labels", "frame_sentence"):
-        p = path / f"{name}.npy"
-        if p.is_file():
-            arr = load_npy(p)
-            if arr.shape[0] != Y.shape[0]:
-                raise LipcapError(f"{p}: {arr.shape[0]} rows for the {Y.shape[0]} rows of Y.npy")
-            out[name] = arr
-    sources = []
-    for i, s in enumerate(meta.get("sources", []) or []):
-        try:
-            if isinstance(s, str):
-                sources.append((s, None, None))
-                continue
-            frames = s.get("frames")
-            start = int(s["start"]) if "start" in s else (int(frames[0]) if frames else None)
-            stop = int(s["stop"]) if "stop" in s else (int(frames[1]) if frames else None)
-            sources.append((str(s["path"]), start, stop))
-        except (KeyError, TypeError, ValueError, IndexError):
-            raise LipcapError(f"{path / 'model.json'}: sources[{i}] needs a path and its frame range (start, stop)") from None
-    out["sources"] = sources
-    return out
+    m = ManifoldModel.load(path)
+    if m.Y_.shape[1] < 3:
+        raise LipcapError(f"{path / 'Y.npy'}: has {m.Y_.shape[1]} dimensions, the panel shows three")
+    return {"path": path, "model": m, "Y": m.Y_, "labels": m.labels_, "frame_sentence": m.frame_sentence_,
+            "sources": [(r["path"], r["start"], r["stop"]) for r in m.sources_]}
 
 
 def _same_path(a, b) -> bool:
@@ -146,18 +132,9 @@ def trajectory_for(seq, model: dict):
             f"{seq.path / 'extras' / 'y.npy'} has {y.shape[1] if y.ndim == 2 else '?'} dimensions, "
             f"the model {Y.shape[1]}: the current point cannot be shown"
         )
-    ranges, offset = [], 0
-    for src, start, stop in model["sources"]:
-        if start is None:
-            start = offset
-        if stop is None:
-            stop = start + seq.n_frames
-        offset = stop
-        ranges.append((src, start, stop))
-    base = Path(model["path"]).parent
-    # a source path as written at build time: absolute, or relative to where the model was built
-    # (tried from here and from the model's folder); else the one source of the same folder name
-    match = [r for r in ranges if _same_path(r[0], seq.path) or _same_path(base / r[0], seq.path)]
+    ranges = model["sources"]
+    # the source path recorded at build time (absolute); else the one source of the same folder name
+    match = [r for r in ranges if _same_path(r[0], seq.path)]
     how = ""
     if not match:
         match = [r for r in ranges if Path(r[0]).name == seq.path.name and r[2] - r[1] == seq.n_frames]
