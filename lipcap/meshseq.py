@@ -24,18 +24,20 @@ and in chunks.
 from __future__ import annotations
 
 import math
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import check_replaceable, load_json, load_npy, make_temp_dir, replace_dir, save_json, save_npy
+from lipcap.atomic import MANIFEST, check_replaceable, load_json, load_npy, make_temp_dir, replace_dir, save_json, save_npy
 from lipcap.errors import LipcapError
 from lipcap.npyfile import read_header
 from lipcap.phones import Phone, format_phn, read_phn
 
-__all__ = ["MeshSequence", "MeshSequenceWriter", "Sentence", "write_mesh_sequence", "REQUIRED_GROUPS"]
+__all__ = ["MeshSequence", "MeshSequenceWriter", "Sentence", "write_mesh_sequence", "REQUIRED_GROUPS", "attach_phones",
+           "read_sentence_labels", "SILENCE"]
 
 FORMAT = "lipcap-mesh-sequence"
 ARTEFACT = "mesh sequence"  # the kind recorded in the folder's manifest
@@ -474,3 +476,174 @@ class MeshSequence:
 
     def __repr__(self) -> str:
         return f"MeshSequence({str(self.path)!r}, frames={self.n_frames}, vertices={self.n_vertices}, sentences={len(self.sentences)})"
+
+
+# -- phone labels of a sequence's sentences ----------------------------------------------------
+#: The label given to the frames of a sequence that no labelled sentence covers (kept, as silence).
+SILENCE = "h#"
+#: Label files read by :func:`read_sentence_labels`, by suffix (lower case).
+LABEL_SUFFIXES = (".phn", ".textgrid")
+# .phn times are whole samples at 16 kHz: an end read back may lie half a sample past the frame it ended in
+_END_SLACK_S = 0.5 / 16000
+
+
+def read_sentence_labels(folder, *, fps: float, order=None) -> list:
+    """The sentences of a folder of per-sentence label files, placed one after another.
+
+    Parameters
+    ----------
+    folder : path-like
+        Holds ``<sentence>.phn`` (TIMIT) or ``<sentence>.TextGrid`` (Praat)
+        files, each timed from its sentence's first frame.
+    fps : float, keyword-only
+        Frames a second of the sequence they label.
+    order : list of str, optional
+        Sentence ids in spoken order (a take's ``take.json`` ``sentences``);
+        by default the files' names in sorted order. Ids without a file
+        are skipped.
+
+    Returns
+    -------
+    list of (str, int, list of Phone)
+        ``(id, first frame, phones)``: the first sentence starts at frame 0,
+        each next one where the previous one's last phone ends, rounded up to
+        whole frames (the sentences of a take are spoken back to back).
+
+    Raises
+    ------
+    LipcapError
+        When the folder holds no label file, two files label one sentence,
+        or a file cannot be read (naming it).
+    """
+    from lipcap.phones import read_labels
+
+    folder = Path(folder)
+    files = {}
+    for p in sorted(folder.iterdir()) if folder.is_dir() else []:
+        if p.is_file() and p.suffix.lower() in LABEL_SUFFIXES:
+            if p.stem in files:
+                raise LipcapError(f"{p}: sentence {p.stem!r} is also labelled by {files[p.stem].name}; keep one of them")
+            files[p.stem] = p
+    if not files:
+        raise LipcapError(f"{folder}: no phone labels (<sentence>.phn or <sentence>.TextGrid); label the sentences "
+                          f"spoken in the take (e.g. align its recording with MFA) and put the files there")
+    ids = [i for i in order if i in files] if order else sorted(files)
+    out, start = [], 0
+    for sid in ids:
+        phones = read_labels(files[sid])
+        if not phones:
+            continue
+        out.append((sid, start, phones))
+        start += int(math.ceil(phones[-1].end * fps - _END_SLACK_S * fps))
+    return out
+
+
+def attach_phones(seq_dir, labels, *, frame_offset: int = 0, frame_numbers=None) -> Path:
+    """Split a published mesh sequence into labelled sentences and store their phone labels.
+
+    The sequence's sentences, ``frame_sentence.npy``, ``frame_time.npy`` and
+    ``phones/`` are replaced; its frames, faces, extras and every other file
+    stay as they are (hard-linked into the new folder where the file system
+    allows, else copied), and the folder is published atomically.
+
+    Parameters
+    ----------
+    seq_dir : path-like
+        A mesh sequence written by :class:`MeshSequenceWriter`.
+    labels : list of (str, int, list of Phone)
+        ``(sentence id, first frame, phones)`` in spoken order, the first
+        frame counted as ``frame_numbers`` count (see
+        :func:`read_sentence_labels`); phones in seconds from that frame. A
+        sentence lasts until its last phone ends (rounded up to whole
+        frames), or until the next sentence starts.
+    frame_offset : int, keyword-only
+        Frame number of the sequence's first frame (frame ``k`` is number
+        ``frame_offset + k``).
+    frame_numbers : array [N] of int, keyword-only, optional
+        The number of every frame, strictly increasing (e.g. the take frame
+        of each registered frame when some were not registered); overrides
+        ``frame_offset``.
+
+    Returns
+    -------
+    Path
+
+    Notes
+    -----
+    Frames outside every labelled sentence are kept, as silence: each run of
+    them becomes a sentence ``silence-<first frame number>`` labelled
+    :data:`SILENCE` throughout. A labelled sentence none of whose frames is
+    in the sequence is left out. A sentence never runs past a labelled
+    sentence's boundary, so the manifold's velocities and state transitions
+    (which stay within sentences) never cross from one spoken sentence to
+    the next.
+    """
+    seq = MeshSequence(seq_dir)
+    n = seq.n_frames
+    num = np.arange(n, dtype=np.int64) + int(frame_offset) if frame_numbers is None else np.asarray(frame_numbers, np.int64)
+    if num.shape != (n,):
+        raise ValueError(f"frame_numbers: {num.shape[0] if num.ndim else 0} numbers for the {n} frames of {seq.path}")
+    if n > 1 and not (np.diff(num) > 0).all():
+        raise ValueError("frame_numbers must be strictly increasing")
+    sentences = _label_frames(seq, num, labels)
+    tmp = make_temp_dir(seq.path)
+    try:
+        _link_tree(seq.path, tmp, skip={"sentences.json", "frame_sentence.npy", "frame_time.npy", "phones", MANIFEST})
+        fs = np.repeat(np.arange(len(sentences), dtype=np.int32), [s.frames for s in sentences])
+        ft = np.concatenate([np.arange(s.frames) / seq.fps for s in sentences]) if sentences else np.zeros(0)
+        save_npy(tmp / "frame_sentence.npy", fs)
+        save_npy(tmp / "frame_time.npy", ft.astype(np.float64))
+        (tmp / "phones").mkdir()
+        for s in sentences:
+            (tmp / "phones" / f"{s.id}.phn").write_text(format_phn(s.phones))
+        save_json(tmp / "sentences.json", [{"id": s.id, "text": s.text, "start": s.start, "frames": s.frames} for s in sentences])
+        replace_dir(tmp, seq.path, artefact=ARTEFACT)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return seq.path
+
+
+def _label_frames(seq, num, labels) -> list:
+    """The sentences of frames numbered ``num`` under ``labels``, silence runs between them."""
+    n = int(num.shape[0])
+    owner = np.full(n, -1, np.int64)
+    starts = [int(st) for _, st, _ in labels]
+    for j, (sid, st, phones) in enumerate(labels):
+        if not phones:
+            continue
+        stop = int(st) + int(math.ceil(phones[-1].end * seq.fps - _END_SLACK_S * seq.fps))
+        if j + 1 < len(labels):
+            stop = min(stop, starts[j + 1])
+        owner[(num >= int(st)) & (num < stop)] = j
+    out = []
+    edges = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]]) if n else np.zeros(0, np.int64)
+    for a, b in zip(edges, np.r_[edges[1:], n]):
+        a, b, j = int(a), int(b), int(owner[a])
+        if j < 0:
+            sid, phones = f"silence-{int(num[a])}", [Phone(0.0, (b - a) / seq.fps, SILENCE)]
+        else:
+            sid, st, phones = labels[j]
+            shift = (int(num[a]) - int(st)) / seq.fps  # a sentence whose first frames are not in the sequence
+            end = (b - a) / seq.fps
+            phones = [Phone(max(p.start - shift, 0.0), min(p.end - shift, end), p.label) for p in phones
+                      if p.end - shift > 1e-9 and p.start - shift < end - 1e-9]
+        if not sid or "/" in sid or "\\" in sid or sid.startswith(".") or any(s.id == sid for s in out):
+            raise LipcapError(f"{seq.path}: sentence id {sid!r} is not a unique plain file name")
+        out.append(Sentence(sid, a, b - a, phones=phones))
+    return out
+
+
+def _link_tree(src: Path, dst: Path, *, skip) -> None:
+    """Hard-link (else copy) every file under ``src`` into ``dst``, but the top-level names in ``skip``."""
+    for p in src.iterdir():
+        if p.name in skip:
+            continue
+        if p.is_dir():
+            (dst / p.name).mkdir()
+            _link_tree(p, dst / p.name, skip=())
+        else:
+            try:
+                os.link(p, dst / p.name)
+            except OSError:  # another file system, or no hard links there
+                shutil.copy2(p, dst / p.name)

@@ -78,7 +78,7 @@ def _build(args) -> int:
                       tangent_dims=args.tangent_dims, tangent_neighbors=args.neighbors,
                       random_state=args.seed, progress=progress_enabled(args))
     if not 0 < args.x_fraction <= 1:
-        from lipcap.errors import LipcapError, UsageError
+        from lipcap.errors import UsageError
 
         raise UsageError(f"--x-fraction must be in (0, 1], got {args.x_fraction}")
     check_output_folder(args.out, "the manifold model")

@@ -13,8 +13,12 @@ k x k or 3V x k is accumulated in float64.
   the same algorithm as scikit-learn's randomized solver, but one pass per
   power iteration and out-of-core.
 
-Both end with a Rayleigh-Ritz step on the last pass's sums that rotates the
-basis onto the principal axes; the projections ``Fx`` of the training frames
+With an orthonormal basis the E and M steps of EM-PCA are one step of
+orthogonal iteration, ``C <- orth(Y^T Y C)``: both functions run the same
+iteration (:func:`_orthogonal_iteration`); :func:`subspace_pca` carries
+oversampled columns and may start from a first product, :func:`em_pca`
+carries exactly ``n_components``. Both end with a Rayleigh-Ritz step on the
+last pass's sums that rotates the basis onto the principal axes; the projections ``Fx`` of the training frames
 come from that pass, the leading ones recomputed in float64.
 """
 
@@ -170,24 +174,6 @@ def _ritz_rotation(Q, S):
     return w[order], W[:, order]
 
 
-def _ritz_from_products(C, S, orthonormal=False):
-    """Ritz values/vectors of Y^T Y in span(C), given S = Y^T Y C (no extra pass)."""
-    if orthonormal:
-        T = C.T @ S
-        w, W = eigh(0.5 * (T + T.T))
-        order = np.argsort(w)[::-1]
-        return w[order], C @ W[:, order]
-    Q, Rq = qr(C)
-    # Q^T (Y^T Y) Q = Rq^-T C^T S Rq^-1
-    with single_thread():
-        Rinv = np.linalg.inv(Rq)
-    T = Rinv.T @ (C.T @ S) @ Rinv
-    T = 0.5 * (T + T.T)
-    w, W = eigh(T)
-    order = np.argsort(w)[::-1]
-    return w[order], Q @ W[:, order]
-
-
 def _converged(prev, cur, m, tol):
     if prev is None:
         return False, np.inf
@@ -239,34 +225,9 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
     ----------
     S. Roweis, "EM algorithms for PCA and SPCA", NIPS 10 (1998).
     """
-    from tqdm import tqdm
-
-    n, D = blocks.n_samples, blocks.n_features
-    k = int(min(n_components, n, D))
-    C, _ = qr(_random_start(D, k, random_state))
-    prev = None
-    converged = False
-    it = 0
-    ss = 0.0
-    for it in range(1, max_iter + 1):
-        # E step: X = Y C (C^T C)^-1 = Y C for the orthonormal C; the pass also sums Y^T X
-        YtX, ss_it, X = _pass_products(blocks, np.ascontiguousarray(C, dtype=np.float32), progress, f"em-pca {it}", n,
-                                       sum_squares=it == 1)
-        ss = ss_it if it == 1 else ss
-        w, W = _ritz_rotation(C, YtX)
-        m = _n_holding(np.maximum(w, 0), fraction)
-        V = C @ W
-        converged, _ = _converged(prev, V, m, tol)
-        prev = V
-        if converged or it == max_iter:
-            break
-        # M step C = Y^T X (X^T X)^-1, kept as an orthonormal basis of its span (the
-        # EM fixed point is a subspace). The right factor (X^T X)^-1 does not change
-        # the span and is singular when the data have lower rank than k, so the
-        # basis is taken from Y^T X directly.
-        C, _ = qr(YtX)
-    comps, var, proj = _finish(blocks, C, w, W, X, n, k, exact, progress)
-    return PCAResult(comps, var, ss / max(n - 1, 1), proj, it, converged)
+    # E and M steps with an orthonormal C are one step of orthogonal (subspace) iteration, C <- orth(Y^T Y C)
+    return _orthogonal_iteration(blocks, n_components, 0, max_iter=max_iter, tol=tol, fraction=fraction, exact=exact,
+                                 start=None, random_state=random_state, progress=progress, desc="em-pca")
 
 
 def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_iter: int = 10, tol: float = 1e-4,
@@ -304,6 +265,13 @@ def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_
     N. Halko, P.-G. Martinsson, J. A. Tropp, "Finding structure with
     randomness", SIAM Review 53 (2011), algorithm 4.4.
     """
+    return _orthogonal_iteration(blocks, n_components, oversamples, max_iter=max_iter, tol=tol, fraction=fraction,
+                                 exact=exact, start=start, random_state=random_state, progress=progress, desc="pca")
+
+
+def _orthogonal_iteration(blocks, n_components, oversamples, *, max_iter, tol, fraction, exact, start, random_state,
+                          progress, desc) -> PCAResult:
+    """``Q <- orth(Y^T Y Q)``, one pass per iteration, to convergence of the leading subspace (both methods)."""
     n, D = blocks.n_samples, blocks.n_features
     k = int(min(n_components, n, D))
     p = int(min(k + oversamples, n, D))
@@ -313,7 +281,8 @@ def subspace_pca(blocks, n_components: int = 100, *, oversamples: int = 20, max_
     it = 0
     ss = 0.0
     for it in range(1, max_iter + 1):
-        S, ss_it, Z = _pass_products(blocks, np.ascontiguousarray(Q, dtype=np.float32), progress, f"pca {it}", n,
+        # one pass: S = Y^T (Y Q) and the projections Z = Y Q (the E step of EM-PCA and its M-step sums)
+        S, ss_it, Z = _pass_products(blocks, np.ascontiguousarray(Q, dtype=np.float32), progress, f"{desc} {it}", n,
                                      sum_squares=it == 1)
         ss = ss_it if it == 1 else ss
         w, W = _ritz_rotation(Q, S)

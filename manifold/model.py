@@ -219,7 +219,12 @@ class ManifoldModel:
         from .empca import FirstPowerStep
         from .stabilise import StabilisedFrames
 
-        src = StabilisedFrames(seqs, group="upper_face")
+        src = StabilisedFrames(seqs, group="upper_face")  # checks the topologies
+        for q in seqs:  # before the long pass: synthesis needs the phones of the training sentences
+            if not any(q.phones(s.id) for s in q.sentences):
+                raise LipcapError(f"{q.path}: no phone labels in any sentence (phones/ is empty); label the take's "
+                                  f"sentences (TAKE/phones/<sentence>.phn or .TextGrid) and register it again, or give "
+                                  f"a labelled mesh sequence")
         first = None
         if self.pca_method == "subspace":
             # the first power step of the PCA shares the stabilisation pass

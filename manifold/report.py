@@ -179,12 +179,22 @@ def _write_figures(m, out: Path, *, truth: bool, max_points: int) -> dict:
     import matplotlib.pyplot as plt
 
     summary = summarise(m, truth=truth)
-    d = m.state_dims
-    Y = m.Y_[:, : max(3, d)].astype(np.float64)
+    Y = m.Y_[:, : max(3, m.state_dims)].astype(np.float64)
     rng = np.random.default_rng(0)
     sel = np.sort(rng.choice(Y.shape[0], min(max_points, Y.shape[0]), replace=False))
-    figures = []
+    summary["figures"] = [
+        _fig_scree(plt, m, out),
+        _fig_manifold(plt, m, out, Y, sel),
+        _fig_geodesics(plt, m, out, sel, summary["geodesic_sources"]),
+        _fig_lip_shapes(plt, m, out),
+        _fig_bilabials(plt, m, out, sel),
+    ]
+    save_json(out / "summary.json", summary)
+    return summary
 
+
+def _fig_scree(plt, m, out) -> str:
+    """Fig. 1b: residual variance of X and Y (``scree.png``)."""
     # -- Fig. 1b: scree
     fig, ax = plt.subplots(figsize=(6, 4))
     rx = 1 - np.cumsum(m.explained_variance_ratio_)
@@ -198,9 +208,13 @@ def _write_figures(m, out: Path, *, truth: bool, max_points: int) -> dict:
     ax.legend()
     _savefig(fig, out / "scree.png")
     plt.close(fig)
-    figures.append("scree.png")
+    return "scree.png"
 
+
+def _fig_manifold(plt, m, out, Y, sel) -> str:
+    """Fig. 2a: Y in three dimensions by density, S, V, the zero-velocity plane (``manifold.png``)."""
     # -- Fig. 2a: the manifold
+    d = m.state_dims
     P = Y[sel, :3]
     dens = _density(P)
     fig = plt.figure(figsize=(12, 9))
@@ -235,14 +249,17 @@ def _write_figures(m, out: Path, *, truth: bool, max_points: int) -> dict:
     fig.suptitle("Visual speech manifold: density (red dense, blue sparse), S, V, zero-velocity plane, one trajectory")
     _savefig(fig, out / "manifold.png")
     plt.close(fig)
-    figures.append("manifold.png")
+    return "manifold.png"
 
+
+def _fig_geodesics(plt, m, out, sel, sources) -> str:
+    """Fig. 2b: directed geodesics from three states in the (S, V) plane (``geodesics.png``)."""
     # -- Fig. 2b: directed geodesics from three states, in the (S, V) plane
+    d = m.state_dims
     cs, cv = _sv(m, m.centers_[:, :d].astype(np.float64))
     fs, fv = _sv(m)
-    srcs = summary["geodesic_sources"]
     fig, axes = plt.subplots(2, 3, figsize=(14, 8), sharex=True, sharey=True)
-    for col, (name, st) in enumerate(srcs.items()):
+    for col, (name, st) in enumerate(sources.items()):
         for row, direction in enumerate(("future", "past")):
             ax = axes[row, col]
             g = m.geodesics(st, direction=direction).ravel()
@@ -260,17 +277,16 @@ def _write_figures(m, out: Path, *, truth: bool, max_points: int) -> dict:
     fig.suptitle("Directed geodesic distances between states (red near, blue far); dotted: zero velocity")
     _savefig(fig, out / "geodesics.png")
     plt.close(fig)
-    figures.append("geodesics.png")
+    return "geodesics.png"
 
+
+def _fig_lip_shapes(plt, m, out) -> str:
+    """Fig. 2c: lip shapes of frames ordered along S (``lip_shapes.png``)."""
     # -- Fig. 2c: lip shapes ordered along S
+    fs, _ = _sv(m)
     q = np.quantile(fs, np.linspace(0.02, 0.98, 8))
     pick = [int(np.argmin(np.abs(fs - v))) for v in q]
-    try:
-        shapes = m.frames(pick)
-        source = "training frames"
-    except Exception:  # noqa: BLE001 - sources moved: reconstruct from X instead
-        shapes = m.from_x(m.Fx_[pick])
-        source = "reconstructed from X"
+    shapes = m.frames(pick)  # rebuilt from their X coordinates: the model holds no training frames
     lips = m.groups_.get("lips", np.arange(m.n_vertices_))
     inner = m.groups_.get("inner_lips", np.zeros(0, np.int64))
     fig, axes = plt.subplots(1, len(pick), figsize=(2.2 * len(pick), 2.6), sharex=True, sharey=True)
@@ -282,12 +298,17 @@ def _write_figures(m, out: Path, *, truth: bool, max_points: int) -> dict:
         ax.set_title(f"S = {v:.2f}", fontsize=8)
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle(f"Lip shapes indexed by increasing S ({source}, front view)")
+    fig.suptitle("Lip shapes indexed by increasing S (training frames from X, front view)")
     _savefig(fig, out / "lip_shapes.png")
     plt.close(fig)
-    figures.append("lip_shapes.png")
+    return "lip_shapes.png"
 
+
+def _fig_bilabials(plt, m, out, sel) -> str:
+    """Fig. 4: /p b m/ mid-points with 2-s.d. ellipses (``bilabials.png``)."""
     # -- Fig. 4: bilabial clusters
+    d = m.state_dims
+    fs, fv = _sv(m)
     fig, ax = plt.subplots(figsize=(7, 6))
     ax.scatter(fs[sel], fv[sel], s=1, c="0.85")
     frames = np.asarray(m.phone_frames_)
@@ -308,8 +329,4 @@ def _write_figures(m, out: Path, *, truth: bool, max_points: int) -> dict:
     ax.legend()
     _savefig(fig, out / "bilabials.png")
     plt.close(fig)
-    figures.append("bilabials.png")
-
-    summary["figures"] = figures
-    save_json(out / "summary.json", summary)
-    return summary
+    return "bilabials.png"

@@ -170,7 +170,8 @@ def test_bad_input_gives_one_line_errors(fitted, tmp_path):
     assert "\n" not in str(e.value)
     # NaN in a frame (written past the writer's own check)
     nan = tmp_path / "nan"
-    write_mesh_sequence(nan, v, seq.faces, seq.groups)
+    labelled = [Sentence(s.id, s.start, s.frames, phones=seq.phones(s.id)) for s in seq.sentences]
+    write_mesh_sequence(nan, v, seq.faces, seq.groups, sentences=labelled)
     mm = np.load(nan / "vertices.npy", mmap_mode="r+")
     mm[17, 5, 1] = np.nan
     mm.flush()
@@ -181,6 +182,11 @@ def test_bad_input_gives_one_line_errors(fitted, tmp_path):
         ManifoldModel(5, n_states=100).fit(other)
     with pytest.raises(LipcapError, match="topology"):
         model.transform(np.zeros((3, 10, 3)))
+    # a sequence without phone labels (a take registered without them)
+    bare = write_mesh_sequence(tmp_path / "bare", v, seq.faces, seq.groups)
+    with pytest.raises(LipcapError, match="no phone labels") as e:
+        ManifoldModel(5, n_states=3).fit(bare)
+    assert str(e.value).startswith(str(bare)) and "\n" not in str(e.value) and "TAKE/phones" in str(e.value)
 
 
 def test_cli_build_and_report_write_model_figures_and_summary(fitted, tmp_path, capsys):

@@ -151,74 +151,81 @@ def test_knn_log_density_follows_the_true_gaussian_density():
     assert np.corrcoef(est, true)[0, 1] > 0.95
 
 
-def _model(tmp_path, seq_path, n, dY=6, sources=True):
-    m = tmp_path / "model"
-    m.mkdir()
-    rng = np.random.default_rng(0)
-    Y = rng.normal(size=(n + 40, dY)).astype(np.float32)
-    np.save(m / "Y.npy", Y)
-    np.save(m / "labels.npy", np.zeros(n + 40, np.int32))
-    np.save(m / "frame_sentence.npy", np.zeros(n + 40, np.int32))
-    src = [{"path": str(tmp_path / "elsewhere"), "start": 0, "stop": 40}]
-    if sources:
-        src.append({"path": str(seq_path), "start": 40, "stop": 40 + n})
-    (m / "model.json").write_text(json.dumps({"sources": src}))
-    return m, Y
+@pytest.fixture(scope="module")
+def two_source_model(tmp_path_factory):
+    """A small manifold model built from two sequences: ``elsewhere`` (frames first) and ``plain``."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_synth_heldout import make_talker
+
+    from manifold import ManifoldModel
+
+    d = tmp_path_factory.mktemp("panel")
+    first = MeshSequence(make_talker(d / "elsewhere", seed=21, n_sentences=4))
+    plain = MeshSequence(make_talker(d / "plain", seed=22, n_sentences=3))
+    ManifoldModel(n_components=6, n_states=20).fit([first, plain]).save(d / "model")
+    return d, first.n_frames, plain
 
 
-def test_manifold_point_comes_from_extras_y_then_model_rows_else_says_why(tmp_path):
+def test_manifold_point_comes_from_extras_y_then_model_rows_else_says_why(two_source_model, tmp_path):
+    import shutil
+
     from viewer.manifold_panel import load_manifold, trajectory_for
 
-    v, f, g, _ = talking_cap(20)
-    plain = MeshSequence(write_mesh_sequence(tmp_path / "plain", v, f, g))
-    m, Y = _model(tmp_path, plain.path, 20)
+    d, n0, plain = two_source_model
+    m = d / "model"
+    Y = np.load(m / "Y.npy")
+    n = plain.n_frames
     traj, status = trajectory_for(plain, load_manifold(m))
-    np.testing.assert_array_equal(traj, Y[40:60])
-    y = np.arange(20 * 6, dtype=np.float32).reshape(20, 6)
-    synth = MeshSequence(write_mesh_sequence(tmp_path / "synth", v, f, g, extras={"y": y}))
+    np.testing.assert_array_equal(traj, Y[n0 : n0 + n])
+    y = np.arange(n * Y.shape[1], dtype=np.float32).reshape(n, -1)
+    v = np.asarray(plain.vertices)
+    synth = MeshSequence(write_mesh_sequence(tmp_path / "synth", v, plain.faces, plain.groups, extras={"y": y}))
     traj, status = trajectory_for(synth, load_manifold(m))
     np.testing.assert_array_equal(traj, y)
     assert "extras/y.npy" in status
     # the model built elsewhere, its source path no longer valid: the one source of that name and length
     moved = tmp_path / "moved"
     moved.mkdir()
-    import shutil
-
     shutil.copytree(plain.path, moved / "plain")
     traj, status = trajectory_for(MeshSequence(moved / "plain"), load_manifold(m))
-    np.testing.assert_array_equal(traj, Y[40:60])
+    np.testing.assert_array_equal(traj, Y[n0 : n0 + n])
     assert "matched by folder name" in status
-    lone = MeshSequence(write_mesh_sequence(tmp_path / "lone", v, f, g))
+    lone = MeshSequence(write_mesh_sequence(tmp_path / "lone", v, plain.faces, plain.groups))
     traj, status = trajectory_for(lone, load_manifold(m))
     assert traj is None and "cannot be shown" in status and "sources" in status
 
 
 @needs_gl
-def test_manifold_panel_moves_its_point_along_the_trajectory(tmp_path):
+def test_manifold_panel_moves_its_point_along_the_trajectory(two_source_model):
     from viewer.manifold_panel import ManifoldView
     from viewer.scene import Scene
     from viewer.timeline import open_sequences
 
-    v, f, g, _ = talking_cap(20)
-    p = write_mesh_sequence(tmp_path / "s", v, f, g)
-    m, Y = _model(tmp_path, p, 20)
-    seqs = open_sequences([p])
-    mv = ManifoldView.from_model(m, seqs[0])
+    d, n0, plain = two_source_model
+    Y = np.load(d / "model" / "Y.npy")
+    seqs = open_sequences([plain.path])
+    mv = ManifoldView.from_model(d / "model", seqs[0])
     with Scene(seqs, manifold=mv, window_size=(200, 100)) as sc:
         for i in (0, 7, 19):
             sc.set_frame(i)
-            np.testing.assert_allclose(mv._marker.GetPosition(), Y[40 + i, :3], atol=1e-5)
+            np.testing.assert_allclose(mv._marker.GetPosition(), Y[n0 + i, :3], atol=1e-5)
             # the trail is the trajectory's last frames, ending at the point
             trail = np.asarray(mv._trail.points)
-            np.testing.assert_allclose(trail[-1], Y[40 + i, :3], atol=1e-6)
-            np.testing.assert_allclose(trail[-min(i + 1, len(trail)):], Y[40 + max(i + 1 - len(trail), 0) : 41 + i, :3], atol=1e-6)
+            np.testing.assert_allclose(trail[-1], Y[n0 + i, :3], atol=1e-6)
+            np.testing.assert_allclose(trail[-min(i + 1, len(trail)):], Y[n0 + max(i + 1 - len(trail), 0) : n0 + 1 + i, :3],
+                                       atol=1e-6)
         img = sc.image(5)
     assert img.shape == (100, 200, 3)
     # the manifold panel (right half) has coloured points on the background
     assert np.abs(img[:, 100:].astype(int) - img[0, 199].astype(int)).sum(-1).max() > 60
 
 
-def test_bad_manifold_folder_is_a_one_line_error(tmp_path):
+def test_bad_manifold_folder_is_a_one_line_error(two_source_model, tmp_path):
+    import shutil
+
     from lipcap.errors import LipcapError
     from viewer.manifold_panel import load_manifold
 
@@ -227,10 +234,9 @@ def test_bad_manifold_folder_is_a_one_line_error(tmp_path):
     m = tmp_path / "m"
     m.mkdir()
     (m / "model.json").write_text("{}")
-    np.save(m / "Y.npy", np.zeros((10, 2), np.float32))
-    with pytest.raises(LipcapError, match="three"):
+    with pytest.raises(LipcapError, match="not a lipcap manifold model"):
         load_manifold(m)
-    np.save(m / "Y.npy", np.zeros((10, 4), np.float32))
+    m = shutil.copytree(two_source_model[0] / "model", tmp_path / "m2")
     np.save(m / "labels.npy", np.zeros(9, np.int32))
     with pytest.raises(LipcapError, match="labels.npy"):
         load_manifold(m)
