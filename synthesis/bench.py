@@ -61,7 +61,8 @@ def _crop(phones, seconds=3.0):
 def _markov_defaults():
     from manifold import model as mm
 
-    return [mm.FRAMES_PER_MARKOV_STATE, mm.MAX_MARKOV_STATES]
+    # the model format too: a model of an earlier format is rebuilt, not reused
+    return [mm.FRAMES_PER_MARKOV_STATE, mm.MAX_MARKOV_STATES, mm.VERSION]
 
 
 def _prepare(args, work: Path):
