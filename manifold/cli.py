@@ -22,8 +22,10 @@ def register(sub) -> None:
 
     b = msub.add_parser("build", help="fit a manifold model on mesh sequences",
                         description="Fit the visual speech manifold on one or more registered mesh sequences of one topology "
-                                    "and save it as a folder of .npy arrays and model.json.")
-    b.add_argument("sequences", nargs="+", metavar="SEQ", help="mesh-sequence folders")
+                                    "(e.g. TAKE1/registered TAKE2/registered), each with the phone labels of its "
+                                    "sentences, and save it as a self-contained folder of .npy arrays and model.json.")
+    b.add_argument("sequences", nargs="+", metavar="SEQ",
+                   help="mesh-sequence folders with phone labels (a take's registered/, or 'lipcap rig speech' output)")
     b.add_argument("-o", "--output", "--out", dest="out", required=True, metavar="MODEL", help="model folder to write (replaced atomically)")
     b.add_argument("--components", type=_positive, default=100, help="X components computed (default 100)")
     b.add_argument("--pca", choices=("subspace", "em"), default="subspace",

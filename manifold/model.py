@@ -109,7 +109,9 @@ class ManifoldModel:
     ``explained_variance_ratio_``, ``n_x_``, ``Fx_``, ``alpha_``, ``beta_``,
     ``mu_``, ``mu_vel_``, ``Y_``, ``y_variance_ratio_``, ``labels_``,
     ``centers_``, ``transition_counts_``, ``adjacency_``, ``frame_sentence_``,
-    ``sentence_ids_``, ``sources_``, ``faces_``, ``groups_``, ``n_vertices_``,
+    ``sentence_ids_``, ``sources_`` (provenance only), ``faces_``, ``groups_``, ``n_vertices_``,
+    ``markov_labels_``, ``markov_centers_``, ``training_phone_sentence_``,
+    ``training_phone_times_``, ``training_phone_labels_``, ``reference_``,
     ``s_``, ``v_``, ``S_``, ``V_``, ``phases_``, ``phone_midpoints_``,
     ``phone_means_``, ``phone_covariances_``, ``bilabial_``, ``timings_``.
     """
