@@ -112,3 +112,31 @@ def test_a_phones_folder_without_labels_is_one_line(tmp_path):
     with pytest.raises(LipcapError, match="no phone labels") as e:
         read_sentence_labels(tmp_path / "phones", fps=60.0)
     assert "\n" not in str(e.value) and str(tmp_path / "phones") in str(e.value)
+
+
+def test_any_phones_folder_gives_sentences_or_a_lipcap_error(tmp_path):
+    from hypothesis import HealthCheck, given, settings, strategies as st
+
+    names = st.sampled_from(["s1.phn", "s2.PHN", "s1.TextGrid", "a.textgrid", "notes.txt", ".hidden.phn"])
+    lines = st.one_of(st.text(max_size=60), st.builds(lambda a, b, p: f"{a} {b} {p}\n", st.integers(-5, 40000),
+                                                    st.integers(-5, 40000), st.sampled_from(["h#", "aa", "b", "xx", ""])))
+    folder = tmp_path / "phones"
+
+    @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(st.lists(st.tuples(names, st.lists(lines, max_size=4)), max_size=4), st.sampled_from([None, ["s2", "s1"]]))
+    def check(files, order):
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir()
+        for name, body in files:
+            (folder / name).write_text("".join(body))
+        try:
+            got = read_sentence_labels(folder, fps=60.0, order=order)
+        except LipcapError as e:
+            assert "\n" not in str(e)
+        else:
+            starts = [st for _, st, _ in got]
+            assert starts == sorted(starts) and all(isinstance(p, Phone) for _, _, ph in got for p in ph)
+
+    check()
