@@ -37,7 +37,7 @@ from lipcap.npyfile import read_header
 from lipcap.phones import Phone, format_phn, read_phn
 
 __all__ = ["MeshSequence", "MeshSequenceWriter", "Sentence", "write_mesh_sequence", "REQUIRED_GROUPS", "attach_phones",
-           "read_sentence_labels", "SILENCE"]
+           "read_sentence_labels", "attach_label_folder", "SILENCE"]
 
 FORMAT = "lipcap-mesh-sequence"
 ARTEFACT = "mesh sequence"  # the kind recorded in the folder's manifest
@@ -602,6 +602,23 @@ def attach_phones(seq_dir, labels, *, frame_offset: int = 0, frame_numbers=None)
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return seq.path
+
+
+def attach_label_folder(seq_dir, folder, *, fps: float, order=None, frame_numbers=None) -> bool:
+    """:func:`attach_phones` with the labels of a folder of label files (:func:`read_sentence_labels`).
+
+    Returns
+    -------
+    bool
+        False, and the sequence untouched, when ``folder`` holds no label
+        file (the manifold then refuses the sequence, naming it); True once
+        the labels are attached.
+    """
+    folder = Path(folder)
+    if not (folder.is_dir() and any(p.suffix.lower() in LABEL_SUFFIXES for p in folder.iterdir())):
+        return False
+    attach_phones(seq_dir, read_sentence_labels(folder, fps=fps, order=order), frame_numbers=frame_numbers)
+    return True
 
 
 def _label_frames(seq, num, labels) -> list:

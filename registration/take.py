@@ -34,7 +34,7 @@ from lipcap.console import log
 from lipcap.errors import LipcapError
 from lipcap.frames import list_frames, missing_frame, read_frame
 from lipcap.lock import stage_lock
-from lipcap.meshseq import MeshSequence, MeshSequenceWriter, attach_phones, read_sentence_labels
+from lipcap.meshseq import MeshSequence, MeshSequenceWriter, attach_label_folder
 from lipcap.parallel import run_tasks
 from lipcap.phones import read_phn
 from lipcap.ply import read_ply_mesh
@@ -391,9 +391,8 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
         w.begin_sentence(sid, phones=read_phn(phn) if phn.is_file() else ())
         for k, f in enumerate(frames):
             w.append(load_npy(work / f"{f:06d}.npy"), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
-    if (take / "phones").is_dir():  # every sentence of the take with its phones, for the manifold
-        attach_phones(out, read_sentence_labels(take / "phones", fps=fps, order=take_meta.get("sentences")),
-                      frame_numbers=frames)
+    # every sentence of the take with its phones, for the manifold
+    attach_label_folder(out, take / "phones", fps=fps, order=take_meta.get("sentences"), frame_numbers=frames)
     return {"frames": frames, "out": str(out), "per_frame": stats, **tally.as_dict(), "warnings": warnings}
 
 

@@ -12,7 +12,7 @@ from test_synth_heldout import make_talker  # noqa: E402
 
 from lipcap.cli import main  # noqa: E402
 from lipcap.errors import LipcapError  # noqa: E402
-from lipcap.meshseq import MeshSequence, MeshSequenceWriter, attach_phones, read_sentence_labels  # noqa: E402
+from lipcap.meshseq import MeshSequence, MeshSequenceWriter, attach_label_folder, read_sentence_labels  # noqa: E402
 from lipcap.phones import Phone, write_phn  # noqa: E402
 
 SILENT_TAIL = 12  # frames registered after the last labelled sentence of the second take
@@ -37,8 +37,8 @@ def _registered_take(take, spoken, *, tail=0):
         w.begin_sentence(take.name)
         w.append(V, take_frame=np.arange(V.shape[0], dtype=np.int32))
     meta = json.loads((take / "take.json").read_text())
-    attach_phones(take / "registered", read_sentence_labels(take / "phones", fps=seq.fps, order=meta["sentences"]),
-                  frame_numbers=np.arange(V.shape[0]))
+    assert attach_label_folder(take / "registered", take / "phones", fps=seq.fps, order=meta["sentences"],
+                               frame_numbers=np.arange(V.shape[0]))
     return take / "registered", seq
 
 
@@ -99,6 +99,10 @@ def test_a_registered_take_without_phone_labels_is_one_line_naming_it(takes, tmp
     with MeshSequenceWriter(tmp_path / "TAKE" / "registered", bare.faces, bare.groups) as w:
         w.begin_sentence("take")
         w.append(np.asarray(bare.vertices))
+    (tmp_path / "TAKE" / "phones").mkdir()  # a take whose labels were never made
+    before = (tmp_path / "TAKE" / "registered" / "sentences.json").read_text()
+    assert not attach_label_folder(tmp_path / "TAKE" / "registered", tmp_path / "TAKE" / "phones", fps=60.0)
+    assert (tmp_path / "TAKE" / "registered" / "sentences.json").read_text() == before
     capsys.readouterr()
     assert main(["manifold", "build", str(tmp_path / "TAKE" / "registered"), "-o", str(tmp_path / "m")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
