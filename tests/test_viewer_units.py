@@ -1,6 +1,5 @@
 """The viewer's clocks, frame maps, phone lookup and manifold panel, against brute force and analytic truth."""
 
-
 import numpy as np
 import pytest
 
