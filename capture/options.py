@@ -1,0 +1,135 @@
+"""The options of the capture stage: matching, fusion and reconstruction (:mod:`lipcap.options`).
+
+:class:`MatchOptions` holds every setting of the speckle matcher
+(:func:`capture.match.match_stereo`), :class:`SgbmOptions` those of the
+OpenCV baseline, :class:`FuseOptions` those of the pods' fusion
+(:mod:`capture.fuse`); :class:`ReconstructOptions` (``lipcap reconstruct``)
+and :class:`DisparityOptions` (``lipcap disparity``) choose the method and
+carry them as sub-options, addressed ``match.grow``, ``fuse.stride``. The
+defaults are the production settings: both verbs match with the same ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from capture.rectify import DEFAULT_VOLUME_MM
+from lipcap.options import Options, option
+
+__all__ = ["METHODS", "MatchOptions", "SgbmOptions", "FuseOptions", "DisparityOptions", "ReconstructOptions"]
+
+#: The matching methods: lipcap's coarse-to-fine ZNCC with semi-global aggregation, and OpenCV StereoSGBM.
+METHODS = ("zncc-sgm", "sgbm")
+
+
+@dataclass(frozen=True)
+class MatchOptions(Options):
+    """Settings of :func:`capture.match.match_stereo` (see its module notes for the steps).
+
+    The defaults are those of ``lipcap reconstruct``, measured on the sample
+    rigs (docs/reconstruction.md): a 3x3 coarse window and at most 96 coarse
+    disparities keep the speckle of obliquely seen cheeks; ten passes of
+    slanted-window growth with a 1.5 px plane residual and a half-window
+    ZNCC of 0.4 fill those cheeks, and the row check removes the lips'
+    opening bridged at the lips' depth.
+    """
+
+    levels: int | None = option(None, "pyramid levels below full resolution (none: as few as keep the coarse "
+                                      "search within max_coarse_disparities)", min=0, max=8)
+    max_coarse_disparities: int = option(96, "most disparities searched at the coarsest level when levels is none",
+                                         min=1)
+    coarse_radius: int = option(1, "ZNCC window half-size at the coarsest level, px", min=1, max=15)
+    band: int = option(3, "integer search half-width around the upsampled disparity at finer levels, px", min=1, max=16)
+    band_radius: int = option(3, "ZNCC window half-size at the finer levels, px", min=1, max=15)
+    p1: float = option(0.1, "SGM penalty of a one-step disparity change (cost units, 1 - ZNCC)", min=0.0)
+    p2: float = option(0.6, "SGM penalty of a larger disparity change (cost units; at least p1)", min=0.0)
+    refine: bool = option(True, "Lucas-Kanade sub-pixel refinement (false: a parabola on the cost)")
+    refine_sigma: float = option(2.0, "Gaussian window of the sub-pixel refinement, px", min=0.0, min_open=True, max=20.0)
+    refine_iterations: int = option(5, "Lucas-Kanade iterations", min=1, max=100)
+    lr_check: bool = option(True, "left-right consistency check (also of grown matches)")
+    lr_tolerance: float = option(1.0, "largest left-right disagreement kept, px", min=0.0, min_open=True)
+    lr_band: int | None = option(2, "search half-width of the right view's match around the forward-warped left "
+                                    "disparity, px (none: band)", min=1, max=16)
+    min_zncc: float = option(0.6, "lowest window ZNCC kept", min=-1.0, max=1.0)
+    min_texture: float = option(1.0, "lowest standard deviation of the left image's window kept (grey levels)",
+                                min=0.0)
+    median_tolerance: float | None = option(1.0, "largest difference from the 3x3 median kept, px (none: no check)",
+                                            min=0.0, min_open=True)
+    speckle_size: int | None = option(None, "regions of at most this many pixels are removed (none: image "
+                                            "pixels / 2000; 0: no removal)", min=0)
+    crop_to_matches: bool = option(True, "after the coarsest level, work only around its matches (same result, "
+                                         "less work)")
+    grow: int = option(10, "passes of slanted-window growth into the holes (0: none)", min=0, max=100)
+    grow_sigma: float = option(5.0, "Gaussian window of the neighbours' plane fit, px", min=0.0, min_open=True,
+                               max=20.0)
+    grow_tolerance: float = option(1.0, "largest distance of a grown match from its neighbours' plane, px",
+                                   min=0.0, min_open=True)
+    grow_max_residual: float = option(1.5, "largest weighted RMS distance of the neighbours from their plane, px",
+                                      min=0.0, min_open=True)
+    grow_side_zncc: float = option(0.4, "lowest ZNCC of a grown window's half away from its neighbours",
+                                   min=-1.0, max=1.0)
+    row_zncc: float | None = option(0.0, "drop a match whose own row correlates below this while its window "
+                                         "reaches row_window_zncc (none: no row check)", min=-1.0, max=1.0)
+    row_length: int = option(9, "width and height of the row check's window, px", min=3, max=31, odd=True)
+    row_window_zncc: float = option(0.6, "window ZNCC above which the row check applies", min=-1.0, max=1.0)
+
+    def check(self) -> None:
+        if self.p2 < self.p1:
+            raise ValueError(f"option p2 = {self.p2}: must be at least p1 = {self.p1}")
+
+
+@dataclass(frozen=True)
+class SgbmOptions(Options):
+    """Settings of the OpenCV StereoSGBM baseline (:func:`capture.sgbm.sgbm_disparity`)."""
+
+    block_size: int = option(5, "odd matching block size, px (penalties follow OpenCV's sample: 8 and 32 x size^2)",
+                             min=1, max=11, odd=True)
+
+
+@dataclass(frozen=True)
+class FuseOptions(Options):
+    """Settings of the pods' meshing and fusion (:func:`capture.fuse.pod_surface`, :func:`capture.fuse.fuse_pods`)."""
+
+    stride: int = option(2, "mesh grid step, px (2: vertices about 0.55 mm apart at 0.5 m for the sample rigs)",
+                         min=1, max=64)
+    cut_factor: float = option(5.0, "longest triangle edge in pixel footprints (5 keeps surfaces up to about 78 "
+                                    "degrees of slant)", min=0.0, min_open=True)
+    min_component_pixels: int | None = option(None, "valid regions of fewer pixels are dropped (none: image pixels "
+                                                    "/ 400, at least 16)", min=1)
+    same_surface_mm: float = option(2.0, "largest depth difference of one surface seen by both pods, mm",
+                                    min=0.0, min_open=True)
+    outlier_neighbours: int = option(8, "neighbours of the statistical outlier removal", min=1, max=1000)
+    outlier_std: float = option(3.0, "standard deviations beyond which a vertex is an outlier", min=0.0,
+                                min_open=True)
+
+
+@dataclass(frozen=True)
+class DisparityOptions(Options):
+    """Settings of ``lipcap disparity``: the matching step of ``lipcap reconstruct`` alone."""
+
+    method: str = option("zncc-sgm", "matcher: zncc-sgm (coarse-to-fine ZNCC + SGM + Lucas-Kanade) or sgbm "
+                                     "(OpenCV StereoSGBM)", choices=METHODS)
+    match: MatchOptions = option(MatchOptions, "the zncc-sgm matcher")
+    sgbm: SgbmOptions = option(SgbmOptions, "the sgbm matcher")
+
+
+@dataclass(frozen=True)
+class ReconstructOptions(Options):
+    """Settings of ``lipcap reconstruct`` (:func:`capture.reconstruct.reconstruct_take`)."""
+
+    method: str = option("zncc-sgm", "matcher: zncc-sgm (coarse-to-fine ZNCC + SGM + Lucas-Kanade) or sgbm "
+                                     "(OpenCV StereoSGBM)", choices=METHODS)
+    grazing_limit_deg: float | None = option(80.0, "drop surface seen more obliquely than this from the line of "
+                                                   "sight, degrees (none: keep all)", min=0.0, min_open=True, max=90.0)
+    half_window_zncc: float | None = option(-0.05, "zncc-sgm: drop a match whose window's upper or lower half "
+                                                   "correlates below this (none: no check)", min=-1.0, max=1.0)
+    volume_mm: tuple[float, float, float] = option(tuple(DEFAULT_VOLUME_MM), "working volume W,H,D around the "
+                                                   "rig's convergence point, mm; sets the disparity range",
+                                                   min=0.0, min_open=True)
+    match: MatchOptions = option(MatchOptions, "the zncc-sgm matcher")
+    sgbm: SgbmOptions = option(SgbmOptions, "the sgbm matcher")
+    fuse: FuseOptions = option(FuseOptions, "meshing and fusion of the pods")
+
+    def matching(self) -> DisparityOptions:
+        """The matching step's options (what ``lipcap disparity`` runs with)."""
+        return DisparityOptions(method=self.method, match=self.match, sgbm=self.sgbm)
