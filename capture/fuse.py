@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.options import FuseOptions
 from capture.rectify import Rectification
 from capture.triangulate import disparity_to_points, view_cosine
 
@@ -62,8 +63,8 @@ class PodSurface:
     quality_map: np.ndarray  # [H, W] view_cos on the rectified grid (0 = none)
 
 
-def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=None, stride: int = 2,
-                cut_factor: float = 5.0, min_component_pixels: int | None = None) -> PodSurface:
+def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=None,
+                options: FuseOptions | None = None) -> PodSurface:
     """Grid-triangulate one pod's disparity map (see the module notes).
 
     Parameters
@@ -73,14 +74,12 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=Non
     confidence : float [H, W], optional
     view_cos : float [H, W], optional
         Precomputed :func:`capture.triangulate.view_cosine` of the same map.
-    stride : int, keyword-only
-        Use every ``stride``-th pixel in x and y.
-    cut_factor : float, keyword-only
-        Longest allowed triangle edge in units of the pixel footprint
-        ``stride * z / f`` (5 keeps surfaces up to about 78 degrees of slant).
-    min_component_pixels : int, optional
-        Connected regions of the valid-pixel mask (8-connected, on the
-        rectified grid) smaller than this are dropped; default ``H * W / 400``.
+    options : capture.options.FuseOptions, optional
+        ``stride`` (use every ``stride``-th pixel in x and y), ``cut_factor``
+        (longest allowed triangle edge in units of the pixel footprint
+        ``stride * z / f``), ``min_component_pixels`` (connected regions of
+        the valid-pixel mask, 8-connected on the rectified grid, smaller than
+        this are dropped; default ``H * W / 400``).
 
     Returns
     -------
@@ -88,6 +87,8 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=Non
     """
     import cv2
 
+    o = FuseOptions() if options is None else options
+    stride, cut_factor, min_component_pixels = o.stride, o.cut_factor, o.min_component_pixels
     d = np.asarray(disparity, np.float32)
     h, w = d.shape
     valid_px = np.isfinite(d).astype(np.uint8)
@@ -205,15 +206,15 @@ def merge_pods(surfaces, *, same_surface_mm: float = 2.0):
             np.concatenate(tris).astype(np.int32) if tris else np.zeros((0, 3), np.int32), overlap)
 
 
-def fuse_pods(surfaces, *, same_surface_mm: float = 2.0, outlier_neighbours: int = 8, outlier_std: float = 3.0):
+def fuse_pods(surfaces, *, options: FuseOptions | None = None):
     """Merge pods and clean the mesh with Open3D.
 
     Parameters
     ----------
     surfaces : list of PodSurface
-    same_surface_mm : float, keyword-only
-    outlier_neighbours, outlier_std : keyword-only
-        ``PointCloud.remove_statistical_outlier`` parameters.
+    options : capture.options.FuseOptions, optional
+        ``same_surface_mm`` (:func:`merge_pods`), ``outlier_neighbours`` and
+        ``outlier_std`` (``PointCloud.remove_statistical_outlier``).
 
     Returns
     -------
@@ -224,13 +225,15 @@ def fuse_pods(surfaces, *, same_surface_mm: float = 2.0, outlier_neighbours: int
     """
     import open3d as o3d
 
-    V, T, overlap = merge_pods(surfaces, same_surface_mm=same_surface_mm)
+    o = FuseOptions() if options is None else options
+    outlier_neighbours = o.outlier_neighbours
+    V, T, overlap = merge_pods(surfaces, same_surface_mm=o.same_surface_mm)
     stats = {"merged_vertices": int(len(V)), **overlap}
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(T))
     removed = 0
     if len(V) > outlier_neighbours:
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(V))
-        _, keep_idx = pcd.remove_statistical_outlier(nb_neighbors=outlier_neighbours, std_ratio=outlier_std)
+        _, keep_idx = pcd.remove_statistical_outlier(nb_neighbors=outlier_neighbours, std_ratio=o.outlier_std)
         mask = np.ones(len(V), bool)
         mask[np.asarray(keep_idx, np.int64)] = False
         removed = int(mask.sum())

@@ -71,6 +71,7 @@ from numba import njit, prange
 # OpenMP or numba's own workqueue; the TBB layer warns when the system TBB is old.
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
+from capture.options import MatchOptions
 from capture.subpixel import parabola_offset, refine_disparity
 
 __all__ = ["REASONS", "StereoResult", "match_stereo", "plane_prior", "row_outliers", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
@@ -415,208 +416,241 @@ def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: i
     return levels
 
 
-def match_stereo(left, right, *, min_disparity: int, num_disparities: int, levels: int | None = None,
-                 coarse_radius: int = 2, band: int = 3, band_radius: int = 3, p1: float = 0.1, p2: float = 0.6,
-                 refine: bool = True, refine_sigma: float = 2.0, refine_iterations: int = 5,
-                 lr_check: bool = True, lr_tolerance: float = 1.0, lr_band: int | None = None, min_zncc: float = 0.6,
-                 min_texture: float = 1.0, median_tolerance: float = 1.0, speckle_size: int | None = None,
-                 mask=None, crop_to_matches: bool = True, grow: int = 0, grow_sigma: float = 4.0,
-                 grow_tolerance: float = 1.0, grow_max_residual: float = 0.5, grow_side_zncc: float = 0.6,
-                 row_zncc: float | None = None, row_length: int = 9, row_window_zncc: float = 0.6) -> StereoResult:
+def match_stereo(left, right, *, min_disparity: int, num_disparities: int, mask=None,
+                 options: MatchOptions | None = None) -> StereoResult:
     """Dense disparity of a rectified pair (see the module notes for the method).
 
     Parameters
     ----------
     left, right : array [H, W] (or [H, W, 3], converted to grey)
         Rectified images; any numeric dtype (intensities are used as given,
-        so ``min_texture`` is in those units).
+        so ``options.min_texture`` is in those units).
     min_disparity, num_disparities : int, keyword-only
         The search range ``min_disparity ... min_disparity + num_disparities - 1``
         (from :func:`capture.rectify.disparity_range` for a calibrated rig).
-    levels : int, optional
-        Pyramid levels below full resolution; default from
-        :func:`choose_levels`.
-    coarse_radius, band_radius : int
-        ZNCC window half-sizes at the coarsest and at the finer levels.
-    band : int
-        Integer search half-width around the upsampled disparity.
-    p1, p2 : float
-        SGM penalties (cost units).
-    refine : bool
-        Lucas-Kanade sub-pixel refinement; otherwise a parabola.
-    refine_sigma : float
-        Its Gaussian window, px.
-    lr_check : bool
-    lr_tolerance : float
-        Largest left-right disagreement kept, px.
-    lr_band : int, optional
-        Search half-width of the right view's match around the forward-warped
-        left disparity (default ``band``).
-    min_zncc : float
-        Lowest window ZNCC kept.
-    min_texture : float
-        Lowest window standard deviation of the left image kept.
-    median_tolerance : float
-        Largest difference from the 3x3 median kept, px.
-    speckle_size : int, optional
-        Regions of at most this many pixels (disparity steps < 1 px within)
-        are removed; default ``H * W / 2000``.
     mask : bool array [H, W], optional
         Pixels of the left image to match (e.g. the rectification's valid
         region); others are NaN.
-    crop_to_matches : bool
-        After the coarsest level, work only in the box around the pixels it
-        matched (the face, for a capture rig): the same result, less work.
-    grow : int
-        Passes of hole growth (step 6 of the module notes); 0 for none.
-    grow_sigma : float
-        Gaussian window (px) of the neighbours' plane fit.
-    grow_tolerance : float
-        Largest distance (px) of a grown match from its neighbours' plane.
-    grow_max_residual : float
-        Largest weighted RMS distance (px) of the neighbours from their plane.
-    grow_side_zncc : float
-        Lowest ZNCC of the half window away from the neighbours.
-
-    row_zncc : float, optional
-        Last check (step 7 of the module notes, :func:`row_outliers`): a
-        pixel whose own row of ``row_length`` px correlates below this with
-        the right image warped by the disparity map, while the square window
-        of that size around it correlates at least ``row_window_zncc``, is
-        dropped. Default None, no check.
-    row_length : int
-    row_window_zncc : float
-        See ``row_zncc``.
+    options : capture.options.MatchOptions, optional
+        Every setting of the matcher (default: those of ``lipcap reconstruct``).
 
     Returns
     -------
     StereoResult
-    """
-    import cv2
 
-    L = _grey(left)
-    R = _grey(right)
+    Raises
+    ------
+    ValueError
+        Images of different sizes or ``num_disparities`` below 1.
+    TypeError
+        ``options`` is not a ``MatchOptions``.
+    """
+    o = MatchOptions() if options is None else options
+    if not isinstance(o, MatchOptions):
+        raise TypeError(f"options must be a capture.options.MatchOptions, got {type(o).__name__}")
+    L, R = _grey(left), _grey(right)
     if L.shape != R.shape:
         raise ValueError(f"left and right images differ in size: {L.shape[::-1]} and {R.shape[::-1]}")
     if num_disparities < 1:
         raise ValueError("num_disparities must be at least 1")
-    h, w = L.shape
+    full_shape = L.shape
+    levels = o.levels
     if levels is None:
-        levels = choose_levels(w, num_disparities)
+        levels = choose_levels(full_shape[1], num_disparities, max_coarse_disparities=o.max_coarse_disparities)
+    pyr = _pyramid(L, R, levels)
+    s = 2**levels
+    disp = _coarse_match(pyr[-1], min_disparity, num_disparities, s, o)
+    crop = _crop_window(disp, s, full_shape, o.band) if o.crop_to_matches else None
+    if crop is not None:
+        pyr, disp, mask = _crop(pyr, disp, mask, crop, s)
+        min_disparity = min_disparity - crop[1]
+    disp, zb, off = _fine_match(pyr, disp, o)
+    L, R = pyr[0]
+    lo, hi = min_disparity - 0.5, min_disparity + num_disparities - 0.5
+    m = _subpixel(L, R, disp, zb, off, o)
+    if mask is not None:
+        m.reject("outside_mask", ~np.asarray(mask, bool))
+    m.reject("out_of_range", (m.d < lo) | (m.d > hi))
+    sL = _check_texture(m, L, o)
+    _check_zncc(m, o)
+    if o.lr_check:
+        _check_left_right(m, L, R, o)
+    if o.median_tolerance is not None:
+        _check_median(m, o)
+    _check_speckle(m, full_shape, o)
+    if o.grow:
+        maskc = np.ones(L.shape, bool) if mask is None else np.asarray(mask, bool)
+        _grow_holes(m, L, R, maskc, sL, lo, hi, o)
+    if o.row_zncc is not None:
+        _check_rows(m, L, R, o)
+    result = StereoResult(disparity=m.d, confidence=np.where(m.keep, np.clip(m.zncc, 0, 1), 0).astype(np.float32),
+                          rejected=m.rejected, reason=m.reason, candidate=m.candidate)
+    return _uncrop(result, crop, full_shape) if crop is not None else result
+
+
+# -- the steps of match_stereo -------------------------------------------------------------------
+def _pyramid(L, R, levels):
+    """The pair at full resolution and ``levels`` times reduced (``cv2.pyrDown``), finest first."""
+    import cv2
+
     pyr = [(L, R)]
     for _ in range(levels):
         a, b = pyr[-1]
         pyr.append((cv2.pyrDown(a), cv2.pyrDown(b)))
-    s = 2**levels
+    return pyr
+
+
+def _coarse_match(coarse_pair, min_disparity, num_disparities, s, o):
+    """Step 2: full-range SGM at the coarsest level (step ``s``), holes filled with the background."""
+    Lc, Rc = coarse_pair
     c0 = int(np.floor(min_disparity / s))
     c1 = int(np.ceil((min_disparity + num_disparities - 1) / s))
-    Lc, Rc = pyr[-1]
-    disp = _coarse_sgm(Lc, Rc, c0, c1 - c0 + 1, radius=coarse_radius, p1=p1, p2=p2, min_zncc=0.2)
-    disp = _fill_rows_background(disp, max(4, Lc.shape[1] // 8))
-    # Work on from here only where the coarse level found the scene: a crop of
-    # the left image around the matched pixels and the same-sized crop of the
-    # right image shifted by the largest disparity there.
-    full_shape = (h, w)
-    crop = _crop_window(disp, s, (h, w), band) if crop_to_matches else None
-    if crop is not None:
-        (y0, y1, x0, xr0, cw), shift = crop
-        pyr = [(a[y0 // 2**k: y1 // 2**k, x0 // 2**k: (x0 + cw) // 2**k],
-                b[y0 // 2**k: y1 // 2**k, xr0 // 2**k: (xr0 + cw) // 2**k]) for k, (a, b) in enumerate(pyr)]
-        disp = disp[y0 // s: y1 // s, x0 // s: (x0 + cw) // s] - shift / s
-        L, R = pyr[0]
-        h, w = L.shape
-        if mask is not None:
-            mask = np.asarray(mask, bool)[y0:y1, x0:x0 + cw]
-        min_disparity = min_disparity - shift
+    disp = _coarse_sgm(Lc, Rc, c0, c1 - c0 + 1, radius=o.coarse_radius, p1=o.p1, p2=o.p2, min_zncc=0.2)
+    return _fill_rows_background(disp, max(4, Lc.shape[1] // 8))
+
+
+def _crop(pyr, disp, mask, crop, s):
+    """Work on from here only where the coarse level found the scene: a crop of the
+    left image around the matched pixels and the same-sized crop of the right image
+    shifted by the largest disparity there (:func:`_crop_window`)."""
+    (y0, y1, x0, xr0, cw), shift = crop
+    pyr = [(a[y0 // 2**k: y1 // 2**k, x0 // 2**k: (x0 + cw) // 2**k],
+            b[y0 // 2**k: y1 // 2**k, xr0 // 2**k: (xr0 + cw) // 2**k]) for k, (a, b) in enumerate(pyr)]
+    disp = disp[y0 // s: y1 // s, x0 // s: (x0 + cw) // s] - shift / s
+    if mask is not None:
+        mask = np.asarray(mask, bool)[y0:y1, x0:x0 + cw]
+    return pyr, disp, mask
+
+
+def _fine_match(pyr, disp, o):
+    """Step 3: band search level by level up to full resolution; (integer disparity, its ZNCC, parabola offset)."""
     zb = off = None
-    for lev in range(levels - 1, -1, -1):
+    for lev in range(len(pyr) - 2, -1, -1):
         Ll, Rl = pyr[lev]
         prior = _upsample_disparity(disp, Ll.shape)
-        disp, zb, off = _band_match(Ll, Rl, prior, band=band, radius=band_radius)
+        disp, zb, off = _band_match(Ll, Rl, prior, band=o.band, radius=o.band_radius)
         if lev:
             disp = _fill_rows_background(disp + off, max(4, Ll.shape[1] // 8))
     if zb is None:  # no pyramid: the SGM result is the integer estimate
-        disp, zb, off = _band_match(L, R, disp, band=1, radius=band_radius)
-    lo, hi = min_disparity - 0.5, min_disparity + num_disparities - 0.5
-    rejected = {}
-    if refine:
+        L, R = pyr[0]
+        disp, zb, off = _band_match(L, R, disp, band=1, radius=o.band_radius)
+    return disp, zb, off
+
+
+@dataclass
+class _Match:
+    """The full-resolution match while the checks run: each rejected pixel keeps the check's name."""
+
+    d: np.ndarray
+    zncc: np.ndarray
+    keep: np.ndarray
+    reason: np.ndarray
+    candidate: np.ndarray
+    rejected: dict
+
+    def reject(self, name, bad):
+        bad = bad & self.keep
+        self.rejected[name] = int(bad.sum())
+        self.reason[bad] = REASONS.index(name)
+        self.keep &= ~bad
+
+
+def _subpixel(L, R, disp, zb, off, o) -> _Match:
+    """Step 4: sub-pixel disparity (Lucas-Kanade, or the parabola without ``refine``)."""
+    if o.refine:
         # Lucas-Kanade needs a start that is smooth at the window scale: a
         # per-pixel mix of two integer disparities would never converge.
-        init = _smooth_start(disp + off, refine_sigma)
-        d, zncc = refine_disparity(L, R, init, sigma=refine_sigma, iterations=refine_iterations)
+        init = _smooth_start(disp + off, o.refine_sigma)
+        d, zncc = refine_disparity(L, R, init, sigma=o.refine_sigma, iterations=o.refine_iterations)
     else:
         d, zncc = disp + off, zb
     d = d.astype(np.float32)
     keep = np.isfinite(d)
-    rejected["unmatched"] = int((~keep).sum())
-    prior_known = np.isfinite(disp)
-    reason = np.where(prior_known, REASONS.index("not_converged"), REASONS.index("no_prior")).astype(np.uint8)
+    reason = np.where(np.isfinite(disp), REASONS.index("not_converged"), REASONS.index("no_prior")).astype(np.uint8)
     reason[keep] = 0
     candidate = np.where(keep, d, disp + off).astype(np.float32)
+    return _Match(d=d, zncc=zncc, keep=keep, reason=reason, candidate=candidate,
+                  rejected={"unmatched": int((~keep).sum())})
 
-    def reject(name, bad):
-        nonlocal keep
-        bad = bad & keep
-        rejected[name] = int(bad.sum())
-        reason[bad] = REASONS.index(name)
-        keep &= ~bad
 
-    if mask is not None:
-        reject("outside_mask", ~np.asarray(mask, bool))
-    reject("out_of_range", (d < lo) | (d > hi))
-    mL = _box(L, band_radius)
-    sL = np.sqrt(np.maximum(_box(L * L, band_radius) - mL * mL, 0))
-    reject("no_texture", sL < min_texture)
-    reject("low_zncc", zncc < min_zncc)
-    d[~keep] = np.nan
-    if lr_check:
-        reject("left_right", ~(np.abs(_lr_back(L, R, d, band=band if lr_band is None else lr_band, radius=band_radius)
-                                      - d) <= lr_tolerance))
-        d[~keep] = np.nan
-    if median_tolerance is not None:
-        med = cv2.medianBlur(np.where(keep, d, 0).astype(np.float32), 3)
-        cnt = cv2.boxFilter(keep.astype(np.float32), -1, (3, 3), normalize=False)
-        reject("median", (cnt >= 5) & (np.abs(d - med) > median_tolerance))
-        d[~keep] = np.nan
-    if speckle_size is None:
-        speckle_size = max(4, (full_shape[0] * full_shape[1]) // 2000)
-    reject("speckle", _speckle_filter(d, speckle_size, 1.0))
-    d[~keep] = np.nan
-    maskc = np.ones((h, w), bool) if mask is None else np.asarray(mask, bool)
-    fresh = keep.copy()
-    views = None
-    if grow:
-        from capture.subpixel import row_gradient
+def _check_texture(m: _Match, L, o):
+    """Too little texture in the left window; returns the window standard deviation (also used by growth)."""
+    mL = _box(L, o.band_radius)
+    sL = np.sqrt(np.maximum(_box(L * L, o.band_radius) - mL * mL, 0))
+    m.reject("no_texture", sL < o.min_texture)
+    return sL
 
-        L, R = np.ascontiguousarray(L), np.ascontiguousarray(R)
-        Lm, Rm = np.ascontiguousarray(L[:, ::-1]), np.ascontiguousarray(R[:, ::-1])
-        views = (row_gradient(R), Rm, Lm, row_gradient(Lm))  # the pair and its mirror, for _grow
-    for _ in range(grow):
-        n_new = _grow(L, R, d, zncc, keep, reason, maskc, sL, views, fresh, lo=lo, hi=hi, sigma=grow_sigma,
-                      refine_sigma=refine_sigma, min_zncc=min_zncc, min_texture=min_texture, lr_check=lr_check,
-                      lr_tolerance=lr_tolerance, tolerance=grow_tolerance, max_residual=grow_max_residual,
-                      side_zncc=grow_side_zncc)
-        rejected["grown"] = rejected.get("grown", 0) + n_new
+
+def _check_zncc(m: _Match, o):
+    """A window ZNCC below ``min_zncc``."""
+    m.reject("low_zncc", m.zncc < o.min_zncc)
+    m.d[~m.keep] = np.nan
+
+
+def _check_left_right(m: _Match, L, R, o):
+    """The right view's match disagrees by more than ``lr_tolerance``."""
+    back = _lr_back(L, R, m.d, band=o.band if o.lr_band is None else o.lr_band, radius=o.band_radius)
+    m.reject("left_right", ~(np.abs(back - m.d) <= o.lr_tolerance))
+    m.d[~m.keep] = np.nan
+
+
+def _check_median(m: _Match, o):
+    """Further than ``median_tolerance`` from the 3x3 median of at least five matched neighbours."""
+    import cv2
+
+    med = cv2.medianBlur(np.where(m.keep, m.d, 0).astype(np.float32), 3)
+    cnt = cv2.boxFilter(m.keep.astype(np.float32), -1, (3, 3), normalize=False)
+    m.reject("median", (cnt >= 5) & (np.abs(m.d - med) > o.median_tolerance))
+    m.d[~m.keep] = np.nan
+
+
+def _check_speckle(m: _Match, full_shape, o):
+    """Small isolated regions (``cv2.filterSpeckles``); the default size scales with the full image."""
+    size = o.speckle_size
+    if size is None:
+        size = max(4, (full_shape[0] * full_shape[1]) // 2000)
+    m.reject("speckle", _speckle_filter(m.d, size, 1.0))
+    m.d[~m.keep] = np.nan
+
+
+def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
+    """Step 6: up to ``grow`` passes of slanted-window growth, each from the pixels the last one added."""
+    from capture.subpixel import row_gradient
+
+    L, R = np.ascontiguousarray(L), np.ascontiguousarray(R)
+    Lm, Rm = np.ascontiguousarray(L[:, ::-1]), np.ascontiguousarray(R[:, ::-1])
+    views = (row_gradient(R), Rm, Lm, row_gradient(Lm))  # the pair and its mirror, for _grow
+    fresh = m.keep.copy()
+    for _ in range(o.grow):
+        n_new = _grow(L, R, m.d, m.zncc, m.keep, m.reason, mask, sL, views, fresh, lo=lo, hi=hi, sigma=o.grow_sigma,
+                      refine_sigma=o.refine_sigma, min_zncc=o.min_zncc, min_texture=o.min_texture,
+                      lr_check=o.lr_check, lr_tolerance=o.lr_tolerance, tolerance=o.grow_tolerance,
+                      max_residual=o.grow_max_residual, side_zncc=o.grow_side_zncc)
+        m.rejected["grown"] = m.rejected.get("grown", 0) + n_new
         if not n_new:
             break
-    if row_zncc is not None:
-        reject("row", row_outliers(L, R, np.where(keep, d, np.nan), length=row_length, row_zncc=row_zncc,
-                                   window_zncc=row_window_zncc))
-        d[~keep] = np.nan
-    conf = np.where(keep, np.clip(zncc, 0, 1), 0).astype(np.float32)
-    if crop is not None:
-        (y0, y1, x0, xr0, cw), shift = crop
-        D = np.full(full_shape, np.nan, np.float32)
-        Cf = np.zeros(full_shape, np.float32)
-        Rs = np.full(full_shape, REASONS.index("outside_crop"), np.uint8)
-        Cd = np.full(full_shape, np.nan, np.float32)
-        D[y0:y1, x0:x0 + cw] = d + shift
-        Cf[y0:y1, x0:x0 + cw] = conf
-        Rs[y0:y1, x0:x0 + cw] = reason
-        Cd[y0:y1, x0:x0 + cw] = candidate + shift
-        rejected["outside_crop"] = int(full_shape[0] * full_shape[1] - d.size)
-        d, conf, reason, candidate = D, Cf, Rs, Cd
-    return StereoResult(disparity=d, confidence=conf, rejected=rejected, reason=reason, candidate=candidate)
+
+
+def _check_rows(m: _Match, L, R, o):
+    """Step 7: the row check (:func:`row_outliers`)."""
+    m.reject("row", row_outliers(L, R, np.where(m.keep, m.d, np.nan), length=o.row_length, row_zncc=o.row_zncc,
+                                 window_zncc=o.row_window_zncc))
+    m.d[~m.keep] = np.nan
+
+
+def _uncrop(res: StereoResult, crop, full_shape) -> StereoResult:
+    """The cropped result placed back into the full image (``outside_crop`` around it)."""
+    (y0, y1, x0, xr0, cw), shift = crop
+    D = np.full(full_shape, np.nan, np.float32)
+    Cf = np.zeros(full_shape, np.float32)
+    Rs = np.full(full_shape, REASONS.index("outside_crop"), np.uint8)
+    Cd = np.full(full_shape, np.nan, np.float32)
+    D[y0:y1, x0:x0 + cw] = res.disparity + shift
+    Cf[y0:y1, x0:x0 + cw] = res.confidence
+    Rs[y0:y1, x0:x0 + cw] = res.reason
+    Cd[y0:y1, x0:x0 + cw] = res.candidate + shift
+    rejected = dict(res.rejected, outside_crop=int(full_shape[0] * full_shape[1] - res.disparity.size))
+    return StereoResult(disparity=D, confidence=Cf, rejected=rejected, reason=Rs, candidate=Cd)
 
 
 def _lr_back(L, R, d, *, band, radius):

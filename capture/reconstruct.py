@@ -1,8 +1,11 @@
 """The take-level reconstruction stage: every frame of a take to one fused surface.
 
 For each frame, each stereo pair of ``rig.yaml`` is rectified, matched
-(:func:`capture.match.match_stereo`, or OpenCV SGBM with ``matcher="sgbm"``)
-and triangulated; the pods are fused into one mesh (:mod:`capture.fuse`).
+(:func:`match_rectified`: :func:`capture.match.match_stereo`, method
+``zncc-sgm``, or OpenCV SGBM, ``sgbm``) and triangulated; the pods are fused
+into one mesh (:mod:`capture.fuse`). Every setting is in one
+:class:`capture.options.ReconstructOptions`, recorded in each frame's
+``.json`` and in ``quality.json``.
 
 Outputs in the take folder::
 
@@ -35,13 +38,14 @@ from pathlib import Path
 
 import numpy as np
 
+from capture.options import DisparityOptions, ReconstructOptions
 from lipcap.atomic import atomic_path, load_json, save_json
-from lipcap.errors import LipcapError, UsageError
+from lipcap.errors import LipcapError
 from lipcap.frames import camera_sources, frame_file_key, list_frames as camera_frames, missing_frame, read_frame
 from lipcap.resume import ResumeTally, content_key, file_key, parse_frames, stale_reason
 
 __all__ = ["frame_key", "reconstruct_frame", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
-           "match_pair"]
+           "match_pair", "match_rectified"]
 
 _SETUP_CACHE: dict = {}
 
@@ -129,50 +133,69 @@ def pair_setup(rig_path, pair, *, volume_mm=None):
     return _SETUP_CACHE[key]
 
 
-def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_limit_deg: float | None = 80.0,
-               half_window_zncc: float | None = -0.05):
+def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mask=None):
+    """The matching step of ``lipcap reconstruct`` and ``lipcap disparity`` on a rectified pair.
+
+    Parameters
+    ----------
+    L, R : array [H, W]
+        Rectified reference and other image.
+    d0, n : int
+        Disparity range ``d0 ... d0 + n - 1``.
+    options : capture.options.DisparityOptions, optional
+        The method and its settings (default: those of ``lipcap reconstruct``).
+    mask : bool [H, W], optional
+        Pixels of ``L`` to match (the rectification's valid region).
+
+    Returns
+    -------
+    disparity : float32 [H, W]
+        NaN where no match.
+    confidence : float32 [H, W]
+    rejected : dict
+        Pixels removed by each check (``zncc-sgm``; empty for ``sgbm``).
+    """
+    from capture.match import match_stereo
+    from capture.sgbm import sgbm_disparity
+
+    o = DisparityOptions() if options is None else options
+    if not isinstance(o, DisparityOptions):
+        raise TypeError(f"options must be a capture.options.DisparityOptions, got {type(o).__name__}")
+    if o.method == "zncc-sgm":
+        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=mask, options=o.match)
+        return res.disparity, res.confidence, res.rejected
+    disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n, block_size=o.sgbm.block_size)
+    if mask is not None:
+        disp[~np.asarray(mask, bool)] = np.nan
+    return disp, np.isfinite(disp).astype(np.float32), {}
+
+
+def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOptions | None = None):
     """Rectify and match one pair; returns (disparity, confidence, figures, view_cos).
 
     ``view_cos`` [H, W] is ``|cos|`` of the viewing angle of each matched
     surface point (:func:`capture.triangulate.view_cosine`), NaN where unknown.
 
-    Pixels whose surface is seen more obliquely than ``grazing_limit_deg``
-    from the line of sight are dropped: there a sub-pixel disparity error
-    becomes a depth error growing as ``1 / cos``, and the other pod usually
-    sees the same surface face on. Then (``ours``) matches the upper or lower
-    half of whose window correlates below ``half_window_zncc``
+    The matching is :func:`match_rectified` with ``options.matching()``
+    (the defaults of :class:`capture.options.MatchOptions` are the measured
+    production settings: docs/reconstruction.md). Then pixels whose surface
+    is seen more obliquely than ``options.grazing_limit_deg`` from the line
+    of sight are dropped: there a sub-pixel disparity error becomes a depth
+    error growing as ``1 / cos``, and the other pod usually sees the same
+    surface face on. Then (``zncc-sgm``) matches the upper or lower half of
+    whose window correlates below ``options.half_window_zncc``
     (:func:`capture.match.row_outliers`) are dropped: the lips' opening
     bridged at the lips' depth where it is several rows high.
     """
-    from capture.match import choose_levels, match_stereo, row_outliers
-    from capture.sgbm import sgbm_disparity
+    from capture.match import row_outliers
     from capture.triangulate import disparity_to_points, view_cosine
 
+    o = ReconstructOptions() if options is None else options
+    if not isinstance(o, ReconstructOptions):
+        raise TypeError(f"options must be a capture.options.ReconstructOptions, got {type(o).__name__}")
+    zncc_sgm = o.method == "zncc-sgm"
     L, R = rect.rectify(left_image, right_image)  # (reference, other) camera images
-    if matcher == "ours":
-        # 3x3 ZNCC at the coarsest level: dense speckle needs no larger window there,
-        # and a small one keeps obliquely seen cheeks (measured: depth RMS 0.11 mm
-        # instead of 0.26 mm on the right pod of the sample rig)
-        # and at most 96 coarse disparities (1/4 resolution for the sample rigs: at 1/8 the
-        # speckle of oblique cheeks blurs away)
-        levels = choose_levels(L.shape[1], n, max_coarse_disparities=96)
-        # and a second pass of slanted windows grown into the holes from their neighbours' planes
-        # (obliquely seen cheeks and the side of the nose: completeness 0.919 -> 0.951 on the
-        # sample rig at full size, RMS 0.175 -> 0.234 mm), then the row check, which drops the
-        # lips' opening bridged at the lips' depth (a few dozen pixels 12-44 mm off that made
-        # the RMS 0.333 mm on a seed-3 take) and so lets the growth accept more (half-window
-        # ZNCC 0.4, plane residual 1.5 px, ten passes): see docs/reconstruction.md
-        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=rect.valid_left, coarse_radius=1,
-                           levels=levels, grow=10, grow_sigma=5.0, grow_max_residual=1.5, grow_side_zncc=0.4,
-                           lr_band=2, row_zncc=0.0)
-        disp, conf, rejected = res.disparity, res.confidence, res.rejected
-    elif matcher == "sgbm":
-        disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n)
-        disp[~rect.valid_left] = np.nan
-        conf = np.isfinite(disp).astype(np.float32)
-        rejected = {}
-    else:
-        raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
+    disp, conf, rejected = match_rectified(L, R, d0, n, options=o.matching(), mask=rect.valid_left)
     cosv = np.full(disp.shape, np.nan, np.float32)
     rows, cols = np.nonzero(np.isfinite(disp).any(1))[0], np.nonzero(np.isfinite(disp).any(0))[0]
     if len(rows):  # only the box around the matched pixels
@@ -183,16 +206,16 @@ def match_pair(left_image, right_image, rect, d0, n, *, matcher="ours", grazing_
         cosv[y0:y1, x0:x1] = np.where(np.isfinite(c), c, view_cosine(P, step=1))  # near holes and edges
         del P
     rows_bad = None
-    if matcher == "ours" and half_window_zncc is not None:
+    if zncc_sgm and o.half_window_zncc is not None:
         # the lips' opening where it is several rows high: the upper or the lower half of the
         # window lies in it (judged on the map before the grazing filter, applied after it)
-        rows_bad = row_outliers(L, R, disp, row_zncc=None, half_zncc=half_window_zncc)
-    if grazing_limit_deg is not None:
+        rows_bad = row_outliers(L, R, disp, row_zncc=None, half_zncc=o.half_window_zncc)
+    if o.grazing_limit_deg is not None:
         with np.errstate(invalid="ignore"):
-            grazing = np.isfinite(disp) & ~(cosv >= np.cos(np.deg2rad(grazing_limit_deg)))
+            grazing = np.isfinite(disp) & ~(cosv >= np.cos(np.deg2rad(o.grazing_limit_deg)))
         disp = np.where(grazing, np.nan, disp).astype(np.float32)
         conf = np.where(grazing, 0, conf).astype(np.float32)
-        if matcher == "ours":
+        if zncc_sgm:
             rejected["grazing"] = int(grazing.sum())
     if rows_bad is not None:
         rows_bad &= np.isfinite(disp)
@@ -216,9 +239,9 @@ def reconstruct_frame(task: dict) -> dict:
     Parameters
     ----------
     task : dict
-        ``take`` (path), ``frame`` (int), ``matcher`` (``"ours"``/``"sgbm"``),
-        ``stride`` (grid step of the meshes), ``save_depth`` (bool),
-        ``volume_mm`` (working volume or None), ``out`` (surfaces folder name),
+        ``take`` (path), ``frame`` (int), ``options``
+        (:meth:`capture.options.ReconstructOptions.to_dict`; default all
+        defaults), ``save_depth`` (bool), ``out`` (surfaces folder name),
         ``key`` (recorded in the frame's ``.json``; see :func:`reconstruct_take`).
 
     Returns
@@ -231,6 +254,7 @@ def reconstruct_frame(task: dict) -> dict:
     from lipcap.rigfile import read_rig
 
     t0 = time.perf_counter()
+    opts = ReconstructOptions.from_dict(task.get("options") or {})
     take = Path(task["take"])
     frame = int(task["frame"])
     out = take / task.get("out", "surfaces")
@@ -244,10 +268,10 @@ def reconstruct_frame(task: dict) -> dict:
             images[cam] = read_image(sources[cam], size=rig[cam].size)
     surfaces, pairs_q, maps = [], {}, {}
     for pair in rig.pairs:
-        rect, d0, n = pair_setup(rig_path, pair, volume_mm=task.get("volume_mm"))
+        rect, d0, n = pair_setup(rig_path, pair, volume_mm=opts.volume_mm)
         tp = time.perf_counter()
         disp, conf, fig, cosv = match_pair(images[rect.left.name], images[rect.right.name], rect, d0, n,
-                                     matcher=task.get("matcher", "ours"))
+                                     options=opts)
         fig["seconds"] = time.perf_counter() - tp
         fig["reference_camera"] = rect.left.name
         if task.get("save_depth"):
@@ -256,10 +280,10 @@ def reconstruct_frame(task: dict) -> dict:
             maps[f"{task.get('depth_out', 'depth')}/{rect.left.name}/{name}.npy"] = np.asarray(z, np.float32)
             maps[f"{task.get('confidence_out', 'confidence')}/{rect.left.name}/{name}.npy"] = \
                 np.where(np.isfinite(z), c, 0).astype(np.float32)
-        surfaces.append(pod_surface(disp, rect, confidence=conf, view_cos=cosv, stride=int(task.get("stride", 2))))
+        surfaces.append(pod_surface(disp, rect, confidence=conf, view_cos=cosv, options=opts.fuse))
         pairs_q[f"{pair[0]}+{pair[1]}"] = fig
     tf = time.perf_counter()
-    mesh, stats = fuse_pods(surfaces)
+    mesh, stats = fuse_pods(surfaces, options=opts.fuse)
     if len(mesh.triangles) == 0:
         raise LipcapError(f"frame {frame}: no surface reconstructed (images dark or outside the working volume?)")
     ply_rel = _rel(take, out / f"{name}.ply")
@@ -281,7 +305,7 @@ def reconstruct_frame(task: dict) -> dict:
             if old is not None and old in before.get(rel, []):
                 keys.append(old)
         q = {
-            "frame": frame, "matcher": task.get("matcher", "ours"), "pairs": pairs_q, "fusion": stats,
+            "frame": frame, "method": opts.method, "options": opts.to_dict(), "pairs": pairs_q, "fusion": stats,
             "fusion_seconds": time.perf_counter() - tf, "seconds": time.perf_counter() - t0,
             "ply_size": outputs[ply_rel][0][0], "outputs": outputs,
         }
@@ -380,7 +404,8 @@ def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None) -> d
         The take's rig (its pairs name the cameras whose images count).
     frame : int
     settings : dict
-        The options that change the surface (matcher, stride, working volume).
+        Every option of the run (:meth:`capture.options.ReconstructOptions.to_dict`):
+        changing any one redoes the frame.
     sources : dict, optional
         Camera -> frame number -> image file or video frame
         (:func:`take_frames`; listed from the take when not given).
@@ -427,15 +452,15 @@ def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | 
     return None
 
 
-def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", executor=None, progress: bool = True,
-                     save_depth: bool = False, stride: int = 2, volume_mm=None, redo: bool = False,
+def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=None, jobs=None, executor=None,
+                     progress: bool = True, save_depth: bool = False, redo: bool = False,
                      out: str = "surfaces", depth_out: str = "depth", confidence_out: str = "confidence",
                      pattern: str | None = None) -> dict:
     """Reconstruct every frame of a take that is not finished with the same inputs and settings.
 
     A frame is reused when its ``surfaces/<frame>.json`` records the same key
-    (:func:`frame_key`: the frame's images, ``rig.yaml``, the matcher, the
-    stride and the working volume) and, with ``save_depth``, its depth maps
+    (:func:`frame_key`: the frame's images, ``rig.yaml`` and every option)
+    and, with ``save_depth``, its depth maps
     are there; any other frame is redone and its files overwritten. Depth maps
     are an extra output: a frame finished with them also serves a run without.
     The take is locked for the run (:func:`lipcap.lock.stage_lock`).
@@ -443,17 +468,17 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     Parameters
     ----------
     take : path-like
+    options : capture.options.ReconstructOptions, optional
+        Every setting of the stage (default: the production settings);
+        recorded in each frame's ``.json`` and in ``quality.json``.
     frames : str or list of int, optional
         ``"A:B"`` (frame numbers ``A <= f < B``) or explicit numbers.
     jobs : int, optional
         Worker processes (all CPUs by default).
-    matcher : {"ours", "sgbm"}
     executor : concurrent.futures.Executor, optional
     save_depth : bool
-        Also write depth and confidence maps on the reference cameras' grids.
-    stride : int
-        Mesh grid step in pixels (2: vertices about 0.55 mm apart at 0.5 m
-        for the sample rigs; depth maps are always full resolution).
+        Also write depth and confidence maps on the reference cameras' grids
+        (always full resolution, whatever ``options.fuse.stride``).
     redo : bool
         Recompute frames that are already finished.
     out, depth_out, confidence_out : str
@@ -470,7 +495,6 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
         ``new``, ``settings``, ``inputs``, ``missing``, ``no_key``, ``redo``),
         ``failures`` (list of ``{"frame", "error"}``), ``quality_path``.
     """
-    from capture.rectify import DEFAULT_VOLUME_MM
     from lipcap.lock import stage_lock
     from lipcap.parallel import run_tasks
     from lipcap.rigfile import read_rig
@@ -478,10 +502,9 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
     take = Path(take)
     if not take.is_dir():
         raise LipcapError(f"{take}: take folder not found")
-    if matcher not in ("ours", "sgbm"):
-        raise LipcapError(f"unknown matcher {matcher!r} (ours or sgbm)")
-    if int(stride) < 1:
-        raise UsageError(f"--stride {stride}: must be at least 1")
+    options = ReconstructOptions() if options is None else options
+    if not isinstance(options, ReconstructOptions):
+        raise TypeError(f"options must be a capture.options.ReconstructOptions, got {type(options).__name__}")
     with stage_lock(take, "reconstruct"):
         sources = take_frames(take, pattern=pattern)
         all_frames = sorted({f for fr in sources.values() for f in fr})
@@ -497,8 +520,7 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
             chosen = parse_frames(frames, all_frames, what=str(take))
         rig = read_rig(take / "rig.yaml")
         outdir = take / out
-        settings = {"matcher": matcher, "stride": int(stride),
-                    "volume_mm": [float(v) for v in (volume_mm or DEFAULT_VOLUME_MM)]}
+        settings = options.to_dict()
         depth = [depth_out, confidence_out] if save_depth else None
         tally = ResumeTally()
         tasks, skipped = [], []
@@ -509,11 +531,11 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
             if why is None:
                 skipped.append(f)
                 continue
-            tasks.append({"take": str(take), "frame": f, "matcher": matcher, "stride": int(stride),
-                          "save_depth": bool(save_depth), "volume_mm": volume_mm, "out": out, "depth_out": depth_out,
+            tasks.append({"take": str(take), "frame": f, "options": settings,
+                          "save_depth": bool(save_depth), "out": out, "depth_out": depth_out,
                           "confidence_out": confidence_out, "key": key,
                           "images": frame_sources(take, sources, f)})
-        _refuse_unproven(take, outdir, [t["frame"] for t in tasks], rig, volume_mm=volume_mm, depth=depth)
+        _refuse_unproven(take, outdir, [t["frame"] for t in tasks], rig, volume_mm=options.volume_mm, depth=depth)
         results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
         failures = []
         for t, _, e in results:
@@ -530,7 +552,7 @@ def reconstruct_take(take, *, frames=None, jobs=None, matcher: str = "ours", exe
                     pass
         qpath = outdir / "quality.json"
         if quality or failures:
-            save_json(qpath, {"format": QUALITY_FORMAT, "frames": quality, "failures": failures,
+            save_json(qpath, {"format": QUALITY_FORMAT, "options": settings, "frames": quality, "failures": failures,
                               "resume": tally.as_dict()})
     return {"done": [t["frame"] for t, _, e in results if e is None], "skipped": skipped, **tally.as_dict(),
             "failures": failures, "quality_path": str(qpath)}

@@ -354,8 +354,18 @@ def add_options(parser: argparse.ArgumentParser, cls) -> None:
     g.add_argument("--set", dest="set_options", action="append", default=[], metavar="KEY=VALUE",
                    help="set one option (repeatable), e.g. --set " + option_paths(cls)[0] + "=...; "
                         "none for an unset optional value, comma-separated values for a tuple")
-    g.add_argument("--show-options", action="store_true",
+    g.add_argument("--show-options", action=_ShowOptions, nargs=0, default=False,
                    help="print every option with its value, type and help, then exit (one JSON object with --json)")
+
+
+class _ShowOptions(argparse.Action):
+    """``--show-options``: the verb's other required arguments become optional, so that it
+    runs alone; the handler prints the options (:func:`options_from_args`)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        for action in parser._actions:
+            action.required = False
+        setattr(namespace, self.dest, True)
 
 
 def options_from_args(args, cls, *, base: Options | None = None, values: dict | None = None):
@@ -400,7 +410,7 @@ def options_from_args(args, cls, *, base: Options | None = None, values: dict | 
     try:
         opts = opts.with_values({**values, **given})
     except ValueError as e:
-        raise UsageError(f"--set: {e}") from None
+        raise UsageError(str(e)) from None
     if getattr(args, "show_options", False):
         print_options(opts, as_json=bool(getattr(args, "json", False)))
         raise SystemExit(0)

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pytest
 
+from capture.options import ReconstructOptions
 from capture.reconstruct import depth_errors, reconstruct_take, seen_by_both, surface_errors
 from lipcap.cli import main
 from lipcap.errors import LipcapError
@@ -72,7 +73,8 @@ def test_speckle_matcher_rms_is_at_most_half_of_sgbm(take, tmp_path):
     shutil.copytree(take / "truth", root / "truth")
     rig = read_rig(root / "rig.yaml")
     reconstruct_take(root, frames="0:1", jobs=1, save_depth=True, progress=False)
-    reconstruct_take(root, frames="0:1", jobs=1, save_depth=True, progress=False, matcher="sgbm",
+    reconstruct_take(root, frames="0:1", jobs=1, save_depth=True, progress=False,
+                     options=ReconstructOptions(method="sgbm"),
                      out="surfaces_sgbm", depth_out="depth_sgbm", confidence_out="confidence_sgbm")
     e = _pair_errors(root, rig, "depth")
     es = _pair_errors(root, rig, "depth_sgbm")

@@ -22,6 +22,7 @@ from capture.reconstruct import reconstruct_take
 from lipcap.cli import main
 from lipcap.errors import LipcapError
 from lipcap.lock import lock_path, stage_lock
+from capture.options import ReconstructOptions
 from lipcap.meshseq import MeshSequence
 from lipcap.ply import read_ply_mesh
 from lipcap.resume import parse_frames
@@ -29,7 +30,11 @@ from lipcap.rigfile import read_rig, write_rig
 from registration.bench import template_for_take
 from registration.take import _frames_with_surfaces, register_take
 
-FAST = {"jobs": 1, "progress": False, "matcher": "sgbm"}
+SGBM = ReconstructOptions(method="sgbm")
+#: SGBM with a mesh grid step of 3 px instead of 2.
+STRIDE3 = SGBM.with_values({"fuse.stride": 3})
+FAST = {"jobs": 1, "progress": False, "options": SGBM}
+FAST3 = {**FAST, "options": STRIDE3}
 #: Registration with one round of two iterations: a quarter of the default's time, same code paths.
 CHEAP = {"jobs": 1, "progress": False, "iterations": 2, "rounds": 1}
 
@@ -77,31 +82,31 @@ def test_changed_stride_and_save_depth_redo_every_frame_and_equal_a_fresh_run(ba
     take = _copy(base["take"], tmp_path / "take")
     again = reconstruct_take(take, **FAST)
     assert again["reused"] == 3 and again["redone"] == {} and again["done"] == []
-    s = reconstruct_take(take, stride=3, **FAST)
+    s = reconstruct_take(take, **FAST3)
     assert s["redone"] == {"settings": 3} and s["reused"] == 0
     fresh = _copy(base["images_only"], tmp_path / "fresh")
-    reconstruct_take(fresh, stride=3, **FAST)
+    reconstruct_take(fresh, **FAST3)
     for f in (0, 1, 2):
         assert _same_surface(take, fresh, f)
         assert not _same_surface(take, base["take"], f)  # stride 2 and 3 differ: the check can fail
     # depth maps asked for: every frame again; then a run without them reuses those frames
-    d = reconstruct_take(take, stride=3, save_depth=True, **FAST)
+    d = reconstruct_take(take, save_depth=True, **FAST3)
     assert d["redone"] == {"settings": 3}
     assert sorted(p.name for p in (take / "depth" / "left_ir0").iterdir()) == ["000000.npy", "000001.npy", "000002.npy"]
-    assert reconstruct_take(take, stride=3, **FAST)["reused"] == 3
+    assert reconstruct_take(take, **FAST3)["reused"] == 3
     (take / "depth" / "left_ir0" / "000001.npy").unlink()
-    assert reconstruct_take(take, stride=3, save_depth=True, **FAST)["redone"] == {"missing": 1}
+    assert reconstruct_take(take, save_depth=True, **FAST3)["redone"] == {"missing": 1}
 
 
 def test_changed_matcher_redoes_the_frames_asked_for_and_equals_a_fresh_run(base, tmp_path):
     take = _copy(base["take"], tmp_path / "take")
     before = _stamps(take)
-    s = reconstruct_take(take, frames="1:2", jobs=1, progress=False, matcher="ours")
+    s = reconstruct_take(take, frames="1:2", jobs=1, progress=False, options=ReconstructOptions())
     assert s["done"] == [1] and s["redone"] == {"settings": 1}
     after = _stamps(take)
     assert after[0] == before[0] and after[2] == before[2] and after[1] != before[1]
     fresh = _copy(base["images_only"], tmp_path / "fresh")
-    reconstruct_take(fresh, frames="1:2", jobs=1, progress=False, matcher="ours")
+    reconstruct_take(fresh, frames="1:2", jobs=1, progress=False, options=ReconstructOptions())
     assert _same_surface(take, fresh, 1) and not _same_surface(take, base["take"], 1)
     # and back: the SGBM frames 0 and 2 were kept, frame 1 is redone
     back = reconstruct_take(take, **FAST)
@@ -131,7 +136,7 @@ def test_replaced_image_redoes_exactly_its_frame(base, tmp_path, capsys):
     before = _stamps(take)
     img = take / "images" / "right_ir1" / "000001.png"
     shutil.copy(take / "images" / "right_ir1" / "000002.png", img)  # another frame's picture
-    assert main(["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm", "--json"]) == 0
+    assert main(["reconstruct", str(take), "--jobs", "1", "--method", "sgbm", "--json"]) == 0
     out = capsys.readouterr().out
     s = json.loads(out)
     assert s["redone"] == {"inputs": 1} and s["reused"] == 2 and s["done"] == [1]
@@ -142,7 +147,7 @@ def test_replaced_image_redoes_exactly_its_frame(base, tmp_path, capsys):
     reconstruct_take(fresh, frames="1:2", **FAST)
     assert _same_surface(take, fresh, 1) and not _same_surface(take, base["take"], 1)
     # the terminal line says the same
-    assert main(["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm"]) == 0
+    assert main(["reconstruct", str(take), "--jobs", "1", "--method", "sgbm"]) == 0
     assert "reconstructed 0 frame(s), 3 finished frame(s) reused" in capsys.readouterr().out
 
 
@@ -173,11 +178,11 @@ def test_a_users_surface_without_a_json_is_refused_before_any_work_and_kept(base
     mine = take / "surfaces" / "000000.ply"
     mine.parent.mkdir()
     mine.write_bytes(b"ply\nmy own scan\n")
-    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm"], mine)
+    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--method", "sgbm"], mine)
     assert mine.read_bytes() == b"ply\nmy own scan\n"
     assert sorted(p.name for p in mine.parent.iterdir()) == ["000000.ply"]  # no frame done, no quality.json
     # --redo replaces lipcap's frames only: the user's file is refused all the same
-    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm", "--redo"], mine)
+    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--method", "sgbm", "--redo"], mine)
 
 
 def test_a_users_quality_json_is_refused_and_kept_but_lipcaps_own_is_replaced(base, tmp_path, capsys):
@@ -185,11 +190,11 @@ def test_a_users_quality_json_is_refused_and_kept_but_lipcaps_own_is_replaced(ba
     q = take / "surfaces" / "quality.json"
     q.parent.mkdir()
     q.write_text('{"frames": [], "my notes": "keep"}\n')
-    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--matcher", "sgbm"], q)
+    _refused_one_line(capsys, ["reconstruct", str(take), "--jobs", "1", "--method", "sgbm"], q)
     assert q.read_text() == '{"frames": [], "my notes": "keep"}\n'
     assert not (take / "surfaces" / "000000.ply").exists()
     own = _copy(base["take"], tmp_path / "own")  # quality.json written by reconstruct: rewritten by a rerun
-    reconstruct_take(own, stride=3, frames="0:1", **FAST)
+    reconstruct_take(own, frames="0:1", **FAST3)
     assert json.loads((own / "surfaces" / "quality.json").read_text())["resume"]["redone"] == {"settings": 1}
 
 
@@ -231,11 +236,11 @@ def test_a_run_stopped_between_the_json_and_the_rename_leaves_a_frame_to_redo(ba
 
     monkeypatch.setattr(atomic.os, "replace", stop_before_ply)
     with pytest.raises(KeyboardInterrupt):
-        reconstruct_take(take, frames="1:2", stride=3, **FAST)
+        reconstruct_take(take, frames="1:2", **FAST3)
     monkeypatch.setattr(atomic.os, "replace", real)
-    assert ply.read_bytes() == old and json.loads((take / "surfaces" / "000001.json").read_text())["key"]["settings"]["stride"] == 3
+    assert ply.read_bytes() == old and json.loads((take / "surfaces" / "000001.json").read_text())["key"]["settings"]["fuse"]["stride"] == 3
     # the old mesh is still proven lipcap's (the new .json records what it replaced), and it is not the new frame
-    s = reconstruct_take(take, frames="1:2", stride=3, **FAST)
+    s = reconstruct_take(take, frames="1:2", **FAST3)
     assert s["done"] == [1] and s["redone"] == {"missing": 1}
     assert ply.read_bytes() != old
 
@@ -245,7 +250,7 @@ def test_frame_ranges_that_select_nothing_are_one_line_errors(base, tmp_path, ca
     for spec, words in (("5:2", "--frames 5:2: empty range"), ("2:2", "empty range"), ("a:b", "expected A:B"),
                         ("3", "expected A:B"), ("1:2:3", "expected A:B"), ("7:9", "outside the frames available"),
                         ("0:9", "has frames 0..2"), ("-1:", "outside"), ("-:", "expected A:B")):
-        rc = main(["reconstruct", str(take), f"--frames={spec}", "--matcher", "sgbm"])
+        rc = main(["reconstruct", str(take), f"--frames={spec}", "--method", "sgbm"])
         err = capsys.readouterr().err
         assert rc == 2 and words in err and len(err.strip().splitlines()) == 1, (spec, err)
     rc = main(["register", str(take), "--template", str(base["template"]), "--frames", "5:2"])
@@ -260,7 +265,7 @@ def test_register_redoes_frames_whose_surface_changed_and_those_after_them(base,
     stale = MeshSequence(take / "registered").vertices[:].copy()
     (take / "registered.work" / "notes.txt").write_text("mine")
     # frame 1 reconstructed otherwise: frame 1 redone for its surface, frame 2 for its start
-    assert reconstruct_take(take, frames="1:2", stride=3, **FAST)["redone"] == {"settings": 1}
+    assert reconstruct_take(take, frames="1:2", **FAST3)["redone"] == {"settings": 1}
     s = register_take(take, base["template"], **CHEAP)
     assert s["redone"] == {"inputs": 1, "previous": 1} and s["reused"] == 1
     assert MeshSequence(take / "registered").meta["resume"] == {"reused": 1, "redone": {"inputs": 1, "previous": 1}}
@@ -285,7 +290,7 @@ def test_register_redoes_frames_whose_surface_changed_and_those_after_them(base,
 def test_register_after_reconstruct_with_another_matcher_matches_a_fresh_register(base, tmp_path):
     take = _copy(base["take"], tmp_path / "take")
     stale = MeshSequence(take / "registered").vertices[:].copy()
-    reconstruct_take(take, redo=True, jobs=1, progress=False, matcher="sgbm", stride=3)
+    reconstruct_take(take, redo=True, jobs=1, progress=False, options=STRIDE3)
     s = register_take(take, base["template"], **CHEAP)
     assert s["redone"] == {"inputs": 3}
     got = MeshSequence(take / "registered").vertices[:]

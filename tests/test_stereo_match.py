@@ -7,7 +7,7 @@ import pytest
 
 from capture.match import match_stereo, sgm_aggregate, zncc_cost_volume
 from capture.sgbm import sgbm_disparity
-from test_stereo_synth import bump_disparity, synthetic_pair
+from test_stereo_synth import PLAIN, bump_disparity, synthetic_pair
 
 
 def _errors(d, truth, margin):
@@ -22,8 +22,9 @@ def test_lucas_kanade_subpixel_has_no_fractional_bias():
     for f in np.arange(0.05, 1.0, 0.1):
         truth = np.full((h, w), 40 + f)
         L, R = synthetic_pair(truth, seed=int(f * 100))
-        e, _ = _errors(match_stereo(L, R, min_disparity=25, num_disparities=32).disparity, truth, 50)
-        ep, _ = _errors(match_stereo(L, R, min_disparity=25, num_disparities=32, refine=False).disparity, truth, 50)
+        e, _ = _errors(match_stereo(L, R, min_disparity=25, num_disparities=32, options=PLAIN).disparity, truth, 50)
+        parabola = PLAIN.replace(refine=False)
+        ep, _ = _errors(match_stereo(L, R, min_disparity=25, num_disparities=32, options=parabola).disparity, truth, 50)
         ours.append(e.mean())
         parab.append(ep.mean())
     ours, parab = np.abs(ours), np.abs(parab)
@@ -37,7 +38,7 @@ def test_matcher_is_robust_to_gain_offset_and_blur_differences():
     h, w = 160, 240
     truth = bump_disparity(h, w, base=50, height=14)
     L, R = synthetic_pair(truth, seed=7, gains=(200.0, 110.0), offsets=(5.0, 40.0), blurs=(0.0, 0.6), noise=2.0)
-    res = match_stereo(L, R, min_disparity=30, num_disparities=50)
+    res = match_stereo(L, R, min_disparity=30, num_disparities=50, options=PLAIN)
     e, completeness = _errors(res.disparity, truth, 80)
     assert completeness >= 0.95
     assert np.median(np.abs(e)) <= 0.08
@@ -50,7 +51,7 @@ def test_rms_at_most_half_of_opencv_sgbm():
     h, w = 160, 240
     truth = bump_disparity(h, w, base=50, height=14)
     L, R = synthetic_pair(truth, seed=11)
-    e, c = _errors(match_stereo(L, R, min_disparity=30, num_disparities=50).disparity, truth, 80)
+    e, c = _errors(match_stereo(L, R, min_disparity=30, num_disparities=50, options=PLAIN).disparity, truth, 80)
     es, cs = _errors(sgbm_disparity(L, R, min_disparity=30, num_disparities=50), truth, 80)
     rms, rms_sgbm = np.sqrt(np.mean(e**2)), np.sqrt(np.mean(es[np.abs(es) < 5] ** 2))
     assert rms <= 0.5 * rms_sgbm, (rms, rms_sgbm)
@@ -63,7 +64,7 @@ def test_left_right_check_rejects_occluded_pixels():
     truth = np.full((h, w), 30.0)
     truth[30:90, 100:170] = 42.0  # foreground, 12 px nearer
     L, R = synthetic_pair(truth, seed=3, order=0)
-    d = match_stereo(L, R, min_disparity=20, num_disparities=32).disparity
+    d = match_stereo(L, R, min_disparity=20, num_disparities=32, options=PLAIN).disparity
     occluded = np.zeros((h, w), bool)
     occluded[32:88, 90:98] = True  # background x in [100-12, 100): hidden behind the square in the right view
     assert np.isfinite(d[occluded]).mean() <= 0.1
@@ -129,7 +130,7 @@ def test_passive_textured_photographs_are_matched():
     L = cv2.cvtColor(l, cv2.COLOR_RGB2GRAY)
     R = cv2.cvtColor(r, cv2.COLOR_RGB2GRAY)
     known = np.isfinite(gt)
-    d = match_stereo(L, R, min_disparity=0, num_disparities=80).disparity
+    d = match_stereo(L, R, min_disparity=0, num_disparities=80, options=PLAIN).disparity
     ds = sgbm_disparity(L, R, min_disparity=0, num_disparities=80)
     e, es = np.abs(d - gt)[known], np.abs(ds - gt)[known]
     density = np.isfinite(e).mean()

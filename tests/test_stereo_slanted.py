@@ -6,7 +6,7 @@ import numpy as np
 
 from capture.match import REASONS, match_stereo, plane_prior
 from capture.subpixel import refine_slanted
-from test_stereo_synth import synthetic_pair
+from test_stereo_synth import PLAIN, synthetic_pair
 
 
 def _hinge(h, w, *, slope, x0=110, bend=40):
@@ -70,8 +70,8 @@ def test_growth_completes_an_obliquely_seen_surface_against_truth():
     L, R = synthetic_pair(truth, seed=5, noise=1.5)
     steep = (xx > 150) & (xx < w - 20)
     n = int(truth.max()) - 30 + 12
-    first = match_stereo(L, R, min_disparity=30, num_disparities=n)
-    grown = match_stereo(L, R, min_disparity=30, num_disparities=n, grow=4)
+    first = match_stereo(L, R, min_disparity=30, num_disparities=n, options=PLAIN)
+    grown = match_stereo(L, R, min_disparity=30, num_disparities=n, options=PLAIN.replace(grow=4))
     c0 = np.isfinite(first.disparity[steep]).mean()
     e = (grown.disparity - truth)[steep]
     c = np.isfinite(e).mean()
@@ -88,7 +88,7 @@ def test_every_unmatched_pixel_has_the_reason_it_was_rejected():
     truth = np.full((h, w), 30.0)
     truth[30:90, 100:170] = 42.0
     L, R = synthetic_pair(truth, seed=3, order=0)
-    res = match_stereo(L, R, min_disparity=20, num_disparities=32)
+    res = match_stereo(L, R, min_disparity=20, num_disparities=32, options=PLAIN)
     assert ((res.reason == 0) == np.isfinite(res.disparity)).all()
     occluded = res.reason[32:88, 90:98]
     assert (occluded != 0).mean() >= 0.9
@@ -119,8 +119,9 @@ def _slit_pair(*, seed, height=2, deep=25.0):
 
 def test_row_check_drops_a_slit_bridged_at_the_depth_of_its_sides():
     L, R, truth, slit, away = _slit_pair(seed=2)
-    plain = match_stereo(L, R, min_disparity=16, num_disparities=40, grow=4)
-    checked = match_stereo(L, R, min_disparity=16, num_disparities=40, grow=4, row_zncc=0.0)
+    plain = match_stereo(L, R, min_disparity=16, num_disparities=40, options=PLAIN.replace(grow=4))
+    checked = match_stereo(L, R, min_disparity=16, num_disparities=40,
+                           options=PLAIN.replace(grow=4, row_zncc=0.0))
     e0, e1 = plain.disparity - truth, checked.disparity - truth
     with np.errstate(invalid="ignore"):
         bridged0 = (np.abs(e0) > 2)[slit].mean()

@@ -11,6 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from capture.options import MatchOptions
+
+#: The matcher's single pass (no slanted-window growth, no row check) with the generic windows
+#: these synthetic pairs were tuned for: the settings match_stereo had before its options were
+#: those of lipcap reconstruct.
+PLAIN = MatchOptions(max_coarse_disparities=48, coarse_radius=2, lr_band=None, grow=0, grow_sigma=4.0,
+                     grow_max_residual=0.5, grow_side_zncc=0.6, row_zncc=None)
+
 
 class DotTexture:
     """Band-limited speckle: one Gaussian dot per ``cell`` x ``cell`` cell."""

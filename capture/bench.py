@@ -1,0 +1,248 @@
+"""``lipcap bench reconstruct``: speed and accuracy of the reconstruction stage against truth and StereoSGBM.
+
+:func:`run_bench` renders a take (or uses one), reconstructs it with the
+``zncc-sgm`` matcher and with OpenCV StereoSGBM (``sgbm``) under the same
+:class:`capture.options.ReconstructOptions` (only the method differs),
+timing both frame by frame in the same run, and measures depth and surface
+errors against the rendered truth, the sub-pixel bias on rendered slanted
+planes and the numba kernels' speed-up. The options are recorded in the
+result (``options``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from capture.options import ReconstructOptions
+
+__all__ = ["run_bench"]
+
+
+def _render_take(width, height, frames):
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from lipcap.errors import LipcapError
+
+    root = Path(tempfile.mkdtemp(prefix="lipcap-bench-reconstruct-"))
+    take = root / "take"
+    cmd = [sys.executable, "-m", "lipcap.cli", "rig", "render", "--seconds", f"{frames / 60.0:.6f}", "--out", str(take),
+           "--width", str(width), "--height", str(height), "--seed", "0"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        tail = (r.stderr.strip().splitlines() or ["no output"])[-1]
+        raise LipcapError(f"could not render a take with 'lipcap rig render' ({tail}); pass --take TAKE")
+    return take
+
+
+def _truth_mesh(take, frame):
+    from lipcap.meshseq import MeshSequence
+
+    seq = MeshSequence(take / "truth" / "mesh")
+    return np.asarray(seq.vertices[frame], np.float64), np.asarray(seq.faces)
+
+
+def _accuracy(take, rig, frames, depth_dir, surf_dir):
+    from capture.reconstruct import depth_errors, seen_by_both, surface_errors
+
+    errs, surf = [], []
+    for f in frames:
+        for a, b in rig.pairs:
+            za = np.load(take / "truth" / "depth" / a / f"{f:06d}.npy")
+            zb = np.load(take / "truth" / "depth" / b / f"{f:06d}.npy")
+            m = seen_by_both(za, rig[a], zb, rig[b])
+            z = np.load(take / depth_dir / a / f"{f:06d}.npy")
+            errs.append((z - za)[m])
+        if (take / "truth" / "mesh").is_dir() and (take / surf_dir / f"{f:06d}.ply").is_file():
+            V, F = _truth_mesh(take, f)
+            surf.append(surface_errors(take / surf_dir / f"{f:06d}.ply", V, F))
+    e = np.concatenate(errs)
+    out = depth_errors(e, np.zeros_like(e), np.ones(e.shape, bool))
+    out["depth_error_p99_mm"] = float(np.nanpercentile(np.abs(e), 99))
+    if surf:
+        out["surface_rms_mm"] = float(np.sqrt(np.mean([s["surface_rms_mm"] ** 2 for s in surf])))
+        out["surface_median_mm"] = float(np.median([s["surface_median_mm"] for s in surf]))
+        out["surface_vertices"] = int(np.mean([s["vertices"] for s in surf]))
+    else:
+        out["surface_rms_mm"] = None
+    return out
+
+
+def _time_frames(take, frames, runs, repeats=1):
+    """Seconds per frame of the production path for each method, measured alternately.
+
+    ``runs`` maps a name to its (options, surfaces folder, depth folder). Each is warmed by an
+    untimed first frame (rectification maps and kernels loaded); then every frame is timed
+    with one matcher and straight after with the other, so that a change of load on a
+    shared machine falls on both alike. An untimed pass then writes the depth maps the
+    accuracy figures need. Returns {name: [seconds per frame]} (``repeats`` times each frame).
+    """
+    import time
+
+    from capture.reconstruct import reconstruct_frame
+
+    def task(f, name, save):
+        options, out, depth_out = runs[name]
+        return {"take": str(take), "frame": f, "options": options.to_dict(), "save_depth": save,
+                "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence"}
+
+    for m in runs:
+        reconstruct_frame(task(frames[0], m, False))  # warm-up
+    secs = {m: [] for m in runs}
+    for f in [f for _ in range(repeats) for f in frames]:
+        for m in runs:
+            t0 = time.perf_counter()
+            reconstruct_frame(task(f, m, False))
+            secs[m].append(time.perf_counter() - t0)
+    for m in runs:
+        for f in frames:
+            reconstruct_frame(task(f, m, True))
+    return secs
+
+
+def _numba_speedup():
+    """SGM path aggregation: the numba kernel against the same code in plain Python."""
+    import time
+
+    from capture import match
+
+    rng = np.random.default_rng(0)
+    C = rng.random((32, 96, 32)).astype(np.float32)
+    S1, S2 = np.zeros_like(C), np.zeros_like(C)
+    match._sgm_rows(C, np.float32(0.1), np.float32(0.6), S1)  # compiled (cached)
+    t0 = time.perf_counter()
+    for _ in range(20):
+        match._sgm_rows(C, np.float32(0.1), np.float32(0.6), S1)
+    t_nb = (time.perf_counter() - t0) / 20
+    t0 = time.perf_counter()
+    match._sgm_rows.py_func(C, np.float32(0.1), np.float32(0.6), S2)
+    t_py = time.perf_counter() - t0
+    return {"sgm_rows_numba_seconds": t_nb, "sgm_rows_python_seconds": t_py, "numba_speedup": t_py / t_nb}
+
+
+def _plane_sweep(width, height, planes, options: ReconstructOptions):
+    """Mean disparity error per fractional bin on rendered slanted planes (left pod), both methods."""
+    from capture.rectify import stereo_rectify
+    from capture.reconstruct import match_rectified
+    from sample_rigs.render import render_ir
+    from sample_rigs.rig import default_rig
+    from sample_rigs.sensor import Sensor
+
+    rig, projectors = default_rig(width, height)
+    a, b = rig.pairs[0]
+    rect = stereo_rectify(rig[a], rig[b])
+    rng = np.random.default_rng(0)
+    w, h = rect.size
+    f = rect.focal_px
+    methods = {m: options.replace(method=m).matching() for m in ("zncc-sgm", "sgbm")}
+    bins = {m: [[] for _ in range(10)] for m in methods}
+    for k in range(planes):
+        z0 = 470.0 + 60.0 * k / max(1, planes - 1)
+        slope = 0.05 + 0.05 * k / max(1, planes - 1)  # dz/dx of the plane, rectified frame
+        s = 400.0
+        corners = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], np.float64)
+        corners[:, 2] = z0 + slope * corners[:, 0]
+        Vr = corners
+        V = rect.rect_to_rig(Vr)
+        F = np.array([[0, 1, 2], [0, 2, 3], [0, 2, 1], [0, 3, 2]], np.int32)
+        ia, _ = render_ir(rect.left, V, F, projectors.values(), supersample=3, sensor=Sensor(), rng=rng)
+        ib, _ = render_ir(rect.right, V, F, projectors.values(), supersample=3, sensor=Sensor(), rng=rng)
+        L, R = rect.rectify(ia, ib)
+        # truth: the ray through (x, y) meets z = z0 + slope * X
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+        rx = (xx - rect.P1[0, 2]) / f
+        z = z0 / (1.0 - slope * rx)
+        dt = rect.disparity_from_depth(z)
+        d0 = int(np.floor(np.nanmin(dt))) - 8
+        n = int(np.ceil(np.nanmax(dt))) - d0 + 9
+        frac = dt - np.floor(dt)
+        centre = np.zeros((h, w), bool)
+        centre[h // 4: 3 * h // 4, w // 4: 3 * w // 4] = True
+        for name, o in methods.items():
+            e = match_rectified(L, R, d0, n, options=o)[0] - dt
+            ok = centre & np.isfinite(e) & (np.abs(e) < 1)
+            for i in range(10):
+                sel = ok & (frac >= i / 10) & (frac < (i + 1) / 10)
+                bins[name][i].append(e[sel])
+    out = {}
+    for name, bb in bins.items():
+        means = [float(np.mean(np.concatenate(x))) if sum(len(y) for y in x) else None for x in bb]
+        out[name] = {"bias_per_fraction_bin_px": means,
+                     "max_abs_bias_px": float(np.nanmax(np.abs([m for m in means if m is not None])))}
+    return out
+
+
+def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, repeats=2,
+              options: ReconstructOptions | None = None):
+    """Speed and accuracy of the ``zncc-sgm`` and ``sgbm`` methods on one take, against its truth.
+
+    Parameters
+    ----------
+    take : path-like, optional
+        A rendered take (with ``truth/``); default: one rendered into a temporary folder.
+    width, height : int
+        Size of the rendered take and planes, px.
+    frames : int
+        Frames reconstructed.
+    sweep_planes : int
+        Rendered slanted planes for the sub-pixel bias (0: skip).
+    repeats : int
+        Timed passes over the frames.
+    options : capture.options.ReconstructOptions, optional
+        The settings of both runs (their ``method`` is set to each in turn).
+
+    Returns
+    -------
+    dict
+        The figures (``seconds_per_frame``, ``rms_depth_error_mm``, ...; ``sgbm``
+        holds the baseline's) and ``options``, those of the ``zncc-sgm`` run.
+    """
+    import os
+    from pathlib import Path
+
+    import numba
+
+    from capture.reconstruct import list_frames
+    from lipcap.benchutil import PeakMemory
+    from lipcap.rigfile import read_rig
+
+    options = ReconstructOptions() if options is None else options
+    zs, sg_opts = options.replace(method="zncc-sgm"), options.replace(method="sgbm")
+    take = Path(take) if take else _render_take(width, height, frames)
+    rig = read_rig(take / "rig.yaml")
+    chosen = list_frames(take)[:frames]
+    _numba = _numba_speedup()  # also loads the compiled kernels before timing
+    with PeakMemory() as mem:
+        timed = _time_frames(take, chosen, {"zncc-sgm": (zs, "bench_surfaces", "bench_depth"),
+                                            "sgbm": (sg_opts, "bench_surfaces_sgbm", "bench_depth_sgbm")}, repeats)
+    secs, secs_sgbm = timed["zncc-sgm"], timed["sgbm"]
+    result = {
+        "take": str(take), "image_size_px": list(rig[rig.pairs[0][0]].size), "frames": len(chosen),
+        "cpu_threads": numba.get_num_threads(), "cpus": os.cpu_count(),
+        "seconds_per_frame": float(np.mean(secs)), "seconds_per_frame_max": float(np.max(secs)),
+        "peak_memory_mb": mem.peak_mb,
+        **_accuracy(take, rig, chosen, "bench_depth", "bench_surfaces"),
+        **_numba,
+        "options": zs.to_dict(),
+    }
+    sg = {"seconds_per_frame": float(np.mean(secs_sgbm)), **_accuracy(take, rig, chosen, "bench_depth_sgbm", "bench_surfaces_sgbm")}
+    result["sgbm"] = sg
+    # frame by frame, each pair timed back to back (robust to a shared machine's changing load)
+    result["seconds_ratio_to_sgbm"] = float(np.median(np.asarray(secs) / np.asarray(secs_sgbm)))
+    if result["rms_depth_error_mm"] and sg["rms_depth_error_mm"]:
+        result["rms_ratio_to_sgbm"] = result["rms_depth_error_mm"] / sg["rms_depth_error_mm"]
+    if sweep_planes:
+        try:
+            sweep = _plane_sweep(*rig[rig.pairs[0][0]].size, sweep_planes, zs)
+        except ImportError as e:  # the renderer is not installed
+            sweep = {"skipped": f"plane sweep needs sample_rigs.render ({e})"}
+        if "zncc-sgm" in sweep:
+            result["subpixel_bias_max_abs_px"] = sweep["zncc-sgm"]["max_abs_bias_px"]
+            result["subpixel_bias_per_bin_px"] = sweep["zncc-sgm"]["bias_per_fraction_bin_px"]
+            sg["subpixel_bias_max_abs_px"] = sweep["sgbm"]["max_abs_bias_px"]
+            sg["subpixel_bias_per_bin_px"] = sweep["sgbm"]["bias_per_fraction_bin_px"]
+        else:
+            result["subpixel_bias"] = sweep
+    return result
