@@ -297,9 +297,10 @@ def _rectified_pair(take, tmp_path):
     a = read_image(take / "images" / rect.left.name / "000000.png")
     b = read_image(take / "images" / rect.right.name / "000000.png")
     L, R = rect.rectify(a, b)
-    assert L.dtype == np.uint8  # the PNGs hold exactly what match_pair matches
-    for name, img in (("l.png", L), ("r.png", R), ("m.png", rect.valid_left.astype(np.uint8) * 255)):
-        cv2.imwrite(str(tmp_path / name), img)
+    # float TIFFs hold exactly the rectified images match_pair matches
+    for name, img in (("l.tif", L), ("r.tif", R), ("m.png", rect.valid_left.astype(np.uint8) * 255)):
+        assert cv2.imwrite(str(tmp_path / name), img)
+    assert np.array_equal(cv2.imread(str(tmp_path / "l.tif"), cv2.IMREAD_UNCHANGED), L)
     return a, b, rect, d0, n
 
 
@@ -310,7 +311,7 @@ def test_disparity_command_gives_reconstructs_matching_step_and_a_set_value_chan
 
     def cli(*extra):
         out = tmp_path / "d.pfm"
-        assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(out), "--overwrite",
+        assert main(["disparity", str(tmp_path / "l.tif"), str(tmp_path / "r.tif"), "-o", str(out), "--overwrite",
                      "--mask", str(tmp_path / "m.png"), "--min-disparity", str(d0), "--num-disparities", str(n),
                      "-q", *extra]) == 0
         return read_pfm(out, nan_for_inf=True, channels=1)
