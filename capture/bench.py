@@ -227,7 +227,8 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
         **_numba,
         "options": zs.to_dict(),
     }
-    sg = {"seconds_per_frame": float(np.mean(secs_sgbm)), **_accuracy(take, rig, chosen, "bench_depth_sgbm", "bench_surfaces_sgbm")}
+    sg = {"seconds_per_frame": float(np.mean(secs_sgbm)),
+          **_accuracy(take, rig, chosen, "bench_depth_sgbm", "bench_surfaces_sgbm")}
     result["sgbm"] = sg
     # frame by frame, each pair timed back to back (robust to a shared machine's changing load)
     result["seconds_ratio_to_sgbm"] = float(np.median(np.asarray(secs) / np.asarray(secs_sgbm)))

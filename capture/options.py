@@ -44,7 +44,8 @@ class MatchOptions(Options):
     p1: float = option(0.1, "SGM penalty of a one-step disparity change (cost units, 1 - ZNCC)", min=0.0)
     p2: float = option(0.6, "SGM penalty of a larger disparity change (cost units; at least p1)", min=0.0)
     refine: bool = option(True, "Lucas-Kanade sub-pixel refinement (false: a parabola on the cost)")
-    refine_sigma: float = option(2.0, "Gaussian window of the sub-pixel refinement, px", min=0.0, min_open=True, max=20.0)
+    refine_sigma: float = option(2.0, "Gaussian window of the sub-pixel refinement, px", min=0.0, min_open=True,
+                                 max=20.0)
     refine_iterations: int = option(5, "Lucas-Kanade iterations", min=1, max=100)
     lr_check: bool = option(True, "left-right consistency check (also of grown matches)")
     lr_tolerance: float = option(1.0, "largest left-right disagreement kept, px", min=0.0, min_open=True)

@@ -31,14 +31,16 @@ import dataclasses
 import difflib
 import json
 import math
+import numbers
 import sys
 import types
 import typing
-from typing import Any
+import numpy as np
 
 from lipcap.errors import UsageError
 
-__all__ = ["Options", "option", "add_options", "options_from_args", "parse_value", "describe", "option_paths", "print_options"]
+__all__ = ["Options", "option", "add_options", "options_from_args", "parse_value", "describe", "option_paths",
+           "print_options"]
 
 _NONE_WORDS = ("none", "null")
 _TRUE_WORDS = ("true", "yes", "on", "1")
@@ -103,8 +105,8 @@ def _allowed(f: dataclasses.Field, tp) -> str:
         text = "one of " + ", ".join(str(c) for c in m["choices"])
     else:
         lo, hi = m.get("min"), m.get("max")
-        base = "an odd whole number" if m.get("odd") else {int: "a whole number", float: "a number", bool: "true or false",
-                                                            str: "text"}.get(inner, _type_name(inner))
+        words = {int: "a whole number", float: "a number", bool: "true or false", str: "text"}
+        base = "an odd whole number" if m.get("odd") else words.get(inner, _type_name(inner))
         if typing.get_origin(inner) is tuple:
             base = f"{len(typing.get_args(inner))} comma-separated numbers"
         if lo is not None and hi is not None:
@@ -127,7 +129,7 @@ class Options:
     def __post_init__(self):
         hints = typing.get_type_hints(type(self))
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, _checked(type(self), f, hints[f.name], getattr(self, f.name)))
+            object.__setattr__(self, f.name, _checked(f, hints[f.name], getattr(self, f.name)))
         self.check()
 
     def check(self) -> None:
@@ -167,7 +169,7 @@ class Options:
             if isinstance(tp, type) and issubclass(tp, Options):
                 kw[k] = tp.from_dict(v, _prefix=f"{_prefix}{k}.")
             else:
-                kw[k] = _checked(cls, fields[k], tp, v, prefix=_prefix)
+                kw[k] = _checked(fields[k], tp, v, prefix=_prefix)
         try:
             return cls(**kw)
         except ValueError as e:  # a check between fields of a sub-step: name it by its path
@@ -211,7 +213,7 @@ def _unknown(path: str, known: list) -> str:
     return f"unknown option {path} (see --show-options for the {len(known)} options)"
 
 
-def _checked(cls, f: dataclasses.Field, tp, v, *, prefix: str = ""):
+def _checked(f: dataclasses.Field, tp, v, *, prefix: str = ""):
     """``v`` as the field's type (ints for floats, lists for tuples), or ValueError naming the option."""
     name = prefix + f.name
     inner, none = _optional(tp)
@@ -241,11 +243,12 @@ def _scalar(tp, v, bad):
     if tp is bool:
         if not isinstance(v, bool):
             raise bad
-    elif tp is int:
-        if isinstance(v, bool) or not isinstance(v, int):
+    elif tp is int:  # numpy integers too, as Python ints (what JSON records)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
             raise bad
+        v = int(v)
     elif tp is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not math.isfinite(v):
             raise bad
         v = float(v)
     elif tp is str:
@@ -430,4 +433,5 @@ def print_options(options: Options, *, as_json: bool = False, file=None) -> None
     print(f"{type(options).__name__} (set with --set KEY=VALUE):", file=file)
     for r in rows:
         mark = "" if r["value"] == r["default"] else f" (default {fmt(r['default'])})"
-        print(f"  {r['name']:<{width}} = {fmt(r['value'])}{mark}  [{r['type']}: {r['allowed']}]  {r['help']}", file=file)
+        print(f"  {r['name']:<{width}} = {fmt(r['value'])}{mark}  [{r['type']}: {r['allowed']}]  {r['help']}",
+              file=file)
