@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
+import functools
 import json
 import math
 import numbers
@@ -76,6 +77,13 @@ def option(default, help: str, *, min=None, max=None, choices=None, min_open: bo
     return dataclasses.field(default=default, metadata=meta)
 
 
+@functools.lru_cache(maxsize=None)
+def _hints(cls) -> dict:
+    """The resolved annotations of an options class (resolving them is slow: done once per class)."""
+    return typing.get_type_hints(cls)
+
+
+@functools.lru_cache(maxsize=None)
 def _optional(tp):
     """(inner type, whether None is allowed) of an annotation such as ``float | None``."""
     args = typing.get_args(tp)
@@ -127,7 +135,7 @@ class Options:
     """
 
     def __post_init__(self):
-        hints = typing.get_type_hints(type(self))
+        hints = _hints(type(self))
         for f in dataclasses.fields(self):
             object.__setattr__(self, f.name, _checked(f, hints[f.name], getattr(self, f.name)))
         self.check()
@@ -158,7 +166,7 @@ class Options:
         if not isinstance(data, dict):
             raise TypeError(f"{cls.__name__}.from_dict: expected a dict{f' for {_prefix[:-1]}' if _prefix else ''}, "
                             f"got {type(data).__name__}")
-        hints = typing.get_type_hints(cls)
+        hints = _hints(cls)
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = [k for k in data if k not in fields]
         if unknown:
@@ -213,6 +221,10 @@ def _unknown(path: str, known: list) -> str:
     return f"unknown option {path} (see --show-options for the {len(known)} options)"
 
 
+class _Bad(Exception):
+    """A value outside its option's type or range (turned into the ValueError that names the option)."""
+
+
 def _checked(f: dataclasses.Field, tp, v, *, prefix: str = ""):
     """``v`` as the field's type (ints for floats, lists for tuples), or ValueError naming the option."""
     name = prefix + f.name
@@ -225,54 +237,52 @@ def _checked(f: dataclasses.Field, tp, v, *, prefix: str = ""):
         if none:
             return None
         raise ValueError(f"option {name}: none is not allowed ({_allowed(f, tp)})")
-    bad = ValueError(f"option {name} = {v!r}: must be {_allowed(f, tp)}")
-    if typing.get_origin(inner) is tuple:
-        args = typing.get_args(inner)
-        if not isinstance(v, (list, tuple)) or (Ellipsis not in args and len(v) != len(args)):
-            raise bad
-        items = tuple(_scalar(args[0], x, bad) for x in v)
-        for x in items:
-            _in_range(f, x, bad)
-        return items
-    v = _scalar(inner, v, bad)
-    _in_range(f, v, bad)
-    return v
+    try:
+        if typing.get_origin(inner) is tuple:
+            args = typing.get_args(inner)
+            if not isinstance(v, (list, tuple)) or (Ellipsis not in args and len(v) != len(args)):
+                raise _Bad
+            return tuple(_in_range(f, _scalar(args[0], x)) for x in v)
+        return _in_range(f, _scalar(inner, v))
+    except _Bad:
+        raise ValueError(f"option {name} = {v!r}: must be {_allowed(f, tp)}") from None
 
 
-def _scalar(tp, v, bad):
+def _scalar(tp, v):
     if tp is bool:
         if not isinstance(v, bool):
-            raise bad
+            raise _Bad
     elif tp is int:  # numpy integers too, as Python ints (what JSON records)
         if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
-            raise bad
+            raise _Bad
         v = int(v)
     elif tp is float:
         if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not math.isfinite(v):
-            raise bad
+            raise _Bad
         v = float(v)
     elif tp is str:
         if not isinstance(v, str):
-            raise bad
+            raise _Bad
     return v
 
 
-def _in_range(f, v, bad):
+def _in_range(f, v):
     m = f.metadata
     if m.get("choices") and v not in m["choices"]:
-        raise bad
+        raise _Bad
     if m.get("min") is not None and (v < m["min"] or (m.get("min_open") and v == m["min"])):
-        raise bad
+        raise _Bad
     if m.get("max") is not None and v > m["max"]:
-        raise bad
+        raise _Bad
     if m.get("odd") and v % 2 != 1:
-        raise bad
+        raise _Bad
+    return v
 
 
 # -- description and parsing ------------------------------------------------------------------
 def _leaves(cls, prefix: str = ""):
     """(dotted path, field, type, owning class) of every non-group option, in declaration order."""
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
         if isinstance(tp, type) and issubclass(tp, Options):

@@ -10,6 +10,7 @@ import typing
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from capture.options import DisparityOptions, FuseOptions, MatchOptions, ReconstructOptions, SgbmOptions
 from capture.pfm import read_pfm
@@ -18,6 +19,7 @@ from lipcap.cli import main
 from lipcap.errors import UsageError
 from lipcap.options import Options, add_options, option, options_from_args
 from lipcap.rigfile import read_rig
+from fuzzing import examples
 from test_reconstruct_synth import make_take
 
 
@@ -159,6 +161,42 @@ def test_a_bad_set_on_the_command_line_exits_2_with_one_line(tmp_path, capsys):
     assert err.count("\n") == 0 and "match.grow" in err and "whole number" in err
     assert main(["reconstruct", str(tmp_path), "--method", "sgbm", "--set", "method=zncc-sgm"]) == 2
     assert "method" in capsys.readouterr().err
+
+
+_PATHS = _leaf_names(ReconstructOptions)
+_TEXT = st.one_of(st.text(max_size=12), st.sampled_from(["none", "1", "-1", "0.5", "1e9", "nan", "inf", "true",
+                                                         "1,2,3", "zncc-sgm", "3,", ""]))
+
+
+@settings(max_examples=examples(100), deadline=None)
+@given(key=st.one_of(st.sampled_from(_PATHS), st.text(max_size=10)), text=_TEXT)
+def test_any_set_gives_options_or_a_one_line_usage_error(key, text):
+    try:
+        o = options_from_args(_args(ReconstructOptions, [f"--set={key}={text}"]), ReconstructOptions)
+    except UsageError as e:
+        assert "\n" not in str(e)
+    else:
+        assert ReconstructOptions.from_dict(o.to_dict()) == o
+
+
+_JSON = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(-5, 200), st.floats(allow_nan=True),
+                               st.text(max_size=8)),
+                     lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                             st.dictionaries(st.sampled_from(["match", "grow", "fuse", "stride",
+                                                                              "method", "volume_mm", "x"]),
+                                                             inner, max_size=4)), max_leaves=12)
+
+
+@settings(max_examples=examples(100), deadline=None)
+@given(data=st.dictionaries(st.sampled_from(["match", "fuse", "sgbm", "method", "volume_mm", "grazing_limit_deg",
+                                             "nope"]), _JSON, max_size=4))
+def test_any_recorded_dict_gives_options_or_a_value_or_type_error(data):
+    try:
+        o = ReconstructOptions.from_dict(data)
+    except (ValueError, TypeError) as e:
+        assert "option" in str(e) or "from_dict" in str(e)
+    else:
+        assert ReconstructOptions.from_dict(o.to_dict()) == o
 
 
 # -- each capture option's range -------------------------------------------------------------------
