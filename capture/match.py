@@ -1,6 +1,10 @@
 """The speckle stereo matcher: coarse-to-fine ZNCC with semi-global aggregation.
 
-:func:`match_stereo` computes a dense disparity map for a rectified pair:
+:func:`match_stereo` computes a dense disparity map for a rectified pair; every
+setting named below is a field of :class:`capture.options.MatchOptions`, whose
+defaults are those of ``lipcap reconstruct``. Each step is its own function
+(``_coarse_match``, ``_crop``, ``_fine_match``, ``_subpixel``, the ``_check_*``
+functions, ``_grow_holes``, ``_check_rows``, ``_uncrop``):
 
 1. **Pyramid.** Both images are reduced ``levels`` times with
    ``cv2.pyrDown`` (a coarse pixel ``i`` sits on fine pixel ``2 i``).

@@ -126,6 +126,14 @@ def test_each_verbs_show_options_json_lists_every_option_and_exits_0(verb, cls, 
     assert cls.from_dict(out["options"]) == expect
 
 
+@pytest.mark.parametrize("argv, method", [(["--method", "sgbm"], "sgbm"), (["--matcher", "ours"], "zncc-sgm"),
+                                          ([], "zncc-sgm")])
+def test_method_flag_and_its_old_names_set_the_method_option(argv, method, capsys):
+    with pytest.raises(SystemExit):
+        main(["disparity", *argv, "--show-options", "--json"])
+    assert json.loads(capsys.readouterr().out)["options"]["method"] == method
+
+
 def test_set_parses_every_type():
     o = options_from_args(_args(_Every, ["--set", "count=7", "--set", "scale=2.5", "--set", "flag=no",
                                          "--set", "mode=b", "--set", "limit=4", "--set", "size=4,5,6.5",
