@@ -27,11 +27,17 @@ class MatchOptions(Options):
     """Settings of :func:`capture.match.match_stereo` (see its module notes for the steps).
 
     The defaults are those of ``lipcap reconstruct``, measured on the sample
-    rigs (docs/reconstruction.md): a 3x3 coarse window and at most 96 coarse
-    disparities keep the speckle of obliquely seen cheeks; ten passes of
-    slanted-window growth with a 1.5 px plane residual and a half-window
-    ZNCC of 0.4 fill those cheeks, and the row check removes the lips'
-    opening bridged at the lips' depth.
+    rigs (docs/reconstruction.md): a 3x3 ZNCC window at the coarsest level
+    (dense speckle needs no larger one, and a small one keeps obliquely seen
+    cheeks: depth RMS 0.11 mm instead of 0.26 mm on the right pod) and at
+    most 96 coarse disparities (1/4 resolution for the sample rigs: at 1/8
+    the speckle of oblique cheeks blurs away); slanted windows grown into the
+    holes from their neighbours' planes (the cheeks and the side of the nose:
+    completeness 0.919 -> 0.951 at full size); then the row check, which
+    drops the lips' opening bridged at the lips' depth (a few dozen pixels
+    12-44 mm off made the RMS 0.333 mm on a seed-3 take) and so lets the
+    growth accept more (half-window ZNCC 0.4, plane residual 1.5 px, ten
+    passes).
     """
 
     levels: int | None = option(None, "pyramid levels below full resolution (none: as few as keep the coarse "
