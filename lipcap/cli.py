@@ -21,7 +21,8 @@ from lipcap.errors import LipcapError, exit_status
 
 #: verb -> the module whose ``register(subparsers)`` adds it, in ``lipcap --help`` order.
 #: A verb ``GROUP NAME`` with GROUP in :data:`GROUPS` is added to that group's
-#: sub-commands; the other two-word verbs are added whole by their module.
+#: sub-commands (a module adds to one group, or to the top level); the other two-word
+#: verbs are added whole by their module.
 #: ``lipcap synth evaluate MODEL HELDOUT_SEQ`` is a form of ``synth``'s own arguments.
 VERBS = {
     "rig boards": "sample_rigs.cli_render",
@@ -84,16 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
                            description="Benchmark a stage against truth and a baseline measured in the same run.")
     bench_sub = bench.add_subparsers(dest="stage", metavar="STAGE")
     bench.set_defaults(func=lambda a: bench.print_help() or 2)
-    groups = {}
+    groups = {}  # group name -> its sub-command parsers, made before the first module that adds to it
     for name in _modules(VERBS):
-        group = {v.split()[0] for v, m in VERBS.items() if m == name} & set(GROUPS)
-        target = sub
-        if group:
-            (g,) = group
-            if g not in groups:
-                groups[g] = _add_group(sub, g)
-            target = groups[g]
-        importlib.import_module(name).register(target)
+        first = next(v for v, m in VERBS.items() if m == name).split()[0]
+        if first in GROUPS and first not in groups:
+            groups[first] = _add_group(sub, first)
+        importlib.import_module(name).register(groups.get(first, sub))
     for name in _modules(BENCH):
         importlib.import_module(name).register_bench(bench_sub)
     for verb in _leaf_parsers(p):
