@@ -107,3 +107,15 @@ def test_truth_is_read_only_by_benchmarks_and_the_known_places():
     readers = {(rel, fn) for pkg, rel, fn, kind, _, _ in FACTS
                if kind == "truth" and pkg != "sample_rigs" and not _is_bench(rel, fn)}
     assert readers <= TRUTH_READERS, readers - TRUTH_READERS
+
+
+def test_no_test_module_imports_another():
+    # shared data comes from conftest.py fixtures or the plain modules (talkers.py, scenes.py, ...)
+    tests = {p.stem for p in (ROOT / "tests").glob("test_*.py")}
+    wrong = []
+    for f in sorted((ROOT / "tests").glob("*.py")):
+        for n in ast.walk(ast.parse(f.read_text(), str(f))):
+            names = [a.name for a in n.names] if isinstance(n, ast.Import) else (
+                [n.module] if isinstance(n, ast.ImportFrom) and n.module else [])
+            wrong += [f"{f.name}:{n.lineno} imports {m}" for m in names if m.split(".")[-1] in tests or m.startswith("tests.")]
+    assert not wrong
