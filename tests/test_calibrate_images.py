@@ -18,13 +18,9 @@ from lipcap.cli import main
 from lipcap.rigfile import Rig, read_rig
 from sample_rigs.boards import render_board_session
 from sample_rigs.rig import default_rig
+from scenes import pair_rig as _pair_rig
 
 PAIR = ("left_ir0", "left_ir1")
-
-
-def _pair_rig():
-    full = default_rig(640, 512)[0]
-    return Rig({n: full[n] for n in PAIR}, [PAIR])
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from lipcap.cli import main
 from lipcap.errors import LipcapError
 from lipcap.frames import VideoFrame, list_frames, parse_pattern, read_frame
 from lipcap.ply import read_ply_mesh
-from test_reconstruct_synth import face_mesh, make_take
+from scenes import face_mesh, make_take
 
 CAMERAS = ("left_ir0", "left_ir1", "right_ir0", "right_ir1")
 
@@ -227,7 +227,7 @@ def test_calibration_views_are_matched_by_frame_number_across_camera_names(tmp_p
     from capture.cli_calibrate import calibrate_folder
     from lipcap.board import parse_board
     from sample_rigs.boards import render_board_session
-    from test_calibrate_images import _pair_rig
+    from scenes import pair_rig as _pair_rig
 
     session = render_board_session(tmp_path / "s", views=6, board="charuco", width=640, height=512, supersample=1,
                                    jobs=1, progress=False, rig=_pair_rig())

@@ -13,7 +13,7 @@ from fuzzing import examples  # noqa: E402
 from praatio import textgrid as ptg
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_synth_heldout import make_talker  # noqa: E402
+from talkers import make_talker  # noqa: E402
 
 import lipcap.ipa  # noqa: E402
 from lipcap.cli import main  # noqa: E402

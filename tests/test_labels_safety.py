@@ -410,14 +410,9 @@ def test_cli_rate_out_of_range_is_a_one_line_error(tmp_path, capsys, rate):
 # -- synthesis: stated readings and streamed output ------------------------------------------
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    mm = pytest.importorskip("manifold.model")
-    from test_synth_heldout import make_talker
-
+def model(tmp_path_factory, speech_model):
     d = tmp_path_factory.mktemp("labelsynth")
-    train = make_talker(d / "train", seed=11, n_sentences=25)
-    mm.ManifoldModel(n_components=12, n_states=60).fit(train).save(d / "model")
-    return d, d / "model"
+    return d, speech_model
 
 
 @pytest.fixture(scope="module")

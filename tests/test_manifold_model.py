@@ -4,60 +4,13 @@ import json
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from lipcap.errors import LipcapError
-from lipcap.meshseq import MeshSequence, Sentence, write_mesh_sequence
-from lipcap.phones import Phone
+from lipcap.meshseq import MeshSequence, write_mesh_sequence
 from manifold import ManifoldModel
 from manifold.stabilise import kabsch
 from manifold.tangent import phase_agreement, true_phase_filters
-
-
-def _talker(path, *, n_sentences=4, frames=200, seed=0, head=True, noise=0.01, offset=0.0):
-    """Face points: a rigid upper face, an outer and an inner lip ring.
-
-    The inner-lip gap (aperture) and a protrusion follow sums of sinusoids;
-    the whole head moves rigidly. Returns the path and the head-free frames.
-    """
-    rng = np.random.default_rng(seed)
-    nu, nl, ni = 60, 40, 24
-    th, ph = rng.uniform(0, np.pi, nu), rng.uniform(0, 2 * np.pi, nu)
-    upper = np.c_[48 * np.cos(ph) * np.sin(th), 30 + 30 * np.cos(th), 20 * np.sin(ph) * np.sin(th)]
-    a1, a2 = np.linspace(0, 2 * np.pi, nl, endpoint=False), np.linspace(0, 2 * np.pi, ni, endpoint=False)
-    base = np.vstack([upper, np.c_[25 * np.cos(a1), 8 * np.sin(a1), np.full(nl, 5.0)],
-                      np.c_[20 * np.cos(a2), 2 * np.sin(a2), np.full(ni, 4.0)]])
-    V = base.shape[0]
-    faces = np.array([[i, i + 1, i + 2] for i in range(V - 2)], np.int32)
-    groups = {"upper_face": np.arange(nu), "lips": np.arange(nu, nu + nl), "inner_lips": np.arange(nu + nl, V)}
-    lower = np.zeros(V, bool)
-    lower[nu:] = base[nu:, 1] < 0
-    upper_lip = np.zeros(V, bool)
-    upper_lip[nu:] = base[nu:, 1] >= 0
-    clean, moved, sents, aps = [], [], [], []
-    for s in range(n_sentences):
-        t = np.arange(frames) / 60.0
-        f = rng.uniform(2.5, 4.5)
-        a = np.maximum(6 + 5 * np.sin(2 * np.pi * f * t + rng.uniform(0, 6)) + np.sin(2 * np.pi * 1.3 * f * t), 0) + offset * s
-        p = 2 * np.sin(2 * np.pi * 0.7 * f * t + 1.0)
-        X = np.repeat(base[None], frames, 0)
-        X[:, lower, 1] -= 0.5 * a[:, None]
-        X[:, upper_lip, 1] += 0.2 * a[:, None]
-        X[:, nu:, 2] += p[:, None]
-        X[:, nu:, 0] *= (1 - 0.02 * p)[:, None]
-        clean.append(X.copy())
-        if head:
-            R = Rotation.from_rotvec(0.05 * np.c_[np.sin(0.5 * t + s), np.sin(0.3 * t + 2 * s), np.sin(0.4 * t)]).as_matrix()
-            X = np.einsum("nij,nvj->nvi", R, X) + 3 * np.c_[np.sin(t + s), np.cos(0.7 * t), np.sin(0.2 * t)][:, None]
-        moved.append(X + noise * rng.standard_normal(X.shape))
-        da = np.diff(a)
-        phones = [Phone((i - 1) / 60, (i + 1) / 60, "p" if da[i - 1] < 0 <= da[i] else "aa")
-                  for i in range(1, frames - 1) if (da[i - 1] < 0 <= da[i]) or (da[i - 1] > 0 >= da[i])]
-        sents.append(Sentence(f"s{s:03d}", s * frames, frames, "", phones))
-        aps.append(a)
-    write_mesh_sequence(path, np.concatenate(moved), faces, groups, sentences=sents,
-                        extras={"aperture_mm": np.concatenate(aps)})
-    return path, np.concatenate(clean)
+from talkers import ring_talker as _talker
 
 
 @pytest.fixture(scope="module")

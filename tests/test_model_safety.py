@@ -15,7 +15,7 @@ from fuzzing import examples  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from corruption import corrupt_json, corrupt_npy, json_corruptions, npy_corruptions  # noqa: E402
-from test_manifold_model import _talker  # noqa: E402
+from talkers import ring_talker as _talker  # noqa: E402
 
 from lipcap.cli import main  # noqa: E402
 from lipcap.errors import LipcapError  # noqa: E402
@@ -165,6 +165,7 @@ def _exercise(path):
     summarise(m)
 
 
+@pytest.mark.slow
 @settings(max_examples=examples(120), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.one_of(st.tuples(st.just("npy"), st.sampled_from(sorted(ARRAYS)), npy_corruptions),
                           st.tuples(st.just("json"), st.just("model.json"), json_corruptions)), min_size=1, max_size=2))

@@ -22,7 +22,7 @@ from capture.reconstruct import depth_errors, reconstruct_take, seen_by_both, su
 from lipcap.cli import main
 from lipcap.errors import LipcapError
 from lipcap.rigfile import read_rig
-from test_reconstruct_synth import face_mesh, make_take
+from scenes import face_mesh, make_take
 
 
 @pytest.fixture(scope="module")

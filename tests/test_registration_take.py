@@ -1,5 +1,7 @@
 """The registration stage on a rendered and reconstructed take, against its truth."""
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -12,12 +14,11 @@ from registration.take import register_take
 
 
 @pytest.fixture(scope="module")
-def take(tmp_path_factory):
+def take(tmp_path_factory, rendered_take):
     root = tmp_path_factory.mktemp("regtake")
     take = root / "take"
     # 640x512 IR, 480x384 colour: point markers are 4-6 px across
-    assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "7",
-                 "--jobs", "2", "--out", str(take)]) == 0
+    shutil.copytree(rendered_take, take)  # reconstructed and registered here, the shared take left as rendered
     assert main(["reconstruct", str(take), "--jobs", "2"]) == 0
     tpl = template_for_take(take, root / "template")
     summary = register_take(take, tpl, jobs=1, progress=False)

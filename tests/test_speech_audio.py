@@ -5,9 +5,7 @@ import ctypes
 import json
 import re
 import subprocess
-import sys
 import wave
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,9 +20,6 @@ from lipcap.meshseq import MeshSequence, MeshSequenceWriter, write_mesh_sequence
 from lipcap.phones import PHONE_SET, PHONES, Phone, write_textgrid
 from viewer.backend import has_display, offscreen_backend
 
-sys.path.insert(0, str(Path(__file__).parent))
-from test_synth_heldout import make_talker  # noqa: E402
-
 needs_espeak = pytest.mark.skipif(not espeak.available(), reason="espeak-ng is not installed (libespeak-ng.so.1)")
 needs_renderer = pytest.mark.skipif(not has_display() and offscreen_backend() is None,
                                     reason="no OpenGL library for offscreen rendering (libEGL or libOSMesa)")
@@ -36,11 +31,9 @@ BILABIAL_MNEMONICS = ("p", "b", "m")
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    mm = pytest.importorskip("manifold.model")
+def model(tmp_path_factory, speech_model):
     d = tmp_path_factory.mktemp("speech")
-    mm.ManifoldModel(n_components=12, n_states=60).fit(make_talker(d / "train", seed=11, n_sentences=25)).save(d / "model")
-    return d, d / "model"
+    return d, speech_model
 
 
 @pytest.fixture(scope="module")

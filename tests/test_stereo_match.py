@@ -7,7 +7,7 @@ import pytest
 
 from capture.match import match_stereo, sgm_aggregate, zncc_cost_volume
 from capture.sgbm import sgbm_disparity
-from test_stereo_synth import bump_disparity, synthetic_pair
+from scenes import bump_disparity, synthetic_pair
 
 
 def _errors(d, truth, margin):
@@ -15,6 +15,7 @@ def _errors(d, truth, margin):
     return e[np.isfinite(e)], np.isfinite(e).mean()
 
 
+@pytest.mark.slow
 def test_lucas_kanade_subpixel_has_no_fractional_bias():
     """Mean error per fractional disparity bin <= 0.015 px (issue floor 0.03); the parabola pixel-locks."""
     h, w = 64, 160

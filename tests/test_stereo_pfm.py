@@ -190,7 +190,7 @@ def test_any_damaged_pfm_gives_an_array_or_a_one_line_error(tmp_path, capfd, edi
 
 def test_disparity_command_writes_middlebury_pfm(tmp_path):
     from lipcap.cli import main
-    from test_stereo_synth import bump_disparity, synthetic_pair
+    from scenes import bump_disparity, synthetic_pair
 
     truth = bump_disparity(96, 160, base=30, height=6)
     L, R = synthetic_pair(truth, seed=2)

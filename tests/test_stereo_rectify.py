@@ -7,7 +7,7 @@ import numpy as np
 
 from capture.rectify import disparity_range, stereo_rectify, working_volume
 from capture.triangulate import disparity_to_points, depth_on_camera_grid
-from test_reconstruct_synth import small_rig
+from scenes import small_rig
 
 
 def _rect_coords(cam, R, P, X):

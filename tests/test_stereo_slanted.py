@@ -6,7 +6,7 @@ import numpy as np
 
 from capture.match import REASONS, match_stereo, plane_prior
 from capture.subpixel import refine_slanted
-from test_stereo_synth import synthetic_pair
+from scenes import synthetic_pair
 
 
 def _hinge(h, w, *, slope, x0=110, bend=40):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_synth_heldout import make_talker  # noqa: E402
+from talkers import make_talker  # noqa: E402
 
 from lipcap.cli import main  # noqa: E402
 from lipcap.meshseq import MeshSequence, write_mesh_sequence  # noqa: E402
@@ -16,13 +16,13 @@ from lipcap.phones import Phone, write_phn, write_textgrid  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    mm = pytest.importorskip("manifold.model")
+def model(tmp_path_factory, speech_talker, speech_model):
+    import shutil
+
     d = tmp_path_factory.mktemp("synthcli")
-    train = make_talker(d / "train", seed=11, n_sentences=25)
+    shutil.copytree(speech_talker, d / "train")  # the training sequence in d, where the source tests look for it
     held = make_talker(d / "held", seed=12, n_sentences=3)
-    mm.ManifoldModel(n_components=12, n_states=60).fit(train).save(d / "model")
-    return d, d / "model", held
+    return d, speech_model, held
 
 
 def _phones():

@@ -13,93 +13,15 @@ K-means states). Training and held-out sentences come from different seeds.
 
 import numpy as np
 import pytest
-from scipy.spatial import Delaunay
 
-from lipcap.meshseq import MeshSequence, Sentence, write_mesh_sequence
-from lipcap.phones import Phone
+from lipcap.meshseq import MeshSequence
 from synthesis.evaluate import evaluate_heldout
 from synthesis.space import SynthesisSpace
 from synthesis.synth import Synthesiser
+from talkers import make_talker
 
-# phone -> (jaw opening, rounding, upper-lip raise) articulatory targets
-ARTIC = {
-    "aa": (1.0, 0.0, 0.3), "ae": (0.8, -0.3, 0.4), "iy": (0.25, -0.8, 0.2), "uw": (0.3, 1.0, 0.0),
-    "ow": (0.6, 0.8, 0.1), "eh": (0.6, -0.4, 0.3), "ah": (0.7, 0.0, 0.2), "er": (0.4, 0.6, 0.2),
-    "b": (-0.1, 0.0, -0.2), "p": (-0.1, 0.0, -0.2), "m": (-0.05, 0.0, -0.1), "f": (0.1, -0.2, -0.4),
-    "v": (0.1, -0.2, -0.4), "w": (0.15, 1.1, 0.0), "s": (0.15, -0.6, 0.3), "t": (0.2, -0.2, 0.2),
-    "d": (0.2, -0.2, 0.2), "k": (0.35, 0.0, 0.1), "l": (0.35, -0.1, 0.2), "r": (0.3, 0.7, 0.1),
-    "sh": (0.2, 0.9, 0.3), "n": (0.25, -0.2, 0.1), "h#": (0.0, 0.0, 0.0),
-}
-VOW = ["aa", "ae", "iy", "uw", "ow", "eh", "ah", "er"]
-CON = ["b", "p", "m", "f", "v", "w", "s", "t", "d", "k", "l", "r", "sh", "n"]
-
-
-def _mesh():
-    gx, gy = np.meshgrid(np.linspace(-30, 30, 9), np.linspace(-25, 25, 9))
-    xy = np.c_[gx.ravel(), gy.ravel()]
-    z = 20 * np.exp(-(xy ** 2).sum(1) / 900.0)
-    rest = np.c_[xy, z]
-    faces = Delaunay(xy).simplices.astype(np.int32)
-    r = np.hypot(xy[:, 0] / 1.4, xy[:, 1])
-    lips = np.flatnonzero(r < 13)
-    groups = {"lips": lips, "inner_lips": lips[np.abs(xy[lips, 1]) < 4], "upper_face": np.flatnonzero(xy[:, 1] > 20)}
-    return rest, faces, groups
-
-
-def _deform(rest, a):
-    """Meshes [n, V, 3] from articulator trajectories a [n, 3], with a non-linear term."""
-    x, y = rest[:, 0], rest[:, 1]
-    near = np.exp(-(x ** 2 + y ** 2) / 400.0)
-    lower = (y < 0) * np.exp(-(x ** 2) / 600.0)
-    upper = (y > 0) * near
-    o, rd, up = a[:, :1], a[:, 1:2], a[:, 2:3]
-    out = np.repeat(rest[None], a.shape[0], axis=0).astype(np.float64)
-    out[:, :, 1] += -8.0 * o * lower + 3.0 * up * upper
-    out[:, :, 0] += -4.0 * rd * near * np.sign(x) * np.minimum(np.abs(x) / 10, 1)
-    out[:, :, 2] += 5.0 * rd * near + 2.5 * (o ** 2) * lower
-    return out.astype(np.float32)
-
-
-def _sentence_phones(rng):
-    phones, t = [Phone(0.0, 0.12, "h#")], 0.12
-    for _ in range(int(rng.integers(6, 11))):
-        for lab in (rng.choice(CON), rng.choice(VOW)):
-            d = float(rng.uniform(0.05, 0.09) if lab in CON else rng.uniform(0.08, 0.16))
-            phones.append(Phone(t, t + d, str(lab)))
-            t += d
-    phones.append(Phone(t, t + 0.15, "h#"))
-    return phones
-
-
-def _articulate(phones, n, fps=60.0, omega=38.0):
-    """Critically damped second-order response to the phones' step targets."""
-    tgt = np.zeros((n, 3))
-    times = np.arange(n) / fps
-    for p in phones:
-        tgt[(times >= p.start) & (times < p.end)] = ARTIC[p.label]
-    dt = 1.0 / fps / 8
-    x, v = tgt[0].copy(), np.zeros(3)
-    out = np.zeros((n, 3))
-    for i in range(n):
-        for _ in range(8):
-            acc = omega ** 2 * (tgt[i] - x) - 2 * omega * v
-            v += acc * dt
-            x += v * dt
-        out[i] = x
-    return out
-
-
-def make_talker(path, *, seed, n_sentences):
-    rng = np.random.default_rng(seed)
-    rest, faces, groups = _mesh()
-    verts, sents, pos = [], [], 0
-    for i in range(n_sentences):
-        ph = _sentence_phones(rng)
-        n = int(round(ph[-1].end * 60))
-        verts.append(_deform(rest, _articulate(ph, n)))
-        sents.append(Sentence(f"s{seed}_{i:03d}", pos, n, text="", phones=ph))
-        pos += n
-    return write_mesh_sequence(path, np.concatenate(verts), faces, groups, sentences=sents)
+# every test reads the module's fitted synthesiser and held-out report (about 30 s of CPU)
+pytestmark = pytest.mark.slow
 
 
 def build_space(seq, *, k=6, dy=8, n_states=90):
