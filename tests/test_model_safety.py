@@ -165,7 +165,6 @@ def _exercise(path):
     summarise(m)
 
 
-@pytest.mark.slow
 @settings(max_examples=examples(120), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.one_of(st.tuples(st.just("npy"), st.sampled_from(sorted(ARRAYS)), npy_corruptions),
                           st.tuples(st.just("json"), st.just("model.json"), json_corruptions)), min_size=1, max_size=2))

@@ -12,6 +12,9 @@ from registration.bench import registration_errors, template_for_take
 from registration.layout import read_template
 from registration.take import register_take
 
+# every test reads the module's reconstructed and registered take (render, reconstruct, register)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def take(tmp_path_factory, rendered_take):

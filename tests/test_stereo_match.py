@@ -15,7 +15,6 @@ def _errors(d, truth, margin):
     return e[np.isfinite(e)], np.isfinite(e).mean()
 
 
-@pytest.mark.slow
 def test_lucas_kanade_subpixel_has_no_fractional_bias():
     """Mean error per fractional disparity bin <= 0.015 px (issue floor 0.03); the parabola pixel-locks."""
     h, w = 64, 160

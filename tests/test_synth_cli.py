@@ -163,6 +163,7 @@ def test_no_output_path_deletes_a_users_folder_that_looks_like_an_artefact(model
         assert (u / "model.json").read_text() == "{}"
 
 
+@pytest.mark.slow
 def test_a_report_rerun_replaces_the_earlier_report(model, tmp_path, capsys):
     _, m, _ = model
     out = tmp_path / "report"
