@@ -18,13 +18,9 @@ from lipcap.cli import main
 from lipcap.rigfile import Rig, read_rig
 from sample_rigs.boards import render_board_session
 from sample_rigs.rig import default_rig
+from scenes import pair_rig as _pair_rig
 
 PAIR = ("left_ir0", "left_ir1")
-
-
-def _pair_rig():
-    full = default_rig(640, 512)[0]
-    return Rig({n: full[n] for n in PAIR}, [PAIR])
 
 
 @pytest.fixture(scope="module")
@@ -282,6 +278,7 @@ def test_corner_refinement_is_no_worse_than_opencvs_on_strongly_blurred_boards(c
     assert ours <= 1.05 * theirs
 
 
+@pytest.mark.slow
 def test_full_size_rendered_session_meets_every_calibration_floor(tmp_path):
     # the floors, through the detector, on rendered images with noise at full size
     from capture.calib_report import distortion_error_px

@@ -15,7 +15,7 @@ from fuzzing import examples  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from corruption import corrupt_json, corrupt_npy, json_corruptions, npy_corruptions  # noqa: E402
-from test_manifold_model import _talker  # noqa: E402
+from talkers import ring_talker as _talker  # noqa: E402
 
 from lipcap.cli import main  # noqa: E402
 from lipcap.errors import LipcapError  # noqa: E402

@@ -1,5 +1,7 @@
 """The registration stage on a rendered and reconstructed take, against its truth."""
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -10,14 +12,16 @@ from registration.bench import registration_errors, template_for_take
 from registration.layout import read_template
 from registration.take import register_take
 
+# every test reads the module's reconstructed and registered take (render, reconstruct, register)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
-def take(tmp_path_factory):
+def take(tmp_path_factory, rendered_take):
     root = tmp_path_factory.mktemp("regtake")
     take = root / "take"
     # 640x512 IR, 480x384 colour: point markers are 4-6 px across
-    assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "7",
-                 "--jobs", "2", "--out", str(take)]) == 0
+    shutil.copytree(rendered_take, take)  # reconstructed and registered here, the shared take left as rendered
     rig = take / "truth" / "rig.yaml"  # judged against the truth: reconstructed and registered with its rig
     assert main(["reconstruct", str(take), "--jobs", "2", "--rig", str(rig)]) == 0
     tpl = template_for_take(take, root / "template")

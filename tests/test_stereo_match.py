@@ -7,7 +7,7 @@ import pytest
 
 from capture.match import match_stereo, sgm_aggregate, zncc_cost_volume
 from capture.sgbm import sgbm_disparity
-from test_stereo_synth import PLAIN, bump_disparity, synthetic_pair
+from scenes import PLAIN, bump_disparity, synthetic_pair
 
 
 def _errors(d, truth, margin):
