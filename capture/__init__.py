@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "calibrate_folder": "capture.cli_calibrate",
+    "calibrate_folder": "capture.calibrate",
     "write_report": "capture.calib_report",
     "reconstruct_take": "capture.reconstruct",
     "match_stereo": "capture.match",

@@ -25,12 +25,7 @@ MAY_IMPORT = {
 #: imported by a stage only in its benchmark code
 BENCH_ONLY = {"sample_rigs"}
 #: benchmark code outside a ``bench.py`` / ``bench_*.py`` module: (file, top-level function)
-BENCH_FUNCTIONS = {
-    ("capture/cli_calibrate.py", "_bench"),
-    ("capture/cli_reconstruct.py", "_truth_mesh"),
-    ("capture/cli_reconstruct.py", "_accuracy"),
-    ("capture/cli_reconstruct.py", "_plane_sweep"),
-}
+BENCH_FUNCTIONS: set = set()
 #: the places outside benchmark code that read a take's truth/ today: ``lipcap template`` makes the
 #: template of a rendered take from its truth, and the demo shows the registered mesh beside the true one
 TRUTH_READERS = {
