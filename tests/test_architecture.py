@@ -20,7 +20,7 @@ MAY_IMPORT = {
     "registration": {"lipcap"},
     "manifold": {"lipcap"},
     "synthesis": {"lipcap", "manifold"},
-    "viewer": {"lipcap"},
+    "viewer": {"lipcap", "manifold"},  # the manifold panel reads the model through its one reader
 }
 #: imported by a stage only in its benchmark code
 BENCH_ONLY = {"sample_rigs"}

@@ -257,7 +257,7 @@ def test_a_worker_killed_mid_run_has_its_task_rerun_elsewhere(process_cluster, t
 @pytest.fixture(scope="module")
 def small_take(tmp_path_factory):
     """A synthetic speckle take of one frame at 160 x 128 (quick to reconstruct in a fresh worker)."""
-    from test_reconstruct_synth import make_take
+    from scenes import make_take
 
     root = tmp_path_factory.mktemp("small") / "take"
     make_take(root, frames=1, width=160, height=128, noise=1.5, seed=4)

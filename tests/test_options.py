@@ -20,7 +20,7 @@ from lipcap.errors import UsageError
 from lipcap.options import Options, add_options, option, options_from_args
 from lipcap.rigfile import read_rig
 from fuzzing import examples
-from test_reconstruct_synth import make_take
+from scenes import make_take
 
 
 @dataclasses.dataclass(frozen=True)

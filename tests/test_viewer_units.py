@@ -156,7 +156,7 @@ def two_source_model(tmp_path_factory):
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from test_synth_heldout import make_talker
+    from talkers import make_talker
 
     from manifold import ManifoldModel
 
