@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_synth_heldout import make_talker  # noqa: E402
+from talkers import make_talker  # noqa: E402
 
 from lipcap.cli import main  # noqa: E402
 from lipcap.meshseq import MeshSequence  # noqa: E402
