@@ -36,6 +36,26 @@ def _sensors(args):
     return Sensor(**base, bits=args.ir_bits), Sensor(**base, bits=8)
 
 
+def _realism_args(p):
+    g = p.add_argument_group("skin and camera realism of the IR images (docs/take.md)")
+    g.add_argument("--realism", action="append", default=[], metavar="KEY=VALUE",
+                   help="change one setting of sample_rigs.realism.Realism, e.g. motion_blur=off, shutter_ms=2, "
+                        "skin_scatter_mm=0.6 (repeatable; default: every effect on at real-capture values)")
+    g.add_argument("--no-realism", action="store_true",
+                   help="every effect off (the clean renders; --realism then switches single effects on)")
+
+
+def _realism(args):
+    from lipcap.errors import UsageError
+    from sample_rigs.realism import Realism
+
+    base = Realism.off() if args.no_realism else Realism()
+    try:
+        return base.with_overrides(args.realism)
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"--realism {e}") from None
+
+
 def _boards(args) -> int:
     from lipcap.errors import LipcapError, UsageError
     from sample_rigs.boards import render_board_session
@@ -63,10 +83,12 @@ def _render(args) -> int:
     if args.supersample is not None and args.supersample < 1:
         raise UsageError("--supersample must be at least 1")
     ir, colour = _sensors(args)
+    realism = _realism(args)
     t0 = time.perf_counter()
     out = render_take(args.out, seconds=args.seconds, width=args.width, height=args.height, seed=args.seed,
                       ir_sensor=ir, colour_sensor=colour, n_markers=args.markers, jobs=args.jobs,
-                      supersample=args.supersample or 1, mesh=args.mesh, progress=progress_enabled(args))
+                      supersample=args.supersample or 1, mesh=args.mesh, progress=progress_enabled(args),
+                      realism=realism)
     info = load_json(Path(out) / "take.json")
     summary = {"out": str(out), "frames": info.get("frames"), "sentences": info.get("sentences"),
                "width": args.width, "height": args.height, "wall_seconds": round(time.perf_counter() - t0, 2)}
@@ -105,6 +127,7 @@ def register(sub) -> None:
                    help="render this mesh sequence (shared format, face frame) instead of generating one")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: all CPUs)")
     _sensor_args(p)
+    _realism_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object (the take folder, frames, sentences)")
     p.set_defaults(func=_render)
 

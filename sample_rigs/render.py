@@ -39,6 +39,7 @@ __all__ = [
     "render_ir",
     "render_colour",
     "ir_radiance",
+    "ir_specular",
     "vertex_normals",
 ]
 
@@ -345,6 +346,68 @@ def ir_radiance(scene, points, normals, projectors, *, ambient: float = 0.03, al
     return out.astype(np.float32)
 
 
+def ir_specular(scene, points, normals, projectors, view_origin, weight, *, strength: float, exponent: float) -> np.ndarray:
+    """Blinn-Phong highlights of the speckle projectors (view-dependent), per point.
+
+    Parameters
+    ----------
+    scene : RaycastingScene
+        For the shadow rays.
+    points, normals : ndarray [N, 3]
+        Surface points and unit normals (rig mm).
+    projectors : iterable of sample_rigs.rig.Projector
+    view_origin : ndarray (3,)
+        The viewing camera's centre.
+    weight : ndarray [N]
+        Where the surface is glossy (0..1; the lips' group); zero elsewhere.
+    strength, exponent : float
+        Lobe weight and Blinn exponent.
+
+    Returns
+    -------
+    ndarray [N] float64
+        ``weight * strength * sum_p power_p * pattern_p(x) * (d0 / d_p)^2 *
+        max(0, n.l_p) * max(0, n.h_p)^exponent * visible_p(x)`` with ``h_p``
+        the half vector of the directions to projector ``p`` and to the
+        camera: a highlight carries the dots of the light that makes it.
+    """
+    import open3d as o3d
+
+    from sample_rigs.speckle import pattern_lookup
+
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, np.float64).reshape(-1, 3)
+    weight = np.asarray(weight, np.float64).reshape(-1)
+    out = np.zeros(len(points))
+    glossy = np.flatnonzero(weight > 0)
+    if glossy.size == 0 or strength == 0:
+        return out
+    x, n = points[glossy], normals[glossy]
+    v = np.asarray(view_origin, np.float64) - x
+    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+    for p in projectors:
+        to_p = p.centre - x
+        dist = np.linalg.norm(to_p, axis=1)
+        l = to_p / np.maximum(dist, 1e-12)[:, None]
+        cos = np.einsum("ij,ij->i", l, n)
+        hv = l + v
+        hv /= np.maximum(np.linalg.norm(hv, axis=1, keepdims=True), 1e-12)
+        lobe = np.maximum(0.0, np.einsum("ij,ij->i", hv, n)) ** exponent
+        lit = np.flatnonzero((cos > 0) & (lobe > 1e-6))
+        if lit.size == 0:
+            continue
+        rays = np.empty((lit.size, 6), np.float32)
+        rays[:, :3] = x[lit]
+        rays[:, 3:] = to_p[lit]
+        occ = scene.test_occlusions(o3d.core.Tensor(rays), tnear=2e-5, tfar=1.0).numpy().astype(bool)
+        lit = lit[~occ]
+        if lit.size == 0:
+            continue
+        pat = pattern_lookup(p, p.project(x[lit]))
+        out[glossy[lit]] += strength * p.power * pat * cos[lit] * lobe[lit] * (p.ref_distance_mm / dist[lit]) ** 2
+    return out * weight
+
+
 def vertex_normals(vertices, faces) -> np.ndarray:
     """Area-weighted unit vertex normals [V, 3] (for smooth shading)."""
     v = np.asarray(vertices, np.float64)
@@ -398,7 +461,7 @@ def _depth_from(camera, scene, supersample, vertices, shape, hits, idx):
 
 def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene=None, supersample: int = 1,
               sensor=None, rng=None, ambient: float = 0.03, albedo: float = 0.9, background: float = 0.0,
-              exposure: float = 0.8):
+              exposure: float = 0.8, realism=None, lip_weight=None, subframes=None, realism_seed=(0, 0)):
     """Render one IR camera image of a triangle mesh lit by speckle projectors.
 
     Parameters
@@ -420,6 +483,17 @@ def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene
         For the sensor noise.
     exposure : float
         Radiance to linear sensor signal (0..1) scale.
+    realism : sample_rigs.realism.Realism, optional
+        Skin and camera effects (see :mod:`sample_rigs.realism`); ``None`` or
+        every effect off renders exactly as without it.
+    lip_weight : ndarray [V], optional
+        Per vertex, 1 on the lips' group (their scattering and gloss); none: all skin.
+    subframes : list of (vertices [V, 3], scene), optional
+        The mesh at the sub-frame instants of the shutter (an odd count, the
+        middle one this frame's; :func:`sample_rigs.realism.subframe_times`),
+        for the motion blur; none: the mesh does not move.
+    realism_seed : tuple of int
+        (take seed, camera index): this camera's gain, black level and ambient field.
 
     Returns
     -------
@@ -430,6 +504,10 @@ def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene
         Camera-frame z (mm) at each pixel centre (distorted grid), NaN where
         no surface (see :func:`render_depth`).
     """
+    if realism is not None and realism.any:
+        return _render_ir_real(camera, vertices, faces, projectors, scene=scene, supersample=supersample, sensor=sensor,
+                               rng=rng, ambient=ambient, albedo=albedo, background=background, exposure=exposure,
+                               realism=realism, lip_weight=lip_weight, subframes=subframes, realism_seed=realism_seed)
     if scene is None:
         scene = make_scene(vertices, faces)
     projectors = list(projectors)
@@ -442,6 +520,56 @@ def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene
     if sensor is not None:
         return sensor.apply(signal, rng=rng, camera=camera), depth
     return signal, depth
+
+
+def _render_ir_real(camera, vertices, faces, projectors, *, scene, supersample, sensor, rng, ambient, albedo, background,
+                    exposure, realism, lip_weight, subframes, realism_seed):
+    """:func:`render_ir` with the effects of :mod:`sample_rigs.realism` (in their physical order)."""
+    from sample_rigs.realism import ambient_field, camera_gain, subsurface_blur
+
+    if vertices is None or faces is None:
+        raise ValueError("render_ir with realism needs vertices and faces")
+    projectors = list(projectors)
+    faces = np.asarray(faces)
+    lw = np.zeros(len(vertices)) if lip_weight is None else np.asarray(lip_weight, np.float64).reshape(-1)
+    if lw.shape != (len(vertices),):
+        raise ValueError(f"lip_weight must have one value per vertex ({len(vertices)}), not {lw.shape}")
+    if not realism.motion_blur or not subframes:
+        subframes = [(vertices, scene)]
+    if len(subframes) % 2 == 0:
+        raise ValueError(f"subframes must be an odd count (the middle one is the frame's instant), not {len(subframes)}")
+    glossy = realism.specular and lw.any()
+    rad_sum, lips, depth = None, None, None
+    for k, (vk, sk) in enumerate(subframes):
+        vk = np.asarray(vk, np.float64)
+        sk = make_scene(vk, faces) if sk is None else sk
+        shape, rays, hits, idx = _trace(camera, sk, supersample, vk)
+
+        def shade(p, n, ids, uv, t, sk=sk):
+            w = np.c_[1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]]
+            lip = np.einsum("nk,nk->n", w, lw[faces[ids]])
+            rad = ir_radiance(sk, p, n, projectors, ambient=ambient, albedo=albedo).astype(np.float64)
+            if glossy:
+                rad += ir_specular(sk, p, n, projectors, camera.centre, lip, strength=realism.specular_strength,
+                                   exponent=realism.specular_exponent)
+            return np.c_[rad, lip]
+
+        img = _shade_rays(shape, rays, hits, idx, shade, np.float32([background, 0.0]), faces=faces, vnormals=vertex_normals(vk, faces))
+        rad_sum = img[..., 0].astype(np.float64) if rad_sum is None else rad_sum + img[..., 0]
+        if k == len(subframes) // 2:  # the frame's instant: its truth depth and materials
+            lips = img[..., 1]
+            depth = _depth_from(camera, sk, supersample, vk, shape, hits, idx)
+    rad = (rad_sum / len(subframes)).astype(np.float32)
+    if realism.subsurface:
+        rad = subsurface_blur(rad, depth, lips, camera, realism)
+    gain, black = camera_gain(realism, realism_seed, realism_seed[-1]) if realism.gain_mismatch else (1.0, 0.0)
+    signal = rad * np.float32(exposure * gain)
+    if realism.ambient:
+        signal = signal + ambient_field(signal.shape, realism, realism_seed)
+    signal = np.clip(signal, 0, 1).astype(np.float32)
+    if sensor is not None:
+        return sensor.apply(signal, rng=rng, camera=camera, black_level=black), depth
+    return np.clip(signal + np.float32(black), 0, 1).astype(np.float32), depth
 
 
 def render_colour(camera: Camera, vertices=None, faces=None, *, rest_vertices=None, markers=None, lip_outline=None, scene=None,

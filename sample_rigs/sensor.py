@@ -1,8 +1,10 @@
 """Sensor and lens realism applied to a rendered linear image, each effect switchable.
 
 Order of application (physical): vignetting (optics), defocus blur (optics),
-shot noise (Poisson in electrons) and read noise (Gaussian, electrons), then
-quantisation to 8 or 16 bits.
+shot noise (Poisson in electrons) and read noise (Gaussian, electrons), a
+black-level offset, then quantisation to 8 or 16 bits. What the scene and
+skin add before the sensor (motion blur, subsurface scattering, gloss, gain
+mismatch, ambient IR) is in :mod:`sample_rigs.realism`.
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ class Sensor:
             cx, cy = (w - 1) / 2, (h - 1) / 2
         return _vignette(int(w), int(h), float(cx), float(cy), float(self.vignetting))
 
-    def apply(self, signal, *, rng=None, camera=None) -> np.ndarray:
+    def apply(self, signal, *, rng=None, camera=None, black_level: float = 0.0) -> np.ndarray:
         """Turn a linear signal image (0..1, [H, W] or [H, W, C]) into sensor counts.
 
         Parameters
@@ -84,6 +86,9 @@ class Sensor:
             Noise source (a fresh default one when omitted).
         camera : lipcap.rigfile.Camera, optional
             Centres the vignetting on its principal point.
+        black_level : float
+            Offset added after the noise, before quantisation (fraction of
+            full scale; a camera's black-level clamp, no shot noise of its own).
 
         Returns
         -------
@@ -108,6 +113,8 @@ class Sensor:
             if low.any():
                 e[low] = rng.poisson(lam[low]) + rng.normal(0.0, self.read_noise_e, int(low.sum()))
             img = e / np.float32(self.full_well_e)
+        if black_level:
+            img = img + np.float32(black_level)
         top = 255 if self.bits == 8 else 65535
         out = np.clip(np.rint(img * top), 0, top)
         return out.astype(np.uint8 if self.bits == 8 else np.uint16)

@@ -120,6 +120,7 @@ def _context_cached(take: str, _version: int):
     from lipcap.rigfile import read_rig
     from sample_rigs.markers import MarkerSet
     from sample_rigs.rig import read_projectors
+    from sample_rigs.realism import Realism
     from sample_rigs.sensor import Sensor
 
     root = Path(take)
@@ -136,11 +137,23 @@ def _context_cached(take: str, _version: int):
         "seq": seq,
         "faces": np.asarray(seq.faces),
         "sensors": {"ir": Sensor(**info["ir_sensor"]), "colour": Sensor(**info["colour_sensor"])},
+        "realism": Realism.from_dict(info["realism"]) if "realism" in info else Realism.off(),
+        "lip_weight": _lip_weight(seq),
     }
 
 
+def _lip_weight(seq):
+    """Per vertex, 1 on the mesh's ``lips`` group (their scattering and gloss); ``None`` without one."""
+    if "lips" not in seq.groups:
+        return None
+    w = np.zeros(seq.n_vertices)
+    w[np.asarray(seq.groups["lips"], np.int64)] = 1.0
+    return w
+
+
 def render_frame_set(vertices, faces, rig, projectors, *, reference=None, markers=None, lip_outline=None,
-                     supersample: int = 2, sensors=None, seed=(0, 0)):
+                     supersample: int = 2, sensors=None, seed=(0, 0), realism=None, neighbours=(None, None),
+                     lip_weight=None, fps: float = 60.0):
     """Render one frame through every camera of the rig.
 
     Parameters
@@ -159,6 +172,13 @@ def render_frame_set(vertices, faces, rig, projectors, *, reference=None, marker
         ``None``: ideal float images.
     seed : tuple of int
         Noise seed (take seed, frame); each camera adds its index.
+    realism : sample_rigs.realism.Realism, optional
+        The IR cameras' skin and camera effects (``None``: clean renders).
+    neighbours : (ndarray [V, 3] or None, ndarray [V, 3] or None)
+        The previous and next frames' vertices (the motion during the shutter).
+    lip_weight : ndarray [V], optional
+        1 on the lips' group.
+    fps : float
 
     Returns
     -------
@@ -167,12 +187,20 @@ def render_frame_set(vertices, faces, rig, projectors, *, reference=None, marker
     from sample_rigs.render import make_scene, render_colour, render_ir
 
     scene = make_scene(vertices, faces)
+    subframes = None
+    if realism is not None and realism.motion_blur:
+        from sample_rigs.realism import shutter_vertices
+
+        ir = [c for c in rig.cameras.values() if c.kind == "ir"]
+        subframes = [(v, scene if v is vertices else make_scene(v, faces))
+                     for v in shutter_vertices(vertices, *neighbours, ir, realism, fps)]
     out = {}
     for ci, (name, cam) in enumerate(rig.cameras.items()):
         rng = np.random.default_rng([*seed, ci])
         sensor = None if sensors is None else sensors[cam.kind]
         if cam.kind == "ir":
-            out[name] = render_ir(cam, vertices, faces, projectors, scene=scene, supersample=supersample, sensor=sensor, rng=rng)
+            out[name] = render_ir(cam, vertices, faces, projectors, scene=scene, supersample=supersample, sensor=sensor, rng=rng,
+                                  realism=realism, lip_weight=lip_weight, subframes=subframes, realism_seed=(int(seed[0]), ci))
         else:
             out[name] = render_colour(cam, vertices, faces, rest_vertices=reference, markers=markers, lip_outline=lip_outline,
                                       scene=scene, supersample=supersample, sensor=sensor, rng=rng)
@@ -188,10 +216,13 @@ def render_frame_task(task) -> int:
     i = int(task["frame"])
     ctx = _context(str(root))
     info, rig, faces = ctx["info"], ctx["rig"], ctx["faces"]
-    verts = np.asarray(ctx["seq"].vertices[i], np.float64)
+    seq = ctx["seq"]
+    verts = np.asarray(seq.vertices[i], np.float64)
+    near = tuple(np.asarray(seq.vertices[j], np.float64) if 0 <= j < seq.n_frames else None for j in (i - 1, i + 1))
     images, scene = render_frame_set(verts, faces, rig, ctx["projectors"], reference=ctx["reference"], markers=ctx["markers"],
                                      lip_outline=ctx["outline"], supersample=int(info["supersample"]), sensors=ctx["sensors"],
-                                     seed=(int(info["seed"]), i))
+                                     seed=(int(info["seed"]), i), realism=ctx["realism"], neighbours=near,
+                                     lip_weight=ctx["lip_weight"], fps=float(seq.fps))
     for name, (img, depth) in images.items():
         _write_image(root / "images" / name / f"{i:06d}.png", img)
         save_npy(root / "truth" / "depth" / name / f"{i:06d}.npy", depth)
@@ -209,7 +240,7 @@ def render_frame_task(task) -> int:
 
 def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, seed: int = 0, ir_sensor=None,
                 colour_sensor=None, n_markers: int = 36, supersample: int = 1, mesh=None, jobs=None, executor=None,
-                progress: bool = True) -> Path:
+                progress: bool = True, realism=None) -> Path:
     """Render a take: the talking face through the rig, with its truth (resumable).
 
     Parameters
@@ -233,6 +264,9 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         A mesh sequence (face frame, mm) to render instead of generating one
         with :func:`sample_rigs.speech.generate`.
     jobs, executor : parallelism over frames (:func:`lipcap.parallel.run_tasks`).
+    realism : sample_rigs.realism.Realism, optional
+        The IR renders' skin and camera effects (default: ``Realism()``, real
+        capture; ``Realism.off()``: the clean renders). Recorded in take.json.
 
     Returns
     -------
@@ -251,7 +285,10 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         raise LipcapError(f"seconds must be positive, not {seconds}")
     if n_markers < 0:
         raise LipcapError(f"the number of markers must be >= 0, not {n_markers}")
+    from sample_rigs.realism import Realism
+
     ir_sensor = Sensor() if ir_sensor is None else ir_sensor
+    realism = Realism() if realism is None else realism
     colour_sensor = Sensor(**{**ir_sensor.to_dict(), "bits": 8}) if colour_sensor is None else colour_sensor
     rig, projectors = default_rig(width, height, seed=seed)
     settings = {
@@ -260,7 +297,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         "mesh_source": str(Path(mesh).resolve()) if mesh else "sample_rigs.speech.generate",
         # the path alone would let a take rendered from an earlier sequence at that path pass as this one
         "mesh_key": mesh_content_key(mesh) if mesh else None,
-        "ir_sensor": ir_sensor.to_dict(), "colour_sensor": colour_sensor.to_dict(),
+        "ir_sensor": ir_sensor.to_dict(), "colour_sensor": colour_sensor.to_dict(), "realism": realism.to_dict(),
         "cameras": rig.names, "sizes": {n: list(c.size) for n, c in rig.cameras.items()},
         "pairs": [list(p) for p in rig.pairs], "depth_grid": "distorted",
         "mesh_frame": "rig (identity face -> rig transform)",
