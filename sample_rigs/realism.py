@@ -213,7 +213,7 @@ def subframe_times(motion_px: float, realism: Realism, fps: float = 60.0) -> np.
     return ((np.arange(n) + 0.5) / n - 0.5) * span
 
 
-def subsurface_blur(signal, depth, lips, camera, realism: Realism, *, levels: int = 4) -> np.ndarray:
+def subsurface_blur(signal, depth, lips, camera, realism: Realism, *, foreshortening=None, levels: int = 6) -> np.ndarray:
     """Spread the reflected speckle over the surface as subsurface scattering does.
 
     Parameters
@@ -226,6 +226,12 @@ def subsurface_blur(signal, depth, lips, camera, realism: Realism, *, levels: in
         Fraction of each pixel on the lips' group (0..1).
     camera : lipcap.rigfile.Camera
     realism : Realism
+    foreshortening : ndarray [H, W], optional
+        ``|n . (c - p)| / z`` at each pixel (surface normal ``n``, camera
+        centre ``c``, point ``p``): 1 on a plane facing the camera, towards 0
+        at grazing view; default 1 everywhere.
+    levels : int
+        OpenCV blurs the per-pixel sigmas are interpolated between.
 
     Returns
     -------
@@ -236,8 +242,13 @@ def subsurface_blur(signal, depth, lips, camera, realism: Realism, *, levels: in
     The reflectance profile is a delta (light leaving within the pixel
     footprint) plus a Gaussian of ``scatter_mm`` holding ``scatter_fraction``
     of the light. It is applied in the image, with a per-pixel sigma of
-    ``scatter_mm / (z / f)`` pixels (the footprint of a pixel at that depth,
-    surface slant ignored): the IR albedo is uniform, so blurring the
+    ``scatter_mm * f / z * sqrt(foreshortening)`` pixels: a surface patch of
+    area ``A`` covers ``A (f / z)^2 cos(theta) / cos(alpha)`` square pixels
+    (``theta`` between normal and view ray, ``alpha`` between ray and optical
+    axis; their ratio is ``foreshortening``), and the isotropic Gaussian of
+    the same area as the foreshortened one stands for it (a slanted
+    surface's blur is narrower across the slant, so the rim is blurred
+    less than a fronto-parallel patch). The IR albedo is uniform, so blurring the
     radiance is blurring the projected irradiance before shading, and the
     image blur is exact on a fronto-parallel surface and far cheaper than a
     blur over the mesh. The blur is a normalised convolution over the
@@ -256,13 +267,14 @@ def subsurface_blur(signal, depth, lips, camera, realism: Realism, *, levels: in
     fpx = float(camera.K[0, 0])
     z = np.where(surf, depth, np.nanmedian(depth[surf]))
     lips = np.clip(np.asarray(lips, np.float32), 0, 1)
+    q = 1.0 if foreshortening is None else np.sqrt(np.clip(np.asarray(foreshortening, np.float64), 0.02, 2.0))
     out = img.copy()
     masked = img * mask
     for scatter, frac, weight in ((realism.skin_scatter_mm, realism.skin_scatter_fraction, 1 - lips),
                                   (realism.lips_scatter_mm, realism.lips_scatter_fraction, lips)):
         if frac == 0 or scatter == 0 or not (weight[surf] > 0).any():
             continue
-        sig = scatter * fpx / z  # px at each pixel's depth
+        sig = scatter * fpx / z * q  # px at each pixel
         lo, hi = float(sig[surf].min()), float(sig[surf].max())
         ss = np.geomspace(lo, hi, levels) if hi > lo * 1.001 else np.array([lo])
         blurred = []

@@ -539,7 +539,8 @@ def _render_ir_real(camera, vertices, faces, projectors, *, scene, supersample, 
     if len(subframes) % 2 == 0:
         raise ValueError(f"subframes must be an odd count (the middle one is the frame's instant), not {len(subframes)}")
     glossy = realism.specular and lw.any()
-    rad_sum, lips, depth = None, None, None
+    rad_sum, lips, slant, depth = None, None, None, None
+    centre = camera.centre
     for k, (vk, sk) in enumerate(subframes):
         vk = np.asarray(vk, np.float64)
         sk = make_scene(vk, faces) if sk is None else sk
@@ -552,16 +553,20 @@ def _render_ir_real(camera, vertices, faces, projectors, *, scene, supersample, 
             if glossy:
                 rad += ir_specular(sk, p, n, projectors, camera.centre, lip, strength=realism.specular_strength,
                                    exponent=realism.specular_exponent)
-            return np.c_[rad, lip]
+            # the surface's foreshortening against a fronto-parallel plane's (1 there): the image scale
+            # of the surface is f / z * sqrt(|n.(c - p)| / z) (see sample_rigs.realism.subsurface_blur)
+            q = np.abs(np.einsum("ij,ij->i", n, centre - p)) / np.maximum(t, 1e-9)
+            return np.c_[rad, lip, q]
 
-        img = _shade_rays(shape, rays, hits, idx, shade, np.float32([background, 0.0]), faces=faces, vnormals=vertex_normals(vk, faces))
+        img = _shade_rays(shape, rays, hits, idx, shade, np.float32([background, 0.0, 1.0]), faces=faces,
+                          vnormals=vertex_normals(vk, faces))
         rad_sum = img[..., 0].astype(np.float64) if rad_sum is None else rad_sum + img[..., 0]
         if k == len(subframes) // 2:  # the frame's instant: its truth depth and materials
-            lips = img[..., 1]
+            lips, slant = img[..., 1], img[..., 2]
             depth = _depth_from(camera, sk, supersample, vk, shape, hits, idx)
     rad = (rad_sum / len(subframes)).astype(np.float32)
     if realism.subsurface:
-        rad = subsurface_blur(rad, depth, lips, camera, realism)
+        rad = subsurface_blur(rad, depth, lips, camera, realism, foreshortening=slant)
     gain, black = camera_gain(realism, realism_seed, realism_seed[-1]) if realism.gain_mismatch else (1.0, 0.0)
     signal = rad * np.float32(exposure * gain)
     if realism.ambient:
