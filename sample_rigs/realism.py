@@ -257,7 +257,7 @@ def subsurface_blur(signal, depth, lips, camera, realism: Realism, *, foreshorte
     ``levels`` OpenCV blurs spaced geometrically over the image's range;
     skin and lips are blended by the lips fraction.
     """
-    import cv2
+    import cv2  # lazy, as everywhere in sample_rigs: a fast ``lipcap --help``
 
     img = np.asarray(signal, np.float32)
     surf = np.isfinite(depth)

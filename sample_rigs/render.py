@@ -26,6 +26,7 @@ import functools
 import numpy as np
 
 from lipcap.rigfile import Camera
+from sample_rigs.realism import ambient_field, camera_gain, subsurface_blur
 
 __all__ = [
     "pixel_grid",
@@ -525,8 +526,6 @@ def render_ir(camera: Camera, vertices=None, faces=None, projectors=(), *, scene
 def _render_ir_real(camera, vertices, faces, projectors, *, scene, supersample, sensor, rng, ambient, albedo, background,
                     exposure, realism, lip_weight, subframes, realism_seed):
     """:func:`render_ir` with the effects of :mod:`sample_rigs.realism` (in their physical order)."""
-    from sample_rigs.realism import ambient_field, camera_gain, subsurface_blur
-
     if vertices is None or faces is None:
         raise ValueError("render_ir with realism needs vertices and faces")
     projectors = list(projectors)

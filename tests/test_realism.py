@@ -254,3 +254,18 @@ def test_take_records_realism_and_a_changed_effect_is_not_resumed(tmp_path):
     assert load_json(out / "take.json")["realism"] == Realism.only("ambient").to_dict()
     with pytest.raises(LipcapError, match="realism"):
         render_take(out, realism=Realism(), **kw)
+
+
+def test_subsurface_sigma_shrinks_with_the_square_root_of_foreshortening():
+    from sample_rigs.realism import subsurface_blur
+
+    cam = Camera("c", np.array([[300.0, 0, 31.5], [0, 300.0, 31.5], [0, 0, 1]]), np.zeros(5), np.eye(3), np.zeros(3), (64, 64), "ir")
+    img = np.random.default_rng(0).random((64, 64)).astype(np.float32)
+    depth = np.full((64, 64), 400.0, np.float32)
+    r = Realism(skin_scatter_mm=4.0, skin_scatter_fraction=1.0)
+    for q in (1.0, 0.25):
+        out = subsurface_blur(img, depth, np.zeros((64, 64)), cam, r, foreshortening=np.full((64, 64), q))
+        sigma = 4.0 * 300.0 / 400.0 * np.sqrt(q)  # 3 px facing the camera, 1.5 px at cos = 0.25
+        expect = ndimage.gaussian_filter(img.astype(np.float64), sigma, mode="constant")
+        norm = ndimage.gaussian_filter(np.ones((64, 64)), sigma, mode="constant")  # normalised over the surface
+        assert np.abs(out - expect / norm)[8:-8, 8:-8].max() < 2e-3
