@@ -16,7 +16,7 @@ quantisation), in the order light meets them:
 The colour cameras are not affected (they see painted markers under studio
 light; the matcher sees only the IR cameras).
 
-The helpers below operate on images and are written by hand where no library
+The functions below operate on images and are written by hand where no library
 does the job: OpenCV blurs with one sigma per image, not one per pixel and
 material, so the per-pixel blur interpolates between a few OpenCV blurs.
 """
@@ -46,8 +46,8 @@ class Realism:
         0.4-1.4 mm (the middle lobes of d'Eon and Luebke's sum-of-Gaussians
         fit to a three-layer skin model, GPU Gems 3, ch. 14, 2007, red
         channel; Jensen et al., SIGGRAPH 2001, measured skin's reduced
-        scattering length ~1.1-1.4 mm in the red), the brief range for skin
-        being 0.5-1 mm; the lips scatter further (thin stratum corneum over
+        scattering length ~1.1-1.4 mm in the red), of which the part that
+        still blurs the speckle is nearer 0.5-1 mm; the lips scatter further (thin stratum corneum over
         a vascular, weakly absorbing dermis at 850 nm).
     skin_scatter_fraction, lips_scatter_fraction : float
         Fraction of the reflected light in that scattered part; the rest
