@@ -91,8 +91,12 @@ class Realism:
     ambient : bool
         A smooth ambient IR background over the whole image.
     ambient_level : float
-        Its mean, fraction of full scale. Default 0.04: indoor daylight and
-        tungsten light through an 850 nm band-pass filter at a 4 ms exposure.
+        Its mean, fraction of full scale. Default 0.04, about a fifth of the
+        face's mean speckle signal (0.18 on the sample rig): indoor daylight
+        at 850 nm (AM1.5 sun ~0.95 W/m^2/nm, ASTM G173, times a room's
+        daylight factor of a few per cent) through a ~50 nm band-pass is
+        0.5-2 W/m^2, against the ~5 W/m^2 of a sub-watt speckle projector
+        spread over the 0.1 m^2 field at 0.5 m.
     ambient_variation : float
         Relative amplitude of its smooth spatial variation (default 0.3).
     """
