@@ -35,23 +35,27 @@ def take_accuracy(take, frames, matcher: str = "ours") -> dict:
     dict
         ``median_abs_depth_error_mm``, ``rms_depth_error_mm``, ``completeness``, ``pixels``.
     """
+    from capture.options import ReconstructOptions
     from capture.reconstruct import depth_errors, reconstruct_frame, seen_by_both
     from lipcap.atomic import load_npy
     from lipcap.rigfile import read_rig
+    from lipcap.take import Take
 
-    take = Path(take)
-    rig = read_rig(take / "rig.yaml")
-    depth_dir = f"bench_depth_{matcher}"
+    ws = Take(take)
+    rig = read_rig(ws.truth.rig)  # judged against the rendered truth, so reconstructed with its rig
+    method = {"ours": "zncc-sgm"}.get(matcher, matcher)
+    depth_dir = f"bench_depth_{method}"
     errs = []
     for f in range(int(frames)):
-        reconstruct_frame({"take": str(take), "frame": f, "matcher": matcher, "save_depth": True, "stride": 2,
-                           "out": f"bench_surfaces_{matcher}", "depth_out": depth_dir,
+        reconstruct_frame({"take": str(ws.root), "rig": str(ws.truth.rig), "frame": f, "save_depth": True,
+                           "options": ReconstructOptions(method=method).to_dict(),
+                           "out": f"bench_surfaces_{method}", "depth_out": depth_dir,
                            "confidence_out": depth_dir + "_confidence"})
         for a, b in rig.pairs:
-            za = load_npy(take / "truth" / "depth" / a / f"{f:06d}.npy")
-            zb = load_npy(take / "truth" / "depth" / b / f"{f:06d}.npy")
+            za = load_npy(ws.truth.depth(a, f))
+            zb = load_npy(ws.truth.depth(b, f))
             m = seen_by_both(za, rig[a], zb, rig[b])
-            z = load_npy(take / depth_dir / a / f"{f:06d}.npy")
+            z = load_npy(ws.depth_map(depth_dir, a, f))
             errs.append((z - za)[m])
     e = np.concatenate(errs)
     return depth_errors(e, np.zeros_like(e), np.ones(e.shape, bool))
