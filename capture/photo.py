@@ -376,8 +376,17 @@ def _colour(img, name):
 
 
 def _checks(Lg, Rg, d, matched, noise_sigma, o):
-    """The noise-scaled (or fixed) texture and ZNCC checks; returns (kept, zncc)."""
-    z, expected, std = noise_scaled_zncc(Lg, Rg, d, radius=o.zncc_radius, noise_sigma=noise_sigma)
+    """The noise-scaled (or fixed) texture and ZNCC checks; returns (kept, zncc).
+
+    The ZNCC is taken at the 5 x 5 median of the winners: a per-pixel winner
+    jitters by a pixel on noisy images towards whatever right pixel matches
+    the left pixel's noise (the AD term), and the warped right image then
+    copies the left image's noise, a correlation no real match has.
+    """
+    import cv2
+
+    smooth = cv2.medianBlur(np.ascontiguousarray(d, np.float32), 5)
+    z, expected, std = noise_scaled_zncc(Lg, Rg, smooth, radius=o.zncc_radius, noise_sigma=noise_sigma)
     if o.noise_scaled:
         textured = std >= o.texture_snr * noise_sigma
         good = z >= o.min_zncc * expected
@@ -444,8 +453,10 @@ def match_photograph(left, right, *, min_disparity: int, num_disparities: int,
     d0, n = int(min_disparity), int(num_disparities)
     Lg, Rg = _grey(Lc), _grey(Rc)
     sigma = 0.5 * (estimate_noise(Lg) + estimate_noise(Rg))
+    # the colour difference of a true match grows with the noise (by about 2 sigma): so does its scale
+    lam_ad = float(np.hypot(o.lambda_ad, 2 * sigma)) if o.noise_scaled else o.lambda_ad
     C = adcensus_cost_volume(Lc, Rc, min_disparity=d0, num_disparities=n, radius_y=o.census_radius_y,
-                             radius_x=o.census_radius_x, lambda_census=o.lambda_census, lambda_ad=o.lambda_ad)
+                             radius_x=o.census_radius_x, lambda_census=o.lambda_census, lambda_ad=lam_ad)
     S = sgm8_aggregate(C, Lg, p1=o.p1, p2=o.p2, tau=o.p2_tau)
     del C
     k, off, _, _ = winners(S)
