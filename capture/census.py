@@ -89,7 +89,8 @@ def census_transform(image, *, radius_y: int = 3, radius_x: int = 4):
     if radius_y < 0 or radius_x < 0:
         raise ValueError(f"radius_y and radius_x must be >= 0, got {radius_y} and {radius_x}")
     if (2 * radius_y + 1) * (2 * radius_x + 1) - 1 > 64:
-        raise ValueError(f"census window {2 * radius_x + 1} x {2 * radius_y + 1} has more than 64 neighbours")
+        raise ValueError(f"radius_y={radius_y}, radius_x={radius_x}: the census window "
+                         f"{2 * radius_x + 1} x {2 * radius_y + 1} has more than 64 neighbours")
     img = np.asarray(image)
     if img.ndim != 2:
         raise ValueError(f"image must be 2-D, got shape {img.shape}")

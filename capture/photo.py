@@ -77,6 +77,10 @@ class PhotoOptions:
         Intensity change across which ``p2`` halves.
     lr_tolerance : int
         Largest left-right disagreement kept, disparity steps.
+    lr_noisy_sigma : float
+        Above this estimated noise sigma (intensity units) the left-right
+        tolerance is one step wider: noise makes both views' winners jitter
+        by a step.
     noise_scaled : bool
         Scale the texture and ZNCC thresholds with the estimated noise;
         False: the fixed ``fixed_min_texture`` and ``min_zncc``.
@@ -109,12 +113,13 @@ class PhotoOptions:
 
     census_radius_y: int = 3
     census_radius_x: int = 4
-    lambda_census: float = 30.0
-    lambda_ad: float = 10.0
+    lambda_census: float = 15.0
+    lambda_ad: float = 7.0
     p1: float = 0.5
     p2: float = 3.0
     p2_tau: float = 15.0
-    lr_tolerance: int = 1
+    lr_tolerance: int = 0
+    lr_noisy_sigma: float = 4.0
     noise_scaled: bool = True
     zncc_radius: int = 3
     min_zncc: float = 0.3
@@ -125,7 +130,7 @@ class PhotoOptions:
     segment_min_size: int = 50
     plane_min_support: float = 0.3
     plane_min_pixels: int = 20
-    plane_max_rms: float = 1.0
+    plane_max_rms: float = 0.5
     median_radius: int = 5
     median_sigma: float = 25.0
     confidence_plane: float = 0.5
@@ -155,7 +160,7 @@ class PhotoOptions:
         for name in ("lambda_census", "lambda_ad", "p2_tau", "segment_k", "median_sigma"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"PhotoOptions.{name} must be positive, got {getattr(self, name)}")
-        for name in ("p1", "segment_sigma", "texture_snr", "fixed_min_texture", "plane_max_rms"):
+        for name in ("p1", "segment_sigma", "texture_snr", "fixed_min_texture", "plane_max_rms", "lr_noisy_sigma"):
             if getattr(self, name) < 0:
                 raise ValueError(f"PhotoOptions.{name} must be >= 0, got {getattr(self, name)}")
         if self.p2 < self.p1:
@@ -454,7 +459,7 @@ def match_photograph(left, right, *, min_disparity: int, num_disparities: int,
     Lg, Rg = _grey(Lc), _grey(Rc)
     sigma = 0.5 * (estimate_noise(Lg) + estimate_noise(Rg))
     # the colour difference of a true match grows with the noise (by about 2 sigma): so does its scale
-    lam_ad = float(np.hypot(o.lambda_ad, 2 * sigma)) if o.noise_scaled else o.lambda_ad
+    lam_ad = float(np.hypot(o.lambda_ad, 2 * sigma))
     C = adcensus_cost_volume(Lc, Rc, min_disparity=d0, num_disparities=n, radius_y=o.census_radius_y,
                              radius_x=o.census_radius_x, lambda_census=o.lambda_census, lambda_ad=lam_ad)
     S = sgm8_aggregate(C, Lg, p1=o.p1, p2=o.p2, tau=o.p2_tau)
@@ -462,7 +467,8 @@ def match_photograph(left, right, *, min_disparity: int, num_disparities: int,
     k, off, _, _ = winners(S)
     kr = right_winners(S, min_disparity=d0)
     del S
-    consistent, occluded = left_right_check(k, kr, min_disparity=d0, tolerance=o.lr_tolerance)
+    tol = o.lr_tolerance + int(sigma > o.lr_noisy_sigma)
+    consistent, occluded = left_right_check(k, kr, min_disparity=d0, tolerance=tol)
     d = (d0 + k + off).astype(np.float32)
     keep, z = _checks(Lg, Rg, d, consistent, sigma, o)
     u8 = np.clip(np.rint(Lc if Lc.ndim == 3 else np.repeat(Lc[..., None], 3, 2)), 0, 255).astype(np.uint8)
