@@ -24,11 +24,8 @@ graphics hardware. ICCV Workshops, 467-474.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
-from numba import njit, prange
-
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+from numba import njit
 
 __all__ = ["census_transform", "adcensus_cost_volume"]
 
@@ -47,12 +44,12 @@ def _popcount(x):
     return (x * _H01) >> np.uint64(56)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _census(img, ry, rx):
     H, W = img.shape
     out = np.zeros((H, W), np.uint64)
     one = np.uint64(1)
-    for y in prange(H):
+    for y in range(H):
         for x in range(W):
             c = img[y, x]
             code = np.uint64(0)
@@ -97,11 +94,11 @@ def census_transform(image, *, radius_y: int = 3, radius_x: int = 4):
     return _census(np.ascontiguousarray(img, np.float32), int(radius_y), int(radius_x))
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+@njit(cache=True, fastmath=True)
 def _volume(cl, cr, Lc, Rc, d0, D, lam_census, lam_ad, border_cost, out):
     H, W = cl.shape
     nc = Lc.shape[2]
-    for y in prange(H):
+    for y in range(H):
         for x in range(W):
             for k in range(D):
                 xr = x - (d0 + k)

@@ -9,12 +9,12 @@ way and fills them differently: an occluded pixel belongs to the surface
 behind, so it takes the farther (smaller) disparity of its two neighbours
 along the row; a mismatch takes the median of the nearest valid pixels in
 eight directions. :func:`guided_median` then cleans the filled pixels with
-OpenCV's weighted median (``cv2.ximgproc.weightedMedianFilter``) on the
-colour image, so that a fill follows the object boundaries of the image
-rather than straight rows.
+a weighted median on the colour image, so that a fill follows the object
+boundaries of the image rather than straight rows.
 
-The classification and the two fills are numba loops (no library does them
-on a disparity map).
+The classification, the two fills and the weighted median are numba loops
+(no library does the first three on a disparity map; for the median see
+:func:`guided_median`).
 
 References
 ----------
@@ -26,16 +26,13 @@ matching and beyond. ICCV (the weighted median's use in stereo refinement).
 
 from __future__ import annotations
 
-import numba
 import numpy as np
-from numba import njit, prange
-
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+from numba import njit
 
 __all__ = ["left_right_check", "fill_background", "fill_median8", "guided_median"]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _lr(k, kr, d0, tol):
     H, W = k.shape
     ok = np.zeros((H, W), np.bool_)
@@ -45,7 +42,7 @@ def _lr(k, kr, d0, tol):
         for x in range(W):
             if kr[y, x] + 1 > D:
                 D = kr[y, x] + 1
-    for y in prange(H):
+    for y in range(H):
         for x in range(W):
             xr = x - (d0 + k[y, x])
             if 0 <= xr < W and kr[y, xr] >= 0 and abs(kr[y, xr] - k[y, x]) <= tol:
@@ -92,11 +89,11 @@ def left_right_check(k_left, k_right, *, min_disparity: int, tolerance: int = 1)
     return _lr(kl, kr, int(min_disparity), int(tolerance))
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _fill_bg(d, holes):
     H, W = d.shape
     out = d.copy()
-    for y in prange(H):
+    for y in range(H):
         x = 0
         while x < W:
             if not holes[y, x]:
@@ -148,20 +145,20 @@ def fill_background(disparity, holes):
     return _fill_bg(d, m)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _median8(d, holes, max_dist):
     H, W = d.shape
     out = d.copy()
     dys = (-1, -1, -1, 0, 0, 1, 1, 1)
     dxs = (-1, 0, 1, -1, 1, -1, 0, 1)
-    for y in prange(H):
+    for y in range(H):
         vals = np.empty(8, np.float32)
         for x in range(W):
             if not holes[y, x]:
                 continue
             n = 0
             for j in range(8):
-                yy, xx = np.int64(y), np.int64(x)  # prange's index is unsigned
+                yy, xx = y, x
                 for _ in range(max_dist):
                     yy += dys[j]
                     xx += dxs[j]
@@ -202,31 +199,78 @@ def fill_median8(disparity, holes, *, max_distance: int = 64):
     return _median8(d, m, int(max_distance))
 
 
-def guided_median(disparity, guide, where, *, radius: int = 7, sigma: float = 25.0):
-    """Weighted median of a complete disparity map on a colour guide, kept only at ``where``.
+@njit(cache=True, fastmath=True)
+def _weighted_median(d, g, where, r, inv2s2):
+    H, W = d.shape
+    nc = g.shape[2]
+    out = d.copy()
+    n = (2 * r + 1) * (2 * r + 1)
+    vals = np.empty(n, np.float32)
+    wts = np.empty(n, np.float64)
+    for y in range(H):
+        for x in range(W):
+            if not where[y, x]:
+                continue
+            m = 0
+            total = 0.0
+            for yy in range(max(0, y - r), min(H, y + r + 1)):
+                for xx in range(max(0, x - r), min(W, x + r + 1)):
+                    dist2 = 0.0
+                    for c in range(nc):
+                        t = g[yy, xx, c] - g[y, x, c]
+                        dist2 += t * t
+                    wt = np.exp(-dist2 * inv2s2)
+                    vals[m] = d[yy, xx]
+                    wts[m] = wt
+                    total += wt
+                    m += 1
+            order = np.argsort(vals[:m], kind="mergesort")
+            acc = 0.0
+            for i in order:
+                acc += wts[i]
+                if acc >= 0.5 * total:
+                    out[y, x] = vals[i]
+                    break
+    return out
+
+
+def guided_median(disparity, guide, where, *, radius: int = 5, sigma: float = 25.0):
+    """Weighted median of a complete disparity map, weights from a colour guide, at ``where``.
 
     Parameters
     ----------
     disparity : float32 [H, W]
         Without NaN.
-    guide : uint8 [H, W] or [H, W, 3]
+    guide : array [H, W] or [H, W, C]
+        Intensities (the same units as ``sigma``).
     where : bool [H, W]
+        Pixels to replace by their weighted median (the others are kept).
     radius : int, keyword-only
         Window half-size, px.
     sigma : float, keyword-only
-        Colour distance scale of the weights (intensity units).
+        Colour distance scale: a neighbour's weight is
+        ``exp(-|g - g0|^2 / (2 sigma^2))`` over the guide's channels.
 
     Returns
     -------
     float32 [H, W]
-    """
-    import cv2  # the contrib module ximgproc
 
+    Notes
+    -----
+    The weights are those of OpenCV's ``cv2.ximgproc.weightedMedianFilter``
+    (``WMF_EXP``), which would do the job but returns different results from
+    one call to the next on the same float input (seen with OpenCV 5.1, with
+    one thread too); this numba loop is exact and repeatable, and its median
+    is taken over the disparities themselves rather than quantised bins.
+    """
     if radius < 1 or sigma <= 0:
         raise ValueError(f"radius must be >= 1 and sigma > 0, got {radius} and {sigma}")
     d = np.ascontiguousarray(disparity, np.float32)
     if not np.isfinite(d).all():
         raise ValueError("disparity must be finite everywhere: fill it first")
-    g = np.ascontiguousarray(np.clip(guide, 0, 255).astype(np.uint8))
-    med = cv2.ximgproc.weightedMedianFilter(g, d, int(radius), float(sigma))
-    return np.where(where, med, d).astype(np.float32)
+    g = np.asarray(guide, np.float32)
+    g = np.ascontiguousarray(g if g.ndim == 3 else g[..., None])
+    m = np.ascontiguousarray(np.broadcast_to(np.asarray(where, bool), d.shape))
+    if g.shape[:2] != d.shape:
+        raise ValueError(f"guide shape {g.shape[:2]} differs from the disparity's {d.shape}")
+    return _weighted_median(d, g, m, int(radius), 1.0 / (2.0 * float(sigma) ** 2))

@@ -30,8 +30,9 @@ pixels and leave a quarter of the Middlebury Motorcycle pair unmatched.
    disparity of their two row neighbours), other mismatches the median of
    the nearest kept pixels in eight directions (:mod:`capture.fill`).
 7. **Weighted median** on the colour image over the whole map
-   (``cv2.ximgproc.weightedMedianFilter``): fills and isolated errors follow
-   the image's object boundaries.
+   (:func:`capture.fill.guided_median`, the weights of OpenCV's
+   ``weightedMedianFilter``): fills and isolated errors follow the image's
+   object boundaries.
 8. **Confidence.** 0..1 per pixel: the ZNCC for kept pixels, lower fixed
    levels for plane and background fills; pixels below ``min_confidence``
    are NaN in the disparity.
@@ -476,7 +477,7 @@ def match_photograph(left, right, *, min_disparity: int, num_disparities: int,
     labels = seg.processImage(u8)
     filled_d, by_plane = _fill(d, keep, occluded, labels, o)
     if o.median_radius:
-        filled_d = guided_median(filled_d, u8, np.ones(keep.shape, bool), radius=o.median_radius, sigma=o.median_sigma)
+        filled_d = guided_median(filled_d, Lc, np.ones(keep.shape, bool), radius=o.median_radius, sigma=o.median_sigma)
     filled = ~keep
     conf = np.where(keep, np.clip(z, 0, 1), np.where(by_plane, o.confidence_plane, o.confidence_background))
     conf = conf.astype(np.float32)

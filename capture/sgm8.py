@@ -23,11 +23,8 @@ mutual information. IEEE TPAMI 30(2), 328-341.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
-from numba import njit, prange
-
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
+from numba import njit
 
 __all__ = ["sgm8_aggregate", "winners", "right_winners"]
 
@@ -60,10 +57,10 @@ def _p2(G, y, x, yp, xp, P1, P2, tau):
     return p if p > P1 else P1
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+@njit(cache=True, fastmath=True)
 def _horizontal(C, G, P1, P2, tau, S):
     H, W, D = C.shape
-    for y in prange(H):
+    for y in range(H):
         prev = np.empty(D, np.float32)
         cur = np.empty(D, np.float32)
         for direction in range(2):
@@ -81,11 +78,11 @@ def _horizontal(C, G, P1, P2, tau, S):
                     S[y, x, k] += prev[k]
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+@njit(cache=True, fastmath=True)
 def _row_sweep(C, G, P1, P2, tau, S, Lp, Lc, mp, mc, i, y, dy):
     """One row of the three paths arriving from row ``y - dy`` (dx = -1, 0, 1)."""
     H, W, D = C.shape
-    for x in prange(W):
+    for x in range(W):
         for j in range(3):
             xp = x - (j - 1)
             if i == 0 or xp < 0 or xp >= W:
@@ -146,14 +143,14 @@ def sgm8_aggregate(cost, guide, *, p1: float, p2: float, tau: float):
     return S
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+@njit(cache=True, fastmath=True)
 def _winners(S):
     H, W, D = S.shape
     k_best = np.zeros((H, W), np.int32)
     off = np.zeros((H, W), np.float32)
     c_best = np.zeros((H, W), np.float32)
     c_second = np.zeros((H, W), np.float32)
-    for y in prange(H):
+    for y in range(H):
         for x in range(W):
             b = 0
             for k in range(1, D):
@@ -201,11 +198,11 @@ def winners(aggregated):
     return _winners(S)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _right_wta(S, d0):
     H, W, D = S.shape
     out = np.full((H, W), -1, np.int32)
-    for y in prange(H):
+    for y in range(H):
         for xr in range(W):
             best = np.inf
             bk = -1

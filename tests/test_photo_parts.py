@@ -169,3 +169,52 @@ def test_parts_name_the_bad_parameter():
         left_right_check(np.zeros((2, 2)), np.zeros((2, 2)), min_disparity=0, tolerance=-1)
     with pytest.raises(ValueError, match="num_disparities"):
         adcensus_cost_volume(np.zeros((4, 4)), np.zeros((4, 4)), min_disparity=0, num_disparities=0)
+
+
+def _weighted_median_reference(d, g, r, sigma):
+    h, w = d.shape
+    out = d.copy()
+    for y in range(h):
+        for x in range(w):
+            vals, wts = [], []
+            for yy in range(max(0, y - r), min(h, y + r + 1)):
+                for xx in range(max(0, x - r), min(w, x + r + 1)):
+                    vals.append(d[yy, xx])
+                    wts.append(np.exp(-np.sum((g[yy, xx] - g[y, x]) ** 2) / (2 * sigma**2)))
+            order = np.argsort(vals, kind="stable")
+            acc = np.cumsum(np.asarray(wts)[order])
+            out[y, x] = np.asarray(vals)[order][np.searchsorted(acc, 0.5 * acc[-1] * (1 - 1e-9))]
+    return out
+
+
+def test_guided_median_is_the_colour_weighted_median_and_repeatable():
+    from capture.fill import guided_median
+
+    rng = np.random.default_rng(5)
+    d = rng.integers(0, 9, (9, 11)).astype(np.float32) + 0.25
+    g = rng.integers(0, 255, (9, 11, 3)).astype(np.float32)
+    everywhere = np.ones(d.shape, bool)
+    out = guided_median(d, g, everywhere, radius=2, sigma=40.0)
+    assert np.array_equal(out, _weighted_median_reference(d, g, 2, 40.0))
+    assert np.array_equal(out, guided_median(d, g, everywhere, radius=2, sigma=40.0))
+    only = np.zeros(d.shape, bool)
+    only[4, 5] = True
+    part = guided_median(d, g, only, radius=2, sigma=40.0)
+    assert part[4, 5] == out[4, 5] and np.array_equal(part[~only], d[~only])
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(8, 24), st.integers(8, 40), st.integers(-4, 4), st.integers(1, 20), st.integers(0, 3),
+       st.booleans())
+def test_the_preset_gives_a_dense_map_for_any_small_pair(h, w, d0, n, seed, colour):
+    from capture.photo import match_photograph
+
+    rng = np.random.default_rng(seed)
+    shape = (h, w, 3) if colour else (h, w)
+    left = rng.integers(0, 256, shape).astype(np.uint8)
+    right = np.roll(left, -2, axis=1) if seed % 2 else np.zeros(shape, np.uint8)  # textured or blank
+    res = match_photograph(left, right, min_disparity=d0, num_disparities=n)
+    assert res.disparity.shape == (h, w) and res.confidence.shape == (h, w)
+    assert np.isfinite(res.disparity).all()
+    assert ((res.confidence >= 0) & (res.confidence <= 1)).all()
+    assert not (res.matched & res.filled).any()
