@@ -13,6 +13,10 @@ figures are over every pixel with a true disparity:
 - ``epe_matched_px``: mean absolute error over the matched pixels;
 - ``matched_pct``: pixels with a disparity.
 
+``motorcycle_noise8`` and ``motorcycle_right_exposure`` score both matchers
+on the pair with Gaussian noise (sigma 8 per channel) added to both views and
+with the right view's exposure changed (0.7 times plus 10).
+
 The baseline is OpenCV's StereoSGBM in 3-way mode with settings tuned on the
 same tuning columns (:data:`SGBM_TUNED`, a coordinate search over block size,
 P1, P2, uniqueness, speckle filter, disp12MaxDiff and preFilterCap; colour
@@ -132,6 +136,15 @@ def run_bench(*, repeats: int = 1) -> dict:
                         ("motorcycle_heldout_right40", ~tune)):
         fig = {**disparity_scores(ours, truth, region), "seconds": float(np.median(secs["photo"]))}
         fig["sgbm"] = {**disparity_scores(base, truth, region), "seconds": float(np.median(secs["sgbm"]))}
+        out[key] = fig
+    # the same pair made harder, both matchers as they are: Gaussian noise of sigma 8 per channel in
+    # both views (seeded), and the right view at 0.7 times the exposure plus 10
+    rng = np.random.default_rng(0)
+    noisy = [np.rint(np.clip(a + rng.normal(0, 8, a.shape), 0, 255)).astype(np.uint8) for a in (L, R)]
+    dim = np.rint(np.clip(0.7 * R.astype(np.float64) + 10, 0, 255)).astype(np.uint8)
+    for key, (a, b) in (("motorcycle_noise8", noisy), ("motorcycle_right_exposure", (L, dim))):
+        fig = disparity_scores(match_photograph(a, b, min_disparity=d0, num_disparities=n).disparity, truth)
+        fig["sgbm"] = disparity_scores(sgbm_tuned(a, b, min_disparity=d0, num_disparities=n), truth)
         out[key] = fig
     return out
 
