@@ -126,3 +126,25 @@ def test_options_validate_each_field_by_name():
         match_photograph(np.zeros((20, 20)), np.zeros((20, 20)), min_disparity=0, num_disparities=4, options={})
     with pytest.raises(ValueError, match="num_disparities"):
         match_photograph(np.zeros((20, 20)), np.zeros((20, 20)), min_disparity=0, num_disparities=0)
+
+
+def test_disparity_scores_count_holes_as_bad_and_average_the_matched_errors():
+    from capture.bench_disparity import disparity_scores
+
+    nan = np.nan
+    truth = np.array([[10, 10, 10, 10, nan]], np.float32)
+    d = np.array([[10.5, 13, nan, 9, 50]], np.float32)  # errors 0.5, 3, hole, 1; no truth at the last
+    s = disparity_scores(d, truth)
+    assert s["bad2_all_pct"] == pytest.approx(50.0)  # the 3 px error and the hole
+    assert s["epe_matched_px"] == pytest.approx((0.5 + 3 + 1) / 3)
+    assert s["matched_pct"] == pytest.approx(75.0)
+    left = np.array([[True, True, False, False, False]])
+    assert disparity_scores(d, truth, left)["bad2_all_pct"] == pytest.approx(50.0)
+
+
+def test_bench_disparity_is_a_bench_stage():
+    from lipcap.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "disparity", "--json", "--repeats", "2"])
+    assert args.json and args.repeats == 2
+    assert args.func.__module__ == "capture.bench_disparity"
