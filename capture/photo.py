@@ -12,11 +12,13 @@ pixels and leave a quarter of the Middlebury Motorcycle pair unmatched.
    (:func:`estimate_noise`, Immerkær 1996); the checks below scale with it.
 2. **Cost.** AD-census (:mod:`capture.census`): census on the grey image,
    invariant to exposure differences, plus the colour difference that tells
-   repeated texture apart.
+   repeated texture apart (its scale grows with the noise,
+   ``hypot(lambda_ad, 2 sigma)``).
 3. **Aggregation.** SGM along eight paths with ``P2`` lowered across image
    edges (:mod:`capture.sgm8`), winner takes all with a parabola.
 4. **Left-right check** on the aggregated volume, telling occluded pixels
-   from mismatches (:func:`capture.fill.left_right_check`).
+   from mismatches (:func:`capture.fill.left_right_check`); one step more
+   tolerant above ``lr_noisy_sigma`` of noise.
 5. **Noise-scaled checks.** A kept pixel needs a window standard deviation of
    at least ``texture_snr`` noise sigmas and a window ZNCC at its disparity of
    at least ``min_zncc`` times the ZNCC that noise alone leaves of a perfect
