@@ -131,7 +131,7 @@ def run_bench(*, repeats: int = 1) -> dict:
         secs["sgbm"].append(time.perf_counter() - t0)
     out = {"pair": "skimage.data.stereo_motorcycle (Middlebury 2014 Motorcycle, 741 x 500)",
            "disparities": [d0, d0 + n - 1], "tuning_columns": f"0..{int(TUNE_FRACTION * w) - 1}",
-           "photo_options": PhotoOptions().as_dict(), "sgbm_settings": dict(SGBM_TUNED)}
+           "photo_options": PhotoOptions().to_dict(), "sgbm_settings": dict(SGBM_TUNED)}
     for key, region in (("motorcycle", None), ("motorcycle_tuning_left60", tune),
                         ("motorcycle_heldout_right40", ~tune)):
         fig = {**disparity_scores(ours, truth, region), "seconds": float(np.median(secs["photo"]))}

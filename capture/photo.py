@@ -52,129 +52,66 @@ graphics hardware. ICCV Workshops.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
-from capture.census import adcensus_cost_volume
-from capture.fill import fill_background, fill_median8, guided_median, left_right_check
-from capture.sgm8 import right_winners, sgm8_aggregate, winners
+from lipcap.options import Options, option
 
 __all__ = ["PhotoOptions", "PhotoResult", "estimate_noise", "noise_scaled_zncc", "segment_planes", "match_photograph"]
 
 
 @dataclass(frozen=True)
-class PhotoOptions:
-    """Settings of :func:`match_photograph` (the defaults are tuned on the left 60 % of
-    the Middlebury Motorcycle pair's columns; docs/reconstruction.md, "Photographs").
+class PhotoOptions(Options):
+    """Settings of :func:`match_photograph` (a :class:`lipcap.options.Options`: checked when made,
+    recorded with the results, ``--set photo.KEY=VALUE`` on ``lipcap disparity --method census-sgm``).
 
-    Attributes
-    ----------
-    census_radius_y, census_radius_x : int
-        Census window half-sizes (7 x 9 window).
-    lambda_census, lambda_ad : float
-        AD-census scales (Hamming bits, intensity units).
-    p1, p2 : float
-        SGM penalties (cost units, the cost is in [0, 2]).
-    p2_tau : float
-        Intensity change across which ``p2`` halves.
-    lr_tolerance : int
-        Largest left-right disagreement kept, disparity steps.
-    lr_noisy_sigma : float
-        Above this estimated noise sigma (intensity units) the left-right
-        tolerance is one step wider: noise makes both views' winners jitter
-        by a step.
-    noise_scaled : bool
-        Scale the texture and ZNCC thresholds with the estimated noise;
-        False: the fixed ``fixed_min_texture`` and ``min_zncc``.
-    zncc_radius : int
-        Half-size of the ZNCC / texture window.
-    min_zncc : float
-        Least window ZNCC at the disparity, as a fraction of what noise leaves
-        of a perfect match (``noise_scaled``) or absolute (otherwise).
-    texture_snr : float
-        Least window standard deviation, in noise sigmas (``noise_scaled``).
-    fixed_min_texture : float
-        Least window standard deviation, intensity units (without ``noise_scaled``).
-    segment_sigma, segment_k, segment_min_size : float, float, int
-        Felzenszwalb segmentation of the left image.
-    plane_min_support : float
-        Least fraction of a segment's pixels kept for its plane to fill it.
-    plane_min_pixels : int
-        Least kept pixels for a plane fit.
-    plane_max_rms : float
-        Largest robust RMS residual (px) of a usable plane.
-    median_radius : int
-        Weighted-median window half-size, px; 0 for none.
-    median_sigma : float
-        Weighted-median colour scale, intensity units.
-    confidence_plane, confidence_background : float
-        Confidence given to plane fills and to background / median fills.
-    min_confidence : float
-        Pixels with less confidence are NaN in the disparity.
+    The defaults are tuned on the left 60 % of the Middlebury Motorcycle
+    pair's columns (docs/reconstruction.md, "Photographs"). Intensities are
+    in 0..255 units; the cost is in [0, 2].
     """
 
-    census_radius_y: int = 3
-    census_radius_x: int = 4
-    lambda_census: float = 15.0
-    lambda_ad: float = 7.0
-    p1: float = 0.5
-    p2: float = 3.0
-    p2_tau: float = 15.0
-    lr_tolerance: int = 0
-    lr_noisy_sigma: float = 4.0
-    noise_scaled: bool = True
-    zncc_radius: int = 3
-    min_zncc: float = 0.3
-    texture_snr: float = 1.0
-    fixed_min_texture: float = 2.0
-    segment_sigma: float = 0.5
-    segment_k: float = 200.0
-    segment_min_size: int = 50
-    plane_min_support: float = 0.3
-    plane_min_pixels: int = 20
-    plane_max_rms: float = 0.5
-    median_radius: int = 5
-    median_sigma: float = 25.0
-    confidence_plane: float = 0.5
-    confidence_background: float = 0.25
-    min_confidence: float = 0.0
+    census_radius_y: int = option(3, "census window half-height, px (7 x 9 window; at most 64 neighbours)",
+                                  min=0, max=32)
+    census_radius_x: int = option(4, "census window half-width, px", min=0, max=32)
+    lambda_census: float = option(15.0, "AD-census scale of the census term, Hamming bits", min=0.0, min_open=True)
+    lambda_ad: float = option(7.0, "AD-census scale of the colour difference, intensity units (grows with the "
+                                   "noise as hypot(lambda_ad, 2 sigma))", min=0.0, min_open=True)
+    p1: float = option(0.5, "SGM penalty of a one-step disparity change (cost units)", min=0.0)
+    p2: float = option(3.0, "SGM penalty of a larger disparity change (cost units; at least p1)", min=0.0)
+    p2_tau: float = option(15.0, "intensity change across which p2 halves", min=0.0, min_open=True)
+    lr_tolerance: int = option(0, "largest left-right disagreement kept, disparity steps", min=0)
+    lr_noisy_sigma: float = option(4.0, "above this estimated noise sigma the left-right tolerance is one step "
+                                        "wider (noise makes both views' winners jitter by a step)", min=0.0)
+    noise_scaled: bool = option(True, "scale the texture and ZNCC thresholds with the estimated noise (false: "
+                                      "fixed_min_texture and an absolute min_zncc)")
+    zncc_radius: int = option(3, "half-size of the ZNCC and texture window, px", min=1)
+    min_zncc: float = option(0.3, "least window ZNCC at the disparity: a fraction of what noise leaves of a "
+                                  "perfect match (noise_scaled) or absolute", min=0.0, max=1.0)
+    texture_snr: float = option(1.0, "least window standard deviation, noise sigmas (noise_scaled)", min=0.0)
+    fixed_min_texture: float = option(2.0, "least window standard deviation, intensity units (without "
+                                           "noise_scaled)", min=0.0)
+    segment_sigma: float = option(0.5, "Felzenszwalb segmentation: Gaussian smoothing, px", min=0.0)
+    segment_k: float = option(200.0, "Felzenszwalb segmentation: scale k (larger: larger segments)",
+                              min=0.0, min_open=True)
+    segment_min_size: int = option(50, "Felzenszwalb segmentation: smallest segment, px", min=1)
+    plane_min_support: float = option(0.3, "least fraction of a segment's pixels kept for its plane to fill it",
+                                      min=0.0, max=1.0)
+    plane_min_pixels: int = option(20, "least kept pixels of a plane fit", min=3)
+    plane_max_rms: float = option(0.5, "largest robust RMS residual of a usable plane, px", min=0.0)
+    median_radius: int = option(5, "weighted-median window half-size, px (0: none)", min=0)
+    median_sigma: float = option(25.0, "weighted-median colour scale, intensity units", min=0.0, min_open=True)
+    confidence_plane: float = option(0.5, "confidence given to plane fills", min=0.0, max=1.0)
+    confidence_background: float = option(0.25, "confidence given to background and median fills",
+                                          min=0.0, max=1.0)
+    min_confidence: float = option(0.0, "pixels with less confidence are NaN in the disparity", min=0.0, max=1.0)
 
-    def __post_init__(self):
-        ints = {"census_radius_y": 0, "census_radius_x": 0, "lr_tolerance": 0, "zncc_radius": 1,
-                "segment_min_size": 1, "plane_min_pixels": 3, "median_radius": 0}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "noise_scaled":
-                if not isinstance(v, bool):
-                    raise TypeError(f"PhotoOptions.noise_scaled must be a bool, got {v!r}")
-                continue
-            if f.name in ints:
-                if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                    raise TypeError(f"PhotoOptions.{f.name} must be an int, got {v!r}")
-                if v < ints[f.name]:
-                    raise ValueError(f"PhotoOptions.{f.name} must be >= {ints[f.name]}, got {v}")
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v):
-                raise ValueError(f"PhotoOptions.{f.name} must be a finite number, got {v!r}")
+    def check(self) -> None:
         if (2 * self.census_radius_y + 1) * (2 * self.census_radius_x + 1) - 1 > 64:
-            raise ValueError("PhotoOptions.census_radius_y/census_radius_x: the census window has more than 64 "
-                             "neighbours")
-        for name in ("lambda_census", "lambda_ad", "p2_tau", "segment_k", "median_sigma"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"PhotoOptions.{name} must be positive, got {getattr(self, name)}")
-        for name in ("p1", "segment_sigma", "texture_snr", "fixed_min_texture", "plane_max_rms", "lr_noisy_sigma"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"PhotoOptions.{name} must be >= 0, got {getattr(self, name)}")
+            raise ValueError(f"option census_radius_y = {self.census_radius_y}: with census_radius_x = "
+                             f"{self.census_radius_x} the census window has more than 64 neighbours")
         if self.p2 < self.p1:
-            raise ValueError(f"PhotoOptions.p2 must be >= p1 ({self.p1}), got {self.p2}")
-        for name in ("min_zncc", "plane_min_support", "confidence_plane", "confidence_background", "min_confidence"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"PhotoOptions.{name} must be in [0, 1], got {getattr(self, name)}")
-
-    def as_dict(self) -> dict:
-        """The settings as a JSON-ready dict (recorded with the results)."""
-        return asdict(self)
+            raise ValueError(f"option p2 = {self.p2}: must be at least p1 = {self.p1}")
 
 
 @dataclass
@@ -198,7 +135,7 @@ class PhotoResult:
     noise_sigma : float
         Estimated image noise (intensity units), the mean of both views.
     options : dict
-        The :class:`PhotoOptions` used.
+        The :class:`PhotoOptions` used (:meth:`lipcap.options.Options.to_dict`).
     """
 
     disparity: np.ndarray
@@ -406,6 +343,8 @@ def _checks(Lg, Rg, d, matched, noise_sigma, o):
 
 def _fill(d, keep, occluded, labels, o):
     """Plane fills per segment, then background and median fills; returns (disparity, plane_filled)."""
+    from capture.fill import fill_background, fill_median8  # numba: lazy, as in match_photograph
+
     planes, support, rms = segment_planes(labels, d, keep, min_pixels=o.plane_min_pixels)
     area = np.bincount(labels.ravel(), minlength=len(support))
     usable = np.isfinite(planes[:, 0]) & (support >= o.plane_min_support * area) & (rms <= o.plane_max_rms)
@@ -446,6 +385,12 @@ def match_photograph(left, right, *, min_disparity: int, num_disparities: int,
     """
     import cv2
 
+    # the numba kernels are imported here, not at the top: capture.options imports PhotoOptions, and
+    # lipcap --help must not load numba
+    from capture.census import adcensus_cost_volume
+    from capture.fill import guided_median, left_right_check
+    from capture.sgm8 import right_winners, sgm8_aggregate, winners
+
     if not isinstance(options, PhotoOptions):
         raise TypeError(f"options must be a PhotoOptions, got {type(options).__name__}")
     if isinstance(num_disparities, bool) or int(num_disparities) != num_disparities or num_disparities < 1:
@@ -485,4 +430,4 @@ def match_photograph(left, right, *, min_disparity: int, num_disparities: int,
     conf = conf.astype(np.float32)
     out = np.where(conf >= o.min_confidence, filled_d, np.nan).astype(np.float32) if o.min_confidence > 0 else filled_d
     return PhotoResult(disparity=out, confidence=conf, matched=keep, occluded=occluded & ~keep, filled=filled,
-                       noise_sigma=float(sigma), options=o.as_dict())
+                       noise_sigma=float(sigma), options=o.to_dict())

@@ -114,14 +114,16 @@ def test_noise_scaled_thresholds_keep_a_noisy_pair_dense_where_fixed_ones_drop_i
 
 
 def test_options_validate_each_field_by_name():
-    with pytest.raises(ValueError, match="p2"):
+    with pytest.raises(ValueError, match=r"option p2 = 1.0: must be at least p1"):
         PhotoOptions(p1=2.0, p2=1.0)
-    with pytest.raises(ValueError, match="min_confidence"):
+    with pytest.raises(ValueError, match=r"option min_confidence = 1.5: must be a number >= 0.0 and <= 1.0"):
         PhotoOptions(min_confidence=1.5)
-    with pytest.raises(TypeError, match="median_radius"):
+    with pytest.raises(ValueError, match=r"option median_radius = 2.5: must be a whole number"):
         PhotoOptions(median_radius=2.5)
-    with pytest.raises(ValueError, match="lambda_ad"):
+    with pytest.raises(ValueError, match="option lambda_ad"):
         PhotoOptions(lambda_ad=float("nan"))
+    with pytest.raises(ValueError, match="option census_radius_y .* more than 64 neighbours"):
+        PhotoOptions(census_radius_y=4, census_radius_x=4)  # 9 x 9 window: 80 neighbours
     with pytest.raises(TypeError, match="options"):
         match_photograph(np.zeros((20, 20)), np.zeros((20, 20)), min_disparity=0, num_disparities=4, options={})
     with pytest.raises(ValueError, match="num_disparities"):
