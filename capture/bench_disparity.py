@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SGBM_TUNED", "sgbm_tuned", "disparity_scores", "run_bench", "register_bench"]
+__all__ = ["SGBM_TUNED", "sgbm_tuned", "disparity_scores", "run_bench"]
 
 #: StereoSGBM settings tuned for bad-2 (holes counted) on the tuning columns of the Motorcycle pair.
 #: ``P1 = 8 * 3 * block**2``, ``P2 = 32 * 3 * block**2`` (colour, 3 channels), OpenCV's documented scaling.
@@ -107,69 +107,71 @@ def disparity_scores(disparity, truth, region=None) -> dict:
             "matched_pct": float(100 * m.mean()) if e.size else None}
 
 
-def run_bench(*, repeats: int = 1) -> dict:
-    """Both matchers on the Motorcycle pair; figures on the whole pair, the tuning and the held-out columns."""
+def _timed(fn, repeats):
+    """(result of the first call, median seconds of ``repeats`` calls)."""
     import time
 
+    secs, out = [], None
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        r = fn()
+        secs.append(time.perf_counter() - t0)
+        out = r if out is None else out
+    return out, float(np.median(secs))
+
+
+def run_bench(*, repeats: int = 1, options=None) -> dict:
+    """Both matchers on the Motorcycle pair, timed back to back in this run.
+
+    Parameters
+    ----------
+    repeats : int, keyword-only
+        Timed runs of each matcher per pair (the median is reported).
+    options : capture.photo.PhotoOptions, optional
+        The preset's settings (default: its defaults).
+
+    Returns
+    -------
+    dict
+        Per pair (the whole pair, its tuning and held-out columns, the noisy
+        pair and the exposure pair): ``bad2_all_pct``, ``epe_matched_px``,
+        ``matched_pct``, ``seconds`` of census-sgm and the same under ``sgbm``.
+    """
     from skimage import data
 
     from capture.photo import PhotoOptions, match_photograph
 
+    o = PhotoOptions() if options is None else options
+    if not isinstance(o, PhotoOptions):
+        raise TypeError(f"options must be a capture.photo.PhotoOptions, got {type(o).__name__}")
     L, R, truth = data.stereo_motorcycle()
     h, w = truth.shape
     d0, n = 0, 64  # the true disparities are 7.2-59.9 px
     tune = np.zeros((h, w), bool)
     tune[:, : int(TUNE_FRACTION * w)] = True
     match_photograph(L[:64, :128], R[:64, :128], min_disparity=0, num_disparities=16)  # compiled kernels loaded
-    secs = {"photo": [], "sgbm": []}
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        ours = match_photograph(L, R, min_disparity=d0, num_disparities=n).disparity
-        secs["photo"].append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        base = sgbm_tuned(L, R, min_disparity=d0, num_disparities=n)
-        secs["sgbm"].append(time.perf_counter() - t0)
+
+    def both(a, b):
+        ours = _timed(lambda: match_photograph(a, b, min_disparity=d0, num_disparities=n, options=o).disparity,
+                      repeats)
+        return ours, _timed(lambda: sgbm_tuned(a, b, min_disparity=d0, num_disparities=n), repeats)
+
     out = {"pair": "skimage.data.stereo_motorcycle (Middlebury 2014 Motorcycle, 741 x 500)",
-           "disparities": [d0, d0 + n - 1], "tuning_columns": f"0..{int(TUNE_FRACTION * w) - 1}",
-           "photo_options": PhotoOptions().to_dict(), "sgbm_settings": dict(SGBM_TUNED)}
+           "method": "census-sgm", "disparities": [d0, d0 + n - 1],
+           "tuning_columns": f"0..{int(TUNE_FRACTION * w) - 1}", "repeats": max(1, repeats),
+           "photo_options": o.to_dict(), "sgbm_settings": dict(SGBM_TUNED)}
+    (ours, t_ours), (base, t_base) = both(L, R)
     for key, region in (("motorcycle", None), ("motorcycle_tuning_left60", tune),
                         ("motorcycle_heldout_right40", ~tune)):
-        fig = {**disparity_scores(ours, truth, region), "seconds": float(np.median(secs["photo"]))}
-        fig["sgbm"] = {**disparity_scores(base, truth, region), "seconds": float(np.median(secs["sgbm"]))}
-        out[key] = fig
+        out[key] = {**disparity_scores(ours, truth, region), "seconds": t_ours,
+                    "sgbm": {**disparity_scores(base, truth, region), "seconds": t_base}}
     # the same pair made harder, both matchers as they are: Gaussian noise of sigma 8 per channel in
     # both views (seeded), and the right view at 0.7 times the exposure plus 10
     rng = np.random.default_rng(0)
     noisy = [np.rint(np.clip(a + rng.normal(0, 8, a.shape), 0, 255)).astype(np.uint8) for a in (L, R)]
     dim = np.rint(np.clip(0.7 * R.astype(np.float64) + 10, 0, 255)).astype(np.uint8)
     for key, (a, b) in (("motorcycle_noise8", noisy), ("motorcycle_right_exposure", (L, dim))):
-        fig = disparity_scores(match_photograph(a, b, min_disparity=d0, num_disparities=n).disparity, truth)
-        fig["sgbm"] = disparity_scores(sgbm_tuned(a, b, min_disparity=d0, num_disparities=n), truth)
-        out[key] = fig
+        (ours, t_ours), (base, t_base) = both(a, b)
+        out[key] = {**disparity_scores(ours, truth), "seconds": t_ours,
+                    "sgbm": {**disparity_scores(base, truth), "seconds": t_base}}
     return out
-
-
-def register_bench(bench_sub) -> None:
-    b = bench_sub.add_parser(
-        "disparity", help="the photograph preset against a tuned StereoSGBM on the Middlebury Motorcycle pair",
-        description="Match scikit-image's Middlebury 2014 Motorcycle pair with the photograph preset "
-                    "(capture.photo.match_photograph) and with a tuned OpenCV StereoSGBM, in the same run, and "
-                    "report bad-2 (holes counted as bad), end-point error over matched pixels, matched share and "
-                    "seconds: over the whole pair, the tuning columns (left 60 %) and the held-out columns.")
-    b.add_argument("--repeats", type=int, default=1, help="timed runs of each matcher (default 1; median reported)")
-    b.add_argument("--json", action="store_true")
-    b.set_defaults(func=_bench)
-
-
-def _bench(args) -> int:
-    from lipcap.benchutil import emit
-    from lipcap.errors import LipcapError, UsageError
-
-    if args.repeats < 1:
-        raise UsageError(f"--repeats {args.repeats}: must be at least 1")
-    try:
-        import skimage  # noqa: F401  (the pair ships with scikit-image)
-    except ImportError as e:
-        raise LipcapError("lipcap bench disparity needs scikit-image (pip install scikit-image)") from e
-    emit(run_bench(repeats=args.repeats), args.json)
-    return 0

@@ -48,6 +48,7 @@ BENCH = {
     "generator": "sample_rigs.cli_speech",
     "calibrate": "capture.cli_calibrate",
     "reconstruct": "capture.cli_reconstruct",
+    "disparity": "capture.cli_disparity_bench",
     "register": "registration.cli",
     "manifold": "manifold.cli",
     "synth": "synthesis.cli",

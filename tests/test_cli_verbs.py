@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 EXPECTED = {
     "rig boards", "rig render", "rig speech", "calibrate", "reconstruct", "disparity", "template", "register",
     "manifold build", "manifold report", "synth", "view", "export", "demo",
-    "bench render", "bench generator", "bench calibrate", "bench reconstruct", "bench register",
+    "bench render", "bench generator", "bench calibrate", "bench reconstruct", "bench disparity", "bench register",
     "bench manifold", "bench synth", "bench view", "bench scale",
 }
 

@@ -149,4 +149,4 @@ def test_bench_disparity_is_a_bench_stage():
 
     args = build_parser().parse_args(["bench", "disparity", "--json", "--repeats", "2"])
     assert args.json and args.repeats == 2
-    assert args.func.__module__ == "capture.bench_disparity"
+    assert args.func.__module__ == "capture.cli_disparity_bench"
