@@ -8,10 +8,12 @@ The benchmark itself is :mod:`capture.bench`.
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 
 from capture.options import METHODS, DisparityOptions, ReconstructOptions
-from lipcap.options import add_options, options_from_args
+from lipcap.options import add_options, describe, options_from_args
 
 
 def _add_method(parser) -> None:
@@ -67,17 +69,26 @@ def register(sub) -> None:
     p.set_defaults(func=_reconstruct)
 
     d = sub.add_parser(
-        "disparity", help="disparity of an already rectified stereo pair, as Middlebury PFM",
-        description="Match a rectified pair (speckle or ordinary textured photographs) with the matching step "
-                    "of lipcap reconstruct (the same options and defaults) and write a left-referenced "
-                    "disparity map in Middlebury PFM (inf where no match).")
+        "disparity", help="disparity of an already rectified stereo pair, as Middlebury PFM", add_help=False,
+        description="Match a rectified pair and write a left-referenced disparity map in Middlebury PFM (inf "
+                    "where no match). zncc-sgm and sgbm are the matching step of lipcap reconstruct (the same "
+                    "options and defaults), for speckle and textured pairs; census-sgm (AD-census, 8-path SGM, "
+                    "occlusion-aware fills) is for ordinary photographs: dense, matched in colour.",
+        epilog="lipcap disparity --method M --help lists the options of method M; --show-options lists all.")
+    d.add_argument("-h", "--help", action=_MethodHelp, nargs=0, default=argparse.SUPPRESS,
+                   help="show this help and exit (after --method M: with the options of M)")
     d.add_argument("left", metavar="LEFT")
     d.add_argument("right", metavar="RIGHT")
     d.add_argument("-o", "--output", required=True, metavar="OUT.pfm")
     d.add_argument("--min-disparity", type=int, default=0, metavar="D0")
     d.add_argument("--num-disparities", type=int, default=None, metavar="N",
                    help="candidates D0 .. D0+N-1 (default: a quarter of the image width)")
-    _add_method(d)
+    d.add_argument("--method", "--matcher", dest="method", choices=DisparityOptions.METHODS + ("ours",),
+                   default=None, metavar="{" + ",".join(DisparityOptions.METHODS) + "}",
+                   help="zncc-sgm (default): coarse-to-fine ZNCC + SGM + Lucas-Kanade sub-pixel; sgbm: OpenCV "
+                        "StereoSGBM baseline; census-sgm: AD-census cost, 8-path SGM and occlusion-aware fills, "
+                        "for photographs (options photo.*) (--matcher and ours: deprecated names of --method and "
+                        "zncc-sgm)")
     d.add_argument("--mask", metavar="MASK.png",
                    help="pixels of LEFT to match (non-zero; e.g. the rectification's valid region)")
     d.add_argument("--confidence", metavar="CONF.pfm", help="also write the per-pixel confidence (0..1)")
@@ -85,6 +96,35 @@ def register(sub) -> None:
     d.add_argument("--json", action="store_true", help="print one JSON object (files, size, matched fraction)")
     add_options(d, DisparityOptions)
     d.set_defaults(func=_disparity)
+
+
+#: each method of lipcap disparity -> the group of its own options
+_METHOD_OPTIONS = {"zncc-sgm": "match", "ours": "match", "sgbm": "sgbm", "census-sgm": "photo"}
+
+
+def _word(value) -> str:
+    """An option's value as ``--set`` takes it."""
+    return "none" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
+
+
+class _MethodHelp(argparse.Action):
+    """``lipcap disparity --help``; after ``--method M`` (or ``--set method=M``) with M's options listed."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        method = getattr(namespace, "method", None)
+        for item in getattr(namespace, "set_options", None) or []:
+            key, _, value = item.partition("=")
+            method = value.strip() if key.strip() == "method" else method
+        text = parser.format_help()
+        group = _METHOD_OPTIONS.get(method)
+        if group:
+            rows = [r for r in describe(DisparityOptions()) if r["name"].startswith(group + ".")]
+            width = max(len(r["name"]) for r in rows)
+            text += f"\noptions of --method {method} (--set KEY=VALUE):\n" + "".join(
+                f"  {r['name']:<{width}} = {_word(r['value'])}  [{r['type']}: {r['allowed']}]  {r['help']}\n"
+                for r in rows)
+        parser._print_message(text)
+        parser.exit()
 
 
 def register_bench(bench_sub) -> None:
@@ -149,34 +189,40 @@ def _disparity(args) -> int:
 
     import cv2
 
-    def load(path):
+    def load(path, colour=False):
         if not Path(path).is_file():
             raise LipcapError(f"{path}: image missing")
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None:
             return read_image(path)  # raises the one-line error
         if img.ndim == 3:
-            img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
+            img = img[..., :3] if colour else cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
         if img.dtype == np.uint16:
             img = img.astype(np.float32) / 257.0
         return img
 
     options = options_from_args(args, DisparityOptions, values=_shorthands(args, method="method"))
+    # census-sgm matches in colour (its cost, segments and weighted median use it); the others in grey
+    photo = options.method == "census-sgm"
     for out in (args.output, args.confidence):
         if out and Path(out).suffix.lower() != ".pfm":  # OpenCV picks the codec by the suffix
             raise LipcapError(f"{out}: the disparity and confidence files are PFM: name them *.pfm")
         if out:
             check_file_replaceable(out, overwrite=args.overwrite)
-    L, R = load(args.left), load(args.right)
+    L, R = load(args.left, photo), load(args.right, photo)
+    if L.ndim != R.ndim:  # one colour, one grey: match in grey
+        L, R = (cv2.cvtColor(a, cv2.COLOR_BGR2GRAY) if a.ndim == 3 else a for a in (L, R))
     if L.shape != R.shape:
         raise LipcapError(f"{args.right}: image is {R.shape[1]}x{R.shape[0]} but {args.left} is {L.shape[1]}x{L.shape[0]}")
+    if photo and min(L.shape[:2]) < 8:
+        raise LipcapError(f"{args.left}: image is {L.shape[1]}x{L.shape[0]}; census-sgm needs at least 8x8 pixels")
     n = args.num_disparities or max(16, L.shape[1] // 4)
     if n < 1:
         raise UsageError(f"--num-disparities {n}: must be at least 1")
     mask = None
     if args.mask:
         mask = load(args.mask) > 0
-        if mask.shape != L.shape:
+        if mask.shape != L.shape[:2]:
             raise LipcapError(f"{args.mask}: mask is {mask.shape[1]}x{mask.shape[0]} but {args.left} is "
                               f"{L.shape[1]}x{L.shape[0]}")
     d, conf, _ = match_rectified(L, R, args.min_disparity, n, options=options, mask=mask)

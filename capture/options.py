@@ -12,7 +12,9 @@ defaults are the production settings: both verbs match with the same ones.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
+from capture.photo import PhotoOptions
 from capture.rectify import DEFAULT_VOLUME_MM
 from lipcap.options import Options, option
 
@@ -112,12 +114,23 @@ class FuseOptions(Options):
 
 @dataclass(frozen=True)
 class DisparityOptions(Options):
-    """Settings of ``lipcap disparity``: the matching step of ``lipcap reconstruct`` alone."""
+    """Settings of ``lipcap disparity``: the matching step of ``lipcap reconstruct`` alone, or census-sgm.
 
-    method: str = option("zncc-sgm", "matcher: zncc-sgm (coarse-to-fine ZNCC + SGM + Lucas-Kanade) or sgbm "
-                                     "(OpenCV StereoSGBM)", choices=METHODS)
+    ``census-sgm`` (:func:`capture.photo.match_photograph`: AD-census cost,
+    8-path SGM, occlusion-aware fills) is for ordinary photographs and is
+    not a method of ``lipcap reconstruct``: its fills would invent surface
+    where the face's speckle is absent, and it is about 5 times slower.
+    """
+
+    #: the methods: lipcap reconstruct's two (the module's METHODS) and census-sgm, for photographs
+    METHODS: ClassVar[tuple] = METHODS + ("census-sgm",)
+
+    method: str = option("zncc-sgm", "matcher: zncc-sgm (coarse-to-fine ZNCC + SGM + Lucas-Kanade), sgbm "
+                                     "(OpenCV StereoSGBM) or census-sgm (AD-census, 8-path SGM, occlusion-aware "
+                                     "fills: for photographs)", choices=METHODS)  # the class's own METHODS
     match: MatchOptions = option(MatchOptions, "the zncc-sgm matcher")
     sgbm: SgbmOptions = option(SgbmOptions, "the sgbm matcher")
+    photo: PhotoOptions = option(PhotoOptions, "the census-sgm matcher")
 
 
 @dataclass(frozen=True)

@@ -145,8 +145,9 @@ def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mas
 
     Parameters
     ----------
-    L, R : array [H, W]
-        Rectified reference and other image.
+    L, R : array [H, W] (or [H, W, 3] for ``census-sgm``)
+        Rectified reference and other image; ``census-sgm`` uses colour for
+        its cost, segments and weighted median.
     d0, n : int
         Disparity range ``d0 ... d0 + n - 1``.
     options : capture.options.DisparityOptions, optional
@@ -160,9 +161,11 @@ def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mas
         NaN where no match.
     confidence : float32 [H, W]
     rejected : dict
-        Pixels removed by each check (``zncc-sgm``; empty for ``sgbm``).
+        Pixels removed by each check (``zncc-sgm``; empty for ``sgbm`` and
+        ``census-sgm``).
     """
     from capture.match import match_stereo
+    from capture.photo import match_photograph
     from capture.sgbm import sgbm_disparity
 
     o = DisparityOptions() if options is None else options
@@ -171,6 +174,13 @@ def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mas
     if o.method == "zncc-sgm":
         res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=mask, options=o.match)
         return res.disparity, res.confidence, res.rejected
+    if o.method == "census-sgm":
+        res = match_photograph(L, R, min_disparity=d0, num_disparities=n, options=o.photo)
+        disp, conf = res.disparity, res.confidence
+        if mask is not None:
+            outside = ~np.asarray(mask, bool)
+            disp[outside], conf[outside] = np.nan, 0.0
+        return disp, conf, {}
     disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n, block_size=o.sgbm.block_size)
     if mask is not None:
         disp[~np.asarray(mask, bool)] = np.nan
