@@ -17,6 +17,8 @@ _EXPORTS = {
     "match_stereo": "capture.match",
     "StereoResult": "capture.match",
     "sgbm_disparity": "capture.sgbm",
+    "match_photograph": "capture.photo",
+    "PhotoOptions": "capture.photo",
     "stereo_rectify": "capture.rectify",
     "Rectification": "capture.rectify",
     "read_pfm": "capture.pfm",

@@ -9,6 +9,7 @@ The benchmark itself is :mod:`capture.bench`.
 from __future__ import annotations
 
 import argparse
+import sys
 
 import numpy as np
 
@@ -123,7 +124,7 @@ class _MethodHelp(argparse.Action):
             text += f"\noptions of --method {method} (--set KEY=VALUE):\n" + "".join(
                 f"  {r['name']:<{width}} = {_word(r['value'])}  [{r['type']}: {r['allowed']}]  {r['help']}\n"
                 for r in rows)
-        parser._print_message(text)
+        sys.stdout.write(text)  # where argparse's own --help prints
         parser.exit()
 
 

@@ -107,9 +107,13 @@ class PhotoOptions(Options):
     min_confidence: float = option(0.0, "pixels with less confidence are NaN in the disparity", min=0.0, max=1.0)
 
     def check(self) -> None:
-        if (2 * self.census_radius_y + 1) * (2 * self.census_radius_x + 1) - 1 > 64:
-            raise ValueError(f"option census_radius_y = {self.census_radius_y}: with census_radius_x = "
-                             f"{self.census_radius_x} the census window has more than 64 neighbours")
+        ry, rx = self.census_radius_y, self.census_radius_x
+        if (2 * ry + 1) * (2 * rx + 1) - 1 > 64:  # the codes are 64-bit words
+            # named: the larger of the two (the one to lower)
+            name, v, other, w = ("census_radius_x", rx, "census_radius_y", ry) if rx > ry else \
+                ("census_radius_y", ry, "census_radius_x", rx)
+            raise ValueError(f"option {name} = {v}: with {other} = {w} the census window has more than 64 "
+                             "neighbours")
         if self.p2 < self.p1:
             raise ValueError(f"option p2 = {self.p2}: must be at least p1 = {self.p1}")
 

@@ -210,7 +210,7 @@ def test_any_recorded_dict_gives_options_or_a_value_or_type_error(data):
 # -- each capture option's range -------------------------------------------------------------------
 #: option -> (values allowed at the edges, values refused just beyond them)
 RANGES = {
-    "method": (["zncc-sgm", "sgbm"], ["ours", "SGBM", 1]),
+    "method": (["zncc-sgm", "sgbm"], ["ours", "SGBM", 1, "census-sgm"]),  # census-sgm: lipcap disparity only
     "grazing_limit_deg": ([90.0, 0.5, None], [0.0, 90.5, -10.0]),
     "half_window_zncc": ([-1.0, 1.0, None], [-1.01, 1.01]),
     "volume_mm": ([(1.0, 1.0, 1.0)], [(0.0, 1.0, 1.0), (1.0, 1.0), (1.0, -2.0, 1.0)]),
@@ -247,25 +247,57 @@ RANGES = {
     "fuse.same_surface_mm": ([0.1], [0.0]),
     "fuse.outlier_neighbours": ([1, 1000], [0, 1001]),
     "fuse.outlier_std": ([0.1], [0.0]),
+    # lipcap disparity's census-sgm (DisparityOptions only); the census window has at most 64 neighbours
+    "photo.census_radius_y": ([0, 3], [-1, 4, 33, 1.0]),
+    "photo.census_radius_x": ([0, 4], [-1, 5, 33]),
+    "photo.lambda_census": ([0.1], [0.0, -1.0]),
+    "photo.lambda_ad": ([0.1], [0.0, -1.0]),
+    "photo.p1": ([0.0, 3.0], [-0.1]),
+    "photo.p2": ([0.5, 100.0], [0.4, -1.0]),
+    "photo.p2_tau": ([0.1], [0.0]),
+    "photo.lr_tolerance": ([0, 5], [-1, 0.5]),
+    "photo.lr_noisy_sigma": ([0.0], [-0.1]),
+    "photo.noise_scaled": ([True, False], [0, "yes"]),
+    "photo.zncc_radius": ([1], [0]),
+    "photo.min_zncc": ([0.0, 1.0], [-0.1, 1.1]),
+    "photo.texture_snr": ([0.0], [-0.1]),
+    "photo.fixed_min_texture": ([0.0], [-0.1]),
+    "photo.segment_sigma": ([0.0], [-0.1]),
+    "photo.segment_k": ([0.1], [0.0]),
+    "photo.segment_min_size": ([1], [0]),
+    "photo.plane_min_support": ([0.0, 1.0], [-0.1, 1.1]),
+    "photo.plane_min_pixels": ([3], [2]),
+    "photo.plane_max_rms": ([0.0], [-0.1]),
+    "photo.median_radius": ([0, 5], [-1, 2.5]),
+    "photo.median_sigma": ([0.1], [0.0]),
+    "photo.confidence_plane": ([0.0, 1.0], [-0.1, 1.1]),
+    "photo.confidence_background": ([0.0, 1.0], [-0.1, 1.1]),
+    "photo.min_confidence": ([0.0, 1.0], [-0.1, 1.1]),
 }
 
 
+def _owner(name):
+    """The options class an entry of RANGES is checked on: census-sgm's are lipcap disparity's alone."""
+    return DisparityOptions if name.startswith("photo.") else ReconstructOptions
+
+
 def test_every_capture_option_has_its_range_checked_here():
-    assert sorted(RANGES) == sorted(_leaf_names(ReconstructOptions))
+    assert sorted(RANGES) == sorted(set(_leaf_names(ReconstructOptions)) | set(_leaf_names(DisparityOptions)))
 
 
 @pytest.mark.parametrize("name", sorted(RANGES))
 def test_each_capture_option_accepts_its_range_and_refuses_beyond_it(name):
     good, bad = RANGES[name]
+    cls = _owner(name)
     for v in good:
-        o = ReconstructOptions().with_values({name: v})
+        o = cls().with_values({name: v})
         got = o
         for part in name.split("."):
             got = getattr(got, part)
         assert got == (tuple(v) if isinstance(v, list) else v)
     for v in bad:
         with pytest.raises(ValueError, match=rf"option {name}\b"):
-            ReconstructOptions().with_values({name: v})
+            cls().with_values({name: v})
 
 
 def test_match_options_check_at_construction_and_match_stereo_refuses_another_type():
