@@ -113,3 +113,23 @@ def test_match_photograph_is_exported_from_capture():
     import capture
 
     assert capture.match_photograph is match_photograph and "match_photograph" in capture.__all__
+
+
+def test_census_sgm_refuses_a_pair_below_8x8_in_one_line_and_matches_colour_with_grey_in_grey(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    small = rng.integers(0, 256, (6, 30, 3)).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "l.png"), small)
+    cv2.imwrite(str(tmp_path / "r.png"), small)
+    code = main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / "d.pfm"),
+                 "--method", "census-sgm"])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and "\n" not in err and "l.png" in err and "8x8" in err
+    # a colour left and a grey right image: both matched in grey (OpenCV's BGR-to-grey weights)
+    colour = rng.integers(0, 256, (24, 40, 3)).astype(np.uint8)
+    grey = cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY)
+    cv2.imwrite(str(tmp_path / "l.png"), colour)
+    cv2.imwrite(str(tmp_path / "r.png"), grey)
+    assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / "d.pfm"),
+                 "--method", "census-sgm", "--num-disparities", "8", "-q"]) == 0
+    ref = match_photograph(grey, grey, min_disparity=0, num_disparities=8).disparity
+    np.testing.assert_array_equal(read_pfm(tmp_path / "d.pfm", nan_for_inf=True, channels=1), ref)
