@@ -119,7 +119,7 @@ class DisparityOptions(Options):
     ``census-sgm`` (:func:`capture.photo.match_photograph`: AD-census cost,
     8-path SGM, occlusion-aware fills) is for ordinary photographs and is
     not a method of ``lipcap reconstruct``: its fills would invent surface
-    where the face's speckle is absent, and it is about 5 times slower.
+    where the face's speckle is absent, and it is several times slower (docs/reconstruction.md).
     """
 
     #: the methods: lipcap reconstruct's two (the module's METHODS) and census-sgm, for photographs
