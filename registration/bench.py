@@ -1,4 +1,9 @@
-"""``lipcap bench register``: registered vertices against the rendered truth."""
+"""``lipcap bench register``: registered vertices against the rendered truth.
+
+A benchmark judges against ``truth/``, so it may read it (the stages do
+not): the exact template of the take comes from
+:func:`sample_rigs.template.template_from_truth`.
+"""
 
 from __future__ import annotations
 
@@ -6,30 +11,22 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lipcap.atomic import load_json, load_npy
 from lipcap.meshseq import MeshSequence
 
-__all__ = ["registration_errors", "template_for_take"]
+__all__ = ["registration_errors", "template_errors", "seen_skin"]
 
 
-def template_for_take(take, out, *, overwrite: bool = False) -> Path:
-    """The template of a rendered take: its reference face and its marker layout."""
-    from registration.layout import write_template
-
-    take = Path(take)
-    truth = MeshSequence(take / "truth" / "mesh")
-    ref = load_npy(take / "truth" / "reference.npy")
-    layout = load_json(take / "truth" / "markers.json")["markers"]
-    return write_template(out, ref, truth.faces, {k: v.tolist() for k, v in truth.groups.items()}, layout,
-                          overwrite=overwrite)
-
-
-def registration_errors(registered, truth, frames) -> dict:
+def registration_errors(registered, truth, frames, *, fps: float = 60.0) -> dict:
     """Vertex errors (mm) of a registered sequence against the true mesh of the same topology.
 
     Returns RMS over the skin, mean over frames of the per-frame maximum over
-    the lips (the lip vertex error), and the RMS over the lips.
+    the lips (the lip vertex error), the RMS over the lips, the 99th
+    percentile of every skin vertex's error (seen by a camera or not; the
+    mouth cavity aside) and, for takes of two seconds or more, the skin RMS
+    of the first and of the last second.
     """
     reg = MeshSequence(registered)
     tru = MeshSequence(truth)
@@ -38,10 +35,83 @@ def registration_errors(registered, truth, frames) -> dict:
     e = np.linalg.norm(V - T, axis=2)
     skin = tru.groups.get("skin", np.arange(V.shape[1]))
     lips = np.setdiff1d(tru.group("lips"), tru.groups.get("cavity", []))
-    return {
+    out = {
         "rms_vertex_error_mm": float(np.sqrt(np.mean(e[:, skin] ** 2))),
         "lip_rms_error_mm": float(np.sqrt(np.mean(e[:, lips] ** 2))),
         "lip_vertex_error_mm": float(np.mean(e[:, lips].max(1))),
+        "p99_vertex_error_mm": float(np.percentile(e[:, skin], 99)),
+    }
+    n = int(round(fps))
+    if len(e) >= 2 * n:
+        out["first_second_rms_mm"] = float(np.sqrt(np.mean(e[:n, skin] ** 2)))
+        out["last_second_rms_mm"] = float(np.sqrt(np.mean(e[-n:, skin] ** 2)))
+    return out
+
+
+def seen_skin(vertices, faces, groups, rig, *, facing_cos: float = 0.5) -> np.ndarray:
+    """Skin vertices (indices) of a mesh that an IR camera sees, facing it within ``arccos(facing_cos)``."""
+    from registration.wrap import _seen_vertices
+
+    allowed = np.zeros(len(vertices), bool)
+    allowed[groups.get("skin", np.arange(len(vertices)))] = True
+    allowed[groups.get("cavity", np.zeros(0, int))] = False
+    cams = [rig[n] for pair in rig.pairs for n in pair] or [c for c in rig.cameras.values() if c.kind == "ir"]
+    return _seen_vertices(np.asarray(vertices, np.float64), np.asarray(faces), cams, allowed, facing_cos)
+
+
+def template_errors(template, take, frame: int) -> dict:
+    """A template wrapped from frame ``frame`` of a rendered take against the take's truth at that frame.
+
+    Returns
+    -------
+    dict
+        ``template_rms_mm``: per-vertex RMS over the skin the IR cameras see;
+        ``template_all_skin_rms_mm``: over all skin; ``template_marker_median_mm``
+        and ``template_marker_max_mm``: distances of the template's point
+        markers to the true markers they are matched to (one-to-one, nearest
+        overall; SciPy's assignment); ``template_markers_placed`` of
+        ``template_markers_visible`` (true markers some colour camera sees
+        in that frame, matched within 2 mm); ``template_contour_median_mm``:
+        distance of the contour samples to the true lip outline samples'
+        polyline.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    from lipcap.rigfile import read_rig
+    from registration.layout import read_template
+
+    take = Path(take)
+    tpl = read_template(template)
+    tru = MeshSequence(take / "truth" / "mesh")
+    V = np.asarray(tru.vertices[frame], np.float64)
+    rig = read_rig(take / "truth" / "rig.yaml") if (take / "truth" / "rig.yaml").is_file() else read_rig(take / "rig.yaml")
+    seen = seen_skin(V, tru.faces, tru.groups, rig)
+    e = np.linalg.norm(tpl.vertices - V, axis=1)
+    skin = np.setdiff1d(tru.groups.get("skin", np.arange(len(V))), tru.groups.get("cavity", []))
+    truth_layout = load_json(take / "truth" / "markers.json")["markers"]
+    kinds = np.array([m["kind"] for m in truth_layout])
+    X = load_npy(take / "truth" / "markers_3d.npy")[frame]
+    colour = [n for n, c in rig.cameras.items() if c.kind == "colour"]
+    vis = np.zeros(len(kinds), bool)
+    for n in colour:
+        vis |= load_npy(take / "truth" / "markers_visible" / f"{n}.npy")[frame]
+    true_pts = X[(kinds == "point") & vis]
+    got = tpl.marker_positions()[tpl.points]
+    D = np.linalg.norm(got[:, None] - true_pts[None], axis=2)
+    r, c = linear_sum_assignment(D)
+    d = D[r, c]
+    true_c = X[kinds == "contour"]
+    dense = np.concatenate([np.linspace(a, b, 20, endpoint=False) for a, b in zip(true_c, np.roll(true_c, -1, 0))])
+    dc, _ = cKDTree(dense).query(tpl.marker_positions()[tpl.contour])
+    return {
+        "template_rms_mm": float(np.sqrt(np.mean(e[seen] ** 2))),
+        "template_all_skin_rms_mm": float(np.sqrt(np.mean(e[skin] ** 2))),
+        "template_p99_mm": float(np.percentile(e[skin], 99)),
+        "template_marker_median_mm": float(np.median(d)) if len(d) else float("nan"),
+        "template_marker_max_mm": float(d.max()) if len(d) else float("nan"),
+        "template_markers_placed": int((d < 2.0).sum()),
+        "template_markers_visible": int(len(true_pts)),
+        "template_contour_median_mm": float(np.median(dc)) if len(dc) else float("nan"),
     }
 
 
@@ -60,14 +130,22 @@ def _stage(argv: list[str], workdir: Path) -> None:
 
 
 def run_bench(args) -> dict:
+    """Render, reconstruct, wrap the template from the data, register; judge against the truth.
+
+    The main figures register from the wrapped template (``lipcap template``);
+    ``truth_template`` registers the same take from the exact template and
+    ``geometry_only`` from the wrapped one without markers, both in the same run.
+    """
     from lipcap.benchutil import PeakMemory, Timer
     from registration.take import register_take
+    from sample_rigs.template import template_from_truth
 
     import contextlib
     import sys
 
     root = Path(args.workdir or tempfile.mkdtemp(prefix="lipcap-bench-register-"))
     take = root / "take"
+    frame = int(getattr(args, "frame", 0))
     # the stages' own messages go to stderr: stdout carries the one JSON object
     with contextlib.redirect_stdout(sys.stderr):
         # always asked for: a finished take with these settings is kept, an unfinished one resumes,
@@ -75,14 +153,23 @@ def run_bench(args) -> dict:
         _stage(["rig", "render", "--seconds", str(args.seconds), "--width", str(args.width), "--height",
                 str(args.height), "--seed", "5", "--out", str(take)], root)
         _stage(["reconstruct", str(take)], root)
-    tpl = template_for_take(take, root / "template")
-    res = {"frames": 0}
+        with Timer() as t_wrap:
+            _stage(["template", str(take), "--frame", str(frame), "-o", str(root / "template"), "--overwrite"], root)
+    tpl = root / "template"
+    res = {"frames": 0, "template_frame": frame, "template_seconds": t_wrap.seconds}
+    res.update(template_errors(tpl, take, frame))
     with PeakMemory() as mem, Timer() as t:
         s = register_take(take, tpl, out=root / "registered", progress=False)
     res["frames"] = len(s["frames"])
     res["seconds_per_frame"] = t.seconds / len(s["frames"])
     res.update(registration_errors(root / "registered", take / "truth" / "mesh", s["frames"]))
     res["peak_rss_mb"] = mem.peak_mb
+    exact = template_from_truth(take, root / "template_truth", overwrite=True)
+    with Timer() as t1:
+        s1 = register_take(take, exact, out=root / "registered_truth_template", progress=False)
+    base = registration_errors(root / "registered_truth_template", take / "truth" / "mesh", s1["frames"])
+    base["seconds_per_frame"] = t1.seconds / len(s1["frames"])
+    res["truth_template"] = base
     with Timer() as t0:
         s0 = register_take(take, tpl, out=root / "registered_geometry_only", progress=False, use_markers=False)
     base = registration_errors(root / "registered_geometry_only", take / "truth" / "mesh", s0["frames"])
@@ -98,12 +185,14 @@ def run_bench(args) -> dict:
 
 def register_bench(bench_sub) -> None:
     p = bench_sub.add_parser("register", help="registration error against the rendered truth, with and without markers",
-                             description="Render a take, reconstruct it, register the template to every frame, and compare "
-                                         "the registered vertices with the true mesh; the geometry-only registration is "
-                                         "the baseline measured in the same run.")
+                             description="Render a take, reconstruct it, wrap the template from its frame --frame "
+                                         "(lipcap template), register it to every frame, and compare the template and the "
+                                         "registered vertices with the true mesh; the registration from the exact (truth) "
+                                         "template and the geometry-only one are baselines measured in the same run.")
     p.add_argument("--seconds", type=float, default=0.25)
     p.add_argument("--width", type=int, default=1280)
     p.add_argument("--height", type=int, default=1024)
+    p.add_argument("--frame", type=int, default=0, help="the neutral frame the template is wrapped from (default 0)")
     p.add_argument("--workdir", help="keep the rendered take here (reused when present)")
     p.add_argument("--json", action="store_true")
 

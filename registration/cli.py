@@ -1,4 +1,4 @@
-"""``lipcap register`` and ``lipcap bench register``."""
+"""``lipcap register``, ``lipcap template`` and ``lipcap bench register``."""
 
 from __future__ import annotations
 
@@ -7,34 +7,65 @@ def register(sub) -> None:
     from registration import take
 
     take.register(sub)
-    p = sub.add_parser("template", help="write a registration template (mesh + marker layout) for a rendered take",
-                       description="Write the template folder of a rendered take: the neutral face of the synthetic "
-                                   "talker and the marker layout painted on it (from TAKE/truth/markers.json).")
-    p.add_argument("take")
+    p = sub.add_parser("template", help="wrap the base face onto a take's surface at a neutral frame: the registration template",
+                       description="Write a registration template (mesh + marker layout) from a take's own data: the base "
+                                   "mesh (the shipped generic face, or --base) is aligned to the reconstructed surface of "
+                                   "frame N (TAKE/surfaces/), fitted to it non-rigidly, and the painted markers seen in "
+                                   "frame N's colour images are placed on it. Needs lipcap reconstruct first; never reads "
+                                   "TAKE/truth/.")
+    p.add_argument("take", help="take folder with rig.yaml, images/ and surfaces/")
+    p.add_argument("--frame", type=int, default=0, metavar="N",
+                   help="a neutral frame (lips closed, markers seen) to wrap the base onto (default 0)")
+    p.add_argument("--base", metavar="MESH",
+                   help="base mesh (PLY or OBJ, face frame, mm) with a JSON sidecar MESH.json of vertex groups "
+                        "(default: the shipped generic face)")
+    p.add_argument("--rig", metavar="RIG.yaml", help="the calibration (default TAKE/rig.yaml)")
+    p.add_argument("--pattern", metavar="NAME", help="colour frame file names, e.g. 'cam_{frame:06d}.png'")
+    p.add_argument("--min-markers", type=int, default=None, metavar="K",
+                   help="fewest point markers frame N must show (default 12)")
+    p.add_argument("--max-lip-gap", type=float, default=None, metavar="MM",
+                   help="largest lip opening beyond the base's at frame N (default 3 mm)")
+    p.add_argument("--scale", action="store_true",
+                   help="also fit the base's scale (a base mesh of another size than the subject)")
     p.add_argument("-o", "--output", "--out", dest="out", required=True, help="the template folder to write")
     p.add_argument("--json", action="store_true", help="print one JSON object (the template folder, vertices, markers)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
 
     def run(a):
-        from lipcap.atomic import check_replaceable
-        from lipcap.outdir import check_output_folder
-        from registration.bench import template_for_take
-        from registration.layout import ARTEFACT, check_take_template
+        from pathlib import Path
 
+        from lipcap.atomic import check_replaceable
+        from lipcap.errors import LipcapError, UsageError
+        from lipcap.outdir import check_output_folder
+        from registration.layout import ARTEFACT, read_template
+        from registration.wrap import WrapOptions, wrap_template
+
+        if a.frame < 0:
+            raise UsageError(f"--frame must be a frame number >= 0, not {a.frame}")
+        opts = WrapOptions(fit_scale=bool(a.scale))
+        if a.min_markers is not None:
+            if a.min_markers < 3:
+                raise UsageError(f"--min-markers must be at least 3, not {a.min_markers}")
+            opts.min_markers = a.min_markers
+        if a.max_lip_gap is not None:
+            if not a.max_lip_gap > 0:
+                raise UsageError(f"--max-lip-gap must be positive, not {a.max_lip_gap}")
+            opts.max_lip_gap_mm = a.max_lip_gap
         check_output_folder(a.out, "the template")  # before reading the take, not after it
         check_replaceable(a.out, ARTEFACT, overwrite=a.overwrite)
-        check_take_template(a.take)
-        out = template_for_take(a.take, a.out, overwrite=a.overwrite)
+        if not Path(a.take).is_dir():
+            raise LipcapError(f"{a.take}: take folder not found")
+        out = wrap_template(a.take, a.out, frame=a.frame, base=a.base, rig=a.rig, pattern=a.pattern, options=opts,
+                            overwrite=a.overwrite)
+        t = read_template(out)
         if a.json:
             import json
 
-            from registration.layout import read_template
-
-            t = read_template(out)
-            print(json.dumps({"out": str(out), "vertices": int(len(t.vertices)), "markers": int(len(t.ids))}))
+            print(json.dumps({"out": str(out), "vertices": int(len(t.vertices)), "markers": int(len(t.ids)),
+                              "point_markers": int(len(t.points)), "frame": a.frame}))
         else:
-            print(f"wrote {out}")
+            print(f"wrote {out}: {len(t.points)} point markers and {len(t.contour)} lip contour samples placed")
         return 0
 
     p.set_defaults(func=run)

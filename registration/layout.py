@@ -7,10 +7,13 @@ A template folder holds::
     markers.json   the marker layout painted on the subject, as it lies on the
                    template: {"markers": [{"id", "kind": "point"|"contour",
                    "triangle", "bary": [b0, b1, b2], "contour"?: name}, ...]}
+    template.json  how it was made (optional): take, frame, base mesh,
+                   options and content keys of the inputs
 
-The layout is made once per subject (clicked on the template, or for a
-rendered take copied from its ``truth/markers.json``, which uses the same
-keys).
+The layout is made once per subject: placed automatically by
+``lipcap template`` (:mod:`registration.wrap`) from the markers seen in
+one frame, or, for benchmarks, copied from a rendered take's
+``truth/markers.json`` (:mod:`sample_rigs.template`, same keys).
 """
 
 from __future__ import annotations
@@ -20,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import atomic_dir, load_json, load_npy, save_json
+from lipcap.atomic import atomic_dir, load_json, save_json
 from lipcap.errors import LipcapError
 from lipcap.meshseq import MeshSequence, write_mesh_sequence
 from lipcap.outdir import check_output_folder
 
-__all__ = ["Template", "read_template", "write_template", "read_markers", "check_take_template"]
+__all__ = ["Template", "read_template", "write_template", "read_markers"]
 
 ARTEFACT = "registration template"  # the kind recorded in the folder's manifest
 
@@ -56,7 +59,8 @@ class Template:
         return np.flatnonzero(self.kinds == "contour")
 
 
-def write_template(path, vertices, faces, groups, markers: list[dict], *, overwrite: bool = False) -> Path:
+def write_template(path, vertices, faces, groups, markers: list[dict], *, overwrite: bool = False,
+                   record: dict | None = None) -> Path:
     """Write a template folder (``mesh/`` + ``markers.json``).
 
     Parameters
@@ -71,6 +75,8 @@ def write_template(path, vertices, faces, groups, markers: list[dict], *, overwr
     markers : list of dict
         ``id``, ``kind``, ``triangle``, ``bary`` and optionally ``contour`` of every marker.
     overwrite : bool
+    record : dict, optional
+        How the template was made (inputs, options), written as ``template.json``.
     """
     path = check_output_folder(path, "the template")
     vertices = np.asarray(vertices, np.float64)
@@ -84,6 +90,8 @@ def write_template(path, vertices, faces, groups, markers: list[dict], *, overwr
     with atomic_dir(path, artefact=ARTEFACT, overwrite=overwrite) as tmp:
         write_mesh_sequence(tmp / "mesh", vertices[None], faces, groups)
         save_json(tmp / "markers.json", {"markers": [{k: m[k] for k in keep if k in m} for m in markers]})
+        if record is not None:
+            save_json(tmp / "template.json", record)
     return path
 
 
@@ -151,23 +159,3 @@ def read_template(path) -> Template:
     tri = np.array([m["triangle"] for m in ms], np.int64)
     bary = np.array([m["bary"] for m in ms], np.float64).reshape(-1, 3)
     return Template(vertices, np.asarray(seq.faces), dict(seq.groups), ids, kinds, tri, bary)
-
-
-def check_take_template(take) -> None:
-    """Check, before any work, the files of a rendered take that its template is made from.
-
-    ``truth/mesh`` (a mesh sequence), ``truth/reference.npy`` (its neutral
-    vertices [V, 3]) and ``truth/markers.json`` (markers on its triangles).
-
-    Raises
-    ------
-    LipcapError
-        Naming the file that is missing or malformed.
-    """
-    truth = Path(take) / "truth"
-    seq = MeshSequence(truth / "mesh")
-    ref = load_npy(truth / "reference.npy")
-    if ref.shape != (seq.n_vertices, 3) or ref.dtype.kind not in "fiu" or not np.isfinite(ref).all():
-        raise LipcapError(f"{truth / 'reference.npy'}: {ref.dtype} array of shape {ref.shape}, expected finite "
-                          f"[{seq.n_vertices}, 3] coordinates (the vertices of {truth / 'mesh'})")
-    read_markers(truth / "markers.json", len(seq.faces))

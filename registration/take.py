@@ -28,6 +28,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lipcap.atomic import check_replaceable, load_json, load_npy, save_json, save_npy
 from lipcap.console import log
@@ -35,7 +36,7 @@ from lipcap.errors import LipcapError
 from lipcap.frames import list_frames, missing_frame, read_frame
 from lipcap.lock import stage_lock
 from lipcap.meshseq import MeshSequence, MeshSequenceWriter
-from lipcap.parallel import run_tasks
+from lipcap.parallel import raise_first_failure, run_tasks
 from lipcap.phones import read_phn
 from lipcap.ply import read_ply_mesh
 from lipcap.resume import ResumeTally, array_digest, content_key, digest, parse_frames, stale_reason
@@ -254,8 +255,6 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
 
 def _register_take(take: Path, template, *, out, jobs, executor, progress, use_markers, iterations, gate_px,
                    landmark_weight, rounds, frames, pattern=None, overwrite=False, surfaces=None) -> dict:
-    from tqdm import tqdm
-
     out = Path(out) if out else take / "registered"
     check_replaceable(out, "mesh sequence", overwrite=overwrite)  # before the work, not after it
     rig = read_rig(take / "rig.yaml")
@@ -272,116 +271,170 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     # per-frame keys (frame_key) decide what is reused: a frame made otherwise is redone and
     # its work files overwritten, the others are kept
     settings = {"use_markers": bool(use_markers), "iterations": int(iterations), "landmark_weight": float(landmark_weight),
-                "rounds": int(rounds), "gate_px": gate_px, "facing_cos": FACING_COS, "contour_gate_mm": CONTOUR_GATE_MM}
-    template_key, rig_key = _template_key(tpl), content_key(take / "rig.yaml")
-    tally = ResumeTally()
+                "rounds": int(rounds), "gate_px": gate_px, "facing_cos": FACING_COS, "contour_gate_mm": CONTOUR_GATE_MM,
+                "start": START}
+    fit = {"use_markers": use_markers, "iterations": iterations, "landmark_weight": landmark_weight, "rounds": rounds}
+    keys = {"settings": settings, "template": _template_key(tpl), "rig": content_key(take / "rig.yaml")}
 
-    # 1. detection, per frame and camera, through the executor
+    # 1 + 2. detection (per frame and camera, through the executor) and tracking
     tracked = {}
     for cam in colour:
-        have = list_frames(take / "images" / cam.name, pattern=pattern)
-        for f in frames:
-            if f not in have:
-                raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, f)}: missing image of camera {cam.name}")
-        paths = [have[f] for f in frames]
-        res = run_tasks(detect_frame, [{"path": p} for p in paths], executor=executor, jobs=jobs,
-                        desc=f"markers {cam.name}", progress=progress)
-        for task, _, e in res:
-            if e is not None:
-                raise LipcapError(str(e)) if not isinstance(e, LipcapError) else e
-        dets = [r["dots"] for _, r, _ in res]
-        # 2. tracking from the layout projected at rest
-        pts = tpl.points
-        init = cam.project(tpl.marker_positions()[pts])
-        init[~visible_markers(tpl, tpl.vertices, cam)[pts]] = np.nan
-        g = gate_px if gate_px else max(3.0, 0.012 * cam.K[0, 0])
-        tracked[cam.name] = (track_markers(dets, init, gate_px=g), [r["contour"] for _, r, _ in res])
+        dets = _detect(_colour_images(take, cam, frames, pattern), cam, executor=executor, jobs=jobs, progress=progress)
+        tracked[cam.name] = (_track(tpl, cam, [d["dots"] for d in dets], gate_px), [d["contour"] for d in dets])
         save_npy(work / f"markers_uv_{cam.name}.npy", tracked[cam.name][0])
 
-    # 3 + 4. lift and register, frame after frame, resuming from finished frames
-    X = None
-    contour_ids = tpl.contour
-    contour_rest = tpl.marker_positions()[contour_ids]
+    # 3 - 5. lifting, visibility and the fit, frame after frame, resuming from finished frames
+    stats, markers3d, tally = _register_frames(tpl, frames, surf_dir, colour, ir, tracked, work, keys, fit, progress)
+
+    # 6. the registered mesh sequence, published whole
+    _write_sequence(take, out, tpl, frames, work, markers3d, tally, overwrite)
+    return {"frames": frames, "out": str(out), "per_frame": stats, **tally.as_dict(), "warnings": warnings}
+
+
+def _colour_images(take: Path, cam: Camera, frames, pattern) -> list:
+    """The colour images of ``frames`` seen by ``cam`` (paths or video frames)."""
+    have = list_frames(take / "images" / cam.name, pattern=pattern)
+    for f in frames:
+        if f not in have:
+            raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, f)}: missing image of camera {cam.name}")
+    return [have[f] for f in frames]
+
+
+def _detect(images: list, cam: Camera, *, executor, jobs, progress) -> list[dict]:
+    """Step 1: markers detected in each image of one colour camera, through the executor."""
+    res = run_tasks(detect_frame, [{"path": p} for p in images], executor=executor, jobs=jobs,
+                    desc=f"markers {cam.name}", progress=progress)
+    raise_first_failure(res, lambda t, n: f"{t['path']}: marker detection failed in camera {cam.name} "
+                                          f"({n} image(s) failed)")
+    return [r for _, r, _ in res]
+
+
+def _track(tpl: Template, cam: Camera, dots: list, gate_px) -> np.ndarray:
+    """Step 2: point-marker identities from the layout projected at rest, tracked frame to frame."""
+    pts = tpl.points
+    init = cam.project(tpl.marker_positions()[pts])
+    init[~visible_markers(tpl, tpl.vertices, cam)[pts]] = np.nan
+    g = gate_px if gate_px else max(3.0, 0.012 * cam.K[0, 0])
+    return track_markers(dots, init, gate_px=g)
+
+
+def _lift(scene, colour: list, tracked: dict, k: int, n_markers: int) -> tuple[np.ndarray, np.ndarray]:
+    """Step 3: the tracked point markers [M, 3] (NaN: unseen) and the contour points [m, 3] of frame ``k``."""
+    lifted, curve = [], []
+    for cam in colour:
+        uv, contours = tracked[cam.name]
+        lifted.append(lift_to_surface(scene, cam, uv[k]))
+        if len(contours[k]):
+            curve.append(lift_to_surface(scene, cam, contours[k]))
+    stack = np.stack(lifted) if lifted else np.full((1, n_markers, 3), np.nan)
+    seen = np.isfinite(stack).all(2)
+    P3 = np.where(seen.any(0)[:, None], np.nansum(np.where(seen[..., None], stack, 0), 0) / np.maximum(seen.sum(0), 1)[:, None], np.nan)
+    curve = np.concatenate(curve) if curve else np.zeros((0, 3))
+    return P3, curve[np.isfinite(curve).all(1)]
+
+
+def _rigid_pose(tpl: Template, P3: np.ndarray) -> np.ndarray | None:
+    """The template posed rigidly by a frame's point markers (Kabsch), or None with fewer than four."""
+    if np.isfinite(P3).all(1).sum() < 4:
+        return None
+    R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
+    return tpl.vertices @ R.T + t
+
+
+def _data_vertices(tpl: Template, pose: np.ndarray, ir: list, candidates: np.ndarray) -> np.ndarray:
+    """Step 4: the candidates an IR camera sees, facing it within ``arccos(FACING_COS)``.
+
+    Unseen skin (under the chin, the sides) would otherwise snap onto the
+    nearest surface it does not belong to. Visibility is judged on the
+    template posed rigidly by this frame's markers, not on the running
+    estimate, so a vertex that has started to slide does not turn towards
+    the cameras and pull itself further from frame to frame.
+    """
+    est = _scene(pose, tpl.faces)
+    seen = np.zeros(len(pose), bool)
+    vn = vertex_normals(pose, tpl.faces)
+    for cam in ir:
+        to_cam = cam.centre - pose
+        facing = np.einsum("ij,ij->i", vn, to_cam) > FACING_COS * np.linalg.norm(to_cam, axis=1)
+        seen |= facing & visible_points(pose, est, cam, tolerance_mm=1.5)
+    return candidates[seen[candidates]]
+
+
+def _landmarks(tpl: Template, X: np.ndarray, P3: np.ndarray, curve: np.ndarray) -> Landmarks:
+    """The point markers and, within :data:`CONTOUR_GATE_MM`, the contour samples' closest contour points."""
+    tri, bary, pos = [tpl.triangles[tpl.points]], [tpl.bary[tpl.points]], [P3]
+    ids = tpl.contour
+    if len(curve) and len(ids):
+        dist, j = cKDTree(curve).query(tpl.marker_positions(X)[ids], distance_upper_bound=CONTOUR_GATE_MM)
+        ok = np.isfinite(dist)
+        tri.append(tpl.triangles[ids][ok])
+        bary.append(tpl.bary[ids][ok])
+        pos.append(curve[j[ok]])
+    return Landmarks(np.concatenate(tri), np.concatenate(bary), np.concatenate(pos))
+
+
+def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: dict) -> tuple[np.ndarray, dict]:
+    """Step 5: the template registered densely to one frame's surface from ``start``."""
+    X, info = start, {}
+    use_markers, iterations, rounds = fit["use_markers"], fit["iterations"], fit["rounds"]
+    for _round in range(rounds if use_markers else 1):
+        lm = _landmarks(tpl, X, P3, curve) if use_markers else None
+        X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm, data_vertices=dv,
+                                      landmark_weight=fit["landmark_weight"],
+                                      iterations=max(2, iterations // rounds) if use_markers else iterations)
+    info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
+    return X, info
+
+
+#: Where each frame's fit starts: ``"template"``, the template posed rigidly by the
+#: frame's markers (every frame on its own, so no error carries from frame to frame),
+#: or ``"previous"``, the previous frame's result.
+START = "template"
+
+
+def _register_frames(tpl: Template, frames, surf_dir: Path, colour, ir, tracked, work: Path, keys: dict, fit: dict,
+                     progress: bool):
+    """Steps 3 to 5 for every frame (lift, visibility, fit), reusing the frames whose key still holds."""
+    from tqdm import tqdm
+
     skin = tpl.groups.get("skin")
     # The inner mouth cavity is never seen by the IR pairs: no closest-point term there.
     excluded = tpl.groups.get("cavity", np.zeros(0, int))
-    data_vertices = np.setdiff1d(skin if skin is not None else np.arange(len(tpl.vertices)), excluded)
-    stats = []
+    candidates = np.setdiff1d(skin if skin is not None else np.arange(len(tpl.vertices)), excluded)
+    tally, stats, X = ResumeTally(), [], None
     markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
     for k, f in enumerate(tqdm(frames, desc="register", disable=None if progress else True, unit="frame", leave=False)):
-        done = work / f"{f:06d}.npy"
         surface = surf_dir / f"{f:06d}.ply"
         sv, sf, sn = _read_surface(surface)
-        scene = _scene(sv, sf)
-        lifted = []
-        curve = []
-        for cam in colour:
-            uv, contours = tracked[cam.name]
-            lifted.append(lift_to_surface(scene, cam, uv[k]))
-            if len(contours[k]):
-                curve.append(lift_to_surface(scene, cam, contours[k]))
-        stack = np.stack(lifted)
-        seen = np.isfinite(stack).all(2)
-        P3 = np.where(seen.any(0)[:, None], np.nansum(np.where(seen[..., None], stack, 0), 0) / np.maximum(seen.sum(0), 1)[:, None], np.nan)
+        P3, curve = _lift(_scene(sv, sf), colour, tracked, k, len(tpl.points))
         markers3d[k, tpl.points] = P3
-        curve = np.concatenate(curve) if curve else np.zeros((0, 3))
-        curve = curve[np.isfinite(curve).all(1)]
-        key = frame_key(settings=settings, template=template_key, rig=rig_key, surface=content_key(surface),
-                        observations=array_digest(P3, curve), previous=None if X is None else array_digest(X))
+        pose = _rigid_pose(tpl, P3)
+        # a frame started from the template posed by its own markers does not depend on the previous one;
+        # the geometry-only baseline (and a frame with too few markers) starts from the previous result
+        anchored = fit["use_markers"] and START == "template" and pose is not None
+        from_previous = X is not None and not anchored
+        key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"], surface=content_key(surface),
+                        observations=array_digest(P3, curve), previous=array_digest(X) if from_previous else None)
         why, reused = _work_state(work, f, key, tpl.vertices.shape)
         tally.add(why)
         if why is None:
             X, info = reused
             stats.append(info)
             continue
-        if X is None:  # first frame: rigid start from the markers (or the template as it is)
-            X = tpl.vertices.copy()
-            if use_markers and np.isfinite(P3).all(1).sum() >= 4:
-                R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
-                X = X @ R.T + t
-        # closest-point terms only where an IR camera sees the skin: unseen skin (under
-        # the chin, the sides) would otherwise snap onto the nearest surface it does not
-        # belong to. Visibility is judged on the template posed rigidly by this frame's
-        # markers, not on the running estimate, so a vertex that has started to slide
-        # does not turn towards the cameras and pull itself further from frame to frame.
-        pose = X
-        if np.isfinite(P3).all(1).sum() >= 4:
-            R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
-            pose = tpl.vertices @ R.T + t
-        est = _scene(pose, tpl.faces)
-        seen = np.zeros(len(X), bool)
-        vn = vertex_normals(pose, tpl.faces)
-        for cam in ir:
-            to_cam = cam.centre - pose
-            facing = np.einsum("ij,ij->i", vn, to_cam) > FACING_COS * np.linalg.norm(to_cam, axis=1)
-            seen |= facing & visible_points(pose, est, cam, tolerance_mm=1.5)
-        dv = data_vertices[seen[data_vertices]]
-        info = {}
-        for _round in range(rounds if use_markers else 1):
-            lm = None
-            if use_markers:
-                tri = [tpl.triangles[tpl.points]]
-                bary = [tpl.bary[tpl.points]]
-                pos = [P3]
-                if len(curve) and len(contour_ids):
-                    cur = tpl.marker_positions(X)[contour_ids]
-                    from scipy.spatial import cKDTree
-
-                    dist, j = cKDTree(curve).query(cur, distance_upper_bound=CONTOUR_GATE_MM)
-                    ok = np.isfinite(dist)
-                    tri.append(tpl.triangles[contour_ids][ok])
-                    bary.append(tpl.bary[contour_ids][ok])
-                    pos.append(curve[j[ok]])
-                lm = Landmarks(np.concatenate(tri), np.concatenate(bary), np.concatenate(pos))
-            X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm,
-                                          data_vertices=dv, landmark_weight=landmark_weight,
-                                          iterations=max(2, iterations // rounds) if use_markers else iterations)
-        info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
-        save_npy(done, X)
+        if from_previous:
+            start = X
+        else:
+            start = pose if fit["use_markers"] and pose is not None else tpl.vertices.copy()
+        dv = _data_vertices(tpl, pose if pose is not None else start, ir, candidates)
+        X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit)
+        save_npy(work / f"{f:06d}.npy", X)
         save_json(work / f"{f:06d}.json", {"key": key, "info": info})  # last: the frame is finished
         stats.append(info)
+    return stats, markers3d, tally
 
-    # 5. the registered mesh sequence, published whole
+
+def _write_sequence(take: Path, out: Path, tpl: Template, frames, work: Path, markers3d, tally, overwrite: bool) -> None:
+    """Step 6: the registered mesh sequence from the finished frames, published whole."""
     take_meta = load_json(take / "take.json") if (take / "take.json").is_file() else {}
     fps = float(take_meta.get("fps", 60.0))
     sid = (take_meta.get("sentences") or [take.name])[0]
@@ -391,7 +444,6 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
         w.begin_sentence(sid, phones=read_phn(phn) if phn.is_file() else ())
         for k, f in enumerate(frames):
             w.append(load_npy(work / f"{f:06d}.npy"), take_frame=np.int32(f), markers_3d=markers3d[k].astype(np.float32))
-    return {"frames": frames, "out": str(out), "per_frame": stats, **tally.as_dict(), "warnings": warnings}
 
 
 def _work_state(work: Path, frame: int, key: dict, shape):

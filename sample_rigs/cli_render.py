@@ -62,10 +62,12 @@ def _render(args) -> int:
         raise UsageError(f"--seconds must be positive, not {args.seconds}")
     if args.supersample is not None and args.supersample < 1:
         raise UsageError("--supersample must be at least 1")
+    if args.subject < 0:
+        raise UsageError(f"--subject must be a non-negative integer, not {args.subject}")
     ir, colour = _sensors(args)
     t0 = time.perf_counter()
     out = render_take(args.out, seconds=args.seconds, width=args.width, height=args.height, seed=args.seed,
-                      ir_sensor=ir, colour_sensor=colour, n_markers=args.markers, jobs=args.jobs,
+                      subject=args.subject, ir_sensor=ir, colour_sensor=colour, n_markers=args.markers, jobs=args.jobs,
                       supersample=args.supersample or 1, mesh=args.mesh, progress=progress_enabled(args))
     info = load_json(Path(out) / "take.json")
     summary = {"out": str(out), "frames": info.get("frames"), "sentences": info.get("sentences"),
@@ -100,6 +102,8 @@ def register(sub) -> None:
     p.add_argument("--width", type=int, default=1280, help="IR image width (default 1280; colour scales with it)")
     p.add_argument("--height", type=int, default=1024, help="IR image height (default 1024)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--subject", type=int, default=1, metavar="SEED",
+                   help="the talker's identity (default 1; 0 is the base face that templates are wrapped from)")
     p.add_argument("--markers", type=int, default=36, help="point markers on the lower face (default 36)")
     p.add_argument("--mesh", default=None, metavar="SEQ",
                    help="render this mesh sequence (shared format, face frame) instead of generating one")

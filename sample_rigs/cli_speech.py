@@ -16,6 +16,8 @@ def register(rig_sub) -> None:
     p.add_argument("--minutes", type=float, default=None, help="recording length in minutes (default 8 unless --seconds)")
     p.add_argument("--seconds", type=float, default=None, help="recording length in seconds (added to --minutes)")
     p.add_argument("--seed", type=int, default=0, help="sentence order and every random variation (default 0)")
+    p.add_argument("--subject", type=int, default=0, metavar="SEED",
+                   help="the talker's identity: 0 (default) is the base face, others differ from it by a few mm")
     p.add_argument("-o", "--output", "--out", dest="out", required=True, help="output mesh-sequence folder")
     p.add_argument("--vertices", type=int, default=4261, help="mesh vertex count (default 4261, the paper's)")
     p.add_argument("--overwrite", action="store_true", help="regenerate even if OUT already holds this recording, and write into a folder lipcap "
@@ -43,7 +45,7 @@ def _speech(args) -> int:
         check_file_replaceable(args.plot, overwrite=args.overwrite)
     t0 = time.perf_counter()
     out = generate(args.out, minutes=args.minutes, seconds=args.seconds, seed=args.seed, n_vertices=args.vertices, subset=args.subset,
-                   progress=progress_enabled(args), overwrite=args.overwrite)
+                   subject=args.subject, progress=progress_enabled(args), overwrite=args.overwrite)
     seq = MeshSequence(out)
     summary = {"out": str(out), "frames": seq.n_frames, "vertices": seq.n_vertices, "sentences": len(seq.sentences),
                "seconds_of_speech": seq.n_frames / seq.fps, "wall_seconds": round(time.perf_counter() - t0, 2)}

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Face", "build_face", "MOUTH_HALF_WIDTH_MM", "REST_GAP_MM", "JAW_HINGE_MM", "UPPER_TEETH_MM"]
+__all__ = ["Face", "build_face", "identity_offsets", "MOUTH_HALF_WIDTH_MM", "REST_GAP_MM", "JAW_HINGE_MM", "UPPER_TEETH_MM"]
 
 #: Half the mouth width (corner to centre) at rest, mm.
 MOUTH_HALF_WIDTH_MM = 25.0
@@ -223,7 +223,7 @@ def _grid_size(n_vertices: int) -> tuple[int, int]:
     return best[1], best[2]
 
 
-def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
+def build_face(*, n_vertices: int = 4261, subject: int = 0) -> Face:
     """Build the procedural face mesh at rest.
 
     Parameters
@@ -232,9 +232,13 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
         Requested vertex count (the paper's 4,261 by default). The mesh has
         exactly this many vertices when ``n_vertices - 1`` factors into a
         ring grid of good aspect; otherwise the nearest larger count.
-    seed : int, keyword-only
-        Varies the individual: small changes of mouth width, lip fullness,
-        nose and chin (0 gives the reference face).
+    subject : int, keyword-only
+        The individual (identity seed): 0 is the base face; any other value
+        adds smooth shape offsets of a few millimetres (:func:`identity_offsets`:
+        nose, jaw width, lip thickness, cheeks, chin). Triangles, vertex
+        groups and structured coordinates are those of the base face for
+        every subject, so vertex ``i`` is the same anatomical point on all
+        of them.
 
     Returns
     -------
@@ -249,10 +253,10 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
     """
     if n_vertices < 600:
         raise ValueError(f"n_vertices must be at least 600, got {n_vertices}")
-    rng = np.random.default_rng(seed)
-    ind = rng.normal(0.0, 1.0, 6) if seed else np.zeros(6)
-    W = MOUTH_HALF_WIDTH_MM * (1.0 + 0.04 * ind[0])
-    fuller = 1.0 + 0.08 * ind[1]
+    if isinstance(subject, bool) or int(subject) != subject or subject < 0:
+        raise ValueError(f"subject must be a non-negative integer, got {subject!r}")
+    W = MOUTH_HALF_WIDTH_MM
+    fuller = 1.0
     m, n_rings = _grid_size(n_vertices)
     n_in = max(6, int(round(0.155 * n_rings)))
     n_mucosa = max(2, int(round(n_in * 4 / 11)))
@@ -315,7 +319,6 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
         else:
             bul = np.where(side >= 0, _lip_bulge(d, True), _lip_bulge(d, False)) * taper * fuller
             z = face_depth(x, y) + bul
-            z += _gauss(x, y, 0, 35, 1.5 * ind[2], 8.5, 7.5) + _gauss(x, y, 0, -35, 1.5 * ind[3], 16, 9)
         r = n_in + i
         V[r * m : (r + 1) * m] = np.stack([x, y, z], 1)
         dist[r * m : (r + 1) * m] = d
@@ -392,7 +395,9 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
         vertices=V, faces=F, groups={}, n_columns=m, n_rings=n_rings, contact_ring=n_in,
         column=column, ring=ring, dist_mm=dist, side=side_v, profile=prof_v, column_x=colx_v,
     )
-    face.groups = _groups(face, W)
+    face.groups = _groups(face, W)  # on the base shape: the same groups for every subject
+    if subject:
+        V += identity_offsets(face, subject)  # the contact line (column_x) does not move
     nose_tip = int(np.argmax(np.where(V[:, 1] > 20, V[:, 2], -np.inf)))
     chin = int(np.argmin(np.where((np.abs(V[:, 0]) < 3) & (ring >= n_in), V[:, 1], np.inf)))
     nasion = int(np.argmin(np.where((ring >= n_in) & (np.abs(V[:, 0]) < 4) & (V[:, 1] > 60) & (V[:, 1] < 90), V[:, 2], np.inf)))
@@ -404,6 +409,44 @@ def build_face(*, n_vertices: int = 4261, seed: int = 0) -> Face:
         "nasion": V[nasion].copy(),
     }
     return face
+
+
+def identity_offsets(face: Face, subject: int) -> np.ndarray:
+    """Smooth shape offsets [V, 3] (mm) that turn the base face into individual ``subject``.
+
+    Seeded amplitudes (standard normal, clipped to +-2.5) of: nose height
+    (about 1.5 mm at the tip per unit) and width, jaw width (x scaled below the
+    mouth, up to about 3.5 mm at the jaw line), lip thickness (the lips'
+    forward bulge, about 0.5 mm per unit), cheek fullness and chin
+    projection (about 1.5 mm per unit). Each is a smooth function of the
+    base face's rest position and structured coordinates, so the offsets
+    are smooth over the mesh and the lips' inner surfaces follow the
+    contact line; the mouth corners stay where they are (the face frame's
+    origin).
+    """
+    rng = np.random.default_rng([int(subject), 0x1D3A7])
+    a = np.clip(rng.normal(0.0, 1.0, 6), -2.5, 2.5)
+    V = face.vertices
+    x, y = V[:, 0], V[:, 1]
+    ax = np.abs(x)
+    off = np.zeros_like(V)
+    skin = face.ring >= face.contact_ring
+    # nose: height scaled by up to ~20 %, alae pushed out sideways
+    off[:, 2] += skin * 0.1 * a[0] * nose_height(x, y)
+    off[:, 0] += skin * np.sign(x) * _gauss(ax, y, 14, 30, 0.8 * a[1], 6.0, 6.0)
+    # jaw width: lower face widened or narrowed, fading in below the mouth
+    off[:, 0] += 0.035 * a[2] * x * _smoothstep(-y, 10.0, 45.0)
+    # lip thickness: the vermilion bulge; the inner rings follow the contact line, fading into the cavity
+    taper = face.profile**0.6
+    d = face.dist_mm
+    bulge = np.where(face.side >= 0, _lip_bulge(np.maximum(d, 0.0), True), _lip_bulge(np.maximum(d, 0.0), False))
+    inner = np.exp(-((np.minimum(d, 0.0) / 8.0) ** 2))
+    lips = np.where(skin, bulge, _lip_bulge(0.0, True) * inner)
+    off[:, 2] += 0.09 * a[3] * taper * lips
+    # cheeks and chin
+    off[:, 2] += skin * (_gauss(ax, y, 40, 18, 1.8 * a[4], 14.0, 14.0) + _gauss(x, y, 0, -35, 1.8 * a[5], 16.0, 9.0))
+    off[face.column < 0] = 0.0  # the cavity's cap stays
+    return off
 
 
 def _groups(face: Face, W: float) -> dict:

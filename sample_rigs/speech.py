@@ -138,16 +138,18 @@ def corpus_subset(corpus, subset: str = "all"):
     return tuple(c for i, c in enumerate(corpus) if (i % HELDOUT_EVERY == HELDOUT_EVERY - 1) == held)
 
 
-def _config(total_s, seed, n_vertices, fps, subset="all"):
+def _config(total_s, seed, n_vertices, fps, subset="all", subject=0):
     c = {"version": GENERATOR_VERSION, "seconds": float(total_s), "seed": int(seed), "n_vertices": int(n_vertices),
          "fps": float(fps)}
     if subset != "all":
         c["subset"] = subset
+    if subject:  # recorded only for other talkers than the base face, so earlier recordings stay valid
+        c["subject"] = int(subject)
     return c
 
 
 def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progress=True, fps=60.0,
-             overwrite=False, subset: str = "all") -> Path:
+             overwrite=False, subset: str = "all", subject: int = 0) -> Path:
     """Stream a synthetic speech recording to disk as a mesh sequence.
 
     Parameters
@@ -174,6 +176,10 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
         Which corpus sentences are read (:func:`corpus_subset`): training
         and held-out recordings made with ``"train"`` and ``"heldout"``
         share no sentence, whatever their seeds.
+    subject : int, keyword-only
+        The talker's identity (:func:`sample_rigs.face.build_face`): 0 (the
+        default) is the base face; others differ from it by a few mm in
+        shape, vertex for vertex the same anatomical points.
 
     Returns
     -------
@@ -204,10 +210,12 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
         raise LipcapError(f"seed must be a non-negative integer, got {seed!r}")
     if not math.isfinite(fps) or fps <= 0:
         raise LipcapError(f"fps must be positive, got {fps!r}")
+    if isinstance(subject, bool) or int(subject) != subject or subject < 0:
+        raise LipcapError(f"subject must be a non-negative integer, got {subject!r}")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise LipcapError(f"{out}: exists and is not a folder; the mesh sequence needs a folder")
-    config = _config(total_s, seed, n_vertices, fps, subset)
+    config = _config(total_s, seed, n_vertices, fps, subset, subject)
     if not overwrite and (out / "meta.json").is_file():
         try:
             if load_json(out / "meta.json").get("generator") == config:
@@ -215,7 +223,7 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
         except LipcapError:
             pass
     try:
-        face = build_face(n_vertices=int(n_vertices))
+        face = build_face(n_vertices=int(n_vertices), subject=int(subject))
     except ValueError as e:
         raise LipcapError(str(e)) from None
     model = LipModel(face)
@@ -233,6 +241,7 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
         "head_pose": "rotation vector (rad) then translation (mm); vertices = R @ x_face + t",
         "landmarks_mm": {k: np.asarray(v).tolist() for k, v in face.landmarks.items()},
         "rest_vertices": "extras are per frame; the rest shape is frame-independent: see sample_rigs.face.build_face",
+        "subject": int(subject),
     }
     groups = {k: np.asarray(v) for k, v in face.groups.items()}
     done = 0

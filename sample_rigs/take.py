@@ -70,18 +70,28 @@ def mesh_content_key(path) -> str | None:
     return h.hexdigest()
 
 
-def _reference(vertices0, faces, groups):
-    """The reference face: the generator's template when the mesh is its topology, else frame 0."""
+def _reference(vertices0, faces, groups, subject: int = 0):
+    """The reference face: the generator's face of ``subject`` when the mesh is its topology, else frame 0."""
     from sample_rigs.face import build_face
     from sample_rigs.markers import vermilion_outline
 
     try:
-        face = build_face(n_vertices=len(vertices0))
+        face = build_face(n_vertices=len(vertices0), subject=subject)
     except Exception:  # noqa: BLE001 - any other topology: fall back to the first frame
         face = None
     if face is not None and face.faces.shape == faces.shape and np.array_equal(face.faces, faces):
         return face.vertices.astype(np.float64), face.groups, vermilion_outline(face)
     return np.asarray(vertices0, np.float64), groups, None
+
+
+def _generated_subject(mesh) -> int:
+    """The talker of a mesh sequence written by :func:`sample_rigs.speech.generate` (0: the base face)."""
+    try:
+        gen = load_json(Path(mesh) / "meta.json").get("generator", {})
+    except LipcapError:
+        return 0
+    s = gen.get("subject", 0) if isinstance(gen, dict) else 0
+    return s if isinstance(s, int) and not isinstance(s, bool) and s >= 0 else 0
 
 
 def _truncate_sequence(src, dst, n_frames):
@@ -207,9 +217,14 @@ def render_frame_task(task) -> int:
     return i
 
 
+#: The rendered talker unless told otherwise: another individual than the base face
+#: (subject 0) that registration templates are wrapped from.
+DEFAULT_SUBJECT = 1
+
+
 def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, seed: int = 0, ir_sensor=None,
                 colour_sensor=None, n_markers: int = 36, supersample: int = 1, mesh=None, jobs=None, executor=None,
-                progress: bool = True) -> Path:
+                progress: bool = True, subject: int = DEFAULT_SUBJECT) -> Path:
     """Render a take: the talking face through the rig, with its truth (resumable).
 
     Parameters
@@ -232,6 +247,10 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     mesh : path-like, optional
         A mesh sequence (face frame, mm) to render instead of generating one
         with :func:`sample_rigs.speech.generate`.
+    subject : int
+        The talker's identity (:func:`sample_rigs.face.build_face`; 0 is the
+        base face). With ``mesh``, the subject its generator recorded is
+        used instead.
     jobs, executor : parallelism over frames (:func:`lipcap.parallel.run_tasks`).
 
     Returns
@@ -251,6 +270,10 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         raise LipcapError(f"seconds must be positive, not {seconds}")
     if n_markers < 0:
         raise LipcapError(f"the number of markers must be >= 0, not {n_markers}")
+    if isinstance(subject, bool) or int(subject) != subject or subject < 0:
+        raise LipcapError(f"the subject must be a non-negative integer, not {subject!r}")
+    if mesh is not None:
+        subject = _generated_subject(mesh)
     ir_sensor = Sensor() if ir_sensor is None else ir_sensor
     colour_sensor = Sensor(**{**ir_sensor.to_dict(), "bits": 8}) if colour_sensor is None else colour_sensor
     rig, projectors = default_rig(width, height, seed=seed)
@@ -263,7 +286,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         "ir_sensor": ir_sensor.to_dict(), "colour_sensor": colour_sensor.to_dict(),
         "cameras": rig.names, "sizes": {n: list(c.size) for n, c in rig.cameras.items()},
         "pairs": [list(p) for p in rig.pairs], "depth_grid": "distorted",
-        "mesh_frame": "rig (identity face -> rig transform)",
+        "mesh_frame": "rig (identity face -> rig transform)", "subject": int(subject),
     }
     meta_path = out / "take.json"
     if meta_path.exists():
@@ -285,7 +308,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
         if mesh is None:
             from sample_rigs.speech import generate
 
-            src = generate(out / ".work" / "generated", seconds=seconds, seed=seed, progress=progress)
+            src = generate(out / ".work" / "generated", seconds=seconds, seed=seed, progress=progress, subject=subject)
         else:
             src = Path(mesh)
         src_seq = MeshSequence(src)
@@ -305,7 +328,7 @@ def render_take(out, *, seconds: float, width: int = 1280, height: int = 1024, s
     if "frames" not in load_json(meta_path):
         write_rig(out / "rig.yaml", rig, comment="true calibration of a rendered lipcap take")
         write_projectors(out / "truth" / "projectors.yaml", projectors)
-        ref, groups, outline = _reference(np.asarray(seq.vertices[0]), faces, seq.groups)
+        ref, groups, outline = _reference(np.asarray(seq.vertices[0]), faces, seq.groups, subject)
         save_npy(out / "truth" / "reference.npy", ref)
         if outline is not None:
             save_npy(out / "truth" / "lip_outline.npy", outline)

@@ -6,9 +6,10 @@ import pytest
 from lipcap.cli import main
 from lipcap.errors import LipcapError
 from lipcap.meshseq import MeshSequence
-from registration.bench import registration_errors, template_for_take
+from registration.bench import registration_errors
 from registration.layout import read_template
 from registration.take import register_take
+from sample_rigs.template import template_from_truth
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +20,7 @@ def take(tmp_path_factory):
     assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "7",
                  "--jobs", "2", "--out", str(take)]) == 0
     assert main(["reconstruct", str(take), "--jobs", "2"]) == 0
-    tpl = template_for_take(take, root / "template")
+    tpl = template_from_truth(take, root / "template")
     summary = register_take(take, tpl, jobs=1, progress=False)
     return take, tpl, summary
 

@@ -26,7 +26,7 @@ from lipcap.meshseq import MeshSequence
 from lipcap.ply import read_ply_mesh
 from lipcap.resume import parse_frames
 from lipcap.rigfile import read_rig, write_rig
-from registration.bench import template_for_take
+from sample_rigs.template import template_from_truth
 from registration.take import _frames_with_surfaces, register_take
 
 FAST = {"jobs": 1, "progress": False, "matcher": "sgbm"}
@@ -40,7 +40,7 @@ def base(tmp_path_factory):
     take = root / "take"
     assert main(["rig", "render", "--seconds", "0.05", "--width", "320", "--height", "256", "--seed", "7",
                  "--jobs", "1", "--out", str(take)]) == 0
-    tpl = template_for_take(take, root / "template")
+    tpl = template_from_truth(take, root / "template")
     images_only = root / "images_only"
     images_only.mkdir()
     shutil.copytree(take / "images", images_only / "images")
