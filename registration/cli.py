@@ -24,7 +24,7 @@ def register(sub) -> None:
     p.add_argument("--min-markers", type=int, default=None, metavar="K",
                    help="fewest point markers frame N must show (default 12)")
     p.add_argument("--max-lip-gap", type=float, default=None, metavar="MM",
-                   help="largest lip opening beyond the base's at frame N (default 3 mm)")
+                   help="largest opening of the lips at the midline at frame N (default 5 mm; the lips at rest show 3 to 4 mm at 640x512)")
     p.add_argument("--scale", action="store_true",
                    help="also fit the base's scale (a base mesh of another size than the subject)")
     p.add_argument("-o", "--output", "--out", dest="out", required=True, help="the template folder to write")

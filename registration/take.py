@@ -11,7 +11,7 @@ For every frame of a take with surfaces (``TAKE/surfaces/<frame>.ply``):
    camera rays onto the frame's reconstructed surface (Open3D);
 4. the template is registered densely onto the surface (ARAP with the
    point markers as landmarks and the lip contour as a curve constraint),
-   each frame starting from the previous one.
+   each frame starting from the template posed rigidly by its own markers.
 
 The result, ``TAKE/registered/``, is a mesh sequence in the template's
 topology (the shared format), ready for the manifold. Each finished frame is
@@ -129,6 +129,11 @@ FACING_COS = 0.5
 CONTOUR_GATE_MM = 1.5
 
 
+#: A marker lifted by two colour cameras to points farther apart than this is not used
+#: in that frame (one of its two tracks holds another marker's dot).
+LIFT_AGREE_MM = 2.0
+
+
 def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares rotation and translation with ``dst ~ src @ R.T + t`` (Kabsch), NaN rows ignored."""
     ok = np.isfinite(src).all(1) & np.isfinite(dst).all(1)
@@ -188,9 +193,11 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
         The key of the frame's lifted markers and contour points (they carry
         the colour images, the tracking and the surface).
     previous : str or None
-        The key of the previous frame's result, the start of this frame's
-        registration (``None`` for the first frame): a change there redoes
-        this frame and, through its result, the frames after it.
+        The key of the previous frame's result where that is the start of
+        this frame's registration (a frame with fewer than four markers, or
+        the geometry-only baseline): a change there redoes this frame and,
+        through its result, the frames after it. ``None`` for a frame started
+        from the template posed by its own markers.
 
     Returns
     -------
@@ -272,7 +279,8 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     # its work files overwritten, the others are kept
     settings = {"use_markers": bool(use_markers), "iterations": int(iterations), "landmark_weight": float(landmark_weight),
                 "rounds": int(rounds), "gate_px": gate_px, "facing_cos": FACING_COS, "contour_gate_mm": CONTOUR_GATE_MM,
-                "start": START}
+                "start": START, "lift_agree_mm": LIFT_AGREE_MM,
+                "marker_outliers": "pose: 3 mm or 3x median; fit: 1.5 mm or 4x median"}
     fit = {"use_markers": use_markers, "iterations": iterations, "landmark_weight": landmark_weight, "rounds": rounds}
     keys = {"settings": settings, "template": _template_key(tpl), "rig": content_key(take / "rig.yaml")}
 
@@ -328,17 +336,48 @@ def _lift(scene, colour: list, tracked: dict, k: int, n_markers: int) -> tuple[n
             curve.append(lift_to_surface(scene, cam, contours[k]))
     stack = np.stack(lifted) if lifted else np.full((1, n_markers, 3), np.nan)
     seen = np.isfinite(stack).all(2)
+    if len(stack) == 2:
+        # two cameras that lift one marker to places apart hold two identities for it: a dot of
+        # another marker was taken in one of them, and which one is unknown, so neither is used
+        apart = seen.all(0) & (np.linalg.norm(stack[0] - stack[1], axis=1) > LIFT_AGREE_MM)
+        seen[:, apart] = False
     P3 = np.where(seen.any(0)[:, None], np.nansum(np.where(seen[..., None], stack, 0), 0) / np.maximum(seen.sum(0), 1)[:, None], np.nan)
     curve = np.concatenate(curve) if curve else np.zeros((0, 3))
     return P3, curve[np.isfinite(curve).all(1)]
 
 
 def _rigid_pose(tpl: Template, P3: np.ndarray) -> np.ndarray | None:
-    """The template posed rigidly by a frame's point markers (Kabsch), or None with fewer than four."""
-    if np.isfinite(P3).all(1).sum() < 4:
+    """The template posed rigidly by a frame's point markers (Kabsch), or None with fewer than four.
+
+    Markers far off the pose (a misidentified dot, or skin moving with the
+    jaw) are left out and the pose refitted: beyond ``max(3 mm, 3 x the
+    median residual)``, three times over.
+    """
+    ok = np.isfinite(P3).all(1)
+    if ok.sum() < 4:
         return None
-    R, t = rigid_fit(tpl.marker_positions()[tpl.points], P3)
+    src = tpl.marker_positions()[tpl.points]
+    for _ in range(3):
+        R, t = rigid_fit(np.where(ok[:, None], src, np.nan), P3)
+        r = np.linalg.norm(src @ R.T + t - P3, axis=1)
+        keep = ok & (r <= max(3.0, 3.0 * float(np.nanmedian(r[ok]))))
+        if keep.sum() < 4 or (keep == ok).all():
+            break
+        ok = keep
     return tpl.vertices @ R.T + t
+
+
+def _outlying_markers(tpl: Template, X: np.ndarray, P3: np.ndarray) -> np.ndarray:
+    """Point markers [M] bool whose lifted position the fit could not follow: a dot of another marker.
+
+    Beyond ``max(1.5 mm, 4 x the median)`` of the markers' residuals on the fitted mesh.
+    """
+    r = np.linalg.norm(tpl.marker_positions(X)[tpl.points] - P3, axis=1)
+    ok = np.isfinite(r)
+    if not ok.any():
+        return np.zeros(len(r), bool)
+    with np.errstate(invalid="ignore"):
+        return ok & (r > max(1.5, 4.0 * float(np.median(r[ok]))))
 
 
 def _data_vertices(tpl: Template, pose: np.ndarray, ir: list, candidates: np.ndarray) -> np.ndarray:
@@ -374,15 +413,27 @@ def _landmarks(tpl: Template, X: np.ndarray, P3: np.ndarray, curve: np.ndarray) 
 
 
 def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: dict) -> tuple[np.ndarray, dict]:
-    """Step 5: the template registered densely to one frame's surface from ``start``."""
+    """Step 5: the template registered densely to one frame's surface from ``start``.
+
+    After each round, point markers the fit could not follow
+    (:func:`_outlying_markers`) are dropped for the rounds after it.
+    """
     X, info = start, {}
     use_markers, iterations, rounds = fit["use_markers"], fit["iterations"], fit["rounds"]
-    for _round in range(rounds if use_markers else 1):
+    tracked = int(np.isfinite(P3).all(1).sum())
+    P3 = P3.copy()
+    dropped = 0
+    for k in range(rounds if use_markers else 1):
+        if use_markers and k:
+            bad = _outlying_markers(tpl, X, P3)
+            P3[bad] = np.nan
+            dropped += int(bad.sum())
         lm = _landmarks(tpl, X, P3, curve) if use_markers else None
         X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm, data_vertices=dv,
                                       landmark_weight=fit["landmark_weight"],
                                       iterations=max(2, iterations // rounds) if use_markers else iterations)
-    info["markers_tracked"] = int(np.isfinite(P3).all(1).sum())
+    info["markers_tracked"] = tracked
+    info["markers_dropped"] = dropped
     return X, info
 
 

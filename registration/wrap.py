@@ -9,16 +9,19 @@ painted markers seen in that frame placed on it:
    images (:func:`registration.markers.detect_markers`) and lifted onto the
    surface along their camera rays (:func:`registration.take.lift_to_surface`);
    a dot lifted by both colour cameras is averaged.
-2. **Similarity alignment** of the base to the surface: the base's face
-   frame is turned to face the IR cameras (its y up along the cameras' up),
-   its nose tip put on the surface point nearest the cameras, then refined
-   by ICP (Open3D; point-to-point with scale, then point-to-plane) on the
-   base skin that faces the cameras.
-3. **Non-rigid fit** (:func:`registration.dense.register_to_surface`, ARAP
-   with point-to-plane closest points) through a stiffness schedule from
-   stiff to soft; the base's lip outline is pulled onto the lifted lip
-   contour. Skin no IR camera sees gets no closest-point term, so it follows
-   the ARAP regulariser smoothly from the fitted skin around it.
+2. **Alignment** of the base to the surface: its face frame turned to look
+   at the IR cameras, its nose tip on the surface point nearest them, ICP
+   (Open3D) of its forward-facing skin, then an ICP of the part that moves
+   with the skull (forehead, brow, nose bridge, upper cheeks) for the head's
+   pose, alternated with a fit of the jaw's opening (the base's jaw hinge
+   and weights): an opened jaw slides the chin along itself, which no
+   closest-point fit recovers.
+3. **Non-rigid fit**: offsets along the aligned base's normals, cast onto
+   the surface from the skin an IR camera sees, smoothed by the Laplacian
+   of the offsets with a weight from stiff to soft. Skin no IR camera sees
+   gets no observation and takes the offsets of the skin around it, fading
+   out: it follows the regulariser smoothly. (``method="arap"`` fits with
+   :func:`registration.dense.register_to_surface` instead, for comparison.)
 4. **Marker layout.** Each lifted point marker goes to its closest template
    triangle (triangle + barycentric coordinates); the lifted lip contour,
    ordered around the mouth, is resampled every few millimetres into
@@ -42,7 +45,7 @@ from lipcap.rigfile import read_rig
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.take import FACING_COS, _read_surface, _scene, detect_frame, lift_to_surface, visible_points
 
-__all__ = ["BaseMesh", "WrapOptions", "REQUIRED_GROUPS", "default_base", "read_base_mesh", "wrap_template"]
+__all__ = ["BaseMesh", "WrapOptions", "REQUIRED_GROUPS", "default_base", "lip_gap_mm", "read_base_mesh", "wrap_template"]
 
 #: Vertex groups a base mesh's sidecar must name.
 REQUIRED_GROUPS = ("skin", "lips", "inner_lips", "upper_lip", "lower_lip")
@@ -63,15 +66,23 @@ class WrapOptions:
         Fewest point markers frame ``N`` must show (after merging the colour
         cameras); fewer is an error suggesting another frame.
     max_lip_gap_mm : float
-        Largest opening of the lips beyond the base's (the painted outline's
-        height at the midline, measured minus base); above it the frame is
-        not neutral.
+        Largest opening of the lips at the midline (:func:`lip_gap_mm`);
+        above it the frame is not neutral.
     merge_mm : float
         Dots lifted by two colour cameras within this distance are one marker.
     contour_spacing_mm : float
         Spacing of the contour samples along the lifted lip outline.
-    stages : list of (stiffness start, stiffness end, iterations, max distance mm, contour gate mm)
-        The stiff-to-soft schedule of the non-rigid fit.
+    stages : list of (smoothness, gate mm)
+        The stiff-to-soft schedule of the non-rigid fit (``method`` "normal"):
+        each stage's weight of the offsets' Laplacian and its largest offset
+        change (:func:`_normal_fit`).
+    method : {"normal", "arap"}
+        "normal": offsets along the aligned base's normals (the default:
+        template RMS 0.28 mm on the test take against 0.54 to 0.79 mm for
+        ARAP, which trades the stretch a larger nose needs for sliding the
+        skin along it); "arap": :func:`registration.dense.register_to_surface`
+        through ``arap_stages`` (stiffness start, end, iterations, max distance
+        mm, contour gate mm), point-to-plane on the template's own normals.
     facing_cos : float
         A vertex gets a closest-point term when it faces an IR camera within
         ``arccos(facing_cos)`` and no surface hides it.
@@ -84,11 +95,12 @@ class WrapOptions:
     """
 
     min_markers: int = 12
-    max_lip_gap_mm: float = 3.0
+    max_lip_gap_mm: float = 5.0
     merge_mm: float = 2.0
     contour_spacing_mm: float = 3.0
-    stages: list = field(default_factory=lambda: [[200.0, 50.0, 6, 8.0, 3.0], [50.0, 10.0, 6, 4.0, 2.0],
-                                                  [10.0, 2.0, 8, 3.0, 1.5]])
+    stages: list = field(default_factory=lambda: [[100.0, 6.0], [10.0, 3.0], [2.0, 1.5]])
+    method: str = "normal"
+    arap_stages: list = field(default_factory=lambda: [[200.0, 50.0, 6, 8.0, 3.0], [50.0, 20.0, 6, 4.0, 2.0]])
     facing_cos: float = FACING_COS
     contour_weight: float = 2.0
     fit_scale: bool = False
@@ -104,13 +116,26 @@ class BaseMesh:
     lip_outline: np.ndarray | None  # [K, 3] closed polyline on the base (mm), or None
     path: Path
     sidecar: Path
+    jaw: dict | None = None  # "hinge_mm" [3], "axis" [3] (unit), "weights" [V] in [0, 1]; or None
+
+    def posed(self, jaw_deg: float) -> np.ndarray:
+        """The base's vertices with the jaw opened by ``jaw_deg`` degrees (the base itself without a jaw)."""
+        if self.jaw is None or not jaw_deg:
+            return self.vertices
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_rotvec(self.jaw["axis"] * np.radians(jaw_deg)).as_matrix()
+        rel = self.vertices - self.jaw["hinge_mm"]
+        return self.vertices + self.jaw["weights"][:, None] * (rel @ (R - np.eye(3)).T)
 
 
 def read_base_mesh(path=None) -> BaseMesh:
     """Read a base mesh (PLY or OBJ) and its JSON sidecar ``<mesh>.json``.
 
     The sidecar is ``{"groups": {name: [vertex indices]}, "lip_outline_mm":
-    [[x, y, z], ...] (optional)}``; :data:`REQUIRED_GROUPS` must be there.
+    [[x, y, z], ...] (optional), "jaw": {"hinge_mm": [x, y, z], "axis":
+    [x, y, z], "weights": [one per vertex, 0 to 1]} (optional)}``;
+    :data:`REQUIRED_GROUPS` must be there.
     The base is in a face frame: millimetres, x towards the subject's left,
     y up, z out of the face.
 
@@ -143,7 +168,7 @@ def read_base_mesh(path=None) -> BaseMesh:
         raise LipcapError(f"{sidecar}: expected an object with 'groups' (vertex group name to vertex indices)")
     out = {}
     for name, idx in groups.items():
-        a = np.asarray(idx) if isinstance(idx, list) else None
+        a = _as_array(idx)
         if a is None or a.ndim != 1 or (a.size and (a.dtype.kind not in "iu" or a.min() < 0 or a.max() >= len(v))):
             raise LipcapError(f"{sidecar}: vertex group '{name}' is not a list of vertex indices below {len(v)}")
         out[str(name)] = a.astype(np.int64)
@@ -153,10 +178,40 @@ def read_base_mesh(path=None) -> BaseMesh:
                               f"{', '.join(REQUIRED_GROUPS)}")
     outline = side.get("lip_outline_mm")
     if outline is not None:
-        outline = np.asarray(outline, dtype=np.float64) if isinstance(outline, list) else np.zeros(0)
-        if outline.ndim != 2 or outline.shape[1:] != (3,) or len(outline) < 8 or not np.isfinite(outline).all():
+        outline = _as_array(outline, np.float64)
+        if outline is None or outline.ndim != 2 or outline.shape[1:] != (3,) or len(outline) < 8 or not np.isfinite(outline).all():
             raise LipcapError(f"{sidecar}: 'lip_outline_mm' must be at least 8 finite [x, y, z] points")
-    return BaseMesh(np.asarray(v, np.float64), np.asarray(f, np.int64), out, outline, path, sidecar)
+    return BaseMesh(np.asarray(v, np.float64), np.asarray(f, np.int64), out, outline, path, sidecar,
+                    _read_jaw(side.get("jaw"), len(v), sidecar))
+
+
+def _as_array(value, dtype=None) -> np.ndarray | None:
+    """A JSON list as an array, or None where it is no list or a ragged or mixed one."""
+    if not isinstance(value, list):
+        return None
+    try:
+        a = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return a if a.dtype != object else None
+
+
+def _read_jaw(jaw, n: int, sidecar: Path) -> dict | None:
+    if jaw is None:
+        return None
+    bad = LipcapError(f"{sidecar}: 'jaw' must hold 'hinge_mm' and 'axis' (3 finite numbers each, the axis not 0) "
+                      f"and 'weights' ({n} numbers from 0 to 1, one per vertex)")
+    if not isinstance(jaw, dict) or not all(isinstance(jaw.get(k), list) for k in ("hinge_mm", "axis", "weights")):
+        raise bad
+    h, a, w = (_as_array(jaw[k], np.float64) for k in ("hinge_mm", "axis", "weights"))
+    if h is None or a is None or w is None:
+        raise bad
+    if h.shape != (3,) or a.shape != (3,) or w.shape != (n,) or not (np.isfinite(h).all() and np.isfinite(a).all()
+                                                                      and np.isfinite(w).all()):
+        raise bad
+    if np.linalg.norm(a) < 1e-9 or w.min() < 0 or w.max() > 1:
+        raise bad
+    return {"hinge_mm": h, "axis": a / np.linalg.norm(a), "weights": w}
 
 
 def _read_obj(path: Path):
@@ -169,11 +224,11 @@ def _read_obj(path: Path):
     return v, f
 
 
-def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float):
+def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_path=None):
     """Point markers [n, 3] and lip-contour points [m, 3] of one frame, lifted onto its surface."""
     colour = [c for c in rig.cameras.values() if c.kind == "colour"]
     if not colour:
-        raise LipcapError(f"{take / 'rig.yaml'}: no colour camera to detect the markers in")
+        raise LipcapError(f"{rig_path or take / 'rig.yaml'}: no colour camera to detect the markers in")
     per_cam, contour, keys = [], [], {}
     for cam in colour:
         have = list_frames(take / "images" / cam.name, pattern=pattern)
@@ -219,36 +274,111 @@ def _camera_frame(rig, surface: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([np.cross(y, z), y, z], 1), cams
 
 
-def _similarity(base: BaseMesh, sv: np.ndarray, sn: np.ndarray, contour: np.ndarray, rig,
-                opts: "WrapOptions") -> tuple[float, np.ndarray, np.ndarray]:
-    """Scale, rotation and translation with ``rig ~ s R base + t``.
+def _initial_pose(base: BaseMesh, sv: np.ndarray, sn: np.ndarray, rig) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation with ``rig ~ R base + t``: facing the cameras, nose on nose, then ICP.
 
-    Starts facing the cameras with the nose tip on the surface point nearest
-    them, then ICP (Open3D, point-to-plane) on the base skin that faces the
-    cameras, then :func:`_similarity_icp` with the lip outline pinned to the
-    lifted contour: the surface alone lets a smooth face slide along itself.
+    The base's face frame is turned to look at the IR cameras, upright as
+    they are; its nose tip goes to the surface's point nearest the cameras;
+    ICP (Open3D, point-to-plane) of the base skin that faces the cameras
+    refines that.
     """
     import open3d as o3d
 
     R0, _ = _camera_frame(rig, sv)
-    skin = np.setdiff1d(base.groups["skin"], base.groups.get("cavity", []))
+    skin = _front_skin(base)
     nose = base.vertices[skin[np.argmax(base.vertices[skin, 2])]]
-    s_nose = sv[np.argmax(sv @ R0[:, 2])]
+    # the surface's nose tip: the points nearest the cameras, among those within 50 mm of the surface's
+    # median across the view (stray matches far out would otherwise win)
+    rel = sv - np.median(sv, 0)
+    fwd = rel @ R0[:, 2]
+    near = np.linalg.norm(rel - fwd[:, None] * R0[:, 2], axis=1) < 50.0
+    cand = sv[near] if near.sum() > 100 else sv
+    f = cand @ R0[:, 2]
+    s_nose = np.median(cand[f >= np.percentile(f, 99.9)], 0)
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R0, s_nose - R0 @ nose
-    front = skin[vertex_normals(base.vertices, base.faces)[skin, 2] > 0.3]
-    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(base.vertices[front]))
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(base.vertices[skin]))
     dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sv))
     dst.normals = o3d.utility.Vector3dVector(sn)
     est = o3d.pipelines.registration
     crit = est.ICPConvergenceCriteria(max_iteration=40)
     for d in (15.0, 6.0):
         T = est.registration_icp(src, dst, d, T, est.TransformationEstimationPointToPlane(), crit).transformation
-    return _similarity_icp(base.vertices[front], sv, sn, base.lip_outline, contour, 1.0, T[:3, :3].copy(),
-                           T[:3, 3].copy(), opts)
+    return np.asarray(T[:3, :3]).copy(), np.asarray(T[:3, 3]).copy()
 
 
-def _similarity_icp(src, sv, sn, outline, contour, s, R, t, opts, *, iterations: int = 30):
+def _front_skin(base: BaseMesh) -> np.ndarray:
+    """Base skin vertices (the cavity aside) that face forward, +z in the base's face frame."""
+    skin = np.setdiff1d(base.groups["skin"], base.groups.get("cavity", []))
+    return skin[vertex_normals(base.vertices, base.faces)[skin, 2] > 0.3]
+
+
+def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndarray) -> float:
+    """The jaw opening (degrees) of the base that best fits the surface, the head's pose held.
+
+    Point-to-plane residuals (truncated at 2 mm, 3 mm where nothing lies
+    within 3 mm) of the forward-facing skin that follows the jaw, over a
+    grid of angles refined by SciPy's bounded scalar minimisation: an
+    opened jaw slides the chin along itself, which the surface alone does
+    not pin down in a non-rigid fit but this one degree of freedom does.
+    """
+    from scipy.optimize import minimize_scalar
+
+    idx = _front_skin(base)
+    idx = idx[base.jaw["weights"][idx] > 0.05]
+    if len(idx) < 50:
+        return 0.0
+
+    def cost(a):
+        X = s * base.posed(a)[idx] @ R.T + t
+        d, j = tree.query(X, distance_upper_bound=3.0)
+        ok = np.isfinite(d)
+        r = np.full(len(X), 3.0)
+        r[ok] = np.minimum(np.abs(np.einsum("ij,ij->i", sn[j[ok]], X[ok] - sv[j[ok]])), 2.0)
+        return float(np.mean(r**2))
+
+    grid = np.arange(-5.0, 20.01, 0.5)
+    a0 = float(grid[np.argmin([cost(a) for a in grid])])
+    return float(minimize_scalar(cost, bounds=(a0 - 0.5, a0 + 0.5), method="bounded",
+                                 options={"xatol": 0.01}).x)
+
+
+def _rigid_part(base: BaseMesh) -> np.ndarray | None:
+    """Forward-facing skin that moves with the skull: ``upper_face`` without ``nose``, or None without it."""
+    if "upper_face" not in base.groups:
+        return None
+    idx = np.setdiff1d(np.intersect1d(_front_skin(base), base.groups["upper_face"]), base.groups.get("nose", []))
+    return idx if len(idx) >= 200 else None
+
+
+def _align(base: BaseMesh, sv, sn, contour, rig, opts: "WrapOptions"):
+    """Similarity (and jaw opening) of the base to the surface: ``rig ~ s R posed(jaw) + t``.
+
+    :func:`_initial_pose`, then :func:`_similarity_icp` on the part of the
+    face that moves with the skull (forehead, brow, nose bridge, upper
+    cheeks: the head's pose, untouched by speech), alternated twice with
+    :func:`_fit_jaw` where the base has a jaw. A base without an
+    ``upper_face`` group is aligned by all its forward-facing skin with the
+    lip outline held to the lifted contour.
+    """
+    R, t = _initial_pose(base, sv, sn, rig)
+    rigid = _rigid_part(base)
+    src = _front_skin(base) if rigid is None else rigid
+    o_tri = o_bary = None
+    if base.lip_outline is not None and rigid is None:
+        o_tri, o_bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
+    tree = cKDTree(sv)
+    s, jaw = 1.0, 0.0
+    for k in range(3 if base.jaw is not None else 1):
+        if k:
+            jaw = _fit_jaw(base, s, R, t, tree, sn, sv)
+        V = base.posed(jaw)
+        outline = None if o_tri is None else np.einsum("mk,mkj->mj", o_bary, V[base.faces[o_tri]])
+        s, R, t = _similarity_icp(V[src], sv, sn, outline, contour, s, R, t, opts, tree=tree)
+    return s, R, t, jaw
+
+
+def _similarity_icp(src, sv, sn, outline, contour, s, R, t, opts, *, iterations: int = 30, tree=None):
     """Point-to-plane ICP of a similarity, with the base's lip outline held to the lifted contour points.
 
     Written here because Open3D's ICP takes one correspondence set; this one
@@ -258,7 +388,7 @@ def _similarity_icp(src, sv, sn, outline, contour, s, R, t, opts, *, iterations:
     """
     from scipy.spatial.transform import Rotation
 
-    tree = cKDTree(sv)
+    tree = cKDTree(sv) if tree is None else tree
     ctree = cKDTree(contour) if outline is not None and len(contour) else None
     c0 = src.mean(0)
     for it in range(iterations):
@@ -302,39 +432,90 @@ def _closest_on_mesh(points, vertices, faces):
     return tri, w, np.einsum("nk,nkj->nj", w, np.asarray(vertices, np.float64)[np.asarray(faces)[tri]])
 
 
-def _ordered_loop(points: np.ndarray, to_face, *, bins: int = 120) -> np.ndarray:
-    """A closed polyline through contour points, ordered by angle around the mouth in the face frame.
+def _ordered_arcs(points: np.ndarray, to_face, *, bins: int = 120, max_gap_bins: int = 6) -> list[np.ndarray]:
+    """Polylines through contour points, ordered by angle around the mouth in the face frame.
 
     Each angular bin's points give one vertex (their median), so the painted
-    line's width and the two colour cameras' samples collapse onto its middle.
+    line's width and the two colour cameras' samples collapse onto its
+    middle. Where more than ``max_gap_bins`` bins in a row hold nothing (paint
+    not seen there), the outline is cut rather than bridged by a chord
+    across the lips; a loop seen all round stays one closed polyline
+    (returned with its first vertex repeated at its end).
     """
     p = to_face(points)
     c = np.median(p, 0)
     ang = np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0])
     k = np.clip(((ang + np.pi) / (2 * np.pi) * bins).astype(int), 0, bins - 1)
-    loop = np.array([np.median(points[k == b], 0) for b in range(bins) if (k == b).sum() >= 2])
-    for _ in range(2):  # light smoothing along the loop
-        loop = 0.25 * np.roll(loop, 1, 0) + 0.5 * loop + 0.25 * np.roll(loop, -1, 0)
-    return loop
+    full = [b for b in range(bins) if (k == b).sum() >= 2]
+    if not full:
+        return []
+    verts = {b: np.median(points[k == b], 0) for b in full}
+    gaps = np.diff(np.r_[full, full[0] + bins])
+    if (gaps <= max_gap_bins + 1).all():
+        loop = _smooth(np.array([verts[b] for b in full]), closed=True)
+        return [np.r_[loop, loop[:1]]]
+    start = int(np.argmax(gaps)) + 1  # begin after the widest gap
+    order = full[start:] + full[:start]
+    arcs, cur = [], [order[0]]
+    for a, b in zip(order[:-1], order[1:]):
+        if (b - a) % bins > max_gap_bins + 1:
+            arcs.append(cur)
+            cur = []
+        cur.append(b)
+    arcs.append(cur)
+    return [_smooth(np.array([verts[b] for b in arc]), closed=False) for arc in arcs if len(arc) >= 3]
 
 
-def _resample_loop(loop: np.ndarray, spacing: float) -> np.ndarray:
-    closed = np.r_[loop, loop[:1]]
-    s = np.r_[0, np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))]
-    m = max(8, int(round(s[-1] / spacing)))
-    t = np.arange(m) * s[-1] / m
-    return np.stack([np.interp(t, s, closed[:, k]) for k in range(3)], -1)
+def _smooth(line: np.ndarray, *, closed: bool) -> np.ndarray:
+    """Two passes of [1, 2, 1] / 4 smoothing along a polyline (its ends kept when open)."""
+    for _ in range(2):
+        sm = 0.25 * np.roll(line, 1, 0) + 0.5 * line + 0.25 * np.roll(line, -1, 0)
+        if not closed:
+            sm[0], sm[-1] = line[0], line[-1]
+        line = sm
+    return line
 
 
-def _midline_height(points_face: np.ndarray, band_mm: float = 4.0) -> float | None:
-    """Height (mm) of a lip outline at the midline: top minus bottom within ``band_mm`` of x = 0."""
-    near = np.abs(points_face[:, 0]) < band_mm
-    if near.sum() < 2:
-        return None
-    y = points_face[near, 1]
-    c = np.median(points_face[:, 1])
-    up, lo = y[y > c], y[y <= c]
-    return float(up.max() - lo.min()) if len(up) and len(lo) else None
+def _resample(line: np.ndarray, spacing: float) -> np.ndarray:
+    """Points every ``spacing`` mm along a polyline (a closed one repeats its first vertex at its end)."""
+    s = np.r_[0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+    closed = bool(np.allclose(line[0], line[-1]))
+    m = max(1, int(round(s[-1] / spacing)))
+    t = np.arange(m) * s[-1] / m if closed else np.linspace(0, s[-1], m + 1)
+    return np.stack([np.interp(t, s, line[:, k]) for k in range(3)], -1)
+
+
+def lip_gap_mm(surface_face: np.ndarray, base: BaseMesh, *, band_mm: float = 3.0, bin_mm: float = 0.5,
+               recess_mm: float = 3.0) -> float:
+    """How far the lips stand open at the midline, from the surface in the base's face frame (mm).
+
+    Along the midline strip ``|x| < band_mm``, each ``bin_mm`` height bin
+    over the base's lips counts as open when the surface there is missing
+    or lies more than ``recess_mm`` behind the base's front: the opening
+    between the lips shows the mouth's inside, or nothing a stereo pair can
+    match. The gap is the longest run of open bins; lips at rest (their gap
+    is bridged by the reconstruction) give 0.
+    """
+    v = base.vertices
+    lips = base.groups["lips"]
+    mid = lips[np.abs(v[lips, 0]) < band_mm]
+    if len(mid) < 2:
+        return 0.0
+    edges = np.arange(v[mid, 1].min(), v[mid, 1].max() + bin_mm, bin_mm)
+    skin = base.groups["skin"]
+    front_v = skin[np.abs(v[skin, 0]) < band_mm]
+    order = np.argsort(v[front_v, 1])
+    # the base's front along the midline, between its vertices
+    z_base = np.interp(0.5 * (edges[:-1] + edges[1:]), v[front_v[order], 1], v[front_v[order], 2])
+    strip = surface_face[np.abs(surface_face[:, 0]) < band_mm]
+    b_surf = np.digitize(strip[:, 1], edges)
+    run = best = 0
+    for b in range(1, len(edges)):
+        zs = strip[b_surf == b, 2]
+        is_open = not len(zs) or zs.max() < z_base[b - 1] - recess_mm
+        run = run + 1 if is_open else 0
+        best = max(best, run)
+    return best * bin_mm
 
 
 def _seen_vertices(X, faces, cams, allowed, facing_cos) -> np.ndarray:
@@ -349,8 +530,52 @@ def _seen_vertices(X, faces, cams, allowed, facing_cos) -> np.ndarray:
     return np.flatnonzero(seen & allowed)
 
 
-def _fit(rest: np.ndarray, base: BaseMesh, sv, sn, contour: np.ndarray, cams, opts: WrapOptions):
-    """The non-rigid fit through the stiffness schedule; returns the vertices and the last stage's figures."""
+def _normal_fit(rest: np.ndarray, faces: np.ndarray, scene, dv: np.ndarray, lam: float, h0: np.ndarray,
+                gate_mm: float) -> tuple[np.ndarray, dict]:
+    """Offsets ``h`` [V] along the rest normals that put the seen vertices on the surface, smoothly.
+
+    Each seen vertex casts a ray along its rest normal (both ways, from
+    ``gate_mm`` behind its current position) onto the surface (Open3D);
+    the offsets solve ``sum_seen (h_i - h_hit_i)^2 + lam |L h|^2 + 1e-4 |h|^2``
+    (SciPy's sparse solver; ``L`` the graph Laplacian), so skin no camera
+    sees takes the offsets of the skin around it, fading out.
+
+    Written here: an offset surface fitted along fixed normals keeps every
+    vertex where the alignment put it along the skin (what a subject's
+    other shape does not change), which closest-point fits do not.
+    """
+    import open3d as o3d
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    from registration.dense import _laplacian, edges_of
+
+    n = len(rest)
+    N = vertex_normals(rest, faces)
+    P = rest + h0[:, None] * N
+    o = P[dv] - gate_mm * N[dv]
+    t = scene.cast_rays(o3d.core.Tensor(np.c_[o, N[dv]].astype(np.float32)))["t_hit"].numpy().astype(np.float64)
+    hit = np.isfinite(t) & (np.abs(t - gate_mm) < gate_mm)
+    w = np.zeros(n)
+    w[dv[hit]] = 1.0
+    target = np.zeros(n)
+    target[dv[hit]] = h0[dv[hit]] + t[hit] - gate_mm
+    L = _laplacian(n, edges_of(faces))
+    A = (sp.diags(w + 1e-4) + lam * (L.T @ L)).tocsc()
+    h = spsolve(A, w * target)
+    res = np.abs(h - target)[w > 0]
+    return h, {"matched_fraction": float(hit.mean()) if len(hit) else 0.0,
+               "rms_data_mm": float(np.sqrt(np.mean(res**2))) if len(res) else float("nan")}
+
+
+def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams, opts: WrapOptions):
+    """The non-rigid fit through the stiffness schedule; returns the vertices and the last stage's figures.
+
+    ``opts.method`` ``"normal"``: :func:`_normal_fit` per stage, the seen
+    skin judged on the current estimate; ``"arap"``:
+    :func:`registration.dense.register_to_surface` with the lip outline held
+    to the lifted contour.
+    """
     allowed = np.zeros(len(rest), bool)
     allowed[base.groups["skin"]] = True
     allowed[base.groups.get("cavity", np.zeros(0, int))] = False
@@ -358,18 +583,26 @@ def _fit(rest: np.ndarray, base: BaseMesh, sv, sn, contour: np.ndarray, cams, op
     if base.lip_outline is not None and len(contour):
         lm_tri, lm_bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
     tree = cKDTree(contour) if len(contour) else None
-    X, info = rest.copy(), {}
-    for s0, s1, iters, max_d, gate in opts.stages:
+    scene = _scene(sv, sf) if opts.method == "normal" else None
+    X, info, h = rest.copy(), {}, np.zeros(len(rest))
+    normals = vertex_normals(rest, base.faces)
+    for stage in (opts.stages if opts.method == "normal" else opts.arap_stages):
         dv = _seen_vertices(X, base.faces, cams, allowed, opts.facing_cos)
-        lm = None
-        if lm_tri is not None:
-            cur = np.einsum("mk,mkj->mj", lm_bary, X[base.faces[lm_tri]])
-            d, j = tree.query(cur, distance_upper_bound=gate)
-            ok = np.isfinite(d)
-            lm = Landmarks(lm_tri[ok], lm_bary[ok], contour[j[ok]])
-        X, info = register_to_surface(rest, base.faces, sv, sn, init=X, landmarks=lm, data_vertices=dv,
-                                      iterations=int(iters), stiffness=(float(s0), float(s1)),
-                                      landmark_weight=opts.contour_weight, max_distance_mm=float(max_d))
+        if opts.method == "normal":
+            smooth, gate = stage
+            h, info = _normal_fit(rest, base.faces, scene, dv, float(smooth), h, float(gate))
+            X = rest + h[:, None] * normals
+        else:
+            s0, s1, iters, max_d, gate = stage
+            lm = None
+            if lm_tri is not None:
+                cur = np.einsum("mk,mkj->mj", lm_bary, X[base.faces[lm_tri]])
+                d, j = tree.query(cur, distance_upper_bound=gate)
+                ok = np.isfinite(d)
+                lm = Landmarks(lm_tri[ok], lm_bary[ok], contour[j[ok]])
+            X, info = register_to_surface(rest, base.faces, sv, None, init=X, landmarks=lm, data_vertices=dv,
+                                          iterations=int(iters), stiffness=(float(s0), float(s1)),
+                                          landmark_weight=opts.contour_weight, max_distance_mm=float(max_d))
         info["data_vertices"] = int(len(dv))
     return X, info
 
@@ -414,6 +647,8 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
 
     take = Path(take)
     opts = options or WrapOptions()
+    if opts.method not in ("normal", "arap"):
+        raise ValueError(f"options.method must be 'normal' or 'arap', got {opts.method!r}")
     if isinstance(frame, bool) or int(frame) != frame or frame < 0:
         raise ValueError(f"frame must be a non-negative integer, got {frame!r}")
     frame = int(frame)
@@ -427,43 +662,40 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     rig_ = read_rig(rig_path)
     sv, sf, sn = _read_surface(surface)
     scene = _scene(sv, sf)
-    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm)
+    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path)
     where = f"{take / 'images'} frame {frame}"
     if len(points) < opts.min_markers:
         raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "
                           "choose another --frame where the painted markers are seen")
     if len(contour) < 20:
         raise LipcapError(f"{where}: no painted lip contour found; choose another --frame where the lip outline is seen")
-    s, R, t = _similarity(base_mesh, sv, sn, contour, rig_, opts)
+    s, R, t, jaw = _align(base_mesh, sv, sn, contour, rig_, opts)
 
     def to_face(p):
         return (np.asarray(p) - t) @ R / s
 
-    loop = _ordered_loop(contour, to_face)
-    gap = None
-    if base_mesh.lip_outline is not None:
-        h, h0 = _midline_height(to_face(loop)), _midline_height(base_mesh.lip_outline)
-        gap = None if h is None or h0 is None else h - h0
-        if gap is not None and gap > opts.max_lip_gap_mm:
-            raise LipcapError(f"{where}: the mouth is open ({gap:.1f} mm wider than the base's lips, at most "
-                              f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
+    gap = lip_gap_mm(to_face(sv), base_mesh)
+    if gap > opts.max_lip_gap_mm:
+        raise LipcapError(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
+                          f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
+    arcs = _ordered_arcs(contour, to_face)
     cams = [rig_[n] for pair in rig_.pairs for n in pair] or [c for c in rig_.cameras.values() if c.kind == "ir"]
-    rest = s * base_mesh.vertices @ R.T + t
-    X, info = _fit(rest, base_mesh, sv, sn, contour, cams, opts)
-    markers = _layout(X, base_mesh.faces, points, loop, opts.contour_spacing_mm)
+    rest = s * base_mesh.posed(jaw) @ R.T + t
+    X, info = _fit(rest, base_mesh, sv, sf, sn, contour, cams, opts)
+    markers = _layout(X, base_mesh.faces, points, arcs, opts.contour_spacing_mm)
     record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
               "take": str(take), "frame": frame, "base": str(base_mesh.path), "rig": str(rig_path),
               "options": asdict(opts),
               "inputs": {"surface": content_key(surface), "rig": content_key(rig_path),
                          "base": content_key(base_mesh.path), "base_sidecar": content_key(base_mesh.sidecar),
                          "images": image_keys},
-              "fit": {"scale": s, "lip_gap_mm": gap, "point_markers": int(len(points)),
+              "fit": {"scale": s, "jaw_open_deg": jaw, "lip_gap_mm": gap, "point_markers": int(len(points)),
                       "contour_samples": int(sum(m["kind"] == "contour" for m in markers)), **info}}
     return write_template(out, X, base_mesh.faces, {k: v.tolist() for k, v in base_mesh.groups.items()}, markers,
                           overwrite=overwrite, record=record)
 
 
-def _layout(X, faces, points, loop, spacing) -> list[dict]:
+def _layout(X, faces, points, arcs, spacing) -> list[dict]:
     """Markers on the template: each point marker and each contour sample at its closest triangle."""
     out = []
     if len(points):
@@ -471,7 +703,9 @@ def _layout(X, faces, points, loop, spacing) -> list[dict]:
         order = np.lexsort((points[:, 0], -np.round(points[:, 1], 0)))  # top to bottom, then along x: stable ids
         for i, k in enumerate(order):
             out.append({"id": f"p{i:02d}", "kind": "point", "triangle": int(tri[k]), "bary": [float(b) for b in w[k]]})
-    samp = _resample_loop(loop, spacing)
+    samp = np.concatenate([_resample(a, spacing) for a in arcs]) if arcs else np.zeros((0, 3))
+    if not len(samp):
+        return out
     tri, w, _ = _closest_on_mesh(samp, X, faces)
     for j in range(len(samp)):
         out.append({"id": f"lip_outline_{j:03d}", "kind": "contour", "contour": "lip_outline",

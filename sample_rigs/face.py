@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sample_rigs.render import vertex_normals
+
 __all__ = ["Face", "build_face", "identity_offsets", "MOUTH_HALF_WIDTH_MM", "REST_GAP_MM", "JAW_HINGE_MM", "UPPER_TEETH_MM"]
 
 #: Half the mouth width (corner to centre) at rest, mm.
@@ -414,39 +416,31 @@ def build_face(*, n_vertices: int = 4261, subject: int = 0) -> Face:
 def identity_offsets(face: Face, subject: int) -> np.ndarray:
     """Smooth shape offsets [V, 3] (mm) that turn the base face into individual ``subject``.
 
-    Seeded amplitudes (standard normal, clipped to +-2.5) of: nose height
-    (about 1.5 mm at the tip per unit) and width, jaw width (x scaled below the
-    mouth, up to about 3.5 mm at the jaw line), lip thickness (the lips'
-    forward bulge, about 0.5 mm per unit), cheek fullness and chin
-    projection (about 1.5 mm per unit). Each is a smooth function of the
-    base face's rest position and structured coordinates, so the offsets
-    are smooth over the mesh and the lips' inner surfaces follow the
-    contact line; the mouth corners stay where they are (the face frame's
-    origin).
+    Each skin vertex moves along the base face's normal by a smooth height
+    field, the sum of seeded features (amplitudes standard normal, clipped
+    to +-2.5): nose height (about 1.5 mm at the tip per unit), alae, jaw
+    width (the sides of the lower face, about 1.5 mm per unit), lip
+    thickness (the vermilion bulge, about 0.5 mm per unit, none at the
+    contact line), cheek fullness and chin projection (about 1.8 mm per
+    unit). Moving along the normal changes the shape without sliding skin
+    along the surface, so vertex ``i`` stays the same anatomical point; the
+    lip contact line, the inner lips and the cavity do not move.
     """
     rng = np.random.default_rng([int(subject), 0x1D3A7])
     a = np.clip(rng.normal(0.0, 1.0, 6), -2.5, 2.5)
     V = face.vertices
     x, y = V[:, 0], V[:, 1]
     ax = np.abs(x)
-    off = np.zeros_like(V)
-    skin = face.ring >= face.contact_ring
-    # nose: height scaled by up to ~20 %, alae pushed out sideways
-    off[:, 2] += skin * 0.1 * a[0] * nose_height(x, y)
-    off[:, 0] += skin * np.sign(x) * _gauss(ax, y, 14, 30, 0.8 * a[1], 6.0, 6.0)
-    # jaw width: lower face widened or narrowed, fading in below the mouth
-    off[:, 0] += 0.035 * a[2] * x * _smoothstep(-y, 10.0, 45.0)
-    # lip thickness: the vermilion bulge; the inner rings follow the contact line, fading into the cavity
-    taper = face.profile**0.6
     d = face.dist_mm
-    bulge = np.where(face.side >= 0, _lip_bulge(np.maximum(d, 0.0), True), _lip_bulge(np.maximum(d, 0.0), False))
-    inner = np.exp(-((np.minimum(d, 0.0) / 8.0) ** 2))
-    lips = np.where(skin, bulge, _lip_bulge(0.0, True) * inner)
-    off[:, 2] += 0.09 * a[3] * taper * lips
-    # cheeks and chin
-    off[:, 2] += skin * (_gauss(ax, y, 40, 18, 1.8 * a[4], 14.0, 14.0) + _gauss(x, y, 0, -35, 1.8 * a[5], 16.0, 9.0))
-    off[face.column < 0] = 0.0  # the cavity's cap stays
-    return off
+    h = 0.1 * a[0] * nose_height(x, y)                                  # nose height
+    h += _gauss(ax, y, 14, 30, 0.8 * a[1], 6.0, 6.0)                    # alae
+    h += 1.5 * a[2] * _smoothstep(ax, 35.0, 60.0) * _smoothstep(-y, 5.0, 35.0)  # jaw width
+    lip = np.where(face.side >= 0, _lip_bulge(np.maximum(d, 0.0), True), _lip_bulge(np.maximum(d, 0.0), False))
+    h += 0.09 * a[3] * face.profile**0.6 * lip * _smoothstep(d, 0.0, 5.0)  # lip thickness
+    h += _gauss(ax, y, 40, 18, 1.8 * a[4], 14.0, 14.0)                  # cheeks
+    h += _gauss(x, y, 0, -35, 1.8 * a[5], 16.0, 9.0)                    # chin
+    h[face.ring <= face.contact_ring] = 0.0  # the contact line, inner lips and cavity stay
+    return h[:, None] * vertex_normals(V, face.faces)
 
 
 def _groups(face: Face, W: float) -> dict:

@@ -74,8 +74,9 @@ def write_base_face(folder, *, n_vertices: int = 4261) -> tuple[Path, Path]:
     """Write the generic base face (subject 0) as ``base_face.ply`` + ``base_face.json`` in ``folder``.
 
     The files shipped in ``registration/data/`` were written by this
-    function; the sidecar holds the vertex groups and the lip outline (the
-    vermilion border the lip contour is painted along, mm, on the base).
+    function; the sidecar holds the vertex groups, the lip outline (the
+    vermilion border the lip contour is painted along, mm, on the base) and
+    the jaw (hinge point, axis and how much each vertex follows it).
 
     Returns
     -------
@@ -83,7 +84,8 @@ def write_base_face(folder, *, n_vertices: int = 4261) -> tuple[Path, Path]:
         The PLY and its JSON sidecar.
     """
     from lipcap.atomic import save_json
-    from sample_rigs.face import build_face
+    from sample_rigs.articulation import jaw_weights
+    from sample_rigs.face import JAW_HINGE_MM, build_face
     from sample_rigs.markers import vermilion_outline
 
     folder = Path(folder)
@@ -95,7 +97,9 @@ def write_base_face(folder, *, n_vertices: int = 4261) -> tuple[Path, Path]:
     save_json(side, {"format": "lipcap-base-mesh", "version": 1,
                      "source": f"sample_rigs.face.build_face(n_vertices={n_vertices}, subject=0)",
                      "groups": {k: np.asarray(v).astype(int).tolist() for k, v in sorted(face.groups.items())},
-                     "lip_outline_mm": np.round(vermilion_outline(face), 6).tolist()})
+                     "lip_outline_mm": np.round(vermilion_outline(face), 6).tolist(),
+                     "jaw": {"hinge_mm": JAW_HINGE_MM.tolist(), "axis": [1.0, 0.0, 0.0],
+                             "weights": np.round(jaw_weights(face), 6).tolist()}})
     return ply, side
 
 

@@ -1,0 +1,284 @@
+"""``lipcap template --frame N``: the base face wrapped onto a rendered take, judged against its truth.
+
+One small take (640 x 512, three frames, a subject other than the base face)
+is rendered and reconstructed once per module; the template is wrapped from
+frame 0 with the take's ``truth/`` moved away, so the stage cannot read it.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fuzzing import examples
+from lipcap.cli import main
+from lipcap.errors import LipcapError
+from lipcap.meshseq import MeshSequence, write_mesh_sequence
+from registration.bench import registration_errors, template_errors
+from registration.layout import read_template
+from registration.take import register_take, rigid_fit
+from registration.wrap import REQUIRED_GROUPS, default_base, lip_gap_mm, read_base_mesh
+from sample_rigs.face import build_face
+
+
+@pytest.fixture(scope="module")
+def wrapped(tmp_path_factory):
+    root = tmp_path_factory.mktemp("wrap")
+    take = root / "take"
+    assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "5",
+                 "--jobs", "2", "--out", str(take)]) == 0
+    assert main(["reconstruct", str(take), "--jobs", "2"]) == 0
+    away = root / "truth-away"
+    (take / "truth").rename(away)  # lipcap template must not need (or open) the truth
+    try:
+        rc = main(["template", str(take), "--frame", "0", "-o", str(root / "template")])
+        truth_absent = not (take / "truth").exists()
+    finally:
+        away.rename(take / "truth")
+    return {"root": root, "take": take, "template": root / "template", "rc": rc, "truth_absent": truth_absent}
+
+
+def test_template_is_written_without_the_takes_truth(wrapped):
+    assert wrapped["truth_absent"] and wrapped["rc"] == 0
+    t = read_template(wrapped["template"])
+    assert len(t.vertices) == MeshSequence(wrapped["take"] / "truth" / "mesh").n_vertices
+
+
+def test_template_matches_the_subjects_true_face_where_the_ir_cameras_see_it(wrapped):
+    take = wrapped["take"]
+    e = template_errors(wrapped["template"], take, 0)
+    # the base face posed as well as rigidly possible on the truth: what wrapping has to improve on
+    truth = MeshSequence(take / "truth" / "mesh")
+    V = np.asarray(truth.vertices[0], np.float64)
+    base = read_base_mesh()
+    R, t = rigid_fit(base.vertices, V)
+    posed = base.vertices @ R.T + t
+    from registration.bench import seen_skin
+    from lipcap.rigfile import read_rig
+
+    seen = seen_skin(V, truth.faces, truth.groups, read_rig(take / "rig.yaml"))
+    rigid_rms = float(np.sqrt(np.mean(np.sum((posed[seen] - V[seen]) ** 2, 1))))
+    assert e["template_rms_mm"] < 0.5 * rigid_rms, (e, rigid_rms)  # measured 0.33 against 0.79 mm
+    # measured 0.33 mm where the IR cameras see the skin (the floor aimed at: 0.3), 0.90 mm at the
+    # 99th percentile of all skin
+    assert e["template_rms_mm"] < 0.36, e
+    assert e["template_p99_mm"] < 1.2, e
+
+
+def test_every_detected_marker_is_placed_near_its_true_position(wrapped):
+    e = template_errors(wrapped["template"], wrapped["take"], 0)
+    t = read_template(wrapped["template"])
+    assert e["template_markers_placed"] == len(t.points)  # none placed more than 2 mm from a true marker
+    assert e["template_markers_placed"] >= 0.7 * e["template_markers_visible"], e
+    assert e["template_marker_median_mm"] < 0.5, e
+    assert e["template_contour_median_mm"] < 0.5, e  # measured 0.27 mm
+    assert len(t.contour) >= 20  # 3 mm apart along the outline the colour cameras see (the upper lip and corners)
+
+
+def test_template_records_its_take_frame_base_options_and_input_keys(wrapped):
+    rec = json.loads((wrapped["template"] / "template.json").read_text())
+    assert rec["frame"] == 0 and rec["take"] == str(wrapped["take"])
+    assert rec["base"] == str(default_base())
+    assert set(rec["inputs"]) >= {"surface", "rig", "base", "base_sidecar", "images"}
+    assert rec["inputs"]["surface"] and rec["options"]["min_markers"] == 12
+
+
+def test_registration_from_the_wrapped_template_follows_the_true_mesh(wrapped, tmp_path):
+    take = wrapped["take"]
+    s = register_take(take, wrapped["template"], out=tmp_path / "registered", jobs=1, progress=False, frames="1:3")
+    e = registration_errors(tmp_path / "registered", take / "truth" / "mesh", s["frames"])
+    # measured at 640x512 over frames 0-2: skin 0.44 mm, lips 0.63 mm, 99th percentile 1.23 mm
+    assert e["rms_vertex_error_mm"] < 0.5 and e["lip_rms_error_mm"] < 0.75 and e["p99_vertex_error_mm"] < 1.5, e
+
+
+def _one_line_error(capsys):
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("lipcap: error: ") and "\n" not in err, err
+    return err
+
+
+def test_a_frame_without_a_surface_is_one_line_and_writes_nothing(wrapped, tmp_path, capsys):
+    out = tmp_path / "t"
+    assert main(["template", str(wrapped["take"]), "--frame", "7", "-o", str(out)]) == 1
+    err = _one_line_error(capsys)
+    assert "000007.ply" in err and "--frame" in err and not out.exists()
+
+
+def _copy_frame0(take, dst):
+    """A take holding only frame 0's colour images, surface and rig (no truth)."""
+    dst.mkdir()
+    shutil.copy2(take / "rig.yaml", dst / "rig.yaml")
+    (dst / "surfaces").mkdir()
+    for ext in ("ply", "json"):
+        shutil.copy2(take / "surfaces" / f"000000.{ext}", dst / "surfaces" / f"000000.{ext}")
+    for cam in ("left_colour", "right_colour"):
+        (dst / "images" / cam).mkdir(parents=True)
+        shutil.copy2(take / "images" / cam / "000000.png", dst / "images" / cam / "000000.png")
+    return dst
+
+
+def test_a_frame_without_painted_markers_is_refused(wrapped, tmp_path, capsys):
+    import cv2
+
+    t = _copy_frame0(wrapped["take"], tmp_path / "take")
+    for cam in ("left_colour", "right_colour"):
+        p = t / "images" / cam / "000000.png"
+        grey = cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2GRAY)
+        cv2.imwrite(str(p), cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))  # no blue left anywhere
+    out = tmp_path / "tpl"
+    assert main(["template", str(t), "--frame", "0", "-o", str(out)]) == 1
+    err = _one_line_error(capsys)
+    assert "0 point markers found" in err and "--frame" in err and not out.exists()
+
+
+def _dense_skin(face, n=300_000):
+    import open3d as o3d
+
+    skin = np.zeros(len(face.vertices), bool)
+    skin[face.groups["skin"]] = True
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(face.vertices),
+                                  o3d.utility.Vector3iVector(face.faces[skin[face.faces].all(1)]))
+    return np.asarray(m.sample_points_uniformly(n).points)
+
+
+def test_lip_gap_is_small_at_rest_and_the_opening_when_the_lips_part():
+    base = read_base_mesh()
+    surface = _dense_skin(build_face(subject=1))
+    assert lip_gap_mm(surface, base) <= 1.5  # the lips' 1.5 mm rest gap at most
+    # part the lips by 6 mm: everything below the contact line moves down, leaving nothing between them
+    lower = surface[:, 1] < 0
+    opened = np.r_[surface[~lower], surface[lower] - [0.0, 6.0, 0.0]]
+    assert 5.5 <= lip_gap_mm(opened, base) <= 7.5
+
+
+@pytest.fixture(scope="module")
+def open_mouth(tmp_path_factory):
+    """A one-frame take of the subject with the jaw opened 5 degrees (lips about 9 mm apart)."""
+    from capture.reconstruct import reconstruct_take
+    from lipcap.meshseq import Sentence
+    from lipcap.phones import Phone
+    from sample_rigs.articulation import LipModel
+
+    root = tmp_path_factory.mktemp("open")
+    model = LipModel(build_face(subject=1))
+    params = np.array([[5.0, 0, 0, 0, 0, 0]])
+    assert model.aperture(params)[0] > 8.0
+    write_mesh_sequence(root / "seq", model.deform(params), model.face.faces, model.face.groups,
+                        meta={"generator": {"subject": 1}},
+                        sentences=[Sentence("s0", 0, 1, phones=[Phone(0.0, 1 / 60, "aa")])])
+    assert main(["rig", "render", "--seconds", str(1 / 60), "--width", "640", "--height", "512", "--seed", "5",
+                 "--mesh", str(root / "seq"), "--jobs", "1", "--out", str(root / "take")]) == 0
+    reconstruct_take(root / "take", jobs=1, progress=False, matcher="sgbm")
+    return root / "take"
+
+
+def test_an_open_mouth_is_refused_with_its_gap(open_mouth, tmp_path, capsys):
+    out = tmp_path / "tpl"
+    assert main(["template", str(open_mouth), "--frame", "0", "-o", str(out)]) == 1
+    err = _one_line_error(capsys)
+    assert "mouth is open" in err and "mm apart" in err and "--frame" in err and not out.exists()
+    gap = float(err.split("(lips ")[1].split(" mm")[0])
+    assert 7.0 < gap < 14.0  # about the 9 mm the lips stand apart, plus the rest crack
+
+
+def _base_copy(tmp_path, drop=None, sidecar=True):
+    src = default_base()
+    mesh = tmp_path / "mybase.ply"
+    shutil.copy2(src, mesh)
+    if sidecar:
+        side = json.loads(src.with_suffix(".json").read_text())
+        if drop:
+            side["groups"].pop(drop)
+        mesh.with_suffix(".json").write_text(json.dumps(side))
+    return mesh
+
+
+@pytest.mark.parametrize("group", REQUIRED_GROUPS)
+def test_a_base_without_a_required_group_names_the_group_and_the_sidecar(tmp_path, group):
+    mesh = _base_copy(tmp_path, drop=group)
+    with pytest.raises(LipcapError, match=f"{mesh.with_suffix('.json')}: no vertex group '{group}'"):
+        read_base_mesh(mesh)
+
+
+def test_a_base_without_its_sidecar_is_refused_by_the_cli_before_any_work(wrapped, tmp_path, capsys):
+    mesh = _base_copy(tmp_path, sidecar=False)
+    out = tmp_path / "tpl"
+    assert main(["template", str(wrapped["take"]), "--frame", "0", "--base", str(mesh), "-o", str(out)]) == 1
+    err = _one_line_error(capsys)
+    assert str(mesh.with_suffix(".json")) in err and "sidecar" in err and not out.exists()
+
+
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.recursive(st.none() | st.booleans() | st.integers(-5, 5000) | st.floats(allow_nan=True) | st.text(max_size=8),
+                    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=10), kids, max_size=4),
+                    max_leaves=12),
+       st.sampled_from(["groups", "lip_outline_mm", None]))
+def test_any_sidecar_gives_a_base_mesh_or_a_lipcap_error(tmp_path_factory, value, key):
+    d = tmp_path_factory.mktemp("side")
+    mesh = _base_copy(d)
+    side = json.loads(mesh.with_suffix(".json").read_text())
+    if key is None:
+        side = value
+    elif key == "groups" and isinstance(value, dict):
+        side["groups"].update(value)
+    else:
+        side[key] = value
+    mesh.with_suffix(".json").write_text(json.dumps(side))
+    try:
+        b = read_base_mesh(mesh)
+    except LipcapError as e:
+        assert "\n" not in str(e)
+    else:
+        assert all(g in b.groups for g in REQUIRED_GROUPS)
+
+
+def test_the_shipped_base_face_is_the_generators_subject_0():
+    base = read_base_mesh()
+    face = build_face(subject=0)
+    assert np.array_equal(base.faces, face.faces)
+    assert np.abs(base.vertices - face.vertices).max() < 1e-9
+    assert set(base.groups) == set(face.groups)
+    for k, v in face.groups.items():
+        assert np.array_equal(base.groups[k], v)
+
+
+def test_subjects_share_the_topology_and_differ_by_smooth_normal_offsets_of_a_few_mm():
+    from sample_rigs.render import vertex_normals
+
+    base = build_face(subject=0)
+    for s in (1, 2, 3):
+        f = build_face(subject=s)
+        assert np.array_equal(f.faces, base.faces)
+        assert all(np.array_equal(f.groups[k], base.groups[k]) for k in base.groups)
+        d = f.vertices - base.vertices
+        size = np.linalg.norm(d, axis=1)
+        assert 1.0 < size.max() < 6.0
+        n = vertex_normals(base.vertices, base.faces)
+        tangential = np.linalg.norm(d - np.einsum("ij,ij->i", d, n)[:, None] * n, axis=1)
+        assert tangential.max() < 1e-9  # along the normal: vertex i stays the same anatomical point
+        e = np.unique(np.sort(np.r_[base.faces[:, :2], base.faces[:, 1:], base.faces[:, ::2]], axis=1), axis=0)
+        step = np.linalg.norm(base.vertices[e[:, 0]] - base.vertices[e[:, 1]], axis=1)
+        jump = np.linalg.norm(d[e[:, 0]] - d[e[:, 1]], axis=1)
+        assert np.percentile(jump / step, 99) < 0.35 and (jump / step).max() < 1.0  # smooth: mm over cm (creases aside)
+
+
+def test_a_rendered_take_is_another_subject_than_the_base(wrapped):
+    take = wrapped["take"]
+    info = json.loads((take / "take.json").read_text())
+    assert info["subject"] == 1
+    ref = np.load(take / "truth" / "reference.npy")
+    assert np.abs(ref - build_face(subject=1).vertices).max() < 1e-9
+    assert np.linalg.norm(ref - read_base_mesh().vertices, axis=1).max() > 1.0
+
+
+def test_a_single_frame_mesh_records_its_subject_for_rendering(tmp_path):
+    from sample_rigs.take import _generated_subject
+
+    face = build_face(subject=0)
+    write_mesh_sequence(tmp_path / "m", face.vertices[None], face.faces, face.groups, meta={"generator": {"subject": 3}})
+    assert _generated_subject(tmp_path / "m") == 3
