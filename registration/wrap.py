@@ -116,7 +116,7 @@ class BaseMesh:
     lip_outline: np.ndarray | None  # [K, 3] closed polyline on the base (mm), or None
     path: Path
     sidecar: Path
-    jaw: dict | None = None  # "hinge_mm" [3], "axis" [3] (unit), "weights" [V] in [0, 1]; or None
+    jaw: dict | None = None  # "hinge_mm" [3], "axis" [3] (unit), "slide_mm_per_deg" [3], "weights" [V]; or None
 
     def posed(self, jaw_deg: float) -> np.ndarray:
         """The base's vertices with the jaw opened by ``jaw_deg`` degrees (the base itself without a jaw)."""
@@ -126,7 +126,8 @@ class BaseMesh:
 
         R = Rotation.from_rotvec(self.jaw["axis"] * np.radians(jaw_deg)).as_matrix()
         rel = self.vertices - self.jaw["hinge_mm"]
-        return self.vertices + self.jaw["weights"][:, None] * (rel @ (R - np.eye(3)).T)
+        move = rel @ (R - np.eye(3)).T + jaw_deg * self.jaw["slide_mm_per_deg"]
+        return self.vertices + self.jaw["weights"][:, None] * move
 
 
 def read_base_mesh(path=None) -> BaseMesh:
@@ -134,7 +135,8 @@ def read_base_mesh(path=None) -> BaseMesh:
 
     The sidecar is ``{"groups": {name: [vertex indices]}, "lip_outline_mm":
     [[x, y, z], ...] (optional), "jaw": {"hinge_mm": [x, y, z], "axis":
-    [x, y, z], "weights": [one per vertex, 0 to 1]} (optional)}``;
+    [x, y, z], "slide_mm_per_deg": [x, y, z] (optional), "weights": [one per
+    vertex, 0 to 1]} (optional)}``;
     :data:`REQUIRED_GROUPS` must be there.
     The base is in a face frame: millimetres, x towards the subject's left,
     y up, z out of the face.
@@ -211,7 +213,10 @@ def _read_jaw(jaw, n: int, sidecar: Path) -> dict | None:
         raise bad
     if np.linalg.norm(a) < 1e-9 or w.min() < 0 or w.max() > 1:
         raise bad
-    return {"hinge_mm": h, "axis": a / np.linalg.norm(a), "weights": w}
+    slide = _as_array(jaw.get("slide_mm_per_deg", [0.0, 0.0, 0.0]), np.float64)
+    if slide is None or slide.shape != (3,) or not np.isfinite(slide).all():
+        raise LipcapError(f"{sidecar}: 'jaw' 'slide_mm_per_deg' must be 3 finite numbers (mm per degree of opening)")
+    return {"hinge_mm": h, "axis": a / np.linalg.norm(a), "weights": w, "slide_mm_per_deg": slide}
 
 
 def _read_obj(path: Path):
@@ -324,7 +329,8 @@ def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndar
     """
     from scipy.optimize import minimize_scalar
 
-    idx = _front_skin(base)
+    # the lips aside: speech closes and rounds them on their own, whatever the jaw does
+    idx = np.setdiff1d(_front_skin(base), base.groups["lips"])
     idx = idx[base.jaw["weights"][idx] > 0.05]
     if len(idx) < 50:
         return 0.0

@@ -84,7 +84,7 @@ def write_base_face(folder, *, n_vertices: int = 4261) -> tuple[Path, Path]:
         The PLY and its JSON sidecar.
     """
     from lipcap.atomic import save_json
-    from sample_rigs.articulation import jaw_weights
+    from sample_rigs.articulation import JAW_SLIDE_MM_PER_DEG, jaw_weights
     from sample_rigs.face import JAW_HINGE_MM, build_face
     from sample_rigs.markers import vermilion_outline
 
@@ -99,6 +99,7 @@ def write_base_face(folder, *, n_vertices: int = 4261) -> tuple[Path, Path]:
                      "groups": {k: np.asarray(v).astype(int).tolist() for k, v in sorted(face.groups.items())},
                      "lip_outline_mm": np.round(vermilion_outline(face), 6).tolist(),
                      "jaw": {"hinge_mm": JAW_HINGE_MM.tolist(), "axis": [1.0, 0.0, 0.0],
+                             "slide_mm_per_deg": JAW_SLIDE_MM_PER_DEG.tolist(),
                              "weights": np.round(jaw_weights(face), 6).tolist()}})
     return ply, side
 

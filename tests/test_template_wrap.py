@@ -63,10 +63,10 @@ def test_template_matches_the_subjects_true_face_where_the_ir_cameras_see_it(wra
 
     seen = seen_skin(V, truth.faces, truth.groups, read_rig(take / "rig.yaml"))
     rigid_rms = float(np.sqrt(np.mean(np.sum((posed[seen] - V[seen]) ** 2, 1))))
-    assert e["template_rms_mm"] < 0.5 * rigid_rms, (e, rigid_rms)  # measured 0.33 against 0.79 mm
-    # measured 0.33 mm where the IR cameras see the skin (the floor aimed at: 0.3), 0.90 mm at the
+    assert e["template_rms_mm"] < 0.45 * rigid_rms, (e, rigid_rms)  # measured 0.28 against 0.79 mm
+    # measured 0.28 mm where the IR cameras see the skin (the floor: 0.3), 0.9 mm at the
     # 99th percentile of all skin
-    assert e["template_rms_mm"] < 0.36, e
+    assert e["template_rms_mm"] < 0.3, e
     assert e["template_p99_mm"] < 1.2, e
 
 
