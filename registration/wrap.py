@@ -438,8 +438,8 @@ def _closest_on_mesh(points, vertices, faces):
     return tri, w, np.einsum("nk,nkj->nj", w, np.asarray(vertices, np.float64)[np.asarray(faces)[tri]])
 
 
-def _ordered_arcs(points: np.ndarray, to_face, *, bins: int = 120, max_gap_bins: int = 6) -> list[np.ndarray]:
-    """Polylines through contour points, ordered by angle around the mouth in the face frame.
+def _ordered_arcs(points: np.ndarray, to_face, centre, *, bins: int = 120, max_gap_bins: int = 6) -> list[np.ndarray]:
+    """Polylines through contour points, ordered by angle around ``centre`` (the base's mouth) in the face frame.
 
     Each angular bin's points give one vertex (their median), so the painted
     line's width and the two colour cameras' samples collapse onto its
@@ -449,7 +449,7 @@ def _ordered_arcs(points: np.ndarray, to_face, *, bins: int = 120, max_gap_bins:
     (returned with its first vertex repeated at its end).
     """
     p = to_face(points)
-    c = np.median(p, 0)
+    c = np.asarray(centre, np.float64)
     ang = np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0])
     k = np.clip(((ang + np.pi) / (2 * np.pi) * bins).astype(int), 0, bins - 1)
     full = [b for b in range(bins) if (k == b).sum() >= 2]
@@ -684,7 +684,9 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     if gap > opts.max_lip_gap_mm:
         raise LipcapError(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
                           f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
-    arcs = _ordered_arcs(contour, to_face)
+    # around the base's mouth: the contour's own median lies near whichever outline shows more paint
+    mouth = base_mesh.posed(jaw)[base_mesh.groups["inner_lips"]].mean(0)
+    arcs = _ordered_arcs(contour, to_face, mouth)
     cams = [rig_[n] for pair in rig_.pairs for n in pair] or [c for c in rig_.cameras.values() if c.kind == "ir"]
     rest = s * base_mesh.posed(jaw) @ R.T + t
     X, info = _fit(rest, base_mesh, sv, sf, sn, contour, cams, opts)

@@ -16,9 +16,10 @@ from sample_rigs.template import template_from_truth
 def take(tmp_path_factory):
     root = tmp_path_factory.mktemp("regtake")
     take = root / "take"
-    # 640x512 IR, 480x384 colour: point markers are 4-6 px across
+    # 640x512 IR, 480x384 colour: point markers are 4-6 px across. The base face as the subject, as
+    # these figures were measured (the wrapped template of another subject: tests/test_template_wrap.py)
     assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "7",
-                 "--jobs", "2", "--out", str(take)]) == 0
+                 "--subject", "0", "--jobs", "2", "--out", str(take)]) == 0
     assert main(["reconstruct", str(take), "--jobs", "2"]) == 0
     tpl = template_from_truth(take, root / "template")
     summary = register_take(take, tpl, jobs=1, progress=False)

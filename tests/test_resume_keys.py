@@ -255,21 +255,22 @@ def test_frame_ranges_that_select_nothing_are_one_line_errors(base, tmp_path, ca
 
 
 # -- register -----------------------------------------------------------------------------------
-def test_register_redoes_frames_whose_surface_changed_and_those_after_them(base, tmp_path, capsys):
+def test_register_redoes_frames_whose_surface_changed_and_keeps_the_others(base, tmp_path, capsys):
     take = _copy(base["take"], tmp_path / "take")
     stale = MeshSequence(take / "registered").vertices[:].copy()
     (take / "registered.work" / "notes.txt").write_text("mine")
-    # frame 1 reconstructed otherwise: frame 1 redone for its surface, frame 2 for its start
+    # frame 1 reconstructed otherwise: frame 1 redone for its surface; frame 2 starts from the template
+    # posed by its own markers, not from frame 1, so it is kept
     assert reconstruct_take(take, frames="1:2", stride=3, **FAST)["redone"] == {"settings": 1}
     s = register_take(take, base["template"], **CHEAP)
-    assert s["redone"] == {"inputs": 1, "previous": 1} and s["reused"] == 1
-    assert MeshSequence(take / "registered").meta["resume"] == {"reused": 1, "redone": {"inputs": 1, "previous": 1}}
+    assert s["redone"] == {"inputs": 1} and s["reused"] == 2
+    assert MeshSequence(take / "registered").meta["resume"] == {"reused": 2, "redone": {"inputs": 1}}
     got = MeshSequence(take / "registered").vertices[:]
     fresh = register_take(take, base["template"], out=tmp_path / "fresh_registered", **CHEAP)
     assert fresh["redone"] == {"new": 3}
     assert np.array_equal(got, MeshSequence(tmp_path / "fresh_registered").vertices[:])
     assert np.array_equal(got[0], stale[0]) and not np.array_equal(got[1], stale[1])
-    assert not np.array_equal(got[2], stale[2])
+    assert np.array_equal(got[2], stale[2])
     # other settings (the command's defaults) on one frame: redone, the work folder kept with what else it holds
     shutil.copy(take / "surfaces" / "000001.ply", take / "surfaces" / "000001 copy.ply")
     rc = main(["register", str(take), "--template", str(base["template"]), "--jobs", "1", "--frames", "2:3"])
