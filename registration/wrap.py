@@ -220,12 +220,38 @@ def _read_jaw(jaw, n: int, sidecar: Path) -> dict | None:
 
 
 def _read_obj(path: Path):
-    import open3d as o3d
+    """Vertices and triangles of an OBJ file, in the file's vertex order (polygons split into fans).
 
-    m = o3d.io.read_triangle_mesh(str(path))
-    v, f = np.asarray(m.vertices, np.float64), np.asarray(m.triangles, np.int64)
+    Written here: Open3D's OBJ reader renumbers the vertices (the sidecar's
+    groups index the file's order) and trimesh is not a dependency.
+    """
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise LipcapError(f"{path}: cannot read the base mesh ({e.strerror})") from None
+    verts, faces = [], []
+    for no, line in enumerate(text.splitlines(), start=1):
+        w = line.split()
+        if not w:
+            continue
+        try:
+            if w[0] == "v":
+                verts.append([float(x) for x in w[1:4]] if len(w) >= 4 else None)
+                if verts[-1] is None:
+                    raise ValueError
+            elif w[0] == "f":
+                idx = [int(c.split("/")[0]) for c in w[1:]]
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                if len(idx) < 3:
+                    raise ValueError
+                faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
+        except ValueError:
+            raise LipcapError(f"{path}: line {no} is not a valid OBJ vertex or face ({line.strip()[:60]!r})") from None
+    v, f = np.asarray(verts, np.float64).reshape(-1, 3), np.asarray(faces, np.int64).reshape(-1, 3)
     if len(v) == 0 or len(f) == 0 or not np.isfinite(v).all():
-        raise LipcapError(f"{path}: no readable triangle mesh in this OBJ file")
+        raise LipcapError(f"{path}: no triangle mesh with finite vertices in this OBJ file")
+    if f.min() < 0 or f.max() >= len(v):
+        raise LipcapError(f"{path}: a face names a vertex the file does not have ({len(v)} vertices)")
     return v, f
 
 

@@ -282,3 +282,45 @@ def test_a_single_frame_mesh_records_its_subject_for_rendering(tmp_path):
     face = build_face(subject=0)
     write_mesh_sequence(tmp_path / "m", face.vertices[None], face.faces, face.groups, meta={"generator": {"subject": 3}})
     assert _generated_subject(tmp_path / "m") == 3
+
+
+def test_an_obj_base_reads_as_the_same_mesh_as_its_ply(tmp_path):
+    base = read_base_mesh()
+    obj = tmp_path / "mine.obj"
+    lines = ["# a base face"] + [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in base.vertices]
+    lines += [f"f {a + 1}/{a + 1} {b + 1} {c - len(base.vertices)}" for a, b, c in base.faces]  # slashes, negative index
+    obj.write_text("\n".join(lines) + "\n")
+    shutil.copy2(default_base().with_suffix(".json"), obj.with_suffix(".json"))
+    got = read_base_mesh(obj)
+    assert np.array_equal(got.faces, base.faces) and np.abs(got.vertices - base.vertices).max() < 1e-8
+    (tmp_path / "bad.stl").write_text("solid x")
+    with pytest.raises(LipcapError, match="must be a .ply or .obj"):
+        read_base_mesh(tmp_path / "bad.stl")
+    obj.write_text("v 0 0 0\nv 1 0 0\nf 1 2 7\n")
+    with pytest.raises(LipcapError, match="names a vertex the file does not have"):
+        read_base_mesh(obj)
+
+
+_OBJ_LINES = st.one_of(
+    st.builds(lambda xs: "v " + " ".join(xs), st.lists(st.sampled_from(["0", "1.5", "-2", "nan", "inf", "x", "1e400"]),
+                                                       max_size=4)),
+    st.builds(lambda xs: "f " + " ".join(xs), st.lists(st.sampled_from(["1", "2", "3", "-1", "0", "4/1", "2//3", "a", "9"]),
+                                                       max_size=5)),
+    st.sampled_from(["", "# c", "vn 0 0 1", "vt 0 0", "o x", "g y", "s off"]),
+    st.text(max_size=12),
+)
+
+
+@settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(_OBJ_LINES, max_size=12))
+def test_any_obj_gives_a_base_mesh_or_a_lipcap_error(tmp_path_factory, lines):
+    d = tmp_path_factory.mktemp("obj")
+    obj = d / "m.obj"
+    obj.write_text("\n".join(lines))
+    obj.with_suffix(".json").write_text(json.dumps({"groups": {g: [0] for g in REQUIRED_GROUPS}}))
+    try:
+        b = read_base_mesh(obj)
+    except LipcapError as e:
+        assert "\n" not in str(e)
+    else:
+        assert len(b.faces) and b.faces.max() < len(b.vertices) and np.isfinite(b.vertices).all()
