@@ -15,7 +15,7 @@ _EXPORTS = {
     "read_template": "registration.layout",
     "write_template": "registration.layout",
     "Template": "registration.layout",
-    "template_for_take": "registration.bench",
+    "wrap_template": "registration.wrap",
     "track_markers": "registration.track",
     "register_to_surface": "registration.dense",
 }

@@ -30,7 +30,6 @@ BENCH_FUNCTIONS: set = set()
 #: template of a rendered take from its truth, and the demo shows the registered mesh beside the true one
 TRUTH_READERS = {
     ("lipcap/take.py", None),  # the take workspace names every path of a take, truth/ included (Take.truth)
-    ("registration/layout.py", "check_take_template"),
     ("lipcap/pipeline.py", "demo_steps"),
 }
 

@@ -73,7 +73,7 @@ def process_cluster():
 def take(tmp_path_factory):
     """A rendered take of one frame at 320 x 256, reconstructed and registered inline (the reference)."""
     from capture.reconstruct import reconstruct_take
-    from registration.bench import template_for_take
+    from sample_rigs.template import template_from_truth as template_for_take
     from registration.take import register_take
     from sample_rigs.take import render_take
 

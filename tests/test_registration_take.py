@@ -1,6 +1,5 @@
 """The registration stage on a rendered and reconstructed take, against its truth."""
 
-import shutil
 
 import numpy as np
 import pytest
@@ -8,23 +7,26 @@ import pytest
 from lipcap.cli import main
 from lipcap.errors import LipcapError
 from lipcap.meshseq import MeshSequence
-from registration.bench import registration_errors, template_for_take
+from registration.bench import registration_errors
 from registration.layout import read_template
 from registration.take import register_take
+from sample_rigs.template import template_from_truth
 
 # every test reads the module's reconstructed and registered take (render, reconstruct, register)
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def take(tmp_path_factory, rendered_take):
+def take(tmp_path_factory):
     root = tmp_path_factory.mktemp("regtake")
     take = root / "take"
-    # 640x512 IR, 480x384 colour: point markers are 4-6 px across
-    shutil.copytree(rendered_take, take)  # reconstructed and registered here, the shared take left as rendered
+    # 640x512 IR, 480x384 colour: point markers are 4-6 px across. The base face as the subject, as
+    # these figures were measured (the wrapped template of another subject: tests/test_template_wrap.py)
+    assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "7",
+                 "--subject", "0", "--jobs", "2", "--out", str(take)]) == 0
     rig = take / "truth" / "rig.yaml"  # judged against the truth: reconstructed and registered with its rig
     assert main(["reconstruct", str(take), "--jobs", "2", "--rig", str(rig)]) == 0
-    tpl = template_for_take(take, root / "template")
+    tpl = template_from_truth(take, root / "template")
     summary = register_take(take, tpl, jobs=1, progress=False, rig=rig)
     return take, tpl, summary
 

@@ -30,7 +30,8 @@ from lipcap.meshseq import MeshSequence
 from lipcap.resume import content_key
 from lipcap.rigfile import Rig, read_rig, write_rig
 from lipcap.take import BoardSession, Take, frame_file, frame_name, is_frame_name
-from registration.bench import registration_errors, template_for_take
+from registration.bench import registration_errors
+from sample_rigs.template import template_from_truth as template_for_take
 from sample_rigs.rig import default_rig
 
 REPO = Path(__file__).resolve().parents[1]

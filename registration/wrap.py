@@ -1,0 +1,747 @@
+"""``lipcap template``: a registration template wrapped from a take's own data.
+
+The template is the base topology (a generic face, or the user's mesh with a
+JSON sidecar of vertex groups) wrapped onto the subject's reconstructed
+surface at one neutral frame ``N`` (``TAKE/surfaces/<N>.ply``), with the
+painted markers seen in that frame placed on it:
+
+1. **Observations.** The blue markers are detected in frame ``N``'s colour
+   images (:func:`registration.markers.detect_markers`) and lifted onto the
+   surface along their camera rays (:func:`registration.take.lift_to_surface`);
+   a dot lifted by both colour cameras is averaged.
+2. **Alignment** of the base to the surface: its face frame turned to look
+   at the IR cameras, its nose tip on the surface point nearest them, ICP
+   (Open3D) of its forward-facing skin, then an ICP of the part that moves
+   with the skull (forehead, brow, nose bridge, upper cheeks) for the head's
+   pose, alternated with a fit of the jaw's opening (the base's jaw hinge
+   and weights): an opened jaw slides the chin along itself, which no
+   closest-point fit recovers.
+3. **Non-rigid fit**: offsets along the aligned base's normals, cast onto
+   the surface from the skin an IR camera sees, smoothed by the Laplacian
+   of the offsets with a weight from stiff to soft. Skin no IR camera sees
+   gets no observation and takes the offsets of the skin around it, fading
+   out: it follows the regulariser smoothly. (``method="arap"`` fits with
+   :func:`registration.dense.register_to_surface` instead, for comparison.)
+4. **Marker layout.** Each lifted point marker goes to its closest template
+   triangle (triangle + barycentric coordinates); the lifted lip contour,
+   ordered around the mouth, is resampled every few millimetres into
+   contour samples.
+
+Nothing under ``TAKE/truth/`` is read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from lipcap.errors import LipcapError
+from lipcap.frames import frame_file_key, list_frames, missing_frame
+from lipcap.resume import content_key
+from lipcap.rigfile import read_rig
+from registration.dense import Landmarks, register_to_surface, vertex_normals
+from registration.take import FACING_COS, _read_surface, _scene, detect_frame, lift_to_surface, visible_points
+
+__all__ = ["BaseMesh", "WrapOptions", "REQUIRED_GROUPS", "default_base", "lip_gap_mm", "read_base_mesh", "wrap_template"]
+
+#: Vertex groups a base mesh's sidecar must name.
+REQUIRED_GROUPS = ("skin", "lips", "inner_lips", "upper_lip", "lower_lip")
+
+
+def default_base() -> Path:
+    """The shipped generic base face (``registration/data/base_face.ply`` + ``.json``)."""
+    return Path(__file__).resolve().parent / "data" / "base_face.ply"
+
+
+@dataclass
+class WrapOptions:
+    """Every option of the wrap; recorded in the template's ``template.json``.
+
+    Attributes
+    ----------
+    min_markers : int
+        Fewest point markers frame ``N`` must show (after merging the colour
+        cameras); fewer is an error suggesting another frame.
+    max_lip_gap_mm : float
+        Largest opening of the lips at the midline (:func:`lip_gap_mm`);
+        above it the frame is not neutral.
+    merge_mm : float
+        Dots lifted by two colour cameras within this distance are one marker.
+    contour_spacing_mm : float
+        Spacing of the contour samples along the lifted lip outline.
+    stages : list of (smoothness, gate mm)
+        The stiff-to-soft schedule of the non-rigid fit (``method`` "normal"):
+        each stage's weight of the offsets' Laplacian and its largest offset
+        change (:func:`_normal_fit`).
+    method : {"normal", "arap"}
+        "normal": offsets along the aligned base's normals (the default:
+        template RMS 0.28 mm on the test take against 0.54 to 0.79 mm for
+        ARAP, which trades the stretch a larger nose needs for sliding the
+        skin along it); "arap": :func:`registration.dense.register_to_surface`
+        through ``arap_stages`` (stiffness start, end, iterations, max distance
+        mm, contour gate mm), point-to-plane on the template's own normals.
+    facing_cos : float
+        A vertex gets a closest-point term when it faces an IR camera within
+        ``arccos(facing_cos)`` and no surface hides it.
+    contour_weight : float
+        Weight of the lip-outline landmarks against the data term.
+    fit_scale : bool
+        Also fit the base's scale in the similarity alignment (a base of
+        another size than the subject); off, the base keeps its millimetres,
+        which a partial surface pins better than it pins a scale.
+    """
+
+    min_markers: int = 12
+    max_lip_gap_mm: float = 5.0
+    merge_mm: float = 2.0
+    contour_spacing_mm: float = 3.0
+    stages: list = field(default_factory=lambda: [[100.0, 6.0], [10.0, 3.0], [2.0, 1.5]])
+    method: str = "normal"
+    arap_stages: list = field(default_factory=lambda: [[200.0, 50.0, 6, 8.0, 3.0], [50.0, 20.0, 6, 4.0, 2.0]])
+    facing_cos: float = FACING_COS
+    contour_weight: float = 2.0
+    fit_scale: bool = False
+
+
+@dataclass
+class BaseMesh:
+    """A base topology to wrap: vertices (mm, face frame), triangles, vertex groups, lip outline."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    groups: dict
+    lip_outline: np.ndarray | None  # [K, 3] closed polyline on the base (mm), or None
+    path: Path
+    sidecar: Path
+    jaw: dict | None = None  # "hinge_mm" [3], "axis" [3] (unit), "slide_mm_per_deg" [3], "weights" [V]; or None
+
+    def posed(self, jaw_deg: float) -> np.ndarray:
+        """The base's vertices with the jaw opened by ``jaw_deg`` degrees (the base itself without a jaw)."""
+        if self.jaw is None or not jaw_deg:
+            return self.vertices
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_rotvec(self.jaw["axis"] * np.radians(jaw_deg)).as_matrix()
+        rel = self.vertices - self.jaw["hinge_mm"]
+        move = rel @ (R - np.eye(3)).T + jaw_deg * self.jaw["slide_mm_per_deg"]
+        return self.vertices + self.jaw["weights"][:, None] * move
+
+
+def read_base_mesh(path=None) -> BaseMesh:
+    """Read a base mesh (PLY or OBJ) and its JSON sidecar ``<mesh>.json``.
+
+    The sidecar is ``{"groups": {name: [vertex indices]}, "lip_outline_mm":
+    [[x, y, z], ...] (optional), "jaw": {"hinge_mm": [x, y, z], "axis":
+    [x, y, z], "slide_mm_per_deg": [x, y, z] (optional), "weights": [one per
+    vertex, 0 to 1]} (optional)}``;
+    :data:`REQUIRED_GROUPS` must be there.
+    The base is in a face frame: millimetres, x towards the subject's left,
+    y up, z out of the face.
+
+    Raises
+    ------
+    LipcapError
+        One line naming the file: unreadable mesh, missing sidecar, a
+        missing or malformed vertex group.
+    """
+    from lipcap.atomic import load_json
+    from lipcap.ply import read_ply_mesh
+
+    path = default_base() if path is None else Path(path)
+    if not path.is_file():
+        raise LipcapError(f"{path}: no base mesh here (expected a PLY or OBJ file)")
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        v, f, _ = read_ply_mesh(path)
+    elif suffix == ".obj":
+        v, f = _read_obj(path)
+    else:
+        raise LipcapError(f"{path}: a base mesh must be a .ply or .obj file")
+    sidecar = path.with_suffix(".json")
+    if not sidecar.is_file():
+        raise LipcapError(f"{sidecar}: missing: the base mesh {path.name} needs a JSON sidecar with its vertex groups "
+                          f"({', '.join(REQUIRED_GROUPS)})")
+    side = load_json(sidecar)
+    groups = side.get("groups") if isinstance(side, dict) else None
+    if not isinstance(groups, dict):
+        raise LipcapError(f"{sidecar}: expected an object with 'groups' (vertex group name to vertex indices)")
+    out = {}
+    for name, idx in groups.items():
+        a = _as_array(idx)
+        if a is None or a.ndim != 1 or (a.size and (a.dtype.kind not in "iu" or a.min() < 0 or a.max() >= len(v))):
+            raise LipcapError(f"{sidecar}: vertex group '{name}' is not a list of vertex indices below {len(v)}")
+        out[str(name)] = a.astype(np.int64)
+    for name in REQUIRED_GROUPS:
+        if name not in out or not len(out[name]):
+            raise LipcapError(f"{sidecar}: no vertex group '{name}'; a base mesh needs the groups "
+                              f"{', '.join(REQUIRED_GROUPS)}")
+    outline = side.get("lip_outline_mm")
+    if outline is not None:
+        outline = _as_array(outline, np.float64)
+        if outline is None or outline.ndim != 2 or outline.shape[1:] != (3,) or len(outline) < 8 or not np.isfinite(outline).all():
+            raise LipcapError(f"{sidecar}: 'lip_outline_mm' must be at least 8 finite [x, y, z] points")
+    return BaseMesh(np.asarray(v, np.float64), np.asarray(f, np.int64), out, outline, path, sidecar,
+                    _read_jaw(side.get("jaw"), len(v), sidecar))
+
+
+def _as_array(value, dtype=None) -> np.ndarray | None:
+    """A JSON list as an array, or None where it is no list or a ragged or mixed one."""
+    if not isinstance(value, list):
+        return None
+    try:
+        a = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return a if a.dtype != object else None
+
+
+def _read_jaw(jaw, n: int, sidecar: Path) -> dict | None:
+    if jaw is None:
+        return None
+    bad = LipcapError(f"{sidecar}: 'jaw' must hold 'hinge_mm' and 'axis' (3 finite numbers each, the axis not 0) "
+                      f"and 'weights' ({n} numbers from 0 to 1, one per vertex)")
+    if not isinstance(jaw, dict) or not all(isinstance(jaw.get(k), list) for k in ("hinge_mm", "axis", "weights")):
+        raise bad
+    h, a, w = (_as_array(jaw[k], np.float64) for k in ("hinge_mm", "axis", "weights"))
+    if h is None or a is None or w is None:
+        raise bad
+    if h.shape != (3,) or a.shape != (3,) or w.shape != (n,) or not (np.isfinite(h).all() and np.isfinite(a).all()
+                                                                      and np.isfinite(w).all()):
+        raise bad
+    if np.linalg.norm(a) < 1e-9 or w.min() < 0 or w.max() > 1:
+        raise bad
+    slide = _as_array(jaw.get("slide_mm_per_deg", [0.0, 0.0, 0.0]), np.float64)
+    if slide is None or slide.shape != (3,) or not np.isfinite(slide).all():
+        raise LipcapError(f"{sidecar}: 'jaw' 'slide_mm_per_deg' must be 3 finite numbers (mm per degree of opening)")
+    return {"hinge_mm": h, "axis": a / np.linalg.norm(a), "weights": w, "slide_mm_per_deg": slide}
+
+
+def _read_obj(path: Path):
+    """Vertices and triangles of an OBJ file, in the file's vertex order (polygons split into fans).
+
+    Written here: Open3D's OBJ reader renumbers the vertices (the sidecar's
+    groups index the file's order) and trimesh is not a dependency.
+    """
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as e:
+        raise LipcapError(f"{path}: cannot read the base mesh ({e.strerror})") from None
+    verts, faces = [], []
+    for no, line in enumerate(text.splitlines(), start=1):
+        w = line.split()
+        if not w:
+            continue
+        try:
+            if w[0] == "v":
+                verts.append([float(x) for x in w[1:4]] if len(w) >= 4 else None)
+                if verts[-1] is None:
+                    raise ValueError
+            elif w[0] == "f":
+                idx = [int(c.split("/")[0]) for c in w[1:]]
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                if len(idx) < 3:
+                    raise ValueError
+                faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
+        except ValueError:
+            raise LipcapError(f"{path}: line {no} is not a valid OBJ vertex or face ({line.strip()[:60]!r})") from None
+    v, f = np.asarray(verts, np.float64).reshape(-1, 3), np.asarray(faces, np.int64).reshape(-1, 3)
+    if len(v) == 0 or len(f) == 0 or not np.isfinite(v).all():
+        raise LipcapError(f"{path}: no triangle mesh with finite vertices in this OBJ file")
+    if f.min() < 0 or f.max() >= len(v):
+        raise LipcapError(f"{path}: a face names a vertex the file does not have ({len(v)} vertices)")
+    return v, f
+
+
+def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_path=None):
+    """Point markers [n, 3] and lip-contour points [m, 3] of one frame, lifted onto its surface."""
+    colour = [c for c in rig.cameras.values() if c.kind == "colour"]
+    if not colour:
+        raise LipcapError(f"{rig_path or take / 'rig.yaml'}: no colour camera to detect the markers in")
+    per_cam, contour, keys = [], [], {}
+    for cam in colour:
+        have = list_frames(take / "images" / cam.name, pattern=pattern)
+        if frame not in have:
+            raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, frame)}: missing image of camera {cam.name}")
+        keys[cam.name] = frame_file_key(have[frame])
+        d = detect_frame({"path": have[frame]})
+        p = lift_to_surface(scene, cam, d["dots"]) if len(d["dots"]) else np.zeros((0, 3))
+        per_cam.append(p[np.isfinite(p).all(1)])
+        if len(d["contour"]):
+            c = lift_to_surface(scene, cam, d["contour"])
+            contour.append(c[np.isfinite(c).all(1)])
+    return _merge(per_cam, merge_mm), (np.concatenate(contour) if contour else np.zeros((0, 3))), keys
+
+
+def _merge(per_cam: list, tol: float) -> np.ndarray:
+    """One point per marker: mutual nearest dots of two cameras within ``tol`` averaged, the others kept."""
+    pts = [p for p in per_cam if len(p)]
+    if not pts:
+        return np.zeros((0, 3))
+    out = pts[0]
+    for p in pts[1:]:
+        d, j = cKDTree(p).query(out)
+        back = cKDTree(out).query(p)[1]
+        pair = (d < tol) & (back[np.minimum(j, len(p) - 1)] == np.arange(len(out)))
+        merged = out.copy()
+        merged[pair] = 0.5 * (out[pair] + p[j[pair]])
+        used = np.zeros(len(p), bool)
+        used[j[pair]] = True
+        out = np.concatenate([merged, p[~used]])
+    return out
+
+
+def _camera_frame(rig, surface: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation [3, 3] face -> rig for a face looking at the cameras, upright as they are; and the cameras."""
+    cams = [rig[n] for pair in rig.pairs for n in pair] or list(rig.cameras.values())
+    centres = np.array([c.centre for c in cams])
+    z = centres.mean(0) - surface.mean(0)
+    z /= np.linalg.norm(z)
+    up = -np.mean([c.R[1] for c in cams], axis=0)  # image y points down
+    y = up - z * (up @ z)
+    y /= np.linalg.norm(y)
+    return np.stack([np.cross(y, z), y, z], 1), cams
+
+
+def _initial_pose(base: BaseMesh, sv: np.ndarray, sn: np.ndarray, rig) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation with ``rig ~ R base + t``: facing the cameras, nose on nose, then ICP.
+
+    The base's face frame is turned to look at the IR cameras, upright as
+    they are; its nose tip goes to the surface's point nearest the cameras;
+    ICP (Open3D, point-to-plane) of the base skin that faces the cameras
+    refines that.
+    """
+    import open3d as o3d
+
+    R0, _ = _camera_frame(rig, sv)
+    skin = _front_skin(base)
+    nose = base.vertices[skin[np.argmax(base.vertices[skin, 2])]]
+    # the surface's nose tip: the points nearest the cameras, among those within 50 mm of the surface's
+    # median across the view (stray matches far out would otherwise win)
+    rel = sv - np.median(sv, 0)
+    fwd = rel @ R0[:, 2]
+    near = np.linalg.norm(rel - fwd[:, None] * R0[:, 2], axis=1) < 50.0
+    cand = sv[near] if near.sum() > 100 else sv
+    f = cand @ R0[:, 2]
+    s_nose = np.median(cand[f >= np.percentile(f, 99.9)], 0)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R0, s_nose - R0 @ nose
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(base.vertices[skin]))
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sv))
+    dst.normals = o3d.utility.Vector3dVector(sn)
+    est = o3d.pipelines.registration
+    crit = est.ICPConvergenceCriteria(max_iteration=40)
+    for d in (15.0, 6.0):
+        T = est.registration_icp(src, dst, d, T, est.TransformationEstimationPointToPlane(), crit).transformation
+    return np.asarray(T[:3, :3]).copy(), np.asarray(T[:3, 3]).copy()
+
+
+def _front_skin(base: BaseMesh) -> np.ndarray:
+    """Base skin vertices (the cavity aside) that face forward, +z in the base's face frame."""
+    skin = np.setdiff1d(base.groups["skin"], base.groups.get("cavity", []))
+    return skin[vertex_normals(base.vertices, base.faces)[skin, 2] > 0.3]
+
+
+def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndarray) -> float:
+    """The jaw opening (degrees) of the base that best fits the surface, the head's pose held.
+
+    Point-to-plane residuals (truncated at 2 mm, 3 mm where nothing lies
+    within 3 mm) of the forward-facing skin that follows the jaw, over a
+    grid of angles refined by SciPy's bounded scalar minimisation: an
+    opened jaw slides the chin along itself, which the surface alone does
+    not pin down in a non-rigid fit but this one degree of freedom does.
+    """
+    from scipy.optimize import minimize_scalar
+
+    # the lips aside: speech closes and rounds them on their own, whatever the jaw does
+    idx = np.setdiff1d(_front_skin(base), base.groups["lips"])
+    idx = idx[base.jaw["weights"][idx] > 0.05]
+    if len(idx) < 50:
+        return 0.0
+
+    def cost(a):
+        X = s * base.posed(a)[idx] @ R.T + t
+        d, j = tree.query(X, distance_upper_bound=3.0)
+        ok = np.isfinite(d)
+        r = np.full(len(X), 3.0)
+        r[ok] = np.minimum(np.abs(np.einsum("ij,ij->i", sn[j[ok]], X[ok] - sv[j[ok]])), 2.0)
+        return float(np.mean(r**2))
+
+    grid = np.arange(-5.0, 20.01, 0.5)
+    a0 = float(grid[np.argmin([cost(a) for a in grid])])
+    return float(minimize_scalar(cost, bounds=(a0 - 0.5, a0 + 0.5), method="bounded",
+                                 options={"xatol": 0.01}).x)
+
+
+def _rigid_part(base: BaseMesh) -> np.ndarray | None:
+    """Forward-facing skin that moves with the skull: ``upper_face`` without ``nose``, or None without it."""
+    if "upper_face" not in base.groups:
+        return None
+    idx = np.setdiff1d(np.intersect1d(_front_skin(base), base.groups["upper_face"]), base.groups.get("nose", []))
+    return idx if len(idx) >= 200 else None
+
+
+def _align(base: BaseMesh, sv, sn, contour, rig, opts: "WrapOptions"):
+    """Similarity (and jaw opening) of the base to the surface: ``rig ~ s R posed(jaw) + t``.
+
+    :func:`_initial_pose`, then :func:`_similarity_icp` on the part of the
+    face that moves with the skull (forehead, brow, nose bridge, upper
+    cheeks: the head's pose, untouched by speech), alternated twice with
+    :func:`_fit_jaw` where the base has a jaw. A base without an
+    ``upper_face`` group is aligned by all its forward-facing skin with the
+    lip outline held to the lifted contour.
+    """
+    R, t = _initial_pose(base, sv, sn, rig)
+    rigid = _rigid_part(base)
+    src = _front_skin(base) if rigid is None else rigid
+    o_tri = o_bary = None
+    if base.lip_outline is not None and rigid is None:
+        o_tri, o_bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
+    tree = cKDTree(sv)
+    s, jaw = 1.0, 0.0
+    for k in range(3 if base.jaw is not None else 1):
+        if k:
+            jaw = _fit_jaw(base, s, R, t, tree, sn, sv)
+        V = base.posed(jaw)
+        outline = None if o_tri is None else np.einsum("mk,mkj->mj", o_bary, V[base.faces[o_tri]])
+        s, R, t = _similarity_icp(V[src], sv, sn, outline, contour, s, R, t, opts, tree=tree)
+    return s, R, t, jaw
+
+
+def _similarity_icp(src, sv, sn, outline, contour, s, R, t, opts, *, iterations: int = 30, tree=None):
+    """Point-to-plane ICP of a similarity, with the base's lip outline held to the lifted contour points.
+
+    Written here because Open3D's ICP takes one correspondence set; this one
+    solves the linearised similarity (rotation, translation, scale) for the
+    surface's point-to-plane terms and the outline's point-to-point terms
+    together, each iteration one 7 x 7 normal system.
+    """
+    from scipy.spatial.transform import Rotation
+
+    tree = cKDTree(sv) if tree is None else tree
+    ctree = cKDTree(contour) if outline is not None and len(contour) else None
+    c0 = src.mean(0)
+    for it in range(iterations):
+        gate = 3.0 if it < iterations // 2 else 1.5
+        P = s * src @ R.T + t
+        d, j = tree.query(P, distance_upper_bound=gate)
+        ok = np.isfinite(d)
+        n, q, p = sn[j[ok]], sv[j[ok]], P[ok] - (s * c0 @ R.T + t)
+        # rows for [omega, v, sigma]: n . (omega x p + v + sigma p) = n . (q - P)
+        A = np.c_[np.cross(p, n), n, np.einsum("ij,ij->i", n, p)]
+        b = np.einsum("ij,ij->i", n, q - P[ok])
+        if ctree is not None:
+            O = s * outline @ R.T + t
+            dc, jc = ctree.query(O, distance_upper_bound=2 * gate)
+            okc = np.isfinite(dc)
+            o = O[okc] - (s * c0 @ R.T + t)
+            w = np.sqrt(opts.contour_weight * len(p) / max(okc.sum(), 1) / 10.0)
+            for k in range(3):  # omega x o = cross terms of each coordinate
+                e = np.zeros(3)
+                e[k] = 1.0
+                A = np.r_[A, w * np.c_[np.cross(o, e), np.tile(e, (len(o), 1)), o[:, k]]]
+                b = np.r_[b, w * (contour[jc[okc], k] - O[okc, k])]
+        x = np.linalg.lstsq(A, b, rcond=None)[0] if opts.fit_scale else np.r_[np.linalg.lstsq(A[:, :6], b, rcond=None)[0], 0.0]
+        dR = Rotation.from_rotvec(x[:3]).as_matrix()
+        m = s * c0 @ R.T + t  # P' = m + v + (1 + sigma) dR (P - m)
+        s, R, t = s * (1.0 + x[6]), dR @ R, (1.0 + x[6]) * (t - m) @ dR.T + m + x[3:6]
+        if np.linalg.norm(x[:3]) < 1e-7 and np.linalg.norm(x[3:6]) < 1e-5:
+            break
+    return float(s), R, t
+
+
+def _closest_on_mesh(points, vertices, faces):
+    """Closest triangle, barycentric coordinates and point on a mesh for each of ``points`` (Open3D)."""
+    import open3d as o3d
+
+    r = _scene(vertices, faces).compute_closest_points(o3d.core.Tensor(np.asarray(points, np.float32)))
+    tri = r["primitive_ids"].numpy().astype(np.int64)
+    uv = r["primitive_uvs"].numpy().astype(np.float64)
+    w = np.clip(np.c_[1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 0, 1)
+    w /= w.sum(1, keepdims=True)
+    return tri, w, np.einsum("nk,nkj->nj", w, np.asarray(vertices, np.float64)[np.asarray(faces)[tri]])
+
+
+def _ordered_arcs(points: np.ndarray, to_face, centre, *, bins: int = 120, max_gap_bins: int = 6) -> list[np.ndarray]:
+    """Polylines through contour points, ordered by angle around ``centre`` (the base's mouth) in the face frame.
+
+    Each angular bin's points give one vertex (their median), so the painted
+    line's width and the two colour cameras' samples collapse onto its
+    middle. Where more than ``max_gap_bins`` bins in a row hold nothing (paint
+    not seen there), the outline is cut rather than bridged by a chord
+    across the lips; a loop seen all round stays one closed polyline
+    (returned with its first vertex repeated at its end).
+    """
+    p = to_face(points)
+    c = np.asarray(centre, np.float64)
+    ang = np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0])
+    k = np.clip(((ang + np.pi) / (2 * np.pi) * bins).astype(int), 0, bins - 1)
+    full = [b for b in range(bins) if (k == b).sum() >= 2]
+    if not full:
+        return []
+    verts = {b: np.median(points[k == b], 0) for b in full}
+    gaps = np.diff(np.r_[full, full[0] + bins])
+    if (gaps <= max_gap_bins + 1).all():
+        loop = _smooth(np.array([verts[b] for b in full]), closed=True)
+        return [np.r_[loop, loop[:1]]]
+    start = int(np.argmax(gaps)) + 1  # begin after the widest gap
+    order = full[start:] + full[:start]
+    arcs, cur = [], [order[0]]
+    for a, b in zip(order[:-1], order[1:]):
+        if (b - a) % bins > max_gap_bins + 1:
+            arcs.append(cur)
+            cur = []
+        cur.append(b)
+    arcs.append(cur)
+    return [_smooth(np.array([verts[b] for b in arc]), closed=False) for arc in arcs if len(arc) >= 3]
+
+
+def _smooth(line: np.ndarray, *, closed: bool) -> np.ndarray:
+    """Two passes of [1, 2, 1] / 4 smoothing along a polyline (its ends kept when open)."""
+    for _ in range(2):
+        sm = 0.25 * np.roll(line, 1, 0) + 0.5 * line + 0.25 * np.roll(line, -1, 0)
+        if not closed:
+            sm[0], sm[-1] = line[0], line[-1]
+        line = sm
+    return line
+
+
+def _resample(line: np.ndarray, spacing: float) -> np.ndarray:
+    """Points every ``spacing`` mm along a polyline (a closed one repeats its first vertex at its end)."""
+    s = np.r_[0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+    closed = bool(np.allclose(line[0], line[-1]))
+    m = max(1, int(round(s[-1] / spacing)))
+    t = np.arange(m) * s[-1] / m if closed else np.linspace(0, s[-1], m + 1)
+    return np.stack([np.interp(t, s, line[:, k]) for k in range(3)], -1)
+
+
+def lip_gap_mm(surface_face: np.ndarray, base: BaseMesh, *, band_mm: float = 3.0, bin_mm: float = 0.5,
+               recess_mm: float = 3.0) -> float:
+    """How far the lips stand open at the midline, from the surface in the base's face frame (mm).
+
+    Along the midline strip ``|x| < band_mm``, each ``bin_mm`` height bin
+    over the base's lips counts as open when the surface there is missing
+    or lies more than ``recess_mm`` behind the base's front: the opening
+    between the lips shows the mouth's inside, or nothing a stereo pair can
+    match. The gap is the longest run of open bins; lips at rest (their gap
+    is bridged by the reconstruction) give 0.
+    """
+    v = base.vertices
+    lips = base.groups["lips"]
+    mid = lips[np.abs(v[lips, 0]) < band_mm]
+    if len(mid) < 2:
+        return 0.0
+    edges = np.arange(v[mid, 1].min(), v[mid, 1].max() + bin_mm, bin_mm)
+    skin = base.groups["skin"]
+    front_v = skin[np.abs(v[skin, 0]) < band_mm]
+    order = np.argsort(v[front_v, 1])
+    # the base's front along the midline, between its vertices
+    z_base = np.interp(0.5 * (edges[:-1] + edges[1:]), v[front_v[order], 1], v[front_v[order], 2])
+    strip = surface_face[np.abs(surface_face[:, 0]) < band_mm]
+    b_surf = np.digitize(strip[:, 1], edges)
+    run = best = 0
+    for b in range(1, len(edges)):
+        zs = strip[b_surf == b, 2]
+        is_open = not len(zs) or zs.max() < z_base[b - 1] - recess_mm
+        run = run + 1 if is_open else 0
+        best = max(best, run)
+    return best * bin_mm
+
+
+def _seen_vertices(X, faces, cams, allowed, facing_cos) -> np.ndarray:
+    """Vertices of ``allowed`` that some IR camera sees, facing it within ``arccos(facing_cos)``."""
+    vn = vertex_normals(X, faces)
+    scene = _scene(X, faces)
+    seen = np.zeros(len(X), bool)
+    for cam in cams:
+        to_cam = cam.centre - X
+        facing = np.einsum("ij,ij->i", vn, to_cam) > facing_cos * np.linalg.norm(to_cam, axis=1)
+        seen |= facing & visible_points(X, scene, cam, tolerance_mm=1.5)
+    return np.flatnonzero(seen & allowed)
+
+
+def _normal_fit(rest: np.ndarray, faces: np.ndarray, scene, dv: np.ndarray, lam: float, h0: np.ndarray,
+                gate_mm: float) -> tuple[np.ndarray, dict]:
+    """Offsets ``h`` [V] along the rest normals that put the seen vertices on the surface, smoothly.
+
+    Each seen vertex casts a ray along its rest normal (both ways, from
+    ``gate_mm`` behind its current position) onto the surface (Open3D);
+    the offsets solve ``sum_seen (h_i - h_hit_i)^2 + lam |L h|^2 + 1e-4 |h|^2``
+    (SciPy's sparse solver; ``L`` the graph Laplacian), so skin no camera
+    sees takes the offsets of the skin around it, fading out.
+
+    Written here: an offset surface fitted along fixed normals keeps every
+    vertex where the alignment put it along the skin (what a subject's
+    other shape does not change), which closest-point fits do not.
+    """
+    import open3d as o3d
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    from registration.dense import _laplacian, edges_of
+
+    n = len(rest)
+    N = vertex_normals(rest, faces)
+    P = rest + h0[:, None] * N
+    o = P[dv] - gate_mm * N[dv]
+    t = scene.cast_rays(o3d.core.Tensor(np.c_[o, N[dv]].astype(np.float32)))["t_hit"].numpy().astype(np.float64)
+    hit = np.isfinite(t) & (np.abs(t - gate_mm) < gate_mm)
+    w = np.zeros(n)
+    w[dv[hit]] = 1.0
+    target = np.zeros(n)
+    target[dv[hit]] = h0[dv[hit]] + t[hit] - gate_mm
+    L = _laplacian(n, edges_of(faces))
+    A = (sp.diags(w + 1e-4) + lam * (L.T @ L)).tocsc()
+    h = spsolve(A, w * target)
+    res = np.abs(h - target)[w > 0]
+    return h, {"matched_fraction": float(hit.mean()) if len(hit) else 0.0,
+               "rms_data_mm": float(np.sqrt(np.mean(res**2))) if len(res) else float("nan")}
+
+
+def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams, opts: WrapOptions):
+    """The non-rigid fit through the stiffness schedule; returns the vertices and the last stage's figures.
+
+    ``opts.method`` ``"normal"``: :func:`_normal_fit` per stage, the seen
+    skin judged on the current estimate; ``"arap"``:
+    :func:`registration.dense.register_to_surface` with the lip outline held
+    to the lifted contour.
+    """
+    allowed = np.zeros(len(rest), bool)
+    allowed[base.groups["skin"]] = True
+    allowed[base.groups.get("cavity", np.zeros(0, int))] = False
+    lm_tri = lm_bary = None
+    if base.lip_outline is not None and len(contour):
+        lm_tri, lm_bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
+    tree = cKDTree(contour) if len(contour) else None
+    scene = _scene(sv, sf) if opts.method == "normal" else None
+    X, info, h = rest.copy(), {}, np.zeros(len(rest))
+    normals = vertex_normals(rest, base.faces)
+    for stage in (opts.stages if opts.method == "normal" else opts.arap_stages):
+        dv = _seen_vertices(X, base.faces, cams, allowed, opts.facing_cos)
+        if opts.method == "normal":
+            smooth, gate = stage
+            h, info = _normal_fit(rest, base.faces, scene, dv, float(smooth), h, float(gate))
+            X = rest + h[:, None] * normals
+        else:
+            s0, s1, iters, max_d, gate = stage
+            lm = None
+            if lm_tri is not None:
+                cur = np.einsum("mk,mkj->mj", lm_bary, X[base.faces[lm_tri]])
+                d, j = tree.query(cur, distance_upper_bound=gate)
+                ok = np.isfinite(d)
+                lm = Landmarks(lm_tri[ok], lm_bary[ok], contour[j[ok]])
+            X, info = register_to_surface(rest, base.faces, sv, None, init=X, landmarks=lm, data_vertices=dv,
+                                          iterations=int(iters), stiffness=(float(s0), float(s1)),
+                                          landmark_weight=opts.contour_weight, max_distance_mm=float(max_d))
+        info["data_vertices"] = int(len(dv))
+    return X, info
+
+
+def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | None = None,
+                  options: WrapOptions | None = None, overwrite: bool = False) -> Path:
+    """Wrap the base mesh onto a take's surface at ``frame`` and write the registration template.
+
+    Parameters
+    ----------
+    take : path-like
+        A take with ``surfaces/<frame:06d>.ply`` (``lipcap reconstruct``) and
+        the colour images of that frame.
+    out : path-like
+        The template folder (:func:`registration.layout.write_template`).
+    frame : int
+        A neutral frame: lips closed or nearly, markers visible.
+    base : path-like, optional
+        A PLY or OBJ base mesh with its ``.json`` sidecar (:func:`read_base_mesh`);
+        the shipped generic face by default.
+    rig : path-like, optional
+        The calibration (``TAKE/rig.yaml`` by default).
+    pattern : str, optional
+        Colour frame file names (:func:`lipcap.frames.parse_pattern`).
+    options : WrapOptions, optional
+    overwrite : bool
+        Write into a folder lipcap cannot prove it wrote (its own files only).
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    LipcapError
+        No surface at ``frame``; fewer than ``min_markers`` point markers or
+        no lip contour seen; the lips open wider than ``max_lip_gap_mm``;
+        a base mesh without the required vertex groups.
+    """
+    from registration.layout import write_template
+
+    take = Path(take)
+    opts = options or WrapOptions()
+    if opts.method not in ("normal", "arap"):
+        raise ValueError(f"options.method must be 'normal' or 'arap', got {opts.method!r}")
+    if isinstance(frame, bool) or int(frame) != frame or frame < 0:
+        raise ValueError(f"frame must be a non-negative integer, got {frame!r}")
+    frame = int(frame)
+    rig_path = take / "rig.yaml" if rig is None else Path(rig)
+    base_mesh = read_base_mesh(base)
+    surface = take / "surfaces" / f"{frame:06d}.ply"
+    if not surface.is_file():
+        have = sorted(p.stem for p in (take / "surfaces").glob("[0-9]*.ply")) if (take / "surfaces").is_dir() else []
+        hint = f"frames with surfaces: {have[0]} to {have[-1]}" if have else f"run 'lipcap reconstruct {take}' first"
+        raise LipcapError(f"{surface}: no surface at frame {frame} ({hint}); choose another --frame")
+    rig_ = read_rig(rig_path)
+    sv, sf, sn = _read_surface(surface)
+    scene = _scene(sv, sf)
+    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path)
+    where = f"{take / 'images'} frame {frame}"
+    if len(points) < opts.min_markers:
+        raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "
+                          "choose another --frame where the painted markers are seen")
+    if len(contour) < 20:
+        raise LipcapError(f"{where}: no painted lip contour found; choose another --frame where the lip outline is seen")
+    s, R, t, jaw = _align(base_mesh, sv, sn, contour, rig_, opts)
+
+    def to_face(p):
+        return (np.asarray(p) - t) @ R / s
+
+    gap = lip_gap_mm(to_face(sv), base_mesh)
+    if gap > opts.max_lip_gap_mm:
+        raise LipcapError(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
+                          f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
+    # around the base's mouth: the contour's own median lies near whichever outline shows more paint
+    mouth = base_mesh.posed(jaw)[base_mesh.groups["inner_lips"]].mean(0)
+    arcs = _ordered_arcs(contour, to_face, mouth)
+    cams = [rig_[n] for pair in rig_.pairs for n in pair] or [c for c in rig_.cameras.values() if c.kind == "ir"]
+    rest = s * base_mesh.posed(jaw) @ R.T + t
+    X, info = _fit(rest, base_mesh, sv, sf, sn, contour, cams, opts)
+    markers = _layout(X, base_mesh.faces, points, arcs, opts.contour_spacing_mm)
+    record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
+              "take": str(take), "frame": frame, "base": str(base_mesh.path), "rig": str(rig_path),
+              "options": asdict(opts),
+              "inputs": {"surface": content_key(surface), "rig": content_key(rig_path),
+                         "base": content_key(base_mesh.path), "base_sidecar": content_key(base_mesh.sidecar),
+                         "images": image_keys},
+              "fit": {"scale": s, "jaw_open_deg": jaw, "lip_gap_mm": gap, "point_markers": int(len(points)),
+                      "contour_samples": int(sum(m["kind"] == "contour" for m in markers)), **info}}
+    return write_template(out, X, base_mesh.faces, {k: v.tolist() for k, v in base_mesh.groups.items()}, markers,
+                          overwrite=overwrite, record=record)
+
+
+def _layout(X, faces, points, arcs, spacing) -> list[dict]:
+    """Markers on the template: each point marker and each contour sample at its closest triangle."""
+    out = []
+    if len(points):
+        tri, w, _ = _closest_on_mesh(points, X, faces)
+        order = np.lexsort((points[:, 0], -np.round(points[:, 1], 0)))  # top to bottom, then along x: stable ids
+        for i, k in enumerate(order):
+            out.append({"id": f"p{i:02d}", "kind": "point", "triangle": int(tri[k]), "bary": [float(b) for b in w[k]]})
+    samp = np.concatenate([_resample(a, spacing) for a in arcs]) if arcs else np.zeros((0, 3))
+    if not len(samp):
+        return out
+    tri, w, _ = _closest_on_mesh(samp, X, faces)
+    for j in range(len(samp)):
+        out.append({"id": f"lip_outline_{j:03d}", "kind": "contour", "contour": "lip_outline",
+                    "triangle": int(tri[j]), "bary": [float(b) for b in w[j]]})
+    return out
