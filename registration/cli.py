@@ -20,7 +20,7 @@ def register(sub) -> None:
                    help="base mesh (PLY or OBJ, face frame, mm) with a JSON sidecar MESH.json of vertex groups "
                         "(default: the shipped generic face)")
     p.add_argument("--rig", metavar="RIG.yaml", help="the calibration (default TAKE/rig.yaml)")
-    p.add_argument("--pattern", metavar="NAME", help="colour frame file names, e.g. 'cam_{frame:06d}.png'")
+    p.add_argument("--pattern", metavar="NAME", help="colour frame file names, e.g. 'cam_{frame:04d}.png'")
     p.add_argument("--min-markers", type=int, default=None, metavar="K",
                    help="fewest point markers frame N must show (default 12)")
     p.add_argument("--max-lip-gap", type=float, default=None, metavar="MM",

@@ -42,6 +42,7 @@ from lipcap.errors import LipcapError
 from lipcap.frames import frame_file_key, list_frames, missing_frame
 from lipcap.resume import content_key
 from lipcap.rigfile import read_rig
+from lipcap.take import Take
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.take import FACING_COS, _read_surface, _scene, detect_frame, lift_to_surface, visible_points
 
@@ -262,7 +263,7 @@ def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_p
         raise LipcapError(f"{rig_path or take / 'rig.yaml'}: no colour camera to detect the markers in")
     per_cam, contour, keys = [], [], {}
     for cam in colour:
-        have = list_frames(take / "images" / cam.name, pattern=pattern)
+        have = list_frames(Take(take).camera_dir(cam.name), pattern=pattern)
         if frame not in have:
             raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, frame)}: missing image of camera {cam.name}")
         keys[cam.name] = frame_file_key(have[frame])
@@ -684,18 +685,19 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     if isinstance(frame, bool) or int(frame) != frame or frame < 0:
         raise ValueError(f"frame must be a non-negative integer, got {frame!r}")
     frame = int(frame)
-    rig_path = take / "rig.yaml" if rig is None else Path(rig)
+    ws = Take(take)
+    rig_path = ws.rig_file(rig)
     base_mesh = read_base_mesh(base)
-    surface = take / "surfaces" / f"{frame:06d}.ply"
+    surface = ws.surface(frame)
     if not surface.is_file():
-        have = sorted(p.stem for p in (take / "surfaces").glob("[0-9]*.ply")) if (take / "surfaces").is_dir() else []
+        have = sorted(p.stem for p in ws.surfaces().glob("[0-9]*.ply")) if ws.surfaces().is_dir() else []
         hint = f"frames with surfaces: {have[0]} to {have[-1]}" if have else f"run 'lipcap reconstruct {take}' first"
         raise LipcapError(f"{surface}: no surface at frame {frame} ({hint}); choose another --frame")
     rig_ = read_rig(rig_path)
     sv, sf, sn = _read_surface(surface)
     scene = _scene(sv, sf)
     points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path)
-    where = f"{take / 'images'} frame {frame}"
+    where = f"{ws.images} frame {frame}"
     if len(points) < opts.min_markers:
         raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "
                           "choose another --frame where the painted markers are seen")

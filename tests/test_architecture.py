@@ -15,7 +15,7 @@ PACKAGES = ["lipcap", "capture", "registration", "manifold", "synthesis", "viewe
 #: package -> the other project packages it may import (sample_rigs in benchmarks: see BENCH_ONLY)
 MAY_IMPORT = {
     "lipcap": set(),
-    "sample_rigs": {"lipcap"},
+    "sample_rigs": {"lipcap", "registration"},  # sample_rigs.template writes the truth template in registration's format
     "capture": {"lipcap"},
     "registration": {"lipcap"},
     "manifold": {"lipcap"},
@@ -82,7 +82,7 @@ def test_each_package_imports_only_the_packages_it_may(package):
              if pkg == package and kind == "import" for n in names
              if n.split(".")[0] in PACKAGES and n.split(".")[0] not in allowed
              and not (n.split(".")[0] in BENCH_ONLY and _is_bench(rel, fn))
-             and not (package == "lipcap" and _is_bench(rel, fn))]  # lipcap's cross-stage benchmarks
+             and not (package in ("lipcap", "sample_rigs") and _is_bench(rel, fn))]  # cross-stage benchmarks
     assert not wrong
 
 

@@ -16,6 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fuzzing import examples
+from capture.options import ReconstructOptions
 from lipcap.cli import main
 from lipcap.errors import LipcapError
 from lipcap.meshseq import MeshSequence, write_mesh_sequence
@@ -32,6 +33,7 @@ def wrapped(tmp_path_factory):
     take = root / "take"
     assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "5",
                  "--jobs", "2", "--out", str(take)]) == 0
+    shutil.copy2(take / "truth" / "rig.yaml", take / "rig.yaml")  # the take's calibration: here the true one
     assert main(["reconstruct", str(take), "--jobs", "2"]) == 0
     away = root / "truth-away"
     (take / "truth").rename(away)  # lipcap template must not need (or open) the truth
@@ -173,7 +175,8 @@ def open_mouth(tmp_path_factory):
                         sentences=[Sentence("s0", 0, 1, phones=[Phone(0.0, 1 / 60, "aa")])])
     assert main(["rig", "render", "--seconds", str(1 / 60), "--width", "640", "--height", "512", "--seed", "5",
                  "--mesh", str(root / "seq"), "--jobs", "1", "--out", str(root / "take")]) == 0
-    reconstruct_take(root / "take", jobs=1, progress=False, matcher="sgbm")
+    shutil.copy2(root / "take" / "truth" / "rig.yaml", root / "take" / "rig.yaml")  # the take's calibration
+    reconstruct_take(root / "take", jobs=1, progress=False, options=ReconstructOptions(method="sgbm"))
     return root / "take"
 
 
