@@ -14,6 +14,7 @@ import importlib
 
 _EXPORTS = {
     "ManifoldModel": "manifold.model",
+    "ManifoldOptions": "manifold.options",
     "write_report": "manifold.report",
 }
 

@@ -18,6 +18,8 @@ import numpy as np
 
 from lipcap.benchutil import PeakMemory, Timer, emit, peak_rss_mb
 from lipcap.errors import LipcapError
+from lipcap.options import options_from_args
+from manifold.options import ManifoldOptions
 
 __all__ = ["run_bench"]
 
@@ -26,7 +28,8 @@ def _generate(data_dir: Path, minutes: float, vertices: int):
     try:
         from sample_rigs.speech import generate
     except ImportError:
-        raise LipcapError("the synthetic talker (sample_rigs.speech) is not installed; pass --data with a mesh sequence") from None
+        raise LipcapError(f"the synthetic talker (sample_rigs.speech) is not installed and the data folder {data_dir} "
+                          f"holds no mesh sequence (meta.json); give a folder that holds one") from None
     seq = data_dir / f"speech_{minutes:g}min_{vertices}v"
     if not (seq / "meta.json").is_file():
         generate(seq, minutes=minutes, n_vertices=vertices, seed=0, progress=True)
@@ -39,9 +42,10 @@ def _note(out, *keys):
 
 
 def run_bench(args) -> int:
-    """Generate (or read ``--data``) the talker's set, build the manifold and its baselines; print one JSON object."""
+    """Generate (or read ``args.data``) the talker's set, build the manifold and its baselines; print one JSON object."""
     from lipcap.meshseq import MeshSequence
 
+    options = options_from_args(args, ManifoldOptions)
     out: dict = {}
     tmp = None
     if args.data:
@@ -59,7 +63,7 @@ def run_bench(args) -> int:
         out["frames"] = seq.n_frames
         out["coordinates"] = 3 * seq.n_vertices
         out["sentences"] = len(seq.sentences)
-        G, Yexact, comps, m99 = _bench_build(seq, out)
+        G, Yexact, comps, m99 = _bench_build(seq, options, out)
         _bench_landmarks(G, Yexact, args.landmarks, out)
         del G
         _bench_pca_baselines(seq, comps, m99, args, out)
@@ -73,7 +77,7 @@ def run_bench(args) -> int:
     return 0
 
 
-def _bench_build(seq, out):
+def _bench_build(seq, options, out):
     """The build, every step timed, one peak for the whole; its figures and the out-of-sample projection.
 
     Returns G, the exact Y (first 3 dimensions), the components and the
@@ -83,7 +87,7 @@ def _bench_build(seq, out):
     from .model import ManifoldModel
     from .report import truth_agreement
 
-    model = ManifoldModel(100, n_states=200, progress=True)
+    model = ManifoldModel(options, progress=True)
     with PeakMemory() as pm, Timer() as t:
         model.fit(seq)
     out["seconds_total"] = t.seconds
@@ -91,6 +95,7 @@ def _bench_build(seq, out):
     for k, v in model.timings_.items():
         if k != "total":
             out[f"{k}_seconds"] = v
+    out["options"] = options.to_dict()
     out["pca_iterations"] = model.pca_iterations_
     out["task_space_iterations"] = model._ts.n_iter_
     out["n_x"] = model.n_x_

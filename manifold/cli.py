@@ -1,10 +1,30 @@
-"""``lipcap manifold build|report`` and ``lipcap bench manifold``."""
+"""``lipcap manifold build|report`` and ``lipcap bench manifold``.
+
+Every setting of ``manifold build`` is an option of
+:class:`manifold.options.ManifoldOptions` (``--set KEY=VALUE``,
+``--show-options``); the older flags (``--states``, ``--dims``, ...) are
+shorthands for one option each (:data:`SHORTHANDS`).
+"""
 
 from __future__ import annotations
 
 from lipcap.argtypes import whole_number
+from lipcap.errors import LipcapError, UsageError
+from lipcap.options import add_options, options_from_args
+from manifold.options import PCA_METHODS, TASK_SPACE_METHODS, ManifoldOptions
 
-__all__ = ["register", "register_bench"]
+__all__ = ["register", "register_bench", "SHORTHANDS"]
+
+#: ``lipcap manifold build``'s shorthand flags: argparse dest -> (option path, flag).
+SHORTHANDS = {
+    "components": ("pca.n_components", "--components"), "pca": ("pca.method", "--pca"),
+    "x_fraction": ("pca.x_fraction", "--x-fraction"), "n_x": ("pca.n_x", "--n-x"),
+    "dims": ("task_space.dims", "--dims"), "method": ("task_space.method", "--method"),
+    "landmarks": ("task_space.landmarks", "--landmarks"), "states": ("states.n_states", "--states"),
+    "state_dims": ("states.dims", "--state-dims"), "markov_states": ("markov.n_states", "--markov-states"),
+    "markov_state_dims": ("markov.dims", "--markov-state-dims"), "tangent_dims": ("phases.dims", "--tangent-dims"),
+    "neighbors": ("phases.neighbors", "--neighbors"), "seed": ("random_state", "--seed"),
+}
 
 
 _positive = whole_number(1)
@@ -27,30 +47,40 @@ def register(sub) -> None:
     b.add_argument("sequences", nargs="+", metavar="SEQ",
                    help="mesh-sequence folders with phone labels (a take's registered/, or 'lipcap rig speech' output)")
     b.add_argument("-o", "--output", "--out", dest="out", required=True, metavar="MODEL", help="model folder to write (replaced atomically)")
-    b.add_argument("--components", type=_positive, default=100, help="X components computed (default 100)")
-    b.add_argument("--pca", choices=("subspace", "em"), default="subspace",
-                   help="out-of-core PCA: randomized block subspace iteration (default) or EM-PCA (Roweis 1998)")
-    b.add_argument("--x-fraction", type=float, default=0.99,
-                   help="X components in G: those holding this fraction of the recovered variance (default 0.99)")
-    b.add_argument("--n-x", type=_positive, default=None, help="X components in G (overrides --x-fraction)")
-    b.add_argument("--dims", type=_positive, default=10, help="task-space dimensions kept (default 10)")
-    b.add_argument("--method", choices=("pca", "mds"), default="pca",
-                   help="PCA of the rows of D (default, the paper's) or classical MDS of D squared")
-    b.add_argument("--landmarks", type=_positive, default=None, metavar="M",
-                   help="use distances to M random training frames only (scales past an n x n matrix)")
-    b.add_argument("--states", type=_positive, default=200, help="K-means states (default 200)")
-    b.add_argument("--state-dims", type=_positive, default=3, help="task-space dimensions for states and tangents (default 3)")
-    b.add_argument("--markov-states", type=_markov_states, default="auto",
-                   help="K-means states of the Markov model synthesis walks: a number, or 'auto' "
+    g = b.add_argument_group("shorthands", "each sets one option (the same as --set KEY=VALUE; giving both is refused)")
+    g.add_argument("--components", type=_positive, help="X components computed, pca.n_components (default 100)")
+    g.add_argument("--pca", choices=PCA_METHODS,
+                   help="out-of-core PCA, pca.method: randomized block subspace iteration (subspace, default) or "
+                        "EM-PCA (em, Roweis 1998)")
+    g.add_argument("--x-fraction", type=float,
+                   help="X components in G: those holding this fraction of the recovered variance, pca.x_fraction "
+                        "(default 0.99)")
+    g.add_argument("--n-x", type=_positive, help="X components in G, pca.n_x (overrides --x-fraction)")
+    g.add_argument("--dims", type=_positive, help="task-space dimensions kept, task_space.dims (default 10)")
+    g.add_argument("--method", choices=TASK_SPACE_METHODS,
+                   help="task_space.method: PCA of the rows of D (pca, default, the paper's) or classical MDS of D "
+                        "squared (mds)")
+    g.add_argument("--landmarks", type=_positive, metavar="M",
+                   help="use distances to M random training frames only, task_space.landmarks (scales past an n x n "
+                        "matrix)")
+    g.add_argument("--states", type=_positive, help="K-means states, states.n_states (default 200)")
+    g.add_argument("--state-dims", type=_positive,
+                   help="task-space dimensions for states, S, V and the zero-velocity plane, states.dims (default 3)")
+    g.add_argument("--markov-states", type=_markov_states,
+                   help="K-means states of the Markov model synthesis walks, markov.n_states: a number, or 'auto' "
                         "(one per 7 training frames, between --states and 4000; default)")
-    b.add_argument("--markov-state-dims", type=_positive, default=4, help="task-space dimensions of the Markov states (default 4)")
-    b.add_argument("--tangent-dims", type=_positive, default=None,
-                   help="task-space dimensions of the per-frame tangent space and phases (default: all --dims)")
-    b.add_argument("--neighbors", type=_positive, default=60, help="frames in each local tangent regression (default 60)")
-    b.add_argument("--seed", type=int, default=0, help="random seed")
+    g.add_argument("--markov-state-dims", type=_positive,
+                   help="task-space dimensions of the Markov states, markov.dims (default 4)")
+    g.add_argument("--tangent-dims", type=_positive,
+                   help="task-space dimensions of the per-frame tangent space and phases, phases.dims (default: all "
+                        "--dims)")
+    g.add_argument("--neighbors", type=_positive,
+                   help="frames in each local tangent regression, phases.neighbors (default 60)")
+    g.add_argument("--seed", type=int, help="random seed, random_state (default 0)")
     b.add_argument("--overwrite", action="store_true", help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
     b.add_argument("--json", action="store_true", help="print a JSON summary")
     b.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only; no progress bars")
+    add_options(b, ManifoldOptions)
     b.set_defaults(func=_build)
 
     r = msub.add_parser("report", help="plot the paper's figures and write summary.json",
@@ -65,6 +95,27 @@ def register(sub) -> None:
     r.set_defaults(func=_report)
 
 
+def _shorthands(args) -> dict:
+    """Option path -> value of the shorthand flags given."""
+    out = {path: getattr(args, dest) for dest, (path, _) in SHORTHANDS.items() if getattr(args, dest, None) is not None}
+    if out.get("markov.n_states") == "auto":
+        out["markov.n_states"] = None
+    return out
+
+
+def _with_flags(message: str, given=None) -> str:
+    """A library message naming options, with the shorthand flag of each beside it.
+
+    ``given``: only these option paths (the shorthands on the command line);
+    all by default.
+    """
+    for path, flag in sorted(SHORTHANDS.values(), key=lambda pf: -len(pf[0])):
+        if given is None or path in given:
+            message = message.replace(f"--set {path}=... and the verb's own flag for it", f"--set {path}=... and {flag}")
+            message = message.replace(f"option {path}", f"{flag}, option {path}")
+    return message
+
+
 def _build(args) -> int:
     import json
 
@@ -74,18 +125,18 @@ def _build(args) -> int:
 
     from .model import ARTEFACT, ManifoldModel
 
-    m = ManifoldModel(args.components, pca_method=args.pca, x_fraction=args.x_fraction, n_x=args.n_x, n_y=args.dims,
-                      method=args.method, landmarks=args.landmarks, n_states=args.states, state_dims=args.state_dims,
-                      markov_states=args.markov_states, markov_state_dims=args.markov_state_dims,
-                      tangent_dims=args.tangent_dims, tangent_neighbors=args.neighbors,
-                      random_state=args.seed, progress=progress_enabled(args))
-    if not 0 < args.x_fraction <= 1:
-        from lipcap.errors import UsageError
-
-        raise UsageError(f"--x-fraction must be in (0, 1], got {args.x_fraction}")
+    given = _shorthands(args)
+    try:
+        options = options_from_args(args, ManifoldOptions, values=given)
+    except UsageError as e:
+        raise UsageError(_with_flags(str(e), given)) from None
+    m = ManifoldModel(options, progress=progress_enabled(args))
     check_output_folder(args.out, "the manifold model")
     check_replaceable(args.out, ARTEFACT, overwrite=args.overwrite)  # before the fit, not after it
-    m.fit(args.sequences)
+    try:
+        m.fit(args.sequences)
+    except LipcapError as e:  # a data-dependent limit of an option: name its flag too
+        raise LipcapError(_with_flags(str(e))) from None
     m.save(args.out, overwrite=args.overwrite)
     out = {
         "model": str(args.out),
@@ -96,12 +147,13 @@ def _build(args) -> int:
         "y_variance_first3": float(m.y_variance_ratio_[:3].sum()),
         "stabilise_residual_mm": float(m.stabilise_residual_mm_.mean()),
         "timings_seconds": m.timings_,
+        "options": options.to_dict(),
     }
     if args.json:
         print(json.dumps(out))
     else:
         print(f"manifold: {out['frames']} frames x {out['coordinates']} coordinates -> {args.out}")
-        print(f"  X: {m.components_.shape[0]} components, {m.n_x_} hold {100 * m.x_fraction:.0f}% of the recovered variance")
+        print(f"  X: {m.components_.shape[0]} components, {m.n_x_} hold {100 * options.pca.x_fraction:.0f}% of the recovered variance")
         print(f"  Y: first 3 dimensions hold {100 * out['y_variance_first3']:.1f}% of the variance of D")
         print(f"  stabilisation residual {out['stabilise_residual_mm']:.3f} mm RMS; built in {m.timings_['total']:.1f} s")
     return 0
@@ -141,6 +193,7 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--skip-sklearn", action="store_true", help="skip the scikit-learn baseline")
     p.add_argument("--skip-em", action="store_true", help="skip the EM-PCA timing")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_options(p, ManifoldOptions)
     p.set_defaults(func=_bench)
 
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lipcap.errors import LipcapError, UsageError
+from lipcap.errors import LipcapError
 
 from ._blas import eigh, qr, single_thread
 
@@ -248,7 +248,7 @@ class TaskSpace:
                  block_size: int = 1024, tol: float = 1e-5, max_iter: int = 100, warm_start_landmarks: int = 1000,
                  random_state=0, progress: bool = False):
         if method not in ("pca", "mds"):
-            raise LipcapError(f"unknown task-space method {method!r} (use 'pca' or 'mds')")
+            raise ValueError(f"method: unknown task-space method {method!r} (use 'pca' or 'mds')")
         self.n_components = int(n_components)
         self.method = method
         self.landmarks = None if not landmarks else int(landmarks)
@@ -273,7 +273,8 @@ class TaskSpace:
             self._fit_exact(G, k, keep_distances)
         else:
             if self.landmarks <= k:
-                raise UsageError(f"--landmarks {self.landmarks} must exceed the task-space dimensions ({k})")
+                raise ValueError(f"landmarks = {self.landmarks}: must exceed the task-space dimensions ({k}) "
+                                 f"(option task_space.landmarks)")
             rng = np.random.default_rng(self.random_state)
             self.landmark_index_ = np.sort(rng.choice(n, self.landmarks, replace=False))
             self._fit_landmarks(G, k)

@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.atomic import atomic_dir, save_json, save_npy
-from lipcap.errors import LipcapError, UsageError
+from lipcap.errors import LipcapError
 
 from .gmatrix import GScaling, n_holding, sentence_velocities
-from .schema import check_model_folder, read_model_json
+from .options import ManifoldOptions
+from .schema import check_model_folder, model_options, read_model_json
 from .stabilise import apply_rigid, kabsch
 
 __all__ = ["ManifoldModel", "FORMAT", "VERSION"]
@@ -36,9 +37,6 @@ FORMAT = "lipcap-manifold"
 VERSION = 2
 ARTEFACT = "manifold model"  # the kind recorded in the folder's manifest
 
-#: ``markov_states="auto"``: training frames per Markov state, and the most states.
-FRAMES_PER_MARKOV_STATE = 7
-MAX_MARKOV_STATES = 4000
 
 # arrays saved as <name>.npy (attribute name without the trailing underscore)
 _ARRAYS = (
@@ -61,51 +59,18 @@ class ManifoldModel:
 
     Parameters
     ----------
-    n_components : int
-        X components computed (100, as the paper).
-    pca_method : {"subspace", "em"}
-        Out-of-core PCA: randomized block subspace iteration (default) or the
-        EM algorithm for PCA (Roweis 1998).
-    x_fraction : float
-        ``n_x_`` is the number of leading X components holding this fraction
-        of the recovered variance (0.99, as the paper) unless ``n_x`` is given.
-    n_x : int, optional
-    n_y : int
-        Task-space dimensions kept.
-    method : {"pca", "mds"}
-        PCA of the rows of D (the paper's wording, default) or classical MDS
-        (see :mod:`manifold.distance`).
-    landmarks : int, optional
-        Distances to this many training frames only (scales past n x n).
-    n_states : int
-        K-means states.
-    state_dims : int
-        Leading Y dimensions used for the K-means states, the global S, V and
-        the zero-velocity plane (3, as the paper's figures).
-    markov_states : int or "auto"
-        K-means states of the Markov model that synthesis walks (section
-        4.1). The paper asks that "each state is roughly 1/60th of a second
-        slice in time"; the 200 states of the figures hold about 140 frames
-        each at the paper's scale, so a state path dwells and then jumps.
-        ``"auto"`` takes one state per :data:`FRAMES_PER_MARKOV_STATE` training
-        frames, at least ``n_states`` and at most :data:`MAX_MARKOV_STATES`.
-    markov_state_dims : int
-        Leading Y dimensions of the Markov states (4: the fourth dimension
-        separates frames that pass one shape at different velocities).
-    tangent_dims : int, optional
-        Leading Y dimensions of the per-frame tangent space and the phase
-        classification (all ``n_y`` by default).
-    tangent_neighbors : int
-        Neighbourhood of the per-frame local regression.
-    chunk_size : int
-        Frames per block read from the sequences.
-    random_state : int
+    options : ManifoldOptions, optional
+        Every setting of the steps (:mod:`manifold.options`; the production
+        defaults when not given): ``pca``, ``task_space``, ``states``,
+        ``markov``, ``phases``, ``chunk_size`` and ``random_state``. They are
+        recorded in ``model.json`` (``options``) and read back by :meth:`load`.
     progress : bool
         tqdm progress bars.
 
     Attributes
     ----------
-    See ``docs/manifold.md``: ``mean_``, ``components_``, ``explained_variance_``,
+    options : ManifoldOptions
+    See ``docs/manifold.md`` for the learned state: ``mean_``, ``components_``, ``explained_variance_``,
     ``explained_variance_ratio_``, ``n_x_``, ``Fx_``, ``alpha_``, ``beta_``,
     ``mu_``, ``mu_vel_``, ``Y_``, ``y_variance_ratio_``, ``labels_``,
     ``centers_``, ``transition_counts_``, ``adjacency_``, ``frame_sentence_``,
@@ -116,56 +81,40 @@ class ManifoldModel:
     ``phone_means_``, ``phone_covariances_``, ``bilabial_``, ``timings_``.
     """
 
-    def __init__(self, n_components: int = 100, *, pca_method: str = "subspace", x_fraction: float = 0.99,
-                 n_x: int | None = None, n_y: int = 10, method: str = "pca", landmarks: int | None = None,
-                 n_states: int = 200, state_dims: int = 3, markov_states="auto", markov_state_dims: int = 4,
-                 tangent_dims: int | None = None,
-                 tangent_neighbors: int = 60, chunk_size: int = 1024, random_state=0,
-                 progress: bool = False):
-        self.n_components = int(n_components)
-        self.pca_method = pca_method
-        self.x_fraction = float(x_fraction)
-        self.n_x = n_x
-        self.n_y = int(n_y)
-        self.method = method
-        self.landmarks = landmarks
-        self.n_states = int(n_states)
-        self.state_dims = int(state_dims)
-        self.markov_states = markov_states if markov_states == "auto" else int(markov_states)
-        self.markov_state_dims = int(markov_state_dims)
-        self.tangent_dims = int(tangent_dims or n_y)
-        self.tangent_neighbors = int(tangent_neighbors)
-        self.chunk_size = int(chunk_size)
-        self.random_state = random_state
-        self.progress = progress
+    def __init__(self, options: ManifoldOptions | None = None, *, progress: bool = False):
+        if options is None:
+            options = ManifoldOptions()
+        if not isinstance(options, ManifoldOptions):
+            raise TypeError(f"options: expected ManifoldOptions, got {type(options).__name__}")
+        self.options = options
+        self.progress = bool(progress)
 
-    def get_params(self) -> dict:
-        return {k: getattr(self, k) for k in (
-            "n_components", "pca_method", "x_fraction", "n_x", "n_y", "method", "landmarks", "n_states",
-            "state_dims", "markov_states", "markov_state_dims", "tangent_dims", "tangent_neighbors", "chunk_size", "random_state")}
+    # shorthands for the settings the steps read most
+    @property
+    def n_y(self) -> int:
+        """Task-space dimensions (``options.task_space.dims``)."""
+        return self.options.task_space.dims
+
+    @property
+    def state_dims(self) -> int:
+        """Y dimensions of the K-means states (``options.states.dims``)."""
+        return self.options.states.dims
+
+    @property
+    def tangent_dims(self) -> int:
+        """Y dimensions of the tangent space and the phases (``options.phases.dims``, or all)."""
+        return self.options.tangent_dims
 
     # -- fitting ----------------------------------------------------------------------
-    def _check_params(self, n_frames):
-        if self.pca_method not in ("subspace", "em"):
-            raise LipcapError(f"unknown PCA method {self.pca_method!r} (use 'subspace' or 'em')")
-        if self.method not in ("pca", "mds"):
-            raise LipcapError(f"unknown task-space method {self.method!r} (use 'pca' or 'mds')")
-        if self.n_components < 1:
-            raise UsageError(f"--components must be at least 1, got {self.n_components}")
-        if self.state_dims < 1 or self.state_dims > self.n_y:
-            raise LipcapError(f"state dimensions ({self.state_dims}) must be between 1 and the task-space dimensions ({self.n_y})")
-        if self.tangent_dims < 1 or self.tangent_dims > self.n_y:
-            raise LipcapError(f"tangent dimensions ({self.tangent_dims}) must be between 1 and the task-space dimensions ({self.n_y})")
-        if self.n_states < 1:
-            raise UsageError(f"--states must be at least 1, got {self.n_states}")
-        if n_frames < self.n_states:
-            raise LipcapError(f"the training sequences hold {n_frames} frames, fewer than the {self.n_states} states asked for; use fewer states (--states)")
-        if self.markov_states != "auto" and not 1 <= self.markov_states <= n_frames:
-            raise UsageError(f"--markov-states must be 'auto' or between 1 and the {n_frames} training frames, got {self.markov_states}")
-        if self.markov_state_dims < 1:
-            raise UsageError(f"--markov-state-dims must be at least 1, got {self.markov_state_dims}")
-        if self.landmarks is not None and self.landmarks < 1:
-            raise UsageError(f"--landmarks must be positive, got {self.landmarks}")
+    def _check_data(self, n_frames):
+        """What the options ask of the training frames (the options check themselves)."""
+        o = self.options
+        if n_frames < o.states.n_states:
+            raise LipcapError(f"the training sequences hold {n_frames} frames, fewer than the {o.states.n_states} "
+                              f"states asked for; use fewer states (option states.n_states)")
+        if o.markov.n_states is not None and o.markov.n_states > n_frames:
+            raise LipcapError(f"the training sequences hold {n_frames} frames, fewer than the {o.markov.n_states} "
+                              f"Markov states asked for; use fewer (option markov.n_states, or none for auto)")
 
     def fit(self, sequences, y=None):
         """Build the manifold from one or more mesh sequences (paths or :class:`MeshSequence`).
@@ -177,7 +126,7 @@ class ManifoldModel:
         if isinstance(sequences, (str, Path)) or hasattr(sequences, "vertices"):
             sequences = [sequences]
         seqs = [_open(s) for s in sequences]
-        self._check_params(sum(s.n_frames for s in seqs))
+        self._check_data(sum(s.n_frames for s in seqs))
         self.timings_ = {}
         with self._step("stabilise"):
             src, first = self._fit_stabilisation(seqs)
@@ -228,11 +177,12 @@ class ManifoldModel:
                                   f"sentences (TAKE/phones/<sentence>.phn or .TextGrid) and register it again, or give "
                                   f"a labelled mesh sequence")
         first = None
-        if self.pca_method == "subspace":
+        o = self.options
+        if o.pca.method == "subspace":
             # the first power step of the PCA shares the stabilisation pass
-            first = FirstPowerStep(src.n_features, min(self.n_components + 20, src.n_frames, src.n_features),
-                                   random_state=self.random_state)
-        src.fit(chunk_size=self.chunk_size, progress=self.progress, on_block=first)
+            first = FirstPowerStep(src.n_features, min(o.pca.n_components + o.pca.oversamples, src.n_frames,
+                                                                src.n_features), random_state=o.random_state)
+        src.fit(chunk_size=o.chunk_size, progress=self.progress, on_block=first)
         self.n_vertices_ = int(src.n_vertices)
         self.reference_ = src.reference_
         self.rigid_R_, self.rigid_t_ = src.R_, src.t_
@@ -270,16 +220,19 @@ class ManifoldModel:
         """PCA of the stabilised frames; returns their X coordinates (float64 [N, k])."""
         from .empca import em_pca, subspace_pca
 
+        o = self.options.pca
+        chunk, seed = self.options.chunk_size, self.options.random_state
+
         def blocks():
-            return src.chunks(self.chunk_size, centred=True)
+            return src.chunks(chunk, centred=True)
 
         blocks.n_samples, blocks.n_features = src.n_frames, src.n_features
-        exact = int(self.n_x) if self.n_x else self.x_fraction
-        if self.pca_method == "subspace":
-            res = subspace_pca(blocks, self.n_components, oversamples=20, start=first.result(src.mean_), exact=exact,
-                               random_state=self.random_state, progress=self.progress)
+        exact = int(o.n_x) if o.n_x else o.x_fraction
+        if o.method == "subspace":
+            res = subspace_pca(blocks, o.n_components, oversamples=o.oversamples, start=first.result(src.mean_),
+                               exact=exact, random_state=seed, progress=self.progress)
         else:
-            res = em_pca(blocks, self.n_components, exact=exact, random_state=self.random_state, progress=self.progress)
+            res = em_pca(blocks, o.n_components, exact=exact, random_state=seed, progress=self.progress)
         comps = res.components
         Fx = res.projections
         self.pca_iterations_ = int(res.n_iter)
@@ -293,7 +246,7 @@ class ManifoldModel:
         self.total_variance_ = float(res.total_variance)
         self.explained_variance_ratio_ = res.explained_variance / max(res.total_variance, 1e-300)
         self.recovered_variance_ratio_ = res.explained_variance / max(res.explained_variance.sum(), 1e-300)
-        self.n_x_ = int(self.n_x) if self.n_x else n_holding(res.explained_variance, self.x_fraction)
+        self.n_x_ = int(o.n_x) if o.n_x else n_holding(res.explained_variance, o.x_fraction)
         self.n_x_ = max(1, min(self.n_x_, comps.shape[0]))
         self.Fx_ = Fx.astype(np.float32)
         return Fx
@@ -301,8 +254,9 @@ class ManifoldModel:
     def _fit_task_space(self, G):
         from .distance import TaskSpace
 
-        self._ts = TaskSpace(self.n_y, method=self.method, landmarks=self.landmarks,
-                             random_state=self.random_state, progress=self.progress).fit(G)
+        o = self.options
+        self._ts = TaskSpace(o.task_space.dims, method=o.task_space.method, landmarks=o.task_space.landmarks,
+                             random_state=o.random_state, progress=self.progress).fit(G)
         self.Y_ = self._ts.Y_
         self.y_eigenvalues_ = self._ts.eigenvalues_
         self.y_variance_ratio_ = self._ts.explained_variance_ratio_
@@ -312,19 +266,20 @@ class ManifoldModel:
         from .states import fit_states, transition_counts
 
         Yd = self.Y_[:, : self.state_dims].astype(np.float64)
-        self.labels_, self.centers_ = fit_states(Yd, self.n_states, random_state=self.random_state)
-        self.transition_counts_ = transition_counts(self.labels_, self.frame_sentence_, self.n_states)
+        K = self.options.states.n_states
+        self.labels_, self.centers_ = fit_states(Yd, K, random_state=self.options.random_state)
+        self.transition_counts_ = transition_counts(self.labels_, self.frame_sentence_, K)
         self.adjacency_ = (self.transition_counts_ > 0).astype(np.int8)
 
     def _fit_markov_states(self):
         from .states import fit_states
 
         K, dm = self.markov_shape(self.Y_.shape[0])
-        if K == self.n_states and dm == self.state_dims:
+        if K == self.options.states.n_states and dm == self.state_dims:
             self.markov_labels_, self.markov_centers_ = self.labels_, self.centers_
         else:
             self.markov_labels_, self.markov_centers_ = fit_states(self.Y_[:, :dm].astype(np.float64), K,
-                                                                   random_state=self.random_state)
+                                                                   random_state=self.options.random_state)
 
     def _fit_tangents(self):
         from .tangent import classify_phases, frame_tangents, global_directions, local_tangents
@@ -333,7 +288,7 @@ class ManifoldModel:
         self.opening_weights_ = self._opening_weights()
         shape, vel = self.opening_coordinates(self.Fx_)
         Yt = self.Y_[:, : self.tangent_dims].astype(np.float64)
-        self.s_, self.v_ = frame_tangents(Yt, shape, vel, n_neighbors=self.tangent_neighbors)
+        self.s_, self.v_ = frame_tangents(Yt, shape, vel, n_neighbors=self.options.phases.neighbors)
         self.state_s_, self.state_v_ = local_tangents(Yd, shape, vel, self.labels_, self.centers_)
         gd = global_directions(Yd, shape, vel)
         self.S_, self.V_ = gd["S"], gd["V"]
@@ -496,7 +451,7 @@ class ManifoldModel:
                 raise LipcapError(f"{seq.path}: topology differs from the model's ({seq.n_vertices} vertices, {self.n_vertices_} expected)")
             fs = np.asarray(seq.frame_sentence)
             parts = []
-            for a, b in seq.chunks(self.chunk_size):
+            for a, b in seq.chunks(self.options.chunk_size):
                 bad = ~np.isfinite(b).reshape(b.shape[0], -1).all(1)
                 if bad.any():
                     raise LipcapError(f"{seq.path / 'vertices.npy'}: frame {a + int(np.flatnonzero(bad)[0])} has NaN or infinite vertex coordinates")
@@ -510,7 +465,8 @@ class ManifoldModel:
                 fs[sl] = k
             if (fs < 0).any():
                 raise LipcapError(f"sentence slices leave frame {int(np.flatnonzero(fs < 0)[0])} of {n} uncovered")
-            Fx = np.concatenate([self.to_x(F[a : a + self.chunk_size]) for a in range(0, n, self.chunk_size)])
+            step = self.options.chunk_size
+            Fx = np.concatenate([self.to_x(F[a : a + step]) for a in range(0, n, step)])
         return self._ts.transform(self.g_matrix(Fx, fs))
 
     def predict_states(self, Y):
@@ -524,11 +480,7 @@ class ManifoldModel:
 
     def markov_shape(self, n_frames: int):
         """``(K, d)``: the number of Markov states and their Y dimensions for ``n_frames`` training frames."""
-        d = int(min(self.markov_state_dims, self.n_y))
-        if self.markov_states == "auto":
-            K = int(min(MAX_MARKOV_STATES, max(self.n_states, n_frames // FRAMES_PER_MARKOV_STATE)))
-            return min(K, n_frames), d
-        return int(self.markov_states), d
+        return self.options.markov_shape(n_frames)
 
     def predict_markov_states(self, Y):
         """The nearest Markov state (``markov_centers_``) of task-space points Y [n, >= markov_state_dims]."""
@@ -601,7 +553,7 @@ class ManifoldModel:
             meta = {
                 "format": FORMAT,
                 "version": VERSION,
-                "params": self.get_params(),
+                "options": self.options.to_dict(),
                 "n_vertices": self.n_vertices_,
                 "n_frames": self.n_frames_,
                 "fps": self.fps_,
@@ -657,7 +609,7 @@ class ManifoldModel:
         if not path.is_dir():
             raise LipcapError(f"{path}: no manifold model here (not a folder)")
         meta = read_model_json(path)
-        m = cls(**meta["params"])
+        m = cls(model_options(meta, path / "model.json"))
         arrays = check_model_folder(path, meta, m)
         for name in _ARRAYS:
             setattr(m, name, arrays[name.rstrip("_")])

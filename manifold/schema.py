@@ -22,7 +22,9 @@ from lipcap.atomic import load_json, load_npy
 from lipcap.errors import LipcapError
 from lipcap.npyfile import read_header
 
-__all__ = ["MODEL_JSON", "PARAMS", "ARRAYS", "MARKOV_ARRAYS", "check_model_folder", "OLDER_FORMAT"]
+from .options import ManifoldOptions, from_legacy_params
+
+__all__ = ["MODEL_JSON", "PARAMS", "ARRAYS", "MARKOV_ARRAYS", "check_model_folder", "model_options", "OLDER_FORMAT"]
 
 # -- model.json ---------------------------------------------------------------------------
 # A type is a string: alternatives joined by "|", each one of _TYPES or a quoted literal;
@@ -32,7 +34,8 @@ __all__ = ["MODEL_JSON", "PARAMS", "ARRAYS", "MARKOV_ARRAYS", "check_model_folde
 MODEL_JSON = {
     "format": "str",
     "version": "int",
-    "params": "dict",  # checked against PARAMS
+    "options?": "dict",  # ManifoldOptions.to_dict(), read by ManifoldOptions.from_dict
+    "params?": "dict",  # models written before the options: checked against PARAMS
     "n_vertices": "int>0",
     "n_frames": "int>0",
     "fps?": "fps",
@@ -57,7 +60,8 @@ MODEL_JSON = {
     "files?": "dict",
 }
 
-#: ``params``: the estimator's parameters (an absent one takes the constructor's default).
+#: ``params`` (models written before ``options``): the estimator's keyword parameters (an absent one took its
+#: default).
 PARAMS = {
     "n_components?": "int>0", "pca_method?": "'subspace'|'em'", "x_fraction?": "num>0", "n_x?": "int>0|null",
     "n_y?": "int>0", "method?": "'pca'|'mds'", "landmarks?": "int>0|null", "n_states?": "int>0",
@@ -227,8 +231,30 @@ def read_model_json(path: Path) -> dict:
     if version != VERSION or isinstance(version, bool):
         raise LipcapError(f"{file}: model version {_short(version)} (this lipcap reads {VERSION})")
     _check_json(meta, MODEL_JSON, file)
-    _check_json(meta["params"], PARAMS, file, "params.", closed=True)
+    model_options(meta, file)
     return meta
+
+
+def model_options(meta: dict, file) -> ManifoldOptions:
+    """The options a checked ``model.json`` records (``options``, or the ``params`` of an older writer).
+
+    Raises
+    ------
+    LipcapError
+        Neither entry, or one that the options refuse (naming the option).
+    """
+    if "options" in meta:
+        try:
+            return ManifoldOptions.from_dict(meta["options"])
+        except ValueError as e:
+            raise LipcapError(f"{file}: 'options': {e}") from None
+    if "params" not in meta:
+        raise LipcapError(f"{file}: no 'options' entry")
+    _check_json(meta["params"], PARAMS, file, "params.", closed=True)
+    try:
+        return from_legacy_params(meta["params"])
+    except ValueError as e:
+        raise LipcapError(f"{file}: 'params': {e}") from None
 
 
 class _Symbols:
@@ -287,7 +313,7 @@ def check_model_folder(path, meta: dict, model) -> dict:
     meta : dict
         Its ``model.json``, as :func:`read_model_json` returns it.
     model : ManifoldModel
-        Built from ``params`` (the state counts and dimensions).
+        Built from the recorded options (the state counts and dimensions).
 
     Returns
     -------
@@ -305,7 +331,7 @@ def check_model_folder(path, meta: dict, model) -> dict:
     N, V, n_x = meta["n_frames"], meta["n_vertices"], meta["n_x"]
     for s, v, o in (("N", N, "n_frames"), ("V", V, "n_vertices"), ("3V", 3 * V, "n_vertices"), ("n_x", n_x, "n_x"),
                     ("2n_x", 2 * n_x, "n_x"), ("S", len(meta["sentence_ids"]), "sentence_ids"),
-                    ("P", len(meta["phone_labels"]), "phone_labels"), ("K", model.n_states, "params.n_states"),
+                    ("P", len(meta["phone_labels"]), "phone_labels"), ("K", model.options.states.n_states, "options.states.n_states"),
                     ("Q", len(meta["training_phone_labels"]), "training_phone_labels")):
         sym.set(s, v, f"model.json {o}")
     if "upper_face" not in meta["groups"] or not meta["groups"]["upper_face"]:
@@ -321,7 +347,7 @@ def check_model_folder(path, meta: dict, model) -> dict:
     lm = ts.get("landmarks")
     sym.set("M", lm or N, "model.json task_space.landmarks" if lm else "model.json n_frames (no landmarks)")
     sym.set("L", lm or 0, "model.json task_space.landmarks")
-    sym.set("Km", model.markov_shape(N)[0], "model.json params.markov_states and n_frames")
+    sym.set("Km", model.markov_shape(N)[0], "model.json options.markov and n_frames")
     pos = 0
     for i, src in enumerate(meta["sources"]):
         if src["start"] != pos or src["stop"] < src["start"]:
@@ -340,14 +366,16 @@ def check_model_folder(path, meta: dict, model) -> dict:
         if name == "Y":
             dY = sym.value["dY"]
             if not 1 <= dY <= model.n_y:
-                raise LipcapError(f"{path / 'Y.npy'}: {dY} task-space dimensions, expected 1 to params.n_y = {model.n_y}")
-            for s, p in (("d", "state_dims"), ("t", "tangent_dims"), ("dm", "markov_state_dims")):
-                sym.set(s, min(getattr(model, p), dY), f"model.json params.{p} (at most dY = {dY})")
+                raise LipcapError(f"{path / 'Y.npy'}: {dY} task-space dimensions, expected 1 to options.task_space.dims = {model.n_y}")
+            o = model.options
+            for s, p, v in (("d", "states.dims", o.states.dims), ("t", "phases.dims", o.tangent_dims),
+                            ("dm", "markov.dims", o.markov.dims)):
+                sym.set(s, min(v, dY), f"model.json options.{p} (at most dY = {dY})")
         elif name == "components":
             k = sym.value["k"]
-            if not n_x <= k <= model.n_components:
+            if not n_x <= k <= model.options.pca.n_components:
                 raise LipcapError(f"{path / 'components.npy'}: {k} components, expected n_x = {n_x} to "
-                                  f"params.n_components = {model.n_components} (model.json)")
+                                  f"options.pca.n_components = {model.options.pca.n_components} (model.json)")
     d = sym.value["d"]
     for key in ("S", "V", "zero_velocity_plane.normal"):
         v = meta[key] if "." not in key else meta["zero_velocity_plane"]["normal"]

@@ -26,9 +26,10 @@ def fit_states(Y, n_states: int, *, random_state=0, n_init: int = 1):
 
     Y = np.asarray(Y, np.float64)
     if n_states < 1:
-        raise LipcapError(f"the number of states must be at least 1, got {n_states}")
+        raise ValueError(f"n_states: must be at least 1, got {n_states}")
     if Y.shape[0] < n_states:
-        raise LipcapError(f"{Y.shape[0]} training frames cannot form {n_states} states; use fewer states (--states)")
+        raise LipcapError(f"{Y.shape[0]} training frames cannot form {n_states} states; use fewer states "
+                          f"(n_states)")
     try:
         from threadpoolctl import threadpool_limits
 

@@ -30,7 +30,8 @@ def speech_model(speech_talker, tmp_path_factory):
     """A manifold model folder fitted on :func:`speech_talker` (12 components, 60 states)."""
     mm = pytest.importorskip("manifold.model")
     out = tmp_path_factory.mktemp("speech_model") / "model"
-    mm.ManifoldModel(n_components=MODEL_COMPONENTS, n_states=MODEL_STATES).fit(speech_talker).save(out)
+    mm.ManifoldModel(mm.ManifoldOptions().with_values(
+        {"pca.n_components": MODEL_COMPONENTS, "states.n_states": MODEL_STATES})).fit(speech_talker).save(out)
     return out
 
 

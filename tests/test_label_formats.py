@@ -185,7 +185,7 @@ def model(tmp_path_factory):
     mm = pytest.importorskip("manifold.model")
     d = tmp_path_factory.mktemp("labelformats")
     train = make_talker(d / "train", seed=11, n_sentences=12)
-    mm.ManifoldModel(n_components=12, n_states=40).fit(train).save(d / "model")
+    mm.ManifoldModel(mm.ManifoldOptions().with_values({"pca.n_components": 12, "states.n_states": 40})).fit(train).save(d / "model")
     return d, d / "model"
 
 

@@ -6,18 +6,22 @@ import numpy as np
 import pytest
 
 from lipcap.errors import LipcapError
-from lipcap.meshseq import MeshSequence, write_mesh_sequence
-from manifold import ManifoldModel
+from lipcap.meshseq import MeshSequence, Sentence, write_mesh_sequence
+from manifold import ManifoldModel, ManifoldOptions
 from manifold.stabilise import kabsch
 from manifold.tangent import phase_agreement, true_phase_filters
 from talkers import ring_talker as _talker
+
+
+def _opts(components, states):
+    return ManifoldOptions().with_values({"pca.n_components": components, "states.n_states": states})
 
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory):
     d = tmp_path_factory.mktemp("talker")
     path, clean = _talker(d / "seq")
-    model = ManifoldModel(20, n_states=30).fit(path)
+    model = ManifoldModel(_opts(20, 30)).fit(path)
     return model, path, clean, d
 
 
@@ -68,7 +72,7 @@ def test_opening_coordinate_tracks_true_aperture(fitted):
 def test_no_transition_or_velocity_across_sentence_boundary(tmp_path):
     # two sentences that end and start far apart in shape
     path, _ = _talker(tmp_path / "jump", n_sentences=2, frames=150, seed=3, head=False, offset=25.0)
-    m = ManifoldModel(10, n_states=12).fit(path)
+    m = ManifoldModel(_opts(10, 12)).fit(path)
     b = 150
     shape, vel = m.opening_coordinates(m.Fx_)
     assert abs(shape[b] - shape[b - 1]) > 10  # the jump is there in shape ...
@@ -119,7 +123,7 @@ def test_bad_input_gives_one_line_errors(fitted, tmp_path):
     small = tmp_path / "small"
     write_mesh_sequence(small, v[:, :-3], seq.faces[:-3], {k: g[g < v.shape[1] - 3] for k, g in seq.groups.items()})
     with pytest.raises(LipcapError, match="topology differs") as e:
-        ManifoldModel(5, n_states=3).fit([path, small])
+        ManifoldModel(_opts(5, 3)).fit([path, small])
     assert "\n" not in str(e.value)
     # NaN in a frame (written past the writer's own check)
     nan = tmp_path / "nan"
@@ -130,15 +134,15 @@ def test_bad_input_gives_one_line_errors(fitted, tmp_path):
     mm.flush()
     del mm
     with pytest.raises(LipcapError, match="frame 17 has NaN"):
-        ManifoldModel(5, n_states=3).fit(nan)
+        ManifoldModel(_opts(5, 3)).fit(nan)
     with pytest.raises(LipcapError, match="fewer than the 100 states"):
-        ManifoldModel(5, n_states=100).fit(other)
+        ManifoldModel(_opts(5, 100)).fit(other)
     with pytest.raises(LipcapError, match="topology"):
         model.transform(np.zeros((3, 10, 3)))
     # a sequence without phone labels (a take registered without them)
     bare = write_mesh_sequence(tmp_path / "bare", v, seq.faces, seq.groups)
     with pytest.raises(LipcapError, match="no phone labels") as e:
-        ManifoldModel(5, n_states=3).fit(bare)
+        ManifoldModel(_opts(5, 3)).fit(bare)
     assert str(e.value).startswith(str(bare)) and "\n" not in str(e.value) and "TAKE/phones" in str(e.value)
 
 

@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from lipcap.meshseq import MeshSequence
 from lipcap.phones import VOWELS
-from manifold import ManifoldModel
+from manifold import ManifoldModel, ManifoldOptions
 
 SPEED_MM_S = 10.0  # opening vs closing scored above this true aperture speed
 ACCEL_MM_S2 = 200.0  # four-way class scored where also |acceleration| exceeds this
@@ -17,7 +17,7 @@ def talker(tmp_path_factory):
     from sample_rigs.speech import generate
 
     path = generate(tmp_path_factory.mktemp("speech") / "seq", seconds=45, n_vertices=1200, seed=3, progress=False)
-    model = ManifoldModel(30, n_states=80).fit(path)
+    model = ManifoldModel(ManifoldOptions().with_values({"pca.n_components": 30, "states.n_states": 80})).fit(path)
     return model, MeshSequence(path)
 
 

@@ -19,7 +19,7 @@ from talkers import ring_talker as _talker  # noqa: E402
 
 from lipcap.cli import main  # noqa: E402
 from lipcap.errors import LipcapError  # noqa: E402
-from manifold import ManifoldModel  # noqa: E402
+from manifold import ManifoldModel, ManifoldOptions  # noqa: E402
 from manifold.report import summarise  # noqa: E402
 from manifold.schema import ARRAYS  # noqa: E402
 from synthesis.space import load_space  # noqa: E402
@@ -32,7 +32,8 @@ OUTCOMES = collections.Counter()
 def model(tmp_path_factory):
     d = tmp_path_factory.mktemp("safety")
     seq, _ = _talker(d / "seq", n_sentences=2, frames=60, seed=1)
-    ManifoldModel(6, n_states=8, n_y=4, tangent_neighbors=10).fit(seq).save(d / "model")
+    ManifoldModel(ManifoldOptions().with_values(
+        {"pca.n_components": 6, "states.n_states": 8, "task_space.dims": 4, "phases.neighbors": 10})).fit(seq).save(d / "model")
     return d / "model"
 
 
@@ -93,8 +94,16 @@ CORRUPTIONS = {
     "markov centres without their labels": ("markov_centers.npy", lambda p: (p / "markov_labels.npy").unlink(), "without markov_labels.npy"),
     "a missing key": ("model.json", lambda p: _edit_json(p, lambda m: m.pop("alpha")), "no 'alpha' entry"),
     "a missing nested key": ("model.json", lambda p: _edit_json(p, lambda m: m["task_space"].pop("power")), "no 'task_space.power' entry"),
-    "a string for a count": ("model.json", lambda p: _edit_json(p, lambda m: m["params"].update(n_states="8")), "'params.n_states' is '8'"),
-    "an unknown parameter": ("model.json", lambda p: _edit_json(p, lambda m: m["params"].update(colour=1)), "unknown entry 'params.colour'"),
+    "a string for a count": ("model.json", lambda p: _edit_json(p, lambda m: m["options"]["states"].update(n_states="8")),
+                             "option states.n_states = '8'"),
+    "an unknown option": ("model.json", lambda p: _edit_json(p, lambda m: m["options"].update(colour=1)), "unknown option colour"),
+    "a state count out of range": ("model.json", lambda p: _edit_json(p, lambda m: m["options"]["states"].update(n_states=0)),
+                                   "option states.n_states = 0: must be a whole number >= 1"),
+    "no options": ("model.json", lambda p: _edit_json(p, lambda m: m.pop("options")), "no 'options' entry"),
+    "a string for a legacy count": ("model.json", lambda p: _edit_json(p, lambda m: m.update(params={"n_states": "8"}) or
+                                                                    m.pop("options")), "'params.n_states' is '8'"),
+    "an unknown legacy parameter": ("model.json", lambda p: _edit_json(p, lambda m: m.update(params={"colour": 1}) or
+                                                                       m.pop("options")), "unknown entry 'params.colour'"),
     "a string in a vertex group": ("model.json", lambda p: _edit_json(p, lambda m: m["groups"]["lips"].append("x")), "'groups.lips["),
     "a vertex group past the vertices": ("model.json", lambda p: _edit_json(p, lambda m: m["groups"]["lips"].append(10**5)), "group 'lips'"),
     "sources that leave a gap": ("model.json", lambda p: _edit_json(p, lambda m: m["sources"][0].update(start=3)), "sources[0]"),
@@ -110,7 +119,7 @@ CORRUPTIONS = {
                                        lambda p: _npy(p / "components.npy", lambda a: np.resize(a, (7, a.shape[1]))),
                                        "7 components, expected n_x"),
     "more task-space dimensions than asked for": ("Y.npy", lambda p: _npy(p / "Y.npy", lambda a: np.c_[a, a[:, :1]]),
-                                                  "5 task-space dimensions, expected 1 to params.n_y = 4"),
+                                                  "5 task-space dimensions, expected 1 to options.task_space.dims = 4"),
     "an fps of 1e308": ("model.json", lambda p: _edit_json(p, lambda m: m.update(fps=1e308)), "'fps' is 1e+308, expected a number"),
     "an fps of 1e6": ("model.json", lambda p: _edit_json(p, lambda m: m.update(fps=1e6)), "in (0, 10000]"),
     "an infinite fps": ("model.json", lambda p: _edit_json(p, lambda m: m.update(fps=float("inf"))), "'fps' is inf"),

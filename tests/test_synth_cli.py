@@ -192,7 +192,7 @@ def test_fit_records_the_training_sequence_by_absolute_path_and_synth_runs_from_
     mm = pytest.importorskip("manifold.model")
     make_talker(tmp_path / "SP", seed=13, n_sentences=8)
     monkeypatch.chdir(tmp_path)
-    mm.ManifoldModel(n_components=6, n_states=20).fit("SP").save(tmp_path / "m")
+    mm.ManifoldModel(mm.ManifoldOptions().with_values({"pca.n_components": 6, "states.n_states": 20})).fit("SP").save(tmp_path / "m")
     recorded = json.loads((tmp_path / "m" / "model.json").read_text())["sources"]
     assert [r["path"] for r in recorded] == [str((tmp_path / "SP").resolve())]
     elsewhere = tmp_path / "elsewhere"

@@ -26,7 +26,8 @@ def fitted(tmp_path_factory):
     train = speech.generate(d / "train", seconds=480, seed=0, n_vertices=600, progress=False, subset="train")
     # held-out seed 5: used for no choice of method or parameter (seeds 1-3 were; 4 and 7 only confirmed)
     held = speech.generate(d / "held", seconds=60, seed=5, n_vertices=600, progress=False, subset="heldout")
-    manifold_model.ManifoldModel(n_components=12, n_states=100, landmarks=1500).fit(train).save(d / "model")
+    manifold_model.ManifoldModel(manifold_model.ManifoldOptions().with_values(
+        {"pca.n_components": 12, "states.n_states": 100, "task_space.landmarks": 1500})).fit(train).save(d / "model")
     return Synthesiser().fit(load_space(d / "model")), MeshSequence(held)
 
 

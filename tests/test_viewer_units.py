@@ -158,12 +158,12 @@ def two_source_model(tmp_path_factory):
     sys.path.insert(0, str(Path(__file__).parent))
     from talkers import make_talker
 
-    from manifold import ManifoldModel
+    from manifold import ManifoldModel, ManifoldOptions
 
     d = tmp_path_factory.mktemp("panel")
     first = MeshSequence(make_talker(d / "elsewhere", seed=21, n_sentences=4))
     plain = MeshSequence(make_talker(d / "plain", seed=22, n_sentences=3))
-    ManifoldModel(n_components=6, n_states=20).fit([first, plain]).save(d / "model")
+    ManifoldModel(ManifoldOptions().with_values({"pca.n_components": 6, "states.n_states": 20})).fit([first, plain]).save(d / "model")
     return d, first.n_frames, plain
 
 
