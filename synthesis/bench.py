@@ -28,7 +28,9 @@ import numpy as np
 from lipcap.atomic import load_json, save_json
 from lipcap.benchutil import PeakMemory, Timer, emit
 from lipcap.errors import LipcapError
+from lipcap.options import options_from_args
 from lipcap.phones import Phone
+from synthesis.options import SynthOptions
 
 __all__ = ["run_bench", "dense_viterbi"]
 
@@ -58,11 +60,11 @@ def _crop(phones, seconds=3.0):
     return out
 
 
-def _markov_defaults():
+def _model_version():
     from manifold import model as mm
 
-    # the model format too: a model of an earlier format is rebuilt, not reused
-    return [mm.FRAMES_PER_MARKOV_STATE, mm.MAX_MARKOV_STATES, mm.VERSION]
+    # the model format: a model of an earlier format is rebuilt, not reused
+    return mm.VERSION
 
 
 def _prepare(args, work: Path):
@@ -70,7 +72,7 @@ def _prepare(args, work: Path):
         from sample_rigs.speech import generate
     except ImportError as e:
         raise LipcapError(f"the benchmark needs the synthetic talker (sample_rigs.speech): {e}") from None
-    from manifold import ManifoldModel
+    from manifold import ManifoldModel, ManifoldOptions
 
     timings = {}
     model_path = Path(args.model) if args.model else work / "model"
@@ -88,7 +90,7 @@ def _prepare(args, work: Path):
         timings["generate_train_seconds"] = t.seconds
         # the model is rebuilt when the training recording or the model's settings changed
         made_from = {"generator": load_json(train / "meta.json").get("generator"),
-                     "model": ManifoldModel().get_params(), "markov": _markov_defaults()}
+                     "model": ManifoldOptions().to_dict(), "version": _model_version()}
         stamp = work / "model_source.json"
         fresh = (model_path / "model.json").is_file() and stamp.is_file() and load_json(stamp) == made_from
     if not args.model and not fresh:
@@ -104,9 +106,9 @@ def run_bench(args) -> int:
     from synthesis.evaluate import evaluate_heldout, phone_label_method
     from synthesis.space import load_space
     from synthesis.synth import METHODS, Synthesiser
-    from synthesis.targets import PhoneTargetModel
     from synthesis.viterbi import fixed_length_path, segment_path_numba
 
+    options = options_from_args(args, SynthOptions)
     if args.work:
         work = Path(args.work)
         work.mkdir(parents=True, exist_ok=True)
@@ -122,8 +124,8 @@ def run_bench(args) -> int:
             result["model_load_seconds"] = t.seconds
             held = MeshSequence(held_path)
             with Timer() as t:
-                synth = Synthesiser().fit(space)
-                tm = PhoneTargetModel().fit(space, synth.markov_)
+                synth = Synthesiser(options).fit(space)
+                tm = synth.phone_targets()
                 synth.inverse_map("simplex")
                 synth.inverse_map("delaunay3")
             result["synthesiser_fit_seconds"] = t.seconds
@@ -138,7 +140,7 @@ def run_bench(args) -> int:
             targets = [tm.targets(u, 180) for u in utterances]
             # warm up (numba compile, page cache) outside the timings
             synth.synthesise(targets[0], "default")
-            nb = Synthesiser(backend="numpy").fit(space)
+            nb = Synthesiser(options.with_values({"viterbi.backend": "numpy"})).fit(space)
             nb._maps = synth._maps
             nb.synthesise(targets[0], "default")
 
@@ -194,10 +196,11 @@ def run_bench(args) -> int:
                                           extra_methods=[("phones", phone_label_method(synth))])
             result["evaluation_seconds"] = t.seconds
             # the paper's method exactly as published (no smoothing of the discretisation)
-            raw = Synthesiser(smooth_sigma=0.0).fit(space)
+            raw = Synthesiser(options.replace(smooth_sigma=0.0)).fit(space)
             raw._maps = synth._maps
             published = evaluate_heldout(raw, held, methods=("paper",), progress=False)["paper"]
         result["peak_memory_mb"] = mem.peak_mb
+        result["options"] = options.to_dict()
         for m, r in report.items():
             for k in ("lve_mm", "mean_vertex_error_mm", "velocity_error_mm_per_frame", "y_trajectory_error"):
                 result[f"{m}_{k}"] = r[k]

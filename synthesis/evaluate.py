@@ -155,9 +155,7 @@ def evaluate_heldout(synth: Synthesiser, seq, *, methods=METHODS, max_sentences=
 
 def phone_label_method(synth: Synthesiser, *, method: str = "default"):
     """An evaluation method synthesising from the phone labels alone (no recorded targets)."""
-    from synthesis.targets import PhoneTargetModel
-
-    tm = PhoneTargetModel().fit(synth.space_, synth.markov_)
+    tm = synth.phone_targets()  # with the synthesiser's options.targets
 
     def run(phones, n_frames):
         return synth.synthesise(tm.targets(phones, n_frames, fps=synth.space_.fps), method)

@@ -14,12 +14,12 @@ name (``tier`` chooses one of several speakers'), ARPAbet or IPA labels,
 
 from __future__ import annotations
 
-from lipcap.errors import LipcapError, UsageError
+from lipcap.errors import LipcapError
 from lipcap.phones import SILENCES, Phone, check_phones, read_phn, read_textgrid
 
 __all__ = ["read_utterance", "phones_from_text", "pad_silence", "MAX_TEXT_CHARS"]
 
-#: The longest ``--text`` read, characters: about 170,000 words, more than the
+#: The longest text read, characters: about 170,000 words, more than the
 #: four hours of speech an utterance may last (``lipcap.phones.MAX_DURATION_S``).
 MAX_TEXT_CHARS = 1_000_000
 
@@ -52,9 +52,9 @@ def phones_from_text(text: str, *, rate: float = 1.0, seed: int | None = 0):
         (a ``ValueError`` and a ``LipcapError``) for ``rate`` outside 0.25..4.
     """
     if not text or not text.strip():
-        raise LipcapError("--text: empty utterance (no words)")
+        raise LipcapError("text: empty utterance (no words)")
     if len(text) > MAX_TEXT_CHARS:
-        raise LipcapError(f"--text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "
+        raise LipcapError(f"text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "
                           "split the text into shorter utterances")
     try:
         from lipcap.durations import phone_durations
@@ -67,12 +67,12 @@ def phones_from_text(text: str, *, rate: float = 1.0, seed: int | None = 0):
         symbols = text_to_phones(text)
     except LipcapError as e:
         msg = str(e)
-        raise LipcapError("--" + msg if msg.startswith("text:") else f"--text: {msg}") from None
+        raise LipcapError(msg if msg.startswith("text:") else f"text: {msg}") from None
     if not symbols:
-        raise LipcapError(f"--text: {text!r} has no phones")
+        raise LipcapError(f"text: {text!r} has no phones")
     rng = np.random.default_rng(seed) if seed is not None else None
     phones = phone_durations(symbols, rate=rate, rng=rng)
-    return check_phones(pad_silence(phones), "--text")
+    return check_phones(pad_silence(phones), "text")
 
 
 def read_utterance(*, phn=None, textgrid=None, text=None, rate: float = 1.0, tier: str | None = None):
@@ -85,7 +85,7 @@ def read_utterance(*, phn=None, textgrid=None, text=None, rate: float = 1.0, tie
     rate : float
         Speaking rate of ``text``.
     tier : str, optional
-        The TextGrid tier to read (``--tier``); only with ``textgrid``.
+        The TextGrid tier to read; only with ``textgrid``.
 
     Returns
     -------
@@ -96,9 +96,9 @@ def read_utterance(*, phn=None, textgrid=None, text=None, rate: float = 1.0, tie
     """
     given = [x is not None for x in (phn, textgrid, text)]
     if sum(given) != 1:
-        raise LipcapError("give exactly one of --phn, --textgrid or --text")
+        raise ValueError("read_utterance: give exactly one of phn, textgrid or text")
     if tier is not None and textgrid is None:
-        raise UsageError(f"--tier {tier!r} chooses a tier of a --textgrid; --phn and --text have none")
+        raise ValueError(f"tier {tier!r}: chooses a tier of a textgrid; phn and text have none")
     if phn is not None:
         return check_phones(read_phn(phn), str(phn)), str(phn), ""
     if textgrid is not None:

@@ -8,7 +8,8 @@ sentence, its phones, and the extras
 
 and in ``meta.json`` a ``synthesis`` entry holding the method, the model,
 the targets (frames, states, phones), the path's ``log_probability`` (also
-at the top level) and any targets that were out of reach.
+at the top level), any targets that were out of reach and the synthesis
+``options`` (:class:`synthesis.options.SynthOptions`).
 
 With sound (``lipcap synth --speak`` or ``--audio``), the folder holds
 ``audio.wav`` too, and ``meta.json`` an ``audio`` entry:
@@ -39,7 +40,7 @@ AUDIO_FILE = "audio.wav"
 
 
 def write_result(path, result, space, *, phones, targets, sentence_id="synth", text="", source="", model_path="",
-                 blocks=None, overwrite: bool = False, audio=None):
+                 blocks=None, overwrite: bool = False, audio=None, options=None):
     """Write one :class:`~synthesis.synth.SynthResult` as a mesh sequence folder (atomically).
 
     Parameters
@@ -60,6 +61,9 @@ def write_result(path, result, space, *, phones, targets, sentence_id="synth", t
         "sample_rate": int, "duration_s": float, "source": str}``; the file is
         copied into the folder as ``audio.wav`` and the rest recorded in
         ``meta.json["audio"]``.
+    options : SynthOptions, optional
+        The synthesis options, recorded as ``meta.json["synthesis"]["options"]``
+        (``SynthOptions.from_dict`` reads them back).
 
     Returns
     -------
@@ -92,6 +96,8 @@ def write_result(path, result, space, *, phones, targets, sentence_id="synth", t
             "frame": "the model's stabilised face frame",
         },
     }
+    if options is not None:
+        meta["synthesis"]["options"] = options.to_dict()
     if audio is not None:
         meta["audio"] = {"file": AUDIO_FILE, **{k: v for k, v in audio.items() if k != "path"}}
     with MeshSequenceWriter(Path(path), space.faces, space.groups, fps=space.fps, meta=meta, overwrite=overwrite) as w:

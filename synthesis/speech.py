@@ -109,7 +109,7 @@ def events_to_phones(events, duration_s: float, *, lead: float = LEAD_S, tail: f
 def speak_utterance(text: str, *, rate: float = 1.0, voice: str = "en-us") -> SpokenUtterance:
     """espeak-ng speaks ``text``; its timings become the labels.
 
-    Numbers and symbols are read as words first, as for ``--text``
+    Numbers and symbols are read as words first, as for text input
     (:func:`lipcap.lexicon.normalise_text`), so that the sound and the
     warnings agree.
 
@@ -125,11 +125,11 @@ def speak_utterance(text: str, *, rate: float = 1.0, voice: str = "en-us") -> Sp
     from synthesis.inputs import MAX_TEXT_CHARS
 
     if len(text) > MAX_TEXT_CHARS:
-        raise LipcapError(f"--text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "
+        raise LipcapError(f"text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "
                           "split the text into shorter utterances")
     said, _ = normalise_text(text)
     if not words(said):
-        raise LipcapError("--text: empty utterance (no words)")
+        raise LipcapError("text: empty utterance (no words)")
     samples, sr, events = espeak.speak(said, voice=voice, rate=rate)
     if samples.size == 0:
         raise LipcapError("espeak-ng produced no sound for the text")

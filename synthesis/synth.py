@@ -50,6 +50,7 @@ from lipcap.errors import LipcapError
 from synthesis.baselines import interpolate_targets
 from synthesis.inverse import DelaunayInverseMap, NeighbourSimplexMap
 from synthesis.markov import TransitionModel
+from synthesis.options import SYNTH_METHODS, SynthOptions
 from synthesis.viterbi import chain_path, target_posteriors
 
 __all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS", "EXTRA_METHODS", "MESH_CHUNK_FRAMES"]
@@ -58,9 +59,9 @@ __all__ = ["Synthesiser", "Targets", "SynthResult", "METHODS", "EXTRA_METHODS", 
 #: (:meth:`Synthesiser.iter_meshes`): 2,048 frames of a 4,261-vertex face are 105 MB.
 MESH_CHUNK_FRAMES = 2048
 
-METHODS = ("default", "paper", "linear_y", "spline_y", "linear_x", "spline_x")
+METHODS = SYNTH_METHODS[:6]
 #: Further methods, evaluated on request.
-EXTRA_METHODS = ("posterior", "linear_x_context")
+EXTRA_METHODS = SYNTH_METHODS[6:]
 
 
 @dataclass
@@ -157,37 +158,19 @@ class Synthesiser:
 
     Parameters
     ----------
-    smoothing : float, default 0.05
-        Pseudo-count of the Markov model (:class:`TransitionModel`); on the
-        synthetic talker 0.05 gave the paper's method a lower error than 0.5
-        (Y: 4.6 against 5.6; lips: 1.48 against 1.52 mm).
-    inverse_dims : int, default 8
-        Dimensions of Y used by the ``posterior`` method's inverse map.
-    smooth_sigma : float, default 1
-        Standard deviation in frames of a Gaussian smoothing the state-path
-        trajectory in Y of ``paper`` and ``posterior`` over the state
-        discretisation (0: none, the paper's method exactly as published).
-        On the 8-minute synthetic set one frame lowers the paper's Y error
-        from 2.92 to 2.62 (linear interpolation: 3.30) and its lip vertex
-        error from 1.16 to 1.14 mm; ``lipcap bench synth`` reports both.
-    backend : {"numba", "numpy"}, default "numba"
-        Viterbi segments compiled with numba, or the NumPy edge-vectorised
-        forward pass (``np.maximum.reduceat``); the same paths.
-    default_meshes : {"x", "frames"}, default "x"
-        How the ``posterior`` method builds meshes from its inverse-map
-        weights: the weighted training ``F^x`` through the PCA basis
-        (``mean + F^x @ components``, one small matrix product per frame), or
-        the weighted stabilised training frames ``F`` themselves (the
-        paper's route; reads many more frames).
-    paper_meshes : {"x", "frames"}, default "x"
-        How ``paper``, ``linear_y`` and ``spline_y`` build meshes from the
-        3-D inverse map's weights: the weighted ``F^x`` through the PCA basis
-        (one small matrix product per frame), or the weighted stabilised
-        training frames ``F`` read from the sources (the paper applies the
-        weights to both; they agree to the PCA's recovered variance, and the
-        frames cost reading up to four training frames per output frame).
-    min_weight : float, default 1e-3
-        Inverse-map weights below this are dropped and the rest renormalised.
+    options : SynthOptions, optional
+        Every setting (:mod:`synthesis.options`; the production defaults
+        when not given): the default ``method``, ``smooth_sigma`` (a Gaussian
+        over the state discretisation of ``paper`` and ``posterior``: on the
+        8-minute synthetic set one frame lowers the paper's Y error from 2.92
+        to 2.62 and its lip vertex error from 1.16 to 1.14 mm; 0 is the
+        paper's method as published), ``markov`` (the transition model's
+        pseudo-count: 0.05 gave the paper's method a lower error than 0.5),
+        ``viterbi`` (numba or NumPy passes: the same paths), ``inverse``
+        (the inverse maps and how their meshes are made: from the weighted
+        ``F^x`` through the PCA basis, or from the weighted stabilised
+        training frames, the paper's route, which reads many more frames),
+        ``exemplars``, ``context`` and ``targets`` (see their classes).
 
     Attributes
     ----------
@@ -203,20 +186,18 @@ class Synthesiser:
     The paper, section 4 ("Trajectory Synthesis").
     """
 
-    def __init__(self, *, smoothing: float = 0.05, inverse_dims: int = 8, smooth_sigma: float = 1.0, backend: str = "numba",
-                 default_meshes: str = "x", paper_meshes: str = "x", min_weight: float = 1e-3):
-        self.smoothing = smoothing
-        self.inverse_dims = inverse_dims
-        self.smooth_sigma = smooth_sigma
-        self.backend = backend
-        self.default_meshes = default_meshes
-        self.paper_meshes = paper_meshes
-        self.min_weight = min_weight
+    def __init__(self, options: SynthOptions | None = None):
+        if options is None:
+            options = SynthOptions()
+        if not isinstance(options, SynthOptions):
+            raise TypeError(f"options: expected SynthOptions, got {type(options).__name__}")
+        self.options = options
 
     def fit(self, space):
         """Build the Markov model and the state means of a :class:`SynthesisSpace`."""
         self.space_ = space
-        self.markov_ = TransitionModel(smoothing=self.smoothing).fit(space.labels, space.frame_sentence, n_states=space.n_states)
+        self.markov_ = TransitionModel(smoothing=self.options.markov.smoothing).fit(
+            space.labels, space.frame_sentence, n_states=space.n_states)
         self.state_y_ = space.state_means(space.Y)
         self.state_x_ = space.state_means(space.Fx)
         self._maps = {}
@@ -226,13 +207,14 @@ class Synthesiser:
     def inverse_map(self, kind: str):
         """The fitted inverse map ``"delaunay3"`` (paper) or ``"simplex"`` (default), built once."""
         if kind not in self._maps:
-            Y = self.space_.Y
+            Y, o = self.space_.Y, self.options.inverse
             if kind == "delaunay3":
-                self._maps[kind] = DelaunayInverseMap(n_dims=3).fit(Y)
+                self._maps[kind] = DelaunayInverseMap(n_dims=3, n_outside=o.outside_neighbours).fit(Y)
             elif kind == "simplex":
-                self._maps[kind] = NeighbourSimplexMap(n_dims=min(self.inverse_dims, Y.shape[1])).fit(Y)
+                self._maps[kind] = NeighbourSimplexMap(n_dims=min(o.dims, Y.shape[1]), n_neighbours=o.neighbours,
+                                                       ridge=o.ridge).fit(Y)
             else:
-                raise ValueError(kind)
+                raise ValueError(f"kind: {kind!r} is neither 'delaunay3' nor 'simplex'")
         return self._maps[kind]
 
     def exemplars(self):
@@ -240,7 +222,10 @@ class Synthesiser:
         if "exemplars" not in self._maps:
             from synthesis.exemplars import TransitionExemplars
 
-            self._maps["exemplars"] = TransitionExemplars().fit(self.space_, self.space_.centres)
+            o = self.options.exemplars
+            self._maps["exemplars"] = TransitionExemplars(
+                near_frames=o.near_frames, bandwidth=o.bandwidth, prior_weight=o.prior_weight,
+                max_windows=o.max_windows).fit(self.space_, self.space_.centres)
         return self._maps["exemplars"]
 
     def context_shapes(self):
@@ -248,8 +233,20 @@ class Synthesiser:
         if "context" not in self._maps:
             from synthesis.context_shapes import ContextShapes
 
-            self._maps["context"] = ContextShapes().fit(self.space_, self.exemplars(), self.state_x_, self.state_y_)
+            o = self.options.context
+            self._maps["context"] = ContextShapes(prior_weight=o.prior_weight, max_frames=o.max_frames).fit(
+                self.space_, self.exemplars(), self.state_x_, self.state_y_)
         return self._maps["context"]
+
+    def phone_targets(self):
+        """The fitted :class:`PhoneTargetModel` (targets from phone labels alone, on this Markov model), built once."""
+        if "targets" not in self._maps:
+            from synthesis.targets import PhoneTargetModel  # here: synthesis.targets imports this module
+
+            o = self.options.targets
+            self._maps["targets"] = PhoneTargetModel(min_instances=o.min_instances, max_candidates=o.max_candidates,
+                                                     shape_prior=o.shape_prior).fit(self.space_, self.markov_)
+        return self._maps["targets"]
 
     def target_shapes(self, targets: Targets, context: bool = True):
         """``F^x`` and Y of every target: the targets' own (``targets.x``), else given state and phone (``context``), else the states' means."""
@@ -271,7 +268,8 @@ class Synthesiser:
     def state_path(self, targets: Targets):
         """The most probable state path through the targets (:func:`chain_path`)."""
         return chain_path(self.markov_, targets.states, targets.frames, targets.n_frames,
-                          backend=self.backend, centres=self.state_y_[:, :3])
+                          backend=self.options.viterbi.backend, centres=self.state_y_[:, :3],
+                          free_ends=self.options.viterbi.free_ends)
 
     def _map_back(self, y, kind, meshes="frames"):
         """``F^x`` of a trajectory in Y and how its meshes are made (see :attr:`SynthResult.mesh_source`)."""
@@ -279,8 +277,9 @@ class Synthesiser:
 
         m = self.inverse_map(kind)
         idx, w, _ = m.weights(y)
-        if self.min_weight > 0:  # drop negligible contributions (fewer frames to read)
-            w = np.where(w < self.min_weight, 0.0, w)
+        min_weight = self.options.inverse.min_weight
+        if min_weight > 0:  # drop negligible contributions (fewer frames to read)
+            w = np.where(w < min_weight, 0.0, w)
             w /= w.sum(axis=1, keepdims=True)
         fx = apply_weights(idx, w, self.space_.Fx).astype(np.float32)
         return fx, (("frames", idx, w) if meshes == "frames" else ("x",))
@@ -336,13 +335,14 @@ class Synthesiser:
         return y
 
     # -- synthesis ---------------------------------------------------------------------
-    def synthesise(self, targets: Targets, method: str = "default", *, meshes: bool = True) -> SynthResult:
+    def synthesise(self, targets: Targets, method: str | None = None, *, meshes: bool = True) -> SynthResult:
         """Synthesise one utterance.
 
         Parameters
         ----------
         targets : Targets
-        method : one of :data:`METHODS` or :data:`EXTRA_METHODS`
+        method : one of :data:`METHODS` or :data:`EXTRA_METHODS`, optional
+            ``options.method`` by default.
         meshes : bool, keyword-only
             Build the meshes of every frame (``vertices``); with ``False`` the
             result holds the trajectory only (``fx``, ``y``, states: a few
@@ -353,14 +353,15 @@ class Synthesiser:
         -------
         SynthResult
         """
-        res = self._trajectory(targets, method, meshes)
+        res = self._trajectory(targets, self.options.method if method is None else method, meshes)
         if meshes and res.vertices is None:
             res.vertices = self.meshes(res)
         return res
 
     def _trajectory(self, targets: Targets, method: str, meshes: bool) -> SynthResult:
         if method not in METHODS + EXTRA_METHODS:
-            raise LipcapError(f"unknown synthesis method {method!r} (choose from {', '.join(METHODS + EXTRA_METHODS)})")
+            raise ValueError(f"method: unknown synthesis method {method!r} (choose from "
+                             f"{', '.join(METHODS + EXTRA_METHODS)})")
         K = self.markov_.n_states_
         if targets.states.min() < 0 or targets.states.max() >= K:
             raise LipcapError(f"targets name state {targets.states.max()}, the model has {K} states")
@@ -381,12 +382,12 @@ class Synthesiser:
                 y = gamma @ self.state_y_
             else:
                 y = self.state_y_[path.states]
-            if self.smooth_sigma > 0:
-                y = gaussian_filter1d(y, self.smooth_sigma, axis=0, mode="nearest")
+            if self.options.smooth_sigma > 0:
+                y = gaussian_filter1d(y, self.options.smooth_sigma, axis=0, mode="nearest")
             if method == "paper":
-                fx, source = self._map_back(y, "delaunay3", self.paper_meshes)
+                fx, source = self._map_back(y, "delaunay3", self.options.inverse.paper_meshes)
             else:
-                fx, source = self._map_back(y, "simplex", self.default_meshes)
+                fx, source = self._map_back(y, "simplex", self.options.inverse.posterior_meshes)
             return SynthResult(method, None, y.astype(np.float32), fx, path.states.astype(np.int32),
                                path.log_probability, path.fallbacks, mesh_source=source)
         if method == "linear_x_context":
@@ -397,7 +398,7 @@ class Synthesiser:
         kind = "linear" if method.startswith("linear") else "spline"
         if method.endswith("_y"):
             y = interpolate_targets(targets.frames, self.state_y_[targets.states], n, kind=kind)
-            fx, source = self._map_back(y, "delaunay3", self.paper_meshes)
+            fx, source = self._map_back(y, "delaunay3", self.options.inverse.paper_meshes)
             return SynthResult(method, None, y.astype(np.float32), fx, mesh_source=source)
         fx = interpolate_targets(targets.frames, self.state_x_[targets.states], n, kind=kind).astype(np.float32)
         verts = self.space_.meshes_from_x(fx) if meshes else None

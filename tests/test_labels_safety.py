@@ -352,8 +352,8 @@ def test_unreadable_character_is_a_one_line_error_naming_it(text, char):
 def test_unknown_word_keeps_its_error_and_text_errors_name_the_option(monkeypatch):
     monkeypatch.setattr("lipcap.espeak._library", lambda: None)  # no pronunciation fallback
     assert "unknown word 'zzqxw'" in _one_line_error(text_to_phones, "a zzqxw")
-    assert _one_line_error(phones_from_text, "a/b").startswith("--text: cannot read the character '/'")
-    assert _one_line_error(phones_from_text, "a zzqxw").startswith("--text: unknown word")
+    assert _one_line_error(phones_from_text, "a/b").startswith("text: cannot read the character '/'")
+    assert _one_line_error(phones_from_text, "a zzqxw").startswith("text: unknown word")
     assert "split the text" in _one_line_error(phones_from_text, "a " * (MAX_TEXT_CHARS // 2 + 1))
 
 
@@ -440,7 +440,9 @@ def test_streamed_meshes_equal_the_unstreamed_ones(fitted, method, paper_meshes,
     import synthesis.synth as ss
 
     synth, tm = fitted
-    synth.paper_meshes = synth.default_meshes = paper_meshes
+    default_options = synth.options
+    synth.options = default_options.with_values({"inverse.paper_meshes": paper_meshes,
+                                                 "inverse.posterior_meshes": paper_meshes})
     monkeypatch.setattr(ss, "MESH_CHUNK_FRAMES", 7)  # also the blocks Y of the X-methods is computed from
     try:
         targets = tm.targets(phones_from_text("a bit of the big boat, and a map"))
@@ -449,7 +451,7 @@ def test_streamed_meshes_equal_the_unstreamed_ones(fitted, method, paper_meshes,
         assert lean.vertices is None
         blocks = list(synth.iter_meshes(lean))
     finally:
-        synth.paper_meshes = synth.default_meshes = "x"
+        synth.options = default_options
     assert max(b.shape[0] for b in blocks) == 7 and len(blocks) > 3
     np.testing.assert_array_equal(np.concatenate(blocks), whole.vertices)
     np.testing.assert_array_equal(lean.fx, whole.fx)
