@@ -117,6 +117,7 @@ def _with_flags(message: str, given=None) -> str:
 
 
 def _build(args) -> int:
+    # lazy: NumPy-heavy, kept out of ``lipcap --help``
     import json
 
     from lipcap.atomic import check_replaceable
@@ -160,6 +161,7 @@ def _build(args) -> int:
 
 
 def _report(args) -> int:
+    # lazy: NumPy- and matplotlib-heavy, kept out of ``lipcap --help``
     import json
 
     from lipcap.outdir import check_output_folder
@@ -198,6 +200,6 @@ def register_bench(bench_sub) -> None:
 
 
 def _bench(args) -> int:
-    from .bench import run_bench
+    from .bench import run_bench  # lazy: the benchmark and the synthetic talker, kept out of ``lipcap --help``
 
     return run_bench(args)

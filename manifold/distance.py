@@ -33,6 +33,8 @@ landmark MDS (de Silva and Tenenbaum 2004). Memory and time grow as N x M.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import orthogonal_procrustes
+from tqdm import tqdm
 
 from lipcap.errors import LipcapError
 
@@ -92,8 +94,6 @@ def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float
         Only with ``stats``: the column means and the sum of squares of the
         stored values, accumulated in float64 in the same pass.
     """
-    from tqdm import tqdm
-
     global _KERNEL
     if _KERNEL is None:
         _KERNEL = _distance_kernel()
@@ -160,8 +160,6 @@ def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: i
     product per iteration; used instead of ARPACK (``eigsh``) because a block
     product with the 3.3 GB matrix D costs about what a single vector does.
     """
-    from tqdm import tqdm
-
     k = int(min(k, n))
     p = int(min(n, k + oversamples))
     rng = np.random.default_rng(random_state)
@@ -193,8 +191,6 @@ def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: i
 
 def procrustes_error(Y_approx, Y_exact):
     """Relative Frobenius error of ``Y_approx`` after the best orthogonal alignment to ``Y_exact``."""
-    from scipy.linalg import orthogonal_procrustes
-
     A = np.asarray(Y_approx, np.float64)
     B = np.asarray(Y_exact, np.float64)
     A = A - A.mean(0)

@@ -27,6 +27,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import subspace_angles
+from tqdm import tqdm
 
 from ._blas import eigh, qr, single_thread
 
@@ -101,8 +103,6 @@ class FirstPowerStep:
 
 def principal_angles(A, B):
     """Principal angles (radians, ascending) between the row spaces of A and B."""
-    from scipy.linalg import subspace_angles
-
     with single_thread():
         return np.sort(subspace_angles(np.asarray(A, np.float64).T, np.asarray(B, np.float64).T))
 
@@ -114,8 +114,6 @@ def _random_start(D, k, random_state):
 
 def _pass_products(blocks, C32, progress, desc, n, sum_squares=True):
     """One pass: S = Y^T (Y C), the projections Z = Y C (float32) and the sum of squares of Y."""
-    from tqdm import tqdm
-
     S = np.zeros((C32.shape[0], C32.shape[1]))
     Z = np.empty((n, C32.shape[1]), np.float32)
     ss = 0.0
@@ -140,8 +138,6 @@ def _finish(blocks, Q, w, W, Z, n, k, exact, progress):
     float64 in one light pass, so that they equal, to rounding,
     ``(frame - mean) @ components.T`` computed later for a single frame.
     """
-    from tqdm import tqdm
-
     comps = (Q @ W[:, :k]).T
     sgn = np.sign(comps[np.arange(k), np.abs(comps).argmax(1)])
     sgn[sgn == 0] = 1

@@ -21,14 +21,22 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lipcap.atomic import atomic_dir, save_json, save_npy
 from lipcap.errors import LipcapError
+from lipcap.meshseq import MeshSequence
+from lipcap.phones import Phone
 
+from .distance import TaskSpace
+from .empca import FirstPowerStep, em_pca, subspace_pca
 from .gmatrix import GScaling, n_holding, sentence_velocities
 from .options import ManifoldOptions
+from .phones import bilabial_comparison, phone_clusters, phone_midpoints
 from .schema import check_model_folder, model_options, read_model_json
-from .stabilise import apply_rigid, kabsch
+from .stabilise import StabilisedFrames, apply_rigid, kabsch
+from .states import fit_states, geodesic_distances, transition_counts
+from .tangent import classify_phases, frame_tangents, global_directions, local_tangents
 
 __all__ = ["ManifoldModel", "FORMAT", "VERSION"]
 
@@ -49,8 +57,6 @@ _ARRAYS = (
 
 
 def _open(seq):
-    from lipcap.meshseq import MeshSequence
-
     return seq if isinstance(seq, MeshSequence) else MeshSequence(seq)
 
 
@@ -150,8 +156,6 @@ class ManifoldModel:
         with self._step("tangent"):
             self._fit_tangents()
         with self._step("phones"):
-            from .phones import phone_midpoints
-
             frames, labels = phone_midpoints(seqs, [r["start"] for r in self.sources_])
             self.phone_frames_ = frames
             self.phone_labels_ = list(labels)
@@ -167,9 +171,6 @@ class ManifoldModel:
 
     def _fit_stabilisation(self, seqs):
         """Rigid stabilisation of every frame onto the ``upper_face`` reference (and the PCA's first power step)."""
-        from .empca import FirstPowerStep
-        from .stabilise import StabilisedFrames
-
         src = StabilisedFrames(seqs, group="upper_face")  # checks the topologies
         for q in seqs:  # before the long pass: synthesis needs the phones of the training sentences
             if not any(q.phones(s.id) for s in q.sentences):
@@ -218,8 +219,6 @@ class ManifoldModel:
 
     def _fit_pca(self, src, first):
         """PCA of the stabilised frames; returns their X coordinates (float64 [N, k])."""
-        from .empca import em_pca, subspace_pca
-
         o = self.options.pca
         chunk, seed = self.options.chunk_size, self.options.random_state
 
@@ -252,8 +251,6 @@ class ManifoldModel:
         return Fx
 
     def _fit_task_space(self, G):
-        from .distance import TaskSpace
-
         o = self.options
         self._ts = TaskSpace(o.task_space.dims, method=o.task_space.method, landmarks=o.task_space.landmarks,
                              random_state=o.random_state, progress=self.progress).fit(G)
@@ -263,8 +260,6 @@ class ManifoldModel:
         self.y_recovered_ratio_ = self._ts.eigenvalues_ / max(self._ts.eigenvalues_.sum(), 1e-300)
 
     def _fit_states(self):
-        from .states import fit_states, transition_counts
-
         Yd = self.Y_[:, : self.state_dims].astype(np.float64)
         K = self.options.states.n_states
         self.labels_, self.centers_ = fit_states(Yd, K, random_state=self.options.random_state)
@@ -272,8 +267,6 @@ class ManifoldModel:
         self.adjacency_ = (self.transition_counts_ > 0).astype(np.int8)
 
     def _fit_markov_states(self):
-        from .states import fit_states
-
         K, dm = self.markov_shape(self.Y_.shape[0])
         if K == self.options.states.n_states and dm == self.state_dims:
             self.markov_labels_, self.markov_centers_ = self.labels_, self.centers_
@@ -282,8 +275,6 @@ class ManifoldModel:
                                                                    random_state=self.options.random_state)
 
     def _fit_tangents(self):
-        from .tangent import classify_phases, frame_tangents, global_directions, local_tangents
-
         Yd = self.Y_[:, : self.state_dims].astype(np.float64)
         self.opening_weights_ = self._opening_weights()
         shape, vel = self.opening_coordinates(self.Fx_)
@@ -305,8 +296,6 @@ class ManifoldModel:
             For each training sentence with labels, in order: its first
             training frame and its phones (seconds from that frame).
         """
-        from lipcap.phones import Phone
-
         fs = self.frame_sentence_
         out = []
         for si in np.unique(self.training_phone_sentence_):
@@ -317,8 +306,6 @@ class ManifoldModel:
         return out
 
     def _set_phone_stats(self):
-        from .phones import bilabial_comparison, phone_clusters
-
         d = self.state_dims
         Yd = self.Y_[:, :d]
         cl = phone_clusters(Yd, self.phone_frames_, self.phone_labels_)
@@ -471,8 +458,6 @@ class ManifoldModel:
 
     def predict_states(self, Y):
         """The nearest K-means state of task-space points Y [n, >= state_dims] (int32 [n])."""
-        from scipy.spatial import cKDTree
-
         Y = np.atleast_2d(np.asarray(Y, np.float64))[:, : self.state_dims]
         return cKDTree(self.centers_).query(Y)[1].astype(np.int32)
 
@@ -484,8 +469,6 @@ class ManifoldModel:
 
     def predict_markov_states(self, Y):
         """The nearest Markov state (``markov_centers_``) of task-space points Y [n, >= markov_state_dims]."""
-        from scipy.spatial import cKDTree
-
         C = self.markov_centers_
         Y = np.atleast_2d(np.asarray(Y, np.float64))[:, : C.shape[1]]
         return cKDTree(C).query(Y)[1].astype(np.int32)
@@ -495,10 +478,6 @@ class ManifoldModel:
 
         The tangent vectors are those of the nearest training frame.
         """
-        from scipy.spatial import cKDTree
-
-        from .tangent import classify_phases
-
         Y = np.atleast_2d(np.asarray(Y, np.float64))[:, : self.tangent_dims]
         fs = np.zeros(Y.shape[0], np.int64) if frame_sentence is None else np.asarray(frame_sentence)
         nn = cKDTree(self.Y_[:, : self.tangent_dims]).query(Y)[1]
@@ -525,8 +504,6 @@ class ManifoldModel:
     # -- derived quantities ---------------------------------------------------------------------
     def geodesics(self, sources=None, *, direction: str = "future"):
         """Directed geodesic distances (minimum numbers of transitions) between states."""
-        from .states import geodesic_distances
-
         return geodesic_distances(self.adjacency_, sources=sources, direction=direction)
 
     @property
@@ -603,8 +580,6 @@ class ManifoldModel:
         LipcapError
             One line naming the file and what is wrong with it.
         """
-        from .distance import TaskSpace
-
         path = Path(path)
         if not path.is_dir():
             raise LipcapError(f"{path}: no manifold model here (not a folder)")

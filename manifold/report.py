@@ -22,6 +22,9 @@ import numpy as np
 
 from lipcap.atomic import atomic_dir, atomic_path, save_json
 from lipcap.outdir import check_output_folder
+from lipcap.meshseq import MeshSequence
+
+from .tangent import PHASE_NAMES, phase_agreement, true_phase_filters
 
 __all__ = ["summarise", "write_report", "truth_agreement", "REPORT_ARTEFACT"]
 
@@ -39,10 +42,6 @@ def truth_agreement(m, *, speed_threshold=10.0, accel_threshold=200.0):
 
     Returns None if a source has no such extras.
     """
-    from lipcap.meshseq import MeshSequence
-
-    from .tangent import phase_agreement, true_phase_filters
-
     ap, ph = [], []
     for src in m.sources_:
         seq = MeshSequence(src["path"])
@@ -88,8 +87,6 @@ def summarise(m, *, truth: bool = False) -> dict:
     fut = m.geodesics(direction="future")
     finite = np.isfinite(fut) & ~np.eye(K, dtype=bool)
     phases = np.asarray(m.phases_)
-    from .tangent import PHASE_NAMES
-
     s = {
         "frames": m.n_frames_,
         "coordinates": 3 * m.n_vertices_,

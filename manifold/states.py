@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra, shortest_path
 
 from lipcap.errors import LipcapError
 
@@ -84,9 +86,6 @@ def geodesic_distances(adjacency, *, sources=None, direction: str = "future"):
     -----
     Dijkstra's algorithm with unit edge costs (SciPy ``csgraph``).
     """
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import shortest_path
-
     A = csr_matrix((np.asarray(adjacency.todense() if hasattr(adjacency, "todense") else adjacency) != 0).astype(np.float64))
     if direction == "past":
         A = A.T.tocsr()
@@ -97,9 +96,6 @@ def geodesic_distances(adjacency, *, sources=None, direction: str = "future"):
 
 def geodesic_path(adjacency, source: int, target: int):
     """One minimum-transition path of states from ``source`` to ``target`` (empty if unreachable)."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
-
     A = csr_matrix((np.asarray(adjacency) != 0).astype(np.float64))
     _, pred = dijkstra(A, directed=True, unweighted=True, indices=source, return_predecessors=True)
     if source != target and pred[target] < 0:

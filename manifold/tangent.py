@@ -19,6 +19,7 @@ opening-decelerating, closing-accelerating, closing-decelerating.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ._blas import lstsq, single_thread
 
@@ -76,8 +77,6 @@ def frame_tangents(Y, shape, velocity, *, n_neighbors: int = 60, reference=None,
     nearest reference frames of ``F^y_i`` (a tiny ridge keeps the
     normal equations regular), normalised.
     """
-    from scipy.spatial import cKDTree
-
     Y = np.asarray(Y, np.float64)
     R = Y if reference is None else np.asarray(reference, np.float64)
     shape = np.asarray(shape, np.float64)

@@ -81,7 +81,7 @@ def register(sub) -> None:
 
 def _options(args) -> SynthOptions:
     """The synthesis options of the command line (shorthand flags and ``--set``), or a one-line usage error."""
-    from lipcap.durations import check_rate
+    from lipcap.durations import check_rate  # lazy: the duration model's tables, for the flag only
 
     given = {path: getattr(args, dest) for dest, (path, _) in SHORTHANDS.items() if getattr(args, dest) is not None}
     if "durations.rate" in given:  # the flag's own one-line message, as before the options
@@ -121,8 +121,8 @@ def _dispatch(args) -> int:
 
 
 def _synth(args, options, model_path) -> int:
+    # lazy: NumPy-heavy, kept out of ``lipcap --help``
     import json
-    import sys
     import tempfile
     from pathlib import Path
 
@@ -218,8 +218,6 @@ def _check_sound_options(args):
 
 def _warn_fallback_words(text) -> None:
     """Name the words that espeak-ng pronounced, so that a reading the user did not mean is seen."""
-    import sys
-
     from lipcap.lexicon import fallback_words
 
     read = fallback_words(text)
@@ -231,6 +229,7 @@ def _warn_fallback_words(text) -> None:
 
 
 def _evaluate(args, options, model_path, heldout) -> int:
+    # lazy: NumPy-heavy, kept out of ``lipcap --help``
     import json
     from pathlib import Path
 
@@ -291,7 +290,7 @@ def register_bench(bench_sub) -> None:
     add_options(p, SynthOptions)
 
     def run(args):
-        from synthesis.bench import run_bench
+        from synthesis.bench import run_bench  # lazy: the benchmark and the synthetic talker
 
         return run_bench(args)
 

@@ -23,6 +23,7 @@ The recorded frames are first stabilised into the model's face frame.
 from __future__ import annotations
 
 import numpy as np
+from tqdm import tqdm
 
 from lipcap.errors import LipcapError
 from synthesis.synth import METHODS, Synthesiser
@@ -115,8 +116,6 @@ def evaluate_heldout(synth: Synthesiser, seq, *, methods=METHODS, max_sentences=
         ``{method: {"lve_mm", ..., "sentences": {id: {...}}}}``.
     trajectories : list of dict (only with ``keep_trajectories``)
     """
-    from tqdm import tqdm
-
     space = synth.space_
     check_topology(space, seq)
     if space.transform is None:

@@ -14,6 +14,8 @@ name (``tier`` chooses one of several speakers'), ARPAbet or IPA labels,
 
 from __future__ import annotations
 
+import numpy as np
+
 from lipcap.errors import LipcapError
 from lipcap.phones import SILENCES, Phone, check_phones, read_phn, read_textgrid
 
@@ -56,13 +58,11 @@ def phones_from_text(text: str, *, rate: float = 1.0, seed: int | None = 0):
     if len(text) > MAX_TEXT_CHARS:
         raise LipcapError(f"text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "
                           "split the text into shorter utterances")
-    try:
+    try:  # lazy: the lexicon (and its tables) only for text input, which may lack it
         from lipcap.durations import phone_durations
         from lipcap.lexicon import text_to_phones
     except ImportError as e:
         raise LipcapError(f"text input needs the lexicon and duration model (lipcap.lexicon, lipcap.durations): {e}") from None
-    import numpy as np
-
     try:
         symbols = text_to_phones(text)
     except LipcapError as e:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lipcap.errors import LipcapError
 
@@ -121,8 +122,6 @@ class SynthesisSpace:
         if self.assign is not None:
             return np.asarray(self.assign(Y), np.int64)
         C = np.asarray(self.centres, np.float64)
-        from scipy.spatial import cKDTree
-
         return cKDTree(C).query(Y[:, : C.shape[1]])[1].astype(np.int64)
 
     def meshes_from_x(self, Fx) -> np.ndarray:

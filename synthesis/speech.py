@@ -19,6 +19,7 @@ import numpy as np
 
 from lipcap.durations import MEAN_DURATION_S
 from lipcap.errors import LipcapError
+from synthesis.inputs import MAX_TEXT_CHARS
 from lipcap.phones import Phone, check_phones
 
 __all__ = ["SpokenUtterance", "events_to_phones", "speak_utterance", "LEAD_S", "TAIL_S"]
@@ -119,10 +120,9 @@ def speak_utterance(text: str, *, rate: float = 1.0, voice: str = "en-us") -> Sp
         espeak-ng is not installed, the text has no words, or a character
         cannot be read.
     """
+    # lazy: espeak-ng and the lexicon only for spoken text (lipcap.espeak names a missing espeak-ng)
     from lipcap import espeak
     from lipcap.lexicon import normalise_text, words
-
-    from synthesis.inputs import MAX_TEXT_CHARS
 
     if len(text) > MAX_TEXT_CHARS:
         raise LipcapError(f"text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "

@@ -48,7 +48,9 @@ from scipy.ndimage import gaussian_filter1d
 
 from lipcap.errors import LipcapError
 from synthesis.baselines import interpolate_targets
-from synthesis.inverse import DelaunayInverseMap, NeighbourSimplexMap
+from synthesis.context_shapes import ContextShapes
+from synthesis.exemplars import TransitionExemplars
+from synthesis.inverse import DelaunayInverseMap, NeighbourSimplexMap, apply_weights
 from synthesis.markov import TransitionModel
 from synthesis.options import SYNTH_METHODS, SynthOptions
 from synthesis.viterbi import chain_path, target_posteriors
@@ -220,8 +222,6 @@ class Synthesiser:
     def exemplars(self):
         """The fitted :class:`TransitionExemplars` of the ``default`` method, built once."""
         if "exemplars" not in self._maps:
-            from synthesis.exemplars import TransitionExemplars
-
             o = self.options.exemplars
             self._maps["exemplars"] = TransitionExemplars(
                 near_frames=o.near_frames, bandwidth=o.bandwidth, prior_weight=o.prior_weight,
@@ -231,8 +231,6 @@ class Synthesiser:
     def context_shapes(self):
         """The fitted :class:`ContextShapes` (targets' shapes given state and phone), built once."""
         if "context" not in self._maps:
-            from synthesis.context_shapes import ContextShapes
-
             o = self.options.context
             self._maps["context"] = ContextShapes(prior_weight=o.prior_weight, max_frames=o.max_frames).fit(
                 self.space_, self.exemplars(), self.state_x_, self.state_y_)
@@ -273,8 +271,6 @@ class Synthesiser:
 
     def _map_back(self, y, kind, meshes="frames"):
         """``F^x`` of a trajectory in Y and how its meshes are made (see :attr:`SynthResult.mesh_source`)."""
-        from synthesis.inverse import apply_weights
-
         m = self.inverse_map(kind)
         idx, w, _ = m.weights(y)
         min_weight = self.options.inverse.min_weight
@@ -288,8 +284,6 @@ class Synthesiser:
         """Meshes [stop - start, V, 3] float32 of frames ``start:stop`` of a result's trajectory."""
         stop = result.fx.shape[0] if stop is None else stop
         if result.mesh_source[0] == "frames":
-            from synthesis.inverse import apply_weights
-
             _, idx, w = result.mesh_source
             return apply_weights(idx[start:stop], w[start:stop], self.space_.read_frames).astype(np.float32)
         return self.space_.meshes_from_x(result.fx[start:stop])

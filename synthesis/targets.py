@@ -21,6 +21,7 @@ import numpy as np
 from lipcap.errors import LipcapError
 from lipcap.phones import BILABIALS, LABIODENTALS, ROUNDED, SILENCES, UNKNOWN, VOWELS, check_phones, fold39
 from synthesis.synth import Targets
+from synthesis.viterbi import reachable_within
 
 __all__ = ["midpoint_frames", "midpoint_targets", "PhoneTargetModel", "context_class"]
 
@@ -349,8 +350,6 @@ class PhoneTargetModel:
         for j, i in enumerate(which):
             allowed = None
             if self.markov_ is not None and j > 0:  # a state the path can reach in the time given
-                from synthesis.viterbi import reachable_within
-
                 gap = int(frames[j] - frames[j - 1])
                 if gap <= self.REACH_CHECK_FRAMES:
                     allowed = reachable_within(self.markov_, states[-1], gap)
