@@ -5,7 +5,7 @@ Methods (all take the same :class:`Targets`):
 ``paper``
     The paper's method (sections 4.1-4.2): the most probable fixed-length
     state path through the targets (:func:`synthesis.viterbi.chain_path`) on
-    the model's Markov states (``ManifoldModel.markov_states``: fine enough
+    the model's Markov states (the manifold option ``markov.n_states``: fine enough
     that a state is about a frame's slice of motion, as the paper asks), the
     state centres along it as the trajectory in Y (smoothed over the
     discretisation by a one-frame Gaussian, ``smooth_sigma``), and the barycentric map on
