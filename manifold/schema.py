@@ -1,7 +1,9 @@
 """What a manifold model folder holds, as tables, and the one check of a folder against them.
 
-:data:`MODEL_JSON` lists every entry of ``model.json`` with its type,
-:data:`PARAMS` the estimator parameters under ``params``, and
+:data:`MODEL_JSON` lists every entry of ``model.json`` with its type
+(``options``: the :class:`~manifold.options.ManifoldOptions`, which check
+themselves; :func:`model_options` reads them), :data:`PARAMS` the keyword
+parameters under ``params`` of a model written before the options, and
 :data:`ARRAYS` every ``<name>.npy`` with its dtype kind, its shape in
 symbols and the range of its values. The symbols (``N`` frames, ``V``
 vertices, ``k`` X components, ...) come from ``model.json`` or from the
