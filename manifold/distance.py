@@ -33,8 +33,10 @@ landmark MDS (de Silva and Tenenbaum 2004). Memory and time grow as N x M.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import orthogonal_procrustes
+from tqdm import tqdm
 
-from lipcap.errors import LipcapError, UsageError
+from lipcap.errors import LipcapError
 
 from ._blas import eigh, qr, single_thread
 
@@ -92,8 +94,6 @@ def pairwise_distances(A, B, *, block_size: int = 1024, out=None, dtype=np.float
         Only with ``stats``: the column means and the sum of squares of the
         stored values, accumulated in float64 in the same pass.
     """
-    from tqdm import tqdm
-
     global _KERNEL
     if _KERNEL is None:
         _KERNEL = _distance_kernel()
@@ -160,8 +160,6 @@ def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: i
     product per iteration; used instead of ARPACK (``eigsh``) because a block
     product with the 3.3 GB matrix D costs about what a single vector does.
     """
-    from tqdm import tqdm
-
     k = int(min(k, n))
     p = int(min(n, k + oversamples))
     rng = np.random.default_rng(random_state)
@@ -193,8 +191,6 @@ def top_eigenpairs(matmat, n: int, k: int, *, oversamples: int = 10, max_iter: i
 
 def procrustes_error(Y_approx, Y_exact):
     """Relative Frobenius error of ``Y_approx`` after the best orthogonal alignment to ``Y_exact``."""
-    from scipy.linalg import orthogonal_procrustes
-
     A = np.asarray(Y_approx, np.float64)
     B = np.asarray(Y_exact, np.float64)
     A = A - A.mean(0)
@@ -248,7 +244,7 @@ class TaskSpace:
                  block_size: int = 1024, tol: float = 1e-5, max_iter: int = 100, warm_start_landmarks: int = 1000,
                  random_state=0, progress: bool = False):
         if method not in ("pca", "mds"):
-            raise LipcapError(f"unknown task-space method {method!r} (use 'pca' or 'mds')")
+            raise ValueError(f"method: unknown task-space method {method!r} (use 'pca' or 'mds')")
         self.n_components = int(n_components)
         self.method = method
         self.landmarks = None if not landmarks else int(landmarks)
@@ -273,7 +269,8 @@ class TaskSpace:
             self._fit_exact(G, k, keep_distances)
         else:
             if self.landmarks <= k:
-                raise UsageError(f"--landmarks {self.landmarks} must exceed the task-space dimensions ({k})")
+                raise ValueError(f"landmarks = {self.landmarks}: must exceed the task-space dimensions ({k}) "
+                                 f"(option task_space.landmarks)")
             rng = np.random.default_rng(self.random_state)
             self.landmark_index_ = np.sort(rng.choice(n, self.landmarks, replace=False))
             self._fit_landmarks(G, k)

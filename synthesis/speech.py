@@ -19,6 +19,7 @@ import numpy as np
 
 from lipcap.durations import MEAN_DURATION_S
 from lipcap.errors import LipcapError
+from synthesis.inputs import MAX_TEXT_CHARS
 from lipcap.phones import Phone, check_phones
 
 __all__ = ["SpokenUtterance", "events_to_phones", "speak_utterance", "LEAD_S", "TAIL_S"]
@@ -109,7 +110,7 @@ def events_to_phones(events, duration_s: float, *, lead: float = LEAD_S, tail: f
 def speak_utterance(text: str, *, rate: float = 1.0, voice: str = "en-us") -> SpokenUtterance:
     """espeak-ng speaks ``text``; its timings become the labels.
 
-    Numbers and symbols are read as words first, as for ``--text``
+    Numbers and symbols are read as words first, as for text input
     (:func:`lipcap.lexicon.normalise_text`), so that the sound and the
     warnings agree.
 
@@ -119,17 +120,16 @@ def speak_utterance(text: str, *, rate: float = 1.0, voice: str = "en-us") -> Sp
         espeak-ng is not installed, the text has no words, or a character
         cannot be read.
     """
+    # lazy: espeak-ng and the lexicon only for spoken text (lipcap.espeak names a missing espeak-ng)
     from lipcap import espeak
     from lipcap.lexicon import normalise_text, words
 
-    from synthesis.inputs import MAX_TEXT_CHARS
-
     if len(text) > MAX_TEXT_CHARS:
-        raise LipcapError(f"--text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "
+        raise LipcapError(f"text: {len(text)} characters, more than the {MAX_TEXT_CHARS} read at once; "
                           "split the text into shorter utterances")
     said, _ = normalise_text(text)
     if not words(said):
-        raise LipcapError("--text: empty utterance (no words)")
+        raise LipcapError("text: empty utterance (no words)")
     samples, sr, events = espeak.speak(said, voice=voice, rate=rate)
     if samples.size == 0:
         raise LipcapError("espeak-ng produced no sound for the text")
