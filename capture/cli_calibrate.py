@@ -7,15 +7,14 @@ The handlers import the library (NumPy, OpenCV, SciPy) when they run, not at the
 
 from __future__ import annotations
 
-import contextlib
 import json
-import re
 import sys
 from pathlib import Path
 
 from lipcap.argtypes import whole_number
+from lipcap.cli_errors import as_command_line, in_flags
 from lipcap.console import log
-from lipcap.errors import LipcapError, UsageError
+from lipcap.errors import LipcapError
 
 __all__ = ["register", "register_bench"]
 
@@ -26,31 +25,20 @@ _at_least_3 = whole_number(3, "a camera's intrinsics need three views of a plane
 _not_negative = whole_number(0)
 
 
-#: parameters of the calibration library that its messages advise changing, and the flags that set them
+#: parameters of the calibration library whose names are not their flags' (``pairs`` is set by ``--pair``),
+#: with those its messages advise changing
 _FLAGS = {"min_views": "--min-views", "give_up_after": "--give-up-after", "pattern": "--pattern", "k3": "--k3",
           "reference": "--reference", "pairs": "--pair"}
-_ADVICE = re.compile(r"\b(give|lower|raise) (" + "|".join(_FLAGS) + r")(?:=(\S+?))?(?=[\s).,;]|$)")
 
 
 def _in_flags(message: str) -> str:
     """A library message with the parameters it advises changing named by their flags (``lower --min-views``)."""
-    return _ADVICE.sub(lambda m: f"{m[1]} {_FLAGS[m[2]]}" + (f" {m[3]}" if m[3] else ""), message)
+    return in_flags(message, _FLAGS)
 
 
-@contextlib.contextmanager
 def _as_command_line():
     """Library errors in the command line's words: a parameter misused is a usage error naming its flag."""
-    try:
-        yield
-    except UsageError as e:
-        raise UsageError(_in_flags(str(e))) from None
-    except LipcapError as e:
-        raise LipcapError(_in_flags(str(e))) from None
-    except ValueError as e:  # a parameter's value, checked by the library ("k3 must be ...")
-        name, _, rest = str(e).partition(" ")
-        if name not in _FLAGS:
-            raise  # not a parameter check: a bug, with its traceback
-        raise UsageError(f"{_FLAGS[name]} {rest}") from None
+    return as_command_line(_FLAGS)
 
 
 def _board_from(args):

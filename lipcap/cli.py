@@ -16,6 +16,7 @@ import argparse
 import importlib
 import sys
 
+from lipcap.cli_errors import as_command_line, parser_flags
 from lipcap.console import configure
 from lipcap.errors import LipcapError, exit_status
 from lipcap.executor import EPILOG as EXECUTOR_EPILOG, add_executor_option, executor_from_args
@@ -132,7 +133,8 @@ def main(argv=None) -> int:
         return 2
     configure(quiet=getattr(args, "quiet", False), verbose=getattr(args, "verbose", False))
     try:
-        with executor_from_args(args):  # --executor / LIPCAP_EXECUTOR around the verb's work
+        # --executor / LIPCAP_EXECUTOR around the verb's work; the library's errors in its flags' words
+        with executor_from_args(args), as_command_line(parser_flags(parser, args)):
             rc = args.func(args)
     except LipcapError as e:
         print(f"lipcap: error: {e}", file=sys.stderr)
