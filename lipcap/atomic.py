@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lipcap import __version__
 from lipcap.errors import LipcapError
 from lipcap.npyfile import read_header
 
@@ -42,6 +43,7 @@ __all__ = [
     "atomic_path",
     "atomic_dir",
     "check_replaceable",
+    "check_output_folder",
     "replace_dir",
     "remove_artefact",
     "FILES",
@@ -249,8 +251,6 @@ def _tree(folder: Path):
 
 def write_manifest(folder, artefact: str) -> dict:
     """Record everything in ``folder`` as written by lipcap, as artefact kind ``artefact``."""
-    from lipcap import __version__
-
     folder = Path(folder)
     files, dirs, links = _tree(folder)
     if links:
@@ -324,6 +324,36 @@ def _describe(dst: Path, entry: str, artefact: str) -> str:
     return f"{dst}: holds {entry!r}, which lipcap did not write there"
 
 
+def check_output_folder(path, what: str) -> Path:
+    """Refuse an output folder path that is a file or lies under one.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder a command will write into (it may not exist yet).
+    what : str
+        What the folder is for, for the message (e.g. ``"the report"``).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    LipcapError
+        If ``path`` or one of its existing parents is not a folder.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise LipcapError(f"{path}: is a file, not a folder for {what}; choose a folder (new or existing)")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise LipcapError(f"{path}: {parent} is a file, so no folder for {what} can be made under it")
+            break
+    return path
+
+
 def check_replaceable(dst, artefact: str, *, overwrite: bool = False) -> None:
     """Refuse, before any work, an output folder that lipcap may not replace.
 
@@ -341,7 +371,7 @@ def check_replaceable(dst, artefact: str, *, overwrite: bool = False) -> None:
     entry = unproven_entry(dst, artefact)
     if entry is not None:
         raise LipcapError(f"{_describe(dst, entry, artefact)}; refusing to replace it "
-                          f"(choose a new or empty folder, or --overwrite to replace only lipcap's own files there)")
+                          f"(choose a new or empty folder, or overwrite=True to replace only lipcap's own files there)")
 
 
 def replace_dir(src, dst, *, artefact: str, overwrite: bool = False) -> None:
@@ -461,13 +491,11 @@ def check_file_replaceable(path, *, overwrite: bool = False) -> None:
         return
     if path.is_symlink() or not _proves(_file_record(path.parent).get(path.name), path):
         raise LipcapError(f"{path}: exists and lipcap did not write it, or it was changed since; refusing to "
-                          f"replace it (choose another name, or --overwrite to replace it)")
+                          f"replace it (choose another name, or overwrite=True to replace it)")
 
 
 def record_file(path) -> None:
     """Record the single output file ``path`` as lipcap's, so that a rerun may replace it."""
-    from lipcap import __version__
-
     path = Path(path)
     files = {k: v for k, v in _file_record(path.parent).items() if (path.parent / k).exists()}
     files[path.name] = _stamp(path)

@@ -8,9 +8,14 @@ import math
 import tokenize
 from pathlib import Path
 
+import numpy as np
+
+from lipcap import export as ex
 from lipcap.argtypes import positive_number, whole_number
-from lipcap.atomic import check_file_replaceable, record_file
+from lipcap.atomic import atomic_dir, check_file_replaceable, record_file, save_json
+from lipcap.cli_errors import as_command_line
 from lipcap.errors import LipcapError, UsageError
+from lipcap.meshseq import MeshSequence
 
 __all__ = ["register", "export_sequence", "FORMATS"]
 
@@ -111,8 +116,6 @@ _READ_ERRORS = (ValueError, TypeError, AttributeError, KeyError, IndexError, Ove
 
 def _open_sequence(path: Path):
     """The :class:`~lipcap.meshseq.MeshSequence` at ``path``; any damage is a one-line error naming it."""
-    from lipcap.meshseq import MeshSequence
-
     try:
         return MeshSequence(path)
     except LipcapError:
@@ -162,13 +165,19 @@ def export_sequence(seq_path, out, *, fmt: str | None = None, units: str | None 
     ------
     LipcapError
         For a missing or broken sequence, an unknown format, or an output
-        that may not be replaced.
+        that may not be replaced; in the words of :program:`lipcap export`'s flags.
     """
-    import numpy as np
+    with as_command_line(_FLAGS):
+        return _export_sequence(seq_path, out, fmt=fmt, units=units, up=up, fps=fps, morph=morph,
+                                max_targets=max_targets, tolerance_mm=tolerance_mm, overwrite=overwrite)
 
-    from lipcap import export as ex
-    from lipcap.atomic import atomic_dir, save_json
 
+#: parameters of :mod:`lipcap.export` and :mod:`lipcap.atomic` that :func:`export_sequence`'s flags set
+_FLAGS = {"tol_mm": "--tolerance", "tolerance_mm": "--tolerance", "max_targets": "--max-targets", "fps": "--fps",
+          "overwrite": "--overwrite"}
+
+
+def _export_sequence(seq_path, out, *, fmt, units, up, fps, morph, max_targets, tolerance_mm, overwrite) -> dict:
     out = Path(out)
     if fmt is not None and fmt not in FORMATS:
         raise LipcapError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lipcap import __version__
 from lipcap.atomic import atomic_path
 from lipcap.errors import LipcapError
 from lipcap.take import frame_file
@@ -212,7 +213,7 @@ def pca_morph_basis(vertices_mm, units: str = "m", up: str = "y", *, tol_mm: flo
     if hi is None:
         raise LipcapError(
             f"a PCA basis of {cap} morph targets rebuilds the sequence only within {error(cap):.4f} mm, "
-            f"not {tol_mm} mm; raise --max-targets or --tolerance, or export pc2 or usd")
+            f"not {tol_mm} mm; raise max_targets, or raise tol_mm, or export pc2 or usd")
     while hi - lo > 1:
         mid = (hi + lo) // 2
         if error(mid) <= goal:
@@ -376,7 +377,7 @@ def _glb_json(basis: MorphBasis, faces, fps: float, name: str, generator: str, e
     if k and n:
         t = (np.arange(n) / fps).astype(np.float32)
         if not (np.isfinite(t).all() and (np.diff(t) > 0).all()):
-            raise LipcapError(f"{n} frames at {fps:g} fps: float32 key times would not increase; choose another --fps")
+            raise LipcapError(f"{n} frames at {fps:g} fps: float32 key times would not increase; set fps to another frame rate")
         times = add(t, component=FLOAT, type_="SCALAR", minmax=True)
         weights = add(basis.weights, component=FLOAT, type_="SCALAR")
         gltf["animations"] = [{
@@ -414,8 +415,6 @@ def write_glb(path, basis: MorphBasis, faces, *, fps: float, name: str = "lipcap
     extras : dict, optional
         JSON-serialisable application data for the asset's ``extras``.
     """
-    from lipcap import __version__
-
     if fps <= 0:
         raise LipcapError(f"fps {fps}: must be positive")
     gltf, blob = _glb_json(basis, faces, fps, name, f"lipcap {__version__}", extras or {})
@@ -451,7 +450,7 @@ def write_usd(path, frames, faces, *, fps: float, units: str = "m", up: str = "y
     custom : dict, optional
         Plain values for the mesh's ``customData``.
     """
-    try:
+    try:  # lazy: usd-core is optional and takes seconds to load
         from pxr import Gf, Tf, Usd, UsdGeom, Vt
     except ImportError:
         raise LipcapError("USD export needs usd-core: pip install 'lipcap[export]' (or pip install usd-core)") from None

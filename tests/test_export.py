@@ -256,7 +256,7 @@ def test_pca_basis_reaches_the_tolerance_with_noisy_frames():
     assert _worst_mm(rebuilt, frames.astype(np.float64), "m", "y") <= TOL_MM
     assert basis.targets.shape[0] > 5  # the noise needs more than the five modes
     assert np.abs(basis.weights).max() <= 1.0  # within shape-key slider range
-    with pytest.raises(LipcapError, match=r"4 morph targets .* --max-targets"):
+    with pytest.raises(LipcapError, match=r"4 morph targets .* raise max_targets, or raise tol_mm"):
         pca_morph_basis(frames, "m", "y", max_targets=4)
 
 

@@ -26,7 +26,7 @@ def test_register_refuses_a_users_output_folder_before_any_work(tmp_path, capsys
 def test_a_single_output_file_is_replaced_only_when_lipcap_wrote_it(tmp_path):
     p = tmp_path / "rig.yaml"
     p.write_text("# my hand-tuned rig\ncameras: []\n")
-    with pytest.raises(LipcapError, match="rig.yaml.*--overwrite"):
+    with pytest.raises(LipcapError, match="rig.yaml.*overwrite=True"):
         check_file_replaceable(p)
     assert p.read_text().startswith("# my hand-tuned rig")
     p.unlink()
