@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.errors import LipcapError, UsageError
+from lipcap.errors import LipcapError
+from lipcap.resume import file_key
 from lipcap.take import frame_file
 
 __all__ = [
@@ -84,12 +85,12 @@ def frame_number(name: str) -> int | None:
         return None
     if len(runs[-1]) > MAX_DIGITS:
         raise LipcapError(f"{name}: frame number {runs[-1][:12]}{'...' if len(runs[-1]) > 12 else ''} has more than "
-                          f"{MAX_DIGITS} digits; number the frames from 0 or give --pattern")
+                          f"{MAX_DIGITS} digits; number the frames from 0 or give pattern")
     return int(runs[-1])
 
 
 def parse_pattern(pattern: str, camera: str = "") -> re.Pattern:
-    """The regular expression of a ``--pattern`` for one camera's frame files.
+    """The regular expression of a frame-name ``pattern`` for one camera's frame files.
 
     A pattern is a file name in Python's format syntax with one ``{frame}``
     field, which may carry an integer format (``{frame:04d}``: at least four
@@ -99,40 +100,44 @@ def parse_pattern(pattern: str, camera: str = "") -> re.Pattern:
 
     Raises
     ------
-    LipcapError
-        On a pattern that is not of that form.
+    TypeError
+        When ``pattern`` is not a string.
+    ValueError
+        On a pattern that is not of that form; the message starts with ``pattern``.
     """
-    what = f"--pattern {pattern!r}"
-    if not isinstance(pattern, str) or not pattern:
-        raise LipcapError(f"{what}: empty pattern (give e.g. 'cam0_{{frame:04d}}.png')")
+    if not isinstance(pattern, str):
+        raise TypeError(f"pattern must be a str, not {type(pattern).__name__}")
+    what = f"pattern {pattern!r}"
+    if not pattern:
+        raise ValueError(f"{what}: empty pattern (give e.g. 'cam0_{{frame:04d}}.png')")
     if "/" in pattern or "\\" in pattern:
-        raise LipcapError(f"{what}: a file name, not a path (the camera's folder is images/<camera>/)")
+        raise ValueError(f"{what}: a file name, not a path (the camera's folder is images/<camera>/)")
     try:
         parts = list(string.Formatter().parse(pattern))
     except ValueError as e:
-        raise LipcapError(f"{what}: {e} (give e.g. 'cam0_{{frame:04d}}.png')") from None
+        raise ValueError(f"{what}: {e} (give e.g. 'cam0_{{frame:04d}}.png')") from None
     rx, frames = [], 0
     for literal, field, spec, conv in parts:
         rx.append(re.escape(literal))
         if field is None:
             continue
         if conv:
-            raise LipcapError(f"{what}: conversion !{conv} is not allowed")
+            raise ValueError(f"{what}: conversion !{conv} is not allowed")
         if field == "camera" and not spec:
             rx.append(re.escape(camera))
         elif field == "frame":
             frames += 1
             m = re.fullmatch(r"(0?)(\d*)d?", spec or "")
             if m is None:
-                raise LipcapError(f"{what}: {{frame:{spec}}} is not an integer format (use {{frame}} or {{frame:04d}})")
+                raise ValueError(f"{what}: {{frame:{spec}}} is not an integer format (use {{frame}} or {{frame:04d}})")
             width = int(m.group(2) or 0)
             if width > MAX_DIGITS:
-                raise LipcapError(f"{what}: {{frame:{spec}}} is wider than {MAX_DIGITS} digits")
+                raise ValueError(f"{what}: {{frame:{spec}}} is wider than {MAX_DIGITS} digits")
             rx.append(rf"(\d{{{max(width, 1)},{MAX_DIGITS}}})" if m.group(1) else r"(\d{1,%d})" % MAX_DIGITS)
         else:
-            raise LipcapError(f"{what}: unknown field {{{field}{':' + spec if spec else ''}}} (only {{frame}} and {{camera}})")
+            raise ValueError(f"{what}: unknown field {{{field}{':' + spec if spec else ''}}} (only {{frame}} and {{camera}})")
     if frames != 1:
-        raise LipcapError(f"{what}: needs exactly one {{frame}} field, has {frames}")
+        raise ValueError(f"{what}: needs exactly one {{frame}} field, has {frames}")
     return re.compile("".join(rx))
 
 
@@ -192,7 +197,9 @@ def list_frames(camera_dir, *, pattern: str | None = None) -> dict[int, Path | V
     ------
     LipcapError
         Two files with the same frame number (both named); a camera with both
-        a video and images, or two videos; an unreadable video; a bad pattern.
+        a video and images, or two videos; an unreadable video.
+    ValueError
+        A bad ``pattern``, or one given for a camera that is a video.
     """
     d = Path(camera_dir)
     video = camera_video(d)
@@ -214,13 +221,13 @@ def list_frames(camera_dir, *, pattern: str | None = None) -> dict[int, Path | V
             if n in images:
                 a, b = sorted([images[n], p])
                 raise LipcapError(f"{a} and {b} are both frame {n} of camera {d.name}; keep one "
-                                  f"(or give --pattern to say which files are frames)")
+                                  f"(or give pattern to say which files are frames)")
             images[n] = p
     if video is not None:
         if images:
             raise LipcapError(f"camera {d.name} has both a video ({video}) and images in {d}; keep one")
         if rx is not None:
-            raise UsageError(f"--pattern {pattern!r}: camera {d.name} is a video ({video}); a pattern names image files")
+            raise ValueError(f"pattern {pattern!r}: camera {d.name} is a video ({video}); a pattern names image files")
         return {k: VideoFrame(video, k) for k in range(_video_length(video))}
     return dict(sorted(images.items()))
 
@@ -266,7 +273,7 @@ def read_frame(frame) -> np.ndarray:
     """
     if isinstance(frame, VideoFrame):
         return _read_video_frame(frame)
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     path = Path(frame)
     if not path.is_file():
@@ -287,8 +294,6 @@ def read_frame(frame) -> np.ndarray:
 
 def frame_file_key(frame) -> list:
     """What a rerun compares to tell a frame's input changed: the file's size and time stamp (and video index)."""
-    from lipcap.resume import file_key
-
     if isinstance(frame, VideoFrame):
         return [*file_key(frame.video), frame.index]
     return file_key(frame)
@@ -300,7 +305,7 @@ _LENGTHS: dict = {}
 
 def _video_length(video: Path) -> int:
     """Number of frames of a video, counted by decoding (a container's own count is not to be trusted)."""
-    import imageio_ffmpeg
+    import imageio_ffmpeg  # lazy: only a camera given as a video needs ffmpeg
 
     st = video.stat()
     key = (str(video.resolve()), st.st_size, st.st_mtime_ns)
@@ -316,7 +321,7 @@ def _video_length(video: Path) -> int:
 
 
 def _read_video_frame(frame: VideoFrame) -> np.ndarray:
-    import imageio.v3 as iio
+    import imageio.v3 as iio  # lazy: imageio loads its plugins slowly; only videos need it
 
     v = frame.video
     if not v.is_file():

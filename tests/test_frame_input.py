@@ -168,8 +168,8 @@ def test_pattern_chooses_the_frame_files_and_the_cli_takes_it(take, tmp_path, ca
 @pytest.mark.parametrize("pattern,why", [("{frame}_{frame}.png", "exactly one {frame}"), ("{view}.png", "unknown field"),
                                          ("a/{frame}.png", "a file name"), ("{frame:x}.png", "not an integer format"),
                                          ("{frame.png", "give e.g.")])
-def test_bad_patterns_are_one_line_errors(tmp_path, pattern, why):
-    with pytest.raises(LipcapError, match=rf"--pattern .*{why}"):
+def test_bad_patterns_are_value_errors_naming_the_parameter(tmp_path, pattern, why):
+    with pytest.raises(ValueError, match=rf"^pattern .*{why}"):
         list_frames(tmp_path, pattern=pattern)
 
 
@@ -212,7 +212,7 @@ def test_a_camera_with_a_video_and_images_or_two_videos_is_refused(tmp_path):
 
 def test_frame_numbers_longer_than_nine_digits_are_refused(tmp_path):
     _write(tmp_path / "shot_20240101123000.png", np.zeros((4, 4), np.uint8))
-    with pytest.raises(LipcapError, match=r"shot_20240101123000\.png: frame number 20240101123.*--pattern"):
+    with pytest.raises(LipcapError, match=r"shot_20240101123000\.png: frame number 20240101123.*give pattern$"):
         list_frames(tmp_path)
 
 
@@ -270,6 +270,9 @@ def test_any_folder_of_file_names_lists_frames_or_is_a_lipcap_error(tmp_path_fac
     except LipcapError as e:
         assert "\n" not in str(e)
         return
+    except ValueError as e:  # a pattern given for a camera that is a video: the parameter misused
+        assert pattern is not None and str(e).startswith(f"pattern {pattern!r}: camera cam is a video")
+        return
     assert all(isinstance(k, int) and k >= 0 for k in got) and list(got) == sorted(got)
     for v in got.values():
         assert (isinstance(v, Path) and v.parent == cam and v.is_file()) or isinstance(v, VideoFrame)
@@ -280,11 +283,11 @@ def test_any_folder_of_file_names_lists_frames_or_is_a_lipcap_error(tmp_path_fac
 
 @settings(max_examples=80, deadline=None)
 @given(pattern=st.text(st.sampled_from("{}:0123456789dxframecamera_./!s"), max_size=20))
-def test_any_pattern_text_is_a_pattern_or_a_lipcap_error(pattern):
+def test_any_pattern_text_is_a_pattern_or_a_value_error_naming_it(pattern):
     try:
         rx = parse_pattern(pattern, "cam0")
-    except LipcapError as e:
-        assert "\n" not in str(e) and "--pattern" in str(e)
+    except ValueError as e:
+        assert "\n" not in str(e) and str(e).startswith("pattern ")
         return
     assert rx.groups == 1
 
