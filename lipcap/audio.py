@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import wave
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,14 +69,15 @@ def _checked(path: Path, rate, channels, frames) -> WavInfo:
     return info
 
 
-def wav_info(path, *, option: str = "--audio") -> WavInfo:
+def wav_info(path, *, option: str = "audio") -> WavInfo:
     """Check that ``path`` is a readable WAV file and say what it holds.
 
     Parameters
     ----------
     path : path-like
     option : str, keyword-only
-        The option that named the file, for the message.
+        What named the file, for the message: the parameter (``"audio"``),
+        or on the command line its flag (``"--audio"``).
 
     Returns
     -------
@@ -109,9 +111,7 @@ def wav_info(path, *, option: str = "--audio") -> WavInfo:
         raise
     except Exception:  # noqa: BLE001 - not PCM: the general reader decides
         pass
-    import warnings
-
-    from scipy.io import wavfile
+    from scipy.io import wavfile  # lazy: scipy.io loads scipy.sparse; only a WAV that is not plain PCM needs it
 
     try:
         with warnings.catch_warnings():

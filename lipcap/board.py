@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -95,13 +96,13 @@ class BoardSpec:
         return (0.0, 0.0) if self.kind == "charuco" else (self.square_mm, self.square_mm)
 
     def cv2_dictionary(self):
-        import cv2
+        import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
         return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
 
     def cv2_board(self):
         """The OpenCV ``CharucoBoard`` (charuco only)."""
-        import cv2
+        import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
         if self.kind != "charuco":
             raise ValueError("only charuco boards have an OpenCV board object")
@@ -114,8 +115,6 @@ class BoardSpec:
         in mm from the pattern's top-left; board coordinates are those minus
         :attr:`pattern_origin_mm`.
         """
-        import cv2
-
         w, h = self.size_mm
         W, H = int(round((w + 2 * margin_mm) * px_per_mm)), int(round((h + 2 * margin_mm) * px_per_mm))
         m = int(round(margin_mm * px_per_mm))
@@ -132,14 +131,14 @@ class BoardSpec:
 
 
 def _dictionary_names() -> list[str]:
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     return sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_") and isinstance(getattr(cv2.aruco, n), int))
 
 
 def dictionary_size(name: str) -> int:
     """The number of markers in the OpenCV ArUco dictionary ``name`` (e.g. 100 for ``DICT_5X5_100``)."""
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     return int(cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name)).bytesList.shape[0])
 
@@ -239,8 +238,6 @@ def read_board_file(path) -> BoardSpec:
         One line naming the file: missing, unreadable, not UTF-8 text, or
         not a valid spec.
     """
-    from pathlib import Path
-
     p = Path(path)
     if not p.is_file():
         raise LipcapError(f"{p}: no such board file (it holds one spec, e.g. {DEFAULT_CHARUCO})")
@@ -252,7 +249,7 @@ def read_board_file(path) -> BoardSpec:
         text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as e:
         raise LipcapError(f"{p}: cannot be read as a board spec ({type(e).__name__}: {str(e)[:80]}); "
-                          f"give --board SPEC") from None
+                          f"give board=SPEC") from None
     try:
         return parse_board(text.strip())
     except LipcapError as e:
@@ -260,7 +257,7 @@ def read_board_file(path) -> BoardSpec:
 
 
 def board_argument(value: str) -> BoardSpec:
-    """The board of a ``--board`` value: a spec string, or ``@FILE`` for a board file (:func:`read_board_file`)."""
+    """The board of a command line's board value: a spec string, or ``@FILE`` for a board file (:func:`read_board_file`)."""
     if isinstance(value, str) and value.startswith("@"):
         return read_board_file(value[1:])
     return parse_board(value)

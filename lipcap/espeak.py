@@ -34,7 +34,7 @@ __all__ = ["PhonemeEvent", "ESPEAK_TO_TIMIT", "MISSING", "available", "speak", "
 
 #: The message when the library cannot be loaded.
 MISSING = ("espeak-ng is not installed: apt-get install espeak-ng (Debian/Ubuntu) or brew install espeak-ng; "
-           "needed for --speak and for words outside the lexicon")
+           "needed to speak a sentence (speak=True) and for words outside the lexicon")
 
 _LIBRARY_NAMES = ("libespeak-ng.so.1", "libespeak-ng.so", "libespeak-ng.1.dylib", "libespeak-ng.dylib")
 

@@ -34,7 +34,7 @@ import numpy as np
 from lipcap.atomic import MANIFEST, check_replaceable, load_json, load_npy, make_temp_dir, replace_dir, save_json, save_npy
 from lipcap.errors import LipcapError
 from lipcap.npyfile import read_header
-from lipcap.phones import Phone, format_phn, read_phn
+from lipcap.phones import Phone, format_phn, read_labels, read_phn
 
 __all__ = ["MeshSequence", "MeshSequenceWriter", "Sentence", "write_mesh_sequence", "REQUIRED_GROUPS", "attach_phones",
            "read_sentence_labels", "attach_label_folder", "SILENCE"]
@@ -515,8 +515,6 @@ def read_sentence_labels(folder, *, fps: float, order=None) -> list:
         When the folder holds no label file, two files label one sentence,
         or a file cannot be read (naming it).
     """
-    from lipcap.phones import read_labels
-
     folder = Path(folder)
     files = {}
     for p in sorted(folder.iterdir()) if folder.is_dir() else []:

@@ -24,6 +24,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from lipcap.atomic import atomic_path, save_text
 from lipcap.errors import LipcapError
 from lipcap.ipa import ipa_phone, is_ipa_phone
 
@@ -312,8 +313,6 @@ def format_phn(phones) -> str:
 
 def write_phn(path, phones) -> None:
     """Write phones as a TIMIT ``.phn`` file (atomically)."""
-    from lipcap.atomic import save_text
-
     phones = check_phones(phones, str(path))
     save_text(path, format_phn(phones))
 
@@ -351,7 +350,7 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
     :data:`UNKNOWN`. praatio reads the file; its reports (to standard
     output) are silenced and its exceptions become the one-line error.
     """
-    from praatio import textgrid as ptg
+    from praatio import textgrid as ptg  # lazy: praatio takes ~0.5 s to load; only TextGrids need it
 
     path = Path(path)
     _check_label_file(path)
@@ -381,7 +380,7 @@ def read_textgrid(path, tier: str | None = None) -> list[Phone]:
         if sym is None:
             hint = ""
             if _tier_kind(tier) in WORD_TIER_NAMES:
-                hint = " (a words tier: choose the phones tier with --tier)"
+                hint = " (a words tier: choose the phones tier with tier=NAME)"
             raise LipcapError(f"{where}: {unknown_phone_message(label)}{hint}")
         phones.append(Phone(a, b, sym))
     return check_phones(phones, f"{path}: tier {tier!r}")
@@ -399,13 +398,13 @@ def _phone_tier(path: Path, interval_tiers: list[str], listed: str) -> str:
         return named[0]
     if len(named) > 1:
         shown = ", ".join(_shown(n, 40) for n in named[:8]) + (f" and {len(named) - 8} more" if len(named) > 8 else "")
-        raise LipcapError(f"{path}: {len(named)} phone tiers ({shown}), one per speaker; choose one with --tier NAME")
+        raise LipcapError(f"{path}: {len(named)} phone tiers ({shown}), one per speaker; choose one with tier=NAME")
     others = [n for n in interval_tiers if _tier_kind(n) not in WORD_TIER_NAMES]
     if others:
         return others[0]
     if interval_tiers:
         raise LipcapError(f"{path}: no phones tier, only words (tiers: {listed}); align with phones "
-                          "(MFA writes a 'phones' tier) or choose a tier of phones with --tier NAME")
+                          "(MFA writes a 'phones' tier) or choose a tier of phones with tier=NAME")
     raise LipcapError(f"{path}: no interval tier with phones (tiers: {listed})")
 
 
@@ -439,9 +438,7 @@ def _praatio_reason(e: BaseException) -> str:
 
 def write_textgrid(path, phones, tier: str = "phones") -> None:
     """Write phones as a one-tier Praat TextGrid (via praatio), atomically."""
-    from praatio import textgrid as ptg
-
-    from lipcap.atomic import atomic_path
+    from praatio import textgrid as ptg  # lazy: praatio takes ~0.5 s to load; only TextGrids need it
 
     phones = check_phones(phones, str(path))
     tg = ptg.Textgrid()

@@ -1,4 +1,4 @@
-"""Keys of resumable units of work, and the ``--frames`` option.
+"""Keys of resumable units of work, and the ``frames`` range of a stage.
 
 A resumable stage records with each finished unit (a frame) the key of what
 made it: its inputs (files by size and modification time, or by content where
@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.errors import LipcapError, UsageError
 
 __all__ = ["file_key", "content_key", "digest", "array_digest", "stale_reason", "ResumeTally", "parse_frames"]
 
@@ -120,12 +119,12 @@ _RANGE_RE = re.compile(r"\s*(-?\d*)\s*:\s*(-?\d*)\s*")
 
 
 def parse_frames(spec, frames, *, what: str = "the take") -> list[int]:
-    """The frames of ``frames`` chosen by ``--frames A:B`` (``A <= f < B``; either end may be left out).
+    """The frames of ``frames`` chosen by the range ``spec`` ``"A:B"`` (``A <= f < B``; either end may be left out).
 
     Parameters
     ----------
     spec : str or None
-        The option's value; ``None`` chooses every frame.
+        The range (a stage's ``frames`` parameter); ``None`` chooses every frame.
     frames : list of int
         The frames available (sorted).
     what : str
@@ -133,28 +132,31 @@ def parse_frames(spec, frames, *, what: str = "the take") -> list[int]:
 
     Raises
     ------
-    LipcapError
+    ValueError
         When ``spec`` is malformed, the range is empty, or it reaches beyond
-        the first or last frame available.
+        the first or last frame available; the message starts with
+        ``frames SPEC:``, the stage's parameter, which the command line names
+        by its flag (:mod:`lipcap.cli_errors`).
     """
     if spec is None:
         return list(frames)
     m = _RANGE_RE.fullmatch(str(spec))
+    spec = " ".join(str(spec).split())  # one line, as messages are
     if not m:
-        raise UsageError(f"--frames {spec}: expected A:B (frame numbers A <= f < B, e.g. 0:60; either may be left out)")
+        raise ValueError(f"frames {spec}: expected A:B (frame numbers A <= f < B, e.g. 0:60; either may be left out)")
     a = int(m.group(1)) if m.group(1) not in ("", "-") else None
     b = int(m.group(2)) if m.group(2) not in ("", "-") else None
     if m.group(1) == "-" or m.group(2) == "-":
-        raise UsageError(f"--frames {spec}: expected A:B (frame numbers A <= f < B, e.g. 0:60; either may be left out)")
+        raise ValueError(f"frames {spec}: expected A:B (frame numbers A <= f < B, e.g. 0:60; either may be left out)")
     if a is not None and b is not None and b <= a:
-        raise UsageError(f"--frames {spec}: empty range (frames A <= f < B need B > A, e.g. {a}:{a + 1})")
+        raise ValueError(f"frames {spec}: empty range (frames A <= f < B need B > A, e.g. {a}:{a + 1})")
     if not frames:
-        raise UsageError(f"--frames {spec}: {what} has no frames")
+        raise ValueError(f"frames {spec}: {what} has no frames")
     lo, hi = frames[0], frames[-1]
     have = f"{what} has frames {lo}..{hi}"
     if (a is not None and (a < lo or a > hi)) or (b is not None and (b <= lo or b > hi + 1)):
-        raise UsageError(f"--frames {spec}: outside the frames available ({have}; use e.g. {lo}:{hi + 1})")
+        raise ValueError(f"frames {spec}: outside the frames available ({have}; use e.g. {lo}:{hi + 1})")
     chosen = [f for f in frames if (a is None or f >= a) and (b is None or f < b)]
     if not chosen:  # only in a gap between frames
-        raise UsageError(f"--frames {spec}: no frame in that range ({have})")
+        raise ValueError(f"frames {spec}: no frame in that range ({have})")
     return chosen

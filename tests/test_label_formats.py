@@ -68,7 +68,7 @@ def test_words_tier_is_never_read_as_phones_with_or_without_a_speaker_prefix(tmp
     assert [x.label for x in read_textgrid(p)] == EXPECTED_ARPA
     q = _mfa_textgrid(tmp_path / "words.TextGrid", {"words": WORDS, "spk1 - words": WORDS})
     msg = _one_line_error(read_textgrid, q)
-    assert str(q) in msg and "no phones tier, only words" in msg and "--tier" in msg and "hello" not in msg
+    assert str(q) in msg and "no phones tier, only words" in msg and "tier=NAME" in msg and "hello" not in msg
     # chosen by hand, a words tier is refused with the hint, not read
     msg = _one_line_error(read_textgrid, p, tier="spk1 - words")
     assert "unknown phone 'hello'" in msg and "a words tier" in msg and "interval 2" in msg
@@ -83,7 +83,7 @@ def _two_speakers(path):
 def test_two_speakers_phone_tiers_need_a_tier_and_the_error_lists_them(tmp_path):
     p, spk2 = _two_speakers(tmp_path / "two.TextGrid")
     msg = _one_line_error(read_textgrid, p)
-    assert str(p) in msg and "'spk1 - phones'" in msg and "'spk2 - phones'" in msg and "--tier" in msg
+    assert str(p) in msg and "'spk1 - phones'" in msg and "'spk2 - phones'" in msg and "tier=NAME" in msg
     assert "words" not in msg
     got = read_textgrid(p, tier="spk2 - phones")
     assert [x.label for x in got] == ["pau", "b", "aa", "m", "uw", "pau"]

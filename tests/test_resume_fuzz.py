@@ -202,11 +202,11 @@ def test_ascii_ply_bodies_of_any_numbers_give_a_mesh_or_a_one_line_error(tmp_pat
 @FUZZ
 @given(spec=st.one_of(st.text(max_size=12), st.from_regex(r"\A\s*-?\d{0,3}\s*:\s*-?\d{0,3}\s*\Z")),
        frames=st.lists(st.integers(0, 200), max_size=30, unique=True).map(sorted))
-def test_frames_option_gives_a_subset_or_a_one_line_error(spec, frames):
+def test_frames_range_gives_a_subset_or_a_one_line_value_error_naming_it(spec, frames):
     try:
         got = parse_frames(spec, frames)
-    except LipcapError as e:
-        assert str(e).startswith("--frames") and "\n" not in str(e)
+    except ValueError as e:
+        assert str(e).startswith(f"frames {' '.join(spec.split())}:") and "\n" not in str(e)
         return
     assert got and set(got) <= set(frames) and got == sorted(got)
 

@@ -382,5 +382,5 @@ def test_parse_frames_chooses_the_half_open_range():
     assert parse_frames(" 2 : ", frames) == [2, 3, 5, 6]
     assert parse_frames(":1", frames) == [0]
     assert parse_frames("0:7", frames) == frames
-    with pytest.raises(LipcapError, match="no frame in that range"):
+    with pytest.raises(ValueError, match="^frames 4:5: no frame in that range"):
         parse_frames("4:5", frames)
