@@ -10,12 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap import export as ex
 from lipcap.argtypes import positive_number, whole_number
 from lipcap.atomic import atomic_dir, check_file_replaceable, record_file, save_json
 from lipcap.cli_errors import as_command_line
 from lipcap.errors import LipcapError, UsageError
-from lipcap.meshseq import MeshSequence
 
 __all__ = ["register", "export_sequence", "FORMATS"]
 
@@ -116,6 +114,8 @@ _READ_ERRORS = (ValueError, TypeError, AttributeError, KeyError, IndexError, Ove
 
 def _open_sequence(path: Path):
     """The :class:`~lipcap.meshseq.MeshSequence` at ``path``; any damage is a one-line error naming it."""
+    from lipcap.meshseq import MeshSequence  # lazy: the sequence reader and its label readers, kept off `lipcap --help`
+
     try:
         return MeshSequence(path)
     except LipcapError:
@@ -178,6 +178,8 @@ _FLAGS = {"tol_mm": "--tolerance", "tolerance_mm": "--tolerance", "max_targets":
 
 
 def _export_sequence(seq_path, out, *, fmt, units, up, fps, morph, max_targets, tolerance_mm, overwrite) -> dict:
+    from lipcap import export as ex  # lazy: the writers (and their imports), kept off `lipcap --help`
+
     out = Path(out)
     if fmt is not None and fmt not in FORMATS:
         raise LipcapError(f"format {fmt!r}: expected one of {', '.join(FORMATS)}")

@@ -98,16 +98,15 @@ def test_timeline_labels_name_sentence_time_and_phone(tmp_path):
 
 
 def test_frame_specs_select_python_style_ranges():
-    from lipcap.errors import LipcapError
     from viewer.offscreen import parse_frames
 
     assert parse_frames("0:10:3", 20).tolist() == list(range(20))[0:10:3]
     assert parse_frames("5:", 8).tolist() == [5, 6, 7]
     assert parse_frames("1,4,-1", 8).tolist() == [1, 4, 7]
     assert parse_frames(None, 3).tolist() == [0, 1, 2]
-    with pytest.raises(LipcapError, match="out of range"):
+    with pytest.raises(ValueError, match="^frames '9': frame 9 is out of range"):
         parse_frames("9", 8)
-    with pytest.raises(LipcapError, match="selects no frame"):
+    with pytest.raises(ValueError, match="^frames '5:2': selects no frame"):
         parse_frames("5:2", 8)
 
 

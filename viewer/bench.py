@@ -18,6 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.benchutil import PeakMemory, Timer, emit
+from lipcap.meshseq import write_mesh_sequence
+from viewer.backend import configure_offscreen
+from viewer.offscreen import write_video
+from viewer.scene import Scene, _vtk_faces
+from viewer.timeline import open_sequences
 
 __all__ = ["talking_cap", "run_bench", "bare_loop"]
 
@@ -104,10 +109,7 @@ def bare_loop(vertices, faces, *, size=(1280, 720), camera=None) -> float:
     ``camera`` (position, focal point, view up, view angle) gives it the
     viewer's viewpoint, so both loops shade the same pixels.
     """
-    import pyvista as pv
-
-    from viewer.backend import configure_offscreen
-    from viewer.scene import _vtk_faces
+    import pyvista as pv  # lazy: pyvista and VTK take about a second to load
 
     configure_offscreen(off_screen=True)
     pl = pv.Plotter(off_screen=True, window_size=size)
@@ -130,10 +132,6 @@ def bare_loop(vertices, faces, *, size=(1280, 720), camera=None) -> float:
 
 
 def _viewer_loop(seq_path, out, *, size, crf, preset):
-    from viewer.offscreen import write_video
-    from viewer.scene import Scene
-    from viewer.timeline import open_sequences
-
     seqs = open_sequences([seq_path])
     scene = Scene(seqs, window_size=size, off_screen=True)
     scene.render()  # window and context made before the clock starts, as in the bare loop
@@ -144,9 +142,7 @@ def _viewer_loop(seq_path, out, *, size, crf, preset):
 
 
 def run_bench(*, frames: int = 120, size=(1280, 720), repeats: int = 4, as_json: bool = False, crf: int = 18, preset: str = "ultrafast") -> int:
-    import imageio_ffmpeg
-
-    from lipcap.meshseq import write_mesh_sequence
+    import imageio_ffmpeg  # lazy: locates the ffmpeg binary
 
     verts, faces, groups, aperture = talking_cap(frames)
     result = {"n_vertices": int(verts.shape[1]), "n_faces": int(faces.shape[0]), "frames": int(frames),
@@ -155,9 +151,6 @@ def run_bench(*, frames: int = 120, size=(1280, 720), repeats: int = 4, as_json:
     with tempfile.TemporaryDirectory(prefix="lipcap-bench-view-") as d:
         seq = write_mesh_sequence(Path(d) / "cap", verts, faces, groups, extras={"aperture_mm": aperture})
         out = Path(d) / "cap.mp4"
-        from viewer.scene import Scene
-        from viewer.timeline import open_sequences
-
         with Scene(open_sequences([seq]), window_size=size) as sc:
             cam = sc.plotter.camera
             camera = (cam.position, cam.focal_point, cam.up, cam.view_angle)

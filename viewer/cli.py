@@ -3,8 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import json
+import math
+from pathlib import Path
 
-from lipcap.console import log
+import numpy as np
+
+from lipcap.atomic import check_file_replaceable, record_file
+from lipcap.audio import wav_info
+from lipcap.console import log, progress_enabled
+from lipcap.errors import LipcapError, UsageError
+from viewer.backend import has_display
 
 __all__ = ["register", "register_bench"]
 
@@ -70,11 +79,8 @@ def register(sub) -> None:
 
 
 def _view(args) -> int:
-    from lipcap.errors import LipcapError, UsageError
-    from lipcap.atomic import check_file_replaceable, record_file
-    from lipcap.console import progress_enabled
-    from viewer.backend import has_display
-    from viewer.offscreen import check_output_path, parse_frames, save
+    # lazy: the viewer's readers and writers (PIL, tqdm, the mesh-sequence reader), kept off `lipcap --help`
+    from viewer.offscreen import check_output_path, gif_schedule, parse_frames, save
     from viewer.timeline import open_sequences
 
     if args.speed <= 0:
@@ -91,10 +97,10 @@ def _view(args) -> int:
         _check_audio_option(args)
     manifold = None
     if args.manifold:
-        from viewer.manifold_panel import ManifoldView
+        from viewer.manifold_panel import ManifoldView  # lazy: as above
 
         manifold = ManifoldView.from_model(args.manifold, seqs[0])
-    from viewer.scene import Scene
+    from viewer.scene import Scene  # lazy: as above
 
     scene = Scene(
         seqs,
@@ -120,8 +126,6 @@ def _view(args) -> int:
             if out.suffix.lower() == ".png" and (frames is None or len(frames) == 1):
                 n = 1
             elif out.suffix.lower() == ".gif":
-                from viewer.offscreen import gif_schedule
-
                 keep, durations = gif_schedule(n, scene.fps)
                 n, rate = len(keep), round(1000.0 * len(keep) / float(durations.sum()), 3)
             result = {"path": str(out), "frames": int(n), "fps": rate, "width": scene.window_size[0], "height": scene.window_size[1]}
@@ -130,15 +134,13 @@ def _view(args) -> int:
             if manifold is not None:
                 result["manifold_point"] = manifold.status
             if args.json:
-                import json
-
                 print(json.dumps(result))
             else:
                 print(f"wrote {out} ({n} frame{'s' if n != 1 else ''} at {rate:g} Hz, {scene.window_size[0]}x{scene.window_size[1]})")
                 if manifold is not None and not manifold.has_point:
                     print(f"manifold: {manifold.status}")
             return 0
-        from viewer.player import Player
+        from viewer.player import Player  # lazy: as above
 
         Player(scene, frames=frames, speed=args.speed, loop=not args.no_loop, start=args.frame or 0).run()
         return 0
@@ -148,11 +150,7 @@ def _view(args) -> int:
 
 def _check_audio_option(args) -> None:
     """``--audio`` checked before any work: a video output and a readable WAV file."""
-    from pathlib import Path
-
-    from lipcap.audio import wav_info
-    from lipcap.errors import LipcapError, UsageError
-    from viewer.offscreen import VIDEO_SUFFIXES
+    from viewer.offscreen import VIDEO_SUFFIXES  # lazy: the writers' module (PIL, tqdm), kept off `lipcap --help`
 
     if not args.save or Path(args.save).suffix.lower() not in VIDEO_SUFFIXES + (".html",):
         raise UsageError(f"--audio needs --save with a video ({', '.join(VIDEO_SUFFIXES)}) or .html")
@@ -161,15 +159,7 @@ def _check_audio_option(args) -> None:
 
 def _audio_track(args, seq, frames):
     """The sound of the saved video: ``--audio``, else the sequence's own ``audio.wav`` (meta.json ``audio``), else none."""
-    import math
-    import sys
-    from pathlib import Path
-
-    import numpy as np
-
-    from lipcap.audio import wav_info
-    from lipcap.errors import LipcapError, UsageError
-    from viewer.offscreen import VIDEO_SUFFIXES, AudioTrack
+    from viewer.offscreen import VIDEO_SUFFIXES, AudioTrack  # lazy: as in _check_audio_option
 
     if Path(args.save).suffix.lower() not in VIDEO_SUFFIXES + (".html",):
         return None
@@ -211,6 +201,6 @@ def register_bench(bench_sub) -> None:
 
 
 def _bench(args) -> int:
-    from viewer.bench import run_bench
+    from viewer.bench import run_bench  # lazy: the benchmark renders (pyvista), kept off `lipcap --help`
 
     return run_bench(frames=args.frames, size=args.size, repeats=args.repeats, as_json=args.json)

@@ -8,6 +8,7 @@ both sequences are in the face frame, so any offset is part of the error.
 from __future__ import annotations
 
 import numpy as np
+from tqdm import tqdm
 
 __all__ = ["vertex_error", "sequence_error_range"]
 
@@ -65,8 +66,6 @@ def sequence_error_range(seq_a, seq_b, frames_a, frames_b, *, chunk: int = 512, 
     frames_b = np.asarray(frames_b)
     peaks = []
     values = []
-    from tqdm import tqdm
-
     starts = range(0, len(frames_a), chunk)
     for s in tqdm(starts, desc="error scale", unit="chunk", leave=False, disable=True if not progress or len(frames_a) <= 4000 else None):
         ea = np.asarray(seq_a.vertices[frames_a[s : s + chunk]])

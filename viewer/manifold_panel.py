@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.errors import LipcapError
+from viewer.scene import add_label
 
 __all__ = ["knn_log_density", "load_manifold", "trajectory_for", "ManifoldView"]
 
@@ -58,6 +59,7 @@ def knn_log_density(points, *, k: int = 16, sample: int | None = 20000, seed: in
     D. O. Loftsgaarden and C. P. Quesenberry, "A nonparametric estimate of a
     multivariate density function", Ann. Math. Statist. 36 (1965).
     """
+    # lazy: scikit-learn and scipy.special take ~0.5 s to load; only a manifold panel needs them
     from scipy.special import gammaln
     from sklearn.neighbors import NearestNeighbors
 
@@ -199,7 +201,7 @@ class ManifoldView:
 
     def add_to(self, plotter, *, font_size: int = 10) -> None:
         """Add the cloud, the trajectory and the moving point to the plotter's active panel."""
-        import pyvista as pv
+        import pyvista as pv  # lazy: pyvista and VTK take about a second to load
 
         cloud = pv.PolyData(self.cloud.astype(np.float64))
         cloud.point_data["log density"] = self.log_density
@@ -222,8 +224,6 @@ class ManifoldView:
             sphere = pv.Sphere(radius=0.025 * extent, center=(0, 0, 0), theta_resolution=16, phi_resolution=12)
             self._marker = plotter.add_mesh(sphere, color=(1.0, 0.25, 0.2), smooth_shading=True)
             self._marker.SetPosition(*t[0])
-        from viewer.scene import add_label
-
         add_label(plotter, "manifold: Y, dimensions 1-3", "upper_left", font_size=font_size)
         self._text = add_label(plotter, self.status, "lower_left", font_size=max(8, font_size - 2))
         plotter.view_isometric()

@@ -17,7 +17,9 @@ length (:func:`mux_audio`).
 
 from __future__ import annotations
 
+import base64
 import contextlib
+import html
 import os
 import queue
 import subprocess
@@ -27,10 +29,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
+from tqdm import tqdm
 
 from lipcap.atomic import atomic_path, temp_dir
+from lipcap.audio import wav_info
 from lipcap.console import log
 from lipcap.errors import LipcapError
+from viewer.scene import BACKGROUND
 
 __all__ = [
     "VIDEO_SUFFIXES",
@@ -89,9 +95,7 @@ def mux_audio(video, audio: AudioTrack, out, *, start_s: float, duration_s: floa
     LipcapError
         When ffmpeg cannot read the sound or write the file (one line, ffmpeg's reason).
     """
-    import imageio_ffmpeg
-
-    from lipcap.audio import wav_info
+    import imageio_ffmpeg  # lazy: locates the ffmpeg binary; only writing a video needs it
 
     out = Path(out)
     shift = float(audio.offset_s) - float(start_s)
@@ -148,7 +152,13 @@ def check_output_path(path) -> Path:
 def parse_frames(spec: str | None, n_frames: int) -> np.ndarray:
     """Timeline frames from ``"i"``, ``"a:b"``, ``"a:b:step"`` or ``"i,j,k"`` (Python-style, stop excluded).
 
-    ``None`` gives all frames. Out-of-range frames are a one-line error.
+    ``None`` gives all frames.
+
+    Raises
+    ------
+    ValueError
+        For a spec of another form, or one that selects no frame or a frame
+        out of range; the message starts with the parameter, ``frames``.
     """
     if spec is None or spec == "":
         return np.arange(n_frames)
@@ -163,18 +173,16 @@ def parse_frames(spec: str | None, n_frames: int) -> np.ndarray:
             frames = np.array([int(p) for p in spec.split(",")])
             frames = np.where(frames < 0, frames + n_frames, frames)
     except ValueError:
-        raise LipcapError(f"frames {spec!r}: expected i, a:b, a:b:step or i,j,k") from None
+        raise ValueError(f"frames {spec!r}: expected i, a:b, a:b:step or i,j,k") from None
     if frames.size == 0:
-        raise LipcapError(f"frames {spec!r}: selects no frame of the {n_frames}")
+        raise ValueError(f"frames {spec!r}: selects no frame of the {n_frames}")
     bad = frames[(frames < 0) | (frames >= n_frames)]
     if bad.size:
-        raise LipcapError(f"frame {int(bad[0])} is out of range: the sequence has frames 0 to {n_frames - 1}")
+        raise ValueError(f"frames {spec!r}: frame {int(bad[0])} is out of range: the sequence has frames 0 to {n_frames - 1}")
     return frames.astype(int)
 
 
 def _progress(total, desc, enabled):
-    from tqdm import tqdm
-
     return tqdm(total=total, desc=desc, unit="frame", disable=None if enabled else True, leave=False)
 
 
@@ -182,7 +190,9 @@ class _PipeEncoder:
     """ffmpeg fed from a background thread; buffers come back to a free list once sent."""
 
     def __init__(self, path, size, fps, *, codec, pix_fmt, quality_args, n_buffers=4):
+        # lazy: ffmpeg's locator and VTK (slow to load; VTK after viewer.backend configured it)
         import imageio_ffmpeg
+        from vtkmodules.vtkCommonCore import vtkUnsignedCharArray
 
         w, h = size
         self._gen = imageio_ffmpeg.write_frames(
@@ -201,8 +211,6 @@ class _PipeEncoder:
         self.free = queue.Queue()
         self._work = queue.Queue()
         self._error = None
-        from vtkmodules.vtkCommonCore import vtkUnsignedCharArray
-
         for _ in range(n_buffers):
             self.free.put(vtkUnsignedCharArray())
         self._thread = threading.Thread(target=self._run, name="lipcap-video-encoder", daemon=True)
@@ -281,7 +289,7 @@ def write_video(scene, path, *, frames=None, fps=None, crf: int = 18, preset: st
     else:
         quality_args = ["-q:v", "3"]
     if audio is not None and len(frames) > 1 and not np.all(np.diff(frames) == 1):
-        raise LipcapError("a video with sound needs consecutive frames (--frames a:b), so that the sound plays in step")
+        raise ValueError("frames: a video with sound needs consecutive frames (a:b), so that the sound plays in step")
     scene.render()
     size = tuple(scene.plotter.ren_win.GetSize())
     work = contextlib.nullcontext() if audio is None else temp_dir(path)
@@ -337,8 +345,6 @@ def _rendered(scene, frames, progress, desc):
 
 def write_gif(scene, path, *, frames=None, fps=None, progress: bool = True) -> Path:
     """Render frames to a looping animated GIF at the sequence's rate (see :func:`gif_schedule`)."""
-    from PIL import Image
-
     path = check_output_path(path)
     frames = np.arange(scene.n_frames) if frames is None else np.asarray(frames, dtype=int)
     fps = float(fps or scene.fps)
@@ -352,7 +358,7 @@ def write_gif(scene, path, *, frames=None, fps=None, progress: bool = True) -> P
 
 
 def _imwrite_png(path, img) -> Path:
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load
 
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), np.ascontiguousarray(img[:, :, ::-1])):
@@ -376,7 +382,7 @@ def write_contact_sheet(scene, path, *, frames, columns: int | None = None, prog
     columns : int, optional
         Tiles per row (about square by default).
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load
 
     path = check_output_path(path)
     frames = np.asarray(frames, dtype=int)
@@ -385,8 +391,6 @@ def write_contact_sheet(scene, path, *, frames, columns: int | None = None, prog
     rows = int(np.ceil(n / columns))
     tiles = list(_rendered(scene, frames, progress, f"render {path.name}"))
     h, w = tiles[0].shape[:2]
-    from viewer.scene import BACKGROUND
-
     sheet = np.empty((rows * h, columns * w, 3), np.uint8)
     sheet[:] = np.round(np.array(BACKGROUND) * 255).astype(np.uint8)
     scale = max(0.4, h / 600)
@@ -428,9 +432,6 @@ def write_html(scene, path, *, frames=None, crf: int = 20, preset: str = "ultraf
     It opens in any browser, offline; frame-by-frame stepping is the browser's
     (``,`` and ``.`` in most players), phones are a WebVTT caption track.
     """
-    import base64
-    import html
-
     path = check_output_path(path)
     frames = np.arange(scene.n_frames) if frames is None else np.asarray(frames, dtype=int)
     with temp_dir(path) as d:

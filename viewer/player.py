@@ -13,6 +13,8 @@ import time
 
 import numpy as np
 
+from viewer.scene import add_label
+
 __all__ = ["Player", "Clock"]
 
 
@@ -171,8 +173,6 @@ class Player:
                 on_slide, rng=[0, n - 1], value=c.position, title="", pointa=(0.04, 0.14), pointb=(0.96, 0.14),
                 style="modern", fmt="%.0f", interaction_event="always",
             )
-        from viewer.scene import add_label
-
         self._status = add_label(pl, self._status_text(), "upper_right", font_size=max(10, self.scene.window_size[1] // 50))
         keys = {
             "space": c.toggle,

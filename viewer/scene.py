@@ -30,7 +30,7 @@ def add_label(plotter, text: str, corner: str, *, font_size: int, color=(1.0, 1.
     A plain ``vtkTextActor`` at a fixed font size: unlike a corner annotation
     it does not search for a font size that fits on every render.
     """
-    from vtkmodules.vtkRenderingCore import vtkTextActor
+    from vtkmodules.vtkRenderingCore import vtkTextActor  # lazy: VTK is loaded after configure_offscreen
 
     actor = vtkTextActor()
     actor.SetInput(text)
@@ -97,7 +97,7 @@ class Scene:
         focus: str = "face",
     ):
         configure_offscreen(off_screen=off_screen)
-        import pyvista as pv
+        import pyvista as pv  # lazy: after configure_offscreen, which pyvista reads when it loads
 
         self.sequences = list(sequences)
         if error and len(self.sequences) < 2:
@@ -245,7 +245,7 @@ class Scene:
             Reused between frames so that no new memory is allocated; the
             returned array is a view of it.
         """
-        from vtkmodules.util.numpy_support import vtk_to_numpy
+        from vtkmodules.util.numpy_support import vtk_to_numpy  # lazy: VTK, as in __init__
         from vtkmodules.vtkCommonCore import vtkUnsignedCharArray
 
         w, h = self.plotter.ren_win.GetSize()
