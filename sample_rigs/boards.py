@@ -34,10 +34,14 @@ from pathlib import Path
 import numpy as np
 
 from lipcap.atomic import atomic_path, load_json, load_npy, save_json, save_npy, save_text
-from lipcap.board import BoardSpec, parse_board
-from lipcap.errors import LipcapError, UsageError
+from lipcap.board import DEFAULT_CHARUCO, DEFAULT_CHESSBOARD, BoardSpec, parse_board
+from lipcap.errors import LipcapError
+from lipcap.parallel import raise_first_failure, run_tasks
 from lipcap.rigfile import Camera, Rig, read_rig, write_rig
 from lipcap.take import BoardSession
+from sample_rigs.render import pixel_grid, undistort_normalised
+from sample_rigs.rig import TARGET, default_rig
+from sample_rigs.sensor import Sensor
 
 __all__ = [
     "board_poses",
@@ -108,8 +112,6 @@ def board_poses(n: int, spec: BoardSpec, *, seed: int = 0, out_of_frame: float =
     cameras (+z) with tilts about x and y of up to +/-35 degrees and a roll
     of up to +/-25 degrees. Board z points into the board (OpenCV).
     """
-    from sample_rigs.rig import TARGET
-
     rng = np.random.default_rng(seed)
     w, h = spec.size_mm
     ox, oy = spec.pattern_origin_mm
@@ -135,8 +137,6 @@ def _project_board(camera: Camera, spec: BoardSpec, poses: np.ndarray, *, offset
     behind the camera, on a board facing away from it, or where the lens model
     folds back. Vectorised over poses.
     """
-    from sample_rigs.render import undistort_normalised
-
     obj = spec.object_points() + [offset[0], offset[1], 0.0]
     poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
     X = np.einsum("pij,cj->pci", poses[:, :3, :3], obj) + poses[:, None, :3, 3]
@@ -196,8 +196,6 @@ def detectable_corners(camera: Camera, spec: BoardSpec, pose, *, max_obliquity_d
 
 
 def _random_poses(rng, m, centre_b, base, *, box, tilt_deg, roll_deg):
-    from sample_rigs.rig import TARGET
-
     u = rng.uniform(-1.0, 1.0, (m, 6))
     c = TARGET + np.c_[box[0] * u[:, 0], box[1] * u[:, 1], box[2] + (box[3] - box[2]) * (u[:, 2] + 1) / 2]
     T = np.zeros((m, 4, 4))
@@ -262,7 +260,7 @@ def covering_poses(n: int, spec: BoardSpec, rig: Rig, *, seed: int = 0, pool: in
        interactive camera calibration", IEEE ISMAR 2018.
     """
     if n < 1:
-        raise UsageError(f"--views must be at least 1, not {n}")
+        raise ValueError(f"n must be at least 1, not {n}")
     rng = np.random.default_rng(seed)
     w, h = spec.size_mm
     ox, oy = spec.pattern_origin_mm
@@ -392,8 +390,6 @@ def _camera_key(camera: Camera, supersample: int):
 
 @functools.lru_cache(maxsize=1)
 def _sample_xy_cached(key):
-    from sample_rigs.render import pixel_grid, undistort_normalised
-
     K, dist, size, s = key
     cam = Camera("c", np.frombuffer(K).reshape(3, 3), np.frombuffer(dist), np.eye(3), np.zeros(3), size)
     xy = np.empty((size[1], size[0], s * s, 2), np.float32)
@@ -411,7 +407,7 @@ def _sample_xy(camera: Camera, supersample: int) -> np.ndarray:
 
 @functools.lru_cache(maxsize=1)
 def _board_kernel():
-    import numba
+    import numba  # lazy: numba takes ~0.5 s to load and compiles the kernel; only rendering needs it
 
     @numba.njit(cache=True, nogil=True)
     def kernel(xy, Rc, C, Rb, tb, tex, ppm, ox, oy, margin, ext_w, ext_h, background, out):  # pragma: no cover
@@ -466,7 +462,7 @@ def _board_kernel():
 
 
 def _write_png(path, img):
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load
 
     if img.ndim == 3:
         img = img[..., ::-1]  # RGB -> BGR for OpenCV
@@ -480,8 +476,6 @@ def _camera_task(task):
 
     One camera per task so that its sub-sample rays are computed once.
     """
-    from sample_rigs.sensor import Sensor
-
     root = BoardSession(task["dir"])
     name = task["camera"]
     info = load_json(root.truth.session)
@@ -533,15 +527,10 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
     -------
     Path of the session folder.
     """
-    from lipcap.board import DEFAULT_CHARUCO, DEFAULT_CHESSBOARD
-    from lipcap.parallel import raise_first_failure, run_tasks
-    from sample_rigs.rig import default_rig
-    from sample_rigs.sensor import Sensor
-
     if views < 1:
-        raise UsageError(f"--views must be at least 1, not {views}")
+        raise ValueError(f"views must be at least 1, not {views}")
     if poses not in ("cover", "random"):
-        raise LipcapError(f"poses must be 'cover' or 'random', not {poses!r}")
+        raise ValueError(f"poses must be 'cover' or 'random', not {poses!r}")
     spec = parse_board({"charuco": DEFAULT_CHARUCO, "chessboard": DEFAULT_CHESSBOARD}.get(board, board))
     sensor = Sensor() if sensor is None else sensor
     if colour_sensor is None:
@@ -558,7 +547,7 @@ def render_board_session(out, *, views: int = 40, board: str = "charuco", width:
         old.setdefault("poses", "random")  # sessions from before the pose plan was recorded used the random walk
         if old != info:
             diff = sorted(k for k in set(old) | set(info) if old.get(k) != info.get(k))
-            raise LipcapError(f"{out}: holds a board session with other settings ({', '.join(diff)}); choose another --out or delete it")
+            raise LipcapError(f"{out}: holds a board session with other settings ({', '.join(diff)}); set out to another folder or delete it")
     else:
         if out.exists() and any(out.iterdir()):
             raise LipcapError(f"{out}: exists and is not a board session; choose an empty or new folder")
