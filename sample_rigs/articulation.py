@@ -42,6 +42,7 @@ stop consonant production. JSLHR 40, 877-893 (lips aim past contact).
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from lipcap.phones import PHONES
 from sample_rigs.face import JAW_HINGE_MM, MOUTH_HALF_WIDTH_MM, Face
@@ -233,9 +234,7 @@ class LipModel:
         ``R @ deform(params) + t`` in one pass per vertex (a compiled loop,
         accumulating in float64); :meth:`posed_numpy` is the same with NumPy.
         """
-        from scipy.spatial.transform import Rotation
-
-        from sample_rigs._kernels import blend_and_pose
+        from sample_rigs._kernels import blend_and_pose  # lazy: numba loads in ~0.5 s and compiles the kernel
 
         c = field_coefficients(np.atleast_2d(params))
         pose = np.atleast_2d(np.asarray(pose, float))
@@ -247,8 +246,6 @@ class LipModel:
 
     def posed_numpy(self, params, pose) -> np.ndarray:
         """:meth:`posed` with NumPy: a float32 matrix blend, then the rotation as three broadcast multiply-adds."""
-        from scipy.spatial.transform import Rotation
-
         X = self.deform(params, dtype=np.float32, precision=np.float32)
         R = Rotation.from_rotvec(np.asarray(pose)[:, :3]).as_matrix().astype(np.float32)
         out = X[:, :, 0:1] * R[:, None, :, 0]

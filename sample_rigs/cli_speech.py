@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
+import time
+
+from lipcap.atomic import check_file_replaceable, record_file
+from lipcap.console import progress_enabled
 
 __all__ = ["register", "register_bench"]
 
@@ -31,11 +36,7 @@ def register(rig_sub) -> None:
 
 
 def _speech(args) -> int:
-    import json
-    import time
-
-    from lipcap.atomic import check_file_replaceable, record_file
-    from lipcap.console import progress_enabled
+    # lazy: the generator (SciPy, numba) and the sequence reader, kept off `lipcap --help`
     from lipcap.meshseq import MeshSequence
     from sample_rigs.speech import generate
 
@@ -48,7 +49,7 @@ def _speech(args) -> int:
     summary = {"out": str(out), "frames": seq.n_frames, "vertices": seq.n_vertices, "sentences": len(seq.sentences),
                "seconds_of_speech": seq.n_frames / seq.fps, "wall_seconds": round(time.perf_counter() - t0, 2)}
     if args.plot:
-        from sample_rigs.speech_plot import plot_sentence
+        from sample_rigs.speech_plot import plot_sentence  # lazy: matplotlib
 
         summary["plot"] = str(plot_sentence(seq, args.plot))
         record_file(args.plot)
@@ -78,9 +79,9 @@ def register_bench(bench_sub) -> None:
 
 
 def _bench(args) -> int:
-    from sample_rigs.bench_generator import run_bench
-
+    # lazy: the benchmark and what it runs, kept off `lipcap --help`
     from lipcap.benchutil import emit
+    from sample_rigs.bench_generator import run_bench
 
     emit(run_bench(minutes=args.minutes, n_vertices=args.vertices, seed=args.seed, out=args.out), args.json)
     return 0

@@ -14,8 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from lipcap.errors import LipcapError
+from sample_rigs.render import make_scene, undistort_normalised
 
 __all__ = ["MarkerSet", "vermilion_outline", "place_markers", "marker_positions", "paint", "marker_visibility", "PAINT_RGB"]
 
@@ -64,8 +66,6 @@ class MarkerSet:
 
     def near_triangles(self, vertices, faces, *, margin_mm: float = 0.5) -> np.ndarray:
         """Triangles [T] bool of the reference mesh that any paint may touch (a cheap prefilter)."""
-        from scipy.spatial import cKDTree
-
         tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
         cen = tri.mean(1)
         rad = np.linalg.norm(tri - cen[:, None], axis=2).max(1)
@@ -120,9 +120,7 @@ def marker_positions(markers: MarkerSet, vertices, faces) -> np.ndarray:
 
 
 def _closest_on_mesh(points, vertices, faces):
-    import open3d as o3d
-
-    from sample_rigs.render import make_scene
+    import open3d as o3d  # lazy: Open3D takes about a second to load; only ray casting needs it
 
     scene = make_scene(vertices, faces)
     r = scene.compute_closest_points(o3d.core.Tensor(np.asarray(points, np.float32)))
@@ -233,8 +231,6 @@ def place_markers(vertices, faces, groups=None, *, n_points: int = 36, seed: int
         skin = np.zeros(len(V), bool)
         skin[groups["skin"]] = True
         ok &= skin[F].all(1)
-    from scipy.spatial import cKDTree
-
     # keep dots whole: away from the mesh's open boundary (edges used by one triangle)
     edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
     uniq, count = np.unique(edges, axis=0, return_counts=True)
@@ -300,8 +296,6 @@ def paint(markers: MarkerSet, rest_points, albedo, *, footprint_mm=0.0) -> np.nd
     the skin: paint coverage ramps linearly over that width across the edge
     (analytic anti-aliasing on top of supersampling; 0 = hard edge).
     """
-    from scipy.spatial import cKDTree
-
     p = np.asarray(rest_points, np.float64)
     cover = np.zeros(len(p))
     fp = np.broadcast_to(np.asarray(footprint_mm, np.float64), (len(p),))
@@ -330,9 +324,7 @@ def marker_visibility(markers: MarkerSet, points, normals, camera, scene, *, tol
     surface more than ``tol_mm`` before it, its surface faces the camera, it
     projects inside the image and the lens model does not fold it back.
     """
-    import open3d as o3d
-
-    from sample_rigs.render import undistort_normalised
+    import open3d as o3d  # lazy: as in _closest_on_mesh
 
     X = np.asarray(points, np.float64)
     C = camera.centre

@@ -33,12 +33,19 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
 
+from lipcap.atomic import load_json
 from lipcap.durations import phone_durations
 from lipcap.errors import LipcapError
 from lipcap.lexicon import text_to_phones
 from lipcap.meshseq import MeshSequenceWriter
 from lipcap.phones import Phone
+from sample_rigs.articulation import CONTACT_GAP_MM, PARAM_NAMES, LipModel
+from sample_rigs.corpus import load_corpus, sentence_order
+from sample_rigs.dynamics import trajectories
+from sample_rigs.face import build_face
 
 __all__ = [
     "generate", "phase_labels", "head_motion", "sentence_phones", "PHASE_SPEED_MIN_MM_S", "LIP_SPEED_BOUND_MM_S",
@@ -96,8 +103,6 @@ def head_motion(frames, fps, *, seed=0) -> np.ndarray:
     turns about :data:`HEAD_PIVOT_MM`; the translation returned includes the
     pivot offset, so ``x = R @ x_face + t``.
     """
-    from scipy.spatial.transform import Rotation
-
     rng = np.random.default_rng([int(seed), 4242])
     f = rng.uniform(0.05, 0.6, (6, 3))
     ph = rng.uniform(0.0, 2.0 * np.pi, (6, 3))
@@ -187,14 +192,6 @@ def generate(out, *, minutes=None, seconds=None, seed=0, n_vertices=4261, progre
     interrupted pipeline resumes without redoing it; an interrupted
     generation leaves no partial folder behind.
     """
-    from tqdm import tqdm
-
-    from lipcap.atomic import load_json
-    from sample_rigs.articulation import CONTACT_GAP_MM, PARAM_NAMES, LipModel
-    from sample_rigs.corpus import load_corpus, sentence_order
-    from sample_rigs.dynamics import trajectories
-    from sample_rigs.face import build_face
-
     if minutes is None and seconds is None:
         minutes = 8.0
     total_s = float(minutes or 0.0) * 60.0 + float(seconds or 0.0)

@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from lipcap.atomic import atomic_path
+from lipcap.errors import LipcapError
+
 __all__ = ["plot_sentence"]
 
 _PHASE_COLOURS = {-1: "0.75", 0: "tab:green", 1: "tab:olive", 2: "tab:red", 3: "tab:purple"}
@@ -27,13 +30,10 @@ def plot_sentence(seq, path, *, sentence=0) -> Path:
     pathlib.Path
         ``path`` (written atomically).
     """
-    import matplotlib
+    import matplotlib  # lazy: matplotlib takes ~0.5 s to load; only a plot needs it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from lipcap.atomic import atomic_path
-    from lipcap.errors import LipcapError
 
     if isinstance(sentence, str):
         s = seq.sentence(sentence)
