@@ -76,6 +76,12 @@ def _leading_parameter(message: str, flags: dict) -> str | None:
     return m[1] if m and m[1] in flags else None
 
 
+def _rest(message: str, name: str) -> str:
+    """What follows the leading parameter: ``frames=5:2: ...`` -> `` 5:2: ...``."""
+    rest = message[len(name):]
+    return " " + rest[1:] if rest.startswith("=") else rest
+
+
 @contextlib.contextmanager
 def as_command_line(flags: dict):
     """Reword the library's errors for the command line inside the ``with`` block.
@@ -96,8 +102,12 @@ def as_command_line(flags: dict):
     """
     try:
         yield
-    except UsageError as e:
-        raise UsageError(in_flags(str(e), flags)) from None
+    except UsageError as e:  # a library's usage error may start with its parameter, too ("rate must be ...")
+        msg = str(e)
+        name = _leading_parameter(msg, flags)
+        if name is not None:
+            msg = flags[name] + _rest(msg, name)
+        raise UsageError(in_flags(msg, flags)) from None
     except LipcapError as e:
         raise LipcapError(in_flags(str(e), flags)) from None
     except (ValueError, TypeError) as e:
@@ -105,10 +115,7 @@ def as_command_line(flags: dict):
         name = _leading_parameter(msg, flags)
         if name is None:
             raise  # not a parameter check: a bug, with its traceback
-        rest = msg[len(name):]
-        if rest.startswith("="):  # ``frames=5:2: ...`` -> ``--frames 5:2: ...``
-            rest = " " + rest[1:]
-        raise UsageError(flags[name] + in_flags(rest, flags)) from None
+        raise UsageError(flags[name] + in_flags(_rest(msg, name), flags)) from None
 
 
 def _leaves(parser: argparse.ArgumentParser):
