@@ -37,7 +37,7 @@ def sgbm_disparity(left, right, *, min_disparity: int, num_disparities: int, blo
     float32 [H, W]
         Disparity in pixels, NaN where SGBM found no valid match.
     """
-    import cv2
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
 
     def u8(a):
         a = np.asarray(a)
