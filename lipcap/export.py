@@ -62,9 +62,9 @@ _READER_MARGIN_MM = 5e-4
 
 def _check_units(units: str, up: str) -> None:
     if units not in UNITS:
-        raise LipcapError(f"units {units!r}: expected one of {', '.join(UNITS)}")
+        raise ValueError(f"units {units!r}: expected one of {', '.join(UNITS)}")
     if up not in UPS:
-        raise LipcapError(f"up axis {up!r}: expected y or z")
+        raise ValueError(f"up {up!r}: expected y or z")
 
 
 def to_units(vertices, units: str = "m", up: str = "y") -> np.ndarray:
@@ -416,7 +416,7 @@ def write_glb(path, basis: MorphBasis, faces, *, fps: float, name: str = "lipcap
         JSON-serialisable application data for the asset's ``extras``.
     """
     if fps <= 0:
-        raise LipcapError(f"fps {fps}: must be positive")
+        raise ValueError(f"fps {fps}: must be positive")
     gltf, blob = _glb_json(basis, faces, fps, name, f"lipcap {__version__}", extras or {})
     text = json.dumps(gltf, separators=(",", ":")).encode("utf-8")
     text += b" " * (-len(text) % 4)

@@ -11,7 +11,7 @@ from lipcap.board import read_board_file
 from lipcap.cli import build_parser, main
 from lipcap.cli_errors import as_command_line, in_flags, parser_flags
 from lipcap.errors import LipcapError, UsageError, exit_status
-from lipcap.export import pca_morph_basis
+from lipcap.export import pca_morph_basis, to_units, write_glb
 from lipcap.frames import list_frames
 from lipcap.meshseq import write_mesh_sequence
 from lipcap.resume import parse_frames
@@ -154,6 +154,17 @@ def test_a_basis_that_cannot_reach_the_tolerance_advises_parameters_and_export_i
     rc, err = _cli_error(["export", str(seq), "-o", str(tmp_path / "x.glb"), "--max-targets", "2",
                           "--tolerance", "0.001"], capsys)
     assert rc == 1 and err.endswith("raise --max-targets, or raise --tolerance, or export pc2 or usd")
+    assert not (tmp_path / "x.glb").exists()
+
+
+def test_units_axis_and_frame_rate_of_the_writers_are_value_errors_naming_the_parameter(tmp_path):
+    frames, faces = _noisy(n=3)
+    with pytest.raises(ValueError, match="^units 'km': expected one of"):
+        to_units(frames, "km", "y")
+    with pytest.raises(ValueError, match="^up 'x': expected y or z$"):
+        to_units(frames, "m", "x")
+    with pytest.raises(ValueError, match="^fps 0: must be positive$"):
+        write_glb(tmp_path / "x.glb", pca_morph_basis(frames, max_targets=3), faces, fps=0)
     assert not (tmp_path / "x.glb").exists()
 
 
