@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from lipcap.atomic import check_file_replaceable, check_replaceable
+from lipcap import outdir
+from lipcap.atomic import check_file_replaceable, check_output_folder, check_replaceable
 from lipcap.board import read_board_file
 from lipcap.cli import build_parser, main
 from lipcap.cli_errors import as_command_line, in_flags, parser_flags
@@ -94,6 +95,18 @@ def test_replacing_a_users_file_or_folder_is_refused_naming_the_overwrite_parame
     with pytest.raises(LipcapError, match=r"notes\.txt.*or overwrite=True to replace only lipcap's own files there\)$"):
         check_replaceable(folder, "calibration report")
     assert user.read_text() == "mine" and (folder / "notes.txt").read_text() == "mine"
+
+
+def test_an_output_folder_in_place_of_or_under_a_file_is_refused_by_the_check_in_atomic(tmp_path):
+    f = tmp_path / "f.txt"
+    f.write_text("mine")
+    with pytest.raises(LipcapError, match=r"f\.txt: is a file, not a folder for the report"):
+        check_output_folder(f, "the report")
+    with pytest.raises(LipcapError, match=r"sub: .*f\.txt is a file, so no folder for the report can be made"):
+        check_output_folder(f / "sub", "the report")
+    assert check_output_folder(tmp_path / "new" / "r", "the report") == tmp_path / "new" / "r"
+    assert outdir.check_output_folder is check_output_folder  # the old name, for its callers
+    assert f.read_text() == "mine"
 
 
 def test_calibrate_over_a_users_rig_file_names_the_overwrite_flag(tmp_path, capsys):
