@@ -79,6 +79,7 @@ def take(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("dask")
     t = render_take(root / "take", seconds=1 / 60, width=320, height=256, seed=7, n_markers=12, jobs=1, progress=False)
+    shutil.copy2(t / "truth" / "rig.yaml", t / "rig.yaml")  # the take's calibration: here the true one
     assert reconstruct_take(t, jobs=1, progress=False)["failures"] == []
     tpl = template_for_take(t, root / "template")
     register_take(t, tpl, jobs=1, progress=False)
