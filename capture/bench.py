@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from capture.options import ReconstructOptions
+from lipcap.atomic import load_json
 from lipcap.take import Take
 
 __all__ = ["run_bench"]
@@ -45,7 +46,7 @@ def _truth_mesh(take, frame):
     return np.asarray(seq.vertices[frame], np.float64), np.asarray(seq.faces)
 
 
-def _accuracy(take, rig, frames, depth_dir, surf_dir):
+def _accuracy(take, rig, frames, depth_dir, surf_dir, surfaces=True):
     from capture.reconstruct import depth_errors, seen_by_both, surface_errors
 
     ws = Take(take)
@@ -57,7 +58,7 @@ def _accuracy(take, rig, frames, depth_dir, surf_dir):
             m = seen_by_both(za, rig[a], zb, rig[b])
             z = np.load(ws.depth_map(depth_dir, a, f))
             errs.append((z - za)[m])
-        if ws.truth.mesh.is_dir() and ws.surface(f, surf_dir).is_file():
+        if surfaces and ws.truth.mesh.is_dir() and ws.surface(f, surf_dir).is_file():
             V, F = _truth_mesh(take, f)
             surf.append(surface_errors(ws.surface(f, surf_dir), V, F))
     e = np.concatenate(errs)
@@ -72,36 +73,65 @@ def _accuracy(take, rig, frames, depth_dir, surf_dir):
     return out
 
 
-def _time_frames(take, frames, runs, repeats=1):
-    """Seconds per frame of the production path for each method, measured alternately.
+def _task(take, f, options, out, depth_out, save, prior_frame=None):
+    return {"take": str(take), "rig": str(Take(take).truth.rig), "frame": f, "options": options.to_dict(),
+            "save_depth": save, "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence",
+            "prior_frame": prior_frame}
 
-    ``runs`` maps a name to its (options, surfaces folder, depth folder). Each is warmed by an
-    untimed first frame (rectification maps and kernels loaded); then every frame is timed
-    with one matcher and straight after with the other, so that a change of load on a
-    shared machine falls on both alike. An untimed pass then writes the depth maps the
-    accuracy figures need. Returns {name: [seconds per frame]} (``repeats`` times each frame).
+
+def _time_frames(take, frames, runs, repeats=1, steps=None):
+    """Seconds per frame of the production path for each run, measured alternately.
+
+    ``runs`` maps a name to its (options, surfaces folder, depth folder, chained): a chained run
+    matches each frame from the previous frame's disparities (its first frame, and the first of
+    each repeat, with the full search), as ``lipcap reconstruct`` does within a segment. Each run
+    is warmed by an untimed first frame (rectification maps and kernels loaded); then every
+    frame is done with one run and straight after with the other, so that a change of load on a
+    shared machine falls on all alike; each writes the depth maps the accuracy figures need.
+    Returns {name: [seconds per frame]} (``repeats`` passes over ``frames``) and fills
+    ``steps`` {name: [per frame {step: seconds}]}.
     """
     import time
 
-    from capture.reconstruct import reconstruct_frame
+    from capture.reconstruct import _reconstruct_frame
+    from lipcap.benchutil import record_steps
 
-    def task(f, name, save):
-        options, out, depth_out = runs[name]
-        return {"take": str(take), "rig": str(Take(take).truth.rig), "frame": f, "options": options.to_dict(), "save_depth": save,
-                "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence"}
-
-    for m in runs:
-        reconstruct_frame(task(frames[0], m, False))  # warm-up
+    for m, (o, out, dout, _) in runs.items():
+        _reconstruct_frame(_task(take, frames[0], o, out, dout, False), None)  # warm-up
     secs = {m: [] for m in runs}
-    for f in [f for _ in range(repeats) for f in frames]:
-        for m in runs:
-            t0 = time.perf_counter()
-            reconstruct_frame(task(f, m, False))
-            secs[m].append(time.perf_counter() - t0)
+    steps = {} if steps is None else steps
     for m in runs:
-        for f in frames:
-            reconstruct_frame(task(f, m, True))
+        steps[m] = []
+    for _ in range(repeats):
+        priors = {m: None for m in runs}
+        for i, f in enumerate(frames):
+            for m, (o, out, dout, chained) in runs.items():
+                prev = frames[i - 1] if chained and i and frames[i - 1] == f - 1 else None
+                rec = {}
+                t0 = time.perf_counter()
+                with record_steps(rec):
+                    _, disp = _reconstruct_frame(_task(take, f, o, out, dout, True, prev),
+                                                 priors[m] if prev is not None else None)
+                secs[m].append(time.perf_counter() - t0)
+                steps[m].append(rec)
+                priors[m] = disp if chained else None
     return secs
+
+
+def _fast_frames(take, frames, count):
+    """The ``count`` frames whose true surface moves most from the frame before (99th percentile of
+    the vertices' displacement, mm): the lips opening and closing, the jaw."""
+    from lipcap.meshseq import MeshSequence
+
+    seq = MeshSequence(Take(take).truth.mesh)
+    speed = {}
+    for f in frames:
+        if f - 1 in frames:
+            dv = np.linalg.norm(np.asarray(seq.vertices[f], np.float64) - np.asarray(seq.vertices[f - 1], np.float64),
+                                axis=1)
+            speed[f] = float(np.percentile(dv, 99))
+    fast = sorted(speed, key=lambda f: -speed[f])[:count]
+    return sorted(fast), speed
 
 
 def _numba_speedup():
@@ -176,8 +206,14 @@ def _plane_sweep(width, height, planes, options: ReconstructOptions):
     return out
 
 
+def _mean_steps(per_frame: list) -> dict:
+    """Mean seconds per frame of each step (a step absent from a frame counts 0)."""
+    names = sorted({k for r in per_frame for k in r})
+    return {k: float(np.mean([r.get(k, 0.0) for r in per_frame])) for k in names}
+
+
 def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, repeats=2,
-              options: ReconstructOptions | None = None):
+              options: ReconstructOptions | None = None, sgbm_frames: int = 2):
     """Speed and accuracy of the ``zncc-sgm`` and ``sgbm`` methods on one take, against its truth.
 
     Parameters
@@ -191,15 +227,22 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
     sweep_planes : int
         Rendered slanted planes for the sub-pixel bias (0: skip).
     repeats : int
-        Timed passes over the frames.
+        Timed passes over the frames (each starts with the full search).
     options : capture.options.ReconstructOptions, optional
-        The settings of both runs (their ``method`` is set to each in turn).
+        The settings of the runs (their ``method`` is set to each in turn).
+    sgbm_frames : int
+        Frames of the StereoSGBM baseline (the first ones).
 
     Returns
     -------
     dict
-        The figures (``seconds_per_frame``, ``rms_depth_error_mm``, ...; ``sgbm``
-        holds the baseline's) and ``options``, those of the ``zncc-sgm`` run.
+        The figures of the production run, each frame matched from the
+        previous one's disparities (``seconds_per_frame`` over the steady
+        state, ``seconds_first_frame``, ``steps_seconds``,
+        ``rms_depth_error_mm``, ...); ``full_search`` holds those of the full
+        search on every frame, timed in the same run frame by frame,
+        ``temporal_rms_ratio_fast_frames`` the depth RMS ratio of the two on
+        the fastest-moving frames, ``sgbm`` the OpenCV baseline's.
     """
     import os
     from pathlib import Path
@@ -212,29 +255,60 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
 
     options = ReconstructOptions() if options is None else options
     zs, sg_opts = options.replace(method="zncc-sgm"), options.replace(method="sgbm")
+    full = zs.replace(match=zs.match.replace(temporal_band=None))
     take = Path(take) if take else _render_take(width, height, frames)
     rig_path = Take(take).truth.rig  # a benchmark judges against the rendered truth, so uses its rig
     rig = read_rig(rig_path)
     chosen = list_frames(take, rig=rig_path)[:frames]
     _numba = _numba_speedup()  # also loads the compiled kernels before timing
+    steps = {}
     with PeakMemory() as mem:
-        timed = _time_frames(take, chosen, {"zncc-sgm": (zs, "bench_surfaces", "bench_depth"),
-                                            "sgbm": (sg_opts, "bench_surfaces_sgbm", "bench_depth_sgbm")}, repeats)
-    secs, secs_sgbm = timed["zncc-sgm"], timed["sgbm"]
+        timed = _time_frames(take, chosen, {"zncc-sgm": (zs, "bench_surfaces", "bench_depth", zs.uses_prior()),
+                                            "full": (full, "bench_surfaces_full", "bench_depth_full", False)},
+                             repeats, steps)
+    sg_frames = chosen[:max(1, min(sgbm_frames, len(chosen)))]
+    secs_sgbm = _time_frames(take, sg_frames, {"sgbm": (sg_opts, "bench_surfaces_sgbm", "bench_depth_sgbm", False)},
+                             1)["sgbm"]
+    secs, secs_full = np.asarray(timed["zncc-sgm"]), np.asarray(timed["full"])
+    n = len(chosen)
+    first = np.asarray([i % n == 0 for i in range(len(secs))])
+    steady = ~first if (~first).any() else first
+    prior_steps = [s for s, f in zip(steps["zncc-sgm"], first) if not f] or steps["zncc-sgm"]
     result = {
         "take": str(take), "image_size_px": list(rig[rig.pairs[0][0]].size), "frames": len(chosen),
         "cpu_threads": numba.get_num_threads(), "cpus": os.cpu_count(),
-        "seconds_per_frame": float(np.mean(secs)), "seconds_per_frame_max": float(np.max(secs)),
+        # steady state: the frames matched from the previous frame's disparities
+        "seconds_per_frame": float(np.mean(secs[steady])), "seconds_per_frame_max": float(np.max(secs[steady])),
+        "seconds_first_frame": float(np.mean(secs[first])),
         "peak_memory_mb": mem.peak_mb,
         **_accuracy(take, rig, chosen, "bench_depth", "bench_surfaces"),
         **_numba,
         "options": zs.to_dict(),
+        "steps_seconds": _mean_steps(prior_steps),
     }
-    sg = {"seconds_per_frame": float(np.mean(secs_sgbm)),
-          **_accuracy(take, rig, chosen, "bench_depth_sgbm", "bench_surfaces_sgbm")}
+    result["hours_for_8_minutes_2_cores"] = 28800 * result["seconds_per_frame"] / 3600.0
+    fs = {"seconds_per_frame": float(np.mean(secs_full)), "steps_seconds": _mean_steps(steps["full"]),
+          **_accuracy(take, rig, chosen, "bench_depth_full", "bench_surfaces_full")}
+    result["full_search"] = fs
+    # frame by frame, each timed back to back with the full search (robust to a changing load)
+    result["speedup_vs_full_search"] = float(np.median(secs_full[steady] / secs[steady]))
+    fast, speed = _fast_frames(take, chosen, max(1, len(chosen) // 6))
+    result["fast_frames"] = fast
+    result["fast_frames_p99_motion_mm"] = [speed[f] for f in fast]
+    if fast:
+        a = _accuracy(take, rig, fast, "bench_depth", "bench_surfaces", surfaces=False)
+        b = _accuracy(take, rig, fast, "bench_depth_full", "bench_surfaces_full", surfaces=False)
+        result["temporal_rms_ratio_fast_frames"] = a["rms_depth_error_mm"] / b["rms_depth_error_mm"]
+    rec = [load_json(Take(take).surface_record(f, "bench_surfaces")) for f in chosen]
+    tiles = [(p["temporal"].get("tiles_searched_fully", 0), p["temporal"].get("tiles", 0))
+             for q in rec for p in q["pairs"].values() if p["temporal"].get("prior")]
+    if tiles:
+        result["tiles_searched_fully_fraction"] = float(sum(a for a, _ in tiles) / max(1, sum(b for _, b in tiles)))
+    sg = {"seconds_per_frame": float(np.mean(secs_sgbm)), "frames": len(sg_frames),
+          **_accuracy(take, rig, sg_frames, "bench_depth_sgbm", "bench_surfaces_sgbm")}
     result["sgbm"] = sg
-    # frame by frame, each pair timed back to back (robust to a shared machine's changing load)
-    result["seconds_ratio_to_sgbm"] = float(np.median(np.asarray(secs) / np.asarray(secs_sgbm)))
+    zs_first = [secs_full[i] for i, f in enumerate(chosen * repeats) if f in sg_frames]
+    result["seconds_ratio_to_sgbm"] = float(np.mean(zs_first) / np.mean(secs_sgbm))
     if result["rms_depth_error_mm"] and sg["rms_depth_error_mm"]:
         result["rms_ratio_to_sgbm"] = result["rms_depth_error_mm"] / sg["rms_depth_error_mm"]
     if sweep_planes:

@@ -77,6 +77,7 @@ numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 from capture.options import MatchOptions
 from capture.subpixel import parabola_offset, refine_disparity
+from lipcap.benchutil import step
 
 __all__ = ["REASONS", "StereoResult", "match_stereo", "plane_prior", "row_outliers", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
 
@@ -99,6 +100,9 @@ class StereoResult:
         (0, ``"matched"``, where it has one).
     candidate : float32 [H, W]
         The disparity each pixel had before the checks (NaN where none).
+    temporal : dict
+        ``prior`` (bool: whether a prior bounded the search); with a prior,
+        ``tiles`` (tiles near the prior's matches) and ``tiles_searched_fully``.
     """
 
     disparity: np.ndarray
@@ -106,6 +110,7 @@ class StereoResult:
     rejected: dict
     reason: np.ndarray | None = None
     candidate: np.ndarray | None = None
+    temporal: dict | None = None
 
 
 #: Codes of :attr:`StereoResult.reason`, in the order the stages run.
@@ -270,16 +275,19 @@ def _right_wta(S, d0):
 
 def _coarse_sgm(L, R, d0, n, *, radius, p1, p2, min_zncc):
     h, w = L.shape
-    C = zncc_cost_volume(L, R, min_disparity=d0, num_disparities=n, radius=radius)
-    S = sgm_aggregate(C, p1=p1, p2=p2)
-    k = np.argmin(S, axis=2).astype(np.int32)
+    with step("cost"):
+        C = zncc_cost_volume(L, R, min_disparity=d0, num_disparities=n, radius=radius)
+    with step("aggregation"):
+        S = sgm_aggregate(C, p1=p1, p2=p2)
+        k = np.argmin(S, axis=2).astype(np.int32)
     yy, xx = np.mgrid[0:h, 0:w]
     km, kp = np.clip(k - 1, 0, n - 1), np.clip(k + 1, 0, n - 1)
     off = parabola_offset(S[yy, xx, km], S[yy, xx, k], S[yy, xx, kp])
     off[(k == 0) | (k == n - 1)] = 0
     disp = (d0 + k + off).astype(np.float32)
     # Left-right check: the right-view winner, with x_left = x_right + d0 + k.
-    kr = _right_wta(S, int(d0))
+    with step("aggregation"):
+        kr = _right_wta(S, int(d0))
     xr = np.clip(xx - (d0 + k), 0, w - 1)
     lr_bad = np.abs(kr[yy, xr] - k) > 1
     weak = (1.0 - C[yy, xx, k]) < min_zncc
@@ -421,7 +429,7 @@ def choose_levels(width: int, num_disparities: int, *, max_coarse_disparities: i
 
 
 def match_stereo(left, right, *, min_disparity: int, num_disparities: int, mask=None,
-                 options: MatchOptions | None = None) -> StereoResult:
+                 options: MatchOptions | None = None, prior=None) -> StereoResult:
     """Dense disparity of a rectified pair (see the module notes for the method).
 
     Parameters
@@ -437,15 +445,24 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, mask=
         region); others are NaN.
     options : capture.options.MatchOptions, optional
         Every setting of the matcher (default: those of ``lipcap reconstruct``).
+    prior : float array [H, W], optional
+        A disparity map of the same pair a moment before (the previous frame's
+        result, NaN where none): with ``options.temporal_band`` each pixel
+        searches only that band around it, and the tiles where the band fails
+        are searched fully (:func:`_temporal_match`). None, or
+        ``temporal_band`` None: the full search everywhere.
 
     Returns
     -------
     StereoResult
+        ``temporal`` records whether a prior was used and how much was
+        searched fully.
 
     Raises
     ------
     ValueError
-        Images of different sizes or ``num_disparities`` below 1.
+        Images of different sizes, ``num_disparities`` below 1 or a ``prior``
+        of another size.
     TypeError
         ``options`` is not a ``MatchOptions``.
     """
@@ -458,37 +475,60 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, mask=
     if num_disparities < 1:
         raise ValueError("num_disparities must be at least 1")
     full_shape = L.shape
+    if prior is not None:
+        prior = np.asarray(prior, np.float32)
+        if prior.shape != full_shape:
+            raise ValueError(f"prior is {prior.shape[1]}x{prior.shape[0]} but the images are "
+                             f"{full_shape[1]}x{full_shape[0]}")
+    use_prior = prior is not None and o.temporal_band is not None and bool(np.isfinite(prior).any())
     levels = o.levels
     if levels is None:
         levels = choose_levels(full_shape[1], num_disparities, max_coarse_disparities=o.max_coarse_disparities)
-    pyr = _pyramid(L, R, levels)
+    with step("pyramid"):
+        pyr = _pyramid(L, R, levels)
     s = 2**levels
-    disp = _coarse_match(pyr[-1], min_disparity, num_disparities, s, o)
+    if use_prior:
+        disp = _prior_region(prior, s, o.temporal_margin)
+    else:
+        disp = _coarse_match(pyr[-1], min_disparity, num_disparities, s, o)
     crop = _crop_window(disp, s, full_shape, o.band) if o.crop_to_matches else None
     if crop is not None:
         pyr, disp, mask = _crop(pyr, disp, mask, crop, s)
         min_disparity = min_disparity - crop[1]
-    disp, zb, off = _fine_match(pyr, disp, o)
+        if use_prior:
+            (y0, y1, x0, _, cw), shift = crop
+            prior = prior[y0:y1, x0:x0 + cw] - np.float32(shift)
+    temporal = None
+    if use_prior:
+        disp, zb, off, temporal = _temporal_match(pyr, prior, min_disparity, num_disparities, s, o)
+    else:
+        with step("band"):
+            disp, zb, off = _fine_match(pyr, disp, o)
     L, R = pyr[0]
     lo, hi = min_disparity - 0.5, min_disparity + num_disparities - 0.5
-    m = _subpixel(L, R, disp, zb, off, o)
-    if mask is not None:
-        m.reject("outside_mask", ~np.asarray(mask, bool))
-    m.reject("out_of_range", (m.d < lo) | (m.d > hi))
-    sL = _check_texture(m, L, o)
-    _check_zncc(m, o)
-    if o.lr_check:
-        _check_left_right(m, L, R, o)
-    if o.median_tolerance is not None:
-        _check_median(m, o)
-    _check_speckle(m, full_shape, o)
+    with step("subpixel"):
+        m = _subpixel(L, R, disp, zb, off, o)
+    with step("filters"):
+        if mask is not None:
+            m.reject("outside_mask", ~np.asarray(mask, bool))
+        m.reject("out_of_range", (m.d < lo) | (m.d > hi))
+        sL = _check_texture(m, L, o)
+        _check_zncc(m, o)
+        if o.lr_check:
+            _check_left_right(m, L, R, o)
+        if o.median_tolerance is not None:
+            _check_median(m, o)
+        _check_speckle(m, full_shape, o)
     if o.grow:
-        maskc = np.ones(L.shape, bool) if mask is None else np.asarray(mask, bool)
-        _grow_holes(m, L, R, maskc, sL, lo, hi, o)
+        with step("growth"):
+            maskc = np.ones(L.shape, bool) if mask is None else np.asarray(mask, bool)
+            _grow_holes(m, L, R, maskc, sL, lo, hi, o)
     if o.row_zncc is not None:
-        _check_rows(m, L, R, o)
+        with step("filters"):
+            _check_rows(m, L, R, o)
     result = StereoResult(disparity=m.d, confidence=np.where(m.keep, np.clip(m.zncc, 0, 1), 0).astype(np.float32),
-                          rejected=m.rejected, reason=m.reason, candidate=m.candidate)
+                          rejected=m.rejected, reason=m.reason, candidate=m.candidate,
+                          temporal=temporal or {"prior": False})
     return _uncrop(result, crop, full_shape) if crop is not None else result
 
 
@@ -504,13 +544,109 @@ def _pyramid(L, R, levels):
     return pyr
 
 
-def _coarse_match(coarse_pair, min_disparity, num_disparities, s, o):
-    """Step 2: full-range SGM at the coarsest level (step ``s``), holes filled with the background."""
+def _coarse_match(coarse_pair, min_disparity, num_disparities, s, o, max_gap=None):
+    """Step 2: full-range SGM at the coarsest level (step ``s``), holes filled with the background
+    (runs up to ``max_gap`` coarse pixels; default an eighth of the width)."""
     Lc, Rc = coarse_pair
     c0 = int(np.floor(min_disparity / s))
     c1 = int(np.ceil((min_disparity + num_disparities - 1) / s))
     disp = _coarse_sgm(Lc, Rc, c0, c1 - c0 + 1, radius=o.coarse_radius, p1=o.p1, p2=o.p2, min_zncc=0.2)
-    return _fill_rows_background(disp, max(4, Lc.shape[1] // 8))
+    return _fill_rows_background(disp, max(4, Lc.shape[1] // 8) if max_gap is None else max_gap)
+
+
+def _prior_region(prior, s, margin):
+    """A coarse-grid (step ``s``) map that is finite where the prior, dilated by ``margin`` px, is,
+    spanning the prior's disparity range: what :func:`_crop_window` needs to crop around it."""
+    import cv2
+
+    known = np.isfinite(prior)
+    k = 2 * margin + 1
+    near = cv2.dilate(known.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    out = np.where(near, np.nanmin(prior), np.nan).astype(np.float32)
+    out[known] = prior[known]
+    return out[::s, ::s] / np.float32(s)
+
+
+def _temporal_match(pyr, prior, min_disparity, num_disparities, s, o):
+    """Steps 2-3 given a prior: the band around the prior, the full search where it fails.
+
+    Each pixel searches ``+-temporal_band`` around the prior (its holes
+    bridged along the rows as between pyramid levels) at full resolution.
+    A pixel the prior cannot explain -- best ZNCC below ``temporal_min_zncc``,
+    the best at the band's edge, or no prior within ``temporal_margin`` px of
+    the prior's matches -- fails; tiles with more than
+    ``temporal_tile_fraction`` failed pixels get the full search of the
+    coarse-to-fine path (:func:`_full_search_tiles`). Nothing is kept from
+    the prior but where the band finds it again.
+
+    Returns (integer disparity, its ZNCC, parabola offset, record for :attr:`StereoResult.temporal`).
+    """
+    import cv2
+
+    L, R = pyr[0]
+    h, w = L.shape
+    known = np.isfinite(prior)
+    with step("temporal_band"):
+        filled = _fill_rows_background(np.ascontiguousarray(prior, np.float32), max(4, w // 8))
+        d, zb, off = _band_match(L, R, filled, band=o.temporal_band, radius=o.band_radius)
+        centre = np.rint(np.nan_to_num(filled))
+        with np.errstate(invalid="ignore"):
+            fail = np.isfinite(filled) & ((zb < o.temporal_min_zncc) | (np.abs(d - centre) >= o.temporal_band))
+        k = 2 * o.temporal_margin + 1
+        near = cv2.dilate(known.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+        fail |= near & ~np.isfinite(filled)
+        mL = _box(L, o.band_radius)
+        fail &= np.sqrt(np.maximum(_box(L * L, o.band_radius) - mL * mL, 0)) >= o.min_texture
+        T = int(np.ceil(o.temporal_tile / s) * s)  # tiles on the coarse grid
+        ny, nx = -(-h // T), -(-w // T)
+        pad = np.zeros((ny * T, nx * T), np.float32)
+        pad[:h, :w] = fail
+        counts = pad.reshape(ny, T, nx, T).sum(axis=(1, 3))
+        padn = np.zeros_like(pad)
+        padn[:h, :w] = near
+        live = padn.reshape(ny, T, nx, T).any(axis=(1, 3))
+        bad = (counts > o.temporal_tile_fraction * T * T) & (counts > 0)
+    with step("temporal_full_search"):
+        _full_search_tiles(pyr, bad, T, min_disparity, num_disparities, s, o, d, zb, off)
+    return d, zb, off, {"prior": True, "tiles": int(live.sum()), "tiles_searched_fully": int(bad.sum())}
+
+
+def _full_search_tiles(pyr, bad, T, min_disparity, num_disparities, s, o, d, zb, off):
+    """The coarse-to-fine search (:func:`_coarse_match`, :func:`_fine_match`) on the runs of
+    ``bad`` tiles (side ``T``) along each tile row, written into ``d``, ``zb``, ``off`` there.
+
+    Each run is matched with a margin for the SGM paths and, to its left,
+    the widest disparity, so that its pixels' matches lie inside the slice
+    (left and right images are sliced alike: disparities keep their meaning).
+    """
+    L = pyr[0][0]
+    h, w = L.shape
+    hc, wc = pyr[-1][0].shape
+    M = 8  # coarse pixels of context around a run
+    cmax = int(np.ceil((min_disparity + num_disparities - 1) / s))
+    cmin = int(np.floor(min_disparity / s))
+    gap = max(4, wc // 8)
+    for i in range(bad.shape[0]):
+        j = 0
+        while j < bad.shape[1]:
+            if not bad[i, j]:
+                j += 1
+                continue
+            j0 = j
+            while j < bad.shape[1] and bad[i, j]:
+                j += 1
+            ty0, ty1, tx0, tx1 = i * T, min(h, (i + 1) * T), j0 * T, min(w, j * T)
+            cy0, cy1 = max(0, ty0 // s - M), min(hc, -(-ty1 // s) + M)
+            cx0 = max(0, tx0 // s - M - max(cmax, 0))
+            cx1 = min(wc, -(-tx1 // s) + M + max(-cmin, 0))
+            sub = [(a[cy0 * s >> k: cy1 * s >> k, cx0 * s >> k: cx1 * s >> k],
+                    b[cy0 * s >> k: cy1 * s >> k, cx0 * s >> k: cx1 * s >> k]) for k, (a, b) in enumerate(pyr)]
+            dc = _coarse_match(sub[-1], min_disparity, num_disparities, s, o, max_gap=gap)
+            dd, zz, oo = _fine_match(sub, dc, o)
+            y0, x0 = cy0 * s, cx0 * s
+            win = (slice(ty0, ty1), slice(tx0, tx1))
+            loc = (slice(ty0 - y0, ty1 - y0), slice(tx0 - x0, tx1 - x0))
+            d[win], zb[win], off[win] = dd[loc], zz[loc], oo[loc]
 
 
 def _crop(pyr, disp, mask, crop, s):
@@ -654,7 +790,7 @@ def _uncrop(res: StereoResult, crop, full_shape) -> StereoResult:
     Rs[y0:y1, x0:x0 + cw] = res.reason
     Cd[y0:y1, x0:x0 + cw] = res.candidate + shift
     rejected = dict(res.rejected, outside_crop=int(full_shape[0] * full_shape[1] - res.disparity.size))
-    return StereoResult(disparity=D, confidence=Cf, rejected=rejected, reason=Rs, candidate=Cd)
+    return StereoResult(disparity=D, confidence=Cf, rejected=rejected, reason=Rs, candidate=Cd, temporal=res.temporal)
 
 
 def _lr_back(L, R, d, *, band, radius):

@@ -79,6 +79,16 @@ class MatchOptions(Options):
                                          "reaches row_window_zncc (none: no row check)", min=-1.0, max=1.0)
     row_length: int = option(9, "width and height of the row check's window, px", min=3, max=31, odd=True)
     row_window_zncc: float = option(0.6, "window ZNCC above which the row check applies", min=-1.0, max=1.0)
+    temporal_band: int | None = option(3, "with a prior (the previous frame's disparity): integer search half-width "
+                                          "around it at full resolution, px (none: always the full search)",
+                                       min=1, max=16)
+    temporal_min_zncc: float = option(0.5, "a pixel whose best window ZNCC within the prior's band is below this "
+                                           "(or at the band's edge) is searched fully", min=-1.0, max=1.0)
+    temporal_tile: int = option(32, "the full search runs on square tiles of this side, px", min=8, max=512)
+    temporal_tile_fraction: float = option(0.02, "a tile is searched fully when more than this fraction of its "
+                                                 "pixels failed the prior's band", min=0.0, max=1.0)
+    temporal_margin: int = option(8, "how far beyond the prior's matched region pixels are searched, px (new "
+                                     "surface appearing at the edges)", min=0, max=256)
 
     def check(self) -> None:
         if self.p2 < self.p1:
@@ -136,6 +146,14 @@ class ReconstructOptions(Options):
     match: MatchOptions = option(MatchOptions, "the zncc-sgm matcher")
     sgbm: SgbmOptions = option(SgbmOptions, "the sgbm matcher")
     fuse: FuseOptions = option(FuseOptions, "meshing and fusion of the pods")
+    temporal_segment: int = option(30, "zncc-sgm: frames per segment; a segment's frames run in order, each "
+                                       "searched around the previous one's disparity (match.temporal_band), its "
+                                       "first frame and any frame after a gap searched fully; segments run in "
+                                       "parallel (1: every frame searched fully)", min=1)
+
+    def uses_prior(self) -> bool:
+        """Whether frames are matched from the previous frame's disparities (``zncc-sgm``, a band, segments)."""
+        return self.method == "zncc-sgm" and self.match.temporal_band is not None and self.temporal_segment > 1
 
     def matching(self) -> DisparityOptions:
         """The matching step's options (what ``lipcap disparity`` runs with)."""

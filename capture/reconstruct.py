@@ -42,13 +42,14 @@ from pathlib import Path
 import numpy as np
 
 from capture.options import DisparityOptions, ReconstructOptions
-from lipcap.atomic import atomic_path, load_json, save_json
+from lipcap.atomic import atomic_path, load_json, save_json, save_npy
+from lipcap.benchutil import step
 from lipcap.errors import LipcapError
 from lipcap.frames import camera_sources, frame_file_key, list_frames as camera_frames, missing_frame, read_frame
-from lipcap.resume import ResumeTally, content_key, file_key, parse_frames, stale_reason
+from lipcap.resume import ResumeTally, content_key, digest, file_key, parse_frames, stale_reason
 from lipcap.take import Take
 
-__all__ = ["frame_key", "reconstruct_frame", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
+__all__ = ["frame_key", "reconstruct_frame", "reconstruct_segment", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
            "match_pair", "match_rectified"]
 
 _SETUP_CACHE: dict = {}
@@ -140,7 +141,8 @@ def pair_setup(rig_path, pair, *, volume_mm=None):
     return _SETUP_CACHE[key]
 
 
-def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mask=None):
+def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mask=None, prior=None,
+                    record: dict | None = None):
     """The matching step of ``lipcap reconstruct`` and ``lipcap disparity`` on a rectified pair.
 
     Parameters
@@ -153,6 +155,11 @@ def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mas
         The method and its settings (default: those of ``lipcap reconstruct``).
     mask : bool [H, W], optional
         Pixels of ``L`` to match (the rectification's valid region).
+    prior : float [H, W], optional
+        ``zncc-sgm``: the same pair's disparity a frame before, bounding the
+        search (:func:`capture.match.match_stereo`); ignored by ``sgbm``.
+    record : dict, optional
+        Receives ``temporal``, the matcher's record of the prior's use.
 
     Returns
     -------
@@ -169,16 +176,24 @@ def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mas
     if not isinstance(o, DisparityOptions):
         raise TypeError(f"options must be a capture.options.DisparityOptions, got {type(o).__name__}")
     if o.method == "zncc-sgm":
-        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=mask, options=o.match)
+        res = match_stereo(L, R, min_disparity=d0, num_disparities=n, mask=mask, options=o.match, prior=prior)
+        if record is not None:
+            record["temporal"] = res.temporal
         return res.disparity, res.confidence, res.rejected
+    if record is not None:
+        record["temporal"] = {"prior": False}
     disp = sgbm_disparity(L, R, min_disparity=d0, num_disparities=n, block_size=o.sgbm.block_size)
     if mask is not None:
         disp[~np.asarray(mask, bool)] = np.nan
     return disp, np.isfinite(disp).astype(np.float32), {}
 
 
-def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOptions | None = None):
+def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOptions | None = None, prior=None):
     """Rectify and match one pair; returns (disparity, confidence, figures, view_cos).
+
+    ``prior`` is the pair's rectified disparity of the frame before (the
+    ``disparity`` this returned for it), or None for the full search;
+    ``figures["temporal"]`` records its use.
 
     ``view_cos`` [H, W] is ``|cos|`` of the viewing angle of each matched
     surface point (:func:`capture.triangulate.view_cosine`), NaN where unknown.
@@ -201,22 +216,27 @@ def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOpti
     if not isinstance(o, ReconstructOptions):
         raise TypeError(f"options must be a capture.options.ReconstructOptions, got {type(o).__name__}")
     zncc_sgm = o.method == "zncc-sgm"
-    L, R = rect.rectify(left_image, right_image)  # (reference, other) camera images
-    disp, conf, rejected = match_rectified(L, R, d0, n, options=o.matching(), mask=rect.valid_left)
-    cosv = np.full(disp.shape, np.nan, np.float32)
-    rows, cols = np.nonzero(np.isfinite(disp).any(1))[0], np.nonzero(np.isfinite(disp).any(0))[0]
-    if len(rows):  # only the box around the matched pixels
-        y0, y1 = max(rows[0] - 4, 0), rows[-1] + 5
-        x0, x1 = max(cols[0] - 4, 0), cols[-1] + 5
-        P = disparity_to_points(disp, rect, box=(y0, y1, x0, x1))
-        c = view_cosine(P, step=3)
-        cosv[y0:y1, x0:x1] = np.where(np.isfinite(c), c, view_cosine(P, step=1))  # near holes and edges
-        del P
+    with step("rectify"):
+        L, R = rect.rectify(left_image, right_image)  # (reference, other) camera images
+    record = {}
+    disp, conf, rejected = match_rectified(L, R, d0, n, options=o.matching(), mask=rect.valid_left, prior=prior,
+                                           record=record)
+    with step("triangulation"):
+        cosv = np.full(disp.shape, np.nan, np.float32)
+        rows, cols = np.nonzero(np.isfinite(disp).any(1))[0], np.nonzero(np.isfinite(disp).any(0))[0]
+        if len(rows):  # only the box around the matched pixels
+            y0, y1 = max(rows[0] - 4, 0), rows[-1] + 5
+            x0, x1 = max(cols[0] - 4, 0), cols[-1] + 5
+            P = disparity_to_points(disp, rect, box=(y0, y1, x0, x1))
+            c = view_cosine(P, step=3)
+            cosv[y0:y1, x0:x1] = np.where(np.isfinite(c), c, view_cosine(P, step=1))  # near holes and edges
+            del P
     rows_bad = None
     if zncc_sgm and o.half_window_zncc is not None:
         # the lips' opening where it is several rows high: the upper or the lower half of the
         # window lies in it (judged on the map before the grazing filter, applied after it)
-        rows_bad = row_outliers(L, R, disp, row_zncc=None, half_zncc=o.half_window_zncc)
+        with step("filters"):
+            rows_bad = row_outliers(L, R, disp, row_zncc=None, half_zncc=o.half_window_zncc)
     if o.grazing_limit_deg is not None:
         with np.errstate(invalid="ignore"):
             grazing = np.isfinite(disp) & ~(cosv >= np.cos(np.deg2rad(o.grazing_limit_deg)))
@@ -236,12 +256,16 @@ def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOpti
         "matched_fraction_of_lit": float(np.isfinite(disp)[lit].mean()) if lit.any() else 0.0,
         "median_confidence": float(np.median(conf[np.isfinite(disp)])) if np.isfinite(disp).any() else 0.0,
         "rejected": rejected,
+        "temporal": record["temporal"],
     }
     return disp, conf, figures, cosv
 
 
 def reconstruct_frame(task: dict) -> dict:
     """Reconstruct one frame of a take (a picklable task; see the module notes).
+
+    With ``prior_frame`` in the task, the matching starts from that frame's
+    saved disparities (``surfaces/.prior/``); see :func:`reconstruct_segment`.
 
     Parameters
     ----------
@@ -250,13 +274,64 @@ def reconstruct_frame(task: dict) -> dict:
         (:meth:`capture.options.ReconstructOptions.to_dict`; default all
         defaults), ``save_depth`` (bool), ``out`` (surfaces folder name),
         ``rig`` (the rig file; default ``TAKE/rig.yaml``),
-        ``key`` (recorded in the frame's ``.json``; see :func:`reconstruct_take`).
+        ``key`` (recorded in the frame's ``.json``; see :func:`reconstruct_take`),
+        ``prior_frame`` (the frame whose disparities bound the search; none:
+        the full search).
 
     Returns
     -------
     dict
         The frame's quality figures (also written to ``surfaces/<frame>.json``).
     """
+    return _reconstruct_frame(task, None)[0]
+
+
+def reconstruct_segment(task: dict) -> list:
+    """Reconstruct frames of one segment in order, each matched from the previous one's disparities.
+
+    Parameters
+    ----------
+    task : dict
+        ``frames``: the frames' tasks (:func:`reconstruct_frame`), in order.
+        A frame whose ``prior_frame`` is the frame just computed takes its
+        disparities from memory, any other from ``surfaces/.prior/``.
+
+    Returns
+    -------
+    list of dict
+        Per frame, ``frame`` and ``error`` (None, or the one-line message of
+        its failure). The frame after a failed one is searched fully and
+        recorded so (its key without the prior), so that a rerun redoes it.
+    """
+    out, last, priors = [], None, None
+    for ft in task["frames"]:
+        ft = dict(ft)
+        if ft.get("prior_frame") is not None and ft["prior_frame"] == last and priors is None:
+            ft["prior_frame"], ft["key"] = None, _without_prior(ft.get("key"))  # its prior failed
+        try:
+            _, priors = _reconstruct_frame(ft, priors if ft.get("prior_frame") == last else None)
+            out.append({"frame": ft["frame"], "error": None})
+        except Exception as e:  # noqa: BLE001 -- one failed frame does not lose the segment's others
+            priors = None
+            out.append({"frame": ft["frame"], "error": str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}"})
+        last = ft["frame"]
+    return out
+
+
+def _without_prior(key):
+    return None if key is None else dict(key, previous=None)
+
+
+def _load_priors(t: Take, frame: int, cameras, folder) -> dict:
+    """The saved disparities of ``frame`` (reference camera -> array)."""
+    from lipcap.atomic import load_npy
+
+    return {c: load_npy(t.prior(frame, c, folder)).astype(np.float32) for c in cameras}
+
+
+def _reconstruct_frame(task: dict, priors: dict | None):
+    """:func:`reconstruct_frame` given the prior frame's disparities (or None: load them if the task names
+    a ``prior_frame``); returns (figures, this frame's disparities by reference camera)."""
     from capture.fuse import fuse_pods, pod_surface, write_ply
     from capture.triangulate import depth_on_camera_grid
     from lipcap.rigfile import read_rig
@@ -271,34 +346,43 @@ def reconstruct_frame(task: dict) -> dict:
     rig = read_rig(rig_path)
     sources = task.get("images") or frame_sources(take, take_frames(take, rig=rig_path), frame)
     images = {}
-    for pair in rig.pairs:  # read everything first: a bad file fails the frame before any work
-        for cam in pair:
-            images[cam] = read_image(sources[cam], size=rig[cam].size, rig_name=rig_path.name)
-    surfaces, pairs_q, maps = [], {}, {}
-    for pair in rig.pairs:
-        rect, d0, n = pair_setup(rig_path, pair, volume_mm=opts.volume_mm)
+    with step("read_images"):
+        for pair in rig.pairs:  # read everything first: a bad file fails the frame before any work
+            for cam in pair:
+                images[cam] = read_image(sources[cam], size=rig[cam].size, rig_name=rig_path.name)
+    prior_frame = task.get("prior_frame")
+    setups = [pair_setup(rig_path, pair, volume_mm=opts.volume_mm) for pair in rig.pairs]
+    if prior_frame is not None and priors is None:
+        with step("read_prior"):
+            priors = _load_priors(t, int(prior_frame), [r[0].left.name for r in setups], out)
+    surfaces, pairs_q, maps, disparities = [], {}, {}, {}
+    for pair, (rect, d0, n) in zip(rig.pairs, setups):
         tp = time.perf_counter()
         disp, conf, fig, cosv = match_pair(images[rect.left.name], images[rect.right.name], rect, d0, n,
-                                     options=opts)
+                                           options=opts, prior=None if priors is None else priors[rect.left.name])
+        disparities[rect.left.name] = disp
         fig["seconds"] = time.perf_counter() - tp
         fig["reference_camera"] = rect.left.name
         if task.get("save_depth"):
-            z = depth_on_camera_grid(disp, rect)
-            c = depth_on_camera_grid(conf, rect, max_step=np.inf)
+            with step("triangulation"):
+                z = depth_on_camera_grid(disp, rect)
+                c = depth_on_camera_grid(conf, rect, max_step=np.inf)
             maps[_rel(take, t.depth_map(task.get("depth_out", "depth"), rect.left.name, frame))] = np.asarray(z, np.float32)
             maps[_rel(take, t.depth_map(task.get("confidence_out", "confidence"), rect.left.name, frame))] = \
                 np.where(np.isfinite(z), c, 0).astype(np.float32)
-        surfaces.append(pod_surface(disp, rect, confidence=conf, view_cos=cosv, options=opts.fuse))
+        with step("fusion"):
+            surfaces.append(pod_surface(disp, rect, confidence=conf, view_cos=cosv, options=opts.fuse))
         pairs_q[f"{pair[0]}+{pair[1]}"] = fig
     tf = time.perf_counter()
-    mesh, stats = fuse_pods(surfaces, options=opts.fuse)
+    with step("fusion"):
+        mesh, stats = fuse_pods(surfaces, options=opts.fuse)
     if len(mesh.triangles) == 0:
         raise LipcapError(f"frame {frame}: no surface reconstructed (images dark or outside the working volume?)")
     ply_rel = _rel(take, t.surface(frame, out))
     # the files this frame replaces that the earlier .json proves lipcap's (checked before the run):
     # still proven by the new .json should the run stop between writing it and the renames
     before = _recorded_outputs(t.surface_record(frame, out))
-    with contextlib.ExitStack() as renames:
+    with step("write_outputs"), contextlib.ExitStack() as renames:
         outputs = {}
         for rel, a in maps.items():
             tmp = renames.enter_context(atomic_path(take / rel))
@@ -308,6 +392,9 @@ def reconstruct_frame(task: dict) -> dict:
         tmp = renames.enter_context(atomic_path(take / ply_rel))
         write_ply(tmp, mesh, atomic=False)
         outputs[ply_rel] = [file_key(tmp)]  # the rename below keeps size and modification time
+        if opts.uses_prior():
+            for cam, disp in disparities.items():  # the next frame's prior (float16: 1/32 px at 100 px)
+                save_npy(t.prior(frame, cam, out), disp.astype(np.float16))
         for rel, keys in outputs.items():
             old = file_key(take / rel)
             if old is not None and old in before.get(rel, []):
@@ -316,6 +403,7 @@ def reconstruct_frame(task: dict) -> dict:
             "frame": frame, "method": opts.method, "options": opts.to_dict(), "pairs": pairs_q, "fusion": stats,
             "fusion_seconds": time.perf_counter() - tf, "seconds": time.perf_counter() - t0,
             "ply_size": outputs[ply_rel][0][0], "outputs": outputs, "rig": str(rig_path),
+            "prior_frame": None if prior_frame is None else int(prior_frame),
         }
         if task.get("key") is not None:
             # what made this frame (see reconstruct_take), and its outputs, so that a rerun can tell
@@ -324,7 +412,7 @@ def reconstruct_frame(task: dict) -> dict:
             q["depth"] = [task.get("depth_out", "depth"), task.get("confidence_out", "confidence")] if task.get("save_depth") else None
             q["reference_cameras"] = [p["reference_camera"] for p in pairs_q.values()]
         save_json(t.surface_record(frame, out), q)  # first the proof, then (leaving the stack) the files it proves
-    return q
+    return q, disparities
 
 
 def _rel(take: Path, path: Path) -> str:
@@ -437,8 +525,25 @@ def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None, rig_
     return {"inputs": {"images": images, "rig": content_key(rig_path)}, "settings": settings}
 
 
-def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | None):
-    """Why frame ``frame`` must be (re)done, or ``None`` if its finished files can be reused."""
+def _prior_source(frame: int, chosen: set, options: ReconstructOptions):
+    """The frame whose disparities bound ``frame``'s search: the one before, when it is also being
+    reconstructed and in the same segment (``temporal_segment`` frames from frame 0); else None."""
+    n = options.temporal_segment
+    prev = frame - 1
+    return prev if prev in chosen and prev // n == frame // n else None
+
+
+def _segments(tasks: list, options: ReconstructOptions) -> list:
+    """The frames' tasks grouped into segments (same ``frame // temporal_segment``), each in order."""
+    groups: dict = {}
+    for t in sorted(tasks, key=lambda t: t["frame"]):
+        groups.setdefault(t["frame"] // options.temporal_segment, []).append(t)
+    return list(groups.values())
+
+
+def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | None, prior_cams=()):
+    """Why frame ``frame`` must be (re)done, or ``None`` if its finished files can be reused
+    (with ``prior_cams``, its saved disparities must be there for the next frame)."""
     t = Take(take)
     ply, js = t.surface(frame, outdir), t.surface_record(frame, outdir)
     if not (ply.is_file() and js.is_file()):
@@ -452,6 +557,8 @@ def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | 
     if why is not None:
         return why
     recorded = _recorded_outputs(js)
+    if not all(t.prior(frame, c, outdir).is_file() for c in prior_cams):
+        return "missing"
     if recorded.get(_rel(take, ply), [None])[:1] != [file_key(ply)]:
         return "missing"  # the mesh was replaced or cut short after it was finished (or the run stopped before its rename)
     if depth is not None:
@@ -545,10 +652,17 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
         settings = options.to_dict()
         depth = [depth_out, confidence_out] if save_depth else None
         tally = ResumeTally()
-        tasks, skipped = [], []
-        for f in chosen:
+        tasks, skipped, keys = [], [], {}
+        chained = options.uses_prior()
+        prior_cams = [pair_setup(rig_path, pair, volume_mm=options.volume_mm)[0].left.name
+                      for pair in rig.pairs] if chained else []
+        chosen_set = set(chosen)
+        for f in sorted(chosen_set):
             key = frame_key(take, rig, f, settings, sources=sources, rig_path=rig_path)
-            why = "redo" if redo else _frame_state(outdir, take, f, key, depth)
+            prev = _prior_source(f, chosen_set, options) if chained else None
+            key["previous"] = None if prev is None else {"frame": prev, "key": digest(keys[prev])}
+            keys[f] = key
+            why = "redo" if redo else _frame_state(outdir, take, f, key, depth, prior_cams)
             tally.add(why)
             if why is None:
                 skipped.append(f)
@@ -556,15 +670,21 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
             tasks.append({"take": str(take), "frame": f, "options": settings,
                           "save_depth": bool(save_depth), "out": out, "depth_out": depth_out,
                           "confidence_out": confidence_out, "key": key, "rig": str(rig_path.resolve()),
-                          "images": frame_sources(take, sources, f)})
+                          "images": frame_sources(take, sources, f), "prior_frame": prev})
         _refuse_unproven(take, outdir, [k["frame"] for k in tasks], rig, volume_mm=options.volume_mm, depth=depth,
                          rig_path=rig_path)
-        results = run_tasks(reconstruct_frame, tasks, executor=executor, jobs=jobs, desc="reconstruct", progress=progress)
-        failures = []
-        for t, _, e in results:
-            if e is not None:
-                msg = str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}"
-                failures.append({"frame": t["frame"], "error": msg})
+        segments = _segments(tasks, options)
+        results = run_tasks(reconstruct_segment, [{"frames": g} for g in segments], executor=executor, jobs=jobs,
+                            desc="reconstruct", progress=progress)
+        failures, done = [], []
+        for seg, res, e in results:
+            for i, ft in enumerate(seg["frames"]):
+                err = (str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}") if e is not None \
+                    else res[i]["error"]
+                if err is None:
+                    done.append(ft["frame"])
+                else:
+                    failures.append({"frame": ft["frame"], "error": err})
         quality = []
         for f in all_frames:
             p = ws.surface_record(f, outdir)
@@ -578,7 +698,7 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
             save_json(qpath, {"format": QUALITY_FORMAT, "rig": str(rig_path), "options": settings, "frames": quality,
                               "failures": failures,
                               "resume": tally.as_dict()})
-    return {"done": [t["frame"] for t, _, e in results if e is None], "skipped": skipped, **tally.as_dict(),
+    return {"done": done, "skipped": skipped, **tally.as_dict(),
             "failures": failures, "quality_path": str(qpath)}
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import multiprocessing
 import resource
 import sys
@@ -10,7 +12,7 @@ import time
 
 import psutil
 
-__all__ = ["PeakMemory", "peak_rss_mb", "Timer", "emit"]
+__all__ = ["PeakMemory", "peak_rss_mb", "Timer", "emit", "record_steps", "step"]
 
 
 def peak_rss_mb(include_children: bool = True) -> float:
@@ -81,6 +83,73 @@ class Timer:
     def __exit__(self, *exc):
         self.seconds = time.perf_counter() - self._t0
         return False
+
+
+#: The step times being recorded in this context (None: not recording, the usual case).
+_STEPS: contextvars.ContextVar[dict | None] = contextvars.ContextVar("lipcap_steps", default=None)
+
+
+@contextlib.contextmanager
+def record_steps(into: dict | None = None):
+    """Record the seconds spent in each :func:`step` run inside this block.
+
+    Parameters
+    ----------
+    into : dict, optional
+        Where to add the seconds (step name -> seconds); a new dict by default.
+        Times of a step entered several times add up.
+
+    Yields
+    ------
+    dict
+        ``into``.
+
+    Notes
+    -----
+    Context-local (:mod:`contextvars`): a bench records its own steps only, and
+    code run without a recorder pays one variable lookup per step.
+    """
+    steps = {} if into is None else into
+    token = _STEPS.set(steps)
+    try:
+        yield steps
+    finally:
+        _STEPS.reset(token)
+
+
+class _NoStep:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+_NO_STEP = _NoStep()
+
+
+class _Step:
+    __slots__ = ("steps", "name", "t0")
+
+    def __init__(self, steps, name):
+        self.steps, self.name = steps, name
+
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.steps[self.name] = self.steps.get(self.name, 0.0) + time.perf_counter() - self.t0
+        return False
+
+
+def step(name: str):
+    """``with step("cost"): ...``: adds the block's wall seconds to the active :func:`record_steps`, if any.
+
+    A nested step's time also counts in its enclosing one.
+    """
+    steps = _STEPS.get()
+    return _NO_STEP if steps is None else _Step(steps, name)
 
 
 def emit(result: dict, as_json: bool) -> None:

@@ -10,6 +10,7 @@ no other module formats a frame file name or joins a take's sub-paths::
     TAKE/phones/<sentence>.phn            phone labels
     TAKE/surfaces/<frame>.ply|.json       lipcap reconstruct: mesh and its record
     TAKE/surfaces/quality.json            all frames' figures
+    TAKE/surfaces/.prior/<camera>/<frame>.npy  the matcher's disparity, the next frame's prior
     TAKE/depth/<camera>/<frame>.npy       with --save-depth (and confidence/)
     TAKE/registered/                      lipcap register: the mesh sequence
     TAKE/registered.work/<frame>.npy|json its finished frames
@@ -45,6 +46,7 @@ TRUTH = "truth"
 PHONES = "phones"
 WORK = ".work"
 QUALITY = "quality.json"
+PRIOR = ".prior"
 
 
 def frame_name(frame: int) -> str:
@@ -283,6 +285,11 @@ class Take(_Folder):
     def quality(self, folder=None) -> Path:
         """``surfaces/quality.json``: all frames' figures and the last run's failures."""
         return self.surfaces(folder) / QUALITY
+
+    def prior(self, frame: int, camera: str, folder=None) -> Path:
+        """``surfaces/.prior/<camera>/<frame>.npy``: a pair's rectified disparity (reference ``camera``),
+        the prior of the next frame's matching (work area of the surfaces, never a result)."""
+        return self.surfaces(folder) / PRIOR / camera / frame_file(frame, ".npy")
 
     def depth_map(self, folder: str, camera: str, frame: int) -> Path:
         """``<folder>/<camera>/<frame>.npy`` (``depth/`` or ``confidence/`` of reconstruct --save-depth)."""
