@@ -1,9 +1,12 @@
 """``lipcap bench reconstruct``: speed and accuracy of the reconstruction stage against truth and StereoSGBM.
 
 :func:`run_bench` renders a take (or uses one), reconstructs it with the
-``zncc-sgm`` matcher and with OpenCV StereoSGBM (``sgbm``) under the same
-:class:`capture.options.ReconstructOptions` (only the method differs),
-timing both frame by frame in the same run, and measures depth and surface
+``zncc-sgm`` matcher as in production (each frame matched from the one
+before), with the full search on every frame (the baseline) and with OpenCV
+StereoSGBM (``sgbm``) under the same
+:class:`capture.options.ReconstructOptions` (only the method or the temporal
+band differs), timing them frame by frame in the same run with a per-step
+table (:func:`lipcap.benchutil.record_steps`), and measures depth and surface
 errors against the rendered truth, the sub-pixel bias on rendered slanted
 planes and the numba kernels' speed-up. The options are recorded in the
 result (``options``).

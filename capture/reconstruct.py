@@ -29,8 +29,13 @@ before they are renamed into place (a rename keeps the time), so a mesh
 without a ``.json`` that records it is never lipcap's. Before any work a run
 refuses to replace a file it cannot prove it wrote, and a ``quality.json``
 without lipcap's ``format``: lipcap replaces only its own files.
-Frames are independent tasks (:func:`reconstruct_frame`, a pure module-level
-function of paths and options) run through :func:`lipcap.parallel.run_tasks`.
+Frames are grouped into segments of ``temporal_segment`` frames
+(:func:`reconstruct_segment`, a pure module-level function of paths and
+options, one task each, run through :func:`lipcap.parallel.run_tasks`):
+within a segment each frame is matched from the previous frame's disparities
+(``surfaces/.prior/<camera>/<frame>.npy``; the first frame of a segment and
+any frame after a gap are searched fully), and a frame's key holds its prior
+frame's (``previous``). See docs/reconstruction.md "Temporal prior".
 """
 
 from __future__ import annotations
@@ -618,7 +623,8 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
     dict
         ``done`` (frames computed now), ``skipped`` (finished frames reused),
         ``reused`` (their number), ``redone`` (frames computed now by reason:
-        ``new``, ``settings``, ``inputs``, ``missing``, ``no_key``, ``redo``),
+        ``new``, ``settings``, ``inputs``, ``previous`` (the prior frame's key
+        changed), ``missing``, ``no_key``, ``redo``),
         ``failures`` (list of ``{"frame", "error"}``), ``quality_path``.
     """
     from lipcap.lock import stage_lock
