@@ -50,6 +50,13 @@ functions, ``_grow_holes``, ``_check_rows``, ``_uncrop``):
    right image warped by the disparity map while its window does well, and
    it is dropped.
 
+**With a prior** (``prior=``, the previous frame's disparity, and
+``temporal_band`` set), steps 2-3 are replaced by :func:`_temporal_match`:
+each pixel searches ``+-temporal_band`` around the prior at full
+resolution, and the tiles where that band fails (low ZNCC, the best at the
+band's edge, no prior near the prior's matches) get the coarse-to-fine full
+search of steps 2-3; steps 4-7 are unchanged.
+
 ZNCC is invariant to a gain and an offset between the cameras, and the
 window-sum formulation costs the same whatever the window size.
 
@@ -612,41 +619,46 @@ def _temporal_match(pyr, prior, min_disparity, num_disparities, s, o):
 
 
 def _full_search_tiles(pyr, bad, T, min_disparity, num_disparities, s, o, d, zb, off):
-    """The coarse-to-fine search (:func:`_coarse_match`, :func:`_fine_match`) on the runs of
-    ``bad`` tiles (side ``T``) along each tile row, written into ``d``, ``zb``, ``off`` there.
+    """The coarse-to-fine search (:func:`_coarse_match`, :func:`_fine_match`) where tiles (side ``T``)
+    are ``bad``, written into ``d``, ``zb``, ``off`` there.
 
-    Each run is matched with a margin for the SGM paths and, to its left,
-    the widest disparity, so that its pixels' matches lie inside the slice
-    (left and right images are sliced alike: disparities keep their meaning).
+    Consecutive tile rows with bad tiles form one block, searched over the
+    columns of its bad tiles (one cost volume per block: per-run volumes
+    would each pay the margins below again). Each block is matched with a
+    margin for the SGM paths and the widest disparity on the side its
+    matches lie, so that they fall inside the slice (left and right images
+    are sliced alike: disparities keep their meaning).
     """
     L = pyr[0][0]
     h, w = L.shape
     hc, wc = pyr[-1][0].shape
-    M = 8  # coarse pixels of context around a run
+    M = 8  # coarse pixels of context around a block
     cmax = int(np.ceil((min_disparity + num_disparities - 1) / s))
     cmin = int(np.floor(min_disparity / s))
     gap = max(4, wc // 8)
-    for i in range(bad.shape[0]):
-        j = 0
-        while j < bad.shape[1]:
-            if not bad[i, j]:
-                j += 1
-                continue
-            j0 = j
-            while j < bad.shape[1] and bad[i, j]:
-                j += 1
-            ty0, ty1, tx0, tx1 = i * T, min(h, (i + 1) * T), j0 * T, min(w, j * T)
-            cy0, cy1 = max(0, ty0 // s - M), min(hc, -(-ty1 // s) + M)
-            cx0 = max(0, tx0 // s - M - max(cmax, 0))
-            cx1 = min(wc, -(-tx1 // s) + M + max(-cmin, 0))
-            sub = [(a[cy0 * s >> k: cy1 * s >> k, cx0 * s >> k: cx1 * s >> k],
-                    b[cy0 * s >> k: cy1 * s >> k, cx0 * s >> k: cx1 * s >> k]) for k, (a, b) in enumerate(pyr)]
-            dc = _coarse_match(sub[-1], min_disparity, num_disparities, s, o, max_gap=gap)
-            dd, zz, oo = _fine_match(sub, dc, o)
-            y0, x0 = cy0 * s, cx0 * s
-            win = (slice(ty0, ty1), slice(tx0, tx1))
-            loc = (slice(ty0 - y0, ty1 - y0), slice(tx0 - x0, tx1 - x0))
-            d[win], zb[win], off[win] = dd[loc], zz[loc], oo[loc]
+    rows = np.flatnonzero(bad.any(axis=1))
+    if not len(rows):
+        return
+    starts = np.r_[0, np.flatnonzero(np.diff(rows) > 1) + 1]
+    ends = np.r_[starts[1:], len(rows)]
+    for a, b in zip(starts, ends):
+        i0, i1 = rows[a], rows[b - 1] + 1
+        cols = np.flatnonzero(bad[i0:i1].any(axis=0))
+        ty0, ty1, tx0, tx1 = i0 * T, min(h, i1 * T), cols[0] * T, min(w, (cols[-1] + 1) * T)
+        cy0, cy1 = max(0, ty0 // s - M), min(hc, -(-ty1 // s) + M)
+        cx0 = max(0, tx0 // s - M - max(cmax, 0))
+        cx1 = min(wc, -(-tx1 // s) + M + max(-cmin, 0))
+        sub = [(p[cy0 * s >> k: cy1 * s >> k, cx0 * s >> k: cx1 * s >> k],
+                q[cy0 * s >> k: cy1 * s >> k, cx0 * s >> k: cx1 * s >> k]) for k, (p, q) in enumerate(pyr)]
+        dc = _coarse_match(sub[-1], min_disparity, num_disparities, s, o, max_gap=gap)
+        dd, zz, oo = _fine_match(sub, dc, o)
+        y0, x0 = cy0 * s, cx0 * s
+        where = np.repeat(np.repeat(bad[i0:i1], T, 0), T, 1)[: ty1 - ty0, tx0:tx1]
+        win = (slice(ty0, ty1), slice(tx0, tx1))
+        loc = (slice(ty0 - y0, ty1 - y0), slice(tx0 - x0, tx1 - x0))
+        d[win] = np.where(where, dd[loc], d[win])
+        zb[win] = np.where(where, zz[loc], zb[win])
+        off[win] = np.where(where, oo[loc], off[win])
 
 
 def _crop(pyr, disp, mask, crop, s):

@@ -546,6 +546,20 @@ def _segments(tasks: list, options: ReconstructOptions) -> list:
     return list(groups.values())
 
 
+def _outcomes(results) -> tuple[list, list]:
+    """The frames done and the failures (``{"frame", "error"}``) of the segments' results."""
+    failures, done = [], []
+    for seg, res, e in results:
+        for i, ft in enumerate(seg["frames"]):
+            err = (str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}") if e is not None \
+                else res[i]["error"]
+            if err is None:
+                done.append(ft["frame"])
+            else:
+                failures.append({"frame": ft["frame"], "error": err})
+    return done, failures
+
+
 def _frame_state(outdir: Path, take: Path, frame: int, key: dict, depth: list | None, prior_cams=()):
     """Why frame ``frame`` must be (re)done, or ``None`` if its finished files can be reused
     (with ``prior_cams``, its saved disparities must be there for the next frame)."""
@@ -682,15 +696,7 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
         segments = _segments(tasks, options)
         results = run_tasks(reconstruct_segment, [{"frames": g} for g in segments], executor=executor, jobs=jobs,
                             desc="reconstruct", progress=progress)
-        failures, done = [], []
-        for seg, res, e in results:
-            for i, ft in enumerate(seg["frames"]):
-                err = (str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}") if e is not None \
-                    else res[i]["error"]
-                if err is None:
-                    done.append(ft["frame"])
-                else:
-                    failures.append({"frame": ft["frame"], "error": err})
+        done, failures = _outcomes(results)
         quality = []
         for f in all_frames:
             p = ws.surface_record(f, outdir)
