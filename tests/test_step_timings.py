@@ -1,0 +1,31 @@
+"""The per-step timer of the benchmarks (``lipcap.benchutil.record_steps`` / ``step``)."""
+
+import time
+
+from lipcap.benchutil import record_steps, step
+
+
+def test_steps_inside_a_recorder_add_up_their_wall_time_per_name():
+    with record_steps() as steps:
+        for _ in range(2):
+            with step("sleep"):
+                time.sleep(0.05)
+        with step("outer"):
+            with step("inner"):
+                time.sleep(0.03)
+    assert set(steps) == {"sleep", "outer", "inner"}
+    assert 0.1 <= steps["sleep"] < 1.0
+    assert steps["outer"] >= steps["inner"] >= 0.03
+
+
+def test_steps_outside_a_recorder_record_nothing_and_recorders_do_not_leak():
+    with step("alone"):
+        pass
+    outer = {}
+    with record_steps(outer):
+        with record_steps() as inner:
+            with step("a"):
+                pass
+        with step("b"):
+            pass
+    assert set(inner) == {"a"} and set(outer) == {"b"}
