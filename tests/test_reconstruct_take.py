@@ -95,7 +95,9 @@ def test_resume_skips_finished_frames_and_redoes_unfinished(take, tmp_path):
     (root / "surfaces" / "000001.ply").unlink()  # interrupted after the figures (written first), before the mesh
     third = reconstruct_take(root, jobs=1, progress=False)
     assert third["done"] == [1] and third["skipped"] == [0]
-    assert not [p for p in (root / "surfaces").iterdir() if p.name.startswith(".")]
+    # no temporary file left (the saved disparities of .prior/ are the next frames' priors)
+    left = [p for p in (root / "surfaces").rglob(".*") if p.name != ".prior"]
+    assert not left and {p.name for p in (root / "surfaces" / ".prior").rglob("*.npy")} == {"000000.npy", "000001.npy"}
 
 
 def test_bad_frames_fail_alone_with_the_file_named(take, tmp_path, capsys):
