@@ -77,6 +77,7 @@ def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4
     from capture.reconstruct import list_frames, reconstruct_take
     from lipcap.parallel import default_jobs
     from lipcap.rigfile import read_rig
+    from lipcap.take import Take
 
     with tempfile.TemporaryDirectory(prefix="lipcap-bench-scale-") as tmp:
         tmp = Path(tmp)
@@ -85,12 +86,14 @@ def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4
 
             take = render_take(tmp / "take", seconds=frames / 60.0, width=width, height=height, seed=0, progress=False)
         take = Path(take)
-        chosen = list_frames(take)[:frames]
-        rig = read_rig(take / "rig.yaml")
+        rig_path = Take(take).truth.rig if Take(take).truth.rig.is_file() else Take(take).rig_file(None)
+        chosen = list_frames(take, rig=rig_path)[:frames]
+        rig = read_rig(rig_path)
 
         def run(n, out, frames=chosen):
             t0 = time.perf_counter()
-            s = reconstruct_take(take, frames=frames, jobs=n, redo=True, progress=False, out=str(tmp / out))
+            s = reconstruct_take(take, frames=frames, jobs=n, redo=True, progress=False, out=str(tmp / out),
+                                 rig=rig_path)
             if s["failures"]:
                 from lipcap.errors import LipcapError
 

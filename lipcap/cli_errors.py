@@ -149,5 +149,5 @@ def parser_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> d
         for a in leaf._actions:
             long = [o for o in a.option_strings if o.startswith("--")]
             if long and a.dest not in ("help", argparse.SUPPRESS):
-                flags.setdefault(a.dest, max(long, key=len))
+                flags.setdefault(a.dest, long[0])  # the first: the current name, before any alias
     return flags

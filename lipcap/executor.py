@@ -101,7 +101,7 @@ def parse_spec(spec: str, *, source: str = "--executor") -> ExecutorSpec:
     bad = UsageError(f"{source} {spec!r}: not an executor; give {GRAMMAR}")
     if s.startswith("dask://"):
         host, sep, port = s[len("dask://"):].rpartition(":")
-        if not (sep and _HOST.fullmatch(host) and port.isdigit() and 0 < int(port) < 65536):
+        if not (sep and _HOST.fullmatch(host) and re.fullmatch(r"[0-9]{1,5}", port) and 0 < int(port) < 65536):
             raise UsageError(f"{source} {spec!r}: a scheduler is dask://HOST:PORT, e.g. dask://localhost:8786")
         return ExecutorSpec("dask", address=f"tcp://{host}:{int(port)}")
     kind, sep, n = s.partition(":")

@@ -24,10 +24,10 @@ MAY_IMPORT = {
 }
 #: imported by a stage only in its benchmark code
 BENCH_ONLY = {"sample_rigs"}
-#: benchmark code outside a ``bench.py`` / ``bench_*.py`` module: (file, top-level function)
+#: benchmark code outside a ``bench.py`` / ``bench_*.py`` module: (file, top-level function); none today
 BENCH_FUNCTIONS: set = set()
-#: the places outside benchmark code that read a take's truth/ today: ``lipcap template`` makes the
-#: template of a rendered take from its truth, and the demo shows the registered mesh beside the true one
+#: the places outside benchmark code that name a take's truth/: the take module (its paths), and the
+#: demo, which shows the registered mesh beside the true one to judge it
 TRUTH_READERS = {
     ("lipcap/take.py", None),  # the take workspace names every path of a take, truth/ included (Take.truth)
     ("lipcap/pipeline.py", "demo_steps"),

@@ -97,7 +97,7 @@ def test_resume_skips_finished_frames_and_redoes_unfinished(take, tmp_path):
     assert third["done"] == [1] and third["skipped"] == [0]
     # no temporary file left (the saved disparities of .prior/ are the next frames' priors)
     left = [p for p in (root / "surfaces").rglob(".*") if p.name != ".prior"]
-    assert not left and {p.name for p in (root / "surfaces" / ".prior").rglob("*.npy")} == {"000000.npy", "000001.npy"}
+    assert not left and not (root / "surfaces" / ".prior").exists()  # the temporal prior is off by default
 
 
 def test_bad_frames_fail_alone_with_the_file_named(take, tmp_path, capsys):

@@ -16,6 +16,9 @@ from capture.match import match_stereo
 from capture.options import MatchOptions, ReconstructOptions
 from scenes import bump_disparity, make_take, synthetic_pair
 
+#: the temporal prior turned on (it is off by default): segments of 30 frames
+PRIOR = ReconstructOptions(temporal_segment=30)
+
 H, W = 160, 224
 D0, N = 20, 48
 
@@ -100,7 +103,7 @@ def take_with_gap(tmp_path_factory):
     make_take(root, frames=4)
     for cam in (root / "images").iterdir():
         (cam / "000002.png").unlink()
-    first = reconstruct_take(root, jobs=1, progress=False)
+    first = reconstruct_take(root, jobs=1, progress=False, options=PRIOR)
     return root, first
 
 
@@ -127,7 +130,7 @@ def test_the_resume_key_changes_when_the_prior_frame_changes(take_with_gap):
         p = cam / "000000.png"
         st = p.stat()
         os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
-    again = reconstruct_take(root, jobs=1, progress=False)
+    again = reconstruct_take(root, jobs=1, progress=False, options=PRIOR)
     # frame 0 for its images, frame 1 for its prior frame's key; frame 3 (after the gap) is kept
     assert again["skipped"] == [3]
     assert again["redone"] == {"inputs": 1, "previous": 1}
