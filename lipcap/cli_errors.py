@@ -104,6 +104,8 @@ def as_command_line(flags: dict):
         yield
     except UsageError as e:  # a library's usage error may start with its parameter, too ("rate must be ...")
         msg = str(e)
+        if msg.startswith("-"):
+            raise  # already in the command line's words (an options or argument check of the CLI)
         name = _leading_parameter(msg, flags)
         if name is not None:
             msg = flags[name] + _rest(msg, name)

@@ -160,8 +160,8 @@ def test_runtime_dependencies_hold_no_test_only_package():
 
 def test_an_unused_runtime_dependency_is_reported(lists):
     runtime, extras, pkg, tst = lists
-    problems = audit(runtime + [Requirement("scikit-image>=0.22")], extras, pkg, tst)
-    assert "dependencies: scikit-image is imported by no module of " + ", ".join(PACKAGES) in problems
+    problems = audit(runtime + [Requirement("hmmlearn>=0.3")], extras, pkg, tst)
+    assert "dependencies: hmmlearn is imported by no module of " + ", ".join(PACKAGES) in problems
 
 
 def test_a_missing_runtime_dependency_names_the_importing_file(lists):

@@ -79,7 +79,7 @@ def test_landmark_embedding_approaches_exact_embedding():
 
 
 def test_task_space_rejects_bad_input():
-    with pytest.raises(LipcapError, match="method"):
+    with pytest.raises(ValueError, match="method"):  # API misuse: a parameter, not a file
         TaskSpace(3, method="isomap")
     ts = TaskSpace(3).fit(_g(n=50))
     with pytest.raises(LipcapError, match="columns"):
