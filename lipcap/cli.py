@@ -53,6 +53,7 @@ BENCH = {
     "synth": "synthesis.cli",
     "view": "viewer.cli",
     "scale": "lipcap.bench_scale",
+    "chain": "lipcap.bench_chain",
 }
 
 #: command groups made here, whose sub-commands several modules add: name -> (help, description)

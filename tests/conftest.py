@@ -46,3 +46,32 @@ def rendered_take(tmp_path_factory):
     assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "7",
                  "--jobs", "2", "--out", str(take)]) == 0
     return take
+
+
+@pytest.fixture(scope="session")
+def quick_demo(tmp_path_factory):
+    """``lipcap demo --quick --json`` run once, as a user runs it (a subprocess): ``(out, summary, stderr)``.
+
+    tests/test_demo.py and tests/test_chain.py read it. Under pytest-xdist
+    the workers share one run: the first to get the lock runs it, the others
+    read what it left (the lock file's folder is common to the workers).
+    """
+    import fcntl
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = tmp_path_factory.getbasetemp()
+    shared = root.parent if root.name.startswith("popen-gw") else root  # xdist: one base folder per worker
+    out, done = shared / "quick_demo" / "out", shared / "quick_demo" / "result.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(shared / "quick_demo" / "lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.is_file():
+            r = subprocess.run([sys.executable, "-m", "lipcap.cli", "demo", "--quick", "--json", "--out", str(out)],
+                               capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1], timeout=1800)
+            done.write_text(json.dumps({"rc": r.returncode, "stdout": r.stdout, "stderr": r.stderr}))
+    r = json.loads(done.read_text())
+    assert r["rc"] == 0, r["stderr"][-3000:]
+    return out, json.loads(r["stdout"]), r["stderr"]

@@ -17,7 +17,7 @@ EXPECTED = {
     "rig boards", "rig render", "rig speech", "calibrate", "reconstruct", "disparity", "template", "register",
     "manifold build", "manifold report", "synth", "view", "export", "demo",
     "bench render", "bench generator", "bench calibrate", "bench reconstruct", "bench register",
-    "bench manifold", "bench synth", "bench view", "bench scale",
+    "bench manifold", "bench synth", "bench view", "bench scale", "bench chain",
 }
 
 
