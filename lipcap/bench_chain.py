@@ -118,8 +118,11 @@ def _renders(root: Path, *, seconds, heldout_seconds, width, height, views, cloc
     """Board session, take and held-out speech in ``root`` (rendered once, reused after)."""
     from lipcap.atomic import load_json
 
+    from lipcap.chain import restore_truth
+
     shape = ["--width", str(width), "--height", str(height), "--seed", str(SEED)]
     boards, take, heldout = root / "boards", root / "take", root / "heldout"
+    restore_truth(take, boards)  # a killed run's, before the renderer looks for it
     with clock("render_boards"):
         _lipcap(["rig", "boards", "--views", str(views), "--board", "charuco", *shape, "--out", str(boards)])
     with clock("render_take"):

@@ -192,6 +192,7 @@ def run_demo(out, *, quick: bool = False, json_summary: bool = False, route: str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ran = []
+    _restore_truth(out / "take", out / "boards")  # a killed run's truth, before the renders look at it
     try:
         with contextlib.redirect_stdout(sys.stderr) if json_summary else contextlib.nullcontext():
             rc = _run_steps(demo_steps(out, quick=quick, route=route), ran, main)

@@ -55,18 +55,24 @@ def quick_demo(tmp_path_factory):
     tests/test_demo.py and tests/test_chain.py read it. Under pytest-xdist
     the workers share one run: the first to get the lock runs it, the others
     read what it left (the lock file's folder is common to the workers).
+    With ``LIPCAP_TEST_DEMO_DIR=DIR`` the demo runs into ``DIR/out`` and
+    stays there: a later session's demo resumes its renders, surfaces and
+    registered frames (every step still runs).
     """
     import fcntl
     import json
+    import os
     import subprocess
     import sys
     from pathlib import Path
 
     root = tmp_path_factory.getbasetemp()
     shared = root.parent if root.name.startswith("popen-gw") else root  # xdist: one base folder per worker
-    out, done = shared / "quick_demo" / "out", shared / "quick_demo" / "result.json"
+    here = Path(os.environ["LIPCAP_TEST_DEMO_DIR"]) if os.environ.get("LIPCAP_TEST_DEMO_DIR") else shared / "quick_demo"
+    out, done = here / "out", shared / "quick_demo" / "result.json"
+    done.parent.mkdir(parents=True, exist_ok=True)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with open(shared / "quick_demo" / "lock", "w") as lock:
+    with open(done.parent / "lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not done.is_file():
             r = subprocess.run([sys.executable, "-m", "lipcap.cli", "demo", "--quick", "--json", "--out", str(out)],

@@ -1,20 +1,23 @@
 """The captured chain of ``lipcap demo --quick``: every stage ran without the truth, and the result is near it.
 
-One run (the ``quick_demo`` fixture of conftest.py, shared with tests/test_demo.py): render boards
+The rigid frames of :mod:`lipcap.chain` are checked on small sequences against SciPy's rotations
+first (quick); then one run (the ``quick_demo`` fixture of conftest.py, shared with tests/test_demo.py): render boards
 and a take, move their ``truth/`` away, calibrate, reconstruct, wrap the template, register, build
 the manifold and synthesise; put the truth back and judge. The registered meshes are compared with
 the true ones after a rigid alignment computed here with SciPy (not lipcap's Kabsch).
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from lipcap.meshseq import MeshSequence
+from lipcap.chain import base_frame_transform, fit_transform, hide_truth, restore_truth, truth_hidden, write_transformed
+from lipcap.errors import LipcapError
+from lipcap.meshseq import MeshSequence, write_mesh_sequence
 from lipcap.pipeline import demo_steps
+from talkers import make_talker
 
 #: measured on the quick demo (seed 1, 640 x 512, 60 frames, 12 board views): see docs/chain.md
 SKIN_RMS_FLOOR_MM, LIP_RMS_FLOOR_MM = 1.0, 1.2
@@ -22,12 +25,81 @@ SKIN_RMS_FLOOR_MM, LIP_RMS_FLOOR_MM = 1.0, 1.2
 #: differs from the base face by a few mm, so the two frames agree to a few mm, not exactly
 FACE_FRAME_FLOOR_MM = 6.0
 
-pytestmark = pytest.mark.slow
+ROTATION = Rotation.from_euler("xyz", [170.0, -20.0, 35.0], degrees=True)
+SHIFT = np.array([12.0, -380.0, 455.0])
+
+
+@pytest.fixture(scope="module")
+def talker(tmp_path_factory):
+    return make_talker(tmp_path_factory.mktemp("chain") / "talker", seed=3, n_sentences=3)
 
 
 @pytest.fixture(scope="module")
 def demo(quick_demo):
     return quick_demo
+
+
+def test_fit_transform_recovers_a_known_rigid_motion(talker, tmp_path):
+    seq = MeshSequence(talker)
+    moved = write_mesh_sequence(tmp_path / "moved", ROTATION.apply(np.asarray(seq.vertices).reshape(-1, 3)).reshape(
+        seq.vertices.shape) + SHIFT, seq.faces, seq.groups)
+    R, t = fit_transform(moved, talker)
+    assert np.allclose(R, ROTATION.inv().as_matrix(), atol=1e-5)
+    assert np.allclose(t, -ROTATION.inv().apply(SHIFT), atol=1e-3)
+
+
+def test_write_transformed_moves_vertices_and_positions_and_keeps_the_labels(talker, tmp_path):
+    seq = MeshSequence(talker)
+    n = seq.n_frames
+    marks = np.random.default_rng(0).normal(size=(n, 4, 3)).astype(np.float32)
+    marks[0, 1] = np.nan  # an unseen marker stays unseen
+    src = write_mesh_sequence(tmp_path / "src", seq.vertices, seq.faces, seq.groups, sentences=[
+        type(s)(s.id, s.start, s.frames, s.text, seq.phones(s.id)) for s in seq.sentences],
+        extras={"markers_3d": marks, "take_frame": np.arange(n, dtype=np.int32) + 7})
+    out = MeshSequence(write_transformed(src, tmp_path / "out", ROTATION.as_matrix(), SHIFT))
+    want = ROTATION.apply(np.asarray(seq.vertices, np.float64).reshape(-1, 3)).reshape(seq.vertices.shape) + SHIFT
+    assert np.abs(np.asarray(out.vertices) - want).max() < 1e-3
+    got_marks = out.extra("markers_3d")
+    assert np.isnan(got_marks[0, 1]).all()
+    ok = np.isfinite(marks).all(2)
+    assert np.abs(got_marks[ok] - (ROTATION.apply(marks[ok].astype(np.float64)) + SHIFT)).max() < 1e-3
+    assert np.array_equal(out.extra("take_frame"), np.arange(n) + 7)
+    assert [(s.id, s.start, s.frames) for s in out.sentences] == [(s.id, s.start, s.frames) for s in seq.sentences]
+    assert all(out.phones(s.id) == seq.phones(s.id) for s in seq.sentences)
+
+
+def test_base_frame_transform_undoes_the_pose_of_a_wrapped_template(talker, tmp_path):
+    import trimesh
+
+    seq = MeshSequence(talker)
+    base = np.asarray(seq.vertices[0], np.float64)
+    trimesh.Trimesh(base, seq.faces, process=False).export(tmp_path / "base.ply")
+    tpl = tmp_path / "template"
+    write_mesh_sequence(tpl / "mesh", ROTATION.apply(base)[None] + SHIFT, seq.faces, seq.groups)
+    (tpl / "template.json").write_text(json.dumps({"base": str(tmp_path / "base.ply")}))
+    R, t = base_frame_transform(tpl)
+    assert np.allclose(R, ROTATION.inv().as_matrix(), atol=1e-5)
+    (tpl / "template.json").write_text(json.dumps({"frame": 0}))
+    with pytest.raises(LipcapError, match="template.json"):
+        base_frame_transform(tpl)
+
+
+def test_truth_is_hidden_inside_and_back_after_an_error(tmp_path):
+    (tmp_path / "truth").mkdir()
+    (tmp_path / "truth" / "rig.yaml").write_text("x")
+    with pytest.raises(RuntimeError):
+        with truth_hidden(tmp_path, tmp_path / "no_such_folder"):
+            assert not (tmp_path / "truth").exists()
+            raise RuntimeError
+    assert (tmp_path / "truth" / "rig.yaml").read_text() == "x"
+    hide_truth(tmp_path)
+    hide_truth(tmp_path)  # hidden already: left so
+    (tmp_path / "truth").mkdir()
+    with pytest.raises(LipcapError, match="both"):
+        hide_truth(tmp_path)
+    (tmp_path / "truth").rmdir()
+    restore_truth(tmp_path)
+    assert (tmp_path / "truth" / "rig.yaml").is_file()
 
 
 def _align(X, T):
@@ -48,6 +120,7 @@ def _rms(e) -> float:
     return float(np.sqrt(np.mean(e ** 2)))
 
 
+@pytest.mark.slow
 def test_the_truth_is_away_for_every_stage_and_back_for_judging(demo):
     out, summary, _ = demo
     titles = [t for t, _ in demo_steps(out, quick=True)]
@@ -64,6 +137,7 @@ def test_the_truth_is_away_for_every_stage_and_back_for_judging(demo):
     assert not (out / "take" / ".truth-away").exists()
 
 
+@pytest.mark.slow
 def test_the_stages_records_name_the_calibrated_rig_and_no_truth(demo):
     out, _, _ = demo
     rig = str(out / "rig.yaml")
@@ -77,6 +151,7 @@ def test_the_stages_records_name_the_calibrated_rig_and_no_truth(demo):
         assert "truth" not in p.read_text(), p
 
 
+@pytest.mark.slow
 def test_registered_meshes_are_near_the_truth_after_a_rigid_alignment(demo):
     out, _, _ = demo
     reg = MeshSequence(out / "take" / "registered")
@@ -94,6 +169,7 @@ def test_registered_meshes_are_near_the_truth_after_a_rigid_alignment(demo):
     assert _rms(e[:, lips]) < LIP_RMS_FLOOR_MM
 
 
+@pytest.mark.slow
 def test_judging_copy_is_the_rigid_alignment_scipy_finds(demo):
     out, _, _ = demo
     X, _ = _aligned(MeshSequence(out / "take" / "registered"), MeshSequence(out / "take" / "truth" / "mesh"))
@@ -101,6 +177,7 @@ def test_judging_copy_is_the_rigid_alignment_scipy_finds(demo):
     assert np.abs(got - X).max() < 0.01  # float32 storage
 
 
+@pytest.mark.slow
 def test_face_frame_from_the_template_base_is_near_the_true_face_frame(demo):
     # the manifold's training take, put in the face frame from the take's own template (no truth), sits
     # where the true meshes are (the renderer's rig frame is the face frame at rest)
