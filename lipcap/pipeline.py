@@ -53,8 +53,9 @@ class DemoSize:
 
 #: the full demo: about 8 s of speech, 480 frames (about 13 min of CPU time on 2 cores: docs/chain.md)
 FULL = DemoSize(width=640, height=512, views=16, seconds=8.0, components=60, states=40, dims=8)
-#: ``--quick`` (tests/test_demo.py): 1 s, 60 frames
-QUICK = DemoSize(width=640, height=512, views=12, seconds=1.0, components=24, states=8, dims=6)
+#: ``--quick`` (tests/test_demo.py, tests/test_chain.py): 0.25 s, 15 frames, every stage at the full demo's
+#: image size; the manifold of so few frames is a smoke test of the chain, not a model to speak with
+QUICK = DemoSize(width=640, height=512, views=12, seconds=0.25, components=10, states=4, dims=5)
 #: the take's first frame: every rendered sentence starts in silence (``h#``) with the lips at rest,
 #: the neutral frame ``lipcap template`` wants
 TEMPLATE_FRAME = 0

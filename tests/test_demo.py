@@ -16,7 +16,7 @@ from lipcap.pipeline import QUICK, demo_steps
 from lipcap.rigfile import read_rig
 
 ROOT = Path(__file__).resolve().parents[1]
-#: 1 s at 60 Hz
+#: 0.25 s at 60 Hz
 FRAMES = int(round(QUICK.seconds * 60))
 #: the calibration of the quick demo's 12 board views at 640 x 512: focal lengths within 0.2 %,
 #: stereo baselines within 0.5 mm of the true rig's
@@ -68,7 +68,7 @@ def test_take_and_surfaces_have_every_frame(demo):
     assert json.loads((take / "take.json").read_text())["frames"] == FRAMES
     truth = MeshSequence(take / "truth" / "mesh")
     assert truth.n_frames == FRAMES
-    for f in range(0, FRAMES, 10):
+    for f in range(0, FRAMES, 7):
         surface = trimesh.load(take / "surfaces" / f"{f:06d}.ply", process=False)
         assert len(surface.vertices) > 1000 and len(surface.faces) > 1000
 
