@@ -51,8 +51,9 @@ class DemoSize:
     dims: int
 
 
-#: the full demo: about 8 s of speech, 480 frames (about 13 min of CPU time on 2 cores: docs/chain.md)
-FULL = DemoSize(width=640, height=512, views=16, seconds=8.0, components=60, states=40, dims=8)
+#: the full demo: 3 s (180 frames), sized from the stages' CPU seconds per frame to about 15 min on an
+#: idle 2-core machine (registration, about 2.5 s a frame in one process, dominates: docs/chain.md)
+FULL = DemoSize(width=640, height=512, views=16, seconds=3.0, components=60, states=30, dims=8)
 #: ``--quick`` (tests/test_demo.py, tests/test_chain.py): 0.25 s, 15 frames, every stage at the full demo's
 #: image size; the manifold of so few frames is a smoke test of the chain, not a model to speak with
 QUICK = DemoSize(width=640, height=512, views=12, seconds=0.25, components=10, states=4, dims=5)
