@@ -8,7 +8,7 @@ command is not available is skipped and said so.
 Two routes (``--route``):
 
 - ``capture`` (the default): the captured chain, as with a real rig. A board
-  session and a take of several sentences are rendered with one rig (same
+  session and a take (2.5 s; its sentences and phone labels) are rendered with one rig (same
   ``--width/--height/--seed``); the rig is calibrated from the boards; the
   take is reconstructed and registered with the calibrated rig, from a
   template wrapped onto its own first frame; the manifold is trained on the
@@ -51,9 +51,9 @@ class DemoSize:
     dims: int
 
 
-#: the full demo: 3 s (180 frames), sized from the stages' CPU seconds per frame to about 15 min on an
-#: idle 2-core machine (registration, about 2.5 s a frame in one process, dominates: docs/chain.md)
-FULL = DemoSize(width=640, height=512, views=16, seconds=3.0, components=60, states=30, dims=8)
+#: the full demo: 2.5 s (150 frames), sized from the quick demo's CPU seconds per frame to about 15 min
+#: on an idle 2-core machine (registration, about 2.4 s a frame in one process, dominates: docs/chain.md)
+FULL = DemoSize(width=640, height=512, views=16, seconds=2.5, components=60, states=30, dims=8)
 #: ``--quick`` (tests/test_demo.py, tests/test_chain.py): 0.25 s, 15 frames, every stage at the full demo's
 #: image size; the manifold of so few frames is a smoke test of the chain, not a model to speak with
 QUICK = DemoSize(width=640, height=512, views=12, seconds=0.25, components=10, states=4, dims=5)
@@ -93,7 +93,7 @@ def demo_steps(out: Path, *, quick: bool = False, route: str = "capture") -> lis
     return [
         ("render a calibration session", ["rig", "boards", "--views", str(size.views), "--board", "charuco", *shape,
                                           "--out", str(boards)]),
-        ("render a take of several sentences", ["rig", "render", "--seconds", f"{size.seconds:g}", *shape, "--out", str(take)]),
+        ("render a take", ["rig", "render", "--seconds", f"{size.seconds:g}", *shape, "--out", str(take)]),
         # from here to the judging steps no stage can read the renderer's truth: it is renamed away
         ("move truth/ away while the stages run", lambda: _hide_truth(take, boards)),
         ("calibrate the rig from the boards", ["calibrate", str(boards / "images"), "--board", f"@{boards / 'board.txt'}",

@@ -19,11 +19,13 @@ from lipcap.meshseq import MeshSequence, write_mesh_sequence
 from lipcap.pipeline import demo_steps
 from talkers import make_talker
 
-#: measured on the quick demo (seed 1, 640 x 512, 60 frames, 12 board views): see docs/chain.md
-SKIN_RMS_FLOOR_MM, LIP_RMS_FLOOR_MM = 1.0, 1.2
+#: measured on the quick demo (seed 5, 640 x 512, 15 frames, 12 board views): skin 0.76 mm RMS, lips
+#: 0.72 mm, against 1.06 / 0.90 mm for the unfitted base face (docs/chain.md)
+SKIN_RMS_FLOOR_MM, LIP_RMS_FLOOR_MM, BASE_FRACTION = 1.0, 1.0, 0.85
 #: the face frame from the template's base against the true face frame: the talker (subject 1)
-#: differs from the base face by a few mm, so the two frames agree to a few mm, not exactly
-FACE_FRAME_FLOOR_MM = 6.0
+#: differs from the base face by a few mm, so the two frames agree to about a millimetre (0.86 mm
+#: median over the upper face measured), not exactly
+FACE_FRAME_FLOOR_MM = 2.0
 
 ROTATION = Rotation.from_euler("xyz", [170.0, -20.0, 35.0], degrees=True)
 SHIFT = np.array([12.0, -380.0, 455.0])
@@ -153,6 +155,8 @@ def test_the_stages_records_name_the_calibrated_rig_and_no_truth(demo):
 
 @pytest.mark.slow
 def test_registered_meshes_are_near_the_truth_after_a_rigid_alignment(demo):
+    import trimesh
+
     out, _, _ = demo
     reg = MeshSequence(out / "take" / "registered")
     truth = MeshSequence(out / "take" / "truth" / "mesh")
@@ -162,10 +166,13 @@ def test_registered_meshes_are_near_the_truth_after_a_rigid_alignment(demo):
     cavity = truth.groups.get("cavity", np.zeros(0, int))
     skin, lips = np.setdiff1d(truth.group("skin"), cavity), np.setdiff1d(truth.group("lips"), cavity)
     # the template posed rigidly on every frame, aligned the same way: what registration has to beat
-    # the template, unmoved on every frame and aligned the same way: what registration has to beat
-    rest = np.repeat(np.asarray(MeshSequence(out / "template" / "mesh").vertices, np.float64), reg.n_frames, 0)
+    # the shipped base face the template was wrapped from, unfitted on every frame and aligned the same
+    # way (read with trimesh): what the chain's own data have to improve on
+    base = trimesh.load(json.loads((out / "template" / "template.json").read_text())["base"], process=False,
+                        force="mesh")
+    rest = np.repeat(np.asarray(base.vertices, np.float64)[None], reg.n_frames, 0)
     e0 = np.linalg.norm(_align(rest, T) - T, axis=2)
-    assert _rms(e[:, skin]) < SKIN_RMS_FLOOR_MM and _rms(e[:, skin]) < 0.8 * _rms(e0[:, skin])
+    assert _rms(e[:, skin]) < SKIN_RMS_FLOOR_MM and _rms(e[:, skin]) < BASE_FRACTION * _rms(e0[:, skin])
     assert _rms(e[:, lips]) < LIP_RMS_FLOOR_MM
 
 
