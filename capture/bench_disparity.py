@@ -26,6 +26,8 @@ the leftmost columns too). Both are timed in the same run, back to back.
 
 from __future__ import annotations
 
+from lipcap.errors import LipcapError
+
 import numpy as np
 
 __all__ = ["SGBM_TUNED", "sgbm_tuned", "disparity_scores", "run_bench"]
@@ -137,7 +139,10 @@ def run_bench(*, repeats: int = 1, options=None) -> dict:
         pair and the exposure pair): ``bad2_all_pct``, ``epe_matched_px``,
         ``matched_pct``, ``seconds`` of census-sgm and the same under ``sgbm``.
     """
-    from skimage import data
+    try:
+        from skimage import data  # the Middlebury pair ships with scikit-image (the test extra)
+    except ImportError as e:
+        raise LipcapError("lipcap bench disparity needs scikit-image (pip install scikit-image)") from e
 
     from capture.photo import PhotoOptions, match_photograph
 
