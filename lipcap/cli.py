@@ -38,6 +38,7 @@ VERBS = {
     "manifold report": "manifold.cli",
     "synth": "synthesis.cli",
     "view": "viewer.cli",
+    "batch": "lipcap.batch",
     "demo": "lipcap.pipeline",
     "export": "lipcap.cli_export",
 }

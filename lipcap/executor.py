@@ -49,7 +49,7 @@ WORKER_ENV = "LIPCAP_IN_WORKER"
 
 #: the verbs whose work runs per frame, view or camera through ``run_tasks``; they take ``--executor``.
 #: (``rig speech``, ``template``, ``manifold build`` and ``synth evaluate`` run in one process.)
-PARALLEL_VERBS = ("rig render", "rig boards", "calibrate", "reconstruct", "register")
+PARALLEL_VERBS = ("rig render", "rig boards", "calibrate", "reconstruct", "register", "batch")
 
 GRAMMAR = "local, local:N, dask://HOST:PORT or dask-local:N"
 

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: every command the user can type, written out by hand (``synth evaluate`` is a form of ``synth``)
 EXPECTED = {
     "rig boards", "rig render", "rig speech", "calibrate", "reconstruct", "disparity", "template", "register",
-    "manifold build", "manifold report", "synth", "view", "export", "demo",
+    "manifold build", "manifold report", "synth", "view", "export", "demo", "batch",
     "bench render", "bench generator", "bench calibrate", "bench reconstruct", "bench register",
     "bench manifold", "bench synth", "bench view", "bench scale",
 }
