@@ -205,7 +205,7 @@ class _Checker:
         self.base = path.parent
 
     def fail(self, key: str, what: str):
-        raise LipcapError(f"{self.path}: {key}: {what}")
+        raise LipcapError(f"{self.path}: {key}: {what}" if key else f"{self.path}: {what}")
 
     def mapping(self, value, key: str, known: tuple, required: tuple = ()) -> dict:
         if not isinstance(value, dict):
@@ -300,6 +300,12 @@ def read_manifest(path) -> Manifest:
     for i, n in enumerate(names):
         if n in names[:i]:
             c.fail(f"sessions[{i}].name", f"{n!r} names two sessions; give each its own name")
+    seen = {}
+    for i, s in enumerate(out):
+        for j, t in enumerate(s.takes):
+            if t.path in seen:
+                c.fail(f"sessions[{i}].takes[{j}]", f"{t.path} is also {seen[t.path]}; list each take folder once")
+            seen[t.path] = f"sessions[{i}].takes[{j}]"
     manifold = _stage_set(c, top.get("manifold"), "manifold")
     m = Manifest(path.resolve(), tuple(out), manifold)
     _check_stage_options(c, manifold, sets)
@@ -783,12 +789,15 @@ def _template(r: _Runner, s: SessionSpec, rig: Path, out: Path, takes: dict) -> 
 def _register(r: _Runner, t: TakeSpec, rig: Path, template: Path, rec: dict) -> None:
     ws = Take(t.path)
     unit = f"{rec['session']}/{t.name}"
-    if t.labels:
-        try:
+    try:
+        if t.labels:
             rec["labels"] = _copy_labels(t)
-        except LipcapError as e:
-            _fail(r, rec, "labels", str(e))
-            return
+        elif not (ws.phones_dir.is_dir() and _label_files(ws.phones_dir)):
+            raise LipcapError(f"{ws.phones_dir}: no label files (.phn or .TextGrid), which the manifold needs; "
+                              f"give the take labels: in the manifest")
+    except LipcapError as e:
+        _fail(r, rec, "labels", str(e))
+        return
     argv = ["register", str(t.path), "--template", str(template), "--rig", str(rig), "--json"]
     st = r.stage(f"{unit}/register", argv, [ws.surfaces(), ws.images, ws.phones_dir, template, rig],
                  [ws.registered()], figures=lambda _: _registration_figures(ws))

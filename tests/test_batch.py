@@ -77,6 +77,8 @@ def test_manifest_paths_are_taken_from_its_folder_and_defaults_filled(folders, m
     (lambda d: d["sessions"][0].__setitem__("board", "hexagons:3"), "sessions[0].board", ""),
     (lambda d: d["sessions"].append(json.loads(json.dumps(d["sessions"][0]))), "sessions[1].name", "two sessions"),
     (lambda d: d["sessions"][0]["takes"].append("t1"), "sessions[0].takes[2]", "second take named"),
+    (lambda d: d["sessions"].append({"name": "day2", "boards": "boards", "takes": [{"path": "t2", "name": "x"}]}),
+     "sessions[1].takes[0]", "is also sessions[0].takes[1]"),
 ])
 def test_each_manifest_error_is_one_line_naming_its_key(folders, edit, key, words):
     doc = _good()
@@ -196,3 +198,133 @@ def test_an_output_folder_of_the_users_is_refused_before_any_work(folders):
     with pytest.raises(LipcapError, match="not a batch's folder"):
         run_batch(_write(folders, _good()), mine)
     assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+
+
+# -- a corpus through every stage: 2 sessions x 2 takes and a corrupt take, killed and resumed ------
+def _mtimes(*folders) -> dict:
+    return {str(p): p.stat().st_mtime_ns for f in folders for p in sorted(Path(f).rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory, rendered_take):
+    """A corpus run three times: killed in s1/b's registration, resumed to the end, then run again.
+
+    Sessions s1 and s2 each have the board images of one rendered session
+    (640 x 512, 10 views) and copies of the shared rendered take; s2/b's
+    labels are given by the manifest instead of its phones/, and s2/bad has
+    no folder for camera left_ir0.
+    """
+    import contextlib
+    import io
+    import shutil
+
+    import registration.take as rt
+    from lipcap.batch import run_batch
+    from lipcap.cli import main
+    from sample_rigs.boards import render_board_session
+
+    root = tmp_path_factory.mktemp("corpus")
+    boards = render_board_session(root / "boards1", views=10, board="charuco", width=640, height=512, supersample=1,
+                                  jobs=2, progress=False)
+    shutil.copytree(boards, root / "boards2")
+    for t in ("s1/a", "s1/b", "s2/a", "s2/b", "s2/bad"):
+        shutil.copytree(rendered_take, root / t)
+    shutil.move(root / "s2/b/phones", root / "labels_b")
+    shutil.rmtree(root / "s2/bad/images/left_ir0")
+    manifest = _write(root, {
+        "sessions": [{"name": "s1", "boards": "boards1/images", "takes": ["s1/a", "s1/b"]},
+                     {"name": "s2", "boards": "boards2/images", "board": "@boards2/board.txt",
+                      "takes": ["s2/a", {"path": "s2/b", "labels": "labels_b"}, "s2/bad"],
+                      "template": {"take": "b", "frame": 0}}],
+        "reconstruct": {"set": {"method": "sgbm"}},
+        "manifold": {"set": {"components": 4, "states": 4, "markov_states": 4, "neighbors": 4}}}, "corpus.yaml")
+    out = root / "out"
+
+    real = rt.register_take
+
+    def killed(take, *a, **k):  # the run is stopped as s1/b's registration starts
+        if Path(take).parent.name == "s1" and Path(take).name == "b":
+            raise KeyboardInterrupt
+        return real(take, *a, **k)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(rt, "register_take", killed)
+        with pytest.raises(KeyboardInterrupt):
+            run_batch(manifest, out)
+    killed_state = json.loads((out / "batch-state.json").read_text())
+    after_kill = _mtimes(root / "s1/a/surfaces", root / "s1/a/registered", root / "s1/b/surfaces",
+                         out / "sessions/s1")
+    err, stdout = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(stdout):
+        rc = main(["batch", str(manifest), "-o", str(out), "--json"])
+    resumed = json.loads(stdout.getvalue())
+    after_resume = _mtimes(root / "s1/a/surfaces", root / "s1/a/registered", root / "s1/b/surfaces",
+                           out / "sessions/s1")
+    model_before = _mtimes(out / "model")
+    again = run_batch(manifest, out)
+    return {"root": root, "out": out, "killed_state": killed_state, "rc": rc, "stderr": err.getvalue(),
+            "resumed": resumed, "again": again, "after_kill": after_kill, "after_resume": after_resume,
+            "model_before": model_before, "model_after": _mtimes(out / "model")}
+
+
+@pytest.mark.slow
+def test_batch_builds_one_model_over_every_good_take_with_their_sentences(corpus):
+    from manifold.model import ManifoldModel
+
+    root, s = corpus["root"], corpus["resumed"]
+    good = ["s1/a", "s1/b", "s2/a", "s2/b"]
+    assert s["takes_done"] == 4 and [k for k, v in s["takes"].items() if v["status"] == "done"] == good
+    model = ManifoldModel.load(corpus["out"] / "model")
+    want = [sid for t in good for sid in json.loads((root / t / "take.json").read_text())["sentences"]]
+    # sentence ids repeated across sequences are prefixed with the sequence's index
+    assert sorted(i.split(":")[-1] for i in model.sentence_ids_) == sorted(want)
+    for t in good:
+        rec = s["takes"][t]
+        assert rec["frames"] == json.loads((root / t / "take.json").read_text())["frames"] == 3
+        assert rec["stages"]["reconstruct"]["figures"]["frames"] == 3 and rec["failures"] == 0
+    # the manifest's labels were copied into the take that had none, byte for byte
+    assert s["takes"]["s2/b"]["labels"] == {"copied": sorted(p.name for p in (root / "labels_b").iterdir())}
+    for p in (root / "labels_b").iterdir():
+        assert (root / "s2/b/phones" / p.name).read_bytes() == p.read_bytes()
+    assert s["sessions"]["s2"]["template"]["take"] == "b"
+    assert s["sessions"]["s1"]["calibrate"]["figures"]["rms_px"] < 1.0
+    assert json.loads((corpus["out"] / "summary.json").read_text())["takes"] == corpus["again"]["takes"]
+
+
+@pytest.mark.slow
+def test_a_corrupt_take_is_reported_by_name_and_the_others_finish(corpus):
+    s = corpus["resumed"]
+    assert corpus["rc"] == 1 and s["failed"] == ["s2/bad"]
+    bad = s["takes"]["s2/bad"]
+    assert bad["failed_stage"] == "reconstruct" and "left_ir0" in bad["error"]
+    lines = corpus["stderr"].strip().splitlines()
+    assert [ln for ln in lines if "s2/bad" in ln and "left_ir0" in ln and "reconstruct" in ln]
+    assert lines[-1] == "lipcap: 1 take(s) failed: s2/bad"
+
+
+@pytest.mark.slow
+def test_a_killed_batch_resumes_without_redoing_finished_stages(corpus):
+    stages = corpus["killed_state"]["stages"]
+    assert stages["s1/b/register"]["status"] == "running"  # killed in it
+    assert all(stages[u]["status"] == "done" for u in ("s1/calibrate", "s1/a/reconstruct", "s1/b/reconstruct",
+                                                        "s1/template", "s1/a/register"))
+    assert not any(u.startswith("s2/") for u in stages)
+    s = corpus["resumed"]
+    assert s["sessions"]["s1"]["calibrate"]["skipped"] and s["sessions"]["s1"]["template"]["skipped"]
+    a, b = s["takes"]["s1/a"]["stages"], s["takes"]["s1/b"]["stages"]
+    assert a["reconstruct"]["skipped"] and a["register"]["skipped"] and b["reconstruct"]["skipped"]
+    assert not b["register"]["skipped"] and not s["takes"]["s2/a"]["stages"]["reconstruct"]["skipped"]
+    # nothing finished before the kill was written again: same files, same times
+    assert corpus["after_resume"] == corpus["after_kill"]
+
+
+@pytest.mark.slow
+def test_a_finished_batch_run_again_skips_every_stage(corpus):
+    s = corpus["again"]
+    assert s["model"]["skipped"] and corpus["model_after"] == corpus["model_before"]
+    for name, rec in s["takes"].items():
+        if rec["status"] == "done":
+            assert all(st["skipped"] for st in rec["stages"].values()), name
+        else:  # a failed stage is tried again
+            assert name == "s2/bad" and not rec["stages"]["reconstruct"]["skipped"]
+    assert all(x["calibrate"]["skipped"] for x in s["sessions"].values())
