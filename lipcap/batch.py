@@ -672,15 +672,18 @@ def _surface_figures(take: Take) -> dict:
             "seconds_per_frame_median": _median(f.get("seconds") for f in frames)}
 
 
-def _registration_figures(take: Take) -> dict:
-    """Figures of the registered sequence: frames, sentences, and per-frame fit figures (``meta.json``)."""
+def _registration_figures(take: Take, report) -> dict:
+    """Figures of the registration: frames and sentences of ``registered/``, medians of its per-frame fit."""
     from lipcap.meshseq import MeshSequence  # lazy: NumPy
 
     seq = MeshSequence(take.registered())
     meta = load_json(take.registered() / "meta.json")
+    per_frame = [f for f in (report or {}).get("per_frame") or [] if isinstance(f, dict)]
     return {"frames": int(seq.n_frames), "sentences": len(seq.sentences),
             "labelled_sentences": sum(1 for s in seq.sentences if seq.phones(s.id)),
-            "resume": (meta.get("meta") or {}).get("resume")}
+            **{f"{k}_median": _median(f.get(k) for f in per_frame)
+               for k in ("rms_data_mm", "landmark_rms_mm", "matched_fraction", "markers_tracked")},
+            "resume": meta.get("resume")}
 
 
 def _copy_labels(t: TakeSpec) -> dict:
@@ -800,7 +803,7 @@ def _register(r: _Runner, t: TakeSpec, rig: Path, template: Path, rec: dict) -> 
         return
     argv = ["register", str(t.path), "--template", str(template), "--rig", str(rig), "--json"]
     st = r.stage(f"{unit}/register", argv, [ws.surfaces(), ws.images, ws.phones_dir, template, rig],
-                 [ws.registered()], figures=lambda _: _registration_figures(ws))
+                 [ws.registered()], figures=lambda rep: _registration_figures(ws, rep))
     rec["stages"]["register"] = _public(st)
     if st["status"] != "done":
         _fail(r, rec, "register", st["error"])

@@ -257,12 +257,13 @@ def corpus(tmp_path_factory, rendered_take):
     err, stdout = io.StringIO(), io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(stdout):
         rc = main(["batch", str(manifest), "-o", str(out), "--json"])
+    stderr = err.getvalue()  # this run's: the next one logs to the same handler
     resumed = json.loads(stdout.getvalue())
     after_resume = _mtimes(root / "s1/a/surfaces", root / "s1/a/registered", root / "s1/b/surfaces",
                            out / "sessions/s1")
     model_before = _mtimes(out / "model")
     again = run_batch(manifest, out)
-    return {"root": root, "out": out, "killed_state": killed_state, "rc": rc, "stderr": err.getvalue(),
+    return {"root": root, "out": out, "killed_state": killed_state, "rc": rc, "stderr": stderr,
             "resumed": resumed, "again": again, "after_kill": after_kill, "after_resume": after_resume,
             "model_before": model_before, "model_after": _mtimes(out / "model")}
 
@@ -282,6 +283,7 @@ def test_batch_builds_one_model_over_every_good_take_with_their_sentences(corpus
         rec = s["takes"][t]
         assert rec["frames"] == json.loads((root / t / "take.json").read_text())["frames"] == 3
         assert rec["stages"]["reconstruct"]["figures"]["frames"] == 3 and rec["failures"] == 0
+        assert rec["stages"]["register"]["figures"]["sentences"] == 1 == rec["stages"]["register"]["figures"]["labelled_sentences"]
     # the manifest's labels were copied into the take that had none, byte for byte
     assert s["takes"]["s2/b"]["labels"] == {"copied": sorted(p.name for p in (root / "labels_b").iterdir())}
     for p in (root / "labels_b").iterdir():
