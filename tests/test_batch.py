@@ -177,7 +177,7 @@ def test_a_session_that_cannot_be_calibrated_fails_its_takes_by_name(folders, ca
     doc = _good()
     doc["sessions"][0].pop("template")
     out = folders / "out"
-    assert main(["batch", str(_write(folders, doc)), "-o", str(out)]) == 1
+    assert main(["batch", str(_write(folders, doc)), "-o", str(out), "--executor", "local:1"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert any("day1/t1 failed at calibrate" in e for e in err) and any("day1/second failed at calibrate" in e for e in err)
     assert err[-1] == "lipcap: 2 take(s) failed: day1/t1, day1/second"
@@ -288,6 +288,9 @@ def test_batch_builds_one_model_over_every_good_take_with_their_sentences(corpus
     assert s["takes"]["s2/b"]["labels"] == {"copied": sorted(p.name for p in (root / "labels_b").iterdir())}
     for p in (root / "labels_b").iterdir():
         assert (root / "s2/b/phones" / p.name).read_bytes() == p.read_bytes()
+    # the manifest's stage options reached the stages, as their own artefacts record them
+    assert all(json.loads((root / t / "surfaces/quality.json").read_text())["options"]["method"] == "sgbm" for t in good)
+    assert model.n_states == 4
     assert s["sessions"]["s2"]["template"]["take"] == "b"
     assert s["sessions"]["s1"]["calibrate"]["figures"]["rms_px"] < 1.0
     assert json.loads((corpus["out"] / "summary.json").read_text())["takes"] == corpus["again"]["takes"]
