@@ -596,11 +596,13 @@ class _Runner:
             return {**rec, "skipped": True}
         self.state.set(unit, {"status": "running", "key": key, "command": ["lipcap", *argv]})
         t0 = time.perf_counter()
-        error, report = None, None
+        error, report, figs = None, None, None
         try:
             rc, report = self.verb(argv)
             if rc:
                 error = _failure_line(report, rc)
+            elif figures is not None:
+                figs = figures(report)  # a stage's artefact that cannot be read fails the stage
         except LipcapError as e:
             error = str(e)
         except Exception as e:  # noqa: BLE001 - a stage's bug on one take must not stop the corpus
@@ -612,8 +614,8 @@ class _Runner:
                "seconds": round(time.perf_counter() - t0, 3), "error": error, "report": _compact(report)}
         if not error:
             rec["output"] = digest(_stamps(outputs))
-            if figures is not None:
-                rec["figures"] = figures(report)
+            if figs is not None:
+                rec["figures"] = figs
         self.state.set(unit, rec)
         return {**rec, "skipped": False}
 
