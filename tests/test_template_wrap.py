@@ -31,8 +31,10 @@ from sample_rigs.face import build_face
 def wrapped(tmp_path_factory):
     root = tmp_path_factory.mktemp("wrap")
     take = root / "take"
+    # the clean renders the wrap's floors were measured on (with the IR realism effects on, the
+    # surface and so the template are a little worse: 0.32 mm where 0.28 mm; docs/registration.md)
     assert main(["rig", "render", "--seconds", "0.05", "--width", "640", "--height", "512", "--seed", "5",
-                 "--jobs", "2", "--out", str(take)]) == 0
+                 "--no-realism", "--jobs", "2", "--out", str(take)]) == 0
     shutil.copy2(take / "truth" / "rig.yaml", take / "rig.yaml")  # the take's calibration: here the true one
     assert main(["reconstruct", str(take), "--jobs", "2"]) == 0
     away = root / "truth-away"
