@@ -34,7 +34,9 @@ def _render_take(width, height, frames):
     root = Path(tempfile.mkdtemp(prefix="lipcap-bench-reconstruct-"))
     take = root / "take"
     cmd = [sys.executable, "-m", "lipcap.cli", "rig", "render", "--seconds", f"{frames / 60.0:.6f}", "--out", str(take),
-           "--width", str(width), "--height", str(height), "--seed", "0"]
+           "--width", str(width), "--height", str(height), "--seed", "0",
+           # the clean renders this bench has always measured; --effects measures the realism effects
+           "--no-realism"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         tail = (r.stderr.strip().splitlines() or ["no output"])[-1]
@@ -216,7 +218,7 @@ def _mean_steps(per_frame: list) -> dict:
 
 
 def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, repeats=2,
-              options: ReconstructOptions | None = None, sgbm_frames: int = 2):
+              options: ReconstructOptions | None = None, sgbm_frames: int = 2, effects: bool = False):
     """Speed and accuracy of the ``zncc-sgm`` and ``sgbm`` methods on one take, against its truth.
 
     Parameters
@@ -328,4 +330,8 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
             sg["subpixel_bias_per_bin_px"] = sweep["sgbm"]["bias_per_fraction_bin_px"]
         else:
             result["subpixel_bias"] = sweep
+    if effects:  # each realism effect's cost: the accuracy with it alone on, all on and all off
+        from sample_rigs.bench_realism import effects_costs
+
+        result["effects"] = effects_costs(width, height, max(2, frames))
     return result

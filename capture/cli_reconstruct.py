@@ -142,6 +142,9 @@ def register_bench(bench_sub) -> None:
                    help="rendered slanted planes for the sub-pixel bias per fractional disparity (0: skip)")
     b.add_argument("--repeats", type=int, default=2,
                    help="timed passes over the frames, each frame timed with both matchers back to back (default 2)")
+    b.add_argument("--effects", action="store_true",
+                   help="also render takes with each IR realism effect alone on, all on and all off, and report "
+                        "the accuracy of each under 'effects' (seven more takes: slow)")
     b.add_argument("--json", action="store_true")
     add_options(b, ReconstructOptions)
     b.set_defaults(func=_bench)
@@ -250,5 +253,6 @@ def _bench(args) -> int:
 
     options = options_from_args(args, ReconstructOptions)
     emit(run_bench(take=args.take, width=args.width, height=args.height, frames=args.frames,
-                   sweep_planes=args.sweep_planes, repeats=max(1, args.repeats), options=options), args.json)
+                   sweep_planes=args.sweep_planes, repeats=max(1, args.repeats), options=options,
+                   effects=args.effects), args.json)
     return 0
