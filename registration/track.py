@@ -90,7 +90,8 @@ def track_markers(
         d = np.full(M, np.inf)
         d[hit] = np.linalg.norm(det[match[hit]] - pred[hit], axis=1)
         hit &= d <= g
-        new = np.where(hit[:, None], det[np.maximum(match, 0)], np.nan)
+        # a frame with no detection at all (markers hidden, or too faint to find) tracks nothing
+        new = np.where(hit[:, None], det[np.maximum(match, 0)], np.nan) if len(det) else np.full((M, 2), np.nan)
         out[f] = new
         seen = hit & np.isfinite(last).all(1)
         vel[seen] = new[seen] - last[seen] if f else 0.0

@@ -290,7 +290,7 @@ def test_batch_builds_one_model_over_every_good_take_with_their_sentences(corpus
         assert (root / "s2/b/phones" / p.name).read_bytes() == p.read_bytes()
     # the manifest's stage options reached the stages, as their own artefacts record them
     assert all(json.loads((root / t / "surfaces/quality.json").read_text())["options"]["method"] == "sgbm" for t in good)
-    assert model.n_states == 4
+    assert model.options.states.n_states == 4
     assert s["sessions"]["s2"]["template"]["take"] == "b"
     assert s["sessions"]["s1"]["calibrate"]["figures"]["rms_px"] < 1.0
     assert json.loads((corpus["out"] / "summary.json").read_text())["takes"] == corpus["again"]["takes"]
