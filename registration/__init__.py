@@ -18,6 +18,8 @@ _EXPORTS = {
     "wrap_template": "registration.wrap",
     "track_markers": "registration.track",
     "register_to_surface": "registration.dense",
+    "TemplateOptions": "registration.options",
+    "RegisterOptions": "registration.options",
 }
 
 __all__ = sorted(_EXPORTS)

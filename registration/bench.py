@@ -138,6 +138,7 @@ def run_bench(args) -> dict:
     ``geometry_only`` from the wrapped one without markers, both in the same run.
     """
     from lipcap.benchutil import PeakMemory, Timer
+    from registration.options import RegisterOptions
     from registration.take import register_take
     from sample_rigs.template import template_from_truth
 
@@ -175,7 +176,7 @@ def run_bench(args) -> dict:
     base["seconds_per_frame"] = t1.seconds / len(s1["frames"])
     res["truth_template"] = base
     with Timer() as t0:
-        s0 = register_take(take, tpl, out=root / "registered_geometry_only", progress=False, use_markers=False, rig=Take(take).truth.rig)
+        s0 = register_take(take, tpl, out=root / "registered_geometry_only", progress=False, options=RegisterOptions(use_markers=False), rig=Take(take).truth.rig)
     base = registration_errors(root / "registered_geometry_only", take / "truth" / "mesh", s0["frames"])
     base["seconds_per_frame"] = t0.seconds / len(s0["frames"])
     res["geometry_only"] = base

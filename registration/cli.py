@@ -4,7 +4,9 @@ from __future__ import annotations
 
 
 def register(sub) -> None:
+    from lipcap.options import add_options
     from registration import take
+    from registration.options import TemplateOptions
 
     take.register(sub)
     p = sub.add_parser("template", help="wrap the base face onto a take's surface at a neutral frame: the registration template",
@@ -21,37 +23,33 @@ def register(sub) -> None:
                         "(default: the shipped generic face)")
     p.add_argument("--rig", metavar="RIG.yaml", help="the calibration (default TAKE/rig.yaml)")
     p.add_argument("--pattern", metavar="NAME", help="colour frame file names, e.g. 'cam_{frame:04d}.png'")
-    p.add_argument("--min-markers", type=int, default=None, metavar="K",
-                   help="fewest point markers frame N must show (default 12)")
-    p.add_argument("--max-lip-gap", type=float, default=None, metavar="MM",
-                   help="largest opening of the lips at the midline at frame N (default 5 mm; the lips at rest show 3 to 4 mm at 640x512)")
+    p.add_argument("--min-markers", dest="min_markers_flag", type=int, default=None, metavar="K",
+                   help="fewest point markers frame N must show, the option min_markers (default 12, at least 3)")
+    p.add_argument("--max-lip-gap", dest="max_lip_gap_flag", type=float, default=None, metavar="MM",
+                   help="largest opening of the lips at the midline at frame N, the option max_lip_gap_mm (default 5 mm; the lips at rest show 3 to 4 mm at 640x512)")
     p.add_argument("--scale", action="store_true",
-                   help="also fit the base's scale (a base mesh of another size than the subject)")
+                   help="also fit the base's scale (a base mesh of another size than the subject), the option fit_scale")
     p.add_argument("-o", "--output", "--out", dest="out", required=True, help="the template folder to write")
     p.add_argument("--json", action="store_true", help="print one JSON object (the template folder, vertices, markers)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into a folder lipcap cannot prove it wrote; only lipcap's own files there are replaced, none other is deleted")
+    add_options(p, TemplateOptions)
 
     def run(a):
         from pathlib import Path
 
         from lipcap.atomic import check_replaceable
         from lipcap.errors import LipcapError, UsageError
+        from lipcap.options import options_from_args
         from lipcap.outdir import check_output_folder
         from registration.layout import ARTEFACT, read_template
-        from registration.wrap import WrapOptions, wrap_template
+        from registration.wrap import wrap_template
 
         if a.frame < 0:
             raise UsageError(f"--frame must be a frame number >= 0, not {a.frame}")
-        opts = WrapOptions(fit_scale=bool(a.scale))
-        if a.min_markers is not None:
-            if a.min_markers < 3:
-                raise UsageError(f"--min-markers must be at least 3, not {a.min_markers}")
-            opts.min_markers = a.min_markers
-        if a.max_lip_gap is not None:
-            if not a.max_lip_gap > 0:
-                raise UsageError(f"--max-lip-gap must be positive, not {a.max_lip_gap}")
-            opts.max_lip_gap_mm = a.max_lip_gap
+        # the flags' dests differ from the options' names: an error naming an option is not reworded as its flag
+        shorthands = {"min_markers": a.min_markers_flag, "max_lip_gap_mm": a.max_lip_gap_flag, "fit_scale": True if a.scale else None}
+        opts = options_from_args(a, TemplateOptions, values={k: v for k, v in shorthands.items() if v is not None})
         check_output_folder(a.out, "the template")  # before reading the take, not after it
         check_replaceable(a.out, ARTEFACT, overwrite=a.overwrite)
         if not Path(a.take).is_dir():

@@ -36,6 +36,7 @@ from lipcap.console import log
 from lipcap.errors import LipcapError
 from lipcap.frames import list_frames, missing_frame, read_frame
 from lipcap.lock import stage_lock
+from lipcap.options import add_options, options_from_args
 from lipcap.meshseq import MeshSequence, MeshSequenceWriter, attach_label_folder
 from lipcap.parallel import raise_first_failure, run_tasks
 from lipcap.phones import read_phn
@@ -46,6 +47,7 @@ from lipcap.take import Take, frame_file, is_frame_name
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.layout import Template, read_template
 from registration.markers import detect_markers
+from registration.options import CONTOUR_GATE_MM, FACING_COS, LIFT_AGREE_MM, START, RegisterOptions  # noqa: F401 (the constants: their former home)
 from registration.track import track_markers
 
 __all__ = ["detect_frame", "frame_key", "lift_to_surface", "register_take", "rigid_fit", "visible_markers"]
@@ -112,24 +114,6 @@ def visible_points(points: np.ndarray, scene, camera: Camera, *, tolerance_mm: f
 def visible_markers(template: Template, vertices: np.ndarray, camera: Camera, *, tolerance_mm: float = 1.0) -> np.ndarray:
     """Which markers of ``template`` at ``vertices`` the camera sees (not occluded, in frame)."""
     return visible_points(template.marker_positions(vertices), _scene(vertices, template.faces), camera, tolerance_mm=tolerance_mm)
-
-
-#: A vertex gets a closest-point term when it faces an IR camera within 60 degrees
-#: (cosine 0.5): beyond that the speckle surface is sparse and what lies nearest is
-#: often other skin (a full-size take, 6 frames: skin RMS 0.50 mm at 60 degrees, 1.44 mm
-#: at 72, 0.52 mm at 49).
-FACING_COS = 0.5
-
-#: A contour marker is pulled to the nearest lifted contour point within this distance.
-#: Near the mouth corners the upper and lower painted lines run closer than 3 mm, and a
-#: wider gate pulls one lip onto the other's line (full-size take, 6 frames: lip RMS
-#: 0.45 mm at 1-2 mm, 0.75 mm at 3 mm, 0.55 mm without the contour lines).
-CONTOUR_GATE_MM = 1.5
-
-
-#: A marker lifted by two colour cameras to points farther apart than this is not used
-#: in that frame (one of its two tracks holds another marker's dot).
-LIFT_AGREE_MM = 2.0
 
 
 def rigid_fit(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -203,8 +187,7 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
 
 
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
-                  use_markers: bool = True, iterations: int = 10, gate_px: float | None = None,
-                  landmark_weight: float = 10.0, rounds: int = 3, frames=None, pattern: str | None = None,
+                  options: RegisterOptions = RegisterOptions(), frames=None, pattern: str | None = None,
                   overwrite: bool = False, surfaces=None, rig=None) -> dict:
     """Register the template to every reconstructed frame of a take.
 
@@ -226,9 +209,9 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     jobs, executor
         Marker detection runs per frame through ``executor`` (a local pool of
         ``jobs`` processes by default).
-    use_markers : bool
-        Without markers the registration uses the geometry alone (a baseline:
-        surfaces do not pin tangential sliding).
+    options : RegisterOptions
+        Every setting of the registration (:mod:`registration.options`);
+        recorded in ``registered/meta.json`` and in each frame's key.
     frames : str, optional
         ``"A:B"``: only the frames ``A <= f < B`` (:func:`lipcap.resume.parse_frames`).
     pattern : str, optional
@@ -247,18 +230,18 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         reason: ``new``, ``settings``, ``inputs``, ``previous``, ``missing``,
         ``no_key``) and ``warnings``.
     """
+    if not isinstance(options, RegisterOptions):
+        raise TypeError(f"options must be a RegisterOptions, got {type(options).__name__}")
     take = Path(take).resolve()  # the tasks' paths are absolute: workers may run in another directory
     if not take.is_dir():
         raise LipcapError(f"{take}: take folder not found")
     with stage_lock(take, "register"):
         return _register_take(take, template, out=out, jobs=jobs, executor=executor, progress=progress,
-                              use_markers=use_markers, iterations=iterations, gate_px=gate_px,
-                              landmark_weight=landmark_weight, rounds=rounds, frames=frames, pattern=pattern,
+                              options=options, frames=frames, pattern=pattern,
                               overwrite=overwrite, surfaces=surfaces, rig=rig)
 
 
-def _register_take(take: Path, template, *, out, jobs, executor, progress, use_markers, iterations, gate_px,
-                   landmark_weight, rounds, frames, pattern=None, overwrite=False, surfaces=None, rig=None) -> dict:
+def _register_take(take: Path, template, *, out, jobs, executor, progress, options: RegisterOptions, frames, pattern=None, overwrite=False, surfaces=None, rig=None) -> dict:
     ws = Take(take)
     out = ws.registered(out)
     check_replaceable(out, "mesh sequence", overwrite=overwrite)  # before the work, not after it
@@ -276,11 +259,7 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     work.mkdir(parents=True, exist_ok=True)
     # per-frame keys (frame_key) decide what is reused: a frame made otherwise is redone and
     # its work files overwritten, the others are kept
-    settings = {"use_markers": bool(use_markers), "iterations": int(iterations), "landmark_weight": float(landmark_weight),
-                "rounds": int(rounds), "gate_px": gate_px, "facing_cos": FACING_COS, "contour_gate_mm": CONTOUR_GATE_MM,
-                "start": START, "lift_agree_mm": LIFT_AGREE_MM,
-                "marker_outliers": "pose: 3 mm or 3x median; fit: 1.5 mm or 4x median"}
-    fit = {"use_markers": use_markers, "iterations": iterations, "landmark_weight": landmark_weight, "rounds": rounds}
+    settings = options.to_dict()
     keys = {"settings": settings, "template": _template_key(tpl), "rig": content_key(rig_path)}
 
     # 1 + 2. detection (per frame and camera, through the executor) and tracking
@@ -289,14 +268,14 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, use_m
     ws.check_rig_cameras(rig_path, rig, have_all)
     for cam in colour:
         dets = _detect(_colour_images(take, cam, frames, pattern, have_all[cam.name]), cam, executor=executor, jobs=jobs, progress=progress)
-        tracked[cam.name] = (_track(tpl, cam, [d["dots"] for d in dets], gate_px), [d["contour"] for d in dets])
+        tracked[cam.name] = (_track(tpl, cam, [d["dots"] for d in dets], options.gate_px), [d["contour"] for d in dets])
         save_npy(work / f"markers_uv_{cam.name}.npy", tracked[cam.name][0])
 
     # 3 - 5. lifting, visibility and the fit, frame after frame, resuming from finished frames
-    stats, markers3d, tally = _register_frames(tpl, frames, surf_dir, colour, ir, tracked, work, keys, fit, progress)
+    stats, markers3d, tally = _register_frames(tpl, frames, surf_dir, colour, ir, tracked, work, keys, options, progress)
 
     # 6. the registered mesh sequence, published whole
-    _write_sequence(take, out, tpl, frames, work, markers3d, tally, overwrite, rig_path)
+    _write_sequence(take, out, tpl, frames, work, markers3d, tally, overwrite, rig_path, options)
     return {"frames": frames, "out": str(out), "per_frame": stats, **tally.as_dict(), "warnings": warnings}
 
 
@@ -328,7 +307,7 @@ def _track(tpl: Template, cam: Camera, dots: list, gate_px) -> np.ndarray:
     return track_markers(dots, init, gate_px=g)
 
 
-def _lift(scene, colour: list, tracked: dict, k: int, n_markers: int) -> tuple[np.ndarray, np.ndarray]:
+def _lift(scene, colour: list, tracked: dict, k: int, n_markers: int, agree_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """Step 3: the tracked point markers [M, 3] (NaN: unseen) and the contour points [m, 3] of frame ``k``."""
     lifted, curve = [], []
     for cam in colour:
@@ -341,7 +320,7 @@ def _lift(scene, colour: list, tracked: dict, k: int, n_markers: int) -> tuple[n
     if len(stack) == 2:
         # two cameras that lift one marker to places apart hold two identities for it: a dot of
         # another marker was taken in one of them, and which one is unknown, so neither is used
-        apart = seen.all(0) & (np.linalg.norm(stack[0] - stack[1], axis=1) > LIFT_AGREE_MM)
+        apart = seen.all(0) & (np.linalg.norm(stack[0] - stack[1], axis=1) > agree_mm)
         seen[:, apart] = False
     P3 = np.where(seen.any(0)[:, None], np.nansum(np.where(seen[..., None], stack, 0), 0) / np.maximum(seen.sum(0), 1)[:, None], np.nan)
     curve = np.concatenate(curve) if curve else np.zeros((0, 3))
@@ -382,8 +361,8 @@ def _outlying_markers(tpl: Template, X: np.ndarray, P3: np.ndarray) -> np.ndarra
         return ok & (r > max(1.5, 4.0 * float(np.median(r[ok]))))
 
 
-def _data_vertices(tpl: Template, pose: np.ndarray, ir: list, candidates: np.ndarray) -> np.ndarray:
-    """Step 4: the candidates an IR camera sees, facing it within ``arccos(FACING_COS)``.
+def _data_vertices(tpl: Template, pose: np.ndarray, ir: list, candidates: np.ndarray, facing_cos: float) -> np.ndarray:
+    """Step 4: the candidates an IR camera sees, facing it within ``arccos(facing_cos)``.
 
     Unseen skin (under the chin, the sides) would otherwise snap onto the
     nearest surface it does not belong to. Visibility is judged on the
@@ -396,17 +375,17 @@ def _data_vertices(tpl: Template, pose: np.ndarray, ir: list, candidates: np.nda
     vn = vertex_normals(pose, tpl.faces)
     for cam in ir:
         to_cam = cam.centre - pose
-        facing = np.einsum("ij,ij->i", vn, to_cam) > FACING_COS * np.linalg.norm(to_cam, axis=1)
+        facing = np.einsum("ij,ij->i", vn, to_cam) > facing_cos * np.linalg.norm(to_cam, axis=1)
         seen |= facing & visible_points(pose, est, cam, tolerance_mm=1.5)
     return candidates[seen[candidates]]
 
 
-def _landmarks(tpl: Template, X: np.ndarray, P3: np.ndarray, curve: np.ndarray) -> Landmarks:
-    """The point markers and, within :data:`CONTOUR_GATE_MM`, the contour samples' closest contour points."""
+def _landmarks(tpl: Template, X: np.ndarray, P3: np.ndarray, curve: np.ndarray, gate_mm: float) -> Landmarks:
+    """The point markers and, within ``gate_mm``, the contour samples' closest contour points."""
     tri, bary, pos = [tpl.triangles[tpl.points]], [tpl.bary[tpl.points]], [P3]
     ids = tpl.contour
     if len(curve) and len(ids):
-        dist, j = cKDTree(curve).query(tpl.marker_positions(X)[ids], distance_upper_bound=CONTOUR_GATE_MM)
+        dist, j = cKDTree(curve).query(tpl.marker_positions(X)[ids], distance_upper_bound=gate_mm)
         ok = np.isfinite(dist)
         tri.append(tpl.triangles[ids][ok])
         bary.append(tpl.bary[ids][ok])
@@ -414,14 +393,14 @@ def _landmarks(tpl: Template, X: np.ndarray, P3: np.ndarray, curve: np.ndarray) 
     return Landmarks(np.concatenate(tri), np.concatenate(bary), np.concatenate(pos))
 
 
-def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: dict) -> tuple[np.ndarray, dict]:
+def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: RegisterOptions) -> tuple[np.ndarray, dict]:
     """Step 5: the template registered densely to one frame's surface from ``start``.
 
     After each round, point markers the fit could not follow
     (:func:`_outlying_markers`) are dropped for the rounds after it.
     """
     X, info = start, {}
-    use_markers, iterations, rounds = fit["use_markers"], fit["iterations"], fit["rounds"]
+    use_markers, iterations, rounds = fit.use_markers, fit.iterations, fit.rounds
     tracked = int(np.isfinite(P3).all(1).sum())
     P3 = P3.copy()
     dropped = 0
@@ -430,22 +409,17 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: dic
             bad = _outlying_markers(tpl, X, P3)
             P3[bad] = np.nan
             dropped += int(bad.sum())
-        lm = _landmarks(tpl, X, P3, curve) if use_markers else None
+        lm = _landmarks(tpl, X, P3, curve, fit.contour_gate_mm) if use_markers else None
         X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm, data_vertices=dv,
-                                      landmark_weight=fit["landmark_weight"],
+                                      landmark_weight=fit.landmark_weight,
                                       iterations=max(2, iterations // rounds) if use_markers else iterations)
     info["markers_tracked"] = tracked
     info["markers_dropped"] = dropped
     return X, info
 
 
-#: Where each frame's fit starts: ``"template"``, the template posed rigidly by the
-#: frame's markers (every frame on its own, so no error carries from frame to frame),
-#: or ``"previous"``, the previous frame's result.
-START = "template"
-
-
-def _register_frames(tpl: Template, frames, surf_dir: Path, colour, ir, tracked, work: Path, keys: dict, fit: dict,
+def _register_frames(tpl: Template, frames, surf_dir: Path, colour, ir, tracked, work: Path, keys: dict,
+                     fit: RegisterOptions,
                      progress: bool):
     """Steps 3 to 5 for every frame (lift, visibility, fit), reusing the frames whose key still holds."""
     from tqdm import tqdm
@@ -459,12 +433,12 @@ def _register_frames(tpl: Template, frames, surf_dir: Path, colour, ir, tracked,
     for k, f in enumerate(tqdm(frames, desc="register", disable=None if progress else True, unit="frame", leave=False)):
         surface = Path(surf_dir) / frame_file(f, ".ply")
         sv, sf, sn = _read_surface(surface)
-        P3, curve = _lift(_scene(sv, sf), colour, tracked, k, len(tpl.points))
+        P3, curve = _lift(_scene(sv, sf), colour, tracked, k, len(tpl.points), fit.lift_agree_mm)
         markers3d[k, tpl.points] = P3
         pose = _rigid_pose(tpl, P3)
         # a frame started from the template posed by its own markers does not depend on the previous one;
         # the geometry-only baseline (and a frame with too few markers) starts from the previous result
-        anchored = fit["use_markers"] and START == "template" and pose is not None
+        anchored = fit.use_markers and fit.start == "template" and pose is not None
         from_previous = X is not None and not anchored
         key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"], surface=content_key(surface),
                         observations=array_digest(P3, curve), previous=array_digest(X) if from_previous else None)
@@ -477,8 +451,8 @@ def _register_frames(tpl: Template, frames, surf_dir: Path, colour, ir, tracked,
         if from_previous:
             start = X
         else:
-            start = pose if fit["use_markers"] and pose is not None else tpl.vertices.copy()
-        dv = _data_vertices(tpl, pose if pose is not None else start, ir, candidates)
+            start = pose if fit.use_markers and pose is not None else tpl.vertices.copy()
+        dv = _data_vertices(tpl, pose if pose is not None else start, ir, candidates, fit.facing_cos)
         X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit)
         save_npy(Take.work_frame(work, f), X)
         save_json(Take.work_frame(work, f, ".json"), {"key": key, "info": info})  # last: the frame is finished
@@ -487,14 +461,15 @@ def _register_frames(tpl: Template, frames, surf_dir: Path, colour, ir, tracked,
 
 
 def _write_sequence(take: Path, out: Path, tpl: Template, frames, work: Path, markers3d, tally, overwrite: bool,
-                    rig_path: Path) -> None:
+                    rig_path: Path, options: RegisterOptions) -> None:
     """Step 6: the registered mesh sequence from the finished frames, published whole, with the take's phones."""
     ws = Take(take)
     take_meta = load_json(ws.take_json) if ws.take_json.is_file() else {}
     fps = float(take_meta.get("fps", 60.0))
     sid = (take_meta.get("sentences") or [take.name])[0]
     phn = ws.phones(sid)
-    meta = {"source": str(take), "stage": "registration", "rig": str(rig_path), "resume": tally.as_dict()}
+    meta = {"source": str(take), "stage": "registration", "rig": str(rig_path), "resume": tally.as_dict(),
+            "options": options.to_dict()}
     with MeshSequenceWriter(out, tpl.faces, tpl.groups, fps=fps, meta=meta, overwrite=overwrite) as w:
         w.begin_sentence(sid, phones=read_phn(phn) if phn.is_file() else ())
         for k, f in enumerate(frames):
@@ -541,19 +516,20 @@ def register(sub) -> None:
                    help="write into a folder lipcap cannot prove it wrote, beside the files there; none of them is replaced")
     p.add_argument("--surfaces", metavar="DIR", help="the reconstructed surfaces (default TAKE/surfaces)")
     p.add_argument("--jobs", type=int, help="worker processes for marker detection")
-    p.add_argument("--no-markers", action="store_true", help="geometry only (a baseline)")
+    p.add_argument("--no-markers", action="store_true",
+                   help="geometry only (a baseline); the option use_markers=false")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: every reconstructed frame)")
     p.add_argument("--pattern", metavar="NAME",
                    help="colour frame file names, e.g. 'cam_{frame:04d}.png' (default: any image whose name ends in "
                         "its frame number; or images/<camera>.mp4/.mkv)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_options(p, RegisterOptions)
 
     def run(a):
-        import sys
-
         from lipcap.console import progress_enabled
 
-        s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, use_markers=not a.no_markers, frames=a.frames,
+        options = options_from_args(a, RegisterOptions, values={"use_markers": False} if a.no_markers else None)
+        s = register_take(a.take, a.template, out=a.out, jobs=a.jobs, options=options, frames=a.frames,
                           pattern=a.pattern, overwrite=a.overwrite, progress=progress_enabled(a), surfaces=a.surfaces,
                           rig=a.rig)
         for w in s["warnings"]:

@@ -32,7 +32,7 @@ Nothing under ``TAKE/truth/`` is read.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,9 +44,10 @@ from lipcap.resume import content_key
 from lipcap.rigfile import read_rig
 from lipcap.take import Take
 from registration.dense import Landmarks, register_to_surface, vertex_normals
-from registration.take import FACING_COS, _read_surface, _scene, detect_frame, lift_to_surface, visible_points
+from registration.options import TemplateOptions, WrapOptions
+from registration.take import _read_surface, _scene, detect_frame, lift_to_surface, visible_points
 
-__all__ = ["BaseMesh", "WrapOptions", "REQUIRED_GROUPS", "default_base", "lip_gap_mm", "read_base_mesh", "wrap_template"]
+__all__ = ["BaseMesh", "TemplateOptions", "WrapOptions", "REQUIRED_GROUPS", "default_base", "lip_gap_mm", "read_base_mesh", "wrap_template"]
 
 #: Vertex groups a base mesh's sidecar must name.
 REQUIRED_GROUPS = ("skin", "lips", "inner_lips", "upper_lip", "lower_lip")
@@ -55,56 +56,6 @@ REQUIRED_GROUPS = ("skin", "lips", "inner_lips", "upper_lip", "lower_lip")
 def default_base() -> Path:
     """The shipped generic base face (``registration/data/base_face.ply`` + ``.json``)."""
     return Path(__file__).resolve().parent / "data" / "base_face.ply"
-
-
-@dataclass
-class WrapOptions:
-    """Every option of the wrap; recorded in the template's ``template.json``.
-
-    Attributes
-    ----------
-    min_markers : int
-        Fewest point markers frame ``N`` must show (after merging the colour
-        cameras); fewer is an error suggesting another frame.
-    max_lip_gap_mm : float
-        Largest opening of the lips at the midline (:func:`lip_gap_mm`);
-        above it the frame is not neutral.
-    merge_mm : float
-        Dots lifted by two colour cameras within this distance are one marker.
-    contour_spacing_mm : float
-        Spacing of the contour samples along the lifted lip outline.
-    stages : list of (smoothness, gate mm)
-        The stiff-to-soft schedule of the non-rigid fit (``method`` "normal"):
-        each stage's weight of the offsets' Laplacian and its largest offset
-        change (:func:`_normal_fit`).
-    method : {"normal", "arap"}
-        "normal": offsets along the aligned base's normals (the default:
-        template RMS 0.28 mm on the test take against 0.54 to 0.79 mm for
-        ARAP, which trades the stretch a larger nose needs for sliding the
-        skin along it); "arap": :func:`registration.dense.register_to_surface`
-        through ``arap_stages`` (stiffness start, end, iterations, max distance
-        mm, contour gate mm), point-to-plane on the template's own normals.
-    facing_cos : float
-        A vertex gets a closest-point term when it faces an IR camera within
-        ``arccos(facing_cos)`` and no surface hides it.
-    contour_weight : float
-        Weight of the lip-outline landmarks against the data term.
-    fit_scale : bool
-        Also fit the base's scale in the similarity alignment (a base of
-        another size than the subject); off, the base keeps its millimetres,
-        which a partial surface pins better than it pins a scale.
-    """
-
-    min_markers: int = 12
-    max_lip_gap_mm: float = 5.0
-    merge_mm: float = 2.0
-    contour_spacing_mm: float = 3.0
-    stages: list = field(default_factory=lambda: [[100.0, 6.0], [10.0, 3.0], [2.0, 1.5]])
-    method: str = "normal"
-    arap_stages: list = field(default_factory=lambda: [[200.0, 50.0, 6, 8.0, 3.0], [50.0, 20.0, 6, 4.0, 2.0]])
-    facing_cos: float = FACING_COS
-    contour_weight: float = 2.0
-    fit_scale: bool = False
 
 
 @dataclass
@@ -384,7 +335,7 @@ def _rigid_part(base: BaseMesh) -> np.ndarray | None:
     return idx if len(idx) >= 200 else None
 
 
-def _align(base: BaseMesh, sv, sn, contour, rig, opts: "WrapOptions"):
+def _align(base: BaseMesh, sv, sn, contour, rig, opts: TemplateOptions):
     """Similarity (and jaw opening) of the base to the surface: ``rig ~ s R posed(jaw) + t``.
 
     :func:`_initial_pose`, then :func:`_similarity_icp` on the part of the
@@ -601,7 +552,7 @@ def _normal_fit(rest: np.ndarray, faces: np.ndarray, scene, dv: np.ndarray, lam:
                "rms_data_mm": float(np.sqrt(np.mean(res**2))) if len(res) else float("nan")}
 
 
-def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams, opts: WrapOptions):
+def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams, opts: TemplateOptions):
     """The non-rigid fit through the stiffness schedule; returns the vertices and the last stage's figures.
 
     ``opts.method`` ``"normal"``: :func:`_normal_fit` per stage, the seen
@@ -619,7 +570,7 @@ def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams
     scene = _scene(sv, sf) if opts.method == "normal" else None
     X, info, h = rest.copy(), {}, np.zeros(len(rest))
     normals = vertex_normals(rest, base.faces)
-    for stage in (opts.stages if opts.method == "normal" else opts.arap_stages):
+    for stage in (opts.normal_stages() if opts.method == "normal" else opts.arap_stage_list()):
         dv = _seen_vertices(X, base.faces, cams, allowed, opts.facing_cos)
         if opts.method == "normal":
             smooth, gate = stage
@@ -641,7 +592,7 @@ def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams
 
 
 def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | None = None,
-                  options: WrapOptions | None = None, overwrite: bool = False) -> Path:
+                  options: TemplateOptions = TemplateOptions(), overwrite: bool = False) -> Path:
     """Wrap the base mesh onto a take's surface at ``frame`` and write the registration template.
 
     Parameters
@@ -660,7 +611,8 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
         The calibration (``TAKE/rig.yaml`` by default).
     pattern : str, optional
         Colour frame file names (:func:`lipcap.frames.parse_pattern`).
-    options : WrapOptions, optional
+    options : TemplateOptions
+        Every setting of the wrap (:mod:`registration.options`), recorded in ``template.json``.
     overwrite : bool
         Write into a folder lipcap cannot prove it wrote (its own files only).
 
@@ -679,9 +631,9 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     from registration.layout import write_template
 
     take = Path(take)
-    opts = options or WrapOptions()
-    if opts.method not in ("normal", "arap"):
-        raise ValueError(f"options.method must be 'normal' or 'arap', got {opts.method!r}")
+    if not isinstance(options, TemplateOptions):
+        raise TypeError(f"options must be a TemplateOptions, got {type(options).__name__}")
+    opts = options
     if isinstance(frame, bool) or int(frame) != frame or frame < 0:
         raise ValueError(f"frame must be a non-negative integer, got {frame!r}")
     frame = int(frame)
@@ -721,7 +673,7 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     markers = _layout(X, base_mesh.faces, points, arcs, opts.contour_spacing_mm)
     record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
               "take": str(take), "frame": frame, "base": str(base_mesh.path), "rig": str(rig_path),
-              "options": asdict(opts),
+              "options": opts.to_dict(),
               "inputs": {"surface": content_key(surface), "rig": content_key(rig_path),
                          "base": content_key(base_mesh.path), "base_sidecar": content_key(base_mesh.sidecar),
                          "images": image_keys},

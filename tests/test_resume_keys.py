@@ -28,6 +28,7 @@ from lipcap.ply import read_ply_mesh
 from lipcap.resume import parse_frames
 from lipcap.rigfile import read_rig, write_rig
 from sample_rigs.template import template_from_truth
+from registration.options import RegisterOptions
 from registration.take import _frames_with_surfaces, register_take
 
 SGBM = ReconstructOptions(method="sgbm")
@@ -36,7 +37,7 @@ STRIDE3 = SGBM.with_values({"fuse.stride": 3})
 FAST = {"jobs": 1, "progress": False, "options": SGBM}
 FAST3 = {**FAST, "options": STRIDE3}
 #: Registration with one round of two iterations: a quarter of the default's time, same code paths.
-CHEAP = {"jobs": 1, "progress": False, "iterations": 2, "rounds": 1}
+CHEAP = {"jobs": 1, "progress": False, "options": RegisterOptions(iterations=2, rounds=1)}
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,121 @@
+"""The options of the registration stage: ``lipcap template`` and ``lipcap register``.
+
+Two frozen :class:`lipcap.options.Options` dataclasses, their defaults the
+production settings: :class:`TemplateOptions` for the wrap of the base mesh
+(:func:`registration.wrap.wrap_template`, recorded in ``TEMPLATE/template.json``)
+and :class:`RegisterOptions` for the per-frame registration
+(:func:`registration.take.register_take`, recorded in ``registered/meta.json``
+and, as the settings of each frame's key, in ``registered.work/``). Both
+verbs take ``--set KEY=VALUE`` and ``--show-options``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from lipcap.options import Options, option
+
+__all__ = ["FACING_COS", "CONTOUR_GATE_MM", "LIFT_AGREE_MM", "START", "TemplateOptions", "RegisterOptions",
+           "WrapOptions"]
+
+#: A vertex gets a closest-point term when it faces an IR camera within 60 degrees
+#: (cosine 0.5): beyond that the speckle surface is sparse and what lies nearest is
+#: often other skin (a full-size take, 6 frames: skin RMS 0.50 mm at 60 degrees, 1.44 mm
+#: at 72, 0.52 mm at 49).
+FACING_COS = 0.5
+
+#: A contour marker is pulled to the nearest lifted contour point within this distance.
+#: Near the mouth corners the upper and lower painted lines run closer than 3 mm, and a
+#: wider gate pulls one lip onto the other's line (full-size take, 6 frames: lip RMS
+#: 0.45 mm at 1-2 mm, 0.75 mm at 3 mm, 0.55 mm without the contour lines).
+CONTOUR_GATE_MM = 1.5
+
+#: A marker lifted by two colour cameras to points farther apart than this is not used
+#: in that frame (one of its two tracks holds another marker's dot).
+LIFT_AGREE_MM = 2.0
+
+#: Where each frame's fit starts: ``"template"``, the template posed rigidly by the
+#: frame's markers (every frame on its own, so no error carries from frame to frame),
+#: or ``"previous"``, the previous frame's result.
+START = "template"
+
+#: values per stage of ``TemplateOptions.stages`` and ``arap_stages``
+_NORMAL_STAGE, _ARAP_STAGE = 2, 5
+
+
+@dataclasses.dataclass(frozen=True)
+class TemplateOptions(Options):
+    """Every option of the wrap (``lipcap template``); recorded in the template's ``template.json``.
+
+    ``stages`` and ``arap_stages`` are flat tuples, stage after stage (2 and
+    5 numbers per stage), so that ``--set stages=100,6,10,3`` sets them.
+    """
+
+    min_markers: int = option(12, "fewest point markers frame N must show (colour cameras merged); fewer is an "
+                                  "error suggesting another frame", min=3)
+    max_lip_gap_mm: float = option(5.0, "largest opening of the lips at the midline; above it the frame is not "
+                                        "neutral", min=0.0, min_open=True)
+    merge_mm: float = option(2.0, "dots lifted by two colour cameras within this distance are one marker",
+                             min=0.0, min_open=True)
+    contour_spacing_mm: float = option(3.0, "spacing of the contour samples along the lifted lip outline",
+                                       min=0.0, min_open=True)
+    stages: tuple[float, ...] = option((100.0, 6.0, 10.0, 3.0, 2.0, 1.5),
+                                       "method normal, stiff to soft: per stage its weight of the offsets' "
+                                       "Laplacian and its largest offset change (mm)", min=0.0)
+    method: str = option("normal", "normal: offsets along the aligned base's normals; arap: "
+                                   "registration.dense.register_to_surface through arap_stages",
+                         choices=("normal", "arap"))
+    arap_stages: tuple[float, ...] = option((200.0, 50.0, 6.0, 8.0, 3.0, 50.0, 20.0, 6.0, 4.0, 2.0),
+                                            "method arap, per stage: stiffness start, end, iterations, max "
+                                            "distance (mm), contour gate (mm)", min=0.0)
+    facing_cos: float = option(FACING_COS, "a vertex gets a closest-point term when it faces an IR camera within "
+                                           "arccos(facing_cos) and no surface hides it", min=0.0, max=1.0)
+    contour_weight: float = option(2.0, "weight of the lip-outline landmarks against the data term", min=0.0)
+    fit_scale: bool = option(False, "also fit the base's scale in the similarity alignment (a base of another "
+                                    "size than the subject)")
+
+    def check(self) -> None:
+        for name, per in (("stages", _NORMAL_STAGE), ("arap_stages", _ARAP_STAGE)):
+            v = getattr(self, name)
+            if not v or len(v) % per:
+                raise ValueError(f"option {name} = {list(v)}: must be {per} numbers per stage, at least one stage")
+        if any(it != int(it) or it < 1 for it in self.arap_stages[2::_ARAP_STAGE]):
+            raise ValueError(f"option arap_stages = {list(self.arap_stages)}: each stage's iterations (its third "
+                             "number) must be a whole number >= 1")
+
+    def normal_stages(self) -> list[tuple[float, float]]:
+        """``stages`` as (smoothness, gate mm) pairs."""
+        s = self.stages
+        return [tuple(s[i:i + _NORMAL_STAGE]) for i in range(0, len(s), _NORMAL_STAGE)]
+
+    def arap_stage_list(self) -> list[tuple]:
+        """``arap_stages`` as (stiffness start, end, iterations (int), max distance mm, contour gate mm)."""
+        s = self.arap_stages
+        return [(a, b, int(it), d, g) for a, b, it, d, g in (s[i:i + _ARAP_STAGE] for i in range(0, len(s), _ARAP_STAGE))]
+
+
+#: the former name of :class:`TemplateOptions`
+WrapOptions = TemplateOptions
+
+
+@dataclasses.dataclass(frozen=True)
+class RegisterOptions(Options):
+    """Every option of ``lipcap register``; recorded in ``registered/meta.json`` and each frame's key."""
+
+    use_markers: bool = option(True, "track the markers and use them as landmarks; off: geometry alone (a baseline: "
+                                     "surfaces do not pin tangential sliding)")
+    iterations: int = option(10, "ARAP iterations per frame, shared among the rounds (at least 2 a round)", min=1)
+    gate_px: float | None = option(None, "largest jump of a tracked marker between frames in pixels (none: 1.2% of "
+                                         "the focal length, at least 3 px)", min=0.0, min_open=True)
+    landmark_weight: float = option(10.0, "weight of the marker and contour landmarks against the data term",
+                                    min=0.0)
+    rounds: int = option(3, "fit rounds per frame; after each, markers the fit could not follow are dropped",
+                         min=1)
+    facing_cos: float = option(FACING_COS, "a vertex gets a closest-point term when it faces an IR camera within "
+                                           "arccos(facing_cos)", min=0.0, max=1.0)
+    contour_gate_mm: float = option(CONTOUR_GATE_MM, "a contour sample is pulled to the nearest lifted contour "
+                                                     "point within this distance", min=0.0, min_open=True)
+    lift_agree_mm: float = option(LIFT_AGREE_MM, "a marker lifted by two colour cameras to points farther apart "
+                                                 "is not used in that frame", min=0.0, min_open=True)
+    start: str = option(START, "where each frame's fit starts: template (posed by the frame's markers) or "
+                               "previous (the previous frame's result)", choices=("template", "previous"))
