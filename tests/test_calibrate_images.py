@@ -280,7 +280,7 @@ def test_corner_refinement_is_no_worse_than_opencvs_on_strongly_blurred_boards(c
 
 @pytest.mark.slow
 def test_full_size_rendered_session_meets_every_calibration_floor(tmp_path):
-    # the floors, through the detector, on rendered images with noise at full size
+    # the calibration floors, through the detector, on rendered images with noise at full size
     from capture.calib_report import distortion_error_px
     from capture.calibrate import calibrate_folder
 

@@ -3,10 +3,10 @@
 The take is rendered at 320 x 256 (a quarter of the real 1280 x 1024 in
 each direction), so the focal length in pixels is a quarter and the
 physical depth error for a given sub-pixel disparity error is four times
-that of the full-resolution rig: the tolerances below are the issue's
+that of the full-resolution rig: the tolerances below are the project's
 floors scaled by four (median 0.4 mm, surface 1.2 mm), the RMS relaxed
 further at the ellipsoid's grazing rim, which is a few pixels wide at this
-size; completeness is held to the issue's 0.95. The full-resolution floors are measured by
+size; completeness is held to the project's 0.95. The full-resolution floors are measured by
 ``lipcap bench reconstruct``.
 """
 
@@ -59,7 +59,7 @@ def test_depth_and_fused_surface_match_truth(take):
         fig = depth_errors(e, np.zeros_like(e), np.ones(e.shape, bool))
         assert fig["median_abs_depth_error_mm"] <= 0.4
         assert fig["rms_depth_error_mm"] <= 2.0
-        assert fig["completeness"] >= 0.95  # the issue floor; 0.943 without the slanted-window growth, 0.954 with it
+        assert fig["completeness"] >= 0.95  # the project's floor; 0.943 without the slanted-window growth, 0.954 with it
         V, F = face_mesh(frame)
         s = surface_errors(take / "surfaces" / f"{frame:06d}.ply", V, F)
         assert s["surface_rms_mm"] <= 1.2
