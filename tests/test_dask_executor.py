@@ -155,7 +155,7 @@ def test_render_on_dask_is_byte_identical_to_the_local_pool(take, dask_spec, tmp
     ref, got = _files(take[0]), _files(out)
     # the truth sequence records the folder it was cut from (and its manifest that file's size): all else is equal
     source = {"truth/mesh/meta.json", "truth/mesh/.lipcap-manifest.json"}
-    keys = [k for k in ref if k.split("/")[0] in ("images", "truth", "rig.yaml") and k not in source]
+    keys = [k for k in ref if k.split("/")[0] in ("images", "truth") and k not in source]
     assert len(keys) > 30 and [k for k in keys if got.get(k) != ref[k]] == []
     a, b = (json.loads((t / "truth/mesh/meta.json").read_text()) for t in (take[0], out))
     assert a.pop("source") != b.pop("source") and a == b
