@@ -772,14 +772,18 @@ def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
     L, R = np.ascontiguousarray(L), np.ascontiguousarray(R)
     Lm, Rm = np.ascontiguousarray(L[:, ::-1]), np.ascontiguousarray(R[:, ::-1])
     views = (row_gradient(R), Rm, Lm, row_gradient(Lm))  # the pair and its mirror, for _grow
-    fresh = m.keep.copy()
+    # the holes growth may fill: dropped by a check it can overrule, with texture; a grown pixel
+    # leaves them (computed once: a pixel's reason changes only when it is grown)
+    recoverable = np.isin(m.reason, [REASONS.index(r) for r in _GROWABLE])
+    open_ = ~m.keep & np.asarray(mask, bool) & recoverable & (sL >= o.min_texture)
+    fresh = np.nonzero(m.keep)
     for _ in range(o.grow):
-        n_new = _grow(L, R, m.d, m.zncc, m.keep, m.reason, mask, sL, views, fresh, lo=lo, hi=hi, sigma=o.grow_sigma,
-                      refine_sigma=o.refine_sigma, min_zncc=o.min_zncc, min_texture=o.min_texture,
+        fresh = _grow(L, R, m.d, m.zncc, m.keep, m.reason, open_, views, fresh, lo=lo, hi=hi, sigma=o.grow_sigma,
+                      refine_sigma=o.refine_sigma, min_zncc=o.min_zncc,
                       lr_check=o.lr_check, lr_tolerance=o.lr_tolerance, tolerance=o.grow_tolerance,
                       max_residual=o.grow_max_residual, side_zncc=o.grow_side_zncc)
-        m.rejected["grown"] = m.rejected.get("grown", 0) + n_new
-        if not n_new:
+        m.rejected["grown"] = m.rejected.get("grown", 0) + len(fresh[0])
+        if not len(fresh[0]):
             break
 
 
@@ -933,34 +937,59 @@ def plane_prior(d, valid, *, sigma: float, at=None, min_weight: float = 0.2, max
 
 
 _FRONTIER = 2  # px: how far each pass of _grow reaches beyond the pixels the last pass added
+#: The reasons of the pixels growth may fill (the checks it repeats on its own matches).
+_GROWABLE = ("not_converged", "low_zncc", "left_right", "median", "speckle", "no_prior")
 
 
-def _grow(L, R, d, zncc, keep, reason, mask, sL, views, fresh, *, lo, hi, sigma, refine_sigma, min_zncc, min_texture,
+@njit(cache=True)
+def _near(open_, ys, xs, r):
+    """The pixels of ``open_`` within ``r`` px (Chebyshev) of any of the pixels ``(ys, xs)``, row-major.
+
+    The frontier of a growth pass: a numba loop over the last pass's few
+    pixels instead of a dilation of the whole image."""
+    H, W = open_.shape
+    seen = np.zeros((H, W), np.bool_)
+    out = np.empty(min(H * W, len(ys) * (2 * r + 1) ** 2), np.int64)
+    c = 0
+    for i in range(len(ys)):
+        for yy in range(max(ys[i] - r, 0), min(ys[i] + r + 1, H)):
+            for xx in range(max(xs[i] - r, 0), min(xs[i] + r + 1, W)):
+                if open_[yy, xx] and not seen[yy, xx]:
+                    seen[yy, xx] = True
+                    out[c] = yy * W + xx
+                    c += 1
+    return np.sort(out[:c])
+
+
+def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, refine_sigma, min_zncc,
           lr_check, lr_tolerance, tolerance, max_residual, side_zncc):
     """One pass of hole growth (step 6 of the module notes), updating ``d``, ``zncc``,
-    ``keep``, ``reason`` and ``fresh`` (the pixels it added) in place; returns their count.
+    ``keep``, ``reason`` and ``open_`` (the holes still to fill) in place.
 
-    ``views`` holds the right image's row gradient and the mirrored pair with
-    its gradient (computed once for all passes)."""
+    ``fresh`` are the (rows, columns) the last pass added (the matches before the
+    first); only the holes next to them are tried, the others having been tried
+    with the same fit. ``views`` holds the right image's row gradient and the
+    mirrored pair with its gradient (computed once for all passes). Returns the
+    (rows, columns) this pass added."""
     from capture.subpixel import refine_slanted
 
-    recoverable = np.isin(reason, [REASONS.index(r) for r in ("not_converged", "low_zncc", "left_right", "median",
-                                                               "speckle", "no_prior")])
-    holes = ~keep & mask & recoverable & (sL >= min_texture)
-    import cv2
-
-    # only next to the pixels the last pass added: the others were tried with the same fit
-    k = 2 * _FRONTIER + 1
-    holes &= cv2.dilate(fresh.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
-    prior, sx, sy, cx, cy = plane_prior(d, keep, sigma=sigma, at=holes, slopes=True, max_residual=max_residual)
-    cand = holes & np.isfinite(prior)
-    if not cand.any():
-        return 0
-    ys, xs = np.nonzero(cand)
-    p, bx, by = prior[ys, xs], sx[ys, xs], sy[ys, xs]
+    w = L.shape[1]
+    at = _near(open_, np.asarray(fresh[0], np.int64), np.asarray(fresh[1], np.int64), _FRONTIER)
+    none = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    if not len(at):
+        return none
+    ys, xs = at // w, at % w
+    # the neighbours' plane at each hole pixel (plane_prior, at these pixels only; d is finite where keep)
+    fit = _plane_fit_at(np.ascontiguousarray(d, np.float32), np.ascontiguousarray(keep, np.bool_), ys, xs,
+                        float(sigma), int(np.ceil(2 * sigma)), 0.2, float(np.inf if max_residual is None else max_residual))
+    has = np.isfinite(fit[:, 0])
+    if not has.any():
+        return none
+    ys, xs, fit = ys[has], xs[has], fit[has]
+    p, bx, by = fit[:, 0], fit[:, 1], fit[:, 2]
     # the half window away from the matched neighbours must match too: a window
     # straddling a depth step matches the nearer surface beyond its edge otherwise
-    side = (-cx[ys, xs], -cy[ys, xs])
+    side = (-fit[:, 3], -fit[:, 4])
     G, Rm, Lm, Gm = views
     d2, z2, bx2, zf = refine_slanted(L, R, ys, xs, p, bx, by, sigma=refine_sigma, iterations=6,
                                      side=side, gradient=G)
@@ -971,7 +1000,6 @@ def _grow(L, R, d, zncc, keep, reason, mask, sL, views, fresh, *, lo, hi, sigma,
         # the same window solved from the right view (mirrored pair), centred on the
         # right pixel nearest to the match: its slope is b / (1 - b) there
         i = np.flatnonzero(ok)
-        w = L.shape[1]
         xr = xs[i] - d2[i]
         xri = np.rint(xr).astype(np.int64)
         br = bx2[i] / (1.0 - bx2[i])
@@ -988,9 +1016,8 @@ def _grow(L, R, d, zncc, keep, reason, mask, sL, views, fresh, *, lo, hi, sigma,
     zncc[ys, xs] = z2[ok]
     keep[ys, xs] = True
     reason[ys, xs] = 0
-    fresh[:] = False
-    fresh[ys, xs] = True
-    return int(ok.sum())
+    open_[ys, xs] = False
+    return ys, xs
 
 
 def row_outliers(left, right, disparity, *, length: int = 9, row_zncc: float | None = 0.0,

@@ -306,19 +306,33 @@ def _solve5(A, b, x):
     return True
 
 
+@njit(cache=True, inline="always")
+def _keys4(f):
+    """Keys' cubic weights (a = -0.5) of the taps at -1, 0, 1, 2 for a fraction ``f`` in [0, 1)."""
+    return (((-0.5 * f + 1.0) * f - 0.5) * f, (1.5 * f - 2.5) * f * f + 1.0,
+            ((-1.5 * f + 2.0) * f + 0.5) * f, (0.5 * f - 0.5) * f * f)
+
+
 @njit(cache=True, fastmath=True)
 def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, max_slope, A, rhs, row, sol, acc, zz,
                  i, d_out, z_out, sx_out, zf_out):
-    """One window of :func:`_slanted_lk` (scratch arrays passed in; results written at ``i``)."""
+    """One window of :func:`_slanted_lk` (scratch arrays passed in; results written at ``i``).
+
+    The normal equations are accumulated in scalars (the hot loop: 81 samples
+    times up to 6 iterations per pixel), with the unknowns
+    ``(gain, offset, a * delta, a * slope_x, a * slope_y)`` of the rows
+    ``(R, 1, -G, -u G, -v G)``."""
     H, W = L.shape
     if y - radius < 0 or y + radius >= H or x - radius < 0 or x + radius >= W:
         return
     d, b, c = np.float64(d0), np.float64(bx), np.float64(by)
     ok = True
     for it in range(iterations):
-        A[:, :] = 0.0
-        rhs[:] = 0.0
+        a00 = a01 = a02 = a03 = a04 = a11 = a12 = a13 = a14 = 0.0
+        a22 = a23 = a24 = a33 = a34 = a44 = 0.0
+        r0 = r1 = r2 = r3 = r4 = 0.0
         for v in range(-radius, radius + 1):
+            Ry, Gy, Ly = R[y + v], G[y + v], L[y + v]
             for u in range(-radius, radius + 1):
                 wgt = wts[v + radius, u + radius]
                 xr = x + u - (d + b * u + c * v)
@@ -327,29 +341,47 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
                     break
                 # one set of cubic weights for the image and its gradient
                 j0 = int(np.floor(xr))
-                fr = xr - j0
-                rv = 0.0
-                gw = 0.0
-                for t in range(-1, 3):
-                    j = min(max(j0 + t, 0), W - 1)
-                    kt = _keys(fr - t)
-                    rv += R[y + v, j] * kt
-                    gw += G[y + v, j] * kt
-                row[0] = rv
-                row[1] = 1.0
-                row[2] = -gw
-                row[3] = -u * gw
-                row[4] = -v * gw
-                lv = wgt * L[y + v, x + u]
-                for p in range(5):
-                    wp = wgt * row[p]
-                    rhs[p] += row[p] * lv
-                    for q in range(p, 5):
-                        A[p, q] += wp * row[q]
+                k0, k1, k2, k3 = _keys4(xr - j0)
+                if j0 >= 1 and j0 + 2 <= W - 1:
+                    rv = Ry[j0 - 1] * k0 + Ry[j0] * k1 + Ry[j0 + 1] * k2 + Ry[j0 + 2] * k3
+                    gv = Gy[j0 - 1] * k0 + Gy[j0] * k1 + Gy[j0 + 1] * k2 + Gy[j0 + 2] * k3
+                else:
+                    jm, jp, jq = max(j0 - 1, 0), min(j0 + 1, W - 1), min(j0 + 2, W - 1)
+                    rv = Ry[jm] * k0 + Ry[j0] * k1 + Ry[jp] * k2 + Ry[jq] * k3
+                    gv = Gy[jm] * k0 + Gy[j0] * k1 + Gy[jp] * k2 + Gy[jq] * k3
+                lv = Ly[x + u]
+                wr, wg = wgt * rv, wgt * gv
+                wgu, wgv = wg * u, wg * v
+                a00 += wr * rv
+                a01 += wr
+                a02 -= wr * gv
+                a03 -= wr * gv * u
+                a04 -= wr * gv * v
+                a11 += wgt
+                a12 -= wg
+                a13 -= wgu
+                a14 -= wgv
+                a22 += wg * gv
+                a23 += wgu * gv
+                a24 += wgv * gv
+                a33 += wgu * gv * u
+                a34 += wgu * gv * v
+                a44 += wgv * gv * v
+                r0 += wr * lv
+                r1 += wgt * lv
+                r2 -= wg * lv
+                r3 -= wgu * lv
+                r4 -= wgv * lv
             if not ok:
                 break
         if not ok:
             break
+        A[0, 0], A[0, 1], A[0, 2], A[0, 3], A[0, 4] = a00, a01, a02, a03, a04
+        A[1, 1], A[1, 2], A[1, 3], A[1, 4] = a11, a12, a13, a14
+        A[2, 2], A[2, 3], A[2, 4] = a22, a23, a24
+        A[3, 3], A[3, 4] = a33, a34
+        A[4, 4] = a44
+        rhs[0], rhs[1], rhs[2], rhs[3], rhs[4] = r0, r1, r2, r3, r4
         for p in range(5):
             for q in range(p):
                 A[p, q] = A[q, p]
@@ -374,7 +406,8 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
         return
     # weighted ZNCC of the final windows: the whole window, and its half on the
     # side (fx, fy) (the side away from the known surface, for the caller)
-    acc[:, :] = 0.0
+    s0 = s1 = s2 = s3 = s4 = s5 = 0.0
+    h0 = h1 = h2 = h3 = h4 = h5 = 0.0
     for v in range(-radius, radius + 1):
         for u in range(-radius, radius + 1):
             wgt = wts[v + radius, u + radius]
@@ -384,19 +417,26 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
                 break
             rw = _sample_row(R, y + v, xr)
             lv = L[y + v, x + u]
-            for h in range(2):
-                if h == 1 and u * fxi + v * fyi < 0:
-                    continue
-                acc[h, 0] += wgt
-                acc[h, 1] += wgt * lv
-                acc[h, 2] += wgt * rw
-                acc[h, 3] += wgt * lv * lv
-                acc[h, 4] += wgt * rw * rw
-                acc[h, 5] += wgt * lv * rw
+            wl, wrw = wgt * lv, wgt * rw
+            s0 += wgt
+            s1 += wl
+            s2 += wrw
+            s3 += wl * lv
+            s4 += wrw * rw
+            s5 += wl * rw
+            if u * fxi + v * fyi >= 0:
+                h0 += wgt
+                h1 += wl
+                h2 += wrw
+                h3 += wl * lv
+                h4 += wrw * rw
+                h5 += wl * rw
         if not ok:
             break
     if not ok:
         return
+    acc[0, 0], acc[0, 1], acc[0, 2], acc[0, 3], acc[0, 4], acc[0, 5] = s0, s1, s2, s3, s4, s5
+    acc[1, 0], acc[1, 1], acc[1, 2], acc[1, 3], acc[1, 4], acc[1, 5] = h0, h1, h2, h3, h4, h5
     for h in range(2):
         sw = acc[h, 0]
         ml, mr = acc[h, 1] / sw, acc[h, 2] / sw
