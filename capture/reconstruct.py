@@ -58,6 +58,7 @@ __all__ = ["frame_key", "reconstruct_frame", "reconstruct_segment", "reconstruct
            "match_pair", "match_rectified"]
 
 _SETUP_CACHE: dict = {}
+_RIG_CACHE: dict = {}
 
 #: The ``format`` of ``surfaces/quality.json``: how a rerun tells its own from a user's file of that name.
 QUALITY_FORMAT = "lipcap-surfaces-quality"
@@ -83,12 +84,32 @@ def read_image(path, *, size=None, rig_name: str = "rig.yaml"):
     return img
 
 
-def _check_layout(take: Path, rig=None):
+def _read_rig(path):
+    """:func:`lipcap.rigfile.read_rig`, cached per process by the file's path, size and modification time.
+
+    Parsing the YAML of a two-pod rig took a third of a second, a tenth of a
+    frame's work; a worker reads the same rig for every frame. The rig
+    returned is shared: callers do not change it.
+    """
     from lipcap.rigfile import read_rig
 
+    path = Path(path)
+    try:
+        st = path.stat()
+    except OSError:
+        return read_rig(path)  # its own one-line error
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _RIG_CACHE:
+        if len(_RIG_CACHE) > 8:
+            _RIG_CACHE.clear()
+        _RIG_CACHE[key] = read_rig(path)
+    return _RIG_CACHE[key]
+
+
+def _check_layout(take: Path, rig=None):
     t = Take(take)
     rig_path = t.rig_file(rig)
-    rig = read_rig(rig_path)
+    rig = _read_rig(rig_path)
     if not rig.pairs:
         raise LipcapError(f"{rig_path}: no stereo pairs")
     images = t.images
@@ -344,12 +365,58 @@ def _load_priors(t: Take, frame: int, cameras, folder) -> dict:
     return {c: load_npy(t.prior(frame, c, folder)).astype(np.float32) for c in cameras}
 
 
+def _pair_surface(left, right, rect, d0, n, opts, prior, save_depth):
+    """One pair of a frame: matched (:func:`match_pair`), its depth maps (or None) and its grid mesh."""
+    from capture.fuse import pod_surface
+    from capture.triangulate import depth_on_camera_grid, values_on_camera_grid
+
+    tp = time.perf_counter()
+    disp, conf, fig, cosv = match_pair(left, right, rect, d0, n, options=opts, prior=prior)
+    fig["seconds"] = time.perf_counter() - tp
+    fig["reference_camera"] = rect.left.name
+    depth = None
+    if save_depth:
+        with step("triangulation"):
+            z = depth_on_camera_grid(disp, rect)
+            c = values_on_camera_grid(conf, rect)
+        depth = (np.asarray(z, np.float32), np.where(np.isfinite(z), c, 0).astype(np.float32))
+    with step("fusion"):
+        surf = pod_surface(disp, rect, confidence=conf, view_cos=cosv, options=opts.fuse)
+    return disp, fig, depth, surf
+
+
+def _per_pair(fn, work: list) -> list:
+    """``fn(*args)`` for each pair's arguments, the pairs in concurrent threads (results in order).
+
+    Much of a pair's work is NumPy and OpenCV outside numba's parallel loops,
+    on one core: two pairs side by side keep both cores busy (same results:
+    the pairs share nothing). Each thread records its steps itself
+    (:func:`lipcap.benchutil.add_steps`), so a step's seconds are summed over
+    the threads and may exceed the frame's.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from lipcap.benchutil import add_steps, record_steps
+
+    if len(work) < 2:
+        return [fn(*a) for a in work]
+
+    def run(args):
+        steps = {}
+        with record_steps(steps):
+            return fn(*args), steps
+
+    with ThreadPoolExecutor(len(work), thread_name_prefix="lipcap-pair") as pool:
+        done = list(pool.map(run, work))
+    for _, steps in done:
+        add_steps(steps)
+    return [r for r, _ in done]
+
+
 def _reconstruct_frame(task: dict, priors: dict | None):
     """:func:`reconstruct_frame` given the prior frame's disparities (or None: load them if the task names
     a ``prior_frame``); returns (figures, this frame's disparities by reference camera)."""
-    from capture.fuse import fuse_pods, pod_surface, write_ply
-    from capture.triangulate import depth_on_camera_grid
-    from lipcap.rigfile import read_rig
+    from capture.fuse import fuse_pods, write_ply
 
     t0 = time.perf_counter()
     opts = ReconstructOptions.from_dict(task.get("options") or {})
@@ -358,7 +425,7 @@ def _reconstruct_frame(task: dict, priors: dict | None):
     t = Take(take)
     out = t.surfaces(task.get("out", "surfaces"))
     rig_path = t.rig_file(task.get("rig"))
-    rig = read_rig(rig_path)
+    rig = _read_rig(rig_path)
     sources = task.get("images") or frame_sources(take, take_frames(take, rig=rig_path), frame)
     images = {}
     with step("read_images"):
@@ -371,22 +438,16 @@ def _reconstruct_frame(task: dict, priors: dict | None):
         with step("read_prior"):
             priors = _load_priors(t, int(prior_frame), [r[0].left.name for r in setups], out)
     surfaces, pairs_q, maps, disparities = [], {}, {}, {}
-    for pair, (rect, d0, n) in zip(rig.pairs, setups):
-        tp = time.perf_counter()
-        disp, conf, fig, cosv = match_pair(images[rect.left.name], images[rect.right.name], rect, d0, n,
-                                           options=opts, prior=None if priors is None else priors[rect.left.name])
+    work = [(images[rect.left.name], images[rect.right.name], rect, d0, n, opts,
+             None if priors is None else priors[rect.left.name], bool(task.get("save_depth")))
+            for rect, d0, n in setups]
+    for pair, (disp, fig, depth, surf) in zip(rig.pairs, _per_pair(_pair_surface, work)):
+        rect = surf.rect
         disparities[rect.left.name] = disp
-        fig["seconds"] = time.perf_counter() - tp
-        fig["reference_camera"] = rect.left.name
-        if task.get("save_depth"):
-            with step("triangulation"):
-                z = depth_on_camera_grid(disp, rect)
-                c = depth_on_camera_grid(conf, rect, max_step=np.inf)
-            maps[_rel(take, t.depth_map(task.get("depth_out", "depth"), rect.left.name, frame))] = np.asarray(z, np.float32)
-            maps[_rel(take, t.depth_map(task.get("confidence_out", "confidence"), rect.left.name, frame))] = \
-                np.where(np.isfinite(z), c, 0).astype(np.float32)
-        with step("fusion"):
-            surfaces.append(pod_surface(disp, rect, confidence=conf, view_cos=cosv, options=opts.fuse))
+        if depth is not None:
+            maps[_rel(take, t.depth_map(task.get("depth_out", "depth"), rect.left.name, frame))] = depth[0]
+            maps[_rel(take, t.depth_map(task.get("confidence_out", "confidence"), rect.left.name, frame))] = depth[1]
+        surfaces.append(surf)
         pairs_q[f"{pair[0]}+{pair[1]}"] = fig
     tf = time.perf_counter()
     with step("fusion"):

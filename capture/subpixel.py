@@ -82,6 +82,9 @@ def _warp_rows(A, B, d, lanczos):
     H, W = A.shape
     outA = np.empty((H, W), np.float32)
     outB = np.empty((H, W), np.float32)
+    cq, sq = np.empty(8), np.empty(8)  # cos and sin of k pi / 4 for the taps k = -3..4
+    for t in range(8):
+        cq[t], sq[t] = np.cos((t - 3) * np.pi / 4.0), np.sin((t - 3) * np.pi / 4.0)
     for y in prange(H):
         wts = np.empty(8)
         for x in range(W):
@@ -105,8 +108,7 @@ def _warp_rows(A, B, d, lanczos):
                     u = f - k
                     # sin(pi u) = (-1)^k sin(pi f); sin(pi u / 4) = sin(a4 - k pi / 4)
                     sk = s1 if k % 2 == 0 else -s1
-                    q = k * np.pi / 4.0
-                    s4 = sn * np.cos(q) - cs * np.sin(q)
+                    s4 = sn * cq[t] - cs * sq[t]
                     wv = 4.0 * sk * s4 / (np.pi * np.pi * u * u)
                     wts[t] = wv
                     tot += wv
@@ -331,18 +333,26 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
         a00 = a01 = a02 = a03 = a04 = a11 = a12 = a13 = a14 = 0.0
         a22 = a23 = a24 = a33 = a34 = a44 = 0.0
         r0 = r1 = r2 = r3 = r4 = 0.0
+        # xr is affine in (u, v): the window's samples all lie inside (and their taps
+        # away from the borders) when its four corners do
+        inner = True
+        for cu in (-radius, radius):
+            for cv_ in (-radius, radius):
+                xc = x + cu - (d + b * cu + c * cv_)
+                if not (xc >= 1.0 and xc < W - 3.0):
+                    inner = False
         for v in range(-radius, radius + 1):
             Ry, Gy, Ly = R[y + v], G[y + v], L[y + v]
             for u in range(-radius, radius + 1):
                 wgt = wts[v + radius, u + radius]
                 xr = x + u - (d + b * u + c * v)
-                if xr < 0 or xr > W - 1:
+                if not inner and (xr < 0 or xr > W - 1):
                     ok = False
                     break
                 # one set of cubic weights for the image and its gradient
                 j0 = int(np.floor(xr))
                 k0, k1, k2, k3 = _keys4(xr - j0)
-                if j0 >= 1 and j0 + 2 <= W - 1:
+                if inner or (j0 >= 1 and j0 + 2 <= W - 1):
                     rv = Ry[j0 - 1] * k0 + Ry[j0] * k1 + Ry[j0 + 1] * k2 + Ry[j0 + 2] * k3
                     gv = Gy[j0 - 1] * k0 + Gy[j0] * k1 + Gy[j0 + 1] * k2 + Gy[j0 + 2] * k3
                 else:

@@ -16,7 +16,8 @@ from scipy.interpolate import RectBivariateSpline
 
 from capture.rectify import Rectification
 
-__all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels", "depth_on_camera_grid"]
+__all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels", "depth_on_camera_grid",
+           "values_on_camera_grid"]
 
 
 def disparity_to_points(disparity, rect: Rectification, *, box=None):
@@ -121,6 +122,49 @@ def rectified_coords_of_camera_pixels(rect: Rectification, *, step: int = 8):
     return out
 
 
+def _resample(values, x, y, *, max_step: float):
+    """``values`` (rectified grid) at the camera pixels' rectified ``(x, y)``: bilinear where the four
+    neighbours lie within ``max_step`` of each other, else the nearest pixel (see :func:`depth_on_camera_grid`)."""
+    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
+
+    d = np.ascontiguousarray(values, np.float32)
+    nan = float("nan")
+    lin = cv2.remap(d, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
+    near = cv2.remap(d, x, y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
+    if not np.isfinite(max_step):  # every spread passes: no need to measure it
+        return np.where(np.isfinite(lin), lin, near)
+    # spread of the 2x2 neighbourhood whose top-left pixel is (i, j)
+    finite = np.isfinite(d)
+    hi = cv2.dilate(np.where(finite, d, np.inf).astype(np.float32), np.ones((2, 2), np.uint8), anchor=(0, 0),
+                    borderType=cv2.BORDER_REPLICATE)
+    lo = cv2.erode(np.where(finite, d, -np.inf).astype(np.float32), np.ones((2, 2), np.uint8), anchor=(0, 0),
+                   borderType=cv2.BORDER_REPLICATE)
+    spread = cv2.remap(np.ascontiguousarray(hi - lo), np.floor(x), np.floor(y), cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isfinite(lin) & (spread <= max_step), lin, near)
+
+
+def values_on_camera_grid(values, rect: Rectification):
+    """Any per-pixel map of the rectified left image (a confidence) on the reference camera's own grid.
+
+    Parameters
+    ----------
+    values : float array [H, W]
+        On the rectified left grid.
+    rect : Rectification
+
+    Returns
+    -------
+    float32 [H, W]
+        Bilinear where all four neighbours are finite, else the nearest
+        rectified pixel's value; NaN outside the rectified image.
+    """
+    uv = rectified_coords_of_camera_pixels(rect)
+    x, y = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
+    return _resample(values, x, y, max_step=np.inf).astype(np.float32)
+
+
 def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 3.0):
     """Depth (camera-frame z, mm) of the reference camera's own pixels.
 
@@ -140,24 +184,9 @@ def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 3.
     float32 [H, W]
         On the distorted image grid of ``rect.left``.
     """
-    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
-
     uv = rectified_coords_of_camera_pixels(rect)
-    d = np.ascontiguousarray(disparity, np.float32)
     x, y = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
-    nan = float("nan")
-    lin = cv2.remap(d, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
-    near = cv2.remap(d, x, y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
-    # spread of the 2x2 neighbourhood whose top-left pixel is (i, j)
-    finite = np.isfinite(d)
-    hi = cv2.dilate(np.where(finite, d, np.inf).astype(np.float32), np.ones((2, 2), np.uint8), anchor=(0, 0),
-                    borderType=cv2.BORDER_REPLICATE)
-    lo = cv2.erode(np.where(finite, d, -np.inf).astype(np.float32), np.ones((2, 2), np.uint8), anchor=(0, 0),
-                   borderType=cv2.BORDER_REPLICATE)
-    spread = cv2.remap(np.ascontiguousarray(hi - lo), np.floor(x), np.floor(y), cv2.INTER_NEAREST,
-                       borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
-    with np.errstate(invalid="ignore"):
-        di = np.where(np.isfinite(lin) & (spread <= max_step), lin, near)
+    di = _resample(disparity, x, y, max_step=max_step)
     Q = rect.Q
     W = Q[3, 2] * di + Q[3, 3]
     r = rect.R1[:, 2]  # z of R1.T @ X

@@ -12,7 +12,7 @@ import time
 
 import psutil
 
-__all__ = ["PeakMemory", "peak_rss_mb", "Timer", "emit", "record_steps", "step"]
+__all__ = ["PeakMemory", "peak_rss_mb", "Timer", "add_steps", "emit", "record_steps", "step"]
 
 
 def peak_rss_mb(include_children: bool = True) -> float:
@@ -150,6 +150,19 @@ def step(name: str):
     """
     steps = _STEPS.get()
     return _NO_STEP if steps is None else _Step(steps, name)
+
+
+def add_steps(seconds: dict) -> None:
+    """Add step seconds recorded elsewhere (a worker thread's own :func:`record_steps`) to the active recorder, if any.
+
+    A thread does not inherit the recorder (it starts in a fresh context);
+    recording into a dict of its own and adding it here when joined keeps
+    each update in one thread.
+    """
+    steps = _STEPS.get()
+    if steps is not None:
+        for name, s in seconds.items():
+            steps[name] = steps.get(name, 0.0) + s
 
 
 def emit(result: dict, as_json: bool) -> None:

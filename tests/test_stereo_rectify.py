@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from capture.rectify import disparity_range, stereo_rectify, working_volume
-from capture.triangulate import disparity_to_points, depth_on_camera_grid
+from capture.triangulate import depth_on_camera_grid, disparity_to_points, values_on_camera_grid
 from scenes import small_rig
 
 
@@ -58,3 +58,22 @@ def test_depth_on_camera_grid_reproduces_a_plane():
     ok = np.isfinite(z)
     assert ok.mean() > 0.8  # alpha=0 rectification crops the corners
     assert np.abs(z[ok] - expect[ok]).max() < 1e-3
+
+
+def test_values_on_camera_grid_are_the_rectified_map_at_each_camera_pixel():
+    """A map of values in 0..1 (a confidence) keeps its values: not converted as if it were a disparity."""
+    rig, _ = small_rig(320, 256)
+    r = stereo_rectify(rig["left_ir0"], rig["left_ir1"])
+    w, h = r.size
+    # smooth in the rectified frame: 0.5 + 0.4 sin(x / 40) cos(y / 30), known everywhere
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    field = lambda x, y: 0.5 + 0.4 * np.sin(x / 40.0) * np.cos(y / 30.0)  # noqa: E731
+    c = values_on_camera_grid(field(xx, yy).astype(np.float32), r)
+    # independent: each camera pixel's rectified position by OpenCV's own undistortion into P1
+    pts = np.stack([xx.ravel(), yy.ravel()], -1).reshape(-1, 1, 2)
+    uv = cv2.undistortPoints(pts, r.left.K, r.left.dist, R=r.R1, P=r.P1, criteria=(3, 50, 1e-12)).reshape(h, w, 2)
+    inside = (uv[..., 0] >= 0) & (uv[..., 0] <= w - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= h - 1)
+    ok = np.isfinite(c)
+    assert (ok & inside).sum() > 0.8 * h * w
+    assert np.nanmax(c) <= 0.9 + 1e-3 and np.nanmin(c) >= 0.1 - 1e-3
+    assert np.abs(c[ok & inside] - field(uv[..., 0], uv[..., 1])[ok & inside]).max() < 2e-3
