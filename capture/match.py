@@ -980,8 +980,9 @@ def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, re
         return none
     ys, xs = at // w, at % w
     # the neighbours' plane at each hole pixel (plane_prior, at these pixels only; d is finite where keep)
+    most = float(np.inf if max_residual is None else max_residual)
     fit = _plane_fit_at(np.ascontiguousarray(d, np.float32), np.ascontiguousarray(keep, np.bool_), ys, xs,
-                        float(sigma), int(np.ceil(2 * sigma)), 0.2, float(np.inf if max_residual is None else max_residual))
+                        float(sigma), int(np.ceil(2 * sigma)), 0.2, most)
     has = np.isfinite(fit[:, 0])
     if not has.any():
         return none

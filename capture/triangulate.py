@@ -16,8 +16,8 @@ from scipy.interpolate import RectBivariateSpline
 
 from capture.rectify import Rectification
 
-__all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels", "depth_on_camera_grid",
-           "values_on_camera_grid"]
+__all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels",
+           "depth_on_camera_grid", "values_on_camera_grid"]
 
 
 def disparity_to_points(disparity, rect: Rectification, *, box=None):

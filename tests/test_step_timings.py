@@ -29,3 +29,27 @@ def test_steps_outside_a_recorder_record_nothing_and_recorders_do_not_leak():
         with step("b"):
             pass
     assert set(inner) == {"a"} and set(outer) == {"b"}
+
+
+def test_steps_of_a_worker_thread_are_added_to_the_callers_recorder():
+    import threading
+
+    from lipcap.benchutil import add_steps
+
+    worker = {}
+
+    def run():
+        with record_steps(worker):  # a thread starts without the caller's recorder
+            with step("matching"):
+                time.sleep(0.03)
+
+    with record_steps() as steps:
+        with step("matching"):
+            time.sleep(0.02)
+        t = threading.Thread(target=run)
+        t.start()
+        t.join()
+        add_steps(worker)
+    assert worker["matching"] >= 0.03
+    assert steps["matching"] >= 0.05 and abs(steps["matching"] - 0.02 - worker["matching"]) < 0.02
+    add_steps({"x": 1.0})  # outside a recorder: nothing, no error

@@ -178,3 +178,21 @@ def test_row_outliers_agree_with_brute_force_correlation():
             assert halves[y, x] == (min(zu, zd) < 0.5), (y, x, zu, zd)
             checked += 1
     assert checked > 300 and rows.any() and halves.any() and not halves.all()
+
+
+def test_growth_frontier_is_the_dilation_of_the_last_pass_within_the_holes():
+    """The pixels a growth pass tries (numba loop over the last pass's pixels) against OpenCV's dilation."""
+    import cv2
+
+    from capture.match import _FRONTIER, _near
+
+    rng = np.random.default_rng(3)
+    h, w = 90, 130
+    open_ = rng.random((h, w)) < 0.4
+    fresh = rng.random((h, w)) < 0.01
+    fresh[0, 0] = fresh[h - 1, w - 1] = fresh[h // 2, 0] = True  # at the borders too
+    ys, xs = np.nonzero(fresh)
+    got = _near(open_, ys.astype(np.int64), xs.astype(np.int64), _FRONTIER)
+    k = 2 * _FRONTIER + 1
+    expect = open_ & (cv2.dilate(fresh.astype(np.uint8), np.ones((k, k), np.uint8)) > 0)
+    assert np.array_equal(got, np.flatnonzero(expect))
