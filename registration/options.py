@@ -57,6 +57,11 @@ class TemplateOptions(Options):
                                         "neutral", min=0.0, min_open=True)
     merge_mm: float = option(2.0, "dots lifted by two colour cameras within this distance are one marker",
                              min=0.0, min_open=True)
+    stereo_gap_mm: float = option(1.0, "a dot both colour cameras see, their rays passing within this distance, is "
+                                       "triangulated from the two views (0: every dot lifted onto the surface)",
+                                  min=0.0)
+    approach_mm: float = option(1.0, "a dot seen by one colour camera whose ray misses the surface (its edge) is placed "
+                                     "where the ray passes nearest it, if within this distance (0: dropped)", min=0.0)
     contour_spacing_mm: float = option(3.0, "spacing of the contour samples along the lifted lip outline",
                                        min=0.0, min_open=True)
     stages: tuple[float, ...] = option((100.0, 6.0, 10.0, 3.0, 2.0, 1.5),

@@ -92,6 +92,84 @@ def lift_to_surface(scene, camera: Camera, uv: np.ndarray) -> np.ndarray:
     return out
 
 
+def triangulate_rays(cam_a: Camera, uv_a: np.ndarray, cam_b: Camera, uv_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points [N, 3] nearest both rays of matched pixels [N, 2] of two cameras, and the rays' gap [N] (mm).
+
+    The midpoint of the two rays' closest approach; the gap is their
+    distance there (a wrong match has rays that pass each other far apart).
+    """
+    oa, da = camera_rays(cam_a, uv_a)
+    ob, db = camera_rays(cam_b, uv_b)
+    w = oa - ob
+    b = np.einsum("ij,ij->i", da, db)
+    d, e = np.einsum("ij,ij->i", da, w), np.einsum("ij,ij->i", db, w)
+    den = np.maximum(1.0 - b * b, 1e-12)
+    sa, sb = (b * e - d) / den, (e - b * d) / den
+    pa, pb = oa + sa[:, None] * da, ob + sb[:, None] * db
+    return 0.5 * (pa + pb), np.linalg.norm(pa - pb, axis=1)
+
+
+def stereo_dots(cam_a: Camera, dots_a: np.ndarray, cam_b: Camera, dots_b: np.ndarray, *, gap_mm: float,
+                surface: np.ndarray, near_mm: float = 3.0,
+                ratio: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Dots of two colour cameras matched by their rays: indices into each [K] and triangulated points [K, 3].
+
+    Only pairs whose triangulated point lies within ``near_mm`` of a point of
+    ``surface`` [P, 3] (the frame's reconstruction) count: dots along one
+    epipolar line otherwise pair up far in front of or behind the face. A
+    pair is kept when each dot is the other's nearest by ray gap, the gap
+    is below ``gap_mm`` and the second-best gap of either dot is more than
+    ``1 / ratio`` times larger (ambiguous dots stay unmatched rather than
+    mismatched).
+    """
+    if not len(dots_a) or not len(dots_b):
+        return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3))
+    ia, ib = np.meshgrid(np.arange(len(dots_a)), np.arange(len(dots_b)), indexing="ij")
+    X, gap = triangulate_rays(cam_a, dots_a[ia.ravel()], cam_b, dots_b[ib.ravel()])
+    G = gap.reshape(ia.shape)
+    # both cameras in front: a point behind either is no match
+    behind = ((X - cam_a.centre) @ cam_a.R[2] <= 0) | ((X - cam_b.centre) @ cam_b.R[2] <= 0)
+    far = cKDTree(surface).query(X, distance_upper_bound=near_mm)[0] > near_mm
+    G = np.where((behind | far).reshape(ia.shape), np.inf, G)
+    ja, jb = np.argmin(G, 1), np.argmin(G, 0)
+    a = np.flatnonzero((jb[ja] == np.arange(len(dots_a))) & (G[np.arange(len(dots_a)), ja] < gap_mm))
+    b = ja[a]
+    g = G[a, b]
+
+    def second(M, i, j):  # the next-best gap of row i beside column j
+        row = M[i].copy()
+        row[j] = np.inf
+        return row.min() if len(row) > 1 else np.inf
+
+    ok = np.array([g[k] < ratio * min(second(G, a[k], b[k]), second(G.T, b[k], a[k])) for k in range(len(a))], bool)
+    a, b = a[ok], b[ok]
+    return a, b, X.reshape(*ia.shape, 3)[a, b]
+
+
+def approach_surface(scene, camera: Camera, uv: np.ndarray, *, max_mm: float, depth_mm: tuple[float, float],
+                     step_mm: float = 0.25) -> np.ndarray:
+    """Where the camera rays through ``uv`` pass nearest the surface, if within ``max_mm`` of it (NaN: not).
+
+    For a ray that misses the surface (a dot just beyond the edge of the
+    reconstruction, on grazing skin): the ray is sampled every ``step_mm``
+    over ``depth_mm`` (distances from the camera) and the sample nearest the
+    surface (Open3D's distance query) is taken.
+    """
+    import open3d as o3d
+
+    out = np.full((len(uv), 3), np.nan)
+    if not len(uv):
+        return out
+    o, d = camera_rays(camera, uv)
+    t = np.arange(depth_mm[0], depth_mm[1], step_mm)
+    P = o[:, None] + d[:, None] * t[None, :, None]
+    dist = scene.compute_distance(o3d.core.Tensor(P.reshape(-1, 3).astype(np.float32))).numpy().reshape(P.shape[:2])
+    k = np.argmin(dist, 1)
+    ok = dist[np.arange(len(uv)), k] <= max_mm
+    out[ok] = P[np.flatnonzero(ok), k[ok]]
+    return out
+
+
 def _scene(vertices, faces):
     import open3d as o3d
 

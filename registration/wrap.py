@@ -45,7 +45,8 @@ from lipcap.rigfile import read_rig
 from lipcap.take import Take
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.options import TemplateOptions, WrapOptions
-from registration.take import _read_surface, _scene, detect_frame, lift_to_surface, visible_points
+from registration.take import (_read_surface, _scene, approach_surface, detect_frame, lift_to_surface, stereo_dots,
+                               visible_points)
 
 __all__ = ["BaseMesh", "TemplateOptions", "WrapOptions", "REQUIRED_GROUPS", "default_base", "lip_gap_mm", "read_base_mesh", "wrap_template"]
 
@@ -207,24 +208,51 @@ def _read_obj(path: Path):
     return v, f
 
 
-def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_path=None):
-    """Point markers [n, 3] and lip-contour points [m, 3] of one frame, lifted onto its surface."""
+def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_path=None, *, surface=None,
+             stereo_gap_mm: float = 0.0, approach_mm: float = 0.0):
+    """Point markers [n, 3] and lip-contour points [m, 3] of one frame, lifted onto its surface.
+
+    With two colour cameras and ``stereo_gap_mm`` > 0, a dot both see
+    (:func:`registration.take.stereo_dots`, rays within ``stereo_gap_mm``)
+    is triangulated from the two views: at the edge of the reconstruction
+    (grazing skin, where the speckle pairs match nothing) its ray misses the
+    surface, or meets it far behind the dot. The other dots are lifted onto
+    the surface and merged (:func:`_merge`).
+    """
     colour = [c for c in rig.cameras.values() if c.kind == "colour"]
     if not colour:
         raise LipcapError(f"{rig_path or take / 'rig.yaml'}: no colour camera to detect the markers in")
-    per_cam, contour, keys = [], [], {}
+    dots, lifted, contour, keys = [], [], [], {}
     for cam in colour:
         have = list_frames(Take(take).camera_dir(cam.name), pattern=pattern)
         if frame not in have:
             raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, frame)}: missing image of camera {cam.name}")
         keys[cam.name] = frame_file_key(have[frame])
         d = detect_frame({"path": have[frame]})
+        dots.append(d["dots"])
         p = lift_to_surface(scene, cam, d["dots"]) if len(d["dots"]) else np.zeros((0, 3))
-        per_cam.append(p[np.isfinite(p).all(1)])
+        miss = ~np.isfinite(p).all(1)
+        if approach_mm > 0 and miss.any() and surface is not None:
+            depth = np.linalg.norm(surface - cam.centre, axis=1)
+            p[miss] = approach_surface(scene, cam, d["dots"][miss], max_mm=approach_mm,
+                                       depth_mm=(float(depth.min()), float(depth.max())))
+        lifted.append(p)
         if len(d["contour"]):
             c = lift_to_surface(scene, cam, d["contour"])
             contour.append(c[np.isfinite(c).all(1)])
-    return _merge(per_cam, merge_mm), (np.concatenate(contour) if contour else np.zeros((0, 3))), keys
+    both = np.zeros((0, 3))
+    if len(colour) == 2 and stereo_gap_mm > 0 and surface is not None:
+        a, b, both = stereo_dots(colour[0], dots[0], colour[1], dots[1], gap_mm=stereo_gap_mm, surface=surface)
+        for k, idx in ((0, a), (1, b)):
+            keep = np.ones(len(lifted[k]), bool)
+            keep[idx] = False
+            lifted[k] = lifted[k][keep]
+    per_cam = [p[np.isfinite(p).all(1)] for p in lifted]
+    rest = _merge(per_cam, merge_mm)
+    if len(both) and len(rest):
+        # a dot one camera's detection split from its pair, or lifted twice: the triangulated one stands
+        rest = rest[cKDTree(both).query(rest)[0] > merge_mm]
+    return np.concatenate([both, rest]), (np.concatenate(contour) if contour else np.zeros((0, 3))), keys
 
 
 def _merge(per_cam: list, tol: float) -> np.ndarray:
@@ -648,7 +676,8 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     rig_ = read_rig(rig_path)
     sv, sf, sn = _read_surface(surface)
     scene = _scene(sv, sf)
-    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path)
+    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path, surface=sv,
+                                           stereo_gap_mm=opts.stereo_gap_mm, approach_mm=opts.approach_mm)
     where = f"{ws.images} frame {frame}"
     if len(points) < opts.min_markers:
         raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "
