@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["MarkerDetections", "blueness", "detect_markers"]
+__all__ = ["MarkerDetections", "blueness", "detect_faint_markers", "detect_markers"]
 
 
 @dataclass
@@ -55,7 +55,7 @@ def blueness(image: np.ndarray) -> np.ndarray:
 def detect_markers(
     image: np.ndarray,
     *,
-    min_area_px: float = 2.0,
+    min_area_px: float = 4.0,
     max_dot_area_px: float = 400.0,
     max_dot_elongation: float = 2.5,
     max_dot_length_px: float | None = None,
@@ -78,16 +78,15 @@ def detect_markers(
         ``max_dot_length_px`` is a line.
     max_dot_length_px : float, optional
         A component no longer than this (its major axis, 4 sigma) is a dot
-        however elongated: a dot seen at a grazing angle is a thin ellipse of
-        a few pixels. By default 2% of the image's larger side.
+        however elongated (a dot seen at a grazing angle is a thin ellipse of
+        a few pixels), and never a line; none by default.
     threshold : float, optional
         Blueness a pixel needs to belong to a marker (8-bit units); by default
-        0.2 x the 99.9th percentile of the image's blueness, at least 10: low
-        enough for the faint lower lip outline and grazing dots.
+        half the 99.9th percentile of the image's blueness, at least 12.
     dot_peak : float, optional
-        Blueness a dot's brightest pixel needs; by default 0.3 x the 99.9th
-        percentile, at least 12. Fainter short components are dropped: at the
-        low ``threshold`` they are the broken ends of the painted lip line.
+        Blueness a dot's brightest pixel needs (none by default). Fainter
+        short components are dropped: at a low ``threshold`` they are the
+        broken ends of the painted lip line.
     mask : bool array [H, W], optional
         Where to look.
 
@@ -97,24 +96,15 @@ def detect_markers(
 
     Notes
     -----
-    Two thresholds, as in hysteresis: the pixels of a marker are those above
-    ``threshold`` (so a dot's centroid uses its faint rim and the faint parts
-    of the lip line are found), while a dot must also peak above
-    ``dot_peak``. On the rendered 480 x 384 colour views of the bench's take
-    (seed 5, 6 frames, two cameras) this finds 327 of the 390 visible point
-    markers with no false dot, against 268 with one threshold at half the
-    99.9th percentile.
+    :func:`detect_faint_markers` sets two thresholds, as in hysteresis: the
+    pixels of a marker are those above a low ``threshold`` (the faint parts of
+    the lip line are found) while a dot must also peak above ``dot_peak``.
     """
     s = blueness(image)
     if mask is not None:
         s = np.where(mask, s, 0)
-    p999 = float(np.percentile(s, 99.9))
     if threshold is None:
-        threshold = max(10.0, 0.2 * p999)
-    if dot_peak is None:
-        dot_peak = max(12.0, 0.3 * p999)
-    if max_dot_length_px is None:
-        max_dot_length_px = 0.02 * max(s.shape)
+        threshold = max(12.0, 0.5 * float(np.percentile(s, 99.9)))
     binary = (s > threshold).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     dots, areas, contour = [], [], []
@@ -137,9 +127,9 @@ def detect_markers(
         cx, cy = (wts * xx).sum() / tot, (wts * yy).sum() / tot
         cov = np.cov(np.stack([xx[grown], yy[grown]]), aweights=wts[grown] + 1e-9)
         ev = np.sqrt(np.maximum(np.linalg.eigvalsh(cov), 1e-9))
-        short = 4.0 * ev[1] <= max_dot_length_px
+        short = max_dot_length_px is not None and 4.0 * ev[1] <= max_dot_length_px
         if area <= max_dot_area_px and (short or ev[1] / ev[0] <= max_dot_elongation):
-            if s[ya:yb, xa:xb][sub_lab == k].max() >= dot_peak:
+            if dot_peak is None or s[ya:yb, xa:xb][sub_lab == k].max() >= dot_peak:
                 dots.append((cx, cy))
                 areas.append(float(area))
         elif not short:
@@ -150,3 +140,21 @@ def detect_markers(
         dot_areas=np.asarray(areas, np.float64),
         contour_pixels=np.concatenate(contour) if contour else np.zeros((0, 2)),
     )
+
+
+def detect_faint_markers(image: np.ndarray, *, mask: np.ndarray | None = None) -> MarkerDetections:
+    """:func:`detect_markers` tuned for faint paint: grazing dots and the lower lip outline.
+
+    A pixel belongs to a marker above 0.2 x the 99.9th percentile of the
+    image's blueness (at least 10), a dot must peak above 0.3 x (at least
+    12), a component of 2 px is kept, and one no longer than 2% of the
+    image's larger side is a dot however elongated. On the rendered
+    480 x 384 colour views of the bench's take (seed 5, 6 frames, two
+    cameras) this finds 319 of the 390 visible point markers (one false dot,
+    on the lip line), against 268 (none false) with :func:`detect_markers`'
+    defaults; the lip line's pixels grow from 1665 to 2114, all on it.
+    """
+    s = blueness(image)
+    p999 = float(np.percentile(s if mask is None else s[mask], 99.9))
+    return detect_markers(image, min_area_px=2.0, max_dot_length_px=0.02 * max(image.shape[:2]),
+                          threshold=max(10.0, 0.2 * p999), dot_peak=max(12.0, 0.3 * p999), mask=mask)

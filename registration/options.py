@@ -57,6 +57,8 @@ class TemplateOptions(Options):
                                         "neutral", min=0.0, min_open=True)
     merge_mm: float = option(2.0, "dots lifted by two colour cameras within this distance are one marker",
                              min=0.0, min_open=True)
+    faint_markers: bool = option(True, "detect the markers with two thresholds (registration.markers."
+                                       "detect_faint_markers): grazing dots and the faint lower lip outline")
     stereo_gap_mm: float = option(1.0, "a dot both colour cameras see, their rays passing within this distance, is "
                                        "triangulated from the two views (0: every dot lifted onto the surface)",
                                   min=0.0)
@@ -76,6 +78,13 @@ class TemplateOptions(Options):
     facing_cos: float = option(FACING_COS, "a vertex gets a closest-point term when it faces an IR camera within "
                                            "arccos(facing_cos) and no surface hides it", min=0.0, max=1.0)
     contour_weight: float = option(2.0, "weight of the lip-outline landmarks against the data term", min=0.0)
+    lip_slide_radius_mm: float = option(8.0, "method normal: after the fit, the skin within this distance of the base's "
+                                             "lip outline slides along itself to put the outline on the painted "
+                                             "contour (0: off)", min=0.0)
+    lip_slide_gate_mm: float = option(2.0, "an outline point of the base takes the nearest lifted contour point within "
+                                           "this distance", min=0.0, min_open=True)
+    lip_slide_smooth: float = option(10.0, "weight of the slide's Laplacian against the outline's residuals",
+                                     min=0.0, min_open=True)
     fit_scale: bool = option(False, "also fit the base's scale in the similarity alignment (a base of another "
                                     "size than the subject)")
 

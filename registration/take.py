@@ -46,7 +46,7 @@ from lipcap.rigfile import Camera, read_rig
 from lipcap.take import Take, frame_file, is_frame_name
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.layout import Template, read_template
-from registration.markers import detect_markers
+from registration.markers import detect_faint_markers, detect_markers
 from registration.options import CONTOUR_GATE_MM, FACING_COS, LIFT_AGREE_MM, START, RegisterOptions  # noqa: F401 (the constants: their former home)
 from registration.track import track_markers
 
@@ -56,7 +56,8 @@ __all__ = ["detect_frame", "frame_key", "lift_to_surface", "register_take", "rig
 def detect_frame(task: dict) -> dict:
     """Detect markers in one colour image (a picklable task).
 
-    ``task`` holds ``path`` (an image file or a :class:`lipcap.frames.VideoFrame`);
+    ``task`` holds ``path`` (an image file or a :class:`lipcap.frames.VideoFrame`)
+    and optionally ``faint`` (:func:`registration.markers.detect_faint_markers`);
     returns ``dots`` [n, 2] and ``contour`` [m, 2] pixels.
     """
     p = task["path"]
@@ -65,7 +66,8 @@ def detect_frame(task: dict) -> dict:
         raise LipcapError(f"{p}: not a colour image (the marker cameras must be colour)")
     if img.dtype == np.uint16:  # the marker detector works on the 8-bit scale
         img = np.round(img / 257.0).astype(np.uint8)
-    d = detect_markers(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+    rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    d = detect_faint_markers(rgb) if task.get("faint") else detect_markers(rgb)
     return {"dots": d.dots, "contour": d.contour_pixels}
 
 

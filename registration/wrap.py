@@ -209,7 +209,7 @@ def _read_obj(path: Path):
 
 
 def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_path=None, *, surface=None,
-             stereo_gap_mm: float = 0.0, approach_mm: float = 0.0):
+             stereo_gap_mm: float = 0.0, approach_mm: float = 0.0, faint: bool = False):
     """Point markers [n, 3] and lip-contour points [m, 3] of one frame, lifted onto its surface.
 
     With two colour cameras and ``stereo_gap_mm`` > 0, a dot both see
@@ -228,7 +228,7 @@ def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_p
         if frame not in have:
             raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, frame)}: missing image of camera {cam.name}")
         keys[cam.name] = frame_file_key(have[frame])
-        d = detect_frame({"path": have[frame]})
+        d = detect_frame({"path": have[frame], "faint": faint})
         dots.append(d["dots"])
         p = lift_to_surface(scene, cam, d["dots"]) if len(d["dots"]) else np.zeros((0, 3))
         miss = ~np.isfinite(p).all(1)
@@ -580,6 +580,57 @@ def _normal_fit(rest: np.ndarray, faces: np.ndarray, scene, dv: np.ndarray, lam:
                "rms_data_mm": float(np.sqrt(np.mean(res**2))) if len(res) else float("nan")}
 
 
+def _lip_outline_fit(X: np.ndarray, base: BaseMesh, contour: np.ndarray, *, gate_mm: float, radius_mm: float,
+                     smooth: float, rounds: int = 3) -> tuple[np.ndarray, dict]:
+    """Slide the lips along the skin so that the base's lip outline lies on the lifted painted contour.
+
+    Each round, every point of the base's outline (``lip_outline_mm``, on
+    ``X`` by its barycentric coordinates) takes the nearest lifted contour
+    point within ``gate_mm``; the outline's residuals, less their part along
+    the skin's normal (the surface fit's business), are spread over the skin
+    within ``radius_mm`` of the outline by a displacement field that solves
+    ``sum_outline |B D - r|^2 + smooth |L D|^2 + sum_far |D_i|^2`` (SciPy's
+    sparse LU), held at zero beyond ``radius_mm``.
+
+    Written here: offsets along the normals cannot slide, so the lips keep
+    the base's opening and height where the subject's differ (the frame's
+    lip closure), and the outline is the one anatomical line the colour
+    views give.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    from registration.dense import _laplacian, edges_of
+
+    tri, bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
+    n = len(X)
+    faces = base.faces
+    near = cKDTree(np.einsum("mk,mkj->mj", bary, X[faces[tri]])).query(X)[0] <= radius_mm
+    far = (~near).astype(np.float64)
+    L = _laplacian(n, edges_of(faces))
+    tree = cKDTree(contour)
+    info = {"outline_matched": 0, "outline_rms_mm": float("nan")}
+    for _ in range(rounds):
+        O = np.einsum("mk,mkj->mj", bary, X[faces[tri]])
+        d, j = tree.query(O, distance_upper_bound=gate_mm)
+        ok = np.isfinite(d)
+        if ok.sum() < 4:
+            break
+        N = vertex_normals(X, faces)
+        No = np.einsum("mk,mkj->mj", bary, N[faces[tri]])
+        No /= np.linalg.norm(No, axis=1, keepdims=True)
+        r = contour[j[ok]] - O[ok]
+        r -= np.einsum("ij,ij->i", r, No[ok])[:, None] * No[ok]
+        m = int(ok.sum())
+        B = sp.coo_matrix((bary[ok].ravel(), (np.repeat(np.arange(m), 3), faces[tri[ok]].ravel())), shape=(m, n)).tocsr()
+        A = (B.T @ B + smooth * (L.T @ L) + sp.diags(far + 1e-6)).tocsc()
+        D = splu(A).solve(np.asarray(B.T @ r))
+        D -= np.einsum("ij,ij->i", D, N)[:, None] * N  # along the skin only
+        X = X + D
+        info = {"outline_matched": m, "outline_rms_mm": float(np.sqrt(np.mean(np.sum(r**2, 1))))}
+    return X, info
+
+
 def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams, opts: TemplateOptions):
     """The non-rigid fit through the stiffness schedule; returns the vertices and the last stage's figures.
 
@@ -616,6 +667,15 @@ def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams
                                           iterations=int(iters), stiffness=(float(s0), float(s1)),
                                           landmark_weight=opts.contour_weight, max_distance_mm=float(max_d))
         info["data_vertices"] = int(len(dv))
+    if opts.method == "normal" and lm_tri is not None and opts.lip_slide_radius_mm > 0:
+        # the lips slid along the skin onto the painted outline, then put back on the surface along their normals
+        X, more = _lip_outline_fit(X, base, contour, gate_mm=opts.lip_slide_gate_mm, radius_mm=opts.lip_slide_radius_mm,
+                                   smooth=opts.lip_slide_smooth)
+        dv = _seen_vertices(X, base.faces, cams, allowed, opts.facing_cos)
+        smooth, gate = opts.normal_stages()[-1]
+        h, info = _normal_fit(X, base.faces, scene, dv, float(smooth), np.zeros(len(X)), float(gate))
+        X = X + h[:, None] * vertex_normals(X, base.faces)
+        info.update(more, data_vertices=int(len(dv)))
     return X, info
 
 
@@ -677,7 +737,8 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     sv, sf, sn = _read_surface(surface)
     scene = _scene(sv, sf)
     points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path, surface=sv,
-                                           stereo_gap_mm=opts.stereo_gap_mm, approach_mm=opts.approach_mm)
+                                           stereo_gap_mm=opts.stereo_gap_mm, approach_mm=opts.approach_mm,
+                                           faint=opts.faint_markers)
     where = f"{ws.images} frame {frame}"
     if len(points) < opts.min_markers:
         raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "

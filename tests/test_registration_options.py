@@ -23,7 +23,8 @@ CHANGED = {
     TemplateOptions: {"min_markers": 5, "max_lip_gap_mm": 7.5, "merge_mm": 1.0, "contour_spacing_mm": 2.0,
                       "stages": (50.0, 4.0), "method": "arap", "arap_stages": (100.0, 10.0, 3.0, 5.0, 2.0),
                       "facing_cos": 0.3, "contour_weight": 1.0, "fit_scale": True, "stereo_gap_mm": 0.5,
-                      "approach_mm": 0.0},
+                      "approach_mm": 0.0, "faint_markers": False, "lip_slide_radius_mm": 0.0,
+                      "lip_slide_gate_mm": 1.0, "lip_slide_smooth": 3.0},
     RegisterOptions: {"use_markers": False, "iterations": 4, "gate_px": 6.5, "landmark_weight": 3.0, "rounds": 2,
                       "facing_cos": 0.7, "contour_gate_mm": 1.0, "lift_agree_mm": 3.0, "start": "previous"},
 }

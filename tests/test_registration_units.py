@@ -94,3 +94,24 @@ def test_markers_are_what_pins_the_tangential_slide(deformed_sphere):
     X, _ = register_to_surface(V, F, P, N, max_distance_mm=10)
     rms = np.sqrt(np.mean(np.sum((X - T) ** 2, 1)))
     assert rms > 1.0  # without landmarks the rotation about the sphere is unobservable
+
+
+def test_faint_grazing_dots_are_found_by_the_two_threshold_detector_and_not_by_the_default():
+    from registration.markers import detect_faint_markers
+
+    H, W = 400, 500
+    big = np.empty((H * SS, W * SS, 3), np.uint8)
+    big[:] = (205, 150, 120)
+    strong = [(100.0, 100.0), (200.0, 100.0), (300.0, 100.0)]
+    faint = [(100.0, 250.0), (200.0, 250.0), (300.0, 250.0)]  # thin ellipses, paint half-covering the skin
+    for x, y in strong:
+        cv2.circle(big, (int((x + 0.5) * SS - 0.5), int((y + 0.5) * SS - 0.5)), int(2.5 * SS), (40, 60, 165), -1)
+    for x, y in faint:
+        cv2.ellipse(big, (int((x + 0.5) * SS - 0.5), int((y + 0.5) * SS - 0.5)), (int(2.5 * SS), int(0.9 * SS)), 0, 0, 360, (90, 90, 170), -1)
+    cv2.line(big, (100 * SS, 350 * SS), (400 * SS, 352 * SS), (40, 60, 165), int(1.5 * SS))
+    im = cv2.resize(big, (W, H), interpolation=cv2.INTER_AREA)
+    truth = np.array(strong + faint)
+    got = detect_faint_markers(im).dots
+    assert len(got) == 6
+    assert np.linalg.norm(got[:, None] - truth[None], axis=2).min(0).max() < 0.3
+    assert len(detect_markers(im).dots) < 6  # the single threshold misses the faint ones

@@ -67,8 +67,8 @@ def test_template_matches_the_subjects_true_face_where_the_ir_cameras_see_it(wra
 
     seen = seen_skin(V, truth.faces, truth.groups, read_rig(take / "rig.yaml"))
     rigid_rms = float(np.sqrt(np.mean(np.sum((posed[seen] - V[seen]) ** 2, 1))))
-    assert e["template_rms_mm"] < 0.45 * rigid_rms, (e, rigid_rms)  # measured 0.28 against 0.79 mm
-    # measured 0.28 mm where the IR cameras see the skin (the floor: 0.3), 0.9 mm at the
+    assert e["template_rms_mm"] < 0.45 * rigid_rms, (e, rigid_rms)  # measured 0.26 against 0.79 mm
+    # measured 0.26 mm where the IR cameras see the skin (the floor: 0.3), 0.88 mm at the
     # 99th percentile of all skin
     assert e["template_rms_mm"] < 0.3, e
     assert e["template_p99_mm"] < 1.2, e
@@ -78,10 +78,11 @@ def test_every_detected_marker_is_placed_near_its_true_position(wrapped):
     e = template_errors(wrapped["template"], wrapped["take"], 0)
     t = read_template(wrapped["template"])
     assert e["template_markers_placed"] == len(t.points)  # none placed more than 2 mm from a true marker
-    assert e["template_markers_placed"] >= 0.7 * e["template_markers_visible"], e
+    # measured 35 of 36 (the faint dots detected, those both colour cameras see triangulated); 30 before
+    assert e["template_markers_placed"] >= 0.9 * e["template_markers_visible"], e
     assert e["template_marker_median_mm"] < 0.5, e
-    assert e["template_contour_median_mm"] < 0.5, e  # measured 0.27 mm
-    assert len(t.contour) >= 20  # 3 mm apart along the outline the colour cameras see (the upper lip and corners)
+    assert e["template_contour_median_mm"] < 0.5, e  # measured 0.13 mm
+    assert len(t.contour) >= 20  # 3 mm apart along the outline the colour cameras see (measured 28)
 
 
 def test_template_records_its_take_frame_base_options_and_input_keys(wrapped):
