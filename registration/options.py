@@ -15,7 +15,7 @@ import dataclasses
 
 from lipcap.options import Options, option
 
-__all__ = ["FACING_COS", "CONTOUR_GATE_MM", "LIFT_AGREE_MM", "START", "TemplateOptions", "RegisterOptions",
+__all__ = ["FACING_COS", "LIP_MODE_NAMES", "CONTOUR_GATE_MM", "LIFT_AGREE_MM", "START", "TemplateOptions", "RegisterOptions",
            "WrapOptions"]
 
 #: A vertex gets a closest-point term when it faces an IR camera within 60 degrees
@@ -38,6 +38,14 @@ LIFT_AGREE_MM = 2.0
 #: frame's markers (every frame on its own, so no error carries from frame to frame),
 #: or ``"previous"``, the previous frame's result.
 START = "template"
+
+#: The lip modes the wrap fits by default. A neutral frame's lips differ from the base's
+#: mostly by their closure (and a little protrusion); the frame's surface and the painted
+#: upper outline (the lower one is too faint to be seen as a line at 640x512) do not tell
+#: spread, raise and tuck apart from the subject's other shape (clean 640x512 take, subject
+#: 1, frame 0: template lip RMS 0.56 mm with no modes, 0.43 with closure, 0.32 with closure
+#: and protrusion, 0.57 with all five; the true coefficients give 0.29).
+LIP_MODE_NAMES = ("closure", "protrusion")
 
 #: values per stage of ``TemplateOptions.stages`` and ``arap_stages``
 _NORMAL_STAGE, _ARAP_STAGE = 2, 5
@@ -85,6 +93,19 @@ class TemplateOptions(Options):
                                            "this distance", min=0.0, min_open=True)
     lip_slide_smooth: float = option(10.0, "weight of the slide's Laplacian against the outline's residuals",
                                      min=0.0, min_open=True)
+    lip_modes: bool = option(True, "fit the base's lip articulation modes (its sidecar's 'modes': closure, "
+                                   "protrusion, ...) to the surface and the lip contour with the jaw; a base without "
+                                   "modes keeps its own lip posture")
+    lip_mode_names: tuple[str, ...] = option(LIP_MODE_NAMES, "which of the base's lip modes to fit (none named: all "
+                                                             "of them)")
+    lip_mode_bound: float = option(3.0, "largest magnitude of each lip mode's coefficient (the mode's unit: mm of "
+                                        "closure, protrusion, ...)", min=0.0)
+    lip_mode_gate_mm: float = option(3.0, "a vertex (an outline point) the lip modes move takes the nearest surface "
+                                          "(contour) point within this distance", min=0.0, min_open=True)
+    lip_mode_surface_weight: float = option(1.0, "weight of the surface's point-to-plane residuals in the lip-mode fit "
+                                                 "against the lip outline's (along the skin)", min=0.0)
+    lip_mode_damping: float = option(1e-3, "weight pulling each lip mode's coefficient towards the base's own posture "
+                                           "(0), against the mean squared residuals", min=0.0)
     fit_scale: bool = option(False, "also fit the base's scale in the similarity alignment (a base of another "
                                     "size than the subject)")
 

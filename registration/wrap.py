@@ -70,17 +70,27 @@ class BaseMesh:
     path: Path
     sidecar: Path
     jaw: dict | None = None  # "hinge_mm" [3], "axis" [3] (unit), "slide_mm_per_deg" [3], "weights" [V]; or None
+    modes: np.ndarray | None = None  # [K, V, 3] lip displacement fields (mm per unit coefficient), or None
+    mode_names: tuple[str, ...] = ()
+    modes_file: Path | None = None
 
-    def posed(self, jaw_deg: float) -> np.ndarray:
-        """The base's vertices with the jaw opened by ``jaw_deg`` degrees (the base itself without a jaw)."""
-        if self.jaw is None or not jaw_deg:
-            return self.vertices
-        from scipy.spatial.transform import Rotation
+    def posed(self, jaw_deg: float, coefficients=None) -> np.ndarray:
+        """The base's vertices with the jaw opened by ``jaw_deg`` degrees and its modes added.
 
-        R = Rotation.from_rotvec(self.jaw["axis"] * np.radians(jaw_deg)).as_matrix()
-        rel = self.vertices - self.jaw["hinge_mm"]
-        move = rel @ (R - np.eye(3)).T + jaw_deg * self.jaw["slide_mm_per_deg"]
-        return self.vertices + self.jaw["weights"][:, None] * move
+        ``coefficients`` [K] weigh the sidecar's modes (none: the base's own
+        lip posture); without a jaw or modes the base itself.
+        """
+        V = self.vertices
+        if self.jaw is not None and jaw_deg:
+            from scipy.spatial.transform import Rotation
+
+            R = Rotation.from_rotvec(self.jaw["axis"] * np.radians(jaw_deg)).as_matrix()
+            rel = self.vertices - self.jaw["hinge_mm"]
+            move = rel @ (R - np.eye(3)).T + jaw_deg * self.jaw["slide_mm_per_deg"]
+            V = V + self.jaw["weights"][:, None] * move
+        if self.modes is not None and coefficients is not None and np.any(coefficients):
+            V = V + np.tensordot(np.asarray(coefficients, np.float64), self.modes, axes=1)
+        return V
 
 
 def read_base_mesh(path=None) -> BaseMesh:
@@ -89,7 +99,10 @@ def read_base_mesh(path=None) -> BaseMesh:
     The sidecar is ``{"groups": {name: [vertex indices]}, "lip_outline_mm":
     [[x, y, z], ...] (optional), "jaw": {"hinge_mm": [x, y, z], "axis":
     [x, y, z], "slide_mm_per_deg": [x, y, z] (optional), "weights": [one per
-    vertex, 0 to 1]} (optional)}``;
+    vertex, 0 to 1]} (optional), "modes": {"file": "NAME.npy", "names": [...]}
+    (optional: lip articulation modes, a [K, V, 3] float array of
+    displacement fields in mm per unit coefficient, in a file beside the
+    sidecar, one name per mode)}``;
     :data:`REQUIRED_GROUPS` must be there.
     The base is in a face frame: millimetres, x towards the subject's left,
     y up, z out of the face.
@@ -136,8 +149,9 @@ def read_base_mesh(path=None) -> BaseMesh:
         outline = _as_array(outline, np.float64)
         if outline is None or outline.ndim != 2 or outline.shape[1:] != (3,) or len(outline) < 8 or not np.isfinite(outline).all():
             raise LipcapError(f"{sidecar}: 'lip_outline_mm' must be at least 8 finite [x, y, z] points")
+    modes, names, modes_file = _read_modes(side.get("modes"), len(v), sidecar)
     return BaseMesh(np.asarray(v, np.float64), np.asarray(f, np.int64), out, outline, path, sidecar,
-                    _read_jaw(side.get("jaw"), len(v), sidecar))
+                    _read_jaw(side.get("jaw"), len(v), sidecar), modes, names, modes_file)
 
 
 def _as_array(value, dtype=None) -> np.ndarray | None:
@@ -170,6 +184,33 @@ def _read_jaw(jaw, n: int, sidecar: Path) -> dict | None:
     if slide is None or slide.shape != (3,) or not np.isfinite(slide).all():
         raise LipcapError(f"{sidecar}: 'jaw' 'slide_mm_per_deg' must be 3 finite numbers (mm per degree of opening)")
     return {"hinge_mm": h, "axis": a / np.linalg.norm(a), "weights": w, "slide_mm_per_deg": slide}
+
+
+def _read_modes(modes, n: int, sidecar: Path):
+    """The sidecar's ``modes``: fields [K, n, 3] float64, their names, their file; or (None, (), None)."""
+    from lipcap.atomic import load_npy
+
+    if modes is None:
+        return None, (), None
+    bad = (f"{sidecar}: 'modes' must hold 'file' (an .npy file name beside the sidecar) and 'names' "
+           "(one distinct name per mode)")
+    if not isinstance(modes, dict) or not isinstance(modes.get("file"), str) or not isinstance(modes.get("names"), list):
+        raise LipcapError(bad)
+    names = modes["names"]
+    if not names or not all(isinstance(x, str) and x for x in names) or len(set(names)) != len(names):
+        raise LipcapError(bad)
+    name = modes["file"]
+    if Path(name).name != name or not name.endswith(".npy"):
+        raise LipcapError(bad)
+    path = sidecar.parent / name
+    if not path.is_file():
+        raise LipcapError(f"{path}: missing: the sidecar {sidecar.name} names it as its lip modes "
+                          "(put it beside the sidecar, or remove 'modes')")
+    a = load_npy(path)
+    if a.shape != (len(names), n, 3) or a.dtype.kind != "f" or not np.isfinite(a).all():
+        raise LipcapError(f"{path}: {a.dtype} array of shape {a.shape}, expected finite floats of shape "
+                          f"[{len(names)}, {n}, 3] (one displacement field per mode named in {sidecar.name})")
+    return a.astype(np.float64), tuple(names), path
 
 
 def _read_obj(path: Path):
@@ -324,7 +365,7 @@ def _front_skin(base: BaseMesh) -> np.ndarray:
     return skin[vertex_normals(base.vertices, base.faces)[skin, 2] > 0.3]
 
 
-def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndarray) -> float:
+def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndarray, coefficients=None) -> float:
     """The jaw opening (degrees) of the base that best fits the surface, the head's pose held.
 
     Point-to-plane residuals (truncated at 2 mm, 3 mm where nothing lies
@@ -342,7 +383,7 @@ def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndar
         return 0.0
 
     def cost(a):
-        X = s * base.posed(a)[idx] @ R.T + t
+        X = s * base.posed(a, coefficients)[idx] @ R.T + t
         d, j = tree.query(X, distance_upper_bound=3.0)
         ok = np.isfinite(d)
         r = np.full(len(X), 3.0)
@@ -353,6 +394,91 @@ def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndar
     a0 = float(grid[np.argmin([cost(a) for a in grid])])
     return float(minimize_scalar(cost, bounds=(a0 - 0.5, a0 + 0.5), method="bounded",
                                  options={"xatol": 0.01}).x)
+
+
+def _fit_lip_modes(base: BaseMesh, s, R, t, jaw: float, c0, tree: cKDTree, sv, sn, contour, opts: TemplateOptions,
+                   *, iterations: int = 10) -> np.ndarray:
+    """Coefficients [K] of the base's lip modes that best fit the frame's surface and lifted lip contour.
+
+    The head's pose and the jaw held, each iteration pairs the forward-facing
+    skin the modes move with its nearest surface point (within
+    ``lip_mode_gate_mm``; point-to-plane, weight ``lip_mode_surface_weight``)
+    and the base's lip outline with its nearest lifted contour point (the
+    offset's part along the skin, weight ``contour_weight``; each term a
+    mean over its pairs), and solves the linearised residuals for the
+    coefficients, bounded by ``lip_mode_bound`` and damped towards zero by
+    ``lip_mode_damping`` (SciPy's ``lsq_linear``; the residuals are linear in
+    the coefficients, so one solve per pairing).
+
+    Written here: the base's lips keep their own posture (their closure,
+    protrusion, height) through the alignment and the fit along the normals,
+    and the subject's differ by a frame's articulation; the surface pins the
+    lips' shape and the painted outline their height, which the modes span.
+    """
+    from scipy.optimize import lsq_linear
+
+    use = _mode_subset(base, opts)
+    M = base.modes[use]
+    K = len(M)
+    moved = np.linalg.norm(M, axis=2).max(0) > 0.05
+    idx = np.flatnonzero(moved[_front_skin(base)] if False else moved)
+    idx = np.intersect1d(idx, _front_skin(base))
+    o_tri = o_bary = None
+    if base.lip_outline is not None and len(contour):
+        o_tri, o_bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
+        M_o = np.einsum("mk,Kmkj->Kmj", o_bary, M[:, base.faces[o_tri]])  # the outline's modes [K, m, 3]
+        ctree = cKDTree(contour)
+    Ms = s * M[:, idx] @ R.T  # the modes in the rig frame [K, n, 3]
+    full = np.zeros(len(base.modes)) if c0 is None else np.asarray(c0, np.float64).copy()
+    c = full[use]
+    bound, gate = opts.lip_mode_bound, opts.lip_mode_gate_mm
+    for _ in range(iterations):
+        full[use] = c
+        V = base.posed(jaw, full)
+        X = s * V[idx] @ R.T + t
+        d, j = tree.query(X, distance_upper_bound=gate)
+        ok = np.isfinite(d)
+        if ok.sum() < 20:
+            break
+        n = sn[j[ok]]
+        ws = np.sqrt(opts.lip_mode_surface_weight / ok.sum())
+        A = [ws * np.einsum("ij,kij->ik", n, Ms[:, ok])]
+        b = [-ws * np.einsum("ij,ij->i", n, X[ok] - sv[j[ok]])]
+        if o_tri is not None:
+            O = s * np.einsum("mk,mkj->mj", o_bary, V[base.faces[o_tri]]) @ R.T + t
+            dc, jc = ctree.query(O, distance_upper_bound=gate)
+            okc = np.isfinite(dc)
+            if okc.sum() >= 4:
+                w = np.sqrt(opts.contour_weight / okc.sum())
+                # along the skin only: the subject's other shape moves the outline along the normals
+                nc = sn[tree.query(contour[jc[okc]])[1]]
+                P = np.eye(3)[None] - nc[:, :, None] * nc[:, None, :]
+                Jc = np.einsum("mij,kmj->mik", P, s * M_o[:, okc] @ R.T).reshape(-1, K)
+                A.append(w * Jc)
+                b.append(w * np.einsum("mij,mj->mi", P, contour[jc[okc]] - O[okc]).ravel())
+        A.append(np.sqrt(opts.lip_mode_damping) * np.eye(K))
+        b.append(-np.sqrt(opts.lip_mode_damping) * c)
+        dc_ = lsq_linear(np.vstack(A), np.concatenate(b), bounds=(-bound - c, bound - c)).x
+        c = np.clip(c + dc_, -bound, bound)
+        if np.abs(dc_).max() < 1e-3:
+            break
+    full[use] = c
+    return full
+
+
+def _mode_subset(base: BaseMesh, opts: TemplateOptions) -> np.ndarray:
+    """Indices of the base's modes that ``lip_mode_names`` names (all of them when it names none).
+
+    Names the base lacks are passed over (a base of one's own may carry
+    other modes); none of them there is an error naming the sidecar.
+    """
+    if not opts.lip_mode_names:
+        return np.arange(len(base.modes))
+    use = [base.mode_names.index(n) for n in opts.lip_mode_names if n in base.mode_names]
+    if not use:
+        raise LipcapError(f"{base.sidecar}: none of the lip modes {', '.join(opts.lip_mode_names)} is there (its modes: "
+                          f"{', '.join(base.mode_names)}); set lip_mode_names to some of those, or lip_modes=false")
+    return np.array(use)
 
 
 def _rigid_part(base: BaseMesh) -> np.ndarray | None:
@@ -380,14 +506,18 @@ def _align(base: BaseMesh, sv, sn, contour, rig, opts: TemplateOptions):
     if base.lip_outline is not None and rigid is None:
         o_tri, o_bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
     tree = cKDTree(sv)
-    s, jaw = 1.0, 0.0
-    for k in range(3 if base.jaw is not None else 1):
+    s, jaw, c = 1.0, 0.0, None
+    modes = base.modes is not None and opts.lip_modes
+    for k in range(3 if base.jaw is not None or modes else 1):
         if k:
-            jaw = _fit_jaw(base, s, R, t, tree, sn, sv)
-        V = base.posed(jaw)
+            if base.jaw is not None:
+                jaw = _fit_jaw(base, s, R, t, tree, sn, sv, c)
+            if modes:
+                c = _fit_lip_modes(base, s, R, t, jaw, c, tree, sv, sn, contour, opts)
+        V = base.posed(jaw, c)
         outline = None if o_tri is None else np.einsum("mk,mkj->mj", o_bary, V[base.faces[o_tri]])
         s, R, t = _similarity_icp(V[src], sv, sn, outline, contour, s, R, t, opts, tree=tree)
-    return s, R, t, jaw
+    return s, R, t, jaw, c
 
 
 def _similarity_icp(src, sv, sn, outline, contour, s, R, t, opts, *, iterations: int = 30, tree=None):
@@ -745,7 +875,7 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
                           "choose another --frame where the painted markers are seen")
     if len(contour) < 20:
         raise LipcapError(f"{where}: no painted lip contour found; choose another --frame where the lip outline is seen")
-    s, R, t, jaw = _align(base_mesh, sv, sn, contour, rig_, opts)
+    s, R, t, jaw, coef = _align(base_mesh, sv, sn, contour, rig_, opts)
 
     def to_face(p):
         return (np.asarray(p) - t) @ R / s
@@ -755,10 +885,10 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
         raise LipcapError(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
                           f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
     # around the base's mouth: the contour's own median lies near whichever outline shows more paint
-    mouth = base_mesh.posed(jaw)[base_mesh.groups["inner_lips"]].mean(0)
+    mouth = base_mesh.posed(jaw, coef)[base_mesh.groups["inner_lips"]].mean(0)
     arcs = _ordered_arcs(contour, to_face, mouth)
     cams = [rig_[n] for pair in rig_.pairs for n in pair] or [c for c in rig_.cameras.values() if c.kind == "ir"]
-    rest = s * base_mesh.posed(jaw) @ R.T + t
+    rest = s * base_mesh.posed(jaw, coef) @ R.T + t
     X, info = _fit(rest, base_mesh, sv, sf, sn, contour, cams, opts)
     markers = _layout(X, base_mesh.faces, points, arcs, opts.contour_spacing_mm)
     record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
@@ -766,8 +896,11 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
               "options": opts.to_dict(),
               "inputs": {"surface": content_key(surface), "rig": content_key(rig_path),
                          "base": content_key(base_mesh.path), "base_sidecar": content_key(base_mesh.sidecar),
+                         **({"base_modes": content_key(base_mesh.modes_file)} if base_mesh.modes_file else {}),
                          "images": image_keys},
-              "fit": {"scale": s, "jaw_open_deg": jaw, "lip_gap_mm": gap, "point_markers": int(len(points)),
+              "fit": {"scale": s, "jaw_open_deg": jaw,
+                      "lip_modes": ({} if coef is None else dict(zip(base_mesh.mode_names, map(float, coef)))),
+                      "lip_gap_mm": gap, "point_markers": int(len(points)),
                       "contour_samples": int(sum(m["kind"] == "contour" for m in markers)), **info}}
     return write_template(out, X, base_mesh.faces, {k: v.tolist() for k, v in base_mesh.groups.items()}, markers,
                           overwrite=overwrite, record=record)

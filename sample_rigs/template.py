@@ -70,21 +70,28 @@ def template_from_truth(take, out, *, overwrite: bool = False) -> Path:
                           overwrite=overwrite)
 
 
+#: The generator's lip fields shipped as the base face's articulation modes (sample_rigs.articulation).
+BASE_LIP_MODES = ("closure", "protrusion", "spread", "raise", "tuck")
+
+
 def write_base_face(folder, *, n_vertices: int = 4261) -> tuple[Path, Path]:
     """Write the generic base face (subject 0) as ``base_face.ply`` + ``base_face.json`` in ``folder``.
 
     The files shipped in ``registration/data/`` were written by this
     function; the sidecar holds the vertex groups, the lip outline (the
-    vermilion border the lip contour is painted along, mm, on the base) and
-    the jaw (hinge point, axis and how much each vertex follows it).
+    vermilion border the lip contour is painted along, mm, on the base),
+    the jaw (hinge point, axis and how much each vertex follows it) and the
+    lip articulation modes: the generator's displacement fields of subject 0
+    named in :data:`BASE_LIP_MODES` (mm per unit of the generator's
+    parameter), [5, V, 3] float32 in ``base_face_modes.npy``.
 
     Returns
     -------
     (Path, Path)
         The PLY and its JSON sidecar.
     """
-    from lipcap.atomic import save_json
-    from sample_rigs.articulation import JAW_SLIDE_MM_PER_DEG, jaw_weights
+    from lipcap.atomic import save_json, save_npy
+    from sample_rigs.articulation import FIELD_NAMES, JAW_SLIDE_MM_PER_DEG, displacement_fields, jaw_weights
     from sample_rigs.face import JAW_HINGE_MM, build_face
     from sample_rigs.markers import vermilion_outline
 
@@ -94,13 +101,16 @@ def write_base_face(folder, *, n_vertices: int = 4261) -> tuple[Path, Path]:
     ply = folder / "base_face.ply"
     _write_ply(ply, face.vertices, face.faces)
     side = folder / "base_face.json"
+    fields = displacement_fields(face)[[FIELD_NAMES.index(n) for n in BASE_LIP_MODES]]
+    save_npy(folder / "base_face_modes.npy", fields.astype(np.float32))
     save_json(side, {"format": "lipcap-base-mesh", "version": 1,
                      "source": f"sample_rigs.face.build_face(n_vertices={n_vertices}, subject=0)",
                      "groups": {k: np.asarray(v).astype(int).tolist() for k, v in sorted(face.groups.items())},
                      "lip_outline_mm": np.round(vermilion_outline(face), 6).tolist(),
                      "jaw": {"hinge_mm": JAW_HINGE_MM.tolist(), "axis": [1.0, 0.0, 0.0],
                              "slide_mm_per_deg": JAW_SLIDE_MM_PER_DEG.tolist(),
-                             "weights": np.round(jaw_weights(face), 6).tolist()}})
+                             "weights": np.round(jaw_weights(face), 6).tolist()},
+                     "modes": {"file": "base_face_modes.npy", "names": list(BASE_LIP_MODES)}})
     return ply, side
 
 
