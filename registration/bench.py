@@ -67,7 +67,8 @@ def template_errors(template, take, frame: int) -> dict:
     -------
     dict
         ``template_rms_mm``: per-vertex RMS over the skin the IR cameras see;
-        ``template_all_skin_rms_mm``: over all skin; ``template_marker_median_mm``
+        ``template_all_skin_rms_mm``: over all skin; ``template_lip_rms_mm``:
+        over the lips (the cavity aside); ``template_marker_median_mm``
         and ``template_marker_max_mm``: distances of the template's point
         markers to the true markers they are matched to (one-to-one, nearest
         overall; SciPy's assignment); ``template_markers_placed`` of
@@ -107,6 +108,7 @@ def template_errors(template, take, frame: int) -> dict:
     return {
         "template_rms_mm": float(np.sqrt(np.mean(e[seen] ** 2))),
         "template_all_skin_rms_mm": float(np.sqrt(np.mean(e[skin] ** 2))),
+        "template_lip_rms_mm": float(np.sqrt(np.mean(e[np.setdiff1d(tru.group("lips"), tru.groups.get("cavity", []))] ** 2))),
         "template_p99_mm": float(np.percentile(e[skin], 99)),
         "template_marker_median_mm": float(np.median(d)) if len(d) else float("nan"),
         "template_marker_max_mm": float(d.max()) if len(d) else float("nan"),

@@ -24,7 +24,9 @@ CHANGED = {
                       "stages": (50.0, 4.0), "method": "arap", "arap_stages": (100.0, 10.0, 3.0, 5.0, 2.0),
                       "facing_cos": 0.3, "contour_weight": 1.0, "fit_scale": True, "stereo_gap_mm": 0.5,
                       "approach_mm": 0.0, "faint_markers": False, "lip_slide_radius_mm": 0.0,
-                      "lip_slide_gate_mm": 1.0, "lip_slide_smooth": 3.0},
+                      "lip_slide_gate_mm": 1.0, "lip_slide_smooth": 3.0, "lip_modes": False,
+                      "lip_mode_names": ("closure",), "lip_mode_bound": 2.0, "lip_mode_gate_mm": 2.0,
+                      "lip_mode_surface_weight": 0.5, "lip_mode_damping": 0.01},
     RegisterOptions: {"use_markers": False, "iterations": 4, "gate_px": 6.5, "landmark_weight": 3.0, "rounds": 2,
                       "facing_cos": 0.7, "contour_gate_mm": 1.0, "lift_agree_mm": 3.0, "start": "previous"},
 }
@@ -52,6 +54,8 @@ def test_the_former_name_wrap_options_is_the_template_options():
     (TemplateOptions, "stages", (100.0, 6.0, 10.0)),  # not two numbers per stage
     (TemplateOptions, "arap_stages", (200.0, 50.0, 2.5, 8.0, 3.0)),  # iterations not whole
     (TemplateOptions, "facing_cos", 1.5),
+    (TemplateOptions, "lip_mode_gate_mm", 0.0),
+    (TemplateOptions, "lip_mode_bound", -1.0),
     (RegisterOptions, "iterations", 0),
     (RegisterOptions, "rounds", 0),
     (RegisterOptions, "gate_px", -1.0),

@@ -67,11 +67,13 @@ def test_template_matches_the_subjects_true_face_where_the_ir_cameras_see_it(wra
 
     seen = seen_skin(V, truth.faces, truth.groups, read_rig(take / "rig.yaml"))
     rigid_rms = float(np.sqrt(np.mean(np.sum((posed[seen] - V[seen]) ** 2, 1))))
-    assert e["template_rms_mm"] < 0.45 * rigid_rms, (e, rigid_rms)  # measured 0.26 against 0.79 mm
-    # measured 0.26 mm where the IR cameras see the skin (the floor: 0.3), 0.88 mm at the
-    # 99th percentile of all skin
+    assert e["template_rms_mm"] < 0.45 * rigid_rms, (e, rigid_rms)  # measured 0.20 against 0.79 mm
+    # measured 0.20 mm where the IR cameras see the skin (the floor: 0.3), 0.58 mm at the
+    # 99th percentile of all skin (0.26 and 0.88 mm without the lip modes)
     assert e["template_rms_mm"] < 0.3, e
-    assert e["template_p99_mm"] < 1.2, e
+    assert e["template_p99_mm"] < 0.9, e
+    # the lips' posture fitted by the base's modes: measured 0.32 mm (0.56 with the base's own lips)
+    assert e["template_lip_rms_mm"] < 0.45, e
 
 
 def test_every_detected_marker_is_placed_near_its_true_position(wrapped):
@@ -89,8 +91,9 @@ def test_template_records_its_take_frame_base_options_and_input_keys(wrapped):
     rec = json.loads((wrapped["template"] / "template.json").read_text())
     assert rec["frame"] == 0 and rec["take"] == str(wrapped["take"])
     assert rec["base"] == str(default_base())
-    assert set(rec["inputs"]) >= {"surface", "rig", "base", "base_sidecar", "images"}
+    assert set(rec["inputs"]) >= {"surface", "rig", "base", "base_sidecar", "base_modes", "images"}
     assert rec["inputs"]["surface"] and rec["options"]["min_markers"] == 12
+    assert rec["options"]["lip_modes"] is True and set(rec["fit"]["lip_modes"]) == set(read_base_mesh().mode_names)
 
 
 def test_registration_from_the_wrapped_template_follows_the_true_mesh(wrapped, tmp_path):
@@ -196,6 +199,7 @@ def _base_copy(tmp_path, drop=None, sidecar=True):
     src = default_base()
     mesh = tmp_path / "mybase.ply"
     shutil.copy2(src, mesh)
+    shutil.copy2(src.with_name("base_face_modes.npy"), tmp_path / "base_face_modes.npy")  # named by the sidecar
     if sidecar:
         side = json.loads(src.with_suffix(".json").read_text())
         if drop:
@@ -223,7 +227,7 @@ def test_a_base_without_its_sidecar_is_refused_by_the_cli_before_any_work(wrappe
 @given(st.recursive(st.none() | st.booleans() | st.integers(-5, 5000) | st.floats(allow_nan=True) | st.text(max_size=8),
                     lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=10), kids, max_size=4),
                     max_leaves=12),
-       st.sampled_from(["groups", "lip_outline_mm", None]))
+       st.sampled_from(["groups", "lip_outline_mm", "modes", None]))
 def test_any_sidecar_gives_a_base_mesh_or_a_lipcap_error(tmp_path_factory, value, key):
     d = tmp_path_factory.mktemp("side")
     mesh = _base_copy(d)
@@ -251,6 +255,55 @@ def test_the_shipped_base_face_is_the_generators_subject_0():
     assert set(base.groups) == set(face.groups)
     for k, v in face.groups.items():
         assert np.array_equal(base.groups[k], v)
+
+
+def test_the_shipped_lip_modes_are_the_generators_fields_and_move_a_subjects_lips_as_its_parameters_do():
+    from sample_rigs.articulation import LipModel
+
+    base = read_base_mesh()
+    assert base.mode_names == ("closure", "protrusion", "spread", "raise", "tuck")
+    model = LipModel(build_face(subject=0))
+    params = np.array([[0.0, 1.2, -0.4, 0.3, 0.2, -0.1]])  # no jaw: the modes are the lip fields alone
+    assert np.abs(base.posed(0.0, params[0, 1:]) - model.deform(params, dtype=np.float64)[0]).max() < 1e-5
+
+
+def _modes_sidecar(tmp_path, modes, array=None):
+    mesh = _base_copy(tmp_path)
+    side = json.loads(mesh.with_suffix(".json").read_text())
+    side["modes"] = modes
+    mesh.with_suffix(".json").write_text(json.dumps(side))
+    if array is not None:
+        np.save(tmp_path / "m.npy", array)
+    return mesh
+
+
+@pytest.mark.parametrize("modes, array, words", [
+    ({"file": "nothere.npy", "names": ["closure"]}, None, "nothere.npy: missing"),
+    ({"file": "m.npy", "names": ["a", "b"]}, np.zeros((1, 4261, 3)), "expected finite floats of shape [2, 4261, 3]"),
+    ({"file": "m.npy", "names": ["a"]}, np.full((1, 4261, 3), np.nan), "expected finite floats"),
+    ({"file": "../m.npy", "names": ["a"]}, None, "'modes' must hold 'file'"),
+    ({"file": "m.npy", "names": ["a", "a"]}, np.zeros((2, 4261, 3)), "one distinct name per mode"),
+])
+def test_a_bad_modes_entry_is_one_line_naming_the_file(tmp_path, modes, array, words):
+    mesh = _modes_sidecar(tmp_path, modes, array)
+    with pytest.raises(LipcapError) as e:
+        read_base_mesh(mesh)
+    assert words in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_base_without_modes_wraps_as_with_modes_switched_off(wrapped, tmp_path):
+    mesh = _base_copy(tmp_path)
+    side = json.loads(mesh.with_suffix(".json").read_text())
+    side.pop("modes")
+    mesh.with_suffix(".json").write_text(json.dumps(side))
+    assert read_base_mesh(mesh).modes is None
+    take = wrapped["take"]
+    assert main(["template", str(take), "--frame", "0", "--base", str(mesh), "-o", str(tmp_path / "plain")]) == 0
+    assert main(["template", str(take), "--frame", "0", "--set", "lip_modes=false", "-o", str(tmp_path / "off")]) == 0
+    a, b = read_template(tmp_path / "plain").vertices, read_template(tmp_path / "off").vertices
+    assert np.abs(a - b).max() < 1e-6
+    rec = json.loads((tmp_path / "plain" / "template.json").read_text())
+    assert rec["fit"]["lip_modes"] == {} and "base_modes" not in rec["inputs"]
 
 
 def test_subjects_share_the_topology_and_differ_by_smooth_normal_offsets_of_a_few_mm():
@@ -297,6 +350,7 @@ def test_an_obj_base_reads_as_the_same_mesh_as_its_ply(tmp_path):
     lines += [f"f {a + 1}/{a + 1} {b + 1} {c - len(base.vertices)}" for a, b, c in base.faces]  # slashes, negative index
     obj.write_text("\n".join(lines) + "\n")
     shutil.copy2(default_base().with_suffix(".json"), obj.with_suffix(".json"))
+    shutil.copy2(default_base().with_name("base_face_modes.npy"), tmp_path / "base_face_modes.npy")
     got = read_base_mesh(obj)
     assert np.array_equal(got.faces, base.faces) and np.abs(got.vertices - base.vertices).max() < 1e-8
     (tmp_path / "bad.stl").write_text("solid x")
