@@ -15,7 +15,9 @@ painted markers seen in that frame placed on it:
    with the skull (forehead, brow, nose bridge, upper cheeks) for the head's
    pose, alternated with a fit of the jaw's opening (the base's jaw hinge
    and weights): an opened jaw slides the chin along itself, which no
-   closest-point fit recovers.
+   closest-point fit recovers; and of the lips' posture where the base
+   carries lip modes (:func:`_fit_lip_modes`: closure and protrusion by
+   default), which the fit along the normals cannot change.
 3. **Non-rigid fit**: offsets along the aligned base's normals, cast onto
    the surface from the skin an IR camera sees, smoothed by the Laplacian
    of the offsets with a weight from stiff to soft. Skin no IR camera sees
