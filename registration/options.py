@@ -15,7 +15,7 @@ import dataclasses
 
 from lipcap.options import Options, option
 
-__all__ = ["FACING_COS", "CONTOUR_GATE_MM", "LIFT_AGREE_MM", "START", "TemplateOptions", "RegisterOptions",
+__all__ = ["FACING_COS", "LIP_MODE_NAMES", "CONTOUR_GATE_MM", "LIFT_AGREE_MM", "START", "TemplateOptions", "RegisterOptions",
            "WrapOptions"]
 
 #: A vertex gets a closest-point term when it faces an IR camera within 60 degrees
@@ -39,6 +39,14 @@ LIFT_AGREE_MM = 2.0
 #: or ``"previous"``, the previous frame's result.
 START = "template"
 
+#: The lip modes the wrap fits by default. A neutral frame's lips differ from the base's
+#: mostly by their closure (and a little protrusion); the frame's surface and the painted
+#: upper outline (the lower one is too faint to be seen as a line at 640x512) do not tell
+#: spread, raise and tuck apart from the subject's other shape (clean 640x512 take, subject
+#: 1, frame 0: template lip RMS 0.56 mm with no modes, 0.43 with closure, 0.32 with closure
+#: and protrusion, 0.57 with all five; the true coefficients give 0.29).
+LIP_MODE_NAMES = ("closure", "protrusion")
+
 #: values per stage of ``TemplateOptions.stages`` and ``arap_stages``
 _NORMAL_STAGE, _ARAP_STAGE = 2, 5
 
@@ -57,6 +65,13 @@ class TemplateOptions(Options):
                                         "neutral", min=0.0, min_open=True)
     merge_mm: float = option(2.0, "dots lifted by two colour cameras within this distance are one marker",
                              min=0.0, min_open=True)
+    faint_markers: bool = option(True, "detect the markers with two thresholds (registration.markers."
+                                       "detect_faint_markers): grazing dots and the faint lower lip outline")
+    stereo_gap_mm: float = option(1.0, "a dot both colour cameras see, their rays passing within this distance, is "
+                                       "triangulated from the two views (0: every dot lifted onto the surface)",
+                                  min=0.0)
+    approach_mm: float = option(1.0, "a dot seen by one colour camera whose ray misses the surface (its edge) is placed "
+                                     "where the ray passes nearest it, if within this distance (0: dropped)", min=0.0)
     contour_spacing_mm: float = option(3.0, "spacing of the contour samples along the lifted lip outline",
                                        min=0.0, min_open=True)
     stages: tuple[float, ...] = option((100.0, 6.0, 10.0, 3.0, 2.0, 1.5),
@@ -71,6 +86,26 @@ class TemplateOptions(Options):
     facing_cos: float = option(FACING_COS, "a vertex gets a closest-point term when it faces an IR camera within "
                                            "arccos(facing_cos) and no surface hides it", min=0.0, max=1.0)
     contour_weight: float = option(2.0, "weight of the lip-outline landmarks against the data term", min=0.0)
+    lip_slide_radius_mm: float = option(8.0, "method normal: after the fit, the skin within this distance of the base's "
+                                             "lip outline slides along itself to put the outline on the painted "
+                                             "contour (0: off)", min=0.0)
+    lip_slide_gate_mm: float = option(2.0, "an outline point of the base takes the nearest lifted contour point within "
+                                           "this distance", min=0.0, min_open=True)
+    lip_slide_smooth: float = option(10.0, "weight of the slide's Laplacian against the outline's residuals",
+                                     min=0.0, min_open=True)
+    lip_modes: bool = option(True, "fit the base's lip articulation modes (its sidecar's 'modes': closure, "
+                                   "protrusion, ...) to the surface and the lip contour with the jaw; a base without "
+                                   "modes keeps its own lip posture")
+    lip_mode_names: tuple[str, ...] = option(LIP_MODE_NAMES, "which of the base's lip modes to fit (none named: all "
+                                                             "of them)")
+    lip_mode_bound: float = option(3.0, "largest magnitude of each lip mode's coefficient (the mode's unit: mm of "
+                                        "closure, protrusion, ...)", min=0.0)
+    lip_mode_gate_mm: float = option(3.0, "a vertex (an outline point) the lip modes move takes the nearest surface "
+                                          "(contour) point within this distance", min=0.0, min_open=True)
+    lip_mode_surface_weight: float = option(1.0, "weight of the surface's point-to-plane residuals in the lip-mode fit "
+                                                 "against the lip outline's (along the skin)", min=0.0)
+    lip_mode_damping: float = option(1e-3, "weight pulling each lip mode's coefficient towards the base's own posture "
+                                           "(0), against the mean squared residuals", min=0.0)
     fit_scale: bool = option(False, "also fit the base's scale in the similarity alignment (a base of another "
                                     "size than the subject)")
 

@@ -15,7 +15,9 @@ painted markers seen in that frame placed on it:
    with the skull (forehead, brow, nose bridge, upper cheeks) for the head's
    pose, alternated with a fit of the jaw's opening (the base's jaw hinge
    and weights): an opened jaw slides the chin along itself, which no
-   closest-point fit recovers.
+   closest-point fit recovers; and of the lips' posture where the base
+   carries lip modes (:func:`_fit_lip_modes`: closure and protrusion by
+   default), which the fit along the normals cannot change.
 3. **Non-rigid fit**: offsets along the aligned base's normals, cast onto
    the surface from the skin an IR camera sees, smoothed by the Laplacian
    of the offsets with a weight from stiff to soft. Skin no IR camera sees
@@ -45,7 +47,8 @@ from lipcap.rigfile import read_rig
 from lipcap.take import Take
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.options import TemplateOptions, WrapOptions
-from registration.take import _read_surface, _scene, detect_frame, lift_to_surface, visible_points
+from registration.take import (_read_surface, _scene, approach_surface, detect_frame, lift_to_surface, stereo_dots,
+                               visible_points)
 
 __all__ = ["BaseMesh", "TemplateOptions", "WrapOptions", "REQUIRED_GROUPS", "default_base", "lip_gap_mm", "read_base_mesh", "wrap_template"]
 
@@ -69,17 +72,27 @@ class BaseMesh:
     path: Path
     sidecar: Path
     jaw: dict | None = None  # "hinge_mm" [3], "axis" [3] (unit), "slide_mm_per_deg" [3], "weights" [V]; or None
+    modes: np.ndarray | None = None  # [K, V, 3] lip displacement fields (mm per unit coefficient), or None
+    mode_names: tuple[str, ...] = ()
+    modes_file: Path | None = None
 
-    def posed(self, jaw_deg: float) -> np.ndarray:
-        """The base's vertices with the jaw opened by ``jaw_deg`` degrees (the base itself without a jaw)."""
-        if self.jaw is None or not jaw_deg:
-            return self.vertices
-        from scipy.spatial.transform import Rotation
+    def posed(self, jaw_deg: float, coefficients=None) -> np.ndarray:
+        """The base's vertices with the jaw opened by ``jaw_deg`` degrees and its modes added.
 
-        R = Rotation.from_rotvec(self.jaw["axis"] * np.radians(jaw_deg)).as_matrix()
-        rel = self.vertices - self.jaw["hinge_mm"]
-        move = rel @ (R - np.eye(3)).T + jaw_deg * self.jaw["slide_mm_per_deg"]
-        return self.vertices + self.jaw["weights"][:, None] * move
+        ``coefficients`` [K] weigh the sidecar's modes (none: the base's own
+        lip posture); without a jaw or modes the base itself.
+        """
+        V = self.vertices
+        if self.jaw is not None and jaw_deg:
+            from scipy.spatial.transform import Rotation
+
+            R = Rotation.from_rotvec(self.jaw["axis"] * np.radians(jaw_deg)).as_matrix()
+            rel = self.vertices - self.jaw["hinge_mm"]
+            move = rel @ (R - np.eye(3)).T + jaw_deg * self.jaw["slide_mm_per_deg"]
+            V = V + self.jaw["weights"][:, None] * move
+        if self.modes is not None and coefficients is not None and np.any(coefficients):
+            V = V + np.tensordot(np.asarray(coefficients, np.float64), self.modes, axes=1)
+        return V
 
 
 def read_base_mesh(path=None) -> BaseMesh:
@@ -88,7 +101,10 @@ def read_base_mesh(path=None) -> BaseMesh:
     The sidecar is ``{"groups": {name: [vertex indices]}, "lip_outline_mm":
     [[x, y, z], ...] (optional), "jaw": {"hinge_mm": [x, y, z], "axis":
     [x, y, z], "slide_mm_per_deg": [x, y, z] (optional), "weights": [one per
-    vertex, 0 to 1]} (optional)}``;
+    vertex, 0 to 1]} (optional), "modes": {"file": "NAME.npy", "names": [...]}
+    (optional: lip articulation modes, a [K, V, 3] float array of
+    displacement fields in mm per unit coefficient, in a file beside the
+    sidecar, one name per mode)}``;
     :data:`REQUIRED_GROUPS` must be there.
     The base is in a face frame: millimetres, x towards the subject's left,
     y up, z out of the face.
@@ -135,8 +151,9 @@ def read_base_mesh(path=None) -> BaseMesh:
         outline = _as_array(outline, np.float64)
         if outline is None or outline.ndim != 2 or outline.shape[1:] != (3,) or len(outline) < 8 or not np.isfinite(outline).all():
             raise LipcapError(f"{sidecar}: 'lip_outline_mm' must be at least 8 finite [x, y, z] points")
+    modes, names, modes_file = _read_modes(side.get("modes"), len(v), sidecar)
     return BaseMesh(np.asarray(v, np.float64), np.asarray(f, np.int64), out, outline, path, sidecar,
-                    _read_jaw(side.get("jaw"), len(v), sidecar))
+                    _read_jaw(side.get("jaw"), len(v), sidecar), modes, names, modes_file)
 
 
 def _as_array(value, dtype=None) -> np.ndarray | None:
@@ -169,6 +186,33 @@ def _read_jaw(jaw, n: int, sidecar: Path) -> dict | None:
     if slide is None or slide.shape != (3,) or not np.isfinite(slide).all():
         raise LipcapError(f"{sidecar}: 'jaw' 'slide_mm_per_deg' must be 3 finite numbers (mm per degree of opening)")
     return {"hinge_mm": h, "axis": a / np.linalg.norm(a), "weights": w, "slide_mm_per_deg": slide}
+
+
+def _read_modes(modes, n: int, sidecar: Path):
+    """The sidecar's ``modes``: fields [K, n, 3] float64, their names, their file; or (None, (), None)."""
+    from lipcap.atomic import load_npy
+
+    if modes is None:
+        return None, (), None
+    bad = (f"{sidecar}: 'modes' must hold 'file' (an .npy file name beside the sidecar) and 'names' "
+           "(one distinct name per mode)")
+    if not isinstance(modes, dict) or not isinstance(modes.get("file"), str) or not isinstance(modes.get("names"), list):
+        raise LipcapError(bad)
+    names = modes["names"]
+    if not names or not all(isinstance(x, str) and x for x in names) or len(set(names)) != len(names):
+        raise LipcapError(bad)
+    name = modes["file"]
+    if Path(name).name != name or not name.endswith(".npy"):
+        raise LipcapError(bad)
+    path = sidecar.parent / name
+    if not path.is_file():
+        raise LipcapError(f"{path}: missing: the sidecar {sidecar.name} names it as its lip modes "
+                          "(put it beside the sidecar, or remove 'modes')")
+    a = load_npy(path)
+    if a.shape != (len(names), n, 3) or a.dtype.kind != "f" or not np.isfinite(a).all():
+        raise LipcapError(f"{path}: {a.dtype} array of shape {a.shape}, expected finite floats of shape "
+                          f"[{len(names)}, {n}, 3] (one displacement field per mode named in {sidecar.name})")
+    return a.astype(np.float64), tuple(names), path
 
 
 def _read_obj(path: Path):
@@ -207,24 +251,51 @@ def _read_obj(path: Path):
     return v, f
 
 
-def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_path=None):
-    """Point markers [n, 3] and lip-contour points [m, 3] of one frame, lifted onto its surface."""
+def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_path=None, *, surface=None,
+             stereo_gap_mm: float = 0.0, approach_mm: float = 0.0, faint: bool = False):
+    """Point markers [n, 3] and lip-contour points [m, 3] of one frame, lifted onto its surface.
+
+    With two colour cameras and ``stereo_gap_mm`` > 0, a dot both see
+    (:func:`registration.take.stereo_dots`, rays within ``stereo_gap_mm``)
+    is triangulated from the two views: at the edge of the reconstruction
+    (grazing skin, where the speckle pairs match nothing) its ray misses the
+    surface, or meets it far behind the dot. The other dots are lifted onto
+    the surface and merged (:func:`_merge`).
+    """
     colour = [c for c in rig.cameras.values() if c.kind == "colour"]
     if not colour:
         raise LipcapError(f"{rig_path or take / 'rig.yaml'}: no colour camera to detect the markers in")
-    per_cam, contour, keys = [], [], {}
+    dots, lifted, contour, keys = [], [], [], {}
     for cam in colour:
         have = list_frames(Take(take).camera_dir(cam.name), pattern=pattern)
         if frame not in have:
             raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, frame)}: missing image of camera {cam.name}")
         keys[cam.name] = frame_file_key(have[frame])
-        d = detect_frame({"path": have[frame]})
+        d = detect_frame({"path": have[frame], "faint": faint})
+        dots.append(d["dots"])
         p = lift_to_surface(scene, cam, d["dots"]) if len(d["dots"]) else np.zeros((0, 3))
-        per_cam.append(p[np.isfinite(p).all(1)])
+        miss = ~np.isfinite(p).all(1)
+        if approach_mm > 0 and miss.any() and surface is not None:
+            depth = np.linalg.norm(surface - cam.centre, axis=1)
+            p[miss] = approach_surface(scene, cam, d["dots"][miss], max_mm=approach_mm,
+                                       depth_mm=(float(depth.min()), float(depth.max())))
+        lifted.append(p)
         if len(d["contour"]):
             c = lift_to_surface(scene, cam, d["contour"])
             contour.append(c[np.isfinite(c).all(1)])
-    return _merge(per_cam, merge_mm), (np.concatenate(contour) if contour else np.zeros((0, 3))), keys
+    both = np.zeros((0, 3))
+    if len(colour) == 2 and stereo_gap_mm > 0 and surface is not None:
+        a, b, both = stereo_dots(colour[0], dots[0], colour[1], dots[1], gap_mm=stereo_gap_mm, surface=surface)
+        for k, idx in ((0, a), (1, b)):
+            keep = np.ones(len(lifted[k]), bool)
+            keep[idx] = False
+            lifted[k] = lifted[k][keep]
+    per_cam = [p[np.isfinite(p).all(1)] for p in lifted]
+    rest = _merge(per_cam, merge_mm)
+    if len(both) and len(rest):
+        # a dot one camera's detection split from its pair, or lifted twice: the triangulated one stands
+        rest = rest[cKDTree(both).query(rest)[0] > merge_mm]
+    return np.concatenate([both, rest]), (np.concatenate(contour) if contour else np.zeros((0, 3))), keys
 
 
 def _merge(per_cam: list, tol: float) -> np.ndarray:
@@ -296,7 +367,7 @@ def _front_skin(base: BaseMesh) -> np.ndarray:
     return skin[vertex_normals(base.vertices, base.faces)[skin, 2] > 0.3]
 
 
-def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndarray) -> float:
+def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndarray, coefficients=None) -> float:
     """The jaw opening (degrees) of the base that best fits the surface, the head's pose held.
 
     Point-to-plane residuals (truncated at 2 mm, 3 mm where nothing lies
@@ -314,7 +385,7 @@ def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndar
         return 0.0
 
     def cost(a):
-        X = s * base.posed(a)[idx] @ R.T + t
+        X = s * base.posed(a, coefficients)[idx] @ R.T + t
         d, j = tree.query(X, distance_upper_bound=3.0)
         ok = np.isfinite(d)
         r = np.full(len(X), 3.0)
@@ -325,6 +396,91 @@ def _fit_jaw(base: BaseMesh, s, R, t, tree: cKDTree, sn: np.ndarray, sv: np.ndar
     a0 = float(grid[np.argmin([cost(a) for a in grid])])
     return float(minimize_scalar(cost, bounds=(a0 - 0.5, a0 + 0.5), method="bounded",
                                  options={"xatol": 0.01}).x)
+
+
+def _fit_lip_modes(base: BaseMesh, s, R, t, jaw: float, c0, tree: cKDTree, sv, sn, contour, opts: TemplateOptions,
+                   *, iterations: int = 10) -> np.ndarray:
+    """Coefficients [K] of the base's lip modes that best fit the frame's surface and lifted lip contour.
+
+    The head's pose and the jaw held, each iteration pairs the forward-facing
+    skin the modes move with its nearest surface point (within
+    ``lip_mode_gate_mm``; point-to-plane, weight ``lip_mode_surface_weight``)
+    and the base's lip outline with its nearest lifted contour point (the
+    offset's part along the skin, weight ``contour_weight``; each term a
+    mean over its pairs), and solves the linearised residuals for the
+    coefficients, bounded by ``lip_mode_bound`` and damped towards zero by
+    ``lip_mode_damping`` (SciPy's ``lsq_linear``; the residuals are linear in
+    the coefficients, so one solve per pairing).
+
+    Written here: the base's lips keep their own posture (their closure,
+    protrusion, height) through the alignment and the fit along the normals,
+    and the subject's differ by a frame's articulation; the surface pins the
+    lips' shape and the painted outline their height, which the modes span.
+    """
+    from scipy.optimize import lsq_linear
+
+    use = _mode_subset(base, opts)
+    M = base.modes[use]
+    K = len(M)
+    moved = np.linalg.norm(M, axis=2).max(0) > 0.05
+    idx = np.flatnonzero(moved[_front_skin(base)] if False else moved)
+    idx = np.intersect1d(idx, _front_skin(base))
+    o_tri = o_bary = None
+    if base.lip_outline is not None and len(contour):
+        o_tri, o_bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
+        M_o = np.einsum("mk,Kmkj->Kmj", o_bary, M[:, base.faces[o_tri]])  # the outline's modes [K, m, 3]
+        ctree = cKDTree(contour)
+    Ms = s * M[:, idx] @ R.T  # the modes in the rig frame [K, n, 3]
+    full = np.zeros(len(base.modes)) if c0 is None else np.asarray(c0, np.float64).copy()
+    c = full[use]
+    bound, gate = opts.lip_mode_bound, opts.lip_mode_gate_mm
+    for _ in range(iterations):
+        full[use] = c
+        V = base.posed(jaw, full)
+        X = s * V[idx] @ R.T + t
+        d, j = tree.query(X, distance_upper_bound=gate)
+        ok = np.isfinite(d)
+        if ok.sum() < 20:
+            break
+        n = sn[j[ok]]
+        ws = np.sqrt(opts.lip_mode_surface_weight / ok.sum())
+        A = [ws * np.einsum("ij,kij->ik", n, Ms[:, ok])]
+        b = [-ws * np.einsum("ij,ij->i", n, X[ok] - sv[j[ok]])]
+        if o_tri is not None:
+            O = s * np.einsum("mk,mkj->mj", o_bary, V[base.faces[o_tri]]) @ R.T + t
+            dc, jc = ctree.query(O, distance_upper_bound=gate)
+            okc = np.isfinite(dc)
+            if okc.sum() >= 4:
+                w = np.sqrt(opts.contour_weight / okc.sum())
+                # along the skin only: the subject's other shape moves the outline along the normals
+                nc = sn[tree.query(contour[jc[okc]])[1]]
+                P = np.eye(3)[None] - nc[:, :, None] * nc[:, None, :]
+                Jc = np.einsum("mij,kmj->mik", P, s * M_o[:, okc] @ R.T).reshape(-1, K)
+                A.append(w * Jc)
+                b.append(w * np.einsum("mij,mj->mi", P, contour[jc[okc]] - O[okc]).ravel())
+        A.append(np.sqrt(opts.lip_mode_damping) * np.eye(K))
+        b.append(-np.sqrt(opts.lip_mode_damping) * c)
+        dc_ = lsq_linear(np.vstack(A), np.concatenate(b), bounds=(-bound - c, bound - c)).x
+        c = np.clip(c + dc_, -bound, bound)
+        if np.abs(dc_).max() < 1e-3:
+            break
+    full[use] = c
+    return full
+
+
+def _mode_subset(base: BaseMesh, opts: TemplateOptions) -> np.ndarray:
+    """Indices of the base's modes that ``lip_mode_names`` names (all of them when it names none).
+
+    Names the base lacks are passed over (a base of one's own may carry
+    other modes); none of them there is an error naming the sidecar.
+    """
+    if not opts.lip_mode_names:
+        return np.arange(len(base.modes))
+    use = [base.mode_names.index(n) for n in opts.lip_mode_names if n in base.mode_names]
+    if not use:
+        raise LipcapError(f"{base.sidecar}: none of the lip modes {', '.join(opts.lip_mode_names)} is there (its modes: "
+                          f"{', '.join(base.mode_names)}); set lip_mode_names to some of those, or lip_modes=false")
+    return np.array(use)
 
 
 def _rigid_part(base: BaseMesh) -> np.ndarray | None:
@@ -352,14 +508,18 @@ def _align(base: BaseMesh, sv, sn, contour, rig, opts: TemplateOptions):
     if base.lip_outline is not None and rigid is None:
         o_tri, o_bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
     tree = cKDTree(sv)
-    s, jaw = 1.0, 0.0
-    for k in range(3 if base.jaw is not None else 1):
+    s, jaw, c = 1.0, 0.0, None
+    modes = base.modes is not None and opts.lip_modes
+    for k in range(3 if base.jaw is not None or modes else 1):
         if k:
-            jaw = _fit_jaw(base, s, R, t, tree, sn, sv)
-        V = base.posed(jaw)
+            if base.jaw is not None:
+                jaw = _fit_jaw(base, s, R, t, tree, sn, sv, c)
+            if modes:
+                c = _fit_lip_modes(base, s, R, t, jaw, c, tree, sv, sn, contour, opts)
+        V = base.posed(jaw, c)
         outline = None if o_tri is None else np.einsum("mk,mkj->mj", o_bary, V[base.faces[o_tri]])
         s, R, t = _similarity_icp(V[src], sv, sn, outline, contour, s, R, t, opts, tree=tree)
-    return s, R, t, jaw
+    return s, R, t, jaw, c
 
 
 def _similarity_icp(src, sv, sn, outline, contour, s, R, t, opts, *, iterations: int = 30, tree=None):
@@ -552,6 +712,57 @@ def _normal_fit(rest: np.ndarray, faces: np.ndarray, scene, dv: np.ndarray, lam:
                "rms_data_mm": float(np.sqrt(np.mean(res**2))) if len(res) else float("nan")}
 
 
+def _lip_outline_fit(X: np.ndarray, base: BaseMesh, contour: np.ndarray, *, gate_mm: float, radius_mm: float,
+                     smooth: float, rounds: int = 3) -> tuple[np.ndarray, dict]:
+    """Slide the lips along the skin so that the base's lip outline lies on the lifted painted contour.
+
+    Each round, every point of the base's outline (``lip_outline_mm``, on
+    ``X`` by its barycentric coordinates) takes the nearest lifted contour
+    point within ``gate_mm``; the outline's residuals, less their part along
+    the skin's normal (the surface fit's business), are spread over the skin
+    within ``radius_mm`` of the outline by a displacement field that solves
+    ``sum_outline |B D - r|^2 + smooth |L D|^2 + sum_far |D_i|^2`` (SciPy's
+    sparse LU), held at zero beyond ``radius_mm``.
+
+    Written here: offsets along the normals cannot slide, so the lips keep
+    the base's opening and height where the subject's differ (the frame's
+    lip closure), and the outline is the one anatomical line the colour
+    views give.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    from registration.dense import _laplacian, edges_of
+
+    tri, bary, _ = _closest_on_mesh(base.lip_outline, base.vertices, base.faces)
+    n = len(X)
+    faces = base.faces
+    near = cKDTree(np.einsum("mk,mkj->mj", bary, X[faces[tri]])).query(X)[0] <= radius_mm
+    far = (~near).astype(np.float64)
+    L = _laplacian(n, edges_of(faces))
+    tree = cKDTree(contour)
+    info = {"outline_matched": 0, "outline_rms_mm": float("nan")}
+    for _ in range(rounds):
+        O = np.einsum("mk,mkj->mj", bary, X[faces[tri]])
+        d, j = tree.query(O, distance_upper_bound=gate_mm)
+        ok = np.isfinite(d)
+        if ok.sum() < 4:
+            break
+        N = vertex_normals(X, faces)
+        No = np.einsum("mk,mkj->mj", bary, N[faces[tri]])
+        No /= np.linalg.norm(No, axis=1, keepdims=True)
+        r = contour[j[ok]] - O[ok]
+        r -= np.einsum("ij,ij->i", r, No[ok])[:, None] * No[ok]
+        m = int(ok.sum())
+        B = sp.coo_matrix((bary[ok].ravel(), (np.repeat(np.arange(m), 3), faces[tri[ok]].ravel())), shape=(m, n)).tocsr()
+        A = (B.T @ B + smooth * (L.T @ L) + sp.diags(far + 1e-6)).tocsc()
+        D = splu(A).solve(np.asarray(B.T @ r))
+        D -= np.einsum("ij,ij->i", D, N)[:, None] * N  # along the skin only
+        X = X + D
+        info = {"outline_matched": m, "outline_rms_mm": float(np.sqrt(np.mean(np.sum(r**2, 1))))}
+    return X, info
+
+
 def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams, opts: TemplateOptions):
     """The non-rigid fit through the stiffness schedule; returns the vertices and the last stage's figures.
 
@@ -588,6 +799,15 @@ def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams
                                           iterations=int(iters), stiffness=(float(s0), float(s1)),
                                           landmark_weight=opts.contour_weight, max_distance_mm=float(max_d))
         info["data_vertices"] = int(len(dv))
+    if opts.method == "normal" and lm_tri is not None and opts.lip_slide_radius_mm > 0:
+        # the lips slid along the skin onto the painted outline, then put back on the surface along their normals
+        X, more = _lip_outline_fit(X, base, contour, gate_mm=opts.lip_slide_gate_mm, radius_mm=opts.lip_slide_radius_mm,
+                                   smooth=opts.lip_slide_smooth)
+        dv = _seen_vertices(X, base.faces, cams, allowed, opts.facing_cos)
+        smooth, gate = opts.normal_stages()[-1]
+        h, info = _normal_fit(X, base.faces, scene, dv, float(smooth), np.zeros(len(X)), float(gate))
+        X = X + h[:, None] * vertex_normals(X, base.faces)
+        info.update(more, data_vertices=int(len(dv)))
     return X, info
 
 
@@ -648,14 +868,16 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     rig_ = read_rig(rig_path)
     sv, sf, sn = _read_surface(surface)
     scene = _scene(sv, sf)
-    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path)
+    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path, surface=sv,
+                                           stereo_gap_mm=opts.stereo_gap_mm, approach_mm=opts.approach_mm,
+                                           faint=opts.faint_markers)
     where = f"{ws.images} frame {frame}"
     if len(points) < opts.min_markers:
         raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "
                           "choose another --frame where the painted markers are seen")
     if len(contour) < 20:
         raise LipcapError(f"{where}: no painted lip contour found; choose another --frame where the lip outline is seen")
-    s, R, t, jaw = _align(base_mesh, sv, sn, contour, rig_, opts)
+    s, R, t, jaw, coef = _align(base_mesh, sv, sn, contour, rig_, opts)
 
     def to_face(p):
         return (np.asarray(p) - t) @ R / s
@@ -665,10 +887,10 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
         raise LipcapError(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
                           f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
     # around the base's mouth: the contour's own median lies near whichever outline shows more paint
-    mouth = base_mesh.posed(jaw)[base_mesh.groups["inner_lips"]].mean(0)
+    mouth = base_mesh.posed(jaw, coef)[base_mesh.groups["inner_lips"]].mean(0)
     arcs = _ordered_arcs(contour, to_face, mouth)
     cams = [rig_[n] for pair in rig_.pairs for n in pair] or [c for c in rig_.cameras.values() if c.kind == "ir"]
-    rest = s * base_mesh.posed(jaw) @ R.T + t
+    rest = s * base_mesh.posed(jaw, coef) @ R.T + t
     X, info = _fit(rest, base_mesh, sv, sf, sn, contour, cams, opts)
     markers = _layout(X, base_mesh.faces, points, arcs, opts.contour_spacing_mm)
     record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
@@ -676,8 +898,11 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
               "options": opts.to_dict(),
               "inputs": {"surface": content_key(surface), "rig": content_key(rig_path),
                          "base": content_key(base_mesh.path), "base_sidecar": content_key(base_mesh.sidecar),
+                         **({"base_modes": content_key(base_mesh.modes_file)} if base_mesh.modes_file else {}),
                          "images": image_keys},
-              "fit": {"scale": s, "jaw_open_deg": jaw, "lip_gap_mm": gap, "point_markers": int(len(points)),
+              "fit": {"scale": s, "jaw_open_deg": jaw,
+                      "lip_modes": ({} if coef is None else dict(zip(base_mesh.mode_names, map(float, coef)))),
+                      "lip_gap_mm": gap, "point_markers": int(len(points)),
                       "contour_samples": int(sum(m["kind"] == "contour" for m in markers)), **info}}
     return write_template(out, X, base_mesh.faces, {k: v.tolist() for k, v in base_mesh.groups.items()}, markers,
                           overwrite=overwrite, record=record)
