@@ -424,6 +424,7 @@ class MeshSequence:
         shape, fortran, dtype, offset = read_header(p)
         if len(shape) != 3 or shape[2] != 3 or dtype != np.float32 or fortran:
             raise LipcapError(f"{p}: expected C-order float32 [frames, vertices, 3], found {dtype} {shape}")
+        self._vertices_offset = int(offset)
         if shape[0] == 0 or shape[1] == 0:
             return np.zeros(shape, np.float32)
         return np.memmap(p, dtype=np.float32, mode="r", offset=offset, shape=tuple(shape))
@@ -447,10 +448,32 @@ class MeshSequence:
         except KeyError:
             raise LipcapError(f"{self.path / 'meta.json'}: no vertex group {name!r} (has {', '.join(self.groups) or 'none'})") from None
 
+    def read(self, start: int, stop: int) -> np.ndarray:
+        """Frames ``start:stop`` [n, V, 3] float32, read from the file (not through the memmap).
+
+        Pages touched through :attr:`vertices` stay mapped, and count in
+        this process's resident memory, for as long as the sequence is
+        open: a pass over a 7 GB sequence would end with 7 GB resident. A
+        plain read leaves them in the page cache only, so a streaming pass
+        holds one block.
+        """
+        n, v = self.vertices.shape[:2]
+        start, stop = max(0, int(start)), min(n, int(stop))
+        if stop <= start:
+            return np.zeros((0, v, 3), np.float32)
+        frame_bytes = v * 3 * 4
+        out = np.empty((stop - start, v, 3), np.float32)
+        with open(self.path / "vertices.npy", "rb") as f:
+            f.seek(self._vertices_offset + start * frame_bytes)
+            got = f.readinto(memoryview(out).cast("B"))
+        if got != out.nbytes:
+            raise LipcapError(f"{self.path / 'vertices.npy'}: shorter than its header says (frames {start}:{stop} unreadable)")
+        return out
+
     def chunks(self, size: int = 1024):
-        """Yield ``(start, block)`` with ``block`` a float32 copy of up to ``size`` frames."""
+        """Yield ``(start, block)`` with ``block`` a float32 copy of up to ``size`` frames (:meth:`read`)."""
         for a in range(0, self.n_frames, size):
-            yield a, np.array(self.vertices[a : a + size])
+            yield a, self.read(a, a + size)
 
     def sentence(self, id: str) -> Sentence:
         for s in self.sentences:

@@ -24,13 +24,16 @@ stored in float32, 3.3 GB at 28,800 frames) and the leading eigenpairs are
 found by block subspace iteration over matrix products with D.
 
 With ``landmarks=M`` only the distances to M training frames drawn uniformly
-at random are used: for ``pca`` the rows of the N x M matrix are used as the
+at random are used, held out of core (a memory-mapped scratch file, filled
+and read by the block tasks of :mod:`manifold.blocks`): for ``pca`` the rows of the N x M matrix are used as the
 features (column sampling: ``Dc Dc^T ~ (N/M) Dc_L Dc_L^T``, so the scores are
 scaled by ``sqrt(N/M)``; Nystrom-type approximation); for ``mds`` it is
 landmark MDS (de Silva and Tenenbaum 2004). Memory and time grow as N x M.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 from scipy.linalg import orthogonal_procrustes
@@ -217,6 +220,14 @@ class TaskSpace:
         For ``pca`` on more than 4x this many frames, the eigensolver starts
         from ``D J Y_L`` with ``Y_L`` the landmark embedding on this many
         landmarks (one product with D instead of several iterations).
+    block_rows : int
+        Landmarks: training rows per block task (:mod:`manifold.blocks`).
+    scratch_dir : path, optional
+        Landmarks: where the n x M distances are memory-mapped (a temporary
+        subfolder, removed after :meth:`fit`; the system's temporary folder
+        by default).
+    executor : concurrent.futures.Executor, optional
+        Landmarks: runs the block tasks (all in this process by default).
 
     Attributes
     ----------
@@ -242,7 +253,7 @@ class TaskSpace:
 
     def __init__(self, n_components: int = 10, *, method: str = "pca", landmarks: int | None = None,
                  block_size: int = 1024, tol: float = 1e-5, max_iter: int = 100, warm_start_landmarks: int = 1000,
-                 random_state=0, progress: bool = False):
+                 random_state=0, progress: bool = False, block_rows: int = 8192, scratch_dir=None, executor=None):
         if method not in ("pca", "mds"):
             raise ValueError(f"method: unknown task-space method {method!r} (use 'pca' or 'mds')")
         self.n_components = int(n_components)
@@ -254,6 +265,9 @@ class TaskSpace:
         self.warm_start_landmarks = int(warm_start_landmarks)
         self.random_state = random_state
         self.progress = progress
+        self.block_rows = int(block_rows)
+        self.scratch_dir = scratch_dir
+        self.executor = executor
 
     def fit(self, G, *, keep_distances: bool = False):
         """Fit on the training rows of G [n, dG]; ``Y_`` holds their coordinates."""
@@ -293,7 +307,7 @@ class TaskSpace:
             if n >= 4 * self.warm_start_landmarks:
                 # warm start from the landmark embedding: V ~ D J Y_L spans nearly the same space
                 lm = TaskSpace(k, landmarks=self.warm_start_landmarks, block_size=self.block_size,
-                               random_state=self.random_state).fit(self.reference_)
+                               random_state=self.random_state, scratch_dir=self.scratch_dir).fit(self.reference_)
                 YL = lm.Y_.astype(np.float64)
                 start = (D @ (YL - YL.mean(0)).astype(np.float32)).astype(np.float64)
             w, V, it = top_eigenpairs(matmat, n, k, tol=self.tol, max_iter=self.max_iter, start=start,
@@ -332,18 +346,47 @@ class TaskSpace:
             self.distances_ = D
 
     def _fit_landmarks(self, G, k):
+        """The landmark route, out of core: the n x M distances live in a memmapped scratch file.
+
+        Three passes of block tasks over that file (:mod:`manifold.blocks`):
+        the distances with their column sums, the M x M covariance of the
+        centred rows, and the projection; the folder is removed after.
+        """
+        import shutil
+        import tempfile
+
+        from . import blocks as bk
+
+        if self.scratch_dir is not None:
+            Path(self.scratch_dir).mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix="lipcap-landmarks-", dir=self.scratch_dir)).resolve()
+        try:
+            self._fit_landmarks_in(G, k, tmp, bk)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    def _fit_landmarks_in(self, G, k, tmp, bk):
         n = G.shape[0]
         L = self.landmark_index_
         M = L.size
         self.reference_ = G[L]
-        DL = pairwise_distances(G, self.reference_, block_size=self.block_size, progress=self.progress,
-                                desc="landmark distances")
+        g_path = bk.save_block_input(tmp, "G", G)
+        ref_path = bk.save_block_input(tmp, "reference", self.reference_)
+        d_path = str(tmp / "distances.npy")
+        sized = np.lib.format.open_memmap(d_path, mode="w+", dtype=np.float32, shape=(n, M))  # the file, n x M
+        del sized  # unmapped here: each task maps its own rows
+        spans = bk.row_blocks(n, self.block_rows)
+        run = dict(executor=self.executor, progress=self.progress)
+        parts = bk.run_blocks(bk.distance_block, [{"g": g_path, "ref": ref_path, "out": d_path, "start": a, "stop": b}
+                                                  for a, b in spans], desc="landmark distances", **run)
+        colsum = np.sum([p[0] for p in parts], axis=0)
         if self.method == "pca":
-            m = DL.mean(axis=0, dtype=np.float64)
+            m = colsum / n
+            m_path = bk.save_block_input(tmp, "mean", m)
             C = np.zeros((M, M))
-            for a in range(0, n, self.block_size):
-                blk = DL[a : a + self.block_size].astype(np.float64) - m
-                C += blk.T @ blk
+            for Cb in bk.run_blocks(bk.gram_block, [{"d": d_path, "mean": m_path, "start": a, "stop": b} for a, b in spans],
+                                    desc="landmark covariance", **run):
+                C += Cb
             w, V = eigh(C)
             order = np.argsort(w)[::-1][:k]
             scale = np.sqrt(n / M)
@@ -352,7 +395,9 @@ class TaskSpace:
             self.eigenvalues_ = np.maximum(w[order], 0) * (n / M) / (n - 1)
             self.total_variance_ = float(np.trace(C)) * (n / M) / (n - 1)
         else:
+            DL = np.load(d_path, mmap_mode="r", allow_pickle=False)
             DLL = DL[L].astype(np.float64) ** 2
+            del DL
             J = np.eye(M) - 1.0 / M
             B = -0.5 * J @ DLL @ J
             w, U = eigh(0.5 * (B + B.T))
@@ -363,7 +408,12 @@ class TaskSpace:
             self.eigenvalues_ = w / (M - 1)
             self.total_variance_ = float(np.trace(B)) / (M - 1)
         self.n_iter_ = 0
-        self.Y_ = self._project_distances(DL).astype(np.float32)
+        basis_path = bk.save_block_input(tmp, "basis", self.basis_)
+        Yp = bk.run_blocks(bk.project_block, [{"d": d_path, "basis": basis_path, "power": self.power_, "start": a,
+                                                "stop": b} for a, b in spans], desc="landmark projection", **run)
+        Y = np.concatenate(Yp) if Yp else np.zeros((0, self.basis_.shape[1]))
+        Y -= self.centre_ @ self.basis_
+        self.Y_ = Y.astype(np.float32)
 
     def _project_distances(self, D):
         # y = (d ** power - centre) @ basis = d ** power @ basis - centre @ basis, in float64

@@ -113,7 +113,14 @@ def _random_start(D, k, random_state):
 
 
 def _pass_products(blocks, C32, progress, desc, n, sum_squares=True):
-    """One pass: S = Y^T (Y C), the projections Z = Y C (float32) and the sum of squares of Y."""
+    """One pass: S = Y^T (Y C), the projections Z = Y C (float32) and the sum of squares of Y.
+
+    A block source with a ``pass_products(C32, sum_squares)`` method (one
+    that runs the blocks as tasks on an executor) computes the pass itself.
+    """
+    own = getattr(blocks, "pass_products", None)
+    if own is not None:
+        return own(C32, sum_squares)
     S = np.zeros((C32.shape[0], C32.shape[1]))
     Z = np.empty((n, C32.shape[1]), np.float32)
     ss = 0.0
@@ -147,7 +154,10 @@ def _finish(blocks, Q, w, W, Z, n, k, exact, progress):
     if exact:
         ne = int(exact) if isinstance(exact, (int, np.integer)) and not isinstance(exact, bool) else _n_holding(var, float(exact))
         ne = max(0, min(k, ne))
-        if ne:
+        own = getattr(blocks, "project", None)
+        if ne and own is not None:  # a block source running its blocks as tasks
+            proj[:, :ne] = own(np.ascontiguousarray(comps[:ne].T))
+        elif ne:
             C = np.ascontiguousarray(comps[:ne].T)
             with tqdm(total=n, desc="pca: project", unit="frame", disable=None if progress else True, leave=False) as bar:
                 for a, Yb in blocks():
@@ -186,6 +196,9 @@ def em_pca(blocks, n_components: int = 100, *, max_iter: int = 30, tol: float = 
     blocks : callable
         Yields ``(start, block [b, D] float32)`` of *centred* data on each call
         (see :func:`as_blocks`); needs attributes ``n_samples``, ``n_features``.
+        Optional attributes ``pass_products(C32, sum_squares) -> (S, ss, Z)``
+        and ``project(C) -> Y C`` (float64) run a pass's blocks elsewhere
+        (as tasks on an executor, :mod:`manifold.blocks`).
     n_components : int
     max_iter : int
         Maximum number of EM iterations (passes over the data).

@@ -60,6 +60,52 @@ def _open(seq):
     return seq if isinstance(seq, MeshSequence) else MeshSequence(seq)
 
 
+class _TaskBlocks:
+    """The PCA passes over the stabilised frames as block tasks (:mod:`manifold.blocks`) on an executor.
+
+    The rigid transforms, the mean and each pass's basis are written to
+    ``folder`` and named by absolute path; every task reads its frames from
+    the sequences' files itself.
+    """
+
+    def __init__(self, src, folder, block_rows, executor, progress):
+        from . import blocks as bk
+
+        self.bk, self.folder, self.executor, self.progress = bk, Path(folder), executor, progress
+        self.n = src.n_frames
+        self.spans = bk.row_blocks(src.n_frames, block_rows)
+        self.base = {
+            "sequences": [str(Path(s.path).resolve()) for s in src.sequences],
+            "offsets": [int(o) for o in src.offsets],
+            "R": bk.save_block_input(folder, "rigid_R", src.R_),
+            "t": bk.save_block_input(folder, "rigid_t", src.t_),
+            # the same float32-rounded mean as StabilisedFrames.chunks, so both paths centre alike
+            "mean": bk.save_block_input(folder, "mean", src.mean_.astype(np.float32).astype(np.float64)),
+        }
+
+    def _tasks(self, C_path, **extra):
+        return [dict(self.base, C=C_path, start=a, stop=b, **extra) for a, b in self.spans]
+
+    def pass_products(self, C32, sum_squares):
+        C_path = self.bk.save_block_input(self.folder, "basis", np.asarray(C32, np.float32))
+        parts = self.bk.run_blocks(self.bk.pca_pass_block, self._tasks(C_path, sum_squares=bool(sum_squares)),
+                                   executor=self.executor, desc="pca pass", progress=self.progress)
+        S = np.zeros((C32.shape[0], C32.shape[1]))
+        Z = np.empty((self.n, C32.shape[1]), np.float32)
+        ss = 0.0
+        for (a, b), (Sb, Zb, ssb) in zip(self.spans, parts):
+            S += Sb
+            Z[a:b] = Zb
+            ss += ssb
+        return S, ss, Z
+
+    def project(self, C):
+        C_path = self.bk.save_block_input(self.folder, "basis64", np.asarray(C, np.float64))
+        parts = self.bk.run_blocks(self.bk.pca_project_block, self._tasks(C_path), executor=self.executor,
+                                   desc="pca: project", progress=self.progress)
+        return np.concatenate(parts) if parts else np.zeros((0, C.shape[1]))
+
+
 class ManifoldModel:
     """The visual speech manifold of registered mesh sequences.
 
@@ -72,6 +118,12 @@ class ManifoldModel:
         recorded in ``model.json`` (``options``) and read back by :meth:`load`.
     progress : bool
         tqdm progress bars.
+    executor : concurrent.futures.Executor, optional
+        Runs the block tasks of the out-of-core steps (:mod:`manifold.blocks`:
+        the landmark route's distances, covariance and projection, and the
+        PCA passes over the frames), e.g. a Dask client's executor; by
+        default they run in this process (their products are BLAS-bound and
+        already use every core).
 
     Attributes
     ----------
@@ -87,13 +139,14 @@ class ManifoldModel:
     ``phone_means_``, ``phone_covariances_``, ``bilabial_``, ``timings_``.
     """
 
-    def __init__(self, options: ManifoldOptions | None = None, *, progress: bool = False):
+    def __init__(self, options: ManifoldOptions | None = None, *, progress: bool = False, executor=None):
         if options is None:
             options = ManifoldOptions()
         if not isinstance(options, ManifoldOptions):
             raise TypeError(f"options: expected ManifoldOptions, got {type(options).__name__}")
         self.options = options
         self.progress = bool(progress)
+        self.executor = executor
 
     # shorthands for the settings the steps read most
     @property
@@ -219,6 +272,21 @@ class ManifoldModel:
 
     def _fit_pca(self, src, first):
         """PCA of the stabilised frames; returns their X coordinates (float64 [N, k])."""
+        if self.executor is None:
+            return self._fit_pca_on(src, first, None)
+        import shutil
+        import tempfile
+
+        if self.options.scratch_dir is not None:
+            Path(self.options.scratch_dir).mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix="lipcap-pca-", dir=self.options.scratch_dir)).resolve()
+        try:
+            return self._fit_pca_on(src, first, _TaskBlocks(src, tmp, self.options.block_rows, self.executor,
+                                                            self.progress))
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    def _fit_pca_on(self, src, first, tasks):
         o = self.options.pca
         chunk, seed = self.options.chunk_size, self.options.random_state
 
@@ -226,6 +294,8 @@ class ManifoldModel:
             return src.chunks(chunk, centred=True)
 
         blocks.n_samples, blocks.n_features = src.n_frames, src.n_features
+        if tasks is not None:  # the passes run as block tasks on the executor
+            blocks.pass_products, blocks.project = tasks.pass_products, tasks.project
         exact = int(o.n_x) if o.n_x else o.x_fraction
         if o.method == "subspace":
             res = subspace_pca(blocks, o.n_components, oversamples=o.oversamples, start=first.result(src.mean_),
@@ -252,17 +322,26 @@ class ManifoldModel:
 
     def _fit_task_space(self, G):
         o = self.options
-        self._ts = TaskSpace(o.task_space.dims, method=o.task_space.method, landmarks=o.task_space.landmarks,
+        # past task_space.exact_max_frames the n x n matrix would not fit: the landmark route, out of core
+        _, landmarks = o.task_space.route(G.shape[0])
+        self._ts = TaskSpace(o.task_space.dims, method=o.task_space.method, landmarks=landmarks,
+                             block_rows=o.block_rows, scratch_dir=o.scratch_dir, executor=self.executor,
                              random_state=o.random_state, progress=self.progress).fit(G)
         self.Y_ = self._ts.Y_
         self.y_eigenvalues_ = self._ts.eigenvalues_
         self.y_variance_ratio_ = self._ts.explained_variance_ratio_
         self.y_recovered_ratio_ = self._ts.eigenvalues_ / max(self._ts.eigenvalues_.sum(), 1e-300)
 
+    def _kmeans(self, Y, K):
+        o = self.options.states
+        return fit_states(Y, K, random_state=self.options.random_state, method=self.kmeans_method_,
+                          batch_size=o.minibatch_size)
+
     def _fit_states(self):
         Yd = self.Y_[:, : self.state_dims].astype(np.float64)
         K = self.options.states.n_states
-        self.labels_, self.centers_ = fit_states(Yd, K, random_state=self.options.random_state)
+        self.kmeans_method_ = self.options.states.kmeans(Yd.shape[0])
+        self.labels_, self.centers_ = self._kmeans(Yd, K)
         self.transition_counts_ = transition_counts(self.labels_, self.frame_sentence_, K)
         self.adjacency_ = (self.transition_counts_ > 0).astype(np.int8)
 
@@ -271,8 +350,7 @@ class ManifoldModel:
         if K == self.options.states.n_states and dm == self.state_dims:
             self.markov_labels_, self.markov_centers_ = self.labels_, self.centers_
         else:
-            self.markov_labels_, self.markov_centers_ = fit_states(self.Y_[:, :dm].astype(np.float64), K,
-                                                                   random_state=self.options.random_state)
+            self.markov_labels_, self.markov_centers_ = self._kmeans(self.Y_[:, :dm].astype(np.float64), K)
 
     def _fit_tangents(self):
         Yd = self.Y_[:, : self.state_dims].astype(np.float64)
@@ -541,7 +619,9 @@ class ManifoldModel:
                 "pca_iterations": self.pca_iterations_,
                 "pca_converged": self.pca_converged_,
                 "task_space": {"method": ts.method, "power": ts.power_, "total_variance": ts.total_variance_,
-                               "n_iter": ts.n_iter_, "landmarks": None if ts.landmark_index_ is None else int(ts.landmark_index_.size)},
+                               "n_iter": ts.n_iter_, "landmarks": None if ts.landmark_index_ is None else int(ts.landmark_index_.size),
+                               "route": "exact" if ts.landmark_index_ is None else "landmarks"},
+                "kmeans": self.kmeans_method_,
                 "sentence_ids": self.sentence_ids_,
                 "sources": self.sources_,
                 "groups": {k: v.tolist() for k, v in self.groups_.items()},
@@ -606,6 +686,7 @@ class ManifoldModel:
         m.zero_velocity_plane_ = {"normal": np.asarray(zp["normal"], np.float64), "offset": float(zp["offset"])}
         m.direction_r2_ = meta.get("direction_r2", {})
         m.timings_ = meta.get("timings_seconds", {})
+        m.kmeans_method_ = meta.get("kmeans", "full")
         m.explained_variance_ = np.asarray(m.explained_variance_)
         m.recovered_variance_ratio_ = m.explained_variance_ / max(m.explained_variance_.sum(), 1e-300)
         m.y_recovered_ratio_ = m.y_eigenvalues_ / max(m.y_eigenvalues_.sum(), 1e-300)

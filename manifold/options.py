@@ -50,11 +50,26 @@ class TaskSpaceOptions(Options):
     method: str = option("pca", "pca (PCA of the rows of D, the paper's) or mds (classical MDS of D squared)",
                          choices=TASK_SPACE_METHODS)
     landmarks: int | None = option(None, "distances to this many random training frames only, more than dims "
-                                         "(scales past an n x n matrix; none: all frames)", min=1)
+                                         "(scales past an n x n matrix; none: all frames up to exact_max_frames)",
+                                   min=1)
+    exact_max_frames: int = option(40000, "most training frames of the exact n x n distance matrix (held in RAM, "
+                                          "float32); past it, with landmarks none, the landmark route is taken "
+                                          "with auto_landmarks", min=1)
+    auto_landmarks: int = option(2000, "landmarks of the route taken past exact_max_frames", min=1)
 
     def check(self) -> None:
-        if self.landmarks is not None and self.landmarks <= self.dims:
-            raise ValueError(f"option landmarks = {self.landmarks}: must exceed dims = {self.dims}")
+        for name in ("landmarks", "auto_landmarks"):
+            v = getattr(self, name)
+            if v is not None and v <= self.dims:
+                raise ValueError(f"option {name} = {v}: must exceed dims = {self.dims}")
+
+    def route(self, n_frames: int) -> tuple[str, int | None]:
+        """``("exact", None)`` or ``("landmarks", M)``: the task space's route for ``n_frames`` training frames."""
+        if self.landmarks is not None:
+            return ("landmarks", int(self.landmarks)) if self.landmarks < n_frames else ("exact", None)
+        if n_frames > self.exact_max_frames:
+            return ("landmarks", int(min(self.auto_landmarks, n_frames)))
+        return ("exact", None)
 
 
 @dataclass(frozen=True)
@@ -64,6 +79,14 @@ class StateOptions(Options):
     n_states: int = option(200, "K-means states (200, as the paper's figures)", min=1)
     dims: int = option(3, "leading task-space dimensions of the states, the global S, V and the zero-velocity "
                           "plane (3, as the paper's figures)", min=1)
+    minibatch_frames: int = option(40000, "past this many training frames, the K-means of the states and of the "
+                                          "Markov states is scikit-learn's MiniBatchKMeans (else KMeans, Lloyd)",
+                                   min=1)
+    minibatch_size: int = option(8192, "MiniBatchKMeans: frames per mini-batch", min=1)
+
+    def kmeans(self, n_frames: int) -> str:
+        """``"full"`` (KMeans) or ``"minibatch"`` (MiniBatchKMeans) for ``n_frames`` training frames."""
+        return "minibatch" if n_frames > self.minibatch_frames else "full"
 
 
 @dataclass(frozen=True)
@@ -104,6 +127,12 @@ class ManifoldOptions(Options):
     markov: MarkovOptions = option(MarkovOptions, "the Markov states synthesis walks")
     phases: PhaseOptions = option(PhaseOptions, "the tangent space and the four-way phase")
     chunk_size: int = option(1024, "frames per block read from the sequences", min=1)
+    block_rows: int = option(8192, "training frames per block task of the out-of-core steps (the landmark "
+                                   "route's distances, covariance and projection; the PCA passes when an "
+                                   "executor runs them)", min=1)
+    scratch_dir: str | None = option(None, "folder for the build's out-of-core arrays (the landmark route's "
+                                           "distances; a subfolder removed after the build; none: the system's "
+                                           "temporary folder)")
     random_state: int | None = option(0, "random seed (none: a fresh one each run)", min=0)
 
     def check(self) -> None:

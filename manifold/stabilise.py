@@ -185,7 +185,7 @@ class StabilisedFrames:
     def _raw_chunks(self, size):
         for s, off in zip(self.sequences, self.offsets[:-1]):
             for a in range(0, s.n_frames, size):
-                block = np.asarray(s.vertices[a : a + size], dtype=np.float32)
+                block = s.read(a, a + size)  # a file read: the memmap's pages would stay resident
                 yield s, int(off) + a, block
 
     def fit(self, *, chunk_size: int = 1024, n_reference: int = 400, progress: bool = False, on_block=None):

@@ -11,20 +11,30 @@ from lipcap.errors import LipcapError
 __all__ = ["fit_states", "transition_counts", "geodesic_distances", "geodesic_path"]
 
 
-def fit_states(Y, n_states: int, *, random_state=0, n_init: int = 1):
+def fit_states(Y, n_states: int, *, random_state=0, n_init: int = 1, method: str = "full", batch_size: int = 8192):
     """K-means states of the task-space coordinates.
 
     Parameters
     ----------
     Y : array [n, d]
     n_states : int
+    method : {"full", "minibatch"}
+        scikit-learn's ``KMeans`` (Lloyd) or ``MiniBatchKMeans`` (Sculley
+        2010), whose cost per step does not grow with n.
+    batch_size : int
+        ``minibatch``: frames per mini-batch.
 
     Returns
     -------
     labels : ndarray [n] int32
+        The nearest centre of every frame (for ``minibatch`` too: its labels
+        are those of a last full assignment).
     centers : ndarray [n_states, d] float64
     """
-    from sklearn.cluster import KMeans
+    from sklearn.cluster import KMeans, MiniBatchKMeans
+
+    if method not in ("full", "minibatch"):
+        raise ValueError(f"method: unknown K-means method {method!r} (use 'full' or 'minibatch')")
 
     Y = np.asarray(Y, np.float64)
     if n_states < 1:
@@ -39,7 +49,14 @@ def fit_states(Y, n_states: int, *, random_state=0, n_init: int = 1):
     except ImportError:  # pragma: no cover
         limit = None
     try:
-        km = KMeans(n_clusters=n_states, n_init=n_init, random_state=random_state).fit(Y)
+        if method == "full":
+            km = KMeans(n_clusters=n_states, n_init=n_init, random_state=random_state).fit(Y)
+        else:
+            # k-means++ on a sample of 3 batches (at least 3 per state); batches big enough to hold every state
+            km = MiniBatchKMeans(n_clusters=n_states, n_init=n_init, random_state=random_state,
+                                 batch_size=int(max(batch_size, 2 * n_states)),
+                                 init_size=int(min(Y.shape[0], max(3 * batch_size, 3 * n_states))),
+                                 max_no_improvement=20, reassignment_ratio=0.0).fit(Y)
     finally:
         if limit is not None:
             limit.restore_original_limits()
