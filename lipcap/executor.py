@@ -48,8 +48,10 @@ ENV_VAR = "LIPCAP_EXECUTOR"
 WORKER_ENV = "LIPCAP_IN_WORKER"
 
 #: the verbs whose work runs per frame, view or camera through ``run_tasks``; they take ``--executor``.
-#: (``rig speech``, ``template``, ``manifold build`` and ``synth evaluate`` run in one process.)
-PARALLEL_VERBS = ("rig render", "rig boards", "calibrate", "reconstruct", "register", "batch")
+#: ``manifold build`` runs its block tasks on a Dask SPEC and in its own process on a local one (they are
+#: BLAS-bound; docs/manifold.md "Out of core"). (``rig speech``, ``template`` and ``synth evaluate`` run in one
+#: process.)
+PARALLEL_VERBS = ("rig render", "rig boards", "calibrate", "reconstruct", "register", "manifold build", "batch")
 
 GRAMMAR = "local, local:N, dask://HOST:PORT or dask-local:N"
 

@@ -180,3 +180,185 @@ def _bench_pca_baselines(seq, comps, m99, args, out):
         out["sklearn_pca_seconds"] = t.seconds
         out["sklearn_pca_peak_rss_mb"] = pm.peak_mb
         out["max_principal_angle_rad"] = float(principal_angles(comps[:m99], sk.components_[:m99]).max())
+
+
+# -- --scale S: the build of S times the paper's corpus, as `lipcap manifold build` runs it ----------------
+#: frames of the subsample whose exact embedding judges the scaled build
+SUBSAMPLE_FRAMES = 20000
+
+
+def _set_flags(options) -> list[str]:
+    """``--set KEY=VALUE`` of every option that differs from its default."""
+    from lipcap.options import describe
+
+    flags = []
+    for d in describe(options):
+        if d["value"] != d["default"]:
+            v = d["value"]
+            flags += ["--set", f"{d['name']}={'none' if v is None else v}"]
+    return flags
+
+
+def _run_build(seq_path, model_path, options) -> tuple[float, float, dict]:
+    """``lipcap manifold build`` in a child process: wall seconds, its peak RSS (MiB, the kernel's) and its JSON."""
+    import os
+    import subprocess
+    import time
+
+    cmd = [sys.executable, "-m", "lipcap.cli", "manifold", "build", str(seq_path), "-o", str(model_path), "--json",
+           "-q", "--overwrite", *_set_flags(options)]
+    with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, text=True)
+        _, status, usage = os.wait4(proc.pid, 0)  # this child's own resource use, its peak RSS among it
+        seconds = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        fo.seek(0)
+        fe.seek(0)
+        out, err = fo.read(), fe.read()
+    if proc.returncode != 0:
+        last = err.strip().splitlines()[-1] if err.strip() else ""
+        raise LipcapError(f"lipcap manifold build failed (exit status {proc.returncode}): {last}")
+    return seconds, usage.ru_maxrss / 1024.0, json.loads(out.strip().splitlines()[-1])
+
+
+def _exact_subsample(model, n_sub, seed=0):
+    """The exact embedding of ``n_sub`` random training frames and their Y in the model (first 3 dimensions).
+
+    The subsample's G rows are the model's own (its X, its scaling, velocities
+    within the training sentences); its task space is the exact route (the
+    n_sub x n_sub distance matrix in RAM). For the PCA of D rows the scores
+    of a subsample scale as sqrt(n_sub / n) (column sampling, as the landmark
+    route's sqrt(n / M)); the exact ones are rescaled by sqrt(n / n_sub)
+    before the orthogonal alignment. Classical MDS needs no rescaling.
+    """
+    from .distance import TaskSpace
+
+    n = model.n_frames_
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.choice(n, min(n_sub, n), replace=False))
+    G = model.g_matrix(model.Fx_.astype(np.float64), model.frame_sentence_)[idx]
+    ts = TaskSpace(model.n_y, method=model._ts.method, random_state=seed).fit(G)
+    scale = np.sqrt(n / idx.size) if model._ts.method == "pca" else 1.0
+    return model.Y_[idx, :3].astype(np.float64), ts.Y_[:, :3].astype(np.float64) * scale, idx.size
+
+
+def _pool_comparison(model, seq, out):
+    """One landmark task space and one PCA pass, in this process and as block tasks on a local pool of 2."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .distance import TaskSpace
+    from .model import _TaskBlocks
+    from .stabilise import StabilisedFrames
+    from .empca import _pass_products
+
+    o = model.options
+    G = model.g_matrix(model.Fx_.astype(np.float64), model.frame_sentence_)
+    M = model._ts.landmark_index_.size if model._ts.landmark_index_ is not None else o.task_space.auto_landmarks
+    src = StabilisedFrames([seq])
+    src.R_, src.t_, src.mean_ = model.rigid_R_, model.rigid_t_, model.mean_
+    C32 = np.ascontiguousarray(np.random.default_rng(0).standard_normal((src.n_features, o.pca.n_components +
+                                                                          o.pca.oversamples)), np.float32)
+
+    def blocks():
+        return src.chunks(o.chunk_size, centred=True)
+
+    for label, ex in (("in_process", None), ("local_pool_2", "pool")):
+        pool = ProcessPoolExecutor(2) if ex else None
+        try:
+            with PeakMemory() as pm, Timer() as t:
+                TaskSpace(o.task_space.dims, method=o.task_space.method, landmarks=M, block_rows=o.block_rows,
+                          scratch_dir=o.scratch_dir, executor=pool, random_state=o.random_state).fit(G)
+            out[f"task_space_seconds_{label}"] = t.seconds
+            out[f"task_space_peak_rss_mb_{label}"] = pm.peak_mb
+            with tempfile.TemporaryDirectory(prefix="lipcap-pca-", dir=o.scratch_dir) as tmp, Timer() as t:
+                if pool is None:
+                    blocks.n_samples, blocks.n_features = src.n_frames, src.n_features
+                    _pass_products(blocks, C32, False, "pca pass", src.n_frames)
+                else:
+                    _TaskBlocks(src, tmp, o.block_rows, pool, False).pass_products(C32, True)
+            out[f"pca_pass_seconds_{label}"] = t.seconds
+        finally:
+            if pool is not None:
+                pool.shutdown()
+        _note(out, f"task_space_seconds_{label}", f"pca_pass_seconds_{label}")
+
+
+def run_scale_bench(args) -> int:
+    """``lipcap bench manifold --scale S``: build S x the paper's 8 minutes with ``lipcap manifold build``.
+
+    Prints one JSON object: ``seconds_total`` and ``peak_rss_mb`` of the
+    build (a child process; its peak from the kernel), ``landmarks`` (of the
+    route taken, none for exact), ``procrustes_error_first3_vs_exact`` (the
+    model's first three Y dimensions on a 20,000-frame subsample against the
+    exact embedding of that subsample: relative Frobenius error after the
+    best orthogonal alignment, :func:`manifold.distance.procrustes_error`)
+    and SciPy's ``procrustes`` disparity of the same, and, unless
+    ``--skip-pool``, one landmark task space and one PCA pass timed in this
+    process and as block tasks on a local pool of 2 workers.
+    """
+    import os
+
+    from scipy.spatial import procrustes
+
+    from lipcap.meshseq import MeshSequence
+
+    from .distance import procrustes_error
+    from .model import ManifoldModel
+
+    options = options_from_args(args, ManifoldOptions)
+    minutes = 8.0 * args.scale
+    out: dict = {"scale": args.scale, "minutes": minutes}
+    tmp = None
+    if args.data:
+        data_dir = Path(args.data)
+        data_dir.mkdir(parents=True, exist_ok=True)
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix="lipcap-bench-manifold-")
+        data_dir = Path(tmp.name)
+    try:
+        with Timer() as t:
+            seq_path = data_dir if (data_dir / "meta.json").is_file() else _generate(data_dir, minutes, args.vertices)
+        out["generate_seconds"] = t.seconds  # not part of the build
+        seq = MeshSequence(seq_path)
+        out["frames"], out["coordinates"], out["sentences"] = seq.n_frames, 3 * seq.n_vertices, len(seq.sentences)
+        out["load_average_before"] = os.getloadavg()[0]
+        model_path = data_dir.parent / f"{data_dir.name}-model" if args.data else data_dir / "model"
+        seconds, peak, summary = _run_build(seq_path, model_path, options)
+        out["seconds_total"] = seconds
+        out["peak_rss_mb"] = peak
+        out["load_average_after"] = os.getloadavg()[0]
+        out["build_timings_seconds"] = summary["timings_seconds"]
+        _note(out, "frames", "seconds_total", "peak_rss_mb", "load_average_after")
+        model = ManifoldModel.load(model_path)  # every array with allow_pickle=False, checked by manifold.schema
+        meta = json.loads((model_path / "model.json").read_text())
+        out["task_space_route"] = meta["task_space"].get("route", "exact")
+        out["landmarks"] = meta["task_space"].get("landmarks")
+        out["kmeans"] = meta.get("kmeans", "full")
+        out["y_variance_first3"] = float(model.y_variance_ratio_[:3].sum())
+        with Timer() as t:
+            Ym, Ye, n_sub = _exact_subsample(model, args.subsample)
+        out["subsample_frames"] = n_sub
+        out["exact_subsample_seconds"] = t.seconds
+        out["procrustes_error_first3_vs_exact"] = procrustes_error(Ym, Ye)
+        out["procrustes_disparity_first3_vs_exact"] = float(procrustes(Ye, Ym)[2])
+        _note(out, "procrustes_error_first3_vs_exact", "procrustes_disparity_first3_vs_exact")
+        agree = None
+        try:
+            from .report import truth_agreement
+
+            agree = truth_agreement(model)
+        except LipcapError:
+            pass
+        if agree:
+            out["phase_agreement_open_close"] = agree["open_close"]
+            out["phase_agreement_four_way"] = agree["four_way"]
+        if not args.skip_pool:
+            _pool_comparison(model, seq, out)
+        out["options"] = options.to_dict()
+        out["note"] = "timings on a shared 2-core machine; other jobs inflate them (load averages above)"
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    emit(out, args.json)
+    return 0

@@ -30,6 +30,19 @@ SHORTHANDS = {
 _positive = whole_number(1)
 
 
+def _positive_number(v):
+    import argparse
+    import math
+
+    try:
+        x = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {v!r}") from None
+    if not math.isfinite(x) or x <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {v!r}")
+    return x
+
+
 def _markov_states(v):
     return "auto" if v == "auto" else _positive(v)
 
@@ -131,7 +144,12 @@ def _build(args) -> int:
         options = options_from_args(args, ManifoldOptions, values=given)
     except UsageError as e:
         raise UsageError(_with_flags(str(e), given)) from None
-    m = ManifoldModel(options, progress=progress_enabled(args))
+    from lipcap.executor import current_default
+
+    # a Dask executor (--executor dask://..., dask-local:N) runs the block tasks; a local pool would only add
+    # copies to products that use every core already, so they run in this process (docs/manifold.md)
+    opened = current_default()
+    m = ManifoldModel(options, progress=progress_enabled(args), executor=opened[1] if opened else None)
     check_output_folder(args.out, "the manifold model")
     check_replaceable(args.out, ARTEFACT, overwrite=args.overwrite)  # before the fit, not after it
     try:
@@ -194,12 +212,20 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--landmarks", type=_positive, default=2000, help="landmarks for the landmark-embedding error (default 2000)")
     p.add_argument("--skip-sklearn", action="store_true", help="skip the scikit-learn baseline")
     p.add_argument("--skip-em", action="store_true", help="skip the EM-PCA timing")
+    p.add_argument("--scale", type=_positive_number, default=None, metavar="S",
+                   help="instead: build S times the paper's corpus (8 S minutes) with 'lipcap manifold build' in a "
+                        "child process; report its time, peak RSS, the route taken and its error against the exact "
+                        "embedding of a subsample")
+    p.add_argument("--subsample", type=_positive, default=20000,
+                   help="--scale: frames of the subsample embedded exactly (default 20000)")
+    p.add_argument("--skip-pool", action="store_true",
+                   help="--scale: skip timing the block tasks in this process against a local pool of 2")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_options(p, ManifoldOptions)
     p.set_defaults(func=_bench)
 
 
 def _bench(args) -> int:
-    from .bench import run_bench  # lazy: the benchmark and the synthetic talker, kept out of ``lipcap --help``
+    from .bench import run_bench, run_scale_bench  # lazy: the benchmark and the talker, kept out of ``lipcap --help``
 
-    return run_bench(args)
+    return run_scale_bench(args) if args.scale is not None else run_bench(args)
