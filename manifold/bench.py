@@ -245,7 +245,7 @@ def _exact_subsample(model, n_sub, seed=0):
 
 def _pool_comparison(model, seq, out):
     """One landmark task space and one PCA pass, in this process and as block tasks on a local pool of 2."""
-    from concurrent.futures import ProcessPoolExecutor
+    from lipcap.parallel import make_executor
 
     from .distance import TaskSpace
     from .model import _TaskBlocks
@@ -264,7 +264,7 @@ def _pool_comparison(model, seq, out):
         return src.chunks(o.chunk_size, centred=True)
 
     for label, ex in (("in_process", None), ("local_pool_2", "pool")):
-        pool = ProcessPoolExecutor(2) if ex else None
+        pool = make_executor(2) if ex else None  # lipcap's local pool of 2 workers
         try:
             with PeakMemory() as pm, Timer() as t:
                 TaskSpace(o.task_space.dims, method=o.task_space.method, landmarks=M, block_rows=o.block_rows,

@@ -249,7 +249,7 @@ def model_options(meta: dict, file) -> ManifoldOptions:
     if "options" in meta:
         try:
             return ManifoldOptions.from_dict(meta["options"])
-        except ValueError as e:
+        except (ValueError, TypeError) as e:  # TypeError: a sub-step's entry that is not an object
             raise LipcapError(f"{file}: 'options': {e}") from None
     if "params" not in meta:
         raise LipcapError(f"{file}: no 'options' entry")
