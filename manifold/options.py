@@ -55,7 +55,7 @@ class TaskSpaceOptions(Options):
     exact_max_frames: int = option(40000, "most training frames of the exact n x n distance matrix (held in RAM, "
                                           "float32); past it, with landmarks none, the landmark route is taken "
                                           "with auto_landmarks", min=1)
-    auto_landmarks: int = option(2000, "landmarks of the route taken past exact_max_frames", min=1)
+    auto_landmarks: int = option(3000, "landmarks of the route taken past exact_max_frames", min=1)
 
     def check(self) -> None:
         for name in ("landmarks", "auto_landmarks"):
