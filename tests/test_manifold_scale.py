@@ -85,16 +85,23 @@ def test_landmark_distances_live_in_a_memmapped_scratch_file_removed_after(speec
     assert list((tmp_path / "scratch").iterdir()) == []  # the scratch subfolder is removed
 
 
-def test_block_tasks_on_a_dask_cluster_give_the_in_process_model(speech_talker, scaled):
+def test_manifold_build_on_a_dask_cluster_runs_the_block_tasks_there_and_gives_the_in_process_model(
+        speech_talker, scaled, tmp_path):
     distributed = pytest.importorskip("distributed")
     in_process, scratch = scaled
-    opts = in_process.options
+    sets = [a for k, v in dict(BASE, **SMALL).items() for a in ("--set", f"{k}={v}")]
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                                   silence_logs=logging.CRITICAL) as cluster, distributed.Client(cluster) as client:
-        on_dask = ManifoldModel(opts, executor=client.get_executor(pure=False)).fit(speech_talker)
-    # the PCA passes and the landmark route ran as tasks on the workers: same model to float32 rounding
-    scale = np.abs(in_process.Fx_[:, :in_process.n_x_]).max()
-    assert np.abs(on_dask.Fx_[:, :in_process.n_x_] - in_process.Fx_[:, :in_process.n_x_]).max() < 1e-5 * scale
+        spec = "dask://" + cluster.scheduler_address.removeprefix("tcp://")
+        with distributed.get_task_stream(client) as stream:
+            assert main(["manifold", "build", str(speech_talker), "-o", str(tmp_path / "model"), "-q", *sets,
+                         "--set", f"scratch_dir={scratch}", "--executor", spec]) == 0
+        ran = {t["key"].partition("-")[0] for t in stream.data}
+    assert {"pca_pass_block", "pca_project_block", "distance_block", "gram_block", "project_block"} <= ran
+    on_dask = ManifoldModel.load(tmp_path / "model")
+    # the same model as the in-process build, to float32 rounding
+    k = in_process.n_x_
+    assert np.abs(on_dask.Fx_[:, :k] - in_process.Fx_[:, :k]).max() < 1e-5 * np.abs(in_process.Fx_[:, :k]).max()
     assert np.abs(on_dask.Y_ - in_process.Y_).max() < 1e-5 * np.abs(in_process.Y_).max()
     G = in_process.g_matrix(in_process.Fx_.astype(np.float64), in_process.frame_sentence_)
     assert procrustes_error(on_dask.Y_[:, :3], _dense_pca_of_distance_rows(G)) < 0.05
