@@ -30,10 +30,13 @@ SMALL = {"task_space.exact_max_frames": 1000, "task_space.auto_landmarks": 1200,
 
 def _dense_pca_of_distance_rows(G, k=3):
     """The exact task space (first k dimensions): PCA of the rows of D, by a dense eigendecomposition."""
+    from scipy.linalg import eigh
+
     D = cdist(G, G)
     Dc = D - D.mean(0)
-    w, V = np.linalg.eigh(Dc.T @ Dc)
-    return Dc @ V[:, np.argsort(w)[::-1][:k]]
+    n = D.shape[0]
+    _, V = eigh(Dc.T @ Dc, subset_by_index=[n - k, n - 1])
+    return Dc @ V[:, ::-1]
 
 
 @pytest.fixture(scope="module")
@@ -44,11 +47,17 @@ def scaled(speech_talker, tmp_path_factory):
     return ManifoldModel(opts).fit(speech_talker), scratch
 
 
-def test_past_the_size_the_landmark_route_agrees_with_the_dense_exact_embedding(scaled, speech_model):
+@pytest.fixture(scope="module")
+def dense_exact(scaled):
+    """The dense exact embedding (first 3 dimensions) of the G rows of :func:`scaled`."""
+    model, _ = scaled
+    return _dense_pca_of_distance_rows(model.g_matrix(model.Fx_.astype(np.float64), model.frame_sentence_))
+
+
+def test_past_the_size_the_landmark_route_agrees_with_the_dense_exact_embedding(scaled, dense_exact, speech_model):
     model, _ = scaled
     assert model._ts.landmark_index_ is not None and model._ts.landmark_index_.size == 1200
-    G = model.g_matrix(model.Fx_.astype(np.float64), model.frame_sentence_)
-    exact = _dense_pca_of_distance_rows(G)
+    exact = dense_exact
     # 1,200 landmarks of 2,710 frames: 2.6 % measured (a lost sqrt(n/M) scaling or centring is tens of %);
     # the route the default threshold takes on the same frames is exact (6e-8 measured)
     assert procrustes_error(model.Y_[:, :3], exact) < 0.05
@@ -86,7 +95,7 @@ def test_landmark_distances_live_in_a_memmapped_scratch_file_removed_after(speec
 
 
 def test_manifold_build_on_a_dask_cluster_runs_the_block_tasks_there_and_gives_the_in_process_model(
-        speech_talker, scaled, tmp_path):
+        speech_talker, scaled, dense_exact, tmp_path):
     distributed = pytest.importorskip("distributed")
     in_process, scratch = scaled
     sets = [a for k, v in dict(BASE, **SMALL).items() for a in ("--set", f"{k}={v}")]
@@ -103,8 +112,7 @@ def test_manifold_build_on_a_dask_cluster_runs_the_block_tasks_there_and_gives_t
     k = in_process.n_x_
     assert np.abs(on_dask.Fx_[:, :k] - in_process.Fx_[:, :k]).max() < 1e-5 * np.abs(in_process.Fx_[:, :k]).max()
     assert np.abs(on_dask.Y_ - in_process.Y_).max() < 1e-5 * np.abs(in_process.Y_).max()
-    G = in_process.g_matrix(in_process.Fx_.astype(np.float64), in_process.frame_sentence_)
-    assert procrustes_error(on_dask.Y_[:, :3], _dense_pca_of_distance_rows(G)) < 0.05
+    assert procrustes_error(on_dask.Y_[:, :3], dense_exact) < 0.05
     assert list(scratch.iterdir()) == []
 
 
