@@ -78,15 +78,12 @@ def distance_block(task: dict):
 def gram_block(task: dict):
     """``(D_b - m)^T (D_b - m)`` [M, M] float64 of rows ``start:stop`` of the memmapped distances ``d``.
 
-    ``mean`` is the path of the column means m [M]; ``power`` 2 squares the
-    distances first (unused by the route that calls it, kept general).
+    ``mean`` is the path of the column means m [M].
     """
     a, b = int(task["start"]), int(task["stop"])
     D = _open(task["d"])
     m = np.load(task["mean"], allow_pickle=False)
     blk = np.asarray(D[a:b], np.float64)
-    if int(task.get("power", 1)) == 2:
-        blk *= blk
     blk -= m
     return blk.T @ blk
 
