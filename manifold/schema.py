@@ -48,7 +48,8 @@ MODEL_JSON = {
     "pca_iterations?": "int>=0",
     "pca_converged?": "bool",
     "task_space": {"method": "'pca'|'mds'", "power": "int>0", "total_variance": "num", "n_iter?": "int>=0",
-                   "landmarks?": "int>0|null"},
+                   "landmarks?": "int>0|null", "route?": "'exact'|'landmarks'"},
+    "kmeans?": "'full'|'minibatch'",
     "sentence_ids": "list of str",
     "sources": ("list of", {"path": "str", "start": "int>=0", "stop": "int>=0"}),
     "groups": "dict of list of int>=0",
@@ -248,7 +249,7 @@ def model_options(meta: dict, file) -> ManifoldOptions:
     if "options" in meta:
         try:
             return ManifoldOptions.from_dict(meta["options"])
-        except ValueError as e:
+        except (ValueError, TypeError) as e:  # TypeError: a sub-step's entry that is not an object
             raise LipcapError(f"{file}: 'options': {e}") from None
     if "params" not in meta:
         raise LipcapError(f"{file}: no 'options' entry")
