@@ -12,6 +12,7 @@ pool of its own.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
@@ -20,10 +21,13 @@ from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, w
 
 from lipcap.executor import current_default, in_worker, mark_worker
 
-__all__ = ["default_jobs", "make_executor", "run_tasks", "raise_first_failure"]
+__all__ = ["default_jobs", "make_executor", "run_tasks", "raise_first_failure", "shared_executor"]
 
 #: how often a worker without ``prctl`` checks that its parent is still there, seconds
 WATCHDOG_INTERVAL_S = 0.5
+
+#: the thread pools a pool worker sizes to its share of the CPUs (read when each library is first imported)
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 def default_jobs() -> int:
@@ -70,8 +74,13 @@ def _watch_parent(parent_pid: int) -> None:
     os._exit(1)  # orphaned: re-parented to init or a subreaper
 
 
-def _worker_init(parent_pid: int) -> None:
+def _worker_init(parent_pid: int, threads: int | None = None) -> None:
     """Pool worker initializer: the worker dies with the process that started it.
+
+    With ``threads``, the BLAS, OpenMP and numba thread pools of the worker
+    are that size (:data:`THREAD_ENV`, unless the user set them): N workers
+    of all CPUs' threads each would oversubscribe the cores N times over.
+    The variables are set before the tasks import NumPy or numba.
 
     A killed parent cannot shut its pool down, and its workers would go on
     with their tasks (and hold memory and CPUs) until those end. On Linux the
@@ -79,6 +88,9 @@ def _worker_init(parent_pid: int) -> None:
     daemon thread polls ``os.getppid()``.
     """
     mark_worker()  # a task here that runs tasks of its own runs them inline (lipcap.executor.in_worker)
+    if threads is not None:
+        for name in THREAD_ENV:
+            os.environ.setdefault(name, str(threads))
     if not _set_parent_death_signal():
         threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="lipcap-parent-watch").start()
     if os.getppid() != parent_pid:  # the parent died before the signal was asked for
@@ -100,8 +112,9 @@ def make_executor(jobs: int | None = None) -> Executor:
         return _InlineExecutor()
     import multiprocessing as mp
 
+    threads = max(1, default_jobs() // jobs)  # each worker its share of the CPUs
     return ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                               initializer=_worker_init, initargs=(os.getpid(),))
+                               initializer=_worker_init, initargs=(os.getpid(), threads))
 
 
 def _stop(ex: Executor, pending, own: bool) -> None:
@@ -131,6 +144,35 @@ def _choose_executor(executor, jobs):
                 return shared, False
             jobs = spec.workers
     return make_executor(jobs), True
+
+
+@contextlib.contextmanager
+def shared_executor(executor: Executor | None = None, jobs: int | None = None):
+    """One executor for several :func:`run_tasks` calls (a stage's steps), its workers started once.
+
+    Parameters
+    ----------
+    executor, jobs
+        As :func:`run_tasks`: an executor given is yielded as it is (and not
+        shut down); otherwise the pool (or the default of
+        :func:`lipcap.executor.use_executor`) that ``run_tasks`` would make.
+
+    Yields
+    ------
+    concurrent.futures.Executor
+        Shut down on leaving the block; on an exception (Ctrl-C included) its
+        workers are ended without waiting for their tasks.
+    """
+    ex, own = _choose_executor(executor, jobs)
+    if not own:
+        yield ex
+        return
+    try:
+        yield ex
+    except BaseException:
+        _stop(ex, (), True)
+        raise
+    ex.shutdown()
 
 
 def run_tasks(fn, tasks, *, executor: Executor | None = None, jobs: int | None = None, desc: str = "", progress: bool = True,

@@ -13,6 +13,11 @@ For every frame of a take with surfaces (``TAKE/surfaces/<frame>.ply``):
    point markers as landmarks and the lip contour as a curve constraint),
    each frame starting from the template posed rigidly by its own markers.
 
+Detection and lifting run per frame, the fit per run of frames, through an
+executor: a frame posed by its own markers starts a run, and the frames
+after it that start from the previous result (too few markers, or
+``start=previous``) are fitted in order in the same task.
+
 The result, ``TAKE/registered/``, is a mesh sequence in the template's
 topology (the shared format), ready for the manifold. Each finished frame is
 kept under ``TAKE/registered.work/`` with the key of what made it
@@ -38,7 +43,8 @@ from lipcap.frames import list_frames, missing_frame, read_frame
 from lipcap.lock import stage_lock
 from lipcap.options import add_options, options_from_args
 from lipcap.meshseq import MeshSequence, MeshSequenceWriter, attach_label_folder
-from lipcap.parallel import raise_first_failure, run_tasks
+from lipcap.benchutil import step
+from lipcap.parallel import raise_first_failure, run_tasks, shared_executor
 from lipcap.phones import read_phn
 from lipcap.ply import read_ply_mesh
 from lipcap.resume import ResumeTally, array_digest, content_key, digest, parse_frames, stale_reason
@@ -50,7 +56,8 @@ from registration.markers import detect_markers
 from registration.options import CONTOUR_GATE_MM, FACING_COS, LIFT_AGREE_MM, START, RegisterOptions  # noqa: F401 (the constants: their former home)
 from registration.track import track_markers
 
-__all__ = ["detect_frame", "frame_key", "lift_to_surface", "register_take", "rigid_fit", "visible_markers"]
+__all__ = ["detect_frame", "fit_segment", "frame_key", "lift_frame", "lift_to_surface", "register_take", "rigid_fit",
+           "visible_markers"]
 
 
 def detect_frame(task: dict) -> dict:
@@ -207,8 +214,11 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         The reconstructed surfaces (``TAKE/surfaces`` by default, as
         ``lipcap reconstruct -o`` wrote them).
     jobs, executor
-        Marker detection runs per frame through ``executor`` (a local pool of
-        ``jobs`` processes by default).
+        Marker detection (per image), lifting (per frame) and the fit (per
+        run of dependent frames, :func:`fit_segment`) run through
+        ``executor`` (a local pool of ``jobs`` processes by default, started
+        once for the three). The registered files are the same whatever
+        the executor and its size.
     options : RegisterOptions
         Every setting of the registration (:mod:`registration.options`);
         recorded in ``registered/meta.json`` and in each frame's key.
@@ -262,20 +272,29 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, optio
     settings = options.to_dict()
     keys = {"settings": settings, "template": _template_key(tpl), "rig": content_key(rig_path)}
 
-    # 1 + 2. detection (per frame and camera, through the executor) and tracking
-    tracked = {}
-    have_all = {cam.name: list_frames(ws.camera_dir(cam.name), pattern=pattern) for cam in colour}
-    ws.check_rig_cameras(rig_path, rig, have_all)
-    for cam in colour:
-        dets = _detect(_colour_images(take, cam, frames, pattern, have_all[cam.name]), cam, executor=executor, jobs=jobs, progress=progress)
-        tracked[cam.name] = (_track(tpl, cam, [d["dots"] for d in dets], options.gate_px), [d["contour"] for d in dets])
-        save_npy(work / f"markers_uv_{cam.name}.npy", tracked[cam.name][0])
+    # one pool for every step (its workers start once), unless an executor was given
+    with shared_executor(executor, jobs) as ex:
+        # 1 + 2. detection (per frame and camera, through the executor) and tracking
+        tracked = {}
+        have_all = {cam.name: list_frames(ws.camera_dir(cam.name), pattern=pattern) for cam in colour}
+        ws.check_rig_cameras(rig_path, rig, have_all)
+        for cam in colour:
+            with step("detection"):
+                dets = _detect(_colour_images(take, cam, frames, pattern, have_all[cam.name]), cam, executor=ex,
+                               progress=progress)
+            with step("tracking"):
+                tracked[cam.name] = (_track(tpl, cam, [d["dots"] for d in dets], options.gate_px),
+                                     [d["contour"] for d in dets])
+                save_npy(work / f"markers_uv_{cam.name}.npy", tracked[cam.name][0])
 
-    # 3 - 5. lifting, visibility and the fit, frame after frame, resuming from finished frames
-    stats, markers3d, tally = _register_frames(tpl, frames, surf_dir, colour, ir, tracked, work, keys, options, progress)
+        # 3 - 5. lifting, visibility and the fit, resuming from finished frames
+        stats, markers3d, tally = _register_frames(tpl, Path(template).resolve(), frames, surf_dir.resolve(), colour,
+                                                   ir, tracked, work.resolve(), keys, options, executor=ex,
+                                                   progress=progress)
 
     # 6. the registered mesh sequence, published whole
-    _write_sequence(take, out, tpl, frames, work, markers3d, tally, overwrite, rig_path, options)
+    with step("write"):
+        _write_sequence(take, out, tpl, frames, work, markers3d, tally, overwrite, rig_path, options)
     return {"frames": frames, "out": str(out), "per_frame": stats, **tally.as_dict(), "warnings": warnings}
 
 
@@ -289,9 +308,9 @@ def _colour_images(take: Path, cam: Camera, frames, pattern, have=None) -> list:
     return [have[f] for f in frames]
 
 
-def _detect(images: list, cam: Camera, *, executor, jobs, progress) -> list[dict]:
+def _detect(images: list, cam: Camera, *, executor, progress) -> list[dict]:
     """Step 1: markers detected in each image of one colour camera, through the executor."""
-    res = run_tasks(detect_frame, [{"path": p} for p in images], executor=executor, jobs=jobs,
+    res = run_tasks(detect_frame, [{"path": p} for p in images], executor=executor,
                     desc=f"markers {cam.name}", progress=progress)
     raise_first_failure(res, lambda t, n: f"{t['path']}: marker detection failed in camera {cam.name} "
                                           f"({n} image(s) failed)")
@@ -418,45 +437,156 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: Reg
     return X, info
 
 
-def _register_frames(tpl: Template, frames, surf_dir: Path, colour, ir, tracked, work: Path, keys: dict,
-                     fit: RegisterOptions,
-                     progress: bool):
-    """Steps 3 to 5 for every frame (lift, visibility, fit), reusing the frames whose key still holds."""
-    from tqdm import tqdm
+def lift_frame(task: dict) -> dict:
+    """Step 3 for one frame (a picklable task): its tracked markers and contour lifted onto its surface.
 
-    skin = tpl.groups.get("skin")
-    # The inner mouth cavity is never seen by the IR pairs: no closest-point term there.
-    excluded = tpl.groups.get("cavity", np.zeros(0, int))
-    candidates = np.setdiff1d(skin if skin is not None else np.arange(len(tpl.vertices)), excluded)
-    tally, stats, X = ResumeTally(), [], None
-    markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
-    for k, f in enumerate(tqdm(frames, desc="register", disable=None if progress else True, unit="frame", leave=False)):
-        surface = Path(surf_dir) / frame_file(f, ".ply")
-        sv, sf, sn = _read_surface(surface)
-        P3, curve = _lift(_scene(sv, sf), colour, tracked, k, len(tpl.points), fit.lift_agree_mm)
-        markers3d[k, tpl.points] = P3
+    Parameters
+    ----------
+    task : dict
+        ``surface`` (the frame's PLY, an absolute path), ``cameras`` (the
+        colour :class:`lipcap.rigfile.Camera` objects, in the rig's order),
+        ``uv`` (per camera the tracked point markers [M, 2], NaN: not
+        tracked), ``contours`` (per camera the contour pixels [m, 2]),
+        ``n_markers`` and ``agree_mm`` (:attr:`RegisterOptions.lift_agree_mm`).
+
+    Returns
+    -------
+    dict
+        ``P3`` [M, 3] (NaN: unseen), ``curve`` [m, 3] and ``surface_key``
+        (the content key of the PLY read).
+    """
+    surface = Path(task["surface"])
+    sv, sf, _ = _read_surface(surface)
+    tracked = {c.name: ([task["uv"][c.name]], [task["contours"][c.name]]) for c in task["cameras"]}
+    P3, curve = _lift(_scene(sv, sf), task["cameras"], tracked, 0, task["n_markers"], task["agree_mm"])
+    return {"P3": P3, "curve": curve, "surface_key": content_key(surface)}
+
+
+def fit_segment(task: dict) -> list[dict]:
+    """Steps 4 and 5 for a run of frames in order (a picklable task): visibility and the dense fit.
+
+    The first frame starts from the template posed by its markers, or from
+    ``task["start"]`` (the previous frame's result); each later frame of the
+    run depends on the one before it (it has too few markers, or
+    ``start=previous``), so the run is fitted in one task. Each frame's
+    result is written to the work folder with its key (the later frames'
+    keys hold the digest of the result before them, known only here); a
+    later frame whose key still holds there is reused, not fitted.
+
+    Parameters
+    ----------
+    task : dict
+        ``template`` (folder) and ``template_key``; ``work`` (folder);
+        ``ir`` (the IR cameras); ``options`` (:meth:`RegisterOptions.to_dict`);
+        ``keys`` (the template, rig and settings keys); ``start`` ([V, 3]
+        or None); ``frames``: per frame ``frame``, ``surface`` (absolute
+        path), ``surface_key``, ``P3``, ``curve``, and for the first one
+        ``key`` (decided by the caller, which found it to be redone).
+
+    Returns
+    -------
+    list of dict
+        Per frame ``frame``, ``why`` (the reason it was fitted, None if
+        reused) and ``info`` (:func:`_fit_frame`'s figures).
+    """
+    tpl = read_template(task["template"])
+    if _template_key(tpl) != task["template_key"]:
+        raise LipcapError(f"{task['template']}: the template changed while the take was being registered; run again")
+    fit = RegisterOptions.from_dict(task["options"])
+    work, keys, candidates = Path(task["work"]), task["keys"], _candidates(tpl)
+    X, out = task["start"], []
+    for i, fr in enumerate(task["frames"]):
+        f, P3, curve = fr["frame"], fr["P3"], fr["curve"]
         pose = _rigid_pose(tpl, P3)
-        # a frame started from the template posed by its own markers does not depend on the previous one;
-        # the geometry-only baseline (and a frame with too few markers) starts from the previous result
-        anchored = fit.use_markers and fit.start == "template" and pose is not None
-        from_previous = X is not None and not anchored
-        key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"], surface=content_key(surface),
-                        observations=array_digest(P3, curve), previous=array_digest(X) if from_previous else None)
-        why, reused = _work_state(work, f, key, tpl.vertices.shape)
-        tally.add(why)
-        if why is None:
-            X, info = reused
-            stats.append(info)
-            continue
-        if from_previous:
+        if i == 0:
+            key, why = fr["key"], fr["why"]
+        else:  # depends on the frame before it, fitted here: its key holds that frame's result
+            key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"],
+                            surface=fr["surface_key"], observations=array_digest(P3, curve), previous=array_digest(X))
+            why, reused = _work_state(work, f, key, tpl.vertices.shape)
+            if why is None:
+                X, info = reused
+                out.append({"frame": f, "why": None, "info": info})
+                continue
+        if X is not None:
             start = X
         else:
             start = pose if fit.use_markers and pose is not None else tpl.vertices.copy()
-        dv = _data_vertices(tpl, pose if pose is not None else start, ir, candidates, fit.facing_cos)
+        sv, _, sn = _read_surface(Path(fr["surface"]))
+        dv = _data_vertices(tpl, pose if pose is not None else start, task["ir"], candidates, fit.facing_cos)
         X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit)
         save_npy(Take.work_frame(work, f), X)
         save_json(Take.work_frame(work, f, ".json"), {"key": key, "info": info})  # last: the frame is finished
-        stats.append(info)
+        out.append({"frame": f, "why": why, "info": info})
+    return out
+
+
+def _candidates(tpl: Template) -> np.ndarray:
+    """The vertices that may get a closest-point term: the skin, less the inner mouth cavity the IR pairs never see."""
+    skin = tpl.groups.get("skin")
+    excluded = tpl.groups.get("cavity", np.zeros(0, int))
+    return np.setdiff1d(skin if skin is not None else np.arange(len(tpl.vertices)), excluded)
+
+
+def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, colour, ir, tracked, work: Path,
+                     keys: dict, fit: RegisterOptions, *, executor, progress: bool):
+    """Steps 3 to 5 for every frame (lift, visibility, fit) through ``executor``, reusing the frames whose key holds.
+
+    The frames are lifted one task each. A frame started from the template
+    posed by its own markers (an anchored frame) does not depend on the one
+    before it; any other (too few markers, ``start=previous``, geometry
+    only) starts from the previous frame's result. So the frames to fit
+    split into runs, each an anchored frame (or the first) and the dependent
+    frames after it, fitted in order in one task (:func:`fit_segment`);
+    runs are independent, and the result is the same whatever the executor.
+    """
+    with step("lifting"):
+        lifts = run_tasks(lift_frame, [
+            {"surface": str(surf_dir / frame_file(f, ".ply")), "cameras": colour,
+             "uv": {c.name: tracked[c.name][0][k] for c in colour},
+             "contours": {c.name: tracked[c.name][1][k] for c in colour},
+             "n_markers": len(tpl.points), "agree_mm": fit.lift_agree_mm} for k, f in enumerate(frames)],
+            executor=executor, desc="lift", progress=progress)
+        raise_first_failure(lifts, lambda t, n: f"{t['surface']}: lifting the markers failed ({n} frame(s) failed)")
+    markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
+    tally, stats, tasks = ResumeTally(), [None] * len(frames), []
+    index = {f: k for k, f in enumerate(frames)}
+    X, run = None, None  # the previous frame's result where known here; the task fitting the previous frame
+    for k, f in enumerate(frames):
+        lifted = lifts[k][1]
+        P3, curve = lifted["P3"], lifted["curve"]
+        markers3d[k, tpl.points] = P3
+        # a frame started from the template posed by its own markers does not depend on the previous one;
+        # the geometry-only baseline (and a frame with too few markers) starts from the previous result
+        anchored = fit.use_markers and fit.start == "template" and _rigid_pose(tpl, P3) is not None
+        from_previous = k > 0 and not anchored
+        entry = {"frame": f, "surface": str(surf_dir / frame_file(f, ".ply")), "surface_key": lifted["surface_key"],
+                 "P3": P3, "curve": curve}
+        if from_previous and run is not None:  # its start is fitted in that task: its key is known only there
+            run["frames"].append(entry)
+            continue
+        key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"],
+                        surface=lifted["surface_key"], observations=array_digest(P3, curve),
+                        previous=array_digest(X) if from_previous else None)
+        why, reused = _work_state(work, f, key, tpl.vertices.shape)
+        if why is None:
+            tally.add(None)
+            X, stats[k] = reused
+            run = None
+            continue
+        run = {"template": str(template_dir), "template_key": keys["template"], "work": str(work), "ir": ir,
+               "options": keys["settings"], "keys": keys, "start": X if from_previous else None,
+               "frames": [{**entry, "key": key, "why": why}]}
+        tasks.append(run)
+        X = None
+    with step("solve"):
+        results = run_tasks(fit_segment, tasks, executor=executor, desc="register", progress=progress)
+        raise_first_failure(results, lambda t, n: f"{t['frames'][0]['surface']}: registration failed "
+                                                  f"({n} run(s) of frames failed)")
+    for _, res, _ in results:
+        for r in res:
+            tally.add(r["why"])
+            stats[index[r["frame"]]] = r["info"]
     return stats, markers3d, tally
 
 
@@ -515,7 +645,7 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="write into a folder lipcap cannot prove it wrote, beside the files there; none of them is replaced")
     p.add_argument("--surfaces", metavar="DIR", help="the reconstructed surfaces (default TAKE/surfaces)")
-    p.add_argument("--jobs", type=int, help="worker processes for marker detection")
+    p.add_argument("--jobs", type=int, help="worker processes for marker detection, lifting and the fit")
     p.add_argument("--no-markers", action="store_true",
                    help="geometry only (a baseline); the option use_markers=false")
     p.add_argument("--frames", metavar="A:B", help="frame numbers A <= f < B (default: every reconstructed frame)")

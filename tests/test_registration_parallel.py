@@ -1,0 +1,89 @@
+"""Registration's fit through the executor: the same files on one worker and on two, chains kept whole.
+
+One small rendered take (320 x 256, three frames), reconstructed with the
+fast SGBM matcher and registered with one round of two iterations (the
+code paths of the default, a quarter of its time).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from capture.options import ReconstructOptions
+from capture.reconstruct import reconstruct_take
+from lipcap.cli import main
+from lipcap.meshseq import MeshSequence
+from lipcap.parallel import default_jobs, run_tasks
+from registration.options import RegisterOptions
+from registration.take import register_take
+from sample_rigs.template import template_from_truth
+
+CHEAP = RegisterOptions(iterations=2, rounds=1)
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    root = tmp_path_factory.mktemp("regpar")
+    take = root / "take"
+    assert main(["rig", "render", "--seconds", "0.05", "--width", "320", "--height", "256", "--seed", "7",
+                 "--jobs", "1", "--out", str(take)]) == 0
+    shutil.copy2(take / "truth" / "rig.yaml", take / "rig.yaml")  # the take's rig: here the true one
+    assert reconstruct_take(take, jobs=1, progress=False, options=ReconstructOptions(method="sgbm"))["failures"] == []
+    return take, template_from_truth(take, root / "template")
+
+
+def _files(folder) -> dict:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("start", ["template", "previous"])
+def test_one_worker_and_two_write_the_same_files_byte_for_byte(base, tmp_path, start):
+    take, tpl = base
+    opts = CHEAP.with_values({"start": start})
+    one = register_take(take, tpl, out=tmp_path / "one", jobs=1, progress=False, options=opts)
+    two = register_take(take, tpl, out=tmp_path / "two", jobs=2, progress=False, options=opts)
+    assert one["redone"] == two["redone"] == {"new": 3}
+    a, b = _files(tmp_path / "one"), _files(tmp_path / "two")
+    assert len(a) > 5 and a == b
+    wa, wb = _files(tmp_path / "one.work"), _files(tmp_path / "two.work")
+    assert sorted(wa) == sorted(wb) and [k for k in wa if wa[k] != wb[k]] == []
+    assert one["per_frame"] == two["per_frame"]
+    # the frames were fitted, not left at their start: the comparison is of real results
+    v = MeshSequence(tmp_path / "two").vertices[:]
+    assert np.abs(v - MeshSequence(tpl / "mesh").vertices[0]).max() > 0.5
+
+
+def test_a_changed_frame_in_a_chain_redoes_the_frames_after_it_on_two_workers(base, tmp_path):
+    """With start=previous every frame depends on the one before it: one chain, fitted in order in one task."""
+    take = tmp_path / "take"
+    shutil.copytree(base[0], take)
+    opts = CHEAP.with_values({"start": "previous"})
+    register_take(take, base[1], jobs=2, progress=False, options=opts)
+    ply = take / "surfaces" / "000001.ply"
+    other = tmp_path / "sgbm3"
+    reconstruct_take(take, frames="1:2", out=str(other), jobs=1, progress=False,
+                     options=ReconstructOptions(method="sgbm").with_values({"fuse.stride": 3}))
+    shutil.copy2(other / "000001.ply", ply)  # frame 1's surface is another
+    s = register_take(take, base[1], jobs=2, progress=False, options=opts)
+    assert s["reused"] == 1 and s["redone"] == {"inputs": 1, "previous": 1}
+    fresh = register_take(take, base[1], out=tmp_path / "fresh", jobs=1, progress=False, options=opts)
+    assert fresh["redone"] == {"new": 3}
+    assert _files(take / "registered")["vertices.npy"] == _files(tmp_path / "fresh")["vertices.npy"]
+
+
+def _threads(task):
+    import numba
+
+    return os.environ.get("OMP_NUM_THREADS"), numba.get_num_threads()
+
+
+def test_pool_workers_share_the_cpus_out_instead_of_each_taking_all(monkeypatch):
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
+    res = run_tasks(_threads, range(2), jobs=2, progress=False)
+    share = max(1, default_jobs() // 2)
+    assert [r for _, r, _ in res] == [(str(share), share)] * 2
