@@ -420,6 +420,8 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: Reg
     """
     X, info = start, {}
     use_markers, iterations, rounds = fit.use_markers, fit.iterations, fit.rounds
+    # the rounds fit the same surface: one k-d tree, and the preconditioners of each stiffness, for all
+    tree, kept = cKDTree(sv), {}
     tracked = int(np.isfinite(P3).all(1).sum())
     P3 = P3.copy()
     dropped = 0
@@ -431,7 +433,8 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: Reg
         lm = _landmarks(tpl, X, P3, curve, fit.contour_gate_mm) if use_markers else None
         X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm, data_vertices=dv,
                                       landmark_weight=fit.landmark_weight,
-                                      iterations=max(2, iterations // rounds) if use_markers else iterations)
+                                      iterations=max(2, iterations // rounds) if use_markers else iterations,
+                                      tree=tree, preconditioners=kept)
     info["markers_tracked"] = tracked
     info["markers_dropped"] = dropped
     return X, info
