@@ -349,7 +349,8 @@ class MeshSequence:
         self.faces = self.faces.astype(np.int32)
         self.groups = {}
         for k, g in self.meta["groups"].items():
-            if not isinstance(g, list) or not all(_is_int(i) for i in g):
+            # type(i) is int: what _is_int accepts of JSON's values (not bool), checked in C for long groups
+            if not isinstance(g, list) or not set(map(type, g)) <= {int}:
                 raise LipcapError(f"{mp}: vertex group {k!r} is not a list of integer vertex indices")
             g = np.asarray(g, dtype=np.int64)
             if g.size and (g.max() >= v or g.min() < 0):

@@ -116,6 +116,23 @@ def template_errors(template, take, frame: int) -> dict:
     }
 
 
+def _first_frames(take: Path, count: int) -> str:
+    """``"A:B"``: the first ``count`` reconstructed frames of a take."""
+    from registration.take import _frames_with_surfaces
+
+    frames = _frames_with_surfaces(take)[:count]
+    return f"{frames[0]}:{frames[-1] + 1}"
+
+
+def _same_files(a: Path, b: Path) -> bool:
+    """Whether two mesh sequences hold the same files, byte for byte."""
+    def files(d):
+        return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(Path(d).rglob("*")) if p.is_file()}
+
+    fa, fb = files(a), files(b)
+    return bool(fa) and fa.keys() == fb.keys() and all(fa[k] == fb[k] for k in fa)
+
+
 def _stage(argv: list[str], workdir: Path) -> None:
     """Run one ``lipcap`` verb on the bench's take; its refusal or failure stops the bench with its own message."""
     from lipcap.cli import build_parser
@@ -136,8 +153,16 @@ def run_bench(args) -> dict:
     The main figures register from the wrapped template (``lipcap template``);
     ``truth_template`` registers the same take from the exact template and
     ``geometry_only`` from the wrapped one without markers, both in the same run.
+
+    ``seconds_per_frame`` is the wall time of :func:`registration.take.register_take`
+    over the take's frames on a pool of all CPUs, warmed first on two frames per
+    worker (``pool_start_seconds``), every frame fitted anew; ``steps_seconds`` splits it
+    (detection, tracking, lifting, solve, write). ``seconds_per_frame_1_worker``
+    registers the same frames in this process alone; ``outputs_identical`` compares
+    the two runs' files byte for byte.
     """
-    from lipcap.benchutil import PeakMemory, Timer
+    from lipcap.benchutil import PeakMemory, Timer, record_steps
+    from lipcap.parallel import default_jobs, shared_executor
     from registration.options import RegisterOptions
     from registration.take import register_take
     from sample_rigs.template import template_from_truth
@@ -162,21 +187,42 @@ def run_bench(args) -> dict:
     tpl = root / "template"
     res = {"frames": 0, "template_frame": frame, "template_seconds": t_wrap.seconds}
     res.update(template_errors(tpl, take, frame))
-    with PeakMemory() as mem, Timer() as t:
-        s = register_take(take, tpl, out=root / "registered", progress=False, rig=Take(take).truth.rig)
-    res["frames"] = len(s["frames"])
-    res["seconds_per_frame"] = t.seconds / len(s["frames"])
+    rig = Take(take).truth.rig
+    jobs = default_jobs()
+    # one pool for every timed run, its workers started and warmed first on two frames each (a pool starts
+    # its workers as tasks come): the steady state of a take, not the seconds a fresh pool takes to start
+    # and import its modules (pool_start_seconds)
+    with shared_executor(jobs=jobs) as ex:
+        with Timer() as t_start:
+            register_take(take, tpl, out=root / "registered_warm", executor=ex, progress=False, rig=rig, redo=True,
+                          frames=_first_frames(take, 2 * jobs))
+        # every frame fitted again on every run (redo): the seconds are of the work, not of a resume
+        with PeakMemory() as mem, Timer() as t, record_steps() as steps:
+            s = register_take(take, tpl, out=root / "registered", executor=ex, progress=False, rig=rig, redo=True)
+        exact = template_from_truth(take, root / "template_truth", overwrite=True)
+        with Timer() as t1:
+            s1 = register_take(take, exact, out=root / "registered_truth_template", executor=ex, progress=False,
+                               rig=rig, redo=True)
+        with Timer() as t0:
+            s0 = register_take(take, tpl, out=root / "registered_geometry_only", executor=ex, progress=False,
+                               options=RegisterOptions(use_markers=False), rig=rig, redo=True)
+    n = len(s["frames"])
+    res["frames"] = n
+    res["workers"] = jobs
+    res["seconds_per_frame"] = t.seconds / n
+    res["steps_seconds"] = {k: steps.get(k, 0.0) for k in ("detection", "tracking", "lifting", "solve", "write")}
+    res["pool_start_seconds"] = t_start.seconds
+    # the same frames in this process alone (one worker): the baseline of the pool, and its files the same
+    with Timer() as t_one:
+        register_take(take, tpl, out=root / "registered_1_worker", jobs=1, progress=False, rig=rig, redo=True)
+    res["seconds_per_frame_1_worker"] = t_one.seconds / n
+    res["speedup_workers"] = t_one.seconds / t.seconds
+    res["outputs_identical"] = _same_files(root / "registered", root / "registered_1_worker")
     res.update(registration_errors(root / "registered", take / "truth" / "mesh", s["frames"]))
     res["peak_rss_mb"] = mem.peak_mb
-    exact = template_from_truth(take, root / "template_truth", overwrite=True)
-    with Timer() as t1:
-        s1 = register_take(take, exact, out=root / "registered_truth_template", progress=False,
-                           rig=Take(take).truth.rig)
     base = registration_errors(root / "registered_truth_template", take / "truth" / "mesh", s1["frames"])
     base["seconds_per_frame"] = t1.seconds / len(s1["frames"])
     res["truth_template"] = base
-    with Timer() as t0:
-        s0 = register_take(take, tpl, out=root / "registered_geometry_only", progress=False, options=RegisterOptions(use_markers=False), rig=Take(take).truth.rig)
     base = registration_errors(root / "registered_geometry_only", take / "truth" / "mesh", s0["frames"])
     base["seconds_per_frame"] = t0.seconds / len(s0["frames"])
     res["geometry_only"] = base

@@ -195,7 +195,7 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
 
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,
                   options: RegisterOptions = RegisterOptions(), frames=None, pattern: str | None = None,
-                  overwrite: bool = False, surfaces=None, rig=None) -> dict:
+                  overwrite: bool = False, surfaces=None, rig=None, redo: bool = False) -> dict:
     """Register the template to every reconstructed frame of a take.
 
     Parameters
@@ -231,6 +231,9 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         The rig file (``lipcap calibrate -o``; default ``TAKE/rig.yaml``): the
         one the surfaces were reconstructed with. Its content is part of each
         frame's key.
+    redo : bool
+        Fit every frame again, whether or not it is finished (counted as
+        ``redo``): what a benchmark times.
 
     Returns
     -------
@@ -238,7 +241,7 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
         ``frames``, ``out``, ``per_frame`` (``rms_data_mm``, ``landmark_rms_mm``,
         the number of markers tracked), ``reused`` and ``redone`` (frames by
         reason: ``new``, ``settings``, ``inputs``, ``previous``, ``missing``,
-        ``no_key``) and ``warnings``.
+        ``no_key``, ``redo``) and ``warnings``.
     """
     if not isinstance(options, RegisterOptions):
         raise TypeError(f"options must be a RegisterOptions, got {type(options).__name__}")
@@ -248,10 +251,11 @@ def register_take(take, template, *, out=None, jobs=None, executor=None, progres
     with stage_lock(take, "register"):
         return _register_take(take, template, out=out, jobs=jobs, executor=executor, progress=progress,
                               options=options, frames=frames, pattern=pattern,
-                              overwrite=overwrite, surfaces=surfaces, rig=rig)
+                              overwrite=overwrite, surfaces=surfaces, rig=rig, redo=redo)
 
 
-def _register_take(take: Path, template, *, out, jobs, executor, progress, options: RegisterOptions, frames, pattern=None, overwrite=False, surfaces=None, rig=None) -> dict:
+def _register_take(take: Path, template, *, out, jobs, executor, progress, options: RegisterOptions, frames, pattern=None,
+                   overwrite=False, surfaces=None, rig=None, redo=False) -> dict:
     ws = Take(take)
     out = ws.registered(out)
     check_replaceable(out, "mesh sequence", overwrite=overwrite)  # before the work, not after it
@@ -290,7 +294,7 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, optio
         # 3 - 5. lifting, visibility and the fit, resuming from finished frames
         stats, markers3d, tally = _register_frames(tpl, Path(template).resolve(), frames, surf_dir.resolve(), colour,
                                                    ir, tracked, work.resolve(), keys, options, executor=ex,
-                                                   progress=progress)
+                                                   progress=progress, redo=redo)
 
     # 6. the registered mesh sequence, published whole
     with step("write"):
@@ -481,7 +485,8 @@ def fit_segment(task: dict) -> list[dict]:
     task : dict
         ``template`` (folder) and ``template_key``; ``work`` (folder);
         ``ir`` (the IR cameras); ``options`` (:meth:`RegisterOptions.to_dict`);
-        ``keys`` (the template, rig and settings keys); ``start`` ([V, 3]
+        ``keys`` (the template, rig and settings keys); ``redo`` (fit every
+        frame, finished or not); ``start`` ([V, 3]
         or None); ``frames``: per frame ``frame``, ``surface`` (absolute
         path), ``surface_key``, ``P3``, ``curve``, and for the first one
         ``key`` (decided by the caller, which found it to be redone).
@@ -506,7 +511,7 @@ def fit_segment(task: dict) -> list[dict]:
         else:  # depends on the frame before it, fitted here: its key holds that frame's result
             key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"],
                             surface=fr["surface_key"], observations=array_digest(P3, curve), previous=array_digest(X))
-            why, reused = _work_state(work, f, key, tpl.vertices.shape)
+            why, reused = ("redo", None) if task.get("redo") else _work_state(work, f, key, tpl.vertices.shape)
             if why is None:
                 X, info = reused
                 out.append({"frame": f, "why": None, "info": info})
@@ -532,7 +537,7 @@ def _candidates(tpl: Template) -> np.ndarray:
 
 
 def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, colour, ir, tracked, work: Path,
-                     keys: dict, fit: RegisterOptions, *, executor, progress: bool):
+                     keys: dict, fit: RegisterOptions, *, executor, progress: bool, redo: bool = False):
     """Steps 3 to 5 for every frame (lift, visibility, fit) through ``executor``, reusing the frames whose key holds.
 
     The frames are lifted one task each. A frame started from the template
@@ -571,13 +576,13 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
         key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"],
                         surface=lifted["surface_key"], observations=array_digest(P3, curve),
                         previous=array_digest(X) if from_previous else None)
-        why, reused = _work_state(work, f, key, tpl.vertices.shape)
+        why, reused = ("redo", None) if redo else _work_state(work, f, key, tpl.vertices.shape)
         if why is None:
             tally.add(None)
             X, stats[k] = reused
             run = None
             continue
-        run = {"template": str(template_dir), "template_key": keys["template"], "work": str(work), "ir": ir,
+        run = {"template": str(template_dir), "template_key": keys["template"], "work": str(work), "ir": ir, "redo": redo,
                "options": keys["settings"], "keys": keys, "start": X if from_previous else None,
                "frames": [{**entry, "key": key, "why": why}]}
         tasks.append(run)
