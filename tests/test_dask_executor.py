@@ -71,14 +71,14 @@ def process_cluster():
 
 @pytest.fixture(scope="module")
 def take(tmp_path_factory):
-    """A rendered take of one frame at 320 x 256, reconstructed and registered inline (the reference)."""
+    """A rendered take of two frames at 320 x 256, reconstructed and registered inline (the reference)."""
     from capture.reconstruct import reconstruct_take
     from sample_rigs.template import template_from_truth as template_for_take
     from registration.take import register_take
     from sample_rigs.take import render_take
 
     root = tmp_path_factory.mktemp("dask")
-    t = render_take(root / "take", seconds=1 / 60, width=320, height=256, seed=7, n_markers=12, jobs=1, progress=False)
+    t = render_take(root / "take", seconds=2 / 60, width=320, height=256, seed=7, n_markers=12, jobs=1, progress=False)
     shutil.copy2(t / "truth" / "rig.yaml", t / "rig.yaml")  # the take's calibration: here the true one
     assert reconstruct_take(t, jobs=1, progress=False)["failures"] == []
     tpl = template_for_take(t, root / "template")
@@ -151,7 +151,7 @@ def test_render_on_dask_is_byte_identical_to_the_local_pool(take, dask_spec, tmp
     from sample_rigs.take import render_take
 
     with use_executor(dask_spec):
-        out = render_take(tmp_path / "take", seconds=1 / 60, width=320, height=256, seed=7, n_markers=12, progress=False)
+        out = render_take(tmp_path / "take", seconds=2 / 60, width=320, height=256, seed=7, n_markers=12, progress=False)
     ref, got = _files(take[0]), _files(out)
     # the truth sequence records the folder it was cut from (and its manifest that file's size): all else is equal
     source = {"truth/mesh/meta.json", "truth/mesh/.lipcap-manifest.json"}
@@ -169,11 +169,15 @@ def test_reconstruct_and_register_on_dask_are_byte_identical_to_the_local_pool(t
     with use_executor(dask_spec):
         s = reconstruct_take(t, out="surfaces_dask", progress=False)
         r = register_take(t, tpl, out=t / "registered_dask", progress=False)
-    assert s["failures"] == [] and s["done"] == [0]
-    assert (t / "surfaces_dask" / "000000.ply").read_bytes() == (t / "surfaces" / "000000.ply").read_bytes()
-    assert r["frames"] == [0]
+    assert s["failures"] == [] and s["done"] == [0, 1]
+    for f in ("000000.ply", "000001.ply"):
+        assert (t / "surfaces_dask" / f).read_bytes() == (t / "surfaces" / f).read_bytes()
+    # registration's detection, lifting and fit (one task per anchored frame) ran on the two workers
+    assert r["frames"] == [0, 1] and r["redone"] == {"new": 2}
     ref, got = _files(t / "registered"), _files(t / "registered_dask")
-    assert ref["vertices.npy"] == got["vertices.npy"] and set(ref) == set(got)
+    assert len(ref) > 5 and ref == got
+    wref, wgot = _files(t / "registered.work"), _files(t / "registered_dask.work")
+    assert len(wref) >= 4 and wref == wgot
 
 
 @pytest.fixture(scope="module")
