@@ -72,7 +72,8 @@ def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4
         ``surfaces_identical`` (the two runs' meshes byte for byte); the same
         for registration (``register_seconds_1_worker``, ...,
         ``register_speedup_<N>_workers``, ``registered_identical``), on a pool
-        of N started and warmed on two frames per worker before it is timed (its start:
+        of N whose workers are started with the stage's modules imported, then warmed on two frames per worker,
+        before it is timed (its start:
         ``register_pool_start_seconds``); the take's size, the CPUs this
         process may use, and the load average (1 minute) before and after.
 
@@ -137,7 +138,9 @@ def _register_scale(take, tmp, rig_path, frames, workers: int, repeats: int) -> 
     """Registration's seconds on one worker (this process) and on a warmed pool of ``workers``, alternately."""
     import time
 
+    from lipcap.benchutil import warm_pool
     from lipcap.parallel import shared_executor
+    from registration.bench import WORKER_MODULES
     from registration.take import register_take
     from sample_rigs.template import template_from_truth
 
@@ -154,9 +157,10 @@ def _register_scale(take, tmp, rig_path, frames, workers: int, repeats: int) -> 
     run("registered_warm", f"{frames[0]}:{frames[0] + 1}", jobs=1)  # this process's modules and kernels loaded
     t1, tn = [], []
     with shared_executor(jobs=workers) as ex:
-        # the workers started (a pool starts them as tasks come) and their modules imported
+        # every worker started (a pool starts them as tasks come) with the stage's modules imported, then warmed
+        start = warm_pool(ex, workers, WORKER_MODULES) if workers > 1 else 0.0
         warm = frames[:2 * workers]
-        start = run("registered_warm_n", f"{warm[0]}:{warm[-1] + 1}", executor=ex)
+        run("registered_warm_n", f"{warm[0]}:{warm[-1] + 1}", executor=ex)
         for _ in range(repeats):
             t1.append(run("registered_1", jobs=1))
             tn.append(run("registered_n", executor=ex))

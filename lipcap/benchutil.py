@@ -152,6 +152,42 @@ def step(name: str):
     return _NO_STEP if steps is None else _Step(steps, name)
 
 
+def _warm_worker(task: dict) -> int:
+    """Import ``task["modules"]``, then wait until ``task["workers"]`` workers have checked in (pid files)."""
+    import importlib
+    import os
+    from pathlib import Path
+
+    for m in task["modules"]:
+        importlib.import_module(m)
+    d = Path(task["dir"])
+    (d / str(os.getpid())).touch()
+    deadline = time.monotonic() + task["timeout_s"]
+    while len(list(d.iterdir())) < task["workers"] and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return os.getpid()
+
+
+def warm_pool(executor, workers: int, modules=(), *, timeout_s: float = 300.0) -> float:
+    """Start every worker of a pool and import ``modules`` in each; the seconds it took.
+
+    A process pool starts its workers as tasks come, and a worker imports a
+    stage's libraries on its first task: a benchmark of the steady state
+    warms the pool first. Each of ``workers`` tasks waits until all have
+    started, so that no worker takes two of them and every worker is warmed.
+    """
+    import tempfile
+
+    from lipcap.parallel import raise_first_failure, run_tasks
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="lipcap-warm-") as d:
+        res = run_tasks(_warm_worker, [{"modules": list(modules), "dir": d, "workers": workers, "timeout_s": timeout_s}
+                                       for _ in range(workers)], executor=executor, progress=False)
+        raise_first_failure(res, lambda t, n: f"warming the pool failed ({n} worker(s))")
+    return time.perf_counter() - t0
+
+
 def emit(result: dict, as_json: bool) -> None:
     """Print a benchmark's figures: one JSON object, or aligned lines."""
     import json

@@ -116,6 +116,10 @@ def template_errors(template, take, frame: int) -> dict:
     }
 
 
+#: what a registration worker imports on its first tasks (open3d and SciPy's solvers inside the functions)
+WORKER_MODULES = ("registration.take", "registration.dense", "open3d", "scipy.sparse.linalg", "scipy.spatial", "cv2")
+
+
 def _first_frames(take: Path, count: int) -> str:
     """``"A:B"``: the first ``count`` reconstructed frames of a take."""
     from registration.take import _frames_with_surfaces
@@ -155,13 +159,14 @@ def run_bench(args) -> dict:
     ``geometry_only`` from the wrapped one without markers, both in the same run.
 
     ``seconds_per_frame`` is the wall time of :func:`registration.take.register_take`
-    over the take's frames on a pool of all CPUs, warmed first on two frames per
-    worker (``pool_start_seconds``), every frame fitted anew; ``steps_seconds`` splits it
+    over the take's frames on a pool of all CPUs, every worker started with the
+    stage's modules imported first (``pool_start_seconds``) and warmed on two
+    frames per worker, every frame fitted anew; ``steps_seconds`` splits it
     (detection, tracking, lifting, solve, write). ``seconds_per_frame_1_worker``
     registers the same frames in this process alone; ``outputs_identical`` compares
     the two runs' files byte for byte.
     """
-    from lipcap.benchutil import PeakMemory, Timer, record_steps
+    from lipcap.benchutil import PeakMemory, Timer, record_steps, warm_pool
     from lipcap.parallel import default_jobs, shared_executor
     from registration.options import RegisterOptions
     from registration.take import register_take
@@ -189,13 +194,13 @@ def run_bench(args) -> dict:
     res.update(template_errors(tpl, take, frame))
     rig = Take(take).truth.rig
     jobs = default_jobs()
-    # one pool for every timed run, its workers started and warmed first on two frames each (a pool starts
-    # its workers as tasks come): the steady state of a take, not the seconds a fresh pool takes to start
-    # and import its modules (pool_start_seconds)
+    # one pool for every timed run, each of its workers started with the stage's modules imported
+    # (pool_start_seconds), then warmed on two frames each: the steady state of a take, not the seconds
+    # a fresh pool takes to start
     with shared_executor(jobs=jobs) as ex:
-        with Timer() as t_start:
-            register_take(take, tpl, out=root / "registered_warm", executor=ex, progress=False, rig=rig, redo=True,
-                          frames=_first_frames(take, 2 * jobs))
+        res["pool_start_seconds"] = warm_pool(ex, jobs, WORKER_MODULES) if jobs > 1 else 0.0
+        register_take(take, tpl, out=root / "registered_warm", executor=ex, progress=False, rig=rig, redo=True,
+                      frames=_first_frames(take, 2 * jobs))
         # every frame fitted again on every run (redo): the seconds are of the work, not of a resume
         with PeakMemory() as mem, Timer() as t, record_steps() as steps:
             s = register_take(take, tpl, out=root / "registered", executor=ex, progress=False, rig=rig, redo=True)
@@ -211,7 +216,6 @@ def run_bench(args) -> dict:
     res["workers"] = jobs
     res["seconds_per_frame"] = t.seconds / n
     res["steps_seconds"] = {k: steps.get(k, 0.0) for k in ("detection", "tracking", "lifting", "solve", "write")}
-    res["pool_start_seconds"] = t_start.seconds
     # the same frames in this process alone (one worker): the baseline of the pool, and its files the same
     with Timer() as t_one:
         register_take(take, tpl, out=root / "registered_1_worker", jobs=1, progress=False, rig=rig, redo=True)
