@@ -78,10 +78,16 @@ def _accuracy(take, rig, frames, depth_dir, surf_dir, surfaces=True):
     return out
 
 
-def _task(take, f, options, out, depth_out, save, prior_frame=None):
-    return {"take": str(take), "rig": str(Take(take).truth.rig), "frame": f, "options": options.to_dict(),
-            "save_depth": save, "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence",
-            "prior_frame": prior_frame}
+def _task(take, f, options, out, depth_out, save, prior_frame=None, sources=None):
+    """A frame's task as ``reconstruct_take`` makes it (``sources``: the take's listed images, else listed here)."""
+    from capture.reconstruct import frame_sources
+
+    t = {"take": str(take), "rig": str(Take(take).truth.rig), "frame": f, "options": options.to_dict(),
+         "save_depth": save, "out": out, "depth_out": depth_out, "confidence_out": depth_out + "_confidence",
+         "prior_frame": prior_frame}
+    if sources is not None:
+        t["images"] = frame_sources(take, sources, f)
+    return t
 
 
 def _time_frames(take, frames, runs, repeats=1, steps=None):
@@ -98,11 +104,12 @@ def _time_frames(take, frames, runs, repeats=1, steps=None):
     """
     import time
 
-    from capture.reconstruct import _reconstruct_frame
+    from capture.reconstruct import _reconstruct_frame, take_frames
     from lipcap.benchutil import record_steps
 
+    sources = take_frames(take, rig=Take(take).truth.rig)  # listed once, as reconstruct_take does
     for m, (o, out, dout, _) in runs.items():
-        _reconstruct_frame(_task(take, frames[0], o, out, dout, False), None)  # warm-up
+        _reconstruct_frame(_task(take, frames[0], o, out, dout, False, sources=sources), None)  # warm-up
     secs = {m: [] for m in runs}
     steps = {} if steps is None else steps
     for m in runs:
@@ -115,12 +122,79 @@ def _time_frames(take, frames, runs, repeats=1, steps=None):
                 rec = {}
                 t0 = time.perf_counter()
                 with record_steps(rec):
-                    _, disp = _reconstruct_frame(_task(take, f, o, out, dout, True, prev),
+                    _, disp = _reconstruct_frame(_task(take, f, o, out, dout, True, prev, sources),
                                                  priors[m] if prev is not None else None)
                 secs[m].append(time.perf_counter() - t0)
                 steps[m].append(rec)
                 priors[m] = disp if chained else None
     return secs
+
+
+def _warm_worker(seconds: float) -> int:
+    """A pool task: load the matcher's compiled kernels and Open3D in this worker (as the bench's
+    untimed first frame does in its own process), then wait, so that each worker takes one."""
+    import os
+    import time
+
+    import cv2
+    import open3d  # noqa: F401 - imported for its load time
+
+    from capture.match import match_stereo
+
+    t0 = time.perf_counter()
+    L = cv2.GaussianBlur(np.random.default_rng(0).random((96, 128)).astype(np.float32) * 255, (0, 0), 0.8)
+    R = np.roll(L, -8, axis=1)
+    first = match_stereo(L, R, min_disparity=0, num_disparities=24)
+    match_stereo(L, R, min_disparity=0, num_disparities=24, prior=first.disparity)  # the temporal band's kernels
+    time.sleep(max(0.0, seconds - (time.perf_counter() - t0)))
+    return os.getpid()
+
+
+def _time_take_on_pool(take, frames, options: ReconstructOptions, rig_path, workers: int) -> dict:
+    """The take's frames reconstructed as ``lipcap reconstruct`` runs them: segments on a process pool.
+
+    ``reconstruct_take`` over ``frames`` on a pool of ``workers`` processes
+    (started and warmed before the clock starts: each has loaded the kernels), the
+    frames split into one segment per worker (``temporal_segment``: at most the
+    options', at least 2), each worker on ``cpus // workers`` threads
+    (``capture.reconstruct.task_threads``). Per frame, the seconds and process
+    CPU seconds inside its worker (``surfaces/<frame>.json``) while the other
+    workers run theirs. Returns the wall seconds of the whole run (the pool's
+    start included), the segment length and, for the frames matched from a
+    prior (``steady``) and the first frames of the segments (``first``), the
+    lists of per-frame seconds and CPU seconds.
+    """
+    import time
+
+    from capture.reconstruct import reconstruct_take
+    from lipcap.errors import LipcapError
+    from lipcap.parallel import make_executor
+
+    seg = max(2, min(options.temporal_segment, -(-len(frames) // max(1, workers))))
+    o = options.replace(temporal_segment=seg)
+    ex = make_executor(workers)
+    try:
+        t0 = time.perf_counter()
+        list(ex.map(_warm_worker, [2.0] * workers))
+        start = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        r = reconstruct_take(take, options=o, frames=list(frames), executor=ex, redo=True, progress=False,
+                             save_depth=True, out="bench_surfaces_pool", depth_out="bench_depth_pool",
+                             confidence_out="bench_depth_pool_confidence", rig=rig_path)
+        wall = time.perf_counter() - t0
+    finally:
+        ex.shutdown()
+    if r["failures"]:
+        f = r["failures"][0]
+        raise LipcapError(f"frame {f['frame']} failed on the pool: {f['error']}")
+    out = {"wall_seconds": wall, "start_seconds": start, "segment": seg, "options": o,
+           "steady": {"seconds": [], "cpu_seconds": []}, "first": {"seconds": [], "cpu_seconds": []}}
+    for f in frames:
+        q = load_json(Take(take).surface_record(f, "bench_surfaces_pool"))
+        part = out["first" if q.get("prior_frame") is None else "steady"]
+        part["seconds"].append(float(q["seconds"]))
+        part["cpu_seconds"].append(float(q["cpu_seconds"]))
+    return out
 
 
 def _fast_frames(take, frames, count):
@@ -218,7 +292,8 @@ def _mean_steps(per_frame: list) -> dict:
 
 
 def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, repeats=2,
-              options: ReconstructOptions | None = None, sgbm_frames: int = 2, effects: bool = False):
+              options: ReconstructOptions | None = None, sgbm_frames: int = 2, effects: bool = False,
+              workers: int | None = None):
     """Speed and accuracy of the ``zncc-sgm`` and ``sgbm`` methods on one take, against its truth.
 
     Parameters
@@ -237,17 +312,22 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
         The settings of the runs (their ``method`` is set to each in turn).
     sgbm_frames : int
         Frames of the StereoSGBM baseline (the first ones).
+    workers : int, optional
+        Worker processes of the take's run on the pool (default: all CPUs).
 
     Returns
     -------
     dict
-        The figures of the production run, each frame matched from the
-        previous one's disparities (``seconds_per_frame`` over the steady
-        state, ``seconds_first_frame``, ``steps_seconds``,
-        ``rms_depth_error_mm``, ...); ``full_search`` holds those of the full
-        search on every frame, timed in the same run frame by frame,
-        ``temporal_rms_ratio_fast_frames`` the depth RMS ratio of the two on
-        the fastest-moving frames, ``sgbm`` the OpenCV baseline's.
+        The figures of the production run, the take reconstructed on the
+        process pool in segments, each frame matched from the previous one's
+        disparities (``seconds_per_frame``: the steady state's throughput,
+        ``seconds_first_frame``, ``seconds_per_frame_take``,
+        ``cpu_seconds_per_frame``, ``rms_depth_error_mm``, ...);
+        ``frame_by_frame`` the same frames timed one after another in this
+        process (all threads), with ``steps_seconds``; ``full_search`` the
+        full search on every frame, timed frame by frame back to back with
+        them; ``temporal_rms_ratio_fast_frames`` the depth RMS ratio of the
+        two on the fastest-moving frames, ``sgbm`` the OpenCV baseline's.
     """
     import os
     from pathlib import Path
@@ -256,6 +336,7 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
 
     from capture.reconstruct import list_frames
     from lipcap.benchutil import PeakMemory
+    from lipcap.parallel import default_jobs
     from lipcap.rigfile import read_rig
 
     options = ReconstructOptions() if options is None else options
@@ -268,6 +349,8 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
     rig = read_rig(rig_path)
     chosen = list_frames(take, rig=rig_path)[:frames]
     _numba = _numba_speedup()  # also loads the compiled kernels before timing
+    workers = default_jobs() if workers in (None, 0) else int(workers)
+    pool = _time_take_on_pool(take, chosen, zs, rig_path, workers)
     steps = {}
     with PeakMemory() as mem:
         timed = _time_frames(take, chosen, {"zncc-sgm": (zs, "bench_surfaces", "bench_depth", zs.uses_prior()),
@@ -281,17 +364,33 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
     first = np.asarray([i % n == 0 for i in range(len(secs))])
     steady = ~first if (~first).any() else first
     prior_steps = [s for s, f in zip(steps["zncc-sgm"], first) if not f] or steps["zncc-sgm"]
+    busy = min(workers, len({f // pool["segment"] for f in chosen}))  # workers with a segment of their own
+    st, fi = pool["steady"] if pool["steady"]["seconds"] else pool["first"], pool["first"]
     result = {
         "take": str(take), "image_size_px": list(rig[rig.pairs[0][0]].size), "frames": len(chosen),
-        "cpu_threads": numba.get_num_threads(), "cpus": os.cpu_count(),
-        # steady state: the frames matched from the previous frame's disparities
-        "seconds_per_frame": float(np.mean(secs[steady])), "seconds_per_frame_max": float(np.max(secs[steady])),
-        "seconds_first_frame": float(np.mean(secs[first])),
+        "cpus": os.cpu_count(), "workers": busy, "threads_per_worker": max(1, default_jobs() // busy),
+        "segment_frames": pool["segment"],
+        # the pool's throughput: a frame's seconds inside its worker, while the other workers run
+        # theirs, over the workers side by side; steady state: the frames matched from a prior
+        "seconds_per_frame": float(np.mean(st["seconds"])) / busy,
+        "seconds_first_frame": float(np.mean(fi["seconds"])) / busy,
+        "seconds_per_frame_take": pool["wall_seconds"] / len(chosen),
+        "pool_start_seconds": pool["start_seconds"],
+        "cpu_seconds_per_frame": float(np.mean(st["cpu_seconds"])),
+        "cpu_seconds_first_frame": float(np.mean(fi["cpu_seconds"])),
+        **_accuracy(take, rig, chosen, "bench_depth_pool", "bench_surfaces_pool"),
+        "options": pool["options"].to_dict(),
         "peak_memory_mb": mem.peak_mb,
-        **_accuracy(take, rig, chosen, "bench_depth", "bench_surfaces"),
         **_numba,
-        "options": zs.to_dict(),
+        # per step: from the frame-by-frame run (the pool's workers record none)
         "steps_seconds": _mean_steps(prior_steps),
+        "frame_by_frame": {
+            "cpu_threads": numba.get_num_threads(),
+            "seconds_per_frame": float(np.mean(secs[steady])), "seconds_per_frame_max": float(np.max(secs[steady])),
+            "seconds_first_frame": float(np.mean(secs[first])),
+            "options": zs.to_dict(),
+            **_accuracy(take, rig, chosen, "bench_depth", "bench_surfaces", surfaces=False),
+        },
     }
     result["hours_for_8_minutes_2_cores"] = 28800 * result["seconds_per_frame"] / 3600.0
     fs = {"seconds_per_frame": float(np.mean(secs_full)), "steps_seconds": _mean_steps(steps["full"]),

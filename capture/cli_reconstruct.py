@@ -142,6 +142,10 @@ def register_bench(bench_sub) -> None:
                    help="rendered slanted planes for the sub-pixel bias per fractional disparity (0: skip)")
     b.add_argument("--repeats", type=int, default=2,
                    help="timed passes over the frames, each frame timed with both matchers back to back (default 2)")
+    from lipcap.argtypes import whole_number
+
+    b.add_argument("--workers", type=whole_number(1), default=None,
+                   help="worker processes of the take's run on the pool, one segment each (default: all CPUs)")
     b.add_argument("--effects", action="store_true",
                    help="also render takes with each IR realism effect alone on, all on and all off, and report "
                         "the accuracy of each under 'effects' (seven more takes: slow)")
@@ -254,5 +258,5 @@ def _bench(args) -> int:
     options = options_from_args(args, ReconstructOptions)
     emit(run_bench(take=args.take, width=args.width, height=args.height, frames=args.frames,
                    sweep_planes=args.sweep_planes, repeats=max(1, args.repeats), options=options,
-                   effects=args.effects), args.json)
+                   effects=args.effects, workers=args.workers), args.json)
     return 0

@@ -340,18 +340,50 @@ def reconstruct_segment(task: dict) -> list:
         recorded so (its key without the prior), so that a rerun redoes it.
     """
     out, last, priors = [], None, None
-    for ft in task["frames"]:
-        ft = dict(ft)
-        if ft.get("prior_frame") is not None and ft["prior_frame"] == last and priors is None:
-            ft["prior_frame"], ft["key"] = None, _without_prior(ft.get("key"))  # its prior failed
-        try:
-            _, priors = _reconstruct_frame(ft, priors if ft.get("prior_frame") == last else None)
-            out.append({"frame": ft["frame"], "error": None})
-        except Exception as e:  # noqa: BLE001 -- one failed frame does not lose the segment's others
-            priors = None
-            out.append({"frame": ft["frame"], "error": str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}"})
-        last = ft["frame"]
+    with task_threads(task.get("threads")):
+        for ft in task["frames"]:
+            last, priors = _segment_frame(dict(ft, threads=task.get("threads")), last, priors, out)
     return out
+
+
+@contextlib.contextmanager
+def task_threads(threads: int | None):
+    """Run a task's work on at most ``threads`` threads (None: as configured, all CPUs by default).
+
+    A pool with one worker per CPU gives each task one thread: numba's parallel
+    loops, OpenCV and the pairs of a frame then run serially in the worker, and
+    the pool's tasks side by side keep the CPUs busy without the per-call cost
+    and the serial parts of thread-level parallelism (docs/reconstruction.md,
+    "Throughput"). The results do not change: no loop reduces across threads.
+    """
+    if threads is None:
+        yield
+        return
+    import cv2
+    import numba
+
+    threads = max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS))
+    before_nb, before_cv = numba.get_num_threads(), cv2.getNumThreads()
+    numba.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before_nb)
+        cv2.setNumThreads(before_cv)
+
+
+def _segment_frame(ft: dict, last, priors, out: list):
+    """One frame of :func:`reconstruct_segment`; returns (its frame, its disparities or None)."""
+    if ft.get("prior_frame") is not None and ft["prior_frame"] == last and priors is None:
+        ft["prior_frame"], ft["key"] = None, _without_prior(ft.get("key"))  # its prior failed
+    try:
+        _, priors = _reconstruct_frame(ft, priors if ft.get("prior_frame") == last else None)
+        out.append({"frame": ft["frame"], "error": None})
+    except Exception as e:  # noqa: BLE001 -- one failed frame does not lose the segment's others
+        priors = None
+        out.append({"frame": ft["frame"], "error": str(e) if isinstance(e, LipcapError) else f"{type(e).__name__}: {e}"})
+    return ft["frame"], priors
 
 
 def _without_prior(key):
@@ -385,7 +417,7 @@ def _pair_surface(left, right, rect, d0, n, opts, prior, save_depth):
     return disp, fig, depth, surf
 
 
-def _per_pair(fn, work: list) -> list:
+def _per_pair(fn, work: list, threads: int | None = None) -> list:
     """``fn(*args)`` for each pair's arguments, the pairs in concurrent threads (results in order).
 
     Much of a pair's work is NumPy and OpenCV outside numba's parallel loops,
@@ -398,7 +430,7 @@ def _per_pair(fn, work: list) -> list:
 
     from lipcap.benchutil import add_steps, record_steps
 
-    if len(work) < 2:
+    if len(work) < 2 or threads == 1:  # one thread for the task (task_threads): the pairs one after the other
         return [fn(*a) for a in work]
 
     def run(args):
@@ -418,7 +450,7 @@ def _reconstruct_frame(task: dict, priors: dict | None):
     a ``prior_frame``); returns (figures, this frame's disparities by reference camera)."""
     from capture.fuse import fuse_pods, write_ply
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     opts = ReconstructOptions.from_dict(task.get("options") or {})
     take = Path(task["take"])
     frame = int(task["frame"])
@@ -441,7 +473,7 @@ def _reconstruct_frame(task: dict, priors: dict | None):
     work = [(images[rect.left.name], images[rect.right.name], rect, d0, n, opts,
              None if priors is None else priors[rect.left.name], bool(task.get("save_depth")))
             for rect, d0, n in setups]
-    for pair, (disp, fig, depth, surf) in zip(rig.pairs, _per_pair(_pair_surface, work)):
+    for pair, (disp, fig, depth, surf) in zip(rig.pairs, _per_pair(_pair_surface, work, task.get("threads"))):
         rect = surf.rect
         disparities[rect.left.name] = disp
         if depth is not None:
@@ -478,6 +510,8 @@ def _reconstruct_frame(task: dict, priors: dict | None):
         q = {
             "frame": frame, "method": opts.method, "options": opts.to_dict(), "pairs": pairs_q, "fusion": stats,
             "fusion_seconds": time.perf_counter() - tf, "seconds": time.perf_counter() - t0,
+            # the process's CPU time over the frame, all its threads (one task at a time per process)
+            "cpu_seconds": time.process_time() - c0,
             "ply_size": outputs[ply_rel][0][0], "outputs": outputs, "rig": str(rig_path),
             "prior_frame": None if prior_frame is None else int(prior_frame),
         }
@@ -615,6 +649,29 @@ def _segments(tasks: list, options: ReconstructOptions) -> list:
     for t in sorted(tasks, key=lambda t: t["frame"]):
         groups.setdefault(t["frame"] // options.temporal_segment, []).append(t)
     return list(groups.values())
+
+
+def _threads_per_task(executor, jobs, tasks: int):
+    """Threads for each segment task: the CPUs shared among the local pool's busy workers (None: an
+    executor of unknown size, such as Dask's, whose workers keep their own settings)."""
+    from lipcap.executor import current_default, in_worker
+    from lipcap.parallel import default_jobs
+
+    if in_worker():  # nested: inline in a worker that already has its share
+        return None
+    if executor is not None:
+        workers = getattr(executor, "_max_workers", None)
+    elif jobs not in (None, 0):
+        workers = int(jobs)
+    else:
+        default = current_default()
+        if default is not None and (default[1] is not None or default[0].kind != "local"):
+            return None
+        workers = default[0].workers if default is not None else None
+        workers = workers or default_jobs()
+    if not workers:
+        return None
+    return max(1, default_jobs() // max(1, min(int(workers), tasks)))
 
 
 def _outcomes(results) -> tuple[list, list]:
@@ -765,7 +822,9 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
         _refuse_unproven(take, outdir, [k["frame"] for k in tasks], rig, volume_mm=options.volume_mm, depth=depth,
                          rig_path=rig_path)
         segments = _segments(tasks, options)
-        results = run_tasks(reconstruct_segment, [{"frames": g} for g in segments], executor=executor, jobs=jobs,
+        threads = _threads_per_task(executor, jobs, len(segments))
+        results = run_tasks(reconstruct_segment, [{"frames": g, "threads": threads} for g in segments],
+                            executor=executor, jobs=jobs,
                             desc="reconstruct", progress=progress)
         done, failures = _outcomes(results)
         quality = []
