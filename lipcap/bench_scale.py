@@ -52,7 +52,7 @@ def _same_surfaces(a, b) -> bool:
 
 def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4, workers: int = 2,
               repeats: int = 1) -> dict:
-    """Reconstruction seconds on one worker and on ``workers``, measured in the same run.
+    """Reconstruction and registration seconds on one worker and on ``workers``, measured in the same run.
 
     Parameters
     ----------
@@ -69,26 +69,31 @@ def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4
     dict
         ``reconstruct_seconds_1_worker``, ``reconstruct_seconds_<N>_workers``,
         ``reconstruct_speedup_<N>_workers`` (the first over the second),
-        ``surfaces_identical`` (the two runs' meshes byte for byte); the same
+        ``surfaces_identical`` (the runs' meshes byte for byte); the same
         for registration (``register_seconds_1_worker``, ...,
-        ``register_speedup_<N>_workers``, ``registered_identical``), on a pool
-        of N whose workers are started with the stage's modules imported, then warmed on two frames per worker,
-        before it is timed (its start:
-        ``register_pool_start_seconds``); the take's size, the CPUs this
-        process may use, and the load average (1 minute) before and after.
+        ``register_speedup_<N>_workers``, ``registered_identical``);
+        ``<stage>_seconds_in_process``: the stage run in this process with
+        every CPU's threads (``jobs=1``), the reference a single machine
+        gets without a pool; ``pool_start_seconds`` (the pools' workers
+        started with the stages' modules imported, before any timing); the
+        take's size, the CPUs this process may use, and the load average
+        (1 minute) before and after.
 
     Notes
     -----
+    The workers of both pools are single-threaded (:func:`lipcap.parallel.process_pool`),
+    as the workers of a cluster are (``dask worker --nthreads 1``): the
+    speedup is what adding a worker gives, not what a process's threads
+    give. Each pool is warmed on the take's first frames before it is timed.
     The template is the take's truth (:func:`sample_rigs.template.template_from_truth`),
     so that ``--take`` needs no ``lipcap template`` run; a take given must be rendered.
     """
     import os
     import tempfile
-    import time
     from pathlib import Path
 
-    from capture.reconstruct import list_frames, reconstruct_take
-    from lipcap.parallel import default_jobs
+    from capture.reconstruct import list_frames
+    from lipcap.parallel import default_jobs, process_pool
     from lipcap.rigfile import read_rig
     from lipcap.take import Take
 
@@ -103,44 +108,66 @@ def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4
         rig_path = Take(take).truth.rig if Take(take).truth.rig.is_file() else Take(take).rig_file(None)
         chosen = list_frames(take, rig=rig_path)[:frames]
         rig = read_rig(rig_path)
-
-        def run(n, out, frames=chosen):
-            t0 = time.perf_counter()
-            s = reconstruct_take(take, frames=frames, jobs=n, redo=True, progress=False, out=str(tmp / out),
-                                 rig=rig_path)
-            if s["failures"]:
-                from lipcap.errors import LipcapError
-
-                raise LipcapError(f"{take}: frame {s['failures'][0]['frame']} failed: {s['failures'][0]['error']}")
-            return time.perf_counter() - t0
-
-        run(1, "warm", chosen[:1])  # the compiled kernels cached and loaded, the images in the page cache
-        t1, tn = [], []
-        for _ in range(repeats):
-            t1.append(run(1, "surfaces_1"))
-            tn.append(run(workers, "surfaces_n"))
-        same = _same_surfaces(tmp / "surfaces_1", tmp / "surfaces_n")
-        reg = _register_scale(take, tmp, rig_path, chosen, workers, repeats)
+        with process_pool(1, 1) as one, process_pool(workers, 1) as many:
+            start = _warm(one, 1) + _warm(many, workers)
+            rec = _reconstruct_scale(take, tmp, rig_path, chosen, one, many, workers, repeats)
+            reg = _register_scale(take, tmp, rig_path, chosen, one, many, workers, repeats)
     plural = "worker" if workers == 1 else "workers"
-    return {
-        "take": str(take) if take.exists() else "rendered (temporary)", "frames": len(chosen),
-        "image_size_px": list(rig[rig.pairs[0][0]].size), "cpus": default_jobs(),
-        "reconstruct_seconds_1_worker": min(t1), f"reconstruct_seconds_{workers}_{plural}": min(tn),
-        f"reconstruct_speedup_{workers}_{plural}": min(t1) / min(tn), "surfaces_identical": same,
-        "register_seconds_1_worker": min(reg["1"]), f"register_seconds_{workers}_{plural}": min(reg["n"]),
-        f"register_speedup_{workers}_{plural}": min(reg["1"]) / min(reg["n"]),
-        "registered_identical": reg["identical"], "register_pool_start_seconds": reg["start"],
-        "load_average_1min_before": load_before, "load_average_1min_after": os.getloadavg()[0],
-    }
+    out = {"take": str(take) if take.exists() else "rendered (temporary)", "frames": len(chosen),
+           "image_size_px": list(rig[rig.pairs[0][0]].size), "cpus": default_jobs(), "threads_per_worker": 1,
+           "pool_start_seconds": start}
+    for stage, r in (("reconstruct", rec), ("register", reg)):
+        out[f"{stage}_seconds_1_worker"] = min(r["1"])
+        out[f"{stage}_seconds_{workers}_{plural}"] = min(r["n"])
+        out[f"{stage}_speedup_{workers}_{plural}"] = min(r["1"]) / min(r["n"])
+        out[f"{stage}_seconds_in_process"] = min(r["inline"])
+    out["surfaces_identical"], out["registered_identical"] = rec["identical"], reg["identical"]
+    out["load_average_1min_before"], out["load_average_1min_after"] = load_before, os.getloadavg()[0]
+    return out
 
 
-def _register_scale(take, tmp, rig_path, frames, workers: int, repeats: int) -> dict:
-    """Registration's seconds on one worker (this process) and on a warmed pool of ``workers``, alternately."""
+def _warm(ex, workers: int) -> float:
+    """Start the pool's workers with both stages' modules imported; the seconds it took."""
+    from lipcap.benchutil import warm_pool
+    from registration.bench import WORKER_MODULES
+
+    return warm_pool(ex, workers, ("capture.reconstruct", *WORKER_MODULES))
+
+
+def _timed(fn) -> float:
     import time
 
-    from lipcap.benchutil import warm_pool
-    from lipcap.parallel import shared_executor
-    from registration.bench import WORKER_MODULES
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def _reconstruct_scale(take, tmp, rig_path, frames, one, many, workers: int, repeats: int) -> dict:
+    """Reconstruction's seconds on each pool and in this process, alternately; whether the surfaces agree."""
+    from capture.reconstruct import reconstruct_take
+    from lipcap.errors import LipcapError
+
+    def run(out, frames=frames, **where):
+        s = reconstruct_take(take, frames=frames, redo=True, progress=False, out=str(tmp / out), rig=rig_path, **where)
+        if s["failures"]:
+            raise LipcapError(f"{take}: frame {s['failures'][0]['frame']} failed: {s['failures'][0]['error']}")
+
+    # the compiled kernels loaded and the images in the page cache, in this process and in every worker
+    run("warm", frames[:1], jobs=1)
+    run("warm_1", frames[:1], executor=one)
+    run("warm_n", frames[:workers], executor=many)
+    t = {"1": [], "n": [], "inline": []}
+    for _ in range(repeats):
+        t["1"].append(_timed(lambda: run("surfaces_1", executor=one)))
+        t["n"].append(_timed(lambda: run("surfaces_n", executor=many)))
+        t["inline"].append(_timed(lambda: run("surfaces_inline", jobs=1)))
+    t["identical"] = _same_surfaces(tmp / "surfaces_1", tmp / "surfaces_n") and _same_surfaces(
+        tmp / "surfaces_1", tmp / "surfaces_inline")
+    return t
+
+
+def _register_scale(take, tmp, rig_path, frames, one, many, workers: int, repeats: int) -> dict:
+    """Registration's seconds on each pool and in this process, alternately; whether the files agree."""
     from registration.take import register_take
     from sample_rigs.template import template_from_truth
 
@@ -149,23 +176,21 @@ def _register_scale(take, tmp, rig_path, frames, workers: int, repeats: int) -> 
     surfaces = tmp / "surfaces_1"
 
     def run(out, span=span, **where):
-        t0 = time.perf_counter()
         register_take(take, tpl, out=tmp / out, surfaces=surfaces, rig=rig_path, frames=span, redo=True,
                       progress=False, **where)
-        return time.perf_counter() - t0
 
-    run("registered_warm", f"{frames[0]}:{frames[0] + 1}", jobs=1)  # this process's modules and kernels loaded
-    t1, tn = [], []
-    with shared_executor(jobs=workers) as ex:
-        # every worker started (a pool starts them as tasks come) with the stage's modules imported, then warmed
-        start = warm_pool(ex, workers, WORKER_MODULES) if workers > 1 else 0.0
-        warm = frames[:2 * workers]
-        run("registered_warm_n", f"{warm[0]}:{warm[-1] + 1}", executor=ex)
-        for _ in range(repeats):
-            t1.append(run("registered_1", jobs=1))
-            tn.append(run("registered_n", executor=ex))
-    same = _same_files(tmp / "registered_1", tmp / "registered_n")
-    return {"1": t1, "n": tn, "identical": same, "start": start}
+    run("registered_warm", f"{frames[0]}:{frames[0] + 1}", jobs=1)
+    run("registered_warm_1", f"{frames[0]}:{frames[0] + 1}", executor=one)
+    warm = frames[:2 * workers]
+    run("registered_warm_n", f"{warm[0]}:{warm[-1] + 1}", executor=many)
+    t = {"1": [], "n": [], "inline": []}
+    for _ in range(repeats):
+        t["1"].append(_timed(lambda: run("registered_1", executor=one)))
+        t["n"].append(_timed(lambda: run("registered_n", executor=many)))
+        t["inline"].append(_timed(lambda: run("registered_inline", jobs=1)))
+    t["identical"] = _same_files(tmp / "registered_1", tmp / "registered_n") and _same_files(
+        tmp / "registered_1", tmp / "registered_inline")
+    return t
 
 
 def _same_files(a, b) -> bool:

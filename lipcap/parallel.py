@@ -21,7 +21,7 @@ from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, w
 
 from lipcap.executor import current_default, in_worker, mark_worker
 
-__all__ = ["default_jobs", "make_executor", "run_tasks", "raise_first_failure", "shared_executor"]
+__all__ = ["default_jobs", "make_executor", "process_pool", "run_tasks", "raise_first_failure", "shared_executor"]
 
 #: how often a worker without ``prctl`` checks that its parent is still there, seconds
 WATCHDOG_INTERVAL_S = 0.5
@@ -110,11 +110,20 @@ def make_executor(jobs: int | None = None) -> Executor:
     jobs = default_jobs() if jobs in (None, 0) else int(jobs)
     if jobs <= 1 or in_worker():
         return _InlineExecutor()
+    return process_pool(jobs, max(1, default_jobs() // jobs))  # each worker its share of the CPUs
+
+
+def process_pool(workers: int, threads: int) -> ProcessPoolExecutor:
+    """A pool of ``workers`` processes, each with thread pools of ``threads`` (even for one worker).
+
+    :func:`make_executor` runs one job inline, with all CPUs' threads; a
+    benchmark of how work scales over workers compares pools of
+    single-threaded workers, as a cluster of such workers runs it.
+    """
     import multiprocessing as mp
 
-    threads = max(1, default_jobs() // jobs)  # each worker its share of the CPUs
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                               initializer=_worker_init, initargs=(os.getpid(), threads))
+    return ProcessPoolExecutor(max_workers=int(workers), mp_context=mp.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(), int(threads)))
 
 
 def _stop(ex: Executor, pending, own: bool) -> None:
