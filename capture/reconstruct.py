@@ -339,10 +339,15 @@ def reconstruct_segment(task: dict) -> list:
         its failure). The frame after a failed one is searched fully and
         recorded so (its key without the prior), so that a rerun redoes it.
     """
+    from lipcap.parallel import worker_threads
+
     out, last, priors = [], None, None
-    with task_threads(task.get("threads")):
+    threads, budget = task.get("threads"), worker_threads()
+    if budget is not None:  # a pool worker started with fewer threads keeps to them
+        threads = budget if threads is None else min(int(threads), budget)
+    with task_threads(threads):
         for ft in task["frames"]:
-            last, priors = _segment_frame(dict(ft, threads=task.get("threads")), last, priors, out)
+            last, priors = _segment_frame(dict(ft, threads=threads), last, priors, out)
     return out
 
 

@@ -23,7 +23,7 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--take", help="an existing take (default: render one into a temporary folder)")
     p.add_argument("--width", type=int, default=640, help="rendered IR width (default 640)")
     p.add_argument("--height", type=int, default=512, help="rendered IR height (default 512)")
-    p.add_argument("--frames", type=int, default=4, help="frames rendered and reconstructed (default 4)")
+    p.add_argument("--frames", type=int, default=12, help="frames rendered and reconstructed (default 12: on fewer the stages' serial parts, reading the template and writing the sequence, weigh more than in a take)")
     p.add_argument("--workers", type=int, default=2, help="the pool size compared with one worker (default 2)")
     p.add_argument("--repeats", type=int, default=1, help="timed runs of each (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -50,7 +50,7 @@ def _same_surfaces(a, b) -> bool:
         x.read_bytes() == y.read_bytes() for x, y in zip(pa, pb))
 
 
-def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 4, workers: int = 2,
+def run_bench(*, take=None, width: int = 640, height: int = 512, frames: int = 12, workers: int = 2,
               repeats: int = 1) -> dict:
     """Reconstruction and registration seconds on one worker and on ``workers``, measured in the same run.
 

@@ -21,7 +21,7 @@ from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, w
 
 from lipcap.executor import current_default, in_worker, mark_worker
 
-__all__ = ["default_jobs", "make_executor", "process_pool", "run_tasks", "raise_first_failure", "shared_executor"]
+__all__ = ["default_jobs", "make_executor", "process_pool", "worker_threads", "run_tasks", "raise_first_failure", "shared_executor"]
 
 #: how often a worker without ``prctl`` checks that its parent is still there, seconds
 WATCHDOG_INTERVAL_S = 0.5
@@ -87,7 +87,9 @@ def _worker_init(parent_pid: int, threads: int | None = None) -> None:
     kernel sends SIGTERM on the parent's death (``PR_SET_PDEATHSIG``); else a
     daemon thread polls ``os.getppid()``.
     """
+    global _WORKER_THREADS
     mark_worker()  # a task here that runs tasks of its own runs them inline (lipcap.executor.in_worker)
+    _WORKER_THREADS = threads
     if threads is not None:
         for name in THREAD_ENV:
             os.environ.setdefault(name, str(threads))
@@ -95,6 +97,18 @@ def _worker_init(parent_pid: int, threads: int | None = None) -> None:
         threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="lipcap-parent-watch").start()
     if os.getppid() != parent_pid:  # the parent died before the signal was asked for
         os._exit(1)
+
+
+_WORKER_THREADS: int | None = None
+
+
+def worker_threads() -> int | None:
+    """The thread budget this process was started with as a pool worker (None: not a pool worker, or none set).
+
+    A task that runs work in threads of its own (e.g. a frame's stereo pairs)
+    keeps within it, so a single-threaded worker stays on one core.
+    """
+    return _WORKER_THREADS
 
 
 def make_executor(jobs: int | None = None) -> Executor:
