@@ -339,16 +339,22 @@ def reconstruct_segment(task: dict) -> list:
         its failure). The frame after a failed one is searched fully and
         recorded so (its key without the prior), so that a rerun redoes it.
     """
-    from lipcap.parallel import worker_threads
-
     out, last, priors = [], None, None
-    threads, budget = task.get("threads"), worker_threads()
-    if budget is not None:  # a pool worker started with fewer threads keeps to them
-        threads = budget if threads is None else min(int(threads), budget)
+    threads = _within_budget(task.get("threads"))
     with task_threads(threads):
         for ft in task["frames"]:
             last, priors = _segment_frame(dict(ft, threads=threads), last, priors, out)
     return out
+
+
+def _within_budget(threads: int | None) -> int | None:
+    """A task's threads, at most the thread budget of the pool worker it runs in (lipcap.parallel.worker_threads)."""
+    from lipcap.parallel import worker_threads
+
+    budget = worker_threads()
+    if budget is None:
+        return threads
+    return budget if threads is None else min(int(threads), budget)
 
 
 @contextlib.contextmanager

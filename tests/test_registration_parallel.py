@@ -87,3 +87,28 @@ def test_pool_workers_share_the_cpus_out_instead_of_each_taking_all(monkeypatch)
     res = run_tasks(_threads, range(2), jobs=2, progress=False)
     share = max(1, default_jobs() // 2)
     assert [r for _, r, _ in res] == [(str(share), share)] * 2
+
+
+
+def _budget(task):
+    import threading
+
+    from capture.reconstruct import _per_pair, _within_budget
+    from lipcap.parallel import worker_threads
+
+    threads = _within_budget(task)  # what reconstruct_segment gives a task asking for ``task`` threads
+    # the pairs of a frame on that many threads: with one, both in the calling thread
+    names = _per_pair(lambda: threading.current_thread().name, [(), ()], threads)
+    return worker_threads(), threads, names
+
+
+def test_a_single_threaded_pool_of_one_keeps_its_tasks_on_one_thread(monkeypatch):
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
+    from lipcap.parallel import process_pool
+
+    with process_pool(1, 1) as ex:
+        res = run_tasks(_threads, range(1), executor=ex, progress=False)
+        budget, threads, names = ex.submit(_budget, 2).result()
+    assert [r for _, r, _ in res] == [("1", 1)]
+    assert budget == 1 and threads == 1 and names == ["MainThread", "MainThread"]
