@@ -51,7 +51,8 @@ WORKER_ENV = "LIPCAP_IN_WORKER"
 #: ``manifold build`` runs its block tasks on a Dask SPEC and in its own process on a local one (they are
 #: BLAS-bound; docs/manifold.md "Out of core"). (``rig speech``, ``template`` and ``synth evaluate`` run in one
 #: process.)
-PARALLEL_VERBS = ("rig render", "rig boards", "calibrate", "reconstruct", "register", "manifold build", "batch")
+PARALLEL_VERBS = ("rig render", "rig boards", "calibrate", "reconstruct", "register", "manifold build", "synth",
+                  "batch")
 
 GRAMMAR = "local, local:N, dask://HOST:PORT or dask-local:N"
 

@@ -233,10 +233,7 @@ def _evaluate(args, options, model_path, heldout) -> int:
     import json
     from pathlib import Path
 
-    from lipcap.meshseq import MeshSequence
-    from synthesis.evaluate import evaluate_heldout, phone_label_method
-    from synthesis.space import load_space
-    from synthesis.synth import Synthesiser
+    from synthesis.evaluate import evaluate_model
 
     if args.plots:  # a bad plot folder is an error before the evaluation, not after it
         plots = Path(args.plots)
@@ -248,16 +245,9 @@ def _evaluate(args, options, model_path, heldout) -> int:
             raise LipcapError(f"{plots}: cannot create the plot folder ({e.strerror})") from None
     if args.max_sentences is not None and args.max_sentences < 1:
         raise UsageError(f"--max-sentences must be at least 1, got {args.max_sentences}")
-    seq = MeshSequence(heldout)
-    space = load_space(model_path)
-    synth = Synthesiser(options).fit(space)
-    extra = []
-    if space.training_phones:
-        extra.append(("phones", phone_label_method(synth)))
-    from synthesis.synth import EXTRA_METHODS, METHODS
-
-    report, traj = evaluate_heldout(synth, seq, methods=METHODS + EXTRA_METHODS, max_sentences=args.max_sentences,
-                                    keep_trajectories=True, extra_methods=extra)
+    # one sentence per task on the command's executor (--executor, LIPCAP_EXECUTOR, else the local pool)
+    report, traj = evaluate_model(model_path, heldout, options, max_sentences=args.max_sentences,
+                                  keep_trajectories=True)
     if args.plots:
         from synthesis.plots import plot_fig3, plot_methods
 

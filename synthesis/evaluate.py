@@ -29,7 +29,7 @@ from lipcap.errors import LipcapError
 from synthesis.synth import METHODS, Synthesiser
 from synthesis.targets import midpoint_targets
 
-__all__ = ["sentence_metrics", "evaluate_heldout", "summarise", "check_topology", "phone_label_method"]
+__all__ = ["sentence_metrics", "evaluate_heldout", "evaluate_model", "summarise", "check_topology", "phone_label_method"]
 
 
 def sentence_metrics(pred, truth, lips, *, y_pred=None, y_true=None) -> dict:
@@ -94,7 +94,7 @@ def check_topology(space, seq) -> None:
 
 
 def evaluate_heldout(synth: Synthesiser, seq, *, methods=METHODS, max_sentences=None, progress=True,
-                     keep_trajectories=False, extra_methods=()):
+                     keep_trajectories=False, extra_methods=(), sentence_ids=None):
     """Synthesise every held-out sentence from its phone mid-point targets with every method.
 
     Parameters
@@ -109,6 +109,8 @@ def evaluate_heldout(synth: Synthesiser, seq, *, methods=METHODS, max_sentences=
     extra_methods : sequence of (name, callable)
         ``callable(phones, n_frames) -> SynthResult`` run on the same sentences
         (e.g. synthesis from the phone labels alone).
+    sentence_ids : sequence of str, optional
+        Only these of the sentences (after ``max_sentences``), in the sequence's order.
 
     Returns
     -------
@@ -126,6 +128,9 @@ def evaluate_heldout(synth: Synthesiser, seq, *, methods=METHODS, max_sentences=
         raise LipcapError(f"{seq.path}: no sentence with phone labels to evaluate")
     if max_sentences:
         sents = sents[: int(max_sentences)]
+    if sentence_ids is not None:
+        wanted = set(sentence_ids)
+        sents = [s for s in sents if s.id in wanted]
     slices = [slice(s.start, s.stop) for s in sents]
     names = list(methods) + [n for n, _ in extra_methods]
     rows = {m: {} for m in names}
@@ -160,3 +165,101 @@ def phone_label_method(synth: Synthesiser, *, method: str = "default"):
         return synth.synthesise(tm.targets(phones, n_frames, fps=synth.space_.fps), method)
 
     return run
+
+
+def evaluate_model(model, heldout, options=None, *, methods=None, max_sentences=None, phones_method: bool = True,
+                   keep_trajectories: bool = False, executor=None, jobs=None, progress: bool = True):
+    """:func:`evaluate_heldout` of a model folder, one held-out sentence per task on an executor.
+
+    Parameters
+    ----------
+    model, heldout : path-like
+        A manifold model folder and a held-out mesh sequence with phone labels.
+    options : synthesis.options.SynthOptions, optional
+    methods : sequence of str, optional
+        Default: every method (:data:`synthesis.synth.METHODS` and ``EXTRA_METHODS``).
+    phones_method : bool
+        Also the synthesis from the phone labels alone (``phones``), where
+        the model has training phones.
+    executor, jobs
+        As :func:`lipcap.parallel.run_tasks` (default: the command's
+        ``--executor``, else a local pool of all CPUs). Each worker loads the
+        model and fits the synthesiser once.
+
+    Returns
+    -------
+    report : dict
+        As :func:`evaluate_heldout`, the same figures whatever the executor
+        (the sentences are summarised in the sequence's order).
+    trajectories : list of dict (only with ``keep_trajectories``)
+    """
+    from pathlib import Path
+
+    from lipcap.meshseq import MeshSequence
+    from lipcap.parallel import raise_first_failure, run_tasks
+    from synthesis.options import SynthOptions
+    from synthesis.synth import EXTRA_METHODS
+
+    options = SynthOptions() if options is None else options
+    methods = list(METHODS + EXTRA_METHODS) if methods is None else list(methods)
+    model, heldout = str(Path(model).resolve()), str(Path(heldout).resolve())
+    seq = MeshSequence(heldout)
+    sents = [s for s in seq.sentences if s.frames >= 2 and seq.phones(s.id)]
+    if not sents:
+        raise LipcapError(f"{heldout}: no sentence with phone labels to evaluate")
+    if max_sentences:
+        sents = sents[: int(max_sentences)]
+    base = {"model": model, "heldout": heldout, "options": options.to_dict(), "methods": methods,
+            "phones_method": bool(phones_method)}
+    # the model checked against the sequence here, so that a bad pair fails before any task
+    space = _synthesiser(model, options.to_dict()).space_
+    check_topology(space, seq)
+    if space.transform is None:
+        raise LipcapError(f"{space.source or 'model'}: cannot project held-out frames into Y (no transform_sequence)")
+    results = run_tasks(evaluate_sentence, [dict(base, sentence=s.id) for s in sents], executor=executor, jobs=jobs,
+                        desc="evaluate", progress=progress)
+    raise_first_failure(results, lambda t, n: f"{heldout}: sentence {t['sentence']} failed to evaluate")
+    rows, trajectories = {}, []
+    for _, (part, traj), _ in results:
+        for m, rec in part.items():
+            rows.setdefault(m, {}).update(rec["sentences"])
+        trajectories.extend(traj)
+    report = {m: {**summarise(list(r.values())), "sentences": r} for m, r in rows.items()}
+    return (report, trajectories) if keep_trajectories else report
+
+
+#: a process's fitted synthesisers, by model folder and options: a worker fits each once
+_SYNTH: dict = {}
+
+
+def _key(options: dict) -> str:
+    import json
+
+    return json.dumps(options, sort_keys=True)
+
+
+def _synthesiser(model: str, options: dict) -> Synthesiser:
+    from synthesis.options import SynthOptions
+    from synthesis.space import load_space
+
+    key = (model, _key(options))
+    if key not in _SYNTH:
+        _SYNTH.clear()  # one model at a time: a worker's memory holds one
+        _SYNTH[key] = Synthesiser(SynthOptions.from_dict(options)).fit(load_space(model))
+    return _SYNTH[key]
+
+
+def evaluate_sentence(task: dict):
+    """One held-out sentence of :func:`evaluate_model` (a pure task: paths and options).
+
+    Returns
+    -------
+    (dict, list)
+        :func:`evaluate_heldout`'s report and trajectories for that sentence.
+    """
+    from lipcap.meshseq import MeshSequence
+
+    synth = _synthesiser(task["model"], task["options"])
+    extra = [("phones", phone_label_method(synth))] if task["phones_method"] and synth.space_.training_phones else []
+    return evaluate_heldout(synth, MeshSequence(task["heldout"]), methods=task["methods"], progress=False,
+                            keep_trajectories=True, extra_methods=extra, sentence_ids=[task["sentence"]])

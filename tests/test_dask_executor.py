@@ -132,7 +132,7 @@ def test_only_the_verbs_with_parallel_work_take_executor(capsys):
     have = {v.prog.partition(" ")[2] for v in _leaf_parsers(build_parser())
             if any("--executor" in a.option_strings for a in v._actions)}
     assert have == set(PARALLEL_VERBS) == {"rig render", "rig boards", "calibrate", "reconstruct", "register", "manifold build",
-                                              "batch"}
+                                              "synth", "batch"}
 
 
 def test_unreachable_scheduler_is_a_one_line_error(tmp_path, capsys):

@@ -239,3 +239,35 @@ def test_any_recorded_source_path_loads(model, tmp_path):
         assert load_space(copy).training_phones  # provenance only: whatever it says, the model loads
 
     check()
+
+
+def test_evaluation_on_a_pool_and_on_dask_gives_the_serial_figures(model):
+    """One held-out sentence per task: the report is evaluate_heldout's in one process, key for key."""
+    pytest.importorskip("distributed")
+    from lipcap.executor import parse_spec, use_executor
+    from synthesis.evaluate import evaluate_heldout, evaluate_model, phone_label_method
+    from synthesis.space import load_space
+    from synthesis.synth import EXTRA_METHODS, METHODS, Synthesiser
+
+    _, m, held = model
+    synth = Synthesiser().fit(load_space(m))
+    serial = evaluate_heldout(synth, MeshSequence(held), methods=METHODS + EXTRA_METHODS, progress=False,
+                              extra_methods=[("phones", phone_label_method(synth))])
+    pooled = evaluate_model(m, held, jobs=2, progress=False)
+    with use_executor(parse_spec("dask-local:2")):
+        dask = evaluate_model(m, held, progress=False)
+    assert len(serial["default"]["sentences"]) == 3
+    # the same figures; a worker's BLAS on one thread sums in another order, so equal to rounding
+    _same_figures(pooled, serial)
+    _same_figures(dask, serial)
+
+
+def _same_figures(a, b):
+    if isinstance(b, dict):
+        assert isinstance(a, dict) and list(a) == list(b)
+        for k in b:
+            _same_figures(a[k], b[k])
+    elif isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
+    else:
+        assert a == b
