@@ -443,9 +443,20 @@ def _per_pair(fn, work: list, threads: int | None = None) -> list:
 
     if len(work) < 2 or threads == 1:  # one thread for the task (task_threads): the pairs one after the other
         return [fn(*a) for a in work]
+    import numba
+
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel has run yet in this process
+        layer = None
+    if layer not in ("omp", "tbb"):  # numba's workqueue layer aborts on concurrent launches
+        return [fn(*a) for a in work]
+    # numba's thread count is per thread: each pair's thread gets its share of the task's, not the default
+    share = max(1, (numba.get_num_threads() if threads is None else int(threads)) // len(work))
 
     def run(args):
         steps = {}
+        numba.set_num_threads(min(share, numba.config.NUMBA_NUM_THREADS))
         with record_steps(steps):
             return fn(*args), steps
 

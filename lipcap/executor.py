@@ -49,8 +49,8 @@ WORKER_ENV = "LIPCAP_IN_WORKER"
 
 #: the verbs whose work runs per frame, view or camera through ``run_tasks``; they take ``--executor``.
 #: ``manifold build`` runs its block tasks on a Dask SPEC and in its own process on a local one (they are
-#: BLAS-bound; docs/manifold.md "Out of core"). (``rig speech``, ``template`` and ``synth evaluate`` run in one
-#: process.)
+#: BLAS-bound; docs/manifold.md "Out of core"); ``synth`` runs ``synth evaluate``'s held-out sentences on it
+#: (one utterance's synthesis has no parallel work). (``rig speech`` and ``template`` run in one process.)
 PARALLEL_VERBS = ("rig render", "rig boards", "calibrate", "reconstruct", "register", "manifold build", "synth",
                   "batch")
 

@@ -206,7 +206,7 @@ def _run_build(seq_path, model_path, options) -> tuple[float, float, dict]:
     import time
 
     cmd = [sys.executable, "-m", "lipcap.cli", "manifold", "build", str(seq_path), "-o", str(model_path), "--json",
-           "-q", "--overwrite", *_set_flags(options)]
+           "-q", *_set_flags(options)]  # no --overwrite: a folder there that lipcap did not write is refused
     with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=fo, stderr=fe, text=True)

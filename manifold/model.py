@@ -186,6 +186,7 @@ class ManifoldModel:
             sequences = [sequences]
         seqs = [_open(s) for s in sequences]
         self._check_data(sum(s.n_frames for s in seqs))
+        _check_scratch(self.options.scratch_dir)  # before hours of work, not at the step that needs it
         self.timings_ = {}
         with self._step("stabilise"):
             src, first = self._fit_stabilisation(seqs)
@@ -706,3 +707,17 @@ class ManifoldModel:
         m._ts = ts
         m._set_phone_stats()
         return m
+
+
+def _check_scratch(folder) -> None:
+    """A ``scratch_dir`` that cannot hold the build's scratch files is a one-line error (nothing is left in it)."""
+    import tempfile
+
+    if folder is None:
+        return
+    try:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        Path(tempfile.mkdtemp(prefix="lipcap-check-", dir=folder)).rmdir()
+    except OSError as e:
+        raise LipcapError(f"option scratch_dir = {folder}: cannot hold scratch files there "
+                          f"({e.strerror or type(e).__name__})") from None

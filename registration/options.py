@@ -99,7 +99,7 @@ class TemplateOptions(Options):
     lip_mode_names: tuple[str, ...] = option(LIP_MODE_NAMES, "which of the base's lip modes to fit (none named: all "
                                                              "of them)")
     lip_mode_bound: float = option(3.0, "largest magnitude of each lip mode's coefficient (the mode's unit: mm of "
-                                        "closure, protrusion, ...)", min=0.0)
+                                        "closure, protrusion, ...)", min=0.0, min_open=True)
     lip_mode_gate_mm: float = option(3.0, "a vertex (an outline point) the lip modes move takes the nearest surface "
                                           "(contour) point within this distance", min=0.0, min_open=True)
     lip_mode_surface_weight: float = option(1.0, "weight of the surface's point-to-plane residuals in the lip-mode fit "

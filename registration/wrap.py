@@ -423,7 +423,7 @@ def _fit_lip_modes(base: BaseMesh, s, R, t, jaw: float, c0, tree: cKDTree, sv, s
     M = base.modes[use]
     K = len(M)
     moved = np.linalg.norm(M, axis=2).max(0) > 0.05
-    idx = np.flatnonzero(moved[_front_skin(base)] if False else moved)
+    idx = np.flatnonzero(moved)
     idx = np.intersect1d(idx, _front_skin(base))
     o_tri = o_bary = None
     if base.lip_outline is not None and len(contour):
@@ -471,12 +471,18 @@ def _fit_lip_modes(base: BaseMesh, s, R, t, jaw: float, c0, tree: cKDTree, sv, s
 def _mode_subset(base: BaseMesh, opts: TemplateOptions) -> np.ndarray:
     """Indices of the base's modes that ``lip_mode_names`` names (all of them when it names none).
 
-    Names the base lacks are passed over (a base of one's own may carry
-    other modes); none of them there is an error naming the sidecar.
+    Names the base lacks are passed over with a warning (a base of one's own
+    may carry other modes); none of them there is an error naming the sidecar.
     """
     if not opts.lip_mode_names:
         return np.arange(len(base.modes))
     use = [base.mode_names.index(n) for n in opts.lip_mode_names if n in base.mode_names]
+    missing = [n for n in opts.lip_mode_names if n not in base.mode_names]
+    if use and missing:  # stated, so that a misspelt name is seen
+        import logging
+
+        logging.getLogger("lipcap").warning(f"{base.sidecar}: lip modes {', '.join(missing)} are not there (its modes: "
+                                            f"{', '.join(base.mode_names)}); fitting {len(use)} of them")
     if not use:
         raise LipcapError(f"{base.sidecar}: none of the lip modes {', '.join(opts.lip_mode_names)} is there (its modes: "
                           f"{', '.join(base.mode_names)}); set lip_mode_names to some of those, or lip_modes=false")

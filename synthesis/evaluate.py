@@ -239,10 +239,14 @@ def _key(options: dict) -> str:
 
 
 def _synthesiser(model: str, options: dict) -> Synthesiser:
+    from pathlib import Path
+
+    from lipcap.resume import content_key
     from synthesis.options import SynthOptions
     from synthesis.space import load_space
 
-    key = (model, _key(options))
+    # the model's own content in the key: a model rebuilt at the same path is fitted again
+    key = (model, content_key(Path(model) / "model.json"), _key(options))
     if key not in _SYNTH:
         _SYNTH.clear()  # one model at a time: a worker's memory holds one
         _SYNTH[key] = Synthesiser(SynthOptions.from_dict(options)).fit(load_space(model))

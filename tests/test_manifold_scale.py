@@ -161,3 +161,16 @@ def test_sequence_blocks_are_read_from_the_file_as_the_memmap_holds_them(speech_
     blocks = list(seq.chunks(1000))
     assert [a for a, _ in blocks] == list(range(0, n, 1000))
     np.testing.assert_array_equal(np.concatenate([b for _, b in blocks]), np.asarray(seq.vertices))
+
+
+@pytest.mark.parametrize("kind", ["file", "under_a_file"])
+def test_a_scratch_dir_that_cannot_hold_files_is_one_line_before_any_work(speech_talker, tmp_path, capsys, kind):
+    f = tmp_path / "a_file"
+    f.write_text("mine")
+    scratch = f if kind == "file" else f / "sub"
+    rc = main(["manifold", "build", str(speech_talker), "-o", str(tmp_path / "model"), "--set",
+               f"scratch_dir={scratch}", "--components", "8", "--states", "20"])
+    err = capsys.readouterr().err
+    assert rc == 1 and f"option scratch_dir = {scratch}: cannot hold scratch files there" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert f.read_text() == "mine" and not (tmp_path / "model").exists()

@@ -2,6 +2,8 @@
 
 import time
 
+import pytest
+
 from lipcap.benchutil import record_steps, step
 
 
@@ -49,7 +51,8 @@ def test_steps_of_a_worker_thread_are_added_to_the_callers_recorder():
         t = threading.Thread(target=run)
         t.start()
         t.join()
+        own = dict(steps)  # the caller's step alone: the thread recorded nothing into it
         add_steps(worker)
-    assert worker["matching"] >= 0.03
-    assert steps["matching"] >= 0.05 and abs(steps["matching"] - 0.02 - worker["matching"]) < 0.02
+    assert worker["matching"] >= 0.03 and own["matching"] >= 0.02
+    assert steps["matching"] == pytest.approx(own["matching"] + worker["matching"], rel=1e-12)
     add_steps({"x": 1.0})  # outside a recorder: nothing, no error
