@@ -142,6 +142,19 @@ def _timed(fn) -> float:
     return time.perf_counter() - t0
 
 
+def _alternately(run, prefix: str, one, many, repeats: int) -> dict:
+    """Seconds of ``run`` on the pool of one, on the pool of N and in this process, in turn ``repeats`` times.
+
+    The outputs go to ``<prefix>_1``, ``<prefix>_n`` and ``<prefix>_inline``.
+    """
+    t = {"1": [], "n": [], "inline": []}
+    for _ in range(repeats):
+        t["1"].append(_timed(lambda: run(f"{prefix}_1", executor=one)))
+        t["n"].append(_timed(lambda: run(f"{prefix}_n", executor=many)))
+        t["inline"].append(_timed(lambda: run(f"{prefix}_inline", jobs=1)))
+    return t
+
+
 def _reconstruct_scale(take, tmp, rig_path, frames, one, many, workers: int, repeats: int) -> dict:
     """Reconstruction's seconds on each pool and in this process, alternately; whether the surfaces agree."""
     from capture.reconstruct import reconstruct_take
@@ -156,11 +169,7 @@ def _reconstruct_scale(take, tmp, rig_path, frames, one, many, workers: int, rep
     run("warm", frames[:1], jobs=1)
     run("warm_1", frames[:1], executor=one)
     run("warm_n", frames[:workers], executor=many)
-    t = {"1": [], "n": [], "inline": []}
-    for _ in range(repeats):
-        t["1"].append(_timed(lambda: run("surfaces_1", executor=one)))
-        t["n"].append(_timed(lambda: run("surfaces_n", executor=many)))
-        t["inline"].append(_timed(lambda: run("surfaces_inline", jobs=1)))
+    t = _alternately(run, "surfaces", one, many, repeats)
     t["identical"] = _same_surfaces(tmp / "surfaces_1", tmp / "surfaces_n") and _same_surfaces(
         tmp / "surfaces_1", tmp / "surfaces_inline")
     return t
@@ -183,11 +192,7 @@ def _register_scale(take, tmp, rig_path, frames, one, many, workers: int, repeat
     run("registered_warm_1", f"{frames[0]}:{frames[0] + 1}", executor=one)
     warm = frames[:2 * workers]
     run("registered_warm_n", f"{warm[0]}:{warm[-1] + 1}", executor=many)
-    t = {"1": [], "n": [], "inline": []}
-    for _ in range(repeats):
-        t["1"].append(_timed(lambda: run("registered_1", executor=one)))
-        t["n"].append(_timed(lambda: run("registered_n", executor=many)))
-        t["inline"].append(_timed(lambda: run("registered_inline", jobs=1)))
+    t = _alternately(run, "registered", one, many, repeats)
     t["identical"] = _same_files(tmp / "registered_1", tmp / "registered_n") and _same_files(
         tmp / "registered_1", tmp / "registered_inline")
     return t

@@ -198,6 +198,7 @@ def evaluate_model(model, heldout, options=None, *, methods=None, max_sentences=
     from lipcap.meshseq import MeshSequence
     from lipcap.parallel import raise_first_failure, run_tasks
     from synthesis.options import SynthOptions
+    from synthesis.space import load_space
     from synthesis.synth import EXTRA_METHODS
 
     options = SynthOptions() if options is None else options
@@ -211,8 +212,9 @@ def evaluate_model(model, heldout, options=None, *, methods=None, max_sentences=
         sents = sents[: int(max_sentences)]
     base = {"model": model, "heldout": heldout, "options": options.to_dict(), "methods": methods,
             "phones_method": bool(phones_method)}
-    # the model checked against the sequence here, so that a bad pair fails before any task
-    space = _synthesiser(model, options.to_dict()).space_
+    # the model checked against the sequence here, so that a bad pair fails before any task; the fit
+    # is left to the tasks (once per worker; inline, once in this process)
+    space = load_space(model)
     check_topology(space, seq)
     if space.transform is None:
         raise LipcapError(f"{space.source or 'model'}: cannot project held-out frames into Y (no transform_sequence)")
