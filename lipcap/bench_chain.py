@@ -322,17 +322,25 @@ def _registration_errors(reg, truth_seq, R, t) -> dict:
 
     frames = reference_frames(reg)
     skin, lips = _skin_and_lips(truth_seq)
-    e_skin, e_lips = [], []
+    e_skin, e_lips, per_frame = [], [], []
     for a in range(0, reg.n_frames, 256):
         X = np.asarray(reg.vertices[a:a + 256], np.float64) @ R.T + t
         T = np.asarray(truth_seq.vertices[frames[a:a + 256]], np.float64)
         e = np.linalg.norm(X - T, axis=2)
         e_skin.append(e[:, skin].ravel())
         e_lips.append(e[:, lips].ravel())
-    e_skin, e_lips = np.concatenate(e_skin), np.concatenate(e_lips)
-    return {"registration_skin_rms_mm": float(np.sqrt(np.mean(e_skin ** 2))),
-            "registration_lip_rms_mm": float(np.sqrt(np.mean(e_lips ** 2))),
-            "registration_p99_mm": float(np.percentile(e_skin, 99))}
+        per_frame.append(np.mean(e[:, skin] ** 2, axis=1))
+    e_skin, e_lips, per_frame = np.concatenate(e_skin), np.concatenate(e_lips), np.concatenate(per_frame)
+    out = {"registration_skin_rms_mm": float(np.sqrt(np.mean(e_skin ** 2))),
+           "registration_lip_rms_mm": float(np.sqrt(np.mean(e_lips ** 2))),
+           "registration_p99_mm": float(np.percentile(e_skin, 99))}
+    # drift: the skin RMS of the last second against the first (a take of two seconds or more)
+    n = int(round(reg.fps))
+    if len(per_frame) >= 2 * n:
+        first, last = float(np.sqrt(per_frame[:n].mean())), float(np.sqrt(per_frame[-n:].mean()))
+        out.update(registration_first_second_rms_mm=first, registration_last_second_rms_mm=last,
+                   registration_drift_ratio=last / first)
+    return out
 
 
 def _template_errors(template: Path, truth_seq, R, t, *, frame: int) -> dict:

@@ -199,3 +199,28 @@ def test_face_frame_from_the_template_base_is_near_the_true_face_frame(demo):
     raw = np.asarray(MeshSequence(out / "take" / "registered").vertices, np.float64)
     assert float(np.median(np.linalg.norm(raw - np.asarray(truth.vertices, np.float64)[frames], axis=2))) > 50
     assert [s.id for s in face.sentences] == [s.id for s in MeshSequence(out / "take" / "registered").sentences]
+
+
+def test_bench_chain_drift_keys_measure_the_first_and_last_second(tmp_path):
+    from lipcap.bench_chain import _registration_errors
+
+    rng = np.random.default_rng(0)
+    n, v = 150, 30
+    truth = rng.normal(size=(n, v, 3)) * 10
+    faces = np.arange(v).reshape(-1, 3)
+    groups = {"skin": np.arange(v), "lips": np.arange(10)}
+    # every vertex off by 0.1 mm in the first second, 0.3 mm in the last, 0.2 mm between
+    off = np.full(n, 0.2)
+    off[:60], off[-60:] = 0.1, 0.3
+    direction = rng.normal(size=(n, v, 3))
+    direction /= np.linalg.norm(direction, axis=2, keepdims=True)
+    reg = truth + off[:, None, None] * direction
+    ts = MeshSequence(write_mesh_sequence(tmp_path / "truth", truth, faces, groups))
+    rs = MeshSequence(write_mesh_sequence(tmp_path / "reg", reg, faces, groups))
+    e = _registration_errors(rs, ts, np.eye(3), np.zeros(3))
+    assert e["registration_first_second_rms_mm"] == pytest.approx(0.1, abs=1e-5)
+    assert e["registration_last_second_rms_mm"] == pytest.approx(0.3, abs=1e-5)
+    assert e["registration_drift_ratio"] == pytest.approx(3.0, rel=1e-4)
+    assert e["registration_skin_rms_mm"] == pytest.approx(np.sqrt((60 * 0.01 + 60 * 0.09 + 30 * 0.04) / 150), abs=1e-5)
+    short = MeshSequence(write_mesh_sequence(tmp_path / "short", reg[:100], faces, groups))
+    assert "registration_drift_ratio" not in _registration_errors(short, ts, np.eye(3), np.zeros(3))
