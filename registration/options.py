@@ -65,6 +65,10 @@ class TemplateOptions(Options):
                                         "neutral", min=0.0, min_open=True)
     merge_mm: float = option(2.0, "dots lifted by two colour cameras within this distance are one marker",
                              min=0.0, min_open=True)
+    marker_spacing_mm: float = option(4.0, "dots placed closer than this are one marker, lifted twice (0: off)",
+                                      min=0.0)
+    contour_clearance_mm: float = option(2.0, "a dot within this distance of the lifted lip outline is a piece of the "
+                                              "outline, not a point marker (0: off)", min=0.0)
     faint_markers: bool = option(True, "detect the markers with two thresholds (registration.markers."
                                        "detect_faint_markers): grazing dots and the faint lower lip outline")
     stereo_gap_mm: float = option(1.0, "a dot both colour cameras see, their rays passing within this distance, is "

@@ -298,6 +298,48 @@ def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_p
     return np.concatenate([both, rest]), (np.concatenate(contour) if contour else np.zeros((0, 3))), keys
 
 
+def clean_markers(points: np.ndarray, contour: np.ndarray, *, spacing_mm: float, clearance_mm: float,
+                  surface: np.ndarray | None = None) -> np.ndarray:
+    """The lifted point markers less the pieces of the lip outline and the doubles.
+
+    A blob of the painted lip line (a lip corner, where the outline breaks
+    up) is read as a dot by the detector: a dot within ``clearance_mm`` of
+    the lifted outline is dropped, since point markers are painted clear of
+    it. One dot lifted twice (triangulated and lifted by one camera, or by
+    the two cameras, farther apart than the merge distance at grazing skin)
+    gives two points: dots closer than ``spacing_mm`` are one marker, the one
+    nearest the surface kept (a false pair of rays triangulates off the skin).
+
+    Parameters
+    ----------
+    points : array [n, 3]
+    contour : array [m, 3]
+        The lifted lip-outline points.
+    spacing_mm, clearance_mm : float
+        0 turns the rule off.
+    surface : array [s, 3], optional
+        The frame's surface points; without them the first of the doubles is kept.
+
+    Returns
+    -------
+    array [k, 3]
+        A subset of ``points``, in their order.
+    """
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    keep = np.ones(len(points), bool)
+    if clearance_mm > 0 and len(contour) and len(points):
+        keep &= cKDTree(contour).query(points)[0] > clearance_mm
+    if spacing_mm > 0 and len(points):
+        off = cKDTree(surface).query(points)[0] if surface is not None and len(surface) else np.zeros(len(points))
+        tree = cKDTree(points)
+        for i in np.lexsort((np.arange(len(points)), off)):
+            if keep[i]:
+                for j in tree.query_ball_point(points[i], spacing_mm):
+                    if j != i:
+                        keep[j] = False
+    return points[keep]
+
+
 def _merge(per_cam: list, tol: float) -> np.ndarray:
     """One point per marker: mutual nearest dots of two cameras within ``tol`` averaged, the others kept."""
     pts = [p for p in per_cam if len(p)]
@@ -877,6 +919,8 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path, surface=sv,
                                            stereo_gap_mm=opts.stereo_gap_mm, approach_mm=opts.approach_mm,
                                            faint=opts.faint_markers)
+    points = clean_markers(points, contour, spacing_mm=opts.marker_spacing_mm, clearance_mm=opts.contour_clearance_mm,
+                           surface=sv)
     where = f"{ws.images} frame {frame}"
     if len(points) < opts.min_markers:
         raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "

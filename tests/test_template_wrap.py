@@ -384,3 +384,23 @@ def test_any_obj_gives_a_base_mesh_or_a_lipcap_error(tmp_path_factory, lines):
         assert "\n" not in str(e)
     else:
         assert len(b.faces) and b.faces.max() < len(b.vertices) and np.isfinite(b.vertices).all()
+
+
+def test_clean_markers_drops_pieces_of_the_lip_outline_and_keeps_one_of_a_double():
+    from registration.wrap import clean_markers
+
+    rng = np.random.default_rng(1)
+    # a grid of true dots 12 mm apart on the plane z = 0, and a lip outline (a circle of 20 mm) among them
+    true = np.array([(x, y, 0.0) for x in range(-36, 37, 12) for y in range(-36, 37, 12)], float)
+    t = np.linspace(0, 2 * np.pi, 400)
+    outline = np.stack([25 * np.cos(t), 25 * np.sin(t), np.zeros_like(t)], 1)
+    true = true[np.abs(np.linalg.norm(true[:, :2], axis=1) - 25) > 5]
+    surface = np.concatenate([rng.uniform(-40, 40, (20000, 2)), np.zeros((20000, 1))], 1)
+    piece = outline[[37]] + [0.3, 0.0, 0.0]  # a blob of the outline read as a dot
+    double = true[[3]] + [2.0, 1.5, 1.7]  # the same dot lifted twice, once 1.7 mm off the skin
+    got = clean_markers(np.concatenate([double, true, piece]), outline, spacing_mm=4.0, clearance_mm=2.0,
+                        surface=surface)
+    assert len(got) == len(true)
+    np.testing.assert_allclose(np.sort(got, axis=0), np.sort(true, axis=0))
+    # the rules off: every point kept
+    assert len(clean_markers(np.concatenate([double, true, piece]), outline, spacing_mm=0, clearance_mm=0)) == len(true) + 2
