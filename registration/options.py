@@ -146,7 +146,7 @@ class RegisterOptions(Options):
     iterations: int = option(10, "ARAP iterations per frame, shared among the rounds (at least 2 a round)", min=1)
     gate_px: float | None = option(None, "largest jump of a tracked marker between frames in pixels (none: 1.2% of "
                                          "the focal length, at least 3 px)", min=0.0, min_open=True)
-    landmark_weight: float = option(10.0, "weight of the marker and contour landmarks against the data term",
+    landmark_weight: float = option(1.0, "weight of the marker and contour landmarks against the data term",
                                     min=0.0)
     rounds: int = option(3, "fit rounds per frame; after each, markers the fit could not follow are dropped",
                          min=1)

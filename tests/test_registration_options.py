@@ -26,7 +26,8 @@ CHANGED = {
                       "approach_mm": 0.0, "faint_markers": False, "lip_slide_radius_mm": 0.0,
                       "lip_slide_gate_mm": 1.0, "lip_slide_smooth": 3.0, "lip_modes": False,
                       "lip_mode_names": ("closure",), "lip_mode_bound": 2.0, "lip_mode_gate_mm": 2.0,
-                      "lip_mode_surface_weight": 0.5, "lip_mode_damping": 0.01},
+                      "lip_mode_surface_weight": 0.5, "lip_mode_damping": 0.01, "marker_spacing_mm": 3.0,
+                      "contour_clearance_mm": 1.0},
     RegisterOptions: {"use_markers": False, "iterations": 4, "gate_px": 6.5, "landmark_weight": 3.0, "rounds": 2,
                       "facing_cos": 0.7, "contour_gate_mm": 1.0, "lift_agree_mm": 3.0, "start": "previous"},
 }
