@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lipcap.atomic import atomic_dir, load_json, save_json
+from lipcap.atomic import atomic_dir, load_json, load_npy, save_json, save_npy
 from lipcap.errors import LipcapError
 from lipcap.meshseq import MeshSequence, write_mesh_sequence
 from lipcap.outdir import check_output_folder
@@ -44,6 +44,8 @@ class Template:
     kinds: np.ndarray  # [M] str: "point" or "contour"
     triangles: np.ndarray  # [M] int
     bary: np.ndarray  # [M, 3]
+    #: the base's articulation in the template's frame (:func:`read_articulation`), or None
+    articulation: dict | None = None
 
     def marker_positions(self, vertices=None) -> np.ndarray:
         """Marker positions [M, 3] on ``vertices`` (the template by default)."""
@@ -60,7 +62,7 @@ class Template:
 
 
 def write_template(path, vertices, faces, groups, markers: list[dict], *, overwrite: bool = False,
-                   record: dict | None = None) -> Path:
+                   record: dict | None = None, articulation: dict | None = None) -> Path:
     """Write a template folder (``mesh/`` + ``markers.json``).
 
     Parameters
@@ -77,6 +79,12 @@ def write_template(path, vertices, faces, groups, markers: list[dict], *, overwr
     overwrite : bool
     record : dict, optional
         How the template was made (inputs, options), written as ``template.json``.
+    articulation : dict, optional
+        The base's jaw and lip modes moved into the template's frame:
+        ``jaw`` (``hinge_mm``, ``axis``, ``slide_mm_per_deg``, ``open_deg``) or
+        None, ``jaw_weights`` [V], ``mode_names``, ``coefficients`` [K] and
+        ``modes`` [K, V, 3] (mm per unit coefficient); written as
+        ``articulation.json`` and ``articulation/*.npy``.
     """
     path = check_output_folder(path, "the template")
     vertices = np.asarray(vertices, np.float64)
@@ -92,7 +100,55 @@ def write_template(path, vertices, faces, groups, markers: list[dict], *, overwr
         save_json(tmp / "markers.json", {"markers": [{k: m[k] for k in keep if k in m} for m in markers]})
         if record is not None:
             save_json(tmp / "template.json", record)
+        if articulation is not None:
+            (tmp / "articulation").mkdir()
+            for name in ("jaw_weights", "modes"):
+                if articulation.get(name) is not None:
+                    save_npy(tmp / "articulation" / f"{name}.npy", np.asarray(articulation[name], np.float64))
+            save_json(tmp / "articulation.json", {"jaw": articulation.get("jaw"),
+                                                  "mode_names": list(articulation.get("mode_names", [])),
+                                                  "coefficients": [float(c) for c in articulation.get("coefficients", [])]})
     return path
+
+
+def read_articulation(path, n_vertices: int) -> dict | None:
+    """A template's ``articulation.json`` and arrays (see :func:`write_template`), or None without one.
+
+    One-line errors naming the file for anything inconsistent.
+    """
+    path = Path(path)
+    rec_path = path / "articulation.json"
+    if not rec_path.is_file():
+        return None
+    rec = load_json(rec_path)
+    bad = LipcapError(f"{rec_path}: not a template articulation (jaw: hinge_mm, axis, slide_mm_per_deg, open_deg; "
+                      "mode_names and coefficients of one length)")
+    if not isinstance(rec, dict) or not isinstance(rec.get("mode_names"), list) \
+            or not isinstance(rec.get("coefficients"), list) or len(rec["mode_names"]) != len(rec["coefficients"]) \
+            or not all(_is_number(c) for c in rec["coefficients"]):
+        raise bad
+    out = {"jaw": None, "jaw_weights": None, "modes": None, "mode_names": [str(n) for n in rec["mode_names"]],
+           "coefficients": np.asarray(rec["coefficients"], np.float64)}
+    jaw = rec.get("jaw")
+    if jaw is not None:
+        try:
+            out["jaw"] = {k: np.asarray(jaw[k], np.float64).reshape(3) for k in ("hinge_mm", "axis", "slide_mm_per_deg")}
+            out["jaw"]["open_deg"] = float(jaw["open_deg"])
+        except (KeyError, TypeError, ValueError):
+            raise bad from None
+        if not all(np.isfinite(v).all() for v in out["jaw"].values()) or np.linalg.norm(out["jaw"]["axis"]) == 0:
+            raise bad
+        w = path / "articulation" / "jaw_weights.npy"
+        out["jaw_weights"] = load_npy(w)
+        if out["jaw_weights"].shape != (n_vertices,) or not np.isfinite(out["jaw_weights"]).all():
+            raise LipcapError(f"{w}: jaw weights must be {n_vertices} finite numbers, got shape {out['jaw_weights'].shape}")
+    if out["mode_names"]:
+        m = path / "articulation" / "modes.npy"
+        out["modes"] = load_npy(m)
+        if out["modes"].shape != (len(out["mode_names"]), n_vertices, 3) or not np.isfinite(out["modes"]).all():
+            raise LipcapError(f"{m}: lip modes must be [{len(out['mode_names'])}, {n_vertices}, 3] finite numbers, "
+                              f"got shape {out['modes'].shape}")
+    return out
 
 
 def _is_int(v) -> bool:
@@ -158,4 +214,5 @@ def read_template(path) -> Template:
     kinds = np.array([m["kind"] for m in ms], dtype="<U7")
     tri = np.array([m["triangle"] for m in ms], np.int64)
     bary = np.array([m["bary"] for m in ms], np.float64).reshape(-1, 3)
-    return Template(vertices, np.asarray(seq.faces), dict(seq.groups), ids, kinds, tri, bary)
+    return Template(vertices, np.asarray(seq.faces), dict(seq.groups), ids, kinds, tri, bary,
+                    read_articulation(path, len(vertices)))

@@ -158,3 +158,16 @@ class RegisterOptions(Options):
                                                  "is not used in that frame", min=0.0, min_open=True)
     start: str = option(START, "where each frame's fit starts: template (posed by the frame's markers) or "
                                "previous (the previous frame's result)", choices=("template", "previous"))
+    stiffness: tuple[float, ...] = option((20.0, 2.0), "ARAP weight of each round's first and last iteration "
+                                                       "(decreased geometrically between them)", min=0.0,
+                                          min_open=True)
+
+    articulate: bool = option(True, "a frame fitted from the template starts from it with its jaw and lip modes "
+                                    "fitted to the frame, and that posture is the dense fit's rest shape "
+                                    "(registration.articulate; a template of lipcap template carries them)")
+    articulation_bound: float = option(8.0, "largest magnitude of a lip mode's coefficient in that fit (the mode's "
+                                            "unit: mm of closure, protrusion, ...)", min=0.0, min_open=True)
+
+    def check(self) -> None:
+        if len(self.stiffness) != 2:
+            raise ValueError(f"option stiffness = {list(self.stiffness)}: must be two numbers, start and end")

@@ -239,7 +239,13 @@ def _frames_with_surfaces(take: Path, warnings: list | None = None, d: Path | No
 
 
 def _template_key(tpl: Template) -> str:
-    return digest({"arrays": array_digest(tpl.vertices, tpl.faces, tpl.triangles, tpl.bary),
+    art = tpl.articulation
+    art_key = None if art is None else {
+        "jaw": None if art["jaw"] is None else {k: float(v) if k == "open_deg" else list(map(float, v))
+                                                for k, v in art["jaw"].items()},
+        "arrays": array_digest(*[np.asarray(art[k]) for k in ("jaw_weights", "modes", "coefficients")
+                                 if art[k] is not None]), "names": list(art["mode_names"])}
+    return digest({"articulation": art_key, "arrays": array_digest(tpl.vertices, tpl.faces, tpl.triangles, tpl.bary),
                    "ids": list(tpl.ids), "kinds": [str(k) for k in tpl.kinds],
                    "groups": {k: array_digest(np.asarray(v)) for k, v in sorted(tpl.groups.items())}})
 
@@ -430,14 +436,31 @@ def _lift(scene, colour: list, tracked: dict, k: int, n_markers: int, agree_mm: 
     return P3, curve[np.isfinite(curve).all(1)]
 
 
-def _rigid_pose(tpl: Template, P3: np.ndarray) -> np.ndarray | None:
+def _skull_markers(tpl: Template) -> np.ndarray:
+    """Point markers [M] bool on skin that moves with the skull: the jaw's weight below 0.05 at its triangle.
+
+    All of them when the template carries no jaw or fewer than six markers are clear of it.
+    """
+    art = tpl.articulation
+    if art is None or art.get("jaw_weights") is None:
+        return np.ones(len(tpl.points), bool)
+    skull = (art["jaw_weights"][tpl.faces[tpl.triangles[tpl.points]]] < 0.05).all(1)
+    return skull if skull.sum() >= 6 else np.ones(len(tpl.points), bool)
+
+
+def _rigid_pose(tpl: Template, P3: np.ndarray, *, skull_only: bool = False) -> np.ndarray | None:
     """The template posed rigidly by a frame's point markers (Kabsch), or None with fewer than four.
 
     Markers far off the pose (a misidentified dot, or skin moving with the
     jaw) are left out and the pose refitted: beyond ``max(3 mm, 3 x the
-    median residual)``, three times over.
+    median residual)``, three times over. With ``skull_only``, only the
+    markers that move with the skull (:func:`_skull_markers`) pose it, when
+    four or more of them are seen: the jaw's opening is then left for the
+    articulation to fit rather than tilting the head.
     """
     ok = np.isfinite(P3).all(1)
+    if skull_only and (ok & _skull_markers(tpl)).sum() >= 4:
+        ok &= _skull_markers(tpl)
     if ok.sum() < 4:
         return None
     src = tpl.marker_positions()[tpl.points]
@@ -496,7 +519,8 @@ def _landmarks(tpl: Template, X: np.ndarray, P3: np.ndarray, curve: np.ndarray, 
     return Landmarks(np.concatenate(tri), np.concatenate(bary), np.concatenate(pos))
 
 
-def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: RegisterOptions) -> tuple[np.ndarray, dict]:
+def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: RegisterOptions,
+               rest: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Step 5: the template registered densely to one frame's surface from ``start``.
 
     After each round, point markers the fit could not follow
@@ -515,8 +539,9 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: Reg
             P3[bad] = np.nan
             dropped += int(bad.sum())
         lm = _landmarks(tpl, X, P3, curve, fit.contour_gate_mm) if use_markers else None
-        X, info = register_to_surface(tpl.vertices, tpl.faces, sv, sn, init=X, landmarks=lm, data_vertices=dv,
-                                      landmark_weight=fit.landmark_weight,
+        X, info = register_to_surface(tpl.vertices if rest is None else rest, tpl.faces, sv, sn, init=X, landmarks=lm,
+                                      data_vertices=dv,
+                                      landmark_weight=fit.landmark_weight, stiffness=tuple(fit.stiffness),
                                       iterations=max(2, iterations // rounds) if use_markers else iterations,
                                       tree=tree, preconditioners=kept)
     info["markers_tracked"] = tracked
@@ -596,13 +621,24 @@ def fit_segment(task: dict) -> list[dict]:
                 X, info = reused
                 out.append({"frame": f, "why": None, "info": info})
                 continue
+        art_info = None
         if X is not None:
             start = X
         else:
             start = pose if fit.use_markers and pose is not None else tpl.vertices.copy()
         sv, _, sn = _read_surface(Path(fr["surface"]))
         dv = _data_vertices(tpl, pose if pose is not None else start, task["ir"], candidates, fit.facing_cos)
-        X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit)
+        if X is None and fit.use_markers and pose is not None and fit.articulate and tpl.articulation is not None:
+            from registration.articulate import fit_articulation
+
+            pose = _rigid_pose(tpl, P3, skull_only=True)
+            Rp, tp = rigid_fit(tpl.vertices, pose)
+            start, art_info = fit_articulation(tpl, pose, Rp, tp, P3, curve, sv, sn, data_vertices=dv,
+                                               bound=fit.articulation_bound)
+        # the articulated start is also the rest shape: its jaw and lips are not pulled back to the template's
+        X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit, rest=start if art_info is not None else None)
+        if art_info is not None:
+            info["articulation"] = art_info
         save_npy(Take.work_frame(work, f), X)
         save_json(Take.work_frame(work, f, ".json"), {"key": key, "info": info})  # last: the frame is finished
         out.append({"frame": f, "why": why, "info": info})

@@ -955,7 +955,23 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
                       "lip_gap_mm": gap, "point_markers": int(len(points)),
                       "contour_samples": int(sum(m["kind"] == "contour" for m in markers)), **info}}
     return write_template(out, X, base_mesh.faces, {k: v.tolist() for k, v in base_mesh.groups.items()}, markers,
-                          overwrite=overwrite, record=record)
+                          overwrite=overwrite, record=record, articulation=_articulation(base_mesh, s, R, t, jaw, coef))
+
+
+def _articulation(base: BaseMesh, s, R, t, jaw: float, coef) -> dict | None:
+    """The base's jaw and lip modes in the rig frame the template was fitted in (``rig = s R base + t``)."""
+    if base.jaw is None and base.modes is None:
+        return None
+    out = {"jaw": None, "jaw_weights": None, "mode_names": [], "coefficients": [], "modes": None}
+    if base.jaw is not None:
+        out["jaw"] = {"hinge_mm": (s * R @ base.jaw["hinge_mm"] + t).tolist(), "axis": (R @ base.jaw["axis"]).tolist(),
+                      "slide_mm_per_deg": (s * R @ base.jaw["slide_mm_per_deg"]).tolist(), "open_deg": float(jaw)}
+        out["jaw_weights"] = base.jaw["weights"]
+    if base.modes is not None:
+        out["mode_names"] = list(base.mode_names)
+        out["coefficients"] = [0.0] * len(base.modes) if coef is None else [float(c) for c in coef]
+        out["modes"] = s * base.modes @ R.T
+    return out
 
 
 def _layout(X, faces, points, arcs, spacing) -> list[dict]:

@@ -404,3 +404,73 @@ def test_clean_markers_drops_pieces_of_the_lip_outline_and_keeps_one_of_a_double
     np.testing.assert_allclose(np.sort(got, axis=0), np.sort(true, axis=0))
     # the rules off: every point kept
     assert len(clean_markers(np.concatenate([double, true, piece]), outline, spacing_mm=0, clearance_mm=0)) == len(true) + 2
+
+
+def test_template_carries_the_bases_articulation_in_its_own_frame(wrapped):
+    t = read_template(wrapped["template"])
+    art = t.articulation
+    base = read_base_mesh()
+    rec = json.loads((wrapped["template"] / "template.json").read_text())
+    assert art is not None and art["mode_names"] == list(base.mode_names)
+    assert art["jaw"]["open_deg"] == pytest.approx(rec["fit"]["jaw_open_deg"])
+    np.testing.assert_allclose(art["coefficients"], [rec["fit"]["lip_modes"][n] for n in base.mode_names])
+    # the jaw opened by 8 degrees from the base's frame and from the template's must move the same skin alike:
+    # the template's frame is the rig's, the base's rotated and shifted onto it (rigid: scale 1)
+    from registration.articulate import articulated
+
+    R, tt = rigid_fit(base.vertices, t.vertices)
+    a0 = art["jaw"]["open_deg"]
+    base_move = (base.posed(a0 + 8.0) - base.posed(a0)) @ R.T
+    p = np.concatenate([[a0 + 8.0], art["coefficients"]])
+    tpl_move = articulated(t.vertices, art, p) - t.vertices
+    moved = np.linalg.norm(base_move, axis=1) > 0.5
+    assert moved.sum() > 200
+    err = np.linalg.norm(tpl_move[moved] - base_move[moved], axis=1)
+    # the template's skin lies a few mm from the base's, so the rotation about the hinge differs a little
+    # (measured: median 0.11 mm, largest 0.18 mm, for motions of up to several mm)
+    rel = err / np.linalg.norm(base_move[moved], axis=1)
+    assert np.median(rel) < 0.1 and err.max() < 0.5, (np.median(rel), err.max())
+
+
+def test_the_articulation_fit_recovers_a_known_jaw_and_lip_posture(wrapped):
+    from registration.articulate import articulated, fit_articulation
+    from registration.dense import vertex_normals
+
+    t = read_template(wrapped["template"])
+    art = t.articulation
+    rng = np.random.default_rng(3)
+    modes = np.clip(art["coefficients"] + [-1.0, -0.8, 0.5, 0.6, 0.0], -2.9, 2.9)  # within the fit's bounds (3)
+    truth = np.concatenate([[art["jaw"]["open_deg"] + 9.0], modes])
+    X = articulated(t.vertices, art, truth)
+    skin = np.setdiff1d(t.groups["skin"], t.groups.get("cavity", []))
+    # observations of that posture: markers with 0.2 mm noise, the lip contour densely, the skin as a surface
+    P3 = t.marker_positions(X)[t.points] + rng.normal(0, 0.2, (len(t.points), 3))
+    curve = t.marker_positions(X)[t.contour]
+    sv = X[skin] + rng.normal(0, 0.05, (len(skin), 3))
+    sn = vertex_normals(X, t.faces)[skin]
+    got, info = fit_articulation(t, t.vertices, np.eye(3), np.zeros(3), P3, curve, sv, sn, data_vertices=skin)
+    assert info["jaw_open_deg"] == pytest.approx(truth[0], abs=0.5)
+    # closure and upper-lip raise move the lips' meeting line alike, so they trade off; the others are pinned
+    for k, n in enumerate(art["mode_names"]):
+        if n in ("protrusion", "spread", "tuck"):
+            assert info["lip_modes"][n] == pytest.approx(truth[1 + k], abs=0.3), (n, info)
+    lips = t.groups["lips"]
+    assert np.sqrt(np.mean(np.sum((got - X) ** 2, 1))) < 0.1  # measured 0.04 mm
+    assert np.sqrt(np.mean(np.sum((got[lips] - X[lips]) ** 2, 1))) < 0.2
+    # from the template unarticulated, the skin was far off
+    assert np.sqrt(np.mean(np.sum((t.vertices - X) ** 2, 1))) > 1.0
+
+
+@pytest.mark.parametrize("damage", ["json", "weights", "modes"])
+def test_a_damaged_articulation_is_a_one_line_error_naming_its_file(wrapped, tmp_path, damage):
+    bad = tmp_path / "template"
+    shutil.copytree(wrapped["template"], bad)
+    if damage == "json":
+        (bad / "articulation.json").write_text('{"jaw": {"hinge_mm": [0, 0]}, "mode_names": [], "coefficients": []}')
+        name = "articulation.json"
+    else:
+        np.save(bad / "articulation" / f"{'jaw_weights' if damage == 'weights' else 'modes'}.npy", np.zeros((3, 2)))
+        name = "jaw_weights.npy" if damage == "weights" else "modes.npy"
+    with pytest.raises(LipcapError) as e:
+        read_template(bad)
+    assert name in str(e.value) and "\n" not in str(e.value)
