@@ -23,6 +23,7 @@ from lipcap.meshseq import MeshSequence, write_mesh_sequence
 from registration.bench import registration_errors, template_errors
 from registration.layout import read_template
 from registration.take import register_take, rigid_fit
+from registration.dense import vertex_normals
 from registration.wrap import REQUIRED_GROUPS, default_base, lip_gap_mm, read_base_mesh
 from sample_rigs.face import build_face
 
@@ -474,3 +475,34 @@ def test_a_damaged_articulation_is_a_one_line_error_naming_its_file(wrapped, tmp
     with pytest.raises(LipcapError) as e:
         read_template(bad)
     assert name in str(e.value) and "\n" not in str(e.value)
+
+
+def test_an_opened_jaw_is_registered_from_its_articulated_start_not_pulled_back_to_the_template(wrapped):
+    """A frame whose jaw opened by 8 degrees and lips rounded: the dense fit from the articulated start
+    (also its rest shape) against the same fit from the template posed rigidly."""
+    from registration.articulate import articulated, fit_articulation
+    from registration.options import RegisterOptions
+    from registration.take import _fit_frame
+
+    t = read_template(wrapped["template"])
+    art = t.articulation
+    p = np.concatenate([[art["jaw"]["open_deg"] + 8.0], np.clip(art["coefficients"] + [0, 1.5, -0.5, 0, 0], -8, 8)])
+    X = articulated(t.vertices, art, p)
+    skin = np.setdiff1d(t.groups["skin"], t.groups.get("cavity", []))
+    seen = skin  # the surface: every skin vertex of the true frame
+    P3 = t.marker_positions(X)[t.points]
+    curve = t.marker_positions(X)[t.contour]
+    sv, sn = X[seen], vertex_normals(X, t.faces)[seen]
+    fit = RegisterOptions()
+    start, _ = fit_articulation(t, t.vertices, np.eye(3), np.zeros(3), P3, curve, sv, sn, data_vertices=seen)
+    with_art, _ = _fit_frame(t, start, sv, sn, P3, curve, seen, fit, rest=start)
+    without, _ = _fit_frame(t, t.vertices.copy(), sv, sn, P3, curve, seen, fit)
+    lips = np.setdiff1d(t.groups["lips"], t.groups.get("cavity", []))
+
+    def rms(Y, idx):
+        return float(np.sqrt(np.mean(np.sum((Y[idx] - X[idx]) ** 2, 1))))
+
+    # measured: 0.0003 and 0.0006 mm from the articulated start, 2.81 and 1.26 mm from the template
+    assert rms(with_art, skin) < 0.15 and rms(with_art, lips) < 0.25, (rms(with_art, skin), rms(with_art, lips))
+    # from the neutral template the skin slides along itself: several times the error
+    assert rms(without, skin) > 2 * rms(with_art, skin) and rms(without, lips) > 2 * rms(with_art, lips)
