@@ -66,9 +66,14 @@ def test_player_keys_step_frames_and_playback_keeps_real_time(tmp_path):
     p = write_mesh_sequence(tmp_path / "s", v, f, {k: x[x < 2000] for k, x in g.items()})
     # a fresh user's environment: no offscreen window choice inherited from this test process
     env = {k: v for k, v in os.environ.items() if k != "VTK_DEFAULT_OPENGL_WINDOW"}
-    r = subprocess.run(
-        ["xvfb-run", "-a", sys.executable, "-c", SCRIPT, str(p)], capture_output=True, text=True, timeout=120, env=env
-    )
+    for _ in range(3):
+        r = subprocess.run(
+            ["xvfb-run", "-a", sys.executable, "-c", SCRIPT, str(p)], capture_output=True, text=True, timeout=120, env=env
+        )
+        # on a loaded machine the virtual X server is sometimes not up when the window opens: the
+        # environment's failure, not the player's, so the run is tried again
+        if "bad X server connection" not in r.stderr and "without X display" not in r.stderr:
+            break
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert "played" in out, (r.stdout[-1000:], r.stderr[-2000:])
