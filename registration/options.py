@@ -159,8 +159,10 @@ class RegisterOptions(Options):
     start: str = option(START, "where each frame's fit starts: template (posed by the frame's markers) or "
                                "previous (the previous frame's result)", choices=("template", "previous"))
     stiffness: tuple[float, ...] = option((20.0, 2.0), "ARAP weight of each round's first and last iteration "
-                                                       "(decreased geometrically between them)", min=0.0,
-                                          min_open=True)
+                                                       "(decreased geometrically between them), the neutral "
+                                                       "template the rest shape", min=0.0, min_open=True)
+    articulated_stiffness: tuple[float, ...] = option((200.0, 20.0), "the same, the frame's articulated start the "
+                                                                     "rest shape (articulate)", min=0.0, min_open=True)
 
     articulate: bool = option(True, "a frame fitted from the template starts from it with its jaw and lip modes "
                                     "fitted to the frame, and that posture is the dense fit's rest shape "
@@ -169,5 +171,6 @@ class RegisterOptions(Options):
                                             "unit: mm of closure, protrusion, ...)", min=0.0, min_open=True)
 
     def check(self) -> None:
-        if len(self.stiffness) != 2:
-            raise ValueError(f"option stiffness = {list(self.stiffness)}: must be two numbers, start and end")
+        for name in ("stiffness", "articulated_stiffness"):
+            if len(getattr(self, name)) != 2:
+                raise ValueError(f"option {name} = {list(getattr(self, name))}: must be two numbers, start and end")

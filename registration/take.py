@@ -541,7 +541,8 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: Reg
         lm = _landmarks(tpl, X, P3, curve, fit.contour_gate_mm) if use_markers else None
         X, info = register_to_surface(tpl.vertices if rest is None else rest, tpl.faces, sv, sn, init=X, landmarks=lm,
                                       data_vertices=dv,
-                                      landmark_weight=fit.landmark_weight, stiffness=tuple(fit.stiffness),
+                                      landmark_weight=fit.landmark_weight,
+                                      stiffness=tuple(fit.stiffness if rest is None else fit.articulated_stiffness),
                                       iterations=max(2, iterations // rounds) if use_markers else iterations,
                                       tree=tree, preconditioners=kept)
     info["markers_tracked"] = tracked
