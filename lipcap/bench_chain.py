@@ -336,10 +336,10 @@ def _registration_errors(reg, truth_seq, R, t) -> dict:
            "registration_p99_mm": float(np.percentile(e_skin, 99))}
     # drift: the skin RMS of the last second against the first (a take of two seconds or more)
     n = int(round(reg.fps))
-    if len(per_frame) >= 2 * n:
+    if n >= 1 and len(per_frame) >= 2 * n:
         first, last = float(np.sqrt(per_frame[:n].mean())), float(np.sqrt(per_frame[-n:].mean()))
         out.update(registration_first_second_rms_mm=first, registration_last_second_rms_mm=last,
-                   registration_drift_ratio=last / first)
+                   registration_drift_ratio=last / first if first > 0 else float("nan"))
     return out
 
 

@@ -7,8 +7,10 @@ and closing) is left to the fit's rigidity, which spreads it wrongly. The
 base face's articulation (its jaw hinge and lip modes, carried in the
 template's frame by ``lipcap template``) spans that motion in a few
 numbers, fitted here per frame to the frame's markers, lip outline and
-surface; the dense fit then starts from it. Every frame starts from the
-template, so nothing carries from one frame to the next.
+surface; the dense fit then starts from it, and keeps it as its rest
+shape. A frame fitted from the template is fitted from nothing before it;
+a frame that starts from the previous frame's result (too few markers,
+``start=previous``) is not articulated.
 
 Written here: a fit of a rig's few articulation parameters to points, a
 curve and a surface at once is specific to this template format; the
@@ -71,17 +73,21 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
     Each round pairs the template's contour samples with their nearest
     lifted contour point and the moving seen skin with its nearest surface
     point (within ``gate_mm``), then solves for the jaw angle and the mode
-    coefficients with the pairs held (SciPy ``least_squares``, soft-L1 loss
-    of 1 mm): the point markers to their lifted positions, the contour
-    samples to their pairs, the skin to its pairs' tangent planes (each term
-    a mean over its pairs), the coefficients damped towards the template's.
+    coefficients with the pairs held (SciPy ``least_squares``, squared
+    residuals): the point markers within ``max_jump_mm`` of the rigid pose to
+    their lifted positions, the contour samples to their pairs, the skin to
+    its pairs' tangent planes (each term a mean over its pairs, the skin's
+    weighted by ``surface_weight``), the coefficients damped towards the
+    template's.
 
     Parameters
     ----------
     tpl : registration.layout.Template
         With ``articulation``.
     pose : array [V, 3]
-        The template posed rigidly in the frame, ``R @ x + t``.
+        The template posed rigidly in the frame.
+    R, t : array [3, 3], array [3]
+        That pose: ``pose = tpl.vertices @ R.T + t``.
     P3 : array [M, 3]
         The lifted point markers (NaN: unseen).
     curve : array [m, 3]
@@ -97,7 +103,7 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
     -------
     X : array [V, 3]
     info : dict
-        ``jaw_open_deg`` and ``lip_modes`` (name: coefficient).
+        ``jaw_open_deg`` (None without a jaw) and ``lip_modes`` (name: coefficient).
     """
     art = _in_frame(tpl.articulation, R, t)
     K = 0 if art["modes"] is None else len(art["modes"])
@@ -109,7 +115,7 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
     if fixed_jaw:
         lo[0], hi[0] = -1e-9, 1e-9
         p0[0] = 0.0
-    # the skin the articulation moves: where a unit of any parameter moves it more than 0.05 mm
+    # the skin the articulation moves: a jaw weight above 0.05, or a mode moving it more than 0.05 mm a unit
     moved = np.zeros(len(pose), bool)
     if art["jaw"] is not None:
         moved |= art["jaw_weights"] > 0.05

@@ -101,6 +101,8 @@ def write_template(path, vertices, faces, groups, markers: list[dict], *, overwr
         if record is not None:
             save_json(tmp / "template.json", record)
         if articulation is not None:
+            if articulation.get("jaw") is not None and articulation.get("jaw_weights") is None:
+                raise ValueError("an articulation with a jaw needs its jaw_weights")
             (tmp / "articulation").mkdir()
             for name in ("jaw_weights", "modes"):
                 if articulation.get(name) is not None:
@@ -108,6 +110,7 @@ def write_template(path, vertices, faces, groups, markers: list[dict], *, overwr
             save_json(tmp / "articulation.json", {"jaw": articulation.get("jaw"),
                                                   "mode_names": list(articulation.get("mode_names", [])),
                                                   "coefficients": [float(c) for c in articulation.get("coefficients", [])]})
+            read_articulation(tmp, vertices.shape[0])  # what is published reads back, or nothing is
     return path
 
 
@@ -134,21 +137,25 @@ def read_articulation(path, n_vertices: int) -> dict | None:
         try:
             out["jaw"] = {k: np.asarray(jaw[k], np.float64).reshape(3) for k in ("hinge_mm", "axis", "slide_mm_per_deg")}
             out["jaw"]["open_deg"] = float(jaw["open_deg"])
-        except (KeyError, TypeError, ValueError):
+        except (KeyError, TypeError, ValueError, OverflowError):
             raise bad from None
         if not all(np.isfinite(v).all() for v in out["jaw"].values()) or np.linalg.norm(out["jaw"]["axis"]) == 0:
             raise bad
         w = path / "articulation" / "jaw_weights.npy"
-        out["jaw_weights"] = load_npy(w)
-        if out["jaw_weights"].shape != (n_vertices,) or not np.isfinite(out["jaw_weights"]).all():
-            raise LipcapError(f"{w}: jaw weights must be {n_vertices} finite numbers, got shape {out['jaw_weights'].shape}")
+        out["jaw_weights"] = _real_array(w, (n_vertices,), f"jaw weights must be {n_vertices} finite numbers")
     if out["mode_names"]:
         m = path / "articulation" / "modes.npy"
-        out["modes"] = load_npy(m)
-        if out["modes"].shape != (len(out["mode_names"]), n_vertices, 3) or not np.isfinite(out["modes"]).all():
-            raise LipcapError(f"{m}: lip modes must be [{len(out['mode_names'])}, {n_vertices}, 3] finite numbers, "
-                              f"got shape {out['modes'].shape}")
+        out["modes"] = _real_array(m, (len(out["mode_names"]), n_vertices, 3),
+                                   f"lip modes must be [{len(out['mode_names'])}, {n_vertices}, 3] finite numbers")
     return out
+
+
+def _real_array(path: Path, shape: tuple, what: str) -> np.ndarray:
+    a = load_npy(path)
+    if a.shape != shape or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)) \
+            or not np.isfinite(a).all():
+        raise LipcapError(f"{path}: {what}, got shape {a.shape} of {a.dtype}")
+    return a.astype(np.float64)
 
 
 def _is_int(v) -> bool:

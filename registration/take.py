@@ -524,7 +524,10 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: Reg
     """Step 5: the template registered densely to one frame's surface from ``start``.
 
     After each round, point markers the fit could not follow
-    (:func:`_outlying_markers`) are dropped for the rounds after it.
+    (:func:`_outlying_markers`) are dropped for the rounds after it. With
+    ``rest`` (the frame's articulated start), that shape is the one the
+    as-rigid-as-possible term keeps, at ``articulated_stiffness``; without
+    it, the template's, at ``stiffness``.
     """
     X, info = start, {}
     use_markers, iterations, rounds = fit.use_markers, fit.iterations, fit.rounds

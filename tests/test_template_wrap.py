@@ -462,13 +462,17 @@ def test_the_articulation_fit_recovers_a_known_jaw_and_lip_posture(wrapped):
     assert np.sqrt(np.mean(np.sum((t.vertices - X) ** 2, 1))) > 1.0
 
 
-@pytest.mark.parametrize("damage", ["json", "weights", "modes"])
+@pytest.mark.parametrize("damage", ["json", "weights", "modes", "text"])
 def test_a_damaged_articulation_is_a_one_line_error_naming_its_file(wrapped, tmp_path, damage):
     bad = tmp_path / "template"
     shutil.copytree(wrapped["template"], bad)
     if damage == "json":
         (bad / "articulation.json").write_text('{"jaw": {"hinge_mm": [0, 0]}, "mode_names": [], "coefficients": []}')
         name = "articulation.json"
+    elif damage == "text":  # the right shape, but words
+        n = len(read_template(wrapped["template"]).vertices)
+        np.save(bad / "articulation" / "jaw_weights.npy", np.full(n, "x"))
+        name = "jaw_weights.npy"
     else:
         np.save(bad / "articulation" / f"{'jaw_weights' if damage == 'weights' else 'modes'}.npy", np.zeros((3, 2)))
         name = "jaw_weights.npy" if damage == "weights" else "modes.npy"
