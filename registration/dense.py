@@ -74,8 +74,14 @@ class _Mesh:
     ``F`` [n, T] the face incidence (a vertex's sum over its faces).
     """
 
-    def __init__(self, template: np.ndarray, faces: np.ndarray):
+    def __init__(self, template: np.ndarray, faces: np.ndarray, like: "_Mesh | None" = None):
         n = len(template)
+        if like is not None:  # the same faces: only the rest edge vectors differ
+            self.__dict__.update(like.__dict__)
+            self._like = like
+            self.d0 = template[self.edges[:, 0]] - template[self.edges[:, 1]]
+            return
+        self._like = None
         self.n, self.faces = n, faces
         self.edges = edges_of(faces)
         e = len(self.edges)
@@ -92,6 +98,8 @@ class _Mesh:
 
     def order(self) -> np.ndarray:
         """A fill-reducing order of the solver's V x V systems (SuperLU's minimum degree on ``L^T L + I``)."""
+        if self._like is not None:
+            return self._like.order()
         if self._order is None:
             lu = splu((self.LtL + sp.identity(self.n)).tocsc(), permc_spec="MMD_AT_PLUS_A",
                       options={"SymmetricMode": True})
@@ -113,6 +121,8 @@ class _Mesh:
 
 #: the templates' :class:`_Mesh`, by the digest of their rest shape and faces (a take registers one template)
 _MESHES: dict = {}
+#: one :class:`_Mesh` per topology (the digest of its faces), whose operators and order later rest shapes share
+_TOPOLOGY: dict = {}
 
 
 def _mesh(template: np.ndarray, faces: np.ndarray) -> _Mesh:
@@ -125,9 +135,15 @@ def _mesh(template: np.ndarray, faces: np.ndarray) -> _Mesh:
     key = h.hexdigest()
     m = _MESHES.get(key)
     if m is None:
+        # a frame's own rest shape (its articulated start) shares the template's topology and operators
+        fh = hashlib.blake2b(np.ascontiguousarray(faces).tobytes(), digest_size=16).hexdigest()
+        like = _TOPOLOGY.get(fh)
         if len(_MESHES) >= 4:
             _MESHES.clear()
-        m = _MESHES[key] = _Mesh(template, faces)
+        m = _MESHES[key] = _Mesh(template, faces, like)
+        if like is None:
+            _TOPOLOGY.clear()
+            _TOPOLOGY[fh] = m
     return m
 
 
