@@ -322,8 +322,9 @@ def register_to_surface(
     conjugate gradients on the coupled 3V unknowns (the point-to-plane term
     couples a vertex's coordinates), preconditioned by the decoupled V x V
     system with an isotropic data term, factorised (SuperLU, in a fill-reducing
-    order found once per template). The template's edges and operators are
-    computed once per template and kept.
+    order found once per topology). The template's edges and operators are
+    computed once per topology and kept: a rest shape of the same faces (a
+    frame's articulated start) shares them, with its own edge vectors.
 
     References
     ----------

@@ -459,8 +459,10 @@ def _rigid_pose(tpl: Template, P3: np.ndarray, *, skull_only: bool = False) -> n
     articulation to fit rather than tilting the head.
     """
     ok = np.isfinite(P3).all(1)
-    if skull_only and (ok & _skull_markers(tpl)).sum() >= 4:
-        ok &= _skull_markers(tpl)
+    if skull_only:
+        skull = ok & _skull_markers(tpl)
+        if skull.sum() >= 4:
+            ok = skull
     if ok.sum() < 4:
         return None
     src = tpl.marker_positions()[tpl.points]
