@@ -83,7 +83,7 @@ from numba import njit, prange
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 from capture.options import MatchOptions
-from capture.subpixel import parabola_offset, refine_disparity
+from capture.subpixel import _ifloor, parabola_offset, refine_disparity
 from lipcap.benchutil import step
 
 __all__ = ["REASONS", "StereoResult", "match_stereo", "plane_prior", "row_outliers", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
@@ -407,7 +407,7 @@ def _forward_warp(d):
             v = d[y, x]
             if np.isnan(v):
                 continue
-            xr = int(np.floor(x - v + 0.5))
+            xr = _ifloor(x - v + 0.5)
             if 0 <= xr < W and (np.isnan(out[y, xr]) or v > out[y, xr]):
                 out[y, xr] = v
     return out

@@ -59,6 +59,24 @@ def parabola_offset(c_minus, c0, c_plus):
 
 
 @njit(cache=True, inline="always")
+def _ifloor(x):
+    """``int(floor(x))`` without numba's call to libm's ``floor`` (the resampling loops' largest cost)."""
+    i = int(x)
+    return i - 1 if x < i else i
+
+
+@njit(cache=True, inline="always")
+def _sincos_quarter(t):
+    """``(sin t, cos t)`` for ``t`` in [0, pi/4] by their Taylor series (error below 1e-9).
+
+    numba calls libm for ``np.sin``; the Lanczos taps need one angle per pixel."""
+    t2 = t * t
+    s = t * (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0 * (1.0 - t2 / 72.0 * (1.0 - t2 / 110.0)))))
+    c = 1.0 - t2 / 2.0 * (1.0 - t2 / 12.0 * (1.0 - t2 / 30.0 * (1.0 - t2 / 56.0 * (1.0 - t2 / 90.0 * (1.0 - t2 / 132.0)))))
+    return s, c
+
+
+@njit(cache=True, inline="always")
 def _keys(t):
     """Keys' cubic convolution kernel (a = -0.5)."""
     t = abs(t)
@@ -89,7 +107,7 @@ def _warp_rows(A, B, d, lanczos):
         wts = np.empty(8)
         for x in range(W):
             xr = x - d[y, x]
-            i = int(np.floor(xr))
+            i = _ifloor(xr)
             f = xr - i
             sa = 0.0
             sb = 0.0
@@ -99,9 +117,8 @@ def _warp_rows(A, B, d, lanczos):
                     outA[y, x] = A[y, j]
                     outB[y, x] = B[y, j]
                     continue
-                s1 = np.sin(np.pi * f)
-                a4 = np.pi * f / 4.0
-                sn, cs = np.sin(a4), np.cos(a4)
+                sn, cs = _sincos_quarter(np.pi * f / 4.0)
+                s1 = 4.0 * sn * cs * (cs * cs - sn * sn)  # sin(pi f) = sin(4 a4)
                 tot = 0.0
                 for t in range(8):
                     k = t - 3
@@ -243,7 +260,7 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
 def _sample_row(img, y, x):
     """Keys-cubic sample of row ``y`` of ``img`` at column ``x`` (clamped at the borders)."""
     w = img.shape[1]
-    i = int(np.floor(x))
+    i = _ifloor(x)
     f = x - i
     s = 0.0
     for k in range(-1, 3):
@@ -320,19 +337,31 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
                  i, d_out, z_out, sx_out, zf_out):
     """One window of :func:`_slanted_lk` (scratch arrays passed in; results written at ``i``).
 
-    The normal equations are accumulated in scalars (the hot loop: 81 samples
-    times up to 6 iterations per pixel), with the unknowns
-    ``(gain, offset, a * delta, a * slope_x, a * slope_y)`` of the rows
-    ``(R, 1, -G, -u G, -v G)``."""
+    The normal equations of the unknowns ``(gain, offset, a * delta,
+    a * slope_x, a * slope_y)``, rows ``(R, 1, -G, -u G, -v G)``, are
+    accumulated in scalars (the hot loop: 81 samples times up to 6
+    iterations per pixel). Within a window row ``v`` is constant, so the
+    hot loop sums only the moments in ``u`` (twelve per sample); the terms
+    in ``v`` are those row sums times ``v`` and ``v**2``, added once per row.
+    The sums that depend on the left image alone are the same in every
+    iteration and computed once."""
     H, W = L.shape
     if y - radius < 0 or y + radius >= H or x - radius < 0 or x + radius >= W:
         return
     d, b, c = np.float64(d0), np.float64(bx), np.float64(by)
+    # the sums of the weight and of the left image (a11, r1) do not change with the warp
+    a11 = 0.0
+    r1 = 0.0
+    for v in range(-radius, radius + 1):
+        for u in range(-radius, radius + 1):
+            wgt = wts[v + radius, u + radius]
+            a11 += wgt
+            r1 += wgt * L[y + v, x + u]
     ok = True
     for it in range(iterations):
-        a00 = a01 = a02 = a03 = a04 = a11 = a12 = a13 = a14 = 0.0
+        a00 = a01 = a02 = a03 = a04 = a12 = a13 = a14 = 0.0
         a22 = a23 = a24 = a33 = a34 = a44 = 0.0
-        r0 = r1 = r2 = r3 = r4 = 0.0
+        r0 = r2 = r3 = r4 = 0.0
         # xr is affine in (u, v): the window's samples all lie inside (and their taps
         # away from the borders) when its four corners do
         inner = True
@@ -343,14 +372,16 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
                     inner = False
         for v in range(-radius, radius + 1):
             Ry, Gy, Ly = R[y + v], G[y + v], L[y + v]
+            s_rr = s_r = s_rg = s_rgu = s_g = s_gu = s_gg = s_ggu = s_gguu = s_rl = s_gl = s_glu = 0.0
+            x0 = x - d - c * v  # xr = x0 + u (1 - b) along the row
             for u in range(-radius, radius + 1):
                 wgt = wts[v + radius, u + radius]
-                xr = x + u - (d + b * u + c * v)
+                xr = x0 + u * (1.0 - b)
                 if not inner and (xr < 0 or xr > W - 1):
                     ok = False
                     break
-                # one set of cubic weights for the image and its gradient
-                j0 = int(np.floor(xr))
+                # one set of cubic weights for the image and its gradient (xr >= 0: truncation is the floor)
+                j0 = int(xr)
                 k0, k1, k2, k3 = _keys4(xr - j0)
                 if inner or (j0 >= 1 and j0 + 2 <= W - 1):
                     rv = Ry[j0 - 1] * k0 + Ry[j0] * k1 + Ry[j0 + 1] * k2 + Ry[j0 + 2] * k3
@@ -361,29 +392,39 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
                     gv = Gy[jm] * k0 + Gy[j0] * k1 + Gy[jp] * k2 + Gy[jq] * k3
                 lv = Ly[x + u]
                 wr, wg = wgt * rv, wgt * gv
-                wgu, wgv = wg * u, wg * v
-                a00 += wr * rv
-                a01 += wr
-                a02 -= wr * gv
-                a03 -= wr * gv * u
-                a04 -= wr * gv * v
-                a11 += wgt
-                a12 -= wg
-                a13 -= wgu
-                a14 -= wgv
-                a22 += wg * gv
-                a23 += wgu * gv
-                a24 += wgv * gv
-                a33 += wgu * gv * u
-                a34 += wgu * gv * v
-                a44 += wgv * gv * v
-                r0 += wr * lv
-                r1 += wgt * lv
-                r2 -= wg * lv
-                r3 -= wgu * lv
-                r4 -= wgv * lv
+                wrg, wgg, wgl = wr * gv, wg * gv, wg * lv
+                s_rr += wr * rv
+                s_r += wr
+                s_rg += wrg
+                s_rgu += wrg * u
+                s_g += wg
+                s_gu += wg * u
+                s_gg += wgg
+                s_ggu += wgg * u
+                s_gguu += wgg * (u * u)
+                s_rl += wr * lv
+                s_gl += wgl
+                s_glu += wgl * u
             if not ok:
                 break
+            a00 += s_rr
+            a01 += s_r
+            a02 -= s_rg
+            a03 -= s_rgu
+            a04 -= s_rg * v
+            a12 -= s_g
+            a13 -= s_gu
+            a14 -= s_g * v
+            a22 += s_gg
+            a23 += s_ggu
+            a24 += s_gg * v
+            a33 += s_gguu
+            a34 += s_ggu * v
+            a44 += s_gg * (v * v)
+            r0 += s_rl
+            r2 -= s_gl
+            r3 -= s_glu
+            r4 -= s_gl * v
         if not ok:
             break
         A[0, 0], A[0, 1], A[0, 2], A[0, 3], A[0, 4] = a00, a01, a02, a03, a04
@@ -419,13 +460,17 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
     s0 = s1 = s2 = s3 = s4 = s5 = 0.0
     h0 = h1 = h2 = h3 = h4 = h5 = 0.0
     for v in range(-radius, radius + 1):
+        Ry = R[y + v]
         for u in range(-radius, radius + 1):
             wgt = wts[v + radius, u + radius]
             xr = x + u - (d + b * u + c * v)
             if xr < 0 or xr > W - 1:
                 ok = False
                 break
-            rw = _sample_row(R, y + v, xr)
+            j0 = int(xr)  # xr >= 0 here
+            k0, k1, k2, k3 = _keys4(xr - j0)
+            rw = (Ry[max(j0 - 1, 0)] * k0 + Ry[j0] * k1 + Ry[min(j0 + 1, W - 1)] * k2
+                  + Ry[min(j0 + 2, W - 1)] * k3)
             lv = L[y + v, x + u]
             wl, wrw = wgt * lv, wgt * rw
             s0 += wgt

@@ -196,3 +196,45 @@ def test_growth_frontier_is_the_dilation_of_the_last_pass_within_the_holes():
     k = 2 * _FRONTIER + 1
     expect = open_ & (cv2.dilate(fresh.astype(np.uint8), np.ones((k, k), np.uint8)) > 0)
     assert np.array_equal(got, np.flatnonzero(expect))
+
+
+def _lanczos4_reference(row, x):
+    """Lanczos-4 resampling of one row at positions ``x``, straight from the kernel's definition
+    (``np.sinc``), clamped at the borders."""
+    i = np.floor(x).astype(int)
+    out = np.zeros(len(x))
+    taps = np.arange(-3, 5)
+    for n, (xi, ii) in enumerate(zip(x, i)):
+        u = xi - (ii + taps)
+        wts = np.sinc(u) * np.sinc(u / 4)
+        out[n] = np.sum(row[np.clip(ii + taps, 0, len(row) - 1)] * wts) / wts.sum()
+    return out
+
+
+def test_row_resampling_matches_the_kernels_definitions_for_any_shift():
+    """The hand-written row resampler (fast floor, series sine) against np.sinc and Keys' formula,
+    shifts of either sign, fractions near 0 and 1 included."""
+    from capture.subpixel import _ifloor, _warp_rows
+
+    rng = np.random.default_rng(4)
+    h, w = 6, 64
+    A = rng.uniform(0, 255, (h, w)).astype(np.float32)
+    B = rng.uniform(-1, 1, (h, w)).astype(np.float32)
+    d = rng.uniform(-7.5, 7.5, (h, w)).astype(np.float32)
+    d[0, :8] = [-3.0, 2.0, 0.999999, -0.999999, 1e-7, -1e-7, 0.5, -0.5]
+    outA, outB = _warp_rows(A, B, d, True)
+    for y in range(h):
+        x = np.arange(w) - d[y].astype(np.float64)
+        np.testing.assert_allclose(outA[y], _lanczos4_reference(A[y].astype(np.float64), x), atol=2e-3)
+        np.testing.assert_allclose(outB[y], _lanczos4_reference(B[y].astype(np.float64), x), atol=2e-5)
+    keysA, _ = _warp_rows(A, B, d, False)
+    for y in range(h):
+        x = np.arange(w) - d[y].astype(np.float64)
+        i = np.floor(x).astype(int)
+        t = x - i
+        wk = [((-0.5 * t + 1) * t - 0.5) * t, (1.5 * t - 2.5) * t * t + 1, ((-1.5 * t + 2) * t + 0.5) * t,
+              (0.5 * t - 0.5) * t * t]
+        ref = sum(A[y][np.clip(i + k - 1, 0, w - 1)] * wk[k] for k in range(4))
+        np.testing.assert_allclose(keysA[y], ref, atol=2e-3)
+    for v in (-2.5, -2.0, -1e-9, 0.0, 1e-9, 0.999, 3.0, -1e6 - 0.5):
+        assert _ifloor(v) == int(np.floor(v))
