@@ -595,13 +595,19 @@ def _temporal_match(pyr, prior, min_disparity, num_disparities, s, o):
     known = np.isfinite(prior)
     with step("temporal_band"):
         filled = _fill_rows_background(np.ascontiguousarray(prior, np.float32), max(4, w // 8))
+        k = 2 * o.temporal_margin + 1
+        near = cv2.dilate(known.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+        # beyond the prior's outline (the face's silhouette, where a surface may have grown):
+        # the band around the nearest surface's disparity there (the grey dilation: the nearer
+        # surface), so that only the pixels it cannot explain fail, not the whole outline
+        edge = near & ~np.isfinite(filled)
+        if edge.any():
+            ext = cv2.dilate(np.where(np.isfinite(filled), filled, np.float32(-1e9)), np.ones((k, k), np.uint8))
+            filled = np.where(edge, ext, filled).astype(np.float32)
         d, zb, off = _band_match(L, R, filled, band=o.temporal_band, radius=o.band_radius)
         centre = np.rint(np.nan_to_num(filled))
         with np.errstate(invalid="ignore"):
             fail = np.isfinite(filled) & ((zb < o.temporal_min_zncc) | (np.abs(d - centre) >= o.temporal_band))
-        k = 2 * o.temporal_margin + 1
-        near = cv2.dilate(known.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
-        fail |= near & ~np.isfinite(filled)
         mL = _box(L, o.band_radius)
         fail &= np.sqrt(np.maximum(_box(L * L, o.band_radius) - mL * mL, 0)) >= o.min_texture
         T = int(np.ceil(o.temporal_tile / s) * s)  # tiles on the coarse grid
