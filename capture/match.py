@@ -783,11 +783,13 @@ def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
     recoverable = np.isin(m.reason, [REASONS.index(r) for r in _GROWABLE])
     open_ = ~m.keep & np.asarray(mask, bool) & recoverable & (sL >= o.min_texture)
     fresh = np.nonzero(m.keep)
+    tries = None if o.grow_tries is None else np.zeros(open_.shape, np.uint8)
     for _ in range(o.grow):
         fresh = _grow(L, R, m.d, m.zncc, m.keep, m.reason, open_, views, fresh, lo=lo, hi=hi, sigma=o.grow_sigma,
                       refine_sigma=o.refine_sigma, min_zncc=o.min_zncc,
                       lr_check=o.lr_check, lr_tolerance=o.lr_tolerance, tolerance=o.grow_tolerance,
-                      max_residual=o.grow_max_residual, side_zncc=o.grow_side_zncc)
+                      max_residual=o.grow_max_residual, side_zncc=o.grow_side_zncc, tries=tries,
+                      max_tries=o.grow_tries)
         m.rejected["grown"] = m.rejected.get("grown", 0) + len(fresh[0])
         if not len(fresh[0]):
             break
@@ -968,7 +970,7 @@ def _near(open_, ys, xs, r):
 
 
 def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, refine_sigma, min_zncc,
-          lr_check, lr_tolerance, tolerance, max_residual, side_zncc):
+          lr_check, lr_tolerance, tolerance, max_residual, side_zncc, tries=None, max_tries=None):
     """One pass of hole growth (step 6 of the module notes), updating ``d``, ``zncc``,
     ``keep``, ``reason`` and ``open_`` (the holes still to fill) in place.
 
@@ -976,7 +978,8 @@ def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, re
     first); only the holes next to them are tried, the others having been tried
     with the same fit. ``views`` holds the right image's row gradient and the
     mirrored pair with its gradient (computed once for all passes). Returns the
-    (rows, columns) this pass added."""
+    (rows, columns) this pass added. With ``tries`` (uint8 [H, W], updated), a hole
+    pixel whose window failed ``max_tries`` times leaves ``open_``."""
     from capture.subpixel import refine_slanted
 
     w = L.shape[1]
@@ -1018,6 +1021,11 @@ def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, re
         with np.errstate(invalid="ignore"):
             good = np.isfinite(dr) & (np.abs(dr - start) <= lr_tolerance) & (zr >= min_zncc)
         ok[i[~good]] = False
+    if tries is not None:
+        fy, fx = ys[~ok], xs[~ok]
+        tries[fy, fx] += 1
+        spent = tries[fy, fx] >= max_tries
+        open_[fy[spent], fx[spent]] = False
     ys, xs = ys[ok], xs[ok]
     d[ys, xs] = d2[ok]
     zncc[ys, xs] = z2[ok]

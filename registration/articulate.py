@@ -147,11 +147,23 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
         wc = 1.0 / np.sqrt(max(len(c_idx), 1))
         ws = np.sqrt(surface_weight / max(len(s_idx), 1))
 
+        # the residuals see only the vertices of the paired markers' triangles and the paired skin:
+        # the solver's many evaluations articulate those alone
+        m_ids = np.concatenate([pts[ok_m], c_idx])
+        tri_v = tpl.faces[tpl.triangles[m_ids]]
+        sub, local = np.unique(np.concatenate([tri_v.ravel(), s_idx]), return_inverse=True)
+        tri_l, s_l = local[:tri_v.size].reshape(tri_v.shape), local[tri_v.size:]
+        bary, pose_s = tpl.bary[m_ids], pose[sub]
+        art_s = dict(art, jaw_weights=None if art.get("jaw_weights") is None else art["jaw_weights"][sub],
+                     modes=None if art["modes"] is None else art["modes"][:, sub])
+        targets = np.concatenate([P3[ok_m], c_pt])
+        wmc = np.repeat([wm, wc], [int(ok_m.sum()), len(c_idx)])[:, None]
+
         def residuals(q):
-            Y = articulated(pose, art, q)
-            M = tpl.marker_positions(Y)
-            r = [wm * (M[pts][ok_m] - P3[ok_m]).ravel(), wc * (M[c_idx] - c_pt).ravel(),
-                 ws * np.einsum("ij,ij->i", Y[s_idx] - s_pt, s_n), np.sqrt(damping) * (q[1:] - p0[1:])]
+            Y = articulated(pose_s, art_s, q)
+            M = np.einsum("mk,mkj->mj", bary, Y[tri_l])
+            r = [(wmc * (M - targets)).ravel(), ws * np.einsum("ij,ij->i", Y[s_l] - s_pt, s_n),
+                 np.sqrt(damping) * (q[1:] - p0[1:])]
             return np.concatenate(r)
 
         from scipy.optimize import least_squares
