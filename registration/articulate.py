@@ -67,7 +67,7 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
                      sv: np.ndarray, sn: np.ndarray, *, data_vertices: np.ndarray, bound: float = 8.0,
                      jaw_range: tuple[float, float] = (-5.0, 25.0), gate_mm: float = 4.0, rounds: int = 6,
                      damping: float = 1e-3, max_jump_mm: float = 12.0,
-                     surface_weight: float = 1.0) -> tuple[np.ndarray, dict]:
+                     surface_weight: float = 1.0, tree=None) -> tuple[np.ndarray, dict]:
     """The template posed in a frame, its jaw and lip modes fitted to the frame's observations.
 
     Each round pairs the template's contour samples with their nearest
@@ -98,6 +98,8 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
         The seen skin that may pair with the surface.
     bound : float
         Largest magnitude of a mode coefficient.
+    tree : scipy.spatial.cKDTree, optional
+        Of ``sv``, when the caller has it (built here otherwise).
 
     Returns
     -------
@@ -127,7 +129,7 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
         # a dot of another marker aside: farther from the rigid pose than an opened jaw moves the chin
         ok_m = np.isfinite(P3).all(1) & (np.linalg.norm(tpl.marker_positions(pose)[pts] - P3, axis=1) < max_jump_mm)
     cids = tpl.contour
-    tree = cKDTree(sv)
+    tree = cKDTree(sv) if tree is None else tree
     ctree = cKDTree(curve) if len(curve) else None
     p = p0.copy()
     for _ in range(rounds):

@@ -187,6 +187,70 @@ def _scene(vertices, faces):
     return scene
 
 
+def ray_scene(vertices, faces, cameras, uvs, *, cell_px: float = 8.0):
+    """A ray-casting scene of the triangles that rays through ``uvs`` may hit: same first hits, less to build.
+
+    Parameters
+    ----------
+    vertices, faces : arrays [N, 3], [F, 3]
+        The surface.
+    cameras : list of Camera
+    uvs : list of arrays [n, 2]
+        Per camera the (distorted) pixels whose rays will be cast (NaN rows ignored).
+    cell_px : float, keyword-only
+
+    Returns
+    -------
+    open3d.t.geometry.RaycastingScene
+
+    Notes
+    -----
+    A ray meets a triangle only where the triangle's pinhole image (the
+    camera without its lens distortion, in which the ray through a pixel is
+    the ray through its undistorted position and triangles stay triangles)
+    covers the ray's point. A triangle whose image spans at most ``cell_px``
+    on both axes then has all its corners within ``cell_px`` of the point,
+    in the same or a neighbouring ``cell_px`` grid cell: it is kept if a
+    corner lies in such a cell, and any larger triangle (or one reaching
+    behind the camera) is kept. A frame's surface has some 200,000
+    triangles, of which a few hundred lie under the markers; the
+    bounding-volume hierarchy Open3D builds on the first cast takes about
+    0.13 s for the whole surface.
+    """
+    V = np.asarray(vertices, np.float64)
+    F = np.asarray(faces, np.int64)
+    keep = np.zeros(len(F), bool)
+    for cam, uv in zip(cameras, uvs):
+        uv = np.asarray(uv, np.float64).reshape(-1, 2)
+        uv = uv[np.isfinite(uv).all(1)]
+        if not len(uv):
+            continue
+        q = cam.undistort(uv, P=cam.K).reshape(-1, 2)  # the pinhole image of the rays
+        Xc = V @ np.asarray(cam.R, np.float64).T + np.asarray(cam.t, np.float64).reshape(1, 3)
+        z = Xc[:, 2]
+        front = z > 1e-6
+        zs = np.where(front, z, 1.0)
+        K = cam.K
+        pu = ((K[0, 0] * Xc[:, 0] + K[0, 1] * Xc[:, 1]) / zs + K[0, 2]).astype(np.float32)
+        pv = (K[1, 1] * Xc[:, 1] / zs + K[1, 2]).astype(np.float32)
+        qc = np.floor(q / cell_px).astype(np.int64)
+        lo, hi = qc.min(0) - 1, qc.max(0) + 1
+        grid = np.zeros(tuple(hi - lo + 1), bool)
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                grid[qc[:, 0] + dx - lo[0], qc[:, 1] + dy - lo[1]] = True
+        cu, cv_ = np.floor(pu / cell_px), np.floor(pv / cell_px)
+        inside = front & (cu >= lo[0]) & (cu <= hi[0]) & (cv_ >= lo[1]) & (cv_ <= hi[1])
+        near = np.zeros(len(V), bool)
+        near[inside] = grid[cu[inside].astype(np.int64) - lo[0], cv_[inside].astype(np.int64) - lo[1]]
+        fu, fv = pu[F], pv[F]
+        ext_u = np.maximum(np.maximum(fu[:, 0], fu[:, 1]), fu[:, 2]) - np.minimum(np.minimum(fu[:, 0], fu[:, 1]), fu[:, 2])
+        ext_v = np.maximum(np.maximum(fv[:, 0], fv[:, 1]), fv[:, 2]) - np.minimum(np.minimum(fv[:, 0], fv[:, 1]), fv[:, 2])
+        nf = near[F]
+        keep |= nf[:, 0] | nf[:, 1] | nf[:, 2] | (ext_u > cell_px) | (ext_v > cell_px) | ~front[F].all(1)
+    return _scene(V, F[keep] if keep.any() else F[:1])
+
+
 def visible_points(points: np.ndarray, scene, camera: Camera, *, tolerance_mm: float = 1.0) -> np.ndarray:
     """Which of ``points`` (on the surface of ``scene``) the camera sees: in frame and not occluded."""
     uv = camera.project(points)
@@ -522,19 +586,19 @@ def _landmarks(tpl: Template, X: np.ndarray, P3: np.ndarray, curve: np.ndarray, 
 
 
 def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: RegisterOptions,
-               rest: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+               rest: np.ndarray | None = None, tree=None) -> tuple[np.ndarray, dict]:
     """Step 5: the template registered densely to one frame's surface from ``start``.
 
     After each round, point markers the fit could not follow
     (:func:`_outlying_markers`) are dropped for the rounds after it. With
     ``rest`` (the frame's articulated start), that shape is the one the
     as-rigid-as-possible term keeps, at ``articulated_stiffness``; without
-    it, the template's, at ``stiffness``.
+    it, the template's, at ``stiffness``. ``tree``: a k-d tree of ``sv``, if the caller has one.
     """
     X, info = start, {}
     use_markers, iterations, rounds = fit.use_markers, fit.iterations, fit.rounds
     # the rounds fit the same surface: one k-d tree, and the preconditioners of each stiffness, for all
-    tree, kept = cKDTree(sv), {}
+    tree, kept = cKDTree(sv) if tree is None else tree, {}
     tracked = int(np.isfinite(P3).all(1).sum())
     P3 = P3.copy()
     dropped = 0
@@ -576,7 +640,10 @@ def lift_frame(task: dict) -> dict:
     surface = Path(task["surface"])
     sv, sf, _ = _read_surface(surface)
     tracked = {c.name: ([task["uv"][c.name]], [task["contours"][c.name]]) for c in task["cameras"]}
-    P3, curve = _lift(_scene(sv, sf), task["cameras"], tracked, 0, task["n_markers"], task["agree_mm"])
+    scene = ray_scene(sv, sf, task["cameras"], [np.concatenate([np.reshape(task["uv"][c.name], (-1, 2)),
+                                                                np.reshape(task["contours"][c.name], (-1, 2))])
+                                                for c in task["cameras"]])
+    P3, curve = _lift(scene, task["cameras"], tracked, 0, task["n_markers"], task["agree_mm"])
     return {"P3": P3, "curve": curve, "surface_key": content_key(surface)}
 
 
@@ -633,6 +700,7 @@ def fit_segment(task: dict) -> list[dict]:
         else:
             start = pose if fit.use_markers and pose is not None else tpl.vertices.copy()
         sv, _, sn = _read_surface(Path(fr["surface"]))
+        tree = cKDTree(sv)  # for the articulation and the dense fit alike
         dv = _data_vertices(tpl, pose if pose is not None else start, task["ir"], candidates, fit.facing_cos)
         if X is None and fit.use_markers and pose is not None and fit.articulate and tpl.articulation is not None:
             from registration.articulate import fit_articulation
@@ -640,9 +708,10 @@ def fit_segment(task: dict) -> list[dict]:
             pose = _rigid_pose(tpl, P3, skull_only=True)
             Rp, tp = rigid_fit(tpl.vertices, pose)
             start, art_info = fit_articulation(tpl, pose, Rp, tp, P3, curve, sv, sn, data_vertices=dv,
-                                               bound=fit.articulation_bound)
+                                               bound=fit.articulation_bound, tree=tree)
         # the articulated start is also the rest shape: its jaw and lips are not pulled back to the template's
-        X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit, rest=start if art_info is not None else None)
+        X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit, rest=start if art_info is not None else None,
+                             tree=tree)
         if art_info is not None:
             info["articulation"] = art_info
         save_npy(Take.work_frame(work, f), X)

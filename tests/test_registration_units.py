@@ -115,3 +115,36 @@ def test_faint_grazing_dots_are_found_by_the_two_threshold_detector_and_not_by_t
     assert len(got) == 6
     assert np.linalg.norm(got[:, None] - truth[None], axis=2).min(0).max() < 0.3
     assert len(detect_markers(im).dots) < 6  # the single threshold misses the faint ones
+
+
+def test_the_scene_of_the_triangles_under_the_rays_hits_what_the_whole_surface_does():
+    """ray_scene against Open3D's scene of the whole surface: a wavy, finely meshed sheet seen
+    through a distorted lens, rays through markers, random pixels and pixels off the surface."""
+    from lipcap.rigfile import Camera
+    from registration.take import _scene, lift_to_surface, ray_scene
+
+    n = 300
+    yy, xx = np.mgrid[0:n, 0:n].astype(np.float64)
+    X = np.c_[(xx.ravel() - n / 2) * 0.4, (yy.ravel() - n / 2) * 0.4,
+              400 + 6 * np.sin(xx.ravel() / 9) * np.cos(yy.ravel() / 13)]
+    i = (yy[:-1, :-1] * n + xx[:-1, :-1]).ravel().astype(np.int64)
+    F = np.r_[np.c_[i, i + n, i + 1], np.c_[i + 1, i + n, i + n + 1]]
+    # and in front of part of it a coarse patch, its triangles some 120 px across
+    m = 4
+    cy, cx = np.mgrid[0:m, 0:m].astype(np.float64)
+    C = np.c_[cx.ravel() * 25 - 50, cy.ravel() * 25 - 20, 300 + 2 * cx.ravel()]
+    j = (cy[:-1, :-1] * m + cx[:-1, :-1]).ravel().astype(np.int64) + len(X)
+    F = np.r_[F, np.c_[j, j + m, j + 1], np.c_[j + 1, j + m, j + m + 1]]
+    X = np.r_[X, C]
+    cam = Camera("c", [[1500, 0, 640.3], [0, 1501, 500.7], [0, 0, 1]], [-0.25, 0.12, 0.001, -0.002, 0.0],
+                 np.eye(3), np.zeros(3), (1280, 1024), "colour")
+    rng = np.random.default_rng(3)
+    uv = np.r_[rng.uniform(0, (1280, 1024), (300, 2)), cam.project(X[rng.choice(n * n, 200)]) + rng.normal(0, 0.3, (200, 2)),
+               cam.project(X[F[-18:]].mean(1)), [[np.nan, np.nan], [5.0, 5.0]]]  # the coarse triangles' middles
+    want = lift_to_surface(_scene(X, F), cam, uv)
+    got = lift_to_surface(ray_scene(X, F, [cam], [uv]), cam, uv)
+    assert np.isfinite(want).all(1).sum() > 200  # the projected points and some random rays meet the sheet
+    assert (~np.isfinite(want).all(1)).sum() > 10
+    assert (np.abs(want[:, 2] - 303) < 4).sum() >= 18  # rays stopped by the coarse patch
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=1e-4)
