@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from capture.options import FuseOptions
 from capture.rectify import Rectification
@@ -106,28 +107,8 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=Non
     valid = np.all(np.isfinite(S), -1)
     index = np.full((hs, ws), -1, np.int64)
     index[valid] = np.arange(valid.sum())
-    k = cut_factor * stride / rect.focal_px
-
-    def edge_ok(a, b):  # longest edge: cut_factor pixel footprints at the nearer end
-        with np.errstate(invalid="ignore"):
-            e = a - b
-            lim = k * np.minimum(a[..., 2], b[..., 2])
-            return e[..., 0] ** 2 + e[..., 1] ** 2 + e[..., 2] ** 2 <= lim * lim
-
-    p00, p01, p10, p11 = S[:-1, :-1], S[:-1, 1:], S[1:, :-1], S[1:, 1:]
-    i00, i01, i10, i11 = index[:-1, :-1], index[:-1, 1:], index[1:, :-1], index[1:, 1:]
-    e_a = edge_ok(p00, p01)
-    e_b = edge_ok(p00, p10)
-    e_c = edge_ok(p01, p10)
-    e_d = edge_ok(p01, p11)
-    e_e = edge_ok(p10, p11)
-    # image y is down, x right, z away: (00, 10, 01) is counter-clockwise seen from the camera
-    t1 = (i00 >= 0) & (i01 >= 0) & (i10 >= 0) & e_a & e_b & e_c
-    t2 = (i01 >= 0) & (i10 >= 0) & (i11 >= 0) & e_c & e_d & e_e
-    tris = np.concatenate([
-        np.stack([i00[t1], i10[t1], i01[t1]], -1),
-        np.stack([i01[t2], i10[t2], i11[t2]], -1),
-    ]).astype(np.int32)
+    k = np.float32(cut_factor * stride / rect.focal_px)
+    tris = _grid_triangles(np.ascontiguousarray(S, np.float32), index, k)
     ys, xs = np.nonzero(valid)
     px = np.stack([xs * stride, ys * stride], -1).astype(np.int32)
     verts = rect.rect_to_rig(S[valid])
@@ -136,6 +117,46 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=Non
         view_cos=qmap[px[:, 1], px[:, 0]], confidence=conf[px[:, 1], px[:, 0]],
         points_rect=P, rect=rect, quality_map=qmap,
     )
+
+
+@njit(cache=True, inline="always")
+def _edge_ok(S, ya, xa, yb, xb, k):
+    """Edge of two finite grid points no longer than ``k`` times the nearer one's depth (float32, as NumPy)."""
+    e0 = S[ya, xa, 0] - S[yb, xb, 0]
+    e1 = S[ya, xa, 1] - S[yb, xb, 1]
+    e2 = S[ya, xa, 2] - S[yb, xb, 2]
+    lim = k * min(S[ya, xa, 2], S[yb, xb, 2])
+    return e0 * e0 + e1 * e1 + e2 * e2 <= lim * lim
+
+
+@njit(cache=True)
+def _grid_triangles(S, index, k):
+    """The two triangles of each grid cell whose corners are all valid and whose edges are short.
+
+    ``(00, 10, 01)`` and ``(01, 10, 11)``: counter-clockwise seen from the camera
+    (image y down, x right, z away); the first triangles of all cells, then the
+    second ones, each in row-major order. A loop over the cells, because the
+    array expression made ten temporaries of the grid's size per edge.
+    """
+    h, w = index.shape
+    first = np.empty(((h - 1) * (w - 1), 3), np.int32)
+    second = np.empty(((h - 1) * (w - 1), 3), np.int32)
+    n1 = n2 = 0
+    for y in range(h - 1):
+        for x in range(w - 1):
+            i00, i01, i10, i11 = index[y, x], index[y, x + 1], index[y + 1, x], index[y + 1, x + 1]
+            if i01 < 0 or i10 < 0 or not _edge_ok(S, y, x + 1, y + 1, x, k):
+                continue
+            if i00 >= 0 and _edge_ok(S, y, x, y, x + 1, k) and _edge_ok(S, y, x, y + 1, x, k):
+                first[n1, 0], first[n1, 1], first[n1, 2] = i00, i10, i01
+                n1 += 1
+            if i11 >= 0 and _edge_ok(S, y, x + 1, y + 1, x + 1, k) and _edge_ok(S, y + 1, x, y + 1, x + 1, k):
+                second[n2, 0], second[n2, 1], second[n2, 2] = i01, i10, i11
+                n2 += 1
+    out = np.empty((n1 + n2, 3), np.int32)
+    out[:n1] = first[:n1]
+    out[n1:] = second[:n2]
+    return out
 
 
 def _lookup_other(surf: PodSurface, other: PodSurface, same_surface_mm: float):

@@ -272,6 +272,7 @@ def register_to_surface(
     max_normal_angle_deg: float = 30.0,
     tree: cKDTree | None = None,
     preconditioners: dict | None = None,
+    rtol: float = 1e-7,
 ) -> tuple[np.ndarray, dict]:
     """Deform ``template`` onto a target surface given as oriented points.
 
@@ -306,6 +307,8 @@ def register_to_surface(
         precondition the conjugate gradients, which still converge to the
         same tolerance on the call's own system. Without it each iteration
         factorises its own.
+    rtol : float
+        Relative residual at which each iteration's conjugate gradients stop.
 
     Returns
     -------
@@ -339,11 +342,12 @@ def register_to_surface(
     with threadpool_limits(1):
         return _register(template, faces, target_points, target_normals, init, landmarks, data_vertices, iterations,
                          stiffness, landmark_weight, plane_weight, point_weight, max_distance_mm, max_normal_angle_deg,
-                         tree, preconditioners)
+                         tree, preconditioners, rtol)
 
 
 def _register(template, faces, target_points, target_normals, init, landmarks, data_vertices, iterations, stiffness,
-              landmark_weight, plane_weight, point_weight, max_distance_mm, max_normal_angle_deg, tree, preconditioners):
+              landmark_weight, plane_weight, point_weight, max_distance_mm, max_normal_angle_deg, tree, preconditioners,
+              rtol=1e-7):
     template = np.asarray(template, np.float64)
     faces = np.asarray(faces)
     mesh = _mesh(template, faces)
@@ -399,7 +403,7 @@ def _register(template, faces, target_points, target_normals, init, landmarks, d
         A = LinearOperator((3 * n, 3 * n), matvec=_system(mesh.LtL, w_s, blocks, BtB, landmark_weight, eps),
                            dtype=np.float64)
         M = _preconditioner(mesh, w_s, acc, plane_weight, point_weight, BtB, landmark_weight, eps, preconditioners)
-        sol, _ = cg(A, rhs.reshape(-1), x0=X.reshape(-1), rtol=1e-7, maxiter=200, M=M)
+        sol, _ = cg(A, rhs.reshape(-1), x0=X.reshape(-1), rtol=rtol, maxiter=200, M=M)
         X = sol.reshape(n, 3)
         info = {"matched_fraction": float(acc[allowed].mean()) if allowed.any() else 0.0,
                 "rms_data_mm": float(np.sqrt(np.mean(dist[acc] ** 2))) if acc.any() else float("nan")}

@@ -613,7 +613,7 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: Reg
                                       landmark_weight=fit.landmark_weight,
                                       stiffness=tuple(fit.stiffness if rest is None else fit.articulated_stiffness),
                                       iterations=max(2, iterations // rounds) if use_markers else iterations,
-                                      tree=tree, preconditioners=kept)
+                                      tree=tree, preconditioners=kept, rtol=fit.solver_tolerance)
     info["markers_tracked"] = tracked
     info["markers_dropped"] = dropped
     return X, info

@@ -237,6 +237,7 @@ RANGES = {
     "match.grow_tolerance": ([0.1], [0.0]),
     "match.grow_max_residual": ([0.1], [0.0]),
     "match.grow_side_zncc": ([-1.0, 1.0], [-1.1, 1.1]),
+    "match.grow_tries": ([1, 100, None], [0, 101]),
     "match.row_zncc": ([-1.0, 1.0, None], [-1.1, 1.1]),
     "match.row_length": ([3, 31], [1, 4, 33]),
     "match.row_window_zncc": ([-1.0, 1.0], [1.1]),

@@ -31,7 +31,7 @@ CHANGED = {
     RegisterOptions: {"use_markers": False, "iterations": 4, "gate_px": 6.5, "landmark_weight": 3.0, "rounds": 2,
                       "facing_cos": 0.7, "contour_gate_mm": 1.0, "lift_agree_mm": 3.0, "start": "previous",
                       "stiffness": (10.0, 1.0), "articulate": False, "articulation_bound": 5.0,
-                      "articulated_stiffness": (50.0, 5.0)},
+                      "articulated_stiffness": (50.0, 5.0), "solver_tolerance": 1e-5},
 }
 
 
@@ -58,6 +58,8 @@ def test_the_former_name_wrap_options_is_the_template_options():
     (TemplateOptions, "arap_stages", (200.0, 50.0, 2.5, 8.0, 3.0)),  # iterations not whole
     (TemplateOptions, "facing_cos", 1.5),
     (TemplateOptions, "lip_mode_gate_mm", 0.0),
+    (RegisterOptions, "solver_tolerance", 0.0),
+    (RegisterOptions, "solver_tolerance", 0.1),
     (TemplateOptions, "lip_mode_bound", -1.0),
     (RegisterOptions, "iterations", 0),
     (RegisterOptions, "rounds", 0),
