@@ -53,9 +53,10 @@ functions, ``_grow_holes``, ``_check_rows``, ``_uncrop``):
 **With a prior** (``prior=``, the previous frame's disparity, and
 ``temporal_band`` set), steps 2-3 are replaced by :func:`_temporal_match`:
 each pixel searches ``+-temporal_band`` around the prior at full
-resolution, and the tiles where that band fails (low ZNCC, the best at the
-band's edge, no prior near the prior's matches) get the coarse-to-fine full
-search of steps 2-3; steps 4-7 are unchanged.
+resolution (beyond the prior's outline, around the nearest surface's
+disparity), and the tiles where that band fails (low ZNCC, the best at the
+band's edge) get the coarse-to-fine full search of steps 2-3; steps 4-7 are
+unchanged.
 
 ZNCC is invariant to a gain and an offset between the cameras, and the
 window-sum formulation costs the same whatever the window size.
@@ -578,10 +579,12 @@ def _temporal_match(pyr, prior, min_disparity, num_disparities, s, o):
     """Steps 2-3 given a prior: the band around the prior, the full search where it fails.
 
     Each pixel searches ``+-temporal_band`` around the prior (its holes
-    bridged along the rows as between pyramid levels) at full resolution.
-    A pixel the prior cannot explain -- best ZNCC below ``temporal_min_zncc``,
-    the best at the band's edge, or no prior within ``temporal_margin`` px of
-    the prior's matches -- fails; tiles with more than
+    bridged along the rows as between pyramid levels) at full resolution;
+    within ``temporal_margin`` px beyond the prior's matches, around the
+    nearest surface's disparity. A pixel the prior cannot explain -- best
+    ZNCC below ``temporal_min_zncc``, or the best at the band's edge --
+    fails, and those beyond the outline face the same test, so that only
+    what the band cannot explain there is searched; tiles with more than
     ``temporal_tile_fraction`` failed pixels get the full search of the
     coarse-to-fine path (:func:`_full_search_tiles`). Nothing is kept from
     the prior but where the band finds it again.

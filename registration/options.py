@@ -167,9 +167,9 @@ class RegisterOptions(Options):
     articulate: bool = option(True, "a frame fitted from the template starts from it with its jaw and lip modes "
                                     "fitted to the frame, and that posture is the dense fit's rest shape "
                                     "(registration.articulate; a template of lipcap template carries them)")
-    solver_tolerance: float = option(1e-6, "relative residual at which each iteration's linear solve stops (the "
-                                           "fit moves by a few micrometres between 1e-6 and 1e-7; each tenfold "
-                                           "costs about 75% more conjugate-gradient steps)", min=0.0, min_open=True,
+    solver_tolerance: float = option(1e-6, "relative residual at which each iteration's linear solve stops "
+                                           "(from 1e-7 to 1e-6 vertices move by at most 0.035 mm, RMS 0.008 mm, "
+                                           "for 43% fewer conjugate-gradient steps)", min=0.0, min_open=True,
                                      max=1e-2)
     articulation_bound: float = option(8.0, "largest magnitude of a lip mode's coefficient in that fit (the mode's "
                                             "unit: mm of closure, protrusion, ...)", min=0.0, min_open=True)

@@ -187,7 +187,7 @@ def _scene(vertices, faces):
     return scene
 
 
-def ray_scene(vertices, faces, cameras, uvs, *, cell_px: float = 8.0):
+def ray_scene(vertices, faces, cameras, uvs, *, cell_px: float = 8.0, max_cells: int = 4_000_000):
     """A ray-casting scene of the triangles that rays through ``uvs`` may hit: same first hits, less to build.
 
     Parameters
@@ -195,9 +195,14 @@ def ray_scene(vertices, faces, cameras, uvs, *, cell_px: float = 8.0):
     vertices, faces : arrays [N, 3], [F, 3]
         The surface.
     cameras : list of Camera
+        The cameras whose rays will be cast (:func:`lift_to_surface`).
     uvs : list of arrays [n, 2]
         Per camera the (distorted) pixels whose rays will be cast (NaN rows ignored).
     cell_px : float, keyword-only
+        Side of the grid cells, px of the pinhole image (positive).
+    max_cells : int, keyword-only
+        A grid larger than this (queried pixels scattered over a huge image plane) gives the
+        scene of the whole surface instead.
 
     Returns
     -------
@@ -206,17 +211,19 @@ def ray_scene(vertices, faces, cameras, uvs, *, cell_px: float = 8.0):
     Notes
     -----
     A ray meets a triangle only where the triangle's pinhole image (the
-    camera without its lens distortion, in which the ray through a pixel is
-    the ray through its undistorted position and triangles stay triangles)
-    covers the ray's point. A triangle whose image spans at most ``cell_px``
-    on both axes then has all its corners within ``cell_px`` of the point,
-    in the same or a neighbouring ``cell_px`` grid cell: it is kept if a
-    corner lies in such a cell, and any larger triangle (or one reaching
-    behind the camera) is kept. A frame's surface has some 200,000
-    triangles, of which a few hundred lie under the markers; the
-    bounding-volume hierarchy Open3D builds on the first cast takes about
-    0.13 s for the whole surface.
+    camera without its lens distortion, in which triangles stay triangles)
+    covers the ray's point there, found from the ray itself
+    (:func:`camera_rays`, as the lifting casts it). A triangle whose image
+    spans at most ``cell_px / 2`` on both axes then has all its corners
+    within half a cell of the point, so in the point's cell or a
+    neighbouring one: it is kept if a corner lies in such a cell, and any
+    larger triangle (or one reaching behind the camera) is kept. A frame's
+    surface has some 200,000 triangles, of which a few hundred lie under
+    the markers; the bounding-volume hierarchy Open3D builds on the first
+    cast takes about 0.13 s for the whole surface.
     """
+    if not cell_px > 0:
+        raise ValueError(f"cell_px must be positive, got {cell_px}")
     V = np.asarray(vertices, np.float64)
     F = np.asarray(faces, np.int64)
     keep = np.zeros(len(F), bool)
@@ -225,20 +232,27 @@ def ray_scene(vertices, faces, cameras, uvs, *, cell_px: float = 8.0):
         uv = uv[np.isfinite(uv).all(1)]
         if not len(uv):
             continue
-        q = cam.undistort(uv, P=cam.K).reshape(-1, 2)  # the pinhole image of the rays
-        Xc = V @ np.asarray(cam.R, np.float64).T + np.asarray(cam.t, np.float64).reshape(1, 3)
-        z = Xc[:, 2]
-        front = z > 1e-6
-        zs = np.where(front, z, 1.0)
-        K = cam.K
-        pu = ((K[0, 0] * Xc[:, 0] + K[0, 1] * Xc[:, 1]) / zs + K[0, 2]).astype(np.float32)
-        pv = (K[1, 1] * Xc[:, 1] / zs + K[1, 2]).astype(np.float32)
+        R, t, K = np.asarray(cam.R, np.float64), np.asarray(cam.t, np.float64).reshape(3), np.asarray(cam.K, np.float64)
+        _, d = camera_rays(cam, uv)
+        dc = d @ R.T  # the rays' directions in the camera frame
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = np.c_[(K[0, 0] * dc[:, 0] + K[0, 1] * dc[:, 1]) / dc[:, 2] + K[0, 2], K[1, 1] * dc[:, 1] / dc[:, 2] + K[1, 2]]
+        if not (np.isfinite(q).all() and (dc[:, 2] > 0).all()):
+            return _scene(V, F)  # a ray parallel to the image plane or behind it: no pinhole image
         qc = np.floor(q / cell_px).astype(np.int64)
         lo, hi = qc.min(0) - 1, qc.max(0) + 1
+        if np.prod(hi - lo + 1) > max_cells:
+            return _scene(V, F)
         grid = np.zeros(tuple(hi - lo + 1), bool)
         for dx in (-1, 0, 1):
             for dy in (-1, 0, 1):
                 grid[qc[:, 0] + dx - lo[0], qc[:, 1] + dy - lo[1]] = True
+        Xc = V @ R.T + t
+        z = Xc[:, 2]
+        front = z > 1e-6
+        zs = np.where(front, z, 1.0)
+        pu = (K[0, 0] * Xc[:, 0] + K[0, 1] * Xc[:, 1]) / zs + K[0, 2]
+        pv = K[1, 1] * Xc[:, 1] / zs + K[1, 2]
         cu, cv_ = np.floor(pu / cell_px), np.floor(pv / cell_px)
         inside = front & (cu >= lo[0]) & (cu <= hi[0]) & (cv_ >= lo[1]) & (cv_ <= hi[1])
         near = np.zeros(len(V), bool)
@@ -247,7 +261,8 @@ def ray_scene(vertices, faces, cameras, uvs, *, cell_px: float = 8.0):
         ext_u = np.maximum(np.maximum(fu[:, 0], fu[:, 1]), fu[:, 2]) - np.minimum(np.minimum(fu[:, 0], fu[:, 1]), fu[:, 2])
         ext_v = np.maximum(np.maximum(fv[:, 0], fv[:, 1]), fv[:, 2]) - np.minimum(np.minimum(fv[:, 0], fv[:, 1]), fv[:, 2])
         nf = near[F]
-        keep |= nf[:, 0] | nf[:, 1] | nf[:, 2] | (ext_u > cell_px) | (ext_v > cell_px) | ~front[F].all(1)
+        half = cell_px / 2
+        keep |= nf[:, 0] | nf[:, 1] | nf[:, 2] | ~(ext_u <= half) | ~(ext_v <= half) | ~front[F].all(1)
     return _scene(V, F[keep] if keep.any() else F[:1])
 
 
