@@ -47,7 +47,7 @@ from lipcap.benchutil import step
 from lipcap.parallel import raise_first_failure, run_tasks, shared_executor
 from lipcap.phones import read_phn
 from lipcap.ply import read_ply_mesh
-from lipcap.resume import ResumeTally, array_digest, content_key, digest, parse_frames, stale_reason
+from lipcap.resume import ResumeTally, array_digest, content_key, digest, file_key, parse_frames, stale_reason
 from lipcap.rigfile import Camera, read_rig
 from lipcap.take import Take, frame_file, is_frame_name
 from registration.dense import Landmarks, register_to_surface, vertex_normals
@@ -690,8 +690,8 @@ def fit_segment(task: dict) -> list[dict]:
         Per frame ``frame``, ``why`` (the reason it was fitted, None if
         reused) and ``info`` (:func:`_fit_frame`'s figures).
     """
-    tpl = read_template(task["template"])
-    if _template_key(tpl) != task["template_key"]:
+    tpl, tkey = _task_template(task["template"])
+    if tkey != task["template_key"]:
         raise LipcapError(f"{task['template']}: the template changed while the take was being registered; run again")
     fit = RegisterOptions.from_dict(task["options"])
     work, keys, candidates = Path(task["work"]), task["keys"], _candidates(tpl)
@@ -733,6 +733,27 @@ def fit_segment(task: dict) -> list[dict]:
         save_json(Take.work_frame(work, f, ".json"), {"key": key, "info": info})  # last: the frame is finished
         out.append({"frame": f, "why": why, "info": info})
     return out
+
+
+_TASK_TEMPLATE: dict = {}
+
+
+def _task_template(path) -> tuple[Template, str]:
+    """A fit task's template and its key, read once per process while its files stay as they were.
+
+    Each anchored frame is a task of its own: reading the template for each
+    would cost a frame 9 ms of its 0.4 s. The files' sizes and modification
+    times, checked on every call, tell a changed template."""
+    root = Path(path)
+    stamp = tuple(sorted((p.relative_to(root).as_posix(), *(file_key(p) or ())) for p in root.rglob("*")
+                         if p.is_file()))
+    hit = _TASK_TEMPLATE.get(str(root))
+    if hit is not None and hit[0] == stamp:
+        return hit[1], hit[2]
+    tpl = read_template(root)
+    _TASK_TEMPLATE.clear()
+    _TASK_TEMPLATE[str(root)] = (stamp, tpl, _template_key(tpl))
+    return tpl, _TASK_TEMPLATE[str(root)][2]
 
 
 def _candidates(tpl: Template) -> np.ndarray:

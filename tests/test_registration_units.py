@@ -148,3 +148,24 @@ def test_the_scene_of_the_triangles_under_the_rays_hits_what_the_whole_surface_d
     assert (np.abs(want[:, 2] - 303) < 4).sum() >= 18  # rays stopped by the coarse patch
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
     np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], atol=1e-4)
+
+
+def test_a_fit_task_reads_the_template_again_when_its_files_change(tmp_path):
+    """The per-process template of the fit tasks: the same object while the folder is unchanged,
+    the new content (and key) once a file is rewritten."""
+    from registration.layout import read_template, write_template
+    from registration.take import _task_template, _template_key
+
+    faces = np.array([[0, 1, 2], [1, 2, 3]], np.int32)
+    groups = {"lips": [0, 1], "inner_lips": [1], "upper_face": [2, 3]}
+    markers = [{"id": "p0", "kind": "point", "triangle": 0, "bary": [0.2, 0.3, 0.5]},
+               {"id": "c0", "kind": "contour", "triangle": 1, "bary": [1.0, 0.0, 0.0], "contour": "upper"}]
+    v = np.random.default_rng(1).normal(size=(4, 3))
+    path = write_template(tmp_path / "tpl", v, faces, groups, markers)
+    a, ka = _task_template(path)
+    b, kb = _task_template(path)
+    assert b is a and kb == ka == _template_key(read_template(path))
+    write_template(path, v + 1.0, faces, groups, markers, overwrite=True)
+    c, kc = _task_template(path)
+    np.testing.assert_allclose(c.vertices, v + 1.0)
+    assert kc != ka and kc == _template_key(read_template(path))
