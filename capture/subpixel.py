@@ -257,16 +257,21 @@ def refine_disparity(left, right, disparity, *, sigma: float = 2.0, iterations: 
 
 # -- slanted-window Lucas-Kanade at chosen pixels (numba) -----------------------------------------
 @njit(cache=True, inline="always")
+def _keys4(f):
+    """Keys' cubic weights (a = -0.5) of the taps at -1, 0, 1, 2 for a fraction ``f`` in [0, 1)."""
+    return (((-0.5 * f + 1.0) * f - 0.5) * f, (1.5 * f - 2.5) * f * f + 1.0,
+            ((-1.5 * f + 2.0) * f + 0.5) * f, (0.5 * f - 0.5) * f * f)
+
+
+@njit(cache=True, inline="always")
 def _sample_row(img, y, x):
     """Keys-cubic sample of row ``y`` of ``img`` at column ``x`` (clamped at the borders)."""
     w = img.shape[1]
     i = _ifloor(x)
-    f = x - i
-    s = 0.0
-    for k in range(-1, 3):
-        j = min(max(i + k, 0), w - 1)
-        s += img[y, j] * _keys(f - k)
-    return s
+    k0, k1, k2, k3 = _keys4(x - i)
+    row = img[y]
+    return (row[min(max(i - 1, 0), w - 1)] * k0 + row[min(max(i, 0), w - 1)] * k1
+            + row[min(max(i + 1, 0), w - 1)] * k2 + row[min(max(i + 2, 0), w - 1)] * k3)
 
 
 @njit(cache=True, parallel=True, fastmath=True)
@@ -323,13 +328,6 @@ def _solve5(A, b, x):
             t -= A[k, i] * x[k]
         x[i] = t / A[i, i]
     return True
-
-
-@njit(cache=True, inline="always")
-def _keys4(f):
-    """Keys' cubic weights (a = -0.5) of the taps at -1, 0, 1, 2 for a fraction ``f`` in [0, 1)."""
-    return (((-0.5 * f + 1.0) * f - 0.5) * f, (1.5 * f - 2.5) * f * f + 1.0,
-            ((-1.5 * f + 2.0) * f + 0.5) * f, (0.5 * f - 0.5) * f * f)
 
 
 @njit(cache=True, fastmath=True)
@@ -460,17 +458,13 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
     s0 = s1 = s2 = s3 = s4 = s5 = 0.0
     h0 = h1 = h2 = h3 = h4 = h5 = 0.0
     for v in range(-radius, radius + 1):
-        Ry = R[y + v]
         for u in range(-radius, radius + 1):
             wgt = wts[v + radius, u + radius]
             xr = x + u - (d + b * u + c * v)
             if xr < 0 or xr > W - 1:
                 ok = False
                 break
-            j0 = int(xr)  # xr >= 0 here
-            k0, k1, k2, k3 = _keys4(xr - j0)
-            rw = (Ry[max(j0 - 1, 0)] * k0 + Ry[j0] * k1 + Ry[min(j0 + 1, W - 1)] * k2
-                  + Ry[min(j0 + 2, W - 1)] * k3)
+            rw = _sample_row(R, y + v, xr)
             lv = L[y + v, x + u]
             wl, wrw = wgt * lv, wgt * rw
             s0 += wgt

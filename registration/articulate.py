@@ -20,6 +20,7 @@ solver is SciPy's ``least_squares``.
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -167,8 +168,6 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
             r = [(wmc * (M - targets)).ravel(), ws * np.einsum("ij,ij->i", Y[s_l] - s_pt, s_n),
                  np.sqrt(damping) * (q[1:] - p0[1:])]
             return np.concatenate(r)
-
-        from scipy.optimize import least_squares
 
         sol = least_squares(residuals, p, bounds=(lo, hi), max_nfev=40)
         step = np.abs(sol.x - p).max()

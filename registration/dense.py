@@ -347,7 +347,7 @@ def register_to_surface(
 
 def _register(template, faces, target_points, target_normals, init, landmarks, data_vertices, iterations, stiffness,
               landmark_weight, plane_weight, point_weight, max_distance_mm, max_normal_angle_deg, tree, preconditioners,
-              rtol=1e-7):
+              rtol):
     template = np.asarray(template, np.float64)
     faces = np.asarray(faces)
     mesh = _mesh(template, faces)

@@ -528,7 +528,13 @@ def _skull_markers(tpl: Template) -> np.ndarray:
 
 
 def _rigid_pose(tpl: Template, P3: np.ndarray, *, skull_only: bool = False) -> np.ndarray | None:
-    """The template posed rigidly by a frame's point markers (Kabsch), or None with fewer than four.
+    """The template posed by :func:`_rigid_transform` (its vertices moved), or None."""
+    Rt = _rigid_transform(tpl, P3, skull_only=skull_only)
+    return None if Rt is None else tpl.vertices @ Rt[0].T + Rt[1]
+
+
+def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False):
+    """The template's rigid pose ``(R, t)`` from a frame's point markers (Kabsch), or None with fewer than four.
 
     Markers far off the pose (a misidentified dot, or skin moving with the
     jaw) are left out and the pose refitted: beyond ``max(3 mm, 3 x the
@@ -552,7 +558,7 @@ def _rigid_pose(tpl: Template, P3: np.ndarray, *, skull_only: bool = False) -> n
         if keep.sum() < 4 or (keep == ok).all():
             break
         ok = keep
-    return tpl.vertices @ R.T + t
+    return R, t
 
 
 def _outlying_markers(tpl: Template, X: np.ndarray, P3: np.ndarray) -> np.ndarray:
@@ -720,8 +726,8 @@ def fit_segment(task: dict) -> list[dict]:
         if X is None and fit.use_markers and pose is not None and fit.articulate and tpl.articulation is not None:
             from registration.articulate import fit_articulation
 
-            pose = _rigid_pose(tpl, P3, skull_only=True)
-            Rp, tp = rigid_fit(tpl.vertices, pose)
+            Rp, tp = _rigid_transform(tpl, P3, skull_only=True)
+            pose = tpl.vertices @ Rp.T + tp
             start, art_info = fit_articulation(tpl, pose, Rp, tp, P3, curve, sv, sn, data_vertices=dv,
                                                bound=fit.articulation_bound, tree=tree)
         # the articulated start is also the rest shape: its jaw and lips are not pulled back to the template's
@@ -793,7 +799,7 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
         markers3d[k, tpl.points] = P3
         # a frame started from the template posed by its own markers does not depend on the previous one;
         # the geometry-only baseline (and a frame with too few markers) starts from the previous result
-        anchored = fit.use_markers and fit.start == "template" and _rigid_pose(tpl, P3) is not None
+        anchored = fit.use_markers and fit.start == "template" and _rigid_transform(tpl, P3) is not None
         from_previous = k > 0 and not anchored
         entry = {"frame": f, "surface": str(surf_dir / frame_file(f, ".ply")), "surface_key": lifted["surface_key"],
                  "P3": P3, "curve": curve}

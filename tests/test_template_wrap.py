@@ -435,7 +435,6 @@ def test_template_carries_the_bases_articulation_in_its_own_frame(wrapped):
 
 def test_the_articulation_fit_recovers_a_known_jaw_and_lip_posture(wrapped):
     from registration.articulate import articulated, fit_articulation
-    from registration.dense import vertex_normals
 
     t = read_template(wrapped["template"])
     art = t.articulation
