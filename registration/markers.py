@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["MarkerDetections", "blueness", "detect_faint_markers", "detect_markers"]
+__all__ = ["MarkerDetections", "blueness", "detect_faint_markers", "detect_markers", "detect_take_markers"]
 
 
 @dataclass
@@ -46,10 +46,33 @@ def blueness(image: np.ndarray) -> np.ndarray:
     ----------
     image : uint8 or uint16 array [H, W, 3], RGB order.
     """
+    if image.dtype == np.uint8:  # exact in 8 bits: OpenCV's saturating subtraction clips at 0
+        r, g, b = cv2.split(np.ascontiguousarray(image))
+        return cv2.subtract(b, cv2.max(r, g)).astype(np.float32)
     im = image.astype(np.float32)
     if image.dtype == np.uint16:
         im /= 257.0
     return np.clip(im[..., 2] - np.maximum(im[..., 0], im[..., 1]), 0, None)
+
+
+def _p999(s: np.ndarray, whole: bool = False) -> float:
+    """``np.percentile(s, 99.9)``; from a histogram when ``whole`` (the values are the integers 0 to 255).
+
+    The blueness of an 8-bit image takes those values: the two order
+    statistics around the 99.9th percentile are read off the cumulative
+    histogram instead of partitioning the image, and interpolated as
+    ``np.percentile`` does (its "linear" method, in the map's precision).
+    """
+    flat = s.ravel()
+    if not whole or flat.size == 0:
+        return float(np.percentile(flat, 99.9)) if flat.size else float("nan")
+    cum = np.cumsum(np.bincount(flat.astype(np.uint8), minlength=256))
+    i = 0.999 * (flat.size - 1)
+    lo = int(np.floor(i))
+    hi = min(lo + 1, flat.size - 1)
+    a, b = (s.dtype.type(np.searchsorted(cum, k, side="right")) for k in (lo, hi))
+    t = s.dtype.type(i - lo)
+    return float(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
 
 
 def detect_markers(
@@ -104,12 +127,20 @@ def detect_markers(
     if mask is not None:
         s = np.where(mask, s, 0)
     if threshold is None:
-        threshold = max(12.0, 0.5 * float(np.percentile(s, 99.9)))
-    binary = (s > threshold).astype(np.uint8)
+        threshold = max(12.0, 0.5 * _p999(s, image.dtype == np.uint8))
+    return _components(s, min_area_px=min_area_px, max_dot_area_px=max_dot_area_px,
+                       max_dot_elongation=max_dot_elongation, max_dot_length_px=max_dot_length_px,
+                       threshold=threshold, dot_peak=dot_peak)
+
+
+def _components(s: np.ndarray, *, min_area_px, max_dot_area_px, max_dot_elongation, max_dot_length_px, threshold,
+                dot_peak) -> MarkerDetections:
+    """:func:`detect_markers` on a blueness map ``s`` (masked), its threshold decided."""
+    binary = (s > threshold).view(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
     dots, areas, contour = [], [], []
-    # weights: blueness above a low floor, so the centroid uses the anti-aliased rim too
-    w_img = np.clip(s - 0.25 * threshold, 0, None)
+    floor = 0.25 * threshold
+    kernel = np.ones((3, 3), np.uint8)
     for k in range(1, n):
         x0, y0, w, h, area = stats[k]
         if area < min_area_px:
@@ -118,22 +149,31 @@ def detect_markers(
         xa, ya = max(x0 - pad, 0), max(y0 - pad, 0)
         xb, yb = min(x0 + w + pad, s.shape[1]), min(y0 + h + pad, s.shape[0])
         sub_lab = lab[ya:yb, xa:xb]
-        grown = cv2.dilate((sub_lab == k).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        own = sub_lab == k
+        grown = cv2.dilate(own.view(np.uint8), kernel) > 0
         # keep other components out of this one's rim
-        grown &= (sub_lab == 0) | (sub_lab == k)
-        wts = w_img[ya:yb, xa:xb] * grown
-        yy, xx = np.mgrid[ya:yb, xa:xb]
+        grown &= (sub_lab == 0) | own
+        # weights: blueness above a low floor, so the centroid uses the anti-aliased rim too
+        sub_s = s[ya:yb, xa:xb]
+        gy, gx = np.nonzero(grown)
+        wts = np.maximum(sub_s[gy, gx] - floor, 0.0).astype(np.float64)
         tot = wts.sum()
-        cx, cy = (wts * xx).sum() / tot, (wts * yy).sum() / tot
-        cov = np.cov(np.stack([xx[grown], yy[grown]]), aweights=wts[grown] + 1e-9)
-        ev = np.sqrt(np.maximum(np.linalg.eigvalsh(cov), 1e-9))
+        cx, cy = (wts * gx).sum() / tot + xa, (wts * gy).sum() / tot + ya
+        # np.cov's weighted covariance (aweights, one degree of freedom), its 2 x 2 eigenvalues in closed form
+        a = wts + 1e-9
+        v1 = a.sum()
+        dx, dy = gx - (a * gx).sum() / v1, gy - (a * gy).sum() / v1
+        fact = v1 - (a * a).sum() / v1
+        cxx, cyy, cxy = (a * dx * dx).sum() / fact, (a * dy * dy).sum() / fact, (a * dx * dy).sum() / fact
+        half, root = 0.5 * (cxx + cyy), np.hypot(0.5 * (cxx - cyy), cxy)
+        ev = np.sqrt(np.maximum([half - root, half + root], 1e-9))
         short = max_dot_length_px is not None and 4.0 * ev[1] <= max_dot_length_px
         if area <= max_dot_area_px and (short or ev[1] / ev[0] <= max_dot_elongation):
-            if dot_peak is None or s[ya:yb, xa:xb][sub_lab == k].max() >= dot_peak:
+            if dot_peak is None or sub_s[own].max() >= dot_peak:
                 dots.append((cx, cy))
                 areas.append(float(area))
         elif not short:
-            ys, xs = np.nonzero(sub_lab == k)
+            ys, xs = np.nonzero(own)
             contour.append(np.c_[xs + xa, ys + ya].astype(np.float64))
     return MarkerDetections(
         dots=np.asarray(dots, np.float64).reshape(-1, 2),
@@ -155,6 +195,43 @@ def detect_faint_markers(image: np.ndarray, *, mask: np.ndarray | None = None) -
     defaults; the lip line's pixels grow from 1665 to 2114, all on it.
     """
     s = blueness(image)
-    p999 = float(np.percentile(s if mask is None else s[mask], 99.9))
-    return detect_markers(image, min_area_px=2.0, max_dot_length_px=0.02 * max(image.shape[:2]),
-                          threshold=max(10.0, 0.2 * p999), dot_peak=max(12.0, 0.3 * p999), mask=mask)
+    p999 = _p999(s if mask is None else s[mask], image.dtype == np.uint8)
+    return detect_markers(image, mask=mask, **_faint(p999, image.shape))
+
+
+def _faint(p999: float, shape) -> dict:
+    """:func:`detect_faint_markers`' settings of :func:`detect_markers`, from the blueness' 99.9th percentile."""
+    return {"min_area_px": 2.0, "max_dot_length_px": 0.02 * max(shape[:2]), "threshold": max(10.0, 0.2 * p999),
+            "dot_peak": max(12.0, 0.3 * p999)}
+
+
+def detect_take_markers(image: np.ndarray) -> MarkerDetections:
+    """The dots of :func:`detect_markers` and the lip outline of both detectors, in one image.
+
+    The two passes share the blueness map and its 99.9th percentile. The
+    dots are those of the strict threshold, which the frame-to-frame tracking
+    was tuned on (the faint pass's extra dots include pieces of the lip
+    line). The outline is the union of both passes' contour pixels: the faint
+    threshold follows the painted line further round the mouth corners and
+    onto the lower lip, where the colour cameras see it at a grazing angle and
+    only its thin, broken ends show, while short pieces it calls dots stay in
+    from the strict pass.
+
+    Parameters
+    ----------
+    image : array [H, W, 3]
+        RGB, 8 or 16 bit.
+
+    Returns
+    -------
+    MarkerDetections
+        ``dots`` and ``dot_areas`` of the strict pass, ``contour_pixels`` of both.
+    """
+    s = blueness(image)
+    p999 = _p999(s, image.dtype == np.uint8)
+    shape = {"min_area_px": 4.0, "max_dot_area_px": 400.0, "max_dot_elongation": 2.5, "max_dot_length_px": None,
+             "dot_peak": None}  # detect_markers' defaults
+    strict = _components(s, **shape, threshold=max(12.0, 0.5 * p999))
+    faint = _components(s, **{**shape, **_faint(p999, image.shape)})
+    outline = np.unique(np.concatenate([strict.contour_pixels, faint.contour_pixels]), axis=0)
+    return MarkerDetections(dots=strict.dots, dot_areas=strict.dot_areas, contour_pixels=outline)

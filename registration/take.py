@@ -52,7 +52,7 @@ from lipcap.rigfile import Camera, read_rig
 from lipcap.take import Take, frame_file, is_frame_name
 from registration.dense import Landmarks, register_to_surface, vertex_normals
 from registration.layout import Template, read_template
-from registration.markers import detect_faint_markers, detect_markers
+from registration.markers import detect_faint_markers, detect_markers, detect_take_markers
 from registration.options import CONTOUR_GATE_MM, FACING_COS, LIFT_AGREE_MM, START, RegisterOptions  # noqa: F401 (the constants: their former home)
 from registration.track import track_markers
 
@@ -64,8 +64,10 @@ def detect_frame(task: dict) -> dict:
     """Detect markers in one colour image (a picklable task).
 
     ``task`` holds ``path`` (an image file or a :class:`lipcap.frames.VideoFrame`)
-    and optionally ``faint`` (:func:`registration.markers.detect_faint_markers`);
-    returns ``dots`` [n, 2] and ``contour`` [m, 2] pixels.
+    and optionally ``faint`` (:func:`registration.markers.detect_faint_markers`)
+    or ``faint_outline`` (:func:`registration.markers.detect_take_markers`: the
+    lip outline at the faint threshold, the dots at the strict one); returns
+    ``dots`` [n, 2] and ``contour`` [m, 2] pixels.
     """
     p = task["path"]
     img = read_frame(p)
@@ -74,7 +76,12 @@ def detect_frame(task: dict) -> dict:
     if img.dtype == np.uint16:  # the marker detector works on the 8-bit scale
         img = np.round(img / 257.0).astype(np.uint8)
     rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    d = detect_faint_markers(rgb) if task.get("faint") else detect_markers(rgb)
+    if task.get("faint"):
+        d = detect_faint_markers(rgb)
+    elif task.get("faint_outline"):
+        d = detect_take_markers(rgb)
+    else:
+        d = detect_markers(rgb)
     return {"dots": d.dots, "contour": d.contour_pixels}
 
 
@@ -450,7 +457,7 @@ def _register_take(take: Path, template, *, out, jobs, executor, progress, optio
         for cam in colour:
             with step("detection"):
                 dets = _detect(_colour_images(take, cam, frames, pattern, have_all[cam.name]), cam, executor=ex,
-                               progress=progress)
+                               progress=progress, faint_outline=options.faint_outline)
             with step("tracking"):
                 tracked[cam.name] = (_track(tpl, cam, [d["dots"] for d in dets], options.gate_px),
                                      [d["contour"] for d in dets])
@@ -477,9 +484,9 @@ def _colour_images(take: Path, cam: Camera, frames, pattern, have=None) -> list:
     return [have[f] for f in frames]
 
 
-def _detect(images: list, cam: Camera, *, executor, progress) -> list[dict]:
+def _detect(images: list, cam: Camera, *, executor, progress, faint_outline: bool = True) -> list[dict]:
     """Step 1: markers detected in each image of one colour camera, through the executor."""
-    res = run_tasks(detect_frame, [{"path": p} for p in images], executor=executor,
+    res = run_tasks(detect_frame, [{"path": p, "faint_outline": faint_outline} for p in images], executor=executor,
                     desc=f"markers {cam.name}", progress=progress)
     raise_first_failure(res, lambda t, n: f"{t['path']}: marker detection failed in camera {cam.name} "
                                           f"({n} image(s) failed)")

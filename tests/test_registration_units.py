@@ -169,3 +169,69 @@ def test_a_fit_task_reads_the_template_again_when_its_files_change(tmp_path):
     c, kc = _task_template(path)
     np.testing.assert_allclose(c.vertices, v + 1.0)
     assert kc != ka and kc == _template_key(read_template(path))
+
+
+def test_the_take_detector_follows_the_faint_end_of_the_lip_line_and_keeps_the_strict_dots():
+    """A painted line whose end fades (the lip outline round a mouth corner, seen at a grazing
+    angle) and dots: detect_take_markers' outline reaches along the faint end, detect_markers' does not;
+    both report the same dots."""
+    from registration.markers import detect_take_markers
+
+    H, W = 400, 500
+    big = np.empty((H * SS, W * SS, 3), np.uint8)
+    big[:] = (205, 150, 120)
+    dots = [(60.0, 60.0), (160.0, 80.0), (260.0, 60.0), (360.0, 90.0), (440.0, 300.0)]
+    for x, y in dots:
+        cv2.circle(big, (int((x + 0.5) * SS - 0.5), int((y + 0.5) * SS - 0.5)), int(2.0 * SS), (40, 60, 165), -1)
+    # the strong part of the line, y = 200 from x = 60 to 250, and its faint continuation to x = 400 (its
+    # blueness a third of the strong paint's: between the faint and the strict thresholds)
+    cv2.line(big, (60 * SS, 200 * SS), (250 * SS, 200 * SS), (40, 60, 165), int(1.6 * SS))
+    cv2.line(big, (250 * SS, 200 * SS), (400 * SS, 200 * SS), (120, 110, 155), int(1.6 * SS))
+    im = cv2.resize(big, (W, H), interpolation=cv2.INTER_AREA)
+
+    strict, take = detect_markers(im), detect_take_markers(im)
+    np.testing.assert_array_equal(take.dots, strict.dots)
+    assert len(strict.dots) == len(dots)
+    assert np.linalg.norm(take.dots[:, None] - np.array(dots)[None], axis=2).min(1).max() < 0.3
+
+    def reach(c):  # the farthest x along the line that the outline's pixels cover, and their spread off it
+        on = c[np.abs(c[:, 1] - 200) < 2]
+        return on[:, 0].max(), np.abs(c[:, 1] - 200).max()
+
+    x_strict, off_strict = reach(strict.contour_pixels)
+    x_take, off_take = reach(take.contour_pixels)
+    assert x_strict < 260  # the strict threshold stops where the paint fades
+    assert x_take > 390, x_take  # the faint one follows it to its end
+    assert off_take < 2.5  # and stays on the line: no pixel of a dot or of the skin
+    # the outline is the two detectors' together: every strict outline pixel is kept
+    from registration.markers import detect_faint_markers
+
+    union = {tuple(p) for p in strict.contour_pixels} | {tuple(p) for p in detect_faint_markers(im).contour_pixels}
+    assert {tuple(p) for p in take.contour_pixels} == union
+
+
+def test_blueness_and_its_percentile_match_their_definitions_on_any_8_bit_image():
+    """The 8-bit blueness (OpenCV's saturating subtraction) against b - max(r, g) in floats, and its
+    99.9th percentile from a histogram against np.percentile, on random images and edge cases."""
+    from registration.markers import _p999, blueness
+
+    rng = np.random.default_rng(4)
+    shapes = [(1, 1), (1, 7), (3, 5), (37, 53), (384, 480)]
+    for k, (h, w) in enumerate(shapes * 3):
+        im = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        if k % 3 == 1:  # mostly skin, a few blue pixels: the percentile among many zeros
+            im[..., 2] = np.minimum(im[..., 2], im[..., 0])
+            im.reshape(-1, 3)[rng.choice(h * w, max(1, h * w // 500), replace=False)] = (20, 30, 240)
+        if k % 3 == 2:
+            im[:] = (200, 150, 120)  # no blue at all
+        f = im.astype(np.float32)
+        ref = np.clip(f[..., 2] - np.maximum(f[..., 0], f[..., 1]), 0, None)
+        s = blueness(im)
+        assert s.dtype == np.float32
+        np.testing.assert_array_equal(s, ref)
+        assert _p999(s, True) == float(np.percentile(ref, 99.9))
+    # a 16-bit image keeps the float path, on the 8-bit scale
+    im16 = rng.integers(0, 65536, (20, 30, 3), dtype=np.uint16)
+    f = im16.astype(np.float32) / 257.0
+    np.testing.assert_allclose(blueness(im16), np.clip(f[..., 2] - np.maximum(f[..., 0], f[..., 1]), 0, None),
+                               rtol=1e-6, atol=1e-4)
