@@ -47,7 +47,7 @@ def blueness(image: np.ndarray) -> np.ndarray:
     image : uint8 or uint16 array [H, W, 3], RGB order.
     """
     if image.dtype == np.uint8:  # exact in 8 bits: OpenCV's saturating subtraction clips at 0
-        r, g, b = cv2.split(np.ascontiguousarray(image))
+        r, g, b = cv2.split(np.ascontiguousarray(image[..., :3]))
         return cv2.subtract(b, cv2.max(r, g)).astype(np.float32)
     im = image.astype(np.float32)
     if image.dtype == np.uint16:
@@ -56,23 +56,25 @@ def blueness(image: np.ndarray) -> np.ndarray:
 
 
 def _p999(s: np.ndarray, whole: bool = False) -> float:
-    """``np.percentile(s, 99.9)``; from a histogram when ``whole`` (the values are the integers 0 to 255).
+    """``np.percentile(s, 99.9)`` (to float32 rounding); from a histogram when ``whole`` (values 0 to 255).
 
     The blueness of an 8-bit image takes those values: the two order
     statistics around the 99.9th percentile are read off the cumulative
-    histogram instead of partitioning the image, and interpolated as
-    ``np.percentile`` does (its "linear" method, in the map's precision).
+    histogram instead of partitioning the image, and interpolated linearly
+    between, as ``np.percentile``'s default method does. An empty map has no
+    blueness: 0.
     """
     flat = s.ravel()
-    if not whole or flat.size == 0:
-        return float(np.percentile(flat, 99.9)) if flat.size else float("nan")
+    if flat.size == 0:
+        return 0.0
+    if not whole:
+        return float(np.percentile(flat, 99.9))
     cum = np.cumsum(np.bincount(flat.astype(np.uint8), minlength=256))
-    i = 0.999 * (flat.size - 1)
+    i = (flat.size - 1) * (99.9 / 100)
     lo = int(np.floor(i))
     hi = min(lo + 1, flat.size - 1)
-    a, b = (s.dtype.type(np.searchsorted(cum, k, side="right")) for k in (lo, hi))
-    t = s.dtype.type(i - lo)
-    return float(b - (b - a) * (1 - t) if t >= 0.5 else a + (b - a) * t)
+    a, b = (float(np.searchsorted(cum, k, side="right")) for k in (lo, hi))
+    return a + (b - a) * (i - lo)
 
 
 def detect_markers(
@@ -133,8 +135,8 @@ def detect_markers(
                        threshold=threshold, dot_peak=dot_peak)
 
 
-def _components(s: np.ndarray, *, min_area_px, max_dot_area_px, max_dot_elongation, max_dot_length_px, threshold,
-                dot_peak) -> MarkerDetections:
+def _components(s: np.ndarray, *, min_area_px: float, max_dot_area_px: float, max_dot_elongation: float,
+                max_dot_length_px: float | None, threshold: float, dot_peak: float | None) -> MarkerDetections:
     """:func:`detect_markers` on a blueness map ``s`` (masked), its threshold decided."""
     binary = (s > threshold).view(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
@@ -205,7 +207,7 @@ def _faint(p999: float, shape) -> dict:
             "dot_peak": max(12.0, 0.3 * p999)}
 
 
-def detect_take_markers(image: np.ndarray) -> MarkerDetections:
+def detect_take_markers(image: np.ndarray, *, mask: np.ndarray | None = None) -> MarkerDetections:
     """The dots of :func:`detect_markers` and the lip outline of both detectors, in one image.
 
     The two passes share the blueness map and its 99.9th percentile. The
@@ -221,6 +223,8 @@ def detect_take_markers(image: np.ndarray) -> MarkerDetections:
     ----------
     image : array [H, W, 3]
         RGB, 8 or 16 bit.
+    mask : bool array [H, W], optional
+        Where to look.
 
     Returns
     -------
@@ -228,10 +232,13 @@ def detect_take_markers(image: np.ndarray) -> MarkerDetections:
         ``dots`` and ``dot_areas`` of the strict pass, ``contour_pixels`` of both.
     """
     s = blueness(image)
-    p999 = _p999(s, image.dtype == np.uint8)
-    shape = {"min_area_px": 4.0, "max_dot_area_px": 400.0, "max_dot_elongation": 2.5, "max_dot_length_px": None,
-             "dot_peak": None}  # detect_markers' defaults
-    strict = _components(s, **shape, threshold=max(12.0, 0.5 * p999))
-    faint = _components(s, **{**shape, **_faint(p999, image.shape)})
+    if mask is not None:
+        s = np.where(mask, s, 0)
+    p999 = _p999(s if mask is None else s[mask], image.dtype == np.uint8)
+    # detect_markers' defaults (a test holds the two passes' dots equal)
+    strict_settings = {"min_area_px": 4.0, "max_dot_area_px": 400.0, "max_dot_elongation": 2.5,
+                       "max_dot_length_px": None, "dot_peak": None}
+    strict = _components(s, **strict_settings, threshold=max(12.0, 0.5 * p999))
+    faint = _components(s, **{**strict_settings, **_faint(p999, image.shape)})
     outline = np.unique(np.concatenate([strict.contour_pixels, faint.contour_pixels]), axis=0)
     return MarkerDetections(dots=strict.dots, dot_areas=strict.dot_areas, contour_pixels=outline)

@@ -484,7 +484,7 @@ def _colour_images(take: Path, cam: Camera, frames, pattern, have=None) -> list:
     return [have[f] for f in frames]
 
 
-def _detect(images: list, cam: Camera, *, executor, progress, faint_outline: bool = True) -> list[dict]:
+def _detect(images: list, cam: Camera, *, executor, progress, faint_outline: bool) -> list[dict]:
     """Step 1: markers detected in each image of one colour camera, through the executor."""
     res = run_tasks(detect_frame, [{"path": p, "faint_outline": faint_outline} for p in images], executor=executor,
                     desc=f"markers {cam.name}", progress=progress)

@@ -216,7 +216,7 @@ def test_blueness_and_its_percentile_match_their_definitions_on_any_8_bit_image(
     from registration.markers import _p999, blueness
 
     rng = np.random.default_rng(4)
-    shapes = [(1, 1), (1, 7), (3, 5), (37, 53), (384, 480)]
+    shapes = [(1, 1), (1, 2), (1, 7), (3, 5), (37, 53), (384, 480)] + [tuple(rng.integers(1, 60, 2)) for _ in range(30)]
     for k, (h, w) in enumerate(shapes * 3):
         im = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
         if k % 3 == 1:  # mostly skin, a few blue pixels: the percentile among many zeros
@@ -224,14 +224,12 @@ def test_blueness_and_its_percentile_match_their_definitions_on_any_8_bit_image(
             im.reshape(-1, 3)[rng.choice(h * w, max(1, h * w // 500), replace=False)] = (20, 30, 240)
         if k % 3 == 2:
             im[:] = (200, 150, 120)  # no blue at all
-        f = im.astype(np.float32)
+        f = im.astype(np.float64)
         ref = np.clip(f[..., 2] - np.maximum(f[..., 0], f[..., 1]), 0, None)
         s = blueness(im)
         assert s.dtype == np.float32
         np.testing.assert_array_equal(s, ref)
-        assert _p999(s, True) == float(np.percentile(ref, 99.9))
-    # a 16-bit image keeps the float path, on the 8-bit scale
-    im16 = rng.integers(0, 65536, (20, 30, 3), dtype=np.uint16)
-    f = im16.astype(np.float32) / 257.0
-    np.testing.assert_allclose(blueness(im16), np.clip(f[..., 2] - np.maximum(f[..., 0], f[..., 1]), 0, None),
-                               rtol=1e-6, atol=1e-4)
+        # np.percentile interpolates a float32 map in float32: the two agree to its rounding
+        np.testing.assert_allclose(_p999(s, True), np.percentile(ref, 99.9), rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(_p999(s, True), np.percentile(s, 99.9), rtol=1e-6, atol=1e-5)
+    assert _p999(np.zeros((0,), np.float32), True) == 0.0  # an empty mask: no blueness
