@@ -207,17 +207,21 @@ def _faint(p999: float, shape) -> dict:
             "dot_peak": max(12.0, 0.3 * p999)}
 
 
-def detect_take_markers(image: np.ndarray, *, mask: np.ndarray | None = None) -> MarkerDetections:
-    """The dots of :func:`detect_markers` and the lip outline of both detectors, in one image.
+def detect_take_markers(image: np.ndarray, *, mask: np.ndarray | None = None,
+                        rim_px: float = 1.5) -> MarkerDetections:
+    """The dots of :func:`detect_markers`, and its lip outline carried on where only the faint threshold sees it.
 
     The two passes share the blueness map and its 99.9th percentile. The
     dots are those of the strict threshold, which the frame-to-frame tracking
     was tuned on (the faint pass's extra dots include pieces of the lip
-    line). The outline is the union of both passes' contour pixels: the faint
-    threshold follows the painted line further round the mouth corners and
-    onto the lower lip, where the colour cameras see it at a grazing angle and
-    only its thin, broken ends show, while short pieces it calls dots stay in
-    from the strict pass.
+    line). The outline is the strict pass's contour pixels and those of the
+    faint pass (:func:`detect_faint_markers`' threshold) farther than
+    ``rim_px`` from them: the painted line's continuation round the mouth
+    corners and onto the lower lip, which the colour cameras see at a grazing
+    angle, thin and broken. The faint pass's rim along the strict line is
+    left out: it only widens the line, and with it the registered lips of
+    the 640 x 512 demo take were worse than with the strict outline alone
+    (docs/registration.md, "The lip outline round the corners").
 
     Parameters
     ----------
@@ -225,11 +229,13 @@ def detect_take_markers(image: np.ndarray, *, mask: np.ndarray | None = None) ->
         RGB, 8 or 16 bit.
     mask : bool array [H, W], optional
         Where to look.
+    rim_px : float
+        Faint outline pixels within this distance of a strict one are its rim, px.
 
     Returns
     -------
     MarkerDetections
-        ``dots`` and ``dot_areas`` of the strict pass, ``contour_pixels`` of both.
+        ``dots`` and ``dot_areas`` of the strict pass; ``contour_pixels``: the strict outline and its continuation.
     """
     s = blueness(image)
     if mask is not None:
@@ -240,5 +246,14 @@ def detect_take_markers(image: np.ndarray, *, mask: np.ndarray | None = None) ->
                        "max_dot_length_px": None, "dot_peak": None}
     strict = _components(s, **strict_settings, threshold=max(12.0, 0.5 * p999))
     faint = _components(s, **{**strict_settings, **_faint(p999, image.shape)})
-    outline = np.unique(np.concatenate([strict.contour_pixels, faint.contour_pixels]), axis=0)
+    outline = strict.contour_pixels
+    if len(faint.contour_pixels):
+        xy = faint.contour_pixels.astype(np.int64)
+        if len(outline):
+            off = np.ones(s.shape, np.uint8)
+            sxy = outline.astype(np.int64)
+            off[sxy[:, 1], sxy[:, 0]] = 0
+            dist = cv2.distanceTransform(off, cv2.DIST_L2, 5)  # to the nearest strict outline pixel
+            xy = xy[dist[xy[:, 1], xy[:, 0]] > rim_px]
+        outline = np.unique(np.concatenate([outline, xy.astype(np.float64)]), axis=0)
     return MarkerDetections(dots=strict.dots, dot_areas=strict.dot_areas, contour_pixels=outline)

@@ -144,9 +144,9 @@ class RegisterOptions(Options):
     use_markers: bool = option(True, "track the markers and use them as landmarks; off: geometry alone (a baseline: "
                                      "surfaces do not pin tangential sliding)")
     iterations: int = option(10, "ARAP iterations per frame, shared among the rounds (at least 2 a round)", min=1)
-    faint_outline: bool = option(True, "the lip outline found at the faint-marker threshold too (registration."
-                                       "markers.detect_take_markers: further round the mouth corners); the dots "
-                                       "at the strict one")
+    faint_outline: bool = option(True, "the lip outline carried on where only the faint-marker threshold finds "
+                                       "it, round the mouth corners (registration.markers.detect_take_markers); "
+                                       "the dots the strict threshold's")
     gate_px: float | None = option(None, "largest jump of a tracked marker between frames in pixels (none: 1.2% of "
                                          "the focal length, at least 3 px)", min=0.0, min_open=True)
     landmark_weight: float = option(1.0, "weight of the marker and contour landmarks against the data term",

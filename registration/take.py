@@ -66,7 +66,7 @@ def detect_frame(task: dict) -> dict:
     ``task`` holds ``path`` (an image file or a :class:`lipcap.frames.VideoFrame`)
     and optionally ``faint`` (:func:`registration.markers.detect_faint_markers`)
     or ``faint_outline`` (:func:`registration.markers.detect_take_markers`: the
-    lip outline at the faint threshold, the dots at the strict one); returns
+    strict outline carried on by the faint threshold, the strict dots); returns
     ``dots`` [n, 2] and ``contour`` [m, 2] pixels.
     """
     p = task["path"]

@@ -203,11 +203,18 @@ def test_the_take_detector_follows_the_faint_end_of_the_lip_line_and_keeps_the_s
     assert x_strict < 260  # the strict threshold stops where the paint fades
     assert x_take > 390, x_take  # the faint one follows it to its end
     assert off_take < 2.5  # and stays on the line: no pixel of a dot or of the skin
-    # the outline is the two detectors' together: every strict outline pixel is kept
+    # the outline: every strict outline pixel, and of the faint detector's only those off the strict
+    # line (its continuation), not its rim along it
+    from scipy.spatial import cKDTree
+
     from registration.markers import detect_faint_markers
 
-    union = {tuple(p) for p in strict.contour_pixels} | {tuple(p) for p in detect_faint_markers(im).contour_pixels}
-    assert {tuple(p) for p in take.contour_pixels} == union
+    got = {tuple(p) for p in take.contour_pixels}
+    faint = detect_faint_markers(im).contour_pixels
+    near = cKDTree(strict.contour_pixels).query(faint)[0] <= 1.5
+    assert {tuple(p) for p in strict.contour_pixels} <= got
+    assert got == {tuple(p) for p in strict.contour_pixels} | {tuple(p) for p in faint[~near]}
+    assert near.sum() > 0  # the faint detector does see a rim, and it is left out
 
 
 def test_blueness_and_its_percentile_match_their_definitions_on_any_8_bit_image():
