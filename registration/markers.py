@@ -197,8 +197,15 @@ def detect_faint_markers(image: np.ndarray, *, mask: np.ndarray | None = None) -
     defaults; the lip line's pixels grow from 1665 to 2114, all on it.
     """
     s = blueness(image)
+    if mask is not None:
+        s = np.where(mask, s, 0)
     p999 = _p999(s if mask is None else s[mask], image.dtype == np.uint8)
-    return detect_markers(image, mask=mask, **_faint(p999, image.shape))
+    return _components(s, **{**_strict_settings(), **_faint(p999, image.shape)})
+
+
+def _strict_settings() -> dict:
+    """:func:`detect_markers`' own defaults of the components' shape tests (its threshold aside)."""
+    return {k: v for k, v in detect_markers.__kwdefaults__.items() if k not in ("threshold", "mask")}
 
 
 def _faint(p999: float, shape) -> dict:
@@ -241,11 +248,8 @@ def detect_take_markers(image: np.ndarray, *, mask: np.ndarray | None = None,
     if mask is not None:
         s = np.where(mask, s, 0)
     p999 = _p999(s if mask is None else s[mask], image.dtype == np.uint8)
-    # detect_markers' defaults (a test holds the two passes' dots equal)
-    strict_settings = {"min_area_px": 4.0, "max_dot_area_px": 400.0, "max_dot_elongation": 2.5,
-                       "max_dot_length_px": None, "dot_peak": None}
-    strict = _components(s, **strict_settings, threshold=max(12.0, 0.5 * p999))
-    faint = _components(s, **{**strict_settings, **_faint(p999, image.shape)})
+    strict = _components(s, **_strict_settings(), threshold=max(12.0, 0.5 * p999))
+    faint = _components(s, **{**_strict_settings(), **_faint(p999, image.shape)})
     outline = strict.contour_pixels
     if len(faint.contour_pixels):
         xy = faint.contour_pixels.astype(np.int64)

@@ -64,10 +64,12 @@ def detect_frame(task: dict) -> dict:
     """Detect markers in one colour image (a picklable task).
 
     ``task`` holds ``path`` (an image file or a :class:`lipcap.frames.VideoFrame`)
-    and optionally ``faint`` (:func:`registration.markers.detect_faint_markers`)
-    or ``faint_outline`` (:func:`registration.markers.detect_take_markers`: the
-    strict outline carried on by the faint threshold, the strict dots); returns
-    ``dots`` [n, 2] and ``contour`` [m, 2] pixels.
+    and optionally ``detector``: ``strict`` (the default,
+    :func:`registration.markers.detect_markers`), ``faint``
+    (:func:`registration.markers.detect_faint_markers`) or ``take``
+    (:func:`registration.markers.detect_take_markers`: the strict outline
+    carried on by the faint threshold, the strict dots); returns ``dots``
+    [n, 2] and ``contour`` [m, 2] pixels.
     """
     p = task["path"]
     img = read_frame(p)
@@ -76,13 +78,11 @@ def detect_frame(task: dict) -> dict:
     if img.dtype == np.uint16:  # the marker detector works on the 8-bit scale
         img = np.round(img / 257.0).astype(np.uint8)
     rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    if task.get("faint"):
-        d = detect_faint_markers(rgb)
-    elif task.get("faint_outline"):
-        d = detect_take_markers(rgb)
-    else:
-        d = detect_markers(rgb)
+    d = _DETECTORS[task.get("detector", "strict")](rgb)
     return {"dots": d.dots, "contour": d.contour_pixels}
+
+
+_DETECTORS = {"strict": detect_markers, "faint": detect_faint_markers, "take": detect_take_markers}
 
 
 def camera_rays(camera: Camera, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -486,7 +486,8 @@ def _colour_images(take: Path, cam: Camera, frames, pattern, have=None) -> list:
 
 def _detect(images: list, cam: Camera, *, executor, progress, faint_outline: bool) -> list[dict]:
     """Step 1: markers detected in each image of one colour camera, through the executor."""
-    res = run_tasks(detect_frame, [{"path": p, "faint_outline": faint_outline} for p in images], executor=executor,
+    detector = "take" if faint_outline else "strict"
+    res = run_tasks(detect_frame, [{"path": p, "detector": detector} for p in images], executor=executor,
                     desc=f"markers {cam.name}", progress=progress)
     raise_first_failure(res, lambda t, n: f"{t['path']}: marker detection failed in camera {cam.name} "
                                           f"({n} image(s) failed)")
@@ -764,9 +765,10 @@ def _task_template(path) -> tuple[Template, str]:
     if hit is not None and hit[0] == stamp:
         return hit[1], hit[2]
     tpl = read_template(root)
+    key = _template_key(tpl)
     _TASK_TEMPLATE.clear()
-    _TASK_TEMPLATE[str(root)] = (stamp, tpl, _template_key(tpl))
-    return tpl, _TASK_TEMPLATE[str(root)][2]
+    _TASK_TEMPLATE[str(root)] = (stamp, tpl, key)
+    return tpl, key
 
 
 def _candidates(tpl: Template) -> np.ndarray:

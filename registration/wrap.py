@@ -271,7 +271,7 @@ def _observe(take: Path, rig, frame: int, scene, pattern, merge_mm: float, rig_p
         if frame not in have:
             raise LipcapError(f"{missing_frame(take / 'images' / cam.name, have, frame)}: missing image of camera {cam.name}")
         keys[cam.name] = frame_file_key(have[frame])
-        d = detect_frame({"path": have[frame], "faint": faint})
+        d = detect_frame({"path": have[frame], "detector": "faint" if faint else "strict"})
         dots.append(d["dots"])
         p = lift_to_surface(scene, cam, d["dots"]) if len(d["dots"]) else np.zeros((0, 3))
         miss = ~np.isfinite(p).all(1)
