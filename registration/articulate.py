@@ -8,9 +8,10 @@ base face's articulation (its jaw hinge and lip modes, carried in the
 template's frame by ``lipcap template``) spans that motion in a few
 numbers, fitted here per frame to the frame's markers, lip outline and
 surface; the dense fit then starts from it, and keeps it as its rest
-shape. A frame fitted from the template is fitted from nothing before it;
-a frame that starts from the previous frame's result (too few markers,
-``start=previous``) is not articulated.
+shape. A frame fitted from the template is fitted from nothing before it.
+A frame that starts from the previous frame's result with ``start=previous``
+keeps its own articulated shape as the rest shape, so only the start differs;
+one with too few markers to be posed is not articulated.
 
 Written here: a fit of a rig's few articulation parameters to points, a
 curve and a surface at once is specific to this template format; the

@@ -17,7 +17,7 @@ from lipcap.atomic import load_json, load_npy
 from lipcap.meshseq import MeshSequence
 from lipcap.take import Take
 
-__all__ = ["registration_errors", "template_errors", "seen_skin"]
+__all__ = ["registration_errors", "seam_errors", "template_errors", "seen_skin"]
 
 
 def registration_errors(registered, truth, frames, *, fps: float = 60.0) -> dict:
@@ -47,6 +47,36 @@ def registration_errors(registered, truth, frames, *, fps: float = 60.0) -> dict
         out["first_second_rms_mm"] = float(np.sqrt(np.mean(e[:n, skin] ** 2)))
         out["last_second_rms_mm"] = float(np.sqrt(np.mean(e[-n:, skin] ** 2)))
     return out
+
+
+def seam_errors(anchored, chained) -> dict:
+    """How far a frame's fit depends on the side it is reached from: two registrations of one take compared.
+
+    ``anchored`` fits every frame from the template posed by its own markers
+    (the default, each frame an anchor); ``chained`` fits frame 0 so and each
+    later frame from the result before it (``start=previous``), as the last
+    frame of a segment warm-started from the anchor before it would be. Where
+    such a segment meets the next anchor, the same frame is registered from
+    both sides: the two should agree.
+
+    Returns
+    -------
+    dict
+        ``seam_rms_mm``: the RMS over every vertex of the frames after the
+        first (frame 0 starts both runs alike); ``seam_rms_mm_max``: the
+        worst frame's RMS; ``seam_rms_mm_last``: the last frame's, at the end
+        of the longest chain; ``seam_frames``.
+    """
+    a = np.asarray(MeshSequence(anchored).vertices, np.float64)
+    b = np.asarray(MeshSequence(chained).vertices, np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"{anchored} and {chained} differ in shape: {a.shape} and {b.shape}")
+    if len(a) < 2:
+        return {"seam_frames": 0}
+    d2 = np.sum((a[1:] - b[1:]) ** 2, axis=2)  # [frames - 1, V] squared distances
+    per_frame = np.sqrt(d2.mean(axis=1))
+    return {"seam_rms_mm": float(np.sqrt(d2.mean())), "seam_rms_mm_max": float(per_frame.max()),
+            "seam_rms_mm_last": float(per_frame[-1]), "seam_frames": int(len(per_frame))}
 
 
 def seen_skin(vertices, faces, groups, rig, *, facing_cos: float = 0.5) -> np.ndarray:
@@ -159,6 +189,9 @@ def run_bench(args) -> dict:
     The main figures register from the wrapped template (``lipcap template``);
     ``truth_template`` registers the same take from the exact template and
     ``geometry_only`` from the wrapped one without markers, both in the same run.
+    ``seam_rms_mm`` (:func:`seam_errors`) compares the main run with a run
+    whose frames each start from the previous frame's result
+    (``start=previous``, ``seconds_per_frame_chained``; its errors in ``chained``).
 
     ``seconds_per_frame`` is the wall time of :func:`registration.take.register_take`
     over the take's frames on a pool of all CPUs, every worker started with the
@@ -213,6 +246,10 @@ def run_bench(args) -> dict:
         with Timer() as t0:
             s0 = register_take(take, tpl, out=root / "registered_geometry_only", executor=ex, progress=False,
                                options=RegisterOptions(use_markers=False), rig=rig, redo=True)
+        # the seam: every frame fitted from the previous frame's result as well (one chain, in order)
+        with Timer() as t_chain:
+            register_take(take, tpl, out=root / "registered_chained", executor=ex, progress=False, rig=rig, redo=True,
+                          options=RegisterOptions(start="previous"))
     n = len(s["frames"])
     res["frames"] = n
     res["workers"] = jobs
@@ -225,6 +262,8 @@ def run_bench(args) -> dict:
     res["speedup_workers"] = t_one.seconds / t.seconds
     res["outputs_identical"] = _same_files(root / "registered", root / "registered_1_worker")
     res.update(registration_errors(root / "registered", take / "truth" / "mesh", s["frames"]))
+    res.update(seam_errors(root / "registered", root / "registered_chained"))
+    res["seconds_per_frame_chained"] = t_chain.seconds / n
     res["peak_rss_mb"] = mem.peak_mb
     base = registration_errors(root / "registered_truth_template", take / "truth" / "mesh", s1["frames"])
     base["seconds_per_frame"] = t1.seconds / len(s1["frames"])
@@ -232,6 +271,9 @@ def run_bench(args) -> dict:
     base = registration_errors(root / "registered_geometry_only", take / "truth" / "mesh", s0["frames"])
     base["seconds_per_frame"] = t0.seconds / len(s0["frames"])
     res["geometry_only"] = base
+    base = registration_errors(root / "registered_chained", take / "truth" / "mesh", s["frames"])
+    base["seconds_per_frame"] = t_chain.seconds / n
+    res["chained"] = base
     rest = np.asarray(MeshSequence(tpl / "mesh").vertices[0], np.float64)
     tru = MeshSequence(take / "truth" / "mesh")
     e = np.linalg.norm(np.asarray(tru.vertices, np.float64)[s["frames"]] - rest, axis=2)
@@ -245,7 +287,9 @@ def register_bench(bench_sub) -> None:
                              description="Render a take, reconstruct it, wrap the template from its frame --frame "
                                          "(lipcap template), register it to every frame, and compare the template and the "
                                          "registered vertices with the true mesh; the registration from the exact (truth) "
-                                         "template and the geometry-only one are baselines measured in the same run.")
+                                         "template and the geometry-only one are baselines measured in the same run; "
+                                         "seam_rms_mm compares every frame's fit from its own markers with its fit "
+                                         "from the previous frame's result (start=previous).")
     p.add_argument("--seconds", type=float, default=0.25)
     p.add_argument("--width", type=int, default=1280)
     p.add_argument("--height", type=int, default=1024)

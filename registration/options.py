@@ -160,7 +160,8 @@ class RegisterOptions(Options):
     lift_agree_mm: float = option(LIFT_AGREE_MM, "a marker lifted by two colour cameras to points farther apart "
                                                  "is not used in that frame", min=0.0, min_open=True)
     start: str = option(START, "where each frame's fit starts: template (posed by the frame's markers) or "
-                               "previous (the previous frame's result)", choices=("template", "previous"))
+                               "previous (the previous frame's result; the frame's articulated shape stays the rest "
+                               "shape)", choices=("template", "previous"))
     stiffness: tuple[float, ...] = option((20.0, 2.0), "ARAP weight of each round's first and last iteration "
                                                        "(decreased geometrically between them), the neutral "
                                                        "template the rest shape", min=0.0, min_open=True)

@@ -723,24 +723,23 @@ def fit_segment(task: dict) -> list[dict]:
                 X, info = reused
                 out.append({"frame": f, "why": None, "info": info})
                 continue
-        art_info = None
-        if X is not None:
-            start = X
-        else:
-            start = pose if fit.use_markers and pose is not None else tpl.vertices.copy()
+        art_info = rest = None
+        start = X if X is not None else (pose if fit.use_markers and pose is not None else tpl.vertices.copy())
         sv, _, sn = _read_surface(Path(fr["surface"]))
         tree = cKDTree(sv)  # for the articulation and the dense fit alike
         dv = _data_vertices(tpl, pose if pose is not None else start, task["ir"], candidates, fit.facing_cos)
-        if X is None and fit.use_markers and pose is not None and fit.articulate and tpl.articulation is not None:
+        if fit.use_markers and pose is not None and fit.articulate and tpl.articulation is not None:
             from registration.articulate import fit_articulation
 
             Rp, tp = _rigid_transform(tpl, P3, skull_only=True)
             pose = tpl.vertices @ Rp.T + tp
-            start, art_info = fit_articulation(tpl, pose, Rp, tp, P3, curve, sv, sn, data_vertices=dv,
-                                               bound=fit.articulation_bound, tree=tree)
-        # the articulated start is also the rest shape: its jaw and lips are not pulled back to the template's
-        X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit, rest=start if art_info is not None else None,
-                             tree=tree)
+            rest, art_info = fit_articulation(tpl, pose, Rp, tp, P3, curve, sv, sn, data_vertices=dv,
+                                              bound=fit.articulation_bound, tree=tree)
+            # the articulated shape is the rest shape, so its jaw and lips are not pulled back to the template's;
+            # it is the start too, unless the fit starts from the previous result (start=previous): the same
+            # objective from another start, so a frame reached from either side comes out alike
+            start = rest if X is None else start
+        X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit, rest=rest, tree=tree)
         if art_info is not None:
             info["articulation"] = art_info
         save_npy(Take.work_frame(work, f), X)

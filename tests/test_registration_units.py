@@ -240,3 +240,30 @@ def test_blueness_and_its_percentile_match_their_definitions_on_any_8_bit_image(
         np.testing.assert_allclose(_p999(s, True), np.percentile(ref, 99.9), rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(_p999(s, True), np.percentile(s, 99.9), rtol=1e-6, atol=1e-5)
     assert _p999(np.zeros((0,), np.float32), True) == 0.0  # an empty mask: no blueness
+
+
+def test_the_seam_figure_is_the_rms_of_two_runs_differences_after_the_shared_first_frame(tmp_path):
+    from lipcap.meshseq import MeshSequenceWriter
+    from registration.bench import seam_errors
+
+    rng = np.random.default_rng(3)
+    faces, groups = np.array([[0, 1, 2], [1, 2, 3]]), {"lips": [0, 1], "inner_lips": [1], "upper_face": [2, 3]}
+    a = rng.normal(size=(6, 4, 3)).astype(np.float32)
+    shift = rng.normal(size=(6, 4, 3)).astype(np.float32) * np.arange(6, dtype=np.float32)[:, None, None] * 0.01
+    b = a + shift  # frame 0 the same in both runs, later frames apart by growing amounts
+    for name, v in (("anchored", a), ("chained", b)):
+        with MeshSequenceWriter(tmp_path / name, faces, groups) as w:
+            w.begin_sentence("s")
+            for f in v:
+                w.append(f)
+    got = seam_errors(tmp_path / "anchored", tmp_path / "chained")
+    d = np.linalg.norm(b[1:].astype(np.float64) - a[1:], axis=2)  # per vertex, frames 1..5
+    assert got["seam_frames"] == 5
+    assert got["seam_rms_mm"] == pytest.approx(np.sqrt(np.mean(d ** 2)), rel=1e-6)
+    assert got["seam_rms_mm_max"] == pytest.approx(np.sqrt(np.mean(d ** 2, axis=1)).max(), rel=1e-6)
+    assert got["seam_rms_mm_last"] == pytest.approx(np.sqrt(np.mean(d[-1] ** 2)), rel=1e-6)
+    with MeshSequenceWriter(tmp_path / "short", faces, groups) as w:
+        w.begin_sentence("s")
+        w.append(a[0])
+    with pytest.raises(ValueError, match="differ in shape"):
+        seam_errors(tmp_path / "anchored", tmp_path / "short")
