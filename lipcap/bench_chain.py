@@ -315,14 +315,21 @@ def _skin_and_lips(truth_seq):
 
 
 def _registration_errors(reg, truth_seq, R, t) -> dict:
-    """Skin RMS, lip RMS and 99th percentile (skin) of the per-vertex distances (mm) after the rigid alignment."""
+    """Skin RMS, lip RMS and 99th percentile (skin) of the per-vertex distances (mm) after the rigid alignment.
+
+    Also the frames' lip vertex error in the lve's terms (the mean over frames
+    of the largest lip-vertex distance) and the RMS over the lips of each
+    vertex's mean error vector over the take (the part every frame shares),
+    and for a take of two seconds or more the drift of the first and last second.
+    """
     import numpy as np
 
     from lipcap.chain import reference_frames
 
     frames = reference_frames(reg)
     skin, lips = _skin_and_lips(truth_seq)
-    e_skin, e_lips, per_frame = [], [], []
+    e_skin, e_lips, per_frame, worst = [], [], [], []
+    lip_sum = np.zeros((len(lips), 3))  # the lips' error vectors summed over frames: their static part
     for a in range(0, reg.n_frames, 256):
         X = np.asarray(reg.vertices[a:a + 256], np.float64) @ R.T + t
         T = np.asarray(truth_seq.vertices[frames[a:a + 256]], np.float64)
@@ -330,10 +337,16 @@ def _registration_errors(reg, truth_seq, R, t) -> dict:
         e_skin.append(e[:, skin].ravel())
         e_lips.append(e[:, lips].ravel())
         per_frame.append(np.mean(e[:, skin] ** 2, axis=1))
+        worst.append(e[:, lips].max(axis=1))
+        lip_sum += (X[:, lips] - T[:, lips]).sum(axis=0)
     e_skin, e_lips, per_frame = np.concatenate(e_skin), np.concatenate(e_lips), np.concatenate(per_frame)
+    static = np.linalg.norm(lip_sum / reg.n_frames, axis=1)
     out = {"registration_skin_rms_mm": float(np.sqrt(np.mean(e_skin ** 2))),
            "registration_lip_rms_mm": float(np.sqrt(np.mean(e_lips ** 2))),
-           "registration_p99_mm": float(np.percentile(e_skin, 99))}
+           "registration_p99_mm": float(np.percentile(e_skin, 99)),
+           # the lve's own measure of the training frames: a model of them is no closer to the truth
+           "registration_lve_mm": float(np.concatenate(worst).mean()),
+           "registration_lip_static_rms_mm": float(np.sqrt(np.mean(static ** 2)))}
     # drift: the skin RMS of the last second against the first (a take of two seconds or more)
     n = int(round(reg.fps))
     if n >= 1 and len(per_frame) >= 2 * n:

@@ -222,5 +222,14 @@ def test_bench_chain_drift_keys_measure_the_first_and_last_second(tmp_path):
     assert e["registration_last_second_rms_mm"] == pytest.approx(0.3, abs=1e-5)
     assert e["registration_drift_ratio"] == pytest.approx(3.0, rel=1e-4)
     assert e["registration_skin_rms_mm"] == pytest.approx(np.sqrt((60 * 0.01 + 60 * 0.09 + 30 * 0.04) / 150), abs=1e-5)
+    d = np.linalg.norm(reg - truth, axis=2)
+    assert e["registration_lve_mm"] == pytest.approx(d[:, :10].max(axis=1).mean(), rel=1e-5)
+    static = np.linalg.norm((reg - truth)[:, :10].mean(axis=0), axis=1)
+    assert e["registration_lip_static_rms_mm"] == pytest.approx(np.sqrt(np.mean(static ** 2)), rel=1e-4)
+    # an offset every frame shares is all static; the random directions above mostly cancel
+    shifted = MeshSequence(write_mesh_sequence(tmp_path / "shifted", truth + [0.0, 0.4, 0.0], faces, groups))
+    got = _registration_errors(shifted, ts, np.eye(3), np.zeros(3))
+    assert got["registration_lip_static_rms_mm"] == pytest.approx(0.4, abs=1e-5)
+    assert e["registration_lip_static_rms_mm"] < 0.05
     short = MeshSequence(write_mesh_sequence(tmp_path / "short", reg[:100], faces, groups))
     assert "registration_drift_ratio" not in _registration_errors(short, ts, np.eye(3), np.zeros(3))
