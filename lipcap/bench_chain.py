@@ -60,6 +60,10 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--components", type=int, default=60, help="manifold X components (default 60)")
     p.add_argument("--states", type=int, default=60, help="manifold K-means states (default 60)")
     p.add_argument("--workdir", metavar="DIR", help="keep the renders here and reuse them (default: a temporary folder)")
+    p.add_argument("--resume", action="store_true",
+                   help="with --workdir: keep the last run's stages (DIR/run) instead of starting them afresh, so that "
+                        "an interrupted run goes on: reconstruction and registration reuse their finished frames, the "
+                        "other stages are redone; the seconds then cover only the work left ('resumed': true)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_bench)
 
@@ -73,8 +77,11 @@ def _bench(args) -> int:
             raise UsageError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be positive")
     if args.views < 4:
         raise UsageError(f"--views {args.views}: calibration needs at least 4 board poses")
+    if args.resume and not args.workdir:
+        raise UsageError("--resume: needs --workdir, the folder of the run to go on with")
     emit(run_bench(seconds=args.seconds, heldout_seconds=args.heldout_seconds, width=args.width, height=args.height,
-                   views=args.views, components=args.components, states=args.states, workdir=args.workdir), args.json)
+                   views=args.views, components=args.components, states=args.states, workdir=args.workdir,
+                   resume=args.resume), args.json)
     return 0
 
 
@@ -134,14 +141,16 @@ def _renders(root: Path, *, seconds, heldout_seconds, width, height, views, cloc
     return {"boards": boards, "take": take, "heldout": heldout}
 
 
-def _fresh_run(root: Path) -> Path:
-    """``root/run``: the folder of this run's stages; one the bench wrote before is replaced."""
+def _fresh_run(root: Path, *, resume: bool = False) -> Path:
+    """``root/run``: the folder of this run's stages; one the bench wrote before is replaced, or kept with ``resume``."""
     run = root / "run"
     if run.exists():
         if not (run / RUN_MARK).is_file():
             from lipcap.errors import LipcapError
 
             raise LipcapError(f"{run}: exists and was not written by lipcap bench chain; choose another --workdir")
+        if resume:
+            return run
         shutil.rmtree(run)
     run.mkdir(parents=True)
     (run / RUN_MARK).write_text("written by lipcap bench chain; replaced by its next run\n")
@@ -151,16 +160,46 @@ def _fresh_run(root: Path) -> Path:
 def _captured_take(rendered: Path, run: Path) -> Path:
     """A take folder holding only a capture's inputs (links to the rendered take's), no truth."""
     take = run / "take"
-    take.mkdir()
+    take.mkdir(exist_ok=True)  # a resumed run's (in a folder the bench marked as its own)
     for name in TAKE_INPUTS:
+        link = take / name
+        if link.is_symlink():
+            link.unlink()
         if (rendered / name).exists():
-            (take / name).symlink_to((rendered / name).resolve())
+            link.symlink_to((rendered / name).resolve())
     shutil.copy2(rendered / "take.json", take / "take.json")
     return take
 
 
-def _chain(r: dict, run: Path, *, components: int, states: int, clock) -> dict:
-    """The chain's stages, as a user runs them, on the captured take; the rendered truth hidden."""
+def _template_current(tpl: Path, take: Path, rig: Path) -> bool:
+    """Whether a resumed run's template was wrapped from this frame-0 surface and rig with today's options."""
+    from lipcap.atomic import load_json
+    from lipcap.errors import LipcapError
+    from lipcap.resume import content_key
+    from lipcap.take import Take
+    from registration.options import TemplateOptions
+
+    try:
+        rec = load_json(tpl / "template.json")
+    except (LipcapError, OSError):
+        return False
+    import json
+
+    from registration.wrap import default_base
+
+    inputs = rec.get("inputs", {}) if isinstance(rec, dict) else {}
+    options = json.loads(json.dumps(TemplateOptions().to_dict()))  # as the record holds them (lists, not tuples)
+    return (inputs.get("surface") == content_key(Take(take).surface(0)) and inputs.get("rig") == content_key(rig)
+            and inputs.get("base") == content_key(default_base()) and rec.get("options") == options)
+
+
+def _chain(r: dict, run: Path, *, components: int, states: int, clock, resume: bool = False) -> dict:
+    """The chain's stages, as a user runs them, on the captured take; the rendered truth hidden.
+
+    With ``resume``, a template wrapped in the same run folder from the same
+    surface and rig is kept: the wrap is redone otherwise, and a new template
+    would make registration redo every frame.
+    """
     from lipcap.chain import to_base_frame, truth_hidden
     from lipcap.meshseq import MeshSequence
 
@@ -171,7 +210,8 @@ def _chain(r: dict, run: Path, *, components: int, states: int, clock) -> dict:
         with clock("reconstruct"):
             _lipcap(["reconstruct", str(take), "--rig", str(rig)])
         with clock("template"):
-            _lipcap(["template", str(take), "--frame", "0", "--rig", str(rig), "-o", str(tpl)])
+            if not (resume and _template_current(tpl, take, rig)):
+                _lipcap(["template", str(take), "--frame", "0", "--rig", str(rig), "-o", str(tpl)])
         with clock("register"):
             _lipcap(["register", str(take), "--template", str(tpl), "--rig", str(rig)])
         with clock("face_frame"):
@@ -185,7 +225,7 @@ def _chain(r: dict, run: Path, *, components: int, states: int, clock) -> dict:
 
 
 def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: int = 640, height: int = 512,
-              views: int = 16, components: int = 60, states: int = 60, workdir=None) -> dict:
+              views: int = 16, components: int = 60, states: int = 60, workdir=None, resume: bool = False) -> dict:
     """The captured chain's figures against truth, and the truth-trained baseline, in one run.
 
     Parameters
@@ -203,6 +243,9 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
         when the take has too few frames for them).
     workdir : path-like, optional
         Keeps the renders between runs (default: a temporary folder).
+    resume : bool
+        Keep ``workdir/run`` from the last run (the bench's own) and let its
+        stages resume their finished work; the seconds cover what was left.
 
     Returns
     -------
@@ -217,8 +260,9 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
         root.mkdir(parents=True, exist_ok=True)
         r = _renders(root, seconds=seconds, heldout_seconds=heldout_seconds, width=width, height=height, views=views,
                      clock=clock)
-        run = _fresh_run(root)
-        c = _chain(r, run, components=components, states=states, clock=clock)
+        resumed = resume and (root / "run" / RUN_MARK).is_file()
+        run = _fresh_run(root, resume=resume)
+        c = _chain(r, run, components=components, states=states, clock=clock, resume=resumed)
         res = _judge(r, c, run, components=components, states=states, clock=clock)
     stages = ("calibrate", "reconstruct", "template", "register", "face_frame", "manifold")
     res["seconds_total"] = sum(clock.wall[s] for s in stages)
@@ -231,7 +275,7 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
     res["seconds_per_frame_synth_evaluate"] = clock.wall["synth_evaluate"] / max(res["heldout_frames"], 1)
     res["render_seconds"] = {k: round(v, 2) for k, v in clock.wall.items() if k.startswith("render_")}
     res["cpu_seconds"] = {k: round(v, 2) for k, v in clock.cpu.items()}
-    res.update({"take_seconds": seconds, "width": width, "height": height, "views": views})
+    res.update({"take_seconds": seconds, "width": width, "height": height, "views": views, "resumed": resumed})
     return res
 
 

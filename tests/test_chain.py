@@ -233,3 +233,63 @@ def test_bench_chain_drift_keys_measure_the_first_and_last_second(tmp_path):
     assert e["registration_lip_static_rms_mm"] < 0.05
     short = MeshSequence(write_mesh_sequence(tmp_path / "short", reg[:100], faces, groups))
     assert "registration_drift_ratio" not in _registration_errors(short, ts, np.eye(3), np.zeros(3))
+
+
+def test_bench_chain_resume_keeps_its_own_run_folder_and_relinks_the_take(tmp_path, capsys):
+    from lipcap.bench_chain import RUN_MARK, _captured_take, _fresh_run
+    from lipcap.cli import main
+
+    root = tmp_path / "work"
+    run = _fresh_run(root)
+    (run / "rig.yaml").write_text("calibrated\n")
+    assert _fresh_run(root, resume=True) == run and (run / "rig.yaml").read_text() == "calibrated\n"
+    assert _fresh_run(root) == run and not (run / "rig.yaml").exists() and (run / RUN_MARK).is_file()
+    # a take folder linked twice (a resumed run): the links follow the rendered take, take.json is refreshed
+    for name in ("a", "b"):
+        rendered = tmp_path / name
+        (rendered / "images").mkdir(parents=True)
+        (rendered / "phones").mkdir()
+        (rendered / "take.json").write_text(json.dumps({"rendered": name}))
+        take = _captured_take(rendered, run)
+        assert (take / "images").resolve() == (rendered / "images").resolve()
+        assert json.loads((take / "take.json").read_text()) == {"rendered": name}
+        assert not (take / "truth").exists()
+    # a run folder the bench did not write is never kept nor replaced
+    other = tmp_path / "other"
+    (other / "run").mkdir(parents=True)
+    (other / "run" / "mine.txt").write_text("a user's file\n")
+    for resume in (False, True):
+        with pytest.raises(LipcapError, match="not written by lipcap bench chain"):
+            _fresh_run(other, resume=resume)
+    assert (other / "run" / "mine.txt").read_text() == "a user's file\n"
+    capsys.readouterr()
+    assert main(["bench", "chain", "--resume", "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--resume" in err[0] and "--workdir" in err[0]
+
+
+def test_a_resumed_bench_keeps_a_template_only_while_its_surface_rig_base_and_options_hold(tmp_path):
+    from lipcap.bench_chain import _template_current
+    from lipcap.resume import content_key
+    from lipcap.take import Take
+    from registration.options import TemplateOptions
+    from registration.wrap import default_base
+
+    take, rig, tpl = tmp_path / "take", tmp_path / "rig.yaml", tmp_path / "template"
+    surface = Take(take).surface(0)
+    surface.parent.mkdir(parents=True)
+    surface.write_bytes(b"ply surface of frame 0")
+    rig.write_text("a calibrated rig\n")
+    tpl.mkdir()
+    assert not _template_current(tpl, take, rig)  # no record
+    record = {"inputs": {"surface": content_key(surface), "rig": content_key(rig), "base": content_key(default_base())},
+              "options": json.loads(json.dumps(TemplateOptions().to_dict()))}
+    (tpl / "template.json").write_text(json.dumps(record))
+    assert _template_current(tpl, take, rig)
+    rig.write_text("another calibration\n")
+    assert not _template_current(tpl, take, rig)
+    rig.write_text("a calibrated rig\n")
+    (tpl / "template.json").write_text(json.dumps({**record, "options": {**record["options"], "min_markers": 3}}))
+    assert not _template_current(tpl, take, rig)
+    (tpl / "template.json").write_text("{ truncated")
+    assert not _template_current(tpl, take, rig)
