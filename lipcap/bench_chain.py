@@ -144,6 +144,10 @@ def _renders(root: Path, *, seconds, heldout_seconds, width, height, views, cloc
 def _fresh_run(root: Path, *, resume: bool = False) -> Path:
     """``root/run``: the folder of this run's stages; one the bench wrote before is replaced, or kept with ``resume``."""
     run = root / "run"
+    if run.is_symlink():
+        from lipcap.errors import LipcapError
+
+        raise LipcapError(f"{run}: is a link, not a run folder the bench wrote; choose another --workdir")
     if run.exists():
         if not (run / RUN_MARK).is_file():
             from lipcap.errors import LipcapError
@@ -165,6 +169,11 @@ def _captured_take(rendered: Path, run: Path) -> Path:
         link = take / name
         if link.is_symlink():
             link.unlink()
+        elif link.exists():
+            from lipcap.errors import LipcapError
+
+            raise LipcapError(f"{link}: is not the link to the rendered take's {name} the bench makes; "
+                              "move it away or choose another --workdir")
         if (rendered / name).exists():
             link.symlink_to((rendered / name).resolve())
     shutil.copy2(rendered / "take.json", take / "take.json")
@@ -172,25 +181,24 @@ def _captured_take(rendered: Path, run: Path) -> Path:
 
 
 def _template_current(tpl: Path, take: Path, rig: Path) -> bool:
-    """Whether a resumed run's template was wrapped from this frame-0 surface and rig with today's options."""
+    """Whether a resumed run's template was wrapped from this take's frame 0, rig and base with today's options."""
+    import json
+
     from lipcap.atomic import load_json
     from lipcap.errors import LipcapError
-    from lipcap.resume import content_key
-    from lipcap.take import Take
     from registration.options import TemplateOptions
+    from registration.wrap import current_template_inputs
 
     try:
         rec = load_json(tpl / "template.json")
+        now = current_template_inputs(take, 0, rig)
     except (LipcapError, OSError):
         return False
-    import json
-
-    from registration.wrap import default_base
-
-    inputs = rec.get("inputs", {}) if isinstance(rec, dict) else {}
+    if not isinstance(rec, dict) or rec.get("frame") != 0:
+        return False
     options = json.loads(json.dumps(TemplateOptions().to_dict()))  # as the record holds them (lists, not tuples)
-    return (inputs.get("surface") == content_key(Take(take).surface(0)) and inputs.get("rig") == content_key(rig)
-            and inputs.get("base") == content_key(default_base()) and rec.get("options") == options)
+    unreadable = any(v is None for v in now.values()) or any(v is None for v in now["images"].values())
+    return not unreadable and rec.get("inputs") == json.loads(json.dumps(now)) and rec.get("options") == options
 
 
 def _chain(r: dict, run: Path, *, components: int, states: int, clock, resume: bool = False) -> dict:
@@ -362,8 +370,10 @@ def _registration_errors(reg, truth_seq, R, t) -> dict:
     """Skin RMS, lip RMS and 99th percentile (skin) of the per-vertex distances (mm) after the rigid alignment.
 
     Also the frames' lip vertex error in the lve's terms (the mean over frames
-    of the largest lip-vertex distance) and the RMS over the lips of each
-    vertex's mean error vector over the take (the part every frame shares),
+    of the largest distance over the whole ``lips`` group, as
+    :func:`synthesis.evaluate.sentence_metrics` takes it) and the RMS over the
+    lips (cavity aside, as the lip RMS) of each vertex's mean error vector
+    over the take (the part every frame shares),
     and for a take of two seconds or more the drift of the first and last second.
     """
     import numpy as np
@@ -372,6 +382,7 @@ def _registration_errors(reg, truth_seq, R, t) -> dict:
 
     frames = reference_frames(reg)
     skin, lips = _skin_and_lips(truth_seq)
+    every_lip = truth_seq.group("lips")  # the lve's own set: the lips' inner (cavity) side included
     e_skin, e_lips, per_frame, worst = [], [], [], []
     lip_sum = np.zeros((len(lips), 3))  # the lips' error vectors summed over frames: their static part
     for a in range(0, reg.n_frames, 256):
@@ -381,14 +392,14 @@ def _registration_errors(reg, truth_seq, R, t) -> dict:
         e_skin.append(e[:, skin].ravel())
         e_lips.append(e[:, lips].ravel())
         per_frame.append(np.mean(e[:, skin] ** 2, axis=1))
-        worst.append(e[:, lips].max(axis=1))
+        worst.append(e[:, every_lip].max(axis=1))
         lip_sum += (X[:, lips] - T[:, lips]).sum(axis=0)
     e_skin, e_lips, per_frame = np.concatenate(e_skin), np.concatenate(e_lips), np.concatenate(per_frame)
     static = np.linalg.norm(lip_sum / reg.n_frames, axis=1)
     out = {"registration_skin_rms_mm": float(np.sqrt(np.mean(e_skin ** 2))),
            "registration_lip_rms_mm": float(np.sqrt(np.mean(e_lips ** 2))),
            "registration_p99_mm": float(np.percentile(e_skin, 99)),
-           # the lve's own measure of the training frames: a model of them is no closer to the truth
+           # the training frames in the lve's terms: a reference for the model trained on them
            "registration_lve_mm": float(np.concatenate(worst).mean()),
            "registration_lip_static_rms_mm": float(np.sqrt(np.mean(static ** 2)))}
     # drift: the skin RMS of the last second against the first (a take of two seconds or more)

@@ -191,7 +191,7 @@ def run_bench(args) -> dict:
     ``geometry_only`` from the wrapped one without markers, both in the same run.
     ``seam_rms_mm`` (:func:`seam_errors`) compares the main run with a run
     whose frames each start from the previous frame's result
-    (``start=previous``, ``seconds_per_frame_chained``; its errors in ``chained``).
+    (``start=previous``; its errors, and its seconds a frame on one core, in ``chained``).
 
     ``seconds_per_frame`` is the wall time of :func:`registration.take.register_take`
     over the take's frames on a pool of all CPUs, every worker started with the
@@ -263,7 +263,6 @@ def run_bench(args) -> dict:
     res["outputs_identical"] = _same_files(root / "registered", root / "registered_1_worker")
     res.update(registration_errors(root / "registered", take / "truth" / "mesh", s["frames"]))
     res.update(seam_errors(root / "registered", root / "registered_chained"))
-    res["seconds_per_frame_chained"] = t_chain.seconds / n
     res["peak_rss_mb"] = mem.peak_mb
     base = registration_errors(root / "registered_truth_template", take / "truth" / "mesh", s1["frames"])
     base["seconds_per_frame"] = t1.seconds / len(s1["frames"])

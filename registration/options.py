@@ -165,12 +165,12 @@ class RegisterOptions(Options):
     stiffness: tuple[float, ...] = option((20.0, 2.0), "ARAP weight of each round's first and last iteration "
                                                        "(decreased geometrically between them), the neutral "
                                                        "template the rest shape", min=0.0, min_open=True)
-    articulated_stiffness: tuple[float, ...] = option((200.0, 20.0), "the same, the frame's articulated start the "
+    articulated_stiffness: tuple[float, ...] = option((200.0, 20.0), "the same, the frame's articulated shape the "
                                                                      "rest shape (articulate)", min=0.0, min_open=True)
 
-    articulate: bool = option(True, "a frame fitted from the template starts from it with its jaw and lip modes "
-                                    "fitted to the frame, and that posture is the dense fit's rest shape "
-                                    "(registration.articulate; a template of lipcap template carries them)")
+    articulate: bool = option(True, "a frame posed by its markers gets the template's jaw and lip modes fitted to "
+                                    "it, and that posture is the dense fit's rest shape and, unless start=previous, "
+                                    "its start (registration.articulate; a template of lipcap template carries them)")
     solver_tolerance: float = option(1e-6, "relative residual at which each iteration's linear solve stops "
                                            "(from 1e-7 to 1e-6 vertices move by at most 0.035 mm, RMS 0.008 mm, "
                                            "for 43% fewer conjugate-gradient steps)", min=0.0, min_open=True,

@@ -350,8 +350,8 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
         the colour images, the tracking and the surface).
     previous : str or None
         The key of the previous frame's result where that is the start of
-        this frame's registration (a frame with fewer than four markers, or
-        the geometry-only baseline): a change there redoes this frame and,
+        this frame's registration (a frame with fewer than four markers,
+        ``start=previous``, or the geometry-only baseline): a change there redoes this frame and,
         through its result, the frames after it. ``None`` for a frame started
         from the template posed by its own markers.
 
@@ -360,9 +360,11 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
     dict
         ``settings``, ``inputs`` and ``previous`` (see :func:`lipcap.resume.stale_reason`).
     """
-    return {"settings": settings,
-            "inputs": {"template": template, "rig": rig, "surface": surface, "observations": observations},
-            "previous": previous}
+    inputs = {"template": template, "rig": rig, "surface": surface, "observations": observations}
+    if settings.get("start") == "previous":
+        # such a frame keeps its articulated shape as the rest shape: one fitted without it is redone
+        inputs["rest"] = "articulated"
+    return {"settings": settings, "inputs": inputs, "previous": previous}
 
 
 def register_take(take, template, *, out=None, jobs=None, executor=None, progress: bool = True,

@@ -50,7 +50,8 @@ from registration.options import TemplateOptions, WrapOptions
 from registration.take import (_read_surface, _scene, approach_surface, detect_frame, lift_to_surface, stereo_dots,
                                visible_points)
 
-__all__ = ["BaseMesh", "TemplateOptions", "WrapOptions", "REQUIRED_GROUPS", "default_base", "lip_gap_mm", "read_base_mesh", "wrap_template"]
+__all__ = ["BaseMesh", "TemplateOptions", "WrapOptions", "REQUIRED_GROUPS", "current_template_inputs", "default_base",
+           "lip_gap_mm", "read_base_mesh", "template_inputs", "wrap_template"]
 
 #: Vertex groups a base mesh's sidecar must name.
 REQUIRED_GROUPS = ("skin", "lips", "inner_lips", "upper_lip", "lower_lip")
@@ -946,16 +947,53 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
               "take": str(take), "frame": frame, "base": str(base_mesh.path), "rig": str(rig_path),
               "options": opts.to_dict(),
-              "inputs": {"surface": content_key(surface), "rig": content_key(rig_path),
-                         "base": content_key(base_mesh.path), "base_sidecar": content_key(base_mesh.sidecar),
-                         **({"base_modes": content_key(base_mesh.modes_file)} if base_mesh.modes_file else {}),
-                         "images": image_keys},
+              "inputs": template_inputs(surface, rig_path, base_mesh, image_keys),
               "fit": {"scale": s, "jaw_open_deg": jaw,
                       "lip_modes": ({} if coef is None else dict(zip(base_mesh.mode_names, map(float, coef)))),
                       "lip_gap_mm": gap, "point_markers": int(len(points)),
                       "contour_samples": int(sum(m["kind"] == "contour" for m in markers)), **info}}
     return write_template(out, X, base_mesh.faces, {k: v.tolist() for k, v in base_mesh.groups.items()}, markers,
                           overwrite=overwrite, record=record, articulation=_articulation(base_mesh, s, R, t, jaw, coef))
+
+
+def template_inputs(surface, rig_path, base: BaseMesh, image_keys: dict) -> dict:
+    """The keys of what a template is wrapped from, as ``template.json`` records them under ``inputs``.
+
+    Parameters
+    ----------
+    surface, rig_path : path-like
+        Frame N's surface PLY and the rig file.
+    base : BaseMesh
+        The base mesh (its PLY or OBJ, sidecar and modes file).
+    image_keys : dict
+        Per colour camera, :func:`lipcap.frames.frame_file_key` of its image of frame N.
+
+    Returns
+    -------
+    dict
+        Content keys of the files and the images' keys; a file that cannot be
+        read has the key None.
+    """
+    return {"surface": content_key(surface), "rig": content_key(rig_path),
+            "base": content_key(base.path), "base_sidecar": content_key(base.sidecar),
+            **({"base_modes": content_key(base.modes_file)} if base.modes_file else {}),
+            "images": dict(image_keys)}
+
+
+def current_template_inputs(take, frame: int, rig_path, *, base=None, pattern: str | None = None) -> dict:
+    """:func:`template_inputs` of a take's frame as its files are now, without wrapping (to tell a template is stale).
+
+    A colour camera without an image of ``frame`` gets the key None.
+    """
+    from lipcap.rigfile import read_rig
+
+    ws = Take(Path(take))
+    keys = {}
+    for cam in read_rig(rig_path).cameras.values():
+        if cam.kind == "colour":
+            have = list_frames(ws.camera_dir(cam.name), pattern=pattern)
+            keys[cam.name] = frame_file_key(have[frame]) if frame in have else None
+    return template_inputs(ws.surface(frame), rig_path, read_base_mesh(base), keys)
 
 
 def _articulation(base: BaseMesh, s, R, t, jaw: float, coef) -> dict | None:

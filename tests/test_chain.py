@@ -208,7 +208,7 @@ def test_bench_chain_drift_keys_measure_the_first_and_last_second(tmp_path):
     n, v = 150, 30
     truth = rng.normal(size=(n, v, 3)) * 10
     faces = np.arange(v).reshape(-1, 3)
-    groups = {"skin": np.arange(v), "lips": np.arange(10)}
+    groups = {"skin": np.arange(v), "lips": np.arange(10), "cavity": np.arange(3)}  # 0-2: the lips' inner side
     # every vertex off by 0.1 mm in the first second, 0.3 mm in the last, 0.2 mm between
     off = np.full(n, 0.2)
     off[:60], off[-60:] = 0.1, 0.3
@@ -222,10 +222,12 @@ def test_bench_chain_drift_keys_measure_the_first_and_last_second(tmp_path):
     assert e["registration_last_second_rms_mm"] == pytest.approx(0.3, abs=1e-5)
     assert e["registration_drift_ratio"] == pytest.approx(3.0, rel=1e-4)
     assert e["registration_skin_rms_mm"] == pytest.approx(np.sqrt((60 * 0.01 + 60 * 0.09 + 30 * 0.04) / 150), abs=1e-5)
-    d = np.linalg.norm(reg - truth, axis=2)
-    assert e["registration_lve_mm"] == pytest.approx(d[:, :10].max(axis=1).mean(), rel=1e-5)
-    static = np.linalg.norm((reg - truth)[:, :10].mean(axis=0), axis=1)
-    assert e["registration_lip_static_rms_mm"] == pytest.approx(np.sqrt(np.mean(static ** 2)), rel=1e-4)
+    # the references from the stored (float32) vertices, as the code reads them
+    diff = np.asarray(rs.vertices, np.float64) - np.asarray(ts.vertices, np.float64)
+    d = np.linalg.norm(diff, axis=2)
+    assert e["registration_lve_mm"] == pytest.approx(d[:, :10].max(axis=1).mean(), rel=1e-9)
+    static = np.linalg.norm(diff[:, 3:10].mean(axis=0), axis=1)  # the lip RMS's set: the cavity aside
+    assert e["registration_lip_static_rms_mm"] == pytest.approx(np.sqrt(np.mean(static ** 2)), rel=1e-6)
     # an offset every frame shares is all static; the random directions above mostly cancel
     shifted = MeshSequence(write_mesh_sequence(tmp_path / "shifted", truth + [0.0, 0.4, 0.0], faces, groups))
     got = _registration_errors(shifted, ts, np.eye(3), np.zeros(3))
@@ -254,6 +256,13 @@ def test_bench_chain_resume_keeps_its_own_run_folder_and_relinks_the_take(tmp_pa
         assert (take / "images").resolve() == (rendered / "images").resolve()
         assert json.loads((take / "take.json").read_text()) == {"rendered": name}
         assert not (take / "truth").exists()
+    # a real folder where the bench keeps its link is refused, not replaced
+    (take / "images").unlink()
+    (take / "images").mkdir()
+    (take / "images" / "mine.png").write_bytes(b"a user's image")
+    with pytest.raises(LipcapError, match="is not the link"):
+        _captured_take(rendered, run)
+    assert (take / "images" / "mine.png").read_bytes() == b"a user's image"
     # a run folder the bench did not write is never kept nor replaced
     other = tmp_path / "other"
     (other / "run").mkdir(parents=True)
@@ -262,34 +271,39 @@ def test_bench_chain_resume_keeps_its_own_run_folder_and_relinks_the_take(tmp_pa
         with pytest.raises(LipcapError, match="not written by lipcap bench chain"):
             _fresh_run(other, resume=resume)
     assert (other / "run" / "mine.txt").read_text() == "a user's file\n"
+    linked = tmp_path / "linked"
+    linked.mkdir()
+    (linked / "run").symlink_to(other / "run")
+    for resume in (False, True):
+        with pytest.raises(LipcapError, match="is a link"):
+            _fresh_run(linked, resume=resume)
+    assert (other / "run" / "mine.txt").read_text() == "a user's file\n"
     capsys.readouterr()
     assert main(["bench", "chain", "--resume", "--json"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--resume" in err[0] and "--workdir" in err[0]
 
 
-def test_a_resumed_bench_keeps_a_template_only_while_its_surface_rig_base_and_options_hold(tmp_path):
-    from lipcap.bench_chain import _template_current
-    from lipcap.resume import content_key
-    from lipcap.take import Take
-    from registration.options import TemplateOptions
-    from registration.wrap import default_base
+def test_a_resumed_bench_keeps_a_template_only_while_what_it_was_wrapped_from_holds(demo, tmp_path):
+    import shutil
 
-    take, rig, tpl = tmp_path / "take", tmp_path / "rig.yaml", tmp_path / "template"
-    surface = Take(take).surface(0)
-    surface.parent.mkdir(parents=True)
-    surface.write_bytes(b"ply surface of frame 0")
-    rig.write_text("a calibrated rig\n")
-    tpl.mkdir()
-    assert not _template_current(tpl, take, rig)  # no record
-    record = {"inputs": {"surface": content_key(surface), "rig": content_key(rig), "base": content_key(default_base())},
-              "options": json.loads(json.dumps(TemplateOptions().to_dict()))}
-    (tpl / "template.json").write_text(json.dumps(record))
+    from lipcap.bench_chain import _template_current
+
+    out, _, _ = demo
+    take, rig, tpl = out / "take", out / "rig.yaml", out / "template"
+    # the record lipcap template wrote in the demo (frame 0, default options) against the files as they are
     assert _template_current(tpl, take, rig)
-    rig.write_text("another calibration\n")
-    assert not _template_current(tpl, take, rig)
-    rig.write_text("a calibrated rig\n")
-    (tpl / "template.json").write_text(json.dumps({**record, "options": {**record["options"], "min_markers": 3}}))
-    assert not _template_current(tpl, take, rig)
-    (tpl / "template.json").write_text("{ truncated")
-    assert not _template_current(tpl, take, rig)
+    other = tmp_path / "rig.yaml"
+    other.write_bytes(rig.read_bytes() + b"# recalibrated\n")
+    assert not _template_current(tpl, take, other)
+    record = json.loads((tpl / "template.json").read_text())
+    for change in ({"options": {**record["options"], "min_markers": 3}}, {"frame": 1},
+                   {"inputs": {k: v for k, v in record["inputs"].items() if k != "base_sidecar"}},
+                   {"inputs": {**record["inputs"], "images": {k: None for k in record["inputs"]["images"]}}}):
+        copy = tmp_path / "tpl"
+        shutil.rmtree(copy, ignore_errors=True)
+        copy.mkdir()
+        (copy / "template.json").write_text(json.dumps({**record, **change}))
+        assert not _template_current(copy, take, rig), change
+    (copy / "template.json").write_text("{ truncated")
+    assert not _template_current(copy, take, rig)

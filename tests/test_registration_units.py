@@ -267,3 +267,4 @@ def test_the_seam_figure_is_the_rms_of_two_runs_differences_after_the_shared_fir
         w.append(a[0])
     with pytest.raises(ValueError, match="differ in shape"):
         seam_errors(tmp_path / "anchored", tmp_path / "short")
+    assert seam_errors(tmp_path / "short", tmp_path / "short") == {"seam_frames": 0}  # one frame: no seam
