@@ -157,7 +157,7 @@ def _fresh_run(root: Path, *, resume: bool = False) -> Path:
             return run
         shutil.rmtree(run)
     run.mkdir(parents=True)
-    (run / RUN_MARK).write_text("written by lipcap bench chain; replaced by its next run\n")
+    (run / RUN_MARK).write_text("written by lipcap bench chain; replaced by its next run, kept by --resume\n")
     return run
 
 
@@ -204,9 +204,9 @@ def _template_current(tpl: Path, take: Path, rig: Path) -> bool:
 def _chain(r: dict, run: Path, *, components: int, states: int, clock, resume: bool = False) -> dict:
     """The chain's stages, as a user runs them, on the captured take; the rendered truth hidden.
 
-    With ``resume``, a template wrapped in the same run folder from the same
-    surface and rig is kept: the wrap is redone otherwise, and a new template
-    would make registration redo every frame.
+    With ``resume``, the run folder's template is kept while every input its
+    record names holds (:func:`_template_current`): the wrap is redone
+    otherwise, and a new template would make registration redo every frame.
     """
     from lipcap.chain import to_base_frame, truth_hidden
     from lipcap.meshseq import MeshSequence

@@ -739,7 +739,7 @@ def fit_segment(task: dict) -> list[dict]:
                                               bound=fit.articulation_bound, tree=tree)
             # the articulated shape is the rest shape, so its jaw and lips are not pulled back to the template's;
             # it is the start too, unless the fit starts from the previous result (start=previous): the same
-            # objective from another start, so a frame reached from either side comes out alike
+            # rest shape and weights from another start (bench register's seam_rms_mm measures the difference)
             start = rest if X is None else start
         X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit, rest=rest, tree=tree)
         if art_info is not None:
