@@ -401,7 +401,9 @@ def _initial_pose(base: BaseMesh, sv: np.ndarray, sn: np.ndarray, rig) -> tuple[
     crit = est.ICPConvergenceCriteria(max_iteration=40)
     for d in (15.0, 6.0):
         T = est.registration_icp(src, dst, d, T, est.TransformationEstimationPointToPlane(), crit).transformation
-    return np.asarray(T[:3, :3]).copy(), np.asarray(T[:3, 3]).copy()
+    # Open3D's threaded sums make the pose differ from run to run in its last bits (1e-13); on a grid of
+    # 1e-9 (rad, mm) the same inputs give the same template, byte for byte, and so the same content key
+    return np.round(np.asarray(T[:3, :3]), 9), np.round(np.asarray(T[:3, 3]), 9)
 
 
 def _front_skin(base: BaseMesh) -> np.ndarray:

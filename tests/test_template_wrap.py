@@ -292,6 +292,16 @@ def test_a_bad_modes_entry_is_one_line_naming_the_file(tmp_path, modes, array, w
     assert words in str(e.value) and "\n" not in str(e.value)
 
 
+def test_the_same_inputs_wrap_the_same_template_byte_for_byte(wrapped, tmp_path):
+    # registration keys its frames by the template's content: a rerun of lipcap template must not change it
+    for name in ("a", "b"):
+        assert main(["template", str(wrapped["take"]), "--frame", "0", "-o", str(tmp_path / name)]) == 0
+    for rel in ("mesh/vertices.npy", "markers.json", "articulation/modes.npy"):
+        assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+    fits = [json.loads((tmp_path / n / "template.json").read_text())["fit"] for n in ("a", "b")]
+    assert fits[0] == fits[1]  # the fitted jaw angle and lip modes too, to the last bit
+
+
 def test_a_base_without_modes_wraps_as_with_modes_switched_off(wrapped, tmp_path):
     mesh = _base_copy(tmp_path)
     side = json.loads(mesh.with_suffix(".json").read_text())
