@@ -125,11 +125,9 @@ def detect_markers(
     pixels of a marker are those above a low ``threshold`` (the faint parts of
     the lip line are found) while a dot must also peak above ``dot_peak``.
     """
-    s = blueness(image)
-    if mask is not None:
-        s = np.where(mask, s, 0)
+    s = _masked_blueness(image, mask)
     if threshold is None:
-        threshold = max(12.0, 0.5 * _p999(s, image.dtype == np.uint8))
+        threshold = _strict_threshold(s, image)
     return _components(s, min_area_px=min_area_px, max_dot_area_px=max_dot_area_px,
                        max_dot_elongation=max_dot_elongation, max_dot_length_px=max_dot_length_px,
                        threshold=threshold, dot_peak=dot_peak)
@@ -196,11 +194,19 @@ def detect_faint_markers(image: np.ndarray, *, mask: np.ndarray | None = None) -
     on the lip line), against 268 (none false) with :func:`detect_markers`'
     defaults; the lip line's pixels grow from 1665 to 2114, all on it.
     """
+    s = _masked_blueness(image, mask)
+    return _components(s, **_faint_settings(s, image, mask))
+
+
+def _masked_blueness(image: np.ndarray, mask) -> np.ndarray:
+    """:func:`blueness`, 0 outside ``mask``."""
     s = blueness(image)
-    if mask is not None:
-        s = np.where(mask, s, 0)
-    p999 = _p999(s if mask is None else s[mask], image.dtype == np.uint8)
-    return _components(s, **{**_strict_settings(), **_faint(p999, image.shape)})
+    return s if mask is None else np.where(mask, s, 0)
+
+
+def _strict_threshold(s: np.ndarray, image: np.ndarray) -> float:
+    """:func:`detect_markers`' default threshold: half the masked map's 99.9th percentile, at least 12."""
+    return max(12.0, 0.5 * _p999(s, image.dtype == np.uint8))
 
 
 def _strict_settings() -> dict:
@@ -208,18 +214,19 @@ def _strict_settings() -> dict:
     return {k: v for k, v in detect_markers.__kwdefaults__.items() if k not in ("threshold", "mask")}
 
 
-def _faint(p999: float, shape) -> dict:
-    """:func:`detect_faint_markers`' settings of :func:`detect_markers`, from the blueness' 99.9th percentile."""
-    return {"min_area_px": 2.0, "max_dot_length_px": 0.02 * max(shape[:2]), "threshold": max(10.0, 0.2 * p999),
-            "dot_peak": max(12.0, 0.3 * p999)}
+def _faint_settings(s: np.ndarray, image: np.ndarray, mask) -> dict:
+    """:func:`detect_faint_markers`' settings of the component pass, from the 99.9th percentile inside ``mask``."""
+    p999 = _p999(s if mask is None else s[mask], image.dtype == np.uint8)
+    return {**_strict_settings(), "min_area_px": 2.0, "max_dot_length_px": 0.02 * max(image.shape[:2]),
+            "threshold": max(10.0, 0.2 * p999), "dot_peak": max(12.0, 0.3 * p999)}
 
 
 def detect_take_markers(image: np.ndarray, *, mask: np.ndarray | None = None,
                         rim_px: float = 1.5) -> MarkerDetections:
     """The dots of :func:`detect_markers`, and its lip outline carried on where only the faint threshold sees it.
 
-    The two passes share the blueness map and its 99.9th percentile. The
-    dots are those of the strict threshold, which the frame-to-frame tracking
+    The two passes share the blueness map. The
+    dots are those of the strict threshold (:func:`detect_markers`' own, mask included), which the frame-to-frame tracking
     was tuned on (the faint pass's extra dots include pieces of the lip
     line). The outline is the strict pass's contour pixels and those of the
     faint pass (:func:`detect_faint_markers`' threshold) farther than
@@ -244,12 +251,9 @@ def detect_take_markers(image: np.ndarray, *, mask: np.ndarray | None = None,
     MarkerDetections
         ``dots`` and ``dot_areas`` of the strict pass; ``contour_pixels``: the strict outline and its continuation.
     """
-    s = blueness(image)
-    if mask is not None:
-        s = np.where(mask, s, 0)
-    p999 = _p999(s if mask is None else s[mask], image.dtype == np.uint8)
-    strict = _components(s, **_strict_settings(), threshold=max(12.0, 0.5 * p999))
-    faint = _components(s, **{**_strict_settings(), **_faint(p999, image.shape)})
+    s = _masked_blueness(image, mask)
+    strict = _components(s, **_strict_settings(), threshold=_strict_threshold(s, image))
+    faint = _components(s, **_faint_settings(s, image, mask))
     outline = strict.contour_pixels
     if len(faint.contour_pixels):
         xy = faint.contour_pixels.astype(np.int64)

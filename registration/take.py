@@ -726,21 +726,21 @@ def fit_segment(task: dict) -> list[dict]:
                 out.append({"frame": f, "why": None, "info": info})
                 continue
         art_info = rest = None
-        start = X if X is not None else (pose if fit.use_markers and pose is not None else tpl.vertices.copy())
+        posed = pose if fit.use_markers and pose is not None else None
         sv, _, sn = _read_surface(Path(fr["surface"]))
         tree = cKDTree(sv)  # for the articulation and the dense fit alike
-        dv = _data_vertices(tpl, pose if pose is not None else start, task["ir"], candidates, fit.facing_cos)
-        if fit.use_markers and pose is not None and fit.articulate and tpl.articulation is not None:
+        seen_from = pose if pose is not None else (X if X is not None else tpl.vertices)
+        dv = _data_vertices(tpl, seen_from, task["ir"], candidates, fit.facing_cos)
+        if posed is not None and fit.articulate and tpl.articulation is not None:
             from registration.articulate import fit_articulation
 
             Rp, tp = _rigid_transform(tpl, P3, skull_only=True)
-            pose = tpl.vertices @ Rp.T + tp
-            rest, art_info = fit_articulation(tpl, pose, Rp, tp, P3, curve, sv, sn, data_vertices=dv,
-                                              bound=fit.articulation_bound, tree=tree)
-            # the articulated shape is the rest shape, so its jaw and lips are not pulled back to the template's;
-            # it is the start too, unless the fit starts from the previous result (start=previous): the same
-            # rest shape and weights from another start (bench register's seam_rms_mm measures the difference)
-            start = rest if X is None else start
+            rest, art_info = fit_articulation(tpl, tpl.vertices @ Rp.T + tp, Rp, tp, P3, curve, sv, sn,
+                                              data_vertices=dv, bound=fit.articulation_bound, tree=tree)
+        # the articulated shape is the rest shape, so its jaw and lips are not pulled back to the template's, and
+        # the start, unless the fit starts from the previous result (start=previous): the same rest shape and
+        # weights from another start (bench register's seam_rms_mm measures the difference)
+        start = X if X is not None else rest if rest is not None else posed if posed is not None else tpl.vertices.copy()
         X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit, rest=rest, tree=tree)
         if art_info is not None:
             info["articulation"] = art_info

@@ -251,6 +251,7 @@ def test_bench_chain_resume_keeps_its_own_run_folder_and_relinks_the_take(tmp_pa
         rendered = tmp_path / name
         (rendered / "images").mkdir(parents=True)
         (rendered / "phones").mkdir()
+        (rendered / "truth").mkdir()  # a rendered take's: never linked
         (rendered / "take.json").write_text(json.dumps({"rendered": name}))
         take = _captured_take(rendered, run)
         assert (take / "images").resolve() == (rendered / "images").resolve()

@@ -215,6 +215,18 @@ def test_the_take_detector_follows_the_faint_end_of_the_lip_line_and_keeps_the_s
     assert {tuple(p) for p in strict.contour_pixels} <= got
     assert got == {tuple(p) for p in strict.contour_pixels} | {tuple(p) for p in faint[~near]}
     assert near.sum() > 0  # the faint detector does see a rim, and it is left out
+    # with a mask, the strict pass is detect_markers' with that mask, its threshold included: a mask round
+    # one dot, whose blueness is under 0.1 % of the masked image but 3 % of the pixels inside the mask
+    for box in ((slice(0, H), slice(0, 320)), (slice(290, 311), slice(430, 451))):
+        mask = np.zeros((H, W), bool)
+        mask[box] = True
+        strict_m, take_m = detect_markers(im, mask=mask), detect_take_markers(im, mask=mask)
+        np.testing.assert_array_equal(take_m.dots, strict_m.dots)
+        np.testing.assert_array_equal(take_m.dot_areas, strict_m.dot_areas)
+        assert len(strict_m.dots) == (3 if box[1].stop == 320 else 1)
+        assert {tuple(p) for p in strict_m.contour_pixels} <= {tuple(p) for p in take_m.contour_pixels}
+        assert not len(take_m.contour_pixels) or mask[take_m.contour_pixels[:, 1].astype(int),
+                                                      take_m.contour_pixels[:, 0].astype(int)].all()
 
 
 def test_blueness_and_its_percentile_match_their_definitions_on_any_8_bit_image():
