@@ -171,6 +171,11 @@ class RegisterOptions(Options):
     articulate: bool = option(True, "a frame posed by its markers gets the template's jaw and lip modes fitted to "
                                     "it, and that posture is the dense fit's rest shape and, unless start=previous, "
                                     "its start (registration.articulate; a template of lipcap template carries them)")
+    refine_pose: bool = option(True, "refine each frame's head pose on the skull's seen skin as well as its markers "
+                                     "before the jaw and lip modes are fitted (registration.pose)")
+    pose_surface_weight: float = option(100.0, "in that refinement, the weight of the skin's mean squared distance to "
+                                               "the surface against the skull markers' (the markers still hold what "
+                                               "the surface leaves free)", min=0.0)
     solver_tolerance: float = option(1e-6, "relative residual at which each iteration's linear solve stops "
                                            "(from 1e-7 to 1e-6 vertices move by at most 0.035 mm, RMS 0.008 mm, "
                                            "for 43% fewer conjugate-gradient steps)", min=0.0, min_open=True,

@@ -362,8 +362,10 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
     """
     inputs = {"template": template, "rig": rig, "surface": surface, "observations": observations}
     if settings.get("start") == "previous":
-        # such a frame keeps its articulated shape as the rest shape: one fitted without it is redone
+        # such a frame keeps its articulated shape as the rest shape, and starts from the previous result moved
+        # as that shape moved: one fitted otherwise is redone
         inputs["rest"] = "articulated"
+        inputs["start"] = "previous, moved with the articulated shape"
     return {"settings": settings, "inputs": inputs, "previous": previous}
 
 
@@ -571,6 +573,25 @@ def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False)
     return R, t
 
 
+def _refined_pose(tpl: Template, R: np.ndarray, t: np.ndarray, P3: np.ndarray, dv: np.ndarray, sv, sn, tree,
+                  surface_weight: float):
+    """The skull pose ``(R, t)`` refined on the skull's seen skin and markers (:func:`registration.pose.refine_pose`)."""
+    from registration.pose import refine_pose
+
+    art = tpl.articulation
+    still = np.ones(len(tpl.vertices), bool)
+    if art is not None and art.get("jaw_weights") is not None:
+        still &= art["jaw_weights"] < 0.05
+    if art is not None and art.get("modes") is not None:
+        still &= np.linalg.norm(art["modes"], axis=2).max(0) <= 0.05
+    skin = np.intersect1d(np.asarray(dv, np.int64), np.flatnonzero(still))
+    skull = _skull_markers(tpl)
+    posed = tpl.vertices @ R.T + t
+    dR, dt, _ = refine_pose(posed[skin], tpl.marker_positions(posed)[tpl.points][skull], P3[skull], sv, sn, tree=tree,
+                            surface_weight=surface_weight)
+    return dR @ R, dR @ t + dt
+
+
 def _outlying_markers(tpl: Template, X: np.ndarray, P3: np.ndarray) -> np.ndarray:
     """Point markers [M] bool whose lifted position the fit could not follow: a dot of another marker.
 
@@ -696,9 +717,11 @@ def fit_segment(task: dict) -> list[dict]:
         ``ir`` (the IR cameras); ``options`` (:meth:`RegisterOptions.to_dict`);
         ``keys`` (the template, rig and settings keys); ``redo`` (fit every
         frame, finished or not); ``start`` ([V, 3]
-        or None); ``frames``: per frame ``frame``, ``surface`` (absolute
-        path), ``surface_key``, ``P3``, ``curve``, and for the first one
-        ``key`` (decided by the caller, which found it to be redone).
+        or None) and ``before`` (the frame whose result ``start`` is, as in
+        ``frames``, or None); ``frames``: per frame ``frame``, ``surface``
+        (absolute path), ``surface_key``, ``P3``, ``curve``, and for the
+        first one ``key`` (decided by the caller, which found it to be
+        redone).
 
     Returns
     -------
@@ -711,10 +734,12 @@ def fit_segment(task: dict) -> list[dict]:
         raise LipcapError(f"{task['template']}: the template changed while the take was being registered; run again")
     fit = RegisterOptions.from_dict(task["options"])
     work, keys, candidates = Path(task["work"]), task["keys"], _candidates(tpl)
+    hidden = np.setdiff1d(np.arange(len(tpl.vertices)), candidates)
     X, out = task["start"], []
+    # the frame before, whose result X is, and its articulated shape (False: not worked out here yet)
+    before, before_rest = task.get("before"), False
     for i, fr in enumerate(task["frames"]):
         f, P3, curve = fr["frame"], fr["P3"], fr["curve"]
-        pose = _rigid_pose(tpl, P3)
         if i == 0:
             key, why = fr["key"], fr["why"]
         else:  # depends on the frame before it, fitted here: its key holds that frame's result
@@ -724,30 +749,62 @@ def fit_segment(task: dict) -> list[dict]:
             if why is None:
                 X, info = reused
                 out.append({"frame": f, "why": None, "info": info})
+                before, before_rest = fr, False
                 continue
-        art_info = rest = None
-        posed = pose if fit.use_markers and pose is not None else None
-        sv, _, sn = _read_surface(Path(fr["surface"]))
-        tree = cKDTree(sv)  # for the articulation and the dense fit alike
-        seen_from = pose if pose is not None else (X if X is not None else tpl.vertices)
-        dv = _data_vertices(tpl, seen_from, task["ir"], candidates, fit.facing_cos)
-        if posed is not None and fit.articulate and tpl.articulation is not None:
-            from registration.articulate import fit_articulation
-
-            Rp, tp = _rigid_transform(tpl, P3, skull_only=True)
-            rest, art_info = fit_articulation(tpl, tpl.vertices @ Rp.T + tp, Rp, tp, P3, curve, sv, sn,
-                                              data_vertices=dv, bound=fit.articulation_bound, tree=tree)
+        st = _frame_start(tpl, fr, fit, task["ir"], candidates, X)
+        rest = st["rest"]
         # the articulated shape is the rest shape, so its jaw and lips are not pulled back to the template's, and
-        # the start, unless the fit starts from the previous result (start=previous): the same rest shape and
-        # weights from another start (bench register's seam_rms_mm measures the difference)
-        start = X if X is not None else rest if rest is not None else posed if posed is not None else tpl.vertices.copy()
-        X, info = _fit_frame(tpl, start, sv, sn, P3, curve, dv, fit, rest=rest, tree=tree)
-        if art_info is not None:
-            info["articulation"] = art_info
+        # the start, unless the fit starts from the previous result (start=previous): that result, moved as the
+        # articulated shape moved since the frame before, the hidden inner mouth (which no data term holds) put
+        # back on this frame's own shape, so that nothing accumulates along a run; the same rest shape and weights
+        # from another start (bench register's seam_rms_mm measures the difference)
+        if X is None:
+            start = rest if rest is not None else st["posed"] if st["posed"] is not None else tpl.vertices.copy()
+        else:
+            start = X
+            if rest is not None and before is not None:
+                if before_rest is False:
+                    before_rest = _frame_start(tpl, before, fit, task["ir"], candidates, None)["rest"]
+                if before_rest is not None:
+                    start = X + (rest - before_rest)
+                    start[hidden] = rest[hidden]
+        X, info = _fit_frame(tpl, start, st["sv"], st["sn"], P3, curve, st["dv"], fit, rest=rest, tree=st["tree"])
+        if st["articulation"] is not None:
+            info["articulation"] = st["articulation"]
         save_npy(Take.work_frame(work, f), X)
         save_json(Take.work_frame(work, f, ".json"), {"key": key, "info": info})  # last: the frame is finished
         out.append({"frame": f, "why": why, "info": info})
+        before, before_rest = fr, rest
     return out
+
+
+def _frame_start(tpl: Template, fr: dict, fit: RegisterOptions, ir: list, candidates: np.ndarray, X) -> dict:
+    """What a frame's dense fit needs besides its start: its surface, its seen skin and its articulated shape.
+
+    ``fr`` is one of :func:`fit_segment`'s frames; ``X`` the previous frame's
+    result (or None), which only judges visibility where the frame's markers
+    cannot pose the template. Returns ``sv``, ``sn``, ``tree`` (of ``sv``),
+    ``dv`` (the data vertices), ``posed`` (the template posed rigidly by the
+    markers, or None), ``rest`` (the articulated shape, or None) and
+    ``articulation`` (its figures, or None).
+    """
+    P3, curve = fr["P3"], fr["curve"]
+    pose = _rigid_pose(tpl, P3)
+    posed = pose if fit.use_markers and pose is not None else None
+    sv, _, sn = _read_surface(Path(fr["surface"]))
+    tree = cKDTree(sv)  # for the articulation and the dense fit alike
+    seen_from = pose if pose is not None else (X if X is not None else tpl.vertices)
+    dv = _data_vertices(tpl, seen_from, ir, candidates, fit.facing_cos)
+    rest = art_info = None
+    if posed is not None and fit.articulate and tpl.articulation is not None:
+        from registration.articulate import fit_articulation
+
+        Rp, tp = _rigid_transform(tpl, P3, skull_only=True)
+        if fit.refine_pose:
+            Rp, tp = _refined_pose(tpl, Rp, tp, P3, dv, sv, sn, tree, fit.pose_surface_weight)
+        rest, art_info = fit_articulation(tpl, tpl.vertices @ Rp.T + tp, Rp, tp, P3, curve, sv, sn,
+                                          data_vertices=dv, bound=fit.articulation_bound, tree=tree)
+    return {"sv": sv, "sn": sn, "tree": tree, "dv": dv, "posed": posed, "rest": rest, "articulation": art_info}
 
 
 _TASK_TEMPLATE: dict = {}
@@ -802,7 +859,8 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
     markers3d = np.full((len(frames), len(tpl.ids), 3), np.nan)
     tally, stats, tasks = ResumeTally(), [None] * len(frames), []
     index = {f: k for k, f in enumerate(frames)}
-    X, run = None, None  # the previous frame's result where known here; the task fitting the previous frame
+    # the previous frame's result where known here; the task fitting the previous frame; the previous frame
+    X, run, before = None, None, None
     for k, f in enumerate(frames):
         lifted = lifts[k][1]
         P3, curve = lifted["P3"], lifted["curve"]
@@ -815,6 +873,7 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
                  "P3": P3, "curve": curve}
         if from_previous and run is not None:  # its start is fitted in that task: its key is known only there
             run["frames"].append(entry)
+            before = entry
             continue
         key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"],
                         surface=lifted["surface_key"], observations=array_digest(P3, curve),
@@ -823,13 +882,13 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
         if why is None:
             tally.add(None)
             X, stats[k] = reused
-            run = None
+            run, before = None, entry
             continue
         run = {"template": str(template_dir), "template_key": keys["template"], "work": str(work), "ir": ir, "redo": redo,
                "options": keys["settings"], "keys": keys, "start": X if from_previous else None,
-               "frames": [{**entry, "key": key, "why": why}]}
+               "before": before if from_previous else None, "frames": [{**entry, "key": key, "why": why}]}
         tasks.append(run)
-        X = None
+        X, before = None, entry
     with step("solve"):
         results = run_tasks(fit_segment, tasks, executor=executor, desc="register", progress=progress)
         raise_first_failure(results, lambda t, n: f"{t['frames'][0]['surface']}: registration failed "
