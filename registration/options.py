@@ -165,8 +165,13 @@ class RegisterOptions(Options):
     stiffness: tuple[float, ...] = option((20.0, 2.0), "ARAP weight of each round's first and last iteration "
                                                        "(decreased geometrically between them), the neutral "
                                                        "template the rest shape", min=0.0, min_open=True)
-    articulated_stiffness: tuple[float, ...] = option((200.0, 20.0), "the same, the frame's articulated shape the "
+    articulated_stiffness: tuple[float, ...] = option((400.0, 40.0), "the same, the frame's articulated shape the "
                                                                      "rest shape (articulate)", min=0.0, min_open=True)
+    noise_reference_mm: float | None = option(0.25, "the surface noise at which the stiffnesses apply: each frame's "
+                                                    "are scaled by the square of its own noise (the two pods' RMS "
+                                                    "separation where they overlap, from its surfaces/<frame>.json) "
+                                                    "over this, within 1/4 and 16 (none: unscaled)",
+                                              min=0.0, min_open=True)
 
     articulate: bool = option(True, "a frame posed by its markers gets the template's jaw and lip modes fitted to "
                                     "it, and that posture is the dense fit's rest shape and, unless start=previous, "

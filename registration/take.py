@@ -57,7 +57,7 @@ from registration.options import CONTOUR_GATE_MM, FACING_COS, LIFT_AGREE_MM, STA
 from registration.track import track_markers
 
 __all__ = ["detect_frame", "fit_segment", "frame_key", "lift_frame", "lift_to_surface", "register_take", "rigid_fit",
-           "visible_markers"]
+           "stiffness_scale", "surface_noise", "visible_markers"]
 
 
 def detect_frame(task: dict) -> dict:
@@ -336,7 +336,8 @@ def _template_key(tpl: Template) -> str:
                    "groups": {k: array_digest(np.asarray(v)) for k, v in sorted(tpl.groups.items())}})
 
 
-def frame_key(*, settings: dict, template: str, rig: str, surface: str, observations: str, previous: str | None) -> dict:
+def frame_key(*, settings: dict, template: str, rig: str, surface: str, observations: str, previous: str | None,
+              stiffness_scale: float = 1.0) -> dict:
     """The key of one registered frame.
 
     Parameters
@@ -354,13 +355,16 @@ def frame_key(*, settings: dict, template: str, rig: str, surface: str, observat
         ``start=previous``, or the geometry-only baseline): a change there redoes this frame and,
         through its result, the frames after it. ``None`` for a frame started
         from the template posed by its own markers.
+    stiffness_scale : float
+        The factor of the frame's stiffnesses (:func:`stiffness_scale`).
 
     Returns
     -------
     dict
         ``settings``, ``inputs`` and ``previous`` (see :func:`lipcap.resume.stale_reason`).
     """
-    inputs = {"template": template, "rig": rig, "surface": surface, "observations": observations}
+    inputs = {"template": template, "rig": rig, "surface": surface, "observations": observations,
+              "stiffness_scale": stiffness_scale}
     if settings.get("start") == "previous":
         # such a frame keeps its articulated shape as the rest shape, and starts from the previous result moved
         # as that shape moved: one fitted otherwise is redone
@@ -573,6 +577,36 @@ def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False)
     return R, t
 
 
+def surface_noise(record) -> float | None:
+    """A frame's surface noise: the two pods' RMS separation where they overlap (mm), or None.
+
+    Read from the frame's record beside its PLY (``surfaces/<frame>.json``,
+    ``fusion.overlap_rms_separation_mm``, written by ``lipcap reconstruct``);
+    None where there is no record (surfaces from another tool), it cannot be
+    read, or it holds no finite positive figure.
+    """
+    try:
+        value = json.loads(Path(record).read_text())["fusion"]["overlap_rms_separation_mm"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+        return None
+    return float(value)
+
+
+def stiffness_scale(noise_mm: float | None, reference_mm: float | None) -> float:
+    """The factor of a frame's ARAP stiffnesses: ``(noise / reference)^2`` within 1/4 and 16, to 3 digits.
+
+    The fit's closest-point terms are unit-weighted squared distances; for
+    the same balance of data and rigidity on noisier surfaces (a camera of
+    fewer pixels, a face farther away) the rigidity weight grows with the
+    noise's variance. 1 without a noise figure or without a reference.
+    """
+    if noise_mm is None or reference_mm is None:
+        return 1.0
+    return float(f"{min(max((noise_mm / reference_mm) ** 2, 0.25), 16.0):.3g}")
+
+
 def _refined_pose(tpl: Template, R: np.ndarray, t: np.ndarray, P3: np.ndarray, dv: np.ndarray, sv, sn, tree,
                   surface_weight: float):
     """The skull pose ``(R, t)`` refined on the skull's seen skin and markers (:func:`registration.pose.refine_pose`)."""
@@ -638,14 +672,15 @@ def _landmarks(tpl: Template, X: np.ndarray, P3: np.ndarray, curve: np.ndarray, 
 
 
 def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: RegisterOptions,
-               rest: np.ndarray | None = None, tree=None) -> tuple[np.ndarray, dict]:
+               rest: np.ndarray | None = None, tree=None, scale: float = 1.0) -> tuple[np.ndarray, dict]:
     """Step 5: the template registered densely to one frame's surface from ``start``.
 
     After each round, point markers the fit could not follow
     (:func:`_outlying_markers`) are dropped for the rounds after it. With
     ``rest`` (the frame's articulated start), that shape is the one the
     as-rigid-as-possible term keeps, at ``articulated_stiffness``; without
-    it, the template's, at ``stiffness``. ``tree``: a k-d tree of ``sv``, if the caller has one.
+    it, the template's, at ``stiffness``; either times ``scale`` (:func:`stiffness_scale`). ``tree``: a
+    k-d tree of ``sv``, if the caller has one.
     """
     X, info = start, {}
     use_markers, iterations, rounds = fit.use_markers, fit.iterations, fit.rounds
@@ -663,11 +698,13 @@ def _fit_frame(tpl: Template, start: np.ndarray, sv, sn, P3, curve, dv, fit: Reg
         X, info = register_to_surface(tpl.vertices if rest is None else rest, tpl.faces, sv, sn, init=X, landmarks=lm,
                                       data_vertices=dv,
                                       landmark_weight=fit.landmark_weight,
-                                      stiffness=tuple(fit.stiffness if rest is None else fit.articulated_stiffness),
+                                      stiffness=tuple(scale * w for w in (fit.stiffness if rest is None
+                                                                          else fit.articulated_stiffness)),
                                       iterations=max(2, iterations // rounds) if use_markers else iterations,
                                       tree=tree, preconditioners=kept, rtol=fit.solver_tolerance)
     info["markers_tracked"] = tracked
     info["markers_dropped"] = dropped
+    info["stiffness_scale"] = scale
     return X, info
 
 
@@ -744,7 +781,8 @@ def fit_segment(task: dict) -> list[dict]:
             key, why = fr["key"], fr["why"]
         else:  # depends on the frame before it, fitted here: its key holds that frame's result
             key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"],
-                            surface=fr["surface_key"], observations=array_digest(P3, curve), previous=array_digest(X))
+                            surface=fr["surface_key"], observations=array_digest(P3, curve), previous=array_digest(X),
+                            stiffness_scale=fr["stiffness_scale"])
             why, reused = ("redo", None) if task.get("redo") else _work_state(work, f, key, tpl.vertices.shape)
             if why is None:
                 X, info = reused
@@ -768,7 +806,8 @@ def fit_segment(task: dict) -> list[dict]:
                 if before_rest is not None:
                     start = X + (rest - before_rest)
                     start[hidden] = rest[hidden]
-        X, info = _fit_frame(tpl, start, st["sv"], st["sn"], P3, curve, st["dv"], fit, rest=rest, tree=st["tree"])
+        X, info = _fit_frame(tpl, start, st["sv"], st["sn"], P3, curve, st["dv"], fit, rest=rest, tree=st["tree"],
+                             scale=fr["stiffness_scale"])
         if st["articulation"] is not None:
             info["articulation"] = st["articulation"]
         save_npy(Take.work_frame(work, f), X)
@@ -870,14 +909,16 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
         anchored = fit.use_markers and fit.start == "template" and _rigid_transform(tpl, P3) is not None
         from_previous = k > 0 and not anchored
         entry = {"frame": f, "surface": str(surf_dir / frame_file(f, ".ply")), "surface_key": lifted["surface_key"],
-                 "P3": P3, "curve": curve}
+                 "P3": P3, "curve": curve,
+                 "stiffness_scale": stiffness_scale(surface_noise(surf_dir / frame_file(f, ".json")),
+                                                    fit.noise_reference_mm)}
         if from_previous and run is not None:  # its start is fitted in that task: its key is known only there
             run["frames"].append(entry)
             before = entry
             continue
         key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"],
                         surface=lifted["surface_key"], observations=array_digest(P3, curve),
-                        previous=array_digest(X) if from_previous else None)
+                        previous=array_digest(X) if from_previous else None, stiffness_scale=entry["stiffness_scale"])
         why, reused = ("redo", None) if redo else _work_state(work, f, key, tpl.vertices.shape)
         if why is None:
             tally.add(None)

@@ -32,7 +32,8 @@ CHANGED = {
                       "facing_cos": 0.7, "contour_gate_mm": 1.0, "lift_agree_mm": 3.0, "start": "previous",
                       "stiffness": (10.0, 1.0), "articulate": False, "articulation_bound": 5.0,
                       "articulated_stiffness": (50.0, 5.0), "solver_tolerance": 1e-5,
-                      "faint_outline": False, "refine_pose": False, "pose_surface_weight": 3.0},
+                      "faint_outline": False, "refine_pose": False, "pose_surface_weight": 3.0,
+                      "noise_reference_mm": 0.5},
 }
 
 

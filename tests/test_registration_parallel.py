@@ -112,3 +112,31 @@ def test_a_single_threaded_pool_of_one_keeps_its_tasks_on_one_thread(monkeypatch
         budget, threads, names = ex.submit(_budget, 2).result()
     assert [r for _, r, _ in res] == [("1", 1)]
     assert budget == 1 and threads == 1 and names == ["MainThread", "MainThread"]
+
+
+def test_each_frame_is_stiffened_by_its_own_surface_noise_and_redone_when_that_changes(base, tmp_path):
+    import json
+
+    take = tmp_path / "take"
+    shutil.copytree(base[0], take)
+    register_take(take, base[1], jobs=2, progress=False, options=CHEAP)
+    work = take / "registered.work"
+    for f in range(3):
+        noise = json.loads((take / "surfaces" / f"{f:06d}.json").read_text())["fusion"]["overlap_rms_separation_mm"]
+        want = min(max((noise / 0.25) ** 2, 0.25), 16.0)  # the rule, worked out here from the record
+        assert json.loads((work / f"{f:06d}.json").read_text())["info"]["stiffness_scale"] == pytest.approx(want, rel=5e-3)
+    before = MeshSequence(take / "registered").vertices[:]
+    rec = take / "surfaces" / "000001.json"
+    d = json.loads(rec.read_text())
+    d["fusion"]["overlap_rms_separation_mm"] = 1.0  # frame 1 now reads as four times as noisy: 16 times as stiff
+    rec.write_text(json.dumps(d))
+    s = register_take(take, base[1], jobs=2, progress=False, options=CHEAP)
+    assert s["reused"] == 2 and s["redone"] == {"inputs": 1}
+    assert json.loads((work / "000001.json").read_text())["info"]["stiffness_scale"] == 16.0
+    after = MeshSequence(take / "registered").vertices[:]
+    assert np.abs(after[1] - before[1]).max() > 1e-3 and np.array_equal(after[[0, 2]], before[[0, 2]])
+    # scaling off: every frame at the options' own stiffnesses
+    register_take(take, base[1], out=tmp_path / "off", jobs=1, progress=False,
+                  options=CHEAP.with_values({"noise_reference_mm": None}))
+    for f in range(3):
+        assert json.loads((tmp_path / "off.work" / f"{f:06d}.json").read_text())["info"]["stiffness_scale"] == 1.0
