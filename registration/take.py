@@ -28,6 +28,7 @@ and redoes the others, overwriting their files.
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
@@ -549,7 +550,7 @@ def _rigid_pose(tpl: Template, P3: np.ndarray, *, skull_only: bool = False) -> n
     return None if Rt is None else tpl.vertices @ Rt[0].T + Rt[1]
 
 
-def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False):
+def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False, kept: bool = False):
     """The template's rigid pose ``(R, t)`` from a frame's point markers (Kabsch), or None with fewer than four.
 
     Markers far off the pose (a misidentified dot, or skin moving with the
@@ -557,7 +558,8 @@ def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False)
     median residual)``, three times over. With ``skull_only``, only the
     markers that move with the skull (:func:`_skull_markers`) pose it, when
     four or more of them are seen: the jaw's opening is then left for the
-    articulation to fit rather than tilting the head.
+    articulation to fit rather than tilting the head. With ``kept``, the
+    markers [M] bool that posed it come third.
     """
     ok = np.isfinite(P3).all(1)
     if skull_only:
@@ -568,30 +570,38 @@ def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False)
         return None
     src = tpl.marker_positions()[tpl.points]
     for _ in range(3):
+        used = ok
         R, t = rigid_fit(np.where(ok[:, None], src, np.nan), P3)
         r = np.linalg.norm(src @ R.T + t - P3, axis=1)
         keep = ok & (r <= max(3.0, 3.0 * float(np.nanmedian(r[ok]))))
         if keep.sum() < 4 or (keep == ok).all():
             break
         ok = keep
-    return R, t
+    return (R, t, used) if kept else (R, t)
 
 
 def surface_noise(record) -> float | None:
-    """A frame's surface noise: the two pods' RMS separation where they overlap (mm), or None.
+    """A frame's surface noise: the spread of the two pods' separation where they overlap (mm), or None.
 
     Read from the frame's record beside its PLY (``surfaces/<frame>.json``,
-    ``fusion.overlap_rms_separation_mm``, written by ``lipcap reconstruct``);
-    None where there is no record (surfaces from another tool), it cannot be
-    read, or it holds no finite positive figure.
+    ``fusion.overlap_rms_separation_mm`` with the median separation
+    ``overlap_median_separation_mm`` taken out, written by ``lipcap
+    reconstruct``); None where the record cannot be read or holds no such
+    finite figure (another tool's record, a frame whose pods did not overlap).
     """
     try:
-        value = json.loads(Path(record).read_text())["fusion"]["overlap_rms_separation_mm"]
-    except (OSError, ValueError, KeyError, TypeError):
+        fusion = json.loads(Path(record).read_text())["fusion"]
+        rms, median = fusion["overlap_rms_separation_mm"], fusion.get("overlap_median_separation_mm", 0.0)
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in (rms, median)):
+            return None
+        rms, median = float(rms), float(median)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, OverflowError, RecursionError):
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+    if not (math.isfinite(rms) and math.isfinite(median)) or rms <= abs(median):
         return None
-    return float(value)
+    # the spread about the median: an offset between the pods (their calibration) is not noise
+    spread = math.sqrt((rms - median) * (rms + median))
+    return spread if math.isfinite(spread) and spread > 0 else None
 
 
 def stiffness_scale(noise_mm: float | None, reference_mm: float | None) -> float:
@@ -604,12 +614,23 @@ def stiffness_scale(noise_mm: float | None, reference_mm: float | None) -> float
     """
     if noise_mm is None or reference_mm is None:
         return 1.0
-    return float(f"{min(max((noise_mm / reference_mm) ** 2, 0.25), 16.0):.3g}")
+    ratio = float(noise_mm) / float(reference_mm)
+    if math.isnan(ratio):
+        return 1.0
+    ratio = min(max(ratio, 0.5), 4.0)  # clamped before squaring: no overflow
+    return float(f"{ratio * ratio:.3g}")
 
 
-def _refined_pose(tpl: Template, R: np.ndarray, t: np.ndarray, P3: np.ndarray, dv: np.ndarray, sv, sn, tree,
-                  surface_weight: float):
-    """The skull pose ``(R, t)`` refined on the skull's seen skin and markers (:func:`registration.pose.refine_pose`)."""
+def _refined_pose(tpl: Template, R: np.ndarray, t: np.ndarray, used: np.ndarray, P3: np.ndarray, dv: np.ndarray,
+                  sv, sn, tree, surface_weight: float):
+    """The skull pose ``(R, t)`` refined on the skull's seen skin and markers (:func:`registration.pose.refine_pose`).
+
+    ``used``: the markers [M] bool that posed it (:func:`_rigid_transform`), so a
+    dot it left out as another marker's stays out. The skin and the markers
+    are those nothing of the articulation moves (the jaw's weight and every
+    lip mode's displacement under 0.05, at their triangle for a marker), when
+    four or more such markers remain. Returns ``(R, t, info)``.
+    """
     from registration.pose import refine_pose
 
     art = tpl.articulation
@@ -619,11 +640,14 @@ def _refined_pose(tpl: Template, R: np.ndarray, t: np.ndarray, P3: np.ndarray, d
     if art is not None and art.get("modes") is not None:
         still &= np.linalg.norm(art["modes"], axis=2).max(0) <= 0.05
     skin = np.intersect1d(np.asarray(dv, np.int64), np.flatnonzero(still))
-    skull = _skull_markers(tpl)
+    markers = used & still[tpl.faces[tpl.triangles[tpl.points]]].all(1)
+    if markers.sum() < 4:
+        markers = used
     posed = tpl.vertices @ R.T + t
-    dR, dt, _ = refine_pose(posed[skin], tpl.marker_positions(posed)[tpl.points][skull], P3[skull], sv, sn, tree=tree,
-                            surface_weight=surface_weight)
-    return dR @ R, dR @ t + dt
+    dR, dt, info = refine_pose(posed[skin], tpl.marker_positions(posed)[tpl.points][markers], P3[markers], sv, sn,
+                               tree=tree, surface_weight=surface_weight)
+    info["markers"] = int(markers.sum())
+    return dR @ R, dR @ t + dt, info
 
 
 def _outlying_markers(tpl: Template, X: np.ndarray, P3: np.ndarray) -> np.ndarray:
@@ -771,7 +795,7 @@ def fit_segment(task: dict) -> list[dict]:
         raise LipcapError(f"{task['template']}: the template changed while the take was being registered; run again")
     fit = RegisterOptions.from_dict(task["options"])
     work, keys, candidates = Path(task["work"]), task["keys"], _candidates(tpl)
-    hidden = np.setdiff1d(np.arange(len(tpl.vertices)), candidates)
+    hidden = np.setdiff1d(np.arange(len(tpl.vertices)), candidates)  # never a closest-point term: the inner mouth
     X, out = task["start"], []
     # the frame before, whose result X is, and its articulated shape (False: not worked out here yet)
     before, before_rest = task.get("before"), False
@@ -793,9 +817,9 @@ def fit_segment(task: dict) -> list[dict]:
         rest = st["rest"]
         # the articulated shape is the rest shape, so its jaw and lips are not pulled back to the template's, and
         # the start, unless the fit starts from the previous result (start=previous): that result, moved as the
-        # articulated shape moved since the frame before, the hidden inner mouth (which no data term holds) put
-        # back on this frame's own shape, so that nothing accumulates along a run; the same rest shape and weights
-        # from another start (bench register's seam_rms_mm measures the difference)
+        # articulated shape moved since the frame before, with the vertices no data term may hold (the inner
+        # mouth, anything not skin) put back on this frame's own shape, so that nothing accumulates along a run;
+        # the same rest shape and weights from another start (bench register's seam_rms_mm measures the difference)
         if X is None:
             start = rest if rest is not None else st["posed"] if st["posed"] is not None else tpl.vertices.copy()
         else:
@@ -838,11 +862,14 @@ def _frame_start(tpl: Template, fr: dict, fit: RegisterOptions, ir: list, candid
     if posed is not None and fit.articulate and tpl.articulation is not None:
         from registration.articulate import fit_articulation
 
-        Rp, tp = _rigid_transform(tpl, P3, skull_only=True)
+        Rp, tp, used = _rigid_transform(tpl, P3, skull_only=True, kept=True)
+        refined = None
         if fit.refine_pose:
-            Rp, tp = _refined_pose(tpl, Rp, tp, P3, dv, sv, sn, tree, fit.pose_surface_weight)
+            Rp, tp, refined = _refined_pose(tpl, Rp, tp, used, P3, dv, sv, sn, tree, fit.pose_surface_weight)
         rest, art_info = fit_articulation(tpl, tpl.vertices @ Rp.T + tp, Rp, tp, P3, curve, sv, sn,
                                           data_vertices=dv, bound=fit.articulation_bound, tree=tree)
+        if refined is not None:
+            art_info["pose_refinement"] = refined
     return {"sv": sv, "sn": sn, "tree": tree, "dv": dv, "posed": posed, "rest": rest, "articulation": art_info}
 
 

@@ -122,13 +122,15 @@ def test_each_frame_is_stiffened_by_its_own_surface_noise_and_redone_when_that_c
     register_take(take, base[1], jobs=2, progress=False, options=CHEAP)
     work = take / "registered.work"
     for f in range(3):
-        noise = json.loads((take / "surfaces" / f"{f:06d}.json").read_text())["fusion"]["overlap_rms_separation_mm"]
-        want = min(max((noise / 0.25) ** 2, 0.25), 16.0)  # the rule, worked out here from the record
+        fusion = json.loads((take / "surfaces" / f"{f:06d}.json").read_text())["fusion"]
+        noise2 = fusion["overlap_rms_separation_mm"] ** 2 - fusion["overlap_median_separation_mm"] ** 2
+        want = min(max(noise2 / 0.25 ** 2, 0.25), 16.0)  # the rule, worked out here from the record
         assert json.loads((work / f"{f:06d}.json").read_text())["info"]["stiffness_scale"] == pytest.approx(want, rel=5e-3)
     before = MeshSequence(take / "registered").vertices[:]
     rec = take / "surfaces" / "000001.json"
     d = json.loads(rec.read_text())
     d["fusion"]["overlap_rms_separation_mm"] = 1.0  # frame 1 now reads as four times as noisy: 16 times as stiff
+    d["fusion"]["overlap_median_separation_mm"] = 0.0
     rec.write_text(json.dumps(d))
     s = register_take(take, base[1], jobs=2, progress=False, options=CHEAP)
     assert s["reused"] == 2 and s["redone"] == {"inputs": 1}

@@ -17,7 +17,11 @@ def _face_like(n=120):
     gy = -0.01 * y - bump * 2 * (y - 5.0) / 300.0
     nrm = np.stack([-gx, -gy, np.ones_like(z)], -1)
     nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
-    return np.stack([x, y, z], -1).reshape(-1, 3), nrm.reshape(-1, 3)
+    # placed where a rig's frame puts a face, half a metre off: a motion composed about the wrong centre shows
+    return np.stack([x, y, z], -1).reshape(-1, 3) + OFFSET, nrm.reshape(-1, 3)
+
+
+OFFSET = np.array([40.0, -30.0, 600.0])
 
 
 def test_surface_and_markers_give_back_a_known_motion():
@@ -30,7 +34,7 @@ def test_surface_and_markers_give_back_a_known_motion():
     skin = (skin_true - t0) @ R0
     mk_true = sv[rng.choice(len(sv), 12, replace=False)]
     markers = (mk_true - t0) @ R0
-    R, t, info = refine_pose(skin, markers, mk_true, sv, sn, iterations=8)
+    R, t, info = refine_pose(skin, markers, mk_true, sv, sn)  # the default four iterations
     assert np.degrees(Rotation.from_matrix(R @ R0.T).magnitude()) < 0.01
     moved = skin @ R.T + t
     assert np.sqrt(np.mean(np.sum((moved - skin_true) ** 2, 1))) < 0.01
@@ -56,7 +60,7 @@ def test_the_surface_corrects_a_pose_its_noisy_markers_alone_tilt():
 
 def test_without_skin_the_pose_is_the_markers_own_kabsch_fit():
     rng = np.random.default_rng(1)
-    markers = rng.normal(0, 20, (10, 3))
+    markers = rng.normal(0, 20, (10, 3)) + OFFSET
     R0 = Rotation.from_rotvec([0.02, 0.01, -0.015]).as_matrix()
     targets = markers @ R0.T + [0.5, 0.2, -0.1] + rng.normal(0, 0.1, markers.shape)
     sv, sn = _face_like(20)
@@ -70,10 +74,22 @@ def test_without_skin_the_pose_is_the_markers_own_kabsch_fit():
 
 def test_unseen_markers_are_left_out():
     rng = np.random.default_rng(2)
-    markers = rng.normal(0, 20, (8, 3))
+    markers = rng.normal(0, 20, (8, 3)) + OFFSET
     targets = markers + [0.3, 0.0, 0.0]
-    targets[2] = np.nan
-    markers_bad = markers.copy()
+    targets[2] = np.nan  # unseen in the frame
+    targets[5] = targets[5] + 50.0  # would tilt the pose if used...
+    markers = markers.copy()
+    markers[5] = np.nan  # ...but its template position is unknown
     sv, sn = _face_like(20)
-    R, t, _ = refine_pose(np.zeros((0, 3)), markers_bad, targets, sv, sn)
+    R, t, _ = refine_pose(np.zeros((0, 3)), markers, targets, sv, sn)
     assert np.allclose(R, np.eye(3), atol=1e-6) and np.allclose(t, [0.3, 0.0, 0.0], atol=1e-5)
+
+
+def test_skin_farther_than_the_gate_from_the_surface_is_not_paired():
+    sv, sn = _face_like()
+    rng = np.random.default_rng(4)
+    skin = sv[rng.choice(len(sv), 800, replace=False)]
+    far = skin[:200] + np.array([0.0, 0.0, 20.0])  # 20 mm off the surface
+    R, t, info = refine_pose(np.concatenate([skin, far]), skin[:6], skin[:6], sv, sn, gate_mm=3.0)
+    assert info["skin_pairs"] == 800
+    assert np.allclose(R, np.eye(3), atol=1e-6) and np.allclose(t, 0.0, atol=1e-4)

@@ -519,3 +519,30 @@ def test_an_opened_jaw_is_registered_from_its_articulated_start_not_pulled_back_
     assert rms(with_art, skin) < 0.15 and rms(with_art, lips) < 0.25, (rms(with_art, skin), rms(with_art, lips))
     # from the neutral template the skin slides along itself: several times the error
     assert rms(without, skin) > 2 * rms(with_art, skin) and rms(without, lips) > 2 * rms(with_art, lips)
+
+
+def test_a_resumed_warm_started_run_gives_the_files_of_a_fresh_one(wrapped, tmp_path):
+    """start=previous from a wrapped (articulated) template: each frame starts from the previous result moved
+    as the articulated shape moved. A run whose first fitted frame follows a reused one works that frame's
+    shape out again, so it writes what a fresh run writes."""
+    from registration.options import RegisterOptions
+
+    opts = RegisterOptions(iterations=2, rounds=1, start="previous")
+    take = tmp_path / "take"
+    shutil.copytree(wrapped["take"], take, ignore=shutil.ignore_patterns("registered*"))
+    register_take(take, wrapped["template"], jobs=1, progress=False, options=opts)
+    work = take / "registered.work"
+    assert all("articulation" in json.loads((work / f"{f:06d}.json").read_text())["info"] for f in range(3))
+    rec = take / "surfaces" / "000001.json"
+    d = json.loads(rec.read_text())
+    d["fusion"]["overlap_rms_separation_mm"] *= 1.5  # frame 1 reads as noisier: it and frame 2 are redone
+    rec.write_text(json.dumps(d))
+    s = register_take(take, wrapped["template"], jobs=1, progress=False, options=opts)
+    assert s["reused"] == 1 and s["redone"] == {"inputs": 1, "previous": 1}
+    fresh = tmp_path / "fresh"
+    shutil.copytree(take, fresh, ignore=shutil.ignore_patterns("registered*"))
+    f = register_take(fresh, wrapped["template"], jobs=1, progress=False, options=opts)
+    assert f["redone"] == {"new": 3}
+    a = MeshSequence(take / "registered").vertices[:]
+    b = MeshSequence(fresh / "registered").vertices[:]
+    assert np.array_equal(a, b)
