@@ -254,6 +254,8 @@ def run_bench(args) -> dict:
     res["frames"] = n
     res["workers"] = jobs
     res["seconds_per_frame"] = t.seconds / n
+    # the registration of an 8-minute session (28,800 frames) at this pace, on this machine's workers
+    res["hours_for_8_minutes_2_cores"] = 28800 * res["seconds_per_frame"] / 3600.0
     res["steps_seconds"] = {k: steps.get(k, 0.0) for k in ("detection", "tracking", "lifting", "solve", "write")}
     # the same frames in this process alone (one worker): the baseline of the pool, and its files the same
     with Timer() as t_one:
