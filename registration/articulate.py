@@ -25,7 +25,7 @@ from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-__all__ = ["articulated", "fit_articulation"]
+__all__ = ["articulated", "fit_articulation", "moving_vertices"]
 
 
 def _in_frame(art: dict, R: np.ndarray, t: np.ndarray) -> dict:
@@ -38,6 +38,24 @@ def _in_frame(art: dict, R: np.ndarray, t: np.ndarray) -> dict:
     if art["modes"] is not None:
         out["modes"] = art["modes"] @ R.T
     return out
+
+
+def moving_vertices(art: dict, n_vertices: int) -> np.ndarray:
+    """The vertices [V] bool the articulation moves: a jaw weight above 0.05, or a lip mode moving them more than
+    0.05 mm a unit.
+
+    Parameters
+    ----------
+    art : dict
+        :func:`registration.layout.read_articulation`, in any frame (the test is rotation-invariant).
+    n_vertices : int
+    """
+    moved = np.zeros(n_vertices, bool)
+    if art.get("jaw_weights") is not None:
+        moved |= art["jaw_weights"] > 0.05
+    if art.get("modes") is not None:
+        moved |= np.linalg.norm(art["modes"], axis=2).max(0) > 0.05
+    return moved
 
 
 def articulated(X: np.ndarray, art: dict, params: np.ndarray) -> np.ndarray:
@@ -119,13 +137,7 @@ def fit_articulation(tpl, pose: np.ndarray, R: np.ndarray, t: np.ndarray, P3: np
     if fixed_jaw:
         lo[0], hi[0] = -1e-9, 1e-9
         p0[0] = 0.0
-    # the skin the articulation moves: a jaw weight above 0.05, or a mode moving it more than 0.05 mm a unit
-    moved = np.zeros(len(pose), bool)
-    if art["jaw"] is not None:
-        moved |= art["jaw_weights"] > 0.05
-    if K:
-        moved |= np.linalg.norm(art["modes"], axis=2).max(0) > 0.05
-    skin = np.intersect1d(np.asarray(data_vertices, np.int64), np.flatnonzero(moved))
+    skin = np.intersect1d(np.asarray(data_vertices, np.int64), np.flatnonzero(moving_vertices(art, len(pose))))
     pts = tpl.points
     with np.errstate(invalid="ignore"):
         # a dot of another marker aside: farther from the rigid pose than an opened jaw moves the chin

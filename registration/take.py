@@ -550,16 +550,16 @@ def _rigid_pose(tpl: Template, P3: np.ndarray, *, skull_only: bool = False) -> n
     return None if Rt is None else tpl.vertices @ Rt[0].T + Rt[1]
 
 
-def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False, kept: bool = False):
-    """The template's rigid pose ``(R, t)`` from a frame's point markers (Kabsch), or None with fewer than four.
+def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False):
+    """The template's rigid pose ``(R, t, used)`` from a frame's point markers (Kabsch), or None with fewer than four.
 
     Markers far off the pose (a misidentified dot, or skin moving with the
     jaw) are left out and the pose refitted: beyond ``max(3 mm, 3 x the
     median residual)``, three times over. With ``skull_only``, only the
     markers that move with the skull (:func:`_skull_markers`) pose it, when
     four or more of them are seen: the jaw's opening is then left for the
-    articulation to fit rather than tilting the head. With ``kept``, the
-    markers [M] bool that posed it come third.
+    articulation to fit rather than tilting the head. ``used``: the markers
+    [M] bool that posed it.
     """
     ok = np.isfinite(P3).all(1)
     if skull_only:
@@ -577,7 +577,7 @@ def _rigid_transform(tpl: Template, P3: np.ndarray, *, skull_only: bool = False,
         if keep.sum() < 4 or (keep == ok).all():
             break
         ok = keep
-    return (R, t, used) if kept else (R, t)
+    return R, t, used
 
 
 def surface_noise(record) -> float | None:
@@ -631,14 +631,10 @@ def _refined_pose(tpl: Template, R: np.ndarray, t: np.ndarray, used: np.ndarray,
     lip mode's displacement under 0.05, at their triangle for a marker), when
     four or more such markers remain. Returns ``(R, t, info)``.
     """
+    from registration.articulate import moving_vertices
     from registration.pose import refine_pose
 
-    art = tpl.articulation
-    still = np.ones(len(tpl.vertices), bool)
-    if art is not None and art.get("jaw_weights") is not None:
-        still &= art["jaw_weights"] < 0.05
-    if art is not None and art.get("modes") is not None:
-        still &= np.linalg.norm(art["modes"], axis=2).max(0) <= 0.05
+    still = ~moving_vertices(tpl.articulation, len(tpl.vertices))
     skin = np.intersect1d(np.asarray(dv, np.int64), np.flatnonzero(still))
     markers = used & still[tpl.faces[tpl.triangles[tpl.points]]].all(1)
     if markers.sum() < 4:
@@ -853,7 +849,7 @@ def _frame_start(tpl: Template, fr: dict, fit: RegisterOptions, ir: list, candid
     """
     P3, curve = fr["P3"], fr["curve"]
     pose = _rigid_pose(tpl, P3)
-    posed = pose if fit.use_markers and pose is not None else None
+    posed = pose if fit.use_markers else None
     sv, _, sn = _read_surface(Path(fr["surface"]))
     tree = cKDTree(sv)  # for the articulation and the dense fit alike
     seen_from = pose if pose is not None else (X if X is not None else tpl.vertices)
@@ -862,7 +858,7 @@ def _frame_start(tpl: Template, fr: dict, fit: RegisterOptions, ir: list, candid
     if posed is not None and fit.articulate and tpl.articulation is not None:
         from registration.articulate import fit_articulation
 
-        Rp, tp, used = _rigid_transform(tpl, P3, skull_only=True, kept=True)
+        Rp, tp, used = _rigid_transform(tpl, P3, skull_only=True)
         refined = None
         if fit.refine_pose:
             Rp, tp, refined = _refined_pose(tpl, Rp, tp, used, P3, dv, sv, sn, tree, fit.pose_surface_weight)
@@ -926,7 +922,7 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
     tally, stats, tasks = ResumeTally(), [None] * len(frames), []
     index = {f: k for k, f in enumerate(frames)}
     # the previous frame's result where known here; the task fitting the previous frame; the previous frame
-    X, run, before = None, None, None
+    X, run, previous_entry = None, None, None
     for k, f in enumerate(frames):
         lifted = lifts[k][1]
         P3, curve = lifted["P3"], lifted["curve"]
@@ -939,9 +935,9 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
                  "P3": P3, "curve": curve,
                  "stiffness_scale": stiffness_scale(surface_noise(surf_dir / frame_file(f, ".json")),
                                                     fit.noise_reference_mm)}
+        before, previous_entry = previous_entry, entry
         if from_previous and run is not None:  # its start is fitted in that task: its key is known only there
             run["frames"].append(entry)
-            before = entry
             continue
         key = frame_key(settings=keys["settings"], template=keys["template"], rig=keys["rig"],
                         surface=lifted["surface_key"], observations=array_digest(P3, curve),
@@ -950,13 +946,13 @@ def _register_frames(tpl: Template, template_dir: Path, frames, surf_dir: Path, 
         if why is None:
             tally.add(None)
             X, stats[k] = reused
-            run, before = None, entry
+            run = None
             continue
         run = {"template": str(template_dir), "template_key": keys["template"], "work": str(work), "ir": ir, "redo": redo,
                "options": keys["settings"], "keys": keys, "start": X if from_previous else None,
                "before": before if from_previous else None, "frames": [{**entry, "key": key, "why": why}]}
         tasks.append(run)
-        X, before = None, entry
+        X = None
     with step("solve"):
         results = run_tasks(fit_segment, tasks, executor=executor, desc="register", progress=progress)
         raise_first_failure(results, lambda t, n: f"{t['frames'][0]['surface']}: registration failed "
