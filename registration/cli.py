@@ -27,6 +27,9 @@ def register(sub) -> None:
                    help="fewest point markers frame N must show, the option min_markers (default 12, at least 3)")
     p.add_argument("--max-lip-gap", dest="max_lip_gap_flag", type=float, default=None, metavar="MM",
                    help="largest opening of the lips at the midline at frame N, the option max_lip_gap_mm (default 5 mm; the lips at rest show 3 to 4 mm at 640x512)")
+    p.add_argument("--neutral-frames", dest="neutral_frames_flag", type=int, default=None, metavar="K",
+                   help="average the wraps of frame N and of the neutral frames among the next K-1, the option "
+                        "neutral_frames (default 6; 1: frame N alone)")
     p.add_argument("--scale", action="store_true",
                    help="also fit the base's scale (a base mesh of another size than the subject), the option fit_scale")
     p.add_argument("-o", "--output", "--out", dest="out", required=True, help="the template folder to write")
@@ -48,7 +51,8 @@ def register(sub) -> None:
         if a.frame < 0:
             raise UsageError(f"--frame must be a frame number >= 0, not {a.frame}")
         # the flags' dests differ from the options' names: an error naming an option is not reworded as its flag
-        shorthands = {"min_markers": a.min_markers_flag, "max_lip_gap_mm": a.max_lip_gap_flag, "fit_scale": True if a.scale else None}
+        shorthands = {"min_markers": a.min_markers_flag, "max_lip_gap_mm": a.max_lip_gap_flag, "fit_scale": True if a.scale else None,
+                      "neutral_frames": a.neutral_frames_flag}
         opts = options_from_args(a, TemplateOptions, values={k: v for k, v in shorthands.items() if v is not None})
         check_output_folder(a.out, "the template")  # before reading the take, not after it
         check_replaceable(a.out, ARTEFACT, overwrite=a.overwrite)
@@ -57,13 +61,18 @@ def register(sub) -> None:
         out = wrap_template(a.take, a.out, frame=a.frame, base=a.base, rig=a.rig, pattern=a.pattern, options=opts,
                             overwrite=a.overwrite)
         t = read_template(out)
+        from lipcap.atomic import load_json
+
+        used = load_json(Path(out) / "template.json")["fit"]["neutral_frames_used"]
         if a.json:
             import json
 
             print(json.dumps({"out": str(out), "vertices": int(len(t.vertices)), "markers": int(len(t.ids)),
-                              "point_markers": int(len(t.points)), "frame": a.frame}))
+                              "point_markers": int(len(t.points)), "frame": a.frame, "frames_averaged": used}))
         else:
-            print(f"wrote {out}: {len(t.points)} point markers and {len(t.contour)} lip contour samples placed")
+            frames = f"frame {used[0]}" if len(used) == 1 else f"frames {', '.join(map(str, used))} averaged"
+            print(f"wrote {out} from {frames}: {len(t.points)} point markers and {len(t.contour)} lip contour "
+                  "samples placed")
         return 0
 
     p.set_defaults(func=run)

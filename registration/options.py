@@ -112,6 +112,11 @@ class TemplateOptions(Options):
                                            "(0), against the mean squared residuals", min=0.0)
     fit_scale: bool = option(False, "also fit the base's scale in the similarity alignment (a base of another "
                                     "size than the subject)")
+    neutral_frames: int = option(6, "frames from N on that are wrapped each and averaged (rigidly aligned on the "
+                                    "upper face): the sensor noise of one frame's surface averages out; a frame that "
+                                    "is not neutral is left out (1: frame N alone)", min=1, max=60)
+    neutral_match_mm: float = option(1.0, "a further frame joins the average when its wrapped lips lie within this "
+                                          "RMS distance of frame N's (the lips have not moved)", min=0.0, min_open=True)
 
     def check(self) -> None:
         for name, per in (("stages", _NORMAL_STAGE), ("arap_stages", _ARAP_STAGE)):

@@ -862,6 +862,111 @@ def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams
     return X, info
 
 
+def _wrap_frame(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, pattern, opts: TemplateOptions) -> dict:
+    """The base wrapped onto one frame: its vertices, the markers seen, the pose and the fit's figures.
+
+    Raises LipcapError where the frame is not a neutral frame with its markers seen."""
+    take = ws.root
+    surface = ws.surface(frame)
+    if not surface.is_file():
+        have = sorted(p.stem for p in ws.surfaces().glob("[0-9]*.ply")) if ws.surfaces().is_dir() else []
+        hint = f"frames with surfaces: {have[0]} to {have[-1]}" if have else f"run 'lipcap reconstruct {take}' first"
+        raise LipcapError(f"{surface}: no surface at frame {frame} ({hint}); choose another --frame")
+    sv, sf, sn = _read_surface(surface)
+    scene = _scene(sv, sf)
+    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path, surface=sv,
+                                           stereo_gap_mm=opts.stereo_gap_mm, approach_mm=opts.approach_mm,
+                                           faint=opts.faint_markers)
+    points = clean_markers(points, contour, spacing_mm=opts.marker_spacing_mm, clearance_mm=opts.contour_clearance_mm,
+                           surface=sv)
+    where = f"{ws.images} frame {frame}"
+    if len(points) < opts.min_markers:
+        raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "
+                          "choose another --frame where the painted markers are seen")
+    if len(contour) < 20:
+        raise LipcapError(f"{where}: no painted lip contour found; choose another --frame where the lip outline is seen")
+    s, R, t, jaw, coef = _align(base_mesh, sv, sn, contour, rig_, opts)
+
+    def to_face(p):
+        return (np.asarray(p) - t) @ R / s
+
+    gap = lip_gap_mm(to_face(sv), base_mesh)
+    if gap > opts.max_lip_gap_mm:
+        raise LipcapError(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
+                          f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
+    # around the base's mouth: the contour's own median lies near whichever outline shows more paint
+    mouth = base_mesh.posed(jaw, coef)[base_mesh.groups["inner_lips"]].mean(0)
+    arcs = _ordered_arcs(contour, to_face, mouth)
+    cams = [rig_[n] for pair in rig_.pairs for n in pair] or [c for c in rig_.cameras.values() if c.kind == "ir"]
+    rest = s * base_mesh.posed(jaw, coef) @ R.T + t
+    X, info = _fit(rest, base_mesh, sv, sf, sn, contour, cams, opts)
+    allowed = np.zeros(len(X), bool)
+    allowed[base_mesh.groups["skin"]] = True
+    return {"X": X, "info": info, "points": points, "arcs": arcs, "pose": (s, R, t, jaw, coef), "gap": gap,
+            "surface": surface, "image_keys": image_keys,
+            "seen": _seen_vertices(X, base_mesh.faces, cams, allowed, opts.facing_cos), "sv": sv, "sn": sn}
+
+
+def _average_neutral(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, pattern, opts: TemplateOptions,
+                     first: dict):
+    """Frame N's wrap averaged with those of the next ``neutral_frames - 1`` frames that are neutral too.
+
+    Each further wrap is moved into frame N's head pose: the motion that
+    puts frame N's ``upper_face`` (its part the IR cameras see) on the
+    further frame's surface, point to plane (:func:`registration.pose.refine_pose`;
+    the head moves, the skull's skin does not, and two wraps' vertices slide
+    along the skin differently, a surface does not), undone. It joins
+    when its lips lie within ``neutral_match_mm`` RMS of frame N's. Returns
+    (vertices, frames used, {frame: why left out}, {frame: lip RMS mm},
+    {frame: the motion from frame N's head pose to its, ``x -> R x + t``}).
+    """
+    from registration.pose import refine_pose
+
+    X0 = first["X"]
+    upper = np.intersect1d(base_mesh.groups.get("upper_face", base_mesh.groups["skin"]), first["seen"])
+    lips = base_mesh.groups["lips"]
+    wraps, used, skipped, lip_rms, motion = [X0], [frame], {}, {}, {}
+    for f in range(frame + 1, frame + opts.neutral_frames):
+        try:
+            wf = _wrap_frame(ws, rig_, rig_path, f, base_mesh, pattern, opts)
+        except LipcapError as e:
+            skipped[str(f)] = str(e)
+            continue
+        none = np.zeros((0, 3))
+        R, t, fit = refine_pose(X0[upper], none, none, wf["sv"], wf["sn"], iterations=10)
+        if fit["skin_pairs"] < 6:
+            skipped[str(f)] = f"its surface does not meet frame {frame}'s upper face"
+            continue
+        Xf = (wf["X"] - t) @ R  # x -> R x + t undone
+        motion[str(f)] = {"rotation": R.tolist(), "translation_mm": t.tolist(), "rotation_deg": fit["rotation_deg"],
+                          "skin_pairs": fit["skin_pairs"]}
+        d = float(np.sqrt(np.mean(np.sum((Xf[lips] - X0[lips]) ** 2, 1))))
+        lip_rms[str(f)] = d
+        if d > opts.neutral_match_mm:
+            skipped[str(f)] = f"its lips lie {d:.2f} mm RMS from frame {frame}'s (at most {opts.neutral_match_mm:g})"
+            continue
+        wraps.append(Xf)
+        used.append(f)
+    return np.mean(wraps, axis=0), used, skipped, lip_rms, motion
+
+
+def current_neutral_inputs(take, frame: int, neutral_frames: int, *, pattern: str | None = None, rig_path=None) -> dict:
+    """Content keys of the further frames a template averages (surfaces and colour images), by frame.
+
+    A frame with no surface or image has the key None, so that a template
+    goes stale when one appears."""
+    from lipcap.rigfile import read_rig
+
+    ws = Take(Path(take))
+    cams = [c.name for c in read_rig(ws.rig_file(rig_path)).cameras.values() if c.kind == "colour"]
+    have = {c: list_frames(ws.camera_dir(c), pattern=pattern) for c in cams}
+    out = {}
+    for f in range(frame + 1, frame + neutral_frames):
+        out[str(f)] = {"surface": content_key(ws.surface(f)),
+                       "images": {c: frame_file_key(have[c][f]) if f in have[c] else None for c in cams}}
+    return out
+
+
 def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | None = None,
                   options: TemplateOptions = TemplateOptions(), overwrite: bool = False) -> Path:
     """Wrap the base mesh onto a take's surface at ``frame`` and write the registration template.
@@ -874,7 +979,10 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     out : path-like
         The template folder (:func:`registration.layout.write_template`).
     frame : int
-        A neutral frame: lips closed or nearly, markers visible.
+        A neutral frame: lips closed or nearly, markers visible. With the
+        option ``neutral_frames`` above 1, the wraps of the frames after it
+        that are neutral too are averaged with it (``template.json`` names
+        the frames used and why any other was left out).
     base : path-like, optional
         A PLY or OBJ base mesh with its ``.json`` sidecar (:func:`read_base_mesh`);
         the shipped generic face by default.
@@ -911,49 +1019,24 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     ws = Take(take)
     rig_path = ws.rig_file(rig)
     base_mesh = read_base_mesh(base)
-    surface = ws.surface(frame)
-    if not surface.is_file():
-        have = sorted(p.stem for p in ws.surfaces().glob("[0-9]*.ply")) if ws.surfaces().is_dir() else []
-        hint = f"frames with surfaces: {have[0]} to {have[-1]}" if have else f"run 'lipcap reconstruct {take}' first"
-        raise LipcapError(f"{surface}: no surface at frame {frame} ({hint}); choose another --frame")
     rig_ = read_rig(rig_path)
-    sv, sf, sn = _read_surface(surface)
-    scene = _scene(sv, sf)
-    points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path, surface=sv,
-                                           stereo_gap_mm=opts.stereo_gap_mm, approach_mm=opts.approach_mm,
-                                           faint=opts.faint_markers)
-    points = clean_markers(points, contour, spacing_mm=opts.marker_spacing_mm, clearance_mm=opts.contour_clearance_mm,
-                           surface=sv)
-    where = f"{ws.images} frame {frame}"
-    if len(points) < opts.min_markers:
-        raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "
-                          "choose another --frame where the painted markers are seen")
-    if len(contour) < 20:
-        raise LipcapError(f"{where}: no painted lip contour found; choose another --frame where the lip outline is seen")
-    s, R, t, jaw, coef = _align(base_mesh, sv, sn, contour, rig_, opts)
-
-    def to_face(p):
-        return (np.asarray(p) - t) @ R / s
-
-    gap = lip_gap_mm(to_face(sv), base_mesh)
-    if gap > opts.max_lip_gap_mm:
-        raise LipcapError(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
-                          f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
-    # around the base's mouth: the contour's own median lies near whichever outline shows more paint
-    mouth = base_mesh.posed(jaw, coef)[base_mesh.groups["inner_lips"]].mean(0)
-    arcs = _ordered_arcs(contour, to_face, mouth)
-    cams = [rig_[n] for pair in rig_.pairs for n in pair] or [c for c in rig_.cameras.values() if c.kind == "ir"]
-    rest = s * base_mesh.posed(jaw, coef) @ R.T + t
-    X, info = _fit(rest, base_mesh, sv, sf, sn, contour, cams, opts)
-    markers = _layout(X, base_mesh.faces, points, arcs, opts.contour_spacing_mm)
+    w = _wrap_frame(ws, rig_, rig_path, frame, base_mesh, pattern, opts)
+    X, used, skipped, lip_rms, motion = _average_neutral(ws, rig_, rig_path, frame, base_mesh, pattern, opts, w)
+    markers = _layout(X, base_mesh.faces, w["points"], w["arcs"], opts.contour_spacing_mm)
+    s, R, t, jaw, coef = w["pose"]
+    inputs = template_inputs(w["surface"], rig_path, base_mesh, w["image_keys"])
+    if opts.neutral_frames > 1:
+        inputs["neutral"] = current_neutral_inputs(take, frame, opts.neutral_frames, pattern=pattern, rig_path=rig_path)
     record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
               "take": str(take), "frame": frame, "base": str(base_mesh.path), "rig": str(rig_path),
               "options": opts.to_dict(),
-              "inputs": template_inputs(surface, rig_path, base_mesh, image_keys),
+              "inputs": inputs,
               "fit": {"scale": s, "jaw_open_deg": jaw,
                       "lip_modes": ({} if coef is None else dict(zip(base_mesh.mode_names, map(float, coef)))),
-                      "lip_gap_mm": gap, "point_markers": int(len(points)),
-                      "contour_samples": int(sum(m["kind"] == "contour" for m in markers)), **info}}
+                      "lip_gap_mm": w["gap"], "point_markers": int(len(w["points"])),
+                      "contour_samples": int(sum(m["kind"] == "contour" for m in markers)),
+                      "neutral_frames_used": used, "neutral_frames_left_out": skipped,
+                      "neutral_lip_rms_mm": lip_rms, "neutral_motion": motion, **w["info"]}}
     return write_template(out, X, base_mesh.faces, {k: v.tolist() for k, v in base_mesh.groups.items()}, markers,
                           overwrite=overwrite, record=record, articulation=_articulation(base_mesh, s, R, t, jaw, coef))
 
@@ -982,10 +1065,13 @@ def template_inputs(surface, rig_path, base: BaseMesh, image_keys: dict) -> dict
             "images": dict(image_keys)}
 
 
-def current_template_inputs(take, frame: int, rig_path, *, base=None, pattern: str | None = None) -> dict:
+def current_template_inputs(take, frame: int, rig_path, *, base=None, pattern: str | None = None,
+                            neutral_frames: int = 1) -> dict:
     """:func:`template_inputs` of a take's frame as its files are now, without wrapping (to tell a template is stale).
 
-    A colour camera without an image of ``frame`` gets the key None.
+    A colour camera without an image of ``frame`` gets the key None. With
+    ``neutral_frames`` above 1, the further frames' keys are under ``neutral``
+    (:func:`current_neutral_inputs`), as ``template.json`` records them.
     """
     from lipcap.rigfile import read_rig
 
@@ -995,7 +1081,10 @@ def current_template_inputs(take, frame: int, rig_path, *, base=None, pattern: s
         if cam.kind == "colour":
             have = list_frames(ws.camera_dir(cam.name), pattern=pattern)
             keys[cam.name] = frame_file_key(have[frame]) if frame in have else None
-    return template_inputs(ws.surface(frame), rig_path, read_base_mesh(base), keys)
+    out = template_inputs(ws.surface(frame), rig_path, read_base_mesh(base), keys)
+    if neutral_frames > 1:
+        out["neutral"] = current_neutral_inputs(take, frame, neutral_frames, pattern=pattern, rig_path=rig_path)
+    return out
 
 
 def _articulation(base: BaseMesh, s, R, t, jaw: float, coef) -> dict | None:

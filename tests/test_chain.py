@@ -300,7 +300,10 @@ def test_a_resumed_bench_keeps_a_template_only_while_what_it_was_wrapped_from_ho
     record = json.loads((tpl / "template.json").read_text())
     for change in ({"options": {**record["options"], "min_markers": 3}}, {"frame": 1},
                    {"inputs": {k: v for k, v in record["inputs"].items() if k != "base_sidecar"}},
-                   {"inputs": {**record["inputs"], "images": {k: None for k in record["inputs"]["images"]}}}):
+                   {"inputs": {**record["inputs"], "images": {k: None for k in record["inputs"]["images"]}}},
+                   # a further neutral frame's surface, reconstructed again
+                   {"inputs": {**record["inputs"], "neutral": {**record["inputs"]["neutral"],
+                                                                "1": {**record["inputs"]["neutral"]["1"], "surface": "x"}}}}):
         copy = tmp_path / "tpl"
         shutil.rmtree(copy, ignore_errors=True)
         copy.mkdir()

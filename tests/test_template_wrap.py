@@ -292,6 +292,61 @@ def test_a_bad_modes_entry_is_one_line_naming_the_file(tmp_path, modes, array, w
     assert words in str(e.value) and "\n" not in str(e.value)
 
 
+def test_the_template_averages_the_neutral_frames_after_n_and_says_why_it_left_any_out(wrapped, tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    take = wrapped["take"]
+    rec = json.loads((wrapped["template"] / "template.json").read_text())
+    fit = rec["fit"]
+    # the take has frames 0-2, all at rest: those are averaged, 3-5 have no surface
+    assert fit["neutral_frames_used"] == [0, 1, 2], fit
+    assert sorted(fit["neutral_frames_left_out"]) == ["3", "4", "5"]
+    assert all("no surface" in why for why in fit["neutral_frames_left_out"].values())
+    assert set(rec["inputs"]["neutral"]) == {"1", "2", "3", "4", "5"}
+    assert rec["inputs"]["neutral"]["1"]["surface"] and rec["inputs"]["neutral"]["3"]["surface"] is None
+    # each further frame's head motion, fitted on the surfaces, against the subject's true motion:
+    # SciPy's rotation fit of the true upper face (vertex i is the same point in every frame)
+    truth = MeshSequence(take / "truth" / "mesh")
+    upper = read_base_mesh().groups["upper_face"]
+    T0 = np.asarray(truth.vertices[0], np.float64)[upper]
+    single = {}
+    for f in (0, 1, 2):
+        assert main(["template", str(take), "--frame", str(f), "--neutral-frames", "1", "-o", str(tmp_path / str(f))]) == 0
+        single[f] = read_template(tmp_path / str(f)).vertices.astype(np.float64)
+    moved = [single[0]]
+    for f in (1, 2):
+        m = fit["neutral_motion"][str(f)]
+        R, t = np.asarray(m["rotation"]), np.asarray(m["translation_mm"])
+        Tf = np.asarray(truth.vertices[f], np.float64)[upper]
+        rot, _ = Rotation.align_vectors(Tf - Tf.mean(0), T0 - T0.mean(0))
+        err = rot.inv() * Rotation.from_matrix(R)
+        moved_centre = R @ T0.mean(0) + t
+        # measured 0.033 and 0.035 deg off (the true rotations 0.07 and 0.14 deg), the upper face's
+        # centre 0.037 and 0.060 mm off (the true motion 0.18 and 0.35 mm)
+        true_mm = np.linalg.norm(Tf.mean(0) - T0.mean(0))
+        assert np.degrees(err.magnitude()) < 0.06, (f, np.degrees(err.magnitude()))
+        assert np.linalg.norm(moved_centre - Tf.mean(0)) < min(0.1, 0.5 * true_mm), (f, moved_centre - Tf.mean(0), true_mm)
+        moved.append((single[f] - t) @ R)
+    # the template is the mean of the frames' own wraps, each moved back by its recorded motion
+    averaged = read_template(wrapped["template"]).vertices
+    assert np.abs(np.mean(moved, 0) - averaged).max() < 1e-4
+    assert min(np.abs(X - averaged).max() for X in moved) > 0.05
+
+
+def test_a_further_frame_whose_lips_moved_is_left_out_of_the_average(wrapped, tmp_path):
+    out = tmp_path / "strict"
+    assert main(["template", str(wrapped["take"]), "--frame", "0", "--neutral-frames", "3",
+                 "--set", "neutral_match_mm=0.001", "-o", str(out)]) == 0
+    fit = json.loads((out / "template.json").read_text())["fit"]
+    assert fit["neutral_frames_used"] == [0]
+    assert set(fit["neutral_frames_left_out"]) == {"1", "2"}
+    for f in ("1", "2"):
+        assert "lips lie" in fit["neutral_frames_left_out"][f] and fit["neutral_lip_rms_mm"][f] > 0.001
+    # frame 0 alone is then the single-frame wrap, to the bit
+    assert main(["template", str(wrapped["take"]), "--frame", "0", "--neutral-frames", "1", "-o", str(tmp_path / "one")]) == 0
+    assert (out / "mesh/vertices.npy").read_bytes() == (tmp_path / "one" / "mesh/vertices.npy").read_bytes()
+
+
 def test_the_same_inputs_wrap_the_same_template_byte_for_byte(wrapped, tmp_path):
     # registration keys its frames by the template's content: a rerun of lipcap template must not change it
     for name in ("a", "b"):
