@@ -279,7 +279,7 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
     res["seconds_per_view_calibrate"] = clock.wall["calibrate"] / views
     for s in ("reconstruct", "register", "face_frame", "manifold"):
         res[f"seconds_per_frame_{s}"] = clock.wall[s] / res["frames"]
-    res["seconds_per_frame_template"] = clock.wall["template"]  # one frame
+    res["seconds_per_frame_template"] = clock.wall["template"]  # one template (its neutral frames' wraps)
     res["seconds_per_frame_synth_evaluate"] = clock.wall["synth_evaluate"] / max(res["heldout_frames"], 1)
     res["render_seconds"] = {k: round(v, 2) for k, v in clock.wall.items() if k.startswith("render_")}
     res["cpu_seconds"] = {k: round(v, 2) for k, v in clock.cpu.items()}

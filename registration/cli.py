@@ -63,14 +63,18 @@ def register(sub) -> None:
         t = read_template(out)
         from lipcap.atomic import load_json
 
-        used = load_json(Path(out) / "template.json")["fit"]["neutral_frames_used"]
+        fit = load_json(Path(out) / "template.json")["fit"]
+        used, left = fit["neutral_frames_used"], sorted(fit["neutral_frames_left_out"], key=int)
         if a.json:
             import json
 
             print(json.dumps({"out": str(out), "vertices": int(len(t.vertices)), "markers": int(len(t.ids)),
-                              "point_markers": int(len(t.points)), "frame": a.frame, "frames_averaged": used}))
+                              "point_markers": int(len(t.points)), "frame": a.frame, "frames_averaged": used,
+                              "frames_left_out": [int(f) for f in left]}))
         else:
             frames = f"frame {used[0]}" if len(used) == 1 else f"frames {', '.join(map(str, used))} averaged"
+            if left:
+                frames += f" (frames {', '.join(left)} left out: see template.json fit.neutral_frames_left_out)"
             print(f"wrote {out} from {frames}: {len(t.points)} point markers and {len(t.contour)} lip contour "
                   "samples placed")
         return 0

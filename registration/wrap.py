@@ -862,8 +862,10 @@ def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams
     return X, info
 
 
-def _wrap_frame(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, pattern, opts: TemplateOptions) -> dict:
-    """The base wrapped onto one frame: its vertices, the markers seen, the pose and the fit's figures.
+def _wrap_frame(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, pattern, opts: TemplateOptions, *,
+                seen: bool = False) -> dict:
+    """The base wrapped onto one frame: its vertices, the markers seen, the pose, the fit's figures and
+    the frame's surface (with ``seen``, also the vertices the IR cameras see).
 
     Raises LipcapError where the frame is not a neutral frame with its markers seen."""
     take = ws.root
@@ -900,57 +902,97 @@ def _wrap_frame(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, patte
     cams = [rig_[n] for pair in rig_.pairs for n in pair] or [c for c in rig_.cameras.values() if c.kind == "ir"]
     rest = s * base_mesh.posed(jaw, coef) @ R.T + t
     X, info = _fit(rest, base_mesh, sv, sf, sn, contour, cams, opts)
-    allowed = np.zeros(len(X), bool)
-    allowed[base_mesh.groups["skin"]] = True
-    return {"X": X, "info": info, "points": points, "arcs": arcs, "pose": (s, R, t, jaw, coef), "gap": gap,
-            "surface": surface, "image_keys": image_keys,
-            "seen": _seen_vertices(X, base_mesh.faces, cams, allowed, opts.facing_cos), "sv": sv, "sn": sn}
+    out = {"X": X, "info": info, "points": points, "arcs": arcs, "pose": (s, R, t, jaw, coef), "gap": gap,
+           "surface": surface, "image_keys": image_keys, "sv": sv, "sn": sn}
+    if seen:
+        allowed = np.zeros(len(X), bool)
+        allowed[base_mesh.groups["skin"]] = True
+        out["seen"] = _seen_vertices(X, base_mesh.faces, cams, allowed, opts.facing_cos)
+    return out
 
 
 def _average_neutral(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, pattern, opts: TemplateOptions,
-                     first: dict):
+                     first: dict) -> dict:
     """Frame N's wrap averaged with those of the next ``neutral_frames - 1`` frames that are neutral too.
 
     Each further wrap is moved into frame N's head pose: the motion that
-    puts frame N's ``upper_face`` (its part the IR cameras see) on the
-    further frame's surface, point to plane (:func:`registration.pose.refine_pose`;
-    the head moves, the skull's skin does not, and two wraps' vertices slide
-    along the skin differently, a surface does not), undone. It joins
-    when its lips lie within ``neutral_match_mm`` RMS of frame N's. Returns
-    (vertices, frames used, {frame: why left out}, {frame: lip RMS mm},
-    {frame: the motion from frame N's head pose to its, ``x -> R x + t``}).
+    puts frame N's ``upper_face`` (the part the IR cameras see) on the
+    further frame's surface, point to plane
+    (:func:`registration.pose.refine_pose`, started from no motion, or from
+    the two frames' own alignments of the base where too little then meets
+    the surface), undone. Two wraps' vertices slide along the
+    skin differently; a surface does not, so the fit sees the head's motion
+    alone. A frame joins when at least half that part finds the surface and
+    its lips then lie within ``neutral_match_mm`` RMS of frame N's. The jaw
+    angle and lip-mode coefficients are averaged with the vertices, so that
+    the template's articulation describes the averaged mesh.
+
+    Returns a dict: ``X`` (the vertices), ``jaw`` and ``coef`` (means),
+    ``used`` (frames), ``left_out`` ({frame: why}), ``lip_rms_mm`` and
+    ``motion`` ({frame: the motion from frame N's head pose to its,
+    ``x -> R x + t``}).
     """
+    from scipy.spatial.transform import Rotation
+
     from registration.pose import refine_pose
 
     X0 = first["X"]
-    upper = np.intersect1d(base_mesh.groups.get("upper_face", base_mesh.groups["skin"]), first["seen"])
+    s0, R0, t0, jaw0, coef0 = first["pose"]
+    # the nose too (unlike _rigid_part, which aligns the generic base, whose nose is not the
+    # subject's): both wraps fit this subject's nose, which pins the rotation that the smooth
+    # forehead and cheeks leave loose (without it, 0.076 against 0.033 degrees off on the tests' take)
+    if "upper_face" in base_mesh.groups:
+        rigid = base_mesh.groups["upper_face"]
+    else:  # a base without upper_face: its skin less what speech moves
+        moving = np.concatenate([base_mesh.groups.get(g, np.zeros(0, int)) for g in ("lips", "jaw", "cavity")])
+        rigid = np.setdiff1d(base_mesh.groups["skin"], moving)
+    upper = np.intersect1d(rigid, first["seen"])
     lips = base_mesh.groups["lips"]
-    wraps, used, skipped, lip_rms, motion = [X0], [frame], {}, {}, {}
+    out = {"used": [frame], "left_out": {}, "lip_rms_mm": {}, "motion": {}}
+    wraps, jaws, coefs = [X0], [jaw0], [coef0]
     for f in range(frame + 1, frame + opts.neutral_frames):
+        key = str(f)
         try:
             wf = _wrap_frame(ws, rig_, rig_path, f, base_mesh, pattern, opts)
         except LipcapError as e:
-            skipped[str(f)] = str(e)
+            out["left_out"][key] = str(e).split("; choose another --frame")[0]
             continue
+        # started where frame N's head is (60 Hz frames: it has barely moved, and the fit is weakest
+        # along the skin, where the start's error stays); where too little of it then meets the
+        # surface, from frame N's alignment of the base carried to frame f's (x -> s R x + t)
+        s1, R1, t1, jaw1, coef1 = wf["pose"]
+        need = max(6, len(upper) // 2)
         none = np.zeros((0, 3))
-        R, t, fit = refine_pose(X0[upper], none, none, wf["sv"], wf["sn"], iterations=10)
-        if fit["skin_pairs"] < 6:
-            skipped[str(f)] = f"its surface does not meet frame {frame}'s upper face"
+        for Ri, ti in ((np.eye(3), np.zeros(3)), ((s1 / s0) * R1 @ R0.T, None)):
+            ti = t1 - Ri @ t0 if ti is None else ti
+            dR, dt, fit = refine_pose(X0[upper] @ Ri.T + ti, none, none, wf["sv"], wf["sn"], iterations=10)
+            if fit["skin_pairs"] >= need:
+                break
+        if fit["skin_pairs"] < need:
+            out["left_out"][key] = (f"{fit['skin_pairs']} of the {len(upper)} skull vertices frame {frame}'s cameras see "
+                                    "meet its surface (at least half needed)")
             continue
-        Xf = (wf["X"] - t) @ R  # x -> R x + t undone
-        motion[str(f)] = {"rotation": R.tolist(), "translation_mm": t.tolist(), "rotation_deg": fit["rotation_deg"],
-                          "skin_pairs": fit["skin_pairs"]}
+        R, t = dR @ Ri, dR @ ti + dt
+        Xf = (wf["X"] - t) @ np.linalg.inv(R).T  # x -> R x + t undone (R is a rotation unless the scale is fitted)
+        out["motion"][key] = {"rotation": R.tolist(), "translation_vector_mm": t.tolist(),
+                              "rotation_deg": float(np.degrees(Rotation.from_matrix(R / np.cbrt(np.linalg.det(R))).magnitude())),
+                              "skin_pairs": fit["skin_pairs"]}
         d = float(np.sqrt(np.mean(np.sum((Xf[lips] - X0[lips]) ** 2, 1))))
-        lip_rms[str(f)] = d
-        if d > opts.neutral_match_mm:
-            skipped[str(f)] = f"its lips lie {d:.2f} mm RMS from frame {frame}'s (at most {opts.neutral_match_mm:g})"
+        out["lip_rms_mm"][key] = d
+        if not d <= opts.neutral_match_mm:
+            out["left_out"][key] = f"its lips lie {d:.2f} mm RMS from frame {frame}'s (at most {opts.neutral_match_mm:g})"
             continue
         wraps.append(Xf)
-        used.append(f)
-    return np.mean(wraps, axis=0), used, skipped, lip_rms, motion
+        jaws.append(jaw1)
+        coefs.append(coef1)
+        out["used"].append(f)
+    out["X"] = np.mean(wraps, axis=0)
+    out["jaw"] = float(np.mean(jaws))
+    out["coef"] = None if coef0 is None else np.mean(np.asarray(coefs, np.float64), axis=0)
+    return out
 
 
-def current_neutral_inputs(take, frame: int, neutral_frames: int, *, pattern: str | None = None, rig_path=None) -> dict:
+def _neutral_inputs(take, frame: int, neutral_frames: int, *, pattern: str | None = None, rig_path=None) -> dict:
     """Content keys of the further frames a template averages (surfaces and colour images), by frame.
 
     A frame with no surface or image has the key None, so that a template
@@ -982,7 +1024,8 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
         A neutral frame: lips closed or nearly, markers visible. With the
         option ``neutral_frames`` above 1, the wraps of the frames after it
         that are neutral too are averaged with it (``template.json`` names
-        the frames used and why any other was left out).
+        the frames used and why any other was left out; its ``fit`` holds
+        their mean jaw angle and lip modes, and frame N's other figures).
     base : path-like, optional
         A PLY or OBJ base mesh with its ``.json`` sidecar (:func:`read_base_mesh`);
         the shipped generic face by default.
@@ -1020,23 +1063,26 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     rig_path = ws.rig_file(rig)
     base_mesh = read_base_mesh(base)
     rig_ = read_rig(rig_path)
-    w = _wrap_frame(ws, rig_, rig_path, frame, base_mesh, pattern, opts)
-    X, used, skipped, lip_rms, motion = _average_neutral(ws, rig_, rig_path, frame, base_mesh, pattern, opts, w)
+    w = _wrap_frame(ws, rig_, rig_path, frame, base_mesh, pattern, opts, seen=True)
+    avg = _average_neutral(ws, rig_, rig_path, frame, base_mesh, pattern, opts, w)
+    X = avg["X"]
     markers = _layout(X, base_mesh.faces, w["points"], w["arcs"], opts.contour_spacing_mm)
-    s, R, t, jaw, coef = w["pose"]
+    s, R, t = w["pose"][:3]
+    jaw, coef = avg["jaw"], avg["coef"]
     inputs = template_inputs(w["surface"], rig_path, base_mesh, w["image_keys"])
     if opts.neutral_frames > 1:
-        inputs["neutral"] = current_neutral_inputs(take, frame, opts.neutral_frames, pattern=pattern, rig_path=rig_path)
+        inputs["neutral"] = _neutral_inputs(take, frame, opts.neutral_frames, pattern=pattern, rig_path=rig_path)
     record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
               "take": str(take), "frame": frame, "base": str(base_mesh.path), "rig": str(rig_path),
               "options": opts.to_dict(),
               "inputs": inputs,
+              # the posture: the mean over the frames averaged; the figures after it: frame N's wrap
               "fit": {"scale": s, "jaw_open_deg": jaw,
                       "lip_modes": ({} if coef is None else dict(zip(base_mesh.mode_names, map(float, coef)))),
+                      "neutral_frames_used": avg["used"], "neutral_frames_left_out": avg["left_out"],
+                      "neutral_lip_rms_mm": avg["lip_rms_mm"], "neutral_motion": avg["motion"],
                       "lip_gap_mm": w["gap"], "point_markers": int(len(w["points"])),
-                      "contour_samples": int(sum(m["kind"] == "contour" for m in markers)),
-                      "neutral_frames_used": used, "neutral_frames_left_out": skipped,
-                      "neutral_lip_rms_mm": lip_rms, "neutral_motion": motion, **w["info"]}}
+                      "contour_samples": int(sum(m["kind"] == "contour" for m in markers)), **w["info"]}}
     return write_template(out, X, base_mesh.faces, {k: v.tolist() for k, v in base_mesh.groups.items()}, markers,
                           overwrite=overwrite, record=record, articulation=_articulation(base_mesh, s, R, t, jaw, coef))
 
@@ -1066,12 +1112,13 @@ def template_inputs(surface, rig_path, base: BaseMesh, image_keys: dict) -> dict
 
 
 def current_template_inputs(take, frame: int, rig_path, *, base=None, pattern: str | None = None,
-                            neutral_frames: int = 1) -> dict:
+                            neutral_frames: int | None = None) -> dict:
     """:func:`template_inputs` of a take's frame as its files are now, without wrapping (to tell a template is stale).
 
     A colour camera without an image of ``frame`` gets the key None. With
-    ``neutral_frames`` above 1, the further frames' keys are under ``neutral``
-    (:func:`current_neutral_inputs`), as ``template.json`` records them.
+    ``neutral_frames`` above 1 (default: :class:`TemplateOptions`'), the
+    further frames' keys are under ``neutral``, as ``template.json`` records
+    them.
     """
     from lipcap.rigfile import read_rig
 
@@ -1082,8 +1129,9 @@ def current_template_inputs(take, frame: int, rig_path, *, base=None, pattern: s
             have = list_frames(ws.camera_dir(cam.name), pattern=pattern)
             keys[cam.name] = frame_file_key(have[frame]) if frame in have else None
     out = template_inputs(ws.surface(frame), rig_path, read_base_mesh(base), keys)
+    neutral_frames = TemplateOptions().neutral_frames if neutral_frames is None else neutral_frames
     if neutral_frames > 1:
-        out["neutral"] = current_neutral_inputs(take, frame, neutral_frames, pattern=pattern, rig_path=rig_path)
+        out["neutral"] = _neutral_inputs(take, frame, neutral_frames, pattern=pattern, rig_path=rig_path)
     return out
 
 

@@ -316,7 +316,7 @@ def test_the_template_averages_the_neutral_frames_after_n_and_says_why_it_left_a
     moved = [single[0]]
     for f in (1, 2):
         m = fit["neutral_motion"][str(f)]
-        R, t = np.asarray(m["rotation"]), np.asarray(m["translation_mm"])
+        R, t = np.asarray(m["rotation"]), np.asarray(m["translation_vector_mm"])
         Tf = np.asarray(truth.vertices[f], np.float64)[upper]
         rot, _ = Rotation.align_vectors(Tf - Tf.mean(0), T0 - T0.mean(0))
         err = rot.inv() * Rotation.from_matrix(R)
@@ -327,16 +327,20 @@ def test_the_template_averages_the_neutral_frames_after_n_and_says_why_it_left_a
         assert np.degrees(err.magnitude()) < 0.06, (f, np.degrees(err.magnitude()))
         assert np.linalg.norm(moved_centre - Tf.mean(0)) < min(0.1, 0.5 * true_mm), (f, moved_centre - Tf.mean(0), true_mm)
         moved.append((single[f] - t) @ R)
+        assert abs(m["rotation_deg"] - np.degrees(Rotation.from_matrix(R).magnitude())) < 1e-9
     # the template is the mean of the frames' own wraps, each moved back by its recorded motion
     averaged = read_template(wrapped["template"]).vertices
     assert np.abs(np.mean(moved, 0) - averaged).max() < 1e-4
     assert min(np.abs(X - averaged).max() for X in moved) > 0.05
 
 
-def test_a_further_frame_whose_lips_moved_is_left_out_of_the_average(wrapped, tmp_path):
+def test_a_further_frame_whose_lips_moved_is_left_out_of_the_average(wrapped, tmp_path, capsys):
     out = tmp_path / "strict"
+    capsys.readouterr()
     assert main(["template", str(wrapped["take"]), "--frame", "0", "--neutral-frames", "3",
-                 "--set", "neutral_match_mm=0.001", "-o", str(out)]) == 0
+                 "--set", "neutral_match_mm=0.001", "-o", str(out), "--json"]) == 0
+    said = json.loads(capsys.readouterr().out)
+    assert said["frames_averaged"] == [0] and said["frames_left_out"] == [1, 2]
     fit = json.loads((out / "template.json").read_text())["fit"]
     assert fit["neutral_frames_used"] == [0]
     assert set(fit["neutral_frames_left_out"]) == {"1", "2"}
@@ -364,8 +368,10 @@ def test_a_base_without_modes_wraps_as_with_modes_switched_off(wrapped, tmp_path
     mesh.with_suffix(".json").write_text(json.dumps(side))
     assert read_base_mesh(mesh).modes is None
     take = wrapped["take"]
-    assert main(["template", str(take), "--frame", "0", "--base", str(mesh), "-o", str(tmp_path / "plain")]) == 0
-    assert main(["template", str(take), "--frame", "0", "--set", "lip_modes=false", "-o", str(tmp_path / "off")]) == 0
+    assert main(["template", str(take), "--frame", "0", "--base", str(mesh), "--neutral-frames", "1",
+                 "-o", str(tmp_path / "plain")]) == 0
+    assert main(["template", str(take), "--frame", "0", "--set", "lip_modes=false", "--neutral-frames", "1",
+                 "-o", str(tmp_path / "off")]) == 0
     a, b = read_template(tmp_path / "plain").vertices, read_template(tmp_path / "off").vertices
     assert np.abs(a - b).max() < 1e-6
     rec = json.loads((tmp_path / "plain" / "template.json").read_text())
