@@ -196,6 +196,23 @@ def test_an_open_mouth_is_refused_with_its_gap(open_mouth, tmp_path, capsys):
     assert 7.0 < gap < 14.0  # about the 9 mm the lips stand apart, plus the rest crack
 
 
+def test_a_further_frame_with_the_mouth_open_is_left_out_with_its_reason(wrapped, open_mouth, tmp_path, capsys):
+    # the module's take with its frame 1 replaced by the open-mouth take's frame 0 (the same rig)
+    take = tmp_path / "take"
+    shutil.copytree(wrapped["take"], take, ignore=shutil.ignore_patterns("truth"))
+    assert (open_mouth / "rig.yaml").read_bytes() == (take / "rig.yaml").read_bytes()
+    for cam in (take / "images").iterdir():
+        shutil.copy2(open_mouth / "images" / cam.name / "000000.png", cam / "000001.png")
+    for ext in (".ply", ".json"):
+        shutil.copy2(open_mouth / "surfaces" / f"000000{ext}", take / "surfaces" / f"000001{ext}")
+    capsys.readouterr()
+    assert main(["template", str(take), "--frame", "0", "--neutral-frames", "3", "-o", str(tmp_path / "t"), "--json"]) == 0
+    said = json.loads(capsys.readouterr().out)
+    assert said["frames_averaged"] == [0, 2] and said["frames_left_out"] == [1]
+    why = json.loads((tmp_path / "t" / "template.json").read_text())["fit"]["neutral_frames_left_out"]["1"]
+    assert "mouth is open at frame 1" in why and "--frame" not in why
+
+
 def _base_copy(tmp_path, drop=None, sidecar=True):
     src = default_base()
     mesh = tmp_path / "mybase.ply"
