@@ -957,9 +957,9 @@ def _average_neutral(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, 
         except LipcapError as e:
             out["left_out"][key] = str(e).split("; choose another --frame")[0]
             continue
-        # started where frame N's head is (60 Hz frames: it has barely moved, and the fit is weakest
-        # along the skin, where the start's error stays); where too little of it then meets the
-        # surface, from frame N's alignment of the base carried to frame f's (x -> s R x + t)
+        # started where frame N's head is (60 Hz frames: it has barely moved; on the tests' take the
+        # other start gives the same motion to 0.001 degrees); where too little of it then meets
+        # the surface, from frame N's alignment of the base carried to frame f's (x -> s R x + t)
         s1, R1, t1, jaw1, coef1 = wf["pose"]
         need = max(6, len(upper) // 2)
         none = np.zeros((0, 3))
