@@ -191,7 +191,7 @@ def _template_current(tpl: Path, take: Path, rig: Path) -> bool:
 
     try:
         rec = load_json(tpl / "template.json")
-        now = current_template_inputs(take, 0, rig, neutral_frames=TemplateOptions().neutral_frames)
+        now = current_template_inputs(take, 0, rig)
     except (LipcapError, OSError):
         return False
     if not isinstance(rec, dict) or rec.get("frame") != 0:

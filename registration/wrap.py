@@ -863,17 +863,22 @@ def _fit(rest: np.ndarray, base: BaseMesh, sv, sf, sn, contour: np.ndarray, cams
 
 
 def _wrap_frame(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, pattern, opts: TemplateOptions, *,
-                seen: bool = False) -> dict:
+                seen: bool = False, advise: bool = True) -> dict:
     """The base wrapped onto one frame: its vertices, the markers seen, the pose, the fit's figures and
     the frame's surface (with ``seen``, also the vertices the IR cameras see).
 
-    Raises LipcapError where the frame is not a neutral frame with its markers seen."""
+    Raises LipcapError where the frame is not a neutral frame with its markers seen; with
+    ``advise``, the message ends in what to choose instead (``--frame``), for frame N itself."""
     take = ws.root
+
+    def refuse(what: str, advice: str):
+        return LipcapError(f"{what}; {advice}" if advise else what)
+
     surface = ws.surface(frame)
     if not surface.is_file():
         have = sorted(p.stem for p in ws.surfaces().glob("[0-9]*.ply")) if ws.surfaces().is_dir() else []
         hint = f"frames with surfaces: {have[0]} to {have[-1]}" if have else f"run 'lipcap reconstruct {take}' first"
-        raise LipcapError(f"{surface}: no surface at frame {frame} ({hint}); choose another --frame")
+        raise refuse(f"{surface}: no surface at frame {frame} ({hint})", "choose another --frame")
     sv, sf, sn = _read_surface(surface)
     scene = _scene(sv, sf)
     points, contour, image_keys = _observe(take, rig_, frame, scene, pattern, opts.merge_mm, rig_path, surface=sv,
@@ -883,10 +888,10 @@ def _wrap_frame(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, patte
                            surface=sv)
     where = f"{ws.images} frame {frame}"
     if len(points) < opts.min_markers:
-        raise LipcapError(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed; "
-                          "choose another --frame where the painted markers are seen")
+        raise refuse(f"{where}: {len(points)} point markers found, at least {opts.min_markers} needed",
+                     "choose another --frame where the painted markers are seen")
     if len(contour) < 20:
-        raise LipcapError(f"{where}: no painted lip contour found; choose another --frame where the lip outline is seen")
+        raise refuse(f"{where}: no painted lip contour found", "choose another --frame where the lip outline is seen")
     s, R, t, jaw, coef = _align(base_mesh, sv, sn, contour, rig_, opts)
 
     def to_face(p):
@@ -894,8 +899,8 @@ def _wrap_frame(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, patte
 
     gap = lip_gap_mm(to_face(sv), base_mesh)
     if gap > opts.max_lip_gap_mm:
-        raise LipcapError(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
-                          f"{opts.max_lip_gap_mm:g}); choose another --frame where the lips are closed")
+        raise refuse(f"{surface}: the mouth is open at frame {frame} (lips {gap:.1f} mm apart at the midline, at most "
+                     f"{opts.max_lip_gap_mm:g})", "choose another --frame where the lips are closed")
     # around the base's mouth: the contour's own median lies near whichever outline shows more paint
     mouth = base_mesh.posed(jaw, coef)[base_mesh.groups["inner_lips"]].mean(0)
     arcs = _ordered_arcs(contour, to_face, mouth)
@@ -953,9 +958,9 @@ def _average_neutral(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, 
     for f in range(frame + 1, frame + opts.neutral_frames):
         key = str(f)
         try:
-            wf = _wrap_frame(ws, rig_, rig_path, f, base_mesh, pattern, opts)
+            wf = _wrap_frame(ws, rig_, rig_path, f, base_mesh, pattern, opts, advise=False)
         except LipcapError as e:
-            out["left_out"][key] = str(e).split("; choose another --frame")[0]
+            out["left_out"][key] = str(e)
             continue
         # started where frame N's head is (60 Hz frames: it has barely moved; on the tests' take the
         # other start gives the same motion to 0.001 degrees); where too little of it then meets
@@ -992,21 +997,15 @@ def _average_neutral(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, 
     return out
 
 
-def _neutral_inputs(take, frame: int, neutral_frames: int, *, pattern: str | None = None, rig_path=None) -> dict:
-    """Content keys of the further frames a template averages (surfaces and colour images), by frame.
+def _frame_inputs(ws: Take, rig_path, frames, pattern: str | None) -> dict:
+    """Content keys of some frames' surfaces and colour images, by frame: ``{f: {"surface", "images"}}``.
 
     A frame with no surface or image has the key None, so that a template
     goes stale when one appears."""
-    from lipcap.rigfile import read_rig
-
-    ws = Take(Path(take))
-    cams = [c.name for c in read_rig(ws.rig_file(rig_path)).cameras.values() if c.kind == "colour"]
+    cams = [c.name for c in read_rig(rig_path).cameras.values() if c.kind == "colour"]
     have = {c: list_frames(ws.camera_dir(c), pattern=pattern) for c in cams}
-    out = {}
-    for f in range(frame + 1, frame + neutral_frames):
-        out[str(f)] = {"surface": content_key(ws.surface(f)),
-                       "images": {c: frame_file_key(have[c][f]) if f in have[c] else None for c in cams}}
-    return out
+    return {f: {"surface": content_key(ws.surface(f)),
+                "images": {c: frame_file_key(have[c][f]) if f in have[c] else None for c in cams}} for f in frames}
 
 
 def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | None = None,
@@ -1071,7 +1070,8 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     jaw, coef = avg["jaw"], avg["coef"]
     inputs = template_inputs(w["surface"], rig_path, base_mesh, w["image_keys"])
     if opts.neutral_frames > 1:
-        inputs["neutral"] = _neutral_inputs(take, frame, opts.neutral_frames, pattern=pattern, rig_path=rig_path)
+        further = _frame_inputs(ws, rig_path, range(frame + 1, frame + opts.neutral_frames), pattern)
+        inputs["neutral"] = {str(f): k for f, k in further.items()}
     record = {"format": "lipcap-template", "version": 1, "source": "registration.wrap",
               "take": str(take), "frame": frame, "base": str(base_mesh.path), "rig": str(rig_path),
               "options": opts.to_dict(),
@@ -1112,26 +1112,18 @@ def template_inputs(surface, rig_path, base: BaseMesh, image_keys: dict) -> dict
 
 
 def current_template_inputs(take, frame: int, rig_path, *, base=None, pattern: str | None = None,
-                            neutral_frames: int | None = None) -> dict:
+                            neutral_frames: int = TemplateOptions().neutral_frames) -> dict:
     """:func:`template_inputs` of a take's frame as its files are now, without wrapping (to tell a template is stale).
 
     A colour camera without an image of ``frame`` gets the key None. With
-    ``neutral_frames`` above 1 (default: :class:`TemplateOptions`'), the
-    further frames' keys are under ``neutral``, as ``template.json`` records
-    them.
+    ``neutral_frames`` above 1, the further frames' keys are under
+    ``neutral``, as ``template.json`` records them.
     """
-    from lipcap.rigfile import read_rig
-
     ws = Take(Path(take))
-    keys = {}
-    for cam in read_rig(rig_path).cameras.values():
-        if cam.kind == "colour":
-            have = list_frames(ws.camera_dir(cam.name), pattern=pattern)
-            keys[cam.name] = frame_file_key(have[frame]) if frame in have else None
-    out = template_inputs(ws.surface(frame), rig_path, read_base_mesh(base), keys)
-    neutral_frames = TemplateOptions().neutral_frames if neutral_frames is None else neutral_frames
+    keys = _frame_inputs(ws, rig_path, range(frame, frame + max(neutral_frames, 1)), pattern)
+    out = template_inputs(ws.surface(frame), rig_path, read_base_mesh(base), keys[frame]["images"])
     if neutral_frames > 1:
-        out["neutral"] = _neutral_inputs(take, frame, neutral_frames, pattern=pattern, rig_path=rig_path)
+        out["neutral"] = {str(f): k for f, k in keys.items() if f != frame}
     return out
 
 
