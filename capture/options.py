@@ -77,7 +77,7 @@ class MatchOptions(Options):
                                       min=0.0, min_open=True)
     grow_side_zncc: float = option(0.4, "lowest ZNCC of a grown window's half away from its neighbours",
                                    min=-1.0, max=1.0)
-    grow_tries: int | None = option(None, "windows tried at a hole pixel before growth gives it up (none: as "
+    grow_tries: int | None = option(2, "windows tried at a hole pixel before growth gives it up (none: as "
                                           "often as new neighbours reach it)", min=1, max=100)
     row_zncc: float | None = option(0.0, "drop a match whose own row correlates below this while its window "
                                          "reaches row_window_zncc (none: no row check)", min=-1.0, max=1.0)

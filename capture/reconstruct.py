@@ -411,7 +411,7 @@ def _load_priors(t: Take, frame: int, cameras, folder) -> dict:
 def _pair_surface(left, right, rect, d0, n, opts, prior, save_depth):
     """One pair of a frame: matched (:func:`match_pair`), its depth maps (or None) and its grid mesh."""
     from capture.fuse import pod_surface
-    from capture.triangulate import depth_on_camera_grid, values_on_camera_grid
+    from capture.triangulate import depth_and_values_on_camera_grid
 
     tp = time.perf_counter()
     disp, conf, fig, cosv = match_pair(left, right, rect, d0, n, options=opts, prior=prior)
@@ -420,8 +420,7 @@ def _pair_surface(left, right, rect, d0, n, opts, prior, save_depth):
     depth = None
     if save_depth:
         with step("triangulation"):
-            z = depth_on_camera_grid(disp, rect)
-            c = values_on_camera_grid(conf, rect)
+            z, c = depth_and_values_on_camera_grid(disp, conf, rect)
         depth = (np.asarray(z, np.float32), np.where(np.isfinite(z), c, 0).astype(np.float32))
     with step("fusion"):
         surf = pod_surface(disp, rect, confidence=conf, view_cos=cosv, options=opts.fuse)

@@ -12,12 +12,13 @@ frame's z in mm, NaN where unknown.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 from scipy.interpolate import RectBivariateSpline
 
 from capture.rectify import Rectification
 
 __all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels",
-           "depth_on_camera_grid", "values_on_camera_grid"]
+           "depth_on_camera_grid", "values_on_camera_grid", "depth_and_values_on_camera_grid"]
 
 
 def disparity_to_points(disparity, rect: Rectification, *, box=None):
@@ -122,27 +123,83 @@ def rectified_coords_of_camera_pixels(rect: Rectification, *, step: int = 8):
     return out
 
 
-def _resample(values, x, y, *, max_step: float):
-    """``values`` (rectified grid) at the camera pixels' rectified ``(x, y)``: bilinear where the four
-    neighbours lie within ``max_step`` of each other, else the nearest pixel (see :func:`depth_on_camera_grid`)."""
-    import cv2  # lazy: OpenCV takes ~0.1 s to load; kept off `lipcap --help`
+@njit(cache=True, parallel=True)
+def _camera_grid(d, c, x, y, max_step, coef, z_out, c_out):
+    """Depth from ``d`` and the values of ``c`` (both on the rectified grid) at the camera pixels'
+    rectified ``(x, y)``, in one pass (see :func:`depth_and_values_on_camera_grid`).
 
-    d = np.ascontiguousarray(values, np.float32)
-    nan = float("nan")
-    lin = cv2.remap(d, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
-    near = cv2.remap(d, x, y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=nan)
-    if not np.isfinite(max_step):  # every spread passes: no need to measure it
-        return np.where(np.isfinite(lin), lin, near)
-    # spread of the 2x2 neighbourhood whose top-left pixel is (i, j)
-    finite = np.isfinite(d)
-    hi = cv2.dilate(np.where(finite, d, np.inf).astype(np.float32), np.ones((2, 2), np.uint8), anchor=(0, 0),
-                    borderType=cv2.BORDER_REPLICATE)
-    lo = cv2.erode(np.where(finite, d, -np.inf).astype(np.float32), np.ones((2, 2), np.uint8), anchor=(0, 0),
-                   borderType=cv2.BORDER_REPLICATE)
-    spread = cv2.remap(np.ascontiguousarray(hi - lo), np.floor(x), np.floor(y), cv2.INTER_NEAREST,
-                       borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
-    with np.errstate(invalid="ignore"):
-        return np.where(np.isfinite(lin) & (spread <= max_step), lin, near)
+    Written here: OpenCV's ``remap`` interpolates one map per call, with
+    weights quantised to 1/32 px, and the spread test and the depth took
+    a dozen passes over the image more; one loop does it all, with exact
+    bilinear weights.
+    """
+    H, W = d.shape
+    h, w = x.shape
+    ax, bx, ay, by, cz, qw, qd = coef
+    for i in prange(h):
+        for j in range(w):
+            xf = np.float64(x[i, j])
+            yf = np.float64(y[i, j])
+            z_out[i, j] = np.nan
+            c_out[i, j] = np.nan
+            if not (xf > -1.0 and xf < W and yf > -1.0 and yf < H):  # NaN fails too
+                continue
+            di = np.nan
+            ci = np.nan
+            ix = int(np.floor(xf))
+            iy = int(np.floor(yf))
+            if ix >= 0 and iy >= 0 and ix + 1 < W and iy + 1 < H:
+                fx = xf - ix
+                fy = yf - iy
+                w00, w01, w10, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+                v00, v01, v10, v11 = d[iy, ix], d[iy, ix + 1], d[iy + 1, ix], d[iy + 1, ix + 1]
+                if np.isfinite(v00) and np.isfinite(v01) and np.isfinite(v10) and np.isfinite(v11):
+                    lo = min(min(v00, v01), min(v10, v11))
+                    hi = max(max(v00, v01), max(v10, v11))
+                    if hi - lo <= max_step:
+                        di = w00 * v00 + w01 * v01 + w10 * v10 + w11 * v11
+                ci = w00 * c[iy, ix] + w01 * c[iy, ix + 1] + w10 * c[iy + 1, ix] + w11 * c[iy + 1, ix + 1]
+            nx = int(np.rint(xf))
+            ny = int(np.rint(yf))
+            inside = nx >= 0 and ny >= 0 and nx < W and ny < H
+            if inside and not np.isfinite(ci):
+                ci = c[ny, nx]
+            c_out[i, j] = ci
+            if inside and not np.isfinite(di):
+                di = d[ny, nx]
+            if np.isfinite(di):
+                den = qd * di + qw
+                if den > 0:
+                    z_out[i, j] = (ax * xf + bx + ay * yf + by + cz) / den
+
+
+def depth_and_values_on_camera_grid(disparity, values, rect: Rectification, *, max_step: float = 3.0):
+    """:func:`depth_on_camera_grid` of ``disparity`` and :func:`values_on_camera_grid` of ``values``, together.
+
+    Parameters
+    ----------
+    disparity, values : float arrays [H, W]
+        On the rectified left grid.
+    rect : Rectification
+    max_step : float, keyword-only
+        As :func:`depth_on_camera_grid`.
+
+    Returns
+    -------
+    depth, values : float32 [H, W]
+        On the distorted image grid of ``rect.left``.
+    """
+    uv = rectified_coords_of_camera_pixels(rect)
+    x, y = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
+    Q = rect.Q.astype(np.float64)
+    r = rect.R1[:, 2].astype(np.float64)  # z of R1.T @ X
+    # z = r . (Q[0,0] x + Q[0,3], Q[1,1] y + Q[1,3], Q[2,3]) / (Q[3,2] d + Q[3,3])
+    coef = (r[0] * Q[0, 0], r[0] * Q[0, 3], r[1] * Q[1, 1], r[1] * Q[1, 3], r[2] * Q[2, 3], Q[3, 3], Q[3, 2])
+    z = np.empty(x.shape, np.float32)
+    v = np.empty(x.shape, np.float32)
+    _camera_grid(np.ascontiguousarray(disparity, np.float32), np.ascontiguousarray(values, np.float32), x, y,
+                 float(max_step), coef, z, v)
+    return z, v
 
 
 def values_on_camera_grid(values, rect: Rectification):
@@ -160,9 +217,7 @@ def values_on_camera_grid(values, rect: Rectification):
         Bilinear where all four neighbours are finite, else the nearest
         rectified pixel's value; NaN outside the rectified image.
     """
-    uv = rectified_coords_of_camera_pixels(rect)
-    x, y = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
-    return _resample(values, x, y, max_step=np.inf).astype(np.float32)
+    return depth_and_values_on_camera_grid(values, values, rect, max_step=np.inf)[1]
 
 
 def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 3.0):
@@ -184,14 +239,4 @@ def depth_on_camera_grid(disparity, rect: Rectification, *, max_step: float = 3.
     float32 [H, W]
         On the distorted image grid of ``rect.left``.
     """
-    uv = rectified_coords_of_camera_pixels(rect)
-    x, y = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
-    di = _resample(disparity, x, y, max_step=max_step)
-    Q = rect.Q
-    W = Q[3, 2] * di + Q[3, 3]
-    r = rect.R1[:, 2]  # z of R1.T @ X
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = (r[0] * (Q[0, 0] * x + Q[0, 3]) + r[1] * (Q[1, 1] * y + Q[1, 3]) + r[2] * Q[2, 3]) / W
-    z = z.astype(np.float32)
-    z[~np.isfinite(di) | ~(W > 0)] = np.nan
-    return z
+    return depth_and_values_on_camera_grid(disparity, disparity, rect, max_step=max_step)[0]

@@ -77,3 +77,49 @@ def test_values_on_camera_grid_are_the_rectified_map_at_each_camera_pixel():
     assert (ok & inside).sum() > 0.8 * h * w
     assert np.nanmax(c) <= 0.9 + 1e-3 and np.nanmin(c) >= 0.1 - 1e-3
     assert np.abs(c[ok & inside] - field(uv[..., 0], uv[..., 1])[ok & inside]).max() < 2e-3
+
+
+def test_camera_grid_never_blends_across_a_depth_step_or_a_hole():
+    """A disparity step and a hole: bilinear (SciPy's ``map_coordinates``) within smooth blocks, the nearest
+    rectified pixel's value across the step, NaN where that pixel is a hole; the confidence alongside."""
+    from scipy.ndimage import map_coordinates
+
+    from capture.triangulate import depth_and_values_on_camera_grid, rectified_coords_of_camera_pixels
+
+    rig, _ = small_rig(320, 256)
+    r = stereo_rectify(rig["left_ir0"], rig["left_ir1"])
+    w, h = r.size
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    d0 = r.disparity_from_depth(480.0)
+    d = (d0 + 0.01 * xx + np.where(xx > w / 2, 12.0, 0.0)).astype(np.float32)  # a 12 px step
+    d[100:120, 60:90] = np.nan
+    conf = (0.5 + 0.3 * np.cos(yy / 20.0)).astype(np.float32)
+    z, c = depth_and_values_on_camera_grid(d, conf, r)
+    assert np.array_equal(z, depth_on_camera_grid(d, r), equal_nan=True)
+    assert np.array_equal(c, values_on_camera_grid(conf, r), equal_nan=True)
+    uv = rectified_coords_of_camera_pixels(r).astype(np.float64)
+    x, y = uv[..., 0], uv[..., 1]
+    inner = (x >= 0) & (y >= 0) & (x < w - 1) & (y < h - 1)
+    ix, iy = np.floor(np.where(inner, x, 0)).astype(int), np.floor(np.where(inner, y, 0)).astype(int)
+    block = np.stack([d[iy, ix], d[iy, ix + 1], d[iy + 1, ix], d[iy + 1, ix + 1]])
+    with np.errstate(invalid="ignore"):
+        smooth = inner & np.isfinite(block).all(0) & (np.ptp(block, axis=0) <= 3.0)
+    lin = map_coordinates(d.astype(np.float64), [y, x], order=1, mode="nearest")
+    nx, ny = np.rint(np.where(inner, x, 0)).astype(int), np.rint(np.where(inner, y, 0)).astype(int)
+    near = np.where(inner, d[ny, nx], np.nan)
+    expect_d = np.where(smooth, lin, near)
+    # depth of a rectified (x, y, d) as the module's docstring states it: Q, then the camera's z through R1.T
+    Q = r.Q
+    X = np.stack([Q[0, 0] * x + Q[0, 3], Q[1, 1] * y + Q[1, 3], np.full_like(x, Q[2, 3])], -1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        expect_z = (X @ r.R1)[..., 2] / (Q[3, 2] * expect_d + Q[3, 3])
+    ok = inner & np.isfinite(expect_z)
+    assert (ok & ~smooth).sum() > 100 and (ok & smooth).sum() > 0.5 * h * w  # both rules are exercised
+    assert np.array_equal(np.isfinite(z[inner]), np.isfinite(expect_z[inner]))
+    assert np.abs(z[ok] - expect_z[ok]).max() < 1e-3
+    # across the step each camera pixel takes one side's depth, never one in between
+    step = ok & ~smooth & np.isfinite(block).all(0)
+    zb = np.stack([(X @ r.R1)[..., 2] / (Q[3, 2] * b + Q[3, 3]) for b in block])
+    assert step.sum() > 100 and (np.abs(zb - z[None]).min(0)[step] < 1e-3).all()
+    lin_c = map_coordinates(conf.astype(np.float64), [y, x], order=1)
+    assert np.abs(c[inner] - lin_c[inner]).max() < 1e-5
