@@ -128,10 +128,9 @@ def _camera_grid(d, c, x, y, max_step, coef, z_out, c_out):
     """Depth from ``d`` and the values of ``c`` (both on the rectified grid) at the camera pixels'
     rectified ``(x, y)``, in one pass (see :func:`depth_and_values_on_camera_grid`).
 
-    Written here: OpenCV's ``remap`` interpolates one map per call, with
-    weights quantised to 1/32 px, and the spread test and the depth took
-    a dozen passes over the image more; one loop does it all, with exact
-    bilinear weights.
+    Written here: OpenCV's ``remap`` interpolates one map per call, and
+    the spread test, the nearest-pixel fallback and the depth took a dozen
+    passes over the image more; one loop does it all.
     """
     H, W = d.shape
     h, w = x.shape
@@ -189,6 +188,10 @@ def depth_and_values_on_camera_grid(disparity, values, rect: Rectification, *, m
     depth, values : float32 [H, W]
         On the distorted image grid of ``rect.left``.
     """
+    d = np.ascontiguousarray(disparity, np.float32)
+    c = np.ascontiguousarray(values, np.float32)
+    if d.shape != c.shape or d.ndim != 2:
+        raise ValueError(f"disparity {d.shape} and values {c.shape} must be one 2-D shape")
     uv = rectified_coords_of_camera_pixels(rect)
     x, y = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
     Q = rect.Q.astype(np.float64)
@@ -197,8 +200,7 @@ def depth_and_values_on_camera_grid(disparity, values, rect: Rectification, *, m
     coef = (r[0] * Q[0, 0], r[0] * Q[0, 3], r[1] * Q[1, 1], r[1] * Q[1, 3], r[2] * Q[2, 3], Q[3, 3], Q[3, 2])
     z = np.empty(x.shape, np.float32)
     v = np.empty(x.shape, np.float32)
-    _camera_grid(np.ascontiguousarray(disparity, np.float32), np.ascontiguousarray(values, np.float32), x, y,
-                 float(max_step), coef, z, v)
+    _camera_grid(d, c, x, y, float(max_step), coef, z, v)
     return z, v
 
 

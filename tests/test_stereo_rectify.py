@@ -80,46 +80,70 @@ def test_values_on_camera_grid_are_the_rectified_map_at_each_camera_pixel():
 
 
 def test_camera_grid_never_blends_across_a_depth_step_or_a_hole():
-    """A disparity step and a hole: bilinear (SciPy's ``map_coordinates``) within smooth blocks, the nearest
-    rectified pixel's value across the step, NaN where that pixel is a hole; the confidence alongside."""
+    """Disparity steps of 2, 4 and 12 px and a hole: bilinear (SciPy's ``map_coordinates``) within blocks
+    that span at most ``max_step`` (3 px), the nearest rectified pixel elsewhere, NaN where that pixel
+    is a hole or outside; the confidence bilinear where its block is finite, else its nearest pixel."""
+    import dataclasses
+
     from scipy.ndimage import map_coordinates
 
     from capture.triangulate import depth_and_values_on_camera_grid, rectified_coords_of_camera_pixels
 
     rig, _ = small_rig(320, 256)
-    r = stereo_rectify(rig["left_ir0"], rig["left_ir1"])
+    a, b = rig["left_ir0"], rig["left_ir1"]
+    # the second camera 4 mm higher: the rectification turns about x, so every term of the depth counts
+    b = dataclasses.replace(b, t=b.t - b.R @ np.array([0.0, -4.0, 0.0]))
+    r = stereo_rectify(a, b)
+    assert abs(r.R1[1, 2]) > 1e-3
     w, h = r.size
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
     d0 = r.disparity_from_depth(480.0)
-    d = (d0 + 0.01 * xx + np.where(xx > w / 2, 12.0, 0.0)).astype(np.float32)  # a 12 px step
+    steps = np.where(xx > w / 4, 2.0, 0.0) + np.where(xx > w / 2, 4.0, 0.0) + np.where(xx > 3 * w / 4, 12.0, 0.0)
+    d = (d0 + 0.01 * xx + steps).astype(np.float32)
     d[100:120, 60:90] = np.nan
     conf = (0.5 + 0.3 * np.cos(yy / 20.0)).astype(np.float32)
+    conf[30:40, 200:230] = np.nan
     z, c = depth_and_values_on_camera_grid(d, conf, r)
     assert np.array_equal(z, depth_on_camera_grid(d, r), equal_nan=True)
     assert np.array_equal(c, values_on_camera_grid(conf, r), equal_nan=True)
     uv = rectified_coords_of_camera_pixels(r).astype(np.float64)
     x, y = uv[..., 0], uv[..., 1]
-    inner = (x >= 0) & (y >= 0) & (x < w - 1) & (y < h - 1)
-    ix, iy = np.floor(np.where(inner, x, 0)).astype(int), np.floor(np.where(inner, y, 0)).astype(int)
-    block = np.stack([d[iy, ix], d[iy, ix + 1], d[iy + 1, ix], d[iy + 1, ix + 1]])
+    # the four neighbours of (x, y), clipped (blocks reaching outside are not bilinear: ``inner``)
+    ix, iy = np.floor(x).astype(int), np.floor(y).astype(int)
+    inner = (ix >= 0) & (iy >= 0) & (ix + 1 <= w - 1) & (iy + 1 <= h - 1)
+    cx, cy = np.clip(ix, 0, w - 2), np.clip(iy, 0, h - 2)
+    block = np.stack([d[cy, cx], d[cy, cx + 1], d[cy + 1, cx], d[cy + 1, cx + 1]])
+    cblock = np.stack([conf[cy, cx], conf[cy, cx + 1], conf[cy + 1, cx], conf[cy + 1, cx + 1]])
     with np.errstate(invalid="ignore"):
         smooth = inner & np.isfinite(block).all(0) & (np.ptp(block, axis=0) <= 3.0)
+    nx, ny = np.rint(x).astype(int), np.rint(y).astype(int)
+    seen = (nx >= 0) & (ny >= 0) & (nx <= w - 1) & (ny <= h - 1)
+    near = np.where(seen, d[np.clip(ny, 0, h - 1), np.clip(nx, 0, w - 1)], np.nan)
     lin = map_coordinates(d.astype(np.float64), [y, x], order=1, mode="nearest")
-    nx, ny = np.rint(np.where(inner, x, 0)).astype(int), np.rint(np.where(inner, y, 0)).astype(int)
-    near = np.where(inner, d[ny, nx], np.nan)
     expect_d = np.where(smooth, lin, near)
     # depth of a rectified (x, y, d) as the module's docstring states it: Q, then the camera's z through R1.T
     Q = r.Q
     X = np.stack([Q[0, 0] * x + Q[0, 3], Q[1, 1] * y + Q[1, 3], np.full_like(x, Q[2, 3])], -1)
     with np.errstate(invalid="ignore", divide="ignore"):
         expect_z = (X @ r.R1)[..., 2] / (Q[3, 2] * expect_d + Q[3, 3])
-    ok = inner & np.isfinite(expect_z)
-    assert (ok & ~smooth).sum() > 100 and (ok & smooth).sum() > 0.5 * h * w  # both rules are exercised
-    assert np.array_equal(np.isfinite(z[inner]), np.isfinite(expect_z[inner]))
+    ok = np.isfinite(expect_z)
+    assert (ok & ~smooth).sum() > 300 and (ok & smooth).sum() > 0.5 * h * w  # both rules are exercised
+    assert (~inner & seen).sum() > 0  # and camera pixels whose block reaches outside the rectified image
+    assert np.array_equal(np.isfinite(z), ok)
     assert np.abs(z[ok] - expect_z[ok]).max() < 1e-3
-    # across the step each camera pixel takes one side's depth, never one in between
+    # across the 4 and 12 px steps each camera pixel takes one side's depth, never one in between;
+    # across the 2 px step it is interpolated
     step = ok & ~smooth & np.isfinite(block).all(0)
-    zb = np.stack([(X @ r.R1)[..., 2] / (Q[3, 2] * b + Q[3, 3]) for b in block])
+    zb = np.stack([(X @ r.R1)[..., 2] / (Q[3, 2] * v + Q[3, 3]) for v in block])
     assert step.sum() > 100 and (np.abs(zb - z[None]).min(0)[step] < 1e-3).all()
-    lin_c = map_coordinates(conf.astype(np.float64), [y, x], order=1)
-    assert np.abs(c[inner] - lin_c[inner]).max() < 1e-5
+    blended = smooth & (np.ptp(block, axis=0) > 1.5)
+    assert blended.sum() > 100 and (np.abs(zb - z[None]).min(0)[blended] > 1e-3).any()
+    # the confidence: bilinear where its block is finite, else the nearest pixel (NaN: the hole, outside)
+    with np.errstate(invalid="ignore"):
+        cfin = inner & np.isfinite(cblock).all(0)
+    cnear = np.where(seen, conf[np.clip(ny, 0, h - 1), np.clip(nx, 0, w - 1)], np.nan)
+    expect_c = np.where(cfin, map_coordinates(conf.astype(np.float64), [y, x], order=1, mode="nearest"), cnear)
+    assert (~cfin & np.isfinite(expect_c) & inner).sum() > 0  # the nearest fallback next to the NaN patch
+    assert np.array_equal(np.isfinite(c), np.isfinite(expect_c))
+    fin = np.isfinite(c)
+    assert np.abs(c[fin] - expect_c[fin]).max() < 1e-5
