@@ -59,7 +59,7 @@ def test_depth_and_fused_surface_match_truth(take):
         fig = depth_errors(e, np.zeros_like(e), np.ones(e.shape, bool))
         assert fig["median_abs_depth_error_mm"] <= 0.4
         assert fig["rms_depth_error_mm"] <= 2.0
-        assert fig["completeness"] >= 0.95  # the project's floor; 0.943 without the slanted-window growth, 0.954 with it
+        assert fig["completeness"] >= 0.95  # the project's floor; 0.956 with growth (grow_tries 2), 0.943 without it
         V, F = face_mesh(frame)
         s = surface_errors(take / "surfaces" / f"{frame:06d}.ply", V, F)
         assert s["surface_rms_mm"] <= 1.2
