@@ -124,21 +124,21 @@ def rectified_coords_of_camera_pixels(rect: Rectification, *, step: int = 8):
 
 
 @njit(cache=True, parallel=True)
-def _camera_grid(d, c, x, y, max_step, coef, z_out, c_out):
+def _camera_grid(d, c, uv, max_step, coef, z_out, c_out):
     """Depth from ``d`` and the values of ``c`` (both on the rectified grid) at the camera pixels'
-    rectified ``(x, y)``, in one pass (see :func:`depth_and_values_on_camera_grid`).
+    rectified ``uv`` [h, w, 2], in one pass (see :func:`depth_and_values_on_camera_grid`).
 
     Written here: OpenCV's ``remap`` interpolates one map per call, and
     the spread test, the nearest-pixel fallback and the depth took a dozen
     passes over the image more; one loop does it all.
     """
     H, W = d.shape
-    h, w = x.shape
+    h, w = uv.shape[:2]
     ax, bx, ay, by, cz, qw, qd = coef
     for i in prange(h):
         for j in range(w):
-            xf = np.float64(x[i, j])
-            yf = np.float64(y[i, j])
+            xf = np.float64(uv[i, j, 0])
+            yf = np.float64(uv[i, j, 1])
             z_out[i, j] = np.nan
             c_out[i, j] = np.nan
             if not (xf > -1.0 and xf < W and yf > -1.0 and yf < H):  # NaN fails too
@@ -192,15 +192,14 @@ def depth_and_values_on_camera_grid(disparity, values, rect: Rectification, *, m
     c = np.ascontiguousarray(values, np.float32)
     if d.shape != c.shape or d.ndim != 2:
         raise ValueError(f"disparity {d.shape} and values {c.shape} must be one 2-D shape")
-    uv = rectified_coords_of_camera_pixels(rect)
-    x, y = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
+    uv = rectified_coords_of_camera_pixels(rect)  # cached; read in place, not split into planes
     Q = rect.Q.astype(np.float64)
     r = rect.R1[:, 2].astype(np.float64)  # z of R1.T @ X
     # z = r . (Q[0,0] x + Q[0,3], Q[1,1] y + Q[1,3], Q[2,3]) / (Q[3,2] d + Q[3,3])
     coef = (r[0] * Q[0, 0], r[0] * Q[0, 3], r[1] * Q[1, 1], r[1] * Q[1, 3], r[2] * Q[2, 3], Q[3, 3], Q[3, 2])
-    z = np.empty(x.shape, np.float32)
-    v = np.empty(x.shape, np.float32)
-    _camera_grid(d, c, x, y, float(max_step), coef, z, v)
+    z = np.empty(uv.shape[:2], np.float32)
+    v = np.empty(uv.shape[:2], np.float32)
+    _camera_grid(d, c, uv, float(max_step), coef, z, v)
     return z, v
 
 

@@ -943,6 +943,9 @@ def _average_neutral(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, 
 
     X0 = first["X"]
     s0, R0, t0, jaw0, coef0 = first["pose"]
+    out = {"used": [frame], "left_out": {}, "lip_rms_mm": {}, "motion": {}}
+    if opts.neutral_frames <= 1:
+        return {**out, "X": X0, "jaw": float(jaw0), "coef": None if coef0 is None else np.asarray(coef0, np.float64)}
     # the nose too (unlike _rigid_part, which aligns the generic base, whose nose is not the
     # subject's): both wraps fit this subject's nose, which pins the rotation that the smooth
     # forehead and cheeks leave loose (without it, 0.076 against 0.033 degrees off on the tests' take)
@@ -953,7 +956,6 @@ def _average_neutral(ws: Take, rig_, rig_path, frame: int, base_mesh: BaseMesh, 
         rigid = np.setdiff1d(base_mesh.groups["skin"], moving)
     upper = np.intersect1d(rigid, first["seen"])
     lips = base_mesh.groups["lips"]
-    out = {"used": [frame], "left_out": {}, "lip_rms_mm": {}, "motion": {}}
     wraps, jaws, coefs = [X0], [jaw0], [coef0]
     for f in range(frame + 1, frame + opts.neutral_frames):
         key = str(f)
@@ -1062,7 +1064,8 @@ def wrap_template(take, out, *, frame: int, base=None, rig=None, pattern: str | 
     rig_path = ws.rig_file(rig)
     base_mesh = read_base_mesh(base)
     rig_ = read_rig(rig_path)
-    w = _wrap_frame(ws, rig_, rig_path, frame, base_mesh, pattern, opts, seen=True)
+    # the seen vertices serve only the further frames' motion fit
+    w = _wrap_frame(ws, rig_, rig_path, frame, base_mesh, pattern, opts, seen=opts.neutral_frames > 1)
     avg = _average_neutral(ws, rig_, rig_path, frame, base_mesh, pattern, opts, w)
     X = avg["X"]
     markers = _layout(X, base_mesh.faces, w["points"], w["arcs"], opts.contour_spacing_mm)
