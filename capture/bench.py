@@ -52,23 +52,41 @@ def _truth_mesh(take, frame):
 
 
 def _accuracy(take, rig, frames, depth_dir, surf_dir, surfaces=True):
-    from capture.reconstruct import depth_errors, seen_by_both, surface_errors
+    from capture.reconstruct import depth_errors, near_depth_steps, pixel_surface_distances, seen_by_both, surface_errors
 
     ws = Take(take)
-    errs, surf = [], []
+    errs, surf, near, steps = [], [], [], []
     for f in frames:
+        V = F = None
+        if surfaces and ws.truth.mesh.is_dir():
+            V, F = _truth_mesh(take, f)
         for a, b in rig.pairs:
             za = np.load(ws.truth.depth(a, f))
             zb = np.load(ws.truth.depth(b, f))
             m = seen_by_both(za, rig[a], zb, rig[b])
             z = np.load(ws.depth_map(depth_dir, a, f))
             errs.append((z - za)[m])
-        if surfaces and ws.truth.mesh.is_dir() and ws.surface(f, surf_dir).is_file():
-            V, F = _truth_mesh(take, f)
+            if V is not None:  # in 3D: the same pixels, in the same (row-major) order
+                near.append(pixel_surface_distances(z, rig[a], V, F, m))
+                steps.append(near_depth_steps(za)[m & np.isfinite(z)])
+        if V is not None and ws.surface(f, surf_dir).is_file():
             surf.append(surface_errors(ws.surface(f, surf_dir), V, F))
     e = np.concatenate(errs)
     out = depth_errors(e, np.zeros_like(e), np.ones(e.shape, bool))
     out["depth_error_p99_mm"] = float(np.nanpercentile(np.abs(e), 99))
+    if near:
+        d = np.concatenate(near)
+        ef = e[np.isfinite(e)]  # the judged pixels: truth in both views, an estimate
+        assert len(ef) == len(d)
+        out["point_to_surface_rms_mm"] = float(np.sqrt(np.mean(d**2))) if d.size else None
+        out["point_to_surface_median_mm"] = float(np.median(d)) if d.size else None
+        if steps:
+            # a band around the true depth steps and silhouettes: the windows there straddle two surfaces
+            band = np.concatenate(steps)
+            sq = ef**2
+            out["rms_depth_error_away_from_depth_steps_mm"] = float(np.sqrt(np.mean(sq[~band]))) if (~band).any() else None
+            out["squared_depth_error_share_near_depth_steps"] = float(sq[band].sum() / max(sq.sum(), 1e-30))
+            out["pixels_near_depth_steps_fraction"] = float(np.mean(band))
     if surf:
         out["surface_rms_mm"] = float(np.sqrt(np.mean([s["surface_rms_mm"] ** 2 for s in surf])))
         out["surface_median_mm"] = float(np.median([s["surface_median_mm"] for s in surf]))
@@ -328,6 +346,13 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
         full search on every frame, timed frame by frame back to back with
         them; ``temporal_rms_ratio_fast_frames`` the depth RMS ratio of the
         two on the fastest-moving frames, ``sgbm`` the OpenCV baseline's.
+        The same pixels judged in 3D (:func:`capture.reconstruct.pixel_surface_distances`):
+        ``point_to_surface_rms_mm`` and ``_median_mm``, each pixel's point to
+        the true mesh; ``rms_depth_error_away_from_depth_steps_mm``, the depth
+        RMS farther than 4 px from a true depth step of 2 mm or the surface's
+        edge (:func:`capture.reconstruct.near_depth_steps`), and
+        ``squared_depth_error_share_near_depth_steps``, the share of the
+        squared depth error within that band (``pixels_near_depth_steps_fraction``).
     """
     import os
     from pathlib import Path

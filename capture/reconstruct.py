@@ -55,7 +55,8 @@ from lipcap.resume import ResumeTally, content_key, digest, file_key, parse_fram
 from lipcap.take import Take
 
 __all__ = ["frame_key", "reconstruct_frame", "reconstruct_segment", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
-           "match_pair", "match_rectified"]
+           "match_pair", "match_rectified", "depth_errors", "surface_errors", "pixel_surface_distances",
+           "near_depth_steps", "seen_by_both"]
 
 _SETUP_CACHE: dict = {}
 _RIG_CACHE: dict = {}
@@ -947,3 +948,82 @@ def surface_errors(ply_path, vertices, faces):
         "surface_p99_mm": float(np.percentile(d, 99)) if d.size else None,
         "vertices": int(len(P)),
     }
+
+
+def pixel_surface_distances(depth, cam, vertices, faces, mask=None):
+    """Distance from each estimated pixel's point to a true mesh (mm).
+
+    A depth error along the line of sight overstates how far a point lies
+    from the surface where the point has slid off an occluding profile: a
+    point a fraction of a millimetre beside the nose's edge, at the nose's
+    depth, is many millimetres in front of the cheek its pixel sees.
+
+    Parameters
+    ----------
+    depth : float [H, W]
+        Estimated camera-frame depth on the camera's own (distorted) pixel
+        grid, mm; NaN where there is none.
+    cam : lipcap.rigfile.Camera
+        The camera, in the frame of ``vertices``.
+    vertices, faces : arrays [V, 3], [T, 3]
+        The true mesh (mm).
+    mask : bool [H, W], optional
+        The pixels to judge (default: all); those without an estimate are
+        passed over.
+
+    Returns
+    -------
+    float64 [N]
+        Over the judged pixels with an estimate, in row-major order: from the
+        pixel's point to the nearest point of the mesh (Open3D
+        ``RaycastingScene.compute_distance``).
+    """
+    import open3d as o3d
+
+    z = np.asarray(depth, np.float64)
+    judge = np.isfinite(z) if mask is None else (np.asarray(mask, bool) & np.isfinite(z))
+    ys, xs = np.nonzero(judge)
+    if not len(xs):
+        return np.zeros(0)
+    n = cam.undistort(np.stack([xs, ys], -1).astype(np.float64).reshape(-1, 1, 2), iterations=40, eps=1e-10)
+    ray = np.concatenate([n.reshape(-1, 2), np.ones((len(xs), 1))], 1)  # camera frame, z = 1
+    X = (ray * z[ys, xs][:, None] - cam.t) @ cam.R  # x_cam = R x + t
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(X.astype(np.float32))).numpy().astype(np.float64)
+
+
+def near_depth_steps(depth, *, step_mm: float = 2.0, radius_px: float = 4.0):
+    """Pixels of a true depth map within ``radius_px`` of a depth step or of the surface's edge.
+
+    Where the surface steps back (an occluding profile such as the nose or
+    the lips seen from the side, or the face's silhouette) a matching window
+    straddles both sides, and depth errors of many millimetres collect in a
+    band a few pixels wide; the judging figures report that band apart.
+
+    Parameters
+    ----------
+    depth : float [H, W]
+        True depth, mm; NaN where no surface is seen.
+    step_mm : float, keyword-only
+        A pixel lies on a step when a pixel of its 3 x 3 neighbourhood is
+        farther than this in depth, or has no surface.
+    radius_px : float, keyword-only
+        Euclidean distance from the nearest step pixel, pixels.
+
+    Returns
+    -------
+    bool [H, W]
+        True at the surface's pixels within ``radius_px`` of a step pixel (step pixels included).
+    """
+    from scipy import ndimage
+
+    z = np.asarray(depth, np.float64)
+    seen = np.isfinite(z)
+    far = np.where(seen, z, np.inf)  # no surface: infinitely far
+    deepest = ndimage.maximum_filter(far, size=3, mode="nearest")
+    with np.errstate(invalid="ignore"):
+        step = seen & (deepest - far > step_mm)
+    if not step.any():
+        return np.zeros(z.shape, bool)
+    return seen & (ndimage.distance_transform_edt(~step) <= radius_px)
