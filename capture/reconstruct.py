@@ -981,6 +981,8 @@ def pixel_surface_distances(depth, cam, vertices, faces, mask=None):
     import open3d as o3d
 
     z = np.asarray(depth, np.float64)
+    if z.shape != (cam.size[1], cam.size[0]):
+        raise ValueError(f"depth map of {z.shape[1]} x {z.shape[0]} px for camera {cam.name} of {cam.size[0]} x {cam.size[1]}")
     judge = np.isfinite(z) if mask is None else (np.asarray(mask, bool) & np.isfinite(z))
     ys, xs = np.nonzero(judge)
     if not len(xs):

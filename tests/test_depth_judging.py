@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import open3d as o3d
+import pytest
 
 from capture.reconstruct import near_depth_steps, pixel_surface_distances
 from lipcap.rigfile import Camera
@@ -62,6 +63,8 @@ def test_pixel_surface_distances_match_the_analytic_sphere():
     assert want[moved].mean() > 0.3 and want[~moved].max() < 1e-9  # the figure sees the moved pixels
     assert got[moved].mean() > 0.3 and got[~moved].max() < 0.01
     assert pixel_surface_distances(np.full(depth.shape, np.nan), cam, V, np.asarray(sphere.triangles)).size == 0
+    with pytest.raises(ValueError, match="160 x 120"):
+        pixel_surface_distances(depth.T, cam, V, np.asarray(sphere.triangles))
 
 
 def _brute_near_steps(z, step_mm, radius_px):
