@@ -57,6 +57,11 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--width", type=int, default=640, help="IR image width of boards and take (default 640)")
     p.add_argument("--height", type=int, default=512, help="IR image height (default 512)")
     p.add_argument("--views", type=int, default=16, help="board poses of the calibration session (default 16)")
+    p.add_argument("--seed", type=int, default=SEED,
+                   help=f"renders' seed: sentences, painted dots, patterns, noise (default {SEED})")
+    p.add_argument("--subject", type=int, default=None, metavar="SEED",
+                   help="the talker's identity (default: the renderer's, 1; 0 is the base face the template is "
+                        "wrapped from)")
     p.add_argument("--components", type=int, default=60, help="manifold X components (default 60)")
     p.add_argument("--states", type=int, default=60, help="manifold K-means states (default 60)")
     p.add_argument("--workdir", metavar="DIR", help="keep the renders here and reuse them (default: a temporary folder)")
@@ -77,11 +82,13 @@ def _bench(args) -> int:
             raise UsageError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be positive")
     if args.views < 4:
         raise UsageError(f"--views {args.views}: calibration needs at least 4 board poses")
+    if args.seed < 0 or (args.subject is not None and args.subject < 0):
+        raise UsageError("--seed and --subject: must be non-negative")
     if args.resume and not args.workdir:
         raise UsageError("--resume: needs --workdir, the folder of the run to go on with")
     emit(run_bench(seconds=args.seconds, heldout_seconds=args.heldout_seconds, width=args.width, height=args.height,
                    views=args.views, components=args.components, states=args.states, workdir=args.workdir,
-                   resume=args.resume), args.json)
+                   resume=args.resume, seed=args.seed, subject=args.subject), args.json)
     return 0
 
 
@@ -121,23 +128,25 @@ class _Clock:
         self.cpu[name] = self.cpu.get(name, 0.0) + _cpu_seconds() - c0
 
 
-def _renders(root: Path, *, seconds, heldout_seconds, width, height, views, clock) -> dict:
+def _renders(root: Path, *, seconds, heldout_seconds, width, height, views, clock, seed: int = SEED,
+             subject: int | None = None) -> dict:
     """Board session, take and held-out speech in ``root`` (rendered once, reused after)."""
     from lipcap.atomic import load_json
 
     from lipcap.chain import restore_truth
 
-    shape = ["--width", str(width), "--height", str(height), "--seed", str(SEED)]
+    shape = ["--width", str(width), "--height", str(height), "--seed", str(seed)]
+    who = [] if subject is None else ["--subject", str(subject)]
     boards, take, heldout = root / "boards", root / "take", root / "heldout"
     restore_truth(take, boards)  # a killed run's, before the renderer looks for it
     with clock("render_boards"):
         _lipcap(["rig", "boards", "--views", str(views), "--board", "charuco", *shape, "--out", str(boards)])
     with clock("render_take"):
-        _lipcap(["rig", "render", "--seconds", f"{seconds:g}", *shape, "--out", str(take)])
+        _lipcap(["rig", "render", "--seconds", f"{seconds:g}", *shape, *who, "--out", str(take)])
     subject = int(load_json(take / "take.json").get("subject", 0))
     with clock("render_heldout"):  # the same talker reading sentences no training take reads
         _lipcap(["rig", "speech", "--seconds", f"{heldout_seconds:g}", "--subset", "heldout", "--subject", str(subject),
-                 "--seed", str(SEED + 1), "--out", str(heldout)])
+                 "--seed", str(seed + 1), "--out", str(heldout)])
     return {"boards": boards, "take": take, "heldout": heldout}
 
 
@@ -233,7 +242,8 @@ def _chain(r: dict, run: Path, *, components: int, states: int, clock, resume: b
 
 
 def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: int = 640, height: int = 512,
-              views: int = 16, components: int = 60, states: int = 60, workdir=None, resume: bool = False) -> dict:
+              views: int = 16, components: int = 60, states: int = 60, workdir=None, resume: bool = False,
+              seed: int = SEED, subject: int | None = None) -> dict:
     """The captured chain's figures against truth, and the truth-trained baseline, in one run.
 
     Parameters
@@ -254,6 +264,11 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
     resume : bool
         Keep ``workdir/run`` from the last run (the bench's own) and let its
         stages resume their finished work; the seconds cover what was left.
+    seed : int
+        The renders' seed (the take's sentences, painted dots, projector
+        patterns and noise; the held-out speech uses ``seed + 1``).
+    subject : int, optional
+        The talker's identity (default: the renderer's).
 
     Returns
     -------
@@ -262,12 +277,14 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
     """
     import tempfile
 
+    from lipcap.atomic import load_json
+
     clock = _Clock()
     with contextlib.ExitStack() as stack:
         root = Path(workdir) if workdir else Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="lipcap-chain-")))
         root.mkdir(parents=True, exist_ok=True)
         r = _renders(root, seconds=seconds, heldout_seconds=heldout_seconds, width=width, height=height, views=views,
-                     clock=clock)
+                     clock=clock, seed=seed, subject=subject)
         resumed = resume and (root / "run" / RUN_MARK).is_file()
         run = _fresh_run(root, resume=resume)
         c = _chain(r, run, components=components, states=states, clock=clock, resume=resumed)
@@ -283,7 +300,8 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
     res["seconds_per_frame_synth_evaluate"] = clock.wall["synth_evaluate"] / max(res["heldout_frames"], 1)
     res["render_seconds"] = {k: round(v, 2) for k, v in clock.wall.items() if k.startswith("render_")}
     res["cpu_seconds"] = {k: round(v, 2) for k, v in clock.cpu.items()}
-    res.update({"take_seconds": seconds, "width": width, "height": height, "views": views, "resumed": resumed})
+    res.update({"take_seconds": seconds, "width": width, "height": height, "views": views, "resumed": resumed,
+                "seed": seed, "subject": int(load_json(r["take"] / "take.json").get("subject", 0))})
     return res
 
 

@@ -8,6 +8,7 @@ the true ones after a rigid alignment computed here with SciPy (not lipcap's Kab
 """
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -283,6 +284,32 @@ def test_bench_chain_resume_keeps_its_own_run_folder_and_relinks_the_take(tmp_pa
     assert main(["bench", "chain", "--resume", "--json"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--resume" in err[0] and "--workdir" in err[0]
+
+
+def test_bench_chain_renders_the_talker_and_seed_asked_for(tmp_path, monkeypatch, capsys):
+    import lipcap.bench_chain as bc
+    from lipcap.cli import main
+
+    calls = []
+
+    def render(argv):  # the render commands as the bench gives them; a take.json as the renderer writes
+        calls.append(argv)
+        if argv[:2] == ["rig", "render"]:
+            out = Path(argv[argv.index("--out") + 1])
+            out.mkdir(parents=True)
+            (out / "take.json").write_text(json.dumps({"subject": int(argv[argv.index("--subject") + 1])}))
+
+    monkeypatch.setattr(bc, "_lipcap", render)
+    bc._renders(tmp_path, seconds=1.0, heldout_seconds=2.0, width=64, height=48, views=4, clock=bc._Clock(),
+                seed=9, subject=3)
+    boards, take, heldout = calls
+    flag = lambda argv, name: argv[argv.index(name) + 1]  # noqa: E731
+    assert flag(boards, "--seed") == flag(take, "--seed") == "9" and flag(take, "--subject") == "3"
+    assert flag(heldout, "--seed") == "10" and flag(heldout, "--subject") == "3"  # other sentences, the same talker
+    capsys.readouterr()
+    assert main(["bench", "chain", "--subject", "-1", "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--subject" in err[0]
 
 
 def test_a_resumed_bench_keeps_a_template_only_while_what_it_was_wrapped_from_holds(demo, tmp_path):
