@@ -52,47 +52,66 @@ def _truth_mesh(take, frame):
 
 
 def _accuracy(take, rig, frames, depth_dir, surf_dir, surfaces=True):
-    from capture.reconstruct import depth_errors, near_depth_steps, pixel_surface_distances, seen_by_both, surface_errors
+    from capture.reconstruct import depth_errors, mesh_scene, near_depth_steps, pixel_surface_distances, seen_by_both, \
+        surface_errors
 
     ws = Take(take)
-    errs, surf, near, steps = [], [], [], []
+    errs, surf, near, bands = [], [], [], []
+    judge_3d = surfaces and ws.truth.mesh.is_dir()
     for f in frames:
-        V = F = None
-        if surfaces and ws.truth.mesh.is_dir():
+        V = F = scene = None
+        if judge_3d:
             V, F = _truth_mesh(take, f)
+            scene = mesh_scene(V, F)
         for a, b in rig.pairs:
             za = np.load(ws.truth.depth(a, f))
             zb = np.load(ws.truth.depth(b, f))
             m = seen_by_both(za, rig[a], zb, rig[b])
             z = np.load(ws.depth_map(depth_dir, a, f))
             errs.append((z - za)[m])
-            if V is not None:  # in 3D: the same pixels, in the same (row-major) order
-                near.append(pixel_surface_distances(z, rig[a], V, F, m))
-                steps.append(near_depth_steps(za)[m & np.isfinite(z)])
-        if V is not None and ws.surface(f, surf_dir).is_file():
+            if judge_3d:  # in 3D: the same pixels (truth in both views, an estimate), in the same row-major order
+                near.append(pixel_surface_distances(z, rig[a], V, F, m, scene=scene))
+                bands.append(near_depth_steps(za)[m & np.isfinite(z)])
+        if judge_3d and ws.surface(f, surf_dir).is_file():
             surf.append(surface_errors(ws.surface(f, surf_dir), V, F))
     e = np.concatenate(errs)
     out = depth_errors(e, np.zeros_like(e), np.ones(e.shape, bool))
     out["depth_error_p99_mm"] = float(np.nanpercentile(np.abs(e), 99))
-    if near:
-        d = np.concatenate(near)
-        ef = e[np.isfinite(e)]  # the judged pixels: truth in both views, an estimate
-        assert len(ef) == len(d)
-        out["point_to_surface_rms_mm"] = float(np.sqrt(np.mean(d**2))) if d.size else None
-        out["point_to_surface_median_mm"] = float(np.median(d)) if d.size else None
-        if steps:
-            # a band around the true depth steps and silhouettes: the windows there straddle two surfaces
-            band = np.concatenate(steps)
-            sq = ef**2
-            out["rms_depth_error_away_from_depth_steps_mm"] = float(np.sqrt(np.mean(sq[~band]))) if (~band).any() else None
-            out["squared_depth_error_share_near_depth_steps"] = float(sq[band].sum() / max(sq.sum(), 1e-30))
-            out["pixels_near_depth_steps_fraction"] = float(np.mean(band))
+    out.update(_pixel_figures(e, np.concatenate(near) if judge_3d else None,
+                              np.concatenate(bands) if judge_3d else None))
     if surf:
         out["surface_rms_mm"] = float(np.sqrt(np.mean([s["surface_rms_mm"] ** 2 for s in surf])))
         out["surface_median_mm"] = float(np.median([s["surface_median_mm"] for s in surf]))
         out["surface_vertices"] = int(np.mean([s["vertices"] for s in surf]))
     else:
         out["surface_rms_mm"] = None
+    return out
+
+
+def _pixel_figures(errors, distances, near_steps) -> dict:
+    """The judged pixels' figures in 3D and by the true depth steps.
+
+    ``errors``: depth errors over the judged pixels, NaN where there is no
+    estimate; ``distances`` and ``near_steps``: over the pixels with an
+    estimate, in the same order (None: not judged, the figures None).
+    """
+    keys = ("point_to_surface_rms_mm", "point_to_surface_median_mm", "rms_depth_error_away_from_depth_steps_mm",
+            "squared_depth_error_share_near_depth_steps", "pixels_near_depth_steps_fraction")
+    out = dict.fromkeys(keys)
+    e = np.asarray(errors, np.float64)
+    e = e[np.isfinite(e)]
+    if distances is None or not e.size:
+        return out
+    d, band = np.asarray(distances, np.float64), np.asarray(near_steps, bool)
+    if not len(d) == len(band) == len(e):
+        raise ValueError(f"{len(e)} depth errors, {len(d)} distances and {len(band)} band flags: not the same pixels")
+    sq = e**2
+    out["point_to_surface_rms_mm"] = float(np.sqrt(np.mean(d**2)))
+    out["point_to_surface_median_mm"] = float(np.median(d))
+    # a band around the true depth steps and silhouettes: the windows there straddle two surfaces
+    out["rms_depth_error_away_from_depth_steps_mm"] = float(np.sqrt(np.mean(sq[~band]))) if (~band).any() else None
+    out["squared_depth_error_share_near_depth_steps"] = float(sq[band].sum() / sq.sum()) if sq.sum() > 0 else None
+    out["pixels_near_depth_steps_fraction"] = float(np.mean(band))
     return out
 
 
@@ -348,7 +367,9 @@ def run_bench(*, take=None, width=1280, height=1024, frames=2, sweep_planes=4, r
         two on the fastest-moving frames, ``sgbm`` the OpenCV baseline's.
         The same pixels judged in 3D (:func:`capture.reconstruct.pixel_surface_distances`):
         ``point_to_surface_rms_mm`` and ``_median_mm``, each pixel's point to
-        the true mesh; ``rms_depth_error_away_from_depth_steps_mm``, the depth
+        the nearest point of the true mesh (the points' shape, not each
+        pixel's depth: a point on a nearer surface than its pixel's scores
+        near 0); ``rms_depth_error_away_from_depth_steps_mm``, the depth
         RMS farther than 4 px from a true depth step of 2 mm or the surface's
         edge (:func:`capture.reconstruct.near_depth_steps`), and
         ``squared_depth_error_share_near_depth_steps``, the share of the

@@ -56,7 +56,7 @@ from lipcap.take import Take
 
 __all__ = ["frame_key", "reconstruct_frame", "reconstruct_segment", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
            "match_pair", "match_rectified", "depth_errors", "surface_errors", "pixel_surface_distances",
-           "near_depth_steps", "seen_by_both"]
+           "near_depth_steps", "mesh_scene", "seen_by_both"]
 
 _SETUP_CACHE: dict = {}
 _RIG_CACHE: dict = {}
@@ -950,7 +950,7 @@ def surface_errors(ply_path, vertices, faces):
     }
 
 
-def pixel_surface_distances(depth, cam, vertices, faces, mask=None):
+def pixel_surface_distances(depth, cam, vertices, faces, mask=None, *, scene=None):
     """Distance from each estimated pixel's point to a true mesh (mm).
 
     A depth error along the line of sight overstates how far a point lies
@@ -970,13 +970,18 @@ def pixel_surface_distances(depth, cam, vertices, faces, mask=None):
     mask : bool [H, W], optional
         The pixels to judge (default: all); those without an estimate are
         passed over.
+    scene : open3d.t.geometry.RaycastingScene, optional
+        The mesh already in a scene (one per mesh, for several cameras);
+        ``vertices`` and ``faces`` are then not read.
 
     Returns
     -------
     float64 [N]
         Over the judged pixels with an estimate, in row-major order: from the
         pixel's point to the nearest point of the mesh (Open3D
-        ``RaycastingScene.compute_distance``).
+        ``RaycastingScene.compute_distance``). This judges the points' shape,
+        not each pixel: a point that took a nearer surface's depth lies close
+        to that surface and scores near 0.
     """
     import open3d as o3d
 
@@ -990,9 +995,18 @@ def pixel_surface_distances(depth, cam, vertices, faces, mask=None):
     n = cam.undistort(np.stack([xs, ys], -1).astype(np.float64).reshape(-1, 1, 2), iterations=40, eps=1e-10)
     ray = np.concatenate([n.reshape(-1, 2), np.ones((len(xs), 1))], 1)  # camera frame, z = 1
     X = (ray * z[ys, xs][:, None] - cam.t) @ cam.R  # x_cam = R x + t
+    if scene is None:
+        scene = mesh_scene(vertices, faces)
+    return scene.compute_distance(o3d.core.Tensor(X.astype(np.float32))).numpy().astype(np.float64)
+
+
+def mesh_scene(vertices, faces):
+    """An Open3D ``RaycastingScene`` holding one triangle mesh (float32 vertices), for distance queries."""
+    import open3d as o3d
+
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(X.astype(np.float32))).numpy().astype(np.float64)
+    return scene
 
 
 def near_depth_steps(depth, *, step_mm: float = 2.0, radius_px: float = 4.0):

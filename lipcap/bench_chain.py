@@ -59,7 +59,7 @@ def register_bench(bench_sub) -> None:
     p.add_argument("--views", type=int, default=16, help="board poses of the calibration session (default 16)")
     p.add_argument("--seed", type=int, default=SEED,
                    help=f"renders' seed: sentences, painted dots, patterns, noise (default {SEED})")
-    p.add_argument("--subject", type=int, default=None, metavar="SEED",
+    p.add_argument("--subject", type=int, default=None, metavar="ID",
                    help="the talker's identity (default: the renderer's, 1; 0 is the base face the template is "
                         "wrapped from)")
     p.add_argument("--components", type=int, default=60, help="manifold X components (default 60)")
@@ -82,8 +82,9 @@ def _bench(args) -> int:
             raise UsageError(f"--{name.replace('_', '-')} {getattr(args, name)}: must be positive")
     if args.views < 4:
         raise UsageError(f"--views {args.views}: calibration needs at least 4 board poses")
-    if args.seed < 0 or (args.subject is not None and args.subject < 0):
-        raise UsageError("--seed and --subject: must be non-negative")
+    for name in ("seed", "subject"):
+        if getattr(args, name) is not None and getattr(args, name) < 0:
+            raise UsageError(f"--{name} {getattr(args, name)}: must be 0 or more")
     if args.resume and not args.workdir:
         raise UsageError("--resume: needs --workdir, the folder of the run to go on with")
     emit(run_bench(seconds=args.seconds, heldout_seconds=args.heldout_seconds, width=args.width, height=args.height,

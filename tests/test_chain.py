@@ -297,7 +297,8 @@ def test_bench_chain_renders_the_talker_and_seed_asked_for(tmp_path, monkeypatch
         if argv[:2] == ["rig", "render"]:
             out = Path(argv[argv.index("--out") + 1])
             out.mkdir(parents=True)
-            (out / "take.json").write_text(json.dumps({"subject": int(argv[argv.index("--subject") + 1])}))
+            subject = int(argv[argv.index("--subject") + 1]) if "--subject" in argv else 1
+            (out / "take.json").write_text(json.dumps({"subject": subject}))
 
     monkeypatch.setattr(bc, "_lipcap", render)
     bc._renders(tmp_path, seconds=1.0, heldout_seconds=2.0, width=64, height=48, views=4, clock=bc._Clock(),
@@ -306,10 +307,14 @@ def test_bench_chain_renders_the_talker_and_seed_asked_for(tmp_path, monkeypatch
     flag = lambda argv, name: argv[argv.index(name) + 1]  # noqa: E731
     assert flag(boards, "--seed") == flag(take, "--seed") == "9" and flag(take, "--subject") == "3"
     assert flag(heldout, "--seed") == "10" and flag(heldout, "--subject") == "3"  # other sentences, the same talker
-    capsys.readouterr()
-    assert main(["bench", "chain", "--subject", "-1", "--json"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--subject" in err[0]
+    calls.clear()
+    bc._renders(tmp_path / "default", seconds=1.0, heldout_seconds=2.0, width=64, height=48, views=4, clock=bc._Clock())
+    assert "--subject" not in calls[1] and flag(calls[1], "--seed") == str(bc.SEED)  # the renderer's own talker
+    for name in ("--seed", "--subject"):
+        capsys.readouterr()
+        assert main(["bench", "chain", name, "-1", "--json"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"{name} -1" in err[0]
 
 
 def test_a_resumed_bench_keeps_a_template_only_while_what_it_was_wrapped_from_holds(demo, tmp_path):

@@ -12,8 +12,9 @@ from lipcap.rigfile import Camera
 
 
 def _camera():
+    # as wide as the rig's cameras (f = 1.48 widths) and a stronger lens: 9 px of distortion at the corners
     R = cv2.Rodrigues(np.array([0.05, np.deg2rad(10.0), -0.03]))[0]
-    return Camera("c", [[600.0, 0, 81.3], [0, 602.0, 58.6], [0, 0, 1]], [-0.12, 0.03, 0.001, -0.0015, 0.0],
+    return Camera("c", [[237.0, 0, 81.3], [0, 238.0, 58.6], [0, 0, 1]], [-0.3, 0.1, 0.001, -0.0015, -0.02],
                   R, [4.0, -6.0, 20.0], (160, 120))
 
 
@@ -33,7 +34,7 @@ def _pixel_rays(cam):
 def test_pixel_surface_distances_match_the_analytic_sphere():
     cam = _camera()
     origin, dirs = _pixel_rays(cam)
-    centre, radius = origin + cam.R.T @ [-3.0, 5.0, 300.0], 25.0  # in front of the camera, its rim in view
+    centre, radius = origin + cam.R.T @ [-3.0, 5.0, 150.0], 52.0  # its rim near the image's corners
     # the nearer intersection of origin + s dirs with the sphere: s is the camera-frame depth
     oc = origin - centre
     a, b, c = np.sum(dirs**2, 1), 2 * dirs @ oc, oc @ oc - radius**2
@@ -42,7 +43,7 @@ def test_pixel_surface_distances_match_the_analytic_sphere():
         s = (-b - np.sqrt(disc)) / (2 * a)
     w, h = cam.size
     depth = np.where(disc > 0, s, np.nan).reshape(h, w)
-    assert 0.3 < np.isfinite(depth).mean() < 0.9  # the sphere and its silhouette are in view
+    assert 0.5 < np.isfinite(depth).mean() < 0.97  # the sphere and its silhouette are in view
     rng = np.random.default_rng(3)
     est = depth + np.where(rng.random(depth.shape) < 0.5, rng.uniform(-3.0, 3.0, depth.shape), 0.0)
     est[rng.random(depth.shape) < 0.1] = np.nan
@@ -65,6 +66,22 @@ def test_pixel_surface_distances_match_the_analytic_sphere():
     assert pixel_surface_distances(np.full(depth.shape, np.nan), cam, V, np.asarray(sphere.triangles)).size == 0
     with pytest.raises(ValueError, match="160 x 120"):
         pixel_surface_distances(depth.T, cam, V, np.asarray(sphere.triangles))
+
+
+def test_pixel_figures_by_hand():
+    from capture.bench import _pixel_figures
+
+    errors = np.array([0.1, np.nan, -0.2, 3.0])  # the second pixel has no estimate
+    got = _pixel_figures(errors, np.array([0.05, 0.1, 0.4]), np.array([False, False, True]))
+    assert got["point_to_surface_rms_mm"] == pytest.approx(np.sqrt((0.05**2 + 0.1**2 + 0.4**2) / 3))
+    assert got["point_to_surface_median_mm"] == pytest.approx(0.1)
+    assert got["rms_depth_error_away_from_depth_steps_mm"] == pytest.approx(np.sqrt((0.01 + 0.04) / 2))
+    assert got["squared_depth_error_share_near_depth_steps"] == pytest.approx(9.0 / 9.05)
+    assert got["pixels_near_depth_steps_fraction"] == pytest.approx(1 / 3)
+    for none in (_pixel_figures(errors, None, None), _pixel_figures(np.full(3, np.nan), np.zeros(0), np.zeros(0, bool))):
+        assert set(none) == set(got) and all(v is None for v in none.values())
+    with pytest.raises(ValueError, match="not the same pixels"):
+        _pixel_figures(errors, np.array([0.05, 0.1]), np.array([False, True]))
 
 
 def _brute_near_steps(z, step_mm, radius_px):
