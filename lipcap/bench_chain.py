@@ -320,6 +320,7 @@ def _judge(r: dict, c: dict, run: Path, *, components: int, states: int, clock) 
     R, t = fit_transform(reg, truth.mesh)
     res.update(_registration_errors(reg, MeshSequence(truth.mesh), R, t))
     res.update(_template_errors(c["template"], MeshSequence(truth.mesh), R, t, frame=0))
+    res.update(_template_marker_errors(c["template"], truth, R, t, frame=0))
     res.update(_manifold_comparison(r, c, run, truth, components=min(components, reg.n_frames - 1),
                                     states=min(states, reg.n_frames // 4), clock=clock,
                                     frames=reference_frames(reg)))
@@ -441,6 +442,62 @@ def _template_errors(template: Path, truth_seq, R, t, *, frame: int) -> dict:
     e = np.linalg.norm(X - np.asarray(truth_seq.vertices[frame], np.float64), axis=1)
     return {"template_rms_mm": float(np.sqrt(np.mean(e[skin] ** 2))),
             "template_lip_rms_mm": float(np.sqrt(np.mean(e[lips] ** 2)))}
+
+
+def _template_marker_errors(template: Path, truth, R, t, *, frame: int) -> dict:
+    """The template's point markers against the true dots some colour camera sees at ``frame`` (mm)."""
+    import numpy as np
+
+    from lipcap.atomic import load_json, load_npy
+    from lipcap.rigfile import read_rig
+    from registration.layout import read_template
+
+    tpl = read_template(template)
+    placed = tpl.marker_positions()[tpl.points] @ R.T + t
+    kinds = np.array([m["kind"] for m in load_json(truth.markers)["markers"]])
+    X = load_npy(truth.markers_3d)[frame]
+    seen = np.zeros(len(kinds), bool)
+    for name, cam in read_rig(truth.rig).cameras.items():
+        if cam.kind == "colour":
+            seen |= load_npy(truth.markers_visible(name))[frame]
+    return marker_placement(placed, X[(kinds == "point") & seen])
+
+
+def marker_placement(placed, true, *, within_mm: float = 2.0) -> dict:
+    """How a template's point markers match the true dots, one to one.
+
+    Parameters
+    ----------
+    placed : array [n, 3]
+        The template's point markers (in the truth's frame).
+    true : array [m, 3]
+        The true dots seen in the template's frame.
+    within_mm : float
+        A true dot counts as placed when its partner lies this close.
+
+    Returns
+    -------
+    dict
+        ``template_markers_visible`` (m), ``template_markers_placed`` (pairs
+        within ``within_mm``), ``template_marker_median_mm`` and
+        ``template_marker_max_mm`` over the pairs of the one-to-one assignment
+        that minimises the summed distance (SciPy's ``linear_sum_assignment``;
+        None without pairs).
+    """
+    import numpy as np
+    from scipy.optimize import linear_sum_assignment
+
+    placed, true = np.asarray(placed, np.float64).reshape(-1, 3), np.asarray(true, np.float64).reshape(-1, 3)
+    out = {"template_markers_visible": int(len(true)), "template_markers_placed": 0,
+           "template_marker_median_mm": None, "template_marker_max_mm": None}
+    if not len(placed) or not len(true):
+        return out
+    D = np.linalg.norm(placed[:, None] - true[None], axis=2)
+    r, c = linear_sum_assignment(D)
+    d = D[r, c]
+    out.update(template_markers_placed=int((d <= within_mm).sum()), template_marker_median_mm=float(np.median(d)),
+               template_marker_max_mm=float(d.max()))
+    return out
 
 
 def _truth_sequence(face_seq: Path, truth_mesh: Path, frames, out: Path) -> Path:

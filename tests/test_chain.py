@@ -317,6 +317,21 @@ def test_bench_chain_renders_the_talker_and_seed_asked_for(tmp_path, monkeypatch
         assert len(err) == 1 and f"{name} -1" in err[0]
 
 
+def test_marker_placement_pairs_the_dots_one_to_one_by_hand():
+    from lipcap.bench_chain import marker_placement
+
+    true = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0]]
+    placed = [[10.1, 0.0, 0.0], [0.0, 0.0, 0.2], [50.0, 50.0, 0.0]]  # two placed, in another order; one stray
+    got = marker_placement(placed, true)
+    assert got["template_markers_visible"] == 3 and got["template_markers_placed"] == 2
+    assert got["template_marker_median_mm"] == pytest.approx(0.2)
+    assert got["template_marker_max_mm"] == pytest.approx(np.hypot(50.0, 40.0))  # the stray, paired with what is left
+    # nearest-neighbour pairing would give the third true dot no partner and count the first twice
+    assert marker_placement(placed[:2], true)["template_markers_placed"] == 2
+    none = marker_placement(np.zeros((0, 3)), true)
+    assert none["template_markers_placed"] == 0 and none["template_marker_median_mm"] is None
+
+
 def test_a_resumed_bench_keeps_a_template_only_while_what_it_was_wrapped_from_holds(demo, tmp_path):
     import shutil
 
