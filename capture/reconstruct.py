@@ -867,6 +867,13 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
 
 
 # -- evaluation against truth (benchmark and tests) ---------------------------------------------
+def _pixel_points(cam, xs, ys, depth):
+    """The rig-frame points [N, 3] of pixels ``(xs, ys)`` of ``cam``'s distorted grid at camera-frame ``depth`` (mm)."""
+    n = cam.undistort(np.stack([xs, ys], -1).astype(np.float64).reshape(-1, 1, 2), iterations=40, eps=1e-10)
+    Xc = np.concatenate([n, np.ones((len(n), 1))], 1) * np.asarray(depth, np.float64)[:, None]  # z = depth
+    return (Xc - cam.t) @ cam.R  # x_cam = R x + t
+
+
 def seen_by_both(depth_a, cam_a, depth_b, cam_b, *, tolerance_mm: float = 1.0):
     """Pixels of camera ``a`` whose surface point camera ``b`` also sees.
 
@@ -888,10 +895,7 @@ def seen_by_both(depth_a, cam_a, depth_b, cam_b, *, tolerance_mm: float = 1.0):
     mask = np.zeros((h, w), bool)
     if not len(xs):
         return mask
-    uv = np.stack([xs, ys], -1).astype(np.float64).reshape(-1, 1, 2)
-    n = cam_a.undistort(uv, iterations=40, eps=1e-10)
-    Xc = np.concatenate([n, np.ones((len(n), 1))], 1) * depth_a[ys, xs][:, None]
-    X = (Xc - cam_a.t) @ cam_a.R
+    X = _pixel_points(cam_a, xs, ys, depth_a[ys, xs])
     zb = (X @ cam_b.R.T + cam_b.t)[:, 2]
     p = cam_b.project(X)
     hb, wb = depth_b.shape
@@ -992,9 +996,7 @@ def pixel_surface_distances(depth, cam, vertices, faces, mask=None, *, scene=Non
     ys, xs = np.nonzero(judge)
     if not len(xs):
         return np.zeros(0)
-    n = cam.undistort(np.stack([xs, ys], -1).astype(np.float64).reshape(-1, 1, 2), iterations=40, eps=1e-10)
-    ray = np.concatenate([n.reshape(-1, 2), np.ones((len(xs), 1))], 1)  # camera frame, z = 1
-    X = (ray * z[ys, xs][:, None] - cam.t) @ cam.R  # x_cam = R x + t
+    X = _pixel_points(cam, xs, ys, z[ys, xs])
     if scene is None:
         scene = mesh_scene(vertices, faces)
     return scene.compute_distance(o3d.core.Tensor(X.astype(np.float32))).numpy().astype(np.float64)

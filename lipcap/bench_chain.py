@@ -148,7 +148,7 @@ def _renders(root: Path, *, seconds, heldout_seconds, width, height, views, cloc
     with clock("render_heldout"):  # the same talker reading sentences no training take reads
         _lipcap(["rig", "speech", "--seconds", f"{heldout_seconds:g}", "--subset", "heldout", "--subject", str(subject),
                  "--seed", str(seed + 1), "--out", str(heldout)])
-    return {"boards": boards, "take": take, "heldout": heldout}
+    return {"boards": boards, "take": take, "heldout": heldout, "subject": subject}
 
 
 def _fresh_run(root: Path, *, resume: bool = False) -> Path:
@@ -278,8 +278,6 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
     """
     import tempfile
 
-    from lipcap.atomic import load_json
-
     clock = _Clock()
     with contextlib.ExitStack() as stack:
         root = Path(workdir) if workdir else Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="lipcap-chain-")))
@@ -302,7 +300,7 @@ def run_bench(*, seconds: float = 30.0, heldout_seconds: float = 20.0, width: in
     res["render_seconds"] = {k: round(v, 2) for k, v in clock.wall.items() if k.startswith("render_")}
     res["cpu_seconds"] = {k: round(v, 2) for k, v in clock.cpu.items()}
     res.update({"take_seconds": seconds, "width": width, "height": height, "views": views, "resumed": resumed,
-                "seed": seed, "subject": int(load_json(r["take"] / "take.json").get("subject", 0))})
+                "seed": seed, "subject": r["subject"]})
     return res
 
 
@@ -446,58 +444,12 @@ def _template_errors(template: Path, truth_seq, R, t, *, frame: int) -> dict:
 
 def _template_marker_errors(template: Path, truth, R, t, *, frame: int) -> dict:
     """The template's point markers against the true dots some colour camera sees at ``frame`` (mm)."""
-    import numpy as np
-
-    from lipcap.atomic import load_json, load_npy
     from lipcap.rigfile import read_rig
+    from registration.bench import marker_placement, true_dots_seen
     from registration.layout import read_template
 
     tpl = read_template(template)
-    placed = tpl.marker_positions()[tpl.points] @ R.T + t
-    kinds = np.array([m["kind"] for m in load_json(truth.markers)["markers"]])
-    X = load_npy(truth.markers_3d)[frame]
-    seen = np.zeros(len(kinds), bool)
-    for name, cam in read_rig(truth.rig).cameras.items():
-        if cam.kind == "colour":
-            seen |= load_npy(truth.markers_visible(name))[frame]
-    return marker_placement(placed, X[(kinds == "point") & seen])
-
-
-def marker_placement(placed, true, *, within_mm: float = 2.0) -> dict:
-    """How a template's point markers match the true dots, one to one.
-
-    Parameters
-    ----------
-    placed : array [n, 3]
-        The template's point markers (in the truth's frame).
-    true : array [m, 3]
-        The true dots seen in the template's frame.
-    within_mm : float
-        A true dot counts as placed when its partner lies this close.
-
-    Returns
-    -------
-    dict
-        ``template_markers_visible`` (m), ``template_markers_placed`` (pairs
-        within ``within_mm``), ``template_marker_median_mm`` and
-        ``template_marker_max_mm`` over the pairs of the one-to-one assignment
-        that minimises the summed distance (SciPy's ``linear_sum_assignment``;
-        None without pairs).
-    """
-    import numpy as np
-    from scipy.optimize import linear_sum_assignment
-
-    placed, true = np.asarray(placed, np.float64).reshape(-1, 3), np.asarray(true, np.float64).reshape(-1, 3)
-    out = {"template_markers_visible": int(len(true)), "template_markers_placed": 0,
-           "template_marker_median_mm": None, "template_marker_max_mm": None}
-    if not len(placed) or not len(true):
-        return out
-    D = np.linalg.norm(placed[:, None] - true[None], axis=2)
-    r, c = linear_sum_assignment(D)
-    d = D[r, c]
-    out.update(template_markers_placed=int((d <= within_mm).sum()), template_marker_median_mm=float(np.median(d)),
-               template_marker_max_mm=float(d.max()))
-    return out
+    return marker_placement(tpl.marker_positions()[tpl.points] @ R.T + t, true_dots_seen(truth, read_rig(truth.rig), frame))
 
 
 def _truth_sequence(face_seq: Path, truth_mesh: Path, frames, out: Path) -> Path:

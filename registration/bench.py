@@ -17,7 +17,7 @@ from lipcap.atomic import load_json, load_npy
 from lipcap.meshseq import MeshSequence
 from lipcap.take import Take
 
-__all__ = ["registration_errors", "seam_errors", "template_errors", "seen_skin"]
+__all__ = ["registration_errors", "seam_errors", "template_errors", "seen_skin", "true_dots_seen", "marker_placement"]
 
 
 def registration_errors(registered, truth, frames, *, fps: float = 60.0) -> dict:
@@ -107,8 +107,6 @@ def template_errors(template, take, frame: int) -> dict:
         distance of the contour samples to the true lip outline samples'
         polyline.
     """
-    from scipy.optimize import linear_sum_assignment
-
     from lipcap.rigfile import read_rig
     from registration.layout import read_template
 
@@ -120,18 +118,9 @@ def template_errors(template, take, frame: int) -> dict:
     seen = seen_skin(V, tru.faces, tru.groups, rig)
     e = np.linalg.norm(tpl.vertices - V, axis=1)
     skin = np.setdiff1d(tru.groups.get("skin", np.arange(len(V))), tru.groups.get("cavity", []))
-    truth_layout = load_json(take / "truth" / "markers.json")["markers"]
-    kinds = np.array([m["kind"] for m in truth_layout])
-    X = load_npy(take / "truth" / "markers_3d.npy")[frame]
-    colour = [n for n, c in rig.cameras.items() if c.kind == "colour"]
-    vis = np.zeros(len(kinds), bool)
-    for n in colour:
-        vis |= load_npy(take / "truth" / "markers_visible" / f"{n}.npy")[frame]
-    true_pts = X[(kinds == "point") & vis]
-    got = tpl.marker_positions()[tpl.points]
-    D = np.linalg.norm(got[:, None] - true_pts[None], axis=2)
-    r, c = linear_sum_assignment(D)
-    d = D[r, c]
+    truth = Take(take).truth
+    kinds = np.array([m["kind"] for m in load_json(truth.markers)["markers"]])
+    X = load_npy(truth.markers_3d)[frame]
     true_c = X[kinds == "contour"]
     dense = np.concatenate([np.linspace(a, b, 20, endpoint=False) for a, b in zip(true_c, np.roll(true_c, -1, 0))])
     dc, _ = cKDTree(dense).query(tpl.marker_positions()[tpl.contour])
@@ -140,12 +129,58 @@ def template_errors(template, take, frame: int) -> dict:
         "template_all_skin_rms_mm": float(np.sqrt(np.mean(e[skin] ** 2))),
         "template_lip_rms_mm": float(np.sqrt(np.mean(e[np.setdiff1d(tru.group("lips"), tru.groups.get("cavity", []))] ** 2))),
         "template_p99_mm": float(np.percentile(e[skin], 99)),
-        "template_marker_median_mm": float(np.median(d)) if len(d) else float("nan"),
-        "template_marker_max_mm": float(d.max()) if len(d) else float("nan"),
-        "template_markers_placed": int((d < 2.0).sum()),
-        "template_markers_visible": int(len(true_pts)),
+        **marker_placement(tpl.marker_positions()[tpl.points], true_dots_seen(truth, rig, frame)),
         "template_contour_median_mm": float(np.median(dc)) if len(dc) else float("nan"),
     }
+
+
+def true_dots_seen(truth, rig, frame: int) -> np.ndarray:
+    """The true point markers [m, 3] that some colour camera of ``rig`` sees at ``frame``.
+
+    ``truth``: a rendered take's :class:`lipcap.take.Truth` paths (its
+    ``markers.json``, ``markers_3d.npy`` and ``markers_visible/``).
+    """
+    kinds = np.array([m["kind"] for m in load_json(truth.markers)["markers"]])
+    seen = np.zeros(len(kinds), bool)
+    for name, cam in rig.cameras.items():
+        if cam.kind == "colour":
+            seen |= load_npy(truth.markers_visible(name))[frame]
+    return load_npy(truth.markers_3d)[frame][(kinds == "point") & seen]
+
+
+def marker_placement(placed, true, *, within_mm: float = 2.0) -> dict:
+    """How a template's point markers match the true dots, one to one.
+
+    Parameters
+    ----------
+    placed : array [n, 3]
+        The template's point markers (in the truth's frame).
+    true : array [m, 3]
+        The true dots seen in the template's frame (:func:`true_dots_seen`).
+    within_mm : float
+        A true dot counts as placed when its partner lies closer than this.
+
+    Returns
+    -------
+    dict
+        ``template_markers_visible`` (m), ``template_markers_placed`` (pairs
+        closer than ``within_mm``), ``template_marker_median_mm`` and
+        ``template_marker_max_mm`` over the pairs of the one-to-one assignment
+        that minimises the summed distance (SciPy's ``linear_sum_assignment``;
+        None without pairs).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    placed, true = np.asarray(placed, np.float64).reshape(-1, 3), np.asarray(true, np.float64).reshape(-1, 3)
+    out = {"template_markers_visible": int(len(true)), "template_markers_placed": 0,
+           "template_marker_median_mm": None, "template_marker_max_mm": None}
+    if not len(placed) or not len(true):
+        return out
+    D = np.linalg.norm(placed[:, None] - true[None], axis=2)
+    d = D[linear_sum_assignment(D)]
+    out.update(template_markers_placed=int((d < within_mm).sum()), template_marker_median_mm=float(np.median(d)),
+               template_marker_max_mm=float(d.max()))
+    return out
 
 
 #: what a registration worker imports on its first tasks (open3d and SciPy's solvers inside the functions)

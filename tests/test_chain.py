@@ -318,7 +318,7 @@ def test_bench_chain_renders_the_talker_and_seed_asked_for(tmp_path, monkeypatch
 
 
 def test_marker_placement_pairs_the_dots_one_to_one_by_hand():
-    from lipcap.bench_chain import marker_placement
+    from registration.bench import marker_placement
 
     true = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0]]
     placed = [[10.1, 0.0, 0.0], [0.0, 0.0, 0.2], [50.0, 50.0, 0.0]]  # two placed, in another order; one stray
