@@ -41,7 +41,12 @@ functions, ``_grow_holes``, ``_check_rows``, ``_uncrop``):
    straddling a depth step otherwise matches the nearer surface beyond its
    edge), and when the same slanted window solved from the right view
    agrees within ``lr_tolerance``. Each pass starts from the pixels the last
-   one added.
+   one added. After the row check, a grown match (or, with a prior, a match
+   where the prior had none) is dropped where fewer than ``grow_support`` of
+   the ``grow_support_window`` square around it are matched: a surface
+   extrapolated into a large hole (the band a nearer surface hides from the
+   other camera, at an occluding profile of the nose, the lips or the face's
+   outline) is carried past its edge there.
 7. **Row check** (``row_zncc``, :func:`row_outliers`). Thin structures that
    run along the rows, the epipolar lines (the lips' opening, with the
    mouth's inside far behind), are matched at the depth of their two sides:
@@ -123,7 +128,7 @@ class StereoResult:
 
 #: Codes of :attr:`StereoResult.reason`, in the order the stages run.
 REASONS = ("matched", "outside_crop", "no_prior", "not_converged", "outside_mask", "out_of_range", "no_texture",
-           "low_zncc", "left_right", "median", "speckle", "grazing", "row")
+           "low_zncc", "left_right", "median", "speckle", "grazing", "row", "unsupported")
 
 
 # -- cost volume --------------------------------------------------------------------------
@@ -527,13 +532,20 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, mask=
         if o.median_tolerance is not None:
             _check_median(m, o)
         _check_speckle(m, full_shape, o)
+    grown = None
     if o.grow:
         with step("growth"):
             maskc = np.ones(L.shape, bool) if mask is None else np.asarray(mask, bool)
-            _grow_holes(m, L, R, maskc, sL, lo, hi, o)
+            grown = _grow_holes(m, L, R, maskc, sL, lo, hi, o)
     if o.row_zncc is not None:
         with step("filters"):
             _check_rows(m, L, R, o)
+    if o.grow_support is not None and (grown is not None or use_prior):
+        suspect = np.zeros(m.keep.shape, bool) if grown is None else grown
+        if use_prior:  # matched where the prior had none: extrapolated from a neighbour too
+            suspect |= ~np.isfinite(prior)
+        with step("filters"):
+            _check_support(m, suspect, o)
     result = StereoResult(disparity=m.d, confidence=np.where(m.keep, np.clip(m.zncc, 0, 1), 0).astype(np.float32),
                           rejected=m.rejected, reason=m.reason, candidate=m.candidate,
                           temporal=temporal or {"prior": False})
@@ -786,6 +798,7 @@ def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
     recoverable = np.isin(m.reason, [REASONS.index(r) for r in _GROWABLE])
     open_ = ~m.keep & np.asarray(mask, bool) & recoverable & (sL >= o.min_texture)
     fresh = np.nonzero(m.keep)
+    grown = np.zeros(m.keep.shape, bool)
     tries = None if o.grow_tries is None else np.zeros(open_.shape, np.uint8)
     for _ in range(o.grow):
         fresh = _grow(L, R, m.d, m.zncc, m.keep, m.reason, open_, views, fresh, lo=lo, hi=hi, sigma=o.grow_sigma,
@@ -794,8 +807,28 @@ def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
                       max_residual=o.grow_max_residual, side_zncc=o.grow_side_zncc, tries=tries,
                       max_tries=o.grow_tries)
         m.rejected["grown"] = m.rejected.get("grown", 0) + len(fresh[0])
+        grown[fresh] = True
         if not len(fresh[0]):
             break
+    return grown
+
+
+def _check_support(m: _Match, grown, o):
+    """Matches in ``grown`` with fewer than ``grow_support`` of the ``grow_support_window`` square around them
+    matched (outside the image counts as unmatched).
+
+    Growth extrapolates its neighbours' plane, and the prior's band beyond
+    its outline the nearest surface's disparity: into a large hole (the band
+    a nearer surface hides from the other camera, the face's outline) either
+    carries the nearer surface past its edge, a few pixels that are each
+    millimetres off in depth.
+    """
+    import cv2
+
+    k = o.grow_support_window
+    support = cv2.blur(m.keep.astype(np.float32), (k, k), borderType=cv2.BORDER_CONSTANT)
+    m.reject("unsupported", grown & (support < o.grow_support))
+    m.d[~m.keep] = np.nan
 
 
 def _check_rows(m: _Match, L, R, o):

@@ -79,6 +79,10 @@ class MatchOptions(Options):
                                    min=-1.0, max=1.0)
     grow_tries: int | None = option(2, "windows tried at a hole pixel before growth gives it up (none: as "
                                           "often as new neighbours reach it)", min=1, max=100)
+    grow_support: float | None = option(0.5, "lowest fraction of matched pixels in the square window around a grown "
+                                             "match, or one where the prior had none (none: no check)",
+                                        min=0.0, max=1.0)
+    grow_support_window: int = option(9, "side of grow_support's window, px", min=3, max=51, odd=True)
     row_zncc: float | None = option(0.0, "drop a match whose own row correlates below this while its window "
                                          "reaches row_window_zncc (none: no row check)", min=-1.0, max=1.0)
     row_length: int = option(9, "width and height of the row check's window, px", min=3, max=31, odd=True)

@@ -238,6 +238,8 @@ RANGES = {
     "match.grow_max_residual": ([0.1], [0.0]),
     "match.grow_side_zncc": ([-1.0, 1.0], [-1.1, 1.1]),
     "match.grow_tries": ([1, 100, None], [0, 101]),
+    "match.grow_support": ([0.0, 1.0, None], [-0.1, 1.1]),
+    "match.grow_support_window": ([3, 51], [1, 4, 53]),
     "match.row_zncc": ([-1.0, 1.0, None], [-1.1, 1.1]),
     "match.row_length": ([3, 31], [1, 4, 33]),
     "match.row_window_zncc": ([-1.0, 1.0], [1.1]),
