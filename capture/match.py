@@ -4,7 +4,7 @@
 setting named below is a field of :class:`capture.options.MatchOptions`, whose
 defaults are those of ``lipcap reconstruct``. Each step is its own function
 (``_coarse_match``, ``_crop``, ``_fine_match``, ``_subpixel``, the ``_check_*``
-functions, ``_grow_holes``, ``_check_rows``, ``_uncrop``):
+functions, ``_grow_holes``, ``_check_rows``, ``_check_support``, ``_uncrop``):
 
 1. **Pyramid.** Both images are reduced ``levels`` times with
    ``cv2.pyrDown`` (a coarse pixel ``i`` sits on fine pixel ``2 i``).
@@ -41,12 +41,7 @@ functions, ``_grow_holes``, ``_check_rows``, ``_uncrop``):
    straddling a depth step otherwise matches the nearer surface beyond its
    edge), and when the same slanted window solved from the right view
    agrees within ``lr_tolerance``. Each pass starts from the pixels the last
-   one added. After the row check, a grown match (or, with a prior, a match
-   where the prior had none) is dropped where fewer than ``grow_support`` of
-   the ``grow_support_window`` square around it are matched: a surface
-   extrapolated into a large hole (the band a nearer surface hides from the
-   other camera, at an occluding profile of the nose, the lips or the face's
-   outline) is carried past its edge there.
+   one added.
 7. **Row check** (``row_zncc``, :func:`row_outliers`). Thin structures that
    run along the rows, the epipolar lines (the lips' opening, with the
    mouth's inside far behind), are matched at the depth of their two sides:
@@ -54,6 +49,13 @@ functions, ``_grow_holes``, ``_check_rows``, ``_uncrop``):
    match is ambiguous. Such a pixel's own row correlates poorly with the
    right image warped by the disparity map while its window does well, and
    it is dropped.
+8. **Support check** (``grow_support``, ``_check_support``). A grown match,
+   or with a prior a match where the prior had none, is dropped where fewer
+   than ``grow_support`` of the ``grow_support_window`` square around it
+   are matched (in the map the row check left): a surface extrapolated into
+   a large hole (the band a nearer surface hides from the other camera, at
+   an occluding profile of the nose, the lips or the face's outline) is
+   carried past its edge there. With a prior it runs with growth off too.
 
 **With a prior** (``prior=``, the previous frame's disparity, and
 ``temporal_band`` set), steps 2-3 are replaced by :func:`_temporal_match`:
@@ -61,7 +63,8 @@ each pixel searches ``+-temporal_band`` around the prior at full
 resolution (beyond the prior's outline, around the nearest surface's
 disparity), and the tiles where that band fails (low ZNCC, the best at the
 band's edge) get the coarse-to-fine full search of steps 2-3; steps 4-7 are
-unchanged.
+unchanged, and step 8 also judges the matches where the prior had none (the
+fully searched tiles' among them).
 
 ZNCC is invariant to a gain and an offset between the cameras, and the
 window-sum formulation costs the same whatever the window size.
@@ -813,9 +816,9 @@ def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
     return grown
 
 
-def _check_support(m: _Match, grown, o):
-    """Matches in ``grown`` with fewer than ``grow_support`` of the ``grow_support_window`` square around them
-    matched (outside the image counts as unmatched).
+def _check_support(m: _Match, suspect, o):
+    """Step 8: the matches in ``suspect`` with fewer than ``grow_support`` of the
+    ``grow_support_window`` square around them matched (outside the image counts as unmatched).
 
     Growth extrapolates its neighbours' plane, and the prior's band beyond
     its outline the nearest surface's disparity: into a large hole (the band
@@ -827,7 +830,7 @@ def _check_support(m: _Match, grown, o):
 
     k = o.grow_support_window
     support = cv2.blur(m.keep.astype(np.float32), (k, k), borderType=cv2.BORDER_CONSTANT)
-    m.reject("unsupported", grown & (support < o.grow_support))
+    m.reject("unsupported", suspect & (support < o.grow_support))
     m.d[~m.keep] = np.nan
 
 

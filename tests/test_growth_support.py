@@ -9,9 +9,17 @@ from capture.match import REASONS, _check_support, _Match
 from capture.options import MatchOptions, ReconstructOptions
 
 
-def test_support_check_drops_exactly_the_grown_matches_with_too_few_matched_neighbours():
+def _matched_count(keep, k):
+    """Matched pixels of the k x k square around each pixel, those outside the image unmatched (brute force)."""
+    r = k // 2
+    padded = np.pad(keep, r)
+    return np.array([[padded[y:y + k, x:x + k].sum() for x in range(keep.shape[1])] for y in range(keep.shape[0])])
+
+
+@pytest.mark.parametrize("k, least", [(9, 0.5), (5, 0.6), (3, 0.7)])
+def test_support_check_drops_exactly_the_grown_matches_with_too_few_matched_neighbours(k, least):
     rng = np.random.default_rng(3)
-    h, w, k, least = 40, 56, 9, 0.5
+    h, w = 40, 56
     keep = rng.random((h, w)) < 0.55
     keep[5:20, 30:50] = True  # a filled block: its grown pixels are all supported
     grown = keep & (rng.random((h, w)) < 0.3)
@@ -19,16 +27,59 @@ def test_support_check_drops_exactly_the_grown_matches_with_too_few_matched_neig
     m = _Match(d=d, zncc=np.ones((h, w), np.float32), keep=keep.copy(), reason=np.zeros((h, w), np.uint8),
                candidate=d.copy(), rejected={})
     _check_support(m, grown, MatchOptions(grow_support=least, grow_support_window=k))
-    # brute force: the matched pixels of the k x k square around each pixel, those outside the image unmatched
-    r = k // 2
-    padded = np.pad(keep, r)
-    count = np.array([[padded[y:y + k, x:x + k].sum() for x in range(w)] for y in range(h)])
-    expect = grown & (count < least * k * k)
+    expect = grown & (_matched_count(keep, k) < least * k * k)
     assert expect.sum() > 20 and (grown & ~expect).sum() > 20  # both kinds occur
     assert (m.keep == (keep & ~expect)).all()
     assert (m.reason[expect] == REASONS.index("unsupported")).all() and (m.reason[~expect] == 0).all()
     assert m.rejected["unsupported"] == expect.sum()
     assert np.isnan(m.d[expect]).all() and (m.d[keep & ~expect] == 7.0).all()
+
+
+@pytest.mark.parametrize("grow", [0, 4])
+def test_with_a_prior_the_matches_where_it_had_none_are_judged_too(grow):
+    """A raised square whose left edge and the occluded band beside it the prior lost: the matches
+    there are dropped exactly where the map the check judged has too little support around them."""
+    from scenes import synthetic_pair
+
+    from capture.match import match_stereo
+
+    k = 9
+    truth = np.full((120, 220), 30.0)
+    truth[30:90, 100:170] = 42.0
+    L, R = synthetic_pair(truth, seed=3, order=0)
+    o = MatchOptions(grow=grow, grow_support_window=k)
+    prior = match_stereo(L, R, min_disparity=20, num_disparities=32, options=o).disparity
+    prior[:, 80:112] = np.nan
+    res = match_stereo(L, R, min_disparity=20, num_disparities=32, options=o, prior=prior)
+    assert res.temporal["prior"]
+    dropped = res.reason == REASONS.index("unsupported")
+    judged = (res.reason == 0) | dropped  # the map the check saw
+    low = judged & (_matched_count(judged, k) < 0.5 * k * k)
+    lost = ~np.isfinite(prior)
+    assert (low & lost).sum() >= 5  # something to judge where the prior had none
+    assert not (dropped & ~low).any()
+    assert not (low & lost & ~dropped).any()
+    if grow == 0:  # nothing grown: exactly the prior's holes are judged
+        assert (dropped == (low & lost)).all()
+
+
+def test_support_check_sees_the_row_checks_holes(monkeypatch):
+    """The support check runs after the row check, on the map it left."""
+    import capture.match as cm
+    from test_stereo_slanted import _slit_pair
+
+    seen = []
+    check = cm._check_support
+
+    def spy(m, suspect, o):
+        seen.append(int((m.reason == REASONS.index("row")).sum()))
+        return check(m, suspect, o)
+
+    monkeypatch.setattr(cm, "_check_support", spy)
+    L, R, *_ = _slit_pair(seed=2)
+    res = cm.match_stereo(L, R, min_disparity=16, num_disparities=40, options=MatchOptions(grow=4, row_zncc=0.0))
+    dropped = int((res.reason == REASONS.index("row")).sum())
+    assert dropped > 0 and seen == [dropped]
 
 
 @pytest.fixture(scope="module")
