@@ -11,6 +11,9 @@ each camera pixel's ray is cast with Open3D, the speckle intensity is the
 analytic dot texture at the hit's projector coordinates times a Lambertian
 term, so both cameras of a pair see the same intensity at the same surface
 point. Truth: camera-frame depth per pixel on the distorted grid and the mesh.
+
+A slit pair: a plane with an opening a few rows high through which both cameras
+see a surface far behind, as the lips' opening.
 """
 
 from __future__ import annotations
@@ -235,3 +238,20 @@ def pair_rig():
 
     full = default_rig(640, 512)[0]
     return Rig({n: full[n] for n in PAIR}, [PAIR])
+
+
+def slit_pair(*, seed, height=2, deep=25.0):
+    """A plane (disparity 40-45 px) with a slit ``height`` rows high along the rows through which
+    both cameras see an independent surface far behind (disparity ``deep``), as the lips' opening."""
+    h, w = 96, 260
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    truth = 40.0 + 0.02 * xx
+    L, R = synthetic_pair(truth, seed=seed)
+    L2, R2 = synthetic_pair(np.full((h, w), deep), seed=seed + 10)
+    y0, x0, x1, k = 46, 70, 210, int(deep)
+    L[y0:y0 + height, x0:x1] = L2[y0:y0 + height, x0:x1]
+    R[y0:y0 + height, x0 - k:x1 - k] = R2[y0:y0 + height, x0 - k:x1 - k]
+    slit = np.zeros((h, w), bool)
+    slit[y0:y0 + height, x0:x1] = True
+    away = (np.abs(yy - y0) > 8) & (xx > 20) & (xx < w - 20)
+    return L, R, np.where(slit, deep, truth), slit, away

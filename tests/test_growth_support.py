@@ -66,7 +66,7 @@ def test_with_a_prior_the_matches_where_it_had_none_are_judged_too(grow):
 def test_support_check_sees_the_row_checks_holes(monkeypatch):
     """The support check runs after the row check, on the map it left."""
     import capture.match as cm
-    from test_stereo_slanted import _slit_pair
+    from scenes import slit_pair
 
     seen = []
     check = cm._check_support
@@ -76,7 +76,7 @@ def test_support_check_sees_the_row_checks_holes(monkeypatch):
         return check(m, suspect, o)
 
     monkeypatch.setattr(cm, "_check_support", spy)
-    L, R, *_ = _slit_pair(seed=2)
+    L, R, *_ = slit_pair(seed=2)
     res = cm.match_stereo(L, R, min_disparity=16, num_disparities=40, options=MatchOptions(grow=4, row_zncc=0.0))
     dropped = int((res.reason == REASONS.index("row")).sum())
     assert dropped > 0 and seen == [dropped]

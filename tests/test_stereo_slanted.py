@@ -6,7 +6,7 @@ import numpy as np
 
 from capture.match import REASONS, match_stereo, plane_prior
 from capture.subpixel import refine_slanted
-from scenes import PLAIN, synthetic_pair
+from scenes import PLAIN, slit_pair, synthetic_pair
 
 
 def _hinge(h, w, *, slope, x0=110, bend=40):
@@ -100,25 +100,8 @@ def test_every_unmatched_pixel_has_the_reason_it_was_rejected():
             assert counts[k] == res.rejected[name], name
 
 
-def _slit_pair(*, seed, height=2, deep=25.0):
-    """A plane (disparity 40-45 px) with a slit ``height`` rows high along the rows through which
-    both cameras see an independent surface far behind (disparity ``deep``), as the lips' opening."""
-    h, w = 96, 260
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    truth = 40.0 + 0.02 * xx
-    L, R = synthetic_pair(truth, seed=seed)
-    L2, R2 = synthetic_pair(np.full((h, w), deep), seed=seed + 10)
-    y0, x0, x1, k = 46, 70, 210, int(deep)
-    L[y0:y0 + height, x0:x1] = L2[y0:y0 + height, x0:x1]
-    R[y0:y0 + height, x0 - k:x1 - k] = R2[y0:y0 + height, x0 - k:x1 - k]
-    slit = np.zeros((h, w), bool)
-    slit[y0:y0 + height, x0:x1] = True
-    away = (np.abs(yy - y0) > 8) & (xx > 20) & (xx < w - 20)
-    return L, R, np.where(slit, deep, truth), slit, away
-
-
 def test_row_check_drops_a_slit_bridged_at_the_depth_of_its_sides():
-    L, R, truth, slit, away = _slit_pair(seed=2)
+    L, R, truth, slit, away = slit_pair(seed=2)
     plain = match_stereo(L, R, min_disparity=16, num_disparities=40, options=PLAIN.replace(grow=4))
     checked = match_stereo(L, R, min_disparity=16, num_disparities=40,
                            options=PLAIN.replace(grow=4, row_zncc=0.0))
