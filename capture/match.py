@@ -535,16 +535,16 @@ def match_stereo(left, right, *, min_disparity: int, num_disparities: int, mask=
         if o.median_tolerance is not None:
             _check_median(m, o)
         _check_speckle(m, full_shape, o)
-    grown = None
+    before_growth = m.keep.copy()  # growth only adds matches: what it added is m.keep & ~before_growth
     if o.grow:
         with step("growth"):
             maskc = np.ones(L.shape, bool) if mask is None else np.asarray(mask, bool)
-            grown = _grow_holes(m, L, R, maskc, sL, lo, hi, o)
+            _grow_holes(m, L, R, maskc, sL, lo, hi, o)
     if o.row_zncc is not None:
         with step("filters"):
             _check_rows(m, L, R, o)
-    if o.grow_support is not None and (grown is not None or use_prior):
-        suspect = np.zeros(m.keep.shape, bool) if grown is None else grown
+    if o.grow_support is not None and (o.grow or use_prior):
+        suspect = m.keep & ~before_growth
         if use_prior:  # matched where the prior had none: extrapolated from a neighbour too
             suspect |= ~np.isfinite(prior)
         with step("filters"):
@@ -801,7 +801,6 @@ def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
     recoverable = np.isin(m.reason, [REASONS.index(r) for r in _GROWABLE])
     open_ = ~m.keep & np.asarray(mask, bool) & recoverable & (sL >= o.min_texture)
     fresh = np.nonzero(m.keep)
-    grown = np.zeros(m.keep.shape, bool)
     tries = None if o.grow_tries is None else np.zeros(open_.shape, np.uint8)
     for _ in range(o.grow):
         fresh = _grow(L, R, m.d, m.zncc, m.keep, m.reason, open_, views, fresh, lo=lo, hi=hi, sigma=o.grow_sigma,
@@ -810,10 +809,8 @@ def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
                       max_residual=o.grow_max_residual, side_zncc=o.grow_side_zncc, tries=tries,
                       max_tries=o.grow_tries)
         m.rejected["grown"] = m.rejected.get("grown", 0) + len(fresh[0])
-        grown[fresh] = True
         if not len(fresh[0]):
             break
-    return grown
 
 
 def _check_support(m: _Match, suspect, o):
