@@ -352,24 +352,42 @@ def _upsample_disparity(d, shape):
     return (2.0 * out).astype(np.float32)
 
 
-@njit(cache=True, parallel=True, fastmath=True)
-def _band_step(cross, mR, sqR, mL, sL, xs, k, prev, best, zb, zm, zp):
-    """Window ZNCC of candidate ``k`` and the running winner (with its two neighbours' scores)."""
-    H, W = cross.shape
+@njit(cache=True, parallel=True)
+def _band_products(L, R, P, k, out):
+    """The right image at each pixel's candidate ``x - P - k`` (0 beyond the image), its product with
+    the left image and its square, as the three channels of ``out`` [H, W, 3]: one box filter of
+    them gives the candidate's window sums (a three-channel ``cv2.boxFilter`` costs about a
+    third of three one-channel ones)."""
+    H, W = L.shape
     for y in prange(H):
         for x in range(W):
-            m = mR[y, x]
-            sr = sqR[y, x] - m * m
+            xr = x - P[y, x] - k
+            r = R[y, xr] if xr >= 0 and xr < W else np.float32(0.0)
+            out[y, x, 0] = L[y, x] * r
+            out[y, x, 1] = r
+            out[y, x, 2] = r * r
+
+
+@njit(cache=True, parallel=True, fastmath=True)
+def _band_step(S, mL, sL, P, k, i, prev, best, zb, zm, zp):
+    """Window ZNCC of candidate ``i`` (disparity ``P + k``; ``S``: its window sums of
+    :func:`_band_products`) and the running winner (with its two neighbours' scores)."""
+    H, W = mL.shape
+    for y in prange(H):
+        for x in range(W):
+            m = S[y, x, 1]
+            sr = S[y, x, 2] - m * m
             den = sL[y, x] * np.sqrt(sr if sr > 0 else 0.0)
             z = -1.0
-            if den > 1e-3 and xs[y, x] >= 0 and xs[y, x] <= W - 1:
-                z = (cross[y, x] - mL[y, x] * m) / den
-            if k == 0 or z > zb[y, x]:
-                zm[y, x] = prev[y, x] if k > 0 else z
+            xr = x - P[y, x] - k
+            if den > 1e-3 and xr >= 0 and xr <= W - 1:
+                z = (S[y, x, 0] - mL[y, x] * m) / den
+            if i == 0 or z > zb[y, x]:
+                zm[y, x] = prev[y, x] if i > 0 else z
                 zb[y, x] = z
-                best[y, x] = k
+                best[y, x] = i
                 zp[y, x] = z
-            elif best[y, x] == k - 1:
+            elif best[y, x] == i - 1:
                 zp[y, x] = z
             prev[y, x] = z
 
@@ -384,20 +402,21 @@ def _band_match(L, R, prior, *, band, radius):
     P = np.where(known, np.rint(prior), 0).astype(np.int64)
     import cv2
 
-    base = (np.arange(w, dtype=np.float32)[None, :] - P.astype(np.float32))
-    ys = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
-    mL = _box(L, radius)
-    sL = np.sqrt(np.maximum(_box(L * L, radius) - mL * mL, 0))
+    Lc = np.ascontiguousarray(L, np.float32)
+    Rc = np.ascontiguousarray(R, np.float32)
+    mL = _box(Lc, radius)
+    sL = np.sqrt(np.maximum(_box(Lc * Lc, radius) - mL * mL, 0))
     prev = np.empty((h, w), np.float32)
     zb = np.empty((h, w), np.float32)
     zm = np.empty((h, w), np.float32)
     zp = np.empty((h, w), np.float32)
     best = np.zeros((h, w), np.int64)
+    S = np.empty((h, w, 3), np.float32)
+    n = 2 * radius + 1
     for i, k in enumerate(range(-band, band + 1)):
-        xs = base - np.float32(k)
-        # integer coordinates: a nearest-neighbour remap is an exact (and threaded) gather
-        Rk = cv2.remap(R, xs, ys, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        _band_step(_box(L * Rk, radius), _box(Rk, radius), _box(Rk * Rk, radius), mL, sL, xs, i, prev, best, zb, zm, zp)
+        _band_products(Lc, Rc, P, k, S)
+        sums = cv2.boxFilter(S, cv2.CV_32F, (n, n), normalize=True, borderType=cv2.BORDER_REFLECT)
+        _band_step(sums, mL, sL, P, k, i, prev, best, zb, zm, zp)
     off = parabola_offset(1 - zm, 1 - zb, 1 - zp)
     edge = (best == 0) | (best == 2 * band)
     off[edge] = 0
