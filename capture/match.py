@@ -158,33 +158,56 @@ def zncc_cost_volume(left, right, *, min_disparity: int, num_disparities: int, r
         Cost in [0, 2]; 1 (uninformative) where the window leaves the
         right image or has no texture.
     """
+    import cv2
+
     L = np.ascontiguousarray(left, np.float32)
     R = np.ascontiguousarray(right, np.float32)
     h, w = L.shape
     mL, mR = _box(L, radius), _box(R, radius)
     sL = np.sqrt(np.maximum(_box(L * L, radius) - mL * mL, 0))
     sR = np.sqrt(np.maximum(_box(R * R, radius) - mR * mR, 0))
-    C = np.ones((num_disparities, h, w), np.float32)  # one contiguous plane per disparity, transposed at the end
-    Rs = np.zeros_like(R)
-    mRs = np.zeros_like(R)
-    sRs = np.zeros_like(R)
-    for k in range(num_disparities):
-        d = min_disparity + k
-        if d >= w or d <= -w:
-            continue
-        Rs[:], mRs[:], sRs[:] = 0, 0, 0
-        if d >= 0:
-            Rs[:, d:], mRs[:, d:], sRs[:, d:] = R[:, : w - d], mR[:, : w - d], sR[:, : w - d]
-            lo, hi = d, w
-        else:
-            Rs[:, :d], mRs[:, :d], sRs[:, :d] = R[:, -d:], mR[:, -d:], sR[:, -d:]
-            lo, hi = 0, w + d
-        cross = _box(L * Rs, radius)
-        den = sL * sRs
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.where(den > 1e-3, (cross - mL * mRs) / den, 0.0)
-        C[k, :, lo:hi] = 1.0 - np.clip(z[:, lo:hi], -1.0, 1.0)
-    return np.ascontiguousarray(C.transpose(1, 2, 0))
+    C = np.ones((h, w, num_disparities), np.float32)
+    k = 2 * radius + 1
+    prod = np.empty((h, w, 4), np.float32)
+    # four disparities at a time: a four-channel box filter costs about a third of four one-channel ones
+    for j0 in range(0, num_disparities, 4):
+        _shifted_products(L, R, min_disparity + j0, prod)
+        cross = cv2.boxFilter(prod, cv2.CV_32F, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
+        _zncc_costs(cross, mL, sL, mR, sR, min_disparity, j0, C)
+    return C
+
+
+@njit(cache=True, parallel=True)
+def _shifted_products(L, R, d, out):
+    """``out[y, x, j] = L[y, x] R[y, x - d - j]`` for the four disparities ``d + j`` (0 where the
+    right pixel lies beyond the image)."""
+    H, W = L.shape
+    for y in prange(H):
+        for x in range(W):
+            for j in range(4):
+                xr = x - d - j
+                out[y, x, j] = L[y, x] * R[y, xr] if xr >= 0 and xr < W else np.float32(0.0)
+
+
+@njit(cache=True, parallel=True)
+def _zncc_costs(cross, mL, sL, mR, sR, d0, j0, C):
+    """``C[y, x, j0 + j] = 1 - zncc`` from the window means of the four products in ``cross``,
+    written only where the right pixel lies in the image (1 elsewhere); float32 throughout, as
+    the array expressions it replaces."""
+    H, W = mL.shape
+    n = C.shape[2]
+    one, lim = np.float32(1.0), np.float32(1e-3)
+    for y in prange(H):
+        for x in range(W):
+            for j in range(min(4, n - j0)):
+                xr = x - (d0 + j0 + j)
+                if xr < 0 or xr >= W:
+                    continue
+                den = sL[y, x] * sR[y, xr]
+                z = np.float32(0.0)
+                if den > lim:
+                    z = (cross[y, x, j] - mL[y, x] * mR[y, xr]) / den
+                C[y, x, j0 + j] = one - min(max(z, -one), one)
 
 
 # -- semi-global aggregation (numba) ---------------------------------------------------------
