@@ -415,6 +415,25 @@ def _band_step(S, mL, sL, P, k, i, prev, best, zb, zm, zp):
             prev[y, x] = z
 
 
+@njit(cache=True, parallel=True)
+def _band_result(P, best, zb, zm, zp, band, known, d, off):
+    """The winner's disparity (NaN without a prior) and its parabola offset (0 at the band's
+    edges), as :func:`capture.subpixel.parabola_offset` of the costs ``1 - zncc``, in float32."""
+    H, W = P.shape
+    one, two, half, tiny = np.float32(1.0), np.float32(2.0), np.float32(0.5), np.float32(1e-12)
+    for y in prange(H):
+        for x in range(W):
+            b = best[y, x]
+            d[y, x] = np.float32(P[y, x] + b - band) if known[y, x] else np.float32(np.nan)
+            o = np.float32(0.0)
+            if b != 0 and b != 2 * band:
+                cm, c0, cp = one - zm[y, x], one - zb[y, x], one - zp[y, x]
+                den = cm - two * c0 + cp
+                if den > tiny:
+                    o = min(max(half * (cm - cp) / den, -half), half)
+            off[y, x] = o
+
+
 def _band_match(L, R, prior, *, band, radius):
     """Best integer disparity within +-band of the rounded prior, by ZNCC.
 
@@ -440,12 +459,10 @@ def _band_match(L, R, prior, *, band, radius):
         _band_products(Lc, Rc, P, k, S)
         sums = cv2.boxFilter(S, cv2.CV_32F, (n, n), normalize=True, borderType=cv2.BORDER_REFLECT)
         _band_step(sums, mL, sL, P, k, i, prev, best, zb, zm, zp)
-    off = parabola_offset(1 - zm, 1 - zb, 1 - zp)
-    edge = (best == 0) | (best == 2 * band)
-    off[edge] = 0
-    d = (P + best - band).astype(np.float32)
-    d[~known] = np.nan
-    return d, zb, off.astype(np.float32)
+    d = np.empty((h, w), np.float32)
+    off = np.empty((h, w), np.float32)
+    _band_result(P, best, zb, zm, zp, band, known, d, off)
+    return d, zb, off
 
 
 @njit(cache=True)

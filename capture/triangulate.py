@@ -61,23 +61,32 @@ def view_cosine(points, *, step: int = 3):
         From the cross product of central differences; NaN where a
         neighbour is missing. Depth noise grows as ``1 / cos`` along the ray.
     """
-    P = np.asarray(points, np.float32)
+    P = np.ascontiguousarray(points, np.float32)
     k = int(step)
     h, w = P.shape[:2]
     out = np.full((h, w), np.nan, np.float32)
     if h <= 2 * k or w <= 2 * k:
         return out
-    c = P[k:-k, k:-k]
-    ax = P[k:-k, 2 * k:] - P[k:-k, : -2 * k]
-    ay = P[2 * k:, k:-k] - P[: -2 * k, k:-k]
-    nx = ax[..., 1] * ay[..., 2] - ax[..., 2] * ay[..., 1]
-    ny = ax[..., 2] * ay[..., 0] - ax[..., 0] * ay[..., 2]
-    nz = ax[..., 0] * ay[..., 1] - ax[..., 1] * ay[..., 0]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        dot = nx * c[..., 0] + ny * c[..., 1] + nz * c[..., 2]
-        nn = np.sqrt(nx * nx + ny * ny + nz * nz) * np.sqrt(np.sum(c * c, -1))
-        out[k:-k, k:-k] = np.abs(dot / nn)
+    _view_cosine(P, k, out)
     return out
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def _view_cosine(P, k, out):
+    """:func:`view_cosine` in one pass, in float32 and in the order of the array expressions it
+    replaces (those made a dozen temporaries of the image's size)."""
+    h, w = out.shape
+    for y in prange(k, h - k):
+        for x in range(k, w - k):
+            c0, c1, c2 = P[y, x, 0], P[y, x, 1], P[y, x, 2]
+            ax0, ax1, ax2 = P[y, x + k, 0] - P[y, x - k, 0], P[y, x + k, 1] - P[y, x - k, 1], P[y, x + k, 2] - P[y, x - k, 2]
+            ay0, ay1, ay2 = P[y + k, x, 0] - P[y - k, x, 0], P[y + k, x, 1] - P[y - k, x, 1], P[y + k, x, 2] - P[y - k, x, 2]
+            nx = ax1 * ay2 - ax2 * ay1
+            ny = ax2 * ay0 - ax0 * ay2
+            nz = ax0 * ay1 - ax1 * ay0
+            dot = nx * c0 + ny * c1 + nz * c2
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz) * np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+            out[y, x] = abs(dot / nn)
 
 
 def disparity_to_rig(disparity, rect: Rectification):
