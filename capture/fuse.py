@@ -90,15 +90,21 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=Non
 
     o = FuseOptions() if options is None else options
     stride, cut_factor, min_component_pixels = o.stride, o.cut_factor, o.min_component_pixels
-    d = np.asarray(disparity, np.float32)
+    d = np.array(disparity, np.float32)  # a copy: small components are cleared in it
     h, w = d.shape
-    valid_px = np.isfinite(d).astype(np.uint8)
-    n_lab, labels, cstats, _ = cv2.connectedComponentsWithStats(valid_px, connectivity=8)
-    small = cstats[:, cv2.CC_STAT_AREA] < (min_component_pixels or max(16, h * w // 400))
-    small[0] = False  # background label
-    if small.any():
-        d = np.where(small[labels], np.nan, d)
-    P = disparity_to_points(d, rect).astype(np.float32)
+    finite = np.isfinite(d)
+    # the components and the points only within the box around the matched pixels (the face):
+    # beyond it every point is NaN
+    rows, cols = np.flatnonzero(finite.any(1)), np.flatnonzero(finite.any(0))
+    P = np.full((h, w, 3), np.nan, np.float32)
+    if len(rows):
+        y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        _, labels, cstats, _ = cv2.connectedComponentsWithStats(finite[y0:y1, x0:x1].astype(np.uint8), connectivity=8)
+        small = cstats[:, cv2.CC_STAT_AREA] < (min_component_pixels or max(16, h * w // 400))
+        small[0] = False  # background label
+        if small.any():
+            d[y0:y1, x0:x1][small[labels]] = np.nan
+        P[y0:y1, x0:x1] = disparity_to_points(d, rect, box=(y0, y1, x0, x1))
     conf = np.ones((h, w), np.float32) if confidence is None else np.asarray(confidence, np.float32)
     cosv = view_cosine(P) if view_cos is None else np.asarray(view_cos, np.float32)
     qmap = np.where(np.isfinite(cosv), cosv, 0).astype(np.float32)

@@ -1190,13 +1190,19 @@ def row_outliers(left, right, disparity, *, length: int = 9, row_zncc: float | N
                    borderMode=cv2.BORDER_REPLICATE)
     Lf = np.ascontiguousarray(np.asarray(left, np.float32)[y0:y1, x0:x1])
 
+    # the four images whose window means each test needs as one four-channel image, and their
+    # product: a four-channel box filter costs a fraction of four one-channel ones
+    four = np.ascontiguousarray(np.stack([Lf, Rw, Lf * Lf, Rw * Rw], -1))
+    cross = Lf * Rw
+
     def zncc(k, anchor=(-1, -1)):
         box = lambda a: cv2.boxFilter(a, cv2.CV_32F, k, anchor=anchor, normalize=True, borderType=cv2.BORDER_REFLECT)
-        mL, mR = box(Lf), box(Rw)
-        vL, vR = box(Lf * Lf) - mL * mL, box(Rw * Rw) - mR * mR
+        m = box(four)
+        mL, mR = m[..., 0], m[..., 1]
+        vL, vR = m[..., 2] - mL * mL, m[..., 3] - mR * mR
         den = np.sqrt(np.maximum(vL, 0) * np.maximum(vR, 0))
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(den > 1e-3, (box(Lf * Rw) - mL * mR) / den, 1.0)
+            return np.where(den > 1e-3, (box(cross) - mL * mR) / den, 1.0)
 
     out = np.zeros((h, w), bool)
     if row_zncc is not None:

@@ -147,3 +147,39 @@ def test_camera_grid_never_blends_across_a_depth_step_or_a_hole():
     assert np.array_equal(np.isfinite(c), np.isfinite(expect_c))
     fin = np.isfinite(c)
     assert np.abs(c[fin] - expect_c[fin]).max() < 1e-5
+
+
+def test_pod_surface_drops_small_regions_and_keeps_the_points_of_the_rest():
+    """``capture.fuse.pod_surface`` at stride 1: the vertices are the points of the pixels in
+    8-connected regions of at least ``min_component_pixels`` (SciPy's ``ndimage.label``), each
+    triangulated through ``Q`` and the rectification's rotation, independently of the others."""
+    from scipy import ndimage
+
+    from capture.fuse import pod_surface
+    from capture.options import FuseOptions
+
+    rig, _ = small_rig(640, 512)
+    a, b = rig.pairs[0]
+    r = stereo_rectify(rig[a], rig[b])
+    d0, n = disparity_range(r, working_volume(rig))
+    h, w = r.valid_left.shape
+    rng = np.random.default_rng(4)
+    disp = np.full((h, w), np.nan, np.float32)
+    disp[200:300, 250:400] = d0 + n / 2 + rng.normal(0, 0.3, (100, 150))  # the face
+    disp[100:104, 100:104] = d0 + n / 2  # 16 px
+    disp[104, 104] = d0 + n / 2  # joins them by a corner (8-connected): 17 px, kept
+    disp[100:104, 150:154] = d0 + n / 2  # 16 px: too small
+    disp[400:410, 500:510] = d0 + n / 2  # 100 px: kept
+    disp[150, 600] = d0 + n / 2  # one pixel
+    lab, count = ndimage.label(np.isfinite(disp), structure=np.ones((3, 3)))
+    sizes = ndimage.sum(np.ones_like(lab), lab, index=np.arange(1, count + 1))
+    keep = np.isin(lab, 1 + np.flatnonzero(sizes >= 17))
+    surf = pod_surface(disp, r, options=FuseOptions(stride=1, min_component_pixels=17))
+    assert keep[104, 104] and not keep[100, 150] and not keep[150, 600]
+    ys, xs = np.nonzero(keep)
+    assert len(surf.vertices) == keep.sum()
+    assert np.array_equal(surf.pixels, np.stack([xs, ys], -1))
+    X = np.stack([xs, ys, disp[ys, xs], np.ones(len(xs))], -1) @ r.Q.T
+    assert np.allclose(surf.vertices, r.rect_to_rig(X[:, :3] / X[:, 3:]), atol=1e-3)
+    # the points map keeps the dropped pixels' points out and is NaN beyond the regions
+    assert np.array_equal(np.isfinite(surf.points_rect).all(-1), keep)
