@@ -292,23 +292,23 @@ def sgm_aggregate(cost, *, p1: float = 0.1, p2: float = 0.6):
 
 @njit(cache=True, parallel=True)
 def _right_wta(S, d0):
-    """Right-view winner-takes-all on a left-referenced volume S[y, x, k] of disparities d0 + k."""
+    """Right-view winner-takes-all on a left-referenced volume S[y, x, k] of disparities d0 + k.
+
+    Each left pixel's costs are read in order (the right pixel of cost k is ``x - d0 - k``):
+    a right pixel's candidates then arrive in increasing k, so the strict ``<`` keeps the first
+    of equal costs, as a scan over k for each right pixel would."""
     H, W, D = S.shape
     out = np.full((H, W), -1, np.int32)
     for y in prange(H):
-        for xr in range(W):
-            best = np.inf
-            bk = -1
+        best = np.full(W, np.inf, np.float32)
+        for x in range(W):
             for k in range(D):
-                x = xr + d0 + k
-                if x < 0:
-                    continue
-                if x >= W:
+                xr = x - d0 - k
+                if xr < 0:
                     break
-                if S[y, x, k] < best:
-                    best = S[y, x, k]
-                    bk = k
-            out[y, xr] = bk
+                if xr < W and S[y, x, k] < best[xr]:
+                    best[xr] = S[y, x, k]
+                    out[y, xr] = k
     return out
 
 

@@ -71,3 +71,22 @@ def test_band_match_is_the_best_window_zncc(band, radius):
     cols = np.arange(w)[None, :]
     inner = known & (cols >= 3 + radius + true + band + 1) & (cols < w - radius)
     assert (d[inner] == true).mean() > 0.95
+
+
+@pytest.mark.parametrize("d0", [-70, -3, 0, 5, 40])
+def test_right_view_winner_is_the_first_least_cost_along_each_right_pixels_candidates(d0):
+    """``capture.match._right_wta`` against a direct scan: for right pixel ``xr`` the left pixels
+    ``xr + d0 + k`` that lie in the image, the first k of least cost (costs with many ties)."""
+    from capture.match import _right_wta
+
+    rng = np.random.default_rng(d0 + 100)
+    H, W, D = 7, 45, 30
+    S = rng.integers(0, 5, (H, W, D)).astype(np.float32)
+    ref = np.full((H, W), -1, np.int32)
+    for y in range(H):
+        for xr in range(W):
+            ks = [k for k in range(D) if 0 <= xr + d0 + k < W]
+            if ks:
+                costs = [S[y, xr + d0 + k, k] for k in ks]
+                ref[y, xr] = ks[int(np.argmin(costs))]
+    assert np.array_equal(_right_wta(S, d0), ref)
