@@ -63,6 +63,8 @@ def view_cosine(points, *, step: int = 3):
     """
     P = np.ascontiguousarray(points, np.float32)
     k = int(step)
+    if k < 1:
+        raise ValueError(f"step must be a whole number of at least 1, not {step!r}")
     h, w = P.shape[:2]
     out = np.full((h, w), np.nan, np.float32)
     if h <= 2 * k or w <= 2 * k:

@@ -64,6 +64,14 @@ def test_band_match_is_the_best_window_zncc(band, radius):
     assert agree.mean() > 0.995
     assert np.abs(zb[known] - zb_ref[known]).max() < 1e-4
     assert np.abs(off[known][agree] - off_ref[known][agree]).max() < 1e-3
+    # candidates on the right image's last columns and beyond them (disparity about 0)
+    near_zero = np.where(known, rng.normal(0, 1.2, (h, w)), np.nan).astype(np.float32)
+    d, zb, off = _band_match(L, R, near_zero, band=band, radius=radius)
+    d_ref, zb_ref, _ = _brute_band(L, R, near_zero, band, radius)
+    assert (d[known] == d_ref[known]).mean() > 0.995
+    assert np.abs(zb[known] - zb_ref[known]).max() < 1e-4
+    last = known[:, -2:]
+    assert np.array_equal(d[:, -2:][last], d_ref[:, -2:][last])
     # with a smooth prior (each pixel's window is gathered at its neighbours' candidates too), the
     # planted disparity is found where the window has texture and lies inside both images
     flat = np.where(known, true + 0.6, np.nan).astype(np.float32)  # rounds to 7: the band must reach 6
@@ -90,3 +98,41 @@ def test_right_view_winner_is_the_first_least_cost_along_each_right_pixels_candi
                 costs = [S[y, xr + d0 + k, k] for k in ks]
                 ref[y, xr] = ks[int(np.argmin(costs))]
     assert np.array_equal(_right_wta(S, d0), ref)
+
+
+def test_cost_volume_is_the_window_zncc_at_every_pixel_and_disparity():
+    """``capture.match.zncc_cost_volume`` against its definition computed window by window in
+    float64: the left window against the right image shifted by the disparity (0 beyond it), with
+    the right window's own mean and spread; 1 where the right pixel lies beyond the image or the
+    windows' spreads multiply to at most 1e-3 (here a strip of faint texture)."""
+    from capture.match import zncc_cost_volume
+
+    rng = np.random.default_rng(7)
+    h, w, r = 15, 33, 2
+    L = rng.uniform(0, 100, (h, w))
+    R = np.roll(L, -4, axis=1) + rng.normal(0, 5, (h, w))
+    L[:, :7] = rng.normal(0, 1e-5, (h, 7))  # faint texture: sL * sR below 1e-3, though not 0
+    L, R = L.astype(np.float32), R.astype(np.float32)
+    mean = lambda a: sliding_window_view(np.pad(a.astype(np.float64), r, mode="symmetric"),
+                                         (2 * r + 1, 2 * r + 1)).mean((-1, -2))
+    mL, mR = mean(L), mean(R)
+    sL = np.sqrt(np.maximum(mean(L.astype(np.float64) ** 2) - mL**2, 0))
+    sR = np.sqrt(np.maximum(mean(R.astype(np.float64) ** 2) - mR**2, 0))
+    for d0, n in [(-6, 13), (2, 3), (30, 6)]:
+        C = zncc_cost_volume(L, R, min_disparity=d0, num_disparities=n, radius=r)
+        assert C.shape == (h, w, n)
+        ref = np.ones((h, w, n))
+        for k in range(n):
+            d = d0 + k
+            x = np.arange(w)
+            xr = x - d
+            inside = (xr >= 0) & (xr < w)
+            Rs = np.where(inside[None, :], R[:, np.clip(xr, 0, w - 1)], 0.0)
+            cross = mean(L.astype(np.float64) * Rs)
+            mRs = np.where(inside[None, :], mR[:, np.clip(xr, 0, w - 1)], 0.0)
+            den = sL * np.where(inside[None, :], sR[:, np.clip(xr, 0, w - 1)], 0.0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                z = np.where(den > 1e-3, (cross - mL * mRs) / den, 0.0)
+            ref[:, inside, k] = 1 - np.clip(z, -1, 1)[:, inside]
+        assert np.abs(C - ref).max() < 2e-4
+        assert (C[:, :5] == 1).all()  # the faint strip (its windows reach column 6 at most)

@@ -41,3 +41,9 @@ def test_view_cosine_of_a_flat_neighbourhood_is_nan():
     P = np.zeros((10, 10, 3), np.float32)
     P[..., 2] = 500  # every point the same: no normal
     assert np.isnan(view_cosine(P, step=1)).all()
+
+
+@pytest.mark.parametrize("step", [0, -1])
+def test_view_cosine_refuses_a_step_below_one(step):
+    with pytest.raises(ValueError, match="step"):
+        view_cosine(np.zeros((10, 10, 3), np.float32), step=step)
