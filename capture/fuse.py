@@ -34,7 +34,7 @@ from numba import njit
 
 from capture.options import FuseOptions
 from capture.rectify import Rectification
-from capture.triangulate import disparity_to_points, view_cosine
+from capture.triangulate import box_around, disparity_to_points, view_cosine
 
 __all__ = ["PodSurface", "pod_surface", "merge_pods", "fuse_pods", "write_ply"]
 
@@ -95,10 +95,10 @@ def pod_surface(disparity, rect: Rectification, *, confidence=None, view_cos=Non
     finite = np.isfinite(d)
     # the components and the points only within the box around the matched pixels (the face):
     # beyond it every point is NaN
-    rows, cols = np.flatnonzero(finite.any(1)), np.flatnonzero(finite.any(0))
+    box = box_around(finite)
     P = np.full((h, w, 3), np.nan, np.float32)
-    if len(rows):
-        y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    if box is not None:
+        y0, y1, x0, x1 = box
         _, labels, cstats, _ = cv2.connectedComponentsWithStats(finite[y0:y1, x0:x1].astype(np.uint8), connectivity=8)
         small = cstats[:, cv2.CC_STAT_AREA] < (min_component_pixels or max(16, h * w // 400))
         small[0] = False  # background label

@@ -92,7 +92,8 @@ from numba import njit, prange
 numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 from capture.options import MatchOptions
-from capture.subpixel import _ifloor, parabola_offset, refine_disparity
+from capture.subpixel import _ifloor, _parabola_vertex, parabola_offset, refine_disparity
+from capture.triangulate import box_around
 from lipcap.benchutil import step
 
 __all__ = ["REASONS", "StereoResult", "match_stereo", "plane_prior", "row_outliers", "zncc_cost_volume", "sgm_aggregate", "choose_levels"]
@@ -420,17 +421,14 @@ def _band_result(P, best, zb, zm, zp, band, known, d, off):
     """The winner's disparity (NaN without a prior) and its parabola offset (0 at the band's
     edges), as :func:`capture.subpixel.parabola_offset` of the costs ``1 - zncc``, in float32."""
     H, W = P.shape
-    one, two, half, tiny = np.float32(1.0), np.float32(2.0), np.float32(0.5), np.float32(1e-12)
+    one = np.float32(1.0)
     for y in prange(H):
         for x in range(W):
             b = best[y, x]
             d[y, x] = np.float32(P[y, x] + b - band) if known[y, x] else np.float32(np.nan)
             o = np.float32(0.0)
             if b != 0 and b != 2 * band:
-                cm, c0, cp = one - zm[y, x], one - zb[y, x], one - zp[y, x]
-                den = cm - two * c0 + cp
-                if den > tiny:
-                    o = min(max(half * (cm - cp) / den, -half), half)
+                o = _parabola_vertex(one - zm[y, x], one - zb[y, x], one - zp[y, x])
             off[y, x] = o
 
 
@@ -1179,9 +1177,7 @@ def row_outliers(left, right, disparity, *, length: int = 9, row_zncc: float | N
     bad = np.zeros(d.shape, bool)
     if not keep.any() or (row_zncc is None and half_zncc is None):
         return bad
-    rows, cols = np.nonzero(keep.any(1))[0], np.nonzero(keep.any(0))[0]
-    y0, y1 = max(rows[0] - length, 0), rows[-1] + length + 1
-    x0, x1 = max(cols[0] - length, 0), cols[-1] + length + 1
+    y0, y1, x0, x1 = box_around(keep, length)
     dc, kc = d[y0:y1, x0:x1], keep[y0:y1, x0:x1]
     h, w = dc.shape
     xs = (np.arange(x0, x0 + w, dtype=np.float32)[None, :] - np.where(kc, dc, 0)).astype(np.float32)

@@ -247,7 +247,7 @@ def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOpti
     bridged at the lips' depth where it is several rows high.
     """
     from capture.match import row_outliers
-    from capture.triangulate import disparity_to_points, view_cosine
+    from capture.triangulate import box_around, disparity_to_points, view_cosine
 
     o = ReconstructOptions() if options is None else options
     if not isinstance(o, ReconstructOptions):
@@ -260,10 +260,9 @@ def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOpti
                                            record=record)
     with step("triangulation"):
         cosv = np.full(disp.shape, np.nan, np.float32)
-        rows, cols = np.nonzero(np.isfinite(disp).any(1))[0], np.nonzero(np.isfinite(disp).any(0))[0]
-        if len(rows):  # only the box around the matched pixels
-            y0, y1 = max(rows[0] - 4, 0), rows[-1] + 5
-            x0, x1 = max(cols[0] - 4, 0), cols[-1] + 5
+        box = box_around(np.isfinite(disp), 4)
+        if box is not None:  # only the box around the matched pixels
+            y0, y1, x0, x1 = box
             P = disparity_to_points(disp, rect, box=(y0, y1, x0, x1))
             c = view_cosine(P, step=3)
             cosv[y0:y1, x0:x1] = np.where(np.isfinite(c), c, view_cosine(P, step=1))  # near holes and edges

@@ -46,16 +46,32 @@ def window_sums(sigma: float):
 
 
 def parabola_offset(c_minus, c0, c_plus):
-    """Vertex of the parabola through three costs at -1, 0, +1 (clipped to +-0.5).
+    """Vertex of the parabola through three costs at -1, 0, +1 (clipped to +-0.5), in float32.
 
     Notes
     -----
     Kept for the coarse levels only: it pixel-locks (see the module notes).
     """
-    den = c_minus - 2.0 * c0 + c_plus
-    with np.errstate(divide="ignore", invalid="ignore"):
-        off = np.where(den > 1e-12, 0.5 * (c_minus - c_plus) / den, 0.0)
-    return np.clip(off, -0.5, 0.5)
+    a, b, c = np.broadcast_arrays(*(np.asarray(v, np.float32) for v in (c_minus, c0, c_plus)))
+    out = np.empty(a.shape, np.float32)
+    _parabola_all(np.ascontiguousarray(a).ravel(), np.ascontiguousarray(b).ravel(), np.ascontiguousarray(c).ravel(),
+                  out.reshape(-1))
+    return out
+
+
+@njit(cache=True, inline="always")
+def _parabola_vertex(c_minus, c0, c_plus):
+    """:func:`parabola_offset` of three float32 costs (0 where they do not curve upwards)."""
+    den = c_minus - np.float32(2.0) * c0 + c_plus
+    if not den > np.float32(1e-12):
+        return np.float32(0.0)
+    return min(max(np.float32(0.5) * (c_minus - c_plus) / den, np.float32(-0.5)), np.float32(0.5))
+
+
+@njit(cache=True)
+def _parabola_all(a, b, c, out):
+    for i in range(len(out)):
+        out[i] = _parabola_vertex(a[i], b[i], c[i])
 
 
 @njit(cache=True, inline="always")

@@ -17,8 +17,22 @@ from scipy.interpolate import RectBivariateSpline
 
 from capture.rectify import Rectification
 
-__all__ = ["view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels",
+__all__ = ["box_around", "view_cosine", "disparity_to_points", "disparity_to_rig", "rectified_coords_of_camera_pixels",
            "depth_on_camera_grid", "values_on_camera_grid", "depth_and_values_on_camera_grid"]
+
+
+def box_around(mask, margin: int = 0):
+    """``(y0, y1, x0, x1)`` of the rows and columns holding ``mask``'s pixels, widened by
+    ``margin`` px and clipped to the image; None where it has none.
+
+    The matched pixels of a pair (the face) fill a part of the rectified image: the work that
+    only they need is done within this box."""
+    rows, cols = np.flatnonzero(np.any(mask, 1)), np.flatnonzero(np.any(mask, 0))
+    if not len(rows):
+        return None
+    h, w = np.shape(mask)
+    return (max(int(rows[0]) - margin, 0), min(int(rows[-1]) + margin + 1, h),
+            max(int(cols[0]) - margin, 0), min(int(cols[-1]) + margin + 1, w))
 
 
 def disparity_to_points(disparity, rect: Rectification, *, box=None):

@@ -5,7 +5,6 @@ import pytest
 from numpy.lib.stride_tricks import sliding_window_view
 
 from capture.match import _band_match
-from capture.subpixel import parabola_offset
 
 
 def _brute_band(L, R, prior, band, radius):
@@ -33,7 +32,12 @@ def _brute_band(L, R, prior, band, radius):
     zb = np.take_along_axis(Z, best[..., None], -1)[..., 0]
     zm = np.take_along_axis(Z, np.maximum(best - 1, 0)[..., None], -1)[..., 0]
     zp = np.take_along_axis(Z, np.minimum(best + 1, 2 * band)[..., None], -1)[..., 0]
-    off = np.where((best == 0) | (best == 2 * band), 0.0, parabola_offset(1 - zm, 1 - zb, 1 - zp))
+    # the vertex of the parabola through the costs 1 - zncc at the winner and its two neighbours
+    cm, c0, cp = 1 - zm, 1 - zb, 1 - zp
+    den = cm - 2 * c0 + cp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vertex = np.clip(np.where(den > 1e-12, 0.5 * (cm - cp) / den, 0.0), -0.5, 0.5)
+    off = np.where((best == 0) | (best == 2 * band), 0.0, vertex)
     d = np.where(np.isfinite(prior), P + best - band, np.nan)
     return d, zb, off
 

@@ -183,3 +183,14 @@ def test_pod_surface_drops_small_regions_and_keeps_the_points_of_the_rest():
     assert np.allclose(surf.vertices, r.rect_to_rig(X[:, :3] / X[:, 3:]), atol=1e-3)
     # the points map keeps the dropped pixels' points out and is NaN beyond the regions
     assert np.array_equal(np.isfinite(surf.points_rect).all(-1), keep)
+
+
+def test_box_around_is_the_masks_extent_widened_and_clipped():
+    from capture.triangulate import box_around
+
+    m = np.zeros((20, 30), bool)
+    assert box_around(m) is None
+    m[5, 7] = m[12, 3] = m[8, 25] = True
+    assert box_around(m) == (5, 13, 3, 26)
+    assert box_around(m, 4) == (1, 17, 0, 30)  # clipped at the left and right edges
+    assert box_around(m, 2) == (3, 15, 1, 28)
