@@ -144,7 +144,8 @@ def _time_frames(take, frames, runs, repeats=1, steps=None):
     from capture.reconstruct import _reconstruct_frame, take_frames
     from lipcap.benchutil import record_steps
 
-    sources = take_frames(take, rig=Take(take).truth.rig)  # listed once, as reconstruct_take does
+    # listed once, as reconstruct_take does (the pods' colour cameras with them: the opening check reads them)
+    sources = take_frames(take, rig=Take(take).truth.rig, colour=True)
     for m, (o, out, dout, _) in runs.items():
         _reconstruct_frame(_task(take, frames[0], o, out, dout, False, sources=sources), None)  # warm-up
     secs = {m: [] for m in runs}

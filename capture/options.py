@@ -155,10 +155,17 @@ class ReconstructOptions(Options):
 
     method: str = option("zncc-sgm", "matcher: zncc-sgm (coarse-to-fine ZNCC + SGM + Lucas-Kanade) or sgbm "
                                      "(OpenCV StereoSGBM)", choices=METHODS)
-    grazing_limit_deg: float | None = option(80.0, "drop surface seen more obliquely than this from the line of "
+    grazing_limit_deg: float | None = option(85.0, "drop surface seen more obliquely than this from the line of "
                                                    "sight, degrees (none: keep all)", min=0.0, min_open=True, max=90.0)
     half_window_zncc: float | None = option(-0.05, "zncc-sgm: drop a match whose window's upper or lower half "
                                                    "correlates below this (none: no check)", min=-1.0, max=1.0)
+    opening_depth_mm: float | None = option(3.0, "zncc-sgm: drop a match that the pod's colour camera sees in the "
+                                                 "mouth's opening, less than this behind the lips' depth there, mm "
+                                                 "(none: no check; a pod without a colour camera is not checked)",
+                                            min=0.0, min_open=True)
+    opening_lip_hue: float | None = option(None, "pseudo-hue R/(R+G) above which a colour pixel is lip, for the "
+                                                 "opening check (none: per image, three-class Otsu)",
+                                           min=0.0, max=1.0)
     volume_mm: tuple[float, float, float] = option(tuple(DEFAULT_VOLUME_MM), "working volume W,H,D around the "
                                                    "rig's convergence point, mm; sets the disparity range",
                                                    min=0.0, min_open=True)
@@ -176,6 +183,10 @@ class ReconstructOptions(Options):
     def uses_prior(self) -> bool:
         """Whether frames are matched from the previous frame's disparities (``zncc-sgm``, a band, segments)."""
         return self.method == "zncc-sgm" and self.match.temporal_band is not None and self.temporal_segment > 1
+
+    def checks_opening(self) -> bool:
+        """Whether matches are checked against the mouth's opening in the pods' colour cameras."""
+        return self.method == "zncc-sgm" and self.opening_depth_mm is not None
 
     def matching(self) -> DisparityOptions:
         """The matching step's options (what ``lipcap disparity`` runs with)."""

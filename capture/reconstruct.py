@@ -3,8 +3,9 @@
 For each frame, each stereo pair of the take's rig (``TAKE/rig.yaml``, or
 the ``rig`` given) is rectified, matched (:func:`match_rectified`:
 :func:`capture.match.match_stereo`, method ``zncc-sgm``, or OpenCV SGBM,
-``sgbm``) and triangulated; the pods are fused into one mesh
-(:mod:`capture.fuse`). Every setting is in one
+``sgbm``) and triangulated; with ``zncc-sgm`` the matches that a pod's colour
+camera sees in the mouth's opening are dropped (:mod:`capture.mouth`); the
+pods are fused into one mesh (:mod:`capture.fuse`). Every setting is in one
 :class:`capture.options.ReconstructOptions`, recorded in each frame's
 ``.json`` and in ``quality.json``.
 
@@ -54,7 +55,8 @@ from lipcap.frames import camera_sources, frame_file_key, list_frames as camera_
 from lipcap.resume import ResumeTally, content_key, digest, file_key, parse_frames, stale_reason
 from lipcap.take import Take
 
-__all__ = ["frame_key", "reconstruct_frame", "reconstruct_segment", "reconstruct_take", "list_frames", "take_frames", "read_image", "pair_setup",
+__all__ = ["frame_key", "reconstruct_frame", "reconstruct_segment", "reconstruct_take", "list_frames", "take_frames", "read_image",
+           "read_colour_image", "pair_setup",
            "match_pair", "match_rectified", "depth_errors", "surface_errors", "pixel_surface_distances",
            "near_depth_steps", "mesh_scene", "seen_by_both"]
 
@@ -83,6 +85,16 @@ def read_image(path, *, size=None, rig_name: str = "rig.yaml"):
     if img.dtype == np.uint16:
         img = img.astype(np.float32) / 257.0  # intensities on the 8-bit scale
     return img
+
+
+def read_colour_image(path, *, size=None, rig_name: str = "rig.yaml"):
+    """Read a colour camera's frame as BGR (8 or 16 bit); None for a grey image; one-line error if bad."""
+    img = read_frame(path)
+    if img.dtype == np.float32:
+        raise LipcapError(f"{path}: float pixels; frames must be 8 or 16 bit integers")
+    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
+        raise LipcapError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but {rig_name} gives {size[0]}x{size[1]} for this camera")
+    return img if img.ndim == 3 else None
 
 
 def _read_rig(path):
@@ -128,16 +140,33 @@ def _check_layout(take: Path, rig=None):
     return rig, needed
 
 
-def take_frames(take, *, pattern=None, rig=None) -> dict[str, dict]:
+def take_frames(take, *, pattern=None, rig=None, colour: bool = False) -> dict[str, dict]:
     """Each paired camera's frames: camera -> {frame number: image file or video frame}.
 
     See :func:`lipcap.frames.list_frames` for the naming of frames and
     ``pattern``; ``rig`` is the rig file (default ``TAKE/rig.yaml``) whose
-    pairs name the cameras.
+    pairs name the cameras. ``colour`` adds each pod's colour camera
+    (:func:`capture.mouth.pod_colour_camera`) that has images in the take:
+    the check of the mouth's opening reads them.
     """
     take = Path(take)
-    _, needed = _check_layout(take, rig)
+    rig_obj, needed = _check_layout(take, rig)
+    if colour:
+        there = camera_sources(Take(take).images)
+        needed += [c for c in dict.fromkeys(_pod_colour(rig_obj).values()) if c is not None and c in there]
     return {cam: camera_frames(Take(take).camera_dir(cam), pattern=pattern) for cam in needed}
+
+
+def _pod_colour(rig) -> dict:
+    """Each pair (tuple) -> its pod's colour camera or None."""
+    from capture.mouth import pod_colour_camera
+
+    return {tuple(pair): pod_colour_camera(rig, pair) for pair in rig.pairs}
+
+
+def _paired(rig) -> set:
+    """The cameras of the rig's pairs."""
+    return {c for pair in rig.pairs for c in pair}
 
 
 def frame_sources(take, sources: dict, frame: int) -> dict:
@@ -225,12 +254,20 @@ def match_rectified(L, R, d0, n, *, options: DisparityOptions | None = None, mas
     return disp, np.isfinite(disp).astype(np.float32), {}
 
 
-def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOptions | None = None, prior=None):
+def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOptions | None = None, prior=None,
+               mouth=None):
     """Rectify and match one pair; returns (disparity, confidence, figures, view_cos).
 
     ``prior`` is the pair's rectified disparity of the frame before (the
     ``disparity`` this returned for it), or None for the full search;
     ``figures["temporal"]`` records its use.
+
+    ``mouth`` is ``(camera, view)``: the pod's colour camera and its
+    :class:`capture.mouth.MouthView` of this frame (None where no lips were
+    found). With ``options.checks_opening()`` the matches whose point that
+    camera sees in the mouth's opening at about the lips' depth are dropped
+    (reason ``opening``, :func:`capture.mouth.disparity_outliers`);
+    ``figures["opening"]`` records the check (None: not run).
 
     ``view_cos`` [H, W] is ``|cos|`` of the viewing angle of each matched
     surface point (:func:`capture.triangulate.view_cosine`), NaN where unknown.
@@ -285,6 +322,11 @@ def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOpti
         disp = np.where(rows_bad, np.nan, disp).astype(np.float32)
         conf = np.where(rows_bad, 0, conf).astype(np.float32)
         rejected["row"] = rejected.get("row", 0) + int(rows_bad.sum())
+    opening = None
+    if mouth is not None and o.checks_opening():
+        with step("filters"):
+            disp, conf, opening = _drop_opening(disp, conf, rect, mouth, o.opening_depth_mm)
+        rejected["opening"] = opening["dropped"]
     lit = rect.valid_left & (L > 4.0)
     figures = {
         "min_disparity": int(d0), "num_disparities": int(n),
@@ -293,8 +335,27 @@ def match_pair(left_image, right_image, rect, d0, n, *, options: ReconstructOpti
         "median_confidence": float(np.median(conf[np.isfinite(disp)])) if np.isfinite(disp).any() else 0.0,
         "rejected": rejected,
         "temporal": record["temporal"],
+        "opening": opening,
     }
     return disp, conf, figures, cosv
+
+
+def _drop_opening(disp, conf, rect, mouth, depth_mm):
+    """The opening check of :func:`match_pair`: (disparity, confidence, its figures)."""
+    from capture.mouth import disparity_outliers
+
+    camera, view = mouth
+    fig = {"colour_camera": camera.name, "lips_found": view is not None, "dropped": 0}
+    if view is None:
+        return disp, conf, fig
+    fig.update(lip_hue_threshold=view.threshold, lip_pixels=int(view.lips.sum()),
+               opening_pixels=int(view.opening.sum()))
+    bad = disparity_outliers(disp, rect, camera, view, depth_mm=depth_mm)
+    fig["dropped"] = int(bad.sum())
+    if fig["dropped"]:
+        disp = np.where(bad, np.nan, disp).astype(np.float32)
+        conf = np.where(bad, 0, conf).astype(np.float32)
+    return disp, conf, fig
 
 
 def reconstruct_frame(task: dict) -> dict:
@@ -408,13 +469,23 @@ def _load_priors(t: Take, frame: int, cameras, folder) -> dict:
     return {c: load_npy(t.prior(frame, c, folder)).astype(np.float32) for c in cameras}
 
 
-def _pair_surface(left, right, rect, d0, n, opts, prior, save_depth):
-    """One pair of a frame: matched (:func:`match_pair`), its depth maps (or None) and its grid mesh."""
+def _pair_surface(left, right, rect, d0, n, opts, prior, save_depth, colour=None):
+    """One pair of a frame: matched (:func:`match_pair`), its depth maps (or None) and its grid mesh.
+
+    ``colour`` is ``(camera, image)``: the pod's colour camera and its frame (None: a grey one) for
+    the opening check, or None.
+    """
     from capture.fuse import pod_surface
     from capture.triangulate import depth_and_values_on_camera_grid
 
     tp = time.perf_counter()
-    disp, conf, fig, cosv = match_pair(left, right, rect, d0, n, options=opts, prior=prior)
+    mouth = None
+    if colour is not None:
+        from capture.mouth import mouth_view
+
+        with step("filters"):
+            mouth = (colour[0], None if colour[1] is None else mouth_view(colour[1], lip_hue=opts.opening_lip_hue))
+    disp, conf, fig, cosv = match_pair(left, right, rect, d0, n, options=opts, prior=prior, mouth=mouth)
     fig["seconds"] = time.perf_counter() - tp
     fig["reference_camera"] = rect.left.name
     depth = None
@@ -479,12 +550,16 @@ def _reconstruct_frame(task: dict, priors: dict | None):
     out = t.surfaces(task.get("out", "surfaces"))
     rig_path = t.rig_file(task.get("rig"))
     rig = _read_rig(rig_path)
-    sources = task.get("images") or frame_sources(take, take_frames(take, rig=rig_path), frame)
-    images = {}
+    sources = task.get("images") or frame_sources(take, take_frames(take, rig=rig_path, colour=opts.checks_opening()),
+                                                  frame)
+    colour = {p: c for p, c in _pod_colour(rig).items() if c in sources} if opts.checks_opening() else {}
+    images, colour_images = {}, {}
     with step("read_images"):
         for pair in rig.pairs:  # read everything first: a bad file fails the frame before any work
             for cam in pair:
                 images[cam] = read_image(sources[cam], size=rig[cam].size, rig_name=rig_path.name)
+        for cam in dict.fromkeys(colour.values()):
+            colour_images[cam] = read_colour_image(sources[cam], size=rig[cam].size, rig_name=rig_path.name)
     prior_frame = task.get("prior_frame")
     setups = [pair_setup(rig_path, pair, volume_mm=opts.volume_mm) for pair in rig.pairs]
     if prior_frame is not None and priors is None:
@@ -492,8 +567,9 @@ def _reconstruct_frame(task: dict, priors: dict | None):
             priors = _load_priors(t, int(prior_frame), [r[0].left.name for r in setups], out)
     surfaces, pairs_q, maps, disparities = [], {}, {}, {}
     work = [(images[rect.left.name], images[rect.right.name], rect, d0, n, opts,
-             None if priors is None else priors[rect.left.name], bool(task.get("save_depth")))
-            for rect, d0, n in setups]
+             None if priors is None else priors[rect.left.name], bool(task.get("save_depth")),
+             (rig[colour[tuple(pair)]], colour_images[colour[tuple(pair)]]) if tuple(pair) in colour else None)
+            for pair, (rect, d0, n) in zip(rig.pairs, setups)]
     for pair, (disp, fig, depth, surf) in zip(rig.pairs, _per_pair(_pair_surface, work, task.get("threads"))):
         rect = surf.rect
         disparities[rect.left.name] = disp
@@ -649,9 +725,13 @@ def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None, rig_
         ``inputs`` (``images``: camera -> ``[size, mtime_ns]``, ``rig``: content
         hash) and ``settings``.
     """
-    cams = sorted({c for pair in rig.pairs for c in pair})
+    colour = ReconstructOptions.from_dict(settings).checks_opening()
     rig_path = Take(take).rig_file(rig_path)
-    sources = take_frames(take, rig=rig_path) if sources is None else sources
+    sources = take_frames(take, rig=rig_path, colour=colour) if sources is None else sources
+    cams = _paired(rig)
+    if colour:  # the pods' colour cameras the take has: the opening check reads them
+        cams |= {c for c in _pod_colour(rig).values() if c is not None and c in sources}
+    cams = sorted(cams)
     images = {c: frame_file_key(sources[c][frame]) if frame in sources.get(c, {}) else None for c in cams}
     return {"inputs": {"images": images, "rig": content_key(rig_path)}, "settings": settings}
 
@@ -803,8 +883,9 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
     ws = Take(take)
     with stage_lock(take, "reconstruct"):
         rig_path = ws.rig_file(rig)
-        sources = take_frames(take, pattern=pattern, rig=rig_path)
-        all_frames = sorted({f for fr in sources.values() for f in fr})
+        sources = take_frames(take, pattern=pattern, rig=rig_path, colour=options.checks_opening())
+        paired = _paired(_read_rig(rig_path))
+        all_frames = sorted({f for c, fr in sources.items() if c in paired for f in fr})
         if not all_frames:
             how = f"named {pattern!r}" if pattern is not None else "(PNG, JPEG or TIFF images numbered in their names, or a video)"
             raise LipcapError(f"{ws.images}: no frames {how} found for cameras {', '.join(sources)}")

@@ -213,6 +213,8 @@ RANGES = {
     "method": (["zncc-sgm", "sgbm"], ["ours", "SGBM", 1, "census-sgm"]),  # census-sgm: lipcap disparity only
     "grazing_limit_deg": ([90.0, 0.5, None], [0.0, 90.5, -10.0]),
     "half_window_zncc": ([-1.0, 1.0, None], [-1.01, 1.01]),
+    "opening_depth_mm": ([0.01, 50.0, None], [0.0, -1.0]),
+    "opening_lip_hue": ([0.0, 1.0, None], [-0.01, 1.01]),
     "volume_mm": ([(1.0, 1.0, 1.0)], [(0.0, 1.0, 1.0), (1.0, 1.0), (1.0, -2.0, 1.0)]),
     "match.levels": ([0, 8, None], [-1, 9, 1.0]),
     "match.max_coarse_disparities": ([1], [0]),
