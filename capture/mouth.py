@@ -30,6 +30,10 @@ __all__ = ["MouthView", "disparity_outliers", "judge_camera_points", "mouth_view
 _DARK = 60.0
 #: Fewest pixels of lip (both lips together) for an opening to be looked for.
 _MIN_LIP_PX = 50
+#: How far the lips' mean pseudo-hue must stand above the skin's, in the skin's standard deviations,
+#: for the automatic threshold to be trusted: 8.8 to 9.6 on the sample rigs' renders, 3.7 on a face
+#: of skin alone with sensor noise (the upper Otsu class is then the tail of the skin's spread).
+_MIN_LIP_CONTRAST = 6.0
 
 
 @dataclass(frozen=True)
@@ -43,7 +47,8 @@ class MouthView:
     lips : bool [H, W]
         The lips (at most the two largest regions above ``threshold``).
     opening : bool [H, W]
-        What the lips enclose that is not lip: the mouth's opening.
+        What the lips enclose that is not lip and has lip above and below it:
+        the mouth's opening.
     threshold : float
         The pseudo-hue above which a pixel is lip.
     """
@@ -125,7 +130,11 @@ def mouth_view(image, *, lip_hue: float | None = None) -> MouthView | None:
     Returns
     -------
     MouthView or None
-        None where too few pixels are lip to look for an opening.
+        None where too few pixels are lip to look for an opening, or (with
+        the automatic threshold) where no class of pixels stands apart from
+        the skin as lips do (``_MIN_LIP_CONTRAST``). 16-bit images are taken
+        on the 8-bit scale (value / 257), as the IR frames are: 12-bit data
+        in 16-bit files look dark, and no face is found.
     """
     import cv2
 
@@ -135,7 +144,10 @@ def mouth_view(image, *, lip_hue: float | None = None) -> MouthView | None:
         v = hue[face]
         if v.size < 3 * _MIN_LIP_PX or np.ptp(v) <= 0:
             return None
-        lip_hue = three_class_otsu(v)[1]
+        low, lip_hue = three_class_otsu(v)
+        skin, lip = v[(v > low) & (v <= lip_hue)], v[v > lip_hue]
+        if skin.size < 2 or lip.size < _MIN_LIP_PX or lip.mean() - skin.mean() < _MIN_LIP_CONTRAST * skin.std():
+            return None  # no class of pixels stands apart from the skin as lips do
     # single pixels of sensor noise are not lip (an opening with the 4-neighbourhood; the mask's
     # border is padded with background, as SciPy's binary_opening pads it)
     cand = np.pad(((hue > lip_hue) & face).astype(np.uint8), 1)
@@ -148,7 +160,8 @@ def mouth_view(image, *, lip_hue: float | None = None) -> MouthView | None:
         return None
     keep = np.isin(labels, order)
     # the region between the lips, in the box around them: closing (3 steps of the 4-neighbourhood)
-    # joins the lips where they meet at the corners; what the closed lips enclose is filled
+    # joins the lips where they meet at the corners; what the closed lips enclose is filled (lips cut
+    # by the image's border enclose what lies between them and the border too)
     x0 = int(stats[order, cv2.CC_STAT_LEFT].min())
     y0 = int(stats[order, cv2.CC_STAT_TOP].min())
     x1 = int((stats[order, cv2.CC_STAT_LEFT] + stats[order, cv2.CC_STAT_WIDTH]).max())
@@ -159,18 +172,32 @@ def mouth_view(image, *, lip_hue: float | None = None) -> MouthView | None:
     closed = cv2.erode(cv2.dilate(box, _CROSS, iterations=3), _CROSS, iterations=3)
     outside = closed.copy()
     cv2.floodFill(outside, np.zeros((outside.shape[0] + 2, outside.shape[1] + 2), np.uint8), (0, 0), 2)
+    lips = keep[y0:y1, x0:x1]
+    # only what has lip above and below it in its column: the closing also fills notches of the lips'
+    # outer edge (a cupid's bow), which are skin (the face is upright in the colour cameras)
+    between = np.maximum.accumulate(lips, axis=0) & np.maximum.accumulate(lips[::-1], axis=0)[::-1]
     opening = np.zeros_like(keep)
-    opening[y0:y1, x0:x1] = (outside[pad:-pad, pad:-pad] != 2) & ~keep[y0:y1, x0:x1]
+    opening[y0:y1, x0:x1] = (outside[pad:-pad, pad:-pad] != 2) & ~lips & between
     return MouthView(hue=hue, lips=keep, opening=opening, threshold=float(lip_hue))
 
 
 def pod_colour_camera(rig, pair) -> str | None:
-    """The colour camera of a pair's pod: the rig's ``colour`` camera nearest the pair's centre, or None."""
+    """The colour camera of a pair's pod, or None.
+
+    The rig's ``colour`` camera nearest the pair's centre, if the pair is
+    also the one of ``rig.pairs`` nearest that camera: a pod without a colour
+    camera of its own is not given another pod's.
+    """
+    def centre(p):
+        return (rig[p[0]].centre + rig[p[1]].centre) / 2
+
     colour = [c for c in rig.cameras if rig[c].kind == "colour"]
     if not colour:
         return None
-    mid = (rig[pair[0]].centre + rig[pair[1]].centre) / 2
-    return min(colour, key=lambda c: float(np.linalg.norm(rig[c].centre - mid)))
+    mid = centre(pair)
+    c = min(colour, key=lambda c: float(np.linalg.norm(rig[c].centre - mid)))
+    nearest = min(rig.pairs, key=lambda p: float(np.linalg.norm(rig[c].centre - centre(p))))
+    return c if tuple(nearest) == tuple(pair) else None
 
 
 def opening_box(camera, view: MouthView, *, window_px: int = 9):
@@ -185,6 +212,7 @@ def opening_box(camera, view: MouthView, *, window_px: int = 9):
         camera frame; its edges undistorted, 2 px added), for a cheap
         first selection of the points; None without an opening.
     """
+    _check_window(window_px)
     if not view.opening.any():
         return None
     h, w = view.opening.shape
@@ -198,8 +226,13 @@ def opening_box(camera, view: MouthView, *, window_px: int = 9):
                            np.column_stack([np.full_like(t, x0), y0 + (y1 - y0) * t]),
                            np.column_stack([np.full_like(t, x1), y0 + (y1 - y0) * t])])
     ne = camera.undistort(edge)
-    slack = 2.0 / camera.K[0, 0]
+    slack = 2.0 / np.array([camera.K[0, 0], camera.K[1, 1]])
     return (x0, y0, x1, y1), (ne.min(axis=0) - slack, ne.max(axis=0) + slack)
+
+
+def _check_window(window_px):
+    if isinstance(window_px, bool) or int(window_px) != window_px or window_px < 1 or window_px % 2 == 0:
+        raise ValueError(f"window_px must be an odd whole number of at least 1, not {window_px!r}")
 
 
 def opening_outliers(points, camera, view: MouthView, *, depth_mm: float, window_px: int = 9) -> np.ndarray:
@@ -248,8 +281,11 @@ def judge_camera_points(C, camera, view: MouthView, box, *, depth_mm: float, win
 
     ``box`` is the pixel box of :func:`opening_box`; the lips' depth is
     averaged over the points given, so every point that projects into the box
-    must be among them.
+    must be among them (the normalised bounds of :func:`opening_box` select
+    them, short of a lens distorted so strongly that points beyond its fold
+    radius fold back into the image).
     """
+    _check_window(window_px)
     import cv2
 
     C = np.asarray(C, np.float64).reshape(-1, 3)

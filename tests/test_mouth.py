@@ -85,6 +85,47 @@ def test_mouth_view_finds_the_drawn_lips_and_the_opening_between_them():
     assert _iou(v16.lips, v.lips) > 0.99 and _iou(v16.opening, v.opening) > 0.95
 
 
+def _parted_lips(seed=0):
+    """Two lips 4 px apart from corner to corner, never touching: only the closing (3 px) encloses the gap."""
+    rng = np.random.default_rng(seed)
+    im = np.zeros((200, 300, 3), np.uint8)
+    cv2.circle(im, (150, 100), 140, SKIN, -1)
+    mouth = np.zeros(im.shape[:2], np.uint8)
+    cv2.ellipse(mouth, (150, 110), (70, 22), 0, 0, 360, 1, -1)
+    gap = np.zeros(im.shape[:2], bool)
+    gap[108:112] = True
+    lips = mouth.astype(bool) & ~gap
+    opening = gap & mouth.astype(bool)
+    im[lips] = LIP
+    im[gap & mouth.astype(bool)] = INSIDE
+    noisy = im.astype(np.float32) + rng.normal(0, 2.0, im.shape)
+    return np.clip(noisy, 0, 255).astype(np.uint8), lips, opening
+
+
+def test_lips_that_only_the_closing_joins_enclose_their_opening():
+    im, lips, opening = _parted_lips()
+    v = mouth_view(im)
+    assert _iou(v.lips, lips) > 0.95
+    assert _iou(v.opening, opening) > 0.8, _iou(v.opening, opening)
+
+
+def test_a_notch_in_the_lips_outer_edge_is_not_opening_and_skin_alone_has_no_lips():
+    im, lips, _ = _painted_mouth(gap=False)
+    notch = np.zeros(lips.shape, bool)
+    notch[128:132, 157:163] = True  # a cupid's bow: skin cut into the upper lip's outer edge
+    im[notch & lips] = SKIN
+    v = mouth_view(im)
+    assert not (v.opening & notch).any() and v.opening.sum() < 20
+    for seed in range(3):  # a face of skin alone with a slit of the mouth's inside, and sensor noise
+        rng = np.random.default_rng(seed)
+        skin = np.zeros((240, 320, 3), np.uint8)
+        cv2.circle(skin, (160, 120), 150, SKIN, -1)
+        cv2.ellipse(skin, (160, 150), (52, 4), 0, 0, 360, INSIDE, -1)
+        skin = np.clip(skin + rng.normal(0, 2.0, skin.shape), 0, 255).astype(np.uint8)
+        assert mouth_view(skin) is None  # Otsu's upper class is the skin's own spread: not lips
+        assert mouth_view(skin, lip_hue=0.6) is None  # nothing redder than a threshold given
+
+
 def test_closed_lips_enclose_no_opening_and_no_lips_no_view():
     im, lips, _ = _painted_mouth(gap=False)
     v = mouth_view(im)
@@ -113,34 +154,49 @@ def _reference_outliers(uv, z, view, depth_mm, window_px):
         x0, y0 = int(np.floor(fx)), int(np.floor(fy))
         ax, ay = fx - x0, fy - y0
         H = view.hue
-        hv = ((1 - ax) * (1 - ay) * H[y0, x0] + ax * (1 - ay) * H[y0, x0 + 1] + (1 - ax) * ay * H[y0 + 1, x0]
-              + ax * ay * H[y0 + 1, x0 + 1])
+        xa, ya = min(x0 + 1, w - 1), min(y0 + 1, h - 1)  # the border replicated, as OpenCV's remap here
+        hv = ((1 - ax) * (1 - ay) * H[y0, x0] + ax * (1 - ay) * H[y0, xa] + (1 - ax) * ay * H[ya, x0]
+              + ax * ay * H[ya, xa])
         hue_at.append(hv)
         out.append(bool(near.any()) and hv < view.threshold and z[i] - np.mean(z[near]) < depth_mm)
     return np.array(out), np.array(hue_at)
 
 
-def test_opening_outliers_match_the_rule_point_by_point():
+@pytest.mark.parametrize("n, mouth_x, dist", [
+    (10000, 160, (0, 0, 0, 0, 0)),       # dense points: every window holds many lip points
+    (700, 160, (0, 0, 0, 0, 0)),         # sparse: windows with one or two lip points
+    (10000, 270, (0, 0, 0, 0, 0)),       # the lips cut by the image's right border: the box clipped there
+    (10000, 250, (-0.3, 0.1, 0, 0, 0)),  # a strongly distorted lens, the mouth near the image's edge
+])
+def test_opening_outliers_match_the_rule_point_by_point(n, mouth_x, dist):
     rng = np.random.default_rng(5)
-    f, cx, cy = 800.0, 160.0, 120.0
-    cam = Camera(name="c", K=[[f, 0, cx], [0, f, cy], [0, 0, 1]], dist=np.zeros(5), R=np.eye(3), t=np.zeros(3),
-                 size=(320, 240), kind="colour")
+    f, cx, cy = 400.0, 160.0, 120.0
+    cam = Camera(name="c", K=[[f, 0, cx], [0, f * 1.01, cy], [0, 0, 1]], dist=np.array(dist, float), R=np.eye(3),
+                 t=np.zeros(3), size=(320, 240), kind="colour")
     lips = np.zeros((240, 320), bool)
-    lips[100:116, 100:220] = True
-    lips[122:138, 100:220] = True
+    lips[100:116, mouth_x - 60:mouth_x + 60] = True
+    lips[122:138, mouth_x - 60:mouth_x + 60] = True
     opening = np.zeros_like(lips)
-    opening[116:122, 104:216] = True
+    opening[116:122, mouth_x - 56:mouth_x + 56] = True
     hue = np.where(lips, 0.70, 0.56).astype(np.float32)
     view = MouthView(hue=hue, lips=lips, opening=opening, threshold=0.62)
-    n = 10000
-    uv = np.column_stack([rng.uniform(90, 230, n), rng.uniform(92, 146, n)])
+    uv = np.column_stack([rng.uniform(mouth_x - 70, mouth_x + 70, n), rng.uniform(92, 146, n)])
     px = np.rint(uv).astype(int)
-    in_open = opening[px[:, 1], px[:, 0]]
-    z = 500.0 + rng.normal(0, 0.3, n)
-    deep = in_open & (rng.random(n) < 0.4)
+    seen = (px[:, 0] >= 0) & (px[:, 0] < 320)
+    in_open = np.zeros(n, bool)
+    in_open[seen] = opening[px[seen, 1], px[seen, 0]]
+    # the lips' depth varies over the mouth (a slope, and the lower lip 3 mm behind the upper), so that
+    # which lip points a window averages matters
+    z = 500.0 + 0.08 * (uv[:, 0] - mouth_x) + np.where(uv[:, 1] > 119, 3.0, 0.0) + rng.normal(0, 0.3, n)
+    kind = rng.random(n)
+    deep = in_open & (kind < 0.3)
+    front = in_open & (kind >= 0.3) & (kind < 0.45)
     z[deep] += rng.uniform(8, 30, deep.sum())  # the mouth's inside: kept
-    z[in_open & ~deep] += rng.uniform(-2, 6, (in_open & ~deep).sum())  # bridged, some beyond the limit
-    X = np.column_stack([(uv[:, 0] - cx) / f * z, (uv[:, 1] - cy) / f * z, z])
+    z[front] -= rng.uniform(4, 12, front.sum())  # in front of the lips, in the air: dropped
+    mid = in_open & (kind >= 0.45)
+    z[mid] += rng.uniform(-2, 6, mid.sum())  # bridged at the lips' depth, some beyond the limit
+    nxy = cam.undistort(uv)  # the rays through the (distorted) pixels
+    X = np.column_stack([nxy * z[:, None], z])
     X[::97] = np.nan  # unmatched rows are never outliers
     got = opening_outliers(X, cam, view, depth_mm=3.0, window_px=9)
     ok = np.isfinite(X[:, 0])
@@ -148,7 +204,11 @@ def test_opening_outliers_match_the_rule_point_by_point():
     differ = got[ok] != want
     # OpenCV interpolates on a 1/32 px grid: only a hue at the threshold itself may fall the other way
     assert (np.abs(hue_at[differ] - view.threshold) < 0.01).all(), hue_at[differ]
-    assert differ.sum() <= 5 and want.sum() > 200 and (in_open[ok] & ~want).sum() > 200
+    assert differ.sum() <= 5
+    assert want.sum() > (15 if n < 1000 else 200) and (in_open[ok] & ~want).sum() > (15 if n < 1000 else 200)
+    clear = front[ok] & (hue_at < view.threshold - 0.01)
+    assert clear.sum() > (5 if n < 1000 else 50)
+    assert got[ok][clear].all() or n < 1000  # in front of the lips: dropped wherever lips are near
     assert not got[~ok].any()
     assert not got[ok & deep].any()  # the inside of the mouth is never dropped
 
@@ -184,7 +244,7 @@ def test_any_colour_image_gives_a_view_or_none_and_any_points_a_verdict(data):
     assert out.shape == (200,) and not out[::7].any() and not out[::11].any()
 
 
-def test_pod_colour_camera_is_the_nearest_colour_camera():
+def test_pod_colour_camera_is_the_nearest_colour_camera_and_only_its_own_pods():
     def cam(name, x, kind):
         return Camera(name=name, K=np.eye(3), dist=np.zeros(5), R=np.eye(3), t=[-x, 0.0, 0.0], size=(8, 8), kind=kind)
 
@@ -192,14 +252,17 @@ def test_pod_colour_camera_is_the_nearest_colour_camera():
         def __init__(self, cams):
             self.cams = {c.name: c for c in cams}
             self.cameras = list(self.cams)
+            self.pairs = [("a0", "a1"), ("b0", "b1")]
 
         def __getitem__(self, k):
             return self.cams[k]
 
-    rig = Rig([cam("a0", -120, "ir"), cam("a1", -80, "ir"), cam("ac", -100, "colour"),
-               cam("b0", 80, "ir"), cam("b1", 120, "ir"), cam("bc", 100, "colour")])
+    ir = [cam("a0", -120, "ir"), cam("a1", -80, "ir"), cam("b0", 80, "ir"), cam("b1", 120, "ir")]
+    rig = Rig(ir + [cam("ac", -100, "colour"), cam("bc", 100, "colour")])
     assert pod_colour_camera(rig, ("a0", "a1")) == "ac" and pod_colour_camera(rig, ("b0", "b1")) == "bc"
-    assert pod_colour_camera(Rig([cam("a0", -120, "ir"), cam("a1", -80, "ir")]), ("a0", "a1")) is None
+    one = Rig(ir + [cam("ac", -100, "colour")])  # the right pod has no colour camera of its own
+    assert pod_colour_camera(one, ("a0", "a1")) == "ac" and pod_colour_camera(one, ("b0", "b1")) is None
+    assert pod_colour_camera(Rig(ir), ("a0", "a1")) is None
 
 
 # -- against a rendered take's truth ---------------------------------------------------------------
@@ -277,13 +340,13 @@ def test_the_opening_check_drops_the_bridged_opening_and_little_else(open_lips_t
     gross = {k: int((np.abs(e) > 2).sum()) for k, e in err.items()}
     rms = {k: float(np.sqrt(np.mean(e**2))) for k, e in err.items()}
     assert gross["off"] >= 40, gross  # the opening is bridged without the check
-    assert gross["on"] <= 0.6 * gross["off"], gross  # 146 -> 70
+    assert gross["on"] <= 0.6 * gross["off"], gross  # 149 -> 73
     assert rms["on"] < 0.5 * rms["off"], rms  # 0.626 -> 0.238 mm
     # what the check dropped was mostly millimetres off; the completeness it costs is small
     dropped = np.concatenate([((np.abs(z0 - zt) > 2)[np.isfinite(z0) & ~np.isfinite(z1)])
                               for (z0, zt, _), (z1, _, _) in zip(runs["off"], runs["on"])])
     assert dropped.size and dropped.mean() > 0.5, (dropped.size, dropped.mean())
-    assert (len(err["off"]) - len(err["on"])) / seen < 0.001  # 0.95157 -> 0.95131
+    assert (len(err["off"]) - len(err["on"])) / seen < 0.001  # 0.95190 -> 0.95164
     rec = json.loads(t.surface_record(2, "surfaces_on").read_text())
     figs = [p["opening"] for p in rec["pairs"].values()]
     assert sorted(f["colour_camera"] for f in figs) == ["left_colour", "right_colour"]
@@ -363,3 +426,43 @@ def test_a_missing_or_wrong_colour_frame_is_a_one_line_error_and_a_take_without_
     assert s["done"] == [0]
     rec = json.loads((take / "surfaces" / "000000.json").read_text())
     assert all(p["opening"] is None for p in rec["pairs"].values())
+
+
+def test_the_check_is_wired_as_its_options_say(small_take, tmp_path):
+    """The key lists the colour images only while the check runs (also when the take's frames are
+    listed by frame_key itself), frames are those of the paired cameras, sgbm is never checked, and a
+    threshold given is the one used."""
+    import shutil
+
+    from capture.reconstruct import frame_key, reconstruct_take
+    from lipcap.rigfile import read_rig
+
+    take = _copy_without_truth(small_take, tmp_path / "take")
+    rig = read_rig(take / "rig.yaml")
+    on, off = ReconstructOptions(), ReconstructOptions(opening_depth_mm=None)
+    assert {"left_colour", "right_colour"} <= set(frame_key(take, rig, 0, on.to_dict())["inputs"]["images"])
+    assert not {"left_colour", "right_colour"} & set(frame_key(take, rig, 0, off.to_dict())["inputs"]["images"])
+    assert not ReconstructOptions(method="sgbm").checks_opening() and on.checks_opening()
+    # a colour camera with a frame the IR cameras lack: not a frame of the take
+    shutil.copy(take / "images" / "left_colour" / "000002.png", take / "images" / "left_colour" / "000003.png")
+    s = reconstruct_take(take, options=on.with_values({"opening_lip_hue": 0.6}), jobs=1, progress=False)
+    assert s["done"] == [0, 1, 2] and s["failures"] == [], s["failures"]
+    rec = json.loads((take / "surfaces" / "000002.json").read_text())
+    assert {p["opening"]["lip_hue_threshold"] for p in rec["pairs"].values()} == {0.6}
+    reconstruct_take(take, options=ReconstructOptions(method="sgbm"), jobs=1, progress=False, out="sgbm", frames=[0])
+    rec = json.loads((take / "sgbm" / "000000.json").read_text())
+    assert all(p["opening"] is None for p in rec["pairs"].values())
+
+
+def test_the_bench_runs_the_check(small_take, tmp_path):
+    """``lipcap bench reconstruct``'s timed runs read the colour cameras and check the opening."""
+    import shutil
+
+    from capture.bench import _time_frames
+
+    take = tmp_path / "take"
+    shutil.copytree(small_take, take)  # the bench judges against truth/: kept here
+    _time_frames(take, [0, 1], {"prod": (ReconstructOptions(), "bench_s", "bench_d", True)})
+    rec = json.loads((take / "bench_s" / "000001.json").read_text())
+    figs = [p["opening"] for p in rec["pairs"].values()]
+    assert all(f is not None and f["colour_camera"].endswith("_colour") for f in figs), figs
