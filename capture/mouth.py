@@ -326,8 +326,8 @@ def judge_camera_points(C, camera, view: MouthView, box, *, depth_mm: float, win
 
 
 @numba.njit(cache=True, nogil=True)
-def _points_near(d, x0, y0, q, M, o, lo0, lo1, hi0, hi1):  # pragma: no cover - compiled
-    """The matched pixels of a disparity box whose point a camera sees within normalised bounds.
+def _points_near(d, q, M, o, lo0, lo1, hi0, hi1):  # pragma: no cover - compiled
+    """The matched pixels of a disparity map whose point a camera sees within normalised bounds.
 
     Hand-written because it fuses what would be a dozen image-sized arrays:
     each pixel's point (``Q`` of the rectification: ``q`` = Q00, Q03, Q11,
@@ -346,8 +346,8 @@ def _points_near(d, x0, y0, q, M, o, lo0, lo1, hi0, hi1):  # pragma: no cover - 
             W = q[5] * dv + q[6]
             if W <= 0:
                 continue
-            px = (q[0] * (x0 + x) + q[1]) / W
-            py = (q[2] * (y0 + y) + q[3]) / W
+            px = (q[0] * x + q[1]) / W
+            py = (q[2] * y + q[3]) / W
             pz = q[4] / W
             cx = px * M[0, 0] + py * M[1, 0] + pz * M[2, 0] + o[0]
             cy = px * M[0, 1] + py * M[1, 1] + pz * M[2, 1] + o[1]
@@ -386,7 +386,7 @@ def disparity_outliers(disparity, rect, camera, view: MouthView, *, depth_mm: fl
     M = A @ camera.R.T
     o = (b - camera.centre) @ camera.R.T
     d = np.ascontiguousarray(disparity, np.float32)
-    idx, C = _points_near(d, 0, 0, q, M, o, lo[0], lo[1], hi[0], hi[1])
+    idx, C = _points_near(d, q, M, o, lo[0], lo[1], hi[0], hi[1])
     bad = judge_camera_points(C, camera, view, box[0], depth_mm=depth_mm, window_px=window_px)
     out.ravel()[idx[bad]] = True
     return out

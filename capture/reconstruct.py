@@ -67,6 +67,16 @@ _RIG_CACHE: dict = {}
 QUALITY_FORMAT = "lipcap-surfaces-quality"
 
 
+def _read_integer_frame(path, size, rig_name):
+    """:func:`lipcap.frames.read_frame`, refused (one line) if float or not of the rig's ``size``."""
+    img = read_frame(path)
+    if img.dtype == np.float32:  # no known scale for the speckle, nor for the colour
+        raise LipcapError(f"{path}: float pixels; frames must be 8 or 16 bit integers")
+    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
+        raise LipcapError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but {rig_name} gives {size[0]}x{size[1]} for this camera")
+    return img
+
+
 def read_image(path, *, size=None, rig_name: str = "rig.yaml"):
     """Read a frame as grey (8 or 16 bit, any format of :func:`lipcap.frames.read_frame`); one-line error if bad.
 
@@ -75,13 +85,9 @@ def read_image(path, *, size=None, rig_name: str = "rig.yaml"):
     """
     import cv2
 
-    img = read_frame(path)
-    if img.dtype == np.float32:  # no known scale for the speckle
-        raise LipcapError(f"{path}: float pixels; frames must be 8 or 16 bit integers")
+    img = _read_integer_frame(path, size, rig_name)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-        raise LipcapError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but {rig_name} gives {size[0]}x{size[1]} for this camera")
     if img.dtype == np.uint16:
         img = img.astype(np.float32) / 257.0  # intensities on the 8-bit scale
     return img
@@ -89,11 +95,7 @@ def read_image(path, *, size=None, rig_name: str = "rig.yaml"):
 
 def read_colour_image(path, *, size=None, rig_name: str = "rig.yaml"):
     """Read a colour camera's frame as BGR (8 or 16 bit); None for a grey image; one-line error if bad."""
-    img = read_frame(path)
-    if img.dtype == np.float32:
-        raise LipcapError(f"{path}: float pixels; frames must be 8 or 16 bit integers")
-    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-        raise LipcapError(f"{path}: image is {img.shape[1]}x{img.shape[0]} but {rig_name} gives {size[0]}x{size[1]} for this camera")
+    img = _read_integer_frame(path, size, rig_name)
     return img if img.ndim == 3 else None
 
 
@@ -715,7 +717,8 @@ def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None, rig_
         changing any one redoes the frame.
     sources : dict, optional
         Camera -> frame number -> image file or video frame
-        (:func:`take_frames`; listed from the take when not given).
+        (:func:`take_frames`, with ``colour`` as the settings' opening check;
+        listed so from the take when not given). Every camera in it counts.
     rig_path : path-like, optional
         The rig file used (default ``TAKE/rig.yaml``).
 
@@ -725,13 +728,10 @@ def frame_key(take: Path, rig, frame: int, settings: dict, *, sources=None, rig_
         ``inputs`` (``images``: camera -> ``[size, mtime_ns]``, ``rig``: content
         hash) and ``settings``.
     """
-    colour = ReconstructOptions.from_dict(settings).checks_opening()
     rig_path = Take(take).rig_file(rig_path)
-    sources = take_frames(take, rig=rig_path, colour=colour) if sources is None else sources
-    cams = _paired(rig)
-    if colour:  # the pods' colour cameras the take has: the opening check reads them
-        cams |= {c for c in _pod_colour(rig).values() if c is not None and c in sources}
-    cams = sorted(cams)
+    if sources is None:  # the pods' colour cameras among them while the opening check reads them
+        sources = take_frames(take, rig=rig_path, colour=ReconstructOptions.from_dict(settings).checks_opening())
+    cams = sorted(_paired(rig) | set(sources))
     images = {c: frame_file_key(sources[c][frame]) if frame in sources.get(c, {}) else None for c in cams}
     return {"inputs": {"images": images, "rig": content_key(rig_path)}, "settings": settings}
 
@@ -884,7 +884,8 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
     with stage_lock(take, "reconstruct"):
         rig_path = ws.rig_file(rig)
         sources = take_frames(take, pattern=pattern, rig=rig_path, colour=options.checks_opening())
-        paired = _paired(_read_rig(rig_path))
+        rig = read_rig(rig_path)
+        paired = _paired(rig)
         all_frames = sorted({f for c, fr in sources.items() if c in paired for f in fr})
         if not all_frames:
             how = f"named {pattern!r}" if pattern is not None else "(PNG, JPEG or TIFF images numbered in their names, or a video)"
@@ -896,7 +897,6 @@ def reconstruct_take(take, *, options: ReconstructOptions | None = None, frames=
                 raise LipcapError(f"frame {absent[0]} is not in {ws.images} (frames {all_frames[0]}..{all_frames[-1]})")
         else:
             chosen = parse_frames(frames, all_frames, what=str(take))
-        rig = read_rig(rig_path)
         ws.check_rig_cameras(rig_path, rig, sources)
         outdir = ws.surfaces(out)
         settings = options.to_dict()
