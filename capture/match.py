@@ -35,8 +35,11 @@ functions, ``_grow_holes``, ``_check_rows``, ``_check_support``, ``_uncrop``):
    (:func:`plane_prior`; none where they are far from a plane, at creases
    and depth steps) and is matched again with a *slanted* window, offset and
    both slopes solved by Lucas-Kanade with gain and offset
-   (:func:`capture.subpixel.refine_slanted`). A grown match is kept only
-   within ``grow_tolerance`` of its prior, with ZNCC >= ``min_zncc`` over the
+   (:func:`capture.subpixel.refine_slanted`, ``grow_iterations`` damped
+   Gauss-Newton steps). A grown match is kept only when its last step moved
+   the disparity by at most ``grow_max_step`` (a window still moving after
+   its steps has not found a match; most of growth's gross errors were such
+   windows), within ``grow_tolerance`` of its prior, with ZNCC >= ``min_zncc`` over the
    window *and* over its half away from the known surface (a window
    straddling a depth step otherwise matches the nearer surface beyond its
    edge), and when the same slanted window solved from the right view
@@ -864,7 +867,7 @@ def _grow_holes(m: _Match, L, R, mask, sL, lo, hi, o):
                       refine_sigma=o.refine_sigma, min_zncc=o.min_zncc,
                       lr_check=o.lr_check, lr_tolerance=o.lr_tolerance, tolerance=o.grow_tolerance,
                       max_residual=o.grow_max_residual, side_zncc=o.grow_side_zncc, tries=tries,
-                      max_tries=o.grow_tries)
+                      max_tries=o.grow_tries, iterations=o.grow_iterations, max_step=o.grow_max_step)
         m.rejected["grown"] = m.rejected.get("grown", 0) + len(fresh[0])
         if not len(fresh[0]):
             break
@@ -1063,7 +1066,8 @@ def _near(open_, ys, xs, r):
 
 
 def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, refine_sigma, min_zncc,
-          lr_check, lr_tolerance, tolerance, max_residual, side_zncc, tries=None, max_tries=None):
+          lr_check, lr_tolerance, tolerance, max_residual, side_zncc, tries=None, max_tries=None, iterations=6,
+          max_step=None):
     """One pass of hole growth (step 6 of the module notes), updating ``d``, ``zncc``,
     ``keep``, ``reason`` and ``open_`` (the holes still to fill) in place.
 
@@ -1094,8 +1098,8 @@ def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, re
     # straddling a depth step matches the nearer surface beyond its edge otherwise
     side = (-fit[:, 3], -fit[:, 4])
     G, Rm, Lm, Gm = views
-    d2, z2, bx2, zf = refine_slanted(L, R, ys, xs, p, bx, by, sigma=refine_sigma, iterations=6,
-                                     side=side, gradient=G)
+    d2, z2, bx2, zf = refine_slanted(L, R, ys, xs, p, bx, by, sigma=refine_sigma, iterations=iterations,
+                                     side=side, gradient=G, max_last_step=max_step)
     with np.errstate(invalid="ignore"):
         ok = (np.isfinite(d2) & (np.abs(d2 - p) <= tolerance) & (z2 >= min_zncc) & (zf >= side_zncc)
               & (d2 >= lo) & (d2 <= hi) & (bx2 < 0.9))
@@ -1110,7 +1114,7 @@ def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, re
         start = d2[i] + br * (xri - xr)
         # mirrored: column w-1-x; disparity stays x_left - x_right, slopes change sign in x
         dr, zr, _, _ = refine_slanted(Rm, Lm, ys[i], w - 1 - xri, start, -br, cr, sigma=refine_sigma,
-                                      iterations=6, gradient=Gm)
+                                      iterations=iterations, gradient=Gm, max_last_step=max_step)
         with np.errstate(invalid="ignore"):
             good = np.isfinite(dr) & (np.abs(dr - start) <= lr_tolerance) & (zr >= min_zncc)
         ok[i[~good]] = False

@@ -77,6 +77,11 @@ class MatchOptions(Options):
                                       min=0.0, min_open=True)
     grow_side_zncc: float = option(0.4, "lowest ZNCC of a grown window's half away from its neighbours",
                                    min=-1.0, max=1.0)
+    grow_iterations: int = option(4, "Lucas-Kanade iterations of a grown window (and of its left-right check)",
+                                  min=1, max=100)
+    grow_max_step: float | None = option(0.2, "a grown window whose last Lucas-Kanade step of the disparity is "
+                                               "larger than this has not converged and is not kept, px (none: no "
+                                               "check)", min=0.0, min_open=True)
     grow_tries: int | None = option(2, "windows tried at a hole pixel before growth gives it up (none: as "
                                           "often as new neighbours reach it)", min=1, max=100)
     grow_support: float | None = option(0.5, "lowest fraction of matched pixels in the square window around a grown "

@@ -291,7 +291,7 @@ def _sample_row(img, y, x):
 
 
 @njit(cache=True, parallel=True, fastmath=True)
-def _slanted_lk(L, R, G, ys, xs, d0, bx, by, fx, fy, sigma, radius, iterations, max_slope):
+def _slanted_lk(L, R, G, ys, xs, d0, bx, by, fx, fy, sigma, radius, iterations, max_slope, max_last_step):
     n = ys.shape[0]
     H, W = L.shape
     d_out = np.full(n, np.nan, np.float32)
@@ -313,7 +313,7 @@ def _slanted_lk(L, R, G, ys, xs, d0, bx, by, fx, fy, sigma, radius, iterations, 
         zz = np.zeros(2)
         for i in range(ci * chunk, min(n, (ci + 1) * chunk)):
             _slanted_one(L, R, G, ys[i], xs[i], d0[i], bx[i], by[i], fx[i], fy[i], wts, radius, iterations, max_slope,
-                         A, rhs, row, sol, acc, zz, i, d_out, z_out, sx_out, zf_out)
+                         max_last_step, A, rhs, row, sol, acc, zz, i, d_out, z_out, sx_out, zf_out)
     return d_out, z_out, sx_out, zf_out
 
 
@@ -347,8 +347,8 @@ def _solve5(A, b, x):
 
 
 @njit(cache=True, fastmath=True)
-def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, max_slope, A, rhs, row, sol, acc, zz,
-                 i, d_out, z_out, sx_out, zf_out):
+def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, max_slope, max_last_step, A, rhs, row,
+                 sol, acc, zz, i, d_out, z_out, sx_out, zf_out):
     """One window of :func:`_slanted_lk` (scratch arrays passed in; results written at ``i``).
 
     The normal equations of the unknowns ``(gain, offset, a * delta,
@@ -358,20 +358,33 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
     hot loop sums only the moments in ``u`` (twelve per sample); the terms
     in ``v`` are those row sums times ``v`` and ``v**2``, added once per row.
     The sums that depend on the left image alone are the same in every
-    iteration and computed once."""
+    iteration and computed once.
+
+    The steps are damped: each pass also gives the window's ZNCC at the
+    current parameters, and a step after which it fell is replaced by half
+    of it (from the better parameters) until the ZNCC rises again. Undamped,
+    the step overshoots on steep surfaces and the window cycles between two
+    solutions up to 0.5 px apart."""
     H, W = L.shape
     if y - radius < 0 or y + radius >= H or x - radius < 0 or x + radius >= W:
         return
     d, b, c = np.float64(d0), np.float64(bx), np.float64(by)
-    # the sums of the weight and of the left image (a11, r1) do not change with the warp
+    # the sums of the weight and of the left image (a11, r1, sll) do not change with the warp
     a11 = 0.0
     r1 = 0.0
+    sll = 0.0
     for v in range(-radius, radius + 1):
         for u in range(-radius, radius + 1):
             wgt = wts[v + radius, u + radius]
             a11 += wgt
-            r1 += wgt * L[y + v, x + u]
+            lv = L[y + v, x + u]
+            r1 += wgt * lv
+            sll += wgt * lv * lv
+    vll = sll - r1 * r1 / a11
     ok = True
+    z_best = -2.0
+    d_best, b_best, c_best = d, b, c
+    sd = sb = sc = 0.0
     for it in range(iterations):
         a00 = a01 = a02 = a03 = a04 = a12 = a13 = a14 = 0.0
         a22 = a23 = a24 = a33 = a34 = a44 = 0.0
@@ -441,6 +454,20 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
             r4 -= s_gl * v
         if not ok:
             break
+        vrr = a00 - a01 * a01 / a11
+        zc = (r0 - r1 * a01 / a11) / np.sqrt(max(vll * vrr, 1e-30))
+        if it > 0 and zc < z_best:
+            # the last step made the window's match worse: take half of it instead
+            sd *= 0.5
+            sb *= 0.5
+            sc *= 0.5
+            d, b, c = d_best + sd, b_best + sb, c_best + sc
+            if abs(sd) < 5e-3:
+                d, b, c = d_best, b_best, c_best
+                break
+            continue
+        z_best = zc
+        d_best, b_best, c_best = d, b, c
         A[0, 0], A[0, 1], A[0, 2], A[0, 3], A[0, 4] = a00, a01, a02, a03, a04
         A[1, 1], A[1, 2], A[1, 3], A[1, 4] = a11, a12, a13, a14
         A[2, 2], A[2, 3], A[2, 4] = a22, a23, a24
@@ -459,15 +486,18 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
             ok = False
             break
         step = min(max(sol[2] / a, -0.5), 0.5)
-        d += step
-        b += min(max(sol[3] / a, -0.2), 0.2)
-        c += min(max(sol[4] / a, -0.2), 0.2)
+        sd = step
+        sb = min(max(sol[3] / a, -0.2), 0.2)
+        sc = min(max(sol[4] / a, -0.2), 0.2)
+        d += sd
+        b += sb
+        c += sc
         if abs(b) > max_slope or abs(c) > max_slope:
             ok = False
             break
         if abs(step) < 5e-3 and it >= 1:
             break
-    if not ok:
+    if not ok or abs(sd) > max_last_step:
         return
     # weighted ZNCC of the final windows: the whole window, and its half on the
     # side (fx, fy) (the side away from the known surface, for the caller)
@@ -529,7 +559,7 @@ def row_gradient(img):
 
 
 def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: float = 2.0, iterations: int = 8,
-                   max_slope: float = 2.0, side=None, gradient=None):
+                   max_slope: float = 2.0, side=None, gradient=None, max_last_step: float | None = None):
     """Refine the disparity at chosen pixels with a slanted (planar) window, by Lucas-Kanade.
 
     Parameters
@@ -545,6 +575,10 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     iterations : int, keyword-only
     max_slope : float, keyword-only
         Windows whose slope leaves ``+-max_slope`` px/px did not converge.
+    max_last_step : float, optional
+        Windows whose last step moved the disparity by more than this (px)
+        did not converge either (default: no such check). A window stops
+        early once a step is below 0.005 px.
     side : (array [N], array [N]), optional
         A direction ``(dx, dy)`` per pixel: the ZNCC of the half window on that
         side is returned as well (default: the whole window again).
@@ -564,6 +598,9 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     one camera than by the other, whose speckle is compressed along the rows
     in that camera, is still compared point to point (the slanted support
     windows of Bleyer et al. 2011, solved by Lucas-Kanade rather than searched).
+    A step that lowers the window's ZNCC is halved instead (a backtracking
+    line search, Nocedal & Wright 2006, ch. 3): the undamped step overshoots
+    where the slope is steep, and more iterations then made the error larger.
     The right image is resampled along its rows with Keys' cubic kernel,
     written by hand in a numba kernel because OpenCV resamples whole images
     only.
@@ -572,6 +609,7 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     ----------
     Bleyer, M., Rhemann, C., Rother, C. (2011). PatchMatch stereo - stereo
     matching with slanted support windows. BMVC.
+    Nocedal, J., Wright, S. J. (2006). Numerical Optimization, 2nd ed. Springer.
     """
     L = np.ascontiguousarray(left, np.float32)
     R = np.ascontiguousarray(right, np.float32)
@@ -582,4 +620,5 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     return _slanted_lk(L, R, G, np.asarray(ys, np.int64), np.asarray(xs, np.int64),
                        np.asarray(disparity, np.float64), np.asarray(slope_x, np.float64),
                        np.asarray(slope_y, np.float64), np.asarray(fx, np.float64), np.asarray(fy, np.float64),
-                       float(sigma), radius, int(iterations), float(max_slope))
+                       float(sigma), radius, int(iterations), float(max_slope),
+                       float(np.inf if max_last_step is None else max_last_step))

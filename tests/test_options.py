@@ -239,6 +239,8 @@ RANGES = {
     "match.grow_tolerance": ([0.1], [0.0]),
     "match.grow_max_residual": ([0.1], [0.0]),
     "match.grow_side_zncc": ([-1.0, 1.0], [-1.1, 1.1]),
+    "match.grow_iterations": ([1, 100], [0, 101]),
+    "match.grow_max_step": ([0.01, None], [0.0, -0.1]),
     "match.grow_tries": ([1, 100, None], [0, 101]),
     "match.grow_support": ([0.0, 1.0, None], [-0.1, 1.1]),
     "match.grow_support_window": ([3, 51], [1, 4, 53]),

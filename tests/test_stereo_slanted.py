@@ -64,6 +64,49 @@ def test_slanted_window_recovers_a_steep_surface_and_its_slope():
     assert np.abs(np.median(sx[ok]) - 0.5) <= 0.05
 
 
+def _steep_starts(slope, seed):
+    """A pair of a surface rising ``slope`` px per px and starts up to 0.8 px and 0.25 px/px off, on a grid."""
+    h, w = 80, 240
+    truth, _ = _hinge(h, w, slope=slope, x0=20, bend=10)
+    L, R = synthetic_pair(truth, seed=seed, noise=1.5)
+    ys, xs = np.mgrid[20:60:2, 80:220:2]
+    ys, xs = ys.ravel(), xs.ravel()
+    rng = np.random.default_rng(seed)
+    start = truth[ys, xs] + rng.uniform(-0.8, 0.8, len(ys))
+    bx = slope + rng.uniform(-0.25, 0.25, len(ys))
+    return L, R, ys, xs, start, bx, truth[ys, xs]
+
+
+def test_slanted_window_converges_towards_truth_as_iterations_grow():
+    """An undamped Gauss-Newton step overshoots on a steep surface and cycles between two
+    windows (its error grows with more iterations: median 0.105 px at 4, 0.112 at 10); each
+    step is halved instead while it lowers the window's ZNCC."""
+    L, R, ys, xs, start, bx, truth = _steep_starts(0.5, 2)
+    medians = []
+    for it in (4, 10):
+        d, z, _, _ = refine_slanted(L, R, ys, xs, start, bx, np.zeros(len(ys)), iterations=it)
+        ok = np.isfinite(d) & (z >= 0.6)
+        e = np.abs(d - truth)[ok]
+        assert ok.mean() >= 0.98
+        medians.append(np.median(e))
+        if it == 4:
+            assert np.median(e) <= 0.08 and (e < 0.1).mean() >= 0.6, (np.median(e), (e < 0.1).mean())
+    assert medians[1] <= medians[0]
+
+
+def test_slanted_window_not_converged_is_refused():
+    """``max_last_step`` keeps exactly the windows that further iterations leave where they are."""
+    L, R, ys, xs, start, bx, _ = _steep_starts(0.5, 3)
+    zeros = np.zeros(len(ys))
+    d6, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6)
+    d7, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=7)
+    kept, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6, max_last_step=0.005)
+    settled = np.isfinite(d6) & (d6 == d7)
+    assert 0.1 < settled.mean() < 0.9  # both kinds are present
+    np.testing.assert_array_equal(np.isfinite(kept), settled)
+    np.testing.assert_array_equal(kept[settled], d6[settled])
+
+
 def test_growth_completes_an_obliquely_seen_surface_against_truth():
     h, w = 96, 260
     truth, xx = _hinge(h, w, slope=0.5)
