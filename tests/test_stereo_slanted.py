@@ -264,3 +264,21 @@ def test_row_resampling_matches_the_kernels_definitions_for_any_shift():
         np.testing.assert_allclose(keysA[y], ref, atol=2e-3)
     for v in (-2.5, -2.0, -1e-9, 0.0, 1e-9, 0.999, 3.0, -1e6 - 0.5):
         assert _ifloor(v) == int(np.floor(v))
+
+
+def test_growth_keeps_a_window_only_when_it_has_converged():
+    """``grow_max_step`` and ``grow_iterations`` reach growth's windows: a window given one step has
+    rarely settled, and none settles to within 0.001 px."""
+    h, w = 96, 260
+    truth, _ = _hinge(h, w, slope=0.5)
+    L, R = synthetic_pair(truth, seed=5, noise=1.5)
+    n = int(truth.max()) - 30 + 12
+
+    def grown(max_step, steps):
+        o = PLAIN.replace(grow=4, grow_max_step=max_step, grow_iterations=steps)
+        return match_stereo(L, R, min_disparity=30, num_disparities=n, options=o).rejected["grown"]
+
+    settled = grown(0.2, 4)
+    assert settled >= 0.95 * grown(None, 4)  # four steps settle almost every window that is kept
+    assert grown(0.2, 1) <= 0.7 * settled
+    assert grown(0.001, 4) <= 0.05 * settled
