@@ -77,7 +77,7 @@ class MatchOptions(Options):
                                       min=0.0, min_open=True)
     grow_side_zncc: float = option(0.4, "lowest ZNCC of a grown window's half away from its neighbours",
                                    min=-1.0, max=1.0)
-    grow_iterations: int = option(4, "Lucas-Kanade iterations of a grown window (and of its left-right check)",
+    grow_iterations: int = option(6, "Lucas-Kanade iterations of a grown window (and of its left-right check)",
                                   min=1, max=100)
     grow_max_step: float | None = option(0.2, "a grown window whose last Lucas-Kanade step of the disparity is "
                                                "larger than this has not converged and is not kept, px (none: no "

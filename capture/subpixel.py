@@ -462,7 +462,7 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
             sb *= 0.5
             sc *= 0.5
             d, b, c = d_best + sd, b_best + sb, c_best + sc
-            if abs(sd) < 5e-3:
+            if abs(sd) < 1e-2:
                 d, b, c = d_best, b_best, c_best
                 break
             continue
@@ -495,7 +495,7 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
         if abs(b) > max_slope or abs(c) > max_slope:
             ok = False
             break
-        if abs(step) < 5e-3 and it >= 1:
+        if abs(step) < 1e-2 and it >= 1:
             break
     if not ok or abs(sd) > max_last_step:
         return
@@ -578,7 +578,7 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     max_last_step : float, optional
         Windows whose last step moved the disparity by more than this (px)
         did not converge either (default: no such check). A window stops
-        early once a step is below 0.005 px.
+        early once a step is below 0.01 px.
     side : (array [N], array [N]), optional
         A direction ``(dx, dy)`` per pixel: the ZNCC of the half window on that
         side is returned as well (default: the whole window again).

@@ -100,7 +100,7 @@ def test_slanted_window_not_converged_is_refused():
     zeros = np.zeros(len(ys))
     d6, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6)
     d7, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=7)
-    kept, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6, max_last_step=0.005)
+    kept, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6, max_last_step=0.01)
     settled = np.isfinite(d6) & (d6 == d7)
     assert 0.1 < settled.mean() < 0.9  # both kinds are present
     np.testing.assert_array_equal(np.isfinite(kept), settled)
