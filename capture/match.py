@@ -1067,7 +1067,7 @@ def _near(open_, ys, xs, r):
 
 def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, refine_sigma, min_zncc,
           lr_check, lr_tolerance, tolerance, max_residual, side_zncc, tries=None, max_tries=None, iterations=6,
-          max_step=None):
+          max_step=0.2):
     """One pass of hole growth (step 6 of the module notes), updating ``d``, ``zncc``,
     ``keep``, ``reason`` and ``open_`` (the holes still to fill) in place.
 

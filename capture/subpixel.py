@@ -361,10 +361,12 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
     iteration and computed once.
 
     The steps are damped: each pass also gives the window's ZNCC at the
-    current parameters, and a step after which it fell is replaced by half
-    of it (from the better parameters) until the ZNCC rises again. Undamped,
-    the step overshoots on steep surfaces and the window cycles between two
-    solutions up to 0.5 px apart."""
+    current parameters, and a step after which it fell below the best so far
+    is replaced by half of it, from the best parameters (each such pass uses
+    one of the ``iterations``; once the halved step of the disparity is below
+    0.01 px the best parameters are kept). The step taken last is not
+    checked. Undamped, the step overshoots on steep surfaces and the window
+    cycles between two solutions up to 0.5 px apart."""
     H, W = L.shape
     if y - radius < 0 or y + radius >= H or x - radius < 0 or x + radius >= W:
         return
@@ -578,7 +580,9 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     max_last_step : float, optional
         Windows whose last step moved the disparity by more than this (px)
         did not converge either (default: no such check). A window stops
-        early once a step is below 0.01 px.
+        early once a step of the disparity, from the second on, is below
+        0.01 px; the last step counts from the best parameters, so a limit
+        below 0.01 px refuses nearly every window.
     side : (array [N], array [N]), optional
         A direction ``(dx, dy)`` per pixel: the ZNCC of the half window on that
         side is returned as well (default: the whole window again).
@@ -598,8 +602,9 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
     one camera than by the other, whose speckle is compressed along the rows
     in that camera, is still compared point to point (the slanted support
     windows of Bleyer et al. 2011, solved by Lucas-Kanade rather than searched).
-    A step that lowers the window's ZNCC is halved instead (a backtracking
-    line search, Nocedal & Wright 2006, ch. 3): the undamped step overshoots
+    A step that lowers the window's ZNCC is halved instead (a simple
+    backtracking line search, without the sufficient-increase condition of
+    Nocedal & Wright 2006, ch. 3): the undamped step overshoots
     where the slope is steep, and more iterations then made the error larger.
     The right image is resampled along its rows with Keys' cubic kernel,
     written by hand in a numba kernel because OpenCV resamples whole images
@@ -621,4 +626,4 @@ def refine_slanted(left, right, ys, xs, disparity, slope_x, slope_y, *, sigma: f
                        np.asarray(disparity, np.float64), np.asarray(slope_x, np.float64),
                        np.asarray(slope_y, np.float64), np.asarray(fx, np.float64), np.asarray(fy, np.float64),
                        float(sigma), radius, int(iterations), float(max_slope),
-                       float(np.inf if max_last_step is None else max_last_step))
+                       float(1e300 if max_last_step is None else max_last_step))  # fastmath: no inf

@@ -95,7 +95,9 @@ def test_slanted_window_converges_towards_truth_as_iterations_grow():
 
 
 def test_slanted_window_not_converged_is_refused():
-    """``max_last_step`` keeps exactly the windows that further iterations leave where they are."""
+    """``max_last_step`` keeps exactly the windows that further iterations leave where they are.
+
+    The limit used, 0.01 px, is the solver's own stop: a window stops once a step is below it."""
     L, R, ys, xs, start, bx, _ = _steep_starts(0.5, 3)
     zeros = np.zeros(len(ys))
     d6, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6)
@@ -267,8 +269,8 @@ def test_row_resampling_matches_the_kernels_definitions_for_any_shift():
 
 
 def test_growth_keeps_a_window_only_when_it_has_converged():
-    """``grow_max_step`` and ``grow_iterations`` reach growth's windows: a window given one step has
-    rarely settled, and none settles to within 0.001 px."""
+    """``grow_max_step`` and ``grow_iterations`` reach growth's windows: of the windows given one step
+    about half have settled, and almost none to within 0.001 px (below the solver's 0.01 px stop)."""
     h, w = 96, 260
     truth, _ = _hinge(h, w, slope=0.5)
     L, R = synthetic_pair(truth, seed=5, noise=1.5)
