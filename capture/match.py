@@ -1066,8 +1066,8 @@ def _near(open_, ys, xs, r):
 
 
 def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, refine_sigma, min_zncc,
-          lr_check, lr_tolerance, tolerance, max_residual, side_zncc, tries=None, max_tries=None, iterations=6,
-          max_step=0.2):
+          lr_check, lr_tolerance, tolerance, max_residual, side_zncc, iterations, max_step, tries=None,
+          max_tries=None):
     """One pass of hole growth (step 6 of the module notes), updating ``d``, ``zncc``,
     ``keep``, ``reason`` and ``open_`` (the holes still to fill) in place.
 
@@ -1076,7 +1076,9 @@ def _grow(L, R, d, zncc, keep, reason, open_, views, fresh, *, lo, hi, sigma, re
     with the same fit. ``views`` holds the right image's row gradient and the
     mirrored pair with its gradient (computed once for all passes). Returns the
     (rows, columns) this pass added. With ``tries`` (uint8 [H, W], updated), a hole
-    pixel whose window failed ``max_tries`` times leaves ``open_``."""
+    pixel whose window failed ``max_tries`` times leaves ``open_``. ``iterations`` and
+    ``max_step`` are :func:`capture.subpixel.refine_slanted`'s ``iterations`` and
+    ``max_last_step``, for both views."""
     from capture.subpixel import refine_slanted
 
     w = L.shape[1]

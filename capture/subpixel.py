@@ -290,6 +290,10 @@ def _sample_row(img, y, x):
             + row[min(max(i + 1, 0), w - 1)] * k2 + row[min(max(i + 2, 0), w - 1)] * k3)
 
 
+#: A slanted window whose step of the disparity falls below this (px) has settled and stops.
+_SETTLED_PX = 1e-2
+
+
 @njit(cache=True, parallel=True, fastmath=True)
 def _slanted_lk(L, R, G, ys, xs, d0, bx, by, fx, fy, sigma, radius, iterations, max_slope, max_last_step):
     n = ys.shape[0]
@@ -464,7 +468,7 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
             sb *= 0.5
             sc *= 0.5
             d, b, c = d_best + sd, b_best + sb, c_best + sc
-            if abs(sd) < 1e-2:
+            if abs(sd) < _SETTLED_PX:
                 d, b, c = d_best, b_best, c_best
                 break
             continue
@@ -487,8 +491,7 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
         if abs(a) < 1e-6:
             ok = False
             break
-        step = min(max(sol[2] / a, -0.5), 0.5)
-        sd = step
+        sd = min(max(sol[2] / a, -0.5), 0.5)
         sb = min(max(sol[3] / a, -0.2), 0.2)
         sc = min(max(sol[4] / a, -0.2), 0.2)
         d += sd
@@ -497,7 +500,7 @@ def _slanted_one(L, R, G, y, x, d0, bx, by, fxi, fyi, wts, radius, iterations, m
         if abs(b) > max_slope or abs(c) > max_slope:
             ok = False
             break
-        if abs(step) < 1e-2 and it >= 1:
+        if abs(sd) < _SETTLED_PX and it >= 1:
             break
     if not ok or abs(sd) > max_last_step:
         return

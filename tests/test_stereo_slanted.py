@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from capture.match import REASONS, match_stereo, plane_prior
-from capture.subpixel import refine_slanted
+from capture.subpixel import _SETTLED_PX, refine_slanted
 from scenes import PLAIN, slit_pair, synthetic_pair
 
 
@@ -97,12 +97,12 @@ def test_slanted_window_converges_towards_truth_as_iterations_grow():
 def test_slanted_window_not_converged_is_refused():
     """``max_last_step`` keeps exactly the windows that further iterations leave where they are.
 
-    The limit used, 0.01 px, is the solver's own stop: a window stops once a step is below it."""
+    The limit used is the solver's own stop (``_SETTLED_PX``): a window stops once a step is below it."""
     L, R, ys, xs, start, bx, _ = _steep_starts(0.5, 3)
     zeros = np.zeros(len(ys))
     d6, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6)
     d7, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=7)
-    kept, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6, max_last_step=0.01)
+    kept, _, _, _ = refine_slanted(L, R, ys, xs, start, bx, zeros, iterations=6, max_last_step=_SETTLED_PX)
     settled = np.isfinite(d6) & (d6 == d7)
     assert 0.1 < settled.mean() < 0.9  # both kinds are present
     np.testing.assert_array_equal(np.isfinite(kept), settled)
